@@ -1,0 +1,308 @@
+"""Vehicle and driver parameter sets (SPEC §2, §3) as frozen, validated dataclasses.
+
+Parameter sets are addressable by name (``paper:S1``, ``default``) or by file path
+(``.toml`` for both kinds, the identification ``.json`` of SPEC §8 for drivers).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import tomllib
+from dataclasses import dataclass, fields
+from functools import lru_cache
+from importlib import resources
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+
+__all__ = [
+    "ParameterError",
+    "VehicleParams",
+    "DriverParams",
+    "load_vehicle",
+    "load_driver",
+    "list_builtin",
+    "data_path",
+]
+
+
+class ParameterError(ValueError):
+    """A parameter set is invalid: unknown name, missing field, bad value."""
+
+
+@lru_cache(maxsize=1)
+def _data_root() -> Path:
+    # A source checkout (editable install, tests) keeps the data in ``models/`` beside the
+    # package; a wheel installs the same folder as the package ``mpc_share._data``.
+    checkout = Path(__file__).resolve().parent.parent / "models"
+    if (checkout / "drivers").is_dir():
+        return checkout
+    return Path(str(resources.files("mpc_share._data")))
+
+
+def data_path(kind: str, name: str) -> Path:
+    """Path of a built-in data file ``models/<kind>/<name>.toml`` shipped with the package."""
+    return _data_root() / kind / f"{name}.toml"
+
+
+def list_builtin(kind: str) -> list[str]:
+    """Names of the built-in data files of a kind (``drivers``, ``vehicles``, ``tracks``)."""
+    return sorted(p.stem for p in (_data_root() / kind).glob("*.toml"))
+
+
+class _Params:
+    """Shared machinery: validation, vector conversion and TOML round trip."""
+
+    _positive: ClassVar[tuple[str, ...]] = ()
+    _nonnegative: ClassVar[tuple[str, ...]] = ()
+
+    def __post_init__(self) -> None:
+        for f in fields(self):  # type: ignore[arg-type]
+            if f.name == "name":
+                continue
+            value = getattr(self, f.name)
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.floating)):
+                raise ParameterError(
+                    f"{type(self).__name__}.{f.name} must be a number, got {value!r}"
+                )
+            value = float(value)
+            object.__setattr__(self, f.name, value)
+            if not math.isfinite(value):
+                raise ParameterError(f"{type(self).__name__}.{f.name} must be finite, got {value}")
+            if f.name in self._positive and value <= 0:
+                raise ParameterError(f"{type(self).__name__}.{f.name} must be > 0, got {value}")
+            if f.name in self._nonnegative and value < 0:
+                raise ParameterError(f"{type(self).__name__}.{f.name} must be >= 0, got {value}")
+
+    @classmethod
+    def names(cls) -> list[str]:
+        """Names of the numeric parameters, in vector order."""
+        return [f.name for f in fields(cls) if f.name != "name"]  # type: ignore[arg-type]
+
+    def to_vector(self) -> np.ndarray:
+        """The numeric parameters as a float64 vector in :meth:`names` order."""
+        return np.array([getattr(self, n) for n in self.names()], dtype=float)
+
+    @classmethod
+    def from_vector(cls, vector: Any, name: str = "custom") -> Any:
+        """Build from a vector in :meth:`names` order."""
+        vector = np.asarray(vector, dtype=float).ravel()
+        if vector.size != len(cls.names()):
+            raise ParameterError(
+                f"{cls.__name__} needs {len(cls.names())} values, got {vector.size}"
+            )
+        return cls(name=name, **dict(zip(cls.names(), vector.tolist(), strict=True)))
+
+    @classmethod
+    def from_mapping(cls, data: dict[str, Any], name: str | None = None, source: str = "") -> Any:
+        """Build from a mapping of names to values; unknown or missing names are errors."""
+        where = f" in {source}" if source else ""
+        data = dict(data)
+        label = str(data.pop("name", name or "custom"))
+        extra = sorted(set(data) - set(cls.names()) - set(cls._ignored_keys()))
+        if extra:
+            raise ParameterError(
+                f"unknown {cls._kind()} parameter(s){where}: {', '.join(extra)}"
+                f" (expected {', '.join(cls.names())})"
+            )
+        missing = [n for n in cls.names() if n not in data]
+        if missing:
+            raise ParameterError(
+                f"missing {cls._kind()} parameter(s){where}: {', '.join(missing)}"
+            )
+        return cls(name=label, **{n: data[n] for n in cls.names()})
+
+    @classmethod
+    def _ignored_keys(cls) -> tuple[str, ...]:
+        return ()
+
+    @classmethod
+    def _kind(cls) -> str:
+        return "parameter"
+
+    def replace(self, **changes: float) -> Any:
+        """A copy with some values changed (validated again)."""
+        unknown = sorted(set(changes) - set(self.names()) - {"name"})
+        if unknown:
+            raise ParameterError(f"unknown {self._kind()} parameter(s): {', '.join(unknown)}")
+        values = {n: getattr(self, n) for n in self.names()}
+        values.update(changes)
+        return type(self)(name=str(changes.get("name", self.name)), **values)  # type: ignore[attr-defined]
+
+    def to_toml(self, path: str | Path) -> None:
+        """Write as a TOML file (``name`` plus one ``key = value`` a parameter)."""
+        import tomli_w
+
+        data = {"name": self.name, **{n: getattr(self, n) for n in self.names()}}  # type: ignore[attr-defined]
+        Path(path).write_text(tomli_w.dumps(data))
+
+
+@dataclass(frozen=True)
+class VehicleParams(_Params):
+    """Linear single-track vehicle with steering column (SPEC §2).
+
+    Attributes
+    ----------
+    mu : road adhesion, -.        M : mass, kg.            J : yaw inertia, kg·m².
+    lf, lr : CoG to front/rear axle, m.                    lw : wind force arm, m.
+    cf0, cr0 : cornering stiffness per tyre, N/rad.        eta_t : pneumatic trail, m.
+    Km : manual steering gain, -. Rs : steering ratio, -.  Is : column inertia, kg·m².
+    Bs : column damping, N·m·s/rad.  l_s : near-point distance, m.
+    D_far : far-point constant of the linear far angle, m.  width : vehicle width, m.
+    """
+
+    name: str = "default"
+    mu: float = 0.8
+    M: float = 1476.0
+    J: float = 1810.0
+    lf: float = 1.127
+    lr: float = 1.485
+    lw: float = 0.4
+    cf0: float = 65000.0
+    cr0: float = 57000.0
+    eta_t: float = 0.185
+    Km: float = 0.13
+    Rs: float = 16.0
+    Is: float = 0.05
+    Bs: float = 5.7
+    l_s: float = 5.0
+    D_far: float = 15.0
+    width: float = 1.8
+
+    _positive: ClassVar[tuple[str, ...]] = (
+        "mu", "M", "J", "lf", "lr", "cf0", "cr0", "eta_t", "Km", "Rs", "Is", "l_s", "D_far",
+        "width",
+    )
+    _nonnegative: ClassVar[tuple[str, ...]] = ("Bs",)
+
+    @classmethod
+    def _kind(cls) -> str:
+        return "vehicle"
+
+    @property
+    def cf(self) -> float:
+        """Front cornering stiffness per tyre on this road, N/rad (``mu·cf0``)."""
+        return self.mu * self.cf0
+
+    @property
+    def cr(self) -> float:
+        """Rear cornering stiffness per tyre on this road, N/rad (``mu·cr0``)."""
+        return self.mu * self.cr0
+
+    @property
+    def T_sb(self) -> float:
+        """Self-aligning torque gain at the wheel, N·m/rad (``2·Km·cf·eta_t/Rs``)."""
+        return 2.0 * self.Km * self.cf * self.eta_t / self.Rs
+
+
+@dataclass(frozen=True)
+class DriverParams(_Params):
+    """Cybernetic driver model of Mars et al. (2011), SPEC §3.
+
+    Attributes
+    ----------
+    Kp : visual anticipation gain on the far angle, -.
+    Kc : compensation gain (divided by speed), m/s.
+    T_I : compensation lag time constant, s.   T_L : compensation lead time constant, s.
+    tau_p : processing delay (first-order Padé), s; 0 allowed.
+    Kr : internal-model gain of the column stiffness (times speed), N·m·s/rad.
+    Kt : stretch-reflex gain, N·m/rad.          T_N : neuromuscular time constant, s.
+    """
+
+    name: str = "default"
+    Kp: float = 3.40
+    Kc: float = 15.0
+    T_I: float = 1.0
+    T_L: float = 3.0
+    tau_p: float = 0.04
+    Kr: float = 1.0
+    Kt: float = 12.0
+    T_N: float = 0.10
+
+    _positive: ClassVar[tuple[str, ...]] = ("T_I", "T_N")
+    _nonnegative: ClassVar[tuple[str, ...]] = ("Kp", "Kc", "T_L", "tau_p", "Kr", "Kt")
+
+    @classmethod
+    def _kind(cls) -> str:
+        return "driver"
+
+    @classmethod
+    def _ignored_keys(cls) -> tuple[str, ...]:
+        return ("angle_fit_percent",)
+
+
+# Units for reports, one per parameter (SPEC §3).
+DRIVER_UNITS = {
+    "Kp": "-", "Kc": "m/s", "T_I": "s", "T_L": "s", "tau_p": "s",
+    "Kr": "N·m·s/rad", "Kt": "N·m/rad", "T_N": "s",
+}
+
+
+def _read_toml(path: Path, kind: str) -> dict[str, Any]:
+    try:
+        return tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ParameterError(f"{kind} file not found: {path}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ParameterError(f"{kind} file {path} is not valid TOML: {exc}") from None
+
+
+def load_vehicle(spec: str | Path | VehicleParams = "default") -> VehicleParams:
+    """Load a vehicle by built-in name (``default``) or TOML path."""
+    if isinstance(spec, VehicleParams):
+        return spec
+    spec = str(spec)
+    path = Path(spec)
+    if path.suffix.lower() != ".toml":
+        if spec not in list_builtin("vehicles"):
+            raise ParameterError(
+                f"unknown vehicle {spec!r}: use a built-in name "
+                f"({', '.join(list_builtin('vehicles'))}) or a .toml file"
+            )
+        path = data_path("vehicles", spec)
+    return VehicleParams.from_mapping(_read_toml(path, "vehicle"), name=path.stem, source=str(path))
+
+
+def load_driver(spec: str | Path | DriverParams = "paper:default") -> DriverParams:
+    """Load a driver parameter set.
+
+    Parameters
+    ----------
+    spec
+        ``paper:default``, ``paper:S1`` … ``paper:S5``, a TOML file of the eight
+        parameters, or an identification result JSON (SPEC §8).
+    """
+    if isinstance(spec, DriverParams):
+        return spec
+    spec = str(spec)
+    if spec.startswith("paper:"):
+        name = spec.split(":", 1)[1]
+        if name not in list_builtin("drivers"):
+            raise ParameterError(
+                f"unknown driver {spec!r}: choose paper:"
+                + "|paper:".join(list_builtin("drivers"))
+            )
+        path = data_path("drivers", name)
+        return DriverParams.from_mapping(_read_toml(path, "driver"), source=spec)
+    path = Path(spec)
+    suffix = path.suffix.lower()
+    if suffix == ".toml":
+        return DriverParams.from_mapping(_read_toml(path, "driver"), name=path.stem, source=spec)
+    if suffix == ".json":
+        try:
+            data = json.loads(path.read_text())
+        except FileNotFoundError:
+            raise ParameterError(f"driver file not found: {path}") from None
+        except json.JSONDecodeError as exc:
+            raise ParameterError(f"driver file {path} is not valid JSON: {exc}") from None
+        if not isinstance(data, dict) or not isinstance(data.get("params"), dict):
+            raise ParameterError(f"driver file {path} has no 'params' object (SPEC §8)")
+        values: dict[str, Any] = {}
+        for key, entry in data["params"].items():
+            values[key] = entry.get("value") if isinstance(entry, dict) else entry
+        return DriverParams.from_mapping(values, name=path.stem, source=spec)
+    raise ParameterError(
+        f"unknown driver {spec!r}: use paper:default|paper:S1..S5, a .toml or a .json file"
+    )
