@@ -31,6 +31,7 @@ __all__ = [
 SEGMENT_KINDS = ("straight", "arc", "clothoid")
 TABLE_STEP = 0.1  # m, resolution of the centre-line table
 FAR_SEARCH = 60.0  # m, how far ahead the tangent point is searched
+MAX_CURVATURE = 0.2  # 1/m: a radius of 5 m, tighter than any road a car can follow
 
 
 class TrackError(ValueError):
@@ -116,10 +117,15 @@ def _parse_segment(index: int, raw: Any) -> Segment:
         return Segment(kind, length)
     if kind == "arc":
         radius = number("radius")
-        if radius == 0:
-            raise TrackError(f"{where} (arc): field 'radius' must be non-zero (sign = side)")
+        if abs(radius) < 1 / MAX_CURVATURE:
+            raise TrackError(f"{where} (arc): field 'radius' must be at least "
+                             f"{1 / MAX_CURVATURE:.0f} m in magnitude (sign = side), got {radius}")
         return Segment(kind, length, 1.0 / radius, 1.0 / radius)
     k0, k1 = number("curvature_start"), number("curvature_end")
+    for name, value in (("curvature_start", k0), ("curvature_end", k1)):
+        if abs(value) > MAX_CURVATURE:
+            raise TrackError(f"{where} (clothoid): field '{name}' = {value} 1/m is a radius "
+                             f"under {1 / MAX_CURVATURE:.0f} m (curvature is 1/radius)")
     return Segment(kind, length, k0, k1)
 
 

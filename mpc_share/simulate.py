@@ -101,7 +101,7 @@ class Assist(Protocol):
 
     ``period`` is the control period (s). ``step`` receives the measurements of one
     control instant (a dict of floats: ``t, v, theta_near, theta_far, delta, delta_dot,
-    gamma_s, gamma_d, s, y_cg, psi_l, rho``) and returns the assist torque ``gamma_a``
+    gamma_s, r`` (yaw rate), ``gamma_d, s, y_cg, psi_l, rho``) and returns the assist torque ``gamma_a``
     (N·m), optionally with a dict of floats to log (e.g. the QP status).
     """
 
@@ -385,6 +385,7 @@ def _measurement(t, v, z, signals, vehicle) -> dict[str, float]:
     return {
         "t": float(t), "v": float(v), "theta_near": float(sig[0]), "theta_far": float(sig[1]),
         "delta": float(delta), "delta_dot": float(z[6]), "gamma_s": float(gamma_s),
+        "r": float(r),
         "gamma_d": float(z[9]), "s": float(z[10]), "y_cg": float(sig[3]),
         "psi_l": float(sig[4]), "rho": float(sig[5]),
     }

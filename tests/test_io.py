@@ -549,9 +549,9 @@ def malformed_tables(draw: st.DrawFn) -> tuple[list[str], list[list[str]]]:
                            unique=True))
     if draw(rarely(20)):
         names.append(draw(st.sampled_from(names or ["t"])))  # a duplicated name
-    n_rows = draw(st.one_of(st.integers(0, 1), st.integers(2, 40), st.integers(2, 40)))
+    n_rows = draw(st.integers(0, 1) if draw(rarely(8)) else st.integers(2, 40))
     times = [repr(i / RATE_HZ) for i in range(n_rows)]
-    if draw(st.booleans()):
+    if draw(rarely(4)):
         times = draw(st.permutations(times))
     bad_cell = draw(st.sampled_from([st.just(False), rarely(50), rarely(4)]))
     good = {"t": st.sampled_from(times or ["0.0"]), "v": st.floats(0.0, 40.0).map(repr)}
