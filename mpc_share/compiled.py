@@ -15,11 +15,12 @@ import shutil
 import subprocess
 import tempfile
 import warnings
+from collections.abc import Callable
 from pathlib import Path
 
 import casadi as ca
 
-__all__ = ["compile_function", "cache_dir", "c_compiler"]
+__all__ = ["compile_function", "compiled_cached", "cache_dir", "c_compiler", "source_digest"]
 
 
 def cache_dir() -> Path:
@@ -38,7 +39,30 @@ def c_compiler() -> str | None:
     return None
 
 
-def compile_function(function: ca.Function, flags: tuple[str, ...] = ("-O2",)) -> ca.Function:
+def source_digest(*modules: object) -> str:
+    """Hash of the source files of ``modules``: part of a cache key, so edits recompile."""
+    digest = hashlib.sha256()
+    for module in modules:
+        digest.update(Path(module.__file__).read_bytes())  # type: ignore[attr-defined]
+    return digest.hexdigest()[:16]
+
+
+def compiled_cached(name: str, key: str, build: Callable[[], ca.Function],
+                    flags: tuple[str, ...] = ("-O2",)) -> ca.Function:
+    """Load the compiled Function cached under ``key``, else ``build()`` and compile it.
+
+    Use when building the graph itself is costly (tables computed from geometry): the key
+    must identify everything the graph depends on.
+    """
+    library = cache_dir() / f"{name}_k{key}.so"
+    if library.exists() and c_compiler() is not None \
+            and not os.environ.get("MPC_SHARE_NO_COMPILE"):
+        return ca.external(name, str(library))
+    return compile_function(build(), flags, library=library)
+
+
+def compile_function(function: ca.Function, flags: tuple[str, ...] = ("-O2",),
+                     library: Path | None = None) -> ca.Function:
     """A natively compiled copy of ``function`` (same name, inputs and outputs).
 
     The compiled library is cached: a second call with the same graph costs only the
@@ -56,8 +80,9 @@ def compile_function(function: ca.Function, flags: tuple[str, ...] = ("-O2",)) -
         gen.add(function)
         source = Path(gen.generate(tmp + os.sep))
         code = source.read_bytes()
-        key = hashlib.sha256(code + " ".join(flags).encode()).hexdigest()[:20]
-        library = cache_dir() / f"{name}_{key}.so"
+        if library is None:
+            key = hashlib.sha256(code + " ".join(flags).encode()).hexdigest()[:20]
+            library = cache_dir() / f"{name}_{key}.so"
         if not library.exists():
             partial = library.with_suffix(f".{os.getpid()}.tmp")
             result = subprocess.run(

@@ -15,6 +15,7 @@ import csv
 import math
 import os
 import tempfile
+import tomllib
 import warnings
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
@@ -22,7 +23,6 @@ from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
-import tomllib
 
 __all__ = [
     "OPTIONAL_COLUMNS",
@@ -488,7 +488,7 @@ def _to_float(values: Any, where: str, strict: bool) -> np.ndarray | None:
 def _convert(raw: _RawTable, mapping: ColumnMapping | None, where: str) -> Log:
     """Numeric conversion, length check and column mapping of a raw table."""
     entries = mapping.columns if mapping is not None else ()
-    sources = {entry.column for entry in entries}
+    sources = mapping.sources() if mapping is not None else set()
     for entry in entries:
         if entry.column not in raw.columns and entry.column not in raw.unusable:
             raise LogError(f"{where}: mapping {mapping.source} reads column {entry.column!r} "
@@ -933,7 +933,8 @@ def write_log(path: str | os.PathLike[str], log: Mapping[str, Any]) -> None:
         columns[str(name)] = array
     lengths = {name: values.size for name, values in columns.items()}
     if len(set(lengths.values())) > 1:
-        raise LogError(f"{path}: columns differ in length ({_lengths_summary(lengths)})")
+        summary = ", ".join(f"{name}: {size}" for name, size in lengths.items())
+        raise LogError(f"{path}: columns differ in length ({summary})")
     handle, temp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     os.close(handle)
     temp = Path(temp_name)
@@ -943,10 +944,6 @@ def write_log(path: str | os.PathLike[str], log: Mapping[str, Any]) -> None:
     except BaseException:
         temp.unlink(missing_ok=True)
         raise
-
-
-def _lengths_summary(lengths: Mapping[str, int]) -> str:
-    return ", ".join(f"{name}: {size}" for name, size in lengths.items())
 
 
 # --------------------------------------------------------------------------- inspection

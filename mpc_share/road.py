@@ -9,13 +9,13 @@ interpolants for the simulator).
 from __future__ import annotations
 
 import math
+import tomllib
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import tomllib
 from scipy.special import fresnel
 
 from mpc_share.params import data_path, list_builtin

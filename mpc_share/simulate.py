@@ -12,7 +12,9 @@ native code (:mod:`mpc_share.compiled`); Python only loops over log samples in c
 
 from __future__ import annotations
 
+import hashlib
 import math
+import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -22,7 +24,7 @@ from typing import Any, Protocol
 import casadi as ca
 import numpy as np
 
-from mpc_share.compiled import compile_function
+from mpc_share.compiled import compiled_cached, source_digest
 from mpc_share.metrics import closed_loop_metrics
 from mpc_share.models.driver import driver_rhs
 from mpc_share.models.vehicle import chassis_rhs, column_rhs, self_aligning_torque, unpack
@@ -49,7 +51,7 @@ NZ = len(SIM_STATES)
 STEP_INPUTS = ("v", "f_w", "gamma_a", "motor_noise", "freeze", "theta_near_frozen",
                "theta_far_frozen")
 # Signals the step reports at the start of each log sample.
-STEP_SIGNALS = ("theta_near", "theta_far", "gamma_s", "y_cg", "psi_l", "rho")
+STEP_SIGNALS = ("theta_near", "theta_far", "gamma_s", "y_cg", "psi_l", "rho", "s")
 
 
 @dataclass(frozen=True)
@@ -101,8 +103,8 @@ class Assist(Protocol):
 
     ``period`` is the control period (s). ``step`` receives the measurements of one
     control instant (a dict of floats: ``t, v, theta_near, theta_far, delta, delta_dot,
-    gamma_s, r`` (yaw rate), ``gamma_d, s, y_cg, psi_l, rho``) and returns the assist torque ``gamma_a``
-    (N·m), optionally with a dict of floats to log (e.g. the QP status).
+    gamma_s, r`` (yaw rate), ``gamma_d, s, y_cg, psi_l, rho``) and returns the assist
+    torque ``gamma_a`` (N·m), optionally with a dict of floats to log (e.g. the QP status).
     """
 
     period: float
@@ -124,7 +126,6 @@ def _wrap(angle):
     return ca.atan2(ca.sin(angle), ca.cos(angle))
 
 
-@lru_cache(maxsize=8)
 def _build_step(track: Track, dt: float, n_sub: int, far_point: str):
     """One log sample of closed loop (``n_sub`` RK4 steps of ``dt``), compiled.
 
@@ -202,7 +203,7 @@ def _build_step(track: Track, dt: float, n_sub: int, far_point: str):
     gamma_s = self_aligning_torque(zs[3], zs[4], zs[5], pv, vs_)
     perceive = ca.Function(
         "sim_perceive", [zs, vs_, p_v, far_tc],
-        [ca.vertcat(theta_near, theta_far, gamma_s, y_cg, psi_l, rho), s_new],
+        [ca.vertcat(theta_near, theta_far, gamma_s, y_cg, psi_l, rho, s_new), s_new],
         ["z", "v", "p_v", "far_tc"], ["signals", "s"])
 
     state = z
@@ -218,12 +219,35 @@ def _build_step(track: Track, dt: float, n_sub: int, far_point: str):
         state = ca.vertcat(x_next, s_i, sig_i[1])
     step = ca.Function("sim_step", [z, u, p_v, p_d, far_tc], [state, signals],
                        ["z", "u", "p_v", "p_d", "far_tc"], ["z_next", "signals"])
-    return compile_function(step), compile_function(perceive)
+    return step, perceive
+
+
+@lru_cache(maxsize=8)
+def _compiled_step(track: Track, dt: float, n_sub: int, far_point: str):
+    """:func:`_build_step`, compiled and cached on disk by track content and source code."""
+    import mpc_share.models.driver as driver_module
+    import mpc_share.models.vehicle as vehicle_module
+    import mpc_share.road as road_module
+
+    signature = repr((track.segments, track.lane_width, dt, n_sub, far_point))
+    key = hashlib.sha256(signature.encode()).hexdigest()[:16] + source_digest(
+        sys.modules[__name__], driver_module, vehicle_module, road_module)[:8]
+    built: dict[str, ca.Function] = {}
+
+    def build(which: int):
+        def make() -> ca.Function:
+            if not built:
+                built["step"], built["perceive"] = _build_step(track, dt, n_sub, far_point)
+            return built["step" if which == 0 else "perceive"]
+        return make
+
+    return (compiled_cached("sim_step", key, build(0)),
+            compiled_cached("sim_perceive", key, build(1)))
 
 
 @lru_cache(maxsize=32)
 def _chunk(step: ca.Function, n: int) -> ca.Function:
-    """``n`` log samples in one call: ``(z0, U[7xn], p_v, p_d, far_tc) -> (Z[NZxn], S[6xn])``."""
+    """``n`` log samples in one call: ``(z0, U[7xn], p_v, p_d, far_tc) -> (Z[NZxn], S[7xn])``."""
     return step.mapaccum("sim_chunk", n, [0], [0])
 
 
@@ -261,6 +285,7 @@ def simulate(
     assist: Assist | None = None,
     initial_offset: float = 0.0,
     progress: Callable[[float], None] | None = None,
+    compiled: bool = True,
 ) -> SimulationResult:
     """Simulate the driver model steering the vehicle along ``track``.
 
@@ -282,6 +307,7 @@ def simulate(
     assist : controller called every ``assist.period`` s; supplies ``gamma_a``.
     initial_offset : initial lateral offset of the CoG, m (left +).
     progress : callback receiving the fraction of the run done.
+    compiled : run the natively compiled step (default) or CasADi's interpreter.
 
     Returns
     -------
@@ -296,7 +322,8 @@ def simulate(
     if not 0 <= s_start < s_end <= track.length:
         raise ValueError(f"need 0 <= s_start < s_end <= {track.length:.1f} m (track length)")
     rng = np.random.default_rng(seed)
-    step, perceive = _build_step(track, float(dt), n_sub, far_point)
+    build = _compiled_step if compiled else _build_step
+    step, perceive = build(track, float(dt), n_sub, far_point)
     # Horizon: enough samples to reach s_end at the slowest speed seen, capped by duration.
     t_guess = np.arange(0, 3600, log_dt)
     v_guess = _speed_at(speed, t_guess[: int(600 / log_dt)])
@@ -397,7 +424,7 @@ def _make_log(t, v, f_w, gamma_a, Z, S, track) -> dict[str, np.ndarray]:
         "t": t, "v": v, "theta_near": sig["theta_near"], "theta_far": sig["theta_far"],
         "delta_sw": Z[5].copy(), "gamma_s": sig["gamma_s"], "gamma_d": Z[9].copy(),
         "gamma_a": gamma_a.copy(), "y_cg": sig["y_cg"], "psi_l": sig["psi_l"],
-        "rho": sig["rho"], "s": Z[10].copy(), "x": Z[0].copy(), "y": Z[1].copy(),
+        "rho": sig["rho"], "s": sig["s"], "x": Z[0].copy(), "y": Z[1].copy(),
         "heading": Z[2].copy(), "f_w": f_w.copy(),
     }
 

@@ -6,7 +6,10 @@ driver torque. Inputs ``(theta_near, theta_far, delta, gamma_s, gamma_a)`` and t
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import casadi as ca
+import numpy as np
 
 from mpc_share.params import DriverParams
 
@@ -18,6 +21,7 @@ __all__ = [
     "visual_command",
     "driver_rhs",
     "build_driver",
+    "linearize_driver",
 ]
 
 DRIVER_STATES = ("x1", "x2", "gamma_d")
@@ -84,3 +88,25 @@ def build_driver() -> ca.Function:
     return ca.Function(
         "driver", [x, u, p, v], [xdot, delta_ref], ["x", "u", "p", "v"], ["xdot", "delta_ref"]
     )
+
+
+@lru_cache(maxsize=1)
+def _driver_jacobians() -> ca.Function:
+    x = ca.SX.sym("x", 3)
+    u = ca.SX.sym("u", 5)
+    p = ca.SX.sym("p", len(DriverParams.names()))
+    v = ca.SX.sym("v")
+    xdot, delta_ref = driver_rhs(x, u, p, v)
+    y = ca.vertcat(x[2], delta_ref)
+    zero = ca.vertcat(x, u)
+    mats = [ca.substitute(ca.jacobian(e, w), zero, ca.DM.zeros(8))
+            for e in (xdot, y) for w in (x, u)]
+    return ca.Function("driver_lin", [p, v], mats, ["p", "v"], ["A", "B", "C", "D"])
+
+
+def linearize_driver(driver: DriverParams, v: float) -> tuple[np.ndarray, ...]:
+    """The driver alone as ``(A, B, C, D)`` at speed ``v`` (m/s); it is linear.
+
+    Inputs ``DRIVER_INPUTS``; outputs ``(gamma_d [N·m], delta_ref [rad])``.
+    """
+    return tuple(np.array(m) for m in _driver_jacobians()(driver.to_vector(), float(v)))

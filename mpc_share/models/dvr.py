@@ -80,8 +80,9 @@ def build_dvr() -> ca.Function:
 
 @lru_cache(maxsize=1)
 def build_dvr_jacobians() -> ca.Function:
-    """``dvr_lin(p_v, p_d, v) -> (A[9x9], B[9x3], C[5x9], D[5x3])``, B/D columns (gamma_a, rho, f_w).
+    """``dvr_lin(p_v, p_d, v) -> (A[9x9], B[9x3], C[5x9], D[5x3])``.
 
+    B/D columns are (gamma_a, rho, f_w).
     The DVR model is linear in (x, u) at a fixed speed, so the Jacobians are exact.
     """
     x = ca.SX.sym("x", NX)

@@ -1,0 +1,72 @@
+"""Parameter sets: built-ins, validation, TOML/JSON round trips."""
+
+import json
+
+import numpy as np
+import pytest
+
+from mpc_share.params import DriverParams, ParameterError, VehicleParams, load_driver, load_vehicle
+
+
+def test_paper_table_1_sets():
+    s4 = load_driver("paper:S4")
+    assert (s4.Kp, s4.Kc, s4.T_I, s4.T_L, s4.tau_p, s4.Kr, s4.Kt, s4.T_N) == (
+        3.25, 10.71, 1.18, 3.86, 0.0, 1.05, 11.32, 0.14)
+    assert load_driver("paper:default") == DriverParams()
+    assert load_vehicle("default") == VehicleParams()
+
+
+def test_vector_round_trip():
+    d = load_driver("paper:S2")
+    assert DriverParams.from_vector(d.to_vector(), name="S2") == d
+    assert DriverParams.names() == ["Kp", "Kc", "T_I", "T_L", "tau_p", "Kr", "Kt", "T_N"]
+
+
+@pytest.mark.parametrize("changes,match", [
+    ({"T_N": -0.1}, "T_N must be > 0"),
+    ({"T_I": 0.0}, "T_I must be > 0"),
+    ({"tau_p": -0.01}, "tau_p must be >= 0"),
+    ({"Kp": float("nan")}, "Kp must be finite"),
+])
+def test_bad_values_raise(changes, match):
+    with pytest.raises(ParameterError, match=match):
+        DriverParams().replace(**changes)
+
+
+def test_unknown_and_missing_names(tmp_path):
+    with pytest.raises(ParameterError, match="unknown driver parameter.*Kz"):
+        DriverParams().replace(Kz=1.0)
+    bad = tmp_path / "d.toml"
+    bad.write_text("Kp = 3.0\nKc = 12.0\n")
+    with pytest.raises(ParameterError, match="missing driver parameter.*T_I"):
+        load_driver(bad)
+    bad.write_text('Kp = 3.0\nKc = "x"\nT_I=1\nT_L=1\ntau_p=0\nKr=1\nKt=1\nT_N=0.1\n')
+    with pytest.raises(ParameterError, match="Kc must be a number"):
+        load_driver(bad)
+    with pytest.raises(ParameterError, match="unknown driver 'paper:S7'"):
+        load_driver("paper:S7")
+    with pytest.raises(ParameterError, match="unknown vehicle"):
+        load_vehicle("truck")
+    with pytest.raises(ParameterError, match="M must be > 0"):
+        VehicleParams(M=-1.0)
+
+
+def test_toml_and_identification_json(tmp_path):
+    d = load_driver("paper:S3")
+    path = tmp_path / "s3.toml"
+    d.to_toml(path)
+    assert load_driver(path).to_vector() == pytest.approx(d.to_vector())
+    result = {"params": {n: {"value": v, "std": 0.1} for n, v in zip(d.names(), d.to_vector(),
+                                                                      strict=True)}}
+    path = tmp_path / "result.json"
+    path.write_text(json.dumps(result))
+    np.testing.assert_allclose(load_driver(path).to_vector(), d.to_vector())
+    path.write_text("{}")
+    with pytest.raises(ParameterError, match="no 'params'"):
+        load_driver(path)
+
+
+def test_vehicle_derived_quantities():
+    v = load_vehicle()
+    assert v.cf == pytest.approx(52000.0)
+    assert v.T_sb == pytest.approx(2 * 0.13 * 52000 * 0.185 / 16)
