@@ -8,10 +8,12 @@ interpolants for the simulator).
 
 from __future__ import annotations
 
+import hashlib
 import math
+import os
 import tomllib
 from dataclasses import dataclass, field
-from functools import cached_property
+from functools import cached_property, lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -361,8 +363,22 @@ class Track:
 
     @cached_property
     def _default_far_table(self):
+        # Costly (seconds for a few km): cached on disk by the track's geometry.
+        from mpc_share.compiled import cache_dir
+
         half = 0.5 * self.lane_width
-        return self.far_angle_table(np.linspace(-half - 1.5, half + 1.5, 27))
+        offsets = np.linspace(-half - 1.5, half + 1.5, 27)
+        key = hashlib.sha256(repr((self.segments, self.lane_width, FAR_SEARCH,
+                                   offsets.tolist())).encode()).hexdigest()[:20]
+        path = cache_dir() / f"far_table_{key}.npz"
+        if path.exists():
+            with np.load(path) as data:
+                return data["s"], data["offsets"], data["angle"]
+        table = self.far_angle_table(offsets)
+        partial = path.with_suffix(f".{os.getpid()}.tmp.npz")
+        np.savez(partial, s=table[0], offsets=table[1], angle=table[2])
+        os.replace(partial, path)
+        return table
 
 
 def tangent_angle_on_circle(radius: float, distance_to_edge: float) -> float:
@@ -375,7 +391,11 @@ def tangent_angle_on_circle(radius: float, distance_to_edge: float) -> float:
 
 
 def load_track(spec: str | Path | Track) -> Track:
-    """Load a track by built-in name (``meander``, ``highway``, …) or TOML path."""
+    """Load a track by built-in name (``meander``, ``highway``, …) or TOML path.
+
+    The same file (unchanged) gives the same :class:`Track` object, so its tables are
+    computed once per process.
+    """
     if isinstance(spec, Track):
         return spec
     spec = str(spec)
@@ -385,6 +405,16 @@ def load_track(spec: str | Path | Track) -> Track:
             raise TrackError(f"unknown track {spec!r}: use a built-in name "
                              f"({', '.join(list_builtin('tracks'))}) or a .toml file")
         path = data_path("tracks", spec)
+    try:
+        stat = path.stat()
+    except FileNotFoundError:
+        raise TrackError(f"track file not found: {path}") from None
+    return _load_track_file(str(path.resolve()), stat.st_mtime_ns, stat.st_size)
+
+
+@lru_cache(maxsize=32)
+def _load_track_file(path_text: str, mtime_ns: int, size: int) -> Track:
+    path = Path(path_text)
     try:
         data = tomllib.loads(path.read_text())
     except FileNotFoundError:
