@@ -1,9 +1,12 @@
 """Settings of the shared-control MPC (SPEC §9) as a documented, validated dataclass.
 
-Weights are written as inverse squares of "acceptable" sizes so that a cost of 1 means
-"one acceptable deviation during one step": ``q_y = 1/(0.1 m)²`` penalises a 10 cm offset
-as much as ``w_share = 1/(1 N·m)²`` penalises a 1 N·m sharing error. All costs are summed
-over the ``horizon`` prediction steps.
+Weights are inverse squares of "acceptable" sizes, so that a cost of 1 means one
+acceptable deviation during one step: the default ``q_y = 25 = 1/(0.2 m)²`` penalises a
+20 cm offset as much as ``w_share = 0.5 ≈ 1/(1.4 N·m)²`` penalises a 1.4 N·m sharing
+error. All costs are summed over the ``horizon`` prediction steps. The defaults were
+chosen by closed-loop measurement (``benchmarks/assist_comparison.py``): a stronger
+offset weight centres the car better but fights the driver's own line (more conflict),
+a stronger sharing weight lets the distraction scenario drift further.
 """
 
 from __future__ import annotations
@@ -16,10 +19,12 @@ from typing import Any
 
 from mpc_share.params import ParameterError
 
-__all__ = ["MPCSettings", "FAR_PREVIEWS"]
+__all__ = ["MPCSettings", "FAR_PREVIEWS", "STRUCTURES"]
 
 # How the controller previews the far angle the driver will see over the horizon.
 FAR_PREVIEWS = ("tangent", "held", "linear")
+# QP transcriptions (see mpc_share.mpc.formulation).
+STRUCTURES = ("condensed", "sparse")
 
 
 @dataclass(frozen=True)
@@ -53,7 +58,14 @@ class MPCSettings:
         Hard bound on ``|d gamma_a/dt|``, N·m/s (``|Δgamma_a| ≤ rate_max·dt`` per step).
     lane_penalty : float
         Exact (L1) penalty on a lane-boundary violation, 1/m per step. It must exceed the
-        multiplier of the hard constraint for the soft constraint to be exact.
+        multiplier of the hard constraint for the soft constraint to be exact: checked
+        against the hard-constrained QP (Clarabel) at every step of the distraction and
+        meander runs, 1000 never let a feasible bound be violated, 200 did (49 of 750
+        steps of the distraction scenario).
+    lane_penalty_quad : float
+        Additional quadratic penalty on the violation, 1/m² per step. It does not change
+        the solution while the hard constraint is feasible (the L1 part keeps the penalty
+        exact) but conditions the QP: OSQP needs fewer iterations.
     lane_backoff : float
         Tightening of the lane constraint ``|y_cg| ≤ lane_width/2 − width/2 − lane_backoff``, m,
         a margin for the plant/model mismatch (the tangent far angle, unmodelled wind).
@@ -61,6 +73,9 @@ class MPCSettings:
         Far angle the driver is predicted to see over the horizon: ``tangent`` (the
         track's tangent-point table along the previewed arc length at the measured
         offset), ``held`` (the measured far angle held) or ``linear`` (``D_far·rho``).
+    structure : str
+        QP transcription: ``condensed`` (states eliminated, 2N variables; default, chosen
+        by measurement) or ``sparse`` (states kept as variables, N(nz + 2) variables).
     speed_tolerance : float
         The QP matrices are re-discretised when the speed moved more than this from the
         speed of the current matrices, m/s.
@@ -78,32 +93,35 @@ class MPCSettings:
     dt: float = 0.04
     horizon: int = 50
     alpha: float = 0.5
-    q_y: float = 100.0
-    q_psi: float = 100.0
-    w_share: float = 0.1
+    q_y: float = 25.0
+    q_psi: float = 25.0
+    w_share: float = 0.5
     r_gamma: float = 0.02
-    r_rate: float = 0.002
+    r_rate: float = 0.01
     terminal_factor: float = 5.0
     gamma_a_max: float = 5.0
     rate_max: float = 25.0
-    lane_penalty: float = 2000.0
+    lane_penalty: float = 1000.0
+    lane_penalty_quad: float = 200.0
     lane_backoff: float = 0.1
     far_preview: str = "tangent"
+    structure: str = "condensed"
     speed_tolerance: float = 0.05
     v_min: float = 8.0
     v_max: float = 35.0
-    max_iter: int = 200
-    eps_abs: float = 1e-4
-    eps_rel: float = 1e-4
-    rho_interval: int = 25
+    max_iter: int = 400
+    eps_abs: float = 1e-3
+    eps_rel: float = 1e-3
+    rho_interval: int = 10
 
     def __post_init__(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)
-            if f.name == "far_preview":
-                if value not in FAR_PREVIEWS:
-                    raise ParameterError(f"MPCSettings.far_preview must be one of "
-                                         f"{', '.join(FAR_PREVIEWS)}, got {value!r}")
+            choices = {"far_preview": FAR_PREVIEWS, "structure": STRUCTURES}.get(f.name)
+            if choices is not None:
+                if value not in choices:
+                    raise ParameterError(f"MPCSettings.{f.name} must be one of "
+                                         f"{', '.join(choices)}, got {value!r}")
                 continue
             if isinstance(value, bool) or not isinstance(value, (int, float)) \
                     or not math.isfinite(value):
@@ -121,7 +139,7 @@ class MPCSettings:
             if not getattr(self, name) > 0:
                 raise ParameterError(f"MPCSettings.{name} must be > 0, got {getattr(self, name)}")
         for name in ("q_psi", "w_share", "r_gamma", "r_rate", "terminal_factor", "lane_backoff",
-                     "eps_rel"):
+                     "lane_penalty_quad", "eps_rel"):
             if getattr(self, name) < 0:
                 raise ParameterError(f"MPCSettings.{name} must be >= 0, got {getattr(self, name)}")
         if not 0 < self.alpha < 1:
