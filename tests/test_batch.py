@@ -1,0 +1,79 @@
+"""Batch identification: per-log results, summary, failures skipped, reruns, Dask."""
+
+import csv
+import json
+
+import pytest
+
+from mpc_share.batch import BatchOptions, find_logs, identify_batch, result_path
+from mpc_share.io import write_log
+from mpc_share.params import load_driver, load_vehicle
+from mpc_share.road import load_track
+from mpc_share.simulate import simulate
+from mpc_share.speed import sinusoidal_profile
+
+
+def _make_logs(folder, drivers=("S1", "S3", "S5"), duration=40.0):
+    track, vehicle = load_track("meander"), load_vehicle()
+    profile = sinusoidal_profile(40 / 3.6, 80 / 3.6, 20.0, duration + 5)
+    paths = []
+    for i, name in enumerate(drivers):
+        log = simulate(track, vehicle, load_driver(f"paper:{name}"), profile,
+                       duration=duration, motor_noise=0.3, measurement_noise=0.005,
+                       seed=i).log
+        path = folder / f"driver_{name}.csv"
+        write_log(path, log)
+        paths.append(path)
+    return paths
+
+
+@pytest.fixture(scope="module")
+def logs(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("logs")
+    paths = _make_logs(folder)
+    (folder / "broken.csv").write_text("t,v\n0,1\n0.01,1\n")
+    (folder / "notes.txt").write_text("not a log")
+    return folder
+
+
+def test_batch_writes_results_and_skips_failures(logs, tmp_path):
+    seen = []
+    rows = identify_batch(find_logs(logs), tmp_path, BatchOptions(), jobs=2,
+                          progress=lambda done, total, row: seen.append((done, total)))
+    assert [r["file"] for r in rows] == ["broken.csv", "driver_S1.csv", "driver_S3.csv",
+                                         "driver_S5.csv"]
+    broken = rows[0]
+    assert broken["status"] == "failed" and "missing" in broken["error"]
+    assert not result_path(tmp_path, logs / "broken.csv").exists()
+    for row, name in zip(rows[1:], ("S1", "S3", "S5"), strict=True):
+        assert row["status"] == "ok"
+        truth = load_driver(f"paper:{name}")
+        assert row["Kt"] == pytest.approx(truth.Kt, rel=0.05)
+        result = json.loads(result_path(tmp_path, logs / row["file"]).read_text())
+        assert result["params"]["Kt"]["value"] == pytest.approx(row["Kt"])
+    assert seen[-1] == (4, 4)
+    with open(tmp_path / "summary.csv") as handle:
+        table = list(csv.DictReader(handle))
+    assert [r["file"] for r in table] == [r["file"] for r in rows]
+    # a rerun skips what is done and keeps the same table
+    again = identify_batch(find_logs(logs), tmp_path, BatchOptions(), jobs=1)
+    assert [r["status"] for r in again[1:]] == ["ok (done before)"] * 3
+    assert again[1]["Kt"] == pytest.approx(rows[1]["Kt"])
+
+
+def test_dask_local_cluster_gives_the_same_table(logs, tmp_path):
+    pytest.importorskip("distributed")
+    paths = [p for p in find_logs(logs) if p.name != "broken.csv"][:2]
+    local = identify_batch(paths, tmp_path / "local", BatchOptions(), jobs=1)
+    dask = identify_batch(paths, tmp_path / "dask", BatchOptions(), jobs=2, dask="local")
+    for a, b in zip(local, dask, strict=True):
+        assert a["file"] == b["file"]
+        for name in ("Kp", "Kc", "T_I", "T_L", "tau_p", "Kr", "Kt", "T_N"):
+            assert a[name] == pytest.approx(b[name], rel=1e-9, abs=1e-12)
+
+
+def test_find_logs_errors(tmp_path):
+    with pytest.raises(FileNotFoundError, match="no logs"):
+        find_logs(tmp_path)
+    (tmp_path / "a.parquet").write_bytes(b"")
+    assert find_logs(str(tmp_path / "*.parquet"))[0].name == "a.parquet"
