@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from mpc_share.ident_model import THREADS_VARIABLE
 from mpc_share.params import DriverParams, VehicleParams
 
 __all__ = ["LOG_SUFFIXES", "BatchOptions", "find_logs", "identify_file", "identify_batch",
@@ -101,6 +102,8 @@ def identify_file(log_path: str | os.PathLike[str], out_dir: str | os.PathLike[s
     from mpc_share.io import read_log
     from mpc_share.road import load_track
 
+    # Several workers share the cores: the solver's own threads would only compete.
+    os.environ[THREADS_VARIABLE] = str(options.threads)
     log_path = Path(log_path)
     row: dict[str, Any] = {"file": log_path.name, "status": "failed", "error": ""}
     started = time.perf_counter()
@@ -114,7 +117,7 @@ def identify_file(log_path: str | os.PathLike[str], out_dir: str | os.PathLike[s
                  if options.valid_range else None)
         result = identify(log, options.vehicle, outputs=options.outputs, fix=dict(options.fix),
                           bounds=dict(options.bounds), init=options.init, ident_range=ident,
-                          valid_range=valid, files=[log_path.name], threads=options.threads)
+                          valid_range=valid, files=[log_path.name])
     except Exception as exc:  # noqa: BLE001 - a failing log is reported, never fatal
         row["error"] = " ".join(f"{type(exc).__name__}: {exc}".split())
         row["wall_s"] = time.perf_counter() - started

@@ -13,7 +13,7 @@ from mpc_share.simulate import simulate
 from mpc_share.speed import sinusoidal_profile
 
 
-def _make_logs(folder, drivers=("S1", "S3", "S5"), duration=40.0):
+def _make_logs(folder, drivers=("S1", "S3", "S5"), duration=80.0):
     track, vehicle = load_track("meander"), load_vehicle()
     profile = sinusoidal_profile(40 / 3.6, 80 / 3.6, 20.0, duration + 5)
     paths = []
@@ -77,3 +77,43 @@ def test_find_logs_errors(tmp_path):
         find_logs(tmp_path)
     (tmp_path / "a.parquet").write_bytes(b"")
     assert find_logs(str(tmp_path / "*.parquet"))[0].name == "a.parquet"
+
+
+def test_cli_per_log(logs, tmp_path, capsys):
+    from mpc_share.cli import main
+
+    out = tmp_path / "results"
+    code = main(["identify", str(logs), "--per-log", "--jobs", "2", "--out", str(out),
+                 "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 0
+    assert "broken.csv skipped" in err
+    assert sorted(p.name for p in out.glob("*.json")) == ["driver_S1.json", "driver_S3.json",
+                                                         "driver_S5.json"]
+    assert (out / "summary.csv").exists()
+    code = main(["identify", str(logs / "broken.csv"), "--per-log", "--out", str(out / "b")])
+    assert code == 2  # every log failed: bad input
+    code = main(["identify", str(logs), "--per-log", "--out", str(out / "r.json")])
+    assert code == 2 and "--out DIR" in capsys.readouterr().err
+
+
+def test_same_log_in_every_format_gives_identical_results(logs, tmp_path):
+    pytest.importorskip("asammdf")
+    from asammdf import MDF, Signal
+
+    from mpc_share.identify import identify
+    from mpc_share.io import read_log
+
+    log = read_log(logs / "driver_S1.csv")
+    write_log(tmp_path / "log.parquet", log)
+    mdf = MDF(version="4.10")
+    mdf.append([Signal(samples=log[name], timestamps=log["t"], name=name)
+                for name in log if name != "t"])
+    mdf.save(tmp_path / "log.mf4", overwrite=True)
+    results = [identify(read_log(path), load_vehicle()).to_dict()
+               for path in (logs / "driver_S1.csv", tmp_path / "log.parquet",
+                            tmp_path / "log.mf4")]
+    for other in results[1:]:
+        for name, est in results[0]["params"].items():
+            assert other["params"][name]["value"] == pytest.approx(est["value"], rel=1e-9,
+                                                                   abs=1e-12)
