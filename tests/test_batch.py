@@ -30,7 +30,7 @@ def _make_logs(folder, drivers=("S1", "S3", "S5"), duration=80.0):
 @pytest.fixture(scope="module")
 def logs(tmp_path_factory):
     folder = tmp_path_factory.mktemp("logs")
-    paths = _make_logs(folder)
+    _make_logs(folder)
     (folder / "broken.csv").write_text("t,v\n0,1\n0.01,1\n")
     (folder / "notes.txt").write_text("not a log")
     return folder
