@@ -15,7 +15,6 @@ import csv
 import glob
 import json
 import os
-import tempfile
 import time
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -23,6 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from mpc_share.atomic import temporary_sibling, write_files
 from mpc_share.ident_model import THREADS_VARIABLE
 from mpc_share.params import DriverParams, VehicleParams
 
@@ -80,17 +80,6 @@ def result_path(out_dir: Path, log: Path) -> Path:
     return Path(out_dir) / f"{Path(log).stem}.json"
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as handle:
-            handle.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def identify_file(log_path: str | os.PathLike[str], out_dir: str | os.PathLike[str],
                   options: BatchOptions) -> dict[str, Any]:
     """Identify one log and write its SPEC §8 JSON; never raises for a bad log.
@@ -122,7 +111,7 @@ def identify_file(log_path: str | os.PathLike[str], out_dir: str | os.PathLike[s
         row["error"] = " ".join(f"{type(exc).__name__}: {exc}".split())
         row["wall_s"] = time.perf_counter() - started
         return row
-    _write_atomic(result_path(Path(out_dir), log_path), result.to_json())
+    write_files({result_path(Path(out_dir), log_path): result.to_json()})
     row.update(_summary_fields(result.to_dict()))
     row["status"] = "ok"
     row["wall_s"] = time.perf_counter() - started
@@ -155,12 +144,10 @@ def _write_summary(out_dir: Path, rows: Iterable[dict[str, Any]]) -> Path:
     for row in rows:
         columns += [c for c in row if c not in columns]
     path = out_dir / SUMMARY_NAME
-    fd, tmp = tempfile.mkstemp(dir=out_dir, prefix=".summary.", suffix=".tmp")
-    with os.fdopen(fd, "w", newline="") as handle:
+    with temporary_sibling(path) as temp, open(temp, "w", newline="") as handle:
         writer = csv.DictWriter(handle, fieldnames=columns, restval="")
         writer.writeheader()
         writer.writerows(rows)
-    os.replace(tmp, path)
     return path
 
 

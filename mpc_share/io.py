@@ -14,7 +14,6 @@ from __future__ import annotations
 import csv
 import math
 import os
-import tempfile
 import tomllib
 import warnings
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -23,6 +22,8 @@ from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
+
+from mpc_share.atomic import temporary_sibling
 
 __all__ = [
     "OPTIONAL_COLUMNS",
@@ -935,15 +936,8 @@ def write_log(path: str | os.PathLike[str], log: Mapping[str, Any]) -> None:
     if len(set(lengths.values())) > 1:
         summary = ", ".join(f"{name}: {size}" for name, size in lengths.items())
         raise LogError(f"{path}: columns differ in length ({summary})")
-    handle, temp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(handle)
-    temp = Path(temp_name)
-    try:
+    with temporary_sibling(path) as temp:
         writer(temp, _ordered(columns))
-        os.replace(temp, path)
-    except BaseException:
-        temp.unlink(missing_ok=True)
-        raise
 
 
 # --------------------------------------------------------------------------- inspection

@@ -4,14 +4,13 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import sys
-import tempfile
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
+from mpc_share.atomic import write_files
 from mpc_share.commands.common import fail, status
 
 __all__ = ["register", "parse_fix", "parse_bounds"]
@@ -70,30 +69,6 @@ class _SolverProgress:
     def done(self) -> None:
         if self.shown:
             print(file=sys.stderr)
-
-
-def _write_atomically(files: dict[Path, bytes]) -> None:
-    """Write every file to a temporary sibling first, then move them all into place."""
-    temps: list[tuple[Path, Path]] = []
-    try:
-        for target, content in files.items():
-            handle, name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp",
-                                            dir=target.parent)
-            with os.fdopen(handle, "wb") as stream:
-                stream.write(content)
-            os.chmod(name, 0o666 & ~_umask())
-            temps.append((Path(name), target))
-        for temp, target in temps:
-            os.replace(temp, target)
-    finally:
-        for temp, _ in temps:
-            temp.unlink(missing_ok=True)
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
 
 
 def register(app: typer.Typer) -> None:
@@ -231,7 +206,7 @@ def register(app: typer.Typer) -> None:
                 for kind, png in render_plots(result, index).items():
                     files[plot_dir / f"{stem}{suffix}_{kind}.png"] = png
             plot_dir.mkdir(parents=True, exist_ok=True)
-        _write_atomically(files)
+        write_files(files)
 
         for message in result.warnings:
             print(f"warning: {message}", file=sys.stderr)

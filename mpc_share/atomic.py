@@ -1,0 +1,59 @@
+"""Atomic file output: a failed command leaves no partial file behind (SPEC §11).
+
+Everything is written to a temporary sibling of the target and moved into place with
+:func:`os.replace`, which is atomic on one file system. Files get the permissions a
+plain ``open(..., "w")`` would give (``0o666`` less the umask), not ``mkstemp``'s 0600.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
+from pathlib import Path
+
+__all__ = ["temporary_sibling", "write_files"]
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+@contextmanager
+def temporary_sibling(target: str | os.PathLike[str]) -> Iterator[Path]:
+    """Yield a temporary path beside ``target``; on success it replaces ``target``.
+
+    On an exception the temporary file is removed and ``target`` is left as it was.
+    """
+    target = Path(target)
+    handle, name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    os.close(handle)
+    temp = Path(name)
+    try:
+        yield temp
+        os.chmod(temp, 0o666 & ~_umask())
+        os.replace(temp, target)
+    finally:
+        temp.unlink(missing_ok=True)
+
+
+def write_files(files: Mapping[Path, bytes | str]) -> None:
+    """Write every file to a temporary sibling first, then move them all into place."""
+    temps: list[tuple[Path, Path]] = []
+    try:
+        for target, content in files.items():
+            handle, name = tempfile.mkstemp(prefix=f".{Path(target).name}.", suffix=".tmp",
+                                            dir=Path(target).parent)
+            data = content.encode() if isinstance(content, str) else content
+            with os.fdopen(handle, "wb") as stream:
+                stream.write(data)
+            os.chmod(name, 0o666 & ~_umask())
+            temps.append((Path(name), Path(target)))
+        for temp, target in temps:
+            os.replace(temp, target)
+    finally:
+        for temp, _ in temps:
+            temp.unlink(missing_ok=True)
