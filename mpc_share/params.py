@@ -25,6 +25,7 @@ __all__ = [
     "load_driver",
     "list_builtin",
     "data_path",
+    "read_toml",
 ]
 
 
@@ -240,13 +241,16 @@ DRIVER_UNITS = {
 }
 
 
-def _read_toml(path: Path, kind: str) -> dict[str, Any]:
+def read_toml(path: str | Path, kind: str,
+              error: type[ValueError] = ParameterError) -> dict[str, Any]:
+    """Parse a TOML file; a missing or malformed file raises ``error`` naming ``kind``."""
+    path = Path(path)
     try:
         return tomllib.loads(path.read_text())
     except FileNotFoundError:
-        raise ParameterError(f"{kind} file not found: {path}") from None
+        raise error(f"{kind} file not found: {path}") from None
     except tomllib.TOMLDecodeError as exc:
-        raise ParameterError(f"{kind} file {path} is not valid TOML: {exc}") from None
+        raise error(f"{kind} file {path} is not valid TOML: {exc}") from None
 
 
 def load_vehicle(spec: str | Path | VehicleParams = "default") -> VehicleParams:
@@ -262,7 +266,7 @@ def load_vehicle(spec: str | Path | VehicleParams = "default") -> VehicleParams:
                 f"({', '.join(list_builtin('vehicles'))}) or a .toml file"
             )
         path = data_path("vehicles", spec)
-    return VehicleParams.from_mapping(_read_toml(path, "vehicle"), name=path.stem, source=str(path))
+    return VehicleParams.from_mapping(read_toml(path, "vehicle"), name=path.stem, source=str(path))
 
 
 def load_driver(spec: str | Path | DriverParams = "paper:default") -> DriverParams:
@@ -285,11 +289,11 @@ def load_driver(spec: str | Path | DriverParams = "paper:default") -> DriverPara
                 + "|paper:".join(list_builtin("drivers"))
             )
         path = data_path("drivers", name)
-        return DriverParams.from_mapping(_read_toml(path, "driver"), source=spec)
+        return DriverParams.from_mapping(read_toml(path, "driver"), source=spec)
     path = Path(spec)
     suffix = path.suffix.lower()
     if suffix == ".toml":
-        return DriverParams.from_mapping(_read_toml(path, "driver"), name=path.stem, source=spec)
+        return DriverParams.from_mapping(read_toml(path, "driver"), name=path.stem, source=spec)
     if suffix == ".json":
         try:
             data = json.loads(path.read_text())

@@ -11,7 +11,6 @@ from __future__ import annotations
 import hashlib
 import math
 import os
-import tomllib
 from dataclasses import dataclass, field
 from functools import cached_property, lru_cache
 from pathlib import Path
@@ -20,7 +19,7 @@ from typing import Any
 import numpy as np
 from scipy.special import fresnel
 
-from mpc_share.params import data_path, list_builtin
+from mpc_share.params import data_path, list_builtin, read_toml
 
 __all__ = [
     "TrackError",
@@ -414,11 +413,4 @@ def load_track(spec: str | Path | Track) -> Track:
 
 @lru_cache(maxsize=32)
 def _load_track_file(path_text: str, mtime_ns: int, size: int) -> Track:
-    path = Path(path_text)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise TrackError(f"track file not found: {path}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise TrackError(f"track file {path} is not valid TOML: {exc}") from None
-    return Track.from_dict(data, source=str(path))
+    return Track.from_dict(read_toml(path_text, "track", TrackError), source=path_text)

@@ -6,7 +6,16 @@ from typing import Annotated
 
 import typer
 
-from mpc_share.commands.common import fail, print_json, resolve_speed
+from mpc_share.commands.common import (
+    DriverOption,
+    JsonOption,
+    SpeedKmhOption,
+    SpeedOption,
+    VehicleOption,
+    fail,
+    print_json,
+    resolve_speed,
+)
 
 
 def register(app: typer.Typer) -> None:
@@ -14,15 +23,14 @@ def register(app: typer.Typer) -> None:
 
     @app.command("analyze")
     def analyze_command(
-        driver: Annotated[str, typer.Option(help="paper:default|paper:S1..S5|FILE.toml|FILE.json")]
-        = "paper:default",
-        vehicle: Annotated[str, typer.Option(help="default|FILE.toml")] = "default",
-        speed: Annotated[float | None, typer.Option(help="speed, m/s")] = None,
-        speed_kmh: Annotated[float | None, typer.Option(help="speed, km/h")] = None,
+        driver: DriverOption = "paper:default",
+        vehicle: VehicleOption = "default",
+        speed: SpeedOption = None,
+        speed_kmh: SpeedKmhOption = None,
         f_min: Annotated[float, typer.Option(help="Bode lowest frequency, Hz")] = 0.01,
         f_max: Annotated[float, typer.Option(help="Bode highest frequency, Hz")] = 10.0,
         points: Annotated[int, typer.Option(help="Bode points")] = 60,
-        json_output: Annotated[bool, typer.Option("--json", help="print JSON")] = False,
+        json_output: JsonOption = False,
     ) -> None:
         """Poles, damping, stability margins and Bode data of the driver–vehicle loop."""
         from mpc_share.analysis import analyze

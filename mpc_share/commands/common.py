@@ -5,11 +5,22 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import Annotated, Any, NoReturn
 
 import typer
 
-__all__ = ["fail", "resolve_speed", "check_output", "print_json", "status", "Progress"]
+__all__ = ["fail", "resolve_speed", "check_output", "print_json", "status", "Progress",
+           "DriverOption", "VehicleOption", "TrackOption", "SpeedOption", "SpeedKmhOption",
+           "JsonOption"]
+
+# Options shared by several commands (SPEC §11 "common options").
+DriverOption = Annotated[str, typer.Option(
+    help="paper:default|paper:S1..S5|FILE.toml|FILE.json (an identify result)")]
+VehicleOption = Annotated[str, typer.Option(help="default|FILE.toml")]
+TrackOption = Annotated[str, typer.Option(help="meander|highway|distraction|FILE.toml")]
+SpeedOption = Annotated[float | None, typer.Option(help="speed, m/s")]
+SpeedKmhOption = Annotated[float | None, typer.Option(help="speed, km/h")]
+JsonOption = Annotated[bool, typer.Option("--json", help="machine output (JSON) on stdout")]
 
 LOG_SUFFIXES = (".csv", ".parquet")
 

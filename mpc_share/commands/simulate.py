@@ -7,7 +7,19 @@ from typing import Annotated
 
 import typer
 
-from mpc_share.commands.common import Progress, check_output, fail, print_json, resolve_speed
+from mpc_share.commands.common import (
+    DriverOption,
+    JsonOption,
+    Progress,
+    SpeedKmhOption,
+    SpeedOption,
+    TrackOption,
+    VehicleOption,
+    check_output,
+    fail,
+    print_json,
+    resolve_speed,
+)
 
 ASSIST_MODES = ("none", "mpc-disturbance", "mpc-partner")
 
@@ -17,12 +29,11 @@ def register(app: typer.Typer) -> None:
 
     @app.command("simulate")
     def simulate_command(
-        driver: Annotated[str, typer.Option(help="paper:default|paper:S1..S5|FILE.toml|FILE.json")]
-        = "paper:default",
-        vehicle: Annotated[str, typer.Option(help="default|FILE.toml")] = "default",
-        track: Annotated[str, typer.Option(help="meander|highway|FILE.toml")] = "meander",
-        speed: Annotated[float | None, typer.Option(help="constant speed, m/s")] = None,
-        speed_kmh: Annotated[float | None, typer.Option(help="constant speed, km/h")] = None,
+        driver: DriverOption = "paper:default",
+        vehicle: VehicleOption = "default",
+        track: TrackOption = "meander",
+        speed: SpeedOption = None,
+        speed_kmh: SpeedKmhOption = None,
         speed_profile: Annotated[Path | None, typer.Option(
             help="log (CSV/Parquet) whose t, v columns give the speed over time")] = None,
         duration: Annotated[float | None, typer.Option(help="maximum simulated time, s")]
@@ -48,8 +59,7 @@ def register(app: typer.Typer) -> None:
         log_rate: Annotated[float, typer.Option(help="log sample rate, Hz")] = 100.0,
         out: Annotated[Path | None, typer.Option(help="log file to write (.csv|.parquet)")]
         = None,
-        json_output: Annotated[bool, typer.Option("--json", help="print metrics as JSON")]
-        = False,
+        json_output: JsonOption = False,
         quiet: Annotated[bool, typer.Option(help="no progress output")] = False,
     ) -> None:
         """Simulate the driver model steering the vehicle along a track; print metrics."""

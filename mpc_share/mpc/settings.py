@@ -12,12 +12,11 @@ a stronger sharing weight lets the distraction scenario drift further.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
-from mpc_share.params import ParameterError
+from mpc_share.params import ParameterError, read_toml
 
 __all__ = ["MPCSettings", "FAR_PREVIEWS", "STRUCTURES"]
 
@@ -182,13 +181,7 @@ class MPCSettings:
 
         A ``[mpc]`` table is accepted too, so the settings can live in a larger file.
         """
-        path = Path(path)
-        try:
-            data = tomllib.loads(path.read_text())
-        except FileNotFoundError:
-            raise ParameterError(f"MPC settings file not found: {path}") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise ParameterError(f"MPC settings file {path} is not valid TOML: {exc}") from None
+        data = read_toml(path, "MPC settings")
         if isinstance(data.get("mpc"), dict) and len(data) == 1:
             data = data["mpc"]
         return cls.from_mapping(data, source=str(path))
