@@ -1,0 +1,195 @@
+"""C export (issue 5): the generated step reproduces the Python controller, torque by torque.
+
+The module fixture exports the default solver (partner, N = 50, double) once and builds it
+with ``make -j2 check``; the replay compares every torque of a recorded 10–30 m/s
+closed-loop run with the Python controller's (bound 1e-6 N·m). Building takes about a
+minute on two cores; the single-precision build is marked ``slow``.
+"""
+
+import re
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+
+from mpc_share import codegen
+from mpc_share.cli import main
+from mpc_share.codegen import (
+    DOUBLE_TOLERANCE,
+    FLOAT_TOLERANCE,
+    CodegenError,
+    check_no_error_directive,
+    export_solver,
+    read_reference,
+)
+from mpc_share.compiled import c_compiler
+
+HAVE_CC = c_compiler() is not None and shutil.which("make") is not None
+needs_cc = pytest.mark.skipif(not HAVE_CC, reason="needs a C compiler and make")
+FORBIDDEN = ("malloc", "calloc", "realloc", "free", "printf", "fprintf", "puts", "vprintf")
+
+
+def _make(folder, *targets):
+    return subprocess.run(["make", "-C", str(folder), "-j2", *targets], capture_output=True,
+                          text=True)
+
+
+def _max_error(output: str) -> float:
+    match = re.search(r"max \|gamma_a\(C\) - gamma_a\(Python\)\| = (\S+) N\.m", output)
+    assert match, output
+    return float(match.group(1))
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    """The default export, built and checked once: ``(info, make check result)``."""
+    out = tmp_path_factory.mktemp("export") / "solver"
+    info = export_solver(out)
+    result = _make(out, "check") if HAVE_CC else None
+    return info, result
+
+
+def test_reference_run_exercises_speed_changes_and_fallbacks(exported):
+    info, _ = exported
+    ref = read_reference(info.out_dir / "reference.bin")
+    # The file holds exactly what the Python controller saw and returned.
+    np.testing.assert_array_equal(ref.gamma_a, info.reference.gamma_a)
+    np.testing.assert_array_equal(ref.measurements, info.reference.measurements)
+    v = ref.measurements[:, 0]
+    assert np.nanmin(v) < 10.5 and np.nanmax(v) > 29.5
+    assert np.sum(ref.fallback == 1) >= 1 and np.sum(ref.fallback == 2) >= 1
+    assert np.all(np.abs(ref.gamma_a) <= 5.0 + 1e-12)
+    assert (info.out_dir / "README.md").read_text().count("-Wparentheses") == 1
+
+
+@needs_cc
+def test_make_check_matches_python_controller(exported):
+    info, result = exported
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    assert "CHECK PASSED" in result.stdout
+    assert _max_error(result.stdout) <= DOUBLE_TOLERANCE
+    updates = int(re.search(r"(\d+) matrix updates", result.stdout).group(1))
+    assert updates > 100  # the speed sweep rebuilt the QP matrices many times
+    assert "differ from Python: 0 / " in result.stdout
+
+
+@needs_cc
+def test_check_fails_on_a_wrong_torque(exported, tmp_path):
+    info, result = exported
+    assert result.returncode == 0
+    data = np.fromfile(info.out_dir / "reference.bin", dtype="<f8")
+    steps, width = int(data[2]), int(data[3])
+    records = data[4:].reshape(steps, width)
+    records[steps // 2, -4] += 1e-5  # gamma_a of one step: 10x the bound
+    corrupted = tmp_path / "corrupted.bin"
+    data.tofile(corrupted)
+    run = subprocess.run([str(info.out_dir / "build" / "mpc_share_check"), str(corrupted)],
+                         capture_output=True, text=True)
+    assert run.returncode == 1
+    assert 9e-6 < _max_error(run.stdout) < 1.1e-5
+
+
+@needs_cc
+def test_step_objects_use_no_heap_and_no_stdio(exported):
+    info, result = exported
+    assert result.returncode == 0
+    objects = sorted((info.out_dir / "build").glob("*.o"))
+    assert len(objects) > 10
+    nm = subprocess.run(["nm", "-u", *map(str, objects)], capture_output=True, text=True,
+                        check=True)
+    undefined = set(re.findall(r"\bU\s+(\S+)", nm.stdout))
+    assert not undefined & set(FORBIDDEN), undefined & set(FORBIDDEN)
+    audit = _make(info.out_dir, "audit")
+    assert audit.returncode == 0 and "audit passed" in audit.stdout
+
+
+@needs_cc
+@pytest.mark.slow
+def test_float_export_matches_within_its_bound(tmp_path):
+    out = tmp_path / "solver_float"
+    export_solver(out, use_float=True)
+    result = _make(out, "check")
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    assert _max_error(result.stdout) <= FLOAT_TOLERANCE
+    assert "#define MPC_SHARE_FLOAT 1" in (out / "mpc_share_config.h").read_text()
+
+
+@needs_cc
+@pytest.mark.slow
+def test_iteration_cap_fallbacks_match(tmp_path):
+    from mpc_share.mpc.settings import MPCSettings
+
+    out = tmp_path / "solver_capped"
+    info = export_solver(out, settings=MPCSettings(max_iter=10), reference_duration=60.0)
+    capped = info.reference.qp_status == 7  # OSQP: iteration cap
+    assert capped.sum() >= 10 and np.all(info.reference.fallback[capped] > 0)
+    result = _make(out, "check")
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    assert _max_error(result.stdout) <= DOUBLE_TOLERANCE
+    assert "differ from Python: 0 / 0 / 0" in result.stdout
+
+
+def test_error_directive_is_detected(tmp_path):
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "sub" / "fine.c").write_text("int error_count;  /* #error in a comment */\n")
+    check_no_error_directive(tmp_path)
+    (tmp_path / "sub" / "plugin.c").write_text("#include <x.h>\n  #  error not supported\n")
+    with pytest.raises(CodegenError, match=r"sub/plugin\.c.*#error"):
+        check_no_error_directive(tmp_path)
+
+
+def test_export_fails_loudly_and_leaves_nothing(tmp_path, monkeypatch):
+    real = codegen._generate_casadi
+
+    def broken(functions, folder, real_type):
+        names = real(functions, folder, real_type)
+        (folder / names[0]).write_text("#error code generation not supported\n")
+        return names
+
+    monkeypatch.setattr(codegen, "_generate_casadi", broken)
+    out = tmp_path / "build" / "nested" / "solver"  # missing parents are created...
+    with pytest.raises(CodegenError, match="#error"):
+        export_solver(out, reference_duration=2.0)
+    assert list(tmp_path.iterdir()) == []  # ...and removed again on failure
+
+
+def _cli(capsys, *args):
+    code = main(list(args))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+@pytest.mark.parametrize("args,message", [
+    (["--horizon", "0"], "--horizon"),
+    (["--mode", "bogus"], "--mode"),
+    (["--driver", "no_such_driver.toml"], "no_such_driver"),
+])
+def test_export_cli_bad_input(capsys, tmp_path, args, message):
+    out = tmp_path / "solver"
+    code, _, err = _cli(capsys, "export", "--out", str(out), *args)
+    assert code == 2
+    assert err.startswith("error:") and message in err and len(err.strip().splitlines()) == 1
+    assert not out.exists() and list(tmp_path.iterdir()) == []
+
+
+def test_export_cli_refuses_foreign_folders(capsys, tmp_path):
+    (tmp_path / "notes.txt").write_text("mine\n")
+    code, _, err = _cli(capsys, "export", "--out", str(tmp_path / "notes.txt"))
+    assert code == 2 and "not a folder" in err
+    foreign = tmp_path / "foreign"
+    foreign.mkdir()
+    (foreign / "keep.txt").write_text("mine\n")
+    code, _, err = _cli(capsys, "export", "--out", str(foreign))
+    assert code == 2 and "not an earlier export" in err
+    assert (foreign / "keep.txt").read_text() == "mine\n"
+    code, _, err = _cli(capsys, "export", "--out", str(tmp_path / "notes.txt" / "solver"))
+    assert code == 2 and "not a folder" in err
+
+
+@pytest.mark.parametrize("args", [["--steps", "3"], ["--peer-every", "0"],
+                                  ["--horizon", "500"], ["--plot", "times.jpg"]])
+def test_bench_cli_bad_input(capsys, args):
+    code, out, err = _cli(capsys, "bench", *args)
+    assert code == 2 and out == ""
+    assert err.startswith("error:") and len(err.strip().splitlines()) == 1
