@@ -44,7 +44,7 @@ def run_demo(out_dir: str | Path, *, seed: int = 7, export: bool = True,
     from mpc_share.io import write_log
     from mpc_share.mpc.evaluation import Scenario, compare, plot_outcomes
     from mpc_share.params import load_driver, load_vehicle
-    from mpc_share.plots import figure4, save_figure
+    from mpc_share.plots import figure4, save_figure, timing_histogram
     from mpc_share.road import load_track
     from mpc_share.simulate import Distraction, simulate
     from mpc_share.speed import curve_speed_profile, time_profile
@@ -104,6 +104,9 @@ def run_demo(out_dir: str | Path, *, seed: int = 7, export: bool = True,
     steps = partner_log["qp_solve_us"][::4]
     summary["timing_python_qp_us"] = {"median": float(np.median(steps)),
                                       "p99": float(np.percentile(steps, 99))}
+    timing_png = out / "mpc_timing.png"
+    save_figure(timing_histogram({"Python controller, OSQP solve": steps}), timing_png)
+    summary["figures"]["mpc_timing"] = str(timing_png)
 
     summary["export"] = {"done": False}
     if export:
@@ -117,7 +120,7 @@ def run_demo(out_dir: str | Path, *, seed: int = 7, export: bool = True,
                              **{k: v for k, v in vars(info).items()
                                 if isinstance(v, str | int | float | bool)}}
         if c_compiler():
-            check = subprocess.run(["make", "-C", str(folder), "check"], capture_output=True,
+            check = subprocess.run(["make", "-j2", "-C", str(folder), "check"], capture_output=True,
                                    text=True)
             summary["export"]["check"] = "passed" if check.returncode == 0 else "FAILED"
             summary["export"]["check_output"] = check.stdout.strip().splitlines()[-3:]
