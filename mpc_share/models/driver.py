@@ -92,11 +92,9 @@ def build_driver() -> ca.Function:
 
 @lru_cache(maxsize=1)
 def _driver_jacobians() -> ca.Function:
-    x = ca.SX.sym("x", 3)
-    u = ca.SX.sym("u", 5)
-    p = ca.SX.sym("p", len(DriverParams.names()))
-    v = ca.SX.sym("v")
-    xdot, delta_ref = driver_rhs(x, u, p, v)
+    driver = build_driver()
+    x, u, p, v = driver.sx_in()
+    xdot, delta_ref = driver(x, u, p, v)
     y = ca.vertcat(x[2], delta_ref)
     zero = ca.vertcat(x, u)
     mats = [ca.substitute(ca.jacobian(e, w), zero, ca.DM.zeros(8))
