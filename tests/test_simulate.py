@@ -59,8 +59,7 @@ def test_world_pose_matches_track_projection():
 
 
 def test_distraction_freezes_visual_inputs():
-    track = load_track("distraction") if "distraction" in _tracks() else Track(
-        "d", (Segment("straight", 200.0), Segment("arc", 500.0, 1 / 120, 1 / 120)))
+    track = load_track("distraction")  # 200 m straight, then a left arc of R = 120 m
     drv = load_driver("paper:S4")
     nominal = simulate(track, VEH, drv, 60 / 3.6, duration=25.0)
     distracted = simulate(track, VEH, drv, 60 / 3.6, duration=25.0,
@@ -68,12 +67,6 @@ def test_distraction_freezes_visual_inputs():
     before = nominal.log["t"] < 10.0
     np.testing.assert_array_equal(nominal.log["y_cg"][before], distracted.log["y_cg"][before])
     assert distracted.metrics["max_abs_y"] > nominal.metrics["max_abs_y"] + 0.3
-
-
-def _tracks():
-    from mpc_share.params import list_builtin
-
-    return list_builtin("tracks")
 
 
 def test_gust_pushes_the_car_downwind():
