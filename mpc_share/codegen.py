@@ -907,7 +907,9 @@ $pack
   mpc_estimator(fn_arg, fn_res, fn_iw, fn_w, 0);
   memcpy(est, est_next, sizeof est);
 
-  if (!have_model || fabs(v - v_model) > MPC_SHARE_SPEED_TOLERANCE) {
+  /* compared in the discretised range: beyond V_MIN/V_MAX the model cannot change */
+  if (!have_model
+      || fabs(clamp(v, MPC_SHARE_V_MIN, MPC_SHARE_V_MAX) - v_model) > MPC_SHARE_SPEED_TOLERANCE) {
     if (status) status->matrices_updated = 1;
     if (set_speed(v) != 0) {
       have_model = 0;

@@ -202,6 +202,18 @@ def test_speed_changes_update_the_qp(unassisted):
     np.testing.assert_allclose(assist.model_values, expected, rtol=1e-3, atol=1e-9)
 
 
+def test_speed_beyond_the_model_range_does_not_rebuild(unassisted, monkeypatch):
+    """Above v_max the model is clipped: no re-discretisation at every step."""
+    controller = SharedControlMPC("partner", track=ARC, vehicle=VEHICLE, driver=S4)
+    rebuilt = []
+    original = controller.set_speed
+    monkeypatch.setattr(controller, "set_speed", lambda v: (rebuilt.append(v), original(v)))
+    for k, m in enumerate(measurement_sequence(unassisted, count=6)):
+        controller.solve(m["t"], dict(m, v=40.0 + 0.5 * k))  # all beyond v_max = 35 m/s
+    assert len(rebuilt) == 1
+    assert controller.model_speed == controller.settings.v_max
+
+
 def measurement_sequence(unassisted, start_s=12.0, count=10):
     measurements = unassisted[0]
     first = int(start_s / 0.04)

@@ -250,7 +250,9 @@ class SharedControlMPC:
             self._est = self._estimate_init(meas)[0].copy()
         est_next, x0 = self._estimate(self._est, meas, h)
         self._est = est_next.copy()
-        if self._v_model is None or abs(v - self._v_model) > self.settings.speed_tolerance:
+        # Compare in the discretised range: beyond v_min/v_max the model cannot change.
+        v_range = min(max(v, self.settings.v_min), self.settings.v_max)
+        if self._v_model is None or abs(v_range - self._v_model) > self.settings.speed_tolerance:
             self.set_speed(v)
         rho, theta_far = self.preview(s, v, float(measurement["y_cg"]), float(meas[2]))
         q, l, u = self._vectors(x0, self.gamma_a, rho, theta_far, self.y_max,
