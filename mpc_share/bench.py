@@ -49,6 +49,7 @@ from mpc_share.codegen import (
     write_reference,
 )
 from mpc_share.compiled import c_compiler
+from mpc_share.mpc.controller import needs_new_model
 from mpc_share.mpc.settings import MPCSettings
 from mpc_share.params import load_driver, load_vehicle
 from mpc_share.road import load_track
@@ -216,7 +217,7 @@ def _qp_sequence(run: ReferenceRun, controller) -> list[tuple[int, tuple, tuple]
             est_next, x0 = est_fn.function(est, meas, h)
             est = np.array(est_next).ravel()
             v = float(meas[0])
-            if v_model is None or abs(v - v_model) > st.speed_tolerance:
+            if needs_new_model(v_model, v, st):
                 v_model = min(max(v, st.v_min), st.v_max)
                 model = f.model(v_model)
                 mats = tuple(np.array(m).ravel() for m in f.qp_matrices(model))

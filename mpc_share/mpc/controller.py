@@ -31,7 +31,7 @@ from mpc_share.params import DriverParams, VehicleParams
 from mpc_share.road import Track
 
 __all__ = ["FALLBACK", "NO_QP", "SharedControlMPC", "StepResult", "TrackPreview",
-           "osqp_settings"]
+           "needs_new_model", "osqp_settings"]
 
 # ``mpc_fallback`` codes in the log: the QP solution, the shifted previous plan, zero.
 FALLBACK = {"none": 0, "plan": 1, "zero": 2}
@@ -130,6 +130,18 @@ class StepResult:
         """Log columns: ``qp_status, qp_iter, qp_solve_us, mpc_fallback``."""
         return {"qp_status": float(self.qp_status), "qp_iter": float(self.qp_iter),
                 "qp_solve_us": self.solve_us, "mpc_fallback": float(self.fallback)}
+
+
+def needs_new_model(v_model: float | None, v: float, settings: MPCSettings) -> bool:
+    """Whether the QP matrices must be rebuilt for speed ``v`` (m/s).
+
+    ``v_model`` is the (clipped) speed of the current matrices, ``None`` before the first
+    step. The comparison is made in the discretised range ``v_min…v_max``: beyond it the
+    model cannot change, so no rebuild happens at every step there.
+    """
+    if v_model is None:
+        return True
+    return abs(min(max(v, settings.v_min), settings.v_max) - v_model) > settings.speed_tolerance
 
 
 class SharedControlMPC:
@@ -250,9 +262,7 @@ class SharedControlMPC:
             self._est = self._estimate_init(meas)[0].copy()
         est_next, x0 = self._estimate(self._est, meas, h)
         self._est = est_next.copy()
-        # Compare in the discretised range: beyond v_min/v_max the model cannot change.
-        v_range = min(max(v, self.settings.v_min), self.settings.v_max)
-        if self._v_model is None or abs(v_range - self._v_model) > self.settings.speed_tolerance:
+        if needs_new_model(self._v_model, v, self.settings):
             self.set_speed(v)
         rho, theta_far = self.preview(s, v, float(measurement["y_cg"]), float(meas[2]))
         q, l, u = self._vectors(x0, self.gamma_a, rho, theta_far, self.y_max,
