@@ -88,8 +88,7 @@ def run_demo(out_dir: str | Path, *, seed: int = 7, export: bool = True,
 
     status("[4/5] shared-control MPC with the identified driver as partner, through a "
            "distraction")
-    bend = next(sum(seg.length for seg in track.segments[:i])
-                for i, seg in enumerate(track.segments) if seg.kind != "straight")
+    bend = track.first_bend_start()
     speed = 60 / 3.6
     scenario = Scenario("demo/distraction", "meander", speed, "paper:S1",
                         str(out / "identified.json"),

@@ -21,7 +21,7 @@ __all__ = ["figure4", "timing_histogram", "save_figure"]
 
 def _widest_bend(track: Track) -> tuple[float, float]:
     """Arc-length range of the sharpest arc with its entry and exit clothoids, m."""
-    starts = np.cumsum([0.0] + [seg.length for seg in track.segments])
+    starts = track.segment_starts
     arcs = [i for i, seg in enumerate(track.segments) if seg.kind == "arc"]
     if not arcs:
         return 0.0, track.length

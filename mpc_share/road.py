@@ -195,6 +195,18 @@ class Track:
         return np.array(s0), np.array(x0), np.array(y0), np.array(h0)
 
     @property
+    def segment_starts(self) -> np.ndarray:
+        """Arc length where each segment starts, m (one more entry: the track's end)."""
+        return self._starts[0]
+
+    def first_bend_start(self) -> float:
+        """Arc length where the first segment that is not a straight starts, m."""
+        for start, segment in zip(self.segment_starts, self.segments, strict=False):
+            if segment.kind != "straight":
+                return float(start)
+        return self.length
+
+    @property
     def length(self) -> float:
         """Total length, m."""
         return float(sum(seg.length for seg in self.segments))

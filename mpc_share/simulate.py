@@ -360,17 +360,18 @@ def simulate(
     S = np.empty((len(STEP_SIGNALS), n_total))
     assist_log: dict[str, np.ndarray] = {}
     frozen = (0.0, 0.0)
-    last_signals = None
+    # What the sensors read at the start of the next chunk (the same signals the log row
+    # of that sample gets).
+    signals = np.array(perceive(z, v[0], p_v, far_filter)[0]).ravel()
     end_index = n_total
     wall0 = time.perf_counter()
     for a, b in zip(cuts[:-1], cuts[1:], strict=True):
         if freeze[a] > 0.5 and (a == 0 or freeze[a - 1] < 0.5):
             # Start of a distraction: freeze what the driver saw at this instant.
-            sig = last_signals if last_signals is not None else np.zeros(len(STEP_SIGNALS))
-            frozen = (float(sig[0]), float(sig[1]))
+            frozen = (float(signals[0]), float(signals[1]))
         inputs[5, a:b], inputs[6, a:b] = frozen
         if assist is not None:
-            meas = _measurement(t[a], v[a], z, last_signals, vehicle)
+            meas = _measurement(t[a], v[a], z, signals)
             out = assist.step(float(t[a]), meas)
             gamma_a, extra = (out if isinstance(out, tuple) else (out, {}))
             inputs[2, a:b] = float(gamma_a)
@@ -383,7 +384,7 @@ def simulate(
         Z[:, a + 1:b] = z_chunk[:, :-1]
         S[:, a:b] = s_chunk
         z = z_chunk[:, -1]
-        last_signals = np.array(perceive(z, v[b - 1], p_v, far_filter)[0]).ravel()
+        signals = np.array(perceive(z, v[min(b, n_total - 1)], p_v, far_filter)[0]).ravel()
         if not np.all(np.isfinite(z)):
             raise FloatingPointError(f"simulation diverged at t = {t[b - 1]:.2f} s")
         if progress is not None:
@@ -405,16 +406,14 @@ def simulate(
     return SimulationResult(log, metrics, info)
 
 
-def _measurement(t, v, z, signals, vehicle) -> dict[str, float]:
-    sig = signals if signals is not None else np.zeros(len(STEP_SIGNALS))
-    beta, r, delta = z[3], z[4], z[5]
-    gamma_s = vehicle.T_sb * (delta / vehicle.Rs - beta - vehicle.lf * r / v)
+def _measurement(t, v, z, signals) -> dict[str, float]:
+    """The assist's measurements at one instant: states plus the perceived signals."""
+    sig = dict(zip(STEP_SIGNALS, signals.tolist(), strict=True))
     return {
-        "t": float(t), "v": float(v), "theta_near": float(sig[0]), "theta_far": float(sig[1]),
-        "delta": float(delta), "delta_dot": float(z[6]), "gamma_s": float(gamma_s),
-        "r": float(r),
-        "gamma_d": float(z[9]), "s": float(z[10]), "y_cg": float(sig[3]),
-        "psi_l": float(sig[4]), "rho": float(sig[5]),
+        "t": float(t), "v": float(v), "theta_near": sig["theta_near"],
+        "theta_far": sig["theta_far"], "delta": float(z[5]), "delta_dot": float(z[6]),
+        "gamma_s": sig["gamma_s"], "r": float(z[4]), "gamma_d": float(z[9]), "s": sig["s"],
+        "y_cg": sig["y_cg"], "psi_l": sig["psi_l"], "rho": sig["rho"],
     }
 
 

@@ -104,3 +104,11 @@ def test_bad_track_files(tmp_path, body, match):
         load_track(path)
     with pytest.raises(TrackError, match="unknown track"):
         load_track("nurburgring")
+
+
+def test_segment_starts_and_first_bend():
+    track = Track("t", (Segment("straight", 120.0), Segment("straight", 30.0),
+                        Segment("arc", 50.0, 0.01, 0.01)))
+    np.testing.assert_allclose(track.segment_starts, [0.0, 120.0, 150.0, 200.0])
+    assert track.first_bend_start() == 150.0
+    assert Track("s", (Segment("straight", 80.0),)).first_bend_start() == 80.0

@@ -117,6 +117,9 @@ def test_assist_hook_supplies_gamma_a_every_period():
     k = int(round(t_mid / 0.01))
     assert meas["delta"] == pytest.approx(result.log["delta_sw"][k], abs=1e-12)
     assert meas["y_cg"] == pytest.approx(result.log["y_cg"][k], abs=1e-12)
+    # ... and the perceived signals are the log's own: fresh projection, same gamma_s
+    for key, column in (("s", "s"), ("gamma_s", "gamma_s"), ("theta_near", "theta_near")):
+        assert meas[key] == pytest.approx(result.log[column][k], abs=1e-12), key
 
 
 def test_speed_profile_and_tau_p():

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
-from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +21,7 @@ from mpc_share.mpc import ASSIST_MODES, build_assist
 from mpc_share.mpc.controller import FALLBACK, SOLVED
 from mpc_share.mpc.settings import MPCSettings
 from mpc_share.params import VehicleParams, load_driver, load_vehicle
-from mpc_share.road import Track, load_track
+from mpc_share.road import load_track
 from mpc_share.simulate import Distraction, Gust, SimulationResult, simulate
 
 __all__ = [
@@ -102,9 +101,9 @@ def standard_scenarios(tracks: Sequence[str] = ("meander", "highway"),
     """
     scenarios = []
     for name in tracks:
-        track = _track(name)
+        track = load_track(name)
         speed = TRACK_SPEEDS.get(name, 60 / 3.6)
-        t_bend = _first_bend(track) / speed
+        t_bend = track.first_bend_start() / speed
         scenarios += [
             Scenario(f"{name}/nominal", name, speed, driver, driver),
             Scenario(f"{name}/distraction", name, speed, driver, driver,
@@ -114,22 +113,6 @@ def standard_scenarios(tracks: Sequence[str] = ("meander", "highway"),
             Scenario(f"{name}/mismatch", name, speed, mismatch_driver, driver),
         ]
     return scenarios
-
-
-@lru_cache(maxsize=16)
-def _track(spec: str) -> Track:
-    """Tracks loaded once: the simulator compiles its step once per track object."""
-    return load_track(spec)
-
-
-def _first_bend(track: Track) -> float:
-    """Arc length where the first non-straight segment starts, m."""
-    start = 0.0
-    for segment in track.segments:
-        if segment.kind != "straight":
-            break
-        start += segment.length
-    return start
 
 
 def _qp_statistics(log: dict[str, np.ndarray], period_samples: int) -> dict[str, float]:
@@ -158,7 +141,7 @@ def run_scenario(scenario: Scenario, mode: str, *, settings: MPCSettings | None 
     ``mpc-partner``); returns the :class:`Outcome`."""
     vehicle = vehicle or load_vehicle()
     settings = settings or MPCSettings()
-    track = _track(scenario.track)
+    track = load_track(scenario.track)
     assist = build_assist(mode, track=track, vehicle=vehicle,
                           driver=load_driver(scenario.controller_driver), settings=settings)
     result = simulate(track, vehicle, load_driver(scenario.driver), scenario.speed,
@@ -265,7 +248,7 @@ def plot_outcomes(outcomes: Sequence[Outcome], folder: str | Path,
     paths = []
     for name, by_mode in _grouped(outcomes).items():
         sc = next(iter(by_mode.values())).scenario
-        track = _track(sc.track)
+        track = load_track(sc.track)
         margin = lane_half_margin(track.lane_width, (vehicle or VehicleParams()).width)
         fig, axes = plt.subplots(3, 1, figsize=(10, 7.5), sharex=True)
         for mode, outcome in by_mode.items():
@@ -321,7 +304,7 @@ def prediction_errors(scenario: Scenario, settings: MPCSettings | None = None,
 
     vehicle = vehicle or load_vehicle()
     settings = settings or MPCSettings()
-    track = _track(scenario.track)
+    track = load_track(scenario.track)
     model_driver = load_driver(scenario.controller_driver)
     recorder = MeasurementRecorder(settings.dt)
     simulate(track, vehicle, load_driver(scenario.driver), scenario.speed,
