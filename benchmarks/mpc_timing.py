@@ -34,15 +34,24 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--peer-every", type=int, default=10,
                         help="IPOPT solves every K-th QP (default 10)")
     parser.add_argument("--max-iter", type=int, default=None,
-                        help="OSQP iteration cap (default: the MPC settings'); the capped "
-                             "variant is written to results/mpc_timing_max_iter_N.*")
+                        help="OSQP iteration cap (default: the MPC settings'); the variant "
+                             "is written to results/mpc_timing_max_iter_N.*")
+    parser.add_argument("--torque-moves", type=int, default=None,
+                        help="move blocking, free torques over the horizon (default: the MPC "
+                             "settings'; 0: every step); the variant is written to "
+                             "results/mpc_timing_torque_moves_N.*")
+    parser.add_argument("--check-interval", type=int, default=None,
+                        help="OSQP termination-check interval (default: the MPC settings'); "
+                             "the variant is written to results/mpc_timing_check_interval_N.*")
     parser.add_argument("--no-sweep", action="store_true",
                         help="skip the 10–30 m/s speed sweep")
     parser.add_argument("--no-realtime", action="store_true",
                         help="normal scheduling even if SCHED_FIFO is permitted")
     args = parser.parse_args(argv)
     realtime = realtime_available() and not args.no_realtime
-    settings = None if args.max_iter is None else MPCSettings().replace(max_iter=args.max_iter)
+    variant = {name: value for name in ("max_iter", "torque_moves", "check_interval")
+               if (value := getattr(args, name)) is not None}
+    settings = MPCSettings().replace(**variant) if variant else None
     report = run_benchmark(steps=args.steps, peer_every=args.peer_every, settings=settings,
                            realtime=realtime, sweep=not args.no_sweep,
                            progress=lambda message: print(message, file=sys.stderr))
@@ -51,7 +60,7 @@ def main(argv: list[str] | None = None) -> dict:
     given = sys.argv[1:] if argv is None else argv
     command = " ".join(["python benchmarks/mpc_timing.py", *given])
     report["command"] = command
-    stem = "mpc_timing" if args.max_iter is None else f"mpc_timing_max_iter_{args.max_iter}"
+    stem = "_".join(["mpc_timing", *(f"{name}_{value}" for name, value in variant.items())])
     table = format_report(report)
     save_histogram(samples, RESULTS / f"{stem}.png")
     write_files({

@@ -327,15 +327,18 @@ def _generate_osqp(f, settings: MPCSettings, v_setup: float, folder: Path,
 
 
 def _data_header(f) -> str:
-    """The first solve's warm start (``QPFormulation.initial_iterate``) as C arrays."""
+    """The first solve's warm start (``QPFormulation.initial_iterate``) and the index of
+    each step's torque in the QP variables (``QPFormulation.torque_index``) as C arrays."""
     x, y = f.initial_iterate()
-    lines = ["/* Warm start of the first solve (generated; do not edit). */",
+    lines = ["/* Warm start of the first solve and torque indices (generated; do not edit). */",
              "#ifndef MPC_SHARE_DATA_H", "#define MPC_SHARE_DATA_H", ""]
-    for name, values in (("x", x), ("y", y)):
-        rows = [", ".join(_c_number(v) for v in values[i:i + 8])
-                for i in range(0, values.size, 8)]
+    arrays = [("double", "initial_x", [_c_number(v) for v in x]),
+              ("double", "initial_y", [_c_number(v) for v in y]),
+              ("int", "torque_index", [str(int(i)) for i in f.torque_index])]
+    for ctype, name, values in arrays:
+        rows = [", ".join(values[i:i + 8]) for i in range(0, len(values), 8)]
         body = ",\n  ".join(rows)
-        lines.append(f"static const double mpc_share_initial_{name}[{values.size}] = {{\n"
+        lines.append(f"static const {ctype} mpc_share_{name}[{len(values)}] = {{\n"
                      f"  {body}}};")
     lines += ["", "#endif", ""]
     return "\n".join(lines)
@@ -348,10 +351,6 @@ def _c_number(value: float) -> str:
 def _config_header(f, st: MPCSettings, vehicle: VehicleParams, lane_width: float,
                    functions: Sequence[ca.Function], use_float: bool) -> str:
     N = st.horizon
-    index = f.torque_index
-    stride = int(index[1] - index[0]) if N > 1 else 1
-    if not np.array_equal(index, index[0] + stride * np.arange(N)):
-        raise CodegenError("torque indices of the QP are not evenly spaced")
     sizes = {k: max(max(getattr(fn, f"sz_{k}")() for fn in functions), 1)
              for k in ("arg", "res", "iw", "w")}
     defines = {
@@ -366,8 +365,6 @@ def _config_header(f, st: MPCSettings, vehicle: VehicleParams, lane_width: float
         "MPC_SHARE_N_CON": f.m,
         "MPC_SHARE_NNZ_P": int(f.P_pattern[0].size),
         "MPC_SHARE_NNZ_A": int(f.A_pattern[0].size),
-        "MPC_SHARE_TORQUE_OFFSET": int(index[0]),
-        "MPC_SHARE_TORQUE_STRIDE": stride,
         "MPC_SHARE_SZ_ARG": sizes["arg"],
         "MPC_SHARE_SZ_RES": sizes["res"],
         "MPC_SHARE_SZ_IW": sizes["iw"],
@@ -951,7 +948,7 @@ $pack
     return fallback(qp_status, qp_iter, gamma_a, status);
 
   for (i = 0; i < N; i++)
-    plan[i] = (double)SOLVER->solution->x[MPC_SHARE_TORQUE_OFFSET + MPC_SHARE_TORQUE_STRIDE * i];
+    plan[i] = (double)SOLVER->solution->x[mpc_share_torque_index[i]];
   have_plan = 1;
   plan_index = 0;
   memcpy(good_x, SOLVER->solution->x, sizeof good_x);

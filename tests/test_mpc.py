@@ -18,7 +18,7 @@ from mpc_share.mpc import MPCSettings, SharedControlMPC, build_assist
 from mpc_share.mpc.controller import FALLBACK, NO_QP, SOLVED, TrackPreview
 from mpc_share.mpc.estimator import MEASUREMENTS, DriverStateEstimator
 from mpc_share.mpc.evaluation import MeasurementRecorder, distraction_scenario, run_scenario
-from mpc_share.mpc.formulation import build_formulation, prediction_models
+from mpc_share.mpc.formulation import block_map, block_starts, build_formulation, prediction_models
 from mpc_share.params import ParameterError, load_driver, load_vehicle
 from mpc_share.road import load_track
 from mpc_share.simulate import Distraction, simulate
@@ -94,11 +94,44 @@ def test_discretisation_matches_scipy_expm(v):
     np.testing.assert_allclose(model, expected, rtol=0, atol=1e-11 * np.abs(expected).max())
 
 
+@pytest.mark.parametrize("horizon,moves", [(50, 10), (50, 0), (50, 49), (7, 3), (5, 1)])
+def test_block_starts_cover_the_horizon(horizon, moves):
+    starts = block_starts(horizon, moves)
+    expected = horizon if moves <= 0 or moves >= horizon else moves
+    assert starts.size == expected and starts[0] == 0 and starts[-1] < horizon
+    assert np.all(np.diff(starts) >= 1)
+    lengths = np.diff(np.r_[starts, horizon])
+    assert np.all(np.diff(lengths) >= -1)  # lengths grow towards the end (rounding aside)
+    blocks = block_map(horizon, moves)
+    np.testing.assert_array_equal(starts, np.flatnonzero(np.r_[1, np.diff(blocks)]))
+
+
+def test_move_blocking_equals_the_full_qp_with_held_torques(unassisted):
+    """The blocked QP is the full QP plus ``du_k = 0`` inside the blocks (Clarabel)."""
+    measurement = unassisted[0][int(13.2 / 0.04)]
+    blocked = build_formulation("partner", VEHICLE, S4, MPCSettings(torque_moves=8))
+    full = build_formulation("partner", VEHICLE, S4, MPCSettings(torque_moves=0))
+    assert blocked.n == 8 + 50 and full.n == 100
+    plan = blocked.torque_plan(solve_osqp(*qp_data(blocked, measurement))[0])
+    P, q, A, lo, up = qp_data(full, measurement)
+    held = np.setdiff1d(np.arange(50), block_starts(50, 8))
+    rate = np.arange(full.m)[full.row_blocks["rate"]][held]
+    lo[rate] = up[rate] = 0.0  # rows D·gamma_a: the increments inside a block vanish
+    x_held = solve_clarabel(P, q, A, lo, up)
+    np.testing.assert_allclose(plan, full.torque_plan(x_held), atol=1e-5)
+    # Piecewise constant over the blocks, and not the unconstrained full plan.
+    np.testing.assert_array_equal(np.diff(plan)[held - 1], 0.0)
+    x_free = solve_clarabel(*qp_data(full, measurement))
+    assert np.abs(full.torque_plan(x_free) - plan).max() > 1e-3
+
+
+@pytest.mark.parametrize("moves", [10, 0])
 @pytest.mark.parametrize("mode", ["partner", "disturbance"])
-def test_qp_solution_matches_clarabel_and_sparse_transcription(mode, unassisted):
+def test_qp_solution_matches_clarabel_and_sparse_transcription(mode, moves, unassisted):
     measurement = unassisted[0][int(13.2 / 0.04)]  # in the arc, just after the distraction
-    condensed = build_formulation(mode, VEHICLE, S4)
-    sparse = build_formulation(mode, VEHICLE, S4, structure="sparse")
+    settings = MPCSettings(torque_moves=moves)
+    condensed = build_formulation(mode, VEHICLE, S4, settings)
+    sparse = build_formulation(mode, VEHICLE, S4, settings, structure="sparse")
     data_c = qp_data(condensed, measurement)
     x_osqp, _ = solve_osqp(*data_c)
     x_clarabel = solve_clarabel(*data_c)

@@ -44,16 +44,21 @@ SOLVED = int(osqp.SolverStatus.OSQP_SOLVED)
 def osqp_settings(settings: MPCSettings) -> dict[str, float | int | bool]:
     """OSQP options of the controller (also what an embedded OSQP must be generated with).
 
-    Measured on closed-loop QP sequences (``benchmarks/mpc_step_timing.py``): checking
-    termination every iteration lets a warm-started solve stop after one iteration
-    (median); over-relaxation 1.8 and a rho-update interval of 10 iterations cut the p99
-    from ~190 to ~90 iterations. An interval in iterations (OSQP's default 0 is based on
-    timing) keeps the iterates deterministic, hence reproducible by generated C.
+    Measured on closed-loop QP sequences (``benchmarks/mpc_step_timing.py``):
+    over-relaxation 1.8 and a rho-update interval of 10 iterations cut the p99 from ~190
+    to ~90 iterations (50 free torques); with 10 torque moves, checking termination every
+    5th iteration (``check_interval``) instead of every one cuts the p99 solve time from
+    ~160 to ~100 µs (a check costs about one iteration), while the median solve, which
+    then takes 5 iterations instead of 1, grows from ~9 to ~19 µs. Other rho, sigma,
+    scaling and tolerance values were no better. An interval in iterations (OSQP's
+    default 0 is based on timing) keeps the iterates deterministic, hence reproducible by
+    generated C.
     """
     return {"max_iter": settings.max_iter, "eps_abs": settings.eps_abs,
             "eps_rel": settings.eps_rel, "polishing": False, "warm_starting": True,
             "adaptive_rho": True, "adaptive_rho_interval": settings.rho_interval,
-            "check_termination": 1, "alpha": 1.8, "scaling": 10, "verbose": False}
+            "check_termination": settings.check_interval, "alpha": 1.8, "scaling": 10,
+            "verbose": False}
 
 
 class _Fast:

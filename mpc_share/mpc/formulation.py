@@ -42,26 +42,39 @@ Modes:
     driver does not react to the assist), held over each interval as the mean of its end
     values. ``e = (rho, gamma_d)``.
 
+Move blocking (``settings.torque_moves`` = ``n_b``, default 10): the torque is free at
+the first step of each of ``n_b`` blocks and held over the block
+(:func:`block_starts`: blocks of 1, 1, 2, 2, 4, … steps, geometrically longer towards
+the end of the horizon). The cost and the lane constraint still run over all ``N``
+prediction steps; only the plan has fewer degrees of freedom. Measured on the closed
+loop of the partner MPC (``meander`` nominal, gust, mismatch, the distraction arc):
+10 moves instead of 50 change max |y_cg| by at most 0.6 %, the conflict ratio by at
+most 3 % and the conflict energy by at most 6 %, and make OSQP's long solves (p99)
+about seven times faster (half the iterations, a third of the cost per iteration).
+``torque_moves = 0`` frees the torque at every step.
+
 Transcriptions:
 
 ``condensed`` (default)
-    ``w = (gamma_a,0 … gamma_a,N−1, s_1 … s_N)``, ``n = 2N``: the states are eliminated
+    ``w = (g_1 … g_nb, s_1 … s_N)``, ``n = n_b + N``: the states are eliminated
     through the Markov parameters ``M_i = C_o Ā^i B̄`` of the cost outputs, then the
     increments are replaced by the torque component of the augmented state,
     ``du = D·gamma_a − e_0·gamma_a_prev`` (a unimodular change of variables that halves
     OSQP's iterations on the hard steps: in ``du`` the torque cost has a condition number
-    ~N²). Rows lane_upper, lane_lower, slack, torque, rate (``m = 5N``). ``P`` (dense
-    N-by-N upper triangle for the torques, diagonal for the slacks) and the lane rows of
-    ``A`` change with the speed; the other rows are constant.
+    ~N²), and the torques by the block torques, ``gamma_a = T·g`` (``T`` is 0/1).
+    Rows lane_upper, lane_lower, slack (N each), torque, rate (one per block:
+    ``m = 3N + 2n_b``); the rate row of a block is the torque step at its start. ``P``
+    (dense upper triangle for the block torques, diagonal for the slacks) and the lane
+    rows of ``A`` change with the speed; the other rows are constant.
 ``sparse``
     ``w = (z_1 … z_N, du_0 … du_{N−1}, s_1 … s_N)``, ``n = N(nz + 2)``; the dynamics are
-    equality rows, first. ``P`` is constant, only ``A`` changes with the speed.
+    equality rows, first; move blocking bounds ``du`` to 0 inside the blocks. ``P`` is
+    constant, only ``A`` changes with the speed.
 
 Chosen by measurement (``benchmarks/mpc_step_timing.py``, closed loop on ``meander``):
-the condensed QP needs a median of 1 OSQP iteration (p99 ~40–70) against ~30 (p99 ~90)
-for the sparse one, and its step is about 7 times faster (median ~0.2 ms against
-~1.5 ms): with the dynamics as equality rows ADMM must also converge on them, on a KKT
-system six times larger.
+the sparse QP needs several times more OSQP iterations and its step is several times
+slower (the table is in the README): with the dynamics as equality rows ADMM must also
+converge on them, on a KKT system many times larger.
 """
 
 from __future__ import annotations
@@ -245,15 +258,52 @@ def _bounds(st: MPCSettings, y_max: ca.SX, N: int, lane_offset: ca.SX, torque_of
             rate_offset: ca.SX):
     """Lower and upper bounds of the rows lane_upper, lane_lower, slack, torque, rate.
 
-    The offsets (N each) are the parts of ``y_cg``, ``gamma_a`` and ``du`` that do not
-    depend on the decision vector (free response, previous torque).
+    The offsets are the parts of ``y_cg`` (N), ``gamma_a`` and ``du`` (one per torque
+    row, one per rate row) that do not depend on the decision vector (free response,
+    previous torque).
     """
     inf, ones = OSQP_INFTY, ca.DM.ones(N)
+    n_t, n_r = torque_offset.shape[0], rate_offset.shape[0]
     lower = ca.vertcat(-inf * ones, -y_max * ones - lane_offset, ca.DM.zeros(N),
-                       -st.gamma_a_max * ones - torque_offset, -st.rate_step * ones - rate_offset)
+                       -st.gamma_a_max * ca.DM.ones(n_t) - torque_offset,
+                       -st.rate_step * ca.DM.ones(n_r) - rate_offset)
     upper = ca.vertcat(y_max * ones - lane_offset, inf * ones, inf * ones,
-                       st.gamma_a_max * ones - torque_offset, st.rate_step * ones - rate_offset)
+                       st.gamma_a_max * ca.DM.ones(n_t) - torque_offset,
+                       st.rate_step * ca.DM.ones(n_r) - rate_offset)
     return lower, upper
+
+
+def block_starts(horizon: int, moves: int) -> np.ndarray:
+    """First prediction step of each torque block (move blocking), ``moves`` blocks.
+
+    The first blocks are one step long; the lengths then grow geometrically towards the
+    end of the horizon, where only the trend of the plan matters (the controller applies
+    the first torque only): 1, 1, 2, 2, 4, 4, 5, 8, 10, 13 steps for 10 moves over 50.
+    ``moves`` of 0 or at least ``horizon`` gives one block per step (no blocking).
+    """
+    if moves <= 0 or moves >= horizon:
+        return np.arange(horizon)
+    if moves == 1:
+        return np.zeros(1, dtype=np.int64)
+    # Ratio r of the geometric lengths 1, r, r², … summing to the horizon (bisection).
+    low, high = 1.0, 2.0
+    while sum(high**i for i in range(moves)) < horizon:
+        high *= 2.0
+    for _ in range(100):
+        r = 0.5 * (low + high)
+        low, high = (r, high) if sum(r**i for i in range(moves)) < horizon else (low, r)
+    ends = np.cumsum([high**i for i in range(moves)])
+    starts = [0]
+    for b in range(1, moves):
+        # At least one step per block, and room left for the blocks still to come.
+        starts.append(int(min(max(round(ends[b - 1]), starts[-1] + 1), horizon - (moves - b))))
+    return np.array(starts, dtype=np.int64)
+
+
+def block_map(horizon: int, moves: int) -> np.ndarray:
+    """Index of the torque variable applied at each prediction step ``k = 0…N−1``."""
+    starts = block_starts(horizon, moves)
+    return np.searchsorted(starts, np.arange(horizon), side="right") - 1
 
 
 def _condensed(pb: _Problem, st: MPCSettings, params: dict[str, ca.SX]):
@@ -300,18 +350,30 @@ def _condensed(pb: _Problem, st: MPCSettings, params: dict[str, ca.SX]):
     # torque component of the augmented state (better conditioned, see the module doc).
     gamma_prev = params["gamma_a_prev"]
     D = ca.SX(ca.sparsify(ca.DM(np.eye(N) - np.eye(N, k=-1))))
-    first = ca.DM.zeros(N)
+    # Move blocking gamma_a = T·g: g holds one torque per block (T = I without blocking).
+    blocks = block_map(N, st.torque_moves)
+    starts = block_starts(N, st.torque_moves)
+    nb = starts.size
+    T_dm = ca.DM(N, nb)
+    for k, b in enumerate(blocks):
+        T_dm[k, b] = 1
+    T = ca.SX(T_dm)
+    # Only the first step of a block moves the torque: its rate rows are the others' zeros.
+    DT = ca.mtimes(D, T)[starts.tolist(), :]
+    first = ca.DM.zeros(nb)
     first[0] = 1
-    zero, eye = ca.SX(N, N), ca.SX.eye(N)
-    P = ca.blockcat([[ca.triu(ca.mtimes(D.T, ca.mtimes(P_du, D))), zero],
-                     [zero, 2 * st.lane_penalty_quad * eye]])
-    q = ca.vertcat(ca.mtimes(D.T, q_du - P_du[:, 0] * gamma_prev),
+    eye, eye_b = ca.SX.eye(N), ca.SX.eye(nb)
+    P_gamma = ca.mtimes(T.T, ca.mtimes(ca.mtimes(D.T, ca.mtimes(P_du, D)), T))
+    P = ca.blockcat([[ca.triu(P_gamma), ca.SX(nb, N)],
+                     [ca.SX(N, nb), 2 * st.lane_penalty_quad * eye]])
+    q = ca.vertcat(ca.mtimes(T.T, ca.mtimes(D.T, q_du - P_du[:, 0] * gamma_prev)),
                    st.lane_penalty * ca.DM.ones(N))
     # Rows: lane_upper, lane_lower (y_cg ∓ s), slack (s), torque (gamma_a), rate (du).
-    G = ca.mtimes(G_y, D)
-    A = ca.blockcat([[G, -eye], [G, eye], [zero, eye], [eye, zero], [D, zero]])
+    G = ca.mtimes(ca.mtimes(G_y, D), T)
+    A = ca.blockcat([[G, -eye], [G, eye], [ca.SX(N, nb), eye], [eye_b, ca.SX(nb, N)],
+                     [DT, ca.SX(nb, N)]])
     lower, upper = _bounds(st, params["y_max"], N, y_free - G_y[:, 0] * gamma_prev,
-                           ca.SX(N, 1), -first * gamma_prev)
+                           ca.SX(nb, 1), -first * gamma_prev)
     return P, q, A, lower, upper
 
 
@@ -340,8 +402,12 @@ def _sparse(pb: _Problem, st: MPCSettings, params: dict[str, ca.SX]):
     zero = ca.DM.zeros(n)
     g0 = ca.substitute(g, w, zero)
     lower, upper = _bounds(st, params["y_max"], N, ca.SX(N, 1), ca.SX(N, 1), ca.SX(N, 1))
-    lower = ca.vertcat(ca.DM.zeros(N * nz), lower) - g0
-    upper = ca.vertcat(ca.DM.zeros(N * nz), upper) - g0
+    # Move blocking: the torque moves only at the first step of a block (du = 0 elsewhere).
+    moves = ca.DM.zeros(N)
+    moves[block_starts(N, st.torque_moves).tolist()] = 1
+    mask = ca.vertcat(ca.DM.ones(4 * N), moves)
+    lower = ca.vertcat(ca.DM.zeros(N * nz), lower * mask) - g0
+    upper = ca.vertcat(ca.DM.zeros(N * nz), upper * mask) - g0
     return ca.triu(H), ca.substitute(grad, w, zero), ca.jacobian(g, w), lower, upper
 
 
@@ -398,7 +464,9 @@ class QPFormulation:
         """Row slices of ``A``: (dynamics,) lane_upper, lane_lower, slack, torque, rate."""
         N = self.horizon
         sizes = [("dynamics", N * self.nz)] if self.structure == "sparse" else []
-        sizes += [(name, N) for name in ("lane_upper", "lane_lower", "slack", "torque", "rate")]
+        nb = self.n_torques if self.structure == "condensed" else N
+        sizes += [(name, N) for name in ("lane_upper", "lane_lower", "slack")]
+        sizes += [(name, nb) for name in ("torque", "rate")]
         blocks, start = {}, 0
         for name, size in sizes:
             blocks[name] = slice(start, start + size)
@@ -419,11 +487,19 @@ class QPFormulation:
         return sp.csc_matrix((np.asarray(values, dtype=float).ravel(), indices, indptr),
                              shape=shape)
 
+    @property
+    def n_torques(self) -> int:
+        """Number of torque variables: ``N``, or the blocks of ``settings.torque_moves``."""
+        return self.n - self.horizon if self.structure == "condensed" else self.horizon
+
     @cached_property
     def torque_index(self) -> np.ndarray:
-        """Indices in the QP variables of the torques ``gamma_a,0 … gamma_a,N−1`` (N·m)."""
+        """Indices in the QP variables of the torques ``gamma_a,0 … gamma_a,N−1`` (N·m).
+
+        With move blocking, the steps of one block share an index.
+        """
         if self.structure == "condensed":
-            return np.arange(self.horizon)
+            return block_map(self.horizon, self.settings.torque_moves)
         return np.arange(self.horizon) * self.nz + self.nx
 
     def initial_iterate(self) -> tuple[np.ndarray, np.ndarray]:

@@ -73,8 +73,16 @@ class MPCSettings:
         track's tangent-point table along the previewed arc length at the measured
         offset), ``held`` (the measured far angle held) or ``linear`` (``D_far·rho``).
     structure : str
-        QP transcription: ``condensed`` (states eliminated, 2N variables; default, chosen
-        by measurement) or ``sparse`` (states kept as variables, N(nz + 2) variables).
+        QP transcription: ``condensed`` (states eliminated, ``torque_moves + N``
+        variables; default, chosen by measurement) or ``sparse`` (states kept as
+        variables, N(nz + 2) variables).
+    torque_moves : int
+        Move blocking: number of free torque values over the horizon (the first blocks
+        one step long, then geometrically longer, see
+        :func:`mpc_share.mpc.formulation.block_starts`); 0 frees the torque at every step.
+        The default 10 was chosen by closed-loop measurement: the lane keeping and the
+        conflict metrics of 50 free torques, with OSQP's slow solves (p99) about seven
+        times faster.
     speed_tolerance : float
         The QP matrices are re-discretised when the speed moved more than this from the
         speed of the current matrices, m/s.
@@ -87,6 +95,11 @@ class MPCSettings:
     rho_interval : int
         OSQP adaptive-rho interval in iterations (a fixed count keeps runs deterministic
         and identical to the generated C solver; 0 would make it depend on timing).
+    check_interval : int
+        OSQP checks termination every this many iterations. A check (residual norms,
+        three matrix-vector products) costs about as much as an iteration; checking every
+        5th halves the time of the long solves that set the p99, at the price of 5
+        iterations for the solves that would stop after 1.
     """
 
     dt: float = 0.04
@@ -105,6 +118,7 @@ class MPCSettings:
     lane_backoff: float = 0.1
     far_preview: str = "tangent"
     structure: str = "condensed"
+    torque_moves: int = 10
     speed_tolerance: float = 0.05
     v_min: float = 8.0
     v_max: float = 35.0
@@ -112,6 +126,7 @@ class MPCSettings:
     eps_abs: float = 1e-3
     eps_rel: float = 1e-3
     rho_interval: int = 10
+    check_interval: int = 5
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -133,12 +148,13 @@ class MPCSettings:
             else:
                 object.__setattr__(self, f.name, float(value))
         positive = ("dt", "horizon", "q_y", "gamma_a_max", "rate_max", "lane_penalty",
-                    "speed_tolerance", "v_min", "max_iter", "eps_abs", "rho_interval")
+                    "speed_tolerance", "v_min", "max_iter", "eps_abs", "rho_interval",
+                    "check_interval")
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ParameterError(f"MPCSettings.{name} must be > 0, got {getattr(self, name)}")
-        for name in ("q_psi", "w_share", "r_gamma", "r_rate", "terminal_factor", "lane_backoff",
-                     "lane_penalty_quad", "eps_rel"):
+        for name in ("torque_moves", "q_psi", "w_share", "r_gamma", "r_rate", "terminal_factor",
+                     "lane_backoff", "lane_penalty_quad", "eps_rel"):
             if getattr(self, name) < 0:
                 raise ParameterError(f"MPCSettings.{name} must be >= 0, got {getattr(self, name)}")
         if not 0 < self.alpha < 1:
