@@ -366,7 +366,7 @@ def run_benchmark(
             c_sweep = run_c_bench(folder, folder / "sweep.bin", one, realtime=realtime,
                                   pause_us=PAUSE_US)
             sweep_report = {
-                "python": timing_stats(sweep_run.step_us).to_dict(),
+                "python": timing_stats(sweep_run.step_us[1:]).to_dict(),
                 "c": timing_stats(c_sweep["step_us"]).to_dict(),
                 "matrix_update_steps": int(c_sweep["matrices_updated"].sum()),
                 "c_update_steps_median_us": float(np.median(
@@ -381,7 +381,9 @@ def run_benchmark(
     ks = peer["steps"][solved]
     previous = np.concatenate([[0.0], run.gamma_a[:-1]])[ks]
     peer_gamma = _limit(peer["gamma_plan0"][solved], previous, st)
-    python, c, c2 = (timing_stats(py_one.step_us), timing_stats(c_one["step_us"]),
+    # The Python controller's first step sets OSQP up (allocation, symbolic and numeric
+    # factorisation), which a real-time target does at initialisation: timed apart.
+    python, c, c2 = (timing_stats(py_one.step_us[1:]), timing_stats(c_one["step_us"]),
                      timing_stats(c_two["step_us"]))
     peer_stats = timing_stats(peer["step_us"])
     return {
@@ -392,7 +394,8 @@ def run_benchmark(
         "horizon": horizon,
         "cpu": cpu_model(),
         "cores": 1,
-        "cores_2": {"python": timing_stats(py_two.step_us).to_dict(), "c": c2.to_dict()},
+        "cores_2": {"python": timing_stats(py_two.step_us[1:]).to_dict(), "c": c2.to_dict()},
+        "python_setup_step_us": float(py_one.step_us[0]),
         "ratios": {
             "peer_over_c_median": peer_stats.median_us / c.median_us,
             "peer_over_c_p99": peer_stats.p99_us / c.p99_us,
@@ -425,7 +428,8 @@ def run_benchmark(
         "settings": {
             "mpc": st.to_dict(), "osqp": osqp_settings(st), "ipopt": IPOPT_OPTIONS,
             "c_flags": "gcc -O2 -Wall -Wextra -Werror", "precision": "double",
-            "timers": {"python": "time.perf_counter around SharedControlMPC.solve",
+            "timers": {"python": "time.perf_counter around SharedControlMPC.solve (the "
+                                 "first step, which sets OSQP up, is reported apart)",
                        "c": "clock_gettime(CLOCK_MONOTONIC) around mpc_share_step",
                        "peer": "time.perf_counter around the nlpsol call"},
             "pinning": f"1 core: {sorted(one)}; 2 cores: {sorted(two)} (os.sched_setaffinity)",
@@ -433,7 +437,7 @@ def run_benchmark(
             "pause_between_steps_us": PAUSE_US,
             "load_average_at_start": list(load_start),
         },
-        "samples_us": {"python": py_one.step_us, "c": c_one["step_us"],
+        "samples_us": {"python": py_one.step_us[1:], "c": c_one["step_us"],
                        "peer": peer["step_us"]},
     }
 
@@ -495,6 +499,8 @@ def format_report(report: dict[str, Any]) -> str:
               f"p99 {run['qp_iter']['p99']:g}, max {run['qp_iter']['max']} (max_iter "
               f"{report['settings']['osqp']['max_iter']}); plan/zero fallbacks: "
               f"{run['fallback_steps']} steps; matrix updates: {run['matrix_update_steps']} steps"]
+    lines.append(f"Python's first step (OSQP set-up, not in its rows): "
+                 f"{report['python_setup_step_us']:.0f} µs")
     if sweep:
         lines.append(f"10–30 m/s sweep: {sweep['matrix_update_steps']} matrix-update steps; "
                      f"C torques equal the Python ones: {sweep['c_check']}")

@@ -71,8 +71,8 @@ __all__ = [
 # N·m. Double: the C step repeats the controller's arithmetic (measured difference: 0).
 # Single precision: the whole step runs in float and OSQP's stopping test is met at other
 # iterations than in double; on the default reference run (partner, N = 50) the
-# differences were median 1e-3, p99 0.12, max 0.20 N·m, so the bound is 5 % of the
-# default 5 N·m torque limit.
+# differences were at most 0.20 N·m with 50 free torques and 0.10 N·m with the default
+# 10 torque moves, so the bound is 5 % of the default 5 N·m torque limit.
 DOUBLE_TOLERANCE = 1e-6
 FLOAT_TOLERANCE = 0.25
 

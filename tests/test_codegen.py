@@ -6,6 +6,7 @@ closed-loop run with the Python controller's (bound 1e-6 N·m). Building takes a
 minute on two cores; the single-precision build is marked ``slow``.
 """
 
+import json
 import re
 import shutil
 import subprocess
@@ -193,3 +194,29 @@ def test_bench_cli_bad_input(capsys, args):
     code, out, err = _cli(capsys, "bench", *args)
     assert code == 2 and out == ""
     assert err.startswith("error:") and len(err.strip().splitlines()) == 1
+
+
+@needs_cc
+@pytest.mark.slow
+def test_bench_json_times_all_three_on_one_run(capsys, tmp_path):
+    """``mpc-share bench --json`` on a short run: C equals Python, every part is timed."""
+    plot = tmp_path / "times.png"
+    code, out, err = _cli(capsys, "bench", "--steps", "60", "--peer-every", "20",
+                          "--no-sweep", "--json", "--plot", str(plot))
+    assert code == 0, err
+    report = json.loads(out)
+    assert report["c_matches_python"]["passed"] and report["c_matches_python"][
+        "max_abs_diff_Nm"] <= DOUBLE_TOLERANCE
+    assert report["horizon"] == 50 and report["run"]["steps"] == 60
+    # Python's first step (OSQP set-up) is reported apart; C and Python time the same steps.
+    assert report["python"]["steps"] == 59 and report["c"]["steps"] == 60
+    assert report["python_setup_step_us"] > 0
+    assert report["peer"]["steps"] == 3 and report["peer_vs_osqp"]["ipopt_not_solved"] == 0
+    for name in ("python", "c", "peer"):
+        s = report[name]
+        assert 0 < s["median_us"] <= s["p90_us"] <= s["p99_us"] <= s["max_us"]
+    ratio = report["peer"]["median_us"] / report["c"]["median_us"]
+    assert report["ratios"]["peer_over_c_median"] == pytest.approx(ratio)
+    assert report["settings"]["osqp"]["check_termination"] == report["settings"]["mpc"][
+        "check_interval"]
+    assert plot.stat().st_size > 0
