@@ -1286,10 +1286,10 @@ and fails unless every torque agrees within $tolerance N.m (and, in double preci
 every step takes the same branch: QP torque, plan fallback or zero fallback). The
 double-precision bound is 1e-6 N.m (the export reproduces the Python controller's
 arithmetic: the same generated expressions, the same OSQP sources and settings). In
-single precision the whole step runs in float; OSQP's stopping test (eps 1e-4) is then
-met at other iterations than in double, and two iterates that both meet it differ in
-torque by up to about 0.2 N.m on the reference run, so the float bound is
-$float_tolerance N.m (see `mpc_share.codegen.FLOAT_TOLERANCE`).
+single precision the whole step runs in float; OSQP's stopping test is then met at
+other iterations than in double, and two iterates that both meet it differ in torque by
+up to about 0.1 N.m on the default reference run (0.2 N.m with 50 free torques), so the
+float bound is $float_tolerance N.m (see `mpc_share.codegen.FLOAT_TOLERANCE`).
 
 Layout of `reference.bin` (little-endian float64): 4 header values `(1, N, steps,
 record length)`, then one record per step: `t` (s), `s` (m), the 10 measurements in the
