@@ -13,9 +13,10 @@ One 120 s log at 100 Hz (S1 on `meander`, 40–90 km/h, motor noise 1 N·m, sens
   project's fast, L-stable simulator;
 - baseline B, what a typical user would write: the same least squares, but simulating the
   same ODE (`IdentModel.rhs`) with `scipy.integrate.solve_ivp(method="LSODA")` (the model
-  is stiff at small tau_p) and the inputs interpolated linearly. One simulation is
+  is stiff at small tau_p), the inputs interpolated linearly and a finite-difference step
+  of 1e-3 (the default one sees only the integrator's noise). One simulation is
   timed; its solve time is projected as (evaluations baseline A needed) × (time of one
-  simulation), because a full run takes most of an hour (`--full-typical` runs it);
+  simulation), unless `--full-typical` runs it to convergence (minutes to an hour);
 - 20 random initial guesses uniform inside the bounds, for both: share that reach the
   optimum found from `paper:default` (every parameter within 0.1 %, tau_p within 1e-4 s).
 
@@ -111,7 +112,12 @@ class SingleShooting:
     def solve(self, start: np.ndarray) -> tuple[np.ndarray, bool]:
         lower, upper = bounds()
         x0 = np.clip(start, lower, upper) / SCALE
-        result = least_squares(self.residual, x0, bounds=(lower / SCALE, upper / SCALE))
+        # Through an adaptive integrator (rtol 1e-6) the default finite-difference step
+        # (~1e-8) measures the integrator's noise: baseline B then "converges" at its
+        # start (measured: 16 simulations, parameters unchanged). A step of 1e-3 works.
+        step = 1e-3 if self.simulator == "solve_ivp" else None
+        result = least_squares(self.residual, x0, bounds=(lower / SCALE, upper / SCALE),
+                               diff_step=step)
         return result.x * SCALE, bool(result.success)
 
 
@@ -163,11 +169,16 @@ def main() -> dict:
     t0 = time.perf_counter()
     typical.residual(load_driver("paper:default").to_vector() / SCALE)
     typical_sim = time.perf_counter() - t0
-    typical_solve = None
+    typical_solve, typical_outcome = None, None
     if args.full_typical:
+        typical.evaluations = 0
         t0 = time.perf_counter()
-        typical.solve(load_driver("paper:default").to_vector())
+        typical_values, typical_ok = typical.solve(load_driver("paper:default").to_vector())
         typical_solve = time.perf_counter() - t0
+        # Did it reach the optimum (the same criterion as the random starts)?
+        typical_outcome = {"success": typical_ok, "residual_evaluations": typical.evaluations,
+                           "same_optimum_as_ours": same(typical_values, reference),
+                           "values": dict(zip(NAMES, typical_values.tolist(), strict=True))}
 
     rng = np.random.default_rng(0)
     starts = lower + (upper - lower) * rng.uniform(size=(STARTS, len(NAMES)))
@@ -197,6 +208,7 @@ def main() -> dict:
         "typical_user": {"one_simulation_s": typical_sim,
                          "projected_solve_s": typical_sim * baseline_evals,
                          "measured_solve_s": typical_solve,
+                         "measured_outcome": typical_outcome,
                          "speedup_projected": typical_sim * baseline_evals
                          / statistics.median(library)},
         "random_starts": {"count": STARTS, "ours_same_optimum": float(np.mean(ours_same)),
@@ -223,7 +235,8 @@ def markdown(r: dict) -> str:
     rows = [
         "# Identification speed and robustness",
         "",
-        "`python benchmarks/identify_speed.py` — S1, 120 s at 100 Hz (identification on "
+        "`python benchmarks/identify_speed.py" + (" --full-typical" if measured else "")
+        + "` — S1, 120 s at 100 Hz (identification on "
         f"the first {r['log']['identification_samples']} samples), {r['cores']} cores. "
         "Baseline A: `scipy.optimize.least_squares`, single shooting, finite differences, "
         "on this project's compiled discretised model. Baseline B (what a typical user "
@@ -240,7 +253,11 @@ def markdown(r: dict) -> str:
         f"| estimator from `paper:default` (in-process) | {lib['median']:.2f} s "
         f"({lib['iterations']} IPOPT iterations) | {r['baseline_wall_s']:.1f} s "
         f"({r['baseline_residual_evaluations']} simulations) | "
-        + (f"{measured:.0f} s" if measured else
+        + (f"{measured:.0f} s ({typical['measured_outcome']['residual_evaluations']} "
+           f"simulations; "
+           + ("reaches the same optimum" if typical["measured_outcome"]["same_optimum_as_ours"]
+              else "stops away from the optimum") + ")"
+           if measured else
            f"≈ {typical['projected_solve_s']:.0f} s projected "
            f"({typical['one_simulation_s']:.1f} s per simulation)") + " |",
         f"| speed-up of this project | 1× | {r['speedup_vs_baseline']:.1f}× | "
