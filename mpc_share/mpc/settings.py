@@ -98,8 +98,8 @@ class MPCSettings:
     check_interval : int
         OSQP checks termination every this many iterations. A check (residual norms,
         three matrix-vector products) costs about as much as an iteration; checking every
-        5th halves the time of the long solves that set the p99, at the price of 5
-        iterations for the solves that would stop after 1.
+        5th cuts the time of the long solves that set the p99 by about a third (measured
+        160 → 102 µs), at the price of 5 iterations for the solves that would stop after 1.
     """
 
     dt: float = 0.04
