@@ -271,6 +271,13 @@ def _limit(target: np.ndarray, previous: np.ndarray, st: MPCSettings) -> np.ndar
     return np.clip(previous + step, -st.gamma_a_max, st.gamma_a_max)
 
 
+def _steady_us(run) -> np.ndarray:
+    """Step times (µs) of a timed Python run without its first step, which sets OSQP up
+    (allocation, symbolic and numeric factorisation): a real-time target does that at
+    initialisation, so it is reported apart (``python_setup_step_us``)."""
+    return run.step_us[1:]
+
+
 def run_benchmark(
     *,
     horizon: int = 50,
@@ -366,7 +373,7 @@ def run_benchmark(
             c_sweep = run_c_bench(folder, folder / "sweep.bin", one, realtime=realtime,
                                   pause_us=PAUSE_US)
             sweep_report = {
-                "python": timing_stats(sweep_run.step_us[1:]).to_dict(),
+                "python": timing_stats(_steady_us(sweep_run)).to_dict(),
                 "c": timing_stats(c_sweep["step_us"]).to_dict(),
                 "matrix_update_steps": int(c_sweep["matrices_updated"].sum()),
                 "c_update_steps_median_us": float(np.median(
@@ -381,9 +388,7 @@ def run_benchmark(
     ks = peer["steps"][solved]
     previous = np.concatenate([[0.0], run.gamma_a[:-1]])[ks]
     peer_gamma = _limit(peer["gamma_plan0"][solved], previous, st)
-    # The Python controller's first step sets OSQP up (allocation, symbolic and numeric
-    # factorisation), which a real-time target does at initialisation: timed apart.
-    python, c, c2 = (timing_stats(py_one.step_us[1:]), timing_stats(c_one["step_us"]),
+    python, c, c2 = (timing_stats(_steady_us(py_one)), timing_stats(c_one["step_us"]),
                      timing_stats(c_two["step_us"]))
     peer_stats = timing_stats(peer["step_us"])
     return {
@@ -394,7 +399,7 @@ def run_benchmark(
         "horizon": horizon,
         "cpu": cpu_model(),
         "cores": 1,
-        "cores_2": {"python": timing_stats(py_two.step_us[1:]).to_dict(), "c": c2.to_dict()},
+        "cores_2": {"python": timing_stats(_steady_us(py_two)).to_dict(), "c": c2.to_dict()},
         "python_setup_step_us": float(py_one.step_us[0]),
         "ratios": {
             "peer_over_c_median": peer_stats.median_us / c.median_us,
@@ -437,7 +442,7 @@ def run_benchmark(
             "pause_between_steps_us": PAUSE_US,
             "load_average_at_start": list(load_start),
         },
-        "samples_us": {"python": py_one.step_us[1:], "c": c_one["step_us"],
+        "samples_us": {"python": _steady_us(py_one), "c": c_one["step_us"],
                        "peer": peer["step_us"]},
     }
 

@@ -255,21 +255,21 @@ def _problem(mode: str, vehicle: VehicleParams, driver: DriverParams, st: MPCSet
 
 
 def _bounds(st: MPCSettings, y_max: ca.SX, N: int, lane_offset: ca.SX, torque_offset: ca.SX,
-            rate_offset: ca.SX):
+            rate_offset: ca.SX, rate_open: ca.DM | None = None):
     """Lower and upper bounds of the rows lane_upper, lane_lower, slack, torque, rate.
 
     The offsets are the parts of ``y_cg`` (N), ``gamma_a`` and ``du`` (one per torque
     row, one per rate row) that do not depend on the decision vector (free response,
-    previous torque).
+    previous torque). ``rate_open`` (one per rate row, default all 1) is 1 where the
+    torque may move and 0 where a rate row holds it (inside a move-blocking block).
     """
     inf, ones = OSQP_INFTY, ca.DM.ones(N)
     n_t, n_r = torque_offset.shape[0], rate_offset.shape[0]
+    rate = st.rate_step * (ca.DM.ones(n_r) if rate_open is None else rate_open)
     lower = ca.vertcat(-inf * ones, -y_max * ones - lane_offset, ca.DM.zeros(N),
-                       -st.gamma_a_max * ca.DM.ones(n_t) - torque_offset,
-                       -st.rate_step * ca.DM.ones(n_r) - rate_offset)
+                       -st.gamma_a_max * ca.DM.ones(n_t) - torque_offset, -rate - rate_offset)
     upper = ca.vertcat(y_max * ones - lane_offset, inf * ones, inf * ones,
-                       st.gamma_a_max * ca.DM.ones(n_t) - torque_offset,
-                       st.rate_step * ca.DM.ones(n_r) - rate_offset)
+                       st.gamma_a_max * ca.DM.ones(n_t) - torque_offset, rate - rate_offset)
     return lower, upper
 
 
@@ -401,13 +401,13 @@ def _sparse(pb: _Problem, st: MPCSettings, params: dict[str, ca.SX]):
     H, grad = ca.hessian(cost, w)
     zero = ca.DM.zeros(n)
     g0 = ca.substitute(g, w, zero)
-    lower, upper = _bounds(st, params["y_max"], N, ca.SX(N, 1), ca.SX(N, 1), ca.SX(N, 1))
     # Move blocking: the torque moves only at the first step of a block (du = 0 elsewhere).
     moves = ca.DM.zeros(N)
     moves[block_starts(N, st.torque_moves).tolist()] = 1
-    mask = ca.vertcat(ca.DM.ones(4 * N), moves)
-    lower = ca.vertcat(ca.DM.zeros(N * nz), lower * mask) - g0
-    upper = ca.vertcat(ca.DM.zeros(N * nz), upper * mask) - g0
+    lower, upper = _bounds(st, params["y_max"], N, ca.SX(N, 1), ca.SX(N, 1), ca.SX(N, 1),
+                           rate_open=moves)
+    lower = ca.vertcat(ca.DM.zeros(N * nz), lower) - g0
+    upper = ca.vertcat(ca.DM.zeros(N * nz), upper) - g0
     return ca.triu(H), ca.substitute(grad, w, zero), ca.jacobian(g, w), lower, upper
 
 
