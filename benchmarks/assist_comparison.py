@@ -20,9 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mpc_share.metrics import lane_half_margin
-from mpc_share.mpc import MPCSettings
-from mpc_share.mpc.evaluation import (
+from mpc_share.experiments import (
     Scenario,
     compare,
     distraction_scenario,
@@ -32,8 +30,10 @@ from mpc_share.mpc.evaluation import (
     run_scenario,
     standard_scenarios,
 )
+from mpc_share.mpc import MPCSettings
 from mpc_share.params import load_vehicle
 from mpc_share.road import load_track
+from mpc_share.sim import lane_half_margin
 
 MODES = ("none", "mpc-disturbance", "mpc-partner")
 

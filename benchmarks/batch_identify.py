@@ -17,12 +17,11 @@ from pathlib import Path
 
 import numpy as np
 
-from mpc_share.batch import BatchOptions, identify_batch
-from mpc_share.io import write_log
+from mpc_share.identification import BatchOptions, identify_batch
+from mpc_share.logs import write_log
 from mpc_share.params import DriverParams, load_driver, load_vehicle
 from mpc_share.road import load_track
-from mpc_share.simulate import simulate
-from mpc_share.speed import sinusoidal_profile
+from mpc_share.sim import simulate, sinusoidal_profile
 
 RESULTS = Path(__file__).parent / "results"
 NAMES = DriverParams.names()

@@ -26,11 +26,11 @@ from pathlib import Path
 
 import numpy as np
 
-from mpc_share.identify import identify, resolve_range
-from mpc_share.models.driver import TAU_P_FLOOR
+from mpc_share.dynamics import TAU_P_FLOOR
+from mpc_share.identification import identify, resolve_range
 from mpc_share.params import DRIVER_UNITS, DriverParams, load_driver, load_vehicle
 from mpc_share.road import load_track
-from mpc_share.simulate import simulate
+from mpc_share.sim import simulate
 
 RESULTS = Path(__file__).parent / "results"
 NAMES = DriverParams.names()

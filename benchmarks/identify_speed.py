@@ -8,7 +8,7 @@ One 120 s log at 100 Hz (S1 on `meander`, 40–90 km/h, motor noise 1 N·m, sens
   cache warm and, once, cold (empty cache: includes the C compilation);
 - the library call `identify()` in-process;
 - baseline A: `scipy.optimize.least_squares` on the SAME discretised model (the compiled
-  step of `mpc_share.ident_model`), single shooting from the data-initialised state,
+  step of `mpc_share.identification._model`), single shooting from the data-initialised state,
   finite-difference Jacobian, the same bounds — a strong baseline that shares this
   project's fast, L-stable simulator;
 - baseline B, what a typical user would write: the same least squares, but simulating the
@@ -40,13 +40,12 @@ import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.optimize import least_squares
 
-from mpc_share.ident_model import build_ident_model
-from mpc_share.identify import DEFAULT_BOUNDS, identify
-from mpc_share.io import write_log
-from mpc_share.models.driver import TAU_P_FLOOR
+from mpc_share.dynamics import TAU_P_FLOOR
+from mpc_share.identification import DEFAULT_BOUNDS, build_ident_model, identify
+from mpc_share.logs import write_log
 from mpc_share.params import DriverParams, load_driver, load_vehicle
 from mpc_share.road import load_track
-from mpc_share.simulate import simulate
+from mpc_share.sim import simulate
 
 RESULTS = Path(__file__).parent / "results"
 NAMES = DriverParams.names()

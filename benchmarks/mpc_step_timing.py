@@ -29,7 +29,7 @@ import numpy as np
 from mpc_share.mpc import MPCSettings, SharedControlMPC
 from mpc_share.params import load_driver, load_vehicle
 from mpc_share.road import load_track
-from mpc_share.simulate import simulate
+from mpc_share.sim import simulate
 
 
 def cpu_model() -> str:

@@ -1,9 +1,9 @@
-"""MPC step timing: Python controller vs generated C step vs an IPOPT peer (issue 5).
+"""MPC step timing: Python controller vs generated C step vs an IPOPT peer.
 
 One closed-loop run of the nominal driver (``paper:S1``) on ``meander`` at 60 km/h with the
-shared-control MPC (partner mode, N = 50) assisting; see :mod:`mpc_share.bench` for what
-is timed and how. Also replays a 10–30 m/s speed sweep (QP matrices rebuilt at most
-steps) through the C step. Writes ``results/mpc_timing.{md,json,png}``.
+shared-control MPC (partner mode, N = 50) assisting; see :mod:`mpc_share.experiments` (the
+benchmark runner) for what is timed and how. Also replays a 10–30 m/s speed sweep (QP
+matrices rebuilt at most steps) through the C step. Writes ``results/mpc_timing.{md,json,png}``.
 
     python benchmarks/mpc_timing.py [--steps N] [--peer-every K] [--no-realtime]
 
@@ -20,9 +20,9 @@ import json
 import sys
 from pathlib import Path
 
-from mpc_share.atomic import write_files
-from mpc_share.bench import format_report, realtime_available, run_benchmark, save_histogram
-from mpc_share.mpc.settings import MPCSettings
+from mpc_share._atomic import write_files
+from mpc_share.experiments import format_report, realtime_available, run_benchmark, save_histogram
+from mpc_share.mpc import MPCSettings
 
 RESULTS = Path(__file__).parent / "results"
 

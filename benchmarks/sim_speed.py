@@ -16,7 +16,7 @@ from pathlib import Path
 
 from mpc_share.params import load_driver, load_vehicle
 from mpc_share.road import load_track
-from mpc_share.simulate import simulate
+from mpc_share.sim import simulate
 
 RESULTS = Path(__file__).parent / "results"
 

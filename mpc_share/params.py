@@ -35,12 +35,9 @@ class ParameterError(ValueError):
 
 @lru_cache(maxsize=1)
 def _data_root() -> Path:
-    # A source checkout (editable install, tests) keeps the data in ``models/`` beside the
-    # package; a wheel installs the same folder as the package ``mpc_share._data``.
-    checkout = Path(__file__).resolve().parent.parent / "models"
-    if (checkout / "drivers").is_dir():
-        return checkout
-    return Path(str(resources.files("mpc_share._data")))
+    # The built-in TOML sets live inside the package (``mpc_share/data``); the repository's
+    # ``models/`` folder is a symbolic link to it.
+    return Path(str(resources.files("mpc_share.data")))
 
 
 def data_path(kind: str, name: str) -> Path:

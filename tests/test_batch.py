@@ -5,12 +5,11 @@ import json
 
 import pytest
 
-from mpc_share.batch import BatchOptions, find_logs, identify_batch, result_path
-from mpc_share.io import write_log
+from mpc_share.identification import BatchOptions, find_logs, identify_batch, result_path
+from mpc_share.logs import write_log
 from mpc_share.params import load_driver, load_vehicle
 from mpc_share.road import load_track
-from mpc_share.simulate import simulate
-from mpc_share.speed import sinusoidal_profile
+from mpc_share.sim import simulate, sinusoidal_profile
 
 
 def _make_logs(folder, drivers=("S1", "S3", "S5"), duration=80.0):
@@ -101,8 +100,8 @@ def test_same_log_in_every_format_gives_identical_results(logs, tmp_path):
     pytest.importorskip("asammdf")
     from asammdf import MDF, Signal
 
-    from mpc_share.identify import identify
-    from mpc_share.io import read_log
+    from mpc_share.identification import identify
+    from mpc_share.logs import read_log
 
     log = read_log(logs / "driver_S1.csv")
     write_log(tmp_path / "log.parquet", log)

@@ -19,7 +19,7 @@ def run(capsys, *args):
 
 @pytest.mark.parametrize("driver,speed", [("paper:default", 18.0), ("paper:S3", 27.0)])
 def test_analyze_json_poles(capsys, driver, speed):
-    from mpc_share.models.dvr import linearize
+    from mpc_share.dynamics import linearize
     from mpc_share.params import load_driver, load_vehicle
 
     code, out, _ = run(capsys, "analyze", "--driver", driver, "--speed", str(speed), "--json")

@@ -14,7 +14,7 @@ import subprocess
 import numpy as np
 import pytest
 
-from mpc_share import codegen
+from mpc_share._compiled import c_compiler
 from mpc_share.cli import main
 from mpc_share.codegen import (
     DOUBLE_TOLERANCE,
@@ -24,7 +24,7 @@ from mpc_share.codegen import (
     export_solver,
     read_reference,
 )
-from mpc_share.compiled import c_compiler
+from mpc_share.codegen import _export as codegen
 
 HAVE_CC = c_compiler() is not None and shutil.which("make") is not None
 needs_cc = pytest.mark.skipif(not HAVE_CC, reason="needs a C compiler and make")
@@ -119,7 +119,7 @@ def test_float_export_matches_within_its_bound(tmp_path):
 @needs_cc
 @pytest.mark.slow
 def test_iteration_cap_fallbacks_match(tmp_path):
-    from mpc_share.mpc.settings import MPCSettings
+    from mpc_share.mpc import MPCSettings
 
     out = tmp_path / "solver_capped"
     info = export_solver(out, settings=MPCSettings(max_iter=10), reference_duration=60.0)

@@ -8,14 +8,20 @@ import pytest
 from scipy.linalg import expm
 
 from mpc_share.cli import main
-from mpc_share.fit import confidence_band, correlation, fit_metrics
-from mpc_share.ident_model import build_ident_model
-from mpc_share.ident_stats import information, score_covariance
-from mpc_share.identify import identify, resolve_range
-from mpc_share.io import LogError, write_log
+from mpc_share.identification import (
+    build_ident_model,
+    confidence_band,
+    correlation,
+    fit_metrics,
+    identify,
+    information,
+    resolve_range,
+    score_covariance,
+)
+from mpc_share.logs import LogError, write_log
 from mpc_share.params import load_driver, load_vehicle
 from mpc_share.road import load_track
-from mpc_share.simulate import simulate
+from mpc_share.sim import simulate
 
 VEH = load_vehicle()
 TRACK = load_track("meander")

@@ -1,4 +1,4 @@
-"""Tests of mpc_share.io: log formats, validation, column mappings (SPEC §7)."""
+"""Tests of mpc_share.logs._io: log formats, validation, column mappings (SPEC §7)."""
 
 from __future__ import annotations
 
@@ -14,8 +14,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from mpc_share import io
-from mpc_share.io import LogError, LogWarning
+from mpc_share.logs import LogError, LogWarning
+from mpc_share.logs import _io as io
 
 RATE_HZ = 100.0
 

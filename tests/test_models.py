@@ -4,7 +4,7 @@ import control
 import numpy as np
 import pytest
 
-from mpc_share.models.dvr import DVR_STATES, discretize, linearize, steady_state
+from mpc_share.dynamics import DVR_STATES, discretize, linearize, steady_state
 from mpc_share.params import load_driver, load_vehicle
 
 SPEC_POLES = np.array([-112.5090, -50.0544, -11.5371 - 5.9972j, -11.5371 + 5.9972j,

@@ -12,16 +12,20 @@ import pytest
 import scipy.sparse as sp
 
 from mpc_share.cli import main
-from mpc_share.metrics import lane_half_margin
-from mpc_share.models.dvr import discretize
-from mpc_share.mpc import MPCSettings, SharedControlMPC, build_assist
-from mpc_share.mpc.controller import FALLBACK, NO_QP, SOLVED, TrackPreview
-from mpc_share.mpc.estimator import MEASUREMENTS, DriverStateEstimator
-from mpc_share.mpc.evaluation import MeasurementRecorder, distraction_scenario, run_scenario
-from mpc_share.mpc.formulation import block_map, block_starts, build_formulation, prediction_models
+from mpc_share.dynamics import discretize
+from mpc_share.experiments import MeasurementRecorder, distraction_scenario, run_scenario
+from mpc_share.mpc import (
+    MEASUREMENTS,
+    DriverStateEstimator,
+    MPCSettings,
+    SharedControlMPC,
+    build_assist,
+)
+from mpc_share.mpc._controller import FALLBACK, NO_QP, SOLVED, TrackPreview
+from mpc_share.mpc._formulation import block_map, block_starts, build_formulation, prediction_models
 from mpc_share.params import ParameterError, load_driver, load_vehicle
 from mpc_share.road import load_track
-from mpc_share.simulate import Distraction, simulate
+from mpc_share.sim import Distraction, lane_half_margin, simulate
 
 VEHICLE = load_vehicle()
 S1, S4 = load_driver("paper:S1"), load_driver("paper:S4")

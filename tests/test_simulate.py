@@ -3,12 +3,18 @@
 import numpy as np
 import pytest
 
-from mpc_share.io import REQUIRED_COLUMNS, read_log, write_log
-from mpc_share.metrics import closed_loop_metrics
-from mpc_share.models.dvr import linearize, steady_state
+from mpc_share.dynamics import linearize, steady_state
+from mpc_share.logs import REQUIRED_COLUMNS, read_log, write_log
 from mpc_share.params import load_driver, load_vehicle
 from mpc_share.road import Segment, Track, load_track
-from mpc_share.simulate import Distraction, Gust, parse_distraction, parse_gust, simulate
+from mpc_share.sim import (
+    Distraction,
+    Gust,
+    closed_loop_metrics,
+    parse_distraction,
+    parse_gust,
+    simulate,
+)
 
 VEH = load_vehicle()
 LONG_ARC = Track("arc", (Segment("straight", 50.0), Segment("arc", 3000.0, 1 / 200, 1 / 200)))

@@ -1,0 +1,5 @@
+"""``python -m mpc_share``: the same as the ``mpc-share`` command."""
+
+from mpc_share.cli import main
+
+main()

@@ -1,0 +1,59 @@
+"""``mpc-share analyze``: linear analysis of a driver + vehicle at a speed (SPEC §5)."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+import typer
+
+from mpc_share.cli._common import (
+    DriverOption,
+    JsonOption,
+    SpeedKmhOption,
+    SpeedOption,
+    VehicleOption,
+    fail,
+    print_json,
+    resolve_speed,
+)
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``analyze`` command to ``app``."""
+
+    @app.command("analyze")
+    def analyze_command(
+        driver: DriverOption = "paper:default",
+        vehicle: VehicleOption = "default",
+        speed: SpeedOption = None,
+        speed_kmh: SpeedKmhOption = None,
+        f_min: Annotated[float, typer.Option(help="Bode lowest frequency, Hz")] = 0.01,
+        f_max: Annotated[float, typer.Option(help="Bode highest frequency, Hz")] = 10.0,
+        points: Annotated[int, typer.Option(help="Bode points")] = 60,
+        json_output: JsonOption = False,
+    ) -> None:
+        """Poles, damping, stability margins and Bode data of the driver–vehicle loop."""
+        from mpc_share.dynamics._analysis import analyze
+        from mpc_share.params import load_driver, load_vehicle
+
+        v = resolve_speed(speed, speed_kmh, 18.0)
+        if not 0 < f_min < f_max:
+            fail(f"need 0 < --f-min < --f-max, got {f_min:g}, {f_max:g}")
+        if not 2 <= points <= 10000:
+            fail(f"--points must be within 2–10000, got {points}")
+        report = analyze(load_vehicle(vehicle), load_driver(driver), v,
+                         f_min=f_min, f_max=f_max, points=points)
+        if json_output:
+            print_json(report)
+            return
+        print(f"driver {report['driver']}, vehicle {report['vehicle']}, v = {v:.2f} m/s "
+              f"({v * 3.6:.1f} km/h): {'stable' if report['stable'] else 'UNSTABLE'}")
+        print(f"  {'pole (1/s)':>28} {'damping':>9} {'wn (rad/s)':>11}")
+        for (re, im), zeta, wn in zip(report["poles"], report["damping"],
+                                      report["natural_frequency"], strict=True):
+            print(f"  {re:>13.4f} {im:+13.4f}j {zeta:>9.3f} {wn:>11.3f}")
+        m = report["margins"]
+        print(f"  loop broken at the driver torque: gain margin {m['gain_margin_db']:.2f} dB "
+              f"at {m['gain_crossover_rad_s']:.3f} rad/s, phase margin "
+              f"{m['phase_margin_deg']:.1f}° at {m['phase_crossover_rad_s']:.3f} rad/s")
+        print("  Bode data of the driver's visual-to-torque transfers: use --json")

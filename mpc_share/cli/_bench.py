@@ -1,0 +1,97 @@
+"""``mpc-share bench``: MPC step timing on this machine (Python, generated C, IPOPT peer)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from mpc_share.cli._common import (
+    DriverOption,
+    JsonOption,
+    SpeedKmhOption,
+    SpeedOption,
+    TrackOption,
+    VehicleOption,
+    fail,
+    print_json,
+    resolve_speed,
+    status,
+)
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``bench`` command to ``app``."""
+
+    @app.command("bench")
+    def bench_command(
+        horizon: Annotated[int, typer.Option(help="prediction steps N (2–200)")] = 50,
+        steps: Annotated[int | None, typer.Option(
+            help="limit the closed-loop run to this many controller steps (default: the "
+                 "whole track)")] = None,
+        peer_every: Annotated[int, typer.Option(
+            help="solve every K-th QP with the IPOPT peer (it is slow)")] = 10,
+        mode: Annotated[str, typer.Option(help="partner|disturbance")] = "partner",
+        driver: DriverOption = "paper:S1",
+        vehicle: VehicleOption = "default",
+        track: TrackOption = "meander",
+        speed: SpeedOption = None,
+        speed_kmh: SpeedKmhOption = None,
+        mpc_settings: Annotated[Path | None, typer.Option(
+            help="MPC settings TOML (e.g. a smaller max_iter for a bounded step time)")]
+        = None,
+        sweep: Annotated[bool, typer.Option(
+            help="also replay a 10–30 m/s speed sweep through the C step")] = True,
+        realtime: Annotated[bool, typer.Option(
+            help="time with SCHED_FIFO priority 10 (needs root or CAP_SYS_NICE)")] = False,
+        plot: Annotated[Path | None, typer.Option(help="write the histogram PNG here")]
+        = None,
+        json_output: JsonOption = False,
+        quiet: Annotated[bool, typer.Option(help="no progress output")] = False,
+    ) -> None:
+        """Time one closed-loop MPC run: Python controller, generated C step, IPOPT peer.
+
+        The run is at a constant speed (default 60 km/h); the C step also replays a
+        10–30 m/s sweep unless --no-sweep. Building the C solver takes about a minute.
+        """
+        if mode not in ("partner", "disturbance"):
+            fail(f"--mode must be partner or disturbance, got {mode!r}")
+        if not 2 <= horizon <= 200:
+            fail(f"--horizon must be within 2–200, got {horizon}")
+        if steps is not None and steps < 10:
+            fail(f"--steps must be >= 10, got {steps}")
+        if peer_every < 1:
+            fail(f"--peer-every must be >= 1, got {peer_every}")
+        v = resolve_speed(speed, speed_kmh, 60 / 3.6)
+        if plot is not None and plot.suffix.lower() != ".png":
+            fail(f"--plot {plot}: extension must be .png")
+        if plot is not None and not plot.parent.exists():
+            fail(f"--plot {plot}: folder {plot.parent} does not exist")
+
+        from mpc_share._compiled import c_compiler
+        from mpc_share.experiments._bench import realtime_available, run_benchmark
+        from mpc_share.mpc._settings import MPCSettings
+
+        if c_compiler() is None:
+            fail("the benchmark needs a C compiler (gcc) to build the exported solver")
+        if realtime and not realtime_available():
+            fail("--realtime: SCHED_FIFO is not permitted for this user")
+        settings = MPCSettings.from_toml(mpc_settings) if mpc_settings else None
+        report = run_benchmark(horizon=horizon, mode=mode, driver=driver, vehicle=vehicle,
+                               track=track,
+                               speed=v, steps=steps, peer_every=peer_every,
+                               settings=settings, sweep=sweep,
+                               realtime=realtime,
+                               progress=lambda message: status(message, quiet or json_output))
+        samples = report.pop("samples_us")
+        if plot is not None:
+            from mpc_share.experiments._bench import save_histogram
+
+            save_histogram(samples, plot)
+        if json_output:
+            print_json(report)
+        else:
+            from mpc_share.experiments._bench import format_report
+
+            print(format_report(report))

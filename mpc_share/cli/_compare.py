@@ -1,0 +1,93 @@
+"""``mpc-share compare``: the assist modes side by side on the standard scenarios."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from mpc_share.cli._common import fail, print_json, status
+
+SCENARIO_KINDS = ("nominal", "distraction", "gust", "mismatch")
+
+
+def _split(text: str, option: str, allowed: tuple[str, ...] | None = None) -> list[str]:
+    items = [item.strip() for item in text.split(",") if item.strip()]
+    if not items:
+        fail(f"{option} needs at least one comma-separated value")
+    if allowed is not None:
+        unknown = [item for item in items if item not in allowed]
+        if unknown:
+            fail(f"{option}: unknown value(s) {', '.join(unknown)} (choose from "
+                 f"{', '.join(allowed)})")
+    return items
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``compare`` command to ``app``."""
+
+    @app.command("compare")
+    def compare_command(
+        tracks: Annotated[str, typer.Option(help="comma-separated tracks (names or TOML)")]
+        = "meander,highway",
+        scenarios: Annotated[str, typer.Option(
+            help="comma-separated scenario kinds: nominal,distraction,gust,mismatch")]
+        = ",".join(SCENARIO_KINDS),
+        modes: Annotated[str, typer.Option(help="comma-separated assist modes")]
+        = "none,mpc-disturbance,mpc-partner",
+        driver: Annotated[str, typer.Option(
+            help="nominal driver: simulated and inside the controller")] = "paper:S1",
+        mismatch_driver: Annotated[str, typer.Option(
+            help="simulated driver of the mismatch scenario")] = "paper:S4",
+        vehicle: Annotated[str, typer.Option(help="default|FILE.toml")] = "default",
+        assist_max: Annotated[float | None, typer.Option(help="assist torque limit, N·m")]
+        = None,
+        mpc_settings: Annotated[Path | None, typer.Option(help="MPC settings TOML")] = None,
+        plots: Annotated[Path | None, typer.Option(
+            help="folder for the plots (y_cg, gamma_d, gamma_a over distance)")] = None,
+        markdown: Annotated[bool, typer.Option(help="print Markdown tables")] = False,
+        json_output: Annotated[bool, typer.Option("--json", help="print JSON")] = False,
+        quiet: Annotated[bool, typer.Option(help="no progress output")] = False,
+    ) -> None:
+        """Run none / mpc-disturbance / mpc-partner on each scenario; print SPEC §10 metrics."""
+        from mpc_share.experiments._scenarios import (
+            compare,
+            format_table,
+            outcomes_to_json,
+            plot_outcomes,
+            standard_scenarios,
+        )
+        from mpc_share.mpc import ASSIST_MODES, MPCSettings
+        from mpc_share.params import load_driver, load_vehicle
+        from mpc_share.road._track import load_track
+
+        track_list = _split(tracks, "--tracks")
+        kinds = _split(scenarios, "--scenarios", SCENARIO_KINDS)
+        mode_list = _split(modes, "--modes", tuple(ASSIST_MODES))
+        if plots is not None and plots.exists() and not plots.is_dir():
+            fail(f"--plots {plots} exists and is not a folder")
+        for name in track_list:
+            load_track(name)  # bad names fail here, before any simulation
+        load_driver(driver)
+        load_driver(mismatch_driver)
+        veh = load_vehicle(vehicle)
+        settings = MPCSettings.from_toml(mpc_settings) if mpc_settings else MPCSettings()
+        if assist_max is not None:
+            if not assist_max > 0:
+                fail(f"--assist-max must be > 0 N·m, got {assist_max:g}")
+            settings = settings.replace(gamma_a_max=assist_max)
+
+        selected = [sc for sc in standard_scenarios(track_list, driver, mismatch_driver)
+                    if sc.name.split("/")[-1] in kinds]
+        outcomes = compare(selected, mode_list, settings=settings, vehicle=veh,
+                           progress=lambda text: status(f"running {text}", quiet or json_output))
+        written = plot_outcomes(outcomes, plots, veh) if plots is not None else []
+        if json_output:
+            data = outcomes_to_json(outcomes, settings)
+            data["plots"] = [str(p) for p in written]
+            print_json(data)
+            return
+        print(format_table(outcomes, markdown=markdown), end="")
+        for path in written:
+            status(f"plot written to {path}", quiet)

@@ -1,0 +1,73 @@
+"""``mpc-share export``: the embeddable C solver of the shared-control MPC."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from mpc_share.cli._common import (
+    DriverOption,
+    JsonOption,
+    TrackOption,
+    VehicleOption,
+    fail,
+    print_json,
+    status,
+)
+
+MODES = ("partner", "disturbance")
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``export`` command to ``app``."""
+
+    @app.command("export")
+    def export_command(
+        out: Annotated[Path, typer.Option(help="folder to write the C project into")],
+        horizon: Annotated[int, typer.Option(help="prediction steps N (2–200)")] = 50,
+        use_float: Annotated[bool, typer.Option("--float", help="single precision")] = False,
+        driver: DriverOption = "paper:default",
+        vehicle: VehicleOption = "default",
+        mode: Annotated[str, typer.Option(help="partner|disturbance")] = "partner",
+        mpc_settings: Annotated[Path | None, typer.Option(help="MPC settings TOML")] = None,
+        track: TrackOption = "meander",
+        json_output: JsonOption = False,
+        quiet: Annotated[bool, typer.Option(help="no progress output")] = False,
+    ) -> None:
+        """Generate the C solver (CasADi + OSQP embedded) and its replay check.
+
+        The driver and vehicle are the controller's model (the reference run's simulated
+        driver is the same); the track is that of the recorded reference run (its lane
+        width is the C step's default).
+        """
+        if mode not in MODES:
+            fail(f"--mode must be one of {', '.join(MODES)}, got {mode!r}")
+        if not 2 <= horizon <= 200:
+            fail(f"--horizon must be within 2–200, got {horizon}")
+        if out.exists() and not out.is_dir():
+            fail(f"--out {out} exists and is not a folder")
+
+        from mpc_share.codegen._export import export_solver
+        from mpc_share.mpc._settings import MPCSettings
+        from mpc_share.params import load_driver, load_vehicle
+        from mpc_share.road._track import load_track
+
+        drv, veh, trk = load_driver(driver), load_vehicle(vehicle), load_track(track)
+        settings = MPCSettings.from_toml(mpc_settings) if mpc_settings else MPCSettings()
+        info = export_solver(out, mode=mode, horizon=horizon, use_float=use_float, driver=drv,
+                             vehicle=veh, settings=settings, track_for_reference=trk,
+                             progress=lambda message: status(message, quiet or json_output))
+        summary = {"out": str(info.out_dir), "mode": info.mode, "horizon": info.horizon,
+                   "precision": "single" if info.use_float else "double",
+                   "tolerance_Nm": info.tolerance, "qp_variables": info.n_variables,
+                   "qp_constraints": info.n_constraints,
+                   "reference_steps": info.reference.steps, "files": len(info.files)}
+        if json_output:
+            print_json(summary)
+        else:
+            print(f"C solver written to {info.out_dir} ({summary['precision']} precision, "
+                  f"N = {info.horizon}, QP {info.n_variables} x {info.n_constraints}, "
+                  f"{info.reference.steps} reference steps)")
+            print(f"  build and verify: make -C {out} -j2 check")

@@ -1,0 +1,284 @@
+"""``mpc-share identify LOG...``: driver parameters from driving logs (SPEC §8, §11)."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from mpc_share._atomic import write_files
+from mpc_share.cli._common import fail, status
+
+__all__ = ["register", "parse_fix", "parse_bounds"]
+
+
+def parse_fix(items: list[str] | None) -> dict[str, float]:
+    """``["T_N=0.12", ...]`` → ``{"T_N": 0.12}``; raises ValueError on a malformed item."""
+    fixed: dict[str, float] = {}
+    for item in items or []:
+        name, sep, text = item.partition("=")
+        try:
+            value = float(text)
+        except ValueError:
+            value = math.nan
+        if not sep or not name.strip() or not math.isfinite(value):
+            raise ValueError(f"--fix {item!r} must be NAME=VALUE with a finite number")
+        fixed[name.strip()] = value
+    return fixed
+
+
+def parse_bounds(items: list[str] | None) -> dict[str, tuple[float, float]]:
+    """``["Kp=1:6", ...]`` → ``{"Kp": (1.0, 6.0)}``; raises ValueError on a malformed item."""
+    bounds: dict[str, tuple[float, float]] = {}
+    for item in items or []:
+        name, sep, text = item.partition("=")
+        parts = text.split(":")
+        try:
+            lo, hi = (float(p) for p in parts)
+        except ValueError:
+            lo = hi = math.nan
+        if not sep or not name.strip() or not (math.isfinite(lo) and math.isfinite(hi)):
+            raise ValueError(f"--bounds {item!r} must be NAME=LO:HI with finite numbers")
+        if not lo < hi:
+            raise ValueError(f"--bounds {item!r}: LO must be below HI")
+        bounds[name.strip()] = (lo, hi)
+    return bounds
+
+
+class _SolverProgress:
+    """Progress on stderr once the solver runs: a header, then (on a terminal) one
+    updating line with the IPOPT iteration, objective and largest continuity gap."""
+
+    def __init__(self, quiet: bool, header: str) -> None:
+        self.quiet, self.header = quiet, header
+        self.live = not quiet and sys.stderr.isatty()
+        self.shown = False
+
+    def __call__(self, iteration: int, objective: float, infeasibility: float) -> None:
+        if iteration == 0:
+            status(self.header, self.quiet)
+        if self.live:
+            self.shown = True
+            print(f"\rIPOPT iteration {iteration:3d}  objective {objective:.4e}  "
+                  f"max gap {infeasibility:.1e}", end="", file=sys.stderr, flush=True)
+
+    def done(self) -> None:
+        if self.shown:
+            print(file=sys.stderr)
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``identify`` command to ``app``."""
+
+    @app.command("identify")
+    def identify_command(
+        logs: Annotated[list[Path], typer.Argument(
+            help="driving logs of one driver (SPEC §7, .csv|.parquet|.mf4|.mat)")],
+        out: Annotated[Path | None, typer.Option(
+            help="result JSON to write (SPEC §8; also a valid --driver input)")] = None,
+        vehicle: Annotated[str, typer.Option(help="default|FILE.toml (column Is, Bs)")]
+        = "default",
+        outputs: Annotated[str, typer.Option(
+            help="both: fit gamma_d and delta_sw; torque: gamma_d only, delta_sw as input")]
+        = "both",
+        fix: Annotated[list[str] | None, typer.Option(
+            help="NAME=VALUE: hold a parameter (SPEC §3 units); repeatable")] = None,
+        bounds: Annotated[list[str] | None, typer.Option(
+            help="NAME=LO:HI: search bounds of a parameter; repeatable")] = None,
+        init: Annotated[str, typer.Option(help="initial guess: paper:default|FILE")]
+        = "paper:default",
+        ident_range: Annotated[str | None, typer.Option(
+            help="A:B identification range, seconds or track markers (default: first half)")]
+        = None,
+        valid_range: Annotated[str | None, typer.Option(
+            help="B:C validation range, seconds or track markers (default: second half)")]
+        = None,
+        track: Annotated[str, typer.Option(help="track of the markers: meander|highway|FILE")]
+        = "meander",
+        rate: Annotated[float | None, typer.Option(help="resample the logs to this rate, Hz")]
+        = None,
+        column_map: Annotated[Path | None, typer.Option(
+            "--map", help="column mapping TOML for logs with other names or units")] = None,
+        plots: Annotated[Path | None, typer.Option(
+            help="folder for the PNG plots (default: next to --out)")] = None,
+        json_output: Annotated[bool, typer.Option("--json", help="print the result JSON")]
+        = False,
+        quiet: Annotated[bool, typer.Option(help="no progress or table on the terminal")]
+        = False,
+        fill: Annotated[str | None, typer.Option(
+            help="interpolate: fill short NaN gaps (≤ 10 samples) by linear interpolation")]
+        = None,
+        per_log: Annotated[bool, typer.Option(
+            "--per-log", help="one driver per log: identify each log on its own (LOG may be "
+            "a folder or a glob); --out is then a folder of results + summary.csv")] = False,
+        jobs: Annotated[int, typer.Option(help="worker processes with --per-log")] = 1,
+        dask: Annotated[str | None, typer.Option(
+            help="with --per-log: run on a Dask cluster, a scheduler ADDRESS or 'local'")]
+        = None,
+        rerun: Annotated[bool, typer.Option(
+            help="with --per-log: identify again logs whose result already exists")] = False,
+    ) -> None:
+        """Identify a driver's parameters from logs; print a table, write JSON and plots."""
+        if fill not in (None, "interpolate"):
+            fail(f"--fill must be 'interpolate', got {fill!r}")
+        if per_log or dask is not None:
+            _run_batch(logs, out, vehicle=vehicle, outputs=outputs, fix=fix, bounds=bounds,
+                       init=init, ident_range=ident_range, valid_range=valid_range,
+                       track=track, rate=rate, column_map=column_map, fill=fill, jobs=jobs,
+                       dask=dask, rerun=rerun, quiet=quiet or json_output,
+                       json_output=json_output)
+            return
+        if jobs != 1:
+            fail("--jobs needs --per-log (one driver per log)")
+        if out is not None and out.suffix.lower() != ".json":
+            fail(f"--out {out}: the result file must end in .json")
+        if out is not None and out.is_dir():
+            fail(f"--out {out} is a folder")
+        if out is not None and not out.parent.is_dir():
+            fail(f"--out {out}: folder {out.parent} does not exist")
+        if plots is not None and plots.exists() and not plots.is_dir():
+            fail(f"--plots {plots} exists and is not a folder")
+        if outputs not in ("both", "torque"):
+            fail(f"--outputs must be both or torque, got {outputs!r}")
+        if rate is not None and not (math.isfinite(rate) and rate > 0):
+            fail(f"--rate must be a positive number of Hz, got {rate:g}")
+        try:
+            fixed = parse_fix(fix)
+            bound_map = parse_bounds(bounds)
+        except ValueError as exc:
+            fail(str(exc))
+
+        from mpc_share.identification._identify import identify, resolve_range
+        from mpc_share.logs._io import LogError, read_log
+        from mpc_share.params import ParameterError, load_driver, load_vehicle
+
+        try:
+            veh = load_vehicle(vehicle)
+            start = load_driver(init)
+            data = [read_log(path, mapping=column_map, rate=rate, fill=fill, vehicle=veh)
+                    for path in logs]
+            ranges = {"ident": [], "valid": []}
+            track_obj = None
+            for spec, key, option in ((ident_range, "ident", "--ident-range"),
+                                      (valid_range, "valid", "--valid-range")):
+                if spec is None:
+                    continue
+                if track_obj is None and not _numeric_range(spec):
+                    from mpc_share.road._track import load_track
+
+                    track_obj = load_track(track)
+                ranges[key] = [resolve_range(spec, log, track_obj, option) for log in data]
+        except (LogError, ParameterError, ValueError) as exc:
+            fail(str(exc))
+        samples = sum(len(log["t"]) for log in data)
+        progress = _SolverProgress(quiet or json_output, f"identify: {len(data)} log(s), "
+                                   f"{samples} samples, outputs {outputs}")
+        try:
+            result = identify(
+                data, veh, outputs=outputs, fix=fixed, bounds=bound_map, init=start,
+                ident_range=ranges["ident"] or None, valid_range=ranges["valid"] or None,
+                files=[str(p) for p in logs], progress=progress,
+            )
+        except (LogError, ParameterError, ValueError) as exc:
+            progress.done()
+            fail(str(exc))
+        progress.done()
+        if not result.solver["success"]:
+            print(f"error: identification did not converge (IPOPT status "
+                  f"{result.solver['status']}); try another --init or narrower --bounds",
+                  file=sys.stderr)
+            raise typer.Exit(1)
+
+        files: dict[Path, bytes] = {}
+        if out is not None:
+            files[out] = (result.to_json() + "\n").encode()
+        plot_dir = plots if plots is not None else (out.parent if out is not None else None)
+        if plot_dir is not None:
+            from mpc_share.identification._report import render_plots
+
+            stem = out.stem if out is not None else "identify"
+            for index in range(len(data)):
+                suffix = "" if len(data) == 1 else f"_{index + 1}"
+                for kind, png in render_plots(result, index).items():
+                    files[plot_dir / f"{stem}{suffix}_{kind}.png"] = png
+            plot_dir.mkdir(parents=True, exist_ok=True)
+        write_files(files)
+
+        for message in result.warnings:
+            print(f"warning: {message}", file=sys.stderr)
+        if json_output:
+            print(result.to_json())
+        elif not quiet:
+            from mpc_share.identification._report import format_report
+
+            print(format_report(result))
+            for path in files:
+                print(f"wrote {path}")
+
+
+def _run_batch(logs: list[Path], out: Path | None, *, vehicle: str, outputs: str,
+               fix: list[str] | None, bounds: list[str] | None, init: str,
+               ident_range: str | None, valid_range: str | None, track: str,
+               rate: float | None, column_map: Path | None, fill: str | None, jobs: int,
+               dask: str | None, rerun: bool, quiet: bool, json_output: bool) -> None:
+    """``--per-log``: every log identified on its own, results written as they complete."""
+    from mpc_share.identification._batch import BatchOptions, find_logs, identify_batch
+    from mpc_share.params import load_driver, load_vehicle
+
+    if out is None or out.suffix:
+        fail("--per-log needs --out DIR (a folder for the results and summary.csv)")
+    if not 1 <= jobs <= 64:
+        fail(f"--jobs must be within 1–64, got {jobs}")
+    if outputs not in ("both", "torque"):
+        fail(f"--outputs must be both or torque, got {outputs!r}")
+    try:
+        fixed, bound_map = parse_fix(fix), parse_bounds(bounds)
+    except ValueError as exc:
+        fail(str(exc))
+    paths: list[Path] = []
+    for spec in logs:
+        paths += [p for p in find_logs(spec) if p not in paths]
+    options = BatchOptions(
+        vehicle=load_vehicle(vehicle), init=load_driver(init), outputs=outputs,
+        fix=tuple(fixed.items()), bounds=tuple(bound_map.items()), ident_range=ident_range,
+        valid_range=valid_range, track=track, fill=fill, rate=rate,
+        mapping=str(column_map) if column_map is not None else None,
+        threads=1 if (jobs > 1 or dask) else 2)
+
+    def report(done: int, total: int, row: dict) -> None:
+        if quiet:
+            return
+        bar = "#" * int(25 * done / total)
+        note = row["status"] if row["status"] == "ok" else f"FAILED: {row['error']}"
+        print(f"[{bar:<25}] {done}/{total} {row['file']}: {note}", file=sys.stderr)
+
+    rows = identify_batch(paths, out, options, jobs=jobs, dask=dask, rerun=rerun,
+                          progress=report)
+    failed = [r for r in rows if not r["status"].startswith("ok")]
+    if json_output:
+        print(json.dumps({"results": rows, "summary": str(out / "summary.csv")}, indent=2,
+                         default=float))
+    elif not quiet:
+        names = ["Kp", "Kc", "T_I", "T_L", "tau_p", "Kr", "Kt", "T_N"]
+        print(f"{'log':<28}" + "".join(f"{n:>8}" for n in names) + "  status")
+        for row in rows:
+            values = "".join(f"{row[n]:>8.3g}" if isinstance(row.get(n), float) else
+                             f"{'–':>8}" for n in names)
+            print(f"{row['file'][:27]:<28}{values}  {row['status']}")
+        print(f"wrote {len(rows) - len(failed)} result(s) and {out / 'summary.csv'}")
+    for row in failed:
+        print(f"warning: {row['file']} skipped: {row['error']}", file=sys.stderr)
+    if failed and len(failed) == len(rows):
+        raise typer.Exit(2)
+
+
+def _numeric_range(spec: str) -> bool:
+    try:
+        [float(part) for part in spec.split(":")]
+    except ValueError:
+        return False
+    return True

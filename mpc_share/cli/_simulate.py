@@ -1,0 +1,152 @@
+"""``mpc-share simulate``: closed loop driver (+ assist) + vehicle on a track."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from mpc_share.cli._common import (
+    DriverOption,
+    JsonOption,
+    Progress,
+    SpeedKmhOption,
+    SpeedOption,
+    TrackOption,
+    VehicleOption,
+    check_output,
+    fail,
+    print_json,
+    resolve_speed,
+)
+
+ASSIST_MODES = ("none", "mpc-disturbance", "mpc-partner")
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``simulate`` command to ``app``."""
+
+    @app.command("simulate")
+    def simulate_command(
+        driver: DriverOption = "paper:default",
+        vehicle: VehicleOption = "default",
+        track: TrackOption = "meander",
+        speed: SpeedOption = None,
+        speed_kmh: SpeedKmhOption = None,
+        speed_profile: Annotated[Path | None, typer.Option(
+            help="log (CSV/Parquet) whose t, v columns give the speed over time")] = None,
+        duration: Annotated[float | None, typer.Option(help="maximum simulated time, s")]
+        = None,
+        far_point: Annotated[str, typer.Option(help="tangent|linear")] = "tangent",
+        far_filter: Annotated[float, typer.Option(help="far-angle low-pass time constant, s")]
+        = 0.0,
+        distraction: Annotated[list[str] | None, typer.Option(
+            help="T0:DURATION (s): visual inputs frozen; repeatable")] = None,
+        gust: Annotated[list[str] | None, typer.Option(
+            help="T0:DURATION:FORCE (s, s, N; > 0 pushes left); repeatable")] = None,
+        motor_noise: Annotated[float, typer.Option(help="driver torque noise std, N·m")] = 0.0,
+        measurement_noise: Annotated[float, typer.Option(
+            help="sensor noise on the logged measurements, fraction of each RMS")] = 0.0,
+        seed: Annotated[int | None, typer.Option(help="random seed of the noises")] = None,
+        assist: Annotated[str, typer.Option(help="none|mpc-disturbance|mpc-partner")] = "none",
+        controller_driver: Annotated[str | None, typer.Option(
+            help="driver model inside the controller (default: --driver)")] = None,
+        assist_max: Annotated[float | None, typer.Option(help="assist torque limit, N·m")]
+        = None,
+        mpc_settings: Annotated[Path | None, typer.Option(help="MPC settings TOML")] = None,
+        dt: Annotated[float, typer.Option(help="integration step, s")] = 1e-3,
+        log_rate: Annotated[float, typer.Option(help="log sample rate, Hz")] = 100.0,
+        out: Annotated[Path | None, typer.Option(help="log file to write (.csv|.parquet)")]
+        = None,
+        json_output: JsonOption = False,
+        quiet: Annotated[bool, typer.Option(help="no progress output")] = False,
+    ) -> None:
+        """Simulate the driver model steering the vehicle along a track; print metrics."""
+        import numpy as np
+
+        from mpc_share.logs._io import read_log, write_log
+        from mpc_share.params import load_driver, load_vehicle
+        from mpc_share.road._track import load_track
+        from mpc_share.sim._simulate import parse_distraction, parse_gust, simulate
+
+        check_output(out)
+        if far_point not in ("tangent", "linear"):
+            fail(f"--far-point must be tangent or linear, got {far_point!r}")
+        if assist not in ASSIST_MODES:
+            fail(f"--assist must be one of {', '.join(ASSIST_MODES)}, got {assist!r}")
+        if not 0 < dt <= 0.01:
+            fail(f"--dt {dt:g} s must be in (0, 0.01]")
+        if not 1 <= log_rate <= 1000:
+            fail(f"--log-rate {log_rate:g} Hz must be within 1–1000 Hz")
+        log_dt = 1.0 / log_rate
+        if abs(round(log_dt / dt) * dt - log_dt) > 1e-9:
+            fail(f"--log-rate {log_rate:g} Hz: 1/rate must be a whole multiple of --dt {dt:g}")
+        for name, value in (("--motor-noise", motor_noise),
+                            ("--measurement-noise", measurement_noise),
+                            ("--far-filter", far_filter)):
+            if not np.isfinite(value) or value < 0:
+                fail(f"{name} must be >= 0, got {value:g}")
+        distractions = [parse_distraction(d) for d in distraction or []]
+        gusts = [parse_gust(g) for g in gust or []]
+        veh = load_vehicle(vehicle)
+        drv = load_driver(driver)
+        trk = load_track(track)
+        if speed_profile is not None:
+            if speed is not None or speed_kmh is not None:
+                fail("give --speed-profile or a constant speed, not both")
+            profile = read_log(speed_profile, required=("v",))
+            v_profile: float | tuple = (profile["t"] - profile["t"][0], profile["v"])
+        else:
+            v_profile = resolve_speed(speed, speed_kmh, 60 / 3.6)
+
+        controller = None
+        if assist != "none":
+            from mpc_share.mpc import MPCSettings, build_assist
+
+            settings = (MPCSettings.from_toml(mpc_settings) if mpc_settings is not None
+                        else MPCSettings())
+            if assist_max is not None:
+                if not assist_max > 0:
+                    fail(f"--assist-max must be > 0 N·m, got {assist_max:g}")
+                settings = settings.replace(gamma_a_max=assist_max)
+            model_driver = load_driver(controller_driver) if controller_driver else drv
+            controller = build_assist(assist, track=trk, vehicle=veh, driver=model_driver,
+                                      settings=settings)
+
+        progress = Progress(f"simulate {trk.name}", quiet=quiet or json_output)
+        result = simulate(
+            trk, veh, drv, v_profile, duration=duration, dt=dt, log_dt=log_dt,
+            far_point=far_point, far_filter=far_filter, distractions=distractions,
+            gusts=gusts, motor_noise=motor_noise, measurement_noise=measurement_noise,
+            seed=seed, assist=controller, progress=progress,
+        )
+        progress.done()
+        if out is not None:
+            write_log(out, result.log)
+        summary = {**result.metrics, "duration_s": result.info["sim_s"],
+                   "distance_m": float(result.log["s"][-1] - result.log["s"][0]),
+                   "completed": result.info["completed"], "wall_s": result.info["wall_s"],
+                   "driver": drv.name, "track": trk.name, "assist": assist}
+        if "qp_status" in result.log:
+            statuses = result.log["qp_status"]
+            summary["qp_failures"] = int(np.sum(statuses[np.isfinite(statuses)] != 1))
+        if out is not None:
+            summary["log"] = str(out)
+        if json_output:
+            print_json(summary)
+        else:
+            _print_metrics(summary)
+
+
+def _print_metrics(summary: dict) -> None:
+    units = {"max_abs_y": "m", "rms_y": "m", "lane_exit_s": "s", "sd_delta": "rad",
+             "rms_gamma_d": "N·m", "rms_gamma_a": "N·m", "conflict_ratio": "-",
+             "conflict_energy": "N²·m²·s", "duration_s": "s", "distance_m": "m",
+             "wall_s": "s"}
+    print(f"driver {summary['driver']} on {summary['track']}, assist {summary['assist']}"
+          + ("" if summary["completed"] else "  (stopped before the end of the track)"))
+    for key, unit in units.items():
+        print(f"  {key:<16} {summary[key]:>10.4g} {unit}")
+    if "log" in summary:
+        print(f"  log written to {summary['log']}")

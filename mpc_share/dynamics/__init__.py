@@ -1,0 +1,72 @@
+"""Symbolic dynamics (CasADi): the driver model, the vehicle with its steering column,
+the coupled driver–vehicle–road (DVR) model, and its linear analysis.
+
+Everything here builds CasADi graphs once and returns :class:`casadi.Function` objects or
+numpy arrays; no symbolic object leaves the function that built it.
+"""
+
+from __future__ import annotations
+
+from mpc_share.dynamics._analysis import (
+    analyze,
+    open_loop_at_driver_torque,
+)
+from mpc_share.dynamics._driver import (
+    DRIVER_INPUTS,
+    DRIVER_STATES,
+    TAU_P_FLOOR,
+    build_driver,
+    driver_rhs,
+    effective_tau_p,
+    linearize_driver,
+    visual_command,
+)
+from mpc_share.dynamics._dvr import (
+    DVR_INPUTS,
+    DVR_STATES,
+    LinearDVR,
+    build_dvr,
+    discretize,
+    dvr_rhs,
+    linearize,
+    steady_state,
+)
+from mpc_share.dynamics._vehicle import (
+    VEHICLE_INPUTS,
+    VEHICLE_STATES,
+    build_vehicle,
+    chassis_rhs,
+    column_rhs,
+    self_aligning_torque,
+    unpack,
+    vehicle_rhs,
+)
+
+__all__ = [
+    "DRIVER_STATES",
+    "DRIVER_INPUTS",
+    "TAU_P_FLOOR",
+    "effective_tau_p",
+    "visual_command",
+    "driver_rhs",
+    "build_driver",
+    "linearize_driver",
+    "VEHICLE_STATES",
+    "VEHICLE_INPUTS",
+    "unpack",
+    "self_aligning_torque",
+    "chassis_rhs",
+    "column_rhs",
+    "vehicle_rhs",
+    "build_vehicle",
+    "DVR_STATES",
+    "DVR_INPUTS",
+    "dvr_rhs",
+    "build_dvr",
+    "LinearDVR",
+    "linearize",
+    "discretize",
+    "steady_state",
+    "analyze",
+    "open_loop_at_driver_torque",
+]

@@ -1,0 +1,81 @@
+"""Linear analysis of the driver–vehicle loop at one speed: poles, margins, Bode data."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import control
+import numpy as np
+
+from mpc_share.dynamics._driver import DRIVER_INPUTS, linearize_driver
+from mpc_share.dynamics._dvr import DVR_STATES, linearize
+from mpc_share.params import DriverParams, VehicleParams
+
+__all__ = ["analyze", "open_loop_at_driver_torque"]
+
+
+def open_loop_at_driver_torque(vehicle: VehicleParams, driver: DriverParams,
+                               v: float) -> control.StateSpace:
+    """Loop transfer with the DVR loop broken where the driver torque enters the column.
+
+    Input: a torque applied to the column in place of ``gamma_d`` (N·m); output: the
+    driver's torque response (N·m). The loop closes with positive feedback, so the
+    returned system is ``L = −G`` for control's negative-feedback margin convention.
+    """
+    model = linearize(vehicle, driver, v)
+    i_dd, i_g = DVR_STATES.index("delta_dot"), DVR_STATES.index("gamma_d")
+    A = model.A.copy()
+    B = np.zeros((A.shape[0], 1))
+    B[i_dd, 0] = A[i_dd, i_g]  # 1/Is: where gamma_d drove the column
+    A[i_dd, i_g] = 0.0
+    C = np.zeros((1, A.shape[0]))
+    C[0, i_g] = -1.0
+    return control.ss(A, B, C, np.zeros((1, 1)))
+
+
+def analyze(vehicle: VehicleParams, driver: DriverParams, v: float, *, f_min: float = 0.01,
+            f_max: float = 10.0, points: int = 60) -> dict[str, Any]:
+    """Linear analysis at speed ``v`` (m/s), linear far angle (SPEC §5).
+
+    Returns a JSON-ready dict: ``poles`` ([re, im] in 1/s, sorted), ``damping``,
+    ``natural_frequency`` (rad/s), ``stable``, ``margins`` of the loop broken at the driver
+    torque, and ``bode``: frequency (Hz), magnitude (dB) and phase (deg) of the driver's
+    transfers from ``theta_far`` and ``theta_near`` to ``gamma_d`` (N·m/rad), with the
+    wheel held (``delta = gamma_s = gamma_a = 0``).
+    """
+    model = linearize(vehicle, driver, v)
+    poles = model.poles()
+    wn = np.abs(poles)
+    damping = np.where(wn > 0, -poles.real / np.where(wn > 0, wn, 1.0), 1.0)
+    gm, pm, _, wpc, wgc, _ = control.stability_margins(
+        open_loop_at_driver_torque(vehicle, driver, v), returnall=False)
+
+    A, B, C, D = linearize_driver(driver, v)
+    freq_hz = np.logspace(np.log10(f_min), np.log10(f_max), points)
+    omega = 2 * np.pi * freq_hz
+    bode: dict[str, Any] = {"frequency_hz": freq_hz.tolist()}
+    for name in ("theta_far", "theta_near"):
+        j = DRIVER_INPUTS.index(name)
+        sys = control.ss(A, B[:, [j]], C[[0], :], D[[0], [j]].reshape(1, 1))
+        response = sys.frequency_response(omega)
+        mag = np.asarray(response.magnitude).ravel()
+        phase = np.unwrap(np.asarray(response.phase).ravel())
+        bode[f"{name}_to_gamma_d"] = {"magnitude_db": (20 * np.log10(mag)).tolist(),
+                                      "phase_deg": np.degrees(phase).tolist()}
+
+    def finite(x: float) -> float | None:
+        return float(x) if np.isfinite(x) else None
+
+    return {
+        "driver": driver.name, "vehicle": vehicle.name, "speed": float(v),
+        "poles": [[float(p.real), float(p.imag)] for p in poles],
+        "damping": damping.tolist(), "natural_frequency": wn.tolist(),
+        "stable": bool(np.all(poles.real < 0)),
+        "states": list(DVR_STATES),
+        "margins": {
+            "gain_margin_db": finite(20 * np.log10(gm)) if gm and np.isfinite(gm) else None,
+            "phase_margin_deg": finite(pm),
+            "gain_crossover_rad_s": finite(wpc), "phase_crossover_rad_s": finite(wgc),
+        },
+        "bode": bode,
+    }

@@ -1,0 +1,512 @@
+"""MPC step timing on this machine: Python controller, generated C step, IPOPT peer (issue 5).
+
+One closed-loop run on a track (default: ``paper:S1`` on ``meander`` at 60 km/h, the
+nominal scenario of the MPC comparison) with the shared-control MPC assisting. The run is
+recorded by :func:`mpc_share.codegen._export.export_solver`, which writes the C project around
+it; then, side by side on the same QPs:
+
+``python``
+    every ``SharedControlMPC.solve`` call in the same closed loop run again (it is
+    deterministic: the torques are checked equal), timed with ``time.perf_counter``
+    (measurements → torque: estimator, preview, matrix update when the speed moved,
+    vector update, OSQP solve, limits);
+``c``
+    the generated ``mpc_share_step()`` replaying the recorded measurements and previews,
+    timed inside the C program with ``clock_gettime(CLOCK_MONOTONIC)``
+    (``mpc_share_bench``); its torques are checked against the Python ones
+    (``mpc_share_check``) in the same benchmark;
+``peer``
+    the QP of every ``peer_every``-th step (the same matrices and vectors) solved by IPOPT
+    through CasADi's ``nlpsol``, warm-started at the previous peer solution; only the
+    solver call is timed, which favours the peer.
+
+Each is pinned to one core (``os.sched_setaffinity``); the Python and C steps are timed
+again with two cores allowed. After every timed step the process sleeps
+:data:`PAUSE_US`, as a periodic controller leaves the core to other work. A second run
+with the speed sweeping 10–30 m/s (QP matrices rebuilt at most steps) is the worst case.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import shutil
+import subprocess
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from mpc_share._compiled import c_compiler
+from mpc_share.codegen._export import (
+    ReferenceRun,
+    export_solver,
+    record_reference_run,
+    write_reference,
+)
+from mpc_share.mpc._controller import needs_new_model
+from mpc_share.mpc._settings import MPCSettings
+from mpc_share.params import load_driver, load_vehicle
+from mpc_share.road._track import load_track
+
+__all__ = ["DEADLINES_US", "PEER_NAME", "IPOPT_OPTIONS", "TimingStats", "run_benchmark",
+           "timing_stats", "cpu_model", "build_c", "run_c_bench", "run_c_check", "ipopt_peer",
+           "realtime_available", "save_histogram", "format_report"]
+
+DEADLINES_US = (1000.0, 10000.0)
+PEER_NAME = "casadi-ipopt"
+# IPOPT on a QP: constant derivatives declared, quiet. Tolerances at IPOPT's defaults.
+IPOPT_OPTIONS = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+                 "ipopt.hessian_constant": "yes", "ipopt.jac_c_constant": "yes",
+                 "ipopt.jac_d_constant": "yes", "ipopt.tol": 1e-8,
+                 "ipopt.linear_solver": "mumps"}
+
+
+@dataclass(frozen=True)
+class TimingStats:
+    """Per-step time statistics, µs, and deadline misses (steps above 1 ms and 10 ms)."""
+
+    median_us: float
+    p90_us: float
+    p99_us: float
+    max_us: float
+    steps: int
+    miss_1ms: int
+    miss_10ms: int
+
+    def to_dict(self) -> dict[str, float | int]:
+        """The SPEC §11 statistics object (plus the deadline misses)."""
+        return dict(self.__dict__)
+
+
+def timing_stats(samples_us: Sequence[float] | np.ndarray) -> TimingStats:
+    """Median, p90, p99, max (µs) and deadline misses of ``samples_us``."""
+    x = np.asarray(samples_us, dtype=float)
+    if x.size == 0:
+        raise ValueError("no timing samples")
+    p50, p90, p99 = np.percentile(x, [50, 90, 99])
+    return TimingStats(median_us=float(p50), p90_us=float(p90), p99_us=float(p99),
+                       max_us=float(x.max()), steps=int(x.size),
+                       miss_1ms=int(np.sum(x > DEADLINES_US[0])),
+                       miss_10ms=int(np.sum(x > DEADLINES_US[1])))
+
+
+def cpu_model() -> str:
+    """The CPU model name from ``/proc/cpuinfo`` (else :func:`platform.processor`)."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.lower().startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def _cores(count: int) -> set[int]:
+    """The first ``count`` cores this process may run on."""
+    allowed = sorted(os.sched_getaffinity(0))
+    return set(allowed[:count])
+
+
+REALTIME_PRIORITY = 10
+# Slept after every timed step (Python and C), as a periodic controller leaves the core
+# to other work between steps; it also keeps a SCHED_FIFO run under the kernel's
+# real-time throttling (95 % of each second), which would otherwise stall it for 50 ms.
+PAUSE_US = 1000
+
+
+def realtime_available() -> bool:
+    """Whether this process may switch itself to ``SCHED_FIFO`` (root or CAP_SYS_NICE)."""
+    try:
+        saved = os.sched_getscheduler(0), os.sched_getparam(0)
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(REALTIME_PRIORITY))
+        os.sched_setscheduler(0, saved[0], saved[1])
+        return True
+    except (OSError, AttributeError):
+        return False
+
+
+def _schedule(cores: set[int], realtime: bool) -> None:
+    os.sched_setaffinity(0, cores)
+    if realtime:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(REALTIME_PRIORITY))
+
+
+class _Pinned:
+    """Context manager: run this process on ``cores`` only (optionally ``SCHED_FIFO``),
+    then restore the affinity and the scheduling policy."""
+
+    def __init__(self, cores: set[int], realtime: bool = False) -> None:
+        self.cores = cores
+        self.realtime = realtime
+        self._saved: tuple = ()
+
+    def __enter__(self) -> _Pinned:
+        self._saved = (os.sched_getaffinity(0), os.sched_getscheduler(0),
+                       os.sched_getparam(0))
+        _schedule(self.cores, self.realtime)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        affinity, policy, param = self._saved
+        if self.realtime:
+            os.sched_setscheduler(0, policy, param)
+        os.sched_setaffinity(0, affinity)
+
+
+def build_c(folder: Path, targets: Sequence[str] = ("build/mpc_share_bench",),
+            jobs: int = 2) -> None:
+    """``make -j jobs targets`` in an exported folder; raise with the compiler's output."""
+    if shutil.which("make") is None or c_compiler() is None:
+        raise RuntimeError("the C benchmark needs make and a C compiler (gcc)")
+    result = subprocess.run(["make", "-C", str(folder), f"-j{jobs}", *targets],
+                            capture_output=True, text=True)
+    if result.returncode != 0:
+        raise RuntimeError(f"building the exported solver failed:\n{result.stderr[-2000:]}")
+
+
+def run_c_bench(folder: Path, reference: Path, cores: set[int], passes: int = 1,
+                realtime: bool = False, pause_us: int = 0) -> dict:
+    """Replay ``reference`` through the C step on ``cores``; per-step times and counters.
+
+    ``pause_us`` is slept between steps (see ``mpc_share_bench.c``).
+
+    Returns ``{"step_us", "matrices_updated", "qp_iter"}`` arrays (one entry per step).
+    """
+    times = folder / "build" / f"times_{reference.stem}_{len(cores)}.txt"
+    subprocess.run([str(folder / "build" / "mpc_share_bench"), str(reference), str(times),
+                    str(passes), str(pause_us)], check=True, capture_output=True, text=True,
+                   preexec_fn=lambda: _schedule(cores, realtime))
+    data = np.loadtxt(times, ndmin=2)
+    return {"step_us": data[:, 0] / 1e3, "matrices_updated": data[:, 1].astype(int),
+            "qp_iter": data[:, 2].astype(int)}
+
+
+def run_c_check(folder: Path, reference: Path) -> dict:
+    """``mpc_share_check`` on ``reference``: pass/fail and the largest torque difference."""
+    steps = folder / "build" / f"check_{reference.stem}.txt"
+    result = subprocess.run([str(folder / "build" / "mpc_share_check"), str(reference),
+                             str(steps)], capture_output=True, text=True)
+    gamma_c = np.loadtxt(steps, ndmin=2)[:, 0]
+    return {"passed": result.returncode == 0, "gamma_a": gamma_c, "output": result.stdout}
+
+
+def _qp_sequence(run: ReferenceRun, controller) -> list[tuple[int, tuple, tuple]]:
+    """The QP data ``(k, (P_x, A_x), (q, l, u))`` of every accepted step of ``run``.
+
+    Rebuilt from the recorded measurements with the controller's own Functions, in the
+    order :meth:`SharedControlMPC.solve` evaluates them (estimator, re-discretisation
+    when the speed moved more than ``speed_tolerance``, vectors).
+    """
+    st, f, est_fn = controller.settings, controller.formulation, controller.estimator
+    out, est, t_last, v_model, model, gamma_prev = [], None, None, None, None, 0.0
+    mats = None
+    for k in range(run.steps):
+        meas, t = run.measurements[k], float(run.t[k])
+        h = st.dt if t_last is None else t - t_last
+        accepted = np.all(np.isfinite(meas)) and meas[0] > 0 and h > 0
+        if accepted:
+            t_last = t
+            if est is None:
+                est = np.array(est_fn.init_function(meas)).ravel()
+            est_next, x0 = est_fn.function(est, meas, h)
+            est = np.array(est_next).ravel()
+            v = float(meas[0])
+            if needs_new_model(v_model, v, st):
+                v_model = min(max(v, st.v_min), st.v_max)
+                model = f.model(v_model)
+                mats = tuple(np.array(m).ravel() for m in f.qp_matrices(model))
+            vecs = tuple(np.array(m).ravel() for m in f.qp_vectors(
+                x0, gamma_prev, run.rho[k], run.theta_far[k], controller.y_max, model))
+            out.append((k, mats, vecs))
+        gamma_prev = float(run.gamma_a[k])
+    return out
+
+
+def ipopt_peer(controller, qps: Sequence[tuple[int, tuple, tuple]], every: int,
+               cores: set[int], realtime: bool = False) -> dict:
+    """Solve every ``every``-th QP of ``qps`` with IPOPT; times (µs) and first torques.
+
+    The NLP ``min ½wᵀPw + qᵀw s.t. l ≤ Aw ≤ u`` is built once with ``P``, ``q`` and ``A``
+    as parameters (their fixed patterns); each solve is warm-started at the previous
+    peer solution. Only the solver call is timed.
+    """
+    f = controller.formulation
+    P_pat = ca.Sparsity(f.n, f.n, f.P_pattern[1].tolist(), f.P_pattern[0].tolist())
+    A_pat = ca.Sparsity(f.m, f.n, f.A_pattern[1].tolist(), f.A_pattern[0].tolist())
+    w = ca.SX.sym("w", f.n)
+    P_x, q, A_x = ca.SX.sym("P_x", P_pat.nnz()), ca.SX.sym("q", f.n), ca.SX.sym("A_x",
+                                                                               A_pat.nnz())
+    P = ca.SX(P_pat, P_x)
+    A = ca.SX(A_pat, A_x)
+    # Upper triangle stored: ½wᵀPw = wᵀ(P_u w) − ½ Σ P_ii w_i².
+    cost = ca.dot(w, ca.mtimes(P, w)) - 0.5 * ca.dot(ca.diag(P), w * w) + ca.dot(q, w)
+    nlp = {"x": w, "p": ca.vertcat(P_x, q, A_x), "f": cost, "g": ca.mtimes(A, w)}
+    solver = ca.nlpsol("mpc_peer", "ipopt", nlp, IPOPT_OPTIONS)
+    times, first, steps, statuses = [], [], [], []
+    w0 = np.zeros(f.n)
+    with _Pinned(cores, realtime):
+        for k, (Px, Ax), (qv, lv, uv) in qps[::every]:
+            p = np.concatenate([Px, qv, Ax])
+            t0 = time.perf_counter()
+            sol = solver(x0=w0, p=p, lbg=lv, ubg=uv)
+            times.append(1e6 * (time.perf_counter() - t0))
+            w0 = np.array(sol["x"]).ravel()
+            first.append(float(f.torque_plan(w0)[0]))
+            steps.append(k)
+            statuses.append(solver.stats()["return_status"])
+            time.sleep(PAUSE_US * 1e-6)
+    return {"step_us": np.array(times), "gamma_plan0": np.array(first),
+            "steps": np.array(steps), "statuses": statuses}
+
+
+def _limit(target: np.ndarray, previous: np.ndarray, st: MPCSettings) -> np.ndarray:
+    """The controller's torque limits: rate box around ``previous``, then torque box."""
+    step = np.clip(target - previous, -st.rate_step, st.rate_step)
+    return np.clip(previous + step, -st.gamma_a_max, st.gamma_a_max)
+
+
+def _steady_us(run) -> np.ndarray:
+    """Step times (µs) of a timed Python run without its first step, which sets OSQP up
+    (allocation, symbolic and numeric factorisation): a real-time target does that at
+    initialisation, so it is reported apart (``python_setup_step_us``)."""
+    return run.step_us[1:]
+
+
+def run_benchmark(
+    *,
+    horizon: int = 50,
+    mode: str = "partner",
+    driver: str = "paper:S1",
+    vehicle: str = "default",
+    track: str = "meander",
+    speed: float = 60 / 3.6,
+    steps: int | None = None,
+    peer_every: int = 10,
+    settings: MPCSettings | None = None,
+    sweep: bool = True,
+    realtime: bool = False,
+    work_dir: str | Path | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    """Time the three implementations on one closed-loop run; the SPEC §11 ``bench`` object.
+
+    Parameters
+    ----------
+    horizon : prediction steps N.   mode : ``partner`` or ``disturbance``.
+    driver, vehicle, track : the run (the controller's model is the simulated driver).
+    speed : constant speed of the run, m/s.
+    steps : limit the run to this many controller steps (default: the whole track).
+    peer_every : IPOPT solves every ``peer_every``-th QP of the run (it is slow).
+    settings : MPC settings (defaults if ``None``); ``horizon`` replaces its horizon. A
+        smaller ``max_iter`` bounds the step time at the cost of plan fallbacks.
+    sweep : also replay a 10–30 m/s speed sweep through the C step (worst case).
+    realtime : run the timed parts with ``SCHED_FIFO`` priority 10, as a real-time target
+        runs its controller (needs root or CAP_SYS_NICE; :func:`realtime_available`).
+    work_dir : where the C project is exported and built (default: a temporary folder,
+        removed afterwards).
+    progress : called with a short message before each phase.
+
+    Returns
+    -------
+    dict with ``python``, ``c``, ``peer`` statistics (:class:`TimingStats`, µs),
+    ``horizon``, ``cpu``, ``cores`` and the details of the run, ratios and settings.
+    """
+    from mpc_share.mpc._controller import SharedControlMPC, osqp_settings
+
+    if not isinstance(peer_every, int) or peer_every < 1:
+        raise ValueError(f"peer_every must be an integer >= 1, got {peer_every!r}")
+    if steps is not None and (not isinstance(steps, int) or steps < 10):
+        raise ValueError(f"steps must be an integer >= 10, got {steps!r}")
+    if realtime and not realtime_available():
+        raise PermissionError("realtime scheduling (SCHED_FIFO) is not permitted here")
+    say = progress or (lambda message: None)
+    drv, veh, trk = load_driver(driver), load_vehicle(vehicle), load_track(track)
+    st = (settings or MPCSettings()).replace(horizon=horizon)
+    duration = None if steps is None else steps * st.dt
+    one, two = _cores(1), _cores(2)
+    load_start = os.getloadavg()
+    owned = work_dir is None
+    root = Path(tempfile.mkdtemp(prefix="mpc_share_bench_")) if owned else Path(work_dir)
+    root.mkdir(parents=True, exist_ok=True)
+    try:
+        say(f"closed loop on {trk.name}: recording the run and exporting the C solver")
+        info = export_solver(root / "solver", mode=mode, horizon=horizon, driver=drv,
+                             vehicle=veh, settings=st, track_for_reference=trk,
+                             reference_duration=duration, reference_speed=speed,
+                             reference_dropouts=())
+        run, folder = info.reference, info.out_dir
+
+        def timed_run(cores: set[int], speed_profile) -> ReferenceRun:
+            controller = SharedControlMPC(mode, track=trk, vehicle=veh, driver=drv,
+                                          settings=st)
+            with _Pinned(cores, realtime):
+                return record_reference_run(controller, trk, veh, drv, duration=duration,
+                                            speed=speed_profile, dropouts=(),
+                                            pause=PAUSE_US * 1e-6)
+
+        say("timing the Python controller in the closed loop (1 core, 2 cores)")
+        py_one, py_two = timed_run(one, speed), timed_run(two, speed)
+        deterministic = bool(np.array_equal(py_one.gamma_a, run.gamma_a)
+                             and np.array_equal(py_two.gamma_a, run.gamma_a))
+        say("compiling the exported C solver (make -j2; about a minute)")
+        build_c(folder, ("build/mpc_share_bench", "build/mpc_share_check"))
+        reference = folder / "reference.bin"
+        check = run_c_check(folder, reference)
+        say("timing the C step on the recorded run (1 core, 2 cores)")
+        c_one = run_c_bench(folder, reference, one, realtime=realtime, pause_us=PAUSE_US)
+        c_two = run_c_bench(folder, reference, two, realtime=realtime, pause_us=PAUSE_US)
+        say(f"solving every {peer_every}th QP with IPOPT (1 core)")
+        controller = SharedControlMPC(mode, track=trk, vehicle=veh, driver=drv, settings=st)
+        peer = ipopt_peer(controller, _qp_sequence(run, controller), peer_every, one,
+                          realtime)
+        sweep_report = None
+        if sweep:
+            say("a 10–30 m/s speed sweep: Python in the closed loop, C on its recording")
+            sweep_run = timed_run(one, None)
+            write_reference(folder / "sweep.bin", sweep_run, st.horizon)
+            c_sweep = run_c_bench(folder, folder / "sweep.bin", one, realtime=realtime,
+                                  pause_us=PAUSE_US)
+            sweep_report = {
+                "python": timing_stats(_steady_us(sweep_run)).to_dict(),
+                "c": timing_stats(c_sweep["step_us"]).to_dict(),
+                "matrix_update_steps": int(c_sweep["matrices_updated"].sum()),
+                "c_update_steps_median_us": float(np.median(
+                    c_sweep["step_us"][c_sweep["matrices_updated"] == 1])),
+                "c_check": run_c_check(folder, folder / "sweep.bin")["passed"],
+            }
+    finally:
+        if owned:
+            shutil.rmtree(root, ignore_errors=True)
+
+    solved = [i for i, k in enumerate(peer["steps"]) if run.fallback[k] == 0]
+    ks = peer["steps"][solved]
+    previous = np.concatenate([[0.0], run.gamma_a[:-1]])[ks]
+    peer_gamma = _limit(peer["gamma_plan0"][solved], previous, st)
+    python, c, c2 = (timing_stats(_steady_us(py_one)), timing_stats(c_one["step_us"]),
+                     timing_stats(c_two["step_us"]))
+    peer_stats = timing_stats(peer["step_us"])
+    return {
+        "python": python.to_dict(),
+        "c": c.to_dict(),
+        "peer": {**peer_stats.to_dict(), "name": PEER_NAME, "every": peer_every,
+                 "timed": "IPOPT call only (nlpsol, warm-started at the previous solution)"},
+        "horizon": horizon,
+        "cpu": cpu_model(),
+        "cores": 1,
+        "cores_2": {"python": timing_stats(_steady_us(py_two)).to_dict(), "c": c2.to_dict()},
+        "python_setup_step_us": float(py_one.step_us[0]),
+        "ratios": {
+            "peer_over_c_median": peer_stats.median_us / c.median_us,
+            "peer_over_c_p99": peer_stats.p99_us / c.p99_us,
+            "python_over_c_median": python.median_us / c.median_us,
+            "python_over_c_p99": python.p99_us / c.p99_us,
+        },
+        "run": {
+            "track": trk.name, "speed_mps": speed, "driver": drv.name, "mode": mode,
+            "dt_s": st.dt, "steps": run.steps,
+            "fallback_steps": int(np.sum(run.fallback != 0)),
+            "matrix_update_steps": int(c_one["matrices_updated"].sum()),
+            "qp_iter": {"median": float(np.median(run.qp_iter)),
+                        "p99": float(np.percentile(run.qp_iter, 99)),
+                        "max": int(run.qp_iter.max())},
+            "qp_not_solved": int(np.sum(run.qp_status != 1)),
+        },
+        "c_matches_python": {
+            "passed": bool(check["passed"]), "python_runs_identical": deterministic,
+            "max_abs_diff_Nm": float(np.max(np.abs(check["gamma_a"] - run.gamma_a))),
+        },
+        "peer_vs_osqp": {
+            "compared_steps": int(len(solved)),
+            "max_abs_diff_Nm": float(np.max(np.abs(peer_gamma - run.gamma_a[ks])))
+            if solved else float("nan"),
+            "median_abs_diff_Nm": float(np.median(np.abs(peer_gamma - run.gamma_a[ks])))
+            if solved else float("nan"),
+            "ipopt_not_solved": int(sum(s != "Solve_Succeeded" for s in peer["statuses"])),
+        },
+        "speed_sweep_10_30": sweep_report,
+        "settings": {
+            "mpc": st.to_dict(), "osqp": osqp_settings(st), "ipopt": IPOPT_OPTIONS,
+            "c_flags": "gcc -O2 -Wall -Wextra -Werror", "precision": "double",
+            "timers": {"python": "time.perf_counter around SharedControlMPC.solve (the "
+                                 "first step, which sets OSQP up, is reported apart)",
+                       "c": "clock_gettime(CLOCK_MONOTONIC) around mpc_share_step",
+                       "peer": "time.perf_counter around the nlpsol call"},
+            "pinning": f"1 core: {sorted(one)}; 2 cores: {sorted(two)} (os.sched_setaffinity)",
+            "scheduling": f"SCHED_FIFO {REALTIME_PRIORITY}" if realtime else "SCHED_OTHER",
+            "pause_between_steps_us": PAUSE_US,
+            "load_average_at_start": list(load_start),
+        },
+        "samples_us": {"python": _steady_us(py_one), "c": c_one["step_us"],
+                       "peer": peer["step_us"]},
+    }
+
+
+def save_histogram(samples_us: dict[str, np.ndarray], path: str | Path) -> None:
+    """Histogram PNG of the per-step times (µs, log scale) with the 1 ms and 10 ms lines,
+    written atomically."""
+    import matplotlib.pyplot as plt
+
+    from mpc_share._atomic import temporary_sibling
+    from mpc_share.plotting import timing_histogram
+
+    labels = {"python": "Python controller", "c": "generated C step",
+              "peer": f"peer: {PEER_NAME}"}
+    fig = timing_histogram({labels.get(k, k): v for k, v in samples_us.items()},
+                           DEADLINES_US)
+    try:
+        with temporary_sibling(path) as temp:
+            fig.savefig(temp, dpi=150, format="png")
+    finally:
+        plt.close(fig)
+
+
+def format_report(report: dict[str, Any]) -> str:
+    """The timing table (Markdown) of a :func:`run_benchmark` report, with its context."""
+    run = report["run"]
+    rows = [("Python controller (1 core)", report["python"]),
+            ("generated C step (1 core)", report["c"]),
+            (f"peer {report['peer']['name']}, every {report['peer']['every']}th QP (1 core)",
+             report["peer"]),
+            ("Python controller (2 cores)", report["cores_2"]["python"]),
+            ("generated C step (2 cores)", report["cores_2"]["c"])]
+    sweep = report.get("speed_sweep_10_30")
+    if sweep:
+        rows += [("Python controller, 10–30 m/s sweep (1 core)", sweep["python"]),
+                 ("generated C step, 10–30 m/s sweep (1 core)", sweep["c"])]
+    lines = [f"MPC step time, N = {report['horizon']}, {run['mode']} mode, closed loop on "
+             f"{run['track']} at {run['speed_mps']:.3g} m/s ({run['steps']} steps, driver "
+             f"{run['driver']}), CPU: {report['cpu']}, "
+             f"{report['settings']['scheduling']}",
+             "",
+             "| implementation | steps | median µs | p90 µs | p99 µs | max µs | > 1 ms | > 10 ms |",
+             "|---|---|---|---|---|---|---|---|"]
+    for name, s in rows:
+        lines.append(f"| {name} | {s['steps']} | {s['median_us']:.1f} | {s['p90_us']:.1f} | "
+                     f"{s['p99_us']:.1f} | {s['max_us']:.1f} | {s['miss_1ms']} | "
+                     f"{s['miss_10ms']} |")
+    r = report["ratios"]
+    lines += ["",
+              f"peer / C: {r['peer_over_c_median']:.0f}x (median), "
+              f"{r['peer_over_c_p99']:.0f}x (p99); Python / C: "
+              f"{r['python_over_c_median']:.1f}x (median), {r['python_over_c_p99']:.1f}x (p99)",
+              f"C torques equal the Python ones: {report['c_matches_python']['passed']} "
+              f"(max diff {report['c_matches_python']['max_abs_diff_Nm']:.2g} N·m); "
+              f"IPOPT vs OSQP torque: median diff "
+              f"{report['peer_vs_osqp']['median_abs_diff_Nm']:.2g} N·m, max "
+              f"{report['peer_vs_osqp']['max_abs_diff_Nm']:.2g} N·m",
+              f"QP iterations in the run: median {run['qp_iter']['median']:g}, "
+              f"p99 {run['qp_iter']['p99']:g}, max {run['qp_iter']['max']} (max_iter "
+              f"{report['settings']['osqp']['max_iter']}); plan/zero fallbacks: "
+              f"{run['fallback_steps']} steps; matrix updates: {run['matrix_update_steps']} steps"]
+    lines.append(f"Python's first step (OSQP set-up, not in its rows): "
+                 f"{report['python_setup_step_us']:.0f} µs")
+    if sweep:
+        lines.append(f"10–30 m/s sweep: {sweep['matrix_update_steps']} matrix-update steps; "
+                     f"C torques equal the Python ones: {sweep['c_check']}")
+    return "\n".join(lines)

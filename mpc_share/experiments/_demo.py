@@ -1,0 +1,167 @@
+"""The main job end to end on built-in data (``mpc-share demo``).
+
+1. A "human" log: ``paper:S1`` with motor and sensor noise drives ``meander`` at a speed
+   it chooses itself (slowing in bends, as the paper's participants kept speed control).
+2. Identification of the driver from that log: P1→P2, validated on P2→P3.
+3. The identified model steers by itself with the human's speed profile and is compared
+   with the human (the paper's Figure 4 and its validation figures).
+4. The shared-control MPC with the identified driver as partner through a distraction,
+   compared with no assist and with the driver-as-disturbance MPC.
+5. The C export of that controller, and its check if a compiler is present.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["run_demo", "paper_validation"]
+
+
+def paper_validation(log: dict[str, np.ndarray]) -> dict[str, float]:
+    """The paper's validation figures of a log: max |y_cg| and its SD (m), SD of delta_sw
+    (rad)."""
+    return {"max_lateral_m": float(np.max(np.abs(log["y_cg"]))),
+            "sd_lateral_m": float(np.std(log["y_cg"])),
+            "sd_steering_rad": float(np.std(log["delta_sw"]))}
+
+
+def run_demo(out_dir: str | Path, *, seed: int = 7, export: bool = True,
+             status: Callable[[str], None] = print) -> dict[str, Any]:
+    """Run the five steps, write logs, results and figures to ``out_dir``.
+
+    Returns the summary (also written to ``out_dir/summary.json``).
+    """
+    from mpc_share._compiled import c_compiler
+    from mpc_share.experiments._scenarios import Scenario, compare, plot_outcomes
+    from mpc_share.identification._identify import identify, resolve_range
+    from mpc_share.identification._report import render_plots
+    from mpc_share.logs._io import write_log
+    from mpc_share.params import load_driver, load_vehicle
+    from mpc_share.plotting import figure4, save_figure, timing_histogram
+    from mpc_share.road._track import load_track
+    from mpc_share.sim._simulate import Distraction, simulate
+    from mpc_share.sim._speed import curve_speed_profile, time_profile
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    t_start = time.perf_counter()
+    summary: dict[str, Any] = {"figures": {}}
+    track, vehicle, truth = load_track("meander"), load_vehicle(), load_driver("paper:S1")
+
+    status("[1/5] simulating the 'human' driver paper:S1 on meander (noise on)")
+    s_prof, v_prof = curve_speed_profile(track, 70 / 3.6, a_lat=3.0)
+    human = simulate(track, vehicle, truth, time_profile(s_prof, v_prof), motor_noise=0.5,
+                     measurement_noise=0.01, seed=seed).log
+    write_log(out / "human.csv", human)
+
+    status("[2/5] identifying the driver from the log (P1→P2, validation P2→P3)")
+    ident_range = resolve_range("P1:P2", human, track, "--ident-range")
+    valid_range = resolve_range("P2:P3", human, track, "--valid-range")
+    result = identify(human, vehicle, ident_range=ident_range, valid_range=valid_range,
+                      files=["human.csv"])
+    (out / "identified.json").write_text(result.to_json())
+    for name, png in render_plots(result).items():
+        path = out / f"identification_{name}.png"
+        path.write_bytes(png)
+        summary["figures"][f"identification_{name}"] = str(path)
+    summary["identification"] = {
+        name: {"value": est.value, "ci95": list(est.ci95), "truth": getattr(truth, name)}
+        for name, est in result.params.items()}
+    summary["fit"] = result.fit
+    summary["solver"] = {k: result.solver[k] for k in ("status", "iterations", "wall_s")}
+
+    status("[3/5] the identified model steers by itself with the human's speed profile")
+    model = simulate(track, vehicle, result.driver, (human["t"], human["v"])).log
+    write_log(out / "model.csv", model)
+    fig4 = out / "figure4_human_vs_model.png"
+    save_figure(figure4(human, model, track), fig4)
+    summary["figures"]["figure4"] = str(fig4)
+    summary["validation"] = {"human": paper_validation(human),
+                             "model": paper_validation(model)}
+
+    status("[4/5] shared-control MPC with the identified driver as partner, through a "
+           "distraction")
+    bend = track.first_bend_start()
+    speed = 60 / 3.6
+    scenario = Scenario("demo/distraction", "meander", speed, "paper:S1",
+                        str(out / "identified.json"),
+                        distractions=(Distraction(bend / speed - 1.0, 3.0),), duration=35.0)
+    outcomes = compare([scenario], ("none", "mpc-disturbance", "mpc-partner"))
+    for path in plot_outcomes(outcomes, out):
+        summary["figures"]["shared_control"] = str(path)
+    summary["shared_control"] = {o.mode: {k: o.metrics[k] for k in (
+        "max_abs_y", "lane_exit_s", "rms_gamma_a", "conflict_ratio", "conflict_energy",
+        "qp_failures") if k in o.metrics} for o in outcomes}
+    partner_log = next(o for o in outcomes if o.mode == "mpc-partner").result.log
+    steps = partner_log["qp_solve_us"][::4]
+    summary["timing_python_qp_us"] = {"median": float(np.median(steps)),
+                                      "p99": float(np.percentile(steps, 99))}
+    timing_png = out / "mpc_timing.png"
+    save_figure(timing_histogram({"Python controller, OSQP solve": steps}), timing_png)
+    summary["figures"]["mpc_timing"] = str(timing_png)
+
+    summary["export"] = {"done": False}
+    if export:
+        status("[5/5] exporting the C solver" + (" and running its check"
+                                                 if c_compiler() else " (no C compiler)"))
+        from mpc_share.codegen._export import export_solver
+
+        folder = out / "solver"
+        info = export_solver(folder, driver=result.driver, vehicle=vehicle)
+        summary["export"] = {"done": True, "folder": str(folder), "check": None,
+                             **{k: v for k, v in vars(info).items()
+                                if isinstance(v, str | int | float | bool)}}
+        if c_compiler():
+            check = subprocess.run(["make", "-j2", "-C", str(folder), "check"], capture_output=True,
+                                   text=True)
+            summary["export"]["check"] = "passed" if check.returncode == 0 else "FAILED"
+            summary["export"]["check_output"] = check.stdout.strip().splitlines()[-3:]
+    summary["wall_s"] = time.perf_counter() - t_start
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float))
+    return summary
+
+
+def format_summary(summary: dict[str, Any]) -> str:
+    """The short text summary printed by ``mpc-share demo``."""
+    lines = ["", "Identified driver (truth: paper:S1)",
+             f"  {'param':<6} {'value':>9} {'95% CI':>22} {'truth':>8}"]
+    for name, est in summary["identification"].items():
+        lo, hi = est["ci95"]
+        lines.append(f"  {name:<6} {est['value']:>9.4g} [{lo:>9.4g}, {hi:>9.4g}] "
+                     f"{est['truth']:>8.4g}")
+    fit = summary["fit"]
+    lines.append("  fit (NRMSE %): " + ", ".join(
+        f"{seg} {out} {fit[seg][out]['fit_percent']:.1f}" for seg in fit for out in fit[seg]))
+    sol = summary["solver"]
+    lines.append(f"  solver {sol['status']} in {sol['iterations']} iterations, "
+                 f"{sol['wall_s']:.2f} s")
+    h, m = summary["validation"]["human"], summary["validation"]["model"]
+    lines += ["", "Identified model driving alone vs the human (paper: 0.9 vs 0.81 m, SD "
+              "steering 0.26 vs 0.21 rad)",
+              f"  max lateral deviation {h['max_lateral_m']:.2f} vs {m['max_lateral_m']:.2f} m,"
+              f" SD {h['sd_lateral_m']:.2f} vs {m['sd_lateral_m']:.2f} m, SD steering angle "
+              f"{h['sd_steering_rad']:.2f} vs {m['sd_steering_rad']:.2f} rad", "",
+              "Distraction before the first bend (3 s without visual input)",
+              f"  {'assist':<16} {'max|y| m':>9} {'exit s':>7} {'rms Γa':>7} "
+              f"{'conflict':>9} {'energy':>8}"]
+    for mode, met in summary["shared_control"].items():
+        lines.append(f"  {mode:<16} {met['max_abs_y']:>9.3f} {met['lane_exit_s']:>7.2f} "
+                     f"{met['rms_gamma_a']:>7.2f} {met['conflict_ratio']:>9.3f} "
+                     f"{met['conflict_energy']:>8.2f}")
+    tp = summary["timing_python_qp_us"]
+    lines.append(f"  Python controller QP solve: median {tp['median']:.0f} µs, "
+                 f"p99 {tp['p99']:.0f} µs")
+    ex = summary["export"]
+    if ex.get("done"):
+        lines.append(f"\nC solver exported to {ex['folder']}: check "
+                     f"{ex['check'] or 'not run (no C compiler)'}")
+    lines.append(f"\nfigures: {', '.join(Path(p).name for p in summary['figures'].values())}")
+    lines.append(f"done in {summary['wall_s']:.1f} s")
+    return "\n".join(lines)

@@ -1,0 +1,343 @@
+"""Closed-loop evaluation of the assist modes on standard scenarios (SPEC §9–10).
+
+A :class:`Scenario` is one simulated situation (track, speed, simulated driver, the
+driver model inside the controller, events). :func:`compare` runs every scenario with
+every assist mode and returns :class:`Outcome` rows that carry the SPEC §10 metrics and
+the QP statistics of the run; :func:`format_table` and :func:`plot_outcomes` present them.
+The comparison command, the benchmark script and the demo all call these functions.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mpc_share.mpc import ASSIST_MODES, build_assist
+from mpc_share.mpc._controller import FALLBACK, SOLVED
+from mpc_share.mpc._settings import MPCSettings
+from mpc_share.params import VehicleParams, load_driver, load_vehicle
+from mpc_share.road._track import load_track
+from mpc_share.sim._metrics import lane_half_margin
+from mpc_share.sim._simulate import Distraction, Gust, SimulationResult, simulate
+
+__all__ = [
+    "Scenario",
+    "Outcome",
+    "standard_scenarios",
+    "distraction_scenario",
+    "run_scenario",
+    "compare",
+    "format_table",
+    "outcomes_to_json",
+    "plot_outcomes",
+    "prediction_errors",
+    "MeasurementRecorder",
+]
+
+# Speeds of the standard scenarios, m/s.
+TRACK_SPEEDS = {"meander": 60 / 3.6, "highway": 100 / 3.6}
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One closed-loop situation.
+
+    Attributes
+    ----------
+    name : label, e.g. ``meander/distraction``.   track : track name or TOML path.
+    speed : constant speed, m/s.   driver : simulated driver (``paper:S4``, a file).
+    controller_driver : driver model inside the controller.
+    distractions, gusts : events of :func:`mpc_share.sim._simulate.simulate`.
+    duration : simulated time, s (``None``: to the end of the track).
+    """
+
+    name: str
+    track: str
+    speed: float
+    driver: str
+    controller_driver: str
+    distractions: tuple[Distraction, ...] = ()
+    gusts: tuple[Gust, ...] = ()
+    duration: float | None = None
+
+
+@dataclass
+class Outcome:
+    """Result of one scenario with one assist mode.
+
+    ``metrics`` holds the SPEC §10 metrics plus the QP statistics ``qp_steps``,
+    ``qp_failures`` (steps whose QP was not solved to tolerance or not attempted),
+    ``fallback_steps``, ``max_abs_gamma_a`` (N·m), ``max_rate_gamma_a`` (N·m/s) and
+    ``qp_iter_p99``.
+    """
+
+    scenario: Scenario
+    mode: str
+    metrics: dict[str, float]
+    result: SimulationResult = field(repr=False)
+
+
+def distraction_scenario(driver: str = "paper:S4") -> Scenario:
+    """The scenario of the issue's "Done means": 200 m straight, then a left arc of R = 120 m,
+    60 km/h, visual inputs frozen 3 s from t = 10 s (just before the arc), 30 s."""
+    return Scenario("distraction-arc", "distraction", 60 / 3.6, driver, driver,
+                    distractions=(Distraction(10.0, 3.0),), duration=30.0)
+
+
+def standard_scenarios(tracks: Sequence[str] = ("meander", "highway"),
+                       driver: str = "paper:S1",
+                       mismatch_driver: str = "paper:S4") -> list[Scenario]:
+    """Nominal, distraction, gust and mismatch scenarios on each track.
+
+    - ``nominal``: the simulated driver is the controller's model (``driver``);
+    - ``distraction``: visual inputs frozen for 3 s, 15 m before the first bend;
+    - ``gust``: a lateral wind gust of 2000 N (pushing right) for 2 s, from 3 s before
+      the first bend;
+    - ``mismatch``: the controller models ``driver`` but ``mismatch_driver`` drives.
+    """
+    scenarios = []
+    for name in tracks:
+        track = load_track(name)
+        speed = TRACK_SPEEDS.get(name, 60 / 3.6)
+        t_bend = track.first_bend_start() / speed
+        scenarios += [
+            Scenario(f"{name}/nominal", name, speed, driver, driver),
+            Scenario(f"{name}/distraction", name, speed, driver, driver,
+                     distractions=(Distraction(max(t_bend - 15.0 / speed, 1.0), 3.0),)),
+            Scenario(f"{name}/gust", name, speed, driver, driver,
+                     gusts=(Gust(max(t_bend - 3.0, 1.0), 2.0, -2000.0),)),
+            Scenario(f"{name}/mismatch", name, speed, mismatch_driver, driver),
+        ]
+    return scenarios
+
+
+def _qp_statistics(log: dict[str, np.ndarray], period_samples: int) -> dict[str, float]:
+    """QP and limit statistics of an assisted log (one row per control step)."""
+    gamma_a = log["gamma_a"]
+    dt = float(log["t"][1] - log["t"][0])
+    rate = np.abs(np.diff(gamma_a)) / (dt * period_samples)
+    stats = {"max_abs_gamma_a": float(np.max(np.abs(gamma_a))),
+             "max_rate_gamma_a": float(np.max(rate)) if rate.size else 0.0}
+    if "qp_status" not in log:
+        return stats
+    steps = slice(0, None, period_samples)
+    status = log["qp_status"][steps]
+    stats.update({
+        "qp_steps": float(status.size),
+        "qp_failures": float(np.sum(status != SOLVED)),
+        "fallback_steps": float(np.sum(log["mpc_fallback"][steps] != FALLBACK["none"])),
+        "qp_iter_p99": float(np.percentile(log["qp_iter"][steps], 99)),
+    })
+    return stats
+
+
+def run_scenario(scenario: Scenario, mode: str, *, settings: MPCSettings | None = None,
+                 vehicle: VehicleParams | None = None) -> Outcome:
+    """Simulate ``scenario`` with the assist ``mode`` (``none``, ``mpc-disturbance``,
+    ``mpc-partner``); returns the :class:`Outcome`."""
+    vehicle = vehicle or load_vehicle()
+    settings = settings or MPCSettings()
+    track = load_track(scenario.track)
+    assist = build_assist(mode, track=track, vehicle=vehicle,
+                          driver=load_driver(scenario.controller_driver), settings=settings)
+    result = simulate(track, vehicle, load_driver(scenario.driver), scenario.speed,
+                      duration=scenario.duration, distractions=scenario.distractions,
+                      gusts=scenario.gusts, assist=assist)
+    per_step = int(round(settings.dt / result.info["log_dt"]))
+    # The assist changes its torque once per control period: sample the log there.
+    period = per_step if assist is not None else 1
+    metrics = {**result.metrics, **_qp_statistics(result.log, period)}
+    return Outcome(scenario, mode, metrics, result)
+
+
+def compare(scenarios: Iterable[Scenario], modes: Sequence[str] = tuple(ASSIST_MODES), *,
+            settings: MPCSettings | None = None, vehicle: VehicleParams | None = None,
+            progress: Callable[[str], None] | None = None) -> list[Outcome]:
+    """Run every scenario with every mode; returns the outcomes in (scenario, mode) order."""
+    unknown = [m for m in modes if m not in ASSIST_MODES]
+    if unknown:
+        raise ValueError(f"unknown assist mode(s) {', '.join(unknown)}: choose from "
+                         f"{', '.join(ASSIST_MODES)}")
+    outcomes = []
+    for scenario in scenarios:
+        for mode in modes:
+            if progress is not None:
+                progress(f"{scenario.name}: {mode}")
+            outcomes.append(run_scenario(scenario, mode, settings=settings, vehicle=vehicle))
+    return outcomes
+
+
+# Rows of the table: SPEC §10 metrics, then the QP statistics (unit, format).
+TABLE_ROWS = {
+    "max_abs_y": ("m", ".3f"), "rms_y": ("m", ".3f"), "lane_exit_s": ("s", ".2f"),
+    "sd_delta": ("rad", ".3f"), "rms_gamma_d": ("N·m", ".2f"), "rms_gamma_a": ("N·m", ".2f"),
+    "conflict_ratio": ("-", ".3f"), "conflict_energy": ("N²·m²·s", ".1f"),
+    "max_abs_gamma_a": ("N·m", ".2f"), "max_rate_gamma_a": ("N·m/s", ".1f"),
+    "qp_failures": ("steps", ".0f"), "qp_iter_p99": ("-", ".0f"),
+}
+
+
+def _grouped(outcomes: Sequence[Outcome]) -> dict[str, dict[str, Outcome]]:
+    groups: dict[str, dict[str, Outcome]] = {}
+    for outcome in outcomes:
+        groups.setdefault(outcome.scenario.name, {})[outcome.mode] = outcome
+    return groups
+
+
+def format_table(outcomes: Sequence[Outcome], markdown: bool = False) -> str:
+    """The metrics side by side: one block per scenario, one column per mode.
+
+    Plain text by default, a Markdown table with ``markdown=True``.
+    """
+    lines = []
+    for name, by_mode in _grouped(outcomes).items():
+        modes = list(by_mode)
+        first = next(iter(by_mode.values())).scenario
+        title = (f"{name}: driver {first.driver}, controller model {first.controller_driver}, "
+                 f"{first.speed * 3.6:.0f} km/h")
+        if markdown:
+            lines += [f"**{title}**", "", "| metric | unit | " + " | ".join(modes) + " |",
+                      "|---|---|" + "---:|" * len(modes)]
+        else:
+            lines += [title, f"  {'metric':<18}{'unit':<10}" + "".join(f"{m:>17}" for m in modes)]
+        for key, (unit, fmt) in TABLE_ROWS.items():
+            cells = [format(by_mode[m].metrics[key], fmt) if key in by_mode[m].metrics else "–"
+                     for m in modes]
+            if markdown:
+                lines.append(f"| {key} | {unit} | " + " | ".join(cells) + " |")
+            else:
+                lines.append(f"  {key:<18}{unit:<10}" + "".join(f"{c:>17}" for c in cells))
+        lines.append("")
+    return "\n".join(lines).rstrip() + "\n"
+
+
+def outcomes_to_json(outcomes: Sequence[Outcome], settings: MPCSettings | None = None
+                     ) -> dict[str, Any]:
+    """A JSON-ready dict: ``{"scenarios": [{"name", "track", "speed", "driver",
+    "controller_driver", "results": {mode: metrics}}], "settings": {...}}``."""
+    scenarios = []
+    for name, by_mode in _grouped(outcomes).items():
+        sc = next(iter(by_mode.values())).scenario
+        scenarios.append({
+            "name": name, "track": sc.track, "speed": sc.speed, "driver": sc.driver,
+            "controller_driver": sc.controller_driver,
+            "results": {mode: dict(o.metrics) for mode, o in by_mode.items()},
+        })
+    return {"scenarios": scenarios, "settings": (settings or MPCSettings()).to_dict()}
+
+
+def plot_outcomes(outcomes: Sequence[Outcome], folder: str | Path,
+                  vehicle: VehicleParams | None = None) -> list[Path]:
+    """One PNG per scenario: ``y_cg``, ``gamma_d`` and ``gamma_a`` over distance, per mode.
+
+    The dashed lines are the lane margin ``±(lane_width − width)/2`` of ``vehicle``
+    (default vehicle if ``None``). Returns the paths written
+    (``<folder>/<scenario name with / as _>.png``).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for name, by_mode in _grouped(outcomes).items():
+        sc = next(iter(by_mode.values())).scenario
+        track = load_track(sc.track)
+        margin = lane_half_margin(track.lane_width, (vehicle or VehicleParams()).width)
+        fig, axes = plt.subplots(3, 1, figsize=(10, 7.5), sharex=True)
+        for mode, outcome in by_mode.items():
+            log = outcome.result.log
+            for ax, key in zip(axes, ("y_cg", "gamma_d", "gamma_a"), strict=True):
+                ax.plot(log["s"], log[key], label=mode, linewidth=1.0)
+        for sign in (1, -1):
+            axes[0].axhline(sign * margin, color="k", linestyle="--", linewidth=0.8)
+        for ax, label in zip(axes, ("y_cg [m]", "gamma_d [N·m]", "gamma_a [N·m]"),
+                             strict=True):
+            ax.set_ylabel(label)
+            ax.grid(True, alpha=0.3)
+        axes[0].legend(loc="upper right", fontsize="small")
+        axes[0].set_title(f"{name} (driver {sc.driver}, model {sc.controller_driver})")
+        axes[-1].set_xlabel("distance along the track s [m]")
+        fig.tight_layout()
+        path = folder / f"{name.replace('/', '_')}.png"
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        paths.append(path)
+    return paths
+
+
+class MeasurementRecorder:
+    """An assist (``Assist`` protocol) that applies no torque and keeps every measurement."""
+
+    def __init__(self, period: float = 0.04) -> None:
+        self.period = period
+        self.measurements: list[dict[str, float]] = []
+
+    def step(self, t: float, measurement: dict[str, float]) -> float:
+        self.measurements.append(dict(measurement))
+        return 0.0
+
+
+def prediction_errors(scenario: Scenario, settings: MPCSettings | None = None,
+                      previews: Sequence[str] = ("tangent", "held", "linear"),
+                      vehicle: VehicleParams | None = None, stride: int = 5
+                      ) -> dict[str, dict[str, float]]:
+    """Open-loop accuracy of the partner prediction model for each far-angle preview.
+
+    The scenario's driver drives alone; every ``stride`` control steps the DVR prediction
+    model (the controller's driver model, ``gamma_a = 0``) is run over the horizon from
+    the estimated state with the previewed curvature and far angle, and compared with
+    what the simulation then did. Returns, per preview, the RMS errors of ``gamma_d``
+    (N·m) and ``y_cg`` (m) over the horizon and at its end (keys ``gamma_d_rms``,
+    ``gamma_d_end``, ``y_cg_rms``, ``y_cg_end``).
+    """
+    from mpc_share.dynamics._dvr import discretize
+    from mpc_share.mpc._controller import TrackPreview
+    from mpc_share.mpc._estimator import DriverStateEstimator
+    from mpc_share.mpc._formulation import prediction_models
+
+    vehicle = vehicle or load_vehicle()
+    settings = settings or MPCSettings()
+    track = load_track(scenario.track)
+    model_driver = load_driver(scenario.controller_driver)
+    recorder = MeasurementRecorder(settings.dt)
+    simulate(track, vehicle, load_driver(scenario.driver), scenario.speed,
+             duration=scenario.duration, distractions=scenario.distractions,
+             gusts=scenario.gusts, assist=recorder)
+    meas = recorder.measurements
+    estimator = DriverStateEstimator(vehicle, model_driver)
+    states = np.array([estimator.update(m, settings.dt) for m in meas])
+    A, B = (np.array(M) for M in prediction_models(vehicle, model_driver)["dvr"](
+        scenario.speed))
+    Ad, Bd = discretize(A, B, settings.dt)
+    N = settings.horizon
+    gamma_d = np.array([m["gamma_d"] for m in meas])
+    y_cg = np.array([m["y_cg"] for m in meas])
+    out = {}
+    for preview_kind in previews:
+        preview = TrackPreview(track, vehicle, settings.replace(far_preview=preview_kind))
+        err_gd, err_y = [], []
+        for i in range(0, len(meas) - N, stride):
+            m = meas[i]
+            rho, theta_far = preview(m["s"], m["v"], m["y_cg"], m["theta_far"])
+            x = states[i].copy()
+            pred = np.empty((N, 2))
+            for k in range(N):
+                x = Ad @ x + Bd @ np.array([0.0, rho[k], theta_far[k]])
+                pred[k] = x[8], x[3] - vehicle.l_s * x[2]
+            err_gd.append(pred[:, 0] - gamma_d[i + 1:i + 1 + N])
+            err_y.append(pred[:, 1] - y_cg[i + 1:i + 1 + N])
+        e_gd, e_y = np.array(err_gd), np.array(err_y)
+        out[preview_kind] = {
+            "gamma_d_rms": float(np.sqrt(np.mean(e_gd**2))),
+            "gamma_d_end": float(np.sqrt(np.mean(e_gd[:, -1] ** 2))),
+            "y_cg_rms": float(np.sqrt(np.mean(e_y**2))),
+            "y_cg_end": float(np.sqrt(np.mean(e_y[:, -1] ** 2))),
+        }
+    return out

@@ -1,0 +1,89 @@
+"""Grey-box identification of driver parameters from logs: the identification model,
+multiple shooting with IPOPT, uncertainty and identifiability, fits, the result object,
+the text report and plots, and batch identification of many logs."""
+
+from __future__ import annotations
+
+from mpc_share.identification._batch import (
+    LOG_SUFFIXES,
+    SUMMARY_NAME,
+    BatchOptions,
+    find_logs,
+    identify_batch,
+    identify_file,
+    result_path,
+)
+from mpc_share.identification._fit import (
+    confidence_band,
+    correlation,
+    fit_metrics,
+    fit_percent,
+    r_squared,
+    vaf,
+)
+from mpc_share.identification._identify import (
+    DEFAULT_BOUNDS,
+    OUTPUT_MODES,
+    IdentResult,
+    ParamEstimate,
+    SegmentFit,
+    identify,
+    resolve_range,
+)
+from mpc_share.identification._model import (
+    THREADS_VARIABLE,
+    IdentModel,
+    build_ident_model,
+    solver_threads,
+)
+from mpc_share.identification._report import (
+    format_report,
+    render_plots,
+)
+from mpc_share.identification._statistics import (
+    RANK_TOLERANCE,
+    UNIDENTIFIABLE_REL_STD,
+    Identifiability,
+    analyse_identifiability,
+    gauss_newton_variance,
+    information,
+    lag_window_width,
+    score_covariance,
+)
+
+__all__ = [
+    "fit_percent",
+    "r_squared",
+    "vaf",
+    "fit_metrics",
+    "correlation",
+    "confidence_band",
+    "UNIDENTIFIABLE_REL_STD",
+    "RANK_TOLERANCE",
+    "Identifiability",
+    "lag_window_width",
+    "information",
+    "score_covariance",
+    "gauss_newton_variance",
+    "analyse_identifiability",
+    "THREADS_VARIABLE",
+    "IdentModel",
+    "build_ident_model",
+    "solver_threads",
+    "DEFAULT_BOUNDS",
+    "OUTPUT_MODES",
+    "ParamEstimate",
+    "SegmentFit",
+    "IdentResult",
+    "identify",
+    "resolve_range",
+    "format_report",
+    "render_plots",
+    "LOG_SUFFIXES",
+    "BatchOptions",
+    "find_logs",
+    "identify_file",
+    "identify_batch",
+    "result_path",
+    "SUMMARY_NAME",
+]

@@ -1,0 +1,304 @@
+"""Multiple-shooting transcription of output-error identification, solved by IPOPT.
+
+The structure of CasADi's ``sysid.py`` example: a shooting node at every sample, whose
+states are decision variables initialised from the data (``gamma_d``, ``delta_sw`` and
+its derivative measured; the lead-lag and Padé states simulated from the logged angles);
+the continuity gaps ``z_{k+1} − step(z_k, u_k, u_{k+1}, p)`` are equality constraints; the
+parameters enter the step Function as an input and the step is ``map``-ped over all
+samples on two threads. Because the residuals are the measured states of the nodes minus
+the data, they are linear in the decision variables: the Gauss–Newton Hessian is constant
+and diagonal. The constraint Jacobian is gathered from the compiled step Jacobian
+(:mod:`mpc_share.identification._model`) into its sparsity pattern. Every variable is scaled to
+order one (parameters by :data:`PARAM_SCALE`, states by the spread of the data).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from mpc_share.identification._model import IdentModel, solver_threads
+from mpc_share.logs._io import LogError
+
+__all__ = ["PARAM_SCALE", "Progress", "Segment", "initial_states", "MultipleShooting"]
+
+PARAM_SCALE = np.array([1.0, 10.0, 1.0, 1.0, 0.1, 1.0, 10.0, 0.1])
+"""Typical magnitude of each driver parameter (SPEC §3 units): the NLP works with
+``p / PARAM_SCALE``."""
+
+Progress = Callable[[int, float, float], None]
+"""``progress(iteration, objective, infeasibility)`` called at every IPOPT iteration."""
+
+
+@dataclass
+class Segment:
+    """Samples of one log over an identification or validation range.
+
+    Attributes
+    ----------
+    kind : ``"identification"`` or ``"validation"``.   log_index : which input log.
+    t : time, s.   inputs : model inputs (nu, n).   measured : model outputs (ny, n).
+    delta_dot : derivative of the logged steering angle, rad/s.
+    scored_from : first sample that counts for the fit (after a warm-up).
+    """
+
+    kind: str
+    log_index: int
+    t: np.ndarray
+    inputs: np.ndarray  # (nu, n)
+    measured: np.ndarray  # (ny, n)
+    delta_dot: np.ndarray  # (n,) rad/s, from the logged steering angle
+    scored_from: int = 0  # first sample that counts for the fit (after a warm-up)
+
+
+def initial_states(model: IdentModel, segment: Segment, driver: np.ndarray,
+                    vehicle: np.ndarray, dt: float) -> np.ndarray:
+    """Node states from the data: the measured states from the log, the others simulated.
+
+    Returns
+    -------
+    numpy.ndarray of shape (nx, n)
+        ``x1``, ``x2`` simulated with ``driver`` from the logged angles (they depend on
+        nothing else); ``gamma_d``, ``delta`` and ``delta_dot`` from the log.
+    """
+    from_log = {"gamma_d": segment.measured[model.outputs.index("gamma_d")],
+                "delta_dot": segment.delta_dot}
+    if "delta_sw" in model.outputs:
+        from_log["delta"] = segment.measured[model.outputs.index("delta_sw")]
+    z0 = np.array([from_log[name][0] if name in from_log else 0.0 for name in model.states])
+    z0[model.states.index("x1")] = segment.inputs[model.inputs.index("theta_near"), 0]
+    trajectory = model.simulate(z0, segment.inputs, driver, vehicle, dt)
+    for i, name in enumerate(model.states):
+        if name in from_log:
+            trajectory[i] = from_log[name]
+    return trajectory
+
+
+class _IterationCallback(ca.Callback):
+    """IPOPT iteration callback reporting ``(iteration, objective, max |gap|)``."""
+
+    def __init__(self, n_x: int, n_g: int, report: Progress) -> None:
+        ca.Callback.__init__(self)
+        self._n_x, self._n_g, self._report = n_x, n_g, report
+        self.iteration = 0
+        self.construct("ident_progress", {})
+
+    def get_n_in(self) -> int:
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self) -> int:
+        return 1
+
+    def get_name_in(self, i: int) -> str:
+        return ca.nlpsol_out(i)
+
+    def get_name_out(self, i: int) -> str:
+        return "ret"
+
+    def get_sparsity_in(self, i: int) -> ca.Sparsity:
+        name = ca.nlpsol_out(i)
+        if name == "f":
+            return ca.Sparsity.scalar()
+        if name in ("x", "lam_x"):
+            return ca.Sparsity.dense(self._n_x)
+        if name in ("g", "lam_g"):
+            return ca.Sparsity.dense(self._n_g)
+        return ca.Sparsity(0, 0)
+
+    def eval(self, arg: list) -> list:
+        gaps = np.asarray(arg[2]).ravel()
+        infeasibility = float(np.max(np.abs(gaps))) if gaps.size else 0.0
+        self._report(self.iteration, float(arg[1]), infeasibility)
+        self.iteration += 1
+        return [0]
+
+
+class MultipleShooting:
+    """The NLP over all identification segments, built once, solvable from any start.
+
+    Parameters
+    ----------
+    model : IdentModel
+    segments : list of Segment
+        Identification segments (one per log); each has its own nodes.
+    vehicle : array
+        Vehicle parameter vector.
+    dt : float
+        Sample time, s.
+    free : list of int
+        Indices (in ``DriverParams.names()`` order) of the parameters to estimate.
+    fixed_values : array of 8
+        Values of the others (and the default start).
+    """
+
+    def __init__(self, model: IdentModel, segments: list[Segment], vehicle: np.ndarray,
+                 dt: float, free: list[int], fixed_values: np.ndarray) -> None:
+        self.model, self.segments, self.vehicle, self.dt = model, segments, vehicle, dt
+        self.free, self.fixed_values = free, fixed_values
+        nx = model.nx
+        lengths = [s.t.size for s in segments]
+        self.offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(int)
+        n_nodes = int(self.offsets[-1])
+        self.n_nodes = n_nodes
+        inputs = np.hstack([s.inputs for s in segments])
+        measured = np.hstack([s.measured for s in segments])
+        # Transitions k -> k+1 inside each segment.
+        starts = np.concatenate([np.arange(o, o + n - 1) for o, n in
+                                 zip(self.offsets[:-1], lengths, strict=True)])
+        self.transitions = starts
+        n_free, n_tr = len(free), starts.size
+        spread = measured.std(axis=1)
+        for name, value in zip(model.outputs, spread, strict=True):
+            if not value > 0:
+                raise LogError(f"{name} is constant over the identification range")
+        self.output_weight = 1.0 / spread
+        self.z_scale = self._state_scale(segments, spread)
+        self.p_scale = PARAM_SCALE[free]
+
+        V = ca.MX.sym("V", n_free + nx * n_nodes)
+        vp = V[:n_free]
+        nodes = ca.reshape(V[n_free:], nx, n_nodes)
+        p_full = ca.vertcat(*[vp[free.index(i)] * PARAM_SCALE[i] if i in free
+                              else ca.MX(float(fixed_values[i])) for i in range(8)])
+        physical = ca.mtimes(ca.diag(ca.DM(self.z_scale)), nodes)
+        u0, u1 = ca.DM(inputs[:, starts]), ca.DM(inputs[:, starts + 1])
+        here = physical[:, starts.tolist()]
+        after = nodes[:, (starts + 1).tolist()]
+        inv_scale = ca.diag(ca.DM(1.0 / self.z_scale))
+
+        def gaps_of(z_next: ca.MX) -> ca.MX:
+            return ca.vec(ca.mtimes(inv_scale, z_next) - after)
+
+        step_map = model.step.map(n_tr, "thread", solver_threads())
+        gaps = gaps_of(step_map(here, u0, u1, p_full, vehicle, dt))
+        # Residuals, linear in the node states: weight·(z_out·scale − y)/sqrt(N·ny).
+        out_idx = list(model.output_states)
+        n_res = measured.size
+        res_scale = (self.output_weight * self.z_scale[out_idx]) / math.sqrt(n_res)
+        residual = (ca.mtimes(ca.diag(ca.DM(res_scale)), nodes[out_idx, :])
+                    - ca.DM((measured * self.output_weight[:, None]) / math.sqrt(n_res)))
+        objective = 0.5 * ca.sumsqr(residual)
+
+        jac_g = self._jacobian_function(V, gaps_of, (here, u0, u1, p_full, vehicle, dt))
+        hess_lag = self._hessian_function(V, gaps, res_scale)
+        self.nlp = {"x": V, "f": objective, "g": gaps}
+        self.options = {
+            "jac_g": jac_g, "hess_lag": hess_lag, "print_time": False, "no_nlp_grad": True,
+            "ipopt": {"print_level": 0, "sb": "yes", "tol": 1e-8, "max_iter": 200,
+                      "hessian_constant": "yes", "mu_strategy": "adaptive",
+                      # QAMD ordering and no MUMPS scaling (the NLP is scaled): several
+                      # times faster on this banded KKT system than the defaults.
+                      "linear_solver": "mumps", "mumps_pivot_order": 6, "mumps_scaling": 0},
+        }
+        self.n_x, self.n_g = V.numel(), gaps.numel()
+
+    def _jacobian_function(self, V: ca.MX, gaps_of: Callable[[ca.MX], ca.MX],
+                           step_args: tuple) -> ca.Function:
+        """``nlp_jac_g``: the compiled step Jacobian over all samples (its ``z_next`` gives
+        the gaps), gathered into the sparsity pattern of the scaled constraint Jacobian."""
+        nx, n_tr = self.model.nx, self.transitions.size
+        jac_map = self.model.step_jacobian.map(n_tr, "thread", solver_threads())
+        z_next, a_all, b_all = jac_map(*step_args)
+        gaps = gaps_of(z_next)
+        rows, cols, source, factor = self._jacobian_pattern(len(self.free), n_tr)
+        pattern = ca.Sparsity.triplet(nx * n_tr, V.numel(), rows.tolist(), cols.tolist())
+        stacked = ca.vertcat(ca.vec(a_all), ca.vec(b_all), ca.MX(-1.0))
+        values = stacked[source.tolist()] * ca.DM(factor)
+        return ca.Function("nlp_jac_g", [V, ca.MX.sym("p", 0)], [gaps, ca.MX(pattern, values)],
+                           ["x", "p"], ["g", "jac_g_x"])
+
+    def _hessian_function(self, V: ca.MX, gaps: ca.MX, res_scale: np.ndarray) -> ca.Function:
+        """``nlp_hess_l``: the Gauss–Newton Hessian, constant and diagonal because the
+        residuals are linear in the node states."""
+        nx, n_free = self.model.nx, len(self.free)
+        diagonal = np.zeros(V.numel())
+        for o, state in enumerate(self.model.output_states):
+            diagonal[n_free + state + nx * np.arange(self.n_nodes)] = res_scale[o] ** 2
+        sigma = ca.MX.sym("lam_f")
+        hessian = ca.DM(ca.Sparsity.diag(V.numel()), diagonal)
+        return ca.Function("nlp_hess_l", [V, ca.MX.sym("p", 0), sigma,
+                                          ca.MX.sym("lam_g", gaps.numel())],
+                           [sigma * hessian], ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
+
+    def _state_scale(self, segments: list[Segment], spread: np.ndarray) -> np.ndarray:
+        model = self.model
+        inputs = np.hstack([s.inputs for s in segments])
+        steering = (np.hstack([s.measured[model.outputs.index("delta_sw")] for s in segments])
+                    if "delta_sw" in model.outputs
+                    else inputs[model.inputs.index("delta_sw")])
+        typical = {
+            "x1": np.std(inputs[model.inputs.index("theta_near")]),
+            "x2": np.std(steering),
+            "gamma_d": spread[model.outputs.index("gamma_d")],
+            "delta": np.std(steering),
+            "delta_dot": np.std(np.concatenate([s.delta_dot for s in segments])),
+        }
+        return np.array([max(float(typical[name]), 1e-6) for name in model.states])
+
+    def _jacobian_pattern(self, n_free: int, n_tr: int):
+        """Rows, columns (CCS order), source index and scale of every Jacobian non-zero."""
+        nx, a_pat, b_pat = self.model.nx, self.model.a_pattern, self.model.b_pattern
+        tr = np.arange(n_tr)
+        node = self.transitions
+        n_a = nx * nx * n_tr
+        rows, cols, source, factor = [], [], [], []
+        for i in range(nx):
+            for jj, j in enumerate(self.free):
+                if b_pat[i, j]:
+                    rows.append(nx * tr + i)
+                    cols.append(np.full(n_tr, jj))
+                    source.append(n_a + (8 * tr + j) * nx + i)
+                    factor.append(np.full(n_tr, PARAM_SCALE[j] / self.z_scale[i]))
+            for j in range(nx):
+                if a_pat[i, j]:
+                    rows.append(nx * tr + i)
+                    cols.append(n_free + nx * node + j)
+                    source.append((nx * tr + j) * nx + i)
+                    factor.append(np.full(n_tr, self.z_scale[j] / self.z_scale[i]))
+            rows.append(nx * tr + i)
+            cols.append(n_free + nx * (node + 1) + i)
+            source.append(np.full(n_tr, n_a + 8 * nx * n_tr))
+            factor.append(np.ones(n_tr))
+        rows, cols = np.concatenate(rows), np.concatenate(cols)
+        source, factor = np.concatenate(source), np.concatenate(factor)
+        order = np.lexsort((rows, cols))
+        return rows[order], cols[order], source[order], factor[order]
+
+    def initial_guess(self, driver: np.ndarray) -> np.ndarray:
+        """Scaled decision variables: ``driver`` and the data-initialised nodes."""
+        nodes = [initial_states(self.model, s, driver, self.vehicle, self.dt)
+                 for s in self.segments]
+        scaled = np.hstack(nodes) / self.z_scale[:, None]
+        return np.concatenate([driver[self.free] / self.p_scale, scaled.ravel(order="F")])
+
+    def solve(self, driver0: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+              progress: Progress | None, max_iter: int) -> tuple[np.ndarray, np.ndarray, dict]:
+        """Solve from ``driver0``; returns (driver vector, node states (nx, N), stats)."""
+        options = {**self.options, "ipopt": {**self.options["ipopt"], "max_iter": max_iter}}
+        callback = None
+        if progress is not None:
+            callback = _IterationCallback(self.n_x, self.n_g, progress)
+            options["iteration_callback"] = callback
+        solver = ca.nlpsol("identify", "ipopt", self.nlp, options)
+        n_free = len(self.free)
+        lbx = np.full(self.n_x, -np.inf)
+        ubx = np.full(self.n_x, np.inf)
+        lbx[:n_free] = lower[self.free] / self.p_scale
+        ubx[:n_free] = upper[self.free] / self.p_scale
+        x0 = self.initial_guess(driver0)
+        solution = solver(x0=x0, lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0)
+        stats = solver.stats()
+        x = np.array(solution["x"]).ravel()
+        driver = self.fixed_values.copy()
+        driver[self.free] = np.clip(x[:n_free] * self.p_scale, lower[self.free],
+                                    upper[self.free])
+        nodes = x[n_free:].reshape(self.model.nx, self.n_nodes, order="F") * self.z_scale[:, None]
+        info = {"status": str(stats.get("return_status", "unknown")),
+                "iterations": int(stats.get("iter_count", 0)),
+                "success": bool(stats.get("success", False)),
+                "objective": float(solution["f"])}
+        return driver, nodes, info

@@ -1,0 +1,32 @@
+"""The assist modes of the command line and the controller each one builds."""
+
+from __future__ import annotations
+
+from mpc_share.mpc._controller import SharedControlMPC
+from mpc_share.mpc._settings import MPCSettings
+from mpc_share.params import DriverParams, VehicleParams
+from mpc_share.road._track import Track
+
+__all__ = ["ASSIST_MODES", "build_assist"]
+
+# Assist modes of the command line and the MPC mode each one runs.
+ASSIST_MODES = {"none": None, "mpc-disturbance": "disturbance", "mpc-partner": "partner"}
+
+
+def build_assist(mode: str, *, track: Track, vehicle: VehicleParams, driver: DriverParams,
+                 settings: MPCSettings | None = None) -> SharedControlMPC | None:
+    """The assist controller of an ``--assist`` mode, or ``None`` for ``none``.
+
+    Parameters
+    ----------
+    mode : ``none``, ``mpc-disturbance`` or ``mpc-partner``.
+    track : previewed road.   vehicle, driver : the controller's model (the driver may
+        differ from the simulated one).   settings : MPC settings (defaults if ``None``).
+    """
+    if mode not in ASSIST_MODES:
+        raise ValueError(f"assist mode must be one of {', '.join(ASSIST_MODES)}, got {mode!r}")
+    mpc_mode = ASSIST_MODES[mode]
+    if mpc_mode is None:
+        return None
+    return SharedControlMPC(mpc_mode, track=track, vehicle=vehicle, driver=driver,
+                            settings=settings)

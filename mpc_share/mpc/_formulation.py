@@ -1,0 +1,571 @@
+"""Shared-control MPC as a QP with a fixed sparsity pattern (SPEC §9).
+
+What the problem is (:func:`_problem`), how it is transcribed into a QP (``condensed``
+or ``sparse``) and which solver runs it (OSQP, in :mod:`~mpc_share.mpc._controller`) are
+separate. Every number OSQP needs comes from three CasADi Functions of numbers only
+(vehicle, driver and settings baked in), so Python and generated C compute the same:
+
+``mpc_model(v) -> model``
+    Exact zero-order-hold discretisation of the prediction model(s) at speed ``v`` (m/s)
+    by a Taylor series of order 12 with scaling and squaring (relative error ~1e-13
+    against ``scipy.linalg.expm`` over ``v_min…v_max``); ``model`` stacks the nonzeros of
+    ``Ad, Bd``. Evaluated when the speed changes.
+``mpc_qp_matrices(model) -> (P_x, A_x)``
+    Nonzeros of the upper triangle of ``P`` and of ``A`` in their fixed CSC patterns
+    (:attr:`QPFormulation.P_pattern`, :attr:`QPFormulation.A_pattern`). Evaluated when
+    the speed changes.
+``mpc_qp_vectors(x0, gamma_a_prev, rho, theta_far, y_max, model) -> (q, l, u)``
+    From the estimated DVR state ``x0`` (9, SI), the assist torque applied over the last
+    period (N·m), the previewed curvature ``rho[N]`` (1/m) and far angle
+    ``theta_far[N]`` (rad) at the middle of each prediction interval and the lane bound
+    ``y_max`` (m). Evaluated every step.
+
+The problem. Augmented state ``z = (x, gamma_a)`` (``gamma_a`` is the torque applied
+over the interval ending at ``z``), input ``du_k`` (torque increment per step, N·m),
+``z_{k+1} = Ā z_k + B̄ du_k + Ē e_k`` with exogenous inputs ``e_k``. Cost over ``k = 1…N``
+of ``q_y·y_cg² + q_psi·psi_L²`` (times ``terminal_factor`` at ``k = N``),
+``w_share·(gamma_a − alpha2·gamma_d)² + r_gamma·gamma_a²``, plus
+``r_rate·(du/dt)²`` and ``lane_penalty·s + lane_penalty_quad·s²`` for lane slacks
+``s_k ≥ 0``. Constraints:
+``−y_max − s_k ≤ y_cg,k ≤ y_max + s_k`` (soft, exact L1 penalty, so every QP is
+feasible), ``|gamma_a,k| ≤ gamma_a_max``, ``|du_k| ≤ rate_max·dt``.
+
+Modes:
+
+``partner``
+    prediction model = DVR (vehicle, column and driver, 9 states); the driver reacts to
+    the assist through ``delta``, ``theta_near`` and the ``gamma_a`` term of its NMS.
+    Exogenous inputs ``e = (rho, theta_far)``.
+``disturbance``
+    prediction model = vehicle + column (6 states); the driver torque is exogenous: the
+    DVR model run forward from ``x0`` on the previewed road with ``gamma_a = 0`` (the
+    driver does not react to the assist), held over each interval as the mean of its end
+    values. ``e = (rho, gamma_d)``.
+
+Move blocking (``settings.torque_moves`` = ``n_b``, default 10): the torque is free at
+the first step of each of ``n_b`` blocks and held over the block
+(:func:`block_starts`: blocks of 1, 1, 2, 2, 4, … steps, geometrically longer towards
+the end of the horizon). The cost and the lane constraint still run over all ``N``
+prediction steps; only the plan has fewer degrees of freedom. Measured on the closed
+loop of the partner MPC (``meander`` nominal, gust, mismatch, the distraction arc):
+10 moves instead of 50 change max |y_cg| by at most 0.6 %, the conflict ratio by at
+most 3 % and the conflict energy by at most 6 %, and make OSQP's long solves (p99)
+about seven times faster (half the iterations, a third of the cost per iteration).
+``torque_moves = 0`` frees the torque at every step.
+
+Transcriptions:
+
+``condensed`` (default)
+    ``w = (g_1 … g_nb, s_1 … s_N)``, ``n = n_b + N``: the states are eliminated
+    through the Markov parameters ``M_i = C_o Ā^i B̄`` of the cost outputs, then the
+    increments are replaced by the torque component of the augmented state,
+    ``du = D·gamma_a − e_0·gamma_a_prev`` (a unimodular change of variables that halves
+    OSQP's iterations on the hard steps: in ``du`` the torque cost has a condition number
+    ~N²), and the torques by the block torques, ``gamma_a = T·g`` (``T`` is 0/1).
+    Rows lane_upper, lane_lower, slack (N each), torque, rate (one per block:
+    ``m = 3N + 2n_b``); the rate row of a block is the torque step at its start. ``P``
+    (dense upper triangle for the block torques, diagonal for the slacks) and the lane
+    rows of ``A`` change with the speed; the other rows are constant.
+``sparse``
+    ``w = (z_1 … z_N, du_0 … du_{N−1}, s_1 … s_N)``, ``n = N(nz + 2)``; the dynamics are
+    equality rows, first; move blocking bounds ``du`` to 0 inside the blocks. ``P`` is
+    constant, only ``A`` changes with the speed.
+
+Chosen by measurement (``benchmarks/mpc_step_timing.py``, closed loop on ``meander``):
+the sparse QP needs several times more OSQP iterations and its step is several times
+slower (the table is in the README): with the dynamics as equality rows ADMM must also
+converge on them, on a KKT system many times larger.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import cached_property
+
+import casadi as ca
+import numpy as np
+import scipy.sparse as sp
+
+from mpc_share.dynamics._driver import driver_rhs
+from mpc_share.dynamics._dvr import DVR_STATES, theta_near_of
+from mpc_share.dynamics._vehicle import VEHICLE_STATES, vehicle_rhs
+from mpc_share.mpc._settings import STRUCTURES, MPCSettings
+from mpc_share.params import DriverParams, VehicleParams
+
+__all__ = [
+    "MODES",
+    "STRUCTURES",
+    "OSQP_INFTY",
+    "QPFormulation",
+    "build_formulation",
+    "expm_taylor",
+    "prediction_models",
+    "taylor_squarings",
+]
+
+MODES = ("disturbance", "partner")
+OSQP_INFTY = 1e30  # OSQP's infinity: bounds at or beyond it are treated as absent
+TAYLOR_ORDER = 12
+TAYLOR_NORM = 1.0  # 1-norm of the scaled matrix fed to the Taylor series, at most
+
+_IDX = {name: i for i, name in enumerate(DVR_STATES)}
+
+
+def prediction_models(vehicle: VehicleParams, driver: DriverParams) -> dict[str, ca.Function]:
+    """Continuous linear prediction models ``(v) -> (A, B)`` with the parameters baked in.
+
+    Returns a dict with
+
+    - ``dvr``: the 9 DVR states, inputs ``(gamma_a [N·m], rho [1/m], theta_far [rad])``:
+      the DVR model of SPEC §5 with the far angle as an input instead of ``D_far·rho``;
+    - ``vehicle``: the 6 vehicle + column states, inputs ``(gamma_a, rho, gamma_d [N·m])``.
+    """
+    v = ca.SX.sym("v")
+    p_v, p_d = ca.DM(vehicle.to_vector()), ca.DM(driver.to_vector())
+    x = ca.SX.sym("x", len(DVR_STATES))
+    gamma_a, rho, theta_far, gamma_d = (ca.SX.sym(n) for n in ("gamma_a", "rho", "theta_far",
+                                                               "gamma_d"))
+    xv, xd = x[:6], x[6:]
+    xdot_v, gamma_s = vehicle_rhs(xv, ca.vertcat(xd[2], gamma_a, rho, 0), p_v, v)
+    theta_near = theta_near_of(x[_IDX["psi_L"]], x[_IDX["y_L"]], vehicle.l_s)
+    xdot_d, _ = driver_rhs(xd, ca.vertcat(theta_near, theta_far, x[_IDX["delta"]], gamma_s,
+                                          gamma_a), p_d, v)
+    xdot = ca.vertcat(xdot_v, xdot_d)
+    u_dvr = ca.vertcat(gamma_a, rho, theta_far)
+    # The vehicle alone: the driver torque is an input.
+    xdot_veh, _ = vehicle_rhs(xv, ca.vertcat(gamma_d, gamma_a, rho, 0), p_v, v)
+    u_veh = ca.vertcat(gamma_a, rho, gamma_d)
+    return {
+        "dvr": ca.Function("dvr_model", [v], [ca.jacobian(xdot, x), ca.jacobian(xdot, u_dvr)],
+                           ["v"], ["A", "B"]),
+        "vehicle": ca.Function("vehicle_model", [v], [ca.jacobian(xdot_veh, xv),
+                                                       ca.jacobian(xdot_veh, u_veh)],
+                               ["v"], ["A", "B"]),
+    }
+
+
+def expm_taylor(M: ca.SX, order: int, squarings: int) -> ca.SX:
+    """``exp(M)`` by a Taylor series of ``order`` on ``M/2^squarings``, then squarings.
+
+    Works on symbolic matrices (no branching on values), so it can be generated as C.
+    ``squarings`` must make ``‖M‖₁/2^squarings`` small (see :func:`taylor_squarings`).
+    """
+    n = M.shape[0]
+    X = M / 2.0**squarings
+    eye = ca.SX.eye(n)
+    R = eye
+    for k in range(order, 0, -1):  # Horner: I + X/1 (I + X/2 (I + …))
+        R = eye + ca.mtimes(X, R) / k
+    for _ in range(squarings):
+        R = ca.mtimes(R, R)
+    return R
+
+
+def taylor_squarings(norms: np.ndarray, target: float = TAYLOR_NORM) -> int:
+    """Number of squarings that brings the largest 1-norm in ``norms`` under ``target``."""
+    largest = float(np.max(norms))
+    return max(0, int(math.ceil(math.log2(largest / target)))) if largest > target else 0
+
+
+def _zoh(model: ca.Function, v: ca.SX, dt: float, v_grid: np.ndarray):
+    """Symbolic ``(Ad(v), Bd(v), squarings)`` of a model ``(v) -> (A, B)``."""
+    a, b = model(v)
+    nx, nu = b.shape
+    M = ca.blockcat([[a, b], [ca.SX(nu, nx), ca.SX(nu, nu)]]) * dt
+    # One squaring count for the whole speed range: the Function has no branches.
+    norm = ca.Function("norm", [v], [M])
+    s = taylor_squarings(np.array([np.abs(np.array(norm(vi))).sum(0).max() for vi in v_grid]))
+    E = expm_taylor(M, TAYLOR_ORDER, s)
+    return E[:nx, :nx], E[:nx, nx:], s
+
+
+@dataclass
+class _Problem:
+    """Symbolic ingredients shared by both transcriptions (see the module doc)."""
+
+    N: int
+    nz: int
+    A_bar: ca.SX          # nz × nz
+    B_bar: ca.SX          # nz × 1, the response to du
+    z0: ca.SX             # initial augmented state
+    exo: list[ca.SX]      # Ē e_k, k = 0…N−1 (nz each)
+    C_out: ca.SX          # cost outputs o = C_out z
+    W: ca.DM              # stage weight on o
+    W_T: ca.DM            # weight at k = N
+    c_lin: list[ca.SX]    # linear cost on o_k, k = 1…N (zero in partner mode)
+    row_y: int            # index of y_cg in o
+    row_gamma: int        # index of gamma_a in o
+
+
+def _problem(mode: str, vehicle: VehicleParams, driver: DriverParams, st: MPCSettings,
+             params: dict[str, ca.SX], model_sym: dict[str, tuple[ca.SX, ca.SX]]) -> _Problem:
+    """The MPC problem of ``mode`` in terms of the symbolic step data and model."""
+    N = st.horizon
+    x0, gamma_prev, rho, theta_far = (params[k] for k in ("x0", "gamma_a_prev", "rho",
+                                                          "theta_far"))
+    if mode == "partner":
+        Ad, Bd = model_sym["dvr"]
+        nx = len(DVR_STATES)
+        e = [ca.vertcat(rho[k], theta_far[k]) for k in range(N)]
+        z0 = ca.vertcat(x0, gamma_prev)
+        gamma_d_pred = None
+    else:
+        Ad, Bd = model_sym["vehicle"]
+        nx = len(VEHICLE_STATES)
+        # The driver alone (gamma_a = 0) on the previewed road: its torque over the horizon.
+        Ad_s, Bd_s = model_sym["dvr"]
+        x_solo, gamma_d_pred = x0, [x0[_IDX["gamma_d"]]]
+        for k in range(N):
+            x_solo = ca.mtimes(Ad_s, x_solo) + ca.mtimes(Bd_s[:, 1:],
+                                                         ca.vertcat(rho[k], theta_far[k]))
+            gamma_d_pred.append(x_solo[_IDX["gamma_d"]])
+        e = [ca.vertcat(rho[k], 0.5 * (gamma_d_pred[k] + gamma_d_pred[k + 1])) for k in range(N)]
+        z0 = ca.vertcat(x0[:nx], gamma_prev)
+    nz = nx + 1
+    b_gamma = Bd[:, 0]
+    A_bar = ca.blockcat([[Ad, b_gamma], [ca.SX(1, nx), ca.SX.ones(1, 1)]])
+    B_bar = ca.vertcat(b_gamma, 1)
+    exo = [ca.vertcat(ca.mtimes(Bd[:, 1:], ek), 0) for ek in e]
+
+    # Cost outputs: y_cg = y_L − l_s·psi_L (SPEC §2), psi_L, gamma_a (and gamma_d).
+    n_out = 4 if mode == "partner" else 3
+    C_out = ca.SX(n_out, nz)
+    C_out[0, _IDX["y_L"]] = 1
+    C_out[0, _IDX["psi_L"]] = -vehicle.l_s
+    C_out[1, _IDX["psi_L"]] = 1
+    C_out[2, nx] = 1
+    share = np.array([1.0, -st.alpha2])
+    W = np.zeros((n_out, n_out))
+    W[0, 0], W[1, 1] = st.q_y, st.q_psi
+    W_T = W.copy()
+    W_T[:2, :2] *= st.terminal_factor
+    if mode == "partner":
+        C_out[3, _IDX["gamma_d"]] = 1
+        block = st.w_share * np.outer(share, share) + np.diag([st.r_gamma, 0.0])
+        W[2:, 2:] = W_T[2:, 2:] = block
+        c_lin = [ca.SX(n_out, 1) for _ in range(N)]
+    else:
+        W[2, 2] = W_T[2, 2] = st.w_share + st.r_gamma
+        # w_share·(gamma_a − alpha2·gamma_d)² = … − 2·w_share·alpha2·gamma_d·gamma_a + const
+        c_lin = [ca.vertcat(0, 0, -st.w_share * st.alpha2 * gamma_d_pred[k])
+                 for k in range(1, N + 1)]
+    return _Problem(N=N, nz=nz, A_bar=A_bar, B_bar=B_bar, z0=z0, exo=exo, C_out=C_out,
+                    W=ca.DM(W), W_T=ca.DM(W_T), c_lin=c_lin, row_y=0, row_gamma=2)
+
+
+def _bounds(st: MPCSettings, y_max: ca.SX, N: int, lane_offset: ca.SX, torque_offset: ca.SX,
+            rate_offset: ca.SX, rate_open: ca.DM | None = None):
+    """Lower and upper bounds of the rows lane_upper, lane_lower, slack, torque, rate.
+
+    The offsets are the parts of ``y_cg`` (N), ``gamma_a`` and ``du`` (one per torque
+    row, one per rate row) that do not depend on the decision vector (free response,
+    previous torque). ``rate_open`` (one per rate row, default all 1) is 1 where the
+    torque may move and 0 where a rate row holds it (inside a move-blocking block).
+    """
+    inf, ones = OSQP_INFTY, ca.DM.ones(N)
+    n_t, n_r = torque_offset.shape[0], rate_offset.shape[0]
+    rate = st.rate_step * (ca.DM.ones(n_r) if rate_open is None else rate_open)
+    lower = ca.vertcat(-inf * ones, -y_max * ones - lane_offset, ca.DM.zeros(N),
+                       -st.gamma_a_max * ca.DM.ones(n_t) - torque_offset, -rate - rate_offset)
+    upper = ca.vertcat(y_max * ones - lane_offset, inf * ones, inf * ones,
+                       st.gamma_a_max * ca.DM.ones(n_t) - torque_offset, rate - rate_offset)
+    return lower, upper
+
+
+def block_starts(horizon: int, moves: int) -> np.ndarray:
+    """First prediction step of each torque block (move blocking), ``moves`` blocks.
+
+    The first blocks are one step long; the lengths then grow geometrically towards the
+    end of the horizon, where only the trend of the plan matters (the controller applies
+    the first torque only): 1, 1, 2, 2, 4, 4, 5, 8, 10, 13 steps for 10 moves over 50.
+    ``moves`` of 0 or at least ``horizon`` gives one block per step (no blocking).
+    """
+    if moves <= 0 or moves >= horizon:
+        return np.arange(horizon)
+    if moves == 1:
+        return np.zeros(1, dtype=np.int64)
+    # Ratio r of the geometric lengths 1, r, r², … summing to the horizon (bisection).
+    low, high = 1.0, 2.0
+    while sum(high**i for i in range(moves)) < horizon:
+        high *= 2.0
+    for _ in range(100):
+        r = 0.5 * (low + high)
+        low, high = (r, high) if sum(r**i for i in range(moves)) < horizon else (low, r)
+    ends = np.cumsum([high**i for i in range(moves)])
+    starts = [0]
+    for b in range(1, moves):
+        # At least one step per block, and room left for the blocks still to come.
+        starts.append(int(min(max(round(ends[b - 1]), starts[-1] + 1), horizon - (moves - b))))
+    return np.array(starts, dtype=np.int64)
+
+
+def block_map(horizon: int, moves: int) -> np.ndarray:
+    """Index of the torque variable applied at each prediction step ``k = 0…N−1``."""
+    starts = block_starts(horizon, moves)
+    return np.searchsorted(starts, np.arange(horizon), side="right") - 1
+
+
+def _condensed(pb: _Problem, st: MPCSettings, params: dict[str, ca.SX]):
+    """Condensed transcription: ``(P_triu, q, A, l, u)`` as SX in the step data and model."""
+    N, dt = pb.N, st.dt
+    # Markov parameters of the cost outputs: M_i = C Ā^i B̄, i = 0…N−1.
+    markov, col = [], pb.B_bar
+    for _ in range(N):
+        markov.append(ca.mtimes(pb.C_out, col))
+        col = ca.mtimes(pb.A_bar, col)
+    # Free response (du = 0): F_k = C z_k, k = 1…N.
+    free, z = [], pb.z0
+    for k in range(N):
+        z = ca.mtimes(pb.A_bar, z) + pb.exo[k]
+        free.append(ca.mtimes(pb.C_out, z))
+    # In the increments du: P_du[j1, j2] = 2 Σ_{k > j2} M_{k−1−j1}ᵀ W_k M_{k−1−j2}, j1 ≤ j2.
+    # With d = j2 − j1 and i = k − 1 − j2 the stage part is a cumulative sum over i of
+    # M_{i+d}ᵀ W M_i, so all of P_du costs O(N²) products instead of O(N³).
+    WM = [ca.mtimes(pb.W, m) for m in markov]
+    WTM = [ca.mtimes(pb.W_T, m) for m in markov]
+    P_du = ca.SX(N, N)
+    for d in range(N):
+        cumulative = [ca.SX(0)]
+        for i in range(N - 1 - d):
+            cumulative.append(cumulative[-1] + ca.dot(markov[i + d], WM[i]))
+        for j2 in range(d, N):
+            j1, i_end = j2 - d, N - 1 - j2
+            P_du[j1, j2] = 2 * (cumulative[i_end] + ca.dot(markov[i_end + d], WTM[i_end]))
+    for j in range(N):
+        P_du[j, j] += 2 * st.r_rate / dt**2
+    P_du = ca.triu2symm(P_du)
+    # q_du,j = 2 Σ_{k > j} M_{k−1−j}ᵀ (W_k F_k + c_k).
+    grad = [ca.mtimes(pb.W_T if k == N - 1 else pb.W, free[k]) + pb.c_lin[k] for k in range(N)]
+    q_du = ca.vertcat(*[2 * sum(ca.dot(markov[k - j], grad[k]) for k in range(j, N))
+                        for j in range(N)])
+    # y_cg,k = y_free,k + Σ_j G_y[k, j] du_j.
+    G_y = ca.SX(N, N)
+    for k in range(N):
+        for j in range(k + 1):
+            G_y[k, j] = markov[k - j][pb.row_y]
+    y_free = ca.vertcat(*[f[pb.row_y] for f in free])
+
+    # Change of variables du = D·gamma_a − e_0·gamma_a_prev: the decision becomes the
+    # torque component of the augmented state (better conditioned, see the module doc).
+    gamma_prev = params["gamma_a_prev"]
+    D = ca.SX(ca.sparsify(ca.DM(np.eye(N) - np.eye(N, k=-1))))
+    # Move blocking gamma_a = T·g: g holds one torque per block (T = I without blocking).
+    blocks = block_map(N, st.torque_moves)
+    starts = block_starts(N, st.torque_moves)
+    nb = starts.size
+    T_dm = ca.DM(N, nb)
+    for k, b in enumerate(blocks):
+        T_dm[k, b] = 1
+    T = ca.SX(T_dm)
+    # Only the first step of a block moves the torque: its rate rows are the others' zeros.
+    DT = ca.mtimes(D, T)[starts.tolist(), :]
+    first = ca.DM.zeros(nb)
+    first[0] = 1
+    eye, eye_b = ca.SX.eye(N), ca.SX.eye(nb)
+    P_gamma = ca.mtimes(T.T, ca.mtimes(ca.mtimes(D.T, ca.mtimes(P_du, D)), T))
+    P = ca.blockcat([[ca.triu(P_gamma), ca.SX(nb, N)],
+                     [ca.SX(N, nb), 2 * st.lane_penalty_quad * eye]])
+    q = ca.vertcat(ca.mtimes(T.T, ca.mtimes(D.T, q_du - P_du[:, 0] * gamma_prev)),
+                   st.lane_penalty * ca.DM.ones(N))
+    # Rows: lane_upper, lane_lower (y_cg ∓ s), slack (s), torque (gamma_a), rate (du).
+    G = ca.mtimes(ca.mtimes(G_y, D), T)
+    A = ca.blockcat([[G, -eye], [G, eye], [ca.SX(N, nb), eye], [eye_b, ca.SX(nb, N)],
+                     [DT, ca.SX(nb, N)]])
+    lower, upper = _bounds(st, params["y_max"], N, y_free - G_y[:, 0] * gamma_prev,
+                           ca.SX(nb, 1), -first * gamma_prev)
+    return P, q, A, lower, upper
+
+
+def _sparse(pb: _Problem, st: MPCSettings, params: dict[str, ca.SX]):
+    """Sparse transcription: ``(P_triu, q, A, l, u)`` with the dynamics as equality rows."""
+    N, nz = pb.N, pb.nz
+    n = N * nz + 2 * N
+    w = ca.SX.sym("w", n)
+    Z = [w[k * nz:(k + 1) * nz] for k in range(N)]
+    du, slack = w[N * nz:N * nz + N], w[N * nz + N:]
+    dyn, prev = [], pb.z0
+    for k in range(N):
+        dyn.append(Z[k] - (ca.mtimes(pb.A_bar, prev) + pb.B_bar * du[k] + pb.exo[k]))
+        prev = Z[k]
+    outputs = [ca.mtimes(pb.C_out, z) for z in Z]
+    cost = (st.r_rate * ca.sumsqr(du / st.dt) + st.lane_penalty * ca.sum1(slack)
+            + st.lane_penalty_quad * ca.sumsqr(slack))
+    for k, o in enumerate(outputs):
+        W = pb.W_T if k == N - 1 else pb.W
+        cost += ca.bilin(W, o, o) + 2 * ca.dot(pb.c_lin[k], o)
+    ys = ca.vertcat(*[o[pb.row_y] for o in outputs])
+    gammas = ca.vertcat(*[o[pb.row_gamma] for o in outputs])
+    g = ca.vertcat(*dyn, ys - slack, ys + slack, slack, gammas, du)
+    # A quadratic equals ½ wᵀ∇²J w + ∇J(0)ᵀw + J(0): P and q by differentiation.
+    H, grad = ca.hessian(cost, w)
+    zero = ca.DM.zeros(n)
+    g0 = ca.substitute(g, w, zero)
+    # Move blocking: the torque moves only at the first step of a block (du = 0 elsewhere).
+    moves = ca.DM.zeros(N)
+    moves[block_starts(N, st.torque_moves).tolist()] = 1
+    lower, upper = _bounds(st, params["y_max"], N, ca.SX(N, 1), ca.SX(N, 1), ca.SX(N, 1),
+                           rate_open=moves)
+    lower = ca.vertcat(ca.DM.zeros(N * nz), lower) - g0
+    upper = ca.vertcat(ca.DM.zeros(N * nz), upper) - g0
+    return ca.triu(H), ca.substitute(grad, w, zero), ca.jacobian(g, w), lower, upper
+
+
+@dataclass(frozen=True)
+class QPFormulation:
+    """The QP of one MPC mode for one vehicle, driver model and settings.
+
+    ``min ½ wᵀPw + qᵀw  s.t.  l ≤ A w ≤ u`` with fixed CSC patterns for ``P`` (upper
+    triangle) and ``A``; values from the CasADi Functions of the module doc.
+
+    Attributes
+    ----------
+    mode : ``disturbance`` or ``partner``.   structure : ``condensed`` or ``sparse``.
+    settings, vehicle, driver : what the Functions were built from.
+    nx : prediction-model states (9 partner, 6 disturbance); ``nz = nx + 1``.
+    n, m : number of QP variables and constraint rows.
+    P_pattern, A_pattern : ``(row indices, column pointers)`` of the CSC patterns.
+    model, qp_matrices, qp_vectors : the CasADi Functions.
+    squarings : squarings of the discretisation, per model (for the record).
+    """
+
+    mode: str
+    structure: str
+    settings: MPCSettings
+    vehicle: VehicleParams
+    driver: DriverParams
+    nx: int
+    n: int
+    m: int
+    P_pattern: tuple[np.ndarray, np.ndarray]
+    A_pattern: tuple[np.ndarray, np.ndarray]
+    model: ca.Function
+    qp_matrices: ca.Function
+    qp_vectors: ca.Function
+    squarings: tuple[int, ...]
+
+    @property
+    def horizon(self) -> int:
+        """Number of prediction steps ``N``."""
+        return self.settings.horizon
+
+    @property
+    def nz(self) -> int:
+        """Augmented state size ``nx + 1`` (prediction states and gamma_a)."""
+        return self.nx + 1
+
+    @cached_property
+    def slack_slice(self) -> slice:
+        """Slice of the QP variables holding the lane slacks ``s_1 … s_N`` (m); they come last."""
+        return slice(self.n - self.horizon, self.n)
+
+    @cached_property
+    def row_blocks(self) -> dict[str, slice]:
+        """Row slices of ``A``: (dynamics,) lane_upper, lane_lower, slack, torque, rate."""
+        N = self.horizon
+        sizes = [("dynamics", N * self.nz)] if self.structure == "sparse" else []
+        nb = self.n_torques if self.structure == "condensed" else N
+        sizes += [(name, N) for name in ("lane_upper", "lane_lower", "slack")]
+        sizes += [(name, nb) for name in ("torque", "rate")]
+        blocks, start = {}, 0
+        for name, size in sizes:
+            blocks[name] = slice(start, start + size)
+            start += size
+        return blocks
+
+    def P_matrix(self, P_x: np.ndarray) -> sp.csc_matrix:
+        """Upper triangle of ``P`` with values ``P_x`` in the fixed pattern (zeros kept)."""
+        return self._csc(P_x, self.P_pattern, (self.n, self.n))
+
+    def A_matrix(self, A_x: np.ndarray) -> sp.csc_matrix:
+        """``A`` with values ``A_x`` in the fixed pattern (zeros kept)."""
+        return self._csc(A_x, self.A_pattern, (self.m, self.n))
+
+    @staticmethod
+    def _csc(values, pattern, shape) -> sp.csc_matrix:
+        indices, indptr = pattern
+        return sp.csc_matrix((np.asarray(values, dtype=float).ravel(), indices, indptr),
+                             shape=shape)
+
+    @property
+    def n_torques(self) -> int:
+        """Number of torque variables: ``N``, or the blocks of ``settings.torque_moves``."""
+        return self.n - self.horizon if self.structure == "condensed" else self.horizon
+
+    @cached_property
+    def torque_index(self) -> np.ndarray:
+        """Indices in the QP variables of the torques ``gamma_a,0 … gamma_a,N−1`` (N·m).
+
+        With move blocking, the steps of one block share an index.
+        """
+        if self.structure == "condensed":
+            return block_map(self.horizon, self.settings.torque_moves)
+        return np.arange(self.horizon) * self.nz + self.nx
+
+    def initial_iterate(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(w, y)`` to warm-start the first solve: zero torque, every slack idle.
+
+        The multiplier of an idle slack's ``s ≥ 0`` row is ``−lane_penalty`` (stationarity
+        in ``s``); a cold ADMM needs hundreds of iterations to build it up.
+        """
+        y = np.zeros(self.m)
+        y[self.row_blocks["slack"]] = -self.settings.lane_penalty
+        return np.zeros(self.n), y
+
+    def torque_plan(self, w: np.ndarray) -> np.ndarray:
+        """Assist torques ``gamma_a`` over the horizon (N·m) from a QP solution ``w``."""
+        return w[self.torque_index]
+
+
+def build_formulation(mode: str, vehicle: VehicleParams, driver: DriverParams,
+                      settings: MPCSettings | None = None,
+                      structure: str | None = None) -> QPFormulation:
+    """Build the QP of ``mode`` symbolically, once.
+
+    ``structure`` overrides ``settings.structure`` (``condensed`` or ``sparse``).
+
+    Returns a :class:`QPFormulation` whose Functions are plain CasADi SX Functions of
+    numbers only (parameters baked in), ready for ``casadi.CodeGenerator``.
+    """
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
+    st = settings or MPCSettings()
+    structure = structure or st.structure
+    if structure not in STRUCTURES:
+        raise ValueError(f"structure must be one of {', '.join(STRUCTURES)}, got {structure!r}")
+    N = st.horizon
+    models = prediction_models(vehicle, driver)
+    v_grid = np.linspace(st.v_min, st.v_max, 12)
+
+    # Discretisation: model vector = nonzeros of (Ad, Bd) of each model used.
+    v = ca.SX.sym("v")
+    values, symbols, model_sym, squarings = [], [], {}, []
+    for name in (("dvr",) if mode == "partner" else ("vehicle", "dvr")):
+        Ad, Bd, s = _zoh(models[name], v, st.dt, v_grid)
+        squarings.append(s)
+        Ad_sym = ca.SX.sym(f"Ad_{name}", Ad.sparsity())
+        Bd_sym = ca.SX.sym(f"Bd_{name}", Bd.sparsity())
+        model_sym[name] = (Ad_sym, Bd_sym)
+        values += [*Ad.nonzeros(), *Bd.nonzeros()]
+        symbols += [*Ad_sym.nonzeros(), *Bd_sym.nonzeros()]
+    model_fn = ca.Function("mpc_model", [v], [ca.vertcat(*values)], ["v"], ["model"])
+    model = ca.vertcat(*symbols)
+
+    params = {"x0": ca.SX.sym("x0", len(DVR_STATES)), "gamma_a_prev": ca.SX.sym("gamma_a_prev"),
+              "rho": ca.SX.sym("rho", N), "theta_far": ca.SX.sym("theta_far", N),
+              "y_max": ca.SX.sym("y_max")}
+    pb = _problem(mode, vehicle, driver, st, params, model_sym)
+    P, q, A, lower, upper = (_condensed if structure == "condensed" else _sparse)(pb, st, params)
+    qp_matrices = ca.Function("mpc_qp_matrices", [model],
+                              [ca.vertcat(*P.nonzeros()), ca.vertcat(*A.nonzeros())],
+                              ["model"], ["P_x", "A_x"])
+    names = ["x0", "gamma_a_prev", "rho", "theta_far", "y_max"]
+    qp_vectors = ca.Function("mpc_qp_vectors", [params[k] for k in names] + [model],
+                             [q, lower, upper], names + ["model"], ["q", "l", "u"])
+    pattern = [(np.array(M.sparsity().row(), dtype=np.int64),
+                np.array(M.sparsity().colind(), dtype=np.int64)) for M in (P, A)]
+    return QPFormulation(mode=mode, structure=structure, settings=st, vehicle=vehicle,
+                         driver=driver, nx=pb.nz - 1, n=int(P.shape[0]), m=int(A.shape[0]),
+                         P_pattern=pattern[0], A_pattern=pattern[1], model=model_fn,
+                         qp_matrices=qp_matrices, qp_vectors=qp_vectors,
+                         squarings=tuple(squarings))

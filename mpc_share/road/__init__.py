@@ -1,0 +1,20 @@
+"""Tracks: segments (straight, arc, clothoid), centre line, projection, tangent point,
+and reading track TOML files."""
+
+from __future__ import annotations
+
+from mpc_share.road._track import (
+    Segment,
+    Track,
+    TrackError,
+    load_track,
+    tangent_angle_on_circle,
+)
+
+__all__ = [
+    "TrackError",
+    "Segment",
+    "Track",
+    "load_track",
+    "tangent_angle_on_circle",
+]

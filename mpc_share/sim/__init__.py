@@ -1,0 +1,42 @@
+"""Closed-loop simulation: the driver model steering the vehicle along a track, events
+(distraction, gust), speed profiles, and the closed-loop metrics."""
+
+from __future__ import annotations
+
+from mpc_share.sim._metrics import (
+    METRIC_NAMES,
+    closed_loop_metrics,
+    lane_half_margin,
+)
+from mpc_share.sim._simulate import (
+    SIM_STATES,
+    Assist,
+    Distraction,
+    Gust,
+    SimulationResult,
+    parse_distraction,
+    parse_gust,
+    simulate,
+)
+from mpc_share.sim._speed import (
+    curve_speed_profile,
+    sinusoidal_profile,
+    time_profile,
+)
+
+__all__ = [
+    "Distraction",
+    "Gust",
+    "Assist",
+    "SimulationResult",
+    "simulate",
+    "parse_distraction",
+    "parse_gust",
+    "SIM_STATES",
+    "curve_speed_profile",
+    "time_profile",
+    "sinusoidal_profile",
+    "METRIC_NAMES",
+    "closed_loop_metrics",
+    "lane_half_margin",
+]

@@ -1,0 +1,447 @@
+"""Closed-loop simulator: the driver model steers the vehicle along a track by itself.
+
+The vehicle pose is integrated in world coordinates, so the visual angles come from the
+real geometry: the pose is projected onto the track every integration step (near angle,
+SPEC §4) and the tangent-point far angle is read from a table of the exact geometric
+angle over (arc length, lateral offset). Dynamics run at ``dt`` (default 1 ms, RK4); the
+log and the assist hook run at ``log_dt`` (default 10 ms) and ``assist.period``.
+
+The whole integration step is one CasADi Function built once per track and compiled to
+native code (:mod:`mpc_share._compiled`); Python only loops over log samples in chunks.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from functools import lru_cache
+from typing import Any, Protocol
+
+import casadi as ca
+import numpy as np
+
+from mpc_share._compiled import compiled_cached, source_digest
+from mpc_share.dynamics._driver import driver_rhs
+from mpc_share.dynamics._vehicle import chassis_rhs, column_rhs, self_aligning_torque, unpack
+from mpc_share.params import DriverParams, VehicleParams
+from mpc_share.road._track import Track
+from mpc_share.sim._metrics import closed_loop_metrics
+
+__all__ = [
+    "Distraction",
+    "Gust",
+    "Assist",
+    "SimulationResult",
+    "simulate",
+    "parse_distraction",
+    "parse_gust",
+    "SIM_STATES",
+]
+
+# World-frame simulation state. ``s`` is the projection of the CoG on the centre line and
+# ``theta_far_f`` the low-passed far angle; both are updated algebraically each step.
+SIM_STATES = ("X", "Y", "psi", "beta", "r", "delta", "delta_dot", "x1", "x2", "gamma_d",
+              "s", "theta_far_f")
+NZ = len(SIM_STATES)
+# Per-log-sample exogenous inputs of the compiled step.
+STEP_INPUTS = ("v", "f_w", "gamma_a", "motor_noise", "freeze", "theta_near_frozen",
+               "theta_far_frozen")
+# Signals the step reports at the start of each log sample.
+STEP_SIGNALS = ("theta_near", "theta_far", "gamma_s", "y_cg", "psi_l", "rho", "s")
+
+
+@dataclass(frozen=True)
+class Distraction:
+    """Visual inputs frozen at their values at ``t0`` for ``duration`` seconds."""
+
+    t0: float
+    duration: float
+
+
+@dataclass(frozen=True)
+class Gust:
+    """Lateral wind force ``force`` (N, > 0 pushes left) from ``t0`` for ``duration`` s."""
+
+    t0: float
+    duration: float
+    force: float
+
+
+def _parse_numbers(text: str, count: int, what: str, form: str) -> list[float]:
+    parts = text.split(":")
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        values = []
+    if len(values) != count or not all(math.isfinite(v) for v in values):
+        raise ValueError(f"{what} {text!r} must be {form}")
+    return values
+
+
+def parse_distraction(text: str) -> Distraction:
+    """Parse ``T0:DURATION`` (s) into a :class:`Distraction`."""
+    t0, duration = _parse_numbers(text, 2, "--distraction", "T0:DURATION in seconds")
+    if t0 < 0 or duration <= 0:
+        raise ValueError(f"--distraction {text!r}: T0 must be >= 0 and DURATION > 0")
+    return Distraction(t0, duration)
+
+
+def parse_gust(text: str) -> Gust:
+    """Parse ``T0:DURATION:FORCE`` (s, s, N) into a :class:`Gust`."""
+    t0, duration, force = _parse_numbers(text, 3, "--gust", "T0:DURATION:FORCE (s, s, N)")
+    if t0 < 0 or duration <= 0:
+        raise ValueError(f"--gust {text!r}: T0 must be >= 0 and DURATION > 0")
+    return Gust(t0, duration, force)
+
+
+class Assist(Protocol):
+    """What the simulator needs from an assistance controller.
+
+    ``period`` is the control period (s). ``step`` receives the measurements of one
+    control instant (a dict of floats: ``t, v, theta_near, theta_far, delta, delta_dot,
+    gamma_s, r`` (yaw rate), ``gamma_d, s, y_cg, psi_l, rho``) and returns the assist
+    torque ``gamma_a`` (N·m), optionally with a dict of floats to log (e.g. the QP status).
+    """
+
+    period: float
+
+    def step(self, t: float, measurement: dict[str, float]) -> float | tuple[float, dict]:
+        ...
+
+
+@dataclass
+class SimulationResult:
+    """A closed-loop run: the SPEC §7 log, the SPEC §10 metrics and run information."""
+
+    log: dict[str, np.ndarray]
+    metrics: dict[str, float]
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+def _wrap(angle):
+    return ca.atan2(ca.sin(angle), ca.cos(angle))
+
+
+def _build_step(track: Track, dt: float, n_sub: int, far_point: str):
+    """One log sample of closed loop (``n_sub`` RK4 steps of ``dt``), compiled.
+
+    Returns ``(step, perceive)``: ``step(z[NZ], u[len(STEP_INPUTS)], p_v, p_d, far_tc) ->
+    (z_next, signals[len(STEP_SIGNALS)])`` where the signals are those at the start of the
+    sample, and ``perceive(z, v, p_v, far_tc) -> (signals, s)`` for one state.
+    """
+    tab = track.table
+    opts = {"lookup_mode": ["exact"]}
+    grid = [tab["s"]]
+    cx = ca.interpolant("centre_x", "linear", grid, tab["x"], opts)
+    cy = ca.interpolant("centre_y", "linear", grid, tab["y"], opts)
+    ch = ca.interpolant("centre_heading", "linear", grid, tab["heading"], opts)
+    ck = ca.interpolant("centre_curvature", "linear", grid, tab["curvature"], opts)
+    s_far, off_far, angle_far = track.far_angle_table()
+    far_tab = ca.interpolant("tangent_far", "linear", [s_far, off_far],
+                             angle_far.ravel(order="F"), {"lookup_mode": ["exact", "linear"]})
+    length = track.length
+
+    z = ca.MX.sym("z", NZ)
+    u = ca.MX.sym("u", len(STEP_INPUTS))
+    p_v = ca.MX.sym("p_v", len(VehicleParams.names()))
+    p_d = ca.MX.sym("p_d", len(DriverParams.names()))
+    far_tc = ca.MX.sym("far_tc")
+    v, f_w, gamma_a, motor_noise, freeze, near_frozen, far_frozen = (u[i] for i in range(7))
+    pv = unpack(p_v)
+
+    # Continuous dynamics with the visual inputs held over one integration step.
+    xs = ca.SX.sym("x", 10)
+    ins = ca.SX.sym("in", 6)  # theta_near, theta_far, v, f_w, gamma_a, motor_noise
+    pvs = ca.SX.sym("pv", p_v.numel())
+    pds = ca.SX.sym("pd", p_d.numel())
+    pvd = unpack(pvs)
+    X, Y, psi, beta, r, delta, delta_dot = (xs[i] for i in range(7))
+    th_n, th_f, vs, fws, gas, noise = (ins[i] for i in range(6))
+    gamma_s = self_aligning_torque(beta, r, delta, pvd, vs)
+    beta_dot, r_dot = chassis_rhs(beta, r, delta, fws, pvd, vs)
+    xd_dot, _ = driver_rhs(xs[7:10], ca.vertcat(th_n, th_f, delta, gamma_s, gas), pds, vs)
+    # Motor noise is a torque the driver adds to the neuromuscular output (N·m).
+    xd_dot[2] += noise / pds[DriverParams.names().index("T_N")]
+    rhs = ca.vertcat(
+        vs * ca.cos(psi + beta), vs * ca.sin(psi + beta), r, beta_dot, r_dot, delta_dot,
+        column_rhs(delta_dot, xs[9], gas, gamma_s, pvd), xd_dot,
+    )
+    f = ca.Function("sim_rhs", [xs, ins, pvs, pds], [rhs])
+    k1 = f(xs, ins, pvs, pds)
+    k2 = f(xs + dt / 2 * k1, ins, pvs, pds)
+    k3 = f(xs + dt / 2 * k2, ins, pvs, pds)
+    k4 = f(xs + dt * k3, ins, pvs, pds)
+    rk4 = ca.Function("sim_rk4", [xs, ins, pvs, pds],
+                      [xs + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
+
+    # Perception of one world state: projection of the CoG and the visual angles.
+    zs = ca.MX.sym("z", NZ)
+    vs_ = ca.MX.sym("v")
+    s_prev = zs[10]
+    ex, ey = zs[0] - cx(s_prev), zs[1] - cy(s_prev)
+    hc, kc = ch(s_prev), ck(s_prev)
+    along = ex * ca.cos(hc) + ey * ca.sin(hc)
+    lateral = -ex * ca.sin(hc) + ey * ca.cos(hc)
+    # One Newton step from the previous projection: the CoG moves a few cm per step.
+    s_new = ca.fmin(ca.fmax(s_prev + along / (1 - kc * lateral), 0), length)
+    hc = ch(s_new)
+    y_cg = -(zs[0] - cx(s_new)) * ca.sin(hc) + (zs[1] - cy(s_new)) * ca.cos(hc)
+    psi_l = _wrap(zs[2] - hc)
+    rho = ck(s_new)
+    theta_near = 2 * psi_l + y_cg / pv["l_s"]  # SPEC §4: psi_L + y_L/l_s
+    if far_point == "linear":
+        theta_far_raw = pv["D_far"] * rho
+    else:
+        theta_far_raw = far_tab(ca.vertcat(s_new, y_cg))
+    # Optional first-order low-pass of the far angle (far_tc in s, 0 = none).
+    blend = ca.if_else(far_tc > 0, 1 - ca.exp(-dt / ca.fmax(far_tc, 1e-9)), 1.0)
+    theta_far = zs[11] + blend * (theta_far_raw - zs[11])
+    gamma_s = self_aligning_torque(zs[3], zs[4], zs[5], pv, vs_)
+    perceive = ca.Function(
+        "sim_perceive", [zs, vs_, p_v, far_tc],
+        [ca.vertcat(theta_near, theta_far, gamma_s, y_cg, psi_l, rho, s_new), s_new],
+        ["z", "v", "p_v", "far_tc"], ["signals", "s"])
+
+    state = z
+    signals = None
+    for i in range(n_sub):
+        sig_i, s_i = perceive(state, v, p_v, far_tc)
+        if i == 0:
+            signals = sig_i
+        near_in = ca.if_else(freeze > 0.5, near_frozen, sig_i[0])
+        far_in = ca.if_else(freeze > 0.5, far_frozen, sig_i[1])
+        x_next = rk4(state[:10], ca.vertcat(near_in, far_in, v, f_w, gamma_a, motor_noise),
+                     p_v, p_d)
+        state = ca.vertcat(x_next, s_i, sig_i[1])
+    step = ca.Function("sim_step", [z, u, p_v, p_d, far_tc], [state, signals],
+                       ["z", "u", "p_v", "p_d", "far_tc"], ["z_next", "signals"])
+    return step, perceive
+
+
+@lru_cache(maxsize=8)
+def _compiled_step(track: Track, dt: float, n_sub: int, far_point: str):
+    """:func:`_build_step`, compiled and cached on disk by track content and source code."""
+    import mpc_share.dynamics._driver as driver_module
+    import mpc_share.dynamics._vehicle as vehicle_module
+    import mpc_share.road._track as road_module
+
+    signature = repr((track.segments, track.lane_width, dt, n_sub, far_point))
+    key = hashlib.sha256(signature.encode()).hexdigest()[:16] + source_digest(
+        sys.modules[__name__], driver_module, vehicle_module, road_module)[:8]
+    built: dict[str, ca.Function] = {}
+
+    def build(which: int):
+        def make() -> ca.Function:
+            if not built:
+                built["step"], built["perceive"] = _build_step(track, dt, n_sub, far_point)
+            return built["step" if which == 0 else "perceive"]
+        return make
+
+    return (compiled_cached("sim_step", key, build(0)),
+            compiled_cached("sim_perceive", key, build(1)))
+
+
+@lru_cache(maxsize=32)
+def _chunk(step: ca.Function, n: int) -> ca.Function:
+    """``n`` log samples in one call: ``(z0, U[7xn], p_v, p_d, far_tc) -> (Z[NZxn], S[7xn])``."""
+    return step.mapaccum("sim_chunk", n, [0], [0])
+
+
+def _speed_at(speed: float | Callable[[np.ndarray], np.ndarray] | tuple, t: np.ndarray):
+    if callable(speed):
+        v = np.asarray(speed(t), dtype=float)
+    elif isinstance(speed, tuple):
+        t_prof, v_prof = (np.asarray(a, dtype=float) for a in speed)
+        v = np.interp(t, t_prof, v_prof)
+    else:
+        v = np.full(t.shape, float(speed))
+    if not np.all(np.isfinite(v)) or np.any(v <= 0.5):
+        raise ValueError("speed must be finite and above 0.5 m/s throughout the run")
+    return v
+
+
+def simulate(
+    track: Track,
+    vehicle: VehicleParams,
+    driver: DriverParams,
+    speed: float | tuple[Sequence[float], Sequence[float]] | Callable = 60 / 3.6,
+    *,
+    duration: float | None = None,
+    s_start: float = 0.0,
+    s_end: float | None = None,
+    dt: float = 1e-3,
+    log_dt: float = 0.01,
+    far_point: str = "tangent",
+    far_filter: float = 0.0,
+    distractions: Sequence[Distraction] = (),
+    gusts: Sequence[Gust] = (),
+    motor_noise: float = 0.0,
+    measurement_noise: float | dict[str, float] = 0.0,
+    seed: int | None = None,
+    assist: Assist | None = None,
+    initial_offset: float = 0.0,
+    progress: Callable[[float], None] | None = None,
+    compiled: bool = True,
+) -> SimulationResult:
+    """Simulate the driver model steering the vehicle along ``track``.
+
+    Parameters
+    ----------
+    track, vehicle, driver : the road and the parameter sets.
+    speed : constant speed (m/s), a ``(t, v)`` profile (s, m/s) or a callable ``v(t)``.
+    duration : maximum simulated time, s (default: until ``s_end`` is reached).
+    s_start, s_end : start and end arc length, m (default: whole track, minus 1 m).
+    dt : integration step, s (RK4).   log_dt : log sample time, s (multiple of ``dt``).
+    far_point : ``"tangent"`` (geometric, default) or ``"linear"`` (``D_far·rho``).
+    far_filter : time constant of a first-order low-pass on the far angle, s (0 = none).
+    distractions : visual inputs frozen at their value at ``t0`` for ``duration``.
+    gusts : lateral wind force events.
+    motor_noise : std of a white torque noise (held over ``log_dt``) the driver adds, N·m.
+    measurement_noise : std of sensor noise added to the logged measurements, as one
+        relative scale (fraction of each signal's RMS) or a dict of absolute stds per column.
+    seed : random seed of both noises.
+    assist : controller called every ``assist.period`` s; supplies ``gamma_a``.
+    initial_offset : initial lateral offset of the CoG, m (left +).
+    progress : callback receiving the fraction of the run done.
+    compiled : run the natively compiled step (default) or CasADi's interpreter.
+
+    Returns
+    -------
+    SimulationResult with the SPEC §7 log (one row per ``log_dt``) and SPEC §10 metrics.
+    """
+    if far_point not in ("tangent", "linear"):
+        raise ValueError(f"far_point must be 'tangent' or 'linear', got {far_point!r}")
+    n_sub = int(round(log_dt / dt))
+    if n_sub < 1 or abs(n_sub * dt - log_dt) > 1e-9:
+        raise ValueError(f"log_dt ({log_dt}) must be a whole multiple of dt ({dt})")
+    s_end = track.length - 1.0 if s_end is None else float(s_end)
+    if not 0 <= s_start < s_end <= track.length:
+        raise ValueError(f"need 0 <= s_start < s_end <= {track.length:.1f} m (track length)")
+    rng = np.random.default_rng(seed)
+    build = _compiled_step if compiled else _build_step
+    step, perceive = build(track, float(dt), n_sub, far_point)
+    # Horizon: enough samples to reach s_end at the slowest speed seen, capped by duration.
+    t_guess = np.arange(0, 3600, log_dt)
+    v_guess = _speed_at(speed, t_guess[: int(600 / log_dt)])
+    t_max = duration if duration is not None else \
+        min(3600.0, 1.5 * (s_end - s_start) / max(float(np.min(v_guess)), 0.5) + 10.0)
+    n_total = int(math.ceil(t_max / log_dt))
+    t = np.arange(n_total) * log_dt
+    v = _speed_at(speed, t)
+    f_w = np.zeros(n_total)
+    for gust in gusts:
+        f_w[(t >= gust.t0) & (t < gust.t0 + gust.duration)] += gust.force
+    freeze = np.zeros(n_total)
+    for event in distractions:
+        freeze[(t >= event.t0) & (t < event.t0 + event.duration)] = 1.0
+    noise = rng.normal(0.0, motor_noise, n_total) if motor_noise > 0 else np.zeros(n_total)
+    inputs = np.vstack([v, f_w, np.zeros(n_total), noise, freeze, np.zeros(n_total),
+                        np.zeros(n_total)])
+
+    x0, y0, h0, _ = (float(a[0]) for a in track.evaluate([s_start]))
+    z = np.zeros(NZ)
+    z[:3] = [x0 - initial_offset * math.sin(h0), y0 + initial_offset * math.cos(h0), h0]
+    z[10] = s_start
+    p_v, p_d = vehicle.to_vector(), driver.to_vector()
+
+    # Chunk boundaries: every assist period, and at the start of each distraction (to
+    # read the values that are frozen). Without assist, chunks of 1 s for progress.
+    period = int(round(assist.period / log_dt)) if assist is not None else int(round(1 / log_dt))
+    period = max(period, 1)
+    cuts = set(range(0, n_total, period))
+    cuts.update(int(np.argmax(t >= e.t0)) for e in distractions if e.t0 < t_max)
+    cuts = sorted(c for c in cuts if c < n_total) + [n_total]
+
+    Z = np.empty((NZ, n_total))
+    S = np.empty((len(STEP_SIGNALS), n_total))
+    assist_log: dict[str, np.ndarray] = {}
+    frozen = (0.0, 0.0)
+    # What the sensors read at the start of the next chunk (the same signals the log row
+    # of that sample gets).
+    signals = np.array(perceive(z, v[0], p_v, far_filter)[0]).ravel()
+    end_index = n_total
+    wall0 = time.perf_counter()
+    for a, b in zip(cuts[:-1], cuts[1:], strict=True):
+        if freeze[a] > 0.5 and (a == 0 or freeze[a - 1] < 0.5):
+            # Start of a distraction: freeze what the driver saw at this instant.
+            frozen = (float(signals[0]), float(signals[1]))
+        inputs[5, a:b], inputs[6, a:b] = frozen
+        if assist is not None:
+            meas = _measurement(t[a], v[a], z, signals)
+            out = assist.step(float(t[a]), meas)
+            gamma_a, extra = (out if isinstance(out, tuple) else (out, {}))
+            inputs[2, a:b] = float(gamma_a)
+            for key, value in extra.items():
+                assist_log.setdefault(key, np.full(n_total, np.nan))[a:b] = value
+        z_chunk, s_chunk = _chunk(step, b - a)(z, inputs[:, a:b], p_v, p_d, far_filter)
+        z_chunk, s_chunk = np.array(z_chunk), np.array(s_chunk)
+        # Signals at sample k come from the state at sample k: shift the states by one.
+        Z[:, a] = z
+        Z[:, a + 1:b] = z_chunk[:, :-1]
+        S[:, a:b] = s_chunk
+        z = z_chunk[:, -1]
+        signals = np.array(perceive(z, v[min(b, n_total - 1)], p_v, far_filter)[0]).ravel()
+        if not np.all(np.isfinite(z)):
+            raise FloatingPointError(f"simulation diverged at t = {t[b - 1]:.2f} s")
+        if progress is not None:
+            progress(min(1.0, max(t[b - 1] / t_max, (z[10] - s_start) / (s_end - s_start))))
+        if z[10] >= s_end:
+            reached = np.nonzero(Z[10, a:b] >= s_end)[0]
+            end_index = a + (int(reached[0]) if reached.size else b - a)
+            break
+    wall = time.perf_counter() - wall0
+    sl = slice(0, max(end_index, 2))
+    log = _make_log(t[sl], v[sl], f_w[sl], inputs[2, sl], Z[:, sl], S[:, sl], track)
+    for key, values in assist_log.items():
+        log[key] = values[sl]
+    _add_measurement_noise(log, measurement_noise, rng)
+    metrics = closed_loop_metrics(log, track.lane_width, vehicle.width)
+    info = {"wall_s": wall, "sim_s": float(log["t"][-1]), "steps": int(sl.stop * n_sub),
+            "dt": dt, "log_dt": log_dt, "far_point": far_point,
+            "completed": bool(log["s"][-1] >= s_end - v[sl][-1] * log_dt * 2)}
+    return SimulationResult(log, metrics, info)
+
+
+def _measurement(t, v, z, signals) -> dict[str, float]:
+    """The assist's measurements at one instant: states plus the perceived signals."""
+    sig = dict(zip(STEP_SIGNALS, signals.tolist(), strict=True))
+    return {
+        "t": float(t), "v": float(v), "theta_near": sig["theta_near"],
+        "theta_far": sig["theta_far"], "delta": float(z[5]), "delta_dot": float(z[6]),
+        "gamma_s": sig["gamma_s"], "r": float(z[4]), "gamma_d": float(z[9]), "s": sig["s"],
+        "y_cg": sig["y_cg"], "psi_l": sig["psi_l"], "rho": sig["rho"],
+    }
+
+
+def _make_log(t, v, f_w, gamma_a, Z, S, track) -> dict[str, np.ndarray]:
+    sig = dict(zip(STEP_SIGNALS, S, strict=True))
+    return {
+        "t": t, "v": v, "theta_near": sig["theta_near"], "theta_far": sig["theta_far"],
+        "delta_sw": Z[5].copy(), "gamma_s": sig["gamma_s"], "gamma_d": Z[9].copy(),
+        "gamma_a": gamma_a.copy(), "y_cg": sig["y_cg"], "psi_l": sig["psi_l"],
+        "rho": sig["rho"], "s": sig["s"], "x": Z[0].copy(), "y": Z[1].copy(),
+        "heading": Z[2].copy(), "f_w": f_w.copy(),
+    }
+
+
+NOISY_COLUMNS = ("theta_near", "theta_far", "delta_sw", "gamma_s", "gamma_d")
+
+
+def _add_measurement_noise(log, measurement_noise, rng) -> None:
+    if isinstance(measurement_noise, dict):
+        stds = dict(measurement_noise)
+        unknown = sorted(set(stds) - set(log))
+        if unknown:
+            raise ValueError(f"measurement noise for unknown column(s): {', '.join(unknown)}")
+    elif measurement_noise > 0:
+        stds = {c: measurement_noise * float(np.sqrt(np.mean(log[c] ** 2)))
+                for c in NOISY_COLUMNS}
+    else:
+        return
+    for column, std in stds.items():
+        if std > 0:
+            log[column] = log[column] + rng.normal(0.0, std, log[column].shape)
