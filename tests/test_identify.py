@@ -255,7 +255,9 @@ def test_confidence_intervals_cover_the_truth_over_seeds():
 
 def test_result_json_follows_spec_section_8(varying_result, tmp_path):
     data = json.loads(varying_result.to_json())
-    assert set(data) == {"params", "fit", "identifiability", "solver", "data", "vehicle"}
+    assert set(data) == {"params", "fit", "identifiability", "solver", "data", "vehicle",
+                         "warnings", "nuisance", "sensor_check", "excluded"}
+    assert all(set(w) == {"code", "message", "params"} for w in data["warnings"])
     assert list(data["params"]) == list(NAMES)
     for entry in data["params"].values():
         assert set(entry) == {"value", "std", "ci95", "fixed", "at_bound"}

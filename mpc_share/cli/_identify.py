@@ -109,9 +109,22 @@ def register(app: typer.Typer) -> None:
         = False,
         quiet: Annotated[bool, typer.Option(help="no progress or table on the terminal")]
         = False,
-        fill: Annotated[str | None, typer.Option(
-            help="interpolate: fill short NaN gaps (≤ 10 samples) by linear interpolation")]
-        = None,
+        fill: Annotated[str, typer.Option(
+            help="non-finite samples (dropouts): split (default: separate segments at "
+            "them), interpolate (linear, gaps up to --max-gap) or none (refuse the log)")]
+        = "split",
+        max_gap: Annotated[float, typer.Option(
+            help="longest gap --fill interpolate repairs, s")] = 0.1,
+        exclude: Annotated[list[str] | None, typer.Option(
+            help="A:B window (s of log time) left out of the fit; repeatable")] = None,
+        sensor_check: Annotated[bool, typer.Option(
+            help="check the torque channel (lag, offset, friction) and compensate")] = True,
+        nuisance: Annotated[str, typer.Option(
+            help="offsets estimated with the driver: auto (those the data determine), "
+            "none, or a comma-separated list of nuisance terms")] = "auto",
+        auto_exclude: Annotated[bool, typer.Option(
+            help="leave out windows the model cannot explain (hands off, assist holding)")]
+        = True,
         per_log: Annotated[bool, typer.Option(
             "--per-log", help="one driver per log: identify each log on its own (LOG may be "
             "a folder or a glob); --out is then a folder of results + summary.csv")] = False,
@@ -123,9 +136,19 @@ def register(app: typer.Typer) -> None:
             help="with --per-log: identify again logs whose result already exists")] = False,
     ) -> None:
         """Identify a driver's parameters from logs; print a table, write JSON and plots."""
-        if fill not in (None, "interpolate"):
-            fail(f"--fill must be 'interpolate', got {fill!r}")
+        if fill not in ("split", "interpolate", "none"):
+            fail(f"--fill must be split, interpolate or none, got {fill!r}")
+        if not (math.isfinite(max_gap) and max_gap > 0):
+            fail(f"--max-gap must be a positive number of seconds, got {max_gap:g}")
+        fill_mode = None if fill == "none" else fill
+        try:
+            windows = [_window(item) for item in exclude or []]
+        except ValueError as exc:
+            fail(str(exc))
+        nuisance_terms = (nuisance if nuisance in ("auto", "none")
+                          else [n.strip() for n in nuisance.split(",") if n.strip()])
         if per_log or dask is not None:
+            fill = fill_mode if fill_mode != "split" else None
             _run_batch(logs, out, vehicle=vehicle, outputs=outputs, fix=fix, bounds=bounds,
                        init=init, ident_range=ident_range, valid_range=valid_range,
                        track=track, rate=rate, column_map=column_map, fill=fill, jobs=jobs,
@@ -152,14 +175,15 @@ def register(app: typer.Typer) -> None:
         except ValueError as exc:
             fail(str(exc))
 
-        from mpc_share.identification._identify import identify, resolve_range
+        from mpc_share.identification import identify, resolve_range
         from mpc_share.logs._io import LogError, read_log
         from mpc_share.params import ParameterError, load_driver, load_vehicle
 
         try:
             veh = load_vehicle(vehicle)
             start = load_driver(init)
-            data = [read_log(path, mapping=column_map, rate=rate, fill=fill, vehicle=veh)
+            data = [read_log(path, mapping=column_map, rate=rate, fill=fill_mode, vehicle=veh,
+                             max_gap_s=max_gap)
                     for path in logs]
             ranges = {"ident": [], "valid": []}
             track_obj = None
@@ -181,7 +205,8 @@ def register(app: typer.Typer) -> None:
             result = identify(
                 data, veh, outputs=outputs, fix=fixed, bounds=bound_map, init=start,
                 ident_range=ranges["ident"] or None, valid_range=ranges["valid"] or None,
-                files=[str(p) for p in logs], progress=progress,
+                files=[str(p) for p in logs], progress=progress, sensor_check=sensor_check,
+                nuisance=nuisance_terms, exclude=windows, auto_exclude=auto_exclude,
             )
         except (LogError, ParameterError, ValueError) as exc:
             progress.done()
@@ -274,6 +299,18 @@ def _run_batch(logs: list[Path], out: Path | None, *, vehicle: str, outputs: str
         print(f"warning: {row['file']} skipped: {row['error']}", file=sys.stderr)
     if failed and len(failed) == len(rows):
         raise typer.Exit(2)
+
+
+def _window(item: str) -> tuple[float, float]:
+    """``"A:B"`` (seconds) → ``(A, B)``; raises ValueError naming ``--exclude``."""
+    parts = item.split(":")
+    try:
+        start, end = (float(p) for p in parts)
+    except ValueError:
+        raise ValueError(f"--exclude {item!r} must be A:B in seconds") from None
+    if not (math.isfinite(start) and math.isfinite(end) and end > start):
+        raise ValueError(f"--exclude {item!r}: B must be after A, both finite")
+    return start, end
 
 
 def _numeric_range(spec: str) -> bool:

@@ -19,6 +19,7 @@ __all__ = [
     "self_aligning_torque",
     "chassis_rhs",
     "column_rhs",
+    "column_friction",
     "vehicle_rhs",
     "build_vehicle",
 ]
@@ -62,6 +63,16 @@ def chassis_rhs(beta, r, delta, f_w, pv: dict, v):
 def column_rhs(delta_dot, gamma_d, gamma_a, gamma_s, pv: dict):
     """Steering-wheel angular acceleration, rad/s²: ``Is·δ'' = Γd + Γa − Γs − Bs·δ'``."""
     return (gamma_d + gamma_a - gamma_s - pv["Bs"] * delta_dot) / pv["Is"]
+
+
+def column_friction(delta_dot, friction, friction_eps):
+    """Smooth Coulomb friction torque of the column, N·m: ``friction·tanh(δ'/friction_eps)``.
+
+    ``friction`` is the friction level (N·m) and ``friction_eps`` (rad/s) the steering
+    rate over which it builds up; the default vehicle has none (the torque the driver
+    spends against it is what the sensor check of a log measures).
+    """
+    return friction * ca.tanh(delta_dot / friction_eps)
 
 
 def vehicle_rhs(x, u, p, v):

@@ -40,7 +40,7 @@ def run_demo(out_dir: str | Path, *, seed: int = 7, export: bool = True,
     """
     from mpc_share._compiled import c_compiler
     from mpc_share.experiments._scenarios import Scenario, compare, plot_outcomes
-    from mpc_share.identification._identify import identify, resolve_range
+    from mpc_share.identification import identify, resolve_range
     from mpc_share.identification._report import render_plots
     from mpc_share.logs._io import write_log
     from mpc_share.params import load_driver, load_vehicle

@@ -1,6 +1,7 @@
 """Grey-box identification of driver parameters from logs: the identification model,
-multiple shooting with IPOPT, uncertainty and identifiability, fits, the result object,
-the text report and plots, and batch identification of many logs."""
+multiple shooting with IPOPT, the sensor check, nuisance terms, uncertainty and
+identifiability, fits, the result object, the text report and plots, and batch
+identification of many logs."""
 
 from __future__ import annotations
 
@@ -23,14 +24,13 @@ from mpc_share.identification._fit import (
 )
 from mpc_share.identification._identify import (
     DEFAULT_BOUNDS,
+    NUISANCE_BOUNDS,
     OUTPUT_MODES,
-    IdentResult,
-    ParamEstimate,
-    SegmentFit,
     identify,
-    resolve_range,
 )
 from mpc_share.identification._model import (
+    MODEL_PARAMS,
+    NUISANCE,
     THREADS_VARIABLE,
     IdentModel,
     build_ident_model,
@@ -40,11 +40,24 @@ from mpc_share.identification._report import (
     format_report,
     render_plots,
 )
+from mpc_share.identification._result import (
+    IdentResult,
+    IdentWarning,
+    ParamEstimate,
+    SegmentFit,
+)
+from mpc_share.identification._segments import resolve_range
+from mpc_share.identification._sensor import (
+    SensorCheck,
+    check_torque_sensor,
+    compensate_torque_sensor,
+)
 from mpc_share.identification._statistics import (
     RANK_TOLERANCE,
     UNIDENTIFIABLE_REL_STD,
     Identifiability,
     analyse_identifiability,
+    effective_fraction,
     gauss_newton_variance,
     information,
     lag_window_width,
@@ -66,17 +79,25 @@ __all__ = [
     "score_covariance",
     "gauss_newton_variance",
     "analyse_identifiability",
+    "effective_fraction",
     "THREADS_VARIABLE",
+    "MODEL_PARAMS",
+    "NUISANCE",
     "IdentModel",
     "build_ident_model",
     "solver_threads",
     "DEFAULT_BOUNDS",
+    "NUISANCE_BOUNDS",
     "OUTPUT_MODES",
+    "IdentWarning",
     "ParamEstimate",
     "SegmentFit",
     "IdentResult",
     "identify",
     "resolve_range",
+    "SensorCheck",
+    "check_torque_sensor",
+    "compensate_torque_sensor",
     "format_report",
     "render_plots",
     "LOG_SUFFIXES",

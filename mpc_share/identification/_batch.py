@@ -87,7 +87,7 @@ def identify_file(log_path: str | os.PathLike[str], out_dir: str | os.PathLike[s
     Returns the summary row: ``file``, ``status`` (``ok`` | ``failed``), ``error``,
     parameter values, fits and solver information.
     """
-    from mpc_share.identification._identify import identify, resolve_range
+    from mpc_share.identification import identify, resolve_range
     from mpc_share.logs._io import read_log
     from mpc_share.road._track import load_track
 

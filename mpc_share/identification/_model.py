@@ -35,10 +35,11 @@ import numpy as np
 
 from mpc_share._compiled import compile_function
 from mpc_share.dynamics._driver import DRIVER_STATES, driver_rhs
-from mpc_share.dynamics._vehicle import column_rhs, unpack
+from mpc_share.dynamics._vehicle import column_friction, column_rhs, unpack
 from mpc_share.params import DriverParams, VehicleParams
 
-__all__ = ["MODES", "THREADS_VARIABLE", "IdentModel", "build_ident_model", "solver_threads"]
+__all__ = ["MODES", "THREADS_VARIABLE", "NUISANCE", "MODEL_PARAMS", "PARAM_SCALE", "IdentModel",
+           "build_ident_model", "model_params", "solver_threads"]
 
 THREADS_VARIABLE = "MPC_SHARE_THREADS"
 
@@ -48,7 +49,43 @@ MODES = ("both", "torque")
 _RADAU_C = np.array([1.0 / 3.0, 1.0])
 _RADAU_A = np.array([[5.0 / 12.0, -1.0 / 12.0], [3.0 / 4.0, 1.0 / 4.0]])
 
+NUISANCE: dict[str, tuple[str, float]] = {
+    # name: (unit, typical magnitude). Sensor offsets: the logged value minus the true one.
+    "gamma_d_offset": ("N·m", 0.1),
+    "delta_sw_offset": ("rad", 0.01),
+    "theta_near_offset": ("rad", 0.01),
+    "theta_far_offset": ("rad", 0.01),
+    # Smooth Coulomb friction of the column, friction·tanh(delta_dot/friction_eps), N·m.
+    "friction": ("N·m", 0.1),
+    "friction_eps": ("rad/s", 0.01),
+}
+"""Nuisance terms of the identification model besides the driver parameters: constant
+sensor offsets and the column's Coulomb friction (see docs/identification.md)."""
+
+MODEL_PARAMS: tuple[str, ...] = tuple(DriverParams.names()) + tuple(NUISANCE)
+"""The identification model's parameter vector: the driver parameters, then
+:data:`NUISANCE`."""
+
+PARAM_SCALE = np.array([1.0, 10.0, 1.0, 1.0, 0.1, 1.0, 10.0, 0.1]
+                       + [scale for _, scale in NUISANCE.values()])
+"""Typical magnitude of each entry of :data:`MODEL_PARAMS`: the NLP works with
+``p / PARAM_SCALE``."""
+
 _N_DRIVER = len(DriverParams.names())
+_N_PARAMS = len(MODEL_PARAMS)
+_NO_NUISANCE = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.01])  # no offsets, no friction
+
+
+def model_params(params: np.ndarray) -> np.ndarray:
+    """A full :data:`MODEL_PARAMS` vector: a driver vector alone (8 entries) gets no
+    offsets and no friction."""
+    params = np.asarray(params, dtype=float).ravel()
+    if params.size == _N_DRIVER:
+        return np.concatenate([params, _NO_NUISANCE])
+    if params.size != _N_PARAMS:
+        raise ValueError(f"parameter vector of {params.size} entries; expected {_N_DRIVER} "
+                         f"(driver) or {_N_PARAMS} (driver and nuisance terms)")
+    return params
 _N_VEHICLE = len(VehicleParams.names())
 
 
@@ -69,7 +106,8 @@ class IdentModel:
     output_states : tuple of int
         Index in ``states`` of each output.
     rhs : casadi.Function
-        ``(z, u, p_d, p_v) -> z_dot``: the continuous-time model (not compiled).
+        ``(z, u, p_d, p_v) -> z_dot``: the continuous-time model with driver parameters
+        only (no offsets, no friction; not compiled).
     step : casadi.Function
         ``(z, u0, u1, p_d, p_v, dt) -> z_next``: one sample of ``dt`` seconds with inputs
         ``u0`` at the start and ``u1`` at the end of the sample.
@@ -107,7 +145,8 @@ class IdentModel:
         inputs : array of shape (len(inputs), n)
             Input samples, one column per sample.
         driver, vehicle : arrays
-            Parameter vectors (orders of ``DriverParams.names()``, ``VehicleParams.names()``).
+            Parameter vectors (orders of :data:`MODEL_PARAMS`, or ``DriverParams.names()``
+            for no nuisance terms, and ``VehicleParams.names()``).
         dt : float
             Sample time, s.
 
@@ -122,7 +161,7 @@ class IdentModel:
         if n < 2:
             return z0.copy()
         trajectory = _accumulated(self.step, n - 1)(z0, inputs[:, :-1], inputs[:, 1:],
-                                                    driver, vehicle, dt)
+                                                    model_params(driver), vehicle, dt)
         return np.hstack([z0, np.array(trajectory)])
 
     def linearise(self, trajectory: np.ndarray, inputs: np.ndarray, driver: np.ndarray,
@@ -138,16 +177,16 @@ class IdentModel:
 
         Returns
         -------
-        (A, B) : arrays of shape (n−1, nx, nx) and (n−1, nx, 8)
-            ``∂z_{k+1}/∂z_k`` and ``∂z_{k+1}/∂p_d`` for every sample ``k``.
+        (A, B) : arrays of shape (n−1, nx, nx) and (n−1, nx, len(MODEL_PARAMS))
+            ``∂z_{k+1}/∂z_k`` and ``∂z_{k+1}/∂p`` for every sample ``k``.
         """
         n = inputs.shape[1]
         mapped = _mapped(self.step_jacobian, n - 1)
-        _, a_all, b_all = mapped(trajectory[:, :-1], inputs[:, :-1], inputs[:, 1:], driver,
-                                 vehicle, dt)
+        _, a_all, b_all = mapped(trajectory[:, :-1], inputs[:, :-1], inputs[:, 1:],
+                                 model_params(driver), vehicle, dt)
         nx = self.nx
         a = np.array(a_all).reshape(nx, n - 1, nx).transpose(1, 0, 2)
-        b = np.array(b_all).reshape(nx, n - 1, _N_DRIVER).transpose(1, 0, 2)
+        b = np.array(b_all).reshape(nx, n - 1, _N_PARAMS).transpose(1, 0, 2)
         return a, b
 
 
@@ -174,19 +213,44 @@ def _mapped_with(function: ca.Function, n: int, threads: int) -> ca.Function:
     return function.map(n, "thread", threads)
 
 
-def _rhs_both(z, u, p_d, p_v):
-    v, theta_near, theta_far, gamma_s, gamma_a = (u[i] for i in range(5))
-    gamma_d, delta, delta_dot = z[2], z[3], z[4]
-    driver_dot, _ = driver_rhs(z[:3], ca.vertcat(theta_near, theta_far, delta, gamma_s,
-                                                 gamma_a), p_d, v)
+def _corrected(z, u, p):
+    """True signals from the logged ones: the model's ``gamma_d`` (and ``delta``) states and
+    the visual-angle inputs are in the log's frame, each off by its constant sensor offset.
+    Keeping the states in the log's frame keeps the fit residuals linear in the nodes."""
+    named = dict(zip(MODEL_PARAMS, (p[i] for i in range(_N_PARAMS)), strict=True))
+    theta_near = u[1] - named["theta_near_offset"]
+    theta_far = u[2] - named["theta_far_offset"]
+    gamma_d = z[2] - named["gamma_d_offset"]
+    return named, theta_near, theta_far, gamma_d
+
+
+def _rhs_both(z, u, p, p_v, z_lin):
+    v, gamma_s, gamma_a = u[0], u[3], u[4]
+    named, theta_near, theta_far, gamma_d = _corrected(z, u, p)
+    delta, delta_dot = z[3] - named["delta_sw_offset"], z[4]
+    driver_dot, _ = driver_rhs(ca.vertcat(z[0], z[1], gamma_d),
+                               ca.vertcat(theta_near, theta_far, delta, gamma_s, gamma_a),
+                               p[:_N_DRIVER], v)
+    pv = unpack(p_v)
+    # Friction linearised about the steering rate at the start of the sample (z_lin): the
+    # stage equations stay linear (a linearly implicit step), stable however steep the
+    # friction law; the continuous right-hand side uses z_lin = z and is exact.
+    rate0 = z_lin[4]
+    eps = named["friction_eps"]
+    slope = (1 - ca.tanh(rate0 / eps) ** 2) / eps
+    friction = (column_friction(rate0, named["friction"], eps)
+                + named["friction"] * slope * (delta_dot - rate0))
     return ca.vertcat(driver_dot, delta_dot,
-                      column_rhs(delta_dot, gamma_d, gamma_a, gamma_s, unpack(p_v)))
+                      column_rhs(delta_dot, gamma_d, gamma_a, gamma_s, pv) - friction / pv["Is"])
 
 
-def _rhs_torque(z, u, p_d, p_v):
-    v, theta_near, theta_far, gamma_s, gamma_a, delta = (u[i] for i in range(6))
-    driver_dot, _ = driver_rhs(z, ca.vertcat(theta_near, theta_far, delta, gamma_s, gamma_a),
-                               p_d, v)
+def _rhs_torque(z, u, p, p_v, z_lin):
+    v, gamma_s, gamma_a = u[0], u[3], u[4]
+    named, theta_near, theta_far, gamma_d = _corrected(z, u, p)
+    delta = u[5] - named["delta_sw_offset"]
+    driver_dot, _ = driver_rhs(ca.vertcat(z[0], z[1], gamma_d),
+                               ca.vertcat(theta_near, theta_far, delta, gamma_s, gamma_a),
+                               p[:_N_DRIVER], v)
     return driver_dot
 
 
@@ -250,7 +314,7 @@ def build_ident_model(mode: str = "both") -> IdentModel:
     z = ca.SX.sym("z", nx)
     u0 = ca.SX.sym("u0", nu)
     u1 = ca.SX.sym("u1", nu)
-    p_d = ca.SX.sym("p_d", _N_DRIVER)
+    p_d = ca.SX.sym("p", _N_PARAMS)
     p_v = ca.SX.sym("p_v", _N_VEHICLE)
     dt = ca.SX.sym("dt")
     # Collocation: slopes K_i = f(z + dt·Σ_j A_ij K_j, u(t + c_i·dt)), linear in K.
@@ -259,7 +323,7 @@ def build_ident_model(mode: str = "both") -> IdentModel:
     for i in range(n_stages):
         stage_state = z + dt * ca.mtimes(slopes, ca.DM(_RADAU_A[i]))
         stage_input = (1 - _RADAU_C[i]) * u0 + _RADAU_C[i] * u1
-        residual.append(slopes[:, i] - rhs(stage_state, stage_input, p_d, p_v))
+        residual.append(slopes[:, i] - rhs(stage_state, stage_input, p_d, p_v, z))
     residual = ca.vertcat(*residual)
     unknowns = ca.vec(slopes)
     matrix = ca.jacobian(residual, unknowns)
@@ -276,8 +340,11 @@ def build_ident_model(mode: str = "both") -> IdentModel:
     step_jacobian = ca.Function(
         f"ident_step_jac_{mode}", [z, u0, u1, p_d, p_v, dt],
         [z_next, ca.densify(jac_z), ca.densify(jac_p)], names_in, ["z_next", "A", "B"])
-    continuous = ca.Function(f"ident_rhs_{mode}", [z, u0, p_d, p_v], [rhs(z, u0, p_d, p_v)],
-                             ["z", "u", "p_d", "p_v"], ["z_dot"])
+    # The continuous model of the driver alone (no offsets, no friction).
+    driver_only = ca.SX.sym("p_d", _N_DRIVER)
+    full = ca.vertcat(driver_only, ca.DM(_NO_NUISANCE))
+    continuous = ca.Function(f"ident_rhs_{mode}", [z, u0, driver_only, p_v],
+                             [rhs(z, u0, full, p_v, z)], ["z", "u", "p_d", "p_v"], ["z_dot"])
     return IdentModel(
         mode=mode, states=tuple(states), inputs=tuple(inputs), outputs=tuple(outputs),
         output_states=tuple(output_states), rhs=continuous, step=compile_function(step),

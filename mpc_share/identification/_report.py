@@ -16,7 +16,7 @@ import math
 import numpy as np
 
 from mpc_share.identification._fit import confidence_band, correlation
-from mpc_share.identification._identify import IdentResult
+from mpc_share.identification._result import IdentResult
 from mpc_share.params import DRIVER_UNITS
 
 __all__ = ["format_report", "render_plots"]

@@ -21,14 +21,12 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from mpc_share.identification._model import IdentModel, solver_threads
+from mpc_share.identification._model import MODEL_PARAMS, PARAM_SCALE, IdentModel, solver_threads
 from mpc_share.logs._io import LogError
 
 __all__ = ["PARAM_SCALE", "Progress", "Segment", "initial_states", "MultipleShooting"]
 
-PARAM_SCALE = np.array([1.0, 10.0, 1.0, 1.0, 0.1, 1.0, 10.0, 0.1])
-"""Typical magnitude of each driver parameter (SPEC §3 units): the NLP works with
-``p / PARAM_SCALE``."""
+_N_PARAMS = len(MODEL_PARAMS)
 
 Progress = Callable[[int, float, float], None]
 """``progress(iteration, objective, infeasibility)`` called at every IPOPT iteration."""
@@ -130,9 +128,9 @@ class MultipleShooting:
     dt : float
         Sample time, s.
     free : list of int
-        Indices (in ``DriverParams.names()`` order) of the parameters to estimate.
-    fixed_values : array of 8
-        Values of the others (and the default start).
+        Indices (in :data:`MODEL_PARAMS` order) of the parameters to estimate.
+    fixed_values : array
+        Values of all of :data:`MODEL_PARAMS` (the fixed ones and the default start).
     """
 
     def __init__(self, model: IdentModel, segments: list[Segment], vehicle: np.ndarray,
@@ -163,7 +161,7 @@ class MultipleShooting:
         vp = V[:n_free]
         nodes = ca.reshape(V[n_free:], nx, n_nodes)
         p_full = ca.vertcat(*[vp[free.index(i)] * PARAM_SCALE[i] if i in free
-                              else ca.MX(float(fixed_values[i])) for i in range(8)])
+                              else ca.MX(float(fixed_values[i])) for i in range(_N_PARAMS)])
         physical = ca.mtimes(ca.diag(ca.DM(self.z_scale)), nodes)
         u0, u1 = ca.DM(inputs[:, starts]), ca.DM(inputs[:, starts + 1])
         here = physical[:, starts.tolist()]
@@ -251,7 +249,7 @@ class MultipleShooting:
                 if b_pat[i, j]:
                     rows.append(nx * tr + i)
                     cols.append(np.full(n_tr, jj))
-                    source.append(n_a + (8 * tr + j) * nx + i)
+                    source.append(n_a + (_N_PARAMS * tr + j) * nx + i)
                     factor.append(np.full(n_tr, PARAM_SCALE[j] / self.z_scale[i]))
             for j in range(nx):
                 if a_pat[i, j]:
@@ -261,7 +259,7 @@ class MultipleShooting:
                     factor.append(np.full(n_tr, self.z_scale[j] / self.z_scale[i]))
             rows.append(nx * tr + i)
             cols.append(n_free + nx * (node + 1) + i)
-            source.append(np.full(n_tr, n_a + 8 * nx * n_tr))
+            source.append(np.full(n_tr, n_a + _N_PARAMS * nx * n_tr))
             factor.append(np.ones(n_tr))
         rows, cols = np.concatenate(rows), np.concatenate(cols)
         source, factor = np.concatenate(source), np.concatenate(factor)

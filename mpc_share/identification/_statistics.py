@@ -36,6 +36,7 @@ __all__ = [
     "score_covariance",
     "gauss_newton_variance",
     "analyse_identifiability",
+    "effective_fraction",
 ]
 
 # A combination of parameters whose relative standard deviation exceeds this (i.e. a 95 %
@@ -235,3 +236,22 @@ def analyse_identifiability(names: Sequence[str], info_rel: np.ndarray,
     corr = np.clip(inverse / np.outer(scale, scale), -1.0, 1.0)
     return Identifiability(names, rank, rank < q, [g[0] for g in ordered],
                            [g[1] for g in ordered], corr)
+
+
+def effective_fraction(residual: np.ndarray) -> float:
+    """Share of a residual's samples that count as independent for a mean-like statistic.
+
+    ``1 / (1 + 2·Σ ρ(l))`` over the autocorrelations ``ρ(l)`` up to the first that is not
+    positive (an initial-positive-sequence truncation), at most 1.
+    """
+    r = np.asarray(residual, dtype=float)
+    r = r - r.mean()
+    n = r.size
+    spectrum = np.fft.rfft(r, 1 << int(np.ceil(np.log2(2 * n))))
+    acov = np.fft.irfft(np.abs(spectrum) ** 2)[:max(2, min(n // 4, 2000))] / n
+    if acov[0] <= 0:
+        return 1.0
+    rho = acov[1:] / acov[0]
+    stop = np.flatnonzero(rho <= 0.0)
+    total = float(np.sum(rho[:stop[0]] if stop.size else rho))
+    return 1.0 / max(1.0 + 2.0 * total, 1.0)

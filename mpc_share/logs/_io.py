@@ -136,6 +136,7 @@ MIN_RATE_HZ = 10.0
 MAX_RATE_HZ = 1000.0
 MAX_JITTER = 0.01  # max |dt − median dt| / median dt for "uniform" sampling
 MIN_RANGE_S = 2.0
+FILL_MODES = (None, "interpolate", "split")
 # Plausibility limits that catch degrees or km/h in columns that must be rad or m/s.
 ANGLE_LIMIT_RAD = 1.6  # a visual angle or heading error above ~92° is not driving
 STEERING_LIMIT_RAD = 4.0 * math.pi  # two full turns of the wheel each way
@@ -546,6 +547,7 @@ def read_log(
     max_gap: int = 10,
     vehicle: SteeringVehicle | None = None,
     validate: bool = True,
+    max_gap_s: float | None = None,
 ) -> Log:
     """Read and validate a driving log (SPEC §7).
 
@@ -560,15 +562,20 @@ def read_log(
     required : iterable of str
         Columns that must be present (default: those identification needs). ``t`` is
         always required.
-    fill : {None, "interpolate"}
+    fill : {None, "interpolate", "split"}
         ``"interpolate"`` fills interior runs of NaN/inf of at most ``max_gap`` samples
-        in the SPEC columns by linear interpolation in time (with a :class:`LogWarning`).
+        in the schema's columns by linear interpolation in time (with a
+        :class:`LogWarning`); ``"split"`` leaves them in place (``t`` must still be
+        finite) for :func:`~mpc_share.identification.identify`, which splits its ranges
+        into separate segments at them. Without it non-finite values are an error.
     rate : float, optional
         Sampling rate, Hz. When given, a log whose sampling is not uniform (jitter above
         1 %) or not at this rate is resampled onto a uniform grid by linear interpolation
         (with a :class:`LogWarning`). Without it such a log is an error.
     max_gap : int
         Longest gap, in samples, that ``fill="interpolate"`` repairs.
+    max_gap_s : float, optional
+        The same in seconds (converted with the log's sampling); overrides ``max_gap``.
     vehicle : object, optional
         Vehicle parameters (see :func:`compute_gamma_s`); when given and the log has no
         ``gamma_s`` but has ``delta_sw``, ``v``, ``beta`` and ``r``, ``gamma_s`` is computed.
@@ -596,8 +603,10 @@ def read_log(
     if reader is None:
         raise LogError(f"{path}: unknown log format {path.suffix or '(no extension)'!r}; "
                        f"expected one of {_READERS_HINT}")
-    if fill not in (None, "interpolate"):
-        raise LogError(f"fill must be None or 'interpolate', got {fill!r}")
+    if fill not in FILL_MODES:
+        raise LogError(f"fill must be one of {', '.join(map(str, FILL_MODES))}, got {fill!r}")
+    if max_gap_s is not None and not (math.isfinite(max_gap_s) and max_gap_s > 0):
+        raise LogError(f"max_gap must be a positive number of seconds, got {max_gap_s:g}")
     if rate is not None and not MIN_RATE_HZ <= rate <= MAX_RATE_HZ:
         raise LogError(f"--rate {rate:g} Hz is outside {MIN_RATE_HZ:g}–{MAX_RATE_HZ:g} Hz")
     if isinstance(mapping, str | os.PathLike):
@@ -608,6 +617,9 @@ def read_log(
     if vehicle is not None and "gamma_s" not in log and {"beta", "r"} <= set(log):
         log["gamma_s"] = compute_gamma_s(log, vehicle)
     if validate:
+        if max_gap_s is not None and log["t"].size > 1:
+            step = float(np.median(np.diff(log["t"])))
+            max_gap = max(1, int(math.floor(max_gap_s / step + 1e-9))) if step > 0 else max_gap
         log = _validated(log, tuple(required), fill, max_gap, rate, str(path))
     return _ordered(log)
 
@@ -645,7 +657,9 @@ def _nonfinite_problems(log: Log) -> list[str]:
             kind = "NaN" if np.isnan(log[name][start]) else "infinite"
             count = sum(b - a for a, b in runs)
             problems.append(f"column {name!r} row {start + 1}: {kind} value "
-                            f"({count} non-finite sample(s) in {len(runs)} gap(s))")
+                            f"({count} non-finite sample(s) in {len(runs)} gap(s)); "
+                            "fill them (--fill interpolate, with --max-gap) or split the "
+                            "log at them (--fill split)")
     return problems
 
 
@@ -665,7 +679,9 @@ def _fill_gaps(log: Log, max_gap: int, where: str) -> Log:
                                f"at the {end} of the log cannot be interpolated")
             if stop - start > max_gap:
                 raise LogError(f"{where}: column {name!r} rows {start + 1}–{stop}: gap of "
-                               f"{stop - start} samples is longer than max_gap={max_gap}")
+                               f"{stop - start} samples is longer than max_gap={max_gap} "
+                               "samples; raise it (--max-gap SECONDS) or split the log at "
+                               "gaps (--fill split)")
         values = log[name]
         good = np.isfinite(values)
         base = index if name == "t" else filled["t"]
@@ -742,7 +758,10 @@ def _validated(log: Log, required: Sequence[str], fill: str | None, max_gap: int
         fail(f"only {log['t'].size} sample; a log needs at least 2")
     if fill == "interpolate":
         log = _fill_gaps(log, max_gap, where)
-    for problem in (*_nonfinite_problems(log), _time_problem(log["t"]), *_unit_problems(log)):
+    nonfinite = _nonfinite_problems(log)
+    if fill == "split":
+        nonfinite = [p for p in nonfinite if p.startswith("column 't'")]
+    for problem in (*nonfinite, _time_problem(log["t"]), *_unit_problems(log)):
         fail(problem)
     rate_hz, jitter = _sampling(log["t"])
     if rate is not None:

@@ -1,0 +1,209 @@
+"""At the optimum: simulated outputs, sensitivities, standard errors and identifiability.
+
+Sensitivity columns: the free parameters inside their bounds, the initial state of each
+identification segment (nuisance), then the free parameters at a bound. The standard
+errors of the interior parameters come from the sandwich over the interior columns; the
+identifiability analysis *releases* the parameters at a bound (their sensitivities are
+taken in absolute, scaled units, so a parameter at 0 still has one) so that a flat
+direction through a bound is reported like any other (docs/identification.md).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from mpc_share.identification._model import MODEL_PARAMS, NUISANCE, PARAM_SCALE, IdentModel
+from mpc_share.identification._result import ParamEstimate
+from mpc_share.identification._shooting import MultipleShooting, Segment
+from mpc_share.identification._statistics import (
+    Identifiability,
+    analyse_identifiability,
+    gauss_newton_variance,
+    information,
+    score_covariance,
+)
+
+__all__ = ["Analysis", "analyse", "at_bound"]
+
+BOUND_TOL = 1e-5  # relative to the bound range: closer than this is "at the bound"
+Z95 = 1.959963984540054
+
+
+@dataclass
+class Analysis:
+    """What :func:`analyse` finds at an estimate.
+
+    Attributes
+    ----------
+    simulated : list of arrays (n_outputs, n)
+        Model outputs over each identification segment.
+    residuals : list of arrays (n, n_outputs)
+        Weighted residuals (measured − simulated) / spread of each segment.
+    estimates : dict of str to ParamEstimate
+        Every entry of ``MODEL_PARAMS`` (fixed ones included).
+    identifiability : Identifiability
+        Of the free driver parameters (those at a bound included), the nuisance terms
+        eliminated: what the result reports.
+    full : Identifiability
+        Of every free parameter, nuisance terms included: which offsets to keep.
+    """
+
+    simulated: list[np.ndarray]
+    residuals: list[np.ndarray]
+    estimates: dict[str, ParamEstimate]
+    identifiability: Identifiability
+    full: Identifiability
+
+
+def at_bound(value: float, lo: float, hi: float) -> bool:
+    """Whether ``value`` sits on ``lo`` or ``hi`` (within :data:`BOUND_TOL` of the range)."""
+    tol = BOUND_TOL * (hi - lo)
+    return value <= lo + tol or value >= hi - tol
+
+
+def _sensitivities(model: IdentModel, segment: Segment, trajectory: np.ndarray,
+                   params: np.ndarray, vehicle: np.ndarray, dt: float,
+                   columns: list[int], z_scale: np.ndarray) -> np.ndarray:
+    """``∂z_k/∂(p[columns]/scale, z0/z_scale)`` along a trajectory, shape (n, nx, q)."""
+    a, b = model.linearise(trajectory, segment.inputs, params, vehicle, dt)
+    nx, n, n_p = model.nx, segment.t.size, len(columns)
+    b_cols = b[:, :, columns] * PARAM_SCALE[columns]
+    sens = np.zeros((n, nx, n_p + nx))
+    sens[0, :, n_p:] = np.diag(z_scale)
+    for k in range(n - 1):
+        sens[k + 1] = a[k] @ sens[k]
+        sens[k + 1, :, :n_p] += b_cols[k]
+    return sens
+
+
+def analyse(problem: MultipleShooting, estimate: np.ndarray, nodes: np.ndarray,
+            lower: np.ndarray, search_lower: np.ndarray, upper: np.ndarray) -> Analysis:
+    """Simulated outputs, sensitivities, uncertainty and identifiability at ``estimate``.
+
+    Parameters
+    ----------
+    problem : the solved NLP.   estimate : full parameter vector (``MODEL_PARAMS``).
+    nodes : node states (nx, N).   lower, search_lower, upper : bounds (the search's lower
+        bound may sit above the user's, e.g. tau_p's floor).
+    """
+    model, dt = problem.model, problem.dt
+    interior = [i for i in problem.free
+                if not at_bound(estimate[i], search_lower[i], upper[i])]
+    bounded = [i for i in problem.free if i not in interior]
+    out_idx = list(model.output_states)
+    n_p, nx = len(interior), model.nx
+    q = n_p + nx * len(problem.segments)
+    simulated, sensitivities, residuals = [], [], []
+    for index, segment in enumerate(problem.segments):
+        z0 = nodes[:, problem.offsets[index]]
+        trajectory = model.simulate(z0, segment.inputs, estimate, problem.vehicle, dt)
+        simulated.append(trajectory[out_idx])
+        sens = _sensitivities(model, segment, trajectory, estimate, problem.vehicle, dt,
+                              interior + bounded, problem.z_scale)
+        weighted = sens[:, out_idx, :] * problem.output_weight[None, :, None]
+        columns = np.zeros((segment.t.size, len(out_idx), q + len(bounded)))
+        columns[:, :, :n_p] = weighted[:, :, :n_p]
+        columns[:, :, n_p + nx * index:n_p + nx * (index + 1)] = weighted[:, :, -nx:]
+        columns[:, :, q:] = weighted[:, :, n_p:n_p + len(bounded)]
+        sensitivities.append(columns)
+        residuals.append(((segment.measured - trajectory[out_idx])
+                          * problem.output_weight[:, None]).T)
+    estimates, identifiability, full = _uncertainty(
+        sensitivities, residuals, estimate, interior, bounded, q, lower, search_lower, upper,
+        problem.free)
+    return Analysis(simulated, residuals, estimates, identifiability, full)
+
+
+def _sandwich(sensitivities: Sequence[np.ndarray], residuals: Sequence[np.ndarray]
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Information, its pseudo-inverse and the autocorrelation-corrected covariance."""
+    info = information(sensitivities)
+    info_inv = np.linalg.pinv(info, rcond=1e-13, hermitian=True)
+    return info, info_inv, info_inv @ score_covariance(sensitivities, residuals) @ info_inv
+
+
+def _relative(indices: Sequence[int], estimate: np.ndarray) -> np.ndarray:
+    """Relative units ``∂ŷ/∂ln p`` for the driver parameters, floored at half the typical
+    magnitude so that a parameter at 0 keeps its (absolute, scaled) sensitivity; a
+    nuisance term (an offset, 0 when the sensor is good) in units of its typical
+    magnitude."""
+    return np.array([1.0 if MODEL_PARAMS[i] in NUISANCE
+                     else max(abs(estimate[i]), 0.5 * PARAM_SCALE[i]) / PARAM_SCALE[i]
+                     for i in indices])
+
+
+def _uncertainty(sens_all, resid_all, estimate, interior, bounded, q, lower, lower_int,
+                 upper, free) -> tuple[dict[str, ParamEstimate], Identifiability, Identifiability]:
+    """Standard errors (sandwich), plain Gauss–Newton errors and identifiability (driver
+    only, and with the nuisance terms)."""
+    n_p, n_b = len(interior), len(bounded)
+    inner = [g[:, :, :q] for g in sens_all]
+    info, info_inv, cov = _sandwich(inner, resid_all)
+    cov_gn = gauss_newton_variance(resid_all, q) * info_inv
+
+    # Identifiability over every free parameter (those at a bound released), in relative
+    # units, with the initial states eliminated (Schur complement): once with the nuisance
+    # terms as parameters (which offsets the data determine), once with them eliminated
+    # too (what the data determine of the driver, whatever the offsets).
+    order = list(range(n_p)) + list(range(q, q + n_b)) + list(range(n_p, q))
+    released = [g[:, :, order] for g in sens_all]
+    info_all, _, cov_all = _sandwich(released, resid_all)
+    analysed = interior + bounded
+    full = _identifiability(info_all, cov_all, analysed, estimate,
+                            list(range(len(analysed))))
+    driver = [k for k, i in enumerate(analysed) if MODEL_PARAMS[i] not in NUISANCE]
+    identifiability = _identifiability(info_all, cov_all, analysed, estimate, driver)
+    undetermined = ({n for group in identifiability.groups for n in group}
+                    | {n for group in full.groups for n in group if n in NUISANCE})
+
+    estimates: dict[str, ParamEstimate] = {}
+    for i, name in enumerate(MODEL_PARAMS):
+        value = float(estimate[i])
+        if i not in free:
+            estimates[name] = ParamEstimate(value, 0.0, (value, value), True, False, 0.0)
+            continue
+        if name in undetermined:
+            estimates[name] = ParamEstimate(value, None, None, False, i in bounded, None)
+            continue
+        if i in interior:
+            j = interior.index(i)
+            std = float(np.sqrt(max(cov[j, j], 0.0))) * PARAM_SCALE[i]
+            std_gn = float(np.sqrt(max(cov_gn[j, j], 0.0))) * PARAM_SCALE[i]
+            ci = (max(value - Z95 * std, float(lower[i])),
+                  min(value + Z95 * std, float(upper[i])))
+            estimates[name] = ParamEstimate(value, std, ci, False, False, std_gn)
+            continue
+        # At a bound: the marginal std with this parameter alone released, one-sided CI.
+        keep = list(range(q)) + [q + bounded.index(i)]
+        sub = [g[:, :, keep] for g in sens_all]
+        _, inv_b, cov_b = _sandwich(sub, resid_all)
+        std = float(np.sqrt(max(cov_b[-1, -1], 0.0))) * PARAM_SCALE[i]
+        at_lower = estimate[i] <= lower_int[i] + BOUND_TOL * (upper[i] - lower_int[i])
+        if at_lower:
+            value = float(lower[i]) if lower[i] < lower_int[i] else float(lower_int[i])
+            ci = (value, min(value + Z95 * std, float(upper[i])))
+        else:
+            value = float(upper[i])
+            ci = (max(value - Z95 * std, float(lower[i])), value)
+        s2 = gauss_newton_variance(resid_all, q)
+        estimates[name] = ParamEstimate(value, std, ci, False, True,
+                                        float(np.sqrt(max(s2 * inv_b[-1, -1], 0.0)))
+                                        * PARAM_SCALE[i])
+    return estimates, identifiability, full
+
+
+def _identifiability(info: np.ndarray, cov: np.ndarray, analysed: list[int],
+                     estimate: np.ndarray, kept: list[int]) -> Identifiability:
+    """:func:`analyse_identifiability` of the parameters ``analysed[kept]``, every other
+    column of ``info`` (parameters and initial states) eliminated by a Schur complement."""
+    rest = [k for k in range(info.shape[0]) if k not in kept]
+    f_pp, f_pz, f_zz = info[np.ix_(kept, kept)], info[np.ix_(kept, rest)], info[np.ix_(rest, rest)]
+    reduced = f_pp - f_pz @ np.linalg.pinv(f_zz, rcond=1e-13, hermitian=True) @ f_pz.T
+    indices = [analysed[k] for k in kept]
+    rel = _relative(indices, estimate)
+    return analyse_identifiability([MODEL_PARAMS[i] for i in indices],
+                                   reduced * np.outer(rel, rel),
+                                   cov[np.ix_(kept, kept)] / np.outer(rel, rel))

@@ -1,0 +1,144 @@
+"""Model adequacy and the warnings of an identification result.
+
+- *Residual mean test*: a residual whose mean is significant (against its standard error
+  with the autocorrelation folded in) and a sizeable share of its RMS points at a sensor
+  offset or a missing term.
+- *Windows the model cannot explain*: the residual RMS over sliding 2 s windows against
+  its median over the log. Hands-off stretches (the logged driver torque near zero while
+  the model, seeing the road, predicts the usual torque) and windows where the assist
+  holds the wheel stand out; they are excluded from the fit and named in a warning.
+- *Warnings*: one :class:`IdentWarning` per finding, with the parameters concerned.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from mpc_share.identification._result import IdentWarning, ParamEstimate
+from mpc_share.identification._shooting import Segment
+from mpc_share.identification._statistics import Identifiability, effective_fraction
+
+__all__ = ["residual_bias", "unexplained_windows", "identification_warnings"]
+
+WINDOW_S = 2.0  # s, sliding window of the adequacy check
+HOP_S = 0.5  # s
+WINDOW_RATIO = 3.0  # a window whose residual RMS exceeds this many medians is unexplained
+HANDS_OFF_RATIO = 0.3  # logged torque RMS below this share of the model's: hands off
+BIAS_Z = 4.0  # significance of a residual mean (standard errors)
+BIAS_SHARE = 0.2  # ... that is also this share of the residual RMS
+_Z95 = 1.959963984540054
+
+_HINTS = {
+    "delay": "a delay in the torque channel (check the sensor check's lag)",
+    "friction": "friction in the steering column (the sensor check measures it)",
+}
+
+
+def residual_bias(residuals: Sequence[np.ndarray], outputs: Sequence[str],
+                  spread: np.ndarray) -> list[tuple[str, float, float]]:
+    """Outputs whose residual has a significant, sizeable mean.
+
+    Parameters
+    ----------
+    residuals : arrays (n, n_outputs) of weighted residuals (measured − model) / spread.
+    outputs : output names.   spread : each output's weighting spread (its unit).
+
+    Returns
+    -------
+    list of (output, mean in the output's unit, share of the residual RMS)
+    """
+    stacked = np.vstack(residuals)
+    found = []
+    for o, name in enumerate(outputs):
+        r = stacked[:, o]
+        mean, rms = float(r.mean()), float(np.sqrt(np.mean(r ** 2)))
+        std_err = float(r.std()) / math.sqrt(max(r.size * effective_fraction(r), 1.0))
+        if rms > 0 and abs(mean) > BIAS_Z * std_err and abs(mean) > BIAS_SHARE * rms:
+            found.append((name, mean * float(spread[o]), abs(mean) / rms))
+    return found
+
+
+def unexplained_windows(segments: Sequence[Segment], simulated: Sequence[np.ndarray],
+                        residuals: Sequence[np.ndarray], outputs: Sequence[str]
+                        ) -> list[tuple[int, float, float]]:
+    """Windows the model cannot explain, merged: ``(log index, start s, end s)``.
+
+    A window counts when its residual RMS exceeds :data:`WINDOW_RATIO` times the median
+    window's, or when its driver-torque residual exceeds twice the median while the
+    logged torque is below :data:`HANDS_OFF_RATIO` of what the model predicts there.
+    """
+    torque = list(outputs).index("gamma_d")
+    stats = []
+    for index, (segment, sim, res) in enumerate(zip(segments, simulated, residuals,
+                                                    strict=True)):
+        t = segment.t
+        dt = float(np.median(np.diff(t)))
+        width, hop = max(int(WINDOW_S / dt), 2), max(int(HOP_S / dt), 1)
+        for start in range(0, max(t.size - width, 0) + 1, hop):
+            rows = slice(start, start + width)
+            logged = segment.measured[torque, rows]
+            model = sim[torque, rows]
+            stats.append((index, float(t[rows][0]), float(t[rows][-1]),
+                          float(np.sqrt(np.mean(res[rows] ** 2))),
+                          float(np.sqrt(np.mean(res[rows, torque] ** 2))),
+                          float(np.sqrt(np.mean(logged ** 2))),
+                          float(np.sqrt(np.mean(model ** 2)))))
+    if len(stats) < 4:
+        return []
+    overall = np.median([s[3] for s in stats])
+    torque_median = np.median([s[4] for s in stats])
+    flagged = [(segments[i].log_index, a, b) for i, a, b, rms, rms_torque, logged, model
+               in stats
+               if rms > WINDOW_RATIO * overall
+               or (rms_torque > 2.0 * torque_median and logged < HANDS_OFF_RATIO * model)]
+    merged: list[list[float]] = []
+    for log_index, a, b in sorted(flagged):
+        if merged and merged[-1][0] == log_index and a <= merged[-1][2] + HOP_S:
+            merged[-1][2] = max(merged[-1][2], b)
+        else:
+            merged.append([log_index, a, b])
+    return [(int(i), float(a), float(b)) for i, a, b in merged]
+
+
+def identification_warnings(identifiability: Identifiability,
+                            estimates: dict[str, ParamEstimate], segments: Sequence[Segment],
+                            speed_row: int) -> list[IdentWarning]:
+    """Warnings on identifiability and bounds (the parameters named in each)."""
+    found: list[IdentWarning] = []
+    speed = np.concatenate([s.inputs[speed_row] for s in segments])
+    low_variation = float(np.std(speed)) < 0.05 * float(np.mean(speed))
+    for group, rel_std in zip(identifiability.groups, identifiability.weakest_rel_std,
+                              strict=True):
+        how = ("the data do not determine their combination at all"
+               if not math.isfinite(rel_std)
+               else f"their weakest combination is known only to ±{100 * _Z95 * rel_std:.0f} %"
+               " (95 %)")
+        value = estimates[group[-1]].value
+        hint = f"fix one of them (e.g. --fix {group[-1]}={value:.4g})"
+        if low_variation and {"Kr", "Kt"} & set(group):
+            hint += " or add speed variation to the log (Kr·v and Kt only separate when v varies)"
+        elif low_variation:
+            hint += " or identify from a log with more variation (speed, curvature)"
+        else:
+            hint += " or identify from a log with more excitation"
+        found.append(IdentWarning(
+            "unidentifiable", f"parameters {', '.join(group)} cannot be separated by this "
+            f"data ({how}): {hint}", tuple(group)))
+    grouped = {n for g in identifiability.groups for n in g}
+    for name, est in estimates.items():
+        if not est.at_bound or name in grouped:
+            continue
+        if name == "tau_p":
+            found.append(IdentWarning(
+                "tau_p_at_zero", "tau_p is at its lower bound (no processing delay): the "
+                "data may hide " + _HINTS["delay"] + " or " + _HINTS["friction"] + "; its "
+                "interval is one-sided", ("tau_p",)))
+        else:
+            found.append(IdentWarning(
+                "at_bound", f"{name} stopped at a search bound ({est.value:g}): the data push "
+                f"it beyond; widen it with --bounds {name}=LO:HI if that is not expected, or "
+                f"suspect {_HINTS['friction']}", (name,)))
+    return found

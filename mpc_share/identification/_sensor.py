@@ -1,0 +1,263 @@
+"""Sensor check of a log's torque channel against the steering-column model.
+
+The column obeys ``Is·δ'' = Γd + Γa − Γs − Bs·δ' − F·tanh(δ'/ε)`` with ``Is``, ``Bs`` from
+the vehicle parameter set. Every term but the driver torque ``Γd`` is logged, so the
+torque the column needs, ``C = Is·δ'' + Bs·δ' + Γs − Γa``, predicts the logged torque
+once its sensor's imperfections are modelled:
+
+    Γd_log(t) = C(t − lag) + offset + F·tanh(δ'(t − lag)/ε) + noise
+
+The check regresses the logged torque on that model: for each candidate lag (a grid of
+whole samples, refined to a fraction of a sample by a parabola through the sum of
+squares) and each candidate ``ε``, the offset and ``F`` follow by least squares. The
+uncertainty is that of least squares with the residuals' autocorrelation folded in (an
+effective number of independent samples), and the lag's from the curvature of the sum
+of squares. The derivatives of the logged steering angle come from a Savitzky–Golay
+filter. It needs no driver model at all, which is why it can run before identification
+and tell a sensor's fault apart from the driver's behaviour (docs/identification.md).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from mpc_share.identification._statistics import effective_fraction
+from mpc_share.params import VehicleParams
+
+__all__ = ["FLOOR", "MIN_CHECK_S", "SensorCheck", "check_torque_sensor",
+           "compensate_torque_sensor", "sensor_rows"]
+
+MAX_LAG_S = 0.15  # s: longer than any torque-sensor delay seen on a vehicle bus
+MIN_LAG_S = -0.05  # s: a negative lag means the angle channel is the late one
+FRICTION_EPS_GRID = (0.01, 0.02, 0.05)  # rad/s
+# s: Savitzky–Golay window. Every signal of the regression goes through the same linear,
+# zero-phase filter, so the column relation holds between the filtered signals too,
+# while the sensor noise that differentiation would amplify is averaged out.
+_SMOOTHING_WINDOW_S = 0.25
+MIN_CHECK_S = 10.0  # s: shortest stretch of finite samples the check is run on
+SENSOR_COLUMNS = ("delta_sw", "gamma_d", "gamma_s")
+_Z95 = 1.959963984540054
+# What the check finds on clean simulated logs with 1 % sensor noise stays below these
+# (lag −2.5 ms, offset 0.01 N·m, friction 0.05 N·m): smaller findings are not acted on.
+FLOOR = {"lag": 0.005, "offset": 0.05, "friction": 0.1}
+
+
+@dataclass(frozen=True)
+class SensorCheck:
+    """What the torque-channel check found (SI units).
+
+    Attributes
+    ----------
+    lag, lag_std : float
+        How late the logged driver torque is, s, and its standard error.
+    offset, offset_std : float
+        Constant offset of the logged driver torque, N·m.
+    friction, friction_std : float
+        Coulomb friction level of the column, N·m.
+    friction_eps : float
+        Steering rate over which the friction builds up, rad/s.
+    residual_rms : float
+        RMS of what the column model leaves unexplained, N·m.
+    explained : float
+        Share of the logged torque's variance the column model explains, 0–1.
+    samples : int
+        Samples used.
+    """
+
+    lag: float
+    lag_std: float
+    offset: float
+    offset_std: float
+    friction: float
+    friction_std: float
+    friction_eps: float
+    residual_rms: float
+    explained: float
+    samples: int
+
+    def significant(self, name: str) -> bool:
+        """Whether ``lag``, ``offset`` or ``friction`` is worth compensating: beyond its
+        95 % interval and beyond what sensor noise alone leaves in the check (:data:`FLOOR`:
+        a few ms of lag, hundredths of N·m)."""
+        value, std = getattr(self, name), getattr(self, f"{name}_std")
+        return abs(value) > max(_Z95 * std, FLOOR[name])
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-number form for the result file and ``inspect --json``."""
+        return {"lag_s": self.lag, "lag_std_s": self.lag_std,
+                "offset_nm": self.offset, "offset_std_nm": self.offset_std,
+                "friction_nm": self.friction, "friction_std_nm": self.friction_std,
+                "friction_eps_rad_s": self.friction_eps, "residual_rms_nm": self.residual_rms,
+                "explained": self.explained, "samples": self.samples}
+
+    def describe(self) -> str:
+        """One line per finding, for reports."""
+        def ci(value: float, std: float, scale: float, unit: str) -> str:
+            return (f"{value * scale:+.3g} {unit} (95 % CI {(value - _Z95 * std) * scale:+.3g}"
+                    f" … {(value + _Z95 * std) * scale:+.3g})")
+        return "\n".join([
+            f"torque channel lag     {ci(self.lag, self.lag_std, 1e3, 'ms')}",
+            f"torque offset          {ci(self.offset, self.offset_std, 1.0, 'N·m')}",
+            f"column friction        {ci(self.friction, self.friction_std, 1.0, 'N·m')}"
+            f" over ±{self.friction_eps:g} rad/s",
+            f"column model explains  {100 * self.explained:.1f} % of the torque variance "
+            f"(residual RMS {self.residual_rms:.3g} N·m)"])
+
+
+def _regression(torque: np.ndarray, column: np.ndarray, rate: np.ndarray, lag: int,
+                eps: float) -> float:
+    """Mean square of what ``offset + friction·tanh(rate/eps)`` leaves of the torque the
+    column does not explain, at a lag of whole samples (2×2 normal equations)."""
+    n = torque.size
+    lo, hi = max(lag, 0), n + min(lag, 0)
+    target = torque[lo:hi] - column[lo - lag:hi - lag]
+    regressor = np.tanh(rate[lo - lag:hi - lag] / eps)
+    m = hi - lo
+    s_x, s_xx = regressor.sum(), regressor @ regressor
+    s_y, s_xy, s_yy = target.sum(), regressor @ target, target @ target
+    det = m * s_xx - s_x ** 2
+    if det <= 0:
+        return (s_yy - s_y ** 2 / m) / m
+    offset = (s_xx * s_y - s_x * s_xy) / det
+    friction = (m * s_xy - s_x * s_y) / det
+    return (s_yy - offset * s_y - friction * s_xy) / m
+
+
+def sensor_rows(log: Mapping[str, np.ndarray]) -> np.ndarray:
+    """Indices of the longest run of samples where the check's columns are all finite
+    (empty when a column is missing)."""
+    if not all(c in log for c in SENSOR_COLUMNS):
+        return np.zeros(0, dtype=int)
+    finite = np.ones(np.asarray(log["t"]).size, dtype=bool)
+    for name in SENSOR_COLUMNS + (("gamma_a",) if "gamma_a" in log else ()):
+        finite &= np.isfinite(np.asarray(log[name], dtype=float))
+    edges = np.flatnonzero(np.diff(np.concatenate(([0], finite.astype(np.int8), [0]))))
+    if edges.size == 0:
+        return np.zeros(0, dtype=int)
+    lengths = edges[1::2] - edges[::2]
+    k = int(np.argmax(lengths))
+    return np.arange(edges[2 * k], edges[2 * k + 1])
+
+
+def check_torque_sensor(log: Mapping[str, np.ndarray], vehicle: VehicleParams,
+                        rows: slice | np.ndarray | None = None) -> SensorCheck:
+    """Estimate the torque channel's lag, offset and the column's friction from a log.
+
+    Parameters
+    ----------
+    log : mapping of str to numpy.ndarray
+        A log with ``t`` (s), ``delta_sw`` (rad), ``gamma_d`` and ``gamma_s`` (N·m) and
+        optionally ``gamma_a`` (N·m); uniformly sampled, finite over ``rows``.
+    vehicle : VehicleParams
+        Supplies the column inertia ``Is`` and damping ``Bs``.
+    rows : slice or boolean mask, optional
+        Samples to use (default: all).
+
+    Returns
+    -------
+    SensorCheck
+
+    Examples
+    --------
+    A torque logged 30 ms late with a +0.2 N·m offset, on a synthetic column:
+
+    >>> import numpy as np
+    >>> from mpc_share.params import VehicleParams
+    >>> veh = VehicleParams()
+    >>> t = np.arange(0, 60, 0.01)
+    >>> delta = 0.2 * np.sin(0.7 * t) + 0.05 * np.sin(3.1 * t)
+    >>> rate, accel = np.gradient(delta, t), np.gradient(np.gradient(delta, t), t)
+    >>> gamma_s = 2.0 * delta
+    >>> torque = veh.Is * accel + veh.Bs * rate + gamma_s
+    >>> late = np.interp(t - 0.03, t, torque) + 0.2
+    >>> found = check_torque_sensor({"t": t, "delta_sw": delta, "gamma_d": late,
+    ...                              "gamma_s": gamma_s}, veh)
+    >>> round(found.lag, 3), round(found.offset, 2)
+    (0.03, 0.2)
+    """
+    t = np.asarray(log["t"], dtype=float)
+    select = slice(None) if rows is None else rows
+    t = t[select]
+    dt = float(np.median(np.diff(t)))
+    delta = np.asarray(log["delta_sw"], dtype=float)[select]
+    torque = np.asarray(log["gamma_d"], dtype=float)[select]
+    gamma_s = np.asarray(log["gamma_s"], dtype=float)[select]
+    gamma_a = np.asarray(log.get("gamma_a", np.zeros(len(log["t"]))), dtype=float)[select]
+    window = max(5, int(round(_SMOOTHING_WINDOW_S / dt)) | 1)
+
+    from scipy.signal import savgol_filter  # scipy.signal is slow to import: on first use
+
+    def smooth(values: np.ndarray, deriv: int = 0) -> np.ndarray:
+        return savgol_filter(values, window, 3, deriv=deriv, delta=dt)
+
+    rate, accel = smooth(delta, 1), smooth(delta, 2)
+    torque = smooth(torque)
+    column = vehicle.Is * accel + vehicle.Bs * rate + smooth(gamma_s) - smooth(gamma_a)
+
+    lags = np.arange(int(math.floor(MIN_LAG_S / dt)), int(math.ceil(MAX_LAG_S / dt)) + 1)
+    best = None
+    for eps in FRICTION_EPS_GRID:
+        sse = np.array([_regression(torque, column, rate, int(lag), eps) for lag in lags])
+        k = int(np.argmin(sse))
+        if best is None or sse[k] < best[0][best[1]]:
+            best = (sse, k, eps)
+    sse, k, eps = best
+    lag_samples, curvature = float(lags[k]), 0.0
+    if 0 < k < lags.size - 1:
+        # Parabola through the three sums of squares around the minimum.
+        left, mid, right = sse[k - 1], sse[k], sse[k + 1]
+        curvature = left - 2 * mid + right
+        if curvature > 0:
+            lag_samples += 0.5 * (left - right) / curvature
+    lag = float(lag_samples * dt)
+    # Refit at the fractional lag by interpolating the column torque.
+    frac_column = np.interp(t - lag, t, column, left=np.nan, right=np.nan)
+    frac_rate = np.interp(t - lag, t, rate, left=np.nan, right=np.nan)
+    valid = np.isfinite(frac_column)
+    design = np.column_stack([np.ones(valid.sum()), np.tanh(frac_rate[valid] / eps)])
+    target = torque[valid] - frac_column[valid]
+    coef, *_ = np.linalg.lstsq(design, target, rcond=None)
+    residual = target - design @ coef
+    n = residual.size
+    sigma2 = float(residual @ residual) / max(n - 3, 1)
+    n_eff_fraction = effective_fraction(residual)
+    cov = sigma2 * np.linalg.pinv(design.T @ design) / n_eff_fraction
+    # Lag: SSE(τ)/n ≈ σ² + ½·S''·(τ − τ̂)², S'' per sample² from the parabola; the score of
+    # the mean-square error has variance 4σ²·(mean squared gradient)/n_eff.
+    gradient = np.interp(t - lag, t, np.gradient(column, dt))[valid]
+    info = float(np.mean(gradient ** 2)) * n * n_eff_fraction / sigma2
+    lag_std = 1.0 / math.sqrt(info) if info > 0 else math.inf
+    explained = 1.0 - float(np.var(residual)) / max(float(np.var(torque[valid])), 1e-300)
+    return SensorCheck(
+        lag=lag, lag_std=lag_std, offset=float(coef[0]), offset_std=float(np.sqrt(cov[0, 0])),
+        friction=float(coef[1]), friction_std=float(np.sqrt(cov[1, 1])), friction_eps=eps,
+        residual_rms=float(np.sqrt(np.mean(residual ** 2))), explained=explained, samples=n)
+
+
+def compensate_torque_sensor(log: Mapping[str, np.ndarray], found: SensorCheck
+                             ) -> dict[str, np.ndarray]:
+    """The log with its driver torque moved back by the lag and its offset removed.
+
+    Only what is significant (95 %) is compensated; the friction is not a sensor fault and
+    stays in the torque (identification models it in the column instead).
+
+    Returns
+    -------
+    dict of str to numpy.ndarray
+        A new log; the other columns are shared with ``log``.
+    """
+    out = dict(log)
+    torque = np.asarray(log["gamma_d"], dtype=float)
+    if found.significant("lag"):
+        t = np.asarray(log["t"], dtype=float)
+        # Γd_log(t) = Γd(t − lag)  ⇒  Γd(t) = Γd_log(t + lag); the end keeps its last value.
+        torque = np.interp(t + found.lag, t, torque)
+    if found.significant("offset"):
+        torque = torque - found.offset
+    out["gamma_d"] = torque
+    return out
