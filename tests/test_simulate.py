@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from mpc_share.cli._events import parse_distraction, parse_gust
 from mpc_share.dynamics import linearize, steady_state
 from mpc_share.logs import REQUIRED_COLUMNS, read_log, write_log
 from mpc_share.params import load_driver, load_vehicle
@@ -11,8 +12,6 @@ from mpc_share.sim import (
     Distraction,
     Gust,
     closed_loop_metrics,
-    parse_distraction,
-    parse_gust,
     simulate,
 )
 

@@ -7,6 +7,7 @@ from typing import Annotated
 
 import typer
 
+from mpc_share._modes import MPC_MODES, PARTNER
 from mpc_share.cli._common import (
     DriverOption,
     JsonOption,
@@ -32,7 +33,7 @@ def register(app: typer.Typer) -> None:
                  "whole track)")] = None,
         peer_every: Annotated[int, typer.Option(
             help="solve every K-th QP with the IPOPT peer (it is slow)")] = 10,
-        mode: Annotated[str, typer.Option(help="partner|disturbance")] = "partner",
+        mode: Annotated[str, typer.Option(help="|".join(MPC_MODES))] = PARTNER,
         driver: DriverOption = "paper:S1",
         vehicle: VehicleOption = "default",
         track: TrackOption = "meander",
@@ -55,8 +56,8 @@ def register(app: typer.Typer) -> None:
         The run is at a constant speed (default 60 km/h); the C step also replays a
         10–30 m/s sweep unless --no-sweep. Building the C solver takes about a minute.
         """
-        if mode not in ("partner", "disturbance"):
-            fail(f"--mode must be partner or disturbance, got {mode!r}")
+        if mode not in MPC_MODES:
+            fail(f"--mode must be one of {', '.join(MPC_MODES)}, got {mode!r}")
         if not 2 <= horizon <= 200:
             fail(f"--horizon must be within 2–200, got {horizon}")
         if steps is not None and steps < 10:

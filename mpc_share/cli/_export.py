@@ -7,6 +7,7 @@ from typing import Annotated
 
 import typer
 
+from mpc_share._modes import MPC_MODES, PARTNER
 from mpc_share.cli._common import (
     DriverOption,
     JsonOption,
@@ -16,8 +17,6 @@ from mpc_share.cli._common import (
     print_json,
     status,
 )
-
-MODES = ("partner", "disturbance")
 
 
 def register(app: typer.Typer) -> None:
@@ -30,7 +29,7 @@ def register(app: typer.Typer) -> None:
         use_float: Annotated[bool, typer.Option("--float", help="single precision")] = False,
         driver: DriverOption = "paper:default",
         vehicle: VehicleOption = "default",
-        mode: Annotated[str, typer.Option(help="partner|disturbance")] = "partner",
+        mode: Annotated[str, typer.Option(help="|".join(MPC_MODES))] = PARTNER,
         mpc_settings: Annotated[Path | None, typer.Option(help="MPC settings TOML")] = None,
         track: TrackOption = "meander",
         json_output: JsonOption = False,
@@ -42,8 +41,8 @@ def register(app: typer.Typer) -> None:
         driver is the same); the track is that of the recorded reference run (its lane
         width is the C step's default).
         """
-        if mode not in MODES:
-            fail(f"--mode must be one of {', '.join(MODES)}, got {mode!r}")
+        if mode not in MPC_MODES:
+            fail(f"--mode must be one of {', '.join(MPC_MODES)}, got {mode!r}")
         if not 2 <= horizon <= 200:
             fail(f"--horizon must be within 2–200, got {horizon}")
         if out.exists() and not out.is_dir():

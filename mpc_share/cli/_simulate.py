@@ -7,6 +7,7 @@ from typing import Annotated
 
 import typer
 
+from mpc_share._modes import ASSIST_MODES, NO_ASSIST
 from mpc_share.cli._common import (
     DriverOption,
     JsonOption,
@@ -20,8 +21,6 @@ from mpc_share.cli._common import (
     print_json,
     resolve_speed,
 )
-
-ASSIST_MODES = ("none", "mpc-disturbance", "mpc-partner")
 
 
 def register(app: typer.Typer) -> None:
@@ -49,7 +48,7 @@ def register(app: typer.Typer) -> None:
         measurement_noise: Annotated[float, typer.Option(
             help="sensor noise on the logged measurements, fraction of each RMS")] = 0.0,
         seed: Annotated[int | None, typer.Option(help="random seed of the noises")] = None,
-        assist: Annotated[str, typer.Option(help="none|mpc-disturbance|mpc-partner")] = "none",
+        assist: Annotated[str, typer.Option(help="|".join(ASSIST_MODES))] = NO_ASSIST,
         controller_driver: Annotated[str | None, typer.Option(
             help="driver model inside the controller (default: --driver)")] = None,
         assist_max: Annotated[float | None, typer.Option(help="assist torque limit, N·m")]
@@ -65,10 +64,11 @@ def register(app: typer.Typer) -> None:
         """Simulate the driver model steering the vehicle along a track; print metrics."""
         import numpy as np
 
+        from mpc_share.cli._events import parse_distraction, parse_gust
         from mpc_share.logs._io import read_log, write_log
         from mpc_share.params import load_driver, load_vehicle
         from mpc_share.road._track import load_track
-        from mpc_share.sim._simulate import parse_distraction, parse_gust, simulate
+        from mpc_share.sim._simulate import simulate
 
         check_output(out)
         if far_point not in ("tangent", "linear"):
@@ -101,7 +101,7 @@ def register(app: typer.Typer) -> None:
             v_profile = resolve_speed(speed, speed_kmh, 60 / 3.6)
 
         controller = None
-        if assist != "none":
+        if assist != NO_ASSIST:
             from mpc_share.mpc import MPCSettings, build_assist
 
             settings = (MPCSettings.from_toml(mpc_settings) if mpc_settings is not None

@@ -47,9 +47,10 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from mpc_share._modes import MPC_MODES as MODES
 from mpc_share.dynamics._dvr import DVR_STATES
 from mpc_share.mpc._estimator import MEASUREMENTS
-from mpc_share.mpc._formulation import MODES, OSQP_INFTY
+from mpc_share.mpc._formulation import OSQP_INFTY
 from mpc_share.mpc._settings import MPCSettings
 from mpc_share.params import DriverParams, VehicleParams, load_driver, load_vehicle
 from mpc_share.road._track import Track, load_track

@@ -1,5 +1,6 @@
 """Symbolic dynamics (CasADi): the driver model, the vehicle with its steering column,
-the coupled driver–vehicle–road (DVR) model, and its linear analysis.
+the coupled driver–vehicle–road (DVR) model defined once on named signals
+(:class:`SignalLayout`, :class:`ModelView`), and its linear analysis.
 
 Everything here builds CasADi graphs once and returns :class:`casadi.Function` objects or
 numpy arrays; no symbolic object leaves the function that built it.
@@ -16,14 +17,14 @@ from mpc_share.dynamics._driver import (
     DRIVER_STATES,
     TAU_P_FLOOR,
     build_driver,
+    driver_derivatives,
     driver_rhs,
     effective_tau_p,
     linearize_driver,
+    pade_time_constant,
     visual_command,
 )
 from mpc_share.dynamics._dvr import (
-    DVR_INPUTS,
-    DVR_STATES,
     LinearDVR,
     build_dvr,
     discretize,
@@ -31,18 +32,56 @@ from mpc_share.dynamics._dvr import (
     linearize,
     steady_state,
 )
+from mpc_share.dynamics._model import (
+    DRIVER,
+    DVR,
+    DVR_INPUTS,
+    DVR_OUTPUTS,
+    DVR_STATES,
+    VEHICLE,
+    WORLD_STATES,
+    ModelView,
+    derivatives,
+)
+from mpc_share.dynamics._signals import SignalLayout
 from mpc_share.dynamics._vehicle import (
     VEHICLE_INPUTS,
     VEHICLE_STATES,
+    aligning_gain,
     build_vehicle,
+    cg_offset,
     chassis_rhs,
     column_rhs,
+    linear_far_angle,
+    near_angle,
+    near_point_offset,
+    road_frame_rhs,
     self_aligning_torque,
+    sideslip_from_aligning_torque,
     unpack,
     vehicle_rhs,
+    world_frame_rhs,
 )
 
 __all__ = [
+    "SignalLayout",
+    "ModelView",
+    "derivatives",
+    "VEHICLE",
+    "DRIVER",
+    "DVR",
+    "WORLD_STATES",
+    "DVR_OUTPUTS",
+    "pade_time_constant",
+    "driver_derivatives",
+    "aligning_gain",
+    "sideslip_from_aligning_torque",
+    "road_frame_rhs",
+    "world_frame_rhs",
+    "cg_offset",
+    "near_point_offset",
+    "near_angle",
+    "linear_far_angle",
     "DRIVER_STATES",
     "DRIVER_INPUTS",
     "TAU_P_FLOOR",

@@ -11,6 +11,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
+from mpc_share.dynamics._signals import SignalLayout
 from mpc_share.params import DriverParams
 
 __all__ = [
@@ -18,14 +19,16 @@ __all__ = [
     "DRIVER_INPUTS",
     "TAU_P_FLOOR",
     "effective_tau_p",
+    "pade_time_constant",
     "visual_command",
+    "driver_derivatives",
     "driver_rhs",
     "build_driver",
     "linearize_driver",
 ]
 
-DRIVER_STATES = ("x1", "x2", "gamma_d")
-DRIVER_INPUTS = ("theta_near", "theta_far", "delta", "gamma_s", "gamma_a")
+DRIVER_STATES = SignalLayout(("x1", "x2", "gamma_d"))
+DRIVER_INPUTS = SignalLayout(("theta_near", "theta_far", "delta", "gamma_s", "gamma_a"))
 
 # Below this processing delay (s) the Padé block is evaluated at the floor: its pole
 # −2/TAU_P_FLOOR = −2000 rad/s is far outside the driver's bandwidth, so the block is
@@ -34,13 +37,20 @@ DRIVER_INPUTS = ("theta_near", "theta_far", "delta", "gamma_s", "gamma_a")
 TAU_P_FLOOR = 1e-3
 
 
-def _unpack(p) -> dict:
-    return {name: p[i] for i, name in enumerate(DriverParams.names())}
-
-
 def effective_tau_p(tau_p):
-    """The delay used by the dynamics: ``max(tau_p, TAU_P_FLOOR)``, s."""
+    """The delay used by the dynamics: ``max(tau_p, TAU_P_FLOOR)``, s.
+
+    Examples
+    --------
+    >>> effective_tau_p(0.0), effective_tau_p(0.04)
+    (0.001, 0.04)
+    """
     return ca.fmax(tau_p, TAU_P_FLOOR)
+
+
+def pade_time_constant(tau_p):
+    """Time constant of the first-order Padé state ``x2``, s: ``effective_tau_p/2``."""
+    return 0.5 * effective_tau_p(tau_p)
 
 
 def visual_command(x1, theta_near, theta_far, pd: dict, v):
@@ -48,6 +58,23 @@ def visual_command(x1, theta_near, theta_far, pd: dict, v):
     g = pd["Kc"] / v
     a = pd["T_L"] / pd["T_I"]
     return pd["Kp"] * theta_far - g * (a * theta_near + (1 - a) * x1)
+
+
+def driver_derivatives(x1, x2, gamma_d, theta_near, theta_far, delta, gamma_s, gamma_a,
+                       pd: dict, v):
+    """The driver's equations (SPEC §3) on named signals.
+
+    Returns
+    -------
+    ((x1', x2', gamma_d'), delta_ref)
+        Derivatives (rad/s, rad/s, N·m/s) and the desired steering-wheel angle (rad).
+    """
+    tau = effective_tau_p(pd["tau_p"])
+    w = visual_command(x1, theta_near, theta_far, pd, v)
+    delta_ref = 2 * x2 - w
+    k = pd["Kr"] * v + pd["Kt"]
+    gamma_d_dot = (-gamma_d + k * delta_ref - pd["Kt"] * delta - gamma_s + gamma_a) / pd["T_N"]
+    return ((theta_near - x1) / pd["T_I"], (2 / tau) * (w - x2), gamma_d_dot), delta_ref
 
 
 def driver_rhs(x, u, p, v):
@@ -63,25 +90,15 @@ def driver_rhs(x, u, p, v):
     -------
     (xdot, delta_ref) : state derivative and desired steering-wheel angle (rad).
     """
-    pd = _unpack(p)
-    x1, x2, gamma_d = x[0], x[1], x[2]
-    theta_near, theta_far, delta, gamma_s, gamma_a = (u[i] for i in range(5))
-    tau = effective_tau_p(pd["tau_p"])
-    w = visual_command(x1, theta_near, theta_far, pd, v)
-    delta_ref = 2 * x2 - w
-    k = pd["Kr"] * v + pd["Kt"]
-    xdot = ca.vertcat(
-        (theta_near - x1) / pd["T_I"],
-        (2 / tau) * (w - x2),
-        (-gamma_d + k * delta_ref - pd["Kt"] * delta - gamma_s + gamma_a) / pd["T_N"],
-    )
-    return xdot, delta_ref
+    from mpc_share.dynamics._model import DRIVER
+
+    return DRIVER.rhs(x, u, None, p, v)
 
 
 def build_driver() -> ca.Function:
     """``driver(x[3], u[5], p[8], v) -> (xdot[3], delta_ref)`` as a CasADi Function."""
-    x = ca.SX.sym("x", 3)
-    u = ca.SX.sym("u", 5)
+    x = DRIVER_STATES.sym("x")
+    u = DRIVER_INPUTS.sym("u")
     p = ca.SX.sym("p", len(DriverParams.names()))
     v = ca.SX.sym("v")
     xdot, delta_ref = driver_rhs(x, u, p, v)
@@ -95,9 +112,9 @@ def _driver_jacobians() -> ca.Function:
     driver = build_driver()
     x, u, p, v = driver.sx_in()
     xdot, delta_ref = driver(x, u, p, v)
-    y = ca.vertcat(x[2], delta_ref)
+    y = ca.vertcat(DRIVER_STATES.unpack(x)["gamma_d"], delta_ref)
     zero = ca.vertcat(x, u)
-    mats = [ca.substitute(ca.jacobian(e, w), zero, ca.DM.zeros(8))
+    mats = [ca.substitute(ca.jacobian(e, w), zero, ca.DM.zeros(zero.shape))
             for e in (xdot, y) for w in (x, u)]
     return ca.Function("driver_lin", [p, v], mats, ["p", "v"], ["A", "B", "C", "D"])
 

@@ -15,13 +15,13 @@ import casadi as ca
 import numpy as np
 import scipy.linalg
 
-from mpc_share.dynamics._driver import DRIVER_STATES, driver_rhs
-from mpc_share.dynamics._vehicle import VEHICLE_STATES, unpack, vehicle_rhs
+from mpc_share.dynamics._model import DVR, DVR_INPUTS, DVR_OUTPUTS, DVR_STATES
 from mpc_share.params import DriverParams, VehicleParams
 
 __all__ = [
     "DVR_STATES",
     "DVR_INPUTS",
+    "DVR_OUTPUTS",
     "dvr_rhs",
     "build_dvr",
     "LinearDVR",
@@ -30,51 +30,32 @@ __all__ = [
     "steady_state",
 ]
 
-DVR_STATES = VEHICLE_STATES + DRIVER_STATES
-DVR_INPUTS = ("gamma_a", "rho", "f_w")
-NX = len(DVR_STATES)
-
-
-def theta_near_of(psi_L, y_L, l_s):
-    """Near angle, rad: ``psi_L + y_L/l_s`` (SPEC §4, the heading error enters twice)."""
-    return psi_L + y_L / l_s
 
 
 def dvr_rhs(x, gamma_a, rho, f_w, p_v, p_d, v):
-    """DVR dynamics with the linear far angle.
+    """DVR dynamics with the linear far angle (:data:`~mpc_share.dynamics._model.DVR`).
 
     Returns
     -------
     (xdot, outputs) : state derivative and the vector
         ``(y_cg [m], theta_near [rad], theta_far [rad], gamma_s [N·m], delta_ref [rad])``.
     """
-    pv = unpack(p_v)
-    xv, xd = x[:6], x[6:]
-    psi_L, y_L, delta = x[2], x[3], x[4]
-    gamma_d = xd[2]
-    # gamma_s does not depend on the driver torque, so evaluate the vehicle once with it.
-    xdot_v, gamma_s = vehicle_rhs(xv, ca.vertcat(gamma_d, gamma_a, rho, f_w), p_v, v)
-    theta_near = theta_near_of(psi_L, y_L, pv["l_s"])
-    theta_far = pv["D_far"] * rho
-    xdot_d, delta_ref = driver_rhs(
-        xd, ca.vertcat(theta_near, theta_far, delta, gamma_s, gamma_a), p_d, v
-    )
-    y_cg = y_L - pv["l_s"] * psi_L
-    outputs = ca.vertcat(y_cg, theta_near, theta_far, gamma_s, delta_ref)
-    return ca.vertcat(xdot_v, xdot_d), outputs
+    return DVR.rhs(x, DVR_INPUTS.pack({"gamma_a": gamma_a, "rho": rho, "f_w": f_w}), p_v, p_d,
+                   v)
 
 
 @lru_cache(maxsize=1)
 def build_dvr() -> ca.Function:
     """``dvr(x[9], gamma_a, rho, f_w, p_v, p_d, v) -> (xdot[9], out[5])``."""
-    x = ca.SX.sym("x", NX)
-    gamma_a, rho, f_w, v = ca.SX.sym("gamma_a"), ca.SX.sym("rho"), ca.SX.sym("f_w"), ca.SX.sym("v")
+    x = DVR_STATES.sym("x")
+    u = {name: ca.SX.sym(name) for name in DVR_INPUTS}
+    v = ca.SX.sym("v")
     p_v = ca.SX.sym("p_v", len(VehicleParams.names()))
     p_d = ca.SX.sym("p_d", len(DriverParams.names()))
-    xdot, out = dvr_rhs(x, gamma_a, rho, f_w, p_v, p_d, v)
+    xdot, out = DVR.rhs(x, DVR_INPUTS.pack(u), p_v, p_d, v)
     return ca.Function(
-        "dvr", [x, gamma_a, rho, f_w, p_v, p_d, v], [xdot, out],
-        ["x", "gamma_a", "rho", "f_w", "p_v", "p_d", "v"], ["xdot", "out"],
+        "dvr", [x, *u.values(), p_v, p_d, v], [xdot, out],
+        ["x", *u, "p_v", "p_d", "v"], ["xdot", "out"],
     )
 
 
@@ -82,16 +63,17 @@ def build_dvr() -> ca.Function:
 def build_dvr_jacobians() -> ca.Function:
     """``dvr_lin(p_v, p_d, v) -> (A[9x9], B[9x3], C[5x9], D[5x3])``.
 
-    B/D columns are (gamma_a, rho, f_w).
+    B/D columns are :data:`DVR_INPUTS` (gamma_a, rho, f_w).
     The DVR model is linear in (x, u) at a fixed speed, so the Jacobians are exact.
     """
-    x = ca.SX.sym("x", NX)
-    u = ca.SX.sym("u", 3)
+    x = DVR_STATES.sym("x")
+    u = DVR_INPUTS.sym("u")
     v = ca.SX.sym("v")
     p_v = ca.SX.sym("p_v", len(VehicleParams.names()))
     p_d = ca.SX.sym("p_d", len(DriverParams.names()))
-    xdot, out = dvr_rhs(x, u[0], u[1], u[2], p_v, p_d, v)
-    jac = [ca.substitute(ca.jacobian(e, w), ca.vertcat(x, u), np.zeros(NX + 3))
+    xdot, out = DVR.rhs(x, u, p_v, p_d, v)
+    zero = ca.vertcat(x, u)
+    jac = [ca.substitute(ca.jacobian(e, w), zero, ca.DM.zeros(zero.shape))
            for e in (xdot, out) for w in (x, u)]
     return ca.Function("dvr_lin", [p_v, p_d, v], jac, ["p_v", "p_d", "v"], ["A", "B", "C", "D"])
 
@@ -112,7 +94,7 @@ class LinearDVR:
 
     states: tuple[str, ...] = DVR_STATES
     inputs: tuple[str, ...] = DVR_INPUTS
-    outputs: tuple[str, ...] = ("y_cg", "theta_near", "theta_far", "gamma_s", "delta_ref")
+    outputs: tuple[str, ...] = DVR_OUTPUTS
 
     def poles(self) -> np.ndarray:
         """Eigenvalues of ``A``, rad/s, sorted by real part then imaginary part."""
@@ -149,10 +131,23 @@ def discretize(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.
 def steady_state(model: LinearDVR, rho: float, f_w: float = 0.0, gamma_a: float = 0.0):
     """Steady state in a bend of constant curvature ``rho`` (1/m).
 
+    ``f_w`` is a constant lateral wind force (N), ``gamma_a`` a constant assist torque (N·m).
+
     Returns
     -------
-    (x, out) : state vector and outputs ``(y_cg, theta_near, theta_far, gamma_s, delta_ref)``.
+    (x, out) : state vector (:data:`DVR_STATES`) and outputs (:data:`DVR_OUTPUTS`:
+        ``y_cg`` m, ``theta_near`` rad, ``theta_far`` rad, ``gamma_s`` N·m, ``delta_ref`` rad).
+
+    Examples
+    --------
+    The default driver in a left bend of radius 200 m at 18 m/s:
+
+    >>> from mpc_share.params import load_driver, load_vehicle
+    >>> x, out = steady_state(linearize(load_vehicle(), load_driver(), 18.0), 1 / 200)
+    >>> state, signal = DVR_STATES.unpack(x), DVR_OUTPUTS.unpack(out)
+    >>> print(f"{state['delta']:.4f} rad, {state['gamma_d']:.4f} N·m, {signal['y_cg']:.4f} m")
+    0.2371 rad, 2.0434 N·m, 0.1047 m
     """
-    u = np.array([gamma_a, rho, f_w])
+    u = DVR_INPUTS.pack({"gamma_a": gamma_a, "rho": rho, "f_w": f_w})
     x = np.linalg.solve(model.A, -model.B @ u)
     return x, model.C @ x + model.D @ u

@@ -1,7 +1,11 @@
 """Linear single-track vehicle with steering column in the road frame (SPEC §2).
 
-Pure functions of CasADi expressions (``x``, ``u``, ``p``, ``v``) plus a builder that
-returns a named :class:`casadi.Function`. The parameter vector ``p`` follows
+Each physical relation of the vehicle is written here once, as a pure function of named
+scalars (CasADi expressions or floats): the self-aligning torque and its inverse, the
+chassis (sideslip and yaw), the steering column, the road-frame and world-frame
+kinematics, and the geometry of the near point and of the visual angles. The models of
+:mod:`mpc_share.dynamics._model` assemble them; ``vehicle_rhs`` and ``build_vehicle`` are
+the vehicle alone. The parameter vector ``p`` follows
 :meth:`mpc_share.params.VehicleParams.names`; speed ``v`` (m/s) is an input, never a
 baked-in constant, because the plant is parameter-varying in ``v``.
 """
@@ -10,21 +14,30 @@ from __future__ import annotations
 
 import casadi as ca
 
+from mpc_share.dynamics._signals import SignalLayout
 from mpc_share.params import VehicleParams
 
 __all__ = [
     "VEHICLE_STATES",
     "VEHICLE_INPUTS",
     "unpack",
+    "aligning_gain",
     "self_aligning_torque",
+    "sideslip_from_aligning_torque",
     "chassis_rhs",
     "column_rhs",
+    "road_frame_rhs",
+    "world_frame_rhs",
+    "cg_offset",
+    "near_point_offset",
+    "near_angle",
+    "linear_far_angle",
     "vehicle_rhs",
     "build_vehicle",
 ]
 
-VEHICLE_STATES = ("beta", "r", "psi_L", "y_L", "delta", "delta_dot")
-VEHICLE_INPUTS = ("gamma_d", "gamma_a", "rho", "f_w")
+VEHICLE_STATES = SignalLayout(("beta", "r", "psi_L", "y_L", "delta", "delta_dot"))
+VEHICLE_INPUTS = SignalLayout(("gamma_d", "gamma_a", "rho", "f_w"))
 
 
 def unpack(p: ca.SX | ca.MX, cls: type = VehicleParams) -> dict[str, ca.SX | ca.MX]:
@@ -32,11 +45,30 @@ def unpack(p: ca.SX | ca.MX, cls: type = VehicleParams) -> dict[str, ca.SX | ca.
     return {name: p[i] for i, name in enumerate(cls.names())}
 
 
-def self_aligning_torque(beta, r, delta, pv: dict, v):
-    """Self-aligning torque at the wheel, N·m: ``T_sb·(delta/Rs − beta − lf·r/v)`` (SPEC §2)."""
+def aligning_gain(pv: dict):
+    """Self-aligning torque gain at the wheel, N·m/rad: ``T_sb = 2·Km·mu·cf0·eta_t/Rs``."""
     cf = pv["mu"] * pv["cf0"]
-    t_sb = 2 * pv["Km"] * cf * pv["eta_t"] / pv["Rs"]
-    return t_sb * (delta / pv["Rs"] - beta - pv["lf"] * r / v)
+    return 2 * pv["Km"] * cf * pv["eta_t"] / pv["Rs"]
+
+
+def self_aligning_torque(beta, r, delta, pv: dict, v):
+    """Self-aligning torque at the wheel, N·m: ``T_sb·(delta/Rs − beta − lf·r/v)`` (SPEC §2).
+
+    Examples
+    --------
+    >>> pv = {n: getattr(VehicleParams(), n) for n in VehicleParams.names()}
+    >>> round(self_aligning_torque(0.0, 0.0, 0.16, pv, 20.0), 4)  # T_sb·0.01 N·m
+    1.5633
+    """
+    return aligning_gain(pv) * (delta / pv["Rs"] - beta - pv["lf"] * r / v)
+
+
+def sideslip_from_aligning_torque(gamma_s, r, delta, pv: dict, v):
+    """Sideslip angle, rad, that gives the self-aligning torque ``gamma_s`` (N·m).
+
+    :func:`self_aligning_torque` solved for ``beta``: ``delta/Rs − lf·r/v − gamma_s/T_sb``.
+    """
+    return delta / pv["Rs"] - pv["lf"] * r / v - gamma_s / aligning_gain(pv)
 
 
 def chassis_rhs(beta, r, delta, f_w, pv: dict, v):
@@ -64,6 +96,41 @@ def column_rhs(delta_dot, gamma_d, gamma_a, gamma_s, pv: dict):
     return (gamma_d + gamma_a - gamma_s - pv["Bs"] * delta_dot) / pv["Is"]
 
 
+def road_frame_rhs(beta, r, psi_L, rho, pv: dict, v):
+    """Heading-error and near-point offset derivatives (rad/s, m/s) in the road frame.
+
+    ``psi_L' = r − v·rho``, ``y_L' = v·beta + l_s·r + v·psi_L − l_s·v·rho`` (SPEC §2).
+    """
+    l_s = pv["l_s"]
+    return r - v * rho, v * beta + l_s * r + v * psi_L - l_s * v * rho
+
+
+def world_frame_rhs(psi, beta, r, v):
+    """Position and heading derivatives (m/s, m/s, rad/s) of the CoG in world coordinates."""
+    return v * ca.cos(psi + beta), v * ca.sin(psi + beta), r
+
+
+def cg_offset(psi_L, y_L, l_s):
+    """Lateral offset of the centre of gravity, m: ``y_cg = y_L − l_s·psi_L`` (SPEC §2)."""
+    return y_L - l_s * psi_L
+
+
+def near_point_offset(y_cg, psi_L, l_s):
+    """Lateral offset of the near point ``l_s`` ahead, m: :func:`cg_offset` solved for ``y_L``."""
+    return y_cg + l_s * psi_L
+
+
+def near_angle(psi_L, y_L, l_s):
+    """Near angle, rad: ``psi_L + y_L/l_s`` (SPEC §4; the heading error enters twice,
+    since ``y_L`` carries it once more)."""
+    return psi_L + y_L / l_s
+
+
+def linear_far_angle(rho, pv: dict):
+    """Far angle of the linear (synthesis) model, rad: ``D_far·rho`` (SPEC §4)."""
+    return pv["D_far"] * rho
+
+
 def vehicle_rhs(x, u, p, v):
     """Road-frame vehicle + column dynamics.
 
@@ -77,27 +144,16 @@ def vehicle_rhs(x, u, p, v):
     -------
     (xdot, gamma_s) : state derivative and self-aligning torque (N·m).
     """
-    pv = unpack(p)
-    beta, r, psi_L, y_L, delta, delta_dot = (x[i] for i in range(6))
-    gamma_d, gamma_a, rho, f_w = (u[i] for i in range(4))
-    l_s = pv["l_s"]
-    gamma_s = self_aligning_torque(beta, r, delta, pv, v)
-    beta_dot, r_dot = chassis_rhs(beta, r, delta, f_w, pv, v)
-    xdot = ca.vertcat(
-        beta_dot,
-        r_dot,
-        r - v * rho,
-        v * beta + l_s * r + v * psi_L - l_s * v * rho,
-        delta_dot,
-        column_rhs(delta_dot, gamma_d, gamma_a, gamma_s, pv),
-    )
-    return xdot, gamma_s
+    from mpc_share.dynamics._model import VEHICLE
+
+    xdot, out = VEHICLE.rhs(x, u, p, None, v)
+    return xdot, out
 
 
 def build_vehicle() -> ca.Function:
     """``vehicle(x[6], u[4], p, v) -> (xdot[6], gamma_s)`` as a CasADi Function."""
-    x = ca.SX.sym("x", 6)
-    u = ca.SX.sym("u", 4)
+    x = VEHICLE_STATES.sym("x")
+    u = VEHICLE_INPUTS.sym("u")
     p = ca.SX.sym("p", len(VehicleParams.names()))
     v = ca.SX.sym("v")
     xdot, gamma_s = vehicle_rhs(x, u, p, v)

@@ -39,6 +39,7 @@ def run_demo(out_dir: str | Path, *, seed: int = 7, export: bool = True,
     Returns the summary (also written to ``out_dir/summary.json``).
     """
     from mpc_share._compiled import c_compiler
+    from mpc_share._modes import ASSIST_MODES, PARTNER
     from mpc_share.experiments._scenarios import Scenario, compare, plot_outcomes
     from mpc_share.identification._identify import identify, resolve_range
     from mpc_share.identification._report import render_plots
@@ -46,7 +47,8 @@ def run_demo(out_dir: str | Path, *, seed: int = 7, export: bool = True,
     from mpc_share.params import load_driver, load_vehicle
     from mpc_share.plotting import figure4, save_figure, timing_histogram
     from mpc_share.road._track import load_track
-    from mpc_share.sim._simulate import Distraction, simulate
+    from mpc_share.sim._events import Distraction
+    from mpc_share.sim._simulate import simulate
     from mpc_share.sim._speed import curve_speed_profile, time_profile
 
     out = Path(out_dir)
@@ -93,13 +95,13 @@ def run_demo(out_dir: str | Path, *, seed: int = 7, export: bool = True,
     scenario = Scenario("demo/distraction", "meander", speed, "paper:S1",
                         str(out / "identified.json"),
                         distractions=(Distraction(bend / speed - 1.0, 3.0),), duration=35.0)
-    outcomes = compare([scenario], ("none", "mpc-disturbance", "mpc-partner"))
+    outcomes = compare([scenario], tuple(ASSIST_MODES))
     for path in plot_outcomes(outcomes, out):
         summary["figures"]["shared_control"] = str(path)
     summary["shared_control"] = {o.mode: {k: o.metrics[k] for k in (
         "max_abs_y", "lane_exit_s", "rms_gamma_a", "conflict_ratio", "conflict_energy",
         "qp_failures") if k in o.metrics} for o in outcomes}
-    partner_log = next(o for o in outcomes if o.mode == "mpc-partner").result.log
+    partner_log = next(o for o in outcomes if ASSIST_MODES[o.mode] == PARTNER).result.log
     steps = partner_log["qp_solve_us"][::4]
     summary["timing_python_qp_us"] = {"median": float(np.median(steps)),
                                       "p99": float(np.percentile(steps, 99))}

@@ -21,8 +21,9 @@ from mpc_share.mpc._controller import FALLBACK, SOLVED
 from mpc_share.mpc._settings import MPCSettings
 from mpc_share.params import VehicleParams, load_driver, load_vehicle
 from mpc_share.road._track import load_track
+from mpc_share.sim._events import Distraction, Gust
 from mpc_share.sim._metrics import lane_half_margin
-from mpc_share.sim._simulate import Distraction, Gust, SimulationResult, simulate
+from mpc_share.sim._simulate import SimulationResult, simulate
 
 __all__ = [
     "Scenario",

@@ -17,8 +17,8 @@ step is one 2-stage Radau IIA collocation step per sample (order 3, L-stable) wi
 inputs interpolated linearly between samples. The model is linear in its states for given
 inputs and parameters, so the stage equations are a linear system, solved symbolically
 block by block in its block-triangular form (lead-lag, Padé and neuromuscular–column
-blocks). The right-hand side is :func:`mpc_share.dynamics._driver.driver_rhs` and
-:func:`mpc_share.dynamics._vehicle.column_rhs`; no equation is repeated here.
+blocks). The right-hand side is a view of the one driver–vehicle model
+(:class:`mpc_share.dynamics.ModelView`); no equation is repeated here.
 
 The step and its Jacobian are compiled to native code once (:mod:`mpc_share._compiled`);
 ``dt``, the driver and the vehicle parameters are inputs, so one library serves every log.
@@ -34,8 +34,9 @@ import casadi as ca
 import numpy as np
 
 from mpc_share._compiled import compile_function
-from mpc_share.dynamics._driver import DRIVER_STATES, driver_rhs
-from mpc_share.dynamics._vehicle import column_rhs, unpack
+from mpc_share.dynamics._driver import DRIVER_STATES
+from mpc_share.dynamics._model import ModelView
+from mpc_share.dynamics._signals import SignalLayout
 from mpc_share.params import DriverParams, VehicleParams
 
 __all__ = ["MODES", "THREADS_VARIABLE", "IdentModel", "build_ident_model", "solver_threads"]
@@ -174,30 +175,23 @@ def _mapped_with(function: ca.Function, n: int, threads: int) -> ca.Function:
     return function.map(n, "thread", threads)
 
 
-def _rhs_both(z, u, p_d, p_v):
-    v, theta_near, theta_far, gamma_s, gamma_a = (u[i] for i in range(5))
-    gamma_d, delta, delta_dot = z[2], z[3], z[4]
-    driver_dot, _ = driver_rhs(z[:3], ca.vertcat(theta_near, theta_far, delta, gamma_s,
-                                                 gamma_a), p_d, v)
-    return ca.vertcat(driver_dot, delta_dot,
-                      column_rhs(delta_dot, gamma_d, gamma_a, gamma_s, unpack(p_v)))
-
-
-def _rhs_torque(z, u, p_d, p_v):
-    v, theta_near, theta_far, gamma_s, gamma_a, delta = (u[i] for i in range(6))
-    driver_dot, _ = driver_rhs(z, ca.vertcat(theta_near, theta_far, delta, gamma_s, gamma_a),
-                               p_d, v)
-    return driver_dot
-
-
-_VARIANTS = {
-    "both": (DRIVER_STATES + ("delta", "delta_dot"),
-             ("v", "theta_near", "theta_far", "gamma_s", "gamma_a"),
-             ("gamma_d", "delta_sw"), (2, 3), _rhs_both),
-    "torque": (DRIVER_STATES,
-               ("v", "theta_near", "theta_far", "gamma_s", "gamma_a", "delta_sw"),
-               ("gamma_d",), (2,), _rhs_torque),
+# The two views of the driver–vehicle model that identification fits (module docstring);
+# inputs and outputs are named by model signal, ``delta`` being the log's ``delta_sw``.
+_VIEWS = {
+    "both": ModelView("ident_rhs_both", DRIVER_STATES + ("delta", "delta_dot"),
+                      SignalLayout(("v", "theta_near", "theta_far", "gamma_s", "gamma_a")),
+                      SignalLayout(("gamma_d", "delta"))),
+    "torque": ModelView("ident_rhs_torque", DRIVER_STATES,
+                        SignalLayout(("v", "theta_near", "theta_far", "gamma_s", "gamma_a",
+                                      "delta")),
+                        SignalLayout(("gamma_d",))),
 }
+# Log column of each model signal whose name differs.
+_LOG_COLUMN = {"delta": "delta_sw"}
+
+
+def _log_columns(names: tuple[str, ...]) -> tuple[str, ...]:
+    return tuple(_LOG_COLUMN.get(name, name) for name in names)
 
 
 def _block_triangular_solve(matrix: ca.SX, rhs: ca.SX) -> ca.SX:
@@ -242,14 +236,18 @@ def build_ident_model(mode: str = "both") -> IdentModel:
     -------
     IdentModel
     """
-    if mode not in _VARIANTS:
+    if mode not in _VIEWS:
         raise ValueError(f"identification outputs must be one of {', '.join(MODES)}, "
                          f"got {mode!r}")
-    states, inputs, outputs, output_states, rhs = _VARIANTS[mode]
-    nx, nu, n_stages = len(states), len(inputs), len(_RADAU_C)
-    z = ca.SX.sym("z", nx)
-    u0 = ca.SX.sym("u0", nu)
-    u1 = ca.SX.sym("u1", nu)
+    view = _VIEWS[mode]
+
+    def rhs(z, u, p_d, p_v):
+        return view.rhs(z, u, p_v, p_d)[0]
+
+    nx, n_stages = len(view.states), len(_RADAU_C)
+    z = view.states.sym("z")
+    u0 = view.inputs.sym("u0")
+    u1 = view.inputs.sym("u1")
     p_d = ca.SX.sym("p_d", _N_DRIVER)
     p_v = ca.SX.sym("p_v", _N_VEHICLE)
     dt = ca.SX.sym("dt")
@@ -279,8 +277,10 @@ def build_ident_model(mode: str = "both") -> IdentModel:
     continuous = ca.Function(f"ident_rhs_{mode}", [z, u0, p_d, p_v], [rhs(z, u0, p_d, p_v)],
                              ["z", "u", "p_d", "p_v"], ["z_dot"])
     return IdentModel(
-        mode=mode, states=tuple(states), inputs=tuple(inputs), outputs=tuple(outputs),
-        output_states=tuple(output_states), rhs=continuous, step=compile_function(step),
+        mode=mode, states=view.states.names, inputs=_log_columns(view.inputs),
+        outputs=_log_columns(view.outputs),
+        output_states=tuple(view.states.slot(name) for name in view.outputs), rhs=continuous,
+        step=compile_function(step),
         step_jacobian=compile_function(step_jacobian), a_pattern=a_pattern,
         b_pattern=b_pattern,
     )

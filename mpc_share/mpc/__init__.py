@@ -3,10 +3,14 @@
 
 from __future__ import annotations
 
-from mpc_share.mpc._assist import (
+from mpc_share._modes import (
     ASSIST_MODES,
-    build_assist,
+    DISTURBANCE,
+    MPC_MODES,
+    NO_ASSIST,
+    PARTNER,
 )
+from mpc_share.mpc._assist import build_assist
 from mpc_share.mpc._controller import (
     FALLBACK,
     NO_QP,
@@ -23,6 +27,7 @@ from mpc_share.mpc._estimator import (
 )
 from mpc_share.mpc._formulation import (
     OSQP_INFTY,
+    PREDICTION_VIEWS,
     QPFormulation,
     build_formulation,
     expm_taylor,
@@ -40,6 +45,7 @@ __all__ = [
     "FAR_PREVIEWS",
     "STRUCTURES",
     "OSQP_INFTY",
+    "PREDICTION_VIEWS",
     "QPFormulation",
     "build_formulation",
     "expm_taylor",
@@ -56,5 +62,9 @@ __all__ = [
     "needs_new_model",
     "osqp_settings",
     "ASSIST_MODES",
+    "MPC_MODES",
+    "PARTNER",
+    "DISTURBANCE",
+    "NO_ASSIST",
     "build_assist",
 ]

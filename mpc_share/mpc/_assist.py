@@ -2,15 +2,13 @@
 
 from __future__ import annotations
 
+from mpc_share._modes import ASSIST_MODES
 from mpc_share.mpc._controller import SharedControlMPC
 from mpc_share.mpc._settings import MPCSettings
 from mpc_share.params import DriverParams, VehicleParams
 from mpc_share.road._track import Track
 
 __all__ = ["ASSIST_MODES", "build_assist"]
-
-# Assist modes of the command line and the MPC mode each one runs.
-ASSIST_MODES = {"none": None, "mpc-disturbance": "disturbance", "mpc-partner": "partner"}
 
 
 def build_assist(mode: str, *, track: Track, vehicle: VehicleParams, driver: DriverParams,

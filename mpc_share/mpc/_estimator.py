@@ -26,15 +26,20 @@ from functools import cached_property
 import casadi as ca
 import numpy as np
 
-from mpc_share.dynamics._driver import TAU_P_FLOOR, visual_command
+from mpc_share.dynamics._driver import pade_time_constant, visual_command
+from mpc_share.dynamics._model import DVR_STATES
+from mpc_share.dynamics._signals import SignalLayout
+from mpc_share.dynamics._vehicle import near_point_offset, sideslip_from_aligning_torque
 from mpc_share.params import DriverParams, VehicleParams
 
-__all__ = ["MEASUREMENTS", "DriverStateEstimator", "foh_lowpass"]
+__all__ = ["MEASUREMENTS", "ESTIMATOR_STATES", "DriverStateEstimator", "foh_lowpass"]
 
-# Order of the measurement vector of the CasADi estimator Function (units: m/s, rad, rad,
-# rad, rad/s, N·m, rad/s, N·m, m, rad).
-MEASUREMENTS = ("v", "theta_near", "theta_far", "delta", "delta_dot", "gamma_s", "r",
-                "gamma_d", "y_cg", "psi_l")
+# The measurement vector of the CasADi estimator Function (units: m/s, rad, rad, rad,
+# rad/s, N·m, rad/s, N·m, m, rad).
+MEASUREMENTS = SignalLayout(("v", "theta_near", "theta_far", "delta", "delta_dot", "gamma_s",
+                             "r", "gamma_d", "y_cg", "psi_l"))
+# The estimator's own state: the two driver filters and the previous filter inputs (rad).
+ESTIMATOR_STATES = SignalLayout(("x1", "x2", "theta_near_prev", "w_prev"))
 
 
 def foh_lowpass(x0, u0, u1, T, h):
@@ -61,7 +66,8 @@ class DriverStateEstimator:
     >>> est = DriverStateEstimator(VehicleParams(), DriverParams())
     >>> meas = dict.fromkeys(MEASUREMENTS, 0.0) | {"v": 20.0, "theta_near": 0.01}
     >>> x0 = est.update(meas, 0.04)
-    >>> round(float(x0[6]), 6)  # x1 starts at its steady state, theta_near
+    >>> from mpc_share.dynamics import DVR_STATES
+    >>> round(float(DVR_STATES.unpack(x0)["x1"]), 6)  # x1 starts at steady state, theta_near
     0.01
     """
 
@@ -71,8 +77,8 @@ class DriverStateEstimator:
         self.state: np.ndarray | None = None
 
     def _symbols(self):
-        meas = ca.SX.sym("meas", len(MEASUREMENTS))
-        return meas, {name: meas[i] for i, name in enumerate(MEASUREMENTS)}
+        meas = MEASUREMENTS.sym("meas")
+        return meas, MEASUREMENTS.unpack(meas)
 
     def _visual_command(self, x1, m: dict):
         """``w`` (rad) of SPEC §3 from the filter state and the measured angles."""
@@ -81,36 +87,39 @@ class DriverStateEstimator:
 
     @cached_property
     def function(self) -> ca.Function:
-        """``mpc_estimator(est[4], meas[10], h) -> (est_next[4], x0[9])``.
+        """``mpc_estimator(est, meas, h) -> (est_next, x0)``.
 
-        ``est = (x1, x2, theta_near_prev, w_prev)`` (rad), ``meas`` in :data:`MEASUREMENTS`
-        order, ``h > 0`` the time since the previous update (s); ``x0`` is the DVR state
-        ``(beta, r, psi_L, y_L, delta, delta_dot, x1, x2, gamma_d)``.
+        ``est`` in :data:`ESTIMATOR_STATES` (``x1, x2, theta_near_prev, w_prev``, rad),
+        ``meas`` in :data:`MEASUREMENTS` order, ``h > 0`` the time since the previous update
+        (s); ``x0`` is the DVR state (:data:`~mpc_share.dynamics.DVR_STATES`).
         """
-        veh, drv = self.vehicle, self.driver
-        est = ca.SX.sym("est", 4)
+        pv = {name: getattr(self.vehicle, name) for name in VehicleParams.names()}
+        est = ESTIMATOR_STATES.sym("est")
+        prev = ESTIMATOR_STATES.unpack(est)
         h = ca.SX.sym("h")
         meas, m = self._symbols()
-        x1_prev, x2_prev, near_prev, w_prev = (est[i] for i in range(4))
-        x1 = foh_lowpass(x1_prev, near_prev, m["theta_near"], drv.T_I, h)
+        x1 = foh_lowpass(prev["x1"], prev["theta_near_prev"], m["theta_near"], self.driver.T_I, h)
         w = self._visual_command(x1, m)
-        x2 = foh_lowpass(x2_prev, w_prev, w, 0.5 * max(drv.tau_p, TAU_P_FLOOR), h)
-        beta = m["delta"] / veh.Rs - veh.lf * m["r"] / m["v"] - m["gamma_s"] / veh.T_sb
-        y_l = m["y_cg"] + veh.l_s * m["psi_l"]
-        x0 = ca.vertcat(beta, m["r"], m["psi_l"], y_l, m["delta"], m["delta_dot"], x1, x2,
-                        m["gamma_d"])
-        return ca.Function("mpc_estimator", [est, meas, h],
-                           [ca.vertcat(x1, x2, m["theta_near"], w), x0],
+        x2 = foh_lowpass(prev["x2"], prev["w_prev"], w, pade_time_constant(self.driver.tau_p), h)
+        x0 = DVR_STATES.pack({
+            "beta": sideslip_from_aligning_torque(m["gamma_s"], m["r"], m["delta"], pv, m["v"]),
+            "r": m["r"], "psi_L": m["psi_l"],
+            "y_L": near_point_offset(m["y_cg"], m["psi_l"], pv["l_s"]),
+            "delta": m["delta"], "delta_dot": m["delta_dot"], "x1": x1, "x2": x2,
+            "gamma_d": m["gamma_d"]})
+        est_next = ESTIMATOR_STATES.pack({"x1": x1, "x2": x2, "theta_near_prev": m["theta_near"],
+                                          "w_prev": w})
+        return ca.Function("mpc_estimator", [est, meas, h], [est_next, x0],
                            ["est", "meas", "h"], ["est_next", "x0"])
 
     @cached_property
     def init_function(self) -> ca.Function:
-        """``mpc_estimator_init(meas[10]) -> est[4]``: filters at steady state."""
+        """``mpc_estimator_init(meas) -> est``: filters at steady state."""
         meas, m = self._symbols()
         w = self._visual_command(m["theta_near"], m)
-        return ca.Function("mpc_estimator_init", [meas],
-                           [ca.vertcat(m["theta_near"], w, m["theta_near"], w)],
-                           ["meas"], ["est"])
+        est = ESTIMATOR_STATES.pack({"x1": m["theta_near"], "x2": w,
+                                     "theta_near_prev": m["theta_near"], "w_prev": w})
+        return ca.Function("mpc_estimator_init", [meas], [est], ["meas"], ["est"])
 
     def reset(self) -> None:
         """Forget the filter states; the next update starts them at steady state."""
@@ -134,5 +143,5 @@ class DriverStateEstimator:
     def vector(measurement: dict[str, float] | np.ndarray) -> np.ndarray:
         """The measurement as a float vector in :data:`MEASUREMENTS` order."""
         if isinstance(measurement, dict):
-            return np.array([measurement[name] for name in MEASUREMENTS], dtype=float)
+            return MEASUREMENTS.pack(measurement)
         return np.asarray(measurement, dtype=float).ravel()

@@ -87,14 +87,16 @@ import casadi as ca
 import numpy as np
 import scipy.sparse as sp
 
-from mpc_share.dynamics._driver import driver_rhs
-from mpc_share.dynamics._dvr import DVR_STATES, theta_near_of
-from mpc_share.dynamics._vehicle import VEHICLE_STATES, vehicle_rhs
+from mpc_share._modes import DISTURBANCE, MPC_MODES, PARTNER
+from mpc_share.dynamics._model import DVR_STATES, ModelView
+from mpc_share.dynamics._signals import SignalLayout
+from mpc_share.dynamics._vehicle import VEHICLE_STATES, cg_offset
 from mpc_share.mpc._settings import STRUCTURES, MPCSettings
 from mpc_share.params import DriverParams, VehicleParams
 
 __all__ = [
     "MODES",
+    "PREDICTION_VIEWS",
     "STRUCTURES",
     "OSQP_INFTY",
     "QPFormulation",
@@ -104,18 +106,28 @@ __all__ = [
     "taylor_squarings",
 ]
 
-MODES = ("disturbance", "partner")
+MODES = MPC_MODES
 OSQP_INFTY = 1e30  # OSQP's infinity: bounds at or beyond it are treated as absent
 TAYLOR_ORDER = 12
 TAYLOR_NORM = 1.0  # 1-norm of the scaled matrix fed to the Taylor series, at most
 
-_IDX = {name: i for i, name in enumerate(DVR_STATES)}
+PREDICTION_VIEWS = {
+    # The DVR model with the far angle as an input instead of D_far·rho, no wind.
+    "dvr": ModelView("dvr_model", DVR_STATES, SignalLayout(("gamma_a", "rho", "theta_far"))),
+    # The vehicle alone: the driver torque is an input.
+    "vehicle": ModelView("vehicle_model", VEHICLE_STATES,
+                         SignalLayout(("gamma_a", "rho", "gamma_d"))),
+}
+"""The views of the driver–vehicle model the MPC predicts with; ``gamma_a`` is the
+control input, the other inputs are exogenous (previewed)."""
+# Which prediction model each mode steers with.
+_MODE_MODEL = {PARTNER: "dvr", DISTURBANCE: "vehicle"}
 
 
 def prediction_models(vehicle: VehicleParams, driver: DriverParams) -> dict[str, ca.Function]:
     """Continuous linear prediction models ``(v) -> (A, B)`` with the parameters baked in.
 
-    Returns a dict with
+    Returns a dict with (inputs as in :data:`PREDICTION_VIEWS`)
 
     - ``dvr``: the 9 DVR states, inputs ``(gamma_a [N·m], rho [1/m], theta_far [rad])``:
       the DVR model of SPEC §5 with the far angle as an input instead of ``D_far·rho``;
@@ -123,26 +135,19 @@ def prediction_models(vehicle: VehicleParams, driver: DriverParams) -> dict[str,
     """
     v = ca.SX.sym("v")
     p_v, p_d = ca.DM(vehicle.to_vector()), ca.DM(driver.to_vector())
-    x = ca.SX.sym("x", len(DVR_STATES))
-    gamma_a, rho, theta_far, gamma_d = (ca.SX.sym(n) for n in ("gamma_a", "rho", "theta_far",
-                                                               "gamma_d"))
-    xv, xd = x[:6], x[6:]
-    xdot_v, gamma_s = vehicle_rhs(xv, ca.vertcat(xd[2], gamma_a, rho, 0), p_v, v)
-    theta_near = theta_near_of(x[_IDX["psi_L"]], x[_IDX["y_L"]], vehicle.l_s)
-    xdot_d, _ = driver_rhs(xd, ca.vertcat(theta_near, theta_far, x[_IDX["delta"]], gamma_s,
-                                          gamma_a), p_d, v)
-    xdot = ca.vertcat(xdot_v, xdot_d)
-    u_dvr = ca.vertcat(gamma_a, rho, theta_far)
-    # The vehicle alone: the driver torque is an input.
-    xdot_veh, _ = vehicle_rhs(xv, ca.vertcat(gamma_d, gamma_a, rho, 0), p_v, v)
-    u_veh = ca.vertcat(gamma_a, rho, gamma_d)
-    return {
-        "dvr": ca.Function("dvr_model", [v], [ca.jacobian(xdot, x), ca.jacobian(xdot, u_dvr)],
-                           ["v"], ["A", "B"]),
-        "vehicle": ca.Function("vehicle_model", [v], [ca.jacobian(xdot_veh, xv),
-                                                       ca.jacobian(xdot_veh, u_veh)],
-                               ["v"], ["A", "B"]),
-    }
+    models = {}
+    for key, view in PREDICTION_VIEWS.items():
+        x, u = view.states.sym("x"), view.inputs.sym("u")
+        xdot, _ = view.rhs(x, u, p_v, p_d, v)
+        models[key] = ca.Function(view.name, [v], [ca.jacobian(xdot, x), ca.jacobian(xdot, u)],
+                                  ["v"], ["A", "B"])
+    return models
+
+
+def _input_columns(view: ModelView, Bd: ca.SX) -> tuple[ca.SX, ca.SX, tuple[str, ...]]:
+    """``(b_gamma, B_exo, exo_names)``: the ``gamma_a`` column of ``Bd`` and the others."""
+    exo = tuple(name for name in view.inputs if name != "gamma_a")
+    return (Bd[:, view.inputs.slot("gamma_a")], Bd[:, [view.inputs.slot(n) for n in exo]], exo)
 
 
 def expm_taylor(M: ca.SX, order: int, squarings: int) -> ca.SX:
@@ -204,54 +209,61 @@ def _problem(mode: str, vehicle: VehicleParams, driver: DriverParams, st: MPCSet
     N = st.horizon
     x0, gamma_prev, rho, theta_far = (params[k] for k in ("x0", "gamma_a_prev", "rho",
                                                           "theta_far"))
-    if mode == "partner":
-        Ad, Bd = model_sym["dvr"]
-        nx = len(DVR_STATES)
-        e = [ca.vertcat(rho[k], theta_far[k]) for k in range(N)]
-        z0 = ca.vertcat(x0, gamma_prev)
+    view = PREDICTION_VIEWS[_MODE_MODEL[mode]]
+    Ad, Bd = model_sym[_MODE_MODEL[mode]]
+    b_gamma, B_exo, exo_names = _input_columns(view, Bd)
+    nx = len(view.states)
+    measured = DVR_STATES.unpack(x0)
+    previewed = [{"rho": rho[k], "theta_far": theta_far[k]} for k in range(N)]
+    if mode == PARTNER:
         gamma_d_pred = None
     else:
-        Ad, Bd = model_sym["vehicle"]
-        nx = len(VEHICLE_STATES)
         # The driver alone (gamma_a = 0) on the previewed road: its torque over the horizon.
+        solo = PREDICTION_VIEWS["dvr"]
         Ad_s, Bd_s = model_sym["dvr"]
-        x_solo, gamma_d_pred = x0, [x0[_IDX["gamma_d"]]]
+        _, B_solo, solo_exo = _input_columns(solo, Bd_s)
+        x_solo, gamma_d_pred = x0, [measured["gamma_d"]]
         for k in range(N):
-            x_solo = ca.mtimes(Ad_s, x_solo) + ca.mtimes(Bd_s[:, 1:],
-                                                         ca.vertcat(rho[k], theta_far[k]))
-            gamma_d_pred.append(x_solo[_IDX["gamma_d"]])
-        e = [ca.vertcat(rho[k], 0.5 * (gamma_d_pred[k] + gamma_d_pred[k + 1])) for k in range(N)]
-        z0 = ca.vertcat(x0[:nx], gamma_prev)
+            e_solo = ca.vertcat(*(previewed[k][n] for n in solo_exo))
+            x_solo = ca.mtimes(Ad_s, x_solo) + ca.mtimes(B_solo, e_solo)
+            gamma_d_pred.append(DVR_STATES.unpack(x_solo)["gamma_d"])
+        for k in range(N):
+            previewed[k]["gamma_d"] = 0.5 * (gamma_d_pred[k] + gamma_d_pred[k + 1])
+    e = [ca.vertcat(*(previewed[k][n] for n in exo_names)) for k in range(N)]
+    z0 = ca.vertcat(view.states.pack(measured), gamma_prev)
     nz = nx + 1
-    b_gamma = Bd[:, 0]
     A_bar = ca.blockcat([[Ad, b_gamma], [ca.SX(1, nx), ca.SX.ones(1, 1)]])
     B_bar = ca.vertcat(b_gamma, 1)
-    exo = [ca.vertcat(ca.mtimes(Bd[:, 1:], ek), 0) for ek in e]
+    exo = [ca.vertcat(ca.mtimes(B_exo, ek), 0) for ek in e]
 
-    # Cost outputs: y_cg = y_L − l_s·psi_L (SPEC §2), psi_L, gamma_a (and gamma_d).
-    n_out = 4 if mode == "partner" else 3
-    C_out = ca.SX(n_out, nz)
-    C_out[0, _IDX["y_L"]] = 1
-    C_out[0, _IDX["psi_L"]] = -vehicle.l_s
-    C_out[1, _IDX["psi_L"]] = 1
-    C_out[2, nx] = 1
-    share = np.array([1.0, -st.alpha2])
-    W = np.zeros((n_out, n_out))
-    W[0, 0], W[1, 1] = st.q_y, st.q_psi
+    # Cost outputs o = C_out z: y_cg (SPEC §2), psi_L, gamma_a (and gamma_d in partner mode).
+    cost_outputs = SignalLayout(("y_cg", "psi_L", "gamma_a")
+                                + (("gamma_d",) if mode == PARTNER else ()))
+    z_sym = view.states.sym("z")
+    z_named = view.states.unpack(z_sym) | {"gamma_a": ca.SX.sym("gamma_a")}
+    z_named["y_cg"] = cg_offset(z_named["psi_L"], z_named["y_L"], vehicle.l_s)
+    C_out = ca.jacobian(cost_outputs.pack(z_named), ca.vertcat(z_sym, z_named["gamma_a"]))
+    o = {name: cost_outputs.slot(name) for name in cost_outputs}
+    tracking = [o["y_cg"], o["psi_L"]]
+    W = np.zeros((len(cost_outputs), len(cost_outputs)))
+    W[tracking, tracking] = st.q_y, st.q_psi
     W_T = W.copy()
-    W_T[:2, :2] *= st.terminal_factor
-    if mode == "partner":
-        C_out[3, _IDX["gamma_d"]] = 1
-        block = st.w_share * np.outer(share, share) + np.diag([st.r_gamma, 0.0])
-        W[2:, 2:] = W_T[2:, 2:] = block
-        c_lin = [ca.SX(n_out, 1) for _ in range(N)]
+    W_T[np.ix_(tracking, tracking)] *= st.terminal_factor
+    if mode == PARTNER:
+        sharing = np.ix_([o["gamma_a"], o["gamma_d"]], [o["gamma_a"], o["gamma_d"]])
+        share = np.array([1.0, -st.alpha2])
+        W[sharing] = W_T[sharing] = (st.w_share * np.outer(share, share)
+                                     + np.diag([st.r_gamma, 0.0]))
+        c_lin = [ca.SX(len(cost_outputs), 1) for _ in range(N)]
     else:
-        W[2, 2] = W_T[2, 2] = st.w_share + st.r_gamma
+        W[o["gamma_a"], o["gamma_a"]] = W_T[o["gamma_a"], o["gamma_a"]] = st.w_share + st.r_gamma
         # w_share·(gamma_a − alpha2·gamma_d)² = … − 2·w_share·alpha2·gamma_d·gamma_a + const
-        c_lin = [ca.vertcat(0, 0, -st.w_share * st.alpha2 * gamma_d_pred[k])
+        c_lin = [cost_outputs.pack({"gamma_a": -st.w_share * st.alpha2 * gamma_d_pred[k]},
+                                   default=0)
                  for k in range(1, N + 1)]
     return _Problem(N=N, nz=nz, A_bar=A_bar, B_bar=B_bar, z0=z0, exo=exo, C_out=C_out,
-                    W=ca.DM(W), W_T=ca.DM(W_T), c_lin=c_lin, row_y=0, row_gamma=2)
+                    W=ca.DM(W), W_T=ca.DM(W_T), c_lin=c_lin, row_y=o["y_cg"],
+                    row_gamma=o["gamma_a"])
 
 
 def _bounds(st: MPCSettings, y_max: ca.SX, N: int, lane_offset: ca.SX, torque_offset: ca.SX,
@@ -540,7 +552,7 @@ def build_formulation(mode: str, vehicle: VehicleParams, driver: DriverParams,
     # Discretisation: model vector = nonzeros of (Ad, Bd) of each model used.
     v = ca.SX.sym("v")
     values, symbols, model_sym, squarings = [], [], {}, []
-    for name in (("dvr",) if mode == "partner" else ("vehicle", "dvr")):
+    for name in dict.fromkeys((_MODE_MODEL[mode], "dvr")):
         Ad, Bd, s = _zoh(models[name], v, st.dt, v_grid)
         squarings.append(s)
         Ad_sym = ca.SX.sym(f"Ad_{name}", Ad.sparsity())
@@ -551,7 +563,7 @@ def build_formulation(mode: str, vehicle: VehicleParams, driver: DriverParams,
     model_fn = ca.Function("mpc_model", [v], [ca.vertcat(*values)], ["v"], ["model"])
     model = ca.vertcat(*symbols)
 
-    params = {"x0": ca.SX.sym("x0", len(DVR_STATES)), "gamma_a_prev": ca.SX.sym("gamma_a_prev"),
+    params = {"x0": DVR_STATES.sym("x0"), "gamma_a_prev": ca.SX.sym("gamma_a_prev"),
               "rho": ca.SX.sym("rho", N), "theta_far": ca.SX.sym("theta_far", N),
               "y_max": ca.SX.sym("y_max")}
     pb = _problem(mode, vehicle, driver, st, params, model_sym)

@@ -3,6 +3,12 @@
 
 from __future__ import annotations
 
+from mpc_share.sim._events import (
+    Distraction,
+    Gust,
+    frozen_mask,
+    gust_force,
+)
 from mpc_share.sim._metrics import (
     METRIC_NAMES,
     closed_loop_metrics,
@@ -11,11 +17,7 @@ from mpc_share.sim._metrics import (
 from mpc_share.sim._simulate import (
     SIM_STATES,
     Assist,
-    Distraction,
-    Gust,
     SimulationResult,
-    parse_distraction,
-    parse_gust,
     simulate,
 )
 from mpc_share.sim._speed import (
@@ -30,8 +32,8 @@ __all__ = [
     "Assist",
     "SimulationResult",
     "simulate",
-    "parse_distraction",
-    "parse_gust",
+    "gust_force",
+    "frozen_mask",
     "SIM_STATES",
     "curve_speed_profile",
     "time_profile",

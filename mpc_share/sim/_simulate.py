@@ -25,10 +25,18 @@ import casadi as ca
 import numpy as np
 
 from mpc_share._compiled import compiled_cached, source_digest
-from mpc_share.dynamics._driver import driver_rhs
-from mpc_share.dynamics._vehicle import chassis_rhs, column_rhs, self_aligning_torque, unpack
+from mpc_share.dynamics._model import WORLD_STATES, ModelView
+from mpc_share.dynamics._signals import SignalLayout
+from mpc_share.dynamics._vehicle import (
+    linear_far_angle,
+    near_angle,
+    near_point_offset,
+    self_aligning_torque,
+    unpack,
+)
 from mpc_share.params import DriverParams, VehicleParams
 from mpc_share.road._track import Track
+from mpc_share.sim._events import Distraction, Gust, frozen_mask, gust_force
 from mpc_share.sim._metrics import closed_loop_metrics
 
 __all__ = [
@@ -37,65 +45,21 @@ __all__ = [
     "Assist",
     "SimulationResult",
     "simulate",
-    "parse_distraction",
-    "parse_gust",
     "SIM_STATES",
 ]
 
-# World-frame simulation state. ``s`` is the projection of the CoG on the centre line and
-# ``theta_far_f`` the low-passed far angle; both are updated algebraically each step.
-SIM_STATES = ("X", "Y", "psi", "beta", "r", "delta", "delta_dot", "x1", "x2", "gamma_d",
-              "s", "theta_far_f")
-NZ = len(SIM_STATES)
+# World-frame simulation state: the model's world-frame states, then ``s``, the
+# projection of the CoG on the centre line, and ``theta_far_f``, the low-passed far angle;
+# both are updated algebraically each step.
+SIM_STATES = WORLD_STATES + ("s", "theta_far_f")
 # Per-log-sample exogenous inputs of the compiled step.
-STEP_INPUTS = ("v", "f_w", "gamma_a", "motor_noise", "freeze", "theta_near_frozen",
-               "theta_far_frozen")
+STEP_INPUTS = SignalLayout(("v", "f_w", "gamma_a", "motor_noise", "freeze",
+                            "theta_near_frozen", "theta_far_frozen"))
 # Signals the step reports at the start of each log sample.
-STEP_SIGNALS = ("theta_near", "theta_far", "gamma_s", "y_cg", "psi_l", "rho", "s")
-
-
-@dataclass(frozen=True)
-class Distraction:
-    """Visual inputs frozen at their values at ``t0`` for ``duration`` seconds."""
-
-    t0: float
-    duration: float
-
-
-@dataclass(frozen=True)
-class Gust:
-    """Lateral wind force ``force`` (N, > 0 pushes left) from ``t0`` for ``duration`` s."""
-
-    t0: float
-    duration: float
-    force: float
-
-
-def _parse_numbers(text: str, count: int, what: str, form: str) -> list[float]:
-    parts = text.split(":")
-    try:
-        values = [float(p) for p in parts]
-    except ValueError:
-        values = []
-    if len(values) != count or not all(math.isfinite(v) for v in values):
-        raise ValueError(f"{what} {text!r} must be {form}")
-    return values
-
-
-def parse_distraction(text: str) -> Distraction:
-    """Parse ``T0:DURATION`` (s) into a :class:`Distraction`."""
-    t0, duration = _parse_numbers(text, 2, "--distraction", "T0:DURATION in seconds")
-    if t0 < 0 or duration <= 0:
-        raise ValueError(f"--distraction {text!r}: T0 must be >= 0 and DURATION > 0")
-    return Distraction(t0, duration)
-
-
-def parse_gust(text: str) -> Gust:
-    """Parse ``T0:DURATION:FORCE`` (s, s, N) into a :class:`Gust`."""
-    t0, duration, force = _parse_numbers(text, 3, "--gust", "T0:DURATION:FORCE (s, s, N)")
-    if t0 < 0 or duration <= 0:
-        raise ValueError(f"--gust {text!r}: T0 must be >= 0 and DURATION > 0")
-    return Gust(t0, duration, force)
+STEP_SIGNALS = SignalLayout(("theta_near", "theta_far", "gamma_s", "y_cg", "psi_l", "rho", "s"))
+# The model integrated between two perceptions: the visual angles are held inputs.
+SIM_MODEL = ModelView("sim_rhs", WORLD_STATES, SignalLayout(
+    ("theta_near", "theta_far", "v", "f_w", "gamma_a", "motor_noise")))
 
 
 class Assist(Protocol):
@@ -129,9 +93,10 @@ def _wrap(angle):
 def _build_step(track: Track, dt: float, n_sub: int, far_point: str):
     """One log sample of closed loop (``n_sub`` RK4 steps of ``dt``), compiled.
 
-    Returns ``(step, perceive)``: ``step(z[NZ], u[len(STEP_INPUTS)], p_v, p_d, far_tc) ->
-    (z_next, signals[len(STEP_SIGNALS)])`` where the signals are those at the start of the
-    sample, and ``perceive(z, v, p_v, far_tc) -> (signals, s)`` for one state.
+    Returns ``(step, perceive)``: ``step(z, u, p_v, p_d, far_tc) -> (z_next, signals)``
+    (``z`` in :data:`SIM_STATES`, ``u`` in :data:`STEP_INPUTS`, ``signals`` in
+    :data:`STEP_SIGNALS`, those at the start of the sample) and
+    ``perceive(z, v, p_v, far_tc) -> (signals, s)`` for one state.
     """
     tab = track.table
     opts = {"lookup_mode": ["exact"]}
@@ -145,78 +110,74 @@ def _build_step(track: Track, dt: float, n_sub: int, far_point: str):
                              angle_far.ravel(order="F"), {"lookup_mode": ["exact", "linear"]})
     length = track.length
 
-    z = ca.MX.sym("z", NZ)
-    u = ca.MX.sym("u", len(STEP_INPUTS))
+    z = SIM_STATES.sym("z", ca.MX)
+    u = STEP_INPUTS.sym("u", ca.MX)
     p_v = ca.MX.sym("p_v", len(VehicleParams.names()))
     p_d = ca.MX.sym("p_d", len(DriverParams.names()))
     far_tc = ca.MX.sym("far_tc")
-    v, f_w, gamma_a, motor_noise, freeze, near_frozen, far_frozen = (u[i] for i in range(7))
+    step_in = STEP_INPUTS.unpack(u)
     pv = unpack(p_v)
 
     # Continuous dynamics with the visual inputs held over one integration step.
-    xs = ca.SX.sym("x", 10)
-    ins = ca.SX.sym("in", 6)  # theta_near, theta_far, v, f_w, gamma_a, motor_noise
-    pvs = ca.SX.sym("pv", p_v.numel())
-    pds = ca.SX.sym("pd", p_d.numel())
-    pvd = unpack(pvs)
-    X, Y, psi, beta, r, delta, delta_dot = (xs[i] for i in range(7))
-    th_n, th_f, vs, fws, gas, noise = (ins[i] for i in range(6))
-    gamma_s = self_aligning_torque(beta, r, delta, pvd, vs)
-    beta_dot, r_dot = chassis_rhs(beta, r, delta, fws, pvd, vs)
-    xd_dot, _ = driver_rhs(xs[7:10], ca.vertcat(th_n, th_f, delta, gamma_s, gas), pds, vs)
-    # Motor noise is a torque the driver adds to the neuromuscular output (N·m).
-    xd_dot[2] += noise / pds[DriverParams.names().index("T_N")]
-    rhs = ca.vertcat(
-        vs * ca.cos(psi + beta), vs * ca.sin(psi + beta), r, beta_dot, r_dot, delta_dot,
-        column_rhs(delta_dot, xs[9], gas, gamma_s, pvd), xd_dot,
-    )
-    f = ca.Function("sim_rhs", [xs, ins, pvs, pds], [rhs])
-    k1 = f(xs, ins, pvs, pds)
-    k2 = f(xs + dt / 2 * k1, ins, pvs, pds)
-    k3 = f(xs + dt / 2 * k2, ins, pvs, pds)
-    k4 = f(xs + dt * k3, ins, pvs, pds)
+    f = SIM_MODEL.function()
+    xs, ins, pvs, pds = f.sx_in()
+
+    def slope(x):
+        return f(x, ins, pvs, pds)[0]
+
+    k1 = slope(xs)
+    k2 = slope(xs + dt / 2 * k1)
+    k3 = slope(xs + dt / 2 * k2)
+    k4 = slope(xs + dt * k3)
     rk4 = ca.Function("sim_rk4", [xs, ins, pvs, pds],
                       [xs + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
 
     # Perception of one world state: projection of the CoG and the visual angles.
-    zs = ca.MX.sym("z", NZ)
+    zs = SIM_STATES.sym("z", ca.MX)
     vs_ = ca.MX.sym("v")
-    s_prev = zs[10]
-    ex, ey = zs[0] - cx(s_prev), zs[1] - cy(s_prev)
+    here = SIM_STATES.unpack(zs)
+    s_prev = here["s"]
+    ex, ey = here["X"] - cx(s_prev), here["Y"] - cy(s_prev)
     hc, kc = ch(s_prev), ck(s_prev)
     along = ex * ca.cos(hc) + ey * ca.sin(hc)
     lateral = -ex * ca.sin(hc) + ey * ca.cos(hc)
     # One Newton step from the previous projection: the CoG moves a few cm per step.
     s_new = ca.fmin(ca.fmax(s_prev + along / (1 - kc * lateral), 0), length)
     hc = ch(s_new)
-    y_cg = -(zs[0] - cx(s_new)) * ca.sin(hc) + (zs[1] - cy(s_new)) * ca.cos(hc)
-    psi_l = _wrap(zs[2] - hc)
+    y_cg = -(here["X"] - cx(s_new)) * ca.sin(hc) + (here["Y"] - cy(s_new)) * ca.cos(hc)
+    psi_l = _wrap(here["psi"] - hc)
     rho = ck(s_new)
-    theta_near = 2 * psi_l + y_cg / pv["l_s"]  # SPEC §4: psi_L + y_L/l_s
+    theta_near = near_angle(psi_l, near_point_offset(y_cg, psi_l, pv["l_s"]), pv["l_s"])
     if far_point == "linear":
-        theta_far_raw = pv["D_far"] * rho
+        theta_far_raw = linear_far_angle(rho, pv)
     else:
         theta_far_raw = far_tab(ca.vertcat(s_new, y_cg))
     # Optional first-order low-pass of the far angle (far_tc in s, 0 = none).
     blend = ca.if_else(far_tc > 0, 1 - ca.exp(-dt / ca.fmax(far_tc, 1e-9)), 1.0)
-    theta_far = zs[11] + blend * (theta_far_raw - zs[11])
-    gamma_s = self_aligning_torque(zs[3], zs[4], zs[5], pv, vs_)
+    theta_far = here["theta_far_f"] + blend * (theta_far_raw - here["theta_far_f"])
+    gamma_s = self_aligning_torque(here["beta"], here["r"], here["delta"], pv, vs_)
     perceive = ca.Function(
         "sim_perceive", [zs, vs_, p_v, far_tc],
-        [ca.vertcat(theta_near, theta_far, gamma_s, y_cg, psi_l, rho, s_new), s_new],
+        [STEP_SIGNALS.pack({"theta_near": theta_near, "theta_far": theta_far,
+                            "gamma_s": gamma_s, "y_cg": y_cg, "psi_l": psi_l, "rho": rho,
+                            "s": s_new}), s_new],
         ["z", "v", "p_v", "far_tc"], ["signals", "s"])
 
     state = z
     signals = None
+    frozen = step_in["freeze"] > 0.5
     for i in range(n_sub):
-        sig_i, s_i = perceive(state, v, p_v, far_tc)
+        sig_i, s_i = perceive(state, step_in["v"], p_v, far_tc)
         if i == 0:
             signals = sig_i
-        near_in = ca.if_else(freeze > 0.5, near_frozen, sig_i[0])
-        far_in = ca.if_else(freeze > 0.5, far_frozen, sig_i[1])
-        x_next = rk4(state[:10], ca.vertcat(near_in, far_in, v, f_w, gamma_a, motor_noise),
-                     p_v, p_d)
-        state = ca.vertcat(x_next, s_i, sig_i[1])
+        seen = STEP_SIGNALS.unpack(sig_i)
+        held = {"theta_near": ca.if_else(frozen, step_in["theta_near_frozen"],
+                                         seen["theta_near"]),
+                "theta_far": ca.if_else(frozen, step_in["theta_far_frozen"], seen["theta_far"])}
+        x_next = rk4(SIM_STATES.select(state, WORLD_STATES),
+                     SIM_MODEL.inputs.pack(step_in | held), p_v, p_d)
+        state = SIM_STATES.pack(WORLD_STATES.unpack(x_next)
+                                | {"s": s_i, "theta_far_f": seen["theta_far"]})
     step = ca.Function("sim_step", [z, u, p_v, p_d, far_tc], [state, signals],
                        ["z", "u", "p_v", "p_d", "far_tc"], ["z_next", "signals"])
     return step, perceive
@@ -226,12 +187,15 @@ def _build_step(track: Track, dt: float, n_sub: int, far_point: str):
 def _compiled_step(track: Track, dt: float, n_sub: int, far_point: str):
     """:func:`_build_step`, compiled and cached on disk by track content and source code."""
     import mpc_share.dynamics._driver as driver_module
+    import mpc_share.dynamics._model as model_module
+    import mpc_share.dynamics._signals as signals_module
     import mpc_share.dynamics._vehicle as vehicle_module
     import mpc_share.road._track as road_module
 
     signature = repr((track.segments, track.lane_width, dt, n_sub, far_point))
     key = hashlib.sha256(signature.encode()).hexdigest()[:16] + source_digest(
-        sys.modules[__name__], driver_module, vehicle_module, road_module)[:8]
+        sys.modules[__name__], driver_module, vehicle_module, model_module, signals_module,
+        road_module)[:8]
     built: dict[str, ca.Function] = {}
 
     def build(which: int):
@@ -247,7 +211,8 @@ def _compiled_step(track: Track, dt: float, n_sub: int, far_point: str):
 
 @lru_cache(maxsize=32)
 def _chunk(step: ca.Function, n: int) -> ca.Function:
-    """``n`` log samples in one call: ``(z0, U[7xn], p_v, p_d, far_tc) -> (Z[NZxn], S[7xn])``."""
+    """``n`` log samples in one call: ``(z0, U, p_v, p_d, far_tc) -> (Z, S)``, one column a
+    sample (:data:`STEP_INPUTS`, :data:`SIM_STATES`, :data:`STEP_SIGNALS` rows)."""
     return step.mapaccum("sim_chunk", n, [0], [0])
 
 
@@ -332,20 +297,17 @@ def simulate(
     n_total = int(math.ceil(t_max / log_dt))
     t = np.arange(n_total) * log_dt
     v = _speed_at(speed, t)
-    f_w = np.zeros(n_total)
-    for gust in gusts:
-        f_w[(t >= gust.t0) & (t < gust.t0 + gust.duration)] += gust.force
-    freeze = np.zeros(n_total)
-    for event in distractions:
-        freeze[(t >= event.t0) & (t < event.t0 + event.duration)] = 1.0
+    f_w = gust_force(gusts, t)
+    freeze = frozen_mask(distractions, t)
     noise = rng.normal(0.0, motor_noise, n_total) if motor_noise > 0 else np.zeros(n_total)
-    inputs = np.vstack([v, f_w, np.zeros(n_total), noise, freeze, np.zeros(n_total),
-                        np.zeros(n_total)])
+    inputs = STEP_INPUTS.pack({"v": v, "f_w": f_w, "freeze": freeze, "motor_noise": noise},
+                              default=np.zeros(n_total))
+    rows = STEP_INPUTS.unpack(inputs)  # views: writing a row writes into ``inputs``
 
     x0, y0, h0, _ = (float(a[0]) for a in track.evaluate([s_start]))
-    z = np.zeros(NZ)
-    z[:3] = [x0 - initial_offset * math.sin(h0), y0 + initial_offset * math.cos(h0), h0]
-    z[10] = s_start
+    z = SIM_STATES.pack({"X": x0 - initial_offset * math.sin(h0),
+                         "Y": y0 + initial_offset * math.cos(h0), "psi": h0, "s": s_start},
+                        default=0.0)
     p_v, p_d = vehicle.to_vector(), driver.to_vector()
 
     # Chunk boundaries: every assist period, and at the start of each distraction (to
@@ -356,25 +318,26 @@ def simulate(
     cuts.update(int(np.argmax(t >= e.t0)) for e in distractions if e.t0 < t_max)
     cuts = sorted(c for c in cuts if c < n_total) + [n_total]
 
-    Z = np.empty((NZ, n_total))
+    Z = np.empty((len(SIM_STATES), n_total))
     S = np.empty((len(STEP_SIGNALS), n_total))
+    arc_length = SIM_STATES.unpack(Z)["s"]
     assist_log: dict[str, np.ndarray] = {}
-    frozen = (0.0, 0.0)
+    frozen = {"theta_near": 0.0, "theta_far": 0.0}
     # What the sensors read at the start of the next chunk (the same signals the log row
     # of that sample gets).
-    signals = np.array(perceive(z, v[0], p_v, far_filter)[0]).ravel()
+    signals = _perceived(perceive, z, v[0], p_v, far_filter)
     end_index = n_total
     wall0 = time.perf_counter()
     for a, b in zip(cuts[:-1], cuts[1:], strict=True):
         if freeze[a] > 0.5 and (a == 0 or freeze[a - 1] < 0.5):
             # Start of a distraction: freeze what the driver saw at this instant.
-            frozen = (float(signals[0]), float(signals[1]))
-        inputs[5, a:b], inputs[6, a:b] = frozen
+            frozen = {name: signals[name] for name in frozen}
+        rows["theta_near_frozen"][a:b] = frozen["theta_near"]
+        rows["theta_far_frozen"][a:b] = frozen["theta_far"]
         if assist is not None:
-            meas = _measurement(t[a], v[a], z, signals)
-            out = assist.step(float(t[a]), meas)
+            out = assist.step(float(t[a]), _measurement(t[a], v[a], z, signals))
             gamma_a, extra = (out if isinstance(out, tuple) else (out, {}))
-            inputs[2, a:b] = float(gamma_a)
+            rows["gamma_a"][a:b] = float(gamma_a)
             for key, value in extra.items():
                 assist_log.setdefault(key, np.full(n_total, np.nan))[a:b] = value
         z_chunk, s_chunk = _chunk(step, b - a)(z, inputs[:, a:b], p_v, p_d, far_filter)
@@ -384,18 +347,19 @@ def simulate(
         Z[:, a + 1:b] = z_chunk[:, :-1]
         S[:, a:b] = s_chunk
         z = z_chunk[:, -1]
-        signals = np.array(perceive(z, v[min(b, n_total - 1)], p_v, far_filter)[0]).ravel()
+        signals = _perceived(perceive, z, v[min(b, n_total - 1)], p_v, far_filter)
         if not np.all(np.isfinite(z)):
             raise FloatingPointError(f"simulation diverged at t = {t[b - 1]:.2f} s")
+        s_now = SIM_STATES.unpack(z)["s"]
         if progress is not None:
-            progress(min(1.0, max(t[b - 1] / t_max, (z[10] - s_start) / (s_end - s_start))))
-        if z[10] >= s_end:
-            reached = np.nonzero(Z[10, a:b] >= s_end)[0]
-            end_index = a + (int(reached[0]) if reached.size else b - a)
+            progress(min(1.0, max(t[b - 1] / t_max, (s_now - s_start) / (s_end - s_start))))
+        if s_now >= s_end:
+            reached = np.flatnonzero(arc_length[a:b] >= s_end)
+            end_index = a + (int(reached.min()) if reached.size else b - a)
             break
     wall = time.perf_counter() - wall0
     sl = slice(0, max(end_index, 2))
-    log = _make_log(t[sl], v[sl], f_w[sl], inputs[2, sl], Z[:, sl], S[:, sl], track)
+    log = _make_log(t[sl], v[sl], f_w[sl], rows["gamma_a"][sl], Z[:, sl], S[:, sl])
     for key, values in assist_log.items():
         log[key] = values[sl]
     _add_measurement_noise(log, measurement_noise, rng)
@@ -406,25 +370,34 @@ def simulate(
     return SimulationResult(log, metrics, info)
 
 
-def _measurement(t, v, z, signals) -> dict[str, float]:
+def _perceived(perceive: ca.Function, z: np.ndarray, v: float, p_v: np.ndarray,
+               far_tc: float) -> dict[str, float]:
+    """The :data:`STEP_SIGNALS` the sensors read in world state ``z`` at speed ``v``."""
+    return {name: float(value) for name, value in
+            STEP_SIGNALS.unpack(np.array(perceive(z, v, p_v, far_tc)[0]).ravel()).items()}
+
+
+def _measurement(t, v, z, signals: dict[str, float]) -> dict[str, float]:
     """The assist's measurements at one instant: states plus the perceived signals."""
-    sig = dict(zip(STEP_SIGNALS, signals.tolist(), strict=True))
+    state = SIM_STATES.unpack(z)
     return {
-        "t": float(t), "v": float(v), "theta_near": sig["theta_near"],
-        "theta_far": sig["theta_far"], "delta": float(z[5]), "delta_dot": float(z[6]),
-        "gamma_s": sig["gamma_s"], "r": float(z[4]), "gamma_d": float(z[9]), "s": sig["s"],
-        "y_cg": sig["y_cg"], "psi_l": sig["psi_l"], "rho": sig["rho"],
+        "t": float(t), "v": float(v), "theta_near": signals["theta_near"],
+        "theta_far": signals["theta_far"], "delta": float(state["delta"]),
+        "delta_dot": float(state["delta_dot"]), "gamma_s": signals["gamma_s"],
+        "r": float(state["r"]), "gamma_d": float(state["gamma_d"]), "s": signals["s"],
+        "y_cg": signals["y_cg"], "psi_l": signals["psi_l"], "rho": signals["rho"],
     }
 
 
-def _make_log(t, v, f_w, gamma_a, Z, S, track) -> dict[str, np.ndarray]:
-    sig = dict(zip(STEP_SIGNALS, S, strict=True))
+def _make_log(t, v, f_w, gamma_a, Z, S) -> dict[str, np.ndarray]:
+    """The log columns (SPEC §7) from the state and signal rows of the run."""
+    state, sig = SIM_STATES.unpack(Z), STEP_SIGNALS.unpack(S)
     return {
         "t": t, "v": v, "theta_near": sig["theta_near"], "theta_far": sig["theta_far"],
-        "delta_sw": Z[5].copy(), "gamma_s": sig["gamma_s"], "gamma_d": Z[9].copy(),
-        "gamma_a": gamma_a.copy(), "y_cg": sig["y_cg"], "psi_l": sig["psi_l"],
-        "rho": sig["rho"], "s": sig["s"], "x": Z[0].copy(), "y": Z[1].copy(),
-        "heading": Z[2].copy(), "f_w": f_w.copy(),
+        "delta_sw": state["delta"].copy(), "gamma_s": sig["gamma_s"],
+        "gamma_d": state["gamma_d"].copy(), "gamma_a": gamma_a.copy(), "y_cg": sig["y_cg"],
+        "psi_l": sig["psi_l"], "rho": sig["rho"], "s": sig["s"], "x": state["X"].copy(),
+        "y": state["Y"].copy(), "heading": state["psi"].copy(), "f_w": f_w.copy(),
     }
 
 

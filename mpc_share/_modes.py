@@ -1,0 +1,25 @@
+"""The names of the assist and MPC modes, defined once for the library and the CLI.
+
+``partner`` predicts with the driver in the loop (the DVR model: the driver reacts to the
+assist), ``disturbance`` with the vehicle alone (the driver torque is a previewed
+disturbance). The simulator's assist modes are those two behind an ``mpc-`` prefix, plus
+``none`` (no assist).
+
+The names live at the top of the package, not in :mod:`mpc_share.mpc`, so that the
+command line can name them in its help texts without importing CasADi or OSQP;
+:mod:`mpc_share.mpc` re-exports them.
+"""
+
+from __future__ import annotations
+
+__all__ = ["PARTNER", "DISTURBANCE", "NO_ASSIST", "MPC_MODES", "ASSIST_MODES"]
+
+PARTNER = "partner"
+DISTURBANCE = "disturbance"
+NO_ASSIST = "none"
+
+MPC_MODES = (PARTNER, DISTURBANCE)
+"""Modes of :class:`~mpc_share.mpc.SharedControlMPC` (and of the C export)."""
+
+ASSIST_MODES = {NO_ASSIST: None, **{f"mpc-{mode}": mode for mode in (DISTURBANCE, PARTNER)}}
+"""Assist modes of a simulation and the MPC mode each one runs (``None``: no assist)."""
