@@ -119,10 +119,11 @@ def test_float_export_matches_within_its_bound(tmp_path):
 @needs_cc
 @pytest.mark.slow
 def test_iteration_cap_fallbacks_match(tmp_path):
-    from mpc_share.mpc import MPCSettings
+    from mpc_share.mpc import MPCSettings, OSQPOptions
 
     out = tmp_path / "solver_capped"
-    info = export_solver(out, settings=MPCSettings(max_iter=10), reference_duration=60.0)
+    info = export_solver(out, settings=MPCSettings(solver=OSQPOptions(max_iter=10)),
+                         reference_duration=60.0)
     capped = info.reference.qp_status == 7  # OSQP: iteration cap
     assert capped.sum() >= 10 and np.all(info.reference.fallback[capped] > 0)
     result = _make(out, "check")
@@ -218,5 +219,5 @@ def test_bench_json_times_all_three_on_one_run(capsys, tmp_path):
     ratio = report["peer"]["median_us"] / report["c"]["median_us"]
     assert report["ratios"]["peer_over_c_median"] == pytest.approx(ratio)
     assert report["settings"]["osqp"]["check_termination"] == report["settings"]["mpc"][
-        "check_interval"]
+        "solver"]["check_interval"]
     assert plot.stat().st_size > 0

@@ -18,6 +18,7 @@ from mpc_share.mpc import (
     MEASUREMENTS,
     DriverStateEstimator,
     MPCSettings,
+    OSQPOptions,
     SharedControlMPC,
     build_assist,
 )
@@ -281,7 +282,8 @@ def test_fallback_on_nan_measurement(unassisted):
 
 
 def test_fallback_on_iteration_cap(unassisted):
-    settings = MPCSettings(max_iter=5)  # OSQP checks termination every 5 iterations
+    # OSQP checks termination every 5 iterations
+    settings = MPCSettings(solver=OSQPOptions(max_iter=5))
     controller = SharedControlMPC("partner", track=ARC, vehicle=VEHICLE, driver=S4,
                                   settings=settings)
     outcomes = [controller.solve(m["t"], m) for m in measurement_sequence(unassisted,
@@ -346,6 +348,32 @@ def test_settings_toml_and_validation(tmp_path):
         MPCSettings(alpha=1.0)
     with pytest.raises(ParameterError, match="far_preview"):
         MPCSettings(far_preview="psychic")
+
+
+def test_solver_options_apart_from_the_problem(tmp_path):
+    path = tmp_path / "mpc.toml"
+    path.write_text("horizon = 40\n[solver]\nmax_iter = 50\nrelaxation = 1.6\n")
+    settings = MPCSettings.from_toml(path)
+    assert settings.horizon == 40 and settings.solver.max_iter == 50
+    osqp_kwargs = settings.solver.to_osqp()
+    assert osqp_kwargs["max_iter"] == 50 and osqp_kwargs["alpha"] == 1.6
+    assert osqp_kwargs["check_termination"] == OSQPOptions().check_interval
+    # Files written before the split keep loading: solver options at the top level.
+    path.write_text("horizon = 40\nmax_iter = 50\n")
+    assert MPCSettings.from_toml(path) == settings.replace(relaxation=1.8)
+    # A TOML round trip through to_dict keeps everything.
+    assert MPCSettings.from_mapping(settings.to_dict()) == settings
+    assert settings.replace(max_iter=7).solver.max_iter == 7
+    path.write_text("max_iter = 50\n[solver]\nmax_iter = 60\n")
+    with pytest.raises(ParameterError, match="twice.*max_iter"):
+        MPCSettings.from_toml(path)
+    path.write_text("[solver]\nmax_itre = 60\n")
+    with pytest.raises(ParameterError, match="max_itre"):
+        MPCSettings.from_toml(path)
+    with pytest.raises(ParameterError, match="relaxation"):
+        OSQPOptions(relaxation=2.0)
+    with pytest.raises(ParameterError, match="polishing"):
+        OSQPOptions(polishing=1)
 
 
 def test_build_assist_modes():

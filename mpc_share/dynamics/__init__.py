@@ -14,6 +14,7 @@ from mpc_share.dynamics._analysis import (
 )
 from mpc_share.dynamics._driver import (
     DRIVER_INPUTS,
+    DRIVER_LINEAR_OUTPUTS,
     DRIVER_STATES,
     TAU_P_FLOOR,
     build_driver,
@@ -84,6 +85,7 @@ __all__ = [
     "linear_far_angle",
     "DRIVER_STATES",
     "DRIVER_INPUTS",
+    "DRIVER_LINEAR_OUTPUTS",
     "TAU_P_FLOOR",
     "effective_tau_p",
     "visual_command",

@@ -7,8 +7,9 @@ from typing import Any
 import control
 import numpy as np
 
-from mpc_share.dynamics._driver import DRIVER_INPUTS, linearize_driver
-from mpc_share.dynamics._dvr import DVR_STATES, linearize
+from mpc_share.dynamics._driver import DRIVER_INPUTS, DRIVER_LINEAR_OUTPUTS, linearize_driver
+from mpc_share.dynamics._dvr import linearize
+from mpc_share.dynamics._model import DVR_STATES
 from mpc_share.params import DriverParams, VehicleParams
 
 __all__ = ["analyze", "open_loop_at_driver_torque"]
@@ -23,7 +24,7 @@ def open_loop_at_driver_torque(vehicle: VehicleParams, driver: DriverParams,
     returned system is ``L = −G`` for control's negative-feedback margin convention.
     """
     model = linearize(vehicle, driver, v)
-    i_dd, i_g = DVR_STATES.index("delta_dot"), DVR_STATES.index("gamma_d")
+    i_dd, i_g = DVR_STATES.slot("delta_dot"), DVR_STATES.slot("gamma_d")
     A = model.A.copy()
     B = np.zeros((A.shape[0], 1))
     B[i_dd, 0] = A[i_dd, i_g]  # 1/Is: where gamma_d drove the column
@@ -54,9 +55,10 @@ def analyze(vehicle: VehicleParams, driver: DriverParams, v: float, *, f_min: fl
     freq_hz = np.logspace(np.log10(f_min), np.log10(f_max), points)
     omega = 2 * np.pi * freq_hz
     bode: dict[str, Any] = {"frequency_hz": freq_hz.tolist()}
+    out = DRIVER_LINEAR_OUTPUTS.slot("gamma_d")
     for name in ("theta_far", "theta_near"):
-        j = DRIVER_INPUTS.index(name)
-        sys = control.ss(A, B[:, [j]], C[[0], :], D[[0], [j]].reshape(1, 1))
+        j = DRIVER_INPUTS.slot(name)
+        sys = control.ss(A, B[:, [j]], C[[out], :], D[[out], [j]].reshape(1, 1))
         response = sys.frequency_response(omega)
         mag = np.asarray(response.magnitude).ravel()
         phase = np.unwrap(np.asarray(response.phase).ravel())

@@ -17,6 +17,7 @@ from mpc_share.params import DriverParams
 __all__ = [
     "DRIVER_STATES",
     "DRIVER_INPUTS",
+    "DRIVER_LINEAR_OUTPUTS",
     "TAU_P_FLOOR",
     "effective_tau_p",
     "pade_time_constant",
@@ -29,6 +30,8 @@ __all__ = [
 
 DRIVER_STATES = SignalLayout(("x1", "x2", "gamma_d"))
 DRIVER_INPUTS = SignalLayout(("theta_near", "theta_far", "delta", "gamma_s", "gamma_a"))
+# Outputs of the linearised driver (:func:`linearize_driver`).
+DRIVER_LINEAR_OUTPUTS = SignalLayout(("gamma_d", "delta_ref"))
 
 # Below this processing delay (s) the Padé block is evaluated at the floor: its pole
 # −2/TAU_P_FLOOR = −2000 rad/s is far outside the driver's bandwidth, so the block is
@@ -96,7 +99,11 @@ def driver_rhs(x, u, p, v):
 
 
 def build_driver() -> ca.Function:
-    """``driver(x[3], u[5], p[8], v) -> (xdot[3], delta_ref)`` as a CasADi Function."""
+    """``driver(x, u, p, v) -> (xdot, delta_ref)`` as a CasADi Function.
+
+    ``x`` in :data:`DRIVER_STATES`, ``u`` in :data:`DRIVER_INPUTS`, ``p`` in
+    ``DriverParams.names()`` order, ``v`` the speed (m/s).
+    """
     x = DRIVER_STATES.sym("x")
     u = DRIVER_INPUTS.sym("u")
     p = ca.SX.sym("p", len(DriverParams.names()))
@@ -112,7 +119,8 @@ def _driver_jacobians() -> ca.Function:
     driver = build_driver()
     x, u, p, v = driver.sx_in()
     xdot, delta_ref = driver(x, u, p, v)
-    y = ca.vertcat(DRIVER_STATES.unpack(x)["gamma_d"], delta_ref)
+    y = DRIVER_LINEAR_OUTPUTS.pack({"gamma_d": DRIVER_STATES.unpack(x)["gamma_d"],
+                                    "delta_ref": delta_ref})
     zero = ca.vertcat(x, u)
     mats = [ca.substitute(ca.jacobian(e, w), zero, ca.DM.zeros(zero.shape))
             for e in (xdot, y) for w in (x, u)]
@@ -122,6 +130,7 @@ def _driver_jacobians() -> ca.Function:
 def linearize_driver(driver: DriverParams, v: float) -> tuple[np.ndarray, ...]:
     """The driver alone as ``(A, B, C, D)`` at speed ``v`` (m/s); it is linear.
 
-    Inputs ``DRIVER_INPUTS``; outputs ``(gamma_d [N·m], delta_ref [rad])``.
+    Inputs :data:`DRIVER_INPUTS`; outputs :data:`DRIVER_LINEAR_OUTPUTS`
+    (``gamma_d`` N·m, ``delta_ref`` rad).
     """
     return tuple(np.array(m) for m in _driver_jacobians()(driver.to_vector(), float(v)))

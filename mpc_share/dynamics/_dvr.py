@@ -46,7 +46,10 @@ def dvr_rhs(x, gamma_a, rho, f_w, p_v, p_d, v):
 
 @lru_cache(maxsize=1)
 def build_dvr() -> ca.Function:
-    """``dvr(x[9], gamma_a, rho, f_w, p_v, p_d, v) -> (xdot[9], out[5])``."""
+    """``dvr(x, gamma_a, rho, f_w, p_v, p_d, v) -> (xdot, out)``.
+
+    ``x`` in :data:`DVR_STATES`, ``out`` in :data:`DVR_OUTPUTS`; SI units.
+    """
     x = DVR_STATES.sym("x")
     u = {name: ca.SX.sym(name) for name in DVR_INPUTS}
     v = ca.SX.sym("v")
@@ -61,7 +64,7 @@ def build_dvr() -> ca.Function:
 
 @lru_cache(maxsize=1)
 def build_dvr_jacobians() -> ca.Function:
-    """``dvr_lin(p_v, p_d, v) -> (A[9x9], B[9x3], C[5x9], D[5x3])``.
+    """``dvr_lin(p_v, p_d, v) -> (A, B, C, D)`` of :data:`DVR_STATES`, inputs and outputs.
 
     B/D columns are :data:`DVR_INPUTS` (gamma_a, rho, f_w).
     The DVR model is linear in (x, u) at a fixed speed, so the Jacobians are exact.

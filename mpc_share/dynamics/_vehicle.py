@@ -151,7 +151,11 @@ def vehicle_rhs(x, u, p, v):
 
 
 def build_vehicle() -> ca.Function:
-    """``vehicle(x[6], u[4], p, v) -> (xdot[6], gamma_s)`` as a CasADi Function."""
+    """``vehicle(x, u, p, v) -> (xdot, gamma_s)`` as a CasADi Function.
+
+    ``x`` in :data:`VEHICLE_STATES`, ``u`` in :data:`VEHICLE_INPUTS`, ``p`` in
+    ``VehicleParams.names()`` order, ``v`` the speed (m/s).
+    """
     x = VEHICLE_STATES.sym("x")
     u = VEHICLE_INPUTS.sym("u")
     p = ca.SX.sym("p", len(VehicleParams.names()))

@@ -50,6 +50,7 @@ from mpc_share.codegen._export import (
     write_reference,
 )
 from mpc_share.mpc._controller import needs_new_model
+from mpc_share.mpc._estimator import MEASUREMENTS
 from mpc_share.mpc._settings import MPCSettings
 from mpc_share.params import load_driver, load_vehicle
 from mpc_share.road._track import load_track
@@ -209,14 +210,14 @@ def _qp_sequence(run: ReferenceRun, controller) -> list[tuple[int, tuple, tuple]
     for k in range(run.steps):
         meas, t = run.measurements[k], float(run.t[k])
         h = st.dt if t_last is None else t - t_last
-        accepted = np.all(np.isfinite(meas)) and meas[0] > 0 and h > 0
+        v = float(MEASUREMENTS.unpack(meas)["v"])
+        accepted = np.all(np.isfinite(meas)) and v > 0 and h > 0
         if accepted:
             t_last = t
             if est is None:
                 est = np.array(est_fn.init_function(meas)).ravel()
             est_next, x0 = est_fn.function(est, meas, h)
             est = np.array(est_next).ravel()
-            v = float(meas[0])
             if needs_new_model(v_model, v, st):
                 v_model = min(max(v, st.v_min), st.v_max)
                 model = f.model(v_model)

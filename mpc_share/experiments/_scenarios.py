@@ -299,9 +299,11 @@ def prediction_errors(scenario: Scenario, settings: MPCSettings | None = None,
     ``gamma_d_end``, ``y_cg_rms``, ``y_cg_end``).
     """
     from mpc_share.dynamics._dvr import discretize
+    from mpc_share.dynamics._model import DVR_STATES
+    from mpc_share.dynamics._vehicle import cg_offset
     from mpc_share.mpc._controller import TrackPreview
     from mpc_share.mpc._estimator import DriverStateEstimator
-    from mpc_share.mpc._formulation import prediction_models
+    from mpc_share.mpc._formulation import PREDICTION_VIEWS, prediction_models
 
     vehicle = vehicle or load_vehicle()
     settings = settings or MPCSettings()
@@ -316,6 +318,7 @@ def prediction_errors(scenario: Scenario, settings: MPCSettings | None = None,
     states = np.array([estimator.update(m, settings.dt) for m in meas])
     A, B = (np.array(M) for M in prediction_models(vehicle, model_driver)["dvr"](
         scenario.speed))
+    inputs = PREDICTION_VIEWS["dvr"].inputs
     Ad, Bd = discretize(A, B, settings.dt)
     N = settings.horizon
     gamma_d = np.array([m["gamma_d"] for m in meas])
@@ -330,8 +333,10 @@ def prediction_errors(scenario: Scenario, settings: MPCSettings | None = None,
             x = states[i].copy()
             pred = np.empty((N, 2))
             for k in range(N):
-                x = Ad @ x + Bd @ np.array([0.0, rho[k], theta_far[k]])
-                pred[k] = x[8], x[3] - vehicle.l_s * x[2]
+                x = Ad @ x + Bd @ inputs.pack({"gamma_a": 0.0, "rho": rho[k],
+                                               "theta_far": theta_far[k]})
+                state = DVR_STATES.unpack(x)
+                pred[k] = state["gamma_d"], cg_offset(state["psi_L"], state["y_L"], vehicle.l_s)
             err_gd.append(pred[:, 0] - gamma_d[i + 1:i + 1 + N])
             err_y.append(pred[:, 1] - y_cg[i + 1:i + 1 + N])
         e_gd, e_y = np.array(err_gd), np.array(err_y)

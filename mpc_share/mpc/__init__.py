@@ -38,10 +38,12 @@ from mpc_share.mpc._settings import (
     FAR_PREVIEWS,
     STRUCTURES,
     MPCSettings,
+    OSQPOptions,
 )
 
 __all__ = [
     "MPCSettings",
+    "OSQPOptions",
     "FAR_PREVIEWS",
     "STRUCTURES",
     "OSQP_INFTY",

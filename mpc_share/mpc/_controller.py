@@ -42,23 +42,10 @@ SOLVED = int(osqp.SolverStatus.OSQP_SOLVED)
 
 
 def osqp_settings(settings: MPCSettings) -> dict[str, float | int | bool]:
-    """OSQP options of the controller (also what an embedded OSQP must be generated with).
-
-    Measured on closed-loop QP sequences (``benchmarks/mpc_step_timing.py``):
-    over-relaxation 1.8 and a rho-update interval of 10 iterations cut the p99 from ~190
-    to ~90 iterations (50 free torques); with 10 torque moves, checking termination every
-    5th iteration (``check_interval``) instead of every one cuts the p99 solve time from
-    ~160 to ~100 µs (a check costs about one iteration), while the median solve, which
-    then takes 5 iterations instead of 1, grows from ~9 to ~19 µs. Other rho, sigma,
-    scaling and tolerance values were no better. An interval in iterations (OSQP's
-    default 0 is based on timing) keeps the iterates deterministic, hence reproducible by
-    generated C.
-    """
-    return {"max_iter": settings.max_iter, "eps_abs": settings.eps_abs,
-            "eps_rel": settings.eps_rel, "polishing": False, "warm_starting": True,
-            "adaptive_rho": True, "adaptive_rho_interval": settings.rho_interval,
-            "check_termination": settings.check_interval, "alpha": 1.8, "scaling": 10,
-            "verbose": False}
+    """OSQP options of the controller (also what an embedded OSQP must be generated with):
+    ``settings.solver`` as ``osqp.OSQP.setup`` keywords (see
+    :class:`~mpc_share.mpc.OSQPOptions`)."""
+    return settings.solver.to_osqp()
 
 
 class _Fast:
@@ -255,13 +242,14 @@ class SharedControlMPC:
 
     def solve(self, t: float, measurement: dict[str, float]) -> StepResult:
         """One MPC step: estimate, update the QP, solve, apply limits or fall back."""
-        meas = np.array([measurement.get(name, np.nan) for name in MEASUREMENTS], dtype=float)
+        meas = MEASUREMENTS.pack(measurement, default=np.nan)
         s = float(measurement.get("s", np.nan))
         h = self.period if self._t_last is None else float(t - self._t_last)
+        named = MEASUREMENTS.unpack(meas)
+        v = float(named["v"])
         if not (np.all(np.isfinite(meas)) and np.isfinite(s) and np.isfinite(t)
-                and meas[0] > 0 and h > 0):
+                and v > 0 and h > 0):
             return self._fallback(NO_QP, 0, 0.0)  # estimator and clock left untouched
-        v = float(meas[0])
         self._t_last = float(t)
         if self._est is None:
             self._est = self._estimate_init(meas)[0].copy()
@@ -269,7 +257,7 @@ class SharedControlMPC:
         self._est = est_next.copy()
         if needs_new_model(self._v_model, v, self.settings):
             self.set_speed(v)
-        rho, theta_far = self.preview(s, v, float(measurement["y_cg"]), float(meas[2]))
+        rho, theta_far = self.preview(s, v, float(named["y_cg"]), float(named["theta_far"]))
         q, l, u = self._vectors(x0, self.gamma_a, rho, theta_far, self.y_max,
                                 self._model_values)
         solver = self._solver

@@ -1,4 +1,6 @@
-"""Settings of the shared-control MPC (SPEC §9) as a documented, validated dataclass.
+"""Settings of the shared-control MPC (SPEC §9): the problem (:class:`MPCSettings`) apart
+from the options of the solver that runs it (:class:`OSQPOptions`, its ``solver`` field),
+as documented, validated dataclasses.
 
 Weights are inverse squares of "acceptable" sizes, so that a cost of 1 means one
 acceptable deviation during one step: the default ``q_y = 25 = 1/(0.2 m)²`` penalises a
@@ -12,18 +14,148 @@ a stronger sharing weight lets the distraction scenario drift further.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields, replace
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
 from mpc_share.params import ParameterError, read_toml
 
-__all__ = ["MPCSettings", "FAR_PREVIEWS", "STRUCTURES"]
+__all__ = ["MPCSettings", "OSQPOptions", "FAR_PREVIEWS", "STRUCTURES"]
 
 # How the controller previews the far angle the driver will see over the horizon.
 FAR_PREVIEWS = ("tangent", "held", "linear")
 # QP transcriptions (see mpc_share.mpc._formulation).
 STRUCTURES = ("condensed", "sparse")
+
+
+def _check_numbers(settings: Any, positive: tuple[str, ...], nonnegative: tuple[str, ...],
+                   skip: tuple[str, ...] = ()) -> None:
+    """Validate and normalise the numeric fields of a settings dataclass (in place).
+
+    Every field not in ``skip`` must be a finite number (``bool`` fields a bool); ``int``
+    fields are stored as ``int``, the others as ``float``.
+    """
+    kind = type(settings).__name__
+    for f in fields(settings):
+        if f.name in skip:
+            continue
+        value = getattr(settings, f.name)
+        if f.type in ("bool", bool):
+            if not isinstance(value, bool):
+                raise ParameterError(f"{kind}.{f.name} must be true or false, got {value!r}")
+            continue
+        if isinstance(value, bool) or not isinstance(value, (int, float)) \
+                or not math.isfinite(value):
+            raise ParameterError(f"{kind}.{f.name} must be a finite number, got {value!r}")
+        if f.type in ("int", int):
+            if value != int(value):
+                raise ParameterError(f"{kind}.{f.name} must be an integer, got {value}")
+            object.__setattr__(settings, f.name, int(value))
+        else:
+            object.__setattr__(settings, f.name, float(value))
+    for name in positive:
+        if not getattr(settings, name) > 0:
+            raise ParameterError(f"{kind}.{name} must be > 0, got {getattr(settings, name)}")
+    for name in nonnegative:
+        if getattr(settings, name) < 0:
+            raise ParameterError(f"{kind}.{name} must be >= 0, got {getattr(settings, name)}")
+
+
+@dataclass(frozen=True)
+class OSQPOptions:
+    """Options of the OSQP solver that runs the MPC's QP (not part of the problem).
+
+    They are what :class:`~mpc_share.mpc.SharedControlMPC` sets OSQP up with and what the
+    embedded OSQP of the C export is generated with (:meth:`to_osqp`). Measured on
+    closed-loop QP sequences (``benchmarks/mpc_step_timing.py``): over-relaxation 1.8 and
+    a rho-update interval of 10 iterations cut the p99 from ~190 to ~90 iterations (50
+    free torques); with 10 torque moves, checking termination every 5th iteration instead
+    of every one cuts the p99 solve time from ~160 to ~100 µs (a check costs about one
+    iteration), while the median solve, which then takes 5 iterations instead of 1, grows
+    from ~9 to ~19 µs. Other rho, sigma, scaling and tolerance values were no better.
+
+    Attributes
+    ----------
+    max_iter : int
+        OSQP iteration cap; hitting it triggers the fallback.
+    eps_abs, eps_rel : float
+        OSQP absolute / relative tolerances.
+    rho_interval : int
+        OSQP adaptive-rho interval in iterations (a fixed count keeps runs deterministic
+        and identical to the generated C solver; 0 would make it depend on timing).
+    check_interval : int
+        OSQP checks termination every this many iterations. A check (residual norms,
+        three matrix-vector products) costs about as much as an iteration; checking every
+        5th cuts the time of the long solves that set the p99 by about a third (measured
+        160 → 102 µs), at the price of 5 iterations for the solves that would stop after 1.
+    relaxation : float
+        ADMM over-relaxation in (0, 2), -: OSQP's ``alpha`` (renamed, as ``alpha`` is the
+        sharing level of :class:`MPCSettings`).
+    scaling : int
+        Ruiz equilibration iterations of the problem data (0 = none).
+    polishing : bool
+        Refine the solution by an extra linear solve (off: it costs more than it brings).
+    warm_starting : bool
+        Start every solve from the previous iterate (the controller relies on it).
+    adaptive_rho : bool
+        Update the ADMM step ``rho`` every ``rho_interval`` iterations.
+
+    Examples
+    --------
+    >>> OSQPOptions(max_iter=100).to_osqp()["max_iter"]
+    100
+    """
+
+    max_iter: int = 400
+    eps_abs: float = 1e-3
+    eps_rel: float = 1e-3
+    rho_interval: int = 10
+    check_interval: int = 5
+    relaxation: float = 1.8
+    scaling: int = 10
+    polishing: bool = False
+    warm_starting: bool = True
+    adaptive_rho: bool = True
+
+    def __post_init__(self) -> None:
+        _check_numbers(self, positive=("max_iter", "eps_abs", "rho_interval", "check_interval"),
+                       nonnegative=("eps_rel", "scaling"))
+        if not 0 < self.relaxation < 2:
+            raise ParameterError(f"OSQPOptions.relaxation must be in (0, 2), got "
+                                 f"{self.relaxation}")
+
+    def to_osqp(self) -> dict[str, float | int | bool]:
+        """The keyword arguments of ``osqp.OSQP.setup`` (OSQP's own option names)."""
+        return {"max_iter": self.max_iter, "eps_abs": self.eps_abs, "eps_rel": self.eps_rel,
+                "polishing": self.polishing, "warm_starting": self.warm_starting,
+                "adaptive_rho": self.adaptive_rho, "adaptive_rho_interval": self.rho_interval,
+                "check_termination": self.check_interval, "alpha": self.relaxation,
+                "scaling": self.scaling, "verbose": False}
+
+    def replace(self, **changes: Any) -> OSQPOptions:
+        """A validated copy with some options changed; unknown names raise ``TypeError``."""
+        return replace(self, **changes)
+
+    @classmethod
+    def from_mapping(cls, data: Mapping[str, Any], source: str = "settings") -> OSQPOptions:
+        """Build from a mapping; unknown keys are an error naming them."""
+        return cls(**_known(cls, data, f"solver option(s) in {source}"))
+
+
+def _known(cls: type, data: Mapping[str, Any], what: str) -> dict[str, Any]:
+    """``data`` as keyword arguments of ``cls``; unknown keys raise ``ParameterError``."""
+    known = {f.name for f in fields(cls)}
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise ParameterError(f"unknown {what}: {', '.join(unknown)} "
+                             f"(expected some of {', '.join(sorted(known))})")
+    return dict(data)
+
+
+SOLVER_KEYS = tuple(f.name for f in fields(OSQPOptions))
+"""Solver option names; also accepted at the top level of a settings mapping (the layout
+of older settings files) and by :meth:`MPCSettings.replace`."""
 
 
 @dataclass(frozen=True)
@@ -88,18 +220,8 @@ class MPCSettings:
         speed of the current matrices, m/s.
     v_min, v_max : float
         Speed range the discretisation is built and verified for, m/s.
-    max_iter : int
-        OSQP iteration cap; hitting it triggers the fallback.
-    eps_abs, eps_rel : float
-        OSQP absolute / relative tolerances.
-    rho_interval : int
-        OSQP adaptive-rho interval in iterations (a fixed count keeps runs deterministic
-        and identical to the generated C solver; 0 would make it depend on timing).
-    check_interval : int
-        OSQP checks termination every this many iterations. A check (residual norms,
-        three matrix-vector products) costs about as much as an iteration; checking every
-        5th cuts the time of the long solves that set the p99 by about a third (measured
-        160 → 102 µs), at the price of 5 iterations for the solves that would stop after 1.
+    solver : OSQPOptions
+        Options of the QP solver (iteration cap, tolerances, ...), apart from the problem.
     """
 
     dt: float = 0.04
@@ -122,41 +244,21 @@ class MPCSettings:
     speed_tolerance: float = 0.05
     v_min: float = 8.0
     v_max: float = 35.0
-    max_iter: int = 400
-    eps_abs: float = 1e-3
-    eps_rel: float = 1e-3
-    rho_interval: int = 10
-    check_interval: int = 5
+    solver: OSQPOptions = field(default_factory=OSQPOptions)
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            value = getattr(self, f.name)
-            choices = {"far_preview": FAR_PREVIEWS, "structure": STRUCTURES}.get(f.name)
-            if choices is not None:
-                if value not in choices:
-                    raise ParameterError(f"MPCSettings.{f.name} must be one of "
-                                         f"{', '.join(choices)}, got {value!r}")
-                continue
-            if isinstance(value, bool) or not isinstance(value, (int, float)) \
-                    or not math.isfinite(value):
-                raise ParameterError(f"MPCSettings.{f.name} must be a finite number, "
-                                     f"got {value!r}")
-            if f.type in ("int", int):
-                if value != int(value):
-                    raise ParameterError(f"MPCSettings.{f.name} must be an integer, got {value}")
-                object.__setattr__(self, f.name, int(value))
-            else:
-                object.__setattr__(self, f.name, float(value))
-        positive = ("dt", "horizon", "q_y", "gamma_a_max", "rate_max", "lane_penalty",
-                    "speed_tolerance", "v_min", "max_iter", "eps_abs", "rho_interval",
-                    "check_interval")
-        for name in positive:
-            if not getattr(self, name) > 0:
-                raise ParameterError(f"MPCSettings.{name} must be > 0, got {getattr(self, name)}")
-        for name in ("torque_moves", "q_psi", "w_share", "r_gamma", "r_rate", "terminal_factor",
-                     "lane_backoff", "lane_penalty_quad", "eps_rel"):
-            if getattr(self, name) < 0:
-                raise ParameterError(f"MPCSettings.{name} must be >= 0, got {getattr(self, name)}")
+        for name, choices in (("far_preview", FAR_PREVIEWS), ("structure", STRUCTURES)):
+            if getattr(self, name) not in choices:
+                raise ParameterError(f"MPCSettings.{name} must be one of {', '.join(choices)}, "
+                                     f"got {getattr(self, name)!r}")
+        if not isinstance(self.solver, OSQPOptions):
+            raise ParameterError(f"MPCSettings.solver must be OSQPOptions, got {self.solver!r}")
+        _check_numbers(
+            self, skip=("far_preview", "structure", "solver"),
+            positive=("dt", "horizon", "q_y", "gamma_a_max", "rate_max", "lane_penalty",
+                      "speed_tolerance", "v_min"),
+            nonnegative=("torque_moves", "q_psi", "w_share", "r_gamma", "r_rate",
+                         "terminal_factor", "lane_backoff", "lane_penalty_quad"))
         if not 0 < self.alpha < 1:
             raise ParameterError(f"MPCSettings.alpha must be in (0, 1), got {self.alpha}")
         if not self.v_max > self.v_min:
@@ -174,28 +276,54 @@ class MPCSettings:
         return self.rate_max * self.dt
 
     def replace(self, **changes: Any) -> MPCSettings:
-        """A validated copy with some fields changed; unknown names raise ``TypeError``."""
+        """A validated copy with some fields changed; unknown names raise ``TypeError``.
+
+        Solver option names (:class:`OSQPOptions`) change the ``solver`` field.
+        """
+        solver = {name: changes.pop(name) for name in SOLVER_KEYS if name in changes}
+        if solver:
+            changes["solver"] = changes.get("solver", self.solver).replace(**solver)
         return replace(self, **changes)
 
     def to_dict(self) -> dict[str, Any]:
-        """The settings as a plain ``dict`` (TOML/JSON friendly)."""
+        """The settings as a plain ``dict`` (TOML/JSON friendly; the solver options as a
+        ``solver`` sub-table)."""
         return asdict(self)
 
     @classmethod
-    def from_mapping(cls, data: dict[str, Any], source: str = "settings") -> MPCSettings:
-        """Build from a mapping; unknown keys are an error naming them."""
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ParameterError(f"unknown MPC setting(s) in {source}: {', '.join(unknown)} "
-                                 f"(expected some of {', '.join(sorted(known))})")
-        return cls(**data)
+    def from_mapping(cls, data: Mapping[str, Any], source: str = "settings") -> MPCSettings:
+        """Build from a mapping; unknown keys are an error naming them.
+
+        Solver options go in a ``solver`` table; for files written before the split they
+        are accepted at the top level too (not both ways for one option).
+        """
+        data = dict(data)
+        table = data.pop("solver", {})
+        if not isinstance(table, Mapping):
+            raise ParameterError(f"'solver' in {source} must be a table of solver options")
+        flat = {name: data.pop(name) for name in SOLVER_KEYS if name in data}
+        twice = sorted(set(flat) & set(table))
+        if twice:
+            raise ParameterError(f"solver option(s) given twice in {source}: {', '.join(twice)}")
+        problem = _known(cls, data, f"MPC setting(s) in {source}")
+        return cls(**problem, solver=OSQPOptions.from_mapping({**table, **flat}, source))
 
     @classmethod
     def from_toml(cls, path: str | Path) -> MPCSettings:
-        """Load from a TOML file of ``key = value`` lines (any subset of the fields).
+        """Load from a TOML file of ``key = value`` lines (any subset of the fields) and an
+        optional ``[solver]`` table of solver options.
 
-        A ``[mpc]`` table is accepted too, so the settings can live in a larger file.
+        A ``[mpc]`` table (with ``[mpc.solver]``) is accepted too, so the settings can live
+        in a larger file.
+
+        Examples
+        --------
+        >>> import pathlib, tempfile
+        >>> path = pathlib.Path(tempfile.mkdtemp()) / "mpc.toml"
+        >>> _ = path.write_text("horizon = 40\n[solver]\nmax_iter = 200\n")
+        >>> st = MPCSettings.from_toml(path)
+        >>> st.horizon, st.solver.max_iter
+        (40, 200)
         """
         data = read_toml(path, "MPC settings")
         if isinstance(data.get("mpc"), dict) and len(data) == 1:
