@@ -19,6 +19,9 @@ import numpy as np
 
 __all__ = [
     "ParameterError",
+    "ParamSpec",
+    "DRIVER_PARAMETERS",
+    "DRIVER_UNITS",
     "VehicleParams",
     "DriverParams",
     "load_vehicle",
@@ -196,6 +199,50 @@ class VehicleParams(_Params):
 
 
 @dataclass(frozen=True)
+class ParamSpec:
+    """What is known of one driver parameter, besides its value.
+
+    Attributes
+    ----------
+    unit : str
+        SI unit, for reports (``-`` for a pure number).
+    bounds : (float, float)
+        Default search bounds of identification, in ``unit``.
+    scale : float
+        Typical magnitude, in ``unit``: identification works with ``value / scale``.
+    sign : str
+        ``positive`` (``> 0``) or ``nonnegative`` (``>= 0``): what a parameter set must
+        satisfy.
+    """
+
+    unit: str
+    bounds: tuple[float, float]
+    scale: float
+    sign: str
+
+
+DRIVER_PARAMETERS: dict[str, ParamSpec] = {
+    "Kp": ParamSpec("-", (0.0, 10.0), 1.0, "nonnegative"),
+    "Kc": ParamSpec("m/s", (0.0, 60.0), 10.0, "nonnegative"),
+    "T_I": ParamSpec("s", (0.05, 5.0), 1.0, "positive"),
+    "T_L": ParamSpec("s", (0.0, 10.0), 1.0, "nonnegative"),
+    "tau_p": ParamSpec("s", (0.0, 0.3), 0.1, "nonnegative"),
+    "Kr": ParamSpec("N·m·s/rad", (0.0, 5.0), 1.0, "nonnegative"),
+    "Kt": ParamSpec("N·m/rad", (0.0, 50.0), 10.0, "nonnegative"),
+    "T_N": ParamSpec("s", (0.01, 1.0), 0.1, "positive"),
+}
+"""Metadata of the driver parameters (SPEC §3), in :meth:`DriverParams.names` order: the
+one table that validation, reports and identification (bounds, scaling) read."""
+
+DRIVER_UNITS = {name: spec.unit for name, spec in DRIVER_PARAMETERS.items()}
+"""Unit of each driver parameter, for reports."""
+
+
+def _with_sign(sign: str) -> tuple[str, ...]:
+    return tuple(name for name, spec in DRIVER_PARAMETERS.items() if spec.sign == sign)
+
+
+@dataclass(frozen=True)
 class DriverParams(_Params):
     """Cybernetic driver model of Mars et al. (2011), SPEC §3.
 
@@ -219,8 +266,8 @@ class DriverParams(_Params):
     Kt: float = 12.0
     T_N: float = 0.10
 
-    _positive: ClassVar[tuple[str, ...]] = ("T_I", "T_N")
-    _nonnegative: ClassVar[tuple[str, ...]] = ("Kp", "Kc", "T_L", "tau_p", "Kr", "Kt")
+    _positive: ClassVar[tuple[str, ...]] = _with_sign("positive")
+    _nonnegative: ClassVar[tuple[str, ...]] = _with_sign("nonnegative")
 
     @classmethod
     def _kind(cls) -> str:
@@ -230,12 +277,6 @@ class DriverParams(_Params):
     def _ignored_keys(cls) -> tuple[str, ...]:
         return ("angle_fit_percent",)
 
-
-# Units for reports, one per parameter (SPEC §3).
-DRIVER_UNITS = {
-    "Kp": "-", "Kc": "m/s", "T_I": "s", "T_L": "s", "tau_p": "s",
-    "Kr": "N·m·s/rad", "Kt": "N·m/rad", "T_N": "s",
-}
 
 
 def read_toml(path: str | Path, kind: str,

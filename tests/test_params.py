@@ -70,3 +70,26 @@ def test_vehicle_derived_quantities():
     v = load_vehicle()
     assert v.cf == pytest.approx(52000.0)
     assert v.T_sb == pytest.approx(2 * 0.13 * 52000 * 0.185 / 16)
+
+
+def test_driver_parameter_table_drives_validation_and_identification():
+    from mpc_share.identification import DEFAULT_BOUNDS
+    from mpc_share.identification._shooting import PARAM_SCALE
+    from mpc_share.params import DRIVER_PARAMETERS, DRIVER_UNITS
+
+    assert list(DRIVER_PARAMETERS) == DriverParams.names()
+    assert DRIVER_UNITS["Kr"] == "N·m·s/rad" and DRIVER_UNITS["Kp"] == "-"
+    assert DEFAULT_BOUNDS["T_I"] == (0.05, 5.0)
+    assert PARAM_SCALE.tolist() == [1.0, 10.0, 1.0, 1.0, 0.1, 1.0, 10.0, 0.1]
+    for name, spec in DRIVER_PARAMETERS.items():
+        low, high = spec.bounds
+        for set_name in ("default", "S1", "S2", "S3", "S4", "S5"):
+            assert low <= getattr(load_driver(f"paper:{set_name}"), name) <= high
+        # The sign in the table is what a parameter set must satisfy.
+        with pytest.raises(ParameterError, match=name):
+            DriverParams().replace(**{name: -1.0})
+        if spec.sign == "positive":
+            with pytest.raises(ParameterError, match=name):
+                DriverParams().replace(**{name: 0.0})
+        else:
+            assert getattr(DriverParams().replace(**{name: 0.0}), name) == 0.0

@@ -42,7 +42,7 @@ from mpc_share.identification._statistics import (
     score_covariance,
 )
 from mpc_share.logs._io import LogError, check_ranges, resample
-from mpc_share.params import DriverParams, ParameterError, VehicleParams
+from mpc_share.params import DRIVER_PARAMETERS, DriverParams, ParameterError, VehicleParams
 
 __all__ = [
     "DEFAULT_BOUNDS",
@@ -57,10 +57,9 @@ __all__ = [
 PARAM_NAMES = tuple(DriverParams.names())
 
 DEFAULT_BOUNDS: dict[str, tuple[float, float]] = {
-    "Kp": (0.0, 10.0), "Kc": (0.0, 60.0), "T_I": (0.05, 5.0), "T_L": (0.0, 10.0),
-    "tau_p": (0.0, 0.3), "Kr": (0.0, 5.0), "Kt": (0.0, 50.0), "T_N": (0.01, 1.0),
-}
-"""Search bounds of each parameter (SPEC §3 units) unless ``bounds`` overrides them."""
+    name: spec.bounds for name, spec in DRIVER_PARAMETERS.items()}
+"""Search bounds of each parameter (SPEC §3 units) unless ``bounds`` overrides them
+(from :data:`mpc_share.params.DRIVER_PARAMETERS`)."""
 
 OUTPUT_MODES = {"both": ("gamma_d", "delta_sw"), "torque": ("gamma_d",)}
 """``outputs`` choices and the log columns each fits."""

@@ -23,12 +23,13 @@ import numpy as np
 
 from mpc_share.identification._model import IdentModel, solver_threads
 from mpc_share.logs._io import LogError
+from mpc_share.params import DRIVER_PARAMETERS, DriverParams
 
 __all__ = ["PARAM_SCALE", "Progress", "Segment", "initial_states", "MultipleShooting"]
 
-PARAM_SCALE = np.array([1.0, 10.0, 1.0, 1.0, 0.1, 1.0, 10.0, 0.1])
-"""Typical magnitude of each driver parameter (SPEC §3 units): the NLP works with
-``p / PARAM_SCALE``."""
+PARAM_SCALE = np.array([DRIVER_PARAMETERS[name].scale for name in DriverParams.names()])
+"""Typical magnitude of each driver parameter (SPEC §3 units, from
+:data:`mpc_share.params.DRIVER_PARAMETERS`): the NLP works with ``p / PARAM_SCALE``."""
 
 Progress = Callable[[int, float, float], None]
 """``progress(iteration, objective, infeasibility)`` called at every IPOPT iteration."""
@@ -163,7 +164,7 @@ class MultipleShooting:
         vp = V[:n_free]
         nodes = ca.reshape(V[n_free:], nx, n_nodes)
         p_full = ca.vertcat(*[vp[free.index(i)] * PARAM_SCALE[i] if i in free
-                              else ca.MX(float(fixed_values[i])) for i in range(8)])
+                              else ca.MX(float(fixed_values[i])) for i in range(PARAM_SCALE.size)])
         physical = ca.mtimes(ca.diag(ca.DM(self.z_scale)), nodes)
         u0, u1 = ca.DM(inputs[:, starts]), ca.DM(inputs[:, starts + 1])
         here = physical[:, starts.tolist()]
