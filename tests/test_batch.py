@@ -8,61 +8,36 @@ import pytest
 from mpc_share.identification import BatchOptions, find_logs, identify_batch, result_path
 from mpc_share.logs import write_log
 from mpc_share.params import load_driver, load_vehicle
-from mpc_share.road import load_track
-from mpc_share.sim import simulate, sinusoidal_profile
 
 
-def _make_logs(folder, drivers=("S1", "S3", "S5"), duration=80.0):
-    track, vehicle = load_track("meander"), load_vehicle()
-    profile = sinusoidal_profile(40 / 3.6, 80 / 3.6, 20.0, duration + 5)
-    paths = []
-    for i, name in enumerate(drivers):
-        log = simulate(track, vehicle, load_driver(f"paper:{name}"), profile,
-                       duration=duration, motor_noise=0.3, measurement_noise=0.005,
-                       seed=i).log
-        path = folder / f"driver_{name}.csv"
-        write_log(path, log)
-        paths.append(path)
-    return paths
-
-
-@pytest.fixture(scope="module")
-def logs(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("logs")
-    _make_logs(folder)
-    (folder / "broken.csv").write_text("t,v\n0,1\n0.01,1\n")
-    (folder / "notes.txt").write_text("not a log")
-    return folder
-
-
-def test_batch_writes_results_and_skips_failures(logs, tmp_path):
+def test_batch_writes_results_and_skips_failures(batch_logs, tmp_path):
     seen = []
-    rows = identify_batch(find_logs(logs), tmp_path, BatchOptions(), jobs=2,
+    rows = identify_batch(find_logs(batch_logs), tmp_path, BatchOptions(), jobs=2,
                           progress=lambda done, total, row: seen.append((done, total)))
     assert [r["file"] for r in rows] == ["broken.csv", "driver_S1.csv", "driver_S3.csv",
                                          "driver_S5.csv"]
     broken = rows[0]
     assert broken["status"] == "failed" and "missing" in broken["error"]
-    assert not result_path(tmp_path, logs / "broken.csv").exists()
+    assert not result_path(tmp_path, batch_logs / "broken.csv").exists()
     for row, name in zip(rows[1:], ("S1", "S3", "S5"), strict=True):
         assert row["status"] == "ok"
         truth = load_driver(f"paper:{name}")
         assert row["Kt"] == pytest.approx(truth.Kt, rel=0.05)
-        result = json.loads(result_path(tmp_path, logs / row["file"]).read_text())
+        result = json.loads(result_path(tmp_path, batch_logs / row["file"]).read_text())
         assert result["params"]["Kt"]["value"] == pytest.approx(row["Kt"])
     assert seen[-1] == (4, 4)
     with open(tmp_path / "summary.csv") as handle:
         table = list(csv.DictReader(handle))
     assert [r["file"] for r in table] == [r["file"] for r in rows]
     # a rerun skips what is done and keeps the same table
-    again = identify_batch(find_logs(logs), tmp_path, BatchOptions(), jobs=1)
+    again = identify_batch(find_logs(batch_logs), tmp_path, BatchOptions(), jobs=1)
     assert [r["status"] for r in again[1:]] == ["ok (done before)"] * 3
     assert again[1]["Kt"] == pytest.approx(rows[1]["Kt"])
 
 
-def test_dask_local_cluster_gives_the_same_table(logs, tmp_path):
+def test_dask_local_cluster_gives_the_same_table(batch_logs, tmp_path):
     pytest.importorskip("distributed")
-    paths = [p for p in find_logs(logs) if p.name != "broken.csv"][:2]
+    paths = [p for p in find_logs(batch_logs) if p.name != "broken.csv"][:2]
     local = identify_batch(paths, tmp_path / "local", BatchOptions(), jobs=1)
     dask = identify_batch(paths, tmp_path / "dask", BatchOptions(), jobs=2, dask="local")
     for a, b in zip(local, dask, strict=True):
@@ -78,11 +53,11 @@ def test_find_logs_errors(tmp_path):
     assert find_logs(str(tmp_path / "*.parquet"))[0].name == "a.parquet"
 
 
-def test_cli_per_log(logs, tmp_path, capsys):
+def test_cli_per_log(batch_logs, tmp_path, capsys):
     from mpc_share.cli import main
 
     out = tmp_path / "results"
-    code = main(["identify", str(logs), "--per-log", "--jobs", "2", "--out", str(out),
+    code = main(["identify", str(batch_logs), "--per-log", "--jobs", "2", "--out", str(out),
                  "--quiet"])
     err = capsys.readouterr().err
     assert code == 0
@@ -90,27 +65,27 @@ def test_cli_per_log(logs, tmp_path, capsys):
     assert sorted(p.name for p in out.glob("*.json")) == ["driver_S1.json", "driver_S3.json",
                                                          "driver_S5.json"]
     assert (out / "summary.csv").exists()
-    code = main(["identify", str(logs / "broken.csv"), "--per-log", "--out", str(out / "b")])
+    code = main(["identify", str(batch_logs / "broken.csv"), "--per-log", "--out", str(out / "b")])
     assert code == 2  # every log failed: bad input
-    code = main(["identify", str(logs), "--per-log", "--out", str(out / "r.json")])
+    code = main(["identify", str(batch_logs), "--per-log", "--out", str(out / "r.json")])
     assert code == 2 and "--out DIR" in capsys.readouterr().err
 
 
-def test_same_log_in_every_format_gives_identical_results(logs, tmp_path):
+def test_same_log_in_every_format_gives_identical_results(batch_logs, tmp_path):
     pytest.importorskip("asammdf")
     from asammdf import MDF, Signal
 
     from mpc_share.identification import identify
     from mpc_share.logs import read_log
 
-    log = read_log(logs / "driver_S1.csv")
+    log = read_log(batch_logs / "driver_S1.csv")
     write_log(tmp_path / "log.parquet", log)
     mdf = MDF(version="4.10")
     mdf.append([Signal(samples=log[name], timestamps=log["t"], name=name)
                 for name in log if name != "t"])
     mdf.save(tmp_path / "log.mf4", overwrite=True)
     results = [identify(read_log(path), load_vehicle()).to_dict()
-               for path in (logs / "driver_S1.csv", tmp_path / "log.parquet",
+               for path in (batch_logs / "driver_S1.csv", tmp_path / "log.parquet",
                             tmp_path / "log.mf4")]
     for other in results[1:]:
         for name, est in results[0]["params"].items():

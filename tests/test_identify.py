@@ -22,15 +22,11 @@ from mpc_share.logs import LogError, write_log
 from mpc_share.params import load_driver, load_vehicle
 from mpc_share.road import load_track
 from mpc_share.sim import simulate
+from tests.conftest import varying_speed
 
 VEH = load_vehicle()
 TRACK = load_track("meander")
 NAMES = ("Kp", "Kc", "T_I", "T_L", "tau_p", "Kr", "Kt", "T_N")
-
-
-def varying_speed(t):
-    """40–90 km/h, period 40 s (m/s)."""
-    return (65.0 + 25.0 * np.sin(2 * np.pi * np.asarray(t) / 40.0)) / 3.6
 
 
 def assert_recovered(result, truth, rel=0.05, tau_abs=0.01, skip=()):
@@ -42,22 +38,6 @@ def assert_recovered(result, truth, rel=0.05, tau_abs=0.01, skip=()):
             assert abs(value - true) <= tau_abs, (name, value, true)
         else:
             assert value == pytest.approx(true, rel=rel), (name, value, true)
-
-
-@pytest.fixture(scope="module")
-def varying_log():
-    """S2 on meander, 60 s at 40–90 km/h, motor and sensor noise."""
-    return simulate(TRACK, VEH, load_driver("paper:S2"), varying_speed, duration=60.0,
-                    s_start=TRACK.marker("P1"), motor_noise=0.5, measurement_noise=0.005,
-                    seed=11).log
-
-
-@pytest.fixture(scope="module")
-def constant_log():
-    """S4 on meander, 50 s at a constant 60 km/h, motor and sensor noise."""
-    return simulate(TRACK, VEH, load_driver("paper:S4"), 60 / 3.6, duration=50.0,
-                    s_start=TRACK.marker("P1"), motor_noise=0.5, measurement_noise=0.005,
-                    seed=12).log
 
 
 @pytest.fixture(scope="module")

@@ -71,6 +71,13 @@ def test_write_read_round_trip_is_exact(tmp_path: Path, suffix: str) -> None:
     assert list(result) == [*io.REQUIRED_COLUMNS, "heading", "lap_marker"]
 
 
+@pytest.mark.parametrize("suffix", [".csv", ".parquet"])
+def test_simulated_log_round_trip_is_exact(tmp_path: Path, suffix: str, s1_log) -> None:
+    path = tmp_path / f"s1{suffix}"
+    io.write_log(path, s1_log)
+    assert_same_log(io.read_log(path), s1_log)
+
+
 def test_written_csv_puts_spec_columns_first(tmp_path: Path) -> None:
     log = make_log()
     path = tmp_path / "log.csv"

@@ -13,7 +13,7 @@ import scipy.sparse as sp
 
 from mpc_share.cli import main
 from mpc_share.dynamics import discretize
-from mpc_share.experiments import MeasurementRecorder, distraction_scenario, run_scenario
+from mpc_share.experiments import distraction_scenario, run_scenario
 from mpc_share.mpc import (
     MEASUREMENTS,
     DriverStateEstimator,
@@ -32,15 +32,6 @@ VEHICLE = load_vehicle()
 S1, S4 = load_driver("paper:S1"), load_driver("paper:S4")
 ARC = load_track("distraction")  # 200 m straight, then a left arc of R = 120 m
 SPEED = 60 / 3.6
-
-
-@pytest.fixture(scope="module")
-def unassisted():
-    """Measurements of S4 alone on the arc track with the distraction (30 s)."""
-    recorder = MeasurementRecorder()
-    result = simulate(ARC, VEHICLE, S4, SPEED, duration=30.0, assist=recorder,
-                      distractions=[Distraction(10.0, 3.0)])
-    return recorder.measurements, result
 
 
 def qp_data(formulation, measurement, y_max=None, estimator=None):
