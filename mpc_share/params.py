@@ -292,7 +292,14 @@ def read_toml(path: str | Path, kind: str,
 
 
 def load_vehicle(spec: str | Path | VehicleParams = "default") -> VehicleParams:
-    """Load a vehicle by built-in name (``default``) or TOML path."""
+    """Load a vehicle by built-in name (``default``) or TOML path.
+
+    Examples
+    --------
+    >>> vehicle = load_vehicle()
+    >>> vehicle.M, vehicle.l_s, round(vehicle.T_sb, 3)  # kg, m, N·m/rad
+    (1476.0, 5.0, 156.325)
+    """
     if isinstance(spec, VehicleParams):
         return spec
     spec = str(spec)
@@ -315,6 +322,16 @@ def load_driver(spec: str | Path | DriverParams = "paper:default") -> DriverPara
     spec
         ``paper:default``, ``paper:S1`` … ``paper:S5``, a TOML file of the eight
         parameters, or an identification result JSON (SPEC §8).
+
+    Examples
+    --------
+    >>> s1 = load_driver("paper:S1")
+    >>> s1.name, s1.Kp, s1.tau_p, DRIVER_UNITS["Kc"], s1.Kc
+    ('S1', 3.32, 0.0, 'm/s', 12.21)
+    >>> load_driver("paper:S9")  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    mpc_share.params.ParameterError: unknown driver 'paper:S9': choose paper:S1|...
     """
     if isinstance(spec, DriverParams):
         return spec

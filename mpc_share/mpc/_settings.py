@@ -320,7 +320,7 @@ class MPCSettings:
         --------
         >>> import pathlib, tempfile
         >>> path = pathlib.Path(tempfile.mkdtemp()) / "mpc.toml"
-        >>> _ = path.write_text("horizon = 40\n[solver]\nmax_iter = 200\n")
+        >>> _ = path.write_text("horizon = 40\\n[solver]\\nmax_iter = 200\\n")
         >>> st = MPCSettings.from_toml(path)
         >>> st.horizon, st.solver.max_iter
         (40, 200)

@@ -406,6 +406,16 @@ def load_track(spec: str | Path | Track) -> Track:
 
     The same file (unchanged) gives the same :class:`Track` object, so its tables are
     computed once per process.
+
+    Examples
+    --------
+    >>> track = load_track("meander")
+    >>> track.length, track.lane_width, track.marker("P2")  # m
+    (2500.0, 3.5, 1250.0)
+    >>> load_track("meander") is track
+    True
+    >>> [s.kind for s in load_track("distraction").segments]
+    ['straight', 'arc']
     """
     if isinstance(spec, Track):
         return spec
