@@ -82,6 +82,10 @@ class _Params:
         """Names of the numeric parameters, in vector order."""
         return [f.name for f in fields(cls) if f.name != "name"]  # type: ignore[arg-type]
 
+    def as_dict(self) -> dict[str, float]:
+        """The numeric parameters by name (what the model functions take)."""
+        return {n: getattr(self, n) for n in self.names()}
+
     def to_vector(self) -> np.ndarray:
         """The numeric parameters as a float64 vector in :meth:`names` order."""
         return np.array([getattr(self, n) for n in self.names()], dtype=float)
@@ -195,7 +199,9 @@ class VehicleParams(_Params):
     @property
     def T_sb(self) -> float:
         """Self-aligning torque gain at the wheel, N·m/rad (``2·Km·cf·eta_t/Rs``)."""
-        return 2.0 * self.Km * self.cf * self.eta_t / self.Rs
+        from mpc_share.dynamics._vehicle import aligning_gain
+
+        return float(aligning_gain(self.as_dict()))
 
 
 @dataclass(frozen=True)

@@ -104,14 +104,9 @@ def build_driver() -> ca.Function:
     ``x`` in :data:`DRIVER_STATES`, ``u`` in :data:`DRIVER_INPUTS`, ``p`` in
     ``DriverParams.names()`` order, ``v`` the speed (m/s).
     """
-    x = DRIVER_STATES.sym("x")
-    u = DRIVER_INPUTS.sym("u")
-    p = ca.SX.sym("p", len(DriverParams.names()))
-    v = ca.SX.sym("v")
-    xdot, delta_ref = driver_rhs(x, u, p, v)
-    return ca.Function(
-        "driver", [x, u, p, v], [xdot, delta_ref], ["x", "u", "p", "v"], ["xdot", "delta_ref"]
-    )
+    from mpc_share.dynamics._model import DRIVER
+
+    return DRIVER.single_parameter_function()
 
 
 @lru_cache(maxsize=1)

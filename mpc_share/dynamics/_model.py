@@ -170,6 +170,23 @@ class ModelView:
         xdot, y = self.rhs(x, u, p_v, p_d, v)
         return ca.Function(self.name, args, [xdot, y], names, ["xdot", "y"])
 
+    def single_parameter_function(self) -> ca.Function:
+        """``name(x, u, p, v) -> (xdot, <output>)`` for a view of the vehicle alone or the
+        driver alone: one parameter vector ``p`` (of that part) and one output."""
+        from mpc_share.params import VehicleParams
+
+        driver_states = [name in DRIVER_STATES for name in self.states]
+        if any(driver_states) and not all(driver_states):
+            raise ValueError(f"{self.name} couples driver and vehicle: it needs both "
+                             "parameter vectors (use function())")
+        uses_vehicle = not any(driver_states)
+        cls = VehicleParams if uses_vehicle else DriverParams
+        x, u, v = self.states.sym("x"), self.inputs.sym("u"), ca.SX.sym("v")
+        p = ca.SX.sym("p", len(cls.names()))
+        xdot, y = self.rhs(x, u, p if uses_vehicle else None, None if uses_vehicle else p, v)
+        return ca.Function(self.name, [x, u, p, v], [xdot, y], ["x", "u", "p", "v"],
+                           ["xdot", self.outputs[0]])
+
 
 VEHICLE = ModelView("vehicle", VEHICLE_STATES, VEHICLE_INPUTS, SignalLayout(("gamma_s",)))
 """The vehicle and its column alone; the driver torque is an input."""

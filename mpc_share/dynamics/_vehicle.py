@@ -156,11 +156,6 @@ def build_vehicle() -> ca.Function:
     ``x`` in :data:`VEHICLE_STATES`, ``u`` in :data:`VEHICLE_INPUTS`, ``p`` in
     ``VehicleParams.names()`` order, ``v`` the speed (m/s).
     """
-    x = VEHICLE_STATES.sym("x")
-    u = VEHICLE_INPUTS.sym("u")
-    p = ca.SX.sym("p", len(VehicleParams.names()))
-    v = ca.SX.sym("v")
-    xdot, gamma_s = vehicle_rhs(x, u, p, v)
-    return ca.Function(
-        "vehicle", [x, u, p, v], [xdot, gamma_s], ["x", "u", "p", "v"], ["xdot", "gamma_s"]
-    )
+    from mpc_share.dynamics._model import VEHICLE
+
+    return VEHICLE.single_parameter_function()

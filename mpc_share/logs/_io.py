@@ -862,10 +862,11 @@ def compute_gamma_s(log: Mapping[str, np.ndarray], vehicle: SteeringVehicle) -> 
     stopped = np.flatnonzero(~(speed > 0))
     if stopped.size:
         raise LogError(f"cannot compute gamma_s: column 'v' row {stopped[0] + 1} is not > 0")
-    cf = vehicle.mu * vehicle.cf0
-    t_sb = 2.0 * vehicle.Km * cf * vehicle.eta_t / vehicle.Rs
-    return t_sb * (np.asarray(log["delta_sw"]) / vehicle.Rs - np.asarray(log["beta"])
-                   - vehicle.lf * np.asarray(log["r"]) / speed)
+    from mpc_share.dynamics._vehicle import self_aligning_torque
+
+    steering = {name: getattr(vehicle, name) for name in ("mu", "cf0", "eta_t", "Km", "Rs", "lf")}
+    return self_aligning_torque(np.asarray(log["beta"]), np.asarray(log["r"]),
+                                np.asarray(log["delta_sw"]), steering, speed)
 
 
 # --------------------------------------------------------------------------- writing

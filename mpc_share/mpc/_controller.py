@@ -23,6 +23,7 @@ import numpy as np
 import osqp
 
 from mpc_share._compiled import compile_function
+from mpc_share.dynamics._vehicle import linear_far_angle
 from mpc_share.mpc._estimator import MEASUREMENTS, DriverStateEstimator
 from mpc_share.mpc._formulation import QPFormulation, build_formulation
 from mpc_share.mpc._settings import MPCSettings
@@ -91,7 +92,7 @@ class TrackPreview:
         rho = np.interp(s_pred, self._s, self._rho)
         mode = self.settings.far_preview
         if mode == "linear":
-            return rho, self.vehicle.D_far * rho
+            return rho, linear_far_angle(rho, self.vehicle.as_dict())
         if mode == "held":
             return rho, np.full_like(rho, theta_far)
         return rho, self._far_angle(s_pred, y_cg)

@@ -82,8 +82,8 @@ class DriverStateEstimator:
 
     def _visual_command(self, x1, m: dict):
         """``w`` (rad) of SPEC §3 from the filter state and the measured angles."""
-        pd = {name: getattr(self.driver, name) for name in DriverParams.names()}
-        return visual_command(x1, m["theta_near"], m["theta_far"], pd, m["v"])
+        return visual_command(x1, m["theta_near"], m["theta_far"], self.driver.as_dict(),
+                              m["v"])
 
     @cached_property
     def function(self) -> ca.Function:
@@ -93,7 +93,7 @@ class DriverStateEstimator:
         ``meas`` in :data:`MEASUREMENTS` order, ``h > 0`` the time since the previous update
         (s); ``x0`` is the DVR state (:data:`~mpc_share.dynamics.DVR_STATES`).
         """
-        pv = {name: getattr(self.vehicle, name) for name in VehicleParams.names()}
+        pv = self.vehicle.as_dict()
         est = ESTIMATOR_STATES.sym("est")
         prev = ESTIMATOR_STATES.unpack(est)
         h = ca.SX.sym("h")
