@@ -61,11 +61,11 @@ class IdentModel:
     ----------
     mode : str
         ``"both"`` or ``"torque"``.
-    states : tuple of str
+    states : SignalLayout
         State names, in vector order.
-    inputs : tuple of str
+    inputs : SignalLayout
         Log columns that drive the model, one row of the input matrix each (SI units).
-    outputs : tuple of str
+    outputs : SignalLayout
         Log columns the model reproduces.
     output_states : tuple of int
         Index in ``states`` of each output.
@@ -82,9 +82,9 @@ class IdentModel:
     """
 
     mode: str
-    states: tuple[str, ...]
-    inputs: tuple[str, ...]
-    outputs: tuple[str, ...]
+    states: SignalLayout
+    inputs: SignalLayout
+    outputs: SignalLayout
     output_states: tuple[int, ...]
     rhs: ca.Function
     step: ca.Function
@@ -190,8 +190,8 @@ _VIEWS = {
 _LOG_COLUMN = {"delta": "delta_sw"}
 
 
-def _log_columns(names: tuple[str, ...]) -> tuple[str, ...]:
-    return tuple(_LOG_COLUMN.get(name, name) for name in names)
+def _log_columns(names: tuple[str, ...]) -> SignalLayout:
+    return SignalLayout(_LOG_COLUMN.get(name, name) for name in names)
 
 
 def _block_triangular_solve(matrix: ca.SX, rhs: ca.SX) -> ca.SX:
@@ -277,7 +277,7 @@ def build_ident_model(mode: str = "both") -> IdentModel:
     continuous = ca.Function(f"ident_rhs_{mode}", [z, u0, p_d, p_v], [rhs(z, u0, p_d, p_v)],
                              ["z", "u", "p_d", "p_v"], ["z_dot"])
     return IdentModel(
-        mode=mode, states=view.states.names, inputs=_log_columns(view.inputs),
+        mode=mode, states=view.states, inputs=_log_columns(view.inputs),
         outputs=_log_columns(view.outputs),
         output_states=tuple(view.states.slot(name) for name in view.outputs), rhs=continuous,
         step=compile_function(step),
