@@ -119,3 +119,82 @@ def test_speed_is_an_input_not_a_constant():
     assert not np.allclose(p18, p30)
     with pytest.raises(ValueError, match="speed"):
         linearize(veh, drv, 0.0)
+
+
+# --------------------------------------------------------------------------- named signals
+def test_signal_layout_packs_and_unpacks_numbers_and_symbols():
+    import casadi as ca
+
+    from mpc_share.dynamics import SignalLayout
+
+    layout = SignalLayout(("a", "b", "c"))
+    assert layout.pack(layout.unpack(np.array([1.0, 2.0, 3.0]))).tolist() == [1.0, 2.0, 3.0]
+    rows = layout.unpack(np.zeros((3, 4)))
+    rows["b"][1:3] = 5.0  # rows are views into the array
+    assert layout.select(np.arange(3.0), ("c", "a")).tolist() == [2.0, 0.0]
+    x = layout.sym("x")
+    picked = ca.Function("f", [x], [layout.select(x, ("c", "a"))])
+    assert np.array(picked([1.0, 2.0, 3.0])).ravel().tolist() == [3.0, 1.0]
+    assert layout.pack({"a": 1.0}, default=0.0).tolist() == [1.0, 0.0, 0.0]
+    with pytest.raises(KeyError, match="b, c"):
+        layout.pack({"a": 1.0})
+    with pytest.raises(ValueError, match="distinct"):
+        SignalLayout(("a", "a"))
+    with pytest.raises(ValueError, match="2 entries for 3"):
+        layout.unpack(ca.SX.sym("y", 2))
+    assert isinstance(layout + ("d",), SignalLayout) and layout.slot("c") == 2
+
+
+def test_inverse_relations_round_trip():
+    from mpc_share.dynamics import (
+        cg_offset,
+        near_point_offset,
+        self_aligning_torque,
+        sideslip_from_aligning_torque,
+    )
+
+    pv = load_vehicle().as_dict()
+    beta, r, delta, v = 0.012, -0.08, 0.3, 17.0
+    gamma_s = self_aligning_torque(beta, r, delta, pv, v)
+    assert sideslip_from_aligning_torque(gamma_s, r, delta, pv, v) == pytest.approx(beta,
+                                                                                    abs=1e-15)
+    assert near_point_offset(cg_offset(0.02, 0.4, 5.0), 0.02, 5.0) == pytest.approx(0.4)
+
+
+def test_world_and_road_frame_views_agree_on_a_straight():
+    """On a straight road (rho = 0, road heading 0) the lateral speed of the CoG is
+    d/dt (y_L − l_s·psi_L) in the road-frame view and v·sin(psi + beta) in the world-frame
+    view: they agree to the third order in the angles."""
+    from mpc_share.dynamics import DVR, WORLD_STATES, ModelView, SignalLayout
+
+    veh, drv, v = load_vehicle(), load_driver("paper:S1"), 20.0
+    world = ModelView("world", WORLD_STATES,
+                      SignalLayout(("theta_near", "theta_far", "v", "gamma_a")))
+    rng = np.random.default_rng(4)
+    for angle in (1e-2, 1e-3):
+        road = dict(zip(DVR_STATES, rng.normal(size=len(DVR_STATES)) * angle, strict=True))
+        x_road = DVR_STATES.pack(road)
+        u_road = DVR.inputs.pack({"gamma_a": 0.3, "rho": 0.0, "f_w": 0.0})
+        xdot_road, out = (np.array(a).ravel() for a in DVR.function()(
+            x_road, u_road, veh.to_vector(), drv.to_vector(), v))
+        road_dot, signal = DVR_STATES.unpack(xdot_road), DVR.outputs.unpack(out)
+        pose = {"X": 0.0, "Y": signal["y_cg"], "psi": road["psi_L"]}
+        x_world = WORLD_STATES.pack({**road, **pose})
+        u_world = world.inputs.pack({"theta_near": signal["theta_near"], "theta_far": 0.0,
+                                     "v": v, "gamma_a": 0.3})
+        xdot_world = WORLD_STATES.unpack(np.array(world.function()(
+            x_world, u_world, veh.to_vector(), drv.to_vector())[0]).ravel())
+        lateral_road = road_dot["y_L"] - veh.l_s * road_dot["psi_L"]
+        assert xdot_world["Y"] == pytest.approx(lateral_road, abs=v * (3 * angle) ** 3)
+        # The shared parts (chassis, column, driver) are the same equations in both views.
+        for name in ("beta", "r", "delta_dot", "x1", "x2", "gamma_d"):
+            assert xdot_world[name] == pytest.approx(road_dot[name], rel=1e-12, abs=1e-15)
+
+
+def test_a_view_without_equations_for_its_states_is_refused():
+    from mpc_share.dynamics import DRIVER_INPUTS, DRIVER_STATES, ModelView, SignalLayout
+
+    with pytest.raises(ValueError, match="needs the signal 'r'"):
+        ModelView("odd", SignalLayout(("beta",)), SignalLayout(("delta", "f_w"))).function()
+    with pytest.raises(ValueError, match="no equation for state.*speed"):
+        ModelView("odd", DRIVER_STATES + ("speed",), DRIVER_INPUTS).function()

@@ -76,6 +76,32 @@ def _derive(signals: dict[str, Any], pv: dict | None, v) -> None:
         signals["theta_far"] = linear_far_angle(signals["rho"], pv)
 
 
+def _evaluate(wanted: set[str], s: dict[str, Any], pv: dict | None, pd: dict | None,
+              v) -> dict[str, Any]:
+    """The equations of the blocks that own a state in ``wanted`` (``s`` gains
+    ``delta_ref`` when the driver is one of them)."""
+    dot: dict[str, Any] = {}
+    if {"beta", "r"} & wanted:
+        dot["beta"], dot["r"] = chassis_rhs(s["beta"], s["r"], s["delta"], s["f_w"], pv, v)
+    if {"psi_L", "y_L"} & wanted:
+        dot["psi_L"], dot["y_L"] = road_frame_rhs(s["beta"], s["r"], s["psi_L"], s["rho"], pv, v)
+    if {"X", "Y", "psi"} & wanted:
+        dot["X"], dot["Y"], dot["psi"] = world_frame_rhs(s["psi"], s["beta"], s["r"], v)
+    if {"delta", "delta_dot"} & wanted:
+        dot["delta"] = s["delta_dot"]
+        dot["delta_dot"] = column_rhs(s["delta_dot"], s["gamma_d"], s["gamma_a"], s["gamma_s"],
+                                      pv)
+    if set(DRIVER_STATES) & wanted:
+        driver_dot, s["delta_ref"] = driver_derivatives(
+            s["x1"], s["x2"], s["gamma_d"], s["theta_near"], s["theta_far"], s["delta"],
+            s["gamma_s"], s["gamma_a"], pd, v)
+        dot.update(zip(DRIVER_STATES, driver_dot, strict=True))
+        if "motor_noise" in s:
+            # Motor noise is a torque the driver adds to the neuromuscular output (N·m).
+            dot["gamma_d"] = dot["gamma_d"] + s["motor_noise"] / pd["T_N"]
+    return dot
+
+
 def derivatives(states: tuple[str, ...], signals: dict[str, Any], pv: dict | None,
                 pd: dict | None, v) -> tuple[dict[str, Any], dict[str, Any]]:
     """Time derivatives of ``states`` given every signal by name.
@@ -98,25 +124,11 @@ def derivatives(states: tuple[str, ...], signals: dict[str, Any], pv: dict | Non
     s.setdefault("f_w", 0.0)
     _derive(s, pv, v)
     wanted = set(states)
-    dot: dict[str, Any] = {}
-    if {"beta", "r"} & wanted:
-        dot["beta"], dot["r"] = chassis_rhs(s["beta"], s["r"], s["delta"], s["f_w"], pv, v)
-    if {"psi_L", "y_L"} & wanted:
-        dot["psi_L"], dot["y_L"] = road_frame_rhs(s["beta"], s["r"], s["psi_L"], s["rho"], pv, v)
-    if {"X", "Y", "psi"} & wanted:
-        dot["X"], dot["Y"], dot["psi"] = world_frame_rhs(s["psi"], s["beta"], s["r"], v)
-    if {"delta", "delta_dot"} & wanted:
-        dot["delta"] = s["delta_dot"]
-        dot["delta_dot"] = column_rhs(s["delta_dot"], s["gamma_d"], s["gamma_a"], s["gamma_s"],
-                                      pv)
-    if set(DRIVER_STATES) & wanted:
-        driver_dot, s["delta_ref"] = driver_derivatives(
-            s["x1"], s["x2"], s["gamma_d"], s["theta_near"], s["theta_far"], s["delta"],
-            s["gamma_s"], s["gamma_a"], pd, v)
-        dot.update(zip(DRIVER_STATES, driver_dot, strict=True))
-        if "motor_noise" in s:
-            # Motor noise is a torque the driver adds to the neuromuscular output (N·m).
-            dot["gamma_d"] = dot["gamma_d"] + s["motor_noise"] / pd["T_N"]
+    try:
+        dot = _evaluate(wanted, s, pv, pd, v)
+    except KeyError as exc:
+        raise ValueError(f"a model of the states {', '.join(states)} needs the signal "
+                         f"{exc.args[0]!r} as a state or an input") from None
     missing = wanted - set(dot)
     if missing:
         raise ValueError(f"the model has no equation for state(s) {', '.join(sorted(missing))}")
