@@ -19,6 +19,9 @@ import numpy as np
 
 __all__ = [
     "ParameterError",
+    "ParamSpec",
+    "DRIVER_PARAMETERS",
+    "DRIVER_UNITS",
     "VehicleParams",
     "DriverParams",
     "load_vehicle",
@@ -78,6 +81,10 @@ class _Params:
     def names(cls) -> list[str]:
         """Names of the numeric parameters, in vector order."""
         return [f.name for f in fields(cls) if f.name != "name"]  # type: ignore[arg-type]
+
+    def as_dict(self) -> dict[str, float]:
+        """The numeric parameters by name (what the model functions take)."""
+        return {n: getattr(self, n) for n in self.names()}
 
     def to_vector(self) -> np.ndarray:
         """The numeric parameters as a float64 vector in :meth:`names` order."""
@@ -192,7 +199,53 @@ class VehicleParams(_Params):
     @property
     def T_sb(self) -> float:
         """Self-aligning torque gain at the wheel, N·m/rad (``2·Km·cf·eta_t/Rs``)."""
-        return 2.0 * self.Km * self.cf * self.eta_t / self.Rs
+        from mpc_share.dynamics._vehicle import aligning_gain
+
+        return float(aligning_gain(self.as_dict()))
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """What is known of one driver parameter, besides its value.
+
+    Attributes
+    ----------
+    unit : str
+        SI unit, for reports (``-`` for a pure number).
+    bounds : (float, float)
+        Default search bounds of identification, in ``unit``.
+    scale : float
+        Typical magnitude, in ``unit``: identification works with ``value / scale``.
+    sign : str
+        ``positive`` (``> 0``) or ``nonnegative`` (``>= 0``): what a parameter set must
+        satisfy.
+    """
+
+    unit: str
+    bounds: tuple[float, float]
+    scale: float
+    sign: str
+
+
+DRIVER_PARAMETERS: dict[str, ParamSpec] = {
+    "Kp": ParamSpec("-", (0.0, 10.0), 1.0, "nonnegative"),
+    "Kc": ParamSpec("m/s", (0.0, 60.0), 10.0, "nonnegative"),
+    "T_I": ParamSpec("s", (0.05, 5.0), 1.0, "positive"),
+    "T_L": ParamSpec("s", (0.0, 10.0), 1.0, "nonnegative"),
+    "tau_p": ParamSpec("s", (0.0, 0.3), 0.1, "nonnegative"),
+    "Kr": ParamSpec("N·m·s/rad", (0.0, 5.0), 1.0, "nonnegative"),
+    "Kt": ParamSpec("N·m/rad", (0.0, 50.0), 10.0, "nonnegative"),
+    "T_N": ParamSpec("s", (0.01, 1.0), 0.1, "positive"),
+}
+"""Metadata of the driver parameters (SPEC §3), in :meth:`DriverParams.names` order: the
+one table that validation, reports and identification (bounds, scaling) read."""
+
+DRIVER_UNITS = {name: spec.unit for name, spec in DRIVER_PARAMETERS.items()}
+"""Unit of each driver parameter, for reports."""
+
+
+def _with_sign(sign: str) -> tuple[str, ...]:
+    return tuple(name for name, spec in DRIVER_PARAMETERS.items() if spec.sign == sign)
 
 
 @dataclass(frozen=True)
@@ -219,8 +272,8 @@ class DriverParams(_Params):
     Kt: float = 12.0
     T_N: float = 0.10
 
-    _positive: ClassVar[tuple[str, ...]] = ("T_I", "T_N")
-    _nonnegative: ClassVar[tuple[str, ...]] = ("Kp", "Kc", "T_L", "tau_p", "Kr", "Kt")
+    _positive: ClassVar[tuple[str, ...]] = _with_sign("positive")
+    _nonnegative: ClassVar[tuple[str, ...]] = _with_sign("nonnegative")
 
     @classmethod
     def _kind(cls) -> str:
@@ -230,12 +283,6 @@ class DriverParams(_Params):
     def _ignored_keys(cls) -> tuple[str, ...]:
         return ("angle_fit_percent",)
 
-
-# Units for reports, one per parameter (SPEC §3).
-DRIVER_UNITS = {
-    "Kp": "-", "Kc": "m/s", "T_I": "s", "T_L": "s", "tau_p": "s",
-    "Kr": "N·m·s/rad", "Kt": "N·m/rad", "T_N": "s",
-}
 
 
 def read_toml(path: str | Path, kind: str,
@@ -251,7 +298,14 @@ def read_toml(path: str | Path, kind: str,
 
 
 def load_vehicle(spec: str | Path | VehicleParams = "default") -> VehicleParams:
-    """Load a vehicle by built-in name (``default``) or TOML path."""
+    """Load a vehicle by built-in name (``default``) or TOML path.
+
+    Examples
+    --------
+    >>> vehicle = load_vehicle()
+    >>> vehicle.M, vehicle.l_s, round(vehicle.T_sb, 3)  # kg, m, N·m/rad
+    (1476.0, 5.0, 156.325)
+    """
     if isinstance(spec, VehicleParams):
         return spec
     spec = str(spec)
@@ -274,6 +328,16 @@ def load_driver(spec: str | Path | DriverParams = "paper:default") -> DriverPara
     spec
         ``paper:default``, ``paper:S1`` … ``paper:S5``, a TOML file of the eight
         parameters, or an identification result JSON (SPEC §8).
+
+    Examples
+    --------
+    >>> s1 = load_driver("paper:S1")
+    >>> s1.name, s1.Kp, s1.tau_p, DRIVER_UNITS["Kc"], s1.Kc
+    ('S1', 3.32, 0.0, 'm/s', 12.21)
+    >>> load_driver("paper:S9")  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    mpc_share.params.ParameterError: unknown driver 'paper:S9': choose paper:S1|...
     """
     if isinstance(spec, DriverParams):
         return spec

@@ -22,15 +22,11 @@ from mpc_share.logs import LogError, write_log
 from mpc_share.params import load_driver, load_vehicle
 from mpc_share.road import load_track
 from mpc_share.sim import simulate
+from tests.conftest import varying_speed
 
 VEH = load_vehicle()
 TRACK = load_track("meander")
 NAMES = ("Kp", "Kc", "T_I", "T_L", "tau_p", "Kr", "Kt", "T_N")
-
-
-def varying_speed(t):
-    """40–90 km/h, period 40 s (m/s)."""
-    return (65.0 + 25.0 * np.sin(2 * np.pi * np.asarray(t) / 40.0)) / 3.6
 
 
 def assert_recovered(result, truth, rel=0.05, tau_abs=0.01, skip=()):
@@ -42,22 +38,6 @@ def assert_recovered(result, truth, rel=0.05, tau_abs=0.01, skip=()):
             assert abs(value - true) <= tau_abs, (name, value, true)
         else:
             assert value == pytest.approx(true, rel=rel), (name, value, true)
-
-
-@pytest.fixture(scope="module")
-def varying_log():
-    """S2 on meander, 60 s at 40–90 km/h, motor and sensor noise."""
-    return simulate(TRACK, VEH, load_driver("paper:S2"), varying_speed, duration=60.0,
-                    s_start=TRACK.marker("P1"), motor_noise=0.5, measurement_noise=0.005,
-                    seed=11).log
-
-
-@pytest.fixture(scope="module")
-def constant_log():
-    """S4 on meander, 50 s at a constant 60 km/h, motor and sensor noise."""
-    return simulate(TRACK, VEH, load_driver("paper:S4"), 60 / 3.6, duration=50.0,
-                    s_start=TRACK.marker("P1"), motor_noise=0.5, measurement_noise=0.005,
-                    seed=12).log
 
 
 @pytest.fixture(scope="module")
@@ -323,7 +303,7 @@ def _broken(log, kind):
 
 @pytest.mark.parametrize("kind,args,match", [
     ("missing", [], "gamma_s"),
-    ("nan", [], "theta_far"),
+    ("nan", ["--fill", "none"], "theta_far"),
     ("time", [], "not strictly increasing"),
     ("degrees", [], "looks like degrees"),
     ("ok", ["--ident-range", "0:500"], "outside the log"),
@@ -345,3 +325,22 @@ def test_cli_bad_input_exits_2_with_one_line_and_no_output(capsys, tmp_path, var
     lines = stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: ") and match in lines[0], stderr
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.csv"]
+
+
+def test_cli_splits_a_log_at_a_dropout_by_default(capsys, tmp_path, varying_log):
+    """A camera dropout no longer refuses the log: the range is split into two segments
+    around it, and the warning says so."""
+    log = {k: v.copy() for k, v in varying_log.items()}
+    log["theta_far"][1500:1530] = np.nan
+    log_path = tmp_path / "dropout.csv"
+    write_log(log_path, log)
+    out = tmp_path / "result.json"
+    code, _, stderr = run(capsys, "identify", log_path, "--out", out, "--ident-range", "0:40",
+                          "--valid-range", "40:59.9")
+    assert code == 0, stderr
+    data = json.loads(out.read_text())
+    assert any(w["code"] == "segments" for w in data["warnings"])
+    truth = load_driver("paper:S2")
+    for name in ("Kp", "Kc", "Kt"):
+        assert data["params"][name]["value"] == pytest.approx(getattr(truth, name), rel=0.05)
+

@@ -25,6 +25,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -45,6 +46,7 @@ from mpc_share.identification._sensor import (
     SensorCheck,
     check_torque_sensor,
     compensate_torque_sensor,
+    friction_torque,
     sensor_rows,
 )
 from mpc_share.identification._shooting import (
@@ -54,18 +56,16 @@ from mpc_share.identification._shooting import (
     initial_states,
 )
 from mpc_share.logs._io import LogError
-from mpc_share.params import DriverParams, ParameterError, VehicleParams
+from mpc_share.params import DRIVER_PARAMETERS, DriverParams, ParameterError, VehicleParams
 
 __all__ = ["DEFAULT_BOUNDS", "OUTPUT_MODES", "NUISANCE_BOUNDS", "identify"]
 
 DRIVER_NAMES = tuple(DriverParams.names())
 
 DEFAULT_BOUNDS: dict[str, tuple[float, float]] = {
-    "Kp": (0.0, 10.0), "Kc": (0.0, 60.0), "T_I": (0.05, 5.0), "T_L": (0.0, 10.0),
-    "tau_p": (0.0, 0.3), "Kr": (0.0, 5.0), "Kt": (0.0, 50.0), "T_N": (0.01, 1.0),
-}
+    name: spec.bounds for name, spec in DRIVER_PARAMETERS.items()}
 """Search bounds of each driver parameter (units of docs/model.md) unless ``bounds``
-overrides them."""
+overrides them (from :data:`mpc_share.params.DRIVER_PARAMETERS`)."""
 
 NUISANCE_BOUNDS: dict[str, tuple[float, float]] = {
     "gamma_d_offset": (-3.0, 3.0), "delta_sw_offset": (-0.3, 0.3),
@@ -161,7 +161,8 @@ def _friction(checks: Sequence[SensorCheck | None]) -> tuple[float, float]:
     return friction, found[int(np.argmax(weights))].friction_eps
 
 
-def _sensor_warnings(checks: Sequence[SensorCheck | None]) -> list[IdentWarning]:
+def _sensor_warnings(checks: Sequence[SensorCheck | None], friction_by: str | None
+                     ) -> list[IdentWarning]:
     found = []
     for index, check in enumerate(checks):
         if check is None:
@@ -182,8 +183,11 @@ def _sensor_warnings(checks: Sequence[SensorCheck | None]) -> list[IdentWarning]
             found.append(IdentWarning(
                 "column_friction", f"{where}the steering column has about "
                 f"{check.friction:.2g} N·m of friction (sensor check, "
-                f"±{Z95 * check.friction_std:.2g}); modelled in the column during the fit "
-                "(left out, it would bias tau_p, T_N and Kt)", ("friction", "tau_p", "T_N")))
+                f"±{Z95 * check.friction_std:.2g}); "
+                + ("modelled in the column during the fit" if friction_by == "column" else
+                   "the log fits best as torque the driver spends on it on top of the "
+                   "model's command, so it was taken off the driver torque")
+                + " (left out, it would bias tau_p, T_N and Kt)", ("friction", "tau_p", "T_N")))
         if check.explained < 0.9:
             found.append(IdentWarning(
                 "column_model", f"{where}the column model explains only "
@@ -205,12 +209,16 @@ def _held_offsets(analysis: Analysis, free_offsets: list[str]) -> list[str]:
 
 
 def _nuisance_setup(mode: str, fix: Mapping[str, float], nuisance: str | Sequence[str],
-                    sensor: bool) -> list[str]:
+                    sensor: bool, friction: float) -> list[str]:
     """Nuisance terms estimated from the start."""
     if nuisance == "auto":
         wanted = list(AUTO_OFFSETS)
         if not sensor:
             wanted.insert(0, "gamma_d_offset")
+        if friction > 0:
+            # Refined with the driver from the check's value: the check smooths the
+            # steering rate, which blunts the friction law and biases its level low.
+            wanted.append("friction")
     elif nuisance == "none":
         wanted = []
     else:
@@ -235,6 +243,66 @@ def _normalised_exclude(exclude: Sequence[Any]) -> list[tuple[int | None, float,
             raise LogError(f"excluded window {start:g}:{end:g} must have END > START")
         windows.append((log_index, start, end))
     return windows
+
+
+@dataclass
+class _Fit:
+    """One fit and what the rounds around it decided."""
+
+    analysis: Analysis
+    problem: MultipleShooting
+    estimate: np.ndarray
+    solver: dict[str, Any]
+    segments: list[Segment]
+    validation: list[Segment]
+    ranges: list
+    dropped: list[tuple[int, float, float]]
+    held: list[str]
+    windows: list[tuple[int, float, float]]
+
+    def mean_square(self, weight: np.ndarray) -> float:
+        """Mean square residual, each output weighted by ``weight`` (1/its unit)."""
+        scale = weight / self.problem.output_weight
+        return float(np.mean(np.vstack(self.analysis.residuals) ** 2 * scale ** 2))
+
+
+def _fit_rounds(data: list[dict[str, np.ndarray]], values: np.ndarray, offsets: list[str], *,
+                model, dt: float, fix: Mapping[str, float], bounds, vehicle: np.ndarray,
+                ranges, exclude, auto_exclude: bool, progress, max_iter: int) -> _Fit:
+    """Solve, then again while the analysis holds confounded offsets or finds windows the
+    model cannot explain (at most :data:`_ROUNDS` solves)."""
+    lower, search_lower, upper = bounds
+    held: list[str] = []
+    windows: list[tuple[int, float, float]] = []
+    start = values.copy()
+    for _ in range(_ROUNDS):
+        estimated = [n for n in DRIVER_NAMES if n not in fix] + [o for o in offsets
+                                                                 if o not in held]
+        free = [MODEL_PARAMS.index(n) for n in estimated]
+        start[free] = np.clip(start[free], search_lower[free], upper[free])
+        segments, validation, spans, dropped = split_segments(
+            data, ranges[0], ranges[1], model, dt, exclude=list(exclude) + windows)
+        problem = MultipleShooting(model, segments, vehicle, dt, free, start)
+        estimate, nodes, solver_info = problem.solve(start, search_lower, upper, progress,
+                                                     max_iter)
+        analysis = analyse(problem, estimate, nodes, lower, search_lower, upper)
+        newly_held = _held_offsets(analysis, [o for o in offsets if o not in held
+                                              and o in AUTO_OFFSETS])
+        if newly_held:
+            held += newly_held
+            start = estimate.copy()
+            start[[MODEL_PARAMS.index(n) for n in newly_held]] = 0.0
+            continue
+        found = (unexplained_windows(segments, analysis.simulated, analysis.residuals,
+                                     model.outputs)
+                 if auto_exclude and not windows else [])
+        if found:
+            windows = found
+            start = values.copy()  # refit from the start: the windows distorted the fit
+            continue
+        break
+    return _Fit(analysis, problem, estimate, solver_info, segments, validation, spans,
+                dropped, held, windows)
 
 
 def identify(
@@ -342,42 +410,42 @@ def identify(
     values[MODEL_PARAMS.index("friction_eps")] = friction_eps
     for name, value in fix.items():
         values[MODEL_PARAMS.index(name)] = float(value)
-    offsets = _nuisance_setup(mode, fix, nuisance, sensor_check)
-    held: list[str] = []
+    offsets = _nuisance_setup(mode, fix, nuisance, sensor_check, friction)
     search_lower = lower.copy()
     tau = MODEL_PARAMS.index("tau_p")
     search_lower[tau] = max(lower[tau], _TAU_P_MIN)
-    start = values.copy()
-    excluded = _normalised_exclude(exclude)
-    found_windows: list[tuple[int, float, float]] = []
     vehicle_vec = vehicle.to_vector()
-    for _ in range(_ROUNDS):
-        estimated = [n for n in DRIVER_NAMES if n not in fix] + [o for o in offsets
-                                                                 if o not in held]
-        free = [MODEL_PARAMS.index(n) for n in estimated]
-        start[free] = np.clip(start[free], search_lower[free], upper[free])
-        segments, validation, ranges, dropped = split_segments(
-            data, ident_range, valid_range, model, dt, exclude=excluded + found_windows)
-        problem = MultipleShooting(model, segments, vehicle_vec, dt, free, start)
-        estimate, nodes, solver_info = problem.solve(start, search_lower, upper, progress,
-                                                     max_iter)
-        analysis = analyse(problem, estimate, nodes, lower, search_lower, upper)
-        newly_held = _held_offsets(analysis, [o for o in offsets if o not in held])
-        if newly_held:
-            held += newly_held
-            start = estimate.copy()
-            start[[MODEL_PARAMS.index(n) for n in newly_held]] = 0.0
-            continue
-        windows = (unexplained_windows(segments, analysis.simulated, analysis.residuals,
-                                       model.outputs)
-                   if auto_exclude and not found_windows else [])
-        if windows:
-            found_windows = windows
-            start = values.copy()  # refit from the start: the windows distorted the fit
-            continue
-        break
+
+    def fitted_to(logs_: list[dict[str, np.ndarray]], values_: np.ndarray,
+                  offsets_: list[str]) -> _Fit:
+        return _fit_rounds(
+            logs_, values_, offsets_, model=model, dt=dt, fix=fix, bounds=(lower, search_lower,
+                                                                          upper),
+            vehicle=vehicle_vec, ranges=(ident_range, valid_range),
+            exclude=_normalised_exclude(exclude), auto_exclude=auto_exclude,
+            progress=progress, max_iter=max_iter)
+
+    fitted = fitted_to(data, values, offsets)
+    friction_by = "column" if "friction" in offsets else None
+    if friction_by:
+        # Friction the column has, or friction the driver overcomes on top of the model's
+        # command (its torque logged with it)? The column's balance cannot tell them apart;
+        # the driver's torque can: fit both, keep the one that explains the log better.
+        spent = [log if c is None else {**log, "gamma_d": log["gamma_d"]
+                                        - friction_torque(log, c)}
+                 for log, c in zip(data, checks, strict=True)]
+        no_friction = values.copy()
+        no_friction[MODEL_PARAMS.index("friction")] = 0.0
+        alternative = fitted_to(spent, no_friction, [o for o in offsets if o != "friction"])
+        weight = fitted.problem.output_weight
+        if alternative.mean_square(weight) < fitted.mean_square(weight):
+            fitted, data, friction_by = alternative, spent, "driver"
+    analysis, problem, estimate = fitted.analysis, fitted.problem, fitted.estimate
+    segments, validation, ranges = fitted.segments, fitted.validation, fitted.ranges
+    held, found_windows, dropped = fitted.held, fitted.windows, fitted.dropped
+    solver_info = fitted.solver
     warnings = _warnings(analysis, segments, model, checks, held, found_windows, dropped,
-                         problem, solver_info)
+                         problem, solver_info, friction_by)
     out_idx = list(model.output_states)
     validation_sims = [
         model.simulate(initial_states(model, s, estimate, vehicle_vec, dt)[:, 0], s.inputs,
@@ -412,13 +480,14 @@ def identify(
 
 
 def _warnings(analysis: Analysis, segments: list[Segment], model, checks, held, windows,
-              dropped, problem: MultipleShooting, solver_info) -> list[IdentWarning]:
+              dropped, problem: MultipleShooting, solver_info, friction_by: str | None
+              ) -> list[IdentWarning]:
     found: list[IdentWarning] = []
     if not solver_info["success"]:
         found.append(IdentWarning(
             "solver", f"the solver stopped with status {solver_info['status']}: the "
             "estimates may not be an optimum", ()))
-    found += _sensor_warnings(checks)
+    found += _sensor_warnings(checks, friction_by)
     found += identification_warnings(analysis.identifiability, analysis.estimates, segments,
                                      model.inputs.index("v"))
     if held:

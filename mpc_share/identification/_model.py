@@ -17,8 +17,8 @@ step is one 2-stage Radau IIA collocation step per sample (order 3, L-stable) wi
 inputs interpolated linearly between samples. The model is linear in its states for given
 inputs and parameters, so the stage equations are a linear system, solved symbolically
 block by block in its block-triangular form (lead-lag, Padé and neuromuscular–column
-blocks). The right-hand side is :func:`mpc_share.dynamics._driver.driver_rhs` and
-:func:`mpc_share.dynamics._vehicle.column_rhs`; no equation is repeated here.
+blocks). The right-hand side is a view of the one driver–vehicle model
+(:class:`mpc_share.dynamics.ModelView`); no equation is repeated here.
 
 The step and its Jacobian are compiled to native code once (:mod:`mpc_share._compiled`);
 ``dt``, the driver and the vehicle parameters are inputs, so one library serves every log.
@@ -34,9 +34,11 @@ import casadi as ca
 import numpy as np
 
 from mpc_share._compiled import compile_function
-from mpc_share.dynamics._driver import DRIVER_STATES, driver_rhs
-from mpc_share.dynamics._vehicle import column_friction, column_rhs, unpack
-from mpc_share.params import DriverParams, VehicleParams
+from mpc_share.dynamics._driver import DRIVER_STATES
+from mpc_share.dynamics._model import ModelView
+from mpc_share.dynamics._signals import SignalLayout
+from mpc_share.dynamics._vehicle import column_friction, unpack
+from mpc_share.params import DRIVER_PARAMETERS, DriverParams, VehicleParams
 
 __all__ = ["MODES", "THREADS_VARIABLE", "NUISANCE", "MODEL_PARAMS", "PARAM_SCALE", "IdentModel",
            "build_ident_model", "model_params", "solver_threads"]
@@ -66,7 +68,7 @@ MODEL_PARAMS: tuple[str, ...] = tuple(DriverParams.names()) + tuple(NUISANCE)
 """The identification model's parameter vector: the driver parameters, then
 :data:`NUISANCE`."""
 
-PARAM_SCALE = np.array([1.0, 10.0, 1.0, 1.0, 0.1, 1.0, 10.0, 0.1]
+PARAM_SCALE = np.array([DRIVER_PARAMETERS[name].scale for name in DriverParams.names()]
                        + [scale for _, scale in NUISANCE.values()])
 """Typical magnitude of each entry of :data:`MODEL_PARAMS`: the NLP works with
 ``p / PARAM_SCALE``."""
@@ -97,11 +99,11 @@ class IdentModel:
     ----------
     mode : str
         ``"both"`` or ``"torque"``.
-    states : tuple of str
+    states : SignalLayout
         State names, in vector order.
-    inputs : tuple of str
+    inputs : SignalLayout
         Log columns that drive the model, one row of the input matrix each (SI units).
-    outputs : tuple of str
+    outputs : SignalLayout
         Log columns the model reproduces.
     output_states : tuple of int
         Index in ``states`` of each output.
@@ -119,9 +121,9 @@ class IdentModel:
     """
 
     mode: str
-    states: tuple[str, ...]
-    inputs: tuple[str, ...]
-    outputs: tuple[str, ...]
+    states: SignalLayout
+    inputs: SignalLayout
+    outputs: SignalLayout
     output_states: tuple[int, ...]
     rhs: ca.Function
     step: ca.Function
@@ -213,55 +215,54 @@ def _mapped_with(function: ca.Function, n: int, threads: int) -> ca.Function:
     return function.map(n, "thread", threads)
 
 
-def _corrected(z, u, p):
-    """True signals from the logged ones: the model's ``gamma_d`` (and ``delta``) states and
-    the visual-angle inputs are in the log's frame, each off by its constant sensor offset.
-    Keeping the states in the log's frame keeps the fit residuals linear in the nodes."""
+def _nuisance_rhs(view: ModelView, z, u, p, p_v, z_lin):
+    """The view's right-hand side on the true signals, recovered from the logged ones.
+
+    The model's ``gamma_d`` (and ``delta``) states and the visual-angle inputs are in the
+    log's frame, each off by its constant sensor offset (keeping the states in the log's
+    frame keeps the fit residuals linear in the nodes); the column loses the friction
+    torque, linearised about the steering rate at the start of the sample (``z_lin``) so
+    that the stage equations stay linear (a linearly implicit step, stable however steep
+    the friction law). The continuous right-hand side uses ``z_lin = z`` and is exact.
+    """
     named = dict(zip(MODEL_PARAMS, (p[i] for i in range(_N_PARAMS)), strict=True))
-    theta_near = u[1] - named["theta_near_offset"]
-    theta_far = u[2] - named["theta_far_offset"]
-    gamma_d = z[2] - named["gamma_d_offset"]
-    return named, theta_near, theta_far, gamma_d
-
-
-def _rhs_both(z, u, p, p_v, z_lin):
-    v, gamma_s, gamma_a = u[0], u[3], u[4]
-    named, theta_near, theta_far, gamma_d = _corrected(z, u, p)
-    delta, delta_dot = z[3] - named["delta_sw_offset"], z[4]
-    driver_dot, _ = driver_rhs(ca.vertcat(z[0], z[1], gamma_d),
-                               ca.vertcat(theta_near, theta_far, delta, gamma_s, gamma_a),
-                               p[:_N_DRIVER], v)
-    pv = unpack(p_v)
-    # Friction linearised about the steering rate at the start of the sample (z_lin): the
-    # stage equations stay linear (a linearly implicit step), stable however steep the
-    # friction law; the continuous right-hand side uses z_lin = z and is exact.
-    rate0 = z_lin[4]
+    states, inputs = view.states.unpack(z), view.inputs.unpack(u)
+    states["gamma_d"] = states["gamma_d"] - named["gamma_d_offset"]
+    steering = states if "delta" in states else inputs
+    steering["delta"] = steering["delta"] - named["delta_sw_offset"]
+    inputs["theta_near"] = inputs["theta_near"] - named["theta_near_offset"]
+    inputs["theta_far"] = inputs["theta_far"] - named["theta_far_offset"]
+    xdot, _ = view.rhs(view.states.pack(states), view.inputs.pack(inputs), p_v,
+                       p[:_N_DRIVER])
+    if "delta_dot" not in view.states:
+        return xdot  # the column is not modelled: friction has no effect
+    dot = view.states.unpack(xdot)
+    rate0 = view.states.unpack(z_lin)["delta_dot"]
     eps = named["friction_eps"]
     slope = (1 - ca.tanh(rate0 / eps) ** 2) / eps
     friction = (column_friction(rate0, named["friction"], eps)
-                + named["friction"] * slope * (delta_dot - rate0))
-    return ca.vertcat(driver_dot, delta_dot,
-                      column_rhs(delta_dot, gamma_d, gamma_a, gamma_s, pv) - friction / pv["Is"])
+                + named["friction"] * slope * (states["delta_dot"] - rate0))
+    dot["delta_dot"] = dot["delta_dot"] - friction / unpack(p_v)["Is"]
+    return view.states.pack(dot)
 
 
-def _rhs_torque(z, u, p, p_v, z_lin):
-    v, gamma_s, gamma_a = u[0], u[3], u[4]
-    named, theta_near, theta_far, gamma_d = _corrected(z, u, p)
-    delta = u[5] - named["delta_sw_offset"]
-    driver_dot, _ = driver_rhs(ca.vertcat(z[0], z[1], gamma_d),
-                               ca.vertcat(theta_near, theta_far, delta, gamma_s, gamma_a),
-                               p[:_N_DRIVER], v)
-    return driver_dot
-
-
-_VARIANTS = {
-    "both": (DRIVER_STATES + ("delta", "delta_dot"),
-             ("v", "theta_near", "theta_far", "gamma_s", "gamma_a"),
-             ("gamma_d", "delta_sw"), (2, 3), _rhs_both),
-    "torque": (DRIVER_STATES,
-               ("v", "theta_near", "theta_far", "gamma_s", "gamma_a", "delta_sw"),
-               ("gamma_d",), (2,), _rhs_torque),
+# The two views of the driver–vehicle model that identification fits (module docstring);
+# inputs and outputs are named by model signal, ``delta`` being the log's ``delta_sw``.
+_VIEWS = {
+    "both": ModelView("ident_rhs_both", DRIVER_STATES + ("delta", "delta_dot"),
+                      SignalLayout(("v", "theta_near", "theta_far", "gamma_s", "gamma_a")),
+                      SignalLayout(("gamma_d", "delta"))),
+    "torque": ModelView("ident_rhs_torque", DRIVER_STATES,
+                        SignalLayout(("v", "theta_near", "theta_far", "gamma_s", "gamma_a",
+                                      "delta")),
+                        SignalLayout(("gamma_d",))),
 }
+# Log column of each model signal whose name differs.
+_LOG_COLUMN = {"delta": "delta_sw"}
+
+
+def _log_columns(names: tuple[str, ...]) -> SignalLayout:
+    return SignalLayout(_LOG_COLUMN.get(name, name) for name in names)
 
 
 def _block_triangular_solve(matrix: ca.SX, rhs: ca.SX) -> ca.SX:
@@ -306,14 +307,18 @@ def build_ident_model(mode: str = "both") -> IdentModel:
     -------
     IdentModel
     """
-    if mode not in _VARIANTS:
+    if mode not in _VIEWS:
         raise ValueError(f"identification outputs must be one of {', '.join(MODES)}, "
                          f"got {mode!r}")
-    states, inputs, outputs, output_states, rhs = _VARIANTS[mode]
-    nx, nu, n_stages = len(states), len(inputs), len(_RADAU_C)
-    z = ca.SX.sym("z", nx)
-    u0 = ca.SX.sym("u0", nu)
-    u1 = ca.SX.sym("u1", nu)
+    view = _VIEWS[mode]
+
+    def rhs(z, u, p, p_v, z_lin):
+        return _nuisance_rhs(view, z, u, p, p_v, z_lin)
+
+    nx, n_stages = len(view.states), len(_RADAU_C)
+    z = view.states.sym("z")
+    u0 = view.inputs.sym("u0")
+    u1 = view.inputs.sym("u1")
     p_d = ca.SX.sym("p", _N_PARAMS)
     p_v = ca.SX.sym("p_v", _N_VEHICLE)
     dt = ca.SX.sym("dt")
@@ -346,8 +351,10 @@ def build_ident_model(mode: str = "both") -> IdentModel:
     continuous = ca.Function(f"ident_rhs_{mode}", [z, u0, driver_only, p_v],
                              [rhs(z, u0, full, p_v, z)], ["z", "u", "p_d", "p_v"], ["z_dot"])
     return IdentModel(
-        mode=mode, states=tuple(states), inputs=tuple(inputs), outputs=tuple(outputs),
-        output_states=tuple(output_states), rhs=continuous, step=compile_function(step),
+        mode=mode, states=view.states, inputs=_log_columns(view.inputs),
+        outputs=_log_columns(view.outputs),
+        output_states=tuple(view.states.slot(name) for name in view.outputs), rhs=continuous,
+        step=compile_function(step),
         step_jacobian=compile_function(step_jacobian), a_pattern=a_pattern,
         b_pattern=b_pattern,
     )

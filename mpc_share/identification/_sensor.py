@@ -30,7 +30,7 @@ from mpc_share.identification._statistics import effective_fraction
 from mpc_share.params import VehicleParams
 
 __all__ = ["FLOOR", "MIN_CHECK_S", "SensorCheck", "check_torque_sensor",
-           "compensate_torque_sensor", "sensor_rows"]
+           "compensate_torque_sensor", "friction_torque", "sensor_rows"]
 
 MAX_LAG_S = 0.15  # s: longer than any torque-sensor delay seen on a vehicle bus
 MIN_LAG_S = -0.05  # s: a negative lag means the angle channel is the late one
@@ -188,13 +188,7 @@ def check_torque_sensor(log: Mapping[str, np.ndarray], vehicle: VehicleParams,
     torque = np.asarray(log["gamma_d"], dtype=float)[select]
     gamma_s = np.asarray(log["gamma_s"], dtype=float)[select]
     gamma_a = np.asarray(log.get("gamma_a", np.zeros(len(log["t"]))), dtype=float)[select]
-    window = max(5, int(round(_SMOOTHING_WINDOW_S / dt)) | 1)
-
-    from scipy.signal import savgol_filter  # scipy.signal is slow to import: on first use
-
-    def smooth(values: np.ndarray, deriv: int = 0) -> np.ndarray:
-        return savgol_filter(values, window, 3, deriv=deriv, delta=dt)
-
+    smooth = _smoothing(dt)
     rate, accel = smooth(delta, 1), smooth(delta, 2)
     torque = smooth(torque)
     column = vehicle.Is * accel + vehicle.Bs * rate + smooth(gamma_s) - smooth(gamma_a)
@@ -237,6 +231,49 @@ def check_torque_sensor(log: Mapping[str, np.ndarray], vehicle: VehicleParams,
         lag=lag, lag_std=lag_std, offset=float(coef[0]), offset_std=float(np.sqrt(cov[0, 0])),
         friction=float(coef[1]), friction_std=float(np.sqrt(cov[1, 1])), friction_eps=eps,
         residual_rms=float(np.sqrt(np.mean(residual ** 2))), explained=explained, samples=n)
+
+
+def _savitzky_golay(window: int, order: int, deriv: int, dt: float) -> np.ndarray:
+    """Convolution kernel of a Savitzky–Golay filter (the centre value of a local
+    least-squares polynomial of ``order`` over ``window`` samples, or its ``deriv``-th
+    derivative); numpy only, so that the check does not import scipy.signal."""
+    half = window // 2
+    offsets = np.arange(-half, half + 1, dtype=float)
+    design = offsets[:, None] ** np.arange(order + 1)[None, :]
+    coefficients = np.linalg.pinv(design)[deriv] * math.factorial(deriv) / dt ** deriv
+    return coefficients[::-1]
+
+
+def _smoothing(dt: float):
+    """``smooth(values, deriv=0)``: the check's zero-phase Savitzky–Golay filter (cubic,
+    :data:`_SMOOTHING_WINDOW_S`) at sample time ``dt``; the ends are mirrored."""
+    window = max(5, int(round(_SMOOTHING_WINDOW_S / dt)) | 1)
+    kernels = {d: _savitzky_golay(window, 3, d, dt) for d in (0, 1, 2)}
+    half = window // 2
+
+    def smooth(values: np.ndarray, deriv: int = 0) -> np.ndarray:
+        values = np.asarray(values, dtype=float)
+        if values.size <= window:
+            return np.gradient(values, dt) if deriv == 1 else (
+                np.gradient(np.gradient(values, dt), dt) if deriv == 2 else values.copy())
+        padded = np.concatenate([2 * values[0] - values[half:0:-1], values,
+                                 2 * values[-1] - values[-2:-half - 2:-1]])
+        return np.convolve(padded, kernels[deriv], mode="valid")
+
+    return smooth
+
+
+def friction_torque(log: Mapping[str, np.ndarray], found: SensorCheck) -> np.ndarray:
+    """The friction torque ``F·tanh(δ'/ε)`` the check found, along the log, N·m (δ' from
+    the smoothed steering angle; 0 where the angle is not finite)."""
+    t = np.asarray(log["t"], dtype=float)
+    delta = np.asarray(log["delta_sw"], dtype=float)
+    finite = np.isfinite(delta)
+    rate = np.zeros(t.size)
+    if finite.sum() > 5:
+        filled = np.interp(t, t[finite], delta[finite])
+        rate = _smoothing(float(np.median(np.diff(t))))(filled, 1)
+    return np.where(finite, found.friction * np.tanh(rate / found.friction_eps), 0.0)
 
 
 def compensate_torque_sensor(log: Mapping[str, np.ndarray], found: SensorCheck

@@ -1,0 +1,88 @@
+"""Identification on logs with the defects real logs have: the sensor check, nuisance
+offsets, excluded windows and bound-stuck parameters, each against the known truth."""
+
+import numpy as np
+import pytest
+
+from mpc_share.identification import check_torque_sensor, identify
+from mpc_share.params import load_driver, load_vehicle
+
+VEH = load_vehicle()
+NAMES = ("Kp", "Kc", "T_I", "T_L", "Kr", "Kt", "T_N")
+S2 = load_driver("paper:S2")
+
+
+def _copy(log):
+    return {k: np.array(v, dtype=float) for k, v in log.items()}
+
+
+def _late(log, seconds):
+    out = _copy(log)
+    out["gamma_d"] = np.interp(log["t"] - seconds, log["t"], log["gamma_d"])
+    return out
+
+
+def _identified(log, **options):
+    return identify(log, VEH, ident_range=(0.0, 40.0), valid_range=(40.0, 59.9), **options)
+
+
+def _within(result, truth, rel, tau_abs=0.010, skip=()):
+    for name in NAMES:
+        if name not in skip:
+            assert result.params[name].value == pytest.approx(getattr(truth, name), rel=rel), \
+                name
+    assert abs(result.params["tau_p"].value - truth.tau_p) <= tau_abs
+
+
+def _codes(result):
+    return {w.code for w in result.warnings}
+
+
+def test_sensor_check_finds_a_torque_lag_and_offset(varying_log):
+    """40 ms late and +0.3 N·m: the column regression recovers both (5 ms, 20 %)."""
+    log = _late(varying_log, 0.04)
+    log["gamma_d"] += 0.3
+    found = check_torque_sensor(log, VEH)
+    assert found.lag == pytest.approx(0.04, abs=0.005)
+    assert found.offset == pytest.approx(0.3, rel=0.2)
+    assert found.significant("lag") and found.significant("offset")
+    clean = check_torque_sensor(varying_log, VEH)
+    assert not clean.significant("lag") and not clean.significant("offset")
+
+
+def test_a_late_torque_channel_is_compensated_not_taken_for_the_driver_delay(varying_log):
+    result = _identified(_late(varying_log, 0.05))
+    assert "torque_lag" in _codes(result)
+    _within(result, S2, rel=0.10)
+
+
+def test_a_steering_angle_offset_is_estimated_beside_the_driver(varying_log):
+    log = _copy(varying_log)
+    log["delta_sw"] += 0.02
+    result = _identified(log)
+    _within(result, S2, rel=0.10)
+
+
+def test_hands_off_while_the_assist_holds_the_wheel_is_found_and_left_out(varying_log):
+    """5 s in which the logged driver torque is only sensor noise while the assist applies
+    what the driver did: the window is named and excluded, the estimate stays close."""
+    log = _copy(varying_log)
+    rows = (log["t"] >= 15.0) & (log["t"] < 20.0)
+    log["gamma_a"] = np.where(rows, log["gamma_d"], log.get("gamma_a", 0.0 * log["t"]))
+    log["gamma_d"] = np.where(rows, np.random.default_rng(3).normal(0, 0.02, rows.size),
+                              log["gamma_d"])
+    result = _identified(log)
+    windows = [(a, b) for _, a, b in result.excluded]
+    assert any(a < 20.0 and b > 15.0 for a, b in windows), windows
+    assert "excluded_window" in _codes(result)
+    _within(result, S2, rel=0.10)
+
+
+def test_constant_speed_group_is_flagged_even_when_kr_sits_on_a_bound(constant_log):
+    """Kr pushed onto a bound (its truth 1.05 is below the search range) is released for
+    the identifiability analysis: the Kp/Kc/Kr group is still reported."""
+    result = identify(constant_log, VEH, bounds={"Kr": (1.2, 5.0)})
+    assert result.params["Kr"].at_bound
+    groups = [set(g) for g in result.identifiability.groups]
+    assert any("Kr" in g and g & {"Kp", "Kc"} for g in groups), groups
+    assert "unidentifiable" in _codes(result)
