@@ -78,11 +78,12 @@ def test_hands_off_while_the_assist_holds_the_wheel_is_found_and_left_out(varyin
     _within(result, S2, rel=0.10)
 
 
-def test_constant_speed_group_is_flagged_even_when_kr_sits_on_a_bound(constant_log):
-    """Kr pushed onto a bound (its truth 1.05 is below the search range) is released for
-    the identifiability analysis: the Kp/Kc/Kr group is still reported."""
-    result = identify(constant_log, VEH, bounds={"Kr": (1.2, 5.0)})
-    assert result.params["Kr"].at_bound
+def test_constant_speed_group_is_flagged_with_kr_far_from_its_truth(constant_log):
+    """Kr held far from its truth by its bounds (3–5 against 1.05): at constant speed the
+    data cannot tell Kr·v from Kp and Kc, so the group is reported wherever Kr ends; the
+    parameters at a bound (tau_p here) take part in the analysis."""
+    result = identify(constant_log, VEH, bounds={"Kr": (3.0, 5.0)})
     groups = [set(g) for g in result.identifiability.groups]
     assert any("Kr" in g and g & {"Kp", "Kc"} for g in groups), groups
     assert "unidentifiable" in _codes(result)
+    assert result.params["tau_p"].at_bound and "tau_p" in result.identifiability.names

@@ -68,8 +68,8 @@ DEFAULT_BOUNDS: dict[str, tuple[float, float]] = {
 overrides them (from :data:`mpc_share.params.DRIVER_PARAMETERS`)."""
 
 NUISANCE_BOUNDS: dict[str, tuple[float, float]] = {
-    "gamma_d_offset": (-3.0, 3.0), "delta_sw_offset": (-0.3, 0.3),
-    "theta_near_offset": (-0.2, 0.2), "theta_far_offset": (-0.2, 0.2),
+    "gamma_d_offset": (-2.0, 2.0), "delta_sw_offset": (-0.1, 0.1),
+    "theta_near_offset": (-0.05, 0.05), "theta_far_offset": (-0.05, 0.05),
     "friction": (0.0, 3.0), "friction_eps": (1e-4, 1.0),
 }
 """Search bounds of the nuisance terms (N·m, rad, rad, rad, N·m, rad/s)."""
@@ -83,7 +83,8 @@ AUTO_OFFSETS = ("theta_far_offset", "delta_sw_offset", "theta_near_offset")
 # Below TAU_P_FLOOR every tau_p is the same model (the Padé block is evaluated at the
 # floor); the search stops just above it so that the sensitivity to tau_p is one-sided.
 _TAU_P_MIN = 1.001 * TAU_P_FLOOR
-_ROUNDS = 4  # solves at most: first fit, confounded offsets held, windows excluded, …
+_ROUNDS = 5  # solves at most: first fit, confounded offsets held, windows excluded, …
+WINDOW_PAD_S = 0.5  # s: excluded windows reach this far past what stood out
 _NO_FRICTION_EPS = 0.01  # rad/s, used when the check finds no friction
 
 
@@ -266,6 +267,17 @@ class _Fit:
         return float(np.mean(np.vstack(self.analysis.residuals) ** 2 * scale ** 2))
 
 
+def _merged(windows: list[tuple[int, float, float]]) -> list[tuple[int, float, float]]:
+    """Windows padded by :data:`WINDOW_PAD_S` and merged where they overlap."""
+    out: list[list[float]] = []
+    for index, a, b in sorted((i, a - WINDOW_PAD_S, b + WINDOW_PAD_S) for i, a, b in windows):
+        if out and out[-1][0] == index and a <= out[-1][2]:
+            out[-1][2] = max(out[-1][2], b)
+        else:
+            out.append([index, a, b])
+    return [(int(i), float(a), float(b)) for i, a, b in out]
+
+
 def _fit_rounds(data: list[dict[str, np.ndarray]], values: np.ndarray, offsets: list[str], *,
                 model, dt: float, fix: Mapping[str, float], bounds, vehicle: np.ndarray,
                 ranges, exclude, auto_exclude: bool, progress, max_iter: int) -> _Fit:
@@ -274,6 +286,7 @@ def _fit_rounds(data: list[dict[str, np.ndarray]], values: np.ndarray, offsets: 
     lower, search_lower, upper = bounds
     held: list[str] = []
     windows: list[tuple[int, float, float]] = []
+    found_raw: list[tuple[int, float, float]] = []
     start = values.copy()
     for _ in range(_ROUNDS):
         estimated = [n for n in DRIVER_NAMES if n not in fix] + [o for o in offsets
@@ -294,10 +307,12 @@ def _fit_rounds(data: list[dict[str, np.ndarray]], values: np.ndarray, offsets: 
             start[[MODEL_PARAMS.index(n) for n in newly_held]] = 0.0
             continue
         found = (unexplained_windows(segments, analysis.simulated, analysis.residuals,
-                                     model.outputs)
-                 if auto_exclude and not windows else [])
+                                     model.outputs) if auto_exclude else [])
         if found:
-            windows = found
+            # The fit leaned towards the bad stretch, so it may show only in part: look
+            # again after each refit, until nothing more stands out.
+            found_raw += found
+            windows = _merged(found_raw)
             start = values.copy()  # refit from the start: the windows distorted the fit
             continue
         break

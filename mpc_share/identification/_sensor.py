@@ -34,11 +34,12 @@ __all__ = ["FLOOR", "MIN_CHECK_S", "SensorCheck", "check_torque_sensor",
 
 MAX_LAG_S = 0.15  # s: longer than any torque-sensor delay seen on a vehicle bus
 MIN_LAG_S = -0.05  # s: a negative lag means the angle channel is the late one
-FRICTION_EPS_GRID = (0.01, 0.02, 0.05)  # rad/s
+FRICTION_EPS_GRID = (0.005, 0.01, 0.02, 0.05)  # rad/s
 # s: Savitzky–Golay window. Every signal of the regression goes through the same linear,
 # zero-phase filter, so the column relation holds between the filtered signals too,
 # while the sensor noise that differentiation would amplify is averaged out.
 _SMOOTHING_WINDOW_S = 0.25
+_FRICTION_RATE_WINDOW_S = 0.07  # s: the steering rate inside the friction law
 MIN_CHECK_S = 10.0  # s: shortest stretch of finite samples the check is run on
 SENSOR_COLUMNS = ("delta_sw", "gamma_d", "gamma_s")
 _Z95 = 1.959963984540054
@@ -109,14 +110,14 @@ class SensorCheck:
             f"(residual RMS {self.residual_rms:.3g} N·m)"])
 
 
-def _regression(torque: np.ndarray, column: np.ndarray, rate: np.ndarray, lag: int,
-                eps: float) -> float:
-    """Mean square of what ``offset + friction·tanh(rate/eps)`` leaves of the torque the
+def _regression(torque: np.ndarray, column: np.ndarray, friction_shape: np.ndarray,
+                lag: int) -> float:
+    """Mean square of what ``offset + friction·friction_shape`` leaves of the torque the
     column does not explain, at a lag of whole samples (2×2 normal equations)."""
     n = torque.size
     lo, hi = max(lag, 0), n + min(lag, 0)
     target = torque[lo:hi] - column[lo - lag:hi - lag]
-    regressor = np.tanh(rate[lo - lag:hi - lag] / eps)
+    regressor = friction_shape[lo - lag:hi - lag]
     m = hi - lo
     s_x, s_xx = regressor.sum(), regressor @ regressor
     s_y, s_xy, s_yy = target.sum(), regressor @ target, target @ target
@@ -192,11 +193,16 @@ def check_torque_sensor(log: Mapping[str, np.ndarray], vehicle: VehicleParams,
     rate, accel = smooth(delta, 1), smooth(delta, 2)
     torque = smooth(torque)
     column = vehicle.Is * accel + vehicle.Bs * rate + smooth(gamma_s) - smooth(gamma_a)
+    # The friction law acts on the actual rate, then goes through the same smoothing as
+    # everything else: smooth(tanh(rate/ε)), with the rate from a lighter smoothing (the
+    # heavy one would blunt the law and bias ε up and the level down).
+    light_rate = _smoothing(dt, _FRICTION_RATE_WINDOW_S)(delta, 1)
+    shapes = {eps: smooth(np.tanh(light_rate / eps)) for eps in FRICTION_EPS_GRID}
 
     lags = np.arange(int(math.floor(MIN_LAG_S / dt)), int(math.ceil(MAX_LAG_S / dt)) + 1)
     best = None
     for eps in FRICTION_EPS_GRID:
-        sse = np.array([_regression(torque, column, rate, int(lag), eps) for lag in lags])
+        sse = np.array([_regression(torque, column, shapes[eps], int(lag)) for lag in lags])
         k = int(np.argmin(sse))
         if best is None or sse[k] < best[0][best[1]]:
             best = (sse, k, eps)
@@ -211,9 +217,9 @@ def check_torque_sensor(log: Mapping[str, np.ndarray], vehicle: VehicleParams,
     lag = float(lag_samples * dt)
     # Refit at the fractional lag by interpolating the column torque.
     frac_column = np.interp(t - lag, t, column, left=np.nan, right=np.nan)
-    frac_rate = np.interp(t - lag, t, rate, left=np.nan, right=np.nan)
+    frac_shape = np.interp(t - lag, t, shapes[eps], left=np.nan, right=np.nan)
     valid = np.isfinite(frac_column)
-    design = np.column_stack([np.ones(valid.sum()), np.tanh(frac_rate[valid] / eps)])
+    design = np.column_stack([np.ones(valid.sum()), frac_shape[valid]])
     target = torque[valid] - frac_column[valid]
     coef, *_ = np.linalg.lstsq(design, target, rcond=None)
     residual = target - design @ coef
@@ -244,10 +250,10 @@ def _savitzky_golay(window: int, order: int, deriv: int, dt: float) -> np.ndarra
     return coefficients[::-1]
 
 
-def _smoothing(dt: float):
+def _smoothing(dt: float, window_s: float = _SMOOTHING_WINDOW_S):
     """``smooth(values, deriv=0)``: the check's zero-phase Savitzky–Golay filter (cubic,
-    :data:`_SMOOTHING_WINDOW_S`) at sample time ``dt``; the ends are mirrored."""
-    window = max(5, int(round(_SMOOTHING_WINDOW_S / dt)) | 1)
+    over ``window_s``) at sample time ``dt``; the ends are mirrored."""
+    window = max(5, int(round(window_s / dt)) | 1)
     kernels = {d: _savitzky_golay(window, 3, d, dt) for d in (0, 1, 2)}
     half = window // 2
 
@@ -272,7 +278,7 @@ def friction_torque(log: Mapping[str, np.ndarray], found: SensorCheck) -> np.nda
     rate = np.zeros(t.size)
     if finite.sum() > 5:
         filled = np.interp(t, t[finite], delta[finite])
-        rate = _smoothing(float(np.median(np.diff(t))))(filled, 1)
+        rate = _smoothing(float(np.median(np.diff(t))), _FRICTION_RATE_WINDOW_S)(filled, 1)
     return np.where(finite, found.friction * np.tanh(rate / found.friction_eps), 0.0)
 
 
