@@ -141,14 +141,14 @@ def test_error_directive_is_detected(tmp_path):
 
 
 def test_export_fails_loudly_and_leaves_nothing(tmp_path, monkeypatch):
-    real = codegen._generate_casadi
+    real = codegen.generate_casadi
 
     def broken(functions, folder, real_type):
         names = real(functions, folder, real_type)
         (folder / names[0]).write_text("#error code generation not supported\n")
         return names
 
-    monkeypatch.setattr(codegen, "_generate_casadi", broken)
+    monkeypatch.setattr(codegen, "generate_casadi", broken)
     out = tmp_path / "build" / "nested" / "solver"  # missing parents are created...
     with pytest.raises(CodegenError, match="#error"):
         export_solver(out, reference_duration=2.0)
