@@ -25,6 +25,7 @@ from mpc_share.codegen import (
     read_reference,
 )
 from mpc_share.codegen import _export as codegen
+from mpc_share.codegen._reference import REFERENCE_CLOCK_JUMP, REFERENCE_FAULTS
 
 HAVE_CC = c_compiler() is not None and shutil.which("make") is not None
 needs_cc = pytest.mark.skipif(not HAVE_CC, reason="needs a C compiler and make")
@@ -62,6 +63,13 @@ def test_reference_run_exercises_speed_changes_and_fallbacks(exported):
     assert np.sum(ref.fallback == 1) >= 1 and np.sum(ref.fallback == 2) >= 1
     assert np.all(np.abs(ref.gamma_a) <= 5.0 + 1e-12)
     assert (info.out_dir / "README.md").read_text().count("-Wparentheses") == 1
+    # The absurd samples and the clock jumps are in the run, each rejected alone: the
+    # step after each is solved again (the controller is not disabled by one sample).
+    faulty = sorted([*REFERENCE_FAULTS, REFERENCE_CLOCK_JUMP[0]])
+    np.testing.assert_array_equal(ref.qp_status[faulty], 0)
+    np.testing.assert_array_equal(ref.qp_status[[k + 1 for k in faulty]], 1)
+    assert ref.measurements[300, 1] == 1e300 and ref.measurements[420, 0] == 1e-300
+    assert ref.t[540] - ref.t[539] == pytest.approx(1000.04)
 
 
 @needs_cc

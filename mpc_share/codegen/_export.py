@@ -20,7 +20,8 @@ measurements and the previewed road, the same assist torque as
     controller. Static storage only: no heap, no printing.
 ``reference.bin``, ``mpc_share_check.c``, ``mpc_share_bench.c``, ``Makefile``, ``README.md``
     A recorded closed-loop run of the Python controller (speed sweeping 10–30 m/s on the
-    reference track, with injected sensor dropouts so the fallback is exercised) that
+    reference track, with injected sensor dropouts, absurd samples and clock jumps so that
+    the validation layer and the fallback are exercised) that
     ``make check`` replays through the C step, torque by torque, and that ``make bench``
     times with a monotonic clock.
 
@@ -36,7 +37,7 @@ import json
 import os
 import shutil
 import tempfile
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -45,6 +46,8 @@ import numpy as np
 
 from mpc_share.codegen._reference import (
     DROPOUT_STEPS,
+    REFERENCE_CLOCK_JUMP,
+    REFERENCE_FAULTS,
     ReferenceRun,
     read_reference,
     record_reference_run,
@@ -168,6 +171,8 @@ def export_solver(
     reference_duration: float | None = None,
     reference_speed: float | tuple | None = None,
     reference_dropouts: Sequence[int] = DROPOUT_STEPS,
+    reference_faults: Mapping[int, Mapping[str, float]] | None = None,
+    reference_clock_jump: tuple[int, float] | None = REFERENCE_CLOCK_JUMP,
     progress: Callable[[str], None] | None = None,
 ) -> ExportInfo:
     """Write the embeddable C solver of the shared-control MPC into ``out_dir``.
@@ -189,6 +194,11 @@ def export_solver(
     reference_speed : speed of the reference run (m/s or ``(t, v)``); default the 10–30 m/s
         sweep that exercises the matrix updates.
     reference_dropouts : controller steps at which the reference run's near angle is NaN.
+    reference_faults : absurd samples of the reference run, step → replaced values
+        (``t_offset`` shifts the time stamp); default
+        :data:`~mpc_share.codegen._reference.REFERENCE_FAULTS`; ``{}`` for none.
+    reference_clock_jump : ``(step, seconds)``: the reference run's clock jumps ahead for
+        good at that step; ``None`` for none.
     progress : called with a short message before each phase.
 
     Returns
@@ -212,6 +222,7 @@ def export_solver(
     say = progress or (lambda message: None)
     drv, veh, trk = load_driver(driver), load_vehicle(vehicle), load_track(track_for_reference)
     st = (settings or MPCSettings()).replace(horizon=int(horizon))
+    faults = REFERENCE_FAULTS if reference_faults is None else reference_faults
 
     created = _make_parents(out)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp.", dir=out.parent))
@@ -222,7 +233,8 @@ def export_solver(
         say("recording the reference closed-loop run of the Python controller")
         controller = SharedControlMPC(mode, track=trk, vehicle=veh, driver=drv, settings=st)
         run = record_reference_run(controller, trk, veh, drv, duration=reference_duration,
-                                   speed=reference_speed, dropouts=reference_dropouts)
+                                   speed=reference_speed, dropouts=reference_dropouts,
+                                   faults=faults, clock_jump=reference_clock_jump)
         f = controller.formulation
         functions = [controller.estimator.init_function, controller.estimator.function,
                      f.model, f.qp_matrices, f.qp_vectors]
@@ -261,6 +273,7 @@ def export_solver(
         (tmp / "Makefile").write_text(makefile(casadi_c, osqp_sources))
         write_reference(tmp / "reference.bin", run, st.horizon)
 
+        accepted_v = run.measurements[run.qp_status != 0, 0]  # what the controller used
         fallbacks = {k: int(np.sum(run.fallback == code))
                      for k, code in (("none", 0), ("plan", 1), ("zero", 2))}
         meta = {
@@ -270,10 +283,16 @@ def export_solver(
             "qp": {"variables": f.n, "constraints": f.m, "nnz_P": int(f.P_pattern[0].size),
                    "nnz_A": int(f.A_pattern[0].size), "structure": f.structure},
             "reference": {"steps": run.steps,
-                          "run": run_description(reference_speed, reference_dropouts),
-                          "speed_range_mps": [float(np.nanmin(run.measurements[:, 0])),
-                                              float(np.nanmax(run.measurements[:, 0]))],
-                          "dropout_steps": list(reference_dropouts), "fallbacks": fallbacks,
+                          "run": run_description(reference_speed, reference_dropouts, faults,
+                                                 reference_clock_jump),
+                          "speed_range_mps": [float(np.min(accepted_v)),
+                                              float(np.max(accepted_v))],
+                          "dropout_steps": list(reference_dropouts),
+                          "fault_steps": sorted(int(k) for k in faults),
+                          "clock_jump": (list(reference_clock_jump)
+                                         if reference_clock_jump is not None else None),
+                          "rejected_samples": int(np.sum(run.qp_status == 0)),
+                          "fallbacks": fallbacks,
                           "qp_not_solved": int(np.sum(run.qp_status != 1))},
             "versions": {"casadi": ca.__version__, "osqp": _osqp_version()},
         }
@@ -284,7 +303,8 @@ def export_solver(
             "track": trk.name, "fallback_plan": fallbacks["plan"],
             "fallback_zero": fallbacks["zero"], "dt_ms": f"{1e3 * st.dt:g}",
             "lane_width": f"{trk.lane_width:g}", "float_tolerance": f"{FLOAT_TOLERANCE:g}",
-            "run_description": run_description(reference_speed, reference_dropouts),
+            "run_description": run_description(reference_speed, reference_dropouts, faults,
+                                                 reference_clock_jump),
         }
         (tmp / "README.md").write_text(readme(readme_info))
         check_no_error_directive(tmp)

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -20,7 +20,8 @@ from mpc_share.mpc._estimator import MEASUREMENTS
 from mpc_share.params import DriverParams, VehicleParams
 from mpc_share.road._track import Track
 
-__all__ = ["REFERENCE_SPEEDS", "REFERENCE_PERIOD", "DROPOUT_STEPS", "REFERENCE_VERSION",
+__all__ = ["REFERENCE_SPEEDS", "REFERENCE_PERIOD", "DROPOUT_STEPS", "REFERENCE_FAULTS",
+           "REFERENCE_CLOCK_JUMP", "REFERENCE_VERSION",
            "ReferenceRun", "record_reference_run", "write_reference", "read_reference",
            "run_description"]
 
@@ -30,6 +31,22 @@ REFERENCE_PERIOD = 40.0
 # Controller steps at which the reference run feeds a non-finite near angle (a camera
 # dropout), so that the rejection and the fallback paths are recorded and replayed.
 DROPOUT_STEPS = (0, 750, 751, 752)
+# Further single faulty samples of the reference run (step: values replacing the
+# measurement's; ``t_offset`` is added to the time stamp): absurd but finite values and
+# clock jumps that the controllers' validation layer must reject without losing the
+# following steps, so that ``make check`` replays the rejection in C.
+REFERENCE_FAULTS: dict[int, dict[str, float]] = {
+    300: {"theta_near": 1e300},
+    420: {"v": 1e-300},
+    540: {"t_offset": 1000.0},
+    660: {"gamma_d": 1e6},
+    900: {"theta_far": -math.inf},
+    1020: {"t_offset": -1000.0},
+    1140: {"delta": -1e9, "y_cg": math.nan},
+}
+# From this step on the clock handed to the controller runs this many seconds ahead (a
+# lasting clock jump: one sample rejected, then the controller resynchronises).
+REFERENCE_CLOCK_JUMP = (1300, 5.0)
 REFERENCE_VERSION = 1.0
 
 
@@ -73,20 +90,32 @@ class ReferenceRun:
 class _Recorder:
     """An ``Assist`` that runs the controller, records its inputs/outputs and times it."""
 
-    def __init__(self, controller, dropouts: Sequence[int], pause: float = 0.0) -> None:
+    def __init__(self, controller, dropouts: Sequence[int], pause: float = 0.0,
+                 faults: Mapping[int, Mapping[str, float]] | None = None,
+                 clock_jump: tuple[int, float] | None = None) -> None:
         self.controller = controller
         self.period = controller.period
         self.dropouts = set(dropouts)
+        self.faults = dict(faults or {})
+        self.clock_jump = clock_jump
         self.pause = pause
         self.rows: list[tuple] = []
 
+    def corrupt(self, step: int, t: float, measurement: dict[str, float]
+                ) -> tuple[float, dict[str, float]]:
+        """The time and measurement handed to the controller at ``step`` (faults added)."""
+        if step in self.dropouts:
+            measurement = {**measurement, "theta_near": math.nan}
+        if self.clock_jump is not None and step >= self.clock_jump[0]:
+            t += self.clock_jump[1]
+        changes = dict(self.faults.get(step, {}))
+        t += changes.pop("t_offset", 0.0)
+        return t, {**measurement, **changes}
+
     def step(self, t: float, measurement: dict[str, float]) -> tuple[float, dict]:
         ctrl = self.controller
-        # The preview the controller computes inside its step, from the clean measurement.
-        rho, far = ctrl.preview(float(measurement["s"]), float(measurement["v"]),
-                                float(measurement["y_cg"]), float(measurement["theta_far"]))
-        if len(self.rows) in self.dropouts:
-            measurement = {**measurement, "theta_near": math.nan}
+        t, measurement = self.corrupt(len(self.rows), t, measurement)
+        rho, far = preview_of(ctrl, measurement)
         t0 = time.perf_counter()
         result = ctrl.solve(t, measurement)
         elapsed = time.perf_counter() - t0
@@ -107,18 +136,37 @@ class _Recorder:
             fallback=np.array(cols[8], dtype=float), step_us=np.array(cols[9], dtype=float))
 
 
+def preview_of(controller, measurement: Mapping[str, float]) -> tuple[np.ndarray, np.ndarray]:
+    """The preview ``(rho[N], theta_far[N])`` the controller computes inside its step.
+
+    This is what the C step receives from its caller. Where the controller could not
+    compute one (a non-finite arc length, speed or offset) it is NaN, as a map with no
+    position would give: the C step then rejects the sample as the controller does.
+    """
+    values = [float(measurement.get(k, math.nan)) for k in ("s", "v", "y_cg", "theta_far")]
+    if not all(math.isfinite(x) for x in values[:3]):
+        nan = np.full(controller.settings.horizon, math.nan)
+        return nan, nan.copy()
+    return controller.preview(*values)
+
+
 def record_reference_run(controller, track: Track, vehicle: VehicleParams,
                          driver: DriverParams, *, duration: float | None = None,
                          speed: float | tuple | None = None,
                          dropouts: Sequence[int] = DROPOUT_STEPS,
-                         pause: float = 0.0) -> ReferenceRun:
+                         pause: float = 0.0,
+                         faults: Mapping[int, Mapping[str, float]] | None = None,
+                         clock_jump: tuple[int, float] | None = None) -> ReferenceRun:
     """Closed loop on ``track``, recording every MPC step of ``controller``.
 
     The simulated driver is ``driver``; ``controller`` (a fresh
     :class:`~mpc_share.mpc._controller.SharedControlMPC`) assists. ``speed`` is what
     :func:`~mpc_share.sim._simulate.simulate` takes (m/s or a ``(t, v)`` profile); default: the
     speed sweeping 10–30 m/s with a 40 s period. At the steps in ``dropouts`` the near
-    angle handed to the controller is NaN (camera dropout). ``duration`` limits the run
+    angle handed to the controller is NaN (camera dropout); at the steps of ``faults``
+    the given values replace the measurement's (``t_offset`` shifts the time stamp), and
+    from step ``clock_jump[0]`` on the clock runs ``clock_jump[1]`` s ahead (see
+    :data:`REFERENCE_FAULTS`, :data:`REFERENCE_CLOCK_JUMP`). ``duration`` limits the run
     (s); default: the whole track. ``pause`` (s) is slept after each controller step
     (timing runs: keeps a real-time-scheduled process under the kernel's RT throttling).
     """
@@ -129,7 +177,7 @@ def record_reference_run(controller, track: Track, vehicle: VehicleParams,
         low, high = REFERENCE_SPEEDS
         horizon_s = min(duration if duration is not None else 3600.0, 3600.0)
         speed = sinusoidal_profile(low, high, REFERENCE_PERIOD, horizon_s + 1.0)
-    recorder = _Recorder(controller, dropouts, pause)
+    recorder = _Recorder(controller, dropouts, pause, faults, clock_jump)
     simulate(track, vehicle, driver, speed, assist=recorder, duration=duration)
     if not recorder.rows:
         raise ValueError("the reference run is too short: no controller step")
@@ -158,7 +206,10 @@ def read_reference(path: str | Path) -> ReferenceRun:
                         fallback=rec[:, -1])
 
 
-def run_description(speed, dropouts: Sequence[int]) -> str:
+def run_description(speed, dropouts: Sequence[int],
+                    faults: Mapping[int, Mapping[str, float]] | None = None,
+                    clock_jump: tuple[int, float] | None = None) -> str:
+    """One sentence describing the reference run, for the generated README."""
     if speed is None:
         text = (f"with the speed sweeping {REFERENCE_SPEEDS[0]:g}–{REFERENCE_SPEEDS[1]:g} m/s "
                 f"(period {REFERENCE_PERIOD:g} s), so the QP matrices are rebuilt through "
@@ -170,4 +221,12 @@ def run_description(speed, dropouts: Sequence[int]) -> str:
     if dropouts:
         text += (", with a camera dropout (non-finite near angle handed to the controller) "
                  f"at steps {', '.join(str(k) for k in sorted(dropouts))}")
+    if faults:
+        items = "; ".join(f"step {k}: " + ", ".join(
+            f"time stamp {v:+g} s" if name == "t_offset" else f"{name} = {v:g}"
+            for name, v in faults[k].items()) for k in sorted(faults))
+        text += f", with absurd samples the controller must reject ({items})"
+    if clock_jump is not None:
+        text += (f", and the clock handed to the controller jumping {clock_jump[1]:g} s ahead "
+                 f"for good at step {clock_jump[0]}")
     return text

@@ -22,6 +22,7 @@ import casadi as ca
 import numpy as np
 
 from mpc_share.dynamics._dvr import DVR_STATES
+from mpc_share.mpc._controller import MAX_SAMPLE_GAP, MEASUREMENT_LIMITS, PREVIEW_LIMITS
 from mpc_share.mpc._estimator import MEASUREMENTS
 from mpc_share.mpc._formulation import OSQP_INFTY
 from mpc_share.mpc._settings import MPCSettings
@@ -35,8 +36,8 @@ __all__ = ["CodegenError", "MEASUREMENT_DOCS", "OSQP_DIAGNOSTICS", "CASADI_DIAGN
 # Units and meaning of each measurement, for the generated header (keys: MEASUREMENTS).
 MEASUREMENT_DOCS = {
     "v": ("m/s", "speed, > 0"),
-    "theta_near": ("rad", "near angle psi_L + y_L/l_s (SPEC 4)"),
-    "theta_far": ("rad", "far angle the driver sees (SPEC 4)"),
+    "theta_near": ("rad", "near angle psi_L + y_L/l_s"),
+    "theta_far": ("rad", "far angle the driver sees"),
     "delta": ("rad", "steering-wheel angle, > 0 left"),
     "delta_dot": ("rad/s", "steering-wheel rate"),
     "gamma_s": ("N.m", "self-aligning torque at the wheel"),
@@ -147,11 +148,14 @@ def data_header(f) -> str:
     """The first solve's warm start (``QPFormulation.initial_iterate``) and the index of
     each step's torque in the QP variables (``QPFormulation.torque_index``) as C arrays."""
     x, y = f.initial_iterate()
-    lines = ["/* Warm start of the first solve and torque indices (generated; do not edit). */",
+    lines = ["/* Warm start of the first solve, torque indices and the plausibility range of",
+             " * each measurement, in mpc_share_measurement order (generated; do not edit). */",
              "#ifndef MPC_SHARE_DATA_H", "#define MPC_SHARE_DATA_H", ""]
     arrays = [("double", "initial_x", [c_number(v) for v in x]),
               ("double", "initial_y", [c_number(v) for v in y]),
-              ("int", "torque_index", [str(int(i)) for i in f.torque_index])]
+              ("int", "torque_index", [str(int(i)) for i in f.torque_index]),
+              ("double", "meas_min", [c_number(MEASUREMENT_LIMITS[n][0]) for n in MEASUREMENTS]),
+              ("double", "meas_max", [c_number(MEASUREMENT_LIMITS[n][1]) for n in MEASUREMENTS])]
     for ctype, name, values in arrays:
         rows = [", ".join(values[i:i + 8]) for i in range(0, len(values), 8)]
         body = ",\n  ".join(rows)
@@ -199,6 +203,10 @@ def config_header(f, st: MPCSettings, vehicle: VehicleParams, lane_width: float,
         "MPC_SHARE_VEHICLE_WIDTH": (vehicle.width, "vehicle width, m"),
         "MPC_SHARE_DEFAULT_LANE_WIDTH": (lane_width, "lane width of the reference track, m"),
         "MPC_SHARE_OSQP_INFTY": (OSQP_INFTY, "bounds beyond this are absent"),
+        "MPC_SHARE_MAX_SAMPLE_GAP": (MAX_SAMPLE_GAP, "largest accepted time between samples, s"),
+        "MPC_SHARE_PREVIEW_RHO_MAX": (PREVIEW_LIMITS["rho"], "largest previewed |rho|, 1/m"),
+        "MPC_SHARE_PREVIEW_ANGLE_MAX": (PREVIEW_LIMITS["theta_far"],
+                                        "largest previewed |theta_far|, rad"),
     }
     lines = ["/* Dimensions and constants of this export (generated; do not edit). */",
              "#ifndef MPC_SHARE_CONFIG_H", "#define MPC_SHARE_CONFIG_H", ""]
@@ -220,7 +228,8 @@ def measurement_struct() -> tuple[str, str, str]:
     if missing:
         raise CodegenError(f"no unit documented for measurement(s) {', '.join(missing)}")
     fields_ = ["  double t;  /* s: time of the sample (monotonic clock of the controller) */"]
-    fields_ += [f"  double {name};  /* {MEASUREMENT_DOCS[name][0]}: {MEASUREMENT_DOCS[name][1]} */"
+    fields_ += [f"  double {name};  /* {MEASUREMENT_DOCS[name][0]}: {MEASUREMENT_DOCS[name][1]}; "
+                f"plausible {MEASUREMENT_LIMITS[name][0]:g}..{MEASUREMENT_LIMITS[name][1]:g} */"
                 for name in MEASUREMENTS]
     pack = "\n".join(f"  meas[{i}] = m->{name};" for i, name in enumerate(MEASUREMENTS))
     unpack = "\n".join(f"  m->{name} = r[{2 + i}];" for i, name in enumerate(MEASUREMENTS))

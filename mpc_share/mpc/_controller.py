@@ -8,14 +8,27 @@ one step was measured to need about six times more iterations: over a steady ben
 optimal multipliers are nearly the same from one step to the next but vary strongly
 along the horizon.)
 
-Faults never produce garbage: a non-finite measurement, a QP that is not solved to
-tolerance (iteration cap, infeasibility certificate, NaN) all lead to a fallback torque
-that respects the torque and rate limits — the next torque of the last good plan, else a
-rate-limited return to zero — and the step reports which one it used.
+Faults never produce garbage. Every sample first passes one validation layer
+(:func:`check_sample`, limits in :data:`MEASUREMENT_LIMITS`, :data:`PREVIEW_LIMITS` and
+:data:`MAX_SAMPLE_GAP`; the generated C step applies the very same limits): a value that is
+missing, not finite or outside its plausibility range, or a time stamp that does not
+advance by more than 0 and at most :data:`MAX_SAMPLE_GAP`, rejects the sample before it
+reaches the estimator, the clock or the QP. A rejected sample, a QP vector or matrix
+update that is refused, and a QP that is not solved to tolerance (iteration cap,
+infeasibility certificate, NaN) all lead to a fallback torque that respects the torque and
+rate limits — the next torque of the last good plan, else a rate-limited return to zero —
+and the step logs what happened: ``qp_status`` (:data:`NO_QP`, :data:`QP_ERROR` or OSQP's
+status) and ``mpc_fallback`` (:data:`FALLBACK`).
+
+Because a rejected sample changes nothing but the applied torque, and the next accepted
+one is handled as if that sample had never come (the estimator integrates over the longer
+interval), the torque returns to that of a controller that never saw the bad sample
+within :data:`RECOVERY_STEPS` control steps (checked by the tests on adversarial streams).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -24,21 +37,79 @@ import osqp
 
 from mpc_share._compiled import compile_function
 from mpc_share.mpc._estimator import MEASUREMENTS, DriverStateEstimator
-from mpc_share.mpc._formulation import QPFormulation, build_formulation
+from mpc_share.mpc._formulation import OSQP_INFTY, QPFormulation, build_formulation
 from mpc_share.mpc._settings import MPCSettings
 from mpc_share.params import DriverParams, VehicleParams
 from mpc_share.road._track import Track
 from mpc_share.sim._metrics import lane_half_margin
 
-__all__ = ["FALLBACK", "NO_QP", "SharedControlMPC", "StepResult", "TrackPreview",
-           "needs_new_model", "osqp_settings"]
+__all__ = ["FALLBACK", "NO_QP", "QP_ERROR", "MEASUREMENT_LIMITS", "PREVIEW_LIMITS",
+           "MAX_SAMPLE_GAP", "RECOVERY_STEPS", "SharedControlMPC", "StepResult", "TrackPreview",
+           "check_sample", "needs_new_model", "osqp_settings"]
 
 # ``mpc_fallback`` codes in the log: the QP solution, the shifted previous plan, zero.
 FALLBACK = {"none": 0, "plan": 1, "zero": 2}
-# ``qp_status`` when no QP was solved (rejected measurement); otherwise OSQP's status_val
+# ``qp_status`` when no QP was solved: the sample was rejected (NO_QP), or OSQP refused a
+# vector, matrix or warm-start update (QP_ERROR); otherwise OSQP's status_val
 # (1 = solved, 2 = solved inaccurate, 7 = iteration cap, …).
 NO_QP = 0
+QP_ERROR = -1
 SOLVED = int(osqp.SolverStatus.OSQP_SOLVED)
+
+# Plausibility range of each measurement, SI units (inclusive). Wide enough for any car on
+# any road (a steering wheel turns at most about ±10 rad lock to lock, driver and
+# self-aligning torques stay within ±20 N·m, yaw rates within ±2 rad/s), narrow enough
+# that the QP data stay finite and well scaled. A sample outside is a sensor fault: it is
+# rejected whole. The generated C step is compiled with the same table.
+MEASUREMENT_LIMITS: dict[str, tuple[float, float]] = {
+    "v": (0.1, 100.0),            # m/s
+    "theta_near": (-10.0, 10.0),  # rad
+    "theta_far": (-10.0, 10.0),   # rad
+    "delta": (-50.0, 50.0),       # rad (steering wheel)
+    "delta_dot": (-200.0, 200.0),  # rad/s
+    "gamma_s": (-200.0, 200.0),   # N·m
+    "r": (-10.0, 10.0),           # rad/s
+    "gamma_d": (-200.0, 200.0),   # N·m
+    "y_cg": (-100.0, 100.0),      # m
+    "psi_l": (-10.0, 10.0),       # rad
+}
+# Largest magnitude of the previewed curvature (1/m) and far angle (rad).
+PREVIEW_LIMITS = {"rho": 1.0, "theta_far": 10.0}
+# Largest accepted time between two accepted samples, s. A sample further from the last
+# accepted one is taken for a clock fault and rejected; if the next sample follows it
+# within this gap too, the clock really jumped and the controller resynchronises on it
+# (the estimator then integrates over the gap between those two samples).
+MAX_SAMPLE_GAP = 1.0
+# Control steps within which the torque after a single rejected sample is back to that of
+# a controller that never saw it (within OSQP's tolerance).
+RECOVERY_STEPS = 10
+
+
+def check_sample(meas: np.ndarray, s: float) -> str | None:
+    """Why a sample is implausible (``None`` when it is not).
+
+    Parameters
+    ----------
+    meas : measurements in :data:`~mpc_share.mpc._estimator.MEASUREMENTS` order, SI.
+    s : arc length along the track, m (only its finiteness matters).
+
+    Returns
+    -------
+    ``None``, or a short reason naming the first offending measurement and its range.
+    """
+    if not math.isfinite(s):
+        return f"s = {s} m is not finite"
+    for name, value in zip(MEASUREMENTS, meas, strict=True):
+        lo, hi = MEASUREMENT_LIMITS[name]
+        if not lo <= value <= hi:  # also False for NaN
+            return f"{name} = {value:g} is outside {lo:g}…{hi:g}"
+    return None
+
+
+def _preview_ok(rho: np.ndarray, theta_far: np.ndarray) -> bool:
+    # Written so that NaN fails too.
+    return bool(np.all(np.abs(rho) <= PREVIEW_LIMITS["rho"])
+                and np.all(np.abs(theta_far) <= PREVIEW_LIMITS["theta_far"]))
 
 
 def osqp_settings(settings: MPCSettings) -> dict[str, float | int | bool]:
@@ -59,6 +130,19 @@ def osqp_settings(settings: MPCSettings) -> dict[str, float | int | bool]:
             "adaptive_rho": True, "adaptive_rho_interval": settings.rho_interval,
             "check_termination": settings.check_interval, "alpha": 1.8, "scaling": 10,
             "verbose": False}
+
+
+def _osqp_code(solver: osqp.OSQP, method: str, **data: np.ndarray | None) -> int:
+    """Call an update of OSQP's extension object and return its error code (0: accepted).
+
+    The ``OSQP.update`` wrapper drops the code, so that a refused update would go unseen.
+    """
+    native = getattr(solver, "_solver", None)
+    if native is None:  # pragma: no cover - another osqp-python layout
+        names = {"P_x": "Px", "A_x": "Ax", "P_i": "Px_idx", "A_i": "Ax_idx"}
+        solver.update(**{names.get(k, k): v for k, v in data.items() if v is not None})
+        return 0
+    return int(getattr(native, method)(**data) or 0)
 
 
 class _Fast:
@@ -202,7 +286,8 @@ class SharedControlMPC:
         # solves cascade); only a non-finite iterate restarts from the last solution.
         self._good: tuple[np.ndarray, np.ndarray] = self.formulation.initial_iterate()
         self._restart = True
-        self._t_last: float | None = None
+        self._t_last: float | None = None  # time of the last accepted sample, s
+        self._t_jump: float | None = None  # time of a sample rejected for its clock only, s
         self._est: np.ndarray | None = None
         self._v_model: float | None = None
         self._model_values = np.zeros(0)
@@ -217,21 +302,28 @@ class SharedControlMPC:
         """The current ``model`` vector (nonzeros of the discretised ``Ad, Bd``)."""
         return self._model_values
 
-    def set_speed(self, v: float) -> None:
+    def set_speed(self, v: float) -> bool:
         """Re-discretise at ``v`` (m/s, clipped to ``v_min…v_max``) and update ``P``, ``A``.
 
         Called by :meth:`solve` when the speed moved more than ``speed_tolerance``; the
-        first call sets OSQP up.
+        first call sets OSQP up. Returns ``False`` (and forgets the model speed, so that
+        the next step rebuilds) if OSQP refused the new matrices.
         """
         st = self.settings
         v = min(max(v, st.v_min), st.v_max)
         self._model_values = self._model(v)[0].copy()
         P_x, A_x = self._matrices(self._model_values)
+        if not (np.all(np.isfinite(P_x)) and np.all(np.isfinite(A_x))):
+            self._v_model = None
+            return False
         if self._solver is None:
             self._setup(P_x, A_x)
-        else:
-            self._solver.update(Px=P_x, Ax=A_x)
+        elif _osqp_code(self._solver, "update_data_mat", P_x=P_x, P_i=None, A_x=A_x,
+                        A_i=None) != 0:
+            self._v_model = None
+            return False
         self._v_model = v
+        return True
 
     def _setup(self, P_x: np.ndarray, A_x: np.ndarray) -> None:
         f = self.formulation
@@ -247,35 +339,48 @@ class SharedControlMPC:
         ``measurement`` holds at least :data:`~mpc_share.mpc._estimator.MEASUREMENTS` and
         ``s`` (arc length, m). See :meth:`solve` for the details.
 
-        A measurement with a missing or non-finite value, ``v ≤ 0`` or a time not after
-        the previous accepted one is rejected: ``qp_status = 0`` and the fallback torque.
+        A sample with a missing, non-finite or implausible value (:func:`check_sample`)
+        or a time stamp that does not advance by ``0 < h ≤ MAX_SAMPLE_GAP`` is rejected:
+        ``qp_status = NO_QP`` and the fallback torque.
         """
         result = self.solve(t, measurement)
         return result.gamma_a, result.extras()
 
     def solve(self, t: float, measurement: dict[str, float]) -> StepResult:
-        """One MPC step: estimate, update the QP, solve, apply limits or fall back."""
+        """One MPC step: validate, estimate, update the QP, solve, apply limits or fall back."""
         meas = np.array([measurement.get(name, np.nan) for name in MEASUREMENTS], dtype=float)
         s = float(measurement.get("s", np.nan))
-        h = self.period if self._t_last is None else float(t - self._t_last)
-        if not (np.all(np.isfinite(meas)) and np.isfinite(s) and np.isfinite(t)
-                and meas[0] > 0 and h > 0):
-            return self._fallback(NO_QP, 0, 0.0)  # estimator and clock left untouched
+        # Rejected samples leave the estimator, the clock and the QP untouched.
+        if check_sample(meas, s) is not None or not math.isfinite(t):
+            return self._fallback(NO_QP, 0, 0.0)
         v = float(meas[0])
-        self._t_last = float(t)
+        rho, theta_far = self.preview(s, v, float(meas[8]), float(meas[2]))
+        if not _preview_ok(rho, theta_far):
+            return self._fallback(NO_QP, 0, 0.0)
+        h = self._clock(float(t))
+        if h is None:
+            return self._fallback(NO_QP, 0, 0.0)
+        self._t_last, self._t_jump = float(t), None
         if self._est is None:
             self._est = self._estimate_init(meas)[0].copy()
         est_next, x0 = self._estimate(self._est, meas, h)
         self._est = est_next.copy()
-        if needs_new_model(self._v_model, v, self.settings):
-            self.set_speed(v)
-        rho, theta_far = self.preview(s, v, float(measurement["y_cg"]), float(meas[2]))
+        if needs_new_model(self._v_model, v, self.settings) and not self.set_speed(v):
+            return self._fallback(QP_ERROR, 0, 0.0)
         q, l, u = self._vectors(x0, self.gamma_a, rho, theta_far, self.y_max,
                                 self._model_values)
+        # OSQP's own clipping of infinite bounds, then its validation (l <= u) done here,
+        # plus finiteness, which OSQP does not check: a refused update must never leave
+        # the previous problem in place to be solved and reported as solved.
+        l, u = np.maximum(l, -OSQP_INFTY), np.minimum(u, OSQP_INFTY)
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(l)) and np.all(np.isfinite(u))
+                and np.all(l <= u)):
+            return self._fallback(QP_ERROR, 0, 0.0)
         solver = self._solver
-        solver.update(q=q, l=l, u=u)
-        if self._restart:
-            solver.warm_start(x=self._good[0], y=self._good[1])
+        if _osqp_code(solver, "update_data_vec", q=q, l=l, u=u) != 0:
+            return self._fallback(QP_ERROR, 0, 0.0)
+        if self._restart and solver.warm_start(x=self._good[0], y=self._good[1]) not in (0, None):
+            return self._fallback(QP_ERROR, 0, 0.0)
         result = solver.solve(raise_error=False)
         info = result.info
         status, iters, solve_us = int(info.status_val), int(info.iter), 1e6 * info.run_time
@@ -291,6 +396,23 @@ class SharedControlMPC:
         self.gamma_a = gamma_a
         self.last = StepResult(gamma_a, status, iters, FALLBACK["none"], solve_us, plan)
         return self.last
+
+    def _clock(self, t: float) -> float | None:
+        """Time since the last accepted sample (s) if the clock is plausible, else None.
+
+        Accepted: ``0 < h ≤ MAX_SAMPLE_GAP``. A sample with plausible values that fails
+        only the clock is remembered; when the next one follows it within the gap, the
+        clock jumped for good and the controller resumes from it.
+        """
+        if self._t_last is None:
+            return self.period
+        h = t - self._t_last
+        if 0.0 < h <= MAX_SAMPLE_GAP:
+            return h
+        if self._t_jump is not None and 0.0 < t - self._t_jump <= MAX_SAMPLE_GAP:
+            return t - self._t_jump
+        self._t_jump = t
+        return None
 
     # -- limits and fallback -------------------------------------------------------------
     def _limit(self, target: float) -> float:
