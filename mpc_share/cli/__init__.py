@@ -2,14 +2,17 @@
 
 Each command lives in :mod:`mpc_share.commands` as a thin function that parses options,
 calls the library and prints. This module wires them together and maps failures to the
-SPEC exit codes: 0 success, 2 bad input or usage (one line, no traceback), 1 internal.
+SPEC exit codes: 0 success, 2 bad input or usage (one line, no traceback), 1 internal,
+and 130 after Ctrl-C (one line, ``error: interrupted``).
 """
 
 from __future__ import annotations
 
 import importlib
 import os
+import signal
 import sys
+import threading
 
 import typer
 
@@ -25,7 +28,10 @@ try:
 except ImportError:  # pragma: no cover - click not installed at all
     ClickAbort = ClickExit = ()  # type: ignore[assignment,misc]
 
-__all__ = ["app", "main"]
+__all__ = ["app", "main", "interrupted", "check_interrupted", "INTERRUPT_EXIT"]
+
+# Exit code after Ctrl-C (128 + SIGINT, what shells report).
+INTERRUPT_EXIT = 130
 
 app = typer.Typer(
     name="mpc-share",
@@ -61,36 +67,102 @@ def _bad_input_types() -> tuple[type[BaseException], ...]:
             IsADirectoryError, PermissionError)
 
 
+class _Interrupt:
+    """SIGINT seen during this command: remembered because native code (IPOPT, CasADi)
+    may swallow the ``KeyboardInterrupt`` or turn it into another error."""
+
+    seen = False
+
+
+def _on_sigint(signum: int, frame: object) -> None:
+    _Interrupt.seen = True
+    raise KeyboardInterrupt
+
+
+def interrupted() -> bool:
+    """Whether Ctrl-C (SIGINT) was pressed during the running command."""
+    return _Interrupt.seen
+
+
+def check_interrupted() -> None:
+    """Raise ``KeyboardInterrupt`` if Ctrl-C was pressed (call before committing output)."""
+    if _Interrupt.seen:
+        raise KeyboardInterrupt
+
+
+def _interrupt_code(exc: BaseException | None) -> int:
+    detail = " ".join(str(exc).split()) if exc is not None else ""
+    print(f"error: interrupted{': ' + detail if detail else ''}", file=sys.stderr)
+    return INTERRUPT_EXIT
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Run the CLI; returns (and exits with) the SPEC §11 exit code."""
-    _register_commands()
-    args = sys.argv[1:] if argv is None else argv
+    """Run the CLI; returns (and exits with) the exit code.
+
+    0 success, 1 internal error or failed I/O, 2 bad input or usage, 130 interrupted by
+    Ctrl-C; every failure prints one line on stderr.
+    """
+    _Interrupt.seen = False
+    previous = None
+    if threading.current_thread() is threading.main_thread():
+        previous = signal.getsignal(signal.SIGINT)
+        signal.signal(signal.SIGINT, _on_sigint)
     try:
+        code = _run(sys.argv[1:] if argv is None else argv)
+    except KeyboardInterrupt as exc:  # during the error handling itself
+        code = _interrupt_code(exc)
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)
+    if argv is None:
+        sys.exit(code)
+    return code
+
+
+def _run(args: list[str]) -> int:
+    try:
+        _register_commands()
         code = app(args=args, prog_name="mpc-share", standalone_mode=False)
+    except KeyboardInterrupt as exc:
+        return _interrupt_code(exc)
     except NoArgsIsHelpError:
         code = 0  # the help text has been printed
     except UsageError as exc:
         print(f"error: {' '.join(exc.format_message().split())}", file=sys.stderr)
         code = 2
     except (typer.Exit, ClickExit) as exc:
+        if exc.exit_code == INTERRUPT_EXIT or _Interrupt.seen:  # Typer's KeyboardInterrupt
+            return _interrupt_code(exc.__cause__)
         code = exc.exit_code
     except (typer.Abort, ClickAbort):
+        if _Interrupt.seen:
+            return _interrupt_code(None)
         print("error: aborted", file=sys.stderr)
         code = 1
     except _bad_input_types() as exc:
+        if _Interrupt.seen:
+            return _interrupt_code(None)
         message = " ".join(str(exc).split()) or type(exc).__name__
         print(f"error: {message}", file=sys.stderr)
         code = 2
+    except OSError as exc:  # a full disk, a vanished folder: not the user's input
+        if _Interrupt.seen:
+            return _interrupt_code(None)
+        where = f" ({exc.filename})" if exc.filename else ""
+        print(f"error: {' '.join(str(exc.strerror or exc).split())}{where}", file=sys.stderr)
+        code = 1
     except Exception as exc:  # noqa: BLE001 - the last line of defence: exit code 1
+        if _Interrupt.seen:  # e.g. SystemError from a KeyboardInterrupt inside native code
+            return _interrupt_code(None)
         if os.environ.get("MPC_SHARE_DEBUG"):
             raise
-        print(f"internal error: {type(exc).__name__}: {exc} (set MPC_SHARE_DEBUG=1 for a "
-              "traceback)", file=sys.stderr)
+        message = " ".join(f"{type(exc).__name__}: {exc}".split())
+        print(f"internal error: {message} (set MPC_SHARE_DEBUG=1 for a traceback)",
+              file=sys.stderr)
         code = 1
-    code = 0 if code is None else int(code)
-    if argv is None:
-        sys.exit(code)
-    return code
+    if _Interrupt.seen:  # the command finished although Ctrl-C was pressed
+        return _interrupt_code(None)
+    return 0 if code is None else int(code)
 
 
 if __name__ == "__main__":

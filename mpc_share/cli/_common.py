@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 import json
+import math
 import sys
 from pathlib import Path
 from typing import Annotated, Any, NoReturn
 
 import typer
 
-__all__ = ["fail", "resolve_speed", "check_output", "print_json", "status", "Progress",
+__all__ = ["fail", "resolve_speed", "check_output", "print_json", "finite_json", "status",
+           "Progress",
            "DriverOption", "VehicleOption", "TrackOption", "SpeedOption", "SpeedKmhOption",
            "JsonOption"]
 
@@ -54,9 +56,32 @@ def check_output(path: Path | None, suffixes: tuple[str, ...] = LOG_SUFFIXES) ->
         fail(f"--out {path} is a folder")
 
 
+def finite_json(data: Any) -> Any:
+    """``data`` with every non-finite number replaced by ``None`` (JSON ``null``).
+
+    JSON has no ``NaN`` or ``Infinity``; numpy scalars and arrays become Python numbers
+    and lists.
+    """
+    if isinstance(data, dict):
+        return {str(k): finite_json(v) for k, v in data.items()}
+    if isinstance(data, (list, tuple)):
+        return [finite_json(v) for v in data]
+    if hasattr(data, "tolist") and not isinstance(data, (str, bytes)):  # numpy
+        return finite_json(data.tolist())
+    if isinstance(data, bool) or data is None or isinstance(data, (str, int)):
+        return data
+    if isinstance(data, float):
+        return data if math.isfinite(data) else None
+    try:
+        value = float(data)
+    except (TypeError, ValueError):
+        return str(data)
+    return value if math.isfinite(value) else None
+
+
 def print_json(data: Any) -> None:
-    """Machine output on stdout (one JSON object)."""
-    print(json.dumps(data, indent=2, default=float))
+    """Machine output on stdout (one JSON object, non-finite numbers as ``null``)."""
+    print(json.dumps(finite_json(data), indent=2, allow_nan=False))
 
 
 def status(message: str, quiet: bool = False) -> None:

@@ -49,6 +49,7 @@ def register(app: typer.Typer) -> None:
         if out.exists() and not out.is_dir():
             fail(f"--out {out} exists and is not a folder")
 
+        from mpc_share.cli import interrupted
         from mpc_share.codegen._export import export_solver
         from mpc_share.mpc._settings import MPCSettings
         from mpc_share.params import load_driver, load_vehicle
@@ -58,7 +59,8 @@ def register(app: typer.Typer) -> None:
         settings = MPCSettings.from_toml(mpc_settings) if mpc_settings else MPCSettings()
         info = export_solver(out, mode=mode, horizon=horizon, use_float=use_float, driver=drv,
                              vehicle=veh, settings=settings, track_for_reference=trk,
-                             progress=lambda message: status(message, quiet or json_output))
+                             progress=lambda message: status(message, quiet or json_output),
+                             cancelled=interrupted)
         summary = {"out": str(info.out_dir), "mode": info.mode, "horizon": info.horizon,
                    "precision": "single" if info.use_float else "double",
                    "tolerance_Nm": info.tolerance, "qp_variables": info.n_variables,

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 import sys
 from pathlib import Path
@@ -11,7 +10,7 @@ from typing import Annotated
 import typer
 
 from mpc_share._atomic import write_files
-from mpc_share.cli._common import fail, status
+from mpc_share.cli._common import fail, print_json, status
 
 __all__ = ["register", "parse_fix", "parse_bounds"]
 
@@ -239,6 +238,9 @@ def _run_batch(logs: list[Path], out: Path | None, *, vehicle: str, outputs: str
         fixed, bound_map = parse_fix(fix), parse_bounds(bounds)
     except ValueError as exc:
         fail(str(exc))
+    if out.exists() and not out.is_dir():
+        fail(f"--out {out} exists and is not a folder (--per-log writes one result per log "
+             "and summary.csv into a folder)")
     paths: list[Path] = []
     for spec in logs:
         paths += [p for p in find_logs(spec) if p not in paths]
@@ -257,11 +259,11 @@ def _run_batch(logs: list[Path], out: Path | None, *, vehicle: str, outputs: str
         print(f"[{bar:<25}] {done}/{total} {row['file']}: {note}", file=sys.stderr)
 
     rows = identify_batch(paths, out, options, jobs=jobs, dask=dask, rerun=rerun,
-                          progress=report)
+                          progress=report,
+                          warn=lambda message: print(f"warning: {message}", file=sys.stderr))
     failed = [r for r in rows if not r["status"].startswith("ok")]
     if json_output:
-        print(json.dumps({"results": rows, "summary": str(out / "summary.csv")}, indent=2,
-                         default=float))
+        print_json({"results": rows, "summary": str(out / "summary.csv")})
     elif not quiet:
         names = ["Kp", "Kc", "T_I", "T_L", "tau_p", "Kr", "Kt", "T_N"]
         print(f"{'log':<28}" + "".join(f"{n:>8}" for n in names) + "  status")

@@ -174,6 +174,7 @@ def export_solver(
     reference_faults: Mapping[int, Mapping[str, float]] | None = None,
     reference_clock_jump: tuple[int, float] | None = REFERENCE_CLOCK_JUMP,
     progress: Callable[[str], None] | None = None,
+    cancelled: Callable[[], bool] | None = None,
 ) -> ExportInfo:
     """Write the embeddable C solver of the shared-control MPC into ``out_dir``.
 
@@ -200,6 +201,9 @@ def export_solver(
     reference_clock_jump : ``(step, seconds)``: the reference run's clock jumps ahead for
         good at that step; ``None`` for none.
     progress : called with a short message before each phase.
+    cancelled : asked before each phase and before the output is moved into place; when
+        it returns true the export stops with ``KeyboardInterrupt`` and leaves nothing
+        (the CLI passes "was Ctrl-C pressed", which native code may have swallowed).
 
     Returns
     -------
@@ -219,7 +223,12 @@ def export_solver(
                          f"got {horizon!r}")
     out = Path(out_dir).resolve()
     _check_out_dir(out)
-    say = progress or (lambda message: None)
+    def say(message: str) -> None:
+        if cancelled is not None and cancelled():
+            raise KeyboardInterrupt
+        if progress is not None:
+            progress(message)
+
     drv, veh, trk = load_driver(driver), load_vehicle(vehicle), load_track(track_for_reference)
     st = (settings or MPCSettings()).replace(horizon=int(horizon))
     faults = REFERENCE_FAULTS if reference_faults is None else reference_faults
@@ -309,6 +318,8 @@ def export_solver(
         (tmp / "README.md").write_text(readme(readme_info))
         check_no_error_directive(tmp)
         files = tuple(sorted(str(p.relative_to(tmp)) for p in tmp.rglob("*") if p.is_file()))
+        if cancelled is not None and cancelled():
+            raise KeyboardInterrupt
         _replace_folder(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)

@@ -1,12 +1,29 @@
-"""Batch identification of many logs, one driver each (issue: real logs and fleets).
+"""Batch identification of many logs, one driver each.
 
-Every log is identified on its own (:func:`mpc_share.identification._identify.identify`) in a worker
-process — a local pool with ``jobs`` processes, or a Dask distributed cluster — and its
-SPEC §8 result is written to ``OUT_DIR/<log name>.json`` as soon as it completes, so an
-interrupted batch loses nothing and a rerun skips the logs already done. A log that
-fails (bad data, solver failure) is reported in the summary and skipped; the others go
-on. The summary table (CSV, one row per log: parameters, fits, status) is rewritten
-after every completion.
+Every log is identified on its own (:func:`mpc_share.identification._identify.identify`),
+in this process (``jobs = 1``), in a local pool of ``jobs`` worker processes, or on a
+Dask distributed cluster, and its result (the ``identify --out`` JSON) is written to
+``OUT_DIR/<name>.json`` as soon as it completes, so an interrupted batch loses nothing and
+a rerun skips the logs already done. The summary table (CSV, one row per log: parameters,
+fits, status) is rewritten after every completion.
+
+One result-integrity rule (:func:`check_result`) decides what counts as done:
+
+- a fit whose solver did not succeed (iteration cap, an exception, an interruption) is
+  never written as a result nor counted ``ok``: its row is ``failed`` with the solver
+  status, and a rerun retries it;
+- a file in ``OUT_DIR`` is taken as the result of a log only if it is a result JSON of a
+  successful fit of *that* log (its ``data.files`` names the log); anything else (corrupt
+  JSON, another program's file, a failed fit) is named in a warning and recomputed;
+- result names are unique: ``<stem>.json`` when no other log of the batch has the same
+  stem, else the log's path relative to the logs' common folder (``A__run.csv.json`` for
+  ``A/run.csv``), so two logs never share a result file.
+
+Interruptions: Ctrl-C (SIGINT) stops the batch for any ``jobs`` — the workers ignore
+SIGINT and are terminated by the parent, and an in-process fit cut short is a failed fit
+— after the summary of what was done has been written; :class:`BatchInterrupted` (a
+``KeyboardInterrupt``) is then raised. Workers poll their parent and exit within
+:data:`ORPHAN_POLL_S` seconds when it dies (even by SIGKILL), so none is left behind.
 """
 
 from __future__ import annotations
@@ -14,8 +31,12 @@ from __future__ import annotations
 import csv
 import glob
 import json
+import math
 import os
+import signal
+import threading
 import time
+import warnings
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
@@ -26,11 +47,27 @@ from mpc_share._atomic import temporary_sibling, write_files
 from mpc_share.identification._model import THREADS_VARIABLE
 from mpc_share.params import DriverParams, VehicleParams
 
-__all__ = ["LOG_SUFFIXES", "BatchOptions", "find_logs", "identify_file", "identify_batch",
-           "result_path", "SUMMARY_NAME"]
+__all__ = ["LOG_SUFFIXES", "SUCCESS_STATUSES", "ORPHAN_POLL_S", "BatchInterrupted",
+           "BatchOptions", "find_logs", "identify_file", "identify_batch", "result_names",
+           "result_path", "check_result", "check_options", "SUMMARY_NAME"]
 
 LOG_SUFFIXES = (".csv", ".parquet", ".mf4", ".mdf", ".mat")
 SUMMARY_NAME = "summary.csv"
+# IPOPT statuses of a fit whose estimates are an optimum (casadi's ``success``).
+SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+# How often a worker checks that its parent is alive, s.
+ORPHAN_POLL_S = 0.5
+# How long to wait for a Dask scheduler before giving up, s.
+DASK_CONNECT_TIMEOUT_S = 5
+
+
+class BatchInterrupted(KeyboardInterrupt):
+    """The batch was stopped by SIGINT; ``done`` logs are saved, the rest can be rerun."""
+
+    def __init__(self, done: int, total: int) -> None:
+        super().__init__(f"batch interrupted after {done} of {total} log(s); the results "
+                         "written so far are kept, a rerun completes the rest")
+        self.done, self.total = done, total
 
 
 @dataclass(frozen=True)
@@ -45,6 +82,7 @@ class BatchOptions:
     track : track name or file for marker names.   mapping : column-mapping TOML.
     fill : ``"interpolate"`` or None.   rate : resample rate, Hz.
     threads : threads of the solver's mapped model evaluation inside one worker.
+    max_iter : IPOPT iteration limit of each fit (a fit that reaches it has failed).
     """
 
     vehicle: VehicleParams = field(default_factory=VehicleParams)
@@ -59,6 +97,7 @@ class BatchOptions:
     fill: str | None = None
     rate: float | None = None
     threads: int = 1
+    max_iter: int = 200
 
 
 def find_logs(spec: str | os.PathLike[str]) -> list[Path]:
@@ -75,17 +114,92 @@ def find_logs(spec: str | os.PathLike[str]) -> list[Path]:
     return found
 
 
-def result_path(out_dir: Path, log: Path) -> Path:
-    """Where the result of ``log`` is written: ``OUT_DIR/<stem>.json``."""
-    return Path(out_dir) / f"{Path(log).stem}.json"
+def result_names(logs: Iterable[str | os.PathLike[str]]) -> dict[Path, str]:
+    """The unique key of every log: its path relative to the logs' common folder.
+
+    Returns ``{log: key}``; keys use ``/`` and keep the suffix (``A/run.csv``).
+    """
+    paths = [Path(p) for p in logs]
+    if not paths:
+        return {}
+    absolute = [p.resolve() for p in paths]
+    root = Path(os.path.commonpath([str(a.parent) for a in absolute]))
+    return {p: a.relative_to(root).as_posix() for p, a in zip(paths, absolute, strict=True)}
 
 
-def identify_file(log_path: str | os.PathLike[str], out_dir: str | os.PathLike[str],
-                  options: BatchOptions) -> dict[str, Any]:
-    """Identify one log and write its SPEC §8 JSON; never raises for a bad log.
+def result_path(out_dir: str | os.PathLike[str], log: str | os.PathLike[str],
+                key: str | None = None, stems: Iterable[str] = ()) -> Path:
+    """Where the result of ``log`` is written.
 
-    Returns the summary row: ``file``, ``status`` (``ok`` | ``failed``), ``error``,
-    parameter values, fits and solver information.
+    ``OUT_DIR/<stem>.json``, unless another log of the batch (``stems``: the stems of all
+    its logs, with repetitions) has the same stem: then the relative ``key`` with ``/``
+    replaced by ``__`` (``A__run.csv.json``).
+    """
+    stem = Path(log).stem
+    if key is not None and list(stems).count(stem) > 1:
+        return Path(out_dir) / (key.replace("/", "__") + ".json")
+    return Path(out_dir) / f"{stem}.json"
+
+
+def check_result(data: Any, key: str) -> str | None:
+    """Why ``data`` (a parsed result file) is not a valid result of the log ``key``.
+
+    Returns ``None`` for a result of a successful fit of that log, else a short reason.
+    """
+    if not isinstance(data, dict) or not isinstance(data.get("params"), dict) \
+            or not isinstance(data.get("solver"), dict) or not isinstance(data.get("data"), dict):
+        return "not an identification result"
+    status = data["solver"].get("status")
+    if status not in SUCCESS_STATUSES:
+        return f"its fit did not succeed (solver status {status})"
+    if data["data"].get("files") != [key]:
+        return f"it is the result of {data['data'].get('files')}, not of {key}"
+    for name, entry in data["params"].items():
+        value = entry.get("value") if isinstance(entry, dict) else None
+        if not isinstance(value, (int, float)) or not math.isfinite(value):
+            return f"parameter {name} has no finite value"
+    if not isinstance(data.get("identifiability"), dict) or not isinstance(data.get("fit"), dict):
+        return "not an identification result"
+    return None
+
+
+def check_options(options: BatchOptions) -> None:
+    """Validate what every log would use (mapping, rate, track) once, before any work.
+
+    Raises ``ValueError`` (or a subclass) naming the option and its valid range.
+    """
+    from mpc_share.logs._io import load_mapping
+    from mpc_share.road._track import load_track
+
+    if options.rate is not None and not (math.isfinite(options.rate)
+                                         and 1.0 <= options.rate <= 1000.0):
+        raise ValueError(f"--rate must be within 1–1000 Hz, got {options.rate:g}")
+    if options.mapping is not None:
+        load_mapping(options.mapping)
+    if options.track is not None:
+        load_track(options.track)
+    if not 1 <= options.max_iter <= 100000:
+        raise ValueError(f"max_iter must be within 1–100000, got {options.max_iter}")
+
+
+def _uses_markers(options: BatchOptions) -> bool:
+    for spec in (options.ident_range, options.valid_range):
+        if spec is None:
+            continue
+        try:
+            [float(part) for part in spec.split(":")]
+        except ValueError:
+            return True
+    return False
+
+
+def fit_log(log_path: str | os.PathLike[str], options: BatchOptions,
+            key: str | None = None) -> tuple[dict[str, Any], str | None]:
+    """Identify one log; never raises for a bad log or a failed fit.
+
+    Returns ``(row, result_json)``: the summary row (``file``, ``status`` ``ok`` |
+    ``failed``, ``error``, ``solver_status``, parameter values, fits) and the result JSON
+    text, ``None`` unless the fit succeeded.
     """
     from mpc_share.identification._identify import identify, resolve_range
     from mpc_share.logs._io import read_log
@@ -94,28 +208,55 @@ def identify_file(log_path: str | os.PathLike[str], out_dir: str | os.PathLike[s
     # Several workers share the cores: the solver's own threads would only compete.
     os.environ[THREADS_VARIABLE] = str(options.threads)
     log_path = Path(log_path)
-    row: dict[str, Any] = {"file": log_path.name, "status": "failed", "error": ""}
+    key = key or log_path.name
+    row: dict[str, Any] = {"file": key, "status": "failed", "error": ""}
     started = time.perf_counter()
     try:
         log = read_log(log_path, mapping=options.mapping, fill=options.fill,
                        rate=options.rate, vehicle=options.vehicle)
-        track = load_track(options.track) if options.track else None
+        track = load_track(options.track) if options.track and _uses_markers(options) else None
         ident = (resolve_range(options.ident_range, log, track, "--ident-range")
                  if options.ident_range else None)
         valid = (resolve_range(options.valid_range, log, track, "--valid-range")
                  if options.valid_range else None)
         result = identify(log, options.vehicle, outputs=options.outputs, fix=dict(options.fix),
                           bounds=dict(options.bounds), init=options.init, ident_range=ident,
-                          valid_range=valid, files=[log_path.name])
+                          valid_range=valid, files=[key], max_iter=options.max_iter)
     except Exception as exc:  # noqa: BLE001 - a failing log is reported, never fatal
         row["error"] = " ".join(f"{type(exc).__name__}: {exc}".split())
         row["wall_s"] = time.perf_counter() - started
-        return row
-    write_files({result_path(Path(out_dir), log_path): result.to_json()})
+        return row, None
     row.update(_summary_fields(result.to_dict()))
-    row["status"] = "ok"
     row["wall_s"] = time.perf_counter() - started
+    if not result.solver["success"]:
+        row["error"] = (f"the fit did not converge (solver status {result.solver['status']}); "
+                        "not written, a rerun retries it")
+        return row, None
+    row["status"] = "ok"
+    return row, result.to_json()
+
+
+def identify_file(log_path: str | os.PathLike[str], out_dir: str | os.PathLike[str],
+                  options: BatchOptions, key: str | None = None,
+                  target: str | os.PathLike[str] | None = None) -> dict[str, Any]:
+    """Identify one log and write its result JSON (only if the fit succeeded).
+
+    ``target`` is the result file (default :func:`result_path`). Returns the summary row;
+    a result that cannot be written (full disk) makes the row ``failed``.
+    """
+    row, text = fit_log(log_path, options, key)
+    if text is not None:
+        path = Path(target) if target is not None else result_path(Path(out_dir), log_path)
+        _save(path, text, row)
     return row
+
+
+def _save(path: Path, text: str, row: dict[str, Any]) -> None:
+    try:
+        write_files({path: text})
+    except OSError as exc:
+        row["status"] = "failed"
+        row["error"] = f"could not write {path.name}: {exc.strerror or exc}"
 
 
 def _summary_fields(data: dict[str, Any]) -> dict[str, Any]:
@@ -132,10 +273,24 @@ def _summary_fields(data: dict[str, Any]) -> dict[str, Any]:
     return fields
 
 
-def _row_from_result(path: Path, log: Path) -> dict[str, Any]:
-    data = json.loads(path.read_text())
-    return {"file": log.name, "status": "ok", "error": "", **_summary_fields(data),
-            "wall_s": data["solver"].get("wall_s")}
+def _stored_row(path: Path, key: str) -> tuple[dict[str, Any] | None, str | None]:
+    """``(row, None)`` for a valid stored result, ``(None, reason)`` for an invalid file,
+    ``(None, None)`` when there is none."""
+    if not path.exists():
+        return None, None
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        return None, f"unreadable ({type(exc).__name__})"
+    reason = check_result(data, key)
+    if reason is not None:
+        return None, reason
+    try:
+        fields = _summary_fields(data)
+    except (KeyError, TypeError, AttributeError):
+        return None, "not an identification result"
+    return {"file": key, "status": "ok (done before)", "error": "", **fields,
+            "wall_s": data["solver"].get("wall_s")}, None
 
 
 def _write_summary(out_dir: Path, rows: Iterable[dict[str, Any]]) -> Path:
@@ -151,39 +306,81 @@ def _write_summary(out_dir: Path, rows: Iterable[dict[str, Any]]) -> Path:
     return path
 
 
-def _local_runner(jobs: int) -> Callable[..., Iterator[dict[str, Any]]]:
-    def run(paths: list[Path], out_dir: Path, options: BatchOptions):
+# -- workers ------------------------------------------------------------------------------
+def _watch_parent(parent: int) -> None:
+    while True:
+        time.sleep(ORPHAN_POLL_S)
+        if os.getppid() != parent:
+            os._exit(1)  # the parent died: nobody will read our result
+
+
+def _worker_init(parent: int) -> None:
+    """Pool worker set-up: SIGINT is the parent's to handle (it terminates the workers),
+    and a watchdog thread ends the worker when its parent is gone (even by SIGKILL)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    threading.Thread(target=_watch_parent, args=(parent,), daemon=True,
+                     name="mpc-share-parent-watch").start()
+
+
+def _terminate(pool: ProcessPoolExecutor) -> None:
+    processes = list(getattr(pool, "_processes", {}).values())
+    for process in processes:
+        if process.is_alive():
+            process.terminate()
+    for process in processes:
+        process.join(timeout=5)
+    pool.shutdown(wait=False, cancel_futures=True)
+
+
+Job = tuple[Path, str]  # (log, key)
+
+
+def _local_runner(jobs: int) -> Callable[..., Iterator[tuple[dict[str, Any], str | None]]]:
+    def run(todo: list[Job], options: BatchOptions):
         if jobs <= 1:
-            for path in paths:
-                yield identify_file(path, out_dir, options)
+            for path, key in todo:
+                yield fit_log(path, options, key)
             return
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
-            pending: set[Future] = {pool.submit(identify_file, p, out_dir, options)
-                                    for p in paths}
+        pool = ProcessPoolExecutor(max_workers=jobs, initializer=_worker_init,
+                                   initargs=(os.getpid(),))
+        try:
+            pending: set[Future] = {pool.submit(fit_log, p, options, k) for p, k in todo}
             while pending:
                 done, pending = wait(pending, return_when=FIRST_COMPLETED)
                 for future in done:
                     yield future.result()
+        except BaseException:
+            _terminate(pool)
+            raise
+        pool.shutdown(wait=True)
     return run
 
 
-def _dask_runner(address: str, jobs: int) -> Callable[..., Iterator[dict[str, Any]]]:
-    def run(paths: list[Path], out_dir: Path, options: BatchOptions):
+def _dask_client(address: str, jobs: int):
+    """A connected Dask client (and its local cluster, or None); ValueError if unreachable."""
+    try:
+        from distributed import Client, LocalCluster
+    except ImportError:
+        raise ValueError("--dask needs the optional extra: pip install "
+                         "'mpc-share[dask]'") from None
+    if address == "local":
+        cluster = LocalCluster(n_workers=max(jobs, 1), threads_per_worker=1,
+                               processes=True, dashboard_address=None)
+        return Client(cluster), cluster
+    try:
+        return Client(address, timeout=f"{DASK_CONNECT_TIMEOUT_S}s"), None
+    except (OSError, TimeoutError, ValueError, TypeError) as exc:
+        raise ValueError(f"--dask {address}: cannot reach a Dask scheduler there within "
+                         f"{DASK_CONNECT_TIMEOUT_S} s ({type(exc).__name__}); give "
+                         "'local' or a reachable address like tcp://HOST:8786") from None
+
+
+def _dask_runner(client, cluster) -> Callable[..., Iterator[tuple[dict[str, Any], str | None]]]:
+    def run(todo: list[Job], options: BatchOptions):
+        from distributed import as_completed
+
         try:
-            from distributed import Client, LocalCluster, as_completed
-        except ImportError:
-            raise ValueError("--dask needs the optional extra: pip install "
-                             "'mpc-share[dask]'") from None
-        cluster = None
-        if address == "local":
-            cluster = LocalCluster(n_workers=max(jobs, 1), threads_per_worker=1,
-                                   processes=True, dashboard_address=None)
-            client = Client(cluster)
-        else:
-            client = Client(address, timeout="10s")
-        try:
-            futures = client.map(identify_file, [str(p) for p in paths],
-                                 out_dir=str(out_dir), options=options, pure=False)
+            futures = [client.submit(fit_log, str(p), options, k, pure=False) for p, k in todo]
             for future in as_completed(futures):
                 yield future.result()
         finally:
@@ -191,6 +388,29 @@ def _dask_runner(address: str, jobs: int) -> Callable[..., Iterator[dict[str, An
             if cluster is not None:
                 cluster.close()
     return run
+
+
+class _SigintFlag:
+    """Remembers a SIGINT even when the code it interrupted swallowed the exception
+    (IPOPT turns a ``KeyboardInterrupt`` in its callbacks into a failed solve)."""
+
+    def __init__(self) -> None:
+        self.seen = False
+        self._previous: Any = None
+
+    def __enter__(self) -> _SigintFlag:
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.getsignal(signal.SIGINT)
+            signal.signal(signal.SIGINT, self._handle)
+        return self
+
+    def _handle(self, signum: int, frame: Any) -> None:
+        self.seen = True
+        raise KeyboardInterrupt
+
+    def __exit__(self, *exc: object) -> None:
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
 
 
 def identify_batch(
@@ -202,43 +422,97 @@ def identify_batch(
     dask: str | None = None,
     rerun: bool = False,
     progress: Callable[[int, int, dict[str, Any]], None] | None = None,
+    warn: Callable[[str], None] | None = None,
 ) -> list[dict[str, Any]]:
     """Identify every log on its own, writing results as they complete.
 
     Parameters
     ----------
-    logs : log files.   out_dir : folder of the per-log JSON and ``summary.csv``.
-    options : what :func:`identify_file` needs.
+    logs : log files (two with the same path are one).
+    out_dir : folder of the per-log JSON and ``summary.csv`` (created after the options
+        have been validated).
+    options : what :func:`fit_log` needs; validated once (:func:`check_options`).
     jobs : worker processes (local pool, or Dask ``local`` cluster size).
     dask : ``None`` (local pool), ``"local"`` (a ``LocalCluster``) or a scheduler address.
     rerun : identify again logs whose result already exists (default: skip them).
     progress : ``progress(done, total, row)`` after each log.
+    warn : receives one sentence per file of ``out_dir`` that is not a valid result of its
+        log (it is recomputed); default :func:`warnings.warn`.
 
     Returns
     -------
-    The summary rows, sorted by file name (also written to ``OUT_DIR/summary.csv``).
+    The summary rows, sorted by log key (also written to ``OUT_DIR/summary.csv``).
+
+    Raises
+    ------
+    ValueError : bad options, ``out_dir`` not a folder, unreachable Dask scheduler.
+    BatchInterrupted : SIGINT; the summary of what was done has been written.
+    OSError : the summary could not be written (e.g. a full disk); the message says how
+        many results were written.
     """
     options = options or BatchOptions()
+    warn = warn or (lambda message: warnings.warn(message, RuntimeWarning, stacklevel=3))
+    check_options(options)
     out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} exists and is not a folder (the batch writes one "
+                         "result per log and summary.csv into a folder)")
+    paths = list(dict.fromkeys(Path(p) for p in logs))
+    keys = result_names(paths)
+    stems = [p.stem for p in paths]
+    targets = {p: result_path(out, p, keys[p], stems) for p in paths}
+    client, cluster = _dask_client(dask, jobs) if dask else (None, None)
     out.mkdir(parents=True, exist_ok=True)
-    paths = [Path(p) for p in logs]
     rows: dict[str, dict[str, Any]] = {}
-    todo = []
+    todo: list[Job] = []
     for path in paths:
-        done = result_path(out, path)
-        if done.exists() and not rerun:
-            rows[path.name] = {**_row_from_result(done, path), "status": "ok (done before)"}
-        else:
-            todo.append(path)
-    runner = _dask_runner(dask, jobs) if dask else _local_runner(jobs)
+        stored, reason = (None, None) if rerun else _stored_row(targets[path], keys[path])
+        if stored is not None:
+            rows[keys[path]] = stored
+            continue
+        if reason is not None:
+            warn(f"{targets[path]} is not a valid result of {keys[path]} ({reason}): "
+                 "identifying it again")
+        todo.append((path, keys[path]))
+    by_key = {keys[p]: p for p in paths}
+    runner = _dask_runner(client, cluster) if client is not None else _local_runner(jobs)
+    summary_error: OSError | None = None
+
+    def save_summary() -> None:
+        nonlocal summary_error
+        try:
+            _write_summary(out, rows.values())
+            summary_error = None
+        except OSError as exc:  # a full disk must not stop the fits that are running
+            summary_error = exc
+
     finished = len(rows)
     if rows:
-        _write_summary(out, rows.values())
-    for row in runner(todo, out, options):
-        rows[row["file"]] = row
-        finished += 1
-        _write_summary(out, rows.values())
-        if progress is not None:
-            progress(finished, len(paths), row)
-    _write_summary(out, rows.values())
+        save_summary()
+    results = runner(todo, options)
+    with _SigintFlag() as sigint:
+        try:
+            for row, text in results:
+                if sigint.seen:
+                    raise KeyboardInterrupt
+                if text is not None:
+                    _save(targets[by_key[row["file"]]], text, row)
+                rows[row["file"]] = row
+                finished += 1
+                save_summary()
+                if progress is not None:
+                    progress(finished, len(paths), row)
+            if sigint.seen:
+                raise KeyboardInterrupt
+        except KeyboardInterrupt:
+            save_summary()
+            raise BatchInterrupted(sum(r["status"].startswith("ok") for r in rows.values()),
+                                   len(paths)) from None
+        finally:
+            results.close()  # stops the workers of an interrupted pool now, not at exit
+    save_summary()
+    if summary_error is not None:
+        written = sum(r["status"] == "ok" for r in rows.values())
+        raise OSError(summary_error.errno, f"{written} result(s) written, but "
+                      f"{out / SUMMARY_NAME} could not be: {summary_error.strerror}")
     return sorted(rows.values(), key=lambda r: r["file"])
