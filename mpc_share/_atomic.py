@@ -1,4 +1,4 @@
-"""Atomic file output: a failed command leaves no partial file behind (SPEC §11).
+"""Atomic file output: a failed command leaves no partial file behind.
 
 Everything is written to a temporary sibling of the target and moved into place with
 :func:`os.replace`, which is atomic on one file system. Files get the permissions a
@@ -41,17 +41,22 @@ def temporary_sibling(target: str | os.PathLike[str]) -> Iterator[Path]:
 
 
 def write_files(files: Mapping[Path, bytes | str]) -> None:
-    """Write every file to a temporary sibling first, then move them all into place."""
+    """Write every file to a temporary sibling first, then move them all into place.
+
+    On any failure (a full disk in the middle of a file included) no temporary file is
+    left and no target is touched, unless the failure came while moving them into place.
+    """
     temps: list[tuple[Path, Path]] = []
     try:
         for target, content in files.items():
             handle, name = tempfile.mkstemp(prefix=f".{Path(target).name}.", suffix=".tmp",
                                             dir=Path(target).parent)
+            # Tracked before the first byte is written: a failed write must not leave it.
+            temps.append((Path(name), Path(target)))
             data = content.encode() if isinstance(content, str) else content
             with os.fdopen(handle, "wb") as stream:
                 stream.write(data)
             os.chmod(name, 0o666 & ~_umask())
-            temps.append((Path(name), Path(target)))
         for temp, target in temps:
             os.replace(temp, target)
     finally:

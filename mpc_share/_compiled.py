@@ -5,6 +5,14 @@ closed-loop simulator needs far less than that per 1 ms step. A Function is ther
 generated as C, compiled with the system C compiler into a shared library kept in a
 cache folder keyed by the hash of the source, and loaded with :func:`casadi.external`.
 Without a compiler the original (interpreted) Function is returned, with a warning.
+
+Loading a shared library runs its code, so the cache never loads a file it did not write:
+next to every library ``NAME.so`` it writes ``NAME.so.sha256`` (atomically, after the
+library), and a library is loaded only if it is a regular file (not a link) owned by this
+user, not writable by group or others, in a folder owned by this user and not writable by
+others, and its SHA-256 matches the recorded one. Anything else is compiled again. When
+the cache folder itself is shared (writable by others, e.g. ``MPC_SHARE_CACHE`` on a
+common folder), the libraries go to a private temporary folder of this process instead.
 """
 
 from __future__ import annotations
@@ -12,6 +20,7 @@ from __future__ import annotations
 import hashlib
 import os
 import shutil
+import stat
 import subprocess
 import tempfile
 import warnings
@@ -20,15 +29,86 @@ from pathlib import Path
 
 import casadi as ca
 
-__all__ = ["compile_function", "compiled_cached", "cache_dir", "c_compiler", "source_digest"]
+__all__ = ["compile_function", "compiled_cached", "cache_dir", "c_compiler", "source_digest",
+           "trusted_library"]
+
+DIGEST_SUFFIX = ".sha256"
+_private_dir: Path | None = None
 
 
 def cache_dir() -> Path:
-    """Folder of compiled functions (``$MPC_SHARE_CACHE`` or ``~/.cache/mpc_share``)."""
+    """Folder of compiled functions (``$MPC_SHARE_CACHE`` or ``~/.cache/mpc_share``).
+
+    A folder that other users could write into is not used: a private temporary folder
+    of this process is returned instead (with a warning, once).
+    """
+    global _private_dir
     root = os.environ.get("MPC_SHARE_CACHE") or Path.home() / ".cache" / "mpc_share"
     path = Path(root) / "compiled"
-    path.mkdir(parents=True, exist_ok=True)
-    return path
+    path.mkdir(mode=0o700, parents=True, exist_ok=True)
+    if _owned_and_private(path, directory=True):
+        return path
+    if _private_dir is None or not _private_dir.is_dir():
+        _private_dir = Path(tempfile.mkdtemp(prefix="mpc_share_compiled_"))
+        warnings.warn(f"compiled-function cache {path} is writable by others or not owned "
+                      f"by this user: using the private folder {_private_dir} instead",
+                      RuntimeWarning, stacklevel=2)
+    return _private_dir
+
+
+def _owned_and_private(path: Path, directory: bool = False) -> bool:
+    """Owned by this user, not a symbolic link, not writable by group or others."""
+    try:
+        info = path.lstat()
+    except OSError:
+        return False
+    kind_ok = stat.S_ISDIR(info.st_mode) if directory else stat.S_ISREG(info.st_mode)
+    owner_ok = not hasattr(os, "getuid") or info.st_uid == os.getuid()
+    return kind_ok and owner_ok and not info.st_mode & (stat.S_IWGRP | stat.S_IWOTH)
+
+
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as stream:
+        for block in iter(lambda: stream.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def trusted_library(library: Path) -> bool:
+    """Whether ``library`` is a shared library this cache wrote and nobody changed since.
+
+    Its folder and the file must be this user's and not writable by others, and its
+    SHA-256 must equal the one recorded in ``library.sha256`` when it was written.
+    """
+    library = Path(library)
+    record = library.with_name(library.name + DIGEST_SUFFIX)
+    if not (_owned_and_private(library.parent, directory=True) and _owned_and_private(library)
+            and _owned_and_private(record)):
+        return False
+    try:
+        return record.read_text().strip() == _sha256(library)
+    except OSError:
+        return False
+
+
+def _install(partial: Path, library: Path) -> None:
+    """Move a freshly compiled ``partial`` to ``library`` and record its SHA-256.
+
+    Both renames are atomic: a concurrent process sees either no library, or a library
+    whose record is missing or stale (it then compiles its own), never half a file.
+    """
+    os.chmod(partial, 0o600)
+    digest = _sha256(partial)
+    os.replace(partial, library)
+    record = library.with_name(library.name + DIGEST_SUFFIX)
+    handle, temp = tempfile.mkstemp(prefix=f".{record.name}.", suffix=".tmp", dir=library.parent)
+    try:
+        with os.fdopen(handle, "w") as stream:
+            stream.write(digest + "\n")
+        os.replace(temp, record)
+    finally:
+        Path(temp).unlink(missing_ok=True)
 
 
 def c_compiler() -> str | None:
@@ -55,8 +135,8 @@ def compiled_cached(name: str, key: str, build: Callable[[], ca.Function],
     must identify everything the graph depends on.
     """
     library = cache_dir() / f"{name}_k{key}.so"
-    if library.exists() and c_compiler() is not None \
-            and not os.environ.get("MPC_SHARE_NO_COMPILE"):
+    if c_compiler() is not None and not os.environ.get("MPC_SHARE_NO_COMPILE") \
+            and trusted_library(library):
         return ca.external(name, str(library))
     return compile_function(build(), flags, library=library)
 
@@ -83,16 +163,19 @@ def compile_function(function: ca.Function, flags: tuple[str, ...] = ("-O2",),
         if library is None:
             key = hashlib.sha256(code + " ".join(flags).encode()).hexdigest()[:20]
             library = cache_dir() / f"{name}_{key}.so"
-        if not library.exists():
-            partial = library.with_suffix(f".{os.getpid()}.tmp")
-            result = subprocess.run(
-                [compiler, *flags, "-shared", "-fPIC", str(source), "-o", str(partial), "-lm"],
-                capture_output=True, text=True,
-            )
-            if result.returncode != 0:
+        if not trusted_library(library):
+            partial = library.with_name(f".{library.name}.{os.getpid()}.tmp")
+            try:
+                result = subprocess.run(
+                    [compiler, *flags, "-shared", "-fPIC", str(source), "-o", str(partial),
+                     "-lm"], capture_output=True, text=True,
+                )
+                if result.returncode != 0:
+                    warnings.warn(f"compiling {name} failed, running it interpreted: "
+                                  f"{result.stderr.strip()[:300]}", RuntimeWarning,
+                                  stacklevel=2)
+                    return function
+                _install(partial, library)
+            finally:
                 partial.unlink(missing_ok=True)
-                warnings.warn(f"compiling {name} failed, running it interpreted: "
-                              f"{result.stderr.strip()[:300]}", RuntimeWarning, stacklevel=2)
-                return function
-            os.replace(partial, library)  # atomic: concurrent processes never see half a file
     return ca.external(name, str(library))

@@ -55,6 +55,9 @@ class _Params:
 
     _positive: ClassVar[tuple[str, ...]] = ()
     _nonnegative: ClassVar[tuple[str, ...]] = ()
+    # Plausibility range of each value (inclusive, the parameter's unit): a value outside
+    # is a typo or a unit error, and would make the models diverge or overflow.
+    PLAUSIBLE: ClassVar[dict[str, tuple[float, float]]] = {}
 
     def __post_init__(self) -> None:
         for f in fields(self):  # type: ignore[arg-type]
@@ -73,6 +76,10 @@ class _Params:
                 raise ParameterError(f"{type(self).__name__}.{f.name} must be > 0, got {value}")
             if f.name in self._nonnegative and value < 0:
                 raise ParameterError(f"{type(self).__name__}.{f.name} must be >= 0, got {value}")
+            lo, hi = self.PLAUSIBLE.get(f.name, (-math.inf, math.inf))
+            if not lo <= value <= hi:
+                raise ParameterError(f"{type(self).__name__}.{f.name} = {value:g} is outside "
+                                     f"its plausible range {lo:g}–{hi:g}")
 
     @classmethod
     def names(cls) -> list[str]:
@@ -174,6 +181,12 @@ class VehicleParams(_Params):
         "width",
     )
     _nonnegative: ClassVar[tuple[str, ...]] = ("Bs",)
+    PLAUSIBLE: ClassVar[dict[str, tuple[float, float]]] = {
+        "mu": (0.05, 1.5), "M": (100.0, 50_000.0), "J": (10.0, 1e6), "lf": (0.1, 10.0),
+        "lr": (0.1, 10.0), "lw": (-10.0, 10.0), "cf0": (1e3, 1e6), "cr0": (1e3, 1e6),
+        "eta_t": (0.001, 1.0), "Km": (0.001, 10.0), "Rs": (1.0, 100.0), "Is": (0.001, 10.0),
+        "Bs": (0.0, 1000.0), "l_s": (0.5, 100.0), "D_far": (1.0, 500.0), "width": (0.5, 5.0),
+    }
 
     @classmethod
     def _kind(cls) -> str:
@@ -221,6 +234,10 @@ class DriverParams(_Params):
 
     _positive: ClassVar[tuple[str, ...]] = ("T_I", "T_N")
     _nonnegative: ClassVar[tuple[str, ...]] = ("Kp", "Kc", "T_L", "tau_p", "Kr", "Kt")
+    PLAUSIBLE: ClassVar[dict[str, tuple[float, float]]] = {
+        "Kp": (0.0, 20.0), "Kc": (0.0, 200.0), "T_I": (0.01, 20.0), "T_L": (0.0, 20.0),
+        "tau_p": (0.0, 1.0), "Kr": (0.0, 20.0), "Kt": (0.0, 200.0), "T_N": (0.01, 2.0),
+    }
 
     @classmethod
     def _kind(cls) -> str:
@@ -248,6 +265,12 @@ def read_toml(path: str | Path, kind: str,
         raise error(f"{kind} file not found: {path}") from None
     except tomllib.TOMLDecodeError as exc:
         raise error(f"{kind} file {path} is not valid TOML: {exc}") from None
+    except RecursionError:
+        raise error(f"{kind} file {path} is nested too deeply to be a {kind} file") from None
+    except UnicodeDecodeError:
+        raise error(f"{kind} file {path} is not UTF-8 text") from None
+    except IsADirectoryError:
+        raise error(f"{kind} file {path} is a folder") from None
 
 
 def load_vehicle(spec: str | Path | VehicleParams = "default") -> VehicleParams:
@@ -298,11 +321,20 @@ def load_driver(spec: str | Path | DriverParams = "paper:default") -> DriverPara
             raise ParameterError(f"driver file not found: {path}") from None
         except json.JSONDecodeError as exc:
             raise ParameterError(f"driver file {path} is not valid JSON: {exc}") from None
+        except RecursionError:
+            raise ParameterError(f"driver file {path} is nested too deeply to be a result "
+                                 "JSON") from None
+        except (UnicodeDecodeError, IsADirectoryError) as exc:
+            raise ParameterError(f"driver file {path} is not a JSON text file "
+                                 f"({type(exc).__name__})") from None
         if not isinstance(data, dict) or not isinstance(data.get("params"), dict):
             raise ParameterError(f"driver file {path} has no 'params' object (SPEC §8)")
         values: dict[str, Any] = {}
         for key, entry in data["params"].items():
             values[key] = entry.get("value") if isinstance(entry, dict) else entry
+            if isinstance(values[key], (dict, list)):
+                raise ParameterError(f"driver file {path}: params.{key} must be a number or "
+                                     "an object with a numeric 'value'")
         return DriverParams.from_mapping(values, name=path.stem, source=spec)
     raise ParameterError(
         f"unknown driver {spec!r}: use paper:default|paper:S1..S5, a .toml or a .json file"

@@ -71,6 +71,17 @@ def register(app: typer.Typer) -> None:
         from mpc_share.sim._simulate import parse_distraction, parse_gust, simulate
 
         check_output(out)
+        from mpc_share.sim._simulate import MAX_DURATION
+
+        if duration is not None and not 0 < duration <= MAX_DURATION:  # False for NaN too
+            fail(f"--duration must be > 0 and at most {MAX_DURATION:g} s, got {duration:g}")
+        if assist == "none":
+            for option, value in (("--mpc-settings", mpc_settings),
+                                  ("--assist-max", assist_max),
+                                  ("--controller-driver", controller_driver)):
+                if value is not None:
+                    fail(f"{option} configures the assist: it needs --assist "
+                         "mpc-disturbance|mpc-partner")
         if far_point not in ("tangent", "linear"):
             fail(f"--far-point must be tangent or linear, got {far_point!r}")
         if assist not in ASSIST_MODES:
@@ -115,13 +126,20 @@ def register(app: typer.Typer) -> None:
                                       settings=settings)
 
         progress = Progress(f"simulate {trk.name}", quiet=quiet or json_output)
-        result = simulate(
-            trk, veh, drv, v_profile, duration=duration, dt=dt, log_dt=log_dt,
-            far_point=far_point, far_filter=far_filter, distractions=distractions,
-            gusts=gusts, motor_noise=motor_noise, measurement_noise=measurement_noise,
-            seed=seed, assist=controller, progress=progress,
-        )
+        try:
+            result = simulate(
+                trk, veh, drv, v_profile, duration=duration, dt=dt, log_dt=log_dt,
+                far_point=far_point, far_filter=far_filter, distractions=distractions,
+                gusts=gusts, motor_noise=motor_noise, measurement_noise=measurement_noise,
+                seed=seed, assist=controller, progress=progress,
+            )
+        except FloatingPointError as exc:  # the inputs make the loop diverge: bad input
+            progress.done()
+            fail(str(exc))
         progress.done()
+        from mpc_share.cli import check_interrupted
+
+        check_interrupted()  # native code may have swallowed a Ctrl-C: write nothing
         if out is not None:
             write_log(out, result.log)
         summary = {**result.metrics, "duration_s": result.info["sim_s"],

@@ -72,7 +72,7 @@ from mpc_share.codegen._sources import (
     wrapper,
 )
 from mpc_share.mpc._formulation import MODES
-from mpc_share.mpc._settings import MPCSettings
+from mpc_share.mpc._settings import HORIZON_RANGE, MPCSettings
 from mpc_share.params import DriverParams, VehicleParams, load_driver, load_vehicle
 from mpc_share.road._track import Track, load_track
 
@@ -99,7 +99,6 @@ __all__ = [
 DOUBLE_TOLERANCE = 1e-6
 FLOAT_TOLERANCE = 0.25
 
-HORIZON_RANGE = (2, 200)
 EXPORT_MARKER = "export.json"
 
 

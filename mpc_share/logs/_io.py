@@ -139,7 +139,10 @@ MIN_RANGE_S = 2.0
 # Plausibility limits that catch degrees or km/h in columns that must be rad or m/s.
 ANGLE_LIMIT_RAD = 1.6  # a visual angle or heading error above ~92° is not driving
 STEERING_LIMIT_RAD = 4.0 * math.pi  # two full turns of the wheel each way
-SPEED_MEDIAN_LIMIT = 70.0  # m/s, i.e. 252 km/h
+SPEED_MEDIAN_LIMIT = 50.0  # m/s, i.e. 180 km/h: faster is no lane-keeping log
+# With a distance column ``s``, the logged speed must match the distance travelled within
+# this ratio (km/h read as m/s gives 3.6, mph 2.24).
+SPEED_DISTANCE_RATIO = 1.5
 _ANGLE_LIMITS = {
     "theta_near": ANGLE_LIMIT_RAD,
     "theta_far": ANGLE_LIMIT_RAD,
@@ -724,6 +727,17 @@ def _unit_problems(log: Log) -> list[str]:
             problems.append(f"column 'v' looks like km/h (median {median:.4g} > "
                             f"{SPEED_MEDIAN_LIMIT:g} m/s); convert it or map it with "
                             "unit = \"km/h\"")
+        if "s" in log and "t" in log:
+            ok = np.isfinite(log["s"]) & np.isfinite(log["t"])
+            s, t = log["s"][ok], log["t"][ok]
+            if s.size > 1 and t[-1] > t[0]:
+                travelled = (s[-1] - s[0]) / (t[-1] - t[0])
+                ratio = median / travelled if travelled > 0.5 else 1.0
+                if not 1 / SPEED_DISTANCE_RATIO <= ratio <= SPEED_DISTANCE_RATIO:
+                    problems.append(f"column 'v' (median {median:.4g}) does not match the "
+                                    f"distance travelled ({travelled:.4g} m/s from column "
+                                    f"'s'): km/h or mph? convert it or map it with "
+                                    "unit = \"km/h\"")
         negative = np.flatnonzero(np.isfinite(speed) & (speed < 0))
         if negative.size:
             row = int(negative[0])

@@ -18,12 +18,15 @@ from typing import Any
 
 from mpc_share.params import ParameterError, read_toml
 
-__all__ = ["MPCSettings", "FAR_PREVIEWS", "STRUCTURES"]
+__all__ = ["MPCSettings", "FAR_PREVIEWS", "STRUCTURES", "HORIZON_RANGE"]
 
 # How the controller previews the far angle the driver will see over the horizon.
 FAR_PREVIEWS = ("tangent", "held", "linear")
 # QP transcriptions (see mpc_share.mpc._formulation).
 STRUCTURES = ("condensed", "sparse")
+# Prediction steps N the controller (and its C export) accepts: the QP grows as N², and
+# beyond 200 steps a set-up takes minutes.
+HORIZON_RANGE = (2, 200)
 
 
 @dataclass(frozen=True)
@@ -157,6 +160,14 @@ class MPCSettings:
                      "lane_backoff", "lane_penalty_quad", "eps_rel"):
             if getattr(self, name) < 0:
                 raise ParameterError(f"MPCSettings.{name} must be >= 0, got {getattr(self, name)}")
+        if not HORIZON_RANGE[0] <= self.horizon <= HORIZON_RANGE[1]:
+            raise ParameterError(f"MPCSettings.horizon must be within {HORIZON_RANGE[0]}–"
+                                 f"{HORIZON_RANGE[1]}, got {self.horizon}")
+        if not 0 < self.dt <= 1.0:
+            raise ParameterError(f"MPCSettings.dt must be > 0 and at most 1 s, got {self.dt}")
+        if not self.max_iter <= 100_000:
+            raise ParameterError(f"MPCSettings.max_iter must be at most 100000, got "
+                                 f"{self.max_iter}")
         if not 0 < self.alpha < 1:
             raise ParameterError(f"MPCSettings.alpha must be in (0, 1), got {self.alpha}")
         if not self.v_max > self.v_min:
@@ -189,7 +200,10 @@ class MPCSettings:
         if unknown:
             raise ParameterError(f"unknown MPC setting(s) in {source}: {', '.join(unknown)} "
                                  f"(expected some of {', '.join(sorted(known))})")
-        return cls(**data)
+        try:
+            return cls(**data)
+        except ParameterError as exc:
+            raise ParameterError(f"{source}: {exc}") from None
 
     @classmethod
     def from_toml(cls, path: str | Path) -> MPCSettings:

@@ -33,6 +33,10 @@ SEGMENT_KINDS = ("straight", "arc", "clothoid")
 TABLE_STEP = 0.1  # m, resolution of the centre-line table
 FAR_SEARCH = 60.0  # m, how far ahead the tangent point is searched
 MAX_CURVATURE = 0.2  # 1/m: a radius of 5 m, tighter than any road a car can follow
+# Plausibility limits of a track file: the centre-line table holds one point every
+# TABLE_STEP, so a 100 km track is already 10⁶ points (a few tens of MB of tables).
+MAX_TRACK_LENGTH = 100_000.0  # m, a single segment or the whole track
+LANE_WIDTH_RANGE = (1.0, 20.0)  # m
 
 
 class TrackError(ValueError):
@@ -112,8 +116,9 @@ def _parse_segment(index: int, raw: Any) -> Segment:
         return float(value)
 
     length = number("length")
-    if length <= 0:
-        raise TrackError(f"{where} ({kind}): field 'length' must be > 0, got {length}")
+    if not 0 < length <= MAX_TRACK_LENGTH:
+        raise TrackError(f"{where} ({kind}): field 'length' must be > 0 and at most "
+                         f"{MAX_TRACK_LENGTH:.0f} m, got {length:g}")
     if kind == "straight":
         return Segment(kind, length)
     if kind == "arc":
@@ -148,11 +153,15 @@ class Track:
     def __post_init__(self) -> None:
         if not self.segments:
             raise TrackError(f"track {self.name!r} has no segments")
-        if not (self.lane_width > 0 and math.isfinite(self.lane_width)):
-            raise TrackError(f"track {self.name!r}: lane_width must be > 0, got "
-                             f"{self.lane_width}")
+        lo, hi = LANE_WIDTH_RANGE
+        if not lo <= self.lane_width <= hi:
+            raise TrackError(f"track {self.name!r}: lane_width must be within {lo:g}–{hi:g} m, "
+                             f"got {self.lane_width:g}")
+        if not self.length <= MAX_TRACK_LENGTH:
+            raise TrackError(f"track {self.name!r}: total length {self.length:.0f} m exceeds "
+                             f"{MAX_TRACK_LENGTH:.0f} m")
         for key, value in self.markers.items():
-            if not 0 <= value <= self.length:
+            if not 0 <= value <= self.length:  # also False for NaN
                 raise TrackError(f"track {self.name!r}: marker {key} = {value} m is outside "
                                  f"the track (0–{self.length:.1f} m)")
 

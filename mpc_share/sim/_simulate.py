@@ -40,6 +40,10 @@ __all__ = [
     "parse_distraction",
     "parse_gust",
     "SIM_STATES",
+    "MAX_DURATION",
+    "SPEED_RANGE",
+    "MAX_GUST_FORCE",
+    "DIVERGENCE_LIMIT",
 ]
 
 # World-frame simulation state. ``s`` is the projection of the CoG on the centre line and
@@ -52,6 +56,14 @@ STEP_INPUTS = ("v", "f_w", "gamma_a", "motor_noise", "freeze", "theta_near_froze
                "theta_far_frozen")
 # Signals the step reports at the start of each log sample.
 STEP_SIGNALS = ("theta_near", "theta_far", "gamma_s", "y_cg", "psi_l", "rho", "s")
+
+# Plausibility limits of a simulation's inputs (a value beyond is a typo or a unit error).
+MAX_DURATION = 3600.0  # s of simulated time
+SPEED_RANGE = (0.5, 100.0)  # m/s
+MAX_GUST_FORCE = 20_000.0  # N: a storm gust on a car is a few kN
+# A state beyond this magnitude (m, rad, N·m, …; the world position stays within the
+# 100 km a track may have) means the closed loop diverged, even before overflowing.
+DIVERGENCE_LIMIT = 1e6
 
 
 @dataclass(frozen=True)
@@ -259,8 +271,9 @@ def _speed_at(speed: float | Callable[[np.ndarray], np.ndarray] | tuple, t: np.n
         v = np.interp(t, t_prof, v_prof)
     else:
         v = np.full(t.shape, float(speed))
-    if not np.all(np.isfinite(v)) or np.any(v <= 0.5):
-        raise ValueError("speed must be finite and above 0.5 m/s throughout the run")
+    lo, hi = SPEED_RANGE
+    if not np.all((v > lo) & (v <= hi)):  # also False for NaN
+        raise ValueError(f"speed must stay within {lo:g}–{hi:g} m/s throughout the run")
     return v
 
 
@@ -315,6 +328,8 @@ def simulate(
     """
     if far_point not in ("tangent", "linear"):
         raise ValueError(f"far_point must be 'tangent' or 'linear', got {far_point!r}")
+    _check_inputs(duration, dt, log_dt, far_filter, distractions, gusts, motor_noise,
+                  initial_offset)
     n_sub = int(round(log_dt / dt))
     if n_sub < 1 or abs(n_sub * dt - log_dt) > 1e-9:
         raise ValueError(f"log_dt ({log_dt}) must be a whole multiple of dt ({dt})")
@@ -385,8 +400,11 @@ def simulate(
         S[:, a:b] = s_chunk
         z = z_chunk[:, -1]
         signals = np.array(perceive(z, v[min(b, n_total - 1)], p_v, far_filter)[0]).ravel()
-        if not np.all(np.isfinite(z)):
-            raise FloatingPointError(f"simulation diverged at t = {t[b - 1]:.2f} s")
+        if not np.all(np.abs(z) <= DIVERGENCE_LIMIT):  # also catches NaN and infinities
+            raise FloatingPointError(
+                f"the simulation diverged at t = {t[b - 1]:.2f} s: the driver and vehicle "
+                "parameters make the closed loop unstable, or too stiff for the "
+                f"integration step dt = {dt:g} s")
         if progress is not None:
             progress(min(1.0, max(t[b - 1] / t_max, (z[10] - s_start) / (s_end - s_start))))
         if z[10] >= s_end:
@@ -404,6 +422,32 @@ def simulate(
             "dt": dt, "log_dt": log_dt, "far_point": far_point,
             "completed": bool(log["s"][-1] >= s_end - v[sl][-1] * log_dt * 2)}
     return SimulationResult(log, metrics, info)
+
+
+def _check_inputs(duration, dt, log_dt, far_filter, distractions, gusts, motor_noise,
+                  initial_offset) -> None:
+    """Ranges of :func:`simulate`'s scalar inputs and events (ValueError naming them)."""
+    def within(name: str, value: float, lo: float, hi: float, unit: str,
+               open_low: bool = False) -> None:
+        ok = (lo < value <= hi) if open_low else (lo <= value <= hi)  # False for NaN
+        if not ok:
+            low = f"> {lo:g}" if open_low else f">= {lo:g}"
+            raise ValueError(f"{name} must be {low} and <= {hi:g} {unit}, got {value:g}")
+
+    if duration is not None:
+        within("duration", float(duration), 0.0, MAX_DURATION, "s", open_low=True)
+    within("dt", float(dt), 0.0, 0.01, "s", open_low=True)
+    within("log_dt", float(log_dt), 0.0, 1.0, "s", open_low=True)
+    within("far_filter", float(far_filter), 0.0, 10.0, "s")
+    within("motor_noise", float(motor_noise), 0.0, 100.0, "N·m")
+    within("initial_offset", abs(float(initial_offset)), 0.0, 10.0, "m (in magnitude)")
+    for event in (*distractions, *gusts):
+        kind = type(event).__name__.lower()
+        within(f"{kind} start", float(event.t0), 0.0, MAX_DURATION, "s")
+        within(f"{kind} duration", float(event.duration), 0.0, MAX_DURATION, "s",
+               open_low=True)
+    for gust in gusts:
+        within("gust force", abs(float(gust.force)), 0.0, MAX_GUST_FORCE, "N (in magnitude)")
 
 
 def _measurement(t, v, z, signals) -> dict[str, float]:
