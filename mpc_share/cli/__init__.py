@@ -28,7 +28,8 @@ try:
 except ImportError:  # pragma: no cover - click not installed at all
     ClickAbort = ClickExit = ()  # type: ignore[assignment,misc]
 
-__all__ = ["app", "main", "interrupted", "check_interrupted", "INTERRUPT_EXIT"]
+__all__ = ["app", "main", "interrupted", "check_interrupted", "report_interrupt",
+           "INTERRUPT_EXIT"]
 
 # Exit code after Ctrl-C (128 + SIGINT, what shells report).
 INTERRUPT_EXIT = 130
@@ -72,6 +73,13 @@ class _Interrupt:
     may swallow the ``KeyboardInterrupt`` or turn it into another error."""
 
     seen = False
+    detail = ""
+
+
+def report_interrupt(detail: str) -> None:
+    """Say what an interruption left behind (printed after ``error: interrupted:``)."""
+    _Interrupt.seen = True
+    _Interrupt.detail = detail
 
 
 def _on_sigint(signum: int, frame: object) -> None:
@@ -91,7 +99,7 @@ def check_interrupted() -> None:
 
 
 def _interrupt_code(exc: BaseException | None) -> int:
-    detail = " ".join(str(exc).split()) if exc is not None else ""
+    detail = " ".join((str(exc) if exc is not None else "").split()) or _Interrupt.detail
     print(f"error: interrupted{': ' + detail if detail else ''}", file=sys.stderr)
     return INTERRUPT_EXIT
 
@@ -102,7 +110,7 @@ def main(argv: list[str] | None = None) -> int:
     0 success, 1 internal error or failed I/O, 2 bad input or usage, 130 interrupted by
     Ctrl-C; every failure prints one line on stderr.
     """
-    _Interrupt.seen = False
+    _Interrupt.seen, _Interrupt.detail = False, ""
     previous = None
     if threading.current_thread() is threading.main_thread():
         previous = signal.getsignal(signal.SIGINT)
@@ -123,6 +131,8 @@ def _run(args: list[str]) -> int:
     try:
         _register_commands()
         code = app(args=args, prog_name="mpc-share", standalone_mode=False)
+        if code == INTERRUPT_EXIT:  # Typer returns this code for a KeyboardInterrupt
+            return _interrupt_code(None)
     except KeyboardInterrupt as exc:
         return _interrupt_code(exc)
     except NoArgsIsHelpError:

@@ -225,7 +225,12 @@ def _run_batch(logs: list[Path], out: Path | None, *, vehicle: str, outputs: str
                rate: float | None, column_map: Path | None, fill: str | None, jobs: int,
                dask: str | None, rerun: bool, quiet: bool, json_output: bool) -> None:
     """``--per-log``: every log identified on its own, results written as they complete."""
-    from mpc_share.identification._batch import BatchOptions, find_logs, identify_batch
+    from mpc_share.identification._batch import (
+        BatchInterrupted,
+        BatchOptions,
+        find_logs,
+        identify_batch,
+    )
     from mpc_share.params import load_driver, load_vehicle
 
     if out is None or out.suffix:
@@ -258,9 +263,16 @@ def _run_batch(logs: list[Path], out: Path | None, *, vehicle: str, outputs: str
         note = row["status"] if row["status"] == "ok" else f"FAILED: {row['error']}"
         print(f"[{bar:<25}] {done}/{total} {row['file']}: {note}", file=sys.stderr)
 
-    rows = identify_batch(paths, out, options, jobs=jobs, dask=dask, rerun=rerun,
-                          progress=report,
-                          warn=lambda message: print(f"warning: {message}", file=sys.stderr))
+    try:
+        rows = identify_batch(paths, out, options, jobs=jobs, dask=dask, rerun=rerun,
+                              progress=report,
+                              warn=lambda message: print(f"warning: {message}",
+                                                         file=sys.stderr))
+    except BatchInterrupted as exc:
+        from mpc_share.cli import report_interrupt
+
+        report_interrupt(str(exc))
+        raise
     failed = [r for r in rows if not r["status"].startswith("ok")]
     if json_output:
         print_json({"results": rows, "summary": str(out / "summary.csv")})

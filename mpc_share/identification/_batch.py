@@ -1,11 +1,11 @@
 """Batch identification of many logs, one driver each.
 
 Every log is identified on its own (:func:`mpc_share.identification._identify.identify`),
-in this process (``jobs = 1``), in a local pool of ``jobs`` worker processes, or on a
-Dask distributed cluster, and its result (the ``identify --out`` JSON) is written to
-``OUT_DIR/<name>.json`` as soon as it completes, so an interrupted batch loses nothing and
-a rerun skips the logs already done. The summary table (CSV, one row per log: parameters,
-fits, status) is rewritten after every completion.
+in a local pool of ``jobs`` worker processes or on a Dask distributed cluster, and its
+result (the ``identify --out`` JSON) is written to ``OUT_DIR/<name>.json`` as soon as it
+completes, so an interrupted batch loses nothing and a rerun skips the logs already done.
+The summary table (CSV, one row per log: parameters, fits, status) is rewritten after
+every completion.
 
 One result-integrity rule (:func:`check_result`) decides what counts as done:
 
@@ -19,9 +19,9 @@ One result-integrity rule (:func:`check_result`) decides what counts as done:
   stem, else the log's path relative to the logs' common folder (``A__run.csv.json`` for
   ``A/run.csv``), so two logs never share a result file.
 
-Interruptions: Ctrl-C (SIGINT) stops the batch for any ``jobs`` — the workers ignore
-SIGINT and are terminated by the parent, and an in-process fit cut short is a failed fit
-— after the summary of what was done has been written; :class:`BatchInterrupted` (a
+Interruptions: Ctrl-C (SIGINT) stops the batch for any ``jobs`` — the fits run in worker
+processes (one for ``jobs = 1``) that ignore SIGINT and are terminated by the parent —
+after the summary of what was done has been written; :class:`BatchInterrupted` (a
 ``KeyboardInterrupt``) is then raised. Workers poll their parent and exit within
 :data:`ORPHAN_POLL_S` seconds when it dies (even by SIGKILL), so none is left behind.
 """
@@ -337,11 +337,12 @@ Job = tuple[Path, str]  # (log, key)
 
 def _local_runner(jobs: int) -> Callable[..., Iterator[tuple[dict[str, Any], str | None]]]:
     def run(todo: list[Job], options: BatchOptions):
-        if jobs <= 1:
-            for path, key in todo:
-                yield fit_log(path, options, key)
+        if not todo:
             return
-        pool = ProcessPoolExecutor(max_workers=jobs, initializer=_worker_init,
+        # Even one job runs in a worker process: the parent alone handles SIGINT and ends
+        # the fits by terminating their processes, so that an interruption never reaches
+        # IPOPT (which would turn it into a failed fit and a warning on stderr).
+        pool = ProcessPoolExecutor(max_workers=max(jobs, 1), initializer=_worker_init,
                                    initargs=(os.getpid(),))
         try:
             pending: set[Future] = {pool.submit(fit_log, p, options, k) for p, k in todo}
@@ -406,6 +407,8 @@ class _SigintFlag:
 
     def _handle(self, signum: int, frame: Any) -> None:
         self.seen = True
+        if callable(self._previous):  # e.g. the CLI's, which remembers it too
+            self._previous(signum, frame)
         raise KeyboardInterrupt
 
     def __exit__(self, *exc: object) -> None:
