@@ -23,7 +23,8 @@ status) and ``mpc_fallback`` (:data:`FALLBACK`).
 Because a rejected sample changes nothing but the applied torque, and the next accepted
 one is handled as if that sample had never come (the estimator integrates over the longer
 interval), the torque returns to that of a controller that never saw the bad sample
-within :data:`RECOVERY_STEPS` control steps (checked by the tests on adversarial streams).
+within :data:`RECOVERY_STEPS` control steps, to :data:`RECOVERY_TOLERANCE` (checked by
+the tests on adversarial streams).
 """
 
 from __future__ import annotations
@@ -44,7 +45,8 @@ from mpc_share.road._track import Track
 from mpc_share.sim._metrics import lane_half_margin
 
 __all__ = ["FALLBACK", "NO_QP", "QP_ERROR", "MEASUREMENT_LIMITS", "PREVIEW_LIMITS",
-           "MAX_SAMPLE_GAP", "RECOVERY_STEPS", "SharedControlMPC", "StepResult", "TrackPreview",
+           "MAX_SAMPLE_GAP", "RECOVERY_STEPS", "RECOVERY_TOLERANCE", "SharedControlMPC",
+           "StepResult", "TrackPreview",
            "check_sample", "needs_new_model", "osqp_settings"]
 
 # ``mpc_fallback`` codes in the log: the QP solution, the shifted previous plan, zero.
@@ -80,9 +82,13 @@ PREVIEW_LIMITS = {"rho": 1.0, "theta_far": 10.0}
 # within this gap too, the clock really jumped and the controller resynchronises on it
 # (the estimator then integrates over the gap between those two samples).
 MAX_SAMPLE_GAP = 1.0
-# Control steps within which the torque after a single rejected sample is back to that of
-# a controller that never saw it (within OSQP's tolerance).
+# After a single rejected sample, the torque is back within RECOVERY_TOLERANCE (N·m, 1 %
+# of the default torque limit) of that of a controller that never saw the sample at most
+# RECOVERY_STEPS control steps later. (The two differ at first because the fallback
+# torque is the previous plan's, not a new solve's; through the rate term of the cost the
+# difference then decays by about a third per step, measured on the distraction track.)
 RECOVERY_STEPS = 10
+RECOVERY_TOLERANCE = 0.05
 
 
 def check_sample(meas: np.ndarray, s: float) -> str | None:
@@ -278,6 +284,8 @@ class SharedControlMPC:
         """Back to the state before the first step (solver set up again lazily)."""
         self.gamma_a = 0.0  # torque applied over the last period, N·m
         self.last: StepResult | None = None
+        # OSQP keeps its adapted rho and scaling: a reset controller must not inherit them.
+        self._solver = None
         self._plan: np.ndarray | None = None  # torque plan of the last good QP, N·m
         self._plan_index = 0
         # The first solve starts from QPFormulation.initial_iterate(). Later solves start
