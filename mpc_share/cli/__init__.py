@@ -48,7 +48,15 @@ COMMAND_MODULES = ("simulate", "identify", "analyze", "compare", "bench", "expor
                    "demo")
 
 
+_registered: list[str] = []
+
+
 def _register_commands() -> None:
+    # Once per process: main() may be called many times (tests, notebooks), and Typer
+    # would otherwise rebuild an ever longer command list at every call.
+    if _registered:
+        return
+    _registered.append("done")
     for name in COMMAND_MODULES:
         try:
             module = importlib.import_module(f"mpc_share.cli._{name}")
