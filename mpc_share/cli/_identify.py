@@ -186,6 +186,9 @@ def register(app: typer.Typer) -> None:
             progress.done()
             fail(str(exc))
         progress.done()
+        from mpc_share.cli import check_interrupted
+
+        check_interrupted()  # IPOPT turns a Ctrl-C into a failed solve: report the Ctrl-C
         if not result.solver["success"]:
             print(f"error: identification did not converge (IPOPT status "
                   f"{result.solver['status']}); try another --init or narrower --bounds",

@@ -91,6 +91,9 @@ RECOVERY_STEPS = 10
 RECOVERY_TOLERANCE = 0.05
 
 
+_Y_CG, _THETA_FAR = MEASUREMENTS.index("y_cg"), MEASUREMENTS.index("theta_far")
+
+
 def check_sample(meas: np.ndarray, s: float) -> str | None:
     """Why a sample is implausible (``None`` when it is not).
 
@@ -362,7 +365,7 @@ class SharedControlMPC:
         if check_sample(meas, s) is not None or not math.isfinite(t):
             return self._fallback(NO_QP, 0, 0.0)
         v = float(meas[0])
-        rho, theta_far = self.preview(s, v, float(meas[8]), float(meas[2]))
+        rho, theta_far = self.preview(s, v, float(meas[_Y_CG]), float(meas[_THETA_FAR]))
         if not _preview_ok(rho, theta_far):
             return self._fallback(NO_QP, 0, 0.0)
         h = self._clock(float(t))
