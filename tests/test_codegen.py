@@ -25,6 +25,7 @@ from mpc_share.codegen import (
     read_reference,
 )
 from mpc_share.codegen import _export as codegen
+from mpc_share.codegen._reference import REFERENCE_CLOCK_JUMP, REFERENCE_FAULTS
 
 HAVE_CC = c_compiler() is not None and shutil.which("make") is not None
 needs_cc = pytest.mark.skipif(not HAVE_CC, reason="needs a C compiler and make")
@@ -62,6 +63,13 @@ def test_reference_run_exercises_speed_changes_and_fallbacks(exported):
     assert np.sum(ref.fallback == 1) >= 1 and np.sum(ref.fallback == 2) >= 1
     assert np.all(np.abs(ref.gamma_a) <= 5.0 + 1e-12)
     assert (info.out_dir / "README.md").read_text().count("-Wparentheses") == 1
+    # The absurd samples and the clock jumps are in the run, each rejected alone: the
+    # step after each is solved again (the controller is not disabled by one sample).
+    faulty = sorted([*REFERENCE_FAULTS, REFERENCE_CLOCK_JUMP[0]])
+    np.testing.assert_array_equal(ref.qp_status[faulty], 0)
+    np.testing.assert_array_equal(ref.qp_status[[k + 1 for k in faulty]], 1)
+    assert ref.measurements[300, 1] == 1e300 and ref.measurements[420, 0] == 1e-300
+    assert ref.t[540] - ref.t[539] == pytest.approx(1000.04)
 
 
 @needs_cc
@@ -142,14 +150,14 @@ def test_error_directive_is_detected(tmp_path):
 
 
 def test_export_fails_loudly_and_leaves_nothing(tmp_path, monkeypatch):
-    real = codegen._generate_casadi
+    real = codegen.generate_casadi
 
     def broken(functions, folder, real_type):
         names = real(functions, folder, real_type)
         (folder / names[0]).write_text("#error code generation not supported\n")
         return names
 
-    monkeypatch.setattr(codegen, "_generate_casadi", broken)
+    monkeypatch.setattr(codegen, "generate_casadi", broken)
     out = tmp_path / "build" / "nested" / "solver"  # missing parents are created...
     with pytest.raises(CodegenError, match="#error"):
         export_solver(out, reference_duration=2.0)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 import sys
 from pathlib import Path
@@ -11,7 +10,7 @@ from typing import Annotated
 import typer
 
 from mpc_share._atomic import write_files
-from mpc_share.cli._common import fail, status
+from mpc_share.cli._common import fail, print_json, status
 
 __all__ = ["register", "parse_fix", "parse_bounds"]
 
@@ -212,6 +211,9 @@ def register(app: typer.Typer) -> None:
             progress.done()
             fail(str(exc))
         progress.done()
+        from mpc_share.cli import check_interrupted
+
+        check_interrupted()  # IPOPT turns a Ctrl-C into a failed solve: report the Ctrl-C
         if not result.solver["success"]:
             print(f"error: identification did not converge (IPOPT status "
                   f"{result.solver['status']}); try another --init or narrower --bounds",
@@ -251,7 +253,12 @@ def _run_batch(logs: list[Path], out: Path | None, *, vehicle: str, outputs: str
                rate: float | None, column_map: Path | None, fill: str | None, jobs: int,
                dask: str | None, rerun: bool, quiet: bool, json_output: bool) -> None:
     """``--per-log``: every log identified on its own, results written as they complete."""
-    from mpc_share.identification._batch import BatchOptions, find_logs, identify_batch
+    from mpc_share.identification._batch import (
+        BatchInterrupted,
+        BatchOptions,
+        find_logs,
+        identify_batch,
+    )
     from mpc_share.params import load_driver, load_vehicle
 
     if out is None or out.suffix:
@@ -264,6 +271,9 @@ def _run_batch(logs: list[Path], out: Path | None, *, vehicle: str, outputs: str
         fixed, bound_map = parse_fix(fix), parse_bounds(bounds)
     except ValueError as exc:
         fail(str(exc))
+    if out.exists() and not out.is_dir():
+        fail(f"--out {out} exists and is not a folder (--per-log writes one result per log "
+             "and summary.csv into a folder)")
     paths: list[Path] = []
     for spec in logs:
         paths += [p for p in find_logs(spec) if p not in paths]
@@ -281,12 +291,19 @@ def _run_batch(logs: list[Path], out: Path | None, *, vehicle: str, outputs: str
         note = row["status"] if row["status"] == "ok" else f"FAILED: {row['error']}"
         print(f"[{bar:<25}] {done}/{total} {row['file']}: {note}", file=sys.stderr)
 
-    rows = identify_batch(paths, out, options, jobs=jobs, dask=dask, rerun=rerun,
-                          progress=report)
+    try:
+        rows = identify_batch(paths, out, options, jobs=jobs, dask=dask, rerun=rerun,
+                              progress=report,
+                              warn=lambda message: print(f"warning: {message}",
+                                                         file=sys.stderr))
+    except BatchInterrupted as exc:
+        from mpc_share.cli import report_interrupt
+
+        report_interrupt(str(exc))
+        raise
     failed = [r for r in rows if not r["status"].startswith("ok")]
     if json_output:
-        print(json.dumps({"results": rows, "summary": str(out / "summary.csv")}, indent=2,
-                         default=float))
+        print_json({"results": rows, "summary": str(out / "summary.csv")})
     elif not quiet:
         names = ["Kp", "Kc", "T_I", "T_L", "tau_p", "Kr", "Kt", "T_N"]
         print(f"{'log':<28}" + "".join(f"{n:>8}" for n in names) + "  status")

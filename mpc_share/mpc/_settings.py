@@ -21,12 +21,15 @@ from typing import Any
 
 from mpc_share.params import ParameterError, read_toml
 
-__all__ = ["MPCSettings", "OSQPOptions", "FAR_PREVIEWS", "STRUCTURES"]
+__all__ = ["MPCSettings", "OSQPOptions", "FAR_PREVIEWS", "STRUCTURES", "HORIZON_RANGE"]
 
 # How the controller previews the far angle the driver will see over the horizon.
 FAR_PREVIEWS = ("tangent", "held", "linear")
 # QP transcriptions (see mpc_share.mpc._formulation).
 STRUCTURES = ("condensed", "sparse")
+# Prediction steps N the controller (and its C export) accepts: the QP grows as N², and
+# beyond 200 steps a set-up takes minutes.
+HORIZON_RANGE = (2, 200)
 
 
 def _check_numbers(settings: Any, positive: tuple[str, ...], nonnegative: tuple[str, ...],
@@ -124,6 +127,9 @@ class OSQPOptions:
         if not 0 < self.relaxation < 2:
             raise ParameterError(f"OSQPOptions.relaxation must be in (0, 2), got "
                                  f"{self.relaxation}")
+        if not self.max_iter <= 100_000:
+            raise ParameterError(f"OSQPOptions.max_iter must be at most 100000, got "
+                                 f"{self.max_iter}")
 
     def to_osqp(self) -> dict[str, float | int | bool]:
         """The keyword arguments of ``osqp.OSQP.setup`` (OSQP's own option names)."""
@@ -259,6 +265,11 @@ class MPCSettings:
                       "speed_tolerance", "v_min"),
             nonnegative=("torque_moves", "q_psi", "w_share", "r_gamma", "r_rate",
                          "terminal_factor", "lane_backoff", "lane_penalty_quad"))
+        if not HORIZON_RANGE[0] <= self.horizon <= HORIZON_RANGE[1]:
+            raise ParameterError(f"MPCSettings.horizon must be within {HORIZON_RANGE[0]}–"
+                                 f"{HORIZON_RANGE[1]}, got {self.horizon}")
+        if not 0 < self.dt <= 1.0:
+            raise ParameterError(f"MPCSettings.dt must be > 0 and at most 1 s, got {self.dt}")
         if not 0 < self.alpha < 1:
             raise ParameterError(f"MPCSettings.alpha must be in (0, 1), got {self.alpha}")
         if not self.v_max > self.v_min:
@@ -306,7 +317,11 @@ class MPCSettings:
         if twice:
             raise ParameterError(f"solver option(s) given twice in {source}: {', '.join(twice)}")
         problem = _known(cls, data, f"MPC setting(s) in {source}")
-        return cls(**problem, solver=OSQPOptions.from_mapping({**table, **flat}, source))
+        solver = OSQPOptions.from_mapping({**table, **flat}, source)
+        try:
+            return cls(**problem, solver=solver)
+        except ParameterError as exc:
+            raise ParameterError(f"{source}: {exc}") from None
 
     @classmethod
     def from_toml(cls, path: str | Path) -> MPCSettings:
