@@ -87,3 +87,17 @@ def test_constant_speed_group_is_flagged_with_kr_far_from_its_truth(constant_log
     assert any("Kr" in g and g & {"Kp", "Kc"} for g in groups), groups
     assert "unidentifiable" in _codes(result)
     assert result.params["tau_p"].at_bound and "tau_p" in result.identifiability.names
+
+
+def test_profile_likelihood_finds_the_flat_direction_at_constant_speed(constant_log):
+    """Kp, Kc and Kr are not separable at one speed: Kr's profile stays below the 95 %
+    level over its whole search range, so the reported interval is the profile's."""
+    result = identify(constant_log, VEH, profile=["Kr", "Kt"])
+    kr, kt = result.profiles["Kr"], result.profiles["Kt"]
+    assert kr.flat_low or kr.flat_high
+    assert "profile_ci" in _codes(result)
+    assert tuple(result.params["Kr"].ci95) == kr.interval
+    # Kt is determined: a closed profile interval around the estimate, close to Wald's.
+    assert not (kt.flat_low or kt.flat_high)
+    assert kt.interval[0] < result.params["Kt"].value < kt.interval[1]
+

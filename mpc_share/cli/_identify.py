@@ -124,6 +124,10 @@ def register(app: typer.Typer) -> None:
         auto_exclude: Annotated[bool, typer.Option(
             help="leave out windows the model cannot explain (hands off, assist holding)")]
         = True,
+        profile: Annotated[str, typer.Option(
+            help="profile likelihood of: none (default), auto (parameters at a bound or "
+            "not determined), all, or a comma-separated list; its interval replaces the "
+            "Wald one where they differ")] = "none",
         per_log: Annotated[bool, typer.Option(
             "--per-log", help="one driver per log: identify each log on its own (LOG may be "
             "a folder or a glob); --out is then a folder of results + summary.csv")] = False,
@@ -146,6 +150,8 @@ def register(app: typer.Typer) -> None:
             fail(str(exc))
         nuisance_terms = (nuisance if nuisance in ("auto", "none")
                           else [n.strip() for n in nuisance.split(",") if n.strip()])
+        profiled = (() if profile == "none" else profile if profile in ("auto", "all")
+                    else [n.strip() for n in profile.split(",") if n.strip()])
         if per_log or dask is not None:
             fill = fill_mode if fill_mode != "split" else None
             _run_batch(logs, out, vehicle=vehicle, outputs=outputs, fix=fix, bounds=bounds,
@@ -206,6 +212,7 @@ def register(app: typer.Typer) -> None:
                 ident_range=ranges["ident"] or None, valid_range=ranges["valid"] or None,
                 files=[str(p) for p in logs], progress=progress, sensor_check=sensor_check,
                 nuisance=nuisance_terms, exclude=windows, auto_exclude=auto_exclude,
+                profile=profiled,
             )
         except (LogError, ParameterError, ValueError) as exc:
             progress.done()

@@ -36,6 +36,7 @@ from mpc_share.identification._model import (
     build_ident_model,
     solver_threads,
 )
+from mpc_share.identification._profile import Profile, profile_parameter
 from mpc_share.identification._report import (
     format_report,
     render_plots,
@@ -95,6 +96,8 @@ __all__ = [
     "IdentResult",
     "identify",
     "resolve_range",
+    "Profile",
+    "profile_parameter",
     "SensorCheck",
     "check_torque_sensor",
     "compensate_torque_sensor",

@@ -25,7 +25,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -39,6 +39,7 @@ from mpc_share.identification._diagnostics import (
 )
 from mpc_share.identification._fit import fit_metrics
 from mpc_share.identification._model import MODEL_PARAMS, NUISANCE, build_ident_model
+from mpc_share.identification._profile import Profile, profile_parameter
 from mpc_share.identification._result import IdentResult, IdentWarning, SegmentFit
 from mpc_share.identification._segments import prepare_logs, split_segments
 from mpc_share.identification._sensor import (
@@ -338,6 +339,7 @@ def identify(
     nuisance: str | Sequence[str] = "auto",
     exclude: Sequence[Any] = (),
     auto_exclude: bool = True,
+    profile: str | Sequence[str] = (),
 ) -> IdentResult:
     """Identify the driver parameters from one or several logs of the same driver.
 
@@ -382,6 +384,11 @@ def identify(
         Windows (s) left out of the fit.
     auto_exclude : bool
         Find and leave out windows the model cannot explain (default), with a warning.
+    profile : "auto", "all" or sequence of str
+        Parameters whose profile likelihood is computed (re-optimised with each held on a
+        grid): ``"auto"`` those at a bound or not determined, ``"all"`` every free one.
+        Where the profile interval differs from the Wald one it is the one reported.
+        Costs a few solves per parameter; none by default.
 
     Returns
     -------
@@ -482,16 +489,79 @@ def identify(
     if len(data) > 1:
         data_info["ranges_per_file"] = [{"identification_range": r[0],
                                          "validation_range": r[1]} for r in ranges]
-    params = {n: analysis.estimates[n] for n in DRIVER_NAMES}
+    estimates = dict(analysis.estimates)
+    profiles = _profiles(profile, fitted, estimates, fix, (search_lower, upper), max_iter)
+    for name, prof in profiles.items():
+        est = estimates[name]
+        wald = est.ci95
+        width = (wald[1] - wald[0]) if wald is not None else 0.0
+        if wald is None or max(abs(prof.interval[0] - wald[0]),
+                               abs(prof.interval[1] - wald[1])) > 0.25 * max(width, 1e-12):
+            estimates[name] = replace(est, ci95=prof.interval)
+            flat = " and ".join(side for side, is_flat in (("below", prof.flat_low),
+                                                             ("above", prof.flat_high))
+                                if is_flat)
+            warnings.append(IdentWarning(
+                "profile_ci", f"{name}: the profile likelihood gives the 95 % interval "
+                f"[{prof.interval[0]:.4g}, {prof.interval[1]:.4g}]"
+                + (f" (flat {flat}, up to the search bound)" if flat else "")
+                + (f", unlike the Wald interval [{wald[0]:.4g}, {wald[1]:.4g}]"
+                   if wald is not None else "") + "; the report uses the profile",
+                (name,)))
+    params = {n: estimates[n] for n in DRIVER_NAMES}
     driver = DriverParams.from_vector([e.value for e in params.values()], name="identified")
     return IdentResult(
         driver=driver, params=params, fit=fit, identifiability=analysis.identifiability,
         solver={**solver_info, "wall_s": time.perf_counter() - wall0}, data=data_info,
         vehicle=vehicle.name, outputs=model.outputs, segments=traces, warnings=warnings,
-        nuisance={n: analysis.estimates[n] for n in NUISANCE if n != "friction_eps"},
+        nuisance={n: estimates[n] for n in NUISANCE if n != "friction_eps"},
+        profiles=profiles,
         sensor_check=next((c for c in checks if c is not None), None),
         excluded=[(i, a, b) for i, a, b in found_windows],
     )
+
+
+def _profiles(profile: str | Sequence[str], fitted: _Fit, estimates: dict, fix, bounds,
+              max_iter: int) -> dict[str, Profile]:
+    """Profile likelihoods of the requested free parameters at the final fit."""
+    problem, estimate = fitted.problem, fitted.estimate
+    free_names = [MODEL_PARAMS[i] for i in problem.free]
+    if profile == "auto":
+        names = [n for n in free_names if n in DRIVER_NAMES
+                 and (estimates[n].at_bound or estimates[n].std is None)]
+    elif profile == "all":
+        names = [n for n in free_names if n in DRIVER_NAMES]
+    else:
+        names = list(profile)
+        unknown = sorted(set(names) - set(free_names))
+        if unknown:
+            raise ParameterError(f"cannot profile {', '.join(unknown)}: not a free "
+                                 f"parameter (free: {', '.join(free_names)})")
+    if not names:
+        return {}
+    search_lower, upper = bounds
+    n_res = sum(s.measured.size for s in fitted.segments)
+    objective0 = fitted.solver["objective"]
+    dof = n_res - len(problem.free) - problem.model.nx * len(fitted.segments)
+    s2 = 2.0 * n_res * objective0 / max(dof, 1)
+    profiles = {}
+    for name in names:
+        i = MODEL_PARAMS.index(name)
+        est = estimates[name]
+        kappa = ((est.std / est.std_gauss_newton) ** 2
+                 if est.std and est.std_gauss_newton else 1.0)
+
+        def loss(theta: float, i: int = i, kappa: float = kappa) -> float:
+            lo, hi = search_lower.copy(), upper.copy()
+            lo[i] = hi[i] = theta
+            start = estimate.copy()
+            start[i] = theta
+            _, _, info = problem.solve(start, lo, hi, None, max_iter)
+            return max(2.0 * n_res * (info["objective"] - objective0), 0.0) / (s2 * kappa)
+
+        profiles[name] = profile_parameter(name, float(estimate[i]), est.std,
+                                           float(search_lower[i]), float(upper[i]), loss)
+    return profiles
 
 
 def _warnings(analysis: Analysis, segments: list[Segment], model, checks, held, windows,

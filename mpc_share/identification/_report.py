@@ -74,12 +74,30 @@ def format_report(result: IdentResult) -> str:
                          f"{metrics['vaf']:>9.1f}")
     if not result.fit.get("validation"):
         lines.append("(no validation segment)")
+    lines += _nuisance_lines(result)
     lines.append("")
     solver = result.solver
     lines.append(f"solver: {solver['status']}, {solver['iterations']} iterations, "
                  f"{solver['wall_s']:.2f} s; identifiability: rank "
                  f"{result.identifiability.rank} of {len(result.identifiability.names)}")
     return "\n".join(lines)
+
+
+def _nuisance_lines(result: IdentResult) -> list[str]:
+    """The sensor check, the nuisance terms estimated and the windows left out."""
+    lines = []
+    if result.sensor_check is not None:
+        lines += ["", "sensor check (column model against the logged torque):"]
+        lines += ["  " + line for line in result.sensor_check.describe().splitlines()]
+    estimated = {n: e for n, e in result.nuisance.items() if not e.fixed}
+    if estimated:
+        lines += ["", "nuisance terms estimated with the driver:"]
+        for name, est in estimated.items():
+            spread = "not determined" if est.std is None else f"± {_number(est.std, 2)}"
+            lines.append(f"  {name:<18} {_number(est.value):>10}  {spread}")
+    for index, start, end in result.excluded:
+        lines.append(f"left out of the fit: log {index + 1}, {start:.1f}–{end:.1f} s")
+    return lines
 
 
 def render_plots(result: IdentResult, log_index: int = 0) -> dict[str, bytes]:

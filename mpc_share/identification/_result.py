@@ -139,6 +139,8 @@ class IdentResult:
         What the check of the torque channel found before the fit (lag, offset, friction).
     excluded : list of (int, float, float)
         Windows left out of the fit: (log index, start s, end s).
+    profiles : dict of str to Profile
+        Profile likelihoods computed on request (``profile=``), per parameter.
     """
 
     driver: DriverParams
@@ -154,6 +156,7 @@ class IdentResult:
     nuisance: dict[str, ParamEstimate] = field(default_factory=dict)
     sensor_check: Any = None
     excluded: list[tuple[int, float, float]] = field(default_factory=list)
+    profiles: dict[str, Any] = field(default_factory=dict)
 
     def __repr__(self) -> str:
         values = ", ".join(f"{n}={e.value:.4g}" for n, e in self.params.items())
@@ -183,6 +186,7 @@ class IdentResult:
             "nuisance": {name: est.to_dict() for name, est in self.nuisance.items()},
             "sensor_check": None if self.sensor_check is None else self.sensor_check.to_dict(),
             "excluded": [{"log": i, "range": [a, b]} for i, a, b in self.excluded],
+            "profiles": {name: prof.to_dict() for name, prof in self.profiles.items()},
         }
 
     def to_json(self, indent: int | None = 2) -> str:
