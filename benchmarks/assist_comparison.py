@@ -2,8 +2,8 @@
 
     python benchmarks/assist_comparison.py [--out benchmarks/results/assist_comparison.md]
 
-Sections: the issue's distraction scenario ("Done means"), the standard scenarios
-(meander and highway: nominal driver, distraction, gust, driver/model mismatch), the
+Sections: the distraction scenario (the headline comparison of docs/mpc.md), the standard
+scenarios (meander and highway: nominal driver, distraction, gust, driver/model mismatch), the
 sharing-weight trade-off on the nominal meander, and the accuracy of the far-angle
 previews that justifies the default (``tangent``). Plots of ``y_cg``, ``gamma_d`` and
 ``gamma_a`` over distance go to ``<out stem>/`` and a summary bar chart to
@@ -50,7 +50,7 @@ def done_means(lines: list[str]) -> list:
     by10 = {o.mode: o.metrics for o in outcomes_10}
     cut = 1 - by["mpc-partner"]["max_abs_y"] / by["none"]["max_abs_y"]
     lines += [
-        "## Distraction scenario (Done means)", "",
+        "## Distraction scenario (headline comparison)", "",
         "200 m straight then a left arc R = 120 m, 60 km/h, driver and model `paper:S4`, "
         "visual inputs frozen 3 s from t = 10 s, 30 s simulated; lane margin "
         f"|y_cg| ≤ {margin:.2f} m.", "",

@@ -1,4 +1,4 @@
-"""Atomic file output: a failed command leaves no partial file behind (SPEC §11).
+"""Atomic file output: a failed command leaves no partial file behind (docs/cli.md).
 
 Everything is written to a temporary sibling of the target and moved into place with
 :func:`os.replace`, which is atomic on one file system. Files get the permissions a

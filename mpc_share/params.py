@@ -1,7 +1,7 @@
-"""Vehicle and driver parameter sets (SPEC §2, §3) as frozen, validated dataclasses.
+"""Vehicle and driver parameter sets (docs/model.md) as frozen, validated dataclasses.
 
 Parameter sets are addressable by name (``paper:S1``, ``default``) or by file path
-(``.toml`` for both kinds, the identification ``.json`` of SPEC §8 for drivers).
+(``.toml`` for both kinds, the identification result ``.json`` for drivers, docs/result-format.md).
 """
 
 from __future__ import annotations
@@ -139,7 +139,7 @@ class _Params:
 
 @dataclass(frozen=True)
 class VehicleParams(_Params):
-    """Linear single-track vehicle with steering column (SPEC §2).
+    """Linear single-track vehicle with steering column (docs/model.md).
 
     Attributes
     ----------
@@ -197,7 +197,7 @@ class VehicleParams(_Params):
 
 @dataclass(frozen=True)
 class DriverParams(_Params):
-    """Cybernetic driver model of Mars et al. (2011), SPEC §3.
+    """Cybernetic driver model of Mars et al. (2011) (docs/model.md).
 
     Attributes
     ----------
@@ -231,7 +231,7 @@ class DriverParams(_Params):
         return ("angle_fit_percent",)
 
 
-# Units for reports, one per parameter (SPEC §3).
+# Units for reports, one per parameter (docs/model.md).
 DRIVER_UNITS = {
     "Kp": "-", "Kc": "m/s", "T_I": "s", "T_L": "s", "tau_p": "s",
     "Kr": "N·m·s/rad", "Kt": "N·m/rad", "T_N": "s",
@@ -273,7 +273,7 @@ def load_driver(spec: str | Path | DriverParams = "paper:default") -> DriverPara
     ----------
     spec
         ``paper:default``, ``paper:S1`` … ``paper:S5``, a TOML file of the eight
-        parameters, or an identification result JSON (SPEC §8).
+        parameters, or an identification result JSON (docs/result-format.md).
     """
     if isinstance(spec, DriverParams):
         return spec
@@ -299,7 +299,7 @@ def load_driver(spec: str | Path | DriverParams = "paper:default") -> DriverPara
         except json.JSONDecodeError as exc:
             raise ParameterError(f"driver file {path} is not valid JSON: {exc}") from None
         if not isinstance(data, dict) or not isinstance(data.get("params"), dict):
-            raise ParameterError(f"driver file {path} has no 'params' object (SPEC §8)")
+            raise ParameterError(f"driver file {path} has no 'params' object")
         values: dict[str, Any] = {}
         for key, entry in data["params"].items():
             values[key] = entry.get("value") if isinstance(entry, dict) else entry

@@ -38,7 +38,7 @@ def figure4(human: Mapping[str, np.ndarray], model: Mapping[str, np.ndarray], tr
 
     Parameters
     ----------
-    human, model : SPEC §7 logs (``x``, ``y``, ``s``, ``y_cg``, ``v``, ``t`` columns).
+    human, model : logs (docs/log-format.md; ``x``, ``y``, ``s``, ``y_cg``, ``v``, ``t`` columns).
     track : the road (lane edges are drawn).
     bend : arc-length range of the bend to show, m (default: the sharpest arc).
     """

@@ -1,4 +1,4 @@
-"""CLI: SPEC §11 outputs, exit codes and error paths (one line, exit 2, no partial file)."""
+"""CLI: documented outputs, exit codes and error paths (one line, exit 2, no partial file)."""
 
 import json
 import subprocess
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from mpc_share.cli import main
-from tests.test_models import SPEC_POLES, _sorted
+from tests.test_models import REFERENCE_POLES, _sorted
 
 
 def run(capsys, *args):
@@ -29,7 +29,7 @@ def test_analyze_json_poles(capsys, driver, speed):
     expected = linearize(load_vehicle(), load_driver(driver), speed).poles()
     np.testing.assert_allclose(_sorted(poles), _sorted(expected), atol=1e-9)
     if driver == "paper:default":
-        np.testing.assert_allclose(_sorted(poles), _sorted(SPEC_POLES), atol=1e-4)
+        np.testing.assert_allclose(_sorted(poles), _sorted(REFERENCE_POLES), atol=1e-4)
     assert report["stable"] is True
     assert len(report["bode"]["frequency_hz"]) == 60
     assert report["margins"]["phase_margin_deg"] > 0

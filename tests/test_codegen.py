@@ -1,4 +1,4 @@
-"""C export (issue 5): the generated step reproduces the Python controller, torque by torque.
+"""C export: the generated step reproduces the Python controller, torque by torque.
 
 The module fixture exports the default solver (partner, N = 50, double) once and builds it
 with ``make -j2 check``; the replay compares every torque of a recorded 10–30 m/s

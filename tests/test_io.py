@@ -1,4 +1,4 @@
-"""Tests of mpc_share.logs._io: log formats, validation, column mappings (SPEC §7)."""
+"""Tests of mpc_share.logs._io: log formats, validation, column mappings (docs/log-format.md)."""
 
 from __future__ import annotations
 
@@ -21,7 +21,7 @@ RATE_HZ = 100.0
 
 
 def make_log(n_samples: int = 500, rate_hz: float = RATE_HZ) -> dict[str, np.ndarray]:
-    """A plausible SPEC §7 log: 5 s at 100 Hz, angles in rad, speed in m/s."""
+    """A plausible log (docs/log-format.md): 5 s at 100 Hz, angles in rad, speed in m/s."""
     t = np.arange(n_samples) / rate_hz
     return {
         "t": t,

@@ -1,4 +1,4 @@
-"""Driver, vehicle and DVR models against SPEC §5 and an independent python-control build."""
+"""Driver, vehicle and DVR models against docs/model.md and an independent python-control build."""
 
 import control
 import numpy as np
@@ -7,7 +7,7 @@ import pytest
 from mpc_share.dynamics import DVR_STATES, discretize, linearize, steady_state
 from mpc_share.params import load_driver, load_vehicle
 
-SPEC_POLES = np.array([-112.5090, -50.0544, -11.5371 - 5.9972j, -11.5371 + 5.9972j,
+REFERENCE_POLES = np.array([-112.5090, -50.0544, -11.5371 - 5.9972j, -11.5371 + 5.9972j,
                        -2.2926 - 2.4946j, -2.2926 + 2.4946j, -0.9963 - 2.5273j,
                        -0.9963 + 2.5273j, -0.3593])
 
@@ -19,7 +19,7 @@ def _sorted(p):
 
 def test_eigenvalues_match_spec():
     model = linearize(load_vehicle(), load_driver("paper:default"), 18.0)
-    np.testing.assert_allclose(_sorted(model.poles()), _sorted(SPEC_POLES), atol=1e-4)
+    np.testing.assert_allclose(_sorted(model.poles()), _sorted(REFERENCE_POLES), atol=1e-4)
 
 
 def test_steady_state_in_bend_matches_spec():
@@ -34,7 +34,7 @@ def test_steady_state_in_bend_matches_spec():
 
 
 def _independent_dvr(veh, drv, v):
-    """The DVR loop assembled by python-control from the SPEC equations, written afresh."""
+    """The DVR loop assembled by python-control from docs/model.md's equations, afresh."""
     cf, cr = veh.mu * veh.cf0, veh.mu * veh.cr0
     M, J, lf, lr, Rs, ls = veh.M, veh.J, veh.lf, veh.lr, veh.Rs, veh.l_s
     Tsb = 2 * veh.Km * cf * veh.eta_t / Rs

@@ -1,4 +1,4 @@
-"""Tests of the shared-control MPC (SPEC §9): formulation, estimator, controller, scenarios."""
+"""Tests of the shared-control MPC (docs/mpc.md): formulation, estimator, controller, scenarios."""
 
 from __future__ import annotations
 
@@ -174,7 +174,7 @@ def test_estimator_reproduces_driver_states(unassisted):
     estimator = DriverStateEstimator(VEHICLE, S4)
     states = np.array([estimator.update(m, 0.04) for m in measurements[:240]])  # 0–9.6 s
     meas = {k: np.array([m[k] for m in measurements[:240]]) for k in measurements[0]}
-    # beta, y_L follow from measurements (SPEC §2); check y_L against the definition.
+    # beta, y_L follow from measurements (docs/model.md); check y_L against the definition.
     np.testing.assert_allclose(states[:, 3], meas["y_cg"] + VEHICLE.l_s * meas["psi_l"])
     # x1 against a fine (10 ms) first-order-hold integration of the logged near angle.
     log = result.log

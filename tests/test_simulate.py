@@ -58,7 +58,7 @@ def test_world_pose_matches_track_projection():
     np.testing.assert_allclose(s, log["s"][idx], atol=1e-3)
     np.testing.assert_allclose(offset, log["y_cg"][idx], atol=1e-3)
     np.testing.assert_allclose(psi, log["psi_l"][idx], atol=1e-6)
-    # SPEC §4 near angle
+    # near angle of docs/model.md
     l_s = VEH.l_s
     np.testing.assert_allclose(log["theta_near"], 2 * log["psi_l"] + log["y_cg"] / l_s,
                                atol=1e-12)

@@ -1,8 +1,8 @@
-"""``mpc-share`` command line (SPEC §11).
+"""``mpc-share`` command line (docs/cli.md).
 
 Each command lives in :mod:`mpc_share.commands` as a thin function that parses options,
 calls the library and prints. This module wires them together and maps failures to the
-SPEC exit codes: 0 success, 2 bad input or usage (one line, no traceback), 1 internal.
+Exit codes (docs/cli.md): 0 success, 2 bad input or usage (one line, no traceback), 1 internal.
 """
 
 from __future__ import annotations
@@ -62,7 +62,7 @@ def _bad_input_types() -> tuple[type[BaseException], ...]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run the CLI; returns (and exits with) the SPEC §11 exit code."""
+    """Run the CLI; returns (and exits with) the exit code of docs/cli.md."""
     _register_commands()
     args = sys.argv[1:] if argv is None else argv
     try:

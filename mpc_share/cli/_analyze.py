@@ -1,4 +1,4 @@
-"""``mpc-share analyze``: linear analysis of a driver + vehicle at a speed (SPEC §5)."""
+"""``mpc-share analyze``: linear analysis of a driver + vehicle at a speed (docs/model.md)."""
 
 from __future__ import annotations
 

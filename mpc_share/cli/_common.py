@@ -13,7 +13,7 @@ __all__ = ["fail", "resolve_speed", "check_output", "print_json", "status", "Pro
            "DriverOption", "VehicleOption", "TrackOption", "SpeedOption", "SpeedKmhOption",
            "JsonOption"]
 
-# Options shared by several commands (SPEC §11 "common options").
+# Options shared by several commands (docs/cli.md, "Common options").
 DriverOption = Annotated[str, typer.Option(
     help="paper:default|paper:S1..S5|FILE.toml|FILE.json (an identify result)")]
 VehicleOption = Annotated[str, typer.Option(help="default|FILE.toml")]

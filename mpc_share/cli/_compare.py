@@ -50,7 +50,7 @@ def register(app: typer.Typer) -> None:
         json_output: Annotated[bool, typer.Option("--json", help="print JSON")] = False,
         quiet: Annotated[bool, typer.Option(help="no progress output")] = False,
     ) -> None:
-        """Run none / mpc-disturbance / mpc-partner on each scenario; print SPEC §10 metrics."""
+        """Run none / mpc-disturbance / mpc-partner on each scenario; print the metrics."""
         from mpc_share.experiments._scenarios import (
             compare,
             format_table,

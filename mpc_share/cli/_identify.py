@@ -1,4 +1,4 @@
-"""``mpc-share identify LOG...``: driver parameters from driving logs (SPEC §8, §11)."""
+"""``mpc-share identify LOG...``: driver parameters from driving logs (docs/identification.md)."""
 
 from __future__ import annotations
 
@@ -77,16 +77,16 @@ def register(app: typer.Typer) -> None:
     @app.command("identify")
     def identify_command(
         logs: Annotated[list[Path], typer.Argument(
-            help="driving logs of one driver (SPEC §7, .csv|.parquet|.mf4|.mat)")],
+            help="driving logs of one driver (docs/log-format.md, .csv|.parquet|.mf4|.mat)")],
         out: Annotated[Path | None, typer.Option(
-            help="result JSON to write (SPEC §8; also a valid --driver input)")] = None,
+            help="result JSON to write (docs/result-format.md; a valid --driver)")] = None,
         vehicle: Annotated[str, typer.Option(help="default|FILE.toml (column Is, Bs)")]
         = "default",
         outputs: Annotated[str, typer.Option(
             help="both: fit gamma_d and delta_sw; torque: gamma_d only, delta_sw as input")]
         = "both",
         fix: Annotated[list[str] | None, typer.Option(
-            help="NAME=VALUE: hold a parameter (SPEC §3 units); repeatable")] = None,
+            help="NAME=VALUE: hold a parameter (docs/model.md units); repeatable")] = None,
         bounds: Annotated[list[str] | None, typer.Option(
             help="NAME=LO:HI: search bounds of a parameter; repeatable")] = None,
         init: Annotated[str, typer.Option(help="initial guess: paper:default|FILE")]

@@ -17,7 +17,7 @@ def register(app: typer.Typer) -> None:
     def inspect_command(
         log: Annotated[Path, typer.Argument(help="driving log (.csv, .parquet, .mf4, .mat)")],
         map_file: Annotated[Path | None, typer.Option(
-            "--map", help="TOML column mapping (SPEC §7 name → column, scale/unit, sign)")]
+            "--map", help="TOML column mapping (docs/column-mappings.md)")]
         = None,
         json_output: Annotated[bool, typer.Option("--json", help="print JSON")] = False,
     ) -> None:

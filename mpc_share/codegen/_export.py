@@ -1,4 +1,4 @@
-"""C export of the shared-control MPC step into an explicit output folder (issue 5).
+"""C export of the shared-control MPC step into an explicit output folder (docs/c-export.md).
 
 :func:`export_solver` writes a self-contained C project that computes, from one sample of
 measurements and the previewed road, the same assist torque as
@@ -89,8 +89,8 @@ EXPORT_MARKER = "export.json"
 # Units and meaning of each measurement, for the generated header (keys: MEASUREMENTS).
 MEASUREMENT_DOCS = {
     "v": ("m/s", "speed, > 0"),
-    "theta_near": ("rad", "near angle psi_L + y_L/l_s (SPEC 4)"),
-    "theta_far": ("rad", "far angle the driver sees (SPEC 4)"),
+    "theta_near": ("rad", "near angle psi_L + y_L/l_s (docs/model.md)"),
+    "theta_far": ("rad", "far angle the driver sees (docs/model.md)"),
     "delta": ("rad", "steering-wheel angle, > 0 left"),
     "delta_dot": ("rad/s", "steering-wheel rate"),
     "gamma_s": ("N.m", "self-aligning torque at the wheel"),
@@ -486,7 +486,7 @@ def export_solver(
     out_dir : folder to create, with its missing parents (an earlier export in it is
         replaced; any other non-empty folder is refused). Written to a temporary sibling
         first and renamed, so a failed export leaves nothing behind.
-    mode : ``partner`` or ``disturbance`` (SPEC §9).
+    mode : ``partner`` or ``disturbance`` (docs/mpc.md).
     horizon : prediction steps N (2–200); replaces ``settings.horizon``.
     use_float : single precision (OSQP ``use_float``, CasADi ``casadi_real=float``).
     driver, vehicle : the controller's model (names, files or parameter objects); the
@@ -664,7 +664,7 @@ _TEMPLATES["mpc_share_step.h"] = r"""/*
 extern "C" {
 #endif
 
-/* One sample of measurements, SI units, SPEC conventions (left positive). */
+/* One sample of measurements, SI units, left positive (docs/model.md). */
 typedef struct {
 $fields
 } mpc_share_measurement;

@@ -35,7 +35,7 @@ def open_loop_at_driver_torque(vehicle: VehicleParams, driver: DriverParams,
 
 def analyze(vehicle: VehicleParams, driver: DriverParams, v: float, *, f_min: float = 0.01,
             f_max: float = 10.0, points: int = 60) -> dict[str, Any]:
-    """Linear analysis at speed ``v`` (m/s), linear far angle (SPEC §5).
+    """Linear analysis at speed ``v`` (m/s), linear far angle (docs/model.md).
 
     Returns a JSON-ready dict: ``poles`` ([re, im] in 1/s, sorted), ``damping``,
     ``natural_frequency`` (rad/s), ``stable``, ``margins`` of the loop broken at the driver

@@ -1,4 +1,4 @@
-"""Cybernetic driver model of Mars et al. (2011), Figure 1 (SPEC §3).
+"""Cybernetic driver model of Mars et al. (2011), Figure 1 (docs/model.md).
 
 States ``x_d = (x1, x2, gamma_d)``: lead-lag compensation state, Padé delay state,
 driver torque. Inputs ``(theta_near, theta_far, delta, gamma_s, gamma_a)`` and the speed.
@@ -44,7 +44,7 @@ def effective_tau_p(tau_p):
 
 
 def visual_command(x1, theta_near, theta_far, pd: dict, v):
-    """Visual command ``w`` (rad): anticipation minus lead-lag compensation (SPEC §3)."""
+    """Visual command ``w`` (rad): anticipation minus lead-lag compensation (docs/model.md)."""
     g = pd["Kc"] / v
     a = pd["T_L"] / pd["T_I"]
     return pd["Kp"] * theta_far - g * (a * theta_near + (1 - a) * x1)

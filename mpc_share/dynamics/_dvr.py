@@ -1,8 +1,10 @@
-"""Coupled driver–vehicle–road (DVR) model, its linearisation and ZOH discretisation (SPEC §5).
+"""Coupled driver–vehicle–road (DVR) model, its linearisation and ZOH discretisation.
+
+Equations: docs/model.md.
 
 States ``(beta, r, psi_L, y_L, delta, delta_dot, x1, x2, gamma_d)``; control input
 ``gamma_a``; disturbances ``rho`` (road curvature) and ``f_w`` (lateral wind force). With
-the linear far angle ``theta_far = D_far·rho`` (SPEC §4) the model is linear in the states
+the linear far angle ``theta_far = D_far·rho`` (docs/model.md) the model is linear in the states
 for a given speed, i.e. a linear parameter-varying system in ``v``.
 """
 
@@ -36,7 +38,7 @@ NX = len(DVR_STATES)
 
 
 def theta_near_of(psi_L, y_L, l_s):
-    """Near angle, rad: ``psi_L + y_L/l_s`` (SPEC §4, the heading error enters twice)."""
+    """Near angle, rad: ``psi_L + y_L/l_s`` (docs/model.md, the heading error enters twice)."""
     return psi_L + y_L / l_s
 
 
@@ -129,7 +131,7 @@ class LinearDVR:
 
 
 def linearize(vehicle: VehicleParams, driver: DriverParams, v: float) -> LinearDVR:
-    """Linear DVR model at speed ``v`` (m/s), linear far angle (SPEC §5)."""
+    """Linear DVR model at speed ``v`` (m/s), linear far angle (docs/model.md)."""
     if not v > 0:
         raise ValueError(f"speed must be > 0 m/s, got {v}")
     A, B, C, D = build_dvr_jacobians()(vehicle.to_vector(), driver.to_vector(), float(v))

@@ -1,4 +1,4 @@
-"""Linear single-track vehicle with steering column in the road frame (SPEC §2).
+"""Linear single-track vehicle with steering column in the road frame (docs/model.md).
 
 Pure functions of CasADi expressions (``x``, ``u``, ``p``, ``v``) plus a builder that
 returns a named :class:`casadi.Function`. The parameter vector ``p`` follows
@@ -33,14 +33,14 @@ def unpack(p: ca.SX | ca.MX, cls: type = VehicleParams) -> dict[str, ca.SX | ca.
 
 
 def self_aligning_torque(beta, r, delta, pv: dict, v):
-    """Self-aligning torque at the wheel, N·m: ``T_sb·(delta/Rs − beta − lf·r/v)`` (SPEC §2)."""
+    """Self-aligning torque at the wheel, N·m: ``T_sb·(delta/Rs − beta − lf·r/v)``."""
     cf = pv["mu"] * pv["cf0"]
     t_sb = 2 * pv["Km"] * cf * pv["eta_t"] / pv["Rs"]
     return t_sb * (delta / pv["Rs"] - beta - pv["lf"] * r / v)
 
 
 def chassis_rhs(beta, r, delta, f_w, pv: dict, v):
-    """Sideslip and yaw-rate derivatives (rad/s, rad/s²) of the single-track model (SPEC §2)."""
+    """Sideslip and yaw-rate derivatives (rad/s, rad/s²) of the single-track model."""
     cf = pv["mu"] * pv["cf0"]
     cr = pv["mu"] * pv["cr0"]
     M, J, lf, lr, Rs = pv["M"], pv["J"], pv["lf"], pv["lr"], pv["Rs"]

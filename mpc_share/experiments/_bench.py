@@ -1,4 +1,6 @@
-"""MPC step timing on this machine: Python controller, generated C step, IPOPT peer (issue 5).
+"""MPC step timing on this machine: Python controller, generated C step, IPOPT peer.
+
+Results and method: docs/benchmarks.md.
 
 One closed-loop run on a track (default: ``paper:S1`` on ``meander`` at 60 km/h, the
 nominal scenario of the MPC comparison) with the shared-control MPC assisting. The run is
@@ -80,7 +82,7 @@ class TimingStats:
     miss_10ms: int
 
     def to_dict(self) -> dict[str, float | int]:
-        """The SPEC §11 statistics object (plus the deadline misses)."""
+        """The ``bench --json`` statistics object (docs/cli.md) (plus the deadline misses)."""
         return dict(self.__dict__)
 
 
@@ -294,7 +296,7 @@ def run_benchmark(
     work_dir: str | Path | None = None,
     progress: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
-    """Time the three implementations on one closed-loop run; the SPEC §11 ``bench`` object.
+    """Time the three implementations on one closed-loop run; the ``bench --json`` object.
 
     Parameters
     ----------

@@ -1,8 +1,8 @@
-"""Closed-loop evaluation of the assist modes on standard scenarios (SPEC §9–10).
+"""Closed-loop evaluation of the assist modes on standard scenarios (docs/mpc.md, docs/metrics.md).
 
 A :class:`Scenario` is one simulated situation (track, speed, simulated driver, the
 driver model inside the controller, events). :func:`compare` runs every scenario with
-every assist mode and returns :class:`Outcome` rows that carry the SPEC §10 metrics and
+every assist mode and returns :class:`Outcome` rows that carry the metrics of docs/metrics.md and
 the QP statistics of the run; :func:`format_table` and :func:`plot_outcomes` present them.
 The comparison command, the benchmark script and the demo all call these functions.
 """
@@ -69,7 +69,7 @@ class Scenario:
 class Outcome:
     """Result of one scenario with one assist mode.
 
-    ``metrics`` holds the SPEC §10 metrics plus the QP statistics ``qp_steps``,
+    ``metrics`` holds the closed-loop metrics (docs/metrics.md) plus the QP statistics ``qp_steps``,
     ``qp_failures`` (steps whose QP was not solved to tolerance or not attempted),
     ``fallback_steps``, ``max_abs_gamma_a`` (N·m), ``max_rate_gamma_a`` (N·m/s) and
     ``qp_iter_p99``.
@@ -82,8 +82,9 @@ class Outcome:
 
 
 def distraction_scenario(driver: str = "paper:S4") -> Scenario:
-    """The scenario of the issue's "Done means": 200 m straight, then a left arc of R = 120 m,
-    60 km/h, visual inputs frozen 3 s from t = 10 s (just before the arc), 30 s."""
+    """The distraction scenario of the MPC evaluation (docs/mpc.md): 200 m straight, then a
+    left arc of R = 120 m, 60 km/h, visual inputs frozen 3 s from t = 10 s (just before the
+    arc), 30 s."""
     return Scenario("distraction-arc", "distraction", 60 / 3.6, driver, driver,
                     distractions=(Distraction(10.0, 3.0),), duration=30.0)
 
@@ -171,7 +172,7 @@ def compare(scenarios: Iterable[Scenario], modes: Sequence[str] = tuple(ASSIST_M
     return outcomes
 
 
-# Rows of the table: SPEC §10 metrics, then the QP statistics (unit, format).
+# Rows of the table: the closed-loop metrics, then the QP statistics (unit, format).
 TABLE_ROWS = {
     "max_abs_y": ("m", ".3f"), "rms_y": ("m", ".3f"), "lane_exit_s": ("s", ".2f"),
     "sd_delta": ("rad", ".3f"), "rms_gamma_d": ("N·m", ".2f"), "rms_gamma_a": ("N·m", ".2f"),

@@ -2,7 +2,8 @@
 
 Every log is identified on its own (:func:`mpc_share.identification._identify.identify`) in a worker
 process — a local pool with ``jobs`` processes, or a Dask distributed cluster — and its
-SPEC §8 result is written to ``OUT_DIR/<log name>.json`` as soon as it completes, so an
+result JSON (docs/result-format.md) is written to ``OUT_DIR/<log name>.json`` as soon as it
+completes, so an
 interrupted batch loses nothing and a rerun skips the logs already done. A log that
 fails (bad data, solver failure) is reported in the summary and skipped; the others go
 on. The summary table (CSV, one row per log: parameters, fits, status) is rewritten
@@ -82,7 +83,7 @@ def result_path(out_dir: Path, log: Path) -> Path:
 
 def identify_file(log_path: str | os.PathLike[str], out_dir: str | os.PathLike[str],
                   options: BatchOptions) -> dict[str, Any]:
-    """Identify one log and write its SPEC §8 JSON; never raises for a bad log.
+    """Identify one log and write its result JSON; never raises for a bad log.
 
     Returns the summary row: ``file``, ``status`` (``ok`` | ``failed``), ``error``,
     parameter values, fits and solver information.

@@ -1,4 +1,4 @@
-"""Goodness of fit of a simulated output and residual whiteness tests (SPEC §8).
+"""Goodness of fit of a simulated output and residual whiteness tests (docs/result-format.md).
 
 All functions take plain 1-D arrays of equal length (any unit; the metrics are unit-free).
 

@@ -1,4 +1,4 @@
-"""Driver identification from driving logs (SPEC §3, §7, §8).
+"""Driver identification from driving logs (docs/identification.md).
 
 Grey-box output-error estimation of the eight driver parameters
 ``(Kp, Kc, T_I, T_L, tau_p, Kr, Kt, T_N)`` from logged ``v``, ``theta_near``,
@@ -60,7 +60,7 @@ DEFAULT_BOUNDS: dict[str, tuple[float, float]] = {
     "Kp": (0.0, 10.0), "Kc": (0.0, 60.0), "T_I": (0.05, 5.0), "T_L": (0.0, 10.0),
     "tau_p": (0.0, 0.3), "Kr": (0.0, 5.0), "Kt": (0.0, 50.0), "T_N": (0.01, 1.0),
 }
-"""Search bounds of each parameter (SPEC §3 units) unless ``bounds`` overrides them."""
+"""Search bounds of each parameter (docs/model.md units) unless ``bounds`` overrides them."""
 
 OUTPUT_MODES = {"both": ("gamma_d", "delta_sw"), "torque": ("gamma_d",)}
 """``outputs`` choices and the log columns each fits."""
@@ -77,12 +77,12 @@ _MIN_SPEED = 0.5  # m/s
 
 @dataclass(frozen=True)
 class ParamEstimate:
-    """One identified parameter (SPEC §8 ``params`` entry).
+    """One identified parameter (``params`` entry of docs/result-format.md).
 
     Attributes
     ----------
     value : float
-        Estimate in SPEC §3 units.
+        Estimate in the parameter's unit (docs/model.md).
     std : float or None
         Standard error (same unit); None when the data do not determine it.
     ci95 : (float, float) or None
@@ -103,7 +103,7 @@ class ParamEstimate:
     std_gauss_newton: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
-        """The SPEC §8 entry ``{"value", "std", "ci95", "fixed", "at_bound"}``."""
+        """The result-JSON entry ``{"value", "std", "ci95", "fixed", "at_bound"}``."""
         return {"value": self.value, "std": self.std,
                 "ci95": None if self.ci95 is None else [self.ci95[0], self.ci95[1]],
                 "fixed": self.fixed, "at_bound": self.at_bound}
@@ -122,7 +122,7 @@ class SegmentFit:
     t : numpy.ndarray
         Time, s.
     measured, simulated : dict of str to numpy.ndarray
-        Output columns (SPEC §7 units).
+        Output columns (docs/log-format.md units).
     inputs : dict of str to numpy.ndarray
         The model inputs over the segment (for residual–input correlations).
     """
@@ -176,7 +176,7 @@ class IdentResult:
     warnings: list[str] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
-        """The SPEC §8 JSON object (also a valid ``--driver`` input)."""
+        """The result JSON object of docs/result-format.md (also a valid ``--driver`` input)."""
         ident = self.identifiability
         correlation = {a: {b: float(ident.correlation[i, j]) for j, b in enumerate(ident.names)}
                        for i, a in enumerate(ident.names)}
@@ -441,7 +441,8 @@ def identify(
     Parameters
     ----------
     logs : mapping or sequence of mappings of str to numpy.ndarray
-        SPEC §7 logs (``t`` s, ``v`` m/s, ``theta_near``, ``theta_far``, ``delta_sw`` rad,
+        Logs (docs/log-format.md: ``t`` s, ``v`` m/s, ``theta_near``, ``theta_far``,
+        ``delta_sw`` rad,
         ``gamma_s``, ``gamma_d`` N·m, optional ``gamma_a`` N·m), uniformly sampled.
     vehicle : VehicleParams, optional
         Column parameters (``Is``, ``Bs``); default vehicle when omitted.
@@ -449,7 +450,7 @@ def identify(
         Fit ``gamma_d`` and ``delta_sw`` (default) or ``gamma_d`` alone with ``delta_sw``
         as an input.
     fix : mapping of str to float, optional
-        Parameters held at a value (SPEC §3 units), e.g. ``{"T_N": 0.12}``.
+        Parameters held at a value (docs/model.md units), e.g. ``{"T_N": 0.12}``.
     bounds : mapping of str to (float, float), optional
         Search bounds overriding :data:`DEFAULT_BOUNDS`.
     init : DriverParams, optional

@@ -1,4 +1,4 @@
-"""The model that driver identification fits: driver (SPEC §3) + steering column (SPEC §2).
+"""The model that driver identification fits: driver + steering column (docs/model.md).
 
 Driven by logged signals instead of the vehicle: the speed ``v``, the visual angles
 ``theta_near`` and ``theta_far``, the self-aligning torque ``gamma_s`` and the assist

@@ -1,7 +1,8 @@
 """Human-readable report of an identification: terminal table and PNG plots.
 
 :func:`format_report` renders the parameter table (value, std, 95 % CI, flags), the fits
-(SPEC §8: NRMSE fit %, R², VAF per output on the identification and validation segments)
+(NRMSE fit %, R², VAF per output on the identification and validation segments, as defined in
+docs/result-format.md)
 and the solver line. :func:`render_plots` draws, without touching any file, measured vs
 simulated ``gamma_d`` and ``delta_sw`` on both segments and the residual tests
 (autocorrelation, residual–input cross-correlation, with the 95 % band of a white

@@ -27,7 +27,7 @@ from mpc_share.logs._io import LogError
 __all__ = ["PARAM_SCALE", "Progress", "Segment", "initial_states", "MultipleShooting"]
 
 PARAM_SCALE = np.array([1.0, 10.0, 1.0, 1.0, 0.1, 1.0, 10.0, 0.1])
-"""Typical magnitude of each driver parameter (SPEC §3 units): the NLP works with
+"""Typical magnitude of each driver parameter (docs/model.md units): the NLP works with
 ``p / PARAM_SCALE``."""
 
 Progress = Callable[[int, float, float], None]

@@ -1,8 +1,8 @@
-"""Driving logs: reading, writing, validation and column mappings (SPEC §7).
+"""Driving logs: reading, writing, validation and column mappings (docs/log-format.md).
 
 A log is a plain ``dict`` of equally long 1-D ``float64`` numpy arrays, one per column,
-in SI units (s, m, m/s, rad, N, N·m) and with the column names of SPEC §7. Files with
-other names or units are read through a :class:`ColumnMapping`.
+in SI units (s, m, m/s, rad, N, N·m) and with the column names of the log format
+(docs/log-format.md). Files with other names or units are read through a :class:`ColumnMapping`.
 
 Rows in error messages are counted from 1 over the data samples (the CSV header is not
 a row). Every problem with the input raises :class:`LogError` with a one-line message;
@@ -59,7 +59,7 @@ class LogWarning(UserWarning):
 
 @dataclass(frozen=True)
 class ColumnSpec:
-    """One column of the SPEC §7 log schema.
+    """One column of the log schema (docs/log-format.md).
 
     Attributes
     ----------
@@ -82,8 +82,8 @@ class ColumnSpec:
 _SCHEMA_ROWS = (
     ("t", "s", "time, strictly increasing", True),
     ("v", "m/s", "speed", True),
-    ("theta_near", "rad", "near angle (SPEC §4)", True),
-    ("theta_far", "rad", "far angle (SPEC §4)", True),
+    ("theta_near", "rad", "near angle (docs/model.md)", True),
+    ("theta_far", "rad", "far angle (docs/model.md)", True),
     ("delta_sw", "rad", "steering wheel angle", True),
     ("gamma_s", "N·m", "self-aligning torque at the wheel", True),
     ("gamma_d", "N·m", "driver torque", True),
@@ -99,7 +99,7 @@ _SCHEMA_ROWS = (
 )
 
 SCHEMA: dict[str, ColumnSpec] = {row[0]: ColumnSpec(*row) for row in _SCHEMA_ROWS}
-"""The SPEC §7 columns in SPEC order; other columns pass through unchecked."""
+"""The log-schema columns in schema order; other columns pass through unchecked."""
 
 REQUIRED_COLUMNS: tuple[str, ...] = tuple(name for name, spec in SCHEMA.items() if spec.required)
 OPTIONAL_COLUMNS: tuple[str, ...] = tuple(
@@ -154,12 +154,12 @@ _READERS_HINT = ".csv, .parquet, .mf4, .mdf, .mat"
 
 @dataclass(frozen=True)
 class ColumnMap:
-    """How one SPEC column is read from a file column.
+    """How one schema column is read from a file column.
 
     Attributes
     ----------
     target : str
-        SPEC §7 column name produced.
+        Log-schema column name produced.
     column : str
         Column name in the file.
     factor : float
@@ -178,7 +178,7 @@ class ColumnMapping:
     Attributes
     ----------
     columns : tuple of ColumnMap
-        One entry per mapped SPEC column.
+        One entry per mapped schema column.
     source : str
         Where the mapping came from (for messages).
     """
@@ -257,7 +257,7 @@ def _number(value: Any, what: str) -> float:
 def load_mapping(path: str | os.PathLike[str]) -> ColumnMapping:
     """Load a column mapping from a TOML file.
 
-    The file has one table per SPEC §7 column (or vehicle state ``beta``, ``r``)::
+    The file has one table per log-schema column (or vehicle state ``beta``, ``r``)::
 
         [columns.t]
         column = "Time"
@@ -332,7 +332,7 @@ def _read_csv(path: Path, rate: float | None) -> _RawTable:
                 raise LogError(f"{path}: empty file")
             if len(header) == 1 and (";" in header[0] or "\t" in header[0]):
                 raise LogError(f"{path}: the header has a single column {header[0]!r}; "
-                               "SPEC §7 logs are comma separated")
+                               "logs are comma separated")
             _unique_names(header, str(path))
             rows = []
             for row in reader:
@@ -547,7 +547,7 @@ def read_log(
     vehicle: SteeringVehicle | None = None,
     validate: bool = True,
 ) -> Log:
-    """Read and validate a driving log (SPEC §7).
+    """Read and validate a driving log (docs/log-format.md).
 
     Parameters
     ----------
@@ -562,7 +562,7 @@ def read_log(
         always required.
     fill : {None, "interpolate"}
         ``"interpolate"`` fills interior runs of NaN/inf of at most ``max_gap`` samples
-        in the SPEC columns by linear interpolation in time (with a :class:`LogWarning`).
+        in the schema columns by linear interpolation in time (with a :class:`LogWarning`).
     rate : float, optional
         Sampling rate, Hz. When given, a log whose sampling is not uniform (jitter above
         1 %) or not at this rate is resampled onto a uniform grid by linear interpolation
@@ -579,7 +579,7 @@ def read_log(
     Returns
     -------
     dict of str to numpy.ndarray
-        Columns as 1-D float64 arrays in SI units, SPEC columns first in SPEC order.
+        Columns as 1-D float64 arrays in SI units, schema columns first in schema order.
         Columns outside the schema pass through unchecked (they may hold NaN); a
         non-numeric one is dropped with a :class:`LogWarning`.
 
@@ -821,7 +821,7 @@ def check_ranges(log: Mapping[str, np.ndarray], ranges: Iterable[tuple[float, fl
 
 
 class SteeringVehicle(Protocol):
-    """The vehicle parameters :func:`compute_gamma_s` reads (SPEC §2 names and units)."""
+    """The vehicle parameters :func:`compute_gamma_s` reads (docs/model.md names and units)."""
 
     mu: float  # road adhesion, –
     cf0: float  # front cornering stiffness per tyre, N/rad
@@ -832,7 +832,7 @@ class SteeringVehicle(Protocol):
 
 
 def compute_gamma_s(log: Mapping[str, np.ndarray], vehicle: SteeringVehicle) -> np.ndarray:
-    """Self-aligning torque from the vehicle states, SPEC §2.
+    """Self-aligning torque from the vehicle states (docs/model.md).
 
     ``gamma_s = T_sb·(delta_sw/Rs − beta − lf·r/v)`` with ``T_sb = 2·Km·cf·eta_t/Rs`` and
     ``cf = mu·cf0``.
@@ -905,7 +905,7 @@ def write_log(path: str | os.PathLike[str], log: Mapping[str, Any]) -> None:
     path : path-like
         ``.csv`` or ``.parquet``.
     log : mapping of str to array-like
-        Equally long 1-D numeric columns (SI units); written SPEC columns first in SPEC
+        Equally long 1-D numeric columns (SI units); written schema columns first in schema
         order, then the others in the given order.
 
     Raises

@@ -1,4 +1,4 @@
-"""The shared-control MPC as an assist for the simulator (SPEC §9, the ``Assist`` protocol).
+"""The shared-control MPC as an assist for the simulator (docs/mpc.md, the ``Assist`` protocol).
 
 Lifecycle of :class:`SharedControlMPC`: the QP of :mod:`mpc_share.mpc._formulation` is set
 up in OSQP once; every step updates its vectors (measurements, previewed curvature and far
@@ -154,7 +154,7 @@ class SharedControlMPC:
 
     Parameters
     ----------
-    mode : ``partner`` or ``disturbance`` (SPEC §9).
+    mode : ``partner`` or ``disturbance`` (docs/mpc.md).
     track : road whose curvature (and tangent-point far angle) is previewed.
     vehicle, driver : parameter sets of the prediction model.
     settings : :class:`MPCSettings` (defaults if ``None``).

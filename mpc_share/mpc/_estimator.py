@@ -1,10 +1,10 @@
-"""Measurements → DVR state for the MPC (SPEC §9).
+"""Measurements → DVR state for the MPC (docs/mpc.md).
 
 The vehicle and column states are measured or follow algebraically from measurements:
-``y_L = y_cg + l_s·psi_L`` (SPEC §2) and the sideslip from the self-aligning torque,
-``beta = delta/Rs − lf·r/v − gamma_s/T_sb`` (SPEC §2 solved for ``beta``). The driver
+``y_L = y_cg + l_s·psi_L`` (docs/model.md) and the sideslip from the self-aligning torque,
+``beta = delta/Rs − lf·r/v − gamma_s/T_sb`` (docs/model.md solved for ``beta``). The driver
 torque ``gamma_d`` is measured. The driver's internal states are reconstructed by running
-the driver's own filters (SPEC §3) on the measured angles:
+the driver's own filters (docs/model.md) on the measured angles:
 
     x1' = (theta_near − x1)/T_I,        x2' = (2/tau_p)(w − x2),
     w   = Kp·theta_far − (Kc/v)(a·theta_near + (1 − a)·x1),
@@ -75,7 +75,7 @@ class DriverStateEstimator:
         return meas, {name: meas[i] for i, name in enumerate(MEASUREMENTS)}
 
     def _visual_command(self, x1, m: dict):
-        """``w`` (rad) of SPEC §3 from the filter state and the measured angles."""
+        """``w`` (rad) (docs/model.md) from the filter state and the measured angles."""
         pd = {name: getattr(self.driver, name) for name in DriverParams.names()}
         return visual_command(x1, m["theta_near"], m["theta_far"], pd, m["v"])
 

@@ -1,4 +1,4 @@
-"""Shared-control MPC as a QP with a fixed sparsity pattern (SPEC §9).
+"""Shared-control MPC as a QP with a fixed sparsity pattern (docs/mpc.md).
 
 What the problem is (:func:`_problem`), how it is transcribed into a QP (``condensed``
 or ``sparse``) and which solver runs it (OSQP, in :mod:`~mpc_share.mpc._controller`) are
@@ -118,7 +118,7 @@ def prediction_models(vehicle: VehicleParams, driver: DriverParams) -> dict[str,
     Returns a dict with
 
     - ``dvr``: the 9 DVR states, inputs ``(gamma_a [N·m], rho [1/m], theta_far [rad])``:
-      the DVR model of SPEC §5 with the far angle as an input instead of ``D_far·rho``;
+      the DVR model of docs/model.md with the far angle as an input instead of ``D_far·rho``;
     - ``vehicle``: the 6 vehicle + column states, inputs ``(gamma_a, rho, gamma_d [N·m])``.
     """
     v = ca.SX.sym("v")
@@ -228,7 +228,7 @@ def _problem(mode: str, vehicle: VehicleParams, driver: DriverParams, st: MPCSet
     B_bar = ca.vertcat(b_gamma, 1)
     exo = [ca.vertcat(ca.mtimes(Bd[:, 1:], ek), 0) for ek in e]
 
-    # Cost outputs: y_cg = y_L − l_s·psi_L (SPEC §2), psi_L, gamma_a (and gamma_d).
+    # Cost outputs: y_cg = y_L − l_s·psi_L (docs/model.md), psi_L, gamma_a (and gamma_d).
     n_out = 4 if mode == "partner" else 3
     C_out = ca.SX(n_out, nz)
     C_out[0, _IDX["y_L"]] = 1

@@ -1,4 +1,4 @@
-"""Settings of the shared-control MPC (SPEC §9) as a documented, validated dataclass.
+"""Settings of the shared-control MPC (docs/mpc.md) as a documented, validated dataclass.
 
 Weights are inverse squares of "acceptable" sizes, so that a cost of 1 means one
 acceptable deviation during one step: the default ``q_y = 25 = 1/(0.2 m)²`` penalises a

@@ -1,4 +1,4 @@
-"""Track geometry (SPEC §6): segments, centre line, lane edges, projection, visual angles.
+"""Track geometry (docs/tracks.md): segments, centre line, lane edges, projection, visual angles.
 
 A track is a chain of straight / arc / clothoid segments starting at the origin heading
 east. Positions are evaluated in closed form per segment (Fresnel integrals for
@@ -159,7 +159,7 @@ class Track:
     # -- construction ---------------------------------------------------------------
     @classmethod
     def from_dict(cls, data: dict[str, Any], source: str = "track") -> Track:
-        """Build from the parsed TOML structure of SPEC §6."""
+        """Build from the parsed track TOML (docs/tracks.md)."""
         unknown = sorted(set(data) - {"name", "lane_width", "segment", "markers"})
         if unknown:
             raise TrackError(f"{source}: unknown top-level field(s) {', '.join(unknown)}")
@@ -300,7 +300,7 @@ class Track:
 
     def tangent_far_angle(self, s: Any, offset: Any, search: float = FAR_SEARCH,
                           step: float = 0.25) -> np.ndarray:
-        """Geometric far angle: direction of the tangent point, rad, road frame (SPEC §4).
+        """Geometric far angle: direction of the tangent point, rad, road frame (docs/model.md).
 
         The tangent point is where the inside lane edge, seen from the vehicle at arc
         length ``s`` and lateral ``offset`` (m, left +), reverses its bearing: the extreme
@@ -393,7 +393,7 @@ class Track:
 
 
 def tangent_angle_on_circle(radius: float, distance_to_edge: float) -> float:
-    """Tangent-point angle on a circle, rad: ``arccos(R/(R+d))`` (SPEC §4).
+    """Tangent-point angle on a circle, rad: ``arccos(R/(R+d))`` (docs/model.md).
 
     ``radius`` is the inside edge radius (m), ``distance_to_edge`` the vehicle's distance
     to it (m).

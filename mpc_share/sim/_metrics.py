@@ -1,4 +1,4 @@
-"""Closed-loop metrics of SPEC §10."""
+"""Closed-loop metrics; definitions and formulas in docs/metrics.md."""
 
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ def lane_half_margin(lane_width: float, vehicle_width: float) -> float:
 
 def closed_loop_metrics(log: dict[str, np.ndarray], lane_width: float,
                         vehicle_width: float, assist_deadband: float = 0.1) -> dict[str, float]:
-    """SPEC §10 metrics of a log.
+    """Closed-loop metrics of a log (docs/metrics.md).
 
     Returns a dict with ``max_abs_y, rms_y`` (m), ``lane_exit_s`` (s), ``sd_delta`` (rad),
     ``rms_gamma_d, rms_gamma_a`` (N·m), ``conflict_ratio`` (–, share of time with

@@ -2,7 +2,7 @@
 
 The vehicle pose is integrated in world coordinates, so the visual angles come from the
 real geometry: the pose is projected onto the track every integration step (near angle,
-SPEC §4) and the tangent-point far angle is read from a table of the exact geometric
+docs/model.md) and the tangent-point far angle is read from a table of the exact geometric
 angle over (arc length, lateral offset). Dynamics run at ``dt`` (default 1 ms, RK4); the
 log and the assist hook run at ``log_dt`` (default 10 ms) and ``assist.period``.
 
@@ -115,7 +115,7 @@ class Assist(Protocol):
 
 @dataclass
 class SimulationResult:
-    """A closed-loop run: the SPEC §7 log, the SPEC §10 metrics and run information."""
+    """A closed-loop run: the log (docs/log-format.md), the metrics and run information."""
 
     log: dict[str, np.ndarray]
     metrics: dict[str, float]
@@ -192,7 +192,7 @@ def _build_step(track: Track, dt: float, n_sub: int, far_point: str):
     y_cg = -(zs[0] - cx(s_new)) * ca.sin(hc) + (zs[1] - cy(s_new)) * ca.cos(hc)
     psi_l = _wrap(zs[2] - hc)
     rho = ck(s_new)
-    theta_near = 2 * psi_l + y_cg / pv["l_s"]  # SPEC §4: psi_L + y_L/l_s
+    theta_near = 2 * psi_l + y_cg / pv["l_s"]  # psi_L + y_L/l_s, docs/model.md
     if far_point == "linear":
         theta_far_raw = pv["D_far"] * rho
     else:
@@ -311,7 +311,8 @@ def simulate(
 
     Returns
     -------
-    SimulationResult with the SPEC §7 log (one row per ``log_dt``) and SPEC §10 metrics.
+    SimulationResult with the log (docs/log-format.md, one row per ``log_dt``) and the
+    metrics (docs/metrics.md).
     """
     if far_point not in ("tangent", "linear"):
         raise ValueError(f"far_point must be 'tangent' or 'linear', got {far_point!r}")
