@@ -2,13 +2,102 @@
 
 Implements the cybernetic driver model of Mars, Saleh, Chevrel, Lafay & Claveau (HFES
 2011) symbolically in CasADi, a closed-loop simulator, grey-box identification of a
-driver's parameters, a shared-control MPC and its C export. See ``SPEC.md`` sections
-cited in each module.
+driver's parameters from driving logs, a shared-control MPC and its C export.
+
+The names below are the user's API; each stage also has its own subpackage
+(:mod:`mpc_share.dynamics`, :mod:`mpc_share.road`, :mod:`mpc_share.sim`,
+:mod:`mpc_share.logs`, :mod:`mpc_share.identification`, :mod:`mpc_share.mpc`,
+:mod:`mpc_share.codegen`, :mod:`mpc_share.experiments`). The documentation lives in the
+repository's ``docs/`` folder (``mkdocs build --strict`` renders it); the main job, from
+these imports alone, is ``notebooks/00_main_job.ipynb``.
+
+Names are imported on first use, so ``import mpc_share`` stays light (CasADi, OSQP and
+matplotlib load only when a function that needs them is touched).
+
+Examples
+--------
+>>> import mpc_share
+>>> driver = mpc_share.load_driver("paper:S1")
+>>> driver.Kp
+3.32
+>>> mpc_share.load_vehicle().Rs
+16.0
 """
 
-from mpc_share.params import DriverParams, ParameterError, VehicleParams, load_driver, load_vehicle
+from __future__ import annotations
 
-__version__ = "0.1.0"
+import importlib
+from importlib.metadata import PackageNotFoundError, version
+from typing import TYPE_CHECKING, Any
 
-__all__ = ["DriverParams", "VehicleParams", "ParameterError", "load_driver", "load_vehicle",
-           "__version__"]
+try:
+    __version__: str = version("mpc-share")
+except PackageNotFoundError:  # running from a source tree that was never installed
+    __version__ = "0+unknown"
+
+# Public name -> (module, attribute). One table so that the lazy loader, ``__all__`` and
+# ``dir()`` cannot disagree.
+_EXPORTS: dict[str, tuple[str, str]] = {
+    # parameters and loaders
+    "DriverParams": ("mpc_share.params", "DriverParams"),
+    "VehicleParams": ("mpc_share.params", "VehicleParams"),
+    "ParameterError": ("mpc_share.params", "ParameterError"),
+    "load_driver": ("mpc_share.params", "load_driver"),
+    "load_vehicle": ("mpc_share.params", "load_vehicle"),
+    "Track": ("mpc_share.road", "Track"),
+    "load_track": ("mpc_share.road", "load_track"),
+    # logs
+    "read_log": ("mpc_share.logs", "read_log"),
+    "write_log": ("mpc_share.logs", "write_log"),
+    "LogError": ("mpc_share.logs", "LogError"),
+    # the pipeline
+    "analyze": ("mpc_share.dynamics", "analyze"),
+    "simulate": ("mpc_share.sim", "simulate"),
+    "SimulationResult": ("mpc_share.sim", "SimulationResult"),
+    "identify": ("mpc_share.identification", "identify"),
+    "IdentResult": ("mpc_share.identification", "IdentResult"),
+    "MPCSettings": ("mpc_share.mpc", "MPCSettings"),
+    "SharedControlMPC": ("mpc_share.mpc", "SharedControlMPC"),
+    "export_c": ("mpc_share.codegen", "export_solver"),
+    "ExportInfo": ("mpc_share.codegen", "ExportInfo"),
+}
+
+# Written out (not ``[*_EXPORTS]``) so that linters and the API docs read it statically;
+# tests/test_api.py checks that it matches the table.
+__all__ = [
+    "DriverParams", "VehicleParams", "ParameterError", "load_driver", "load_vehicle",
+    "Track", "load_track", "read_log", "write_log", "LogError", "analyze", "simulate",
+    "SimulationResult", "identify", "IdentResult", "MPCSettings", "SharedControlMPC",
+    "export_c", "ExportInfo", "__version__",
+]
+
+if TYPE_CHECKING:  # static view of the lazy names, for type checkers and the API docs
+    from mpc_share.codegen import ExportInfo
+    from mpc_share.codegen import export_solver as export_c
+    from mpc_share.dynamics import analyze
+    from mpc_share.identification import IdentResult, identify
+    from mpc_share.logs import LogError, read_log, write_log
+    from mpc_share.mpc import MPCSettings, SharedControlMPC
+    from mpc_share.params import (
+        DriverParams,
+        ParameterError,
+        VehicleParams,
+        load_driver,
+        load_vehicle,
+    )
+    from mpc_share.road import Track, load_track
+    from mpc_share.sim import SimulationResult, simulate
+
+
+def __getattr__(name: str) -> Any:
+    try:
+        module, attribute = _EXPORTS[name]
+    except KeyError:
+        raise AttributeError(f"module 'mpc_share' has no attribute {name!r}") from None
+    value = getattr(importlib.import_module(module), attribute)
+    globals()[name] = value  # later look-ups skip this function
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

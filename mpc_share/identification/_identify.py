@@ -175,6 +175,21 @@ class IdentResult:
     segments: list[SegmentFit] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
 
+    def __repr__(self) -> str:
+        # Two lines instead of the dataclass repr, which prints every trace of every segment
+        # (hundreds of thousands of characters for one log).
+        values = ", ".join(f"{name}={est.value:.4g}" for name, est in self.params.items())
+        fits = []
+        for kind in ("identification", "validation"):
+            per_output = self.fit.get(kind) or {}
+            parts = [f"{out} {m['fit_percent']:.1f} %" for out, m in per_output.items()
+                     if isinstance(m, dict) and "fit_percent" in m]
+            if parts:
+                fits.append(f"{kind}: " + ", ".join(parts))
+        status = self.solver.get("status", "?")
+        return (f"IdentResult({status}, {values})\n"
+                f"  fit {'; '.join(fits) or 'n/a'}; {len(self.warnings)} warning(s)")
+
     def to_dict(self) -> dict[str, Any]:
         """The result JSON object of docs/result-format.md (also a valid ``--driver`` input)."""
         ident = self.identifiability

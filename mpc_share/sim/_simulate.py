@@ -121,6 +121,14 @@ class SimulationResult:
     metrics: dict[str, float]
     info: dict[str, Any] = field(default_factory=dict)
 
+    def __repr__(self) -> str:
+        # One line: the dataclass repr would print every column of the log.
+        t = self.log.get("t")
+        span = f"{len(t)} samples, {t[-1] - t[0]:.1f} s" if t is not None and len(t) else "empty"
+        shown = ("max_abs_y", "rms_y", "lane_exit_s", "sd_delta")
+        metrics = ", ".join(f"{k}={self.metrics[k]:.4g}" for k in shown if k in self.metrics)
+        return f"SimulationResult({span}; {metrics})"
+
 
 def _wrap(angle):
     return ca.atan2(ca.sin(angle), ca.cos(angle))
