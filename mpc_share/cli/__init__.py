@@ -1,8 +1,9 @@
 """``mpc-share`` command line (docs/cli.md).
 
-Each command lives in :mod:`mpc_share.commands` as a thin function that parses options,
-calls the library and prints. This module wires them together and maps failures to the
-Exit codes (docs/cli.md): 0 success, 2 bad input or usage (one line, no traceback), 1 internal.
+Each command lives in ``mpc_share/cli/_<command>.py`` as a thin function that parses
+options, calls the library and prints. This module wires them together and maps failures
+to the exit codes of docs/cli.md: 0 success, 2 bad input or usage (one line, no traceback),
+1 internal error.
 """
 
 from __future__ import annotations

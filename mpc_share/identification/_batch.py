@@ -1,4 +1,4 @@
-"""Batch identification of many logs, one driver each (issue: real logs and fleets).
+"""Batch identification of many logs, one driver each (docs/identification.md, "Fleets").
 
 Every log is identified on its own (:func:`mpc_share.identification._identify.identify`) in a worker
 process — a local pool with ``jobs`` processes, or a Dask distributed cluster — and its
