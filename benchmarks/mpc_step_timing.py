@@ -6,7 +6,8 @@ time covers the estimator, the preview look-ups, the CasADi QP-vector update, th
 update + solve and the limits). Variants: both modes, condensed (default) vs sparse
 transcription, CasADi virtual machine (default) vs ``-O1``-compiled Functions. Also the
 cost of a matrix update (speed change: re-discretisation, ``P``/``A`` values and
-OSQP's refactorisation). The real-time target (docs/benchmarks.md): median ≤ 1 ms, p99 ≤ 2 ms at N = 50.
+OSQP's refactorisation). The real-time target (docs/benchmarks.md): median ≤ 1 ms,
+p99 ≤ 2 ms at N = 50.
 
     python benchmarks/mpc_step_timing.py [--quick] [--out benchmarks/results/mpc_step_timing.md]
 

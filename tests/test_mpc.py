@@ -300,7 +300,7 @@ def test_fallback_on_iteration_cap(unassisted):
 
 # --------------------------------------------------------------------------- scenarios
 def test_distraction_scenario_done_means():
-    """The distraction scenario (docs/mpc.md): leaves the lane alone; partner cuts max |y| ≥ 60 %."""
+    """Distraction scenario (docs/mpc.md): leaves the lane alone; partner cuts max |y| ≥ 60 %."""
     scenario = distraction_scenario()
     margin = lane_half_margin(ARC.lane_width, VEHICLE.width)
     alone = run_scenario(scenario, "none").metrics
