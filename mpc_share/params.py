@@ -205,7 +205,7 @@ class DriverParams(_Params):
     Kc : compensation gain (divided by speed), m/s.
     T_I : compensation lag time constant, s.   T_L : compensation lead time constant, s.
     tau_p : processing delay (first-order Padé), s; 0 allowed.
-    Kr : internal-model gain of the column stiffness (times speed), N·m·s/rad.
+    Kr : internal-model gain of the column stiffness (times speed), N·s/rad.
     Kt : stretch-reflex gain, N·m/rad.          T_N : neuromuscular time constant, s.
     """
 
@@ -234,7 +234,7 @@ class DriverParams(_Params):
 # Units for reports, one per parameter (docs/model.md).
 DRIVER_UNITS = {
     "Kp": "-", "Kc": "m/s", "T_I": "s", "T_L": "s", "tau_p": "s",
-    "Kr": "N·m·s/rad", "Kt": "N·m/rad", "T_N": "s",
+    "Kr": "N·s/rad", "Kt": "N·m/rad", "T_N": "s",
 }
 
 

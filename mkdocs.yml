@@ -1,0 +1,87 @@
+site_name: mpc_share
+site_description: >-
+  Shared steering control between a driver and an automation: cybernetic driver model,
+  identification from driving logs, shared-control MPC and its C export.
+docs_dir: docs
+site_dir: site
+strict: true
+exclude_docs: |
+  gen_cli.py
+
+theme:
+  name: material
+  features:
+    - navigation.sections
+    - navigation.top
+    - content.code.copy
+    - search.highlight
+
+markdown_extensions:
+  - admonition
+  - attr_list
+  - def_list
+  - footnotes
+  - tables
+  - toc:
+      permalink: true
+  - pymdownx.details
+  - pymdownx.highlight
+  - pymdownx.inlinehilite
+  - pymdownx.superfences:
+      custom_fences:
+        - name: mermaid
+          class: mermaid
+          format: !!python/name:pymdownx.superfences.fence_code_format
+
+plugins:
+  - search
+  - mkdocs-jupyter:
+      execute: false
+      include_source: true
+  - mkdocstrings:
+      default_handler: python
+      handlers:
+        python:
+          paths: [.]
+          options:
+            docstring_style: numpy
+            show_source: false
+            show_root_heading: true
+            show_root_full_path: true
+            members_order: source
+            filters: ["!^_"]
+            show_if_no_docstring: false
+            show_signature_annotations: true
+            separate_signature: true
+            merge_init_into_class: true
+            docstring_section_style: list
+
+nav:
+  - Home: index.md
+  - Getting started: getting-started.md
+  - Model and conventions: model.md
+  - Data:
+      - Tracks: tracks.md
+      - Log format: log-format.md
+      - Column mappings: column-mappings.md
+  - Identification:
+      - Guide: identification.md
+      - Result format: result-format.md
+  - Simulation metrics: metrics.md
+  - Shared-control MPC: mpc.md
+  - C export: c-export.md
+  - Command line:
+      - Conventions: cli.md
+      - Reference: cli-reference.md
+  - API reference:
+      - mpc_share: api/index.md
+      - Subpackages: api/subpackages.md
+  - Migrating from MATLAB or python-control: migration.md
+  - Notebooks:
+      - Gallery: gallery.md
+      - The main job: notebooks/00_main_job.ipynb
+      - Driver model: notebooks/01_driver_model.ipynb
+      - Identification: notebooks/02_identification.ipynb
+      - Shared control: notebooks/03_shared_control.ipynb
+      - C export: notebooks/04_codegen.ipynb
+  - Benchmarks: benchmarks.md
