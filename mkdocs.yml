@@ -5,8 +5,14 @@ site_description: >-
 docs_dir: docs
 site_dir: site
 strict: true
+validation:
+  omitted_files: warn
+  absolute_links: warn
+  unrecognized_links: warn
+  anchors: warn
 exclude_docs: |
   gen_cli.py
+  examples/
 
 theme:
   name: material
@@ -27,6 +33,9 @@ markdown_extensions:
   - pymdownx.details
   - pymdownx.highlight
   - pymdownx.inlinehilite
+  - pymdownx.snippets:
+      base_path: [docs]
+      check_paths: true
   - pymdownx.superfences:
       custom_fences:
         - name: mermaid

@@ -82,7 +82,7 @@ class TimingStats:
     miss_10ms: int
 
     def to_dict(self) -> dict[str, float | int]:
-        """The ``bench --json`` statistics object (docs/cli.md) (plus the deadline misses)."""
+        """The ``bench --json`` statistics object with the deadline misses (docs/cli.md)."""
         return dict(self.__dict__)
 
 
