@@ -5,9 +5,9 @@ Implements the cybernetic driver model of Mars, Saleh, Chevrel, Lafay & Claveau 
 driver's parameters from driving logs, a shared-control MPC and its C export.
 
 The names below are the user's API; each stage also has its own subpackage
-(:mod:`mpc_share.dynamics`, :mod:`mpc_share.road`, :mod:`mpc_share.sim`,
-:mod:`mpc_share.logs`, :mod:`mpc_share.identification`, :mod:`mpc_share.mpc`,
-:mod:`mpc_share.codegen`, :mod:`mpc_share.experiments`). The documentation lives in the
+(``mpc_share.dynamics``, ``mpc_share.road``, ``mpc_share.sim``,
+``mpc_share.logs``, ``mpc_share.identification``, ``mpc_share.mpc``,
+``mpc_share.codegen``, ``mpc_share.experiments``). The documentation lives in the
 repository's ``docs/`` folder (``mkdocs build --strict`` renders it); the main job, from
 these imports alone, is ``notebooks/00_main_job.ipynb``.
 

@@ -161,10 +161,22 @@ class ExportInfo:
 
     Attributes
     ----------
-    out_dir : the C project folder.   mode : ``partner`` or ``disturbance``.
-    horizon : N.   use_float : single precision.   tolerance : ``make check`` bound, N·m.
-    n_variables, n_constraints : QP size.   files : generated files (relative paths).
-    reference : the recorded run (with the Python step times).
+    out_dir : Path
+        The C project folder.
+    mode : str
+        ``partner`` or ``disturbance``.
+    horizon : int
+        Prediction steps N.
+    use_float : bool
+        Single precision.
+    tolerance : float
+        The ``make check`` bound on the torque difference, N·m.
+    n_variables, n_constraints : int
+        QP size.
+    files : tuple of str
+        Generated files (paths relative to ``out_dir``).
+    reference : ReferenceRun
+        The recorded run (with the Python step times).
     """
 
     out_dir: Path
@@ -483,30 +495,46 @@ def export_solver(
 
     Parameters
     ----------
-    out_dir : folder to create, with its missing parents (an earlier export in it is
-        replaced; any other non-empty folder is refused). Written to a temporary sibling
-        first and renamed, so a failed export leaves nothing behind.
-    mode : ``partner`` or ``disturbance`` (docs/mpc.md).
-    horizon : prediction steps N (2–200); replaces ``settings.horizon``.
-    use_float : single precision (OSQP ``use_float``, CasADi ``casadi_real=float``).
-    driver, vehicle : the controller's model (names, files or parameter objects); the
-        reference run's simulated driver is the same driver.
-    settings : MPC settings (defaults if ``None``).
-    track_for_reference : track of the recorded reference run; its lane width is the
-        default lane width of the C step.
-    reference_duration : length of the reference run, s (default: the whole track).
-    reference_speed : speed of the reference run (m/s or ``(t, v)``); default the 10–30 m/s
-        sweep that exercises the matrix updates.
-    reference_dropouts : controller steps at which the reference run's near angle is NaN.
-    progress : called with a short message before each phase.
+    out_dir : str or Path
+        Folder to create, with its missing parents (an earlier export in it is replaced;
+        any other non-empty folder is refused). Written to a temporary sibling first and
+        renamed, so a failed export leaves nothing behind.
+    mode : {"partner", "disturbance"}
+        MPC mode (docs/mpc.md).
+    horizon : int
+        Prediction steps N (2–200); replaces ``settings.horizon``.
+    use_float : bool
+        Single precision (OSQP ``use_float``, CasADi ``casadi_real=float``).
+    driver, vehicle : str or parameter object
+        The controller's model (names, files or parameter objects); the reference run's
+        simulated driver is the same driver.
+    settings : MPCSettings, optional
+        MPC settings (defaults if ``None``).
+    track_for_reference : str or Track
+        Track of the recorded reference run; its lane width is the default lane width of
+        the C step.
+    reference_duration : float, optional
+        Length of the reference run, s (default: the whole track).
+    reference_speed : float or (t, v), optional
+        Speed of the reference run (m/s or a profile); default the 10–30 m/s sweep that
+        exercises the matrix updates.
+    reference_dropouts : sequence of int
+        Controller steps at which the reference run's near angle is NaN.
+    progress : callable, optional
+        Called with a short message before each phase.
 
     Returns
     -------
-    ExportInfo, with the recorded reference run (and the Python controller's step times).
+    ExportInfo
+        What was written, with the recorded reference run (and the Python controller's
+        step times). The project's layout and API: docs/c-export.md.
 
     Raises
     ------
-    ValueError : bad arguments or output folder.   CodegenError : unusable generated code.
+    ValueError
+        Bad arguments or output folder.
+    CodegenError
+        Unusable generated code.
     """
     from mpc_share.mpc._controller import SharedControlMPC
 

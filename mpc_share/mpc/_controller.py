@@ -154,19 +154,30 @@ class SharedControlMPC:
 
     Parameters
     ----------
-    mode : ``partner`` or ``disturbance`` (docs/mpc.md).
-    track : road whose curvature (and tangent-point far angle) is previewed.
-    vehicle, driver : parameter sets of the prediction model.
-    settings : :class:`MPCSettings` (defaults if ``None``).
-    compiled : evaluate the CasADi Functions as native code compiled with ``-O1`` (about
-        15 s of compilation per vehicle/driver/settings, cached; then ~50 µs faster a
-        step) instead of CasADi's virtual machine (default); results agree to rounding.
+    mode : {"partner", "disturbance"}
+        The driver as a partner inside the prediction model, or as a predicted
+        disturbance (docs/mpc.md).
+    track : Track
+        Road whose curvature (and tangent-point far angle) is previewed.
+    vehicle : VehicleParams
+        Vehicle parameters of the prediction model.
+    driver : DriverParams
+        Driver parameters of the prediction model (e.g. an identified driver).
+    settings : MPCSettings, optional
+        Defaults if ``None``.
+    compiled : bool
+        Evaluate the CasADi Functions as native code compiled with ``-O1`` (about 15 s of
+        compilation per vehicle/driver/settings, cached; then ~50 µs faster a step)
+        instead of CasADi's virtual machine (default); results agree to rounding.
 
     Attributes
     ----------
-    period : control period, s (``settings.dt``).
-    formulation : the :class:`QPFormulation` (its Functions are what a C export needs).
-    last : the :class:`StepResult` of the latest step.
+    period : float
+        Control period, s (``settings.dt``).
+    formulation : QPFormulation
+        The QP (its Functions are what a C export needs).
+    last : StepResult or None
+        The result of the latest step.
     """
 
     def __init__(self, mode: str, *, track: Track, vehicle: VehicleParams,

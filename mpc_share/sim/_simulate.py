@@ -115,7 +115,18 @@ class Assist(Protocol):
 
 @dataclass
 class SimulationResult:
-    """A closed-loop run: the log (docs/log-format.md), the metrics and run information."""
+    """A closed-loop run: the log (docs/log-format.md), the metrics and run information.
+
+    Attributes
+    ----------
+    log : dict of str to numpy.ndarray
+        One array per log column, SI units, one row per log sample.
+    metrics : dict of str to float
+        The closed-loop metrics of docs/metrics.md.
+    info : dict
+        Run information: ``wall_s``, ``sim_s`` (s), ``steps``, ``dt``, ``log_dt``,
+        ``far_point``, ``completed`` (whether ``s_end`` was reached).
+    """
 
     log: dict[str, np.ndarray]
     metrics: dict[str, float]
@@ -299,28 +310,51 @@ def simulate(
 
     Parameters
     ----------
-    track, vehicle, driver : the road and the parameter sets.
-    speed : constant speed (m/s), a ``(t, v)`` profile (s, m/s) or a callable ``v(t)``.
-    duration : maximum simulated time, s (default: until ``s_end`` is reached).
-    s_start, s_end : start and end arc length, m (default: whole track, minus 1 m).
-    dt : integration step, s (RK4).   log_dt : log sample time, s (multiple of ``dt``).
-    far_point : ``"tangent"`` (geometric, default) or ``"linear"`` (``D_far·rho``).
-    far_filter : time constant of a first-order low-pass on the far angle, s (0 = none).
-    distractions : visual inputs frozen at their value at ``t0`` for ``duration``.
-    gusts : lateral wind force events.
-    motor_noise : std of a white torque noise (held over ``log_dt``) the driver adds, N·m.
-    measurement_noise : std of sensor noise added to the logged measurements, as one
-        relative scale (fraction of each signal's RMS) or a dict of absolute stds per column.
-    seed : random seed of both noises.
-    assist : controller called every ``assist.period`` s; supplies ``gamma_a``.
-    initial_offset : initial lateral offset of the CoG, m (left +).
-    progress : callback receiving the fraction of the run done.
-    compiled : run the natively compiled step (default) or CasADi's interpreter.
+    track : Track
+        The road.
+    vehicle : VehicleParams
+        Vehicle and steering-column parameters.
+    driver : DriverParams
+        Driver parameters.
+    speed : float, (t, v) or callable
+        Constant speed (m/s), a ``(t, v)`` profile (s, m/s) or a callable ``v(t)``.
+    duration : float, optional
+        Maximum simulated time, s (default: until ``s_end`` is reached).
+    s_start, s_end : float
+        Start and end arc length, m (default: the whole track, minus 1 m).
+    dt : float
+        Integration step, s (RK4).
+    log_dt : float
+        Log sample time, s (a whole multiple of ``dt``).
+    far_point : {"tangent", "linear"}
+        Geometric tangent-point far angle (default) or ``D_far·rho``.
+    far_filter : float
+        Time constant of a first-order low-pass on the far angle, s (0 = none).
+    distractions : sequence of Distraction
+        Visual inputs frozen at their value at ``t0`` for ``duration``.
+    gusts : sequence of Gust
+        Lateral wind force events.
+    motor_noise : float
+        Std of a white torque noise (held over ``log_dt``) the driver adds, N·m.
+    measurement_noise : float or dict of str to float
+        Std of sensor noise added to the logged measurements, as one relative scale
+        (fraction of each signal's RMS) or a dict of absolute stds per column.
+    seed : int, optional
+        Random seed of both noises.
+    assist : Assist, optional
+        Controller called every ``assist.period`` s; supplies ``gamma_a``.
+    initial_offset : float
+        Initial lateral offset of the centre of gravity, m (left +).
+    progress : callable, optional
+        Callback receiving the fraction of the run done.
+    compiled : bool
+        Run the natively compiled step (default) or CasADi's interpreter.
 
     Returns
     -------
-    SimulationResult with the log (docs/log-format.md, one row per ``log_dt``) and the
-    metrics (docs/metrics.md).
+    SimulationResult
+        The log (docs/log-format.md, one row per ``log_dt``) and the metrics
+        (docs/metrics.md).
     """
     if far_point not in ("tangent", "linear"):
         raise ValueError(f"far_point must be 'tangent' or 'linear', got {far_point!r}")
