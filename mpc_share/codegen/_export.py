@@ -692,7 +692,7 @@ _TEMPLATES["mpc_share_step.h"] = r"""/*
 extern "C" {
 #endif
 
-/* One sample of measurements, SI units, left positive (docs/model.md). */
+/* One sample of measurements, SI units, left positive (mpc_share: docs/model.md). */
 typedef struct {
 $fields
 } mpc_share_measurement;
