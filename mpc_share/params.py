@@ -1,7 +1,7 @@
-"""Vehicle and driver parameter sets (SPEC §2, §3) as frozen, validated dataclasses.
+"""Vehicle and driver parameter sets (docs/model.md) as frozen, validated dataclasses.
 
 Parameter sets are addressable by name (``paper:S1``, ``default``) or by file path
-(``.toml`` for both kinds, the identification ``.json`` of SPEC §8 for drivers).
+(``.toml`` for both kinds, the identification result ``.json`` for drivers, docs/result-format.md).
 """
 
 from __future__ import annotations
@@ -153,7 +153,7 @@ class _Params:
 
 @dataclass(frozen=True)
 class VehicleParams(_Params):
-    """Linear single-track vehicle with steering column (SPEC §2).
+    """Linear single-track vehicle with steering column (docs/model.md).
 
     Attributes
     ----------
@@ -246,11 +246,11 @@ DRIVER_PARAMETERS: dict[str, ParamSpec] = {
     "T_I": ParamSpec("s", (0.05, 5.0), 1.0, "positive"),
     "T_L": ParamSpec("s", (0.0, 10.0), 1.0, "nonnegative"),
     "tau_p": ParamSpec("s", (0.0, 0.3), 0.1, "nonnegative"),
-    "Kr": ParamSpec("N·m·s/rad", (0.0, 5.0), 1.0, "nonnegative"),
+    "Kr": ParamSpec("N·s/rad", (0.0, 5.0), 1.0, "nonnegative"),
     "Kt": ParamSpec("N·m/rad", (0.0, 50.0), 10.0, "nonnegative"),
     "T_N": ParamSpec("s", (0.01, 1.0), 0.1, "positive"),
 }
-"""Metadata of the driver parameters (SPEC §3), in :meth:`DriverParams.names` order: the
+"""Metadata of the driver parameters (docs/model.md), in :meth:`DriverParams.names` order: the
 one table that validation, reports and identification (bounds, scaling) read."""
 
 DRIVER_UNITS = {name: spec.unit for name, spec in DRIVER_PARAMETERS.items()}
@@ -263,7 +263,7 @@ def _with_sign(sign: str) -> tuple[str, ...]:
 
 @dataclass(frozen=True)
 class DriverParams(_Params):
-    """Cybernetic driver model of Mars et al. (2011), SPEC §3.
+    """Cybernetic driver model of Mars et al. (2011) (docs/model.md).
 
     Attributes
     ----------
@@ -271,7 +271,7 @@ class DriverParams(_Params):
     Kc : compensation gain (divided by speed), m/s.
     T_I : compensation lag time constant, s.   T_L : compensation lead time constant, s.
     tau_p : processing delay (first-order Padé), s; 0 allowed.
-    Kr : internal-model gain of the column stiffness (times speed), N·m·s/rad.
+    Kr : internal-model gain of the column stiffness (times speed), N·s/rad.
     Kt : stretch-reflex gain, N·m/rad.          T_N : neuromuscular time constant, s.
     """
 
@@ -350,7 +350,7 @@ def load_driver(spec: str | Path | DriverParams = "paper:default") -> DriverPara
     ----------
     spec
         ``paper:default``, ``paper:S1`` … ``paper:S5``, a TOML file of the eight
-        parameters, or an identification result JSON (SPEC §8).
+        parameters, or an identification result JSON (docs/result-format.md).
 
     Examples
     --------
@@ -392,7 +392,7 @@ def load_driver(spec: str | Path | DriverParams = "paper:default") -> DriverPara
             raise ParameterError(f"driver file {path} is not a JSON text file "
                                  f"({type(exc).__name__})") from None
         if not isinstance(data, dict) or not isinstance(data.get("params"), dict):
-            raise ParameterError(f"driver file {path} has no 'params' object (SPEC §8)")
+            raise ParameterError(f"driver file {path} has no 'params' object")
         values: dict[str, Any] = {}
         for key, entry in data["params"].items():
             values[key] = entry.get("value") if isinstance(entry, dict) else entry

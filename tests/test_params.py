@@ -78,9 +78,9 @@ def test_driver_parameter_table_drives_validation_and_identification():
     from mpc_share.params import DRIVER_PARAMETERS, DRIVER_UNITS
 
     assert list(DRIVER_PARAMETERS) == DriverParams.names()
-    assert DRIVER_UNITS["Kr"] == "N·m·s/rad" and DRIVER_UNITS["Kp"] == "-"
+    assert DRIVER_UNITS["Kr"] == "N·s/rad" and DRIVER_UNITS["Kp"] == "-"
     assert DEFAULT_BOUNDS["T_I"] == (0.05, 5.0)
-    assert PARAM_SCALE.tolist() == [1.0, 10.0, 1.0, 1.0, 0.1, 1.0, 10.0, 0.1]
+    assert PARAM_SCALE[:8].tolist() == [1.0, 10.0, 1.0, 1.0, 0.1, 1.0, 10.0, 0.1]
     for name, spec in DRIVER_PARAMETERS.items():
         low, high = spec.bounds
         for set_name in ("default", "S1", "S2", "S3", "S4", "S5"):

@@ -1,4 +1,4 @@
-"""C export of the shared-control MPC step into an explicit output folder (issue 5).
+"""C export of the shared-control MPC step into an explicit output folder (docs/c-export.md).
 
 :func:`export_solver` writes a self-contained C project that computes, from one sample of
 measurements and the previewed road, the same assist torque as
@@ -108,10 +108,22 @@ class ExportInfo:
 
     Attributes
     ----------
-    out_dir : the C project folder.   mode : ``partner`` or ``disturbance``.
-    horizon : N.   use_float : single precision.   tolerance : ``make check`` bound, N·m.
-    n_variables, n_constraints : QP size.   files : generated files (relative paths).
-    reference : the recorded run (with the Python step times).
+    out_dir : Path
+        The C project folder.
+    mode : str
+        ``partner`` or ``disturbance``.
+    horizon : int
+        Prediction steps N.
+    use_float : bool
+        Single precision.
+    tolerance : float
+        The ``make check`` bound on the torque difference, N·m.
+    n_variables, n_constraints : int
+        QP size.
+    files : tuple of str
+        Generated files (paths relative to ``out_dir``).
+    reference : ReferenceRun
+        The recorded run (with the Python step times).
     """
 
     out_dir: Path
@@ -182,7 +194,7 @@ def export_solver(
     out_dir : folder to create, with its missing parents (an earlier export in it is
         replaced; any other non-empty folder is refused). Written to a temporary sibling
         first and renamed, so a failed export leaves nothing behind.
-    mode : ``partner`` or ``disturbance`` (SPEC §9).
+    mode : ``partner`` or ``disturbance`` (docs/mpc.md).
     horizon : prediction steps N (2–200); replaces ``settings.horizon``.
     use_float : single precision (OSQP ``use_float``, CasADi ``casadi_real=float``).
     driver, vehicle : the controller's model (names, files or parameter objects); the
@@ -206,11 +218,16 @@ def export_solver(
 
     Returns
     -------
-    ExportInfo, with the recorded reference run (and the Python controller's step times).
+    ExportInfo
+        What was written, with the recorded reference run (and the Python controller's
+        step times). The project's layout and API: docs/c-export.md.
 
     Raises
     ------
-    ValueError : bad arguments or output folder.   CodegenError : unusable generated code.
+    ValueError
+        Bad arguments or output folder.
+    CodegenError
+        Unusable generated code.
     """
     from mpc_share.mpc._controller import SharedControlMPC
 

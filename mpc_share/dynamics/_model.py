@@ -1,7 +1,7 @@
 """The driver–vehicle model, defined once, and its named views.
 
-:func:`derivatives` is the whole coupled model of the driver (SPEC §3), the vehicle with
-its steering column (SPEC §2) and the visual angles (SPEC §4) on *named* signals. A
+:func:`derivatives` is the whole coupled model of the driver (docs/model.md), the vehicle with
+its steering column (docs/model.md) and the visual angles (docs/model.md) on *named* signals. A
 :class:`ModelView` says which of those signals a consumer integrates as states and which
 it supplies as inputs; the model fills in every other signal it needs from the relations
 of :mod:`mpc_share.dynamics._vehicle` and :mod:`mpc_share.dynamics._driver`:
@@ -205,4 +205,4 @@ VEHICLE = ModelView("vehicle", VEHICLE_STATES, VEHICLE_INPUTS, SignalLayout(("ga
 DRIVER = ModelView("driver", DRIVER_STATES, DRIVER_INPUTS, SignalLayout(("delta_ref",)))
 """The driver alone; its perceived angles, the wheel angle and torques are inputs."""
 DVR = ModelView("dvr", DVR_STATES, DVR_INPUTS, DVR_OUTPUTS)
-"""The coupled driver–vehicle–road model with the linear far angle (SPEC §5)."""
+"""The coupled driver–vehicle–road model with the linear far angle (docs/model.md)."""

@@ -1,4 +1,4 @@
-"""Linear single-track vehicle with steering column in the road frame (SPEC §2).
+"""Linear single-track vehicle with steering column in the road frame (docs/model.md).
 
 Each physical relation of the vehicle is written here once, as a pure function of named
 scalars (CasADi expressions or floats): the self-aligning torque and its inverse, the
@@ -53,7 +53,7 @@ def aligning_gain(pv: dict):
 
 
 def self_aligning_torque(beta, r, delta, pv: dict, v):
-    """Self-aligning torque at the wheel, N·m: ``T_sb·(delta/Rs − beta − lf·r/v)`` (SPEC §2).
+    """Self-aligning torque at the wheel, N·m: ``T_sb·(delta/Rs − beta − lf·r/v)`` (docs/model.md).
 
     Examples
     --------
@@ -73,7 +73,7 @@ def sideslip_from_aligning_torque(gamma_s, r, delta, pv: dict, v):
 
 
 def chassis_rhs(beta, r, delta, f_w, pv: dict, v):
-    """Sideslip and yaw-rate derivatives (rad/s, rad/s²) of the single-track model (SPEC §2)."""
+    """Sideslip and yaw-rate derivatives (rad/s, rad/s²) of the single-track model."""
     cf = pv["mu"] * pv["cf0"]
     cr = pv["mu"] * pv["cr0"]
     M, J, lf, lr, Rs = pv["M"], pv["J"], pv["lf"], pv["lr"], pv["Rs"]
@@ -110,7 +110,7 @@ def column_friction(delta_dot, friction, friction_eps):
 def road_frame_rhs(beta, r, psi_L, rho, pv: dict, v):
     """Heading-error and near-point offset derivatives (rad/s, m/s) in the road frame.
 
-    ``psi_L' = r − v·rho``, ``y_L' = v·beta + l_s·r + v·psi_L − l_s·v·rho`` (SPEC §2).
+    ``psi_L' = r − v·rho``, ``y_L' = v·beta + l_s·r + v·psi_L − l_s·v·rho`` (docs/model.md).
     """
     l_s = pv["l_s"]
     return r - v * rho, v * beta + l_s * r + v * psi_L - l_s * v * rho
@@ -122,7 +122,7 @@ def world_frame_rhs(psi, beta, r, v):
 
 
 def cg_offset(psi_L, y_L, l_s):
-    """Lateral offset of the centre of gravity, m: ``y_cg = y_L − l_s·psi_L`` (SPEC §2)."""
+    """Lateral offset of the centre of gravity, m: ``y_cg = y_L − l_s·psi_L`` (docs/model.md)."""
     return y_L - l_s * psi_L
 
 
@@ -132,13 +132,13 @@ def near_point_offset(y_cg, psi_L, l_s):
 
 
 def near_angle(psi_L, y_L, l_s):
-    """Near angle, rad: ``psi_L + y_L/l_s`` (SPEC §4; the heading error enters twice,
+    """Near angle, rad: ``psi_L + y_L/l_s`` (docs/model.md; the heading error enters twice,
     since ``y_L`` carries it once more)."""
     return psi_L + y_L / l_s
 
 
 def linear_far_angle(rho, pv: dict):
-    """Far angle of the linear (synthesis) model, rad: ``D_far·rho`` (SPEC §4)."""
+    """Far angle of the linear (synthesis) model, rad: ``D_far·rho`` (docs/model.md)."""
     return pv["D_far"] * rho
 
 

@@ -52,7 +52,7 @@ class ParamEstimate:
     Attributes
     ----------
     value : float
-        Estimate in SPEC §3 units.
+        Estimate in docs/model.md units.
     std : float or None
         Standard error (same unit); None when the data do not determine it.
     ci95 : (float, float) or None
@@ -92,7 +92,7 @@ class SegmentFit:
     t : numpy.ndarray
         Time, s.
     measured, simulated : dict of str to numpy.ndarray
-        Output columns (SPEC §7 units).
+        Output columns (docs/log-format.md units).
     inputs : dict of str to numpy.ndarray
         The model inputs over the segment (for residual–input correlations).
     """
@@ -159,14 +159,22 @@ class IdentResult:
     profiles: dict[str, Any] = field(default_factory=dict)
 
     def __repr__(self) -> str:
-        values = ", ".join(f"{n}={e.value:.4g}" for n, e in self.params.items())
-        fits = self.fit.get("validation") or self.fit.get("identification") or {}
-        fit = ", ".join(f"{o} {m['fit_percent']:.1f} %" for o, m in fits.items())
-        return (f"IdentResult({values}; fit {fit}; solver {self.solver.get('status')}; "
-                f"{len(self.warnings)} warning(s))")
+        # Two lines instead of the dataclass repr, which prints every trace of every segment
+        # (hundreds of thousands of characters for one log).
+        values = ", ".join(f"{name}={est.value:.4g}" for name, est in self.params.items())
+        fits = []
+        for kind in ("identification", "validation"):
+            per_output = self.fit.get(kind) or {}
+            parts = [f"{out} {m['fit_percent']:.1f} %" for out, m in per_output.items()
+                     if isinstance(m, dict) and "fit_percent" in m]
+            if parts:
+                fits.append(f"{kind}: " + ", ".join(parts))
+        status = self.solver.get("status", "?")
+        return (f"IdentResult({status}, {values})\n"
+                f"  fit {'; '.join(fits) or 'n/a'}; {len(self.warnings)} warning(s)")
 
     def to_dict(self) -> dict[str, Any]:
-        """The result-file object (docs/result-json.md; also a valid driver file)."""
+        """The result-file object (docs/result-format.md; also a valid driver file)."""
         ident = self.identifiability
         correlation = {a: {b: float(ident.correlation[i, j]) for j, b in enumerate(ident.names)}
                        for i, a in enumerate(ident.names)}

@@ -1,4 +1,4 @@
-"""Shared-control MPC as a QP with a fixed sparsity pattern (SPEC §9).
+"""Shared-control MPC as a QP with a fixed sparsity pattern (docs/mpc.md).
 
 What the problem is (:func:`_problem`), how it is transcribed into a QP (``condensed``
 or ``sparse``) and which solver runs it (OSQP, in :mod:`~mpc_share.mpc._controller`) are
@@ -130,7 +130,7 @@ def prediction_models(vehicle: VehicleParams, driver: DriverParams) -> dict[str,
     Returns a dict with (inputs as in :data:`PREDICTION_VIEWS`)
 
     - ``dvr``: the 9 DVR states, inputs ``(gamma_a [N·m], rho [1/m], theta_far [rad])``:
-      the DVR model of SPEC §5 with the far angle as an input instead of ``D_far·rho``;
+      the DVR model of docs/model.md with the far angle as an input instead of ``D_far·rho``;
     - ``vehicle``: the 6 vehicle + column states, inputs ``(gamma_a, rho, gamma_d [N·m])``.
     """
     v = ca.SX.sym("v")
@@ -236,7 +236,7 @@ def _problem(mode: str, vehicle: VehicleParams, driver: DriverParams, st: MPCSet
     B_bar = ca.vertcat(b_gamma, 1)
     exo = [ca.vertcat(ca.mtimes(B_exo, ek), 0) for ek in e]
 
-    # Cost outputs o = C_out z: y_cg (SPEC §2), psi_L, gamma_a (and gamma_d in partner mode).
+    # Cost outputs o = C_out z: y_cg (docs/model.md), psi_L, gamma_a (and gamma_d in partner mode).
     cost_outputs = SignalLayout(("y_cg", "psi_L", "gamma_a")
                                 + (("gamma_d",) if mode == PARTNER else ()))
     z_sym = view.states.sym("z")

@@ -1,4 +1,4 @@
-"""Settings of the shared-control MPC (SPEC §9): the problem (:class:`MPCSettings`) apart
+"""Settings of the shared-control MPC (docs/mpc.md): the problem (:class:`MPCSettings`) apart
 from the options of the solver that runs it (:class:`OSQPOptions`, its ``solver`` field),
 as documented, validated dataclasses.
 

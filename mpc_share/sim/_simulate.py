@@ -2,7 +2,7 @@
 
 The vehicle pose is integrated in world coordinates, so the visual angles come from the
 real geometry: the pose is projected onto the track every integration step (near angle,
-SPEC §4) and the tangent-point far angle is read from a table of the exact geometric
+docs/model.md) and the tangent-point far angle is read from a table of the exact geometric
 angle over (arc length, lateral offset). Dynamics run at ``dt`` (default 1 ms, RK4); the
 log and the assist hook run at ``log_dt`` (default 10 ms) and ``assist.period``.
 
@@ -91,11 +91,30 @@ class Assist(Protocol):
 
 @dataclass
 class SimulationResult:
-    """A closed-loop run: the SPEC §7 log, the SPEC §10 metrics and run information."""
+    """A closed-loop run: the log (docs/log-format.md), the metrics and run information.
+
+    Attributes
+    ----------
+    log : dict of str to numpy.ndarray
+        One array per log column, SI units, one row per log sample.
+    metrics : dict of str to float
+        The closed-loop metrics of docs/metrics.md.
+    info : dict
+        Run information: ``wall_s``, ``sim_s`` (s), ``steps``, ``dt``, ``log_dt``,
+        ``far_point``, ``completed`` (whether ``s_end`` was reached).
+    """
 
     log: dict[str, np.ndarray]
     metrics: dict[str, float]
     info: dict[str, Any] = field(default_factory=dict)
+
+    def __repr__(self) -> str:
+        # One line: the dataclass repr would print every column of the log.
+        t = self.log.get("t")
+        span = f"{len(t)} samples, {t[-1] - t[0]:.1f} s" if t is not None and len(t) else "empty"
+        shown = ("max_abs_y", "rms_y", "lane_exit_s", "sd_delta")
+        metrics = ", ".join(f"{k}={self.metrics[k]:.4g}" for k in shown if k in self.metrics)
+        return f"SimulationResult({span}; {metrics})"
 
 
 def _wrap(angle):
@@ -269,27 +288,51 @@ def simulate(
 
     Parameters
     ----------
-    track, vehicle, driver : the road and the parameter sets.
-    speed : constant speed (m/s), a ``(t, v)`` profile (s, m/s) or a callable ``v(t)``.
-    duration : maximum simulated time, s (default: until ``s_end`` is reached).
-    s_start, s_end : start and end arc length, m (default: whole track, minus 1 m).
-    dt : integration step, s (RK4).   log_dt : log sample time, s (multiple of ``dt``).
-    far_point : ``"tangent"`` (geometric, default) or ``"linear"`` (``D_far·rho``).
-    far_filter : time constant of a first-order low-pass on the far angle, s (0 = none).
-    distractions : visual inputs frozen at their value at ``t0`` for ``duration``.
-    gusts : lateral wind force events.
-    motor_noise : std of a white torque noise (held over ``log_dt``) the driver adds, N·m.
-    measurement_noise : std of sensor noise added to the logged measurements, as one
-        relative scale (fraction of each signal's RMS) or a dict of absolute stds per column.
-    seed : random seed of both noises.
-    assist : controller called every ``assist.period`` s; supplies ``gamma_a``.
-    initial_offset : initial lateral offset of the CoG, m (left +).
-    progress : callback receiving the fraction of the run done.
-    compiled : run the natively compiled step (default) or CasADi's interpreter.
+    track : Track
+        The road.
+    vehicle : VehicleParams
+        Vehicle and steering-column parameters.
+    driver : DriverParams
+        Driver parameters.
+    speed : float, (t, v) or callable
+        Constant speed (m/s), a ``(t, v)`` profile (s, m/s) or a callable ``v(t)``.
+    duration : float, optional
+        Maximum simulated time, s (default: until ``s_end`` is reached).
+    s_start, s_end : float
+        Start and end arc length, m (default: the whole track, minus 1 m).
+    dt : float
+        Integration step, s (RK4).
+    log_dt : float
+        Log sample time, s (a whole multiple of ``dt``).
+    far_point : {"tangent", "linear"}
+        Geometric tangent-point far angle (default) or ``D_far·rho``.
+    far_filter : float
+        Time constant of a first-order low-pass on the far angle, s (0 = none).
+    distractions : sequence of Distraction
+        Visual inputs frozen at their value at ``t0`` for ``duration``.
+    gusts : sequence of Gust
+        Lateral wind force events.
+    motor_noise : float
+        Std of a white torque noise (held over ``log_dt``) the driver adds, N·m.
+    measurement_noise : float or dict of str to float
+        Std of sensor noise added to the logged measurements, as one relative scale
+        (fraction of each signal's RMS) or a dict of absolute stds per column.
+    seed : int, optional
+        Random seed of both noises.
+    assist : Assist, optional
+        Controller called every ``assist.period`` s; supplies ``gamma_a``.
+    initial_offset : float
+        Initial lateral offset of the centre of gravity, m (left +).
+    progress : callable, optional
+        Callback receiving the fraction of the run done.
+    compiled : bool
+        Run the natively compiled step (default) or CasADi's interpreter.
 
     Returns
     -------
-    SimulationResult with the SPEC §7 log (one row per ``log_dt``) and SPEC §10 metrics.
+    SimulationResult
+        The log (docs/log-format.md, one row per ``log_dt``) and the metrics
+        (docs/metrics.md).
     """
     if far_point not in ("tangent", "linear"):
         raise ValueError(f"far_point must be 'tangent' or 'linear', got {far_point!r}")
@@ -434,7 +477,7 @@ def _measurement(t, v, z, signals: dict[str, float]) -> dict[str, float]:
 
 
 def _make_log(t, v, f_w, gamma_a, Z, S) -> dict[str, np.ndarray]:
-    """The log columns (SPEC §7) from the state and signal rows of the run."""
+    """The log columns (docs/log-format.md) from the state and signal rows of the run."""
     state, sig = SIM_STATES.unpack(Z), STEP_SIGNALS.unpack(S)
     return {
         "t": t, "v": v, "theta_near": sig["theta_near"], "theta_far": sig["theta_far"],
