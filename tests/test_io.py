@@ -1,4 +1,4 @@
-"""Tests of mpc_share.logs._io: log formats, validation, column mappings (docs/log-format.md)."""
+"""Tests of mpc_share.logs: log formats, validation, column mappings (docs/log-format.md)."""
 
 from __future__ import annotations
 
@@ -14,8 +14,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from mpc_share.logs import LogError, LogWarning
-from mpc_share.logs import _io as io
+import mpc_share.logs as io
+from mpc_share.logs import LogError, LogWarning, _writers
 
 RATE_HZ = 100.0
 
@@ -477,7 +477,7 @@ def test_write_is_atomic(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Non
         path.write_text("t,v\n0.0,")
         raise OSError("disk full")
 
-    monkeypatch.setitem(io._WRITERS, ".csv", failing_writer)
+    monkeypatch.setitem(_writers._WRITERS, ".csv", failing_writer)
     with pytest.raises(OSError, match="disk full"):
         io.write_log(target, log)
     assert list(tmp_path.iterdir()) == []

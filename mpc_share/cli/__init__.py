@@ -68,7 +68,7 @@ def _register_commands() -> None:
 
 
 def _bad_input_types() -> tuple[type[BaseException], ...]:
-    from mpc_share.logs._io import LogError
+    from mpc_share.logs import LogError
     from mpc_share.params import ParameterError
     from mpc_share.road._track import TrackError
 

@@ -181,7 +181,7 @@ def register(app: typer.Typer) -> None:
             fail(str(exc))
 
         from mpc_share.identification import identify, resolve_range
-        from mpc_share.logs._io import LogError, read_log
+        from mpc_share.logs import LogError, read_log
         from mpc_share.params import ParameterError, load_driver, load_vehicle
 
         try:

@@ -26,7 +26,7 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Columns, rate, duration, ranges, gaps, the torque sensor check, and whether the
         log is usable."""
-        from mpc_share.logs._io import describe_log, format_description, read_log
+        from mpc_share.logs import describe_log, format_description, read_log
         from mpc_share.params import load_vehicle
 
         veh = load_vehicle(vehicle)

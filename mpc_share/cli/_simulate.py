@@ -65,7 +65,7 @@ def register(app: typer.Typer) -> None:
         import numpy as np
 
         from mpc_share.cli._events import parse_distraction, parse_gust
-        from mpc_share.logs._io import read_log, write_log
+        from mpc_share.logs import read_log, write_log
         from mpc_share.params import load_driver, load_vehicle
         from mpc_share.road._track import load_track
         from mpc_share.sim._simulate import simulate

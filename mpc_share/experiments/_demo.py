@@ -43,7 +43,7 @@ def run_demo(out_dir: str | Path, *, seed: int = 7, export: bool = True,
     from mpc_share.experiments._scenarios import Scenario, compare, plot_outcomes
     from mpc_share.identification import identify, resolve_range
     from mpc_share.identification._report import render_plots
-    from mpc_share.logs._io import write_log
+    from mpc_share.logs import write_log
     from mpc_share.params import load_driver, load_vehicle
     from mpc_share.plotting import figure4, save_figure, timing_histogram
     from mpc_share.road._track import load_track

@@ -168,7 +168,7 @@ def check_options(options: BatchOptions) -> None:
 
     Raises ``ValueError`` (or a subclass) naming the option and its valid range.
     """
-    from mpc_share.logs._io import load_mapping
+    from mpc_share.logs import load_mapping
     from mpc_share.road._track import load_track
 
     if options.rate is not None and not (math.isfinite(options.rate)
@@ -202,7 +202,7 @@ def fit_log(log_path: str | os.PathLike[str], options: BatchOptions,
     text, ``None`` unless the fit succeeded.
     """
     from mpc_share.identification import identify, resolve_range
-    from mpc_share.logs._io import read_log
+    from mpc_share.logs import read_log
     from mpc_share.road._track import load_track
 
     # Several workers share the cores: the solver's own threads would only compete.

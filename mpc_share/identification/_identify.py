@@ -56,7 +56,7 @@ from mpc_share.identification._shooting import (
     Segment,
     initial_states,
 )
-from mpc_share.logs._io import LogError
+from mpc_share.logs import LogError
 from mpc_share.params import DRIVER_PARAMETERS, DriverParams, ParameterError, VehicleParams
 
 __all__ = ["DEFAULT_BOUNDS", "OUTPUT_MODES", "NUISANCE_BOUNDS", "identify"]

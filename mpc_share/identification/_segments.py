@@ -11,7 +11,7 @@ import numpy as np
 
 from mpc_share.identification._model import IdentModel
 from mpc_share.identification._shooting import Segment
-from mpc_share.logs._io import MIN_RANGE_S, LogError, check_ranges, resample
+from mpc_share.logs import MIN_RANGE_S, LogError, check_ranges, resample
 
 __all__ = ["resolve_range", "prepare_logs", "split_segments", "finite_pieces"]
 

@@ -22,7 +22,7 @@ import casadi as ca
 import numpy as np
 
 from mpc_share.identification._model import MODEL_PARAMS, PARAM_SCALE, IdentModel, solver_threads
-from mpc_share.logs._io import LogError
+from mpc_share.logs import LogError
 
 __all__ = ["PARAM_SCALE", "Progress", "Segment", "initial_states", "MultipleShooting"]
 

@@ -1,46 +1,39 @@
-"""Driving logs: the column schema, column mappings, readers and writers, validation,
-resampling and the description printed by ``mpc-share inspect``."""
+"""Driving logs: reading, writing, validation and column mappings (docs/log-format.md).
+
+A log is a plain ``dict`` of equally long 1-D ``float64`` numpy arrays, one per column,
+in SI units (s, m, m/s, rad, N, N·m) and with the column names of the log format
+(docs/log-format.md). Files with other names or units are read through a :class:`ColumnMapping`.
+
+Rows in error messages are counted from 1 over the data samples (the CSV header is not
+a row). Every problem with the input raises :class:`LogError` with a one-line message;
+automatic repairs (gap interpolation, resampling) are reported with :class:`LogWarning`.
+"""
 
 from __future__ import annotations
 
-from mpc_share.logs._io import (
+from mpc_share.logs._inspect import describe_log, format_description
+from mpc_share.logs._mapping import ColumnMap, ColumnMapping, load_mapping
+from mpc_share.logs._readers import compute_gamma_s, read_log
+from mpc_share.logs._schema import (
+    FILL_MODES,
+    MAX_RATE_HZ,
+    MIN_RANGE_S,
+    MIN_RATE_HZ,
     OPTIONAL_COLUMNS,
     REQUIRED_COLUMNS,
     SCHEMA,
     STATE_COLUMNS,
     UNITS,
-    ColumnMap,
-    ColumnMapping,
     ColumnSpec,
     LogError,
     LogWarning,
-    check_ranges,
-    compute_gamma_s,
-    describe_log,
-    format_description,
-    load_mapping,
-    read_log,
-    resample,
-    write_log,
 )
+from mpc_share.logs._validation import check_ranges, resample
+from mpc_share.logs._writers import write_log
 
 __all__ = [
-    "OPTIONAL_COLUMNS",
-    "REQUIRED_COLUMNS",
-    "SCHEMA",
-    "STATE_COLUMNS",
-    "UNITS",
-    "ColumnMap",
-    "ColumnMapping",
-    "ColumnSpec",
-    "LogError",
-    "LogWarning",
-    "check_ranges",
-    "compute_gamma_s",
-    "describe_log",
-    "format_description",
-    "load_mapping",
-    "read_log",
-    "resample",
-    "write_log",
+    "OPTIONAL_COLUMNS", "REQUIRED_COLUMNS", "SCHEMA", "STATE_COLUMNS", "UNITS", "FILL_MODES",
+    "MIN_RANGE_S", "MIN_RATE_HZ", "MAX_RATE_HZ", "ColumnMap", "ColumnMapping", "ColumnSpec",
+    "LogError", "LogWarning", "check_ranges", "compute_gamma_s", "describe_log",
+    "format_description", "load_mapping", "read_log", "resample", "write_log",
 ]
