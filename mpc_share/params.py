@@ -237,7 +237,7 @@ DRIVER_PARAMETERS: dict[str, ParamSpec] = {
     "Kt": ParamSpec("N·m/rad", (0.0, 50.0), 10.0, "nonnegative"),
     "T_N": ParamSpec("s", (0.01, 1.0), 0.1, "positive"),
 }
-"""Metadata of the driver parameters (SPEC §3), in :meth:`DriverParams.names` order: the
+"""Metadata of the driver parameters (docs/model.md), in :meth:`DriverParams.names` order: the
 one table that validation, reports and identification (bounds, scaling) read."""
 
 DRIVER_UNITS = {name: spec.unit for name, spec in DRIVER_PARAMETERS.items()}

@@ -65,7 +65,7 @@ def visual_command(x1, theta_near, theta_far, pd: dict, v):
 
 def driver_derivatives(x1, x2, gamma_d, theta_near, theta_far, delta, gamma_s, gamma_a,
                        pd: dict, v):
-    """The driver's equations (SPEC §3) on named signals.
+    """The driver's equations (docs/model.md) on named signals.
 
     Returns
     -------

@@ -32,6 +32,7 @@ __all__ = [
     "near_point_offset",
     "near_angle",
     "linear_far_angle",
+    "column_friction",
     "vehicle_rhs",
     "build_vehicle",
 ]
@@ -52,7 +53,7 @@ def aligning_gain(pv: dict):
 
 
 def self_aligning_torque(beta, r, delta, pv: dict, v):
-    """Self-aligning torque at the wheel, N·m: ``T_sb·(delta/Rs − beta − lf·r/v)`` (SPEC §2).
+    """Self-aligning torque at the wheel, N·m: ``T_sb·(delta/Rs − beta − lf·r/v)``.
 
     Examples
     --------
@@ -96,10 +97,20 @@ def column_rhs(delta_dot, gamma_d, gamma_a, gamma_s, pv: dict):
     return (gamma_d + gamma_a - gamma_s - pv["Bs"] * delta_dot) / pv["Is"]
 
 
+def column_friction(delta_dot, friction, friction_eps):
+    """Smooth Coulomb friction torque of the column, N·m: ``friction·tanh(δ'/friction_eps)``.
+
+    ``friction`` is the friction level (N·m) and ``friction_eps`` (rad/s) the steering
+    rate over which it builds up; the default vehicle has none (the torque the driver
+    spends against it is what the sensor check of a log measures).
+    """
+    return friction * ca.tanh(delta_dot / friction_eps)
+
+
 def road_frame_rhs(beta, r, psi_L, rho, pv: dict, v):
     """Heading-error and near-point offset derivatives (rad/s, m/s) in the road frame.
 
-    ``psi_L' = r − v·rho``, ``y_L' = v·beta + l_s·r + v·psi_L − l_s·v·rho`` (SPEC §2).
+    ``psi_L' = r − v·rho``, ``y_L' = v·beta + l_s·r + v·psi_L − l_s·v·rho``.
     """
     l_s = pv["l_s"]
     return r - v * rho, v * beta + l_s * r + v * psi_L - l_s * v * rho
@@ -111,7 +122,7 @@ def world_frame_rhs(psi, beta, r, v):
 
 
 def cg_offset(psi_L, y_L, l_s):
-    """Lateral offset of the centre of gravity, m: ``y_cg = y_L − l_s·psi_L`` (SPEC §2)."""
+    """Lateral offset of the centre of gravity, m: ``y_cg = y_L − l_s·psi_L``."""
     return y_L - l_s * psi_L
 
 
@@ -121,13 +132,13 @@ def near_point_offset(y_cg, psi_L, l_s):
 
 
 def near_angle(psi_L, y_L, l_s):
-    """Near angle, rad: ``psi_L + y_L/l_s`` (SPEC §4; the heading error enters twice,
-    since ``y_L`` carries it once more)."""
+    """Near angle, rad: ``psi_L + y_L/l_s`` (the heading error enters twice, since ``y_L``
+    carries it once more; docs/model.md)."""
     return psi_L + y_L / l_s
 
 
 def linear_far_angle(rho, pv: dict):
-    """Far angle of the linear (synthesis) model, rad: ``D_far·rho`` (SPEC §4)."""
+    """Far angle of the linear (synthesis) model, rad: ``D_far·rho`` (docs/model.md)."""
     return pv["D_far"] * rho
 
 

@@ -18,7 +18,7 @@ inputs interpolated linearly between samples. The model is linear in its states 
 inputs and parameters, so the stage equations are a linear system, solved symbolically
 block by block in its block-triangular form (lead-lag, Padé and neuromuscular–column
 blocks). The right-hand side is a view of the one driver–vehicle model
-(:class:`mpc_share.dynamics.ModelView`); no equation is repeated here.
+(:func:`mpc_share.dynamics.derivatives`); no equation is repeated here.
 
 The step and its Jacobian are compiled to native code once (:mod:`mpc_share._compiled`);
 ``dt``, the driver and the vehicle parameters are inputs, so one library serves every log.
@@ -35,11 +35,13 @@ import numpy as np
 
 from mpc_share._compiled import compile_function
 from mpc_share.dynamics._driver import DRIVER_STATES
-from mpc_share.dynamics._model import ModelView
+from mpc_share.dynamics._model import ModelView, derivatives
 from mpc_share.dynamics._signals import SignalLayout
-from mpc_share.params import DriverParams, VehicleParams
+from mpc_share.dynamics._vehicle import column_friction, unpack
+from mpc_share.params import DRIVER_PARAMETERS, DriverParams, VehicleParams
 
-__all__ = ["MODES", "THREADS_VARIABLE", "IdentModel", "build_ident_model", "solver_threads"]
+__all__ = ["MODES", "THREADS_VARIABLE", "NUISANCE", "MODEL_PARAMS", "PARAM_SCALE", "IdentModel",
+           "build_ident_model", "model_params", "solver_threads"]
 
 THREADS_VARIABLE = "MPC_SHARE_THREADS"
 
@@ -49,7 +51,44 @@ MODES = ("both", "torque")
 _RADAU_C = np.array([1.0 / 3.0, 1.0])
 _RADAU_A = np.array([[5.0 / 12.0, -1.0 / 12.0], [3.0 / 4.0, 1.0 / 4.0]])
 
+NUISANCE: dict[str, tuple[str, float]] = {
+    # name: (unit, typical magnitude). Sensor offsets: the logged value minus the true one.
+    "gamma_d_offset": ("N·m", 0.1),
+    "delta_sw_offset": ("rad", 0.01),
+    "theta_near_offset": ("rad", 0.01),
+    "theta_far_offset": ("rad", 0.01),
+    # Smooth Coulomb friction of the column, friction·tanh(delta_dot/friction_eps), N·m.
+    "friction": ("N·m", 0.1),
+    "friction_eps": ("rad/s", 0.01),
+}
+"""Nuisance terms of the identification model besides the driver parameters: constant
+sensor offsets and the column's Coulomb friction (see docs/identification.md)."""
+
+MODEL_PARAMS = SignalLayout(tuple(DriverParams.names()) + tuple(NUISANCE))
+"""The identification model's parameter vector: the driver parameters, then
+:data:`NUISANCE`."""
+
+PARAM_SCALE = np.array([DRIVER_PARAMETERS[name].scale for name in DriverParams.names()]
+                       + [scale for _, scale in NUISANCE.values()])
+"""Typical magnitude of each entry of :data:`MODEL_PARAMS` (the driver's from
+:data:`mpc_share.params.DRIVER_PARAMETERS`): the NLP works with ``p / PARAM_SCALE``."""
+
 _N_DRIVER = len(DriverParams.names())
+_N_PARAMS = len(MODEL_PARAMS)
+# No offsets, no friction (friction_eps only keeps tanh finite).
+_NO_NUISANCE = SignalLayout(NUISANCE).pack({"friction_eps": 0.01}, default=0.0)
+
+
+def model_params(params: np.ndarray) -> np.ndarray:
+    """A full :data:`MODEL_PARAMS` vector: a driver vector alone (8 entries) gets no
+    offsets and no friction."""
+    params = np.asarray(params, dtype=float).ravel()
+    if params.size == _N_DRIVER:
+        return np.concatenate([params, _NO_NUISANCE])
+    if params.size != _N_PARAMS:
+        raise ValueError(f"parameter vector of {params.size} entries; expected {_N_DRIVER} "
+                         f"(driver) or {_N_PARAMS} (driver and nuisance terms)")
+    return params
 _N_VEHICLE = len(VehicleParams.names())
 
 
@@ -70,7 +109,8 @@ class IdentModel:
     output_states : tuple of int
         Index in ``states`` of each output.
     rhs : casadi.Function
-        ``(z, u, p_d, p_v) -> z_dot``: the continuous-time model (not compiled).
+        ``(z, u, p_d, p_v) -> z_dot``: the continuous-time model with driver parameters
+        only (no offsets, no friction; not compiled).
     step : casadi.Function
         ``(z, u0, u1, p_d, p_v, dt) -> z_next``: one sample of ``dt`` seconds with inputs
         ``u0`` at the start and ``u1`` at the end of the sample.
@@ -108,7 +148,8 @@ class IdentModel:
         inputs : array of shape (len(inputs), n)
             Input samples, one column per sample.
         driver, vehicle : arrays
-            Parameter vectors (orders of ``DriverParams.names()``, ``VehicleParams.names()``).
+            Parameter vectors (orders of :data:`MODEL_PARAMS`, or ``DriverParams.names()``
+            for no nuisance terms, and ``VehicleParams.names()``).
         dt : float
             Sample time, s.
 
@@ -123,7 +164,7 @@ class IdentModel:
         if n < 2:
             return z0.copy()
         trajectory = _accumulated(self.step, n - 1)(z0, inputs[:, :-1], inputs[:, 1:],
-                                                    driver, vehicle, dt)
+                                                    model_params(driver), vehicle, dt)
         return np.hstack([z0, np.array(trajectory)])
 
     def linearise(self, trajectory: np.ndarray, inputs: np.ndarray, driver: np.ndarray,
@@ -139,16 +180,16 @@ class IdentModel:
 
         Returns
         -------
-        (A, B) : arrays of shape (n−1, nx, nx) and (n−1, nx, 8)
-            ``∂z_{k+1}/∂z_k`` and ``∂z_{k+1}/∂p_d`` for every sample ``k``.
+        (A, B) : arrays of shape (n−1, nx, nx) and (n−1, nx, len(MODEL_PARAMS))
+            ``∂z_{k+1}/∂z_k`` and ``∂z_{k+1}/∂p`` for every sample ``k``.
         """
         n = inputs.shape[1]
         mapped = _mapped(self.step_jacobian, n - 1)
-        _, a_all, b_all = mapped(trajectory[:, :-1], inputs[:, :-1], inputs[:, 1:], driver,
-                                 vehicle, dt)
+        _, a_all, b_all = mapped(trajectory[:, :-1], inputs[:, :-1], inputs[:, 1:],
+                                 model_params(driver), vehicle, dt)
         nx = self.nx
         a = np.array(a_all).reshape(nx, n - 1, nx).transpose(1, 0, 2)
-        b = np.array(b_all).reshape(nx, n - 1, _N_DRIVER).transpose(1, 0, 2)
+        b = np.array(b_all).reshape(nx, n - 1, _N_PARAMS).transpose(1, 0, 2)
         return a, b
 
 
@@ -188,10 +229,40 @@ _VIEWS = {
 }
 # Log column of each model signal whose name differs.
 _LOG_COLUMN = {"delta": "delta_sw"}
+# The sensor offset (a nuisance term) of each logged model signal.
+_OFFSET = {"gamma_d": "gamma_d_offset", "delta": "delta_sw_offset",
+           "theta_near": "theta_near_offset", "theta_far": "theta_far_offset"}
 
 
 def _log_columns(names: tuple[str, ...]) -> SignalLayout:
     return SignalLayout(_LOG_COLUMN.get(name, name) for name in names)
+
+
+def _rhs(view: ModelView, z, u, p, p_v, z_lin):
+    """The right-hand side of ``view`` on logged signals.
+
+    The model's ``gamma_d`` (and ``delta``) states and the visual-angle inputs are in the
+    log's frame, each off by its constant sensor offset: the true signals the model's
+    equations take are the logged ones minus the offsets. Keeping the states in the log's
+    frame keeps the fit residuals linear in the nodes.
+    """
+    named = MODEL_PARAMS.unpack(p)
+    logged = view.states.unpack(z) | view.inputs.unpack(u)
+    true = {name: value - named[_OFFSET[name]] if name in _OFFSET else value
+            for name, value in logged.items()}
+    speed = true.pop("v")
+    if "delta_dot" in view.states:
+        # Friction linearised about the steering rate at the start of the sample (z_lin):
+        # the stage equations stay linear (a linearly implicit step), stable however steep
+        # the friction law; the continuous right-hand side uses z_lin = z and is exact.
+        rate0 = view.states.unpack(z_lin)["delta_dot"]
+        eps = named["friction_eps"]
+        slope = (1 - ca.tanh(rate0 / eps) ** 2) / eps
+        true["gamma_friction"] = (column_friction(rate0, named["friction"], eps)
+                                  + named["friction"] * slope * (true["delta_dot"] - rate0))
+    driver = {name: named[name] for name in DriverParams.names()}
+    dot, _ = derivatives(view.states, true, unpack(p_v), driver, speed)
+    return view.states.pack(dot)
 
 
 def _block_triangular_solve(matrix: ca.SX, rhs: ca.SX) -> ca.SX:
@@ -241,14 +312,14 @@ def build_ident_model(mode: str = "both") -> IdentModel:
                          f"got {mode!r}")
     view = _VIEWS[mode]
 
-    def rhs(z, u, p_d, p_v):
-        return view.rhs(z, u, p_v, p_d)[0]
+    def rhs(z, u, p, p_v, z_lin):
+        return _rhs(view, z, u, p, p_v, z_lin)
 
     nx, n_stages = len(view.states), len(_RADAU_C)
     z = view.states.sym("z")
     u0 = view.inputs.sym("u0")
     u1 = view.inputs.sym("u1")
-    p_d = ca.SX.sym("p_d", _N_DRIVER)
+    p_d = MODEL_PARAMS.sym("p")
     p_v = ca.SX.sym("p_v", _N_VEHICLE)
     dt = ca.SX.sym("dt")
     # Collocation: slopes K_i = f(z + dt·Σ_j A_ij K_j, u(t + c_i·dt)), linear in K.
@@ -257,7 +328,7 @@ def build_ident_model(mode: str = "both") -> IdentModel:
     for i in range(n_stages):
         stage_state = z + dt * ca.mtimes(slopes, ca.DM(_RADAU_A[i]))
         stage_input = (1 - _RADAU_C[i]) * u0 + _RADAU_C[i] * u1
-        residual.append(slopes[:, i] - rhs(stage_state, stage_input, p_d, p_v))
+        residual.append(slopes[:, i] - rhs(stage_state, stage_input, p_d, p_v, z))
     residual = ca.vertcat(*residual)
     unknowns = ca.vec(slopes)
     matrix = ca.jacobian(residual, unknowns)
@@ -274,8 +345,11 @@ def build_ident_model(mode: str = "both") -> IdentModel:
     step_jacobian = ca.Function(
         f"ident_step_jac_{mode}", [z, u0, u1, p_d, p_v, dt],
         [z_next, ca.densify(jac_z), ca.densify(jac_p)], names_in, ["z_next", "A", "B"])
-    continuous = ca.Function(f"ident_rhs_{mode}", [z, u0, p_d, p_v], [rhs(z, u0, p_d, p_v)],
-                             ["z", "u", "p_d", "p_v"], ["z_dot"])
+    # The continuous model of the driver alone (no offsets, no friction).
+    driver_only = ca.SX.sym("p_d", _N_DRIVER)
+    full = ca.vertcat(driver_only, ca.DM(_NO_NUISANCE))
+    continuous = ca.Function(f"ident_rhs_{mode}", [z, u0, driver_only, p_v],
+                             [rhs(z, u0, full, p_v, z)], ["z", "u", "p_d", "p_v"], ["z_dot"])
     return IdentModel(
         mode=mode, states=view.states, inputs=_log_columns(view.inputs),
         outputs=_log_columns(view.outputs),

@@ -236,7 +236,7 @@ def _problem(mode: str, vehicle: VehicleParams, driver: DriverParams, st: MPCSet
     B_bar = ca.vertcat(b_gamma, 1)
     exo = [ca.vertcat(ca.mtimes(B_exo, ek), 0) for ek in e]
 
-    # Cost outputs o = C_out z: y_cg (SPEC §2), psi_L, gamma_a (and gamma_d in partner mode).
+    # Cost outputs o = C_out z: y_cg, psi_L, gamma_a (and gamma_d in partner mode).
     cost_outputs = SignalLayout(("y_cg", "psi_L", "gamma_a")
                                 + (("gamma_d",) if mode == PARTNER else ()))
     z_sym = view.states.sym("z")

@@ -390,7 +390,7 @@ def _measurement(t, v, z, signals: dict[str, float]) -> dict[str, float]:
 
 
 def _make_log(t, v, f_w, gamma_a, Z, S) -> dict[str, np.ndarray]:
-    """The log columns (SPEC §7) from the state and signal rows of the run."""
+    """The log columns (docs/log-format.md) from the state and signal rows of the run."""
     state, sig = SIM_STATES.unpack(Z), STEP_SIGNALS.unpack(S)
     return {
         "t": t, "v": v, "theta_near": sig["theta_near"], "theta_far": sig["theta_far"],
