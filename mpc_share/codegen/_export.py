@@ -48,6 +48,7 @@ import casadi as ca
 import numpy as np
 
 from mpc_share._modes import MPC_MODES as MODES
+from mpc_share._modes import PARTNER
 from mpc_share.dynamics._dvr import DVR_STATES
 from mpc_share.mpc._estimator import MEASUREMENTS
 from mpc_share.mpc._formulation import OSQP_INFTY
@@ -356,7 +357,7 @@ def _config_header(f, st: MPCSettings, vehicle: VehicleParams, lane_width: float
              for k in ("arg", "res", "iw", "w")}
     defines = {
         "MPC_SHARE_FLOAT": int(use_float),
-        "MPC_SHARE_MODE_PARTNER": int(f.mode == "partner"),
+        "MPC_SHARE_MODE_PARTNER": int(f.mode == PARTNER),
         "MPC_SHARE_HORIZON": N,
         "MPC_SHARE_N_MEAS": len(MEASUREMENTS),
         "MPC_SHARE_N_STATE": len(DVR_STATES),
@@ -468,7 +469,7 @@ def _make_parents(out: Path) -> list[Path]:
 def export_solver(
     out_dir: str | Path,
     *,
-    mode: str = "partner",
+    mode: str = PARTNER,
     horizon: int = 50,
     use_float: bool = False,
     driver: str | DriverParams = "paper:default",

@@ -43,6 +43,7 @@ import casadi as ca
 import numpy as np
 
 from mpc_share._compiled import c_compiler
+from mpc_share._modes import PARTNER
 from mpc_share.codegen._export import (
     ReferenceRun,
     export_solver,
@@ -282,7 +283,7 @@ def _steady_us(run) -> np.ndarray:
 def run_benchmark(
     *,
     horizon: int = 50,
-    mode: str = "partner",
+    mode: str = PARTNER,
     driver: str = "paper:S1",
     vehicle: str = "default",
     track: str = "meander",
