@@ -45,6 +45,7 @@ import casadi as ca
 import numpy as np
 
 from mpc_share._modes import MPC_MODES as MODES
+from mpc_share._modes import PARTNER
 from mpc_share.codegen._reference import (
     DROPOUT_STEPS,
     REFERENCE_CLOCK_JUMP,
@@ -172,7 +173,7 @@ def _make_parents(out: Path) -> list[Path]:
 def export_solver(
     out_dir: str | Path,
     *,
-    mode: str = "partner",
+    mode: str = PARTNER,
     horizon: int = 50,
     use_float: bool = False,
     driver: str | DriverParams = "paper:default",

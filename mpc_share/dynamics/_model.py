@@ -1,7 +1,7 @@
 """The driver–vehicle model, defined once, and its named views.
 
-:func:`derivatives` is the whole coupled model of the driver (docs/model.md), the vehicle with
-its steering column (docs/model.md) and the visual angles (docs/model.md) on *named* signals. A
+:func:`derivatives` is the whole coupled model of the driver, the vehicle with its
+steering column and the visual angles (docs/model.md) on *named* signals. A
 :class:`ModelView` says which of those signals a consumer integrates as states and which
 it supplies as inputs; the model fills in every other signal it needs from the relations
 of :mod:`mpc_share.dynamics._vehicle` and :mod:`mpc_share.dynamics._driver`:
@@ -11,6 +11,9 @@ of :mod:`mpc_share.dynamics._vehicle` and :mod:`mpc_share.dynamics._driver`:
 - ``theta_near`` from ``psi_L, y_L`` and ``theta_far = D_far·rho`` unless they are inputs
   (the simulator perceives them from the road geometry, the MPC previews the far angle);
 - ``y_cg = y_L − l_s·psi_L`` when the road-frame states are there.
+
+A column friction torque ``gamma_friction`` (N·m), when given, brakes the column
+(identification fits one, :func:`mpc_share.dynamics._vehicle.column_friction`).
 
 The views of the package: :data:`VEHICLE`, :data:`DRIVER` and :data:`DVR` (road frame,
 linear far angle) here; the simulator's world-frame view (:data:`WORLD_STATES`), the
@@ -91,6 +94,9 @@ def _evaluate(wanted: set[str], s: dict[str, Any], pv: dict | None, pd: dict | N
         dot["delta"] = s["delta_dot"]
         dot["delta_dot"] = column_rhs(s["delta_dot"], s["gamma_d"], s["gamma_a"], s["gamma_s"],
                                       pv)
+        if "gamma_friction" in s:
+            # A friction torque of the column (N·m, opposing the steering rate).
+            dot["delta_dot"] = dot["delta_dot"] - s["gamma_friction"] / pv["Is"]
     if set(DRIVER_STATES) & wanted:
         driver_dot, s["delta_ref"] = driver_derivatives(
             s["x1"], s["x2"], s["gamma_d"], s["theta_near"], s["theta_far"], s["delta"],

@@ -53,7 +53,7 @@ def aligning_gain(pv: dict):
 
 
 def self_aligning_torque(beta, r, delta, pv: dict, v):
-    """Self-aligning torque at the wheel, N·m: ``T_sb·(delta/Rs − beta − lf·r/v)`` (docs/model.md).
+    """Self-aligning torque at the wheel, N·m: ``T_sb·(delta/Rs − beta − lf·r/v)``.
 
     Examples
     --------
@@ -110,7 +110,7 @@ def column_friction(delta_dot, friction, friction_eps):
 def road_frame_rhs(beta, r, psi_L, rho, pv: dict, v):
     """Heading-error and near-point offset derivatives (rad/s, m/s) in the road frame.
 
-    ``psi_L' = r − v·rho``, ``y_L' = v·beta + l_s·r + v·psi_L − l_s·v·rho`` (docs/model.md).
+    ``psi_L' = r − v·rho``, ``y_L' = v·beta + l_s·r + v·psi_L − l_s·v·rho``.
     """
     l_s = pv["l_s"]
     return r - v * rho, v * beta + l_s * r + v * psi_L - l_s * v * rho
@@ -122,7 +122,7 @@ def world_frame_rhs(psi, beta, r, v):
 
 
 def cg_offset(psi_L, y_L, l_s):
-    """Lateral offset of the centre of gravity, m: ``y_cg = y_L − l_s·psi_L`` (docs/model.md)."""
+    """Lateral offset of the centre of gravity, m: ``y_cg = y_L − l_s·psi_L``."""
     return y_L - l_s * psi_L
 
 
@@ -132,8 +132,8 @@ def near_point_offset(y_cg, psi_L, l_s):
 
 
 def near_angle(psi_L, y_L, l_s):
-    """Near angle, rad: ``psi_L + y_L/l_s`` (docs/model.md; the heading error enters twice,
-    since ``y_L`` carries it once more)."""
+    """Near angle, rad: ``psi_L + y_L/l_s`` (the heading error enters twice, since ``y_L``
+    carries it once more; docs/model.md)."""
     return psi_L + y_L / l_s
 
 

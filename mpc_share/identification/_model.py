@@ -18,7 +18,7 @@ inputs interpolated linearly between samples. The model is linear in its states 
 inputs and parameters, so the stage equations are a linear system, solved symbolically
 block by block in its block-triangular form (lead-lag, Padé and neuromuscular–column
 blocks). The right-hand side is a view of the one driver–vehicle model
-(:class:`mpc_share.dynamics.ModelView`); no equation is repeated here.
+(:func:`mpc_share.dynamics.derivatives`); no equation is repeated here.
 
 The step and its Jacobian are compiled to native code once (:mod:`mpc_share._compiled`);
 ``dt``, the driver and the vehicle parameters are inputs, so one library serves every log.
@@ -35,7 +35,7 @@ import numpy as np
 
 from mpc_share._compiled import compile_function
 from mpc_share.dynamics._driver import DRIVER_STATES
-from mpc_share.dynamics._model import ModelView
+from mpc_share.dynamics._model import ModelView, derivatives
 from mpc_share.dynamics._signals import SignalLayout
 from mpc_share.dynamics._vehicle import column_friction, unpack
 from mpc_share.params import DRIVER_PARAMETERS, DriverParams, VehicleParams
@@ -64,18 +64,19 @@ NUISANCE: dict[str, tuple[str, float]] = {
 """Nuisance terms of the identification model besides the driver parameters: constant
 sensor offsets and the column's Coulomb friction (see docs/identification.md)."""
 
-MODEL_PARAMS: tuple[str, ...] = tuple(DriverParams.names()) + tuple(NUISANCE)
+MODEL_PARAMS = SignalLayout(tuple(DriverParams.names()) + tuple(NUISANCE))
 """The identification model's parameter vector: the driver parameters, then
 :data:`NUISANCE`."""
 
 PARAM_SCALE = np.array([DRIVER_PARAMETERS[name].scale for name in DriverParams.names()]
                        + [scale for _, scale in NUISANCE.values()])
-"""Typical magnitude of each entry of :data:`MODEL_PARAMS`: the NLP works with
-``p / PARAM_SCALE``."""
+"""Typical magnitude of each entry of :data:`MODEL_PARAMS` (the driver's from
+:data:`mpc_share.params.DRIVER_PARAMETERS`): the NLP works with ``p / PARAM_SCALE``."""
 
 _N_DRIVER = len(DriverParams.names())
 _N_PARAMS = len(MODEL_PARAMS)
-_NO_NUISANCE = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.01])  # no offsets, no friction
+# No offsets, no friction (friction_eps only keeps tanh finite).
+_NO_NUISANCE = SignalLayout(NUISANCE).pack({"friction_eps": 0.01}, default=0.0)
 
 
 def model_params(params: np.ndarray) -> np.ndarray:
@@ -215,37 +216,6 @@ def _mapped_with(function: ca.Function, n: int, threads: int) -> ca.Function:
     return function.map(n, "thread", threads)
 
 
-def _nuisance_rhs(view: ModelView, z, u, p, p_v, z_lin):
-    """The view's right-hand side on the true signals, recovered from the logged ones.
-
-    The model's ``gamma_d`` (and ``delta``) states and the visual-angle inputs are in the
-    log's frame, each off by its constant sensor offset (keeping the states in the log's
-    frame keeps the fit residuals linear in the nodes); the column loses the friction
-    torque, linearised about the steering rate at the start of the sample (``z_lin``) so
-    that the stage equations stay linear (a linearly implicit step, stable however steep
-    the friction law). The continuous right-hand side uses ``z_lin = z`` and is exact.
-    """
-    named = dict(zip(MODEL_PARAMS, (p[i] for i in range(_N_PARAMS)), strict=True))
-    states, inputs = view.states.unpack(z), view.inputs.unpack(u)
-    states["gamma_d"] = states["gamma_d"] - named["gamma_d_offset"]
-    steering = states if "delta" in states else inputs
-    steering["delta"] = steering["delta"] - named["delta_sw_offset"]
-    inputs["theta_near"] = inputs["theta_near"] - named["theta_near_offset"]
-    inputs["theta_far"] = inputs["theta_far"] - named["theta_far_offset"]
-    xdot, _ = view.rhs(view.states.pack(states), view.inputs.pack(inputs), p_v,
-                       p[:_N_DRIVER])
-    if "delta_dot" not in view.states:
-        return xdot  # the column is not modelled: friction has no effect
-    dot = view.states.unpack(xdot)
-    rate0 = view.states.unpack(z_lin)["delta_dot"]
-    eps = named["friction_eps"]
-    slope = (1 - ca.tanh(rate0 / eps) ** 2) / eps
-    friction = (column_friction(rate0, named["friction"], eps)
-                + named["friction"] * slope * (states["delta_dot"] - rate0))
-    dot["delta_dot"] = dot["delta_dot"] - friction / unpack(p_v)["Is"]
-    return view.states.pack(dot)
-
-
 # The two views of the driver–vehicle model that identification fits (module docstring);
 # inputs and outputs are named by model signal, ``delta`` being the log's ``delta_sw``.
 _VIEWS = {
@@ -259,10 +229,40 @@ _VIEWS = {
 }
 # Log column of each model signal whose name differs.
 _LOG_COLUMN = {"delta": "delta_sw"}
+# The sensor offset (a nuisance term) of each logged model signal.
+_OFFSET = {"gamma_d": "gamma_d_offset", "delta": "delta_sw_offset",
+           "theta_near": "theta_near_offset", "theta_far": "theta_far_offset"}
 
 
 def _log_columns(names: tuple[str, ...]) -> SignalLayout:
     return SignalLayout(_LOG_COLUMN.get(name, name) for name in names)
+
+
+def _rhs(view: ModelView, z, u, p, p_v, z_lin):
+    """The right-hand side of ``view`` on logged signals.
+
+    The model's ``gamma_d`` (and ``delta``) states and the visual-angle inputs are in the
+    log's frame, each off by its constant sensor offset: the true signals the model's
+    equations take are the logged ones minus the offsets. Keeping the states in the log's
+    frame keeps the fit residuals linear in the nodes.
+    """
+    named = MODEL_PARAMS.unpack(p)
+    logged = view.states.unpack(z) | view.inputs.unpack(u)
+    true = {name: value - named[_OFFSET[name]] if name in _OFFSET else value
+            for name, value in logged.items()}
+    speed = true.pop("v")
+    if "delta_dot" in view.states:
+        # Friction linearised about the steering rate at the start of the sample (z_lin):
+        # the stage equations stay linear (a linearly implicit step), stable however steep
+        # the friction law; the continuous right-hand side uses z_lin = z and is exact.
+        rate0 = view.states.unpack(z_lin)["delta_dot"]
+        eps = named["friction_eps"]
+        slope = (1 - ca.tanh(rate0 / eps) ** 2) / eps
+        true["gamma_friction"] = (column_friction(rate0, named["friction"], eps)
+                                  + named["friction"] * slope * (true["delta_dot"] - rate0))
+    driver = {name: named[name] for name in DriverParams.names()}
+    dot, _ = derivatives(view.states, true, unpack(p_v), driver, speed)
+    return view.states.pack(dot)
 
 
 def _block_triangular_solve(matrix: ca.SX, rhs: ca.SX) -> ca.SX:
@@ -313,13 +313,13 @@ def build_ident_model(mode: str = "both") -> IdentModel:
     view = _VIEWS[mode]
 
     def rhs(z, u, p, p_v, z_lin):
-        return _nuisance_rhs(view, z, u, p, p_v, z_lin)
+        return _rhs(view, z, u, p, p_v, z_lin)
 
     nx, n_stages = len(view.states), len(_RADAU_C)
     z = view.states.sym("z")
     u0 = view.inputs.sym("u0")
     u1 = view.inputs.sym("u1")
-    p_d = ca.SX.sym("p", _N_PARAMS)
+    p_d = MODEL_PARAMS.sym("p")
     p_v = ca.SX.sym("p_v", _N_VEHICLE)
     dt = ca.SX.sym("dt")
     # Collocation: slopes K_i = f(z + dt·Σ_j A_ij K_j, u(t + c_i·dt)), linear in K.
