@@ -1,104 +1,572 @@
-"""Figures a person reads at a glance: the paper's Figure 4 and the MPC timing histogram.
+"""Every figure of the project, in one style.
 
-Every function returns a matplotlib Figure (Agg backend, no window); callers save it.
+Each function takes arrays (logs, responses, timing samples) and returns a matplotlib
+:class:`~matplotlib.figure.Figure` drawn on the Agg canvas (no window, no pyplot state);
+:func:`save_figure` and :func:`figure_png` write it. The conventions shared by all
+figures: SI units in every axis label, time in s on the x axis of closed-loop runs (events
+are given in seconds, so they are shaded where they happened), the lane margin
+``±(lane_width − width)/2`` drawn dashed and named, a curvature strip under closed-loop
+runs, one legend per figure.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+import io
+from collections.abc import Callable, Mapping, Sequence
+from functools import wraps
+from pathlib import Path
+from typing import Any
 
 import matplotlib
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+from matplotlib.patches import Patch
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.figure import Figure  # noqa: E402
+__all__ = [
+    "STYLE",
+    "MODE_COLORS",
+    "simulation_figure",
+    "comparison_figure",
+    "figure4",
+    "timing_histogram",
+    "bode_figure",
+    "pole_map_figure",
+    "bend_response_figure",
+    "identification_fit_figure",
+    "residual_figure",
+    "save_figure",
+    "figure_png",
+]
 
-from mpc_share.road._track import Track  # noqa: E402
+# One style for every figure (applied while a figure is built, never globally).
+STYLE: dict[str, Any] = {
+    "font.size": 9, "axes.titlesize": 10, "axes.labelsize": 9, "legend.fontsize": 8,
+    "xtick.labelsize": 8, "ytick.labelsize": 8, "axes.grid": True, "grid.alpha": 0.3,
+    "grid.linewidth": 0.6, "lines.linewidth": 1.2, "axes.spines.top": False,
+    "axes.spines.right": False, "legend.frameon": False, "figure.dpi": 100,
+}
+MODE_COLORS = {"none": "0.45", "mpc-disturbance": "tab:orange", "mpc-partner": "tab:blue"}
+HUMAN_STYLE = {"color": "tab:blue", "ls": "-"}
+MODEL_STYLE = {"color": "tab:red", "ls": "--"}
+_EVENT_COLORS = {"distraction": "tab:purple", "gust": "tab:green"}
+_MARGIN_STYLE = {"color": "k", "ls": "--", "lw": 0.8}
+_MAX_POINTS = 4000  # samples drawn per line: a PNG cannot show more
 
-__all__ = ["figure4", "timing_histogram", "save_figure"]
+
+def _styled(build: Callable[..., Figure]) -> Callable[..., Figure]:
+    @wraps(build)
+    def wrapper(*args: Any, **kwargs: Any) -> Figure:
+        with matplotlib.rc_context(STYLE):
+            return build(*args, **kwargs)
+    return wrapper
 
 
-def _widest_bend(track: Track) -> tuple[float, float]:
+def _figure(**kwargs: Any) -> Figure:
+    figure = Figure(**kwargs)
+    FigureCanvasAgg(figure)
+    return figure
+
+
+def _thin(*arrays: np.ndarray) -> list[np.ndarray]:
+    step = max(1, len(arrays[0]) // _MAX_POINTS)
+    return [np.asarray(a)[::step] for a in arrays]
+
+
+# --------------------------------------------------------------------------- shared parts
+
+def _event_label(event: Any) -> tuple[str, str]:
+    """(kind, legend label) of a distraction or gust (anything with t0, duration[, force])."""
+    force = getattr(event, "force", None)
+    if force is None:
+        return "distraction", "distraction (visual input frozen)"
+    side = "left" if force > 0 else "right"
+    return "gust", f"gust {abs(force):.0f} N to the {side}"
+
+
+def _shade_events(ax, events: Sequence[Any]) -> list[Any]:
+    """Shade each event's time window; returns one legend handle per kind of event."""
+    handles: dict[str, Any] = {}
+    for event in events:
+        kind, label = _event_label(event)
+        ax.axvspan(event.t0, event.t0 + event.duration, color=_EVENT_COLORS[kind],
+                   alpha=0.15, lw=0)
+        handles.setdefault(label, Patch(color=_EVENT_COLORS[kind], alpha=0.3, label=label))
+    return list(handles.values())
+
+
+def _margin_lines(ax, margin: float) -> Line2D:
+    """Dashed ±margin lines, named on the axis; returns the legend handle."""
+    for sign in (1, -1):
+        ax.axhline(sign * margin, **_MARGIN_STYLE)
+    ax.text(1.0, margin, f" +{margin:.2f} m", transform=ax.get_yaxis_transform(),
+            va="center", ha="left", fontsize=7, clip_on=False)
+    ax.text(1.0, -margin, f" −{margin:.2f} m", transform=ax.get_yaxis_transform(),
+            va="center", ha="left", fontsize=7, clip_on=False)
+    return Line2D([], [], label=f"lane margin ±{margin:.2f} m (vehicle inside its lane)",
+                  **_MARGIN_STYLE)
+
+
+def _curvature_strip(ax, t: np.ndarray, rho: np.ndarray, xlabel: str = "time t (s)") -> None:
+    t, rho = _thin(t, rho)
+    ax.fill_between(t, 0.0, 1000 * rho, color="0.6", lw=0, step="mid")
+    ax.axhline(0.0, color="0.3", lw=0.5)
+    ax.set_ylabel("curvature\nρ (1/km)")
+    ax.set_xlabel(xlabel)
+    ax.text(0.005, 0.92, "road curvature (> 0: left bend)", transform=ax.transAxes,
+            fontsize=7, va="top")
+
+
+def _track_map(ax, track, s_range: tuple[float, float] | None = None) -> None:
+    lo, hi = s_range if s_range is not None else (0.0, track.length)
+    s = np.linspace(lo, hi, max(200, int((hi - lo) / 2)))
+    left, right = track.lane_edges(s)
+    ax.plot(left[:, 0], left[:, 1], color="k", lw=0.8)
+    ax.plot(right[:, 0], right[:, 1], color="k", lw=0.8)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+
+
+# --------------------------------------------------------------------------- closed loop
+
+@_styled
+def simulation_figure(log: Mapping[str, np.ndarray], track, margin: float,
+                      events: Sequence[Any] = (), title: str = "") -> Figure:
+    """One closed-loop run: the track with the path, ``y_cg`` with the lane margins,
+    the torques, events shaded, and a curvature strip.
+
+    Parameters
+    ----------
+    log : a simulated log (``t``, ``x``, ``y``, ``y_cg``, ``gamma_d``, ``gamma_a``,
+        ``rho``; SI units).
+    track : :class:`~mpc_share.road.Track` the run drove on.
+    margin : lane margin on ``|y_cg|``, m.
+    events : distractions and gusts (``t0``, ``duration`` in s; gusts carry ``force``, N).
+    title : figure title.
+    """
+    figure = _figure(figsize=(12, 6.8), layout="constrained")
+    grid = figure.add_gridspec(3, 2, width_ratios=[1.0, 1.5], height_ratios=[1.0, 1.0, 0.4])
+    ax_map = figure.add_subplot(grid[:, 0])
+    ax_y = figure.add_subplot(grid[0, 1])
+    ax_tq = figure.add_subplot(grid[1, 1], sharex=ax_y)
+    ax_rho = figure.add_subplot(grid[2, 1], sharex=ax_y)
+    t = np.asarray(log["t"])
+    _track_map(ax_map, track, (float(np.min(log["s"])), float(np.max(log["s"]))))
+    x, y = _thin(log["x"], log["y"])
+    ax_map.plot(x, y, color="tab:blue", lw=1.4, label="path of the CoG")
+    ax_map.plot(x[0], y[0], "o", color="tab:blue", ms=4, label="start")
+    for event in events:
+        kind, _ = _event_label(event)
+        inside = (t >= event.t0) & (t <= event.t0 + event.duration)
+        ax_map.plot(np.asarray(log["x"])[inside], np.asarray(log["y"])[inside],
+                    color=_EVENT_COLORS[kind], lw=3.0, alpha=0.7)
+    ax_map.set_title("track (lane edges) and path")
+    handles = _shade_events(ax_y, events)
+    _shade_events(ax_tq, events)
+    _shade_events(ax_rho, events)
+    ty, y_cg = _thin(t, log["y_cg"])
+    ax_y.plot(ty, y_cg, color="tab:blue", label="y_cg")
+    margin_handle = _margin_lines(ax_y, margin)
+    ax_y.set_ylabel("lateral offset of the CoG\ny_cg, left + (m)")
+    ax_y.set_title("lateral position")
+    tt, gamma_d, gamma_a = _thin(t, log["gamma_d"], log.get("gamma_a", np.zeros_like(t)))
+    ax_tq.plot(tt, gamma_d, color="tab:red", label="driver torque γ_d")
+    ax_tq.plot(tt, gamma_a, color="tab:green", label="assist torque γ_a")
+    ax_tq.set_ylabel("torque at the wheel (N·m)")
+    ax_tq.set_title("steering torques")
+    _curvature_strip(ax_rho, t, np.asarray(log["rho"]))
+    for ax in (ax_y, ax_tq):
+        ax.tick_params(labelbottom=False)
+    lines = [ax_map.get_lines()[-2], ax_y.get_lines()[0], *ax_tq.get_lines()]
+    figure.legend(handles=[*lines, margin_handle, *handles], loc="outside lower center",
+                  ncol=min(6, len(lines) + 1 + len(handles)))
+    if title:
+        figure.suptitle(title)
+    return figure
+
+
+@_styled
+def comparison_figure(logs: Mapping[str, Mapping[str, np.ndarray]], margin: float,
+                      events: Sequence[Any] = (), title: str = "") -> Figure:
+    """Assist modes on one scenario: ``y_cg``, ``gamma_d``, ``gamma_a`` over time, events
+    shaded, lane margins named, curvature strip, one legend.
+
+    Parameters
+    ----------
+    logs : ``{mode: log}``, e.g. ``none``, ``mpc-disturbance``, ``mpc-partner``.
+    margin : lane margin on ``|y_cg|``, m.
+    events : distractions and gusts of the scenario (times in s).
+    title : figure title.
+    """
+    figure = _figure(figsize=(10, 8), layout="constrained")
+    axes = figure.subplots(4, 1, sharex=True, gridspec_kw={"height_ratios": [1, 1, 1, 0.4]})
+    for mode, log in logs.items():
+        color = MODE_COLORS.get(mode)
+        t, y_cg, gamma_d, gamma_a = _thin(log["t"], log["y_cg"], log["gamma_d"],
+                                          log["gamma_a"])
+        axes[0].plot(t, y_cg, color=color, label=mode)
+        axes[1].plot(t, gamma_d, color=color)
+        axes[2].plot(t, gamma_a, color=color)
+    handles = []
+    for ax in axes:
+        handles = _shade_events(ax, events)
+    margin_handle = _margin_lines(axes[0], margin)
+    axes[0].set_ylabel("lateral offset\ny_cg, left + (m)")
+    axes[1].set_ylabel("driver torque\nγ_d (N·m)")
+    axes[2].set_ylabel("assist torque\nγ_a (N·m)")
+    first = next(iter(logs.values()))
+    _curvature_strip(axes[3], np.asarray(first["t"]), np.asarray(first["rho"]))
+    mode_lines = axes[0].get_lines()[:len(logs)]
+    figure.legend(handles=[*mode_lines, margin_handle, *handles], loc="outside lower center",
+                  ncol=min(4, len(logs) + 1 + len(handles)))
+    if title:
+        figure.suptitle(title)
+    return figure
+
+
+@_styled
+def figure4(human: Mapping[str, np.ndarray], model: Mapping[str, np.ndarray], track,
+            ident_range: tuple[float, float] | None = None,
+            valid_range: tuple[float, float] | None = None,
+            bend: tuple[float, float] | None = None, margin: float | None = None,
+            labels: tuple[str, str] = ("human (S1 log)", "identified model")) -> Figure:
+    """The paper's Figure 4: (A) the track with the identification and validation
+    stretches, (B) the trajectory in one bend, human against model, (C) the lateral
+    position along the validation stretch, with the speed both were driven at.
+
+    Parameters
+    ----------
+    human, model : logs (``x``, ``y``, ``s``, ``y_cg``, ``v`` columns, SI units); the model
+        was driven with the human's speed, so speed is drawn once, as the shared input.
+    track : the road.
+    ident_range, valid_range : arc-length ranges (m) of identification and validation
+        (default: the track's markers P1→P2 and P2→P3 if it has them).
+    bend : arc-length range of the bend of panel B, m (default: the sharpest arc).
+    margin : lane margin on ``|y_cg|``, m (default: none drawn).
+    labels : legend labels of the human and the model.
+    """
+    markers = track.markers
+    if ident_range is None and {"P1", "P2"} <= set(markers):
+        ident_range = (markers["P1"], markers["P2"])
+    if valid_range is None and {"P2", "P3"} <= set(markers):
+        valid_range = (markers["P2"], markers["P3"])
+    lo, hi = bend if bend is not None else _sharpest_bend(track)
+    figure = _figure(figsize=(15, 5.2), layout="constrained")
+    grid = figure.add_gridspec(2, 3, width_ratios=[1.1, 1.0, 1.5], height_ratios=[1, 0.28])
+    ax_a = figure.add_subplot(grid[:, 0])
+    ax_b = figure.add_subplot(grid[:, 1])
+    ax_c = figure.add_subplot(grid[0, 2])
+    ax_v = figure.add_subplot(grid[1, 2], sharex=ax_c)
+
+    # A: the whole track, the stretches used, the bend of B.
+    s = np.linspace(0.0, track.length, 2000)
+    cx, cy, _, _ = track.evaluate(s)
+    ax_a.plot(cx, cy, color="0.7", lw=3.0, label="track")
+    for rng, color, name in ((ident_range, "tab:green", "identification"),
+                             (valid_range, "tab:orange", "validation")):
+        if rng is not None:
+            inside = (s >= rng[0]) & (s <= rng[1])
+            ax_a.plot(cx[inside], cy[inside], color=color, lw=1.6,
+                      label=f"{name} ({rng[0]:.0f}–{rng[1]:.0f} m)")
+    for name, position in markers.items():
+        mx, my, _, _ = track.evaluate(np.array([position]))
+        ax_a.plot(mx, my, "k.", ms=6)
+        ax_a.annotate(name, (mx[0], my[0]), xytext=(4, 4), textcoords="offset points",
+                      fontsize=8)
+    bx, by, _, _ = track.evaluate(np.linspace(lo, hi, 100))
+    ax_a.plot(bx, by, color="k", lw=1.0, label="bend of panel B")
+    ax_a.set_aspect("equal", adjustable="datalim")
+    ax_a.set_xlabel("x (m)")
+    ax_a.set_ylabel("y (m)")
+    ax_a.set_title("A: track, identification and validation stretches")
+    ax_a.legend(loc="best")
+
+    # B: one bend, both trajectories between the lane edges.
+    _track_map(ax_b, track, (lo, hi))
+    for log, label, style in ((human, labels[0], HUMAN_STYLE), (model, labels[1],
+                                                                MODEL_STYLE)):
+        mask = (log["s"] >= lo) & (log["s"] <= hi)
+        ax_b.plot(log["x"][mask], log["y"][mask], lw=1.4, label=label, **style)
+    ax_b.plot([], [], color="k", lw=0.8, label="lane edges")
+    ax_b.set_title(f"B: trajectory in one bend ({lo:.0f}–{hi:.0f} m)")
+    ax_b.legend(loc="best")
+
+    # C: lateral position along the validation stretch (the model never saw it).
+    c_lo, c_hi = valid_range if valid_range is not None else (0.0, track.length)
+    for log, label, style in ((human, labels[0], HUMAN_STYLE), (model, labels[1],
+                                                                MODEL_STYLE)):
+        mask = (log["s"] >= c_lo) & (log["s"] <= c_hi)
+        s_m, y_m = _thin(log["s"][mask], log["y_cg"][mask])
+        ax_c.plot(s_m, y_m, lw=1.0, label=label, **style)
+    handles = ax_c.get_lines()[:2]
+    if margin is not None:
+        handles = [*handles, _margin_lines(ax_c, margin)]
+    ax_c.axvspan(lo, hi, color="0.85", lw=0, zorder=0)
+    ax_c.set_ylabel("lateral offset of the CoG\ny_cg, left + (m)")
+    ax_c.set_title("C: lateral position on the validation stretch (shaded: bend of B)")
+    ax_c.legend(handles=handles, loc="upper right", ncol=len(handles))
+    ax_c.tick_params(labelbottom=False)
+    mask = (human["s"] >= c_lo) & (human["s"] <= c_hi)
+    s_v, v_v = _thin(human["s"][mask], 3.6 * np.asarray(human["v"])[mask])
+    ax_v.plot(s_v, v_v, color="0.4", lw=0.9, label="speed (given to the model)")
+    ax_v.set_ylabel("speed (km/h)")
+    ax_v.set_xlabel("distance along the track s (m)")
+    ax_v.legend(loc="lower right")
+    return figure
+
+
+def _sharpest_bend(track) -> tuple[float, float]:
     """Arc-length range of the sharpest arc with its entry and exit clothoids, m."""
     starts = track.segment_starts
     arcs = [i for i, seg in enumerate(track.segments) if seg.kind == "arc"]
     if not arcs:
         return 0.0, track.length
     i = max(arcs, key=lambda k: abs(track.segments[k].curvature_start))
-    lo = starts[max(i - 1, 0)]
-    hi = starts[min(i + 2, len(track.segments))]
-    return float(lo), float(hi)
+    return float(starts[max(i - 1, 0)]), float(starts[min(i + 2, len(track.segments))])
 
 
-def figure4(human: Mapping[str, np.ndarray], model: Mapping[str, np.ndarray], track: Track,
-            bend: tuple[float, float] | None = None,
-            labels: tuple[str, str] = ("human (S1 log)", "identified model")) -> Figure:
-    """The paper's Figure 4: trajectories in one bend and the speed profiles.
+# --------------------------------------------------------------------------- timing
+
+@_styled
+def timing_histogram(samples_us: Mapping[str, Sequence[float]],
+                     deadlines_us: Sequence[float] = (1000.0, 10000.0), *,
+                     context: str = "", sampled_every: Mapping[str, int] | None = None
+                     ) -> Figure:
+    """Step-time distributions per implementation as densities over log-spaced bins.
 
     Parameters
     ----------
-    human, model : SPEC §7 logs (``x``, ``y``, ``s``, ``y_cg``, ``v``, ``t`` columns).
-    track : the road (lane edges are drawn).
-    bend : arc-length range of the bend to show, m (default: the sharpest arc).
+    samples_us : ``{label: step times in µs}``.
+    deadlines_us : vertical lines (µs), labelled in ms.
+    context : what the title says about the run (cores, scheduling, track).
+    sampled_every : ``{label: k}`` for implementations timed on every k-th step only
+        (their density is comparable, their count is not).
+
+    Each curve integrates to 1 over log10 of the step time, so implementations with
+    different sample counts compare; N is in each legend entry.
     """
-    lo, hi = bend if bend is not None else _widest_bend(track)
-    fig, (ax_xy, ax_y, ax_v) = plt.subplots(1, 3, figsize=(15, 4.6),
-                                            gridspec_kw={"width_ratios": [1.1, 1.2, 1.2]})
-    s = np.linspace(lo, hi, 400)
-    left, right = track.lane_edges(s)
-    cx, cy, _, _ = track.evaluate(s)
-    ax_xy.plot(left[:, 0], left[:, 1], "k-", lw=1)
-    ax_xy.plot(right[:, 0], right[:, 1], "k-", lw=1)
-    ax_xy.plot(cx, cy, "k--", lw=0.6, label="lane centre")
-    for log, label, style in ((human, labels[0], "C0-"), (model, labels[1], "C3--")):
-        mask = (log["s"] >= lo) & (log["s"] <= hi)
-        ax_xy.plot(log["x"][mask], log["y"][mask], style, lw=1.6, label=label)
-        ax_y.plot(log["s"][mask], log["y_cg"][mask], style, lw=1.4, label=label)
-        ax_v.plot(log["s"], 3.6 * np.asarray(log["v"]), style, lw=1.2, label=label)
-    ax_xy.set_aspect("equal", adjustable="datalim")
-    ax_xy.set_xlabel("x (m)")
-    ax_xy.set_ylabel("y (m)")
-    ax_xy.set_title("B: trajectory in one bend")
-    ax_xy.legend(fontsize=8, loc="best")
-    margin = 0.5 * track.lane_width
-    ax_y.axhline(margin, color="k", lw=0.8)
-    ax_y.axhline(-margin, color="k", lw=0.8)
-    ax_y.set_xlabel("distance along the track (m)")
-    ax_y.set_ylabel("lateral offset of the CoG, left + (m)")
-    ax_y.set_title("lateral position in the bend (lines: lane edges)")
-    ax_v.set_xlabel("distance along the track (m)")
-    ax_v.set_ylabel("speed (km/h)")
-    ax_v.set_title("C: speed profile")
-    ax_v.legend(fontsize=8)
-    fig.tight_layout()
-    return fig
-
-
-def timing_histogram(samples_us: Mapping[str, Sequence[float]],
-                     deadlines_us: Sequence[float] = (1000.0, 10000.0)) -> Figure:
-    """Histogram of step times per implementation, µs (log scale), with deadlines."""
-    fig, ax = plt.subplots(figsize=(8, 4.2))
-    all_values = np.concatenate([np.asarray(v, dtype=float) for v in samples_us.values()])
-    all_values = all_values[all_values > 0]
-    bins = np.logspace(np.log10(all_values.min() * 0.8), np.log10(all_values.max() * 1.2), 80)
-    for name, values in samples_us.items():
-        values = np.asarray(values, dtype=float)
-        ax.hist(values, bins=bins, alpha=0.6,
-                label=f"{name} (median {np.median(values):.0f} µs)")
+    figure = _figure(figsize=(8.5, 4.4), layout="constrained")
+    ax = figure.subplots()
+    arrays = {k: np.asarray(v, dtype=float) for k, v in samples_us.items()}
+    positive = np.concatenate([a[a > 0] for a in arrays.values()])
+    edges = np.logspace(np.log10(positive.min() * 0.8), np.log10(positive.max() * 1.25), 70)
+    width_decades = np.diff(np.log10(edges))
+    sampled_every = sampled_every or {}
+    for label, values in arrays.items():
+        values = values[values > 0]
+        counts, _ = np.histogram(values, bins=edges)
+        density = counts / (values.size * width_decades)
+        note = (f", every {sampled_every[label]}th step" if sampled_every.get(label, 1) > 1
+                else "")
+        ax.stairs(density, edges, fill=True, alpha=0.45,
+                  label=f"{label}: N = {values.size}{note}, median {np.median(values):.0f} µs")
     for deadline in deadlines_us:
         ax.axvline(deadline, color="k", ls="--", lw=0.8)
-        ax.text(deadline, ax.get_ylim()[1] * 0.9, f" {deadline / 1000:g} ms", fontsize=8)
+        ax.text(deadline, 0.97, f" {deadline / 1000:g} ms", transform=ax.get_xaxis_transform(),
+                fontsize=8, va="top")
     ax.set_xscale("log")
-    ax.set_xlabel("time per MPC step (µs)")
-    ax.set_ylabel("steps")
-    ax.set_title("MPC step time on this machine, closed-loop run on meander")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    return fig
+    ax.set_xlabel("time per MPC step (µs, log scale)")
+    ax.set_ylabel("probability density\n(per decade of step time)")
+    ax.set_title("MPC step time" + (f" — {context}" if context else ""))
+    ax.legend(loc="upper left", bbox_to_anchor=(0.0, -0.18), ncol=1)
+    return figure
 
 
-def save_figure(fig: Figure, path) -> None:
-    """Save as PNG (150 dpi) and close the figure."""
-    fig.savefig(path, dpi=150)
-    plt.close(fig)
+# --------------------------------------------------------------------------- linear analysis
+
+@_styled
+def bode_figure(omega: np.ndarray, magnitude_db: np.ndarray, phase_deg: np.ndarray,
+                margins: Mapping[str, float | None], title: str = "") -> Figure:
+    """Bode diagram of a loop transfer with its gain and phase margins marked.
+
+    Parameters
+    ----------
+    omega : frequencies, rad/s.   magnitude_db, phase_deg : the loop's response.
+    margins : ``gain_margin_db`` at ``phase_crossover_rad_s`` (phase −180°) and
+        ``phase_margin_deg`` at ``gain_crossover_rad_s`` (|L| = 0 dB); ``None`` where the
+        loop has no crossover.
+    title : figure title.
+    """
+    figure = _figure(figsize=(8, 6), layout="constrained")
+    ax_m, ax_p = figure.subplots(2, 1, sharex=True)
+    ax_m.semilogx(omega, magnitude_db, color="tab:blue", label="|L(jω)|")
+    ax_p.semilogx(omega, phase_deg, color="tab:blue", label="arg L(jω)")
+    ax_m.axhline(0.0, color="k", lw=0.8, ls=":", label="0 dB")
+    # The −180° line nearest the phase curve (the phase may be unwrapped by ±360°).
+    turn = -180.0 + 360.0 * np.round((np.median(phase_deg) + 180.0) / 360.0)
+    ax_p.axhline(turn, color="k", lw=0.8, ls=":", label=f"{turn:.0f}°")
+    gm, w_pc = margins.get("gain_margin_db"), margins.get("phase_crossover_rad_s")
+    pm, w_gc = margins.get("phase_margin_deg"), margins.get("gain_crossover_rad_s")
+    if gm is not None and w_pc is not None:
+        level = float(np.interp(np.log(w_pc), np.log(omega), magnitude_db))
+        ax_m.annotate("", xy=(w_pc, 0.0), xytext=(w_pc, level),
+                      arrowprops={"arrowstyle": "<->", "color": "tab:red"})
+        ax_m.plot([w_pc], [level], "o", color="tab:red",
+                  label=f"gain margin {gm:.1f} dB at {w_pc:.2f} rad/s")
+        ax_p.axvline(w_pc, color="tab:red", lw=0.6, ls="--")
+    if pm is not None and w_gc is not None:
+        phase = float(np.interp(np.log(w_gc), np.log(omega), phase_deg))
+        ax_p.annotate("", xy=(w_gc, phase - pm), xytext=(w_gc, phase),
+                      arrowprops={"arrowstyle": "<->", "color": "tab:green"})
+        ax_p.plot([w_gc], [phase], "o", color="tab:green",
+                  label=f"phase margin {pm:.1f}° at {w_gc:.2f} rad/s")
+        ax_m.axvline(w_gc, color="tab:green", lw=0.6, ls="--")
+    ax_m.set_ylabel("magnitude (dB)")
+    ax_p.set_ylabel("phase (deg)")
+    ax_p.set_xlabel("angular frequency ω (rad/s)")
+    ax_m.legend(loc="lower left")
+    ax_p.legend(loc="lower left")
+    figure.suptitle(title or "loop transfer")
+    return figure
+
+
+@_styled
+def pole_map_figure(speeds: np.ndarray, poles: np.ndarray, v_mark: float | None = None,
+                    title: str = "") -> Figure:
+    """Root locus in the speed: the closed-loop poles over a range of speeds.
+
+    Parameters
+    ----------
+    speeds : speeds, m/s (length n).   poles : complex poles, shape (n, number of states).
+    v_mark : speed whose poles are marked, m/s.   title : figure title.
+
+    Two panels: every pole, and a zoom on the slow (dominant) ones.
+    """
+    figure = _figure(figsize=(11, 4.8), layout="constrained")
+    axes = figure.subplots(1, 2)
+    values = np.asarray(poles)
+    colour = np.repeat(np.asarray(speeds, dtype=float), values.shape[1])
+    slow = values[np.abs(values.real) < 15.0]
+    for ax, zoom in zip(axes, (False, True), strict=True):
+        points = ax.scatter(values.real.ravel(), values.imag.ravel(), c=colour, s=9,
+                            cmap="viridis", label="poles over speed")
+        if v_mark is not None:
+            marked = values[int(np.argmin(np.abs(np.asarray(speeds) - v_mark)))]
+            ax.plot(marked.real, marked.imag, "x", color="tab:red", ms=7,
+                    label=f"poles at {v_mark:.1f} m/s")
+        ax.axvline(0.0, color="k", lw=0.8)
+        ax.set_xlabel("real part (1/s)")
+        ax.set_ylabel("imaginary part (rad/s)")
+        if zoom and slow.size:
+            ax.set_xlim(min(slow.real.min() * 1.1, -0.5), max(0.5, slow.real.max() + 0.5))
+            ax.set_ylim(min(slow.imag.min() * 1.1, -1.0), max(slow.imag.max() * 1.1, 1.0))
+            ax.set_title("slow poles (|Re| < 15 1/s)")
+        else:
+            ax.set_title("all poles")
+    axes[0].legend(loc="upper left")
+    figure.colorbar(points, ax=axes, label="speed v (m/s)")
+    figure.suptitle(title or "closed-loop poles over speed (root locus in v)")
+    return figure
+
+
+@_styled
+def bend_response_figure(t: np.ndarray, responses: Mapping[str, np.ndarray],
+                         steady: Mapping[str, float], units: Mapping[str, str],
+                         title: str = "") -> Figure:
+    """Response of the closed loop to a bend entry (a step in curvature at t = 0).
+
+    Parameters
+    ----------
+    t : time, s.   responses : ``{signal: values}``.   steady : ``{signal: final value}``
+    (drawn dashed).   units : ``{signal: axis label with unit}``.   title : figure title.
+    """
+    figure = _figure(figsize=(8, 2.2 * len(responses) + 0.6), layout="constrained")
+    axes = np.atleast_1d(figure.subplots(len(responses), 1, sharex=True))
+    for ax, (name, values) in zip(axes, responses.items(), strict=True):
+        ax.plot(t, values, color="tab:blue", label="response")
+        if name in steady:
+            ax.axhline(steady[name], color="k", ls="--", lw=0.8,
+                       label=f"steady state {steady[name]:.4g}")
+        ax.set_ylabel(units.get(name, name))
+        ax.legend(loc="lower right")
+    axes[-1].set_xlabel("time after the bend entry t (s)")
+    figure.suptitle(title or "bend entry")
+    return figure
+
+
+# --------------------------------------------------------------------------- identification
+
+_OUTPUT_LABELS = {"gamma_d": ("driver torque γ_d", "γ_d (N·m)"),
+                  "delta_sw": ("steering-wheel angle δ", "δ (rad)")}
+
+
+@_styled
+def identification_fit_figure(segments: Sequence[Any], outputs: Sequence[str],
+                              fit: Mapping[str, Mapping[str, Mapping[str, float]]]) -> Figure:
+    """Measured against simulated outputs on each segment of one log.
+
+    Parameters
+    ----------
+    segments : objects with ``kind``, ``t`` (s), ``measured`` and ``simulated`` dicts.
+    outputs : fitted columns (``gamma_d``, ``delta_sw``).
+    fit : ``fit[kind][output]`` metrics (``fit_percent``, ``r2``, ``vaf``).
+    """
+    figure = _figure(figsize=(11, 3.0 * len(outputs) + 0.5), layout="constrained")
+    axes = figure.subplots(len(outputs), len(segments), squeeze=False)
+    for col, segment in enumerate(segments):
+        for row, output in enumerate(outputs):
+            ax = axes[row, col]
+            name, ylabel = _OUTPUT_LABELS.get(output, (output, output))
+            t, measured, simulated = _thin(segment.t, segment.measured[output],
+                                           segment.simulated[output])
+            ax.plot(t, measured, lw=0.7, color="0.3", label="measured")
+            ax.plot(t, simulated, lw=0.7, color="tab:red", label="model (simulated)")
+            m = fit[segment.kind][output]
+            ax.set_title(f"{segment.kind}: {name} — fit {m['fit_percent']:.1f} % "
+                         f"(1 − R² = {1 - m['r2']:.2e})")
+            ax.set_ylabel(ylabel)
+            ax.set_xlabel("time t (s)")
+    handles = axes[0, 0].get_lines()[:2]
+    figure.legend(handles=handles, loc="outside lower center", ncol=2)
+    return figure
+
+
+@_styled
+def residual_figure(lags_s: np.ndarray, autocorrelation: Mapping[str, np.ndarray],
+                    cross: Mapping[str, Mapping[str, np.ndarray]], band: float) -> Figure:
+    """Residual tests of an identification: autocorrelation of each output's residual and
+    its cross-correlation with each input, with the 95 % band of a white residual.
+
+    Parameters
+    ----------
+    lags_s : lags, s.   autocorrelation : ``{output: values}`` (normalised, 1 at lag 0).
+    cross : ``{output: {input: values}}`` (normalised).   band : half-width of the band.
+    """
+    outputs = list(autocorrelation)
+    figure = _figure(figsize=(11, 2.7 * len(outputs) + 0.6), layout="constrained")
+    axes = figure.subplots(len(outputs), 2, squeeze=False)
+    for row, output in enumerate(outputs):
+        auto_ax, cross_ax = axes[row]
+        auto_ax.plot(lags_s, autocorrelation[output], color="tab:blue", lw=0.9)
+        auto_ax.set_title(f"{output} residual: autocorrelation")
+        auto_ax.set_ylabel(f"autocorrelation of\nε_{output} (–)")
+        for name, values in cross[output].items():
+            cross_ax.plot(lags_s, values, lw=0.9, label=name)
+        cross_ax.set_title(f"{output} residual × inputs: cross-correlation")
+        cross_ax.set_ylabel(f"cross-correlation\nε_{output} × input (–)")
+        cross_ax.legend(ncol=max(1, len(cross[output])), loc="upper right")
+        for ax in (auto_ax, cross_ax):
+            ax.axhspan(-band, band, color="tab:green", alpha=0.2, lw=0)
+            ax.axhline(0.0, color="0.5", lw=0.5)
+            ax.set_xlabel("lag (s)")
+    figure.suptitle(f"identification residuals (green band: ±{band:.3f}, 95 % for a white "
+                    "residual)")
+    return figure
+
+
+# --------------------------------------------------------------------------- output
+
+def figure_png(figure: Figure, dpi: int = 110) -> bytes:
+    """The figure as PNG bytes (for callers that write files atomically)."""
+    buffer = io.BytesIO()
+    figure.savefig(buffer, format="png", dpi=dpi)
+    return buffer.getvalue()
+
+
+def save_figure(figure: Figure, path: str | Path, dpi: int = 130) -> None:
+    """Write the figure as a PNG file atomically (nothing left behind on failure)."""
+    from mpc_share._atomic import write_files
+
+    write_files({Path(path): figure_png(figure, dpi)})

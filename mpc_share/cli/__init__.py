@@ -10,6 +10,7 @@ from __future__ import annotations
 import importlib
 import os
 import sys
+import warnings
 
 import typer
 
@@ -29,11 +30,62 @@ __all__ = ["app", "main"]
 
 app = typer.Typer(
     name="mpc-share",
-    add_completion=False,
+    add_completion=True,  # --install-completion / --show-completion (bash, zsh, fish, pwsh)
     no_args_is_help=True,
     pretty_exceptions_enable=False,
+    # Inherited by every command's context: -h works everywhere.
+    context_settings={"help_option_names": ["-h", "--help"]},
     help="Shared steering control: driver model, identification, shared-control MPC, C export.",
 )
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("mpc-share")
+    except PackageNotFoundError:  # running from a source tree that was never installed
+        return "unknown (not installed)"
+
+
+def _print_version(value: bool) -> None:
+    if value:
+        print(f"mpc-share {_version()}")
+        raise typer.Exit(0)
+
+
+@app.callback()
+def _root(
+    version: bool = typer.Option(False, "--version", callback=_print_version, is_eager=True,
+                                 help="print the version and exit"),
+) -> None:
+    """Shared steering control: driver model, identification, shared-control MPC, C export."""
+
+
+def _hide_flag_types() -> None:
+    """Show no value type after a flag in the help.
+
+    Typer's rich help prints the type of every option in its own column, ``<bool>`` for
+    flags that take no value (its plain formatter skips flags; the rich one does not).
+    """
+    try:
+        from typer.core import TyperOption
+    except ImportError:  # pragma: no cover - a Typer without this class
+        return
+    original = TyperOption.display_type_rich
+    if getattr(original, "_hides_flags", False):
+        return
+
+    def display_type_rich(self, ctx):  # noqa: ANN001, ANN202 - Typer's own signature
+        if getattr(self, "is_flag", False) and not getattr(self, "count", False):
+            return None
+        return original(self, ctx)
+
+    display_type_rich._hides_flags = True  # type: ignore[attr-defined]
+    TyperOption.display_type_rich = display_type_rich  # type: ignore[method-assign]
+
+
+_hide_flag_types()
 
 # One module per command, each with ``register(app)``; imported lazily in main() so that
 # ``--help`` stays fast (heavy imports live inside the command functions).
@@ -42,6 +94,8 @@ COMMAND_MODULES = ("simulate", "identify", "analyze", "compare", "bench", "expor
 
 
 def _register_commands() -> None:
+    if app.registered_commands:  # main() may run many times in one process (tests)
+        return
     for name in COMMAND_MODULES:
         try:
             module = importlib.import_module(f"mpc_share.cli._{name}")
@@ -63,10 +117,14 @@ def _bad_input_types() -> tuple[type[BaseException], ...]:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the CLI; returns (and exits with) the SPEC §11 exit code."""
+    from mpc_share.cli._common import set_verbosity
+
     _register_commands()
     args = sys.argv[1:] if argv is None else argv
+    set_verbosity()  # each command sets its own level; start from the normal one
     try:
-        code = app(args=args, prog_name="mpc-share", standalone_mode=False)
+        with warnings.catch_warnings():  # -q silences warnings for this command only
+            code = app(args=args, prog_name="mpc-share", standalone_mode=False)
     except NoArgsIsHelpError:
         code = 0  # the help text has been printed
     except UsageError as exc:

@@ -1,4 +1,15 @@
-"""Option parsing shared by the commands: speeds, output paths, one-line errors."""
+"""Option parsing shared by the commands: speeds, output paths, verbosity, one-line errors.
+
+Conventions every command follows (the CLI page of the docs states them for users):
+
+- ``-o/--out FILE`` names a single output file; ``--out-dir DIR`` names a folder the
+  command fills (``--out`` is still accepted there, it was the old spelling);
+- ``--plot FILE.png`` draws one figure, ``--plots DIR`` a folder of figures;
+- ``-q/--quiet``: nothing on stdout or stderr but errors and the machine output asked for
+  with ``--json``; ``-v/--verbose``: progress also when stderr is not a terminal, and
+  details (timings, solver output);
+- ``--json`` prints one JSON object on stdout; human status lines go to stderr.
+"""
 
 from __future__ import annotations
 
@@ -9,9 +20,10 @@ from typing import Annotated, Any, NoReturn
 
 import typer
 
-__all__ = ["fail", "resolve_speed", "check_output", "print_json", "status", "Progress",
+__all__ = ["fail", "resolve_speed", "check_output", "check_plot_file", "check_plot_dir",
+           "print_json", "status", "detail", "Progress", "set_verbosity", "verbosity",
            "DriverOption", "VehicleOption", "TrackOption", "SpeedOption", "SpeedKmhOption",
-           "JsonOption"]
+           "JsonOption", "QuietOption", "VerboseOption", "PlotFileOption", "PlotDirOption"]
 
 # Options shared by several commands (SPEC §11 "common options").
 DriverOption = Annotated[str, typer.Option(
@@ -21,6 +33,19 @@ TrackOption = Annotated[str, typer.Option(help="meander|highway|distraction|FILE
 SpeedOption = Annotated[float | None, typer.Option(help="speed, m/s")]
 SpeedKmhOption = Annotated[float | None, typer.Option(help="speed, km/h")]
 JsonOption = Annotated[bool, typer.Option("--json", help="machine output (JSON) on stdout")]
+QuietOption = Annotated[bool, typer.Option(
+    "--quiet", "-q", help="print nothing but errors (and the --json output if asked)")]
+VerboseOption = Annotated[bool, typer.Option(
+    "--verbose", "-v", help="progress even when not on a terminal, and details")]
+PlotFileOption = Annotated[Path | None, typer.Option(
+    "--plot", help="write the figure to this PNG file")]
+PlotDirOption = Annotated[Path | None, typer.Option(
+    "--plots", help="folder for the PNG figures (created if missing)")]
+
+# Output level of the running command: -1 quiet, 0 normal, 1 verbose. Set once per command
+# by set_verbosity(); module state because status lines come from deep inside the library
+# through callbacks that do not know the command's flags.
+_LEVEL = 0
 
 LOG_SUFFIXES = (".csv", ".parquet")
 
@@ -42,16 +67,54 @@ def resolve_speed(speed: float | None, speed_kmh: float | None, default: float) 
     return float(value)
 
 
-def check_output(path: Path | None, suffixes: tuple[str, ...] = LOG_SUFFIXES) -> None:
+def set_verbosity(quiet: bool = False, verbose: bool = False) -> None:
+    """Set the output level of the running command (``-q`` wins over ``-v``).
+
+    Quiet also silences Python warnings (the command's own warnings are printed through
+    :func:`status`, which is silent then); otherwise a warning prints as one line
+    ``warning: message`` on stderr instead of Python's two-line source excerpt.
+    """
+    import warnings
+
+    global _LEVEL
+    _LEVEL = -1 if quiet else (1 if verbose else 0)
+    if quiet:
+        warnings.simplefilter("ignore")
+    else:
+        warnings.showwarning = _one_line_warning
+
+
+def _one_line_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    print(f"warning: {' '.join(str(message).split())}", file=sys.stderr)
+
+
+def verbosity() -> int:
+    """-1 quiet, 0 normal, 1 verbose."""
+    return _LEVEL
+
+
+def check_output(path: Path | None, suffixes: tuple[str, ...] = LOG_SUFFIXES,
+                 option: str = "--out") -> None:
     """Refuse an output path with a wrong extension or a missing folder, before any work."""
     if path is None:
         return
     if path.suffix.lower() not in suffixes:
-        fail(f"--out {path}: extension must be one of {', '.join(suffixes)}")
+        fail(f"{option} {path}: extension must be one of {', '.join(suffixes)}")
     if not path.parent.exists() and str(path.parent) not in ("", "."):
-        fail(f"--out {path}: folder {path.parent} does not exist")
+        fail(f"{option} {path}: folder {path.parent} does not exist")
     if path.is_dir():
-        fail(f"--out {path} is a folder")
+        fail(f"{option} {path} is a folder")
+
+
+def check_plot_file(path: Path | None) -> None:
+    """``--plot FILE``: a ``.png`` in an existing folder."""
+    check_output(path, (".png",), "--plot")
+
+
+def check_plot_dir(path: Path | None, option: str = "--plots") -> None:
+    """``--plots DIR``: a folder, or a path that can become one."""
+    if path is not None and path.exists() and not path.is_dir():
+        fail(f"{option} {path} exists and is not a folder")
 
 
 def print_json(data: Any) -> None:
@@ -60,29 +123,41 @@ def print_json(data: Any) -> None:
 
 
 def status(message: str, quiet: bool = False) -> None:
-    """Human progress/status line on stderr (stdout stays machine-readable)."""
-    if not quiet:
-        print(message, file=sys.stderr)
+    """Human progress/status line on stderr (stdout stays machine-readable); silent with
+    ``quiet`` or under ``-q``."""
+    if not quiet and _LEVEL >= 0:
+        print(message, file=sys.stderr, flush=True)
+
+
+def detail(message: str) -> None:
+    """A line on stderr shown only under ``-v``."""
+    if _LEVEL > 0:
+        print(message, file=sys.stderr, flush=True)
 
 
 class Progress:
-    """A single updating progress line on stderr (only when stderr is a terminal)."""
+    """One updating progress line on stderr when it is a terminal; under ``-v`` on a pipe,
+    a line every 10 %."""
 
     def __init__(self, label: str, quiet: bool = False) -> None:
         self.label = label
-        self.enabled = not quiet and sys.stderr.isatty()
+        visible = not quiet and _LEVEL >= 0
+        self.live = visible and sys.stderr.isatty()
+        self.lines = visible and not self.live and _LEVEL > 0
         self._last = -1
 
     def __call__(self, fraction: float) -> None:
-        if not self.enabled:
-            return
         percent = int(100 * min(max(fraction, 0.0), 1.0))
-        if percent != self._last:
-            self._last = percent
+        if percent == self._last:
+            return
+        if self.live:
             bar = "#" * (percent // 4)
             print(f"\r{self.label} [{bar:<25}] {percent:3d}%", end="", file=sys.stderr,
                   flush=True)
+        elif self.lines and percent // 10 != self._last // 10:
+            print(f"{self.label}: {percent:3d}%", file=sys.stderr, flush=True)
+        self._last = percent
 
     def done(self) -> None:
-        if self.enabled:
+        if self.live:
             print(file=sys.stderr)

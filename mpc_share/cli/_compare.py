@@ -7,9 +7,20 @@ from typing import Annotated
 
 import typer
 
-from mpc_share.cli._common import fail, print_json, status
+from mpc_share.cli._common import (
+    PlotDirOption,
+    QuietOption,
+    VerboseOption,
+    check_plot_dir,
+    fail,
+    print_json,
+    set_verbosity,
+    status,
+)
 
 SCENARIO_KINDS = ("nominal", "distraction", "gust", "mismatch")
+# Scenarios with their own track and driver (the README's distraction-arc).
+NAMED_SCENARIOS = ("distraction-arc",)
 
 
 def _split(text: str, option: str, allowed: tuple[str, ...] | None = None) -> list[str]:
@@ -32,26 +43,33 @@ def register(app: typer.Typer) -> None:
         tracks: Annotated[str, typer.Option(help="comma-separated tracks (names or TOML)")]
         = "meander,highway",
         scenarios: Annotated[str, typer.Option(
-            help="comma-separated scenario kinds: nominal,distraction,gust,mismatch")]
+            help="comma-separated: kinds run on each --tracks (nominal, distraction, gust, "
+                 "mismatch) and built-in scenarios with their own track (distraction-arc: "
+                 "200 m straight, left arc R = 120 m, 60 km/h, paper:S4, visual input "
+                 "frozen 3 s from t = 10 s, 30 s)")]
         = ",".join(SCENARIO_KINDS),
         modes: Annotated[str, typer.Option(help="comma-separated assist modes")]
         = "none,mpc-disturbance,mpc-partner",
-        driver: Annotated[str, typer.Option(
-            help="nominal driver: simulated and inside the controller")] = "paper:S1",
+        driver: Annotated[str | None, typer.Option(
+            help="nominal driver, simulated and inside the controller (default: paper:S1, "
+                 "and paper:S4 for distraction-arc)")] = None,
         mismatch_driver: Annotated[str, typer.Option(
             help="simulated driver of the mismatch scenario")] = "paper:S4",
         vehicle: Annotated[str, typer.Option(help="default|FILE.toml")] = "default",
         assist_max: Annotated[float | None, typer.Option(help="assist torque limit, N·m")]
         = None,
         mpc_settings: Annotated[Path | None, typer.Option(help="MPC settings TOML")] = None,
-        plots: Annotated[Path | None, typer.Option(
-            help="folder for the plots (y_cg, gamma_d, gamma_a over distance)")] = None,
-        markdown: Annotated[bool, typer.Option(help="print Markdown tables")] = False,
+        plots: PlotDirOption = None,
+        markdown: Annotated[bool, typer.Option("--markdown", help="print Markdown tables")]
+        = False,
         json_output: Annotated[bool, typer.Option("--json", help="print JSON")] = False,
-        quiet: Annotated[bool, typer.Option(help="no progress output")] = False,
+        quiet: QuietOption = False,
+        verbose: VerboseOption = False,
     ) -> None:
-        """Run none / mpc-disturbance / mpc-partner on each scenario; print SPEC §10 metrics."""
+        """Run none / mpc-disturbance / mpc-partner on each scenario; print the closed-loop
+        metrics side by side (--plots DIR: one figure per scenario over time)."""
         from mpc_share.experiments._scenarios import (
+            builtin_scenario,
             compare,
             format_table,
             outcomes_to_json,
@@ -60,16 +78,19 @@ def register(app: typer.Typer) -> None:
         )
         from mpc_share.mpc import ASSIST_MODES, MPCSettings
         from mpc_share.params import load_driver, load_vehicle
-        from mpc_share.road._track import load_track
+        from mpc_share.road import load_track
 
-        track_list = _split(tracks, "--tracks")
-        kinds = _split(scenarios, "--scenarios", SCENARIO_KINDS)
+        set_verbosity(quiet, verbose)
+        names = _split(scenarios, "--scenarios", SCENARIO_KINDS + NAMED_SCENARIOS)
+        kinds = [n for n in names if n in SCENARIO_KINDS]
+        named = [n for n in names if n in NAMED_SCENARIOS]
+        track_list = _split(tracks, "--tracks") if kinds else []
         mode_list = _split(modes, "--modes", tuple(ASSIST_MODES))
-        if plots is not None and plots.exists() and not plots.is_dir():
-            fail(f"--plots {plots} exists and is not a folder")
+        check_plot_dir(plots)
         for name in track_list:
             load_track(name)  # bad names fail here, before any simulation
-        load_driver(driver)
+        if driver is not None:
+            load_driver(driver)
         load_driver(mismatch_driver)
         veh = load_vehicle(vehicle)
         settings = MPCSettings.from_toml(mpc_settings) if mpc_settings else MPCSettings()
@@ -78,16 +99,19 @@ def register(app: typer.Typer) -> None:
                 fail(f"--assist-max must be > 0 N·m, got {assist_max:g}")
             settings = settings.replace(gamma_a_max=assist_max)
 
-        selected = [sc for sc in standard_scenarios(track_list, driver, mismatch_driver)
-                    if sc.name.split("/")[-1] in kinds]
+        selected = [builtin_scenario(name, driver) for name in named]
+        selected += [sc for sc in standard_scenarios(track_list, driver or "paper:S1",
+                                                     mismatch_driver)
+                     if sc.name.split("/")[-1] in kinds]
         outcomes = compare(selected, mode_list, settings=settings, vehicle=veh,
-                           progress=lambda text: status(f"running {text}", quiet or json_output))
+                           progress=lambda text: status(f"running {text}", json_output))
         written = plot_outcomes(outcomes, plots, veh) if plots is not None else []
         if json_output:
             data = outcomes_to_json(outcomes, settings)
             data["plots"] = [str(p) for p in written]
             print_json(data)
             return
-        print(format_table(outcomes, markdown=markdown), end="")
+        if not quiet:
+            print(format_table(outcomes, markdown=markdown), end="")
         for path in written:
-            status(f"plot written to {path}", quiet)
+            status(f"plot written to {path}")

@@ -24,9 +24,11 @@ from mpc_share.experiments._demo import (
     run_demo,
 )
 from mpc_share.experiments._scenarios import (
+    BUILTIN_SCENARIOS,
     MeasurementRecorder,
     Outcome,
     Scenario,
+    builtin_scenario,
     compare,
     distraction_scenario,
     format_table,
@@ -42,6 +44,8 @@ __all__ = [
     "Outcome",
     "standard_scenarios",
     "distraction_scenario",
+    "builtin_scenario",
+    "BUILTIN_SCENARIOS",
     "run_scenario",
     "compare",
     "format_table",

@@ -29,6 +29,8 @@ __all__ = [
     "Outcome",
     "standard_scenarios",
     "distraction_scenario",
+    "builtin_scenario",
+    "BUILTIN_SCENARIOS",
     "run_scenario",
     "compare",
     "format_table",
@@ -82,10 +84,28 @@ class Outcome:
 
 
 def distraction_scenario(driver: str = "paper:S4") -> Scenario:
-    """The scenario of the issue's "Done means": 200 m straight, then a left arc of R = 120 m,
-    60 km/h, visual inputs frozen 3 s from t = 10 s (just before the arc), 30 s."""
+    """The distraction-arc scenario: 200 m straight, then a left arc of R = 120 m, 60 km/h,
+    visual inputs frozen 3 s from t = 10 s (just before the arc), 30 s simulated (the
+    car is then well into the arc; the README's figures are over these 30 s)."""
     return Scenario("distraction-arc", "distraction", 60 / 3.6, driver, driver,
                     distractions=(Distraction(10.0, 3.0),), duration=30.0)
+
+
+# Scenarios that carry their own track and driver (``mpc-share compare --scenarios NAME``).
+BUILTIN_SCENARIOS: dict[str, Callable[[str], Scenario]] = {
+    "distraction-arc": distraction_scenario,
+}
+# Their default simulated driver (also the controller's model).
+BUILTIN_DRIVERS = {"distraction-arc": "paper:S4"}
+
+
+def builtin_scenario(name: str, driver: str | None = None) -> Scenario:
+    """A built-in scenario by name (see :data:`BUILTIN_SCENARIOS`), optionally with
+    another driver (simulated and inside the controller)."""
+    if name not in BUILTIN_SCENARIOS:
+        raise ValueError(f"unknown scenario {name!r}: choose from "
+                         f"{', '.join(BUILTIN_SCENARIOS)}")
+    return BUILTIN_SCENARIOS[name](driver or BUILTIN_DRIVERS[name])
 
 
 def standard_scenarios(tracks: Sequence[str] = ("meander", "highway"),
@@ -232,16 +252,13 @@ def outcomes_to_json(outcomes: Sequence[Outcome], settings: MPCSettings | None =
 
 def plot_outcomes(outcomes: Sequence[Outcome], folder: str | Path,
                   vehicle: VehicleParams | None = None) -> list[Path]:
-    """One PNG per scenario: ``y_cg``, ``gamma_d`` and ``gamma_a`` over distance, per mode.
+    """One PNG per scenario: ``y_cg``, ``gamma_d`` and ``gamma_a`` over time, per mode.
 
-    The dashed lines are the lane margin ``±(lane_width − width)/2`` of ``vehicle``
-    (default vehicle if ``None``). Returns the paths written
-    (``<folder>/<scenario name with / as _>.png``).
+    Events are shaded, the lane margin ``±(lane_width − width)/2`` of ``vehicle`` (default
+    vehicle if ``None``) is drawn and named, and a strip shows the road curvature. Returns
+    the paths written (``<folder>/<scenario name with / as _>.png``), atomically.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from mpc_share.plotting import comparison_figure, save_figure
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
@@ -250,24 +267,12 @@ def plot_outcomes(outcomes: Sequence[Outcome], folder: str | Path,
         sc = next(iter(by_mode.values())).scenario
         track = load_track(sc.track)
         margin = lane_half_margin(track.lane_width, (vehicle or VehicleParams()).width)
-        fig, axes = plt.subplots(3, 1, figsize=(10, 7.5), sharex=True)
-        for mode, outcome in by_mode.items():
-            log = outcome.result.log
-            for ax, key in zip(axes, ("y_cg", "gamma_d", "gamma_a"), strict=True):
-                ax.plot(log["s"], log[key], label=mode, linewidth=1.0)
-        for sign in (1, -1):
-            axes[0].axhline(sign * margin, color="k", linestyle="--", linewidth=0.8)
-        for ax, label in zip(axes, ("y_cg [m]", "gamma_d [N·m]", "gamma_a [N·m]"),
-                             strict=True):
-            ax.set_ylabel(label)
-            ax.grid(True, alpha=0.3)
-        axes[0].legend(loc="upper right", fontsize="small")
-        axes[0].set_title(f"{name} (driver {sc.driver}, model {sc.controller_driver})")
-        axes[-1].set_xlabel("distance along the track s [m]")
-        fig.tight_layout()
+        title = (f"{name}: driver {sc.driver}, controller model {sc.controller_driver}, "
+                 f"{sc.speed * 3.6:.0f} km/h on {track.name}")
+        figure = comparison_figure({mode: o.result.log for mode, o in by_mode.items()},
+                                   margin, (*sc.distractions, *sc.gusts), title)
         path = folder / f"{name.replace('/', '_')}.png"
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
+        save_figure(figure, path)
         paths.append(path)
     return paths
 

@@ -10,7 +10,6 @@ residual) and returns the PNG bytes, so that a caller can write them atomically.
 
 from __future__ import annotations
 
-import io
 import math
 
 import numpy as np
@@ -21,10 +20,7 @@ from mpc_share.params import DRIVER_UNITS
 
 __all__ = ["format_report", "render_plots"]
 
-_OUTPUT_LABELS = {"gamma_d": ("driver torque gamma_d", "N·m"),
-                  "delta_sw": ("steering-wheel angle delta_sw", "rad")}
 _MAX_LAG_S = 1.0
-_MAX_POINTS = 3000  # samples drawn per line (a PNG cannot show more)
 
 
 def _number(value: float | None, digits: int = 4) -> str:
@@ -66,12 +62,14 @@ def format_report(result: IdentResult) -> str:
                  r[3].rjust(widths[3]), r[4].ljust(widths[4]), r[5]]
         lines.append("  ".join(cells).rstrip())
     lines.append("")
-    lines.append(f"{'fit':<30}{'NRMSE fit %':>12}{'R²':>9}{'VAF %':>9}")
+    # Good fits all round R² to 1.000 and VAF to 100.0: 1 − R² in scientific notation and
+    # VAF to 5 significant digits keep two fits apart.
+    lines.append(f"{'fit':<30}{'NRMSE fit %':>12}{'1 − R²':>10}{'VAF %':>9}")
     for segment in ("identification", "validation"):
         for output, metrics in result.fit.get(segment, {}).items():
             label = f"{output} ({segment})"
-            lines.append(f"{label:<30}{metrics['fit_percent']:>12.1f}{metrics['r2']:>9.3f}"
-                         f"{metrics['vaf']:>9.1f}")
+            lines.append(f"{label:<30}{metrics['fit_percent']:>12.2f}"
+                         f"{1 - metrics['r2']:>10.2e}{metrics['vaf']:>9.5g}")
     if not result.fit.get("validation"):
         lines.append("(no validation segment)")
     lines.append("")
@@ -96,67 +94,24 @@ def render_plots(result: IdentResult, log_index: int = 0) -> dict[str, bytes]:
     dict of str to bytes
         ``{"fit": PNG, "residuals": PNG}``.
     """
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
+    from mpc_share.plotting import figure_png, identification_fit_figure, residual_figure
 
     segments = [s for s in result.segments if s.log_index == log_index]
-    outputs = result.outputs
-    figure = Figure(figsize=(11, 3.0 * len(outputs)))
-    FigureCanvasAgg(figure)
-    axes = figure.subplots(len(outputs), len(segments), squeeze=False)
-    figure.subplots_adjust(left=0.07, right=0.98, top=0.93, bottom=0.1, hspace=0.45,
-                           wspace=0.18)
-    for col, segment in enumerate(segments):
-        for row, output in enumerate(outputs):
-            ax = axes[row, col]
-            label, unit = _OUTPUT_LABELS[output]
-            every = slice(None, None, max(1, segment.t.size // _MAX_POINTS))
-            ax.plot(segment.t[every], segment.measured[output][every], lw=0.7, color="0.3",
-                    label="measured")
-            ax.plot(segment.t[every], segment.simulated[output][every], lw=0.7,
-                    color="tab:red", label="model (simulated)")
-            metrics = result.fit[segment.kind][output]
-            ax.set_title(f"{segment.kind}: {label} — fit {metrics['fit_percent']:.1f} %",
-                         fontsize=9)
-            ax.set_ylabel(unit)
-            ax.set_xlabel("t (s)")
-            ax.grid(alpha=0.3)
-            if row == 0 and col == 0:
-                ax.legend(fontsize=8, loc="upper right")
-    fit_png = _png(figure)
+    fit_png = figure_png(identification_fit_figure(segments, result.outputs, result.fit), 80)
 
     ident = next(s for s in segments if s.kind == "identification")
     inputs = [c for c in ("theta_near", "theta_far", "gamma_s", "v") if c in ident.inputs]
     n = ident.t.size
     dt = float(np.median(np.diff(ident.t)))
     max_lag = int(min(_MAX_LAG_S / dt, n // 4))
-    band = confidence_band(n)
-    figure = Figure(figsize=(11, 2.6 * len(outputs)))
-    FigureCanvasAgg(figure)
-    axes = figure.subplots(len(outputs), 2, squeeze=False)
-    figure.subplots_adjust(left=0.06, right=0.99, top=0.86, bottom=0.14, hspace=0.6,
-                           wspace=0.15)
-    for row, output in enumerate(outputs):
+    auto: dict[str, np.ndarray] = {}
+    cross: dict[str, dict[str, np.ndarray]] = {}
+    lags_s = np.zeros(0)
+    for output in result.outputs:
         residual = ident.measured[output] - ident.simulated[output]
-        lags, values = correlation(residual, max_lag=max_lag)
-        auto, cross = axes[row]
-        auto.plot(lags * dt, values, lw=0.8, color="tab:blue")
-        auto.set_title(f"{output} residual: autocorrelation", fontsize=8)
-        for name in inputs:
-            lags_x, values_x = correlation(residual, ident.inputs[name], max_lag=max_lag)
-            cross.plot(lags_x * dt, values_x, lw=0.8, label=name)
-        cross.set_title(f"{output} residual × inputs: cross-correlation", fontsize=8)
-        cross.legend(fontsize=7, ncol=len(inputs), loc="upper right")
-        for ax in (auto, cross):
-            ax.axhspan(-band, band, color="tab:green", alpha=0.2, lw=0)
-            ax.axhline(0.0, color="0.5", lw=0.5)
-            ax.set_xlabel("lag (s)")
-            ax.grid(alpha=0.3)
-    figure.suptitle("identification residuals (band: 95 % for a white residual)", fontsize=9)
-    return {"fit": fit_png, "residuals": _png(figure)}
-
-
-def _png(figure) -> bytes:
-    buffer = io.BytesIO()
-    figure.savefig(buffer, format="png", dpi=80)
-    return buffer.getvalue()
+        lags, auto[output] = correlation(residual, max_lag=max_lag)
+        lags_s = lags * dt
+        cross[output] = {name: correlation(residual, ident.inputs[name], max_lag=max_lag)[1]
+                         for name in inputs}
+    residual_png = figure_png(residual_figure(lags_s, auto, cross, confidence_band(n)), 80)
+    return {"fit": fit_png, "residuals": residual_png}
