@@ -34,6 +34,7 @@ __all__ = [
     "bode_figure",
     "pole_map_figure",
     "bend_response_figure",
+    "analysis_figures",
     "identification_fit_figure",
     "residual_figure",
     "save_figure",
@@ -155,8 +156,10 @@ def simulation_figure(log: Mapping[str, np.ndarray], track, margin: float,
     t = np.asarray(log["t"])
     _track_map(ax_map, track, (float(np.min(log["s"])), float(np.max(log["s"]))))
     x, y = _thin(log["x"], log["y"])
-    ax_map.plot(x, y, color="tab:blue", lw=1.4, label="path of the CoG")
-    ax_map.plot(x[0], y[0], "o", color="tab:blue", ms=4, label="start")
+    (path_line,) = ax_map.plot(x, y, color="tab:blue", lw=1.4, label="path of the CoG")
+    ax_map.plot(x[0], y[0], "o", color="tab:blue", ms=4)
+    ax_map.annotate("start", (x[0], y[0]), xytext=(4, 6), textcoords="offset points",
+                    fontsize=8)
     for event in events:
         kind, _ = _event_label(event)
         inside = (t >= event.t0) & (t <= event.t0 + event.duration)
@@ -167,19 +170,19 @@ def simulation_figure(log: Mapping[str, np.ndarray], track, margin: float,
     _shade_events(ax_tq, events)
     _shade_events(ax_rho, events)
     ty, y_cg = _thin(t, log["y_cg"])
-    ax_y.plot(ty, y_cg, color="tab:blue", label="y_cg")
+    ax_y.plot(ty, y_cg, color="tab:blue")
     margin_handle = _margin_lines(ax_y, margin)
     ax_y.set_ylabel("lateral offset of the CoG\ny_cg, left + (m)")
     ax_y.set_title("lateral position")
     tt, gamma_d, gamma_a = _thin(t, log["gamma_d"], log.get("gamma_a", np.zeros_like(t)))
-    ax_tq.plot(tt, gamma_d, color="tab:red", label="driver torque γ_d")
-    ax_tq.plot(tt, gamma_a, color="tab:green", label="assist torque γ_a")
+    torque_lines = [*ax_tq.plot(tt, gamma_d, color="tab:red", label="driver torque γ_d"),
+                    *ax_tq.plot(tt, gamma_a, color="tab:green", label="assist torque γ_a")]
     ax_tq.set_ylabel("torque at the wheel (N·m)")
     ax_tq.set_title("steering torques")
     _curvature_strip(ax_rho, t, np.asarray(log["rho"]))
     for ax in (ax_y, ax_tq):
         ax.tick_params(labelbottom=False)
-    lines = [ax_map.get_lines()[-2], ax_y.get_lines()[0], *ax_tq.get_lines()]
+    lines = [path_line, *torque_lines]
     figure.legend(handles=[*lines, margin_handle, *handles], loc="outside lower center",
                   ncol=min(6, len(lines) + 1 + len(handles)))
     if title:
@@ -484,6 +487,75 @@ def bend_response_figure(t: np.ndarray, responses: Mapping[str, np.ndarray],
     axes[-1].set_xlabel("time after the bend entry t (s)")
     figure.suptitle(title or "bend entry")
     return figure
+
+
+def analysis_figures(vehicle, driver, v: float, *, speeds: Sequence[float] | None = None,
+                     omega: np.ndarray | None = None, bend_radius: float = 200.0,
+                     duration: float = 10.0) -> dict[str, Figure]:
+    """The three figures of ``mpc-share analyze --plots``, linear far angle.
+
+    Parameters
+    ----------
+    vehicle, driver : parameter sets.   v : speed of the Bode diagram and the bend, m/s.
+    speeds : speeds of the pole map, m/s (default 5–40 m/s).
+    omega : Bode frequencies, rad/s (default 0.01–100 rad/s).
+    bend_radius : radius of the left bend entered at t = 0, m.   duration : s.
+
+    Returns
+    -------
+    ``{"bode": …, "poles": …, "bend": …}``: the loop broken at the driver torque with its
+    margins, the closed-loop poles over speed, the response to a bend entry.
+    """
+    import control
+    import scipy.linalg
+
+    from mpc_share.dynamics import linearize
+    from mpc_share.dynamics._analysis import open_loop_at_driver_torque
+    from mpc_share.dynamics._dvr import steady_state
+
+    name = f"driver {driver.name}, vehicle {vehicle.name}"
+    omega = np.logspace(-2, 2, 400) if omega is None else np.asarray(omega)
+    loop = open_loop_at_driver_torque(vehicle, driver, v)
+    response = loop.frequency_response(omega)
+    magnitude_db = 20 * np.log10(np.asarray(response.magnitude).ravel())
+    phase_deg = np.degrees(np.unwrap(np.asarray(response.phase).ravel()))
+    gm, pm, _, w_pc, w_gc, _ = control.stability_margins(loop, returnall=False)
+
+    def finite(x: float) -> float | None:
+        return float(x) if x is not None and np.isfinite(x) else None
+
+    margins = {"gain_margin_db": finite(20 * np.log10(gm)) if gm and np.isfinite(gm) else None,
+               "phase_crossover_rad_s": finite(w_pc), "phase_margin_deg": finite(pm),
+               "gain_crossover_rad_s": finite(w_gc)}
+    bode = bode_figure(omega, magnitude_db, phase_deg, margins,
+                       f"loop broken at the driver torque, {name}, v = {v:.1f} m/s "
+                       f"({3.6 * v:.0f} km/h)")
+
+    speeds = np.linspace(5.0, 40.0, 36) if speeds is None else np.asarray(speeds, float)
+    poles = np.array([linearize(vehicle, driver, float(u)).poles() for u in speeds])
+    pole_map = pole_map_figure(speeds, poles, v, f"closed-loop poles over speed (root locus "
+                               f"in v), {name}")
+
+    model = linearize(vehicle, driver, v)
+    rho = 1.0 / bend_radius
+    u = np.zeros(len(model.inputs))
+    u[model.inputs.index("rho")] = rho
+    t = np.linspace(0.0, duration, 501)
+    # Exact step response: x(t) = A⁻¹(e^{At} − I)·B·u from rest.
+    forced = np.linalg.solve(model.A, model.B @ u)
+    states = np.array([scipy.linalg.expm(model.A * tk) @ forced - forced for tk in t])
+    outputs = states @ model.C.T + model.D @ u
+    x_ss, out_ss = steady_state(model, rho)
+    i_y, i_d, i_g = (model.outputs.index("y_cg"), model.states.index("delta"),
+                     model.states.index("gamma_d"))
+    bend = bend_response_figure(
+        t, {"y_cg": outputs[:, i_y], "delta": states[:, i_d], "gamma_d": states[:, i_g]},
+        {"y_cg": float(out_ss[i_y]), "delta": float(x_ss[i_d]),
+         "gamma_d": float(x_ss[i_g])},
+        {"y_cg": "lateral offset of the CoG\ny_cg, left + (m)",
+         "delta": "steering-wheel angle\nδ (rad)", "gamma_d": "driver torque\nγ_d (N·m)"},
+        f"entering a left bend of R = {bend_radius:g} m at t = 0, {name}, v = {v:.1f} m/s")
+    return {"bode": bode, "poles": pole_map, "bend": bend}
 
 
 # --------------------------------------------------------------------------- identification

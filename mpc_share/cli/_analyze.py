@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Annotated
 
 import typer
@@ -9,12 +10,17 @@ import typer
 from mpc_share.cli._common import (
     DriverOption,
     JsonOption,
+    QuietOption,
     SpeedKmhOption,
     SpeedOption,
     VehicleOption,
+    VerboseOption,
+    check_plot_dir,
     fail,
     print_json,
     resolve_speed,
+    set_verbosity,
+    status,
 )
 
 
@@ -30,21 +36,33 @@ def register(app: typer.Typer) -> None:
         f_min: Annotated[float, typer.Option(help="Bode lowest frequency, Hz")] = 0.01,
         f_max: Annotated[float, typer.Option(help="Bode highest frequency, Hz")] = 10.0,
         points: Annotated[int, typer.Option(help="Bode points")] = 60,
+        plots: Annotated[Path | None, typer.Option(
+            "--plots", "--plot", help="folder for analyze_bode.png (loop with its margins), "
+            "analyze_poles.png (root locus in the speed), analyze_bend.png (bend entry)")]
+        = None,
         json_output: JsonOption = False,
+        quiet: QuietOption = False,
+        verbose: VerboseOption = False,
     ) -> None:
         """Poles, damping, stability margins and Bode data of the driver–vehicle loop."""
         from mpc_share.dynamics._analysis import analyze
         from mpc_share.params import load_driver, load_vehicle
 
+        set_verbosity(quiet, verbose)
+        check_plot_dir(plots)
         v = resolve_speed(speed, speed_kmh, 18.0)
         if not 0 < f_min < f_max:
             fail(f"need 0 < --f-min < --f-max, got {f_min:g}, {f_max:g}")
         if not 2 <= points <= 10000:
             fail(f"--points must be within 2–10000, got {points}")
-        report = analyze(load_vehicle(vehicle), load_driver(driver), v,
-                         f_min=f_min, f_max=f_max, points=points)
+        veh, drv = load_vehicle(vehicle), load_driver(driver)
+        report = analyze(veh, drv, v, f_min=f_min, f_max=f_max, points=points)
+        if plots is not None:
+            report["plots"] = [str(p) for p in _write_figures(plots, veh, drv, v, f_min, f_max)]
         if json_output:
             print_json(report)
+            return
+        if quiet:
             return
         print(f"driver {report['driver']}, vehicle {report['vehicle']}, v = {v:.2f} m/s "
               f"({v * 3.6:.1f} km/h): {'stable' if report['stable'] else 'UNSTABLE'}")
@@ -57,3 +75,22 @@ def register(app: typer.Typer) -> None:
               f"at {m['gain_crossover_rad_s']:.3f} rad/s, phase margin "
               f"{m['phase_margin_deg']:.1f}° at {m['phase_crossover_rad_s']:.3f} rad/s")
         print("  Bode data of the driver's visual-to-torque transfers: use --json")
+        for path in report.get("plots", []):
+            status(f"figure written to {path}")
+
+
+def _write_figures(folder: Path, vehicle, driver, v: float, f_min: float,
+                   f_max: float) -> list[Path]:
+    """The three analysis figures as PNG files in ``folder`` (written together)."""
+    import numpy as np
+
+    from mpc_share._atomic import write_files
+    from mpc_share.plotting import analysis_figures, figure_png
+
+    omega = 2 * np.pi * np.logspace(np.log10(f_min), np.log10(f_max), 400)
+    figures = analysis_figures(vehicle, driver, v, omega=omega)
+    files = {folder / f"analyze_{kind}.png": figure_png(fig, 130)
+             for kind, fig in figures.items()}
+    folder.mkdir(parents=True, exist_ok=True)
+    write_files(files)
+    return list(files)

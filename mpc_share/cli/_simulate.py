@@ -10,15 +10,21 @@ import typer
 from mpc_share.cli._common import (
     DriverOption,
     JsonOption,
+    PlotFileOption,
     Progress,
+    QuietOption,
     SpeedKmhOption,
     SpeedOption,
     TrackOption,
     VehicleOption,
+    VerboseOption,
     check_output,
+    check_plot_file,
     fail,
     print_json,
     resolve_speed,
+    set_verbosity,
+    status,
 )
 
 ASSIST_MODES = ("none", "mpc-disturbance", "mpc-partner")
@@ -57,20 +63,28 @@ def register(app: typer.Typer) -> None:
         mpc_settings: Annotated[Path | None, typer.Option(help="MPC settings TOML")] = None,
         dt: Annotated[float, typer.Option(help="integration step, s")] = 1e-3,
         log_rate: Annotated[float, typer.Option(help="log sample rate, Hz")] = 100.0,
-        out: Annotated[Path | None, typer.Option(help="log file to write (.csv|.parquet)")]
-        = None,
+        out: Annotated[Path | None, typer.Option(
+            "--out", "-o", help="log file to write (.csv|.parquet)")] = None,
+        plot: PlotFileOption = None,
         json_output: JsonOption = False,
-        quiet: Annotated[bool, typer.Option(help="no progress output")] = False,
+        quiet: QuietOption = False,
+        verbose: VerboseOption = False,
     ) -> None:
-        """Simulate the driver model steering the vehicle along a track; print metrics."""
+        """Simulate the driver model steering the vehicle along a track; print metrics.
+
+        --plot FILE.png draws the track with the path, y_cg with the lane margins, the
+        torques and the road curvature over time, events shaded.
+        """
         import numpy as np
 
-        from mpc_share.logs._io import read_log, write_log
+        from mpc_share.logs import read_log, write_log
         from mpc_share.params import load_driver, load_vehicle
-        from mpc_share.road._track import load_track
+        from mpc_share.road import load_track
         from mpc_share.sim._simulate import parse_distraction, parse_gust, simulate
 
+        set_verbosity(quiet, verbose)
         check_output(out)
+        check_plot_file(plot)
         if far_point not in ("tangent", "linear"):
             fail(f"--far-point must be tangent or linear, got {far_point!r}")
         if assist not in ASSIST_MODES:
@@ -114,7 +128,7 @@ def register(app: typer.Typer) -> None:
             controller = build_assist(assist, track=trk, vehicle=veh, driver=model_driver,
                                       settings=settings)
 
-        progress = Progress(f"simulate {trk.name}", quiet=quiet or json_output)
+        progress = Progress(f"simulate {trk.name}", quiet=json_output)
         result = simulate(
             trk, veh, drv, v_profile, duration=duration, dt=dt, log_dt=log_dt,
             far_point=far_point, far_filter=far_filter, distractions=distractions,
@@ -124,6 +138,15 @@ def register(app: typer.Typer) -> None:
         progress.done()
         if out is not None:
             write_log(out, result.log)
+        if plot is not None:
+            from mpc_share.plotting import save_figure, simulation_figure
+            from mpc_share.sim import lane_half_margin
+
+            title = (f"driver {drv.name} on {trk.name}, assist {assist}"
+                     + ("" if speed_profile is not None else f", {v_profile * 3.6:.0f} km/h"))
+            save_figure(simulation_figure(result.log, trk,
+                                          lane_half_margin(trk.lane_width, veh.width),
+                                          (*distractions, *gusts), title), plot)
         summary = {**result.metrics, "duration_s": result.info["sim_s"],
                    "distance_m": float(result.log["s"][-1] - result.log["s"][0]),
                    "completed": result.info["completed"], "wall_s": result.info["wall_s"],
@@ -133,9 +156,11 @@ def register(app: typer.Typer) -> None:
             summary["qp_failures"] = int(np.sum(statuses[np.isfinite(statuses)] != 1))
         if out is not None:
             summary["log"] = str(out)
+        if plot is not None:
+            summary["plot"] = str(plot)
         if json_output:
             print_json(summary)
-        else:
+        elif not quiet:
             _print_metrics(summary)
 
 
@@ -149,4 +174,6 @@ def _print_metrics(summary: dict) -> None:
     for key, unit in units.items():
         print(f"  {key:<16} {summary[key]:>10.4g} {unit}")
     if "log" in summary:
-        print(f"  log written to {summary['log']}")
+        status(f"log written to {summary['log']}")
+    if "plot" in summary:
+        status(f"figure written to {summary['plot']}")
