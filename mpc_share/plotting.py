@@ -596,26 +596,28 @@ def identification_fit_figure(segments: Sequence[Any], outputs: Sequence[str],
 
 
 @_styled
-def residual_figure(lags_s: np.ndarray, autocorrelation: Mapping[str, np.ndarray],
-                    cross: Mapping[str, Mapping[str, np.ndarray]], band: float) -> Figure:
+def residual_figure(autocorrelation: Mapping[str, tuple[np.ndarray, np.ndarray]],
+                    cross: Mapping[str, Mapping[str, tuple[np.ndarray, np.ndarray]]],
+                    band: float) -> Figure:
     """Residual tests of an identification: autocorrelation of each output's residual and
     its cross-correlation with each input, with the 95 % band of a white residual.
 
     Parameters
     ----------
-    lags_s : lags, s.   autocorrelation : ``{output: values}`` (normalised, 1 at lag 0).
-    cross : ``{output: {input: values}}`` (normalised).   band : half-width of the band.
+    autocorrelation : ``{output: (lags in s, values)}`` (normalised, 1 at lag 0).
+    cross : ``{output: {input: (lags in s, values)}}`` (normalised).
+    band : half-width of the 95 % band.
     """
     outputs = list(autocorrelation)
     figure = _figure(figsize=(11, 2.7 * len(outputs) + 0.6), layout="constrained")
     axes = figure.subplots(len(outputs), 2, squeeze=False)
     for row, output in enumerate(outputs):
         auto_ax, cross_ax = axes[row]
-        auto_ax.plot(lags_s, autocorrelation[output], color="tab:blue", lw=0.9)
+        auto_ax.plot(*autocorrelation[output], color="tab:blue", lw=0.9)
         auto_ax.set_title(f"{output} residual: autocorrelation")
         auto_ax.set_ylabel(f"autocorrelation of\nε_{output} (–)")
-        for name, values in cross[output].items():
-            cross_ax.plot(lags_s, values, lw=0.9, label=name)
+        for name, (lags, values) in cross[output].items():
+            cross_ax.plot(lags, values, lw=0.9, label=name)
         cross_ax.set_title(f"{output} residual × inputs: cross-correlation")
         cross_ax.set_ylabel(f"cross-correlation\nε_{output} × input (–)")
         cross_ax.legend(ncol=max(1, len(cross[output])), loc="upper right")

@@ -39,18 +39,11 @@ app = typer.Typer(
 )
 
 
-def _version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        return version("mpc-share")
-    except PackageNotFoundError:  # running from a source tree that was never installed
-        return "unknown (not installed)"
-
-
 def _print_version(value: bool) -> None:
     if value:
-        print(f"mpc-share {_version()}")
+        from mpc_share._provenance import tool_version
+
+        print(f"mpc-share {tool_version()}")
         raise typer.Exit(0)
 
 
@@ -117,11 +110,12 @@ def _bad_input_types() -> tuple[type[BaseException], ...]:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the CLI; returns (and exits with) the SPEC §11 exit code."""
-    from mpc_share.cli._common import set_verbosity
+    from mpc_share.cli import _common
 
     _register_commands()
     args = sys.argv[1:] if argv is None else argv
-    set_verbosity()  # each command sets its own level; start from the normal one
+    _common.COMMAND_LINE[:] = ["mpc-share", *args]
+    _common.set_verbosity()  # each command sets its own level; start from the normal one
     try:
         with warnings.catch_warnings():  # -q silences warnings for this command only
             code = app(args=args, prog_name="mpc-share", standalone_mode=False)

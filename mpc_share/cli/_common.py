@@ -46,6 +46,8 @@ PlotDirOption = Annotated[Path | None, typer.Option(
 # by set_verbosity(); module state because status lines come from deep inside the library
 # through callbacks that do not know the command's flags.
 _LEVEL = 0
+# The command line main() is running (recorded in result files' provenance).
+COMMAND_LINE: list[str] = []
 
 LOG_SUFFIXES = (".csv", ".parquet")
 

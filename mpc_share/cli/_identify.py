@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import sys
 from pathlib import Path
 from typing import Annotated
@@ -11,9 +12,25 @@ from typing import Annotated
 import typer
 
 from mpc_share._atomic import write_files
-from mpc_share.cli._common import fail, status
+from mpc_share.cli._common import (
+    COMMAND_LINE,
+    QuietOption,
+    VerboseOption,
+    check_plot_dir,
+    fail,
+    set_verbosity,
+    status,
+)
 
-__all__ = ["register", "parse_fix", "parse_bounds"]
+__all__ = ["register", "parse_fix", "parse_bounds", "default_result_path"]
+
+RESULT_SUFFIX = ".ident.json"
+
+
+def default_result_path(log: Path) -> Path:
+    """Where ``identify LOG`` writes its result without ``--out``: ``LOG.ident.json``
+    next to the (first) log, e.g. ``runs/s1.csv`` → ``runs/s1.ident.json``."""
+    return log.with_name(log.stem + RESULT_SUFFIX)
 
 
 def parse_fix(items: list[str] | None) -> dict[str, float]:
@@ -79,7 +96,11 @@ def register(app: typer.Typer) -> None:
         logs: Annotated[list[Path], typer.Argument(
             help="driving logs of one driver (SPEC §7, .csv|.parquet|.mf4|.mat)")],
         out: Annotated[Path | None, typer.Option(
-            help="result JSON to write (SPEC §8; also a valid --driver input)")] = None,
+            "--out", "-o", help="result JSON to write (also a valid --driver input); "
+            "default: LOG.ident.json next to the first log")] = None,
+        out_dir: Annotated[Path | None, typer.Option(
+            "--out-dir", help="with --per-log: folder of the results and summary.csv "
+            "(--out DIR is accepted too)")] = None,
         vehicle: Annotated[str, typer.Option(help="default|FILE.toml (column Is, Bs)")]
         = "default",
         outputs: Annotated[str, typer.Option(
@@ -104,11 +125,12 @@ def register(app: typer.Typer) -> None:
         column_map: Annotated[Path | None, typer.Option(
             "--map", help="column mapping TOML for logs with other names or units")] = None,
         plots: Annotated[Path | None, typer.Option(
-            help="folder for the PNG plots (default: next to --out)")] = None,
+            "--plots", help="folder for the fit and residual PNGs (default: next to --out "
+            "when --out is given, else none)")] = None,
         json_output: Annotated[bool, typer.Option("--json", help="print the result JSON")]
         = False,
-        quiet: Annotated[bool, typer.Option(help="no progress or table on the terminal")]
-        = False,
+        quiet: QuietOption = False,
+        verbose: VerboseOption = False,
         fill: Annotated[str | None, typer.Option(
             help="interpolate: fill short NaN gaps (≤ 10 samples) by linear interpolation")]
         = None,
@@ -122,11 +144,22 @@ def register(app: typer.Typer) -> None:
         rerun: Annotated[bool, typer.Option(
             help="with --per-log: identify again logs whose result already exists")] = False,
     ) -> None:
-        """Identify a driver's parameters from logs; print a table, write JSON and plots."""
+        """Identify a driver's parameters from logs; print a table, write JSON and plots.
+
+        The result is always saved: to --out, else to LOG.ident.json next to the first log.
+        """
+        set_verbosity(quiet, verbose)
         if fill not in (None, "interpolate"):
             fail(f"--fill must be 'interpolate', got {fill!r}")
+        options = {"vehicle": vehicle, "outputs": outputs, "fix": list(fix or []),
+                   "bounds": list(bounds or []), "init": init, "ident_range": ident_range,
+                   "valid_range": valid_range, "track": track, "rate": rate,
+                   "map": str(column_map) if column_map is not None else None, "fill": fill}
         if per_log or dask is not None:
-            _run_batch(logs, out, vehicle=vehicle, outputs=outputs, fix=fix, bounds=bounds,
+            if out is not None and out_dir is not None:
+                fail("give --out-dir DIR (or its old spelling --out DIR), not both")
+            _run_batch(logs, out_dir if out_dir is not None else out, vehicle=vehicle,
+                       outputs=outputs, fix=fix, bounds=bounds,
                        init=init, ident_range=ident_range, valid_range=valid_range,
                        track=track, rate=rate, column_map=column_map, fill=fill, jobs=jobs,
                        dask=dask, rerun=rerun, quiet=quiet or json_output,
@@ -134,14 +167,20 @@ def register(app: typer.Typer) -> None:
             return
         if jobs != 1:
             fail("--jobs needs --per-log (one driver per log)")
+        if out_dir is not None:
+            fail("--out-dir needs --per-log; a single result is --out FILE.json")
+        plot_dir = plots if plots is not None else (out.parent if out is not None else None)
+        if out is None:
+            out = default_result_path(logs[0])
+            if out.parent.is_dir() and not os.access(out.parent, os.W_OK):
+                fail(f"cannot write the result next to the log ({out}): give --out FILE.json")
         if out is not None and out.suffix.lower() != ".json":
             fail(f"--out {out}: the result file must end in .json")
         if out is not None and out.is_dir():
             fail(f"--out {out} is a folder")
         if out is not None and not out.parent.is_dir():
             fail(f"--out {out}: folder {out.parent} does not exist")
-        if plots is not None and plots.exists() and not plots.is_dir():
-            fail(f"--plots {plots} exists and is not a folder")
+        check_plot_dir(plots)
         if outputs not in ("both", "torque"):
             fail(f"--outputs must be both or torque, got {outputs!r}")
         if rate is not None and not (math.isfinite(rate) and rate > 0):
@@ -153,7 +192,7 @@ def register(app: typer.Typer) -> None:
             fail(str(exc))
 
         from mpc_share.identification._identify import identify, resolve_range
-        from mpc_share.logs._io import LogError, read_log
+        from mpc_share.logs import LogError, read_log
         from mpc_share.params import ParameterError, load_driver, load_vehicle
 
         try:
@@ -193,31 +232,37 @@ def register(app: typer.Typer) -> None:
                   file=sys.stderr)
             raise typer.Exit(1)
 
-        files: dict[Path, bytes] = {}
-        if out is not None:
-            files[out] = (result.to_json() + "\n").encode()
-        plot_dir = plots if plots is not None else (out.parent if out is not None else None)
+        from mpc_share._provenance import provenance
+
+        data_out = json.loads(result.to_json())
+        data_out["provenance"] = provenance(logs, options, COMMAND_LINE or None)
+        text = json.dumps(data_out, indent=2)
+        files: dict[Path, bytes] = {out: (text + "\n").encode()}
         if plot_dir is not None:
             from mpc_share.identification._report import render_plots
 
-            stem = out.stem if out is not None else "identify"
             for index in range(len(data)):
                 suffix = "" if len(data) == 1 else f"_{index + 1}"
                 for kind, png in render_plots(result, index).items():
-                    files[plot_dir / f"{stem}{suffix}_{kind}.png"] = png
+                    files[plot_dir / f"{_stem(out)}{suffix}_{kind}.png"] = png
             plot_dir.mkdir(parents=True, exist_ok=True)
         write_files(files)
 
-        for message in result.warnings:
-            print(f"warning: {message}", file=sys.stderr)
+        for warning in result.warnings:
+            status(f"warning: {warning}")
         if json_output:
-            print(result.to_json())
+            print(text)
         elif not quiet:
             from mpc_share.identification._report import format_report
 
             print(format_report(result))
-            for path in files:
-                print(f"wrote {path}")
+        for path in files:
+            status(f"wrote {path}")
+
+
+def _stem(path: Path) -> str:
+    """``r.json`` → ``r``, ``s1.ident.json`` → ``s1.ident``: the prefix of the plot names."""
+    return path.name[:-len(".json")] if path.name.endswith(".json") else path.stem
 
 
 def _run_batch(logs: list[Path], out: Path | None, *, vehicle: str, outputs: str,
@@ -230,7 +275,8 @@ def _run_batch(logs: list[Path], out: Path | None, *, vehicle: str, outputs: str
     from mpc_share.params import load_driver, load_vehicle
 
     if out is None or out.suffix:
-        fail("--per-log needs --out DIR (a folder for the results and summary.csv)")
+        fail("--per-log needs --out-dir DIR (or --out DIR): a folder for the results and "
+             "summary.csv")
     if not 1 <= jobs <= 64:
         fail(f"--jobs must be within 1–64, got {jobs}")
     if outputs not in ("both", "torque"):
@@ -250,28 +296,43 @@ def _run_batch(logs: list[Path], out: Path | None, *, vehicle: str, outputs: str
         threads=1 if (jobs > 1 or dask) else 2)
 
     def report(done: int, total: int, row: dict) -> None:
-        if quiet:
-            return
+        # Same lines as a single run: the log's warnings follow its progress line.
+        warnings = row.get("warnings") or []
+        if row["status"] != "ok":
+            note = f"FAILED: {row['error']}"
+        else:
+            note = "ok" + (f", {len(warnings)} warning(s)" if warnings else "")
         bar = "#" * int(25 * done / total)
-        note = row["status"] if row["status"] == "ok" else f"FAILED: {row['error']}"
-        print(f"[{bar:<25}] {done}/{total} {row['file']}: {note}", file=sys.stderr)
+        status(f"[{bar:<25}] {done}/{total} {row['file']}: {note}", quiet)
+        for warning in warnings:
+            status(f"warning: {row['file']}: {warning}", quiet)
 
     rows = identify_batch(paths, out, options, jobs=jobs, dask=dask, rerun=rerun,
                           progress=report)
     failed = [r for r in rows if not r["status"].startswith("ok")]
+    warned = [r for r in rows if r["status"].startswith("ok") and r.get("warnings")]
     if json_output:
         print(json.dumps({"results": rows, "summary": str(out / "summary.csv")}, indent=2,
                          default=float))
     elif not quiet:
         names = ["Kp", "Kc", "T_I", "T_L", "tau_p", "Kr", "Kt", "T_N"]
-        print(f"{'log':<28}" + "".join(f"{n:>8}" for n in names) + "  status")
+        print(f"{'log':<28}" + "".join(f"{n:>9}" for n in names) + "  status")
         for row in rows:
-            values = "".join(f"{row[n]:>8.3g}" if isinstance(row.get(n), float) else
-                             f"{'–':>8}" for n in names)
-            print(f"{row['file'][:27]:<28}{values}  {row['status']}")
-        print(f"wrote {len(rows) - len(failed)} result(s) and {out / 'summary.csv'}")
+            # Parameters the log cannot separate carry a "*": not ordinary numbers.
+            loose = set("/".join(str(row.get("unidentifiable") or "").split(";")).split("/"))
+            values = "".join(
+                f"{format(row[n], '.3g') + ('*' if n in loose else ''):>9}"
+                if isinstance(row.get(n), float) else f"{'–':>9}" for n in names)
+            note = row["status"]
+            if row.get("warnings") and note.startswith("ok"):
+                note += f", {len(row['warnings'])} warning(s)"
+            print(f"{row['file'][:27]:<28}{values}  {note}")
+        if any(row.get("unidentifiable") for row in rows):
+            print("* cannot be separated from the others marked in that log (see its warning)")
+        print(f"wrote {len(rows) - len(failed)} result(s) and {out / 'summary.csv'}: "
+              f"{len(warned)} log(s) with warnings, {len(failed)} failed")
     for row in failed:
-        print(f"warning: {row['file']} skipped: {row['error']}", file=sys.stderr)
+        print(f"error: {row['file']} skipped: {row['error']}", file=sys.stderr)
     if failed and len(failed) == len(rows):
         raise typer.Exit(2)
 

@@ -111,11 +111,27 @@ def identify_file(log_path: str | os.PathLike[str], out_dir: str | os.PathLike[s
         row["error"] = " ".join(f"{type(exc).__name__}: {exc}".split())
         row["wall_s"] = time.perf_counter() - started
         return row
-    write_files({result_path(Path(out_dir), log_path): result.to_json()})
+    from mpc_share._provenance import provenance
+
+    data = json.loads(result.to_json())
+    data["provenance"] = provenance([log_path], _options_record(options))
+    write_files({result_path(Path(out_dir), log_path): json.dumps(data, indent=2)})
     row.update(_summary_fields(result.to_dict()))
+    # The same warnings a single run prints (the CLI prints them per log and counts them).
+    row["warnings"] = [str(w) for w in result.warnings]
     row["status"] = "ok"
     row["wall_s"] = time.perf_counter() - started
     return row
+
+
+def _options_record(options: BatchOptions) -> dict[str, Any]:
+    """The options of a batch result, as the ``provenance`` object records them."""
+    return {"vehicle": options.vehicle.name, "init": options.init.name,
+            "outputs": options.outputs, "fix": [f"{k}={v:g}" for k, v in options.fix],
+            "bounds": [f"{k}={lo:g}:{hi:g}" for k, (lo, hi) in options.bounds],
+            "ident_range": options.ident_range, "valid_range": options.valid_range,
+            "track": options.track, "map": options.mapping, "fill": options.fill,
+            "rate": options.rate}
 
 
 def _summary_fields(data: dict[str, Any]) -> dict[str, Any]:
@@ -134,8 +150,10 @@ def _summary_fields(data: dict[str, Any]) -> dict[str, Any]:
 
 def _row_from_result(path: Path, log: Path) -> dict[str, Any]:
     data = json.loads(path.read_text())
+    warnings = [w.get("message", "") if isinstance(w, dict) else str(w)
+                for w in data.get("warnings", [])]
     return {"file": log.name, "status": "ok", "error": "", **_summary_fields(data),
-            "wall_s": data["solver"].get("wall_s")}
+            "wall_s": data["solver"].get("wall_s"), "warnings": warnings}
 
 
 def _write_summary(out_dir: Path, rows: Iterable[dict[str, Any]]) -> Path:
@@ -147,7 +165,9 @@ def _write_summary(out_dir: Path, rows: Iterable[dict[str, Any]]) -> Path:
     with temporary_sibling(path) as temp, open(temp, "w", newline="") as handle:
         writer = csv.DictWriter(handle, fieldnames=columns, restval="")
         writer.writeheader()
-        writer.writerows(rows)
+        # List cells (a log's warnings) as one "; "-separated cell.
+        writer.writerows({k: "; ".join(v) if isinstance(v, list) else v for k, v in r.items()}
+                         for r in rows)
     return path
 
 

@@ -104,14 +104,15 @@ def render_plots(result: IdentResult, log_index: int = 0) -> dict[str, bytes]:
     n = ident.t.size
     dt = float(np.median(np.diff(ident.t)))
     max_lag = int(min(_MAX_LAG_S / dt, n // 4))
-    auto: dict[str, np.ndarray] = {}
-    cross: dict[str, dict[str, np.ndarray]] = {}
-    lags_s = np.zeros(0)
+    auto: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    cross: dict[str, dict[str, tuple[np.ndarray, np.ndarray]]] = {}
     for output in result.outputs:
         residual = ident.measured[output] - ident.simulated[output]
-        lags, auto[output] = correlation(residual, max_lag=max_lag)
-        lags_s = lags * dt
-        cross[output] = {name: correlation(residual, ident.inputs[name], max_lag=max_lag)[1]
-                         for name in inputs}
-    residual_png = figure_png(residual_figure(lags_s, auto, cross, confidence_band(n)), 80)
+        lags, values = correlation(residual, max_lag=max_lag)
+        auto[output] = (lags * dt, values)
+        cross[output] = {}
+        for name in inputs:
+            lags, values = correlation(residual, ident.inputs[name], max_lag=max_lag)
+            cross[output][name] = (lags * dt, values)
+    residual_png = figure_png(residual_figure(auto, cross, confidence_band(n)), 80)
     return {"fit": fit_png, "residuals": residual_png}
