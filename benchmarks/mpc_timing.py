@@ -62,7 +62,7 @@ def main(argv: list[str] | None = None) -> dict:
     report["command"] = command
     stem = "_".join(["mpc_timing", *(f"{name}_{value}" for name, value in variant.items())])
     table = format_report(report)
-    save_histogram(samples, RESULTS / f"{stem}.png")
+    save_histogram(samples, RESULTS / f"{stem}.png", report)
     write_files({
         RESULTS / f"{stem}.json": json.dumps(report, indent=2, default=float) + "\n",
         RESULTS / f"{stem}.md": f"# MPC step timing: Python, generated C, IPOPT peer\n\n"

@@ -14,13 +14,25 @@ import os
 import shutil
 import subprocess
 import tempfile
+import time
 import warnings
 from collections.abc import Callable
 from pathlib import Path
 
 import casadi as ca
 
-__all__ = ["compile_function", "compiled_cached", "cache_dir", "c_compiler", "source_digest"]
+__all__ = ["compile_function", "compiled_cached", "cache_dir", "c_compiler", "source_digest",
+           "set_compile_reporter"]
+
+# Told before and after each real compilation (not cache hits), so that long commands can
+# say what the compiler is doing: reporter(message).
+_reporter: Callable[[str], None] | None = None
+
+
+def set_compile_reporter(reporter: Callable[[str], None] | None) -> None:
+    """Install (or remove, with ``None``) the callback told about each compilation."""
+    global _reporter
+    _reporter = reporter
 
 
 def cache_dir() -> Path:
@@ -85,10 +97,16 @@ def compile_function(function: ca.Function, flags: tuple[str, ...] = ("-O2",),
             library = cache_dir() / f"{name}_{key}.so"
         if not library.exists():
             partial = library.with_suffix(f".{os.getpid()}.tmp")
+            if _reporter is not None:
+                _reporter(f"compiling {name} ({len(code) // 1024} kB of C, {compiler} "
+                          f"{' '.join(flags)}; cached for later runs)")
+            started = time.perf_counter()
             result = subprocess.run(
                 [compiler, *flags, "-shared", "-fPIC", str(source), "-o", str(partial), "-lm"],
                 capture_output=True, text=True,
             )
+            if _reporter is not None:
+                _reporter(f"compiled {name} in {time.perf_counter() - started:.1f} s")
             if result.returncode != 0:
                 partial.unlink(missing_ok=True)
                 warnings.warn(f"compiling {name} failed, running it interpreted: "

@@ -10,13 +10,18 @@ import typer
 from mpc_share.cli._common import (
     DriverOption,
     JsonOption,
+    PlotFileOption,
+    QuietOption,
     SpeedKmhOption,
     SpeedOption,
     TrackOption,
     VehicleOption,
+    VerboseOption,
+    check_plot_file,
     fail,
     print_json,
     resolve_speed,
+    set_verbosity,
     status,
 )
 
@@ -45,16 +50,18 @@ def register(app: typer.Typer) -> None:
             help="also replay a 10–30 m/s speed sweep through the C step")] = True,
         realtime: Annotated[bool, typer.Option(
             help="time with SCHED_FIFO priority 10 (needs root or CAP_SYS_NICE)")] = False,
-        plot: Annotated[Path | None, typer.Option(help="write the histogram PNG here")]
-        = None,
+        plot: PlotFileOption = None,
         json_output: JsonOption = False,
-        quiet: Annotated[bool, typer.Option(help="no progress output")] = False,
+        quiet: QuietOption = False,
+        verbose: VerboseOption = False,
     ) -> None:
         """Time one closed-loop MPC run: Python controller, generated C step, IPOPT peer.
 
         The run is at a constant speed (default 60 km/h); the C step also replays a
         10–30 m/s sweep unless --no-sweep. Building the C solver takes about a minute.
+        --plot FILE.png draws the step-time densities.
         """
+        set_verbosity(quiet, verbose)
         if mode not in ("partner", "disturbance"):
             fail(f"--mode must be partner or disturbance, got {mode!r}")
         if not 2 <= horizon <= 200:
@@ -64,10 +71,7 @@ def register(app: typer.Typer) -> None:
         if peer_every < 1:
             fail(f"--peer-every must be >= 1, got {peer_every}")
         v = resolve_speed(speed, speed_kmh, 60 / 3.6)
-        if plot is not None and plot.suffix.lower() != ".png":
-            fail(f"--plot {plot}: extension must be .png")
-        if plot is not None and not plot.parent.exists():
-            fail(f"--plot {plot}: folder {plot.parent} does not exist")
+        check_plot_file(plot)
 
         from mpc_share._compiled import c_compiler
         from mpc_share.experiments._bench import realtime_available, run_benchmark
@@ -88,10 +92,11 @@ def register(app: typer.Typer) -> None:
         if plot is not None:
             from mpc_share.experiments._bench import save_histogram
 
-            save_histogram(samples, plot)
+            save_histogram(samples, plot, report)
+            status(f"figure written to {plot}", json_output)
         if json_output:
             print_json(report)
-        else:
+        elif not quiet:
             from mpc_share.experiments._bench import format_report
 
             print(format_report(report))

@@ -10,10 +10,13 @@ import typer
 from mpc_share.cli._common import (
     DriverOption,
     JsonOption,
+    QuietOption,
     TrackOption,
     VehicleOption,
+    VerboseOption,
     fail,
     print_json,
+    set_verbosity,
     status,
 )
 
@@ -25,7 +28,8 @@ def register(app: typer.Typer) -> None:
 
     @app.command("export")
     def export_command(
-        out: Annotated[Path, typer.Option(help="folder to write the C project into")],
+        out: Annotated[Path, typer.Option(
+            "--out-dir", "--out", "-o", help="folder to write the C project into")],
         horizon: Annotated[int, typer.Option(help="prediction steps N (2–200)")] = 50,
         use_float: Annotated[bool, typer.Option("--float", help="single precision")] = False,
         driver: DriverOption = "paper:default",
@@ -34,7 +38,8 @@ def register(app: typer.Typer) -> None:
         mpc_settings: Annotated[Path | None, typer.Option(help="MPC settings TOML")] = None,
         track: TrackOption = "meander",
         json_output: JsonOption = False,
-        quiet: Annotated[bool, typer.Option(help="no progress output")] = False,
+        quiet: QuietOption = False,
+        verbose: VerboseOption = False,
     ) -> None:
         """Generate the C solver (CasADi + OSQP embedded) and its replay check.
 
@@ -42,12 +47,13 @@ def register(app: typer.Typer) -> None:
         driver is the same); the track is that of the recorded reference run (its lane
         width is the C step's default).
         """
+        set_verbosity(quiet, verbose)
         if mode not in MODES:
             fail(f"--mode must be one of {', '.join(MODES)}, got {mode!r}")
         if not 2 <= horizon <= 200:
             fail(f"--horizon must be within 2–200, got {horizon}")
         if out.exists() and not out.is_dir():
-            fail(f"--out {out} exists and is not a folder")
+            fail(f"--out-dir {out} exists and is not a folder")
 
         from mpc_share.codegen._export import export_solver
         from mpc_share.mpc._settings import MPCSettings
@@ -66,7 +72,7 @@ def register(app: typer.Typer) -> None:
                    "reference_steps": info.reference.steps, "files": len(info.files)}
         if json_output:
             print_json(summary)
-        else:
+        elif not quiet:
             print(f"C solver written to {info.out_dir} ({summary['precision']} precision, "
                   f"N = {info.horizon}, QP {info.n_variables} x {info.n_constraints}, "
                   f"{info.reference.steps} reference steps)")

@@ -447,23 +447,28 @@ def run_benchmark(
     }
 
 
-def save_histogram(samples_us: dict[str, np.ndarray], path: str | Path) -> None:
-    """Histogram PNG of the per-step times (µs, log scale) with the 1 ms and 10 ms lines,
-    written atomically."""
-    import matplotlib.pyplot as plt
+def save_histogram(samples_us: dict[str, np.ndarray], path: str | Path,
+                   report: dict[str, Any] | None = None) -> None:
+    """Density PNG of the per-step times (µs, log scale) with the 1 ms and 10 ms lines,
+    written atomically.
 
-    from mpc_share._atomic import temporary_sibling
-    from mpc_share.plotting import timing_histogram
+    ``report`` (that of :func:`run_benchmark`) puts the cores, the scheduling and the
+    peer's sampling (every k-th step) in the title and legend.
+    """
+    from mpc_share.plotting import save_figure, timing_histogram
 
     labels = {"python": "Python controller", "c": "generated C step",
               "peer": f"peer: {PEER_NAME}"}
-    fig = timing_histogram({labels.get(k, k): v for k, v in samples_us.items()},
-                           DEADLINES_US)
-    try:
-        with temporary_sibling(path) as temp:
-            fig.savefig(temp, dpi=150, format="png")
-    finally:
-        plt.close(fig)
+    context, every = "", {}
+    if report is not None:
+        run, settings = report["run"], report["settings"]
+        context = (f"{report.get('cores', 1)} pinned core, {settings['scheduling']}, "
+                   f"N = {report['horizon']}, {run['mode']} mode on {run['track']} at "
+                   f"{3.6 * run['speed_mps']:.0f} km/h")
+        every = {labels["peer"]: int(report["peer"]["every"])}
+    figure = timing_histogram({labels.get(k, k): v for k, v in samples_us.items()},
+                              DEADLINES_US, context=context, sampled_every=every)
+    save_figure(figure, path, dpi=150)
 
 
 def format_report(report: dict[str, Any]) -> str:

@@ -32,40 +32,89 @@ def paper_validation(log: dict[str, np.ndarray]) -> dict[str, float]:
             "sd_steering_rad": float(np.std(log["delta_sw"]))}
 
 
+class _Steps:
+    """Numbered steps on the status line, each with timed progress lines inside it."""
+
+    def __init__(self, status: Callable[[str], None], total: int) -> None:
+        self.status, self.total, self.index = status, total, 0
+        self.started = self.step_started = time.perf_counter()
+        self.timings: dict[str, float] = {}
+        self.key = ""
+
+    def start(self, key: str, title: str) -> None:
+        self.index += 1
+        self.key = key
+        self.step_started = time.perf_counter()
+        self.status(f"[{self.index}/{self.total}] {title}")
+
+    def say(self, message: str) -> None:
+        self.status(f"      {time.perf_counter() - self.step_started:5.1f} s  {message}")
+
+    def end(self) -> None:
+        elapsed = time.perf_counter() - self.step_started
+        self.timings[self.key] = elapsed
+        total = time.perf_counter() - self.started
+        self.status(f"      {elapsed:5.1f} s  done (total {total:.1f} s)")
+
+
 def run_demo(out_dir: str | Path, *, seed: int = 7, export: bool = True,
              status: Callable[[str], None] = print) -> dict[str, Any]:
     """Run the five steps, write logs, results and figures to ``out_dir``.
 
-    Returns the summary (also written to ``out_dir/summary.json``).
+    ``status`` receives one line per step and timed progress lines inside each step
+    (compilations of the models, solver iterations, the C export and its build).
+    Returns the summary (also written to ``out_dir/summary.json``); ``timings_s`` holds
+    the wall time of each step, s.
     """
+    from mpc_share import _compiled
+
+    steps = _Steps(status, 5 if export else 4)
+    _compiled.set_compile_reporter(steps.say)
+    try:
+        return _run_demo(Path(out_dir), seed, export, steps)
+    finally:
+        _compiled.set_compile_reporter(None)
+
+
+def _run_demo(out: Path, seed: int, export: bool, steps: _Steps) -> dict[str, Any]:
     from mpc_share._compiled import c_compiler
     from mpc_share.experiments._scenarios import Scenario, compare, plot_outcomes
     from mpc_share.identification._identify import identify, resolve_range
     from mpc_share.identification._report import render_plots
-    from mpc_share.logs._io import write_log
+    from mpc_share.logs import write_log
+    from mpc_share.mpc import MPCSettings
     from mpc_share.params import load_driver, load_vehicle
     from mpc_share.plotting import figure4, save_figure, timing_histogram
-    from mpc_share.road._track import load_track
+    from mpc_share.road import load_track
+    from mpc_share.sim import lane_half_margin
     from mpc_share.sim._simulate import Distraction, simulate
     from mpc_share.sim._speed import curve_speed_profile, time_profile
 
-    out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    t_start = time.perf_counter()
     summary: dict[str, Any] = {"figures": {}}
     track, vehicle, truth = load_track("meander"), load_vehicle(), load_driver("paper:S1")
+    margin = lane_half_margin(track.lane_width, vehicle.width)
 
-    status("[1/5] simulating the 'human' driver paper:S1 on meander (noise on)")
+    steps.start("simulate", "simulating the 'human' driver paper:S1 on meander (noise on)")
     s_prof, v_prof = curve_speed_profile(track, 70 / 3.6, a_lat=3.0)
     human = simulate(track, vehicle, truth, time_profile(s_prof, v_prof), motor_noise=0.5,
                      measurement_noise=0.01, seed=seed).log
     write_log(out / "human.csv", human)
+    steps.say(f"{human['t'][-1]:.0f} s of driving logged to human.csv")
+    steps.end()
 
-    status("[2/5] identifying the driver from the log (P1→P2, validation P2→P3)")
+    steps.start("identify", "identifying the driver from the log (P1→P2, validation P2→P3)")
     ident_range = resolve_range("P1:P2", human, track, "--ident-range")
     valid_range = resolve_range("P2:P3", human, track, "--valid-range")
+
+    def iteration(k: int, objective: float, gap: float) -> None:
+        if k % 5 == 0:
+            steps.say(f"IPOPT iteration {k}: objective {objective:.4e}, max gap {gap:.1e}")
+
     result = identify(human, vehicle, ident_range=ident_range, valid_range=valid_range,
-                      files=["human.csv"])
+                      files=["human.csv"], progress=iteration)
+    steps.say(f"IPOPT {result.solver['status']} after {result.solver['iterations']} "
+              "iterations; drawing the fit and residual plots")
     (out / "identified.json").write_text(result.to_json())
     for name, png in render_plots(result).items():
         path = out / f"identification_{name}.png"
@@ -76,54 +125,78 @@ def run_demo(out_dir: str | Path, *, seed: int = 7, export: bool = True,
         for name, est in result.params.items()}
     summary["fit"] = result.fit
     summary["solver"] = {k: result.solver[k] for k in ("status", "iterations", "wall_s")}
+    steps.end()
 
-    status("[3/5] the identified model steers by itself with the human's speed profile")
+    steps.start("model", "the identified model steers by itself with the human's speed")
     model = simulate(track, vehicle, result.driver, (human["t"], human["v"])).log
     write_log(out / "model.csv", model)
     fig4 = out / "figure4_human_vs_model.png"
-    save_figure(figure4(human, model, track), fig4)
+    s_of = np.asarray(human["s"])
+    t_of = np.asarray(human["t"])
+    to_s = [float(np.interp(t, t_of, s_of)) for t in (*ident_range, *valid_range)]
+    save_figure(figure4(human, model, track, ident_range=(to_s[0], to_s[1]),
+                        valid_range=(to_s[2], to_s[3]), margin=margin), fig4)
     summary["figures"]["figure4"] = str(fig4)
     summary["validation"] = {"human": paper_validation(human),
                              "model": paper_validation(model)}
+    steps.end()
 
-    status("[4/5] shared-control MPC with the identified driver as partner, through a "
-           "distraction")
+    steps.start("shared_control", "shared-control MPC with the identified driver as partner, "
+                "through a distraction")
     bend = track.first_bend_start()
     speed = 60 / 3.6
     scenario = Scenario("demo/distraction", "meander", speed, "paper:S1",
                         str(out / "identified.json"),
                         distractions=(Distraction(bend / speed - 1.0, 3.0),), duration=35.0)
-    outcomes = compare([scenario], ("none", "mpc-disturbance", "mpc-partner"))
+    outcomes = compare([scenario], ("none", "mpc-disturbance", "mpc-partner"),
+                       progress=lambda text: steps.say(f"closed loop {text}"))
     for path in plot_outcomes(outcomes, out):
         summary["figures"]["shared_control"] = str(path)
     summary["shared_control"] = {o.mode: {k: o.metrics[k] for k in (
         "max_abs_y", "lane_exit_s", "rms_gamma_a", "conflict_ratio", "conflict_energy",
         "qp_failures") if k in o.metrics} for o in outcomes}
-    partner_log = next(o for o in outcomes if o.mode == "mpc-partner").result.log
-    steps = partner_log["qp_solve_us"][::4]
-    summary["timing_python_qp_us"] = {"median": float(np.median(steps)),
-                                      "p99": float(np.percentile(steps, 99))}
+    partner = next(o for o in outcomes if o.mode == "mpc-partner")
+    partner_log = partner.result.log
+    # One log row per log_dt, one QP per control period: keep one row per QP.
+    period = max(1, int(round(MPCSettings().dt / partner.result.info["log_dt"])))
+    qp_us = partner_log["qp_solve_us"][::period]
+    summary["timing_python_qp_us"] = {"median": float(np.median(qp_us)),
+                                      "p99": float(np.percentile(qp_us, 99))}
     timing_png = out / "mpc_timing.png"
-    save_figure(timing_histogram({"Python controller, OSQP solve": steps}), timing_png)
+    save_figure(timing_histogram({"Python controller, OSQP solve": qp_us},
+                                 context="in the demo's partner run, unpinned, "
+                                         "SCHED_OTHER"), timing_png)
     summary["figures"]["mpc_timing"] = str(timing_png)
+    steps.end()
 
     summary["export"] = {"done": False}
     if export:
-        status("[5/5] exporting the C solver" + (" and running its check"
-                                                 if c_compiler() else " (no C compiler)"))
+        compiler = c_compiler()
+        steps.start("export", "exporting the C solver" + (" and running its check" if compiler
+                                                          else " (no C compiler)"))
         from mpc_share.codegen._export import export_solver
 
         folder = out / "solver"
-        info = export_solver(folder, driver=result.driver, vehicle=vehicle)
+        info = export_solver(folder, driver=result.driver, vehicle=vehicle, progress=steps.say)
         summary["export"] = {"done": True, "folder": str(folder), "check": None,
                              **{k: v for k, v in vars(info).items()
                                 if isinstance(v, str | int | float | bool)}}
-        if c_compiler():
-            check = subprocess.run(["make", "-j2", "-C", str(folder), "check"], capture_output=True,
-                                   text=True)
-            summary["export"]["check"] = "passed" if check.returncode == 0 else "FAILED"
-            summary["export"]["check_output"] = check.stdout.strip().splitlines()[-3:]
-    summary["wall_s"] = time.perf_counter() - t_start
+        if compiler:
+            sources = len(list(folder.rglob("*.c")))
+            steps.say(f"building the C solver: make -j2 ({sources} C files, {compiler} -O2)")
+            build = subprocess.run(["make", "-j2", "-C", str(folder), "all"],
+                                   capture_output=True, text=True)
+            steps.say("replaying the reference run in C: make check")
+            check = subprocess.run(["make", "-j2", "-C", str(folder), "check"],
+                                   capture_output=True, text=True)
+            passed = build.returncode == 0 and check.returncode == 0
+            summary["export"]["check"] = "passed" if passed else "FAILED"
+            summary["export"]["check_output"] = (check.stdout.strip().splitlines()[-3:]
+                                                 or build.stderr.strip().splitlines()[-3:])
+            steps.say(f"check {summary['export']['check']}")
+        steps.end()
+    summary["timings_s"] = dict(steps.timings)
+    summary["wall_s"] = time.perf_counter() - steps.started
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float))
     return summary
 
