@@ -255,7 +255,7 @@ def figure4(human: Mapping[str, np.ndarray], model: Mapping[str, np.ndarray], tr
         ident_range = (markers["P1"], markers["P2"])
     if valid_range is None and {"P2", "P3"} <= set(markers):
         valid_range = (markers["P2"], markers["P3"])
-    lo, hi = bend if bend is not None else _sharpest_bend(track)
+    lo, hi = bend if bend is not None else _sharpest_bend(track, valid_range)
     figure = _figure(figsize=(15, 5.2), layout="constrained")
     grid = figure.add_gridspec(2, 3, width_ratios=[1.1, 1.0, 1.5], height_ratios=[1, 0.28])
     ax_a = figure.add_subplot(grid[:, 0])
@@ -306,28 +306,39 @@ def figure4(human: Mapping[str, np.ndarray], model: Mapping[str, np.ndarray], tr
     handles = ax_c.get_lines()[:2]
     if margin is not None:
         handles = [*handles, _margin_lines(ax_c, margin)]
-    ax_c.axvspan(lo, hi, color="0.85", lw=0, zorder=0)
+    ax_c.axvspan(lo, hi, color="0.88", lw=0, zorder=0)
+    if margin is not None:  # headroom above the margin for the legend
+        ax_c.set_ylim(-1.7 * margin, 1.7 * margin)
     ax_c.set_ylabel("lateral offset of the CoG\ny_cg, left + (m)")
     ax_c.set_title("C: lateral position on the validation stretch (shaded: bend of B)")
     ax_c.legend(handles=handles, loc="upper right", ncol=len(handles))
     ax_c.tick_params(labelbottom=False)
     mask = (human["s"] >= c_lo) & (human["s"] <= c_hi)
     s_v, v_v = _thin(human["s"][mask], 3.6 * np.asarray(human["v"])[mask])
-    ax_v.plot(s_v, v_v, color="0.4", lw=0.9, label="speed (given to the model)")
+    ax_v.plot(s_v, v_v, color="0.4", lw=0.9)
     ax_v.set_ylabel("speed (km/h)")
     ax_v.set_xlabel("distance along the track s (m)")
-    ax_v.legend(loc="lower right")
+    ax_v.set_title("speed of the human, given to the model as its input", fontsize=8,
+                   loc="left")
     return figure
 
 
-def _sharpest_bend(track) -> tuple[float, float]:
-    """Arc-length range of the sharpest arc with its entry and exit clothoids, m."""
+def _sharpest_bend(track, within: tuple[float, float] | None = None) -> tuple[float, float]:
+    """Arc-length range (m) of the sharpest arc with its entry and exit clothoids, among
+    the arcs inside ``within`` (m) if any are, else on the whole track."""
     starts = track.segment_starts
+    count = len(track.segments)
+
+    def span(k: int) -> tuple[float, float]:
+        return float(starts[max(k - 1, 0)]), float(starts[min(k + 2, count)])
+
     arcs = [i for i, seg in enumerate(track.segments) if seg.kind == "arc"]
+    if within is not None:
+        inside = [i for i in arcs if within[0] <= span(i)[0] and span(i)[1] <= within[1]]
+        arcs = inside or arcs
     if not arcs:
         return 0.0, track.length
-    i = max(arcs, key=lambda k: abs(track.segments[k].curvature_start))
-    return float(starts[max(i - 1, 0)]), float(starts[min(i + 2, len(track.segments))])
+    return span(max(arcs, key=lambda k: abs(track.segments[k].curvature_start)))
 
 
 # --------------------------------------------------------------------------- timing

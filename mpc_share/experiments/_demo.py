@@ -13,6 +13,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import time
 from collections.abc import Callable
@@ -91,7 +92,8 @@ def _run_demo(out: Path, seed: int, export: bool, steps: _Steps) -> dict[str, An
     from mpc_share.sim._speed import curve_speed_profile, time_profile
 
     out.mkdir(parents=True, exist_ok=True)
-    summary: dict[str, Any] = {"figures": {}}
+    # The machine's load says how much of the wall time was waiting for a core.
+    summary: dict[str, Any] = {"figures": {}, "load_average_start": list(os.getloadavg())}
     track, vehicle, truth = load_track("meander"), load_vehicle(), load_driver("paper:S1")
     margin = lane_half_margin(track.lane_width, vehicle.width)
 
@@ -182,23 +184,50 @@ def _run_demo(out: Path, seed: int, export: bool, steps: _Steps) -> dict[str, An
                              **{k: v for k, v in vars(info).items()
                                 if isinstance(v, str | int | float | bool)}}
         if compiler:
-            sources = len(list(folder.rglob("*.c")))
-            steps.say(f"building the C solver: make -j2 ({sources} C files, {compiler} -O2)")
-            build = subprocess.run(["make", "-j2", "-C", str(folder), "all"],
-                                   capture_output=True, text=True)
+            steps.say(f"building the C solver: make -j2 all ({compiler} -O2)")
+            build = _make(folder, "all", steps.say)
             steps.say("replaying the reference run in C: make check")
-            check = subprocess.run(["make", "-j2", "-C", str(folder), "check"],
-                                   capture_output=True, text=True)
+            check = _make(folder, "check", steps.say)
             passed = build.returncode == 0 and check.returncode == 0
             summary["export"]["check"] = "passed" if passed else "FAILED"
             summary["export"]["check_output"] = (check.stdout.strip().splitlines()[-3:]
-                                                 or build.stderr.strip().splitlines()[-3:])
+                                                 if build.returncode == 0
+                                                 else build.stdout.strip().splitlines()[-3:])
             steps.say(f"check {summary['export']['check']}")
         steps.end()
     summary["timings_s"] = dict(steps.timings)
     summary["wall_s"] = time.perf_counter() - steps.started
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float))
     return summary
+
+
+def _compile_count(folder: Path, target: str) -> int:
+    """How many C files ``make TARGET`` will compile (from a dry run)."""
+    dry = subprocess.run(["make", "-n", "-C", str(folder), target], capture_output=True,
+                         text=True)
+    return sum(" -c " in line for line in dry.stdout.splitlines())
+
+
+def _make(folder: Path, target: str, say: Callable[[str], None]
+          ) -> subprocess.CompletedProcess:
+    """Run ``make -j2 TARGET``, saying which file the compiler starts on (k of n)."""
+    total = _compile_count(folder, target)
+    # One merged stream: reading two pipes in turn could block on the other one.
+    process = subprocess.Popen(["make", "-j2", "-C", str(folder), target],
+                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    lines = []
+    started = 0
+    assert process.stdout is not None
+    for line in process.stdout:
+        lines.append(line)
+        words = line.split()
+        if " -c " in line:
+            started += 1
+            source = next((w for w in words if w.endswith(".c")), words[-1])
+            say(f"  compiling {source} ({started}/{max(total, started)})")
+        elif words and not words[0].startswith("make"):
+            say(f"  {line.strip()[:100]}")
+    return subprocess.CompletedProcess(process.args, process.wait(), "".join(lines), "")
 
 
 def format_summary(summary: dict[str, Any]) -> str:
@@ -236,5 +265,7 @@ def format_summary(summary: dict[str, Any]) -> str:
         lines.append(f"\nC solver exported to {ex['folder']}: check "
                      f"{ex['check'] or 'not run (no C compiler)'}")
     lines.append(f"\nfigures: {', '.join(Path(p).name for p in summary['figures'].values())}")
-    lines.append(f"done in {summary['wall_s']:.1f} s")
+    timings = ", ".join(f"{k} {v:.1f} s" for k, v in summary.get("timings_s", {}).items())
+    lines.append(f"done in {summary['wall_s']:.1f} s ({timings}; load average at the start "
+                 f"{summary['load_average_start'][0]:.1f})")
     return "\n".join(lines)
