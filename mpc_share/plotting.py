@@ -469,7 +469,8 @@ def pole_map_figure(speeds: np.ndarray, poles: np.ndarray, v_mark: float | None 
             ax.set_title("slow poles (|Re| < 15 1/s)")
         else:
             ax.set_title("all poles")
-    axes[0].legend(loc="upper left")
+    for ax in axes:
+        ax.legend(loc="upper left")
     figure.colorbar(points, ax=axes, label="speed v (m/s)")
     figure.suptitle(title or "closed-loop poles over speed (root locus in v)")
     return figure

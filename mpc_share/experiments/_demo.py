@@ -208,23 +208,43 @@ def _compile_count(folder: Path, target: str) -> int:
     return sum(" -c " in line for line in dry.stdout.splitlines())
 
 
-def _make(folder: Path, target: str, say: Callable[[str], None]
+def _make(folder: Path, target: str, say: Callable[[str], None], heartbeat_s: float = 15.0
           ) -> subprocess.CompletedProcess:
-    """Run ``make -j2 TARGET``, saying which file the compiler starts on (k of n)."""
+    """Run ``make -j2 TARGET``, saying which file the compiler starts on (k of n), and
+    every ``heartbeat_s`` seconds of silence which files it is still on."""
+    import queue
+    import threading
+
     total = _compile_count(folder, target)
     # One merged stream: reading two pipes in turn could block on the other one.
     process = subprocess.Popen(["make", "-j2", "-C", str(folder), target],
                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    lines = []
-    started = 0
     assert process.stdout is not None
-    for line in process.stdout:
+    pending: queue.Queue[str | None] = queue.Queue()
+
+    def pump(stream) -> None:
+        for text in stream:
+            pending.put(text)
+        pending.put(None)
+
+    threading.Thread(target=pump, args=(process.stdout,), daemon=True).start()
+    lines: list[str] = []
+    running: list[str] = []  # the last two files started (make -j2)
+    while True:
+        try:
+            line = pending.get(timeout=heartbeat_s)
+        except queue.Empty:
+            say(f"  still compiling {', '.join(running) or 'the solver'}")
+            continue
+        if line is None:
+            break
         lines.append(line)
         words = line.split()
         if " -c " in line:
-            started += 1
             source = next((w for w in words if w.endswith(".c")), words[-1])
-            say(f"  compiling {source} ({started}/{max(total, started)})")
+            running = [*running[-1:], source]
+            say(f"  compiling {source} ({sum(' -c ' in x for x in lines)}/"
+                f"{max(total, len(running))})")
         elif words and not words[0].startswith("make"):
             say(f"  {line.strip()[:100]}")
     return subprocess.CompletedProcess(process.args, process.wait(), "".join(lines), "")

@@ -1,0 +1,184 @@
+"""Every figure command writes non-empty PNGs whose axes are labelled with units, with a
+legend wherever an axes shows more than one curve and a title on every panel (or on the
+figure). Checked on the matplotlib objects the commands draw, not on pixels."""
+
+import re
+
+import numpy as np
+import pytest
+
+import mpc_share.plotting as plotting
+from mpc_share.cli import main
+
+PNG = b"\x89PNG\r\n\x1a\n"
+UNIT = re.compile(r"\(.+\)")  # "speed (km/h)", "lag (s)", "autocorrelation (–)"
+
+
+@pytest.fixture
+def figures(monkeypatch):
+    """The Figure objects drawn while the test runs (every PNG goes through figure_png)."""
+    drawn = []
+    original = plotting.figure_png
+
+    def recording(figure, *args, **kwargs):
+        drawn.append(figure)
+        return original(figure, *args, **kwargs)
+
+    monkeypatch.setattr(plotting, "figure_png", recording)
+    return drawn
+
+
+def _data_lines(ax):
+    """Curves that carry data (more than the two points of an axhline/axvline)."""
+    return [line for line in ax.get_lines() if len(np.atleast_1d(line.get_xdata())) > 2]
+
+
+def _has_title(ax) -> bool:
+    return any(ax.get_title(loc=loc) for loc in ("center", "left", "right"))
+
+
+def assert_labelled(figure) -> None:
+    """Units on every axis label, legends where needed, titles on panels or the figure."""
+    axes = [ax for ax in figure.axes if ax.get_label() != "<colorbar>"]
+    assert axes, "a figure without axes"
+    suptitle = figure._suptitle.get_text() if figure._suptitle is not None else ""
+    figure_legend = bool(figure.legends)
+    for ax in axes:
+        where = f"axes {ax.get_title() or ax.get_ylabel()!r}"
+        assert UNIT.search(ax.get_ylabel()), f"{where}: y label {ax.get_ylabel()!r} has no unit"
+        xlabels = [other.get_xlabel() for other in ax.get_shared_x_axes().get_siblings(ax)]
+        assert any(UNIT.search(label) for label in xlabels), f"{where}: x label without unit"
+        assert _has_title(ax) or suptitle, f"{where}: neither the panel nor the figure titled"
+        curves = _data_lines(ax) + [c for c in ax.collections if c.get_label()[:1] != "_"]
+        if len(curves) > 1:
+            assert ax.get_legend() is not None or figure_legend, f"{where}: no legend"
+
+
+def assert_pngs(paths) -> None:
+    for path in paths:
+        data = path.read_bytes()
+        assert data[:8] == PNG and len(data) > 10_000, path
+
+
+def test_analyze_plots(tmp_path, figures, capsys):
+    code = main(["analyze", "--driver", "paper:S1", "--speed", "20", "--plots",
+                 str(tmp_path / "an")])
+    assert code == 0, capsys.readouterr().err
+    assert sorted(p.name for p in (tmp_path / "an").iterdir()) == [
+        "analyze_bend.png", "analyze_bode.png", "analyze_poles.png"]
+    assert_pngs((tmp_path / "an").iterdir())
+    assert len(figures) == 3
+    for figure in figures:
+        assert_labelled(figure)
+    bode = figures[0]
+    legends = " ".join(t.get_text() for ax in bode.axes if ax.get_legend()
+                       for t in ax.get_legend().get_texts())
+    assert "gain margin" in legends and "phase margin" in legends
+
+
+def test_analyze_bend_response_against_an_independent_integrator(figures, tmp_path):
+    """The bend-entry figure: its steady-state lines are the reference steady state in a
+    200 m left bend at 18 m/s, and its curves match scipy's lsim of the same linear loop."""
+    from scipy.signal import lsim
+
+    from mpc_share.dynamics import linearize
+    from mpc_share.params import load_driver, load_vehicle
+
+    assert main(["analyze", "--speed", "18", "--plots", str(tmp_path), "-q"]) == 0
+    bend = figures[2]
+    steady = [[line.get_ydata()[0] for line in ax.get_lines() if line.get_linestyle() == "--"][0]
+              for ax in bend.axes]
+    np.testing.assert_allclose(steady, [0.1047, 0.2371, 2.0434], atol=1e-4)
+    model = linearize(load_vehicle(), load_driver("paper:default"), 18.0)
+    t = _data_lines(bend.axes[0])[0].get_xdata()
+    u = np.zeros((t.size, 3))
+    u[:, model.inputs.index("rho")] = 1 / 200
+    _, y, x = lsim((model.A, model.B, model.C, model.D), u, t)
+    drawn = [_data_lines(ax)[0].get_ydata() for ax in bend.axes]
+    np.testing.assert_allclose(drawn[0], y[:, model.outputs.index("y_cg")], atol=1e-6)
+    np.testing.assert_allclose(drawn[1], x[:, model.states.index("delta")], atol=1e-6)
+    np.testing.assert_allclose(drawn[2], x[:, model.states.index("gamma_d")], atol=1e-5)
+
+
+def test_simulate_plot(tmp_path, figures, capsys):
+    target = tmp_path / "run.png"
+    code = main(["simulate", "--track", "distraction", "--driver", "paper:S4", "--duration",
+                 "16", "--distraction", "10:3", "--gust", "4:1:-1500", "--plot", str(target),
+                 "-q"])
+    assert code == 0
+    assert capsys.readouterr() == ("", "")  # -q: nothing but errors
+    assert_pngs([target])
+    (figure,) = figures
+    assert_labelled(figure)
+    labels = [t.get_text() for legend in figure.legends for t in legend.get_texts()]
+    assert any("lane margin" in text for text in labels)
+    assert any("distraction" in text for text in labels)
+    assert any("gust 1500 N to the right" in text for text in labels)
+    assert any("curvature" in ax.get_ylabel() for ax in figure.axes)
+
+
+def test_simulate_plot_refuses_a_bad_extension(tmp_path, capsys):
+    code = main(["simulate", "--duration", "2", "--plot", str(tmp_path / "run.jpg")])
+    assert code == 2 and "--plot" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_compare_plots_on_a_time_axis(tmp_path, figures, capsys):
+    code = main(["compare", "--scenarios", "distraction-arc", "--modes", "none,mpc-partner",
+                 "--plots", str(tmp_path), "-q"])
+    assert code == 0
+    assert capsys.readouterr() == ("", "")
+    assert_pngs([tmp_path / "distraction-arc.png"])
+    (figure,) = figures
+    assert_labelled(figure)
+    assert figure.axes[-1].get_xlabel() == "time t (s)"
+    # The distraction (10 s to 13 s) is shaded where it happened on that axis.
+    spans = [p for p in figure.axes[0].patches if p.get_width() > 0]
+    assert any(p.get_x() == pytest.approx(10.0) and p.get_width() == pytest.approx(3.0)
+               for p in spans)
+    assert len(figure.legends) == 1
+
+
+def test_timing_histogram_is_a_density_with_its_context(tmp_path, figures):
+    from mpc_share.experiments import save_histogram
+
+    rng = np.random.default_rng(1)
+    samples = {"python": rng.lognormal(5.2, 0.3, 3000), "c": rng.lognormal(3.6, 0.4, 3000),
+               "peer": rng.lognormal(8.0, 0.2, 300)}
+    report = {"cores": 1, "horizon": 50, "peer": {"every": 10},
+              "settings": {"scheduling": "SCHED_OTHER"},
+              "run": {"mode": "partner", "track": "meander", "speed_mps": 60 / 3.6}}
+    save_histogram(samples, tmp_path / "h.png", report)
+    assert_pngs([tmp_path / "h.png"])
+    (figure,) = figures
+    assert_labelled(figure)
+    ax = figure.axes[0]
+    assert "1 pinned core" in ax.get_title() and "SCHED_OTHER" in ax.get_title()
+    texts = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert any("N = 300, every 10th step" in t for t in texts)
+    # Densities over log10(time): each integrates to 1 whatever its sample count.
+    steps = [p for p in ax.patches if hasattr(p, "get_data")]  # the StepPatch of each
+    assert len(steps) == 3
+    for patch in steps:
+        density, edges, _ = patch.get_data()
+        assert float(np.sum(density * np.diff(np.log10(edges)))) == pytest.approx(1.0, rel=1e-9)
+
+
+@pytest.mark.slow
+def test_demo_figures(tmp_path, figures, capsys):
+    code = main(["demo", "--no-export", "--out-dir", str(tmp_path)])
+    assert code == 0
+    err = capsys.readouterr().err
+    assert "[4/4]" in err and " s  done (total" in err
+    for name in ("figure4_human_vs_model.png", "mpc_timing.png", "demo_distraction.png",
+                 "identification_fit.png", "identification_residuals.png"):
+        assert_pngs([tmp_path / name])
+    for figure in figures:
+        assert_labelled(figure)
+    fig4 = next(f for f in figures if any(ax.get_title().startswith("A:") for ax in f.axes))
+    titles = [ax.get_title() or ax.get_title(loc="left") for ax in fig4.axes]
+    assert [t[:2] for t in titles[:3]] == ["A:", "B:", "C:"]
+    # Speed is drawn once, as the input both were given, not as a human/model overlay.
+    speed_axes = [ax for ax in fig4.axes if "speed" in ax.get_ylabel()]
+    assert len(speed_axes) == 1 and len(_data_lines(speed_axes[0])) == 1
+    assert "given to the model" in speed_axes[0].get_title(loc="left")
