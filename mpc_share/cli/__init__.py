@@ -126,6 +126,8 @@ def main(argv: list[str] | None = None) -> int:
         code = 2
     except (typer.Exit, ClickExit) as exc:
         code = exc.exit_code
+    except SystemExit as exc:  # Typer's completion options exit through sys.exit
+        code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
     except (typer.Abort, ClickAbort):
         print("error: aborted", file=sys.stderr)
         code = 1
