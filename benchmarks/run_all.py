@@ -1,0 +1,355 @@
+"""Regenerate every table and figure of the README, or check every command it quotes.
+
+    python benchmarks/run_all.py                  # rebuild everything (about an hour on 2 cores)
+    python benchmarks/run_all.py --only figures   # some targets: names from --list
+    python benchmarks/run_all.py --list           # the targets and what each writes
+    python benchmarks/run_all.py --check          # each README command in a reduced form
+
+A rebuild runs each benchmark script and CLI command the README names, then says which
+of its output files changed (tables: how many lines), so a reviewer sees what a new run
+moved. ``--check`` runs every command quoted in the README (and in ``docs/*.md``) in a
+reduced form — short simulations, a small horizon — in a temporary folder and checks
+the structure of what it prints; it fails when the README quotes a command it has no
+check for. The test suite runs the same checks (``tests/test_readme.py``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import difflib
+import hashlib
+import importlib.util
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+RESULTS = ROOT / "benchmarks" / "results"
+DOCS = ROOT / "docs"
+BUILD = ROOT / "build" / "run_all"  # git-ignored scratch folder of the figure runs
+PY = sys.executable
+CLI = (PY, "-m", "mpc_share.cli")
+
+
+# --------------------------------------------------------------------------- rebuild
+
+@dataclass(frozen=True)
+class Target:
+    """One rebuild step: a command and the repository files it (re)writes."""
+
+    name: str
+    command: tuple[str, ...]
+    outputs: tuple[str, ...]
+    after: Callable[[], None] | None = None  # e.g. copy a figure into docs/
+    minutes: float = 1.0  # rough duration on this project's 2-core machine
+
+
+def _copy(source: Path, target: Path) -> Callable[[], None]:
+    def copy() -> None:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(source, target)
+    return copy
+
+
+TARGETS = (
+    Target("sim_speed", (PY, "benchmarks/sim_speed.py"),
+           ("benchmarks/results/sim_speed.json",), minutes=0.5),
+    Target("identify_accuracy", (PY, "benchmarks/identify_accuracy.py", "--seeds", "20"),
+           ("benchmarks/results/identify_accuracy.json", "benchmarks/results/identify_table1.md",
+            "benchmarks/results/identify_coverage.md"), minutes=25),
+    Target("identify_speed", (PY, "benchmarks/identify_speed.py", "--full-typical"),
+           ("benchmarks/results/identify_speed.json", "benchmarks/results/identify_speed.md"),
+           minutes=35),
+    Target("batch_identify", (PY, "benchmarks/batch_identify.py"),
+           ("benchmarks/results/batch_identify.json", "benchmarks/results/batch_identify.md"),
+           minutes=2),
+    Target("assist_comparison", (PY, "benchmarks/assist_comparison.py"),
+           ("benchmarks/results/assist_comparison.md", "benchmarks/results/assist_comparison.png"),
+           minutes=6),
+    Target("mpc_step_timing", (PY, "benchmarks/mpc_step_timing.py", "--out",
+                               "benchmarks/results/mpc_step_timing.md"),
+           ("benchmarks/results/mpc_step_timing.md",), minutes=2),
+    Target("mpc_timing", (PY, "benchmarks/mpc_timing.py"),
+           ("benchmarks/results/mpc_timing.json", "benchmarks/results/mpc_timing.md",
+            "benchmarks/results/mpc_timing.png", "docs/mpc_timing.png"),
+           after=_copy(RESULTS / "mpc_timing.png", DOCS / "mpc_timing.png"), minutes=5),
+    Target("mpc_timing_torque_moves_0",
+           (PY, "benchmarks/mpc_timing.py", "--torque-moves", "0", "--check-interval", "1",
+            "--no-sweep"),
+           ("benchmarks/results/mpc_timing_torque_moves_0_check_interval_1.json",
+            "benchmarks/results/mpc_timing_torque_moves_0_check_interval_1.md",
+            "benchmarks/results/mpc_timing_torque_moves_0_check_interval_1.png"), minutes=5),
+    Target("figure4", (*CLI, "demo", "--out-dir", str(BUILD / "demo")),
+           ("docs/figure4_human_vs_model.png",),
+           after=_copy(BUILD / "demo" / "figure4_human_vs_model.png",
+                       DOCS / "figure4_human_vs_model.png"), minutes=4),
+    Target("shared_control_figure",
+           (*CLI, "compare", "--scenarios", "distraction-arc", "--plots",
+            str(BUILD / "compare")),
+           ("docs/shared_control_distraction.png",),
+           after=_copy(BUILD / "compare" / "distraction-arc.png",
+                       DOCS / "shared_control_distraction.png"), minutes=0.5),
+)
+GROUPS = {"figures": ("figure4", "shared_control_figure", "mpc_timing"),
+          "tables": tuple(t.name for t in TARGETS if t.name not in ("figure4",
+                                                                    "shared_control_figure"))}
+
+
+def _digest(path: Path) -> str | None:
+    return hashlib.sha256(path.read_bytes()).hexdigest() if path.is_file() else None
+
+
+def _change(path: Path, before_text: str | None) -> str:
+    """What changed in one output, in a few words."""
+    if before_text is None:
+        return "new"
+    if path.suffix in (".md", ".json"):
+        diff = difflib.unified_diff(before_text.splitlines(), path.read_text().splitlines(),
+                                    lineterm="", n=0)
+        changed = sum(1 for line in diff if line[:1] in "+-" and line[:3] not in ("+++", "---"))
+        return f"changed ({changed} lines)"
+    return "changed"
+
+
+def rebuild(names: Iterable[str]) -> int:
+    """Run the targets; print what changed. Returns the number of failed targets."""
+    selected = [t for t in TARGETS if t.name in set(names)]
+    failed = 0
+    for target in selected:
+        paths = [ROOT / p for p in target.outputs]
+        before = {p: _digest(p) for p in paths}
+        texts = {p: p.read_text() if p.is_file() and p.suffix in (".md", ".json") else
+                 ("" if p.is_file() else None) for p in paths}
+        print(f"== {target.name} (about {target.minutes:g} min): {' '.join(target.command)}",
+              flush=True)
+        started = time.perf_counter()
+        done = subprocess.run(target.command, cwd=ROOT)
+        if done.returncode == 0 and target.after is not None:
+            target.after()
+        wall = time.perf_counter() - started
+        if done.returncode != 0:
+            failed += 1
+            print(f"   FAILED (exit {done.returncode}) after {wall:.0f} s")
+            continue
+        for path in paths:
+            state = ("unchanged" if _digest(path) == before[path] else
+                     _change(path, texts[path]))
+            print(f"   {path.relative_to(ROOT)}: {state}")
+        print(f"   {wall:.0f} s")
+    return failed
+
+
+# --------------------------------------------------------------------------- check
+
+@dataclass(frozen=True)
+class Check:
+    """A reduced form of the README commands that share ``key`` and what it must print.
+
+    ``args`` follow the program (``mpc-share`` or ``python``); ``{tmp}`` is the check's
+    scratch folder. ``expect`` are regular expressions searched in stdout + stderr.
+    ``heavy`` checks build the C solver (minutes); the test suite leaves them to
+    ``tests/test_codegen.py``, which runs the same reduced commands.
+    """
+
+    key: str
+    args: tuple[str, ...]
+    expect: tuple[str, ...] = ()
+    program: str = "mpc-share"  # mpc-share | import (a benchmark script: imports, has main)
+    heavy: bool = False
+    code: int = 0
+    files: tuple[str, ...] = field(default=())
+
+
+CHECKS = (
+    Check("mpc-share simulate", ("simulate", "--driver", "paper:S1", "--duration", "20",
+                                 "--out", "{tmp}/sim.csv", "--plot", "{tmp}/sim.png"),
+          (r"max_abs_y\s+[0-9.]+ m", r"conflict_energy", r"log written to .*sim\.csv"),
+          files=("sim.csv", "sim.png")),
+    Check("mpc-share simulate --assist",
+          ("simulate", "--driver", "paper:S4", "--track", "distraction", "--distraction",
+           "10:3", "--assist", "mpc-partner", "--duration", "30", "--json"),
+          (r'"max_abs_y": 0\.52', r'"assist": "mpc-partner"', r'"qp_failures": 0')),
+    Check("mpc-share analyze", ("analyze", "--plots", "{tmp}/analyze"),
+          (r": stable", r"gain margin [0-9.]+ dB", r"phase margin [0-9.]+°"),
+          files=("analyze/analyze_bode.png", "analyze/analyze_poles.png",
+                 "analyze/analyze_bend.png")),
+    Check("mpc-share inspect", ("inspect", "{tmp}/run.csv"),
+          (r"usable for identification: yes",)),
+    Check("mpc-share identify", ("identify", "{tmp}/run.csv", "--out", "{tmp}/result.json",
+                                 "--fix", "Kr=1.07"),
+          (r"NRMSE fit %", r"Kp\s+-\s+[0-9.]+", r"Solve_Succeeded", r"wrote .*result\.json"),
+          files=("result.json", "result_fit.png", "result_residuals.png")),
+    Check("mpc-share identify --per-log", ("identify", "{tmp}/fleet", "--per-log", "--out",
+                                           "{tmp}/fleet_results"),
+          (r"wrote 1 result\(s\) and .*summary\.csv", r"log\(s\) with warnings, 0 failed"),
+          files=("fleet_results/summary.csv",)),
+    Check("mpc-share compare", ("compare", "--scenarios", "distraction-arc", "--plots",
+                                "{tmp}/compare"),
+          (r"distraction-arc: driver paper:S4", r"max_abs_y\s+m\s+1\.443\s+1\.448\s+0\.522",
+           r"lane_exit_s\s+s\s+2\.51\s+1\.45\s+0\.00"),
+          files=("compare/distraction-arc.png",)),
+    Check("mpc-share demo", ("demo", "--no-export", "--out-dir", "{tmp}/demo"),
+          (r"Identified driver \(truth: paper:S1\)", r"fit \(NRMSE %\)",
+           r"mpc-partner\s+[0-9.]+", r"done in [0-9.]+ s"),
+          files=("demo/figure4_human_vs_model.png", "demo/summary.json")),
+    Check("mpc-share export", ("export", "--out", "{tmp}/solver", "--horizon", "10"),
+          (r"C solver written to", r"make -C .* check"), heavy=True,
+          files=("solver/Makefile",)),
+    Check("mpc-share bench", ("bench", "--steps", "60", "--peer-every", "20", "--no-sweep",
+                              "--json"),
+          (r'"median_us"', r'"peer"', r'"c_matches_python"'), heavy=True),
+    *(Check(f"benchmarks/{name}.py", (f"benchmarks/{name}.py",), program="import")
+      for name in ("sim_speed", "identify_accuracy", "identify_speed", "batch_identify",
+                   "assist_comparison", "mpc_step_timing", "mpc_timing", "run_all")),
+)
+# Commands quoted for installation or as a folder name, not run by the checks.
+NOT_CHECKED = ("pip install", "pytest", "make")
+
+
+def command_key(command: str) -> str | None:
+    """The :data:`CHECKS` key of a quoted command (None: not checked, see NOT_CHECKED)."""
+    words = command.split()
+    if not words or words[0] in NOT_CHECKED or command.startswith(NOT_CHECKED):
+        return None
+    if words[0] == "mpc-share":
+        rest = [w for w in words[1:] if not w.isupper() and not w.endswith("...")]
+        if not rest:
+            return "mpc-share"
+        if rest[0] == "identify" and "--per-log" in words:
+            return "mpc-share identify --per-log"
+        if rest[0] == "simulate" and "--assist" in words:
+            return "mpc-share simulate --assist"
+        return f"mpc-share {rest[0]}"
+    if words[0] == "python" and len(words) > 1 and words[1].startswith("benchmarks/"):
+        return words[1]
+    return command
+
+
+def quoted_commands(paths: Iterable[Path]) -> list[str]:
+    """Commands quoted in Markdown files: inline code and ``bash`` blocks, split at ``&&``."""
+    commands: list[str] = []
+    for path in paths:
+        text = path.read_text()
+        spans = re.findall(r"```(?:bash|sh|console)\n(.*?)```", text, re.S)
+        lines = [line for block in spans for line in block.splitlines()]
+        lines += re.findall(r"`([^`\n]+)`", re.sub(r"```.*?```", "", text, flags=re.S))
+        for line in lines:
+            for part in line.split("&&"):
+                part = part.strip().removeprefix("$ ")
+                if part.startswith(("mpc-share", "python benchmarks/", "pip install",
+                                    "make ", "pytest")) and part not in commands:
+                    commands.append(part)
+    return commands
+
+
+def documented_files() -> list[Path]:
+    return [ROOT / "README.md", *sorted(DOCS.glob("**/*.md"))]
+
+
+def prepare(tmp: Path) -> None:
+    """The inputs the checks share: a 40 s log with speed variation and a fleet folder."""
+    import numpy as np
+
+    from mpc_share.logs import write_log
+    from mpc_share.params import load_driver, load_vehicle
+    from mpc_share.road import load_track
+    from mpc_share.sim import simulate
+
+    t = np.linspace(0.0, 40.0, 401)
+    speed = 17.0 + 4.0 * np.sin(2 * np.pi * t / 20.0)  # m/s: Kr·v and Kt separate
+    log = simulate(load_track("meander"), load_vehicle(), load_driver("paper:S1"),
+                   (t, speed), duration=40.0, motor_noise=0.5, measurement_noise=0.01,
+                   seed=2).log
+    write_log(tmp / "run.csv", log)
+    (tmp / "fleet").mkdir(exist_ok=True)
+    write_log(tmp / "fleet" / "driver_a.csv", log)
+
+
+def run_check(check: Check, tmp: Path) -> str:
+    """Run one check in ``tmp``; returns its output, raises AssertionError on a mismatch."""
+    args = [a.replace("{tmp}", str(tmp)) for a in check.args]
+    if check.program == "import":
+        path = ROOT / args[0]
+        spec = importlib.util.spec_from_file_location(f"_readme_{path.stem}", path)
+        assert spec is not None and spec.loader is not None, f"{path} not found"
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[spec.name] = module  # dataclasses look their module up there
+        try:
+            spec.loader.exec_module(module)  # imports only: main() runs under __main__
+        finally:
+            sys.modules.pop(spec.name, None)
+        assert callable(getattr(module, "main", None)), f"{path} has no main()"
+        return ""
+    done = subprocess.run([*CLI, *args], cwd=tmp, capture_output=True, text=True)
+    output = done.stdout + done.stderr
+    shown = f"mpc-share {' '.join(args)}"
+    assert done.returncode == check.code, f"{shown}: exit {done.returncode}\n{output[-2000:]}"
+    for pattern in check.expect:
+        assert re.search(pattern, output), f"{shown}: no match for {pattern!r}\n{output[-2000:]}"
+    for name in check.files:
+        assert (tmp / name).is_file() and (tmp / name).stat().st_size > 0, \
+            f"{shown}: {name} not written"
+    return output
+
+
+def check_all(include_heavy: bool = True) -> int:
+    """Every check, after confirming each quoted command has one. Returns failures."""
+    keys = {c.key for c in CHECKS}
+    missing = [(cmd, command_key(cmd)) for cmd in quoted_commands(documented_files())
+               if command_key(cmd) is not None and command_key(cmd) not in keys]
+    for command, key in missing:
+        print(f"MISSING  no check for the quoted command {command!r} (key {key!r})")
+    failures = len(missing)
+    with tempfile.TemporaryDirectory() as folder:
+        tmp = Path(folder)
+        prepare(tmp)
+        for check in CHECKS:
+            if check.heavy and not include_heavy:
+                print(f"skip     {check.key} (builds the C solver)")
+                continue
+            started = time.perf_counter()
+            try:
+                run_check(check, tmp)
+            except AssertionError as exc:
+                failures += 1
+                print(f"FAIL     {check.key}: {exc}")
+                continue
+            print(f"ok       {check.key} ({time.perf_counter() - started:.1f} s)", flush=True)
+    print(f"{len(CHECKS) - failures} of {len(CHECKS)} checks passed"
+          + (f", {len(missing)} quoted command(s) without a check" if missing else ""))
+    return failures
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--check", action="store_true",
+                        help="run each README command in a reduced form instead")
+    parser.add_argument("--no-heavy", action="store_true",
+                        help="with --check: skip the checks that build the C solver")
+    parser.add_argument("--only", help="comma-separated targets or groups (figures, tables)")
+    parser.add_argument("--list", action="store_true", help="list the targets")
+    args = parser.parse_args(argv)
+    if args.list:
+        for target in TARGETS:
+            print(f"{target.name:<28} ~{target.minutes:>4g} min  {', '.join(target.outputs)}")
+        return 0
+    if args.check:
+        return 1 if check_all(include_heavy=not args.no_heavy) else 0
+    names = [t.name for t in TARGETS]
+    if args.only:
+        wanted = [w.strip() for w in args.only.split(",") if w.strip()]
+        unknown = [w for w in wanted if w not in names and w not in GROUPS]
+        if unknown:
+            parser.error(f"unknown target(s) {', '.join(unknown)}; see --list")
+        names = [n for w in wanted for n in (GROUPS.get(w) or (w,))]
+    return 1 if rebuild(names) else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
