@@ -20,3 +20,5 @@ def test_notebook_runs(path, tmp_path, monkeypatch):
                    resources={"metadata": {"path": str(tmp_path)}}).execute()
     errors = [o for c in notebook.cells for o in c.get("outputs", []) if o.output_type == "error"]
     assert not errors
+    # A notebook writes its figures and exports to a temporary folder, never where it runs.
+    assert sorted(p.name for p in tmp_path.iterdir()) == []

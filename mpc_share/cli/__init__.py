@@ -36,6 +36,14 @@ app = typer.Typer(
     # Inherited by every command's context: -h works everywhere.
     context_settings={"help_option_names": ["-h", "--help"]},
     help="Shared steering control: driver model, identification, shared-control MPC, C export.",
+    epilog=(
+        "Conventions: -o/--out FILE names one output file, --out-dir DIR a folder a command "
+        "fills (export, demo, identify --per-log; --out DIR still works there); --plot "
+        "FILE.png draws one figure, --plots DIR several; -q prints nothing but errors (and "
+        "--json output), -v adds progress on pipes and details; --json prints one object "
+        "on stdout. Exit codes: 0 success, 1 internal error, 2 bad input, 3 (inspect) log "
+        "not usable for identification."
+    ),
 )
 
 

@@ -17,9 +17,11 @@ from mpc_share.cli._common import (
     QuietOption,
     VerboseOption,
     check_plot_dir,
+    detail,
     fail,
     set_verbosity,
     status,
+    verbosity,
 )
 
 __all__ = ["register", "parse_fix", "parse_bounds", "default_result_path"]
@@ -72,12 +74,15 @@ class _SolverProgress:
 
     def __init__(self, quiet: bool, header: str) -> None:
         self.quiet, self.header = quiet, header
-        self.live = not quiet and sys.stderr.isatty()
+        self.live = not quiet and sys.stderr.isatty() and verbosity() >= 0
         self.shown = False
 
     def __call__(self, iteration: int, objective: float, infeasibility: float) -> None:
         if iteration == 0:
             status(self.header, self.quiet)
+        if not self.live and not self.quiet:  # -v on a pipe: one line per iteration
+            detail(f"IPOPT iteration {iteration:3d}  objective {objective:.4e}  "
+                   f"max gap {infeasibility:.1e}")
         if self.live:
             self.shown = True
             print(f"\rIPOPT iteration {iteration:3d}  objective {objective:.4e}  "
