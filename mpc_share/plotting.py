@@ -130,6 +130,15 @@ def _track_map(ax, track, s_range: tuple[float, float] | None = None) -> None:
     ax.set_ylabel("y (m)")
 
 
+def _finish(figure: Figure, handles: list[Any], title: str, columns: int) -> Figure:
+    """One legend for the whole figure, under it, and the title on top."""
+    figure.legend(handles=handles, loc="outside lower center",
+                  ncol=min(columns, len(handles)))
+    if title:
+        figure.suptitle(title)
+    return figure
+
+
 # --------------------------------------------------------------------------- closed loop
 
 @_styled
@@ -182,12 +191,7 @@ def simulation_figure(log: Mapping[str, np.ndarray], track, margin: float,
     _curvature_strip(ax_rho, t, np.asarray(log["rho"]))
     for ax in (ax_y, ax_tq):
         ax.tick_params(labelbottom=False)
-    lines = [path_line, *torque_lines]
-    figure.legend(handles=[*lines, margin_handle, *handles], loc="outside lower center",
-                  ncol=min(6, len(lines) + 1 + len(handles)))
-    if title:
-        figure.suptitle(title)
-    return figure
+    return _finish(figure, [path_line, *torque_lines, margin_handle, *handles], title, 6)
 
 
 @_styled
@@ -222,11 +226,7 @@ def comparison_figure(logs: Mapping[str, Mapping[str, np.ndarray]], margin: floa
     first = next(iter(logs.values()))
     _curvature_strip(axes[3], np.asarray(first["t"]), np.asarray(first["rho"]))
     mode_lines = axes[0].get_lines()[:len(logs)]
-    figure.legend(handles=[*mode_lines, margin_handle, *handles], loc="outside lower center",
-                  ncol=min(4, len(logs) + 1 + len(handles)))
-    if title:
-        figure.suptitle(title)
-    return figure
+    return _finish(figure, [*mode_lines, margin_handle, *handles], title, 4)
 
 
 @_styled
