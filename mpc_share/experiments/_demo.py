@@ -234,7 +234,7 @@ def _make(folder: Path, target: str, say: Callable[[str], None], heartbeat_s: fl
         try:
             line = pending.get(timeout=heartbeat_s)
         except queue.Empty:
-            say(f"  still compiling {', '.join(running) or 'the solver'}")
+            say(f"  make still running (last started: {', '.join(running) or 'none'})")
             continue
         if line is None:
             break
