@@ -13,6 +13,7 @@ import os
 import signal
 import sys
 import threading
+import warnings
 
 import typer
 
@@ -36,11 +37,64 @@ INTERRUPT_EXIT = 130
 
 app = typer.Typer(
     name="mpc-share",
-    add_completion=False,
+    add_completion=True,  # --install-completion / --show-completion (bash, zsh, fish, pwsh)
     no_args_is_help=True,
     pretty_exceptions_enable=False,
+    # Inherited by every command's context: -h works everywhere.
+    context_settings={"help_option_names": ["-h", "--help"]},
     help="Shared steering control: driver model, identification, shared-control MPC, C export.",
+    epilog=(
+        "Conventions: -o/--out FILE names one output file, --out-dir DIR a folder a command "
+        "fills (export, demo, identify --per-log; --out DIR still works there); --plot "
+        "FILE.png draws one figure, --plots DIR several; -q prints nothing but errors (and "
+        "--json output), -v adds progress on pipes and details; --json prints one object "
+        "on stdout. Exit codes: 0 success, 1 internal error, 2 bad input, 3 (inspect) log "
+        "not usable for identification, 130 interrupted (Ctrl-C)."
+    ),
 )
+
+
+def _print_version(value: bool) -> None:
+    if value:
+        from mpc_share._provenance import tool_version
+
+        print(f"mpc-share {tool_version()}")
+        raise typer.Exit(0)
+
+
+@app.callback()
+def _root(
+    version: bool = typer.Option(False, "--version", callback=_print_version, is_eager=True,
+                                 help="print the version and exit"),
+) -> None:
+    """Shared steering control: driver model, identification, shared-control MPC, C export."""
+
+
+def _hide_flag_types() -> None:
+    """Show no value type after a flag in the help.
+
+    Typer's rich help prints the type of every option in its own column, ``<bool>`` for
+    flags that take no value (its plain formatter skips flags; the rich one does not).
+    """
+    try:
+        from typer.core import TyperOption
+    except ImportError:  # pragma: no cover - a Typer without this class
+        return
+    original = TyperOption.display_type_rich
+    if getattr(original, "_hides_flags", False):
+        return
+
+    def display_type_rich(self, ctx):  # noqa: ANN001, ANN202 - Typer's own signature
+        if getattr(self, "is_flag", False) and not getattr(self, "count", False):
+            return None
+        return original(self, ctx)
+
+    display_type_rich._hides_flags = True  # type: ignore[attr-defined]
+    TyperOption.display_type_rich = display_type_rich  # type: ignore[method-assign]
+
+
+_hide_flag_types()
+
 
 # One module per command, each with ``register(app)``; imported lazily in main() so that
 # ``--help`` stays fast (heavy imports live inside the command functions).
@@ -136,9 +190,14 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _run(args: list[str]) -> int:
+    from mpc_share.cli import _common
+
+    _common.COMMAND_LINE[:] = ["mpc-share", *args]
+    _common.set_verbosity()  # each command sets its own level; start from the normal one
     try:
         _register_commands()
-        code = app(args=args, prog_name="mpc-share", standalone_mode=False)
+        with warnings.catch_warnings():  # -q silences warnings for this command only
+            code = app(args=args, prog_name="mpc-share", standalone_mode=False)
         if code == INTERRUPT_EXIT:  # Typer returns this code for a KeyboardInterrupt
             return _interrupt_code(None)
     except KeyboardInterrupt as exc:
@@ -152,6 +211,8 @@ def _run(args: list[str]) -> int:
         if exc.exit_code == INTERRUPT_EXIT or _Interrupt.seen:  # Typer's KeyboardInterrupt
             return _interrupt_code(exc.__cause__)
         code = exc.exit_code
+    except SystemExit as exc:  # Typer's completion options exit through sys.exit
+        code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
     except (typer.Abort, ClickAbort):
         if _Interrupt.seen:
             return _interrupt_code(None)

@@ -11,13 +11,18 @@ from mpc_share._modes import MPC_MODES, PARTNER
 from mpc_share.cli._common import (
     DriverOption,
     JsonOption,
+    PlotFileOption,
+    QuietOption,
     SpeedKmhOption,
     SpeedOption,
     TrackOption,
     VehicleOption,
+    VerboseOption,
+    check_plot_file,
     fail,
     print_json,
     resolve_speed,
+    set_verbosity,
     status,
 )
 
@@ -46,16 +51,18 @@ def register(app: typer.Typer) -> None:
             help="also replay a 10–30 m/s speed sweep through the C step")] = True,
         realtime: Annotated[bool, typer.Option(
             help="time with SCHED_FIFO priority 10 (needs root or CAP_SYS_NICE)")] = False,
-        plot: Annotated[Path | None, typer.Option(help="write the histogram PNG here")]
-        = None,
+        plot: PlotFileOption = None,
         json_output: JsonOption = False,
-        quiet: Annotated[bool, typer.Option(help="no progress output")] = False,
+        quiet: QuietOption = False,
+        verbose: VerboseOption = False,
     ) -> None:
         """Time one closed-loop MPC run: Python controller, generated C step, IPOPT peer.
 
         The run is at a constant speed (default 60 km/h); the C step also replays a
         10–30 m/s sweep unless --no-sweep. Building the C solver takes about a minute.
+        --plot FILE.png draws the step-time densities.
         """
+        set_verbosity(quiet, verbose)
         if mode not in MPC_MODES:
             fail(f"--mode must be one of {', '.join(MPC_MODES)}, got {mode!r}")
         if not 2 <= horizon <= 200:
@@ -65,10 +72,7 @@ def register(app: typer.Typer) -> None:
         if peer_every < 1:
             fail(f"--peer-every must be >= 1, got {peer_every}")
         v = resolve_speed(speed, speed_kmh, 60 / 3.6)
-        if plot is not None and plot.suffix.lower() != ".png":
-            fail(f"--plot {plot}: extension must be .png")
-        if plot is not None and not plot.parent.exists():
-            fail(f"--plot {plot}: folder {plot.parent} does not exist")
+        check_plot_file(plot)
 
         from mpc_share._compiled import c_compiler
         from mpc_share.experiments._bench import realtime_available, run_benchmark
@@ -89,10 +93,11 @@ def register(app: typer.Typer) -> None:
         if plot is not None:
             from mpc_share.experiments._bench import save_histogram
 
-            save_histogram(samples, plot)
+            save_histogram(samples, plot, report)
+            status(f"figure written to {plot}", json_output)
         if json_output:
             print_json(report)
-        else:
+        elif not quiet:
             from mpc_share.experiments._bench import format_report
 
             print(format_report(report))

@@ -1,4 +1,8 @@
-"""``mpc-share inspect LOG``: what a log holds and whether identification can use it."""
+"""``mpc-share inspect LOG``: what a log holds and whether identification can use it.
+
+Exit codes: 0 the log is usable for identification, 3 it is readable but not usable
+(the reasons are printed), 2 it cannot be read at all (bad input).
+"""
 
 from __future__ import annotations
 
@@ -7,7 +11,12 @@ from typing import Annotated
 
 import typer
 
-from mpc_share.cli._common import print_json
+from mpc_share.cli._common import QuietOption, VerboseOption, print_json, set_verbosity
+
+__all__ = ["register", "EXIT_NOT_USABLE"]
+
+# Distinct from 1 (internal error) and 2 (bad input) so that a script can gate on it.
+EXIT_NOT_USABLE = 3
 
 
 def register(app: typer.Typer) -> None:
@@ -23,12 +32,18 @@ def register(app: typer.Typer) -> None:
             help="vehicle whose column (Is, Bs) the sensor check assumes: default|FILE.toml")]
         = "default",
         json_output: Annotated[bool, typer.Option("--json", help="print JSON")] = False,
+        quiet: QuietOption = False,
+        verbose: VerboseOption = False,
     ) -> None:
         """Columns, rate, duration, ranges, gaps, the torque sensor check, and whether the
-        log is usable."""
+        log is usable.
+
+        Exits with code 3 when the log is readable but not usable for identification.
+        """
         from mpc_share.logs import describe_log, format_description, read_log
         from mpc_share.params import load_vehicle
 
+        set_verbosity(quiet, verbose)
         veh = load_vehicle(vehicle)
         table = read_log(log, mapping=map_file, validate=False)
         description = describe_log(table)
@@ -37,13 +52,16 @@ def register(app: typer.Typer) -> None:
         description["sensor_check"] = None if check is None else check.to_dict()
         if json_output:
             print_json(description)
-        else:
+        elif not quiet:
             print(f"{log}")
             print(format_description(description))
             if check is not None:
                 print("sensor check (column model of the vehicle "
                       f"{veh.name!r}: Is·δ'' + Bs·δ' + Γs − Γa against the logged Γd):")
                 print("  " + check.describe().replace("\n", "\n  "))
+
+        if not description["usable_for_identification"]:
+            raise typer.Exit(EXIT_NOT_USABLE)
 
 
 def _sensor_check(table: dict, vehicle):

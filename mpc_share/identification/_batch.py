@@ -227,13 +227,19 @@ def fit_log(log_path: str | os.PathLike[str], options: BatchOptions,
         row["wall_s"] = time.perf_counter() - started
         return row, None
     row.update(_summary_fields(result.to_dict()))
+    # The same warnings a single run prints (the CLI prints them per log and counts them).
+    row["warnings"] = [str(w) for w in result.warnings]
     row["wall_s"] = time.perf_counter() - started
     if not result.solver["success"]:
         row["error"] = (f"the fit did not converge (solver status {result.solver['status']}); "
                         "not written, a rerun retries it")
         return row, None
     row["status"] = "ok"
-    return row, result.to_json()
+    from mpc_share._provenance import provenance
+
+    data = json.loads(result.to_json())
+    data["provenance"] = provenance([log_path], _options_record(options))
+    return row, json.dumps(data, indent=2)
 
 
 def identify_file(log_path: str | os.PathLike[str], out_dir: str | os.PathLike[str],
@@ -257,6 +263,16 @@ def _save(path: Path, text: str, row: dict[str, Any]) -> None:
     except OSError as exc:
         row["status"] = "failed"
         row["error"] = f"could not write {path.name}: {exc.strerror or exc}"
+
+
+def _options_record(options: BatchOptions) -> dict[str, Any]:
+    """The options of a batch result, as the ``provenance`` object records them."""
+    return {"vehicle": options.vehicle.name, "init": options.init.name,
+            "outputs": options.outputs, "fix": [f"{k}={v:g}" for k, v in options.fix],
+            "bounds": [f"{k}={lo:g}:{hi:g}" for k, (lo, hi) in options.bounds],
+            "ident_range": options.ident_range, "valid_range": options.valid_range,
+            "track": options.track, "map": options.mapping, "fill": options.fill,
+            "rate": options.rate}
 
 
 def _summary_fields(data: dict[str, Any]) -> dict[str, Any]:
@@ -289,8 +305,10 @@ def _stored_row(path: Path, key: str) -> tuple[dict[str, Any] | None, str | None
         fields = _summary_fields(data)
     except (KeyError, TypeError, AttributeError):
         return None, "not an identification result"
+    warnings = [w.get("message", "") if isinstance(w, dict) else str(w)
+                for w in data.get("warnings", [])]
     return {"file": key, "status": "ok (done before)", "error": "", **fields,
-            "wall_s": data["solver"].get("wall_s")}, None
+            "wall_s": data["solver"].get("wall_s"), "warnings": warnings}, None
 
 
 def _write_summary(out_dir: Path, rows: Iterable[dict[str, Any]]) -> Path:
@@ -302,7 +320,9 @@ def _write_summary(out_dir: Path, rows: Iterable[dict[str, Any]]) -> Path:
     with temporary_sibling(path) as temp, open(temp, "w", newline="") as handle:
         writer = csv.DictWriter(handle, fieldnames=columns, restval="")
         writer.writeheader()
-        writer.writerows(rows)
+        # List cells (a log's warnings) as one "; "-separated cell.
+        writer.writerows({k: "; ".join(v) if isinstance(v, list) else v for k, v in r.items()}
+                         for r in rows)
     return path
 
 
