@@ -17,11 +17,15 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from mpc_share.identification._analysis import Z95, Analysis
+from mpc_share.identification._model import AUTO_OFFSETS
 from mpc_share.identification._result import IdentWarning, ParamEstimate
-from mpc_share.identification._shooting import Segment
+from mpc_share.identification._sensor import SensorCheck
+from mpc_share.identification._shooting import MultipleShooting, Segment
 from mpc_share.identification._statistics import Identifiability, effective_fraction
 
-__all__ = ["residual_bias", "unexplained_windows", "identification_warnings"]
+__all__ = ["residual_bias", "unexplained_windows", "identification_warnings", "sensor_warnings",
+           "result_warnings"]
 
 WINDOW_S = 2.0  # s, sliding window of the adequacy check
 HOP_S = 0.5  # s
@@ -141,4 +145,86 @@ def identification_warnings(identifiability: Identifiability,
                 "at_bound", f"{name} stopped at a search bound ({est.value:g}): the data push "
                 f"it beyond; widen it with --bounds {name}=LO:HI if that is not expected, or "
                 f"suspect {_HINTS['friction']}", (name,)))
+    return found
+
+
+def sensor_warnings(checks: Sequence[SensorCheck | None], friction_by: str | None
+                     ) -> list[IdentWarning]:
+    found = []
+    for index, check in enumerate(checks):
+        if check is None:
+            continue
+        where = f"log {index + 1}: " if len(checks) > 1 else ""
+        if check.significant("lag"):
+            found.append(IdentWarning(
+                "torque_lag", f"{where}the driver torque is logged {1e3 * check.lag:.0f} ms "
+                f"late (sensor check, 95 % CI ±{1e3 * Z95 * check.lag_std:.1f} ms); shifted "
+                "back before the fit (a lag left in would be taken for the driver's delay "
+                "tau_p)", ("tau_p",)))
+        if check.significant("offset"):
+            found.append(IdentWarning(
+                "torque_offset", f"{where}the driver torque has an offset of "
+                f"{check.offset:+.3g} N·m (sensor check, ±{Z95 * check.offset_std:.2g}); "
+                "removed before the fit", ("gamma_d_offset",)))
+        if check.significant("friction") and check.friction > 0:
+            found.append(IdentWarning(
+                "column_friction", f"{where}the steering column has about "
+                f"{check.friction:.2g} N·m of friction (sensor check, "
+                f"±{Z95 * check.friction_std:.2g}); "
+                + ("modelled in the column during the fit" if friction_by == "column" else
+                   "the log fits best as torque the driver spends on it on top of the "
+                   "model's command, so it was taken off the driver torque")
+                + " (left out, it would bias tau_p, T_N and Kt)", ("friction", "tau_p", "T_N")))
+        if check.explained < 0.9:
+            found.append(IdentWarning(
+                "column_model", f"{where}the column model explains only "
+                f"{100 * check.explained:.0f} % of the logged driver torque: check the "
+                "vehicle's Is and Bs, and the torque and angle channels", ()))
+    return found
+
+
+def result_warnings(analysis: Analysis, segments: list[Segment], model, checks, held, windows,
+              dropped, problem: MultipleShooting, solver_info, friction_by: str | None
+              ) -> list[IdentWarning]:
+    found: list[IdentWarning] = []
+    if not solver_info["success"]:
+        found.append(IdentWarning(
+            "solver", f"the solver stopped with status {solver_info['status']}: the "
+            "estimates may not be an optimum", ()))
+    found += sensor_warnings(checks, friction_by)
+    found += identification_warnings(analysis.identifiability, analysis.estimates, segments,
+                                     model.inputs.index("v"))
+    if held:
+        found.append(IdentWarning(
+            "offset_held", f"sensor offset(s) {', '.join(held)} cannot be told apart from "
+            "the other parameters by this data: held at 0", tuple(held)))
+    for name in AUTO_OFFSETS + ("gamma_d_offset",):
+        est = analysis.estimates[name]
+        if not est.fixed and est.std is not None and abs(est.value) > Z95 * est.std:
+            found.append(IdentWarning(
+                "sensor_offset", f"{name.removesuffix('_offset')} has a constant offset of "
+                f"{est.value:+.3g} (95 % CI {est.ci95[0]:+.3g} … {est.ci95[1]:+.3g}): "
+                "estimated with the driver parameters and removed", (name,)))
+    for output, mean, share in residual_bias(analysis.residuals, model.outputs,
+                                             1.0 / problem.output_weight):
+        found.append(IdentWarning(
+            "residual_bias", f"the {output} residual has a mean of {mean:+.3g} "
+            f"({100 * share:.0f} % of its RMS): an offset or a term the model lacks", ()))
+    for index, a, b in windows:
+        found.append(IdentWarning(
+            "excluded_window", f"log {index + 1}: {a:.1f}–{b:.1f} s left out of the fit: "
+            "the model cannot explain the driver there (hands off the wheel, or the assist "
+            "holding it?)", ()))
+    splits = {}
+    for s in segments:
+        splits[s.log_index] = splits.get(s.log_index, 0) + 1
+    for index, count in splits.items():
+        if count > 1:
+            found.append(IdentWarning(
+                "segments", f"log {index + 1}: the identification range is split into "
+                f"{count} segments at dropouts or excluded windows", ()))
+    for index, a, b in dropped:
+        found.append(IdentWarning(
+            "short_piece", f"log {index + 1}: {a:.1f}–{b:.1f} s left out: shorter than "
+            "2 s between dropouts", ()))
     return found

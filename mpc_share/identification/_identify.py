@@ -25,23 +25,18 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
 from mpc_share.dynamics._driver import TAU_P_FLOOR
-from mpc_share.identification._analysis import Z95, Analysis, analyse
-from mpc_share.identification._diagnostics import (
-    identification_warnings,
-    residual_bias,
-    unexplained_windows,
-)
+from mpc_share.identification._diagnostics import result_warnings
 from mpc_share.identification._fit import fit_metrics
-from mpc_share.identification._model import MODEL_PARAMS, NUISANCE, build_ident_model
-from mpc_share.identification._profile import Profile, profile_parameter
+from mpc_share.identification._model import AUTO_OFFSETS, MODEL_PARAMS, NUISANCE, build_ident_model
 from mpc_share.identification._result import IdentResult, IdentWarning, SegmentFit
-from mpc_share.identification._segments import prepare_logs, split_segments
+from mpc_share.identification._rounds import Fit, fit_rounds, profiles
+from mpc_share.identification._segments import prepare_logs
 from mpc_share.identification._sensor import (
     MIN_CHECK_S,
     SensorCheck,
@@ -51,7 +46,6 @@ from mpc_share.identification._sensor import (
     sensor_rows,
 )
 from mpc_share.identification._shooting import (
-    MultipleShooting,
     Progress,
     Segment,
     initial_states,
@@ -78,14 +72,9 @@ NUISANCE_BOUNDS: dict[str, tuple[float, float]] = {
 OUTPUT_MODES = {"both": ("gamma_d", "delta_sw"), "torque": ("gamma_d",)}
 """``outputs`` choices and the log columns each fits."""
 
-# Offsets estimated by default, in the order they are kept when the data cannot tell
-# them apart (the first of a confounded set absorbs their common effect).
-AUTO_OFFSETS = ("theta_far_offset", "delta_sw_offset", "theta_near_offset")
 # Below TAU_P_FLOOR every tau_p is the same model (the Padé block is evaluated at the
 # floor); the search stops just above it so that the sensitivity to tau_p is one-sided.
 _TAU_P_MIN = 1.001 * TAU_P_FLOOR
-_ROUNDS = 5  # solves at most: first fit, confounded offsets held, windows excluded, …
-WINDOW_PAD_S = 0.5  # s: excluded windows reach this far past what stood out
 _NO_FRICTION_EPS = 0.01  # rad/s, used when the check finds no friction
 
 
@@ -163,53 +152,6 @@ def _friction(checks: Sequence[SensorCheck | None]) -> tuple[float, float]:
     return friction, found[int(np.argmax(weights))].friction_eps
 
 
-def _sensor_warnings(checks: Sequence[SensorCheck | None], friction_by: str | None
-                     ) -> list[IdentWarning]:
-    found = []
-    for index, check in enumerate(checks):
-        if check is None:
-            continue
-        where = f"log {index + 1}: " if len(checks) > 1 else ""
-        if check.significant("lag"):
-            found.append(IdentWarning(
-                "torque_lag", f"{where}the driver torque is logged {1e3 * check.lag:.0f} ms "
-                f"late (sensor check, 95 % CI ±{1e3 * Z95 * check.lag_std:.1f} ms); shifted "
-                "back before the fit (a lag left in would be taken for the driver's delay "
-                "tau_p)", ("tau_p",)))
-        if check.significant("offset"):
-            found.append(IdentWarning(
-                "torque_offset", f"{where}the driver torque has an offset of "
-                f"{check.offset:+.3g} N·m (sensor check, ±{Z95 * check.offset_std:.2g}); "
-                "removed before the fit", ("gamma_d_offset",)))
-        if check.significant("friction") and check.friction > 0:
-            found.append(IdentWarning(
-                "column_friction", f"{where}the steering column has about "
-                f"{check.friction:.2g} N·m of friction (sensor check, "
-                f"±{Z95 * check.friction_std:.2g}); "
-                + ("modelled in the column during the fit" if friction_by == "column" else
-                   "the log fits best as torque the driver spends on it on top of the "
-                   "model's command, so it was taken off the driver torque")
-                + " (left out, it would bias tau_p, T_N and Kt)", ("friction", "tau_p", "T_N")))
-        if check.explained < 0.9:
-            found.append(IdentWarning(
-                "column_model", f"{where}the column model explains only "
-                f"{100 * check.explained:.0f} % of the logged driver torque: check the "
-                "vehicle's Is and Bs, and the torque and angle channels", ()))
-    return found
-
-
-def _held_offsets(analysis: Analysis, free_offsets: list[str]) -> list[str]:
-    """Offsets to hold at 0: those in a group the data cannot separate from driver
-    parameters. Offsets confounded only among themselves stay free: whichever of them
-    takes the common effect, the driver parameters are the same."""
-    held = []
-    for group in analysis.full.groups:
-        offsets = [n for n in group if n in free_offsets]
-        if offsets and len(offsets) < len(group):
-            held += offsets
-    return sorted(set(held), key=AUTO_OFFSETS.index)
-
-
 def _nuisance_setup(mode: str, fix: Mapping[str, float], nuisance: str | Sequence[str],
                     sensor: bool, friction: float) -> list[str]:
     """Nuisance terms estimated from the start."""
@@ -245,80 +187,6 @@ def _normalised_exclude(exclude: Sequence[Any]) -> list[tuple[int | None, float,
             raise LogError(f"excluded window {start:g}:{end:g} must have END > START")
         windows.append((log_index, start, end))
     return windows
-
-
-@dataclass
-class _Fit:
-    """One fit and what the rounds around it decided."""
-
-    analysis: Analysis
-    problem: MultipleShooting
-    estimate: np.ndarray
-    solver: dict[str, Any]
-    segments: list[Segment]
-    validation: list[Segment]
-    ranges: list
-    dropped: list[tuple[int, float, float]]
-    held: list[str]
-    windows: list[tuple[int, float, float]]
-
-    def mean_square(self, weight: np.ndarray) -> float:
-        """Mean square residual, each output weighted by ``weight`` (1/its unit)."""
-        scale = weight / self.problem.output_weight
-        return float(np.mean(np.vstack(self.analysis.residuals) ** 2 * scale ** 2))
-
-
-def _merged(windows: list[tuple[int, float, float]]) -> list[tuple[int, float, float]]:
-    """Windows padded by :data:`WINDOW_PAD_S` and merged where they overlap."""
-    out: list[list[float]] = []
-    for index, a, b in sorted((i, a - WINDOW_PAD_S, b + WINDOW_PAD_S) for i, a, b in windows):
-        if out and out[-1][0] == index and a <= out[-1][2]:
-            out[-1][2] = max(out[-1][2], b)
-        else:
-            out.append([index, a, b])
-    return [(int(i), float(a), float(b)) for i, a, b in out]
-
-
-def _fit_rounds(data: list[dict[str, np.ndarray]], values: np.ndarray, offsets: list[str], *,
-                model, dt: float, fix: Mapping[str, float], bounds, vehicle: np.ndarray,
-                ranges, exclude, auto_exclude: bool, progress, max_iter: int) -> _Fit:
-    """Solve, then again while the analysis holds confounded offsets or finds windows the
-    model cannot explain (at most :data:`_ROUNDS` solves)."""
-    lower, search_lower, upper = bounds
-    held: list[str] = []
-    windows: list[tuple[int, float, float]] = []
-    found_raw: list[tuple[int, float, float]] = []
-    start = values.copy()
-    for _ in range(_ROUNDS):
-        estimated = [n for n in DRIVER_NAMES if n not in fix] + [o for o in offsets
-                                                                 if o not in held]
-        free = [MODEL_PARAMS.index(n) for n in estimated]
-        start[free] = np.clip(start[free], search_lower[free], upper[free])
-        segments, validation, spans, dropped = split_segments(
-            data, ranges[0], ranges[1], model, dt, exclude=list(exclude) + windows)
-        problem = MultipleShooting(model, segments, vehicle, dt, free, start)
-        estimate, nodes, solver_info = problem.solve(start, search_lower, upper, progress,
-                                                     max_iter)
-        analysis = analyse(problem, estimate, nodes, lower, search_lower, upper)
-        newly_held = _held_offsets(analysis, [o for o in offsets if o not in held
-                                              and o in AUTO_OFFSETS])
-        if newly_held:
-            held += newly_held
-            start = estimate.copy()
-            start[[MODEL_PARAMS.index(n) for n in newly_held]] = 0.0
-            continue
-        found = (unexplained_windows(segments, analysis.simulated, analysis.residuals,
-                                     model.outputs) if auto_exclude else [])
-        if found:
-            # The fit leaned towards the bad stretch, so it may show only in part: look
-            # again after each refit, until nothing more stands out.
-            found_raw += found
-            windows = _merged(found_raw)
-            start = values.copy()  # refit from the start: the windows distorted the fit
-            continue
-        break
-    return _Fit(analysis, problem, estimate, solver_info, segments, validation, spans,
-                dropped, held, windows)
 
 
 def identify(
@@ -439,8 +307,8 @@ def identify(
     vehicle_vec = vehicle.to_vector()
 
     def fitted_to(logs_: list[dict[str, np.ndarray]], values_: np.ndarray,
-                  offsets_: list[str]) -> _Fit:
-        return _fit_rounds(
+                  offsets_: list[str]) -> Fit:
+        return fit_rounds(
             logs_, values_, offsets_, model=model, dt=dt, fix=fix, bounds=(lower, search_lower,
                                                                           upper),
             vehicle=vehicle_vec, ranges=(ident_range, valid_range),
@@ -466,7 +334,7 @@ def identify(
     segments, validation, ranges = fitted.segments, fitted.validation, fitted.ranges
     held, found_windows, dropped = fitted.held, fitted.windows, fitted.dropped
     solver_info = fitted.solver
-    warnings = _warnings(analysis, segments, model, checks, held, found_windows, dropped,
+    warnings = result_warnings(analysis, segments, model, checks, held, found_windows, dropped,
                          problem, solver_info, friction_by)
     out_idx = list(model.output_states)
     validation_sims = [
@@ -490,8 +358,8 @@ def identify(
         data_info["ranges_per_file"] = [{"identification_range": r[0],
                                          "validation_range": r[1]} for r in ranges]
     estimates = dict(analysis.estimates)
-    profiles = _profiles(profile, fitted, estimates, fix, (search_lower, upper), max_iter)
-    for name, prof in profiles.items():
+    found_profiles = profiles(profile, fitted, estimates, fix, (search_lower, upper), max_iter)
+    for name, prof in found_profiles.items():
         est = estimates[name]
         wald = est.ci95
         width = (wald[1] - wald[0]) if wald is not None else 0.0
@@ -515,97 +383,9 @@ def identify(
         solver={**solver_info, "wall_s": time.perf_counter() - wall0}, data=data_info,
         vehicle=vehicle.name, outputs=model.outputs, segments=traces, warnings=warnings,
         nuisance={n: estimates[n] for n in NUISANCE if n != "friction_eps"},
-        profiles=profiles,
+        profiles=found_profiles,
         sensor_check=next((c for c in checks if c is not None), None),
         excluded=[(i, a, b) for i, a, b in found_windows],
     )
 
 
-def _profiles(profile: str | Sequence[str], fitted: _Fit, estimates: dict, fix, bounds,
-              max_iter: int) -> dict[str, Profile]:
-    """Profile likelihoods of the requested free parameters at the final fit."""
-    problem, estimate = fitted.problem, fitted.estimate
-    free_names = [MODEL_PARAMS[i] for i in problem.free]
-    if profile == "auto":
-        names = [n for n in free_names if n in DRIVER_NAMES
-                 and (estimates[n].at_bound or estimates[n].std is None)]
-    elif profile == "all":
-        names = [n for n in free_names if n in DRIVER_NAMES]
-    else:
-        names = list(profile)
-        unknown = sorted(set(names) - set(free_names))
-        if unknown:
-            raise ParameterError(f"cannot profile {', '.join(unknown)}: not a free "
-                                 f"parameter (free: {', '.join(free_names)})")
-    if not names:
-        return {}
-    search_lower, upper = bounds
-    n_res = sum(s.measured.size for s in fitted.segments)
-    objective0 = fitted.solver["objective"]
-    dof = n_res - len(problem.free) - problem.model.nx * len(fitted.segments)
-    s2 = 2.0 * n_res * objective0 / max(dof, 1)
-    profiles = {}
-    for name in names:
-        i = MODEL_PARAMS.index(name)
-        est = estimates[name]
-        kappa = ((est.std / est.std_gauss_newton) ** 2
-                 if est.std and est.std_gauss_newton else 1.0)
-
-        def loss(theta: float, i: int = i, kappa: float = kappa) -> float:
-            lo, hi = search_lower.copy(), upper.copy()
-            lo[i] = hi[i] = theta
-            start = estimate.copy()
-            start[i] = theta
-            _, _, info = problem.solve(start, lo, hi, None, max_iter)
-            return max(2.0 * n_res * (info["objective"] - objective0), 0.0) / (s2 * kappa)
-
-        profiles[name] = profile_parameter(name, float(estimate[i]), est.std,
-                                           float(search_lower[i]), float(upper[i]), loss)
-    return profiles
-
-
-def _warnings(analysis: Analysis, segments: list[Segment], model, checks, held, windows,
-              dropped, problem: MultipleShooting, solver_info, friction_by: str | None
-              ) -> list[IdentWarning]:
-    found: list[IdentWarning] = []
-    if not solver_info["success"]:
-        found.append(IdentWarning(
-            "solver", f"the solver stopped with status {solver_info['status']}: the "
-            "estimates may not be an optimum", ()))
-    found += _sensor_warnings(checks, friction_by)
-    found += identification_warnings(analysis.identifiability, analysis.estimates, segments,
-                                     model.inputs.index("v"))
-    if held:
-        found.append(IdentWarning(
-            "offset_held", f"sensor offset(s) {', '.join(held)} cannot be told apart from "
-            "the other parameters by this data: held at 0", tuple(held)))
-    for name in AUTO_OFFSETS + ("gamma_d_offset",):
-        est = analysis.estimates[name]
-        if not est.fixed and est.std is not None and abs(est.value) > Z95 * est.std:
-            found.append(IdentWarning(
-                "sensor_offset", f"{name.removesuffix('_offset')} has a constant offset of "
-                f"{est.value:+.3g} (95 % CI {est.ci95[0]:+.3g} … {est.ci95[1]:+.3g}): "
-                "estimated with the driver parameters and removed", (name,)))
-    for output, mean, share in residual_bias(analysis.residuals, model.outputs,
-                                             1.0 / problem.output_weight):
-        found.append(IdentWarning(
-            "residual_bias", f"the {output} residual has a mean of {mean:+.3g} "
-            f"({100 * share:.0f} % of its RMS): an offset or a term the model lacks", ()))
-    for index, a, b in windows:
-        found.append(IdentWarning(
-            "excluded_window", f"log {index + 1}: {a:.1f}–{b:.1f} s left out of the fit: "
-            "the model cannot explain the driver there (hands off the wheel, or the assist "
-            "holding it?)", ()))
-    splits = {}
-    for s in segments:
-        splits[s.log_index] = splits.get(s.log_index, 0) + 1
-    for index, count in splits.items():
-        if count > 1:
-            found.append(IdentWarning(
-                "segments", f"log {index + 1}: the identification range is split into "
-                f"{count} segments at dropouts or excluded windows", ()))
-    for index, a, b in dropped:
-        found.append(IdentWarning(
-            "short_piece", f"log {index + 1}: {a:.1f}–{b:.1f} s left out: shorter than "
-            "2 s between dropouts", ()))
-    return found

@@ -41,7 +41,7 @@ from mpc_share.dynamics._vehicle import column_friction, unpack
 from mpc_share.params import DRIVER_PARAMETERS, DriverParams, VehicleParams
 
 __all__ = ["MODES", "THREADS_VARIABLE", "NUISANCE", "MODEL_PARAMS", "PARAM_SCALE", "IdentModel",
-           "build_ident_model", "model_params", "solver_threads"]
+           "build_ident_model", "model_params", "solver_threads", "AUTO_OFFSETS"]
 
 THREADS_VARIABLE = "MPC_SHARE_THREADS"
 
@@ -64,6 +64,9 @@ NUISANCE: dict[str, tuple[str, float]] = {
 """Nuisance terms of the identification model besides the driver parameters: constant
 sensor offsets and the column's Coulomb friction (see docs/identification.md)."""
 
+# Offsets identification estimates by default, in the order they are kept when the data cannot tell
+# them apart (the first of a confounded set absorbs their common effect).
+AUTO_OFFSETS = ("theta_far_offset", "delta_sw_offset", "theta_near_offset")
 MODEL_PARAMS = SignalLayout(tuple(DriverParams.names()) + tuple(NUISANCE))
 """The identification model's parameter vector: the driver parameters, then
 :data:`NUISANCE`."""

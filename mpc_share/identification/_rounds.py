@@ -1,0 +1,156 @@
+"""The rounds around one fit: solve, hold the offsets the data cannot separate from the
+driver, leave out the windows the model cannot explain, solve again; and the profile
+likelihood of single parameters at the final fit (docs/identification.md)."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from mpc_share.identification._analysis import Analysis, analyse
+from mpc_share.identification._diagnostics import unexplained_windows
+from mpc_share.identification._model import AUTO_OFFSETS, MODEL_PARAMS
+from mpc_share.identification._profile import Profile, profile_parameter
+from mpc_share.identification._segments import split_segments
+from mpc_share.identification._shooting import MultipleShooting, Segment
+from mpc_share.params import DriverParams, ParameterError
+
+__all__ = ["Fit", "fit_rounds", "profiles"]
+
+DRIVER_NAMES = tuple(DriverParams.names())
+_ROUNDS = 5  # solves at most: first fit, confounded offsets held, windows excluded, …
+WINDOW_PAD_S = 0.5  # s: excluded windows reach this far past what stood out
+
+
+def _held_offsets(analysis: Analysis, free_offsets: list[str]) -> list[str]:
+    """Offsets to hold at 0: those in a group the data cannot separate from driver
+    parameters. Offsets confounded only among themselves stay free: whichever of them
+    takes the common effect, the driver parameters are the same."""
+    held = []
+    for group in analysis.full.groups:
+        offsets = [n for n in group if n in free_offsets]
+        if offsets and len(offsets) < len(group):
+            held += offsets
+    return sorted(set(held), key=AUTO_OFFSETS.index)
+
+
+@dataclass
+class Fit:
+    """One fit and what the rounds around it decided."""
+
+    analysis: Analysis
+    problem: MultipleShooting
+    estimate: np.ndarray
+    solver: dict[str, Any]
+    segments: list[Segment]
+    validation: list[Segment]
+    ranges: list
+    dropped: list[tuple[int, float, float]]
+    held: list[str]
+    windows: list[tuple[int, float, float]]
+
+    def mean_square(self, weight: np.ndarray) -> float:
+        """Mean square residual, each output weighted by ``weight`` (1/its unit)."""
+        scale = weight / self.problem.output_weight
+        return float(np.mean(np.vstack(self.analysis.residuals) ** 2 * scale ** 2))
+
+
+def _merged(windows: list[tuple[int, float, float]]) -> list[tuple[int, float, float]]:
+    """Windows padded by :data:`WINDOW_PAD_S` and merged where they overlap."""
+    out: list[list[float]] = []
+    for index, a, b in sorted((i, a - WINDOW_PAD_S, b + WINDOW_PAD_S) for i, a, b in windows):
+        if out and out[-1][0] == index and a <= out[-1][2]:
+            out[-1][2] = max(out[-1][2], b)
+        else:
+            out.append([index, a, b])
+    return [(int(i), float(a), float(b)) for i, a, b in out]
+
+
+def fit_rounds(data: list[dict[str, np.ndarray]], values: np.ndarray, offsets: list[str], *,
+                model, dt: float, fix: Mapping[str, float], bounds, vehicle: np.ndarray,
+                ranges, exclude, auto_exclude: bool, progress, max_iter: int) -> Fit:
+    """Solve, then again while the analysis holds confounded offsets or finds windows the
+    model cannot explain (at most :data:`_ROUNDS` solves)."""
+    lower, search_lower, upper = bounds
+    held: list[str] = []
+    windows: list[tuple[int, float, float]] = []
+    found_raw: list[tuple[int, float, float]] = []
+    start = values.copy()
+    for _ in range(_ROUNDS):
+        estimated = [n for n in DRIVER_NAMES if n not in fix] + [o for o in offsets
+                                                                 if o not in held]
+        free = [MODEL_PARAMS.index(n) for n in estimated]
+        start[free] = np.clip(start[free], search_lower[free], upper[free])
+        segments, validation, spans, dropped = split_segments(
+            data, ranges[0], ranges[1], model, dt, exclude=list(exclude) + windows)
+        problem = MultipleShooting(model, segments, vehicle, dt, free, start)
+        estimate, nodes, solver_info = problem.solve(start, search_lower, upper, progress,
+                                                     max_iter)
+        analysis = analyse(problem, estimate, nodes, lower, search_lower, upper)
+        newly_held = _held_offsets(analysis, [o for o in offsets if o not in held
+                                              and o in AUTO_OFFSETS])
+        if newly_held:
+            held += newly_held
+            start = estimate.copy()
+            start[[MODEL_PARAMS.index(n) for n in newly_held]] = 0.0
+            continue
+        found = (unexplained_windows(segments, analysis.simulated, analysis.residuals,
+                                     model.outputs) if auto_exclude else [])
+        if found:
+            # The fit leaned towards the bad stretch, so it may show only in part: look
+            # again after each refit, until nothing more stands out.
+            found_raw += found
+            windows = _merged(found_raw)
+            start = values.copy()  # refit from the start: the windows distorted the fit
+            continue
+        break
+    return Fit(analysis, problem, estimate, solver_info, segments, validation, spans,
+                dropped, held, windows)
+
+
+def profiles(profile: str | Sequence[str], fitted: Fit, estimates: dict, fix, bounds,
+              max_iter: int) -> dict[str, Profile]:
+    """Profile likelihoods of the requested free parameters at the final fit."""
+    problem, estimate = fitted.problem, fitted.estimate
+    free_names = [MODEL_PARAMS[i] for i in problem.free]
+    if profile == "auto":
+        names = [n for n in free_names if n in DRIVER_NAMES
+                 and (estimates[n].at_bound or estimates[n].std is None)]
+    elif profile == "all":
+        names = [n for n in free_names if n in DRIVER_NAMES]
+    else:
+        names = list(profile)
+        unknown = sorted(set(names) - set(free_names))
+        if unknown:
+            raise ParameterError(f"cannot profile {', '.join(unknown)}: not a free "
+                                 f"parameter (free: {', '.join(free_names)})")
+    if not names:
+        return {}
+    search_lower, upper = bounds
+    n_res = sum(s.measured.size for s in fitted.segments)
+    objective0 = fitted.solver["objective"]
+    dof = n_res - len(problem.free) - problem.model.nx * len(fitted.segments)
+    s2 = 2.0 * n_res * objective0 / max(dof, 1)
+    profiles = {}
+    for name in names:
+        i = MODEL_PARAMS.index(name)
+        est = estimates[name]
+        kappa = ((est.std / est.std_gauss_newton) ** 2
+                 if est.std and est.std_gauss_newton else 1.0)
+
+        def loss(theta: float, i: int = i, kappa: float = kappa) -> float:
+            lo, hi = search_lower.copy(), upper.copy()
+            lo[i] = hi[i] = theta
+            start = estimate.copy()
+            start[i] = theta
+            _, _, info = problem.solve(start, lo, hi, None, max_iter)
+            return max(2.0 * n_res * (info["objective"] - objective0), 0.0) / (s2 * kappa)
+
+        profiles[name] = profile_parameter(name, float(estimate[i]), est.std,
+                                           float(search_lower[i]), float(upper[i]), loss)
+    return profiles
+
+
