@@ -89,16 +89,25 @@ def fit_rounds(data: list[dict[str, np.ndarray]], values: np.ndarray, offsets: l
         problem = MultipleShooting(model, segments, vehicle, dt, free, start)
         estimate, nodes, solver_info = problem.solve(start, search_lower, upper, progress,
                                                      max_iter)
+        free_offsets = [o for o in offsets if o not in held and o in AUTO_OFFSETS]
+        if not solver_info["success"] and free_offsets:
+            # The offsets may be what keeps a poorly excited log from converging: fall
+            # back to the fit without them rather than report a failed one.
+            held += free_offsets
+            start = values.copy()
+            start[[MODEL_PARAMS.index(n) for n in free_offsets]] = 0.0
+            continue
         analysis = analyse(problem, estimate, nodes, lower, search_lower, upper)
-        newly_held = _held_offsets(analysis, [o for o in offsets if o not in held
-                                              and o in AUTO_OFFSETS])
+        newly_held = _held_offsets(analysis, free_offsets)
         if newly_held:
             held += newly_held
             start = estimate.copy()
             start[[MODEL_PARAMS.index(n) for n in newly_held]] = 0.0
             continue
+        # Only a converged fit tells a window the model cannot explain from a bad fit.
         found = (unexplained_windows(segments, analysis.simulated, analysis.residuals,
-                                     model.outputs) if auto_exclude else [])
+                                     model.outputs)
+                 if auto_exclude and solver_info["success"] else [])
         if found:
             # The fit leaned towards the bad stretch, so it may show only in part: look
             # again after each refit, until nothing more stands out.
@@ -107,6 +116,8 @@ def fit_rounds(data: list[dict[str, np.ndarray]], values: np.ndarray, offsets: l
             start = values.copy()  # refit from the start: the windows distorted the fit
             continue
         break
+    else:  # out of rounds: report the last solve as it is
+        analysis = analyse(problem, estimate, nodes, lower, search_lower, upper)
     return Fit(analysis, problem, estimate, solver_info, segments, validation, spans,
                 dropped, held, windows)
 
