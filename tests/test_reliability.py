@@ -96,7 +96,8 @@ BAD_INPUTS = [
     # simulate: other ranges
     (["simulate", "--speed", "1e300"], "0.5–80 m/s"),
     (["simulate", "--speed-kmh", "nan"], "0.5–80 m/s"),
-    (["simulate", "--dt", "0"], "(0, 0.01]"),
+    (["simulate", "--dt", "0"], "1e-05–0.01 s"),
+    (["simulate", "--dt", "1e-300"], "1e-05–0.01 s"),
     (["simulate", "--log-rate", "1e9"], "1–1000 Hz"),
     (["simulate", "--motor-noise", "-1"], ">= 0"),
     (["simulate", "--far-filter", "nan"], ">= 0"),

@@ -86,8 +86,8 @@ def register(app: typer.Typer) -> None:
             fail(f"--far-point must be tangent or linear, got {far_point!r}")
         if assist not in ASSIST_MODES:
             fail(f"--assist must be one of {', '.join(ASSIST_MODES)}, got {assist!r}")
-        if not 0 < dt <= 0.01:
-            fail(f"--dt {dt:g} s must be in (0, 0.01]")
+        if not 1e-5 <= dt <= 0.01:
+            fail(f"--dt {dt:g} s must be within 1e-05–0.01 s")
         if not 1 <= log_rate <= 1000:
             fail(f"--log-rate {log_rate:g} Hz must be within 1–1000 Hz")
         log_dt = 1.0 / log_rate

@@ -436,7 +436,7 @@ def _check_inputs(duration, dt, log_dt, far_filter, distractions, gusts, motor_n
 
     if duration is not None:
         within("duration", float(duration), 0.0, MAX_DURATION, "s", open_low=True)
-    within("dt", float(dt), 0.0, 0.01, "s", open_low=True)
+    within("dt", float(dt), 1e-5, 0.01, "s")  # finer steps: hours of CPU per second
     within("log_dt", float(log_dt), 0.0, 1.0, "s", open_low=True)
     within("far_filter", float(far_filter), 0.0, 10.0, "s")
     within("motor_noise", float(motor_noise), 0.0, 100.0, "N·m")
