@@ -2,7 +2,7 @@
 
 Each command lives in :mod:`mpc_share.commands` as a thin function that parses options,
 calls the library and prints. This module wires them together and maps failures to the
-SPEC exit codes: 0 success, 2 bad input or usage (one line, no traceback), 1 internal,
+exit codes: 0 success, 2 bad input or usage (one line, no traceback), 1 internal,
 and 130 after Ctrl-C (one line, ``error: interrupted``).
 """
 
