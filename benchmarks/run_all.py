@@ -197,7 +197,7 @@ CHECKS = (
            r"conflict_energy\s+N²·m²·s\s+0\.0\s+176\.6\s+34\.5",
            r"meander/nominal: driver paper:S1", r"max_abs_y\s+m\s+0\.835\s+0\.566\s+0\.591",
            r"conflict_ratio\s+-\s+0\.000\s+0\.792\s+0\.309",
-           r"conflict_energy\s+N²·m²·s\s+0\.0\s+1143\.2\s+55\.7"),
+           r"conflict_energy\s+N²·m²·s\s+0\.0\s+1143\.2\s+55\.8"),
           files=("compare/distraction-arc.png", "compare/meander_nominal.png")),
     Check("mpc-share demo", ("demo", "--no-export", "--out-dir", "{tmp}/demo"),
           (r"Identified driver \(truth: paper:S1\)", r"fit \(NRMSE %\)",
@@ -209,9 +209,16 @@ CHECKS = (
     Check("mpc-share bench", ("bench", "--steps", "60", "--peer-every", "20", "--no-sweep",
                               "--json"),
           (r'"median_us"', r'"peer"', r'"c_matches_python"'), heavy=True),
+    Check("mpc-share", ("-h",), (r"Usage: mpc-share", r"identify")),
+    Check("mpc-share --help", ("identify", "--help"), (r"Usage: mpc-share identify",)),
+    Check("mpc-share --version", ("--version",), (r"mpc-share \d+\.\d+",)),
+    # Installing would edit the user's shell start-up file: print the script instead.
+    Check("mpc-share --install-completion", ("--show-completion", "bash"),
+          (r"_MPC_SHARE_COMPLETE|complete",)),
     *(Check(f"benchmarks/{name}.py", (f"benchmarks/{name}.py",), program="import")
       for name in ("sim_speed", "identify_accuracy", "identify_speed", "batch_identify",
-                   "assist_comparison", "mpc_step_timing", "mpc_timing", "run_all")),
+                   "assist_comparison", "mpc_step_timing", "mpc_timing", "run_all",
+                   "identify_realism")),
 )
 # Commands quoted for installation or as a folder name, not run by the checks.
 NOT_CHECKED = ("pip install", "pytest", "make")

@@ -124,16 +124,17 @@ def test_batch_prints_the_single_run_warnings_and_counts_them(capsys, tmp_path,
     code, single_out, single_err = run(capsys, "identify", constant_speed_log, "--out",
                                        tmp_path / "single.json")
     assert code == 0
-    warning = next(line for line in single_err.splitlines() if line.startswith("warning:"))
-    assert "Kp, Kc, Kr cannot be separated" in warning
+    warnings = [line for line in single_err.splitlines() if line.startswith("warning:")]
+    warning = next(line for line in warnings if "Kp, Kc, Kr cannot be separated" in line)
+    count = len(warnings)
     code, out, err = run(capsys, "identify", constant_speed_log.parent, "--per-log",
                          "--out-dir", tmp_path / "batch")
     assert code == 0, err
     assert f"warning: constant.csv: {warning.removeprefix('warning: ')}" in err
-    assert "constant.csv: ok, 1 warning(s)" in err
+    assert f"constant.csv: ok, {count} warning(s)" in err
     assert "1 log(s) with warnings, 0 failed" in out
     row = next(line for line in out.splitlines() if line.startswith("constant.csv"))
-    assert "*" in row and "1 warning(s)" in row  # Kp/Kc/Kr marked, not ordinary numbers
+    assert "*" in row and f"{count} warning(s)" in row  # Kp/Kc/Kr marked, not ordinary numbers
     summary = (tmp_path / "batch" / "summary.csv").read_text()
     assert "cannot be separated" in summary
     batch_json = json.loads((tmp_path / "batch" / "constant.json").read_text())

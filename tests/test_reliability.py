@@ -248,8 +248,9 @@ def test_ctrl_c_during_export_exits_130_and_leaves_nothing(tmp_path):
 
 def test_ctrl_c_during_simulate_exits_130_without_output(tmp_path):
     out = tmp_path / "run.csv"
-    code, err = _interrupt(["simulate", "--assist", "mpc-partner", "--out", str(out),
-                            "--quiet"], 4.0, tmp_path)
+    # 30 km/h: a run of some 6 s of CPU, interrupted after 3 s, past the imports.
+    code, err = _interrupt(["simulate", "--assist", "mpc-partner", "--speed-kmh", "30",
+                            "--out", str(out), "--quiet"], 3.0, tmp_path)
     assert code == 130, err
     assert err.strip().startswith("error: interrupted") and err.count("\n") == 1, err
     assert not out.exists()
