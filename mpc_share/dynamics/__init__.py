@@ -8,6 +8,7 @@ numpy arrays; no symbolic object leaves the function that built it.
 
 from __future__ import annotations
 
+from mpc_share.dynamics._analysis import analyze, open_loop_at_driver_torque
 from mpc_share.dynamics._driver import (
     DRIVER_INPUTS,
     DRIVER_LINEAR_OUTPUTS,
@@ -107,13 +108,3 @@ __all__ = [
     "analyze",
     "open_loop_at_driver_torque",
 ]
-
-
-def __getattr__(name: str):
-    # The linear analysis needs python-control, slow to import: only on first use, so
-    # that the simulator and identification start quickly.
-    if name in ("analyze", "open_loop_at_driver_torque"):
-        from mpc_share.dynamics import _analysis
-
-        return getattr(_analysis, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -2,15 +2,17 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import control
 import numpy as np
 
 from mpc_share.dynamics._driver import DRIVER_INPUTS, DRIVER_LINEAR_OUTPUTS, linearize_driver
 from mpc_share.dynamics._dvr import linearize
 from mpc_share.dynamics._model import DVR_STATES
 from mpc_share.params import DriverParams, VehicleParams
+
+if TYPE_CHECKING:
+    import control
 
 __all__ = ["analyze", "open_loop_at_driver_torque"]
 
@@ -23,6 +25,8 @@ def open_loop_at_driver_torque(vehicle: VehicleParams, driver: DriverParams,
     driver's torque response (N·m). The loop closes with positive feedback, so the
     returned system is ``L = −G`` for control's negative-feedback margin convention.
     """
+    import control  # slow to import: only the linear analysis needs it
+
     model = linearize(vehicle, driver, v)
     i_dd, i_g = DVR_STATES.slot("delta_dot"), DVR_STATES.slot("gamma_d")
     A = model.A.copy()
@@ -44,6 +48,8 @@ def analyze(vehicle: VehicleParams, driver: DriverParams, v: float, *, f_min: fl
     transfers from ``theta_far`` and ``theta_near`` to ``gamma_d`` (N·m/rad), with the
     wheel held (``delta = gamma_s = gamma_a = 0``).
     """
+    import control  # slow to import: only the linear analysis needs it
+
     model = linearize(vehicle, driver, v)
     poles = model.poles()
     wn = np.abs(poles)

@@ -25,12 +25,8 @@ class SignalLayout(tuple):
 
     It is a ``tuple`` of the names (so ``layout.index(name)``, ``len(layout)`` and
     iteration work as on the plain tuple) with helpers that never expose an integer
-    position to the caller.
-
-    Parameters
-    ----------
-    names : iterable of str
-        Signal names in vector order; they must be distinct.
+    position to the caller. It is built from an iterable of the signal names in vector
+    order, which must be distinct.
 
     Examples
     --------
