@@ -21,6 +21,7 @@ from mpc_share.params import DriverParams, ParameterError
 __all__ = ["Fit", "fit_rounds", "profiles"]
 
 DRIVER_NAMES = tuple(DriverParams.names())
+OFFSET_MAX_ITER = 60  # IPOPT iterations of a fit with free offsets before falling back
 _ROUNDS = 5  # solves at most: first fit, confounded offsets held, windows excluded, …
 WINDOW_PAD_S = 0.5  # s: excluded windows reach this far past what stood out
 
@@ -86,10 +87,13 @@ def fit_rounds(data: list[dict[str, np.ndarray]], values: np.ndarray, offsets: l
         start[free] = np.clip(start[free], search_lower[free], upper[free])
         segments, validation, spans, dropped = split_segments(
             data, ranges[0], ranges[1], model, dt, exclude=list(exclude) + windows)
-        problem = MultipleShooting(model, segments, vehicle, dt, free, start)
-        estimate, nodes, solver_info = problem.solve(start, search_lower, upper, progress,
-                                                     max_iter)
         free_offsets = [o for o in offsets if o not in held and o in AUTO_OFFSETS]
+        problem = MultipleShooting(model, segments, vehicle, dt, free, start)
+        # With offsets free a well-excited log converges in a few tens of iterations; one
+        # that does not is better served by the fit without them than by a long search.
+        limit = min(max_iter, OFFSET_MAX_ITER) if free_offsets else max_iter
+        estimate, nodes, solver_info = problem.solve(start, search_lower, upper, progress,
+                                                     limit)
         if not solver_info["success"] and free_offsets:
             # The offsets may be what keeps a poorly excited log from converging: fall
             # back to the fit without them rather than report a failed one.
