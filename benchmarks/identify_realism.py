@@ -85,7 +85,8 @@ from mpc_share.params import DriverParams, load_driver, load_vehicle
 from mpc_share.road import load_track
 from mpc_share.sim import simulate
 
-from realism_perturbations import (  # isort: skip  (a sibling script, not a package)
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # the sibling module, from anywhere
+from realism_perturbations import (  # noqa: E402  # isort: skip  (a sibling script)
     ColumnFriction,
     applied_delay_samples,
     draw_offset,
