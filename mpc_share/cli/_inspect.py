@@ -48,6 +48,7 @@ def register(app: typer.Typer) -> None:
         table = read_log(log, mapping=map_file, validate=False)
         description = describe_log(table)
         description["file"] = str(log)
+        _add_speed_unit_check(description, table, veh)
         check = _sensor_check(table, veh)
         description["sensor_check"] = None if check is None else check.to_dict()
         if json_output:
@@ -62,6 +63,18 @@ def register(app: typer.Typer) -> None:
 
         if not description["usable_for_identification"]:
             raise typer.Exit(EXIT_NOT_USABLE)
+
+
+def _add_speed_unit_check(description: dict, table: dict, vehicle) -> None:
+    """Mark the log unusable when its speed reads as km/h against the aligning torque."""
+    from mpc_share.identification._speed_unit import speed_unit_problem
+
+    if not all(name in table for name in ("t", "v", "delta_sw", "gamma_s")):
+        return
+    problem = speed_unit_problem(table, vehicle)
+    if problem and problem not in description["reasons"]:
+        description["reasons"].append(problem)
+        description["usable_for_identification"] = False
 
 
 def _sensor_check(table: dict, vehicle):

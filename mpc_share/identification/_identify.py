@@ -37,6 +37,7 @@ from mpc_share.identification._model import AUTO_OFFSETS, MODEL_PARAMS, NUISANCE
 from mpc_share.identification._result import IdentResult, IdentWarning, SegmentFit
 from mpc_share.identification._rounds import Fit, fit_rounds, profiles
 from mpc_share.identification._segments import prepare_logs
+from mpc_share.identification._speed_unit import speed_unit_problem
 from mpc_share.identification._sensor import (
     MIN_CHECK_S,
     SensorCheck,
@@ -291,6 +292,11 @@ def identify(
 
     model = build_ident_model(mode)
     data, dt = prepare_logs(logs, rate)
+    for index, log in enumerate(data):
+        if all(name in log for name in ("v", "delta_sw", "gamma_s")):
+            problem = speed_unit_problem(log, vehicle)
+            if problem:
+                raise LogError(f"log {index + 1}: {problem}")
     checks: list[SensorCheck | None] = [None] * len(data)
     if sensor_check:
         data, checks = _checked_sensors(data, vehicle)
