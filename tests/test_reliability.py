@@ -46,6 +46,8 @@ def inputs(tmp_path_factory):
     files = {
         "T_N": _toml(folder / "tn.toml", {**driver, "T_N": 1e-12}),
         "Kp": _toml(folder / "kp.toml", {**driver, "Kp": 1e300}),
+        # every value plausible on its own, the loop unstable (linear poles at +0.5 rad/s)
+        "unstable": _toml(folder / "unstable.toml", {**driver, "Kc": 40.0}),
         "Kc_negative": _toml(folder / "kc.toml", {**driver, "Kc": -3.0}),
         "M": _toml(folder / "m.toml", {**vehicle, "M": 1e-9}),
         "Rs": _toml(folder / "rs.toml", {**vehicle, "Rs": 1e9}),
@@ -108,6 +110,7 @@ BAD_INPUTS = [
     # simulate: parameter files
     (["simulate", "--driver", "{T_N}"], "T_N = 1e-12 is outside its plausible range 0.01–2"),
     (["simulate", "--driver", "{Kp}"], "plausible range 0–20"),
+    (["simulate", "--driver", "{unstable}"], "make the closed loop unstable at 16.7 m/s"),
     (["simulate", "--driver", "{Kc_negative}"], "Kc"),
     (["simulate", "--vehicle", "{M}"], "plausible range 100–50000"),
     (["simulate", "--vehicle", "{Rs}"], "Rs"),

@@ -125,6 +125,7 @@ def register(app: typer.Typer) -> None:
         else:
             v_profile = resolve_speed(speed, speed_kmh, 60 / 3.6)
 
+        _refuse_unstable(veh, drv, v_profile)
         controller = None
         if assist != NO_ASSIST:
             from mpc_share.mpc import MPCSettings, build_assist
@@ -195,3 +196,25 @@ def _print_metrics(summary: dict) -> None:
         status(f"log written to {summary['log']}")
     if "plot" in summary:
         status(f"figure written to {summary['plot']}")
+
+
+def _refuse_unstable(vehicle, driver, v_profile) -> None:
+    """Exit 2 when the linear closed loop is unstable at a speed the run drives at.
+
+    Such a driver leaves the road in any simulation, slowly enough that the state bound
+    of the simulator may not catch it: say so before running.
+    """
+    import numpy as np
+
+    from mpc_share.dynamics import unstable_speed
+
+    if isinstance(v_profile, tuple):
+        speeds = np.quantile(np.clip(v_profile[1], 0.5, None), np.linspace(0, 1, 5))
+    else:
+        speeds = np.array([float(v_profile)])
+    found = unstable_speed(vehicle, driver, speeds)
+    if found is not None:
+        v, pole = found
+        fail(f"driver {driver.name!r} and vehicle {vehicle.name!r} make the closed loop "
+             f"unstable at {v:.3g} m/s (pole {pole.real:+.3g}±{abs(pole.imag):.3g}j rad/s, "
+             "mpc-share analyze shows them all); check the parameters")

@@ -8,7 +8,7 @@ numpy arrays; no symbolic object leaves the function that built it.
 
 from __future__ import annotations
 
-from mpc_share.dynamics._analysis import analyze, open_loop_at_driver_torque
+from mpc_share.dynamics._analysis import analyze, open_loop_at_driver_torque, unstable_speed
 from mpc_share.dynamics._driver import (
     DRIVER_INPUTS,
     DRIVER_LINEAR_OUTPUTS,
@@ -107,4 +107,5 @@ __all__ = [
     "steady_state",
     "analyze",
     "open_loop_at_driver_torque",
+    "unstable_speed",
 ]

@@ -14,7 +14,32 @@ from mpc_share.params import DriverParams, VehicleParams
 if TYPE_CHECKING:
     import control
 
-__all__ = ["analyze", "open_loop_at_driver_torque"]
+__all__ = ["analyze", "open_loop_at_driver_torque", "unstable_speed"]
+
+
+def unstable_speed(vehicle: VehicleParams, driver: DriverParams,
+                   speeds: np.ndarray) -> tuple[float, complex] | None:
+    """The first speed at which the linear closed loop is unstable, with its worst pole.
+
+    Parameters
+    ----------
+    vehicle, driver : VehicleParams, DriverParams
+        The pair to check.
+    speeds : array_like
+        Speeds to check, m/s.
+
+    Returns
+    -------
+    tuple of (float, complex) or None
+        ``(v, pole)`` with ``v`` in m/s and the pole (rad/s) of largest real part when
+        that real part is positive; ``None`` when the loop is stable at every speed.
+    """
+    for v in np.unique(np.asarray(speeds, dtype=float)):
+        poles = linearize(vehicle, driver, float(v)).poles()
+        worst = poles[int(np.argmax(poles.real))]
+        if worst.real > 0:
+            return float(v), complex(worst)
+    return None
 
 
 def open_loop_at_driver_torque(vehicle: VehicleParams, driver: DriverParams,
