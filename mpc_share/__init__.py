@@ -27,13 +27,12 @@ Examples
 from __future__ import annotations
 
 import importlib
-from importlib.metadata import PackageNotFoundError, version
-from typing import TYPE_CHECKING, Any
 
-try:
-    __version__: str = version("mpc-share")
-except PackageNotFoundError:  # running from a source tree that was never installed
-    __version__ = "0+unknown"
+# Not ``from typing import ...``: the bare package imports nothing it does not need, so
+# that the console script can take over Ctrl-C within the first milliseconds.
+TYPE_CHECKING = False
+if TYPE_CHECKING:
+    from typing import Any
 
 # Public name -> (module, attribute). One table so that the lazy loader, ``__all__`` and
 # ``dir()`` cannot disagree.
@@ -89,7 +88,21 @@ if TYPE_CHECKING:  # static view of the lazy names, for type checkers and the AP
     from mpc_share.sim import SimulationResult, simulate
 
 
+def _version() -> str:
+    # importlib.metadata costs ~45 ms of imports: read it when asked, so that the bare
+    # package (and the console script's Ctrl-C handling) load in a few milliseconds.
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("mpc-share")
+    except PackageNotFoundError:  # running from a source tree that was never installed
+        return "0+unknown"
+
+
 def __getattr__(name: str) -> Any:
+    if name == "__version__":
+        globals()[name] = value = _version()
+        return value
     try:
         module, attribute = _EXPORTS[name]
     except KeyError:

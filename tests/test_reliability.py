@@ -360,3 +360,23 @@ def test_shared_cache_folder_is_not_used(tmp_path, monkeypatch):
     assert folder != shared / "compiled" and (folder.stat().st_mode & 0o077) == 0
     assert float(_compiled.compiled_cached("rel_square", "t2", _square)(2.0)) == 5.0
     assert list((shared / "compiled").iterdir()) == []
+
+
+def test_ctrl_c_during_the_first_imports_exits_130_with_one_line(monkeypatch, capsys):
+    """A KeyboardInterrupt raised while the command line is being imported."""
+    import importlib.abc
+
+    from mpc_share import _entry
+
+    class Interrupting(importlib.abc.MetaPathFinder):
+        def find_spec(self, name, path=None, target=None):
+            if name == "mpc_share.cli":
+                raise KeyboardInterrupt
+            return None
+
+    monkeypatch.delitem(sys.modules, "mpc_share.cli", raising=False)
+    monkeypatch.setattr(sys, "meta_path", [Interrupting(), *sys.meta_path])
+    with pytest.raises(SystemExit) as exit_info:
+        _entry.main()
+    assert exit_info.value.code == 130
+    assert capsys.readouterr().err.strip() == "error: interrupted"
