@@ -308,7 +308,7 @@ def prediction_errors(scenario: Scenario, settings: MPCSettings | None = None,
     from mpc_share.dynamics._vehicle import cg_offset
     from mpc_share.mpc._controller import TrackPreview
     from mpc_share.mpc._estimator import DriverStateEstimator
-    from mpc_share.mpc._formulation import PREDICTION_VIEWS, prediction_models
+    from mpc_share.mpc._prediction import PREDICTION_VIEWS, prediction_models
 
     vehicle = vehicle or load_vehicle()
     settings = settings or MPCSettings()

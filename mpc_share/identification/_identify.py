@@ -37,7 +37,6 @@ from mpc_share.identification._model import AUTO_OFFSETS, MODEL_PARAMS, NUISANCE
 from mpc_share.identification._result import IdentResult, IdentWarning, SegmentFit
 from mpc_share.identification._rounds import Fit, fit_rounds, profiles
 from mpc_share.identification._segments import prepare_logs
-from mpc_share.identification._speed_unit import speed_unit_problem
 from mpc_share.identification._sensor import (
     MIN_CHECK_S,
     SensorCheck,
@@ -51,6 +50,7 @@ from mpc_share.identification._shooting import (
     Segment,
     initial_states,
 )
+from mpc_share.identification._speed_unit import speed_unit_problem
 from mpc_share.logs import LogError
 from mpc_share.params import DRIVER_PARAMETERS, DriverParams, ParameterError, VehicleParams
 

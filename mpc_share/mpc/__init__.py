@@ -27,9 +27,11 @@ from mpc_share.mpc._estimator import (
 )
 from mpc_share.mpc._formulation import (
     OSQP_INFTY,
-    PREDICTION_VIEWS,
     QPFormulation,
     build_formulation,
+)
+from mpc_share.mpc._prediction import (
+    PREDICTION_VIEWS,
     expm_taylor,
     prediction_models,
     taylor_squarings,

@@ -42,16 +42,7 @@ Modes:
     driver does not react to the assist), held over each interval as the mean of its end
     values. ``e = (rho, gamma_d)``.
 
-Move blocking (``settings.torque_moves`` = ``n_b``, default 10): the torque is free at
-the first step of each of ``n_b`` blocks and held over the block
-(:func:`block_starts`: blocks of 1, 1, 2, 2, 4, … steps, geometrically longer towards
-the end of the horizon). The cost and the lane constraint still run over all ``N``
-prediction steps; only the plan has fewer degrees of freedom. Measured on the closed
-loop of the partner MPC (``meander`` nominal, gust, mismatch, the distraction arc):
-10 moves instead of 50 change max |y_cg| by at most 0.6 %, the conflict ratio by at
-most 3 % and the conflict energy by at most 6 %, and make OSQP's long solves (p99)
-about seven times faster (half the iterations, a third of the cost per iteration).
-``torque_moves = 0`` frees the torque at every step.
+Move blocking: :mod:`~mpc_share.mpc._blocking`.
 
 Transcriptions:
 
@@ -79,7 +70,6 @@ converge on them, on a KKT system many times larger.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -88,9 +78,16 @@ import numpy as np
 import scipy.sparse as sp
 
 from mpc_share._modes import DISTURBANCE, MPC_MODES, PARTNER
-from mpc_share.dynamics._model import DVR_STATES, ModelView
+from mpc_share.dynamics._model import DVR_STATES
 from mpc_share.dynamics._signals import SignalLayout
-from mpc_share.dynamics._vehicle import VEHICLE_STATES, cg_offset
+from mpc_share.dynamics._vehicle import cg_offset
+from mpc_share.mpc._blocking import block_map, block_starts
+from mpc_share.mpc._prediction import (
+    PREDICTION_VIEWS,
+    _input_columns,
+    _zoh,
+    prediction_models,
+)
 from mpc_share.mpc._settings import STRUCTURES, MPCSettings
 from mpc_share.params import DriverParams, VehicleParams
 
@@ -101,88 +98,13 @@ __all__ = [
     "OSQP_INFTY",
     "QPFormulation",
     "build_formulation",
-    "expm_taylor",
     "prediction_models",
-    "taylor_squarings",
 ]
 
 MODES = MPC_MODES
 OSQP_INFTY = 1e30  # OSQP's infinity: bounds at or beyond it are treated as absent
-TAYLOR_ORDER = 12
-TAYLOR_NORM = 1.0  # 1-norm of the scaled matrix fed to the Taylor series, at most
-
-PREDICTION_VIEWS = {
-    # The DVR model with the far angle as an input instead of D_far·rho, no wind.
-    "dvr": ModelView("dvr_model", DVR_STATES, SignalLayout(("gamma_a", "rho", "theta_far"))),
-    # The vehicle alone: the driver torque is an input.
-    "vehicle": ModelView("vehicle_model", VEHICLE_STATES,
-                         SignalLayout(("gamma_a", "rho", "gamma_d"))),
-}
-"""The views of the driver–vehicle model the MPC predicts with; ``gamma_a`` is the
-control input, the other inputs are exogenous (previewed)."""
 # Which prediction model each mode steers with.
 _MODE_MODEL = {PARTNER: "dvr", DISTURBANCE: "vehicle"}
-
-
-def prediction_models(vehicle: VehicleParams, driver: DriverParams) -> dict[str, ca.Function]:
-    """Continuous linear prediction models ``(v) -> (A, B)`` with the parameters baked in.
-
-    Returns a dict with (inputs as in :data:`PREDICTION_VIEWS`)
-
-    - ``dvr``: the 9 DVR states, inputs ``(gamma_a [N·m], rho [1/m], theta_far [rad])``:
-      the DVR model of docs/model.md with the far angle as an input instead of ``D_far·rho``;
-    - ``vehicle``: the 6 vehicle + column states, inputs ``(gamma_a, rho, gamma_d [N·m])``.
-    """
-    v = ca.SX.sym("v")
-    p_v, p_d = ca.DM(vehicle.to_vector()), ca.DM(driver.to_vector())
-    models = {}
-    for key, view in PREDICTION_VIEWS.items():
-        x, u = view.states.sym("x"), view.inputs.sym("u")
-        xdot, _ = view.rhs(x, u, p_v, p_d, v)
-        models[key] = ca.Function(view.name, [v], [ca.jacobian(xdot, x), ca.jacobian(xdot, u)],
-                                  ["v"], ["A", "B"])
-    return models
-
-
-def _input_columns(view: ModelView, Bd: ca.SX) -> tuple[ca.SX, ca.SX, tuple[str, ...]]:
-    """``(b_gamma, B_exo, exo_names)``: the ``gamma_a`` column of ``Bd`` and the others."""
-    exo = tuple(name for name in view.inputs if name != "gamma_a")
-    return (Bd[:, view.inputs.slot("gamma_a")], Bd[:, [view.inputs.slot(n) for n in exo]], exo)
-
-
-def expm_taylor(M: ca.SX, order: int, squarings: int) -> ca.SX:
-    """``exp(M)`` by a Taylor series of ``order`` on ``M/2^squarings``, then squarings.
-
-    Works on symbolic matrices (no branching on values), so it can be generated as C.
-    ``squarings`` must make ``‖M‖₁/2^squarings`` small (see :func:`taylor_squarings`).
-    """
-    n = M.shape[0]
-    X = M / 2.0**squarings
-    eye = ca.SX.eye(n)
-    R = eye
-    for k in range(order, 0, -1):  # Horner: I + X/1 (I + X/2 (I + …))
-        R = eye + ca.mtimes(X, R) / k
-    for _ in range(squarings):
-        R = ca.mtimes(R, R)
-    return R
-
-
-def taylor_squarings(norms: np.ndarray, target: float = TAYLOR_NORM) -> int:
-    """Number of squarings that brings the largest 1-norm in ``norms`` under ``target``."""
-    largest = float(np.max(norms))
-    return max(0, int(math.ceil(math.log2(largest / target)))) if largest > target else 0
-
-
-def _zoh(model: ca.Function, v: ca.SX, dt: float, v_grid: np.ndarray):
-    """Symbolic ``(Ad(v), Bd(v), squarings)`` of a model ``(v) -> (A, B)``."""
-    a, b = model(v)
-    nx, nu = b.shape
-    M = ca.blockcat([[a, b], [ca.SX(nu, nx), ca.SX(nu, nu)]]) * dt
-    # One squaring count for the whole speed range: the Function has no branches.
-    norm = ca.Function("norm", [v], [M])
-    s = taylor_squarings(np.array([np.abs(np.array(norm(vi))).sum(0).max() for vi in v_grid]))
-    E = expm_taylor(M, TAYLOR_ORDER, s)
-    return E[:nx, :nx], E[:nx, nx:], s
 
 
 @dataclass
@@ -283,39 +205,6 @@ def _bounds(st: MPCSettings, y_max: ca.SX, N: int, lane_offset: ca.SX, torque_of
     upper = ca.vertcat(y_max * ones - lane_offset, inf * ones, inf * ones,
                        st.gamma_a_max * ca.DM.ones(n_t) - torque_offset, rate - rate_offset)
     return lower, upper
-
-
-def block_starts(horizon: int, moves: int) -> np.ndarray:
-    """First prediction step of each torque block (move blocking), ``moves`` blocks.
-
-    The first blocks are one step long; the lengths then grow geometrically towards the
-    end of the horizon, where only the trend of the plan matters (the controller applies
-    the first torque only): 1, 1, 2, 2, 4, 4, 5, 8, 10, 13 steps for 10 moves over 50.
-    ``moves`` of 0 or at least ``horizon`` gives one block per step (no blocking).
-    """
-    if moves <= 0 or moves >= horizon:
-        return np.arange(horizon)
-    if moves == 1:
-        return np.zeros(1, dtype=np.int64)
-    # Ratio r of the geometric lengths 1, r, r², … summing to the horizon (bisection).
-    low, high = 1.0, 2.0
-    while sum(high**i for i in range(moves)) < horizon:
-        high *= 2.0
-    for _ in range(100):
-        r = 0.5 * (low + high)
-        low, high = (r, high) if sum(r**i for i in range(moves)) < horizon else (low, r)
-    ends = np.cumsum([high**i for i in range(moves)])
-    starts = [0]
-    for b in range(1, moves):
-        # At least one step per block, and room left for the blocks still to come.
-        starts.append(int(min(max(round(ends[b - 1]), starts[-1] + 1), horizon - (moves - b))))
-    return np.array(starts, dtype=np.int64)
-
-
-def block_map(horizon: int, moves: int) -> np.ndarray:
-    """Index of the torque variable applied at each prediction step ``k = 0…N−1``."""
-    starts = block_starts(horizon, moves)
-    return np.searchsorted(starts, np.arange(horizon), side="right") - 1
 
 
 def _condensed(pb: _Problem, st: MPCSettings, params: dict[str, ca.SX]):

@@ -217,7 +217,7 @@ class MPCSettings:
     torque_moves : int
         Move blocking: number of free torque values over the horizon (the first blocks
         one step long, then geometrically longer, see
-        :func:`mpc_share.mpc._formulation.block_starts`); 0 frees the torque at every step.
+        :func:`mpc_share.mpc._blocking.block_starts`); 0 frees the torque at every step.
         The default 10 was chosen by closed-loop measurement: the lane keeping and the
         conflict metrics of 50 free torques, with OSQP's slow solves (p99) about seven
         times faster.
