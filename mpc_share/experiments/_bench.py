@@ -31,17 +31,14 @@ with the speed sweeping 10–30 m/s (QP matrices rebuilt at most steps) is the w
 from __future__ import annotations
 
 import os
-import platform
 import shutil
 import subprocess
 import tempfile
-import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import casadi as ca
 import numpy as np
 
 from mpc_share._compiled import c_compiler
@@ -52,8 +49,16 @@ from mpc_share.codegen._export import (
     record_reference_run,
     write_reference,
 )
-from mpc_share.mpc._controller import needs_new_model
-from mpc_share.mpc._estimator import MEASUREMENTS
+from mpc_share.experiments._peer import IPOPT_OPTIONS, PEER_NAME, ipopt_peer, qp_sequence
+from mpc_share.experiments._scheduling import (
+    PAUSE_US,
+    REALTIME_PRIORITY,
+    Pinned,
+    cpu_model,
+    first_cores,
+    realtime_available,
+    schedule,
+)
 from mpc_share.mpc._settings import MPCSettings
 from mpc_share.params import load_driver, load_vehicle
 from mpc_share.road._track import load_track
@@ -63,12 +68,6 @@ __all__ = ["DEADLINES_US", "PEER_NAME", "IPOPT_OPTIONS", "TimingStats", "run_ben
            "realtime_available", "save_histogram", "format_report"]
 
 DEADLINES_US = (1000.0, 10000.0)
-PEER_NAME = "casadi-ipopt"
-# IPOPT on a QP: constant derivatives declared, quiet. Tolerances at IPOPT's defaults.
-IPOPT_OPTIONS = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
-                 "ipopt.hessian_constant": "yes", "ipopt.jac_c_constant": "yes",
-                 "ipopt.jac_d_constant": "yes", "ipopt.tol": 1e-8,
-                 "ipopt.linear_solver": "mumps"}
 
 
 @dataclass(frozen=True)
@@ -100,69 +99,6 @@ def timing_stats(samples_us: Sequence[float] | np.ndarray) -> TimingStats:
                        miss_10ms=int(np.sum(x > DEADLINES_US[1])))
 
 
-def cpu_model() -> str:
-    """The CPU model name from ``/proc/cpuinfo`` (else :func:`platform.processor`)."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.lower().startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
-
-
-def _cores(count: int) -> set[int]:
-    """The first ``count`` cores this process may run on."""
-    allowed = sorted(os.sched_getaffinity(0))
-    return set(allowed[:count])
-
-
-REALTIME_PRIORITY = 10
-# Slept after every timed step (Python and C), as a periodic controller leaves the core
-# to other work between steps; it also keeps a SCHED_FIFO run under the kernel's
-# real-time throttling (95 % of each second), which would otherwise stall it for 50 ms.
-PAUSE_US = 1000
-
-
-def realtime_available() -> bool:
-    """Whether this process may switch itself to ``SCHED_FIFO`` (root or CAP_SYS_NICE)."""
-    try:
-        saved = os.sched_getscheduler(0), os.sched_getparam(0)
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(REALTIME_PRIORITY))
-        os.sched_setscheduler(0, saved[0], saved[1])
-        return True
-    except (OSError, AttributeError):
-        return False
-
-
-def _schedule(cores: set[int], realtime: bool) -> None:
-    os.sched_setaffinity(0, cores)
-    if realtime:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(REALTIME_PRIORITY))
-
-
-class _Pinned:
-    """Context manager: run this process on ``cores`` only (optionally ``SCHED_FIFO``),
-    then restore the affinity and the scheduling policy."""
-
-    def __init__(self, cores: set[int], realtime: bool = False) -> None:
-        self.cores = cores
-        self.realtime = realtime
-        self._saved: tuple = ()
-
-    def __enter__(self) -> _Pinned:
-        self._saved = (os.sched_getaffinity(0), os.sched_getscheduler(0),
-                       os.sched_getparam(0))
-        _schedule(self.cores, self.realtime)
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        affinity, policy, param = self._saved
-        if self.realtime:
-            os.sched_setscheduler(0, policy, param)
-        os.sched_setaffinity(0, affinity)
-
-
 def build_c(folder: Path, targets: Sequence[str] = ("build/mpc_share_bench",),
             jobs: int = 2) -> None:
     """``make -j jobs targets`` in an exported folder; raise with the compiler's output."""
@@ -185,7 +121,7 @@ def run_c_bench(folder: Path, reference: Path, cores: set[int], passes: int = 1,
     times = folder / "build" / f"times_{reference.stem}_{len(cores)}.txt"
     subprocess.run([str(folder / "build" / "mpc_share_bench"), str(reference), str(times),
                     str(passes), str(pause_us)], check=True, capture_output=True, text=True,
-                   preexec_fn=lambda: _schedule(cores, realtime))
+                   preexec_fn=lambda: schedule(cores, realtime))
     data = np.loadtxt(times, ndmin=2)
     return {"step_us": data[:, 0] / 1e3, "matrices_updated": data[:, 1].astype(int),
             "qp_iter": data[:, 2].astype(int)}
@@ -198,75 +134,6 @@ def run_c_check(folder: Path, reference: Path) -> dict:
                              str(steps)], capture_output=True, text=True)
     gamma_c = np.loadtxt(steps, ndmin=2)[:, 0]
     return {"passed": result.returncode == 0, "gamma_a": gamma_c, "output": result.stdout}
-
-
-def _qp_sequence(run: ReferenceRun, controller) -> list[tuple[int, tuple, tuple]]:
-    """The QP data ``(k, (P_x, A_x), (q, l, u))`` of every accepted step of ``run``.
-
-    Rebuilt from the recorded measurements with the controller's own Functions, in the
-    order :meth:`SharedControlMPC.solve` evaluates them (estimator, re-discretisation
-    when the speed moved more than ``speed_tolerance``, vectors).
-    """
-    st, f, est_fn = controller.settings, controller.formulation, controller.estimator
-    out, est, t_last, v_model, model, gamma_prev = [], None, None, None, None, 0.0
-    mats = None
-    for k in range(run.steps):
-        meas, t = run.measurements[k], float(run.t[k])
-        h = st.dt if t_last is None else t - t_last
-        v = float(MEASUREMENTS.unpack(meas)["v"])
-        accepted = np.all(np.isfinite(meas)) and v > 0 and h > 0
-        if accepted:
-            t_last = t
-            if est is None:
-                est = np.array(est_fn.init_function(meas)).ravel()
-            est_next, x0 = est_fn.function(est, meas, h)
-            est = np.array(est_next).ravel()
-            if needs_new_model(v_model, v, st):
-                v_model = min(max(v, st.v_min), st.v_max)
-                model = f.model(v_model)
-                mats = tuple(np.array(m).ravel() for m in f.qp_matrices(model))
-            vecs = tuple(np.array(m).ravel() for m in f.qp_vectors(
-                x0, gamma_prev, run.rho[k], run.theta_far[k], controller.y_max, model))
-            out.append((k, mats, vecs))
-        gamma_prev = float(run.gamma_a[k])
-    return out
-
-
-def ipopt_peer(controller, qps: Sequence[tuple[int, tuple, tuple]], every: int,
-               cores: set[int], realtime: bool = False) -> dict:
-    """Solve every ``every``-th QP of ``qps`` with IPOPT; times (µs) and first torques.
-
-    The NLP ``min ½wᵀPw + qᵀw s.t. l ≤ Aw ≤ u`` is built once with ``P``, ``q`` and ``A``
-    as parameters (their fixed patterns); each solve is warm-started at the previous
-    peer solution. Only the solver call is timed.
-    """
-    f = controller.formulation
-    P_pat = ca.Sparsity(f.n, f.n, f.P_pattern[1].tolist(), f.P_pattern[0].tolist())
-    A_pat = ca.Sparsity(f.m, f.n, f.A_pattern[1].tolist(), f.A_pattern[0].tolist())
-    w = ca.SX.sym("w", f.n)
-    P_x, q, A_x = ca.SX.sym("P_x", P_pat.nnz()), ca.SX.sym("q", f.n), ca.SX.sym("A_x",
-                                                                               A_pat.nnz())
-    P = ca.SX(P_pat, P_x)
-    A = ca.SX(A_pat, A_x)
-    # Upper triangle stored: ½wᵀPw = wᵀ(P_u w) − ½ Σ P_ii w_i².
-    cost = ca.dot(w, ca.mtimes(P, w)) - 0.5 * ca.dot(ca.diag(P), w * w) + ca.dot(q, w)
-    nlp = {"x": w, "p": ca.vertcat(P_x, q, A_x), "f": cost, "g": ca.mtimes(A, w)}
-    solver = ca.nlpsol("mpc_peer", "ipopt", nlp, IPOPT_OPTIONS)
-    times, first, steps, statuses = [], [], [], []
-    w0 = np.zeros(f.n)
-    with _Pinned(cores, realtime):
-        for k, (Px, Ax), (qv, lv, uv) in qps[::every]:
-            p = np.concatenate([Px, qv, Ax])
-            t0 = time.perf_counter()
-            sol = solver(x0=w0, p=p, lbg=lv, ubg=uv)
-            times.append(1e6 * (time.perf_counter() - t0))
-            w0 = np.array(sol["x"]).ravel()
-            first.append(float(f.torque_plan(w0)[0]))
-            steps.append(k)
-            statuses.append(solver.stats()["return_status"])
-            time.sleep(PAUSE_US * 1e-6)
-    return {"step_us": np.array(times), "gamma_plan0": np.array(first),
-            "steps": np.array(steps), "statuses": statuses}
 
 
 def _limit(target: np.ndarray, previous: np.ndarray, st: MPCSettings) -> np.ndarray:
@@ -333,7 +200,7 @@ def run_benchmark(
     drv, veh, trk = load_driver(driver), load_vehicle(vehicle), load_track(track)
     st = (settings or MPCSettings()).replace(horizon=horizon)
     duration = None if steps is None else steps * st.dt
-    one, two = _cores(1), _cores(2)
+    one, two = first_cores(1), first_cores(2)
     load_start = os.getloadavg()
     owned = work_dir is None
     root = Path(tempfile.mkdtemp(prefix="mpc_share_bench_")) if owned else Path(work_dir)
@@ -349,7 +216,7 @@ def run_benchmark(
         def timed_run(cores: set[int], speed_profile) -> ReferenceRun:
             controller = SharedControlMPC(mode, track=trk, vehicle=veh, driver=drv,
                                           settings=st)
-            with _Pinned(cores, realtime):
+            with Pinned(cores, realtime):
                 return record_reference_run(controller, trk, veh, drv, duration=duration,
                                             speed=speed_profile, dropouts=(),
                                             pause=PAUSE_US * 1e-6)
@@ -367,7 +234,7 @@ def run_benchmark(
         c_two = run_c_bench(folder, reference, two, realtime=realtime, pause_us=PAUSE_US)
         say(f"solving every {peer_every}th QP with IPOPT (1 core)")
         controller = SharedControlMPC(mode, track=trk, vehicle=veh, driver=drv, settings=st)
-        peer = ipopt_peer(controller, _qp_sequence(run, controller), peer_every, one,
+        peer = ipopt_peer(controller, qp_sequence(run, controller), peer_every, one,
                           realtime)
         sweep_report = None
         if sweep:
