@@ -73,6 +73,7 @@ from mpc_share.codegen._sources import (
     template,
     wrapper,
 )
+from mpc_share.mpc._estimator import MEASUREMENTS
 from mpc_share.mpc._settings import HORIZON_RANGE, MPCSettings
 from mpc_share.params import DriverParams, VehicleParams, load_driver, load_vehicle
 from mpc_share.road._track import Track, load_track
@@ -270,7 +271,8 @@ def export_solver(
         say("generating C (CasADi, OSQP)")
         real = "float" if use_float else "double"
         casadi_files = generate_casadi(functions, tmp / "casadi", real)
-        generate_osqp(f, st, float(np.nanmedian(run.measurements[:, 0])), tmp / "osqp",
+        speed = run.measurements[:, MEASUREMENTS.slot("v")]
+        generate_osqp(f, st, float(np.nanmedian(speed)), tmp / "osqp",
                        use_float)
         osqp_sources = sorted(str(p.relative_to(tmp)) for p in (tmp / "osqp").rglob("*.c"))
         check_no_error_directive(tmp)
