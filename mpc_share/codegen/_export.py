@@ -301,7 +301,7 @@ def export_solver(
         (tmp / "Makefile").write_text(makefile(casadi_c, osqp_sources))
         write_reference(tmp / "reference.bin", run, st.horizon)
 
-        accepted_v = run.measurements[run.qp_status != 0, 0]  # what the controller used
+        accepted_v = speed[run.qp_status != 0]  # what the controller used
         fallbacks = {k: int(np.sum(run.fallback == code))
                      for k, code in (("none", 0), ("plan", 1), ("zero", 2))}
         meta = {

@@ -1,0 +1,267 @@
+"""FMUs (FMI 2.0 co-simulation) of the shared-control controller and of a driver.
+
+:func:`controller_fmu` wraps an exported C solver (:func:`~mpc_share.codegen.export_solver`)
+so that a simulator or HIL rig calls ``mpc_share_step()`` through the standard interface;
+:func:`driver_fmu` turns a driver parameter set (an identified one, say) into an FMU of
+the driver model, so that a simulator user can drop the identified driver into their own
+vehicle model. :func:`driver_reference` is the Python computation the driver FMU
+reproduces (the same CasADi step), for checks. The variables: docs/c-export.md.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import string
+import subprocess
+import tempfile
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from mpc_share._provenance import tool_version
+from mpc_share.codegen._export import EXPORT_MARKER
+from mpc_share.codegen._fmi import FMUInfo, Variable, build_fmu, model_description, new_guid
+from mpc_share.codegen._sources import (
+    CASADI_DIAGNOSTICS,
+    MEASUREMENT_DOCS,
+    CodegenError,
+    c_number,
+    generate_casadi,
+    template_text,
+    wrapper,
+)
+from mpc_share.dynamics._driver import DRIVER_INPUTS, DRIVER_STATES, build_driver
+from mpc_share.mpc._estimator import MEASUREMENTS
+from mpc_share.params import DriverParams, load_driver
+
+__all__ = ["CONTROLLER_ID", "DRIVER_ID", "DRIVER_FMU_INPUTS", "controller_fmu", "driver_fmu",
+           "driver_reference", "driver_rk4"]
+
+CONTROLLER_ID = "mpc_share_controller"
+DRIVER_ID = "mpc_share_driver"
+# Inputs of the driver FMU: the driver model's inputs and the speed (value references 0…).
+DRIVER_FMU_INPUTS = (*DRIVER_INPUTS, "v")
+_DRIVER_INPUT_DOCS = {
+    "theta_near": ("rad", "near angle psi_L + y_L/l_s"),
+    "theta_far": ("rad", "far angle (tangent point)"),
+    "delta": ("rad", "steering-wheel angle, > 0 left"),
+    "gamma_s": ("N.m", "self-aligning torque at the wheel"),
+    "gamma_a": ("N.m", "assist torque on the wheel (0 without assist)"),
+    "v": ("m/s", "speed, > 0"),
+}
+_PARAM_DOCS = {
+    "Kp": "anticipation gain on the far angle", "Kc": "compensation gain on the near angle",
+    "T_I": "lag time constant of the compensation", "T_L": "lead time constant of the "
+    "compensation", "tau_p": "processing delay", "Kr": "stretch-reflex gain (times the speed)",
+    "Kt": "gain of the internal model of the steering column",
+    "T_N": "neuromuscular time constant"}
+_PARAM_UNITS = {"Kp": None, "Kc": "m/s", "T_I": "s", "T_L": "s", "tau_p": "s",
+                "Kr": "N.s/rad", "Kt": "N.m/rad", "T_N": "s"}
+DEFAULT_INTEGRATION_STEP = 1e-3  # s, the simulator's step
+
+
+def _c_list(values, fmt=str) -> str:
+    return ", ".join(fmt(v) for v in values)
+
+
+def _arrays(variables: list[Variable]) -> dict[str, str]:
+    reals = [v for v in variables if v.kind == "Real"]
+    return {"n_real": str(len(reals)), "settable": _c_list(v.settable for v in reals),
+            "starts": _c_list((v.start for v in reals), c_number)}
+
+
+# ------------------------------------------------------------------ the controller
+
+def _controller_variables(horizon: int, lane_width: float, gamma_a_max: float
+                          ) -> list[Variable]:
+    variables = [Variable(name, i, "Real", "input", "discrete", 0.0,
+                          MEASUREMENT_DOCS[name][1], MEASUREMENT_DOCS[name][0])
+                 for i, name in enumerate(MEASUREMENTS)]
+    start = len(variables)
+    variables[MEASUREMENTS.slot("v")] = Variable("v", MEASUREMENTS.slot("v"), "Real", "input",
+                                                 "discrete", 10.0, "speed, > 0", "m/s")
+    for offset, (prefix, unit, doc) in enumerate((
+            ("rho_preview", "1/m", "previewed road curvature, > 0 left"),
+            ("theta_far_preview", "rad", "previewed far angle"))):
+        variables += [Variable(f"{prefix}[{k}]", start + offset * horizon + k, "Real", "input",
+                               "discrete", 0.0, f"{doc}, middle of prediction interval {k}",
+                               unit) for k in range(horizon)]
+    vr = len(variables)
+    variables += [
+        Variable("gamma_a", vr, "Real", "output", "discrete", 0.0,
+                 "assist torque to apply until the next sample", "N.m"),
+        Variable("lane_width", vr + 1, "Real", "parameter", "tunable", lane_width,
+                 "lane width of the road ahead", "m"),
+        Variable("gamma_a_limit", vr + 2, "Real", "parameter", "fixed", gamma_a_max,
+                 f"output torque limit, at most the compiled {gamma_a_max:g} N.m", "N.m"),
+    ]
+    variables += [Variable(name, i, "Integer", "output", "discrete", 0, doc) for i, (name, doc)
+                  in enumerate((("qp_status", "solver status of this step (1 solved, 0 sample "
+                                              "rejected, -1 QP data refused, ...)"),
+                                ("qp_iter", "solver iterations of this step"),
+                                ("fallback", "0 none, 1 last good plan, 2 return to zero"),
+                                ("matrices_updated", "1 if the QP matrices were rebuilt")))]
+    return variables
+
+
+def controller_fmu(solver_dir: str | Path, out: str | Path) -> FMUInfo:
+    """Write the FMU of an exported C solver.
+
+    Parameters
+    ----------
+    solver_dir : folder written by :func:`~mpc_share.codegen.export_solver`.
+    out : the ``.fmu`` file to write (replaced atomically).
+
+    Returns
+    -------
+    FMUInfo
+        Path, GUID and variables (value reference order).
+    """
+    solver = Path(solver_dir)
+    marker = solver / EXPORT_MARKER
+    if not marker.is_file():
+        raise CodegenError(f"{solver} is not an exported C solver (no {EXPORT_MARKER})")
+    meta = json.loads(marker.read_text())
+    horizon, settings = int(meta["horizon"]), meta["settings"]
+    variables = _controller_variables(horizon, float(meta["lane_width_m"]),
+                                      float(settings["gamma_a_max"]))
+    by_name = {v.name: v.vr for v in variables}
+    guid = new_guid()
+    subst = {"guid": guid, **_arrays(variables),
+             "vr_rho": by_name["rho_preview[0]"], "vr_far": by_name["theta_far_preview[0]"],
+             "vr_gamma_a": by_name["gamma_a"], "vr_lane_width": by_name["lane_width"],
+             "vr_gamma_a_limit": by_name["gamma_a_limit"],
+             "unpack": "\n".join(f"  m.{name} = reals[{i}];"
+                                 for i, name in enumerate(MEASUREMENTS))}
+    with tempfile.TemporaryDirectory(prefix="mpc_share_fmu.") as tmp:
+        sources = Path(tmp) / "sources"
+        shutil.copytree(solver, sources, ignore=shutil.ignore_patterns("build", "*.bin"))
+        (sources / "fmi2_abi.h").write_text(template_text("fmi2_abi.h"))
+        (sources / "fmu_controller.c").write_text(
+            string.Template(template_text("fmu_controller.c.in")).substitute(subst))
+        flags = "-O2 -Wall -Wextra -Werror -ffp-contract=off -fPIC"
+        done = subprocess.run(["make", "-C", str(sources), "-j2", f"CFLAGS={flags}",
+                               "build/libmpc_share.a"], capture_output=True, text=True)
+        if done.returncode != 0:
+            raise CodegenError("building the solver library for the FMU failed: "
+                               f"{' '.join(done.stderr.split())[-400:]}")
+        xml = model_description(
+            model_name="mpc_share shared-control MPC", model_identifier=CONTROLLER_ID,
+            guid=guid, generation_tool=f"mpc_share {tool_version()}",
+            description=(f"shared-control MPC, mode {meta['mode']}, N = {horizon}, "
+                         f"driver model {meta['driver']}, vehicle {meta['vehicle']}"),
+            variables=variables, step_size=float(settings["dt"]))
+        build_fmu(Path(out), model_identifier=CONTROLLER_ID, xml=xml, sources=sources,
+                  c_files=["fmu_controller.c"], objects=[sources / "build/libmpc_share.a"],
+                  include_dirs=(".",))
+    return FMUInfo(Path(out), guid, CONTROLLER_ID, tuple(variables), float(settings["dt"]))
+
+
+# ------------------------------------------------------------------ the driver
+
+def driver_rk4() -> ca.Function:
+    """``driver_rk4(x, u, p, h) -> x_next``: one fourth-order Runge–Kutta step of the driver.
+
+    ``x`` in :data:`~mpc_share.dynamics.DRIVER_STATES`, ``u`` the driver FMU's inputs
+    (:data:`DRIVER_FMU_INPUTS`, the speed last), ``p`` in ``DriverParams.names()`` order,
+    ``h`` the step, s.
+    """
+    rhs = build_driver()
+    x = ca.SX.sym("x", len(DRIVER_STATES))
+    u = ca.SX.sym("u", len(DRIVER_FMU_INPUTS))
+    p = ca.SX.sym("p", len(DriverParams.names()))
+    h = ca.SX.sym("h")
+    u_driver, v = u[:len(DRIVER_INPUTS)], u[len(DRIVER_INPUTS)]
+
+    def f(state):
+        return rhs(state, u_driver, p, v)[0]
+
+    k1 = f(x)
+    k2 = f(x + 0.5 * h * k1)
+    k3 = f(x + 0.5 * h * k2)
+    k4 = f(x + h * k3)
+    x_next = x + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return ca.Function("driver_rk4", [x, u, p, h], [x_next], ["x", "u", "p", "h"], ["x_next"])
+
+
+def _driver_variables(driver: DriverParams, integration_step: float) -> list[Variable]:
+    variables = [Variable(name, i, "Real", "input", "continuous", 10.0 if name == "v" else 0.0,
+                          _DRIVER_INPUT_DOCS[name][1], _DRIVER_INPUT_DOCS[name][0])
+                 for i, name in enumerate(DRIVER_FMU_INPUTS)]
+    vr = len(variables)
+    variables.append(Variable("gamma_d", vr, "Real", "output", "continuous", 0.0,
+                              "driver torque on the wheel", "N.m"))
+    variables += [Variable(name, vr + 1 + i, "Real", "parameter", "fixed",
+                           float(getattr(driver, name)), _PARAM_DOCS[name], _PARAM_UNITS[name])
+                  for i, name in enumerate(DriverParams.names())]
+    variables.append(Variable("integration_step", len(variables), "Real", "parameter", "fixed",
+                              integration_step, "largest Runge-Kutta sub-step", "s"))
+    return variables
+
+
+def driver_fmu(driver: str | DriverParams, out: str | Path, *,
+               integration_step: float = DEFAULT_INTEGRATION_STEP,
+               step_size: float = 0.01) -> FMUInfo:
+    """Write the FMU of the driver model with ``driver``'s parameters as start values.
+
+    Parameters
+    ----------
+    driver : a parameter set (``paper:S1``, a TOML file, an identification result JSON)
+        or :class:`~mpc_share.params.DriverParams`.
+    out : the ``.fmu`` file to write (replaced atomically).
+    integration_step : largest Runge–Kutta sub-step, s.
+    step_size : default communication step of the FMU, s.
+    """
+    drv = load_driver(driver)
+    if not integration_step > 0 or not step_size > 0:
+        raise ValueError("integration_step and step_size must be > 0 s")
+    variables = _driver_variables(drv, integration_step)
+    by_name = {v.name: v.vr for v in variables}
+    function = driver_rk4()
+    guid = new_guid()
+    subst = {"guid": guid, **_arrays(variables), "n_input": len(DRIVER_FMU_INPUTS),
+             "n_param": len(DriverParams.names()), "vr_gamma_d": by_name["gamma_d"],
+             "vr_param": by_name[DriverParams.names()[0]], "vr_step": by_name["integration_step"],
+             **{f"sz_{k}": max(getattr(function, f"sz_{k}")(), 1)
+                for k in ("arg", "res", "iw", "w")}}
+    with tempfile.TemporaryDirectory(prefix="mpc_share_fmu.") as tmp:
+        sources = Path(tmp) / "sources"
+        sources.mkdir()
+        generate_casadi([function], sources, "double")
+        (sources / "wrap").mkdir()
+        (sources / "wrap" / "casadi_driver_rk4.c").write_text(
+            wrapper("driver_rk4.c", CASADI_DIAGNOSTICS, "CasADi-generated"))
+        (sources / "fmi2_abi.h").write_text(template_text("fmi2_abi.h"))
+        (sources / "fmu_driver.c").write_text(
+            string.Template(template_text("fmu_driver.c.in")).substitute(subst))
+        xml = model_description(
+            model_name=f"mpc_share driver {drv.name}", model_identifier=DRIVER_ID, guid=guid,
+            generation_tool=f"mpc_share {tool_version()}",
+            description=f"cybernetic driver model (Mars et al. 2011), parameters {drv.name}",
+            variables=variables, step_size=step_size)
+        build_fmu(Path(out), model_identifier=DRIVER_ID, xml=xml, sources=sources,
+                  c_files=["fmu_driver.c", "wrap/casadi_driver_rk4.c"])
+    return FMUInfo(Path(out), guid, DRIVER_ID, tuple(variables), step_size)
+
+
+def driver_reference(driver: str | DriverParams, inputs: np.ndarray, step: float, *,
+                     integration_step: float = DEFAULT_INTEGRATION_STEP) -> np.ndarray:
+    """Driver torque (N·m) the driver FMU outputs after each communication step.
+
+    ``inputs`` has one row per communication step (columns :data:`DRIVER_FMU_INPUTS`,
+    held over the step of length ``step``, s); row ``k`` of the result is ``gamma_d`` at
+    the end of step ``k``. The same CasADi step as the FMU, evaluated in Python.
+    """
+    p = load_driver(driver).to_vector()
+    function = driver_rk4()
+    steps = max(1, int(np.ceil(step / integration_step - 1e-9)))
+    hs = step / steps
+    x = np.zeros(len(DRIVER_STATES))
+    out = np.empty(len(inputs))
+    for k, u in enumerate(np.asarray(inputs, dtype=float)):
+        for _ in range(steps):
+            x = np.array(function(x, u, p, hs)).ravel()
+        out[k] = x[DRIVER_STATES.slot("gamma_d")]
+    return out

@@ -1,0 +1,150 @@
+"""FMI 2.0 FMUs of the controller and of the driver model: valid for fmpy, and equal to
+the Python computation they package (replayed through ``fmpy.simulate_fmu``)."""
+
+from __future__ import annotations
+
+import shutil
+
+import numpy as np
+import pytest
+
+from mpc_share._compiled import c_compiler
+from mpc_share.codegen import export_solver
+from mpc_share.codegen._fmu import (
+    DRIVER_FMU_INPUTS,
+    controller_fmu,
+    driver_fmu,
+    driver_reference,
+)
+from mpc_share.codegen._reference import read_reference
+from mpc_share.mpc import MEASUREMENTS, MPCSettings
+from mpc_share.params import load_driver, load_vehicle
+from mpc_share.road import load_track
+from mpc_share.sim import simulate
+
+fmpy = pytest.importorskip("fmpy")
+from fmpy.validation import validate_fmu  # noqa: E402
+
+pytestmark = pytest.mark.skipif(c_compiler() is None or shutil.which("make") is None,
+                                reason="needs a C compiler and make")
+SMALL = MPCSettings(horizon=10, torque_moves=5)
+STEP = 0.01  # s, communication step of the driver FMU checks
+
+
+@pytest.fixture(scope="module")
+def controller(tmp_path_factory):
+    """A small export (N = 10, 12 s of S4 on meander, camera dropouts) and its FMU."""
+    folder = tmp_path_factory.mktemp("fmu")
+    info = export_solver(folder / "solver", horizon=10, settings=SMALL, driver="paper:S4",
+                         track_for_reference="meander", reference_duration=12.0,
+                         reference_speed=60 / 3.6, reference_dropouts=(100, 101, 200),
+                         reference_faults={}, reference_clock_jump=None)
+    return info, controller_fmu(info.out_dir, folder / "controller.fmu")
+
+
+def _controller_inputs(run) -> np.ndarray:
+    horizon = run.rho.shape[1]
+    names = [*MEASUREMENTS, *(f"rho_preview[{k}]" for k in range(horizon)),
+             *(f"theta_far_preview[{k}]" for k in range(horizon))]
+    table = np.zeros(run.steps, dtype=[("time", float), *((n, float) for n in names)])
+    table["time"] = run.t - run.t[0]
+    for i, name in enumerate(MEASUREMENTS):
+        table[name] = run.measurements[:, i]
+    for k in range(horizon):
+        table[f"rho_preview[{k}]"] = run.rho[:, k]
+        table[f"theta_far_preview[{k}]"] = run.theta_far[:, k]
+    return table
+
+
+def _simulate_controller(fmu_path, run, **start_values):
+    return fmpy.simulate_fmu(str(fmu_path), start_time=0.0, stop_time=(run.steps - 1) * 0.04,
+                             step_size=0.04, output_interval=0.04,
+                             input=_controller_inputs(run),
+                             output=["gamma_a", "qp_status", "fallback"],
+                             start_values=start_values)
+
+
+def test_controller_fmu_validates_and_declares_units(controller):
+    _, fmu = controller
+    assert validate_fmu(str(fmu.path)) == []
+    description = fmpy.read_model_description(str(fmu.path))
+    units = {v.name: v.unit for v in description.modelVariables}
+    assert units["v"] == "m/s" and units["gamma_a"] == "N.m" and units["rho_preview[0]"] == "1/m"
+    causality = {v.name: v.causality for v in description.modelVariables}
+    assert causality["gamma_a"] == "output" and causality["lane_width"] == "parameter"
+    assert description.coSimulation.modelIdentifier == fmu.model_identifier
+
+
+def test_controller_fmu_equals_the_python_controller(controller):
+    info, fmu = controller
+    run = info.reference  # the Python controller's torques on these inputs
+    out = _simulate_controller(fmu.path, run)
+    # The output read after the step at t_k is the torque computed from the inputs at t_k.
+    assert len(out) == run.steps
+    np.testing.assert_allclose(out["gamma_a"][1:], run.gamma_a[:-1], rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(out["qp_status"][1:], run.qp_status[:-1])
+    np.testing.assert_array_equal(out["fallback"][1:], run.fallback[:-1])
+    assert np.sum(run.qp_status == 0) == 3  # the dropouts were rejected as in Python
+
+
+def test_controller_fmu_output_limit_keeps_the_rate_limit(controller):
+    info, fmu = controller
+    out = _simulate_controller(fmu.path, info.reference, gamma_a_limit=0.2)
+    gamma = out["gamma_a"]
+    assert np.max(np.abs(gamma)) <= 0.2 + 1e-12
+    assert np.max(np.abs(np.diff(gamma))) <= SMALL.rate_step + 1e-12
+    assert np.max(np.abs(info.reference.gamma_a)) > 0.2  # the limit was active
+
+
+def test_the_reference_file_replays_the_same(controller):
+    info, _ = controller
+    again = read_reference(info.out_dir / "reference.bin")
+    np.testing.assert_array_equal(again.gamma_a, info.reference.gamma_a)
+
+
+@pytest.fixture(scope="module")
+def driver_run():
+    """S1 alone on the distraction arc (straight, then R = 120 m), 20 s, logged every STEP."""
+    track = load_track("distraction")
+    result = simulate(track, load_vehicle(), load_driver("paper:S1"), 60 / 3.6, duration=20.0,
+                      log_dt=STEP)
+    return result.log
+
+
+def _driver_inputs(log) -> np.ndarray:
+    names = {"delta": "delta_sw"}
+    table = np.zeros(len(log["t"]), dtype=[("time", float), *((n, float)
+                                                              for n in DRIVER_FMU_INPUTS)])
+    table["time"] = log["t"] - log["t"][0]
+    for name in DRIVER_FMU_INPUTS:
+        table[name] = log[names.get(name, name)]
+    return table
+
+
+def test_driver_fmu_validates_and_reproduces_the_python_driver(tmp_path, driver_run):
+    path = tmp_path / "driver.fmu"
+    info = driver_fmu("paper:S1", path, step_size=STEP)
+    assert validate_fmu(str(path)) == []
+    assert info.names("input") == list(DRIVER_FMU_INPUTS)
+    table = _driver_inputs(driver_run)
+    out = fmpy.simulate_fmu(str(path), start_time=0.0, stop_time=table["time"][-1],
+                            step_size=STEP, output_interval=STEP, input=table,
+                            output=["gamma_d"])
+    inputs = np.stack([table[name] for name in DRIVER_FMU_INPUTS], axis=1)
+    expected = driver_reference("paper:S1", inputs, STEP)
+    np.testing.assert_allclose(out["gamma_d"][1:], expected[:len(out) - 1], rtol=0, atol=1e-9)
+    # Independent of the packaging: the open-loop driver on the logged inputs (held for
+    # 10 ms) follows the closed-loop simulator's driver torque closely.
+    logged = driver_run["gamma_d"][1:len(out)]
+    assert np.sqrt(np.mean((out["gamma_d"][1:] - logged) ** 2)) < 0.05 * np.sqrt(
+        np.mean(logged**2))
+
+
+def test_driver_fmu_parameters_are_the_identified_values(tmp_path):
+    path = tmp_path / "s4.fmu"
+    driver_fmu("paper:S4", path)
+    description = fmpy.read_model_description(str(path))
+    start = {v.name: float(v.start) for v in description.modelVariables
+             if v.causality == "parameter"}
+    s4 = load_driver("paper:S4")
+    assert all(start[name] == getattr(s4, name) for name in s4.names())
