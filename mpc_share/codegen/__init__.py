@@ -1,6 +1,6 @@
 """Export of the shared-control MPC as a self-contained C project (CasADi-generated
 functions, OSQP embedded code, a static ``mpc_share_step()``), with its C and Makefile
-templates shipped as package files."""
+templates shipped as package files; FMI 2.0 FMUs of the controller and of a driver."""
 
 from __future__ import annotations
 
@@ -16,6 +16,8 @@ from mpc_share.codegen._export import (
     record_reference_run,
     write_reference,
 )
+from mpc_share.codegen._fmi import FMUInfo
+from mpc_share.codegen._fmu import controller_fmu, driver_fmu, driver_reference
 
 __all__ = [
     "CodegenError",
@@ -28,4 +30,8 @@ __all__ = [
     "read_reference",
     "record_reference_run",
     "write_reference",
+    "FMUInfo",
+    "controller_fmu",
+    "driver_fmu",
+    "driver_reference",
 ]
