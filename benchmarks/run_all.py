@@ -153,14 +153,19 @@ class Check:
 
     ``args`` follow the program (``mpc-share`` or ``python``); ``{tmp}`` is the check's
     scratch folder. ``expect`` are regular expressions searched in stdout + stderr.
-    ``heavy`` checks build the C solver (minutes); the test suite leaves them to
-    ``tests/test_codegen.py``, which runs the same reduced commands.
+    ``heavy`` checks build the C solver or run a benchmark script for minutes; the test
+    suite leaves them to ``run_all.py --check`` (the C ones also to
+    ``tests/test_codegen.py``, which runs the same reduced commands). A ``script`` check
+    runs a benchmark script from a copy of ``benchmarks/`` in the scratch folder, with
+    ``MPC_SHARE_BENCH_SMOKE=1`` (the scripts shrink their workload), so that the tables
+    of ``benchmarks/results`` are not touched; ``files`` are then relative to the copy's
+    ``results`` folder.
     """
 
     key: str
     args: tuple[str, ...]
     expect: tuple[str, ...] = ()
-    program: str = "mpc-share"  # mpc-share | import (a benchmark script: imports, has main)
+    program: str = "mpc-share"  # mpc-share | script (a benchmark script, reduced) | import
     heavy: bool = False
     code: int = 0
     files: tuple[str, ...] = field(default=())
@@ -215,10 +220,26 @@ CHECKS = (
     # Installing would edit the user's shell start-up file: print the script instead.
     Check("mpc-share --install-completion", ("--show-completion", "bash"),
           (r"_MPC_SHARE_COMPLETE|complete",)),
-    *(Check(f"benchmarks/{name}.py", (f"benchmarks/{name}.py",), program="import")
-      for name in ("sim_speed", "identify_accuracy", "identify_speed", "batch_identify",
-                   "assist_comparison", "mpc_step_timing", "mpc_timing", "run_all",
-                   "identify_realism")),
+    # The benchmark scripts, each run whole on a reduced workload (MPC_SHARE_BENCH_SMOKE).
+    *(Check(f"benchmarks/{name}.py", (f"benchmarks/{name}.py", *args), expect,
+            program="script", heavy=True, files=files)
+      for name, args, expect, files in (
+          ("sim_speed", (), (), ("sim_speed.json",)),
+          ("identify_accuracy", ("--seeds", "1"), (), ("identify_table1.md",
+                                                      "identify_coverage.md")),
+          ("identify_speed", (), (), ("identify_speed.md",)),
+          ("batch_identify", (), (), ("batch_identify.md",)),
+          ("assist_comparison", ("--out", "{results}/assist_comparison.md"), (),
+           ("assist_comparison.md",)),
+          ("mpc_step_timing", ("--quick", "--out", "{results}/mpc_step_timing.md"), (),
+           ("mpc_step_timing.md",)),
+          ("mpc_timing", ("--steps", "60", "--peer-every", "20", "--no-sweep"), (),
+           ("mpc_timing.md", "mpc_timing.png")),
+          ("identify_realism", ("--quick", "--cases", "clean,offset_gamma_d", "--tag",
+                                "smoke"), (), ("identify_realism_smoke.md",)),
+      )),
+    Check("benchmarks/run_all.py", ("benchmarks/run_all.py", "--list"),
+          (r"mpc_timing\s+~", r"figure4"), program="script"),
 )
 # Commands quoted for installation or as a folder name, not run by the checks.
 NOT_CHECKED = ("pip install", "pytest", "make")
@@ -286,6 +307,8 @@ def prepare(tmp: Path) -> None:
 def run_check(check: Check, tmp: Path) -> str:
     """Run one check in ``tmp``; returns its output, raises AssertionError on a mismatch."""
     args = [a.replace("{tmp}", str(tmp)) for a in check.args]
+    if check.program == "script":
+        return _run_script(check, args, tmp)
     if check.program == "import":
         path = ROOT / args[0]
         spec = importlib.util.spec_from_file_location(f"_readme_{path.stem}", path)
@@ -310,6 +333,31 @@ def run_check(check: Check, tmp: Path) -> str:
     return output
 
 
+def _run_script(check: Check, args: list[str], tmp: Path) -> str:
+    """A benchmark script run from a copy of ``benchmarks/`` with a reduced workload."""
+    import os
+
+    copy = tmp / "benchmark_copy" / "benchmarks"
+    if not copy.is_dir():
+        shutil.copytree(ROOT / "benchmarks", copy,
+                        ignore=shutil.ignore_patterns("results", "__pycache__"))
+    results = copy / "results"
+    results.mkdir(exist_ok=True)
+    args = [a.replace("{results}", str(results)) for a in args]
+    env = {**os.environ, "MPC_SHARE_BENCH_SMOKE": "1"}
+    done = subprocess.run([PY, str(copy.parent / args[0]), *args[1:]], cwd=copy.parent,
+                          capture_output=True, text=True, env=env)
+    output = done.stdout + done.stderr
+    shown = f"python {' '.join(args)}"
+    assert done.returncode == 0, f"{shown}: exit {done.returncode}\n{output[-2000:]}"
+    for pattern in check.expect:
+        assert re.search(pattern, output), f"{shown}: no match for {pattern!r}\n{output[-2000:]}"
+    for name in check.files:
+        assert (results / name).is_file() and (results / name).stat().st_size > 0, \
+            f"{shown}: {name} not written"
+    return output
+
+
 def check_all(include_heavy: bool = True) -> int:
     """Every check, after confirming each quoted command has one. Returns failures."""
     keys = {c.key for c in CHECKS}
@@ -323,7 +371,7 @@ def check_all(include_heavy: bool = True) -> int:
         prepare(tmp)
         for check in CHECKS:
             if check.heavy and not include_heavy:
-                print(f"skip     {check.key} (builds the C solver)")
+                print(f"skip     {check.key} (heavy: a C build or a benchmark run)")
                 continue
             started = time.perf_counter()
             try:
@@ -343,7 +391,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--check", action="store_true",
                         help="run each README command in a reduced form instead")
     parser.add_argument("--no-heavy", action="store_true",
-                        help="with --check: skip the checks that build the C solver")
+                        help="with --check: skip the checks that build the C solver or "
+                        "run a benchmark script")
     parser.add_argument("--only", help="comma-separated targets or groups (figures, tables)")
     parser.add_argument("--list", action="store_true", help="list the targets")
     args = parser.parse_args(argv)

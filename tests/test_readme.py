@@ -55,3 +55,11 @@ def test_prepared_log_varies_its_speed(scratch):
 
     v = read_log(scratch / "run.csv")["v"]
     assert np.ptp(v) > 4.0  # so identify's check exercises the identifiable case
+
+
+@pytest.mark.parametrize("check", [c for c in run_all.CHECKS if c.program == "script"],
+                         ids=lambda c: c.key)
+def test_benchmark_scripts_import_and_have_main(check):
+    """What the suite can afford of the reduced benchmark runs (run_all.py --check runs
+    them whole): each script imports without running and has a main()."""
+    run_all.run_check(run_all.Check(check.key, check.args[:1], program="import"), ROOT)
