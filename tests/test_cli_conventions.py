@@ -140,3 +140,25 @@ def test_batch_prints_the_single_run_warnings_and_counts_them(capsys, tmp_path,
     batch_json = json.loads((tmp_path / "batch" / "constant.json").read_text())
     assert batch_json["provenance"]["inputs"][0]["sha256"] == hashlib.sha256(
         constant_speed_log.read_bytes()).hexdigest()
+
+
+def test_messages_name_the_flag_on_the_command_line_and_the_keyword_in_python(
+        tmp_path, capsys, s1_log):
+    """The library says which option to change; only the command line spells it as a flag."""
+    import numpy as np
+
+    from mpc_share.cli import main
+    from mpc_share.logs import LogError, read_log, write_log
+
+    jittered = {k: np.asarray(v)[:2000].copy() for k, v in s1_log.items()}
+    jittered["t"] = jittered["t"] + 0.3 * np.diff(jittered["t"]).mean() * (
+        np.arange(jittered["t"].size) % 2)
+    path = tmp_path / "jitter.csv"
+    write_log(path, jittered)
+    with pytest.raises(LogError, match=r"pass rate=HZ to resample"):
+        read_log(path)
+    assert main(["identify", str(path), "-q"]) == 2
+    err = capsys.readouterr().err
+    assert "pass --rate HZ to resample" in err and "rate=HZ" not in err
+    with pytest.raises(LogError, match=r"pass rate=HZ"):  # the spelling is per CLI run
+        read_log(path)

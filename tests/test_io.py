@@ -109,7 +109,7 @@ def test_mdf_channels_on_different_time_bases_need_rate(tmp_path: Path) -> None:
                     for name in io.REQUIRED_COLUMNS if name not in ("t", "gamma_d")])
         mdf.append([Signal(samples=2.0 * slow_t, timestamps=slow_t, name="gamma_d")])
         mdf.save(path, overwrite=True)
-    with pytest.raises(LogError, match="different time bases.*--rate"):
+    with pytest.raises(LogError, match="different time bases.*rate=HZ"):
         io.read_log(path)
     with pytest.warns(LogWarning, match="resampled"):
         result = io.read_log(path, rate=50.0)
@@ -275,7 +275,7 @@ def test_jittery_sampling_errors_or_is_resampled(tmp_path: Path) -> None:
     log["t"] = log["t"] + rng.uniform(-0.002, 0.002, log["t"].size)  # ±20 % of the period
     log["gamma_d"] = 3.0 * log["t"] - 1.0  # linear: interpolation must reproduce it
     path = write_table(tmp_path / "log.csv", log)
-    with pytest.raises(LogError, match="non-uniform sampling.*--rate"):
+    with pytest.raises(LogError, match="non-uniform sampling.*rate=HZ"):
         io.read_log(path)
     with pytest.warns(LogWarning, match="resampled .* to 100 Hz"):
         result = io.read_log(path, rate=100.0)
@@ -290,7 +290,7 @@ def test_sampling_rate_outside_10_to_1000_hz(tmp_path: Path, rate_hz: float) -> 
     path = write_table(tmp_path / "log.csv", make_log(60, rate_hz))
     with pytest.raises(LogError, match=f"sampling rate {rate_hz:g} Hz is outside 10–1000 Hz"):
         io.read_log(path)
-    with pytest.raises(LogError, match="--rate 5 Hz is outside"):
+    with pytest.raises(LogError, match="rate 5 Hz is outside"):
         io.read_log(path, rate=5.0)
 
 

@@ -32,6 +32,20 @@ except ImportError:  # pragma: no cover - click not installed at all
 __all__ = ["app", "main", "interrupted", "check_interrupted", "report_interrupt",
            "INTERRUPT_EXIT"]
 
+# How the library's messages name an option when they come through the command line.
+CLI_SPELLING = {
+    "rate": "--rate HZ",
+    "fill": "--fill {mode}",
+    "max_gap": "--max-gap SECONDS",
+    "fix": "--fix {name}={value}",
+    "bounds": "--bounds {name}=LO:HI",
+    "out": "--out",
+    "out_dir": "--out-dir",
+    "dask": "--dask",
+    "ident_range": "--ident-range",
+    "valid_range": "--valid-range",
+}
+
 # Exit code after Ctrl-C (128 + SIGINT, what shells report).
 INTERRUPT_EXIT = 130
 
@@ -173,6 +187,9 @@ def main(argv: list[str] | None = None) -> int:
     Ctrl-C; every failure prints one line on stderr.
     """
     _Interrupt.seen, _Interrupt.detail = False, ""
+    from mpc_share import _options
+
+    _options.set_spelling(CLI_SPELLING)  # library messages name the flags, for this run
     previous = None
     if threading.current_thread() is threading.main_thread():
         previous = signal.getsignal(signal.SIGINT)
@@ -182,6 +199,7 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt as exc:  # during the error handling itself
         code = _interrupt_code(exc)
     finally:
+        _options.set_spelling(_options.LIBRARY_SPELLING)
         if previous is not None:
             signal.signal(signal.SIGINT, previous)
     if argv is None:

@@ -46,6 +46,7 @@ import numpy as np
 
 from mpc_share._modes import MPC_MODES as MODES
 from mpc_share._modes import PARTNER
+from mpc_share._options import option
 from mpc_share.codegen._reference import (
     DROPOUT_STEPS,
     REFERENCE_CLOCK_JUMP,
@@ -153,14 +154,14 @@ def _replace_folder(tmp: Path, out: Path) -> None:
 
 def _check_out_dir(out: Path) -> None:
     if out.exists() and not out.is_dir():
-        raise ValueError(f"--out {out} exists and is not a folder")
+        raise ValueError(f"{option('out_dir')} {out} exists and is not a folder")
     if out.is_dir() and any(out.iterdir()) and not (out / EXPORT_MARKER).exists():
-        raise ValueError(f"--out {out} is a non-empty folder that is not an earlier export; "
-                         "choose an empty or new folder")
+        raise ValueError(f"{option('out_dir')} {out} is a non-empty folder that is not an "
+                         "earlier export; choose an empty or new folder")
     for parent in out.parents:
         if parent.exists():
             if not parent.is_dir():
-                raise ValueError(f"--out {out}: {parent} is not a folder")
+                raise ValueError(f"{option('out_dir')} {out}: {parent} is not a folder")
             break
 
 

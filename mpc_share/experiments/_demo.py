@@ -22,6 +22,8 @@ from typing import Any
 
 import numpy as np
 
+from mpc_share._options import option
+
 __all__ = ["run_demo", "paper_validation"]
 
 
@@ -108,8 +110,8 @@ def _run_demo(out: Path, seed: int, export: bool, steps: _Steps) -> dict[str, An
     steps.end()
 
     steps.start("identify", "identifying the driver from the log (P1→P2, validation P2→P3)")
-    ident_range = resolve_range("P1:P2", human, track, "--ident-range")
-    valid_range = resolve_range("P2:P3", human, track, "--valid-range")
+    ident_range = resolve_range("P1:P2", human, track, option("ident_range"))
+    valid_range = resolve_range("P2:P3", human, track, option("valid_range"))
 
     def iteration(k: int, objective: float, gap: float) -> None:
         if k % 5 == 0:

@@ -17,6 +17,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from mpc_share._options import option
 from mpc_share.identification._analysis import Z95, Analysis
 from mpc_share.identification._model import AUTO_OFFSETS
 from mpc_share.identification._result import IdentWarning, ParamEstimate
@@ -121,7 +122,7 @@ def identification_warnings(identifiability: Identifiability,
                else f"their weakest combination is known only to ±{100 * _Z95 * rel_std:.0f} %"
                " (95 %)")
         value = estimates[group[-1]].value
-        hint = f"fix one of them (e.g. --fix {group[-1]}={value:.4g})"
+        hint = f"fix one of them (e.g. {option('fix', name=group[-1], value=f'{value:.4g}')})"
         if low_variation and {"Kr", "Kt"} & set(group):
             hint += " or add speed variation to the log (Kr·v and Kt only separate when v varies)"
         elif low_variation:
@@ -143,7 +144,8 @@ def identification_warnings(identifiability: Identifiability,
         else:
             found.append(IdentWarning(
                 "at_bound", f"{name} stopped at a search bound ({est.value:g}): the data push "
-                f"it beyond; widen it with --bounds {name}=LO:HI if that is not expected, or "
+                f"it beyond; widen it with {option('bounds', name=name)} if that is not "
+                "expected, or "
                 f"suspect {_HINTS['friction']}", (name,)))
     return found
 

@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from mpc_share._options import option
 from mpc_share.identification._model import IdentModel
 from mpc_share.identification._shooting import Segment
 from mpc_share.logs import MIN_RANGE_S, LogError, check_ranges, resample
@@ -104,12 +105,13 @@ def prepare_logs(logs: Sequence[Mapping[str, np.ndarray]], rate: float | None
         dt = np.diff(t)
         step = float(np.median(dt))
         if np.max(np.abs(dt - step)) > 0.01 * step:
-            raise LogError(f"{where}: non-uniform sampling; pass a resampling rate (--rate)")
+            raise LogError(f"{where}: non-uniform sampling; pass a resampling rate "
+                           f"({option('rate')})")
         steps.append(step)
         prepared.append(data)
     if max(steps) - min(steps) > 1e-6 * min(steps):
         rates = ", ".join(f"{1 / s:g}" for s in steps)
-        raise LogError(f"logs are sampled at different rates ({rates} Hz); pass --rate HZ")
+        raise LogError(f"logs are sampled at different rates ({rates} Hz); pass {option('rate')}")
     return prepared, float(np.mean(steps))
 
 
@@ -169,8 +171,9 @@ def _segment(log: dict[str, np.ndarray], index: int, kind: str, rows: slice,
         bad = np.flatnonzero(~np.isfinite(values))
         if bad.size:
             raise LogError(f"{where}: column {name!r} has a non-finite value at "
-                           f"t = {t[rows][bad[0]]:g} s (fill option: 'interpolate' or "
-                           "'split', --fill)")
+                           f"t = {t[rows][bad[0]]:g} s (fill them: "
+                           f"{option('fill', mode='interpolate')} or "
+                           f"{option('fill', mode='split')})")
     speed = columns["v"][rows]
     if np.min(speed) < _MIN_SPEED:
         raise LogError(f"{where}: speed below {_MIN_SPEED} m/s in the {kind} range "

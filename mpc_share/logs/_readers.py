@@ -13,6 +13,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from mpc_share._options import option
 from mpc_share.logs._mapping import ColumnMapping, load_mapping
 from mpc_share.logs._schema import (
     _KNOWN_COLUMNS,
@@ -165,7 +166,7 @@ def _read_mdf(path: Path, rate: float | None) -> _RawTable:
     if not same_base:
         if rate is None:
             raise LogError(f"{path}: channels are sampled on different time bases; "
-                           "pass --rate HZ to resample them onto one")
+                           f"pass {option('rate')} to resample them onto one")
         start = max(float(signal.timestamps[0]) for signal in signals if signal.timestamps.size)
         stop = min(float(signal.timestamps[-1]) for signal in signals if signal.timestamps.size)
         grid = _uniform_grid(start, stop, rate)
@@ -341,7 +342,7 @@ def read_log(
     if max_gap_s is not None and not (math.isfinite(max_gap_s) and max_gap_s > 0):
         raise LogError(f"max_gap must be a positive number of seconds, got {max_gap_s:g}")
     if rate is not None and not MIN_RATE_HZ <= rate <= MAX_RATE_HZ:
-        raise LogError(f"--rate {rate:g} Hz is outside {MIN_RATE_HZ:g}–{MAX_RATE_HZ:g} Hz")
+        raise LogError(f"rate {rate:g} Hz is outside {MIN_RATE_HZ:g}–{MAX_RATE_HZ:g} Hz")
     if isinstance(mapping, str | os.PathLike):
         mapping = load_mapping(mapping)
     if not path.is_file():

@@ -8,6 +8,7 @@ from collections.abc import Iterable, Mapping, Sequence
 
 import numpy as np
 
+from mpc_share._options import option
 from mpc_share.logs._schema import (
     _ANGLE_LIMITS,
     _KNOWN_COLUMNS,
@@ -58,8 +59,9 @@ def _nonfinite_problems(log: Log) -> list[str]:
             count = sum(b - a for a, b in runs)
             problems.append(f"column {name!r} row {start + 1}: {kind} value "
                             f"({count} non-finite sample(s) in {len(runs)} gap(s)); "
-                            "fill them (--fill interpolate, with --max-gap) or split the "
-                            "log at them (--fill split)")
+                            f"fill them ({option('fill', mode='interpolate')}, with "
+                            f"{option('max_gap')}) or split the log at them "
+                            f"({option('fill', mode='split')})")
     return problems
 
 
@@ -80,8 +82,8 @@ def _fill_gaps(log: Log, max_gap: int, where: str) -> Log:
             if stop - start > max_gap:
                 raise LogError(f"{where}: column {name!r} rows {start + 1}–{stop}: gap of "
                                f"{stop - start} samples is longer than max_gap={max_gap} "
-                               "samples; raise it (--max-gap SECONDS) or split the log at "
-                               "gaps (--fill split)")
+                               f"samples; raise it ({option('max_gap')}) or split the log at "
+                               f"gaps ({option('fill', mode='split')})")
         values = log[name]
         good = np.isfinite(values)
         base = index if name == "t" else filled["t"]
@@ -116,10 +118,10 @@ def _sampling_problems(rate_hz: float, jitter: float) -> list[str]:
     problems = []
     if not jitter <= MAX_JITTER:
         problems.append(f"non-uniform sampling: jitter {100 * jitter:.3g} % of the median "
-                        f"period (> {100 * MAX_JITTER:g} %); pass --rate HZ to resample")
+                        f"period (> {100 * MAX_JITTER:g} %); pass {option('rate')} to resample")
     if not MIN_RATE_HZ <= rate_hz <= MAX_RATE_HZ:
         problems.append(f"sampling rate {rate_hz:.4g} Hz is outside {MIN_RATE_HZ:g}–"
-                        f"{MAX_RATE_HZ:g} Hz; pass --rate HZ to resample")
+                        f"{MAX_RATE_HZ:g} Hz; pass {option('rate')} to resample")
     return problems
 
 
