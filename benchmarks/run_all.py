@@ -322,13 +322,18 @@ def run_check(check: Check, tmp: Path) -> str:
         assert callable(getattr(module, "main", None)), f"{path} has no main()"
         return ""
     done = subprocess.run([*CLI, *args], cwd=tmp, capture_output=True, text=True)
+    return _verified(check, done, f"mpc-share {' '.join(args)}", tmp)
+
+
+def _verified(check: Check, done: subprocess.CompletedProcess, shown: str,
+              folder: Path) -> str:
+    """The output of a finished check, after its exit code, patterns and files."""
     output = done.stdout + done.stderr
-    shown = f"mpc-share {' '.join(args)}"
     assert done.returncode == check.code, f"{shown}: exit {done.returncode}\n{output[-2000:]}"
     for pattern in check.expect:
         assert re.search(pattern, output), f"{shown}: no match for {pattern!r}\n{output[-2000:]}"
     for name in check.files:
-        assert (tmp / name).is_file() and (tmp / name).stat().st_size > 0, \
+        assert (folder / name).is_file() and (folder / name).stat().st_size > 0, \
             f"{shown}: {name} not written"
     return output
 
@@ -347,15 +352,7 @@ def _run_script(check: Check, args: list[str], tmp: Path) -> str:
     env = {**os.environ, "MPC_SHARE_BENCH_SMOKE": "1"}
     done = subprocess.run([PY, str(copy.parent / args[0]), *args[1:]], cwd=copy.parent,
                           capture_output=True, text=True, env=env)
-    output = done.stdout + done.stderr
-    shown = f"python {' '.join(args)}"
-    assert done.returncode == 0, f"{shown}: exit {done.returncode}\n{output[-2000:]}"
-    for pattern in check.expect:
-        assert re.search(pattern, output), f"{shown}: no match for {pattern!r}\n{output[-2000:]}"
-    for name in check.files:
-        assert (results / name).is_file() and (results / name).stat().st_size > 0, \
-            f"{shown}: {name} not written"
-    return output
+    return _verified(check, done, f"python {' '.join(args)}", results)
 
 
 def check_all(include_heavy: bool = True) -> int:
