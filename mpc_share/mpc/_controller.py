@@ -267,7 +267,7 @@ class SharedControlMPC:
         self.settings = settings or MPCSettings()
         self.period = self.settings.dt
         self.track = track
-        self.formulation: QPFormulation = build_formulation(mode, vehicle, driver, self.settings)
+        self.formulation: QPFormulation = self._build_formulation(mode, vehicle, driver)
         self.estimator = DriverStateEstimator(vehicle, driver)
         self.preview = TrackPreview(track, vehicle, self.settings)
         self.y_max = lane_half_margin(track.lane_width, vehicle.width) - self.settings.lane_backoff
@@ -280,6 +280,11 @@ class SharedControlMPC:
         self._estimate_init = _Fast(wrap(self.estimator.init_function))
         self._solver: osqp.OSQP | None = None
         self.reset()
+
+    def _build_formulation(self, mode: str, vehicle: VehicleParams,
+                           driver: DriverParams) -> QPFormulation:
+        """The QP of ``mode`` (a subclass may build another one, same interface)."""
+        return build_formulation(mode, vehicle, driver, self.settings)
 
     # -- lifecycle ---------------------------------------------------------------------
     def reset(self) -> None:
@@ -321,7 +326,7 @@ class SharedControlMPC:
         """
         st = self.settings
         v = min(max(v, st.v_min), st.v_max)
-        self._model_values = self._model(v)[0].copy()
+        self._model_values = self._model_vector(v)
         P_x, A_x = self._matrices(self._model_values)
         if not (np.all(np.isfinite(P_x)) and np.all(np.isfinite(A_x))):
             self._v_model = None
@@ -334,6 +339,21 @@ class SharedControlMPC:
             return False
         self._v_model = v
         return True
+
+    def _model_vector(self, v: float) -> np.ndarray:
+        """The ``model`` vector at the (clipped) speed ``v``, m/s (a subclass may add
+        more arguments of ``mpc_model``)."""
+        return self._model(v)[0].copy()
+
+    def _needs_model(self, v: float) -> bool:
+        """Whether the QP matrices must be rebuilt before this step (speed ``v``, m/s)."""
+        return needs_new_model(self._v_model, v, self.settings)
+
+    def _update_state(self, meas: np.ndarray, h: float) -> np.ndarray:
+        """Advance the estimator by ``h`` (s) to the accepted sample ``meas``; the DVR state."""
+        est_next, x0 = self._estimate(self._est, meas, h)
+        self._est = est_next.copy()
+        return x0
 
     def _setup(self, P_x: np.ndarray, A_x: np.ndarray) -> None:
         f = self.formulation
@@ -373,9 +393,8 @@ class SharedControlMPC:
         self._t_last, self._t_jump = float(t), None
         if self._est is None:
             self._est = self._estimate_init(meas)[0].copy()
-        est_next, x0 = self._estimate(self._est, meas, h)
-        self._est = est_next.copy()
-        if needs_new_model(self._v_model, v, self.settings) and not self.set_speed(v):
+        x0 = self._update_state(meas, h)
+        if self._needs_model(v) and not self.set_speed(v):
             return self._fallback(QP_ERROR, 0, 0.0)
         q, l, u = self._vectors(x0, self.gamma_a, rho, theta_far, self.y_max,
                                 self._model_values)

@@ -93,6 +93,13 @@ class DriverStateEstimator:
         ``meas`` in :data:`MEASUREMENTS` order, ``h > 0`` the time since the previous update
         (s); ``x0`` is the DVR state (:data:`~mpc_share.dynamics.DVR_STATES`).
         """
+        est, meas, h, est_next, x0 = self._update_expressions()
+        return ca.Function("mpc_estimator", [est, meas, h], [est_next, x0],
+                           ["est", "meas", "h"], ["est_next", "x0"])
+
+    def _update_expressions(self):
+        """``(est, meas, h, est_next, x0)`` as SX: the update of :attr:`function` (the
+        driver parameters may be symbols, see :mod:`mpc_share.mpc._adaptive`)."""
         pv = self.vehicle.as_dict()
         est = ESTIMATOR_STATES.sym("est")
         prev = ESTIMATOR_STATES.unpack(est)
@@ -109,8 +116,7 @@ class DriverStateEstimator:
             "gamma_d": m["gamma_d"]})
         est_next = ESTIMATOR_STATES.pack({"x1": x1, "x2": x2, "theta_near_prev": m["theta_near"],
                                           "w_prev": w})
-        return ca.Function("mpc_estimator", [est, meas, h], [est_next, x0],
-                           ["est", "meas", "h"], ["est_next", "x0"])
+        return est, meas, h, est_next, x0
 
     @cached_property
     def init_function(self) -> ca.Function:

@@ -40,7 +40,8 @@ Modes:
     prediction model = vehicle + column (6 states); the driver torque is exogenous: the
     DVR model run forward from ``x0`` on the previewed road with ``gamma_a = 0`` (the
     driver does not react to the assist), held over each interval as the mean of its end
-    values. ``e = (rho, gamma_d)``.
+    values (``forecast = "model"``), or the measured torque held (``forecast = "hold"``).
+    ``e = (rho, gamma_d)``.
 
 Move blocking: :mod:`~mpc_share.mpc._blocking`.
 
@@ -139,6 +140,11 @@ def _problem(mode: str, vehicle: VehicleParams, driver: DriverParams, st: MPCSet
     previewed = [{"rho": rho[k], "theta_far": theta_far[k]} for k in range(N)]
     if mode == PARTNER:
         gamma_d_pred = None
+    elif st.forecast == "hold":
+        # The measured driver torque held over the horizon.
+        gamma_d_pred = [measured["gamma_d"]] * (N + 1)
+        for k in range(N):
+            previewed[k]["gamma_d"] = measured["gamma_d"]
     else:
         # The driver alone (gamma_a = 0) on the previewed road: its torque over the horizon.
         solo = PREDICTION_VIEWS["dvr"]

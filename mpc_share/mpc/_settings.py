@@ -21,10 +21,13 @@ from typing import Any
 
 from mpc_share.params import ParameterError, read_toml
 
-__all__ = ["MPCSettings", "OSQPOptions", "FAR_PREVIEWS", "STRUCTURES", "HORIZON_RANGE"]
+__all__ = ["MPCSettings", "OSQPOptions", "FAR_PREVIEWS", "FORECASTS", "STRUCTURES",
+           "HORIZON_RANGE"]
 
 # How the controller previews the far angle the driver will see over the horizon.
 FAR_PREVIEWS = ("tangent", "held", "linear")
+# How the disturbance mode forecasts the driver torque over the horizon.
+FORECASTS = ("model", "hold")
 # QP transcriptions (see mpc_share.mpc._formulation).
 STRUCTURES = ("condensed", "sparse")
 # Prediction steps N the controller (and its C export) accepts: the QP grows as N², and
@@ -210,6 +213,11 @@ class MPCSettings:
         Far angle the driver is predicted to see over the horizon: ``tangent`` (the
         track's tangent-point table along the previewed arc length at the measured
         offset), ``held`` (the measured far angle held) or ``linear`` (``D_far·rho``).
+    forecast : str
+        Driver torque the ``disturbance`` mode expects over the horizon: ``model`` (the
+        driver model run forward on the previewed road, an attentive driver) or ``hold``
+        (the measured torque held: right for a driver who stopped looking, wrong by the
+        torque the next bend needs for one who did not). The other modes ignore it.
     structure : str
         QP transcription: ``condensed`` (states eliminated, ``torque_moves + N``
         variables; default, chosen by measurement) or ``sparse`` (states kept as
@@ -245,6 +253,7 @@ class MPCSettings:
     lane_penalty_quad: float = 200.0
     lane_backoff: float = 0.1
     far_preview: str = "tangent"
+    forecast: str = "model"
     structure: str = "condensed"
     torque_moves: int = 10
     speed_tolerance: float = 0.05
@@ -253,14 +262,15 @@ class MPCSettings:
     solver: OSQPOptions = field(default_factory=OSQPOptions)
 
     def __post_init__(self) -> None:
-        for name, choices in (("far_preview", FAR_PREVIEWS), ("structure", STRUCTURES)):
+        for name, choices in (("far_preview", FAR_PREVIEWS), ("forecast", FORECASTS),
+                              ("structure", STRUCTURES)):
             if getattr(self, name) not in choices:
                 raise ParameterError(f"MPCSettings.{name} must be one of {', '.join(choices)}, "
                                      f"got {getattr(self, name)!r}")
         if not isinstance(self.solver, OSQPOptions):
             raise ParameterError(f"MPCSettings.solver must be OSQPOptions, got {self.solver!r}")
         _check_numbers(
-            self, skip=("far_preview", "structure", "solver"),
+            self, skip=("far_preview", "forecast", "structure", "solver"),
             positive=("dt", "horizon", "q_y", "gamma_a_max", "rate_max", "lane_penalty",
                       "speed_tolerance", "v_min"),
             nonnegative=("torque_moves", "q_psi", "w_share", "r_gamma", "r_rate",

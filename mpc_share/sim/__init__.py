@@ -1,13 +1,15 @@
 """Closed-loop simulation: the driver model steering the vehicle along a track, events
-(distraction, gust), speed profiles, and the closed-loop metrics."""
+(distraction, hands-off, gust), speed profiles, and the closed-loop metrics."""
 
 from __future__ import annotations
 
 from mpc_share.sim._events import (
     Distraction,
     Gust,
+    HandsOff,
     frozen_mask,
     gust_force,
+    hands_off_mask,
 )
 from mpc_share.sim._metrics import (
     METRIC_NAMES,
@@ -29,6 +31,8 @@ from mpc_share.sim._speed import (
 __all__ = [
     "Distraction",
     "Gust",
+    "HandsOff",
+    "hands_off_mask",
     "Assist",
     "SimulationResult",
     "simulate",

@@ -36,12 +36,20 @@ from mpc_share.dynamics._vehicle import (
 )
 from mpc_share.params import DriverParams, VehicleParams
 from mpc_share.road._track import Track
-from mpc_share.sim._events import Distraction, Gust, frozen_mask, gust_force
+from mpc_share.sim._events import (
+    Distraction,
+    Gust,
+    HandsOff,
+    frozen_mask,
+    gust_force,
+    hands_off_mask,
+)
 from mpc_share.sim._metrics import closed_loop_metrics
 
 __all__ = [
     "Distraction",
     "Gust",
+    "HandsOff",
     "Assist",
     "SimulationResult",
     "simulate",
@@ -58,7 +66,7 @@ __all__ = [
 SIM_STATES = WORLD_STATES + ("s", "theta_far_f")
 # Per-log-sample exogenous inputs of the compiled step.
 STEP_INPUTS = SignalLayout(("v", "f_w", "gamma_a", "motor_noise", "freeze",
-                            "theta_near_frozen", "theta_far_frozen"))
+                            "theta_near_frozen", "theta_far_frozen", "hands_off"))
 # Signals the step reports at the start of each log sample.
 STEP_SIGNALS = SignalLayout(("theta_near", "theta_far", "gamma_s", "y_cg", "psi_l", "rho", "s"))
 # The model integrated between two perceptions: the visual angles are held inputs.
@@ -207,8 +215,11 @@ def _build_step(track: Track, dt: float, n_sub: int, far_point: str):
                 "theta_far": ca.if_else(frozen, step_in["theta_far_frozen"], seen["theta_far"])}
         x_next = rk4(SIM_STATES.select(state, WORLD_STATES),
                      SIM_MODEL.inputs.pack(step_in | held), p_v, p_d)
-        state = SIM_STATES.pack(WORLD_STATES.unpack(x_next)
-                                | {"s": s_i, "theta_far_f": seen["theta_far"]})
+        world = WORLD_STATES.unpack(x_next)
+        # Hands off: the driver torque is held at zero (no reflex, no stiffness on the
+        # column); the visual filters x1, x2 run on.
+        world["gamma_d"] = ca.if_else(step_in["hands_off"] > 0.5, 0, world["gamma_d"])
+        state = SIM_STATES.pack(world | {"s": s_i, "theta_far_f": seen["theta_far"]})
     step = ca.Function("sim_step", [z, u, p_v, p_d, far_tc], [state, signals],
                        ["z", "u", "p_v", "p_d", "far_tc"], ["z_next", "signals"])
     return step, perceive
@@ -276,6 +287,7 @@ def simulate(
     far_filter: float = 0.0,
     distractions: Sequence[Distraction] = (),
     gusts: Sequence[Gust] = (),
+    hands_off: Sequence[HandsOff] = (),
     motor_noise: float = 0.0,
     measurement_noise: float | dict[str, float] = 0.0,
     seed: int | None = None,
@@ -312,6 +324,9 @@ def simulate(
         Visual inputs frozen at their value at ``t0`` for ``duration``.
     gusts : sequence of Gust
         Lateral wind force events.
+    hands_off : sequence of HandsOff
+        Periods with the hands off the wheel: no driver torque, no neuromuscular
+        stiffness (the log's ``hands_off`` column is 1 there).
     motor_noise : float
         Std of a white torque noise (held over ``log_dt``) the driver adds, N·m.
     measurement_noise : float or dict of str to float
@@ -336,8 +351,8 @@ def simulate(
     """
     if far_point not in ("tangent", "linear"):
         raise ValueError(f"far_point must be 'tangent' or 'linear', got {far_point!r}")
-    _check_inputs(duration, dt, log_dt, far_filter, distractions, gusts, motor_noise,
-                  initial_offset)
+    _check_inputs(duration, dt, log_dt, far_filter, (*distractions, *hands_off), gusts,
+                  motor_noise, initial_offset)
     n_sub = int(round(log_dt / dt))
     if n_sub < 1 or abs(n_sub * dt - log_dt) > 1e-9:
         raise ValueError(f"log_dt ({log_dt}) must be a whole multiple of dt ({dt})")
@@ -358,7 +373,9 @@ def simulate(
     f_w = gust_force(gusts, t)
     freeze = frozen_mask(distractions, t)
     noise = rng.normal(0.0, motor_noise, n_total) if motor_noise > 0 else np.zeros(n_total)
-    inputs = STEP_INPUTS.pack({"v": v, "f_w": f_w, "freeze": freeze, "motor_noise": noise},
+    released = hands_off_mask(hands_off, t)
+    inputs = STEP_INPUTS.pack({"v": v, "f_w": f_w, "freeze": freeze, "motor_noise": noise,
+                               "hands_off": released},
                               default=np.zeros(n_total))
     rows = STEP_INPUTS.unpack(inputs)  # views: writing a row writes into ``inputs``
 
@@ -421,6 +438,8 @@ def simulate(
     wall = time.perf_counter() - wall0
     sl = slice(0, max(end_index, 2))
     log = _make_log(t[sl], v[sl], f_w[sl], rows["gamma_a"][sl], Z[:, sl], S[:, sl])
+    if hands_off:
+        log["hands_off"] = released[sl].copy()
     for key, values in assist_log.items():
         log[key] = values[sl]
     _add_measurement_noise(log, measurement_noise, rng)

@@ -1,0 +1,168 @@
+"""Driver engagement from the steering torque: the innovation of the driver model.
+
+The driver model says which torque an attentive driver applies given what the driver sees:
+the neuromuscular system (docs/model.md)
+
+    T_N·gamma_d' = −gamma_d + (Kr·v + Kt)·delta_ref − Kt·delta − gamma_s + gamma_a
+
+driven by the desired wheel angle ``delta_ref = 2·x2 − w`` that the state estimator
+(:class:`~mpc_share.mpc.DriverStateEstimator`) reconstructs from the *measured* visual
+angles. :class:`EngagementDetector` runs that lag on the measured steering state (exact
+discretisation for a held input over each control period) and compares it with the
+measured driver torque. The innovation
+
+    nu_k = gamma_d,k − gamma_hat,k      (N·m)
+
+is small while the driver steers like the model; it grows when the driver stops
+responding to the road: eyes off the road (the torque no longer follows the far and near
+angles), hands off (the torque drops to zero while the model asks for one).
+
+Detection rule (a one-sided CUSUM on the normalised innovation magnitude): with
+``z_k = |nu_k| / (sigma_0 + c_rel·|gamma_hat,k|)`` (the scale grows with the predicted
+torque, since a parameter mismatch makes errors proportional to it),
+
+    g_k = min(g_max, max(0, g_{k−1} + (z_k − kappa)·h_k/dt_ref)),
+
+the flag is raised when ``g_k ≥ threshold`` and cleared when ``g_k`` falls below
+``threshold·release``; the engagement estimate is ``1 − g_k/threshold`` clipped to
+``[0, 1]``: 1 for a driver the model explains, 0 once the detector has flagged. A
+normalised innovation below ``kappa`` drains the statistic, so that an engaged driver's
+occasional large error does not accumulate; ``g_max`` bounds the recovery time once the
+driver is back (``(g_max − threshold·release)/(kappa − z)`` steps).
+
+Everything here is a handful of multiply-adds per step (C-friendly).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from mpc_share.dynamics._driver import visual_command
+from mpc_share.dynamics._model import DVR_STATES
+from mpc_share.params import DriverParams
+
+__all__ = ["EngagementSettings", "EngagementDetector"]
+
+_X1, _X2, _DELTA, _GAMMA_D = (DVR_STATES.slot(n) for n in ("x1", "x2", "delta", "gamma_d"))
+
+
+@dataclass(frozen=True)
+class EngagementSettings:
+    """Tuning of the engagement detector (see the module doc for the rule).
+
+    Attributes
+    ----------
+    sigma_0 : float
+        Innovation scale at zero predicted torque, N·m.
+    c_rel : float
+        Relative part of the innovation scale, per N·m of predicted torque, -.
+    kappa : float
+        CUSUM drift (allowance): normalised innovations below it drain the statistic, -.
+    threshold : float
+        CUSUM level at which the driver is flagged disengaged, - (normalised·steps).
+    release : float
+        The flag clears when the statistic falls below ``release·threshold``, -.
+    g_max : float
+        Cap of the statistic, -, bounds the time to recover once the driver is back.
+    dt_ref : float
+        Step the statistic is accumulated per (s): the increments are scaled by
+        ``h/dt_ref`` so that the rule does not depend on the control period.
+    """
+
+    sigma_0: float = 0.3
+    c_rel: float = 0.25
+    kappa: float = 2.0
+    threshold: float = 6.0
+    release: float = 0.5
+    g_max: float = 9.0
+    dt_ref: float = 0.04
+
+    def __post_init__(self) -> None:
+        for name in ("sigma_0", "kappa", "threshold", "dt_ref"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"EngagementSettings.{name} must be > 0")
+        if not 0 <= self.release < 1:
+            raise ValueError("EngagementSettings.release must be in [0, 1)")
+        if not self.g_max >= self.threshold:
+            raise ValueError("EngagementSettings.g_max must be at least threshold")
+
+
+class EngagementDetector:
+    """Online engagement estimate of the driver from the innovation of the driver model.
+
+    Parameters
+    ----------
+    driver : DriverParams
+        The driver model (its visual gains and neuromuscular parameters); change it with
+        :meth:`set_driver` (online identification).
+    settings : EngagementSettings, optional
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> det = EngagementDetector(DriverParams())
+    >>> x0 = np.zeros(9)
+    >>> det.update(x0, v=20.0, theta_near=0.0, theta_far=0.0, gamma_s=0.0, gamma_a=0.0, h=0.04)
+    1.0
+    """
+
+    def __init__(self, driver: DriverParams, settings: EngagementSettings | None = None
+                 ) -> None:
+        self.settings = settings or EngagementSettings()
+        self.set_driver(driver)
+        self.reset()
+
+    def set_driver(self, driver: DriverParams) -> None:
+        """Use another driver model from the next update (e.g. an online estimate)."""
+        self.driver = driver
+        self._pd = driver.as_dict()
+
+    def reset(self) -> None:
+        """Back to an engaged driver and no model torque yet."""
+        self.gamma_hat: float | None = None  # model torque, N·m
+        self.innovation = 0.0  # N·m
+        self.statistic = 0.0  # CUSUM g, -
+        self.flag = False
+        self.engagement = 1.0
+
+    def update(self, x0: np.ndarray, *, v: float, theta_near: float, theta_far: float,
+               gamma_s: float, gamma_a: float, h: float) -> float:
+        """Advance by ``h`` (s) to the estimated DVR state ``x0``; return the engagement.
+
+        ``x0`` is the estimator's DVR state (its ``x1, x2`` from the measured angles, its
+        ``delta, gamma_d`` measured); ``v`` m/s, angles rad, ``gamma_s`` the measured
+        aligning torque and ``gamma_a`` the assist torque applied over the last period
+        (N·m).
+        """
+        pd, st = self._pd, self.settings
+        gamma_d = float(x0[_GAMMA_D])
+        w = visual_command(float(x0[_X1]), theta_near, theta_far, pd, v)
+        delta_ref = 2.0 * float(x0[_X2]) - w
+        target = ((pd["Kr"] * v + pd["Kt"]) * delta_ref - pd["Kt"] * float(x0[_DELTA])
+                  - gamma_s + gamma_a)
+        if self.gamma_hat is None:
+            self.gamma_hat = gamma_d  # start where the driver is
+        else:
+            decay = math.exp(-h / pd["T_N"])
+            self.gamma_hat = decay * self.gamma_hat + (1.0 - decay) * target
+        self.innovation = gamma_d - self.gamma_hat
+        z = abs(self.innovation) / (st.sigma_0 + st.c_rel * abs(self.gamma_hat))
+        g = self.statistic + (z - st.kappa) * h / st.dt_ref
+        self.statistic = min(st.g_max, max(0.0, g))
+        if self.statistic >= st.threshold:
+            self.flag = True
+        elif self.statistic < st.release * st.threshold:
+            self.flag = False
+        self.engagement = min(1.0, max(0.0, 1.0 - self.statistic / st.threshold))
+        return self.engagement
+
+    def extras(self) -> dict[str, float]:
+        """Log columns: ``driver_engagement`` (-, 0…1), ``engagement_flag`` (1 = flagged
+        disengaged), ``engagement_statistic`` (CUSUM, -), ``torque_innovation`` (N·m)."""
+        return {"driver_engagement": self.engagement,
+                "engagement_flag": float(self.flag),
+                "engagement_statistic": self.statistic,
+                "torque_innovation": self.innovation}
