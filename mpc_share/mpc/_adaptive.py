@@ -45,8 +45,7 @@ from mpc_share.mpc._controller import SharedControlMPC, _Fast
 from mpc_share.mpc._engagement import EngagementDetector, EngagementSettings
 from mpc_share.mpc._estimator import MEASUREMENTS, DriverStateEstimator
 from mpc_share.mpc._formulation import QPFormulation, _condensed, _problem, _sparse
-from mpc_share.mpc._prediction import PREDICTION_VIEWS, TAYLOR_ORDER, expm_taylor, \
-    taylor_squarings
+from mpc_share.mpc._prediction import PREDICTION_VIEWS, TAYLOR_ORDER, expm_taylor, taylor_squarings
 from mpc_share.mpc._settings import MPCSettings
 from mpc_share.params import DriverParams, VehicleParams
 from mpc_share.road._track import Track

@@ -3,7 +3,8 @@
 
 Each event is a small frozen dataclass with its start ``t0`` and ``duration`` (s); the
 simulator turns a sequence of them into per-sample input rows with :func:`gust_force`,
-:func:`frozen_mask` and :func:`hands_off_mask`. The command line parses them from text (:mod:`mpc_share.cli._events`).
+:func:`frozen_mask` and :func:`hands_off_mask`. The command line parses them from text
+(:mod:`mpc_share.cli._events`).
 """
 
 from __future__ import annotations
