@@ -48,10 +48,11 @@ STYLE: dict[str, Any] = {
     "grid.linewidth": 0.6, "lines.linewidth": 1.2, "axes.spines.top": False,
     "axes.spines.right": False, "legend.frameon": False, "figure.dpi": 100,
 }
-MODE_COLORS = {"none": "0.45", "mpc-disturbance": "tab:orange", "mpc-partner": "tab:blue"}
+MODE_COLORS = {"none": "0.45", "mpc-disturbance": "tab:orange", "mpc-partner": "tab:blue",
+               "mpc-adaptive": "tab:red", "mpc-disturbance (hold)": "tab:brown"}
 HUMAN_STYLE = {"color": "tab:blue", "ls": "-"}
 MODEL_STYLE = {"color": "tab:red", "ls": "--"}
-_EVENT_COLORS = {"distraction": "tab:purple", "gust": "tab:green"}
+_EVENT_COLORS = {"distraction": "tab:purple", "gust": "tab:green", "hands-off": "tab:olive"}
 _MARGIN_STYLE = {"color": "k", "ls": "--", "lw": 0.8}
 _MAX_POINTS = 4000  # samples drawn per line: a PNG cannot show more
 
@@ -78,7 +79,10 @@ def _thin(*arrays: np.ndarray) -> list[np.ndarray]:
 # --------------------------------------------------------------------------- shared parts
 
 def _event_label(event: Any) -> tuple[str, str]:
-    """(kind, legend label) of a distraction or gust (anything with t0, duration[, force])."""
+    """(kind, legend label) of a distraction, hands-off period or gust (anything with t0,
+    duration[, force])."""
+    if type(event).__name__ == "HandsOff":
+        return "hands-off", "hands off (no driver torque)"
     force = getattr(event, "force", None)
     if force is None:
         return "distraction", "distraction (visual input frozen)"

@@ -16,12 +16,13 @@ from typing import Any
 
 import numpy as np
 
+from mpc_share._modes import ADAPTIVE
 from mpc_share.mpc import ASSIST_MODES, build_assist
 from mpc_share.mpc._controller import FALLBACK, SOLVED
 from mpc_share.mpc._settings import MPCSettings
 from mpc_share.params import VehicleParams, load_driver, load_vehicle
 from mpc_share.road._track import load_track
-from mpc_share.sim._events import Distraction, Gust
+from mpc_share.sim._events import Distraction, Gust, HandsOff
 from mpc_share.sim._metrics import lane_half_margin
 from mpc_share.sim._simulate import SimulationResult, simulate
 
@@ -30,6 +31,8 @@ __all__ = [
     "Outcome",
     "standard_scenarios",
     "distraction_scenario",
+    "hands_off_scenario",
+    "mismatch_online_scenario",
     "builtin_scenario",
     "BUILTIN_SCENARIOS",
     "run_scenario",
@@ -52,20 +55,39 @@ class Scenario:
     Attributes
     ----------
     name : label, e.g. ``meander/distraction``.   track : track name or TOML path.
-    speed : constant speed, m/s.   driver : simulated driver (``paper:S4``, a file).
-    controller_driver : driver model inside the controller.
-    distractions, gusts : events of :func:`mpc_share.sim._simulate.simulate`.
+    speed : constant speed (m/s) or a ``(t, v)`` profile (s, m/s).
+    driver : simulated driver (``paper:S4``, a file).
+    controller_driver : driver model inside the controller (the prior of an online
+        identification).
+    distractions, gusts, hands_off : events of :func:`mpc_share.sim._simulate.simulate`.
     duration : simulated time, s (``None``: to the end of the track).
+    online_identification : ``mpc-adaptive`` identifies the driver online in this
+        scenario (the other modes keep ``controller_driver``).
     """
 
     name: str
     track: str
-    speed: float
+    speed: float | tuple
     driver: str
     controller_driver: str
     distractions: tuple[Distraction, ...] = ()
     gusts: tuple[Gust, ...] = ()
     duration: float | None = None
+    hands_off: tuple[HandsOff, ...] = ()
+    online_identification: bool = False
+
+    @property
+    def events(self) -> tuple:
+        """Every event of the scenario (for plots)."""
+        return (*self.distractions, *self.hands_off, *self.gusts)
+
+    @property
+    def speed_text(self) -> str:
+        """The speed for titles: ``60 km/h`` or ``40–90 km/h``."""
+        if isinstance(self.speed, tuple):
+            v = np.asarray(self.speed[1], dtype=float) * 3.6
+            return f"{v.min():.0f}–{v.max():.0f} km/h"
+        return f"{self.speed * 3.6:.0f} km/h"
 
 
 @dataclass
@@ -92,12 +114,36 @@ def distraction_scenario(driver: str = "paper:S4") -> Scenario:
                     distractions=(Distraction(10.0, 3.0),), duration=30.0)
 
 
+def hands_off_scenario(driver: str = "paper:S1") -> Scenario:
+    """The hands-off-bend scenario: 200 m straight, then a left arc of R = 150 m
+    (``bend150``), 60 km/h; the driver lets go of the wheel for 4 s at the entry of the
+    arc (t = 12 s); 30 s simulated."""
+    return Scenario("hands-off-bend", "bend150", 60 / 3.6, driver, driver,
+                    hands_off=(HandsOff(12.0, 4.0),), duration=30.0)
+
+
+def mismatch_online_scenario(driver: str = "paper:S4",
+                             prior: str = "paper:default") -> Scenario:
+    """The mismatch-online scenario: ``driver`` drives the meander at a speed varying
+    sinusoidally between 40 and 90 km/h (period 30 s), the controller starts from the
+    model ``prior``; ``mpc-adaptive`` identifies the driver online."""
+    from mpc_share.sim._speed import sinusoidal_profile
+
+    return Scenario("mismatch-online", "meander", sinusoidal_profile(40 / 3.6, 90 / 3.6,
+                                                                     30.0, 400.0),
+                    driver, prior, online_identification=True)
+
+
 # Scenarios that carry their own track and driver (``mpc-share compare --scenarios NAME``).
 BUILTIN_SCENARIOS: dict[str, Callable[[str], Scenario]] = {
     "distraction-arc": distraction_scenario,
+    "hands-off-bend": hands_off_scenario,
+    "mismatch-online": mismatch_online_scenario,
 }
-# Their default simulated driver (also the controller's model).
-BUILTIN_DRIVERS = {"distraction-arc": "paper:S4"}
+# Their default simulated driver (also the controller's model, but for mismatch-online,
+# whose controller starts from paper:default).
+BUILTIN_DRIVERS = {"distraction-arc": "paper:S4", "hands-off-bend": "paper:S1",
+                   "mismatch-online": "paper:S4"}
 
 
 def builtin_scenario(name: str, driver: str | None = None) -> Scenario:
@@ -163,11 +209,13 @@ def run_scenario(scenario: Scenario, mode: str, *, settings: MPCSettings | None 
     vehicle = vehicle or load_vehicle()
     settings = settings or MPCSettings()
     track = load_track(scenario.track)
+    online = scenario.online_identification and ASSIST_MODES.get(mode) == ADAPTIVE
     assist = build_assist(mode, track=track, vehicle=vehicle,
-                          driver=load_driver(scenario.controller_driver), settings=settings)
+                          driver=load_driver(scenario.controller_driver), settings=settings,
+                          online_identification=online)
     result = simulate(track, vehicle, load_driver(scenario.driver), scenario.speed,
                       duration=scenario.duration, distractions=scenario.distractions,
-                      gusts=scenario.gusts, assist=assist)
+                      gusts=scenario.gusts, hands_off=scenario.hands_off, assist=assist)
     per_step = int(round(settings.dt / result.info["log_dt"]))
     # The assist changes its torque once per control period: sample the log there.
     period = per_step if assist is not None else 1
@@ -219,7 +267,7 @@ def format_table(outcomes: Sequence[Outcome], markdown: bool = False) -> str:
         modes = list(by_mode)
         first = next(iter(by_mode.values())).scenario
         title = (f"{name}: driver {first.driver}, controller model {first.controller_driver}, "
-                 f"{first.speed * 3.6:.0f} km/h")
+                 f"{first.speed_text}")
         if markdown:
             lines += [f"**{title}**", "", "| metric | unit | " + " | ".join(modes) + " |",
                       "|---|---|" + "---:|" * len(modes)]
@@ -244,7 +292,9 @@ def outcomes_to_json(outcomes: Sequence[Outcome], settings: MPCSettings | None =
     for name, by_mode in _grouped(outcomes).items():
         sc = next(iter(by_mode.values())).scenario
         scenarios.append({
-            "name": name, "track": sc.track, "speed": sc.speed, "driver": sc.driver,
+            "name": name, "track": sc.track, "driver": sc.driver,
+            "speed": ([list(map(float, a)) for a in sc.speed] if isinstance(sc.speed, tuple)
+                      else sc.speed),
             "controller_driver": sc.controller_driver,
             "results": {mode: dict(o.metrics) for mode, o in by_mode.items()},
         })
@@ -269,9 +319,9 @@ def plot_outcomes(outcomes: Sequence[Outcome], folder: str | Path,
         track = load_track(sc.track)
         margin = lane_half_margin(track.lane_width, (vehicle or VehicleParams()).width)
         title = (f"{name}: driver {sc.driver}, controller model {sc.controller_driver}, "
-                 f"{sc.speed * 3.6:.0f} km/h on {track.name}")
+                 f"{sc.speed_text} on {track.name}")
         figure = comparison_figure({mode: o.result.log for mode, o in by_mode.items()},
-                                   margin, (*sc.distractions, *sc.gusts), title)
+                                   margin, sc.events, title)
         path = folder / f"{name.replace('/', '_')}.png"
         save_figure(figure, path)
         paths.append(path)

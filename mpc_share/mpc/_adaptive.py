@@ -28,12 +28,13 @@ estimate of a parameter moves by more than :data:`PARAM_TOLERANCE` (relative).
 The schedule: the engagement the MPC uses follows the detector's estimate
 (:mod:`mpc_share.mpc._engagement`) at most :data:`SCHEDULE_RATE_DOWN` per second
 downwards (authority is taken within a fraction of a second) and
-:data:`SCHEDULE_RATE_UP` upwards (it is handed back over a second), so that the QP data
+:data:`SCHEDULE_RATE_UP` upwards (it is handed back over 5 s), so that the QP data
 never jump; the torque itself can never step beyond the rate limit.
 """
 
 from __future__ import annotations
 
+import time
 from dataclasses import replace
 
 import casadi as ca
@@ -56,7 +57,10 @@ __all__ = ["ENGAGEMENT_STEP", "PARAM_TOLERANCE", "SCHEDULE_RATE_DOWN", "SCHEDULE
 ENGAGEMENT_STEP = 0.1  # the QP is rebuilt when the scheduled engagement moved this much
 PARAM_TOLERANCE = 0.01  # … or a driver parameter moved this much (relative)
 SCHEDULE_RATE_DOWN = 5.0  # 1/s: from engaged to disengaged in 0.2 s at the fastest
-SCHEDULE_RATE_UP = 1.0  # 1/s: authority handed back over 1 s at the fastest
+# 1/s: authority is handed back over 5 s at the fastest. Measured on the distraction arc:
+# handed back within 1 s, the automation lets go while the driver is still catching up
+# with the bend (|y_cg| 0.49 m 2.5 s after the distraction, 0.13 m with 5 s).
+SCHEDULE_RATE_UP = 0.2
 _GAMMA_D = DVR_STATES.slot("gamma_d")
 _IDX = {name: MEASUREMENTS.slot(name) for name in ("v", "theta_near", "theta_far", "gamma_s")}
 
@@ -173,7 +177,8 @@ class AdaptiveSharedControlMPC(SharedControlMPC):
     The log extras add to those of :class:`SharedControlMPC` the detector's
     (``driver_engagement``, ``engagement_flag``, ``engagement_statistic``,
     ``torque_innovation``), ``authority_engagement`` (the scheduled engagement the QP
-    uses, -) and, with online identification, ``param_<name>`` per driver parameter and
+    uses, -), ``step_ms`` (wall time of the whole step, identification included, ms) and,
+    with online identification, ``param_<name>`` per driver parameter and
     ``ident_update_ms`` (wall time of the identification work done in the step, ms).
     """
 
@@ -243,7 +248,9 @@ class AdaptiveSharedControlMPC(SharedControlMPC):
         return x0
 
     def step(self, t: float, measurement: dict[str, float]) -> tuple[float, dict[str, float]]:
+        start = time.perf_counter()
         gamma_a, extras = super().step(t, measurement)
+        extras["step_ms"] = 1e3 * (time.perf_counter() - start)
         extras |= self.detector.extras()
         extras["authority_engagement"] = self.scheduled
         if self.online is not None:

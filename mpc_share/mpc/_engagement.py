@@ -124,6 +124,7 @@ class EngagementDetector:
         """Back to an engaged driver and no model torque yet."""
         self.gamma_hat: float | None = None  # model torque, N·m
         self.innovation = 0.0  # N·m
+        self.normalised = 0.0  # z, -
         self.statistic = 0.0  # CUSUM g, -
         self.flag = False
         self.engagement = 1.0
@@ -150,6 +151,7 @@ class EngagementDetector:
             self.gamma_hat = decay * self.gamma_hat + (1.0 - decay) * target
         self.innovation = gamma_d - self.gamma_hat
         z = abs(self.innovation) / (st.sigma_0 + st.c_rel * abs(self.gamma_hat))
+        self.normalised = z
         g = self.statistic + (z - st.kappa) * h / st.dt_ref
         self.statistic = min(st.g_max, max(0.0, g))
         if self.statistic >= st.threshold:
@@ -161,8 +163,10 @@ class EngagementDetector:
 
     def extras(self) -> dict[str, float]:
         """Log columns: ``driver_engagement`` (-, 0…1), ``engagement_flag`` (1 = flagged
-        disengaged), ``engagement_statistic`` (CUSUM, -), ``torque_innovation`` (N·m)."""
+        disengaged), ``engagement_statistic`` (CUSUM, -), ``torque_innovation`` (N·m) and
+        ``innovation_z`` (normalised innovation, -)."""
         return {"driver_engagement": self.engagement,
                 "engagement_flag": float(self.flag),
                 "engagement_statistic": self.statistic,
-                "torque_innovation": self.innovation}
+                "torque_innovation": self.innovation,
+                "innovation_z": self.normalised}
