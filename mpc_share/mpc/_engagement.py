@@ -75,9 +75,9 @@ class EngagementSettings:
     sigma_0: float = 0.3
     c_rel: float = 0.25
     kappa: float = 2.0
-    threshold: float = 6.0
+    threshold: float = 4.0
     release: float = 0.5
-    g_max: float = 9.0
+    g_max: float = 6.0
     dt_ref: float = 0.04
 
     def __post_init__(self) -> None:

@@ -44,7 +44,7 @@ from mpc_share.params import DRIVER_PARAMETERS, DriverParams, VehicleParams
 
 __all__ = ["BURN_IN", "WINDOW_SIGNALS", "OnlineIdentifier", "window_model"]
 
-BURN_IN = 2.0  # s at the start of a window whose residuals are not fitted
+BURN_IN = 5.0  # s at the start of a window whose residuals are not fitted (> 4 T_I)
 # Per-sample signals of a window: speed, visual angles, wheel angle, aligning torque, assist
 # and driver torque, the time since the previous sample (SI).
 WINDOW_SIGNALS = ("v", "theta_near", "theta_far", "delta", "gamma_s", "gamma_a", "gamma_d",
@@ -55,6 +55,7 @@ _LOWER = np.array([DRIVER_PARAMETERS[n].bounds[0] for n in _NAMES])
 _UPPER = np.array([DRIVER_PARAMETERS[n].bounds[1] for n in _NAMES])
 _MEAS = {name: MEASUREMENTS.slot(name) for name in ("v", "theta_near", "theta_far", "delta",
                                                      "gamma_s", "gamma_d")}
+HUBER = 2.0  # Huber threshold, in robust standard deviations of the window's residuals
 # Largest Gauss–Newton step, in scaled units (a tenth of each parameter's typical size):
 # keeps an iteration on a poor window from throwing the model far away.
 MAX_STEP = 0.1
@@ -192,6 +193,8 @@ class OnlineIdentifier:
         self.last_step_ms = 1e3 * (time.perf_counter() - start)
         self._update_ms += self.last_step_ms
         self.slice_ms.append(self.last_step_ms)
+        if published is not None:
+            self.update_ms.append(self._update_ms)
         return published
 
     def _snapshot(self) -> None:
@@ -215,8 +218,16 @@ class OnlineIdentifier:
         U, weight = self._work
         p = self._theta * _SCALE
         gamma_hat, J = (np.array(a) for a in self._function(p, U))
-        sw = np.sqrt(weight)
-        r = sw * (U[WINDOW_SIGNALS.index("gamma_d")] - gamma_hat.ravel())
+        residual = U[WINDOW_SIGNALS.index("gamma_d")] - gamma_hat.ravel()
+        # Huber weights (iteratively reweighted): a sample the 25 Hz model cannot
+        # explain, such as a jump of the tangent point between two samples, must not drag
+        # the estimate (measured: without them, ±30 % excursions at bend changes).
+        used_r = np.abs(residual[weight > 0])
+        spread = 1.4826 * float(np.median(used_r)) if used_r.size else 1.0
+        limit = HUBER * max(spread, 1e-6)
+        robust = np.minimum(1.0, limit / np.maximum(np.abs(residual), 1e-12))
+        sw = np.sqrt(weight * robust)
+        r = sw * residual
         Js = (J * _SCALE) * sw[:, None]  # d gamma_hat / d theta, weighted
         used = max(int(np.count_nonzero(weight)), 1)
         info = Js.T @ Js
@@ -229,12 +240,11 @@ class OnlineIdentifier:
         good = keep & (rel_std <= UNIDENTIFIABLE_REL_STD)
         gradient = Js.T @ r
         step = np.zeros_like(self._theta)
-        for i in range(len(eigval)):
+        for i in np.flatnonzero(good):
+            # Along what the window cannot determine the estimate does not move: it stays
+            # at the prior, or at what earlier windows determined.
             v = eigvec[:, i]
-            if good[i]:
-                step += v * (v @ gradient) / eigval[i]
-            else:  # what the window cannot determine goes back to the prior
-                step -= v * (v @ (self._theta - self._theta_prior))
+            step += v * (v @ gradient) / eigval[i]
         largest = float(np.max(np.abs(step)))
         if largest > MAX_STEP:
             step *= MAX_STEP / largest
@@ -249,7 +259,6 @@ class OnlineIdentifier:
                                 np.inf)
 
     def _publish(self) -> DriverParams:
-        self.update_ms.append(self._update_ms)
         values = self._theta * _SCALE
         # The positive parameters must stay above 0 for a valid parameter set.
         values = np.maximum(values, _LOWER)
