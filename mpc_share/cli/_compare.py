@@ -19,8 +19,12 @@ from mpc_share.cli._common import (
 )
 
 SCENARIO_KINDS = ("nominal", "distraction", "gust", "mismatch")
-# Scenarios with their own track and driver (the README's distraction-arc).
-NAMED_SCENARIOS = ("distraction-arc",)
+# Scenarios with their own track and driver (the README's distraction-arc, the hands-off
+# bend and the online identification of a mismatched driver).
+NAMED_SCENARIOS = ("distraction-arc", "hands-off-bend", "mismatch-online")
+# Named sets of scenarios: ``engagement`` is the adaptive-authority comparison.
+SCENARIO_SETS = {"engagement": ("distraction-arc", "hands-off-bend", "mismatch-online",
+                                "nominal")}
 
 
 def _split(text: str, option: str, allowed: tuple[str, ...] | None = None) -> list[str]:
@@ -44,9 +48,13 @@ def register(app: typer.Typer) -> None:
         = "meander,highway",
         scenarios: Annotated[str, typer.Option(
             help="comma-separated: kinds run on each --tracks (nominal, distraction, gust, "
-                 "mismatch) and built-in scenarios with their own track (distraction-arc: "
+                 "mismatch), built-in scenarios with their own track (distraction-arc: "
                  "200 m straight, left arc R = 120 m, 60 km/h, paper:S4, visual input "
-                 "frozen 3 s from t = 10 s, 30 s)")]
+                 "frozen 3 s from t = 10 s, 30 s; hands-off-bend: left arc R = 150 m at "
+                 "60 km/h, paper:S1, hands off 4 s at its entry; mismatch-online: "
+                 "paper:S4 on the meander at 40–90 km/h, controller from paper:default, "
+                 "mpc-adaptive identifying online) and the set engagement (these three "
+                 "and nominal)")]
         = ",".join(SCENARIO_KINDS),
         modes: Annotated[str, typer.Option(help="comma-separated assist modes")]
         = "none,mpc-disturbance,mpc-partner",
@@ -59,6 +67,8 @@ def register(app: typer.Typer) -> None:
         assist_max: Annotated[float | None, typer.Option(help="assist torque limit, N·m")]
         = None,
         mpc_settings: Annotated[Path | None, typer.Option(help="MPC settings TOML")] = None,
+        forecast: Annotated[str | None, typer.Option(
+            help="driver torque forecast of mpc-disturbance: model | hold")] = None,
         plots: PlotDirOption = None,
         markdown: Annotated[bool, typer.Option("--markdown", help="print Markdown tables")]
         = False,
@@ -66,8 +76,9 @@ def register(app: typer.Typer) -> None:
         quiet: QuietOption = False,
         verbose: VerboseOption = False,
     ) -> None:
-        """Run none / mpc-disturbance / mpc-partner on each scenario; print the closed-loop
-        metrics side by side (--plots DIR: one figure per scenario over time)."""
+        """Run the assist modes (default none / mpc-disturbance / mpc-partner; also
+        mpc-adaptive) on each scenario; print the closed-loop metrics side by side
+        (--plots DIR: one figure per scenario over time)."""
         from mpc_share.experiments._scenarios import (
             builtin_scenario,
             compare,
@@ -81,7 +92,10 @@ def register(app: typer.Typer) -> None:
         from mpc_share.road import load_track
 
         set_verbosity(quiet, verbose)
-        names = _split(scenarios, "--scenarios", SCENARIO_KINDS + NAMED_SCENARIOS)
+        names = _split(scenarios, "--scenarios",
+                       SCENARIO_KINDS + NAMED_SCENARIOS + tuple(SCENARIO_SETS))
+        names = list(dict.fromkeys(member for name in names
+                                   for member in SCENARIO_SETS.get(name, (name,))))
         kinds = [n for n in names if n in SCENARIO_KINDS]
         named = [n for n in names if n in NAMED_SCENARIOS]
         track_list = _split(tracks, "--tracks") if kinds else []
@@ -98,6 +112,10 @@ def register(app: typer.Typer) -> None:
             if not assist_max > 0:
                 fail(f"--assist-max must be > 0 N·m, got {assist_max:g}")
             settings = settings.replace(gamma_a_max=assist_max)
+        if forecast is not None:
+            if forecast not in ("model", "hold"):
+                fail(f"--forecast must be model or hold, got {forecast!r}")
+            settings = settings.replace(forecast=forecast)
 
         selected = [builtin_scenario(name, driver) for name in named]
         selected += [sc for sc in standard_scenarios(track_list, driver or "paper:S1",

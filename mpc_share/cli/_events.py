@@ -1,13 +1,13 @@
-"""Command-line text of the simulation events: ``--distraction T0:DURATION`` and
-``--gust T0:DURATION:FORCE``."""
+"""Command-line text of the simulation events: ``--distraction T0:DURATION``,
+``--hands-off T0:DURATION`` and ``--gust T0:DURATION:FORCE``."""
 
 from __future__ import annotations
 
 import math
 
-from mpc_share.sim._events import Distraction, Gust
+from mpc_share.sim._events import Distraction, Gust, HandsOff
 
-__all__ = ["parse_distraction", "parse_gust"]
+__all__ = ["parse_distraction", "parse_hands_off", "parse_gust"]
 
 
 def _parse_numbers(text: str, count: int, what: str, form: str) -> list[float]:
@@ -33,6 +33,20 @@ def parse_distraction(text: str) -> Distraction:
     if t0 < 0 or duration <= 0:
         raise ValueError(f"--distraction {text!r}: T0 must be >= 0 and DURATION > 0")
     return Distraction(t0, duration)
+
+
+def parse_hands_off(text: str) -> HandsOff:
+    """Parse ``T0:DURATION`` (s) into a :class:`~mpc_share.sim.HandsOff`.
+
+    Examples
+    --------
+    >>> parse_hands_off("12:4")
+    HandsOff(t0=12.0, duration=4.0)
+    """
+    t0, duration = _parse_numbers(text, 2, "--hands-off", "T0:DURATION in seconds")
+    if t0 < 0 or duration <= 0:
+        raise ValueError(f"--hands-off {text!r}: T0 must be >= 0 and DURATION > 0")
+    return HandsOff(t0, duration)
 
 
 def parse_gust(text: str) -> Gust:

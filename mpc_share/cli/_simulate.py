@@ -48,6 +48,9 @@ def register(app: typer.Typer) -> None:
         = 0.0,
         distraction: Annotated[list[str] | None, typer.Option(
             help="T0:DURATION (s): visual inputs frozen; repeatable")] = None,
+        hands_off: Annotated[list[str] | None, typer.Option(
+            help="T0:DURATION (s): no driver torque, neuromuscular stiffness released; "
+                 "repeatable")] = None,
         gust: Annotated[list[str] | None, typer.Option(
             help="T0:DURATION:FORCE (s, s, N; > 0 pushes left); repeatable")] = None,
         motor_noise: Annotated[float, typer.Option(help="driver torque noise std, N·m")] = 0.0,
@@ -60,6 +63,13 @@ def register(app: typer.Typer) -> None:
         assist_max: Annotated[float | None, typer.Option(help="assist torque limit, N·m")]
         = None,
         mpc_settings: Annotated[Path | None, typer.Option(help="MPC settings TOML")] = None,
+        forecast: Annotated[str | None, typer.Option(
+            help="mpc-disturbance: driver torque over the horizon, model (an attentive "
+                 "driver) | hold (the measured torque held)")] = None,
+        online_identification: Annotated[bool, typer.Option(
+            "--online-identification",
+            help="mpc-adaptive: identify the driver parameters online, the controller "
+                 "driver being the prior")] = False,
         dt: Annotated[float, typer.Option(help="integration step, s")] = 1e-3,
         log_rate: Annotated[float, typer.Option(help="log sample rate, Hz")] = 100.0,
         out: Annotated[Path | None, typer.Option(
@@ -76,7 +86,7 @@ def register(app: typer.Typer) -> None:
         """
         import numpy as np
 
-        from mpc_share.cli._events import parse_distraction, parse_gust
+        from mpc_share.cli._events import parse_distraction, parse_gust, parse_hands_off
         from mpc_share.logs import read_log, write_log
         from mpc_share.params import load_driver, load_vehicle
         from mpc_share.road import load_track
@@ -92,14 +102,22 @@ def register(app: typer.Typer) -> None:
         if assist == "none":
             for option, value in (("--mpc-settings", mpc_settings),
                                   ("--assist-max", assist_max),
-                                  ("--controller-driver", controller_driver)):
+                                  ("--controller-driver", controller_driver),
+                                  ("--forecast", forecast),
+                                  ("--online-identification", online_identification or None)):
                 if value is not None:
                     fail(f"{option} configures the assist: it needs --assist "
-                         "mpc-disturbance|mpc-partner")
+                         "mpc-disturbance|mpc-partner|mpc-adaptive")
         if far_point not in ("tangent", "linear"):
             fail(f"--far-point must be tangent or linear, got {far_point!r}")
         if assist not in ASSIST_MODES:
             fail(f"--assist must be one of {', '.join(ASSIST_MODES)}, got {assist!r}")
+        if forecast is not None and assist != "mpc-disturbance":
+            fail("--forecast chooses the driver torque forecast of --assist mpc-disturbance")
+        if forecast is not None and forecast not in ("model", "hold"):
+            fail(f"--forecast must be model or hold, got {forecast!r}")
+        if online_identification and assist != "mpc-adaptive":
+            fail("--online-identification needs --assist mpc-adaptive")
         if not 1e-5 <= dt <= 0.01:
             fail(f"--dt {dt:g} s must be within 1e-05–0.01 s")
         if not 1 <= log_rate <= 1000:
@@ -114,6 +132,7 @@ def register(app: typer.Typer) -> None:
                 fail(f"{name} must be >= 0, got {value:g}")
         distractions = [parse_distraction(d) for d in distraction or []]
         gusts = [parse_gust(g) for g in gust or []]
+        released = [parse_hands_off(h) for h in hands_off or []]
         veh = load_vehicle(vehicle)
         drv = load_driver(driver)
         trk = load_track(track)
@@ -136,16 +155,20 @@ def register(app: typer.Typer) -> None:
                 if not assist_max > 0:
                     fail(f"--assist-max must be > 0 N·m, got {assist_max:g}")
                 settings = settings.replace(gamma_a_max=assist_max)
+            if forecast is not None:
+                settings = settings.replace(forecast=forecast)
             model_driver = load_driver(controller_driver) if controller_driver else drv
             controller = build_assist(assist, track=trk, vehicle=veh, driver=model_driver,
-                                      settings=settings)
+                                      settings=settings,
+                                      online_identification=online_identification)
 
         progress = Progress(f"simulate {trk.name}", quiet=json_output)
         try:
             result = simulate(
                 trk, veh, drv, v_profile, duration=duration, dt=dt, log_dt=log_dt,
                 far_point=far_point, far_filter=far_filter, distractions=distractions,
-                gusts=gusts, motor_noise=motor_noise, measurement_noise=measurement_noise,
+                gusts=gusts, hands_off=released, motor_noise=motor_noise,
+                measurement_noise=measurement_noise,
                 seed=seed, assist=controller, progress=progress,
             )
         except FloatingPointError as exc:  # the inputs make the loop diverge: bad input
@@ -165,7 +188,7 @@ def register(app: typer.Typer) -> None:
                      + ("" if speed_profile is not None else f", {v_profile * 3.6:.0f} km/h"))
             save_figure(simulation_figure(result.log, trk,
                                           lane_half_margin(trk.lane_width, veh.width),
-                                          (*distractions, *gusts), title), plot)
+                                          (*distractions, *released, *gusts), title), plot)
         summary = {**result.metrics, "duration_s": result.info["sim_s"],
                    "distance_m": float(result.log["s"][-1] - result.log["s"][0]),
                    "completed": result.info["completed"], "wall_s": result.info["wall_s"],
@@ -173,6 +196,13 @@ def register(app: typer.Typer) -> None:
         if "qp_status" in result.log:
             statuses = result.log["qp_status"]
             summary["qp_failures"] = int(np.sum(statuses[np.isfinite(statuses)] != 1))
+        if "engagement_flag" in result.log:
+            flag = np.nan_to_num(result.log["engagement_flag"]) > 0.5
+            summary["engagement_alarms"] = int(np.sum(flag[1:] & ~flag[:-1]) + flag[0])
+        online = {k[len("param_"):]: float(v[-1]) for k, v in result.log.items()
+                  if k.startswith("param_")}
+        if online:
+            summary["online_driver"] = online
         if out is not None:
             summary["log"] = str(out)
         if plot is not None:
