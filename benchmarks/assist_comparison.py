@@ -4,10 +4,12 @@
 
 Sections: the distraction scenario (the headline comparison of docs/mpc.md), the standard
 scenarios (meander and highway: nominal driver, distraction, gust, driver/model mismatch), the
-sharing-weight trade-off on the nominal meander, and the accuracy of the far-angle
-previews that justifies the default (``tangent``). Plots of ``y_cg``, ``gamma_d`` and
-``gamma_a`` over distance go to ``<out stem>/`` and a summary bar chart to
-``<out stem>.png``.
+sharing-weight trade-off on the nominal meander, the accuracy of the far-angle
+previews that justifies the default (``tangent``), and the engagement section
+(``mpc-adaptive``, the hold forecast, hands-off, online identification;
+``benchmarks/_engagement_section.py``). ``--only engagement`` runs that section alone.
+Plots of ``y_cg``, ``gamma_d`` and ``gamma_a`` over distance go to ``<out stem>/`` and a
+summary bar chart to ``<out stem>.png``.
 """
 
 from __future__ import annotations
@@ -34,6 +36,9 @@ from mpc_share.mpc import MPCSettings
 from mpc_share.params import load_vehicle
 from mpc_share.road import load_track
 from mpc_share.sim import lane_half_margin
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _engagement_section import engagement_section  # noqa: E402
 
 MODES = ("none", "mpc-disturbance", "mpc-partner")
 
@@ -181,11 +186,21 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path,
                         default=Path(__file__).parent / "results" / "assist_comparison.md")
+    parser.add_argument("--only", choices=("all", "engagement"), default="all",
+                        help="engagement: only the adaptive-authority section")
     args = parser.parse_args()
     start = time.perf_counter()
     command = " ".join(["python benchmarks/assist_comparison.py", *sys.argv[1:]])
     lines = ["# Assist comparison", "",
              f"Command: `{command}`. Default MPC settings: `{MPCSettings().to_dict()}`.", ""]
+    plot_dir = args.out.with_suffix("")
+    if args.only == "engagement":
+        engagement_section(lines, plot_dir)
+        lines.append(f"Wall time of this report: {time.perf_counter() - start:.0f} s.")
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text("\n".join(lines) + "\n")
+        print("\n".join(lines))
+        return
     outcomes = done_means(lines)
     standard = compare(standard_scenarios(), MODES)
     lines += findings(standard)
@@ -197,9 +212,9 @@ def main() -> None:
               format_table(standard, markdown=True)]
     sharing_tradeoff(lines)
     preview_accuracy(lines)
+    engagement_section(lines, plot_dir)
     lines.append(f"Wall time of this report: {time.perf_counter() - start:.0f} s.")
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    plot_dir = args.out.with_suffix("")
     plot_outcomes(outcomes + standard, plot_dir)
     summary_plot(outcomes + standard, args.out.with_suffix(".png"))
     args.out.write_text("\n".join(lines) + "\n")
