@@ -93,4 +93,5 @@ nav:
       - Identification: notebooks/02_identification.ipynb
       - Shared control: notebooks/03_shared_control.ipynb
       - C export: notebooks/04_codegen.ipynb
+      - Adaptive authority: notebooks/05_adaptive.ipynb
   - Benchmarks: benchmarks.md

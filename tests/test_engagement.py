@@ -1,0 +1,176 @@
+"""Attention from the torque, adaptive authority, hands-off events, online identification."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mpc_share.cli import main
+from mpc_share.experiments import builtin_scenario, run_scenario
+from mpc_share.experiments._engagement import detection_report, identification_report
+from mpc_share.experiments._scenarios import MeasurementRecorder
+from mpc_share.mpc import MPCSettings, build_assist
+from mpc_share.mpc._adaptive import AdaptiveSharedControlMPC
+from mpc_share.mpc._engagement import EngagementDetector
+from mpc_share.mpc._estimator import MEASUREMENTS
+from mpc_share.mpc._online import OnlineIdentifier
+from mpc_share.params import DRIVER_PARAMETERS, ParameterError, load_driver, load_vehicle
+from mpc_share.road import load_track
+from mpc_share.sim import Distraction, HandsOff, simulate, sinusoidal_profile
+
+VEHICLE = load_vehicle()
+ARC = load_track("distraction")  # 200 m straight, then a left arc of R = 120 m
+BEND = load_track("bend150")  # 200 m straight, then a left arc of R = 150 m
+SETTINGS = MPCSettings()
+PER_STEP = int(round(SETTINGS.dt / 0.01))  # log rows per control step
+
+
+def _adaptive_run(track, driver, **events):
+    assist = build_assist("mpc-adaptive", track=track, vehicle=VEHICLE,
+                          driver=load_driver(driver))
+    return simulate(track, VEHICLE, load_driver(driver), 60 / 3.6, duration=30.0,
+                    assist=assist, **events)
+
+
+@pytest.fixture(scope="module")
+def distracted():
+    """S4 on the arc, visual input frozen 3 s from t = 10 s, mpc-adaptive."""
+    return _adaptive_run(ARC, "paper:S4", distractions=(Distraction(10.0, 3.0),))
+
+
+def test_hands_off_zeroes_the_driver_torque():
+    log = simulate(BEND, VEHICLE, load_driver("paper:S1"), 60 / 3.6, duration=18.0,
+                   hands_off=(HandsOff(12.0, 4.0),)).log
+    t, gamma_d = log["t"], log["gamma_d"]
+    off = (t >= 12.01) & (t < 16.0)
+    assert np.all(gamma_d[off] == 0.0)
+    assert np.all(log["hands_off"][off] == 1.0) and log["hands_off"][t < 12.0].max() == 0.0
+    # The driver was steering into the bend, and takes the wheel back after the event.
+    assert np.abs(gamma_d[(t > 11.0) & (t < 12.0)]).max() > 0.1
+    assert np.abs(gamma_d[t > 16.5]).max() > 0.5
+
+
+def test_detector_flags_the_distraction_quickly(distracted):
+    log = distracted.log
+    report = detection_report(log, (Distraction(10.0, 3.0),))
+    assert report["false_alarms"] == 0 and report["alarms"] >= 1
+    # On the straight the frozen view is the real one: no torque evidence before the arc.
+    assert report["delay_after_evidence_s"] <= 0.5
+    assert report["delay_s"] <= 2.5
+    assert set(np.unique(log["engagement_flag"][np.isfinite(log["engagement_flag"])])) <= {0, 1}
+    engagement = log["driver_engagement"]
+    assert np.nanmin(engagement) >= 0.0 and np.nanmax(engagement) <= 1.0
+
+
+def test_detector_quiet_on_an_attentive_driver():
+    log = _adaptive_run(ARC, "paper:S4").log
+    assert detection_report(log)["alarms"] == 0
+    assert np.nanmin(log["authority_engagement"]) == 1.0
+
+
+def test_adaptive_torque_within_limits_and_smooth(distracted):
+    log = distracted.log
+    gamma_a = log["gamma_a"][::PER_STEP]
+    assert np.max(np.abs(gamma_a)) <= SETTINGS.gamma_a_max + 1e-12
+    assert np.max(np.abs(np.diff(gamma_a))) <= SETTINGS.rate_step + 1e-9
+    scheduled = log["authority_engagement"]
+    t = log["t"]
+    # Authority is taken during the event and handed back after it, gradually.
+    assert scheduled[(t > 12.5) & (t < 13.0)].max() == 0.0
+    assert scheduled[t > 28.0].min() == 1.0
+    assert np.max(np.abs(np.diff(scheduled[::PER_STEP]))) <= 0.2 + 1e-12
+
+
+def test_adaptive_keeps_the_lane_hands_off():
+    result = _adaptive_run(BEND, "paper:S1", hands_off=(HandsOff(12.0, 4.0),))
+    assert result.metrics["max_abs_y"] <= 0.85
+    assert np.max(np.abs(result.log["gamma_a"])) <= 5.0 + 1e-12
+    assert detection_report(result.log, (HandsOff(12.0, 4.0),))["delay_s"] <= 0.5
+
+
+def test_detector_innovation_grows_when_the_hands_are_off():
+    detector = EngagementDetector(load_driver("paper:S1"))
+    x0 = np.zeros(9)
+    x0[MEASUREMENTS.slot("delta")] = 0.0
+    # The model asks for torque (the driver sees a bend), the measured torque is zero.
+    for _ in range(10):
+        detector.update(x0, v=16.7, theta_near=0.0, theta_far=0.05, gamma_s=0.0,
+                        gamma_a=0.0, h=0.04)
+    assert detector.flag and detector.engagement == 0.0
+
+
+def test_hold_forecast_keeps_the_lane():
+    scenario = builtin_scenario("distraction-arc")
+    metrics = run_scenario(scenario, "mpc-disturbance",
+                           settings=MPCSettings(forecast="hold")).metrics
+    assert metrics["lane_exit_s"] == 0.0 and metrics["max_abs_y"] <= 0.85
+    with pytest.raises(ParameterError, match="forecast"):
+        MPCSettings(forecast="crystal-ball")
+
+
+def _recorded(driver: str, duration: float):
+    recorder = MeasurementRecorder(SETTINGS.dt)
+    profile = sinusoidal_profile(40 / 3.6, 90 / 3.6, 30.0, duration + 5)
+    track = load_track("meander")
+    simulate(track, VEHICLE, load_driver(driver), profile, duration=duration,
+             assist=recorder)
+    return [MEASUREMENTS.pack(m) for m in recorder.measurements]
+
+
+def test_online_identifier_recovers_s4():
+    samples = _recorded("paper:S4", 45.0)
+    ident = OnlineIdentifier(VEHICLE, load_driver("paper:default"))
+    estimate = None
+    for meas in samples:
+        estimate = ident.step(meas, 0.0, SETTINGS.dt) or estimate
+    truth = load_driver("paper:S4")
+    assert estimate is not None and len(ident.update_ms) >= 30
+    for name in truth.names():
+        true = getattr(truth, name)
+        ref = abs(true) if true else DRIVER_PARAMETERS[name].scale
+        assert abs(getattr(estimate, name) - true) <= 0.1 * ref, name
+    assert ident.identifiable.all()
+
+
+def test_online_identifier_keeps_the_prior_without_excitation():
+    prior = load_driver("paper:default")
+    ident = OnlineIdentifier(VEHICLE, prior)
+    meas = MEASUREMENTS.pack(dict.fromkeys(MEASUREMENTS, 0.0) | {"v": 20.0})
+    estimate = None
+    for _ in range(int(15 / SETTINGS.dt)):
+        estimate = ident.step(meas, 0.0, SETTINGS.dt) or estimate
+    assert estimate is not None
+    np.testing.assert_allclose(estimate.to_vector(), prior.to_vector(), rtol=1e-9)
+    assert not ident.identifiable.any()
+
+
+@pytest.mark.slow
+def test_online_identification_in_the_loop():
+    scenario = builtin_scenario("mismatch-online")
+    outcome = run_scenario(scenario, "mpc-adaptive")
+    report = identification_report(outcome.result.log, load_driver("paper:S4"))
+    assert report["converged_s"] <= 60.0
+    assert outcome.metrics["lane_exit_s"] == 0.0
+
+
+def test_adaptive_controller_rebuilds_for_new_parameters():
+    mpc = AdaptiveSharedControlMPC(track=ARC, vehicle=VEHICLE, driver=load_driver("paper:S1"))
+    meas = dict.fromkeys(MEASUREMENTS, 0.0) | {"v": 16.7, "s": 10.0}
+    mpc.step(0.0, meas)
+    before = mpc.model_values.copy()
+    mpc._p_d = load_driver("paper:S4").to_vector()
+    mpc.step(0.04, meas)
+    assert not np.allclose(mpc.model_values, before)
+
+
+@pytest.mark.parametrize("args,match", [
+    (["simulate", "--hands-off", "12"], "T0:DURATION"),
+    (["simulate", "--forecast", "hold", "--assist", "mpc-partner"], "--forecast"),
+    (["simulate", "--assist", "mpc-disturbance", "--forecast", "psychic"], "model or hold"),
+    (["simulate", "--online-identification"], "mpc-adaptive"),
+    (["export", "--mode", "adaptive"], "--mode"),
+])
+def test_bad_engagement_options_exit_2(capsys, args, match):
+    code = main(args)
+    _, err = capsys.readouterr()
+    assert code == 2 and err.count("\n") == 1 and match in err and "Traceback" not in err
