@@ -175,6 +175,14 @@ CHECKS = (
           ("simulate", "--driver", "paper:S4", "--track", "distraction", "--distraction",
            "10:3", "--assist", "mpc-partner", "--duration", "30", "--json"),
           (r'"max_abs_y": 0\.52', r'"assist": "mpc-partner"', r'"qp_failures": 0')),
+    # Adaptive authority: hands off at a bend entry (the README's figure), short.
+    Check("mpc-share simulate --assist mpc-adaptive",
+          ("simulate", "--driver", "paper:S1", "--track", "bend150", "--hands-off", "12:4",
+           "--assist", "mpc-adaptive", "--duration", "20", "--json"),
+          (r'"max_abs_y": 0\.5[0-9]', r'"assist": "mpc-adaptive"', r'"engagement_alarms": 1')),
+    Check("mpc-share compare --scenarios engagement",
+          ("compare", "--scenarios", "hands-off-bend", "--modes", "none,mpc-adaptive"),
+          (r"hands-off-bend: driver paper:S1", r"max_abs_y\s+m\s+[0-9.]+\s+0\.5[0-9]{2}")),
     Check("mpc-share analyze", ("analyze", "--plots", "{tmp}/analyze"),
           (r": stable", r"gain margin [0-9.]+ dB", r"phase margin [0-9.]+°"),
           files=("analyze/analyze_bode.png", "analyze/analyze_poles.png",
@@ -235,8 +243,12 @@ def command_key(command: str) -> str | None:
             return "mpc-share"
         if rest[0] == "identify" and "--per-log" in words:
             return "mpc-share identify --per-log"
+        if rest[0] == "simulate" and "mpc-adaptive" in words:
+            return "mpc-share simulate --assist mpc-adaptive"
         if rest[0] == "simulate" and "--assist" in words:
             return "mpc-share simulate --assist"
+        if rest[0] == "compare" and "engagement" in command:
+            return "mpc-share compare --scenarios engagement"
         return f"mpc-share {rest[0]}"
     if words[0] == "python" and len(words) > 1 and words[1].startswith("benchmarks/"):
         return words[1]
