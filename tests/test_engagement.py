@@ -176,3 +176,16 @@ def test_bad_engagement_options_exit_2(capsys, tmp_path, args, match):
     code = main([a.replace("{tmp}", str(tmp_path)) for a in args])
     _, err = capsys.readouterr()
     assert code == 2 and err.count("\n") == 1 and match in err and "Traceback" not in err
+
+
+def test_adaptive_figures_are_labelled(distracted):
+    from mpc_share.plotting_adaptive import engagement_figure, online_parameters_figure
+    from tests.test_figures import assert_labelled
+
+    assert_labelled(engagement_figure({"mpc-adaptive": distracted.log},
+                                      (Distraction(10.0, 3.0),), "distraction arc"))
+    truth, prior = load_driver("paper:S4"), load_driver("paper:default")
+    t = np.arange(0.0, 10.0, 0.5)
+    log = {"t": t} | {f"param_{name}": np.linspace(getattr(prior, name), getattr(truth, name),
+                                                   t.size) for name in truth.names()}
+    assert_labelled(online_parameters_figure(log, truth, prior, "online identification"))
