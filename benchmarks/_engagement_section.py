@@ -129,10 +129,15 @@ def engagement_section(lines: list[str], plot_dir: Path) -> list:
         if s.name.endswith("/distraction"):
             runs.append((s.name, _run(s, "mpc-adaptive"), s.distractions))
     runs += [(o.scenario.name, o, ()) for o in out_nom if o.mode == "mpc-adaptive"]
+    # The controller models S1 while S4 drives (no online identification): no event.
+    runs += [(s.name, _run(s, "mpc-adaptive"), ()) for s in standard_scenarios()
+             if s.name.endswith("/mismatch")]
     lines += ["### Engagement detection", "",
               "Rule: CUSUM of the normalised innovation "
-              "`z = |gamma_d − gamma_hat|/(0.3 N·m + 0.25·|gamma_hat|)` with drift 2 and "
-              "threshold 4 (docs/mpc.md). Delay from the start of the event to the flag; "
+              "`z = |gamma_d − gamma_hat|/(s + 0.05·|gamma_hat|)` (`s` the running RMS of "
+              "the evidence-free innovation, 0.05–0.3 N·m) with drift 2 and threshold 1.5, "
+              "evidence ignored for 0.4 s after a jump of the tangent point "
+              "(docs/mpc.md). Delay from the start of the event to the flag; "
               "evidence = the first sample with `z` above the drift (before it the "
               "distracted driver's torque equals an attentive one's: on a straight road "
               "the frozen view is the real one); false alarm = a flag starting outside "

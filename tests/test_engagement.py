@@ -56,7 +56,7 @@ def test_detector_flags_the_distraction_quickly(distracted):
     assert report["false_alarms"] == 0 and report["alarms"] >= 1
     # On the straight the frozen view is the real one: no torque evidence before the arc.
     assert report["delay_after_evidence_s"] <= 0.5
-    assert report["delay_s"] <= 2.5
+    assert report["delay_s"] <= 1.0
     assert set(np.unique(log["engagement_flag"][np.isfinite(log["engagement_flag"])])) <= {0, 1}
     engagement = log["driver_engagement"]
     assert np.nanmin(engagement) >= 0.0 and np.nanmax(engagement) <= 1.0

@@ -17,9 +17,18 @@ is small while the driver steers like the model; it grows when the driver stops
 responding to the road: eyes off the road (the torque no longer follows the far and near
 angles), hands off (the torque drops to zero while the model asks for one).
 
+The model torque is advanced exactly for a first-order hold of the neuromuscular input
+(the visual and steering signals vary smoothly between samples) and a zero-order hold of
+the assist torque (held over each control period), so that for the model's own driver
+the innovation is a few hundredths of a N·m.
+
 Detection rule (a one-sided CUSUM on the normalised innovation magnitude): with
-``z_k = |nu_k| / (sigma_0 + c_rel·|gamma_hat,k|)`` (the scale grows with the predicted
-torque, since a parameter mismatch makes errors proportional to it),
+``z_k = |nu_k| / (s_k + c_rel·|gamma_hat,k|)``, where ``s_k`` is the innovation level
+of this driver and model, a running RMS of the innovation (time constant
+``scale_time``, between ``sigma_floor`` and ``sigma_0``) learnt from the samples that
+carry no evidence (``z < kappa``, not flagged) — so that a parameter mismatch, which
+raises the innovation slowly, raises the scale with it, while a distraction or the hands
+leaving the wheel raise the innovation within a second —
 
     g_k = min(g_max, max(0, g_{k−1} + (z_k − kappa)·h_k/dt_ref)),
 
@@ -28,7 +37,10 @@ the flag is raised when ``g_k ≥ threshold`` and cleared when ``g_k`` falls bel
 ``[0, 1]``: 1 for a driver the model explains, 0 once the detector has flagged. A
 normalised innovation below ``kappa`` drains the statistic, so that an engaged driver's
 occasional large error does not accumulate; ``g_max`` bounds the recovery time once the
-driver is back (``(g_max − threshold·release)/(kappa − z)`` steps).
+driver is back. When the far angle jumps between two samples (the tangent point moves
+to the other side of the road as a bend changes direction) the 25 Hz model cannot follow
+what the driver saw: the evidence is ignored for ``blank_time`` after such a jump
+(measured: without it, up to six false alarms on the nominal meander).
 
 Everything here is a handful of multiply-adds per step (C-friendly).
 """
@@ -56,9 +68,18 @@ class EngagementSettings:
     Attributes
     ----------
     sigma_0 : float
-        Innovation scale at zero predicted torque, N·m.
+        Innovation scale at start-up and its largest value, N·m.
+    sigma_floor : float
+        Smallest innovation scale, N·m.
+    scale_time : float
+        Time constant of the running RMS that learns the innovation scale, s.
     c_rel : float
         Relative part of the innovation scale, per N·m of predicted torque, -.
+    far_jump : float
+        A far-angle change larger than this between two samples (rad) is a jump of the
+        tangent point, not something the driver's torque could follow.
+    blank_time : float
+        The evidence is ignored for this long after such a jump, s.
     kappa : float
         CUSUM drift (allowance): normalised innovations below it drain the statistic, -.
     threshold : float
@@ -73,11 +94,15 @@ class EngagementSettings:
     """
 
     sigma_0: float = 0.3
-    c_rel: float = 0.25
+    sigma_floor: float = 0.05
+    scale_time: float = 10.0
+    c_rel: float = 0.05
+    far_jump: float = 0.02
+    blank_time: float = 0.4
     kappa: float = 2.0
-    threshold: float = 4.0
+    threshold: float = 1.5
     release: float = 0.5
-    g_max: float = 6.0
+    g_max: float = 2.25
     dt_ref: float = 0.04
 
     def __post_init__(self) -> None:
@@ -125,6 +150,10 @@ class EngagementDetector:
         self.gamma_hat: float | None = None  # model torque, N·m
         self.innovation = 0.0  # N·m
         self.normalised = 0.0  # z, -
+        self.scale = self.settings.sigma_0  # innovation scale, N·m
+        self._u_prev = 0.0
+        self._far_prev: float | None = None
+        self._blank = 0.0  # s of evidence still blanked after a far-angle jump
         self.statistic = 0.0  # CUSUM g, -
         self.flag = False
         self.engagement = 1.0
@@ -142,16 +171,35 @@ class EngagementDetector:
         gamma_d = float(x0[_GAMMA_D])
         w = visual_command(float(x0[_X1]), theta_near, theta_far, pd, v)
         delta_ref = 2.0 * float(x0[_X2]) - w
-        target = ((pd["Kr"] * v + pd["Kt"]) * delta_ref - pd["Kt"] * float(x0[_DELTA])
-                  - gamma_s + gamma_a)
+        # The neuromuscular input but the assist: smooth between samples (first-order
+        # hold); the assist is held over the period (zero-order hold).
+        u = (pd["Kr"] * v + pd["Kt"]) * delta_ref - pd["Kt"] * float(x0[_DELTA]) - gamma_s
         if self.gamma_hat is None:
             self.gamma_hat = gamma_d  # start where the driver is
         else:
             decay = math.exp(-h / pd["T_N"])
-            self.gamma_hat = decay * self.gamma_hat + (1.0 - decay) * target
+            self.gamma_hat = (decay * self.gamma_hat + (1.0 - decay) * self._u_prev
+                              + (u - self._u_prev) * (1.0 - pd["T_N"] * (1.0 - decay) / h)
+                              + (1.0 - decay) * gamma_a)
+        self._u_prev = u
         self.innovation = gamma_d - self.gamma_hat
-        z = abs(self.innovation) / (st.sigma_0 + st.c_rel * abs(self.gamma_hat))
+        z = abs(self.innovation) / (self.scale + st.c_rel * abs(self.gamma_hat))
+        if self._far_prev is not None and abs(theta_far - self._far_prev) > st.far_jump:
+            # The tangent point jumped (a bend changes direction): between two samples the
+            # model cannot follow what the driver saw; no evidence for a few lags T_N.
+            self._blank = st.blank_time
+        self._far_prev = theta_far
+        if self._blank > 0:
+            self._blank -= h
+            z = 0.0
         self.normalised = z
+        if z < st.kappa and not self.flag:
+            # The innovation level of this driver and model, learnt from the samples that
+            # carry no evidence: a parameter mismatch raises it slowly, a distraction or
+            # the hands leaving the wheel raise the innovation within a second.
+            blend = min(1.0, h / st.scale_time)
+            var = self.scale**2 + blend * (self.innovation**2 - self.scale**2)
+            self.scale = min(st.sigma_0, max(st.sigma_floor, math.sqrt(var)))
         g = self.statistic + (z - st.kappa) * h / st.dt_ref
         self.statistic = min(st.g_max, max(0.0, g))
         if self.statistic >= st.threshold:
