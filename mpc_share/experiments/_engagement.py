@@ -130,28 +130,37 @@ def identification_report(log: Mapping[str, np.ndarray], truth: DriverParams,
 
 
 def step_timing(log: Mapping[str, np.ndarray], period: float = 0.04) -> dict[str, float]:
-    """Wall times of an ``mpc-adaptive`` run, ms: per control step (``step_ms``: median,
-    p99, max, and the number of steps longer than the control ``period``, s), per
-    identification slice (``ident_update_ms``) and per completed identification update
-    (``ident_window_ms``, the work on one window, logged at the step that publishes it)."""
+    """Times of an ``mpc-adaptive`` run, ms: per control step, wall (``step_ms``: median,
+    p99, max, and the number of steps longer than the control ``period``, s) and thread
+    CPU (``step_cpu_ms``: the same), per identification slice (``ident_update_ms``) and
+    per completed identification update (``ident_window_ms``, ``ident_window_cpu_ms``:
+    the work on one window, logged at the step that publishes it). On a shared machine
+    the wall times include the waits for a core; the CPU times do not."""
     t = np.asarray(log["t"], dtype=float)
     per_step = max(1, int(round(period / float(t[1] - t[0]))))
-    step = np.asarray(log["step_ms"])[::per_step]
-    step = step[np.isfinite(step)]
-    out = {"step_ms_median": float(np.median(step)),
-           "step_ms_p99": float(np.percentile(step, 99)), "step_ms_max": float(np.max(step)),
-           "steps_over_period": float(np.sum(step > 1e3 * period))}
+
+    def column(name: str) -> np.ndarray:
+        values = np.asarray(log[name])[::per_step]
+        return values[np.isfinite(values)]
+
+    out: dict[str, float] = {}
+    for name in ("step_ms", "step_cpu_ms"):
+        if name in log:
+            step = column(name)
+            out |= {f"{name}_median": float(np.median(step)),
+                    f"{name}_p99": float(np.percentile(step, 99)),
+                    f"{name}_max": float(np.max(step)),
+                    f"{name}_over_period": float(np.sum(step > 1e3 * period))}
     if "ident_update_ms" in log:
-        slices = np.asarray(log["ident_update_ms"])[::per_step]
-        slices = slices[np.isfinite(slices)]
+        slices = column("ident_update_ms")
         out |= {"slice_ms_median": float(np.median(slices)),
                 "slice_ms_p99": float(np.percentile(slices, 99)),
                 "slice_ms_max": float(np.max(slices))}
-    if "ident_window_ms" in log:
-        windows = np.asarray(log["ident_window_ms"])[::per_step]
-        windows = windows[np.isfinite(windows)]
-        if windows.size:
-            out |= {"update_ms_median": float(np.median(windows)),
-                    "update_ms_p99": float(np.percentile(windows, 99)),
-                    "updates": float(windows.size)}
+    for name, key in (("ident_window_ms", "update_ms"), ("ident_window_cpu_ms", "update_cpu_ms")):
+        if name in log:
+            windows = column(name)
+            if windows.size:
+                out |= {f"{key}_median": float(np.median(windows)),
+                        f"{key}_p99": float(np.percentile(windows, 99)),
+                        f"{key}_max": float(np.max(windows)), "updates": float(windows.size)}
     return out

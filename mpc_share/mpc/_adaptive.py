@@ -177,11 +177,12 @@ class AdaptiveSharedControlMPC(SharedControlMPC):
     The log extras add to those of :class:`SharedControlMPC` the detector's
     (``driver_engagement``, ``engagement_flag``, ``engagement_statistic``,
     ``torque_innovation``), ``authority_engagement`` (the scheduled engagement the QP
-    uses, -), ``step_ms`` (wall time of the whole step, identification included, ms) and,
+    uses, -), ``step_ms`` and ``step_cpu_ms`` (wall and thread CPU time of the whole step,
+    identification included, ms) and,
     with online identification, ``param_<name>`` per driver parameter and
     ``ident_update_ms`` (wall time of the identification work done in the step, ms) and
-    ``ident_window_ms`` (at the step that publishes an update: the wall time of all the
-    work on its window, ms; empty otherwise).
+    ``ident_window_ms``, ``ident_window_cpu_ms`` (at the step that publishes an update:
+    the wall and CPU time of all the work on its window, ms; empty otherwise).
     """
 
     def __init__(self, *, track: Track, vehicle: VehicleParams, driver: DriverParams,
@@ -209,7 +210,7 @@ class AdaptiveSharedControlMPC(SharedControlMPC):
         self.scheduled = 1.0  # engagement the QP is scheduled with, -
         self._e_model: float | None = None
         self._ident_ms = 0.0
-        self._window_ms: float | None = None
+        self._window_ms: tuple[float, float] | None = None
         if self.online is not None:
             self.online.reset(self.prior)
 
@@ -244,7 +245,8 @@ class AdaptiveSharedControlMPC(SharedControlMPC):
             estimate = self.online.step(meas, self.gamma_a, h, engaged=not self.detector.flag
                                         and engagement > 0.5)
             self._ident_ms = self.online.last_step_ms
-            self._window_ms = self.online.update_ms[-1] if estimate is not None else None
+            self._window_ms = ((self.online.update_ms[-1], self.online.update_cpu_ms[-1])
+                               if estimate is not None else None)
             if estimate is not None:
                 self.driver = estimate
                 self._p_d = estimate.to_vector()
@@ -252,10 +254,11 @@ class AdaptiveSharedControlMPC(SharedControlMPC):
         return x0
 
     def step(self, t: float, measurement: dict[str, float]) -> tuple[float, dict[str, float]]:
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.thread_time()
         self._window_ms = None
         gamma_a, extras = super().step(t, measurement)
         extras["step_ms"] = 1e3 * (time.perf_counter() - start)
+        extras["step_cpu_ms"] = 1e3 * (time.thread_time() - start_cpu)
         extras |= self.detector.extras()
         extras["authority_engagement"] = self.scheduled
         if self.online is not None:
@@ -263,5 +266,5 @@ class AdaptiveSharedControlMPC(SharedControlMPC):
                        for name, value in zip(DriverParams.names(), self._p_d, strict=True)}
             extras["ident_update_ms"] = self._ident_ms
             if self._window_ms is not None:  # an update was published in this step
-                extras["ident_window_ms"] = self._window_ms
+                extras["ident_window_ms"], extras["ident_window_cpu_ms"] = self._window_ms
         return gamma_a, extras

@@ -26,7 +26,10 @@ Scheduling (the controller runs it on its own thread of control, one slice per c
 step, so that it never blocks a step): every ``update_period`` seconds the window is
 snapshot and one Gauss–Newton iteration is done at each of the next ``iterations``
 control steps; the estimate is published after the last one. The wall time of each slice
-is recorded (:attr:`OnlineIdentifier.slice_ms`, :attr:`OnlineIdentifier.update_ms`).
+and of each update is recorded (:attr:`OnlineIdentifier.slice_ms`,
+:attr:`OnlineIdentifier.update_ms`), and the CPU time of the thread too
+(:attr:`OnlineIdentifier.update_cpu_ms`): on a shared machine the wall time also counts
+the time the process waited for a core.
 """
 
 from __future__ import annotations
@@ -159,9 +162,12 @@ class OnlineIdentifier:
         self._work: tuple[np.ndarray, np.ndarray] | None = None
         self._iter_left = 0
         self._update_ms = 0.0
+        self._update_cpu_ms = 0.0
         self.last_step_ms = 0.0
+        self.last_step_cpu_ms = 0.0
         self.slice_ms: list[float] = []
         self.update_ms: list[float] = []
+        self.update_cpu_ms: list[float] = []
         self.identifiable = np.zeros(len(_NAMES), dtype=bool)
         self.rel_std = np.full(len(_NAMES), np.inf)
         self.estimate: DriverParams = prior
@@ -171,7 +177,7 @@ class OnlineIdentifier:
         """Add one accepted sample (measurements in ``MEASUREMENTS`` order, the assist
         torque applied over the last period, N·m, the time since the last sample, s) and do
         this step's slice of work; the new estimate when an update completes, else None."""
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.thread_time()
         sample = [meas[_MEAS[name]] if name in _MEAS else 0.0 for name in WINDOW_SIGNALS]
         sample[WINDOW_SIGNALS.index("gamma_a")] = gamma_a
         sample[WINDOW_SIGNALS.index("h")] = h
@@ -191,10 +197,13 @@ class OnlineIdentifier:
             self._since = 0
             self._snapshot()
         self.last_step_ms = 1e3 * (time.perf_counter() - start)
+        self.last_step_cpu_ms = 1e3 * (time.thread_time() - start_cpu)
         self._update_ms += self.last_step_ms
+        self._update_cpu_ms += self.last_step_cpu_ms
         self.slice_ms.append(self.last_step_ms)
         if published is not None:
             self.update_ms.append(self._update_ms)
+            self.update_cpu_ms.append(self._update_cpu_ms)
         return published
 
     def _snapshot(self) -> None:
@@ -212,6 +221,7 @@ class OnlineIdentifier:
         self._work = (U, weight)
         self._iter_left = self.iterations
         self._update_ms = 0.0
+        self._update_cpu_ms = 0.0
 
     def _iterate(self) -> None:
         """One guarded Gauss–Newton iteration on the snapshot window."""
