@@ -1,15 +1,19 @@
 """Shared-control MPC: settings, QP formulation, driver-state estimator, the controller
-(:class:`SharedControlMPC`, OSQP lifecycle and fallback) and the assist modes."""
+(:class:`SharedControlMPC`, OSQP lifecycle and fallback), the assist modes, and the
+adaptive authority (:class:`AdaptiveSharedControlMPC`, :class:`EngagementDetector`,
+:class:`OnlineIdentifier`)."""
 
 from __future__ import annotations
 
 from mpc_share._modes import (
+    ADAPTIVE,
     ASSIST_MODES,
     DISTURBANCE,
     MPC_MODES,
     NO_ASSIST,
     PARTNER,
 )
+from mpc_share.mpc._adaptive import AdaptiveSharedControlMPC, build_adaptive_formulation
 from mpc_share.mpc._assist import build_assist
 from mpc_share.mpc._controller import (
     FALLBACK,
@@ -20,6 +24,7 @@ from mpc_share.mpc._controller import (
     needs_new_model,
     osqp_settings,
 )
+from mpc_share.mpc._engagement import EngagementDetector, EngagementSettings
 from mpc_share.mpc._estimator import (
     MEASUREMENTS,
     DriverStateEstimator,
@@ -30,6 +35,7 @@ from mpc_share.mpc._formulation import (
     QPFormulation,
     build_formulation,
 )
+from mpc_share.mpc._online import OnlineIdentifier
 from mpc_share.mpc._prediction import (
     PREDICTION_VIEWS,
     expm_taylor,
@@ -38,6 +44,7 @@ from mpc_share.mpc._prediction import (
 )
 from mpc_share.mpc._settings import (
     FAR_PREVIEWS,
+    FORECASTS,
     STRUCTURES,
     MPCSettings,
     OSQPOptions,
@@ -47,6 +54,7 @@ __all__ = [
     "MPCSettings",
     "OSQPOptions",
     "FAR_PREVIEWS",
+    "FORECASTS",
     "STRUCTURES",
     "OSQP_INFTY",
     "PREDICTION_VIEWS",
@@ -71,4 +79,10 @@ __all__ = [
     "DISTURBANCE",
     "NO_ASSIST",
     "build_assist",
+    "ADAPTIVE",
+    "AdaptiveSharedControlMPC",
+    "build_adaptive_formulation",
+    "EngagementDetector",
+    "EngagementSettings",
+    "OnlineIdentifier",
 ]
