@@ -70,8 +70,11 @@ TARGETS = (
            ("benchmarks/results/batch_identify.json", "benchmarks/results/batch_identify.md"),
            minutes=2),
     Target("assist_comparison", (PY, "benchmarks/assist_comparison.py"),
-           ("benchmarks/results/assist_comparison.md", "benchmarks/results/assist_comparison.png"),
-           minutes=6),
+           ("benchmarks/results/assist_comparison.md", "benchmarks/results/assist_comparison.png",
+            "docs/online_identification.png"),
+           after=_copy(RESULTS / "assist_comparison" / "online_identification.png",
+                       DOCS / "online_identification.png"),
+           minutes=8),
     Target("mpc_step_timing", (PY, "benchmarks/mpc_step_timing.py", "--out",
                                "benchmarks/results/mpc_step_timing.md"),
            ("benchmarks/results/mpc_step_timing.md",), minutes=2),
@@ -180,6 +183,14 @@ CHECKS = (
           ("simulate", "--driver", "paper:S4", "--track", "distraction", "--distraction",
            "10:3", "--assist", "mpc-partner", "--duration", "30", "--json"),
           (r'"max_abs_y": 0\.52', r'"assist": "mpc-partner"', r'"qp_failures": 0')),
+    # Adaptive authority: hands off at a bend entry (the README's figure), short.
+    Check("mpc-share simulate --assist mpc-adaptive",
+          ("simulate", "--driver", "paper:S1", "--track", "bend150", "--hands-off", "12:4",
+           "--assist", "mpc-adaptive", "--duration", "20", "--json"),
+          (r'"max_abs_y": 0\.5[0-9]', r'"assist": "mpc-adaptive"', r'"engagement_alarms": 1')),
+    Check("mpc-share compare --scenarios engagement",
+          ("compare", "--scenarios", "hands-off-bend", "--modes", "none,mpc-adaptive"),
+          (r"hands-off-bend: driver paper:S1", r"max_abs_y\s+m\s+[0-9.]+\s+0\.5[0-9]{2}")),
     Check("mpc-share analyze", ("analyze", "--plots", "{tmp}/analyze"),
           (r": stable", r"gain margin [0-9.]+ dB", r"phase margin [0-9.]+°"),
           files=("analyze/analyze_bode.png", "analyze/analyze_poles.png",
@@ -256,8 +267,12 @@ def command_key(command: str) -> str | None:
             return "mpc-share"
         if rest[0] == "identify" and "--per-log" in words:
             return "mpc-share identify --per-log"
+        if rest[0] == "simulate" and "mpc-adaptive" in words:
+            return "mpc-share simulate --assist mpc-adaptive"
         if rest[0] == "simulate" and "--assist" in words:
             return "mpc-share simulate --assist"
+        if rest[0] == "compare" and "engagement" in command:
+            return "mpc-share compare --scenarios engagement"
         return f"mpc-share {rest[0]}"
     if words[0] == "python" and len(words) > 1 and words[1].startswith("benchmarks/"):
         return words[1]
