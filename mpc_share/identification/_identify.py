@@ -141,6 +141,18 @@ def _checked_sensors(data: list[dict[str, np.ndarray]], vehicle: VehicleParams
     return compensated, checks
 
 
+def _rechecked(log: Mapping[str, np.ndarray], vehicle: VehicleParams, rate: np.ndarray
+               ) -> SensorCheck | None:
+    """The sensor check on the longest stretch where ``rate`` (rad/s) is finite, with
+    that rate in its friction law; ``None`` when the stretch is too short."""
+    rows = sensor_rows({**log, "delta_sw": np.where(np.isfinite(rate), log["delta_sw"],
+                                                    np.nan)})
+    if rows.size * float(np.median(np.diff(log["t"]))) < MIN_CHECK_S:
+        return None
+    found = check_torque_sensor(log, vehicle, rows=rows, rate=rate)
+    return found if found.significant("friction") and found.friction > 0 else None
+
+
 def _friction(checks: Sequence[SensorCheck | None]) -> tuple[float, float]:
     """Column friction (N·m) and its rate scale (rad/s) from the checks (sample-weighted)."""
     found = [c for c in checks if c is not None and c.significant("friction")
@@ -321,15 +333,37 @@ def identify(
         # Friction the column has, or friction the driver overcomes on top of the model's
         # command (its torque logged with it)? The column's balance cannot tell them apart;
         # the driver's torque can: fit both, keep the one that explains the log better.
-        spent = [log if c is None else {**log, "gamma_d": log["gamma_d"]
-                                        - friction_torque(log, c)}
-                 for log, c in zip(data, checks, strict=True)]
+        # The driver's side: the check again, its friction law on the steering rate of
+        # the column fit (smooth, where the differentiated angle is noisy), and that
+        # friction taken out of the logged torque.
+        spent, refined = [], []
+        for index, (log, c) in enumerate(zip(data, checks, strict=True)):
+            if c is None:
+                spent.append(log)
+                refined.append(None)
+                continue
+            rate = fitted.steering_rate(index, np.asarray(log["t"], dtype=float))
+            again = _rechecked(log, vehicle, rate)
+            # The lag and offset were compensated with the first check: only its friction
+            # is replaced.
+            refined.append(c if again is None else replace(
+                c, friction=again.friction, friction_std=again.friction_std,
+                friction_eps=again.friction_eps))
+            spent.append({**log, "gamma_d": log["gamma_d"]
+                          - friction_torque(log, refined[-1], rate)})
         no_friction = values.copy()
         no_friction[MODEL_PARAMS.index("friction")] = 0.0
         alternative = fitted_to(spent, no_friction, [o for o in offsets if o != "friction"])
         weight = fitted.problem.output_weight
         if alternative.mean_square(weight) < fitted.mean_square(weight):
-            fitted, data, friction_by = alternative, spent, "driver"
+            fitted, data, friction_by, checks = alternative, spent, "driver", refined
+        else:
+            # The column's friction as the fit estimated it (with the driver, on the
+            # model's steering rate) replaces the check's.
+            level = fitted.analysis.estimates["friction"]
+            checks = [c if c is None or not c.significant("friction") else replace(
+                c, friction=level.value, friction_std=level.std if level.std is not None
+                else c.friction_std) for c in checks]
     analysis, problem, estimate = fitted.analysis, fitted.problem, fitted.estimate
     segments, validation, ranges = fitted.segments, fitted.validation, fitted.ranges
     held, found_windows, dropped = fitted.held, fitted.windows, fitted.dropped

@@ -17,7 +17,10 @@ step is one 2-stage Radau IIA collocation step per sample (order 3, L-stable) wi
 inputs interpolated linearly between samples. The model is linear in its states for given
 inputs and parameters, so the stage equations are a linear system, solved symbolically
 block by block in its block-triangular form (lead-lag, Padé and neuromuscular–column
-blocks). The right-hand side is a view of the one driver–vehicle model
+blocks). The column's Coulomb friction is a torque held over each sample at the steering
+rate the sample ends with (implicit, backward-Euler friction: :func:`_implicit_friction`),
+a scalar equation solved inside the step. The right-hand side is a view of the one
+driver–vehicle model
 (:func:`mpc_share.dynamics.derivatives`); no equation is repeated here.
 
 The step and its Jacobian are compiled to native code once (:mod:`mpc_share._compiled`);
@@ -37,7 +40,7 @@ from mpc_share._compiled import compile_function
 from mpc_share.dynamics._driver import DRIVER_STATES
 from mpc_share.dynamics._model import ModelView, derivatives
 from mpc_share.dynamics._signals import SignalLayout
-from mpc_share.dynamics._vehicle import column_friction, unpack
+from mpc_share.dynamics._vehicle import unpack
 from mpc_share.params import DRIVER_PARAMETERS, DriverParams, VehicleParams
 
 __all__ = ["MODES", "THREADS_VARIABLE", "NUISANCE", "MODEL_PARAMS", "PARAM_SCALE", "IdentModel",
@@ -241,13 +244,16 @@ def _log_columns(names: tuple[str, ...]) -> SignalLayout:
     return SignalLayout(_LOG_COLUMN.get(name, name) for name in names)
 
 
-def _rhs(view: ModelView, z, u, p, p_v, z_lin):
+def _rhs(view: ModelView, z, u, p, p_v, friction_torque):
     """The right-hand side of ``view`` on logged signals.
 
     The model's ``gamma_d`` (and ``delta``) states and the visual-angle inputs are in the
     log's frame, each off by its constant sensor offset: the true signals the model's
     equations take are the logged ones minus the offsets. Keeping the states in the log's
-    frame keeps the fit residuals linear in the nodes.
+    frame keeps the fit residuals linear in the nodes. ``friction_torque`` (N·m, opposing
+    a positive steering rate) is the column friction over the sample (see
+    :func:`_implicit_friction`), a torque on the wheel: the column and the driver's
+    torque feedback take it with the assist torque. The ``"torque"`` view ignores it.
     """
     named = MODEL_PARAMS.unpack(p)
     logged = view.states.unpack(z) | view.inputs.unpack(u)
@@ -255,17 +261,50 @@ def _rhs(view: ModelView, z, u, p, p_v, z_lin):
             for name, value in logged.items()}
     speed = true.pop("v")
     if "delta_dot" in view.states:
-        # Friction linearised about the steering rate at the start of the sample (z_lin):
-        # the stage equations stay linear (a linearly implicit step), stable however steep
-        # the friction law; the continuous right-hand side uses z_lin = z and is exact.
-        rate0 = view.states.unpack(z_lin)["delta_dot"]
-        eps = named["friction_eps"]
-        slope = (1 - ca.tanh(rate0 / eps) ** 2) / eps
-        true["gamma_friction"] = (column_friction(rate0, named["friction"], eps)
-                                  + named["friction"] * slope * (true["delta_dot"] - rate0))
+        # Friction is a torque on the wheel like the assist's: it brakes the column, and
+        # the driver's reflex feels it as it feels the aligning and assist torques.
+        true["gamma_a"] = true["gamma_a"] - friction_torque
     driver = {name: named[name] for name in DriverParams.names()}
     dot, _ = derivatives(view.states, true, unpack(p_v), driver, speed)
     return view.states.pack(dot)
+
+
+# Bisection steps, then Newton steps, of the scalar friction equation of one sample: the
+# bisection brackets the root to 2·F·2⁻²⁰; the Newton steps make it exact to rounding and
+# give its derivatives those of the implicit function (bisection's are zero).
+_FRICTION_BISECTIONS = 20
+_FRICTION_NEWTON = 2
+
+
+def _implicit_friction(free_rate, rate_per_torque, level, eps):
+    """The column friction torque held over a sample, at the steering rate it leaves.
+
+    Coulomb friction ``F·tanh(δ'/ε)`` with ``ε`` far below the change of the steering
+    rate over one sample is stiff and switches within the sample; evaluated at (or
+    linearised about) the rate at the start of the sample it keeps pushing after the
+    wheel has stopped or reversed, and biases every driver parameter. Implicit
+    (backward-Euler) friction is the stable treatment of Coulomb friction in time
+    stepping: the torque ``τ`` held over the sample solves ``τ = F·tanh(δ'_end(τ)/ε)``,
+    where ``δ'_end = free_rate + rate_per_torque·τ`` is the rate at the end of the sample
+    (exactly affine in ``τ``: the step is linear in its states and in the torque). The
+    wheel then sticks while the net torque stays below ``F`` and slides against ``F``
+    otherwise. ``rate_per_torque < 0``, so ``τ − F·tanh(δ'_end/ε)`` increases strictly and
+    has one root in ``[−F, F]``.
+    """
+    def excess(tau):
+        return tau - level * ca.tanh((free_rate + rate_per_torque * tau) / eps)
+
+    lo, hi = -level, level
+    for _ in range(_FRICTION_BISECTIONS):
+        mid = 0.5 * (lo + hi)
+        above = excess(mid) > 0
+        lo, hi = ca.if_else(above, lo, mid), ca.if_else(above, mid, hi)
+    tau = 0.5 * (lo + hi)
+    for _ in range(_FRICTION_NEWTON):
+        slope = 1 - level * rate_per_torque / eps * (
+            1 - ca.tanh((free_rate + rate_per_torque * tau) / eps) ** 2)
+        tau = tau - excess(tau) / slope
+    return tau
 
 
 def _block_triangular_solve(matrix: ca.SX, rhs: ca.SX) -> ca.SX:
@@ -315,8 +354,8 @@ def build_ident_model(mode: str = "both") -> IdentModel:
                          f"got {mode!r}")
     view = _VIEWS[mode]
 
-    def rhs(z, u, p, p_v, z_lin):
-        return _rhs(view, z, u, p, p_v, z_lin)
+    def rhs(z, u, p, p_v, friction_torque):
+        return _rhs(view, z, u, p, p_v, friction_torque)
 
     nx, n_stages = len(view.states), len(_RADAU_C)
     z = view.states.sym("z")
@@ -325,19 +364,32 @@ def build_ident_model(mode: str = "both") -> IdentModel:
     p_d = MODEL_PARAMS.sym("p")
     p_v = ca.SX.sym("p_v", _N_VEHICLE)
     dt = ca.SX.sym("dt")
-    # Collocation: slopes K_i = f(z + dt·Σ_j A_ij K_j, u(t + c_i·dt)), linear in K.
+    tau = ca.SX.sym("tau")  # the column friction torque held over the sample, N·m
+    # Collocation: slopes K_i = f(z + dt·Σ_j A_ij K_j, u(t + c_i·dt), τ), linear in K and τ.
     slopes = ca.SX.sym("K", nx, n_stages)
     residual = []
     for i in range(n_stages):
         stage_state = z + dt * ca.mtimes(slopes, ca.DM(_RADAU_A[i]))
         stage_input = (1 - _RADAU_C[i]) * u0 + _RADAU_C[i] * u1
-        residual.append(slopes[:, i] - rhs(stage_state, stage_input, p_d, p_v, z))
+        residual.append(slopes[:, i] - rhs(stage_state, stage_input, p_d, p_v, tau))
     residual = ca.vertcat(*residual)
     unknowns = ca.vec(slopes)
     matrix = ca.jacobian(residual, unknowns)
-    offset = ca.substitute(residual, unknowns, ca.DM.zeros(unknowns.shape))
-    solved = ca.reshape(_block_triangular_solve(matrix, -offset), nx, n_stages)
-    z_next = z + dt * ca.mtimes(solved, ca.DM(_RADAU_A[-1]))
+    offset = ca.substitute(residual, ca.vertcat(unknowns, tau),
+                           ca.DM.zeros(unknowns.numel() + 1))
+    # Two right-hand sides: the step without friction and its response to a unit torque.
+    both = _block_triangular_solve(matrix, -ca.horzcat(offset, ca.jacobian(residual, tau)))
+    weights = ca.DM(_RADAU_A[-1])
+    free_next = z + dt * ca.mtimes(ca.reshape(both[:, 0], nx, n_stages), weights)
+    per_torque = dt * ca.mtimes(ca.reshape(both[:, 1], nx, n_stages), weights)
+    if "delta_dot" in view.states:
+        rate = view.states.slot("delta_dot")
+        named = MODEL_PARAMS.unpack(p_d)
+        held = _implicit_friction(free_next[rate], per_torque[rate], named["friction"],
+                                  named["friction_eps"])
+        z_next = free_next + per_torque * held
+    else:
+        z_next = free_next
     jac_z = ca.jacobian(z_next, z)
     jac_p = ca.jacobian(z_next, p_d)
     a_pattern = np.array(ca.DM(jac_z.sparsity(), 1)) != 0
@@ -352,7 +404,7 @@ def build_ident_model(mode: str = "both") -> IdentModel:
     driver_only = ca.SX.sym("p_d", _N_DRIVER)
     full = ca.vertcat(driver_only, ca.DM(_NO_NUISANCE))
     continuous = ca.Function(f"ident_rhs_{mode}", [z, u0, driver_only, p_v],
-                             [rhs(z, u0, full, p_v, z)], ["z", "u", "p_d", "p_v"], ["z_dot"])
+                             [rhs(z, u0, full, p_v, 0.0)], ["z", "u", "p_d", "p_v"], ["z_dot"])
     return IdentModel(
         mode=mode, states=view.states, inputs=_log_columns(view.inputs),
         outputs=_log_columns(view.outputs),

@@ -52,6 +52,23 @@ class Fit:
     dropped: list[tuple[int, float, float]]
     held: list[str]
     windows: list[tuple[int, float, float]]
+    nodes: np.ndarray | None = None  # node states (nx, N) of the last solve
+
+    def steering_rate(self, log_index: int, t: np.ndarray) -> np.ndarray:
+        """The fitted steering rate (rad/s) at the samples ``t`` of one log: the node
+        ``delta_dot`` of the identification segments, NaN elsewhere."""
+        rate = np.full(t.size, np.nan)
+        if self.nodes is None or "delta_dot" not in self.problem.model.states:
+            return rate
+        row = self.nodes[self.problem.model.states.index("delta_dot")]
+        for k, segment in enumerate(self.segments):
+            if segment.log_index == log_index:
+                at = np.searchsorted(t, segment.t)
+                inside = (at < t.size) & (np.abs(t[np.minimum(at, t.size - 1)] - segment.t)
+                                          < 1e-9 * max(1.0, float(np.abs(t).max())))
+                values = row[self.problem.offsets[k]:self.problem.offsets[k + 1]]
+                rate[at[inside]] = values[inside]
+        return rate
 
     def mean_square(self, weight: np.ndarray) -> float:
         """Mean square residual, each output weighted by ``weight`` (1/its unit)."""
@@ -123,7 +140,7 @@ def fit_rounds(data: list[dict[str, np.ndarray]], values: np.ndarray, offsets: l
     else:  # out of rounds: report the last solve as it is
         analysis = analyse(problem, estimate, nodes, lower, search_lower, upper)
     return Fit(analysis, problem, estimate, solver_info, segments, validation, spans,
-                dropped, held, windows)
+                dropped, held, windows, nodes)
 
 
 def profiles(profile: str | Sequence[str], fitted: Fit, estimates: dict, fix, bounds,

@@ -146,7 +146,8 @@ def sensor_rows(log: Mapping[str, np.ndarray]) -> np.ndarray:
 
 
 def check_torque_sensor(log: Mapping[str, np.ndarray], vehicle: VehicleParams,
-                        rows: slice | np.ndarray | None = None) -> SensorCheck:
+                        rows: slice | np.ndarray | None = None,
+                        rate: np.ndarray | None = None) -> SensorCheck:
     """Estimate the torque channel's lag, offset and the column's friction from a log.
 
     Parameters
@@ -158,6 +159,11 @@ def check_torque_sensor(log: Mapping[str, np.ndarray], vehicle: VehicleParams,
         Supplies the column inertia ``Is`` and damping ``Bs``.
     rows : slice or boolean mask, optional
         Samples to use (default: all).
+    rate : numpy.ndarray, optional
+        Steering rate (rad/s) at every sample of the log, finite over ``rows``, for the
+        friction law (default: differentiated from ``delta_sw``). A rate from a fitted
+        model is free of the differentiated sensor noise, which near a reversal is
+        larger than the friction's rate scale and blunts the law.
 
     Returns
     -------
@@ -183,6 +189,7 @@ def check_torque_sensor(log: Mapping[str, np.ndarray], vehicle: VehicleParams,
     """
     t = np.asarray(log["t"], dtype=float)
     select = slice(None) if rows is None else rows
+    given_rate = None if rate is None else np.asarray(rate, dtype=float)[select]
     t = t[select]
     dt = float(np.median(np.diff(t)))
     delta = np.asarray(log["delta_sw"], dtype=float)[select]
@@ -196,7 +203,8 @@ def check_torque_sensor(log: Mapping[str, np.ndarray], vehicle: VehicleParams,
     # The friction law acts on the actual rate, then goes through the same smoothing as
     # everything else: smooth(tanh(rate/ε)), with the rate from a lighter smoothing (the
     # heavy one would blunt the law and bias ε up and the level down).
-    light_rate = _smoothing(dt, _FRICTION_RATE_WINDOW_S)(delta, 1)
+    light_rate = (_smoothing(dt, _FRICTION_RATE_WINDOW_S)(delta, 1) if given_rate is None
+                  else given_rate)
     shapes = {eps: smooth(np.tanh(light_rate / eps)) for eps in FRICTION_EPS_GRID}
 
     lags = np.arange(int(math.floor(MIN_LAG_S / dt)), int(math.ceil(MAX_LAG_S / dt)) + 1)
@@ -269,17 +277,21 @@ def _smoothing(dt: float, window_s: float = _SMOOTHING_WINDOW_S):
     return smooth
 
 
-def friction_torque(log: Mapping[str, np.ndarray], found: SensorCheck) -> np.ndarray:
+def friction_torque(log: Mapping[str, np.ndarray], found: SensorCheck,
+                    rate: np.ndarray | None = None) -> np.ndarray:
     """The friction torque ``F·tanh(δ'/ε)`` the check found, along the log, N·m (δ' from
-    the smoothed steering angle; 0 where the angle is not finite)."""
+    the smoothed steering angle, or ``rate`` (rad/s) where that is finite; 0 where the
+    angle is not finite)."""
     t = np.asarray(log["t"], dtype=float)
     delta = np.asarray(log["delta_sw"], dtype=float)
     finite = np.isfinite(delta)
-    rate = np.zeros(t.size)
+    smoothed = np.zeros(t.size)
     if finite.sum() > 5:
         filled = np.interp(t, t[finite], delta[finite])
-        rate = _smoothing(float(np.median(np.diff(t))), _FRICTION_RATE_WINDOW_S)(filled, 1)
-    return np.where(finite, found.friction * np.tanh(rate / found.friction_eps), 0.0)
+        smoothed = _smoothing(float(np.median(np.diff(t))), _FRICTION_RATE_WINDOW_S)(filled, 1)
+    if rate is not None:
+        smoothed = np.where(np.isfinite(rate), rate, smoothed)
+    return np.where(finite, found.friction * np.tanh(smoothed / found.friction_eps), 0.0)
 
 
 def compensate_torque_sensor(log: Mapping[str, np.ndarray], found: SensorCheck
