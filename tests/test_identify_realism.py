@@ -6,6 +6,8 @@ import pytest
 
 from mpc_share.identification import check_torque_sensor, identify
 from mpc_share.params import load_driver, load_vehicle
+from mpc_share.sim import simulate
+from tests.conftest import varying_speed
 
 VEH = load_vehicle()
 NAMES = ("Kp", "Kc", "T_I", "T_L", "Kr", "Kt", "T_N")
@@ -101,3 +103,49 @@ def test_profile_likelihood_finds_the_flat_direction_at_constant_speed(constant_
     assert not (kt.flat_low or kt.flat_high)
     assert kt.interval[0] < result.params["Kt"].value < kt.interval[1]
 
+
+
+class _ColumnFriction:
+    """Coulomb friction of the column as a simulator hook (torque on the column): held
+    over each 10 ms period at the steering rate the period ends with, found by bisection
+    on the column's first-order response."""
+
+    period = 0.01
+
+    def __init__(self, level, eps):
+        self.level, self.eps = level, eps
+        self.decay = np.exp(-self.period * VEH.Bs / VEH.Is)
+
+    def step(self, t, m):
+        net, start = m["gamma_d"] - m["gamma_s"], m["delta_dot"]
+        lo, hi = -self.level, self.level
+        for _ in range(40):
+            f = 0.5 * (lo + hi)
+            end = start * self.decay + (net + f) / VEH.Bs * (1 - self.decay)
+            lo, hi = (lo, f) if f + self.level * np.tanh(end / self.eps) > 0 else (f, hi)
+        return 0.5 * (lo + hi)
+
+
+def test_physical_column_friction_is_modelled_and_the_driver_recovered(meander):
+    """0.4 N·m of friction in the column, which the driver feels on the wheel and which
+    no channel logs: the fit models it, estimates its level and recovers the driver."""
+    log = simulate(meander, VEH, S2, varying_speed, duration=60.0,
+                   s_start=meander.marker("P1"), motor_noise=0.5, measurement_noise=0.005,
+                   seed=21, assist=_ColumnFriction(0.4, 0.015)).log
+    log["gamma_a"] = np.zeros_like(log["t"])
+    result = _identified(log)
+    assert "column_friction" in _codes(result)
+    assert result.sensor_check.friction == pytest.approx(0.4, rel=0.2)
+    _within(result, S2, rel=0.10)
+
+
+def test_prediction_error_recovers_the_driver_on_a_closed_loop_log(varying_log):
+    """PEM on S2 with 0.5 N·m of motor noise: within 5 %, its noise model estimated and
+    the method recorded in the result."""
+    result = _identified(varying_log, method="pem")
+    _within(result, S2, rel=0.05)
+    data = result.to_dict()
+    assert data["solver"]["method"] == "pem"
+    assert 0.0 < data["solver"]["noise"]["process_gamma_d"] < 0.5
+    with pytest.raises(ValueError, match="method"):
+        _identified(varying_log, method="ls")

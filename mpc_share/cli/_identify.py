@@ -157,6 +157,10 @@ def register(app: typer.Typer) -> None:
             help="profile likelihood of: none (default), auto (parameters at a bound or "
             "not determined), all, or a comma-separated list; its interval replaces the "
             "Wald one where they differ")] = "none",
+        method: Annotated[str, typer.Option(
+            help="oe: output error (default); pem: prediction error, the model's Kalman "
+            "predictor with the motor noise as process noise (docs/identification.md)")]
+        = "oe",
         per_log: Annotated[bool, typer.Option(
             "--per-log", help="one driver per log: identify each log on its own (LOG may be "
             "a folder or a glob); --out is then a folder of results + summary.csv")] = False,
@@ -172,6 +176,8 @@ def register(app: typer.Typer) -> None:
         The result is always saved: to --out, else to LOG.ident.json next to the first log.
         """
         set_verbosity(quiet, verbose)
+        if method not in ("oe", "pem"):
+            fail(f"--method must be oe or pem, got {method!r}")
         if fill not in ("split", "interpolate", "none"):
             fail(f"--fill must be split, interpolate or none, got {fill!r}")
         if not (math.isfinite(max_gap) and max_gap > 0):
@@ -191,7 +197,7 @@ def register(app: typer.Typer) -> None:
                    "map": str(column_map) if column_map is not None else None, "fill": fill,
                    "max_gap": max_gap, "exclude": list(exclude or []),
                    "sensor_check": sensor_check, "nuisance": nuisance,
-                   "auto_exclude": auto_exclude, "profile": profile}
+                   "auto_exclude": auto_exclude, "profile": profile, "method": method}
         if per_log or dask is not None:
             if out is not None and out_dir is not None:
                 fail("give --out-dir DIR (or its old spelling --out DIR), not both")
@@ -201,7 +207,7 @@ def register(app: typer.Typer) -> None:
                        init=init, ident_range=ident_range, valid_range=valid_range,
                        track=track, rate=rate, column_map=column_map, fill=fill, jobs=jobs,
                        dask=dask, rerun=rerun, quiet=quiet or json_output,
-                       json_output=json_output)
+                       json_output=json_output, method=method)
             return
         if jobs != 1:
             fail("--jobs needs --per-log (one driver per log)")
@@ -261,7 +267,7 @@ def register(app: typer.Typer) -> None:
                 ident_range=ranges["ident"] or None, valid_range=ranges["valid"] or None,
                 files=[str(p) for p in logs], progress=progress, sensor_check=sensor_check,
                 nuisance=nuisance_terms, exclude=windows, auto_exclude=auto_exclude,
-                profile=profiled,
+                profile=profiled, method=method,
             )
         except (LogError, ParameterError, ValueError) as exc:
             progress.done()
@@ -313,7 +319,8 @@ def _run_batch(logs: list[Path], out: Path | None, *, vehicle: str, outputs: str
                fix: list[str] | None, bounds: list[str] | None, init: str,
                ident_range: str | None, valid_range: str | None, track: str,
                rate: float | None, column_map: Path | None, fill: str | None, jobs: int,
-               dask: str | None, rerun: bool, quiet: bool, json_output: bool) -> None:
+               dask: str | None, rerun: bool, quiet: bool, json_output: bool,
+               method: str = "oe") -> None:
     """``--per-log``: every log identified on its own, results written as they complete."""
     from mpc_share.identification._batch import (
         BatchInterrupted,
@@ -345,7 +352,7 @@ def _run_batch(logs: list[Path], out: Path | None, *, vehicle: str, outputs: str
         fix=tuple(fixed.items()), bounds=tuple(bound_map.items()), ident_range=ident_range,
         valid_range=valid_range, track=track, fill=fill, rate=rate,
         mapping=str(column_map) if column_map is not None else None,
-        threads=1 if (jobs > 1 or dask) else 2)
+        threads=1 if (jobs > 1 or dask) else 2, method=method)
 
     def report(done: int, total: int, row: dict) -> None:
         # Same lines as a single run: the log's warnings follow its progress line.

@@ -83,6 +83,7 @@ class BatchOptions:
     fill : ``"interpolate"`` or None.   rate : resample rate, Hz.
     threads : threads of the solver's mapped model evaluation inside one worker.
     max_iter : IPOPT iteration limit of each fit (a fit that reaches it has failed).
+    method : ``"oe"`` or ``"pem"``, as :func:`identify`.
     """
 
     vehicle: VehicleParams = field(default_factory=VehicleParams)
@@ -98,6 +99,7 @@ class BatchOptions:
     rate: float | None = None
     threads: int = 1
     max_iter: int = 200
+    method: str = "oe"
 
 
 def find_logs(spec: str | os.PathLike[str]) -> list[Path]:
@@ -221,7 +223,8 @@ def fit_log(log_path: str | os.PathLike[str], options: BatchOptions,
                  if options.valid_range else None)
         result = identify(log, options.vehicle, outputs=options.outputs, fix=dict(options.fix),
                           bounds=dict(options.bounds), init=options.init, ident_range=ident,
-                          valid_range=valid, files=[key], max_iter=options.max_iter)
+                          valid_range=valid, files=[key], max_iter=options.max_iter,
+                          method=options.method)
     except Exception as exc:  # noqa: BLE001 - a failing log is reported, never fatal
         row["error"] = " ".join(f"{type(exc).__name__}: {exc}".split())
         row["wall_s"] = time.perf_counter() - started
@@ -272,7 +275,7 @@ def _options_record(options: BatchOptions) -> dict[str, Any]:
             "bounds": [f"{k}={lo:g}:{hi:g}" for k, (lo, hi) in options.bounds],
             "ident_range": options.ident_range, "valid_range": options.valid_range,
             "track": options.track, "map": options.mapping, "fill": options.fill,
-            "rate": options.rate}
+            "rate": options.rate, "method": options.method}
 
 
 def _summary_fields(data: dict[str, Any]) -> dict[str, Any]:

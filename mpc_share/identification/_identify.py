@@ -34,6 +34,7 @@ from mpc_share.dynamics._driver import TAU_P_FLOOR
 from mpc_share.identification._diagnostics import result_warnings
 from mpc_share.identification._fit import fit_metrics
 from mpc_share.identification._model import AUTO_OFFSETS, MODEL_PARAMS, NUISANCE, build_ident_model
+from mpc_share.identification._pem import METHODS, pem_refit
 from mpc_share.identification._result import IdentResult, IdentWarning, SegmentFit
 from mpc_share.identification._rounds import Fit, fit_rounds, profiles
 from mpc_share.identification._segments import prepare_logs
@@ -220,6 +221,7 @@ def identify(
     exclude: Sequence[Any] = (),
     auto_exclude: bool = True,
     profile: str | Sequence[str] = (),
+    method: str = "oe",
 ) -> IdentResult:
     """Identify the driver parameters from one or several logs of the same driver.
 
@@ -269,6 +271,11 @@ def identify(
         grid): ``"auto"`` those at a bound or not determined, ``"all"`` every free one.
         Where the profile interval differs from the Wald one it is the one reported.
         Costs a few solves per parameter; none by default.
+    method : {"oe", "pem"}
+        ``"oe"`` (default): output error, the model simulated from the logged inputs.
+        ``"pem"``: prediction error, the model's Kalman predictor (motor noise as process
+        noise on the driver torque, its variance and the sensor noise estimated from the
+        data) refitted from the OE estimate; see docs/identification.md for the choice.
 
     Returns
     -------
@@ -286,6 +293,8 @@ def identify(
     """
     wall0 = time.perf_counter()
     mode = _normalise_outputs(outputs)
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
     logs = [logs] if isinstance(logs, Mapping) else list(logs)
     if not logs:
         raise LogError("no log given")
@@ -364,10 +373,17 @@ def identify(
             checks = [c if c is None or not c.significant("friction") else replace(
                 c, friction=level.value, friction_std=level.std if level.std is not None
                 else c.friction_std) for c in checks]
+    noise = None
+    if method == "pem":
+        fitted, noise = pem_refit(fitted, model=model, vehicle=vehicle_vec, dt=dt,
+                                  bounds=(lower, search_lower, upper), progress=progress,
+                                  max_iter=max_iter)
     analysis, problem, estimate = fitted.analysis, fitted.problem, fitted.estimate
     segments, validation, ranges = fitted.segments, fitted.validation, fitted.ranges
     held, found_windows, dropped = fitted.held, fitted.windows, fitted.dropped
-    solver_info = fitted.solver
+    solver_info = {**fitted.solver, "method": method}
+    if noise is not None:
+        solver_info["noise"] = noise.to_dict(model.outputs)
     warnings = result_warnings(analysis, segments, model, checks, held, found_windows, dropped,
                          problem, solver_info, friction_by)
     out_idx = list(model.output_states)

@@ -44,7 +44,8 @@ from mpc_share.dynamics._vehicle import unpack
 from mpc_share.params import DRIVER_PARAMETERS, DriverParams, VehicleParams
 
 __all__ = ["MODES", "THREADS_VARIABLE", "NUISANCE", "MODEL_PARAMS", "PARAM_SCALE", "IdentModel",
-           "build_ident_model", "model_params", "solver_threads", "AUTO_OFFSETS"]
+           "StepExpression", "assemble_model", "build_ident_model", "model_params",
+           "solver_threads", "step_expression", "AUTO_OFFSETS"]
 
 THREADS_VARIABLE = "MPC_SHARE_THREADS"
 
@@ -335,28 +336,25 @@ def _block_triangular_solve(matrix: ca.SX, rhs: ca.SX) -> ca.SX:
     return x
 
 
-@lru_cache(maxsize=len(MODES))
-def build_ident_model(mode: str = "both") -> IdentModel:
-    """Build (once per process) and compile the identification model.
+@dataclass(frozen=True)
+class StepExpression:
+    """The symbolic step of a view: ``z_next(z, u0, u1, p_d, p_v, dt)`` (CasADi SX)."""
 
-    Parameters
-    ----------
-    mode : {"both", "torque"}
-        Outputs ``gamma_d`` and ``delta_sw``, or ``gamma_d`` only with ``delta_sw`` as an
-        input.
+    z: ca.SX
+    u0: ca.SX
+    u1: ca.SX
+    p_d: ca.SX
+    p_v: ca.SX
+    dt: ca.SX
+    z_next: ca.SX
 
-    Returns
-    -------
-    IdentModel
-    """
+
+def step_expression(mode: str) -> StepExpression:
+    """The symbolic Radau step of the ``mode`` view (module docstring), not compiled."""
     if mode not in _VIEWS:
         raise ValueError(f"identification outputs must be one of {', '.join(MODES)}, "
                          f"got {mode!r}")
     view = _VIEWS[mode]
-
-    def rhs(z, u, p, p_v, friction_torque):
-        return _rhs(view, z, u, p, p_v, friction_torque)
-
     nx, n_stages = len(view.states), len(_RADAU_C)
     z = view.states.sym("z")
     u0 = view.inputs.sym("u0")
@@ -371,7 +369,7 @@ def build_ident_model(mode: str = "both") -> IdentModel:
     for i in range(n_stages):
         stage_state = z + dt * ca.mtimes(slopes, ca.DM(_RADAU_A[i]))
         stage_input = (1 - _RADAU_C[i]) * u0 + _RADAU_C[i] * u1
-        residual.append(slopes[:, i] - rhs(stage_state, stage_input, p_d, p_v, tau))
+        residual.append(slopes[:, i] - _rhs(view, stage_state, stage_input, p_d, p_v, tau))
     residual = ca.vertcat(*residual)
     unknowns = ca.vec(slopes)
     matrix = ca.jacobian(residual, unknowns)
@@ -390,26 +388,54 @@ def build_ident_model(mode: str = "both") -> IdentModel:
         z_next = free_next + per_torque * held
     else:
         z_next = free_next
-    jac_z = ca.jacobian(z_next, z)
-    jac_p = ca.jacobian(z_next, p_d)
+    return StepExpression(z, u0, u1, p_d, p_v, dt, z_next)
+
+
+def assemble_model(mode: str, name: str, expression: StepExpression, u0: ca.SX, u1: ca.SX,
+                   inputs: SignalLayout) -> IdentModel:
+    """An :class:`IdentModel` of the ``mode`` view whose step is ``expression.z_next``
+    with the inputs ``u0``, ``u1`` (laid out as ``inputs``), compiled."""
+    view = _VIEWS[mode]
+    e = expression
+    jac_z = ca.jacobian(e.z_next, e.z)
+    jac_p = ca.jacobian(e.z_next, e.p_d)
     a_pattern = np.array(ca.DM(jac_z.sparsity(), 1)) != 0
     b_pattern = np.array(ca.DM(jac_p.sparsity(), 1)) != 0
     names_in = ["z", "u0", "u1", "p_d", "p_v", "dt"]
-    step = ca.Function(f"ident_step_{mode}", [z, u0, u1, p_d, p_v, dt], [z_next],
-                       names_in, ["z_next"])
+    args = [e.z, u0, u1, e.p_d, e.p_v, e.dt]
+    step = ca.Function(f"{name}_{mode}", args, [e.z_next], names_in, ["z_next"])
     step_jacobian = ca.Function(
-        f"ident_step_jac_{mode}", [z, u0, u1, p_d, p_v, dt],
-        [z_next, ca.densify(jac_z), ca.densify(jac_p)], names_in, ["z_next", "A", "B"])
+        f"{name}_jac_{mode}", args, [e.z_next, ca.densify(jac_z), ca.densify(jac_p)],
+        names_in, ["z_next", "A", "B"])
     # The continuous model of the driver alone (no offsets, no friction).
+    z, u = view.states.sym("z"), view.inputs.sym("u")
     driver_only = ca.SX.sym("p_d", _N_DRIVER)
     full = ca.vertcat(driver_only, ca.DM(_NO_NUISANCE))
-    continuous = ca.Function(f"ident_rhs_{mode}", [z, u0, driver_only, p_v],
-                             [rhs(z, u0, full, p_v, 0.0)], ["z", "u", "p_d", "p_v"], ["z_dot"])
+    p_v = ca.SX.sym("p_v", _N_VEHICLE)
+    continuous = ca.Function(f"ident_rhs_{mode}", [z, u, driver_only, p_v],
+                             [_rhs(view, z, u, full, p_v, 0.0)], ["z", "u", "p_d", "p_v"],
+                             ["z_dot"])
     return IdentModel(
-        mode=mode, states=view.states, inputs=_log_columns(view.inputs),
-        outputs=_log_columns(view.outputs),
-        output_states=tuple(view.states.slot(name) for name in view.outputs), rhs=continuous,
-        step=compile_function(step),
-        step_jacobian=compile_function(step_jacobian), a_pattern=a_pattern,
-        b_pattern=b_pattern,
-    )
+        mode=mode, states=view.states, inputs=inputs, outputs=_log_columns(view.outputs),
+        output_states=tuple(view.states.slot(n) for n in view.outputs), rhs=continuous,
+        step=compile_function(step), step_jacobian=compile_function(step_jacobian),
+        a_pattern=a_pattern, b_pattern=b_pattern)
+
+
+@lru_cache(maxsize=len(MODES))
+def build_ident_model(mode: str = "both") -> IdentModel:
+    """Build (once per process) and compile the identification model.
+
+    Parameters
+    ----------
+    mode : {"both", "torque"}
+        Outputs ``gamma_d`` and ``delta_sw``, or ``gamma_d`` only with ``delta_sw`` as an
+        input.
+
+    Returns
+    -------
+    IdentModel
+    """
+    expression = step_expression(mode)
+    return assemble_model(mode, "ident_step", expression, expression.u0, expression.u1,
+                          _log_columns(_VIEWS[mode].inputs))

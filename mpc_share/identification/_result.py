@@ -187,7 +187,10 @@ class IdentResult:
                                 "rank": ident.rank},
             "solver": {"status": self.solver["status"],
                        "iterations": self.solver["iterations"],
-                       "wall_s": self.solver["wall_s"]},
+                       "wall_s": self.solver["wall_s"],
+                       "method": self.solver.get("method", "oe"),
+                       **({"noise": self.solver["noise"]} if "noise" in self.solver
+                          else {})},
             "data": self.data,
             "vehicle": self.vehicle,
             "warnings": [w.to_dict() for w in self.warnings],

@@ -131,10 +131,14 @@ class MultipleShooting:
         Indices (in :data:`MODEL_PARAMS` order) of the parameters to estimate.
     fixed_values : array
         Values of all of :data:`MODEL_PARAMS` (the fixed ones and the default start).
+    output_weight : array, optional
+        Weight of each output's residual, 1/output unit (default: 1/its spread over the
+        data).
     """
 
     def __init__(self, model: IdentModel, segments: list[Segment], vehicle: np.ndarray,
-                 dt: float, free: list[int], fixed_values: np.ndarray) -> None:
+                 dt: float, free: list[int], fixed_values: np.ndarray,
+                 output_weight: np.ndarray | None = None) -> None:
         self.model, self.segments, self.vehicle, self.dt = model, segments, vehicle, dt
         self.free, self.fixed_values = free, fixed_values
         nx = model.nx
@@ -153,7 +157,8 @@ class MultipleShooting:
         for name, value in zip(model.outputs, spread, strict=True):
             if not value > 0:
                 raise LogError(f"{name} is constant over the identification range")
-        self.output_weight = 1.0 / spread
+        self.output_weight = (1.0 / spread if output_weight is None
+                              else np.asarray(output_weight, dtype=float))
         self.z_scale = self._state_scale(segments, spread)
         self.p_scale = PARAM_SCALE[free]
 

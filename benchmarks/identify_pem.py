@@ -1,0 +1,179 @@
+"""Output error against prediction error on closed-loop logs with motor noise.
+
+Every seed simulates one drive of `meander` to P3 (40–90 km/h, sensor noise 1 % of each
+signal's RMS, motor noise 1 N·m by default) for one of the paper's drivers (S1..S5 and
+paper:default), and identifies it on P1→P2 twice with default options: ``method="oe"``
+and ``method="pem"``. The motor noise is the driver's own torque noise: it moves the car,
+so the logged visual angles respond to it a moment later (a closed loop), which output
+error treats as output noise. Per method and parameter it reports the bias (mean error:
+relative, tau_p in ms), the RMS error, the 95 % CI coverage (the truth inside the
+reported interval; for tau_p the delay the data carry) and the median identify time.
+
+    python benchmarks/identify_pem.py                    # 10 seeds per driver
+    python benchmarks/identify_pem.py --seeds 2          # quicker look
+    python benchmarks/identify_pem.py --seeds 4 --motor-noise 0.5
+
+Writes ``results/identify_pem.json`` (every run) and ``results/identify_pem.md``; other
+than default options add ``_partial`` to the names.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from mpc_share.identification import identify, resolve_range
+from mpc_share.params import DriverParams, load_driver, load_vehicle
+from mpc_share.road import load_track
+from mpc_share.sim import simulate
+
+RESULTS = Path(__file__).parent / "results"
+NAMES = tuple(DriverParams.names())
+DRIVERS = ("S1", "S2", "S3", "S4", "S5", "default")
+METHODS = ("oe", "pem")
+SENSOR_NOISE = 0.01  # fraction of each signal's RMS
+# The simulator evaluates the Padé delay at max(tau_p, 1 ms) and holds the visual angles
+# over its 1 ms step (0.5 ms on average): the delay its logs carry, s.
+SIM_DELAY_FLOOR, SIM_HOLD_DELAY = 1e-3, 0.5e-3
+
+
+def speed_profile(t):
+    """40–90 km/h with a 40 s period, m/s (as in identify_accuracy)."""
+    return (65.0 + 25.0 * np.sin(2.0 * np.pi * np.asarray(t) / 40.0)) / 3.6
+
+
+def truth_in_ci(name: str, truth: DriverParams) -> float:
+    """The value a correct interval contains (tau_p: the delay the data carry)."""
+    value = getattr(truth, name)
+    return max(value, SIM_DELAY_FLOOR) + SIM_HOLD_DELAY if name == "tau_p" else value
+
+
+def run(driver: str, seed: int, motor_noise: float) -> list[dict]:
+    """One drive, identified by each method."""
+    track, vehicle = load_track("meander"), load_vehicle()
+    truth = load_driver(f"paper:{driver}")
+    log = simulate(track, vehicle, truth, speed_profile, s_start=0.0,
+                   s_end=track.marker("P3") + 10.0, motor_noise=motor_noise,
+                   measurement_noise=SENSOR_NOISE, seed=7000 + seed).log
+    ranges = {"ident_range": resolve_range("P1:P2", log, track),
+              "valid_range": resolve_range("P2:P3", log, track)}
+    records = []
+    for method in METHODS:
+        result = identify(log, vehicle, method=method, **ranges)
+        params = {}
+        for name in NAMES:
+            est, true = result.params[name], getattr(truth, name)
+            ci = est.ci95
+            params[name] = {
+                "value": est.value, "true": true, "std": est.std,
+                "error": est.value - true if name == "tau_p" else (est.value - true) / true,
+                "covered": None if ci is None else bool(
+                    ci[0] <= truth_in_ci(name, truth) <= ci[1])}
+        records.append({"driver": driver, "seed": seed, "method": method,
+                        "wall_s": result.solver["wall_s"], "success": result.solver["success"],
+                        "noise": result.solver.get("noise"), "params": params})
+    return records
+
+
+def summarise(runs: list[dict]) -> dict:
+    """Per method: bias, RMS error and coverage per parameter, overall coverage, time."""
+    out = {}
+    for method in METHODS:
+        chosen = [r for r in runs if r["method"] == method]
+        per = {}
+        for name in NAMES:
+            errors = np.array([r["params"][name]["error"] for r in chosen])
+            cover = [r["params"][name]["covered"] for r in chosen
+                     if r["params"][name]["covered"] is not None]
+            per[name] = {"bias": float(errors.mean()),
+                         "rms": float(np.sqrt(np.mean(errors ** 2))),
+                         "coverage": float(np.mean(cover)) if cover else None,
+                         "without_ci": len(chosen) - len(cover)}
+        every = [r["params"][n]["covered"] for r in chosen for n in NAMES
+                 if r["params"][n]["covered"] is not None]
+        out[method] = {"runs": len(chosen), "params": per,
+                       "coverage": float(np.mean(every)) if every else None,
+                       "median_wall_s": float(np.median([r["wall_s"] for r in chosen])),
+                       "failed": sum(not r["success"] for r in chosen)}
+    return out
+
+
+def _cell(name: str, value: float) -> str:
+    return f"{1e3 * value:+.1f} ms" if name == "tau_p" else f"{100 * value:+.1f} %"
+
+
+def markdown(report: dict) -> str:
+    setup = report["setup"]
+    lines = [
+        "# Output error (OE) against prediction error (PEM) on closed-loop logs",
+        "",
+        f"`{setup['command']}` — {setup['seeds']} seeds per driver on `meander`, drivers "
+        "paper:S1..S5 and paper:default, identification P1→P2, 40–90 km/h, motor noise "
+        f"{setup['motor_noise']} N·m (closed loop: the car, and so the logged visual angles, "
+        f"respond to it), white sensor noise {100 * SENSOR_NOISE:g} % of each signal's RMS; "
+        "default options but `method`.",
+        "",
+        "Bias: mean error over the runs (relative; tau_p absolute). RMS: root-mean-square "
+        "error. Coverage: share of the runs whose reported 95 % interval contains the truth.",
+        "",
+        "| parameter | OE bias | OE RMS | OE coverage | PEM bias | PEM RMS | PEM coverage |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    summary = report["summary"]
+    for name in NAMES:
+        cells = []
+        for method in METHODS:
+            p = summary[method]["params"][name]
+            coverage = "–" if p["coverage"] is None else f"{p['coverage']:.2f}"
+            cells += [_cell(name, p["bias"]), _cell(name, p["rms"]).lstrip("+"), coverage]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    lines.append("| **all** | | | **{:.2f}** | | | **{:.2f}** |".format(
+        summary["oe"]["coverage"], summary["pem"]["coverage"]))
+    lines += ["", "| method | runs | not converged | median identify time |", "|---|---|---|---|"]
+    for method in METHODS:
+        s = summary[method]
+        lines.append(f"| {method} | {s['runs']} | {s['failed']} | {s['median_wall_s']:.1f} s |")
+    lines += ["", f"Total wall time {report['wall_s'] / 60:.1f} min.", ""]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, default=10, help="seeds per driver (default 10)")
+    parser.add_argument("--motor-noise", type=float, default=1.0,
+                        help="motor noise, N·m (default 1)")
+    args = parser.parse_args(argv)
+    if args.seeds < 1:
+        parser.error("--seeds must be at least 1")
+    wall0 = time.perf_counter()
+    runs = []
+    for seed in range(args.seeds):
+        for driver in DRIVERS:
+            records = run(driver, seed, args.motor_noise)
+            runs += records
+            print(f"seed {seed} {driver}: " + "; ".join(
+                f"{r['method']} " + " ".join(
+                    f"{n} {_cell(n, r['params'][n]['error'])}" for n in NAMES)
+                for r in records), flush=True)
+    command = "python benchmarks/identify_pem.py" + (
+        f" --seeds {args.seeds}" if args.seeds != 10 else "") + (
+        f" --motor-noise {args.motor_noise:g}" if args.motor_noise != 1.0 else "")
+    report = {"setup": {"seeds": args.seeds, "motor_noise": args.motor_noise,
+                        "command": command, "drivers": DRIVERS},
+              "summary": summarise(runs), "runs": runs,
+              "wall_s": time.perf_counter() - wall0}
+    partial = args.seeds != 10 or args.motor_noise != 1.0
+    stem = "identify_pem" + ("_partial" if partial else "")
+    RESULTS.mkdir(exist_ok=True)
+    (RESULTS / f"{stem}.json").write_text(json.dumps(report, indent=1))
+    (RESULTS / f"{stem}.md").write_text(markdown(report))
+    print(markdown(report))
+    return report
+
+
+if __name__ == "__main__":
+    main()
