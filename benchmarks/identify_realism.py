@@ -415,7 +415,29 @@ def run_one(case: Case, drive: Drive, vehicle) -> dict[str, Any]:
         "fit_valid": {o: m["fit_percent"] for o, m in result.fit["validation"].items()},
         "fit_ident": {o: m["fit_percent"] for o, m in result.fit["identification"].items()},
         "solver": {k: result.solver[k] for k in ("status", "iterations", "success")},
+        "sensor_check": (None if result.sensor_check is None
+                         else result.sensor_check.to_dict()),
+        "sensor_error": sensor_error(record["applied"], result.sensor_check),
     }
+
+
+def sensor_error(applied: dict[str, Any], check) -> dict[str, float] | None:
+    """What the sensor check got wrong of the defect it is for: the torque lag (s,
+    absolute), the torque offset and the column friction (relative); ``None`` when the
+    case has none of them."""
+    out: dict[str, float] = {}
+    lag = applied.get("applied_s", applied.get("delay_s"))
+    offset = (applied.get("offset") if applied.get("column") == "gamma_d"
+              else applied.get("offsets", {}).get("gamma_d"))
+    friction = applied.get("friction_Nm")
+    found = check.to_dict() if check is not None else None
+    if lag is not None:
+        out["lag_s"] = (found["lag_s"] - lag) if found else math.inf
+    if offset is not None:
+        out["offset"] = (found["offset_nm"] - offset) / offset if found else math.inf
+    if friction is not None:
+        out["friction"] = (found["friction_nm"] - friction) / friction if found else math.inf
+    return out or None
 
 
 def _short(run: dict[str, Any]) -> str:
@@ -470,7 +492,20 @@ def summarise(case: Case, runs: list[dict[str, Any]]) -> dict[str, Any]:
                              for o in ok[0]["fit_valid"]},
         "solver_failures": sum(not r["solver"]["success"] for r in ok),
     })
+    checked = [r["sensor_error"] for r in ok if r.get("sensor_error")]
+    if checked:
+        summary["sensor_check_worst"] = {
+            key: max(abs(c[key]) for c in checked) for key in checked[0]}
     return summary
+
+
+def _sensor_cell(summary: dict[str, Any]) -> str:
+    worst = summary.get("sensor_check_worst")
+    if not worst:
+        return "–"
+    labels = {"lag_s": lambda v: f"lag {1e3 * v:.1f} ms", "offset": lambda v: f"offset "
+              f"{100 * v:.0f} %", "friction": lambda v: f"friction {100 * v:.0f} %"}
+    return ", ".join(labels[k](v) for k, v in worst.items())
 
 
 def markdown(report: dict[str, Any]) -> str:
@@ -489,16 +524,18 @@ def markdown(report: dict[str, Any]) -> str:
         "brackets: estimates reported without a CI); *warned* — runs with at least one "
         "warning; *confident wrong* — estimates more than 20 % off (tau_p 15 ms) with the "
         "truth outside the CI and no warning naming the parameter; *fit* — median "
-        "validation NRMSE fit of delta_sw / gamma_d; *time* — median identify wall time.",
+        "validation NRMSE fit of delta_sw / gamma_d; *time* — median identify wall time; "
+        "*sensor check* — worst error of the torque-channel check on the defect it "
+        "measures (lag absolute, offset and friction relative).",
         "",
         "| case | defect | runs | refused | worst error | worst tau_p | coverage | warned "
-        "| confident wrong | fit δ / Γ | time |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| confident wrong | fit δ / Γ | time | sensor check |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name, s in report["summary"].items():
         if not s["identified"]:
             lines.append(f"| {name} | {s['description']} | {s['runs']} | {s['refused']} | – "
-                         "| – | – | – | – | – | – |")
+                         "| – | – | – | – | – | – | – |")
             continue
         w = s["worst_error"]
         wrong = s["confident_wrong"]
@@ -516,7 +553,7 @@ def markdown(report: dict[str, Any]) -> str:
             f"{1e3 * s['worst_tau_p_error_s']:.1f} ms | {s['coverage']:.2f} "
             f"({s['estimates_without_ci']}) | {s['runs_with_warning']} | {wrong_text} | "
             f"{fit.get('delta_sw', float('nan')):.1f} / {fit.get('gamma_d', float('nan')):.1f}"
-            f" % | {s['median_identify_wall_s']:.1f} s |")
+            f" % | {s['median_identify_wall_s']:.1f} s | {_sensor_cell(s)} |")
     refusals = [(n, s["refusal_messages"]) for n, s in report["summary"].items()
                 if s["refusal_messages"]]
     if refusals:

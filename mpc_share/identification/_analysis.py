@@ -21,6 +21,7 @@ from mpc_share.identification._shooting import MultipleShooting, Segment
 from mpc_share.identification._statistics import (
     Identifiability,
     analyse_identifiability,
+    fixed_b_critical,
     gauss_newton_variance,
     information,
     score_covariance,
@@ -159,6 +160,7 @@ def _uncertainty(sens_all, resid_all, estimate, interior, bounded, q, lower, low
     undetermined = ({n for group in identifiability.groups for n in group}
                     | {n for group in full.groups for n in group if n in NUISANCE})
 
+    critical = fixed_b_critical(resid_all)  # instead of 1.96 (see _statistics)
     estimates: dict[str, ParamEstimate] = {}
     for i, name in enumerate(MODEL_PARAMS):
         value = float(estimate[i])
@@ -172,8 +174,8 @@ def _uncertainty(sens_all, resid_all, estimate, interior, bounded, q, lower, low
             j = interior.index(i)
             std = float(np.sqrt(max(cov[j, j], 0.0))) * PARAM_SCALE[i]
             std_gn = float(np.sqrt(max(cov_gn[j, j], 0.0))) * PARAM_SCALE[i]
-            ci = (max(value - Z95 * std, float(lower[i])),
-                  min(value + Z95 * std, float(upper[i])))
+            ci = (max(value - critical * std, float(lower[i])),
+                  min(value + critical * std, float(upper[i])))
             estimates[name] = ParamEstimate(value, std, ci, False, False, std_gn)
             continue
         # At a bound: the marginal std with this parameter alone released, one-sided CI.
@@ -184,10 +186,10 @@ def _uncertainty(sens_all, resid_all, estimate, interior, bounded, q, lower, low
         at_lower = estimate[i] <= lower_int[i] + BOUND_TOL * (upper[i] - lower_int[i])
         if at_lower:
             value = float(lower[i]) if lower[i] < lower_int[i] else float(lower_int[i])
-            ci = (value, min(value + Z95 * std, float(upper[i])))
+            ci = (value, min(value + critical * std, float(upper[i])))
         else:
             value = float(upper[i])
-            ci = (max(value - Z95 * std, float(lower[i])), value)
+            ci = (max(value - critical * std, float(lower[i])), value)
         s2 = gauss_newton_variance(resid_all, q)
         estimates[name] = ParamEstimate(value, std, ci, False, True,
                                         float(np.sqrt(max(s2 * inv_b[-1, -1], 0.0)))

@@ -13,6 +13,12 @@ entry per output) and sensitivities ``G_k = ∂ŷ_k/∂θ`` (weighted the same w
   with a flat-top lag window whose width follows the empirical rule of Politis (2003):
   the first lag after which the residual autocorrelations stay insignificant.
 
+The 95 % intervals use the *fixed-b* critical value of HAC inference (Kiefer & Vogelsang
+2005) instead of 1.96: with a lag window that spans a noticeable share ``b`` of the data
+(here often a few per cent: the residuals of a closed-loop log stay correlated for over a
+second), the estimated score variance is itself uncertain and the normal quantile gives
+intervals that are too narrow; the fixed-b quantile accounts for that.
+
 Identifiability is read from the information of the driver parameters in relative units
 (``∂ŷ/∂ln p``) after the initial states are eliminated (Schur complement): directions
 with a (numerically) zero eigenvalue, or along which the data leave a relative standard
@@ -37,6 +43,7 @@ __all__ = [
     "gauss_newton_variance",
     "analyse_identifiability",
     "effective_fraction",
+    "fixed_b_critical",
 ]
 
 # A combination of parameters whose relative standard deviation exceeds this (i.e. a 95 %
@@ -255,3 +262,23 @@ def effective_fraction(residual: np.ndarray) -> float:
     stop = np.flatnonzero(rho <= 0.0)
     total = float(np.sum(rho[:stop[0]] if stop.size else rho))
     return 1.0 / max(1.0 + 2.0 * total, 1.0)
+
+
+# Kiefer & Vogelsang (2005), Econometric Theory 21(6): the 97.5 % quantile of the fixed-b
+# limit of a HAC t-statistic with the Bartlett kernel, cv(b) = Σ a_i·b^i for b ≤ 1.
+_FIXED_B_BARTLETT = (1.959963984540054, 2.9694, 0.4160, -0.5324)
+
+
+def fixed_b_critical(residuals: Sequence[np.ndarray]) -> float:
+    """Two-sided 95 % critical value of a Wald interval whose variance comes from
+    :func:`score_covariance` on ``residuals`` (module docstring).
+
+    The flat-top window of half-width ``m`` weighs lags up to ``2m``; its sum of weights,
+    ``3m``, is the bandwidth of the Bartlett window of equal weight, and
+    ``b = 3m / n`` with ``n`` the samples of the longest segment (the lags never cross
+    segments).
+    """
+    m = lag_window_width(residuals)
+    n = max(r.shape[0] for r in residuals)
+    b = min(3.0 * m / max(n, 1), 1.0)
+    return float(sum(a * b ** i for i, a in enumerate(_FIXED_B_BARTLETT)))
