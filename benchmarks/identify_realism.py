@@ -560,8 +560,37 @@ def markdown(report: dict[str, Any]) -> str:
         lines += ["", "Refusals (the first message of each case):", ""]
         for name, messages in refusals:
             lines.append(f"* {name}, {len(messages)} run(s): `{messages[0]}`")
+    versus = versus_clean(report)
+    if versus:
+        lines += ["", "Dropouts against the clean log of the same seed (the same drive "
+                  "and noise): largest difference of an estimate over the seeds and "
+                  "parameters (relative; tau_p absolute).", ""]
+        for name, (rel, tau, count) in versus.items():
+            lines.append(f"* {name}: {100 * rel:.2f} % (tau_p {1e3 * tau:.2f} ms) over "
+                         f"{count} seeds")
     lines += ["", f"Total wall time {report['wall_s'] / 60:.1f} min.", ""]
     return "\n".join(lines)
+
+
+def versus_clean(report: dict[str, Any]) -> dict[str, tuple[float, float, int]]:
+    """Per dropout case: the largest relative difference of an estimate (tau_p apart)
+    from the clean log's, the largest tau_p difference (s), and the seeds compared."""
+    clean = {r["seed"]: r for r in report["runs"].get("clean", []) if r["status"] == "ok"}
+    out = {}
+    for name, runs in report["runs"].items():
+        if not name.startswith("dropouts"):
+            continue
+        pairs = [(r, clean[r["seed"]]) for r in runs
+                 if r["status"] == "ok" and r["seed"] in clean]
+        if not pairs:
+            continue
+        rel = max(abs(r["params"][n]["value"] - c["params"][n]["value"])
+                  / abs(c["params"][n]["value"]) for r, c in pairs for n in NAMES
+                  if n != "tau_p")
+        tau = max(abs(r["params"]["tau_p"]["value"] - c["params"]["tau_p"]["value"])
+                  for r, c in pairs)
+        out[name] = (rel, tau, len(pairs))
+    return out
 
 
 def _jsonable(value: Any) -> Any:

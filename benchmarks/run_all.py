@@ -218,7 +218,7 @@ CHECKS = (
     *(Check(f"benchmarks/{name}.py", (f"benchmarks/{name}.py",), program="import")
       for name in ("sim_speed", "identify_accuracy", "identify_speed", "batch_identify",
                    "assist_comparison", "mpc_step_timing", "mpc_timing", "run_all",
-                   "identify_realism")),
+                   "identify_realism", "identify_pem")),
 )
 # Commands quoted for installation or as a folder name, not run by the checks.
 NOT_CHECKED = ("pip install", "pytest", "make")
