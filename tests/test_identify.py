@@ -314,6 +314,7 @@ def _broken(log, kind):
     ("ok", ["--fix", "Kr"], "NAME=VALUE"),
     ("ok", ["--bounds", "Kp=5:1"], "LO must be below HI"),
     ("ok", ["--outputs", "angle"], "both or torque"),
+    ("ok", ["--method", "ls"], "oe or pem"),
     ("ok", ["--init", "paper:S9"], "unknown driver"),
 ])
 def test_cli_bad_input_exits_2_with_one_line_and_no_output(capsys, tmp_path, varying_log,
