@@ -248,6 +248,7 @@ CHECKS = (
            ("mpc_timing.md", "mpc_timing.png")),
           ("identify_realism", ("--quick", "--cases", "clean,offset_gamma_d", "--tag",
                                 "smoke"), (), ("identify_realism_smoke.md",)),
+          ("identify_pem", ("--seeds", "1"), (), ("identify_pem.md",)),
       )),
     Check("benchmarks/run_all.py", ("benchmarks/run_all.py", "--list"),
           (r"mpc_timing\s+~", r"figure4"), program="script"),

@@ -250,7 +250,8 @@ def test_result_json_follows_spec_section_8(varying_result, tmp_path):
     ident = data["identifiability"]
     assert ident["rank_deficient"] is False and ident["unidentifiable"] == []
     assert ident["correlation"]["Kp"]["Kp"] == pytest.approx(1.0)
-    assert set(data["solver"]) == {"status", "iterations", "wall_s"}
+    assert set(data["solver"]) == {"status", "iterations", "wall_s", "method"}
+    assert data["solver"]["method"] == "oe"
     assert data["solver"]["status"] == "Solve_Succeeded"
     assert data["data"]["files"] == ["s2.csv"]
     assert data["data"]["rate_hz"] == pytest.approx(100.0)
@@ -313,6 +314,7 @@ def _broken(log, kind):
     ("ok", ["--fix", "Kr"], "NAME=VALUE"),
     ("ok", ["--bounds", "Kp=5:1"], "LO must be below HI"),
     ("ok", ["--outputs", "angle"], "both or torque"),
+    ("ok", ["--method", "ls"], "oe or pem"),
     ("ok", ["--init", "paper:S9"], "unknown driver"),
 ])
 def test_cli_bad_input_exits_2_with_one_line_and_no_output(capsys, tmp_path, varying_log,

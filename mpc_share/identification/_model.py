@@ -17,7 +17,10 @@ step is one 2-stage Radau IIA collocation step per sample (order 3, L-stable) wi
 inputs interpolated linearly between samples. The model is linear in its states for given
 inputs and parameters, so the stage equations are a linear system, solved symbolically
 block by block in its block-triangular form (lead-lag, Padé and neuromuscular–column
-blocks). The right-hand side is a view of the one driver–vehicle model
+blocks). The column's Coulomb friction is a torque held over each sample at the steering
+rate the sample ends with (implicit, backward-Euler friction: :func:`_implicit_friction`),
+a scalar equation solved inside the step. The right-hand side is a view of the one
+driver–vehicle model
 (:func:`mpc_share.dynamics.derivatives`); no equation is repeated here.
 
 The step and its Jacobian are compiled to native code once (:mod:`mpc_share._compiled`);
@@ -37,11 +40,12 @@ from mpc_share._compiled import compile_function
 from mpc_share.dynamics._driver import DRIVER_STATES
 from mpc_share.dynamics._model import ModelView, derivatives
 from mpc_share.dynamics._signals import SignalLayout
-from mpc_share.dynamics._vehicle import column_friction, unpack
+from mpc_share.dynamics._vehicle import unpack
 from mpc_share.params import DRIVER_PARAMETERS, DriverParams, VehicleParams
 
 __all__ = ["MODES", "THREADS_VARIABLE", "NUISANCE", "MODEL_PARAMS", "PARAM_SCALE", "IdentModel",
-           "build_ident_model", "model_params", "solver_threads", "AUTO_OFFSETS"]
+           "StepExpression", "assemble_model", "build_ident_model", "model_params",
+           "solver_threads", "step_expression", "AUTO_OFFSETS"]
 
 THREADS_VARIABLE = "MPC_SHARE_THREADS"
 
@@ -241,13 +245,16 @@ def _log_columns(names: tuple[str, ...]) -> SignalLayout:
     return SignalLayout(_LOG_COLUMN.get(name, name) for name in names)
 
 
-def _rhs(view: ModelView, z, u, p, p_v, z_lin):
+def _rhs(view: ModelView, z, u, p, p_v, friction_torque):
     """The right-hand side of ``view`` on logged signals.
 
     The model's ``gamma_d`` (and ``delta``) states and the visual-angle inputs are in the
     log's frame, each off by its constant sensor offset: the true signals the model's
     equations take are the logged ones minus the offsets. Keeping the states in the log's
-    frame keeps the fit residuals linear in the nodes.
+    frame keeps the fit residuals linear in the nodes. ``friction_torque`` (N·m, opposing
+    a positive steering rate) is the column friction over the sample (see
+    :func:`_implicit_friction`), a torque on the wheel: the column and the driver's
+    torque feedback take it with the assist torque. The ``"torque"`` view ignores it.
     """
     named = MODEL_PARAMS.unpack(p)
     logged = view.states.unpack(z) | view.inputs.unpack(u)
@@ -255,17 +262,50 @@ def _rhs(view: ModelView, z, u, p, p_v, z_lin):
             for name, value in logged.items()}
     speed = true.pop("v")
     if "delta_dot" in view.states:
-        # Friction linearised about the steering rate at the start of the sample (z_lin):
-        # the stage equations stay linear (a linearly implicit step), stable however steep
-        # the friction law; the continuous right-hand side uses z_lin = z and is exact.
-        rate0 = view.states.unpack(z_lin)["delta_dot"]
-        eps = named["friction_eps"]
-        slope = (1 - ca.tanh(rate0 / eps) ** 2) / eps
-        true["gamma_friction"] = (column_friction(rate0, named["friction"], eps)
-                                  + named["friction"] * slope * (true["delta_dot"] - rate0))
+        # Friction is a torque on the wheel like the assist's: it brakes the column, and
+        # the driver's reflex feels it as it feels the aligning and assist torques.
+        true["gamma_a"] = true["gamma_a"] - friction_torque
     driver = {name: named[name] for name in DriverParams.names()}
     dot, _ = derivatives(view.states, true, unpack(p_v), driver, speed)
     return view.states.pack(dot)
+
+
+# Bisection steps, then Newton steps, of the scalar friction equation of one sample: the
+# bisection brackets the root to 2·F·2⁻²⁰; the Newton steps make it exact to rounding and
+# give its derivatives those of the implicit function (bisection's are zero).
+_FRICTION_BISECTIONS = 20
+_FRICTION_NEWTON = 2
+
+
+def _implicit_friction(free_rate, rate_per_torque, level, eps):
+    """The column friction torque held over a sample, at the steering rate it leaves.
+
+    Coulomb friction ``F·tanh(δ'/ε)`` with ``ε`` far below the change of the steering
+    rate over one sample is stiff and switches within the sample; evaluated at (or
+    linearised about) the rate at the start of the sample it keeps pushing after the
+    wheel has stopped or reversed, and biases every driver parameter. Implicit
+    (backward-Euler) friction is the stable treatment of Coulomb friction in time
+    stepping: the torque ``τ`` held over the sample solves ``τ = F·tanh(δ'_end(τ)/ε)``,
+    where ``δ'_end = free_rate + rate_per_torque·τ`` is the rate at the end of the sample
+    (exactly affine in ``τ``: the step is linear in its states and in the torque). The
+    wheel then sticks while the net torque stays below ``F`` and slides against ``F``
+    otherwise. ``rate_per_torque < 0``, so ``τ − F·tanh(δ'_end/ε)`` increases strictly and
+    has one root in ``[−F, F]``.
+    """
+    def excess(tau):
+        return tau - level * ca.tanh((free_rate + rate_per_torque * tau) / eps)
+
+    lo, hi = -level, level
+    for _ in range(_FRICTION_BISECTIONS):
+        mid = 0.5 * (lo + hi)
+        above = excess(mid) > 0
+        lo, hi = ca.if_else(above, lo, mid), ca.if_else(above, mid, hi)
+    tau = 0.5 * (lo + hi)
+    for _ in range(_FRICTION_NEWTON):
+        slope = 1 - level * rate_per_torque / eps * (
+            1 - ca.tanh((free_rate + rate_per_torque * tau) / eps) ** 2)
+        tau = tau - excess(tau) / slope
+    return tau
 
 
 def _block_triangular_solve(matrix: ca.SX, rhs: ca.SX) -> ca.SX:
@@ -296,6 +336,92 @@ def _block_triangular_solve(matrix: ca.SX, rhs: ca.SX) -> ca.SX:
     return x
 
 
+@dataclass(frozen=True)
+class StepExpression:
+    """The symbolic step of a view: ``z_next(z, u0, u1, p_d, p_v, dt)`` (CasADi SX)."""
+
+    z: ca.SX
+    u0: ca.SX
+    u1: ca.SX
+    p_d: ca.SX
+    p_v: ca.SX
+    dt: ca.SX
+    z_next: ca.SX
+
+
+def step_expression(mode: str) -> StepExpression:
+    """The symbolic Radau step of the ``mode`` view (module docstring), not compiled."""
+    if mode not in _VIEWS:
+        raise ValueError(f"identification outputs must be one of {', '.join(MODES)}, "
+                         f"got {mode!r}")
+    view = _VIEWS[mode]
+    nx, n_stages = len(view.states), len(_RADAU_C)
+    z = view.states.sym("z")
+    u0 = view.inputs.sym("u0")
+    u1 = view.inputs.sym("u1")
+    p_d = MODEL_PARAMS.sym("p")
+    p_v = ca.SX.sym("p_v", _N_VEHICLE)
+    dt = ca.SX.sym("dt")
+    tau = ca.SX.sym("tau")  # the column friction torque held over the sample, N·m
+    # Collocation: slopes K_i = f(z + dt·Σ_j A_ij K_j, u(t + c_i·dt), τ), linear in K and τ.
+    slopes = ca.SX.sym("K", nx, n_stages)
+    residual = []
+    for i in range(n_stages):
+        stage_state = z + dt * ca.mtimes(slopes, ca.DM(_RADAU_A[i]))
+        stage_input = (1 - _RADAU_C[i]) * u0 + _RADAU_C[i] * u1
+        residual.append(slopes[:, i] - _rhs(view, stage_state, stage_input, p_d, p_v, tau))
+    residual = ca.vertcat(*residual)
+    unknowns = ca.vec(slopes)
+    matrix = ca.jacobian(residual, unknowns)
+    offset = ca.substitute(residual, ca.vertcat(unknowns, tau),
+                           ca.DM.zeros(unknowns.numel() + 1))
+    # Two right-hand sides: the step without friction and its response to a unit torque.
+    both = _block_triangular_solve(matrix, -ca.horzcat(offset, ca.jacobian(residual, tau)))
+    weights = ca.DM(_RADAU_A[-1])
+    free_next = z + dt * ca.mtimes(ca.reshape(both[:, 0], nx, n_stages), weights)
+    per_torque = dt * ca.mtimes(ca.reshape(both[:, 1], nx, n_stages), weights)
+    if "delta_dot" in view.states:
+        rate = view.states.slot("delta_dot")
+        named = MODEL_PARAMS.unpack(p_d)
+        held = _implicit_friction(free_next[rate], per_torque[rate], named["friction"],
+                                  named["friction_eps"])
+        z_next = free_next + per_torque * held
+    else:
+        z_next = free_next
+    return StepExpression(z, u0, u1, p_d, p_v, dt, z_next)
+
+
+def assemble_model(mode: str, name: str, expression: StepExpression, u0: ca.SX, u1: ca.SX,
+                   inputs: SignalLayout) -> IdentModel:
+    """An :class:`IdentModel` of the ``mode`` view whose step is ``expression.z_next``
+    with the inputs ``u0``, ``u1`` (laid out as ``inputs``), compiled."""
+    view = _VIEWS[mode]
+    e = expression
+    jac_z = ca.jacobian(e.z_next, e.z)
+    jac_p = ca.jacobian(e.z_next, e.p_d)
+    a_pattern = np.array(ca.DM(jac_z.sparsity(), 1)) != 0
+    b_pattern = np.array(ca.DM(jac_p.sparsity(), 1)) != 0
+    names_in = ["z", "u0", "u1", "p_d", "p_v", "dt"]
+    args = [e.z, u0, u1, e.p_d, e.p_v, e.dt]
+    step = ca.Function(f"{name}_{mode}", args, [e.z_next], names_in, ["z_next"])
+    step_jacobian = ca.Function(
+        f"{name}_jac_{mode}", args, [e.z_next, ca.densify(jac_z), ca.densify(jac_p)],
+        names_in, ["z_next", "A", "B"])
+    # The continuous model of the driver alone (no offsets, no friction).
+    z, u = view.states.sym("z"), view.inputs.sym("u")
+    driver_only = ca.SX.sym("p_d", _N_DRIVER)
+    full = ca.vertcat(driver_only, ca.DM(_NO_NUISANCE))
+    p_v = ca.SX.sym("p_v", _N_VEHICLE)
+    continuous = ca.Function(f"ident_rhs_{mode}", [z, u, driver_only, p_v],
+                             [_rhs(view, z, u, full, p_v, 0.0)], ["z", "u", "p_d", "p_v"],
+                             ["z_dot"])
+    return IdentModel(
+        mode=mode, states=view.states, inputs=inputs, outputs=_log_columns(view.outputs),
+        output_states=tuple(view.states.slot(n) for n in view.outputs), rhs=continuous,
+        step=compile_function(step), step_jacobian=compile_function(step_jacobian),
+        a_pattern=a_pattern, b_pattern=b_pattern)
+
+
 @lru_cache(maxsize=len(MODES))
 def build_ident_model(mode: str = "both") -> IdentModel:
     """Build (once per process) and compile the identification model.
@@ -310,54 +436,6 @@ def build_ident_model(mode: str = "both") -> IdentModel:
     -------
     IdentModel
     """
-    if mode not in _VIEWS:
-        raise ValueError(f"identification outputs must be one of {', '.join(MODES)}, "
-                         f"got {mode!r}")
-    view = _VIEWS[mode]
-
-    def rhs(z, u, p, p_v, z_lin):
-        return _rhs(view, z, u, p, p_v, z_lin)
-
-    nx, n_stages = len(view.states), len(_RADAU_C)
-    z = view.states.sym("z")
-    u0 = view.inputs.sym("u0")
-    u1 = view.inputs.sym("u1")
-    p_d = MODEL_PARAMS.sym("p")
-    p_v = ca.SX.sym("p_v", _N_VEHICLE)
-    dt = ca.SX.sym("dt")
-    # Collocation: slopes K_i = f(z + dt·Σ_j A_ij K_j, u(t + c_i·dt)), linear in K.
-    slopes = ca.SX.sym("K", nx, n_stages)
-    residual = []
-    for i in range(n_stages):
-        stage_state = z + dt * ca.mtimes(slopes, ca.DM(_RADAU_A[i]))
-        stage_input = (1 - _RADAU_C[i]) * u0 + _RADAU_C[i] * u1
-        residual.append(slopes[:, i] - rhs(stage_state, stage_input, p_d, p_v, z))
-    residual = ca.vertcat(*residual)
-    unknowns = ca.vec(slopes)
-    matrix = ca.jacobian(residual, unknowns)
-    offset = ca.substitute(residual, unknowns, ca.DM.zeros(unknowns.shape))
-    solved = ca.reshape(_block_triangular_solve(matrix, -offset), nx, n_stages)
-    z_next = z + dt * ca.mtimes(solved, ca.DM(_RADAU_A[-1]))
-    jac_z = ca.jacobian(z_next, z)
-    jac_p = ca.jacobian(z_next, p_d)
-    a_pattern = np.array(ca.DM(jac_z.sparsity(), 1)) != 0
-    b_pattern = np.array(ca.DM(jac_p.sparsity(), 1)) != 0
-    names_in = ["z", "u0", "u1", "p_d", "p_v", "dt"]
-    step = ca.Function(f"ident_step_{mode}", [z, u0, u1, p_d, p_v, dt], [z_next],
-                       names_in, ["z_next"])
-    step_jacobian = ca.Function(
-        f"ident_step_jac_{mode}", [z, u0, u1, p_d, p_v, dt],
-        [z_next, ca.densify(jac_z), ca.densify(jac_p)], names_in, ["z_next", "A", "B"])
-    # The continuous model of the driver alone (no offsets, no friction).
-    driver_only = ca.SX.sym("p_d", _N_DRIVER)
-    full = ca.vertcat(driver_only, ca.DM(_NO_NUISANCE))
-    continuous = ca.Function(f"ident_rhs_{mode}", [z, u0, driver_only, p_v],
-                             [rhs(z, u0, full, p_v, z)], ["z", "u", "p_d", "p_v"], ["z_dot"])
-    return IdentModel(
-        mode=mode, states=view.states, inputs=_log_columns(view.inputs),
-        outputs=_log_columns(view.outputs),
-        output_states=tuple(view.states.slot(name) for name in view.outputs), rhs=continuous,
-        step=compile_function(step),
-        step_jacobian=compile_function(step_jacobian), a_pattern=a_pattern,
-        b_pattern=b_pattern,
-    )
+    expression = step_expression(mode)
+    return assemble_model(mode, "ident_step", expression, expression.u0, expression.u1,
+                          _log_columns(_VIEWS[mode].inputs))
