@@ -44,6 +44,13 @@ def cpu_model() -> str:
     return platform.processor() or platform.machine()
 
 
+def _settings(structure: str) -> MPCSettings:
+    """The default settings with ``structure``; the sparse QP runs on OSQP (DAQP, the
+    default solver, takes the condensed QP only)."""
+    return MPCSettings(structure=structure, qp_solver="osqp" if structure == "sparse"
+                       else MPCSettings().qp_solver)
+
+
 class TimedAssist:
     """Wraps a controller; records the wall time and the thread CPU time of every step, µs.
 
@@ -69,7 +76,7 @@ def time_variant(mode: str, structure: str, compiled: bool, s_end: float | None)
     """Closed-loop run of one variant; step and solve statistics in µs."""
     track = load_track("meander")
     vehicle, driver = load_vehicle(), load_driver("paper:S1")
-    settings = MPCSettings(structure=structure)
+    settings = _settings(structure)
     controller = SharedControlMPC(mode, track=track, vehicle=vehicle, driver=driver,
                                   settings=settings, compiled=compiled)
     timed = TimedAssist(controller)
@@ -97,7 +104,7 @@ def time_matrix_update(mode: str, structure: str, repeats: int = 40) -> float:
     track = load_track("meander")
     controller = SharedControlMPC(mode, track=track, vehicle=load_vehicle(),
                                   driver=load_driver("paper:S1"),
-                                  settings=MPCSettings(structure=structure))
+                                  settings=_settings(structure))
     controller.set_speed(15.0)  # sets OSQP up
     times = []
     for i in range(repeats):

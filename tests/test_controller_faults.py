@@ -159,27 +159,37 @@ def test_lasting_clock_jump_resynchronises(clean, controllers):
     assert max(diffs[30 + RECOVERY_STEPS:]) <= RECOVERY_TOLERANCE
 
 
-def test_refused_qp_update_is_reported_not_solved(clean, controllers, monkeypatch):
-    """OSQP refusing the vectors must give a fallback and qp_status = QP_ERROR, never the
-    previous problem solved again and reported as solved."""
-    tested, _ = controllers
-    tested.reset()
+class _Refusing:
+    """A solver object whose vector update is refused; everything else is the real one."""
+
+    def __init__(self, native, method: str, code: int) -> None:
+        self._native, self._method, self._code = native, method, code
+
+    def __getattr__(self, name):
+        if name == self._method:
+            return lambda *args, **kwargs: self._code
+        return getattr(self._native, name)
+
+
+@pytest.mark.parametrize("qp_solver", ["daqp", "osqp"])
+def test_refused_qp_update_is_reported_not_solved(clean, qp_solver, monkeypatch):
+    """The solver refusing the vectors must give a fallback and qp_status = QP_ERROR,
+    never the previous problem solved again and reported as solved."""
+    tested = SharedControlMPC("partner", track=ARC, vehicle=VEHICLE, driver=S4,
+                              settings=MPCSettings(qp_solver=qp_solver))
     for m in clean[:5]:
         good = tested.solve(m["t"], m)
     assert good.qp_status == SOLVED
-    native = tested._solver._solver
-
-    class Refusing:
-        def __getattr__(self, name):
-            return getattr(native, name)
-
-        def update_data_vec(self, **data):
-            return 1  # OSQP_DATA_VALIDATION_ERROR
-
-    monkeypatch.setattr(tested._solver, "_solver", Refusing())
+    backend = tested._solver
+    if qp_solver == "osqp":  # OSQP's extension object: OSQP_DATA_VALIDATION_ERROR
+        owner, attribute, method, code = backend.osqp, "_solver", "update_data_vec", 1
+    else:  # daqp.Model.update: a negative exit flag
+        owner, attribute, method, code = backend, "model", "update", -1
+    native = getattr(owner, attribute)
+    monkeypatch.setattr(owner, attribute, _Refusing(native, method, code))
     out = tested.solve(clean[5]["t"], clean[5])
     assert out.qp_status == QP_ERROR and out.fallback == FALLBACK["plan"]
-    monkeypatch.setattr(tested._solver, "_solver", native)
+    monkeypatch.setattr(owner, attribute, native)
     again = tested.solve(clean[6]["t"], clean[6])
     assert again.qp_status == SOLVED and again.fallback == FALLBACK["none"]
 

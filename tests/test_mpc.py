@@ -17,12 +17,14 @@ from mpc_share.experiments import distraction_scenario, run_scenario
 from mpc_share.mpc import (
     MEASUREMENTS,
     DriverStateEstimator,
+    DAQPOptions,
     MPCSettings,
     OSQPOptions,
     SharedControlMPC,
     build_assist,
 )
 from mpc_share.mpc._controller import FALLBACK, NO_QP, SOLVED, TrackPreview
+from mpc_share.mpc._solvers import QP_STATUS
 from mpc_share.mpc._formulation import block_map, block_starts, build_formulation, prediction_models
 from mpc_share.params import ParameterError, load_driver, load_vehicle
 from mpc_share.road import load_track
@@ -272,9 +274,11 @@ def test_fallback_on_nan_measurement(unassisted):
     assert extras["qp_status"] == NO_QP and extras["mpc_fallback"] == FALLBACK["zero"]
 
 
-def test_fallback_on_iteration_cap(unassisted):
-    # OSQP checks termination every 5 iterations
-    settings = MPCSettings(solver=OSQPOptions(max_iter=5))
+@pytest.mark.parametrize("qp_solver, cap", [("osqp", 5), ("daqp", 1)])
+def test_fallback_on_iteration_cap(unassisted, qp_solver, cap):
+    # OSQP checks termination every 5 iterations; DAQP's solves take 1–5 iterations here
+    settings = MPCSettings(qp_solver=qp_solver, solver=OSQPOptions(max_iter=5),
+                           daqp=DAQPOptions(iter_limit=cap))
     controller = SharedControlMPC("partner", track=ARC, vehicle=VEHICLE, driver=S4,
                                   settings=settings)
     outcomes = [controller.solve(m["t"], m) for m in measurement_sequence(unassisted,
@@ -287,7 +291,8 @@ def test_fallback_on_iteration_cap(unassisted):
         assert abs(out.gamma_a - previous) <= settings.rate_step + 1e-12
         if out.qp_status != SOLVED:
             assert out.fallback in (FALLBACK["plan"], FALLBACK["zero"])
-            assert out.qp_iter == 5
+            assert out.qp_status == QP_STATUS["iteration_cap"]
+            assert out.qp_iter == cap
         previous = out.gamma_a
 
 

@@ -1,5 +1,5 @@
 """Shared-control MPC: settings, QP formulation, driver-state estimator, the controller
-(:class:`SharedControlMPC`, OSQP lifecycle and fallback) and the assist modes."""
+(:class:`SharedControlMPC`, QP solver lifecycle and fallback; solvers: DAQP, OSQP) and the assist modes."""
 
 from __future__ import annotations
 
@@ -38,7 +38,9 @@ from mpc_share.mpc._prediction import (
 )
 from mpc_share.mpc._settings import (
     FAR_PREVIEWS,
+    QP_SOLVERS,
     STRUCTURES,
+    DAQPOptions,
     MPCSettings,
     OSQPOptions,
 )
@@ -46,6 +48,8 @@ from mpc_share.mpc._settings import (
 __all__ = [
     "MPCSettings",
     "OSQPOptions",
+    "DAQPOptions",
+    "QP_SOLVERS",
     "FAR_PREVIEWS",
     "STRUCTURES",
     "OSQP_INFTY",

@@ -1,12 +1,13 @@
 """The shared-control MPC as an assist for the simulator (docs/mpc.md, the ``Assist`` protocol).
 
 Lifecycle of :class:`SharedControlMPC`: the QP of :mod:`mpc_share.mpc._formulation` is set
-up in OSQP once; every step updates its vectors (measurements, previewed curvature and far
-angle), every speed change of more than ``speed_tolerance`` its matrix values (same
-pattern), then solves warm-started from the previous solution. (Shifting that solution by
-one step was measured to need about six times more iterations: over a steady bend the
-optimal multipliers are nearly the same from one step to the next but vary strongly
-along the horizon.)
+up in the solver ``settings.qp_solver`` names (:mod:`mpc_share.mpc._solvers`: DAQP by
+default, or OSQP) once; every step updates its vectors (measurements, previewed curvature
+and far angle), every speed change of more than ``speed_tolerance`` its matrix values
+(same pattern), then solves warm-started from the previous step (DAQP: its working set;
+OSQP: its last iterate. Shifting the previous solution by one step was measured to need
+about six times more OSQP iterations: over a steady bend the optimal multipliers are
+nearly the same from one step to the next but vary strongly along the horizon.)
 
 Faults never produce garbage. Every sample first passes one validation layer
 (:func:`check_sample`, limits in :data:`MEASUREMENT_LIMITS`, :data:`PREVIEW_LIMITS` and
@@ -17,8 +18,9 @@ reaches the estimator, the clock or the QP. A rejected sample, a QP vector or ma
 update that is refused, and a QP that is not solved to tolerance (iteration cap,
 infeasibility certificate, NaN) all lead to a fallback torque that respects the torque and
 rate limits — the next torque of the last good plan, else a rate-limited return to zero —
-and the step logs what happened: ``qp_status`` (:data:`NO_QP`, :data:`QP_ERROR` or OSQP's
-status) and ``mpc_fallback`` (:data:`FALLBACK`).
+and the step logs what happened: ``qp_status`` (:data:`NO_QP`, :data:`QP_ERROR` or the
+solver-neutral status of :data:`~mpc_share.mpc._solvers.QP_STATUS`: 1 solved, 7 iteration
+cap, …) and ``mpc_fallback`` (:data:`FALLBACK`).
 
 Because a rejected sample changes nothing but the applied torque, and the next accepted
 one is handled as if that sample had never come (the estimator integrates over the longer
@@ -34,13 +36,13 @@ from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
-import osqp
 
 from mpc_share._compiled import compile_function
 from mpc_share.dynamics._vehicle import linear_far_angle
 from mpc_share.mpc._estimator import MEASUREMENTS, DriverStateEstimator
 from mpc_share.mpc._formulation import OSQP_INFTY, QPFormulation, build_formulation
 from mpc_share.mpc._settings import MPCSettings
+from mpc_share.mpc._solvers import QP_STATUS, make_solver
 from mpc_share.params import DriverParams, VehicleParams
 from mpc_share.road._track import Track
 from mpc_share.sim._metrics import lane_half_margin
@@ -52,12 +54,13 @@ __all__ = ["FALLBACK", "NO_QP", "QP_ERROR", "MEASUREMENT_LIMITS", "PREVIEW_LIMIT
 
 # ``mpc_fallback`` codes in the log: the QP solution, the shifted previous plan, zero.
 FALLBACK = {"none": 0, "plan": 1, "zero": 2}
-# ``qp_status`` when no QP was solved: the sample was rejected (NO_QP), or OSQP refused a
-# vector, matrix or warm-start update (QP_ERROR); otherwise OSQP's status_val
-# (1 = solved, 2 = solved inaccurate, 7 = iteration cap, …).
+# ``qp_status`` when no QP was solved: the sample was rejected (NO_QP), or the QP data were
+# not finite or the solver refused a vector, matrix or warm-start update (QP_ERROR);
+# otherwise the solver-neutral status of the solve (QP_STATUS: 1 = solved, 2 = solved
+# inaccurate, 7 = iteration cap, …; OSQP's numbering, DAQP's exit flags mapped onto it).
 NO_QP = 0
 QP_ERROR = -1
-SOLVED = int(osqp.SolverStatus.OSQP_SOLVED)
+SOLVED = QP_STATUS["solved"]
 
 # Plausibility range of each measurement, SI units (inclusive). Wide enough for any car on
 # any road (a steering wheel turns at most about ±10 rad lock to lock, driver and
@@ -127,19 +130,6 @@ def osqp_settings(settings: MPCSettings) -> dict[str, float | int | bool]:
     ``settings.solver`` as ``osqp.OSQP.setup`` keywords (see
     :class:`~mpc_share.mpc.OSQPOptions`)."""
     return settings.solver.to_osqp()
-
-
-def _osqp_code(solver: osqp.OSQP, method: str, **data: np.ndarray | None) -> int:
-    """Call an update of OSQP's extension object and return its error code (0: accepted).
-
-    The ``OSQP.update`` wrapper drops the code, so that a refused update would go unseen.
-    """
-    native = getattr(solver, "_solver", None)
-    if native is None:  # pragma: no cover - another osqp-python layout
-        names = {"P_x": "Px", "A_x": "Ax", "P_i": "Px_idx", "A_i": "Ax_idx"}
-        solver.update(**{names.get(k, k): v for k, v in data.items() if v is not None})
-        return 0
-    return int(getattr(native, method)(**data) or 0)
 
 
 class _Fast:
@@ -278,7 +268,7 @@ class SharedControlMPC:
         self._vectors = _Fast(wrap(f.qp_vectors))
         self._estimate = _Fast(wrap(self.estimator.function))
         self._estimate_init = _Fast(wrap(self.estimator.init_function))
-        self._solver: osqp.OSQP | None = None
+        self._solver = make_solver(self.formulation, self.settings)
         self.reset()
 
     # -- lifecycle ---------------------------------------------------------------------
@@ -286,16 +276,11 @@ class SharedControlMPC:
         """Back to the state before the first step (solver set up again lazily)."""
         self.gamma_a = 0.0  # torque applied over the last period, N·m
         self.last: StepResult | None = None
-        # OSQP keeps its adapted rho and scaling: a reset controller must not inherit them.
-        self._solver = None
+        # The solver keeps its warm start (and OSQP its adapted rho and scaling): a reset
+        # controller must not inherit them.
+        self._solver.reset()
         self._plan: np.ndarray | None = None  # torque plan of the last good QP, N·m
         self._plan_index = 0
-        # The first solve starts from QPFormulation.initial_iterate(). Later solves start
-        # from OSQP's last iterate, converged or not (measured: an unfinished iterate is a
-        # better start for the next, similar QP than the last solution, which made capped
-        # solves cascade); only a non-finite iterate restarts from the last solution.
-        self._good: tuple[np.ndarray, np.ndarray] = self.formulation.initial_iterate()
-        self._restart = True
         self._t_last: float | None = None  # time of the last accepted sample, s
         self._t_jump: float | None = None  # time of a sample rejected for its clock only, s
         self._est: np.ndarray | None = None
@@ -316,8 +301,9 @@ class SharedControlMPC:
         """Re-discretise at ``v`` (m/s, clipped to ``v_min…v_max``) and update ``P``, ``A``.
 
         Called by :meth:`solve` when the speed moved more than ``speed_tolerance``; the
-        first call sets OSQP up. Returns ``False`` (and forgets the model speed, so that
-        the next step rebuilds) if OSQP refused the new matrices.
+        first call sets OSQP up (DAQP is set up at the first solve). Returns ``False``
+        (and forgets the model speed, so that the next step rebuilds) if the solver
+        refused the new matrices.
         """
         st = self.settings
         v = min(max(v, st.v_min), st.v_max)
@@ -326,21 +312,11 @@ class SharedControlMPC:
         if not (np.all(np.isfinite(P_x)) and np.all(np.isfinite(A_x))):
             self._v_model = None
             return False
-        if self._solver is None:
-            self._setup(P_x, A_x)
-        elif _osqp_code(self._solver, "update_data_mat", P_x=P_x, P_i=None, A_x=A_x,
-                        A_i=None) != 0:
+        if not self._solver.set_matrices(P_x, A_x):
             self._v_model = None
             return False
         self._v_model = v
         return True
-
-    def _setup(self, P_x: np.ndarray, A_x: np.ndarray) -> None:
-        f = self.formulation
-        self._solver = osqp.OSQP()
-        zeros = np.zeros(f.m)
-        self._solver.setup(f.P_matrix(P_x), np.zeros(f.n), f.A_matrix(A_x), zeros, zeros,
-                           **osqp_settings(self.settings))
 
     # -- Assist protocol -----------------------------------------------------------------
     def step(self, t: float, measurement: dict[str, float]) -> tuple[float, dict[str, float]]:
@@ -379,29 +355,22 @@ class SharedControlMPC:
             return self._fallback(QP_ERROR, 0, 0.0)
         q, l, u = self._vectors(x0, self.gamma_a, rho, theta_far, self.y_max,
                                 self._model_values)
-        # OSQP's own clipping of infinite bounds, then its validation (l <= u) done here,
-        # plus finiteness, which OSQP does not check: a refused update must never leave
-        # the previous problem in place to be solved and reported as solved.
+        # Infinite bounds clipped to the solvers' infinity (1e30 for both), then the
+        # validation (l <= u) done here, plus finiteness, which neither solver checks: a
+        # refused update must never leave the previous problem in place to be solved and
+        # reported as solved.
         l, u = np.maximum(l, -OSQP_INFTY), np.minimum(u, OSQP_INFTY)
         if not (np.all(np.isfinite(q)) and np.all(np.isfinite(l)) and np.all(np.isfinite(u))
                 and np.all(l <= u)):
             return self._fallback(QP_ERROR, 0, 0.0)
-        solver = self._solver
-        if _osqp_code(solver, "update_data_vec", q=q, l=l, u=u) != 0:
+        result = self._solver.solve(q, l, u)
+        if result is None:
             return self._fallback(QP_ERROR, 0, 0.0)
-        if self._restart and solver.warm_start(x=self._good[0], y=self._good[1]) not in (0, None):
-            return self._fallback(QP_ERROR, 0, 0.0)
-        result = solver.solve(raise_error=False)
-        info = result.info
-        status, iters, solve_us = int(info.status_val), int(info.iter), 1e6 * info.run_time
-        x = result.x
-        finite = bool(np.all(np.isfinite(x)) and np.all(np.isfinite(result.y)))
-        self._restart = not finite
-        if status != SOLVED or not finite:
+        status, iters, solve_us = result.status, result.iterations, result.solve_us
+        if status != SOLVED or result.x is None:
             return self._fallback(status, iters, solve_us)
-        plan = self.formulation.torque_plan(x)
+        plan = self.formulation.torque_plan(result.x)
         self._plan, self._plan_index = plan, 0
-        self._good = (x.copy(), result.y.copy())
         gamma_a = self._limit(float(plan[0]))
         self.gamma_a = gamma_a
         self.last = StepResult(gamma_a, status, iters, FALLBACK["none"], solve_us, plan)

@@ -1,6 +1,7 @@
 """Settings of the shared-control MPC (docs/mpc.md): the problem (:class:`MPCSettings`) apart
-from the options of the solver that runs it (:class:`OSQPOptions`, its ``solver`` field),
-as documented, validated dataclasses.
+from the QP solver that runs it (``qp_solver``: DAQP, the default, or OSQP) and that
+solver's options (:class:`DAQPOptions`, its ``daqp`` field; :class:`OSQPOptions`, its
+``solver`` field), as documented, validated dataclasses.
 
 Weights are inverse squares of "acceptable" sizes, so that a cost of 1 means one
 acceptable deviation during one step: the default ``q_y = 25 = 1/(0.2 m)²`` penalises a
@@ -21,12 +22,15 @@ from typing import Any
 
 from mpc_share.params import ParameterError, read_toml
 
-__all__ = ["MPCSettings", "OSQPOptions", "FAR_PREVIEWS", "STRUCTURES", "HORIZON_RANGE"]
+__all__ = ["MPCSettings", "OSQPOptions", "DAQPOptions", "FAR_PREVIEWS", "STRUCTURES",
+           "QP_SOLVERS", "HORIZON_RANGE"]
 
 # How the controller previews the far angle the driver will see over the horizon.
 FAR_PREVIEWS = ("tangent", "held", "linear")
 # QP transcriptions (see mpc_share.mpc._formulation).
 STRUCTURES = ("condensed", "sparse")
+# QP solvers the controller (and its C export) can run (mpc_share.mpc._solvers).
+QP_SOLVERS = ("daqp", "osqp")
 # Prediction steps N the controller (and its C export) accepts: the QP grows as N², and
 # beyond 200 steps a set-up takes minutes.
 HORIZON_RANGE = (2, 200)
@@ -159,6 +163,68 @@ def _known(cls: type, data: Mapping[str, Any], what: str) -> dict[str, Any]:
     return dict(data)
 
 
+@dataclass(frozen=True)
+class DAQPOptions:
+    """Options of the DAQP solver (dual active set) that runs the MPC's QP by default.
+
+    DAQP solves the condensed QP with the lane rows as its native soft constraints (the
+    slack variables and rows of the OSQP form disappear: 10 variables and 70 rows instead
+    of 60 and 170 with the default 10 torque moves), warm-started from the previous
+    step's working set. Measured on the closed-loop QP sequences
+    (``benchmarks/qp_solvers.py``): median 1 and at most a handful of iterations per
+    step, where OSQP needs a median of 5 and a p99 of about 30.
+
+    Attributes
+    ----------
+    iter_limit : int
+        Iteration cap (one iteration adds or removes one constraint of the working set);
+        hitting it triggers the fallback. The default 25 is five times the largest count
+        measured in the closed-loop runs (5); the step-time bound it implies is written
+        in the generated C header.
+    primal_tol : float
+        Largest accepted constraint violation, in the units of each row (m, N·m), -.
+    dual_tol : float
+        Largest accepted negative multiplier (DAQP's default), -.
+    zero_tol : float
+        Values below this are taken as zero (DAQP's default), -.
+    pivot_tol : float
+        Smallest pivot of the working-set factorisation before it is refactorised
+        (DAQP's default), -.
+
+    Examples
+    --------
+    >>> DAQPOptions(iter_limit=10).iter_limit
+    10
+    """
+
+    iter_limit: int = 25
+    primal_tol: float = 1e-6
+    dual_tol: float = 1e-12
+    zero_tol: float = 1e-11
+    pivot_tol: float = 1e-8
+
+    def __post_init__(self) -> None:
+        _check_numbers(self, positive=("iter_limit", "primal_tol", "dual_tol", "zero_tol",
+                                       "pivot_tol"), nonnegative=())
+        if not self.iter_limit <= 10_000:
+            raise ParameterError(f"DAQPOptions.iter_limit must be at most 10000, got "
+                                 f"{self.iter_limit}")
+
+    def to_daqp(self) -> dict[str, float | int]:
+        """The ``daqp.Model.settings`` entries (DAQP's own names; the rest keep DAQP's
+        defaults)."""
+        return dict(asdict(self))
+
+    def replace(self, **changes: Any) -> DAQPOptions:
+        """A validated copy with some options changed; unknown names raise ``TypeError``."""
+        return replace(self, **changes)
+
+    @classmethod
+    def from_mapping(cls, data: Mapping[str, Any], source: str = "settings") -> DAQPOptions:
+        """Build from a mapping; unknown keys are an error naming them."""
+        return cls(**_known(cls, data, f"DAQP option(s) in {source}"))
+
+
 SOLVER_KEYS = tuple(f.name for f in fields(OSQPOptions))
 """Solver option names; also accepted at the top level of a settings mapping (the layout
 of older settings files) and by :meth:`MPCSettings.replace`."""
@@ -226,8 +292,14 @@ class MPCSettings:
         speed of the current matrices, m/s.
     v_min, v_max : float
         Speed range the discretisation is built and verified for, m/s.
+    qp_solver : str
+        QP solver: ``daqp`` (dual active set on the condensed QP with soft lane rows;
+        default, chosen by measurement: ``benchmarks/qp_solvers.py``) or ``osqp`` (ADMM on
+        the QP with slack variables; needed by the ``sparse`` structure).
     solver : OSQPOptions
-        Options of the QP solver (iteration cap, tolerances, ...), apart from the problem.
+        Options of OSQP (iteration cap, tolerances, ...), apart from the problem.
+    daqp : DAQPOptions
+        Options of DAQP (iteration cap, tolerances).
     """
 
     dt: float = 0.04
@@ -250,17 +322,25 @@ class MPCSettings:
     speed_tolerance: float = 0.05
     v_min: float = 8.0
     v_max: float = 35.0
+    qp_solver: str = "daqp"
     solver: OSQPOptions = field(default_factory=OSQPOptions)
+    daqp: DAQPOptions = field(default_factory=DAQPOptions)
 
     def __post_init__(self) -> None:
-        for name, choices in (("far_preview", FAR_PREVIEWS), ("structure", STRUCTURES)):
+        for name, choices in (("far_preview", FAR_PREVIEWS), ("structure", STRUCTURES),
+                              ("qp_solver", QP_SOLVERS)):
             if getattr(self, name) not in choices:
                 raise ParameterError(f"MPCSettings.{name} must be one of {', '.join(choices)}, "
                                      f"got {getattr(self, name)!r}")
         if not isinstance(self.solver, OSQPOptions):
             raise ParameterError(f"MPCSettings.solver must be OSQPOptions, got {self.solver!r}")
+        if not isinstance(self.daqp, DAQPOptions):
+            raise ParameterError(f"MPCSettings.daqp must be DAQPOptions, got {self.daqp!r}")
+        if self.qp_solver == "daqp" and self.structure != "condensed":
+            raise ParameterError("MPCSettings.qp_solver 'daqp' needs structure 'condensed' "
+                                 "(the sparse QP is solved by qp_solver = 'osqp')")
         _check_numbers(
-            self, skip=("far_preview", "structure", "solver"),
+            self, skip=("far_preview", "structure", "solver", "qp_solver", "daqp"),
             positive=("dt", "horizon", "q_y", "gamma_a_max", "rate_max", "lane_penalty",
                       "speed_tolerance", "v_min"),
             nonnegative=("torque_moves", "q_psi", "w_share", "r_gamma", "r_rate",
@@ -297,18 +377,22 @@ class MPCSettings:
         return replace(self, **changes)
 
     def to_dict(self) -> dict[str, Any]:
-        """The settings as a plain ``dict`` (TOML/JSON friendly; the solver options as a
-        ``solver`` sub-table)."""
+        """The settings as a plain ``dict`` (TOML/JSON friendly; the solver options as
+        ``solver`` (OSQP) and ``daqp`` sub-tables)."""
         return asdict(self)
 
     @classmethod
     def from_mapping(cls, data: Mapping[str, Any], source: str = "settings") -> MPCSettings:
         """Build from a mapping; unknown keys are an error naming them.
 
-        Solver options go in a ``solver`` table; for files written before the split they
-        are accepted at the top level too (not both ways for one option).
+        OSQP options go in a ``solver`` table (for files written before the split they
+        are accepted at the top level too, not both ways for one option), DAQP options in
+        a ``daqp`` table.
         """
         data = dict(data)
+        daqp_table = data.pop("daqp", {})
+        if not isinstance(daqp_table, Mapping):
+            raise ParameterError(f"'daqp' in {source} must be a table of DAQP options")
         table = data.pop("solver", {})
         if not isinstance(table, Mapping):
             raise ParameterError(f"'solver' in {source} must be a table of solver options")
@@ -318,8 +402,9 @@ class MPCSettings:
             raise ParameterError(f"solver option(s) given twice in {source}: {', '.join(twice)}")
         problem = _known(cls, data, f"MPC setting(s) in {source}")
         solver = OSQPOptions.from_mapping({**table, **flat}, source)
+        daqp = DAQPOptions.from_mapping(daqp_table, source)
         try:
-            return cls(**problem, solver=solver)
+            return cls(**problem, solver=solver, daqp=daqp)
         except ParameterError as exc:
             raise ParameterError(f"{source}: {exc}") from None
 
