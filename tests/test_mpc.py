@@ -16,16 +16,16 @@ from mpc_share.dynamics import discretize
 from mpc_share.experiments import distraction_scenario, run_scenario
 from mpc_share.mpc import (
     MEASUREMENTS,
-    DriverStateEstimator,
     DAQPOptions,
+    DriverStateEstimator,
     MPCSettings,
     OSQPOptions,
     SharedControlMPC,
     build_assist,
 )
 from mpc_share.mpc._controller import FALLBACK, NO_QP, SOLVED, TrackPreview
-from mpc_share.mpc._solvers import QP_STATUS
 from mpc_share.mpc._formulation import block_map, block_starts, build_formulation, prediction_models
+from mpc_share.mpc._solvers import QP_STATUS
 from mpc_share.params import ParameterError, load_driver, load_vehicle
 from mpc_share.road import load_track
 from mpc_share.sim import Distraction, lane_half_margin, simulate

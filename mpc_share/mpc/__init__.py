@@ -1,5 +1,6 @@
 """Shared-control MPC: settings, QP formulation, driver-state estimator, the controller
-(:class:`SharedControlMPC`, QP solver lifecycle and fallback; solvers: DAQP, OSQP) and the assist modes."""
+(:class:`SharedControlMPC`, QP solver lifecycle and fallback; solvers DAQP and OSQP) and
+the assist modes."""
 
 from __future__ import annotations
 
