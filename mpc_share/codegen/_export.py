@@ -10,14 +10,19 @@ measurements and the previewed road, the same assist torque as
     state reconstruction, :mod:`~mpc_share.mpc._estimator`), ``mpc_model`` (the
     discretisation at a new speed), ``mpc_qp_matrices`` and ``mpc_qp_vectors``
     (:mod:`~mpc_share.mpc._formulation`).
-``osqp/``
+``daqp/`` (``qp_solver = "daqp"``, the default)
+    DAQP's C sources, vendored in the package (:mod:`~mpc_share.codegen._daqp`), with
+    ``mpc_share_daqp.h`` (the problem layout and options the Python controller uses) and
+    ``mpc_share_daqp_arena.c`` (DAQP's workspace in one static array).
+``osqp/`` (``qp_solver = "osqp"``)
     OSQP's embedded code generation (``codegen(parameters="matrices")``, no Python
     extension, printing/profiling/interrupts off): the QP solver with a static workspace
     set up exactly as the controller sets its solver up.
 ``mpc_share_step.c/.h``
-    The glue: estimator, matrix update through ``osqp_update_data_mat`` when the speed
-    moved, vector update, warm start, solve, limits and the fallback of the Python
-    controller. Static storage only: no heap, no printing.
+    The glue: estimator, matrix update when the speed moved, vector update, warm start,
+    solve, limits and the fallback of the Python controller. Static storage only: no
+    heap, no printing. The header states the iteration cap and the measured bound on the
+    step time.
 ``reference.bin``, ``mpc_share_check.c``, ``mpc_share_bench.c``, ``Makefile``, ``README.md``
     A recorded closed-loop run of the Python controller (speed sweeping 10–30 m/s on the
     reference track, with injected sensor dropouts, absurd samples and clock jumps so that
@@ -56,6 +61,16 @@ from mpc_share.codegen._reference import (
     run_description,
     write_reference,
 )
+from mpc_share.codegen._daqp import (
+    ARENA_SOURCE,
+    DAQP_VERSION,
+    arena_header,
+    bound_text,
+    copy_daqp,
+    daqp_header,
+    daqp_wrapper,
+    iteration_cap,
+)
 from mpc_share.codegen._sources import (
     CASADI_DIAGNOSTICS,
     OSQP_DIAGNOSTICS,
@@ -93,7 +108,10 @@ __all__ = [
 ]
 
 # Torque agreement ``make check`` requires between the C step and the Python controller,
-# N·m. Double: the C step repeats the controller's arithmetic (measured difference: 0).
+# N·m. Double: the C step repeats the controller's arithmetic (OSQP: measured difference
+# 0; DAQP: the Python wheel is compiled with -O3 -fassociative-math by another gcc, so
+# its sums round differently, measured differences up to 1e-15 N·m in the solutions and
+# a few 1e-16 N·m in the torques).
 # Single precision: the whole step runs in float and OSQP's stopping test is met at other
 # iterations than in double; on the default reference run (partner, N = 50) the
 # differences were at most 0.20 N·m with 50 free torques and 0.10 N·m with the default
@@ -268,13 +286,20 @@ def export_solver(
         if [fn.name() for fn in functions] != list(STEP_FUNCTIONS):
             raise CodegenError(f"unexpected Function names {[fn.name() for fn in functions]}")
 
-        say("generating C (CasADi, OSQP)")
+        daqp = st.qp_solver == "daqp"
+        say(f"generating C (CasADi, {'DAQP' if daqp else 'OSQP'})")
         real = "float" if use_float else "double"
         casadi_files = generate_casadi(functions, tmp / "casadi", real)
-        speed = run.measurements[:, MEASUREMENTS.slot("v")]
-        generate_osqp(f, st, float(np.nanmedian(speed)), tmp / "osqp",
-                       use_float)
-        osqp_sources = sorted(str(p.relative_to(tmp)) for p in (tmp / "osqp").rglob("*.c"))
+        if daqp:
+            solver_sources = copy_daqp(tmp)
+            (tmp / "mpc_share_daqp.h").write_text(daqp_header(f, st, use_float))
+            (tmp / "mpc_share_daqp_arena.h").write_text(arena_header(f, use_float))
+            (tmp / "mpc_share_daqp_arena.c").write_text(ARENA_SOURCE)
+        else:
+            speed = run.measurements[:, MEASUREMENTS.slot("v")]
+            generate_osqp(f, st, float(np.nanmedian(speed)), tmp / "osqp", use_float)
+            solver_sources = sorted(str(p.relative_to(tmp))
+                                    for p in (tmp / "osqp").rglob("*.c"))
         check_no_error_directive(tmp)
 
         wrap = tmp / "wrap"
@@ -283,22 +308,27 @@ def export_solver(
         for src in casadi_c:
             (wrap / f"casadi_{Path(src).stem}.c").write_text(
                 wrapper(src, CASADI_DIAGNOSTICS, "CasADi-generated"))
-        for src in osqp_sources:
-            (wrap / f"osqp_{Path(src).stem}.c").write_text(
-                wrapper(src, OSQP_DIAGNOSTICS, "OSQP's"))
+        for src in solver_sources:
+            (wrap / f"{st.qp_solver}_{Path(src).stem}.c").write_text(
+                daqp_wrapper(src) if daqp else wrapper(src, OSQP_DIAGNOSTICS, "OSQP's"))
 
         tolerance = FLOAT_TOLERANCE if use_float else DOUBLE_TOLERANCE
         fields_, pack, unpack = measurement_struct()
         subst = {"fields": fields_, "pack": pack, "unpack": unpack, "horizon": st.horizon,
                  "tolerance": c_number(tolerance), "mode": mode,
-                 "precision": "single" if use_float else "double"}
+                 "precision": "single" if use_float else "double",
+                 "solver_name": "DAQP (dual active set)" if daqp else "OSQP (ADMM)",
+                 "cap_meaning": (f"DAQPOptions.iter_limit = {iteration_cap(st)}" if daqp
+                                 else f"OSQPOptions.max_iter = {iteration_cap(st)}"),
+                 "bound_text": bound_text(st)}
         (tmp / "mpc_share_data.h").write_text(data_header(f))
         (tmp / "mpc_share_config.h").write_text(
             config_header(f, st, veh, trk.lane_width, functions, use_float))
         for name in ("mpc_share_step.h", "mpc_share_step.c", "mpc_share_check.c",
                      "mpc_share_bench.c"):
             (tmp / name).write_text(template(name).substitute(subst))
-        (tmp / "Makefile").write_text(makefile(casadi_c, osqp_sources))
+        (tmp / "Makefile").write_text(makefile(casadi_c, solver_sources, st.qp_solver,
+                                               use_float))
         write_reference(tmp / "reference.bin", run, st.horizon)
 
         accepted_v = run.measurements[run.qp_status != 0, 0]  # what the controller used
@@ -309,7 +339,8 @@ def export_solver(
             "tolerance_Nm": tolerance, "driver": drv.name, "vehicle": veh.name,
             "track": trk.name, "lane_width_m": trk.lane_width, "settings": st.to_dict(),
             "qp": {"variables": f.n, "constraints": f.m, "nnz_P": int(f.P_pattern[0].size),
-                   "nnz_A": int(f.A_pattern[0].size), "structure": f.structure},
+                   "nnz_A": int(f.A_pattern[0].size), "structure": f.structure,
+                   "solver": st.qp_solver, "iteration_cap": iteration_cap(st)},
             "reference": {"steps": run.steps,
                           "run": run_description(reference_speed, reference_dropouts, faults,
                                                  reference_clock_jump),
@@ -321,8 +352,10 @@ def export_solver(
                                          if reference_clock_jump is not None else None),
                           "rejected_samples": int(np.sum(run.qp_status == 0)),
                           "fallbacks": fallbacks,
-                          "qp_not_solved": int(np.sum(run.qp_status != 1))},
-            "versions": {"casadi": ca.__version__, "osqp": _osqp_version()},
+                          "qp_not_solved": int(np.sum(run.qp_status != 1)),
+                          "iteration_cap_hits": int(np.sum(run.qp_status == 7))},
+            "versions": {"casadi": ca.__version__,
+                         **({"daqp": DAQP_VERSION} if daqp else {"osqp": _osqp_version()})},
         }
         (tmp / EXPORT_MARKER).write_text(json.dumps(meta, indent=2) + "\n")
         readme_info = {
@@ -333,6 +366,7 @@ def export_solver(
             "lane_width": f"{trk.lane_width:g}", "float_tolerance": f"{FLOAT_TOLERANCE:g}",
             "run_description": run_description(reference_speed, reference_dropouts, faults,
                                                  reference_clock_jump),
+            "solver_text": _solver_text(st, f),
         }
         (tmp / "README.md").write_text(readme(readme_info))
         check_no_error_directive(tmp)
@@ -349,6 +383,23 @@ def export_solver(
     return ExportInfo(out_dir=out, mode=mode, horizon=st.horizon, use_float=use_float,
                       tolerance=tolerance, n_variables=f.n, n_constraints=f.m, files=files,
                       reference=run)
+
+
+def _solver_text(st: MPCSettings, f) -> str:
+    """The generated README's paragraph on the QP solver of this export."""
+    cap = iteration_cap(st)
+    if st.qp_solver == "daqp":
+        from mpc_share.mpc._solvers import daqp_layout
+
+        lay = daqp_layout(f)
+        return (f"QP solver: DAQP {DAQP_VERSION} (dual active set), on the QP without its "
+                f"lane slack variables: {lay.n} variables, {lay.m} rows ({lay.ms} simple "
+                f"bounds, {int(lay.soft.sum())} soft lane rows), warm-started from the "
+                f"previous working set; iteration cap {cap} (`MPC_SHARE_QP_ITER_CAP`), "
+                "step-time bound `MPC_SHARE_STEP_BOUND_US` (see `mpc_share_step.h`).")
+    return (f"QP solver: OSQP (ADMM), warm-started from its last iterate; iteration cap "
+            f"{cap} (`MPC_SHARE_QP_ITER_CAP`), step-time bound `MPC_SHARE_STEP_BOUND_US` "
+            "(see `mpc_share_step.h`).")
 
 
 def _osqp_version() -> str:

@@ -171,6 +171,8 @@ def c_number(value: float) -> str:
 
 def config_header(f, st: MPCSettings, vehicle: VehicleParams, lane_width: float,
                    functions: Sequence[ca.Function], use_float: bool) -> str:
+    from mpc_share.codegen._daqp import iteration_cap, step_bound_us
+
     N = st.horizon
     sizes = {k: max(max(getattr(fn, f"sz_{k}")() for fn in functions), 1)
              for k in ("arg", "res", "iw", "w")}
@@ -190,6 +192,8 @@ def config_header(f, st: MPCSettings, vehicle: VehicleParams, lane_width: float,
         "MPC_SHARE_SZ_RES": sizes["res"],
         "MPC_SHARE_SZ_IW": sizes["iw"],
         "MPC_SHARE_SZ_W": sizes["w"],
+        "MPC_SHARE_SOLVER_DAQP": int(st.qp_solver == "daqp"),
+        "MPC_SHARE_QP_ITER_CAP": iteration_cap(st),
     }
     reals = {
         "MPC_SHARE_DT": (st.dt, "control period and prediction step, s"),
@@ -203,6 +207,8 @@ def config_header(f, st: MPCSettings, vehicle: VehicleParams, lane_width: float,
         "MPC_SHARE_VEHICLE_WIDTH": (vehicle.width, "vehicle width, m"),
         "MPC_SHARE_DEFAULT_LANE_WIDTH": (lane_width, "lane width of the reference track, m"),
         "MPC_SHARE_OSQP_INFTY": (OSQP_INFTY, "bounds beyond this are absent"),
+        "MPC_SHARE_STEP_BOUND_US": (step_bound_us(st), "measured bound on the step time, "
+                                    "us (mpc_share_step.h)"),
         "MPC_SHARE_MAX_SAMPLE_GAP": (MAX_SAMPLE_GAP, "largest accepted time between samples, s"),
         "MPC_SHARE_PREVIEW_RHO_MAX": (PREVIEW_LIMITS["rho"], "largest previewed |rho|, 1/m"),
         "MPC_SHARE_PREVIEW_ANGLE_MAX": (PREVIEW_LIMITS["theta_far"],
@@ -236,10 +242,21 @@ def measurement_struct() -> tuple[str, str, str]:
     return "\n".join(fields_), pack, unpack
 
 
-def makefile(casadi_files: Sequence[str], osqp_sources: Sequence[str]) -> str:
+def makefile(casadi_files: Sequence[str], solver_sources: Sequence[str],
+             qp_solver: str = "osqp", use_float: bool = False) -> str:
+    """The Makefile: CasADi objects and those of the QP solver (``osqp`` or ``daqp``)."""
     casadi_objs = " ".join(f"build/casadi_{Path(c).stem}.o" for c in casadi_files)
-    osqp_objs = " ".join(f"build/osqp_{Path(c).stem}.o" for c in osqp_sources)
-    return template("Makefile").substitute(casadi_objs=casadi_objs, osqp_objs=osqp_objs)
+    objs = [f"build/{qp_solver}_{Path(c).stem}.o" for c in solver_sources]
+    if qp_solver == "daqp":
+        objs.append("build/mpc_share_daqp_arena.o")
+        includes = "-Idaqp/include" + (" -DDAQP_SINGLE_PRECISION" if use_float else "")
+        headers, name = "mpc_share_daqp.h mpc_share_daqp_arena.h", "DAQP"
+    else:
+        includes = "-Iosqp -Iosqp/inc/public -Iosqp/inc/private"
+        headers, name = "", "OSQP"
+    return template("Makefile").substitute(casadi_objs=casadi_objs, solver_objs=" ".join(objs),
+                                           solver_includes=includes, solver_headers=headers,
+                                           solver_name=name)
 
 
 def wrapper(source: str, diagnostics: Sequence[tuple[str, str]], what: str) -> str:
