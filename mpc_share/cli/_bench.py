@@ -1,4 +1,5 @@
-"""``mpc-share bench``: MPC step timing on this machine (Python, generated C, IPOPT peer)."""
+"""``mpc-share bench``: MPC step timing on this machine (Python, generated C, do-mpc and
+IPOPT peers)."""
 
 from __future__ import annotations
 
@@ -37,7 +38,7 @@ def register(app: typer.Typer) -> None:
             help="limit the closed-loop run to this many controller steps (default: the "
                  "whole track)")] = None,
         peer_every: Annotated[int, typer.Option(
-            help="solve every K-th QP with the IPOPT peer (it is slow)")] = 10,
+            help="solve every K-th QP with the do-mpc and IPOPT peers (they are slow)")] = 10,
         mode: Annotated[str, typer.Option(help="|".join(MPC_MODES))] = PARTNER,
         driver: DriverOption = "paper:S1",
         vehicle: VehicleOption = "default",
@@ -45,7 +46,7 @@ def register(app: typer.Typer) -> None:
         speed: SpeedOption = None,
         speed_kmh: SpeedKmhOption = None,
         mpc_settings: Annotated[Path | None, typer.Option(
-            help="MPC settings TOML (e.g. a smaller max_iter for a bounded step time)")]
+            help="MPC settings TOML (e.g. qp_solver = \"osqp\", or another iteration cap)")]
         = None,
         sweep: Annotated[bool, typer.Option(
             help="also replay a 10–30 m/s speed sweep through the C step")] = True,
@@ -56,7 +57,8 @@ def register(app: typer.Typer) -> None:
         quiet: QuietOption = False,
         verbose: VerboseOption = False,
     ) -> None:
-        """Time one closed-loop MPC run: Python controller, generated C step, IPOPT peer.
+        """Time one closed-loop MPC run: Python controller, generated C step, do-mpc and
+        IPOPT peers (the same QPs).
 
         The run is at a constant speed (default 60 km/h); the C step also replays a
         10–30 m/s sweep unless --no-sweep. Building the C solver takes about a minute.

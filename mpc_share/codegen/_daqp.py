@@ -192,8 +192,8 @@ size_t mpc_share_daqp_arena_size(void);
 #endif
 """
 
-ARENA_SOURCE = """/* mpc_share_daqp_arena.c -- DAQP's memory: one static array, handed out in 16-byte
- * aligned blocks. DAQP allocates only when it is set up; free() releases nothing, the
+ARENA_SOURCE = """/* mpc_share_daqp_arena.c -- DAQP's memory: one static array, handed out in
+ * 16-byte aligned blocks. DAQP allocates only when it is set up; free() releases nothing, the
  * whole arena is released by mpc_share_daqp_arena_reset() before the next set-up. A
  * request that does not fit returns NULL (never reached: the size has a factor 2 of
  * margin over what the set-up of this QP allocates; make check prints the peak). */

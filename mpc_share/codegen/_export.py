@@ -51,16 +51,6 @@ import numpy as np
 
 from mpc_share._modes import MPC_MODES as MODES
 from mpc_share._modes import PARTNER
-from mpc_share.codegen._reference import (
-    DROPOUT_STEPS,
-    REFERENCE_CLOCK_JUMP,
-    REFERENCE_FAULTS,
-    ReferenceRun,
-    read_reference,
-    record_reference_run,
-    run_description,
-    write_reference,
-)
 from mpc_share.codegen._daqp import (
     ARENA_SOURCE,
     DAQP_VERSION,
@@ -70,6 +60,16 @@ from mpc_share.codegen._daqp import (
     daqp_header,
     daqp_wrapper,
     iteration_cap,
+)
+from mpc_share.codegen._reference import (
+    DROPOUT_STEPS,
+    REFERENCE_CLOCK_JUMP,
+    REFERENCE_FAULTS,
+    ReferenceRun,
+    read_reference,
+    record_reference_run,
+    run_description,
+    write_reference,
 )
 from mpc_share.codegen._sources import (
     CASADI_DIAGNOSTICS,

@@ -1,4 +1,5 @@
-"""MPC step timing on this machine: Python controller, generated C step, IPOPT peer.
+"""MPC step timing on this machine: Python controller, generated C step, do-mpc and IPOPT
+peers.
 
 Results and method: docs/benchmarks.md.
 
@@ -18,9 +19,12 @@ it; then, side by side on the same QPs:
     (``mpc_share_bench``); its torques are checked against the Python ones
     (``mpc_share_check``) in the same benchmark;
 ``peer``
-    the QP of every ``peer_every``-th step (the same matrices and vectors) solved by IPOPT
-    through CasADi's ``nlpsol``, warm-started at the previous peer solution; only the
-    solver call is timed, which favours the peer.
+    the QP of every ``peer_every``-th step (the same matrices and vectors) posed through
+    do-mpc's MPC class and solved by its ``make_step``
+    (:mod:`~mpc_share.experiments._dompc_peer`);
+``peer_ipopt``
+    the same QPs solved by IPOPT through CasADi's ``nlpsol``, warm-started at the
+    previous peer solution; only the solver call is timed, which favours the peer.
 
 Each is pinned to one core (``os.sched_setaffinity``); the Python and C steps are timed
 again with two cores allowed. After every timed step the process sleeps
@@ -49,6 +53,7 @@ from mpc_share.codegen._export import (
     record_reference_run,
     write_reference,
 )
+from mpc_share.experiments._dompc_peer import DOMPC_IPOPT_OPTIONS, DOMPC_PEER_NAME, dompc_peer
 from mpc_share.experiments._peer import IPOPT_OPTIONS, PEER_NAME, ipopt_peer, qp_sequence
 from mpc_share.experiments._scheduling import (
     PAUSE_US,
@@ -188,7 +193,9 @@ def run_benchmark(
     dict with ``python``, ``c``, ``peer`` statistics (:class:`TimingStats`, µs),
     ``horizon``, ``cpu``, ``cores`` and the details of the run, ratios and settings.
     """
+    from mpc_share.codegen._daqp import iteration_cap
     from mpc_share.mpc._controller import SharedControlMPC, osqp_settings
+    from mpc_share.mpc._solvers import QP_STATUS
 
     if not isinstance(peer_every, int) or peer_every < 1:
         raise ValueError(f"peer_every must be an integer >= 1, got {peer_every!r}")
@@ -199,6 +206,7 @@ def run_benchmark(
     say = progress or (lambda message: None)
     drv, veh, trk = load_driver(driver), load_vehicle(vehicle), load_track(track)
     st = (settings or MPCSettings()).replace(horizon=horizon)
+    cap, capped = iteration_cap(st), QP_STATUS["iteration_cap"]
     duration = None if steps is None else steps * st.dt
     one, two = first_cores(1), first_cores(2)
     load_start = os.getloadavg()
@@ -232,10 +240,12 @@ def run_benchmark(
         say("timing the C step on the recorded run (1 core, 2 cores)")
         c_one = run_c_bench(folder, reference, one, realtime=realtime, pause_us=PAUSE_US)
         c_two = run_c_bench(folder, reference, two, realtime=realtime, pause_us=PAUSE_US)
-        say(f"solving every {peer_every}th QP with IPOPT (1 core)")
         controller = SharedControlMPC(mode, track=trk, vehicle=veh, driver=drv, settings=st)
-        peer = ipopt_peer(controller, qp_sequence(run, controller), peer_every, one,
-                          realtime)
+        qps = qp_sequence(run, controller)
+        say(f"solving every {peer_every}th QP through do-mpc (1 core)")
+        peer_dompc = dompc_peer(controller, qps, peer_every, one, realtime)
+        say(f"solving every {peer_every}th QP with IPOPT (1 core)")
+        peer = ipopt_peer(controller, qps, peer_every, one, realtime)
         sweep_report = None
         if sweep:
             say("a 10–30 m/s speed sweep: Python in the closed loop, C on its recording")
@@ -244,6 +254,8 @@ def run_benchmark(
             c_sweep = run_c_bench(folder, folder / "sweep.bin", one, realtime=realtime,
                                   pause_us=PAUSE_US)
             sweep_report = {
+                "cap_hits": {"python": int(np.sum(sweep_run.qp_status == capped)),
+                             "c": int(np.sum(c_sweep["qp_iter"] >= cap))},
                 "python": timing_stats(_steady_us(sweep_run)).to_dict(),
                 "c": timing_stats(c_sweep["step_us"]).to_dict(),
                 "matrix_update_steps": int(c_sweep["matrices_updated"].sum()),
@@ -261,20 +273,35 @@ def run_benchmark(
     peer_gamma = _limit(peer["gamma_plan0"][solved], previous, st)
     python, c, c2 = (timing_stats(_steady_us(py_one)), timing_stats(c_one["step_us"]),
                      timing_stats(c_two["step_us"]))
-    peer_stats = timing_stats(peer["step_us"])
+    peer_stats, dompc_stats = timing_stats(peer["step_us"]), timing_stats(peer_dompc["step_us"])
+    dompc_gamma = _limit(peer_dompc["gamma_plan0"][solved], previous, st)
     return {
         "python": python.to_dict(),
         "c": c.to_dict(),
-        "peer": {**peer_stats.to_dict(), "name": PEER_NAME, "every": peer_every,
-                 "timed": "IPOPT call only (nlpsol, warm-started at the previous solution)"},
+        "peer": {**dompc_stats.to_dict(), "name": DOMPC_PEER_NAME, "every": peer_every,
+                 "timed": "MPC.make_step (IPOPT through do-mpc, warm-started), the first "
+                          "call reported apart",
+                 "first_step_us": peer_dompc["first_step_us"],
+                 "not_solved": int(sum(s != "Solve_Succeeded" for s in peer_dompc["statuses"])),
+                 "max_abs_diff_Nm": float(np.max(np.abs(dompc_gamma - run.gamma_a[ks])))
+                 if solved else float("nan")},
+        "peer_ipopt": {**peer_stats.to_dict(), "name": PEER_NAME, "every": peer_every,
+                       "timed": "IPOPT call only (nlpsol, warm-started at the previous "
+                                "solution)"},
+        "solver": {"name": st.qp_solver, "iteration_cap": cap,
+                   "cap_hits": {"python": int(np.sum(py_one.qp_status == capped)),
+                                "c": int(np.sum(c_one["qp_iter"] >= cap))}},
         "horizon": horizon,
         "cpu": cpu_model(),
         "cores": 1,
         "cores_2": {"python": timing_stats(_steady_us(py_two)).to_dict(), "c": c2.to_dict()},
         "python_setup_step_us": float(py_one.step_us[0]),
         "ratios": {
-            "peer_over_c_median": peer_stats.median_us / c.median_us,
-            "peer_over_c_p99": peer_stats.p99_us / c.p99_us,
+            "peer_over_c_median": dompc_stats.median_us / c.median_us,
+            "peer_over_c_p99": dompc_stats.p99_us / c.p99_us,
+            "peer_over_python_median": dompc_stats.median_us / python.median_us,
+            "ipopt_over_c_median": peer_stats.median_us / c.median_us,
+            "ipopt_over_c_p99": peer_stats.p99_us / c.p99_us,
             "python_over_c_median": python.median_us / c.median_us,
             "python_over_c_p99": python.p99_us / c.p99_us,
         },
@@ -303,18 +330,20 @@ def run_benchmark(
         "speed_sweep_10_30": sweep_report,
         "settings": {
             "mpc": st.to_dict(), "osqp": osqp_settings(st), "ipopt": IPOPT_OPTIONS,
+            "dompc_ipopt": DOMPC_IPOPT_OPTIONS,
             "c_flags": "gcc -O2 -Wall -Wextra -Werror", "precision": "double",
             "timers": {"python": "time.perf_counter around SharedControlMPC.solve (the "
                                  "first step, which sets OSQP up, is reported apart)",
                        "c": "clock_gettime(CLOCK_MONOTONIC) around mpc_share_step",
-                       "peer": "time.perf_counter around the nlpsol call"},
+                       "peer": "time.perf_counter around do-mpc's MPC.make_step",
+                       "peer_ipopt": "time.perf_counter around the nlpsol call"},
             "pinning": f"1 core: {sorted(one)}; 2 cores: {sorted(two)} (os.sched_setaffinity)",
             "scheduling": f"SCHED_FIFO {REALTIME_PRIORITY}" if realtime else "SCHED_OTHER",
             "pause_between_steps_us": PAUSE_US,
             "load_average_at_start": list(load_start),
         },
         "samples_us": {"python": _steady_us(py_one), "c": c_one["step_us"],
-                       "peer": peer["step_us"]},
+                       "peer": peer_dompc["step_us"], "peer_ipopt": peer["step_us"]},
     }
 
 
@@ -329,14 +358,15 @@ def save_histogram(samples_us: dict[str, np.ndarray], path: str | Path,
     from mpc_share.plotting import save_figure, timing_histogram
 
     labels = {"python": "Python controller", "c": "generated C step",
-              "peer": f"peer: {PEER_NAME}"}
+              "peer": f"peer: {DOMPC_PEER_NAME}", "peer_ipopt": f"peer: {PEER_NAME}"}
     context, every = "", {}
     if report is not None:
         run, settings = report["run"], report["settings"]
         context = (f"{report.get('cores', 1)} pinned core, {settings['scheduling']}, "
                    f"N = {report['horizon']}, {run['mode']} mode on {run['track']} at "
                    f"{3.6 * run['speed_mps']:.0f} km/h")
-        every = {labels["peer"]: int(report["peer"]["every"])}
+        every = {labels["peer"]: int(report["peer"]["every"]),
+                 labels["peer_ipopt"]: int(report["peer"]["every"])}
     figure = timing_histogram({labels.get(k, k): v for k, v in samples_us.items()},
                               DEADLINES_US, context=context, sampled_every=every)
     save_figure(figure, path, dpi=150)
@@ -349,15 +379,18 @@ def format_report(report: dict[str, Any]) -> str:
             ("generated C step (1 core)", report["c"]),
             (f"peer {report['peer']['name']}, every {report['peer']['every']}th QP (1 core)",
              report["peer"]),
+            (f"peer {report['peer_ipopt']['name']}, every {report['peer']['every']}th QP "
+             "(1 core)", report["peer_ipopt"]),
             ("Python controller (2 cores)", report["cores_2"]["python"]),
             ("generated C step (2 cores)", report["cores_2"]["c"])]
     sweep = report.get("speed_sweep_10_30")
     if sweep:
         rows += [("Python controller, 10–30 m/s sweep (1 core)", sweep["python"]),
                  ("generated C step, 10–30 m/s sweep (1 core)", sweep["c"])]
+    solver = report["solver"]
     lines = [f"MPC step time, N = {report['horizon']}, {run['mode']} mode, closed loop on "
              f"{run['track']} at {run['speed_mps']:.3g} m/s ({run['steps']} steps, driver "
-             f"{run['driver']}), CPU: {report['cpu']}, "
+             f"{run['driver']}), QP solver {solver['name']}, CPU: {report['cpu']}, "
              f"{report['settings']['scheduling']}",
              "",
              "| implementation | steps | median µs | p90 µs | p99 µs | max µs | > 1 ms | > 10 ms |",
@@ -368,21 +401,28 @@ def format_report(report: dict[str, Any]) -> str:
                      f"{s['miss_10ms']} |")
     r = report["ratios"]
     lines += ["",
-              f"peer / C: {r['peer_over_c_median']:.0f}x (median), "
-              f"{r['peer_over_c_p99']:.0f}x (p99); Python / C: "
+              f"do-mpc / C: {r['peer_over_c_median']:.0f}x (median), "
+              f"{r['peer_over_c_p99']:.0f}x (p99); do-mpc / Python: "
+              f"{r['peer_over_python_median']:.0f}x (median); IPOPT / C: "
+              f"{r['ipopt_over_c_median']:.0f}x (median); Python / C: "
               f"{r['python_over_c_median']:.1f}x (median), {r['python_over_c_p99']:.1f}x (p99)",
               f"C torques equal the Python ones: {report['c_matches_python']['passed']} "
               f"(max diff {report['c_matches_python']['max_abs_diff_Nm']:.2g} N·m); "
-              f"IPOPT vs OSQP torque: median diff "
+              f"do-mpc vs controller torque: max diff "
+              f"{report['peer']['max_abs_diff_Nm']:.2g} N·m; IPOPT vs controller torque: "
+              "median diff "
               f"{report['peer_vs_osqp']['median_abs_diff_Nm']:.2g} N·m, max "
               f"{report['peer_vs_osqp']['max_abs_diff_Nm']:.2g} N·m",
               f"QP iterations in the run: median {run['qp_iter']['median']:g}, "
-              f"p99 {run['qp_iter']['p99']:g}, max {run['qp_iter']['max']} (max_iter "
-              f"{report['settings']['osqp']['max_iter']}); plan/zero fallbacks: "
+              f"p99 {run['qp_iter']['p99']:g}, max {run['qp_iter']['max']} (cap "
+              f"{solver['iteration_cap']}, hit by Python {solver['cap_hits']['python']}, "
+              f"by C {solver['cap_hits']['c']} times); plan/zero fallbacks: "
               f"{run['fallback_steps']} steps; matrix updates: {run['matrix_update_steps']} steps"]
     lines.append(f"Python's first step (OSQP set-up, not in its rows): "
                  f"{report['python_setup_step_us']:.0f} µs")
     if sweep:
         lines.append(f"10–30 m/s sweep: {sweep['matrix_update_steps']} matrix-update steps; "
-                     f"C torques equal the Python ones: {sweep['c_check']}")
+                     f"C torques equal the Python ones: {sweep['c_check']}; iteration cap "
+                     f"hit by Python {sweep['cap_hits']['python']}, by C "
+                     f"{sweep['cap_hits']['c']} times")
     return "\n".join(lines)
