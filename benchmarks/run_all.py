@@ -85,6 +85,9 @@ TARGETS = (
            ("benchmarks/results/mpc_timing_torque_moves_0_check_interval_1.json",
             "benchmarks/results/mpc_timing_torque_moves_0_check_interval_1.md",
             "benchmarks/results/mpc_timing_torque_moves_0_check_interval_1.png"), minutes=5),
+    Target("qp_solvers", (PY, "benchmarks/qp_solvers.py", "--out",
+                          "benchmarks/results/qp_solvers.md"),
+           ("benchmarks/results/qp_solvers.md",), minutes=8),
     Target("figure4", (*CLI, "demo", "--out-dir", str(BUILD / "demo")),
            ("docs/figure4_human_vs_model.png",),
            after=_copy(BUILD / "demo" / "figure4_human_vs_model.png",
@@ -218,7 +221,7 @@ CHECKS = (
     *(Check(f"benchmarks/{name}.py", (f"benchmarks/{name}.py",), program="import")
       for name in ("sim_speed", "identify_accuracy", "identify_speed", "batch_identify",
                    "assist_comparison", "mpc_step_timing", "mpc_timing", "run_all",
-                   "identify_realism")),
+                   "identify_realism", "qp_solvers")),
 )
 # Commands quoted for installation or as a folder name, not run by the checks.
 NOT_CHECKED = ("pip install", "pytest", "make")

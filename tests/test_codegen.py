@@ -129,9 +129,12 @@ def test_float_export_matches_within_its_bound(tmp_path):
 def test_iteration_cap_fallbacks_match(tmp_path):
     from mpc_share.mpc import MPCSettings, OSQPOptions
 
+    # The OSQP export (the solver that remains selectable), with a cap it hits.
     out = tmp_path / "solver_capped"
-    info = export_solver(out, settings=MPCSettings(solver=OSQPOptions(max_iter=10)),
+    info = export_solver(out, settings=MPCSettings(qp_solver="osqp",
+                                                   solver=OSQPOptions(max_iter=10)),
                          reference_duration=60.0)
+    assert "#define MPC_SHARE_SOLVER_DAQP 0" in (out / "mpc_share_config.h").read_text()
     capped = info.reference.qp_status == 7  # OSQP: iteration cap
     assert capped.sum() >= 10 and np.all(info.reference.fallback[capped] > 0)
     result = _make(out, "check")
@@ -220,8 +223,13 @@ def test_bench_json_times_all_three_on_one_run(capsys, tmp_path):
     # Python's first step (OSQP set-up) is reported apart; C and Python time the same steps.
     assert report["python"]["steps"] == 59 and report["c"]["steps"] == 60
     assert report["python_setup_step_us"] > 0
-    assert report["peer"]["steps"] == 3 and report["peer_vs_osqp"]["ipopt_not_solved"] == 0
-    for name in ("python", "c", "peer"):
+    # do-mpc's first make_step is reported apart; IPOPT's solves are all timed.
+    assert report["peer"]["name"] == "do-mpc" and report["peer"]["steps"] == 2
+    assert report["peer"]["not_solved"] == 0 and report["peer"]["first_step_us"] > 0
+    assert report["peer_ipopt"]["steps"] == 3 and report["peer_vs_osqp"]["ipopt_not_solved"] == 0
+    assert report["solver"]["name"] == "daqp" and report["solver"]["cap_hits"] == {
+        "python": 0, "c": 0}
+    for name in ("python", "c", "peer", "peer_ipopt"):
         s = report[name]
         assert 0 < s["median_us"] <= s["p90_us"] <= s["p99_us"] <= s["max_us"]
     ratio = report["peer"]["median_us"] / report["c"]["median_us"]

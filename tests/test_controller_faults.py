@@ -233,6 +233,11 @@ def test_any_single_rejected_sample_recovers_in_documented_steps(clean, controll
 
 # -- C == Python ----------------------------------------------------------------------------
 SMALL = MPCSettings(horizon=10, torque_moves=5)
+# C against Python, N·m: the same arithmetic but for DAQP's sums, which the Python wheel
+# (-O3 -fassociative-math, another gcc) rounds differently (measured: below 1e-13 N·m;
+# OSQP exports agree exactly). Every step must still take the same branch, with the same
+# QP status and iteration count.
+C_EXACT = 1e-12
 
 
 @pytest.fixture(scope="module")
@@ -293,7 +298,7 @@ def test_c_step_equals_python_on_hostile_streams(small_export, clean, tmp_path_f
     run = _record(controller, stream)
     result = _replay(folder, run, tmp_path_factory.mktemp("replay") / "stream.bin")
     assert result.returncode == 0, result.stdout + result.stderr
-    assert _max_error(result.stdout) == 0.0
+    assert _max_error(result.stdout) <= C_EXACT
     assert "differ from Python: 0 / 0 / 0" in result.stdout
 
 
@@ -329,7 +334,7 @@ def test_c_check_clean_under_asan_and_ubsan(small_export, clean, tmp_path):
         assert result.returncode == 0, result.stdout + result.stderr[-3000:]
         assert "runtime error" not in result.stderr and "ERROR: AddressSanitizer" \
             not in result.stderr
-        assert _max_error(result.stdout) == 0.0
+        assert _max_error(result.stdout) <= C_EXACT
 
 
 @pytest.mark.skipif(shutil.which("valgrind") is None or not HAVE_MAKE,
@@ -341,4 +346,4 @@ def test_c_check_clean_under_valgrind(small_export, clean, tmp_path):
                      wrapper=("valgrind", "--error-exitcode=3", "--leak-check=full",
                               "--errors-for-leak-kinds=definite", "-q"))
     assert result.returncode == 0, result.stdout + result.stderr[-3000:]
-    assert _max_error(result.stdout) == 0.0
+    assert _max_error(result.stdout) <= C_EXACT

@@ -178,11 +178,12 @@ class DAQPOptions:
     ----------
     iter_limit : int
         Iteration cap (one iteration adds or removes one constraint of the working set);
-        hitting it triggers the fallback. Measured counts: at most 5 at a constant speed
-        (the working set carries over), at most 78 in the 10–30 m/s sweep of the C
-        export's reference run (a matrix update rebuilds the working set); the default
-        100 is never hit in these runs, and the step-time bound it implies is written in
-        the generated C header.
+        hitting it triggers the fallback. Measured counts (``benchmarks/qp_solvers.py``):
+        at most 4 at a constant speed, at most 99 in the 10–30 m/s sweep, where the QP
+        matrices change at most steps and, at the highest speeds in the bends, up to
+        about 50 lane rows are active (a cold start needs 40–70 iterations there); the
+        default 150 has a margin of half that, and the step-time bound it implies is
+        written in the generated C header.
     primal_tol : float
         Largest accepted constraint violation, in the units of each row (m, N·m), -.
     dual_tol : float
@@ -199,7 +200,7 @@ class DAQPOptions:
     10
     """
 
-    iter_limit: int = 100
+    iter_limit: int = 150
     primal_tol: float = 1e-6
     dual_tol: float = 1e-12
     zero_tol: float = 1e-11
