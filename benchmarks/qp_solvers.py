@@ -156,20 +156,20 @@ def c_part(loops: dict, work: Path) -> dict:
 def step_time_model(c: dict, solver: str) -> dict:
     """The worst-case model of the generated header, from the sweep replay of ``solver``.
 
-    Over the steps that rebuild the QP matrices (the most expensive kind): ``rest`` is the
-    p99 of those with at most ``BASE_ITER`` iterations; the cost of one iteration is the
-    p90 over those with at least 10 iterations of (time − the median of the former) /
-    iterations. Preemption by other processes (normal scheduling) is not part of the
-    model: the share of steps above the bound is reported beside it.
+    On the thread CPU time of the steps that rebuild the QP matrices (the most expensive
+    kind; CPU time leaves out the time other processes held the core, which no bound
+    covers under normal scheduling): ``rest`` is the largest of those with at most
+    ``BASE_ITER`` iterations; the cost of one iteration the largest of (CPU time − the
+    median of the former) / iterations over those with at least 10 iterations.
     """
-    t, it = c["sweep"]["step_us"], c["sweep"]["qp_iter"]
+    t, it = c["sweep"]["cpu_us"], c["sweep"]["qp_iter"]
     updated = c["sweep"]["matrices_updated"] == 1
     base = updated & (it <= BASE_ITER[solver])
-    rest = float(np.percentile(t[base], 99))
+    rest = float(np.max(t[base]))
     many = updated & (it >= 10)
     slope = (t[many] - float(np.median(t[base]))) / it[many]
-    per_iter = float(np.percentile(np.maximum(slope, 0.0), 90)) if many.any() else 0.0
-    return {"rest_us": round(rest, 1), "per_iteration_us": round(per_iter, 2),
+    per_iter = float(np.max(slope)) if many.any() else 0.0
+    return {"rest_us": round(rest, 1), "per_iteration_us": round(max(per_iter, 0.0), 2),
             "cpu": cpu_model()}
 
 
@@ -211,25 +211,28 @@ def report(loops: dict, rep: dict, c: dict | None) -> str:
                  "(OSQP stops at eps 1e-3).")
     if c is not None:
         lines += ["", "### Generated C step (gcc -O2, `mpc_share_bench`)", "",
-                  "| solver | run | step µs median | p99 | max | iter median | p99 | max |",
-                  "|---|---|---:|---:|---:|---:|---:|---:|"]
+                  "| solver | run | step µs median | p99 | max | CPU µs median | p99 | max "
+                  "| iter median | p99 | max |", "|---|---|---:|---:|---:|---:|---:|---:|---:|"
+                  "---:|---:|"]
         for s in SOLVERS:
             for name in loops[s]:
                 r = c[s][name]
                 lines.append(f"| {s} | {name} | {_stats(r['step_us'])} | "
-                             f"{_iters(r['qp_iter'])} |")
+                             f"{_stats(r['cpu_us'])} | {_iters(r['qp_iter'])} |")
         lines += ["", "Worst-case model (the generated header's `MPC_SHARE_STEP_BOUND_US`; "
                   "matrix-update steps of the sweep):", "",
-                  "| solver | cap | rest µs (p99, ≤ base iterations) | µs per iteration (p90) "
-                  "| bound µs | measured steps above the bound | C reference run cap hits |",
+                  "| solver | cap | rest µs (max CPU, ≤ base iterations) | µs per iteration "
+                  "(max CPU) | bound µs | steps above it: CPU time, elapsed | C reference "
+                  "run cap hits |",
                   "|---|---:|---:|---:|---:|---:|---:|"]
         for s in SOLVERS:
             m = step_time_model(c[s], s)
             bound = m["rest_us"] + caps[s] * m["per_iteration_us"]
-            times = np.concatenate([c[s][name]["step_us"] for name in loops[s]])
+            wall = np.concatenate([c[s][name]["step_us"] for name in loops[s]])
+            cpu = np.concatenate([c[s][name]["cpu_us"] for name in loops[s]])
             lines.append(f"| {s} | {caps[s]} | {m['rest_us']} | {m['per_iteration_us']} | "
-                         f"{bound:.0f} | {int(np.sum(times > bound))} of {times.size} | "
-                         f"{c[s]['reference_cap_hits']} |")
+                         f"{bound:.0f} | {int(np.sum(cpu > bound))}, {int(np.sum(wall > bound))}"
+                         f" of {wall.size} | {c[s]['reference_cap_hits']} |")
         lines += ["", "STEP_TIME_MODEL = " + json.dumps(
             {s: step_time_model(c[s], s) for s in SOLVERS})]
     return "\n".join(lines) + "\n"

@@ -80,7 +80,28 @@ def test_make_check_matches_python_controller(exported):
     assert _max_error(result.stdout) <= DOUBLE_TOLERANCE
     updates = int(re.search(r"(\d+) matrix updates", result.stdout).group(1))
     assert updates > 100  # the speed sweep rebuilt the QP matrices many times
-    assert "differ from Python: 0 / " in result.stdout
+    assert "differ from Python: 0 / 0 / 0" in result.stdout
+
+
+def test_default_export_runs_daqp_with_a_stated_cap_and_bound(exported):
+    """DAQP (the default): its sources and licence are in the folder, the header states
+    the iteration cap and the step-time bound, and the C step is told to use it."""
+    from mpc_share.codegen._daqp import step_bound_us
+    from mpc_share.mpc import MPCSettings
+
+    info, _ = exported
+    out = info.out_dir
+    assert (out / "daqp" / "LICENSE").read_text().startswith("MIT License")
+    assert sorted(p.name for p in (out / "daqp" / "src").glob("*.c"))
+    config = (out / "mpc_share_config.h").read_text()
+    assert "#define MPC_SHARE_SOLVER_DAQP 1" in config
+    assert f"#define MPC_SHARE_QP_ITER_CAP {MPCSettings().daqp.iter_limit}" in config
+    bound = float(re.search(r"#define MPC_SHARE_STEP_BOUND_US (\S+)", config).group(1))
+    assert bound == pytest.approx(step_bound_us(MPCSettings())) and bound > 0
+    header = (out / "mpc_share_step.h").read_text()
+    assert "QP solver: DAQP" in header and "MPC_SHARE_QP_ITERATION_CAP = 7" in header
+    meta = json.loads((out / "export.json").read_text())
+    assert meta["qp"]["solver"] == "daqp" and meta["reference"]["iteration_cap_hits"] == 0
 
 
 @needs_cc

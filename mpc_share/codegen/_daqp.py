@@ -34,16 +34,18 @@ DAQP_DIAGNOSTICS: tuple[tuple[str, str], ...] = ()
 _SIZEOF = {"double": 8, "float": 4, "int": 4}
 
 # The generated C step's time, per QP solver, as measured by ``benchmarks/qp_solvers.py``
-# (default export, partner mode, N = 50, 10 torque moves; C step replaying the meander
-# run and a 10–30 m/s sweep with the iteration cap forced low, so that every solve ends
-# at the cap): the largest time of a step without its solver iterations (estimator,
-# matrix update, vectors, set-up or update of the solver, fallback), µs, and the
-# largest time of one solver iteration, µs. The step-time bound of the generated header
-# is ``rest + cap × per_iteration``. Measured on the CPU named, SCHED_OTHER, on a loaded
-# 2-core machine: a quiet machine or SCHED_FIFO gives smaller values.
+# (default export, partner mode, N = 50, 10 torque moves; the C step replaying the
+# closed-loop 10–30 m/s sweep, thread CPU time of the steps that rebuild the QP
+# matrices): the largest CPU time of such a step with at most one DAQP (five OSQP)
+# iterations — estimator, re-discretisation, matrices, vectors, the solver's update —
+# µs, and the largest cost of one solver iteration, µs (both maxima, so noise only makes
+# them larger). The step-time bound of the generated header is ``rest + cap ×
+# per_iteration``. Measured on the CPU named, normal scheduling, on a loaded 2-core
+# machine (load average about 6): a quiet machine gives smaller values. Time that other
+# processes hold the core is not part of it.
 STEP_TIME_MODEL: dict[str, dict[str, float | str]] = {
-    "daqp": {"rest_us": 0.0, "per_iteration_us": 0.0, "cpu": "not measured"},
-    "osqp": {"rest_us": 0.0, "per_iteration_us": 0.0, "cpu": "not measured"},
+    "daqp": {"rest_us": 583.7, "per_iteration_us": 3.21, "cpu": "Intel(R) Xeon(R) Processor"},
+    "osqp": {"rest_us": 744.5, "per_iteration_us": 62.68, "cpu": "Intel(R) Xeon(R) Processor"},
 }
 
 
@@ -65,12 +67,13 @@ def bound_text(st: MPCSettings) -> str:
             if st.qp_solver == "daqp" else "OSQP: ADMM iterations")
     return "\n".join([
         f" * {what}. The bound is measured (benchmarks/qp_solvers.py, CPU {model['cpu']},",
-        " * normal scheduling on a loaded 2-core machine): at most "
-        f"{float(model['rest_us']):.0f} us for a step",
-        f" * apart from its solver iterations, at most {float(model['per_iteration_us']):.1f} us "
-        f"per iteration: {float(model['rest_us']):.0f} + "
-        f"{iteration_cap(st)} x {float(model['per_iteration_us']):.1f} = "
-        f"{step_bound_us(st):.0f} us."])
+        " * thread CPU time, normal scheduling on a loaded 2-core machine): at most "
+        f"{float(model['rest_us']):.0f} us",
+        " * for a step (matrix update included) apart from its solver iterations, at most",
+        f" * {float(model['per_iteration_us']):.2f} us per iteration: "
+        f"{float(model['rest_us']):.0f} + {iteration_cap(st)} x "
+        f"{float(model['per_iteration_us']):.2f} = {step_bound_us(st):.0f} us. Time that other",
+        " * processes hold the core comes on top (run the step at a real-time priority)."])
 
 
 def _vendored() -> Path:

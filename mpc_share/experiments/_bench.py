@@ -121,7 +121,8 @@ def run_c_bench(folder: Path, reference: Path, cores: set[int], passes: int = 1,
 
     ``pause_us`` is slept between steps (see ``mpc_share_bench.c``).
 
-    Returns ``{"step_us", "matrices_updated", "qp_iter"}`` arrays (one entry per step).
+    Returns ``{"step_us", "matrices_updated", "qp_iter", "cpu_us"}`` arrays (one entry per
+    step; ``cpu_us`` is the thread's CPU time of the step).
     """
     times = folder / "build" / f"times_{reference.stem}_{len(cores)}.txt"
     subprocess.run([str(folder / "build" / "mpc_share_bench"), str(reference), str(times),
@@ -129,7 +130,7 @@ def run_c_bench(folder: Path, reference: Path, cores: set[int], passes: int = 1,
                    preexec_fn=lambda: schedule(cores, realtime))
     data = np.loadtxt(times, ndmin=2)
     return {"step_us": data[:, 0] / 1e3, "matrices_updated": data[:, 1].astype(int),
-            "qp_iter": data[:, 2].astype(int)}
+            "qp_iter": data[:, 2].astype(int), "cpu_us": data[:, 3] / 1e3}
 
 
 def run_c_check(folder: Path, reference: Path) -> dict:
