@@ -1,4 +1,4 @@
-"""MPC step timing: Python controller vs generated C step vs an IPOPT peer.
+"""MPC step timing: Python controller vs generated C step vs do-mpc and IPOPT peers.
 
 One closed-loop run of the nominal driver (``paper:S1``) on ``meander`` at 60 km/h with the
 shared-control MPC (partner mode, N = 50) assisting; see :mod:`mpc_share.experiments` (the
@@ -65,7 +65,8 @@ def main(argv: list[str] | None = None) -> dict:
     save_histogram(samples, RESULTS / f"{stem}.png", report)
     write_files({
         RESULTS / f"{stem}.json": json.dumps(report, indent=2, default=float) + "\n",
-        RESULTS / f"{stem}.md": f"# MPC step timing: Python, generated C, IPOPT peer\n\n"
+        RESULTS / f"{stem}.md": "# MPC step timing: Python, generated C, do-mpc and IPOPT "
+                                f"peers\n\n"
                                 f"Command: `{command}`\n\n{table}\n\n"
                                 f"![histogram]({stem}.png)\n",
     })

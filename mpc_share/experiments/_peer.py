@@ -10,7 +10,7 @@ import numpy as np
 
 from mpc_share.codegen._export import ReferenceRun
 from mpc_share.experiments._scheduling import PAUSE_US, Pinned
-from mpc_share.mpc._controller import needs_new_model
+from mpc_share.mpc._controller import MAX_SAMPLE_GAP, NO_QP, QP_ERROR, needs_new_model
 from mpc_share.mpc._estimator import MEASUREMENTS
 
 __all__ = ["IPOPT_OPTIONS", "PEER_NAME", "ipopt_peer", "qp_sequence"]
@@ -24,32 +24,44 @@ IPOPT_OPTIONS = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
 
 
 def qp_sequence(run: ReferenceRun, controller) -> list[tuple[int, tuple, tuple]]:
-    """The QP data ``(k, (P_x, A_x), (q, l, u))`` of every accepted step of ``run``.
+    """The QP data ``(k, (P_x, A_x), (q, l, u))`` of every step of ``run`` that solved one.
 
     Rebuilt from the recorded measurements with the controller's own Functions, in the
     order :meth:`SharedControlMPC.solve` evaluates them (estimator, re-discretisation
-    when the speed moved more than ``speed_tolerance``, vectors).
+    when the speed moved more than ``speed_tolerance``, vectors). The samples the
+    controller rejected (``qp_status`` 0: the run's injected faults) change nothing, as in
+    the controller; after a rejected clock jump the next sample's interval is taken from
+    the jumped time, as the controller resynchronises.
     """
     st, f, est_fn = controller.settings, controller.formulation, controller.estimator
-    out, est, t_last, v_model, model, gamma_prev = [], None, None, None, None, 0.0
-    mats = None
+    out, est, t_last, t_jump, v_model, model = [], None, None, None, None, None
+    gamma_prev, mats = 0.0, None
     for k in range(run.steps):
         meas, t = run.measurements[k], float(run.t[k])
-        h = st.dt if t_last is None else t - t_last
+        if int(run.qp_status[k]) == NO_QP:
+            if t_last is not None and np.all(np.isfinite(meas)):
+                t_jump = t  # (only a clock fault resynchronises; others never matter)
+            gamma_prev = float(run.gamma_a[k])
+            continue
+        if t_last is None:
+            h = st.dt
+        elif 0.0 < t - t_last <= MAX_SAMPLE_GAP or t_jump is None:
+            h = t - t_last
+        else:
+            h = t - t_jump
+        t_last, t_jump = t, None
         v = float(MEASUREMENTS.unpack(meas)["v"])
-        accepted = np.all(np.isfinite(meas)) and v > 0 and h > 0
-        if accepted:
-            t_last = t
-            if est is None:
-                est = np.array(est_fn.init_function(meas)).ravel()
-            est_next, x0 = est_fn.function(est, meas, h)
-            est = np.array(est_next).ravel()
-            if needs_new_model(v_model, v, st):
-                v_model = min(max(v, st.v_min), st.v_max)
-                model = f.model(v_model)
-                mats = tuple(np.array(m).ravel() for m in f.qp_matrices(model))
-            vecs = tuple(np.array(m).ravel() for m in f.qp_vectors(
-                x0, gamma_prev, run.rho[k], run.theta_far[k], controller.y_max, model))
+        if est is None:
+            est = np.array(est_fn.init_function(meas)).ravel()
+        est_next, x0 = est_fn.function(est, meas, h)
+        est = np.array(est_next).ravel()
+        if needs_new_model(v_model, v, st):
+            v_model = min(max(v, st.v_min), st.v_max)
+            model = f.model(v_model)
+            mats = tuple(np.array(m).ravel() for m in f.qp_matrices(model))
+        vecs = tuple(np.array(m).ravel() for m in f.qp_vectors(
+            x0, gamma_prev, run.rho[k], run.theta_far[k], controller.y_max, model))
+        if int(run.qp_status[k]) != QP_ERROR:
             out.append((k, mats, vecs))
         gamma_prev = float(run.gamma_a[k])
     return out
