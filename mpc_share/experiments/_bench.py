@@ -419,7 +419,7 @@ def format_report(report: dict[str, Any]) -> str:
               f"{solver['iteration_cap']}, hit by Python {solver['cap_hits']['python']}, "
               f"by C {solver['cap_hits']['c']} times); plan/zero fallbacks: "
               f"{run['fallback_steps']} steps; matrix updates: {run['matrix_update_steps']} steps"]
-    lines.append(f"Python's first step (OSQP set-up, not in its rows): "
+    lines.append(f"Python's first step (QP solver set-up, not in its rows): "
                  f"{report['python_setup_step_us']:.0f} µs")
     if sweep:
         lines.append(f"10–30 m/s sweep: {sweep['matrix_update_steps']} matrix-update steps; "
