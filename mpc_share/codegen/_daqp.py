@@ -66,7 +66,8 @@ def bound_text(st: MPCSettings) -> str:
     what = ("DAQP: one iteration adds or removes one constraint of the working set"
             if st.qp_solver == "daqp" else "OSQP: ADMM iterations")
     return "\n".join([
-        f" * {what}. The bound is measured (benchmarks/qp_solvers.py, CPU {model['cpu']},",
+        f" * {what}.",
+        f" * The bound is measured (benchmarks/qp_solvers.py, CPU {model['cpu']},",
         " * thread CPU time, normal scheduling on a loaded 2-core machine): at most "
         f"{float(model['rest_us']):.0f} us",
         " * for a step (matrix update included) apart from its solver iterations, at most",

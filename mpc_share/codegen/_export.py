@@ -317,7 +317,7 @@ def export_solver(
         subst = {"fields": fields_, "pack": pack, "unpack": unpack, "horizon": st.horizon,
                  "tolerance": c_number(tolerance), "mode": mode,
                  "precision": "single" if use_float else "double",
-                 "solver_name": "DAQP (dual active set)" if daqp else "OSQP (ADMM)",
+                 "solver_name": "DAQP, dual active set" if daqp else "OSQP, ADMM",
                  "cap_meaning": (f"DAQPOptions.iter_limit = {iteration_cap(st)}" if daqp
                                  else f"OSQPOptions.max_iter = {iteration_cap(st)}"),
                  "bound_text": bound_text(st)}

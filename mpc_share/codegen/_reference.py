@@ -212,8 +212,7 @@ def run_description(speed, dropouts: Sequence[int],
     """One sentence describing the reference run, for the generated README."""
     if speed is None:
         text = (f"with the speed sweeping {REFERENCE_SPEEDS[0]:g}–{REFERENCE_SPEEDS[1]:g} m/s "
-                f"(period {REFERENCE_PERIOD:g} s), so the QP matrices are rebuilt through "
-                "`osqp_update_data_mat` many times")
+                f"(period {REFERENCE_PERIOD:g} s), so the QP matrices are rebuilt many times")
     elif np.isscalar(speed):
         text = f"at {float(speed):g} m/s"
     else:

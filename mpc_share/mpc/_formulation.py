@@ -1,9 +1,9 @@
 """Shared-control MPC as a QP with a fixed sparsity pattern (docs/mpc.md).
 
 What the problem is (:func:`_problem`), how it is transcribed into a QP (``condensed``
-or ``sparse``) and which solver runs it (OSQP, in :mod:`~mpc_share.mpc._controller`) are
-separate. Every number OSQP needs comes from three CasADi Functions of numbers only
-(vehicle, driver and settings baked in), so Python and generated C compute the same:
+or ``sparse``) and which solver runs it (DAQP or OSQP, :mod:`~mpc_share.mpc._solvers`)
+are separate. Every number the solver needs comes from three CasADi Functions of numbers
+only (vehicle, driver and settings baked in), so Python and generated C compute the same:
 
 ``mpc_model(v) -> model``
     Exact zero-order-hold discretisation of the prediction model(s) at speed ``v`` (m/s)
