@@ -159,8 +159,9 @@ def step_time_model(c: dict, solver: str) -> dict:
     On the thread CPU time of the steps that rebuild the QP matrices (the most expensive
     kind; CPU time leaves out the time other processes held the core, which no bound
     covers under normal scheduling): ``rest`` is the largest of those with at most
-    ``BASE_ITER`` iterations; the cost of one iteration the largest of (CPU time − the
-    median of the former) / iterations over those with at least 10 iterations.
+    ``BASE_ITER`` iterations; the cost of one iteration the p99 of (CPU time − the
+    median of the former) / iterations over those with at least 10 iterations (a
+    percentile: one step slowed by another process would otherwise set it alone).
     """
     t, it = c["sweep"]["cpu_us"], c["sweep"]["qp_iter"]
     updated = c["sweep"]["matrices_updated"] == 1
@@ -168,7 +169,7 @@ def step_time_model(c: dict, solver: str) -> dict:
     rest = float(np.max(t[base]))
     many = updated & (it >= 10)
     slope = (t[many] - float(np.median(t[base]))) / it[many]
-    per_iter = float(np.max(slope)) if many.any() else 0.0
+    per_iter = float(np.percentile(slope, 99)) if many.any() else 0.0
     return {"rest_us": round(rest, 1), "per_iteration_us": round(max(per_iter, 0.0), 2),
             "cpu": cpu_model()}
 
@@ -222,7 +223,7 @@ def report(loops: dict, rep: dict, c: dict | None) -> str:
         lines += ["", "Worst-case model (the generated header's `MPC_SHARE_STEP_BOUND_US`; "
                   "matrix-update steps of the sweep):", "",
                   "| solver | cap | rest µs (max CPU, ≤ base iterations) | µs per iteration "
-                  "(max CPU) | bound µs | steps above it: CPU time, elapsed | C reference "
+                  "(p99 CPU) | bound µs | steps above it: CPU time, elapsed | C reference "
                   "run cap hits |",
                   "|---|---:|---:|---:|---:|---:|---:|"]
         for s in SOLVERS:
