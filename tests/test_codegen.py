@@ -80,7 +80,28 @@ def test_make_check_matches_python_controller(exported):
     assert _max_error(result.stdout) <= DOUBLE_TOLERANCE
     updates = int(re.search(r"(\d+) matrix updates", result.stdout).group(1))
     assert updates > 100  # the speed sweep rebuilt the QP matrices many times
-    assert "differ from Python: 0 / " in result.stdout
+    assert "differ from Python: 0 / 0 / 0" in result.stdout
+
+
+def test_default_export_runs_daqp_with_a_stated_cap_and_bound(exported):
+    """DAQP (the default): its sources and licence are in the folder, the header states
+    the iteration cap and the step-time bound, and the C step is told to use it."""
+    from mpc_share.codegen._daqp import step_bound_us
+    from mpc_share.mpc import MPCSettings
+
+    info, _ = exported
+    out = info.out_dir
+    assert (out / "daqp" / "LICENSE").read_text().startswith("MIT License")
+    assert sorted(p.name for p in (out / "daqp" / "src").glob("*.c"))
+    config = (out / "mpc_share_config.h").read_text()
+    assert "#define MPC_SHARE_SOLVER_DAQP 1" in config
+    assert f"#define MPC_SHARE_QP_ITER_CAP {MPCSettings().daqp.iter_limit}" in config
+    bound = float(re.search(r"#define MPC_SHARE_STEP_BOUND_US (\S+)", config).group(1))
+    assert bound == pytest.approx(step_bound_us(MPCSettings())) and bound > 0
+    header = (out / "mpc_share_step.h").read_text()
+    assert "QP solver: DAQP" in header and "MPC_SHARE_QP_ITERATION_CAP = 7" in header
+    meta = json.loads((out / "export.json").read_text())
+    assert meta["qp"]["solver"] == "daqp" and meta["reference"]["iteration_cap_hits"] == 0
 
 
 @needs_cc
@@ -129,9 +150,12 @@ def test_float_export_matches_within_its_bound(tmp_path):
 def test_iteration_cap_fallbacks_match(tmp_path):
     from mpc_share.mpc import MPCSettings, OSQPOptions
 
+    # The OSQP export (the solver that remains selectable), with a cap it hits.
     out = tmp_path / "solver_capped"
-    info = export_solver(out, settings=MPCSettings(solver=OSQPOptions(max_iter=10)),
+    info = export_solver(out, settings=MPCSettings(qp_solver="osqp",
+                                                   solver=OSQPOptions(max_iter=10)),
                          reference_duration=60.0)
+    assert "#define MPC_SHARE_SOLVER_DAQP 0" in (out / "mpc_share_config.h").read_text()
     capped = info.reference.qp_status == 7  # OSQP: iteration cap
     assert capped.sum() >= 10 and np.all(info.reference.fallback[capped] > 0)
     result = _make(out, "check")
@@ -220,8 +244,13 @@ def test_bench_json_times_all_three_on_one_run(capsys, tmp_path):
     # Python's first step (OSQP set-up) is reported apart; C and Python time the same steps.
     assert report["python"]["steps"] == 59 and report["c"]["steps"] == 60
     assert report["python_setup_step_us"] > 0
-    assert report["peer"]["steps"] == 3 and report["peer_vs_osqp"]["ipopt_not_solved"] == 0
-    for name in ("python", "c", "peer"):
+    # do-mpc's first make_step is reported apart; IPOPT's solves are all timed.
+    assert report["peer"]["name"] == "do-mpc" and report["peer"]["steps"] == 2
+    assert report["peer"]["not_solved"] == 0 and report["peer"]["first_step_us"] > 0
+    assert report["peer_ipopt"]["steps"] == 3 and report["peer_vs_osqp"]["ipopt_not_solved"] == 0
+    assert report["solver"]["name"] == "daqp" and report["solver"]["cap_hits"] == {
+        "python": 0, "c": 0}
+    for name in ("python", "c", "peer", "peer_ipopt"):
         s = report[name]
         assert 0 < s["median_us"] <= s["p90_us"] <= s["p99_us"] <= s["max_us"]
     ratio = report["peer"]["median_us"] / report["c"]["median_us"]

@@ -159,27 +159,37 @@ def test_lasting_clock_jump_resynchronises(clean, controllers):
     assert max(diffs[30 + RECOVERY_STEPS:]) <= RECOVERY_TOLERANCE
 
 
-def test_refused_qp_update_is_reported_not_solved(clean, controllers, monkeypatch):
-    """OSQP refusing the vectors must give a fallback and qp_status = QP_ERROR, never the
-    previous problem solved again and reported as solved."""
-    tested, _ = controllers
-    tested.reset()
+class _Refusing:
+    """A solver object whose vector update is refused; everything else is the real one."""
+
+    def __init__(self, native, method: str, code: int) -> None:
+        self._native, self._method, self._code = native, method, code
+
+    def __getattr__(self, name):
+        if name == self._method:
+            return lambda *args, **kwargs: self._code
+        return getattr(self._native, name)
+
+
+@pytest.mark.parametrize("qp_solver", ["daqp", "osqp"])
+def test_refused_qp_update_is_reported_not_solved(clean, qp_solver, monkeypatch):
+    """The solver refusing the vectors must give a fallback and qp_status = QP_ERROR,
+    never the previous problem solved again and reported as solved."""
+    tested = SharedControlMPC("partner", track=ARC, vehicle=VEHICLE, driver=S4,
+                              settings=MPCSettings(qp_solver=qp_solver))
     for m in clean[:5]:
         good = tested.solve(m["t"], m)
     assert good.qp_status == SOLVED
-    native = tested._solver._solver
-
-    class Refusing:
-        def __getattr__(self, name):
-            return getattr(native, name)
-
-        def update_data_vec(self, **data):
-            return 1  # OSQP_DATA_VALIDATION_ERROR
-
-    monkeypatch.setattr(tested._solver, "_solver", Refusing())
+    backend = tested._solver
+    if qp_solver == "osqp":  # OSQP's extension object: OSQP_DATA_VALIDATION_ERROR
+        owner, attribute, method, code = backend.osqp, "_solver", "update_data_vec", 1
+    else:  # daqp.Model.update: a negative exit flag
+        owner, attribute, method, code = backend, "model", "update", -1
+    native = getattr(owner, attribute)
+    monkeypatch.setattr(owner, attribute, _Refusing(native, method, code))
     out = tested.solve(clean[5]["t"], clean[5])
     assert out.qp_status == QP_ERROR and out.fallback == FALLBACK["plan"]
-    monkeypatch.setattr(tested._solver, "_solver", native)
+    monkeypatch.setattr(owner, attribute, native)
     again = tested.solve(clean[6]["t"], clean[6])
     assert again.qp_status == SOLVED and again.fallback == FALLBACK["none"]
 
@@ -223,6 +233,11 @@ def test_any_single_rejected_sample_recovers_in_documented_steps(clean, controll
 
 # -- C == Python ----------------------------------------------------------------------------
 SMALL = MPCSettings(horizon=10, torque_moves=5)
+# C against Python, N·m: the same arithmetic but for DAQP's sums, which the Python wheel
+# (-O3 -fassociative-math, another gcc) rounds differently (measured: below 1e-13 N·m;
+# OSQP exports agree exactly). Every step must still take the same branch, with the same
+# QP status and iteration count.
+C_EXACT = 1e-12
 
 
 @pytest.fixture(scope="module")
@@ -283,7 +298,7 @@ def test_c_step_equals_python_on_hostile_streams(small_export, clean, tmp_path_f
     run = _record(controller, stream)
     result = _replay(folder, run, tmp_path_factory.mktemp("replay") / "stream.bin")
     assert result.returncode == 0, result.stdout + result.stderr
-    assert _max_error(result.stdout) == 0.0
+    assert _max_error(result.stdout) <= C_EXACT
     assert "differ from Python: 0 / 0 / 0" in result.stdout
 
 
@@ -319,7 +334,7 @@ def test_c_check_clean_under_asan_and_ubsan(small_export, clean, tmp_path):
         assert result.returncode == 0, result.stdout + result.stderr[-3000:]
         assert "runtime error" not in result.stderr and "ERROR: AddressSanitizer" \
             not in result.stderr
-        assert _max_error(result.stdout) == 0.0
+        assert _max_error(result.stdout) <= C_EXACT
 
 
 @pytest.mark.skipif(shutil.which("valgrind") is None or not HAVE_MAKE,
@@ -331,4 +346,4 @@ def test_c_check_clean_under_valgrind(small_export, clean, tmp_path):
                      wrapper=("valgrind", "--error-exitcode=3", "--leak-check=full",
                               "--errors-for-leak-kinds=definite", "-q"))
     assert result.returncode == 0, result.stdout + result.stderr[-3000:]
-    assert _max_error(result.stdout) == 0.0
+    assert _max_error(result.stdout) <= C_EXACT

@@ -1,7 +1,7 @@
 """Shared-control MPC: settings, QP formulation, driver-state estimator, the controller
-(:class:`SharedControlMPC`, OSQP lifecycle and fallback), the assist modes, and the
-adaptive authority (:class:`AdaptiveSharedControlMPC`, :class:`EngagementDetector`,
-:class:`OnlineIdentifier`)."""
+(:class:`SharedControlMPC`, QP solver lifecycle and fallback; solvers DAQP and OSQP), the
+assist modes, and the adaptive authority (:class:`AdaptiveSharedControlMPC`,
+:class:`EngagementDetector`, :class:`OnlineIdentifier`)."""
 
 from __future__ import annotations
 
@@ -45,7 +45,9 @@ from mpc_share.mpc._prediction import (
 from mpc_share.mpc._settings import (
     FAR_PREVIEWS,
     FORECASTS,
+    QP_SOLVERS,
     STRUCTURES,
+    DAQPOptions,
     MPCSettings,
     OSQPOptions,
 )
@@ -53,6 +55,8 @@ from mpc_share.mpc._settings import (
 __all__ = [
     "MPCSettings",
     "OSQPOptions",
+    "DAQPOptions",
+    "QP_SOLVERS",
     "FAR_PREVIEWS",
     "FORECASTS",
     "STRUCTURES",
