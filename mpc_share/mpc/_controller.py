@@ -95,7 +95,7 @@ RECOVERY_STEPS = 10
 RECOVERY_TOLERANCE = 0.05
 
 
-_Y_CG, _THETA_FAR = MEASUREMENTS.index("y_cg"), MEASUREMENTS.index("theta_far")
+_V, _Y_CG, _THETA_FAR = (MEASUREMENTS.index(name) for name in ("v", "y_cg", "theta_far"))
 
 
 def check_sample(meas: np.ndarray, s: float) -> str | None:
@@ -359,7 +359,7 @@ class SharedControlMPC:
         # Rejected samples leave the estimator, the clock and the QP untouched.
         if check_sample(meas, s) is not None or not math.isfinite(t):
             return self._fallback(NO_QP, 0, 0.0)
-        v = float(meas[0])
+        v = float(meas[_V])
         rho, theta_far = self.preview(s, v, float(meas[_Y_CG]), float(meas[_THETA_FAR]))
         if not _preview_ok(rho, theta_far):
             return self._fallback(NO_QP, 0, 0.0)
