@@ -11,6 +11,7 @@ table must equal the local one.
 from __future__ import annotations
 
 import json
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -22,6 +23,9 @@ from mpc_share.logs import write_log
 from mpc_share.params import DriverParams, load_driver, load_vehicle
 from mpc_share.road import load_track
 from mpc_share.sim import simulate, sinusoidal_profile
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # the sibling module, from anywhere
+from _smoke import reduced  # noqa: E402  # isort: skip  (a sibling script)
 
 RESULTS = Path(__file__).parent / "results"
 NAMES = DriverParams.names()
@@ -36,7 +40,8 @@ def make_fleet(folder: Path, count: int = 8) -> list[Path]:
         base = load_driver(f"paper:S{i % 5 + 1}")
         driver = base.replace(**{n: getattr(base, n) * float(rng.uniform(0.9, 1.1))
                                  for n in ("Kp", "Kc", "T_I", "T_L", "Kt")})
-        log = simulate(track, vehicle, driver, profile, duration=120.0, motor_noise=0.5,
+        log = simulate(track, vehicle, driver, profile, duration=reduced(120.0, 40.0),
+                       motor_noise=0.5,
                        measurement_noise=0.01, seed=i).log
         path = folder / f"driver_{i:02d}.parquet"
         write_log(path, log)
@@ -53,7 +58,7 @@ def timed(paths, out, **kw):
 def main() -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        paths = make_fleet(tmp)
+        paths = make_fleet(tmp, count=reduced(8, 2))
         # Warm the compiled-model cache so no run pays the one-off compilation.
         identify_batch(paths[:1], tmp / "warm", BatchOptions())
         seq_s, seq = timed(paths, tmp / "seq", jobs=1, threads=2)
