@@ -21,6 +21,14 @@ def _parse_numbers(text: str, count: int, what: str, form: str) -> list[float]:
     return values
 
 
+def _window(text: str, flag: str) -> tuple[float, float]:
+    """``T0:DURATION`` (s) of an event option, checked: ``T0 >= 0``, ``DURATION > 0``."""
+    t0, duration = _parse_numbers(text, 2, flag, "T0:DURATION in seconds")
+    if t0 < 0 or duration <= 0:
+        raise ValueError(f"{flag} {text!r}: T0 must be >= 0 and DURATION > 0")
+    return t0, duration
+
+
 def parse_distraction(text: str) -> Distraction:
     """Parse ``T0:DURATION`` (s) into a :class:`~mpc_share.sim.Distraction`.
 
@@ -29,10 +37,7 @@ def parse_distraction(text: str) -> Distraction:
     >>> parse_distraction("10:3")
     Distraction(t0=10.0, duration=3.0)
     """
-    t0, duration = _parse_numbers(text, 2, "--distraction", "T0:DURATION in seconds")
-    if t0 < 0 or duration <= 0:
-        raise ValueError(f"--distraction {text!r}: T0 must be >= 0 and DURATION > 0")
-    return Distraction(t0, duration)
+    return Distraction(*_window(text, "--distraction"))
 
 
 def parse_hands_off(text: str) -> HandsOff:
@@ -43,10 +48,7 @@ def parse_hands_off(text: str) -> HandsOff:
     >>> parse_hands_off("12:4")
     HandsOff(t0=12.0, duration=4.0)
     """
-    t0, duration = _parse_numbers(text, 2, "--hands-off", "T0:DURATION in seconds")
-    if t0 < 0 or duration <= 0:
-        raise ValueError(f"--hands-off {text!r}: T0 must be >= 0 and DURATION > 0")
-    return HandsOff(t0, duration)
+    return HandsOff(*_window(text, "--hands-off"))
 
 
 def parse_gust(text: str) -> Gust:

@@ -45,7 +45,13 @@ from mpc_share.dynamics._model import DVR_STATES
 from mpc_share.mpc._controller import SharedControlMPC, _Fast
 from mpc_share.mpc._engagement import EngagementDetector, EngagementSettings
 from mpc_share.mpc._estimator import MEASUREMENTS, DriverStateEstimator
-from mpc_share.mpc._formulation import QPFormulation, _condensed, _problem, _sparse
+from mpc_share.mpc._formulation import (
+    QPFormulation,
+    _condensed,
+    _problem,
+    _sparse,
+    qp_functions,
+)
 from mpc_share.mpc._prediction import PREDICTION_VIEWS, TAYLOR_ORDER, expm_taylor, taylor_squarings
 from mpc_share.mpc._settings import MPCSettings
 from mpc_share.params import DriverParams, VehicleParams
@@ -132,14 +138,7 @@ def build_adaptive_formulation(vehicle: VehicleParams, driver: DriverParams,
     pb = replace(pb, W=W, W_T=W_T)
     P, q, Amat, lower, upper = (_condensed if st.structure == "condensed" else _sparse)(
         pb, st, params)
-    qp_matrices = ca.Function("mpc_qp_matrices", [model],
-                              [ca.vertcat(*P.nonzeros()), ca.vertcat(*Amat.nonzeros())],
-                              ["model"], ["P_x", "A_x"])
-    names = ["x0", "gamma_a_prev", "rho", "theta_far", "y_max"]
-    qp_vectors = ca.Function("mpc_qp_vectors", [params[k] for k in names] + [model],
-                             [q, lower, upper], names + ["model"], ["q", "l", "u"])
-    pattern = [(np.array(Mx.sparsity().row(), dtype=np.int64),
-                np.array(Mx.sparsity().colind(), dtype=np.int64)) for Mx in (P, Amat)]
+    qp_matrices, qp_vectors, pattern = qp_functions(P, q, Amat, lower, upper, params, model)
     return QPFormulation(mode=ADAPTIVE, structure=st.structure, settings=st, vehicle=vehicle,
                          driver=driver, nx=nx, n=int(P.shape[0]), m=int(Amat.shape[0]),
                          P_pattern=pattern[0], A_pattern=pattern[1], model=model_fn,

@@ -99,6 +99,7 @@ __all__ = [
     "OSQP_INFTY",
     "QPFormulation",
     "build_formulation",
+    "qp_functions",
     "prediction_models",
 ]
 
@@ -424,6 +425,25 @@ class QPFormulation:
         return w[self.torque_index]
 
 
+def qp_functions(P: ca.SX, q: ca.SX, A: ca.SX, lower: ca.SX, upper: ca.SX,
+                 params: dict[str, ca.SX], model: ca.SX):
+    """The QP's CasADi Functions and CSC patterns from its symbolic data.
+
+    Returns ``(qp_matrices, qp_vectors, patterns)``: ``mpc_qp_matrices(model) -> (P_x,
+    A_x)``, ``mpc_qp_vectors(x0, gamma_a_prev, rho, theta_far, y_max, model) -> (q, l,
+    u)`` and the ``(row, colind)`` patterns of ``P`` and ``A``.
+    """
+    qp_matrices = ca.Function("mpc_qp_matrices", [model],
+                              [ca.vertcat(*P.nonzeros()), ca.vertcat(*A.nonzeros())],
+                              ["model"], ["P_x", "A_x"])
+    names = ["x0", "gamma_a_prev", "rho", "theta_far", "y_max"]
+    qp_vectors = ca.Function("mpc_qp_vectors", [params[k] for k in names] + [model],
+                             [q, lower, upper], names + ["model"], ["q", "l", "u"])
+    patterns = [(np.array(M.sparsity().row(), dtype=np.int64),
+                 np.array(M.sparsity().colind(), dtype=np.int64)) for M in (P, A)]
+    return qp_matrices, qp_vectors, patterns
+
+
 def build_formulation(mode: str, vehicle: VehicleParams, driver: DriverParams,
                       settings: MPCSettings | None = None,
                       structure: str | None = None) -> QPFormulation:
@@ -463,14 +483,7 @@ def build_formulation(mode: str, vehicle: VehicleParams, driver: DriverParams,
               "y_max": ca.SX.sym("y_max")}
     pb = _problem(mode, vehicle, driver, st, params, model_sym)
     P, q, A, lower, upper = (_condensed if structure == "condensed" else _sparse)(pb, st, params)
-    qp_matrices = ca.Function("mpc_qp_matrices", [model],
-                              [ca.vertcat(*P.nonzeros()), ca.vertcat(*A.nonzeros())],
-                              ["model"], ["P_x", "A_x"])
-    names = ["x0", "gamma_a_prev", "rho", "theta_far", "y_max"]
-    qp_vectors = ca.Function("mpc_qp_vectors", [params[k] for k in names] + [model],
-                             [q, lower, upper], names + ["model"], ["q", "l", "u"])
-    pattern = [(np.array(M.sparsity().row(), dtype=np.int64),
-                np.array(M.sparsity().colind(), dtype=np.int64)) for M in (P, A)]
+    qp_matrices, qp_vectors, pattern = qp_functions(P, q, A, lower, upper, params, model)
     return QPFormulation(mode=mode, structure=structure, settings=st, vehicle=vehicle,
                          driver=driver, nx=pb.nz - 1, n=int(P.shape[0]), m=int(A.shape[0]),
                          P_pattern=pattern[0], A_pattern=pattern[1], model=model_fn,
