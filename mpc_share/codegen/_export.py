@@ -287,6 +287,7 @@ def export_solver(
         if [fn.name() for fn in functions] != list(STEP_FUNCTIONS):
             raise CodegenError(f"unexpected Function names {[fn.name() for fn in functions]}")
 
+        speed = run.measurements[:, MEASUREMENTS.slot("v")]
         daqp = st.qp_solver == "daqp"
         say(f"generating C (CasADi, {'DAQP' if daqp else 'OSQP'})")
         real = "float" if use_float else "double"
@@ -297,7 +298,6 @@ def export_solver(
             (tmp / "mpc_share_daqp_arena.h").write_text(arena_header(f, use_float))
             (tmp / "mpc_share_daqp_arena.c").write_text(ARENA_SOURCE)
         else:
-            speed = run.measurements[:, MEASUREMENTS.slot("v")]
             generate_osqp(f, st, float(np.nanmedian(speed)), tmp / "osqp", use_float)
             solver_sources = sorted(str(p.relative_to(tmp))
                                     for p in (tmp / "osqp").rglob("*.c"))
