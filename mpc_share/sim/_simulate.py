@@ -6,38 +6,35 @@ docs/model.md) and the tangent-point far angle is read from a table of the exact
 angle over (arc length, lateral offset). Dynamics run at ``dt`` (default 1 ms, RK4); the
 log and the assist hook run at ``log_dt`` (default 10 ms) and ``assist.period``.
 
-The whole integration step is one CasADi Function built once per track and compiled to
-native code (:mod:`mpc_share._compiled`); Python only loops over log samples in chunks.
+The whole integration step is one CasADi Function compiled to native code once for every
+track (:mod:`mpc_share.sim._step`): the track's tables reach it as data, through pointers
+into a window that moves along with the vehicle (:mod:`mpc_share.sim._geometry`). Python
+only loops over log samples in chunks, calling the native code without copying.
 """
 
 from __future__ import annotations
 
-import hashlib
 import math
-import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from functools import lru_cache
 from typing import Any, Protocol
 
-import casadi as ca
 import numpy as np
 
-from mpc_share._compiled import compiled_cached, source_digest
-from mpc_share.dynamics._model import WORLD_STATES, ModelView
-from mpc_share.dynamics._signals import SignalLayout
-from mpc_share.dynamics._vehicle import (
-    linear_far_angle,
-    near_angle,
-    near_point_offset,
-    self_aligning_torque,
-    unpack,
-)
 from mpc_share.params import DriverParams, VehicleParams
 from mpc_share.road._track import Track
 from mpc_share.sim._events import Distraction, Gust, frozen_mask, gust_force
+from mpc_share.sim._geometry import TrackData, track_data
 from mpc_share.sim._metrics import closed_loop_metrics
+from mpc_share.sim._step import (
+    BLOCK,
+    SIM_STATES,
+    STEP_INPUTS,
+    STEP_SIGNALS,
+    SimFunctions,
+    sim_functions,
+)
 
 __all__ = [
     "Distraction",
@@ -51,19 +48,6 @@ __all__ = [
     "MAX_GUST_FORCE",
     "DIVERGENCE_LIMIT",
 ]
-
-# World-frame simulation state: the model's world-frame states, then ``s``, the
-# projection of the CoG on the centre line, and ``theta_far_f``, the low-passed far angle;
-# both are updated algebraically each step.
-SIM_STATES = WORLD_STATES + ("s", "theta_far_f")
-# Per-log-sample exogenous inputs of the compiled step.
-STEP_INPUTS = SignalLayout(("v", "f_w", "gamma_a", "motor_noise", "freeze",
-                            "theta_near_frozen", "theta_far_frozen"))
-# Signals the step reports at the start of each log sample.
-STEP_SIGNALS = SignalLayout(("theta_near", "theta_far", "gamma_s", "y_cg", "psi_l", "rho", "s"))
-# The model integrated between two perceptions: the visual angles are held inputs.
-SIM_MODEL = ModelView("sim_rhs", WORLD_STATES, SignalLayout(
-    ("theta_near", "theta_far", "v", "f_w", "gamma_a", "motor_noise")))
 
 # Plausibility limits of a simulation's inputs (a value beyond is a typo or a unit error).
 MAX_DURATION = 3600.0  # s of simulated time
@@ -115,136 +99,6 @@ class SimulationResult:
         shown = ("max_abs_y", "rms_y", "lane_exit_s", "sd_delta")
         metrics = ", ".join(f"{k}={self.metrics[k]:.4g}" for k in shown if k in self.metrics)
         return f"SimulationResult({span}; {metrics})"
-
-
-def _wrap(angle):
-    return ca.atan2(ca.sin(angle), ca.cos(angle))
-
-
-def _build_step(track: Track, dt: float, n_sub: int, far_point: str):
-    """One log sample of closed loop (``n_sub`` RK4 steps of ``dt``), compiled.
-
-    Returns ``(step, perceive)``: ``step(z, u, p_v, p_d, far_tc) -> (z_next, signals)``
-    (``z`` in :data:`SIM_STATES`, ``u`` in :data:`STEP_INPUTS`, ``signals`` in
-    :data:`STEP_SIGNALS`, those at the start of the sample) and
-    ``perceive(z, v, p_v, far_tc) -> (signals, s)`` for one state.
-    """
-    tab = track.table
-    opts = {"lookup_mode": ["exact"]}
-    grid = [tab["s"]]
-    cx = ca.interpolant("centre_x", "linear", grid, tab["x"], opts)
-    cy = ca.interpolant("centre_y", "linear", grid, tab["y"], opts)
-    ch = ca.interpolant("centre_heading", "linear", grid, tab["heading"], opts)
-    ck = ca.interpolant("centre_curvature", "linear", grid, tab["curvature"], opts)
-    s_far, off_far, angle_far = track.far_angle_table()
-    far_tab = ca.interpolant("tangent_far", "linear", [s_far, off_far],
-                             angle_far.ravel(order="F"), {"lookup_mode": ["exact", "linear"]})
-    length = track.length
-
-    z = SIM_STATES.sym("z", ca.MX)
-    u = STEP_INPUTS.sym("u", ca.MX)
-    p_v = ca.MX.sym("p_v", len(VehicleParams.names()))
-    p_d = ca.MX.sym("p_d", len(DriverParams.names()))
-    far_tc = ca.MX.sym("far_tc")
-    step_in = STEP_INPUTS.unpack(u)
-    pv = unpack(p_v)
-
-    # Continuous dynamics with the visual inputs held over one integration step.
-    f = SIM_MODEL.function()
-    xs, ins, pvs, pds = f.sx_in()
-
-    def slope(x):
-        return f(x, ins, pvs, pds)[0]
-
-    k1 = slope(xs)
-    k2 = slope(xs + dt / 2 * k1)
-    k3 = slope(xs + dt / 2 * k2)
-    k4 = slope(xs + dt * k3)
-    rk4 = ca.Function("sim_rk4", [xs, ins, pvs, pds],
-                      [xs + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
-
-    # Perception of one world state: projection of the CoG and the visual angles.
-    zs = SIM_STATES.sym("z", ca.MX)
-    vs_ = ca.MX.sym("v")
-    here = SIM_STATES.unpack(zs)
-    s_prev = here["s"]
-    ex, ey = here["X"] - cx(s_prev), here["Y"] - cy(s_prev)
-    hc, kc = ch(s_prev), ck(s_prev)
-    along = ex * ca.cos(hc) + ey * ca.sin(hc)
-    lateral = -ex * ca.sin(hc) + ey * ca.cos(hc)
-    # One Newton step from the previous projection: the CoG moves a few cm per step.
-    s_new = ca.fmin(ca.fmax(s_prev + along / (1 - kc * lateral), 0), length)
-    hc = ch(s_new)
-    y_cg = -(here["X"] - cx(s_new)) * ca.sin(hc) + (here["Y"] - cy(s_new)) * ca.cos(hc)
-    psi_l = _wrap(here["psi"] - hc)
-    rho = ck(s_new)
-    theta_near = near_angle(psi_l, near_point_offset(y_cg, psi_l, pv["l_s"]), pv["l_s"])
-    if far_point == "linear":
-        theta_far_raw = linear_far_angle(rho, pv)
-    else:
-        theta_far_raw = far_tab(ca.vertcat(s_new, y_cg))
-    # Optional first-order low-pass of the far angle (far_tc in s, 0 = none).
-    blend = ca.if_else(far_tc > 0, 1 - ca.exp(-dt / ca.fmax(far_tc, 1e-9)), 1.0)
-    theta_far = here["theta_far_f"] + blend * (theta_far_raw - here["theta_far_f"])
-    gamma_s = self_aligning_torque(here["beta"], here["r"], here["delta"], pv, vs_)
-    perceive = ca.Function(
-        "sim_perceive", [zs, vs_, p_v, far_tc],
-        [STEP_SIGNALS.pack({"theta_near": theta_near, "theta_far": theta_far,
-                            "gamma_s": gamma_s, "y_cg": y_cg, "psi_l": psi_l, "rho": rho,
-                            "s": s_new}), s_new],
-        ["z", "v", "p_v", "far_tc"], ["signals", "s"])
-
-    state = z
-    signals = None
-    frozen = step_in["freeze"] > 0.5
-    for i in range(n_sub):
-        sig_i, s_i = perceive(state, step_in["v"], p_v, far_tc)
-        if i == 0:
-            signals = sig_i
-        seen = STEP_SIGNALS.unpack(sig_i)
-        held = {"theta_near": ca.if_else(frozen, step_in["theta_near_frozen"],
-                                         seen["theta_near"]),
-                "theta_far": ca.if_else(frozen, step_in["theta_far_frozen"], seen["theta_far"])}
-        x_next = rk4(SIM_STATES.select(state, WORLD_STATES),
-                     SIM_MODEL.inputs.pack(step_in | held), p_v, p_d)
-        state = SIM_STATES.pack(WORLD_STATES.unpack(x_next)
-                                | {"s": s_i, "theta_far_f": seen["theta_far"]})
-    step = ca.Function("sim_step", [z, u, p_v, p_d, far_tc], [state, signals],
-                       ["z", "u", "p_v", "p_d", "far_tc"], ["z_next", "signals"])
-    return step, perceive
-
-
-@lru_cache(maxsize=8)
-def _compiled_step(track: Track, dt: float, n_sub: int, far_point: str):
-    """:func:`_build_step`, compiled and cached on disk by track content and source code."""
-    import mpc_share.dynamics._driver as driver_module
-    import mpc_share.dynamics._model as model_module
-    import mpc_share.dynamics._signals as signals_module
-    import mpc_share.dynamics._vehicle as vehicle_module
-    import mpc_share.road._track as road_module
-
-    signature = repr((track.segments, track.lane_width, dt, n_sub, far_point))
-    key = hashlib.sha256(signature.encode()).hexdigest()[:16] + source_digest(
-        sys.modules[__name__], driver_module, vehicle_module, model_module, signals_module,
-        road_module)[:8]
-    built: dict[str, ca.Function] = {}
-
-    def build(which: int):
-        def make() -> ca.Function:
-            if not built:
-                built["step"], built["perceive"] = _build_step(track, dt, n_sub, far_point)
-            return built["step" if which == 0 else "perceive"]
-        return make
-
-    return (compiled_cached("sim_step", key, build(0)),
-            compiled_cached("sim_perceive", key, build(1)))
-
-
-@lru_cache(maxsize=32)
-def _chunk(step: ca.Function, n: int) -> ca.Function:
-    """``n`` log samples in one call: ``(z0, U, p_v, p_d, far_tc) -> (Z, S)``, one column a
-    sample (:data:`STEP_INPUTS`, :data:`SIM_STATES`, :data:`STEP_SIGNALS` rows)."""
-    return step.mapaccum("sim_chunk", n, [0], [0])
 
 
 def _speed_at(speed: float | Callable[[np.ndarray], np.ndarray] | tuple, t: np.ndarray):
@@ -345,8 +199,8 @@ def simulate(
     if not 0 <= s_start < s_end <= track.length:
         raise ValueError(f"need 0 <= s_start < s_end <= {track.length:.1f} m (track length)")
     rng = np.random.default_rng(seed)
-    build = _compiled_step if compiled else _build_step
-    step, perceive = build(track, float(dt), n_sub, far_point)
+    functions = sim_functions(float(dt), n_sub, far_point, compiled)
+    data = track_data(track)
     # Horizon: enough samples to reach s_end at the slowest speed seen, capped by duration.
     t_guess = np.arange(0, 3600, log_dt)
     v_guess = _speed_at(speed, t_guess[: int(600 / log_dt)])
@@ -358,15 +212,25 @@ def simulate(
     f_w = gust_force(gusts, t)
     freeze = frozen_mask(distractions, t)
     noise = rng.normal(0.0, motor_noise, n_total) if motor_noise > 0 else np.zeros(n_total)
-    inputs = STEP_INPUTS.pack({"v": v, "f_w": f_w, "freeze": freeze, "motor_noise": noise},
-                              default=np.zeros(n_total))
-    rows = STEP_INPUTS.unpack(inputs)  # views: writing a row writes into ``inputs``
+    # One row per sample (C order): a run of rows is the column-major matrix the native
+    # code reads and writes in place.
+    inputs = np.zeros((n_total, len(STEP_INPUTS)))
+    for name, values in (("v", v), ("f_w", f_w), ("freeze", freeze), ("motor_noise", noise)):
+        inputs[:, STEP_INPUTS.slot(name)] = values
+    slot_gamma_a = STEP_INPUTS.slot("gamma_a")
+    slot_near_frozen = STEP_INPUTS.slot("theta_near_frozen")
+    slot_far_frozen = STEP_INPUTS.slot("theta_far_frozen")
 
     x0, y0, h0, _ = (float(a[0]) for a in track.evaluate([s_start]))
-    z = SIM_STATES.pack({"X": x0 - initial_offset * math.sin(h0),
-                         "Y": y0 + initial_offset * math.cos(h0), "psi": h0, "s": s_start},
-                        default=0.0)
-    p_v, p_d = vehicle.to_vector(), driver.to_vector()
+    # Z[k]: the state at the start of sample k; S[k]: the signals read then.
+    Z = np.empty((n_total + 1, len(SIM_STATES)))
+    S = np.empty((n_total, len(STEP_SIGNALS)))
+    Z[0] = SIM_STATES.pack({"X": x0 - initial_offset * math.sin(h0),
+                            "Y": y0 + initial_offset * math.cos(h0), "psi": h0,
+                            "s": s_start}, default=0.0)
+    runner = _Runner(functions, data, vehicle.to_vector(), driver.to_vector(), far_filter)
+    slot_s = SIM_STATES.slot("s")
+    travelled = np.concatenate([[0.0], np.cumsum(v * log_dt)])
 
     # Chunk boundaries: every assist period, and at the start of each distraction (to
     # read the values that are frozen). Without assist, chunks of 1 s for progress.
@@ -376,51 +240,51 @@ def simulate(
     cuts.update(int(np.argmax(t >= e.t0)) for e in distractions if e.t0 < t_max)
     cuts = sorted(c for c in cuts if c < n_total) + [n_total]
 
-    Z = np.empty((len(SIM_STATES), n_total))
-    S = np.empty((len(STEP_SIGNALS), n_total))
-    arc_length = SIM_STATES.unpack(Z)["s"]
     assist_log: dict[str, np.ndarray] = {}
     frozen = {"theta_near": 0.0, "theta_far": 0.0}
-    # What the sensors read at the start of the next chunk (the same signals the log row
-    # of that sample gets).
-    signals = _perceived(perceive, z, v[0], p_v, far_filter)
     end_index = n_total
     wall0 = time.perf_counter()
-    for a, b in zip(cuts[:-1], cuts[1:], strict=True):
+    for a, b_cut in zip(cuts[:-1], cuts[1:], strict=True):
+        z = Z[a]
+        s_last = runner.move_window(float(z[slot_s]))
+        # What the sensors read at the start of the chunk (the log row of sample a gets
+        # the same signals).
+        signals = runner.perceive(z, v[a])
         if freeze[a] > 0.5 and (a == 0 or freeze[a - 1] < 0.5):
             # Start of a distraction: freeze what the driver saw at this instant.
             frozen = {name: signals[name] for name in frozen}
-        rows["theta_near_frozen"][a:b] = frozen["theta_near"]
-        rows["theta_far_frozen"][a:b] = frozen["theta_far"]
+        inputs[a:b_cut, slot_near_frozen] = frozen["theta_near"]
+        inputs[a:b_cut, slot_far_frozen] = frozen["theta_far"]
         if assist is not None:
             out = assist.step(float(t[a]), _measurement(t[a], v[a], z, signals))
             gamma_a, extra = (out if isinstance(out, tuple) else (out, {}))
-            rows["gamma_a"][a:b] = float(gamma_a)
+            inputs[a:b_cut, slot_gamma_a] = float(gamma_a)
             for key, value in extra.items():
-                assist_log.setdefault(key, np.full(n_total, np.nan))[a:b] = value
-        z_chunk, s_chunk = _chunk(step, b - a)(z, inputs[:, a:b], p_v, p_d, far_filter)
-        z_chunk, s_chunk = np.array(z_chunk), np.array(s_chunk)
-        # Signals at sample k come from the state at sample k: shift the states by one.
-        Z[:, a] = z
-        Z[:, a + 1:b] = z_chunk[:, :-1]
-        S[:, a:b] = s_chunk
-        z = z_chunk[:, -1]
-        signals = _perceived(perceive, z, v[min(b, n_total - 1)], p_v, far_filter)
+                assist_log.setdefault(key, np.full(n_total, np.nan))[a:b_cut] = value
+        k = a
+        while k < b_cut:
+            if k > a:  # the window ran out before the cut (a fast or long chunk): move on
+                s_last = runner.move_window(float(Z[k, slot_s]))
+            b = _chunk_end(k, b_cut, travelled, float(Z[k, slot_s]), s_last, data.length)
+            runner.run(Z, S, inputs, k, b)
+            k = b
+        z = Z[b_cut]
         if not np.all(np.abs(z) <= DIVERGENCE_LIMIT):  # also catches NaN and infinities
             raise FloatingPointError(
-                f"the simulation diverged at t = {t[b - 1]:.2f} s: the driver and vehicle "
+                f"the simulation diverged at t = {t[b_cut - 1]:.2f} s: the driver and vehicle "
                 "parameters make the closed loop unstable, or too stiff for the "
                 f"integration step dt = {dt:g} s")
-        s_now = SIM_STATES.unpack(z)["s"]
+        s_now = float(z[slot_s])
         if progress is not None:
-            progress(min(1.0, max(t[b - 1] / t_max, (s_now - s_start) / (s_end - s_start))))
+            progress(min(1.0, max(t[b_cut - 1] / t_max, (s_now - s_start) / (s_end - s_start))))
         if s_now >= s_end:
-            reached = np.flatnonzero(arc_length[a:b] >= s_end)
-            end_index = a + (int(reached.min()) if reached.size else b - a)
+            reached = np.flatnonzero(Z[a:b_cut, slot_s] >= s_end)
+            end_index = a + (int(reached.min()) if reached.size else b_cut - a)
             break
     wall = time.perf_counter() - wall0
     sl = slice(0, max(end_index, 2))
-    log = _make_log(t[sl], v[sl], f_w[sl], rows["gamma_a"][sl], Z[:, sl], S[:, sl])
+    log = _make_log(t[sl], v[sl], f_w[sl], inputs[sl, slot_gamma_a],
+                    np.ascontiguousarray(Z[sl].T), np.ascontiguousarray(S[sl].T))
     for key, values in assist_log.items():
         log[key] = values[sl]
     _add_measurement_noise(log, measurement_noise, rng)
@@ -431,11 +295,89 @@ def simulate(
     return SimulationResult(log, metrics, info)
 
 
-def _perceived(perceive: ca.Function, z: np.ndarray, v: float, p_v: np.ndarray,
-               far_tc: float) -> dict[str, float]:
-    """The :data:`STEP_SIGNALS` the sensors read in world state ``z`` at speed ``v``."""
-    return {name: float(value) for name, value in
-            STEP_SIGNALS.unpack(np.array(perceive(z, v, p_v, far_tc)[0]).ravel()).items()}
+class _Runner:
+    """Calls the native functions through buffers: pointers to numpy memory, no copies."""
+
+    def __init__(self, functions: SimFunctions, data: TrackData, p_v: np.ndarray,
+                 p_d: np.ndarray, far_tc: float):
+        self.data = data
+        self._keep = [np.ascontiguousarray(p_v, dtype=float),
+                      np.ascontiguousarray(p_d, dtype=float), np.array([float(far_tc)])]
+        self._v = np.zeros(1)
+        self._signals = np.zeros(len(STEP_SIGNALS))
+        self.buffers = {}
+        for name in ("perceive", "step", "block"):
+            self.buffers[name] = getattr(functions, name).buffer()
+        p_v_, p_d_, far_tc_ = (memoryview(a) for a in self._keep)
+        perceive = self.buffers["perceive"][0]
+        for i, arg in ((1, memoryview(self._v)), (2, p_v_), (3, far_tc_)):
+            perceive.set_arg(i, arg)
+        perceive.set_res(0, memoryview(self._signals))
+        for name in ("step", "block"):
+            buffer = self.buffers[name][0]
+            for i, arg in ((2, p_v_), (3, p_d_), (4, far_tc_)):
+                buffer.set_arg(i, arg)
+
+    def move_window(self, s: float) -> float:
+        """Point the geometry inputs at the window around ``s`` (m); returns its end, m."""
+        geo, centre, far, s_last = self.data.window(s)
+        self._window = (geo, centre, far)  # the buffers point into these arrays
+        views = [memoryview(a) for a in self._window]
+        for name, first in (("perceive", 4), ("step", 5), ("block", 5)):
+            for i, view in enumerate(views):
+                self.buffers[name][0].set_arg(first + i, view)
+        self._s_first = float(geo[1])
+        self._s_last = s_last
+        return s_last
+
+    def perceive(self, z: np.ndarray, v: float) -> dict[str, float]:
+        """The :data:`STEP_SIGNALS` the sensors read in world state ``z`` at speed ``v``."""
+        buffer, evaluate = self.buffers["perceive"]
+        buffer.set_arg(0, memoryview(z))
+        self._v[0] = v
+        evaluate()
+        return dict(zip(STEP_SIGNALS, self._signals.tolist(), strict=True))
+
+    def run(self, Z: np.ndarray, S: np.ndarray, inputs: np.ndarray, a: int, b: int) -> None:
+        """Samples ``a`` to ``b − 1``: ``Z[a + 1 : b + 1]`` and ``S[a:b]`` from ``Z[a]``."""
+        k = a
+        block, run_block = self.buffers["block"]
+        step, run_step = self.buffers["step"]
+        while k < b:
+            if b - k >= BLOCK:
+                block.set_arg(0, memoryview(Z[k]))
+                block.set_arg(1, memoryview(inputs[k:k + BLOCK]))
+                block.set_res(0, memoryview(Z[k + 1:k + 1 + BLOCK]))
+                block.set_res(1, memoryview(S[k:k + BLOCK]))
+                run_block()
+                k += BLOCK
+            else:
+                step.set_arg(0, memoryview(Z[k]))
+                step.set_arg(1, memoryview(inputs[k]))
+                step.set_res(0, memoryview(Z[k + 1]))
+                step.set_res(1, memoryview(S[k]))
+                run_step()
+                k += 1
+        reached = S[a:b, STEP_SIGNALS.slot("s")]
+        if reached.size and not (reached.max() <= self._s_last
+                                 and reached.min() >= self._s_first):
+            if np.all(np.isfinite(reached)):  # a NaN is reported as a divergence
+                raise RuntimeError("the vehicle left the geometry window of its chunk")
+
+
+def _chunk_end(a: int, b: int, travelled: np.ndarray, s: float, s_last: float,
+               length: float) -> int:
+    """The end of a chunk from sample ``a`` that keeps the vehicle inside its window.
+
+    ``travelled`` is the distance driven at the log speeds (m, cumulative); the arc length
+    can grow faster than the speed inside a bend (by 1/(1 − curvature·offset)), so only
+    half of the window ahead is used.
+    """
+    if s_last >= length:
+        return b
+    allowed = travelled[a] + 0.5 * (s_last - s)
+    end = int(np.searchsorted(travelled, allowed, side="right")) - 1
+    return max(a + 1, min(b, end))
 
 
 def _check_inputs(duration, dt, log_dt, far_filter, distractions, gusts, motor_noise,
