@@ -30,8 +30,8 @@ from pathlib import Path
 
 import casadi as ca
 
-__all__ = ["compile_function", "compiled_cached", "cache_dir", "c_compiler", "source_digest",
-           "trusted_library", "set_compile_reporter"]
+__all__ = ["compile_function", "compiled_cached", "compiled_c_library", "cache_dir",
+           "c_compiler", "source_digest", "trusted_library", "set_compile_reporter"]
 
 DIGEST_SUFFIX = ".sha256"
 _private_dir: Path | None = None
@@ -150,6 +150,40 @@ def compiled_cached(name: str, key: str, build: Callable[[], ca.Function],
             and trusted_library(library):
         return ca.external(name, str(library))
     return compile_function(build(), flags, library=library)
+
+
+def compiled_c_library(name: str, source: str,
+                       flags: tuple[str, ...] = ("-O2",)) -> Path | None:
+    """A shared library of hand-written C ``source``, compiled once and cached.
+
+    The cache key is the source and the flags, so the library is shared by every caller
+    whose data differ (it is loaded with :mod:`ctypes`). Returns ``None`` without a C
+    compiler, with ``MPC_SHARE_NO_COMPILE`` set, or when compiling fails (with a warning).
+    """
+    compiler = c_compiler()
+    if compiler is None or os.environ.get("MPC_SHARE_NO_COMPILE"):
+        return None
+    key = hashlib.sha256((source + " ".join(flags)).encode()).hexdigest()[:20]
+    library = cache_dir() / f"{name}_{key}.so"
+    if trusted_library(library):
+        return library
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / f"{name}.c"
+        path.write_text(source)
+        partial = library.with_name(f".{library.name}.{os.getpid()}.tmp")
+        if _reporter is not None:
+            _reporter(f"compiling {name} ({compiler} {' '.join(flags)}; cached for later runs)")
+        try:
+            result = subprocess.run([compiler, *flags, "-shared", "-fPIC", str(path), "-o",
+                                     str(partial), "-lm"], capture_output=True, text=True)
+            if result.returncode != 0:
+                warnings.warn(f"compiling {name} failed: {result.stderr.strip()[:300]}",
+                              RuntimeWarning, stacklevel=2)
+                return None
+            _install(partial, library)
+        finally:
+            partial.unlink(missing_ok=True)
+    return library
 
 
 def compile_function(function: ca.Function, flags: tuple[str, ...] = ("-O2",),

@@ -8,9 +8,7 @@ interpolants for the simulator).
 
 from __future__ import annotations
 
-import hashlib
 import math
-import os
 from dataclasses import dataclass, field
 from functools import cached_property, lru_cache
 from pathlib import Path
@@ -373,32 +371,27 @@ class Track:
     def far_angle_table(self, offsets: np.ndarray | None = None, s_step: float = 0.5):
         """Tangent far angle on a grid of (arc length, lateral offset) for fast look-ups.
 
-        Returns ``(s_grid, offset_grid, angle[s, offset])`` in m, m, rad. Cached per track.
+        Rows every ``s_step`` m from 0 to the first multiple of ``s_step`` at or past the
+        track's end. Returns ``(s_grid, offset_grid, angle[s, offset])`` in m, m, rad; the
+        default grid (27 offsets across the lane and 1.5 m beyond) is cached per track in
+        memory. Computed by a native kernel where a C compiler exists
+        (:mod:`mpc_share.road._tangent`), else by :meth:`tangent_far_angle`'s definition.
         """
         if offsets is None:
             return self._default_far_table
-        s_grid = np.linspace(0.0, self.length, int(math.ceil(self.length / s_step)) + 1)
+        from mpc_share.road._tangent import tangent_table
+
         offsets = np.asarray(offsets, dtype=float)
+        fast = tangent_table(self, offsets, s_step, FAR_SEARCH)
+        if fast is not None:
+            return fast[0], offsets, fast[1]
+        s_grid = np.arange(int(math.ceil(self.length / s_step - 1e-9)) + 1) * s_step
         return s_grid, offsets, self._tangent_angles(s_grid, offsets[None, :], FAR_SEARCH, 0.25)
 
     @cached_property
     def _default_far_table(self):
-        # Costly (seconds for a few km): cached on disk by the track's geometry.
-        from mpc_share._compiled import cache_dir
-
         half = 0.5 * self.lane_width
-        offsets = np.linspace(-half - 1.5, half + 1.5, 27)
-        key = hashlib.sha256(repr((self.segments, self.lane_width, FAR_SEARCH,
-                                   offsets.tolist())).encode()).hexdigest()[:20]
-        path = cache_dir() / f"far_table_{key}.npz"
-        if path.exists():
-            with np.load(path) as data:
-                return data["s"], data["offsets"], data["angle"]
-        table = self.far_angle_table(offsets)
-        partial = path.with_suffix(f".{os.getpid()}.tmp.npz")
-        np.savez(partial, s=table[0], offsets=table[1], angle=table[2])
-        os.replace(partial, path)
-        return table
+        return self.far_angle_table(np.linspace(-half - 1.5, half + 1.5, 27))
 
 
 def tangent_angle_on_circle(radius: float, distance_to_edge: float) -> float:

@@ -123,11 +123,12 @@ def track_data(track: Track) -> TrackData:
     s_far, offsets, angle = track.far_angle_table()
     if offsets.size != FAR_OFFSETS:
         raise ValueError(f"far-angle table has {offsets.size} offsets, not {FAR_OFFSETS}")
-    # The tables are numpy.linspace grids: row i is at i·L/(rows − 1).
+    # The centre table is a numpy.linspace grid: row i at i·L/(rows − 1); the far table has
+    # a row every 0.5 m.
     data = TrackData(
         length=track.length, centre=_padded(centre, CENTRE_ROWS),
         s_centre=track.length / (n - 1), n_centre=n,
-        far=_padded(angle, FAR_ROWS), s_far=track.length / (s_far.size - 1),
+        far=_padded(angle, FAR_ROWS), s_far=float(s_far[1] - s_far[0]),
         n_far=s_far.size, offset0=float(offsets[0]),
         d_offset=float(offsets[-1] - offsets[0]) / (offsets.size - 1))
     if len(_CACHE) >= 16:
