@@ -140,21 +140,32 @@ def register(app: typer.Typer) -> None:
                                       settings=settings)
 
         progress = Progress(f"simulate {trk.name}", quiet=json_output)
+        # Without measurement noise (drawn at the end) the log is written while the run
+        # goes on, on a second thread: formatting CSV costs as much as simulating.
+        stream = _Stream(out) if out is not None and measurement_noise == 0 else None
         try:
             result = simulate(
                 trk, veh, drv, v_profile, duration=duration, dt=dt, log_dt=log_dt,
                 far_point=far_point, far_filter=far_filter, distractions=distractions,
                 gusts=gusts, motor_noise=motor_noise, measurement_noise=measurement_noise,
-                seed=seed, assist=controller, progress=progress,
+                seed=seed, assist=controller, progress=progress, on_rows=stream,
             )
+            progress.done()
+            from mpc_share.cli import check_interrupted
+
+            check_interrupted()  # native code may have swallowed a Ctrl-C: write nothing
         except FloatingPointError as exc:  # the inputs make the loop diverge: bad input
             progress.done()
+            if stream is not None:
+                stream.abort()
             fail(str(exc))
-        progress.done()
-        from mpc_share.cli import check_interrupted
-
-        check_interrupted()  # native code may have swallowed a Ctrl-C: write nothing
-        if out is not None:
+        except BaseException:
+            if stream is not None:
+                stream.abort()
+            raise
+        if stream is not None:
+            stream.close()
+        elif out is not None:
             write_log(out, result.log)
         if plot is not None:
             from mpc_share.plotting import save_figure, simulation_figure
@@ -180,6 +191,33 @@ def register(app: typer.Typer) -> None:
             print_json(summary)
         elif not quiet:
             _print_metrics(summary)
+
+
+class _Stream:
+    """``simulate``'s ``on_rows``: a :class:`~mpc_share.logs.LogStream` opened on the first
+    rows (their columns, an assist's included, are known only then)."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self.stream = None
+
+    def __call__(self, rows: dict) -> None:
+        from mpc_share.logs import LogStream
+        from mpc_share.logs._validation import _ordered
+
+        if self.stream is None:
+            self.stream = LogStream(self.path, list(_ordered(rows)))
+        elif set(rows) != set(self.stream.columns):
+            raise RuntimeError("the log's columns changed during the run")
+        self.stream.append(rows)
+
+    def close(self) -> None:
+        if self.stream is not None:
+            self.stream.close()
+
+    def abort(self) -> None:
+        if self.stream is not None:
+            self.stream.abort()
 
 
 def _print_metrics(summary: dict) -> None:

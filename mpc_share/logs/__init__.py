@@ -29,11 +29,11 @@ from mpc_share.logs._schema import (
     LogWarning,
 )
 from mpc_share.logs._validation import check_ranges, resample
-from mpc_share.logs._writers import write_log
+from mpc_share.logs._writers import LogStream, write_log
 
 __all__ = [
     "OPTIONAL_COLUMNS", "REQUIRED_COLUMNS", "SCHEMA", "STATE_COLUMNS", "UNITS", "FILL_MODES",
     "MIN_RANGE_S", "MIN_RATE_HZ", "MAX_RATE_HZ", "ColumnMap", "ColumnMapping", "ColumnSpec",
-    "LogError", "LogWarning", "check_ranges", "compute_gamma_s", "describe_log",
+    "LogError", "LogStream", "LogWarning", "check_ranges", "compute_gamma_s", "describe_log",
     "format_description", "load_mapping", "read_log", "resample", "write_log",
 ]

@@ -234,13 +234,22 @@ class Track:
         s0, x0, y0, h0 = self._starts
         idx = np.clip(np.searchsorted(s0, s, side="right") - 1, 0, len(self.segments) - 1)
         out = [np.empty_like(s) for _ in range(4)]
-        for i in np.unique(idx):
-            mask = idx == i
-            dx, dy, h, k = self.segments[i].local_pose(s[mask] - s0[i], h0[i])
-            out[0][mask] = x0[i] + dx
-            out[1][mask] = y0[i] + dy
-            out[2][mask] = h
-            out[3][mask] = k
+        # Points grouped by segment with one sort (a mask per segment would cost
+        # segments × points: minutes for the tables of a long track of short segments).
+        flat_idx, flat_s = idx.ravel(), s.ravel()
+        order = np.argsort(flat_idx, kind="stable")
+        sorted_idx = flat_idx[order]
+        segments = np.unique(sorted_idx)
+        starts = np.searchsorted(sorted_idx, segments, side="left")
+        ends = np.searchsorted(sorted_idx, segments, side="right")
+        flat_out = [o.reshape(-1) for o in out]
+        for i, a, b in zip(segments.tolist(), starts.tolist(), ends.tolist(), strict=True):
+            rows = order[a:b]
+            dx, dy, h, k = self.segments[i].local_pose(flat_s[rows] - s0[i], h0[i])
+            flat_out[0][rows] = x0[i] + dx
+            flat_out[1][rows] = y0[i] + dy
+            flat_out[2][rows] = h
+            flat_out[3][rows] = k
         return out[0], out[1], out[2], out[3]
 
     def curvature(self, s: Any) -> np.ndarray:

@@ -84,7 +84,8 @@ class TrackData:
         """The window for a vehicle at arc length ``s`` (m).
 
         Returns ``(geo, centre, far, s_last)``: the :data:`GEO` scalars, views of the two
-        tables (no copy) and the largest arc length (m) both windows still cover.
+        tables (no copy) and the largest arc length (m) both windows still cover
+        (infinite when they reach the end of the track).
         """
         i0 = _first_row(s, self.s_centre, self.n_centre, CENTRE_ROWS)
         j0 = _first_row(s, self.s_far, self.n_far, FAR_ROWS)
@@ -95,8 +96,11 @@ class TrackData:
         width = len(CENTRE_COLUMNS)
         centre = self.centre[i0 * width:(i0 + CENTRE_ROWS) * width]
         far = self.far[j0 * FAR_OFFSETS:(j0 + FAR_ROWS) * FAR_OFFSETS]
-        s_last = min((i0 + CENTRE_ROWS - 1) * self.s_centre,
-                     (j0 + FAR_ROWS - 1) * self.s_far)
+        # A window holding a table's last row covers the rest of the track.
+        s_last = min(math.inf if i0 + CENTRE_ROWS >= self.n_centre
+                     else (i0 + CENTRE_ROWS - 1) * self.s_centre,
+                     math.inf if j0 + FAR_ROWS >= self.n_far
+                     else (j0 + FAR_ROWS - 1) * self.s_far)
         return np.asarray(geo, dtype=float), centre, far, s_last
 
 

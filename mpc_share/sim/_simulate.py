@@ -56,6 +56,9 @@ MAX_GUST_FORCE = 20_000.0  # N: a storm gust on a car is a few kN
 # A state beyond this magnitude (m, rad, N·m, …; the world position stays within the
 # 100 km a track may have) means the closed loop diverged, even before overflowing.
 DIVERGENCE_LIMIT = 1e6
+# Log rows handed to ``on_rows`` at a time (20 s at 100 Hz): large enough for a writer's
+# batches, small enough to overlap the writing with the run.
+STREAM_ROWS = 2000
 
 
 class Assist(Protocol):
@@ -137,6 +140,7 @@ def simulate(
     initial_offset: float = 0.0,
     progress: Callable[[float], None] | None = None,
     compiled: bool = True,
+    on_rows: Callable[[dict[str, np.ndarray]], None] | None = None,
 ) -> SimulationResult:
     """Simulate the driver model steering the vehicle along ``track``.
 
@@ -181,6 +185,11 @@ def simulate(
         Callback receiving the fraction of the run done.
     compiled : bool
         Run the natively compiled step (default) or CasADi's interpreter.
+    on_rows : callable, optional
+        Called with each run of finished log rows (a dict of columns, those of the
+        returned log, in order) while the simulation goes on, so that a writer can save
+        them meanwhile (:class:`mpc_share.logs.LogStream`). Needs ``measurement_noise``
+        0: that noise is drawn once the run is over.
 
     Returns
     -------
@@ -198,6 +207,8 @@ def simulate(
     s_end = track.length - 1.0 if s_end is None else float(s_end)
     if not 0 <= s_start < s_end <= track.length:
         raise ValueError(f"need 0 <= s_start < s_end <= {track.length:.1f} m (track length)")
+    if on_rows is not None and (isinstance(measurement_noise, dict) or measurement_noise > 0):
+        raise ValueError("on_rows needs measurement_noise 0: that noise is drawn at the end")
     rng = np.random.default_rng(seed)
     functions = sim_functions(float(dt), n_sub, far_point, compiled)
     data = track_data(track)
@@ -243,8 +254,20 @@ def simulate(
     assist_log: dict[str, np.ndarray] = {}
     frozen = {"theta_near": 0.0, "theta_far": 0.0}
     end_index = n_total
+
+    def rows(sl: slice) -> dict[str, np.ndarray]:
+        log = _make_log(t[sl], v[sl], f_w[sl], inputs[sl, slot_gamma_a],
+                        np.ascontiguousarray(Z[sl].T), np.ascontiguousarray(S[sl].T))
+        for key, values in assist_log.items():
+            log[key] = values[sl]
+        return log
+
+    emitted = 0  # log rows handed to on_rows so far
     wall0 = time.perf_counter()
     for a, b_cut in zip(cuts[:-1], cuts[1:], strict=True):
+        if on_rows is not None and a - emitted >= STREAM_ROWS:
+            on_rows(rows(slice(emitted, a)))  # rows before a are final
+            emitted = a
         z = Z[a]
         s_last = runner.move_window(float(z[slot_s]))
         # What the sensors read at the start of the chunk (the log row of sample a gets
@@ -283,10 +306,9 @@ def simulate(
             break
     wall = time.perf_counter() - wall0
     sl = slice(0, max(end_index, 2))
-    log = _make_log(t[sl], v[sl], f_w[sl], inputs[sl, slot_gamma_a],
-                    np.ascontiguousarray(Z[sl].T), np.ascontiguousarray(S[sl].T))
-    for key, values in assist_log.items():
-        log[key] = values[sl]
+    if on_rows is not None and sl.stop > emitted:
+        on_rows(rows(slice(emitted, sl.stop)))
+    log = rows(sl)
     _add_measurement_noise(log, measurement_noise, rng)
     metrics = closed_loop_metrics(log, track.lane_width, vehicle.width)
     info = {"wall_s": wall, "sim_s": float(log["t"][-1]), "steps": int(sl.stop * n_sub),
@@ -373,7 +395,7 @@ def _chunk_end(a: int, b: int, travelled: np.ndarray, s: float, s_last: float,
     can grow faster than the speed inside a bend (by 1/(1 − curvature·offset)), so only
     half of the window ahead is used.
     """
-    if s_last >= length:
+    if not math.isfinite(s_last):
         return b
     allowed = travelled[a] + 0.5 * (s_last - s)
     end = int(np.searchsorted(travelled, allowed, side="right")) - 1
