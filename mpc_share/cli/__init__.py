@@ -98,8 +98,8 @@ _hide_flag_types()
 
 # One module per command, each with ``register(app)``; imported lazily in main() so that
 # ``--help`` stays fast (heavy imports live inside the command functions).
-COMMAND_MODULES = ("simulate", "identify", "analyze", "compare", "bench", "export", "inspect",
-                   "demo")
+COMMAND_MODULES = ("simulate", "identify", "analyze", "compare", "sweep", "bench", "export",
+                   "inspect", "demo")
 
 
 _registered: list[str] = []

@@ -20,10 +20,10 @@ One result-integrity rule (:func:`check_result`) decides what counts as done:
   ``A/run.csv``), so two logs never share a result file.
 
 Interruptions: Ctrl-C (SIGINT) stops the batch for any ``jobs`` — the fits run in worker
-processes (one for ``jobs = 1``) that ignore SIGINT and are terminated by the parent —
-after the summary of what was done has been written; :class:`BatchInterrupted` (a
-``KeyboardInterrupt``) is then raised. Workers poll their parent and exit within
-:data:`ORPHAN_POLL_S` seconds when it dies (even by SIGKILL), so none is left behind.
+processes of the shared engine (:mod:`mpc_share._pool`) that ignore SIGINT and are
+terminated by the parent — after the summary of what was done has been written;
+:class:`BatchInterrupted` (a ``KeyboardInterrupt``) is then raised. Workers exit within
+:data:`ORPHAN_POLL_S` seconds when their parent dies, so none is left behind.
 """
 
 from __future__ import annotations
@@ -33,17 +33,15 @@ import glob
 import json
 import math
 import os
-import signal
-import threading
 import time
 import warnings
-from collections.abc import Callable, Iterable, Iterator
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from mpc_share._atomic import temporary_sibling, write_files
+from mpc_share._pool import ORPHAN_POLL_S, SigintFlag, dask_client, task_runner
 from mpc_share.identification._model import THREADS_VARIABLE
 from mpc_share.params import DriverParams, VehicleParams
 
@@ -55,10 +53,6 @@ LOG_SUFFIXES = (".csv", ".parquet", ".mf4", ".mdf", ".mat")
 SUMMARY_NAME = "summary.csv"
 # IPOPT statuses of a fit whose estimates are an optimum (casadi's ``success``).
 SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
-# How often a worker checks that its parent is alive, s.
-ORPHAN_POLL_S = 0.5
-# How long to wait for a Dask scheduler before giving up, s.
-DASK_CONNECT_TIMEOUT_S = 5
 
 
 class BatchInterrupted(KeyboardInterrupt):
@@ -326,114 +320,7 @@ def _write_summary(out_dir: Path, rows: Iterable[dict[str, Any]]) -> Path:
     return path
 
 
-# -- workers ------------------------------------------------------------------------------
-def _watch_parent(parent: int) -> None:
-    while True:
-        time.sleep(ORPHAN_POLL_S)
-        if os.getppid() != parent:
-            os._exit(1)  # the parent died: nobody will read our result
-
-
-def _worker_init(parent: int) -> None:
-    """Pool worker set-up: SIGINT is the parent's to handle (it terminates the workers),
-    and a watchdog thread ends the worker when its parent is gone (even by SIGKILL)."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    threading.Thread(target=_watch_parent, args=(parent,), daemon=True,
-                     name="mpc-share-parent-watch").start()
-
-
-def _terminate(pool: ProcessPoolExecutor) -> None:
-    processes = list(getattr(pool, "_processes", {}).values())
-    for process in processes:
-        if process.is_alive():
-            process.terminate()
-    for process in processes:
-        process.join(timeout=5)
-    pool.shutdown(wait=False, cancel_futures=True)
-
-
 Job = tuple[Path, str]  # (log, key)
-
-
-def _local_runner(jobs: int) -> Callable[..., Iterator[tuple[dict[str, Any], str | None]]]:
-    def run(todo: list[Job], options: BatchOptions):
-        if not todo:
-            return
-        # Even one job runs in a worker process: the parent alone handles SIGINT and ends
-        # the fits by terminating their processes, so that an interruption never reaches
-        # IPOPT (which would turn it into a failed fit and a warning on stderr).
-        pool = ProcessPoolExecutor(max_workers=max(jobs, 1), initializer=_worker_init,
-                                   initargs=(os.getpid(),))
-        try:
-            pending: set[Future] = {pool.submit(fit_log, p, options, k) for p, k in todo}
-            while pending:
-                done, pending = wait(pending, return_when=FIRST_COMPLETED)
-                for future in done:
-                    yield future.result()
-        except BaseException:
-            _terminate(pool)
-            raise
-        pool.shutdown(wait=True)
-    return run
-
-
-def _dask_client(address: str, jobs: int):
-    """A connected Dask client (and its local cluster, or None); ValueError if unreachable."""
-    try:
-        from distributed import Client, LocalCluster
-    except ImportError:
-        raise ValueError("--dask needs the optional extra: pip install "
-                         "'mpc-share[dask]'") from None
-    if address == "local":
-        cluster = LocalCluster(n_workers=max(jobs, 1), threads_per_worker=1,
-                               processes=True, dashboard_address=None)
-        return Client(cluster), cluster
-    try:
-        return Client(address, timeout=f"{DASK_CONNECT_TIMEOUT_S}s"), None
-    except (OSError, TimeoutError, ValueError, TypeError) as exc:
-        raise ValueError(f"--dask {address}: cannot reach a Dask scheduler there within "
-                         f"{DASK_CONNECT_TIMEOUT_S} s ({type(exc).__name__}); give "
-                         "'local' or a reachable address like tcp://HOST:8786") from None
-
-
-def _dask_runner(client, cluster) -> Callable[..., Iterator[tuple[dict[str, Any], str | None]]]:
-    def run(todo: list[Job], options: BatchOptions):
-        from distributed import as_completed
-
-        try:
-            futures = [client.submit(fit_log, str(p), options, k, pure=False) for p, k in todo]
-            for future in as_completed(futures):
-                yield future.result()
-        finally:
-            client.close()
-            if cluster is not None:
-                cluster.close()
-    return run
-
-
-class _SigintFlag:
-    """Remembers a SIGINT even when the code it interrupted swallowed the exception
-    (IPOPT turns a ``KeyboardInterrupt`` in its callbacks into a failed solve)."""
-
-    def __init__(self) -> None:
-        self.seen = False
-        self._previous: Any = None
-
-    def __enter__(self) -> _SigintFlag:
-        if threading.current_thread() is threading.main_thread():
-            self._previous = signal.getsignal(signal.SIGINT)
-            signal.signal(signal.SIGINT, self._handle)
-        return self
-
-    def _handle(self, signum: int, frame: Any) -> None:
-        self.seen = True
-        if callable(self._previous):  # e.g. the CLI's, which remembers it too
-            self._previous(signum, frame)
-        raise KeyboardInterrupt
-
-    def __exit__(self, *exc: object) -> None:
-        if self._previous is not None:
-            signal.signal(signal.SIGINT, self._previous)
 
 
 def identify_batch(
@@ -484,7 +371,7 @@ def identify_batch(
     keys = result_names(paths)
     stems = [p.stem for p in paths]
     targets = {p: result_path(out, p, keys[p], stems) for p in paths}
-    client, cluster = _dask_client(dask, jobs) if dask else (None, None)
+    client, cluster = dask_client(dask, jobs) if dask else (None, None)
     out.mkdir(parents=True, exist_ok=True)
     rows: dict[str, dict[str, Any]] = {}
     todo: list[Job] = []
@@ -498,7 +385,7 @@ def identify_batch(
                  "identifying it again")
         todo.append((path, keys[path]))
     by_key = {keys[p]: p for p in paths}
-    runner = _dask_runner(client, cluster) if client is not None else _local_runner(jobs)
+    runner = task_runner(jobs, client, cluster)
     summary_error: OSError | None = None
 
     def save_summary() -> None:
@@ -512,8 +399,10 @@ def identify_batch(
     finished = len(rows)
     if rows:
         save_summary()
-    results = runner(todo, options)
-    with _SigintFlag() as sigint:
+    # Dask workers get paths as text (they may run elsewhere).
+    results = runner(fit_log, [(str(p) if client is not None else p, options, k)
+                               for p, k in todo])
+    with SigintFlag() as sigint:
         try:
             for row, text in results:
                 if sigint.seen:

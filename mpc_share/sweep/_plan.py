@@ -1,0 +1,293 @@
+"""A sweep plan (``PLAN.toml``, docs/sweep.md): which drivers, tracks, speeds, events and
+assist modes, and their Cartesian product as a list of :class:`Run`.
+
+Drivers are named sets (``paper:S1``, a TOML or an identification result JSON) and/or
+``n`` drivers sampled from a parameter distribution: the spread of the paper's Table 1
+(``from = "table1"``: the mean and standard deviation of S1–S5 per parameter) or of a batch
+identification's ``summary.csv`` (its ``ok`` rows). Each parameter is drawn from a normal
+distribution with that mean and standard deviation (times ``spread``), independently,
+redrawn until it lies in the parameter's plausible range; the draws depend only on
+``seed``, so a plan always means the same drivers.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mpc_share.params import DriverParams, list_builtin, load_driver, read_toml
+
+__all__ = ["PlanError", "Event", "Run", "SweepPlan", "load_plan", "sample_drivers",
+           "EVENT_KINDS", "MAX_RUNS"]
+
+EVENT_KINDS = ("none", "distraction", "gust")
+MAX_RUNS = 100_000  # a plan beyond is a typo (hours of CPU per thousand runs with an MPC)
+MAX_SAMPLED = 10_000
+SPEED_RANGE_KMH = (5.0, 300.0)
+
+
+class PlanError(ValueError):
+    """A sweep plan is invalid (the message names the field and its valid range)."""
+
+
+@dataclass(frozen=True)
+class Event:
+    """One event of a run: ``kind`` ``none`` | ``distraction`` | ``gust``; ``t0`` and
+    ``duration`` in s, ``force`` in N (gust, > 0 pushes left)."""
+
+    name: str
+    kind: str = "none"
+    t0: float = 0.0
+    duration: float = 0.0
+    force: float = 0.0
+
+
+@dataclass(frozen=True)
+class Run:
+    """One simulation of a sweep (picklable: it is what a worker receives).
+
+    ``index`` is its place in the plan's product order; ``run_id`` a hash of everything
+    that determines its result (the resume key).
+    """
+
+    index: int
+    driver: DriverParams
+    driver_label: str
+    track: str
+    speed_kmh: float
+    event: Event
+    mode: str
+    duration: float | None
+    assist_max: float | None = None
+    mpc_settings: str | None = None
+
+    @property
+    def run_id(self) -> str:
+        text = repr((self.driver.to_vector().tolist(), self.driver_label, self.track,
+                     self.speed_kmh, self.event, self.mode, self.duration, self.assist_max,
+                     self.mpc_settings))
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+@dataclass(frozen=True)
+class SweepPlan:
+    """A parsed plan: the factors of the product and the run options."""
+
+    drivers: tuple[tuple[str, DriverParams], ...]
+    tracks: tuple[str, ...]
+    speeds_kmh: tuple[float, ...]
+    events: tuple[Event, ...]
+    modes: tuple[str, ...]
+    duration: float | None = None
+    logs: bool = False
+    assist_max: float | None = None
+    mpc_settings: str | None = None
+    source: str = "plan"
+    factors: dict[str, int] = field(default_factory=dict)
+
+    def runs(self) -> list[Run]:
+        """The Cartesian product drivers × tracks × speeds × events × modes, in order."""
+        runs = []
+        for label, driver in self.drivers:
+            for track in self.tracks:
+                for speed in self.speeds_kmh:
+                    for event in self.events:
+                        for mode in self.modes:
+                            runs.append(Run(len(runs), driver, label, track, speed, event,
+                                            mode, self.duration, self.assist_max,
+                                            self.mpc_settings))
+        return runs
+
+
+def _number(table: dict, key: str, where: str, lo: float, hi: float,
+            default: float | None = None) -> float:
+    value = table.get(key, default)
+    if value is None:
+        raise PlanError(f"{where}: missing '{key}' (a number within {lo:g}–{hi:g})")
+    if isinstance(value, bool) or not isinstance(value, (int, float)) \
+            or not math.isfinite(value) or not lo <= value <= hi:
+        raise PlanError(f"{where}: '{key}' must be a number within {lo:g}–{hi:g}, "
+                        f"got {value!r}")
+    return float(value)
+
+
+def _strings(table: dict, key: str, where: str, default: list[str] | None = None) -> list[str]:
+    value = table.get(key, default)
+    if isinstance(value, str):
+        value = [value]
+    if not isinstance(value, list) or not value or not all(isinstance(v, str) for v in value):
+        raise PlanError(f"{where}: '{key}' must be a non-empty list of strings, got {value!r}")
+    return value
+
+
+def _population(source: str, base: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and standard deviation of each driver parameter in a population."""
+    names = DriverParams.names()
+    if source == "table1":
+        sets = [load_driver(f"paper:{n}") for n in list_builtin("drivers") if n != "default"]
+        values = np.array([d.to_vector() for d in sets])
+    else:
+        path = Path(source) if Path(source).is_absolute() else base / source
+        if not path.is_file():
+            raise PlanError(f"[sample] from: {path} not found (give 'table1' or a batch "
+                            "identification's summary.csv)")
+        with path.open(newline="") as handle:
+            rows = [r for r in csv.DictReader(handle) if r.get("status", "").startswith("ok")]
+        missing = [n for n in names if rows and n not in rows[0]]
+        if len(rows) < 2 or missing:
+            raise PlanError(f"[sample] from: {path} needs at least 2 'ok' rows with the "
+                            f"columns {', '.join(names)}")
+        try:
+            values = np.array([[float(r[n]) for n in names] for r in rows])
+        except ValueError as exc:
+            raise PlanError(f"[sample] from: {path} has a non-numeric value ({exc})") from None
+    return values.mean(axis=0), values.std(axis=0, ddof=1)
+
+
+def sample_drivers(n: int, mean: np.ndarray, std: np.ndarray, seed: int,
+                   spread: float = 1.0) -> list[DriverParams]:
+    """``n`` drivers, each parameter normal(mean, spread·std) truncated to its plausible
+    range (redrawn), named ``sample-000`` …; reproducible from ``seed``."""
+    rng = np.random.default_rng(seed)
+    names = DriverParams.names()
+    lo = np.array([DriverParams.PLAUSIBLE[k][0] for k in names])
+    hi = np.array([DriverParams.PLAUSIBLE[k][1] for k in names])
+    positive = np.array([k in DriverParams._positive for k in names])
+    drivers = []
+    for i in range(n):
+        values = rng.normal(mean, spread * std)
+        for _ in range(100):
+            bad = (values < lo) | (values > hi) | (positive & (values <= 0))
+            if not bad.any():
+                break
+            values[bad] = rng.normal(mean[bad], spread * std[bad])
+        else:
+            values = np.clip(values, np.maximum(lo, 1e-6), hi)
+        drivers.append(DriverParams.from_vector(values, name=f"sample-{i:03d}"))
+    return drivers
+
+
+def _events(raw: Any, where: str) -> tuple[Event, ...]:
+    if raw is None:
+        return (Event("none"),)
+    if not isinstance(raw, list) or not raw or not all(isinstance(e, dict) for e in raw):
+        raise PlanError(f"{where}: [[events]] must be a list of tables")
+    events = []
+    for i, table in enumerate(raw):
+        at = f"{where}: event {i + 1}"
+        kind = table.get("kind", "none")
+        if kind not in EVENT_KINDS:
+            hint = " (hands-off events are not simulated yet)" if kind == "hands-off" else ""
+            raise PlanError(f"{at}: 'kind' must be one of {', '.join(EVENT_KINDS)}, "
+                            f"got {kind!r}{hint}")
+        allowed = {"name", "kind"} | ({"t0", "duration"} if kind != "none" else set()) \
+            | ({"force"} if kind == "gust" else set())
+        unknown = sorted(set(table) - allowed)
+        if unknown:
+            raise PlanError(f"{at} ({kind}): unknown field(s) {', '.join(unknown)}")
+        name = str(table.get("name", kind))
+        if kind == "none":
+            events.append(Event(name))
+            continue
+        t0 = _number(table, "t0", at, 0.0, 3600.0)
+        duration = _number(table, "duration", at, 0.01, 3600.0)
+        force = _number(table, "force", at, -20000.0, 20000.0) if kind == "gust" else 0.0
+        events.append(Event(name, kind, t0, duration, force))
+    names = [e.name for e in events]
+    if len(set(names)) != len(names):
+        raise PlanError(f"{where}: event names must be unique, got {', '.join(names)}")
+    return tuple(events)
+
+
+def load_plan(path: str | Path) -> SweepPlan:
+    """Read and validate ``PLAN.toml`` (docs/sweep.md); :class:`PlanError` on bad input.
+
+    Relative paths in the plan (tracks, driver files, ``summary.csv``, MPC settings) are
+    relative to the plan's folder.
+    """
+    from mpc_share.mpc import ASSIST_MODES
+    from mpc_share.road import load_track
+
+    path = Path(path)
+    data = read_toml(path, "sweep plan", PlanError)
+    where = str(path)
+    allowed = {"drivers", "sample", "tracks", "speeds_kmh", "events", "modes", "duration",
+               "logs", "assist_max", "mpc_settings"}
+    unknown = sorted(set(data) - allowed)
+    if unknown:
+        raise PlanError(f"{where}: unknown field(s) {', '.join(unknown)} (expected "
+                        f"{', '.join(sorted(allowed))})")
+    base = path.parent
+
+    def local(spec: str) -> str:
+        if spec.startswith("paper:") or Path(spec).is_absolute() or "." not in spec:
+            return spec
+        return str(base / spec)
+
+    drivers: list[tuple[str, DriverParams]] = []
+    for spec in (_strings(data, "drivers", where) if "drivers" in data else []):
+        try:
+            drivers.append((spec, load_driver(local(spec))))
+        except ValueError as exc:
+            raise PlanError(f"{where}: drivers: {exc}") from None
+    if "sample" in data:
+        sample = data["sample"]
+        if not isinstance(sample, dict):
+            raise PlanError(f"{where}: [sample] must be a table (n, from, seed, spread)")
+        extra = sorted(set(sample) - {"n", "from", "seed", "spread"})
+        if extra:
+            raise PlanError(f"{where}: [sample]: unknown field(s) {', '.join(extra)}")
+        n = int(_number(sample, "n", f"{where}: [sample]", 1, MAX_SAMPLED))
+        seed = int(_number(sample, "seed", f"{where}: [sample]", 0, 2**32 - 1, 0))
+        spread = _number(sample, "spread", f"{where}: [sample]", 0.0, 10.0, 1.0)
+        source = sample.get("from", "table1")
+        if not isinstance(source, str):
+            raise PlanError(f"{where}: [sample] from: 'table1' or a summary.csv path")
+        mean, std = _population(source, base)
+        drivers += [(d.name, d) for d in sample_drivers(n, mean, std, seed, spread)]
+    if not drivers:
+        raise PlanError(f"{where}: no drivers: give 'drivers' (paper:S1, FILE.json, …) "
+                        "and/or a [sample] table")
+    tracks = _strings(data, "tracks", where, ["meander"])
+    for track in tracks:
+        try:
+            load_track(local(track))
+        except ValueError as exc:
+            raise PlanError(f"{where}: tracks: {exc}") from None
+    speeds = data.get("speeds_kmh", [60.0])
+    if not isinstance(speeds, list) or not speeds:
+        raise PlanError(f"{where}: 'speeds_kmh' must be a non-empty list of numbers")
+    lo, hi = SPEED_RANGE_KMH
+    speeds_kmh = tuple(_number({"speeds_kmh": s}, "speeds_kmh", where, lo, hi) for s in speeds)
+    modes = _strings(data, "modes", where, ["none"])
+    bad = [m for m in modes if m not in ASSIST_MODES]
+    if bad:
+        raise PlanError(f"{where}: modes: unknown {', '.join(bad)} (choose from "
+                        f"{', '.join(ASSIST_MODES)})")
+    duration = _number(data, "duration", where, 0.1, 3600.0) if "duration" in data else None
+    logs = data.get("logs", False)
+    if not isinstance(logs, bool):
+        raise PlanError(f"{where}: 'logs' must be true or false, got {logs!r}")
+    assist_max = _number(data, "assist_max", where, 0.01, 100.0) \
+        if "assist_max" in data else None
+    mpc_settings = data.get("mpc_settings")
+    if mpc_settings is not None:
+        if not isinstance(mpc_settings, str) or not Path(local(mpc_settings)).is_file():
+            raise PlanError(f"{where}: mpc_settings: {mpc_settings!r} is not a file")
+        mpc_settings = local(mpc_settings)
+    events = _events(data.get("events"), where)
+    plan = SweepPlan(tuple(drivers), tuple(local(t) for t in tracks), speeds_kmh, events,
+                     tuple(modes), duration, logs, assist_max, mpc_settings, where)
+    total = len(drivers) * len(tracks) * len(speeds_kmh) * len(events) * len(modes)
+    if total > MAX_RUNS:
+        raise PlanError(f"{where}: {total} runs exceed the limit of {MAX_RUNS}")
+    object.__setattr__(plan, "factors", {"drivers": len(drivers), "tracks": len(tracks),
+                                         "speeds": len(speeds_kmh), "events": len(events),
+                                         "modes": len(modes), "runs": total})
+    return plan

@@ -1,0 +1,199 @@
+"""Running a sweep: every :class:`~mpc_share.sweep._plan.Run` of a plan on the shared
+batch engine (:mod:`mpc_share._pool`: a process pool or Dask), resumable.
+
+Each finished run is saved at once as ``OUT/runs/<run_id>.json`` (its metrics row,
+atomically), so an interrupted sweep loses nothing: a rerun takes a saved row as done when
+it parses and carries the same ``run_id`` (a hash of everything that determines the
+result), and computes the others. The table ``OUT/sweep.parquet`` (one row per run, plan
+order) is written from the saved rows at the end, and after an interruption for what was
+done. A run that fails (a diverging closed loop) is a row with ``status`` ``failed`` and
+its error, saved like the others (it would fail again).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mpc_share._atomic import temporary_sibling, write_files
+from mpc_share._pool import SigintFlag, dask_client, task_runner
+from mpc_share.sweep._plan import Run, SweepPlan
+
+__all__ = ["run_one", "run_sweep", "SweepInterrupted", "TABLE_NAME", "RUNS_DIR",
+           "read_table"]
+
+TABLE_NAME = "sweep.parquet"
+RUNS_DIR = "runs"
+LOGS_DIR = "logs"
+
+
+class SweepInterrupted(KeyboardInterrupt):
+    """The sweep was stopped by SIGINT; ``done`` runs are saved, a rerun does the rest."""
+
+    def __init__(self, done: int, total: int) -> None:
+        super().__init__(f"sweep interrupted after {done} of {total} run(s); the runs done "
+                         "are saved, a rerun completes the rest")
+        self.done, self.total = done, total
+
+
+def run_one(run: Run, log_dir: str | None = None) -> dict[str, Any]:
+    """Simulate one run; never raises for a diverging loop (the row says ``failed``).
+
+    Returns the metrics row: the run's factors, the closed-loop metrics (docs/metrics.md),
+    ``completed``, ``sim_s`` and ``wall_s`` (s), ``qp_failures`` (assisted runs),
+    ``status`` and ``error``.
+    """
+    from mpc_share.mpc import MPCSettings, build_assist
+    from mpc_share.params import load_vehicle
+    from mpc_share.road import load_track
+    from mpc_share.sim import Distraction, Gust, simulate
+
+    started = time.perf_counter()
+    row: dict[str, Any] = {
+        "run": run.index, "run_id": run.run_id, "driver": run.driver_label,
+        "track": Path(run.track).stem if run.track.endswith(".toml") else run.track,
+        "speed_kmh": run.speed_kmh, "event": run.event.name, "mode": run.mode,
+        **{f"driver_{k}": v for k, v in run.driver.as_dict().items()},
+    }
+    event = run.event
+    distractions = (Distraction(event.t0, event.duration),) if event.kind == "distraction" \
+        else ()
+    gusts = (Gust(event.t0, event.duration, event.force),) if event.kind == "gust" else ()
+    try:
+        track, vehicle = load_track(run.track), load_vehicle()
+        settings = MPCSettings.from_toml(run.mpc_settings) if run.mpc_settings \
+            else MPCSettings()
+        if run.assist_max is not None:
+            settings = settings.replace(gamma_a_max=run.assist_max)
+        # The controller models the simulated driver (an assist tuned to its driver).
+        assist = build_assist(run.mode, track=track, vehicle=vehicle, driver=run.driver,
+                              settings=settings)
+        result = simulate(track, vehicle, run.driver, run.speed_kmh / 3.6,
+                          duration=run.duration, distractions=distractions, gusts=gusts,
+                          assist=assist)
+    except FloatingPointError as exc:
+        row.update(status="failed", error=" ".join(str(exc).split()),
+                   wall_s=time.perf_counter() - started)
+        return row
+    row.update(result.metrics)
+    row["qp_failures"] = float(np.sum(result.log["qp_status"][np.isfinite(
+        result.log["qp_status"])] != 1)) if "qp_status" in result.log else 0.0
+    row.update(completed=bool(result.info["completed"]), sim_s=result.info["sim_s"],
+               status="ok", error="")
+    if log_dir is not None:
+        from mpc_share.logs import write_log
+
+        write_log(Path(log_dir) / f"{run.run_id}.parquet", result.log)
+    row["wall_s"] = time.perf_counter() - started
+    return row
+
+
+def _stored(path: Path, run: Run) -> dict[str, Any] | None:
+    """The saved row of ``run``, or ``None`` (missing, unreadable or another run's)."""
+    try:
+        row = json.loads(path.read_text())
+    except (OSError, ValueError, UnicodeDecodeError):
+        return None
+    if not isinstance(row, dict) or row.get("run_id") != run.run_id:
+        return None
+    row["run"] = run.index  # the same run may sit elsewhere in an edited plan
+    return row
+
+
+def _write_table(out: Path, rows: Sequence[dict[str, Any]]) -> Path:
+    """``OUT/sweep.parquet`` from the rows, in plan order (atomically)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    rows = sorted(rows, key=lambda r: r["run"])
+    columns: list[str] = []
+    for row in rows:
+        columns += [c for c in row if c not in columns]
+    data = {c: [row.get(c) for row in rows] for c in columns}
+    path = out / TABLE_NAME
+    with temporary_sibling(path) as temp:
+        pq.write_table(pa.table(data), temp)
+    return path
+
+
+def read_table(path: str | Path) -> dict[str, np.ndarray]:
+    """A sweep table as columns (numpy arrays; text columns as object arrays)."""
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(Path(path))
+    return {name: table[name].to_numpy(zero_copy_only=False) for name in table.column_names}
+
+
+def run_sweep(plan: SweepPlan, out_dir: str | Path, *, jobs: int = 1, dask: str | None = None,
+              logs: bool | None = None,
+              progress: Callable[[int, int, dict[str, Any]], None] | None = None
+              ) -> tuple[list[dict[str, Any]], int]:
+    """Run every run of ``plan`` not saved yet in ``out_dir``; write the table.
+
+    Parameters
+    ----------
+    plan : the parsed plan (:func:`~mpc_share.sweep.load_plan`).
+    out_dir : folder of ``runs/``, ``sweep.parquet`` (and ``logs/``).
+    jobs : worker processes (local pool, or the size of a Dask ``local`` cluster).
+    dask : ``None`` (local pool), ``"local"`` or a scheduler address.
+    logs : write each run's log to ``OUT/logs/<run_id>.parquet`` (default: the plan's).
+    progress : ``progress(done, total, row)`` after each run.
+
+    Returns
+    -------
+    ``(rows, skipped)``: the table's rows in plan order and how many were done before.
+
+    Raises
+    ------
+    SweepInterrupted : SIGINT; the saved runs and their table are kept.
+    ValueError : ``out_dir`` is a file, or the Dask scheduler is unreachable.
+    """
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} exists and is not a folder")
+    runs = plan.runs()
+    client, cluster = dask_client(dask, jobs) if dask else (None, None)
+    runs_dir = out / RUNS_DIR
+    runs_dir.mkdir(parents=True, exist_ok=True)
+    log_dir = None
+    if plan.logs if logs is None else logs:
+        (out / LOGS_DIR).mkdir(exist_ok=True)
+        log_dir = str((out / LOGS_DIR).resolve())
+    rows: dict[int, dict[str, Any]] = {}
+    todo: list[Run] = []
+    for run in runs:
+        stored = _stored(runs_dir / f"{run.run_id}.json", run)
+        if stored is not None:
+            rows[run.index] = stored
+        else:
+            todo.append(run)
+    skipped = len(rows)
+    # Each worker runs one simulation at a time: no solver threads to share.
+    runner = task_runner(jobs, client, cluster, environment={"OMP_NUM_THREADS": "1"})
+    results = runner(run_one, [(run, log_dir) for run in todo])
+    by_index = {run.index: run for run in runs}
+    with SigintFlag() as sigint:
+        try:
+            for row in results:
+                if sigint.seen:
+                    raise KeyboardInterrupt
+                run = by_index[row["run"]]
+                write_files({runs_dir / f"{run.run_id}.json": json.dumps(row)})
+                rows[run.index] = row
+                if progress is not None:
+                    progress(len(rows), len(runs), row)
+            if sigint.seen:
+                raise KeyboardInterrupt
+        except KeyboardInterrupt:
+            if rows:
+                _write_table(out, list(rows.values()))
+            raise SweepInterrupted(len(rows), len(runs)) from None
+        finally:
+            results.close()  # stops the workers of an interrupted pool now
+    _write_table(out, list(rows.values()))
+    return [rows[i] for i in sorted(rows)], skipped
