@@ -662,16 +662,17 @@ def sweep_figure(rows: Sequence[Mapping[str, Any]], stats: Sequence[Mapping[str,
     colors = [MODE_COLORS.get(s["mode"], "tab:gray") for s in stats]
     rng = np.random.default_rng(0)  # jitter only: the same picture every time
     rate = np.array([s["lane_exit_rate"] for s in stats])
-    low = rate - np.array([s["lane_exit_rate_lo"] for s in stats])
-    high = np.array([s["lane_exit_rate_hi"] for s in stats]) - rate
+    # Clipped at 0: the interval's ends are rounded, and a rate of 0 is its lower end.
+    low = np.maximum(rate - np.array([s["lane_exit_rate_lo"] for s in stats]), 0.0)
+    high = np.maximum(np.array([s["lane_exit_rate_hi"] for s in stats]) - rate, 0.0)
     axes[0].bar(x, rate, color=colors, alpha=0.7)
     axes[0].errorbar(x, rate, yerr=[low, high], fmt="none", ecolor="k", capsize=4, lw=1)
     axes[0].set_ylim(0, 1.05)
     axes[0].set_ylabel("share of runs leaving the lane (-)")
     axes[0].set_title("A  lane-exit rate, 95 % Wilson interval")
-    for ax, metric, unit, name in ((axes[1], "max_abs_y", "m", "B  max |y_cg|"),
+    for ax, metric, unit, name in ((axes[1], "max_abs_y", "m", "B  max |y_cg| per run"),
                                    (axes[2], "conflict_energy", "N²·m²·s",
-                                    "C  conflict energy")):
+                                    "C  conflict energy per run")):
         for i, s in enumerate(stats):
             values = np.array([r[metric] for r in rows if r["event"] == s["event"]
                                and r["mode"] == s["mode"] and r.get("status") == "ok"],
@@ -679,11 +680,11 @@ def sweep_figure(rows: Sequence[Mapping[str, Any]], stats: Sequence[Mapping[str,
             ax.scatter(i + rng.uniform(-0.25, 0.25, values.size), values, s=6,
                        color=colors[i], alpha=0.5, lw=0)
             mean = s[f"{metric}_mean"]
-            ax.errorbar([i], [mean], yerr=[[mean - s[f"{metric}_mean_lo"]],
-                                           [s[f"{metric}_mean_hi"] - mean]],
+            ax.errorbar([i], [mean], yerr=[[max(mean - s[f"{metric}_mean_lo"], 0.0)],
+                                           [max(s[f"{metric}_mean_hi"] - mean, 0.0)]],
                         fmt="o", color="k", ms=4, capsize=5, lw=1.2)
         ax.set_ylabel(f"{metric} ({unit})")
-        ax.set_title(f"{name}: runs, mean and 95 % interval")
+        ax.set_title(name)
     if margin is not None:
         axes[1].axhline(margin, **_MARGIN_STYLE)
         axes[1].text(len(stats) - 0.5, margin, " lane margin", va="bottom", ha="right",
@@ -691,8 +692,8 @@ def sweep_figure(rows: Sequence[Mapping[str, Any]], stats: Sequence[Mapping[str,
     for ax in axes:
         ax.set_xticks(x, labels)
         ax.set_xlim(-0.6, len(stats) - 0.4)
-    if title:
-        figure.suptitle(title)
+    figure.suptitle((title + ": " if title else "") + "dots are runs, black the mean with "
+                    "its 95 % interval")
     return figure
 
 
