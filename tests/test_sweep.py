@@ -1,0 +1,180 @@
+"""Sweeps: plans, the same table on one or two workers and on Dask, resume, bad input."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from mpc_share.cli import main
+from mpc_share.params import DriverParams
+from mpc_share.sweep import (
+    PlanError,
+    group_statistics,
+    load_plan,
+    read_table,
+    run_sweep,
+    sample_drivers,
+    wilson_interval,
+)
+
+PLAN = """\
+drivers = ["paper:S1"]
+tracks = ["distraction"]
+speeds_kmh = [50, 70]
+modes = ["none"]
+duration = 4.0
+
+[sample]
+n = 2
+seed = 3
+
+[[events]]
+name = "look-away"
+kind = "distraction"
+t0 = 1.0
+duration = 1.5
+
+[[events]]
+name = "wind"
+kind = "gust"
+t0 = 1.0
+duration = 1.0
+force = 1500.0
+"""
+METRICS = ("max_abs_y", "rms_y", "lane_exit_s", "sd_delta", "rms_gamma_d", "conflict_energy")
+
+
+@pytest.fixture
+def plan(tmp_path):
+    path = tmp_path / "plan.toml"
+    path.write_text(PLAN)
+    return path
+
+
+def _metrics(table):
+    return np.column_stack([table[m].astype(float) for m in METRICS])
+
+
+def test_plan_is_the_product_in_order(plan):
+    parsed = load_plan(plan)
+    runs = parsed.runs()
+    assert parsed.factors == {"drivers": 3, "tracks": 1, "speeds": 2, "events": 2,
+                              "modes": 1, "runs": 12}
+    assert [r.index for r in runs] == list(range(12))
+    assert (runs[0].driver_label, runs[0].speed_kmh, runs[0].event.name) == \
+        ("paper:S1", 50.0, "look-away")
+    assert runs[-1].driver_label == "sample-001" and runs[-1].event.kind == "gust"
+    assert len({r.run_id for r in runs}) == 12
+    assert [r.run_id for r in load_plan(plan).runs()] == [r.run_id for r in runs]
+
+
+def test_sampled_drivers_are_reproducible_and_plausible():
+    mean = DriverParams().to_vector()
+    std = np.abs(mean) * 0.5 + 0.01
+    a, b = sample_drivers(30, mean, std, seed=7), sample_drivers(30, mean, std, seed=7)
+    assert [d.to_vector().tolist() for d in a] == [d.to_vector().tolist() for d in b]
+    values = np.array([d.to_vector() for d in a])
+    assert np.all(values.std(axis=0) > 0)  # a spread, not one driver
+    for name, column in zip(DriverParams.names(), values.T, strict=True):
+        lo, hi = DriverParams.PLAUSIBLE[name]
+        assert np.all((column >= lo) & (column <= hi)), name
+
+
+def test_sample_from_a_batch_summary(tmp_path):
+    names = DriverParams.names()
+    rows = ["file,status," + ",".join(names)]
+    for i, status in enumerate(("ok", "ok", "ok (done before)", "failed")):
+        rows.append(f"d{i}.csv,{status}," + ",".join(
+            str(v * (1 + 0.05 * i)) for v in DriverParams().to_vector()))
+    (tmp_path / "summary.csv").write_text("\n".join(rows) + "\n")
+    (tmp_path / "plan.toml").write_text('[sample]\nn = 4\nfrom = "summary.csv"\n')
+    drivers = [d for _, d in load_plan(tmp_path / "plan.toml").drivers]
+    assert len(drivers) == 4 and drivers[0].name == "sample-000"
+
+
+def test_jobs_dask_and_resume_give_the_same_table(plan, tmp_path):
+    parsed = load_plan(plan)
+    rows1, skipped = run_sweep(parsed, tmp_path / "one", jobs=1)
+    assert skipped == 0 and all(r["status"] == "ok" for r in rows1)
+    rows2, _ = run_sweep(parsed, tmp_path / "two", jobs=2)
+    one, two = read_table(tmp_path / "one" / "sweep.parquet"), \
+        read_table(tmp_path / "two" / "sweep.parquet")
+    assert list(one["run_id"]) == list(two["run_id"])
+    np.testing.assert_array_equal(_metrics(one), _metrics(two))
+    assert np.all(one["lane_exit_s"][one["event"] == "look-away"] >= 0)
+
+    # A rerun computes nothing and rewrites no saved run; a damaged run is redone alone.
+    runs = sorted((tmp_path / "one" / "runs").glob("*.json"))
+    stamps = {p: p.stat().st_mtime_ns for p in runs}
+    _, skipped = run_sweep(parsed, tmp_path / "one", jobs=1)
+    assert skipped == 12 and {p: p.stat().st_mtime_ns for p in runs} == stamps
+    runs[0].write_text("{not json")
+    seen = []
+    _, skipped = run_sweep(parsed, tmp_path / "one", jobs=1,
+                           progress=lambda done, total, row: seen.append(row["run_id"]))
+    assert skipped == 11 and seen == [runs[0].stem]
+    again = read_table(tmp_path / "one" / "sweep.parquet")
+    np.testing.assert_array_equal(_metrics(again), _metrics(one))
+
+
+def test_dask_local_gives_the_same_table(plan, tmp_path):
+    pytest.importorskip("distributed")
+    text = PLAN.replace("speeds_kmh = [50, 70]", "speeds_kmh = [50]").replace("n = 2", "n = 1")
+    plan.write_text(text)
+    parsed = load_plan(plan)
+    run_sweep(parsed, tmp_path / "local", jobs=1)
+    run_sweep(parsed, tmp_path / "dask", jobs=2, dask="local")
+    a, b = (read_table(tmp_path / d / "sweep.parquet") for d in ("local", "dask"))
+    assert list(a["run_id"]) == list(b["run_id"])
+    np.testing.assert_allclose(_metrics(a), _metrics(b), rtol=0, atol=1e-9)
+
+
+def test_cli_sweep_writes_table_statistics_and_figure(plan, tmp_path, capsys):
+    plan.write_text(PLAN.replace("n = 2", "n = 1").replace("speeds_kmh = [50, 70]",
+                                                           "speeds_kmh = [60]"))
+    out = tmp_path / "out"
+    assert main(["sweep", str(plan), "--out", str(out), "--json", "--logs"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["runs"] == 4 and summary["computed"] == 4 and summary["failed"] == 0
+    assert {s["event"] for s in summary["statistics"]} == {"look-away", "wind"}
+    for name in ("sweep.parquet", "summary.csv", "sweep.png"):
+        assert (out / name).is_file()
+    assert len(list((out / "logs").glob("*.parquet"))) == 4
+
+
+@pytest.mark.parametrize(("text", "problem"), [
+    ('modes = ["autopilot"]\ndrivers = ["paper:S1"]\n', "modes: unknown autopilot"),
+    ('drivers = ["paper:S9"]\n', "unknown driver"),
+    ('drivers = ["paper:S1"]\nspeeds_kmh = [0]\n', "within 5–300"),
+    ('drivers = ["paper:S1"]\n[[events]]\nkind = "hands-off"\n', "hands-off events"),
+    ('drivers = ["paper:S1"]\ncolour = 1\n', "unknown field(s) colour"),
+    ('tracks = ["meander"]\n', "no drivers"),
+    ('drivers = ["paper:S1"]\n[sample]\nn = 0\n', "'n' must be a number within 1"),
+])
+def test_bad_plan_is_one_line_exit_2_and_no_output(tmp_path, capsys, text, problem):
+    path = tmp_path / "plan.toml"
+    path.write_text(text)
+    with pytest.raises(PlanError, match=problem.replace("(", r"\(").replace(")", r"\)")):
+        load_plan(path)
+    out = tmp_path / "out"
+    assert main(["sweep", str(path), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error:") and problem.split(":")[0] in err[0]
+    assert not out.exists()
+
+
+def test_statistics_and_wilson_interval():
+    lo, hi = wilson_interval(0, 50)
+    assert lo == 0.0 and hi == pytest.approx(0.0713, abs=1e-4)
+    lo, hi = wilson_interval(25, 50)
+    assert lo < 0.5 < hi and lo == pytest.approx(1 - hi)
+    assert all(math.isnan(v) for v in wilson_interval(0, 0))
+    rows = [{"event": "e", "mode": "none", "status": "ok", "lane_exit_s": float(i % 2),
+             "max_abs_y": 0.5 + i, "conflict_energy": 0.0} for i in range(4)]
+    rows.append({"event": "e", "mode": "none", "status": "failed"})
+    (stats,) = group_statistics(rows)
+    assert stats["runs"] == 5 and stats["failed"] == 1 and stats["lane_exit_rate"] == 0.5
+    assert stats["max_abs_y_mean"] == 2.0 and stats["max_abs_y_mean_lo"] < 2.0
