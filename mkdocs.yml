@@ -76,6 +76,7 @@ nav:
   - Identification:
       - Guide: identification.md
       - Result format: result-format.md
+  - Simulation and sweeps: sweep.md
   - Simulation metrics: metrics.md
   - Shared-control MPC: mpc.md
   - C export: c-export.md

@@ -58,8 +58,13 @@ def _copy(source: Path, target: Path) -> Callable[[], None]:
 
 
 TARGETS = (
-    Target("sim_speed", (PY, "benchmarks/sim_speed.py"),
-           ("benchmarks/results/sim_speed.json",), minutes=0.5),
+    Target("sim_speed", (PY, "benchmarks/sim_speed.py", "--phases"),
+           ("benchmarks/results/sim_speed.json",), minutes=1.5),
+    Target("sweep_speed", (PY, "benchmarks/sweep_speed.py"),
+           ("benchmarks/results/sweep_speed.json", "benchmarks/results/sweep_speed.md",
+            "benchmarks/results/sweep_population.png", "docs/sweep_population.png"),
+           after=_copy(RESULTS / "sweep_population.png", DOCS / "sweep_population.png"),
+           minutes=10),
     Target("identify_accuracy", (PY, "benchmarks/identify_accuracy.py", "--seeds", "20"),
            ("benchmarks/results/identify_accuracy.json", "benchmarks/results/identify_table1.md",
             "benchmarks/results/identify_coverage.md"), minutes=25),
@@ -175,6 +180,10 @@ CHECKS = (
           ("simulate", "--driver", "paper:S4", "--track", "distraction", "--distraction",
            "10:3", "--assist", "mpc-partner", "--duration", "30", "--json"),
           (r'"max_abs_y": 0\.52', r'"assist": "mpc-partner"', r'"qp_failures": 0')),
+    Check("mpc-share sweep", ("sweep", "{tmp}/plan.toml", "--out", "{tmp}/sweep", "--jobs",
+                              "2"),
+          (r"lane-exit rate", r"distraction\s+none\s+2\s+0", r"4 run\(s\) computed .* runs/s"),
+          files=("sweep/sweep.parquet", "sweep/summary.csv", "sweep/sweep.png")),
     Check("mpc-share analyze", ("analyze", "--plots", "{tmp}/analyze"),
           (r": stable", r"gain margin [0-9.]+ dB", r"phase margin [0-9.]+°"),
           files=("analyze/analyze_bode.png", "analyze/analyze_poles.png",
@@ -216,7 +225,7 @@ CHECKS = (
     Check("mpc-share --install-completion", ("--show-completion", "bash"),
           (r"_MPC_SHARE_COMPLETE|complete",)),
     *(Check(f"benchmarks/{name}.py", (f"benchmarks/{name}.py",), program="import")
-      for name in ("sim_speed", "identify_accuracy", "identify_speed", "batch_identify",
+      for name in ("sim_speed", "sweep_speed", "identify_accuracy", "identify_speed", "batch_identify",
                    "assist_comparison", "mpc_step_timing", "mpc_timing", "run_all",
                    "identify_realism")),
 )
@@ -281,6 +290,11 @@ def prepare(tmp: Path) -> None:
     write_log(tmp / "run.csv", log)
     (tmp / "fleet").mkdir(exist_ok=True)
     write_log(tmp / "fleet" / "driver_a.csv", log)
+    # The README's sweep in small: two drivers, one event, both modes, 10 s each.
+    (tmp / "plan.toml").write_text(
+        'drivers = ["paper:S1"]\nmodes = ["none", "mpc-partner"]\nduration = 10.0\n'
+        '[sample]\nn = 1\nseed = 1\n'
+        '[[events]]\nname = "distraction"\nkind = "distraction"\nt0 = 4.0\nduration = 3.0\n')
 
 
 def run_check(check: Check, tmp: Path) -> str:

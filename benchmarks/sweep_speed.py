@@ -1,6 +1,6 @@
 """A sweep over a driver population: --jobs 1 vs --jobs 2 vs --dask local, and resume.
 
-    python benchmarks/sweep_speed.py          # writes results/sweep_speed.{md,json}
+    python benchmarks/sweep_speed.py          # results/sweep_speed.{md,json}, sweep_population.png
     python benchmarks/sweep_speed.py --drivers 10   # a quicker, smaller population
 
 The plan: N drivers sampled from the spread of the paper's Table 1 (seed 1) × a
@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import signal
 import subprocess
 import sys
@@ -123,6 +124,9 @@ def main(argv: list[str] | None = None) -> dict:
         resume = interrupted_then_resumed(plan, tmp / "resumed", total)
         equal_resumed = max_difference(table(tmp / "j1"), table(tmp / "resumed"))
         figure = (tmp / "j2" / "sweep.png").is_file()
+        if figure:
+            RESULTS.mkdir(exist_ok=True)
+            shutil.copyfile(tmp / "j2" / "sweep.png", RESULTS / "sweep_population.png")
     base = walls["jobs 1"]
     report = {
         "plan": f"{args.drivers} sampled drivers (Table 1 spread) x distraction, gust x "
