@@ -225,9 +225,9 @@ CHECKS = (
     Check("mpc-share --install-completion", ("--show-completion", "bash"),
           (r"_MPC_SHARE_COMPLETE|complete",)),
     *(Check(f"benchmarks/{name}.py", (f"benchmarks/{name}.py",), program="import")
-      for name in ("sim_speed", "sweep_speed", "identify_accuracy", "identify_speed", "batch_identify",
-                   "assist_comparison", "mpc_step_timing", "mpc_timing", "run_all",
-                   "identify_realism")),
+      for name in ("sim_speed", "sweep_speed", "identify_accuracy", "identify_speed",
+                   "batch_identify", "assist_comparison", "mpc_step_timing", "mpc_timing",
+                   "run_all", "identify_realism")),
 )
 # Commands quoted for installation or as a folder name, not run by the checks.
 NOT_CHECKED = ("pip install", "pytest", "make")

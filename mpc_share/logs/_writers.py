@@ -29,7 +29,12 @@ __all__ = ["write_log", "LogStream"]
 def _table(log: Log):
     import pyarrow as pa
 
-    return pa.table({name: pa.array(values, pa.float64()) for name, values in log.items()})
+    # Arrays over the numpy buffers: pa.array() would import pandas (seconds) to ask
+    # whether the values are a pandas object.
+    columns = [np.ascontiguousarray(values, dtype=np.float64) for values in log.values()]
+    return pa.Table.from_arrays(
+        [pa.Array.from_buffers(pa.float64(), c.size, [None, pa.py_buffer(c)]) for c in columns],
+        names=list(log))
 
 
 class _CsvSink:

@@ -15,7 +15,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy.special import fresnel
 
 from mpc_share.params import data_path, list_builtin, read_toml
 
@@ -74,6 +73,8 @@ class Segment:
                 dx = (np.sin(heading) - math.sin(heading0)) / k0
                 dy = (math.cos(heading0) - np.cos(heading)) / k0
             return dx, dy, heading, curvature
+        from scipy.special import fresnel  # on use: importing scipy.special costs ~0.2 s
+
         # Complete the square: heading = h0 + (c/2)(ds + k0/c)² − k0²/(2c), then
         # ∫ exp(i·a·u²) du = sqrt(π/(2|a|))·[C(t) ± i S(t)], t = u·sqrt(2|a|/π), a = c/2.
         a = 0.5 * c

@@ -112,8 +112,10 @@ def _first_row(s: float, spacing: float, n_rows: int, window_rows: int) -> int:
 
 def _padded(rows: np.ndarray, window_rows: int) -> np.ndarray:
     """``rows`` (2-D) with the last row repeated ``window_rows`` times, flattened."""
-    pad = np.repeat(rows[-1:], window_rows, axis=0)
-    return np.ascontiguousarray(np.vstack([rows, pad]).ravel())
+    padded = np.empty((rows.shape[0] + window_rows, rows.shape[1]))
+    padded[:rows.shape[0]] = rows
+    padded[rows.shape[0]:] = rows[-1]
+    return padded.ravel()
 
 
 def track_data(track: Track) -> TrackData:
