@@ -106,6 +106,8 @@ def interrupted_then_resumed(plan: Path, out: Path, total: int) -> dict:
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--drivers", type=int, default=50, help="sampled drivers")
+    parser.add_argument("--repeats", type=int, default=2,
+                        help="rounds of the three runs, back to back (median)")
     args = parser.parse_args(argv)
     total = args.drivers * 4
     with tempfile.TemporaryDirectory() as tmp_text:
@@ -115,10 +117,24 @@ def main(argv: list[str] | None = None) -> dict:
         warm = tmp / "warm.toml"  # compiles what a first run compiles, outside the timing
         warm.write_text(PLAN.format(n=1, runs=4).replace("duration = 30.0", "duration = 1.0"))
         sweep(warm, tmp / "warm")
-        walls = {"jobs 1": sweep(plan, tmp / "j1", "--jobs", "1"),
-                 "jobs 2": sweep(plan, tmp / "j2", "--jobs", "2"),
-                 "dask local (2 workers, start-up included)":
-                     sweep(plan, tmp / "dask", "--dask", "local", "--jobs", "2")}
+        # Rounds of the three runs back to back, each in a fresh folder: on a shared
+        # machine the load changes between minutes, the ratio within a round less.
+        configs = {"jobs 1": ("j1", ("--jobs", "1")), "jobs 2": ("j2", ("--jobs", "2")),
+                   "dask local (2 workers, start-up included)":
+                       ("dask", ("--dask", "local", "--jobs", "2"))}
+        rounds: dict[str, list[float]] = {key: [] for key in configs}
+        for repeat in range(args.repeats):
+            for key, (folder, extra) in configs.items():
+                target = tmp / f"{folder}_{repeat}"
+                rounds[key].append(sweep(plan, target, *extra))
+                if repeat == args.repeats - 1:
+                    target.rename(tmp / folder)
+                else:
+                    shutil.rmtree(target)
+        walls = {key: float(np.median(values)) for key, values in rounds.items()}
+        ratios = {key: float(np.median([v / b for v, b in zip(values, rounds["jobs 1"],
+                                                               strict=True)]))
+                  for key, values in rounds.items()}
         equal_jobs = max_difference(table(tmp / "j1"), table(tmp / "j2"))
         equal_dask = max_difference(table(tmp / "j1"), table(tmp / "dask"))
         resume = interrupted_then_resumed(plan, tmp / "resumed", total)
@@ -127,22 +143,24 @@ def main(argv: list[str] | None = None) -> dict:
         if figure:
             RESULTS.mkdir(exist_ok=True)
             shutil.copyfile(tmp / "j2" / "sweep.png", RESULTS / "sweep_population.png")
-    base = walls["jobs 1"]
     report = {
         "plan": f"{args.drivers} sampled drivers (Table 1 spread) x distraction, gust x "
                 "none, mpc-partner on meander at 60 km/h, 30 s each",
-        "runs": total, "wall_s": walls,
-        "ratio_to_jobs_1": {k: v / base for k, v in walls.items()},
+        "runs": total, "repeats": args.repeats, "wall_s": walls, "wall_s_rounds": rounds,
+        "ratio_to_jobs_1": ratios,
         "runs_per_s": {k: total / v for k, v in walls.items()},
         "max_metric_difference": {"jobs 2 vs jobs 1": equal_jobs,
                                   "dask vs jobs 1": equal_dask,
                                   "interrupted + resumed vs jobs 1": equal_resumed},
         "resume": resume, "figure_written": figure,
     }
-    lines = [f"{total} runs: {report['plan']}", "",
-             "| run | wall | ratio to jobs 1 | runs/s |", "|---|---:|---:|---:|"]
+    lines = [f"{total} runs: {report['plan']}; median of {args.repeats} rounds", "",
+             "| run | wall | ratio to jobs 1 (same round) | runs/s | every round |",
+             "|---|---:|---:|---:|---|"]
     for key, wall in walls.items():
-        lines.append(f"| `{key}` | {wall:.1f} s | {wall / base:.2f} | {total / wall:.2f} |")
+        every = ", ".join(f"{v:.1f}" for v in rounds[key])
+        lines.append(f"| `{key}` | {wall:.1f} s | {ratios[key]:.2f} | {total / wall:.2f} | "
+                     f"{every} s |")
     lines += ["", f"max |metric difference|: jobs 2 {equal_jobs:.1e}, dask {equal_dask:.1e}, "
               f"interrupted + resumed {equal_resumed:.1e}",
               f"resume: SIGINT after {resume['saved_before_resume']} saved runs (exit "
