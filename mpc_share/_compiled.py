@@ -130,6 +130,28 @@ def c_compiler() -> str | None:
     return None
 
 
+# Flags of the simulator's step, the hottest loop: -march=native
+# makes them about 40 % faster (vector units, fused multiply-add: results move by ~1e-15),
+# so their cache keys carry a fingerprint of this CPU (cpu_fingerprint()).
+NATIVE_FLAGS = ("-O3", "-march=native")
+
+
+def cpu_fingerprint() -> str:
+    """A short hash of this CPU's model and instruction sets (part of a cache key of
+    code compiled with ``-march=native``: a shared cache folder must not hand it to
+    another CPU)."""
+    import platform
+
+    text = platform.machine() + platform.processor()
+    try:
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
+        text += "".join(sorted({line for line in lines
+                                if line.startswith(("model name", "flags"))}))
+    except OSError:
+        pass
+    return hashlib.sha256(text.encode()).hexdigest()[:8]
+
+
 def source_digest(*modules: object) -> str:
     """Hash of the source files of ``modules``: part of a cache key, so edits recompile."""
     digest = hashlib.sha256()

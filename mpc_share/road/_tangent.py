@@ -106,6 +106,8 @@ def _load_kernel():
     if not _kernel:
         from mpc_share._compiled import compiled_c_library
 
+        # -O2, not the step's -march=native: no faster here, and the table stays equal
+        # to the numpy definition to 1e-15.
         library = compiled_c_library("far_table", KERNEL_SOURCE)
         function = None
         if library is not None:

@@ -15,7 +15,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from mpc_share._compiled import compiled_cached, source_digest
+from mpc_share._compiled import NATIVE_FLAGS, compiled_cached, cpu_fingerprint, source_digest
 from mpc_share.dynamics._model import WORLD_STATES, ModelView
 from mpc_share.dynamics._signals import SignalLayout
 from mpc_share.dynamics._vehicle import (
@@ -197,8 +197,9 @@ def sim_functions(dt: float, n_sub: int, far_point: str, compiled: bool = True) 
     import mpc_share.dynamics._vehicle as vehicle_module
     import mpc_share.sim._geometry as geometry_module
 
-    settings = hashlib.sha256(repr((dt, n_sub, far_point)).encode()).hexdigest()[:12]
-    key = settings + source_digest(
+    settings = hashlib.sha256(repr((dt, n_sub, far_point, NATIVE_FLAGS)).encode()
+                              ).hexdigest()[:12]
+    key = settings + cpu_fingerprint() + source_digest(
         sys.modules[__name__], driver_module, vehicle_module, model_module, signals_module,
         geometry_module)[:12]
     built: list[SimFunctions] = []
@@ -210,5 +211,5 @@ def sim_functions(dt: float, n_sub: int, far_point: str, compiled: bool = True) 
             return getattr(built[0], name)
         return build
 
-    return SimFunctions(*(compiled_cached(f"sim_{name}", key, make(name))
+    return SimFunctions(*(compiled_cached(f"sim_{name}", key, make(name), NATIVE_FLAGS)
                           for name in ("perceive", "step", "block")))
