@@ -95,8 +95,13 @@ def dask_client(address: str, jobs: int):
         raise ValueError("--dask needs the optional extra: pip install "
                          "'mpc-share[dask]'") from None
     if address == "local":
+        import logging
+
+        # Workers that lose the scheduler while the cluster shuts down log a heartbeat
+        # error with a traceback: noise once the results are in.
         cluster = LocalCluster(n_workers=max(jobs, 1), threads_per_worker=1,
-                               processes=True, dashboard_address=None)
+                               processes=True, dashboard_address=None,
+                               silence_logs=logging.CRITICAL)
         return Client(cluster), cluster
     try:
         return Client(address, timeout=f"{DASK_CONNECT_TIMEOUT_S}s"), None
