@@ -10,8 +10,9 @@ geometry; it is cached like the simulator's step, :mod:`mpc_share._compiled`):
   window), and none on a straight;
 - the edge ahead turns one way only within the window (the window ends where the road
   curves the other way), so the bearing seen from the vehicle falls to the tangent point
-  and rises after it: its extreme is found among every 8th point and refined around the
-  best, 45 bearings instead of 240;
+  and rises after it: its extreme is found by descending from the previous row's tangent
+  point (a few bearings; the window's two ends confirm it), else among every 8th point
+  refined around the best (45 bearings instead of 240);
 - bearings are compared as pseudo-angles (monotone in the angle, no ``atan2``); the
   angle of the winning point is computed like the definition's.
 
@@ -44,7 +45,8 @@ void far_table(long n_rows, long ratio, long n_ahead, long coarse,
                const double *cx, const double *cy, const double *ch, const double *eh,
                const double *ek, const double *beyond,
                const double *lx, const double *ly, const double *rx, const double *ry,
-               long n_off, const double *offsets, double *angle) {
+               long n_off, const double *offsets, long *previous, double *angle) {
+    for (long i = 0; i < 2 * n_off; ++i) previous[i] = -1;
     for (long j = 0; j < n_rows; ++j) {
         long base = j * ratio;
         double h0 = ch[base], c0 = cos(h0), s0 = sin(h0);
@@ -60,29 +62,53 @@ void far_table(long n_rows, long ratio, long n_ahead, long coarse,
             double h_stop = first > 0 ? eh[base + first] : h0;
             double turn = h_stop - h0;
             /* The other side's extreme drops out of max(left, 0) + min(right, 0). */
-            if (sign * turn <= 0.0 || first == 0) continue;
+            if (sign * turn <= 0.0 || first == 0) {
+                for (long o = 0; o < n_off; ++o) previous[side * n_off + o] = -1;
+                continue;
+            }
             for (long o = 0; o < n_off; ++o) {
                 double px = cx[base] - offsets[o] * s0, py = cy[base] + offsets[o] * c0;
+#define PSEUDO(i) (sign * pseudo((ex[base + 1 + (i)] - px) * c0 + (ey[base + 1 + (i)] - py) * s0, \
+                                 (ey[base + 1 + (i)] - py) * c0 - (ex[base + 1 + (i)] - px) * s0))
                 long best = -1;
                 double best_p = INFINITY;
-                /* Coarse pass: every `coarse`-th visible point and the last one. */
-                for (long i = 0;; i += coarse) {
+                long *start = &previous[side * n_off + o];
+                if (*start >= 0) {
+                    /* Warm start: the previous row's tangent point, one row further on.
+                       Descend to the local minimum; unimodal, it is the minimum, which the
+                       window's ends confirm (else the full search below). */
+                    long i = *start - ratio;
+                    if (i < 0) i = 0;
                     if (i > first - 1) i = first - 1;
-                    long m = base + 1 + i;
-                    double dx = ex[m] - px, dy = ey[m] - py;
-                    double p = sign * pseudo(dx * c0 + dy * s0, dy * c0 - dx * s0);
-                    if (p < best_p) { best_p = p; best = i; }
-                    if (i == first - 1) break;
+                    double p = PSEUDO(i);
+                    for (;;) {
+                        double left = i > 0 ? PSEUDO(i - 1) : INFINITY;
+                        double right = i < first - 1 ? PSEUDO(i + 1) : INFINITY;
+                        if (left < p && left <= right) { --i; p = left; }
+                        else if (right < p) { ++i; p = right; }
+                        else break;
+                    }
+                    if (PSEUDO(0) >= p && PSEUDO(first - 1) >= p) { best = i; best_p = p; }
                 }
-                long lo = best - coarse + 1, hi = best + coarse - 1;
-                if (lo < 0) lo = 0;
-                if (hi > first - 1) hi = first - 1;
-                for (long i = lo; i <= hi; ++i) {
-                    long m = base + 1 + i;
-                    double dx = ex[m] - px, dy = ey[m] - py;
-                    double p = sign * pseudo(dx * c0 + dy * s0, dy * c0 - dx * s0);
-                    if (p < best_p) { best_p = p; best = i; }
+                if (best < 0) {
+                    /* Coarse pass: every `coarse`-th visible point and the last one, then
+                       the points around the best. */
+                    for (long i = 0;; i += coarse) {
+                        if (i > first - 1) i = first - 1;
+                        double p = PSEUDO(i);
+                        if (p < best_p) { best_p = p; best = i; }
+                        if (i == first - 1) break;
+                    }
+                    long lo = best - coarse + 1, hi = best + coarse - 1;
+                    if (lo < 0) lo = 0;
+                    if (hi > first - 1) hi = first - 1;
+                    for (long i = lo; i <= hi; ++i) {
+                        double p = PSEUDO(i);
+                        if (p < best_p) { best_p = p; best = i; }
+                    }
                 }
+                *start = best;
+#undef PSEUDO
                 long m = base + 1 + best;
                 double bearing = atan2(ey[m] - py, ex[m] - px) - h0;
                 bearing = bearing + M_PI;
@@ -106,15 +132,14 @@ def _load_kernel():
     if not _kernel:
         from mpc_share._compiled import compiled_c_library
 
-        # -O2, not the step's -march=native: no faster here, and the table stays equal
-        # to the numpy definition to 1e-15.
+        # -O2, not the step's -march=native: no faster here.
         library = compiled_c_library("far_table", KERNEL_SOURCE)
         function = None
         if library is not None:
             function = ctypes.CDLL(str(library)).far_table
             function.restype = None
             function.argtypes = [ctypes.c_long] * 4 + [ctypes.c_void_p] * 10 + [
-                ctypes.c_long, ctypes.c_void_p, ctypes.c_void_p]
+                ctypes.c_long, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]
         _kernel.append(function)
     return _kernel[0]
 
@@ -146,6 +171,7 @@ def tangent_table(track, offsets: np.ndarray, s_step: float, search: float,
         x - half * sin_h, y + half * cos_h, x + half * sin_h, y - half * cos_h)]
     offsets = np.ascontiguousarray(offsets, dtype=float)
     angle = np.zeros((n_rows, offsets.size))
+    previous = np.zeros(2 * offsets.size, dtype=np.int64)  # per side and offset: warm start
     function(n_rows, ratio, n_ahead, 8, *(a.ctypes.data for a in arrays), offsets.size,
-             offsets.ctypes.data, angle.ctypes.data)
+             offsets.ctypes.data, previous.ctypes.data, angle.ctypes.data)
     return np.arange(n_rows) * s_step, angle
