@@ -25,6 +25,7 @@ import json
 import os
 import platform
 import random
+import resource
 import statistics
 import subprocess
 import sys
@@ -83,29 +84,36 @@ def cache_listing(folder: Path) -> dict[str, tuple[int, int]]:
             for p in sorted(folder.glob("*")) if p.is_file()} if folder.is_dir() else {}
 
 
-def cli_run(track: Path, out: Path) -> float:
-    """Wall time of one ``mpc-share simulate`` in a fresh process, s."""
+def cli_run(track: Path, out: Path) -> tuple[float, float]:
+    """Wall and CPU time (user + system, every thread) of one ``mpc-share simulate`` in
+    a fresh process, s."""
     command = [sys.executable, "-m", "mpc_share.cli", "simulate", "--track", str(track),
                "--driver", "paper:default", "--speed-kmh", f"{SPEED_KMH:g}", "--out",
                str(out), "-q"]
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     subprocess.run(command, check=True)
-    return time.perf_counter() - t0
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
 
 
-def in_process_run(track_path: Path, out: Path) -> tuple[float, float, float]:
-    """``(wall with the log written, wall of simulate() alone, simulated s)`` on a freshly
-    loaded track (its tables are computed in the call, as for a new track)."""
+def in_process_run(track_path: Path, out: Path) -> tuple[float, float, float, float]:
+    """``(wall with the log written, wall of simulate() alone, simulated s, CPU s with
+    the log written)`` on a freshly loaded track (its tables are computed in the call, as
+    for a new track)."""
     from mpc_share.logs import write_log
     from mpc_share.params import read_toml
     from mpc_share.road import Track
 
+    cpu0 = time.process_time()
     t0 = time.perf_counter()
     track = Track.from_dict(read_toml(track_path, "track"), source=str(track_path))
     result = simulate(track, load_vehicle(), load_driver("paper:default"), SPEED_KMH / 3.6)
     t1 = time.perf_counter()
     write_log(out, result.log)
-    return time.perf_counter() - t0, t1 - t0, result.info["sim_s"]
+    return (time.perf_counter() - t0, t1 - t0, result.info["sim_s"],
+            time.process_time() - cpu0)
 
 
 def margin(short: tuple[float, float], long: tuple[float, float]) -> float:
@@ -181,13 +189,17 @@ def main(argv: list[str] | None = None) -> dict:
                 # A new track every run: nothing about it can come from a cache.
                 path = tmp / f"track_{int(length)}_{repeat}.toml"
                 write_track(path, length, seed + repeat)
-                cases = runs.setdefault(f"{int(length)}", {"cli": [], "in_process": [],
-                                                           "simulate": [], "sim_s": []})
-                cases["cli"].append(cli_run(path, tmp / "run.csv"))
-                total, sim_only, simulated = in_process_run(path, tmp / "run_py.csv")
+                cases = runs.setdefault(f"{int(length)}", {
+                    "cli": [], "in_process": [], "simulate": [], "sim_s": [], "cli_cpu": [],
+                    "in_process_cpu": []})
+                wall, cpu = cli_run(path, tmp / "run.csv")
+                cases["cli"].append(wall)
+                cases["cli_cpu"].append(cpu)
+                total, sim_only, simulated, cpu = in_process_run(path, tmp / "run_py.csv")
                 cases["in_process"].append(total)
                 cases["simulate"].append(sim_only)
                 cases["sim_s"].append(simulated)
+                cases["in_process_cpu"].append(cpu)
         after = cache_listing(cache)
         profile = phases(tmp / f"track_20000_{args.repeats - 1}.toml", tmp / "p.csv") \
             if args.phases else None
@@ -195,7 +207,7 @@ def main(argv: list[str] | None = None) -> dict:
            for length, cases in runs.items()}
     short, long = med["1000"], med["20000"]
     factors = {kind: margin((short[kind], short["sim_s"]), (long[kind], long["sim_s"]))
-               for kind in ("cli", "in_process", "simulate")}
+               for kind in ("cli", "in_process", "simulate", "cli_cpu", "in_process_cpu")}
     report["new_tracks"] = {
         "command": "mpc-share simulate --track T.toml --driver paper:default --speed-kmh 60 "
                    "--out run.csv", "repeats": args.repeats, "median": med,
@@ -212,6 +224,14 @@ def main(argv: list[str] | None = None) -> dict:
             ("in process: simulate() alone", "simulate"))
     for label, key in rows:
         print(f"{label:<36}{short[key]:>9.2f}s{long[key]:>9.2f}s{factors[key]:>28.0f}")
+    # CPU time does not grow when other jobs share the cores (wall time does): the
+    # machine's own speed, whatever the load while measuring.
+    for label, key in (("  same, CPU time (user + system)", "cli_cpu"),
+                       ("  in process + write_log, CPU time", "in_process_cpu")):
+        print(f"{label:<36}{short[key]:>9.2f}s{long[key]:>9.2f}s{factors[key]:>28.0f}")
+    load = os.getloadavg()[0]
+    report["load_average_1min"] = load
+    print(f"load average while measuring: {load:.1f} on {os.cpu_count()} cores")
     print(f"simulated: {short['sim_s']:.1f} s and {long['sim_s']:.1f} s; compiled-function "
           f"cache {'unchanged' if before == after else 'CHANGED'} "
           f"({len(after)} files in {cache})")
