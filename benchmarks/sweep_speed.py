@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import resource
 import shutil
 import signal
 import subprocess
@@ -57,12 +59,20 @@ METRICS = ("max_abs_y", "rms_y", "lane_exit_s", "sd_delta", "rms_gamma_d", "rms_
            "conflict_ratio", "conflict_energy")
 
 
+CPU_S: dict[Path, float] = {}  # folder -> CPU time of its sweep (every process), s
+
+
 def sweep(plan: Path, out: Path, *extra: str) -> float:
-    """Wall time of one ``mpc-share sweep`` in a fresh process, s."""
+    """Wall time of one ``mpc-share sweep`` in a fresh process, s (its CPU time, workers
+    included, goes to :data:`CPU_S`)."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     subprocess.run([sys.executable, "-m", "mpc_share.cli", "sweep", str(plan), "--out",
                     str(out), "-q", *extra], check=True)
-    return time.perf_counter() - t0
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    CPU_S[out] = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return wall
 
 
 def table(out: Path) -> dict[str, np.ndarray]:
@@ -123,10 +133,14 @@ def main(argv: list[str] | None = None) -> dict:
                    "dask local (2 workers, start-up included)":
                        ("dask", ("--dask", "local", "--jobs", "2"))}
         rounds: dict[str, list[float]] = {key: [] for key in configs}
+        cores: dict[str, list[float]] = {key: [] for key in configs}
         for repeat in range(args.repeats):
             for key, (folder, extra) in configs.items():
                 target = tmp / f"{folder}_{repeat}"
                 rounds[key].append(sweep(plan, target, *extra))
+                # Cores the command had on average (Dask's workers are not our children:
+                # not counted).
+                cores[key].append(CPU_S[target] / rounds[key][-1])
                 if repeat == args.repeats - 1:
                     target.rename(tmp / folder)
                 else:
@@ -147,6 +161,8 @@ def main(argv: list[str] | None = None) -> dict:
         "plan": f"{args.drivers} sampled drivers (Table 1 spread) x distraction, gust x "
                 "none, mpc-partner on meander at 60 km/h, 30 s each",
         "runs": total, "repeats": args.repeats, "wall_s": walls, "wall_s_rounds": rounds,
+        "cores_used": {k: float(np.median(v)) for k, v in cores.items()},
+        "load_average_1min": os.getloadavg()[0],
         "ratio_to_jobs_1": ratios,
         "runs_per_s": {k: total / v for k, v in walls.items()},
         "max_metric_difference": {"jobs 2 vs jobs 1": equal_jobs,
@@ -155,12 +171,13 @@ def main(argv: list[str] | None = None) -> dict:
         "resume": resume, "figure_written": figure,
     }
     lines = [f"{total} runs: {report['plan']}; median of {args.repeats} rounds", "",
-             "| run | wall | ratio to jobs 1 (same round) | runs/s | every round |",
-             "|---|---:|---:|---:|---|"]
+             "| run | wall | ratio to jobs 1 (same round) | runs/s | cores used | every round |",
+             "|---|---:|---:|---:|---:|---|"]
     for key, wall in walls.items():
         every = ", ".join(f"{v:.1f}" for v in rounds[key])
+        used = report["cores_used"][key]
         lines.append(f"| `{key}` | {wall:.1f} s | {ratios[key]:.2f} | {total / wall:.2f} | "
-                     f"{every} s |")
+                     f"{used:.2f} | {every} s |")
     lines += ["", f"max |metric difference|: jobs 2 {equal_jobs:.1e}, dask {equal_dask:.1e}, "
               f"interrupted + resumed {equal_resumed:.1e}",
               f"resume: SIGINT after {resume['saved_before_resume']} saved runs (exit "
