@@ -138,8 +138,8 @@ def main(argv: list[str] | None = None) -> dict:
             for key, (folder, extra) in configs.items():
                 target = tmp / f"{folder}_{repeat}"
                 rounds[key].append(sweep(plan, target, *extra))
-                # Cores the command had on average (Dask's workers are not our children:
-                # not counted).
+                # Cores the command had on average (CPU time of every process it waited
+                # for, over its wall time).
                 cores[key].append(CPU_S[target] / rounds[key][-1])
                 if repeat == args.repeats - 1:
                     target.rename(tmp / folder)
