@@ -68,11 +68,12 @@ def register(app: typer.Typer) -> None:
         started = time.perf_counter()
 
         def report(done: int, total: int, row: dict) -> None:
+            # Every run under -v, else every 10th, the last and every failure.
+            shown = verbose or done % 10 == 0 or done == total or row["status"] != "ok"
             bar = "#" * int(25 * done / total)
             note = "ok" if row["status"] == "ok" else f"FAILED: {row['error']}"
             status(f"[{bar:<25}] {done}/{total} {row['driver']} {row['event']} "
-                   f"{row['mode']}: {note}", quiet or json_output or done % 10 and done != total
-                   and not verbose)
+                   f"{row['mode']}: {note}", quiet or json_output or not shown)
 
         try:
             rows, skipped = run_sweep(the_plan, out, jobs=jobs, dask=dask, logs=logs,

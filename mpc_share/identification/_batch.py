@@ -320,9 +320,6 @@ def _write_summary(out_dir: Path, rows: Iterable[dict[str, Any]]) -> Path:
     return path
 
 
-Job = tuple[Path, str]  # (log, key)
-
-
 def identify_batch(
     logs: Iterable[str | os.PathLike[str]],
     out_dir: str | os.PathLike[str],
@@ -374,7 +371,7 @@ def identify_batch(
     client, cluster = dask_client(dask, jobs) if dask else (None, None)
     out.mkdir(parents=True, exist_ok=True)
     rows: dict[str, dict[str, Any]] = {}
-    todo: list[Job] = []
+    todo: list[tuple[Path, str]] = []  # (log, key)
     for path in paths:
         stored, reason = (None, None) if rerun else _stored_row(targets[path], keys[path])
         if stored is not None:
