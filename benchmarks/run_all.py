@@ -58,8 +58,13 @@ def _copy(source: Path, target: Path) -> Callable[[], None]:
 
 
 TARGETS = (
-    Target("sim_speed", (PY, "benchmarks/sim_speed.py"),
-           ("benchmarks/results/sim_speed.json",), minutes=0.5),
+    Target("sim_speed", (PY, "benchmarks/sim_speed.py", "--phases"),
+           ("benchmarks/results/sim_speed.json",), minutes=1.5),
+    Target("sweep_speed", (PY, "benchmarks/sweep_speed.py"),
+           ("benchmarks/results/sweep_speed.json", "benchmarks/results/sweep_speed.md",
+            "benchmarks/results/sweep_population.png", "docs/sweep_population.png"),
+           after=_copy(RESULTS / "sweep_population.png", DOCS / "sweep_population.png"),
+           minutes=10),
     Target("identify_accuracy", (PY, "benchmarks/identify_accuracy.py", "--seeds", "20"),
            ("benchmarks/results/identify_accuracy.json", "benchmarks/results/identify_table1.md",
             "benchmarks/results/identify_coverage.md"), minutes=25),
@@ -194,6 +199,10 @@ CHECKS = (
     Check("mpc-share compare --scenarios engagement",
           ("compare", "--scenarios", "hands-off-bend", "--modes", "none,mpc-adaptive"),
           (r"hands-off-bend: driver paper:S1", r"max_abs_y\s+m\s+[0-9.]+\s+0\.5[0-9]{2}")),
+    Check("mpc-share sweep", ("sweep", "{tmp}/plan.toml", "--out", "{tmp}/sweep", "--jobs",
+                              "2"),
+          (r"lane-exit rate", r"distraction\s+none\s+2\s+0", r"4 run\(s\) computed .* runs/s"),
+          files=("sweep/sweep.parquet", "sweep/summary.csv", "sweep/sweep.png")),
     Check("mpc-share analyze", ("analyze", "--plots", "{tmp}/analyze"),
           (r": stable", r"gain margin [0-9.]+ dB", r"phase margin [0-9.]+°"),
           files=("analyze/analyze_bode.png", "analyze/analyze_poles.png",
@@ -238,7 +247,8 @@ CHECKS = (
     *(Check(f"benchmarks/{name}.py", (f"benchmarks/{name}.py", *args), expect,
             program="script", heavy=True, files=files)
       for name, args, expect, files in (
-          ("sim_speed", (), (), ("sim_speed.json",)),
+          ("sim_speed", ("--repeats", "1"), (), ("sim_speed.json",)),
+          ("sweep_speed", ("--repeats", "1", "--drivers", "3"), (), ()),
           ("identify_accuracy", ("--seeds", "1"), (), ("identify_table1.md",
                                                       "identify_coverage.md")),
           ("identify_speed", (), (), ("identify_speed.md",)),
@@ -322,6 +332,11 @@ def prepare(tmp: Path) -> None:
     write_log(tmp / "run.csv", log)
     (tmp / "fleet").mkdir(exist_ok=True)
     write_log(tmp / "fleet" / "driver_a.csv", log)
+    # The README's sweep in small: two drivers, one event, both modes, 10 s each.
+    (tmp / "plan.toml").write_text(
+        'drivers = ["paper:S1"]\nmodes = ["none", "mpc-partner"]\nduration = 10.0\n'
+        '[sample]\nn = 1\nseed = 1\n'
+        '[[events]]\nname = "distraction"\nkind = "distraction"\nt0 = 4.0\nduration = 3.0\n')
 
 
 def run_check(check: Check, tmp: Path) -> str:

@@ -30,8 +30,8 @@ from pathlib import Path
 
 import casadi as ca
 
-__all__ = ["compile_function", "compiled_cached", "cache_dir", "c_compiler", "source_digest",
-           "trusted_library", "set_compile_reporter"]
+__all__ = ["compile_function", "compiled_cached", "compiled_c_library", "cache_dir",
+           "c_compiler", "source_digest", "trusted_library", "set_compile_reporter"]
 
 DIGEST_SUFFIX = ".sha256"
 _private_dir: Path | None = None
@@ -130,6 +130,28 @@ def c_compiler() -> str | None:
     return None
 
 
+# Flags of the simulator's step, the hottest loop: -march=native
+# makes them about 40 % faster (vector units, fused multiply-add: results move by ~1e-15),
+# so their cache keys carry a fingerprint of this CPU (cpu_fingerprint()).
+NATIVE_FLAGS = ("-O3", "-march=native")
+
+
+def cpu_fingerprint() -> str:
+    """A short hash of this CPU's model and instruction sets (part of a cache key of
+    code compiled with ``-march=native``: a shared cache folder must not hand it to
+    another CPU)."""
+    import platform
+
+    text = platform.machine() + platform.processor()
+    try:
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
+        text += "".join(sorted({line for line in lines
+                                if line.startswith(("model name", "flags"))}))
+    except OSError:
+        pass
+    return hashlib.sha256(text.encode()).hexdigest()[:8]
+
+
 def source_digest(*modules: object) -> str:
     """Hash of the source files of ``modules``: part of a cache key, so edits recompile."""
     digest = hashlib.sha256()
@@ -150,6 +172,40 @@ def compiled_cached(name: str, key: str, build: Callable[[], ca.Function],
             and trusted_library(library):
         return ca.external(name, str(library))
     return compile_function(build(), flags, library=library)
+
+
+def compiled_c_library(name: str, source: str,
+                       flags: tuple[str, ...] = ("-O2",)) -> Path | None:
+    """A shared library of hand-written C ``source``, compiled once and cached.
+
+    The cache key is the source and the flags, so the library is shared by every caller
+    whose data differ (it is loaded with :mod:`ctypes`). Returns ``None`` without a C
+    compiler, with ``MPC_SHARE_NO_COMPILE`` set, or when compiling fails (with a warning).
+    """
+    compiler = c_compiler()
+    if compiler is None or os.environ.get("MPC_SHARE_NO_COMPILE"):
+        return None
+    key = hashlib.sha256((source + " ".join(flags)).encode()).hexdigest()[:20]
+    library = cache_dir() / f"{name}_{key}.so"
+    if trusted_library(library):
+        return library
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / f"{name}.c"
+        path.write_text(source)
+        partial = library.with_name(f".{library.name}.{os.getpid()}.tmp")
+        if _reporter is not None:
+            _reporter(f"compiling {name} ({compiler} {' '.join(flags)}; cached for later runs)")
+        try:
+            result = subprocess.run([compiler, *flags, "-shared", "-fPIC", str(path), "-o",
+                                     str(partial), "-lm"], capture_output=True, text=True)
+            if result.returncode != 0:
+                warnings.warn(f"compiling {name} failed: {result.stderr.strip()[:300]}",
+                              RuntimeWarning, stacklevel=2)
+                return None
+            _install(partial, library)
+        finally:
+            partial.unlink(missing_ok=True)
+    return library
 
 
 def compile_function(function: ca.Function, flags: tuple[str, ...] = ("-O2",),

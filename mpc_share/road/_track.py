@@ -8,16 +8,13 @@ interpolants for the simulator).
 
 from __future__ import annotations
 
-import hashlib
 import math
-import os
 from dataclasses import dataclass, field
 from functools import cached_property, lru_cache
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy.special import fresnel
 
 from mpc_share.params import data_path, list_builtin, read_toml
 
@@ -76,6 +73,8 @@ class Segment:
                 dx = (np.sin(heading) - math.sin(heading0)) / k0
                 dy = (math.cos(heading0) - np.cos(heading)) / k0
             return dx, dy, heading, curvature
+        from scipy.special import fresnel  # on use: importing scipy.special costs ~0.2 s
+
         # Complete the square: heading = h0 + (c/2)(ds + k0/c)² − k0²/(2c), then
         # ∫ exp(i·a·u²) du = sqrt(π/(2|a|))·[C(t) ± i S(t)], t = u·sqrt(2|a|/π), a = c/2.
         a = 0.5 * c
@@ -236,13 +235,22 @@ class Track:
         s0, x0, y0, h0 = self._starts
         idx = np.clip(np.searchsorted(s0, s, side="right") - 1, 0, len(self.segments) - 1)
         out = [np.empty_like(s) for _ in range(4)]
-        for i in np.unique(idx):
-            mask = idx == i
-            dx, dy, h, k = self.segments[i].local_pose(s[mask] - s0[i], h0[i])
-            out[0][mask] = x0[i] + dx
-            out[1][mask] = y0[i] + dy
-            out[2][mask] = h
-            out[3][mask] = k
+        # Points grouped by segment with one sort (a mask per segment would cost
+        # segments × points: minutes for the tables of a long track of short segments).
+        flat_idx, flat_s = idx.ravel(), s.ravel()
+        order = np.argsort(flat_idx, kind="stable")
+        sorted_idx = flat_idx[order]
+        segments = np.unique(sorted_idx)
+        starts = np.searchsorted(sorted_idx, segments, side="left")
+        ends = np.searchsorted(sorted_idx, segments, side="right")
+        flat_out = [o.reshape(-1) for o in out]
+        for i, a, b in zip(segments.tolist(), starts.tolist(), ends.tolist(), strict=True):
+            rows = order[a:b]
+            dx, dy, h, k = self.segments[i].local_pose(flat_s[rows] - s0[i], h0[i])
+            flat_out[0][rows] = x0[i] + dx
+            flat_out[1][rows] = y0[i] + dy
+            flat_out[2][rows] = h
+            flat_out[3][rows] = k
         return out[0], out[1], out[2], out[3]
 
     def curvature(self, s: Any) -> np.ndarray:
@@ -373,32 +381,27 @@ class Track:
     def far_angle_table(self, offsets: np.ndarray | None = None, s_step: float = 0.5):
         """Tangent far angle on a grid of (arc length, lateral offset) for fast look-ups.
 
-        Returns ``(s_grid, offset_grid, angle[s, offset])`` in m, m, rad. Cached per track.
+        Rows every ``s_step`` m from 0 to the first multiple of ``s_step`` at or past the
+        track's end. Returns ``(s_grid, offset_grid, angle[s, offset])`` in m, m, rad; the
+        default grid (27 offsets across the lane and 1.5 m beyond) is cached per track in
+        memory. Computed by a native kernel where a C compiler exists
+        (:mod:`mpc_share.road._tangent`), else by :meth:`tangent_far_angle`'s definition.
         """
         if offsets is None:
             return self._default_far_table
-        s_grid = np.linspace(0.0, self.length, int(math.ceil(self.length / s_step)) + 1)
+        from mpc_share.road._tangent import tangent_table
+
         offsets = np.asarray(offsets, dtype=float)
+        fast = tangent_table(self, offsets, s_step, FAR_SEARCH)
+        if fast is not None:
+            return fast[0], offsets, fast[1]
+        s_grid = np.arange(int(math.ceil(self.length / s_step - 1e-9)) + 1) * s_step
         return s_grid, offsets, self._tangent_angles(s_grid, offsets[None, :], FAR_SEARCH, 0.25)
 
     @cached_property
     def _default_far_table(self):
-        # Costly (seconds for a few km): cached on disk by the track's geometry.
-        from mpc_share._compiled import cache_dir
-
         half = 0.5 * self.lane_width
-        offsets = np.linspace(-half - 1.5, half + 1.5, 27)
-        key = hashlib.sha256(repr((self.segments, self.lane_width, FAR_SEARCH,
-                                   offsets.tolist())).encode()).hexdigest()[:20]
-        path = cache_dir() / f"far_table_{key}.npz"
-        if path.exists():
-            with np.load(path) as data:
-                return data["s"], data["offsets"], data["angle"]
-        table = self.far_angle_table(offsets)
-        partial = path.with_suffix(f".{os.getpid()}.tmp.npz")
-        np.savez(partial, s=table[0], offsets=table[1], angle=table[2])
-        os.replace(partial, path)
-        return table
+        return self.far_angle_table(np.linspace(-half - 1.5, half + 1.5, 27))
 
 
 def tangent_angle_on_circle(radius: float, distance_to_edge: float) -> float:
