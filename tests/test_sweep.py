@@ -149,7 +149,7 @@ def test_cli_sweep_writes_table_statistics_and_figure(plan, tmp_path, capsys):
     ('modes = ["autopilot"]\ndrivers = ["paper:S1"]\n', "modes: unknown autopilot"),
     ('drivers = ["paper:S9"]\n', "unknown driver"),
     ('drivers = ["paper:S1"]\nspeeds_kmh = [0]\n', "within 5–300"),
-    ('drivers = ["paper:S1"]\n[[events]]\nkind = "hands-off"\n', "hands-off events"),
+    ('drivers = ["paper:S1"]\n[[events]]\nkind = "hands-on"\n', "'kind' must be one of"),
     ('drivers = ["paper:S1"]\ncolour = 1\n', "unknown field(s) colour"),
     ('tracks = ["meander"]\n', "no drivers"),
     ('drivers = ["paper:S1"]\n[sample]\nn = 0\n', "'n' must be a number within 1"),

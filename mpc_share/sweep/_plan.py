@@ -26,7 +26,7 @@ from mpc_share.params import DriverParams, list_builtin, load_driver, read_toml
 __all__ = ["PlanError", "Event", "Run", "SweepPlan", "load_plan", "sample_drivers",
            "EVENT_KINDS", "MAX_RUNS"]
 
-EVENT_KINDS = ("none", "distraction", "gust")
+EVENT_KINDS = ("none", "distraction", "gust", "hands-off")
 MAX_RUNS = 100_000  # a plan beyond is a typo (hours of CPU per thousand runs with an MPC)
 MAX_SAMPLED = 10_000
 SPEED_RANGE_KMH = (5.0, 300.0)
@@ -183,9 +183,8 @@ def _events(raw: Any, where: str) -> tuple[Event, ...]:
         at = f"{where}: event {i + 1}"
         kind = table.get("kind", "none")
         if kind not in EVENT_KINDS:
-            hint = " (hands-off events are not simulated yet)" if kind == "hands-off" else ""
             raise PlanError(f"{at}: 'kind' must be one of {', '.join(EVENT_KINDS)}, "
-                            f"got {kind!r}{hint}")
+                            f"got {kind!r}")
         allowed = {"name", "kind"} | ({"t0", "duration"} if kind != "none" else set()) \
             | ({"force"} if kind == "gust" else set())
         unknown = sorted(set(table) - allowed)

@@ -51,7 +51,7 @@ def run_one(run: Run, log_dir: str | None = None) -> dict[str, Any]:
     from mpc_share.mpc import MPCSettings, build_assist
     from mpc_share.params import load_vehicle
     from mpc_share.road import load_track
-    from mpc_share.sim import Distraction, Gust, simulate
+    from mpc_share.sim import Distraction, Gust, HandsOff, simulate
 
     started = time.perf_counter()
     row: dict[str, Any] = {
@@ -64,6 +64,7 @@ def run_one(run: Run, log_dir: str | None = None) -> dict[str, Any]:
     distractions = (Distraction(event.t0, event.duration),) if event.kind == "distraction" \
         else ()
     gusts = (Gust(event.t0, event.duration, event.force),) if event.kind == "gust" else ()
+    hands_off = (HandsOff(event.t0, event.duration),) if event.kind == "hands-off" else ()
     try:
         track, vehicle = load_track(run.track), load_vehicle()
         settings = MPCSettings.from_toml(run.mpc_settings) if run.mpc_settings \
@@ -75,7 +76,7 @@ def run_one(run: Run, log_dir: str | None = None) -> dict[str, Any]:
                               settings=settings)
         result = simulate(track, vehicle, run.driver, run.speed_kmh / 3.6,
                           duration=run.duration, distractions=distractions, gusts=gusts,
-                          assist=assist)
+                          hands_off=hands_off, assist=assist)
     except FloatingPointError as exc:
         row.update(status="failed", error=" ".join(str(exc).split()),
                    wall_s=time.perf_counter() - started)
