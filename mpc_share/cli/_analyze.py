@@ -85,7 +85,8 @@ def _write_figures(folder: Path, vehicle, driver, v: float, f_min: float,
     import numpy as np
 
     from mpc_share._atomic import write_files
-    from mpc_share.plotting import analysis_figures, figure_png
+    from mpc_share.plotting import figure_png
+    from mpc_share.plotting_linear import analysis_figures
 
     omega = 2 * np.pi * np.logspace(np.log10(f_min), np.log10(f_max), 400)
     figures = analysis_figures(vehicle, driver, v, omega=omega)

@@ -89,7 +89,8 @@ def register(app: typer.Typer) -> None:
         figure_path = None
         if plot:
             from mpc_share.params import load_vehicle
-            from mpc_share.plotting import save_figure, sweep_figure
+            from mpc_share.plotting import save_figure
+            from mpc_share.plotting_sweep import sweep_figure
             from mpc_share.road import load_track
             from mpc_share.sim import lane_half_margin
 
