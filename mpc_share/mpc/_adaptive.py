@@ -173,6 +173,8 @@ class AdaptiveSharedControlMPC(SharedControlMPC):
         Online driver identification (:class:`~mpc_share.mpc.OnlineIdentifier`) whose
         estimate replaces the driver model as it converges; ``None``: fixed parameters.
 
+    Notes
+    -----
     The log extras add to those of :class:`SharedControlMPC` the detector's
     (``driver_engagement``, ``engagement_flag``, ``engagement_statistic``,
     ``torque_innovation``), ``authority_engagement`` (the scheduled engagement the QP
