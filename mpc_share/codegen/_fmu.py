@@ -76,12 +76,12 @@ def _arrays(variables: list[Variable]) -> dict[str, str]:
 
 def _controller_variables(horizon: int, lane_width: float, gamma_a_max: float
                           ) -> list[Variable]:
-    variables = [Variable(name, i, "Real", "input", "discrete", 0.0,
+    # Start values: a valid sample (straight road, car centred, 10 m/s: the speed must
+    # lie in its plausible range), so an FMU stepped before its inputs are set holds zero.
+    variables = [Variable(name, i, "Real", "input", "discrete", 10.0 if name == "v" else 0.0,
                           MEASUREMENT_DOCS[name][1], MEASUREMENT_DOCS[name][0])
                  for i, name in enumerate(MEASUREMENTS)]
     start = len(variables)
-    variables[MEASUREMENTS.slot("v")] = Variable("v", MEASUREMENTS.slot("v"), "Real", "input",
-                                                 "discrete", 10.0, "speed, > 0", "m/s")
     for offset, (prefix, unit, doc) in enumerate((
             ("rho_preview", "1/m", "previewed road curvature, > 0 left"),
             ("theta_far_preview", "rad", "previewed far angle"))):

@@ -14,6 +14,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
+from mpc_share.dynamics._vehicle import chassis_rhs, self_aligning_torque
 from mpc_share.params import VehicleParams
 
 __all__ = ["KMH_PER_MPS", "aligning_gain_steady", "speed_unit_problem"]
@@ -31,24 +32,21 @@ _MIN_STEER_RAD = 0.005  # RMS steering below this carries no evidence (straight 
 def aligning_gain_steady(vehicle: VehicleParams, v: np.ndarray) -> np.ndarray:
     """Steady-state self-aligning torque per steering-wheel angle, N·m/rad.
 
-    The single-track model in steady cornering (constant steering, ``beta' = r' = 0``)
-    at each speed of ``v`` (m/s), with the aligning torque
-    ``T_sb·(delta/Rs − beta − lf·r/v)`` of the model.
+    The single-track model of :mod:`mpc_share.dynamics` in steady cornering (constant
+    steering, ``beta' = r' = 0``) at each speed of ``v`` (m/s). The chassis equations
+    are linear in ``(beta, r, delta)``, so their coefficients are read by evaluating them
+    at unit values.
     """
-    p = vehicle
-    cf, cr = p.mu * p.cf0, p.mu * p.cr0
+    pv = {name: getattr(vehicle, name) for name in VehicleParams.names()}
     v = np.asarray(v, dtype=float)
-    a11 = -2 * (cf + cr) / (p.M * v)
-    a12 = -1 + 2 * (p.lr * cr - p.lf * cf) / (p.M * v**2)
-    a21 = np.full_like(v, 2 * (p.lr * cr - p.lf * cf) / p.J)
-    a22 = -2 * (p.lr**2 * cr + p.lf**2 * cf) / (p.J * v)
-    b1 = 2 * cf / (p.M * v * p.Rs)
-    b2 = np.full_like(v, 2 * cf * p.lf / (p.J * p.Rs))
+    zero = np.zeros_like(v)
+    (a11, a21), (a12, a22), (b1, b2) = (
+        chassis_rhs(zero + beta, zero + r, zero + delta, zero, pv, v)
+        for beta, r, delta in ((1, 0, 0), (0, 1, 0), (0, 0, 1)))
     det = a11 * a22 - a12 * a21
     beta = -(a22 * b1 - a12 * b2) / det
     r = -(a11 * b2 - a21 * b1) / det
-    t_sb = 2 * p.Km * cf * p.eta_t / p.Rs
-    return t_sb * (1 / p.Rs - beta - p.lf * r / v)
+    return self_aligning_torque(beta, r, 1.0, pv, v)
 
 
 def _smoothed(signal: np.ndarray, width: int) -> np.ndarray:
