@@ -22,6 +22,8 @@ from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from typing import Any
 
+from mpc_share._options import option
+
 __all__ = ["ORPHAN_POLL_S", "DASK_CONNECT_TIMEOUT_S", "TaskRunner", "task_runner",
            "dask_client", "SigintFlag"]
 
@@ -92,7 +94,7 @@ def dask_client(address: str, jobs: int):
     try:
         from distributed import Client, LocalCluster
     except ImportError:
-        raise ValueError("--dask needs the optional extra: pip install "
+        raise ValueError(f"{option('dask')} needs the optional extra: pip install "
                          "'mpc-share[dask]'") from None
     if address == "local":
         import logging
@@ -106,7 +108,7 @@ def dask_client(address: str, jobs: int):
     try:
         return Client(address, timeout=f"{DASK_CONNECT_TIMEOUT_S}s"), None
     except (OSError, TimeoutError, ValueError, TypeError) as exc:
-        raise ValueError(f"--dask {address}: cannot reach a Dask scheduler there within "
+        raise ValueError(f"{option('dask')} {address}: cannot reach a Dask scheduler there within "
                          f"{DASK_CONNECT_TIMEOUT_S} s ({type(exc).__name__}); give "
                          "'local' or a reachable address like tcp://HOST:8786") from None
 

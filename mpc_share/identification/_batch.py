@@ -41,6 +41,7 @@ from pathlib import Path
 from typing import Any
 
 from mpc_share._atomic import temporary_sibling, write_files
+from mpc_share._options import option
 from mpc_share._pool import ORPHAN_POLL_S, SigintFlag, dask_client, task_runner
 from mpc_share.identification._model import THREADS_VARIABLE
 from mpc_share.params import DriverParams, VehicleParams
@@ -169,7 +170,7 @@ def check_options(options: BatchOptions) -> None:
 
     if options.rate is not None and not (math.isfinite(options.rate)
                                          and 1.0 <= options.rate <= 1000.0):
-        raise ValueError(f"--rate must be within 1–1000 Hz, got {options.rate:g}")
+        raise ValueError(f"{option('rate')} must be within 1–1000 Hz, got {options.rate:g}")
     if options.mapping is not None:
         load_mapping(options.mapping)
     if options.track is not None:
@@ -211,9 +212,9 @@ def fit_log(log_path: str | os.PathLike[str], options: BatchOptions,
         log = read_log(log_path, mapping=options.mapping, fill=options.fill,
                        rate=options.rate, vehicle=options.vehicle)
         track = load_track(options.track) if options.track and _uses_markers(options) else None
-        ident = (resolve_range(options.ident_range, log, track, "--ident-range")
+        ident = (resolve_range(options.ident_range, log, track, option("ident_range"))
                  if options.ident_range else None)
-        valid = (resolve_range(options.valid_range, log, track, "--valid-range")
+        valid = (resolve_range(options.valid_range, log, track, option("valid_range"))
                  if options.valid_range else None)
         result = identify(log, options.vehicle, outputs=options.outputs, fix=dict(options.fix),
                           bounds=dict(options.bounds), init=options.init, ident_range=ident,
@@ -365,7 +366,7 @@ def identify_batch(
     check_options(options)
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
-        raise ValueError(f"--out {out} exists and is not a folder (the batch writes one "
+        raise ValueError(f"{option('out')} {out} exists and is not a folder (the batch writes one "
                          "result per log and summary.csv into a folder)")
     paths = list(dict.fromkeys(Path(p) for p in logs))
     keys = result_names(paths)

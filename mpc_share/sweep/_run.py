@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from mpc_share._atomic import temporary_sibling, write_files
+from mpc_share._options import option
 from mpc_share._pool import SigintFlag, dask_client, task_runner
 from mpc_share.sweep._plan import Run, SweepPlan
 
@@ -156,7 +157,7 @@ def run_sweep(plan: SweepPlan, out_dir: str | Path, *, jobs: int = 1, dask: str 
     """
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
-        raise ValueError(f"--out {out} exists and is not a folder")
+        raise ValueError(f"{option('out')} {out} exists and is not a folder")
     runs = plan.runs()
     client, cluster = dask_client(dask, jobs) if dask else (None, None)
     runs_dir = out / RUNS_DIR
