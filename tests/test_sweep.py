@@ -178,3 +178,95 @@ def test_statistics_and_wilson_interval():
     (stats,) = group_statistics(rows)
     assert stats["runs"] == 5 and stats["failed"] == 1 and stats["lane_exit_rate"] == 0.5
     assert stats["max_abs_y_mean"] == 2.0 and stats["max_abs_y_mean_lo"] < 2.0
+
+
+ASSISTED_PLAN = """\
+tracks = ["distraction"]
+speeds_kmh = [60]
+modes = ["none", "mpc-partner"]
+duration = 2.0
+
+[sample]
+n = 2
+seed = 4
+
+[[events]]
+name = "look-away"
+kind = "distraction"
+t0 = 0.5
+duration = 1.0
+
+[[events]]
+name = "wind"
+kind = "gust"
+t0 = 0.5
+duration = 1.0
+force = 1500.0
+"""
+
+
+def test_assisted_runs_of_one_driver_are_one_task_heaviest_first(tmp_path):
+    from mpc_share.sweep._run import _tasks
+
+    path = tmp_path / "plan.toml"
+    path.write_text(ASSISTED_PLAN)
+    runs = load_plan(path).runs()
+    tasks = _tasks(runs)
+    assert [len(t) for t in tasks] == [2, 2, 1, 1, 1, 1]
+    for task in tasks[:2]:
+        assert {r.mode for r in task} == {"mpc-partner"}
+        assert len({r.driver for r in task}) == 1 and len({r.event.name for r in task}) == 2
+    assert tasks[0][0].driver != tasks[1][0].driver
+    assert all(t[0].mode == "none" for t in tasks[2:])
+    assert sorted(r.index for t in tasks for r in t) == [r.index for r in runs]
+
+
+def test_controllers_of_one_model_share_their_qp():
+    from mpc_share.mpc import SharedControlMPC
+    from mpc_share.params import load_driver, load_vehicle
+    from mpc_share.road import load_track
+
+    track, vehicle = load_track("meander"), load_vehicle()
+    a, b, c = (SharedControlMPC("partner", track=track, vehicle=vehicle,
+                                driver=load_driver(d)) for d in ("paper:S1", "paper:S1",
+                                                                 "paper:S2"))
+    assert a.formulation is b.formulation and a.formulation is not c.formulation
+
+
+def test_a_stopped_task_keeps_the_runs_it_finished(tmp_path, monkeypatch):
+    from mpc_share.sweep import _run
+
+    path = tmp_path / "plan.toml"
+    path.write_text(PLAN)
+    runs = load_plan(path).runs()[:3]
+    real = _run.run_one
+
+    def stopped_at_the_second(run, log_dir=None):
+        if run is runs[1]:
+            raise KeyboardInterrupt  # what the parent's SIGTERM does to a worker, in effect
+        return real(run, log_dir)
+
+    monkeypatch.setattr(_run, "run_one", stopped_at_the_second)
+    with pytest.raises(KeyboardInterrupt):
+        _run.run_and_save(runs, None, str(tmp_path))
+    saved = sorted(p.stem for p in tmp_path.glob("*.json"))
+    assert saved == [runs[0].run_id]
+    row = _run._stored(tmp_path / f"{runs[0].run_id}.json", runs[0])
+    assert row is not None and row["status"] == "ok" and math.isfinite(row["max_abs_y"])
+
+
+def test_assisted_sweep_same_table_on_two_workers(tmp_path):
+    path = tmp_path / "plan.toml"
+    path.write_text(ASSISTED_PLAN)
+    parsed = load_plan(path)
+    run_sweep(parsed, tmp_path / "one", jobs=1)
+    run_sweep(parsed, tmp_path / "two", jobs=2)
+    one, two = (read_table(tmp_path / d / "sweep.parquet") for d in ("one", "two"))
+    assert list(one["run_id"]) == list(two["run_id"])
+    assert list(one["run"]) == list(range(8))
+    np.testing.assert_array_equal(_metrics(one), _metrics(two))
+    pushed = (one["mode"] == "mpc-partner") & (one["event"] == "wind")
+    assert np.all(one["rms_gamma_a"][pushed] > 0.1)
+    assert np.all(one["max_abs_y"][pushed] < one["max_abs_y"][(one["mode"] == "none")
+                                                               & (one["event"] == "wind")])
+    assert np.all(one["rms_gamma_a"][one["mode"] == "none"] == 0)

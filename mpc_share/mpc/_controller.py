@@ -31,6 +31,7 @@ the tests on adversarial streams).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -46,6 +47,11 @@ from mpc_share.mpc._solvers import QP_STATUS, make_solver
 from mpc_share.params import DriverParams, VehicleParams
 from mpc_share.road._track import Track
 from mpc_share.sim._metrics import lane_half_margin
+
+# The QPs built in this process, by (mode, vehicle, driver, settings): building one costs
+# a few tenths of a second (most of a short assisted run) and its Functions are immutable,
+# so controllers of the same model (a sweep's events and repeats) share it. About 6 MB each.
+_shared_formulation = functools.lru_cache(maxsize=8)(build_formulation)
 
 __all__ = ["FALLBACK", "NO_QP", "QP_ERROR", "MEASUREMENT_LIMITS", "PREVIEW_LIMITS",
            "MAX_SAMPLE_GAP", "RECOVERY_STEPS", "RECOVERY_TOLERANCE", "SharedControlMPC",
@@ -274,7 +280,7 @@ class SharedControlMPC:
     def _build_formulation(self, mode: str, vehicle: VehicleParams,
                            driver: DriverParams) -> QPFormulation:
         """The QP of ``mode`` (a subclass may build another one, same interface)."""
-        return build_formulation(mode, vehicle, driver, self.settings)
+        return _shared_formulation(mode, vehicle, driver, self.settings)
 
     # -- lifecycle ---------------------------------------------------------------------
     def reset(self) -> None:

@@ -1,13 +1,20 @@
 """Running a sweep: every :class:`~mpc_share.sweep._plan.Run` of a plan on the shared
 batch engine (:mod:`mpc_share._pool`: a process pool or Dask), resumable.
 
-Each finished run is saved at once as ``OUT/runs/<run_id>.json`` (its metrics row,
-atomically), so an interrupted sweep loses nothing: a rerun takes a saved row as done when
+Each finished run is saved at once, by the worker that ran it, as
+``OUT/runs/<run_id>.json`` (its metrics row, atomically), so an interrupted sweep loses
+nothing: a rerun takes a saved row as done when
 it parses and carries the same ``run_id`` (a hash of everything that determines the
 result), and computes the others. The table ``OUT/sweep.parquet`` (one row per run, plan
 order) is written from the saved rows at the end, and after an interruption for what was
 done. A run that fails (a diverging closed loop) is a row with ``status`` ``failed`` and
 its error, saved like the others (it would fail again).
+
+The assisted runs of one driver form one task: a worker builds that driver's controller
+QP once (:func:`mpc_share.mpc.build_formulation` is cached per process) and reuses it for
+the driver's other events and modes, which is most of an assisted run's cost. Tasks go
+out heaviest first, so that the cheap runs without assist fill the end of the sweep and
+both workers finish together.
 """
 
 from __future__ import annotations
@@ -25,7 +32,7 @@ from mpc_share._options import option
 from mpc_share._pool import SigintFlag, dask_client, task_runner
 from mpc_share.sweep._plan import Run, SweepPlan
 
-__all__ = ["run_one", "run_sweep", "SweepInterrupted", "TABLE_NAME", "RUNS_DIR",
+__all__ = ["run_one", "run_and_save", "run_sweep", "SweepInterrupted", "TABLE_NAME", "RUNS_DIR",
            "read_table"]
 
 TABLE_NAME = "sweep.parquet"
@@ -93,6 +100,34 @@ def run_one(run: Run, log_dir: str | None = None) -> dict[str, Any]:
         write_log(Path(log_dir) / f"{run.run_id}.parquet", result.log)
     row["wall_s"] = time.perf_counter() - started
     return row
+
+
+def run_and_save(runs: Sequence[Run], log_dir: str | None, runs_dir: str
+                 ) -> list[dict[str, Any]]:
+    """:func:`run_one` on each run in turn, each row saved as soon as it is known.
+
+    Saved here, in the worker, so that a sweep stopped in the middle of a task keeps the
+    runs the task had finished. Returns the rows, in the order of ``runs``.
+    """
+    rows = []
+    for run in runs:
+        row = run_one(run, log_dir)
+        write_files({Path(runs_dir) / f"{run.run_id}.json": json.dumps(row)})
+        rows.append(row)
+    return rows
+
+
+def _tasks(todo: Sequence[Run]) -> list[list[Run]]:
+    """The runs as tasks: the assisted runs sharing a controller model (same driver,
+    settings and torque limit) together, every run without assist alone; heaviest first."""
+    assisted: dict[tuple, list[Run]] = {}
+    alone: list[list[Run]] = []
+    for run in todo:
+        if run.mode == "none":
+            alone.append([run])
+        else:
+            assisted.setdefault((run.driver, run.mpc_settings, run.assist_max), []).append(run)
+    return sorted(assisted.values(), key=len, reverse=True) + alone
 
 
 def _stored(path: Path, run: Run) -> dict[str, Any] | None:
@@ -175,23 +210,28 @@ def run_sweep(plan: SweepPlan, out_dir: str | Path, *, jobs: int = 1, dask: str 
         else:
             todo.append(run)
     skipped = len(rows)
+    for stray in runs_dir.glob(".*.json.*.tmp"):  # a worker stopped while saving a row
+        stray.unlink(missing_ok=True)
     # Each worker runs one simulation at a time: no solver threads to share.
     runner = task_runner(jobs, client, cluster, environment={"OMP_NUM_THREADS": "1"})
-    results = runner(run_one, [(run, log_dir) for run in todo])
-    by_index = {run.index: run for run in runs}
+    results = runner(run_and_save, [(task, log_dir, str(runs_dir)) for task in _tasks(todo)])
     with SigintFlag() as sigint:
         try:
-            for row in results:
+            for task_rows in results:
+                for row in task_rows:
+                    rows[row["run"]] = row
+                    if progress is not None:
+                        progress(len(rows), len(runs), row)
                 if sigint.seen:
                     raise KeyboardInterrupt
-                run = by_index[row["run"]]
-                write_files({runs_dir / f"{run.run_id}.json": json.dumps(row)})
-                rows[run.index] = row
-                if progress is not None:
-                    progress(len(rows), len(runs), row)
             if sigint.seen:
                 raise KeyboardInterrupt
         except KeyboardInterrupt:
+            results.close()  # stops the workers now: what they saved is all there is
+            for run in todo:  # rows the stopped tasks had saved
+                stored = _stored(runs_dir / f"{run.run_id}.json", run)
+                if stored is not None:
+                    rows.setdefault(run.index, stored)
             if rows:
                 _write_table(out, list(rows.values()))
             raise SweepInterrupted(len(rows), len(runs)) from None
