@@ -47,10 +47,13 @@ from mpc_share.params import DriverParams, load_driver, load_vehicle
 from mpc_share.road import load_track
 from mpc_share.sim import simulate
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # the sibling module, from anywhere
+from _smoke import reduced  # noqa: E402  # isort: skip  (a sibling script)
+
 RESULTS = Path(__file__).parent / "results"
 NAMES = DriverParams.names()
 SCALE = np.array([1.0, 10.0, 1.0, 1.0, 0.1, 1.0, 10.0, 0.1])
-STARTS = 20
+STARTS = reduced(20, 2)  # random initial guesses (2 in a smoke run)
 
 
 def make_log() -> dict[str, np.ndarray]:
@@ -145,13 +148,13 @@ def main() -> dict:
         write_log(csv, log)
         env = dict(os.environ)
         command_time(csv, Path(tmp) / "warmup.json", env)
-        warm = [command_time(csv, Path(tmp) / "r.json", env) for _ in range(5)]
+        warm = [command_time(csv, Path(tmp) / "r.json", env) for _ in range(reduced(5, 1))]
         cold_env = {**env, "MPC_SHARE_CACHE": str(Path(tmp) / "empty_cache")}
         cold = command_time(csv, Path(tmp) / "cold.json", cold_env)
 
     identify(log)  # warm the in-process caches
     library = []
-    for _ in range(3):
+    for _ in range(reduced(3, 1)):
         t0 = time.perf_counter()
         ours = identify(log)
         library.append(time.perf_counter() - t0)
