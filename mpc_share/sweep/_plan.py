@@ -210,7 +210,7 @@ def load_plan(path: str | Path) -> SweepPlan:
     Relative paths in the plan (tracks, driver files, ``summary.csv``, MPC settings) are
     relative to the plan's folder.
     """
-    from mpc_share.mpc import ASSIST_MODES
+    from mpc_share._modes import ASSIST_MODES  # not mpc_share.mpc: the parent builds no QP
     from mpc_share.road import load_track
 
     path = Path(path)
