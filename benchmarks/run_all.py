@@ -19,6 +19,7 @@ import argparse
 import difflib
 import hashlib
 import importlib.util
+import os
 import re
 import shutil
 import subprocess
@@ -180,6 +181,7 @@ class Check:
     heavy: bool = False
     code: int = 0
     files: tuple[str, ...] = field(default=())
+    env: tuple[tuple[str, str], ...] = ()  # extra environment variables of the command
 
 
 CHECKS = (
@@ -240,9 +242,11 @@ CHECKS = (
     Check("mpc-share", ("-h",), (r"Usage: mpc-share", r"identify")),
     Check("mpc-share --help", ("identify", "--help"), (r"Usage: mpc-share identify",)),
     Check("mpc-share --version", ("--version",), (r"mpc-share \d+\.\d+",)),
-    # Installing would edit the user's shell start-up file: print the script instead.
+    # Installing would edit the user's shell start-up file: print the script instead. The
+    # shell is named, not detected from the process tree (a detached run has no shell).
     Check("mpc-share --install-completion", ("--show-completion", "bash"),
-          (r"_MPC_SHARE_COMPLETE|complete",)),
+          (r"_MPC_SHARE_COMPLETE|complete",),
+          env=(("_TYPER_COMPLETE_TEST_DISABLE_SHELL_DETECTION", "1"),)),
     # The benchmark scripts, each run whole on a reduced workload (MPC_SHARE_BENCH_SMOKE).
     *(Check(f"benchmarks/{name}.py", (f"benchmarks/{name}.py", *args), expect,
             program="script", heavy=True, files=files)
@@ -356,7 +360,8 @@ def run_check(check: Check, tmp: Path) -> str:
             sys.modules.pop(spec.name, None)
         assert callable(getattr(module, "main", None)), f"{path} has no main()"
         return ""
-    done = subprocess.run([*CLI, *args], cwd=tmp, capture_output=True, text=True)
+    env = {**os.environ, **dict(check.env)}
+    done = subprocess.run([*CLI, *args], cwd=tmp, capture_output=True, text=True, env=env)
     return _verified(check, done, f"mpc-share {' '.join(args)}", tmp)
 
 
@@ -375,8 +380,6 @@ def _verified(check: Check, done: subprocess.CompletedProcess, shown: str,
 
 def _run_script(check: Check, args: list[str], tmp: Path) -> str:
     """A benchmark script run from a copy of ``benchmarks/`` with a reduced workload."""
-    import os
-
     copy = tmp / "benchmark_copy" / "benchmarks"
     if not copy.is_dir():
         shutil.copytree(ROOT / "benchmarks", copy,
