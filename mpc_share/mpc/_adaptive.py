@@ -14,22 +14,30 @@ QP and of the final projection, whatever ``e``).
 The driver parameters are arguments of the model Function too, so that an online
 estimate (:mod:`mpc_share.mpc._online`) changes the QP without rebuilding it:
 
-``mpc_model(v, engagement, p_d) -> model``
-    ZOH discretisation at speed ``v`` of the DVR model above, and ``e`` itself (the
-    sharing factor) as the last entry of ``model``.
+``mpc_model(v, engagement, share, p_d) -> model``
+    ZOH discretisation at speed ``v`` of the DVR model above, and the sharing factor
+    ``share`` (``e·(1 − r)``, see below) as the last entry of ``model``.
 ``mpc_qp_matrices(model)``, ``mpc_qp_vectors(…, model)``
     As in :mod:`mpc_share.mpc._formulation` (same patterns, the sharing weight read
     from ``model``).
 
 The matrices are rebuilt when the speed moves (``speed_tolerance``), when the scheduled
-engagement moves by :data:`ENGAGEMENT_STEP` or reaches 0 or 1, and when the online
-estimate of a parameter moves by more than :data:`PARAM_TOLERANCE` (relative).
+engagement or the sharing factor moves by :data:`ENGAGEMENT_STEP` or reaches 0 or 1,
+and when the online estimate of a parameter moves by more than :data:`PARAM_TOLERANCE`
+(relative).
 
 The schedule: the engagement the MPC uses follows the detector's estimate
 (:mod:`mpc_share.mpc._engagement`) at most :data:`SCHEDULE_RATE_DOWN` per second
 downwards (authority is taken within a fraction of a second) and
 :data:`SCHEDULE_RATE_UP` upwards (it is handed back over 5 s), so that the QP data
 never jump; the torque itself can never step beyond the rate limit.
+
+The lane risk (:mod:`mpc_share.mpc._risk`, settings ``risk_onset``, ``risk_full``,
+``risk_preview`` of :class:`MPCSettings`) is the second reason to take authority: when
+the predicted offset of an engaged driver's own line comes close to the lane margin, the
+sharing factor becomes ``share = e·(1 − r)`` with the scheduled risk ``r`` (same rates),
+while the driver's prediction keeps the engagement ``e``: an engaged driver still reacts
+to the assist, only the term that lets the driver's line prevail fades.
 """
 
 from __future__ import annotations
@@ -53,9 +61,11 @@ from mpc_share.mpc._formulation import (
     qp_functions,
 )
 from mpc_share.mpc._prediction import PREDICTION_VIEWS, TAYLOR_ORDER, expm_taylor, taylor_squarings
+from mpc_share.mpc._risk import LaneRiskSchedule
 from mpc_share.mpc._settings import MPCSettings
 from mpc_share.params import DriverParams, VehicleParams
 from mpc_share.road._track import Track
+from mpc_share.sim._metrics import lane_half_margin
 
 __all__ = ["ENGAGEMENT_STEP", "PARAM_TOLERANCE", "SCHEDULE_RATE_DOWN", "SCHEDULE_RATE_UP",
            "AdaptiveSharedControlMPC", "build_adaptive_formulation"]
@@ -105,7 +115,7 @@ def build_adaptive_formulation(vehicle: VehicleParams, driver: DriverParams,
     discretisation (the prior), any driver can then be passed to ``mpc_model``."""
     st = settings or MPCSettings()
     N = st.horizon
-    v, e = ca.SX.sym("v"), ca.SX.sym("engagement")
+    v, e, share_in = ca.SX.sym("v"), ca.SX.sym("engagement"), ca.SX.sym("share")
     p_d = ca.SX.sym("p_d", len(DriverParams.names()))
     A, B = _scheduled_dvr(vehicle, v, e, p_d)
     nx, nu = B.shape
@@ -120,9 +130,9 @@ def build_adaptive_formulation(vehicle: VehicleParams, driver: DriverParams,
     Ad_sym = ca.SX.sym("Ad_dvr", Ad.sparsity())
     Bd_sym = ca.SX.sym("Bd_dvr", Bd.sparsity())
     share = ca.SX.sym("share")
-    model_fn = ca.Function("mpc_model", [v, e, p_d],
-                           [ca.vertcat(*Ad.nonzeros(), *Bd.nonzeros(), e)],
-                           ["v", "engagement", "p_d"], ["model"])
+    model_fn = ca.Function("mpc_model", [v, e, share_in, p_d],
+                           [ca.vertcat(*Ad.nonzeros(), *Bd.nonzeros(), share_in)],
+                           ["v", "engagement", "share", "p_d"], ["model"])
     model = ca.vertcat(*Ad_sym.nonzeros(), *Bd_sym.nonzeros(), share)
 
     params = {"x0": DVR_STATES.sym("x0"), "gamma_a_prev": ca.SX.sym("gamma_a_prev"),
@@ -178,9 +188,11 @@ class AdaptiveSharedControlMPC(SharedControlMPC):
     The log extras add to those of :class:`SharedControlMPC` the detector's
     (``driver_engagement``, ``engagement_flag``, ``engagement_statistic``,
     ``torque_innovation``), ``authority_engagement`` (the scheduled engagement the QP
-    uses, -), ``step_ms`` and ``step_cpu_ms`` (wall and thread CPU time of the whole step,
-    identification included, ms) and,
-    with online identification, ``param_<name>`` per driver parameter and
+    uses, -), the lane risk's (``lane_risk``, ``lane_risk_level``, ``lane_risk_distance``,
+    :meth:`~mpc_share.mpc._risk.LaneRiskSchedule.extras`), ``authority_share`` (the
+    sharing factor ``e·(1 − r)`` of the QP, -), ``step_ms`` and ``step_cpu_ms`` (wall and
+    thread CPU time of the whole step, identification included, ms) and, with online
+    identification, ``param_<name>`` per driver parameter and
     ``ident_update_ms`` (wall time of the identification work done in the step, ms) and
     ``ident_window_ms``, ``ident_window_cpu_ms`` (at the step that publishes an update:
     the wall and CPU time of all the work on its window, ms; empty otherwise).
@@ -193,6 +205,12 @@ class AdaptiveSharedControlMPC(SharedControlMPC):
         self.detector = EngagementDetector(driver, engagement)
         self.online = online
         self.prior = driver
+        st = settings or MPCSettings()
+        # Authority is taken and handed back at the rates of the engagement schedule.
+        self.risk = LaneRiskSchedule(
+            margin=lane_half_margin(track.lane_width, vehicle.width), l_s=vehicle.l_s,
+            onset=st.risk_onset, full=st.risk_full, preview=st.risk_preview,
+            rate_up=SCHEDULE_RATE_DOWN, rate_down=SCHEDULE_RATE_UP)
         super().__init__(ADAPTIVE, track=track, vehicle=vehicle, driver=driver,
                          settings=settings, compiled=compiled)
         self._estimate_p = _Fast(_parametric_estimator(vehicle))
@@ -209,7 +227,10 @@ class AdaptiveSharedControlMPC(SharedControlMPC):
         self._p_d = self.prior.to_vector()
         self._p_model: np.ndarray | None = None  # parameters of the current matrices
         self.scheduled = 1.0  # engagement the QP is scheduled with, -
+        self.share = 1.0  # sharing factor e·(1 − r) of the QP, -
         self._e_model: float | None = None
+        self._share_model: float | None = None
+        self.risk.reset()
         self._ident_ms = 0.0
         self._window_ms: tuple[float, float] | None = None
         if self.online is not None:
@@ -217,16 +238,18 @@ class AdaptiveSharedControlMPC(SharedControlMPC):
 
     # -- hooks of SharedControlMPC ---------------------------------------------------------
     def _model_vector(self, v: float) -> np.ndarray:
-        self._e_model = self.scheduled
+        self._e_model, self._share_model = self.scheduled, self.share
         self._p_model = self._p_d.copy()
-        return self._model(v, self.scheduled, self._p_d)[0].copy()
+        return self._model(v, self.scheduled, self.share, self._p_d)[0].copy()
 
     def _needs_model(self, v: float) -> bool:
-        if super()._needs_model(v) or self._e_model is None or self._p_model is None:
+        if (super()._needs_model(v) or self._e_model is None or self._share_model is None
+                or self._p_model is None):
             return True
-        e, e_model = self.scheduled, self._e_model
-        if abs(e - e_model) >= ENGAGEMENT_STEP - 1e-12 or (e != e_model and e in (0.0, 1.0)):
-            return True
+        for now, then in ((self.scheduled, self._e_model), (self.share, self._share_model)):
+            if abs(now - then) >= ENGAGEMENT_STEP - 1e-12 or (now != then
+                                                                and now in (0.0, 1.0)):
+                return True
         scale = np.maximum(np.abs(self._p_model), 1e-3)
         return bool(np.any(np.abs(self._p_d - self._p_model) > PARAM_TOLERANCE * scale))
 
@@ -241,6 +264,8 @@ class AdaptiveSharedControlMPC(SharedControlMPC):
         rate = SCHEDULE_RATE_DOWN if engagement < self.scheduled else SCHEDULE_RATE_UP
         step = min(max(engagement - self.scheduled, -rate * h), rate * h)
         self.scheduled = min(1.0, max(0.0, self.scheduled + step))
+        risk = self.risk.update(x0, float(meas[_IDX["v"]]), h)
+        self.share = self.scheduled * (1.0 - risk)
         if self.online is not None:
             # The identification learns from engaged driving only.
             estimate = self.online.step(meas, self.gamma_a, h, engaged=not self.detector.flag
@@ -262,6 +287,8 @@ class AdaptiveSharedControlMPC(SharedControlMPC):
         extras["step_cpu_ms"] = 1e3 * (time.thread_time() - start_cpu)
         extras |= self.detector.extras()
         extras["authority_engagement"] = self.scheduled
+        extras |= self.risk.extras()
+        extras["authority_share"] = self.share
         if self.online is not None:
             extras |= {f"param_{name}": float(value)
                        for name, value in zip(DriverParams.names(), self._p_d, strict=True)}

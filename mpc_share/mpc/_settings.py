@@ -286,6 +286,17 @@ class MPCSettings:
         driver model run forward on the previewed road, an attentive driver) or ``hold``
         (the measured torque held: right for a driver who stopped looking, wrong by the
         torque the next bend needs for one who did not). The other modes ignore it.
+    risk_onset : float
+        ``mpc-adaptive`` only (the other modes ignore the three ``risk_`` settings): the
+        lane-risk authority (:mod:`mpc_share.mpc._risk`) starts to fade the sharing weight
+        when the predicted offset of the centre of gravity comes within this distance of
+        the lane margin, m; 0 disables it.
+    risk_full : float
+        Distance to the lane margin at which the lane risk has faded the sharing weight
+        to zero (lane keeping and the torque cost alone), m; below ``risk_onset``.
+    risk_preview : float
+        The offset is predicted this far ahead at the current lateral speed (a
+        time-to-lane-crossing test), s.
     structure : str
         QP transcription: ``condensed`` (states eliminated, ``torque_moves + N``
         variables; default, chosen by measurement) or ``sparse`` (states kept as
@@ -328,6 +339,9 @@ class MPCSettings:
     lane_backoff: float = 0.1
     far_preview: str = "tangent"
     forecast: str = "model"
+    risk_onset: float = 0.25
+    risk_full: float = 0.1
+    risk_preview: float = 0.5
     structure: str = "condensed"
     torque_moves: int = 10
     speed_tolerance: float = 0.05
@@ -355,7 +369,12 @@ class MPCSettings:
             positive=("dt", "horizon", "q_y", "gamma_a_max", "rate_max", "lane_penalty",
                       "speed_tolerance", "v_min"),
             nonnegative=("torque_moves", "q_psi", "w_share", "r_gamma", "r_rate",
-                         "terminal_factor", "lane_backoff", "lane_penalty_quad"))
+                         "terminal_factor", "lane_backoff", "lane_penalty_quad",
+                         "risk_onset", "risk_full", "risk_preview"))
+        if self.risk_onset > 0 and not self.risk_full < self.risk_onset:
+            raise ParameterError(f"MPCSettings.risk_full ({self.risk_full}) must be below "
+                                 f"risk_onset ({self.risk_onset}); risk_onset = 0 disables "
+                                 "the lane risk")
         if not HORIZON_RANGE[0] <= self.horizon <= HORIZON_RANGE[1]:
             raise ParameterError(f"MPCSettings.horizon must be within {HORIZON_RANGE[0]}–"
                                  f"{HORIZON_RANGE[1]}, got {self.horizon}")
