@@ -8,6 +8,8 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+from _adaptive_tradeoffs import MARGIN, detector_tuning_section, lane_risk_section
+from _adaptive_tradeoffs import check as _check
 
 from mpc_share.experiments import (
     builtin_scenario,
@@ -23,12 +25,12 @@ from mpc_share.experiments._engagement import (
     step_timing,
 )
 from mpc_share.mpc import MPCSettings
+from mpc_share.mpc._engagement import EngagementSettings
 from mpc_share.params import load_driver
 from mpc_share.plotting import save_figure
 from mpc_share.plotting_adaptive import engagement_figure, online_parameters_figure
 
 HOLD = "mpc-disturbance (hold)"
-MARGIN = 0.85  # lane margin |y_cg| of the default vehicle in a 3.5 m lane, m
 
 
 def _run(scenario, mode: str):
@@ -44,10 +46,6 @@ def _max_y_between(outcome, t0: float, t1: float) -> float:
     log = outcome.result.log
     inside = (log["t"] >= t0) & (log["t"] < t1)
     return float(np.max(np.abs(log["y_cg"][inside])))
-
-
-def _check(name: str, ok: bool, detail: str) -> str:
-    return f"| {name} | {'PASS' if ok else 'FAIL'} | {detail} |"
 
 
 def engagement_section(lines: list[str], plot_dir: Path) -> list:
@@ -144,14 +142,18 @@ def engagement_section(lines: list[str], plot_dir: Path) -> list:
               "the frozen view is the real one); false alarm = a flag starting outside "
               "every event and the 3 s after it.", "",
               "| run | alarms | false alarms | delay [s] | evidence [s] | delay after "
-              "evidence [s] |", "|---|---:|---:|---:|---:|---:|"]
+              "evidence [s] | \\|innovation\\| [N·m] |", "|---|---:|---:|---:|---:|---:|---:|"]
     for name, outcome, events in runs:
         d = detection_report(outcome.result.log, events)
         lines.append(f"| {name} | {d['alarms']:.0f} | {d['false_alarms']:.0f} | "
                      f"{d.get('delay_s', float('nan')):.2f} | "
                      f"{d.get('evidence_s', float('nan')):.2f} | "
-                     f"{d.get('delay_after_evidence_s', float('nan')):.2f} |")
+                     f"{d.get('delay_after_evidence_s', float('nan')):.2f} | "
+                     f"{_innovation(outcome.result.log, events):.3f} |")
     arc_det = detection_report(by["mpc-adaptive"].result.log, arc.distractions)
+    lines += ["", "\\|innovation\\|: at the first evidence for the runs with an event, the "
+              "largest over the run for the others (an attentive driver: the torque "
+              "evidence of a distraction must exceed it)."]
     checks.append(_check(
         "distraction arc: detection delay ≤ 0.5 s",
         arc_det["delay_s"] <= 0.5,
@@ -159,6 +161,9 @@ def engagement_section(lines: list[str], plot_dir: Path) -> list:
         f"{arc_det['delay_after_evidence_s']:.2f} s from the first evidence in the torque "
         f"({arc_det['evidence_s']:.2f} s after the start)"))
     lines.append("")
+
+    lines += lane_risk_section(checks, out_arc, out_nom)
+    lines += detector_tuning_section(out_nom)
 
     # Online identification.
     lines += _online_section(checks, plot_dir)
@@ -175,6 +180,18 @@ def engagement_section(lines: list[str], plot_dir: Path) -> list:
     outcomes = out_arc + out_bend
     plot_outcomes(outcomes, plot_dir)
     return outcomes
+
+
+def _innovation(log, events) -> float:
+    """|torque innovation| (N·m) at the first evidence of the first event, or the largest
+    over a run without events."""
+    nu = np.abs(np.asarray(log["torque_innovation"], dtype=float))
+    if not events:
+        return float(np.nanmax(nu))
+    t, z = log["t"], np.asarray(log["innovation_z"], dtype=float)
+    ev = events[0]
+    evidence = np.flatnonzero((t >= ev.t0) & (z > EngagementSettings().kappa))
+    return float(nu[evidence[0]]) if evidence.size else float("nan")
 
 
 def _online_section(checks: list[str], plot_dir: Path) -> list[str]:

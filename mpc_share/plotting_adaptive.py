@@ -32,7 +32,8 @@ def engagement_figure(logs: Mapping[str, Mapping[str, np.ndarray]], events: Sequ
                       title: str = "") -> Figure:
     """Engagement detection on one or more runs: normalised torque innovation, the
     detector's engagement estimate with its flag, and the engagement the MPC is scheduled
-    with (``authority_engagement``), over time.
+    with (``authority_engagement``) with, dashed, the sharing factor of its QP
+    (``authority_share``: the engagement times ``1 −`` the lane risk), over time.
 
     Parameters
     ----------
@@ -52,6 +53,9 @@ def engagement_figure(logs: Mapping[str, Mapping[str, np.ndarray]], events: Sequ
         axes[1].fill_between(t, 0, flag, color=color or "tab:red", alpha=0.15, step="mid",
                              lw=0)
         axes[2].plot(t, sched, color=color)
+        if "authority_share" in log:
+            _, share = _thin(log["t"], log["authority_share"])
+            axes[2].plot(t, share, color=color, ls="--")
     handles: list[Any] = []
     for ax in axes:
         handles = _shade_events(ax, events)
@@ -59,12 +63,13 @@ def engagement_figure(logs: Mapping[str, Mapping[str, np.ndarray]], events: Sequ
     axes[0].set_yscale("symlog", linthresh=1.0)
     axes[1].set_ylabel("engagement\nestimate (-)")
     axes[1].set_ylim(-0.05, 1.05)
-    axes[2].set_ylabel("scheduled\nengagement (-)")
+    axes[2].set_ylabel("scheduled\nengagement,\nsharing (-)")
     axes[2].set_ylim(-0.05, 1.05)
     axes[2].set_xlabel("time t (s)")
     lines = axes[0].get_lines()[:len(logs)]
     flag_patch = Line2D([], [], color="0.5", lw=6, alpha=0.3, label="flagged disengaged")
-    return _finish(figure, [*lines, flag_patch, *handles], title, 4)
+    share = Line2D([], [], color="0.3", ls="--", label="sharing factor e·(1 − lane risk)")
+    return _finish(figure, [*lines, flag_patch, share, *handles], title, 4)
 
 
 @_styled
