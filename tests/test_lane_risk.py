@@ -128,3 +128,13 @@ def test_earlier_lane_risk_pulls_the_engaged_driver_in_from_the_margin():
                          settings=MPCSettings(risk_onset=0.55, risk_full=0.35)).metrics
     assert partner == pytest.approx(0.522, abs=0.005)
     assert early["max_abs_y"] <= 0.42 and early["max_abs_gamma_a"] <= ST.gamma_a_max + 1e-12
+
+
+def test_bad_lane_risk_settings_file_exits_2(capsys, tmp_path):
+    from mpc_share.cli import main
+
+    path = tmp_path / "mpc.toml"
+    path.write_text("risk_onset = 0.2\nrisk_full = 0.3\n")
+    code = main(["simulate", "--assist", "mpc-adaptive", "--mpc-settings", str(path)])
+    _, err = capsys.readouterr()
+    assert code == 2 and err.count("\n") == 1 and "risk_full" in err and "Traceback" not in err
