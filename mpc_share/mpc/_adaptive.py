@@ -38,6 +38,11 @@ the predicted offset of an engaged driver's own line comes close to the lane mar
 sharing factor becomes ``share = e·(1 − r)`` with the scheduled risk ``r`` (same rates),
 while the driver's prediction keeps the engagement ``e``: an engaged driver still reacts
 to the assist, only the term that lets the driver's line prevail fades.
+
+After a lapse in a bend, the sharing factor is handed back at the end of the bend
+(:mod:`mpc_share.mpc._handback`, setting ``handback_curvature``): it is
+``min(e·(1 − r), ceiling)``, the ceiling held while the previewed road still turns the
+way it turned during the lapse.
 """
 
 from __future__ import annotations
@@ -60,6 +65,7 @@ from mpc_share.mpc._formulation import (
     _sparse,
     qp_functions,
 )
+from mpc_share.mpc._handback import BendHandback
 from mpc_share.mpc._prediction import PREDICTION_VIEWS, TAYLOR_ORDER, expm_taylor, taylor_squarings
 from mpc_share.mpc._risk import LaneRiskSchedule
 from mpc_share.mpc._settings import MPCSettings
@@ -189,13 +195,16 @@ class AdaptiveSharedControlMPC(SharedControlMPC):
     (``driver_engagement``, ``engagement_flag``, ``engagement_statistic``,
     ``torque_innovation``), ``authority_engagement`` (the scheduled engagement the QP
     uses, -), the lane risk's (``lane_risk``, ``lane_risk_level``, ``lane_risk_distance``,
-    :meth:`~mpc_share.mpc._risk.LaneRiskSchedule.extras`), ``authority_share`` (the
-    sharing factor ``e·(1 − r)`` of the QP, -), ``step_ms`` and ``step_cpu_ms`` (wall and
-    thread CPU time of the whole step, identification included, ms) and, with online
-    identification, ``param_<name>`` per driver parameter and
-    ``ident_update_ms`` (wall time of the identification work done in the step, ms) and
-    ``ident_window_ms``, ``ident_window_cpu_ms`` (at the step that publishes an update:
-    the wall and CPU time of all the work on its window, ms; empty otherwise).
+    :meth:`~mpc_share.mpc._risk.LaneRiskSchedule.extras`), the hand-back's
+    (``handback_hold``, ``authority_ceiling``,
+    :meth:`~mpc_share.mpc._handback.BendHandback.extras`), ``authority_share`` (the
+    sharing factor ``min(e·(1 − r), ceiling)`` of the QP, -), ``step_ms`` and
+    ``step_cpu_ms`` (wall and thread CPU time of the whole step, identification
+    included, ms) and, with online identification, ``param_<name>`` per driver
+    parameter and ``ident_update_ms`` (wall time of the identification work done in
+    the step, ms) and ``ident_window_ms``, ``ident_window_cpu_ms`` (at the step that
+    publishes an update: the wall and CPU time of all the work on its window, ms; empty
+    otherwise).
     """
 
     def __init__(self, *, track: Track, vehicle: VehicleParams, driver: DriverParams,
@@ -211,6 +220,7 @@ class AdaptiveSharedControlMPC(SharedControlMPC):
             margin=lane_half_margin(track.lane_width, vehicle.width), l_s=vehicle.l_s,
             onset=st.risk_onset, full=st.risk_full, preview=st.risk_preview,
             rate_up=SCHEDULE_RATE_DOWN, rate_down=SCHEDULE_RATE_UP)
+        self.handback = BendHandback(curvature=st.handback_curvature, rate_up=SCHEDULE_RATE_UP)
         super().__init__(ADAPTIVE, track=track, vehicle=vehicle, driver=driver,
                          settings=settings, compiled=compiled)
         self._estimate_p = _Fast(_parametric_estimator(vehicle))
@@ -231,6 +241,7 @@ class AdaptiveSharedControlMPC(SharedControlMPC):
         self._e_model: float | None = None
         self._share_model: float | None = None
         self.risk.reset()
+        self.handback.reset()
         self._ident_ms = 0.0
         self._window_ms: tuple[float, float] | None = None
         if self.online is not None:
@@ -265,7 +276,8 @@ class AdaptiveSharedControlMPC(SharedControlMPC):
         step = min(max(engagement - self.scheduled, -rate * h), rate * h)
         self.scheduled = min(1.0, max(0.0, self.scheduled + step))
         risk = self.risk.update(x0, float(meas[_IDX["v"]]), h)
-        self.share = self.scheduled * (1.0 - risk)
+        self.share = self.handback.update(self.detector.flag, self._rho_preview,
+                                          self.scheduled * (1.0 - risk), h)
         if self.online is not None:
             # The identification learns from engaged driving only.
             estimate = self.online.step(meas, self.gamma_a, h, engaged=not self.detector.flag
@@ -288,6 +300,7 @@ class AdaptiveSharedControlMPC(SharedControlMPC):
         extras |= self.detector.extras()
         extras["authority_engagement"] = self.scheduled
         extras |= self.risk.extras()
+        extras |= self.handback.extras()
         extras["authority_share"] = self.share
         if self.online is not None:
             extras |= {f"param_{name}": float(value)

@@ -291,6 +291,7 @@ class SharedControlMPC:
         self._est: np.ndarray | None = None
         self._v_model: float | None = None
         self._model_values = np.zeros(0)
+        self._rho_preview = np.zeros(0)  # curvature previewed at the last step, 1/m
 
     @property
     def model_speed(self) -> float | None:
@@ -367,6 +368,7 @@ class SharedControlMPC:
         if h is None:
             return self._fallback(NO_QP, 0, 0.0)
         self._t_last, self._t_jump = float(t), None
+        self._rho_preview = rho
         if self._est is None:
             self._est = self._estimate_init(meas)[0].copy()
         x0 = self._update_state(meas, h)

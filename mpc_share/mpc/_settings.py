@@ -297,6 +297,11 @@ class MPCSettings:
     risk_preview : float
         The offset is predicted this far ahead at the current lateral speed (a
         time-to-lane-crossing test), s.
+    handback_curvature : float
+        ``mpc-adaptive`` only: after a lapse of the driver (the engagement detector's
+        flag) in a bend, the authority is handed back once the previewed road no longer
+        turns that way with at least this curvature (:mod:`mpc_share.mpc._handback`),
+        1/m; 0 hands it back wherever the driver is back.
     structure : str
         QP transcription: ``condensed`` (states eliminated, ``torque_moves + N``
         variables; default, chosen by measurement) or ``sparse`` (states kept as
@@ -342,6 +347,7 @@ class MPCSettings:
     risk_onset: float = 0.25
     risk_full: float = 0.1
     risk_preview: float = 0.5
+    handback_curvature: float = 1e-3
     structure: str = "condensed"
     torque_moves: int = 10
     speed_tolerance: float = 0.05
@@ -370,7 +376,7 @@ class MPCSettings:
                       "speed_tolerance", "v_min"),
             nonnegative=("torque_moves", "q_psi", "w_share", "r_gamma", "r_rate",
                          "terminal_factor", "lane_backoff", "lane_penalty_quad",
-                         "risk_onset", "risk_full", "risk_preview"))
+                         "risk_onset", "risk_full", "risk_preview", "handback_curvature"))
         if self.risk_onset > 0 and not self.risk_full < self.risk_onset:
             raise ParameterError(f"MPCSettings.risk_full ({self.risk_full}) must be below "
                                  f"risk_onset ({self.risk_onset}); risk_onset = 0 disables "
