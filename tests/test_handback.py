@@ -7,7 +7,7 @@ import pytest
 
 from mpc_share.experiments import builtin_scenario, run_scenario, standard_scenarios
 from mpc_share.mpc import MPCSettings
-from mpc_share.mpc._adaptive import SCHEDULE_RATE_UP
+from mpc_share.mpc._adaptive import SCHEDULE_RATE_DOWN, SCHEDULE_RATE_UP
 from mpc_share.mpc._handback import BendHandback
 from mpc_share.params import ParameterError
 
@@ -20,8 +20,13 @@ INTO_LEFT = np.r_[np.zeros(30), np.full(20, 1 / 120)]  # a straight, the bend ah
 
 
 def _handback(**changes) -> BendHandback:
-    return BendHandback(**({"curvature": ST.handback_curvature, "rate_up": SCHEDULE_RATE_UP}
-                           | changes))
+    kw = {"curvature": ST.handback_curvature, "share_max": 0.5, "rate_up": SCHEDULE_RATE_UP,
+          "rate_down": SCHEDULE_RATE_DOWN} | changes
+    return BendHandback(**kw)
+
+
+def _run(hb: BendHandback, flagged: bool, rho: np.ndarray, share, steps: int) -> np.ndarray:
+    return np.array([hb.update(flagged, rho, share, H) for _ in range(steps)])
 
 
 def test_no_lapse_never_holds():
@@ -33,32 +38,44 @@ def test_no_lapse_never_holds():
 
 def test_lapse_in_a_bend_holds_until_the_bend_is_over():
     hb = _handback()
-    hb.update(True, INTO_LEFT, 0.0, H)  # flagged before the bend: its bend is ahead
-    assert hb.holding and hb.direction == 1.0 and hb.ceiling == 0.0
-    # The driver is back and the schedule hands back; the bend goes on: held at 0.
-    for k in range(200):
-        assert hb.update(False, LEFT, min(1.0, SCHEDULE_RATE_UP * H * (k + 1)), H) == 0.0
-    # A lower share (the lane risk) is followed down, never up.
-    hb2 = _handback()
-    hb2.update(True, LEFT, 0.5, H)
-    assert hb2.update(False, LEFT, 0.2, H) == 0.2
-    assert hb2.update(False, LEFT, 0.9, H) == 0.2
-    # The bend is over (the next one turns the other way): handed back at the rate.
-    shares = [hb.update(False, RIGHT, 1.0, H) for _ in range(int(round(1 / (SCHEDULE_RATE_UP
-                                                                             * H))) + 5)]
+    # Flagged before the bend (the bend is ahead): the ceiling falls to 0.5 at the
+    # schedule's rate while the driver is out (share 0).
+    assert np.all(_run(hb, True, INTO_LEFT, 0.0, 25) == 0.0)
+    assert hb.holding and hb.direction == 1.0 and hb.ceiling == 0.5
+    # The driver is back (share 1): half of the authority is handed back, the rest
+    # waits for the end of the bend however long it lasts.
+    back = _run(hb, False, LEFT, 1.0, 500)
+    assert np.all(back == 0.5) and hb.holding
+    # A lower share (the lane risk) passes below the ceiling.
+    assert hb.update(False, LEFT, 0.2, H) == 0.2
+    # The bend is over (the next one turns the other way): the rest at the rate.
+    rest = _run(hb, False, RIGHT, 1.0, int(round(0.5 / (SCHEDULE_RATE_UP * H))) + 5)
     assert not hb.holding and hb.direction == 0.0
-    assert np.diff(shares).max() <= SCHEDULE_RATE_UP * H + 1e-12
-    assert shares[0] == pytest.approx(SCHEDULE_RATE_UP * H) and shares[-1] == 1.0
+    assert np.diff(rest).max() <= SCHEDULE_RATE_UP * H + 1e-12
+    assert rest[0] == pytest.approx(0.5 + SCHEDULE_RATE_UP * H) and rest[-1] == 1.0
     # A later bend the same way without a new lapse holds nothing.
     assert hb.update(False, LEFT, 1.0, H) == 1.0 and not hb.holding
+
+
+def test_ceiling_never_jumps():
+    hb = _handback(share_max=0.0)
+    ceilings = []
+    for flagged, rho, steps in ((True, LEFT, 10), (False, LEFT, 50), (False, STRAIGHT, 200)):
+        for _ in range(steps):
+            hb.update(flagged, rho, 1.0, H)
+            ceilings.append(hb.ceiling)
+    step = np.diff(np.r_[1.0, ceilings])
+    assert step.min() >= -SCHEDULE_RATE_DOWN * H - 1e-12
+    assert step.max() <= SCHEDULE_RATE_UP * H + 1e-12
+    assert min(ceilings) == 0.0 and ceilings[-1] == 1.0
 
 
 def test_lapse_on_a_straight_holds_nothing():
     hb = _handback()
     assert hb.update(True, STRAIGHT, 0.0, H) == 0.0 and not hb.holding
-    assert hb.update(False, STRAIGHT, 0.5, H) == 0.5
+    assert hb.update(False, STRAIGHT, 0.8, H) == 0.8
     # The bend comes once the driver is back: no lapse in it, nothing held.
-    assert hb.update(False, LEFT, 0.7, H) == 0.7 and not hb.holding and hb.ceiling == 1.0
+    assert hb.update(False, LEFT, 0.9, H) == 0.9 and not hb.holding and hb.ceiling == 1.0
 
 
 def test_zero_curvature_disables_the_hold():
@@ -68,18 +85,21 @@ def test_zero_curvature_disables_the_hold():
     assert hb.update(False, LEFT, 0.7, H) == 0.7 and not hb.holding
 
 
-def test_bad_handback_setting():
-    with pytest.raises(ParameterError, match="handback_curvature"):
-        MPCSettings(handback_curvature=-1e-3)
+@pytest.mark.parametrize("changes", [{"handback_curvature": -1e-3}, {"handback_share": -0.1},
+                                     {"handback_share": 1.5}])
+def test_bad_handback_settings(changes):
+    with pytest.raises(ParameterError, match=next(iter(changes))):
+        MPCSettings(**changes)
 
 
 def test_handback_at_the_end_of_the_arc_keeps_the_engaged_driver_in():
     # Without the hold the S4 driver, back from the lapse, takes the car back to its own
-    # line in the arc (0.522 m, as with the partner); with it the automation finishes the
-    # bend (0.24 m) within the torque limit.
+    # line in the arc (0.522 m, as with the partner); with half of the authority handed
+    # back within the bend the car stays within 0.40 m, with all of it held at the centre.
     arc = builtin_scenario("distraction-arc")
     off = run_scenario(arc, "mpc-adaptive", settings=MPCSettings(handback_curvature=0.0))
     on = run_scenario(arc, "mpc-adaptive")
+    held = run_scenario(arc, "mpc-adaptive", settings=MPCSettings(handback_share=0.0))
     assert off.metrics["max_abs_y"] == pytest.approx(0.522, abs=0.005)
     assert on.metrics["max_abs_y"] <= 0.40
     assert on.metrics["max_abs_gamma_a"] <= ST.gamma_a_max + 1e-12
@@ -87,7 +107,13 @@ def test_handback_at_the_end_of_the_arc_keeps_the_engaged_driver_in():
     late = log["t"] >= 20.0  # the driver is back (the detector's estimate is 1)
     assert np.all(log["driver_engagement"][late] == 1.0)
     assert np.all(log["handback_hold"][late] == 1.0)
-    assert np.max(log["authority_share"][late]) < 0.2
+    np.testing.assert_allclose(log["authority_share"][late], ST.handback_share, atol=1e-12)
+    y_late = {name: np.max(np.abs(o.result.log["y_cg"][late]))
+              for name, o in (("off", off), ("on", on), ("held", held))}
+    assert y_late["held"] < 0.05 < y_late["on"] < y_late["off"] - 0.1
+    # The price: more conflict with the driver who is back than handing all back.
+    assert (held.metrics["conflict_energy"] > on.metrics["conflict_energy"]
+            > off.metrics["conflict_energy"])
 
 
 def test_nominal_meander_never_holds():

@@ -40,9 +40,9 @@ while the driver's prediction keeps the engagement ``e``: an engaged driver stil
 to the assist, only the term that lets the driver's line prevail fades.
 
 After a lapse in a bend, the sharing factor is handed back at the end of the bend
-(:mod:`mpc_share.mpc._handback`, setting ``handback_curvature``): it is
-``min(e·(1 − r), ceiling)``, the ceiling held while the previewed road still turns the
-way it turned during the lapse.
+(:mod:`mpc_share.mpc._handback`, settings ``handback_curvature``, ``handback_share``):
+it is ``min(e·(1 − r), ceiling)``, the ceiling at ``handback_share`` while the previewed
+road still turns the way it turned during the lapse.
 """
 
 from __future__ import annotations
@@ -220,7 +220,9 @@ class AdaptiveSharedControlMPC(SharedControlMPC):
             margin=lane_half_margin(track.lane_width, vehicle.width), l_s=vehicle.l_s,
             onset=st.risk_onset, full=st.risk_full, preview=st.risk_preview,
             rate_up=SCHEDULE_RATE_DOWN, rate_down=SCHEDULE_RATE_UP)
-        self.handback = BendHandback(curvature=st.handback_curvature, rate_up=SCHEDULE_RATE_UP)
+        self.handback = BendHandback(curvature=st.handback_curvature,
+                                     share_max=st.handback_share, rate_up=SCHEDULE_RATE_UP,
+                                     rate_down=SCHEDULE_RATE_DOWN)
         super().__init__(ADAPTIVE, track=track, vehicle=vehicle, driver=driver,
                          settings=settings, compiled=compiled)
         self._estimate_p = _Fast(_parametric_estimator(vehicle))

@@ -6,24 +6,30 @@ comes back in the middle of a bend takes up their own line in it, and the partne
 which shares the torque with that line, lets the car drift back towards it while the
 bend lasts: on the distraction arc the car is at 0.24 m from the lane centre while the
 automation has the authority and back at 0.52 m (S4's own line in the arc) 6 s after
-the lapse. The hand-back rule here finishes the manoeuvre under the automation and hands
-the authority back where the road no longer turns the same way, as a transition of
-control is made in a steady situation rather than during a manoeuvre:
+the lapse. The hand-back rule here hands back only part of the authority while the bend the lapse
+happened in lasts, and the rest where the road no longer turns that way, as a transition
+of control is better completed in a steady situation than during a manoeuvre:
 
 * a *lapse* is the detector's flag (:mod:`mpc_share.mpc._engagement`); its bend is the
   direction ``sign(rho)`` of the sharpest curvature previewed over the horizon while the
   driver is flagged, if it is at least ``curvature`` (1/m) — a lapse on a straight road
   with no bend in sight holds nothing;
 * while the previewed road still holds curvature of that direction of at least
-  ``curvature``, the sharing factor can fall but not rise (the *ceiling* follows it
-  down);
+  ``curvature``, the sharing factor is capped by a *ceiling* that goes to ``share_max``
+  (``handback_share``: the part of the authority handed back within the bend);
 * once it does not (the bend is over: a straight, or the next bend the other way), the
-  ceiling rises at the schedule's hand-back rate and the hold ends.
+  ceiling rises to 1 and the hold ends.
 
-The sharing factor of the QP is ``min(e·(1 − r), ceiling)``; the driver's prediction
-keeps the scheduled engagement ``e`` (a driver who is back reacts to the assist). A run
-without a lapse never holds (the ceiling stays 1), so an engaged driver's runs are those
-of the schedule alone.
+The ceiling moves at the rates of the engagement schedule (down within a fraction of a
+second, up over 5 s), so that the QP data never jump. The sharing factor of the QP is
+``min(e·(1 − r), ceiling)``; the driver's prediction keeps the scheduled engagement
+``e`` (a driver who is back reacts to the assist). A run without a lapse never holds
+(the ceiling stays 1), so an engaged driver's runs are those of the schedule alone.
+
+Measured on the distraction arc (S4 back from the lapse 17 s before the end of the
+arc): with ``share_max`` 0 the automation keeps the car at the lane centre against the
+driver's 5.7 N·m RMS (2.8 N·m RMS of assist); 0.5 leaves 0.34 m at 4.3 N·m and
+1.4 N·m; 0.75 lets the driver's line reach 0.45 m.
 """
 
 from __future__ import annotations
@@ -41,12 +47,17 @@ class BendHandback:
     curvature : float
         ``MPCSettings.handback_curvature``: the smallest previewed curvature that counts
         as a bend, 1/m; 0 disables the hold (the ceiling stays 1).
-    rate_up : float
-        Largest rise of the ceiling once the bend is over, 1/s.
+    share_max : float
+        ``MPCSettings.handback_share``: the largest sharing factor while the bend of a
+        lapse lasts, -.
+    rate_up, rate_down : float
+        Largest rise and fall of the ceiling, 1/s.
     """
 
-    def __init__(self, *, curvature: float, rate_up: float) -> None:
-        self.curvature, self.rate_up = curvature, rate_up
+    def __init__(self, *, curvature: float, share_max: float, rate_up: float,
+                 rate_down: float) -> None:
+        self.curvature, self.share_max = curvature, share_max
+        self.rate_up, self.rate_down = rate_up, rate_down
         self.reset()
 
     @property
@@ -83,11 +94,11 @@ class BendHandback:
                 self.direction = float(np.sign(sharpest))
         self.holding = bool(self.direction != 0.0
                             and np.any(self.direction * rho >= self.curvature))
-        if self.holding:
-            self.ceiling = min(self.ceiling, share)
-        else:
+        if not self.holding:
             self.direction = 0.0
-            self.ceiling = min(1.0, self.ceiling + self.rate_up * h)
+        target = self.share_max if self.holding else 1.0
+        step = min(max(target - self.ceiling, -self.rate_down * h), self.rate_up * h)
+        self.ceiling = min(1.0, max(0.0, self.ceiling + step))
         return min(share, self.ceiling)
 
     def extras(self) -> dict[str, float]:

@@ -302,6 +302,9 @@ class MPCSettings:
         flag) in a bend, the authority is handed back once the previewed road no longer
         turns that way with at least this curvature (:mod:`mpc_share.mpc._handback`),
         1/m; 0 hands it back wherever the driver is back.
+    handback_share : float
+        The largest sharing factor handed back while the bend of a lapse lasts, -
+        (0: the automation keeps all the authority to the end of the bend; 1: no hold).
     structure : str
         QP transcription: ``condensed`` (states eliminated, ``torque_moves + N``
         variables; default, chosen by measurement) or ``sparse`` (states kept as
@@ -348,6 +351,7 @@ class MPCSettings:
     risk_full: float = 0.1
     risk_preview: float = 0.5
     handback_curvature: float = 1e-3
+    handback_share: float = 0.5
     structure: str = "condensed"
     torque_moves: int = 10
     speed_tolerance: float = 0.05
@@ -376,7 +380,11 @@ class MPCSettings:
                       "speed_tolerance", "v_min"),
             nonnegative=("torque_moves", "q_psi", "w_share", "r_gamma", "r_rate",
                          "terminal_factor", "lane_backoff", "lane_penalty_quad",
-                         "risk_onset", "risk_full", "risk_preview", "handback_curvature"))
+                         "risk_onset", "risk_full", "risk_preview", "handback_curvature",
+                         "handback_share"))
+        if self.handback_share > 1:
+            raise ParameterError(f"MPCSettings.handback_share must be within 0–1, got "
+                                 f"{self.handback_share}")
         if self.risk_onset > 0 and not self.risk_full < self.risk_onset:
             raise ParameterError(f"MPCSettings.risk_full ({self.risk_full}) must be below "
                                  f"risk_onset ({self.risk_onset}); risk_onset = 0 disables "
