@@ -29,7 +29,7 @@ def check(name: str, ok: bool, detail: str) -> str:
 RISK_SWEEP = ((0.45, 0.25), (0.55, 0.35), (0.60, 0.40))
 
 
-def lane_risk_section(checks: list[str], out_arc: list, out_nom: list) -> list[str]:
+def lane_risk_section(checks: list[str], out_nom: list) -> list[str]:
     """The lane-risk authority: where it helps (an engaged driver pushed towards the
     margin by a gust) and what a lower onset would cost on the nominal runs."""
     st = MPCSettings()
@@ -60,15 +60,17 @@ def lane_risk_section(checks: list[str], out_arc: list, out_nom: list) -> list[s
     nominal = [s for s in standard_scenarios() if s.name.endswith("/nominal")]
     partner = {o.scenario.name: o.metrics["conflict_energy"] for o in out_nom
                if o.mode == "mpc-partner"}
-    default = [next(o for o in out_arc if o.mode == "mpc-adaptive")] + [
+    no_hold = st.replace(handback_curvature=0.0)
+    default = [run_scenario(arc, "mpc-adaptive", settings=no_hold)] + [
         next(o for o in out_nom if o.mode == "mpc-adaptive" and o.scenario.name == s.name)
         for s in nominal]
     closest = [MARGIN - o.metrics["max_abs_y"] for o in out_nom if o.mode == "mpc-partner"]
-    lines += ["", "Onset of the lane risk against the targets: the distraction arc's 30 s "
-              "(S4; the peak is the engaged driver's own line in the arc) and the conflict "
-              "energy of the nominal runs (S1, whose own line with `mpc-partner` comes "
-              f"within {min(closest):.2f}–{max(closest):.2f} m of the margin in the bends), "
-              "relative to `mpc-partner`:", "",
+    lines += ["", "Onset of the lane risk against the targets, the hand-back after a lapse "
+              "off (`handback_curvature = 0`): the distraction arc's 30 s (S4; the peak is "
+              "the engaged driver's own line in the arc) and the conflict energy of the "
+              "nominal runs (S1, whose own line with `mpc-partner` comes within "
+              f"{min(closest):.2f}–{max(closest):.2f} m of the margin in the bends; no lapse, "
+              "so the hand-back does not act), relative to `mpc-partner`:", "",
               "| risk_onset, risk_full [m] | arc max_abs_y [m] | arc max_abs_gamma_a [N·m] | "
               + " | ".join(f"{s.name} conflict energy [N²·m²·s]" for s in nominal) + " |",
               "|---|---:|---:|" + "---:|" * len(nominal)]
@@ -76,7 +78,7 @@ def lane_risk_section(checks: list[str], out_arc: list, out_nom: list) -> list[s
         if (onset, full) == (st.risk_onset, st.risk_full):
             label, outs = f"{onset:g}, {full:g} (default)", default
         else:
-            sweep = st.replace(risk_onset=onset, risk_full=full)
+            sweep = no_hold.replace(risk_onset=onset, risk_full=full)
             label = f"{onset:g}, {full:g}"
             outs = [run_scenario(s, "mpc-adaptive", settings=sweep) for s in (arc, *nominal)]
         ce = [f"{o.metrics['conflict_energy']:.1f} "

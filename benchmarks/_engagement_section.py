@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 from _adaptive_tradeoffs import MARGIN, detector_tuning_section, lane_risk_section
 from _adaptive_tradeoffs import check as _check
+from _handback_tradeoffs import handback_section
 
 from mpc_share.experiments import (
     builtin_scenario,
@@ -72,13 +73,15 @@ def engagement_section(lines: list[str], plot_dir: Path) -> list:
               ""]
     t_peak = float(by["mpc-partner"].result.log["t"][
         np.argmax(np.abs(by["mpc-partner"].result.log["y_cg"]))])
+    t_peak_ad = float(by["mpc-adaptive"].result.log["t"][
+        np.argmax(np.abs(by["mpc-adaptive"].result.log["y_cg"]))])
     checks += [
         _check("distraction arc: mpc-adaptive max |y_cg| ≤ 0.40 m over the 30 s",
                ad["max_abs_y"] <= 0.40,
-               f"{ad['max_abs_y']:.3f} m (partner {by['mpc-partner'].metrics['max_abs_y']:.3f} "
-               f"m, its peak at t = {t_peak:.1f} s: the engaged driver's own line in the "
-               f"arc); over 10–16 s {window['mpc-adaptive']:.3f} m (partner "
-               f"{window['mpc-partner']:.3f} m)"),
+               f"{ad['max_abs_y']:.3f} m at t = {t_peak_ad:.1f} s (partner "
+               f"{by['mpc-partner'].metrics['max_abs_y']:.3f} m, its peak at t = "
+               f"{t_peak:.1f} s: the engaged driver's own line in the arc); over 10–16 s "
+               f"{window['mpc-adaptive']:.3f} m (partner {window['mpc-partner']:.3f} m)"),
         _check("distraction arc: mpc-adaptive |gamma_a| ≤ 5 N·m, rate ≤ 25 N·m/s",
                ad["max_abs_gamma_a"] <= 5 + 1e-9 and ad["max_rate_gamma_a"] <= 25 + 1e-6,
                f"{ad['max_abs_gamma_a']:.2f} N·m, {ad['max_rate_gamma_a']:.1f} N·m/s"),
@@ -162,7 +165,8 @@ def engagement_section(lines: list[str], plot_dir: Path) -> list:
         f"({arc_det['evidence_s']:.2f} s after the start)"))
     lines.append("")
 
-    lines += lane_risk_section(checks, out_arc, out_nom)
+    lines += lane_risk_section(checks, out_nom)
+    lines += handback_section(checks, {name: o for name, o, events in runs if events})
     lines += detector_tuning_section(out_nom)
 
     # Online identification.
