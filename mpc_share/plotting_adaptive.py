@@ -33,7 +33,8 @@ def engagement_figure(logs: Mapping[str, Mapping[str, np.ndarray]], events: Sequ
     """Engagement detection on one or more runs: normalised torque innovation, the
     detector's engagement estimate with its flag, and the engagement the MPC is scheduled
     with (``authority_engagement``) with, dashed, the sharing factor of its QP
-    (``authority_share``: the engagement times ``1 −`` the lane risk), over time.
+    (``authority_share``: the engagement times ``1 −`` the lane risk, capped after a
+    lapse until the end of its bend), over time.
 
     Parameters
     ----------
@@ -68,7 +69,8 @@ def engagement_figure(logs: Mapping[str, Mapping[str, np.ndarray]], events: Sequ
     axes[2].set_xlabel("time t (s)")
     lines = axes[0].get_lines()[:len(logs)]
     flag_patch = Line2D([], [], color="0.5", lw=6, alpha=0.3, label="flagged disengaged")
-    share = Line2D([], [], color="0.3", ls="--", label="sharing factor e·(1 − lane risk)")
+    share = Line2D([], [], color="0.3", ls="--",
+                   label="sharing factor min(e·(1 − lane risk), hand-back cap)")
     return _finish(figure, [*lines, flag_patch, share, *handles], title, 4)
 
 

@@ -123,3 +123,14 @@ def test_nominal_meander_never_holds():
     np.testing.assert_allclose(log["authority_share"],
                                log["authority_engagement"] * (1 - log["lane_risk"]),
                                rtol=0, atol=1e-12)
+
+
+def test_bad_handback_settings_file_exits_2(capsys, tmp_path):
+    from mpc_share.cli import main
+
+    path = tmp_path / "mpc.toml"
+    path.write_text("handback_share = 2.0\n")
+    code = main(["simulate", "--assist", "mpc-adaptive", "--mpc-settings", str(path)])
+    _, err = capsys.readouterr()
+    assert code == 2 and err.count("\n") == 1 and "handback_share" in err
+    assert "Traceback" not in err
