@@ -90,6 +90,7 @@ from mpc_share.mpc._prediction import (
     prediction_models,
 )
 from mpc_share.mpc._settings import STRUCTURES, MPCSettings
+from mpc_share.mpc._step_vectors import condensed_vectors
 from mpc_share.params import DriverParams, VehicleParams
 
 __all__ = [
@@ -125,6 +126,13 @@ class _Problem:
     c_lin: list[ca.SX]    # linear cost on o_k, k = 1…N (zero in partner mode)
     row_y: int            # index of y_cg in o
     row_gamma: int        # index of gamma_a in o
+    # How the per-step data enter, for the loop form of the vectors (_step_vectors):
+    x_index: tuple[int, ...] = ()   # entries of the DVR state x0 that form x in z0
+    B_exo: ca.SX | None = None      # nx × n_e, Ē without its zero gamma_a row
+    exo_names: tuple[str, ...] = ()  # what e_k stacks (rho, theta_far or gamma_d)
+    solo: tuple[ca.SX, ca.SX, tuple[str, ...]] | None = None  # (Ad, B_exo, names) of the
+    #                                 driver-alone DVR forecast, forecast = "model" only
+    c_gamma: float = 0.0            # c_k = c_gamma·gamma_d,k+1 on the gamma_a output
 
 
 def _problem(mode: str, vehicle: VehicleParams, driver: DriverParams, st: MPCSettings,
@@ -133,6 +141,7 @@ def _problem(mode: str, vehicle: VehicleParams, driver: DriverParams, st: MPCSet
     N = st.horizon
     x0, gamma_prev, rho, theta_far = (params[k] for k in ("x0", "gamma_a_prev", "rho",
                                                           "theta_far"))
+    solo_model = None
     view = PREDICTION_VIEWS[_MODE_MODEL[mode]]
     Ad, Bd = model_sym[_MODE_MODEL[mode]]
     b_gamma, B_exo, exo_names = _input_columns(view, Bd)
@@ -151,6 +160,7 @@ def _problem(mode: str, vehicle: VehicleParams, driver: DriverParams, st: MPCSet
         solo = PREDICTION_VIEWS["dvr"]
         Ad_s, Bd_s = model_sym["dvr"]
         _, B_solo, solo_exo = _input_columns(solo, Bd_s)
+        solo_model = (Ad_s, B_solo, solo_exo)
         x_solo, gamma_d_pred = x0, [measured["gamma_d"]]
         for k in range(N):
             e_solo = ca.vertcat(*(previewed[k][n] for n in solo_exo))
@@ -192,7 +202,10 @@ def _problem(mode: str, vehicle: VehicleParams, driver: DriverParams, st: MPCSet
                  for k in range(1, N + 1)]
     return _Problem(N=N, nz=nz, A_bar=A_bar, B_bar=B_bar, z0=z0, exo=exo, C_out=C_out,
                     W=ca.DM(W), W_T=ca.DM(W_T), c_lin=c_lin, row_y=o["y_cg"],
-                    row_gamma=o["gamma_a"])
+                    row_gamma=o["gamma_a"],
+                    x_index=tuple(DVR_STATES.slot(name) for name in view.states),
+                    B_exo=B_exo, exo_names=exo_names, solo=solo_model,
+                    c_gamma=0.0 if mode == PARTNER else -st.w_share * st.alpha2)
 
 
 def _bounds(st: MPCSettings, y_max: ca.SX, N: int, lane_offset: ca.SX, torque_offset: ca.SX,
@@ -484,6 +497,8 @@ def build_formulation(mode: str, vehicle: VehicleParams, driver: DriverParams,
     pb = _problem(mode, vehicle, driver, st, params, model_sym)
     P, q, A, lower, upper = (_condensed if structure == "condensed" else _sparse)(pb, st, params)
     qp_matrices, qp_vectors, pattern = qp_functions(P, q, A, lower, upper, params, model)
+    if structure == "condensed":
+        qp_vectors = condensed_vectors(pb, st, model)
     return QPFormulation(mode=mode, structure=structure, settings=st, vehicle=vehicle,
                          driver=driver, nx=pb.nz - 1, n=int(P.shape[0]), m=int(A.shape[0]),
                          P_pattern=pattern[0], A_pattern=pattern[1], model=model_fn,
