@@ -53,8 +53,9 @@ from mpc_share.mpc._formulation import (
     qp_functions,
 )
 from mpc_share.mpc._prediction import PREDICTION_VIEWS, TAYLOR_ORDER, expm_taylor, taylor_squarings
-from mpc_share.mpc._step_vectors import condensed_vectors
 from mpc_share.mpc._settings import MPCSettings
+from mpc_share.mpc._step_matrices import condensed_matrices
+from mpc_share.mpc._step_vectors import condensed_vectors
 from mpc_share.params import DriverParams, VehicleParams
 from mpc_share.road._track import Track
 
@@ -140,7 +141,8 @@ def build_adaptive_formulation(vehicle: VehicleParams, driver: DriverParams,
     P, q, Amat, lower, upper = (_condensed if st.structure == "condensed" else _sparse)(
         pb, st, params)
     qp_matrices, qp_vectors, pattern = qp_functions(P, q, Amat, lower, upper, params, model)
-    if st.structure == "condensed":
+    if st.structure == "condensed":  # the same numbers as loops (the SX form is the pattern)
+        qp_matrices = condensed_matrices(pb, st, model, pattern)
         qp_vectors = condensed_vectors(pb, st, model)
     return QPFormulation(mode=ADAPTIVE, structure=st.structure, settings=st, vehicle=vehicle,
                          driver=driver, nx=nx, n=int(P.shape[0]), m=int(Amat.shape[0]),

@@ -90,6 +90,7 @@ from mpc_share.mpc._prediction import (
     prediction_models,
 )
 from mpc_share.mpc._settings import STRUCTURES, MPCSettings
+from mpc_share.mpc._step_matrices import condensed_matrices
 from mpc_share.mpc._step_vectors import condensed_vectors
 from mpc_share.params import DriverParams, VehicleParams
 
@@ -477,8 +478,9 @@ def build_formulation(mode: str, vehicle: VehicleParams, driver: DriverParams,
     models = prediction_models(vehicle, driver)
     v_grid = np.linspace(st.v_min, st.v_max, 12)
 
-    # Discretisation: model vector = nonzeros of (Ad, Bd) of each model used.
-    v = ca.SX.sym("v")
+    # Discretisation: model vector = nonzeros of (Ad, Bd) of each model used. MX, so
+    # that the Taylor series is a dozen matrix-product loops in C, not unrolled.
+    v = ca.MX.sym("v")
     values, symbols, model_sym, squarings = [], [], {}, []
     for name in dict.fromkeys((_MODE_MODEL[mode], "dvr")):
         Ad, Bd, s = _zoh(models[name], v, st.dt, v_grid)
@@ -486,7 +488,7 @@ def build_formulation(mode: str, vehicle: VehicleParams, driver: DriverParams,
         Ad_sym = ca.SX.sym(f"Ad_{name}", Ad.sparsity())
         Bd_sym = ca.SX.sym(f"Bd_{name}", Bd.sparsity())
         model_sym[name] = (Ad_sym, Bd_sym)
-        values += [*Ad.nonzeros(), *Bd.nonzeros()]
+        values += [Ad.nz[:], Bd.nz[:]]
         symbols += [*Ad_sym.nonzeros(), *Bd_sym.nonzeros()]
     model_fn = ca.Function("mpc_model", [v], [ca.vertcat(*values)], ["v"], ["model"])
     model = ca.vertcat(*symbols)
@@ -497,7 +499,8 @@ def build_formulation(mode: str, vehicle: VehicleParams, driver: DriverParams,
     pb = _problem(mode, vehicle, driver, st, params, model_sym)
     P, q, A, lower, upper = (_condensed if structure == "condensed" else _sparse)(pb, st, params)
     qp_matrices, qp_vectors, pattern = qp_functions(P, q, A, lower, upper, params, model)
-    if structure == "condensed":
+    if structure == "condensed":  # the same numbers as loops (the SX form is the pattern)
+        qp_matrices = condensed_matrices(pb, st, model, pattern)
         qp_vectors = condensed_vectors(pb, st, model)
     return QPFormulation(mode=mode, structure=structure, settings=st, vehicle=vehicle,
                          driver=driver, nx=pb.nz - 1, n=int(P.shape[0]), m=int(A.shape[0]),

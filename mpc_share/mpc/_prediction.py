@@ -62,15 +62,17 @@ def _input_columns(view: ModelView, Bd: ca.SX) -> tuple[ca.SX, ca.SX, tuple[str,
     return (Bd[:, view.inputs.slot("gamma_a")], Bd[:, [view.inputs.slot(n) for n in exo]], exo)
 
 
-def expm_taylor(M: ca.SX, order: int, squarings: int) -> ca.SX:
+def expm_taylor(M: ca.SX | ca.MX, order: int, squarings: int) -> ca.SX | ca.MX:
     """``exp(M)`` by a Taylor series of ``order`` on ``M/2^squarings``, then squarings.
 
     Works on symbolic matrices (no branching on values), so it can be generated as C.
     ``squarings`` must make ``‖M‖₁/2^squarings`` small (see :func:`taylor_squarings`).
+    With ``M`` an MX each product is one matrix-product loop in the generated C (SX
+    unrolls every scalar operation: hundreds of kilobytes of code for a 12 × 12 ``M``).
     """
     n = M.shape[0]
     X = M / 2.0**squarings
-    eye = ca.SX.eye(n)
+    eye = type(M).eye(n)
     R = eye
     for k in range(order, 0, -1):  # Horner: I + X/1 (I + X/2 (I + …))
         R = eye + ca.mtimes(X, R) / k
@@ -85,11 +87,12 @@ def taylor_squarings(norms: np.ndarray, target: float = TAYLOR_NORM) -> int:
     return max(0, int(math.ceil(math.log2(largest / target)))) if largest > target else 0
 
 
-def _zoh(model: ca.Function, v: ca.SX, dt: float, v_grid: np.ndarray):
-    """Symbolic ``(Ad(v), Bd(v), squarings)`` of a model ``(v) -> (A, B)``."""
+def _zoh(model: ca.Function, v: ca.SX | ca.MX, dt: float, v_grid: np.ndarray):
+    """Symbolic ``(Ad(v), Bd(v), squarings)`` of a model ``(v) -> (A, B)`` (``v`` SX or MX)."""
     a, b = model(v)
     nx, nu = b.shape
-    M = ca.blockcat([[a, b], [ca.SX(nu, nx), ca.SX(nu, nu)]]) * dt
+    zero = type(v)
+    M = ca.blockcat([[a, b], [zero(nu, nx), zero(nu, nu)]]) * dt
     # One squaring count for the whole speed range: the Function has no branches.
     norm = ca.Function("norm", [v], [M])
     s = taylor_squarings(np.array([np.abs(np.array(norm(vi))).sum(0).max() for vi in v_grid]))
