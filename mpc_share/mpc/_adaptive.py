@@ -102,9 +102,12 @@ def _scheduled_dvr(vehicle: VehicleParams, v: ca.SX, e: ca.SX, p_d: ca.SX):
 
 
 def build_adaptive_formulation(vehicle: VehicleParams, driver: DriverParams,
-                               settings: MPCSettings | None = None) -> QPFormulation:
+                               settings: MPCSettings | None = None,
+                               loops: bool = True) -> QPFormulation:
     """The QP of the ``adaptive`` mode (module doc); ``driver`` sets the squarings of the
-    discretisation (the prior), any driver can then be passed to ``mpc_model``."""
+    discretisation (the prior), any driver can then be passed to ``mpc_model``.
+    ``loops`` as in :func:`~mpc_share.mpc._formulation.build_formulation` (the QP's
+    Functions; ``mpc_model`` stays SX, it runs in Python only)."""
     st = settings or MPCSettings()
     N = st.horizon
     v, e = ca.SX.sym("v"), ca.SX.sym("engagement")
@@ -141,7 +144,7 @@ def build_adaptive_formulation(vehicle: VehicleParams, driver: DriverParams,
     P, q, Amat, lower, upper = (_condensed if st.structure == "condensed" else _sparse)(
         pb, st, params)
     qp_matrices, qp_vectors, pattern = qp_functions(P, q, Amat, lower, upper, params, model)
-    if st.structure == "condensed":  # the same numbers as loops (the SX form is the pattern)
+    if st.structure == "condensed" and loops:  # the same numbers (the SX form: the patterns)
         qp_matrices = condensed_matrices(pb, st, model, pattern)
         qp_vectors = condensed_vectors(pb, st, model)
     return QPFormulation(mode=ADAPTIVE, structure=st.structure, settings=st, vehicle=vehicle,

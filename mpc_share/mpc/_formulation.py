@@ -3,7 +3,9 @@
 What the problem is (:func:`_problem`), how it is transcribed into a QP (``condensed``
 or ``sparse``) and which solver runs it (DAQP or OSQP, :mod:`~mpc_share.mpc._solvers`)
 are separate. Every number the solver needs comes from three CasADi Functions of numbers
-only (vehicle, driver and settings baked in), so Python and generated C compute the same:
+only (vehicle, driver and settings baked in), so Python and generated C compute the same
+(for the condensed QP as MX loops over the horizon, :mod:`~mpc_share.mpc._step_vectors`
+and :mod:`~mpc_share.mpc._step_matrices`; the SX forms here are their reference):
 
 ``mpc_model(v) -> model``
     Exact zero-order-hold discretisation of the prediction model(s) at speed ``v`` (m/s)
@@ -91,7 +93,7 @@ from mpc_share.mpc._prediction import (
 )
 from mpc_share.mpc._settings import STRUCTURES, MPCSettings
 from mpc_share.mpc._step_matrices import condensed_matrices
-from mpc_share.mpc._step_vectors import condensed_vectors
+from mpc_share.mpc._step_vectors import OSQP_INFTY, _bounds, condensed_vectors
 from mpc_share.params import DriverParams, VehicleParams
 
 __all__ = [
@@ -106,7 +108,6 @@ __all__ = [
 ]
 
 MODES = MPC_MODES
-OSQP_INFTY = 1e30  # OSQP's infinity: bounds at or beyond it are treated as absent
 # Which prediction model each mode steers with.
 _MODE_MODEL = {PARTNER: "dvr", DISTURBANCE: "vehicle"}
 
@@ -207,25 +208,6 @@ def _problem(mode: str, vehicle: VehicleParams, driver: DriverParams, st: MPCSet
                     x_index=tuple(DVR_STATES.slot(name) for name in view.states),
                     B_exo=B_exo, exo_names=exo_names, solo=solo_model,
                     c_gamma=0.0 if mode == PARTNER else -st.w_share * st.alpha2)
-
-
-def _bounds(st: MPCSettings, y_max: ca.SX, N: int, lane_offset: ca.SX, torque_offset: ca.SX,
-            rate_offset: ca.SX, rate_open: ca.DM | None = None):
-    """Lower and upper bounds of the rows lane_upper, lane_lower, slack, torque, rate.
-
-    The offsets are the parts of ``y_cg`` (N), ``gamma_a`` and ``du`` (one per torque
-    row, one per rate row) that do not depend on the decision vector (free response,
-    previous torque). ``rate_open`` (one per rate row, default all 1) is 1 where the
-    torque may move and 0 where a rate row holds it (inside a move-blocking block).
-    """
-    inf, ones = OSQP_INFTY, ca.DM.ones(N)
-    n_t, n_r = torque_offset.shape[0], rate_offset.shape[0]
-    rate = st.rate_step * (ca.DM.ones(n_r) if rate_open is None else rate_open)
-    lower = ca.vertcat(-inf * ones, -y_max * ones - lane_offset, ca.DM.zeros(N),
-                       -st.gamma_a_max * ca.DM.ones(n_t) - torque_offset, -rate - rate_offset)
-    upper = ca.vertcat(y_max * ones - lane_offset, inf * ones, inf * ones,
-                       st.gamma_a_max * ca.DM.ones(n_t) - torque_offset, rate - rate_offset)
-    return lower, upper
 
 
 def _condensed(pb: _Problem, st: MPCSettings, params: dict[str, ca.SX]):
@@ -460,13 +442,19 @@ def qp_functions(P: ca.SX, q: ca.SX, A: ca.SX, lower: ca.SX, upper: ca.SX,
 
 def build_formulation(mode: str, vehicle: VehicleParams, driver: DriverParams,
                       settings: MPCSettings | None = None,
-                      structure: str | None = None) -> QPFormulation:
+                      structure: str | None = None, loops: bool = True) -> QPFormulation:
     """Build the QP of ``mode`` symbolically, once.
 
     ``structure`` overrides ``settings.structure`` (``condensed`` or ``sparse``).
 
-    Returns a :class:`QPFormulation` whose Functions are plain CasADi SX Functions of
-    numbers only (parameters baked in), ready for ``casadi.CodeGenerator``.
+    Returns a :class:`QPFormulation` whose Functions are plain CasADi Functions of
+    numbers only (parameters baked in), ready for ``casadi.CodeGenerator``. With
+    ``loops`` (default) ``mpc_model`` and, for the condensed QP, ``mpc_qp_matrices`` and
+    ``mpc_qp_vectors`` are MX Functions of short loops over the horizon
+    (:mod:`~mpc_share.mpc._step_vectors`, :mod:`~mpc_share.mpc._step_matrices`): a few
+    tens of kilobytes of C instead of a megabyte of straight-line code. ``loops=False``
+    gives the SX forms every scalar operation of which is one node (the reference the
+    loops are tested against; equal to rounding).
     """
     if mode not in MODES:
         raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
@@ -480,7 +468,7 @@ def build_formulation(mode: str, vehicle: VehicleParams, driver: DriverParams,
 
     # Discretisation: model vector = nonzeros of (Ad, Bd) of each model used. MX, so
     # that the Taylor series is a dozen matrix-product loops in C, not unrolled.
-    v = ca.MX.sym("v")
+    v = (ca.MX if loops else ca.SX).sym("v")
     values, symbols, model_sym, squarings = [], [], {}, []
     for name in dict.fromkeys((_MODE_MODEL[mode], "dvr")):
         Ad, Bd, s = _zoh(models[name], v, st.dt, v_grid)
@@ -499,7 +487,7 @@ def build_formulation(mode: str, vehicle: VehicleParams, driver: DriverParams,
     pb = _problem(mode, vehicle, driver, st, params, model_sym)
     P, q, A, lower, upper = (_condensed if structure == "condensed" else _sparse)(pb, st, params)
     qp_matrices, qp_vectors, pattern = qp_functions(P, q, A, lower, upper, params, model)
-    if structure == "condensed":  # the same numbers as loops (the SX form is the pattern)
+    if structure == "condensed" and loops:  # the same numbers (the SX form: the patterns)
         qp_matrices = condensed_matrices(pb, st, model, pattern)
         qp_vectors = condensed_vectors(pb, st, model)
     return QPFormulation(mode=mode, structure=structure, settings=st, vehicle=vehicle,

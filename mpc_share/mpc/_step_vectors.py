@@ -29,10 +29,31 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from mpc_share.mpc._blocking import block_map, block_starts
 from mpc_share.mpc._settings import MPCSettings
+from mpc_share.mpc._step_matrices import torque_map
 
 __all__ = ["condensed_vectors"]
+
+OSQP_INFTY = 1e30  # OSQP's infinity: bounds at or beyond it are treated as absent
+
+
+def _bounds(st: MPCSettings, y_max: ca.SX, N: int, lane_offset: ca.SX, torque_offset: ca.SX,
+            rate_offset: ca.SX, rate_open: ca.DM | None = None):
+    """Lower and upper bounds of the rows lane_upper, lane_lower, slack, torque, rate.
+
+    The offsets are the parts of ``y_cg`` (N), ``gamma_a`` and ``du`` (one per torque
+    row, one per rate row) that do not depend on the decision vector (free response,
+    previous torque). ``rate_open`` (one per rate row, default all 1) is 1 where the
+    torque may move and 0 where a rate row holds it (inside a move-blocking block).
+    """
+    inf, ones = OSQP_INFTY, ca.DM.ones(N)
+    n_t, n_r = torque_offset.shape[0], rate_offset.shape[0]
+    rate = st.rate_step * (ca.DM.ones(n_r) if rate_open is None else rate_open)
+    lower = ca.vertcat(-inf * ones, -y_max * ones - lane_offset, ca.DM.zeros(N),
+                       -st.gamma_a_max * ca.DM.ones(n_t) - torque_offset, -rate - rate_offset)
+    upper = ca.vertcat(y_max * ones - lane_offset, inf * ones, inf * ones,
+                       st.gamma_a_max * ca.DM.ones(n_t) - torque_offset, rate - rate_offset)
+    return lower, upper
 
 
 def _columns(matrix: ca.MX, count: int) -> list[ca.MX]:
@@ -78,8 +99,6 @@ def condensed_vectors(pb, st: MPCSettings, model: ca.SX) -> ca.Function:
         ``x0`` DVR state SI, ``gamma_a_prev`` N·m, ``rho`` 1/m, ``theta_far`` rad,
         ``y_max`` m); equal to it to rounding.
     """
-    from mpc_share.mpc._formulation import _bounds
-
     N, nz, dt = pb.N, pb.nz, st.dt
     nx = nz - 1
     C = ca.SX(pb.C_out)
@@ -138,11 +157,8 @@ def condensed_vectors(pb, st: MPCSettings, model: ca.SX) -> ca.Function:
     q_du = q_du - ca.DM(first) * gamma_prev
 
     # du = D·gamma_a − e_0·gamma_a_prev and gamma_a = T·g, as in the SX form.
-    blocks, starts = block_map(N, st.torque_moves), block_starts(N, st.torque_moves)
+    DT, starts = torque_map(N, st.torque_moves)
     nb = starts.size
-    DT = np.zeros((N, nb))
-    DT[np.arange(N), blocks] = 1.0
-    DT[np.arange(1, N), blocks[:-1]] -= 1.0
     q = ca.vertcat(ca.mtimes(ca.DM(ca.sparsify(ca.DM(DT.T))), q_du),
                    st.lane_penalty * ca.DM.ones(N))
     rate_first = ca.DM.zeros(nb)
