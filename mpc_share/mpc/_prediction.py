@@ -17,6 +17,7 @@ import numpy as np
 from mpc_share.dynamics._model import DVR_STATES, ModelView
 from mpc_share.dynamics._signals import SignalLayout
 from mpc_share.dynamics._vehicle import VEHICLE_STATES
+from mpc_share.mpc._mx import Products
 from mpc_share.params import DriverParams, VehicleParams
 
 __all__ = ["PREDICTION_VIEWS", "TAYLOR_NORM", "TAYLOR_ORDER", "expm_taylor",
@@ -73,11 +74,12 @@ def expm_taylor(M: ca.SX | ca.MX, order: int, squarings: int) -> ca.SX | ca.MX:
     n = M.shape[0]
     X = M / 2.0**squarings
     eye = type(M).eye(n)
+    product = Products()
     R = eye
     for k in range(order, 0, -1):  # Horner: I + X/1 (I + X/2 (I + …))
-        R = eye + ca.mtimes(X, R) / k
+        R = eye + product(X, R) / k
     for _ in range(squarings):
-        R = ca.mtimes(R, R)
+        R = product(R, R)
     return R
 
 

@@ -22,6 +22,7 @@ import casadi as ca
 import numpy as np
 
 from mpc_share.mpc._blocking import block_map, block_starts
+from mpc_share.mpc._mx import Products
 from mpc_share.mpc._settings import MPCSettings
 
 __all__ = ["condensed_matrices", "torque_map"]
@@ -36,20 +37,70 @@ def torque_map(N: int, torque_moves: int) -> tuple[np.ndarray, np.ndarray]:
     return DT, starts
 
 
-def _in_pattern(M: ca.MX, pattern: tuple[np.ndarray, np.ndarray]) -> ca.MX:
-    """The entries of ``M`` at the CSC ``pattern`` (row indices, column pointers), in order.
-
-    Positions that are structural zeros of ``M`` read a 0 (the SX form may keep entries
-    MX proves zero, and the reverse: MX entries outside the pattern are exact zeros of
-    the SX form and are dropped).
-    """
+def _entries(pattern: tuple[np.ndarray, np.ndarray]) -> list[tuple[int, int]]:
+    """``(row, column)`` of every entry of a CSC ``pattern``, in storage order."""
     rows, colind = pattern
-    sp = M.sparsity()
-    index = [sp.get_nz(int(r), c) for c in range(colind.size - 1)
-             for r in rows[colind[c]:colind[c + 1]]]
-    source = ca.vertcat(M.nz[:], ca.DM([0.0]))
-    zero = source.numel() - 1
-    return source[[zero if k < 0 else k for k in index]]
+    return [(int(r), c) for c in range(colind.size - 1) for r in rows[colind[c]:colind[c + 1]]]
+
+
+def _packed_index(N: int, starts: np.ndarray, j1: int, j2: int) -> int:
+    """Position of ``P_du[j1, j2]`` (any order, both block starts) in the kept columns:
+    ``N`` entries per start, ``d = |j2 − j1|`` within its column."""
+    low, high = min(j1, j2), max(j1, j2)
+    return int(np.searchsorted(starts, high)) * N + high - low
+
+
+def _ends(DT: np.ndarray, b: int) -> tuple[int, int | None]:
+    """Rows of the +1 and −1 of column ``b`` of ``D·T``: the first step of block ``b`` and
+    the first after it (``None`` for the last block)."""
+    plus, minus = np.flatnonzero(DT[:, b] > 0), np.flatnonzero(DT[:, b] < 0)
+    assert plus.size == 1 and minus.size <= 1, "D·T has a +1 and at most one −1 per column"
+    return int(plus[0]), (int(minus[0]) if minus.size else None)
+
+
+def _p_gather(N: int, st: MPCSettings, pattern) -> tuple[list[list[int]], np.ndarray]:
+    """Indices ``i1 … i4`` into ``(packed, 0)`` and constants ``c`` with ``P_x = 2·(p[i1] −
+    p[i2] − p[i3] + p[i4]) + c``: ``P = (D T)ᵀ P_du (D T)`` on the torque block (``P_du`` =
+    2·packed + the rate cost on its diagonal), the slack diagonal constant."""
+    DT, starts = torque_map(N, st.torque_moves)
+    nb, zero = starts.size, N * starts.size
+    rate = 2 * st.r_rate / st.dt**2
+    entries = _entries(pattern)
+    index = [[zero] * len(entries) for _ in range(4)]
+    const = np.zeros(len(entries))
+    for k, (a, b) in enumerate(entries):
+        if a >= nb or b >= nb:  # slack block: diagonal only
+            const[k] = 2 * st.lane_penalty_quad if a == b else 0.0
+            continue
+        for n, (r, c) in enumerate((r, c) for r in _ends(DT, a) for c in _ends(DT, b)):
+            if r is not None and c is not None:
+                index[n][k] = _packed_index(N, starts, r, c)
+        const[k] = rate * float(DT[:, a] @ DT[:, b])
+    return index, const
+
+
+def _a_gather(N: int, st: MPCSettings, pattern) -> list[list[int]]:
+    """Indices ``i1, i2`` into ``(y, 0, 1, −1)`` with ``A_x = s[i1] − s[i2]``, ``y`` the
+    y_cg row of the Markov parameters: the lane rows ``G = G_y D T`` (``G_y[k, j] =
+    y[k − j]``), the constant entries elsewhere."""
+    DT, starts = torque_map(N, st.torque_moves)
+    nb = starts.size
+    eye, eye_b = np.eye(N), np.eye(nb)
+    constant = np.block([[np.zeros((N, nb)), -eye], [np.zeros((N, nb)), eye],
+                         [np.zeros((N, nb)), eye], [eye_b, np.zeros((nb, N))],
+                         [DT[starts, :], np.zeros((nb, N))]])
+    slot = {0.0: N, 1.0: N + 1, -1.0: N + 2}
+    first, second = [], []
+    for r, b in _entries(pattern):
+        if r < 2 * N and b < nb:  # lane_upper, lane_lower: G[r mod N, b]
+            row = r % N
+            plus, minus = _ends(DT, b)
+            first.append(row - plus if row >= plus else N)
+            second.append(row - minus if minus is not None and row >= minus else N)
+        else:
+            first.append(slot[float(constant[r, b])])
+            second.append(N)
+    return [first, second]
 
 
 def condensed_matrices(pb, st: MPCSettings, model: ca.SX,
@@ -75,51 +126,47 @@ def condensed_matrices(pb, st: MPCSettings, model: ca.SX,
         Same inputs and outputs as the SX form (nonzeros of the upper triangle of ``P``
         and of ``A``); equal to it to rounding.
     """
-    N, dt = pb.N, st.dt
+    N = pb.N
     mats = {"A_bar": pb.A_bar, "B_bar": pb.B_bar, "C": ca.SX(pb.C_out),
             "W": ca.SX(pb.W), "W_T": ca.SX(pb.W_T)}
     unpack = ca.Function("mpc_qp_model_matrices", [model], [ca.densify(m) for m in mats.values()],
                          ["model"], list(mats))
     model_in = ca.MX.sym("model", model.numel())
     m = dict(zip(mats, unpack(model_in), strict=True))
+    product = Products()
 
     col, impulse = m["B_bar"], [m["B_bar"]]
     for _ in range(N - 1):
-        col = ca.mtimes(m["A_bar"], col)
+        col = product(m["A_bar"], col)
         impulse.append(col)
-    markov = ca.mtimes(m["C"], ca.horzcat(*impulse))  # no × N, column i = M_i
-    R = ca.mtimes(markov.T, ca.mtimes(m["W"], markov))
-    R_T = ca.mtimes(markov.T, ca.mtimes(m["W_T"], markov))
+    markov = product(m["C"], ca.horzcat(*impulse))  # no × N, column i = M_i
+    WM_t = product(m["W"], markov).T  # row i = (W M_i)ᵀ
+    WTM_t = product(m["W_T"], markov).T
 
-    # Stage sums h_j (length j + 1), from the last column back; h_{N−1} = 0.
-    h = [None] * N
-    h[N - 1] = ca.DM.zeros(N)
-    for j in range(N - 2, -1, -1):
-        h[j] = h[j + 1][:j + 1] + R[N - 2 - j:N - 1, N - 2 - j]
-    stage = ca.vertcat(*h)
-    offset = np.concatenate([[0], np.cumsum([j + 1 for j in range(N - 1)])])
-    r, c = np.meshgrid(np.arange(N), np.arange(N), indexing="ij")
-    r, c = r.ravel(order="F"), c.ravel(order="F")  # column-major, as CasADi stores
-    low, high = np.minimum(r, c), np.maximum(r, c)
-    stage_full = stage[(offset[high] + high - low).tolist()]
-    terminal_full = R_T[(N - 1 - low + N * (N - 1 - high)).tolist()]
-    rate = np.eye(N).ravel(order="F") * 2 * st.r_rate / dt**2
-    P_du = ca.reshape(2 * (stage_full + terminal_full) + ca.DM(rate), N, N)
+    # Column j2 = j of the upper triangle of P_du/2, entries d = j2 − j1 = 0 … j: the
+    # stage sums h_j (h_{N−1} = 0) plus the terminal products R_T[N−1−j+d, N−1−j]. Row
+    # vectors of a fixed length N (entries d > j unused), so that CasADi reuses their
+    # work memory; kept only at the block starts, the only columns (D T) reads.
+    _, starts = torque_map(N, st.torque_moves)
+    padded = ca.horzcat(markov, ca.DM.zeros(markov.shape[0], N))
+    kept, h = {}, None
+    for j in range(N - 1, -1, -1):
+        if j < N - 1:
+            a = N - 2 - j
+            r = product(WM_t[a, :], padded[:, a:a + N])  # R[a + d, a], d = 0 … N−1
+            h = r if h is None else h + r
+        if j in set(starts.tolist()):
+            c = N - 1 - j
+            terminal = product(WTM_t[c, :], padded[:, c:c + N])
+            kept[j] = terminal if h is None else h + terminal
+    packed = ca.vec(ca.horzcat(*(kept[j] for j in starts.tolist())).T)
 
-    DT_np, starts = torque_map(N, st.torque_moves)
-    nb = starts.size
-    DT = ca.DM(ca.sparsify(ca.DM(DT_np)))
-    P_gamma = ca.mtimes(DT.T, ca.mtimes(P_du, DT))
-    P = ca.blockcat([[P_gamma, ca.MX(nb, N)],
-                     [ca.MX(N, nb), ca.MX(2 * st.lane_penalty_quad * ca.DM.eye(N))]])
-    # Lane rows: y_cg,k = Σ_j G_y[k, j] du_j, G_y[k, j] = M_{k−j}[y_cg] (0 above the diagonal).
-    y_row = ca.vertcat(markov[pb.row_y, :].T, ca.DM([0.0]))
-    toeplitz = np.where(r >= c, r - c, N)
-    G = ca.mtimes(ca.reshape(y_row[toeplitz.tolist()], N, N), DT)
-    eye, eye_b = ca.DM.eye(N), ca.DM.eye(nb)
-    rate_rows = ca.DM(ca.sparsify(ca.DM(DT_np[starts.tolist(), :])))
-    A = ca.blockcat([[G, ca.MX(-eye)], [G, ca.MX(eye)], [ca.MX(N, nb), ca.MX(eye)],
-                     [ca.MX(eye_b), ca.MX(nb, N)], [ca.MX(rate_rows), ca.MX(nb, N)]])
-    return ca.Function("mpc_qp_matrices", [model_in],
-                       [_in_pattern(P, patterns[0]), _in_pattern(A, patterns[1])],
-                       ["model"], ["P_x", "A_x"])
+    # P and the lane rows: signed sums of entries of the packed P_du and of the y_cg
+    # Markov row (D·T has a +1 and at most one −1 per column); the rest is constant.
+    p_index, p_const = _p_gather(N, st, patterns[0])
+    p = ca.vertcat(packed, ca.DM([0.0]))
+    P_x = 2 * (p[p_index[0]] - p[p_index[1]] - p[p_index[2]] + p[p_index[3]]) + ca.DM(p_const)
+    a_index = _a_gather(N, st, patterns[1])
+    y = ca.vertcat(markov[pb.row_y, :].T, ca.DM([0.0, 1.0, -1.0]))
+    A_x = y[a_index[0]] - y[a_index[1]]
+    return ca.Function("mpc_qp_matrices", [model_in], [P_x, A_x], ["model"], ["P_x", "A_x"])

@@ -29,6 +29,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
+from mpc_share.mpc._mx import Products
 from mpc_share.mpc._settings import MPCSettings
 from mpc_share.mpc._step_matrices import torque_map
 
@@ -118,6 +119,7 @@ def condensed_vectors(pb, st: MPCSettings, model: ca.SX) -> ca.Function:
     rho, theta_far = ca.MX.sym("rho", N), ca.MX.sym("theta_far", N)
     y_max, model_in = ca.MX.sym("y_max"), ca.MX.sym("model", model.numel())
     m = dict(zip(mats, unpack(model_in), strict=True))
+    product = Products()
 
     rows = {"rho": rho.T, "theta_far": theta_far.T}
     gamma_d_next = None  # driver torque at the ends of the intervals, k = 1 … N
@@ -130,28 +132,28 @@ def condensed_vectors(pb, st: MPCSettings, model: ca.SX) -> ca.Function:
             rows["gamma_d"] = ca.repmat(measured, 1, N)
             gamma_d_next = rows["gamma_d"]
         else:  # the driver alone on the previewed road, mean of each interval's ends
-            drive = ca.mtimes(m["B_solo"], _exogenous(pb.solo[2], rows))
+            drive = product(m["B_solo"], _exogenous(pb.solo[2], rows))
             gamma_d_next = _free_response(m["Ad_solo"], drive, x0, N)[i_gd, :]
             ends = ca.horzcat(measured, gamma_d_next)
             rows["gamma_d"] = 0.5 * (ends[:, :N] + ends[:, 1:])
 
     # 1. Free response with zero torque from now on.
     x_start = x0[list(pb.x_index)]
-    X = _free_response(m["Ad"], ca.mtimes(m["B_exo"], _exogenous(pb.exo_names, rows)),
+    X = _free_response(m["Ad"], product(m["B_exo"], _exogenous(pb.exo_names, rows)),
                        x_start, N)
     # 2. Lane offsets and output gradients.
-    lane_offset = ca.mtimes(m["c_y"], X).T
-    mu = ca.mtimes(m["Q"], X[:, :N - 1])
-    mu_last = ca.mtimes(m["Q_T"], X[:, N - 1])
+    lane_offset = product(m["c_y"], X).T
+    mu = product(m["Q"], X[:, :N - 1])
+    mu_last = product(m["Q_T"], X[:, N - 1])
     if gamma_d_next is not None and pb.c_gamma != 0.0:
-        mu = mu + ca.mtimes(m["c_gamma"], gamma_d_next[:, :N - 1])
+        mu = mu + product(m["c_gamma"], gamma_d_next[:, :N - 1])
         mu_last = mu_last + m["c_gamma"] * gamma_d_next[:, N - 1]
     # 3. Adjoint recurrence, backwards.
     lam, adjoint = mu_last, [mu_last]
     for column in reversed(_columns(mu, N - 1)):
         lam = ca.mac(m["A_bar_T"], lam, column)
         adjoint.append(lam)
-    q_du = 2 * ca.mtimes(m["B_bar_T"], ca.horzcat(*reversed(adjoint))).T
+    q_du = 2 * product(m["B_bar_T"], ca.horzcat(*reversed(adjoint))).T
     first = np.zeros(N)
     first[0] = 2 * st.r_rate / dt**2
     q_du = q_du - ca.DM(first) * gamma_prev
@@ -159,7 +161,7 @@ def condensed_vectors(pb, st: MPCSettings, model: ca.SX) -> ca.Function:
     # du = D·gamma_a − e_0·gamma_a_prev and gamma_a = T·g, as in the SX form.
     DT, starts = torque_map(N, st.torque_moves)
     nb = starts.size
-    q = ca.vertcat(ca.mtimes(ca.DM(ca.sparsify(ca.DM(DT.T))), q_du),
+    q = ca.vertcat(product(ca.DM(ca.sparsify(ca.DM(DT.T))), q_du),
                    st.lane_penalty * ca.DM.ones(N))
     rate_first = ca.DM.zeros(nb)
     rate_first[0] = 1
