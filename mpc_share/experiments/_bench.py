@@ -234,7 +234,7 @@ def run_benchmark(
         py_one, py_two = timed_run(one, speed), timed_run(two, speed)
         deterministic = bool(np.array_equal(py_one.gamma_a, run.gamma_a)
                              and np.array_equal(py_two.gamma_a, run.gamma_a))
-        say("compiling the exported C solver (make -j2; about a minute)")
+        say("compiling the exported C solver (make -j2; 10–20 s)")
         build_c(folder, ("build/mpc_share_bench", "build/mpc_share_check"))
         reference = folder / "reference.bin"
         check = run_c_check(folder, reference)

@@ -7,13 +7,20 @@ patterns:
 
 - the impulse responses ``K_i = Āⁱ B̄`` (``i = 0 … N−1``, one product loop each) and the
   Markov parameters ``M = C_out K`` of the cost outputs;
-- the cross products ``R = Mᵀ W M`` and ``R_T = Mᵀ W_T M`` (two dense products);
 - in the increments, ``P_du[j1, j2] = 2 Σ_{k ≥ j2} M_{k−j1}ᵀ W_k M_{k−j2}`` for ``j1 ≤ j2``:
-  with ``d = j2 − j1`` the stage part is ``h_{j2}[d] = Σ_{i ≤ N−2−j2} R[i + d, i]``, and
-  ``h_j = h_{j+1}[:j+1] + R[N−2−j:N−1, N−2−j]`` sums them in ``O(N²)`` additions; the
-  terminal part is ``R_T[N−1−j1, N−1−j2]``;
-- ``P = (D T)ᵀ P_du (D T)`` and the lane rows ``G = G_y D T`` with the Toeplitz
-  ``G_y[k, j] = M_{k−j}[y_cg]``; the other blocks are constant.
+  with ``d = j2 − j1`` the stage part of column ``j = j2`` is
+  ``h_j[d] = Σ_{i ≤ N−2−j} (W M_i)ᵀ M_{i+d}``, summed backwards by
+  ``h_j = h_{j+1} + (W M_a)ᵀ [M_a … M_{a+N−1}]`` with ``a = N−2−j`` (a zero-padded row of
+  fixed length ``N``, entries ``d > j`` unused); the terminal part is
+  ``(W_T M_c)ᵀ M_{c+d}`` with ``c = N−1−j``. Only the columns at block starts are kept:
+  ``D·T`` has a +1 at the first step of each block and a −1 at the first step after it;
+- ``P = (D T)ᵀ P_du (D T)`` and the lane rows ``G = G_y D T`` (``G_y[k, j] =
+  M_{k−j}[y_cg]``) are therefore signed sums of at most four kept entries of ``P_du`` and
+  of two entries of the ``y_cg`` row of ``M``: gathers with fixed index tables; the other
+  blocks of ``A`` and the slack block of ``P`` are constant.
+
+Work memory: the loop rows have one size, and every product accumulates into a shared
+zero (:class:`~mpc_share.mpc._mx.Products`), so CasADi reuses their slots.
 """
 
 from __future__ import annotations
