@@ -66,18 +66,41 @@ def _columns(matrix: ca.MX, count: int) -> list[ca.MX]:
     return ca.horzsplit(ca.densify(matrix), list(range(count + 1)))
 
 
-def _free_response(Ad: ca.MX, drive: ca.MX, x: ca.MX, N: int) -> ca.MX:
-    """``[x_1 … x_N]`` of ``x_{k+1} = Ad x_k + drive[:, k]`` from ``x_0 = x``."""
-    states = []
-    for column in _columns(drive, N):
-        x = ca.mac(Ad, x, column)
-        states.append(x)
-    return ca.horzcat(*states)
-
-
 def _exogenous(names: tuple[str, ...], rows: dict[str, ca.MX]) -> ca.MX:
     """``[e_0 … e_{N−1}]`` (one row per name) from the previewed rows."""
     return ca.vertcat(*(rows[name] for name in names))
+
+
+def _kernels(pb, patterns: dict[str, ca.Sparsity], C: ca.SX) -> dict[str, ca.Function]:
+    """One step of each recurrence as a small SX Function of the model matrices (their
+    entries as inputs, in the patterns of the model): straight-line code of a few hundred
+    operations, called once per step of the horizon."""
+    nz = pb.nz
+    nx, n_e = nz - 1, pb.B_exo.shape[1]
+    sym = {name: ca.SX.sym(name, pattern) for name, pattern in patterns.items()}
+    x, e, gamma_d = ca.SX.sym("x", nx), ca.SX.sym("e", n_e), ca.SX.sym("gamma_d")
+    W = ca.SX.sym("W", patterns["W"])  # W or W_T: one pattern for both
+    x_next = ca.mtimes(sym["Ad"], x) + ca.mtimes(sym["B_exo"], e)
+    outputs = ca.mtimes(C[:, :nx], x_next)
+    c_dir = ca.DM.zeros(C.shape[0])
+    c_dir[pb.row_gamma] = pb.c_gamma
+    mu = ca.mtimes(C.T, ca.mtimes(W, outputs) + c_dir * gamma_d)
+    kernels = {"forward": ca.Function("mpc_qp_forward", [x, e, gamma_d, sym["Ad"],
+                                                         sym["B_exo"], W],
+                                      [x_next, outputs[pb.row_y], mu])}
+    lam, mu_in = ca.SX.sym("lam", nz), ca.SX.sym("mu", nz)
+    lam_next = ca.mtimes(sym["A_bar_T"], lam) + mu_in
+    kernels["adjoint"] = ca.Function("mpc_qp_adjoint", [lam, mu_in, sym["A_bar_T"],
+                                                        sym["B_bar"]],
+                                     [lam_next, 2 * ca.dot(sym["B_bar"], lam_next)])
+    if pb.solo is not None:
+        from mpc_share.dynamics._model import DVR_STATES
+
+        xs, es = ca.SX.sym("x", 9), ca.SX.sym("e", pb.solo[1].shape[1])
+        xs_next = ca.mtimes(sym["Ad_solo"], xs) + ca.mtimes(sym["B_solo"], es)
+        kernels["solo"] = ca.Function("mpc_qp_solo", [xs, es, sym["Ad_solo"], sym["B_solo"]],
+                                      [xs_next, xs_next[DVR_STATES.slot("gamma_d")]])
+    return kernels
 
 
 def condensed_vectors(pb, st: MPCSettings, model: ca.SX) -> ca.Function:
@@ -103,16 +126,15 @@ def condensed_vectors(pb, st: MPCSettings, model: ca.SX) -> ca.Function:
     N, nz, dt = pb.N, pb.nz, st.dt
     nx = nz - 1
     C = ca.SX(pb.C_out)
-    Q, Q_T = (ca.mtimes(C.T, ca.mtimes(W, C)) for W in (pb.W, pb.W_T))
-    # The model-dependent matrices of the loops, from the model vector: selections and
-    # products with constants only (a few hundred assignments), one call per step.
+    # The model-dependent matrices of the loops, from the model vector: selections only
+    # (a few hundred assignments), one call per step.
     mats = {"Ad": pb.A_bar[:nx, :nx], "B_exo": pb.B_exo, "A_bar_T": pb.A_bar.T,
-            "B_bar_T": pb.B_bar.T, "Q": Q[:, :nx], "Q_T": Q_T[:, :nx],
-            "c_y": C[pb.row_y, :nx], "c_gamma": pb.c_gamma * C[pb.row_gamma, :].T}
+            "B_bar": pb.B_bar, "W": ca.SX(pb.W), "W_T": ca.SX(pb.W_T)}
     if pb.solo is not None:
         mats["Ad_solo"], mats["B_solo"] = pb.solo[0], pb.solo[1]
     unpack = ca.Function("mpc_qp_step_matrices", [model], list(mats.values()), ["model"],
                          list(mats))
+    kernels = _kernels(pb, {name: value.sparsity() for name, value in mats.items()}, C)
 
     names = ["x0", "gamma_a_prev", "rho", "theta_far", "y_max", "model"]
     x0, gamma_prev = ca.MX.sym("x0", 9), ca.MX.sym("gamma_a_prev")
@@ -122,41 +144,37 @@ def condensed_vectors(pb, st: MPCSettings, model: ca.SX) -> ca.Function:
     product = Products()
 
     rows = {"rho": rho.T, "theta_far": theta_far.T}
-    gamma_d_next = None  # driver torque at the ends of the intervals, k = 1 … N
+    gamma_d_next = [ca.MX(0)] * N  # driver torque at the ends of the intervals, k = 1 … N
     if "gamma_d" in pb.exo_names:
         from mpc_share.dynamics._model import DVR_STATES
 
-        i_gd = DVR_STATES.slot("gamma_d")
-        measured = x0[i_gd]
+        measured = x0[DVR_STATES.slot("gamma_d")]
         if pb.solo is None:  # the measured torque held
+            gamma_d_next = [measured] * N
             rows["gamma_d"] = ca.repmat(measured, 1, N)
-            gamma_d_next = rows["gamma_d"]
         else:  # the driver alone on the previewed road, mean of each interval's ends
-            drive = product(m["B_solo"], _exogenous(pb.solo[2], rows))
-            gamma_d_next = _free_response(m["Ad_solo"], drive, x0, N)[i_gd, :]
-            ends = ca.horzcat(measured, gamma_d_next)
+            x, gamma_d_next = x0, []
+            for e in _columns(_exogenous(pb.solo[2], rows), N):
+                x, gamma_d = kernels["solo"](x, e, m["Ad_solo"], m["B_solo"])
+                gamma_d_next.append(gamma_d)
+            ends = ca.horzcat(measured, *gamma_d_next)
             rows["gamma_d"] = 0.5 * (ends[:, :N] + ends[:, 1:])
 
-    # 1. Free response with zero torque from now on.
-    x_start = x0[list(pb.x_index)]
-    X = _free_response(m["Ad"], product(m["B_exo"], _exogenous(pb.exo_names, rows)),
-                       x_start, N)
-    # 2. Lane offsets and output gradients.
-    lane_offset = product(m["c_y"], X).T
-    mu = product(m["Q"], X[:, :N - 1])
-    mu_last = product(m["Q_T"], X[:, N - 1])
-    if gamma_d_next is not None and pb.c_gamma != 0.0:
-        mu = mu + product(m["c_gamma"], gamma_d_next[:, :N - 1])
-        mu_last = mu_last + m["c_gamma"] * gamma_d_next[:, N - 1]
+    # 1–2. Free response with zero torque from now on, its lane offsets and gradients.
+    x, lane, mu = x0[list(pb.x_index)], [], []
+    for k, e in enumerate(_columns(_exogenous(pb.exo_names, rows), N)):
+        W = m["W_T"] if k == N - 1 else m["W"]
+        x, y_k, mu_k = kernels["forward"](x, e, gamma_d_next[k], m["Ad"], m["B_exo"], W)
+        lane.append(y_k)
+        mu.append(mu_k)
+    lane_offset = ca.vertcat(*lane)
     # 3. Adjoint recurrence, backwards.
-    lam, adjoint = mu_last, [mu_last]
-    for column in reversed(_columns(mu, N - 1)):
-        lam = ca.mac(m["A_bar_T"], lam, column)
-        adjoint.append(lam)
-    q_du = 2 * product(m["B_bar_T"], ca.horzcat(*reversed(adjoint))).T
+    lam, q_du = ca.MX(ca.DM.zeros(nz)), [None] * N
+    for j in range(N - 1, -1, -1):
+        lam, q_du[j] = kernels["adjoint"](lam, mu[j], m["A_bar_T"], m["B_bar"])
     first = np.zeros(N)
     first[0] = 2 * st.r_rate / dt**2
-    q_du = q_du - ca.DM(first) * gamma_prev
+    q_du = ca.vertcat(*q_du) - ca.DM(first) * gamma_prev
 
     # du = D·gamma_a − e_0·gamma_a_prev and gamma_a = T·g, as in the SX form.
     DT, starts = torque_map(N, st.torque_moves)
