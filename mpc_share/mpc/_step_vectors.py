@@ -4,9 +4,12 @@ The vectors ``(q, l, u)`` of the condensed transcription (:mod:`~mpc_share.mpc._
 are affine in the step data; written as one SX expression, every scalar operation of the
 Markov sums becomes a line of generated C (hundreds of kilobytes of straight-line code run
 every step, whose instruction-cache misses dominate the step of a periodic task). Here the
-same numbers come from three recurrences over the horizon on small dense matrices, each a
-``casadi_mtimes`` loop in C and the same routine in CasADi's virtual machine, so Python and
-C still compute alike:
+same numbers come from three recurrences over the horizon: one step of each is a small
+SX Function of the model matrices (a kernel of a few hundred operations, straight-line C
+of a few kilobytes), called along the horizon by an MX Function. Python evaluates the same
+Functions (CasADi's virtual machine), so Python and C still compute alike. (Writing the
+steps as MX matrix products instead, ``casadi_mtimes`` loops, made twice the instructions
+and sixty times the data-cache misses of these kernels.)
 
 1. the free response of the prediction model with the assist torque at zero from now on,
    ``x_{k+1} = Ad x_k + B_exo e_k`` from the measured state (``k = 0 … N−1``);
@@ -57,50 +60,99 @@ def _bounds(st: MPCSettings, y_max: ca.SX, N: int, lane_offset: ca.SX, torque_of
     return lower, upper
 
 
-def _columns(matrix: ca.MX, count: int) -> list[ca.MX]:
-    """The ``count`` columns of ``matrix``, dense (one split node, not ``count`` slices).
-
-    Dense because ``mac(A, x, z)`` keeps the pattern of ``z``: a structural zero of a
-    column (a state no cost or input reaches directly) would drop that entry of the sum.
-    """
-    return ca.horzsplit(ca.densify(matrix), list(range(count + 1)))
-
-
 def _exogenous(names: tuple[str, ...], rows: dict[str, ca.MX]) -> ca.MX:
     """``[e_0 … e_{N−1}]`` (one row per name) from the previewed rows."""
     return ca.vertcat(*(rows[name] for name in names))
 
 
-def _kernels(pb, patterns: dict[str, ca.Sparsity], C: ca.SX) -> dict[str, ca.Function]:
-    """One step of each recurrence as a small SX Function of the model matrices (their
-    entries as inputs, in the patterns of the model): straight-line code of a few hundred
-    operations, called once per step of the horizon."""
-    nz = pb.nz
-    nx, n_e = nz - 1, pb.B_exo.shape[1]
-    sym = {name: ca.SX.sym(name, pattern) for name, pattern in patterns.items()}
-    x, e, gamma_d = ca.SX.sym("x", nx), ca.SX.sym("e", n_e), ca.SX.sym("gamma_d")
-    W = ca.SX.sym("W", patterns["W"])  # W or W_T: one pattern for both
-    x_next = ca.mtimes(sym["Ad"], x) + ca.mtimes(sym["B_exo"], e)
-    outputs = ca.mtimes(C[:, :nx], x_next)
-    c_dir = ca.DM.zeros(C.shape[0])
-    c_dir[pb.row_gamma] = pb.c_gamma
-    mu = ca.mtimes(C.T, ca.mtimes(W, outputs) + c_dir * gamma_d)
-    kernels = {"forward": ca.Function("mpc_qp_forward", [x, e, gamma_d, sym["Ad"],
-                                                         sym["B_exo"], W],
-                                      [x_next, outputs[pb.row_y], mu])}
-    lam, mu_in = ca.SX.sym("lam", nz), ca.SX.sym("mu", nz)
-    lam_next = ca.mtimes(sym["A_bar_T"], lam) + mu_in
-    kernels["adjoint"] = ca.Function("mpc_qp_adjoint", [lam, mu_in, sym["A_bar_T"],
-                                                        sym["B_bar"]],
-                                     [lam_next, 2 * ca.dot(sym["B_bar"], lam_next)])
-    if pb.solo is not None:
-        from mpc_share.dynamics._model import DVR_STATES
+STEPS_PER_CALL = 1
+"""Horizon steps per kernel call: straight-line code for this many steps (a few kB per
+kernel and step) against one call per group, which CasADi's virtual machine pays for in
+Python (about half a microsecond a call). Measured on the default partner export: 1 step
+per call gives the smallest C (33 kB) and the fewest instructions per step; 5 steps cut
+the Python evaluation from 75 to 53 µs but double the C and its instruction-cache
+misses."""
 
-        xs, es = ca.SX.sym("x", 9), ca.SX.sym("e", pb.solo[1].shape[1])
-        xs_next = ca.mtimes(sym["Ad_solo"], xs) + ca.mtimes(sym["B_solo"], es)
-        kernels["solo"] = ca.Function("mpc_qp_solo", [xs, es, sym["Ad_solo"], sym["B_solo"]],
-                                      [xs_next, xs_next[DVR_STATES.slot("gamma_d")]])
-    return kernels
+
+class _Kernels:
+    """The steps of each recurrence as small SX Functions of the model matrices (their
+    entries as inputs, in the patterns of the model), for a group of steps; cached by
+    kind and group size."""
+
+    def __init__(self, pb, patterns: dict[str, ca.Sparsity], C: ca.SX) -> None:
+        self.pb, self.C = pb, C
+        self.sym = {name: ca.SX.sym(name, pattern) for name, pattern in patterns.items()}
+        self._cache: dict[tuple, ca.Function] = {}
+
+    def forward(self, count: int, terminal: bool) -> ca.Function:
+        """``(x, E, gamma_d, Ad, B_exo, W, W_T) -> (x, lane, mu)`` over ``count`` steps of
+        the free response; ``terminal``: the last of them is step ``N`` (weight ``W_T``)."""
+        key = ("forward", count, terminal)
+        if key not in self._cache:
+            pb, C, sym = self.pb, self.C, self.sym
+            nx = pb.nz - 1
+            x0 = x = ca.SX.sym("x", nx)
+            E = ca.SX.sym("E", pb.B_exo.shape[1], count)
+            gamma_d = ca.SX.sym("gamma_d", 1, count)
+            c_dir = ca.DM.zeros(C.shape[0])
+            c_dir[pb.row_gamma] = pb.c_gamma
+            lane, mu = [], []
+            for i in range(count):
+                x = ca.mtimes(sym["Ad"], x) + ca.mtimes(sym["B_exo"], E[:, i])
+                outputs = ca.mtimes(C[:, :nx], x)
+                W = sym["W_T"] if terminal and i == count - 1 else sym["W"]
+                mu.append(ca.mtimes(C.T, ca.mtimes(W, outputs) + c_dir * gamma_d[i]))
+                lane.append(outputs[pb.row_y])
+            self._cache[key] = ca.Function(
+                f"mpc_qp_forward{count}{'_terminal' if terminal else ''}",
+                [x0, E, gamma_d, sym["Ad"], sym["B_exo"], sym["W"], sym["W_T"]],
+                [x, ca.vertcat(*lane), ca.horzcat(*mu)])
+        return self._cache[key]
+
+    def adjoint(self, count: int) -> ca.Function:
+        """``(lambda, mu, A_bar_T, B_bar) -> (lambda, q_du)`` over ``count`` steps, backwards."""
+        key = ("adjoint", count)
+        if key not in self._cache:
+            nz, sym = self.pb.nz, self.sym
+            lam0 = lam = ca.SX.sym("lam", nz)
+            mu = ca.SX.sym("mu", nz, count)
+            q = [None] * count
+            for i in range(count - 1, -1, -1):
+                lam = ca.mtimes(sym["A_bar_T"], lam) + mu[:, i]
+                q[i] = 2 * ca.dot(sym["B_bar"], lam)
+            self._cache[key] = ca.Function(f"mpc_qp_adjoint{count}",
+                                           [lam0, mu, sym["A_bar_T"], sym["B_bar"]],
+                                           [lam, ca.vertcat(*q)])
+        return self._cache[key]
+
+    def solo(self, count: int) -> ca.Function:
+        """``(x, E, Ad_solo, B_solo) -> (x, gamma_d)``: the driver alone, ``count`` steps."""
+        key = ("solo", count)
+        if key not in self._cache:
+            from mpc_share.dynamics._model import DVR_STATES
+
+            sym = self.sym
+            x0 = x = ca.SX.sym("x", 9)
+            E = ca.SX.sym("E", self.pb.solo[1].shape[1], count)
+            gamma_d = []
+            for i in range(count):
+                x = ca.mtimes(sym["Ad_solo"], x) + ca.mtimes(sym["B_solo"], E[:, i])
+                gamma_d.append(x[DVR_STATES.slot("gamma_d")])
+            self._cache[key] = ca.Function(f"mpc_qp_solo{count}",
+                                           [x0, E, sym["Ad_solo"], sym["B_solo"]],
+                                           [x, ca.horzcat(*gamma_d)])
+        return self._cache[key]
+
+
+def _groups(N: int) -> list[tuple[int, int]]:
+    """``(start, count)`` of the groups of :data:`STEPS_PER_CALL` steps over the horizon."""
+    return [(k, min(STEPS_PER_CALL, N - k)) for k in range(0, N, STEPS_PER_CALL)]
+
+
+def _split(matrix: ca.MX, N: int) -> list[ca.MX]:
+    """The column groups of ``matrix`` (``N`` columns), dense, one split node."""
+    offsets = [k for k, _ in _groups(N)] + [N]
+    return ca.horzsplit(ca.densify(matrix), offsets)
 
 
 def condensed_vectors(pb, st: MPCSettings, model: ca.SX) -> ca.Function:
@@ -134,7 +186,7 @@ def condensed_vectors(pb, st: MPCSettings, model: ca.SX) -> ca.Function:
         mats["Ad_solo"], mats["B_solo"] = pb.solo[0], pb.solo[1]
     unpack = ca.Function("mpc_qp_step_matrices", [model], list(mats.values()), ["model"],
                          list(mats))
-    kernels = _kernels(pb, {name: value.sparsity() for name, value in mats.items()}, C)
+    kernels = _Kernels(pb, {name: value.sparsity() for name, value in mats.items()}, C)
 
     names = ["x0", "gamma_a_prev", "rho", "theta_far", "y_max", "model"]
     x0, gamma_prev = ca.MX.sym("x0", 9), ca.MX.sym("gamma_a_prev")
@@ -144,37 +196,41 @@ def condensed_vectors(pb, st: MPCSettings, model: ca.SX) -> ca.Function:
     product = Products()
 
     rows = {"rho": rho.T, "theta_far": theta_far.T}
-    gamma_d_next = [ca.MX(0)] * N  # driver torque at the ends of the intervals, k = 1 … N
+    gamma_d_next = ca.MX(ca.DM.zeros(1, N))  # driver torque at the ends of the intervals
     if "gamma_d" in pb.exo_names:
         from mpc_share.dynamics._model import DVR_STATES
 
         measured = x0[DVR_STATES.slot("gamma_d")]
         if pb.solo is None:  # the measured torque held
-            gamma_d_next = [measured] * N
-            rows["gamma_d"] = ca.repmat(measured, 1, N)
+            gamma_d_next = rows["gamma_d"] = ca.repmat(measured, 1, N)
         else:  # the driver alone on the previewed road, mean of each interval's ends
-            x, gamma_d_next = x0, []
-            for e in _columns(_exogenous(pb.solo[2], rows), N):
-                x, gamma_d = kernels["solo"](x, e, m["Ad_solo"], m["B_solo"])
-                gamma_d_next.append(gamma_d)
-            ends = ca.horzcat(measured, *gamma_d_next)
+            x, parts = x0, []
+            for (_, count), E in zip(_groups(N), _split(_exogenous(pb.solo[2], rows), N),
+                                     strict=True):
+                x, gamma_d = kernels.solo(count)(x, E, m["Ad_solo"], m["B_solo"])
+                parts.append(gamma_d)
+            gamma_d_next = ca.horzcat(*parts)
+            ends = ca.horzcat(measured, gamma_d_next)
             rows["gamma_d"] = 0.5 * (ends[:, :N] + ends[:, 1:])
 
     # 1–2. Free response with zero torque from now on, its lane offsets and gradients.
     x, lane, mu = x0[list(pb.x_index)], [], []
-    for k, e in enumerate(_columns(_exogenous(pb.exo_names, rows), N)):
-        W = m["W_T"] if k == N - 1 else m["W"]
-        x, y_k, mu_k = kernels["forward"](x, e, gamma_d_next[k], m["Ad"], m["B_exo"], W)
-        lane.append(y_k)
+    groups = _groups(N)
+    for (k, count), E, gamma_d in zip(groups, _split(_exogenous(pb.exo_names, rows), N),
+                                      _split(gamma_d_next, N), strict=True):
+        step = kernels.forward(count, terminal=k + count == N)
+        x, lane_k, mu_k = step(x, E, gamma_d, m["Ad"], m["B_exo"], m["W"], m["W_T"])
+        lane.append(lane_k)
         mu.append(mu_k)
     lane_offset = ca.vertcat(*lane)
     # 3. Adjoint recurrence, backwards.
-    lam, q_du = ca.MX(ca.DM.zeros(nz)), [None] * N
-    for j in range(N - 1, -1, -1):
-        lam, q_du[j] = kernels["adjoint"](lam, mu[j], m["A_bar_T"], m["B_bar"])
+    lam, q_du = ca.MX(ca.DM.zeros(nz)), [None] * len(groups)
+    for g in range(len(groups) - 1, -1, -1):
+        lam, q_du[g] = kernels.adjoint(groups[g][1])(lam, mu[g], m["A_bar_T"], m["B_bar"])
+    q_du = ca.vertcat(*q_du)
     first = np.zeros(N)
     first[0] = 2 * st.r_rate / dt**2
-    q_du = ca.vertcat(*q_du) - ca.DM(first) * gamma_prev
+    q_du = q_du - ca.DM(first) * gamma_prev
 
     # du = D·gamma_a − e_0·gamma_a_prev and gamma_a = T·g, as in the SX form.
     DT, starts = torque_map(N, st.torque_moves)
