@@ -109,18 +109,19 @@ class _Kernels:
                 [x, ca.vertcat(*lane), ca.horzcat(*mu)])
         return self._cache[key]
 
-    def adjoint(self, count: int) -> ca.Function:
-        """``(lambda, mu, A_bar_T, B_bar) -> (lambda, q_du)`` over ``count`` steps, backwards."""
-        key = ("adjoint", count)
+    def adjoint(self, count: int, mu_pattern: ca.Sparsity) -> ca.Function:
+        """``(lambda, mu, A_bar_T, B_bar) -> (lambda, q_du)`` over ``count`` steps, backwards;
+        ``mu`` in the pattern the forward kernel returns (no densifying copy between)."""
+        key = ("adjoint", count, mu_pattern.serialize())
         if key not in self._cache:
             nz, sym = self.pb.nz, self.sym
             lam0 = lam = ca.SX.sym("lam", nz)
-            mu = ca.SX.sym("mu", nz, count)
+            mu = ca.SX.sym("mu", mu_pattern)
             q = [None] * count
             for i in range(count - 1, -1, -1):
                 lam = ca.mtimes(sym["A_bar_T"], lam) + mu[:, i]
                 q[i] = 2 * ca.dot(sym["B_bar"], lam)
-            self._cache[key] = ca.Function(f"mpc_qp_adjoint{count}",
+            self._cache[key] = ca.Function(f"mpc_qp_adjoint{count}_{len(self._cache)}",
                                            [lam0, mu, sym["A_bar_T"], sym["B_bar"]],
                                            [lam, ca.vertcat(*q)])
         return self._cache[key]
@@ -152,7 +153,7 @@ def _groups(N: int) -> list[tuple[int, int]]:
 def _split(matrix: ca.MX, N: int) -> list[ca.MX]:
     """The column groups of ``matrix`` (``N`` columns), dense, one split node."""
     offsets = [k for k, _ in _groups(N)] + [N]
-    return ca.horzsplit(ca.densify(matrix), offsets)
+    return ca.horzsplit(matrix if matrix.is_dense() else ca.densify(matrix), offsets)
 
 
 def condensed_vectors(pb, st: MPCSettings, model: ca.SX) -> ca.Function:
@@ -226,7 +227,8 @@ def condensed_vectors(pb, st: MPCSettings, model: ca.SX) -> ca.Function:
     # 3. Adjoint recurrence, backwards.
     lam, q_du = ca.MX(ca.DM.zeros(nz)), [None] * len(groups)
     for g in range(len(groups) - 1, -1, -1):
-        lam, q_du[g] = kernels.adjoint(groups[g][1])(lam, mu[g], m["A_bar_T"], m["B_bar"])
+        step = kernels.adjoint(groups[g][1], mu[g].sparsity())
+        lam, q_du[g] = step(lam, mu[g], m["A_bar_T"], m["B_bar"])
     q_du = ca.vertcat(*q_du)
     first = np.zeros(N)
     first[0] = 2 * st.r_rate / dt**2
