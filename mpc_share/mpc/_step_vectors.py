@@ -32,6 +32,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
+from mpc_share.dynamics._model import DVR_STATES
 from mpc_share.mpc._mx import Products
 from mpc_share.mpc._settings import MPCSettings
 from mpc_share.mpc._step_matrices import torque_map
@@ -130,10 +131,8 @@ class _Kernels:
         """``(x, E, Ad_solo, B_solo) -> (x, gamma_d)``: the driver alone, ``count`` steps."""
         key = ("solo", count)
         if key not in self._cache:
-            from mpc_share.dynamics._model import DVR_STATES
-
             sym = self.sym
-            x0 = x = ca.SX.sym("x", 9)
+            x0 = x = DVR_STATES.sym("x")
             E = ca.SX.sym("E", self.pb.solo[1].shape[1], count)
             gamma_d = []
             for i in range(count):
@@ -190,7 +189,7 @@ def condensed_vectors(pb, st: MPCSettings, model: ca.SX) -> ca.Function:
     kernels = _Kernels(pb, {name: value.sparsity() for name, value in mats.items()}, C)
 
     names = ["x0", "gamma_a_prev", "rho", "theta_far", "y_max", "model"]
-    x0, gamma_prev = ca.MX.sym("x0", 9), ca.MX.sym("gamma_a_prev")
+    x0, gamma_prev = DVR_STATES.sym("x0", ca.MX), ca.MX.sym("gamma_a_prev")
     rho, theta_far = ca.MX.sym("rho", N), ca.MX.sym("theta_far", N)
     y_max, model_in = ca.MX.sym("y_max"), ca.MX.sym("model", model.numel())
     m = dict(zip(mats, unpack(model_in), strict=True))
@@ -199,8 +198,6 @@ def condensed_vectors(pb, st: MPCSettings, model: ca.SX) -> ca.Function:
     rows = {"rho": rho.T, "theta_far": theta_far.T}
     gamma_d_next = ca.MX(ca.DM.zeros(1, N))  # driver torque at the ends of the intervals
     if "gamma_d" in pb.exo_names:
-        from mpc_share.dynamics._model import DVR_STATES
-
         measured = x0[DVR_STATES.slot("gamma_d")]
         if pb.solo is None:  # the measured torque held
             gamma_d_next = rows["gamma_d"] = ca.repmat(measured, 1, N)
