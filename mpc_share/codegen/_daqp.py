@@ -42,11 +42,11 @@ _SIZEOF = {"double": 8, "float": 4, "int": 4}
 # iterations; on a loaded machine the spread of the rest inflates it, so it errs high).
 # The step-time bound of the generated header is ``rest + cap × per_iteration``.
 # Measured on the CPU named, normal scheduling, on a loaded 2-core machine (load average
-# about 6): a quiet machine gives smaller values. Time that other processes hold the
+# about 4): a quiet machine gives smaller values. Time that other processes hold the
 # core is not part of it.
 STEP_TIME_MODEL: dict[str, dict[str, float | str]] = {
-    "daqp": {"rest_us": 606.0, "per_iteration_us": 3.52, "cpu": "Intel(R) Xeon(R) Processor"},
-    "osqp": {"rest_us": 987.1, "per_iteration_us": 29.88, "cpu": "Intel(R) Xeon(R) Processor"},
+    "daqp": {"rest_us": 369.5, "per_iteration_us": 2.29, "cpu": "Intel(R) Xeon(R) Processor"},
+    "osqp": {"rest_us": 781.3, "per_iteration_us": 19.08, "cpu": "Intel(R) Xeon(R) Processor"},
 }
 
 
