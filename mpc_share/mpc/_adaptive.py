@@ -69,6 +69,8 @@ from mpc_share.mpc._handback import BendHandback
 from mpc_share.mpc._prediction import PREDICTION_VIEWS, TAYLOR_ORDER, expm_taylor, taylor_squarings
 from mpc_share.mpc._risk import LaneRiskSchedule
 from mpc_share.mpc._settings import MPCSettings
+from mpc_share.mpc._step_matrices import condensed_matrices
+from mpc_share.mpc._step_vectors import condensed_vectors
 from mpc_share.params import DriverParams, VehicleParams
 from mpc_share.road._track import Track
 from mpc_share.sim._metrics import lane_half_margin
@@ -116,9 +118,12 @@ def _scheduled_dvr(vehicle: VehicleParams, v: ca.SX, e: ca.SX, p_d: ca.SX):
 
 
 def build_adaptive_formulation(vehicle: VehicleParams, driver: DriverParams,
-                               settings: MPCSettings | None = None) -> QPFormulation:
+                               settings: MPCSettings | None = None,
+                               loops: bool = True) -> QPFormulation:
     """The QP of the ``adaptive`` mode (module doc); ``driver`` sets the squarings of the
-    discretisation (the prior), any driver can then be passed to ``mpc_model``."""
+    discretisation (the prior), any driver can then be passed to ``mpc_model``.
+    ``loops`` as in :func:`~mpc_share.mpc._formulation.build_formulation` (the QP's
+    Functions; ``mpc_model`` stays SX, it runs in Python only)."""
     st = settings or MPCSettings()
     N = st.horizon
     v, e, share_in = ca.SX.sym("v"), ca.SX.sym("engagement"), ca.SX.sym("share")
@@ -155,6 +160,9 @@ def build_adaptive_formulation(vehicle: VehicleParams, driver: DriverParams,
     P, q, Amat, lower, upper = (_condensed if st.structure == "condensed" else _sparse)(
         pb, st, params)
     qp_matrices, qp_vectors, pattern = qp_functions(P, q, Amat, lower, upper, params, model)
+    if st.structure == "condensed" and loops:  # the same numbers (the SX form: the patterns)
+        qp_matrices = condensed_matrices(pb, st, model, pattern)
+        qp_vectors = condensed_vectors(pb, st, model)
     return QPFormulation(mode=ADAPTIVE, structure=st.structure, settings=st, vehicle=vehicle,
                          driver=driver, nx=nx, n=int(P.shape[0]), m=int(Amat.shape[0]),
                          P_pattern=pattern[0], A_pattern=pattern[1], model=model_fn,

@@ -3,7 +3,9 @@
 What the problem is (:func:`_problem`), how it is transcribed into a QP (``condensed``
 or ``sparse``) and which solver runs it (DAQP or OSQP, :mod:`~mpc_share.mpc._solvers`)
 are separate. Every number the solver needs comes from three CasADi Functions of numbers
-only (vehicle, driver and settings baked in), so Python and generated C compute the same:
+only (vehicle, driver and settings baked in), so Python and generated C compute the same
+(for the condensed QP as MX loops over the horizon, :mod:`~mpc_share.mpc._step_vectors`
+and :mod:`~mpc_share.mpc._step_matrices`; the SX forms here are their reference):
 
 ``mpc_model(v) -> model``
     Exact zero-order-hold discretisation of the prediction model(s) at speed ``v`` (m/s)
@@ -90,6 +92,8 @@ from mpc_share.mpc._prediction import (
     prediction_models,
 )
 from mpc_share.mpc._settings import STRUCTURES, MPCSettings
+from mpc_share.mpc._step_matrices import condensed_matrices
+from mpc_share.mpc._step_vectors import OSQP_INFTY, _bounds, condensed_vectors
 from mpc_share.params import DriverParams, VehicleParams
 
 __all__ = [
@@ -104,7 +108,6 @@ __all__ = [
 ]
 
 MODES = MPC_MODES
-OSQP_INFTY = 1e30  # OSQP's infinity: bounds at or beyond it are treated as absent
 # Which prediction model each mode steers with.
 _MODE_MODEL = {PARTNER: "dvr", DISTURBANCE: "vehicle"}
 
@@ -125,6 +128,13 @@ class _Problem:
     c_lin: list[ca.SX]    # linear cost on o_k, k = 1…N (zero in partner mode)
     row_y: int            # index of y_cg in o
     row_gamma: int        # index of gamma_a in o
+    # How the per-step data enter, for the loop form of the vectors (_step_vectors):
+    x_index: tuple[int, ...] = ()   # entries of the DVR state x0 that form x in z0
+    B_exo: ca.SX | None = None      # nx × n_e, Ē without its zero gamma_a row
+    exo_names: tuple[str, ...] = ()  # what e_k stacks (rho, theta_far or gamma_d)
+    solo: tuple[ca.SX, ca.SX, tuple[str, ...]] | None = None  # (Ad, B_exo, names) of the
+    #                                 driver-alone DVR forecast, forecast = "model" only
+    c_gamma: float = 0.0            # c_k = c_gamma·gamma_d,k+1 on the gamma_a output
 
 
 def _problem(mode: str, vehicle: VehicleParams, driver: DriverParams, st: MPCSettings,
@@ -133,6 +143,7 @@ def _problem(mode: str, vehicle: VehicleParams, driver: DriverParams, st: MPCSet
     N = st.horizon
     x0, gamma_prev, rho, theta_far = (params[k] for k in ("x0", "gamma_a_prev", "rho",
                                                           "theta_far"))
+    solo_model = None
     view = PREDICTION_VIEWS[_MODE_MODEL[mode]]
     Ad, Bd = model_sym[_MODE_MODEL[mode]]
     b_gamma, B_exo, exo_names = _input_columns(view, Bd)
@@ -151,6 +162,7 @@ def _problem(mode: str, vehicle: VehicleParams, driver: DriverParams, st: MPCSet
         solo = PREDICTION_VIEWS["dvr"]
         Ad_s, Bd_s = model_sym["dvr"]
         _, B_solo, solo_exo = _input_columns(solo, Bd_s)
+        solo_model = (Ad_s, B_solo, solo_exo)
         x_solo, gamma_d_pred = x0, [measured["gamma_d"]]
         for k in range(N):
             e_solo = ca.vertcat(*(previewed[k][n] for n in solo_exo))
@@ -192,26 +204,10 @@ def _problem(mode: str, vehicle: VehicleParams, driver: DriverParams, st: MPCSet
                  for k in range(1, N + 1)]
     return _Problem(N=N, nz=nz, A_bar=A_bar, B_bar=B_bar, z0=z0, exo=exo, C_out=C_out,
                     W=ca.DM(W), W_T=ca.DM(W_T), c_lin=c_lin, row_y=o["y_cg"],
-                    row_gamma=o["gamma_a"])
-
-
-def _bounds(st: MPCSettings, y_max: ca.SX, N: int, lane_offset: ca.SX, torque_offset: ca.SX,
-            rate_offset: ca.SX, rate_open: ca.DM | None = None):
-    """Lower and upper bounds of the rows lane_upper, lane_lower, slack, torque, rate.
-
-    The offsets are the parts of ``y_cg`` (N), ``gamma_a`` and ``du`` (one per torque
-    row, one per rate row) that do not depend on the decision vector (free response,
-    previous torque). ``rate_open`` (one per rate row, default all 1) is 1 where the
-    torque may move and 0 where a rate row holds it (inside a move-blocking block).
-    """
-    inf, ones = OSQP_INFTY, ca.DM.ones(N)
-    n_t, n_r = torque_offset.shape[0], rate_offset.shape[0]
-    rate = st.rate_step * (ca.DM.ones(n_r) if rate_open is None else rate_open)
-    lower = ca.vertcat(-inf * ones, -y_max * ones - lane_offset, ca.DM.zeros(N),
-                       -st.gamma_a_max * ca.DM.ones(n_t) - torque_offset, -rate - rate_offset)
-    upper = ca.vertcat(y_max * ones - lane_offset, inf * ones, inf * ones,
-                       st.gamma_a_max * ca.DM.ones(n_t) - torque_offset, rate - rate_offset)
-    return lower, upper
+                    row_gamma=o["gamma_a"],
+                    x_index=tuple(DVR_STATES.slot(name) for name in view.states),
+                    B_exo=B_exo, exo_names=exo_names, solo=solo_model,
+                    c_gamma=0.0 if mode == PARTNER else -st.w_share * st.alpha2)
 
 
 def _condensed(pb: _Problem, st: MPCSettings, params: dict[str, ca.SX]):
@@ -446,13 +442,19 @@ def qp_functions(P: ca.SX, q: ca.SX, A: ca.SX, lower: ca.SX, upper: ca.SX,
 
 def build_formulation(mode: str, vehicle: VehicleParams, driver: DriverParams,
                       settings: MPCSettings | None = None,
-                      structure: str | None = None) -> QPFormulation:
+                      structure: str | None = None, loops: bool = True) -> QPFormulation:
     """Build the QP of ``mode`` symbolically, once.
 
     ``structure`` overrides ``settings.structure`` (``condensed`` or ``sparse``).
 
-    Returns a :class:`QPFormulation` whose Functions are plain CasADi SX Functions of
-    numbers only (parameters baked in), ready for ``casadi.CodeGenerator``.
+    Returns a :class:`QPFormulation` whose Functions are plain CasADi Functions of
+    numbers only (parameters baked in), ready for ``casadi.CodeGenerator``. With
+    ``loops`` (default) ``mpc_model`` and, for the condensed QP, ``mpc_qp_matrices`` and
+    ``mpc_qp_vectors`` are MX Functions of short loops over the horizon
+    (:mod:`~mpc_share.mpc._step_vectors`, :mod:`~mpc_share.mpc._step_matrices`): a few
+    tens of kilobytes of C instead of a megabyte of straight-line code. ``loops=False``
+    gives the SX forms every scalar operation of which is one node (the reference the
+    loops are tested against; equal to rounding).
     """
     if mode not in MODES:
         raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
@@ -464,8 +466,9 @@ def build_formulation(mode: str, vehicle: VehicleParams, driver: DriverParams,
     models = prediction_models(vehicle, driver)
     v_grid = np.linspace(st.v_min, st.v_max, 12)
 
-    # Discretisation: model vector = nonzeros of (Ad, Bd) of each model used.
-    v = ca.SX.sym("v")
+    # Discretisation: model vector = nonzeros of (Ad, Bd) of each model used. MX, so
+    # that the Taylor series is a dozen matrix-product loops in C, not unrolled.
+    v = (ca.MX if loops else ca.SX).sym("v")
     values, symbols, model_sym, squarings = [], [], {}, []
     for name in dict.fromkeys((_MODE_MODEL[mode], "dvr")):
         Ad, Bd, s = _zoh(models[name], v, st.dt, v_grid)
@@ -473,7 +476,7 @@ def build_formulation(mode: str, vehicle: VehicleParams, driver: DriverParams,
         Ad_sym = ca.SX.sym(f"Ad_{name}", Ad.sparsity())
         Bd_sym = ca.SX.sym(f"Bd_{name}", Bd.sparsity())
         model_sym[name] = (Ad_sym, Bd_sym)
-        values += [*Ad.nonzeros(), *Bd.nonzeros()]
+        values += [Ad.nz[:], Bd.nz[:]]
         symbols += [*Ad_sym.nonzeros(), *Bd_sym.nonzeros()]
     model_fn = ca.Function("mpc_model", [v], [ca.vertcat(*values)], ["v"], ["model"])
     model = ca.vertcat(*symbols)
@@ -484,6 +487,9 @@ def build_formulation(mode: str, vehicle: VehicleParams, driver: DriverParams,
     pb = _problem(mode, vehicle, driver, st, params, model_sym)
     P, q, A, lower, upper = (_condensed if structure == "condensed" else _sparse)(pb, st, params)
     qp_matrices, qp_vectors, pattern = qp_functions(P, q, A, lower, upper, params, model)
+    if structure == "condensed" and loops:  # the same numbers (the SX form: the patterns)
+        qp_matrices = condensed_matrices(pb, st, model, pattern)
+        qp_vectors = condensed_vectors(pb, st, model)
     return QPFormulation(mode=mode, structure=structure, settings=st, vehicle=vehicle,
                          driver=driver, nx=pb.nz - 1, n=int(P.shape[0]), m=int(A.shape[0]),
                          P_pattern=pattern[0], A_pattern=pattern[1], model=model_fn,
