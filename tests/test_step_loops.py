@@ -65,12 +65,12 @@ def test_loops_equal_the_sx_form(mode, options):
 
 
 def test_adaptive_loops_equal_the_sx_form():
-    """The sharing factor in the model vector scales the weights the loops read."""
+    """The engagement and the sharing factor in the model vector reach the loops."""
     loops = build_adaptive_formulation(VEHICLE, S1)
     ref = build_adaptive_formulation(VEHICLE, S1, loops=False)
     rng = np.random.default_rng(5)
-    for engagement in (1.0, 0.3, 0.0):
-        model = np.array(ref.model(20.0, engagement, S4.to_vector())).ravel()
+    for engagement, share in ((1.0, 1.0), (0.3, 0.3), (0.0, 0.0), (1.0, 0.5)):
+        model = np.array(ref.model(20.0, engagement, share, S4.to_vector())).ravel()
         for got, want in zip(loops.qp_matrices(model), ref.qp_matrices(model), strict=True):
             _assert_close(np.array(got).ravel(), np.array(want).ravel())
         step = _random_step(rng, loops.horizon)
