@@ -35,9 +35,12 @@ def test_short_help_everywhere_without_bool_metavars(capsys, command):
         assert "--quiet" in out and "-q" in out and "--verbose" in out
 
 
-def test_completion_is_installable(capsys):
+def test_completion_is_installable(capsys, monkeypatch):
     code, out, _ = run(capsys, "-h")
     assert "--install-completion" in out
+    # The shell is named rather than detected: a run without a parent shell (a detached
+    # job) would otherwise find none.
+    monkeypatch.setenv("_TYPER_COMPLETE_TEST_DISABLE_SHELL_DETECTION", "1")
     code, out, _ = run(capsys, "--show-completion", "bash")
     assert code == 0 and "_MPC_SHARE_COMPLETE" in out
 
