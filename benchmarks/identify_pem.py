@@ -9,9 +9,17 @@ error treats as output noise. Per method and parameter it reports the bias (mean
 relative, tau_p in ms), the RMS error, the 95 % CI coverage (the truth inside the
 reported interval; for tau_p the delay the data carry) and the median identify time.
 
+Every run draws its own noise (seed ``7000 + 100·driver index + seed``): with one seed for
+all six drivers (``--shared-noise``, the design of earlier versions) the six drivers of a
+seed get the same motor-noise sequence and their errors move together, so 60 runs
+measure the bias and coverage only as precisely as 10 would. The coverage is reported
+with its standard error over runs (the estimates of one run are correlated).
+
     python benchmarks/identify_pem.py                    # 10 seeds per driver
     python benchmarks/identify_pem.py --seeds 2          # quicker look
     python benchmarks/identify_pem.py --seeds 4 --motor-noise 0.5
+    python benchmarks/identify_pem.py --shared-noise     # one noise draw per seed
+    python benchmarks/identify_pem.py --first-seed 10    # seeds 10..19: other draws
 
 Writes ``results/identify_pem.json`` (every run) and ``results/identify_pem.md``; other
 than default options add ``_partial`` to the names.
@@ -52,13 +60,18 @@ def truth_in_ci(name: str, truth: DriverParams) -> float:
     return max(value, SIM_DELAY_FLOOR) + SIM_HOLD_DELAY if name == "tau_p" else value
 
 
-def run(driver: str, seed: int, motor_noise: float) -> list[dict]:
+def noise_seed(driver: str, seed: int, shared: bool = False) -> int:
+    """Random seed of one run's noise: its own per driver unless ``shared``."""
+    return 7000 + seed + (0 if shared else 100 * DRIVERS.index(driver))
+
+
+def run(driver: str, seed: int, motor_noise: float, shared: bool = False) -> list[dict]:
     """One drive, identified by each method."""
     track, vehicle = load_track("meander"), load_vehicle()
     truth = load_driver(f"paper:{driver}")
     log = simulate(track, vehicle, truth, speed_profile, s_start=0.0,
                    s_end=track.marker("P3") + 10.0, motor_noise=motor_noise,
-                   measurement_noise=SENSOR_NOISE, seed=7000 + seed).log
+                   measurement_noise=SENSOR_NOISE, seed=noise_seed(driver, seed, shared)).log
     ranges = {"ident_range": resolve_range("P1:P2", log, track),
               "valid_range": resolve_range("P2:P3", log, track)}
     records = []
@@ -74,6 +87,7 @@ def run(driver: str, seed: int, motor_noise: float) -> list[dict]:
                 "covered": None if ci is None else bool(
                     ci[0] <= truth_in_ci(name, truth) <= ci[1])}
         records.append({"driver": driver, "seed": seed, "method": method,
+                        "noise_seed": noise_seed(driver, seed, shared),
                         "wall_s": result.solver["wall_s"], "success": result.solver["success"],
                         "noise": result.solver.get("noise"), "params": params})
     return records
@@ -97,9 +111,33 @@ def summarise(runs: list[dict]) -> dict:
                  if r["params"][n]["covered"] is not None]
         out[method] = {"runs": len(chosen), "params": per,
                        "coverage": float(np.mean(every)) if every else None,
+                       "coverage_se": coverage_se(chosen),
                        "median_wall_s": float(np.median([r["wall_s"] for r in chosen])),
                        "failed": sum(not r["success"] for r in chosen)}
     return out
+
+
+def coverage_se(runs: list[dict]) -> float | None:
+    """Standard error of the overall coverage, the noise draws as independent clusters.
+
+    The covered/not covered flags of one noise draw are correlated (it moves every
+    estimate of its runs), so the binomial error of the pooled flags would be too small;
+    this is the error of a ratio estimator over the draws, ``sqrt(k/(k−1)·Σ_d (c_d −
+    p·n_d)²) / Σ_d n_d`` with ``c_d`` the covered and ``n_d`` the intervals of draw ``d``.
+    """
+    counts: dict[int, list[int]] = {}
+    for r in runs:
+        cell = counts.setdefault(r.get("noise_seed", id(r)), [0, 0])
+        flags = [p["covered"] for p in r["params"].values() if p["covered"] is not None]
+        cell[0] += sum(bool(f) for f in flags)
+        cell[1] += len(flags)
+    table = np.array(list(counts.values()), dtype=float).reshape(-1, 2)
+    k, total = table.shape[0], table[:, 1].sum()
+    if k < 2 or total == 0:
+        return None
+    share = table[:, 0].sum() / total
+    return float(np.sqrt(k / (k - 1) * np.sum((table[:, 0] - share * table[:, 1]) ** 2))
+                 / total)
 
 
 def _cell(name: str, value: float) -> str:
@@ -115,10 +153,13 @@ def markdown(report: dict) -> str:
         "paper:S1..S5 and paper:default, identification P1→P2, 40–90 km/h, motor noise "
         f"{setup['motor_noise']} N·m (closed loop: the car, and so the logged visual angles, "
         f"respond to it), white sensor noise {100 * SENSOR_NOISE:g} % of each signal's RMS; "
-        "default options but `method`.",
+        "default options but `method`; "
+        + ("one noise draw per seed, shared by the six drivers." if setup.get("shared_noise")
+           else "every run its own noise draw."),
         "",
         "Bias: mean error over the runs (relative; tau_p absolute). RMS: root-mean-square "
-        "error. Coverage: share of the runs whose reported 95 % interval contains the truth.",
+        "error. Coverage: share of the runs whose reported 95 % interval contains the truth "
+        "(overall: ± its standard error over runs).",
         "",
         "| parameter | OE bias | OE RMS | OE coverage | PEM bias | PEM RMS | PEM coverage |",
         "|---|---|---|---|---|---|---|",
@@ -131,8 +172,10 @@ def markdown(report: dict) -> str:
             coverage = "–" if p["coverage"] is None else f"{p['coverage']:.2f}"
             cells += [_cell(name, p["bias"]), _cell(name, p["rms"]).lstrip("+"), coverage]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
-    lines.append("| **all** | | | **{:.2f}** | | | **{:.2f}** |".format(
-        summary["oe"]["coverage"], summary["pem"]["coverage"]))
+    overall = [f"**{summary[m]['coverage']:.2f}**"
+               + ("" if summary[m].get("coverage_se") is None
+                  else f" ± {summary[m]['coverage_se']:.2f}") for m in METHODS]
+    lines.append(f"| **all** | | | {overall[0]} | | | {overall[1]} |")
     lines += ["", "| method | runs | not converged | median identify time |", "|---|---|---|---|"]
     for method in METHODS:
         s = summary[method]
@@ -146,14 +189,20 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--seeds", type=int, default=10, help="seeds per driver (default 10)")
     parser.add_argument("--motor-noise", type=float, default=1.0,
                         help="motor noise, N·m (default 1)")
+    parser.add_argument("--first-seed", type=int, default=0,
+                        help="first seed (default 0): seeds first..first+seeds-1")
+    parser.add_argument("--shared-noise", action="store_true",
+                        help="one noise draw per seed for all six drivers (earlier design)")
     args = parser.parse_args(argv)
     if args.seeds < 1:
         parser.error("--seeds must be at least 1")
+    if not 0 <= args.first_seed < 100:
+        parser.error("--first-seed must be in 0..99 (the drivers' seeds are 100 apart)")
     wall0 = time.perf_counter()
     runs = []
-    for seed in range(args.seeds):
+    for seed in range(args.first_seed, args.first_seed + args.seeds):
         for driver in DRIVERS:
-            records = run(driver, seed, args.motor_noise)
+            records = run(driver, seed, args.motor_noise, args.shared_noise)
             runs += records
             print(f"seed {seed} {driver}: " + "; ".join(
                 f"{r['method']} " + " ".join(
@@ -161,13 +210,18 @@ def main(argv: list[str] | None = None) -> dict:
                 for r in records), flush=True)
     command = "python benchmarks/identify_pem.py" + (
         f" --seeds {args.seeds}" if args.seeds != 10 else "") + (
-        f" --motor-noise {args.motor_noise:g}" if args.motor_noise != 1.0 else "")
-    report = {"setup": {"seeds": args.seeds, "motor_noise": args.motor_noise,
+        f" --first-seed {args.first_seed}" if args.first_seed else "") + (
+        f" --motor-noise {args.motor_noise:g}" if args.motor_noise != 1.0 else "") + (
+        " --shared-noise" if args.shared_noise else "")
+    report = {"setup": {"seeds": args.seeds, "first_seed": args.first_seed,
+                        "motor_noise": args.motor_noise,
+                        "shared_noise": args.shared_noise,
                         "command": command, "drivers": DRIVERS},
               "summary": summarise(runs), "runs": runs,
               "wall_s": time.perf_counter() - wall0}
-    partial = args.seeds != 10 or args.motor_noise != 1.0
-    stem = "identify_pem" + ("_partial" if partial else "")
+    partial = args.seeds != 10 or args.motor_noise != 1.0 or args.first_seed != 0
+    stem = "identify_pem" + ("_shared_noise" if args.shared_noise else "") + (
+        "_partial" if partial else "")
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / f"{stem}.json").write_text(json.dumps(report, indent=1))
     (RESULTS / f"{stem}.md").write_text(markdown(report))
