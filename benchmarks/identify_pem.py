@@ -21,8 +21,9 @@ with its standard error over runs (the estimates of one run are correlated).
     python benchmarks/identify_pem.py --shared-noise     # one noise draw per seed
     python benchmarks/identify_pem.py --first-seed 10    # seeds 10..19: other draws
 
-Writes ``results/identify_pem.json`` (every run) and ``results/identify_pem.md``; other
-than default options add ``_partial`` to the names.
+Writes ``results/identify_pem.json`` (every run) and ``results/identify_pem.md``;
+``--shared-noise`` and ``--first-seed`` add ``_shared_noise`` and ``_first_seed_N`` to the
+names, other seed counts or motor noise ``_partial``.
 """
 
 from __future__ import annotations
@@ -219,8 +220,9 @@ def main(argv: list[str] | None = None) -> dict:
                         "command": command, "drivers": DRIVERS},
               "summary": summarise(runs), "runs": runs,
               "wall_s": time.perf_counter() - wall0}
-    partial = args.seeds != 10 or args.motor_noise != 1.0 or args.first_seed != 0
+    partial = args.seeds != 10 or args.motor_noise != 1.0
     stem = "identify_pem" + ("_shared_noise" if args.shared_noise else "") + (
+        f"_first_seed_{args.first_seed}" if args.first_seed else "") + (
         "_partial" if partial else "")
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / f"{stem}.json").write_text(json.dumps(report, indent=1))
