@@ -15,11 +15,17 @@ seed get the same motor-noise sequence and their errors move together, so 60 run
 measure the bias and coverage only as precisely as 10 would. The coverage is reported
 with its standard error over runs (the estimates of one run are correlated).
 
+``--open-loop`` asks whether the closed loop is what moves the estimates: each log is the
+noise-free closed-loop drive with the response of the true model to the same motor-noise
+sequence added afterwards (the car does not respond to it, so the visual angles are
+uncorrelated with the output noise), then the sensor noise.
+
     python benchmarks/identify_pem.py                    # 10 seeds per driver
     python benchmarks/identify_pem.py --seeds 2          # quicker look
     python benchmarks/identify_pem.py --seeds 4 --motor-noise 0.5
     python benchmarks/identify_pem.py --shared-noise     # one noise draw per seed
     python benchmarks/identify_pem.py --first-seed 10    # seeds 10..19: other draws
+    python benchmarks/identify_pem.py --open-loop        # the motor noise added open loop
 
 Writes ``results/identify_pem.json`` (every run) and ``results/identify_pem.md``;
 ``--shared-noise`` and ``--first-seed`` add ``_shared_noise`` and ``_first_seed_N`` to the
@@ -36,9 +42,11 @@ from pathlib import Path
 import numpy as np
 
 from mpc_share.identification import identify, resolve_range
+from mpc_share.identification._model import build_ident_model
 from mpc_share.params import DriverParams, load_driver, load_vehicle
 from mpc_share.road import load_track
 from mpc_share.sim import simulate
+from mpc_share.sim._simulate import NOISY_COLUMNS
 
 RESULTS = Path(__file__).parent / "results"
 NAMES = tuple(DriverParams.names())
@@ -66,13 +74,56 @@ def noise_seed(driver: str, seed: int, shared: bool = False) -> int:
     return 7000 + seed + (0 if shared else 100 * DRIVERS.index(driver))
 
 
-def run(driver: str, seed: int, motor_noise: float, shared: bool = False) -> list[dict]:
+def open_loop_log(track, vehicle, truth: DriverParams, motor_noise: float,
+                  seed: int) -> dict[str, np.ndarray]:
+    """The noise-free closed-loop drive, then the motor noise's response added open loop.
+
+    The motor-noise sequence is the one the simulator draws first for ``seed`` (N·m, one
+    value per 10 ms sample, entering ``T_N·gamma_d' = … + noise``); its response is
+    propagated through the identification model linearised along the true driver
+    (``w_{k+1} = A_k·w_k``, the sample's noise added to ``gamma_d`` as ``dt/T_N·e_k``: to
+    first order in ``dt``) and added to the logged ``gamma_d`` and ``delta_sw``; then white
+    sensor noise of :data:`SENSOR_NOISE` on the simulator's noisy columns.
+    """
+    log = simulate(track, vehicle, truth, speed_profile, s_start=0.0,
+                   s_end=track.marker("P3") + 10.0).log
+    model = build_ident_model("both")
+    dt = float(log["t"][1] - log["t"][0])
+    inputs = np.vstack([log[c] for c in model.inputs])
+    states = model.states
+    z0 = np.zeros(model.nx)
+    z0[states.index("gamma_d")], z0[states.index("delta")] = log["gamma_d"][0], log["delta_sw"][0]
+    driver, vehicle_vec = truth.to_vector(), vehicle.to_vector()
+    a = model.linearise(model.simulate(z0, inputs, driver, vehicle_vec, dt), inputs, driver,
+                        vehicle_vec, dt)[0]
+    rng = np.random.default_rng(seed)
+    kick = dt / truth.T_N * rng.normal(0.0, motor_noise, inputs.shape[1])
+    w = np.zeros((model.nx, inputs.shape[1]))
+    for k in range(inputs.shape[1] - 1):
+        w[:, k + 1] = a[k] @ w[:, k]
+        w[states.index("gamma_d"), k + 1] += kick[k]
+    out = {**log, "gamma_d": log["gamma_d"] + w[states.index("gamma_d")],
+           "delta_sw": log["delta_sw"] + w[states.index("delta")]}
+    sensor = np.random.default_rng([seed, 1])
+    for column in NOISY_COLUMNS:
+        rms = float(np.sqrt(np.mean(out[column] ** 2)))
+        out[column] = out[column] + sensor.normal(0.0, SENSOR_NOISE * rms, out[column].shape)
+    return out
+
+
+def run(driver: str, seed: int, motor_noise: float, shared: bool = False,
+        open_loop: bool = False) -> list[dict]:
     """One drive, identified by each method."""
     track, vehicle = load_track("meander"), load_vehicle()
     truth = load_driver(f"paper:{driver}")
-    log = simulate(track, vehicle, truth, speed_profile, s_start=0.0,
-                   s_end=track.marker("P3") + 10.0, motor_noise=motor_noise,
-                   measurement_noise=SENSOR_NOISE, seed=noise_seed(driver, seed, shared)).log
+    if open_loop:
+        log = open_loop_log(track, vehicle, truth, motor_noise,
+                            noise_seed(driver, seed, shared))
+    else:
+        log = simulate(track, vehicle, truth, speed_profile, s_start=0.0,
+                       s_end=track.marker("P3") + 10.0, motor_noise=motor_noise,
+                       measurement_noise=SENSOR_NOISE,
+                       seed=noise_seed(driver, seed, shared)).log
     ranges = {"ident_range": resolve_range("P1:P2", log, track),
               "valid_range": resolve_range("P2:P3", log, track)}
     records = []
@@ -152,8 +203,11 @@ def markdown(report: dict) -> str:
         "",
         f"`{setup['command']}` — {setup['seeds']} seeds per driver on `meander`, drivers "
         "paper:S1..S5 and paper:default, identification P1→P2, 40–90 km/h, motor noise "
-        f"{setup['motor_noise']} N·m (closed loop: the car, and so the logged visual angles, "
-        f"respond to it), white sensor noise {100 * SENSOR_NOISE:g} % of each signal's RMS; "
+        f"{setup['motor_noise']} N·m "
+        + ("(added open loop: the response of the true model to it, the car not "
+           "responding)" if setup.get("open_loop") else "(closed loop: the car, and so the "
+           "logged visual angles, respond to it)")
+        + f", white sensor noise {100 * SENSOR_NOISE:g} % of each signal's RMS; "
         "default options but `method`; "
         + ("one noise draw per seed, shared by the six drivers." if setup.get("shared_noise")
            else "every run its own noise draw."),
@@ -192,6 +246,8 @@ def main(argv: list[str] | None = None) -> dict:
                         help="motor noise, N·m (default 1)")
     parser.add_argument("--first-seed", type=int, default=0,
                         help="first seed (default 0): seeds first..first+seeds-1")
+    parser.add_argument("--open-loop", action="store_true",
+                        help="the motor noise's response added to a noise-free drive")
     parser.add_argument("--shared-noise", action="store_true",
                         help="one noise draw per seed for all six drivers (earlier design)")
     args = parser.parse_args(argv)
@@ -203,7 +259,7 @@ def main(argv: list[str] | None = None) -> dict:
     runs = []
     for seed in range(args.first_seed, args.first_seed + args.seeds):
         for driver in DRIVERS:
-            records = run(driver, seed, args.motor_noise, args.shared_noise)
+            records = run(driver, seed, args.motor_noise, args.shared_noise, args.open_loop)
             runs += records
             print(f"seed {seed} {driver}: " + "; ".join(
                 f"{r['method']} " + " ".join(
@@ -213,15 +269,17 @@ def main(argv: list[str] | None = None) -> dict:
         f" --seeds {args.seeds}" if args.seeds != 10 else "") + (
         f" --first-seed {args.first_seed}" if args.first_seed else "") + (
         f" --motor-noise {args.motor_noise:g}" if args.motor_noise != 1.0 else "") + (
-        " --shared-noise" if args.shared_noise else "")
+        " --shared-noise" if args.shared_noise else "") + (
+        " --open-loop" if args.open_loop else "")
     report = {"setup": {"seeds": args.seeds, "first_seed": args.first_seed,
                         "motor_noise": args.motor_noise,
-                        "shared_noise": args.shared_noise,
+                        "shared_noise": args.shared_noise, "open_loop": args.open_loop,
                         "command": command, "drivers": DRIVERS},
               "summary": summarise(runs), "runs": runs,
               "wall_s": time.perf_counter() - wall0}
     partial = args.seeds != 10 or args.motor_noise != 1.0
-    stem = "identify_pem" + ("_shared_noise" if args.shared_noise else "") + (
+    stem = "identify_pem" + ("_open_loop" if args.open_loop else "") + (
+        "_shared_noise" if args.shared_noise else "") + (
         f"_first_seed_{args.first_seed}" if args.first_seed else "") + (
         "_partial" if partial else "")
     RESULTS.mkdir(exist_ok=True)
