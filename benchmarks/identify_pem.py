@@ -28,8 +28,9 @@ uncorrelated with the output noise), then the sensor noise.
     python benchmarks/identify_pem.py --open-loop        # the motor noise added open loop
 
 Writes ``results/identify_pem.json`` (every run) and ``results/identify_pem.md``;
-``--shared-noise`` and ``--first-seed`` add ``_shared_noise`` and ``_first_seed_N`` to the
-names, other seed counts or motor noise ``_partial``.
+``--open-loop``, ``--shared-noise`` and ``--first-seed N`` add ``_open_loop``,
+``_shared_noise`` and ``_first_seed_N`` to the names, other seed counts or motor noise
+``_partial``.
 """
 
 from __future__ import annotations
@@ -253,8 +254,9 @@ def main(argv: list[str] | None = None) -> dict:
     args = parser.parse_args(argv)
     if args.seeds < 1:
         parser.error("--seeds must be at least 1")
-    if not 0 <= args.first_seed < 100:
-        parser.error("--first-seed must be in 0..99 (the drivers' seeds are 100 apart)")
+    if args.first_seed < 0 or args.first_seed + args.seeds > 100:
+        parser.error("--first-seed and --seeds must keep the seeds within 0..99 (the "
+                     "drivers' noise seeds are 100 apart)")
     wall0 = time.perf_counter()
     runs = []
     for seed in range(args.first_seed, args.first_seed + args.seeds):
