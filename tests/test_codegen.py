@@ -237,6 +237,7 @@ def test_bench_json_times_all_three_on_one_run(capsys, tmp_path):
     code, out, err = _cli(capsys, "bench", "--steps", "60", "--peer-every", "20",
                           "--no-sweep", "--json", "--plot", str(plot))
     assert code == 0, err
+    assert "warning" not in err.lower(), err  # the peers' libraries print nothing of theirs
     report = json.loads(out)
     assert report["c_matches_python"]["passed"] and report["c_matches_python"][
         "max_abs_diff_Nm"] <= DOUBLE_TOLERANCE

@@ -14,7 +14,8 @@ from __future__ import annotations
 
 import time
 import warnings
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 
 import casadi as ca
 import numpy as np
@@ -26,6 +27,17 @@ __all__ = ["DOMPC_PEER_NAME", "DOMPC_IPOPT_OPTIONS", "dompc_peer"]
 DOMPC_PEER_NAME = "do-mpc"
 DOMPC_IPOPT_OPTIONS = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
                        "ipopt.tol": 1e-8, "ipopt.linear_solver": "mumps"}
+
+
+@contextmanager
+def _dompc_quiet() -> Iterator[None]:
+    """do-mpc's set-up applies numpy functions to CasADi values, which this CasADi notes
+    once as a FutureWarning about its legacy behaviour (the behaviour do-mpc expects):
+    not the user's to act on, so not printed."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=r"\s*casadi: a numpy function",
+                                category=FutureWarning)
+        yield
 
 
 def _build(f, has_l: np.ndarray, has_u: np.ndarray):
@@ -85,7 +97,8 @@ def dompc_peer(controller, qps: Sequence[tuple[int, tuple, tuple]], every: int,
     f = controller.formulation
     _, _, (_, l0, u0) = qps[0]
     has_l, has_u = l0 > -1e20, u0 < 1e20  # which sides are finite is fixed by the rows
-    mpc, current, tvp_fun = _build(f, has_l, has_u)
+    with _dompc_quiet():
+        mpc, current, tvp_fun = _build(f, has_l, has_u)
 
     def load(qp) -> None:
         _, (P_x, A_x), (q, lo, up) = qp
@@ -93,10 +106,12 @@ def dompc_peer(controller, qps: Sequence[tuple[int, tuple, tuple]], every: int,
 
     load(qps[0])
     mpc.set_tvp_fun(tvp_fun)
-    mpc.setup()
+    with _dompc_quiet():
+        mpc.setup()
+    mpc.set_initial_guess()  # zeros, do-mpc's default: said explicitly, it does not warn
     times, first, steps, statuses = [], [], [], []
     x_dummy = np.zeros((1, 1))
-    with Pinned(cores, realtime):
+    with Pinned(cores, realtime), _dompc_quiet():
         for qp in qps[::every]:
             load(qp)
             t0 = time.perf_counter()
