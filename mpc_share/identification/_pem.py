@@ -193,7 +193,9 @@ class _Filter:
         _, _, quad, logdet, gain, s = self.run(self.x0, self.p0, self.a, self.c, self.y,
                                                self.weight, qr)
         gains = np.array(gain).T.reshape(self.n, self.ny, self.nx).transpose(0, 2, 1)
-        return (float(np.sum(quad)), float(np.sum(logdet)), gains, np.array(s).T)
+        # As arrays first: numpy functions on CasADi matrices warn (legacy behaviour).
+        return (float(np.asarray(quad).sum()), float(np.asarray(logdet).sum()), gains,
+                np.array(s).T)
 
 
 def noise_model(filters: list[_Filter], residual_scale: np.ndarray) -> NoiseModel:

@@ -49,8 +49,8 @@ def lane_risk(distance: float, onset: float, full: float) -> float:
 
     Examples
     --------
-    >>> lane_risk(0.5, 0.3, 0.1), lane_risk(0.2, 0.3, 0.1), lane_risk(0.05, 0.3, 0.1)
-    (0.0, 0.5, 1.0)
+    >>> [round(lane_risk(d, 0.3, 0.1), 12) for d in (0.5, 0.2, 0.05)]
+    [0.0, 0.5, 1.0]
     """
     x = min(1.0, max(0.0, (onset - distance) / (onset - full)))
     return float(x * x * (3.0 - 2.0 * x))
