@@ -243,7 +243,9 @@ def _interrupt(args, cpu, tmp_path, timeout=300.0):
 
 def test_ctrl_c_during_export_exits_130_and_leaves_nothing(tmp_path):
     out = tmp_path / "solver"
-    code, err = _interrupt(["export", "--out", str(out), "--quiet"], 3.0, tmp_path)
+    # The export takes some 2.5 s of CPU with a warm cache, the imports about 0.6 s: the
+    # interruption lands in the recording of the reference run.
+    code, err = _interrupt(["export", "--out", str(out), "--quiet"], 1.3, tmp_path)
     assert code == 130, err
     assert err.strip().splitlines()[-1].startswith("error: interrupted")
     assert len([line for line in err.splitlines() if line.startswith("error")]) == 1
@@ -254,9 +256,9 @@ def test_ctrl_c_during_export_exits_130_and_leaves_nothing(tmp_path):
 
 def test_ctrl_c_during_simulate_exits_130_without_output(tmp_path):
     out = tmp_path / "run.csv"
-    # 30 km/h: a run of some 6 s of CPU, interrupted after 3 s, past the imports.
+    # 30 km/h: a run of some 3.5 s of CPU, interrupted after 1.5 s, past the imports.
     code, err = _interrupt(["simulate", "--assist", "mpc-partner", "--speed-kmh", "30",
-                            "--out", str(out), "--quiet"], 3.0, tmp_path)
+                            "--out", str(out), "--quiet"], 1.5, tmp_path)
     assert code == 130, err
     assert err.strip().startswith("error: interrupted") and err.count("\n") == 1, err
     assert not out.exists()
