@@ -169,7 +169,9 @@ def _run_demo(out: Path, seed: int, export: bool, steps: _Steps) -> dict[str, An
     summary["timing_python_qp_us"] = {"median": float(np.median(qp_us)),
                                       "p99": float(np.percentile(qp_us, 99))}
     timing_png = out / "mpc_timing.png"
-    save_figure(timing_histogram({"Python controller, OSQP solve": qp_us},
+    solver = MPCSettings().qp_solver.upper()
+    summary["timing_python_qp_us"]["solver"] = solver
+    save_figure(timing_histogram({f"Python controller, {solver} solve": qp_us},
                                  context="in the demo's partner run, unpinned, "
                                          "SCHED_OTHER"), timing_png)
     summary["figures"]["mpc_timing"] = str(timing_png)
@@ -282,8 +284,9 @@ def format_summary(summary: dict[str, Any]) -> str:
                      f"{met['rms_gamma_a']:>7.2f} {met['conflict_ratio']:>9.3f} "
                      f"{met['conflict_energy']:>8.2f}")
     tp = summary["timing_python_qp_us"]
-    lines.append(f"  Python controller QP solve: median {tp['median']:.0f} µs, "
-                 f"p99 {tp['p99']:.0f} µs")
+    # The solver's own timer: DAQP solves these warm-started QPs in about a microsecond.
+    lines.append(f"  Python controller QP solve ({tp.get('solver', 'QP')}'s own timer): "
+                 f"median {tp['median']:.2f} µs, p99 {tp['p99']:.2f} µs")
     ex = summary["export"]
     if ex.get("done"):
         lines.append(f"\nC solver exported to {ex['folder']}: check "
