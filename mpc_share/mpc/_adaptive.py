@@ -58,6 +58,7 @@ from mpc_share.dynamics._model import DVR_STATES
 from mpc_share.mpc._controller import SharedControlMPC, _Fast
 from mpc_share.mpc._engagement import EngagementDetector, EngagementSettings
 from mpc_share.mpc._estimator import MEASUREMENTS, DriverStateEstimator
+from mpc_share.mpc._follow import follow
 from mpc_share.mpc._formulation import (
     QPFormulation,
     _condensed,
@@ -282,9 +283,8 @@ class AdaptiveSharedControlMPC(SharedControlMPC):
             x0, v=float(meas[_IDX["v"]]), theta_near=float(meas[_IDX["theta_near"]]),
             theta_far=float(meas[_IDX["theta_far"]]), gamma_s=float(meas[_IDX["gamma_s"]]),
             gamma_a=self.gamma_a, h=h)
-        rate = SCHEDULE_RATE_DOWN if engagement < self.scheduled else SCHEDULE_RATE_UP
-        step = min(max(engagement - self.scheduled, -rate * h), rate * h)
-        self.scheduled = min(1.0, max(0.0, self.scheduled + step))
+        self.scheduled = follow(self.scheduled, engagement, SCHEDULE_RATE_UP,
+                                SCHEDULE_RATE_DOWN, h)
         risk = self.risk.update(x0, float(meas[_IDX["v"]]), h)
         self.share = self.handback.update(self.detector.flag, self._rho_preview,
                                           self.scheduled * (1.0 - risk), h)

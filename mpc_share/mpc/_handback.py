@@ -36,6 +36,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from mpc_share.mpc._follow import follow
+
 __all__ = ["BendHandback"]
 
 
@@ -97,8 +99,7 @@ class BendHandback:
         if not self.holding:
             self.direction = 0.0
         target = self.share_max if self.holding else 1.0
-        step = min(max(target - self.ceiling, -self.rate_down * h), self.rate_up * h)
-        self.ceiling = min(1.0, max(0.0, self.ceiling + step))
+        self.ceiling = follow(self.ceiling, target, self.rate_up, self.rate_down, h)
         return min(share, self.ceiling)
 
     def extras(self) -> dict[str, float]:

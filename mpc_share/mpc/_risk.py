@@ -30,6 +30,7 @@ from __future__ import annotations
 import numpy as np
 
 from mpc_share.dynamics._model import DVR_STATES
+from mpc_share.mpc._follow import follow
 
 __all__ = ["lane_risk", "predicted_offset", "LaneRiskSchedule"]
 
@@ -116,8 +117,7 @@ class LaneRiskSchedule:
         if not self.enabled:
             return self.scheduled
         self.level = lane_risk(self.distance, self.onset, self.full)
-        step = min(max(self.level - self.scheduled, -self.rate_down * h), self.rate_up * h)
-        self.scheduled = min(1.0, max(0.0, self.scheduled + step))
+        self.scheduled = follow(self.scheduled, self.level, self.rate_up, self.rate_down, h)
         return self.scheduled
 
     def extras(self) -> dict[str, float]:
