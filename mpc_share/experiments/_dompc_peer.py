@@ -31,9 +31,9 @@ DOMPC_IPOPT_OPTIONS = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": 
 
 @contextmanager
 def _dompc_quiet() -> Iterator[None]:
-    """do-mpc's set-up applies numpy functions to CasADi values, which this CasADi notes
-    once as a FutureWarning about its legacy behaviour (the behaviour do-mpc expects):
-    not the user's to act on, so not printed."""
+    """do-mpc applies numpy functions to CasADi values (in its set-up), which this CasADi
+    notes once as a FutureWarning about its legacy behaviour (the behaviour do-mpc
+    expects): not the user's to act on, so not printed."""
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message=r"\s*casadi: a numpy function",
                                 category=FutureWarning)
@@ -97,29 +97,28 @@ def dompc_peer(controller, qps: Sequence[tuple[int, tuple, tuple]], every: int,
     f = controller.formulation
     _, _, (_, l0, u0) = qps[0]
     has_l, has_u = l0 > -1e20, u0 < 1e20  # which sides are finite is fixed by the rows
+    times, first, steps, statuses = [], [], [], []
+    x_dummy = np.zeros((1, 1))
     with _dompc_quiet():
         mpc, current, tvp_fun = _build(f, has_l, has_u)
 
-    def load(qp) -> None:
-        _, (P_x, A_x), (q, lo, up) = qp
-        current.update(P_x=P_x, A_x=A_x, q=q, l=lo[has_l], u=up[has_u])
+        def load(qp) -> None:
+            _, (P_x, A_x), (q, lo, up) = qp
+            current.update(P_x=P_x, A_x=A_x, q=q, l=lo[has_l], u=up[has_u])
 
-    load(qps[0])
-    mpc.set_tvp_fun(tvp_fun)
-    with _dompc_quiet():
+        load(qps[0])
+        mpc.set_tvp_fun(tvp_fun)
         mpc.setup()
-    mpc.set_initial_guess()  # zeros, do-mpc's default: said explicitly, it does not warn
-    times, first, steps, statuses = [], [], [], []
-    x_dummy = np.zeros((1, 1))
-    with Pinned(cores, realtime), _dompc_quiet():
-        for qp in qps[::every]:
-            load(qp)
-            t0 = time.perf_counter()
-            w = np.ravel(mpc.make_step(x_dummy))
-            times.append(1e6 * (time.perf_counter() - t0))
-            first.append(float(f.torque_plan(w)[0]))
-            steps.append(qp[0])
-            statuses.append(mpc.solver_stats["return_status"])
-            time.sleep(PAUSE_US * 1e-6)
+        mpc.set_initial_guess()  # zeros, do-mpc's default: said explicitly, it does not warn
+        with Pinned(cores, realtime):
+            for qp in qps[::every]:
+                load(qp)
+                t0 = time.perf_counter()
+                w = np.ravel(mpc.make_step(x_dummy))
+                times.append(1e6 * (time.perf_counter() - t0))
+                first.append(float(f.torque_plan(w)[0]))
+                steps.append(qp[0])
+                statuses.append(mpc.solver_stats["return_status"])
+                time.sleep(PAUSE_US * 1e-6)
     return {"step_us": np.array(times[1:]), "first_step_us": float(times[0]),
             "gamma_plan0": np.array(first), "steps": np.array(steps), "statuses": statuses}
