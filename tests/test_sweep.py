@@ -222,7 +222,7 @@ def test_assisted_runs_of_one_driver_are_one_task_heaviest_first(tmp_path):
 
 
 def test_controllers_of_one_model_share_their_qp():
-    from mpc_share.mpc import SharedControlMPC
+    from mpc_share.mpc import SharedControlMPC, build_assist
     from mpc_share.params import load_driver, load_vehicle
     from mpc_share.road import load_track
 
@@ -231,6 +231,9 @@ def test_controllers_of_one_model_share_their_qp():
                                 driver=load_driver(d)) for d in ("paper:S1", "paper:S1",
                                                                  "paper:S2"))
     assert a.formulation is b.formulation and a.formulation is not c.formulation
+    d, e = (build_assist("mpc-adaptive", track=track, vehicle=vehicle,
+                         driver=load_driver("paper:S1")) for _ in range(2))
+    assert d.formulation is e.formulation and d.formulation is not a.formulation
 
 
 def test_a_stopped_task_keeps_the_runs_it_finished(tmp_path, monkeypatch):

@@ -47,6 +47,7 @@ road still turns the way it turned during the lapse.
 
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import replace
 
@@ -181,6 +182,11 @@ def _parametric_estimator(vehicle: VehicleParams) -> ca.Function:
                        ["est", "meas", "h", "p_d"], ["est_next", "x0"])
 
 
+# Shared by the controllers of one model in this process, as the other modes' QPs are
+# (mpc_share.mpc._controller): the driver parameters are inputs of its Functions.
+_shared_adaptive_formulation = functools.lru_cache(maxsize=8)(build_adaptive_formulation)
+
+
 class AdaptiveSharedControlMPC(SharedControlMPC):
     """The ``adaptive`` mode: partner MPC whose prediction and sharing weight follow the
     driver's engagement (module doc), optionally with online-identified parameters.
@@ -238,7 +244,7 @@ class AdaptiveSharedControlMPC(SharedControlMPC):
 
     def _build_formulation(self, mode: str, vehicle: VehicleParams,
                            driver: DriverParams) -> QPFormulation:
-        return build_adaptive_formulation(vehicle, driver, self.settings)
+        return _shared_adaptive_formulation(vehicle, driver, self.settings)
 
     def reset(self) -> None:
         super().reset()
