@@ -18,7 +18,9 @@ One 120 s log at 100 Hz (S1 on `meander`, 40–90 km/h, motor noise 1 N·m, sens
   timed; its solve time is projected as (evaluations baseline A needed) × (time of one
   simulation), unless `--full-typical` runs it to convergence (minutes to an hour);
 - 20 random initial guesses uniform inside the bounds, for both: share that reach the
-  optimum found from `paper:default` (every parameter within 0.1 %, tau_p within 1e-4 s).
+  optimum found from `paper:default` (every parameter within 0.1 %, tau_p within 1e-4 s);
+- with `--against REV`, the whole command of an earlier revision of this repository (a
+  temporary git worktree), alternated with this tree's: a ratio measured in the same run.
 
     python benchmarks/identify_speed.py     # writes results/identify_speed.{json,md}
 """
@@ -54,6 +56,7 @@ RESULTS = Path(__file__).parent / "results"
 NAMES = DriverParams.names()
 SCALE = np.array([1.0, 10.0, 1.0, 1.0, 0.1, 1.0, 10.0, 0.1])
 STARTS = reduced(20, 2)  # random initial guesses (2 in a smoke run)
+LOAD_AT_START = os.getloadavg()[0]
 
 
 def make_log() -> dict[str, np.ndarray]:
@@ -131,15 +134,55 @@ def same(a: np.ndarray, b: np.ndarray) -> bool:
 
 def command_time(csv: Path, out: Path, env: dict[str, str]) -> float:
     t0 = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "mpc_share.cli", "identify", str(csv), "--out",
+    subprocess.run([sys.executable, "-m", "mpc_share", "identify", str(csv), "--out",
                     str(out), "--quiet"], check=True, env=env)
     return time.perf_counter() - t0
+
+
+def against_release(revision: str, csv: Path, tmp: Path, env: dict[str, str],
+                    pairs: int) -> dict:
+    """The whole command of this tree and of an earlier ``revision`` (a git worktree of this
+    repository, run from source), alternated ``pairs`` times so that both see the same
+    machine: a ratio that holds on a machine slower or busier than the README's."""
+    repo = Path(__file__).resolve().parents[1]
+    tree = tmp / "release"
+    subprocess.run(["git", "-C", str(repo), "worktree", "add", "--detach", "--force",
+                    str(tree), revision], check=True, capture_output=True)
+    try:
+        theirs_env = {**env, "PYTHONPATH": str(tree),
+                      "MPC_SHARE_CACHE": str(tmp / "release_cache")}
+
+        def theirs() -> float:  # run inside the worktree, its package first on the path
+            t0 = time.perf_counter()
+            subprocess.run([sys.executable, "-m", "mpc_share", "identify", str(csv),
+                            "--out", str(tmp / "release.json"), "--quiet"], check=True,
+                           env=theirs_env, cwd=tree)
+            return time.perf_counter() - t0
+
+        theirs()  # their compiled-model cache
+        ours_s, theirs_s = [], []
+        for _ in range(pairs):
+            ours_s.append(command_time(csv, tmp / "r.json", env))
+            theirs_s.append(theirs())
+    finally:
+        subprocess.run(["git", "-C", str(repo), "worktree", "remove", "--force", str(tree)],
+                       check=False, capture_output=True)
+    return {"revision": revision, "pairs": pairs, "ours_all": ours_s, "theirs_all": theirs_s,
+            "ours_median": statistics.median(ours_s),
+            "theirs_median": statistics.median(theirs_s),
+            "ratio": statistics.median(ours_s) / statistics.median(theirs_s)}
 
 
 def main() -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--full-typical", action="store_true",
                         help="run baseline B to convergence (most of an hour)")
+    parser.add_argument("--against", metavar="REV",
+                        help="also time the whole command of an earlier git revision of "
+                        "this repository, alternated with this tree's (e.g. 4bab1c1, the "
+                        "release before the sensor checks and nuisance terms)")
+    parser.add_argument("--pairs", type=int, default=reduced(7, 1),
+                        help="alternated runs with --against (default 7)")
     args = parser.parse_args()
     log = make_log()
     lower, upper = bounds()
@@ -151,6 +194,8 @@ def main() -> dict:
         warm = [command_time(csv, Path(tmp) / "r.json", env) for _ in range(reduced(5, 1))]
         cold_env = {**env, "MPC_SHARE_CACHE": str(Path(tmp) / "empty_cache")}
         cold = command_time(csv, Path(tmp) / "cold.json", cold_env)
+        release = (against_release(args.against, csv, Path(tmp), env, args.pairs)
+                   if args.against else None)
 
     identify(log)  # warm the in-process caches
     library = []
@@ -221,7 +266,10 @@ def main() -> dict:
                     "baseline": dict(zip(NAMES, base_ref.tolist(), strict=True)),
                     "baseline_success": base_ok},
         "cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
+        "load_average_at_start": LOAD_AT_START,
     }
+    if release is not None:
+        report["command_against_release"] = release
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / "identify_speed.json").write_text(json.dumps(report, indent=2))
     (RESULTS / "identify_speed.md").write_text(markdown(report))
@@ -269,7 +317,18 @@ def markdown(r: dict) -> str:
         f"{100 * rs['baseline_same_optimum']:.0f} % (median "
         f"{rs['baseline_median_wall_s']:.1f} s) | not run |",
         "",
+        f"Load average when the run started: {r['load_average_at_start']:.2f}.",
+        "",
     ]
+    release = r.get("command_against_release")
+    if release:
+        rows += [
+            f"Whole command against revision `{release['revision']}`, alternated "
+            f"{release['pairs']} times (medians): this tree {release['ours_median']:.2f} s, "
+            f"that revision {release['theirs_median']:.2f} s, ratio "
+            f"**{release['ratio']:.2f}**.",
+            "",
+        ]
     return "\n".join(rows)
 
 

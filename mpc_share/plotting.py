@@ -36,6 +36,7 @@ __all__ = [
     "residual_figure",
     "save_figure",
     "figure_png",
+    "warm_up",
 ]
 
 # One style for every figure (applied while a figure is built, never globally).
@@ -406,8 +407,13 @@ def identification_fit_figure(segments: Sequence[Any], outputs: Sequence[str],
     outputs : fitted columns (``gamma_d``, ``delta_sw``).
     fit : ``fit[kind][output]`` metrics (``fit_percent``, ``r2``, ``vaf``).
     """
-    figure = _figure(figsize=(11, 3.0 * len(outputs) + 0.5), layout="constrained")
+    height = 3.0 * len(outputs) + 0.5
+    # Fixed margins (in inches, so any number of rows fits): the command line draws this
+    # figure after every identification, and a constrained layout would draw it twice.
+    figure = _figure(figsize=(11, height))
     axes = figure.subplots(len(outputs), len(segments), squeeze=False)
+    figure.subplots_adjust(left=0.75 / 11, right=1 - 0.2 / 11, top=1 - 0.35 / height,
+                           bottom=0.85 / height, hspace=1.0 / 3.0, wspace=0.2)
     for col, segment in enumerate(segments):
         for row, output in enumerate(outputs):
             ax = axes[row, col]
@@ -422,7 +428,7 @@ def identification_fit_figure(segments: Sequence[Any], outputs: Sequence[str],
             ax.set_ylabel(ylabel)
             ax.set_xlabel("time t (s)")
     handles = axes[0, 0].get_lines()[:2]
-    figure.legend(handles=handles, loc="outside lower center", ncol=2)
+    figure.legend(handles=handles, loc="lower center", ncol=2)
     return figure
 
 
@@ -440,8 +446,11 @@ def residual_figure(autocorrelation: Mapping[str, tuple[np.ndarray, np.ndarray]]
     band : half-width of the 95 % band.
     """
     outputs = list(autocorrelation)
-    figure = _figure(figsize=(11, 2.7 * len(outputs) + 0.6), layout="constrained")
+    height = 2.7 * len(outputs) + 0.6
+    figure = _figure(figsize=(11, height))  # fixed margins, as the fit figure
     axes = figure.subplots(len(outputs), 2, squeeze=False)
+    figure.subplots_adjust(left=0.8 / 11, right=1 - 0.15 / 11, top=1 - 0.65 / height,
+                           bottom=0.5 / height, hspace=1.0 / 2.7, wspace=0.2)
     for row, output in enumerate(outputs):
         auto_ax, cross_ax = axes[row]
         auto_ax.plot(*autocorrelation[output], color="tab:blue", lw=0.9)
@@ -462,6 +471,18 @@ def residual_figure(autocorrelation: Mapping[str, tuple[np.ndarray, np.ndarray]]
 
 
 # --------------------------------------------------------------------------- sweeps
+
+def warm_up() -> None:
+    """Load what the first figure of a process needs (matplotlib's font files, glyph
+    cache, Agg renderer) by drawing a tiny one; a caller can run this on a thread while
+    it computes, so that its figures later start at full speed."""
+    with matplotlib.rc_context(STYLE):
+        figure = _figure(figsize=(1, 1))
+        ax = figure.subplots()
+        ax.plot([0.0, 1.0], [0.0, 1.0])
+        ax.set_title("γ_d δ ε × – ±")
+        figure_png(figure, 20)
+
 
 def figure_png(figure: Figure, dpi: int = 110) -> bytes:
     """The figure as PNG bytes (for callers that write files atomically)."""

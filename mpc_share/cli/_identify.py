@@ -6,6 +6,7 @@ import json
 import math
 import os
 import sys
+import threading
 from pathlib import Path
 from typing import Annotated
 
@@ -69,16 +70,39 @@ def parse_bounds(items: list[str] | None) -> dict[str, tuple[float, float]]:
     return bounds
 
 
+def _warm_plotting() -> threading.Thread:
+    """Import the plotting module and draw a tiny figure on a thread: the solver releases
+    the GIL while it runs, so the half second matplotlib takes to start comes for free."""
+
+    def warm() -> None:
+        try:
+            from mpc_share.plotting import warm_up
+
+            warm_up()
+        except Exception:  # noqa: BLE001  # the real plots report any real problem
+            pass
+
+    thread = threading.Thread(target=warm, name="warm-plotting", daemon=True)
+    thread.start()
+    return thread
+
+
 class _SolverProgress:
     """Progress on stderr once the solver runs: a header, then (on a terminal) one
     updating line with the IPOPT iteration, objective and largest continuity gap."""
 
-    def __init__(self, quiet: bool, header: str) -> None:
+    def __init__(self, quiet: bool, header: str, warm_plots: bool = False) -> None:
         self.quiet, self.header = quiet, header
         self.live = not quiet and sys.stderr.isatty() and verbosity() >= 0
         self.shown = False
+        self.warm_plots = warm_plots
+        self.warming: threading.Thread | None = None
 
     def __call__(self, iteration: int, objective: float, infeasibility: float) -> None:
+        if self.warm_plots and self.warming is None:
+            # Started from inside the solver, where the GIL is free between iterations:
+            # started earlier, the thread would slow the Python work before the solve.
+            self.warming = _warm_plotting()
         if iteration == 0:
             status(self.header, self.quiet)
         if not self.live and not self.quiet:  # -v on a pipe: one line per iteration
@@ -260,7 +284,8 @@ def register(app: typer.Typer) -> None:
             fail(str(exc))
         samples = sum(len(log["t"]) for log in data)
         progress = _SolverProgress(quiet or json_output, f"identify: {len(data)} log(s), "
-                                   f"{samples} samples, outputs {outputs}")
+                                   f"{samples} samples, outputs {outputs}",
+                                   warm_plots=plot_dir is not None)
         try:
             result = identify(
                 data, veh, outputs=outputs, fix=fixed, bounds=bound_map, init=start,
@@ -290,6 +315,9 @@ def register(app: typer.Typer) -> None:
         files: dict[Path, bytes] = {out: (text + "\n").encode()}
         if plot_dir is not None:
             from mpc_share.identification._report import render_plots
+
+            if progress.warming is not None:
+                progress.warming.join()  # matplotlib's settings are global: one at a time
 
             for index in range(len(data)):
                 suffix = "" if len(data) == 1 else f"_{index + 1}"

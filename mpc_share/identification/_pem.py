@@ -38,7 +38,6 @@ from functools import lru_cache
 
 import casadi as ca
 import numpy as np
-from scipy.optimize import minimize
 
 from mpc_share._compiled import compile_function
 from mpc_share.dynamics._signals import SignalLayout
@@ -230,6 +229,8 @@ def noise_model(filters: list[_Filter], residual_scale: np.ndarray) -> NoiseMode
 
     # Start from the OE residual sizes, with a simplex a factor e² wide in each ratio.
     simplex = np.vstack([np.zeros(ny), 2.0 * np.eye(ny)])
+    from scipy.optimize import minimize  # here: scipy.optimize costs 0.4 s to import
+
     found = minimize(lambda x: evaluate(x)[0], np.zeros(ny), method="Nelder-Mead",
                      options={**_SEARCH, "initial_simplex": simplex})
     q, r = variances(found.x)

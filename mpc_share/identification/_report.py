@@ -113,25 +113,33 @@ def render_plots(result: IdentResult, log_index: int = 0) -> dict[str, bytes]:
     dict of str to bytes
         ``{"fit": PNG, "residuals": PNG}``.
     """
+    from mpc_share._forked import run_forked
     from mpc_share.plotting import figure_png, identification_fit_figure, residual_figure
 
     segments = [s for s in result.segments if s.log_index == log_index]
-    fit_png = figure_png(identification_fit_figure(segments, result.outputs, result.fit), 80)
 
-    ident = next(s for s in segments if s.kind == "identification")
-    inputs = [c for c in ("theta_near", "theta_far", "gamma_s", "v") if c in ident.inputs]
-    n = ident.t.size
-    dt = float(np.median(np.diff(ident.t)))
-    max_lag = int(min(_MAX_LAG_S / dt, n // 4))
-    auto: dict[str, tuple[np.ndarray, np.ndarray]] = {}
-    cross: dict[str, dict[str, tuple[np.ndarray, np.ndarray]]] = {}
-    for output in result.outputs:
-        residual = ident.measured[output] - ident.simulated[output]
-        lags, values = correlation(residual, max_lag=max_lag)
-        auto[output] = (lags * dt, values)
-        cross[output] = {}
-        for name in inputs:
-            lags, values = correlation(residual, ident.inputs[name], max_lag=max_lag)
-            cross[output][name] = (lags * dt, values)
-    residual_png = figure_png(residual_figure(auto, cross, confidence_band(n)), 80)
-    return {"fit": fit_png, "residuals": residual_png}
+    def fit_png() -> bytes:
+        return figure_png(identification_fit_figure(segments, result.outputs, result.fit), 80)
+
+    def residual_png() -> bytes:
+        ident = next(s for s in segments if s.kind == "identification")
+        inputs = [c for c in ("theta_near", "theta_far", "gamma_s", "v") if c in ident.inputs]
+        n = ident.t.size
+        dt = float(np.median(np.diff(ident.t)))
+        max_lag = int(min(_MAX_LAG_S / dt, n // 4))
+        auto: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        cross: dict[str, dict[str, tuple[np.ndarray, np.ndarray]]] = {}
+        for output in result.outputs:
+            residual = ident.measured[output] - ident.simulated[output]
+            lags, values = correlation(residual, max_lag=max_lag)
+            auto[output] = (lags * dt, values)
+            cross[output] = {}
+            for name in inputs:
+                lags, values = correlation(residual, ident.inputs[name], max_lag=max_lag)
+                cross[output][name] = (lags * dt, values)
+        return figure_png(residual_figure(auto, cross, confidence_band(n)), 80)
+
+    # matplotlib holds the GIL while it draws: the two figures go to two cores as two
+    # processes (a forked child draws the second), which halves the wait at the end of
+    # every identification.
+    return run_forked({"fit": fit_png, "residuals": residual_png})

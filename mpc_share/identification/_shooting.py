@@ -195,7 +195,11 @@ class MultipleShooting:
                       "hessian_constant": "yes", "mu_strategy": "adaptive",
                       # QAMD ordering and no MUMPS scaling (the NLP is scaled): several
                       # times faster on this banded KKT system than the defaults.
-                      "linear_solver": "mumps", "mumps_pivot_order": 6, "mumps_scaling": 0},
+                      "linear_solver": "mumps", "mumps_pivot_order": 6, "mumps_scaling": 0,
+                      # MUMPS reserves 1000 % over its workspace estimate by default; the
+                      # pages of that reserve cost a fifth of the solve time here. IPOPT
+                      # grows it again if a factorisation ever needs more.
+                      "mumps_mem_percent": 20},
         }
         self.n_x, self.n_g = V.numel(), gaps.numel()
 

@@ -202,6 +202,11 @@ def _to_float(values: Any, where: str, strict: bool) -> np.ndarray | None:
     """
     if isinstance(values, np.ndarray) and values.dtype.kind in "biuf":
         return values.astype(np.float64)
+    if isinstance(values, list) and values and type(values[0]) is str:
+        try:  # a column of numbers as text (CSV): numpy parses it in one pass
+            return np.array(values, dtype=np.float64)
+        except ValueError:
+            pass  # empty cells or text: cell by cell below
     cells = ["" if cell is None else str(cell).strip() for cell in values]
     try:
         return np.array([cell or "nan" for cell in cells], dtype=np.float64)

@@ -1,0 +1,72 @@
+"""Two or more independent byte-producing tasks at once, one in this process and the
+others in forked children (POSIX), for short jobs where a worker pool would cost more to
+start than the work itself: the identification command draws its two figures this way.
+
+A child inherits everything already imported and computed, runs its task, writes the
+bytes to a pipe and leaves with ``os._exit`` (no cleanup handlers of the parent run in
+it). A child that fails, or a platform without ``fork``, only costs time: the task is run
+again here, so the results are the same either way.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import warnings
+from collections.abc import Callable, Mapping
+
+__all__ = ["run_forked"]
+
+
+def run_forked(tasks: Mapping[str, Callable[[], bytes]]) -> dict[str, bytes]:
+    """Run ``tasks`` (name → callable returning bytes) concurrently; same order back.
+
+    The first task runs in this process, each other one in a forked child when the
+    platform can fork and has more than one CPU; otherwise they run one after another.
+    Only for tasks that touch no shared resource (files, sockets, threads' locks).
+    """
+    names = list(tasks)
+    if len(names) < 2 or not hasattr(os, "fork") or (os.cpu_count() or 1) < 2:
+        return {name: tasks[name]() for name in names}
+    children: dict[str, tuple[int, int]] = {}
+    try:
+        for name in names[1:]:
+            children[name] = _fork(tasks[name])
+        results = {names[0]: tasks[names[0]]()}
+        for name in list(children):
+            pid, fd = children.pop(name)
+            with os.fdopen(fd, "rb") as pipe:
+                data = pipe.read()
+            _, status = os.waitpid(pid, 0)
+            results[name] = data if os.waitstatus_to_exitcode(status) == 0 else tasks[name]()
+    finally:
+        for pid, fd in children.values():  # the parent's task failed: leave nothing behind
+            os.close(fd)
+            try:
+                os.kill(pid, signal.SIGKILL)
+                os.waitpid(pid, 0)
+            except (ProcessLookupError, ChildProcessError):
+                pass
+    return {name: results[name] for name in names}
+
+
+def _fork(task: Callable[[], bytes]) -> tuple[int, int]:
+    """(pid, read end of its pipe) of a child running ``task``."""
+    read_fd, write_fd = os.pipe()
+    with warnings.catch_warnings():
+        # Python 3.12+ warns on any fork of a process with threads (here: idle solver
+        # threads); the child only runs ``task`` and never waits on their locks.
+        warnings.simplefilter("ignore", DeprecationWarning)
+        pid = os.fork()
+    if pid == 0:
+        code = 1
+        try:
+            os.close(read_fd)
+            data = task()
+            with os.fdopen(write_fd, "wb") as pipe:
+                pipe.write(data)
+            code = 0
+        finally:
+            os._exit(code)
+    os.close(write_fd)
+    return pid, read_fd
