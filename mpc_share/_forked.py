@@ -15,7 +15,7 @@ import signal
 import warnings
 from collections.abc import Callable, Mapping
 
-__all__ = ["run_forked"]
+__all__ = ["can_fork", "run_forked"]
 
 
 def run_forked(tasks: Mapping[str, Callable[[], bytes]]) -> dict[str, bytes]:
@@ -26,7 +26,7 @@ def run_forked(tasks: Mapping[str, Callable[[], bytes]]) -> dict[str, bytes]:
     Only for tasks that touch no shared resource (files, sockets, threads' locks).
     """
     names = list(tasks)
-    if len(names) < 2 or not hasattr(os, "fork") or (os.cpu_count() or 1) < 2:
+    if len(names) < 2 or not can_fork():
         return {name: tasks[name]() for name in names}
     children: dict[str, tuple[int, int]] = {}
     try:
@@ -48,6 +48,11 @@ def run_forked(tasks: Mapping[str, Callable[[], bytes]]) -> dict[str, bytes]:
             except (ProcessLookupError, ChildProcessError):
                 pass
     return {name: results[name] for name in names}
+
+
+def can_fork() -> bool:
+    """Whether :func:`run_forked` runs its tasks concurrently here (POSIX, ≥ 2 CPUs)."""
+    return hasattr(os, "fork") and (os.cpu_count() or 1) >= 2
 
 
 def _fork(task: Callable[[], bytes]) -> tuple[int, int]:

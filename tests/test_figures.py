@@ -7,6 +7,7 @@ import re
 import numpy as np
 import pytest
 
+import mpc_share._forked as _forked
 import mpc_share.plotting as plotting
 from mpc_share.cli import main
 
@@ -25,6 +26,8 @@ def figures(monkeypatch):
         return original(figure, *args, **kwargs)
 
     monkeypatch.setattr(plotting, "figure_png", recording)
+    # Figures drawn in a forked child would not reach this list: draw them all here.
+    monkeypatch.setattr(_forked, "can_fork", lambda: False)
     return drawn
 
 

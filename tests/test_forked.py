@@ -1,0 +1,84 @@
+"""Tasks run in forked children give what they give in this process, in the order asked,
+and a child that fails costs only time: its task runs again here."""
+
+import os
+
+import pytest
+
+import mpc_share._forked as forked
+from mpc_share._forked import run_forked
+
+needs_fork = pytest.mark.skipif(not forked.can_fork(), reason="no fork or a single CPU")
+
+
+@needs_fork
+def test_children_return_their_bytes_in_the_order_asked():
+    parent = os.getpid()
+    tasks = {name: (lambda name=name: f"{name}:{os.getpid() != parent}".encode())
+             for name in ("a", "b", "c")}
+    out = run_forked(tasks)
+    assert list(out) == ["a", "b", "c"]
+    # The first runs here, the others in children (the pid they saw was not ours).
+    assert out == {"a": b"a:False", "b": b"b:True", "c": b"c:True"}
+
+
+@needs_fork
+def test_a_failing_child_is_run_again_here():
+    parent = os.getpid()
+
+    def only_here() -> bytes:
+        if os.getpid() != parent:
+            raise RuntimeError("fails in the child")
+        return b"done here"
+
+    out = run_forked({"first": lambda: b"x" * 200_000, "second": only_here})
+    assert out == {"first": b"x" * 200_000, "second": b"done here"}
+
+
+@needs_fork
+def test_large_results_pass_through_the_pipe():
+    big = bytes(range(256)) * 4096  # 1 MiB: larger than a pipe's buffer
+    assert run_forked({"here": lambda: b"", "child": lambda: big})["child"] == big
+
+
+def test_the_parents_error_propagates_and_no_child_is_left(monkeypatch):
+    pids = []
+    original = forked._fork
+
+    def recording(task):
+        pid, fd = original(task)
+        pids.append(pid)
+        return pid, fd
+
+    monkeypatch.setattr(forked, "_fork", recording)
+
+    def boom() -> bytes:
+        raise ValueError("the parent's task failed")
+
+    with pytest.raises(ValueError, match="parent's task"):
+        run_forked({"here": boom, "child": lambda: b"fine"})
+    assert len(pids) == (1 if forked.can_fork() else 0)
+    for pid in pids:
+        with pytest.raises(ChildProcessError):
+            os.waitpid(pid, os.WNOHANG)  # already reaped: no zombie left
+
+
+def test_without_fork_the_tasks_run_one_after_another(monkeypatch):
+    monkeypatch.setattr(forked, "can_fork", lambda: False)
+    parent = os.getpid()
+    out = run_forked({"a": lambda: str(os.getpid() == parent).encode(),
+                      "b": lambda: str(os.getpid() == parent).encode()})
+    assert out == {"a": b"True", "b": b"True"}
+
+
+def test_identification_plots_are_the_same_drawn_in_parallel(monkeypatch, varying_log):
+    from mpc_share.identification import identify
+    from mpc_share.identification._report import render_plots
+
+    result = identify(varying_log, ident_range=(0.0, 30.0), valid_range=(30.0, 59.9),
+                      fix={"T_N": 0.14})
+    parallel = render_plots(result)
+    monkeypatch.setattr(forked, "can_fork", lambda: False)
+    serial = render_plots(result)
+    assert set(parallel) == {"fit", "residuals"}
+    assert parallel == serial
