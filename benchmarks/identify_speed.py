@@ -144,7 +144,10 @@ def against_release(revision: str, csv: Path, tmp: Path, env: dict[str, str],
     """The whole command of this tree and of an earlier ``revision`` (a git worktree of this
     repository, run from source), alternated ``pairs`` times so that both see the same
     machine: a ratio that holds on a machine slower or busier than the README's."""
-    repo = Path(__file__).resolve().parents[1]
+    import mpc_share
+
+    # The repository of the package under test (this script may run from a copy).
+    repo = Path(mpc_share.__file__).resolve().parents[1]
     tree = tmp / "release"
     subprocess.run(["git", "-C", str(repo), "worktree", "add", "--detach", "--force",
                     str(tree), revision], check=True, capture_output=True)
