@@ -5,13 +5,15 @@ start than the work itself: the identification command draws its two figures thi
 A child inherits everything already imported and computed, runs its task, writes the
 bytes to a pipe and leaves with ``os._exit`` (no cleanup handlers of the parent run in
 it). A child that fails, or a platform without ``fork``, only costs time: the task is run
-again here, so the results are the same either way.
+again here, so the results are the same either way. With other Python threads alive the
+tasks run one after another (see :func:`can_fork`).
 """
 
 from __future__ import annotations
 
 import os
 import signal
+import threading
 import warnings
 from collections.abc import Callable, Mapping
 
@@ -51,8 +53,11 @@ def run_forked(tasks: Mapping[str, Callable[[], bytes]]) -> dict[str, bytes]:
 
 
 def can_fork() -> bool:
-    """Whether :func:`run_forked` runs its tasks concurrently here (POSIX, ≥ 2 CPUs)."""
-    return hasattr(os, "fork") and (os.cpu_count() or 1) >= 2
+    """Whether :func:`run_forked` runs its tasks concurrently here: POSIX, ≥ 2 CPUs, and
+    no other Python thread (one could hold a lock, of matplotlib's font cache say, that
+    the child would then wait for forever; a notebook kernel has such threads)."""
+    return (hasattr(os, "fork") and (os.cpu_count() or 1) >= 2
+            and threading.active_count() == 1)
 
 
 def _fork(task: Callable[[], bytes]) -> tuple[int, int]:
