@@ -470,8 +470,6 @@ def residual_figure(autocorrelation: Mapping[str, tuple[np.ndarray, np.ndarray]]
     return figure
 
 
-# --------------------------------------------------------------------------- sweeps
-
 def warm_up() -> None:
     """Load what the first figure of a process needs (matplotlib's font files, glyph
     cache, Agg renderer) by drawing a tiny one; a caller can run this on a thread while
@@ -481,8 +479,10 @@ def warm_up() -> None:
         ax = figure.subplots()
         ax.plot([0.0, 1.0], [0.0, 1.0])
         ax.set_title("γ_d δ ε × – ±")
-        figure_png(figure, 20)
+        figure.savefig(io.BytesIO(), format="png", dpi=20)
 
+
+# --------------------------------------------------------------------------- sweeps
 
 def figure_png(figure: Figure, dpi: int = 110) -> bytes:
     """The figure as PNG bytes (for callers that write files atomically)."""

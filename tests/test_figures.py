@@ -185,3 +185,12 @@ def test_demo_figures(tmp_path, figures, capsys):
     speed_axes = [ax for ax in fig4.axes if "speed" in ax.get_ylabel()]
     assert len(speed_axes) == 1 and len(_data_lines(speed_axes[0])) == 1
     assert "given to the model" in speed_axes[0].get_title(loc="left")
+
+
+def test_warm_up_leaves_the_global_style_alone(figures):
+    import matplotlib
+
+    before = dict(matplotlib.rcParams)
+    plotting.warm_up()
+    assert dict(matplotlib.rcParams) == before  # the style applies only inside
+    assert figures == []  # nothing of it reaches the callers' figures
