@@ -11,7 +11,7 @@ from mpc_share.experiments._engagement import detection_report, identification_r
 from mpc_share.experiments._scenarios import MeasurementRecorder
 from mpc_share.mpc import MPCSettings, build_assist
 from mpc_share.mpc._adaptive import AdaptiveSharedControlMPC
-from mpc_share.mpc._engagement import EngagementDetector
+from mpc_share.mpc._engagement import EngagementDetector, EngagementSettings
 from mpc_share.mpc._estimator import MEASUREMENTS
 from mpc_share.mpc._online import OnlineIdentifier
 from mpc_share.params import DRIVER_PARAMETERS, ParameterError, load_driver, load_vehicle
@@ -97,6 +97,34 @@ def test_detector_innovation_grows_when_the_hands_are_off():
         detector.update(x0, v=16.7, theta_near=0.0, theta_far=0.05, gamma_s=0.0,
                         gamma_a=0.0, h=0.04)
     assert detector.flag and detector.engagement == 0.0
+
+
+def test_detector_scale_starts_as_a_mean_square():
+    # A driver the model explains exactly (no torque, nothing seen): the innovation is 0
+    # and the scale is sigma_0's share of the mean square, sigma_0·sqrt(prior/(prior + t)).
+    st = EngagementSettings()
+    detector = EngagementDetector(load_driver("paper:S1"))
+    for _ in range(25):
+        detector.update(np.zeros(9), v=16.7, theta_near=0.0, theta_far=0.0, gamma_s=0.0,
+                        gamma_a=0.0, h=0.04)
+    learnt = 25 * 0.04  # every sample is evidence-free
+    expected = st.sigma_0 * np.sqrt(st.scale_prior / (st.scale_prior + learnt))
+    assert detector.scale == pytest.approx(expected, rel=1e-9)
+    assert detector.innovation == 0.0 and not detector.flag
+
+
+@pytest.mark.parametrize("far_jerk, blanked", [(0.01, True), (1.0, False)])
+def test_detector_blanks_a_kink_of_the_far_angle(far_jerk, blanked):
+    # The far angle moves smoothly, then steps by 0.015 rad (below far_jump: a tangent
+    # point that jumped late in the period); the kink blanks the evidence.
+    st = EngagementSettings(far_jerk=far_jerk)
+    detector = EngagementDetector(load_driver("paper:S1"), st)
+    far = [0.001 * k for k in range(10)] + [0.024]
+    for theta_far in far:
+        detector.update(np.zeros(9), v=16.7, theta_near=0.0, theta_far=theta_far,
+                        gamma_s=0.0, gamma_a=0.0, h=0.04)
+    assert abs(detector.innovation) > 0.01
+    assert (detector.normalised == 0.0) == blanked
 
 
 def test_hold_forecast_keeps_the_lane():

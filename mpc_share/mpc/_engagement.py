@@ -73,11 +73,19 @@ class EngagementSettings:
         Smallest innovation scale, N·m.
     scale_time : float
         Time constant of the running RMS that learns the innovation scale, s.
+    scale_prior : float
+        Weight of ``sigma_0`` in the scale at start-up, s of evidence-free samples: until
+        ``scale_prior`` plus the learnt time reaches ``scale_time`` the scale is the mean
+        square of the learnt innovations and of ``sigma_0`` over ``scale_prior``.
     c_rel : float
         Relative part of the innovation scale, per N·m of predicted torque, -.
     far_jump : float
         A far-angle change larger than this between two samples (rad) is a jump of the
         tangent point, not something the driver's torque could follow.
+    far_jerk : float
+        A change of the far-angle step larger than this from one sample to the next (rad)
+        is the start of such a jump (the tangent point jumped late in the period, the
+        step is still below ``far_jump``).
     blank_time : float
         The evidence is ignored for this long after such a jump, s.
     kappa : float
@@ -96,17 +104,19 @@ class EngagementSettings:
     sigma_0: float = 0.3
     sigma_floor: float = 0.05
     scale_time: float = 10.0
+    scale_prior: float = 0.5
     c_rel: float = 0.05
     far_jump: float = 0.02
+    far_jerk: float = 0.01
     blank_time: float = 0.4
     kappa: float = 2.0
-    threshold: float = 1.5
+    threshold: float = 1.0
     release: float = 0.5
-    g_max: float = 2.25
+    g_max: float = 1.5
     dt_ref: float = 0.04
 
     def __post_init__(self) -> None:
-        for name in ("sigma_0", "kappa", "threshold", "dt_ref"):
+        for name in ("sigma_0", "scale_time", "scale_prior", "kappa", "threshold", "dt_ref"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"EngagementSettings.{name} must be > 0")
         if not 0 <= self.release < 1:
@@ -153,6 +163,8 @@ class EngagementDetector:
         self.scale = self.settings.sigma_0  # innovation scale, N·m
         self._u_prev = 0.0
         self._far_prev: float | None = None
+        self._far_step = 0.0  # far-angle change over the last period, rad
+        self._learnt = 0.0  # s of evidence-free samples the scale has learnt from
         self._blank = 0.0  # s of evidence still blanked after a far-angle jump
         self.statistic = 0.0  # CUSUM g, -
         self.flag = False
@@ -184,10 +196,14 @@ class EngagementDetector:
         self._u_prev = u
         self.innovation = gamma_d - self.gamma_hat
         z = abs(self.innovation) / (self.scale + st.c_rel * abs(self.gamma_hat))
-        if self._far_prev is not None and abs(theta_far - self._far_prev) > st.far_jump:
-            # The tangent point jumped (a bend changes direction): between two samples the
-            # model cannot follow what the driver saw; no evidence for a few lags T_N.
-            self._blank = st.blank_time
+        if self._far_prev is not None:
+            step = theta_far - self._far_prev
+            if abs(step) > st.far_jump or abs(step - self._far_step) > st.far_jerk:
+                # The tangent point jumped (a bend changes direction): between two samples
+                # the model cannot follow what the driver saw; no evidence for a few lags
+                # T_N. A jump late in the period shows first as a kink of the far angle.
+                self._blank = st.blank_time
+            self._far_step = step
         self._far_prev = theta_far
         if self._blank > 0:
             self._blank -= h
@@ -197,7 +213,10 @@ class EngagementDetector:
             # The innovation level of this driver and model, learnt from the samples that
             # carry no evidence: a parameter mismatch raises it slowly, a distraction or
             # the hands leaving the wheel raise the innovation within a second.
-            blend = min(1.0, h / st.scale_time)
+            # A mean square until scale_prior + learnt time reaches scale_time (sigma_0
+            # weighs scale_prior s), then a running one over scale_time.
+            self._learnt += h
+            blend = min(1.0, h / min(st.scale_time, st.scale_prior + self._learnt))
             var = self.scale**2 + blend * (self.innovation**2 - self.scale**2)
             self.scale = min(st.sigma_0, max(st.sigma_floor, math.sqrt(var)))
         g = self.statistic + (z - st.kappa) * h / st.dt_ref
