@@ -89,9 +89,12 @@ def lane_risk_section(checks: list[str], out_nom: list) -> list[str]:
     return lines + [""]
 
 
-# Faster detector tunings tried against the default (the changed EngagementSettings).
-TUNINGS = ({}, {"sigma_0": 0.15}, {"sigma_0": 0.15, "threshold": 1.0, "g_max": 1.5},
-           {"sigma_0": 0.14, "threshold": 1.0, "g_max": 1.5}, {"sigma_0": 0.1})
+# Detector tunings tried against the default (the changed EngagementSettings): the
+# previous default (scale learnt over 10 s from sigma_0, no kink blanking, threshold 1.5),
+# each of today's three changes alone, and a shorter start-up prior.
+PREVIOUS = {"scale_prior": 10.0, "far_jerk": 1.0, "threshold": 1.5, "g_max": 2.25}
+TUNINGS = ({}, PREVIOUS, {"scale_prior": 10.0, "far_jerk": 1.0},
+           {"far_jerk": 1.0}, {"threshold": 1.5, "g_max": 2.25}, {"scale_prior": 0.25})
 
 
 def _run_tuned(scenario, engagement: EngagementSettings):
@@ -112,7 +115,7 @@ def detector_tuning_section(out_nom: list) -> list[str]:
     quiet = [s for s in standard_scenarios() if s.name.split("/")[1] in ("nominal", "mismatch")]
     partner = next(o.metrics["conflict_energy"] for o in out_nom
                    if o.mode == "mpc-partner" and o.scenario.name == "meander/nominal")
-    lines = ["### Faster detector tunings", "",
+    lines = ["### Detector tunings", "",
              "The distraction arc's delay against the runs without an event (meander and "
              "highway, nominal and S4 driving with the S1 model): false alarms, the largest "
              "CUSUM statistic as a share of the threshold, and the conflict energy of the "

@@ -134,12 +134,17 @@ def engagement_section(lines: list[str], plot_dir: Path) -> list:
     # The controller models S1 while S4 drives (no online identification): no event.
     runs += [(s.name, _run(s, "mpc-adaptive"), ()) for s in standard_scenarios()
              if s.name.endswith("/mismatch")]
+    es = EngagementSettings()
     lines += ["### Engagement detection", "",
               "Rule: CUSUM of the normalised innovation "
-              "`z = |gamma_d − gamma_hat|/(s + 0.05·|gamma_hat|)` (`s` the running RMS of "
-              "the evidence-free innovation, 0.05–0.3 N·m) with drift 2 and threshold 1.5, "
-              "evidence ignored for 0.4 s after a jump of the tangent point "
-              "(docs/mpc.md). Delay from the start of the event to the flag; "
+              f"`z = |gamma_d − gamma_hat|/(s + {es.c_rel:g}·|gamma_hat|)` (`s` the RMS of "
+              f"the evidence-free innovation, {es.sigma_floor:g}–{es.sigma_0:g} N·m: a mean "
+              f"square with `sigma_0` weighing {es.scale_prior:g} s from start-up, then "
+              f"running over {es.scale_time:g} s) with drift {es.kappa:g} and threshold "
+              f"{es.threshold:g}, evidence ignored for {es.blank_time:g} s after a jump of "
+              "the tangent point (a far-angle step over "
+              f"{es.far_jump:g} rad, or a change of the step over {es.far_jerk:g} rad, "
+              "between two samples; docs/mpc.md). Delay from the start of the event to the flag; "
               "evidence = the first sample with `z` above the drift (before it the "
               "distracted driver's torque equals an attentive one's: on a straight road "
               "the frozen view is the real one); false alarm = a flag starting outside "
@@ -155,8 +160,11 @@ def engagement_section(lines: list[str], plot_dir: Path) -> list:
                      f"{_innovation(outcome.result.log, events):.3f} |")
     arc_det = detection_report(by["mpc-adaptive"].result.log, arc.distractions)
     lines += ["", "\\|innovation\\|: at the first evidence for the runs with an event, the "
-              "largest over the run for the others (an attentive driver: the torque "
-              "evidence of a distraction must exceed it)."]
+              "largest over the samples the detector weighs for the others (an attentive "
+              "driver: the torque evidence of a distraction must exceed it; the samples "
+              "blanked after a jump of the tangent point reach "
+              + ", ".join(f"{name} {_blanked_max(o.result.log):.3f} N·m"
+                          for name, o, events in runs if not events) + ")."]
     checks.append(_check(
         "distraction arc: detection delay ≤ 0.5 s",
         arc_det["delay_s"] <= 0.5,
@@ -188,14 +196,24 @@ def engagement_section(lines: list[str], plot_dir: Path) -> list:
 
 def _innovation(log, events) -> float:
     """|torque innovation| (N·m) at the first evidence of the first event, or the largest
-    over a run without events."""
+    over a run without events on the samples the detector weighs (not blanked after a jump
+    of the tangent point: there ``z`` is 0 while the innovation is not)."""
     nu = np.abs(np.asarray(log["torque_innovation"], dtype=float))
-    if not events:
-        return float(np.nanmax(nu))
     t, z = log["t"], np.asarray(log["innovation_z"], dtype=float)
+    if not events:
+        weighed = (z > 0) | (nu == 0)
+        return float(np.nanmax(nu[weighed]))
     ev = events[0]
     evidence = np.flatnonzero((t >= ev.t0) & (z > EngagementSettings().kappa))
     return float(nu[evidence[0]]) if evidence.size else float("nan")
+
+
+def _blanked_max(log) -> float:
+    """Largest |torque innovation| (N·m) on the samples blanked after a jump of the
+    tangent point (0 if none)."""
+    nu = np.abs(np.asarray(log["torque_innovation"], dtype=float))
+    blanked = (np.asarray(log["innovation_z"], dtype=float) == 0) & (nu > 0)
+    return float(np.max(nu[blanked])) if blanked.any() else 0.0
 
 
 def _online_section(checks: list[str], plot_dir: Path) -> list[str]:

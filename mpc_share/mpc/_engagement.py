@@ -20,15 +20,14 @@ angles), hands off (the torque drops to zero while the model asks for one).
 The model torque is advanced exactly for a first-order hold of the neuromuscular input
 (the visual and steering signals vary smoothly between samples) and a zero-order hold of
 the assist torque (held over each control period), so that for the model's own driver
-the innovation is a few hundredths of a N·m.
+the innovation is a few hundredths of a N·m (but at a jump of the tangent point, below).
 
 Detection rule (a one-sided CUSUM on the normalised innovation magnitude): with
 ``z_k = |nu_k| / (s_k + c_rel·|gamma_hat,k|)``, where ``s_k`` is the innovation level
-of this driver and model, a running RMS of the innovation (time constant
-``scale_time``, between ``sigma_floor`` and ``sigma_0``) learnt from the samples that
-carry no evidence (``z < kappa``, not flagged) — so that a parameter mismatch, which
-raises the innovation slowly, raises the scale with it, while a distraction or the hands
-leaving the wheel raise the innovation within a second —
+of this driver and model, the RMS of the innovation over the samples that carry no
+evidence (``z < kappa``, not flagged), between ``sigma_floor`` and ``sigma_0`` — so that a
+parameter mismatch, which raises the innovation slowly, raises the scale with it, while a
+distraction or the hands leaving the wheel raise the innovation within a second —
 
     g_k = min(g_max, max(0, g_{k−1} + (z_k − kappa)·h_k/dt_ref)),
 
@@ -37,10 +36,30 @@ the flag is raised when ``g_k ≥ threshold`` and cleared when ``g_k`` falls bel
 ``[0, 1]``: 1 for a driver the model explains, 0 once the detector has flagged. A
 normalised innovation below ``kappa`` drains the statistic, so that an engaged driver's
 occasional large error does not accumulate; ``g_max`` bounds the recovery time once the
-driver is back. When the far angle jumps between two samples (the tangent point moves
-to the other side of the road as a bend changes direction) the 25 Hz model cannot follow
-what the driver saw: the evidence is ignored for ``blank_time`` after such a jump
-(measured: without it, up to six false alarms on the nominal meander).
+driver is back.
+
+The scale is a mean square from start-up, ``sigma_0`` weighing ``scale_prior`` seconds
+of samples (``s² = (scale_prior·sigma_0² + Σ nu²·h)/(scale_prior + T)`` after ``T``
+seconds learnt), until ``scale_prior + T`` reaches ``scale_time``; from then on a running
+mean square over ``scale_time``. With a running mean square from ``sigma_0`` alone the
+scale had not learnt the driver 10 s into the run (0.19 N·m for an innovation of
+hundredths of a N·m): the distraction arc, from t = 10 s, was flagged after 0.68 s
+instead of 0.48 s.
+
+When the far angle jumps between two samples (the tangent point moves to the other side
+of the road as a bend changes direction) the 25 Hz model cannot follow what the driver
+saw: the evidence is ignored for ``blank_time`` after such a jump, a step over
+``far_jump``, or a change of the step over ``far_jerk`` from one sample to the next (the
+jump came late in the period and the step is still small; the far angle of a smooth road
+kinks by a few thousandths of a rad at most). Measured on the nominal meander and highway
+(``benchmarks/assist_comparison.py``, the model the driver's): the innovation reaches
+0.645 N·m only on the blanked samples; on the others, 0.23 N·m at the first sample of a
+late jump without the kink rule, 0.02 N·m with it (the largest statistic 0 instead of 57
+% of the threshold). Without any blanking, up to six false alarms on the nominal meander.
+With the controller modelling S1 while S4 drives the innovation reaches 1.0 N·m (meander)
+and the learnt scale follows it: no statistic. The distraction arc (S4 modelled exactly,
+view frozen at t = 10 s on the straight before the arc) is flagged after 0.48 s, 0.40 s
+to the first evidence (``z > kappa``); the hands-off bend after 0.04 s.
 
 Everything here is a handful of multiply-adds per step (C-friendly).
 """
