@@ -20,15 +20,14 @@ angles), hands off (the torque drops to zero while the model asks for one).
 The model torque is advanced exactly for a first-order hold of the neuromuscular input
 (the visual and steering signals vary smoothly between samples) and a zero-order hold of
 the assist torque (held over each control period), so that for the model's own driver
-the innovation is a few hundredths of a N·m.
+the innovation is a few hundredths of a N·m (but at a jump of the tangent point, below).
 
 Detection rule (a one-sided CUSUM on the normalised innovation magnitude): with
 ``z_k = |nu_k| / (s_k + c_rel·|gamma_hat,k|)``, where ``s_k`` is the innovation level
-of this driver and model, a running RMS of the innovation (time constant
-``scale_time``, between ``sigma_floor`` and ``sigma_0``) learnt from the samples that
-carry no evidence (``z < kappa``, not flagged) — so that a parameter mismatch, which
-raises the innovation slowly, raises the scale with it, while a distraction or the hands
-leaving the wheel raise the innovation within a second —
+of this driver and model, the RMS of the innovation over the samples that carry no
+evidence (``z < kappa``, not flagged), between ``sigma_floor`` and ``sigma_0`` — so that a
+parameter mismatch, which raises the innovation slowly, raises the scale with it, while a
+distraction or the hands leaving the wheel raise the innovation within a second —
 
     g_k = min(g_max, max(0, g_{k−1} + (z_k − kappa)·h_k/dt_ref)),
 
@@ -37,10 +36,30 @@ the flag is raised when ``g_k ≥ threshold`` and cleared when ``g_k`` falls bel
 ``[0, 1]``: 1 for a driver the model explains, 0 once the detector has flagged. A
 normalised innovation below ``kappa`` drains the statistic, so that an engaged driver's
 occasional large error does not accumulate; ``g_max`` bounds the recovery time once the
-driver is back. When the far angle jumps between two samples (the tangent point moves
-to the other side of the road as a bend changes direction) the 25 Hz model cannot follow
-what the driver saw: the evidence is ignored for ``blank_time`` after such a jump
-(measured: without it, up to six false alarms on the nominal meander).
+driver is back.
+
+The scale is a mean square from start-up, ``sigma_0`` weighing ``scale_prior`` seconds
+of samples (``s² = (scale_prior·sigma_0² + Σ nu²·h)/(scale_prior + T)`` after ``T``
+seconds learnt), until ``scale_prior + T`` reaches ``scale_time``; from then on a running
+mean square over ``scale_time``. With a running mean square from ``sigma_0`` alone the
+scale had not learnt the driver 10 s into the run (0.19 N·m for an innovation of
+hundredths of a N·m): the distraction arc, from t = 10 s, was flagged after 0.68 s
+instead of 0.48 s.
+
+When the far angle jumps between two samples (the tangent point moves to the other side
+of the road as a bend changes direction) the 25 Hz model cannot follow what the driver
+saw: the evidence is ignored for ``blank_time`` after such a jump, a step over
+``far_jump``, or a change of the step over ``far_jerk`` from one sample to the next (the
+jump came late in the period and the step is still small; the far angle of a smooth road
+kinks by a few thousandths of a rad at most). Measured on the nominal meander and highway
+(``benchmarks/assist_comparison.py``, the model the driver's): the innovation reaches
+0.645 N·m only on the blanked samples; on the others, 0.23 N·m at the first sample of a
+late jump without the kink rule, 0.02 N·m with it (the largest statistic 0 instead of 57
+% of the threshold). Without any blanking, up to six false alarms on the nominal meander.
+With the controller modelling S1 while S4 drives the innovation reaches 1.0 N·m (meander)
+and the learnt scale follows it: no statistic. The distraction arc (S4 modelled exactly,
+view frozen at t = 10 s on the straight before the arc) is flagged after 0.48 s, 0.40 s
+to the first evidence (``z > kappa``); the hands-off bend after 0.04 s.
 
 Everything here is a handful of multiply-adds per step (C-friendly).
 """
@@ -73,11 +92,19 @@ class EngagementSettings:
         Smallest innovation scale, N·m.
     scale_time : float
         Time constant of the running RMS that learns the innovation scale, s.
+    scale_prior : float
+        Weight of ``sigma_0`` in the scale at start-up, s of evidence-free samples: until
+        ``scale_prior`` plus the learnt time reaches ``scale_time`` the scale is the mean
+        square of the learnt innovations and of ``sigma_0`` over ``scale_prior``.
     c_rel : float
         Relative part of the innovation scale, per N·m of predicted torque, -.
     far_jump : float
         A far-angle change larger than this between two samples (rad) is a jump of the
         tangent point, not something the driver's torque could follow.
+    far_jerk : float
+        A change of the far-angle step larger than this from one sample to the next (rad)
+        is the start of such a jump (the tangent point jumped late in the period, the
+        step is still below ``far_jump``).
     blank_time : float
         The evidence is ignored for this long after such a jump, s.
     kappa : float
@@ -96,17 +123,19 @@ class EngagementSettings:
     sigma_0: float = 0.3
     sigma_floor: float = 0.05
     scale_time: float = 10.0
+    scale_prior: float = 0.5
     c_rel: float = 0.05
     far_jump: float = 0.02
+    far_jerk: float = 0.01
     blank_time: float = 0.4
     kappa: float = 2.0
-    threshold: float = 1.5
+    threshold: float = 1.0
     release: float = 0.5
-    g_max: float = 2.25
+    g_max: float = 1.5
     dt_ref: float = 0.04
 
     def __post_init__(self) -> None:
-        for name in ("sigma_0", "kappa", "threshold", "dt_ref"):
+        for name in ("sigma_0", "scale_time", "scale_prior", "kappa", "threshold", "dt_ref"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"EngagementSettings.{name} must be > 0")
         if not 0 <= self.release < 1:
@@ -153,6 +182,8 @@ class EngagementDetector:
         self.scale = self.settings.sigma_0  # innovation scale, N·m
         self._u_prev = 0.0
         self._far_prev: float | None = None
+        self._far_step = 0.0  # far-angle change over the last period, rad
+        self._learnt = 0.0  # s of evidence-free samples the scale has learnt from
         self._blank = 0.0  # s of evidence still blanked after a far-angle jump
         self.statistic = 0.0  # CUSUM g, -
         self.flag = False
@@ -184,10 +215,14 @@ class EngagementDetector:
         self._u_prev = u
         self.innovation = gamma_d - self.gamma_hat
         z = abs(self.innovation) / (self.scale + st.c_rel * abs(self.gamma_hat))
-        if self._far_prev is not None and abs(theta_far - self._far_prev) > st.far_jump:
-            # The tangent point jumped (a bend changes direction): between two samples the
-            # model cannot follow what the driver saw; no evidence for a few lags T_N.
-            self._blank = st.blank_time
+        if self._far_prev is not None:
+            step = theta_far - self._far_prev
+            if abs(step) > st.far_jump or abs(step - self._far_step) > st.far_jerk:
+                # The tangent point jumped (a bend changes direction): between two samples
+                # the model cannot follow what the driver saw; no evidence for a few lags
+                # T_N. A jump late in the period shows first as a kink of the far angle.
+                self._blank = st.blank_time
+            self._far_step = step
         self._far_prev = theta_far
         if self._blank > 0:
             self._blank -= h
@@ -197,7 +232,10 @@ class EngagementDetector:
             # The innovation level of this driver and model, learnt from the samples that
             # carry no evidence: a parameter mismatch raises it slowly, a distraction or
             # the hands leaving the wheel raise the innovation within a second.
-            blend = min(1.0, h / st.scale_time)
+            # A mean square until scale_prior + learnt time reaches scale_time (sigma_0
+            # weighs scale_prior s), then a running one over scale_time.
+            self._learnt += h
+            blend = min(1.0, h / min(st.scale_time, st.scale_prior + self._learnt))
             var = self.scale**2 + blend * (self.innovation**2 - self.scale**2)
             self.scale = min(st.sigma_0, max(st.sigma_floor, math.sqrt(var)))
         g = self.statistic + (z - st.kappa) * h / st.dt_ref
