@@ -185,10 +185,15 @@ def summary_plot(outcomes, path: Path) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path,
-                        default=Path(__file__).parent / "results" / "assist_comparison.md")
+                        help="report (default results/assist_comparison.md, with --only "
+                        "engagement results/assist_comparison_engagement.md: a partial "
+                        "run does not replace the whole report)")
     parser.add_argument("--only", choices=("all", "engagement"), default="all",
                         help="engagement: only the adaptive-authority section")
     args = parser.parse_args()
+    if args.out is None:
+        name = "assist_comparison" + ("_engagement" if args.only == "engagement" else "")
+        args.out = Path(__file__).parent / "results" / f"{name}.md"
     start = time.perf_counter()
     command = " ".join(["python benchmarks/assist_comparison.py", *sys.argv[1:]])
     lines = ["# Assist comparison", "",
