@@ -410,6 +410,8 @@ def identify(
         "files": names, "rate_hz": float(f"{1.0 / dt:.9g}"),
         "identification_range": ranges[0][0], "validation_range": ranges[0][1],
     }
+    # Offsets the data cannot tell apart from one another: one estimated for the group.
+    data_info["offsets_shared"] = {kept: list(group) for kept, group in fitted.shared.items()}
     if len(data) > 1:
         data_info["ranges_per_file"] = [{"identification_range": r[0],
                                          "validation_range": r[1]} for r in ranges]

@@ -123,7 +123,9 @@ class IdentResult:
     solver : dict
         ``status``, ``iterations``, ``wall_s`` (whole :func:`identify` call), ``success``.
     data : dict
-        ``files``, ``rate_hz``, ``identification_range``, ``validation_range`` (s).
+        ``files``, ``rate_hz``, ``identification_range``, ``validation_range`` (s);
+        ``offsets_shared``: for each offset estimated for a group of offsets the data
+        cannot tell apart, the others of the group (held at 0).
     vehicle : str
         Name of the vehicle parameter set.
     outputs : tuple of str

@@ -5,7 +5,7 @@ likelihood of single parameters at the final fit (docs/identification.md)."""
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -26,16 +26,38 @@ _ROUNDS = 5  # solves at most: first fit, confounded offsets held, windows exclu
 WINDOW_PAD_S = 0.5  # s: excluded windows reach this far past what stood out
 
 
-def _held_offsets(analysis: Analysis, free_offsets: list[str]) -> list[str]:
-    """Offsets to hold at 0: those in a group the data cannot separate from driver
-    parameters. Offsets confounded only among themselves stay free: whichever of them
-    takes the common effect, the driver parameters are the same."""
-    held = []
+def _held_offsets(analysis: Analysis, free_offsets: list[str]
+                  ) -> tuple[list[str], dict[str, list[str]]]:
+    """Offsets to hold at 0, and those held because another one stands for them.
+
+    Offsets in a group the data cannot separate from driver parameters are held (their
+    values would move the driver's). Of offsets confounded only among themselves, one
+    takes their common effect and the others are held: within the group the split is
+    arbitrary, and left free the search wanders along the flat direction (to a bound, on
+    a clean log) and, as the group is flat only nearly (its mix varies with the speed),
+    takes part of the driver's motor noise with it. The one kept is the first of the
+    group in :data:`AUTO_OFFSETS` order: a choice the data cannot make, documented so
+    that the report reads the same on every log.
+
+    Returns
+    -------
+    (held, shared) : the offsets confounded with the driver, and for each offset kept
+        for a group of its own, the offsets of that group held for it.
+    """
+    held: list[str] = []
+    shared: dict[str, list[str]] = {}
     for group in analysis.full.groups:
         offsets = [n for n in group if n in free_offsets]
         if offsets and len(offsets) < len(group):
             held += offsets
-    return sorted(set(held), key=AUTO_OFFSETS.index)
+        elif len(offsets) > 1:
+            order = sorted(offsets, key=_order)
+            shared[order[0]] = sorted(order[1:], key=_order)
+    return sorted(set(held), key=_order), shared
+
+
+def _order(name: str) -> int:
+    return AUTO_OFFSETS.index(name) if name in AUTO_OFFSETS else len(AUTO_OFFSETS)
 
 
 @dataclass
@@ -53,6 +75,7 @@ class Fit:
     held: list[str]
     windows: list[tuple[int, float, float]]
     nodes: np.ndarray | None = None  # node states (nx, N) of the last solve
+    shared: dict[str, list[str]] = field(default_factory=dict)  # kept offset: held for it
 
     def steering_rate(self, log_index: int, t: np.ndarray) -> np.ndarray:
         """The fitted steering rate (rad/s) at the samples ``t`` of one log: the node
@@ -94,17 +117,20 @@ def fit_rounds(data: list[dict[str, np.ndarray]], values: np.ndarray, offsets: l
     model cannot explain (at most :data:`_ROUNDS` solves)."""
     lower, search_lower, upper = bounds
     held: list[str] = []
+    shared: dict[str, list[str]] = {}
     windows: list[tuple[int, float, float]] = []
     found_raw: list[tuple[int, float, float]] = []
     start = values.copy()
     for _ in range(_ROUNDS):
-        estimated = [n for n in DRIVER_NAMES if n not in fix] + [o for o in offsets
-                                                                 if o not in held]
+        standing_in = [o for group in shared.values() for o in group]
+        estimated = [n for n in DRIVER_NAMES if n not in fix] + [
+            o for o in offsets if o not in held and o not in standing_in]
         free = [MODEL_PARAMS.index(n) for n in estimated]
         start[free] = np.clip(start[free], search_lower[free], upper[free])
         segments, validation, spans, dropped = split_segments(
             data, ranges[0], ranges[1], model, dt, exclude=list(exclude) + windows)
-        free_offsets = [o for o in offsets if o not in held and o in AUTO_OFFSETS]
+        free_offsets = [o for o in offsets
+                        if o not in held and o not in standing_in and o in AUTO_OFFSETS]
         problem = MultipleShooting(model, segments, vehicle, dt, free, start)
         # With offsets free a well-excited log converges in a few tens of iterations; one
         # that does not is better served by the fit without them than by a long search.
@@ -115,15 +141,21 @@ def fit_rounds(data: list[dict[str, np.ndarray]], values: np.ndarray, offsets: l
             # The offsets may be what keeps a poorly excited log from converging: fall
             # back to the fit without them rather than report a failed one.
             held += free_offsets
+            shared = {}
             start = values.copy()
             start[[MODEL_PARAMS.index(n) for n in free_offsets]] = 0.0
             continue
         analysis = analyse(problem, estimate, nodes, lower, search_lower, upper)
-        newly_held = _held_offsets(analysis, free_offsets)
-        if newly_held:
+        newly_held, newly_shared = _held_offsets(analysis, free_offsets)
+        if newly_held or newly_shared:
             held += newly_held
+            for kept in [k for k in shared if k in newly_held]:
+                held += shared.pop(kept)  # no longer stood for: held like the one kept
+            for kept, group in newly_shared.items():
+                shared[kept] = sorted(shared.get(kept, []) + group, key=_order)
+            stopped = newly_held + [o for g in newly_shared.values() for o in g]
             start = estimate.copy()
-            start[[MODEL_PARAMS.index(n) for n in newly_held]] = 0.0
+            start[[MODEL_PARAMS.index(n) for n in stopped]] = 0.0
             continue
         # Only a converged fit tells a window the model cannot explain from a bad fit.
         found = (unexplained_windows(segments, analysis.simulated, analysis.residuals,
@@ -140,7 +172,7 @@ def fit_rounds(data: list[dict[str, np.ndarray]], values: np.ndarray, offsets: l
     else:  # out of rounds: report the last solve as it is
         analysis = analyse(problem, estimate, nodes, lower, search_lower, upper)
     return Fit(analysis, problem, estimate, solver_info, segments, validation, spans,
-                dropped, held, windows, nodes)
+               dropped, held, windows, nodes, shared)
 
 
 def profiles(profile: str | Sequence[str], fitted: Fit, estimates: dict, fix, bounds,
