@@ -391,7 +391,7 @@ def identify(
     if noise is not None:
         solver_info["noise"] = noise.to_dict(model.outputs)
     warnings = result_warnings(analysis, segments, model, checks, held, found_windows, dropped,
-                         problem, solver_info, friction_by)
+                         problem, solver_info, friction_by, fitted.shared)
     out_idx = list(model.output_states)
     validation_sims = [
         model.simulate(initial_states(model, s, estimate, vehicle_vec, dt)[:, 0], s.inputs,
