@@ -8,7 +8,15 @@ import pytest
 import mpc_share._forked as forked
 from mpc_share._forked import run_forked
 
-needs_fork = pytest.mark.skipif(not forked.can_fork(), reason="no fork or a single CPU")
+needs_fork = pytest.mark.skipif(not hasattr(os, "fork") or (os.cpu_count() or 1) < 2,
+                                reason="no fork or a single CPU")
+
+
+@pytest.fixture(autouse=True)
+def _alone(monkeypatch):
+    """Threads other tests left behind (a pool's) would make run_forked go serial; the
+    tasks here take no lock, so fork as if this thread were alone."""
+    monkeypatch.setattr(forked.threading, "active_count", lambda: 1)
 
 
 @needs_fork
@@ -82,3 +90,11 @@ def test_identification_plots_are_the_same_drawn_in_parallel(monkeypatch, varyin
     serial = render_plots(result)
     assert set(parallel) == {"fit", "residuals"}
     assert parallel == serial
+
+
+def test_another_python_thread_keeps_the_tasks_here(monkeypatch):
+    monkeypatch.setattr(forked.threading, "active_count", lambda: 2)
+    assert not forked.can_fork()
+    parent = os.getpid()
+    out = run_forked({"a": lambda: b"", "b": lambda: str(os.getpid() == parent).encode()})
+    assert out["b"] == b"True"

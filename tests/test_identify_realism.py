@@ -65,6 +65,20 @@ def test_a_steering_angle_offset_is_estimated_beside_the_driver(varying_log):
     _within(result, S2, rel=0.10)
 
 
+def test_offsets_that_stand_for_one_another_stay_small_on_a_clean_log(varying_log):
+    """On a clean log of varying speed the steering-angle and near-angle offsets shift
+    the driver's torque alike: their split is the prior's (small, far from the search
+    bounds, no warning about them) and the result lists them as alike."""
+    result = _identified(varying_log)
+    alike = result.data["offsets_alike"]
+    assert any({"delta_sw_offset", "theta_near_offset"} <= set(g) for g in alike), alike
+    for name in ("delta_sw_offset", "theta_near_offset"):
+        est = result.nuisance[name]
+        assert abs(est.value) < 0.02 and not est.at_bound, name  # bounds ±0.1, ±0.05 rad
+    assert not {"at_bound", "sensor_offset"} & _codes(result)
+    _within(result, S2, rel=0.05)
+
+
 def test_hands_off_while_the_assist_holds_the_wheel_is_found_and_left_out(varying_log):
     """5 s in which the logged driver torque is only sensor noise while the assist applies
     what the driver did: the window is named and excluded, the estimate stays close."""

@@ -186,8 +186,8 @@ def sensor_warnings(checks: Sequence[SensorCheck | None], friction_by: str | Non
 
 
 def result_warnings(analysis: Analysis, segments: list[Segment], model, checks, held, windows,
-              dropped, problem: MultipleShooting, solver_info, friction_by: str | None,
-              shared: dict[str, list[str]] | None = None) -> list[IdentWarning]:
+              dropped, problem: MultipleShooting, solver_info, friction_by: str | None
+              ) -> list[IdentWarning]:
     found: list[IdentWarning] = []
     if not solver_info["success"]:
         found.append(IdentWarning(
@@ -203,15 +203,10 @@ def result_warnings(analysis: Analysis, segments: list[Segment], model, checks, 
     for name in AUTO_OFFSETS + ("gamma_d_offset",):
         est = analysis.estimates[name]
         if not est.fixed and est.std is not None and abs(est.value) > Z95 * est.std:
-            # An offset kept for a group the data cannot tell apart carries the group's
-            # common effect: the offset may be on any of its sensors.
-            others = (shared or {}).get(name, [])
-            alike = (f" (or on {' / '.join(o.removesuffix('_offset') for o in others)}: "
-                     "the data cannot tell them apart)" if others else "")
             found.append(IdentWarning(
                 "sensor_offset", f"{name.removesuffix('_offset')} has a constant offset of "
-                f"{est.value:+.3g} (95 % CI {est.ci95[0]:+.3g} … {est.ci95[1]:+.3g}){alike}: "
-                "estimated with the driver parameters and removed", (name, *others)))
+                f"{est.value:+.3g} (95 % CI {est.ci95[0]:+.3g} … {est.ci95[1]:+.3g}): "
+                "estimated with the driver parameters and removed", (name,)))
     for output, mean, share in residual_bias(analysis.residuals, model.outputs,
                                              1.0 / problem.output_weight):
         found.append(IdentWarning(

@@ -391,7 +391,7 @@ def identify(
     if noise is not None:
         solver_info["noise"] = noise.to_dict(model.outputs)
     warnings = result_warnings(analysis, segments, model, checks, held, found_windows, dropped,
-                         problem, solver_info, friction_by, fitted.shared)
+                         problem, solver_info, friction_by)
     out_idx = list(model.output_states)
     validation_sims = [
         model.simulate(initial_states(model, s, estimate, vehicle_vec, dt)[:, 0], s.inputs,
@@ -410,8 +410,8 @@ def identify(
         "files": names, "rate_hz": float(f"{1.0 / dt:.9g}"),
         "identification_range": ranges[0][0], "validation_range": ranges[0][1],
     }
-    # Offsets the data cannot tell apart from one another: one estimated for the group.
-    data_info["offsets_shared"] = {kept: list(group) for kept, group in fitted.shared.items()}
+    # Offsets the data cannot tell apart from one another (their split set by the prior).
+    data_info["offsets_alike"] = [list(group) for group in fitted.alike]
     if len(data) > 1:
         data_info["ranges_per_file"] = [{"identification_range": r[0],
                                          "validation_range": r[1]} for r in ranges]

@@ -94,10 +94,9 @@ def _nuisance_lines(result: IdentResult) -> list[str]:
         for name, est in estimated.items():
             spread = "not determined" if est.std is None else f"± {_number(est.std, 2)}"
             lines.append(f"  {name:<18} {_number(est.value):>10}  {spread}")
-        for kept, group in result.data.get("offsets_shared", {}).items():
-            lines.append(f"  ({', '.join(group)} held at 0: the data cannot tell "
-                         f"{'it' if len(group) == 1 else 'them'} apart from {kept}, "
-                         "which carries their common effect)")
+        for group in result.data.get("offsets_alike", []):
+            lines.append(f"  ({' and '.join(group)}: the data determine their common "
+                         "effect, not its split)")
     for index, start, end in result.excluded:
         lines.append(f"left out of the fit: log {index + 1}, {start:.1f}–{end:.1f} s")
     return lines

@@ -124,8 +124,8 @@ class IdentResult:
         ``status``, ``iterations``, ``wall_s`` (whole :func:`identify` call), ``success``.
     data : dict
         ``files``, ``rate_hz``, ``identification_range``, ``validation_range`` (s);
-        ``offsets_shared``: for each offset estimated for a group of offsets the data
-        cannot tell apart, the others of the group (held at 0).
+        ``offsets_alike``: groups of sensor offsets the data cannot tell apart from one
+        another (their common effect is determined, its split set by their prior).
     vehicle : str
         Name of the vehicle parameter set.
     outputs : tuple of str

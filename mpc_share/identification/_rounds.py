@@ -27,33 +27,30 @@ WINDOW_PAD_S = 0.5  # s: excluded windows reach this far past what stood out
 
 
 def _held_offsets(analysis: Analysis, free_offsets: list[str]
-                  ) -> tuple[list[str], dict[str, list[str]]]:
-    """Offsets to hold at 0, and those held because another one stands for them.
+                  ) -> tuple[list[str], list[list[str]]]:
+    """Offsets to hold at 0, and the groups of offsets that stand for one another.
 
     Offsets in a group the data cannot separate from driver parameters are held (their
-    values would move the driver's). Of offsets confounded only among themselves, one
-    takes their common effect and the others are held: within the group the split is
-    arbitrary, and left free the search wanders along the flat direction (to a bound, on
-    a clean log) and, as the group is flat only nearly (its mix varies with the speed),
-    takes part of the driver's motor noise with it. The one kept is the first of the
-    group in :data:`AUTO_OFFSETS` order: a choice the data cannot make, documented so
-    that the report reads the same on every log.
+    values would move the driver's). Offsets confounded only among themselves stay free:
+    the data determine their common effect, and the offsets' weak prior
+    (:data:`~mpc_share.identification._shooting.OFFSET_PRIOR_RESIDUAL`) its split, which
+    the driver parameters hardly depend on (no second solve). They are reported, in
+    :data:`AUTO_OFFSETS` order.
 
     Returns
     -------
-    (held, shared) : the offsets confounded with the driver, and for each offset kept
-        for a group of its own, the offsets of that group held for it.
+    (held, alike) : the offsets confounded with the driver; the groups confounded only
+        among themselves.
     """
     held: list[str] = []
-    shared: dict[str, list[str]] = {}
+    alike: list[list[str]] = []
     for group in analysis.full.groups:
         offsets = [n for n in group if n in free_offsets]
         if offsets and len(offsets) < len(group):
             held += offsets
         elif len(offsets) > 1:
-            order = sorted(offsets, key=_order)
-            shared[order[0]] = sorted(order[1:], key=_order)
-    return sorted(set(held), key=_order), shared
+            alike.append(sorted(offsets, key=_order))
+    return sorted(set(held), key=_order), alike
 
 
 def _order(name: str) -> int:
@@ -75,7 +72,7 @@ class Fit:
     held: list[str]
     windows: list[tuple[int, float, float]]
     nodes: np.ndarray | None = None  # node states (nx, N) of the last solve
-    shared: dict[str, list[str]] = field(default_factory=dict)  # kept offset: held for it
+    alike: list[list[str]] = field(default_factory=list)  # offsets that stand for each other
 
     def steering_rate(self, log_index: int, t: np.ndarray) -> np.ndarray:
         """The fitted steering rate (rad/s) at the samples ``t`` of one log: the node
@@ -117,20 +114,18 @@ def fit_rounds(data: list[dict[str, np.ndarray]], values: np.ndarray, offsets: l
     model cannot explain (at most :data:`_ROUNDS` solves)."""
     lower, search_lower, upper = bounds
     held: list[str] = []
-    shared: dict[str, list[str]] = {}
+    alike: list[list[str]] = []
     windows: list[tuple[int, float, float]] = []
     found_raw: list[tuple[int, float, float]] = []
     start = values.copy()
     for _ in range(_ROUNDS):
-        standing_in = [o for group in shared.values() for o in group]
-        estimated = [n for n in DRIVER_NAMES if n not in fix] + [
-            o for o in offsets if o not in held and o not in standing_in]
+        estimated = [n for n in DRIVER_NAMES if n not in fix] + [o for o in offsets
+                                                                 if o not in held]
         free = [MODEL_PARAMS.index(n) for n in estimated]
         start[free] = np.clip(start[free], search_lower[free], upper[free])
         segments, validation, spans, dropped = split_segments(
             data, ranges[0], ranges[1], model, dt, exclude=list(exclude) + windows)
-        free_offsets = [o for o in offsets
-                        if o not in held and o not in standing_in and o in AUTO_OFFSETS]
+        free_offsets = [o for o in offsets if o not in held and o in AUTO_OFFSETS]
         problem = MultipleShooting(model, segments, vehicle, dt, free, start)
         # With offsets free a well-excited log converges in a few tens of iterations; one
         # that does not is better served by the fit without them than by a long search.
@@ -141,21 +136,15 @@ def fit_rounds(data: list[dict[str, np.ndarray]], values: np.ndarray, offsets: l
             # The offsets may be what keeps a poorly excited log from converging: fall
             # back to the fit without them rather than report a failed one.
             held += free_offsets
-            shared = {}
             start = values.copy()
             start[[MODEL_PARAMS.index(n) for n in free_offsets]] = 0.0
             continue
         analysis = analyse(problem, estimate, nodes, lower, search_lower, upper)
-        newly_held, newly_shared = _held_offsets(analysis, free_offsets)
-        if newly_held or newly_shared:
+        newly_held, alike = _held_offsets(analysis, free_offsets)
+        if newly_held:
             held += newly_held
-            for kept in [k for k in shared if k in newly_held]:
-                held += shared.pop(kept)  # no longer stood for: held like the one kept
-            for kept, group in newly_shared.items():
-                shared[kept] = sorted(shared.get(kept, []) + group, key=_order)
-            stopped = newly_held + [o for g in newly_shared.values() for o in g]
             start = estimate.copy()
-            start[[MODEL_PARAMS.index(n) for n in stopped]] = 0.0
+            start[[MODEL_PARAMS.index(n) for n in newly_held]] = 0.0
             continue
         # Only a converged fit tells a window the model cannot explain from a bad fit.
         found = (unexplained_windows(segments, analysis.simulated, analysis.residuals,
@@ -172,7 +161,7 @@ def fit_rounds(data: list[dict[str, np.ndarray]], values: np.ndarray, offsets: l
     else:  # out of rounds: report the last solve as it is
         analysis = analyse(problem, estimate, nodes, lower, search_lower, upper)
     return Fit(analysis, problem, estimate, solver_info, segments, validation, spans,
-               dropped, held, windows, nodes, shared)
+               dropped, held, windows, nodes, alike)
 
 
 def profiles(profile: str | Sequence[str], fitted: Fit, estimates: dict, fix, bounds,

@@ -21,12 +21,29 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from mpc_share.identification._model import MODEL_PARAMS, PARAM_SCALE, IdentModel, solver_threads
+from mpc_share.identification._model import (
+    MODEL_PARAMS,
+    NUISANCE,
+    PARAM_SCALE,
+    IdentModel,
+    solver_threads,
+)
 from mpc_share.logs import LogError
 
 __all__ = ["PARAM_SCALE", "Progress", "Segment", "initial_states", "MultipleShooting"]
 
 _N_PARAMS = len(MODEL_PARAMS)
+_OFFSETS = tuple(n for n in NUISANCE if n.endswith("_offset"))
+
+OFFSET_PRIOR_RESIDUAL = 1e-2
+"""Weight of the sensor offsets' prior: each offset is a priori zero-mean Gaussian with
+its typical magnitude (:data:`~mpc_share.identification.NUISANCE`) as standard deviation,
+weighed as at a normalised residual variance of 0.01 (a 90 % NRMSE fit). Where the data
+determine an offset the prior is negligible (their information grows with the samples);
+along a direction they cannot determine — offsets that stand for one another, such as
+``delta_sw`` and ``theta_near`` on most logs — it keeps the offsets at the smallest split
+of their common effect instead of letting the search wander to a bound with part of the
+driver's motor noise."""
 
 Progress = Callable[[int, float, float], None]
 """``progress(iteration, objective, infeasibility)`` called at every IPOPT iteration."""
@@ -161,7 +178,19 @@ class MultipleShooting:
                               else np.asarray(output_weight, dtype=float))
         self.z_scale = self._state_scale(segments, spread)
         self.p_scale = PARAM_SCALE[free]
+        self._data = (inputs, measured)
+        # The CasADi graphs are built at the first solve: a problem made only to analyse
+        # a starting point (see _rounds) never pays for them.
+        self.nlp: dict[str, ca.MX] | None = None
+        self.options: dict = {}
+        self.n_x, self.n_g = n_free + nx * n_nodes, nx * n_tr
 
+    def _build_nlp(self) -> None:
+        """The NLP (scaled variables, continuity gaps, residuals) and its IPOPT options."""
+        model, free, starts = self.model, self.free, self.transitions
+        inputs, measured = self._data
+        nx, n_nodes, n_free, n_tr = model.nx, self.n_nodes, len(free), starts.size
+        vehicle, dt, fixed_values = self.vehicle, self.dt, self.fixed_values
         V = ca.MX.sym("V", n_free + nx * n_nodes)
         vp = V[:n_free]
         nodes = ca.reshape(V[n_free:], nx, n_nodes)
@@ -184,7 +213,12 @@ class MultipleShooting:
         res_scale = (self.output_weight * self.z_scale[out_idx]) / math.sqrt(n_res)
         residual = (ca.mtimes(ca.diag(ca.DM(res_scale)), nodes[out_idx, :])
                     - ca.DM((measured * self.output_weight[:, None]) / math.sqrt(n_res)))
-        objective = 0.5 * ca.sumsqr(residual)
+        # The sensor offsets' weak prior (OFFSET_PRIOR_RESIDUAL): in the objective's units,
+        # a weight on each scaled offset, constant like the rest of the Hessian.
+        self.prior_weight = np.array([OFFSET_PRIOR_RESIDUAL / n_res
+                                      if MODEL_PARAMS[i] in _OFFSETS else 0.0 for i in free])
+        objective = (0.5 * ca.sumsqr(residual)
+                     + 0.5 * ca.sumsqr(ca.DM(np.sqrt(self.prior_weight)) * vp))
 
         jac_g = self._jacobian_function(V, gaps_of, (here, u0, u1, p_full, vehicle, dt))
         hess_lag = self._hessian_function(V, gaps, res_scale)
@@ -223,6 +257,7 @@ class MultipleShooting:
         residuals are linear in the node states."""
         nx, n_free = self.model.nx, len(self.free)
         diagonal = np.zeros(V.numel())
+        diagonal[:n_free] = self.prior_weight
         for o, state in enumerate(self.model.output_states):
             diagonal[n_free + state + nx * np.arange(self.n_nodes)] = res_scale[o] ** 2
         sigma = ca.MX.sym("lam_f")
@@ -285,6 +320,8 @@ class MultipleShooting:
     def solve(self, driver0: np.ndarray, lower: np.ndarray, upper: np.ndarray,
               progress: Progress | None, max_iter: int) -> tuple[np.ndarray, np.ndarray, dict]:
         """Solve from ``driver0``; returns (driver vector, node states (nx, N), stats)."""
+        if self.nlp is None:
+            self._build_nlp()
         options = {**self.options, "ipopt": {**self.options["ipopt"], "max_iter": max_iter}}
         callback = None
         if progress is not None:
