@@ -179,8 +179,7 @@ class MultipleShooting:
         self.z_scale = self._state_scale(segments, spread)
         self.p_scale = PARAM_SCALE[free]
         self._data = (inputs, measured)
-        # The CasADi graphs are built at the first solve: a problem made only to analyse
-        # a starting point (see _rounds) never pays for them.
+        # The CasADi graphs are built at the first solve (the analysis needs none of them).
         self.nlp: dict[str, ca.MX] | None = None
         self.options: dict = {}
         self.n_x, self.n_g = n_free + nx * n_nodes, nx * n_tr
