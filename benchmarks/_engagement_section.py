@@ -201,18 +201,23 @@ def _innovation(log, events) -> float:
     nu = np.abs(np.asarray(log["torque_innovation"], dtype=float))
     t, z = log["t"], np.asarray(log["innovation_z"], dtype=float)
     if not events:
-        weighed = (z > 0) | (nu == 0)
-        return float(np.nanmax(nu[weighed]))
+        return float(np.nanmax(nu[~_blanked(log)]))
     ev = events[0]
     evidence = np.flatnonzero((t >= ev.t0) & (z > EngagementSettings().kappa))
     return float(nu[evidence[0]]) if evidence.size else float("nan")
 
 
-def _blanked_max(log) -> float:
-    """Largest |torque innovation| (N·m) on the samples blanked after a jump of the
-    tangent point (0 if none)."""
+def _blanked(log) -> np.ndarray:
+    """Samples blanked after a jump of the tangent point: an innovation the detector
+    weighed as z = 0."""
     nu = np.abs(np.asarray(log["torque_innovation"], dtype=float))
-    blanked = (np.asarray(log["innovation_z"], dtype=float) == 0) & (nu > 0)
+    return (np.asarray(log["innovation_z"], dtype=float) == 0) & (nu > 0)
+
+
+def _blanked_max(log) -> float:
+    """Largest |torque innovation| (N·m) on the blanked samples (0 if none)."""
+    nu = np.abs(np.asarray(log["torque_innovation"], dtype=float))
+    blanked = _blanked(log)
     return float(np.max(nu[blanked])) if blanked.any() else 0.0
 
 

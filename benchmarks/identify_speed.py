@@ -132,10 +132,10 @@ def same(a: np.ndarray, b: np.ndarray) -> bool:
     return bool(np.all(np.abs(a - b) <= tol))
 
 
-def command_time(csv: Path, out: Path, env: dict[str, str]) -> float:
+def command_time(csv: Path, out: Path, env: dict[str, str], cwd: Path | None = None) -> float:
     t0 = time.perf_counter()
     subprocess.run([sys.executable, "-m", "mpc_share", "identify", str(csv), "--out",
-                    str(out), "--quiet"], check=True, env=env)
+                    str(out), "--quiet"], check=True, env=env, cwd=cwd)
     return time.perf_counter() - t0
 
 
@@ -154,19 +154,12 @@ def against_release(revision: str, csv: Path, tmp: Path, env: dict[str, str],
     try:
         theirs_env = {**env, "PYTHONPATH": str(tree),
                       "MPC_SHARE_CACHE": str(tmp / "release_cache")}
-
-        def theirs() -> float:  # run inside the worktree, its package first on the path
-            t0 = time.perf_counter()
-            subprocess.run([sys.executable, "-m", "mpc_share", "identify", str(csv),
-                            "--out", str(tmp / "release.json"), "--quiet"], check=True,
-                           env=theirs_env, cwd=tree)
-            return time.perf_counter() - t0
-
-        theirs()  # their compiled-model cache
+        # Run inside the worktree: its package comes first on the path.
+        command_time(csv, tmp / "release.json", theirs_env, tree)  # their compile cache
         ours_s, theirs_s = [], []
         for _ in range(pairs):
             ours_s.append(command_time(csv, tmp / "r.json", env))
-            theirs_s.append(theirs())
+            theirs_s.append(command_time(csv, tmp / "release.json", theirs_env, tree))
     finally:
         subprocess.run(["git", "-C", str(repo), "worktree", "remove", "--force", str(tree)],
                        check=False, capture_output=True)

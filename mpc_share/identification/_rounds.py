@@ -49,12 +49,8 @@ def _held_offsets(analysis: Analysis, free_offsets: list[str]
         if offsets and len(offsets) < len(group):
             held += offsets
         elif len(offsets) > 1:
-            alike.append(sorted(offsets, key=_order))
-    return sorted(set(held), key=_order), alike
-
-
-def _order(name: str) -> int:
-    return AUTO_OFFSETS.index(name) if name in AUTO_OFFSETS else len(AUTO_OFFSETS)
+            alike.append(sorted(offsets, key=AUTO_OFFSETS.index))
+    return sorted(set(held), key=AUTO_OFFSETS.index), alike
 
 
 @dataclass

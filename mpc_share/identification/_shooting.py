@@ -178,18 +178,7 @@ class MultipleShooting:
                               else np.asarray(output_weight, dtype=float))
         self.z_scale = self._state_scale(segments, spread)
         self.p_scale = PARAM_SCALE[free]
-        self._data = (inputs, measured)
-        # The CasADi graphs are built at the first solve (the analysis needs none of them).
-        self.nlp: dict[str, ca.MX] | None = None
-        self.options: dict = {}
-        self.n_x, self.n_g = n_free + nx * n_nodes, nx * n_tr
 
-    def _build_nlp(self) -> None:
-        """The NLP (scaled variables, continuity gaps, residuals) and its IPOPT options."""
-        model, free, starts = self.model, self.free, self.transitions
-        inputs, measured = self._data
-        nx, n_nodes, n_free, n_tr = model.nx, self.n_nodes, len(free), starts.size
-        vehicle, dt, fixed_values = self.vehicle, self.dt, self.fixed_values
         V = ca.MX.sym("V", n_free + nx * n_nodes)
         vp = V[:n_free]
         nodes = ca.reshape(V[n_free:], nx, n_nodes)
@@ -214,13 +203,12 @@ class MultipleShooting:
                     - ca.DM((measured * self.output_weight[:, None]) / math.sqrt(n_res)))
         # The sensor offsets' weak prior (OFFSET_PRIOR_RESIDUAL): in the objective's units,
         # a weight on each scaled offset, constant like the rest of the Hessian.
-        self.prior_weight = np.array([OFFSET_PRIOR_RESIDUAL / n_res
-                                      if MODEL_PARAMS[i] in _OFFSETS else 0.0 for i in free])
-        objective = (0.5 * ca.sumsqr(residual)
-                     + 0.5 * ca.sumsqr(ca.DM(np.sqrt(self.prior_weight)) * vp))
+        prior = np.array([OFFSET_PRIOR_RESIDUAL / n_res if MODEL_PARAMS[i] in _OFFSETS
+                          else 0.0 for i in free])
+        objective = 0.5 * ca.sumsqr(residual) + 0.5 * ca.sumsqr(ca.DM(np.sqrt(prior)) * vp)
 
         jac_g = self._jacobian_function(V, gaps_of, (here, u0, u1, p_full, vehicle, dt))
-        hess_lag = self._hessian_function(V, gaps, res_scale)
+        hess_lag = self._hessian_function(V, gaps, res_scale, prior)
         self.nlp = {"x": V, "f": objective, "g": gaps}
         self.options = {
             "jac_g": jac_g, "hess_lag": hess_lag, "print_time": False, "no_nlp_grad": True,
@@ -251,12 +239,13 @@ class MultipleShooting:
         return ca.Function("nlp_jac_g", [V, ca.MX.sym("p", 0)], [gaps, ca.MX(pattern, values)],
                            ["x", "p"], ["g", "jac_g_x"])
 
-    def _hessian_function(self, V: ca.MX, gaps: ca.MX, res_scale: np.ndarray) -> ca.Function:
+    def _hessian_function(self, V: ca.MX, gaps: ca.MX, res_scale: np.ndarray,
+                          prior: np.ndarray) -> ca.Function:
         """``nlp_hess_l``: the Gauss–Newton Hessian, constant and diagonal because the
         residuals are linear in the node states."""
         nx, n_free = self.model.nx, len(self.free)
         diagonal = np.zeros(V.numel())
-        diagonal[:n_free] = self.prior_weight
+        diagonal[:n_free] = prior  # the offsets' prior, on the scaled parameters
         for o, state in enumerate(self.model.output_states):
             diagonal[n_free + state + nx * np.arange(self.n_nodes)] = res_scale[o] ** 2
         sigma = ca.MX.sym("lam_f")
@@ -319,8 +308,6 @@ class MultipleShooting:
     def solve(self, driver0: np.ndarray, lower: np.ndarray, upper: np.ndarray,
               progress: Progress | None, max_iter: int) -> tuple[np.ndarray, np.ndarray, dict]:
         """Solve from ``driver0``; returns (driver vector, node states (nx, N), stats)."""
-        if self.nlp is None:
-            self._build_nlp()
         options = {**self.options, "ipopt": {**self.options["ipopt"], "max_iter": max_iter}}
         callback = None
         if progress is not None:
