@@ -418,6 +418,7 @@ def run_one(case: Case, drive: Drive, vehicle) -> dict[str, Any]:
         "sensor_check": (None if result.sensor_check is None
                          else result.sensor_check.to_dict()),
         "sensor_error": sensor_error(record["applied"], result.sensor_check),
+        "offset_test": result.data.get("offset_test"),
     }
 
 

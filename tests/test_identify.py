@@ -216,6 +216,40 @@ def test_score_covariance_matches_ar1_long_run_variance():
     assert white[0, 0] == pytest.approx(information([g])[0, 0], rel=0.05)
 
 
+def test_chi2_survival_matches_scipy():
+    from scipy.stats import chi2
+
+    from mpc_share.identification._statistics import chi2_sf
+
+    for dof in range(1, 8):
+        for x in (0.0, 0.05, 1.0, 3.84, 11.3, 40.0):
+            assert chi2_sf(x, dof) == pytest.approx(chi2.sf(x, dof), rel=1e-10, abs=1e-300)
+
+
+def test_wald_test_is_calibrated_and_skips_undetermined_directions():
+    """Values drawn from their own covariance, white residuals (fixed-b factor ≈ 1): the
+    test rejects at 5 % in 5 % of the draws; a direction of zero variance carries no
+    degree of freedom."""
+    from mpc_share.identification._statistics import wald_test
+
+    rng = np.random.default_rng(5)
+    residuals = [rng.normal(size=(20000, 2))]
+    a = rng.normal(size=(3, 3))
+    cov = a @ a.T + 0.1 * np.eye(3)
+    draws = rng.multivariate_normal(np.zeros(3), cov, size=2000)
+    tests = [wald_test(("a", "b", "c"), d, cov, residuals) for d in draws]
+    assert {t.dof for t in tests} == {3}
+    assert np.mean([t.p_value < 0.05 for t in tests]) == pytest.approx(0.05, abs=0.015)
+    value = np.array([0.3, -0.2, 0.1])
+    exact = value @ np.linalg.solve(cov, value)
+    one = wald_test(("a", "b", "c"), value, cov, residuals)
+    assert one.statistic == pytest.approx(exact, rel=0.02)  # fixed-b factor near 1
+    singular = np.diag([1.0, 4.0, 0.0])
+    flat = wald_test(("a", "b", "c"), np.array([1.0, 2.0, 5.0]), singular, residuals)
+    assert flat.dof == 2
+    assert flat.statistic == pytest.approx(1.0 + 1.0, rel=0.02)
+
+
 @pytest.mark.slow
 def test_confidence_intervals_cover_the_truth_over_seeds():
     truth = load_driver("paper:default")

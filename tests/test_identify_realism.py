@@ -4,7 +4,7 @@ offsets, excluded windows and bound-stuck parameters, each against the known tru
 import numpy as np
 import pytest
 
-from mpc_share.identification import check_torque_sensor, identify
+from mpc_share.identification import check_torque_sensor, format_report, identify
 from mpc_share.params import load_driver, load_vehicle
 from mpc_share.sim import simulate
 from tests.conftest import varying_speed
@@ -62,14 +62,47 @@ def test_a_steering_angle_offset_is_estimated_beside_the_driver(varying_log):
     log = _copy(varying_log)
     log["delta_sw"] += 0.02
     result = _identified(log)
+    test = result.data["offset_test"]
+    assert test["kept"] and test["p_value"] < test["level"], test
+    assert not result.nuisance["delta_sw_offset"].fixed
+    assert "kept: the log calls for them" in format_report(result)
     _within(result, S2, rel=0.10)
 
 
-def test_offsets_that_stand_for_one_another_stay_small_on_a_clean_log(varying_log):
-    """On a clean log of varying speed the steering-angle and near-angle offsets shift
-    the driver's torque alike: their split is the prior's (small, far from the search
-    bounds, no warning about them) and the result lists them as alike."""
+def test_a_clean_log_is_reported_without_the_offsets_it_does_not_call_for(varying_log):
+    """On a clean log the offsets' joint test does not reject: the driver is reported as
+    fitted without them, by one Gauss–Newton step from the joint optimum. Independent
+    truths: the solve with no offsets at all (``nuisance="none"``) — the same estimates
+    within a tenth of their standard deviation and the same fit — and the solve with the
+    offsets named (always estimated), whose standard deviations the report keeps."""
     result = _identified(varying_log)
+    test = result.data["offset_test"]
+    assert not test["kept"] and test["p_value"] >= test["level"], test
+    assert set(test["offsets"]) == {"delta_sw_offset", "theta_near_offset", "theta_far_offset"}
+    for name in test["offsets"]:
+        assert result.nuisance[name].fixed and result.nuisance[name].value == 0.0
+    without = _identified(varying_log, nuisance="none")
+    joint = _identified(varying_log, nuisance=test["offsets"])
+    for name in (*NAMES, "tau_p"):
+        est, ref = result.params[name], without.params[name]
+        assert abs(est.value - ref.value) <= 0.1 * ref.std, name
+        assert est.std == pytest.approx(joint.params[name].std, rel=1e-9), name
+    for window in ("identification", "validation"):
+        assert result.fit[window]["gamma_d"]["fit_percent"] == pytest.approx(
+            without.fit[window]["gamma_d"]["fit_percent"], abs=0.05)
+    assert not {"at_bound", "sensor_offset"} & _codes(result)
+    assert "not called for by the log" in format_report(result)
+    _within(result, S2, rel=0.05)
+
+
+def test_offsets_that_stand_for_one_another_stay_small_when_named(varying_log):
+    """Named offsets are always estimated. On a clean log of varying speed the
+    steering-angle and near-angle offsets shift the driver's torque alike: their split is
+    the prior's (small, far from the search bounds, no warning about them) and the result
+    lists them as alike."""
+    result = _identified(varying_log, nuisance=["delta_sw_offset", "theta_near_offset",
+                                                "theta_far_offset"])
+    assert "offset_test" not in result.data
     alike = result.data["offsets_alike"]
     assert any({"delta_sw_offset", "theta_near_offset"} <= set(g) for g in alike), alike
     for name in ("delta_sw_offset", "theta_near_offset"):

@@ -27,7 +27,7 @@ from mpc_share.identification._statistics import (
     score_covariance,
 )
 
-__all__ = ["Analysis", "analyse", "at_bound"]
+__all__ = ["Analysis", "analyse", "at_bound", "simulated_segment"]
 
 BOUND_TOL = 1e-5  # relative to the bound range: closer than this is "at the bound"
 Z95 = 1.959963984540054
@@ -50,6 +50,12 @@ class Analysis:
         eliminated: what the result reports.
     full : Identifiability
         Of every free parameter, nuisance terms included: which offsets to keep.
+    interior : list of int
+        Indices into ``MODEL_PARAMS`` of the free parameters inside their bounds.
+    information, covariance : numpy.ndarray of shape (q, q)
+        Gauss–Newton information and sandwich covariance of the interior parameters
+        (scaled by ``PARAM_SCALE``) followed by each segment's initial state (scaled by the
+        NLP's state scale).
     """
 
     simulated: list[np.ndarray]
@@ -57,6 +63,9 @@ class Analysis:
     estimates: dict[str, ParamEstimate]
     identifiability: Identifiability
     full: Identifiability
+    interior: list[int]
+    information: np.ndarray
+    covariance: np.ndarray
 
 
 def at_bound(value: float, lo: float, hi: float) -> bool:
@@ -80,6 +89,18 @@ def _sensitivities(model: IdentModel, segment: Segment, trajectory: np.ndarray,
     return sens
 
 
+def simulated_segment(problem: MultipleShooting, index: int, estimate: np.ndarray,
+                      nodes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The model's trajectory (nx, n) over identification segment ``index`` from its node
+    initial state, and the weighted residuals (n, n_outputs) of its outputs."""
+    segment, model = problem.segments[index], problem.model
+    z0 = nodes[:, problem.offsets[index]]
+    trajectory = model.simulate(z0, segment.inputs, estimate, problem.vehicle, problem.dt)
+    residual = ((segment.measured - trajectory[list(model.output_states)])
+                * problem.output_weight[:, None]).T
+    return trajectory, residual
+
+
 def analyse(problem: MultipleShooting, estimate: np.ndarray, nodes: np.ndarray,
             lower: np.ndarray, search_lower: np.ndarray, upper: np.ndarray) -> Analysis:
     """Simulated outputs, sensitivities, uncertainty and identifiability at ``estimate``.
@@ -91,17 +112,17 @@ def analyse(problem: MultipleShooting, estimate: np.ndarray, nodes: np.ndarray,
         bound may sit above the user's, e.g. tau_p's floor).
     """
     model, dt = problem.model, problem.dt
-    interior = [i for i in problem.free
-                if not at_bound(estimate[i], search_lower[i], upper[i])]
-    bounded = [i for i in problem.free if i not in interior]
+    free = problem.free
+    interior = [i for i in free if not at_bound(estimate[i], search_lower[i], upper[i])]
+    bounded = [i for i in free if i not in interior]
     out_idx = list(model.output_states)
     n_p, nx = len(interior), model.nx
     q = n_p + nx * len(problem.segments)
     simulated, sensitivities, residuals = [], [], []
     for index, segment in enumerate(problem.segments):
-        z0 = nodes[:, problem.offsets[index]]
-        trajectory = model.simulate(z0, segment.inputs, estimate, problem.vehicle, dt)
+        trajectory, residual = simulated_segment(problem, index, estimate, nodes)
         simulated.append(trajectory[out_idx])
+        residuals.append(residual)
         sens = _sensitivities(model, segment, trajectory, estimate, problem.vehicle, dt,
                               interior + bounded, problem.z_scale)
         weighted = sens[:, out_idx, :] * problem.output_weight[None, :, None]
@@ -110,12 +131,11 @@ def analyse(problem: MultipleShooting, estimate: np.ndarray, nodes: np.ndarray,
         columns[:, :, n_p + nx * index:n_p + nx * (index + 1)] = weighted[:, :, -nx:]
         columns[:, :, q:] = weighted[:, :, n_p:n_p + len(bounded)]
         sensitivities.append(columns)
-        residuals.append(((segment.measured - trajectory[out_idx])
-                          * problem.output_weight[:, None]).T)
-    estimates, identifiability, full = _uncertainty(
+    estimates, identifiability, full, info, cov = _uncertainty(
         sensitivities, residuals, estimate, interior, bounded, q, lower, search_lower, upper,
-        problem.free)
-    return Analysis(simulated, residuals, estimates, identifiability, full)
+        free)
+    return Analysis(simulated, residuals, estimates, identifiability, full, interior, info,
+                    cov)
 
 
 def _sandwich(sensitivities: Sequence[np.ndarray], residuals: Sequence[np.ndarray]
@@ -137,9 +157,11 @@ def _relative(indices: Sequence[int], estimate: np.ndarray) -> np.ndarray:
 
 
 def _uncertainty(sens_all, resid_all, estimate, interior, bounded, q, lower, lower_int,
-                 upper, free) -> tuple[dict[str, ParamEstimate], Identifiability, Identifiability]:
+                 upper, free) -> tuple[dict[str, ParamEstimate], Identifiability,
+                                       Identifiability, np.ndarray, np.ndarray]:
     """Standard errors (sandwich), plain Gauss–Newton errors and identifiability (driver
-    only, and with the nuisance terms)."""
+    only, and with the nuisance terms); the information and covariance of the interior
+    columns."""
     n_p, n_b = len(interior), len(bounded)
     inner = [g[:, :, :q] for g in sens_all]
     info, info_inv, cov = _sandwich(inner, resid_all)
@@ -194,7 +216,7 @@ def _uncertainty(sens_all, resid_all, estimate, interior, bounded, q, lower, low
         estimates[name] = ParamEstimate(value, std, ci, False, True,
                                         float(np.sqrt(max(s2 * inv_b[-1, -1], 0.0)))
                                         * PARAM_SCALE[i])
-    return estimates, identifiability, full
+    return estimates, identifiability, full, info, cov
 
 
 def _identifiability(info: np.ndarray, cov: np.ndarray, analysed: list[int],

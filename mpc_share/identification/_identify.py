@@ -34,6 +34,7 @@ from mpc_share.dynamics._driver import TAU_P_FLOOR
 from mpc_share.identification._diagnostics import result_warnings
 from mpc_share.identification._fit import fit_metrics
 from mpc_share.identification._model import AUTO_OFFSETS, MODEL_PARAMS, NUISANCE, build_ident_model
+from mpc_share.identification._offset_test import OFFSET_TEST_LEVEL
 from mpc_share.identification._pem import METHODS, pem_refit
 from mpc_share.identification._result import IdentResult, IdentWarning, SegmentFit
 from mpc_share.identification._rounds import Fit, fit_rounds, profiles
@@ -328,6 +329,9 @@ def identify(
     for name, value in fix.items():
         values[MODEL_PARAMS.index(name)] = float(value)
     offsets = _nuisance_setup(mode, fix, nuisance, sensor_check, friction)
+    # "auto": the sensor offsets are kept where their joint test calls for them (named
+    # ones always).
+    tested = [o for o in offsets if o != "friction"] if nuisance == "auto" else []
     search_lower = lower.copy()
     tau = MODEL_PARAMS.index("tau_p")
     search_lower[tau] = max(lower[tau], _TAU_P_MIN)
@@ -340,7 +344,7 @@ def identify(
                                                                           upper),
             vehicle=vehicle_vec, ranges=(ident_range, valid_range),
             exclude=_normalised_exclude(exclude), auto_exclude=auto_exclude,
-            progress=progress, max_iter=max_iter)
+            progress=progress, max_iter=max_iter, tested=tested)
 
     fitted = fitted_to(data, values, offsets)
     friction_by = "column" if "friction" in offsets else None
@@ -412,6 +416,12 @@ def identify(
     }
     # Offsets the data cannot tell apart from one another (their split set by the prior).
     data_info["offsets_alike"] = [list(group) for group in fitted.alike]
+    if fitted.offset_test is not None:
+        test = fitted.offset_test
+        data_info["offset_test"] = {
+            "offsets": list(test.names), "statistic": round(test.statistic, 4),
+            "dof": test.dof, "p_value": float(f"{test.p_value:.4g}"),
+            "level": OFFSET_TEST_LEVEL, "kept": not fitted.dropped_offsets}
     if len(data) > 1:
         data_info["ranges_per_file"] = [{"identification_range": r[0],
                                          "validation_range": r[1]} for r in ranges]

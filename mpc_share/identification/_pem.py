@@ -287,7 +287,7 @@ def pem_refit(fitted, *, model: IdentModel, vehicle: np.ndarray, dt: float, boun
                for s, z0 in zip(segments, nodes0, strict=True)]
     predictor = predictor_model(model.mode)
     pred_segments, innovation_sd = _predictor_segments(filters, segments, noise)
-    problem = MultipleShooting(predictor, pred_segments, vehicle, dt, oe.free, estimate,
+    problem = MultipleShooting(predictor, pred_segments, vehicle, dt, fitted.free, estimate,
                                output_weight=1.0 / innovation_sd)
     new_estimate, nodes, solver_info = problem.solve(estimate, search_lower, upper, progress,
                                                      max_iter)

@@ -97,6 +97,13 @@ def _nuisance_lines(result: IdentResult) -> list[str]:
         for group in result.data.get("offsets_alike", []):
             lines.append(f"  ({' and '.join(group)}: the data determine their common "
                          "effect, not its split)")
+    test = result.data.get("offset_test")
+    if test is not None:
+        names = ", ".join(n.removesuffix("_offset") for n in test["offsets"])
+        lines += ["", f"sensor offsets tested ({names}): joint p = {test['p_value']:.2g} "
+                      f"at level {test['level']:g}",
+                  "  kept: the log calls for them" if test["kept"] else
+                  "  not called for by the log: the driver is reported as fitted without them"]
     for index, start, end in result.excluded:
         lines.append(f"left out of the fit: log {index + 1}, {start:.1f}–{end:.1f} s")
     return lines

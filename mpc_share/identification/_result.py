@@ -125,7 +125,9 @@ class IdentResult:
     data : dict
         ``files``, ``rate_hz``, ``identification_range``, ``validation_range`` (s);
         ``offsets_alike``: groups of sensor offsets the data cannot tell apart from one
-        another (their common effect is determined, its split set by their prior).
+        another (their common effect is determined, its split set by their prior);
+        ``offset_test``: the joint Wald test of the sensor offsets (``offsets``,
+        ``statistic``, ``dof``, ``p_value``, ``level``, ``kept``).
     vehicle : str
         Name of the vehicle parameter set.
     outputs : tuple of str

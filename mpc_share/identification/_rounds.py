@@ -1,6 +1,7 @@
 """The rounds around one fit: solve, hold the offsets the data cannot separate from the
-driver, leave out the windows the model cannot explain, solve again; and the profile
-likelihood of single parameters at the final fit (docs/identification.md)."""
+driver, leave out the windows the model cannot explain, solve again; test whether the log
+calls for the offsets at all; and the profile likelihood of single parameters at the
+final fit (docs/identification.md)."""
 
 from __future__ import annotations
 
@@ -13,9 +14,15 @@ import numpy as np
 from mpc_share.identification._analysis import Analysis, analyse
 from mpc_share.identification._diagnostics import unexplained_windows
 from mpc_share.identification._model import AUTO_OFFSETS, MODEL_PARAMS
+from mpc_share.identification._offset_test import (
+    OFFSET_TEST_LEVEL,
+    offset_test,
+    without_offsets,
+)
 from mpc_share.identification._profile import Profile, profile_parameter
 from mpc_share.identification._segments import split_segments
 from mpc_share.identification._shooting import MultipleShooting, Segment
+from mpc_share.identification._statistics import WaldTest
 from mpc_share.params import DriverParams, ParameterError
 
 __all__ = ["Fit", "fit_rounds", "profiles"]
@@ -69,6 +76,14 @@ class Fit:
     windows: list[tuple[int, float, float]]
     nodes: np.ndarray | None = None  # node states (nx, N) of the last solve
     alike: list[list[str]] = field(default_factory=list)  # offsets that stand for each other
+    offset_test: WaldTest | None = None  # the joint test of the tested offsets
+    dropped_offsets: list[str] = field(default_factory=list)  # not called for: reported at 0
+
+    @property
+    def free(self) -> list[int]:
+        """Indices into ``MODEL_PARAMS`` of the parameters the fit reports as estimated."""
+        dropped = [MODEL_PARAMS.index(n) for n in self.dropped_offsets]
+        return [i for i in self.problem.free if i not in dropped]
 
     def steering_rate(self, log_index: int, t: np.ndarray) -> np.ndarray:
         """The fitted steering rate (rad/s) at the samples ``t`` of one log: the node
@@ -105,9 +120,13 @@ def _merged(windows: list[tuple[int, float, float]]) -> list[tuple[int, float, f
 
 def fit_rounds(data: list[dict[str, np.ndarray]], values: np.ndarray, offsets: list[str], *,
                 model, dt: float, fix: Mapping[str, float], bounds, vehicle: np.ndarray,
-                ranges, exclude, auto_exclude: bool, progress, max_iter: int) -> Fit:
+                ranges, exclude, auto_exclude: bool, progress, max_iter: int,
+                tested: Sequence[str] = ()) -> Fit:
     """Solve, then again while the analysis holds confounded offsets or finds windows the
-    model cannot explain (at most :data:`_ROUNDS` solves)."""
+    model cannot explain (at most :data:`_ROUNDS` solves); at the end, the ``tested``
+    offsets are kept only where their joint Wald test calls for them (else the fit is
+    reported without them, :func:`~mpc_share.identification._offset_test.without_offsets`).
+    """
     lower, search_lower, upper = bounds
     held: list[str] = []
     alike: list[list[str]] = []
@@ -156,15 +175,25 @@ def fit_rounds(data: list[dict[str, np.ndarray]], values: np.ndarray, offsets: l
         break
     else:  # out of rounds: report the last solve as it is
         analysis = analyse(problem, estimate, nodes, lower, search_lower, upper)
+    test, dropped_offsets = None, []
+    candidates = [o for o in tested if MODEL_PARAMS.index(o) in problem.free]
+    if candidates and solver_info["success"]:
+        test = offset_test(analysis, estimate, candidates)
+        # An offset at its bound is not small: only a test of all of them can drop them.
+        if (test is not None and len(test.names) == len(candidates)
+                and test.p_value >= OFFSET_TEST_LEVEL):
+            estimate, nodes, analysis = without_offsets(problem, analysis, estimate, nodes,
+                                                        candidates, bounds)
+            dropped_offsets, alike = candidates, []
     return Fit(analysis, problem, estimate, solver_info, segments, validation, spans,
-               dropped, held, windows, nodes, alike)
+               dropped, held, windows, nodes, alike, test, dropped_offsets)
 
 
 def profiles(profile: str | Sequence[str], fitted: Fit, estimates: dict, fix, bounds,
               max_iter: int) -> dict[str, Profile]:
     """Profile likelihoods of the requested free parameters at the final fit."""
     problem, estimate = fitted.problem, fitted.estimate
-    free_names = [MODEL_PARAMS[i] for i in problem.free]
+    free_names = [MODEL_PARAMS[i] for i in fitted.free]
     if profile == "auto":
         names = [n for n in free_names if n in DRIVER_NAMES
                  and (estimates[n].at_bound or estimates[n].std is None)]
@@ -179,9 +208,14 @@ def profiles(profile: str | Sequence[str], fitted: Fit, estimates: dict, fix, bo
     if not names:
         return {}
     search_lower, upper = bounds
+    # Offsets the fit is reported without stay at 0 in every re-optimisation.
+    search_lower, upper = search_lower.copy(), upper.copy()
+    dropped = [MODEL_PARAMS.index(n) for n in fitted.dropped_offsets]
+    search_lower[dropped] = upper[dropped] = 0.0
     n_res = sum(s.measured.size for s in fitted.segments)
-    objective0 = fitted.solver["objective"]
-    dof = n_res - len(problem.free) - problem.model.nx * len(fitted.segments)
+    objective0 = (problem.solve(estimate, search_lower, upper, None, max_iter)[2]["objective"]
+                  if dropped else fitted.solver["objective"])
+    dof = n_res - len(fitted.free) - problem.model.nx * len(fitted.segments)
     s2 = 2.0 * n_res * objective0 / max(dof, 1)
     profiles = {}
     for name in names:

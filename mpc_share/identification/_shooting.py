@@ -233,7 +233,10 @@ class MultipleShooting:
         z_next, a_all, b_all = jac_map(*step_args)
         gaps = gaps_of(z_next)
         rows, cols, source, factor = self._jacobian_pattern(len(self.free), n_tr)
-        pattern = ca.Sparsity.triplet(nx * n_tr, V.numel(), rows.tolist(), cols.tolist())
+        # Entries unique and in column-major order: the compressed-column constructor
+        # takes them as they are (a third of the time of a triplet's sort).
+        colind = np.concatenate([[0], np.cumsum(np.bincount(cols, minlength=V.numel()))])
+        pattern = ca.Sparsity(nx * n_tr, V.numel(), colind.tolist(), rows.tolist())
         stacked = ca.vertcat(ca.vec(a_all), ca.vec(b_all), ca.MX(-1.0))
         values = stacked[source.tolist()] * ca.DM(factor)
         return ca.Function("nlp_jac_g", [V, ca.MX.sym("p", 0)], [gaps, ca.MX(pattern, values)],

@@ -28,6 +28,7 @@ separate; the parameters with a large component in such a direction form a group
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -44,6 +45,9 @@ __all__ = [
     "analyse_identifiability",
     "effective_fraction",
     "fixed_b_critical",
+    "WaldTest",
+    "wald_test",
+    "chi2_sf",
 ]
 
 # A combination of parameters whose relative standard deviation exceeds this (i.e. a 95 %
@@ -282,3 +286,70 @@ def fixed_b_critical(residuals: Sequence[np.ndarray]) -> float:
     n = max(r.shape[0] for r in residuals)
     b = min(3.0 * m / max(n, 1), 1.0)
     return float(sum(a * b ** i for i, a in enumerate(_FIXED_B_BARTLETT)))
+
+
+def chi2_sf(x: float, dof: int) -> float:
+    """``P(X > x)`` for ``X ~ χ²(dof)``, integer ``dof ≥ 1`` (closed form, no scipy).
+
+    For even ``dof`` the survival function is ``e^{−x/2}·Σ_{j<dof/2} (x/2)^j/j!``; for odd
+    ``dof`` it is ``erfc(√(x/2))`` plus the same sum over half-integer powers.
+    """
+    if x <= 0.0:
+        return 1.0
+    half = 0.5 * x
+    if dof % 2 == 0:
+        term, total = 1.0, 1.0
+        for j in range(1, dof // 2):
+            term *= half / j
+            total += term
+        return min(1.0, math.exp(-half) * total)
+    total = math.erfc(math.sqrt(half))
+    term = math.sqrt(half) * 2.0 / math.sqrt(math.pi)  # (x/2)^{1/2} / Γ(3/2)
+    for j in range(1, (dof + 1) // 2):
+        total += math.exp(-half) * term
+        term *= half / (j + 0.5)
+    return min(1.0, total)
+
+
+@dataclass(frozen=True)
+class WaldTest:
+    """Joint Wald test that a set of estimated terms is zero.
+
+    Attributes
+    ----------
+    names : tuple of str
+        The terms tested.
+    statistic : float
+        ``θ̂ᵀ C⁺ θ̂`` of their estimates ``θ̂`` with their (sandwich) covariance ``C``,
+        divided by the squared ratio of the fixed-b to the normal critical value
+        (:func:`fixed_b_critical`: the autocorrelation-corrected variance is itself
+        uncertain).
+    dof : int
+        Rank of ``C`` (directions the data determine): the degrees of freedom.
+    p_value : float
+        ``P(χ²(dof) > statistic)``: small when the data show the terms are not zero.
+    """
+
+    names: tuple[str, ...]
+    statistic: float
+    dof: int
+    p_value: float
+
+
+def wald_test(names: Sequence[str], values: np.ndarray, cov: np.ndarray,
+              residuals: Sequence[np.ndarray]) -> WaldTest:
+    """:class:`WaldTest` of ``values`` (any consistent units) with covariance ``cov``.
+
+    Directions along which the variance is numerically zero relative to the largest one
+    carry no information and are left out of the statistic and its degrees of freedom.
+    """
+    values = np.asarray(values, dtype=float)
+    eigval, eigvec = np.linalg.eigh(0.5 * (cov + cov.T))
+    keep = eigval > 1e-9 * max(float(eigval[-1]), 1e-300)
+    dof = int(np.count_nonzero(keep))
+    if dof == 0:
+        return WaldTest(tuple(names), 0.0, 0, 1.0)
+    projected = eigvec[:, keep].T @ values
+    statistic = float(np.sum(projected ** 2 / eigval[keep]))
+    statistic /= (fixed_b_critical(residuals) / _FIXED_B_BARTLETT[0]) ** 2
+    return WaldTest(tuple(names), statistic, dof, chi2_sf(statistic, dof))
