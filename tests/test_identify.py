@@ -230,22 +230,22 @@ def test_wald_test_is_calibrated_and_skips_undetermined_directions():
     """Values drawn from their own covariance, white residuals (fixed-b factor ≈ 1): the
     test rejects at 5 % in 5 % of the draws; a direction of zero variance carries no
     degree of freedom."""
-    from mpc_share.identification._statistics import wald_test
+    from mpc_share.identification._statistics import fixed_b_critical, wald_test
 
     rng = np.random.default_rng(5)
-    residuals = [rng.normal(size=(20000, 2))]
+    critical = fixed_b_critical([rng.normal(size=(20000, 2))])
     a = rng.normal(size=(3, 3))
     cov = a @ a.T + 0.1 * np.eye(3)
     draws = rng.multivariate_normal(np.zeros(3), cov, size=2000)
-    tests = [wald_test(("a", "b", "c"), d, cov, residuals) for d in draws]
+    tests = [wald_test(("a", "b", "c"), d, cov, critical) for d in draws]
     assert {t.dof for t in tests} == {3}
     assert np.mean([t.p_value < 0.05 for t in tests]) == pytest.approx(0.05, abs=0.015)
     value = np.array([0.3, -0.2, 0.1])
     exact = value @ np.linalg.solve(cov, value)
-    one = wald_test(("a", "b", "c"), value, cov, residuals)
+    one = wald_test(("a", "b", "c"), value, cov, critical)
     assert one.statistic == pytest.approx(exact, rel=0.02)  # fixed-b factor near 1
     singular = np.diag([1.0, 4.0, 0.0])
-    flat = wald_test(("a", "b", "c"), np.array([1.0, 2.0, 5.0]), singular, residuals)
+    flat = wald_test(("a", "b", "c"), np.array([1.0, 2.0, 5.0]), singular, critical)
     assert flat.dof == 2
     assert flat.statistic == pytest.approx(1.0 + 1.0, rel=0.02)
 

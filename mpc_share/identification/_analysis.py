@@ -27,7 +27,7 @@ from mpc_share.identification._statistics import (
     score_covariance,
 )
 
-__all__ = ["Analysis", "analyse", "at_bound", "simulated_segment"]
+__all__ = ["Analysis", "analyse", "at_bound", "reported_interval", "simulated_segment"]
 
 BOUND_TOL = 1e-5  # relative to the bound range: closer than this is "at the bound"
 Z95 = 1.959963984540054
@@ -56,6 +56,8 @@ class Analysis:
         Gauss–Newton information and sandwich covariance of the interior parameters
         (scaled by ``PARAM_SCALE``) followed by each segment's initial state (scaled by the
         NLP's state scale).
+    critical : float
+        The 95 % intervals' critical value (fixed-b, instead of 1.96).
     """
 
     simulated: list[np.ndarray]
@@ -66,6 +68,7 @@ class Analysis:
     interior: list[int]
     information: np.ndarray
     covariance: np.ndarray
+    critical: float
 
 
 def at_bound(value: float, lo: float, hi: float) -> bool:
@@ -87,6 +90,24 @@ def _sensitivities(model: IdentModel, segment: Segment, trajectory: np.ndarray,
         sens[k + 1] = a[k] @ sens[k]
         sens[k + 1, :, :n_p] += b_cols[k]
     return sens
+
+
+def reported_interval(value: float, std: float, critical: float, lower: float,
+                      search_lower: float, upper: float, bounded: bool
+                      ) -> tuple[float, tuple[float, float]]:
+    """The reported value and 95 % interval of a parameter of standard error ``std``.
+
+    Inside its bounds: ``value ± critical·std`` clipped to the user's bounds. At a search
+    bound (``bounded``): the bound itself — the user's lower bound where the search
+    stopped at a floor above it (tau_p) — and a one-sided interval from it.
+    """
+    reach = critical * std
+    if not bounded:
+        return value, (max(value - reach, lower), min(value + reach, upper))
+    if value <= search_lower + BOUND_TOL * (upper - search_lower):
+        value = min(lower, search_lower)
+        return value, (value, min(value + reach, upper))
+    return upper, (max(upper - reach, lower), upper)
 
 
 def simulated_segment(problem: MultipleShooting, index: int, estimate: np.ndarray,
@@ -112,9 +133,9 @@ def analyse(problem: MultipleShooting, estimate: np.ndarray, nodes: np.ndarray,
         bound may sit above the user's, e.g. tau_p's floor).
     """
     model, dt = problem.model, problem.dt
-    free = problem.free
-    interior = [i for i in free if not at_bound(estimate[i], search_lower[i], upper[i])]
-    bounded = [i for i in free if i not in interior]
+    interior = [i for i in problem.free
+                if not at_bound(estimate[i], search_lower[i], upper[i])]
+    bounded = [i for i in problem.free if i not in interior]
     out_idx = list(model.output_states)
     n_p, nx = len(interior), model.nx
     q = n_p + nx * len(problem.segments)
@@ -131,11 +152,12 @@ def analyse(problem: MultipleShooting, estimate: np.ndarray, nodes: np.ndarray,
         columns[:, :, n_p + nx * index:n_p + nx * (index + 1)] = weighted[:, :, -nx:]
         columns[:, :, q:] = weighted[:, :, n_p:n_p + len(bounded)]
         sensitivities.append(columns)
+    critical = fixed_b_critical(residuals)  # instead of 1.96 (see _statistics)
     estimates, identifiability, full, info, cov = _uncertainty(
         sensitivities, residuals, estimate, interior, bounded, q, lower, search_lower, upper,
-        free)
+        problem.free, critical)
     return Analysis(simulated, residuals, estimates, identifiability, full, interior, info,
-                    cov)
+                    cov, critical)
 
 
 def _sandwich(sensitivities: Sequence[np.ndarray], residuals: Sequence[np.ndarray]
@@ -157,7 +179,7 @@ def _relative(indices: Sequence[int], estimate: np.ndarray) -> np.ndarray:
 
 
 def _uncertainty(sens_all, resid_all, estimate, interior, bounded, q, lower, lower_int,
-                 upper, free) -> tuple[dict[str, ParamEstimate], Identifiability,
+                 upper, free, critical) -> tuple[dict[str, ParamEstimate], Identifiability,
                                        Identifiability, np.ndarray, np.ndarray]:
     """Standard errors (sandwich), plain Gauss–Newton errors and identifiability (driver
     only, and with the nuisance terms); the information and covariance of the interior
@@ -182,7 +204,6 @@ def _uncertainty(sens_all, resid_all, estimate, interior, bounded, q, lower, low
     undetermined = ({n for group in identifiability.groups for n in group}
                     | {n for group in full.groups for n in group if n in NUISANCE})
 
-    critical = fixed_b_critical(resid_all)  # instead of 1.96 (see _statistics)
     estimates: dict[str, ParamEstimate] = {}
     for i, name in enumerate(MODEL_PARAMS):
         value = float(estimate[i])
@@ -196,8 +217,8 @@ def _uncertainty(sens_all, resid_all, estimate, interior, bounded, q, lower, low
             j = interior.index(i)
             std = float(np.sqrt(max(cov[j, j], 0.0))) * PARAM_SCALE[i]
             std_gn = float(np.sqrt(max(cov_gn[j, j], 0.0))) * PARAM_SCALE[i]
-            ci = (max(value - critical * std, float(lower[i])),
-                  min(value + critical * std, float(upper[i])))
+            _, ci = reported_interval(value, std, critical, float(lower[i]),
+                                      float(lower_int[i]), float(upper[i]), False)
             estimates[name] = ParamEstimate(value, std, ci, False, False, std_gn)
             continue
         # At a bound: the marginal std with this parameter alone released, one-sided CI.
@@ -205,13 +226,8 @@ def _uncertainty(sens_all, resid_all, estimate, interior, bounded, q, lower, low
         sub = [g[:, :, keep] for g in sens_all]
         _, inv_b, cov_b = _sandwich(sub, resid_all)
         std = float(np.sqrt(max(cov_b[-1, -1], 0.0))) * PARAM_SCALE[i]
-        at_lower = estimate[i] <= lower_int[i] + BOUND_TOL * (upper[i] - lower_int[i])
-        if at_lower:
-            value = float(lower[i]) if lower[i] < lower_int[i] else float(lower_int[i])
-            ci = (value, min(value + critical * std, float(upper[i])))
-        else:
-            value = float(upper[i])
-            ci = (max(value - critical * std, float(lower[i])), value)
+        value, ci = reported_interval(value, std, critical, float(lower[i]),
+                                      float(lower_int[i]), float(upper[i]), True)
         s2 = gauss_newton_variance(resid_all, q)
         estimates[name] = ParamEstimate(value, std, ci, False, True,
                                         float(np.sqrt(max(s2 * inv_b[-1, -1], 0.0)))

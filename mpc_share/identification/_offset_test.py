@@ -18,7 +18,12 @@ from dataclasses import replace
 
 import numpy as np
 
-from mpc_share.identification._analysis import Analysis, at_bound, simulated_segment
+from mpc_share.identification._analysis import (
+    Analysis,
+    at_bound,
+    reported_interval,
+    simulated_segment,
+)
 from mpc_share.identification._model import MODEL_PARAMS, PARAM_SCALE
 from mpc_share.identification._result import ParamEstimate
 from mpc_share.identification._shooting import MultipleShooting
@@ -42,7 +47,7 @@ def offset_test(analysis: Analysis, estimate: np.ndarray, offsets: Sequence[str]
     columns = [analysis.interior.index(i) for i in index]
     values = estimate[index] / PARAM_SCALE[index]
     return wald_test(names, values, analysis.covariance[np.ix_(columns, columns)],
-                     analysis.residuals)
+                     analysis.critical)
 
 
 def without_offsets(problem: MultipleShooting, analysis: Analysis, estimate: np.ndarray,
@@ -55,9 +60,10 @@ def without_offsets(problem: MultipleShooting, analysis: Analysis, estimate: np.
     states, the restricted optimum of the quadratic model is
     ``θ_r = θ̂_r + F_rr⁺·F_ro·θ̂_o``: the other parameters and the initial states move by
     what the offsets' estimates were standing for. The outputs and residuals are simulated
-    again at ``θ_r``; the standard errors and intervals stay those of the joint fit
-    (re-centred on the new values): they also hold if the offsets, which the test could
-    not show to differ from zero, are not exactly zero.
+    again at ``θ_r``; the standard errors stay those of the joint fit, the intervals
+    around the new values with the critical value of the new residuals: they also hold if
+    the offsets, which the test could not show to differ from zero, are not exactly
+    zero.
     """
     lower, search_lower, upper = bounds
     held = [MODEL_PARAMS.index(n) for n in offsets]
@@ -82,27 +88,22 @@ def without_offsets(problem: MultipleShooting, analysis: Analysis, estimate: np.
             for k in range(len(problem.segments))]
     out_idx = list(problem.model.output_states)
     residuals = [residual for _, residual in runs]
-    critical = fixed_b_critical(residuals)  # as the analysis sets its intervals
+    critical = fixed_b_critical(residuals)  # from this fit's residuals, as every interval
     estimates = dict(analysis.estimates)
     for i in interior:
         name, est = MODEL_PARAMS[i], estimates[MODEL_PARAMS[i]]
-        if i in held or est.std is None:
-            if i not in held:
-                estimates[name] = replace(est, value=float(restricted[i]))
+        if i in held:
             continue
-        value, reach = float(restricted[i]), critical * est.std
-        if at_bound(value, search_lower[i], upper[i]):
-            # Moved onto a search bound: reported as the analysis reports one there (the
-            # user's lower bound below a search floor) with a one-sided interval.
-            if value <= 0.5 * (search_lower[i] + upper[i]):
-                value = float(min(lower[i], search_lower[i]))
-                ci = (value, min(value + reach, float(upper[i])))
-            else:
-                ci = (max(value - reach, float(lower[i])), value)
-            estimates[name] = replace(est, value=value, ci95=ci, at_bound=True)
-        else:
-            estimates[name] = replace(est, value=value, ci95=(
-                max(value - reach, float(lower[i])), min(value + reach, float(upper[i]))))
+        value = float(restricted[i])
+        if est.std is None:
+            estimates[name] = replace(est, value=value)
+            continue
+        # The joint fit's std around the new value; one moved onto a search bound is
+        # reported as the analysis reports one there.
+        bounded = bool(at_bound(value, search_lower[i], upper[i]))
+        value, ci = reported_interval(value, est.std, critical, float(lower[i]),
+                                      float(search_lower[i]), float(upper[i]), bounded)
+        estimates[name] = replace(est, value=value, ci95=ci, at_bound=bounded)
     for i in held:
         estimates[MODEL_PARAMS[i]] = ParamEstimate(0.0, 0.0, (0.0, 0.0), True, False, 0.0)
     return restricted, shifted, replace(

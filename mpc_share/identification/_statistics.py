@@ -337,8 +337,9 @@ class WaldTest:
 
 
 def wald_test(names: Sequence[str], values: np.ndarray, cov: np.ndarray,
-              residuals: Sequence[np.ndarray]) -> WaldTest:
-    """:class:`WaldTest` of ``values`` (any consistent units) with covariance ``cov``.
+              critical: float) -> WaldTest:
+    """:class:`WaldTest` of ``values`` (any consistent units) with covariance ``cov``,
+    whose 95 % intervals use the fixed-b ``critical`` value (:func:`fixed_b_critical`).
 
     Directions along which the variance is numerically zero relative to the largest one
     carry no information and are left out of the statistic and its degrees of freedom.
@@ -351,5 +352,5 @@ def wald_test(names: Sequence[str], values: np.ndarray, cov: np.ndarray,
         return WaldTest(tuple(names), 0.0, 0, 1.0)
     projected = eigvec[:, keep].T @ values
     statistic = float(np.sum(projected ** 2 / eigval[keep]))
-    statistic /= (fixed_b_critical(residuals) / _FIXED_B_BARTLETT[0]) ** 2
+    statistic /= (critical / _FIXED_B_BARTLETT[0]) ** 2
     return WaldTest(tuple(names), statistic, dof, chi2_sf(statistic, dof))
