@@ -150,17 +150,17 @@ def test_driver_fmu_parameters_are_the_identified_values(tmp_path):
     assert all(start[name] == getattr(s4, name) for name in s4.names())
 
 
-def test_the_readme_fmpy_snippet_runs(tmp_path, monkeypatch, capsys):
-    """The README's five lines, on a driver FMU written as the README says."""
+def test_the_docs_fmpy_snippet_runs(tmp_path, monkeypatch, capsys):
+    """The five fmpy lines of docs/c-export.md, on a driver FMU written as the page says."""
     import re
     from pathlib import Path
 
-    readme = (Path(__file__).resolve().parent.parent / "README.md").read_text()
-    snippet = re.search(r"```python\n(import numpy as np\nfrom fmpy.*?)```", readme, re.S)
+    page = (Path(__file__).resolve().parent.parent / "docs" / "c-export.md").read_text()
+    snippet = re.search(r"```python\n(import numpy as np\nfrom fmpy.*?)```", page, re.S)
     assert snippet is not None and len(snippet.group(1).strip().splitlines()) == 5
     driver_fmu("paper:S1", tmp_path / "driver.fmu")
     monkeypatch.chdir(tmp_path)
-    exec(compile(snippet.group(1), "README.md", "exec"), {})
+    exec(compile(snippet.group(1), "c-export.md", "exec"), {})
     printed = capsys.readouterr().out
     gamma_d = float(re.findall(r"[-+0-9.e]+", printed)[-1])
     # Kp·theta_far drives a steady torque to the left; no steering and no road torque.

@@ -63,3 +63,23 @@ def test_benchmark_scripts_import_and_have_main(check):
     """What the suite can afford of the reduced benchmark runs (run_all.py --check runs
     them whole): each script imports without running and has a main()."""
     run_all.run_check(run_all.Check(check.key, check.args[:1], program="import"), ROOT)
+
+
+def test_readme_python_example_runs(tmp_path, monkeypatch):
+    """The README's Python example runs as printed and recovers the simulated driver."""
+    import re
+
+    text = (ROOT / "README.md").read_text()
+    code = re.search(r"## The main job in Python\n\n```python\n(.*?)```", text, re.S)
+    assert code is not None and len(code.group(1).splitlines()) <= 15
+    monkeypatch.chdir(tmp_path)
+    namespace: dict = {}
+    exec(compile(code.group(1), "README.md", "exec"), namespace)
+    from mpc_share import load_driver
+
+    truth = load_driver("paper:S1")
+    result = namespace["result"]
+    for name in ("Kp", "Kc", "T_L"):  # the well-determined gains of a 35 s stretch
+        assert abs(result.params[name].value / getattr(truth, name) - 1) < 0.1, name
+    assert namespace["assisted"].metrics["max_abs_y"] < 1.0
+    assert (tmp_path / "solver" / "Makefile").is_file()
