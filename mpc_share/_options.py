@@ -24,6 +24,8 @@ LIBRARY_SPELLING: dict[str, str] = {
     "dask": "dask",
     "ident_range": "ident_range",
     "valid_range": "valid_range",
+    "road_id": "road_id=ID",
+    "lane": "lane=ID",
 }
 _spelling: dict[str, str] = dict(LIBRARY_SPELLING)
 

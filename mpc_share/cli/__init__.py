@@ -44,6 +44,8 @@ CLI_SPELLING = {
     "dask": "--dask",
     "ident_range": "--ident-range",
     "valid_range": "--valid-range",
+    "road_id": "--road-id ID",
+    "lane": "--lane ID",
 }
 
 # Exit code after Ctrl-C (128 + SIGINT, what shells report).

@@ -24,14 +24,21 @@ import typer
 __all__ = ["fail", "resolve_speed", "check_output", "check_plot_file", "check_plot_dir",
            "print_json", "finite_json", "status", "detail", "Progress", "set_verbosity",
            "verbosity",
-           "DriverOption", "VehicleOption", "TrackOption", "SpeedOption", "SpeedKmhOption",
+           "DriverOption", "VehicleOption", "TrackOption", "RoadIdOption",
+           "LaneOption", "SpeedOption", "SpeedKmhOption",
            "JsonOption", "QuietOption", "VerboseOption", "PlotFileOption", "PlotDirOption"]
 
 # Options shared by several commands (docs/cli.md, "Common options").
 DriverOption = Annotated[str, typer.Option(
     help="paper:default|paper:S1..S5|FILE.toml|FILE.json (an identify result)")]
 VehicleOption = Annotated[str, typer.Option(help="default|FILE.toml")]
-TrackOption = Annotated[str, typer.Option(help="meander|highway|distraction|FILE.toml")]
+TrackOption = Annotated[str, typer.Option(
+    help="meander|highway|distraction|FILE.toml|ROAD.xodr (OpenDRIVE)")]
+RoadIdOption = Annotated[str | None, typer.Option(
+    "--road-id", help="OpenDRIVE track: the road's id (default: the file's first road)")]
+LaneOption = Annotated[int | None, typer.Option(
+    "--lane", help="OpenDRIVE track: lane id, < 0 right of the reference line (default: "
+                   "the first driving lane on the right)")]
 SpeedOption = Annotated[float | None, typer.Option(help="speed, m/s")]
 SpeedKmhOption = Annotated[float | None, typer.Option(help="speed, km/h")]
 JsonOption = Annotated[bool, typer.Option("--json", help="machine output (JSON) on stdout")]

@@ -8,8 +8,10 @@ from typing import Annotated
 import typer
 
 from mpc_share.cli._common import (
+    LaneOption,
     PlotDirOption,
     QuietOption,
+    RoadIdOption,
     VerboseOption,
     check_plot_dir,
     fail,
@@ -44,8 +46,11 @@ def register(app: typer.Typer) -> None:
 
     @app.command("compare")
     def compare_command(
-        tracks: Annotated[str, typer.Option(help="comma-separated tracks (names or TOML)")]
+        tracks: Annotated[str, typer.Option(
+            help="comma-separated tracks (names, TOML or OpenDRIVE .xodr files)")]
         = "meander,highway",
+        road_id: RoadIdOption = None,
+        lane: LaneOption = None,
         scenarios: Annotated[str, typer.Option(
             help="comma-separated: kinds run on each --tracks (nominal, distraction, gust, "
                  "mismatch), built-in scenarios with their own track (distraction-arc: "
@@ -89,7 +94,7 @@ def register(app: typer.Typer) -> None:
         )
         from mpc_share.mpc import ASSIST_MODES, MPCSettings
         from mpc_share.params import load_driver, load_vehicle
-        from mpc_share.road import load_track
+        from mpc_share.road import load_track, opendrive_spec, split_opendrive_spec
 
         set_verbosity(quiet, verbose)
         names = _split(scenarios, "--scenarios",
@@ -99,6 +104,14 @@ def register(app: typer.Typer) -> None:
         kinds = [n for n in names if n in SCENARIO_KINDS]
         named = [n for n in names if n in NAMED_SCENARIOS]
         track_list = _split(tracks, "--tracks") if kinds else []
+        if road_id is not None or lane is not None:
+            # The road and lane go with every OpenDRIVE track of the list.
+            if not any(split_opendrive_spec(name) is not None for name in track_list):
+                fail("--road-id and --lane choose a road and lane of the OpenDRIVE (.xodr) "
+                     "tracks of --tracks, and it has none")
+            track_list = [opendrive_spec(name, road_id, lane)
+                          if split_opendrive_spec(name) is not None else name
+                          for name in track_list]
         mode_list = _split(modes, "--modes", tuple(ASSIST_MODES))
         check_plot_dir(plots)
         for name in track_list:

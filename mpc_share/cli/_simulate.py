@@ -11,9 +11,11 @@ from mpc_share._modes import ASSIST_MODES, NO_ASSIST
 from mpc_share.cli._common import (
     DriverOption,
     JsonOption,
+    LaneOption,
     PlotFileOption,
     Progress,
     QuietOption,
+    RoadIdOption,
     SpeedKmhOption,
     SpeedOption,
     TrackOption,
@@ -37,6 +39,8 @@ def register(app: typer.Typer) -> None:
         driver: DriverOption = "paper:default",
         vehicle: VehicleOption = "default",
         track: TrackOption = "meander",
+        road_id: RoadIdOption = None,
+        lane: LaneOption = None,
         speed: SpeedOption = None,
         speed_kmh: SpeedKmhOption = None,
         speed_profile: Annotated[Path | None, typer.Option(
@@ -135,7 +139,7 @@ def register(app: typer.Typer) -> None:
         released = [parse_hands_off(h) for h in hands_off or []]
         veh = load_vehicle(vehicle)
         drv = load_driver(driver)
-        trk = load_track(track)
+        trk = load_track(track, road_id, lane)
         if speed_profile is not None:
             if speed is not None or speed_kmh is not None:
                 fail("give --speed-profile or a constant speed, not both")

@@ -9,6 +9,7 @@ The comparison command, the benchmark script and the demo all call these functio
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -307,7 +308,8 @@ def plot_outcomes(outcomes: Sequence[Outcome], folder: str | Path,
 
     Events are shaded, the lane margin ``±(lane_width − width)/2`` of ``vehicle`` (default
     vehicle if ``None``) is drawn and named, and a strip shows the road curvature. Returns
-    the paths written (``<folder>/<scenario name with / as _>.png``), atomically.
+    the paths written (``<folder>/<scenario name, / and other characters a file name
+    may not hold as _>.png``), atomically.
     """
     from mpc_share.plotting import comparison_figure, save_figure
 
@@ -322,7 +324,8 @@ def plot_outcomes(outcomes: Sequence[Outcome], folder: str | Path,
                  f"{sc.speed_text} on {track.name}")
         figure = comparison_figure({mode: o.result.log for mode, o in by_mode.items()},
                                    margin, sc.events, title)
-        path = folder / f"{name.replace('/', '_')}.png"
+        # Any character a file name may not hold (an OpenDRIVE track's "#road=1:lane=-1")
+        path = folder / f"{re.sub(r'[^A-Za-z0-9._-]', '_', name)}.png"
         save_figure(figure, path)
         paths.append(path)
     return paths

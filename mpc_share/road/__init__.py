@@ -1,8 +1,9 @@
 """Tracks: segments (straight, arc, clothoid), centre line, projection, tangent point,
-and reading track TOML files."""
+and reading track TOML files and OpenDRIVE roads."""
 
 from __future__ import annotations
 
+from mpc_share.road._opendrive import load_opendrive, opendrive_spec, split_opendrive_spec
 from mpc_share.road._track import (
     Segment,
     Track,
@@ -16,5 +17,8 @@ __all__ = [
     "Segment",
     "Track",
     "load_track",
+    "load_opendrive",
+    "opendrive_spec",
+    "split_opendrive_spec",
     "tangent_angle_on_circle",
 ]

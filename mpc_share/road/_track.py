@@ -142,12 +142,16 @@ class Track:
     ----------
     name : str.   segments : tuple of :class:`Segment`.
     lane_width : lane width, m.   markers : named arc-length positions, m.
+    origin : world position (m, m) and heading (rad, anticlockwise from east) where the
+        first segment starts; a track file's start at the origin heading east, an
+        OpenDRIVE lane's where its centre line starts.
     """
 
     name: str
     segments: tuple[Segment, ...]
     lane_width: float = 3.5
     markers: dict[str, float] = field(default_factory=dict)
+    origin: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
         if not self.segments:
@@ -159,6 +163,9 @@ class Track:
         if not self.length <= MAX_TRACK_LENGTH:
             raise TrackError(f"track {self.name!r}: total length {self.length:.0f} m exceeds "
                              f"{MAX_TRACK_LENGTH:.0f} m")
+        if len(self.origin) != 3 or not all(math.isfinite(v) for v in self.origin):
+            raise TrackError(f"track {self.name!r}: origin must be three finite numbers "
+                             f"(x, y in m, heading in rad), got {self.origin!r}")
         for key, value in self.markers.items():
             if not 0 <= value <= self.length:  # also False for NaN
                 raise TrackError(f"track {self.name!r}: marker {key} = {value} m is outside "
@@ -193,7 +200,7 @@ class Track:
     @cached_property
     def _starts(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Arc length, position and heading at the start of every segment."""
-        s0, x0, y0, h0 = [0.0], [0.0], [0.0], [0.0]
+        s0, x0, y0, h0 = [0.0], [self.origin[0]], [self.origin[1]], [self.origin[2]]
         for seg in self.segments:
             dx, dy, h, _ = seg.local_pose(np.array([seg.length]), h0[-1])
             s0.append(s0[-1] + seg.length)
@@ -413,8 +420,14 @@ def tangent_angle_on_circle(radius: float, distance_to_edge: float) -> float:
     return math.acos(radius / (radius + distance_to_edge))
 
 
-def load_track(spec: str | Path | Track) -> Track:
-    """Load a track by built-in name (``meander``, ``highway``, …) or TOML path.
+def load_track(spec: str | Path | Track, road_id: str | None = None,
+               lane: int | None = None) -> Track:
+    """Load a track by built-in name (``meander``, ``highway``, …), TOML or OpenDRIVE path.
+
+    An OpenDRIVE road (``ROAD.xodr``, docs/tracks.md) gives the centre line of one lane:
+    ``road_id`` (default the file's first road) and ``lane`` (default the first driving
+    lane right of the reference line), also written ``ROAD.xodr#road=ID:lane=N``; see
+    :func:`~mpc_share.road.load_opendrive`.
 
     The same file (unchanged) gives the same :class:`Track` object, so its tables are
     computed once per process.
@@ -430,13 +443,29 @@ def load_track(spec: str | Path | Track) -> Track:
     ['straight', 'arc']
     """
     if isinstance(spec, Track):
+        if road_id is not None or lane is not None:
+            raise TrackError(_opendrive_only(road_id, lane))
         return spec
     spec = str(spec)
+    from mpc_share.road._opendrive import _merged, split_opendrive_spec
+
+    if split_opendrive_spec(spec) is not None:
+        path_text, road, chosen = _merged(spec, road_id, lane)
+        path = Path(path_text)
+        try:
+            stat = path.stat()
+        except FileNotFoundError:
+            raise TrackError(f"track file not found: {path}") from None
+        return _load_opendrive_file(str(path.resolve()), stat.st_mtime_ns, stat.st_size,
+                                    road, chosen)
+    if road_id is not None or lane is not None:
+        raise TrackError(_opendrive_only(road_id, lane))
     path = Path(spec)
     if path.suffix.lower() != ".toml":
         if spec not in list_builtin("tracks"):
             raise TrackError(f"unknown track {spec!r}: use a built-in name "
-                             f"({', '.join(list_builtin('tracks'))}) or a .toml file")
+                             f"({', '.join(list_builtin('tracks'))}), a .toml or an "
+                             ".xodr file")
         path = data_path("tracks", spec)
     try:
         stat = path.stat()
@@ -448,3 +477,20 @@ def load_track(spec: str | Path | Track) -> Track:
 @lru_cache(maxsize=32)
 def _load_track_file(path_text: str, mtime_ns: int, size: int) -> Track:
     return Track.from_dict(read_toml(path_text, "track", TrackError), source=path_text)
+
+
+@lru_cache(maxsize=32)
+def _load_opendrive_file(path_text: str, mtime_ns: int, size: int, road_id: str | None,
+                         lane: int | None) -> Track:
+    from mpc_share.road._opendrive import load_opendrive
+
+    return load_opendrive(path_text, road_id, lane)
+
+
+def _opendrive_only(road_id: str | None, lane: int | None) -> str:
+    from mpc_share._options import option
+
+    given = [option(key) for key, value in (("road_id", road_id), ("lane", lane))
+             if value is not None]
+    verb = "choose" if len(given) > 1 else "chooses"
+    return f"{' and '.join(given)} {verb} within an OpenDRIVE (.xodr) track only"

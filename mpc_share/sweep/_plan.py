@@ -126,6 +126,34 @@ def _strings(table: dict, key: str, where: str, default: list[str] | None = None
     return value
 
 
+def _tracks(table: dict, where: str) -> list[str]:
+    """The plan's tracks as track strings: names, files, or OpenDRIVE tables
+    ``{file = "ROAD.xodr", road_id = "1", lane = -1}`` (docs/sweep.md)."""
+    from mpc_share.road import TrackError, opendrive_spec
+
+    value = table.get("tracks", ["meander"])
+    value = [value] if isinstance(value, (str, dict)) else value
+    if not isinstance(value, list) or not value:
+        raise PlanError(f"{where}: 'tracks' must be a non-empty list, got {value!r}")
+    tracks = []
+    for entry in value:
+        if isinstance(entry, str):
+            tracks.append(entry)
+            continue
+        if not isinstance(entry, dict) or not isinstance(entry.get("file"), str) \
+                or set(entry) - {"file", "road_id", "lane"}:
+            raise PlanError(f"{where}: tracks: an entry is a name, a file or a table "
+                            f"{{file = \"ROAD.xodr\", road_id = \"ID\", lane = N}}, got "
+                            f"{entry!r}")
+        road_id = entry.get("road_id")
+        try:
+            tracks.append(opendrive_spec(entry["file"], None if road_id is None
+                                         else str(road_id), entry.get("lane")))
+        except TrackError as exc:
+            raise PlanError(f"{where}: tracks: {exc}") from None
+    return tracks
+
+
 def _population(source: str, base: Path) -> tuple[np.ndarray, np.ndarray]:
     """Mean and standard deviation of each driver parameter in a population."""
     names = DriverParams.names()
@@ -253,7 +281,7 @@ def load_plan(path: str | Path) -> SweepPlan:
     if not drivers:
         raise PlanError(f"{where}: no drivers: give 'drivers' (paper:S1, FILE.json, …) "
                         "and/or a [sample] table")
-    tracks = _strings(data, "tracks", where, ["meander"])
+    tracks = _tracks(data, where)
     for track in tracks:
         try:
             load_track(local(track))

@@ -49,6 +49,14 @@ class SweepInterrupted(KeyboardInterrupt):
         self.done, self.total = done, total
 
 
+def _track_label(spec: str) -> str:
+    """A track in the table: a TOML file by its stem, an OpenDRIVE file by its name (and
+    road and lane), a built-in track by its name."""
+    if spec.endswith(".toml"):
+        return Path(spec).stem
+    return Path(spec).name if ".xodr" in spec.lower() else spec
+
+
 def run_one(run: Run, log_dir: str | None = None) -> dict[str, Any]:
     """Simulate one run; never raises for a diverging loop (the row says ``failed``).
 
@@ -64,7 +72,7 @@ def run_one(run: Run, log_dir: str | None = None) -> dict[str, Any]:
     started = time.perf_counter()
     row: dict[str, Any] = {
         "run": run.index, "run_id": run.run_id, "driver": run.driver_label,
-        "track": Path(run.track).stem if run.track.endswith(".toml") else run.track,
+        "track": _track_label(run.track),
         "speed_kmh": run.speed_kmh, "event": run.event.name, "mode": run.mode,
         **{f"driver_{k}": v for k, v in run.driver.as_dict().items()},
     }
