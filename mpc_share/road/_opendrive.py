@@ -51,7 +51,7 @@ JOIN_TOLERANCE = (0.01, 1e-3)  # m, rad
 # lane ended (m), else the lane has ended: the track ends there.
 LANE_CONTINUES = 0.05
 _GAUSS = np.polynomial.legendre.leggauss(5)
-SPEC_SEPARATOR = "#"
+CHOICE_SEPARATOR = "#"
 
 
 class _Cubic:
@@ -780,7 +780,7 @@ def opendrive_spec(spec: str | Path, road_id: str | None = None, lane: int | Non
     path, road_id, lane = _merged(str(spec), road_id, lane)
     parts = ([f"road={road_id}"] if road_id is not None else []) + (
         [f"lane={lane}"] if lane is not None else [])
-    return path + (SPEC_SEPARATOR + ":".join(parts) if parts else "")
+    return path + (CHOICE_SEPARATOR + ":".join(parts) if parts else "")
 
 
 def split_opendrive_spec(spec: str) -> tuple[str, str | None, int | None] | None:
@@ -788,7 +788,7 @@ def split_opendrive_spec(spec: str) -> tuple[str, str | None, int | None] | None
 
     Accepts ``ROAD.xodr`` and ``ROAD.xodr#road=ID:lane=N`` (either key optional).
     """
-    head, sep, fragment = spec.rpartition(SPEC_SEPARATOR)
+    head, sep, fragment = spec.rpartition(CHOICE_SEPARATOR)
     if not sep or not head.lower().endswith(".xodr"):
         return (spec, None, None) if spec.lower().endswith(".xodr") else None
     road_id, lane = None, None
