@@ -97,18 +97,18 @@ def test_spirals_and_arcs_length_end_and_curvature():
     road_length = sum(r["length"] for r in records)
     turned = sum(0.5 * (_curvature(r, 0) + _curvature(r, r["length"])) * r["length"]
                  for r in records)
-    assert track.length == pytest.approx(road_length - t * turned, abs=1e-3)
+    assert track.length == pytest.approx(road_length - t * turned, abs=1e-6)
     # Start and end of the lane centre.
     assert track.origin == pytest.approx((0.0, t, 0.0), abs=1e-12)
     x, y, h, k = (float(a) for a in track.evaluate(track.length))
     ex, ey = _offset(end[0], end[1], end[2], t)
-    assert math.hypot(x - ex, y - ey) < 0.02
+    assert math.hypot(x - ex, y - ey) < 0.01
     assert math.remainder(h - end[2], 2 * math.pi) == pytest.approx(0.0, abs=1e-4)
     # The curvature profile: k/(1 − t·k) at the lane-centre arc length s − t·(turn so far).
     s, rx, ry, rh, so_far, kref = samples.T
     sigma = s - t * so_far
     cx, cy, ch, ck = track.evaluate(sigma)
-    np.testing.assert_allclose(ck, kref / (1 - t * kref), atol=1e-6)
+    np.testing.assert_allclose(ck, kref / (1 - t * kref), atol=5e-7)
     px, py = _offset(rx, ry, rh, t)
     assert np.max(np.hypot(cx - px, cy - py)) < 0.02
     # A bend to the left is a positive curvature, one to the right negative.
@@ -160,7 +160,7 @@ def test_param_poly3_length_end_and_curvature():
     track = load_track(path)
     t = -3.57 / 2
 
-    def lane_speed(record, p):  # dσ/dp of the curve offset by t: |r'|·(1 − t·κ)
+    def lane_speed(p, record):  # dσ/dp of the curve offset by t: |r'|·(1 − t·κ)
         *_, kappa, speed = _param_pose(record, p)
         return speed * (1 - t * kappa)
 
@@ -170,12 +170,12 @@ def test_param_poly3_length_end_and_curvature():
         for fraction in np.linspace(0.1, 0.9, 5):
             p = fraction * p_max
             x, y, h, kappa, _ = _param_pose(record, p)
-            expected_sigma.append(sigma0 + quad(lambda q: lane_speed(record, q), 0, p,
+            expected_sigma.append(sigma0 + quad(lane_speed, 0, p, args=(record,),
                                                 epsabs=1e-10)[0])
             expected_kappa.append(kappa / (1 - t * kappa))
             points.append(_offset(x, y, h, t))
-        sigma0 += quad(lambda q: lane_speed(record, q), 0, p_max, epsabs=1e-10)[0]
-    assert track.length == pytest.approx(sigma0, abs=1e-3)
+        sigma0 += quad(lane_speed, 0, p_max, args=(record,), epsabs=1e-10)[0]
+    assert track.length == pytest.approx(sigma0, abs=1e-6)
     # Start: the first record's pose offset; end: the last record at the end of its range.
     first, last = records[0], records[-1]
     x, y, h, _, _ = _param_pose(first, 0.0)
@@ -183,10 +183,10 @@ def test_param_poly3_length_end_and_curvature():
     x, y, h, _, _ = _param_pose(last, _param_poly(last)[2])
     ex, ey = _offset(x, y, h, t)
     tx, ty, th, _ = (float(a) for a in track.evaluate(track.length))
-    assert math.hypot(tx - ex, ty - ey) < 0.02
+    assert math.hypot(tx - ex, ty - ey) < 0.01
     assert math.remainder(th - h, 2 * math.pi) == pytest.approx(0.0, abs=1e-4)
     cx, cy, _, ck = track.evaluate(np.array(expected_sigma))
-    np.testing.assert_allclose(ck, expected_kappa, atol=2e-6)
+    np.testing.assert_allclose(ck, expected_kappa, atol=5e-7)
     points = np.array(points)
     assert np.max(np.hypot(cx - points[:, 0], cy - points[:, 1])) < 0.02
 
@@ -317,6 +317,50 @@ def test_default_lane_is_the_first_driving_lane_on_the_right(tmp_path):
     assert load_track(f"{path}#lane=-1").lane_width == 1.0
     # One object per file, road and lane, however they are written.
     assert load_track(str(path), lane=-2) is load_track(f"{path}#lane=-2")
+
+
+def test_namespaced_file_reads_alike(tmp_path):
+    """OpenDRIVE 1.8 files may declare the ASAM namespace on the root element."""
+    text = _road('<geometry s="0" x="0" y="0" hdg="0" length="60"><arc curvature="0.01"/>'
+                 '</geometry>')
+    plain, spaced = tmp_path / "plain.xodr", tmp_path / "spaced.xodr"
+    plain.write_text(text)
+    spaced.write_text(text.replace("<OpenDRIVE>", '<OpenDRIVE xmlns="http://code.asam.net/'
+                                   'simulation/standard/opendrive_schema">'))
+    a, b = load_opendrive(plain), load_opendrive(spaced)
+    assert a.length == b.length == pytest.approx(60 * (1 + 1.75 * 0.01))
+    assert a.segments == b.segments and a.origin == b.origin
+
+
+@pytest.mark.parametrize("geometry,lanes,match", [
+    ('<geometry s="0" x="0" y="0" hdg="0" length="50"><arc curvature="0.5"/></geometry>',
+     "", "a radius under 5 m"),
+    ('<geometry s="0" x="0" y="0" hdg="0" length="50"><clothoid/></geometry>', "",
+     "expected one of line, arc, spiral, poly3, paramPoly3, found clothoid"),
+    ('<geometry s="0" x="0" y="0" hdg="0" length="50"><line/></geometry>',
+     '<lane id="-1" type="driving"><border sOffset="0" a="3" b="0" c="0" d="0"/></lane>',
+     "<border> records instead of <width>"),
+    ('<geometry s="0" x="0" y="0" hdg="0" length="50"><line/></geometry>',
+     '<lane id="-1" type="sidewalk"><width sOffset="0" a="2" b="0" c="0" d="0"/></lane>',
+     "no driving lane right of the reference line \\(right lanes: -1 \\(sidewalk\\)\\)"),
+    ('<geometry s="0" x="0" y="0" hdg="0" length="50"><arc curvature="x"/></geometry>', "",
+     "curvature='x' is not a number"),
+])
+def test_refused_records(tmp_path, geometry, lanes, match):
+    path = tmp_path / "road.xodr"
+    path.write_text(_road(geometry, lanes))
+    with pytest.raises(TrackError, match=match):
+        load_opendrive(path)
+
+
+def test_plan_view_gap_is_reported(tmp_path):
+    path = tmp_path / "gap.xodr"
+    path.write_text(_road('<geometry s="0" x="0" y="0" hdg="0" length="50"><line/></geometry>'
+                          '<geometry s="50" x="50" y="0.4" hdg="0" length="50"><line/>'
+                          '</geometry>'))
+    with pytest.warns(UserWarning, match="the planView jumps 0.4 m and 0 rad at s = 50 m"):
+        track = load_opendrive(path)
+    assert track.length == pytest.approx(100.0)  # the curvature is followed, not the jump
 
 
 @pytest.mark.parametrize("spec,match", [

@@ -64,11 +64,6 @@ class _Cubic:
         self.coefficients = np.asarray(coefficients, dtype=float).reshape(-1, 4)[order]
         self.before_first_zero = before_first_zero
 
-    @property
-    def is_constant(self) -> bool:
-        return bool(np.all(self.coefficients[:, 1:] == 0.0)) and (
-            self.starts.size == 1 or np.all(self.coefficients[:, 0] == self.coefficients[0, 0]))
-
     def __call__(self, s: np.ndarray, record_at: float | None = None,
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Value, first and second derivative at road ``s``, by the record in force at
@@ -144,10 +139,7 @@ class _Geometry:
             p = np.linspace(0.0, p_hi, cells + 1)
             sigma = np.concatenate([[0.0], np.cumsum(_integral(self._speed, p[:-1], p[1:]))])
             if self.p_max is None:
-                if sigma[-1] < self.length * (1 - 1e-9):
-                    raise TrackError(f"poly3 at s = {self.s:g} m: its curve is shorter than "
-                                     f"its length {self.length:g} m")
-                scale = 1.0
+                scale = 1.0  # |r'(u)| ≥ 1: the arc length reaches the length by u = length
             else:
                 if not sigma[-1] > 0:
                     raise TrackError(f"paramPoly3 at s = {self.s:g} m has zero length")
@@ -222,7 +214,6 @@ class _Link:
 @dataclass
 class _Road:
     id: str
-    name: str
     rule: str  # RHT | LHT
     geometries: list[_Geometry]
     lane_offset: _Cubic | None
@@ -442,8 +433,8 @@ def _parse_road(element: ET.Element) -> _Road:
             raise TrackError(f"{at}: singleSide lane sections are not supported")
         lanes = {}
         for side in ("left", "center", "right"):
-            for lane in _children(_child(section_element, side) or ET.Element("none"),
-                                  "lane"):
+            side_element = _child(section_element, side)
+            for lane in [] if side_element is None else _children(side_element, "lane"):
                 lane_id = int(_number(lane, "id", at))
                 widths = _children(lane, "width")
                 if not widths and _children(lane, "border") and lane_id != 0:
@@ -458,7 +449,7 @@ def _parse_road(element: ET.Element) -> _Road:
     if not sections:
         raise TrackError(f"{where}: no lane section lies on its planView")
     rule = element.get("rule", "RHT")
-    return _Road(road_id, element.get("name", ""), "LHT" if rule == "LHT" else "RHT",
+    return _Road(road_id, "LHT" if rule == "LHT" else "RHT",
                  geometries, lane_offset, sections, links["predecessor"], links["successor"])
 
 
@@ -635,7 +626,7 @@ def _leg_pieces(leg: _Leg) -> list[_Nodes]:
 
 
 def _median_width(pieces: list[_Nodes]) -> float:
-    """The lane's width at half its length (m): a track has one lane width."""
+    """The lane's median width along its length (m): a track has one lane width."""
     widths = np.concatenate([nodes.width for nodes in pieces])
     weights = np.concatenate([np.full(nodes.width.size, abs(nodes.s[-1] - nodes.s[0])
                                       / nodes.width.size) for nodes in pieces])
@@ -687,13 +678,7 @@ class _Roads:
         return self.parsed[road_id]
 
 
-@dataclass(frozen=True)
-class _Built:
-    track: Track
-    nodes: list[tuple[_Leg, _Nodes]]
-
-
-def _build(path: Path, road_id: str | None, lane: int | None, follow_links: bool) -> _Built:
+def _build(path: Path, road_id: str | None, lane: int | None, follow_links: bool) -> Track:
     elements = {}
     for element in _read_roads(path):
         elements.setdefault(element.get("id", ""), element)
@@ -711,8 +696,6 @@ def _build(path: Path, road_id: str | None, lane: int | None, follow_links: bool
         legs = _legs(roads, first, lane_id, follow_links)
     except TrackError as exc:
         raise TrackError(f"{path}: {exc}") from None
-    for visited in dict.fromkeys(leg.road.id for leg in legs):
-        _check_joins(roads[visited])
     segments: list[Segment] = []
     pieces: list[tuple[_Leg, _Nodes]] = []
     markers: dict[str, float] = {}
@@ -735,6 +718,8 @@ def _build(path: Path, road_id: str | None, lane: int | None, follow_links: bool
             sigma += float(np.sum(nodes.sigma_steps))
     if not segments:
         raise TrackError(f"{path}: road {road_id!r}, lane {lane_id} has zero length")
+    for driven in dict.fromkeys(leg.road.id for leg, _ in pieces):
+        _check_joins(roads[driven])
     width = _median_width([nodes for _, nodes in pieces])
     lo, hi = LANE_WIDTH_RANGE
     if not lo <= width <= hi:
@@ -751,7 +736,7 @@ def _build(path: Path, road_id: str | None, lane: int | None, follow_links: bool
         track = Track(name, tuple(segments), round(width, 3), markers, origin=origin)
     except TrackError as exc:
         raise TrackError(f"{path}: {exc}") from None
-    return _Built(track, pieces)
+    return track
 
 
 def _marker_name(text: str) -> str:
@@ -866,4 +851,4 @@ def load_opendrive(path: str | Path, road_id: str | None = None, lane: int | Non
     path = Path(text)
     if not path.is_file():
         raise TrackError(f"track file not found: {path}")
-    return _build(path, road_id, lane, follow_links).track
+    return _build(path, road_id, lane, follow_links)
