@@ -740,7 +740,7 @@ def _build(path: Path, road_id: str | None, lane: int | None, follow_links: bool
 
 
 def _marker_name(text: str) -> str:
-    """A road id usable in a marker name (``--ident-range road_5:end``)."""
+    """A road id usable in a marker name (``--ident-range start:road_5``)."""
     return re.sub(r"[^A-Za-z0-9_.-]", "_", text) or "_"
 
 
