@@ -824,13 +824,17 @@ def load_opendrive(path: str | Path, road_id: str | None = None, lane: int | Non
 
     Parameters
     ----------
-    path : an ``.xodr`` file (ASAM OpenDRIVE 1.4–1.8), or ``ROAD.xodr#road=ID:lane=N``.
-    road_id : the road's ``id``; default the file's first road.
-    lane : lane id (negative right of the reference line, positive left); default the
+    path : str or pathlib.Path
+        An ``.xodr`` file (ASAM OpenDRIVE 1.4–1.8), or ``ROAD.xodr#road=ID:lane=N``.
+    road_id : str, optional
+        The road's ``id``; default the file's first road.
+    lane : int, optional
+        Lane id (negative right of the reference line, positive left); default the
         first lane of type ``driving`` on the right (-1, -2, … in that order).
-    follow_links : continue onto the road the road links to (a road, not a junction, not
-        yet visited), through the lane's links; the track ends where the lane does (no
-        lane onwards, or one that does not start where this one ends).
+    follow_links : bool
+        Continue onto the road the road links to (a road, not a junction, not yet
+        visited), through the lane's links; the track ends where the lane does (no lane
+        onwards, or one that does not start where this one ends).
 
     Returns
     -------
@@ -845,7 +849,7 @@ def load_opendrive(path: str | Path, road_id: str | None = None, lane: int | Non
     ------
     TrackError
         The file is not OpenDRIVE, the road or lane does not exist, a record is invalid,
-        or the lane is tighter than :data:`~mpc_share.road._track.MAX_CURVATURE`.
+        or the lane curves tighter than a 5 m radius.
     """
     text, road_id, lane = _merged(str(path), road_id, lane)
     path = Path(text)
