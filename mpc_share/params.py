@@ -221,37 +221,66 @@ class VehicleParams(_Params):
 class ParamSpec:
     """What is known of one driver parameter, besides its value.
 
+    The one description of a parameter: validation, identification (bounds, scaling),
+    reports, the parameter table of docs/model.md and the driver FMU's
+    ``modelDescription.xml`` all read it.
+
     Attributes
     ----------
+    name : str
+        The parameter's name (its key in :data:`DRIVER_PARAMETERS`, a field of
+        :class:`DriverParams`).
     unit : str
         SI unit, for reports (``-`` for a pure number).
     bounds : (float, float)
         Default search bounds of identification, in ``unit``.
+    plausible : (float, float)
+        Plausibility range of a value, inclusive, in ``unit``: a value outside is a typo or
+        a unit error (and would make the models diverge), refused when a parameter set is
+        built.
     scale : float
         Typical magnitude, in ``unit``: identification works with ``value / scale``.
     sign : str
         ``positive`` (``> 0``) or ``nonnegative`` (``>= 0``): what a parameter set must
         satisfy.
+    description : str
+        What the parameter is, in a few words.
     """
 
+    name: str
     unit: str
     bounds: tuple[float, float]
+    plausible: tuple[float, float]
     scale: float
     sign: str
+    description: str
 
 
-DRIVER_PARAMETERS: dict[str, ParamSpec] = {
-    "Kp": ParamSpec("-", (0.0, 10.0), 1.0, "nonnegative"),
-    "Kc": ParamSpec("m/s", (0.0, 60.0), 10.0, "nonnegative"),
-    "T_I": ParamSpec("s", (0.05, 5.0), 1.0, "positive"),
-    "T_L": ParamSpec("s", (0.0, 10.0), 1.0, "nonnegative"),
-    "tau_p": ParamSpec("s", (0.0, 0.3), 0.1, "nonnegative"),
-    "Kr": ParamSpec("N·s/rad", (0.0, 5.0), 1.0, "nonnegative"),
-    "Kt": ParamSpec("N·m/rad", (0.0, 50.0), 10.0, "nonnegative"),
-    "T_N": ParamSpec("s", (0.01, 1.0), 0.1, "positive"),
-}
+def _table(*specs: ParamSpec) -> dict[str, ParamSpec]:
+    return {spec.name: spec for spec in specs}
+
+
+DRIVER_PARAMETERS: dict[str, ParamSpec] = _table(
+    ParamSpec("Kp", "-", (0.0, 10.0), (0.0, 20.0), 1.0, "nonnegative",
+              "visual anticipation gain on the far angle"),
+    ParamSpec("Kc", "m/s", (0.0, 60.0), (0.0, 200.0), 10.0, "nonnegative",
+              "compensation gain on the near angle (divided by the speed)"),
+    ParamSpec("T_I", "s", (0.05, 5.0), (0.01, 20.0), 1.0, "positive",
+              "lag time constant of the compensation"),
+    ParamSpec("T_L", "s", (0.0, 10.0), (0.0, 20.0), 1.0, "nonnegative",
+              "lead time constant of the compensation"),
+    ParamSpec("tau_p", "s", (0.0, 0.3), (0.0, 1.0), 0.1, "nonnegative",
+              "processing delay (first-order Padé), 0 allowed"),
+    ParamSpec("Kr", "N·s/rad", (0.0, 5.0), (0.0, 20.0), 1.0, "nonnegative",
+              "internal-model gain of the column stiffness (times the speed)"),
+    ParamSpec("Kt", "N·m/rad", (0.0, 50.0), (0.0, 200.0), 10.0, "nonnegative",
+              "stretch-reflex gain on the steering-wheel angle"),
+    ParamSpec("T_N", "s", (0.01, 1.0), (0.01, 2.0), 0.1, "positive",
+              "neuromuscular time constant"),
+)
 """Metadata of the driver parameters (docs/model.md), in :meth:`DriverParams.names` order: the
-one table that validation, reports and identification (bounds, scaling) read."""
+one table that validation, reports, identification (bounds, scaling), the docs and the
+driver FMU read."""
 
 DRIVER_UNITS = {name: spec.unit for name, spec in DRIVER_PARAMETERS.items()}
 """Unit of each driver parameter, for reports."""
@@ -265,14 +294,9 @@ def _with_sign(sign: str) -> tuple[str, ...]:
 class DriverParams(_Params):
     """Cybernetic driver model of Mars et al. (2011) (docs/model.md).
 
-    Attributes
-    ----------
-    Kp : visual anticipation gain on the far angle, -.
-    Kc : compensation gain (divided by speed), m/s.
-    T_I : compensation lag time constant, s.   T_L : compensation lead time constant, s.
-    tau_p : processing delay (first-order Padé), s; 0 allowed.
-    Kr : internal-model gain of the column stiffness (times speed), N·s/rad.
-    Kt : stretch-reflex gain, N·m/rad.          T_N : neuromuscular time constant, s.
+    The eight parameters ``Kp, Kc, T_I, T_L, tau_p, Kr, Kt, T_N``: their units,
+    descriptions, identification bounds and plausible ranges are the entries of
+    :data:`DRIVER_PARAMETERS` (tabulated in docs/model.md).
     """
 
     name: str = "default"
@@ -288,9 +312,7 @@ class DriverParams(_Params):
     _positive: ClassVar[tuple[str, ...]] = _with_sign("positive")
     _nonnegative: ClassVar[tuple[str, ...]] = _with_sign("nonnegative")
     PLAUSIBLE: ClassVar[dict[str, tuple[float, float]]] = {
-        "Kp": (0.0, 20.0), "Kc": (0.0, 200.0), "T_I": (0.01, 20.0), "T_L": (0.0, 20.0),
-        "tau_p": (0.0, 1.0), "Kr": (0.0, 20.0), "Kt": (0.0, 200.0), "T_N": (0.01, 2.0),
-    }
+        name: spec.plausible for name, spec in DRIVER_PARAMETERS.items()}
 
     @classmethod
     def _kind(cls) -> str:

@@ -18,7 +18,7 @@ from mpc_share.codegen._fmu import (
 )
 from mpc_share.codegen._reference import read_reference
 from mpc_share.mpc import MEASUREMENTS, MPCSettings
-from mpc_share.params import load_driver, load_vehicle
+from mpc_share.params import DRIVER_PARAMETERS, load_driver, load_vehicle
 from mpc_share.road import load_track
 from mpc_share.sim import simulate
 
@@ -140,14 +140,22 @@ def test_driver_fmu_validates_and_reproduces_the_python_driver(tmp_path, driver_
         np.mean(logged**2))
 
 
-def test_driver_fmu_parameters_are_the_identified_values(tmp_path):
+def test_driver_fmu_parameters_are_the_identified_values_described_by_the_table(tmp_path):
     path = tmp_path / "s4.fmu"
     driver_fmu("paper:S4", path)
     description = fmpy.read_model_description(str(path))
-    start = {v.name: float(v.start) for v in description.modelVariables
-             if v.causality == "parameter"}
+    parameters = {v.name: v for v in description.modelVariables if v.causality == "parameter"}
     s4 = load_driver("paper:S4")
-    assert all(start[name] == getattr(s4, name) for name in s4.names())
+    assert all(float(parameters[name].start) == getattr(s4, name) for name in s4.names())
+    # The descriptions and units are those of the parameter table, for all eight.
+    assert set(DRIVER_PARAMETERS) <= set(parameters) and len(DRIVER_PARAMETERS) == 8
+    for name, spec in DRIVER_PARAMETERS.items():
+        assert parameters[name].description == spec.description, name
+        assert parameters[name].unit == (None if spec.unit == "-"
+                                         else spec.unit.replace("·", ".")), name
+    # Kr scales with the speed (the internal model), Kt acts on the angle (the reflex).
+    assert "internal-model" in parameters["Kr"].description
+    assert "stretch-reflex" in parameters["Kt"].description
 
 
 def test_the_readme_fmpy_snippet_runs(tmp_path, monkeypatch, capsys):

@@ -94,3 +94,29 @@ def test_driver_parameter_table_drives_validation_and_identification():
                 DriverParams().replace(**{name: 0.0})
         else:
             assert getattr(DriverParams().replace(**{name: 0.0}), name) == 0.0
+
+
+def test_the_parameter_table_is_the_one_in_the_docs_and_in_validation():
+    import re
+    from pathlib import Path
+
+    from mpc_share.params import DRIVER_PARAMETERS
+
+    assert all(name == spec.name for name, spec in DRIVER_PARAMETERS.items())
+    assert DriverParams.PLAUSIBLE == {n: s.plausible for n, s in DRIVER_PARAMETERS.items()}
+    for spec in DRIVER_PARAMETERS.values():
+        # Search bounds inside the plausible range, a description to show.
+        assert spec.plausible[0] <= spec.bounds[0] < spec.bounds[1] <= spec.plausible[1]
+        assert spec.description and spec.sign in ("positive", "nonnegative")
+        with pytest.raises(ParameterError, match="plausible range"):
+            DriverParams().replace(**{spec.name: spec.plausible[1] * 1.01 + 1e-3})
+    page = (Path(__file__).resolve().parent.parent / "docs" / "model.md").read_text()
+    rows = {m[0]: m[1:] for m in re.findall(
+        r"^\| `(\w+)` \| (\S+) \| ([^|]+) \| ([0-9.e]+) – ([0-9.e]+) \| "
+        r"([0-9.e]+) – ([0-9.e]+) \|$", page, flags=re.M)}
+    assert list(rows) == list(DRIVER_PARAMETERS)
+    for name, (unit, text, lo, hi, p_lo, p_hi) in rows.items():
+        spec = DRIVER_PARAMETERS[name]
+        assert (unit, text.strip()) == (spec.unit, spec.description), name
+        assert (float(lo), float(hi)) == spec.bounds and (float(p_lo), float(p_hi)) == \
+            spec.plausible, name

@@ -409,7 +409,9 @@ def _run_batch(logs: list[Path], out: Path | None, *, vehicle: str, outputs: str
     if json_output:
         print_json({"results": rows, "summary": str(out / "summary.csv")})
     elif not quiet:
-        names = ["Kp", "Kc", "T_I", "T_L", "tau_p", "Kr", "Kt", "T_N"]
+        from mpc_share.params import DRIVER_PARAMETERS
+
+        names = list(DRIVER_PARAMETERS)
         print(f"{'log':<28}" + "".join(f"{n:>9}" for n in names) + "  status")
         for row in rows:
             # Parameters the log cannot separate carry a "*": not ordinary numbers.

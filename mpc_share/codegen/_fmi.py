@@ -23,7 +23,8 @@ from mpc_share._atomic import temporary_sibling
 from mpc_share._compiled import c_compiler
 from mpc_share.codegen._sources import CodegenError
 
-__all__ = ["UNITS", "FMUInfo", "Variable", "build_fmu", "model_description", "new_guid"]
+__all__ = ["UNITS", "FMUInfo", "Variable", "build_fmu", "fmi_unit", "model_description",
+           "new_guid"]
 
 # SI decomposition of every unit the FMUs use (FMI 2.0 BaseUnit exponents).
 UNITS: dict[str, dict[str, int]] = {
@@ -37,6 +38,14 @@ UNITS: dict[str, dict[str, int]] = {
     "N.m/rad": {"kg": 1, "m": 2, "s": -2, "rad": -1},
     "N.s/rad": {"kg": 1, "m": 1, "s": -1, "rad": -1},
 }
+
+
+
+def fmi_unit(unit: str) -> str | None:
+    """The FMU spelling of a unit of the package's tables: ASCII ``.`` for the product dot
+    (``N·m/rad`` → ``N.m/rad``), ``None`` for a pure number (``-``)."""
+    return None if unit == "-" else unit.replace("·", ".")
+
 
 # Compiler flags of the shared library: those of the exported Makefile plus -fPIC, and
 # hidden visibility so that only the FMI functions are exported.

@@ -22,7 +22,14 @@ import numpy as np
 
 from mpc_share._provenance import tool_version
 from mpc_share.codegen._export import EXPORT_MARKER
-from mpc_share.codegen._fmi import FMUInfo, Variable, build_fmu, model_description, new_guid
+from mpc_share.codegen._fmi import (
+    FMUInfo,
+    Variable,
+    build_fmu,
+    fmi_unit,
+    model_description,
+    new_guid,
+)
 from mpc_share.codegen._sources import (
     CASADI_DIAGNOSTICS,
     MEASUREMENT_DOCS,
@@ -34,7 +41,7 @@ from mpc_share.codegen._sources import (
 )
 from mpc_share.dynamics._driver import DRIVER_INPUTS, DRIVER_STATES, build_driver
 from mpc_share.mpc._estimator import MEASUREMENTS
-from mpc_share.params import DriverParams, load_driver
+from mpc_share.params import DRIVER_PARAMETERS, DriverParams, load_driver
 
 __all__ = ["CONTROLLER_ID", "DRIVER_ID", "DRIVER_FMU_INPUTS", "controller_fmu", "driver_fmu",
            "driver_reference", "driver_rk4"]
@@ -51,14 +58,6 @@ _DRIVER_INPUT_DOCS = {
     "gamma_a": ("N.m", "assist torque on the wheel (0 without assist)"),
     "v": ("m/s", "speed, > 0"),
 }
-_PARAM_DOCS = {
-    "Kp": "anticipation gain on the far angle", "Kc": "compensation gain on the near angle",
-    "T_I": "lag time constant of the compensation", "T_L": "lead time constant of the "
-    "compensation", "tau_p": "processing delay", "Kr": "stretch-reflex gain (times the speed)",
-    "Kt": "gain of the internal model of the steering column",
-    "T_N": "neuromuscular time constant"}
-_PARAM_UNITS = {"Kp": None, "Kc": "m/s", "T_I": "s", "T_L": "s", "tau_p": "s",
-                "Kr": "N.s/rad", "Kt": "N.m/rad", "T_N": "s"}
 DEFAULT_INTEGRATION_STEP = 1e-3  # s, the simulator's step
 
 
@@ -193,8 +192,10 @@ def _driver_variables(driver: DriverParams, integration_step: float) -> list[Var
     vr = len(variables)
     variables.append(Variable("gamma_d", vr, "Real", "output", "continuous", 0.0,
                               "driver torque on the wheel", "N.m"))
+    # The parameters' descriptions and units are those of the one parameter table.
     variables += [Variable(name, vr + 1 + i, "Real", "parameter", "fixed",
-                           float(getattr(driver, name)), _PARAM_DOCS[name], _PARAM_UNITS[name])
+                           float(getattr(driver, name)), DRIVER_PARAMETERS[name].description,
+                           fmi_unit(DRIVER_PARAMETERS[name].unit))
                   for i, name in enumerate(DriverParams.names())]
     variables.append(Variable("integration_step", len(variables), "Real", "parameter", "fixed",
                               integration_step, "largest Runge-Kutta sub-step", "s"))

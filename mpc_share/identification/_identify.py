@@ -120,9 +120,8 @@ def _checked_bounds(bounds: Mapping[str, tuple[float, float]] | None
         merged[name] = (lo, hi)
     lower = np.array([merged[n][0] for n in MODEL_PARAMS])
     upper = np.array([merged[n][1] for n in MODEL_PARAMS])
-    positive = ("T_I", "T_N")
     for i, name in enumerate(DRIVER_NAMES):
-        floor = 1e-3 if name in positive else 0.0
+        floor = 1e-3 if DRIVER_PARAMETERS[name].sign == "positive" else 0.0
         if lower[i] < floor:
             raise ParameterError(f"lower bound of {name} must be >= {floor:g}, got {lower[i]:g}")
     return lower, upper
