@@ -12,6 +12,7 @@ validation:
   anchors: warn
 exclude_docs: |
   gen_cli.py
+  gen_mpc_schema.py
   examples/
 
 theme:

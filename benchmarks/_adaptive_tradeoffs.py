@@ -9,7 +9,7 @@ import numpy as np
 
 from mpc_share.experiments import builtin_scenario, run_scenario, standard_scenarios
 from mpc_share.experiments._engagement import detection_report
-from mpc_share.mpc import MPCSettings
+from mpc_share.mpc import AdaptiveSettings, MPCSettings
 from mpc_share.mpc._adaptive import AdaptiveSharedControlMPC
 from mpc_share.mpc._engagement import EngagementSettings
 from mpc_share.params import load_driver, load_vehicle
@@ -34,14 +34,15 @@ def lane_risk_section(checks: list[str], out_nom: list) -> list[str]:
     margin by a gust) and what a lower onset would cost on the nominal runs."""
     st = MPCSettings()
     gust = next(s for s in standard_scenarios() if s.name == "highway/gust")
-    off = MPCSettings(risk_onset=0.0)
+    off = MPCSettings(adaptive=AdaptiveSettings(risk_onset=0.0))
     rows = [("mpc-partner", run_scenario(gust, "mpc-partner")),
             ("mpc-adaptive, lane risk off", run_scenario(gust, "mpc-adaptive", settings=off)),
             ("mpc-adaptive", run_scenario(gust, "mpc-adaptive"))]
     lines = ["### Lane-risk authority", "",
              f"The sharing weight is `e·(1 − r)·w_share`, `r` rising smoothly from 0 to 1 as "
-             f"the offset predicted {st.risk_preview:g} s ahead comes from "
-             f"{st.risk_onset:g} m to {st.risk_full:g} m of the {MARGIN} m lane margin "
+             f"the offset predicted {st.adaptive.risk_preview:g} s ahead comes from "
+             f"{st.adaptive.risk_onset:g} m to {st.adaptive.risk_full:g} m of the {MARGIN} m "
+             "lane margin "
              "(docs/mpc.md). Highway, gust (S1, engaged: 2000 N for 2 s before the first "
              "bend):", "", "| controller | max_abs_y [m] | max_abs_gamma_a [N·m] | "
              "conflict energy [N²·m²·s] | largest lane risk |", "|---|---:|---:|---:|---:|"]
@@ -60,7 +61,7 @@ def lane_risk_section(checks: list[str], out_nom: list) -> list[str]:
     nominal = [s for s in standard_scenarios() if s.name.endswith("/nominal")]
     partner = {o.scenario.name: o.metrics["conflict_energy"] for o in out_nom
                if o.mode == "mpc-partner"}
-    no_hold = st.replace(handback_curvature=0.0)
+    no_hold = st.replace(adaptive=st.adaptive.replace(handback_curvature=0.0))
     default = [run_scenario(arc, "mpc-adaptive", settings=no_hold)] + [
         next(o for o in out_nom if o.mode == "mpc-adaptive" and o.scenario.name == s.name)
         for s in nominal]
@@ -74,11 +75,12 @@ def lane_risk_section(checks: list[str], out_nom: list) -> list[str]:
               "| risk_onset, risk_full [m] | arc max_abs_y [m] | arc max_abs_gamma_a [N·m] | "
               + " | ".join(f"{s.name} conflict energy [N²·m²·s]" for s in nominal) + " |",
               "|---|---:|---:|" + "---:|" * len(nominal)]
-    for onset, full in ((st.risk_onset, st.risk_full), *RISK_SWEEP):
-        if (onset, full) == (st.risk_onset, st.risk_full):
+    for onset, full in ((st.adaptive.risk_onset, st.adaptive.risk_full), *RISK_SWEEP):
+        if (onset, full) == (st.adaptive.risk_onset, st.adaptive.risk_full):
             label, outs = f"{onset:g}, {full:g} (default)", default
         else:
-            sweep = no_hold.replace(risk_onset=onset, risk_full=full)
+            sweep = no_hold.replace(adaptive=no_hold.adaptive.replace(risk_onset=onset,
+                                                                      risk_full=full))
             label = f"{onset:g}, {full:g}"
             outs = [run_scenario(s, "mpc-adaptive", settings=sweep) for s in (arc, *nominal)]
         ce = [f"{o.metrics['conflict_energy']:.1f} "

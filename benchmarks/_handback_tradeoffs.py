@@ -38,9 +38,10 @@ def handback_section(checks: list[str], defaults: dict) -> list[str]:
     names = list(defaults)
     lines = ["### Hand-back after a lapse", "",
              "After a lapse (the detector's flag) in a bend the sharing factor is capped at "
-             f"`handback_share` = {st.handback_share:g} while the previewed road still turns "
+             f"`handback_share` = {st.adaptive.handback_share:g} while the previewed road "
+             "still turns "
              "the way it turned during the lapse (curvature of at least "
-             f"`handback_curvature` = {st.handback_curvature:g} 1/m), and handed back in "
+             f"`handback_curvature` = {st.adaptive.handback_curvature:g} 1/m), and handed back in "
              "full at the schedule's rate once it does not (docs/mpc.md). Runs without a "
              "lapse never hold. Hold of the default: "
              + ", ".join(f"{n} {_held(o)}" for n, o in defaults.items()) + ".", "",
@@ -50,12 +51,13 @@ def handback_section(checks: list[str], defaults: dict) -> list[str]:
              + " | ".join(f"{n} max_abs_y [m]" for n in names[1:]) + " |",
              "|---|---:|---:|---:|" + "---:|" * (2 * len(names) - 1)]
     rows = []
-    for share in (st.handback_share, *SHARES):
-        if share == st.handback_share:
+    for share in (st.adaptive.handback_share, *SHARES):
+        if share == st.adaptive.handback_share:
             label, outs = f"handback_share = {share:g} (default)", list(defaults.values())
         else:
-            changed = (st.replace(handback_curvature=0.0) if share is None
-                       else st.replace(handback_share=share))
+            changed = st.replace(adaptive=st.adaptive.replace(handback_curvature=0.0)
+                                 if share is None
+                                 else st.adaptive.replace(handback_share=share))
             label = ("none (`handback_curvature = 0`)" if share is None
                      else f"handback_share = {share:g}")
             outs = [run_scenario(o.scenario, "mpc-adaptive", settings=changed)
@@ -78,7 +80,7 @@ def handback_section(checks: list[str], defaults: dict) -> list[str]:
               "line in the bend, 17 s after the lapse.", ""]
     checks.append(check(
         "lapse runs: the hand-back keeps the lane and the torque limit",
-        all(o.metrics["lane_exit_s"] == 0 and o.metrics["max_abs_gamma_a"] <= st.gamma_a_max
+        all(o.metrics["lane_exit_s"] == 0 and o.metrics["max_abs_gamma_a"] <= st.limits.gamma_a_max
             + 1e-9 for o in default),
         ", ".join(f"{o.scenario.name} {o.metrics['max_abs_y']:.3f} m, "
                   f"{o.metrics['max_abs_gamma_a']:.2f} N·m" for o in default)))

@@ -32,7 +32,7 @@ from mpc_share.experiments import (
     run_scenario,
     standard_scenarios,
 )
-from mpc_share.mpc import MPCSettings
+from mpc_share.mpc import Limits, MPCSettings, Weights
 from mpc_share.params import load_vehicle
 from mpc_share.road import load_track
 from mpc_share.sim import lane_half_margin
@@ -50,7 +50,8 @@ def done_means(lines: list[str]) -> list:
     margin = lane_half_margin(track.lane_width, vehicle.width)
     outcomes = compare([scenario], MODES)
     strong = replace(scenario, name="distraction-arc/assist-max-10")
-    outcomes_10 = compare([strong], MODES[1:], settings=MPCSettings(gamma_a_max=10.0))
+    outcomes_10 = compare([strong], MODES[1:],
+                          settings=MPCSettings(limits=Limits(gamma_a_max=10.0)))
     by = {o.mode: o.metrics for o in outcomes}
     by10 = {o.mode: o.metrics for o in outcomes_10}
     cut = 1 - by["mpc-partner"]["max_abs_y"] / by["none"]["max_abs_y"]
@@ -121,7 +122,7 @@ def sharing_tradeoff(lines: list[str]) -> None:
               "| conflict_ratio | conflict_energy [N²·m²·s] | qp_failures |",
               "|---:|---|---:|---:|---:|---:|---:|---:|---:|"]
     for w_share in (0.1, 0.5, 1.0):
-        settings = MPCSettings(w_share=w_share)
+        settings = MPCSettings(weights=Weights(w_share=w_share))
         for mode in MODES[1:]:
             m = run_scenario(scenario, mode, settings=settings).metrics
             lines.append(f"| {w_share} | {mode} | {m['max_abs_y']:.3f} | {m['rms_y']:.3f} "

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mpc_share.mpc import MPCSettings, SharedControlMPC
+from mpc_share.mpc import MPCSettings, QPOptions, SharedControlMPC
 from mpc_share.params import load_driver, load_vehicle
 from mpc_share.road import load_track
 from mpc_share.sim import simulate
@@ -47,8 +47,8 @@ def cpu_model() -> str:
 def _settings(structure: str) -> MPCSettings:
     """The default settings with ``structure``; the sparse QP runs on OSQP (DAQP, the
     default solver, takes the condensed QP only)."""
-    return MPCSettings(structure=structure, qp_solver="osqp" if structure == "sparse"
-                       else MPCSettings().qp_solver)
+    return MPCSettings(qp=QPOptions(structure=structure, solver="osqp" if structure == "sparse"
+                                    else QPOptions().solver))
 
 
 class TimedAssist:

@@ -51,7 +51,12 @@ def main(argv: list[str] | None = None) -> dict:
     realtime = realtime_available() and not args.no_realtime
     variant = {name: value for name in ("max_iter", "torque_moves", "check_interval")
                if (value := getattr(args, name)) is not None}
-    settings = MPCSettings().replace(**variant) if variant else None
+    settings = None
+    if variant:
+        st = MPCSettings()
+        osqp = {k: v for k, v in variant.items() if k != "torque_moves"}
+        settings = st.replace(torque_moves=variant.get("torque_moves", st.torque_moves),
+                              qp=st.qp.replace(osqp=st.qp.osqp.replace(**osqp)))
     report = run_benchmark(steps=args.steps, peer_every=args.peer_every, settings=settings,
                            realtime=realtime, sweep=not args.no_sweep,
                            progress=lambda message: print(message, file=sys.stderr))

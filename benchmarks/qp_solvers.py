@@ -40,7 +40,7 @@ from mpc_share.codegen._reference import record_reference_run
 from mpc_share.experiments._bench import build_c, run_c_bench
 from mpc_share.experiments._peer import qp_sequence
 from mpc_share.experiments._scheduling import PAUSE_US, Pinned, cpu_model, first_cores
-from mpc_share.mpc import MPCSettings, SharedControlMPC
+from mpc_share.mpc import MPCSettings, QPOptions, SharedControlMPC
 from mpc_share.mpc._formulation import OSQP_INFTY
 from mpc_share.mpc._solvers import QP_STATUS, make_solver
 from mpc_share.params import load_driver, load_vehicle
@@ -66,7 +66,7 @@ def closed_loops(duration: float | None) -> dict:
     drv, veh, trk = load_driver(DRIVER), load_vehicle(), load_track(TRACK)
     out: dict = {}
     for solver in SOLVERS:
-        st = MPCSettings(qp_solver=solver)
+        st = MPCSettings(qp=QPOptions(solver=solver))
         runs = {}
         for name, speed, faults in (("60 km/h", SPEED, False), ("sweep", None, True)):
             controller = SharedControlMPC("partner", track=trk, vehicle=veh, driver=drv,
@@ -91,7 +91,7 @@ def replay(run, duration_note: str) -> dict:
     qps = qp_sequence(run, controller)
     result = {}
     for solver in SOLVERS:
-        backend = make_solver(f, MPCSettings(qp_solver=solver))
+        backend = make_solver(f, MPCSettings(qp=QPOptions(solver=solver)))
         times, iters, plans, last = [], [], [], None
         with Pinned(first_cores(1)):
             for _, (P_x, A_x), (q, lo, up) in qps:
@@ -138,7 +138,7 @@ def c_part(loops: dict, work: Path) -> dict:
     drv, veh, trk = load_driver(DRIVER), load_vehicle(), load_track(TRACK)
     out = {}
     for solver in SOLVERS:
-        st = MPCSettings(qp_solver=solver)
+        st = MPCSettings(qp=QPOptions(solver=solver))
         folder = work / solver
         export_solver(folder, settings=st, driver=drv, vehicle=veh, track_for_reference=trk)
         build_c(folder, ("build/mpc_share_bench",))
@@ -176,7 +176,7 @@ def step_time_model(c: dict, solver: str) -> dict:
 
 def report(loops: dict, rep: dict, c: dict | None) -> str:
     st = MPCSettings()
-    caps = {"daqp": st.daqp.iter_limit, "osqp": st.solver.max_iter}
+    caps = {"daqp": st.qp.daqp.iter_limit, "osqp": st.qp.osqp.max_iter}
     load = os.getloadavg()[0]
     lines = [f"CPU: {cpu_model()}, {os.cpu_count()} logical cores, load average {load:.2f}, "
              "normal scheduling (SCHED_OTHER), timed parts pinned to one core, "

@@ -10,6 +10,7 @@ import json
 import re
 import shutil
 import subprocess
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -95,7 +96,7 @@ def test_default_export_runs_daqp_with_a_stated_cap_and_bound(exported):
     assert sorted(p.name for p in (out / "daqp" / "src").glob("*.c"))
     config = (out / "mpc_share_config.h").read_text()
     assert "#define MPC_SHARE_SOLVER_DAQP 1" in config
-    assert f"#define MPC_SHARE_QP_ITER_CAP {MPCSettings().daqp.iter_limit}" in config
+    assert f"#define MPC_SHARE_QP_ITER_CAP {MPCSettings().qp.daqp.iter_limit}" in config
     bound = float(re.search(r"#define MPC_SHARE_STEP_BOUND_US (\S+)", config).group(1))
     assert bound == pytest.approx(step_bound_us(MPCSettings())) and bound > 0
     header = (out / "mpc_share_step.h").read_text()
@@ -148,12 +149,12 @@ def test_float_export_matches_within_its_bound(tmp_path):
 @needs_cc
 @pytest.mark.slow
 def test_iteration_cap_fallbacks_match(tmp_path):
-    from mpc_share.mpc import MPCSettings, OSQPOptions
+    from mpc_share.mpc import MPCSettings, OSQPOptions, QPOptions
 
     # The OSQP export (the solver that remains selectable), with a cap it hits.
     out = tmp_path / "solver_capped"
-    info = export_solver(out, settings=MPCSettings(qp_solver="osqp",
-                                                   solver=OSQPOptions(max_iter=10)),
+    info = export_solver(out, settings=MPCSettings(qp=QPOptions(
+                             solver="osqp", osqp=OSQPOptions(max_iter=10))),
                          reference_duration=60.0)
     assert "#define MPC_SHARE_SOLVER_DAQP 0" in (out / "mpc_share_config.h").read_text()
     capped = info.reference.qp_status == 7  # OSQP: iteration cap
@@ -186,6 +187,71 @@ def test_export_fails_loudly_and_leaves_nothing(tmp_path, monkeypatch):
     with pytest.raises(CodegenError, match="#error"):
         export_solver(out, reference_duration=2.0)
     assert list(tmp_path.iterdir()) == []  # ...and removed again on failure
+
+
+def _exported_horizon(folder: Path) -> tuple[int, int, int]:
+    """N as the export records it: ``export.json``, ``mpc_share_config.h``, the settings."""
+    meta = json.loads((folder / "export.json").read_text())
+    config = (folder / "mpc_share_config.h").read_text()
+    match = re.search(r"#define MPC_SHARE_HORIZON (\d+)", config)
+    assert match, config[:400]
+    return meta["horizon"], int(match.group(1)), meta["settings"]["horizon"]
+
+
+def test_export_is_of_the_controller_as_set_up(tmp_path):
+    """A controller set up with N = 30 exports N = 30 (the settings own the horizon)."""
+    from mpc_share.mpc import Limits, MPCSettings, SharedControlMPC
+    from mpc_share.params import load_driver, load_vehicle
+    from mpc_share.road import load_track
+
+    settings = MPCSettings(horizon=30, torque_moves=6, limits=Limits(gamma_a_max=4.0))
+    controller = SharedControlMPC("disturbance", track=load_track("bend150"),
+                                  vehicle=load_vehicle(), driver=load_driver("paper:S2"),
+                                  settings=settings)
+    info = controller.export_c(tmp_path / "solver", reference_duration=2.0)
+    assert info.horizon == 30 and info.mode == "disturbance"
+    assert _exported_horizon(info.out_dir) == (30, 30, 30)
+    meta = json.loads((info.out_dir / "export.json").read_text())
+    assert MPCSettings.from_mapping(meta["settings"]) == settings
+    assert (meta["driver"], meta["track"], meta["mode"]) == ("S2", "bend150", "disturbance")
+    assert meta["lane_width_m"] == controller.track.lane_width
+    assert (info.n_variables, info.n_constraints) == (controller.formulation.n,
+                                                      controller.formulation.m)
+    config = (info.out_dir / "mpc_share_config.h").read_text()
+    assert re.search(r"#define MPC_SHARE_GAMMA_A_MAX 4(\.0*)?\b", config), config[:2000]
+    # The reference run is 30-step previews of this controller, which is left reset.
+    assert info.reference.rho.shape[1] == 30 and controller.last is None
+    # The one-call wrapper exports the same set-up.
+    again = export_solver(tmp_path / "again", mode="disturbance", driver="paper:S2",
+                          settings=settings, track_for_reference="bend150",
+                          reference_duration=2.0)
+    assert _exported_horizon(again.out_dir) == (30, 30, 30)
+    np.testing.assert_array_equal(again.reference.gamma_a, info.reference.gamma_a)
+
+
+def test_export_refuses_the_adaptive_mode(tmp_path):
+    from mpc_share.mpc import AdaptiveSharedControlMPC
+    from mpc_share.params import load_driver, load_vehicle
+    from mpc_share.road import load_track
+
+    controller = AdaptiveSharedControlMPC(track=load_track("bend150"), vehicle=load_vehicle(),
+                                          driver=load_driver("paper:S1"))
+    with pytest.raises(ValueError, match="not 'adaptive'"):
+        controller.export_c(tmp_path / "solver", reference_duration=1.0)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_export_cli_horizon_overrides_the_settings_file_only_when_given(capsys, tmp_path):
+    settings = tmp_path / "mpc.toml"
+    settings.write_text("horizon = 14\ntorque_moves = 4\n")
+    common = ["--track", "bend150", "--mpc-settings", str(settings), "--quiet"]
+    code, _, err = _cli(capsys, "export", "--out", str(tmp_path / "file"), *common)
+    assert code == 0, err
+    assert _exported_horizon(tmp_path / "file") == (14, 14, 14)
+    code, _, err = _cli(capsys, "export", "--out", str(tmp_path / "flag"), "--horizon", "12",
+                        *common)
+    assert code == 0, err
+    assert _exported_horizon(tmp_path / "flag") == (12, 12, 12)
 
 
 def _cli(capsys, *args):
@@ -257,5 +323,5 @@ def test_bench_json_times_all_three_on_one_run(capsys, tmp_path):
     ratio = report["peer"]["median_us"] / report["c"]["median_us"]
     assert report["ratios"]["peer_over_c_median"] == pytest.approx(ratio)
     assert report["settings"]["osqp"]["check_termination"] == report["settings"]["mpc"][
-        "solver"]["check_interval"]
+        "qp"]["osqp"]["check_interval"]
     assert plot.stat().st_size > 0

@@ -24,7 +24,7 @@ from mpc_share._compiled import c_compiler
 from mpc_share.codegen import ReferenceRun, export_solver, write_reference
 from mpc_share.codegen._reference import preview_of
 from mpc_share.experiments import MeasurementRecorder
-from mpc_share.mpc import MEASUREMENTS, MPCSettings, SharedControlMPC
+from mpc_share.mpc import MEASUREMENTS, MPCSettings, QPOptions, SharedControlMPC
 from mpc_share.mpc._controller import (
     FALLBACK,
     MAX_SAMPLE_GAP,
@@ -103,7 +103,7 @@ def _check_limits(outputs, settings_: MPCSettings) -> None:
     previous = 0.0
     for out in outputs:
         assert math.isfinite(out.gamma_a)
-        assert abs(out.gamma_a) <= settings_.gamma_a_max + 1e-12
+        assert abs(out.gamma_a) <= settings_.limits.gamma_a_max + 1e-12
         assert abs(out.gamma_a - previous) <= settings_.rate_step + 1e-12
         if out.qp_status != SOLVED:  # rejected sample, refused update, unsolved QP
             assert out.fallback in (FALLBACK["plan"], FALLBACK["zero"])
@@ -176,7 +176,7 @@ def test_refused_qp_update_is_reported_not_solved(clean, qp_solver, monkeypatch)
     """The solver refusing the vectors must give a fallback and qp_status = QP_ERROR,
     never the previous problem solved again and reported as solved."""
     tested = SharedControlMPC("partner", track=ARC, vehicle=VEHICLE, driver=S4,
-                              settings=MPCSettings(qp_solver=qp_solver))
+                              settings=MPCSettings(qp=QPOptions(solver=qp_solver)))
     for m in clean[:5]:
         good = tested.solve(m["t"], m)
     assert good.qp_status == SOLVED
@@ -246,7 +246,7 @@ def small_export(tmp_path_factory):
     if not HAVE_MAKE:
         pytest.skip("needs a C compiler and make")
     out = tmp_path_factory.mktemp("small") / "solver"
-    export_solver(out, horizon=10, settings=SMALL, track_for_reference=ARC,
+    export_solver(out, settings=SMALL, track_for_reference=ARC,
                   driver=S4, reference_duration=4.0, reference_speed=60 / 3.6)
     build = subprocess.run(["make", "-C", str(out), "-j2", "build/mpc_share_check"],
                            capture_output=True, text=True)

@@ -167,11 +167,52 @@ def test_an_identification_result_follows_the_result_schema(short_log):
         jsonschema.validate(document, schema)
 
 
+def _flatten(table: dict, prefix: str = "") -> dict[str, object]:
+    """``{"limits": {"gamma_a_max": 5.0}}`` → ``{"limits.gamma_a_max": 5.0}``."""
+    flat: dict[str, object] = {}
+    for key, value in table.items():
+        if isinstance(value, dict):
+            flat |= _flatten(value, f"{prefix}{key}.")
+        else:
+            flat[f"{prefix}{key}"] = value
+    return flat
+
+
 def test_example_mpc_settings_load_and_state_the_defaults():
     path = DOCS / "examples" / "mpc_settings.toml"
-    values = tomllib.loads(path.read_text(encoding="utf-8"))
+    values = _flatten(tomllib.loads(path.read_text(encoding="utf-8")))
     settings = mpc_share.MPCSettings.from_toml(path)
-    defaults = mpc_share.MPCSettings()
-    assert len(values) >= 10
+    defaults = _flatten(mpc_share.MPCSettings().to_dict())
+    assert settings == mpc_share.MPCSettings()
+    assert len(values) >= 25 and {"weights.w_share", "qp.solver", "adaptive.risk_onset"} \
+        <= set(values)
     for name, value in values.items():
-        assert getattr(settings, name) == value == getattr(defaults, name), name
+        assert value == defaults[name], name
+
+
+def test_mpc_settings_schema_is_up_to_date_and_matches_the_settings():
+    result = subprocess.run([sys.executable, str(DOCS / "gen_mpc_schema.py"), "--check"],
+                            capture_output=True, text=True, cwd=ROOT)
+    assert result.returncode == 0, result.stderr + " (run: python docs/gen_mpc_schema.py)"
+    schema = _schema("mpc_settings.schema.json")
+    defaults = mpc_share.MPCSettings().to_dict()
+    jsonschema.validate(defaults, schema)
+    jsonschema.validate(tomllib.loads((DOCS / "examples" / "mpc_settings.toml").read_text(
+        encoding="utf-8")), schema)
+
+    def keys(node: dict, prefix: str = "") -> dict[str, object]:
+        found = {}
+        for name, entry in node["properties"].items():
+            assert entry["description"], prefix + name
+            if entry["type"] == "object":
+                found |= keys(entry, f"{prefix}{name}.")
+            else:
+                found[prefix + name] = entry["default"]
+        return found
+
+    assert keys(schema) == _flatten(defaults)
+    assert schema["properties"]["qp"]["properties"]["solver"]["enum"] == ["daqp", "osqp"]
+    for bad in ({"w_share": 1.0}, {"limits": {"gamma_a_max": "5"}},
+                {"qp": {"solver": "gurobi"}}, {"qp": {"osqp": {"max_iterx": 3}}}):
+        with pytest.raises(jsonschema.ValidationError):
+            jsonschema.validate(bad, schema)

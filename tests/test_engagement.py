@@ -71,7 +71,7 @@ def test_detector_quiet_on_an_attentive_driver():
 def test_adaptive_torque_within_limits_and_smooth(distracted):
     log = distracted.log
     gamma_a = log["gamma_a"][::PER_STEP]
-    assert np.max(np.abs(gamma_a)) <= SETTINGS.gamma_a_max + 1e-12
+    assert np.max(np.abs(gamma_a)) <= SETTINGS.limits.gamma_a_max + 1e-12
     assert np.max(np.abs(np.diff(gamma_a))) <= SETTINGS.rate_step + 1e-9
     scheduled = log["authority_engagement"]
     t = log["t"]

@@ -35,7 +35,7 @@ STEP = 0.01  # s, communication step of the driver FMU checks
 def controller(tmp_path_factory):
     """A small export (N = 10, 12 s of S4 on meander, camera dropouts) and its FMU."""
     folder = tmp_path_factory.mktemp("fmu")
-    info = export_solver(folder / "solver", horizon=10, settings=SMALL, driver="paper:S4",
+    info = export_solver(folder / "solver", settings=SMALL, driver="paper:S4",
                          track_for_reference="meander", reference_duration=12.0,
                          reference_speed=60 / 3.6, reference_dropouts=(100, 101, 200),
                          reference_faults={}, reference_clock_jump=None)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from mpc_share.experiments import builtin_scenario, run_scenario, standard_scenarios
-from mpc_share.mpc import MPCSettings
+from mpc_share.mpc import AdaptiveSettings, MPCSettings
 from mpc_share.mpc._adaptive import SCHEDULE_RATE_DOWN, SCHEDULE_RATE_UP
 from mpc_share.mpc._handback import BendHandback
 from mpc_share.params import ParameterError
@@ -20,8 +20,8 @@ INTO_LEFT = np.r_[np.zeros(30), np.full(20, 1 / 120)]  # a straight, the bend ah
 
 
 def _handback(**changes) -> BendHandback:
-    kw = {"curvature": ST.handback_curvature, "share_max": 0.5, "rate_up": SCHEDULE_RATE_UP,
-          "rate_down": SCHEDULE_RATE_DOWN} | changes
+    kw = {"curvature": ST.adaptive.handback_curvature, "share_max": 0.5,
+          "rate_up": SCHEDULE_RATE_UP, "rate_down": SCHEDULE_RATE_DOWN} | changes
     return BendHandback(**kw)
 
 
@@ -89,7 +89,7 @@ def test_zero_curvature_disables_the_hold():
                                      {"handback_share": 1.5}])
 def test_bad_handback_settings(changes):
     with pytest.raises(ParameterError, match=next(iter(changes))):
-        MPCSettings(**changes)
+        AdaptiveSettings(**changes)
 
 
 def test_handback_at_the_end_of_the_arc_keeps_the_engaged_driver_in():
@@ -97,17 +97,19 @@ def test_handback_at_the_end_of_the_arc_keeps_the_engaged_driver_in():
     # line in the arc (0.522 m, as with the partner); with half of the authority handed
     # back within the bend the car stays within 0.40 m, with all of it held at the centre.
     arc = builtin_scenario("distraction-arc")
-    off = run_scenario(arc, "mpc-adaptive", settings=MPCSettings(handback_curvature=0.0))
+    off = run_scenario(arc, "mpc-adaptive", settings=MPCSettings(
+        adaptive=AdaptiveSettings(handback_curvature=0.0)))
     on = run_scenario(arc, "mpc-adaptive")
-    held = run_scenario(arc, "mpc-adaptive", settings=MPCSettings(handback_share=0.0))
+    held = run_scenario(arc, "mpc-adaptive", settings=MPCSettings(
+        adaptive=AdaptiveSettings(handback_share=0.0)))
     assert off.metrics["max_abs_y"] == pytest.approx(0.522, abs=0.005)
     assert on.metrics["max_abs_y"] <= 0.40
-    assert on.metrics["max_abs_gamma_a"] <= ST.gamma_a_max + 1e-12
+    assert on.metrics["max_abs_gamma_a"] <= ST.limits.gamma_a_max + 1e-12
     log = on.result.log
     late = log["t"] >= 20.0  # the driver is back (the detector's estimate is 1)
     assert np.all(log["driver_engagement"][late] == 1.0)
     assert np.all(log["handback_hold"][late] == 1.0)
-    np.testing.assert_allclose(log["authority_share"][late], ST.handback_share, atol=1e-12)
+    np.testing.assert_allclose(log["authority_share"][late], ST.adaptive.handback_share, atol=1e-12)
     y_late = {name: np.max(np.abs(o.result.log["y_cg"][late]))
               for name, o in (("off", off), ("on", on), ("held", held))}
     assert y_late["held"] < 0.05 < y_late["on"] < y_late["off"] - 0.1

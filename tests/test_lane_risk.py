@@ -7,7 +7,7 @@ import pytest
 
 from mpc_share.dynamics._model import DVR_STATES
 from mpc_share.experiments import builtin_scenario, run_scenario, standard_scenarios
-from mpc_share.mpc import MPCSettings
+from mpc_share.mpc import AdaptiveSettings, MPCSettings
 from mpc_share.mpc._risk import LaneRiskSchedule, lane_risk, predicted_offset
 from mpc_share.params import ParameterError, load_vehicle
 
@@ -26,8 +26,9 @@ def _state(y_cg: float, psi_l: float = 0.0, beta: float = 0.0) -> np.ndarray:
 
 
 def _schedule(**changes) -> LaneRiskSchedule:
-    kw = dict(margin=MARGIN, l_s=VEHICLE.l_s, onset=ST.risk_onset, full=ST.risk_full,
-              preview=ST.risk_preview, rate_up=5.0, rate_down=0.2) | changes
+    kw = dict(margin=MARGIN, l_s=VEHICLE.l_s, onset=ST.adaptive.risk_onset,
+              full=ST.adaptive.risk_full, preview=ST.adaptive.risk_preview, rate_up=5.0,
+              rate_down=0.2) | changes
     return LaneRiskSchedule(**kw)
 
 
@@ -58,7 +59,7 @@ def test_schedule_takes_authority_near_the_margin_and_hands_it_back():
     far = _state(0.3)  # 0.55 m from the margin: no risk
     assert sched.update(far, 16.7, h) == 0.0
     near = _state(0.72)  # 0.13 m from the margin
-    level = lane_risk(MARGIN - 0.72, ST.risk_onset, ST.risk_full)
+    level = lane_risk(MARGIN - 0.72, ST.adaptive.risk_onset, ST.adaptive.risk_full)
     assert level > 0.8
     first = sched.update(near, 16.7, h)
     assert first == pytest.approx(5.0 * h)  # rate-limited: authority within 0.2 s at most
@@ -95,14 +96,15 @@ def test_schedule_disabled_by_a_zero_onset():
 ])
 def test_bad_lane_risk_settings(changes, match):
     with pytest.raises(ParameterError, match=match):
-        MPCSettings(**changes)
-    assert MPCSettings(risk_onset=0.0, risk_full=0.2).risk_onset == 0.0  # disabled: any full
+        AdaptiveSettings(**changes)
+    assert AdaptiveSettings(risk_onset=0.0, risk_full=0.2).risk_onset == 0.0  # disabled: any full
 
 
 def test_lane_risk_lowers_the_offset_of_a_gust_against_the_partner():
     gust = next(s for s in standard_scenarios() if s.name == "highway/gust")
     partner = run_scenario(gust, "mpc-partner").metrics
-    off = run_scenario(gust, "mpc-adaptive", settings=MPCSettings(risk_onset=0.0)).metrics
+    off = run_scenario(gust, "mpc-adaptive",
+                       settings=MPCSettings(adaptive=AdaptiveSettings(risk_onset=0.0))).metrics
     outcome = run_scenario(gust, "mpc-adaptive")
     log, m = outcome.result.log, outcome.metrics
     # The engaged driver is pushed to 0.735 m (0.115 m from the margin) with the partner;
@@ -114,7 +116,7 @@ def test_lane_risk_lowers_the_offset_of_a_gust_against_the_partner():
                                log["authority_engagement"] * (1 - log["lane_risk"]),
                                rtol=0, atol=1e-12)
     gamma_a = log["gamma_a"][::int(round(ST.dt / 0.01))]
-    assert np.max(np.abs(gamma_a)) <= ST.gamma_a_max + 1e-12
+    assert np.max(np.abs(gamma_a)) <= ST.limits.gamma_a_max + 1e-12
     assert np.max(np.abs(np.diff(gamma_a))) <= ST.rate_step + 1e-9
 
 
@@ -125,9 +127,10 @@ def test_earlier_lane_risk_pulls_the_engaged_driver_in_from_the_margin():
     arc = builtin_scenario("distraction-arc")
     partner = run_scenario(arc, "mpc-partner").metrics["max_abs_y"]
     early = run_scenario(arc, "mpc-adaptive",
-                         settings=MPCSettings(risk_onset=0.55, risk_full=0.35)).metrics
+                         settings=MPCSettings(adaptive=AdaptiveSettings(
+                             risk_onset=0.55, risk_full=0.35))).metrics
     assert partner == pytest.approx(0.522, abs=0.005)
-    assert early["max_abs_y"] <= 0.42 and early["max_abs_gamma_a"] <= ST.gamma_a_max + 1e-12
+    assert early["max_abs_y"] <= 0.42 and early["max_abs_gamma_a"] <= ST.limits.gamma_a_max + 1e-12
 
 
 def test_bad_lane_risk_settings_file_exits_2(capsys, tmp_path):

@@ -16,11 +16,15 @@ from mpc_share.dynamics import discretize
 from mpc_share.experiments import distraction_scenario, run_scenario
 from mpc_share.mpc import (
     MEASUREMENTS,
+    AdaptiveSettings,
     DAQPOptions,
     DriverStateEstimator,
+    Limits,
     MPCSettings,
     OSQPOptions,
+    QPOptions,
     SharedControlMPC,
+    Weights,
     build_assist,
 )
 from mpc_share.mpc._controller import FALLBACK, NO_QP, SOLVED, TrackPreview
@@ -47,7 +51,7 @@ def qp_data(formulation, measurement, y_max=None, estimator=None):
     model = np.array(formulation.model(measurement["v"])).ravel()
     P_x, A_x = (np.array(a).ravel() for a in formulation.qp_matrices(model))
     if y_max is None:
-        y_max = lane_half_margin(ARC.lane_width, VEHICLE.width) - st.lane_backoff
+        y_max = lane_half_margin(ARC.lane_width, VEHICLE.width) - st.limits.lane_backoff
     q, lo, up = (np.array(a).ravel() for a in
                  formulation.qp_vectors(x0, 0.5, rho, theta_far, y_max, model))
     return formulation.P_matrix(P_x), q, formulation.A_matrix(A_x), lo, up
@@ -201,13 +205,13 @@ def test_estimator_reproduces_driver_states(unassisted):
 # --------------------------------------------------------------------------- controller
 def limits_respected(log, settings):
     gamma_a = log["gamma_a"][::4]
-    assert np.abs(gamma_a).max() <= settings.gamma_a_max + 1e-12
+    assert np.abs(gamma_a).max() <= settings.limits.gamma_a_max + 1e-12
     assert np.abs(np.diff(np.r_[0.0, gamma_a])).max() <= settings.rate_step + 1e-12
     assert np.all(np.isfinite(log["qp_status"]))  # every step recorded its QP status
 
 
 def test_torque_and_rate_limits_hold_when_saturated():
-    settings = MPCSettings(gamma_a_max=1.5, rate_max=10.0)
+    settings = MPCSettings(limits=Limits(gamma_a_max=1.5, rate_max=10.0))
     assist = build_assist("mpc-partner", track=ARC, vehicle=VEHICLE, driver=S4,
                           settings=settings)
     result = simulate(ARC, VEHICLE, S4, SPEED, duration=20.0, assist=assist,
@@ -277,8 +281,8 @@ def test_fallback_on_nan_measurement(unassisted):
 @pytest.mark.parametrize("qp_solver, cap", [("osqp", 5), ("daqp", 1)])
 def test_fallback_on_iteration_cap(unassisted, qp_solver, cap):
     # OSQP checks termination every 5 iterations; DAQP's solves take 1–5 iterations here
-    settings = MPCSettings(qp_solver=qp_solver, solver=OSQPOptions(max_iter=5),
-                           daqp=DAQPOptions(iter_limit=cap))
+    settings = MPCSettings(qp=QPOptions(solver=qp_solver, osqp=OSQPOptions(max_iter=5),
+                                        daqp=DAQPOptions(iter_limit=cap)))
     controller = SharedControlMPC("partner", track=ARC, vehicle=VEHICLE, driver=S4,
                                   settings=settings)
     outcomes = [controller.solve(m["t"], m) for m in measurement_sequence(unassisted,
@@ -287,7 +291,7 @@ def test_fallback_on_iteration_cap(unassisted, qp_solver, cap):
     assert capped, "the cap should stop some solves"
     previous = 0.0
     for out in outcomes:
-        assert abs(out.gamma_a) <= settings.gamma_a_max
+        assert abs(out.gamma_a) <= settings.limits.gamma_a_max
         assert abs(out.gamma_a - previous) <= settings.rate_step + 1e-12
         if out.qp_status != SOLVED:
             assert out.fallback in (FALLBACK["plan"], FALLBACK["zero"])
@@ -307,7 +311,7 @@ def test_distraction_scenario_done_means():
     assert partner["max_abs_y"] <= 0.4 * alone["max_abs_y"]
     assert partner["max_abs_gamma_a"] <= 5.0 + 1e-12
     strong = run_scenario(scenario, "mpc-partner",
-                          settings=MPCSettings(gamma_a_max=10.0)).metrics
+                          settings=MPCSettings(limits=Limits(gamma_a_max=10.0))).metrics
     assert strong["max_abs_y"] <= margin and strong["lane_exit_s"] == 0.0
 
 
@@ -332,38 +336,77 @@ def test_compare_command_rejects_bad_input(capsys):
 # --------------------------------------------------------------------------- settings
 def test_settings_toml_and_validation(tmp_path):
     path = tmp_path / "mpc.toml"
-    path.write_text("alpha = 0.3\nhorizon = 40\ngamma_a_max = 8\n")
+    path.write_text("alpha = 0.3\nhorizon = 40\n[limits]\ngamma_a_max = 8\n"
+                    "[weights]\nw_share = 1.5\n[adaptive]\nrisk_onset = 0.0\n")
     settings = MPCSettings.from_toml(path)
     assert settings.alpha2 == pytest.approx(0.3 / 0.7)
     assert settings.horizon == 40 and isinstance(settings.horizon, int)
-    assert settings.rate_step == pytest.approx(settings.rate_max * settings.dt)
+    assert settings.limits == Limits(gamma_a_max=8.0)
+    assert settings.weights == Weights(w_share=1.5)
+    assert settings.adaptive == AdaptiveSettings(risk_onset=0.0)
+    assert settings.qp == QPOptions()  # untouched parts keep their defaults
+    assert settings.rate_step == pytest.approx(settings.limits.rate_max * settings.dt)
     path.write_text("alhpa = 0.3\n")
     with pytest.raises(ParameterError, match="alhpa"):
+        MPCSettings.from_toml(path)
+    path.write_text("[limits]\ngamma_a_mx = 3\n")
+    with pytest.raises(ParameterError, match=r"gamma_a_mx.*expected.*gamma_a_max"):
         MPCSettings.from_toml(path)
     with pytest.raises(ParameterError, match="alpha"):
         MPCSettings(alpha=1.0)
     with pytest.raises(ParameterError, match="far_preview"):
         MPCSettings(far_preview="psychic")
+    with pytest.raises(ParameterError, match=r"Limits\.gamma_a_max must be > 0"):
+        Limits(gamma_a_max=0.0)
+    with pytest.raises(ParameterError, match=r"Weights\.q_y must be > 0"):
+        Weights(q_y=0.0)
+    with pytest.raises(ParameterError, match="MPCSettings.limits must be Limits"):
+        MPCSettings(limits={"gamma_a_max": 3.0})  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("text, message", [
+    ("w_share = 1.0\n", "settings key 'w_share' moved to [weights] w_share"),
+    ("gamma_a_max = 8\n", "settings key 'gamma_a_max' moved to [limits] gamma_a_max"),
+    ("qp_solver = 'osqp'\n", "settings key 'qp_solver' moved to [qp] solver"),
+    ("structure = 'sparse'\n", "settings key 'structure' moved to [qp] structure"),
+    ("risk_onset = 0.2\n", "settings key 'risk_onset' moved to [adaptive] risk_onset"),
+    ("max_iter = 50\n", "settings key 'max_iter' moved to [qp.osqp] max_iter"),
+    ("[solver]\nmax_iter = 50\n", "settings key 'solver' moved to [qp.osqp]"),
+    ("[daqp]\niter_limit = 50\n", "settings key 'daqp' moved to [qp.daqp]"),
+    ("[qp]\nmax_iter = 50\n", "key 'max_iter' of [qp] belongs in [qp.osqp]"),
+])
+def test_the_flat_layout_is_refused_naming_the_new_place(tmp_path, text, message):
+    path = tmp_path / "old.toml"
+    path.write_text(text)
+    with pytest.raises(ParameterError) as caught:
+        MPCSettings.from_toml(path)
+    assert str(caught.value) == f"{path}: {message}"
 
 
 def test_solver_options_apart_from_the_problem(tmp_path):
     path = tmp_path / "mpc.toml"
-    path.write_text("horizon = 40\n[solver]\nmax_iter = 50\nrelaxation = 1.6\n")
+    path.write_text("horizon = 40\n[qp]\nsolver = 'osqp'\n[qp.osqp]\nmax_iter = 50\n"
+                    "relaxation = 1.6\n[qp.daqp]\niter_limit = 20\n")
     settings = MPCSettings.from_toml(path)
-    assert settings.horizon == 40 and settings.solver.max_iter == 50
-    osqp_kwargs = settings.solver.to_osqp()
+    assert settings.horizon == 40 and settings.qp.osqp.max_iter == 50
+    assert settings.qp.solver == "osqp" and settings.qp.daqp.iter_limit == 20
+    assert settings.qp.iteration_cap == 50
+    osqp_kwargs = settings.qp.osqp.to_osqp()
     assert osqp_kwargs["max_iter"] == 50 and osqp_kwargs["alpha"] == 1.6
     assert osqp_kwargs["check_termination"] == OSQPOptions().check_interval
-    # Files written before the split keep loading: solver options at the top level.
-    path.write_text("horizon = 40\nmax_iter = 50\n")
-    assert MPCSettings.from_toml(path) == settings.replace(relaxation=1.8)
     # A TOML round trip through to_dict keeps everything.
     assert MPCSettings.from_mapping(settings.to_dict()) == settings
-    assert settings.replace(max_iter=7).solver.max_iter == 7
-    path.write_text("max_iter = 50\n[solver]\nmax_iter = 60\n")
-    with pytest.raises(ParameterError, match="twice.*max_iter"):
-        MPCSettings.from_toml(path)
-    path.write_text("[solver]\nmax_itre = 60\n")
+    import tomli_w
+
+    path.write_text(tomli_w.dumps(settings.to_dict()))
+    assert MPCSettings.from_toml(path) == settings
+    path.write_text("[mpc]\nhorizon = 30\n[mpc.limits]\nrate_max = 10.0\n")
+    assert MPCSettings.from_toml(path) == MPCSettings(horizon=30, limits=Limits(rate_max=10.0))
+    changed = settings.replace(qp=settings.qp.replace(osqp=OSQPOptions(max_iter=7)))
+    assert changed.qp.osqp.max_iter == 7 and changed.horizon == 40
+    with pytest.raises(TypeError, match=r"moved to settings\.limits\.gamma_a_max"):
+        settings.replace(gamma_a_max=3.0)
+    path.write_text("[qp.osqp]\nmax_itre = 60\n")
     with pytest.raises(ParameterError, match="max_itre"):
         MPCSettings.from_toml(path)
     with pytest.raises(ParameterError, match="relaxation"):

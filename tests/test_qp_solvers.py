@@ -10,7 +10,7 @@ import scipy.sparse as sp
 
 from mpc_share.codegen._reference import record_reference_run
 from mpc_share.experiments._peer import qp_sequence
-from mpc_share.mpc import MPCSettings, SharedControlMPC
+from mpc_share.mpc import MPCSettings, QPOptions, SharedControlMPC
 from mpc_share.mpc._formulation import OSQP_INFTY
 from mpc_share.mpc._solvers import (
     QP_STATUS,
@@ -73,7 +73,7 @@ def test_daqp_and_osqp_solve_the_same_qps_as_clarabel(recorded):
     controller, qps = recorded
     f, st = controller.formulation, controller.settings
     daqp_plans, daqp_iter = _sequence(DAQPSolver(f, st), qps)
-    osqp_plans, _ = _sequence(OSQPSolver(f, st.replace(qp_solver="osqp")), qps)
+    osqp_plans, _ = _sequence(OSQPSolver(f, st.replace(qp=QPOptions(solver="osqp"))), qps)
     nb = f.n_torques
     for i in range(0, len(qps), 25):
         _, (P_x, A_x), (q, lo, up) = qps[i]
@@ -82,7 +82,7 @@ def test_daqp_and_osqp_solve_the_same_qps_as_clarabel(recorded):
         np.testing.assert_allclose(daqp_plans[i], truth, atol=1e-5)
         np.testing.assert_allclose(osqp_plans[i], truth, atol=0.1)
     assert np.max(np.abs(daqp_plans - osqp_plans)) < 0.1
-    assert daqp_iter.max() <= st.daqp.iter_limit
+    assert daqp_iter.max() <= st.qp.daqp.iter_limit
 
 
 def test_daqp_layout_gathers_the_condensed_qp(recorded):
@@ -104,15 +104,15 @@ def test_daqp_layout_gathers_the_condensed_qp(recorded):
 
 
 def test_solver_is_a_setting():
-    assert MPCSettings().qp_solver == "daqp"
-    assert MPCSettings.from_mapping({"qp_solver": "osqp"}).qp_solver == "osqp"
-    assert MPCSettings.from_mapping({"daqp": {"iter_limit": 7}}).daqp.iter_limit == 7
-    with pytest.raises(ParameterError, match="qp_solver"):
-        MPCSettings(qp_solver="gurobi")
+    assert MPCSettings().qp.solver == "daqp"
+    assert MPCSettings.from_mapping({"qp": {"solver": "osqp"}}).qp.solver == "osqp"
+    assert MPCSettings.from_mapping({"qp": {"daqp": {"iter_limit": 7}}}).qp.daqp.iter_limit == 7
+    with pytest.raises(ParameterError, match="solver"):
+        QPOptions(solver="gurobi")
     with pytest.raises(ParameterError, match="condensed"):
-        MPCSettings(structure="sparse")
+        QPOptions(structure="sparse")
     with pytest.raises(ParameterError, match="iter_limit"):
-        MPCSettings.from_mapping({"daqp": {"iter_limit": 0}})
+        MPCSettings.from_mapping({"qp": {"daqp": {"iter_limit": 0}}})
     f = SharedControlMPC("partner", track=ARC, vehicle=VEHICLE, driver=S4).formulation
     assert isinstance(make_solver(f, MPCSettings()), DAQPSolver)
-    assert isinstance(make_solver(f, MPCSettings(qp_solver="osqp")), OSQPSolver)
+    assert isinstance(make_solver(f, MPCSettings(qp=QPOptions(solver="osqp"))), OSQPSolver)

@@ -33,7 +33,9 @@ def register(app: typer.Typer) -> None:
 
     @app.command("bench")
     def bench_command(
-        horizon: Annotated[int, typer.Option(help="prediction steps N (2–200)")] = 50,
+        horizon: Annotated[int | None, typer.Option(
+            help="prediction steps N (2–200); overrides the horizon of --mpc-settings "
+                 "(default: the file's, else 50)")] = None,
         steps: Annotated[int | None, typer.Option(
             help="limit the closed-loop run to this many controller steps (default: the "
                  "whole track)")] = None,
@@ -46,7 +48,7 @@ def register(app: typer.Typer) -> None:
         speed: SpeedOption = None,
         speed_kmh: SpeedKmhOption = None,
         mpc_settings: Annotated[Path | None, typer.Option(
-            help="MPC settings TOML (e.g. qp_solver = \"osqp\", or another iteration cap)")]
+            help="MPC settings TOML (e.g. [qp] solver = \"osqp\", or another iteration cap)")]
         = None,
         sweep: Annotated[bool, typer.Option(
             help="also replay a 10–30 m/s speed sweep through the C step")] = True,
@@ -67,7 +69,7 @@ def register(app: typer.Typer) -> None:
         set_verbosity(quiet, verbose)
         if mode not in MPC_MODES:
             fail(f"--mode must be one of {', '.join(MPC_MODES)}, got {mode!r}")
-        if not 2 <= horizon <= 200:
+        if horizon is not None and not 2 <= horizon <= 200:
             fail(f"--horizon must be within 2–200, got {horizon}")
         if steps is not None and steps < 10:
             fail(f"--steps must be >= 10, got {steps}")
@@ -78,7 +80,7 @@ def register(app: typer.Typer) -> None:
 
         from mpc_share._compiled import c_compiler
         from mpc_share.experiments._bench import realtime_available, run_benchmark
-        from mpc_share.mpc._settings import MPCSettings
+        from mpc_share.mpc import MPCSettings
 
         if c_compiler() is None:
             fail("the benchmark needs a C compiler (gcc) to build the exported solver")

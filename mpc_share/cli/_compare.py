@@ -111,7 +111,7 @@ def register(app: typer.Typer) -> None:
         if assist_max is not None:
             if not assist_max > 0:
                 fail(f"--assist-max must be > 0 N·m, got {assist_max:g}")
-            settings = settings.replace(gamma_a_max=assist_max)
+            settings = settings.replace(limits=settings.limits.replace(gamma_a_max=assist_max))
         if forecast is not None:
             if forecast not in ("model", "hold"):
                 fail(f"--forecast must be model or hold, got {forecast!r}")

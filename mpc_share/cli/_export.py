@@ -36,7 +36,9 @@ def register(app: typer.Typer) -> None:
         driver_fmu: Annotated[Path | None, typer.Option(
             "--driver-fmu", help="write the --driver model as an FMI 2.0 co-simulation FMU")]
         = None,
-        horizon: Annotated[int, typer.Option(help="prediction steps N (2–200)")] = 50,
+        horizon: Annotated[int | None, typer.Option(
+            help="prediction steps N (2–200); overrides the horizon of --mpc-settings "
+                 "(default: the file's, else 50)")] = None,
         use_float: Annotated[bool, typer.Option("--float", help="single precision")] = False,
         driver: DriverOption = "paper:default",
         vehicle: VehicleOption = "default",
@@ -47,13 +49,14 @@ def register(app: typer.Typer) -> None:
         quiet: QuietOption = False,
         verbose: VerboseOption = False,
     ) -> None:
-        """Generate the C solver (CasADi + OSQP embedded) and its replay check, and FMUs.
+        """Generate the C solver (CasADi + DAQP or OSQP) and its replay check, and FMUs.
 
-        The driver and vehicle are the controller's model (the reference run's simulated
-        driver is the same); the track is that of the recorded reference run (its lane
-        width is the C step's default). --fmu packs the controller as an FMU (without
-        --out-dir the C project is only a temporary step); --driver-fmu writes an FMU of
-        the driver model with the --driver parameters.
+        The controller is set up from --mode, --driver and --vehicle (its model; the
+        reference run's simulated driver is the same), --track (previewed, and that of
+        the recorded reference run; its lane width is the C step's default) and
+        --mpc-settings; --horizon, when given, replaces the file's horizon. --fmu packs the
+        controller as an FMU (without --out-dir the C project is only a temporary step);
+        --driver-fmu writes an FMU of the driver model with the --driver parameters.
         """
         set_verbosity(quiet, verbose)
         if out is None and fmu is None and driver_fmu is None:
@@ -68,22 +71,23 @@ def register(app: typer.Typer) -> None:
                     fail(f"{option} {path} is a folder")
         if mode not in MPC_MODES:
             fail(f"--mode must be one of {', '.join(MPC_MODES)}, got {mode!r}")
-        if not 2 <= horizon <= 200:
+        if horizon is not None and not 2 <= horizon <= 200:
             fail(f"--horizon must be within 2–200, got {horizon}")
         if out is not None and out.exists() and not out.is_dir():
             fail(f"--out-dir {out} exists and is not a folder")
 
         from mpc_share.cli import interrupted
-        from mpc_share.codegen._export import export_solver
-        from mpc_share.mpc._settings import MPCSettings
+        from mpc_share.mpc import MPCSettings, SharedControlMPC
         from mpc_share.params import load_driver, load_vehicle
-        from mpc_share.road._track import load_track
+        from mpc_share.road import load_track
 
         drv, veh, trk = load_driver(driver), load_vehicle(vehicle), load_track(track)
         settings = MPCSettings.from_toml(mpc_settings) if mpc_settings else MPCSettings()
+        if horizon is not None:  # the command line's explicit choice beats the file's
+            settings = settings.replace(horizon=horizon)
         summary: dict = {}
         if driver_fmu is not None:
-            from mpc_share.codegen._fmu import driver_fmu as write_driver_fmu
+            from mpc_share.codegen import driver_fmu as write_driver_fmu
 
             status(f"writing the driver FMU of {drv.name}", quiet or json_output)
             written = write_driver_fmu(drv, driver_fmu)
@@ -92,13 +96,14 @@ def register(app: typer.Typer) -> None:
             with contextlib.ExitStack() as stack:
                 folder = out if out is not None else Path(stack.enter_context(
                     tempfile.TemporaryDirectory(prefix="mpc_share_export."))) / "solver"
-                info = export_solver(
-                    folder, mode=mode, horizon=horizon, use_float=use_float, driver=drv,
-                    vehicle=veh, settings=settings, track_for_reference=trk,
+                controller = SharedControlMPC(mode, track=trk, vehicle=veh, driver=drv,
+                                              settings=settings)
+                info = controller.export_c(
+                    folder, use_float=use_float,
                     progress=lambda message: status(message, quiet or json_output),
                     cancelled=interrupted)
                 if fmu is not None:
-                    from mpc_share.codegen._fmu import controller_fmu
+                    from mpc_share.codegen import controller_fmu
 
                     status("building the controller FMU", quiet or json_output)
                     summary["fmu"] = str(controller_fmu(info.out_dir, fmu).path)

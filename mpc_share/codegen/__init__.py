@@ -1,6 +1,10 @@
-"""Export of the shared-control MPC as a self-contained C project (CasADi-generated
-functions, OSQP embedded code, a static ``mpc_share_step()``), with its C and Makefile
-templates shipped as package files; FMI 2.0 FMUs of the controller and of a driver."""
+"""Export of a shared-control MPC as a self-contained C project (CasADi-generated
+functions, the DAQP or OSQP solver, a static ``mpc_share_step()``), with its C and Makefile
+templates shipped as package files; FMI 2.0 FMUs of the controller and of a driver.
+
+:func:`export_controller` exports a :class:`~mpc_share.mpc.SharedControlMPC` as it was
+set up (what its :meth:`~mpc_share.mpc.SharedControlMPC.export_c` calls);
+:func:`export_solver` sets one up from names first."""
 
 from __future__ import annotations
 
@@ -11,6 +15,7 @@ from mpc_share.codegen._export import (
     ExportInfo,
     ReferenceRun,
     check_no_error_directive,
+    export_controller,
     export_solver,
     read_reference,
     record_reference_run,
@@ -26,6 +31,7 @@ __all__ = [
     "FLOAT_TOLERANCE",
     "DOUBLE_TOLERANCE",
     "export_solver",
+    "export_controller",
     "check_no_error_directive",
     "read_reference",
     "record_reference_run",

@@ -51,21 +51,21 @@ STEP_TIME_MODEL: dict[str, dict[str, float | str]] = {
 
 
 def iteration_cap(st: MPCSettings) -> int:
-    """The iteration cap of the solver ``st.qp_solver`` names."""
-    return st.daqp.iter_limit if st.qp_solver == "daqp" else st.solver.max_iter
+    """The iteration cap of the solver ``st.qp.solver`` names."""
+    return st.qp.daqp.iter_limit if st.qp.solver == "daqp" else st.qp.osqp.max_iter
 
 
 def step_bound_us(st: MPCSettings) -> float:
     """The measured bound on the C step time, µs (see :data:`STEP_TIME_MODEL`)."""
-    model = STEP_TIME_MODEL[st.qp_solver]
+    model = STEP_TIME_MODEL[st.qp.solver]
     return float(model["rest_us"]) + iteration_cap(st) * float(model["per_iteration_us"])
 
 
 def bound_text(st: MPCSettings) -> str:
     """The header's comment lines on the step-time bound."""
-    model = STEP_TIME_MODEL[st.qp_solver]
+    model = STEP_TIME_MODEL[st.qp.solver]
     what = ("DAQP: one iteration adds or removes one constraint of the working set"
-            if st.qp_solver == "daqp" else "OSQP: ADMM iterations")
+            if st.qp.solver == "daqp" else "OSQP: ADMM iterations")
     return "\n".join([
         f" * {what}.",
         f" * The bound is measured (benchmarks/qp_solvers.py, CPU {model['cpu']},",
@@ -138,8 +138,8 @@ def daqp_header(f: QPFormulation, st: MPCSettings, use_float: bool) -> str:
     from mpc_share.codegen._sources import c_number
 
     lay = daqp_layout(f)
-    rho = 1.0 / (2.0 * st.lane_penalty_quad) if st.lane_penalty_quad > 0 else 0.0
-    opts = st.daqp
+    rho = 1.0 / (2.0 * st.limits.lane_penalty_quad) if st.limits.lane_penalty_quad > 0 else 0.0
+    opts = st.qp.daqp
     lines = [
         "/* DAQP's form of the QP (gather tables into the CSC values of mpc_qp_matrices and",
         " * the rows of mpc_qp_vectors), its soft rows, options and arena (generated; do not",
@@ -165,7 +165,7 @@ def daqp_header(f: QPFormulation, st: MPCSettings, use_float: bool) -> str:
         " * violation s (lane_penalty, lane_penalty_quad). */",
         _array("int", "sense", [DAQP_SOFT if s else 0 for s in lay.soft]),
         _array("double", "rho", [c_number(rho if s else 0.0) for s in lay.soft]),
-        _array("double", "w", [c_number(st.lane_penalty if s else 0.0) for s in lay.soft]),
+        _array("double", "w", [c_number(st.limits.lane_penalty if s else 0.0) for s in lay.soft]),
         "",
         "/* DAQP exit flag -> solver-neutral qp_status (see mpc_share_step.h). */",
         "static inline int mpc_share_daqp_status(int exitflag) {",

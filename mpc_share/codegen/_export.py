@@ -1,8 +1,9 @@
 """C export of the shared-control MPC step into an explicit output folder (docs/c-export.md).
 
-:func:`export_solver` writes a self-contained C project that computes, from one sample of
-measurements and the previewed road, the same assist torque as
-:class:`~mpc_share.mpc._controller.SharedControlMPC`:
+:func:`export_controller` (:meth:`SharedControlMPC.export_c
+<mpc_share.mpc.SharedControlMPC.export_c>`) writes a self-contained C project that computes,
+from one sample of measurements and the previewed road, the same assist torque as the
+controller it is given (:func:`export_solver` sets one up from names first):
 
 ``casadi/``
     CasADi-generated C for every model-dependent computation of a step, from the very
@@ -10,11 +11,11 @@ measurements and the previewed road, the same assist torque as
     state reconstruction, :mod:`~mpc_share.mpc._estimator`), ``mpc_model`` (the
     discretisation at a new speed), ``mpc_qp_matrices`` and ``mpc_qp_vectors``
     (:mod:`~mpc_share.mpc._formulation`).
-``daqp/`` (``qp_solver = "daqp"``, the default)
+``daqp/`` (``qp.solver = "daqp"``, the default)
     DAQP's C sources, vendored in the package (:mod:`~mpc_share.codegen._daqp`), with
     ``mpc_share_daqp.h`` (the problem layout and options the Python controller uses) and
     ``mpc_share_daqp_arena.c`` (DAQP's workspace in one static array).
-``osqp/`` (``qp_solver = "osqp"``)
+``osqp/`` (``qp.solver = "osqp"``)
     OSQP's embedded code generation (``codegen(parameters="matrices")``, no Python
     extension, printing/profiling/interrupts off): the QP solver with a static workspace
     set up exactly as the controller sets its solver up.
@@ -45,6 +46,7 @@ import tempfile
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import casadi as ca
 import numpy as np
@@ -94,6 +96,9 @@ from mpc_share.mpc._settings import HORIZON_RANGE, MPCSettings
 from mpc_share.params import DriverParams, VehicleParams, load_driver, load_vehicle
 from mpc_share.road._track import Track, load_track
 
+if TYPE_CHECKING:
+    from mpc_share.mpc import SharedControlMPC
+
 __all__ = [
     "CodegenError",
     "ExportInfo",
@@ -102,6 +107,7 @@ __all__ = [
     "DOUBLE_TOLERANCE",
     "HORIZON_RANGE",
     "export_solver",
+    "export_controller",
     "check_no_error_directive",
     "read_reference",
     "record_reference_run",
@@ -194,7 +200,6 @@ def export_solver(
     out_dir: str | Path,
     *,
     mode: str = PARTNER,
-    horizon: int = 50,
     use_float: bool = False,
     driver: str | DriverParams = "paper:default",
     vehicle: str | VehicleParams = "default",
@@ -208,22 +213,79 @@ def export_solver(
     progress: Callable[[str], None] | None = None,
     cancelled: Callable[[], bool] | None = None,
 ) -> ExportInfo:
-    """Write the embeddable C solver of the shared-control MPC into ``out_dir``.
+    """Set up a :class:`~mpc_share.mpc.SharedControlMPC` and write its C export.
+
+    A thin wrapper: ``SharedControlMPC(mode, track=track_for_reference, vehicle=vehicle,
+    driver=driver, settings=settings).export_c(out_dir, ...)``. The settings (defaults if
+    ``None``) are the only owner of the horizon and of every other setting.
 
     Parameters
     ----------
+    out_dir : folder to create (see :func:`export_controller`).
+    mode : ``partner`` or ``disturbance`` (docs/mpc.md).
+    use_float : single precision.
+    driver, vehicle : the controller's model (names, files or parameter objects); the
+        reference run's simulated driver is the same driver.
+    settings : MPC settings (defaults if ``None``), horizon included.
+    track_for_reference : the controller's previewed track, on which the reference run is
+        recorded; its lane width is the default lane width of the C step.
+    reference_duration, reference_speed, reference_dropouts, reference_faults,
+    reference_clock_jump, progress, cancelled : as :func:`export_controller`.
+
+    Returns
+    -------
+    ExportInfo
+        What was written (see :func:`export_controller`).
+    """
+    from mpc_share.mpc import SharedControlMPC
+
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
+    controller = SharedControlMPC(mode, track=load_track(track_for_reference),
+                                  vehicle=load_vehicle(vehicle), driver=load_driver(driver),
+                                  settings=settings)
+    return controller.export_c(
+        out_dir, use_float=use_float, reference_duration=reference_duration,
+        reference_speed=reference_speed, reference_dropouts=reference_dropouts,
+        reference_faults=reference_faults, reference_clock_jump=reference_clock_jump,
+        progress=progress, cancelled=cancelled)
+
+
+def export_controller(
+    controller: SharedControlMPC,
+    out_dir: str | Path,
+    *,
+    use_float: bool = False,
+    reference_driver: DriverParams | None = None,
+    reference_duration: float | None = None,
+    reference_speed: float | tuple | None = None,
+    reference_dropouts: Sequence[int] = DROPOUT_STEPS,
+    reference_faults: Mapping[int, Mapping[str, float]] | None = None,
+    reference_clock_jump: tuple[int, float] | None = REFERENCE_CLOCK_JUMP,
+    progress: Callable[[str], None] | None = None,
+    cancelled: Callable[[], bool] | None = None,
+) -> ExportInfo:
+    """Write the embeddable C solver of ``controller`` into ``out_dir``
+    (:meth:`SharedControlMPC.export_c <mpc_share.mpc.SharedControlMPC.export_c>`).
+
+    Everything the C step computes comes from the controller as it was set up: its mode,
+    its QP's CasADi Functions (built from its vehicle, driver model and settings), its
+    estimator, its settings (horizon, limits, QP solver and options) and the lane width of
+    its track. The controller itself is not stepped: the reference run is recorded by a
+    fresh controller of the same set-up.
+
+    Parameters
+    ----------
+    controller : a ``partner`` or ``disturbance`` controller (the C export does not cover
+        the adaptive mode).
     out_dir : folder to create, with its missing parents (an earlier export in it is
         replaced; any other non-empty folder is refused). Written to a temporary sibling
         first and renamed, so a failed export leaves nothing behind.
-    mode : ``partner`` or ``disturbance`` (docs/mpc.md).
-    horizon : prediction steps N (2–200); replaces ``settings.horizon``.
-    use_float : single precision (OSQP ``use_float``, CasADi ``casadi_real=float``).
-    driver, vehicle : the controller's model (names, files or parameter objects); the
-        reference run's simulated driver is the same driver.
-    settings : MPC settings (defaults if ``None``).
-    track_for_reference : track of the recorded reference run; its lane width is the
-        default lane width of the C step.
-    reference_duration : length of the reference run, s (default: the whole track).
+    use_float : single precision (CasADi ``casadi_real=float``; OSQP ``use_float``).
+    reference_driver : the simulated driver of the reference run (default: the
+        controller's driver model).
+    reference_duration : length of the reference run on the controller's track, s
+        (default: the whole track).
     reference_speed : speed of the reference run (m/s or ``(t, v)``); default the 10–30 m/s
         sweep that exercises the matrix updates.
     reference_dropouts : controller steps at which the reference run's near angle is NaN.
@@ -246,28 +308,26 @@ def export_solver(
     Raises
     ------
     ValueError
-        Bad arguments or output folder.
+        Bad arguments or output folder, or a controller of a mode the export does not
+        cover.
     CodegenError
         Unusable generated code.
     """
-    from mpc_share.mpc._controller import SharedControlMPC
-
-    if mode not in MODES:
-        raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
-    if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) \
-            or not HORIZON_RANGE[0] <= horizon <= HORIZON_RANGE[1]:
-        raise ValueError(f"horizon must be an integer in {HORIZON_RANGE[0]}–{HORIZON_RANGE[1]}, "
-                         f"got {horizon!r}")
+    f = controller.formulation
+    if f.mode not in MODES:
+        raise ValueError(f"the C export covers the {' and '.join(MODES)} modes, not "
+                         f"{f.mode!r}")
     out = Path(out_dir).resolve()
     _check_out_dir(out)
+
     def say(message: str) -> None:
         if cancelled is not None and cancelled():
             raise KeyboardInterrupt
         if progress is not None:
             progress(message)
 
-    drv, veh, trk = load_driver(driver), load_vehicle(vehicle), load_track(track_for_reference)
-    st = (settings or MPCSettings()).replace(horizon=int(horizon))
+    st, veh, trk = controller.settings, f.vehicle, controller.track
+    drv = reference_driver if reference_driver is not None else f.driver
     faults = REFERENCE_FAULTS if reference_faults is None else reference_faults
 
     created = _make_parents(out)
@@ -277,18 +337,22 @@ def export_solver(
     os.chmod(tmp, 0o777 & ~umask)  # mkdtemp's 0700 would survive the rename
     try:
         say("recording the reference closed-loop run of the Python controller")
-        controller = SharedControlMPC(mode, track=trk, vehicle=veh, driver=drv, settings=st)
-        run = record_reference_run(controller, trk, veh, drv, duration=reference_duration,
-                                   speed=reference_speed, dropouts=reference_dropouts,
-                                   faults=faults, clock_jump=reference_clock_jump)
-        f = controller.formulation
+        # The run starts from the state after construction, and leaves the controller there.
+        controller.reset()
+        try:
+            run = record_reference_run(controller, trk, veh, drv,
+                                       duration=reference_duration, speed=reference_speed,
+                                       dropouts=reference_dropouts, faults=faults,
+                                       clock_jump=reference_clock_jump)
+        finally:
+            controller.reset()
         functions = [controller.estimator.init_function, controller.estimator.function,
                      f.model, f.qp_matrices, f.qp_vectors]
         if [fn.name() for fn in functions] != list(STEP_FUNCTIONS):
             raise CodegenError(f"unexpected Function names {[fn.name() for fn in functions]}")
 
         speed = run.measurements[:, MEASUREMENTS.slot("v")]
-        daqp = st.qp_solver == "daqp"
+        daqp = st.qp.solver == "daqp"
         say(f"generating C (CasADi, {'DAQP' if daqp else 'OSQP'})")
         real = "float" if use_float else "double"
         casadi_files = generate_casadi(functions, tmp / "casadi", real)
@@ -310,13 +374,13 @@ def export_solver(
             (wrap / f"casadi_{Path(src).stem}.c").write_text(
                 wrapper(src, CASADI_DIAGNOSTICS, "CasADi-generated"))
         for src in solver_sources:
-            (wrap / f"{st.qp_solver}_{Path(src).stem}.c").write_text(
+            (wrap / f"{st.qp.solver}_{Path(src).stem}.c").write_text(
                 daqp_wrapper(src) if daqp else wrapper(src, OSQP_DIAGNOSTICS, "OSQP's"))
 
         tolerance = FLOAT_TOLERANCE if use_float else DOUBLE_TOLERANCE
         fields_, pack, unpack = measurement_struct()
         subst = {"fields": fields_, "pack": pack, "unpack": unpack, "horizon": st.horizon,
-                 "tolerance": c_number(tolerance), "mode": mode,
+                 "tolerance": c_number(tolerance), "mode": f.mode,
                  "precision": "single" if use_float else "double",
                  "solver_name": "DAQP, dual active set" if daqp else "OSQP, ADMM",
                  "cap_meaning": (f"DAQPOptions.iter_limit = {iteration_cap(st)}" if daqp
@@ -328,7 +392,7 @@ def export_solver(
         for name in ("mpc_share_step.h", "mpc_share_step.c", "mpc_share_check.c",
                      "mpc_share_bench.c"):
             (tmp / name).write_text(template(name).substitute(subst))
-        (tmp / "Makefile").write_text(makefile(casadi_c, solver_sources, st.qp_solver,
+        (tmp / "Makefile").write_text(makefile(casadi_c, solver_sources, st.qp.solver,
                                                use_float))
         write_reference(tmp / "reference.bin", run, st.horizon)
 
@@ -336,12 +400,13 @@ def export_solver(
         fallbacks = {k: int(np.sum(run.fallback == code))
                      for k, code in (("none", 0), ("plan", 1), ("zero", 2))}
         meta = {
-            "mode": mode, "horizon": st.horizon, "precision": subst["precision"],
-            "tolerance_Nm": tolerance, "driver": drv.name, "vehicle": veh.name,
+            "mode": f.mode, "horizon": st.horizon, "precision": subst["precision"],
+            "tolerance_Nm": tolerance, "driver": f.driver.name,
+            "reference_driver": drv.name, "vehicle": veh.name,
             "track": trk.name, "lane_width_m": trk.lane_width, "settings": st.to_dict(),
             "qp": {"variables": f.n, "constraints": f.m, "nnz_P": int(f.P_pattern[0].size),
                    "nnz_A": int(f.A_pattern[0].size), "structure": f.structure,
-                   "solver": st.qp_solver, "iteration_cap": iteration_cap(st)},
+                   "solver": st.qp.solver, "iteration_cap": iteration_cap(st)},
             "reference": {"steps": run.steps,
                           "run": run_description(reference_speed, reference_dropouts, faults,
                                                  reference_clock_jump),
@@ -360,7 +425,7 @@ def export_solver(
         }
         (tmp / EXPORT_MARKER).write_text(json.dumps(meta, indent=2) + "\n")
         readme_info = {
-            "mode": mode, "horizon": st.horizon, "precision": subst["precision"],
+            "mode": f.mode, "horizon": st.horizon, "precision": subst["precision"],
             "tolerance": f"{tolerance:g}", "n": f.n, "m": f.m, "steps": run.steps,
             "track": trk.name, "fallback_plan": fallbacks["plan"],
             "fallback_zero": fallbacks["zero"], "dt_ms": f"{1e3 * st.dt:g}",
@@ -381,7 +446,7 @@ def export_solver(
             with contextlib.suppress(OSError):
                 folder.rmdir()
         raise
-    return ExportInfo(out_dir=out, mode=mode, horizon=st.horizon, use_float=use_float,
+    return ExportInfo(out_dir=out, mode=f.mode, horizon=st.horizon, use_float=use_float,
                       tolerance=tolerance, n_variables=f.n, n_constraints=f.m, files=files,
                       reference=run)
 
@@ -389,7 +454,7 @@ def export_solver(
 def _solver_text(st: MPCSettings, f) -> str:
     """The generated README's paragraph on the QP solver of this export."""
     cap = iteration_cap(st)
-    if st.qp_solver == "daqp":
+    if st.qp.solver == "daqp":
         from mpc_share.mpc._solvers import daqp_layout
 
         lay = daqp_layout(f)

@@ -125,7 +125,7 @@ def controller_fmu(solver_dir: str | Path, out: str | Path) -> FMUInfo:
     meta = json.loads(marker.read_text())
     horizon, settings = int(meta["horizon"]), meta["settings"]
     variables = _controller_variables(horizon, float(meta["lane_width_m"]),
-                                      float(settings["gamma_a_max"]))
+                                      float(settings["limits"]["gamma_a_max"]))
     by_name = {v.name: v.vr for v in variables}
     guid = new_guid()
     subst = {"guid": guid, **_arrays(variables),

@@ -145,7 +145,7 @@ def run_c_check(folder: Path, reference: Path) -> dict:
 def _limit(target: np.ndarray, previous: np.ndarray, st: MPCSettings) -> np.ndarray:
     """The controller's torque limits: rate box around ``previous``, then torque box."""
     step = np.clip(target - previous, -st.rate_step, st.rate_step)
-    return np.clip(previous + step, -st.gamma_a_max, st.gamma_a_max)
+    return np.clip(previous + step, -st.limits.gamma_a_max, st.limits.gamma_a_max)
 
 
 def _steady_us(run) -> np.ndarray:
@@ -157,7 +157,7 @@ def _steady_us(run) -> np.ndarray:
 
 def run_benchmark(
     *,
-    horizon: int = 50,
+    horizon: int | None = None,
     mode: str = PARTNER,
     driver: str = "paper:S1",
     vehicle: str = "default",
@@ -175,12 +175,13 @@ def run_benchmark(
 
     Parameters
     ----------
-    horizon : prediction steps N.   mode : ``partner`` or ``disturbance``.
+    horizon : prediction steps N, replacing the settings' (default: the settings').
+    mode : ``partner`` or ``disturbance``.
     driver, vehicle, track : the run (the controller's model is the simulated driver).
     speed : constant speed of the run, m/s.
     steps : limit the run to this many controller steps (default: the whole track).
     peer_every : IPOPT solves every ``peer_every``-th QP of the run (it is slow).
-    settings : MPC settings (defaults if ``None``); ``horizon`` replaces its horizon. A
+    settings : MPC settings (defaults if ``None``). A
         smaller ``max_iter`` bounds the step time at the cost of plan fallbacks.
     sweep : also replay a 10–30 m/s speed sweep through the C step (worst case).
     realtime : run the timed parts with ``SCHED_FIFO`` priority 10, as a real-time target
@@ -206,7 +207,10 @@ def run_benchmark(
         raise PermissionError("realtime scheduling (SCHED_FIFO) is not permitted here")
     say = progress or (lambda message: None)
     drv, veh, trk = load_driver(driver), load_vehicle(vehicle), load_track(track)
-    st = (settings or MPCSettings()).replace(horizon=horizon)
+    st = settings or MPCSettings()
+    if horizon is not None:
+        st = st.replace(horizon=horizon)
+    horizon = st.horizon
     cap, capped = iteration_cap(st), QP_STATUS["iteration_cap"]
     duration = None if steps is None else steps * st.dt
     one, two = first_cores(1), first_cores(2)
@@ -216,7 +220,7 @@ def run_benchmark(
     root.mkdir(parents=True, exist_ok=True)
     try:
         say(f"closed loop on {trk.name}: recording the run and exporting the C solver")
-        info = export_solver(root / "solver", mode=mode, horizon=horizon, driver=drv,
+        info = export_solver(root / "solver", mode=mode, driver=drv,
                              vehicle=veh, settings=st, track_for_reference=trk,
                              reference_duration=duration, reference_speed=speed,
                              reference_dropouts=())
@@ -289,7 +293,7 @@ def run_benchmark(
         "peer_ipopt": {**peer_stats.to_dict(), "name": PEER_NAME, "every": peer_every,
                        "timed": "IPOPT call only (nlpsol, warm-started at the previous "
                                 "solution)"},
-        "solver": {"name": st.qp_solver, "iteration_cap": cap,
+        "solver": {"name": st.qp.solver, "iteration_cap": cap,
                    "cap_hits": {"python": int(np.sum(py_one.qp_status == capped)),
                                 "c": int(np.sum(c_one["qp_iter"] >= cap))}},
         "horizon": horizon,

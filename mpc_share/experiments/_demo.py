@@ -169,7 +169,7 @@ def _run_demo(out: Path, seed: int, export: bool, steps: _Steps) -> dict[str, An
     summary["timing_python_qp_us"] = {"median": float(np.median(qp_us)),
                                       "p99": float(np.percentile(qp_us, 99))}
     timing_png = out / "mpc_timing.png"
-    solver = MPCSettings().qp_solver.upper()
+    solver = MPCSettings().qp.solver.upper()
     summary["timing_python_qp_us"]["solver"] = solver
     save_figure(timing_histogram({f"Python controller, {solver} solve": qp_us},
                                  context="in the demo's partner run, unpinned, "

@@ -47,13 +47,21 @@ from mpc_share.mpc._settings import (
     FORECASTS,
     QP_SOLVERS,
     STRUCTURES,
+    AdaptiveSettings,
     DAQPOptions,
+    Limits,
     MPCSettings,
     OSQPOptions,
+    QPOptions,
+    Weights,
 )
 
 __all__ = [
     "MPCSettings",
+    "Weights",
+    "Limits",
+    "QPOptions",
+    "AdaptiveSettings",
     "OSQPOptions",
     "DAQPOptions",
     "QP_SOLVERS",

@@ -155,17 +155,18 @@ def build_adaptive_formulation(vehicle: VehicleParams, driver: DriverParams,
     # The sharing block of the stage weight, times the sharing factor.
     rows = [pb.row_gamma, pb.row_gamma + 1]  # gamma_a, gamma_d in the partner outputs
     sharing = np.zeros(pb.W.shape)
-    sharing[np.ix_(rows, rows)] = st.w_share * np.outer([1.0, -st.alpha2], [1.0, -st.alpha2])
+    sharing[np.ix_(rows, rows)] = st.weights.w_share * np.outer([1.0, -st.alpha2],
+                                                                [1.0, -st.alpha2])
     W = ca.SX(pb.W) + (share - 1) * ca.DM(sharing)
     W_T = ca.SX(pb.W_T) + (share - 1) * ca.DM(sharing)
     pb = replace(pb, W=W, W_T=W_T)
-    P, q, Amat, lower, upper = (_condensed if st.structure == "condensed" else _sparse)(
+    P, q, Amat, lower, upper = (_condensed if st.qp.structure == "condensed" else _sparse)(
         pb, st, params)
     qp_matrices, qp_vectors, pattern = qp_functions(P, q, Amat, lower, upper, params, model)
-    if st.structure == "condensed" and loops:  # the same numbers (the SX form: the patterns)
+    if st.qp.structure == "condensed" and loops:  # the same numbers (the SX form: the patterns)
         qp_matrices = condensed_matrices(pb, st, model, pattern)
         qp_vectors = condensed_vectors(pb, st, model)
-    return QPFormulation(mode=ADAPTIVE, structure=st.structure, settings=st, vehicle=vehicle,
+    return QPFormulation(mode=ADAPTIVE, structure=st.qp.structure, settings=st, vehicle=vehicle,
                          driver=driver, nx=nx, n=int(P.shape[0]), m=int(Amat.shape[0]),
                          P_pattern=pattern[0], A_pattern=pattern[1], model=model_fn,
                          qp_matrices=qp_matrices, qp_vectors=qp_vectors,
@@ -233,10 +234,11 @@ class AdaptiveSharedControlMPC(SharedControlMPC):
         # Authority is taken and handed back at the rates of the engagement schedule.
         self.risk = LaneRiskSchedule(
             margin=lane_half_margin(track.lane_width, vehicle.width), l_s=vehicle.l_s,
-            onset=st.risk_onset, full=st.risk_full, preview=st.risk_preview,
+            onset=st.adaptive.risk_onset, full=st.adaptive.risk_full,
+            preview=st.adaptive.risk_preview,
             rate_up=SCHEDULE_RATE_DOWN, rate_down=SCHEDULE_RATE_UP)
-        self.handback = BendHandback(curvature=st.handback_curvature,
-                                     share_max=st.handback_share, rate_up=SCHEDULE_RATE_UP,
+        self.handback = BendHandback(curvature=st.adaptive.handback_curvature,
+                                     share_max=st.adaptive.handback_share, rate_up=SCHEDULE_RATE_UP,
                                      rate_down=SCHEDULE_RATE_DOWN)
         super().__init__(ADAPTIVE, track=track, vehicle=vehicle, driver=driver,
                          settings=settings, compiled=compiled)

@@ -1,7 +1,7 @@
 """The shared-control MPC as an assist for the simulator (docs/mpc.md, the ``Assist`` protocol).
 
 Lifecycle of :class:`SharedControlMPC`: the QP of :mod:`mpc_share.mpc._formulation` is set
-up in the solver ``settings.qp_solver`` names (:mod:`mpc_share.mpc._solvers`: DAQP by
+up in the solver ``settings.qp.solver`` names (:mod:`mpc_share.mpc._solvers`: DAQP by
 default, or OSQP) once; every step updates its vectors (measurements, previewed curvature
 and far angle), every speed change of more than ``speed_tolerance`` its matrix values
 (same pattern), then solves warm-started from the previous step (DAQP: its working set;
@@ -34,6 +34,8 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import casadi as ca
 import numpy as np
@@ -47,6 +49,9 @@ from mpc_share.mpc._solvers import QP_STATUS, make_solver
 from mpc_share.params import DriverParams, VehicleParams
 from mpc_share.road._track import Track
 from mpc_share.sim._metrics import lane_half_margin
+
+if TYPE_CHECKING:
+    from mpc_share.codegen import ExportInfo, FMUInfo
 
 # The QPs built in this process, by (mode, vehicle, driver, settings): building one costs
 # a few tenths of a second (most of a short assisted run) and its Functions are immutable,
@@ -133,9 +138,9 @@ def _preview_ok(rho: np.ndarray, theta_far: np.ndarray) -> bool:
 
 def osqp_settings(settings: MPCSettings) -> dict[str, float | int | bool]:
     """OSQP options of the controller (also what an embedded OSQP must be generated with):
-    ``settings.solver`` as ``osqp.OSQP.setup`` keywords (see
+    ``settings.qp.osqp`` as ``osqp.OSQP.setup`` keywords (see
     :class:`~mpc_share.mpc.OSQPOptions`)."""
-    return settings.solver.to_osqp()
+    return settings.qp.osqp.to_osqp()
 
 
 class _Fast:
@@ -266,7 +271,8 @@ class SharedControlMPC:
         self.formulation: QPFormulation = self._build_formulation(mode, vehicle, driver)
         self.estimator = DriverStateEstimator(vehicle, driver)
         self.preview = TrackPreview(track, vehicle, self.settings)
-        self.y_max = lane_half_margin(track.lane_width, vehicle.width) - self.settings.lane_backoff
+        self.y_max = (lane_half_margin(track.lane_width, vehicle.width)
+                      - self.settings.limits.lane_backoff)
         f = self.formulation
         wrap = (lambda fn: compile_function(fn, flags=("-O1",))) if compiled else (lambda fn: fn)
         self._model = _Fast(wrap(f.model))
@@ -281,6 +287,76 @@ class SharedControlMPC:
                            driver: DriverParams) -> QPFormulation:
         """The QP of ``mode`` (a subclass may build another one, same interface)."""
         return _shared_formulation(mode, vehicle, driver, self.settings)
+
+    # -- export ------------------------------------------------------------------------
+    def export_c(self, out_dir: str | Path, *, use_float: bool = False,
+                 **options: Any) -> ExportInfo:
+        """Write this controller's embeddable C solver into ``out_dir`` (docs/c-export.md).
+
+        The export is of the controller as it was set up: its mode, QP, estimator and
+        settings (the horizon included: ``MPCSettings(horizon=30)`` exports N = 30) and the
+        lane width of its track. The recorded reference run that ``make check`` replays is
+        run by this controller on its track, which is reset before and after.
+
+        Parameters
+        ----------
+        out_dir : str or Path
+            Folder to create (an earlier export in it is replaced; any other non-empty
+            folder is refused; a failed export leaves nothing).
+        use_float : bool
+            Single precision (default double).
+        **options
+            The reference run and the progress report, as
+            :func:`mpc_share.codegen.export_controller` takes them:
+            ``reference_driver`` (the simulated driver; default the controller's driver
+            model), ``reference_duration`` (s; default the whole track),
+            ``reference_speed`` (m/s or ``(t, v)``; default a 10–30 m/s sweep),
+            ``reference_dropouts``, ``reference_faults``, ``reference_clock_jump`` (the
+            injected faults), ``progress`` (called with a message per phase) and
+            ``cancelled`` (asked before each phase). Unknown names raise ``TypeError``.
+
+        Returns
+        -------
+        ExportInfo
+            What was written (folder, horizon, QP size, files, the reference run).
+
+        Raises
+        ------
+        ValueError
+            A bad folder or option, or a mode the C export does not cover (adaptive).
+        """
+        from mpc_share.codegen import export_controller
+
+        return export_controller(self, out_dir, use_float=use_float, **options)
+
+    def export_fmu(self, path: str | Path, *, use_float: bool = False,
+                   **options: Any) -> FMUInfo:
+        """Write this controller as an FMI 2.0 co-simulation FMU (docs/c-export.md).
+
+        The C export of :meth:`export_c`, into a temporary folder, compiled and packed
+        with the FMI interface into the ``.fmu`` file ``path`` (replaced atomically).
+
+        Parameters
+        ----------
+        path : str or Path
+            The ``.fmu`` file to write.
+        use_float : bool
+            Single precision (default double).
+        **options
+            The options of :meth:`export_c` (the reference run, progress, cancellation).
+
+        Returns
+        -------
+        FMUInfo
+            Path, GUID, variables (value reference order) and communication step, s.
+        """
+        import tempfile
+
+        from mpc_share.codegen import controller_fmu
+
+        with tempfile.TemporaryDirectory(prefix="mpc_share_export.") as folder:
+            info = self.export_c(Path(folder) / "solver", use_float=use_float, **options)
+            return controller_fmu(info.out_dir, path)
 
     # -- lifecycle ---------------------------------------------------------------------
     def reset(self) -> None:
@@ -425,7 +501,7 @@ class SharedControlMPC:
         """``target`` projected on the torque box and the rate box around the last torque."""
         st = self.settings
         step = min(max(target - self.gamma_a, -st.rate_step), st.rate_step)
-        return min(max(self.gamma_a + step, -st.gamma_a_max), st.gamma_a_max)
+        return min(max(self.gamma_a + step, -st.limits.gamma_a_max), st.limits.gamma_a_max)
 
     def _fallback(self, status: int, iters: int, solve_us: float) -> StepResult:
         """Next torque of the last good plan, else towards zero, within the limits."""

@@ -187,19 +187,20 @@ def _problem(mode: str, vehicle: VehicleParams, driver: DriverParams, st: MPCSet
     o = {name: cost_outputs.slot(name) for name in cost_outputs}
     tracking = [o["y_cg"], o["psi_L"]]
     W = np.zeros((len(cost_outputs), len(cost_outputs)))
-    W[tracking, tracking] = st.q_y, st.q_psi
+    W[tracking, tracking] = st.weights.q_y, st.weights.q_psi
     W_T = W.copy()
-    W_T[np.ix_(tracking, tracking)] *= st.terminal_factor
+    W_T[np.ix_(tracking, tracking)] *= st.weights.terminal_factor
     if mode == PARTNER:
         sharing = np.ix_([o["gamma_a"], o["gamma_d"]], [o["gamma_a"], o["gamma_d"]])
         share = np.array([1.0, -st.alpha2])
-        W[sharing] = W_T[sharing] = (st.w_share * np.outer(share, share)
-                                     + np.diag([st.r_gamma, 0.0]))
+        W[sharing] = W_T[sharing] = (st.weights.w_share * np.outer(share, share)
+                                     + np.diag([st.weights.r_gamma, 0.0]))
         c_lin = [ca.SX(len(cost_outputs), 1) for _ in range(N)]
     else:
-        W[o["gamma_a"], o["gamma_a"]] = W_T[o["gamma_a"], o["gamma_a"]] = st.w_share + st.r_gamma
+        W[o["gamma_a"], o["gamma_a"]] = W_T[o["gamma_a"], o["gamma_a"]] = (
+            st.weights.w_share + st.weights.r_gamma)
         # w_share·(gamma_a − alpha2·gamma_d)² = … − 2·w_share·alpha2·gamma_d·gamma_a + const
-        c_lin = [cost_outputs.pack({"gamma_a": -st.w_share * st.alpha2 * gamma_d_pred[k]},
+        c_lin = [cost_outputs.pack({"gamma_a": -st.weights.w_share * st.alpha2 * gamma_d_pred[k]},
                                    default=0)
                  for k in range(1, N + 1)]
     return _Problem(N=N, nz=nz, A_bar=A_bar, B_bar=B_bar, z0=z0, exo=exo, C_out=C_out,
@@ -207,7 +208,7 @@ def _problem(mode: str, vehicle: VehicleParams, driver: DriverParams, st: MPCSet
                     row_gamma=o["gamma_a"],
                     x_index=tuple(DVR_STATES.slot(name) for name in view.states),
                     B_exo=B_exo, exo_names=exo_names, solo=solo_model,
-                    c_gamma=0.0 if mode == PARTNER else -st.w_share * st.alpha2)
+                    c_gamma=0.0 if mode == PARTNER else -st.weights.w_share * st.alpha2)
 
 
 def _condensed(pb: _Problem, st: MPCSettings, params: dict[str, ca.SX]):
@@ -237,7 +238,7 @@ def _condensed(pb: _Problem, st: MPCSettings, params: dict[str, ca.SX]):
             j1, i_end = j2 - d, N - 1 - j2
             P_du[j1, j2] = 2 * (cumulative[i_end] + ca.dot(markov[i_end + d], WTM[i_end]))
     for j in range(N):
-        P_du[j, j] += 2 * st.r_rate / dt**2
+        P_du[j, j] += 2 * st.weights.r_rate / dt**2
     P_du = ca.triu2symm(P_du)
     # q_du,j = 2 Σ_{k > j} M_{k−1−j}ᵀ (W_k F_k + c_k).
     grad = [ca.mtimes(pb.W_T if k == N - 1 else pb.W, free[k]) + pb.c_lin[k] for k in range(N)]
@@ -269,9 +270,9 @@ def _condensed(pb: _Problem, st: MPCSettings, params: dict[str, ca.SX]):
     eye, eye_b = ca.SX.eye(N), ca.SX.eye(nb)
     P_gamma = ca.mtimes(T.T, ca.mtimes(ca.mtimes(D.T, ca.mtimes(P_du, D)), T))
     P = ca.blockcat([[ca.triu(P_gamma), ca.SX(nb, N)],
-                     [ca.SX(N, nb), 2 * st.lane_penalty_quad * eye]])
+                     [ca.SX(N, nb), 2 * st.limits.lane_penalty_quad * eye]])
     q = ca.vertcat(ca.mtimes(T.T, ca.mtimes(D.T, q_du - P_du[:, 0] * gamma_prev)),
-                   st.lane_penalty * ca.DM.ones(N))
+                   st.limits.lane_penalty * ca.DM.ones(N))
     # Rows: lane_upper, lane_lower (y_cg ∓ s), slack (s), torque (gamma_a), rate (du).
     G = ca.mtimes(ca.mtimes(G_y, D), T)
     A = ca.blockcat([[G, -eye], [G, eye], [ca.SX(N, nb), eye], [eye_b, ca.SX(nb, N)],
@@ -293,8 +294,8 @@ def _sparse(pb: _Problem, st: MPCSettings, params: dict[str, ca.SX]):
         dyn.append(Z[k] - (ca.mtimes(pb.A_bar, prev) + pb.B_bar * du[k] + pb.exo[k]))
         prev = Z[k]
     outputs = [ca.mtimes(pb.C_out, z) for z in Z]
-    cost = (st.r_rate * ca.sumsqr(du / st.dt) + st.lane_penalty * ca.sum1(slack)
-            + st.lane_penalty_quad * ca.sumsqr(slack))
+    cost = (st.weights.r_rate * ca.sumsqr(du / st.dt) + st.limits.lane_penalty * ca.sum1(slack)
+            + st.limits.lane_penalty_quad * ca.sumsqr(slack))
     for k, o in enumerate(outputs):
         W = pb.W_T if k == N - 1 else pb.W
         cost += ca.bilin(W, o, o) + 2 * ca.dot(pb.c_lin[k], o)
@@ -413,7 +414,7 @@ class QPFormulation:
         in ``s``); a cold ADMM needs hundreds of iterations to build it up.
         """
         y = np.zeros(self.m)
-        y[self.row_blocks["slack"]] = -self.settings.lane_penalty
+        y[self.row_blocks["slack"]] = -self.settings.limits.lane_penalty
         return np.zeros(self.n), y
 
     def torque_plan(self, w: np.ndarray) -> np.ndarray:
@@ -445,7 +446,7 @@ def build_formulation(mode: str, vehicle: VehicleParams, driver: DriverParams,
                       structure: str | None = None, loops: bool = True) -> QPFormulation:
     """Build the QP of ``mode`` symbolically, once.
 
-    ``structure`` overrides ``settings.structure`` (``condensed`` or ``sparse``).
+    ``structure`` overrides ``settings.qp.structure`` (``condensed`` or ``sparse``).
 
     Returns a :class:`QPFormulation` whose Functions are plain CasADi Functions of
     numbers only (parameters baked in), ready for ``casadi.CodeGenerator``. With
@@ -459,7 +460,7 @@ def build_formulation(mode: str, vehicle: VehicleParams, driver: DriverParams,
     if mode not in MODES:
         raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
     st = settings or MPCSettings()
-    structure = structure or st.structure
+    structure = structure or st.qp.structure
     if structure not in STRUCTURES:
         raise ValueError(f"structure must be one of {', '.join(STRUCTURES)}, got {structure!r}")
     N = st.horizon

@@ -1,7 +1,11 @@
-"""Settings of the shared-control MPC (docs/mpc.md): the problem (:class:`MPCSettings`) apart
-from the QP solver that runs it (``qp_solver``: DAQP, the default, or OSQP) and that
-solver's options (:class:`DAQPOptions`, its ``daqp`` field; :class:`OSQPOptions`, its
-``solver`` field), as documented, validated dataclasses.
+"""Settings of the shared-control MPC (docs/mpc.md) as frozen, validated dataclasses, split
+as the problem is: :class:`MPCSettings` holds the horizon and step, the sharing level and
+the prediction choices, and one object per part of the problem — the cost
+(:class:`Weights`), the limits (:class:`Limits`), the QP and the solver that runs it
+(:class:`QPOptions`, with :class:`DAQPOptions` and :class:`OSQPOptions`) and what only the
+``adaptive`` mode reads (:class:`AdaptiveSettings`). A TOML or JSON file has the same
+layout: top-level keys and one table per part (``[weights]``, ``[limits]``, ``[qp]`` with
+``[qp.daqp]`` and ``[qp.osqp]``, ``[adaptive]``; docs/schemas/mpc_settings.schema.json).
 
 Weights are inverse squares of "acceptable" sizes, so that a cost of 1 means one
 acceptable deviation during one step: the default ``q_y = 25 = 1/(0.2 m)²`` penalises a
@@ -22,8 +26,9 @@ from typing import Any
 
 from mpc_share.params import ParameterError, read_toml
 
-__all__ = ["MPCSettings", "OSQPOptions", "DAQPOptions", "FAR_PREVIEWS", "FORECASTS",
-           "STRUCTURES", "QP_SOLVERS", "HORIZON_RANGE"]
+__all__ = ["MPCSettings", "Weights", "Limits", "QPOptions", "AdaptiveSettings", "OSQPOptions",
+           "DAQPOptions", "FAR_PREVIEWS", "FORECASTS", "STRUCTURES", "QP_SOLVERS",
+           "HORIZON_RANGE", "MOVED_KEYS"]
 
 # How the controller previews the far angle the driver will see over the horizon.
 FAR_PREVIEWS = ("tangent", "held", "linear")
@@ -99,8 +104,8 @@ class OSQPOptions:
         5th cuts the time of the long solves that set the p99 by about a third (measured
         160 → 102 µs), at the price of 5 iterations for the solves that would stop after 1.
     relaxation : float
-        ADMM over-relaxation in (0, 2), -: OSQP's ``alpha`` (renamed, as ``alpha`` is the
-        sharing level of :class:`MPCSettings`).
+        ADMM over-relaxation in (0, 2), -: OSQP's ``alpha`` (named apart from the sharing
+        level ``alpha`` of :class:`MPCSettings`).
     scaling : int
         Ruiz equilibration iterations of the problem data (0 = none).
     polishing : bool
@@ -152,7 +157,7 @@ class OSQPOptions:
     @classmethod
     def from_mapping(cls, data: Mapping[str, Any], source: str = "settings") -> OSQPOptions:
         """Build from a mapping; unknown keys are an error naming them."""
-        return cls(**_known(cls, data, f"solver option(s) in {source}"))
+        return cls(**_known(cls, data, f"OSQP option(s) in {source}"))
 
 
 def _known(cls: type, data: Mapping[str, Any], what: str) -> dict[str, Any]:
@@ -230,165 +235,323 @@ class DAQPOptions:
         return cls(**_known(cls, data, f"DAQP option(s) in {source}"))
 
 
-SOLVER_KEYS = tuple(f.name for f in fields(OSQPOptions))
-"""Solver option names; also accepted at the top level of a settings mapping (the layout
-of older settings files) and by :meth:`MPCSettings.replace`."""
+def _choice(settings: Any, name: str, choices: tuple[str, ...]) -> None:
+    value = getattr(settings, name)
+    if value not in choices:
+        raise ParameterError(f"{type(settings).__name__}.{name} must be one of "
+                             f"{', '.join(choices)}, got {value!r}")
+
+
+class _Part:
+    """What every part of the settings shares: a validated ``replace`` and ``from_mapping``."""
+
+    _table = ""  # the part's table in a settings file
+
+    def replace(self, **changes: Any) -> Any:
+        """A validated copy with some fields changed; unknown names raise ``TypeError``."""
+        return replace(self, **changes)  # type: ignore[type-var]
+
+    @classmethod
+    def from_mapping(cls, data: Mapping[str, Any], source: str = "settings") -> Any:
+        """Build from a mapping (the part's table); unknown keys are an error naming them."""
+        if not isinstance(data, Mapping):
+            raise ParameterError(f"[{cls._table}] in {source} must be a table")
+        return cls(**_known(cls, data, f"key(s) of [{cls._table}] in {source}"))
 
 
 @dataclass(frozen=True)
-class MPCSettings:
-    """Tunable parameters of :class:`mpc_share.mpc._controller.SharedControlMPC`.
+class Weights(_Part):
+    """Weights of the MPC's cost, each summed over the prediction steps.
 
     Attributes
     ----------
-    dt : float
-        Control period and prediction step, s.
-    horizon : int
-        Number of prediction steps ``N`` (the horizon covers ``N·dt`` s).
-    alpha : float
-        Sharing level in (0, 1): the share of the total torque the assist should supply;
-        the sharing term is ``(gamma_a − alpha2·gamma_d)²`` with ``alpha2 = alpha/(1−alpha)``.
-    q_y : float
-        Weight on the lateral offset of the centre of gravity ``y_cg``, 1/m².
-    q_psi : float
+    q_y : float, default 25.0
+        Weight on the lateral offset of the centre of gravity ``y_cg``, 1/m² (> 0).
+    q_psi : float, default 25.0
         Weight on the heading error ``psi_L``, 1/rad².
-    w_share : float
+    w_share : float, default 0.5
         Weight on the sharing (conflict) error ``gamma_a − alpha2·gamma_d``, 1/(N·m)².
-    r_gamma : float
+    r_gamma : float, default 0.02
         Weight on the assist torque, 1/(N·m)².
-    r_rate : float
+    r_rate : float, default 0.01
         Weight on the assist torque rate, 1/(N·m/s)².
-    terminal_factor : float
+    terminal_factor : float, default 5.0
         The terminal cost is the stage cost on ``y_cg`` and ``psi_L`` times this factor, -.
-    gamma_a_max : float
-        Hard bound on ``|gamma_a|``, N·m.
-    rate_max : float
-        Hard bound on ``|d gamma_a/dt|``, N·m/s (``|Δgamma_a| ≤ rate_max·dt`` per step).
-    lane_penalty : float
-        Exact (L1) penalty on a lane-boundary violation, 1/m per step. It must exceed the
-        multiplier of the hard constraint for the soft constraint to be exact: checked
-        against the hard-constrained QP (Clarabel) at every step of the distraction and
-        meander runs, 1000 never let a feasible bound be violated, 200 did (49 of 750
-        steps of the distraction scenario).
-    lane_penalty_quad : float
-        Additional quadratic penalty on the violation, 1/m² per step. It does not change
-        the solution while the hard constraint is feasible (the L1 part keeps the penalty
-        exact) but conditions the QP: OSQP needs fewer iterations.
-    lane_backoff : float
-        Tightening of the lane constraint ``|y_cg| ≤ lane_width/2 − width/2 − lane_backoff``, m,
-        a margin for the plant/model mismatch (the tangent far angle, unmodelled wind).
-    far_preview : str
-        Far angle the driver is predicted to see over the horizon: ``tangent`` (the
-        track's tangent-point table along the previewed arc length at the measured
-        offset), ``held`` (the measured far angle held) or ``linear`` (``D_far·rho``).
-    forecast : str
-        Driver torque the ``disturbance`` mode expects over the horizon: ``model`` (the
-        driver model run forward on the previewed road, an attentive driver) or ``hold``
-        (the measured torque held: right for a driver who stopped looking, wrong by the
-        torque the next bend needs for one who did not). The other modes ignore it.
-    risk_onset : float
-        ``mpc-adaptive`` only (the other modes ignore the three ``risk_`` settings): the
-        lane-risk authority (:mod:`mpc_share.mpc._risk`) starts to fade the sharing weight
-        when the predicted offset of the centre of gravity comes within this distance of
-        the lane margin, m; 0 disables it.
-    risk_full : float
-        Distance to the lane margin at which the lane risk has faded the sharing weight
-        to zero (lane keeping and the torque cost alone), m; below ``risk_onset``.
-    risk_preview : float
-        The offset is predicted this far ahead at the current lateral speed (a
-        time-to-lane-crossing test), s.
-    handback_curvature : float
-        ``mpc-adaptive`` only: after a lapse of the driver (the engagement detector's
-        flag) in a bend, the authority is handed back once the previewed road no longer
-        turns that way with at least this curvature (:mod:`mpc_share.mpc._handback`),
-        1/m; 0 hands it back wherever the driver is back.
-    handback_share : float
-        The largest sharing factor handed back while the bend of a lapse lasts, -
-        (0: the automation keeps all the authority to the end of the bend; 1: no hold).
-    structure : str
-        QP transcription: ``condensed`` (states eliminated, ``torque_moves + N``
-        variables; default, chosen by measurement) or ``sparse`` (states kept as
-        variables, N(nz + 2) variables).
-    torque_moves : int
-        Move blocking: number of free torque values over the horizon (the first blocks
-        one step long, then geometrically longer, see
-        :func:`mpc_share.mpc._blocking.block_starts`); 0 frees the torque at every step.
-        The default 10 was chosen by closed-loop measurement: the lane keeping and the
-        conflict metrics of 50 free torques, with OSQP's slow solves (p99) about seven
-        times faster.
-    speed_tolerance : float
-        The QP matrices are re-discretised when the speed moved more than this from the
-        speed of the current matrices, m/s.
-    v_min, v_max : float
-        Speed range the discretisation is built and verified for, m/s.
-    qp_solver : str
-        QP solver: ``daqp`` (dual active set on the condensed QP with soft lane rows;
-        default, chosen by measurement: ``benchmarks/qp_solvers.py``) or ``osqp`` (ADMM on
-        the QP with slack variables; needed by the ``sparse`` structure).
-    solver : OSQPOptions
-        Options of OSQP (iteration cap, tolerances, ...), apart from the problem.
-    daqp : DAQPOptions
-        Options of DAQP (iteration cap, tolerances).
+
+    Examples
+    --------
+    >>> Weights(w_share=1.0).q_y
+    25.0
     """
 
-    dt: float = 0.04
-    horizon: int = 50
-    alpha: float = 0.5
     q_y: float = 25.0
     q_psi: float = 25.0
     w_share: float = 0.5
     r_gamma: float = 0.02
     r_rate: float = 0.01
     terminal_factor: float = 5.0
+
+    _table = "weights"
+
+    def __post_init__(self) -> None:
+        _check_numbers(self, positive=("q_y",),
+                       nonnegative=("q_psi", "w_share", "r_gamma", "r_rate", "terminal_factor"))
+
+
+@dataclass(frozen=True)
+class Limits(_Part):
+    """Limits of the assist torque and the soft lane constraint.
+
+    Attributes
+    ----------
+    gamma_a_max : float, default 5.0
+        Hard bound on ``|gamma_a|``, N·m (> 0).
+    rate_max : float, default 25.0
+        Hard bound on ``|d gamma_a/dt|``, N·m/s (``|Δgamma_a| ≤ rate_max·dt`` per step; > 0).
+    lane_penalty : float, default 1000.0
+        Exact (L1) penalty on a lane-boundary violation, 1/m per step (> 0). It must exceed
+        the multiplier of the hard constraint for the soft constraint to be exact: checked
+        against the hard-constrained QP (Clarabel) at every step of the distraction and
+        meander runs, 1000 never let a feasible bound be violated, 200 did (49 of 750
+        steps of the distraction scenario).
+    lane_penalty_quad : float, default 200.0
+        Additional quadratic penalty on the violation, 1/m² per step. It does not change
+        the solution while the hard constraint is feasible (the L1 part keeps the penalty
+        exact) but conditions the QP: OSQP needs fewer iterations.
+    lane_backoff : float, default 0.1
+        Tightening of the lane constraint
+        ``|y_cg| ≤ lane_width/2 − width/2 − lane_backoff``, m: a margin for the
+        plant/model mismatch (the tangent far angle, unmodelled wind).
+
+    Examples
+    --------
+    >>> Limits(gamma_a_max=3.0).rate_max
+    25.0
+    """
+
     gamma_a_max: float = 5.0
     rate_max: float = 25.0
     lane_penalty: float = 1000.0
     lane_penalty_quad: float = 200.0
     lane_backoff: float = 0.1
-    far_preview: str = "tangent"
-    forecast: str = "model"
+
+    _table = "limits"
+
+    def __post_init__(self) -> None:
+        _check_numbers(self, positive=("gamma_a_max", "rate_max", "lane_penalty"),
+                       nonnegative=("lane_penalty_quad", "lane_backoff"))
+
+
+@dataclass(frozen=True)
+class QPOptions(_Part):
+    """How the MPC's QP is transcribed and which solver, with which options, runs it.
+
+    Attributes
+    ----------
+    solver : str, default ``"daqp"``
+        ``daqp`` (dual active set on the condensed QP with soft lane rows; chosen by
+        measurement: ``benchmarks/qp_solvers.py``) or ``osqp`` (ADMM on the QP with slack
+        variables; needed by the ``sparse`` structure).
+    structure : str, default ``"condensed"``
+        QP transcription: ``condensed`` (states eliminated, ``torque_moves + N``
+        variables; chosen by measurement) or ``sparse`` (states kept as variables,
+        ``N·(nz + 2)`` variables).
+    daqp : DAQPOptions
+        Options of DAQP (iteration cap, tolerances).
+    osqp : OSQPOptions
+        Options of OSQP (iteration cap, tolerances, ...).
+
+    Examples
+    --------
+    >>> QPOptions(solver="osqp", osqp=OSQPOptions(max_iter=100)).osqp.max_iter
+    100
+    """
+
+    solver: str = "daqp"
+    structure: str = "condensed"
+    daqp: DAQPOptions = field(default_factory=DAQPOptions)
+    osqp: OSQPOptions = field(default_factory=OSQPOptions)
+
+    _table = "qp"
+
+    def __post_init__(self) -> None:
+        _choice(self, "solver", QP_SOLVERS)
+        _choice(self, "structure", STRUCTURES)
+        for name, kind in (("daqp", DAQPOptions), ("osqp", OSQPOptions)):
+            if not isinstance(getattr(self, name), kind):
+                raise ParameterError(f"QPOptions.{name} must be {kind.__name__}, got "
+                                     f"{getattr(self, name)!r}")
+        if self.solver == "daqp" and self.structure != "condensed":
+            raise ParameterError("QPOptions.solver 'daqp' needs structure 'condensed' (the "
+                                 "sparse QP is solved by solver = 'osqp')")
+
+    @property
+    def iteration_cap(self) -> int:
+        """The iteration cap of the chosen solver (``daqp.iter_limit`` or
+        ``osqp.max_iter``)."""
+        return self.daqp.iter_limit if self.solver == "daqp" else self.osqp.max_iter
+
+    @classmethod
+    def from_mapping(cls, data: Mapping[str, Any], source: str = "settings") -> QPOptions:
+        """Build from a ``[qp]`` table with optional ``[qp.daqp]`` and ``[qp.osqp]``
+        tables; unknown keys are an error naming them."""
+        if not isinstance(data, Mapping):
+            raise ParameterError(f"[qp] in {source} must be a table")
+        data = dict(data)
+        for name in set(data) & set(SOLVER_KEYS) - {"solver", "structure"}:
+            raise ParameterError(f"{source}: key '{name}' of [qp] belongs in [qp.osqp]")
+        tables = {}
+        for name, kind in (("daqp", DAQPOptions), ("osqp", OSQPOptions)):
+            table = data.pop(name, {})
+            if not isinstance(table, Mapping):
+                raise ParameterError(f"[qp.{name}] in {source} must be a table of "
+                                     f"{name.upper()} options")
+            tables[name] = kind.from_mapping(table, f"[qp.{name}] of {source}")
+        return cls(**_known(cls, data, f"key(s) of [qp] in {source}"), **tables)
+
+
+@dataclass(frozen=True)
+class AdaptiveSettings(_Part):
+    """Settings only the ``mpc-adaptive`` mode reads (the other modes ignore them).
+
+    Attributes
+    ----------
+    risk_onset : float, default 0.25
+        The lane-risk authority (:mod:`mpc_share.mpc._risk`) starts to fade the sharing
+        weight when the predicted offset of the centre of gravity comes within this
+        distance of the lane margin, m; 0 disables it.
+    risk_full : float, default 0.1
+        Distance to the lane margin at which the lane risk has faded the sharing weight
+        to zero (lane keeping and the torque cost alone), m; below ``risk_onset``.
+    risk_preview : float, default 0.5
+        The offset is predicted this far ahead at the current lateral speed (a
+        time-to-lane-crossing test), s.
+    handback_curvature : float, default 1e-3
+        After a lapse of the driver (the engagement detector's flag) in a bend, the
+        authority is handed back once the previewed road no longer turns that way with at
+        least this curvature (:mod:`mpc_share.mpc._handback`), 1/m; 0 hands it back
+        wherever the driver is back.
+    handback_share : float, default 0.5
+        The largest sharing factor handed back while the bend of a lapse lasts, within
+        0–1 (0: the automation keeps all the authority to the end of the bend; 1: no
+        hold), -.
+
+    Examples
+    --------
+    >>> AdaptiveSettings(risk_onset=0.0).risk_full
+    0.1
+    """
+
     risk_onset: float = 0.25
     risk_full: float = 0.1
     risk_preview: float = 0.5
     handback_curvature: float = 1e-3
     handback_share: float = 0.5
-    structure: str = "condensed"
+
+    _table = "adaptive"
+
+    def __post_init__(self) -> None:
+        _check_numbers(self, positive=(), nonnegative=tuple(f.name for f in fields(self)))
+        if self.handback_share > 1:
+            raise ParameterError(f"AdaptiveSettings.handback_share must be within 0–1, got "
+                                 f"{self.handback_share}")
+        if self.risk_onset > 0 and not self.risk_full < self.risk_onset:
+            raise ParameterError(f"AdaptiveSettings.risk_full ({self.risk_full}) must be "
+                                 f"below risk_onset ({self.risk_onset}); risk_onset = 0 "
+                                 "disables the lane risk")
+
+
+SOLVER_KEYS = tuple(f.name for f in fields(OSQPOptions))
+
+# The parts of the settings: field of MPCSettings → its class.
+_PARTS: dict[str, type] = {"weights": Weights, "limits": Limits, "qp": QPOptions,
+                           "adaptive": AdaptiveSettings}
+
+MOVED_KEYS: dict[str, str] = {
+    **{f.name: f"[{part}] {f.name}" for part, cls in _PARTS.items() if part != "qp"
+       for f in fields(cls)},
+    "qp_solver": "[qp] solver", "structure": "[qp] structure", "daqp": "[qp.daqp]",
+    "solver": "[qp.osqp]", **{name: f"[qp.osqp] {name}" for name in SOLVER_KEYS},
+}
+"""Keys of the earlier flat settings layout and where each one lives now (a file that
+still uses one is refused with this place named)."""
+
+
+@dataclass(frozen=True)
+class MPCSettings:
+    """Tunable parameters of :class:`~mpc_share.mpc.SharedControlMPC`: the horizon and step,
+    the sharing level and the prediction choices, and one object per part of the problem.
+
+    Attributes
+    ----------
+    dt : float, default 0.04
+        Control period and prediction step, s (0 < dt ≤ 1).
+    horizon : int, default 50
+        Number of prediction steps ``N`` (the horizon covers ``N·dt`` s), within 2–200.
+    torque_moves : int, default 10
+        Move blocking: number of free torque values over the horizon (the first blocks
+        one step long, then geometrically longer, see
+        :func:`mpc_share.mpc._blocking.block_starts`); 0 frees the torque at every step.
+        The default 10 was chosen by closed-loop measurement: the lane keeping and the
+        conflict metrics of 50 free torques, at a fraction of the solve time.
+    alpha : float, default 0.5
+        Sharing level in (0, 1): the share of the total torque the assist should supply;
+        the sharing term is ``(gamma_a − alpha2·gamma_d)²`` with ``alpha2 = alpha/(1−alpha)``.
+    far_preview : str, default ``"tangent"``
+        Far angle the driver is predicted to see over the horizon: ``tangent`` (the
+        track's tangent-point table along the previewed arc length at the measured
+        offset), ``held`` (the measured far angle held) or ``linear`` (``D_far·rho``).
+    forecast : str, default ``"model"``
+        Driver torque the ``disturbance`` mode expects over the horizon: ``model`` (the
+        driver model run forward on the previewed road, an attentive driver) or ``hold``
+        (the measured torque held: right for a driver who stopped looking, wrong by the
+        torque the next bend needs for one who did not). The other modes ignore it.
+    speed_tolerance : float, default 0.05
+        The QP matrices are re-discretised when the speed moved more than this from the
+        speed of the current matrices, m/s.
+    v_min, v_max : float, default 8.0, 35.0
+        Speed range the discretisation is built and verified for, m/s (the speed is
+        clipped to it).
+    weights : Weights
+        The cost's weights (``[weights]`` in a file).
+    limits : Limits
+        Torque, rate and lane limits (``[limits]``).
+    qp : QPOptions
+        QP structure, solver and solver options (``[qp]``, ``[qp.daqp]``, ``[qp.osqp]``).
+    adaptive : AdaptiveSettings
+        What only the ``mpc-adaptive`` mode reads (``[adaptive]``).
+
+    Examples
+    --------
+    >>> st = MPCSettings(horizon=30, limits=Limits(gamma_a_max=3.0))
+    >>> st.horizon, st.limits.gamma_a_max, st.qp.solver
+    (30, 3.0, 'daqp')
+    """
+
+    dt: float = 0.04
+    horizon: int = 50
     torque_moves: int = 10
+    alpha: float = 0.5
+    far_preview: str = "tangent"
+    forecast: str = "model"
     speed_tolerance: float = 0.05
     v_min: float = 8.0
     v_max: float = 35.0
-    qp_solver: str = "daqp"
-    solver: OSQPOptions = field(default_factory=OSQPOptions)
-    daqp: DAQPOptions = field(default_factory=DAQPOptions)
+    weights: Weights = field(default_factory=Weights)
+    limits: Limits = field(default_factory=Limits)
+    qp: QPOptions = field(default_factory=QPOptions)
+    adaptive: AdaptiveSettings = field(default_factory=AdaptiveSettings)
 
     def __post_init__(self) -> None:
-        for name, choices in (("far_preview", FAR_PREVIEWS), ("forecast", FORECASTS),
-                              ("structure", STRUCTURES), ("qp_solver", QP_SOLVERS)):
-            if getattr(self, name) not in choices:
-                raise ParameterError(f"MPCSettings.{name} must be one of {', '.join(choices)}, "
-                                     f"got {getattr(self, name)!r}")
-        if not isinstance(self.solver, OSQPOptions):
-            raise ParameterError(f"MPCSettings.solver must be OSQPOptions, got {self.solver!r}")
-        if not isinstance(self.daqp, DAQPOptions):
-            raise ParameterError(f"MPCSettings.daqp must be DAQPOptions, got {self.daqp!r}")
-        if self.qp_solver == "daqp" and self.structure != "condensed":
-            raise ParameterError("MPCSettings.qp_solver 'daqp' needs structure 'condensed' "
-                                 "(the sparse QP is solved by qp_solver = 'osqp')")
-        _check_numbers(
-            self, skip=("far_preview", "forecast", "structure", "solver", "qp_solver", "daqp"),
-            positive=("dt", "horizon", "q_y", "gamma_a_max", "rate_max", "lane_penalty",
-                      "speed_tolerance", "v_min"),
-            nonnegative=("torque_moves", "q_psi", "w_share", "r_gamma", "r_rate",
-                         "terminal_factor", "lane_backoff", "lane_penalty_quad",
-                         "risk_onset", "risk_full", "risk_preview", "handback_curvature",
-                         "handback_share"))
-        if self.handback_share > 1:
-            raise ParameterError(f"MPCSettings.handback_share must be within 0–1, got "
-                                 f"{self.handback_share}")
-        if self.risk_onset > 0 and not self.risk_full < self.risk_onset:
-            raise ParameterError(f"MPCSettings.risk_full ({self.risk_full}) must be below "
-                                 f"risk_onset ({self.risk_onset}); risk_onset = 0 disables "
-                                 "the lane risk")
+        _choice(self, "far_preview", FAR_PREVIEWS)
+        _choice(self, "forecast", FORECASTS)
+        for name, kind in _PARTS.items():
+            if not isinstance(getattr(self, name), kind):
+                raise ParameterError(f"MPCSettings.{name} must be {kind.__name__}, got "
+                                     f"{getattr(self, name)!r}")
+        _check_numbers(self, skip=("far_preview", "forecast", *_PARTS),
+                       positive=("dt", "horizon", "speed_tolerance", "v_min"),
+                       nonnegative=("torque_moves",))
         if not HORIZON_RANGE[0] <= self.horizon <= HORIZON_RANGE[1]:
             raise ParameterError(f"MPCSettings.horizon must be within {HORIZON_RANGE[0]}–"
                                  f"{HORIZON_RANGE[1]}, got {self.horizon}")
@@ -407,69 +570,74 @@ class MPCSettings:
 
     @property
     def rate_step(self) -> float:
-        """Largest torque change between two control steps, N·m (``rate_max·dt``)."""
-        return self.rate_max * self.dt
+        """Largest torque change between two control steps, N·m (``limits.rate_max·dt``)."""
+        return self.limits.rate_max * self.dt
 
     def replace(self, **changes: Any) -> MPCSettings:
-        """A validated copy with some fields changed; unknown names raise ``TypeError``.
-
-        Solver option names (:class:`OSQPOptions`) change the ``solver`` field.
-        """
-        solver = {name: changes.pop(name) for name in SOLVER_KEYS if name in changes}
-        if solver:
-            changes["solver"] = changes.get("solver", self.solver).replace(**solver)
+        """A validated copy with some fields changed; unknown names raise ``TypeError``
+        (a field of a part is changed through the part:
+        ``st.replace(limits=st.limits.replace(gamma_a_max=3.0))``)."""
+        moved = sorted(set(changes) & set(MOVED_KEYS) - {f.name for f in fields(self)})
+        if moved:
+            raise TypeError(f"MPCSettings has no field {moved[0]!r}: it moved to "
+                            f"{_moved_attribute(moved[0])}")
         return replace(self, **changes)
 
     def to_dict(self) -> dict[str, Any]:
-        """The settings as a plain ``dict`` (TOML/JSON friendly; the solver options as
-        ``solver`` (OSQP) and ``daqp`` sub-tables)."""
+        """The settings as a plain nested ``dict`` in the layout of a settings file
+        (TOML/JSON friendly; :meth:`from_mapping` reads it back)."""
         return asdict(self)
 
     @classmethod
     def from_mapping(cls, data: Mapping[str, Any], source: str = "settings") -> MPCSettings:
-        """Build from a mapping; unknown keys are an error naming them.
+        """Build from a mapping in the layout of a settings file: top-level keys and the
+        tables ``weights``, ``limits``, ``qp`` (with ``daqp`` and ``osqp``) and
+        ``adaptive``.
 
-        OSQP options go in a ``solver`` table (for files written before the split they
-        are accepted at the top level too, not both ways for one option), DAQP options in
-        a ``daqp`` table.
+        Unknown keys are an error naming them; a key of the earlier flat layout is an
+        error naming where it lives now.
         """
         data = dict(data)
-        daqp_table = data.pop("daqp", {})
-        if not isinstance(daqp_table, Mapping):
-            raise ParameterError(f"'daqp' in {source} must be a table of DAQP options")
-        table = data.pop("solver", {})
-        if not isinstance(table, Mapping):
-            raise ParameterError(f"'solver' in {source} must be a table of solver options")
-        flat = {name: data.pop(name) for name in SOLVER_KEYS if name in data}
-        twice = sorted(set(flat) & set(table))
-        if twice:
-            raise ParameterError(f"solver option(s) given twice in {source}: {', '.join(twice)}")
-        problem = _known(cls, data, f"MPC setting(s) in {source}")
-        solver = OSQPOptions.from_mapping({**table, **flat}, source)
-        daqp = DAQPOptions.from_mapping(daqp_table, source)
+        for name in data:
+            if name in MOVED_KEYS and name not in _PARTS:
+                raise ParameterError(f"{source}: settings key '{name}' moved to "
+                                     f"{MOVED_KEYS[name]}")
         try:
-            return cls(**problem, solver=solver, daqp=daqp)
+            parts = {name: kind.from_mapping(data.pop(name, {}), source)
+                     for name, kind in _PARTS.items()}
+            return cls(**_known(cls, data, f"MPC setting(s) in {source}"), **parts)
         except ParameterError as exc:
-            raise ParameterError(f"{source}: {exc}") from None
+            message = str(exc)
+            raise ParameterError(message if source in message else f"{source}: {message}") \
+                from None
 
     @classmethod
     def from_toml(cls, path: str | Path) -> MPCSettings:
-        """Load from a TOML file of ``key = value`` lines (any subset of the fields) and an
-        optional ``[solver]`` table of solver options.
+        """Load from a TOML file: any subset of the top-level keys and of the tables
+        ``[weights]``, ``[limits]``, ``[qp]``, ``[qp.daqp]``, ``[qp.osqp]``,
+        ``[adaptive]``.
 
-        A ``[mpc]`` table (with ``[mpc.solver]``) is accepted too, so the settings can live
-        in a larger file.
+        A ``[mpc]`` table holding the same layout (``[mpc.weights]`` ...) is accepted
+        too, so the settings can live in a larger file.
 
         Examples
         --------
         >>> import pathlib, tempfile
         >>> path = pathlib.Path(tempfile.mkdtemp()) / "mpc.toml"
-        >>> _ = path.write_text("horizon = 40\\n[solver]\\nmax_iter = 200\\n")
+        >>> _ = path.write_text("horizon = 40\\n[limits]\\ngamma_a_max = 3.0\\n"
+        ...                     "[qp.daqp]\\niter_limit = 200\\n")
         >>> st = MPCSettings.from_toml(path)
-        >>> st.horizon, st.solver.max_iter
-        (40, 200)
+        >>> st.horizon, st.limits.gamma_a_max, st.qp.daqp.iter_limit
+        (40, 3.0, 200)
         """
         data = read_toml(path, "MPC settings")
         if isinstance(data.get("mpc"), dict) and len(data) == 1:
             data = data["mpc"]
         return cls.from_mapping(data, source=str(path))
+
+
+def _moved_attribute(name: str) -> str:
+    """Where the earlier flat field ``name`` lives now, as Python spells it."""
+    place = MOVED_KEYS[name]
+    table, _, key = place.strip("[").partition("]")
+    return f"settings.{table}{'.' + key.strip() if key.strip() else ''}"

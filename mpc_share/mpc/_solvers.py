@@ -83,7 +83,7 @@ class OSQPSolver:
 
     def __init__(self, formulation: QPFormulation, settings: MPCSettings) -> None:
         self.formulation = formulation
-        self.options = settings.solver.to_osqp()
+        self.options = settings.qp.osqp.to_osqp()
         self.reset()
 
     def reset(self) -> None:
@@ -204,9 +204,9 @@ class DAQPSolver:
         self.settings = settings
         self.layout = daqp_layout(formulation)
         lay = self.layout
-        self.rho = np.where(lay.soft, 1.0 / (2.0 * settings.lane_penalty_quad)
-                            if settings.lane_penalty_quad > 0 else 0.0, 0.0)
-        self.w = np.where(lay.soft, settings.lane_penalty, 0.0)
+        self.rho = np.where(lay.soft, 1.0 / (2.0 * settings.limits.lane_penalty_quad)
+                            if settings.limits.lane_penalty_quad > 0 else 0.0, 0.0)
+        self.w = np.where(lay.soft, settings.limits.lane_penalty, 0.0)
         self.sense = np.where(lay.soft, DAQP_SOFT, 0).astype(np.intc)
         self.reset()
 
@@ -229,7 +229,7 @@ class DAQPSolver:
         import daqp
 
         model = daqp.Model()
-        model.settings = self.settings.daqp.to_daqp()
+        model.settings = self.settings.qp.daqp.to_daqp()
         flag, _ = model.setup(self._H, f_, self._A, bu, bl, self.sense.copy())
         if flag < 0:
             return False
@@ -259,5 +259,5 @@ class DAQPSolver:
 
 
 def make_solver(formulation: QPFormulation, settings: MPCSettings) -> OSQPSolver | DAQPSolver:
-    """The solver ``settings.qp_solver`` names, for ``formulation``."""
-    return (DAQPSolver if settings.qp_solver == "daqp" else OSQPSolver)(formulation, settings)
+    """The solver ``settings.qp.solver`` names, for ``formulation``."""
+    return (DAQPSolver if settings.qp.solver == "daqp" else OSQPSolver)(formulation, settings)

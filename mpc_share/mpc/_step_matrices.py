@@ -71,13 +71,13 @@ def _p_gather(N: int, st: MPCSettings, pattern) -> tuple[list[list[int]], np.nda
     2·packed + the rate cost on its diagonal), the slack diagonal constant."""
     DT, starts = torque_map(N, st.torque_moves)
     nb, zero = starts.size, N * starts.size
-    rate = 2 * st.r_rate / st.dt**2
+    rate = 2 * st.weights.r_rate / st.dt**2
     entries = _entries(pattern)
     index = [[zero] * len(entries) for _ in range(4)]
     const = np.zeros(len(entries))
     for k, (a, b) in enumerate(entries):
         if a >= nb or b >= nb:  # slack block: diagonal only
-            const[k] = 2 * st.lane_penalty_quad if a == b else 0.0
+            const[k] = 2 * st.limits.lane_penalty_quad if a == b else 0.0
             continue
         for n, (r, c) in enumerate((r, c) for r in _ends(DT, a) for c in _ends(DT, b)):
             if r is not None and c is not None:

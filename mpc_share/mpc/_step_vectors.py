@@ -54,10 +54,11 @@ def _bounds(st: MPCSettings, y_max: ca.SX, N: int, lane_offset: ca.SX, torque_of
     inf, ones = OSQP_INFTY, ca.DM.ones(N)
     n_t, n_r = torque_offset.shape[0], rate_offset.shape[0]
     rate = st.rate_step * (ca.DM.ones(n_r) if rate_open is None else rate_open)
+    torque = st.limits.gamma_a_max * ca.DM.ones(n_t)
     lower = ca.vertcat(-inf * ones, -y_max * ones - lane_offset, ca.DM.zeros(N),
-                       -st.gamma_a_max * ca.DM.ones(n_t) - torque_offset, -rate - rate_offset)
+                       -torque - torque_offset, -rate - rate_offset)
     upper = ca.vertcat(y_max * ones - lane_offset, inf * ones, inf * ones,
-                       st.gamma_a_max * ca.DM.ones(n_t) - torque_offset, rate - rate_offset)
+                       torque - torque_offset, rate - rate_offset)
     return lower, upper
 
 
@@ -228,14 +229,14 @@ def condensed_vectors(pb, st: MPCSettings, model: ca.SX) -> ca.Function:
         lam, q_du[g] = step(lam, mu[g], m["A_bar_T"], m["B_bar"])
     q_du = ca.vertcat(*q_du)
     first = np.zeros(N)
-    first[0] = 2 * st.r_rate / dt**2
+    first[0] = 2 * st.weights.r_rate / dt**2
     q_du = q_du - ca.DM(first) * gamma_prev
 
     # du = D·gamma_a − e_0·gamma_a_prev and gamma_a = T·g, as in the SX form.
     DT, starts = torque_map(N, st.torque_moves)
     nb = starts.size
     q = ca.vertcat(product(ca.DM(ca.sparsify(ca.DM(DT.T))), q_du),
-                   st.lane_penalty * ca.DM.ones(N))
+                   st.limits.lane_penalty * ca.DM.ones(N))
     rate_first = ca.DM.zeros(nb)
     rate_first[0] = 1
     lower, upper = _bounds(st, y_max, N, lane_offset, ca.MX(nb, 1), -rate_first * gamma_prev)

@@ -78,7 +78,7 @@ def run_one(run: Run, log_dir: str | None = None) -> dict[str, Any]:
         settings = MPCSettings.from_toml(run.mpc_settings) if run.mpc_settings \
             else MPCSettings()
         if run.assist_max is not None:
-            settings = settings.replace(gamma_a_max=run.assist_max)
+            settings = settings.replace(limits=settings.limits.replace(gamma_a_max=run.assist_max))
         # The controller models the simulated driver (an assist tuned to its driver).
         assist = build_assist(run.mode, track=track, vehicle=vehicle, driver=run.driver,
                               settings=settings)
