@@ -131,8 +131,12 @@ def test_bad_handback_settings_file_exits_2(capsys, tmp_path):
     from mpc_share.cli import main
 
     path = tmp_path / "mpc.toml"
-    path.write_text("handback_share = 2.0\n")
+    path.write_text("[adaptive]\nhandback_share = 2.0\n")
     code = main(["simulate", "--assist", "mpc-adaptive", "--mpc-settings", str(path)])
     _, err = capsys.readouterr()
-    assert code == 2 and err.count("\n") == 1 and "handback_share" in err
+    assert code == 2 and err.count("\n") == 1 and "handback_share must be within 0–1" in err
     assert "Traceback" not in err
+    path.write_text("handback_share = 0.3\n")  # the flat layout: the new place is named
+    code = main(["simulate", "--assist", "mpc-adaptive", "--mpc-settings", str(path)])
+    _, err = capsys.readouterr()
+    assert code == 2 and "moved to [adaptive] handback_share" in err and err.count("\n") == 1

@@ -137,7 +137,7 @@ def test_bad_lane_risk_settings_file_exits_2(capsys, tmp_path):
     from mpc_share.cli import main
 
     path = tmp_path / "mpc.toml"
-    path.write_text("risk_onset = 0.2\nrisk_full = 0.3\n")
+    path.write_text("[adaptive]\nrisk_onset = 0.2\nrisk_full = 0.3\n")
     code = main(["simulate", "--assist", "mpc-adaptive", "--mpc-settings", str(path)])
     _, err = capsys.readouterr()
     assert code == 2 and err.count("\n") == 1 and "risk_full" in err and "Traceback" not in err
