@@ -364,23 +364,25 @@ def test_settings_toml_and_validation(tmp_path):
         MPCSettings(limits={"gamma_a_max": 3.0})  # type: ignore[arg-type]
 
 
-@pytest.mark.parametrize("text, message", [
-    ("w_share = 1.0\n", "settings key 'w_share' moved to [weights] w_share"),
-    ("gamma_a_max = 8\n", "settings key 'gamma_a_max' moved to [limits] gamma_a_max"),
-    ("qp_solver = 'osqp'\n", "settings key 'qp_solver' moved to [qp] solver"),
-    ("structure = 'sparse'\n", "settings key 'structure' moved to [qp] structure"),
-    ("risk_onset = 0.2\n", "settings key 'risk_onset' moved to [adaptive] risk_onset"),
-    ("max_iter = 50\n", "settings key 'max_iter' moved to [qp.osqp] max_iter"),
-    ("[solver]\nmax_iter = 50\n", "settings key 'solver' moved to [qp.osqp]"),
-    ("[daqp]\niter_limit = 50\n", "settings key 'daqp' moved to [qp.daqp]"),
-    ("[qp]\nmax_iter = 50\n", "key 'max_iter' of [qp] belongs in [qp.osqp]"),
+@pytest.mark.parametrize("text, key, place", [
+    ("w_share = 1.0\n", "w_share", "[weights] w_share"),
+    ("gamma_a_max = 8\n", "gamma_a_max", "[limits] gamma_a_max"),
+    ("qp_solver = 'osqp'\n", "qp_solver", "[qp] solver"),
+    ("structure = 'sparse'\n", "structure", "[qp] structure"),
+    ("risk_onset = 0.2\n", "risk_onset", "[adaptive] risk_onset"),
+    ("max_iter = 50\n", "max_iter", "[qp.osqp] max_iter"),
+    ("[solver]\nmax_iter = 50\n", "solver", "[qp.osqp]"),
+    ("[daqp]\niter_limit = 50\n", "daqp", "[qp.daqp]"),
 ])
-def test_the_flat_layout_is_refused_naming_the_new_place(tmp_path, text, message):
+def test_the_flat_layout_is_refused_naming_the_new_place(tmp_path, text, key, place):
     path = tmp_path / "old.toml"
     path.write_text(text)
     with pytest.raises(ParameterError) as caught:
         MPCSettings.from_toml(path)
-    assert str(caught.value) == f"{path}: {message}"
+    assert str(caught.value) == f"settings key '{key}' in {path} moved to {place}"
+    path.write_text("[qp]\nmax_iter = 50\n")
+    with pytest.raises(ParameterError, match=r"'max_iter' of \[qp\].*belongs in \[qp\.osqp\]"):
+        MPCSettings.from_toml(path)
 
 
 def test_solver_options_apart_from_the_problem(tmp_path):

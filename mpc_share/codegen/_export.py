@@ -46,7 +46,7 @@ import tempfile
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import casadi as ca
 import numpy as np
@@ -200,37 +200,29 @@ def export_solver(
     out_dir: str | Path,
     *,
     mode: str = PARTNER,
-    use_float: bool = False,
     driver: str | DriverParams = "paper:default",
     vehicle: str | VehicleParams = "default",
     settings: MPCSettings | None = None,
     track_for_reference: str | Track = "meander",
-    reference_duration: float | None = None,
-    reference_speed: float | tuple | None = None,
-    reference_dropouts: Sequence[int] = DROPOUT_STEPS,
-    reference_faults: Mapping[int, Mapping[str, float]] | None = None,
-    reference_clock_jump: tuple[int, float] | None = REFERENCE_CLOCK_JUMP,
-    progress: Callable[[str], None] | None = None,
-    cancelled: Callable[[], bool] | None = None,
+    **options: Any,
 ) -> ExportInfo:
     """Set up a :class:`~mpc_share.mpc.SharedControlMPC` and write its C export.
 
     A thin wrapper: ``SharedControlMPC(mode, track=track_for_reference, vehicle=vehicle,
-    driver=driver, settings=settings).export_c(out_dir, ...)``. The settings (defaults if
-    ``None``) are the only owner of the horizon and of every other setting.
+    driver=driver, settings=settings).export_c(out_dir, **options)``. The settings
+    (defaults if ``None``) are the only owner of the horizon and of every other setting.
 
     Parameters
     ----------
     out_dir : folder to create (see :func:`export_controller`).
     mode : ``partner`` or ``disturbance`` (docs/mpc.md).
-    use_float : single precision.
     driver, vehicle : the controller's model (names, files or parameter objects); the
         reference run's simulated driver is the same driver.
     settings : MPC settings (defaults if ``None``), horizon included.
     track_for_reference : the controller's previewed track, on which the reference run is
         recorded; its lane width is the default lane width of the C step.
-    reference_duration, reference_speed, reference_dropouts, reference_faults,
-    reference_clock_jump, progress, cancelled : as :func:`export_controller`.
+    **options : the keyword arguments of :func:`export_controller` (``use_float``, the
+        reference run's ``reference_*``, ``progress``, ``cancelled``).
 
     Returns
     -------
@@ -244,11 +236,7 @@ def export_solver(
     controller = SharedControlMPC(mode, track=load_track(track_for_reference),
                                   vehicle=load_vehicle(vehicle), driver=load_driver(driver),
                                   settings=settings)
-    return controller.export_c(
-        out_dir, use_float=use_float, reference_duration=reference_duration,
-        reference_speed=reference_speed, reference_dropouts=reference_dropouts,
-        reference_faults=reference_faults, reference_clock_jump=reference_clock_jump,
-        progress=progress, cancelled=cancelled)
+    return controller.export_c(out_dir, **options)
 
 
 def export_controller(

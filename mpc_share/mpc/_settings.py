@@ -155,9 +155,18 @@ class OSQPOptions:
         return replace(self, **changes)
 
     @classmethod
-    def from_mapping(cls, data: Mapping[str, Any], source: str = "settings") -> OSQPOptions:
+    def from_mapping(cls, data: Mapping[str, Any], source: str = "the settings"
+                     ) -> OSQPOptions:
         """Build from a mapping; unknown keys are an error naming them."""
-        return cls(**_known(cls, data, f"OSQP option(s) in {source}"))
+        return _build(cls, _known(cls, data, f"OSQP option(s) in {source}"), source)
+
+
+def _build(cls: type, values: dict[str, Any], source: str) -> Any:
+    """``cls(**values)``; a value it refuses raises ``ParameterError`` naming ``source``."""
+    try:
+        return cls(**values)
+    except ParameterError as exc:
+        raise ParameterError(f"{source}: {exc}") from None
 
 
 def _known(cls: type, data: Mapping[str, Any], what: str) -> dict[str, Any]:
@@ -230,9 +239,10 @@ class DAQPOptions:
         return replace(self, **changes)
 
     @classmethod
-    def from_mapping(cls, data: Mapping[str, Any], source: str = "settings") -> DAQPOptions:
+    def from_mapping(cls, data: Mapping[str, Any], source: str = "the settings"
+                     ) -> DAQPOptions:
         """Build from a mapping; unknown keys are an error naming them."""
-        return cls(**_known(cls, data, f"DAQP option(s) in {source}"))
+        return _build(cls, _known(cls, data, f"DAQP option(s) in {source}"), source)
 
 
 def _choice(settings: Any, name: str, choices: tuple[str, ...]) -> None:
@@ -252,11 +262,11 @@ class _Part:
         return replace(self, **changes)  # type: ignore[type-var]
 
     @classmethod
-    def from_mapping(cls, data: Mapping[str, Any], source: str = "settings") -> Any:
+    def from_mapping(cls, data: Mapping[str, Any], source: str = "the settings") -> Any:
         """Build from a mapping (the part's table); unknown keys are an error naming them."""
         if not isinstance(data, Mapping):
             raise ParameterError(f"[{cls._table}] in {source} must be a table")
-        return cls(**_known(cls, data, f"key(s) of [{cls._table}] in {source}"))
+        return _build(cls, _known(cls, data, f"key(s) of [{cls._table}] in {source}"), source)
 
 
 @dataclass(frozen=True)
@@ -392,14 +402,15 @@ class QPOptions(_Part):
         return self.daqp.iter_limit if self.solver == "daqp" else self.osqp.max_iter
 
     @classmethod
-    def from_mapping(cls, data: Mapping[str, Any], source: str = "settings") -> QPOptions:
+    def from_mapping(cls, data: Mapping[str, Any], source: str = "the settings"
+                     ) -> QPOptions:
         """Build from a ``[qp]`` table with optional ``[qp.daqp]`` and ``[qp.osqp]``
         tables; unknown keys are an error naming them."""
         if not isinstance(data, Mapping):
             raise ParameterError(f"[qp] in {source} must be a table")
         data = dict(data)
         for name in set(data) & set(SOLVER_KEYS) - {"solver", "structure"}:
-            raise ParameterError(f"{source}: key '{name}' of [qp] belongs in [qp.osqp]")
+            raise ParameterError(f"key '{name}' of [qp] in {source} belongs in [qp.osqp]")
         tables = {}
         for name, kind in (("daqp", DAQPOptions), ("osqp", OSQPOptions)):
             table = data.pop(name, {})
@@ -407,7 +418,8 @@ class QPOptions(_Part):
                 raise ParameterError(f"[qp.{name}] in {source} must be a table of "
                                      f"{name.upper()} options")
             tables[name] = kind.from_mapping(table, f"[qp.{name}] of {source}")
-        return cls(**_known(cls, data, f"key(s) of [qp] in {source}"), **tables)
+        return _build(cls, {**_known(cls, data, f"key(s) of [qp] in {source}"), **tables},
+                      source)
 
 
 @dataclass(frozen=True)
@@ -589,7 +601,8 @@ class MPCSettings:
         return asdict(self)
 
     @classmethod
-    def from_mapping(cls, data: Mapping[str, Any], source: str = "settings") -> MPCSettings:
+    def from_mapping(cls, data: Mapping[str, Any], source: str = "the settings"
+                     ) -> MPCSettings:
         """Build from a mapping in the layout of a settings file: top-level keys and the
         tables ``weights``, ``limits``, ``qp`` (with ``daqp`` and ``osqp``) and
         ``adaptive``.
@@ -600,16 +613,12 @@ class MPCSettings:
         data = dict(data)
         for name in data:
             if name in MOVED_KEYS and name not in _PARTS:
-                raise ParameterError(f"{source}: settings key '{name}' moved to "
+                raise ParameterError(f"settings key '{name}' in {source} moved to "
                                      f"{MOVED_KEYS[name]}")
-        try:
-            parts = {name: kind.from_mapping(data.pop(name, {}), source)
-                     for name, kind in _PARTS.items()}
-            return cls(**_known(cls, data, f"MPC setting(s) in {source}"), **parts)
-        except ParameterError as exc:
-            message = str(exc)
-            raise ParameterError(message if source in message else f"{source}: {message}") \
-                from None
+        parts = {name: kind.from_mapping(data.pop(name, {}), source)
+                 for name, kind in _PARTS.items()}
+        return _build(cls, {**_known(cls, data, f"MPC setting(s) in {source}"), **parts},
+                      source)
 
     @classmethod
     def from_toml(cls, path: str | Path) -> MPCSettings:
