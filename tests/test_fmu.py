@@ -75,6 +75,24 @@ def test_controller_fmu_validates_and_declares_units(controller):
     assert description.coSimulation.modelIdentifier == fmu.model_identifier
 
 
+def test_export_fmu_of_the_controller_as_set_up(tmp_path):
+    """``SharedControlMPC.export_fmu``: the FMU has the controller's horizon, step and limit."""
+    from mpc_share.mpc import Limits, SharedControlMPC
+
+    settings = SMALL.replace(horizon=12, dt=0.05, limits=Limits(gamma_a_max=3.5))
+    mpc = SharedControlMPC("partner", track=load_track("bend150"), vehicle=load_vehicle(),
+                           driver=load_driver("paper:S3"), settings=settings)
+    info = mpc.export_fmu(tmp_path / "c.fmu", reference_duration=1.0)
+    assert validate_fmu(str(info.path)) == []
+    description = fmpy.read_model_description(str(info.path))
+    names = [v.name for v in description.modelVariables]
+    assert sum(n.startswith("rho_preview[") for n in names) == 12
+    assert float(description.defaultExperiment.stepSize) == info.step_size == 0.05
+    limit = next(v for v in description.modelVariables if v.name == "gamma_a_limit")
+    assert float(limit.start) == 3.5 and "N = 12" in description.description
+    assert list(tmp_path.iterdir()) == [info.path]  # the C project was only a step
+
+
 def test_controller_fmu_equals_the_python_controller(controller):
     info, fmu = controller
     run = info.reference  # the Python controller's torques on these inputs

@@ -50,13 +50,10 @@ CONTROLLER_ID = "mpc_share_controller"
 DRIVER_ID = "mpc_share_driver"
 # Inputs of the driver FMU: the driver model's inputs and the speed (value references 0…).
 DRIVER_FMU_INPUTS = (*DRIVER_INPUTS, "v")
+# Unit and meaning of each: the controller's measurement table, plus the assist torque.
 _DRIVER_INPUT_DOCS = {
-    "theta_near": ("rad", "near angle psi_L + y_L/l_s"),
-    "theta_far": ("rad", "far angle (tangent point)"),
-    "delta": ("rad", "steering-wheel angle, > 0 left"),
-    "gamma_s": ("N.m", "self-aligning torque at the wheel"),
+    **{name: MEASUREMENT_DOCS[name] for name in DRIVER_FMU_INPUTS if name in MEASUREMENT_DOCS},
     "gamma_a": ("N.m", "assist torque on the wheel (0 without assist)"),
-    "v": ("m/s", "speed, > 0"),
 }
 DEFAULT_INTEGRATION_STEP = 1e-3  # s, the simulator's step
 

@@ -409,8 +409,10 @@ class QPOptions(_Part):
         if not isinstance(data, Mapping):
             raise ParameterError(f"[qp] in {source} must be a table")
         data = dict(data)
-        for name in set(data) & set(SOLVER_KEYS) - {"solver", "structure"}:
-            raise ParameterError(f"key '{name}' of [qp] in {source} belongs in [qp.osqp]")
+        misplaced = sorted(set(data) & set(SOLVER_KEYS))
+        if misplaced:
+            raise ParameterError(f"key '{misplaced[0]}' of [qp] in {source} belongs in "
+                                 "[qp.osqp]")
         tables = {}
         for name, kind in (("daqp", DAQPOptions), ("osqp", OSQPOptions)):
             table = data.pop(name, {})
