@@ -52,7 +52,7 @@ STEP_TIME_MODEL: dict[str, dict[str, float | str]] = {
 
 def iteration_cap(st: MPCSettings) -> int:
     """The iteration cap of the solver ``st.qp.solver`` names."""
-    return st.qp.daqp.iter_limit if st.qp.solver == "daqp" else st.qp.osqp.max_iter
+    return st.qp.iteration_cap
 
 
 def step_bound_us(st: MPCSettings) -> float:

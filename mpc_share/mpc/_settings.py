@@ -76,8 +76,50 @@ def _check_numbers(settings: Any, positive: tuple[str, ...], nonnegative: tuple[
             raise ParameterError(f"{kind}.{name} must be >= 0, got {getattr(settings, name)}")
 
 
+def _build(cls: type, values: dict[str, Any], source: str) -> Any:
+    """``cls(**values)``; a value it refuses raises ``ParameterError`` naming ``source``."""
+    try:
+        return cls(**values)
+    except ParameterError as exc:
+        raise ParameterError(f"{source}: {exc}") from None
+
+
+def _known(cls: type, data: Mapping[str, Any], what: str) -> dict[str, Any]:
+    """``data`` as keyword arguments of ``cls``; unknown keys raise ``ParameterError``."""
+    known = {f.name for f in fields(cls)}
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise ParameterError(f"unknown {what}: {', '.join(unknown)} "
+                             f"(expected some of {', '.join(sorted(known))})")
+    return dict(data)
+
+
+def _choice(settings: Any, name: str, choices: tuple[str, ...]) -> None:
+    value = getattr(settings, name)
+    if value not in choices:
+        raise ParameterError(f"{type(settings).__name__}.{name} must be one of "
+                             f"{', '.join(choices)}, got {value!r}")
+
+
+class _Part:
+    """What every part of the settings shares: a validated ``replace`` and ``from_mapping``."""
+
+    _table = ""  # the part's table in a settings file
+
+    def replace(self, **changes: Any) -> Any:
+        """A validated copy with some fields changed; unknown names raise ``TypeError``."""
+        return replace(self, **changes)  # type: ignore[type-var]
+
+    @classmethod
+    def from_mapping(cls, data: Mapping[str, Any], source: str = "the settings") -> Any:
+        """Build from a mapping (the part's table); unknown keys are an error naming them."""
+        if not isinstance(data, Mapping):
+            raise ParameterError(f"[{cls._table}] in {source} must be a table")
+        return _build(cls, _known(cls, data, f"key(s) of [{cls._table}] in {source}"), source)
+
+
 @dataclass(frozen=True)
-class OSQPOptions:
+class OSQPOptions(_Part):
     """Options of the OSQP solver that runs the MPC's QP (not part of the problem).
 
     They are what :class:`~mpc_share.mpc.SharedControlMPC` sets OSQP up with and what the
@@ -142,6 +184,8 @@ class OSQPOptions:
             raise ParameterError(f"OSQPOptions.max_iter must be at most 100000, got "
                                  f"{self.max_iter}")
 
+    _table = "qp.osqp"
+
     def to_osqp(self) -> dict[str, float | int | bool]:
         """The keyword arguments of ``osqp.OSQP.setup`` (OSQP's own option names)."""
         return {"max_iter": self.max_iter, "eps_abs": self.eps_abs, "eps_rel": self.eps_rel,
@@ -150,37 +194,10 @@ class OSQPOptions:
                 "check_termination": self.check_interval, "alpha": self.relaxation,
                 "scaling": self.scaling, "verbose": False}
 
-    def replace(self, **changes: Any) -> OSQPOptions:
-        """A validated copy with some options changed; unknown names raise ``TypeError``."""
-        return replace(self, **changes)
-
-    @classmethod
-    def from_mapping(cls, data: Mapping[str, Any], source: str = "the settings"
-                     ) -> OSQPOptions:
-        """Build from a mapping; unknown keys are an error naming them."""
-        return _build(cls, _known(cls, data, f"OSQP option(s) in {source}"), source)
-
-
-def _build(cls: type, values: dict[str, Any], source: str) -> Any:
-    """``cls(**values)``; a value it refuses raises ``ParameterError`` naming ``source``."""
-    try:
-        return cls(**values)
-    except ParameterError as exc:
-        raise ParameterError(f"{source}: {exc}") from None
-
-
-def _known(cls: type, data: Mapping[str, Any], what: str) -> dict[str, Any]:
-    """``data`` as keyword arguments of ``cls``; unknown keys raise ``ParameterError``."""
-    known = {f.name for f in fields(cls)}
-    unknown = sorted(set(data) - known)
-    if unknown:
-        raise ParameterError(f"unknown {what}: {', '.join(unknown)} "
-                             f"(expected some of {', '.join(sorted(known))})")
-    return dict(data)
 
 
 @dataclass(frozen=True)
-class DAQPOptions:
+class DAQPOptions(_Part):
     """Options of the DAQP solver (dual active set) that runs the MPC's QP by default.
 
     DAQP solves the condensed QP with the lane rows as its native soft constraints (the
@@ -229,44 +246,13 @@ class DAQPOptions:
             raise ParameterError(f"DAQPOptions.iter_limit must be at most 10000, got "
                                  f"{self.iter_limit}")
 
+    _table = "qp.daqp"
+
     def to_daqp(self) -> dict[str, float | int]:
         """The ``daqp.Model.settings`` entries (DAQP's own names; the rest keep DAQP's
         defaults)."""
         return dict(asdict(self))
 
-    def replace(self, **changes: Any) -> DAQPOptions:
-        """A validated copy with some options changed; unknown names raise ``TypeError``."""
-        return replace(self, **changes)
-
-    @classmethod
-    def from_mapping(cls, data: Mapping[str, Any], source: str = "the settings"
-                     ) -> DAQPOptions:
-        """Build from a mapping; unknown keys are an error naming them."""
-        return _build(cls, _known(cls, data, f"DAQP option(s) in {source}"), source)
-
-
-def _choice(settings: Any, name: str, choices: tuple[str, ...]) -> None:
-    value = getattr(settings, name)
-    if value not in choices:
-        raise ParameterError(f"{type(settings).__name__}.{name} must be one of "
-                             f"{', '.join(choices)}, got {value!r}")
-
-
-class _Part:
-    """What every part of the settings shares: a validated ``replace`` and ``from_mapping``."""
-
-    _table = ""  # the part's table in a settings file
-
-    def replace(self, **changes: Any) -> Any:
-        """A validated copy with some fields changed; unknown names raise ``TypeError``."""
-        return replace(self, **changes)  # type: ignore[type-var]
-
-    @classmethod
-    def from_mapping(cls, data: Mapping[str, Any], source: str = "the settings") -> Any:
-        """Build from a mapping (the part's table); unknown keys are an error naming them."""
-        if not isinstance(data, Mapping):
-            raise ParameterError(f"[{cls._table}] in {source} must be a table")
-        return _build(cls, _known(cls, data, f"key(s) of [{cls._table}] in {source}"), source)
 
 
 @dataclass(frozen=True)
@@ -419,7 +405,7 @@ class QPOptions(_Part):
             if not isinstance(table, Mapping):
                 raise ParameterError(f"[qp.{name}] in {source} must be a table of "
                                      f"{name.upper()} options")
-            tables[name] = kind.from_mapping(table, f"[qp.{name}] of {source}")
+            tables[name] = kind.from_mapping(table, source)
         return _build(cls, {**_known(cls, data, f"key(s) of [qp] in {source}"), **tables},
                       source)
 
