@@ -33,7 +33,8 @@ downwards (authority is taken within a fraction of a second) and
 never jump; the torque itself can never step beyond the rate limit.
 
 The lane risk (:mod:`mpc_share.mpc._risk`, settings ``risk_onset``, ``risk_full``,
-``risk_preview`` of :class:`MPCSettings`) is the second reason to take authority: when
+``risk_preview`` of :class:`~mpc_share.mpc.AdaptiveSettings`) is the second reason to take
+authority: when
 the predicted offset of an engaged driver's own line comes close to the lane margin, the
 sharing factor becomes ``share = e·(1 − r)`` with the scheduled risk ``r`` (same rates),
 while the driver's prediction keeps the engagement ``e``: an engaged driver still reacts

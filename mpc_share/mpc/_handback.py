@@ -47,10 +47,10 @@ class BendHandback:
     Parameters
     ----------
     curvature : float
-        ``MPCSettings.handback_curvature``: the smallest previewed curvature that counts
+        ``AdaptiveSettings.handback_curvature``: the smallest previewed curvature that counts
         as a bend, 1/m; 0 disables the hold (the ceiling stays 1).
     share_max : float
-        ``MPCSettings.handback_share``: the largest sharing factor while the bend of a
+        ``AdaptiveSettings.handback_share``: the largest sharing factor while the bend of a
         lapse lasts, -.
     rate_up, rate_down : float
         Largest rise and fall of the ceiling, 1/s.

@@ -85,7 +85,7 @@ class LaneRiskSchedule:
     l_s : float
         Look-ahead distance of the vehicle model, m.
     onset, full, preview : float
-        ``MPCSettings.risk_onset``, ``risk_full`` (m from the margin) and
+        ``AdaptiveSettings.risk_onset``, ``risk_full`` (m from the margin) and
         ``risk_preview`` (s); ``onset = 0`` disables the lane risk (always 0).
     rate_up, rate_down : float
         Largest rise and fall of the scheduled risk, 1/s.
