@@ -18,7 +18,7 @@ from mpc_share.codegen._fmu import (
 )
 from mpc_share.codegen._reference import read_reference
 from mpc_share.mpc import MEASUREMENTS, MPCSettings
-from mpc_share.params import load_driver, load_vehicle
+from mpc_share.params import DRIVER_PARAMETERS, load_driver, load_vehicle
 from mpc_share.road import load_track
 from mpc_share.sim import simulate
 
@@ -35,7 +35,7 @@ STEP = 0.01  # s, communication step of the driver FMU checks
 def controller(tmp_path_factory):
     """A small export (N = 10, 12 s of S4 on meander, camera dropouts) and its FMU."""
     folder = tmp_path_factory.mktemp("fmu")
-    info = export_solver(folder / "solver", horizon=10, settings=SMALL, driver="paper:S4",
+    info = export_solver(folder / "solver", settings=SMALL, driver="paper:S4",
                          track_for_reference="meander", reference_duration=12.0,
                          reference_speed=60 / 3.6, reference_dropouts=(100, 101, 200),
                          reference_faults={}, reference_clock_jump=None)
@@ -73,6 +73,24 @@ def test_controller_fmu_validates_and_declares_units(controller):
     causality = {v.name: v.causality for v in description.modelVariables}
     assert causality["gamma_a"] == "output" and causality["lane_width"] == "parameter"
     assert description.coSimulation.modelIdentifier == fmu.model_identifier
+
+
+def test_export_fmu_of_the_controller_as_set_up(tmp_path):
+    """``SharedControlMPC.export_fmu``: the FMU has the controller's horizon, step and limit."""
+    from mpc_share.mpc import Limits, SharedControlMPC
+
+    settings = SMALL.replace(horizon=12, dt=0.05, limits=Limits(gamma_a_max=3.5))
+    mpc = SharedControlMPC("partner", track=load_track("bend150"), vehicle=load_vehicle(),
+                           driver=load_driver("paper:S3"), settings=settings)
+    info = mpc.export_fmu(tmp_path / "c.fmu", reference_duration=1.0)
+    assert validate_fmu(str(info.path)) == []
+    description = fmpy.read_model_description(str(info.path))
+    names = [v.name for v in description.modelVariables]
+    assert sum(n.startswith("rho_preview[") for n in names) == 12
+    assert float(description.defaultExperiment.stepSize) == info.step_size == 0.05
+    limit = next(v for v in description.modelVariables if v.name == "gamma_a_limit")
+    assert float(limit.start) == 3.5 and "N = 12" in description.description
+    assert list(tmp_path.iterdir()) == [info.path]  # the C project was only a step
 
 
 def test_controller_fmu_equals_the_python_controller(controller):
@@ -140,14 +158,22 @@ def test_driver_fmu_validates_and_reproduces_the_python_driver(tmp_path, driver_
         np.mean(logged**2))
 
 
-def test_driver_fmu_parameters_are_the_identified_values(tmp_path):
+def test_driver_fmu_parameters_are_the_identified_values_described_by_the_table(tmp_path):
     path = tmp_path / "s4.fmu"
     driver_fmu("paper:S4", path)
     description = fmpy.read_model_description(str(path))
-    start = {v.name: float(v.start) for v in description.modelVariables
-             if v.causality == "parameter"}
+    parameters = {v.name: v for v in description.modelVariables if v.causality == "parameter"}
     s4 = load_driver("paper:S4")
-    assert all(start[name] == getattr(s4, name) for name in s4.names())
+    assert all(float(parameters[name].start) == getattr(s4, name) for name in s4.names())
+    # The descriptions and units are those of the parameter table, for all eight.
+    assert set(DRIVER_PARAMETERS) <= set(parameters) and len(DRIVER_PARAMETERS) == 8
+    for name, spec in DRIVER_PARAMETERS.items():
+        assert parameters[name].description == spec.description, name
+        assert parameters[name].unit == (None if spec.unit == "-"
+                                         else spec.unit.replace("·", ".")), name
+    # Kr scales with the speed (the internal model), Kt acts on the angle (the reflex).
+    assert "internal-model" in parameters["Kr"].description
+    assert "stretch-reflex" in parameters["Kt"].description
 
 
 def test_the_docs_fmpy_snippet_runs(tmp_path, monkeypatch, capsys):
