@@ -165,3 +165,152 @@ def test_the_readme_fmpy_snippet_runs(tmp_path, monkeypatch, capsys):
     gamma_d = float(re.findall(r"[-+0-9.e]+", printed)[-1])
     # Kp·theta_far drives a steady torque to the left; no steering and no road torque.
     assert 0.1 < gamma_d < 5.0
+
+
+# ------------------------------------------------------------------ hostile callers
+
+def _slave(path):
+    """A low-level fmpy instance of the FMU at ``path``, and its value references."""
+    from fmpy.fmi2 import FMU2Slave
+
+    description = fmpy.read_model_description(str(path))
+    unzipped = fmpy.extract(str(path))
+    slave = FMU2Slave(guid=description.guid, unzipDirectory=unzipped,
+                      modelIdentifier=description.coSimulation.modelIdentifier,
+                      instanceName="hostile")
+    slave.instantiate()
+    refs = {v.name: v.valueReference for v in description.modelVariables}
+    return slave, refs, description, unzipped
+
+
+def _free(slave, unzipped):
+    slave.freeInstance()
+    shutil.rmtree(unzipped, ignore_errors=True)
+
+
+def test_controller_fmu_recovers_after_one_absurd_communication_point(controller):
+    from fmpy.fmi1 import FMICallException
+
+    info, fmu = controller
+    table = _controller_inputs(info.reference)
+    names = table.dtype.names[1:]
+    slave, refs, _, unzipped = _slave(fmu.path)
+    try:
+        slave.setupExperiment(startTime=0.0)
+        slave.enterInitializationMode()
+        slave.exitInitializationMode()
+        statuses = []
+        for k in range(60):
+            slave.setReal([refs[n] for n in names], [float(table[n][k]) for n in names])
+            t = float(table["time"][k])
+            if k == 20:
+                # A non-finite point is refused with fmi2Error, and changes nothing ...
+                for bad in (np.inf, np.nan):
+                    with pytest.raises(FMICallException) as refused:
+                        slave.doStep(bad, 0.04)
+                    assert refused.value.status == 3
+                # ... a finite absurd one is the controller's to reject (its clock check).
+                slave.doStep(t + 1e6, 0.04)
+            else:
+                slave.doStep(t, 0.04)
+            statuses.append(slave.getInteger([refs["qp_status"], refs["fallback"]]))
+        slave.terminate()
+    finally:
+        _free(slave, unzipped)
+    qp_status, fallback = np.array(statuses).T
+    assert np.all(info.reference.qp_status[:60] == 1)  # nothing else disturbs this stretch
+    assert qp_status[20] == 0 and fallback[20] == 1  # the absurd sample, held on the plan
+    solved = np.flatnonzero(qp_status[21:] == 1)
+    assert solved.size and solved[0] < 10  # back to solved steps within 10 steps
+    np.testing.assert_array_equal(qp_status[31:], 1)
+    np.testing.assert_array_equal(fallback[31:], 0)
+
+
+@pytest.fixture(scope="module")
+def driver_s1(tmp_path_factory):
+    path = tmp_path_factory.mktemp("driver") / "s1.fmu"
+    return driver_fmu("paper:S1", path, step_size=STEP)
+
+
+def test_driver_fmu_declares_the_parameter_ranges(driver_s1):
+    from mpc_share.codegen._fmu import INTEGRATION_STEP_RANGE
+    from mpc_share.params import DRIVER_PARAMETERS
+
+    description = fmpy.read_model_description(str(driver_s1.path))
+    declared = {v.name: (float(v.min), float(v.max)) for v in description.modelVariables
+                if v.causality == "parameter"}
+    for name, spec in DRIVER_PARAMETERS.items():
+        assert declared[name] == spec.bounds  # S1 lies within the identification bounds
+    assert declared["integration_step"] == INTEGRATION_STEP_RANGE
+
+
+_DRIVE = {"theta_far": 0.02, "theta_near": 0.005, "v": 20.0}  # a steady left bend
+
+
+@pytest.mark.parametrize(("name", "value"), [
+    ("integration_step", np.inf), ("integration_step", 1e300),
+    ("integration_step", 1e-300), ("integration_step", np.nan), ("integration_step", 0.0),
+    ("Kp", -5.0), ("T_N", 0.0), ("Kc", np.nan), ("tau_p", 1e9)])
+def test_driver_fmu_refuses_out_of_range_parameters(driver_s1, name, value):
+    from fmpy.fmi1 import FMICallException
+
+    slave, refs, description, unzipped = _slave(driver_s1.path)
+    start = {v.name: float(v.start) for v in description.modelVariables}
+    try:
+        slave.setupExperiment(startTime=0.0)
+        slave.enterInitializationMode()
+        with pytest.raises(FMICallException) as refused:
+            slave.setReal([refs[name]], [value])
+        assert refused.value.status == 3  # fmi2Error
+        assert slave.getReal([refs[name]]) == [start[name]]  # nothing was stored
+        slave.exitInitializationMode()
+        slave.setReal([refs[n] for n in _DRIVE], list(_DRIVE.values()))
+        for k in range(10):
+            slave.doStep(k * STEP, STEP)
+        gamma_d = slave.getReal([refs["gamma_d"]])[0]
+        slave.terminate()
+    finally:
+        _free(slave, unzipped)
+    inputs = np.zeros((10, len(DRIVER_FMU_INPUTS)))
+    for n, value_ in _DRIVE.items():
+        inputs[:, DRIVER_FMU_INPUTS.index(n)] = value_
+    # The FMU runs on as if the bad value had never been offered.
+    assert gamma_d == pytest.approx(driver_reference("paper:S1", inputs, STEP)[-1], abs=1e-12)
+
+
+def test_driver_fmu_refuses_a_bad_start_value_through_simulate_fmu(driver_s1):
+    with pytest.raises(Exception, match="fmi2SetReal"):
+        fmpy.simulate_fmu(str(driver_s1.path), stop_time=0.1, start_values={"Kp": -5.0})
+
+
+def test_driver_fmu_bounds_the_work_of_a_huge_step(driver_s1):
+    from fmpy.fmi1 import FMICallException
+    from fmpy.fmi2 import fmi2LastSuccessfulTime
+
+    from mpc_share.codegen._fmu import DEFAULT_INTEGRATION_STEP, MAX_SUBSTEPS
+
+    slave, refs, _, unzipped = _slave(driver_s1.path)
+    try:
+        slave.setupExperiment(startTime=0.0)
+        slave.enterInitializationMode()
+        slave.exitInitializationMode()
+        slave.setReal([refs[n] for n in _DRIVE], list(_DRIVE.values()))
+        with pytest.raises(FMICallException) as partial:
+            slave.doStep(0.0, 1e5)
+        assert partial.value.status == 2  # fmi2Discard: ended early
+        reached = slave.getRealStatus(fmi2LastSuccessfulTime)
+        after_partial = slave.getReal([refs["gamma_d"]])[0]
+        slave.doStep(reached, STEP)  # and it goes on from there
+        gamma_d = slave.getReal([refs["gamma_d"]])[0]
+        slave.terminate()
+    finally:
+        _free(slave, unzipped)
+    assert reached == pytest.approx(MAX_SUBSTEPS * DEFAULT_INTEGRATION_STEP, rel=1e-12)
+    # The partial step integrated those 100 s in 1 ms sub-steps (not one giant sub-step):
+    # the Python driver over the same 100 s; the torque is steady by then.
+    u = np.zeros(len(DRIVER_FMU_INPUTS))
+    for n, value in _DRIVE.items():
+        u[DRIVER_FMU_INPUTS.index(n)] = value
+    steady = driver_reference("paper:S1", np.array([u] * 100), 1.0)[-1]
+    assert after_partial == pytest.approx(steady, abs=1e-9)
+    assert gamma_d == pytest.approx(steady, abs=1e-9)

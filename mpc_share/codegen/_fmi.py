@@ -51,6 +51,8 @@ class Variable:
     ``kind`` is ``Real`` or ``Integer``; ``causality`` ``input``, ``output`` or
     ``parameter``; ``variability`` ``continuous``, ``discrete``, ``tunable`` or ``fixed``.
     ``vr`` is the value reference (index into the C arrays ``reals`` / ``integers``).
+    ``minimum`` / ``maximum`` (Real parameters): the declared range, in ``unit``; the FMU
+    refuses a value outside it (``fmi2SetReal`` returns ``fmi2Error``). ``None``: no bound.
     """
 
     name: str
@@ -61,6 +63,8 @@ class Variable:
     start: float
     description: str
     unit: str | None = None
+    minimum: float | None = None
+    maximum: float | None = None
 
     @property
     def settable(self) -> int:
@@ -122,12 +126,14 @@ def model_description(*, model_name: str, model_identifier: str, guid: str,
               "  <ModelVariables>"]
     for v in variables:
         initial = ' initial="exact"' if v.causality in ("output", "parameter") else ""
-        unit = f" unit={quoteattr(v.unit)}" if v.unit and v.kind == "Real" else ""
+        attributes = f" unit={quoteattr(v.unit)}" if v.unit and v.kind == "Real" else ""
+        attributes += "".join(f' {name}="{_number(bound)}"' for name, bound
+                              in (("min", v.minimum), ("max", v.maximum)) if bound is not None)
         start = _number(v.start) if v.kind == "Real" else str(int(v.start))
         lines += [f"    <ScalarVariable name={quoteattr(v.name)} valueReference=\"{v.vr}\" "
                   f"causality=\"{v.causality}\" variability=\"{v.variability}\"{initial} "
                   f"description={quoteattr(v.description)}>",
-                  f"      <{v.kind}{unit} start=\"{start}\"/>",
+                  f"      <{v.kind}{attributes} start=\"{start}\"/>",
                   "    </ScalarVariable>"]
     lines += ["  </ModelVariables>", "  <ModelStructure>", "    <Outputs>"]
     # Outputs are computed in fmi2DoStep from the inputs at the start of the step: no

@@ -11,6 +11,7 @@ reproduces (the same CasADi step), for checks. The variables: docs/c-export.md.
 from __future__ import annotations
 
 import json
+import math
 import shutil
 import string
 import subprocess
@@ -34,7 +35,7 @@ from mpc_share.codegen._sources import (
 )
 from mpc_share.dynamics._driver import DRIVER_INPUTS, DRIVER_STATES, build_driver
 from mpc_share.mpc._estimator import MEASUREMENTS
-from mpc_share.params import DriverParams, load_driver
+from mpc_share.params import DRIVER_PARAMETERS, DriverParams, load_driver
 
 __all__ = ["CONTROLLER_ID", "DRIVER_ID", "DRIVER_FMU_INPUTS", "controller_fmu", "driver_fmu",
            "driver_reference", "driver_rk4"]
@@ -60,16 +61,33 @@ _PARAM_DOCS = {
 _PARAM_UNITS = {"Kp": None, "Kc": "m/s", "T_I": "s", "T_L": "s", "tau_p": "s",
                 "Kr": "N.s/rad", "Kt": "N.m/rad", "T_N": "s"}
 DEFAULT_INTEGRATION_STEP = 1e-3  # s, the simulator's step
+# Range of the driver FMU's Runge-Kutta sub-step, s: above 10 ms the explicit step is no
+# longer stable for the fastest admitted neuromuscular lag (T_N = 0.01 s, RK4 stable for
+# h / T_N < 2.8) together with the Padé delay state; below 1 µs a communication step is
+# all rounding and sub-step count.
+INTEGRATION_STEP_RANGE = (1e-6, 1e-2)
+# Most Runge-Kutta sub-steps of one fmi2DoStep of the driver FMU (a few ms of work): a
+# longer communication step ends early with fmi2Discard, fmi2LastSuccessfulTime saying
+# how far it got (100 s at the default 1 ms sub-step).
+MAX_SUBSTEPS = 100_000
+# A wider lane than this (m) is not a road: the controller FMU refuses it.
+LANE_WIDTH_MAX = 20.0
 
 
 def _c_list(values, fmt=str) -> str:
     return ", ".join(fmt(v) for v in values)
 
 
+def _c_bound(value: float | None, unbounded: str) -> str:
+    return unbounded if value is None else repr(float(value))
+
+
 def _arrays(variables: list[Variable]) -> dict[str, str]:
     reals = [v for v in variables if v.kind == "Real"]
     return {"n_real": str(len(reals)), "settable": _c_list(v.settable for v in reals),
-            "starts": _c_list((v.start for v in reals), c_number)}
+            "starts": _c_list((v.start for v in reals), c_number),
+            "minima": _c_list(_c_bound(v.minimum, "-INFINITY") for v in reals),
+            "maxima": _c_list(_c_bound(v.maximum, "INFINITY") for v in reals)}
 
 
 # ------------------------------------------------------------------ the controller
@@ -93,9 +111,10 @@ def _controller_variables(horizon: int, lane_width: float, gamma_a_max: float
         Variable("gamma_a", vr, "Real", "output", "discrete", 0.0,
                  "assist torque to apply until the next sample", "N.m"),
         Variable("lane_width", vr + 1, "Real", "parameter", "tunable", lane_width,
-                 "lane width of the road ahead", "m"),
+                 "lane width of the road ahead", "m", minimum=0.0, maximum=LANE_WIDTH_MAX),
         Variable("gamma_a_limit", vr + 2, "Real", "parameter", "fixed", gamma_a_max,
-                 f"output torque limit, at most the compiled {gamma_a_max:g} N.m", "N.m"),
+                 f"output torque limit, at most the compiled {gamma_a_max:g} N.m", "N.m",
+                 minimum=0.0, maximum=gamma_a_max),
     ]
     variables += [Variable(name, i, "Integer", "output", "discrete", 0, doc) for i, (name, doc)
                   in enumerate((("qp_status", "solver status of this step (1 solved, 0 sample "
@@ -193,11 +212,18 @@ def _driver_variables(driver: DriverParams, integration_step: float) -> list[Var
     vr = len(variables)
     variables.append(Variable("gamma_d", vr, "Real", "output", "continuous", 0.0,
                               "driver torque on the wheel", "N.m"))
-    variables += [Variable(name, vr + 1 + i, "Real", "parameter", "fixed",
-                           float(getattr(driver, name)), _PARAM_DOCS[name], _PARAM_UNITS[name])
-                  for i, name in enumerate(DriverParams.names())]
+    for i, name in enumerate(DriverParams.names()):
+        # The identification bounds, widened to the given value (a set identified within
+        # wider bounds stays exportable): the FMU refuses a value outside them.
+        value = float(getattr(driver, name))
+        low, high = DRIVER_PARAMETERS[name].bounds
+        variables.append(Variable(name, vr + 1 + i, "Real", "parameter", "fixed", value,
+                                  _PARAM_DOCS[name], _PARAM_UNITS[name],
+                                  minimum=min(low, value), maximum=max(high, value)))
     variables.append(Variable("integration_step", len(variables), "Real", "parameter", "fixed",
-                              integration_step, "largest Runge-Kutta sub-step", "s"))
+                              integration_step, "largest Runge-Kutta sub-step", "s",
+                              minimum=INTEGRATION_STEP_RANGE[0],
+                              maximum=INTEGRATION_STEP_RANGE[1]))
     return variables
 
 
@@ -215,8 +241,12 @@ def driver_fmu(driver: str | DriverParams, out: str | Path, *,
     step_size : default communication step of the FMU, s.
     """
     drv = load_driver(driver)
-    if not integration_step > 0 or not step_size > 0:
-        raise ValueError("integration_step and step_size must be > 0 s")
+    low, high = INTEGRATION_STEP_RANGE
+    if not low <= integration_step <= high:
+        raise ValueError(f"integration_step must be within {low:g}–{high:g} s, "
+                         f"got {integration_step!r}")
+    if not 0 < step_size < math.inf:
+        raise ValueError(f"step_size must be a finite number > 0 s, got {step_size!r}")
     variables = _driver_variables(drv, integration_step)
     by_name = {v.name: v.vr for v in variables}
     function = driver_rk4()
@@ -224,6 +254,7 @@ def driver_fmu(driver: str | DriverParams, out: str | Path, *,
     subst = {"guid": guid, **_arrays(variables), "n_input": len(DRIVER_FMU_INPUTS),
              "n_param": len(DriverParams.names()), "vr_gamma_d": by_name["gamma_d"],
              "vr_param": by_name[DriverParams.names()[0]], "vr_step": by_name["integration_step"],
+             "max_substeps": MAX_SUBSTEPS,
              **{f"sz_{k}": max(getattr(function, f"sz_{k}")(), 1)
                 for k in ("arg", "res", "iw", "w")}}
     with tempfile.TemporaryDirectory(prefix="mpc_share_fmu.") as tmp:
