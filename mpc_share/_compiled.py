@@ -12,29 +12,125 @@ library), and a library is loaded only if it is a regular file (not a link) owne
 user, not writable by group or others, in a folder owned by this user and not writable by
 others, and its SHA-256 matches the recorded one. Anything else is compiled again. When
 the cache folder itself is shared (writable by others, e.g. ``MPC_SHARE_CACHE`` on a
-common folder), the libraries go to a private temporary folder of this process instead.
+common folder) or cannot be created, the libraries go to a private temporary folder of
+this process instead, removed when the process exits.
+
+An interrupted compilation leaves nothing behind: the compiler runs in its own process
+group (:func:`run_tool`), which is killed and reaped when Ctrl-C or SIGTERM reaches this
+process (:func:`terminate_raises` turns SIGTERM into ``SystemExit`` for that); its
+partial output ``.NAME.so.PID.tmp`` is then removed, and such files of processes that no
+longer exist (killed with SIGKILL) are swept when the cache folder is first used.
 """
 
 from __future__ import annotations
 
+import atexit
+import contextlib
 import hashlib
 import os
+import re
 import shutil
+import signal
 import stat
 import subprocess
 import tempfile
+import threading
 import time
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
 import casadi as ca
 
 __all__ = ["compile_function", "compiled_cached", "compiled_c_library", "cache_dir",
-           "c_compiler", "source_digest", "trusted_library", "set_compile_reporter"]
+           "c_compiler", "source_digest", "trusted_library", "set_compile_reporter",
+           "run_tool", "terminate_raises", "TERMINATED_EXIT"]
 
 DIGEST_SUFFIX = ".sha256"
 _private_dir: Path | None = None
+_swept: set[Path] = set()
+# Exit code of a process ended by SIGTERM through terminate_raises (128 + the signal, as
+# a shell reports it).
+TERMINATED_EXIT = 128 + int(signal.SIGTERM)
+# Temporary files of this cache: ".NAME.PID.tmp" or ".NAME.PID.rRANDOM.tmp".
+_KILL_GRACE = 2.0  # s a compiler gets to remove its temporary files when interrupted
+_TEMP_NAME = re.compile(r"^\..+\.(\d+)(\.r[A-Za-z0-9_]+)?\.tmp$")
+
+
+def _raise_terminated(signum: int, frame: object) -> None:
+    raise SystemExit(TERMINATED_EXIT)
+
+
+@contextlib.contextmanager
+def terminate_raises() -> Iterator[None]:
+    """Within the block (or the decorated function), SIGTERM raises ``SystemExit(143)``.
+
+    Python's default for SIGTERM ends the process on the spot, skipping ``finally``
+    blocks: temporary folders and compiler processes would be left behind. Nothing is
+    changed outside the main thread or when SIGTERM already has a handler.
+    """
+    if threading.current_thread() is not threading.main_thread() \
+            or signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL:
+        yield
+        return
+    signal.signal(signal.SIGTERM, _raise_terminated)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
+def _kill_group(process: subprocess.Popen) -> None:
+    """End ``process`` and every process of its group (cc1, as, ld), and reap it.
+
+    SIGTERM first, so that the compiler driver removes its own temporary files; whatever
+    is still there after a grace period gets SIGKILL.
+    """
+    def signal_group(signum: int) -> None:
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            if hasattr(os, "killpg"):
+                os.killpg(process.pid, signum)
+            else:  # pragma: no cover - no process groups (Windows)
+                process.kill()
+
+    signal_group(signal.SIGTERM)
+    deadline = time.monotonic() + _KILL_GRACE
+    while True:
+        try:
+            process.wait(timeout=max(deadline - time.monotonic(), 0.0))
+            break
+        except subprocess.TimeoutExpired:
+            break
+        except BaseException:  # noqa: BLE001 - a second Ctrl-C: finish the clean-up first
+            continue
+    signal_group(signal.SIGKILL)  # the group's stragglers, and the driver if it hung
+    while True:
+        try:
+            process.wait()
+            return
+        except BaseException:  # noqa: BLE001
+            continue
+
+
+@terminate_raises()
+def run_tool(command: Sequence[str], *, cwd: str | Path | None = None
+             ) -> subprocess.CompletedProcess:
+    """Run a compiler or ``make`` to the end and capture its output (text).
+
+    The tool runs in its own process group (a new session): when this process is
+    interrupted (``KeyboardInterrupt``, SIGTERM, any exception while waiting) the whole
+    group is killed and reaped before the exception goes on, so that no ``cc1`` or ``ld``
+    keeps running and writing files.
+    """
+    process = subprocess.Popen(list(command), cwd=cwd, stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, text=True,
+                               start_new_session=hasattr(os, "killpg"))
+    try:
+        stdout, stderr = process.communicate()
+    except BaseException:
+        _kill_group(process)
+        raise
+    return subprocess.CompletedProcess(list(command), process.returncode, stdout, stderr)
 
 # Told before and after each real compilation (not cache hits), so that long commands can
 # say what the compiler is doing: reporter(message).
@@ -56,15 +152,46 @@ def cache_dir() -> Path:
     global _private_dir
     root = os.environ.get("MPC_SHARE_CACHE") or Path.home() / ".cache" / "mpc_share"
     path = Path(root) / "compiled"
-    path.mkdir(mode=0o700, parents=True, exist_ok=True)
-    if _owned_and_private(path, directory=True):
+    try:
+        path.mkdir(mode=0o700, parents=True, exist_ok=True)
+        problem = None if _owned_and_private(path, directory=True) else \
+            "is writable by others or not owned by this user"
+    except OSError as exc:
+        problem = f"cannot be created ({exc.strerror or exc})"
+    if problem is None:
+        if path not in _swept:
+            _swept.add(path)
+            _sweep_stale(path)
         return path
     if _private_dir is None or not _private_dir.is_dir():
         _private_dir = Path(tempfile.mkdtemp(prefix="mpc_share_compiled_"))
-        warnings.warn(f"compiled-function cache {path} is writable by others or not owned "
-                      f"by this user: using the private folder {_private_dir} instead",
-                      RuntimeWarning, stacklevel=2)
+        atexit.register(shutil.rmtree, _private_dir, ignore_errors=True)
+        warnings.warn(f"compiled-function cache {path} {problem}: using the private folder "
+                      f"{_private_dir} instead (removed at exit)", RuntimeWarning,
+                      stacklevel=2)
     return _private_dir
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError):
+        return True  # someone else's process (or not a pid we can judge): keep its file
+    return True
+
+
+def _sweep_stale(folder: Path) -> None:
+    """Remove the temporary files of processes that no longer exist (a compilation ended
+    by SIGKILL cannot remove its own)."""
+    with contextlib.suppress(OSError):
+        for entry in os.scandir(folder):
+            match = _TEMP_NAME.match(entry.name)
+            if match and entry.is_file(follow_symlinks=False) \
+                    and int(match.group(1)) != os.getpid() and not _alive(int(match.group(1))):
+                with contextlib.suppress(OSError):
+                    os.unlink(entry.path)
 
 
 def _owned_and_private(path: Path, directory: bool = False) -> bool:
@@ -113,7 +240,8 @@ def _install(partial: Path, library: Path) -> None:
     digest = _sha256(partial)
     os.replace(partial, library)
     record = library.with_name(library.name + DIGEST_SUFFIX)
-    handle, temp = tempfile.mkstemp(prefix=f".{record.name}.", suffix=".tmp", dir=library.parent)
+    handle, temp = tempfile.mkstemp(prefix=f".{record.name}.{os.getpid()}.r", suffix=".tmp",
+                                    dir=library.parent)
     try:
         with os.fdopen(handle, "w") as stream:
             stream.write(digest + "\n")
@@ -174,6 +302,7 @@ def compiled_cached(name: str, key: str, build: Callable[[], ca.Function],
     return compile_function(build(), flags, library=library)
 
 
+@terminate_raises()
 def compiled_c_library(name: str, source: str,
                        flags: tuple[str, ...] = ("-O2",)) -> Path | None:
     """A shared library of hand-written C ``source``, compiled once and cached.
@@ -196,8 +325,8 @@ def compiled_c_library(name: str, source: str,
         if _reporter is not None:
             _reporter(f"compiling {name} ({compiler} {' '.join(flags)}; cached for later runs)")
         try:
-            result = subprocess.run([compiler, *flags, "-shared", "-fPIC", str(path), "-o",
-                                     str(partial), "-lm"], capture_output=True, text=True)
+            result = run_tool([compiler, *flags, "-shared", "-fPIC", str(path), "-o",
+                               str(partial), "-lm"])
             if result.returncode != 0:
                 warnings.warn(f"compiling {name} failed: {result.stderr.strip()[:300]}",
                               RuntimeWarning, stacklevel=2)
@@ -208,6 +337,7 @@ def compiled_c_library(name: str, source: str,
     return library
 
 
+@terminate_raises()
 def compile_function(function: ca.Function, flags: tuple[str, ...] = ("-O2",),
                      library: Path | None = None) -> ca.Function:
     """A natively compiled copy of ``function`` (same name, inputs and outputs).
@@ -237,10 +367,8 @@ def compile_function(function: ca.Function, flags: tuple[str, ...] = ("-O2",),
                           f"{' '.join(flags)}; cached for later runs)")
             started = time.perf_counter()
             try:
-                result = subprocess.run(
-                    [compiler, *flags, "-shared", "-fPIC", str(source), "-o", str(partial),
-                     "-lm"], capture_output=True, text=True,
-                )
+                result = run_tool([compiler, *flags, "-shared", "-fPIC", str(source), "-o",
+                                   str(partial), "-lm"])
                 if _reporter is not None:
                     _reporter(f"compiled {name} in {time.perf_counter() - started:.1f} s")
                 if result.returncode != 0:

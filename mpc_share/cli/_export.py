@@ -73,6 +73,7 @@ def register(app: typer.Typer) -> None:
         if out is not None and out.exists() and not out.is_dir():
             fail(f"--out-dir {out} exists and is not a folder")
 
+        from mpc_share._compiled import terminate_raises
         from mpc_share.cli import interrupted
         from mpc_share.codegen._export import export_solver
         from mpc_share.mpc._settings import MPCSettings
@@ -90,6 +91,7 @@ def register(app: typer.Typer) -> None:
             summary["driver_fmu"] = str(written.path)
         if out is not None or fmu is not None:
             with contextlib.ExitStack() as stack:
+                stack.enter_context(terminate_raises())  # SIGTERM: remove the temporaries
                 folder = out if out is not None else Path(stack.enter_context(
                     tempfile.TemporaryDirectory(prefix="mpc_share_export."))) / "solver"
                 info = export_solver(

@@ -49,6 +49,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from mpc_share._compiled import terminate_raises
 from mpc_share._modes import MPC_MODES as MODES
 from mpc_share._modes import PARTNER
 from mpc_share._options import option
@@ -190,6 +191,7 @@ def _make_parents(out: Path) -> list[Path]:
     return missing
 
 
+@terminate_raises()
 def export_solver(
     out_dir: str | Path,
     *,
@@ -375,15 +377,29 @@ def export_solver(
         if cancelled is not None and cancelled():
             raise KeyboardInterrupt
         _replace_folder(tmp, out)
-    except BaseException:
+    except BaseException as exc:
         shutil.rmtree(tmp, ignore_errors=True)
         for folder in created:  # innermost first; only if still empty
             with contextlib.suppress(OSError):
                 folder.rmdir()
+        if isinstance(exc, OSError):
+            _name_output_file(exc, tmp, out)
         raise
     return ExportInfo(out_dir=out, mode=mode, horizon=st.horizon, use_float=use_float,
                       tolerance=tolerance, n_variables=f.n, n_constraints=f.m, files=files,
                       reference=run)
+
+
+def _name_output_file(exc: OSError, tmp: Path, out: Path) -> None:
+    """Raise ``exc`` again naming the file as the user will see it (under ``out``, not the
+    temporary folder), or the export's folder when the writer did not say which file."""
+    name = str(exc.filename) if exc.filename is not None else None
+    if name is not None and not name.startswith(str(tmp)):
+        return
+    where = out / Path(name).relative_to(tmp) if name is not None else out
+    cause = exc.strerror or str(exc) or type(exc).__name__
+    raise OSError(exc.errno, cause if name is not None else f"{cause} while writing the export",
+                  str(where)) from exc
 
 
 def _solver_text(st: MPCSettings, f) -> str:

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import platform
 import shutil
-import subprocess
 import uuid
 import zipfile
 from collections.abc import Sequence
@@ -20,7 +19,7 @@ from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
 from mpc_share._atomic import temporary_sibling
-from mpc_share._compiled import c_compiler
+from mpc_share._compiled import c_compiler, run_tool
 from mpc_share.codegen._sources import CodegenError
 
 __all__ = ["UNITS", "FMUInfo", "Variable", "build_fmu", "model_description", "new_guid"]
@@ -165,7 +164,7 @@ def build_fmu(out: Path, *, model_identifier: str, xml: str, sources: Path,
     library = build / f"{model_identifier}.so"
     command = [compiler, *_CFLAGS, "-shared", *(f"-I{d}" for d in include_dirs),
                *c_files, *(str(o) for o in objects), "-o", str(library), "-lm"]
-    done = subprocess.run(command, cwd=sources, capture_output=True, text=True)
+    done = run_tool(command, cwd=sources)
     if done.returncode != 0:
         raise CodegenError(f"compiling the FMU failed: {' '.join(done.stderr.split())[-400:]}")
     with temporary_sibling(out) as temp:

@@ -14,13 +14,13 @@ import json
 import math
 import shutil
 import string
-import subprocess
 import tempfile
 from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
+from mpc_share._compiled import run_tool, terminate_raises
 from mpc_share._provenance import tool_version
 from mpc_share.codegen._export import EXPORT_MARKER
 from mpc_share.codegen._fmi import FMUInfo, Variable, build_fmu, model_description, new_guid
@@ -125,6 +125,7 @@ def _controller_variables(horizon: int, lane_width: float, gamma_a_max: float
     return variables
 
 
+@terminate_raises()
 def controller_fmu(solver_dir: str | Path, out: str | Path) -> FMUInfo:
     """Write the FMU of an exported C solver.
 
@@ -161,8 +162,8 @@ def controller_fmu(solver_dir: str | Path, out: str | Path) -> FMUInfo:
         (sources / "fmu_controller.c").write_text(
             string.Template(template_text("fmu_controller.c.in")).substitute(subst))
         flags = "-O2 -Wall -Wextra -Werror -ffp-contract=off -fPIC"
-        done = subprocess.run(["make", "-C", str(sources), "-j2", f"CFLAGS={flags}",
-                               "build/libmpc_share.a"], capture_output=True, text=True)
+        done = run_tool(["make", "-C", str(sources), "-j2", f"CFLAGS={flags}",
+                         "build/libmpc_share.a"])
         if done.returncode != 0:
             raise CodegenError("building the solver library for the FMU failed: "
                                f"{' '.join(done.stderr.split())[-400:]}")
@@ -227,6 +228,7 @@ def _driver_variables(driver: DriverParams, integration_step: float) -> list[Var
     return variables
 
 
+@terminate_raises()
 def driver_fmu(driver: str | DriverParams, out: str | Path, *,
                integration_step: float = DEFAULT_INTEGRATION_STEP,
                step_size: float = 0.01) -> FMUInfo:

@@ -189,7 +189,14 @@ def write_reference(path: Path, run: ReferenceRun, horizon: int) -> None:
     records of :meth:`ReferenceRun.to_array`, all little-endian float64."""
     records = run.to_array()
     header = np.array([REFERENCE_VERSION, horizon, records.shape[0], records.shape[1]])
-    np.concatenate([header, records.ravel()]).astype("<f8").tofile(path)
+    data = np.concatenate([header, records.ravel()]).astype("<f8").tobytes()
+    # Written by Python, not ndarray.tofile: a short write (full disk, a file-size limit)
+    # then fails with its errno and this file's name instead of "N requested, M written".
+    try:
+        with open(path, "wb") as stream:
+            stream.write(data)
+    except OSError as exc:
+        raise OSError(exc.errno, exc.strerror or str(exc), str(path)) from exc
 
 
 def read_reference(path: str | Path) -> ReferenceRun:
