@@ -259,3 +259,75 @@ def test_bench_json_times_all_three_on_one_run(capsys, tmp_path):
     assert report["settings"]["osqp"]["check_termination"] == report["settings"]["mpc"][
         "solver"]["check_interval"]
     assert plot.stat().st_size > 0
+
+
+@needs_cc
+def test_the_documented_c_program_compiles_and_never_falls_back(exported, tmp_path):
+    """The complete program of docs/c-export.md, as a user copies it: it fills every field
+    of the generated measurement struct, builds warning-free and steps 200 times on
+    QP torques (it exits non-zero on any fallback)."""
+    from pathlib import Path
+
+    info, result = exported
+    assert result.returncode == 0
+    page = (Path(__file__).resolve().parent.parent / "docs" / "c-export.md").read_text()
+    programs = [block for block in re.findall(r"```c\n(.*?)```", page, re.S)
+                if "int main" in block]
+    assert len(programs) == 1
+    program = programs[0]
+    header = (info.out_dir / "mpc_share_step.h").read_text()
+    struct = re.search(r"typedef struct \{(.*?)\} mpc_share_measurement;", header, re.S)
+    fields = re.findall(r"double (\w+);", struct.group(1))
+    assert fields[0] == "t" and len(fields) == 11
+    assert sorted(re.findall(r"\.(\w+) =", program)) == sorted(fields)
+    source = tmp_path / "demo.c"
+    source.write_text(program)
+    build = subprocess.run([c_compiler(), "-Wall", "-Wextra", "-Werror", f"-I{info.out_dir}",
+                            str(source), str(info.out_dir / "build" / "libmpc_share.a"),
+                            "-lm", "-o", str(tmp_path / "demo")],
+                           capture_output=True, text=True)
+    assert build.returncode == 0, build.stderr
+    run = subprocess.run([str(tmp_path / "demo")], capture_output=True, text=True)
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert "0 fallbacks" in run.stdout
+    torque = float(re.search(r"torque after 200 steps: (\S+) N\.m", run.stdout).group(1))
+    assert abs(torque) <= 5.0  # within the default torque limit
+
+
+needs_arm = pytest.mark.skipif(shutil.which("arm-none-eabi-gcc") is None
+                               or shutil.which("make") is None,
+                               reason="needs arm-none-eabi-gcc (gcc-arm-none-eabi) and make")
+
+
+@needs_arm
+def test_float_export_cross_compiles_links_bare_metal_and_replays_on_a_cortex_m4(tmp_path):
+    """The single-precision export on its target: the export measured flash and RAM with
+    the cross compiler, ``make mcu`` links warning-free, and (with qemu) every step of
+    the reference run on an emulated Cortex-M4 gives the Python torque within the float
+    bound."""
+    out = tmp_path / "solver"
+    export_solver(out, use_float=True, reference_duration=20.0)
+    meta = json.loads((out / "export.json").read_text())["mcu"]
+    assert meta["flags"].startswith("-mcpu=cortex-m4")
+    assert meta["flash_bytes"] == meta["text_bytes"] + meta["data_bytes"]
+    assert meta["ram_bytes"] == meta["data_bytes"] + meta["bss_bytes"]
+    # Lower bound: the static arrays the step must keep (QP matrices, plan, workspace).
+    assert 20_000 < meta["ram_bytes"] < 192 * 1024 and 50_000 < meta["flash_bytes"] < 1 << 20
+    assert f"flash {meta['flash_bytes'] / 1024:.1f} KiB" in (out / "README.md").read_text()
+    assert not (out / "build").exists()
+    done = _make(out, "mcu")
+    assert done.returncode == 0, done.stderr[-2000:]
+    sizes = re.search(r"mcu: flash (\d+) bytes .* RAM (\d+) bytes", done.stdout)
+    assert (int(sizes.group(1)), int(sizes.group(2))) == (meta["flash_bytes"],
+                                                          meta["ram_bytes"])
+    elf = (out / "build" / "mcu" / "mpc_share_mcu.elf").read_bytes()
+    assert elf[:4] == b"\x7fELF" and elf[18] == 40  # e_machine EM_ARM
+    if shutil.which("qemu-system-arm") is None:
+        return
+    replay = subprocess.run(["make", "-C", str(out), "mcu-replay"], capture_output=True,
+                            text=True, timeout=600)
+    assert replay.returncode == 0, replay.stdout[-2000:] + replay.stderr[-2000:]
+    printed = replay.stdout + replay.stderr  # qemu prints semihosting output on stderr
+    steps = re.findall(r"^step (\d+) (\d+) (\d+)$", printed, re.M)
+    assert len(steps) == read_reference(out / "reference.bin").steps
+    assert "steps beyond the tolerance: 0" in printed

@@ -63,6 +63,7 @@ from mpc_share.codegen._daqp import (
     daqp_wrapper,
     iteration_cap,
 )
+from mpc_share.codegen._mcu import MCU_CROSS, MCU_HOWTO, mcu_readme, measure_mcu
 from mpc_share.codegen._reference import (
     DROPOUT_STEPS,
     REFERENCE_CLOCK_JUMP,
@@ -88,6 +89,7 @@ from mpc_share.codegen._sources import (
     measurement_struct,
     readme,
     template,
+    template_text,
     wrapper,
 )
 from mpc_share.mpc._estimator import MEASUREMENTS
@@ -328,11 +330,16 @@ def export_solver(
         (tmp / "mpc_share_config.h").write_text(
             config_header(f, st, veh, trk.lane_width, functions, use_float))
         for name in ("mpc_share_step.h", "mpc_share_step.c", "mpc_share_check.c",
-                     "mpc_share_bench.c"):
+                     "mpc_share_bench.c", "mpc_share_mcu.c"):
             (tmp / name).write_text(template(name).substitute(subst))
+        (tmp / "mpc_share_mcu.ld").write_text(template_text("mpc_share_mcu.ld"))
         (tmp / "Makefile").write_text(makefile(casadi_c, solver_sources, st.qp_solver,
                                                use_float))
         write_reference(tmp / "reference.bin", run, st.horizon)
+
+        say("cross-compiling for a Cortex-M4 (flash and RAM)" if shutil.which(
+            MCU_CROSS + "gcc") else "no arm-none-eabi-gcc: flash and RAM not measured")
+        mcu = measure_mcu(tmp)
 
         accepted_v = speed[run.qp_status != 0]  # what the controller used
         fallbacks = {k: int(np.sum(run.fallback == code))
@@ -357,6 +364,7 @@ def export_solver(
                           "fallbacks": fallbacks,
                           "qp_not_solved": int(np.sum(run.qp_status != 1)),
                           "iteration_cap_hits": int(np.sum(run.qp_status == 7))},
+            "mcu": mcu if mcu is not None else {"measured": False, "how": MCU_HOWTO},
             "versions": {"casadi": ca.__version__,
                          **({"daqp": DAQP_VERSION} if daqp else {"osqp": _osqp_version()})},
         }
@@ -369,7 +377,7 @@ def export_solver(
             "lane_width": f"{trk.lane_width:g}", "float_tolerance": f"{FLOAT_TOLERANCE:g}",
             "run_description": run_description(reference_speed, reference_dropouts, faults,
                                                  reference_clock_jump),
-            "solver_text": _solver_text(st, f),
+            "solver_text": _solver_text(st, f), "mcu_text": mcu_readme(mcu),
         }
         (tmp / "README.md").write_text(readme(readme_info))
         check_no_error_directive(tmp)

@@ -69,6 +69,7 @@ TEMPLATE_FILES = {
     "mpc_share_bench.c": "mpc_share_bench.c.in",
     "Makefile": "Makefile.in",
     "README.md": "README.md.in",
+    "mpc_share_mcu.c": "mpc_share_mcu.c.in",
 }
 _INCLUDE = re.compile(r"^@include (\S+)$", re.MULTILINE)
 
