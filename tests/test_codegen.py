@@ -328,6 +328,6 @@ def test_float_export_cross_compiles_links_bare_metal_and_replays_on_a_cortex_m4
                             text=True, timeout=600)
     assert replay.returncode == 0, replay.stdout[-2000:] + replay.stderr[-2000:]
     printed = replay.stdout + replay.stderr  # qemu prints semihosting output on stderr
-    steps = re.findall(r"^step (\d+) (\d+) (\d+)$", printed, re.M)
+    steps = re.findall(r"^step (\d+) (\d+) (-?\d+) ([01])$", printed, re.M)
     assert len(steps) == read_reference(out / "reference.bin").steps
     assert "steps beyond the tolerance: 0" in printed

@@ -226,6 +226,36 @@ def test_controller_fmu_recovers_after_one_absurd_communication_point(controller
     np.testing.assert_array_equal(fallback[31:], 0)
 
 
+def test_controller_fmu_refuses_out_of_range_parameters(controller):
+    from fmpy.fmi1 import FMICallException
+
+    from mpc_share.road import LANE_WIDTH_RANGE
+
+    _, fmu = controller
+    slave, refs, description, unzipped = _slave(fmu.path)
+    declared = {v.name: (float(v.min), float(v.max)) for v in description.modelVariables
+                if v.causality == "parameter"}
+    assert declared["lane_width"] == LANE_WIDTH_RANGE
+    assert declared["gamma_a_limit"] == (0.0, SMALL.gamma_a_max)
+    try:
+        slave.setupExperiment(startTime=0.0)
+        slave.enterInitializationMode()
+        for name, value in (("lane_width", np.nan), ("lane_width", 100.0),
+                            ("lane_width", 0.5), ("gamma_a_limit", SMALL.gamma_a_max * 2),
+                            ("gamma_a_limit", -1.0)):
+            before = slave.getReal([refs[name]])
+            with pytest.raises(FMICallException) as refused:
+                slave.setReal([refs[name]], [value])
+            assert refused.value.status == 3
+            assert slave.getReal([refs[name]]) == before
+        slave.setReal([refs["lane_width"]], [3.0])  # inside the range: taken
+        assert slave.getReal([refs["lane_width"]]) == [3.0]
+        slave.exitInitializationMode()
+        slave.terminate()
+    finally:
+        _free(slave, unzipped)
+
+
 @pytest.fixture(scope="module")
 def driver_s1(tmp_path_factory):
     path = tmp_path_factory.mktemp("driver") / "s1.fmu"

@@ -29,6 +29,10 @@ measurements and the previewed road, the same assist torque as
     the validation layer and the fallback are exercised) that
     ``make check`` replays through the C step, torque by torque, and that ``make bench``
     times with a monotonic clock.
+``mpc_share_mcu.c``, ``mpc_share_mcu.ld``
+    Bare-metal start-up, main loop and memory map of ``make mcu`` (a Cortex-M build whose
+    flash and RAM the export records when ``arm-none-eabi-gcc`` is installed,
+    :mod:`~mpc_share.codegen._mcu`) and ``make mcu-replay`` (the reference run on qemu).
 
 Third-party sources that do not compile warning-free under ``-Wall -Wextra -Werror``
 (OSQP's, CasADi's unused parameters) are compiled through wrapper translation units in

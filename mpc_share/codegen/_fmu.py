@@ -36,6 +36,7 @@ from mpc_share.codegen._sources import (
 from mpc_share.dynamics._driver import DRIVER_INPUTS, DRIVER_STATES, build_driver
 from mpc_share.mpc._estimator import MEASUREMENTS
 from mpc_share.params import DRIVER_PARAMETERS, DriverParams, load_driver
+from mpc_share.road import LANE_WIDTH_RANGE
 
 __all__ = ["CONTROLLER_ID", "DRIVER_ID", "DRIVER_FMU_INPUTS", "controller_fmu", "driver_fmu",
            "driver_reference", "driver_rk4"]
@@ -61,17 +62,16 @@ _PARAM_DOCS = {
 _PARAM_UNITS = {"Kp": None, "Kc": "m/s", "T_I": "s", "T_L": "s", "tau_p": "s",
                 "Kr": "N.s/rad", "Kt": "N.m/rad", "T_N": "s"}
 DEFAULT_INTEGRATION_STEP = 1e-3  # s, the simulator's step
-# Range of the driver FMU's Runge-Kutta sub-step, s: above 10 ms the explicit step is no
-# longer stable for the fastest admitted neuromuscular lag (T_N = 0.01 s, RK4 stable for
-# h / T_N < 2.8) together with the Padé delay state; below 1 µs a communication step is
-# all rounding and sub-step count.
-INTEGRATION_STEP_RANGE = (1e-6, 1e-2)
+# Range of the driver FMU's Runge-Kutta sub-step, s. The fastest mode over the declared
+# parameter ranges is the delay's Padé pole at tau_p = 0, -2 / TAU_P_FLOOR = -2000 rad/s
+# (the others: -1/T_N >= -100, -1/T_I >= -20 rad/s); RK4 is stable on the real axis for
+# |lambda| h < 2.79, so up to 1.39 ms for every admitted set: 1 ms is the largest step
+# allowed. Below 1 µs a communication step is all rounding and sub-step count.
+INTEGRATION_STEP_RANGE = (1e-6, 1e-3)
 # Most Runge-Kutta sub-steps of one fmi2DoStep of the driver FMU (a few ms of work): a
 # longer communication step ends early with fmi2Discard, fmi2LastSuccessfulTime saying
 # how far it got (100 s at the default 1 ms sub-step).
 MAX_SUBSTEPS = 100_000
-# A wider lane than this (m) is not a road: the controller FMU refuses it.
-LANE_WIDTH_MAX = 20.0
 
 
 def _c_list(values, fmt=str) -> str:
@@ -111,7 +111,8 @@ def _controller_variables(horizon: int, lane_width: float, gamma_a_max: float
         Variable("gamma_a", vr, "Real", "output", "discrete", 0.0,
                  "assist torque to apply until the next sample", "N.m"),
         Variable("lane_width", vr + 1, "Real", "parameter", "tunable", lane_width,
-                 "lane width of the road ahead", "m", minimum=0.0, maximum=LANE_WIDTH_MAX),
+                 "lane width of the road ahead", "m", minimum=LANE_WIDTH_RANGE[0],
+                 maximum=LANE_WIDTH_RANGE[1]),
         Variable("gamma_a_limit", vr + 2, "Real", "parameter", "fixed", gamma_a_max,
                  f"output torque limit, at most the compiled {gamma_a_max:g} N.m", "N.m",
                  minimum=0.0, maximum=gamma_a_max),

@@ -4,6 +4,7 @@ and reading track TOML files."""
 from __future__ import annotations
 
 from mpc_share.road._track import (
+    LANE_WIDTH_RANGE,
     Segment,
     Track,
     TrackError,
@@ -12,6 +13,7 @@ from mpc_share.road._track import (
 )
 
 __all__ = [
+    "LANE_WIDTH_RANGE",
     "TrackError",
     "Segment",
     "Track",
