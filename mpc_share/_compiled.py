@@ -165,11 +165,18 @@ def cache_dir() -> Path:
         return path
     if _private_dir is None or not _private_dir.is_dir():
         _private_dir = Path(tempfile.mkdtemp(prefix="mpc_share_compiled_"))
-        atexit.register(shutil.rmtree, _private_dir, ignore_errors=True)
+        atexit.register(_remove_private, _private_dir, os.getpid())
         warnings.warn(f"compiled-function cache {path} {problem}: using the private folder "
                       f"{_private_dir} instead (removed at exit)", RuntimeWarning,
                       stacklevel=2)
     return _private_dir
+
+
+def _remove_private(folder: Path, owner: int) -> None:
+    """At exit: remove the private folder, in the process that made it only (a forked
+    child that exits normally inherits the handler)."""
+    if os.getpid() == owner:
+        shutil.rmtree(folder, ignore_errors=True)
 
 
 def _alive(pid: int) -> bool:

@@ -68,7 +68,7 @@ DEFAULT_INTEGRATION_STEP = 1e-3  # s, the simulator's step
 # |lambda| h < 2.79, so up to 1.39 ms for every admitted set: 1 ms is the largest step
 # allowed. Below 1 µs a communication step is all rounding and sub-step count.
 INTEGRATION_STEP_RANGE = (1e-6, 1e-3)
-# Most Runge-Kutta sub-steps of one fmi2DoStep of the driver FMU (a few ms of work): a
+# Most Runge-Kutta sub-steps of one fmi2DoStep of the driver FMU (bounded work per call): a
 # longer communication step ends early with fmi2Discard, fmi2LastSuccessfulTime saying
 # how far it got (100 s at the default 1 ms sub-step).
 MAX_SUBSTEPS = 100_000
