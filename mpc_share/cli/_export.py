@@ -76,6 +76,7 @@ def register(app: typer.Typer) -> None:
         if out is not None and out.exists() and not out.is_dir():
             fail(f"--out-dir {out} exists and is not a folder")
 
+        from mpc_share._compiled import terminate_raises
         from mpc_share.cli import interrupted
         from mpc_share.mpc import MPCSettings, SharedControlMPC
         from mpc_share.params import load_driver, load_vehicle
@@ -94,6 +95,7 @@ def register(app: typer.Typer) -> None:
             summary["driver_fmu"] = str(written.path)
         if out is not None or fmu is not None:
             with contextlib.ExitStack() as stack:
+                stack.enter_context(terminate_raises())  # SIGTERM: remove the temporaries
                 folder = out if out is not None else Path(stack.enter_context(
                     tempfile.TemporaryDirectory(prefix="mpc_share_export."))) / "solver"
                 controller = SharedControlMPC(mode, track=trk, vehicle=veh, driver=drv,

@@ -30,6 +30,10 @@ controller it is given (:func:`export_solver` sets one up from names first):
     the validation layer and the fallback are exercised) that
     ``make check`` replays through the C step, torque by torque, and that ``make bench``
     times with a monotonic clock.
+``mpc_share_mcu.c``, ``mpc_share_mcu.ld``
+    Bare-metal start-up, main loop and memory map of ``make mcu`` (a Cortex-M build whose
+    flash and RAM the export records when ``arm-none-eabi-gcc`` is installed,
+    :mod:`~mpc_share.codegen._mcu`) and ``make mcu-replay`` (the reference run on qemu).
 
 Third-party sources that do not compile warning-free under ``-Wall -Wextra -Werror``
 (OSQP's, CasADi's unused parameters) are compiled through wrapper translation units in
@@ -51,6 +55,7 @@ from typing import TYPE_CHECKING, Any
 import casadi as ca
 import numpy as np
 
+from mpc_share._compiled import terminate_raises
 from mpc_share._modes import MPC_MODES as MODES
 from mpc_share._modes import PARTNER
 from mpc_share._options import option
@@ -64,6 +69,7 @@ from mpc_share.codegen._daqp import (
     daqp_wrapper,
     iteration_cap,
 )
+from mpc_share.codegen._mcu import MCU_CROSS, MCU_HOWTO, mcu_readme, measure_mcu
 from mpc_share.codegen._reference import (
     DROPOUT_STEPS,
     REFERENCE_CLOCK_JUMP,
@@ -89,6 +95,7 @@ from mpc_share.codegen._sources import (
     measurement_struct,
     readme,
     template,
+    template_text,
     wrapper,
 )
 from mpc_share.mpc._estimator import MEASUREMENTS
@@ -196,6 +203,7 @@ def _make_parents(out: Path) -> list[Path]:
     return missing
 
 
+@terminate_raises()
 def export_solver(
     out_dir: str | Path,
     *,
@@ -378,11 +386,16 @@ def export_controller(
         (tmp / "mpc_share_config.h").write_text(
             config_header(f, st, veh, trk.lane_width, functions, use_float))
         for name in ("mpc_share_step.h", "mpc_share_step.c", "mpc_share_check.c",
-                     "mpc_share_bench.c"):
+                     "mpc_share_bench.c", "mpc_share_mcu.c"):
             (tmp / name).write_text(template(name).substitute(subst))
+        (tmp / "mpc_share_mcu.ld").write_text(template_text("mpc_share_mcu.ld"))
         (tmp / "Makefile").write_text(makefile(casadi_c, solver_sources, st.qp.solver,
                                                use_float))
         write_reference(tmp / "reference.bin", run, st.horizon)
+
+        say("cross-compiling for a Cortex-M4 (flash and RAM)" if shutil.which(
+            MCU_CROSS + "gcc") else "no arm-none-eabi-gcc: flash and RAM not measured")
+        mcu = measure_mcu(tmp)
 
         accepted_v = speed[run.qp_status != 0]  # what the controller used
         fallbacks = {k: int(np.sum(run.fallback == code))
@@ -408,6 +421,7 @@ def export_controller(
                           "fallbacks": fallbacks,
                           "qp_not_solved": int(np.sum(run.qp_status != 1)),
                           "iteration_cap_hits": int(np.sum(run.qp_status == 7))},
+            "mcu": mcu if mcu is not None else {"measured": False, "how": MCU_HOWTO},
             "versions": {"casadi": ca.__version__,
                          **({"daqp": DAQP_VERSION} if daqp else {"osqp": _osqp_version()})},
         }
@@ -420,7 +434,7 @@ def export_controller(
             "lane_width": f"{trk.lane_width:g}", "float_tolerance": f"{FLOAT_TOLERANCE:g}",
             "run_description": run_description(reference_speed, reference_dropouts, faults,
                                                  reference_clock_jump),
-            "solver_text": _solver_text(st, f),
+            "solver_text": _solver_text(st, f), "mcu_text": mcu_readme(mcu),
         }
         (tmp / "README.md").write_text(readme(readme_info))
         check_no_error_directive(tmp)
@@ -428,15 +442,29 @@ def export_controller(
         if cancelled is not None and cancelled():
             raise KeyboardInterrupt
         _replace_folder(tmp, out)
-    except BaseException:
+    except BaseException as exc:
         shutil.rmtree(tmp, ignore_errors=True)
         for folder in created:  # innermost first; only if still empty
             with contextlib.suppress(OSError):
                 folder.rmdir()
+        if isinstance(exc, OSError):
+            _name_output_file(exc, tmp, out)
         raise
     return ExportInfo(out_dir=out, mode=f.mode, horizon=st.horizon, use_float=use_float,
                       tolerance=tolerance, n_variables=f.n, n_constraints=f.m, files=files,
                       reference=run)
+
+
+def _name_output_file(exc: OSError, tmp: Path, out: Path) -> None:
+    """Raise ``exc`` again naming the file as the user will see it (under ``out``, not the
+    temporary folder), or the export's folder when the writer did not say which file."""
+    name = str(exc.filename) if exc.filename is not None else None
+    if name is not None and not name.startswith(str(tmp)):
+        return
+    where = out / Path(name).relative_to(tmp) if name is not None else out
+    cause = exc.strerror or str(exc) or type(exc).__name__
+    raise OSError(exc.errno, cause if name is not None else f"{cause} while writing the export",
+                  str(where)) from exc
 
 
 def _solver_text(st: MPCSettings, f) -> str:

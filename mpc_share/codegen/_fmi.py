@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import platform
 import shutil
-import subprocess
 import uuid
 import zipfile
 from collections.abc import Sequence
@@ -20,7 +19,7 @@ from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
 from mpc_share._atomic import temporary_sibling
-from mpc_share._compiled import c_compiler
+from mpc_share._compiled import c_compiler, run_tool
 from mpc_share.codegen._sources import CodegenError
 
 __all__ = ["UNITS", "FMUInfo", "Variable", "build_fmu", "fmi_unit", "model_description",
@@ -60,6 +59,8 @@ class Variable:
     ``kind`` is ``Real`` or ``Integer``; ``causality`` ``input``, ``output`` or
     ``parameter``; ``variability`` ``continuous``, ``discrete``, ``tunable`` or ``fixed``.
     ``vr`` is the value reference (index into the C arrays ``reals`` / ``integers``).
+    ``minimum`` / ``maximum`` (Real parameters): the declared range, in ``unit``; the FMU
+    refuses a value outside it (``fmi2SetReal`` returns ``fmi2Error``). ``None``: no bound.
     """
 
     name: str
@@ -70,6 +71,8 @@ class Variable:
     start: float
     description: str
     unit: str | None = None
+    minimum: float | None = None
+    maximum: float | None = None
 
     @property
     def settable(self) -> int:
@@ -131,12 +134,14 @@ def model_description(*, model_name: str, model_identifier: str, guid: str,
               "  <ModelVariables>"]
     for v in variables:
         initial = ' initial="exact"' if v.causality in ("output", "parameter") else ""
-        unit = f" unit={quoteattr(v.unit)}" if v.unit and v.kind == "Real" else ""
+        attributes = f" unit={quoteattr(v.unit)}" if v.unit and v.kind == "Real" else ""
+        attributes += "".join(f' {name}="{_number(bound)}"' for name, bound
+                              in (("min", v.minimum), ("max", v.maximum)) if bound is not None)
         start = _number(v.start) if v.kind == "Real" else str(int(v.start))
         lines += [f"    <ScalarVariable name={quoteattr(v.name)} valueReference=\"{v.vr}\" "
                   f"causality=\"{v.causality}\" variability=\"{v.variability}\"{initial} "
                   f"description={quoteattr(v.description)}>",
-                  f"      <{v.kind}{unit} start=\"{start}\"/>",
+                  f"      <{v.kind}{attributes} start=\"{start}\"/>",
                   "    </ScalarVariable>"]
     lines += ["  </ModelVariables>", "  <ModelStructure>", "    <Outputs>"]
     # Outputs are computed in fmi2DoStep from the inputs at the start of the step: no
@@ -168,7 +173,7 @@ def build_fmu(out: Path, *, model_identifier: str, xml: str, sources: Path,
     library = build / f"{model_identifier}.so"
     command = [compiler, *_CFLAGS, "-shared", *(f"-I{d}" for d in include_dirs),
                *c_files, *(str(o) for o in objects), "-o", str(library), "-lm"]
-    done = subprocess.run(command, cwd=sources, capture_output=True, text=True)
+    done = run_tool(command, cwd=sources)
     if done.returncode != 0:
         raise CodegenError(f"compiling the FMU failed: {' '.join(done.stderr.split())[-400:]}")
     with temporary_sibling(out) as temp:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from mpc_share.road._opendrive import load_opendrive, opendrive_spec, split_opendrive_spec
 from mpc_share.road._track import (
+    LANE_WIDTH_RANGE,
     Segment,
     Track,
     TrackError,
@@ -13,6 +14,7 @@ from mpc_share.road._track import (
 )
 
 __all__ = [
+    "LANE_WIDTH_RANGE",
     "TrackError",
     "Segment",
     "Track",
