@@ -14,7 +14,8 @@ command line can name them in its help texts without importing CasADi or OSQP;
 
 from __future__ import annotations
 
-__all__ = ["PARTNER", "DISTURBANCE", "ADAPTIVE", "NO_ASSIST", "MPC_MODES", "ASSIST_MODES"]
+__all__ = ["PARTNER", "DISTURBANCE", "ADAPTIVE", "NO_ASSIST", "MPC_MODES", "ASSIST_MODES",
+           "ASSIST_MAX_RANGE_NM"]
 
 PARTNER = "partner"
 DISTURBANCE = "disturbance"
@@ -27,3 +28,8 @@ MPC_MODES = (PARTNER, DISTURBANCE)
 ASSIST_MODES = {NO_ASSIST: None,
                 **{f"mpc-{mode}": mode for mode in (DISTURBANCE, PARTNER, ADAPTIVE)}}
 """Assist modes of a simulation and the MPC mode each one runs (``None``: no assist)."""
+
+ASSIST_MAX_RANGE_NM = (0.01, 100.0)
+"""The assist torque limit a user may set (N·m): ``simulate --assist-max`` and a sweep
+plan's ``assist_max``. A steering actuator beyond 100 N·m at the wheel would overpower
+any driver; below 0.01 N·m the assist does nothing measurable."""

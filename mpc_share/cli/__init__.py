@@ -23,11 +23,19 @@ except ImportError:  # pragma: no cover - older Typer on top of click
     from click.exceptions import UsageError
 
     NoArgsIsHelpError = ()  # type: ignore[assignment,misc]
+# The exit and abort exceptions a command can raise: Typer's own, and click's when a
+# click is installed beside it (an older Typer raises those). As flat tuples of classes:
+# ``except`` refuses a nested empty tuple, which would turn every error into a TypeError.
+EXIT_TYPES: tuple[type[BaseException], ...] = (typer.Exit,)
+ABORT_TYPES: tuple[type[BaseException], ...] = (typer.Abort,)
 try:
-    from click.exceptions import Abort as ClickAbort
-    from click.exceptions import Exit as ClickExit
-except ImportError:  # pragma: no cover - click not installed at all
-    ClickAbort = ClickExit = ()  # type: ignore[assignment,misc]
+    from click.exceptions import Abort as _ClickAbort
+    from click.exceptions import Exit as _ClickExit
+except ImportError:  # Typer >= 0.24 without a separate click (the core install)
+    pass
+else:
+    EXIT_TYPES += (_ClickExit,)
+    ABORT_TYPES += (_ClickAbort,)
 
 __all__ = ["app", "main", "interrupted", "check_interrupted", "report_interrupt",
            "INTERRUPT_EXIT"]
@@ -180,6 +188,17 @@ def _interrupt_code(exc: BaseException | None) -> int:
     return INTERRUPT_EXIT
 
 
+def _silence_stdout() -> None:
+    """Point stdout at /dev/null, so that the interpreter's last flush at exit does not
+    print a second ``BrokenPipeError`` (what Python's documentation advises for SIGPIPE)."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (OSError, ValueError):  # no real stdout (a test's capture): nothing to flush
+        pass
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the CLI; returns (and exits with) the exit code.
 
@@ -225,13 +244,13 @@ def _run(args: list[str]) -> int:
     except UsageError as exc:
         print(f"error: {' '.join(exc.format_message().split())}", file=sys.stderr)
         code = 2
-    except (typer.Exit, ClickExit) as exc:
+    except EXIT_TYPES as exc:
         if exc.exit_code == INTERRUPT_EXIT or _Interrupt.seen:  # Typer's KeyboardInterrupt
             return _interrupt_code(exc.__cause__)
         code = exc.exit_code
     except SystemExit as exc:  # Typer's completion options exit through sys.exit
         code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
-    except (typer.Abort, ClickAbort):
+    except ABORT_TYPES:
         if _Interrupt.seen:
             return _interrupt_code(None)
         print("error: aborted", file=sys.stderr)
@@ -242,6 +261,15 @@ def _run(args: list[str]) -> int:
         message = " ".join(str(exc).split()) or type(exc).__name__
         print(f"error: {message}", file=sys.stderr)
         code = 2
+    except MemoryError:  # numpy and the readers raise it without a message
+        if _Interrupt.seen:
+            return _interrupt_code(None)
+        print("error: out of memory: the input is too large for the memory this process "
+              "may use", file=sys.stderr)
+        code = 1
+    except BrokenPipeError:  # the reader went away (``| head``): nothing left to tell it
+        _silence_stdout()
+        code = 1
     except OSError as exc:  # a full disk, a vanished folder: not the user's input
         if _Interrupt.seen:
             return _interrupt_code(None)

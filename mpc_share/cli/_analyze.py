@@ -23,6 +23,10 @@ from mpc_share.cli._common import (
     status,
 )
 
+# The frequencies a Bode plot may span, Hz: the driver model's dynamics lie within
+# 0.01–10 Hz, and frequencies beyond these bounds only give under- or overflowing values.
+BODE_RANGE_HZ = (1e-6, 1e4)
+
 
 def register(app: typer.Typer) -> None:
     """Add the ``analyze`` command to ``app``."""
@@ -51,8 +55,12 @@ def register(app: typer.Typer) -> None:
         set_verbosity(quiet, verbose)
         check_plot_dir(plots)
         v = resolve_speed(speed, speed_kmh, 18.0)
-        if not 0 < f_min < f_max:
-            fail(f"need 0 < --f-min < --f-max, got {f_min:g}, {f_max:g}")
+        lo, hi = BODE_RANGE_HZ
+        for name, value in (("--f-min", f_min), ("--f-max", f_max)):
+            if not lo <= value <= hi:  # False for NaN, and inf is out of range
+                fail(f"{name} must be within {lo:g}–{hi:g} Hz, got {value:g}")
+        if not f_min < f_max:
+            fail(f"need --f-min < --f-max, got {f_min:g}, {f_max:g}")
         if not 2 <= points <= 10000:
             fail(f"--points must be within 2–10000, got {points}")
         veh, drv = load_vehicle(vehicle), load_driver(driver)

@@ -61,8 +61,11 @@ def register(app: typer.Typer) -> None:
         IPOPT peers (the same QPs).
 
         The run is at a constant speed (default 60 km/h); the C step also replays a
-        10–30 m/s sweep unless --no-sweep. Building the C solver takes about a minute.
-        --plot FILE.png draws the step-time densities.
+        10–30 m/s sweep unless --no-sweep. The whole track takes a few minutes on an idle
+        machine and several times that under load (the report gives the CPU and the load
+        average); --steps 400 --no-sweep is under a minute. Without do-mpc installed
+        (pip install 'mpc-share[peer]') its peer is skipped and said so. --plot FILE.png
+        draws the step-time densities.
         """
         set_verbosity(quiet, verbose)
         if mode not in MPC_MODES:

@@ -21,11 +21,17 @@ from typing import Annotated, Any, NoReturn
 
 import typer
 
-__all__ = ["fail", "resolve_speed", "check_output", "check_plot_file", "check_plot_dir",
+__all__ = ["fail", "resolve_speed", "check_seed", "check_assist_max", "check_output",
+           "check_plot_file", "check_plot_dir",
            "print_json", "finite_json", "status", "detail", "Progress", "set_verbosity",
            "verbosity",
            "DriverOption", "VehicleOption", "TrackOption", "SpeedOption", "SpeedKmhOption",
            "JsonOption", "QuietOption", "VerboseOption", "PlotFileOption", "PlotDirOption"]
+
+# The speeds a command accepts, m/s (both bounds included).
+SPEED_RANGE_MPS = (0.5, 80.0)
+# numpy's generators take seeds within 0–2³²−1 (as an unsigned 32-bit integer).
+MAX_SEED = 2**32 - 1
 
 # Options shared by several commands (docs/cli.md, "Common options").
 DriverOption = Annotated[str, typer.Option(
@@ -66,9 +72,28 @@ def resolve_speed(speed: float | None, speed_kmh: float | None, default: float) 
         fail("give --speed (m/s) or --speed-kmh, not both")
     value = speed if speed is not None else (speed_kmh / 3.6 if speed_kmh is not None
                                              else default)
-    if not value > 0.5 or value > 80:
-        fail(f"speed {value:g} m/s is outside 0.5–80 m/s")
+    lo, hi = SPEED_RANGE_MPS
+    if not lo <= value <= hi:  # False for NaN too
+        given = "--speed" if speed is not None else "--speed-kmh"
+        fail(f"{given}: {value:g} m/s must be within {lo:g}–{hi:g} m/s")
     return float(value)
+
+
+def check_seed(seed: int | None, name: str = "--seed") -> None:
+    """Exit 2 unless ``seed`` is ``None`` or an integer within 0–2³²−1 (numpy's range);
+    called before any work, so that a bad seed leaves nothing behind."""
+    if seed is not None and not 0 <= seed <= MAX_SEED:
+        fail(f"{name} must be an integer within 0–{MAX_SEED}, got {seed}")
+
+
+def check_assist_max(value: float | None) -> None:
+    """Exit 2 unless ``--assist-max`` is ``None`` or within :data:`ASSIST_MAX_RANGE_NM`
+    (the limit a sweep plan's ``assist_max`` has too)."""
+    from mpc_share._modes import ASSIST_MAX_RANGE_NM
+
+    lo, hi = ASSIST_MAX_RANGE_NM
+    if value is not None and not lo <= value <= hi:  # False for NaN too
+        fail(f"--assist-max must be within {lo:g}–{hi:g} N·m, got {value:g}")
 
 
 def set_verbosity(quiet: bool = False, verbose: bool = False) -> None:

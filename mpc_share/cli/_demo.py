@@ -10,6 +10,7 @@ import typer
 from mpc_share.cli._common import (
     QuietOption,
     VerboseOption,
+    check_seed,
     fail,
     print_json,
     set_verbosity,
@@ -38,6 +39,7 @@ def register(app: typer.Typer) -> None:
         from mpc_share.experiments._demo import format_summary, run_demo
 
         set_verbosity(quiet, verbose)
+        check_seed(seed)
         if out_dir.exists() and not out_dir.is_dir():
             fail(f"--out-dir {out_dir} exists and is not a folder")
         summary = run_demo(out_dir, seed=seed, export=not no_export,

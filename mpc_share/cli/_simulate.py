@@ -19,8 +19,10 @@ from mpc_share.cli._common import (
     TrackOption,
     VehicleOption,
     VerboseOption,
+    check_assist_max,
     check_output,
     check_plot_file,
+    check_seed,
     fail,
     print_json,
     resolve_speed,
@@ -95,6 +97,8 @@ def register(app: typer.Typer) -> None:
         set_verbosity(quiet, verbose)
         check_output(out)
         check_plot_file(plot)
+        check_seed(seed)
+        check_assist_max(assist_max)
         from mpc_share.sim._simulate import MAX_DURATION
 
         if duration is not None and not 0 < duration <= MAX_DURATION:  # False for NaN too
@@ -152,8 +156,6 @@ def register(app: typer.Typer) -> None:
             settings = (MPCSettings.from_toml(mpc_settings) if mpc_settings is not None
                         else MPCSettings())
             if assist_max is not None:
-                if not assist_max > 0:
-                    fail(f"--assist-max must be > 0 N·m, got {assist_max:g}")
                 settings = settings.replace(gamma_a_max=assist_max)
             if forecast is not None:
                 settings = settings.replace(forecast=forecast)

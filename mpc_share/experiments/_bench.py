@@ -53,7 +53,12 @@ from mpc_share.codegen._export import (
     record_reference_run,
     write_reference,
 )
-from mpc_share.experiments._dompc_peer import DOMPC_IPOPT_OPTIONS, DOMPC_PEER_NAME, dompc_peer
+from mpc_share.experiments._dompc_peer import (
+    DOMPC_IPOPT_OPTIONS,
+    DOMPC_PEER_NAME,
+    dompc_missing,
+    dompc_peer,
+)
 from mpc_share.experiments._peer import IPOPT_OPTIONS, PEER_NAME, ipopt_peer, qp_sequence
 from mpc_share.experiments._scheduling import (
     PAUSE_US,
@@ -243,8 +248,15 @@ def run_benchmark(
         c_two = run_c_bench(folder, reference, two, realtime=realtime, pause_us=PAUSE_US)
         controller = SharedControlMPC(mode, track=trk, vehicle=veh, driver=drv, settings=st)
         qps = qp_sequence(run, controller)
-        say(f"solving every {peer_every}th QP through do-mpc (1 core)")
-        peer_dompc = dompc_peer(controller, qps, peer_every, one, realtime)
+        skipped = {}
+        missing = dompc_missing()
+        if missing is None:
+            say(f"solving every {peer_every}th QP through do-mpc (1 core)")
+            peer_dompc = dompc_peer(controller, qps, peer_every, one, realtime)
+        else:
+            say(f"skipping the do-mpc peer: {missing}")
+            skipped[DOMPC_PEER_NAME] = missing
+            peer_dompc = None
         say(f"solving every {peer_every}th QP with IPOPT (1 core)")
         peer = ipopt_peer(controller, qps, peer_every, one, realtime)
         sweep_report = None
@@ -274,18 +286,31 @@ def run_benchmark(
     peer_gamma = _limit(peer["gamma_plan0"][solved], previous, st)
     python, c, c2 = (timing_stats(_steady_us(py_one)), timing_stats(c_one["step_us"]),
                      timing_stats(c_two["step_us"]))
-    peer_stats, dompc_stats = timing_stats(peer["step_us"]), timing_stats(peer_dompc["step_us"])
-    dompc_gamma = _limit(peer_dompc["gamma_plan0"][solved], previous, st)
+    peer_stats = timing_stats(peer["step_us"])
+    dompc_report, dompc_ratios = None, {}
+    if peer_dompc is not None:
+        dompc_stats = timing_stats(peer_dompc["step_us"])
+        dompc_gamma = _limit(peer_dompc["gamma_plan0"][solved], previous, st)
+        dompc_report = {
+            **dompc_stats.to_dict(), "name": DOMPC_PEER_NAME, "every": peer_every,
+            "timed": "MPC.make_step (IPOPT through do-mpc, warm-started), the first call "
+                     "reported apart",
+            "first_step_us": peer_dompc["first_step_us"],
+            "not_solved": int(sum(s != "Solve_Succeeded" for s in peer_dompc["statuses"])),
+            "max_abs_diff_Nm": float(np.max(np.abs(dompc_gamma - run.gamma_a[ks])))
+            if solved else float("nan")}
+        dompc_ratios = {"peer_over_c_median": dompc_stats.median_us / c.median_us,
+                        "peer_over_c_p99": dompc_stats.p99_us / c.p99_us,
+                        "peer_over_python_median": dompc_stats.median_us / python.median_us}
+    samples = {"python": _steady_us(py_one), "c": c_one["step_us"],
+               "peer_ipopt": peer["step_us"]}
+    if peer_dompc is not None:
+        samples["peer"] = peer_dompc["step_us"]
     return {
         "python": python.to_dict(),
         "c": c.to_dict(),
-        "peer": {**dompc_stats.to_dict(), "name": DOMPC_PEER_NAME, "every": peer_every,
-                 "timed": "MPC.make_step (IPOPT through do-mpc, warm-started), the first "
-                          "call reported apart",
-                 "first_step_us": peer_dompc["first_step_us"],
-                 "not_solved": int(sum(s != "Solve_Succeeded" for s in peer_dompc["statuses"])),
-                 "max_abs_diff_Nm": float(np.max(np.abs(dompc_gamma - run.gamma_a[ks])))
-                 if solved else float("nan")},
+        "peer": dompc_report,
+        "skipped_peers": skipped,
         "peer_ipopt": {**peer_stats.to_dict(), "name": PEER_NAME, "every": peer_every,
                        "timed": "IPOPT call only (nlpsol, warm-started at the previous "
                                 "solution)"},
@@ -297,10 +322,10 @@ def run_benchmark(
         "cores": 1,
         "cores_2": {"python": timing_stats(_steady_us(py_two)).to_dict(), "c": c2.to_dict()},
         "python_setup_step_us": float(py_one.step_us[0]),
+        "load_average": {"start": list(load_start), "end": list(os.getloadavg()),
+                         "online_cpus": os.cpu_count()},
         "ratios": {
-            "peer_over_c_median": dompc_stats.median_us / c.median_us,
-            "peer_over_c_p99": dompc_stats.p99_us / c.p99_us,
-            "peer_over_python_median": dompc_stats.median_us / python.median_us,
+            **dompc_ratios,
             "ipopt_over_c_median": peer_stats.median_us / c.median_us,
             "ipopt_over_c_p99": peer_stats.p99_us / c.p99_us,
             "python_over_c_median": python.median_us / c.median_us,
@@ -341,10 +366,8 @@ def run_benchmark(
             "pinning": f"1 core: {sorted(one)}; 2 cores: {sorted(two)} (os.sched_setaffinity)",
             "scheduling": f"SCHED_FIFO {REALTIME_PRIORITY}" if realtime else "SCHED_OTHER",
             "pause_between_steps_us": PAUSE_US,
-            "load_average_at_start": list(load_start),
         },
-        "samples_us": {"python": _steady_us(py_one), "c": c_one["step_us"],
-                       "peer": peer_dompc["step_us"], "peer_ipopt": peer["step_us"]},
+        "samples_us": samples,
     }
 
 
@@ -366,8 +389,11 @@ def save_histogram(samples_us: dict[str, np.ndarray], path: str | Path,
         context = (f"{report.get('cores', 1)} pinned core, {settings['scheduling']}, "
                    f"N = {report['horizon']}, {run['mode']} mode on {run['track']} at "
                    f"{3.6 * run['speed_mps']:.0f} km/h")
-        every = {labels["peer"]: int(report["peer"]["every"]),
-                 labels["peer_ipopt"]: int(report["peer"]["every"])}
+        load = report["load_average"]
+        context += (f"\n{report['cpu']}, load average {load['start'][0]:.1f} at the start, "
+                    f"{load['end'][0]:.1f} at the end ({load['online_cpus']} CPUs)")
+        every = {labels["peer"]: int(report["peer_ipopt"]["every"]),
+                 labels["peer_ipopt"]: int(report["peer_ipopt"]["every"])}
     figure = timing_histogram({labels.get(k, k): v for k, v in samples_us.items()},
                               DEADLINES_US, context=context, sampled_every=every)
     save_figure(figure, path, dpi=150)
@@ -376,12 +402,13 @@ def save_histogram(samples_us: dict[str, np.ndarray], path: str | Path,
 def format_report(report: dict[str, Any]) -> str:
     """The timing table (Markdown) of a :func:`run_benchmark` report, with its context."""
     run = report["run"]
+    dompc, every = report["peer"], report["peer_ipopt"]["every"]
     rows = [("Python controller (1 core)", report["python"]),
-            ("generated C step (1 core)", report["c"]),
-            (f"peer {report['peer']['name']}, every {report['peer']['every']}th QP (1 core)",
-             report["peer"]),
-            (f"peer {report['peer_ipopt']['name']}, every {report['peer']['every']}th QP "
-             "(1 core)", report["peer_ipopt"]),
+            ("generated C step (1 core)", report["c"])]
+    if dompc is not None:
+        rows.append((f"peer {dompc['name']}, every {every}th QP (1 core)", dompc))
+    rows += [(f"peer {report['peer_ipopt']['name']}, every {every}th QP (1 core)",
+              report["peer_ipopt"]),
             ("Python controller (2 cores)", report["cores_2"]["python"]),
             ("generated C step (2 cores)", report["cores_2"]["c"])]
     sweep = report.get("speed_sweep_10_30")
@@ -389,10 +416,13 @@ def format_report(report: dict[str, Any]) -> str:
         rows += [("Python controller, 10–30 m/s sweep (1 core)", sweep["python"]),
                  ("generated C step, 10–30 m/s sweep (1 core)", sweep["c"])]
     solver = report["solver"]
+    load = report["load_average"]
     lines = [f"MPC step time, N = {report['horizon']}, {run['mode']} mode, closed loop on "
              f"{run['track']} at {run['speed_mps']:.3g} m/s ({run['steps']} steps, driver "
              f"{run['driver']}), QP solver {solver['name']}, CPU: {report['cpu']}, "
              f"{report['settings']['scheduling']}",
+             f"Load average (1 min): {load['start'][0]:.2f} at the start, "
+             f"{load['end'][0]:.2f} at the end, on {load['online_cpus']} CPUs",
              "",
              "| implementation | steps | median µs | p90 µs | p99 µs | max µs | > 1 ms | > 10 ms |",
              "|---|---|---|---|---|---|---|---|"]
@@ -401,16 +431,18 @@ def format_report(report: dict[str, Any]) -> str:
                      f"{s['p99_us']:.1f} | {s['max_us']:.1f} | {s['miss_1ms']} | "
                      f"{s['miss_10ms']} |")
     r = report["ratios"]
+    dompc_ratio = (f"do-mpc / C: {r['peer_over_c_median']:.0f}x (median), "
+                   f"{r['peer_over_c_p99']:.0f}x (p99); do-mpc / Python: "
+                   f"{r['peer_over_python_median']:.0f}x (median); ") if dompc else ""
+    dompc_diff = (f"do-mpc vs controller torque: max diff {dompc['max_abs_diff_Nm']:.2g} "
+                  "N·m; ") if dompc else ""
     lines += ["",
-              f"do-mpc / C: {r['peer_over_c_median']:.0f}x (median), "
-              f"{r['peer_over_c_p99']:.0f}x (p99); do-mpc / Python: "
-              f"{r['peer_over_python_median']:.0f}x (median); IPOPT / C: "
+              f"{dompc_ratio}IPOPT / C: "
               f"{r['ipopt_over_c_median']:.0f}x (median); Python / C: "
               f"{r['python_over_c_median']:.1f}x (median), {r['python_over_c_p99']:.1f}x (p99)",
               f"C torques equal the Python ones: {report['c_matches_python']['passed']} "
               f"(max diff {report['c_matches_python']['max_abs_diff_Nm']:.2g} N·m); "
-              f"do-mpc vs controller torque: max diff "
-              f"{report['peer']['max_abs_diff_Nm']:.2g} N·m; IPOPT vs controller torque: "
+              f"{dompc_diff}IPOPT vs controller torque: "
               "median diff "
               f"{report['peer_vs_osqp']['median_abs_diff_Nm']:.2g} N·m, max "
               f"{report['peer_vs_osqp']['max_abs_diff_Nm']:.2g} N·m",
@@ -426,4 +458,6 @@ def format_report(report: dict[str, Any]) -> str:
                      f"C torques equal the Python ones: {sweep['c_check']}; iteration cap "
                      f"hit by Python {sweep['cap_hits']['python']}, by C "
                      f"{sweep['cap_hits']['c']} times")
+    for name, reason in report.get("skipped_peers", {}).items():
+        lines.append(f"skipped peer {name}: {reason}")
     return "\n".join(lines)

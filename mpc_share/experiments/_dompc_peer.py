@@ -22,7 +22,7 @@ import numpy as np
 
 from mpc_share.experiments._scheduling import PAUSE_US, Pinned
 
-__all__ = ["DOMPC_PEER_NAME", "DOMPC_IPOPT_OPTIONS", "dompc_peer"]
+__all__ = ["DOMPC_PEER_NAME", "DOMPC_IPOPT_OPTIONS", "dompc_peer", "dompc_missing"]
 
 DOMPC_PEER_NAME = "do-mpc"
 DOMPC_IPOPT_OPTIONS = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
@@ -40,12 +40,31 @@ def _dompc_quiet() -> Iterator[None]:
         yield
 
 
-def _build(f, has_l: np.ndarray, has_u: np.ndarray):
-    """do-mpc's MPC of the QP of ``f`` and the dict its time-varying parameters come from."""
+def _import_dompc():
     with warnings.catch_warnings():  # do-mpc warns about its optional extras on import
         warnings.simplefilter("ignore")
         import do_mpc
+    return do_mpc
 
+
+def dompc_missing() -> str | None:
+    """Why the do-mpc peer cannot run here (one line), or ``None`` when it can.
+
+    do-mpc is an optional extra (``mpc-share[peer]``): without it the benchmark times
+    the other implementations and says which peer it skipped.
+    """
+    try:
+        _import_dompc()
+    except ImportError as exc:
+        if exc.name not in (None, "do_mpc"):  # do-mpc there, one of its own imports not
+            return f"do-mpc cannot be imported (it needs {exc.name})"
+        return "do-mpc is not installed (pip install 'mpc-share[peer]')"
+    return None
+
+
+def _build(f, has_l: np.ndarray, has_u: np.ndarray):
+    """do-mpc's MPC of the QP of ``f`` and the dict its time-varying parameters come from."""
+    do_mpc = _import_dompc()
     n, m = f.n, f.m
     model = do_mpc.model.Model("discrete", "SX")
     model.set_variable("_x", "x_dummy", shape=(1, 1))  # do-mpc needs a state

@@ -58,8 +58,17 @@ def _unique_names(names: Sequence[str], where: str) -> None:
         seen.add(name)
 
 
+# Bytes read first to tell a binary file from CSV text before parsing it: a file of NUL
+# bytes without a line break would otherwise be read whole as one header line.
+_SNIFF_BYTES = 65536
+
+
 def _read_csv(path: Path, rate: float | None) -> _RawTable:
     try:
+        with path.open("rb") as raw:
+            head = raw.read(_SNIFF_BYTES)
+        if b"\x00" in head:
+            raise LogError(f"{path}: binary content (NUL bytes), not a CSV text file")
         with path.open(newline="", encoding="utf-8-sig") as handle:
             reader = csv.reader(handle)
             header = [name.strip() for name in next(reader, [])]

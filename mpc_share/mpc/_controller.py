@@ -33,6 +33,8 @@ from __future__ import annotations
 
 import functools
 import math
+import numbers
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -123,6 +125,20 @@ def check_sample(meas: np.ndarray, s: float) -> str | None:
         if not lo <= value <= hi:  # also False for NaN
             return f"{name} = {value:g} is outside {lo:g}…{hi:g}"
     return None
+
+
+def _real_scalar(name: str, value: object) -> float:
+    """``value`` as a float: a real number, or ``None`` for a missing value (NaN, which
+    the step rejects as a sample); anything else (text, a complex number, an array, a
+    bool) is a programming error, a ``TypeError`` naming the field."""
+    if value is None and name != "t":
+        return math.nan
+    if isinstance(value, np.ndarray) and value.ndim == 0:
+        value = value[()]
+    if isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_)):
+        return float(value)
+    raise TypeError(f"SharedControlMPC: {name} must be a real number, got "
+                    f"{type(value).__name__} {value!r:.40}")
 
 
 def _preview_ok(rho: np.ndarray, theta_far: np.ndarray) -> bool:
@@ -354,15 +370,28 @@ class SharedControlMPC:
 
         A sample with a missing, non-finite or implausible value (:func:`check_sample`)
         or a time stamp that does not advance by ``0 < h ≤ MAX_SAMPLE_GAP`` is rejected:
-        ``qp_status = NO_QP`` and the fallback torque.
+        ``qp_status = NO_QP`` and the fallback torque (a value of ``None`` is a missing
+        one).
+
+        Raises
+        ------
+        TypeError
+            ``t`` or a measurement is not a real number (text such as ``"20"``, a complex
+            number, an array, a bool; ``t`` ``None``), or ``measurement`` is no mapping:
+            a fault of the calling program, not of the sensors.
         """
         result = self.solve(t, measurement)
         return result.gamma_a, result.extras()
 
     def solve(self, t: float, measurement: dict[str, float]) -> StepResult:
         """One MPC step: validate, estimate, update the QP, solve, apply limits or fall back."""
-        meas = np.array([measurement.get(name, np.nan) for name in MEASUREMENTS], dtype=float)
-        s = float(measurement.get("s", np.nan))
+        t = _real_scalar("t", t)
+        if not isinstance(measurement, Mapping):
+            raise TypeError("SharedControlMPC: measurement must be a mapping of names to "
+                            f"numbers, got {type(measurement).__name__}")
+        meas = np.array([_real_scalar(name, measurement.get(name))
+                         for name in MEASUREMENTS], dtype=float)
+        s = _real_scalar("s", measurement.get("s"))
         # Rejected samples leave the estimator, the clock and the QP untouched.
         if check_sample(meas, s) is not None or not math.isfinite(t):
             return self._fallback(NO_QP, 0, 0.0)

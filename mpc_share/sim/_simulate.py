@@ -121,7 +121,7 @@ def _speed_at(speed: float | Callable[[np.ndarray], np.ndarray] | tuple, t: np.n
     else:
         v = np.full(t.shape, float(speed))
     lo, hi = SPEED_RANGE
-    if not np.all((v > lo) & (v <= hi)):  # also False for NaN
+    if not np.all((v >= lo) & (v <= hi)):  # also False for NaN
         raise ValueError(f"speed must stay within {lo:g}–{hi:g} m/s throughout the run")
     return v
 

@@ -117,6 +117,16 @@ def _number(table: dict, key: str, where: str, lo: float, hi: float,
     return float(value)
 
 
+def _integer(table: dict, key: str, where: str, lo: int, hi: int,
+             default: int | None = None) -> int:
+    """A whole number within ``lo``–``hi`` (``2.0`` passes as 2, ``2.5`` does not)."""
+    value = _number(table, key, where, lo, hi, default)
+    if value != int(value):
+        raise PlanError(f"{where}: '{key}' must be a whole number within {lo}–{hi}, "
+                        f"got {table.get(key)!r}")
+    return int(value)
+
+
 def _strings(table: dict, key: str, where: str, default: list[str] | None = None) -> list[str]:
     value = table.get(key, default)
     if isinstance(value, str):
@@ -210,7 +220,8 @@ def load_plan(path: str | Path) -> SweepPlan:
     Relative paths in the plan (tracks, driver files, ``summary.csv``, MPC settings) are
     relative to the plan's folder.
     """
-    from mpc_share._modes import ASSIST_MODES  # not mpc_share.mpc: the parent builds no QP
+    # Not from mpc_share.mpc: the parent process builds no QP.
+    from mpc_share._modes import ASSIST_MAX_RANGE_NM, ASSIST_MODES
     from mpc_share.road import load_track
 
     path = Path(path)
@@ -242,8 +253,8 @@ def load_plan(path: str | Path) -> SweepPlan:
         extra = sorted(set(sample) - {"n", "from", "seed", "spread"})
         if extra:
             raise PlanError(f"{where}: [sample]: unknown field(s) {', '.join(extra)}")
-        n = int(_number(sample, "n", f"{where}: [sample]", 1, MAX_SAMPLED))
-        seed = int(_number(sample, "seed", f"{where}: [sample]", 0, 2**32 - 1, 0))
+        n = _integer(sample, "n", f"{where}: [sample]", 1, MAX_SAMPLED)
+        seed = _integer(sample, "seed", f"{where}: [sample]", 0, 2**32 - 1, 0)
         spread = _number(sample, "spread", f"{where}: [sample]", 0.0, 10.0, 1.0)
         source = sample.get("from", "table1")
         if not isinstance(source, str):
@@ -273,7 +284,7 @@ def load_plan(path: str | Path) -> SweepPlan:
     logs = data.get("logs", False)
     if not isinstance(logs, bool):
         raise PlanError(f"{where}: 'logs' must be true or false, got {logs!r}")
-    assist_max = _number(data, "assist_max", where, 0.01, 100.0) \
+    assist_max = _number(data, "assist_max", where, *ASSIST_MAX_RANGE_NM) \
         if "assist_max" in data else None
     mpc_settings = data.get("mpc_settings")
     if mpc_settings is not None:
