@@ -153,6 +153,13 @@ def test_cli_sweep_writes_table_statistics_and_figure(plan, tmp_path, capsys):
     ('drivers = ["paper:S1"]\ncolour = 1\n', "unknown field(s) colour"),
     ('tracks = ["meander"]\n', "no drivers"),
     ('drivers = ["paper:S1"]\n[sample]\nn = 0\n', "'n' must be a number within 1"),
+    ('drivers = ["paper:S1"]\n[sample]\nn = 2.5\n', "'n' must be a whole number"),
+    ('drivers = ["paper:S1", "paper:S1"]\n', "'drivers' lists 'paper:S1' twice"),
+    ('drivers = ["paper:S1"]\nspeeds_kmh = [60, 60.0]\n', "'speeds_kmh' lists 60.0 twice"),
+    ('drivers = ["paper:S1"]\nmodes = ["none", "none"]\n', "'modes' lists 'none' twice"),
+    ('drivers = ["paper:S1"]\ntracks = ["meander", "meander"]\n', "'tracks' lists"),
+    ('drivers = ["paper:S1"]\nassist_max = 1e9\n', "'assist_max' must be a number within "
+     "0.01–100"),
 ])
 def test_bad_plan_is_one_line_exit_2_and_no_output(tmp_path, capsys, text, problem):
     path = tmp_path / "plan.toml"
@@ -273,3 +280,84 @@ def test_assisted_sweep_same_table_on_two_workers(tmp_path):
     assert np.all(one["max_abs_y"][pushed] < one["max_abs_y"][(one["mode"] == "none")
                                                                & (one["event"] == "wind")])
     assert np.all(one["rms_gamma_a"][one["mode"] == "none"] == 0)
+
+
+# A gust of the plan's largest force at a high speed: the vehicle is thrown off the road
+# (the simulator stops it), beside a run that completes.
+DIVERGING_PLAN = """\
+drivers = ["paper:S1"]
+speeds_kmh = [60, 250]
+modes = ["none"]
+duration = 12.0
+
+[[events]]
+name = "storm"
+kind = "gust"
+t0 = 2.0
+duration = 3.0
+force = 20000.0
+"""
+
+
+def test_a_failing_run_is_a_row_and_the_sweep_finishes(tmp_path, capsys):
+    path = tmp_path / "plan.toml"
+    path.write_text(DIVERGING_PLAN)
+    out = tmp_path / "out"
+    assert main(["sweep", str(path), "--out", str(out), "--no-plot"]) == 0
+    err = capsys.readouterr().err
+    assert "internal error" not in err and "warning: 1 of 2 run(s) failed" in err
+    table = read_table(out / "sweep.parquet")
+    assert list(table["status"]) == ["ok", "failed"]
+    assert table["error"][0] == "" and "geometry" in table["error"][1]
+    assert (out / "summary.csv").read_text().splitlines()[1].startswith("storm,none,2,1,")
+    # The failed run is saved as done: a rerun computes nothing and gives the same table.
+    capsys.readouterr()
+    assert main(["sweep", str(path), "--out", str(out), "--no-plot", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["computed"] == 0 and summary["failed"] == 1
+
+
+@pytest.mark.parametrize("damage", ["missing_event", "nan_metric", "bad_status", "bool_metric"])
+def test_a_damaged_run_file_is_recomputed(tmp_path, damage):
+    path = tmp_path / "plan.toml"
+    path.write_text(DIVERGING_PLAN.replace("speeds_kmh = [60, 250]", "speeds_kmh = [60]"))
+    out = tmp_path / "out"
+    rows, _ = run_sweep(load_plan(path), out)
+    (saved,) = (out / "runs").glob("*.json")
+    good = json.loads(saved.read_text())
+    assert good["status"] == "ok" and math.isfinite(good["max_abs_y"])
+    damaged = dict(good)
+    if damage == "missing_event":
+        del damaged["event"]
+    elif damage == "nan_metric":
+        damaged["max_abs_y"] = math.nan  # json writes NaN, and reads it back
+    elif damage == "bad_status":
+        damaged["status"] = "maybe"
+    else:
+        damaged["rms_y"] = True
+    saved.write_text(json.dumps(damaged))
+    rows, skipped = run_sweep(load_plan(path), out)
+    assert skipped == 0 and rows[0]["status"] == "ok"
+    assert rows[0]["max_abs_y"] == good["max_abs_y"] and rows[0]["event"] == "storm"
+    assert json.loads(saved.read_text())["max_abs_y"] == good["max_abs_y"]
+    rows, skipped = run_sweep(load_plan(path), out)  # and now it is taken as done
+    assert skipped == 1
+
+
+def test_a_run_with_a_non_finite_metric_is_failed(tmp_path, monkeypatch):
+    import mpc_share.sim as sim
+    from mpc_share.sweep import _run
+
+    path = tmp_path / "plan.toml"
+    path.write_text(DIVERGING_PLAN.replace("speeds_kmh = [60, 250]", "speeds_kmh = [60]"))
+    (run,) = load_plan(path).runs()
+    real = sim.simulate
+
+    def nan_metric(*args, **kwargs):
+        result = real(*args, **kwargs)
+        result.metrics["conflict_energy"] = math.nan
+        return result
+
+    monkeypatch.setattr(sim, "simulate", nan_metric)
+    row = _run.run_one(run)
+    assert row["status"] == "failed" and "conflict_energy" in row["error"]

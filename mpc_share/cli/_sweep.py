@@ -115,6 +115,9 @@ def register(app: typer.Typer) -> None:
                   + f"; table {out / 'sweep.parquet'}")
         if figure_path is not None:
             status(f"figure written to {figure_path}", quiet)
+        if summary["failed"]:
+            status(f"warning: {summary['failed']} of {len(rows)} run(s) failed (status "
+                   f"'failed' in {out / 'sweep.parquet'}, the reason in 'error')", quiet)
 
 
 def _write_statistics(path: Path, stats: list[dict]) -> None:

@@ -136,6 +136,16 @@ def _strings(table: dict, key: str, where: str, default: list[str] | None = None
     return value
 
 
+def _unique(values: list, key: str, where: str) -> None:
+    """Refuse a factor listing one value twice: its runs would be the same runs, twice,
+    under one resume key."""
+    seen: list = []
+    for value in values:
+        if value in seen:
+            raise PlanError(f"{where}: '{key}' lists {value!r} twice (each value once)")
+        seen.append(value)
+
+
 def _population(source: str, base: Path) -> tuple[np.ndarray, np.ndarray]:
     """Mean and standard deviation of each driver parameter in a population."""
     names = DriverParams.names()
@@ -241,7 +251,9 @@ def load_plan(path: str | Path) -> SweepPlan:
         return str(base / spec)
 
     drivers: list[tuple[str, DriverParams]] = []
-    for spec in (_strings(data, "drivers", where) if "drivers" in data else []):
+    specs = _strings(data, "drivers", where) if "drivers" in data else []
+    _unique(specs, "drivers", where)
+    for spec in specs:
         try:
             drivers.append((spec, load_driver(local(spec))))
         except ValueError as exc:
@@ -265,6 +277,7 @@ def load_plan(path: str | Path) -> SweepPlan:
         raise PlanError(f"{where}: no drivers: give 'drivers' (paper:S1, FILE.json, …) "
                         "and/or a [sample] table")
     tracks = _strings(data, "tracks", where, ["meander"])
+    _unique([local(t) for t in tracks], "tracks", where)
     for track in tracks:
         try:
             load_track(local(track))
@@ -275,7 +288,9 @@ def load_plan(path: str | Path) -> SweepPlan:
         raise PlanError(f"{where}: 'speeds_kmh' must be a non-empty list of numbers")
     lo, hi = SPEED_RANGE_KMH
     speeds_kmh = tuple(_number({"speeds_kmh": s}, "speeds_kmh", where, lo, hi) for s in speeds)
+    _unique(list(speeds_kmh), "speeds_kmh", where)
     modes = _strings(data, "modes", where, ["none"])
+    _unique(modes, "modes", where)
     bad = [m for m in modes if m not in ASSIST_MODES]
     if bad:
         raise PlanError(f"{where}: modes: unknown {', '.join(bad)} (choose from "
@@ -297,6 +312,10 @@ def load_plan(path: str | Path) -> SweepPlan:
     total = len(drivers) * len(tracks) * len(speeds_kmh) * len(events) * len(modes)
     if total > MAX_RUNS:
         raise PlanError(f"{where}: {total} runs exceed the limit of {MAX_RUNS}")
+    ids = [run.run_id for run in plan.runs()]
+    if len(set(ids)) != len(ids):  # e.g. a driver given twice, as a file and a sample
+        raise PlanError(f"{where}: two runs of the plan are the same run (the same driver, "
+                        "track, speed, event and mode): list each once")
     object.__setattr__(plan, "factors", {"drivers": len(drivers), "tracks": len(tracks),
                                          "speeds": len(speeds_kmh), "events": len(events),
                                          "modes": len(modes), "runs": total})

@@ -20,6 +20,7 @@ both workers finish together.
 from __future__ import annotations
 
 import json
+import math
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -59,7 +60,7 @@ def run_one(run: Run, log_dir: str | None = None) -> dict[str, Any]:
     from mpc_share.mpc import MPCSettings, build_assist
     from mpc_share.params import load_vehicle
     from mpc_share.road import load_track
-    from mpc_share.sim import Distraction, Gust, HandsOff, simulate
+    from mpc_share.sim import METRIC_NAMES, Distraction, Gust, HandsOff, simulate
 
     started = time.perf_counter()
     row: dict[str, Any] = {
@@ -85,10 +86,14 @@ def run_one(run: Run, log_dir: str | None = None) -> dict[str, Any]:
         result = simulate(track, vehicle, run.driver, run.speed_kmh / 3.6,
                           duration=run.duration, distractions=distractions, gusts=gusts,
                           hands_off=hands_off, assist=assist)
-    except FloatingPointError as exc:
-        row.update(status="failed", error=" ".join(str(exc).split()),
-                   wall_s=time.perf_counter() - started)
-        return row
+    except Exception as exc:  # noqa: BLE001 - one run's failure is its row, not the sweep's
+        # A diverging loop (FloatingPointError), a vehicle thrown off the road geometry, a
+        # controller that cannot be built for a sampled driver: the other runs go on.
+        return _failed(row, exc if isinstance(exc, FloatingPointError)
+                       else f"{type(exc).__name__}: {exc}", started)
+    bad = [k for k in METRIC_NAMES if not math.isfinite(result.metrics.get(k, math.nan))]
+    if bad:
+        return _failed(row, f"non-finite metric(s) {', '.join(bad)}", started)
     row.update(result.metrics)
     row["qp_failures"] = float(np.sum(result.log["qp_status"][np.isfinite(
         result.log["qp_status"])] != 1)) if "qp_status" in result.log else 0.0
@@ -99,6 +104,13 @@ def run_one(run: Run, log_dir: str | None = None) -> dict[str, Any]:
 
         write_log(Path(log_dir) / f"{run.run_id}.parquet", result.log)
     row["wall_s"] = time.perf_counter() - started
+    return row
+
+
+def _failed(row: dict[str, Any], reason: object, started: float) -> dict[str, Any]:
+    """``row`` as a failed run: ``status`` ``failed``, the reason on one line."""
+    row.update(status="failed", error=" ".join(str(reason).split()) or "failed",
+               wall_s=time.perf_counter() - started)
     return row
 
 
@@ -130,13 +142,28 @@ def _tasks(todo: Sequence[Run]) -> list[list[Run]]:
     return sorted(assisted.values(), key=len, reverse=True) + alone
 
 
+# What every saved row holds (the run's factors and its outcome); an ``ok`` row also
+# holds every metric as a finite number. A file that parses but lacks one of these
+# (damaged, or written by an older version) is recomputed.
+_ROW_KEYS = ("run_id", "driver", "track", "speed_kmh", "event", "mode", "status", "error")
+
+
 def _stored(path: Path, run: Run) -> dict[str, Any] | None:
-    """The saved row of ``run``, or ``None`` (missing, unreadable or another run's)."""
+    """The saved row of ``run``, or ``None`` (missing, unreadable, incomplete, with a
+    non-finite metric, or another run's): then the run is computed again."""
+    from mpc_share.sim import METRIC_NAMES
+
     try:
         row = json.loads(path.read_text())
     except (OSError, ValueError, UnicodeDecodeError):
         return None
     if not isinstance(row, dict) or row.get("run_id") != run.run_id:
+        return None
+    if any(key not in row for key in _ROW_KEYS) or row["status"] not in ("ok", "failed"):
+        return None
+    if row["status"] == "ok" and not all(
+            isinstance(row.get(k), (int, float)) and not isinstance(row.get(k), bool)
+            and math.isfinite(row[k]) for k in METRIC_NAMES):
         return None
     row["run"] = run.index  # the same run may sit elsewhere in an edited plan
     return row
