@@ -348,44 +348,59 @@ def _sharpest_bend(track, within: tuple[float, float] | None = None) -> tuple[fl
 @_styled
 def timing_histogram(samples_us: Mapping[str, Sequence[float]],
                      deadlines_us: Sequence[float] = (1000.0, 10000.0), *,
-                     context: str = "", sampled_every: Mapping[str, int] | None = None
-                     ) -> Figure:
+                     context: str = "", sampled_every: Mapping[str, int] | None = None,
+                     title: str = "MPC step time",
+                     what: str = "time per MPC step") -> Figure:
     """Step-time distributions per implementation as densities over log-spaced bins.
 
     Parameters
     ----------
     samples_us : ``{label: step times in µs}``.
     deadlines_us : vertical lines (µs), labelled in ms.
-    context : what the title says about the run (cores, scheduling, track).
+    context : what the title says about the run (cores, scheduling, track); may hold a
+        second line.
     sampled_every : ``{label: k}`` for implementations timed on every k-th step only
         (their density is comparable, their count is not).
+    title : what is timed, the start of the title (``"QP solve time"`` when only the
+        solver call is).
+    what : the x axis' name of one sample, without its unit.
 
-    Each curve integrates to 1 over log10 of the step time, so implementations with
-    different sample counts compare; N is in each legend entry.
+    Each curve integrates to 1 over log10 of the step time (over the samples on the
+    axis), so implementations with different sample counts compare; the legend gives each
+    one's number of samples (``n``). The axis spans the bulk of the samples (from the 0.1th percentile of the
+    fastest implementation): a handful of much faster outliers would otherwise leave most
+    of it empty; how many samples lie left of it is said in the legend.
     """
     figure = _figure(figsize=(8.5, 4.4), layout="constrained")
     ax = figure.subplots()
     arrays = {k: np.asarray(v, dtype=float) for k, v in samples_us.items()}
     positive = np.concatenate([a[a > 0] for a in arrays.values()])
-    edges = np.logspace(np.log10(positive.min() * 0.8), np.log10(positive.max() * 1.25), 70)
+    left = min(float(np.percentile(a[a > 0], 0.1)) for a in arrays.values() if np.any(a > 0))
+    left = max(left / 1.5, float(positive.min()) * 0.8)
+    edges = np.logspace(np.log10(left), np.log10(positive.max() * 1.25), 70)
     width_decades = np.diff(np.log10(edges))
     sampled_every = sampled_every or {}
     for label, values in arrays.items():
         values = values[values > 0]
         counts, _ = np.histogram(values, bins=edges)
-        density = counts / (values.size * width_decades)
+        # Over the samples on the axis: each curve integrates to 1 there.
+        density = counts / (max(int(counts.sum()), 1) * width_decades)
         note = (f", every {sampled_every[label]}th step" if sampled_every.get(label, 1) > 1
                 else "")
+        hidden = int(np.sum(values < left))
+        if hidden:
+            note += f"; {hidden} below {left:.2g} µs, off the axis"
         ax.stairs(density, edges, fill=True, alpha=0.45,
-                  label=f"{label}: N = {values.size}{note}, median {np.median(values):.0f} µs")
+                  label=f"{label}: n = {values.size}{note}, median {np.median(values):.0f} µs")
     for deadline in deadlines_us:
         ax.axvline(deadline, color="k", ls="--", lw=0.8)
         ax.text(deadline, 0.97, f" {deadline / 1000:g} ms", transform=ax.get_xaxis_transform(),
                 fontsize=8, va="top")
     ax.set_xscale("log")
-    ax.set_xlabel("time per MPC step (µs, log scale)")
+    ax.set_xlim(left, max(float(edges[-1]), max(deadlines_us, default=0.0) * 1.3))
+    ax.set_xlabel(f"{what} (µs, log scale)")
     ax.set_ylabel("probability density\n(per decade of step time)")
-    ax.set_title("MPC step time" + (f" — {context}" if context else ""))
+    ax.set_title(title + (f" — {context}" if context else ""))
     ax.legend(loc="upper left", bbox_to_anchor=(0.0, -0.18), ncol=1)
     return figure
 

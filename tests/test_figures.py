@@ -146,9 +146,14 @@ def test_timing_histogram_is_a_density_with_its_context(tmp_path, figures):
     from mpc_share.experiments import save_histogram
 
     rng = np.random.default_rng(1)
-    samples = {"python": rng.lognormal(5.2, 0.3, 3000), "c": rng.lognormal(3.6, 0.4, 3000),
+    # Three C steps far below the others (a timer's tick): the axis must not reach them.
+    c_steps = np.concatenate([rng.lognormal(3.6, 0.4, 3000), [0.03, 0.03, 0.04]])
+    samples = {"python": rng.lognormal(5.2, 0.3, 3000), "c": c_steps,
                "peer": rng.lognormal(8.0, 0.2, 300)}
-    report = {"cores": 1, "horizon": 50, "peer": {"every": 10},
+    report = {"cores": 1, "horizon": 50, "peer": {"every": 10}, "peer_ipopt": {"every": 10},
+              "cpu": "Some CPU 3000", "load_average": {"start": [1.5, 1.0, 1.0],
+                                                       "end": [2.5, 1.2, 1.0],
+                                                       "online_cpus": 2},
               "settings": {"scheduling": "SCHED_OTHER"},
               "run": {"mode": "partner", "track": "meander", "speed_mps": 60 / 3.6}}
     save_histogram(samples, tmp_path / "h.png", report)
@@ -156,9 +161,20 @@ def test_timing_histogram_is_a_density_with_its_context(tmp_path, figures):
     (figure,) = figures
     assert_labelled(figure)
     ax = figure.axes[0]
-    assert "1 pinned core" in ax.get_title() and "SCHED_OTHER" in ax.get_title()
+    title = ax.get_title()
+    assert "1 pinned core" in title and "SCHED_OTHER" in title
+    # N is the horizon in the title; the legend counts samples as n.
+    assert "horizon N = 50" in title and "Some CPU 3000" in title
+    assert "load average 1.5 at the start, 2.5 at the end" in title
     texts = [t.get_text() for t in ax.get_legend().get_texts()]
-    assert any("N = 300, every 10th step" in t for t in texts)
+    assert any("n = 300, every 10th step" in t for t in texts)
+    assert not any("N = " in t for t in texts)
+    # The axis starts near the bulk of the samples, not at the outliers, and says so.
+    assert ax.get_xlim()[0] > 5.0 and any("3 below" in t for t in texts)
+    lo, hi = ax.get_xlim()
+    data = np.concatenate(list(samples.values()))
+    inside = data[(data >= lo) & (data <= hi)]
+    assert np.log10(inside.max() / inside.min()) > 0.7 * np.log10(hi / lo)
     # Densities over log10(time): each integrates to 1 whatever its sample count.
     steps = [p for p in ax.patches if hasattr(p, "get_data")]  # the StepPatch of each
     assert len(steps) == 3

@@ -387,8 +387,8 @@ def save_histogram(samples_us: dict[str, np.ndarray], path: str | Path,
     if report is not None:
         run, settings = report["run"], report["settings"]
         context = (f"{report.get('cores', 1)} pinned core, {settings['scheduling']}, "
-                   f"N = {report['horizon']}, {run['mode']} mode on {run['track']} at "
-                   f"{3.6 * run['speed_mps']:.0f} km/h")
+                   f"horizon N = {report['horizon']}, {run['mode']} mode on {run['track']} "
+                   f"at {3.6 * run['speed_mps']:.0f} km/h")
         load = report["load_average"]
         context += (f"\n{report['cpu']}, load average {load['start'][0]:.1f} at the start, "
                     f"{load['end'][0]:.1f} at the end ({load['online_cpus']} CPUs)")

@@ -173,7 +173,8 @@ def _run_demo(out: Path, seed: int, export: bool, steps: _Steps) -> dict[str, An
     summary["timing_python_qp_us"]["solver"] = solver
     save_figure(timing_histogram({f"Python controller, {solver} solve": qp_us},
                                  context="in the demo's partner run, unpinned, "
-                                         "SCHED_OTHER"), timing_png)
+                                         "SCHED_OTHER", title=f"{solver} QP solve time",
+                                 what=f"time per {solver} solve call"), timing_png)
     summary["figures"]["mpc_timing"] = str(timing_png)
     steps.end()
 
