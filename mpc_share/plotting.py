@@ -37,6 +37,7 @@ __all__ = [
     "save_figure",
     "figure_png",
     "warm_up",
+    "FIGURE_DPI",
 ]
 
 # One style for every figure (applied while a figure is built, never globally).
@@ -132,6 +133,48 @@ def _track_map(ax, track, s_range: tuple[float, float] | None = None) -> None:
     ax.set_ylabel("y (m)")
 
 
+# Half the side of the lane inset's square, in lane widths: enough road either side to
+# show the path's approach and recovery, close enough for the edges to stand apart.
+_INSET_HALF_LANES = 6.0
+
+
+def _lane_inset(ax, log: Mapping[str, np.ndarray], track) -> None:
+    """A square inset, lane edges to scale, around the sample of the largest ``|y_cg|``.
+
+    At the scale of a whole track the two lane edges (a lane width apart, over hundreds
+    of metres) draw as one line under the path: the inset shows them apart."""
+    x, y, y_cg = (np.asarray(log[k], dtype=float) for k in ("x", "y", "y_cg"))
+    k = int(np.argmax(np.abs(y_cg)))
+    half = _INSET_HALF_LANES * track.lane_width
+    s_k = float(np.asarray(log["s"])[k])
+    s = np.linspace(max(0.0, s_k - 2 * half), min(track.length, s_k + 2 * half), 200)
+    left, right = track.lane_edges(s)
+    # The corner of the map the path crosses least (in the map's data box).
+    span_x, span_y = np.ptp(x) or 1.0, np.ptp(y) or 1.0
+    u, w = (x - x.min()) / span_x, (y - y.min()) / span_y
+    corners = [(0.56, 0.05), (0.1, 0.05), (0.56, 0.5), (0.1, 0.5)]
+    crowd = [np.sum((u >= cx - 0.05) & (u <= cx + 0.47) & (w >= cy - 0.05) & (w <= cy + 0.5))
+             for cx, cy in corners]
+    inset = ax.inset_axes([*corners[int(np.argmin(crowd))], 0.42, 0.42])
+    inset.fill(np.concatenate([left[:, 0], right[::-1, 0]]),
+               np.concatenate([left[:, 1], right[::-1, 1]]), color="0.92", lw=0)
+    inset.plot(left[:, 0], left[:, 1], color="k", lw=0.8)
+    inset.plot(right[:, 0], right[:, 1], color="k", lw=0.8)
+    near = (np.abs(x - x[k]) <= half) & (np.abs(y - y[k]) <= half)
+    inset.plot(x[near], y[near], color="tab:blue", lw=1.2)
+    inset.set_facecolor("white")
+    inset.set_zorder(5)
+    inset.set_xlim(x[k] - half, x[k] + half)
+    inset.set_ylim(y[k] - half, y[k] + half)
+    inset.set_aspect("equal")
+    inset.tick_params(labelsize=6)
+    inset.set_xlabel("x (m)", fontsize=6, labelpad=1)
+    inset.set_ylabel("y (m)", fontsize=6, labelpad=1)
+    inset.set_title(f"|y_cg| = {abs(y_cg[k]):.2f} m at t = {float(log['t'][k]):.1f} s",
+                    fontsize=7)
+    ax.indicate_inset_zoom(inset, edgecolor="0.4")
+
+
 def _finish(figure: Figure, handles: list[Any], title: str, columns: int) -> Figure:
     """One legend for the whole figure, under it, and the title on top."""
     figure.legend(handles=handles, loc="outside lower center",
@@ -176,7 +219,8 @@ def simulation_figure(log: Mapping[str, np.ndarray], track, margin: float,
         inside = (t >= event.t0) & (t <= event.t0 + event.duration)
         ax_map.plot(np.asarray(log["x"])[inside], np.asarray(log["y"])[inside],
                     color=_EVENT_COLORS[kind], lw=3.0, alpha=0.7)
-    ax_map.set_title("track (lane edges) and path")
+    _lane_inset(ax_map, log, track)
+    ax_map.set_title("track and path (inset: the largest offset, lane edges to scale)")
     handles = _shade_events(ax_y, events)
     _shade_events(ax_tq, events)
     _shade_events(ax_rho, events)
@@ -367,9 +411,10 @@ def timing_histogram(samples_us: Mapping[str, Sequence[float]],
 
     Each curve integrates to 1 over log10 of the step time (over the samples on the
     axis), so implementations with different sample counts compare; the legend gives each
-    one's number of samples (``n``). The axis spans the bulk of the samples (from the 0.1th percentile of the
-    fastest implementation): a handful of much faster outliers would otherwise leave most
-    of it empty; how many samples lie left of it is said in the legend.
+    one's number of samples (``n``). The axis spans the bulk of the samples (from the
+    0.1th percentile of the fastest implementation): a handful of much faster outliers
+    would otherwise leave most of it empty; how many samples lie left of it is said in
+    the legend.
     """
     figure = _figure(figsize=(8.5, 4.4), layout="constrained")
     ax = figure.subplots()
@@ -461,11 +506,12 @@ def residual_figure(autocorrelation: Mapping[str, tuple[np.ndarray, np.ndarray]]
     band : half-width of the 95 % band.
     """
     outputs = list(autocorrelation)
-    height = 2.7 * len(outputs) + 0.6
+    height = 2.7 * len(outputs) + 0.95
     figure = _figure(figsize=(11, height))  # fixed margins, as the fit figure
     axes = figure.subplots(len(outputs), 2, squeeze=False)
+    # The inputs' legend goes under the panels (0.35 in), where it covers no curve.
     figure.subplots_adjust(left=0.8 / 11, right=1 - 0.15 / 11, top=1 - 0.65 / height,
-                           bottom=0.5 / height, hspace=1.0 / 2.7, wspace=0.2)
+                           bottom=0.85 / height, hspace=1.0 / 2.7, wspace=0.2)
     for row, output in enumerate(outputs):
         auto_ax, cross_ax = axes[row]
         auto_ax.plot(*autocorrelation[output], color="tab:blue", lw=0.9)
@@ -475,11 +521,12 @@ def residual_figure(autocorrelation: Mapping[str, tuple[np.ndarray, np.ndarray]]
             cross_ax.plot(lags, values, lw=0.9, label=name)
         cross_ax.set_title(f"{output} residual × inputs: cross-correlation")
         cross_ax.set_ylabel(f"cross-correlation\nε_{output} × input (–)")
-        cross_ax.legend(ncol=max(1, len(cross[output])), loc="upper right")
         for ax in (auto_ax, cross_ax):
             ax.axhspan(-band, band, color="tab:green", alpha=0.2, lw=0)
             ax.axhline(0.0, color="0.5", lw=0.5)
             ax.set_xlabel("lag (s)")
+    handles = axes[0, 1].get_lines()[:len(cross[outputs[0]])] if outputs else []
+    figure.legend(handles=handles, loc="lower center", ncol=max(1, len(handles)))
     figure.suptitle(f"identification residuals (green band: ±{band:.3f}, 95 % for a white "
                     "residual)")
     return figure
@@ -499,14 +546,19 @@ def warm_up() -> None:
 
 # --------------------------------------------------------------------------- sweeps
 
-def figure_png(figure: Figure, dpi: int = 110) -> bytes:
+# Resolution of every PNG the package writes (dots per inch): one value, so that figures
+# shown side by side in the docs and reports have the same text size.
+FIGURE_DPI = 130
+
+
+def figure_png(figure: Figure, dpi: int = FIGURE_DPI) -> bytes:
     """The figure as PNG bytes (for callers that write files atomically)."""
     buffer = io.BytesIO()
     figure.savefig(buffer, format="png", dpi=dpi)
     return buffer.getvalue()
 
 
-def save_figure(figure: Figure, path: str | Path, dpi: int = 130) -> None:
+def save_figure(figure: Figure, path: str | Path, dpi: int = FIGURE_DPI) -> None:
     """Write the figure as a PNG file atomically (nothing left behind on failure)."""
     from mpc_share._atomic import write_files
 

@@ -82,31 +82,43 @@ def online_parameters_figure(log: Mapping[str, np.ndarray], truth: DriverParams 
     relative to ``truth`` (±``tolerance`` band) or in its unit when no truth is given; the
     prior is drawn dashed.
 
-    For a true value of 0 the error is relative to the parameter's typical size.
+    Each error is relative to the true value, in percent; a parameter whose true value is
+    0 has no relative error, so its panel shows the error in the parameter's unit, the
+    band being ``tolerance`` times the parameter's typical size (said in the panel).
     """
     names = DriverParams.names()
     figure = _figure(figsize=(10, 7), layout="constrained")
     axes = figure.subplots(4, 2, sharex=True).ravel()
     t = np.asarray(log["t"])
+    absolute = False  # a panel in the parameter's unit (true value 0)
     for ax, name in zip(axes, names, strict=True):
         values = np.asarray(log[f"param_{name}"])
+        spec = DRIVER_PARAMETERS[name]
         if truth is not None:
             true = getattr(truth, name)
-            ref = abs(true) if true != 0 else DRIVER_PARAMETERS[name].scale
-            tt, rel = _thin(t, (values - true) / ref)
-            ax.plot(tt, 100 * rel, color="tab:red")
-            ax.axhspan(-100 * tolerance, 100 * tolerance, color="tab:green", alpha=0.12, lw=0)
+            # Percent of the true value, or (true value 0) the unit itself.
+            ref, unit = (abs(true) / 100, "%") if true != 0 else (1.0, spec.unit)
+            half = 100 * tolerance if true != 0 else tolerance * spec.scale
+            tt, err = _thin(t, (values - true) / ref)
+            ax.plot(tt, err, color="tab:red")
+            ax.axhspan(-half, half, color="tab:green", alpha=0.12, lw=0)
             if prior is not None:
-                ax.axhline(100 * (getattr(prior, name) - true) / ref, color="0.4", ls="--",
+                ax.axhline((getattr(prior, name) - true) / ref, color="0.4", ls="--",
                            lw=0.8)
-            ax.set_ylabel(f"{name} error (%)")
-            ax.set_ylim(-60, 60)
+            ax.set_ylabel(f"{name} error ({unit})")
+            ax.set_ylim(-6 * half, 6 * half)
+            if true == 0:
+                absolute = True
+                ax.text(0.99, 0.05, f"true value 0: error in {spec.unit}, band "
+                        f"±{half:.3g} {spec.unit} ({100 * tolerance:.0f} % of its typical "
+                        f"size {spec.scale:g} {spec.unit})", transform=ax.transAxes,
+                        ha="right", va="bottom", fontsize=7)
         else:
             tt, vv = _thin(t, values)
             ax.plot(tt, vv, color="tab:red")
             if prior is not None:
                 ax.axhline(getattr(prior, name), color="0.4", ls="--", lw=0.8)
-            ax.set_ylabel(f"{name} ({DRIVER_PARAMETERS[name].unit})")
+            ax.set_ylabel(f"{name} ({spec.unit})")
     for ax in axes[-2:]:
         ax.set_xlabel("time t (s)")
     handles = [Line2D([], [], color="tab:red", label="online estimate")]
@@ -114,5 +126,6 @@ def online_parameters_figure(log: Mapping[str, np.ndarray], truth: DriverParams 
         handles.append(Line2D([], [], color="0.4", ls="--", label="prior"))
     if truth is not None:
         handles.append(Line2D([], [], color="tab:green", lw=6, alpha=0.3,
-                              label=f"±{100 * tolerance:.0f} % of the true value"))
+                              label=f"±{100 * tolerance:.0f} % of the true value"
+                              + (" (of the typical size where it is 0)" if absolute else "")))
     return _finish(figure, handles, title, 3)

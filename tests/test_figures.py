@@ -118,6 +118,72 @@ def test_simulate_plot(tmp_path, figures, capsys):
     assert any("distraction" in text for text in labels)
     assert any("gust 1500 N to the right" in text for text in labels)
     assert any("curvature" in ax.get_ylabel() for ax in figure.axes)
+    # At the scale of the whole track the lane edges coincide: an inset shows them apart,
+    # around the largest offset, the lane at least a tenth of its side.
+    from mpc_share.road import load_track
+
+    main_map = next(ax for ax in figure.axes if ax.get_title().startswith("track and path"))
+    (inset,) = main_map.child_axes
+    assert inset.get_title().startswith("|y_cg| = ")
+    assert UNIT.search(inset.get_xlabel()) and UNIT.search(inset.get_ylabel())
+    lane = load_track("distraction").lane_width
+    (x0, x1), (y0, y1) = inset.get_xlim(), inset.get_ylim()
+    assert lane / (x1 - x0) >= 0.08 and lane / (y1 - y0) >= 0.08
+    assert len(_data_lines(inset)) >= 3  # two edges and the path
+    (mx0, mx1) = main_map.get_xlim()
+    assert lane / (mx1 - mx0) < 0.02  # where the edges alone could not be told apart
+
+
+def test_residual_legend_covers_no_panel(figures):
+    lags = np.linspace(-5.0, 5.0, 201)
+    auto = {o: (lags, np.exp(-3 * np.abs(lags))) for o in ("gamma_d", "delta_sw")}
+    cross = {o: {n: (lags, 0.05 * np.sin(k * lags))
+                 for k, n in enumerate(("theta_near", "theta_far", "gamma_s", "v"), 1)}
+             for o in auto}
+    figure = plotting.residual_figure(auto, cross, 0.03)
+    plotting.figure_png(figure)
+    assert_labelled(figure)
+    assert all(ax.get_legend() is None for ax in figure.axes)
+    (legend,) = figure.legends
+    renderer = figure.canvas.get_renderer()
+    box = legend.get_window_extent(renderer)
+    for ax in figure.axes:
+        assert not box.overlaps(ax.get_window_extent(renderer)), ax.get_title()
+    assert [t.get_text() for t in legend.get_texts()] == ["theta_near", "theta_far",
+                                                          "gamma_s", "v"]
+
+
+def test_identification_figures_share_the_resolution_of_the_others():
+    import inspect
+
+    from mpc_share.identification import _report
+
+    source = inspect.getsource(_report)
+    assert "FIGURE_DPI" in source and ", 80)" not in source
+    assert plotting.FIGURE_DPI == 130
+
+
+def test_online_parameters_error_of_a_zero_true_value_is_in_its_unit(figures):
+    from mpc_share.params import load_driver
+    from mpc_share.plotting_adaptive import online_parameters_figure
+
+    truth, prior = load_driver("paper:S4"), load_driver("paper:default")
+    assert truth.tau_p == 0 and prior.tau_p > 0
+    t = np.arange(0.0, 10.0, 0.5)
+    log = {"t": t} | {f"param_{name}": np.full(t.size, getattr(prior, name))
+                      for name in truth.names()}
+    figure = online_parameters_figure(log, truth, prior)
+    by_label = {ax.get_ylabel(): ax for ax in figure.axes}
+    tau = by_label["tau_p error (s)"]
+    # The prior's error in seconds (not in % of a typical size), the band in seconds.
+    (prior_line,) = [line for line in tau.get_lines() if line.get_linestyle() == "--"]
+    assert prior_line.get_ydata()[0] == pytest.approx(prior.tau_p)
+    assert any("true value 0" in text.get_text() for text in tau.texts)
+    kp = by_label["Kp error (%)"]
+    (kp_prior,) = [line for line in kp.get_lines() if line.get_linestyle() == "--"]
+    assert kp_prior.get_ydata()[0] == pytest.approx(100 * (prior.Kp - truth.Kp) / truth.Kp)
+    labels = [t.get_text() for t in figure.legends[0].get_texts()]
+    assert any("of the true value (of the typical size where it is 0)" in t for t in labels)
 
 
 def test_simulate_plot_refuses_a_bad_extension(tmp_path, capsys):

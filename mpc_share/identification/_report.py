@@ -124,12 +124,18 @@ def render_plots(result: IdentResult, log_index: int = 0) -> dict[str, bytes]:
         ``{"fit": PNG, "residuals": PNG}``.
     """
     from mpc_share._forked import run_forked
-    from mpc_share.plotting import figure_png, identification_fit_figure, residual_figure
+    from mpc_share.plotting import (
+        FIGURE_DPI,
+        figure_png,
+        identification_fit_figure,
+        residual_figure,
+    )
 
     segments = [s for s in result.segments if s.log_index == log_index]
 
     def fit_png() -> bytes:
-        return figure_png(identification_fit_figure(segments, result.outputs, result.fit), 80)
+        return figure_png(identification_fit_figure(segments, result.outputs, result.fit),
+                          FIGURE_DPI)
 
     def residual_png() -> bytes:
         ident = next(s for s in segments if s.kind == "identification")
@@ -147,7 +153,7 @@ def render_plots(result: IdentResult, log_index: int = 0) -> dict[str, bytes]:
             for name in inputs:
                 lags, values = correlation(residual, ident.inputs[name], max_lag=max_lag)
                 cross[output][name] = (lags * dt, values)
-        return figure_png(residual_figure(auto, cross, confidence_band(n)), 80)
+        return figure_png(residual_figure(auto, cross, confidence_band(n)), FIGURE_DPI)
 
     # matplotlib holds the GIL while it draws: the two figures go to two cores as two
     # processes (a forked child draws the second), which halves the wait at the end of
