@@ -16,6 +16,7 @@ exclude_docs: |
 
 theme:
   name: material
+  font: false  # the system's fonts: no font service to reach, the site works offline
   features:
     - navigation.sections
     - navigation.top
@@ -41,6 +42,13 @@ markdown_extensions:
         - name: mermaid
           class: mermaid
           format: !!python/name:pymdownx.superfences.fence_code_format
+
+# Mermaid (the diagrams of the home and model pages) served with the site, so that they
+# draw offline: the theme loads it from a CDN unless the page defines it already.
+# docs/javascripts/mermaid.min.js is mermaid 11.17.2's dist/mermaid.min.js (MIT licence,
+# docs/javascripts/mermaid.LICENSE).
+extra_javascript:
+  - javascripts/mermaid.min.js
 
 plugins:
   - search

@@ -175,3 +175,22 @@ def test_example_mpc_settings_load_and_state_the_defaults():
     assert len(values) >= 10
     for name, value in values.items():
         assert getattr(settings, name) == value == getattr(defaults, name), name
+
+
+def test_the_site_loads_no_script_from_outside():
+    """The diagrams' mermaid ships with the site (the theme takes a ``mermaid`` the page
+    defines and fetches one from a CDN otherwise), and no font service is called."""
+    text = (ROOT / "mkdocs.yml").read_text(encoding="utf-8")
+    block = re.search(r"^extra_javascript:\n((?:  - .*\n)+)", text, re.MULTILINE)
+    assert block, "mkdocs.yml: no extra_javascript list"
+    scripts = [line.strip()[2:].strip() for line in block.group(1).splitlines()]
+    assert scripts and not any(s.startswith(("http:", "https:", "//")) for s in scripts)
+    mermaid = DOCS / "javascripts" / "mermaid.min.js"
+    assert f"javascripts/{mermaid.name}" in scripts
+    tail = mermaid.read_bytes()[-400:].decode("utf-8", "replace")
+    assert 'globalThis["mermaid"]' in tail  # it defines the global the theme looks for
+    assert (DOCS / "javascripts" / "mermaid.LICENSE").read_text().startswith(
+        "The MIT License")
+    assert re.search(r"^theme:\n(?:  .*\n)*?  font: false", text, re.MULTILINE)
+    pages_with_diagrams = [p for p in DOCS.glob("*.md") if "```mermaid" in p.read_text()]
+    assert pages_with_diagrams  # what the local copy is for
