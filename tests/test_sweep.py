@@ -361,3 +361,13 @@ def test_a_run_with_a_non_finite_metric_is_failed(tmp_path, monkeypatch):
     monkeypatch.setattr(sim, "simulate", nan_metric)
     row = _run.run_one(run)
     assert row["status"] == "failed" and "conflict_energy" in row["error"]
+
+
+def test_a_vehicle_thrown_off_the_road_is_a_divergence_not_an_internal_error():
+    from mpc_share.params import load_driver, load_vehicle
+    from mpc_share.road import load_track
+    from mpc_share.sim import Gust, simulate
+
+    with pytest.raises(FloatingPointError, match="left the road geometry"):
+        simulate(load_track("meander"), load_vehicle(), load_driver("paper:S1"), 250 / 3.6,
+                 duration=12.0, gusts=(Gust(2.0, 3.0, 20000.0),))

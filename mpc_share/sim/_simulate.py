@@ -400,7 +400,11 @@ class _Runner:
         if reached.size and not (reached.max() <= self._s_last
                                  and reached.min() >= self._s_first):
             if np.all(np.isfinite(reached)):  # a NaN is reported as a divergence
-                raise RuntimeError("the vehicle left the geometry window of its chunk")
+                # Thrown far off the road or turned round: the loop has lost the lane as
+                # a diverging one does, and the road geometry around the vehicle ends.
+                raise FloatingPointError(
+                    "the vehicle left the road geometry around it (thrown off the road or "
+                    "turned round): the closed loop lost the lane")
 
 
 def _chunk_end(a: int, b: int, travelled: np.ndarray, s: float, s_last: float,

@@ -87,7 +87,7 @@ def run_one(run: Run, log_dir: str | None = None) -> dict[str, Any]:
                           duration=run.duration, distractions=distractions, gusts=gusts,
                           hands_off=hands_off, assist=assist)
     except Exception as exc:  # noqa: BLE001 - one run's failure is its row, not the sweep's
-        # A diverging loop (FloatingPointError), a vehicle thrown off the road geometry, a
+        # A diverging loop or a vehicle thrown off the road (FloatingPointError), a
         # controller that cannot be built for a sampled driver: the other runs go on.
         return _failed(row, exc if isinstance(exc, FloatingPointError)
                        else f"{type(exc).__name__}: {exc}", started)
