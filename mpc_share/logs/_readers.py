@@ -68,7 +68,8 @@ def _read_csv(path: Path, rate: float | None) -> _RawTable:
         with path.open("rb") as raw:
             head = raw.read(_SNIFF_BYTES)
         if b"\x00" in head:
-            raise LogError(f"{path}: binary content (NUL bytes), not a CSV text file")
+            raise LogError(f"{path}: NUL bytes: binary data or UTF-16 text, not a UTF-8 CSV "
+                           "file")
         with path.open(newline="", encoding="utf-8-sig") as handle:
             reader = csv.reader(handle)
             header = [name.strip() for name in next(reader, [])]
