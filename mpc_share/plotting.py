@@ -437,12 +437,21 @@ def timing_histogram(samples_us: Mapping[str, Sequence[float]],
             note += f"; {hidden} below {left:.2g} µs, off the axis"
         ax.stairs(density, edges, fill=True, alpha=0.45,
                   label=f"{label}: n = {values.size}{note}, median {np.median(values):.0f} µs")
-    for deadline in deadlines_us:
+    # A deadline far right of every sample would stretch the axis over nothing: it is
+    # named in a corner instead.
+    right = float(edges[-1])
+    shown = [d for d in deadlines_us if d <= 2 * right]
+    for deadline in shown:
         ax.axvline(deadline, color="k", ls="--", lw=0.8)
         ax.text(deadline, 0.97, f" {deadline / 1000:g} ms", transform=ax.get_xaxis_transform(),
                 fontsize=8, va="top")
+    beyond = [d for d in deadlines_us if d > 2 * right]
+    if beyond:
+        ax.text(0.995, 0.97, "no step near the " + ", ".join(f"{d / 1000:g}" for d in beyond)
+                + " ms deadline" + ("s" if len(beyond) > 1 else "") + " →",
+                transform=ax.transAxes, ha="right", va="top", fontsize=8)
     ax.set_xscale("log")
-    ax.set_xlim(left, max(float(edges[-1]), max(deadlines_us, default=0.0) * 1.3))
+    ax.set_xlim(left, max([right, *(d * 1.3 for d in shown)]))
     ax.set_xlabel(f"{what} (µs, log scale)")
     ax.set_ylabel("probability density\n(per decade of step time)")
     ax.set_title(title + (f" — {context}" if context else ""))

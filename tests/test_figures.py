@@ -238,6 +238,7 @@ def test_timing_histogram_is_a_density_with_its_context(tmp_path, figures):
     # The axis starts near the bulk of the samples, not at the outliers, and says so.
     assert ax.get_xlim()[0] > 5.0 and any("3 below" in t for t in texts)
     lo, hi = ax.get_xlim()
+    assert hi >= 1.3e4  # the peer's samples reach the 10 ms deadline: it is drawn
     data = np.concatenate(list(samples.values()))
     inside = data[(data >= lo) & (data <= hi)]
     assert np.log10(inside.max() / inside.min()) > 0.7 * np.log10(hi / lo)
@@ -247,6 +248,24 @@ def test_timing_histogram_is_a_density_with_its_context(tmp_path, figures):
     for patch in steps:
         density, edges, _ = patch.get_data()
         assert float(np.sum(density * np.diff(np.log10(edges)))) == pytest.approx(1.0, rel=1e-9)
+
+
+def test_timing_axis_is_not_stretched_to_a_deadline_no_sample_nears(figures):
+    qp_us = np.random.default_rng(2).lognormal(3.5, 0.5, 1500)  # 10–200 µs
+    figure = plotting.timing_histogram({"solve": qp_us}, title="QP solve time",
+                                       what="time per solve call")
+    ax = figure.axes[0]
+    lo, hi = ax.get_xlim()
+    assert ax.get_title() == "QP solve time" and "solve call" in ax.get_xlabel()
+    assert np.log10(qp_us.max() / qp_us.min()) > 0.7 * np.log10(hi / lo)
+    assert hi < 1000.0  # neither deadline line stretches the axis: both are named
+    notes = [t.get_text() for t in ax.texts]
+    assert notes == ["no step near the 1, 10 ms deadlines →"]
+    # With a sample close to 1 ms, that deadline is drawn, and the 10 ms one named.
+    figure = plotting.timing_histogram({"solve": np.append(qp_us, 800.0)})
+    notes = [t.get_text() for t in figure.axes[0].texts]
+    assert " 1 ms" in notes and "no step near the 10 ms deadline →" in notes
+    assert 1000.0 < figure.axes[0].get_xlim()[1] < 3000.0
 
 
 @pytest.mark.slow
