@@ -128,7 +128,7 @@ BAD_INPUTS = [
     (["simulate", "--mpc-settings", "{settings_ok}"], "needs --assist"),
     (["simulate", "--assist-max", "3"], "needs --assist"),
     (["simulate", "--controller-driver", "paper:S1"], "needs --assist"),
-    (["simulate", "--assist", "mpc-partner", "--assist-max", "-1"], "> 0"),
+    (["simulate", "--assist", "mpc-partner", "--assist-max", "-1"], "within 0.01–100 N·m"),
     # existing cases
     (["simulate", "--driver", "paper:S9"], "unknown driver"),
     (["simulate", "--track", "nowhere.toml"], "track file not found"),
