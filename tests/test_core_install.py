@@ -61,6 +61,16 @@ def test_help_into_a_closed_pipe_is_quiet():
     assert first and err == ""
 
 
+@pytest.mark.parametrize("args", [["--help"], ["simulate", "--duration", "2", "--json"]])
+def test_output_into_a_pipe_closed_before_it_is_written_is_quiet(args):
+    env = {**os.environ, "PYTHONPATH": str(REPO), "COLUMNS": "80"}
+    child = subprocess.Popen([sys.executable, "-c", LAUNCH, *args], stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, env=env)
+    child.stdout.close()  # long before the child has imported Typer: its write must fail
+    err = child.stderr.read().decode()
+    assert child.wait(timeout=120) == 1 and err == ""
+
+
 def test_version_and_help_exit_0_without_click():
     assert _core_cli("--version").returncode == 0
     result = _core_cli("simulate", "--help")
