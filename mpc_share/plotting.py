@@ -37,6 +37,7 @@ __all__ = [
     "save_figure",
     "figure_png",
     "warm_up",
+    "FIGURE_DPI",
 ]
 
 # One style for every figure (applied while a figure is built, never globally).
@@ -132,6 +133,48 @@ def _track_map(ax, track, s_range: tuple[float, float] | None = None) -> None:
     ax.set_ylabel("y (m)")
 
 
+# Half the side of the lane inset's square, in lane widths: enough road either side to
+# show the path's approach and recovery, close enough for the edges to stand apart.
+_INSET_HALF_LANES = 6.0
+
+
+def _lane_inset(ax, log: Mapping[str, np.ndarray], track) -> None:
+    """A square inset, lane edges to scale, around the sample of the largest ``|y_cg|``.
+
+    At the scale of a whole track the two lane edges (a lane width apart, over hundreds
+    of metres) draw as one line under the path: the inset shows them apart."""
+    x, y, y_cg = (np.asarray(log[k], dtype=float) for k in ("x", "y", "y_cg"))
+    k = int(np.argmax(np.abs(y_cg)))
+    half = _INSET_HALF_LANES * track.lane_width
+    s_k = float(np.asarray(log["s"])[k])
+    s = np.linspace(max(0.0, s_k - 2 * half), min(track.length, s_k + 2 * half), 200)
+    left, right = track.lane_edges(s)
+    # The corner of the map the path crosses least (in the map's data box).
+    span_x, span_y = np.ptp(x) or 1.0, np.ptp(y) or 1.0
+    u, w = (x - x.min()) / span_x, (y - y.min()) / span_y
+    corners = [(0.56, 0.05), (0.1, 0.05), (0.56, 0.5), (0.1, 0.5)]
+    crowd = [np.sum((u >= cx - 0.05) & (u <= cx + 0.47) & (w >= cy - 0.05) & (w <= cy + 0.5))
+             for cx, cy in corners]
+    inset = ax.inset_axes([*corners[int(np.argmin(crowd))], 0.42, 0.42])
+    inset.fill(np.concatenate([left[:, 0], right[::-1, 0]]),
+               np.concatenate([left[:, 1], right[::-1, 1]]), color="0.92", lw=0)
+    inset.plot(left[:, 0], left[:, 1], color="k", lw=0.8)
+    inset.plot(right[:, 0], right[:, 1], color="k", lw=0.8)
+    near = (np.abs(x - x[k]) <= half) & (np.abs(y - y[k]) <= half)
+    inset.plot(x[near], y[near], color="tab:blue", lw=1.2)
+    inset.set_facecolor("white")
+    inset.set_zorder(5)
+    inset.set_xlim(x[k] - half, x[k] + half)
+    inset.set_ylim(y[k] - half, y[k] + half)
+    inset.set_aspect("equal")
+    inset.tick_params(labelsize=6)
+    inset.set_xlabel("x (m)", fontsize=6, labelpad=1)
+    inset.set_ylabel("y (m)", fontsize=6, labelpad=1)
+    inset.set_title(f"|y_cg| = {abs(y_cg[k]):.2f} m at t = {float(log['t'][k]):.1f} s",
+                    fontsize=7)
+    ax.indicate_inset_zoom(inset, edgecolor="0.4")
+
+
 def _finish(figure: Figure, handles: list[Any], title: str, columns: int) -> Figure:
     """One legend for the whole figure, under it, and the title on top."""
     figure.legend(handles=handles, loc="outside lower center",
@@ -176,7 +219,8 @@ def simulation_figure(log: Mapping[str, np.ndarray], track, margin: float,
         inside = (t >= event.t0) & (t <= event.t0 + event.duration)
         ax_map.plot(np.asarray(log["x"])[inside], np.asarray(log["y"])[inside],
                     color=_EVENT_COLORS[kind], lw=3.0, alpha=0.7)
-    ax_map.set_title("track (lane edges) and path")
+    _lane_inset(ax_map, log, track)
+    ax_map.set_title("track and path (inset: the largest offset, lane edges to scale)")
     handles = _shade_events(ax_y, events)
     _shade_events(ax_tq, events)
     _shade_events(ax_rho, events)
@@ -348,44 +392,69 @@ def _sharpest_bend(track, within: tuple[float, float] | None = None) -> tuple[fl
 @_styled
 def timing_histogram(samples_us: Mapping[str, Sequence[float]],
                      deadlines_us: Sequence[float] = (1000.0, 10000.0), *,
-                     context: str = "", sampled_every: Mapping[str, int] | None = None
-                     ) -> Figure:
+                     context: str = "", sampled_every: Mapping[str, int] | None = None,
+                     title: str = "MPC step time",
+                     what: str = "time per MPC step") -> Figure:
     """Step-time distributions per implementation as densities over log-spaced bins.
 
     Parameters
     ----------
     samples_us : ``{label: step times in µs}``.
     deadlines_us : vertical lines (µs), labelled in ms.
-    context : what the title says about the run (cores, scheduling, track).
+    context : what the title says about the run (cores, scheduling, track); may hold a
+        second line.
     sampled_every : ``{label: k}`` for implementations timed on every k-th step only
         (their density is comparable, their count is not).
+    title : what is timed, the start of the title (``"QP solve time"`` when only the
+        solver call is).
+    what : the x axis' name of one sample, without its unit.
 
-    Each curve integrates to 1 over log10 of the step time, so implementations with
-    different sample counts compare; N is in each legend entry.
+    Each curve integrates to 1 over log10 of the step time (over the samples on the
+    axis), so implementations with different sample counts compare; the legend gives each
+    one's number of samples (``n``). The axis spans the bulk of the samples (from the
+    0.1th percentile of the fastest implementation): a handful of much faster outliers
+    would otherwise leave most of it empty; how many samples lie left of it is said in
+    the legend.
     """
     figure = _figure(figsize=(8.5, 4.4), layout="constrained")
     ax = figure.subplots()
     arrays = {k: np.asarray(v, dtype=float) for k, v in samples_us.items()}
     positive = np.concatenate([a[a > 0] for a in arrays.values()])
-    edges = np.logspace(np.log10(positive.min() * 0.8), np.log10(positive.max() * 1.25), 70)
+    left = min(float(np.percentile(a[a > 0], 0.1)) for a in arrays.values() if np.any(a > 0))
+    left = max(left / 1.5, float(positive.min()) * 0.8)
+    edges = np.logspace(np.log10(left), np.log10(positive.max() * 1.25), 70)
     width_decades = np.diff(np.log10(edges))
     sampled_every = sampled_every or {}
     for label, values in arrays.items():
         values = values[values > 0]
         counts, _ = np.histogram(values, bins=edges)
-        density = counts / (values.size * width_decades)
+        # Over the samples on the axis: each curve integrates to 1 there.
+        density = counts / (max(int(counts.sum()), 1) * width_decades)
         note = (f", every {sampled_every[label]}th step" if sampled_every.get(label, 1) > 1
                 else "")
+        hidden = int(np.sum(values < left))
+        if hidden:
+            note += f"; {hidden} below {left:.2g} µs, off the axis"
         ax.stairs(density, edges, fill=True, alpha=0.45,
-                  label=f"{label}: N = {values.size}{note}, median {np.median(values):.0f} µs")
-    for deadline in deadlines_us:
+                  label=f"{label}: n = {values.size}{note}, median {np.median(values):.0f} µs")
+    # A deadline far right of every sample would stretch the axis over nothing: it is
+    # named in a corner instead.
+    right = float(edges[-1])
+    shown = [d for d in deadlines_us if d <= 2 * right]
+    for deadline in shown:
         ax.axvline(deadline, color="k", ls="--", lw=0.8)
         ax.text(deadline, 0.97, f" {deadline / 1000:g} ms", transform=ax.get_xaxis_transform(),
                 fontsize=8, va="top")
+    beyond = [d for d in deadlines_us if d > 2 * right]
+    if beyond:
+        ax.text(0.995, 0.97, "no step near the " + ", ".join(f"{d / 1000:g}" for d in beyond)
+                + " ms deadline" + ("s" if len(beyond) > 1 else "") + " →",
+                transform=ax.transAxes, ha="right", va="top", fontsize=8)
     ax.set_xscale("log")
-    ax.set_xlabel("time per MPC step (µs, log scale)")
+    ax.set_xlim(left, max([right, *(d * 1.3 for d in shown)]))
+    ax.set_xlabel(f"{what} (µs, log scale)")
     ax.set_ylabel("probability density\n(per decade of step time)")
-    ax.set_title("MPC step time" + (f" — {context}" if context else ""))
+    ax.set_title(title + (f" — {context}" if context else ""))
     ax.legend(loc="upper left", bbox_to_anchor=(0.0, -0.18), ncol=1)
     return figure
 
@@ -446,11 +515,12 @@ def residual_figure(autocorrelation: Mapping[str, tuple[np.ndarray, np.ndarray]]
     band : half-width of the 95 % band.
     """
     outputs = list(autocorrelation)
-    height = 2.7 * len(outputs) + 0.6
+    height = 2.7 * len(outputs) + 0.95
     figure = _figure(figsize=(11, height))  # fixed margins, as the fit figure
     axes = figure.subplots(len(outputs), 2, squeeze=False)
+    # The inputs' legend goes under the panels (0.35 in), where it covers no curve.
     figure.subplots_adjust(left=0.8 / 11, right=1 - 0.15 / 11, top=1 - 0.65 / height,
-                           bottom=0.5 / height, hspace=1.0 / 2.7, wspace=0.2)
+                           bottom=0.85 / height, hspace=1.0 / 2.7, wspace=0.2)
     for row, output in enumerate(outputs):
         auto_ax, cross_ax = axes[row]
         auto_ax.plot(*autocorrelation[output], color="tab:blue", lw=0.9)
@@ -460,11 +530,12 @@ def residual_figure(autocorrelation: Mapping[str, tuple[np.ndarray, np.ndarray]]
             cross_ax.plot(lags, values, lw=0.9, label=name)
         cross_ax.set_title(f"{output} residual × inputs: cross-correlation")
         cross_ax.set_ylabel(f"cross-correlation\nε_{output} × input (–)")
-        cross_ax.legend(ncol=max(1, len(cross[output])), loc="upper right")
         for ax in (auto_ax, cross_ax):
             ax.axhspan(-band, band, color="tab:green", alpha=0.2, lw=0)
             ax.axhline(0.0, color="0.5", lw=0.5)
             ax.set_xlabel("lag (s)")
+    handles = axes[0, 1].get_lines()[:len(cross[outputs[0]])] if outputs else []
+    figure.legend(handles=handles, loc="lower center", ncol=max(1, len(handles)))
     figure.suptitle(f"identification residuals (green band: ±{band:.3f}, 95 % for a white "
                     "residual)")
     return figure
@@ -484,14 +555,19 @@ def warm_up() -> None:
 
 # --------------------------------------------------------------------------- sweeps
 
-def figure_png(figure: Figure, dpi: int = 110) -> bytes:
+# Resolution of every PNG the package writes (dots per inch): one value, so that figures
+# shown side by side in the docs and reports have the same text size.
+FIGURE_DPI = 130
+
+
+def figure_png(figure: Figure, dpi: int = FIGURE_DPI) -> bytes:
     """The figure as PNG bytes (for callers that write files atomically)."""
     buffer = io.BytesIO()
     figure.savefig(buffer, format="png", dpi=dpi)
     return buffer.getvalue()
 
 
-def save_figure(figure: Figure, path: str | Path, dpi: int = 130) -> None:
+def save_figure(figure: Figure, path: str | Path, dpi: int = FIGURE_DPI) -> None:
     """Write the figure as a PNG file atomically (nothing left behind on failure)."""
     from mpc_share._atomic import write_files
 

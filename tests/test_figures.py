@@ -118,6 +118,72 @@ def test_simulate_plot(tmp_path, figures, capsys):
     assert any("distraction" in text for text in labels)
     assert any("gust 1500 N to the right" in text for text in labels)
     assert any("curvature" in ax.get_ylabel() for ax in figure.axes)
+    # At the scale of the whole track the lane edges coincide: an inset shows them apart,
+    # around the largest offset, the lane at least a tenth of its side.
+    from mpc_share.road import load_track
+
+    main_map = next(ax for ax in figure.axes if ax.get_title().startswith("track and path"))
+    (inset,) = main_map.child_axes
+    assert inset.get_title().startswith("|y_cg| = ")
+    assert UNIT.search(inset.get_xlabel()) and UNIT.search(inset.get_ylabel())
+    lane = load_track("distraction").lane_width
+    (x0, x1), (y0, y1) = inset.get_xlim(), inset.get_ylim()
+    assert lane / (x1 - x0) >= 0.08 and lane / (y1 - y0) >= 0.08
+    assert len(_data_lines(inset)) >= 3  # two edges and the path
+    (mx0, mx1) = main_map.get_xlim()
+    assert lane / (mx1 - mx0) < 0.02  # where the edges alone could not be told apart
+
+
+def test_residual_legend_covers_no_panel(figures):
+    lags = np.linspace(-5.0, 5.0, 201)
+    auto = {o: (lags, np.exp(-3 * np.abs(lags))) for o in ("gamma_d", "delta_sw")}
+    cross = {o: {n: (lags, 0.05 * np.sin(k * lags))
+                 for k, n in enumerate(("theta_near", "theta_far", "gamma_s", "v"), 1)}
+             for o in auto}
+    figure = plotting.residual_figure(auto, cross, 0.03)
+    plotting.figure_png(figure)
+    assert_labelled(figure)
+    assert all(ax.get_legend() is None for ax in figure.axes)
+    (legend,) = figure.legends
+    renderer = figure.canvas.get_renderer()
+    box = legend.get_window_extent(renderer)
+    for ax in figure.axes:
+        assert not box.overlaps(ax.get_window_extent(renderer)), ax.get_title()
+    assert [t.get_text() for t in legend.get_texts()] == ["theta_near", "theta_far",
+                                                          "gamma_s", "v"]
+
+
+def test_identification_figures_share_the_resolution_of_the_others():
+    import inspect
+
+    from mpc_share.identification import _report
+
+    source = inspect.getsource(_report)
+    assert "FIGURE_DPI" in source and ", 80)" not in source
+    assert plotting.FIGURE_DPI == 130
+
+
+def test_online_parameters_error_of_a_zero_true_value_is_in_its_unit(figures):
+    from mpc_share.params import load_driver
+    from mpc_share.plotting_adaptive import online_parameters_figure
+
+    truth, prior = load_driver("paper:S4"), load_driver("paper:default")
+    assert truth.tau_p == 0 and prior.tau_p > 0
+    t = np.arange(0.0, 10.0, 0.5)
+    log = {"t": t} | {f"param_{name}": np.full(t.size, getattr(prior, name))
+                      for name in truth.names()}
+    figure = online_parameters_figure(log, truth, prior)
+    by_label = {ax.get_ylabel(): ax for ax in figure.axes}
+    tau = by_label["tau_p error (s)"]
+    # The prior's error in seconds (not in % of a typical size), the band in seconds.
+    (prior_line,) = [line for line in tau.get_lines() if line.get_linestyle() == "--"]
+    assert prior_line.get_ydata()[0] == pytest.approx(prior.tau_p)
+    assert any("true value 0" in text.get_text() for text in tau.texts)
+    kp = by_label["Kp error (%)"]
+    (kp_prior,) = [line for line in kp.get_lines() if line.get_linestyle() == "--"]
+    assert kp_prior.get_ydata()[0] == pytest.approx(100 * (prior.Kp - truth.Kp) / truth.Kp)
+    labels = [t.get_text() for t in figure.legends[0].get_texts()]
+    assert any("of the true value (of the typical size where it is 0)" in t for t in labels)
 
 
 def test_simulate_plot_refuses_a_bad_extension(tmp_path, capsys):
@@ -146,9 +212,14 @@ def test_timing_histogram_is_a_density_with_its_context(tmp_path, figures):
     from mpc_share.experiments import save_histogram
 
     rng = np.random.default_rng(1)
-    samples = {"python": rng.lognormal(5.2, 0.3, 3000), "c": rng.lognormal(3.6, 0.4, 3000),
+    # Three C steps far below the others (a timer's tick): the axis must not reach them.
+    c_steps = np.concatenate([rng.lognormal(3.6, 0.4, 3000), [0.03, 0.03, 0.04]])
+    samples = {"python": rng.lognormal(5.2, 0.3, 3000), "c": c_steps,
                "peer": rng.lognormal(8.0, 0.2, 300)}
-    report = {"cores": 1, "horizon": 50, "peer": {"every": 10},
+    report = {"cores": 1, "horizon": 50, "peer": {"every": 10}, "peer_ipopt": {"every": 10},
+              "cpu": "Some CPU 3000", "load_average": {"start": [1.5, 1.0, 1.0],
+                                                       "end": [2.5, 1.2, 1.0],
+                                                       "online_cpus": 2},
               "settings": {"scheduling": "SCHED_OTHER"},
               "run": {"mode": "partner", "track": "meander", "speed_mps": 60 / 3.6}}
     save_histogram(samples, tmp_path / "h.png", report)
@@ -156,15 +227,45 @@ def test_timing_histogram_is_a_density_with_its_context(tmp_path, figures):
     (figure,) = figures
     assert_labelled(figure)
     ax = figure.axes[0]
-    assert "1 pinned core" in ax.get_title() and "SCHED_OTHER" in ax.get_title()
+    title = ax.get_title()
+    assert "1 pinned core" in title and "SCHED_OTHER" in title
+    # N is the horizon in the title; the legend counts samples as n.
+    assert "horizon N = 50" in title and "Some CPU 3000" in title
+    assert "load average 1.5 at the start, 2.5 at the end" in title
     texts = [t.get_text() for t in ax.get_legend().get_texts()]
-    assert any("N = 300, every 10th step" in t for t in texts)
+    assert any("n = 300, every 10th step" in t for t in texts)
+    assert not any("N = " in t for t in texts)
+    # The axis starts near the bulk of the samples, not at the outliers, and says so.
+    assert ax.get_xlim()[0] > 5.0 and any("3 below" in t for t in texts)
+    lo, hi = ax.get_xlim()
+    assert hi >= 1.3e4  # the peer's samples reach the 10 ms deadline: it is drawn
+    data = np.concatenate(list(samples.values()))
+    inside = data[(data >= lo) & (data <= hi)]
+    assert np.log10(inside.max() / inside.min()) > 0.7 * np.log10(hi / lo)
     # Densities over log10(time): each integrates to 1 whatever its sample count.
     steps = [p for p in ax.patches if hasattr(p, "get_data")]  # the StepPatch of each
     assert len(steps) == 3
     for patch in steps:
         density, edges, _ = patch.get_data()
         assert float(np.sum(density * np.diff(np.log10(edges)))) == pytest.approx(1.0, rel=1e-9)
+
+
+def test_timing_axis_is_not_stretched_to_a_deadline_no_sample_nears(figures):
+    qp_us = np.random.default_rng(2).lognormal(3.5, 0.5, 1500)  # 10–200 µs
+    figure = plotting.timing_histogram({"solve": qp_us}, title="QP solve time",
+                                       what="time per solve call")
+    ax = figure.axes[0]
+    lo, hi = ax.get_xlim()
+    assert ax.get_title() == "QP solve time" and "solve call" in ax.get_xlabel()
+    assert np.log10(qp_us.max() / qp_us.min()) > 0.7 * np.log10(hi / lo)
+    assert hi < 1000.0  # neither deadline line stretches the axis: both are named
+    notes = [t.get_text() for t in ax.texts]
+    assert notes == ["no step near the 1, 10 ms deadlines →"]
+    # With a sample close to 1 ms, that deadline is drawn, and the 10 ms one named.
+    figure = plotting.timing_histogram({"solve": np.append(qp_us, 800.0)})
+    notes = [t.get_text() for t in figure.axes[0].texts]
+    assert " 1 ms" in notes and "no step near the 10 ms deadline →" in notes
+    assert 1000.0 < figure.axes[0].get_xlim()[1] < 3000.0
 
 
 @pytest.mark.slow

@@ -121,7 +121,7 @@ def _speed_at(speed: float | Callable[[np.ndarray], np.ndarray] | tuple, t: np.n
     else:
         v = np.full(t.shape, float(speed))
     lo, hi = SPEED_RANGE
-    if not np.all((v > lo) & (v <= hi)):  # also False for NaN
+    if not np.all((v >= lo) & (v <= hi)):  # also False for NaN
         raise ValueError(f"speed must stay within {lo:g}–{hi:g} m/s throughout the run")
     return v
 
@@ -400,7 +400,11 @@ class _Runner:
         if reached.size and not (reached.max() <= self._s_last
                                  and reached.min() >= self._s_first):
             if np.all(np.isfinite(reached)):  # a NaN is reported as a divergence
-                raise RuntimeError("the vehicle left the geometry window of its chunk")
+                # Thrown far off the road or turned round: the loop has lost the lane as
+                # a diverging one does, and the road geometry around the vehicle ends.
+                raise FloatingPointError(
+                    "the vehicle left the road geometry around it (thrown off the road or "
+                    "turned round): the closed loop lost the lane")
 
 
 def _chunk_end(a: int, b: int, travelled: np.ndarray, s: float, s_last: float,

@@ -117,6 +117,16 @@ def _number(table: dict, key: str, where: str, lo: float, hi: float,
     return float(value)
 
 
+def _integer(table: dict, key: str, where: str, lo: int, hi: int,
+             default: int | None = None) -> int:
+    """A whole number within ``lo``–``hi`` (``2.0`` passes as 2, ``2.5`` does not)."""
+    value = _number(table, key, where, lo, hi, default)
+    if value != int(value):
+        raise PlanError(f"{where}: '{key}' must be a whole number within {lo}–{hi}, "
+                        f"got {table.get(key)!r}")
+    return int(value)
+
+
 def _strings(table: dict, key: str, where: str, default: list[str] | None = None) -> list[str]:
     value = table.get(key, default)
     if isinstance(value, str):
@@ -152,6 +162,16 @@ def _tracks(table: dict, where: str) -> list[str]:
         except TrackError as exc:
             raise PlanError(f"{where}: tracks: {exc}") from None
     return tracks
+
+
+def _unique(values: list, key: str, where: str) -> None:
+    """Refuse a factor listing one value twice: its runs would be the same runs, twice,
+    under one resume key."""
+    seen: list = []
+    for value in values:
+        if value in seen:
+            raise PlanError(f"{where}: '{key}' lists {value!r} twice (each value once)")
+        seen.append(value)
 
 
 def _population(source: str, base: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -238,7 +258,8 @@ def load_plan(path: str | Path) -> SweepPlan:
     Relative paths in the plan (tracks, driver files, ``summary.csv``, MPC settings) are
     relative to the plan's folder.
     """
-    from mpc_share._modes import ASSIST_MODES  # not mpc_share.mpc: the parent builds no QP
+    # Not from mpc_share.mpc: the parent process builds no QP.
+    from mpc_share._modes import ASSIST_MAX_RANGE_NM, ASSIST_MODES
     from mpc_share.road import load_track
 
     path = Path(path)
@@ -258,7 +279,9 @@ def load_plan(path: str | Path) -> SweepPlan:
         return str(base / spec)
 
     drivers: list[tuple[str, DriverParams]] = []
-    for spec in (_strings(data, "drivers", where) if "drivers" in data else []):
+    specs = _strings(data, "drivers", where) if "drivers" in data else []
+    _unique(specs, "drivers", where)
+    for spec in specs:
         try:
             drivers.append((spec, load_driver(local(spec))))
         except ValueError as exc:
@@ -270,8 +293,8 @@ def load_plan(path: str | Path) -> SweepPlan:
         extra = sorted(set(sample) - {"n", "from", "seed", "spread"})
         if extra:
             raise PlanError(f"{where}: [sample]: unknown field(s) {', '.join(extra)}")
-        n = int(_number(sample, "n", f"{where}: [sample]", 1, MAX_SAMPLED))
-        seed = int(_number(sample, "seed", f"{where}: [sample]", 0, 2**32 - 1, 0))
+        n = _integer(sample, "n", f"{where}: [sample]", 1, MAX_SAMPLED)
+        seed = _integer(sample, "seed", f"{where}: [sample]", 0, 2**32 - 1, 0)
         spread = _number(sample, "spread", f"{where}: [sample]", 0.0, 10.0, 1.0)
         source = sample.get("from", "table1")
         if not isinstance(source, str):
@@ -282,6 +305,7 @@ def load_plan(path: str | Path) -> SweepPlan:
         raise PlanError(f"{where}: no drivers: give 'drivers' (paper:S1, FILE.json, …) "
                         "and/or a [sample] table")
     tracks = _tracks(data, where)
+    _unique([local(t) for t in tracks], "tracks", where)
     for track in tracks:
         try:
             load_track(local(track))
@@ -292,7 +316,9 @@ def load_plan(path: str | Path) -> SweepPlan:
         raise PlanError(f"{where}: 'speeds_kmh' must be a non-empty list of numbers")
     lo, hi = SPEED_RANGE_KMH
     speeds_kmh = tuple(_number({"speeds_kmh": s}, "speeds_kmh", where, lo, hi) for s in speeds)
+    _unique(list(speeds_kmh), "speeds_kmh", where)
     modes = _strings(data, "modes", where, ["none"])
+    _unique(modes, "modes", where)
     bad = [m for m in modes if m not in ASSIST_MODES]
     if bad:
         raise PlanError(f"{where}: modes: unknown {', '.join(bad)} (choose from "
@@ -301,7 +327,7 @@ def load_plan(path: str | Path) -> SweepPlan:
     logs = data.get("logs", False)
     if not isinstance(logs, bool):
         raise PlanError(f"{where}: 'logs' must be true or false, got {logs!r}")
-    assist_max = _number(data, "assist_max", where, 0.01, 100.0) \
+    assist_max = _number(data, "assist_max", where, *ASSIST_MAX_RANGE_NM) \
         if "assist_max" in data else None
     mpc_settings = data.get("mpc_settings")
     if mpc_settings is not None:
@@ -314,6 +340,10 @@ def load_plan(path: str | Path) -> SweepPlan:
     total = len(drivers) * len(tracks) * len(speeds_kmh) * len(events) * len(modes)
     if total > MAX_RUNS:
         raise PlanError(f"{where}: {total} runs exceed the limit of {MAX_RUNS}")
+    ids = [run.run_id for run in plan.runs()]
+    if len(set(ids)) != len(ids):  # e.g. a driver given twice, as a file and a sample
+        raise PlanError(f"{where}: two runs of the plan are the same run (the same driver, "
+                        "track, speed, event and mode): list each once")
     object.__setattr__(plan, "factors", {"drivers": len(drivers), "tracks": len(tracks),
                                          "speeds": len(speeds_kmh), "events": len(events),
                                          "modes": len(modes), "runs": total})
