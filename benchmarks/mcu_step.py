@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from mpc_share.codegen import export_solver
+from mpc_share.mpc import MPCSettings
 
 CALIBRATION_INSTRUCTIONS = 2_000_000  # the firmware's known_loop(1000000): subs + bne
 
@@ -43,7 +44,8 @@ def run(horizon: int, use_float: bool, duration: float | None) -> dict:
                              "libnewlib-arm-none-eabi qemu-system-arm)")
     with tempfile.TemporaryDirectory(prefix="mcu_step.") as tmp:
         out = Path(tmp) / "solver"
-        export_solver(out, horizon=horizon, use_float=use_float, reference_duration=duration)
+        export_solver(out, settings=MPCSettings(horizon=horizon), use_float=use_float,
+                      reference_duration=duration)
         sizes = json.loads((out / "export.json").read_text())["mcu"]
         done = subprocess.run(["make", "-C", str(out), "mcu-replay"], capture_output=True,
                               text=True, timeout=3600)

@@ -151,7 +151,7 @@ def test_the_export_names_the_file_a_file_size_limit_stopped(tmp_path):
             "from mpc_share.mpc import MPCSettings\n"
             "import sys\n"
             "try:\n"
-            "    export_solver(sys.argv[1], horizon=10, settings=MPCSettings(horizon=10),\n"
+            "    export_solver(sys.argv[1], settings=MPCSettings(horizon=10),\n"
             "                  reference_duration=40.0)\n"
             "except OSError as exc:\n"
             "    print(exc.filename); print(exc.strerror)\n")

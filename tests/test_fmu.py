@@ -262,12 +262,12 @@ def test_controller_fmu_refuses_out_of_range_parameters(controller):
     declared = {v.name: (float(v.min), float(v.max)) for v in description.modelVariables
                 if v.causality == "parameter"}
     assert declared["lane_width"] == LANE_WIDTH_RANGE
-    assert declared["gamma_a_limit"] == (0.0, SMALL.gamma_a_max)
+    assert declared["gamma_a_limit"] == (0.0, SMALL.limits.gamma_a_max)
     try:
         slave.setupExperiment(startTime=0.0)
         slave.enterInitializationMode()
         for name, value in (("lane_width", np.nan), ("lane_width", 100.0),
-                            ("lane_width", 0.5), ("gamma_a_limit", SMALL.gamma_a_max * 2),
+                            ("lane_width", 0.5), ("gamma_a_limit", SMALL.limits.gamma_a_max * 2),
                             ("gamma_a_limit", -1.0)):
             before = slave.getReal([refs[name]])
             with pytest.raises(FMICallException) as refused:
