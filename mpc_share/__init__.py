@@ -52,8 +52,10 @@ _EXPORTS: dict[str, tuple[str, str]] = {
     # the pipeline
     "analyze": ("mpc_share.dynamics", "analyze"),
     "simulate": ("mpc_share.sim", "simulate"),
+    "SimulationOptions": ("mpc_share.sim", "SimulationOptions"),
     "SimulationResult": ("mpc_share.sim", "SimulationResult"),
     "identify": ("mpc_share.identification", "identify"),
+    "IdentifyOptions": ("mpc_share.identification", "IdentifyOptions"),
     "IdentResult": ("mpc_share.identification", "IdentResult"),
     "MPCSettings": ("mpc_share.mpc", "MPCSettings"),
     "SharedControlMPC": ("mpc_share.mpc", "SharedControlMPC"),
@@ -66,15 +68,15 @@ _EXPORTS: dict[str, tuple[str, str]] = {
 __all__ = [
     "DriverParams", "VehicleParams", "ParameterError", "load_driver", "load_vehicle",
     "Track", "load_track", "read_log", "write_log", "LogError", "analyze", "simulate",
-    "SimulationResult", "identify", "IdentResult", "MPCSettings", "SharedControlMPC",
-    "export_c", "ExportInfo", "__version__",
+    "SimulationOptions", "SimulationResult", "identify", "IdentifyOptions", "IdentResult",
+    "MPCSettings", "SharedControlMPC", "export_c", "ExportInfo", "__version__",
 ]
 
 if TYPE_CHECKING:  # static view of the lazy names, for type checkers and the API docs
     from mpc_share.codegen import ExportInfo
     from mpc_share.codegen import export_solver as export_c
     from mpc_share.dynamics import analyze
-    from mpc_share.identification import IdentResult, identify
+    from mpc_share.identification import IdentifyOptions, IdentResult, identify
     from mpc_share.logs import LogError, read_log, write_log
     from mpc_share.mpc import MPCSettings, SharedControlMPC
     from mpc_share.params import (
@@ -85,7 +87,7 @@ if TYPE_CHECKING:  # static view of the lazy names, for type checkers and the AP
         load_vehicle,
     )
     from mpc_share.road import Track, load_track
-    from mpc_share.sim import SimulationResult, simulate
+    from mpc_share.sim import SimulationOptions, SimulationResult, simulate
 
 
 def _version() -> str:

@@ -10,7 +10,7 @@ import mpc_share
 EXPECTED = {"simulate", "identify", "SharedControlMPC", "MPCSettings", "export_c",
             "load_driver", "load_vehicle", "load_track", "read_log", "write_log",
             "DriverParams", "VehicleParams", "Track", "SimulationResult", "IdentResult",
-            "analyze", "__version__"}
+            "analyze", "IdentifyOptions", "SimulationOptions", "__version__"}
 
 
 def test_all_lists_the_table_and_the_main_names():
@@ -21,14 +21,16 @@ def test_all_lists_the_table_and_the_main_names():
 
 def test_every_name_resolves_to_its_subpackage_object():
     from mpc_share.codegen import export_solver
-    from mpc_share.identification import identify
-    from mpc_share.sim import SimulationResult
+    from mpc_share.identification import IdentifyOptions, identify
+    from mpc_share.sim import SimulationOptions, SimulationResult
 
     for name in mpc_share.__all__:
         assert getattr(mpc_share, name) is not None
     assert mpc_share.export_c is export_solver
     assert mpc_share.identify is identify
     assert mpc_share.SimulationResult is SimulationResult
+    assert mpc_share.IdentifyOptions is IdentifyOptions
+    assert mpc_share.SimulationOptions is SimulationOptions
 
 
 def test_unknown_name_is_an_attribute_error():

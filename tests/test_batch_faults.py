@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from mpc_share.identification import BatchOptions, identify_batch
+from mpc_share.identification import BatchOptions, IdentifyOptions, identify_batch
 from mpc_share.identification import _batch as batch
 from mpc_share.identification._batch import SUCCESS_STATUSES, check_result, result_names
 from mpc_share.logs import write_log
@@ -63,7 +63,7 @@ def _params(path: Path) -> dict[str, float]:
 
 def test_failed_fit_is_never_ok_never_written_and_retried(logs, tmp_path):
     one = [logs / "S1.csv"]
-    rows = identify_batch(one, tmp_path, BatchOptions(max_iter=2))
+    rows = identify_batch(one, tmp_path, BatchOptions(IdentifyOptions(max_iter=2)))
     assert rows[0]["status"] == "failed"
     assert rows[0]["solver_status"] == "Maximum_Iterations_Exceeded"
     assert "did not converge" in rows[0]["error"]
@@ -88,10 +88,43 @@ def test_logs_with_the_same_stem_never_overwrite_each_other(logs, tmp_path, trut
     rows = identify_batch([a, b, c], out, BatchOptions(threads=2), jobs=2)
     assert [r["file"] for r in rows] == ["A/run.csv", "B/run.csv", "B/run.parquet"]
     assert all(r["status"] == "ok" for r in rows)
-    files = sorted(p.name for p in out.glob("*.json"))
-    assert files == ["A__run.csv.json", "B__run.csv.json", "B__run.parquet.json"]
-    assert _params(out / "A__run.csv.json") == truth["S1.csv"]
-    assert _params(out / "B__run.csv.json") == truth["S3.csv"]
+    files = sorted(p.relative_to(out).as_posix() for p in out.rglob("*.json"))
+    assert files == ["A/run.csv.json", "B/run.csv.json", "B/run.parquet.json"]
+    assert _params(out / "A" / "run.csv.json") == truth["S1.csv"]
+    assert _params(out / "B" / "run.csv.json") == truth["S3.csv"]
+
+
+def test_a_folder_and_a_name_with_its_separator_keep_apart(logs, tmp_path, truth):
+    # Flattened with "__", A/run.csv and A__run.csv (once both need their path) were one
+    # result file: each run overwrote the other's and the summary called both ok.
+    sources = {"A/run.csv": "S1.csv", "B/run.csv": "S3.csv", "A__run.csv": "S5.csv",
+               "C/A__run.csv": "S3.csv"}
+    paths = []
+    for key, source in sources.items():
+        (tmp_path / key).parent.mkdir(exist_ok=True)
+        (tmp_path / key).write_bytes((logs / source).read_bytes())
+        paths.append(tmp_path / key)
+    out = tmp_path / "res"
+    rows = identify_batch(paths, out, BatchOptions(threads=2), jobs=2)
+    assert [r["status"] for r in rows] == ["ok"] * 4
+    keys, targets = batch.result_targets(out, paths)
+    assert len(set(targets.values())) == 4
+    for path in paths:
+        assert json.loads(targets[path].read_text())["data"]["files"] == [keys[path]]
+        assert _params(targets[path]) == truth[sources[keys[path]]]
+    again = identify_batch(paths, out, BatchOptions(threads=2), jobs=2)
+    assert [r["status"] for r in again] == ["ok (done before)"] * 4
+    with open(out / "summary.csv") as handle:
+        assert sorted(r["file"] for r in csv.DictReader(handle)) == sorted(sources)
+
+
+def test_result_names_that_would_still_meet_are_refused(tmp_path):
+    # Names equal but for case share a file on macOS and Windows; a log folder named like
+    # another log's result cannot be both.
+    for group in (("Run.csv", "run.csv"), ("x.json/run.csv", "run.csv", "x.csv")):
+        paths = [tmp_path / name for name in group]
+        with pytest.raises(ValueError, match="would share the result name"):
+            batch.result_targets(tmp_path / "out", paths)
 
 
 def test_corrupt_or_foreign_results_are_named_and_recomputed(logs, tmp_path, truth):
@@ -119,12 +152,13 @@ def test_options_are_checked_once_before_any_work(logs, tmp_path):
     out = tmp_path / "never"
     bad = tmp_path / "mapping.toml"
     bad.write_text("= broken\n")
-    for options, match in ((BatchOptions(mapping=str(bad)), "mapping"),
-                           (BatchOptions(rate=0.0), "1–1000 Hz"),
-                           (BatchOptions(track="nowhere.toml"), "not found")):
+    for options, match in ((IdentifyOptions(mapping=str(bad)), "mapping"),
+                           (IdentifyOptions(track="nowhere.toml"), "not found")):
         with pytest.raises(ValueError, match=match):
-            identify_batch(sorted(logs.glob("*.csv")), out, options)
+            identify_batch(sorted(logs.glob("*.csv")), out, BatchOptions(options))
         assert not out.exists()
+    with pytest.raises(ValueError, match="rate=HZ must be within 10–1000 Hz"):
+        IdentifyOptions(rate=0.0)
 
 
 def test_full_disk_leaves_no_temporary_file_and_fails_clearly(logs, tmp_path, monkeypatch):

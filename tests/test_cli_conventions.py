@@ -1,6 +1,7 @@
 """CLI conventions: --version, -h everywhere, completion, -q, inspect's exit code, where
 identify saves its result and what the result records, batch warnings."""
 
+import dataclasses
 import hashlib
 import json
 from datetime import datetime
@@ -9,6 +10,7 @@ from importlib.metadata import version
 import pytest
 
 from mpc_share.cli import COMMAND_MODULES, main
+from mpc_share.params import load_driver
 
 PNG = b"\x89PNG\r\n\x1a\n"
 
@@ -99,8 +101,9 @@ def test_identify_saves_next_to_the_log_and_records_provenance(capsys, tmp_path,
         assert key in data
     prov = data["provenance"]
     assert prov["version"] == version("mpc-share") and prov["tool"] == "mpc-share"
-    assert prov["options"]["fix"] == ["T_N=0.12"] and prov["options"]["bounds"] == ["Kt=5:20"]
-    assert prov["options"]["init"] == "paper:S2"
+    assert prov["options"]["fix"] == [["T_N", 0.12]]
+    assert prov["options"]["bounds"] == [["Kt", [5.0, 20.0]]]
+    assert prov["options"]["init"] == dataclasses.asdict(load_driver("paper:S2"))
     assert prov["inputs"][0]["sha256"] == hashlib.sha256(log.read_bytes()).hexdigest()
     assert prov["command"][:2] == ["mpc-share", "identify"] and "--fix" in prov["command"]
     assert abs((datetime.now().astimezone() - datetime.fromisoformat(prov["date"]))

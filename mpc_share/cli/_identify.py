@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -200,142 +201,155 @@ def register(app: typer.Typer) -> None:
         The result is always saved: to --out, else to LOG.ident.json next to the first log.
         """
         set_verbosity(quiet, verbose)
-        if method not in ("oe", "pem"):
-            fail(f"--method must be oe or pem, got {method!r}")
         if fill not in ("split", "interpolate", "none"):
             fail(f"--fill must be split, interpolate or none, got {fill!r}")
-        if not (math.isfinite(max_gap) and max_gap > 0):
-            fail(f"--max-gap must be a positive number of seconds, got {max_gap:g}")
-        fill_mode = None if fill == "none" else fill
         try:
             windows = [_window(item) for item in exclude or []]
+            fixed, bound_map = parse_fix(fix), parse_bounds(bounds)
         except ValueError as exc:
             fail(str(exc))
-        nuisance_terms = (nuisance if nuisance in ("auto", "none")
-                          else [n.strip() for n in nuisance.split(",") if n.strip()])
-        profiled = (() if profile == "none" else profile if profile in ("auto", "all")
-                    else [n.strip() for n in profile.split(",") if n.strip()])
-        options = {"vehicle": vehicle, "outputs": outputs, "fix": list(fix or []),
-                   "bounds": list(bounds or []), "init": init, "ident_range": ident_range,
-                   "valid_range": valid_range, "track": track, "rate": rate,
-                   "map": str(column_map) if column_map is not None else None, "fill": fill,
-                   "max_gap": max_gap, "exclude": list(exclude or []),
-                   "sensor_check": sensor_check, "nuisance": nuisance,
-                   "auto_exclude": auto_exclude, "profile": profile, "method": method}
-        if per_log or dask is not None:
+        batch = per_log or dask is not None
+        if not batch:
+            _check_single_run(logs, out, out_dir, plots, jobs)
+
+        from mpc_share.identification import IdentifyOptions
+        from mpc_share.params import load_vehicle
+
+        try:
+            options = IdentifyOptions(
+                outputs=outputs, fix=fixed, bounds=bound_map, init=init,
+                ident_range=ident_range, valid_range=valid_range, track=track,
+                exclude=windows, auto_exclude=auto_exclude, sensor_check=sensor_check,
+                nuisance=nuisance, profile=profile, method=method, rate=rate,
+                mapping=column_map, fill=None if fill == "none" else fill, max_gap=max_gap)
+            veh = load_vehicle(vehicle)
+        except ValueError as exc:
+            fail(str(exc))
+        if batch:
             if out is not None and out_dir is not None:
                 fail("give --out-dir DIR (or its old spelling --out DIR), not both")
-            fill = fill_mode if fill_mode != "split" else None
-            _run_batch(logs, out_dir if out_dir is not None else out, vehicle=vehicle,
-                       outputs=outputs, fix=fix, bounds=bounds,
-                       init=init, ident_range=ident_range, valid_range=valid_range,
-                       track=track, rate=rate, column_map=column_map, fill=fill, jobs=jobs,
+            _run_batch(logs, out_dir if out_dir is not None else out, options, veh, jobs=jobs,
                        dask=dask, rerun=rerun, quiet=quiet or json_output,
-                       json_output=json_output, method=method)
+                       json_output=json_output)
             return
-        if jobs != 1:
-            fail("--jobs needs --per-log (one driver per log)")
-        if out_dir is not None:
-            fail("--out-dir needs --per-log; a single result is --out FILE.json")
+        # Plots go next to an --out given, else only where --plots says.
         plot_dir = plots if plots is not None else (out.parent if out is not None else None)
-        if out is None:
-            out = default_result_path(logs[0])
-            if out.parent.is_dir() and not os.access(out.parent, os.W_OK):
-                fail(f"cannot write the result next to the log ({out}): give --out FILE.json")
-        if out is not None and out.suffix.lower() != ".json":
-            fail(f"--out {out}: the result file must end in .json")
-        if out is not None and out.is_dir():
-            fail(f"--out {out} is a folder")
-        if out is not None and not out.parent.is_dir():
-            fail(f"--out {out}: folder {out.parent} does not exist")
-        check_plot_dir(plots)
-        if outputs not in ("both", "torque"):
-            fail(f"--outputs must be both or torque, got {outputs!r}")
-        if rate is not None and not (math.isfinite(rate) and rate > 0):
-            fail(f"--rate must be a positive number of Hz, got {rate:g}")
-        try:
-            fixed = parse_fix(fix)
-            bound_map = parse_bounds(bounds)
-        except ValueError as exc:
-            fail(str(exc))
+        out = out if out is not None else default_result_path(logs[0])
+        _single_run(logs, out, plot_dir, options, veh, quiet=quiet, json_output=json_output)
 
-        from mpc_share.identification import identify, resolve_range
-        from mpc_share.logs import LogError, read_log
-        from mpc_share.params import ParameterError, load_driver, load_vehicle
 
-        try:
-            veh = load_vehicle(vehicle)
-            start = load_driver(init)
-            data = [read_log(path, mapping=column_map, rate=rate, fill=fill_mode, vehicle=veh,
-                             max_gap_s=max_gap)
-                    for path in logs]
-            ranges = {"ident": [], "valid": []}
-            track_obj = None
-            for spec, key, option in ((ident_range, "ident", "--ident-range"),
-                                      (valid_range, "valid", "--valid-range")):
-                if spec is None:
-                    continue
-                if track_obj is None and not _numeric_range(spec):
-                    from mpc_share.road._track import load_track
+def _check_single_run(logs: list[Path], out: Path | None, out_dir: Path | None,
+                      plots: Path | None, jobs: int) -> None:
+    """Refuse, before any work, what a single identification could not read or write."""
+    if jobs != 1:
+        fail("--jobs needs --per-log (one driver per log)")
+    if out_dir is not None:
+        fail("--out-dir needs --per-log; a single result is --out FILE.json")
+    for log in logs:
+        if log.is_dir():
+            fail(f"{log} is a folder: name its log files, or give --per-log to identify "
+                 "each log in it on its own")
+    if out is None:
+        out = default_result_path(logs[0])
+        if out.parent.is_dir() and not _writable(out.parent):
+            fail(f"cannot write the result next to the log ({out}): give --out FILE.json")
+    if out.suffix.lower() != ".json":
+        fail(f"--out {out}: the result file must end in .json")
+    if out.is_dir():
+        fail(f"--out {out} is a folder")
+    if not out.parent.is_dir():
+        fail(f"--out {out}: folder {out.parent} does not exist")
+    if not _writable(out.parent) or (out.exists() and not os.access(out, os.W_OK)):
+        fail(f"--out {out}: cannot write there")
+    check_plot_dir(plots)
+    if plots is not None:
+        existing = next(p for p in (plots, *plots.parents) if p.exists())
+        if not existing.is_dir() or not _writable(existing):
+            fail(f"--plots {plots}: cannot create or write that folder")
 
-                    track_obj = load_track(track)
-                ranges[key] = [resolve_range(spec, log, track_obj, option) for log in data]
-        except (LogError, ParameterError, ValueError) as exc:
-            fail(str(exc))
-        samples = sum(len(log["t"]) for log in data)
-        progress = _SolverProgress(quiet or json_output, f"identify: {len(data)} log(s), "
-                                   f"{samples} samples, outputs {outputs}",
-                                   warm_plots=plot_dir is not None)
-        try:
-            result = identify(
-                data, veh, outputs=outputs, fix=fixed, bounds=bound_map, init=start,
-                ident_range=ranges["ident"] or None, valid_range=ranges["valid"] or None,
-                files=[str(p) for p in logs], progress=progress, sensor_check=sensor_check,
-                nuisance=nuisance_terms, exclude=windows, auto_exclude=auto_exclude,
-                profile=profiled, method=method,
-            )
-        except (LogError, ParameterError, ValueError) as exc:
-            progress.done()
-            fail(str(exc))
+
+def _writable(folder: Path) -> bool:
+    """Whether a file can be created in ``folder`` (tried: permission bits do not say it
+    for root, a read-only mount or a full quota)."""
+    import tempfile
+
+    try:
+        with tempfile.TemporaryFile(dir=folder):
+            return True
+    except OSError:
+        return False
+
+
+def _single_run(logs: list[Path], out: Path, plot_dir: Path | None, options, veh, *,
+                quiet: bool, json_output: bool) -> None:
+    """One driver from every log: read, fit, write the result (and plots), report."""
+    from dataclasses import asdict
+
+    from mpc_share.identification import identify
+    from mpc_share.logs import LogError
+    from mpc_share.params import ParameterError
+
+    try:
+        data = [options.read_log(path, veh) for path in logs]
+    except (LogError, ParameterError, ValueError) as exc:
+        fail(str(exc))
+    samples = sum(len(log["t"]) for log in data)
+    progress = _SolverProgress(quiet or json_output, f"identify: {len(data)} log(s), "
+                               f"{samples} samples, outputs {options.outputs}",
+                               warm_plots=plot_dir is not None)
+    try:
+        result = identify(data, veh, options=options, files=[str(p) for p in logs],
+                          progress=progress)
+    except (LogError, ParameterError, ValueError) as exc:
         progress.done()
-        from mpc_share.cli import check_interrupted
+        fail(str(exc))
+    progress.done()
+    from mpc_share.cli import check_interrupted
 
-        check_interrupted()  # IPOPT turns a Ctrl-C into a failed solve: report the Ctrl-C
-        if not result.solver["success"]:
-            print(f"error: identification did not converge (IPOPT status "
-                  f"{result.solver['status']}); try another --init or narrower --bounds",
-                  file=sys.stderr)
-            raise typer.Exit(1)
+    check_interrupted()  # IPOPT turns a Ctrl-C into a failed solve: report the Ctrl-C
+    if not result.solver["success"]:
+        print(f"error: identification did not converge (IPOPT status "
+              f"{result.solver['status']}); try another --init or narrower --bounds",
+              file=sys.stderr)
+        raise typer.Exit(1)
 
-        from mpc_share._provenance import provenance
+    from mpc_share._provenance import provenance
 
-        data_out = json.loads(result.to_json())
-        data_out["provenance"] = provenance(logs, options, COMMAND_LINE or None)
-        text = json.dumps(data_out, indent=2)
-        files: dict[Path, bytes] = {out: (text + "\n").encode()}
-        if plot_dir is not None:
-            from mpc_share.identification._report import render_plots
+    data_out = json.loads(result.to_json())
+    data_out["provenance"] = provenance(logs, asdict(options), COMMAND_LINE or None)
+    text = json.dumps(data_out, indent=2)
+    files: dict[Path, bytes] = {out: (text + "\n").encode()}
+    created: list[Path] = []
+    if plot_dir is not None:
+        from mpc_share.identification import render_plots
 
-            if progress.warming is not None:
-                progress.warming.join()  # matplotlib's settings are global: one at a time
+        if progress.warming is not None:
+            progress.warming.join()  # matplotlib's settings are global: one at a time
 
-            for index in range(len(data)):
-                suffix = "" if len(data) == 1 else f"_{index + 1}"
-                for kind, png in render_plots(result, index).items():
-                    files[plot_dir / f"{_stem(out)}{suffix}_{kind}.png"] = png
-            plot_dir.mkdir(parents=True, exist_ok=True)
+        for index in range(len(data)):
+            suffix = "" if len(data) == 1 else f"_{index + 1}"
+            for kind, png in render_plots(result, index).items():
+                files[plot_dir / f"{_stem(out)}{suffix}_{kind}.png"] = png
+        created = [p for p in (plot_dir, *plot_dir.parents) if not p.exists()]
+        plot_dir.mkdir(parents=True, exist_ok=True)
+    try:
         write_files(files)
+    except BaseException:
+        for folder in created:  # innermost first: nothing is left of a failed write
+            with contextlib.suppress(OSError):
+                folder.rmdir()
+        raise
 
-        for warning in result.warnings:
-            status(f"warning: {warning}")
-        if json_output:
-            print(text)
-        elif not quiet:
-            from mpc_share.identification._report import format_report
+    for warning in result.warnings:
+        status(f"warning: {warning}")
+    if json_output:
+        print(text)
+    elif not quiet:
+        from mpc_share.identification import format_report
 
-            print(format_report(result))
-        for path in files:
-            status(f"wrote {path}")
+        print(format_report(result))
+    for path in files:
+        status(f"wrote {path}")
 
 
 def _stem(path: Path) -> str:
@@ -343,44 +357,29 @@ def _stem(path: Path) -> str:
     return path.name[:-len(".json")] if path.name.endswith(".json") else path.stem
 
 
-def _run_batch(logs: list[Path], out: Path | None, *, vehicle: str, outputs: str,
-               fix: list[str] | None, bounds: list[str] | None, init: str,
-               ident_range: str | None, valid_range: str | None, track: str,
-               rate: float | None, column_map: Path | None, fill: str | None, jobs: int,
-               dask: str | None, rerun: bool, quiet: bool, json_output: bool,
-               method: str = "oe") -> None:
+def _run_batch(logs: list[Path], out: Path | None, options, vehicle, *, jobs: int,
+               dask: str | None, rerun: bool, quiet: bool, json_output: bool) -> None:
     """``--per-log``: every log identified on its own, results written as they complete."""
-    from mpc_share.identification._batch import (
+    from mpc_share.identification import (
         BatchInterrupted,
         BatchOptions,
         find_logs,
         identify_batch,
     )
-    from mpc_share.params import load_driver, load_vehicle
 
     if out is None or out.suffix:
         fail("--per-log needs --out-dir DIR (or --out DIR): a folder for the results and "
              "summary.csv")
     if not 1 <= jobs <= 64:
         fail(f"--jobs must be within 1–64, got {jobs}")
-    if outputs not in ("both", "torque"):
-        fail(f"--outputs must be both or torque, got {outputs!r}")
-    try:
-        fixed, bound_map = parse_fix(fix), parse_bounds(bounds)
-    except ValueError as exc:
-        fail(str(exc))
     if out.exists() and not out.is_dir():
         fail(f"--out {out} exists and is not a folder (--per-log writes one result per log "
              "and summary.csv into a folder)")
     paths: list[Path] = []
     for spec in logs:
         paths += [p for p in find_logs(spec) if p not in paths]
-    options = BatchOptions(
-        vehicle=load_vehicle(vehicle), init=load_driver(init), outputs=outputs,
-        fix=tuple(fixed.items()), bounds=tuple(bound_map.items()), ident_range=ident_range,
-        valid_range=valid_range, track=track, fill=fill, rate=rate,
-        mapping=str(column_map) if column_map is not None else None,
-        threads=1 if (jobs > 1 or dask) else 2, method=method)
+    batch_options = BatchOptions(identify=options, vehicle=vehicle,
+                                 threads=1 if (jobs > 1 or dask) else 2)
 
     def report(done: int, total: int, row: dict) -> None:
         # Same lines as a single run: the log's warnings follow its progress line.
@@ -395,7 +394,7 @@ def _run_batch(logs: list[Path], out: Path | None, *, vehicle: str, outputs: str
             status(f"warning: {row['file']}: {warning}", quiet)
 
     try:
-        rows = identify_batch(paths, out, options, jobs=jobs, dask=dask, rerun=rerun,
+        rows = identify_batch(paths, out, batch_options, jobs=jobs, dask=dask, rerun=rerun,
                               progress=report,
                               warn=lambda message: print(f"warning: {message}",
                                                          file=sys.stderr))
@@ -441,11 +440,3 @@ def _window(item: str) -> tuple[float, float]:
     if not (math.isfinite(start) and math.isfinite(end) and end > start):
         raise ValueError(f"--exclude {item!r}: B must be after A, both finite")
     return start, end
-
-
-def _numeric_range(spec: str) -> bool:
-    try:
-        [float(part) for part in spec.split(":")]
-    except ValueError:
-        return False
-    return True

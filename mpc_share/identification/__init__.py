@@ -8,6 +8,7 @@ from __future__ import annotations
 from mpc_share.identification._batch import (
     LOG_SUFFIXES,
     SUMMARY_NAME,
+    BatchInterrupted,
     BatchOptions,
     find_logs,
     identify_batch,
@@ -25,7 +26,6 @@ from mpc_share.identification._fit import (
 from mpc_share.identification._identify import (
     DEFAULT_BOUNDS,
     NUISANCE_BOUNDS,
-    OUTPUT_MODES,
     identify,
 )
 from mpc_share.identification._model import (
@@ -36,6 +36,7 @@ from mpc_share.identification._model import (
     build_ident_model,
     solver_threads,
 )
+from mpc_share.identification._options import OUTPUT_MODES, IdentifyOptions
 from mpc_share.identification._profile import Profile, profile_parameter
 from mpc_share.identification._report import (
     format_report,
@@ -95,6 +96,7 @@ __all__ = [
     "SegmentFit",
     "IdentResult",
     "identify",
+    "IdentifyOptions",
     "resolve_range",
     "Profile",
     "profile_parameter",
@@ -104,6 +106,7 @@ __all__ = [
     "format_report",
     "render_plots",
     "LOG_SUFFIXES",
+    "BatchInterrupted",
     "BatchOptions",
     "find_logs",
     "identify_file",

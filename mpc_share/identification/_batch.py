@@ -16,8 +16,9 @@ One result-integrity rule (:func:`check_result`) decides what counts as done:
   successful fit of *that* log (its ``data.files`` names the log); anything else (corrupt
   JSON, another program's file, a failed fit) is named in a warning and recomputed;
 - result names are unique: ``<stem>.json`` when no other log of the batch has the same
-  stem, else the log's path relative to the logs' common folder (``A__run.csv.json`` for
-  ``A/run.csv``), so two logs never share a result file.
+  stem, else the log's path relative to the logs' common folder with ``.json`` added,
+  folders kept (``A/run.csv.json`` for ``A/run.csv``), so two logs never share a result
+  file.
 
 Interruptions: Ctrl-C (SIGINT) stops the batch for any ``jobs`` — the fits run in worker
 processes of the shared engine (:mod:`mpc_share._pool`) that ignore SIGINT and are
@@ -36,7 +37,7 @@ import os
 import time
 import warnings
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -44,11 +45,12 @@ from mpc_share._atomic import temporary_sibling, write_files
 from mpc_share._options import option
 from mpc_share._pool import ORPHAN_POLL_S, SigintFlag, dask_client, task_runner
 from mpc_share.identification._model import THREADS_VARIABLE
-from mpc_share.params import DriverParams, VehicleParams
+from mpc_share.identification._options import IdentifyOptions
+from mpc_share.params import VehicleParams
 
 __all__ = ["LOG_SUFFIXES", "SUCCESS_STATUSES", "ORPHAN_POLL_S", "BatchInterrupted",
            "BatchOptions", "find_logs", "identify_file", "identify_batch", "result_names",
-           "result_path", "check_result", "check_options", "SUMMARY_NAME"]
+           "result_path", "result_targets", "check_result", "check_options", "SUMMARY_NAME"]
 
 LOG_SUFFIXES = (".csv", ".parquet", ".mf4", ".mdf", ".mat")
 SUMMARY_NAME = "summary.csv"
@@ -71,30 +73,26 @@ class BatchOptions:
 
     Attributes
     ----------
-    vehicle : column parameters.     init : initial guess.
-    outputs : ``"both"`` or ``"torque"``.   fix, bounds : as :func:`identify`.
-    ident_range, valid_range : ``"A:B"`` specs (seconds or marker names), resolved per log.
-    track : track name or file for marker names.   mapping : column-mapping TOML.
-    fill : ``"interpolate"`` or None.   rate : resample rate, Hz.
-    threads : threads of the solver's mapped model evaluation inside one worker.
-    max_iter : IPOPT iteration limit of each fit (a fit that reaches it has failed).
-    method : ``"oe"`` or ``"pem"``, as :func:`identify`.
+    identify : IdentifyOptions
+        Default ``IdentifyOptions()``. The options of every log's identification, as
+        :func:`~mpc_share.identification.identify` takes them (also how each file is
+        read); ``"A:B"`` ranges are resolved per log.
+    vehicle : VehicleParams
+        Default vehicle. Column parameters.
+    threads : int
+        Default 1. Threads of the solver's mapped model evaluation inside one worker.
     """
 
+    identify: IdentifyOptions = field(default_factory=IdentifyOptions)
     vehicle: VehicleParams = field(default_factory=VehicleParams)
-    init: DriverParams = field(default_factory=DriverParams)
-    outputs: str = "both"
-    fix: tuple[tuple[str, float], ...] = ()
-    bounds: tuple[tuple[str, tuple[float, float]], ...] = ()
-    ident_range: str | None = None
-    valid_range: str | None = None
-    track: str | None = None
-    mapping: str | None = None
-    fill: str | None = None
-    rate: float | None = None
     threads: int = 1
-    max_iter: int = 200
-    method: str = "oe"
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.identify, IdentifyOptions):
+            raise TypeError(f"identify must be IdentifyOptions, got {type(self.identify).__name__}")
+        if isinstance(self.threads, bool) or not isinstance(self.threads, int) \
+                or not 1 <= self.threads <= 64:
+            raise ValueError(f"threads must be an integer within 1–64, got {self.threads!r}")
 
 
 def find_logs(spec: str | os.PathLike[str]) -> list[Path]:
@@ -129,13 +127,52 @@ def result_path(out_dir: str | os.PathLike[str], log: str | os.PathLike[str],
     """Where the result of ``log`` is written.
 
     ``OUT_DIR/<stem>.json``, unless another log of the batch (``stems``: the stems of all
-    its logs, with repetitions) has the same stem: then the relative ``key`` with ``/``
-    replaced by ``__`` (``A__run.csv.json``).
+    its logs, with repetitions) has the same stem, ignoring case: then the log's relative
+    ``key`` (a path, unique in the batch) with ``.json`` added, keeping its folders
+    (``OUT_DIR/A/run.csv.json`` for ``A/run.csv``).
     """
     stem = Path(log).stem
-    if key is not None and list(stems).count(stem) > 1:
-        return Path(out_dir) / (key.replace("/", "__") + ".json")
+    if key is not None and [s.casefold() for s in stems].count(stem.casefold()) > 1:
+        *folders, name = key.split("/")
+        return Path(out_dir).joinpath(*folders, name + ".json")
     return Path(out_dir) / f"{stem}.json"
+
+
+def result_targets(out_dir: str | os.PathLike[str], logs: Iterable[str | os.PathLike[str]]
+                   ) -> tuple[dict[Path, str], dict[Path, Path]]:
+    """The key (:func:`result_names`) and the result file (:func:`result_path`) of every
+    log of a batch: ``({log: key}, {log: result file})``.
+
+    Raises
+    ------
+    ValueError
+        Two logs would still share a result file (names that differ only in case, or a
+        log folder named like another log's result): the message names both.
+    """
+    paths = [Path(p) for p in logs]
+    keys = result_names(paths)
+    stems = [p.stem for p in paths]
+    targets = {p: result_path(out_dir, p, keys[p], stems) for p in paths}
+    # Case-insensitive file systems fold names, and a result's folder cannot also be
+    # another log's result file.
+    files = {p: t.relative_to(out_dir).as_posix().casefold() for p, t in targets.items()}
+    owner: dict[str, Path] = {}
+    for path, name in files.items():
+        if name in owner:
+            _shared_name(owner[name], path, targets[path], out_dir)
+        owner[name] = path
+    for path, name in files.items():
+        folders = name.split("/")[:-1]
+        for depth in range(1, len(folders) + 1):
+            if (folder := "/".join(folders[:depth])) in owner:
+                _shared_name(owner[folder], path, targets[owner[folder]], out_dir)
+    return keys, targets
+
+
+def _shared_name(first: Path, second: Path, target: Path, out_dir: str | os.PathLike[str]
+                 ) -> None:
+    raise ValueError(f"{first} and {second} would share the result name "
+                     f"{target.relative_to(out_dir)}: rename one of them")
 
 
 def check_result(data: Any, key: str) -> str | None:
@@ -161,33 +198,18 @@ def check_result(data: Any, key: str) -> str | None:
 
 
 def check_options(options: BatchOptions) -> None:
-    """Validate what every log would use (mapping, rate, track) once, before any work.
+    """Check what every log would use (the mapping file, the track) once, before any work;
+    the option values themselves are checked when the options are made.
 
-    Raises ``ValueError`` (or a subclass) naming the option and its valid range.
+    Raises ``ValueError`` (or a subclass) naming the option.
     """
     from mpc_share.logs import load_mapping
-    from mpc_share.road._track import load_track
+    from mpc_share.road import load_track
 
-    if options.rate is not None and not (math.isfinite(options.rate)
-                                         and 1.0 <= options.rate <= 1000.0):
-        raise ValueError(f"{option('rate')} must be within 1–1000 Hz, got {options.rate:g}")
-    if options.mapping is not None:
-        load_mapping(options.mapping)
-    if options.track is not None:
-        load_track(options.track)
-    if not 1 <= options.max_iter <= 100000:
-        raise ValueError(f"max_iter must be within 1–100000, got {options.max_iter}")
-
-
-def _uses_markers(options: BatchOptions) -> bool:
-    for spec in (options.ident_range, options.valid_range):
-        if spec is None:
-            continue
-        try:
-            [float(part) for part in spec.split(":")]
-        except ValueError:
-            return True
-    return False
+    if options.identify.mapping is not None:
+        load_mapping(options.identify.mapping)
+    if options.identify.track is not None:
+        load_track(options.identify.track)
 
 
 def fit_log(log_path: str | os.PathLike[str], options: BatchOptions,
@@ -198,9 +220,7 @@ def fit_log(log_path: str | os.PathLike[str], options: BatchOptions,
     ``failed``, ``error``, ``solver_status``, parameter values, fits) and the result JSON
     text, ``None`` unless the fit succeeded.
     """
-    from mpc_share.identification import identify, resolve_range
-    from mpc_share.logs import read_log
-    from mpc_share.road._track import load_track
+    from mpc_share.identification import identify
 
     # Several workers share the cores: the solver's own threads would only compete.
     os.environ[THREADS_VARIABLE] = str(options.threads)
@@ -209,17 +229,8 @@ def fit_log(log_path: str | os.PathLike[str], options: BatchOptions,
     row: dict[str, Any] = {"file": key, "status": "failed", "error": ""}
     started = time.perf_counter()
     try:
-        log = read_log(log_path, mapping=options.mapping, fill=options.fill,
-                       rate=options.rate, vehicle=options.vehicle)
-        track = load_track(options.track) if options.track and _uses_markers(options) else None
-        ident = (resolve_range(options.ident_range, log, track, option("ident_range"))
-                 if options.ident_range else None)
-        valid = (resolve_range(options.valid_range, log, track, option("valid_range"))
-                 if options.valid_range else None)
-        result = identify(log, options.vehicle, outputs=options.outputs, fix=dict(options.fix),
-                          bounds=dict(options.bounds), init=options.init, ident_range=ident,
-                          valid_range=valid, files=[key], max_iter=options.max_iter,
-                          method=options.method)
+        log = options.identify.read_log(log_path, options.vehicle)
+        result = identify(log, options.vehicle, options=options.identify, files=[key])
     except Exception as exc:  # noqa: BLE001 - a failing log is reported, never fatal
         row["error"] = " ".join(f"{type(exc).__name__}: {exc}".split())
         row["wall_s"] = time.perf_counter() - started
@@ -236,7 +247,7 @@ def fit_log(log_path: str | os.PathLike[str], options: BatchOptions,
     from mpc_share._provenance import provenance
 
     data = json.loads(result.to_json())
-    data["provenance"] = provenance([log_path], _options_record(options))
+    data["provenance"] = provenance([log_path], asdict(options.identify))
     return row, json.dumps(data, indent=2)
 
 
@@ -257,20 +268,11 @@ def identify_file(log_path: str | os.PathLike[str], out_dir: str | os.PathLike[s
 
 def _save(path: Path, text: str, row: dict[str, Any]) -> None:
     try:
+        path.parent.mkdir(parents=True, exist_ok=True)  # a nested result name's folders
         write_files({path: text})
     except OSError as exc:
         row["status"] = "failed"
         row["error"] = f"could not write {path.name}: {exc.strerror or exc}"
-
-
-def _options_record(options: BatchOptions) -> dict[str, Any]:
-    """The options of a batch result, as the ``provenance`` object records them."""
-    return {"vehicle": options.vehicle.name, "init": options.init.name,
-            "outputs": options.outputs, "fix": [f"{k}={v:g}" for k, v in options.fix],
-            "bounds": [f"{k}={lo:g}:{hi:g}" for k, (lo, hi) in options.bounds],
-            "ident_range": options.ident_range, "valid_range": options.valid_range,
-            "track": options.track, "map": options.mapping, "fill": options.fill,
-            "rate": options.rate, "method": options.method}
 
 
 def _summary_fields(data: dict[str, Any]) -> dict[str, Any]:
@@ -324,6 +326,29 @@ def _write_summary(out_dir: Path, rows: Iterable[dict[str, Any]]) -> Path:
     return path
 
 
+def _without_own_summary(paths: list[Path], out: Path) -> list[Path]:
+    """``paths`` without the batch's own ``summary.csv`` (an earlier run's, when the logs'
+    folder is also ``out``).
+
+    Raises ``ValueError`` when a log there is not a summary: writing one would destroy it.
+    """
+    summary = (out / SUMMARY_NAME).resolve()
+    kept = []
+    for path in paths:
+        if path.resolve() != summary:
+            kept.append(path)
+            continue
+        try:
+            with open(path, newline="") as handle:
+                header = next(csv.reader(handle), [])
+        except (OSError, UnicodeDecodeError, csv.Error):
+            header = []
+        if header[:2] != ["file", "status"]:
+            raise ValueError(f"the log {path} is where the batch writes its summary: give "
+                             f"another {option('out_dir')}")
+    return kept
+
+
 def identify_batch(
     logs: Iterable[str | os.PathLike[str]],
     out_dir: str | os.PathLike[str],
@@ -368,10 +393,8 @@ def identify_batch(
     if out.exists() and not out.is_dir():
         raise ValueError(f"{option('out')} {out} exists and is not a folder (the batch writes one "
                          "result per log and summary.csv into a folder)")
-    paths = list(dict.fromkeys(Path(p) for p in logs))
-    keys = result_names(paths)
-    stems = [p.stem for p in paths]
-    targets = {p: result_path(out, p, keys[p], stems) for p in paths}
+    paths = _without_own_summary(list(dict.fromkeys(Path(p) for p in logs)), out)
+    keys, targets = result_targets(out, paths)
     client, cluster = dask_client(dask, jobs) if dask else (None, None)
     out.mkdir(parents=True, exist_ok=True)
     rows: dict[str, dict[str, Any]] = {}

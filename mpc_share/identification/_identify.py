@@ -22,7 +22,7 @@ multiple shooting with IPOPT). Around that fit, what real logs need
 
 from __future__ import annotations
 
-import math
+import os
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import replace
@@ -30,15 +30,17 @@ from typing import Any
 
 import numpy as np
 
+from mpc_share._options import option
 from mpc_share.dynamics._driver import TAU_P_FLOOR
 from mpc_share.identification._diagnostics import result_warnings
 from mpc_share.identification._fit import fit_metrics
 from mpc_share.identification._model import AUTO_OFFSETS, MODEL_PARAMS, NUISANCE, build_ident_model
 from mpc_share.identification._offset_test import OFFSET_TEST_LEVEL
-from mpc_share.identification._pem import METHODS, pem_refit
+from mpc_share.identification._options import IdentifyOptions
+from mpc_share.identification._pem import pem_refit
 from mpc_share.identification._result import IdentResult, IdentWarning, SegmentFit
 from mpc_share.identification._rounds import Fit, fit_rounds, profiles
-from mpc_share.identification._segments import prepare_logs
+from mpc_share.identification._segments import prepare_logs, resolve_range
 from mpc_share.identification._sensor import (
     MIN_CHECK_S,
     SensorCheck,
@@ -54,9 +56,9 @@ from mpc_share.identification._shooting import (
 )
 from mpc_share.identification._speed_unit import speed_unit_problem
 from mpc_share.logs import LogError
-from mpc_share.params import DRIVER_PARAMETERS, DriverParams, ParameterError, VehicleParams
+from mpc_share.params import DRIVER_PARAMETERS, DriverParams, VehicleParams
 
-__all__ = ["DEFAULT_BOUNDS", "OUTPUT_MODES", "NUISANCE_BOUNDS", "identify"]
+__all__ = ["DEFAULT_BOUNDS", "NUISANCE_BOUNDS", "LogInput", "identify"]
 
 DRIVER_NAMES = tuple(DriverParams.names())
 
@@ -72,8 +74,8 @@ NUISANCE_BOUNDS: dict[str, tuple[float, float]] = {
 }
 """Search bounds of the nuisance terms (N·m, rad, rad, rad, N·m, rad/s)."""
 
-OUTPUT_MODES = {"both": ("gamma_d", "delta_sw"), "torque": ("gamma_d",)}
-"""``outputs`` choices and the log columns each fits."""
+LogInput = Mapping[str, np.ndarray] | str | os.PathLike[str]
+"""A log as columns (names to arrays) or a log file."""
 
 # Below TAU_P_FLOOR every tau_p is the same model (the Padé block is evaluated at the
 # floor); the search stops just above it so that the sensitivity to tau_p is one-sided.
@@ -94,38 +96,32 @@ def _fits(segments: list[Segment], simulated: list[np.ndarray], outputs: tuple[s
     return result
 
 
-def _normalise_outputs(outputs: str | Sequence[str]) -> str:
-    if isinstance(outputs, str):
-        if outputs in OUTPUT_MODES:
-            return outputs
-        raise ValueError(f"outputs must be one of {', '.join(OUTPUT_MODES)}, got {outputs!r}")
-    for mode, columns in OUTPUT_MODES.items():
-        if tuple(outputs) == columns:
-            return mode
-    raise ValueError(f"outputs must be {OUTPUT_MODES['both']} or {OUTPUT_MODES['torque']}, "
-                     f"got {tuple(outputs)}")
+def _bound_arrays(bounds: Mapping[str, tuple[float, float]]) -> tuple[np.ndarray, np.ndarray]:
+    """Lower and upper search bounds in :data:`MODEL_PARAMS` order (bounds checked by
+    :class:`IdentifyOptions`)."""
+    merged = {**DEFAULT_BOUNDS, **NUISANCE_BOUNDS, **bounds}
+    return (np.array([merged[n][0] for n in MODEL_PARAMS]),
+            np.array([merged[n][1] for n in MODEL_PARAMS]))
 
 
-def _checked_bounds(bounds: Mapping[str, tuple[float, float]] | None
-                    ) -> tuple[np.ndarray, np.ndarray]:
-    merged = {**DEFAULT_BOUNDS, **NUISANCE_BOUNDS}
-    for name, pair in (bounds or {}).items():
-        if name not in merged:
-            raise ParameterError(f"unknown driver parameter in bounds: {name} "
-                                 f"(expected {', '.join(DRIVER_NAMES)} or a nuisance term: "
-                                 f"{', '.join(NUISANCE_BOUNDS)})")
-        lo, hi = (float(v) for v in pair)
-        if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
-            raise ParameterError(f"bounds of {name} must be finite with LO < HI, got {pair}")
-        merged[name] = (lo, hi)
-    lower = np.array([merged[n][0] for n in MODEL_PARAMS])
-    upper = np.array([merged[n][1] for n in MODEL_PARAMS])
-    positive = ("T_I", "T_N")
-    for i, name in enumerate(DRIVER_NAMES):
-        floor = 1e-3 if name in positive else 0.0
-        if lower[i] < floor:
-            raise ParameterError(f"lower bound of {name} must be >= {floor:g}, got {lower[i]:g}")
-    return lower, upper
+def _resolved_ranges(spec: Any, logs: Sequence[Mapping[str, np.ndarray]], track: str | None,
+                     key: str) -> Any:
+    """An ``"A:B"`` spec as one (start, end) per log (s); other range forms unchanged."""
+    if not isinstance(spec, str):
+        return spec
+    from mpc_share.road import load_track
+
+    numeric = all(_is_number(part) for part in spec.split(":"))
+    track_obj = load_track(track) if track is not None and not numeric else None
+    return [resolve_range(spec, log, track_obj, option(key)) for log in logs]
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
 
 
 def _checked_sensors(data: list[dict[str, np.ndarray]], vehicle: VehicleParams
@@ -181,103 +177,46 @@ def _nuisance_setup(mode: str, fix: Mapping[str, float], nuisance: str | Sequenc
     elif nuisance == "none":
         wanted = []
     else:
-        wanted = list(nuisance)
-        unknown = sorted(set(wanted) - set(NUISANCE))
-        if unknown:
-            raise ParameterError(f"unknown nuisance term(s): {', '.join(unknown)} "
-                                 f"(expected {', '.join(NUISANCE)})")
+        wanted = list(nuisance)  # names checked by IdentifyOptions
     if mode == "torque" and "friction" in wanted:
         wanted.remove("friction")  # the column is not modelled: friction has no effect
     return [n for n in wanted if n not in fix and n != "friction_eps"]
 
 
-def _normalised_exclude(exclude: Sequence[Any]) -> list[tuple[int | None, float, float]]:
-    windows = []
-    for item in exclude:
-        if len(item) == 2:
-            log_index, start, end = None, float(item[0]), float(item[1])
-        else:
-            log_index, start, end = int(item[0]), float(item[1]), float(item[2])
-        if not (math.isfinite(start) and math.isfinite(end) and end > start):
-            raise LogError(f"excluded window {start:g}:{end:g} must have END > START")
-        windows.append((log_index, start, end))
-    return windows
-
-
 def identify(
-    logs: Mapping[str, np.ndarray] | Sequence[Mapping[str, np.ndarray]],
+    logs: LogInput | Sequence[LogInput],
     vehicle: VehicleParams | None = None,
     *,
-    outputs: str | Sequence[str] = "both",
-    fix: Mapping[str, float] | None = None,
-    bounds: Mapping[str, tuple[float, float]] | None = None,
-    init: DriverParams | None = None,
-    ident_range: Any = None,
-    valid_range: Any = None,
-    rate: float | None = None,
+    options: IdentifyOptions | None = None,
     files: Sequence[str] | None = None,
     progress: Progress | None = None,
-    max_iter: int = 200,
-    sensor_check: bool = True,
-    nuisance: str | Sequence[str] = "auto",
-    exclude: Sequence[Any] = (),
-    auto_exclude: bool = True,
-    profile: str | Sequence[str] = (),
-    method: str = "oe",
+    **changes: Any,
 ) -> IdentResult:
     """Identify the driver parameters from one or several logs of the same driver.
 
     Parameters
     ----------
-    logs : mapping or sequence of mappings of str to numpy.ndarray
+    logs : log, path or sequence of them
         Logs in the documented format (docs/log-format.md: ``t`` s, ``v`` m/s,
         ``theta_near``, ``theta_far``, ``delta_sw`` rad, ``gamma_s``, ``gamma_d`` N·m,
-        optional ``gamma_a`` N·m), uniformly sampled. Non-finite samples (dropouts) split
-        a range into separate segments.
+        optional ``gamma_a`` N·m) as mappings of column names to arrays, uniformly
+        sampled, or log files read with :meth:`IdentifyOptions.read_log`. Non-finite
+        samples (dropouts) split a range into separate segments.
     vehicle : VehicleParams, optional
         Column parameters (``Is``, ``Bs``); default vehicle when omitted.
-    outputs : {"both", "torque"} or tuple of column names
-        Fit ``gamma_d`` and ``delta_sw`` (default) or ``gamma_d`` alone with ``delta_sw``
-        as an input.
-    fix : mapping of str to float, optional
-        Parameters held at a value (units of docs/model.md), e.g. ``{"T_N": 0.12}``;
-        nuisance terms too (e.g. ``{"theta_far_offset": 0.0}``).
-    bounds : mapping of str to (float, float), optional
-        Search bounds overriding :data:`DEFAULT_BOUNDS` (and :data:`NUISANCE_BOUNDS`).
-    init : DriverParams, optional
-        Initial guess (default ``paper:default``); clipped into the bounds.
-    ident_range, valid_range : (float, float) or sequence of them, optional
-        Time ranges, s of log time: one for all logs or one per log. Default: the first
-        half of each log for identification and the second half for validation; with only
-        ``ident_range`` given, validation uses what follows it (if at least 2 s).
-    rate : float, optional
-        Resample the logs to this rate, Hz.
+    options : IdentifyOptions, optional
+        What to identify and how (default ``IdentifyOptions()``): outputs, fixed
+        parameters, bounds, initial guess, ranges, sensor check, nuisance terms, excluded
+        windows, profiles, method, iteration limit, reading options.
     files : sequence of str, optional
-        Names of the logs for the report (``data.files``).
+        Names of the logs for the report (``data.files``; default the file names of logs
+        given as paths, else ``log1``, ``log2``, ...).
     progress : callable, optional
         ``progress(iteration, objective, infeasibility)`` at every solver iteration.
-    max_iter : int
-        Solver iteration limit (per solve).
-    sensor_check : bool
-        Check the torque channel first and compensate its lag and offset (default).
-    nuisance : "auto", "none" or sequence of str
-        Nuisance terms estimated with the driver (names of
-        :data:`~mpc_share.identification.NUISANCE`): ``"auto"`` estimates the offsets of
-        ``delta_sw``, ``theta_near`` and ``theta_far`` and keeps those the data determine.
-    exclude : sequence of (start, end) or (log index, start, end)
-        Windows (s) left out of the fit.
-    auto_exclude : bool
-        Find and leave out windows the model cannot explain (default), with a warning.
-    profile : "auto", "all" or sequence of str
-        Parameters whose profile likelihood is computed (re-optimised with each held on a
-        grid): ``"auto"`` those at a bound or not determined, ``"all"`` every free one.
-        Where the profile interval differs from the Wald one it is the one reported.
-        Costs a few solves per parameter; none by default.
-    method : {"oe", "pem"}
-        ``"oe"`` (default): output error, the model simulated from the logged inputs.
-        ``"pem"``: prediction error, the model's Kalman predictor (motor noise as process
-        noise on the driver torque, its variance and the sensor noise estimated from the
-        data) refitted from the OE estimate; see docs/identification.md for the choice.
+    **changes
+        Fields of :class:`IdentifyOptions` replacing those of ``options``, e.g.
+        ``identify(log, fix={"T_N": 0.12}, profile="auto")``; an unknown name is a
+        ``TypeError``.
 
     Returns
     -------
@@ -291,36 +230,45 @@ def identify(
     ParameterError
         Unknown parameter names, invalid bounds or fixed values.
     ValueError
-        Unknown ``outputs``.
+        Any other invalid option (the message names it).
+    TypeError
+        An unknown keyword.
+
+    Examples
+    --------
+    >>> from mpc_share.identification import IdentifyOptions, identify
+    >>> options = IdentifyOptions(fix={"T_N": 0.12}, profile="auto")
+    >>> result = identify("drive.csv", options=options)  # doctest: +SKIP
     """
     wall0 = time.perf_counter()
-    mode = _normalise_outputs(outputs)
-    if method not in METHODS:
-        raise ValueError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
-    logs = [logs] if isinstance(logs, Mapping) else list(logs)
+    options = options if options is not None else IdentifyOptions()
+    if changes:
+        options = options.replace(**changes)
+    if isinstance(logs, Mapping | str | os.PathLike):
+        logs = [logs]
+    logs = list(logs)
     if not logs:
         raise LogError("no log given")
     vehicle = vehicle if vehicle is not None else VehicleParams()
-    init = init if init is not None else DriverParams()
-    lower, upper = _checked_bounds(bounds)
-    fix = dict(fix or {})
-    unknown = sorted(set(fix) - set(MODEL_PARAMS))
-    if unknown:
-        raise ParameterError(f"unknown driver parameter(s) to fix: {', '.join(unknown)} "
-                             f"(expected {', '.join(DRIVER_NAMES)})")
-    DriverParams().replace(**{k: v for k, v in fix.items() if k in DRIVER_NAMES})
-    if not [n for n in DRIVER_NAMES if n not in fix]:
-        raise ParameterError("every parameter is fixed: nothing to identify")
+    if files is None and all(isinstance(log, str | os.PathLike) for log in logs):
+        files = [os.fspath(log) for log in logs]
+    logs = [log if isinstance(log, Mapping) else options.read_log(log, vehicle) for log in logs]
+    mode, fix, init = options.outputs, dict(options.fix), options.init
+    nuisance, method, max_iter = options.nuisance, options.method, options.max_iter
+    lower, upper = _bound_arrays(dict(options.bounds))
+    exclude = [(None, *w) if len(w) == 2 else w for w in options.exclude]
 
     model = build_ident_model(mode)
-    data, dt = prepare_logs(logs, rate)
+    data, dt = prepare_logs(logs, options.rate)
+    ident_range = _resolved_ranges(options.ident_range, data, options.track, "ident_range")
+    valid_range = _resolved_ranges(options.valid_range, data, options.track, "valid_range")
     for index, log in enumerate(data):
         if all(name in log for name in ("v", "delta_sw", "gamma_s")):
             problem = speed_unit_problem(log, vehicle)
             if problem:
                 raise LogError(f"log {index + 1}: {problem}")
     checks: list[SensorCheck | None] = [None] * len(data)
-    if sensor_check:
+    if options.sensor_check:
         data, checks = _checked_sensors(data, vehicle)
     friction, friction_eps = _friction(checks) if mode == "both" else (0.0, _NO_FRICTION_EPS)
     values = np.concatenate([init.to_vector(), np.zeros(len(NUISANCE))])
@@ -328,7 +276,7 @@ def identify(
     values[MODEL_PARAMS.index("friction_eps")] = friction_eps
     for name, value in fix.items():
         values[MODEL_PARAMS.index(name)] = float(value)
-    offsets = _nuisance_setup(mode, fix, nuisance, sensor_check, friction)
+    offsets = _nuisance_setup(mode, fix, nuisance, options.sensor_check, friction)
     # "auto": the sensor offsets are kept where their joint test calls for them (named
     # ones always).
     tested = [o for o in offsets if o != "friction"] if nuisance == "auto" else []
@@ -343,7 +291,7 @@ def identify(
             logs_, values_, offsets_, model=model, dt=dt, fix=fix, bounds=(lower, search_lower,
                                                                           upper),
             vehicle=vehicle_vec, ranges=(ident_range, valid_range),
-            exclude=_normalised_exclude(exclude), auto_exclude=auto_exclude,
+            exclude=exclude, auto_exclude=options.auto_exclude,
             progress=progress, max_iter=max_iter, tested=tested)
 
     fitted = fitted_to(data, values, offsets)
@@ -426,7 +374,8 @@ def identify(
         data_info["ranges_per_file"] = [{"identification_range": r[0],
                                          "validation_range": r[1]} for r in ranges]
     estimates = dict(analysis.estimates)
-    found_profiles = profiles(profile, fitted, estimates, fix, (search_lower, upper), max_iter)
+    found_profiles = profiles(options.profile, fitted, estimates, fix, (search_lower, upper),
+                              max_iter)
     for name, prof in found_profiles.items():
         est = estimates[name]
         wald = est.ci95

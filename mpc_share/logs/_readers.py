@@ -356,7 +356,7 @@ def read_log(
     if vehicle is not None and "gamma_s" not in log and {"beta", "r"} <= set(log):
         log["gamma_s"] = compute_gamma_s(log, vehicle)
     if validate:
-        if max_gap_s is not None and log["t"].size > 1:
+        if max_gap_s is not None and "t" in log and log["t"].size > 1:
             step = float(np.median(np.diff(log["t"])))
             max_gap = max(1, int(math.floor(max_gap_s / step + 1e-9))) if step > 0 else max_gap
         log = _validated(log, tuple(required), fill, max_gap, rate, str(path))
