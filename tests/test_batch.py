@@ -91,3 +91,36 @@ def test_same_log_in_every_format_gives_identical_results(batch_logs, tmp_path):
         for name, est in results[0]["params"].items():
             assert other["params"][name]["value"] == pytest.approx(est["value"], rel=1e-9,
                                                                    abs=1e-12)
+
+
+def test_cli_per_log_honours_every_identification_option(batch_logs, tmp_path):
+    from mpc_share.cli import main
+    from mpc_share.identification import IdentifyOptions
+
+    folder = tmp_path / "logs"
+    folder.mkdir()
+    (folder / "driver_S1.csv").write_bytes((batch_logs / "driver_S1.csv").read_bytes())
+    runs = {"default": [], "chosen": ["--no-sensor-check", "--nuisance", "none",
+                                      "--profile", "Kt"]}
+    results = {}
+    for name, flags in runs.items():
+        code = main(["identify", str(folder), "--per-log", "--out-dir", str(tmp_path / name),
+                     "--quiet", *flags])
+        assert code == 0
+        results[name] = json.loads((tmp_path / name / "driver_S1.json").read_text())
+    default, chosen = results["default"], results["chosen"]
+    # By default the check runs and the sensor offsets are fitted (and tested); the flags
+    # turn both off.
+    assert default["sensor_check"] is not None and chosen["sensor_check"] is None
+    assert len(default["data"]["offset_test"]["offsets"]) == 3
+    assert "offset_test" not in chosen["data"]
+    assert all(n["value"] == 0.0 for n in chosen["nuisance"].values())
+    assert default["profiles"] == {} and list(chosen["profiles"]) == ["Kt"]
+    low, high = chosen["profiles"]["Kt"]["ci95"]
+    assert low < chosen["params"]["Kt"]["value"] < high
+    recorded = chosen["provenance"]["options"]
+    assert recorded["sensor_check"] is False and recorded["nuisance"] == "none"
+    assert recorded["profile"] == ["Kt"]
+    # The record is the options themselves: they rebuild from it.
+    assert IdentifyOptions(**recorded) == IdentifyOptions(
+        sensor_check=False, nuisance="none", profile="Kt", track="meander")

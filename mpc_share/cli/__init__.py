@@ -44,6 +44,16 @@ CLI_SPELLING = {
     "dask": "--dask",
     "ident_range": "--ident-range",
     "valid_range": "--valid-range",
+    "outputs": "--outputs",
+    "method": "--method",
+    "nuisance": "--nuisance",
+    "profile": "--profile",
+    "exclude": "--exclude",
+    "init": "--init",
+    "track": "--track",
+    "mapping": "--map",
+    "sensor_check": "--sensor-check/--no-sensor-check",
+    "auto_exclude": "--auto-exclude/--no-auto-exclude",
 }
 
 # Exit code after Ctrl-C (128 + SIGINT, what shells report).

@@ -45,11 +45,14 @@ def register(app: typer.Typer) -> None:
 
         set_verbosity(quiet, verbose)
         veh = load_vehicle(vehicle)
-        table = read_log(log, mapping=map_file, validate=False)
+        # Read as identify reads it: with the vehicle, gamma_s comes from beta and r.
+        table = read_log(log, mapping=map_file, validate=False, vehicle=veh)
         description = describe_log(table)
         description["file"] = str(log)
         _add_speed_unit_check(description, table, veh)
-        check = _sensor_check(table, veh)
+        # On a log that cannot be used the check's figures mean nothing (degrees read as
+        # radians give lags and offsets of thousands of per cent).
+        check = _sensor_check(table, veh) if description["usable_for_identification"] else None
         description["sensor_check"] = None if check is None else check.to_dict()
         if json_output:
             print_json(description)

@@ -60,7 +60,8 @@ class ColumnMapping:
         ------
         LogError
             On unknown keys, unknown target columns, unknown or mismatched units, a sign
-            other than ±1 or a non-finite or zero scale.
+            other than ±1, a non-finite or zero scale, or two names read from one file
+            column.
         """
         extra = sorted(set(data) - {"columns"})
         if extra:
@@ -69,8 +70,15 @@ class ColumnMapping:
         columns = data.get("columns", {})
         if not isinstance(columns, Mapping) or not columns:
             raise LogError(f"{source}: no [columns.NAME] tables")
-        return cls(tuple(_parse_column_map(target, entry, source)
-                         for target, entry in columns.items()), source)
+        parsed = tuple(_parse_column_map(target, entry, source)
+                       for target, entry in columns.items())
+        readers: dict[str, str] = {}
+        for entry in parsed:
+            other = readers.setdefault(entry.column, entry.target)
+            if other != entry.target:
+                raise LogError(f"{source}: [columns.{other}] and [columns.{entry.target}] both "
+                               f"read file column {entry.column!r}; each column maps to one name")
+        return cls(parsed, source)
 
     def sources(self) -> set[str]:
         """Return the file column names the mapping reads."""

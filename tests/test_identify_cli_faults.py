@@ -1,0 +1,158 @@
+"""``identify`` and ``inspect`` on input that used to fail late or unclearly: a log
+without time, a folder without ``--per-log``, the batch's own summary among the logs,
+outputs that cannot be written, mappings that read one column twice, logs whose
+``gamma_s`` comes from ``beta`` and ``r``, and logs that cannot be used."""
+
+from __future__ import annotations
+
+import csv
+import errno
+import json
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mpc_share.cli import main
+from mpc_share.logs import LogError, load_mapping, read_log, write_log
+from mpc_share.params import load_driver, load_vehicle
+from mpc_share.road import load_track
+from mpc_share.sim import simulate
+
+
+@pytest.fixture(scope="module")
+def short_log():
+    """20 s of paper:S1 on meander at 40–80 km/h with noise (a fit takes seconds)."""
+    t = np.arange(0.0, 26.0, 0.5)
+    profile = (t, (60.0 + 20.0 * np.sin(2 * np.pi * t / 20.0)) / 3.6)
+    return simulate(load_track("meander"), load_vehicle(), load_driver("paper:S1"), profile,
+                    duration=20.0, motor_noise=0.3, measurement_noise=0.005, seed=4).log
+
+
+@pytest.fixture
+def log_file(short_log, tmp_path):
+    path = tmp_path / "logs" / "drive.csv"
+    path.parent.mkdir()
+    write_log(path, short_log)
+    return path
+
+
+def run(capsys, *args):
+    code = main([str(a) for a in args])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def _no_fit(*args, **kwargs):
+    raise AssertionError("the fit started although the command had to stop before it")
+
+
+def _unwritable_folder() -> Path:
+    """A folder no file can be created in, even by root (sysfs refuses new files)."""
+    folder = Path("/sys")
+    try:
+        with tempfile.TemporaryFile(dir=folder):
+            pass
+    except OSError:
+        return folder
+    pytest.skip("no folder here refuses new files")
+
+
+def test_a_log_without_time_is_one_line_naming_t(capsys, tmp_path):
+    path = tmp_path / "no_time.csv"
+    path.write_text("v,theta_near\n1,0.01\n1,0.02\n1,0.03\n")
+    code, out, err = run(capsys, "identify", path, "--out", tmp_path / "r.json")
+    assert code == 2 and out == ""
+    assert err.count("\n") == 1 and err.startswith("error:") and "column(s): t" in err
+    assert not (tmp_path / "r.json").exists()
+
+
+def test_a_folder_without_per_log_suggests_it(capsys, log_file, monkeypatch):
+    monkeypatch.setattr("mpc_share.identification.identify", _no_fit)
+    code, _, err = run(capsys, "identify", log_file.parent, "--out", log_file.parent / "r.json")
+    assert code == 2 and err.count("\n") == 1
+    assert "is a folder" in err and "--per-log" in err
+
+
+def test_out_dir_equal_to_the_logs_folder_skips_its_own_summary(capsys, log_file):
+    folder = log_file.parent
+    for _ in range(2):
+        code, _, err = run(capsys, "identify", folder, "--per-log", "--out-dir", folder, "-q")
+        assert code == 0, err
+        assert "skipped" not in err
+    with open(folder / "summary.csv") as handle:
+        rows = list(csv.DictReader(handle))
+    assert [(r["file"], r["status"]) for r in rows] == [("drive.csv", "ok (done before)")]
+
+
+def test_a_log_named_like_the_summary_is_never_overwritten(capsys, log_file, monkeypatch):
+    monkeypatch.setattr("mpc_share.identification.identify", _no_fit)
+    mine = log_file.parent / "summary.csv"
+    mine.write_bytes(log_file.read_bytes())
+    code, _, err = run(capsys, "identify", log_file.parent, "--per-log", "--out-dir",
+                       log_file.parent)
+    assert code == 2 and "--out-dir" in err and err.count("\n") == 1
+    assert mine.read_bytes() == log_file.read_bytes()
+
+
+def test_unwritable_outputs_fail_before_the_fit(capsys, log_file, tmp_path, monkeypatch):
+    monkeypatch.setattr("mpc_share.identification.identify", _no_fit)
+    folder = _unwritable_folder()
+    for flags in (("--out", folder / "r.json"),
+                  ("--out", tmp_path / "r.json", "--plots", folder / "plots")):
+        code, _, err = run(capsys, "identify", log_file, *flags)
+        assert code == 2 and err.count("\n") == 1 and "cannot" in err, err
+    assert not (tmp_path / "r.json").exists()
+
+
+def test_a_failed_write_leaves_no_plot_folder(capsys, log_file, tmp_path, monkeypatch):
+    def full_disk(files):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr("mpc_share.cli._identify.write_files", full_disk)
+    plots = tmp_path / "figures" / "fit"
+    code, _, err = run(capsys, "identify", log_file, "--out", tmp_path / "r.json",
+                       "--plots", plots)
+    assert code == 1 and "No space left" in err
+    assert not (tmp_path / "figures").exists() and not (tmp_path / "r.json").exists()
+
+
+def test_a_mapping_reading_one_column_twice_is_refused(capsys, tmp_path, log_file):
+    mapping = tmp_path / "twice.toml"
+    mapping.write_text('[columns.gamma_s]\ncolumn = "torque"\n'
+                       '[columns.gamma_d]\ncolumn = "torque"\n')
+    with pytest.raises(LogError, match="gamma_s.*gamma_d.*both read file column 'torque'"):
+        load_mapping(mapping)
+    code, _, err = run(capsys, "inspect", log_file, "--map", mapping)
+    assert code == 2 and err.count("\n") == 1 and "both read file column" in err
+
+
+def test_inspect_and_identify_agree_on_gamma_s_from_beta_and_r(capsys, tmp_path, short_log):
+    log = {k: v for k, v in short_log.items() if k != "gamma_s"}
+    log["beta"] = 0.002 * np.sin(log["t"])
+    log["r"] = log["v"] * log["rho"]
+    path = tmp_path / "states.csv"
+    write_log(path, log)
+    code, out, err = run(capsys, "inspect", path, "--json")
+    assert code == 0, err
+    description = json.loads(out)
+    assert description["usable_for_identification"] and description["reasons"] == []
+    assert "gamma_s" in description["columns"]
+    # identify reads the log the same way and accepts it.
+    vehicle = load_vehicle()
+    read = read_log(path, vehicle=vehicle, fill="split")
+    from mpc_share.logs import compute_gamma_s
+
+    np.testing.assert_allclose(read["gamma_s"], compute_gamma_s(log, vehicle), rtol=1e-9,
+                               atol=1e-9)
+
+
+def test_inspect_prints_no_sensor_check_for_an_unusable_log(capsys, tmp_path, short_log):
+    path = tmp_path / "degrees.csv"
+    write_log(path, {**short_log, "delta_sw": np.degrees(short_log["delta_sw"])})
+    code, out, _ = run(capsys, "inspect", path)
+    assert code == 3 and "usable for identification: no" in out
+    assert "sensor check" not in out
+    code, out, _ = run(capsys, "inspect", path, "--json")
+    assert code == 3 and json.loads(out)["sensor_check"] is None
