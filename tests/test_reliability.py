@@ -146,7 +146,7 @@ BAD_INPUTS = [
       "tcp://127.0.0.1:9"], "cannot reach a Dask scheduler"),
     (["identify", "{logs}", "--per-log", "--out", "{out}/res", "--map", "{mapping_bad}"],
      "mapping"),
-    (["identify", "{logs}", "--per-log", "--out", "{out}/res", "--rate", "0"], "1–1000 Hz"),
+    (["identify", "{logs}", "--per-log", "--out", "{out}/res", "--rate", "0"], "10–1000 Hz"),
     (["identify", "{logs}", "--per-log", "--out", "{out}/res", "--rate", "nan"], "--rate"),
     (["identify", "{logs}", "--per-log", "--out", "{out}/res", "--track", "nowhere.toml",
       "--ident-range", "P1:P2"], "track file not found"),

@@ -54,6 +54,13 @@ CLI_SPELLING = {
     "mapping": "--map",
     "sensor_check": "--sensor-check/--no-sensor-check",
     "auto_exclude": "--auto-exclude/--no-auto-exclude",
+    "duration": "--duration",
+    "dt": "--dt",
+    "far_point": "--far-point",
+    "far_filter": "--far-filter",
+    "motor_noise": "--motor-noise",
+    "measurement_noise": "--measurement-noise",
+    "seed": "--seed",
 }
 
 # Exit code after Ctrl-C (128 + SIGINT, what shells report).

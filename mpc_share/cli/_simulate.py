@@ -90,15 +90,11 @@ def register(app: typer.Typer) -> None:
         from mpc_share.logs import read_log, write_log
         from mpc_share.params import load_driver, load_vehicle
         from mpc_share.road import load_track
-        from mpc_share.sim._simulate import simulate
+        from mpc_share.sim import SimulationOptions, simulate
 
         set_verbosity(quiet, verbose)
         check_output(out)
         check_plot_file(plot)
-        from mpc_share.sim._simulate import MAX_DURATION
-
-        if duration is not None and not 0 < duration <= MAX_DURATION:  # False for NaN too
-            fail(f"--duration must be > 0 and at most {MAX_DURATION:g} s, got {duration:g}")
         if assist == "none":
             for option, value in (("--mpc-settings", mpc_settings),
                                   ("--assist-max", assist_max),
@@ -108,8 +104,6 @@ def register(app: typer.Typer) -> None:
                 if value is not None:
                     fail(f"{option} configures the assist: it needs --assist "
                          "mpc-disturbance|mpc-partner|mpc-adaptive")
-        if far_point not in ("tangent", "linear"):
-            fail(f"--far-point must be tangent or linear, got {far_point!r}")
         if assist not in ASSIST_MODES:
             fail(f"--assist must be one of {', '.join(ASSIST_MODES)}, got {assist!r}")
         if forecast is not None and assist != "mpc-disturbance":
@@ -118,21 +112,23 @@ def register(app: typer.Typer) -> None:
             fail(f"--forecast must be model or hold, got {forecast!r}")
         if online_identification and assist != "mpc-adaptive":
             fail("--online-identification needs --assist mpc-adaptive")
-        if not 1e-5 <= dt <= 0.01:
-            fail(f"--dt {dt:g} s must be within 1e-05–0.01 s")
         if not 1 <= log_rate <= 1000:
             fail(f"--log-rate {log_rate:g} Hz must be within 1–1000 Hz")
         log_dt = 1.0 / log_rate
+        if not 1e-5 <= dt <= 0.01:
+            fail(f"--dt {dt:g} s must be within 1e-05–0.01 s")
         if abs(round(log_dt / dt) * dt - log_dt) > 1e-9:
             fail(f"--log-rate {log_rate:g} Hz: 1/rate must be a whole multiple of --dt {dt:g}")
-        for name, value in (("--motor-noise", motor_noise),
-                            ("--measurement-noise", measurement_noise),
-                            ("--far-filter", far_filter)):
-            if not np.isfinite(value) or value < 0:
-                fail(f"{name} must be >= 0, got {value:g}")
-        distractions = [parse_distraction(d) for d in distraction or []]
-        gusts = [parse_gust(g) for g in gust or []]
-        released = [parse_hands_off(h) for h in hands_off or []]
+        try:
+            options = SimulationOptions(
+                duration=duration, dt=dt, log_dt=log_dt, far_point=far_point,
+                far_filter=far_filter, motor_noise=motor_noise,
+                measurement_noise=measurement_noise, seed=seed,
+                distractions=[parse_distraction(d) for d in distraction or []],
+                gusts=[parse_gust(g) for g in gust or []],
+                hands_off=[parse_hands_off(h) for h in hands_off or []])
+        except ValueError as exc:
+            fail(str(exc))
         veh = load_vehicle(vehicle)
         drv = load_driver(driver)
         trk = load_track(track)
@@ -167,13 +163,8 @@ def register(app: typer.Typer) -> None:
         # goes on, on a second thread: formatting CSV costs as much as simulating.
         stream = _Stream(out) if out is not None and measurement_noise == 0 else None
         try:
-            result = simulate(
-                trk, veh, drv, v_profile, duration=duration, dt=dt, log_dt=log_dt,
-                far_point=far_point, far_filter=far_filter, distractions=distractions,
-                gusts=gusts, hands_off=released, motor_noise=motor_noise,
-                measurement_noise=measurement_noise,
-                seed=seed, assist=controller, progress=progress, on_rows=stream,
-            )
+            result = simulate(trk, veh, drv, v_profile, options=options, assist=controller,
+                              progress=progress, on_rows=stream)
             progress.done()
             from mpc_share.cli import check_interrupted
 
@@ -199,7 +190,8 @@ def register(app: typer.Typer) -> None:
                      + ("" if speed_profile is not None else f", {v_profile * 3.6:.0f} km/h"))
             save_figure(simulation_figure(result.log, trk,
                                           lane_half_margin(trk.lane_width, veh.width),
-                                          (*distractions, *released, *gusts), title), plot)
+                                          (*options.distractions, *options.hands_off,
+                                           *options.gusts), title), plot)
         summary = {**result.metrics, "duration_s": result.info["sim_s"],
                    "distance_m": float(result.log["s"][-1] - result.log["s"][0]),
                    "completed": result.info["completed"], "wall_s": result.info["wall_s"],

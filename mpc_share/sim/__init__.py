@@ -16,6 +16,7 @@ from mpc_share.sim._metrics import (
     closed_loop_metrics,
     lane_half_margin,
 )
+from mpc_share.sim._options import SimulationOptions
 from mpc_share.sim._simulate import (
     SIM_STATES,
     Assist,
@@ -36,6 +37,7 @@ __all__ = [
     "Assist",
     "SimulationResult",
     "simulate",
+    "SimulationOptions",
     "gust_force",
     "frozen_mask",
     "SIM_STATES",

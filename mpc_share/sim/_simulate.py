@@ -34,6 +34,7 @@ from mpc_share.sim._events import (
 )
 from mpc_share.sim._geometry import TrackData, track_data
 from mpc_share.sim._metrics import closed_loop_metrics
+from mpc_share.sim._options import MAX_DURATION, MAX_GUST_FORCE, SimulationOptions
 from mpc_share.sim._step import (
     BLOCK,
     SIM_STATES,
@@ -50,6 +51,7 @@ __all__ = [
     "Assist",
     "SimulationResult",
     "simulate",
+    "SimulationOptions",
     "SIM_STATES",
     "MAX_DURATION",
     "SPEED_RANGE",
@@ -57,10 +59,7 @@ __all__ = [
     "DIVERGENCE_LIMIT",
 ]
 
-# Plausibility limits of a simulation's inputs (a value beyond is a typo or a unit error).
-MAX_DURATION = 3600.0  # s of simulated time
-SPEED_RANGE = (0.5, 100.0)  # m/s
-MAX_GUST_FORCE = 20_000.0  # N: a storm gust on a car is a few kN
+SPEED_RANGE = (0.5, 100.0)  # m/s: beyond is a typo or a unit error
 # A state beyond this magnitude (m, rad, N·m, …; the world position stays within the
 # 100 km a track may have) means the closed loop diverged, even before overflowing.
 DIVERGENCE_LIMIT = 1e6
@@ -132,24 +131,11 @@ def simulate(
     driver: DriverParams,
     speed: float | tuple[Sequence[float], Sequence[float]] | Callable = 60 / 3.6,
     *,
-    duration: float | None = None,
-    s_start: float = 0.0,
-    s_end: float | None = None,
-    dt: float = 1e-3,
-    log_dt: float = 0.01,
-    far_point: str = "tangent",
-    far_filter: float = 0.0,
-    distractions: Sequence[Distraction] = (),
-    gusts: Sequence[Gust] = (),
-    hands_off: Sequence[HandsOff] = (),
-    motor_noise: float = 0.0,
-    measurement_noise: float | dict[str, float] = 0.0,
-    seed: int | None = None,
+    options: SimulationOptions | None = None,
     assist: Assist | None = None,
-    initial_offset: float = 0.0,
     progress: Callable[[float], None] | None = None,
-    compiled: bool = True,
     on_rows: Callable[[dict[str, np.ndarray]], None] | None = None,
+    **changes: Any,
 ) -> SimulationResult:
     """Simulate the driver model steering the vehicle along ``track``.
 
@@ -163,66 +149,56 @@ def simulate(
         Driver parameters.
     speed : float, (t, v) or callable
         Constant speed (m/s), a ``(t, v)`` profile (s, m/s) or a callable ``v(t)``.
-    duration : float, optional
-        Maximum simulated time, s (default: until ``s_end`` is reached).
-    s_start, s_end : float
-        Start and end arc length, m (default: the whole track, minus 1 m).
-    dt : float
-        Integration step, s (RK4).
-    log_dt : float
-        Log sample time, s (a whole multiple of ``dt``).
-    far_point : {"tangent", "linear"}
-        Geometric tangent-point far angle (default) or ``D_far·rho``.
-    far_filter : float
-        Time constant of a first-order low-pass on the far angle, s (0 = none).
-    distractions : sequence of Distraction
-        Visual inputs frozen at their value at ``t0`` for ``duration``.
-    gusts : sequence of Gust
-        Lateral wind force events.
-    hands_off : sequence of HandsOff
-        Periods with the hands off the wheel: no driver torque, no neuromuscular
-        stiffness (the log's ``hands_off`` column is 1 there).
-    motor_noise : float
-        Std of a white torque noise (held over ``log_dt``) the driver adds, N·m.
-    measurement_noise : float or dict of str to float
-        Std of sensor noise added to the logged measurements, as one relative scale
-        (fraction of each signal's RMS) or a dict of absolute stds per column.
-    seed : int, optional
-        Random seed of both noises.
+    options : SimulationOptions, optional
+        How the run is simulated (default ``SimulationOptions()``): duration, start and
+        end, steps, far point, events, noises and their seed, initial offset.
     assist : Assist, optional
         Controller called every ``assist.period`` s; supplies ``gamma_a``.
-    initial_offset : float
-        Initial lateral offset of the centre of gravity, m (left +).
     progress : callable, optional
         Callback receiving the fraction of the run done.
-    compiled : bool
-        Run the natively compiled step (default) or CasADi's interpreter.
     on_rows : callable, optional
         Called with each run of finished log rows (a dict of columns, those of the
         returned log, in order) while the simulation goes on, so that a writer can save
         them meanwhile (:class:`mpc_share.logs.LogStream`). Needs ``measurement_noise``
         0: that noise is drawn once the run is over.
+    **changes
+        Fields of :class:`SimulationOptions` replacing those of ``options``, e.g.
+        ``simulate(track, vehicle, driver, 20.0, duration=30.0, seed=1)``; an unknown
+        name is a ``TypeError``.
 
     Returns
     -------
     SimulationResult
         The log (docs/log-format.md, one row per ``log_dt``) and the metrics
         (docs/metrics.md).
+
+    Raises
+    ------
+    ValueError
+        An option out of its range (the message names it), ``s_end`` beyond the track.
+    TypeError
+        An unknown keyword.
     """
-    if far_point not in ("tangent", "linear"):
-        raise ValueError(f"far_point must be 'tangent' or 'linear', got {far_point!r}")
-    _check_inputs(duration, dt, log_dt, far_filter, (*distractions, *hands_off), gusts,
-                  motor_noise, initial_offset)
+    options = options if options is not None else SimulationOptions()
+    if changes:
+        options = options.replace(**changes)
+    duration, s_start, dt, log_dt = (options.duration, options.s_start, options.dt,
+                                     options.log_dt)
+    far_point, far_filter, motor_noise = options.far_point, options.far_filter, \
+        options.motor_noise
+    distractions, gusts, hands_off = options.distractions, options.gusts, options.hands_off
+    measurement_noise = (dict(options.measurement_noise)
+                         if isinstance(options.measurement_noise, tuple)
+                         else options.measurement_noise)
+    initial_offset = options.initial_offset
     n_sub = int(round(log_dt / dt))
-    if n_sub < 1 or abs(n_sub * dt - log_dt) > 1e-9:
-        raise ValueError(f"log_dt ({log_dt}) must be a whole multiple of dt ({dt})")
-    s_end = track.length - 1.0 if s_end is None else float(s_end)
+    s_end = track.length - 1.0 if options.s_end is None else options.s_end
     if not 0 <= s_start < s_end <= track.length:
         raise ValueError(f"need 0 <= s_start < s_end <= {track.length:.1f} m (track length)")
     if on_rows is not None and (isinstance(measurement_noise, dict) or measurement_noise > 0):
         raise ValueError("on_rows needs measurement_noise 0: that noise is drawn at the end")
-    rng = np.random.default_rng(seed)
-    functions = sim_functions(float(dt), n_sub, far_point, compiled)
+    rng = np.random.default_rng(options.seed)
+    functions = sim_functions(float(dt), n_sub, far_point, options.compiled)
     data = track_data(track)
     # Horizon: enough samples to reach s_end at the slowest speed seen, capped by duration.
     t_guess = np.arange(0, 3600, log_dt)
@@ -416,32 +392,6 @@ def _chunk_end(a: int, b: int, travelled: np.ndarray, s: float, s_last: float,
     allowed = travelled[a] + 0.5 * (s_last - s)
     end = int(np.searchsorted(travelled, allowed, side="right")) - 1
     return max(a + 1, min(b, end))
-
-
-def _check_inputs(duration, dt, log_dt, far_filter, distractions, gusts, motor_noise,
-                  initial_offset) -> None:
-    """Ranges of :func:`simulate`'s scalar inputs and events (ValueError naming them)."""
-    def within(name: str, value: float, lo: float, hi: float, unit: str,
-               open_low: bool = False) -> None:
-        ok = (lo < value <= hi) if open_low else (lo <= value <= hi)  # False for NaN
-        if not ok:
-            low = f"> {lo:g}" if open_low else f">= {lo:g}"
-            raise ValueError(f"{name} must be {low} and <= {hi:g} {unit}, got {value:g}")
-
-    if duration is not None:
-        within("duration", float(duration), 0.0, MAX_DURATION, "s", open_low=True)
-    within("dt", float(dt), 1e-5, 0.01, "s")  # finer steps: hours of CPU per second
-    within("log_dt", float(log_dt), 0.0, 1.0, "s", open_low=True)
-    within("far_filter", float(far_filter), 0.0, 10.0, "s")
-    within("motor_noise", float(motor_noise), 0.0, 100.0, "N·m")
-    within("initial_offset", abs(float(initial_offset)), 0.0, 10.0, "m (in magnitude)")
-    for event in (*distractions, *gusts):
-        kind = type(event).__name__.lower()
-        within(f"{kind} start", float(event.t0), 0.0, MAX_DURATION, "s")
-        within(f"{kind} duration", float(event.duration), 0.0, MAX_DURATION, "s",
-               open_low=True)
-    for gust in gusts:
-        within("gust force", abs(float(gust.force)), 0.0, MAX_GUST_FORCE, "N (in magnitude)")
 
 
 def _measurement(t, v, z, signals: dict[str, float]) -> dict[str, float]:

@@ -59,7 +59,7 @@ def run_one(run: Run, log_dir: str | None = None) -> dict[str, Any]:
     from mpc_share.mpc import MPCSettings, build_assist
     from mpc_share.params import load_vehicle
     from mpc_share.road import load_track
-    from mpc_share.sim import Distraction, Gust, HandsOff, simulate
+    from mpc_share.sim import Distraction, Gust, HandsOff, SimulationOptions, simulate
 
     started = time.perf_counter()
     row: dict[str, Any] = {
@@ -69,11 +69,13 @@ def run_one(run: Run, log_dir: str | None = None) -> dict[str, Any]:
         **{f"driver_{k}": v for k, v in run.driver.as_dict().items()},
     }
     event = run.event
-    distractions = (Distraction(event.t0, event.duration),) if event.kind == "distraction" \
-        else ()
-    gusts = (Gust(event.t0, event.duration, event.force),) if event.kind == "gust" else ()
-    hands_off = (HandsOff(event.t0, event.duration),) if event.kind == "hands-off" else ()
     try:
+        options = SimulationOptions(
+            duration=run.duration,
+            distractions=[Distraction(event.t0, event.duration)]
+            if event.kind == "distraction" else (),
+            gusts=[Gust(event.t0, event.duration, event.force)] if event.kind == "gust" else (),
+            hands_off=[HandsOff(event.t0, event.duration)] if event.kind == "hands-off" else ())
         track, vehicle = load_track(run.track), load_vehicle()
         settings = MPCSettings.from_toml(run.mpc_settings) if run.mpc_settings \
             else MPCSettings()
@@ -82,9 +84,8 @@ def run_one(run: Run, log_dir: str | None = None) -> dict[str, Any]:
         # The controller models the simulated driver (an assist tuned to its driver).
         assist = build_assist(run.mode, track=track, vehicle=vehicle, driver=run.driver,
                               settings=settings)
-        result = simulate(track, vehicle, run.driver, run.speed_kmh / 3.6,
-                          duration=run.duration, distractions=distractions, gusts=gusts,
-                          hands_off=hands_off, assist=assist)
+        result = simulate(track, vehicle, run.driver, run.speed_kmh / 3.6, options=options,
+                          assist=assist)
     except FloatingPointError as exc:
         row.update(status="failed", error=" ".join(str(exc).split()),
                    wall_s=time.perf_counter() - started)
