@@ -156,12 +156,29 @@ def test_a_simulated_log_follows_the_log_schema(short_log):
         jsonschema.validate(missing, schema)
 
 
-def test_an_identification_result_follows_the_result_schema(short_log):
+def test_an_identification_result_follows_the_result_schema(short_log, tmp_path):
+    from dataclasses import asdict
+
+    from mpc_share._provenance import provenance
+
     vehicle, log = short_log
-    result = mpc_share.identify(log, vehicle, ident_range=(2.0, 20.0), valid_range=(20.0, 29.0))
+    options = mpc_share.IdentifyOptions(ident_range=(2.0, 20.0), valid_range=(20.0, 29.0),
+                                        fix={"T_N": 0.1}, exclude=[(0, 3.0, 4.0)])
+    result = mpc_share.identify(log, vehicle, options=options)
     schema = _schema("result.schema.json")
     document = json.loads(result.to_json())
     jsonschema.validate(document, schema)
+    path = tmp_path / "log.csv"
+    mpc_share.write_log(path, log)
+    document["provenance"] = json.loads(json.dumps(provenance([path], asdict(options))))
+    jsonschema.validate(document, schema)
+    assert mpc_share.IdentifyOptions(**document["provenance"]["options"]) == options
+    for broken in ({"unknown_option": 1}, {"method": "ls"}):
+        bad = {**document, "provenance": {**document["provenance"],
+                                          "options": {**document["provenance"]["options"],
+                                                      **broken}}}
+        with pytest.raises(jsonschema.ValidationError):
+            jsonschema.validate(bad, schema)
     document["params"]["Kp"]["std"] = "small"
     with pytest.raises(jsonschema.ValidationError):
         jsonschema.validate(document, schema)

@@ -177,7 +177,7 @@ class IdentifyOptions:
 
         put("outputs", self._checked_outputs(self.outputs))
         if self.method not in METHODS:
-            raise ValueError(f"{option('method')} must be one of {', '.join(METHODS)}, "
+            raise ValueError(f"{option('method')} must be {' or '.join(METHODS)}, "
                              f"got {self.method!r}")
         put("fix", self._checked_fix(self.fix))
         put("bounds", self._checked_bounds(self.bounds))
@@ -228,7 +228,7 @@ class IdentifyOptions:
             for mode, columns in OUTPUT_MODES.items():
                 if tuple(value) == columns:
                     return mode
-        raise ValueError(f"{option('outputs')} must be one of {', '.join(OUTPUT_MODES)}, "
+        raise ValueError(f"{option('outputs')} must be {' or '.join(OUTPUT_MODES)}, "
                          f"got {value!r}")
 
     @staticmethod
@@ -243,7 +243,7 @@ class IdentifyOptions:
                 raise ParameterError(f"{option('fix', name='NAME', value='VALUE')}: each entry is "
                                  f"a name and a number, got {pair!r}") from None
             if name not in MODEL_PARAMS:
-                raise ParameterError(f"unknown parameter to fix: {name} (expected "
+                raise ParameterError(f"unknown driver parameter to fix: {name} (expected "
                                  f"{', '.join(_DRIVER_NAMES)} or a nuisance term: "
                                  f"{', '.join(NUISANCE)})")
             if not math.isfinite(number):
@@ -268,7 +268,7 @@ class IdentifyOptions:
                 raise ParameterError(f"{option('bounds', name='NAME')}: each entry is a name and "
                                  f"(LO, HI), got {pair!r}") from None
             if name not in MODEL_PARAMS:
-                raise ParameterError(f"unknown parameter in bounds: {name} (expected "
+                raise ParameterError(f"unknown driver parameter in bounds: {name} (expected "
                                  f"{', '.join(_DRIVER_NAMES)} or a nuisance term: "
                                  f"{', '.join(NUISANCE)})")
             if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
