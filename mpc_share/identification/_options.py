@@ -101,7 +101,8 @@ class IdentifyOptions:
         alone with ``delta_sw`` as an input. The column names (``("gamma_d",)``) are
         accepted too.
     fix : tuple of (str, float)
-        Default none. Parameters held at a value (units of docs/model.md), driver
+        Default none (``None`` is accepted, as for ``bounds``, ``exclude``, ``profile``
+        and ``init``). Parameters held at a value (units of docs/model.md), driver
         parameters or nuisance terms; a mapping ``{"T_N": 0.12}`` is accepted.
     bounds : tuple of (str, (float, float))
         Default none. Search bounds overriding
@@ -186,7 +187,7 @@ class IdentifyOptions:
         put("valid_range", _time_range(self.valid_range, "valid_range"))
         if self.track is not None:
             put("track", os.fspath(self.track))
-        put("exclude", tuple(_window(item) for item in self.exclude))
+        put("exclude", tuple(_window(item) for item in self.exclude or ()))
         for name in ("auto_exclude", "sensor_check"):
             if not isinstance(getattr(self, name), bool | np.bool_):
                 raise ValueError(f"{option(name)} must be True or False, "
@@ -233,6 +234,7 @@ class IdentifyOptions:
 
     @staticmethod
     def _checked_fix(value: Any) -> tuple[tuple[str, float], ...]:
+        value = () if value is None else value
         pairs = list(value.items()) if isinstance(value, Mapping) else list(value)
         fixed: dict[str, float] = {}
         for pair in pairs:
@@ -258,6 +260,7 @@ class IdentifyOptions:
 
     @staticmethod
     def _checked_bounds(value: Any) -> tuple[tuple[str, tuple[float, float]], ...]:
+        value = () if value is None else value
         pairs = list(value.items()) if isinstance(value, Mapping) else list(value)
         checked: dict[str, tuple[float, float]] = {}
         for pair in pairs:
@@ -283,6 +286,8 @@ class IdentifyOptions:
 
     @staticmethod
     def _checked_init(value: Any) -> DriverParams:
+        if value is None:
+            return DriverParams()
         if isinstance(value, DriverParams):
             return value
         if isinstance(value, Mapping):
@@ -308,7 +313,7 @@ class IdentifyOptions:
     def _checked_profile(value: Any) -> str | tuple[str, ...]:
         if isinstance(value, str) and value in _PROFILE_CHOICES:
             return value
-        if value == "none":
+        if value is None or value == "none":
             return ()
         names = _names(value, "profile")
         unknown = sorted(set(names) - set(MODEL_PARAMS))
