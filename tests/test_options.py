@@ -48,7 +48,7 @@ def test_identify_options_record_rebuilds_them():
     ({"method": "ls"}, ValueError, "method must be oe or pem"),
     ({"outputs": "angle"}, ValueError, "outputs must be both or torque"),
     ({"fix": {"Kq": 1.0}}, ParameterError, "unknown driver parameter to fix: Kq"),
-    ({"fix": {"T_N": float("nan")}}, ParameterError, "must be finite"),
+    ({"fix": {"T_N": float("nan")}}, ParameterError, "must be a finite number"),
     ({"fix": {n: 1.0 for n in ("Kp", "Kc", "T_I", "T_L", "tau_p", "Kr", "Kt", "T_N")}},
      ParameterError, "every parameter is fixed"),
     ({"bounds": {"Kp": (5, 1)}}, ParameterError, "LO < HI"),

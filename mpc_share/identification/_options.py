@@ -83,6 +83,35 @@ def _window(item: Any) -> tuple[float, ...]:
     return int(index), start, end
 
 
+def _number(value: Any) -> float:
+    """``value`` as a float, NaN when it is not a number."""
+    if isinstance(value, bool):
+        return math.nan
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return math.nan
+
+
+def _named_entries(value: Any, key: str, where: str, what: str) -> list[tuple[str, Any]]:
+    """A mapping or a sequence of ``(name, entry)`` pairs (``None``: none) as pairs whose
+    names are model parameters; ParameterError naming ``key`` otherwise."""
+    value = () if value is None else value
+    pairs = list(value.items()) if isinstance(value, Mapping) else list(value)
+    entries = []
+    for pair in pairs:
+        if isinstance(pair, str) or not isinstance(pair, Sequence) or len(pair) != 2:
+            raise ParameterError(f"{option(key, name='NAME', value='VALUE')}: each entry is "
+                                 f"a name and {what}, got {pair!r}")
+        name, entry = pair
+        if name not in MODEL_PARAMS:
+            raise ParameterError(f"unknown driver parameter {where}: {name} (expected "
+                                 f"{', '.join(_DRIVER_NAMES)} or a nuisance term: "
+                                 f"{', '.join(NUISANCE)})")
+        entries.append((name, entry))
+    return entries
+
+
 @dataclass(frozen=True)
 class IdentifyOptions:
     """Everything an identification can be told, besides the logs and the vehicle.
@@ -234,23 +263,12 @@ class IdentifyOptions:
 
     @staticmethod
     def _checked_fix(value: Any) -> tuple[tuple[str, float], ...]:
-        value = () if value is None else value
-        pairs = list(value.items()) if isinstance(value, Mapping) else list(value)
         fixed: dict[str, float] = {}
-        for pair in pairs:
-            try:
-                name, number = pair
-                number = float(number)
-            except (TypeError, ValueError):
-                raise ParameterError(f"{option('fix', name='NAME', value='VALUE')}: each entry is "
-                                 f"a name and a number, got {pair!r}") from None
-            if name not in MODEL_PARAMS:
-                raise ParameterError(f"unknown driver parameter to fix: {name} (expected "
-                                 f"{', '.join(_DRIVER_NAMES)} or a nuisance term: "
-                                 f"{', '.join(NUISANCE)})")
+        for name, entry in _named_entries(value, "fix", "to fix", "a number"):
+            number = _number(entry)
             if not math.isfinite(number):
-                raise ParameterError(f"{option('fix', name=name, value=str(number))}: the value "
-                                 "must be finite")
+                raise ParameterError(f"{option('fix', name=name, value=str(entry))}: the value "
+                                     "must be a finite number")
             fixed[name] = number
         # The driver's own rules (positive time constants, ...) with the message they give.
         DriverParams().replace(**{k: v for k, v in fixed.items() if k in _DRIVER_NAMES})
@@ -260,27 +278,17 @@ class IdentifyOptions:
 
     @staticmethod
     def _checked_bounds(value: Any) -> tuple[tuple[str, tuple[float, float]], ...]:
-        value = () if value is None else value
-        pairs = list(value.items()) if isinstance(value, Mapping) else list(value)
         checked: dict[str, tuple[float, float]] = {}
-        for pair in pairs:
-            try:
-                name, (lo, hi) = pair
-                lo, hi = float(lo), float(hi)
-            except (TypeError, ValueError):
-                raise ParameterError(f"{option('bounds', name='NAME')}: each entry is a name and "
-                                 f"(LO, HI), got {pair!r}") from None
-            if name not in MODEL_PARAMS:
-                raise ParameterError(f"unknown driver parameter in bounds: {name} (expected "
-                                 f"{', '.join(_DRIVER_NAMES)} or a nuisance term: "
-                                 f"{', '.join(NUISANCE)})")
+        for name, entry in _named_entries(value, "bounds", "in bounds", "(LO, HI)"):
+            pair = list(entry) if isinstance(entry, Sequence) and len(entry) == 2 else []
+            lo, hi = (_number(v) for v in pair) if pair else (math.nan, math.nan)
             if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
-                raise ParameterError(f"{option('bounds', name=name)}: must be finite with LO < HI, "
-                                 f"got ({lo:g}, {hi:g})")
+                raise ParameterError(f"{option('bounds', name=name)}: must be two finite "
+                                     f"numbers with LO < HI, got {entry!r}")
             floor = 1e-3 if name in ("T_I", "T_N") else 0.0
             if name in _DRIVER_NAMES and lo < floor:
-                raise ParameterError(f"{option('bounds', name=name)}: the lower bound of {name} "
-                                 f"must be >= {floor:g}, got {lo:g}")
+                raise ParameterError(f"{option('bounds', name=name)}: the lower bound of "
+                                     f"{name} must be >= {floor:g}, got {lo:g}")
             checked[name] = (lo, hi)
         return tuple(checked.items())
 
