@@ -29,6 +29,7 @@ terminated by the parent — after the summary of what was done has been written
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import glob
 import json
@@ -267,10 +268,15 @@ def identify_file(log_path: str | os.PathLike[str], out_dir: str | os.PathLike[s
 
 
 def _save(path: Path, text: str, row: dict[str, Any]) -> None:
+    # A nested result name's folders, made here and removed again if the write fails.
+    created = [p for p in (path.parent, *path.parent.parents) if not p.exists()]
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)  # a nested result name's folders
+        path.parent.mkdir(parents=True, exist_ok=True)
         write_files({path: text})
     except OSError as exc:
+        for folder in created:
+            with contextlib.suppress(OSError):
+                folder.rmdir()
         row["status"] = "failed"
         row["error"] = f"could not write {path.name}: {exc.strerror or exc}"
 
