@@ -130,3 +130,17 @@ def test_simulate_cli_refuses_a_negative_seed_naming_it(capsys, tmp_path):
     err = capsys.readouterr().err
     assert code == 2 and err.count("\n") == 1 and "--seed must be an integer >= 0" in err
     assert list(tmp_path.iterdir()) == []
+
+
+def test_identify_reads_a_path_with_the_options(tmp_path):
+    from mpc_share.logs import LogError
+
+    with pytest.raises(LogError, match="no such file"):
+        identify(tmp_path / "missing.csv")
+    path = tmp_path / "short.csv"
+    path.write_text("t,v\n0,1\n0.01,1\n0.02,1\n")
+    with pytest.raises(LogError, match="missing required column"):
+        identify(path)
+    # The options' mapping applies: a mapping file that does not exist is named.
+    with pytest.raises(LogError, match="nowhere.toml"):
+        identify(path, mapping=tmp_path / "nowhere.toml")
