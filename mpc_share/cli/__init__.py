@@ -54,6 +54,23 @@ CLI_SPELLING = {
     "valid_range": "--valid-range",
     "road_id": "--road-id ID",
     "lane": "--lane ID",
+    "outputs": "--outputs",
+    "method": "--method",
+    "nuisance": "--nuisance",
+    "profile": "--profile",
+    "exclude": "--exclude",
+    "init": "--init",
+    "track": "--track",
+    "mapping": "--map",
+    "sensor_check": "--sensor-check/--no-sensor-check",
+    "auto_exclude": "--auto-exclude/--no-auto-exclude",
+    "duration": "--duration",
+    "dt": "--dt",
+    "far_point": "--far-point",
+    "far_filter": "--far-filter",
+    "motor_noise": "--motor-noise",
+    "measurement_noise": "--measurement-noise",
+    "seed": "--seed",
 }
 
 # Exit code after Ctrl-C (128 + SIGINT, what shells report).
