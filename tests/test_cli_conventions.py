@@ -83,8 +83,12 @@ def test_inspect_exit_codes(capsys, tmp_path, constant_speed_log):
 
 def test_identify_saves_next_to_the_log_and_records_provenance(capsys, tmp_path,
                                                                 constant_speed_log, monkeypatch):
+    import mpc_share._forked as forked
     import mpc_share.plotting as plotting
 
+    # The figures are drawn in this process (a forked child would draw them out of the
+    # recorder's sight, depending on whether an earlier test left a thread alive).
+    monkeypatch.setattr(forked, "can_fork", lambda: False)
     drawn = []
     original = plotting.figure_png
     monkeypatch.setattr(plotting, "figure_png",
