@@ -31,8 +31,6 @@ __all__ = ["fail", "resolve_speed", "check_seed", "check_assist_max", "check_out
 
 # The speeds a command accepts, m/s (both bounds included).
 SPEED_RANGE_MPS = (0.5, 80.0)
-# numpy's generators take seeds within 0–2³²−1 (as an unsigned 32-bit integer).
-MAX_SEED = 2**32 - 1
 
 # Options shared by several commands (docs/cli.md, "Common options").
 DriverOption = Annotated[str, typer.Option(
@@ -89,6 +87,8 @@ def resolve_speed(speed: float | None, speed_kmh: float | None, default: float) 
 def check_seed(seed: int | None, name: str = "--seed") -> None:
     """Exit 2 unless ``seed`` is ``None`` or an integer within 0–2³²−1 (numpy's range);
     called before any work, so that a bad seed leaves nothing behind."""
+    from mpc_share.sim import MAX_SEED  # the simulation options' own rule
+
     if seed is not None and not 0 <= seed <= MAX_SEED:
         fail(f"{name} must be an integer within 0–{MAX_SEED}, got {seed}")
 

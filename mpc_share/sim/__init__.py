@@ -16,7 +16,7 @@ from mpc_share.sim._metrics import (
     closed_loop_metrics,
     lane_half_margin,
 )
-from mpc_share.sim._options import SimulationOptions
+from mpc_share.sim._options import MAX_SEED, SimulationOptions
 from mpc_share.sim._simulate import (
     SIM_STATES,
     Assist,
@@ -38,6 +38,7 @@ __all__ = [
     "SimulationResult",
     "simulate",
     "SimulationOptions",
+    "MAX_SEED",
     "gust_force",
     "frozen_mask",
     "SIM_STATES",

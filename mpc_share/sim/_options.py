@@ -13,7 +13,10 @@ import numpy as np
 from mpc_share._options import option
 from mpc_share.sim._events import Distraction, Gust, HandsOff
 
-__all__ = ["SimulationOptions", "MAX_DURATION", "MAX_GUST_FORCE", "FAR_POINTS"]
+__all__ = ["MAX_SEED", "SimulationOptions", "MAX_DURATION", "MAX_GUST_FORCE", "FAR_POINTS"]
+
+# numpy's generators take seeds within 0–2³²−1 (as an unsigned 32-bit integer).
+MAX_SEED = 2**32 - 1
 
 # Plausibility limits of a simulation's inputs (a value beyond is a typo or a unit error).
 MAX_DURATION = 3600.0  # s of simulated time
@@ -139,8 +142,9 @@ class SimulationOptions:
         put("measurement_noise", self._checked_noise(self.measurement_noise))
         if self.seed is not None:
             if isinstance(self.seed, bool) or not isinstance(self.seed, int | np.integer) \
-                    or self.seed < 0:
-                raise ValueError(f"{option('seed')} must be an integer >= 0, got {self.seed!r}")
+                    or not 0 <= self.seed <= MAX_SEED:
+                raise ValueError(f"{option('seed')} must be an integer within 0–{MAX_SEED}, "
+                                 f"got {self.seed!r}")
             put("seed", int(self.seed))
         if not isinstance(self.compiled, bool | np.bool_):
             raise ValueError(f"{option('compiled')} must be True or False, "
