@@ -128,7 +128,8 @@ def test_simulate_cli_refuses_a_negative_seed_naming_it(capsys, tmp_path):
     code = main(["simulate", "--duration", "2", "--seed", "-1", "--motor-noise", "0.1",
                  "--out", str(out)])
     err = capsys.readouterr().err
-    assert code == 2 and err.count("\n") == 1 and "--seed must be an integer within 0–4294967295" in err
+    assert code == 2 and err.count("\n") == 1
+    assert "--seed must be an integer within 0–4294967295" in err
     assert list(tmp_path.iterdir()) == []
 
 
