@@ -19,6 +19,12 @@ from mpc_share.experiments._bench import (
     save_histogram,
     timing_stats,
 )
+from mpc_share.experiments._car_log import (
+    CAR_SIGNALS,
+    gnss_pose_log,
+    lane_camera_log,
+    yaw_rate,
+)
 from mpc_share.experiments._demo import (
     paper_validation,
     run_demo,
@@ -42,6 +48,10 @@ from mpc_share.experiments._scenarios import (
 )
 
 __all__ = [
+    "CAR_SIGNALS",
+    "gnss_pose_log",
+    "lane_camera_log",
+    "yaw_rate",
     "Scenario",
     "Outcome",
     "standard_scenarios",

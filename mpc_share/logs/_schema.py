@@ -8,7 +8,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["OPTIONAL_COLUMNS", "REQUIRED_COLUMNS", "SCHEMA", "STATE_COLUMNS", "UNITS",
+__all__ = ["OPTIONAL_COLUMNS", "RAW_COLUMNS", "REQUIRED_COLUMNS", "SCHEMA", "STATE_COLUMNS",
+           "UNITS",
            "ColumnSpec", "LogError", "LogWarning", "FILL_MODES", "MIN_RANGE_S", "MIN_RATE_HZ",
            "MAX_RATE_HZ"]
 
@@ -78,7 +79,27 @@ STATE_COLUMNS: dict[str, ColumnSpec] = {
 }
 """Vehicle states a log may carry so that :func:`compute_gamma_s` can derive ``gamma_s``."""
 
-_KNOWN_COLUMNS: dict[str, ColumnSpec] = {**SCHEMA, **STATE_COLUMNS}
+def _raw_rows() -> dict[str, ColumnSpec]:
+    rows = {}
+    for prefix, what in (("lane", "lane centre line"), ("lane_left", "left lane marking"),
+                         ("lane_right", "right lane marking")):
+        for power, unit in enumerate(("m", "rad", "1/m", "1/m²")):
+            rows[f"{prefix}_c{power}"] = ColumnSpec(
+                f"{prefix}_c{power}", unit, f"{what}, vehicle frame: coefficient of x^{power}",
+                False)
+    rows["lane_confidence"] = ColumnSpec("lane_confidence", "–",
+                                         "confidence of the lane camera, 0–1", False)
+    rows["lat"] = ColumnSpec("lat", "deg", "latitude (WGS 84)", False)
+    rows["lon"] = ColumnSpec("lon", "deg", "longitude (WGS 84)", False)
+    return rows
+
+
+RAW_COLUMNS: dict[str, ColumnSpec] = _raw_rows()
+"""What vehicles log instead of the visual angles, read by ``mpc-share prepare``
+(docs/from-your-car.md): lane polynomials ``y(x) = c0 + c1·x + c2·x² + c3·x³`` in the
+vehicle frame, the camera's confidence, and a GNSS position."""
+
+_KNOWN_COLUMNS: dict[str, ColumnSpec] = {**SCHEMA, **STATE_COLUMNS, **RAW_COLUMNS}
 
 UNITS: dict[str, tuple[float, str]] = {
     "rad": (1.0, "rad"),
@@ -93,6 +114,8 @@ UNITS: dict[str, tuple[float, str]] = {
     "N": (1.0, "N"),
     "m": (1.0, "m"),
     "1/m": (1.0, "1/m"),
+    "1/m²": (1.0, "1/m²"),
+    "1/m^2": (1.0, "1/m²"),
     "s": (1.0, "s"),
     "ms": (1e-3, "s"),
 }
@@ -116,7 +139,7 @@ _ANGLE_LIMITS = {
     "psi_l": ANGLE_LIMIT_RAD,
     "delta_sw": STEERING_LIMIT_RAD,
 }
-_READERS_HINT = ".csv, .parquet, .mf4, .mdf, .mat"
+_READERS_HINT = ".csv, .parquet, .mf4, .mdf, .mat, .mcap, .db3 (or a ROS 2 bag folder), .blf, .asc, .log"
 
 def _one_line(exc: BaseException) -> str:
     return " ".join(str(exc).split()) or type(exc).__name__

@@ -12,6 +12,7 @@ from mpc_share._options import option
 from mpc_share.logs._schema import (
     _ANGLE_LIMITS,
     _KNOWN_COLUMNS,
+    RAW_COLUMNS,
     MAX_JITTER,
     MAX_RATE_HZ,
     MIN_RANGE_S,
@@ -46,7 +47,9 @@ def _nonfinite_runs(values: np.ndarray) -> list[tuple[int, int]]:
 
 
 def _checked_columns(log: Log) -> list[str]:
-    return [name for name in _KNOWN_COLUMNS if name in log]
+    # The raw signals ``prepare`` reads (lane polynomials, GNSS) are often held or blank
+    # between sensor updates: ``prepare`` checks them itself.
+    return [name for name in _KNOWN_COLUMNS if name in log and name not in RAW_COLUMNS]
 
 
 def _nonfinite_problems(log: Log) -> list[str]:

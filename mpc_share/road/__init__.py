@@ -1,9 +1,11 @@
 """Tracks: segments (straight, arc, clothoid), centre line, projection, tangent point,
-and reading track TOML files."""
+reading track TOML files, tracks from a curvature profile and surveyed centre lines."""
 
 from __future__ import annotations
 
+from mpc_share.road._centre_line import CentreLine, load_centre_line, track_from_curvature
 from mpc_share.road._track import (
+    FAR_SEARCH,
     Segment,
     Track,
     TrackError,
@@ -17,4 +19,8 @@ __all__ = [
     "Track",
     "load_track",
     "tangent_angle_on_circle",
+    "CentreLine",
+    "load_centre_line",
+    "track_from_curvature",
+    "FAR_SEARCH",
 ]

@@ -1,0 +1,22 @@
+"""From what vehicles log to the log format: lane-camera polynomials or a map-matched
+pose to the visual angles, and ``gamma_s`` from the vehicle model (docs/from-your-car.md).
+"""
+
+from __future__ import annotations
+
+from mpc_share.prepare._lanes import LaneGeometry, lane_geometry, shift_polynomial
+from mpc_share.prepare._pose import smooth_road_frame
+from mpc_share.prepare._prepare import (
+    SOURCES,
+    PreparedLog,
+    PrepareOptions,
+    PrepareReport,
+    prepare_log,
+)
+from mpc_share.prepare._signals import estimate_lag, interpolate_updates, sideslip, updates
+
+__all__ = [
+    "SOURCES", "LaneGeometry", "PrepareOptions", "PrepareReport", "PreparedLog",
+    "estimate_lag", "interpolate_updates", "lane_geometry", "prepare_log", "shift_polynomial",
+    "sideslip", "smooth_road_frame", "updates",
+]

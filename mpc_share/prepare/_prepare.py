@@ -1,0 +1,586 @@
+"""``prepare_log``: from what vehicles log to the log format (docs/from-your-car.md).
+
+Two sources:
+
+- ``"lanes"``: a lane camera's polynomial of the lane centre (or of both markings) in the
+  vehicle frame, held at the camera's rate;
+- ``"pose"``: a world pose (``x``, ``y``, ``heading``, or ``lat``/``lon``) map-matched onto
+  a road (track TOML, centre-line CSV, or any road :func:`mpc_share.road.load_track`
+  reads).
+
+Both give ``y_cg``, ``psi_l``, ``rho``, the near angle and the tangent-point far angle as
+docs/model.md defines them; ``gamma_s`` comes from the vehicle model when the log has no
+aligning torque.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import warnings
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mpc_share.prepare._lanes import lane_geometry, shift_polynomial
+from mpc_share.prepare._pose import smooth_road_frame
+from mpc_share.prepare._signals import estimate_lag, interpolate_updates, sideslip, updates
+
+__all__ = ["PrepareOptions", "PrepareReport", "PreparedLog", "prepare_log", "SOURCES"]
+
+SOURCES = ("lanes", "pose")
+LANE_COLUMNS = tuple(f"lane_c{k}" for k in range(4))
+MARKING_COLUMNS = {side: tuple(f"lane_{side}_c{k}" for k in range(4)) for side in ("left", "right")}
+MIN_SPEED = 1.0  # m/s: slower rows carry no steering model (NaN in the output)
+# A sensor this slow leaves the driver's 0.5–2 Hz of steering poorly sampled.
+SLOW_SENSOR_HZ = 15.0
+# A latency estimate whose correlation is below this is not trusted (not applied).
+MIN_LAG_CORRELATION = 0.5
+# A latency this large (s) changes tau_p by as much when not compensated.
+LATENCY_WARNING_S = 0.015
+
+
+@dataclass(frozen=True)
+class PrepareOptions:
+    """How ``prepare`` derives the log format's columns (docs/from-your-car.md).
+
+    Attributes
+    ----------
+    source : {"lanes", "pose"}
+        What the log holds. Default ``"lanes"``.
+    camera_x : float
+        Lanes: the polynomials are about a point this far ahead of the centre of gravity
+        (the camera), m. Default 0 (about the centre of gravity).
+    lane_width : float
+        Lane width, m, when the log has no marking polynomials (and for a centre-line
+        road). Default 3.5.
+    view_range : float
+        Lanes: how far ahead the polynomial describes the road, m. Default 50.
+    min_confidence : float
+        Lanes: reports whose ``lane_confidence`` (0–1) is below this are dropped. Default 0.5.
+    latency : "auto" or float
+        Sensor latency, s, removed from the lane or pose reports: ``"auto"`` estimates it
+        against the yaw rate and applies it when the estimate is clear. Default ``"auto"``.
+    max_gap : float
+        Longest interval between two sensor reports bridged by interpolation, s; longer
+        ones are dropouts (NaN rows, which ``identify`` splits at). Default 0.5.
+    sideslip : {"dynamic", "steady"}
+        How ``beta`` (for ``gamma_s``) is computed from yaw rate, speed and steering angle
+        (:func:`~mpc_share.prepare.sideslip`). Default ``"dynamic"``.
+    position_sigma : float
+        Pose: noise of the positions, m. Default 0.3.
+    heading_sigma : float
+        Pose: noise of the heading, rad. Default 0.01.
+    yaw_rate_sigma : float
+        Pose: noise density of the yaw-rate gyro, rad/s/√Hz. Default 0.005.
+    heading_reference : {"east", "north"}
+        Pose: ``heading`` counted from east anticlockwise (the log format) or a compass
+        heading from north clockwise. Default ``"east"``.
+    """
+
+    source: str = "lanes"
+    camera_x: float = 0.0
+    lane_width: float = 3.5
+    view_range: float = 50.0
+    min_confidence: float = 0.5
+    latency: str | float = "auto"
+    max_gap: float = 0.5
+    sideslip: str = "dynamic"
+    position_sigma: float = 0.3
+    heading_sigma: float = 0.01
+    yaw_rate_sigma: float = 0.005
+    heading_reference: str = "east"
+
+    def __post_init__(self) -> None:
+        from mpc_share.logs import LogError
+
+        if self.source not in SOURCES:
+            raise LogError(f"source must be lanes or pose, got {self.source!r}")
+        if self.sideslip not in ("dynamic", "steady"):
+            raise LogError(f"sideslip must be dynamic or steady, got {self.sideslip!r}")
+        if self.heading_reference not in ("east", "north"):
+            raise LogError(f"heading reference must be east or north, "
+                           f"got {self.heading_reference!r}")
+        if self.latency != "auto" and not (isinstance(self.latency, int | float)
+                                           and 0 <= self.latency <= 1.0):
+            raise LogError(f"latency must be 'auto' or 0–1 s, got {self.latency!r}")
+        for name, low, high in (("lane_width", 1.0, 20.0), ("view_range", 5.0, 200.0),
+                                ("min_confidence", 0.0, 1.0), ("max_gap", 0.01, 10.0),
+                                ("position_sigma", 1e-3, 50.0), ("heading_sigma", 1e-4, 1.0),
+                                ("yaw_rate_sigma", 1e-5, 1.0), ("camera_x", -5.0, 10.0)):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and low <= value <= high):
+                raise LogError(f"{name.replace('_', ' ')} must be within {low:g}–{high:g}, "
+                               f"got {value!r}")
+
+
+@dataclass
+class PrepareReport:
+    """What ``prepare`` derived and what to be wary of.
+
+    Attributes
+    ----------
+    source : str
+        ``"lanes"`` or ``"pose"``.
+    sensor_rate_hz : float
+        Median rate of the lane or pose reports, Hz.
+    latency_s : float or None
+        Latency removed from the reports, s (None: none removed).
+    latency_estimate_s : float or None
+        Latency estimated against the yaw rate, s (None: not estimated).
+    latency_correlation : float or None
+        Correlation of that estimate (1 = the two signals agree perfectly).
+    dropout_s : float
+        Time not covered by the reports (NaN rows of the derived columns), s.
+    dropouts : int
+        Number of dropouts.
+    low_confidence_share : float or None
+        Share of lane reports dropped for low confidence.
+    gamma_s : str
+        Where ``gamma_s`` comes from: ``"log"`` or ``"vehicle model (<sideslip>)"``.
+    road : str or None
+        The road map-matched onto (pose).
+    options : dict
+        The :class:`PrepareOptions` used.
+    warnings : list of str
+        What may bias an identification from this log.
+    """
+
+    source: str
+    sensor_rate_hz: float
+    latency_s: float | None
+    latency_estimate_s: float | None
+    latency_correlation: float | None
+    dropout_s: float
+    dropouts: int
+    low_confidence_share: float | None
+    gamma_s: str
+    road: str | None
+    options: dict[str, Any]
+    warnings: list[str] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The report as a JSON-serialisable dict."""
+        return asdict(self)
+
+    def describe(self) -> str:
+        """A few lines for a terminal."""
+        latency = ("none removed" if self.latency_s is None
+                   else f"{1000 * self.latency_s:.0f} ms removed")
+        if self.latency_estimate_s is not None:
+            latency += (f" (estimated {1000 * self.latency_estimate_s:.0f} ms against the "
+                        f"yaw rate, correlation {self.latency_correlation:.2f})")
+        lines = [f"source: {self.source}" + (f" on road {self.road}" if self.road else ""),
+                 f"sensor reports: {self.sensor_rate_hz:.1f} Hz; latency: {latency}",
+                 f"dropouts: {self.dropouts} ({self.dropout_s:.1f} s of NaN rows)",
+                 f"gamma_s: {self.gamma_s}"]
+        if self.low_confidence_share is not None:
+            lines.append(f"low-confidence lane reports dropped: "
+                         f"{100 * self.low_confidence_share:.1f} %")
+        lines += [f"warning: {message}" for message in self.warnings]
+        return "\n".join(lines)
+
+
+@dataclass
+class PreparedLog:
+    """The result of :func:`prepare_log`.
+
+    Attributes
+    ----------
+    log : dict of str to numpy.ndarray
+        A log in the log format (docs/log-format.md), SI units; NaN rows at dropouts.
+    report : PrepareReport
+        What was derived and the warnings.
+    """
+
+    log: dict[str, np.ndarray]
+    report: PrepareReport
+
+
+def _needed(options: PrepareOptions, raw: Mapping[str, np.ndarray]) -> list[str]:
+    if options.source == "lanes":
+        if all(name in raw for name in LANE_COLUMNS[:3]):
+            return list(LANE_COLUMNS[:3])
+        if all(name in raw for side in MARKING_COLUMNS.values() for name in side[:3]):
+            return [name for side in MARKING_COLUMNS.values() for name in side[:3]]
+        return list(LANE_COLUMNS[:3])
+    if "x" in raw or "y" in raw or not ("lat" in raw or "lon" in raw):
+        return ["x", "y"]
+    return ["lat", "lon"]
+
+
+def _read(raw: str | os.PathLike[str] | Mapping[str, Any], mapping: Any, rate: float | None
+          ) -> tuple[dict[str, np.ndarray], str]:
+    from mpc_share.logs import LogError, read_log
+
+    if isinstance(raw, Mapping):
+        if mapping is not None:
+            raise LogError("a column mapping applies to a file; rename the columns of a dict")
+        table = {name: np.asarray(values, dtype=float) for name, values in raw.items()}
+        return table, "<log>"
+    return read_log(raw, mapping=mapping, required=("v", "delta_sw", "gamma_d"), fill="split",
+                    rate=rate), str(raw)
+
+
+def _lane_coefficients(table: Mapping[str, np.ndarray], where: str
+                       ) -> tuple[np.ndarray, np.ndarray | None]:
+    """Centre-line coefficients ``(n, 4)`` and the lane width per row (None: not logged)."""
+    from mpc_share.logs import LogError
+
+    def stacked(names: tuple[str, ...]) -> np.ndarray:
+        n = table["t"].size
+        return np.column_stack([table[name] if name in table else np.zeros(n)
+                                for name in names])
+
+    if all(name in table for name in LANE_COLUMNS[:3]):
+        return stacked(LANE_COLUMNS), None
+    if all(name in table for side in MARKING_COLUMNS.values() for name in side[:3]):
+        left, right = stacked(MARKING_COLUMNS["left"]), stacked(MARKING_COLUMNS["right"])
+        return 0.5 * (left + right), left[:, 0] - right[:, 0]
+    raise LogError(f"{where}: a lane log needs columns lane_c0, lane_c1, lane_c2 (lane_c3 "
+                   "optional), or lane_left_c0..c2 and lane_right_c0..c2 (map them with a "
+                   "column mapping)")
+
+
+def _latency(options: PrepareOptions, t: np.ndarray, t_reports: np.ndarray,
+             values: np.ndarray, reference: np.ndarray | None, what: str,
+             warnings_out: list[str]) -> tuple[float | None, float | None, float | None]:
+    """Latency applied, its estimate and the estimate's correlation."""
+    estimate = correlation = None
+    if reference is not None and np.sum(np.isfinite(reference)) > 10:
+        lag, score = estimate_lag(t, t_reports, values, reference, options.max_gap)
+        if math.isfinite(lag):
+            estimate, correlation = lag, score
+    if options.latency != "auto":
+        return float(options.latency), estimate, correlation
+    if estimate is None:
+        warnings_out.append(f"the {what} latency could not be estimated (no yaw rate r): "
+                            "it adds to tau_p; give the latency if you know it")
+        return None, None, None
+    if correlation < MIN_LAG_CORRELATION:
+        warnings_out.append(f"the {what} latency estimate ({1000 * estimate:.0f} ms) is "
+                            f"unclear (correlation {correlation:.2f} with the yaw rate) and "
+                            "was not applied: tau_p includes the sensor's latency")
+        return None, estimate, correlation
+    if estimate >= 0.29:
+        warnings_out.append(f"the {what} latency reaches the searched limit (300 ms): "
+                            "tau_p may include the rest of it")
+    return estimate, estimate, correlation
+
+
+def _dropouts(t: np.ndarray, derived: np.ndarray) -> tuple[int, float]:
+    bad = np.concatenate(([0], (~np.isfinite(derived)).astype(np.int8), [0]))
+    edges = np.flatnonzero(np.diff(bad))
+    step = float(np.median(np.diff(t)))
+    return int(edges.size // 2), float(np.sum(edges[1::2] - edges[::2]) * step)
+
+
+def _from_lanes(table: dict[str, np.ndarray], options: PrepareOptions, vehicle: Any,
+                where: str, notes: list[str]) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    from mpc_share.dynamics import near_angle, near_point_offset
+
+    t = table["t"]
+    coefficients, width = _lane_coefficients(table, where)
+    columns = [coefficients[:, k] for k in range(4)]
+    reports = updates(columns)
+    low_share = None
+    if "lane_confidence" in table and reports.size:
+        confident = table["lane_confidence"][reports] >= options.min_confidence
+        low_share = float(1.0 - np.mean(confident))
+        if low_share > 0.05:
+            notes.append(f"{100 * low_share:.0f} % of the lane reports have a confidence "
+                         f"under {options.min_confidence:g} and were dropped")
+        reports = reports[confident]
+    if reports.size < 10:
+        from mpc_share.logs import LogError
+
+        raise LogError(f"{where}: fewer than 10 usable lane reports")
+    polynomials = coefficients[reports]
+    if options.camera_x:
+        polynomials = shift_polynomial(polynomials, options.camera_x)
+    lane_width = (np.full(reports.size, options.lane_width) if width is None
+                  else np.clip(width[reports], 1.0, 20.0))
+    geometry = lane_geometry(polynomials, lane_width, options.view_range)
+    t_reports = t[reports]
+    reference = None
+    if "r" in table:
+        rho_now = interpolate_updates(t, t_reports, geometry.rho, options.max_gap)
+        reference = table["r"] - table["v"] * rho_now
+    latency, estimate, correlation = _latency(options, t, t_reports, geometry.psi_l, reference,
+                                              "lane camera", notes)
+    shifted = t_reports - (latency or 0.0)
+    derived = {name: interpolate_updates(t, shifted, getattr(geometry, name), options.max_gap)
+               for name in ("y_cg", "psi_l", "rho")}
+    derived["theta_far"] = _far_angle_between_reports(t, table["v"], shifted, geometry.roads,
+                                                      derived["y_cg"])
+    l_s = vehicle.l_s
+    derived["theta_near"] = near_angle(derived["psi_l"],
+                                       near_point_offset(derived["y_cg"], derived["psi_l"], l_s),
+                                       l_s)
+    info = {"t_reports": t_reports, "latency": latency, "estimate": estimate,
+            "correlation": correlation, "low_share": low_share, "road": None}
+    return derived, info
+
+
+def _far_angle_between_reports(t: np.ndarray, v: np.ndarray, t_reports: np.ndarray,
+                               roads: list, y_cg: np.ndarray) -> np.ndarray:
+    """The far angle on every row: on the road of the last report, as far along it as the
+    car has driven since, at the row's offset.
+
+    Per row rather than per report: the tangent point moves quickly where a bend comes
+    into view or the road turns the other way, faster than a camera's reports follow.
+    """
+    from mpc_share.prepare._lanes import TRAVEL
+
+    distance = np.concatenate(([0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * np.diff(t))))
+    at_report = np.interp(t_reports, t, distance)
+    latest = np.searchsorted(t_reports, t, side="right") - 1
+    theta_far = np.full(t.size, np.nan)
+    usable = (latest >= 0) & np.isfinite(y_cg)
+    order = np.flatnonzero(usable)
+    for report in np.unique(latest[order]):
+        rows = order[latest[order] == report]
+        travelled = np.clip(distance[rows] - at_report[report], 0.0, TRAVEL)
+        theta_far[rows] = roads[report].tangent_far_angle(travelled, y_cg[rows])
+    return theta_far
+
+
+def _road(road: Any, transform: Any, lane_width: float) -> tuple[Any, str]:
+    """The road a pose is map-matched onto, and its name for the report."""
+    from mpc_share.road import CentreLine, Track, load_centre_line, load_track
+
+    if isinstance(road, Track | CentreLine):
+        return road, getattr(road, "name", "road")
+    path = Path(road)
+    if path.suffix.lower() == ".csv":
+        return load_centre_line(path, lane_width=lane_width, transform=transform), str(path)
+    return load_track(road), str(road)
+
+
+def _projection(table: Mapping[str, np.ndarray]):
+    """A local transverse Mercator projection about the first fix (needs pyproj)."""
+    try:
+        from pyproj import Transformer
+    except ImportError as exc:  # an optional dependency, only for latitude/longitude
+        from mpc_share.logs import LogError
+
+        raise LogError("latitude/longitude need pyproj: pip install mpc-share[geo]") from exc
+    lat, lon = table["lat"], table["lon"]
+    first = int(np.flatnonzero(np.isfinite(lat) & np.isfinite(lon))[0])
+    local = (f"+proj=tmerc +lat_0={lat[first]:.9f} +lon_0={lon[first]:.9f} +k=1 "
+             "+ellps=WGS84 +units=m")
+    transformer = Transformer.from_crs("EPSG:4326", local, always_xy=True)
+
+    def transform(latitude: np.ndarray, longitude: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        east, north = transformer.transform(np.asarray(longitude), np.asarray(latitude))
+        return np.asarray(east, dtype=float), np.asarray(north, dtype=float)
+
+    return transform
+
+
+def _from_pose(table: dict[str, np.ndarray], options: PrepareOptions, road: Any,
+               vehicle: Any, where: str, notes: list[str]
+               ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    from mpc_share.dynamics import near_angle, near_point_offset
+    from mpc_share.logs import LogError
+
+    if road is None:
+        raise LogError("a pose log needs a road to map-match onto (a track TOML, a "
+                       "centre-line CSV or an OpenDRIVE file)")
+    t = table["t"]
+    transform = None
+    if "x" not in table and {"lat", "lon"} <= set(table):
+        transform = _projection(table)
+        table["x"], table["y"] = transform(table["lat"], table["lon"])
+    if not {"x", "y"} <= set(table):
+        raise LogError(f"{where}: a pose log needs columns x and y (m) or lat and lon (deg)")
+    road, road_name = _road(road, transform, options.lane_width)
+    heading = table.get("heading")
+    if heading is not None and options.heading_reference == "north":
+        heading = 0.5 * math.pi - heading
+    columns = [table["x"], table["y"]] + ([heading] if heading is not None else [])
+    fixes = updates(columns)
+    if fixes.size < 10:
+        raise LogError(f"{where}: fewer than 10 position fixes")
+    s_fix, offset, psi_fix = road.project(table["x"][fixes], table["y"][fixes],
+                                          None if heading is None else heading[fixes])
+    if "r" not in table:
+        if heading is None:
+            raise LogError(f"{where}: a pose log needs a yaw rate r or a heading")
+        notes.append("no yaw rate r: it is taken from the heading's derivative")
+        smooth = interpolate_updates(t, t[fixes], np.unwrap(heading[fixes]), options.max_gap)
+        table["r"] = np.gradient(smooth, t)
+    t_fix = t[fixes]
+    latency, estimate, correlation = None, None, None
+    if heading is not None:
+        latency, estimate, correlation = _latency(options, t, t_fix, np.unwrap(heading[fixes]),
+                                                  table["r"], "pose", notes)
+    elif options.latency != "auto":
+        latency = float(options.latency)
+    else:
+        notes.append("the pose latency cannot be estimated without a heading: it adds to "
+                      "tau_p; give the latency if you know it")
+    shifted = t_fix - (latency or 0.0)
+    s = interpolate_updates(t, shifted, s_fix, options.max_gap)
+    rho = road.curvature(np.nan_to_num(s))
+    if "beta" not in table:
+        table["beta"] = sideslip(table, vehicle, options.sideslip)
+    beta = table["beta"]
+    rows = np.clip(np.searchsorted(t, shifted), 0, t.size - 1)
+    psi_l, y_cg = smooth_road_frame(t, table["v"], table["r"], beta, rho, rows, offset,
+                                    psi_fix, options.position_sigma, options.heading_sigma,
+                                    options.yaw_rate_sigma)
+    covered = np.isfinite(s)
+    psi_l[~covered] = np.nan
+    y_cg[~covered] = np.nan
+    rho[~covered] = np.nan
+    theta_far = np.full(t.size, np.nan)
+    theta_far[covered] = road.tangent_far_angle(s[covered], y_cg[covered])
+    l_s = vehicle.l_s
+    derived = {"y_cg": y_cg, "psi_l": psi_l, "rho": rho, "theta_far": theta_far, "s": s,
+               "theta_near": near_angle(psi_l, near_point_offset(y_cg, psi_l, l_s), l_s)}
+    for name in ("x", "y"):
+        derived[name] = interpolate_updates(t, shifted, table[name][fixes], options.max_gap)
+    if heading is not None:
+        derived["heading"] = interpolate_updates(t, shifted, np.unwrap(heading[fixes]),
+                                                 options.max_gap)
+    info = {"t_reports": t_fix, "latency": latency, "estimate": estimate,
+            "correlation": correlation, "low_share": None, "road": road_name}
+    return derived, info
+
+
+def prepare_log(
+    raw: str | os.PathLike[str] | Mapping[str, Any],
+    options: PrepareOptions | None = None,
+    *,
+    road: Any = None,
+    vehicle: Any = None,
+    mapping: Any = None,
+    rate: float | None = None,
+) -> PreparedLog:
+    """Turn what a vehicle logs into the log format (docs/from-your-car.md).
+
+    Parameters
+    ----------
+    raw : path-like or mapping of str to array-like
+        The vehicle's log: any format :func:`~mpc_share.logs.read_log` reads, or columns
+        in SI units. It needs ``t``, ``v``, ``delta_sw`` and ``gamma_d`` (``gamma_a``
+        optional), a yaw rate ``r`` (rad/s) for ``gamma_s`` when it has none, and either
+        lane polynomials ``lane_c0 … lane_c3`` (or ``lane_left_c*``/``lane_right_c*``;
+        ``lane_confidence`` optional) or a pose ``x``, ``y`` (m, optional ``heading``,
+        rad) or ``lat``, ``lon`` (deg).
+    options : PrepareOptions, optional
+        How to derive the columns; default ``PrepareOptions()`` (lanes).
+    road : path-like, Track or CentreLine, optional
+        Pose: the road — a track TOML or built-in name, a centre-line CSV (columns ``x``,
+        ``y`` in the pose's frame, or ``lat``, ``lon``), or any file
+        :func:`~mpc_share.road.load_track` reads.
+    vehicle : VehicleParams, optional
+        The vehicle (``l_s`` of the near angle, the single-track model of ``gamma_s``);
+        default vehicle when omitted.
+    mapping : ColumnMapping or path-like, optional
+        Column mapping applied while reading ``raw`` (docs/column-mappings.md).
+    rate : float, optional
+        Resample the raw log onto this rate, Hz (see :func:`~mpc_share.logs.read_log`).
+
+    Returns
+    -------
+    PreparedLog
+        ``log`` (``t``, ``v``, ``theta_near``, ``theta_far``, ``delta_sw``, ``gamma_s``,
+        ``gamma_d``, ``gamma_a`` when logged, ``y_cg``, ``psi_l``, ``rho``, ``r``,
+        ``beta`` and, from a pose, ``s``, ``x``, ``y``, ``heading``) and ``report``.
+
+    Raises
+    ------
+    LogError
+        If the log lacks what the source needs, or cannot be read.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> t = np.arange(0.0, 20.0, 0.01)
+    >>> frame = np.floor(t * 20.0)  # a 20 Hz camera held in a 100 Hz log
+    >>> raw = {"t": t, "v": np.full(t.size, 20.0), "delta_sw": np.zeros(t.size),
+    ...        "gamma_d": np.zeros(t.size), "r": np.zeros(t.size),
+    ...        "lane_c0": -0.2 + 1e-3 * np.sin(frame), "lane_c1": np.zeros(t.size),
+    ...        "lane_c2": np.zeros(t.size)}
+    >>> prepared = prepare_log(raw, PrepareOptions(latency=0.0))
+    >>> round(float(prepared.log["y_cg"][1000]), 2)  # the lane centre is 0.2 m to the right
+    0.2
+    >>> round(prepared.report.sensor_rate_hz)
+    20
+    """
+    from mpc_share.logs import LogError, compute_gamma_s
+    from mpc_share.params import load_vehicle
+
+    options = options or PrepareOptions()
+    vehicle = load_vehicle() if vehicle is None else vehicle
+    table, where = _read(raw, mapping, rate)
+    missing = [name for name in ("t", "v", "delta_sw", "gamma_d") if name not in table]
+    if missing:
+        raise LogError(f"{where}: missing column(s) {', '.join(missing)}")
+    notes: list[str] = []
+    beta_logged = "beta" in table
+    if options.source == "lanes":
+        derived, info = _from_lanes(table, options, vehicle, where, notes)
+    else:
+        derived, info = _from_pose(table, options, road, vehicle, where, notes)
+    t = table["t"]
+    log: dict[str, np.ndarray] = {"t": t, "v": table["v"]}
+    moving = table["v"] >= MIN_SPEED
+    if not np.all(moving):
+        notes.append(f"{100 * np.mean(~moving):.0f} % of the rows are slower than "
+                     f"{MIN_SPEED:g} m/s: NaN in the output")
+    if "gamma_s" in table:
+        gamma_s, gamma_s_source = table["gamma_s"], "log"
+    else:
+        if "r" not in table:
+            raise LogError(f"{where}: no gamma_s and no yaw rate r to compute it from the "
+                           "vehicle model (map the log's yaw rate to r)")
+        if "beta" not in table:
+            table["beta"] = sideslip(table, vehicle, options.sideslip)
+        usable = moving & np.isfinite(table["beta"])
+        gamma_s = np.full(t.size, np.nan)
+        gamma_s[usable] = compute_gamma_s({name: table[name][usable] for name in
+                                           ("delta_sw", "v", "beta", "r")}, vehicle)
+        gamma_s_source = ("vehicle model (logged beta)" if beta_logged
+                          else f"vehicle model ({options.sideslip} sideslip)")
+    for name in ("theta_near", "theta_far"):
+        log[name] = np.where(moving, derived[name], np.nan)
+    log["delta_sw"], log["gamma_s"], log["gamma_d"] = table["delta_sw"], gamma_s, table["gamma_d"]
+    if "gamma_a" in table:
+        log["gamma_a"] = table["gamma_a"]
+    for name in ("y_cg", "psi_l", "rho", "s", "x", "y", "heading"):
+        if name in derived:
+            log[name] = derived[name]
+    for name in ("r", "beta"):
+        if name in table:
+            log[name] = table[name]
+    t_reports = info["t_reports"]
+    sensor_rate = float(1.0 / np.median(np.diff(t_reports)))
+    what = "lane camera" if options.source == "lanes" else "pose"
+    if sensor_rate < SLOW_SENSOR_HZ:
+        notes.append(f"the {what} reports at {sensor_rate:.1f} Hz: the angles between its "
+                     "reports are interpolated, which smooths fast steering (T_L, tau_p)")
+    latency = info["latency"]
+    if latency is None and info["estimate"] is not None \
+            and info["estimate"] > LATENCY_WARNING_S:
+        notes.append(f"a {what} latency of about {1000 * info['estimate']:.0f} ms is left in "
+                     "the angles: tau_p includes it")
+    dropouts, dropout_s = _dropouts(t, log["theta_near"])
+    if dropout_s > 0.05 * (t[-1] - t[0]):
+        notes.append(f"{dropout_s:.1f} s of dropouts ({dropouts}): NaN rows, which identify "
+                     "splits its ranges at")
+    report = PrepareReport(
+        source=options.source, sensor_rate_hz=sensor_rate, latency_s=latency,
+        latency_estimate_s=info["estimate"], latency_correlation=info["correlation"],
+        dropout_s=dropout_s, dropouts=dropouts, low_confidence_share=info["low_share"],
+        gamma_s=gamma_s_source, road=info["road"], options=asdict(options), warnings=notes)
+    from mpc_share.logs import LogWarning
+
+    for message in notes:
+        warnings.warn(message, LogWarning, stacklevel=2)
+    return PreparedLog(log, report)
