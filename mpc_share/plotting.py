@@ -34,6 +34,7 @@ __all__ = [
     "timing_histogram",
     "identification_fit_figure",
     "residual_figure",
+    "prepared_figure",
     "save_figure",
     "figure_png",
     "warm_up",
@@ -467,6 +468,36 @@ def residual_figure(autocorrelation: Mapping[str, tuple[np.ndarray, np.ndarray]]
             ax.set_xlabel("lag (s)")
     figure.suptitle(f"identification residuals (green band: ±{band:.3f}, 95 % for a white "
                     "residual)")
+    return figure
+
+
+@_styled
+def prepared_figure(log: Mapping[str, np.ndarray], report: Any) -> Figure:
+    """What ``prepare`` derived: the visual angles, the car's offset and heading error,
+    the curvature, and ``gamma_s`` against time.
+
+    Parameters
+    ----------
+    log : the prepared log (docs/log-format.md).
+    report : its :class:`~mpc_share.prepare.PrepareReport` (the title names the source).
+    """
+    panels = [("theta_near", "near angle (rad)"), ("theta_far", "far angle (rad)"),
+              ("y_cg", "offset y_cg (m)"), ("psi_l", "heading error psi_L (rad)"),
+              ("gamma_s", "aligning torque gamma_s (N·m)")]
+    panels = [(name, label) for name, label in panels if name in log]
+    figure = _figure(figsize=(10, 1.7 * (len(panels) + 1)), constrained_layout=True)
+    axes = figure.subplots(len(panels) + 1, 1, sharex=True)
+    t = np.asarray(log["t"])
+    for ax, (name, label) in zip(axes, panels, strict=False):
+        tt, values = _thin(t, np.asarray(log[name]))
+        ax.plot(tt, values, lw=0.8, color="tab:blue")
+        ax.set_ylabel(label)
+    _curvature_strip(axes[-1], t, np.asarray(log.get("rho", np.zeros_like(t))))
+    latency = ("no latency removed" if report.latency_s is None
+               else f"{1000 * report.latency_s:.0f} ms latency removed")
+    figure.suptitle(f"prepared from {report.source}: reports at "
+                    f"{report.sensor_rate_hz:.1f} Hz, {latency}, gamma_s from "
+                    f"{report.gamma_s}, {len(report.warnings)} warning(s)")
     return figure
 
 

@@ -113,7 +113,7 @@ _hide_flag_types()
 # One module per command, each with ``register(app)``; imported lazily in main() so that
 # ``--help`` stays fast (heavy imports live inside the command functions).
 COMMAND_MODULES = ("simulate", "identify", "analyze", "compare", "sweep", "bench", "export",
-                   "inspect", "demo")
+                   "inspect", "prepare", "demo")
 
 
 _registered: list[str] = []

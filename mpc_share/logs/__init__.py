@@ -33,7 +33,8 @@ from mpc_share.logs._validation import check_ranges, resample
 from mpc_share.logs._writers import LogStream, write_log
 
 __all__ = [
-    "OPTIONAL_COLUMNS", "RAW_COLUMNS", "REQUIRED_COLUMNS", "SCHEMA", "STATE_COLUMNS", "UNITS", "FILL_MODES",
+    "OPTIONAL_COLUMNS", "RAW_COLUMNS", "REQUIRED_COLUMNS", "SCHEMA", "STATE_COLUMNS", "UNITS",
+    "FILL_MODES",
     "MIN_RANGE_S", "MIN_RATE_HZ", "MAX_RATE_HZ", "ColumnMap", "ColumnMapping", "ColumnSpec",
     "LogError", "LogStream", "LogWarning", "check_ranges", "compute_gamma_s", "describe_log",
     "format_description", "load_mapping", "read_log", "resample", "write_log",

@@ -17,6 +17,8 @@ __all__ = ["ColumnMap", "ColumnMapping", "load_mapping"]
 
 # --------------------------------------------------------------------------- mappings
 
+_SOURCE_KEYS = ("topic", "field", "message", "signal")
+
 
 @dataclass(frozen=True)
 class ColumnMap:
@@ -30,11 +32,20 @@ class ColumnMap:
         Column name in the file.
     factor : float
         Multiplier from file values to SI values (unit factor or scale, times sign).
+    topic, field : str or None
+        ROS 2 bags and MCAP files: the topic and the message field (dotted path, e.g.
+        ``twist.linear.x``); ``column`` is then ``"TOPIC#FIELD"``.
+    message, signal : str or None
+        CAN logs: the DBC message and signal; ``column`` is then ``"MESSAGE.SIGNAL"``.
     """
 
     target: str
     column: str
     factor: float = 1.0
+    topic: str | None = None
+    field: str | None = None
+    message: str | None = None
+    signal: str | None = None
 
 
 @dataclass(frozen=True)
@@ -47,10 +58,14 @@ class ColumnMapping:
         One entry per mapped schema column.
     source : str
         Where the mapping came from (for messages).
+    dbc : pathlib.Path or None
+        CAN logs: the DBC file that decodes the frames (relative paths are relative to
+        the mapping file's folder).
     """
 
     columns: tuple[ColumnMap, ...]
     source: str = "<mapping>"
+    dbc: Path | None = None
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], source: str = "<mapping>") -> ColumnMapping:
@@ -62,15 +77,24 @@ class ColumnMapping:
             On unknown keys, unknown target columns, unknown or mismatched units, a sign
             other than ±1 or a non-finite or zero scale.
         """
-        extra = sorted(set(data) - {"columns"})
+        extra = sorted(set(data) - {"columns", "dbc"})
         if extra:
             raise LogError(f"{source}: unknown top-level key(s) {', '.join(extra)}; "
-                           "expected [columns.NAME] tables")
+                           "expected [columns.NAME] tables (and dbc for CAN logs)")
         columns = data.get("columns", {})
         if not isinstance(columns, Mapping) or not columns:
             raise LogError(f"{source}: no [columns.NAME] tables")
-        return cls(tuple(_parse_column_map(target, entry, source)
-                         for target, entry in columns.items()), source)
+        dbc = data.get("dbc")
+        if dbc is not None and (not isinstance(dbc, str) or not dbc):
+            raise LogError(f"{source}: 'dbc' must be the path of a DBC file")
+        if dbc is not None and not Path(dbc).is_absolute() and source != "<mapping>":
+            dbc = str(Path(source).parent / dbc)
+        entries = tuple(_parse_column_map(target, entry, source)
+                        for target, entry in columns.items())
+        if any(entry.message for entry in entries) and dbc is None:
+            raise LogError(f"{source}: message/signal entries need a top-level "
+                           "dbc = \"FILE.dbc\"")
+        return cls(entries, source, None if dbc is None else Path(dbc))
 
     def sources(self) -> set[str]:
         """Return the file column names the mapping reads."""
@@ -83,13 +107,26 @@ def _parse_column_map(target: str, entry: Any, source: str) -> ColumnMap:
         raise LogError(f"{where}: unknown column {target!r}; known: {', '.join(_KNOWN_COLUMNS)}")
     if not isinstance(entry, Mapping):
         raise LogError(f"{where}: must be a table with a 'column' key")
-    extra = sorted(set(entry) - {"column", "scale", "unit", "sign"})
+    extra = sorted(set(entry) - {"column", "scale", "unit", "sign", *_SOURCE_KEYS})
     if extra:
         raise LogError(f"{where}: unknown key(s) {', '.join(extra)}; "
-                       "allowed: column, scale, unit, sign")
-    column = entry.get("column")
-    if not isinstance(column, str) or not column:
-        raise LogError(f"{where}: 'column' must be a non-empty string")
+                       "allowed: column (or topic and field, or message and signal), "
+                       "scale, unit, sign")
+    given = [pair for pair in (("column",), ("topic", "field"), ("message", "signal"))
+             if any(key in entry for key in pair)]
+    if len(given) != 1:
+        raise LogError(f"{where}: give one of 'column', 'topic' and 'field' (ROS 2, MCAP) "
+                       "or 'message' and 'signal' (CAN)")
+    for key in given[0]:
+        if not isinstance(entry.get(key), str) or not entry[key]:
+            raise LogError(f"{where}: {key!r} must be a non-empty string")
+    names = {key: entry[key] for key in given[0]}
+    if "topic" in names:
+        column = f"{names['topic']}#{names['field']}"
+    elif "message" in names:
+        column = f"{names['message']}.{names['signal']}"
+    else:
+        column = names["column"]
     if "scale" in entry and "unit" in entry:
         raise LogError(f"{where}: give either 'scale' or 'unit', not both")
     factor = 1.0
@@ -111,7 +148,8 @@ def _parse_column_map(target: str, entry: Any, source: str) -> ColumnMap:
         if sign not in (1.0, -1.0):
             raise LogError(f"{where}: 'sign' must be 1 or -1, got {entry['sign']!r}")
         factor *= sign
-    return ColumnMap(target, column, factor)
+    return ColumnMap(target, column, factor, names.get("topic"), names.get("field"),
+                     names.get("message"), names.get("signal"))
 
 
 def _number(value: Any, what: str) -> float:
@@ -134,6 +172,15 @@ def load_mapping(path: str | os.PathLike[str]) -> ColumnMapping:
         column = "SWA_deg"
         unit = "deg"
         sign = -1              # optional flip (the log's left must be positive)
+
+    ROS 2 bags and MCAP files name a topic and a message field instead of a column, CAN
+    logs a message and a signal of the DBC file given at the top::
+
+        dbc = "vehicle.dbc"    # CAN logs only; relative to the mapping file
+        [columns.v]
+        message = "ESP_Speed"
+        signal = "VehicleSpeed"
+        unit = "km/h"
 
     Parameters
     ----------

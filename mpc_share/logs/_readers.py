@@ -14,6 +14,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from mpc_share._options import option
+from mpc_share.logs._formats import is_ros2_bag, read_can, read_mcap, read_ros2_bag
 from mpc_share.logs._mapping import ColumnMapping, load_mapping
 from mpc_share.logs._schema import (
     _KNOWN_COLUMNS,
@@ -186,13 +187,33 @@ def _read_mdf(path: Path, rate: float | None) -> _RawTable:
     return _RawTable(columns, unusable)
 
 
-_READERS: dict[str, Callable[[Path, float | None], _RawTable]] = {
-    ".csv": _read_csv,
-    ".parquet": _read_parquet,
-    ".mf4": _read_mdf,
-    ".mdf": _read_mdf,
-    ".mat": _read_mat,
+def _message_reader(read: Callable[[Path, float | None, ColumnMapping | None], dict]
+                    ) -> Callable[[Path, float | None, ColumnMapping | None], _RawTable]:
+    """A reader of message logs (one signal per mapped column, on one clock)."""
+    def reader(path: Path, rate: float | None, mapping: ColumnMapping | None) -> _RawTable:
+        columns = read(path, rate, mapping)
+        # The columns are named as the mapping expects them (TOPIC#FIELD, MESSAGE.SIGNAL).
+        return _RawTable(columns, {})
+    return reader
+
+
+# Extension -> reader(path, rate, mapping). Table formats ignore the mapping (it renames
+# their columns afterwards); message logs need it to know what to read.
+_READERS: dict[str, Callable[[Path, float | None, ColumnMapping | None], _RawTable]] = {
+    ".csv": lambda path, rate, mapping: _read_csv(path, rate),
+    ".parquet": lambda path, rate, mapping: _read_parquet(path, rate),
+    ".mf4": lambda path, rate, mapping: _read_mdf(path, rate),
+    ".mdf": lambda path, rate, mapping: _read_mdf(path, rate),
+    ".mat": lambda path, rate, mapping: _read_mat(path, rate),
+    ".mcap": _message_reader(read_mcap),
+    ".db3": _message_reader(lambda path, rate, mapping: read_ros2_bag(path.parent, rate,
+                                                                      mapping)),
+    ".blf": _message_reader(read_can),
+    ".asc": _message_reader(read_can),
+    ".log": _message_reader(read_can),
+    ".trc": _message_reader(read_can),
 }
+_ROS2_BAG = _message_reader(read_ros2_bag)
 
 
 def _to_float(values: Any, where: str, strict: bool) -> np.ndarray | None:
@@ -294,8 +315,11 @@ def read_log(
     ----------
     path : path-like
         ``.csv`` (comma separated, header row), ``.parquet``, ``.mf4``/``.mdf`` (needs
-        the optional ``asammdf``; the master channel becomes ``t``) or ``.mat``
-        (variables as columns, vectors only).
+        the optional ``asammdf``; the master channel becomes ``t``), ``.mat``
+        (variables as columns, vectors only); through a mapping naming topics and fields,
+        a ROS 2 bag folder (or its ``.db3``) or an ``.mcap`` file, and through a mapping
+        naming DBC messages and signals a CAN log (``.blf``, ``.asc``, candump ``.log``,
+        ``.trc``), resampled onto one clock (``rate``, else the fastest signal's rate).
     mapping : ColumnMapping or path-like, optional
         Column mapping, or a TOML file for :func:`load_mapping`, applied while reading.
     required : iterable of str
@@ -338,7 +362,11 @@ def read_log(
         m/s are expected, negative speed.
     """
     path = Path(path)
-    reader = _READERS.get(path.suffix.lower())
+    if isinstance(mapping, str | os.PathLike):
+        mapping = load_mapping(mapping)
+    reader = _ROS2_BAG if is_ros2_bag(path) else _READERS.get(path.suffix.lower())
+    if path.suffix.lower() == ".mcap" and is_ros2_bag(path.parent):
+        reader, path = _ROS2_BAG, path.parent  # the storage file of a bag: read the bag
     if reader is None:
         raise LogError(f"{path}: unknown log format {path.suffix or '(no extension)'!r}; "
                        f"expected one of {_READERS_HINT}")
@@ -348,11 +376,9 @@ def read_log(
         raise LogError(f"max_gap must be a positive number of seconds, got {max_gap_s:g}")
     if rate is not None and not MIN_RATE_HZ <= rate <= MAX_RATE_HZ:
         raise LogError(f"rate {rate:g} Hz is outside {MIN_RATE_HZ:g}–{MAX_RATE_HZ:g} Hz")
-    if isinstance(mapping, str | os.PathLike):
-        mapping = load_mapping(mapping)
-    if not path.is_file():
+    if not (path.is_file() or is_ros2_bag(path)):
         raise LogError(f"{path}: no such file")
-    log = _convert(reader(path, rate), mapping, str(path))
+    log = _convert(reader(path, rate, mapping), mapping, str(path))
     if vehicle is not None and "gamma_s" not in log and {"beta", "r"} <= set(log):
         log["gamma_s"] = compute_gamma_s(log, vehicle)
     if validate:

@@ -139,7 +139,8 @@ _ANGLE_LIMITS = {
     "psi_l": ANGLE_LIMIT_RAD,
     "delta_sw": STEERING_LIMIT_RAD,
 }
-_READERS_HINT = ".csv, .parquet, .mf4, .mdf, .mat, .mcap, .db3 (or a ROS 2 bag folder), .blf, .asc, .log"
+_READERS_HINT = (".csv, .parquet, .mf4, .mdf, .mat, .mcap, .db3 (or a ROS 2 bag folder), "
+                 ".blf, .asc, .log, .trc")
 
 def _one_line(exc: BaseException) -> str:
     return " ".join(str(exc).split()) or type(exc).__name__

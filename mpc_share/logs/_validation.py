@@ -12,11 +12,11 @@ from mpc_share._options import option
 from mpc_share.logs._schema import (
     _ANGLE_LIMITS,
     _KNOWN_COLUMNS,
-    RAW_COLUMNS,
     MAX_JITTER,
     MAX_RATE_HZ,
     MIN_RANGE_S,
     MIN_RATE_HZ,
+    RAW_COLUMNS,
     SPEED_DISTANCE_RATIO,
     SPEED_MEDIAN_LIMIT,
     Log,

@@ -13,8 +13,11 @@ def smooth_road_frame(t: np.ndarray, v: np.ndarray, r: np.ndarray, beta: np.ndar
                       yaw_rate_sigma: float) -> tuple[np.ndarray, np.ndarray]:
     """Heading error and offset of the centre of gravity on the log's clock, smoothed.
 
-    A Rauch–Tung–Striebel smoother of the road-frame kinematics of the single-track model
-    (docs/model.md), ``psi_L' = r − v·rho`` and ``y_cg' = v·(psi_L + beta)``, driven by the
+    A Rauch–Tung–Striebel smoother of the car's kinematics relative to the road,
+    ``psi_L' = r − rho·v·cos(psi_L + beta)/(1 − rho·y_cg)`` and
+    ``y_cg' = v·sin(psi_L + beta)`` (the road-frame model of docs/model.md without its
+    small-angle and small-offset approximations, which drift by centimetres in a few
+    seconds of a tight bend), driven by the
     measured yaw rate ``r`` (rad/s) and speed ``v`` (m/s), with the map-matched fixes as
     measurements: ``offset`` (m, noise ``position_sigma``) and, when the log has a
     heading, ``psi_l`` (rad, noise ``heading_sigma``) at the rows ``fixes``.
@@ -27,7 +30,8 @@ def smooth_road_frame(t: np.ndarray, v: np.ndarray, r: np.ndarray, beta: np.ndar
     """
     n = t.size
     step = np.diff(t, prepend=t[0])
-    drift = np.nan_to_num(r - v * rho)
+    yaw = np.nan_to_num(r)
+    curvature = np.nan_to_num(rho)
     slip = np.nan_to_num(beta)
     speed = np.nan_to_num(v)
     measured = np.full(n, False)
@@ -48,12 +52,18 @@ def smooth_road_frame(t: np.ndarray, v: np.ndarray, r: np.ndarray, beta: np.ndar
     for k in range(n):
         if k > 0:
             h = step[k]
-            f = np.array([[1.0, 0.0], [h * speed[k - 1], 1.0]])
-            state = f @ state + np.array([h * drift[k - 1], h * speed[k - 1] * slip[k - 1]])
+            # Inputs averaged over the step (trapezoidal): Euler steps drift measurably.
+            u_v, u_r, u_rho, u_beta = (0.5 * (a[k - 1] + a[k])
+                                       for a in (speed, yaw, curvature, slip))
+            f = np.array([[1.0, 0.0], [h * u_v, 1.0]])
+            psi, offset_now = state
+            course = psi + 0.5 * h * (u_r - u_rho * u_v) + u_beta  # at the step's middle
+            along = u_v * np.cos(course) / (1.0 - u_rho * offset_now)
+            state = state + h * np.array([u_r - u_rho * along, u_v * np.sin(course)])
             q = yaw_rate_sigma**2 * h
-            covariance = f @ covariance @ f.T + np.array([[q, 0.5 * h * speed[k - 1] * q],
-                                                          [0.5 * h * speed[k - 1] * q,
-                                                           (h * speed[k - 1]) ** 2 * q / 3]])
+            covariance = f @ covariance @ f.T + np.array([[q, 0.5 * h * u_v * q],
+                                                          [0.5 * h * u_v * q,
+                                                           (h * u_v) ** 2 * q / 3]])
             transition[k] = f
         mean_pred[k], cov_pred[k] = state, covariance
         if measured[k] and k >= first:

@@ -37,6 +37,7 @@ MARKING_COLUMNS = {side: tuple(f"lane_{side}_c{k}" for k in range(4)) for side i
 MIN_SPEED = 1.0  # m/s: slower rows carry no steering model (NaN in the output)
 # A sensor this slow leaves the driver's 0.5–2 Hz of steering poorly sampled.
 SLOW_SENSOR_HZ = 15.0
+SLOW_FIX_HZ = 5.0  # pose fixes: the yaw rate carries the car between them
 # A latency estimate whose correlation is below this is not trusted (not applied).
 MIN_LAG_CORRELATION = 0.5
 # A latency this large (s) changes tau_p by as much when not compensated.
@@ -75,7 +76,8 @@ class PrepareOptions:
     heading_sigma : float
         Pose: noise of the heading, rad. Default 0.01.
     yaw_rate_sigma : float
-        Pose: noise density of the yaw-rate gyro, rad/s/√Hz. Default 0.005.
+        Pose: noise density of the yaw-rate gyro, rad/s/√Hz (with the model's errors).
+        Default 0.0005.
     heading_reference : {"east", "north"}
         Pose: ``heading`` counted from east anticlockwise (the log format) or a compass
         heading from north clockwise. Default ``"east"``.
@@ -91,7 +93,7 @@ class PrepareOptions:
     sideslip: str = "dynamic"
     position_sigma: float = 0.3
     heading_sigma: float = 0.01
-    yaw_rate_sigma: float = 0.005
+    yaw_rate_sigma: float = 0.0005
     heading_reference: str = "east"
 
     def __post_init__(self) -> None:
@@ -166,8 +168,8 @@ class PrepareReport:
         """The report as a JSON-serialisable dict."""
         return asdict(self)
 
-    def describe(self) -> str:
-        """A few lines for a terminal."""
+    def describe(self, warnings: bool = True) -> str:
+        """A few lines for a terminal (with the warnings unless ``warnings`` is False)."""
         latency = ("none removed" if self.latency_s is None
                    else f"{1000 * self.latency_s:.0f} ms removed")
         if self.latency_estimate_s is not None:
@@ -180,7 +182,8 @@ class PrepareReport:
         if self.low_confidence_share is not None:
             lines.append(f"low-confidence lane reports dropped: "
                          f"{100 * self.low_confidence_share:.1f} %")
-        lines += [f"warning: {message}" for message in self.warnings]
+        if warnings:
+            lines += [f"warning: {message}" for message in self.warnings]
         return "\n".join(lines)
 
 
@@ -562,9 +565,12 @@ def prepare_log(
     t_reports = info["t_reports"]
     sensor_rate = float(1.0 / np.median(np.diff(t_reports)))
     what = "lane camera" if options.source == "lanes" else "pose"
-    if sensor_rate < SLOW_SENSOR_HZ:
-        notes.append(f"the {what} reports at {sensor_rate:.1f} Hz: the angles between its "
-                     "reports are interpolated, which smooths fast steering (T_L, tau_p)")
+    if options.source == "lanes" and sensor_rate < SLOW_SENSOR_HZ:
+        notes.append(f"the lane camera reports at {sensor_rate:.1f} Hz: the angles between "
+                     "its reports are interpolated, which smooths fast steering (T_L, tau_p)")
+    elif options.source == "pose" and sensor_rate < SLOW_FIX_HZ:
+        notes.append(f"the pose reports at {sensor_rate:.1f} Hz: between fixes the offset is "
+                     "dead-reckoned from the yaw rate and speed, and drifts")
     latency = info["latency"]
     if latency is None and info["estimate"] is not None \
             and info["estimate"] > LATENCY_WARNING_S:
