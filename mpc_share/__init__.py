@@ -6,7 +6,7 @@ driver's parameters from driving logs, a shared-control MPC and its C export.
 
 The names below are the user's API; each stage also has its own subpackage
 (``mpc_share.dynamics``, ``mpc_share.road``, ``mpc_share.sim``,
-``mpc_share.logs``, ``mpc_share.identification``, ``mpc_share.mpc``,
+``mpc_share.logs``, ``mpc_share.prepare``, ``mpc_share.identification``, ``mpc_share.mpc``,
 ``mpc_share.codegen``, ``mpc_share.experiments``). The documentation lives in the
 repository's ``docs/`` folder (``mkdocs build --strict`` renders it); the main job, from
 these imports alone, is ``notebooks/00_main_job.ipynb``.
@@ -49,6 +49,7 @@ _EXPORTS: dict[str, tuple[str, str]] = {
     "read_log": ("mpc_share.logs", "read_log"),
     "write_log": ("mpc_share.logs", "write_log"),
     "LogError": ("mpc_share.logs", "LogError"),
+    "prepare_log": ("mpc_share.prepare", "prepare_log"),
     # the pipeline
     "analyze": ("mpc_share.dynamics", "analyze"),
     "simulate": ("mpc_share.sim", "simulate"),
@@ -65,7 +66,8 @@ _EXPORTS: dict[str, tuple[str, str]] = {
 # tests/test_api.py checks that it matches the table.
 __all__ = [
     "DriverParams", "VehicleParams", "ParameterError", "load_driver", "load_vehicle",
-    "Track", "load_track", "read_log", "write_log", "LogError", "analyze", "simulate",
+    "Track", "load_track", "read_log", "write_log", "LogError", "prepare_log", "analyze",
+    "simulate",
     "SimulationResult", "identify", "IdentResult", "MPCSettings", "SharedControlMPC",
     "export_c", "ExportInfo", "__version__",
 ]
@@ -84,6 +86,7 @@ if TYPE_CHECKING:  # static view of the lazy names, for type checkers and the AP
         load_driver,
         load_vehicle,
     )
+    from mpc_share.prepare import prepare_log
     from mpc_share.road import Track, load_track
     from mpc_share.sim import SimulationResult, simulate
 

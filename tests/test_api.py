@@ -8,7 +8,7 @@ import pytest
 import mpc_share
 
 EXPECTED = {"simulate", "identify", "SharedControlMPC", "MPCSettings", "export_c",
-            "load_driver", "load_vehicle", "load_track", "read_log", "write_log",
+            "load_driver", "load_vehicle", "load_track", "read_log", "write_log", "prepare_log",
             "DriverParams", "VehicleParams", "Track", "SimulationResult", "IdentResult",
             "analyze", "__version__"}
 
@@ -22,12 +22,14 @@ def test_all_lists_the_table_and_the_main_names():
 def test_every_name_resolves_to_its_subpackage_object():
     from mpc_share.codegen import export_solver
     from mpc_share.identification import identify
+    from mpc_share.prepare import prepare_log
     from mpc_share.sim import SimulationResult
 
     for name in mpc_share.__all__:
         assert getattr(mpc_share, name) is not None
     assert mpc_share.export_c is export_solver
     assert mpc_share.identify is identify
+    assert mpc_share.prepare_log is prepare_log
     assert mpc_share.SimulationResult is SimulationResult
 
 

@@ -12,7 +12,7 @@ import numpy as np
 
 __all__ = ["TRAVEL", "LaneGeometry", "lane_geometry", "shift_polynomial"]
 
-_KNOTS = 16  # knots of the curvature profile over the camera's range
+_KNOTS = 8  # knots of the curvature profile over the camera's range
 TRAVEL = 20.0  # m: how far the car may move on one report (a dropout's length at speed)
 
 
@@ -76,7 +76,7 @@ def lane_geometry(coefficients: np.ndarray, lane_width: np.ndarray, view_range: 
     -------
     LaneGeometry
     """
-    from mpc_share.road import FAR_SEARCH, track_from_curvature
+    from mpc_share.road import FAR_SEARCH, MEASURED_STRAIGHT, track_from_curvature
 
     c0, c1, c2, c3 = coefficients.T
 
@@ -108,5 +108,6 @@ def lane_geometry(coefficients: np.ndarray, lane_width: np.ndarray, view_range: 
         if s[-1] < FAR_SEARCH + TRAVEL:
             s = np.append(s, FAR_SEARCH + TRAVEL)
             kappa = np.append(kappa, kappa[-1])
-        roads.append(track_from_curvature(s, kappa, float(lane_width[i]), "lane"))
+        roads.append(track_from_curvature(s, kappa, float(lane_width[i]), "lane",
+                                          MEASURED_STRAIGHT))
     return LaneGeometry(y_cg, psi_l, rho, roads)

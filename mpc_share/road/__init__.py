@@ -3,7 +3,12 @@ reading track TOML files, tracks from a curvature profile and surveyed centre li
 
 from __future__ import annotations
 
-from mpc_share.road._centre_line import CentreLine, load_centre_line, track_from_curvature
+from mpc_share.road._centre_line import (
+    MEASURED_STRAIGHT,
+    CentreLine,
+    load_centre_line,
+    track_from_curvature,
+)
 from mpc_share.road._track import (
     FAR_SEARCH,
     Segment,
@@ -23,4 +28,5 @@ __all__ = [
     "load_centre_line",
     "track_from_curvature",
     "FAR_SEARCH",
+    "MEASURED_STRAIGHT",
 ]

@@ -30,14 +30,17 @@ from mpc_share.road._track import (
     TrackError,
 )
 
-__all__ = ["CentreLine", "load_centre_line", "track_from_curvature"]
+__all__ = ["MEASURED_STRAIGHT", "CentreLine", "load_centre_line", "track_from_curvature"]
 
 CENTRE_LINE_STEP = 0.25  # m, spacing of the smoothed centre line's table
 PROFILE_STEP = 1.0  # m, knot spacing of the curvature profile of a centre line
+# 1/m: a measured road bending less than this (a radius over 5 km) is taken as straight.
+MEASURED_STRAIGHT = 2e-4
 
 
 def track_from_curvature(s: Sequence[float] | np.ndarray, curvature: Sequence[float] | np.ndarray,
-                         lane_width: float = 3.5, name: str = "profile") -> Track:
+                         lane_width: float = 3.5, name: str = "profile",
+                         straight_below: float = 0.0) -> Track:
     """A track whose curvature varies linearly between the given knots (clothoids).
 
     Parameters
@@ -52,6 +55,11 @@ def track_from_curvature(s: Sequence[float] | np.ndarray, curvature: Sequence[fl
         Lane width, m.
     name : str
         Name of the track.
+    straight_below : float
+        Curvatures smaller in magnitude than this (1/m) are taken as 0. A measured
+        profile scatters about 0 on a straight, and the tangent point's search stops where
+        the road turns the other way (docs/model.md): without this, every sign change of
+        the scatter would cut it short.
 
     Returns
     -------
@@ -71,6 +79,7 @@ def track_from_curvature(s: Sequence[float] | np.ndarray, curvature: Sequence[fl
     """
     s = np.asarray(s, dtype=float)
     curvature = np.clip(np.asarray(curvature, dtype=float), -MAX_CURVATURE, MAX_CURVATURE)
+    curvature = np.where(np.abs(curvature) < straight_below, 0.0, curvature)
     if s.ndim != 1 or s.shape != curvature.shape or s.size < 2:
         raise TrackError("a curvature profile needs at least two knots (s and curvature "
                          "of one length)")
@@ -160,7 +169,7 @@ class CentreLine:
         if not hasattr(self, "_track"):
             knots = np.linspace(0.0, self.length, int(math.ceil(self.length / PROFILE_STEP)) + 1)
             self._track = track_from_curvature(knots, self.curvature(knots), self.lane_width,
-                                               self.name)
+                                               self.name, MEASURED_STRAIGHT)
         return self._track
 
     def curvature(self, s: np.ndarray | float) -> np.ndarray:

@@ -1,0 +1,214 @@
+"""``prepare``: lane polynomials and a map-matched pose to the log format, checked against
+the simulator's own angles (the truth a car never logs) and against closed forms."""
+
+import math
+import warnings
+
+import numpy as np
+import pytest
+
+from mpc_share.cli import main
+from mpc_share.dynamics import sideslip_from_aligning_torque
+from mpc_share.experiments import gnss_pose_log, lane_camera_log, yaw_rate
+from mpc_share.logs import LogError, LogWarning, read_log, write_log
+from mpc_share.params import load_driver, load_vehicle
+from mpc_share.prepare import (
+    PrepareOptions,
+    lane_geometry,
+    prepare_log,
+    shift_polynomial,
+    sideslip,
+)
+from mpc_share.road import CentreLine, load_track, tangent_angle_on_circle, track_from_curvature
+from mpc_share.sim import simulate
+
+
+@pytest.fixture(scope="module")
+def drive():
+    track, vehicle = load_track("meander"), load_vehicle()
+    profile = ([0.0, 15.0, 30.0], [14.0, 22.0, 14.0])
+    log = simulate(track, vehicle, load_driver("paper:S1"), profile, s_start=0.0,
+                   s_end=560.0, motor_noise=0.5, seed=3).log
+    return track, vehicle, log
+
+
+def _rms(a):
+    return float(np.sqrt(np.nanmean(np.square(a))))
+
+
+def _quietly(function, *args, **kwargs):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", LogWarning)
+        return function(*args, **kwargs)
+
+
+def test_lane_geometry_on_a_straight_and_a_circle():
+    # A straight lane 0.3 m to the right, turned 0.02 rad to the right of the car.
+    straight = np.array([[-0.3, -0.02, 0.0, 0.0]])
+    geometry = lane_geometry(straight, np.array([3.5]), 50.0)
+    angle = math.atan(0.02)
+    assert geometry.psi_l[0] == pytest.approx(angle, abs=1e-12)
+    assert geometry.y_cg[0] == pytest.approx(0.3 * math.cos(angle), abs=1e-9)
+    assert geometry.roads[0].tangent_far_angle(0.0, geometry.y_cg)[0] == 0.0
+    # A left circle of radius 200 m, the car 0.4 m left of the centre, parallel to it:
+    # the cubic that fits the circle within 1 mm over 30 m gives the closed-form angle.
+    radius, offset = 200.0, 0.4
+    x = np.linspace(0.0, 30.0, 300)
+    y = (radius - offset) - np.sqrt(radius**2 - x**2)
+    cubic = np.polynomial.polynomial.polyfit(x, y, 3)[None, :]
+    geometry = lane_geometry(cubic, np.array([3.5]), 30.0)
+    assert geometry.y_cg[0] == pytest.approx(offset, abs=2e-3)
+    assert geometry.rho[0] == pytest.approx(1 / radius, rel=0.02)
+    expected = tangent_angle_on_circle(radius - 1.75, 1.75 - offset)
+    far = geometry.roads[0].tangent_far_angle(0.0, geometry.y_cg)[0]
+    assert far == pytest.approx(expected, rel=0.01)
+
+
+def test_camera_polynomial_is_the_cg_polynomial_moved():
+    rng = np.random.default_rng(0)
+    about_cg = rng.normal(0, [0.5, 0.02, 1e-3, 1e-5], size=(5, 4))
+    about_camera = shift_polynomial(about_cg, -1.8)  # the same line, origin 1.8 m ahead
+    x = np.linspace(0.0, 40.0, 9)
+    cg = np.polynomial.polynomial.polyval(x, about_cg.T)
+    camera = np.polynomial.polynomial.polyval(x - 1.8, about_camera.T)
+    np.testing.assert_allclose(camera, cg, atol=1e-10)
+    np.testing.assert_allclose(shift_polynomial(about_camera, 1.8), about_cg, atol=1e-12)
+
+
+def test_sideslip_from_yaw_rate_and_steering(drive):
+    _, vehicle, log = drive
+    pv = {name: getattr(vehicle, name) for name in vehicle.names()}
+    r = yaw_rate(log)
+    truth = sideslip_from_aligning_torque(log["gamma_s"], r, log["delta_sw"], pv, log["v"])
+    dynamic = sideslip(dict(log, r=r), vehicle, "dynamic")
+    steady = sideslip(dict(log, r=r), vehicle, "steady")
+    assert _rms(dynamic - truth) < 1e-3 * _rms(truth)
+    # The steady relation ignores the lateral lag (a fraction of a second): close, not exact.
+    assert 1e-3 * _rms(truth) < _rms(steady - truth) < 0.2 * _rms(truth)
+
+
+def test_lanes_give_the_simulators_angles(drive):
+    track, vehicle, log = drive
+    raw = lane_camera_log(log, track, rate=20.0, latency=0.06, seed=1)
+    prepared = _quietly(prepare_log, raw, PrepareOptions(), vehicle=vehicle)
+    report = prepared.report
+    assert report.sensor_rate_hz == pytest.approx(20.0, rel=1e-3)
+    assert report.latency_estimate_s == pytest.approx(0.06, abs=0.01)
+    assert report.gamma_s.startswith("vehicle model")
+    out = prepared.log
+    for name, share in (("theta_near", 0.1), ("theta_far", 0.1), ("y_cg", 0.1),
+                        ("psi_l", 0.1), ("gamma_s", 0.01)):
+        assert _rms(out[name] - log[name]) < share * _rms(log[name]), name
+    # The last report describes the road 60 ms before it came: nothing is known after.
+    assert np.isnan(out["theta_near"][-3:]).all()
+
+
+def test_marking_polynomials_are_the_centre_line_and_the_width(drive):
+    track, vehicle, log = drive
+    raw = lane_camera_log(log, track, seed=1)
+    centre = _quietly(prepare_log, raw, PrepareOptions(lane_width=3.0, latency=0.06)).log
+    markings = {name: values for name, values in raw.items() if not name.startswith("lane_c")}
+    for k in range(4):
+        markings[f"lane_left_c{k}"] = raw[f"lane_c{k}"] + (1.5 if k == 0 else 0.0)
+        markings[f"lane_right_c{k}"] = raw[f"lane_c{k}"] - (1.5 if k == 0 else 0.0)
+    from_markings = _quietly(prepare_log, markings, PrepareOptions(latency=0.06)).log
+    for name in ("theta_near", "theta_far", "y_cg"):
+        np.testing.assert_allclose(from_markings[name], centre[name], atol=1e-12,
+                                   equal_nan=True)
+
+
+def test_dropouts_and_low_confidence(drive):
+    track, vehicle, log = drive
+    raw = lane_camera_log(log, track, seed=1)
+    t = raw["t"]
+    blind = (t > 10.0) & (t < 12.0)
+    raw["lane_confidence"] = np.where(blind, 0.1, 0.9)
+    prepared = _quietly(prepare_log, raw, PrepareOptions(latency=0.06))
+    out = prepared.log
+    assert np.isnan(out["theta_near"][(t > 10.1) & (t < 11.9)]).all()
+    assert np.isfinite(out["theta_near"][(t > 13.0) & (t < 20.0)]).all()
+    assert prepared.report.dropouts >= 1
+    assert prepared.report.low_confidence_share == pytest.approx(2.0 / (t[-1] - t[0]), abs=0.01)
+
+
+def test_pose_on_a_track_and_on_its_surveyed_centre_line(drive):
+    track, vehicle, log = drive
+    raw = gnss_pose_log(log, rate=10.0, position_sigma=0.1, heading_sigma=0.005, seed=2)
+    options = PrepareOptions(source="pose", position_sigma=0.1, heading_sigma=0.005)
+    on_track = _quietly(prepare_log, raw, options, road=track, vehicle=vehicle).log
+    for name, share in (("theta_near", 0.1), ("theta_far", 0.05), ("y_cg", 0.1),
+                        ("psi_l", 0.1), ("rho", 0.01)):
+        assert _rms(on_track[name] - log[name]) < share * _rms(log[name]), name
+    # The same road as a polyline every 5 m in another world frame (rotated, shifted).
+    table = track.table
+    angle, shift = 0.7, np.array([1200.0, -350.0])
+    rotation = np.array([[math.cos(angle), -math.sin(angle)],
+                         [math.sin(angle), math.cos(angle)]])
+    points = (rotation @ np.vstack([table["x"], table["y"]])[:, ::50]).T + shift
+    moved = dict(raw)
+    moved["x"], moved["y"] = ((rotation @ np.vstack([raw["x"], raw["y"]])).T + shift).T
+    moved["heading"] = raw["heading"] + angle
+    line = CentreLine(points[:, 0], points[:, 1], smoothing=0.0)
+    on_line = _quietly(prepare_log, moved, options, road=line, vehicle=vehicle).log
+    for name in ("theta_near", "theta_far", "y_cg"):
+        assert _rms(on_line[name] - on_track[name]) < 0.02 * _rms(log[name]), name
+
+
+def test_track_from_curvature_matches_the_segments():
+    track = load_track("meander")
+    knots = np.concatenate([np.linspace(a, b, 20) for a, b in
+                            zip(track.segment_starts[:-1], track.segment_starts[1:],
+                                strict=True)])
+    knots = np.unique(knots)
+    rebuilt = track_from_curvature(knots, track.curvature(knots), track.lane_width)
+    s = np.linspace(0.0, track.length, 400)
+    np.testing.assert_allclose(rebuilt.curvature(s), track.curvature(s), atol=1e-6)
+    far_truth = track.tangent_far_angle(s[:-20], 0.3)
+    np.testing.assert_allclose(rebuilt.tangent_far_angle(s[:-20], 0.3), far_truth, atol=1e-5)
+
+
+def test_cli_prepare_writes_a_log_identify_reads(drive, tmp_path, capsys):
+    track, vehicle, log = drive
+    raw = lane_camera_log(log, track, seed=1)
+    # A logger's own names and units, read through a mapping.
+    raw["SWA_deg"] = np.degrees(raw.pop("delta_sw"))
+    write_log(tmp_path / "car.csv", raw)
+    (tmp_path / "map.toml").write_text('[columns.delta_sw]\ncolumn = "SWA_deg"\nunit = "deg"\n')
+    out, plot = tmp_path / "prepared.csv", tmp_path / "prepared.png"
+    code = main(["prepare", str(tmp_path / "car.csv"), "--from", "lanes", "--out", str(out),
+                 "--map", str(tmp_path / "map.toml"), "--plot", str(plot)])
+    captured = capsys.readouterr()
+    assert code == 0, captured.err
+    assert "lane camera" in captured.out or "sensor reports: 20.0 Hz" in captured.out
+    prepared = read_log(out, fill="split")
+    assert _rms(prepared["theta_near"] - log["theta_near"]) < 0.1 * _rms(log["theta_near"])
+    assert plot.stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("arguments, message", [
+    (["--from", "gps"], "--from must be lanes or pose"),
+    (["--from", "pose"], "--from pose needs --road"),
+    (["--from", "lanes", "--latency", "soon"], "--latency must be auto"),
+    (["--from", "lanes", "--lane-width", "0.2"], "lane width must be within"),
+])
+def test_cli_prepare_bad_input(drive, tmp_path, capsys, arguments, message):
+    track, _, log = drive
+    write_log(tmp_path / "car.csv", lane_camera_log(log, track, seed=1))
+    out = tmp_path / "prepared.csv"
+    code = main(["prepare", str(tmp_path / "car.csv"), "--out", str(out), *arguments])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert message in err and "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1
+    assert not out.exists()
+
+
+def test_missing_lanes_and_yaw_rate_are_named(drive):
+    track, _, log = drive
+    raw = lane_camera_log(log, track, seed=1)
+    no_lanes = {name: values for name, values in raw.items() if not name.startswith("lane")}
+    with pytest.raises(LogError, match="lane_c0, lane_c1, lane_c2"):
+        prepare_log(no_lanes)
+    no_yaw = {name: values for name, values in raw.items() if name != "r"}
+    with pytest.raises(LogError, match="no gamma_s and no yaw rate r"):
+        _quietly(prepare_log, no_yaw, PrepareOptions(latency=0.0))
