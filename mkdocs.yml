@@ -73,6 +73,7 @@ nav:
       - Tracks: tracks.md
       - Log format: log-format.md
       - Column mappings: column-mappings.md
+      - From your car's log: from-your-car.md
   - Identification:
       - Guide: identification.md
       - Result format: result-format.md

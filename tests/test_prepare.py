@@ -36,6 +36,11 @@ def _rms(a):
     return float(np.sqrt(np.nanmean(np.square(a))))
 
 
+def _error(prepared, log, name):
+    """Prepared column minus the simulator's, on the prepared log's rows."""
+    return prepared[name] - np.interp(prepared["t"], log["t"], log[name])
+
+
 def _quietly(function, *args, **kwargs):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", LogWarning)
@@ -98,9 +103,11 @@ def test_lanes_give_the_simulators_angles(drive):
     out = prepared.log
     for name, share in (("theta_near", 0.1), ("theta_far", 0.1), ("y_cg", 0.1),
                         ("psi_l", 0.1), ("gamma_s", 0.01)):
-        assert _rms(out[name] - log[name]) < share * _rms(log[name]), name
-    # The last report describes the road 60 ms before it came: nothing is known after.
-    assert np.isnan(out["theta_near"][-3:]).all()
+        assert _rms(_error(out, log, name)) < share * _rms(log[name]), name
+    # The last report describes the road 60 ms before it came: the rows after it, which
+    # nothing describes, are dropped.
+    assert out["t"][-1] == pytest.approx(raw["t"][-1] - 0.06, abs=0.06)
+    assert np.isfinite(out["theta_near"][[0, -1]]).all()
 
 
 def test_marking_polynomials_are_the_centre_line_and_the_width(drive):
@@ -125,10 +132,12 @@ def test_dropouts_and_low_confidence(drive):
     raw["lane_confidence"] = np.where(blind, 0.1, 0.9)
     prepared = _quietly(prepare_log, raw, PrepareOptions(latency=0.06))
     out = prepared.log
+    t = out["t"]
     assert np.isnan(out["theta_near"][(t > 10.1) & (t < 11.9)]).all()
     assert np.isfinite(out["theta_near"][(t > 13.0) & (t < 20.0)]).all()
     assert prepared.report.dropouts >= 1
-    assert prepared.report.low_confidence_share == pytest.approx(2.0 / (t[-1] - t[0]), abs=0.01)
+    span = raw["t"][-1] - raw["t"][0]
+    assert prepared.report.low_confidence_share == pytest.approx(2.0 / span, abs=0.01)
 
 
 def test_pose_on_a_track_and_on_its_surveyed_centre_line(drive):
@@ -138,7 +147,7 @@ def test_pose_on_a_track_and_on_its_surveyed_centre_line(drive):
     on_track = _quietly(prepare_log, raw, options, road=track, vehicle=vehicle).log
     for name, share in (("theta_near", 0.1), ("theta_far", 0.05), ("y_cg", 0.1),
                         ("psi_l", 0.1), ("rho", 0.01)):
-        assert _rms(on_track[name] - log[name]) < share * _rms(log[name]), name
+        assert _rms(_error(on_track, log, name)) < share * _rms(log[name]), name
     # The same road as a polyline every 5 m in another world frame (rotated, shifted).
     table = track.table
     angle, shift = 0.7, np.array([1200.0, -350.0])
@@ -151,7 +160,7 @@ def test_pose_on_a_track_and_on_its_surveyed_centre_line(drive):
     line = CentreLine(points[:, 0], points[:, 1], smoothing=0.0)
     on_line = _quietly(prepare_log, moved, options, road=line, vehicle=vehicle).log
     for name in ("theta_near", "theta_far", "y_cg"):
-        assert _rms(on_line[name] - on_track[name]) < 0.02 * _rms(log[name]), name
+        assert _rms(_error(on_line, on_track, name)) < 0.02 * _rms(log[name]), name
 
 
 def test_track_from_curvature_matches_the_segments():
@@ -181,7 +190,7 @@ def test_cli_prepare_writes_a_log_identify_reads(drive, tmp_path, capsys):
     assert code == 0, captured.err
     assert "lane camera" in captured.out or "sensor reports: 20.0 Hz" in captured.out
     prepared = read_log(out, fill="split")
-    assert _rms(prepared["theta_near"] - log["theta_near"]) < 0.1 * _rms(log["theta_near"])
+    assert _rms(_error(prepared, log, "theta_near")) < 0.1 * _rms(log["theta_near"])
     assert plot.stat().st_size > 10_000
 
 

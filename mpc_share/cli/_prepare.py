@@ -70,6 +70,8 @@ def register(app: typer.Typer) -> None:
         position_sigma: Annotated[float, typer.Option(
             help="pose: position noise, m")] = 0.3,
         heading_sigma: Annotated[float, typer.Option(help="pose: heading noise, rad")] = 0.01,
+        road_smoothing: Annotated[float, typer.Option(
+            help="pose: scatter of a centre-line CSV's points about the line, m")] = 0.05,
         heading_reference: Annotated[str, typer.Option(
             help="pose: heading from east anticlockwise (east) or a compass heading (north)")]
         = "east",
@@ -99,7 +101,7 @@ def register(app: typer.Typer) -> None:
             source=source, camera_x=camera_x, lane_width=lane_width, view_range=view_range,
             min_confidence=min_confidence, latency=_latency(latency), max_gap=max_gap,
             sideslip=sideslip, position_sigma=position_sigma, heading_sigma=heading_sigma,
-            heading_reference=heading_reference)
+            road_smoothing=road_smoothing, heading_reference=heading_reference)
         prepared = prepare_log(raw, options, road=road, vehicle=load_vehicle(vehicle),
                                mapping=map_file, rate=rate)
         figure = None

@@ -78,6 +78,9 @@ class PrepareOptions:
     yaw_rate_sigma : float
         Pose: noise density of the yaw-rate gyro, rad/s/√Hz (with the model's errors).
         Default 0.0005.
+    road_smoothing : float
+        Pose on a centre-line CSV: the scatter of its points about the true line, m
+        (the smoothing spline's tolerance). Default 0.05.
     heading_reference : {"east", "north"}
         Pose: ``heading`` counted from east anticlockwise (the log format) or a compass
         heading from north clockwise. Default ``"east"``.
@@ -94,6 +97,7 @@ class PrepareOptions:
     position_sigma: float = 0.3
     heading_sigma: float = 0.01
     yaw_rate_sigma: float = 0.0005
+    road_smoothing: float = 0.05
     heading_reference: str = "east"
 
     def __post_init__(self) -> None:
@@ -112,7 +116,8 @@ class PrepareOptions:
         for name, low, high in (("lane_width", 1.0, 20.0), ("view_range", 5.0, 200.0),
                                 ("min_confidence", 0.0, 1.0), ("max_gap", 0.01, 10.0),
                                 ("position_sigma", 1e-3, 50.0), ("heading_sigma", 1e-4, 1.0),
-                                ("yaw_rate_sigma", 1e-5, 1.0), ("camera_x", -5.0, 10.0)):
+                                ("yaw_rate_sigma", 1e-5, 1.0), ("camera_x", -5.0, 10.0),
+                                ("road_smoothing", 0.0, 20.0)):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and low <= value <= high):
                 raise LogError(f"{name.replace('_', ' ')} must be within {low:g}–{high:g}, "
@@ -351,7 +356,7 @@ def _far_angle_between_reports(t: np.ndarray, v: np.ndarray, t_reports: np.ndarr
     return theta_far
 
 
-def _road(road: Any, transform: Any, lane_width: float) -> tuple[Any, str]:
+def _road(road: Any, transform: Any, options: PrepareOptions) -> tuple[Any, str]:
     """The road a pose is map-matched onto, and its name for the report."""
     from mpc_share.road import CentreLine, Track, load_centre_line, load_track
 
@@ -359,7 +364,8 @@ def _road(road: Any, transform: Any, lane_width: float) -> tuple[Any, str]:
         return road, getattr(road, "name", "road")
     path = Path(road)
     if path.suffix.lower() == ".csv":
-        return load_centre_line(path, lane_width=lane_width, transform=transform), str(path)
+        return load_centre_line(path, lane_width=options.lane_width,
+                                smoothing=options.road_smoothing, transform=transform), str(path)
     return load_track(road), str(road)
 
 
@@ -400,7 +406,7 @@ def _from_pose(table: dict[str, np.ndarray], options: PrepareOptions, road: Any,
         table["x"], table["y"] = transform(table["lat"], table["lon"])
     if not {"x", "y"} <= set(table):
         raise LogError(f"{where}: a pose log needs columns x and y (m) or lat and lon (deg)")
-    road, road_name = _road(road, transform, options.lane_width)
+    road, road_name = _road(road, transform, options)
     heading = table.get("heading")
     if heading is not None and options.heading_reference == "north":
         heading = 0.5 * math.pi - heading
@@ -562,6 +568,13 @@ def prepare_log(
     for name in ("r", "beta"):
         if name in table:
             log[name] = table[name]
+    # Rows before the first report or after the last one (shifted by the latency) are
+    # not known at all: dropped rather than left as NaN, which inspect would flag.
+    known = np.flatnonzero(np.isfinite(log["theta_near"]) & np.isfinite(log["theta_far"]))
+    if known.size == 0:
+        raise LogError(f"{where}: no row has both angles (no moving row between reports)")
+    log = {name: values[known[0]:known[-1] + 1] for name, values in log.items()}
+    t = log["t"]
     t_reports = info["t_reports"]
     sensor_rate = float(1.0 / np.median(np.diff(t_reports)))
     what = "lane camera" if options.source == "lanes" else "pose"
