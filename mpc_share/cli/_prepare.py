@@ -59,6 +59,8 @@ def register(app: typer.Typer) -> None:
             help="lanes: how far ahead the polynomial holds, m")] = 50.0,
         min_confidence: Annotated[float, typer.Option(
             help="lanes: drop reports whose lane_confidence is below this, 0–1")] = 0.5,
+        smooth: Annotated[bool, typer.Option(
+            help="lanes: smoothing spline through the reports (else interpolating)")] = True,
         latency: Annotated[str, typer.Option(
             help="sensor latency removed: auto (estimated against the yaw rate) or s")]
         = "auto",
@@ -99,7 +101,8 @@ def register(app: typer.Typer) -> None:
             fail("--road applies to --from pose only")
         options = PrepareOptions(
             source=source, camera_x=camera_x, lane_width=lane_width, view_range=view_range,
-            min_confidence=min_confidence, latency=_latency(latency), max_gap=max_gap,
+            min_confidence=min_confidence, smooth=smooth, latency=_latency(latency),
+            max_gap=max_gap,
             sideslip=sideslip, position_sigma=position_sigma, heading_sigma=heading_sigma,
             road_smoothing=road_smoothing, heading_reference=heading_reference)
         prepared = prepare_log(raw, options, road=road, vehicle=load_vehicle(vehicle),

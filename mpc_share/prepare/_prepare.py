@@ -62,6 +62,11 @@ class PrepareOptions:
         Lanes: how far ahead the polynomial describes the road, m. Default 50.
     min_confidence : float
         Lanes: reports whose ``lane_confidence`` (0–1) is below this are dropped. Default 0.5.
+    smooth : bool
+        Lanes: pass a smoothing spline through the reports' offset, heading error and
+        curvature (its smoothing chosen by generalised cross-validation) instead of an
+        interpolating one. A camera's scatter in the near angle is noise in an input of
+        the fit, which biases the neuromuscular time constant. Default True.
     latency : "auto" or float
         Sensor latency, s, removed from the lane or pose reports: ``"auto"`` estimates it
         against the yaw rate and applies it when the estimate is clear. Default ``"auto"``.
@@ -91,6 +96,7 @@ class PrepareOptions:
     lane_width: float = 3.5
     view_range: float = 50.0
     min_confidence: float = 0.5
+    smooth: bool = True
     latency: str | float = "auto"
     max_gap: float = 0.5
     sideslip: str = "dynamic"
@@ -208,18 +214,6 @@ class PreparedLog:
     report: PrepareReport
 
 
-def _needed(options: PrepareOptions, raw: Mapping[str, np.ndarray]) -> list[str]:
-    if options.source == "lanes":
-        if all(name in raw for name in LANE_COLUMNS[:3]):
-            return list(LANE_COLUMNS[:3])
-        if all(name in raw for side in MARKING_COLUMNS.values() for name in side[:3]):
-            return [name for side in MARKING_COLUMNS.values() for name in side[:3]]
-        return list(LANE_COLUMNS[:3])
-    if "x" in raw or "y" in raw or not ("lat" in raw or "lon" in raw):
-        return ["x", "y"]
-    return ["lat", "lon"]
-
-
 def _read(raw: str | os.PathLike[str] | Mapping[str, Any], mapping: Any, rate: float | None
           ) -> tuple[dict[str, np.ndarray], str]:
     from mpc_share.logs import LogError, read_log
@@ -320,7 +314,8 @@ def _from_lanes(table: dict[str, np.ndarray], options: PrepareOptions, vehicle: 
     latency, estimate, correlation = _latency(options, t, t_reports, geometry.psi_l, reference,
                                               "lane camera", notes)
     shifted = t_reports - (latency or 0.0)
-    derived = {name: interpolate_updates(t, shifted, getattr(geometry, name), options.max_gap)
+    derived = {name: interpolate_updates(t, shifted, getattr(geometry, name), options.max_gap,
+                                         options.smooth)
                for name in ("y_cg", "psi_l", "rho")}
     derived["theta_far"] = _far_angle_between_reports(t, table["v"], shifted, geometry.roads,
                                                       derived["y_cg"])

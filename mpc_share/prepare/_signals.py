@@ -39,16 +39,18 @@ def updates(columns: Sequence[np.ndarray]) -> np.ndarray:
 
 
 def interpolate_updates(t: np.ndarray, t_updates: np.ndarray, values: np.ndarray,
-                        max_gap: float) -> np.ndarray:
+                        max_gap: float, smooth: bool = False) -> np.ndarray:
     """Cubic-spline interpolation of sensor updates onto the log's clock ``t`` (s).
 
     A spline, not straight lines: linear interpolation between reports at 20 Hz already
     damps the driver's 1–2 Hz corrections by a few per cent, which the neuromuscular
-    time constant then absorbs. Samples before the first update, after the last one, or
+    time constant then absorbs. With ``smooth`` the spline is a smoothing one, its
+    smoothing chosen by generalised cross-validation (scipy's
+    ``make_smoothing_spline``). Samples before the first update, after the last one, or
     between two updates more than ``max_gap`` seconds apart (a dropout) are NaN; each
     stretch between dropouts has its own spline.
     """
-    from scipy.interpolate import make_interp_spline
+    from scipy.interpolate import make_interp_spline, make_smoothing_spline
 
     out = np.full(t.shape, np.nan)
     gaps = np.flatnonzero(np.diff(t_updates) > max_gap)
@@ -58,8 +60,11 @@ def interpolate_updates(t: np.ndarray, t_updates: np.ndarray, values: np.ndarray
         if knots.size < 2:
             continue
         inside = (t >= knots[0]) & (t <= knots[-1])
-        degree = min(3, knots.size - 1)
-        out[inside] = make_interp_spline(knots, samples, k=degree)(t[inside])
+        if smooth and knots.size >= 5:
+            spline = make_smoothing_spline(knots, samples)
+        else:
+            spline = make_interp_spline(knots, samples, k=min(3, knots.size - 1))
+        out[inside] = spline(t[inside])
     return out
 
 
