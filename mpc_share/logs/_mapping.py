@@ -114,9 +114,12 @@ def _parse_column_map(target: str, entry: Any, source: str) -> ColumnMap:
                        "scale, unit, sign")
     given = [pair for pair in (("column",), ("topic", "field"), ("message", "signal"))
              if any(key in entry for key in pair)]
-    if len(given) != 1:
-        raise LogError(f"{where}: give one of 'column', 'topic' and 'field' (ROS 2, MCAP) "
-                       "or 'message' and 'signal' (CAN)")
+    if not given:
+        raise LogError(f"{where}: 'column' must be a non-empty string (ROS 2 and MCAP: "
+                       "'topic' and 'field'; CAN: 'message' and 'signal')")
+    if len(given) > 1:
+        raise LogError(f"{where}: give only one of 'column', 'topic' and 'field', or "
+                       "'message' and 'signal'")
     for key in given[0]:
         if not isinstance(entry.get(key), str) or not entry[key]:
             raise LogError(f"{where}: {key!r} must be a non-empty string")
