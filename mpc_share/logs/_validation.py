@@ -16,6 +16,7 @@ from mpc_share.logs._schema import (
     MAX_RATE_HZ,
     MIN_RANGE_S,
     MIN_RATE_HZ,
+    RAW_COLUMNS,
     SPEED_DISTANCE_RATIO,
     SPEED_MEDIAN_LIMIT,
     Log,
@@ -46,7 +47,9 @@ def _nonfinite_runs(values: np.ndarray) -> list[tuple[int, int]]:
 
 
 def _checked_columns(log: Log) -> list[str]:
-    return [name for name in _KNOWN_COLUMNS if name in log]
+    # The raw signals ``prepare`` reads (lane polynomials, GNSS) are often held or blank
+    # between sensor updates: ``prepare`` checks them itself.
+    return [name for name in _KNOWN_COLUMNS if name in log and name not in RAW_COLUMNS]
 
 
 def _nonfinite_problems(log: Log) -> list[str]:
