@@ -31,7 +31,8 @@ from pathlib import Path
 import casadi as ca
 
 __all__ = ["compile_function", "compiled_cached", "compiled_c_library", "cache_dir",
-           "c_compiler", "source_digest", "trusted_library", "set_compile_reporter"]
+           "c_compiler", "install_library", "report_compile", "source_digest",
+           "trusted_library", "set_compile_reporter"]
 
 DIGEST_SUFFIX = ".sha256"
 _private_dir: Path | None = None
@@ -120,6 +121,18 @@ def _install(partial: Path, library: Path) -> None:
         os.replace(temp, record)
     finally:
         Path(temp).unlink(missing_ok=True)
+
+
+def install_library(partial: Path, library: Path) -> None:
+    """Install a library compiled into ``partial`` (a file in the cache folder) as the
+    cache's ``library``, with its SHA-256 record (atomically; see the module docstring)."""
+    _install(Path(partial), Path(library))
+
+
+def report_compile(message: str) -> None:
+    """Tell the installed compile reporter (if any) about a real compilation."""
+    if _reporter is not None:
+        _reporter(message)
 
 
 def c_compiler() -> str | None:

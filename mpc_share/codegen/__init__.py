@@ -23,6 +23,7 @@ from mpc_share.codegen._export import (
 )
 from mpc_share.codegen._fmi import FMUInfo
 from mpc_share.codegen._fmu import controller_fmu, driver_fmu, driver_reference
+from mpc_share.codegen._library import CStep, step_library
 
 __all__ = [
     "CodegenError",
@@ -36,6 +37,8 @@ __all__ = [
     "read_reference",
     "record_reference_run",
     "write_reference",
+    "CStep",
+    "step_library",
     "FMUInfo",
     "controller_fmu",
     "driver_fmu",

@@ -165,6 +165,82 @@ class ExportInfo:
 
 
 
+@dataclass(frozen=True)
+class StepSources:
+    """What :func:`write_step_sources` wrote: the C files to compile besides
+    ``mpc_share_step.c`` (paths relative to the folder) and the template substitutions."""
+
+    casadi: tuple[str, ...]
+    solver: tuple[str, ...]
+    subst: dict[str, Any]
+
+
+def write_step_sources(controller: SharedControlMPC, folder: Path, *, use_float: bool,
+                       osqp_speed: float, lane_width: float) -> StepSources:
+    """Write the sources of ``mpc_share_step()`` for ``controller`` into ``folder``.
+
+    The generated CasADi code, the QP solver's sources, the wrapper translation units in
+    ``wrap/``, the data and configuration headers and ``mpc_share_step.c/.h``: everything
+    :func:`export_controller` ships except the reference run, its replay and bench
+    programs, the Makefile and the README (what the ``backend="c"`` controller compiles).
+
+    Parameters
+    ----------
+    controller : a ``partner`` or ``disturbance`` controller.
+    folder : an existing, empty folder.
+    use_float : single precision.
+    osqp_speed : speed at which OSQP's embedded workspace is set up, m/s (OSQP only; the
+        first step updates the matrices to the measured speed anyway).
+    lane_width : the default lane width compiled into the step, m.
+
+    Returns
+    -------
+    StepSources
+    """
+    f, st = controller.formulation, controller.settings
+    functions = [controller.estimator.init_function, controller.estimator.function,
+                 f.model, f.qp_matrices, f.qp_vectors]
+    if [fn.name() for fn in functions] != list(STEP_FUNCTIONS):
+        raise CodegenError(f"unexpected Function names {[fn.name() for fn in functions]}")
+    daqp = st.qp.solver == "daqp"
+    real = "float" if use_float else "double"
+    casadi_files = generate_casadi(functions, folder / "casadi", real)
+    if daqp:
+        solver_sources = copy_daqp(folder)
+        (folder / "mpc_share_daqp.h").write_text(daqp_header(f, st, use_float))
+        (folder / "mpc_share_daqp_arena.h").write_text(arena_header(f, use_float))
+        (folder / "mpc_share_daqp_arena.c").write_text(ARENA_SOURCE)
+    else:
+        generate_osqp(f, st, osqp_speed, folder / "osqp", use_float)
+        solver_sources = sorted(str(p.relative_to(folder))
+                                for p in (folder / "osqp").rglob("*.c"))
+    check_no_error_directive(folder)
+
+    wrap = folder / "wrap"
+    wrap.mkdir()
+    casadi_c = [f"casadi/{c}" for c in casadi_files if c.endswith(".c")]
+    for src in casadi_c:
+        (wrap / f"casadi_{Path(src).stem}.c").write_text(
+            wrapper(src, CASADI_DIAGNOSTICS, "CasADi-generated"))
+    for src in solver_sources:
+        (wrap / f"{st.qp.solver}_{Path(src).stem}.c").write_text(
+            daqp_wrapper(src) if daqp else wrapper(src, OSQP_DIAGNOSTICS, "OSQP's"))
+
+    fields_, pack, unpack = measurement_struct()
+    subst = {"fields": fields_, "pack": pack, "unpack": unpack, "horizon": st.horizon,
+             "mode": f.mode, "precision": "single" if use_float else "double",
+             "solver_name": "DAQP, dual active set" if daqp else "OSQP, ADMM",
+             "cap_meaning": (f"DAQPOptions.iter_limit = {iteration_cap(st)}" if daqp
+                             else f"OSQPOptions.max_iter = {iteration_cap(st)}"),
+             "bound_text": bound_text(st)}
+    (folder / "mpc_share_data.h").write_text(data_header(f))
+    (folder / "mpc_share_config.h").write_text(
+        config_header(f, st, f.vehicle, lane_width, functions, use_float))
+    for name in ("mpc_share_step.h", "mpc_share_step.c"):
+        (folder / name).write_text(template(name).substitute(subst))
+    return StepSources(tuple(casadi_c), tuple(solver_sources), subst)
+
+
 def _replace_folder(tmp: Path, out: Path) -> None:
     """Move the finished ``tmp`` to ``out``; an earlier export there is replaced."""
     if out.exists():
@@ -328,57 +404,23 @@ def export_controller(
         # The run starts from the state after construction, and leaves the controller there.
         controller.reset()
         try:
-            run = record_reference_run(controller, trk, veh, drv,
-                                       duration=reference_duration, speed=reference_speed,
-                                       dropouts=reference_dropouts, faults=faults,
-                                       clock_jump=reference_clock_jump)
+            with controller.python_step():
+                run = record_reference_run(controller, trk, veh, drv,
+                                           duration=reference_duration, speed=reference_speed,
+                                           dropouts=reference_dropouts, faults=faults,
+                                           clock_jump=reference_clock_jump)
         finally:
             controller.reset()
-        functions = [controller.estimator.init_function, controller.estimator.function,
-                     f.model, f.qp_matrices, f.qp_vectors]
-        if [fn.name() for fn in functions] != list(STEP_FUNCTIONS):
-            raise CodegenError(f"unexpected Function names {[fn.name() for fn in functions]}")
-
         speed = run.measurements[:, MEASUREMENTS.slot("v")]
         daqp = st.qp.solver == "daqp"
         say(f"generating C (CasADi, {'DAQP' if daqp else 'OSQP'})")
-        real = "float" if use_float else "double"
-        casadi_files = generate_casadi(functions, tmp / "casadi", real)
-        if daqp:
-            solver_sources = copy_daqp(tmp)
-            (tmp / "mpc_share_daqp.h").write_text(daqp_header(f, st, use_float))
-            (tmp / "mpc_share_daqp_arena.h").write_text(arena_header(f, use_float))
-            (tmp / "mpc_share_daqp_arena.c").write_text(ARENA_SOURCE)
-        else:
-            generate_osqp(f, st, float(np.nanmedian(speed)), tmp / "osqp", use_float)
-            solver_sources = sorted(str(p.relative_to(tmp))
-                                    for p in (tmp / "osqp").rglob("*.c"))
-        check_no_error_directive(tmp)
-
-        wrap = tmp / "wrap"
-        wrap.mkdir()
-        casadi_c = [f"casadi/{c}" for c in casadi_files if c.endswith(".c")]
-        for src in casadi_c:
-            (wrap / f"casadi_{Path(src).stem}.c").write_text(
-                wrapper(src, CASADI_DIAGNOSTICS, "CasADi-generated"))
-        for src in solver_sources:
-            (wrap / f"{st.qp.solver}_{Path(src).stem}.c").write_text(
-                daqp_wrapper(src) if daqp else wrapper(src, OSQP_DIAGNOSTICS, "OSQP's"))
-
+        sources = write_step_sources(controller, tmp, use_float=use_float,
+                                     osqp_speed=float(np.nanmedian(speed)),
+                                     lane_width=trk.lane_width)
+        casadi_c, solver_sources, subst = sources.casadi, sources.solver, sources.subst
         tolerance = FLOAT_TOLERANCE if use_float else DOUBLE_TOLERANCE
-        fields_, pack, unpack = measurement_struct()
-        subst = {"fields": fields_, "pack": pack, "unpack": unpack, "horizon": st.horizon,
-                 "tolerance": c_number(tolerance), "mode": f.mode,
-                 "precision": "single" if use_float else "double",
-                 "solver_name": "DAQP, dual active set" if daqp else "OSQP, ADMM",
-                 "cap_meaning": (f"DAQPOptions.iter_limit = {iteration_cap(st)}" if daqp
-                                 else f"OSQPOptions.max_iter = {iteration_cap(st)}"),
-                 "bound_text": bound_text(st)}
-        (tmp / "mpc_share_data.h").write_text(data_header(f))
-        (tmp / "mpc_share_config.h").write_text(
-            config_header(f, st, veh, trk.lane_width, functions, use_float))
-        for name in ("mpc_share_step.h", "mpc_share_step.c", "mpc_share_check.c",
-                     "mpc_share_bench.c"):
+        subst = {**subst, "tolerance": c_number(tolerance)}
+        for name in ("mpc_share_check.c", "mpc_share_bench.c"):
             (tmp / name).write_text(template(name).substitute(subst))
         (tmp / "Makefile").write_text(makefile(casadi_c, solver_sources, st.qp.solver,
                                                use_float))

@@ -14,10 +14,12 @@ from mpc_share._modes import (
     PARTNER,
 )
 from mpc_share.mpc._adaptive import AdaptiveSharedControlMPC, build_adaptive_formulation
-from mpc_share.mpc._assist import build_assist
+from mpc_share.mpc._assist import MPC_BACKENDS, build_assist, step_provenance
 from mpc_share.mpc._controller import (
+    BACKENDS,
     FALLBACK,
     NO_QP,
+    CBackendUnavailable,
     SharedControlMPC,
     StepResult,
     TrackPreview,
@@ -78,6 +80,10 @@ __all__ = [
     "MEASUREMENTS",
     "DriverStateEstimator",
     "foh_lowpass",
+    "BACKENDS",
+    "CBackendUnavailable",
+    "MPC_BACKENDS",
+    "step_provenance",
     "FALLBACK",
     "NO_QP",
     "SharedControlMPC",

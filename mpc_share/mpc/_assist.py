@@ -3,17 +3,21 @@
 from __future__ import annotations
 
 from mpc_share._modes import ADAPTIVE, ASSIST_MODES
-from mpc_share.mpc._controller import SharedControlMPC
+from mpc_share.mpc._controller import CBackendUnavailable, SharedControlMPC
 from mpc_share.mpc._settings import MPCSettings
 from mpc_share.params import DriverParams, VehicleParams
 from mpc_share.road._track import Track
 
-__all__ = ["ASSIST_MODES", "build_assist"]
+__all__ = ["ASSIST_MODES", "MPC_BACKENDS", "build_assist", "step_provenance"]
+
+# The ``mpc_backend`` choices of build_assist and the CLI's --mpc-backend: "auto" is the C
+# step where it can run (a compiler, a mode the C export covers), else the Python step.
+MPC_BACKENDS = ("auto", "c", "python")
 
 
 def build_assist(mode: str, *, track: Track, vehicle: VehicleParams, driver: DriverParams,
-                 settings: MPCSettings | None = None, online_identification: bool = False
-                 ) -> SharedControlMPC | None:
+                 settings: MPCSettings | None = None, online_identification: bool = False,
+                 mpc_backend: str = "python") -> SharedControlMPC | None:
     """The assist controller of an ``--assist`` mode, or ``None`` for ``none``.
 
     Parameters
@@ -23,7 +27,14 @@ def build_assist(mode: str, *, track: Track, vehicle: VehicleParams, driver: Dri
         differ from the simulated one).   settings : MPC settings (defaults if ``None``).
     online_identification : ``mpc-adaptive`` only: identify the driver parameters online
         (:class:`~mpc_share.mpc.OnlineIdentifier`), ``driver`` being the prior.
+    mpc_backend : ``python`` (default), ``c`` (the generated C step, see
+        :class:`SharedControlMPC`; ``ValueError`` for ``mpc-adaptive``,
+        :class:`CBackendUnavailable` without a compiler) or ``auto`` (C where it can run,
+        else Python). :func:`step_provenance` says which one a controller runs.
     """
+    if mpc_backend not in MPC_BACKENDS:
+        raise ValueError(f"MPC backend must be one of {', '.join(MPC_BACKENDS)}, got "
+                         f"{mpc_backend!r}")
     if mode not in ASSIST_MODES:
         raise ValueError(f"assist mode must be one of {', '.join(ASSIST_MODES)}, got {mode!r}")
     mpc_mode = ASSIST_MODES[mode]
@@ -39,7 +50,32 @@ def build_assist(mode: str, *, track: Track, vehicle: VehicleParams, driver: Dri
             from mpc_share.mpc._online import OnlineIdentifier
 
             online = OnlineIdentifier(vehicle, driver, period=(settings or MPCSettings()).dt)
+        if mpc_backend == "c":
+            raise ValueError("the C backend does not cover the mpc-adaptive mode (its step "
+                             "is not exported); use --mpc-backend python or auto")
         return AdaptiveSharedControlMPC(track=track, vehicle=vehicle, driver=driver,
                                         settings=settings, online=online)
+    if mpc_backend == "auto":
+        try:
+            return SharedControlMPC(mpc_mode, track=track, vehicle=vehicle, driver=driver,
+                                    settings=settings, backend="c")
+        except CBackendUnavailable:
+            mpc_backend = "python"
     return SharedControlMPC(mpc_mode, track=track, vehicle=vehicle, driver=driver,
-                            settings=settings)
+                            settings=settings, backend=mpc_backend)
+
+
+def step_provenance(controller: SharedControlMPC | None) -> str | None:
+    """One line on where ``controller``'s step runs (``None`` without a controller), as
+    the CLI prints it and the result's metadata records it."""
+    if controller is None:
+        return None
+    if controller.backend == "c":
+        return "controller step: generated C (cached)"
+    if controller.formulation.mode == ADAPTIVE:
+        return "controller step: Python (the adaptive mode has no C step)"
+    from mpc_share._compiled import c_compiler
+
+    if c_compiler() is None:
+        return "controller step: Python (no C compiler found for the generated C step)"
+    return "controller step: Python"

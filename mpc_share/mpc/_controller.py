@@ -31,8 +31,10 @@ the tests on adversarial streams).
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -58,10 +60,25 @@ if TYPE_CHECKING:
 # so controllers of the same model (a sweep's events and repeats) share it. About 6 MB each.
 _shared_formulation = functools.lru_cache(maxsize=8)(build_formulation)
 
-__all__ = ["FALLBACK", "NO_QP", "QP_ERROR", "MEASUREMENT_LIMITS", "PREVIEW_LIMITS",
+__all__ = ["BACKENDS", "CBackendUnavailable", "FALLBACK", "NO_QP", "QP_ERROR",
+           "MEASUREMENT_LIMITS", "PREVIEW_LIMITS",
            "MAX_SAMPLE_GAP", "RECOVERY_STEPS", "RECOVERY_TOLERANCE", "SharedControlMPC",
            "StepResult", "TrackPreview",
            "check_sample", "needs_new_model", "osqp_settings"]
+
+# Where a controller step runs: this module's Python step, or the generated C step
+# (mpc_share_step(), the C export's) compiled into a shared library and called through
+# ctypes. The two agree within mpc_share.codegen.DOUBLE_TOLERANCE (make check's bound).
+BACKENDS = ("python", "c")
+# The cached C step library of each (mode, vehicle, driver, settings) of this process, so
+# that the controllers of a sweep do not generate and hash the sources again.
+_c_libraries: dict[tuple, Path] = {}
+
+
+class CBackendUnavailable(RuntimeError):
+    """The C backend was asked for but cannot run here (no C compiler, compilation
+    switched off with ``MPC_SHARE_NO_COMPILE``, or the compilation failed)."""
+
 
 # ``mpc_fallback`` codes in the log: the QP solution, the shifted previous plan, zero.
 FALLBACK = {"none": 0, "plan": 1, "zero": 2}
@@ -179,6 +196,13 @@ class TrackPreview:
         self._far_s, self._far_off, self._far = track.far_angle_table()
         self._ahead = settings.dt * (np.arange(settings.horizon) + 0.5)
 
+    def tables(self) -> tuple[np.ndarray, ...]:
+        """The look-up tables as contiguous float arrays, for a native preview:
+        ``(s, rho, far_s, far_offset, far_angle, ahead)`` (m, 1/m, m, m, rad[s, offset],
+        s: the prediction instants ``dt·(k + ½)``)."""
+        return tuple(np.ascontiguousarray(a, dtype=float) for a in (
+            self._s, self._rho, self._far_s, self._far_off, self._far, self._ahead))
+
     def __call__(self, s: float, v: float, y_cg: float,
                  theta_far: float) -> tuple[np.ndarray, np.ndarray]:
         """``(rho[N] [1/m], theta_far[N] [rad])`` from the vehicle at arc length ``s`` (m)."""
@@ -251,6 +275,18 @@ class SharedControlMPC:
         Evaluate the CasADi Functions as native code compiled with ``-O1`` (about 15 s of
         compilation per vehicle/driver/settings, cached; then ~50 µs faster a step)
         instead of CasADi's virtual machine (default); results agree to rounding.
+    backend : {"python", "c"}
+        Where a step runs: the Python step of this class (default), or the generated C
+        step of :meth:`export_c` compiled once into the compiled-function cache (its key:
+        the hash of the generated C, which holds the mode, settings, driver and vehicle
+        parameters, horizon and precision) and called through :mod:`ctypes`, together
+        with the road preview (several times faster a step). Each controller loads a
+        private copy of the library (the C step keeps its state in static storage).
+        Torques, statuses and fallbacks agree with the Python step within
+        :data:`mpc_share.codegen.DOUBLE_TOLERANCE`; the log's ``qp_solve_us`` is then
+        the time of the whole C step, and :attr:`last` has no ``plan``. Not for the
+        adaptive mode (``ValueError``). Without a C compiler (or with
+        ``MPC_SHARE_NO_COMPILE`` set) :class:`CBackendUnavailable` is raised.
 
     Attributes
     ----------
@@ -264,7 +300,11 @@ class SharedControlMPC:
 
     def __init__(self, mode: str, *, track: Track, vehicle: VehicleParams,
                  driver: DriverParams, settings: MPCSettings | None = None,
-                 compiled: bool = False) -> None:
+                 compiled: bool = False, backend: str = "python") -> None:
+        if backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+        self.backend = backend
+        self._c = None
         self.settings = settings or MPCSettings()
         self.period = self.settings.dt
         self.track = track
@@ -281,7 +321,37 @@ class SharedControlMPC:
         self._estimate = _Fast(wrap(self.estimator.function))
         self._estimate_init = _Fast(wrap(self.estimator.init_function))
         self._solver = make_solver(self.formulation, self.settings)
+        if backend == "c":
+            self._c = self._load_c_step(mode, vehicle, driver)
         self.reset()
+
+    def _load_c_step(self, mode: str, vehicle: VehicleParams, driver: DriverParams):
+        """This controller's private instance of the compiled C step."""
+        from mpc_share._modes import MPC_MODES
+        from mpc_share.codegen import CStep, step_library
+
+        if self.formulation.mode not in MPC_MODES:
+            raise ValueError(f"the C backend covers the {' and '.join(MPC_MODES)} modes, not "
+                             f"{self.formulation.mode!r}")
+        key = (mode, vehicle, driver, self.settings)
+        library = _c_libraries.get(key)
+        if library is None or not library.is_file():
+            library = step_library(self)
+            if library is None:
+                raise CBackendUnavailable("the C backend needs a C compiler (none found, "
+                                          "MPC_SHARE_NO_COMPILE set, or compiling failed)")
+            _c_libraries[key] = library
+        return CStep(library, self)
+
+    @contextlib.contextmanager
+    def python_step(self) -> Iterator[SharedControlMPC]:
+        """Within the block, steps run in Python whatever the backend (the reference run
+        of an export is the Python controller's). Reset the controller around it."""
+        c, self._c = self._c, None
+        try:
+            yield self
+        finally:
+            self._c = c
 
     def _build_formulation(self, mode: str, vehicle: VehicleParams,
                            driver: DriverParams) -> QPFormulation:
@@ -366,6 +436,8 @@ class SharedControlMPC:
         # The solver keeps its warm start (and OSQP its adapted rho and scaling): a reset
         # controller must not inherit them.
         self._solver.reset()
+        if self._c is not None:
+            self._c.reset()
         self._plan: np.ndarray | None = None  # torque plan of the last good QP, N·m
         self._plan_index = 0
         self._t_last: float | None = None  # time of the last accepted sample, s
@@ -437,6 +509,8 @@ class SharedControlMPC:
 
     def solve(self, t: float, measurement: dict[str, float]) -> StepResult:
         """One MPC step: validate, estimate, update the QP, solve, apply limits or fall back."""
+        if self._c is not None:
+            return self._solve_c(t, measurement)
         meas = np.array([measurement.get(name, np.nan) for name in MEASUREMENTS], dtype=float)
         s = float(measurement.get("s", np.nan))
         # Rejected samples leave the estimator, the clock and the QP untouched.
@@ -477,6 +551,20 @@ class SharedControlMPC:
         gamma_a = self._limit(float(plan[0]))
         self.gamma_a = gamma_a
         self.last = StepResult(gamma_a, status, iters, FALLBACK["none"], solve_us, plan)
+        return self.last
+
+    def _solve_c(self, t: float, measurement: dict[str, float]) -> StepResult:
+        """:meth:`solve` by the compiled C step (the same validation, limits, fallback)."""
+        c, get, nan = self._c, measurement.get, math.nan
+        c.sample[:] = [t, get("s", nan), *[get(name, nan) for name in MEASUREMENTS]]
+        if not c.computes_preview:
+            meas = c.sample[2:]
+            c.rho[:], c.theta_far[:] = self.preview(
+                float(c.sample[1]), float(meas[_V]), float(meas[_Y_CG]),
+                float(meas[_THETA_FAR]))
+        gamma_a, status, iters, fallback, step_us, _ = c().tolist()
+        self.gamma_a = gamma_a
+        self.last = StepResult(gamma_a, int(status), int(iters), int(fallback), step_us)
         return self.last
 
     def _clock(self, t: float) -> float | None:
