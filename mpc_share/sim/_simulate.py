@@ -285,7 +285,8 @@ def simulate(
             on_rows(rows(slice(emitted, a)))  # rows before a are final
             emitted = a
         z = Z[a]
-        s_last = runner.move_window(float(z[slot_s]))
+        s_here = float(z[slot_s])
+        s_last = runner.s_last if runner.holds(s_here) else runner.move_window(s_here)
         # What the sensors read at the start of the chunk (the log row of sample a gets
         # the same signals).
         signals = runner.perceive(z, v[a])
@@ -299,7 +300,9 @@ def simulate(
             gamma_a, extra = (out if isinstance(out, tuple) else (out, {}))
             inputs[a:b_cut, slot_gamma_a] = float(gamma_a)
             for key, value in extra.items():
-                assist_log.setdefault(key, np.full(n_total, np.nan))[a:b_cut] = value
+                if key not in assist_log:  # (a default argument would allocate every step)
+                    assist_log[key] = np.full(n_total, np.nan)
+                assist_log[key][a:b_cut] = value
         k = a
         while k < b_cut:
             if k > a:  # the window ran out before the cut (a fast or long chunk): move on
@@ -343,6 +346,7 @@ class _Runner:
                       np.ascontiguousarray(p_d, dtype=float), np.array([float(far_tc)])]
         self._v = np.zeros(1)
         self._signals = np.zeros(len(STEP_SIGNALS))
+        self._s_placed, self._s_keep = math.inf, -math.inf  # no window yet
         self.buffers = {}
         for name in ("perceive", "step", "block"):
             self.buffers[name] = getattr(functions, name).buffer()
@@ -355,6 +359,31 @@ class _Runner:
             buffer = self.buffers[name][0]
             for i, arg in ((2, p_v_), (3, p_d_), (4, far_tc_)):
                 buffer.set_arg(i, arg)
+        # The single-sample step reads and writes these fixed arrays: copying a row in and
+        # out is cheaper than pointing the buffer at new rows (the samples of the assist's
+        # short chunks go through it one by one).
+        step = self.buffers["step"][0]
+        self._z_in, self._u_in = np.zeros(len(SIM_STATES)), np.zeros(len(STEP_INPUTS))
+        self._z_out, self._s_out = np.zeros(len(SIM_STATES)), np.zeros(len(STEP_SIGNALS))
+        for i, arg in ((0, self._z_in), (1, self._u_in)):
+            step.set_arg(i, memoryview(arg))
+        for i, res in ((0, self._z_out), (1, self._s_out)):
+            step.set_res(i, memoryview(res))
+
+    def holds(self, s: float) -> bool:
+        """Whether the current window may serve a chunk from ``s`` (m) as it is.
+
+        Moving the window costs more than a short chunk's integration (the assist's
+        chunks are one control period long), so it stays while the vehicle is in the
+        first quarter of the stretch it covers ahead of where it was placed (or it covers
+        the rest of the track); the chunks still end before its end (:func:`_chunk_end`).
+        """
+        return self._s_placed <= s <= self._s_keep
+
+    @property
+    def s_last(self) -> float:
+        """The largest arc length the current window covers, m."""
+        return self._s_last
 
     def move_window(self, s: float) -> float:
         """Point the geometry inputs at the window around ``s`` (m); returns its end, m."""
@@ -366,6 +395,8 @@ class _Runner:
                 self.buffers[name][0].set_arg(first + i, view)
         self._s_first = float(geo[1])
         self._s_last = s_last
+        self._s_placed = s
+        self._s_keep = s + 0.25 * (s_last - s)
         return s_last
 
     def perceive(self, z: np.ndarray, v: float) -> dict[str, float]:
@@ -380,7 +411,7 @@ class _Runner:
         """Samples ``a`` to ``b − 1``: ``Z[a + 1 : b + 1]`` and ``S[a:b]`` from ``Z[a]``."""
         k = a
         block, run_block = self.buffers["block"]
-        step, run_step = self.buffers["step"]
+        run_step = self.buffers["step"][1]
         while k < b:
             if b - k >= BLOCK:
                 block.set_arg(0, memoryview(Z[k]))
@@ -390,11 +421,11 @@ class _Runner:
                 run_block()
                 k += BLOCK
             else:
-                step.set_arg(0, memoryview(Z[k]))
-                step.set_arg(1, memoryview(inputs[k]))
-                step.set_res(0, memoryview(Z[k + 1]))
-                step.set_res(1, memoryview(S[k]))
+                self._z_in[:] = Z[k]
+                self._u_in[:] = inputs[k]
                 run_step()
+                Z[k + 1] = self._z_out
+                S[k] = self._s_out
                 k += 1
         reached = S[a:b, STEP_SIGNALS.slot("s")]
         if reached.size and not (reached.max() <= self._s_last
@@ -414,6 +445,8 @@ def _chunk_end(a: int, b: int, travelled: np.ndarray, s: float, s_last: float,
     if not math.isfinite(s_last):
         return b
     allowed = travelled[a] + 0.5 * (s_last - s)
+    if travelled[b] <= allowed:  # what the search below would find, without it
+        return b
     end = int(np.searchsorted(travelled, allowed, side="right")) - 1
     return max(a + 1, min(b, end))
 
