@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import math
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Annotated, Any, NoReturn
 
@@ -41,6 +42,9 @@ LaneOption = Annotated[int | None, typer.Option(
                    "the first driving lane on the right)")]
 SpeedOption = Annotated[float | None, typer.Option(help="speed, m/s")]
 SpeedKmhOption = Annotated[float | None, typer.Option(help="speed, km/h")]
+MPCBackendOption = Annotated[str, typer.Option(
+    help="where the MPC step runs: auto (the generated C step, compiled once and cached, "
+         "where a C compiler exists and the mode has one; else Python) | c | python")]
 JsonOption = Annotated[bool, typer.Option("--json", help="machine output (JSON) on stdout")]
 QuietOption = Annotated[bool, typer.Option(
     "--quiet", "-q", help="print nothing but errors (and the --json output if asked)")]
@@ -161,6 +165,45 @@ def status(message: str, quiet: bool = False) -> None:
     ``quiet`` or under ``-q``."""
     if not quiet and _LEVEL >= 0:
         print(message, file=sys.stderr, flush=True)
+
+
+def use_mpc_backend(backend: str) -> None:
+    """Make ``--mpc-backend`` the backend of every controller this command builds (a bad
+    name fails with exit code 2)."""
+    from mpc_share.mpc import MPC_BACKENDS, set_default_mpc_backend
+
+    if backend not in MPC_BACKENDS:
+        fail(f"--mpc-backend must be one of {', '.join(MPC_BACKENDS)}, got {backend!r}")
+    if backend == "c":
+        import os
+
+        from mpc_share._compiled import c_compiler
+
+        if c_compiler() is None or os.environ.get("MPC_SHARE_NO_COMPILE"):
+            fail("--mpc-backend c needs a C compiler (none found, or MPC_SHARE_NO_COMPILE "
+                 "is set); use auto or python")
+    set_default_mpc_backend(backend)
+
+
+def mpc_step_note(backend: str, modes: Sequence[str]) -> str | None:
+    """The line saying where the controller steps of assist ``modes`` run under
+    ``--mpc-backend backend`` (``None`` when no mode has a controller)."""
+    import os
+
+    from mpc_share._compiled import c_compiler
+    from mpc_share._modes import ADAPTIVE, ASSIST_MODES
+
+    kinds = {ASSIST_MODES[m] for m in modes if ASSIST_MODES.get(m) is not None}
+    if not kinds:
+        return None
+    if backend == "python":
+        return "controller step: Python (--mpc-backend python)"
+    if kinds == {ADAPTIVE}:
+        return "controller step: Python (the mpc-adaptive mode has no C step)"
+    if c_compiler() is None or os.environ.get("MPC_SHARE_NO_COMPILE"):
+        return "controller step: Python (no C compiler found for the generated C step)"
+    return "controller step: generated C (cached)" + (
+        "; mpc-adaptive: Python (no C step)" if ADAPTIVE in kinds else "")
 
 
 def detail(message: str) -> None:

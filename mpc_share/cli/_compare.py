@@ -9,15 +9,18 @@ import typer
 
 from mpc_share.cli._common import (
     LaneOption,
+    MPCBackendOption,
     PlotDirOption,
     QuietOption,
     RoadIdOption,
     VerboseOption,
     check_plot_dir,
     fail,
+    mpc_step_note,
     print_json,
     set_verbosity,
     status,
+    use_mpc_backend,
 )
 
 SCENARIO_KINDS = ("nominal", "distraction", "gust", "mismatch")
@@ -74,6 +77,7 @@ def register(app: typer.Typer) -> None:
         mpc_settings: Annotated[Path | None, typer.Option(help="MPC settings TOML")] = None,
         forecast: Annotated[str | None, typer.Option(
             help="driver torque forecast of mpc-disturbance: model | hold")] = None,
+        mpc_backend: MPCBackendOption = "auto",
         plots: PlotDirOption = None,
         markdown: Annotated[bool, typer.Option("--markdown", help="print Markdown tables")]
         = False,
@@ -113,6 +117,9 @@ def register(app: typer.Typer) -> None:
                           if split_opendrive_spec(name) is not None else name
                           for name in track_list]
         mode_list = _split(modes, "--modes", tuple(ASSIST_MODES))
+        use_mpc_backend(mpc_backend)
+        if mpc_backend == "c" and "mpc-adaptive" in mode_list:
+            fail("--mpc-backend c: the mpc-adaptive mode has no C step (use auto or python)")
         check_plot_dir(plots)
         for name in track_list:
             load_track(name)  # bad names fail here, before any simulation
@@ -134,12 +141,16 @@ def register(app: typer.Typer) -> None:
         selected += [sc for sc in standard_scenarios(track_list, driver or "paper:S1",
                                                      mismatch_driver)
                      if sc.name.split("/")[-1] in kinds]
+        note = mpc_step_note(mpc_backend, mode_list)
+        if note is not None:
+            status(note, json_output)
         outcomes = compare(selected, mode_list, settings=settings, vehicle=veh,
                            progress=lambda text: status(f"running {text}", json_output))
         written = plot_outcomes(outcomes, plots, veh) if plots is not None else []
         if json_output:
             data = outcomes_to_json(outcomes, settings)
             data["plots"] = [str(p) for p in written]
+            data["controller_step"] = note
             print_json(data)
             return
         if not quiet:

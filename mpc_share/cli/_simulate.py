@@ -12,6 +12,7 @@ from mpc_share.cli._common import (
     DriverOption,
     JsonOption,
     LaneOption,
+    MPCBackendOption,
     PlotFileOption,
     Progress,
     QuietOption,
@@ -28,6 +29,7 @@ from mpc_share.cli._common import (
     resolve_speed,
     set_verbosity,
     status,
+    use_mpc_backend,
 )
 
 
@@ -74,6 +76,7 @@ def register(app: typer.Typer) -> None:
             "--online-identification",
             help="mpc-adaptive: identify the driver parameters online, the controller "
                  "driver being the prior")] = False,
+        mpc_backend: MPCBackendOption = "auto",
         dt: Annotated[float, typer.Option(help="integration step, s")] = 1e-3,
         log_rate: Annotated[float, typer.Option(help="log sample rate, Hz")] = 100.0,
         out: Annotated[Path | None, typer.Option(
@@ -122,6 +125,9 @@ def register(app: typer.Typer) -> None:
             fail(f"--forecast must be model or hold, got {forecast!r}")
         if online_identification and assist != "mpc-adaptive":
             fail("--online-identification needs --assist mpc-adaptive")
+        use_mpc_backend(mpc_backend)
+        if mpc_backend == "c" and assist == "mpc-adaptive":
+            fail("--mpc-backend c: the mpc-adaptive mode has no C step (use auto or python)")
         if not 1e-5 <= dt <= 0.01:
             fail(f"--dt {dt:g} s must be within 1e-05–0.01 s")
         if not 1 <= log_rate <= 1000:
@@ -151,7 +157,12 @@ def register(app: typer.Typer) -> None:
         _refuse_unstable(veh, drv, v_profile)
         controller = None
         if assist != NO_ASSIST:
-            from mpc_share.mpc import MPCSettings, build_assist
+            from mpc_share.mpc import (
+                CBackendUnavailable,
+                MPCSettings,
+                build_assist,
+                step_provenance,
+            )
 
             settings = (MPCSettings.from_toml(mpc_settings) if mpc_settings is not None
                         else MPCSettings())
@@ -162,9 +173,13 @@ def register(app: typer.Typer) -> None:
             if forecast is not None:
                 settings = settings.replace(forecast=forecast)
             model_driver = load_driver(controller_driver) if controller_driver else drv
-            controller = build_assist(assist, track=trk, vehicle=veh, driver=model_driver,
-                                      settings=settings,
-                                      online_identification=online_identification)
+            try:
+                controller = build_assist(assist, track=trk, vehicle=veh, driver=model_driver,
+                                          settings=settings,
+                                          online_identification=online_identification)
+            except CBackendUnavailable as exc:
+                fail(f"--mpc-backend c: {exc}")
+            status(step_provenance(controller), json_output)
 
         progress = Progress(f"simulate {trk.name}", quiet=json_output)
         # Without measurement noise (drawn at the end) the log is written while the run
@@ -208,6 +223,10 @@ def register(app: typer.Typer) -> None:
                    "distance_m": float(result.log["s"][-1] - result.log["s"][0]),
                    "completed": result.info["completed"], "wall_s": result.info["wall_s"],
                    "driver": drv.name, "track": trk.name, "assist": assist}
+        if controller is not None:
+            from mpc_share.mpc import step_provenance
+
+            summary["controller_step"] = step_provenance(controller)
         if "qp_status" in result.log:
             statuses = result.log["qp_status"]
             summary["qp_failures"] = int(np.sum(statuses[np.isfinite(statuses)] != 1))

@@ -9,12 +9,15 @@ import typer
 
 from mpc_share.cli._common import (
     JsonOption,
+    MPCBackendOption,
     QuietOption,
     VerboseOption,
     fail,
+    mpc_step_note,
     print_json,
     set_verbosity,
     status,
+    use_mpc_backend,
 )
 
 
@@ -36,6 +39,7 @@ def register(app: typer.Typer) -> None:
                                      "plan's 'logs')")] = None,
         plot: Annotated[bool, typer.Option(
             "--plot/--no-plot", help="draw DIR/sweep.png (distributions per mode)")] = True,
+        mpc_backend: MPCBackendOption = "auto",
         json_output: JsonOption = False,
         quiet: QuietOption = False,
         verbose: VerboseOption = False,
@@ -61,7 +65,13 @@ def register(app: typer.Typer) -> None:
                  "sweep.parquet, runs/, summary.csv and sweep.png into it")
         if out.exists() and not out.is_dir():
             fail(f"--out {out} exists and is not a folder")
+        use_mpc_backend(mpc_backend)
         the_plan = load_plan(plan)  # PlanError (bad input, exit 2) before any output
+        if mpc_backend == "c" and "mpc-adaptive" in the_plan.modes:
+            fail("--mpc-backend c: the mpc-adaptive mode has no C step (use auto or python)")
+        note = mpc_step_note(mpc_backend, the_plan.modes)
+        if note is not None:
+            status(note, quiet or json_output)
         total = the_plan.factors["runs"]
         status(f"{total} runs: " + " × ".join(f"{v} {k}" for k, v in the_plan.factors.items()
                                                if k != "runs"), quiet or json_output)
@@ -104,7 +114,8 @@ def register(app: typer.Typer) -> None:
                    "failed": sum(r["status"] != "ok" for r in rows), "wall_s": wall,
                    "runs_per_s": computed / wall if wall > 0 else None,
                    "table": str(out / "sweep.parquet"), "statistics": stats,
-                   "figure": str(figure_path) if figure_path else None}
+                   "figure": str(figure_path) if figure_path else None,
+                   "controller_step": note}
         if json_output:
             print_json(summary)
             return

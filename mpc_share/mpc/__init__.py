@@ -14,7 +14,13 @@ from mpc_share._modes import (
     PARTNER,
 )
 from mpc_share.mpc._adaptive import AdaptiveSharedControlMPC, build_adaptive_formulation
-from mpc_share.mpc._assist import MPC_BACKENDS, build_assist, step_provenance
+from mpc_share.mpc._assist import (
+    MPC_BACKENDS,
+    build_assist,
+    default_mpc_backend,
+    set_default_mpc_backend,
+    step_provenance,
+)
 from mpc_share.mpc._controller import (
     BACKENDS,
     FALLBACK,
@@ -84,6 +90,8 @@ __all__ = [
     "CBackendUnavailable",
     "MPC_BACKENDS",
     "step_provenance",
+    "default_mpc_backend",
+    "set_default_mpc_backend",
     "FALLBACK",
     "NO_QP",
     "SharedControlMPC",

@@ -8,16 +8,39 @@ from mpc_share.mpc._settings import MPCSettings
 from mpc_share.params import DriverParams, VehicleParams
 from mpc_share.road._track import Track
 
-__all__ = ["ASSIST_MODES", "MPC_BACKENDS", "build_assist", "step_provenance"]
+__all__ = ["ASSIST_MODES", "MPC_BACKENDS", "build_assist", "default_mpc_backend",
+           "set_default_mpc_backend", "step_provenance"]
 
 # The ``mpc_backend`` choices of build_assist and the CLI's --mpc-backend: "auto" is the C
 # step where it can run (a compiler, a mode the C export covers), else the Python step.
 MPC_BACKENDS = ("auto", "c", "python")
+# build_assist's backend when none is given: one explicit, process-wide setting (forked
+# sweep workers inherit it), so that --mpc-backend reaches every controller of a command.
+_default_backend = ["auto"]
+
+
+def set_default_mpc_backend(backend: str) -> None:
+    """Set the backend :func:`build_assist` uses when given none (initially ``auto``).
+
+    Raises
+    ------
+    ValueError
+        ``backend`` is not one of :data:`MPC_BACKENDS`.
+    """
+    if backend not in MPC_BACKENDS:
+        raise ValueError(f"MPC backend must be one of {', '.join(MPC_BACKENDS)}, got "
+                         f"{backend!r}")
+    _default_backend[0] = backend
+
+
+def default_mpc_backend() -> str:
+    """The backend :func:`build_assist` uses when given none."""
+    return _default_backend[0]
 
 
 def build_assist(mode: str, *, track: Track, vehicle: VehicleParams, driver: DriverParams,
                  settings: MPCSettings | None = None, online_identification: bool = False,
-                 mpc_backend: str = "python") -> SharedControlMPC | None:
+                 mpc_backend: str | None = None) -> SharedControlMPC | None:
     """The assist controller of an ``--assist`` mode, or ``None`` for ``none``.
 
     Parameters
@@ -27,11 +50,14 @@ def build_assist(mode: str, *, track: Track, vehicle: VehicleParams, driver: Dri
         differ from the simulated one).   settings : MPC settings (defaults if ``None``).
     online_identification : ``mpc-adaptive`` only: identify the driver parameters online
         (:class:`~mpc_share.mpc.OnlineIdentifier`), ``driver`` being the prior.
-    mpc_backend : ``python`` (default), ``c`` (the generated C step, see
-        :class:`SharedControlMPC`; ``ValueError`` for ``mpc-adaptive``,
-        :class:`CBackendUnavailable` without a compiler) or ``auto`` (C where it can run,
-        else Python). :func:`step_provenance` says which one a controller runs.
+    mpc_backend : ``auto`` (C where it can run, else Python), ``c`` (the generated C
+        step, see :class:`SharedControlMPC`; ``ValueError`` for ``mpc-adaptive``,
+        :class:`CBackendUnavailable` without a compiler) or ``python``; ``None``:
+        :func:`default_mpc_backend` (``auto`` unless :func:`set_default_mpc_backend`
+        changed it). :func:`step_provenance` says which one a controller runs.
     """
+    if mpc_backend is None:
+        mpc_backend = default_mpc_backend()
     if mpc_backend not in MPC_BACKENDS:
         raise ValueError(f"MPC backend must be one of {', '.join(MPC_BACKENDS)}, got "
                          f"{mpc_backend!r}")
