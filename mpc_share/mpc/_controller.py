@@ -34,6 +34,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import math
+import os
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -335,7 +336,7 @@ class SharedControlMPC:
                              f"{self.formulation.mode!r}")
         key = (mode, vehicle, driver, self.settings)
         library = _c_libraries.get(key)
-        if library is None or not library.is_file():
+        if library is None or not library.is_file() or os.environ.get("MPC_SHARE_NO_COMPILE"):
             library = step_library(self)
             if library is None:
                 raise CBackendUnavailable("the C backend needs a C compiler (none found, "
