@@ -311,7 +311,7 @@ def simulate(
             runner.run(Z, S, inputs, k, b)
             k = b
         z = Z[b_cut]
-        if not np.all(np.abs(z) <= DIVERGENCE_LIMIT):  # also catches NaN and infinities
+        if not (np.abs(z) <= DIVERGENCE_LIMIT).all():  # also catches NaN and infinities
             raise FloatingPointError(
                 f"the simulation diverged at t = {t[b_cut - 1]:.2f} s: the driver and vehicle "
                 "parameters make the closed loop unstable, or too stiff for the "

@@ -1,0 +1,125 @@
+"""Assisted simulation speed: the controller step in generated C against the Python step.
+
+``mpc-share simulate --track T.toml --driver paper:default --speed-kmh 60 --assist
+mpc-partner --mpc-backend c|python --out run.csv`` in a fresh process on tracks never
+seen before (fresh random bends, :func:`sim_speed.write_track`), 1 km and 5 km; the
+real-time factor *at the margin* is the extra simulated time over the extra wall (and CPU)
+time, 5 km against 1 km, so that start-up costs (imports, the QP set-up, loading the
+cached C library) drop out and what grows with the road stays in (the step loop, the
+controller steps, the log written). The unassisted command is measured in the same run as
+the reference. Wall time grows with the load of a shared machine, CPU time much less: both
+are reported, with the load average.
+
+The C library is compiled (once, into the cache) before the timed runs.
+
+    python benchmarks/assist_speed.py                 # writes results/assist_speed.json
+    python benchmarks/assist_speed.py --repeats 3
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+from sim_speed import SPEED_KMH, margin, write_track  # noqa: E402
+
+RESULTS = Path(__file__).parent / "results"
+LENGTHS = (1000.0, 5000.0)
+CASES = {"c": ("--assist", "mpc-partner", "--mpc-backend", "c"),
+         "python": ("--assist", "mpc-partner", "--mpc-backend", "python"),
+         "none": ()}
+
+
+def cli_run(track: Path, out: Path, extra: tuple[str, ...]) -> tuple[float, float, dict]:
+    """Wall and CPU time (user + system, s) of one ``mpc-share simulate`` in a fresh
+    process, and its JSON summary."""
+    command = [sys.executable, "-m", "mpc_share.cli", "simulate", "--track", str(track),
+               "--driver", "paper:default", "--speed-kmh", f"{SPEED_KMH:g}", *extra,
+               "--out", str(out), "--json"]
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    done = subprocess.run(command, check=True, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    summary = json.loads(done.stdout)
+    if extra and summary.get("controller_step") is None:
+        raise RuntimeError("an assisted run without its controller_step line")
+    return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime), \
+        summary
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=2, help="runs per case (median)")
+    args = parser.parse_args(argv)
+    load_start = os.getloadavg()[0]
+    runs: dict[str, dict[str, dict[str, list[float]]]] = {}
+    steps: dict[str, str] = {}
+    with tempfile.TemporaryDirectory() as tmp_text:
+        tmp = Path(tmp_text)
+        warm = tmp / "warm.toml"
+        write_track(warm, 1000.0, 1)
+        cli_run(warm, tmp / "warm.csv", CASES["c"])  # compiles the C step once if needed
+        seed = int.from_bytes(os.urandom(4), "little")
+        for repeat in range(args.repeats):
+            for length in LENGTHS:
+                path = tmp / f"track_{int(length)}_{repeat}.toml"
+                write_track(path, length, seed + repeat)  # a new road every run
+                for case, extra in CASES.items():
+                    wall, cpu, summary = cli_run(path, tmp / "run.csv", extra)
+                    cell = runs.setdefault(case, {}).setdefault(
+                        f"{int(length)}", {"wall": [], "cpu": [], "sim_s": []})
+                    cell["wall"].append(wall)
+                    cell["cpu"].append(cpu)
+                    cell["sim_s"].append(summary["duration_s"])
+                    if extra:
+                        steps[case] = summary["controller_step"]
+    load_end = os.getloadavg()[0]
+    med = {case: {length: {k: statistics.median(v) for k, v in cell.items()}
+                  for length, cell in by_length.items()} for case, by_length in runs.items()}
+    factors = {}
+    for case, by_length in med.items():
+        short, long = by_length["1000"], by_length["5000"]
+        factors[case] = {kind: margin((short[kind], short["sim_s"]), (long[kind], long["sim_s"]))
+                         for kind in ("wall", "cpu")}
+    report = {
+        "command": "mpc-share simulate --track T.toml --driver paper:default --speed-kmh 60 "
+                   "--assist mpc-partner --mpc-backend c|python --out run.csv",
+        "lengths_m": list(LENGTHS), "repeats": args.repeats, "median": med,
+        "margin_realtime_factor": factors, "controller_step": steps,
+        "c_over_python": {kind: factors["c"][kind] / factors["python"][kind]
+                          for kind in ("wall", "cpu")},
+        "load_average_1min": [load_start, load_end], "cores": os.cpu_count(),
+        "cpu": platform.processor() or platform.machine(),
+    }
+    print(f"new tracks at {SPEED_KMH:g} km/h, paper:default, fresh process, log written; "
+          f"median of {args.repeats}")
+    print(f"{'case':<26}{'1 km wall':>11}{'5 km wall':>11}{'x real time at the margin':>27}"
+          f"{'(CPU time)':>12}")
+    labels = {"c": "mpc-partner, C step", "python": "mpc-partner, Python step",
+              "none": "no assist"}
+    for case, label in labels.items():
+        short, long = med[case]["1000"], med[case]["5000"]
+        print(f"{label:<26}{short['wall']:>10.2f}s{long['wall']:>10.2f}s"
+              f"{factors[case]['wall']:>27.0f}{factors[case]['cpu']:>12.0f}")
+    print(f"C step / Python step: {report['c_over_python']['wall']:.1f}x (wall), "
+          f"{report['c_over_python']['cpu']:.1f}x (CPU)")
+    print(f"load average: {load_start:.1f} at the start, {load_end:.1f} at the end, on "
+          f"{os.cpu_count()} cores")
+    RESULTS.mkdir(exist_ok=True)
+    (RESULTS / "assist_speed.json").write_text(json.dumps(report, indent=2) + "\n")
+    return report
+
+
+if __name__ == "__main__":
+    main()
