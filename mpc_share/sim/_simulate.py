@@ -291,10 +291,11 @@ def simulate(
         # the same signals).
         signals = runner.perceive(z, v[a])
         if freeze[a] > 0.5 and (a == 0 or freeze[a - 1] < 0.5):
-            # Start of a distraction: freeze what the driver saw at this instant.
+            # Start of a distraction: freeze what the driver saw at this instant (held in
+            # the inputs until the next one).
             frozen = {name: signals[name] for name in frozen}
-        inputs[a:b_cut, slot_near_frozen] = frozen["theta_near"]
-        inputs[a:b_cut, slot_far_frozen] = frozen["theta_far"]
+            inputs[a:, slot_near_frozen] = frozen["theta_near"]
+            inputs[a:, slot_far_frozen] = frozen["theta_far"]
         if assist is not None:
             out = assist.step(float(t[a]), _measurement(t[a], v[a], z, signals))
             gamma_a, extra = (out if isinstance(out, tuple) else (out, {}))
@@ -477,14 +478,17 @@ def _check_inputs(duration, dt, log_dt, far_filter, distractions, gusts, motor_n
         within("gust force", abs(float(gust.force)), 0.0, MAX_GUST_FORCE, "N (in magnitude)")
 
 
+_MEASURED_STATES = tuple(SIM_STATES.slot(name) for name in ("delta", "delta_dot", "r", "gamma_d"))
+
+
 def _measurement(t, v, z, signals: dict[str, float]) -> dict[str, float]:
     """The assist's measurements at one instant: states plus the perceived signals."""
-    state = SIM_STATES.unpack(z)
+    delta, delta_dot, r, gamma_d = (float(z[i]) for i in _MEASURED_STATES)
     return {
         "t": float(t), "v": float(v), "theta_near": signals["theta_near"],
-        "theta_far": signals["theta_far"], "delta": float(state["delta"]),
-        "delta_dot": float(state["delta_dot"]), "gamma_s": signals["gamma_s"],
-        "r": float(state["r"]), "gamma_d": float(state["gamma_d"]), "s": signals["s"],
+        "theta_far": signals["theta_far"], "delta": delta,
+        "delta_dot": delta_dot, "gamma_s": signals["gamma_s"],
+        "r": r, "gamma_d": gamma_d, "s": signals["s"],
         "y_cg": signals["y_cg"], "psi_l": signals["psi_l"], "rho": signals["rho"],
     }
 
