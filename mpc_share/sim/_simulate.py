@@ -428,7 +428,7 @@ class _Runner:
                 Z[k + 1] = self._z_out
                 S[k] = self._s_out
                 k += 1
-        reached = S[a:b, STEP_SIGNALS.slot("s")]
+        reached = S[a:b, _SIGNAL_S]
         if reached.size and not (reached.max() <= self._s_last
                                  and reached.min() >= self._s_first):
             if np.all(np.isfinite(reached)):  # a NaN is reported as a divergence
@@ -478,6 +478,7 @@ def _check_inputs(duration, dt, log_dt, far_filter, distractions, gusts, motor_n
         within("gust force", abs(float(gust.force)), 0.0, MAX_GUST_FORCE, "N (in magnitude)")
 
 
+_SIGNAL_S = STEP_SIGNALS.slot("s")
 _MEASURED_STATES = tuple(SIM_STATES.slot(name) for name in ("delta", "delta_dot", "r", "gamma_d"))
 
 
