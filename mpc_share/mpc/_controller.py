@@ -456,6 +456,9 @@ class SharedControlMPC:
     @property
     def model_values(self) -> np.ndarray:
         """The current ``model`` vector (nonzeros of the discretised ``Ad, Bd``)."""
+        if self._c is not None:  # the C step holds its own; this is the same Function's
+            return (self._model_vector(self._v_model) if self._v_model is not None
+                    else np.zeros(0))
         return self._model_values
 
     def set_speed(self, v: float) -> bool:
@@ -563,7 +566,10 @@ class SharedControlMPC:
             c.rho[:], c.theta_far[:] = self.preview(
                 float(c.sample[1]), float(meas[_V]), float(meas[_Y_CG]),
                 float(meas[_THETA_FAR]))
-        gamma_a, status, iters, fallback, step_us, _ = c().tolist()
+        gamma_a, status, iters, fallback, step_us, rebuilt = c().tolist()
+        if rebuilt:  # the C step re-discretised at this sample's (clipped) speed
+            st, v = self.settings, float(c.sample[2 + _V])
+            self._v_model = None if status == QP_ERROR else min(max(v, st.v_min), st.v_max)
         self.gamma_a = gamma_a
         self.last = StepResult(gamma_a, int(status), int(iters), int(fallback), step_us)
         return self.last
