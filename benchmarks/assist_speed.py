@@ -31,10 +31,11 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
+from _smoke import reduced  # noqa: E402
 from sim_speed import SPEED_KMH, margin, write_track  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results"
-LENGTHS = (1000.0, 5000.0)
+LENGTHS = reduced((1000.0, 5000.0), (400.0, 800.0))
 CASES = {"c": ("--assist", "mpc-partner", "--mpc-backend", "c"),
          "python": ("--assist", "mpc-partner", "--mpc-backend", "python"),
          "none": ()}
@@ -89,7 +90,7 @@ def main(argv: list[str] | None = None) -> dict:
                   for length, cell in by_length.items()} for case, by_length in runs.items()}
     factors = {}
     for case, by_length in med.items():
-        short, long = by_length["1000"], by_length["5000"]
+        short, long = (by_length[f"{int(length)}"] for length in LENGTHS)
         factors[case] = {kind: margin((short[kind], short["sim_s"]), (long[kind], long["sim_s"]))
                          for kind in ("wall", "cpu")}
     report = {
@@ -104,13 +105,14 @@ def main(argv: list[str] | None = None) -> dict:
     }
     print(f"new tracks at {SPEED_KMH:g} km/h, paper:default, fresh process, log written; "
           f"median of {args.repeats}")
-    print(f"{'case':<26}{'1 km wall':>11}{'5 km wall':>11}{'x real time at the margin':>27}"
+    print(f"{'case':<26}{f'{LENGTHS[0]:g} m wall':>13}{f'{LENGTHS[1]:g} m wall':>13}"
+          f"{'x real time at the margin':>27}"
           f"{'(CPU time)':>12}")
     labels = {"c": "mpc-partner, C step", "python": "mpc-partner, Python step",
               "none": "no assist"}
     for case, label in labels.items():
-        short, long = med[case]["1000"], med[case]["5000"]
-        print(f"{label:<26}{short['wall']:>10.2f}s{long['wall']:>10.2f}s"
+        short, long = (med[case][f"{int(length)}"] for length in LENGTHS)
+        print(f"{label:<26}{short['wall']:>12.2f}s{long['wall']:>12.2f}s"
               f"{factors[case]['wall']:>27.0f}{factors[case]['cpu']:>12.0f}")
     print(f"C step / Python step: {report['c_over_python']['wall']:.1f}x (wall), "
           f"{report['c_over_python']['cpu']:.1f}x (CPU)")

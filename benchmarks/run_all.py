@@ -61,6 +61,8 @@ def _copy(source: Path, target: Path) -> Callable[[], None]:
 TARGETS = (
     Target("sim_speed", (PY, "benchmarks/sim_speed.py", "--phases"),
            ("benchmarks/results/sim_speed.json",), minutes=1.5),
+    Target("assist_speed", (PY, "benchmarks/assist_speed.py", "--repeats", "2"),
+           ("benchmarks/results/assist_speed.json",), minutes=3),
     Target("sweep_speed", (PY, "benchmarks/sweep_speed.py"),
            ("benchmarks/results/sweep_speed.json", "benchmarks/results/sweep_speed.md",
             "benchmarks/results/sweep_population.png", "docs/sweep_population.png"),
@@ -253,6 +255,8 @@ CHECKS = (
             program="script", heavy=True, files=files)
       for name, args, expect, files in (
           ("sim_speed", ("--repeats", "1"), (), ("sim_speed.json",)),
+          ("assist_speed", ("--repeats", "1"), (r"C step / Python step",),
+           ("assist_speed.json",)),
           ("sweep_speed", ("--repeats", "1", "--drivers", "3"), (), ()),
           ("identify_accuracy", ("--seeds", "1"), (), ("identify_table1.md",
                                                       "identify_coverage.md")),
