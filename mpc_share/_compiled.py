@@ -25,13 +25,13 @@ import subprocess
 import tempfile
 import time
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import casadi as ca
 
 __all__ = ["compile_function", "compiled_cached", "compiled_c_library", "cache_dir",
-           "c_compiler", "install_library", "report_compile", "source_digest",
+           "build_library", "c_compiler", "source_digest",
            "trusted_library", "set_compile_reporter"]
 
 DIGEST_SUFFIX = ".sha256"
@@ -123,12 +123,6 @@ def _install(partial: Path, library: Path) -> None:
         Path(temp).unlink(missing_ok=True)
 
 
-def install_library(partial: Path, library: Path) -> None:
-    """Install a library compiled into ``partial`` (a file in the cache folder) as the
-    cache's ``library``, with its SHA-256 record (atomically; see the module docstring)."""
-    _install(Path(partial), Path(library))
-
-
 def report_compile(message: str) -> None:
     """Tell the installed compile reporter (if any) about a real compilation."""
     if _reporter is not None:
@@ -205,20 +199,46 @@ def compiled_c_library(name: str, source: str,
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / f"{name}.c"
         path.write_text(source)
-        partial = library.with_name(f".{library.name}.{os.getpid()}.tmp")
-        if _reporter is not None:
-            _reporter(f"compiling {name} ({compiler} {' '.join(flags)}; cached for later runs)")
-        try:
-            result = subprocess.run([compiler, *flags, "-shared", "-fPIC", str(path), "-o",
-                                     str(partial), "-lm"], capture_output=True, text=True)
-            if result.returncode != 0:
-                warnings.warn(f"compiling {name} failed: {result.stderr.strip()[:300]}",
-                              RuntimeWarning, stacklevel=2)
-                return None
-            _install(partial, library)
-        finally:
-            partial.unlink(missing_ok=True)
+        if not build_library(library, [*flags, "-shared", "-fPIC", str(path)], name,
+                             f"compiling {name} ({compiler} {' '.join(flags)}; cached for "
+                             "later runs)"):
+            return None
     return library
+
+
+def build_library(library: Path, arguments: Sequence[str], what: str, message: str,
+                  cwd: Path | None = None) -> bool:
+    """Compile into the cache's ``library`` (atomically, with its SHA-256 record).
+
+    Parameters
+    ----------
+    library : the library's path in :func:`cache_dir`.
+    arguments : the compiler's flags and sources (not the compiler, the output or ``-lm``).
+    what : what is compiled, for the warning when it fails.
+    message : told to the compile reporter before compiling.
+    cwd : folder the compiler runs in (relative sources and include paths).
+
+    Returns
+    -------
+    bool
+        ``False`` (with a warning) when there is no compiler or it failed.
+    """
+    compiler = c_compiler()
+    if compiler is None:
+        return False
+    partial = library.with_name(f".{library.name}.{os.getpid()}.tmp")
+    report_compile(message)
+    try:
+        result = subprocess.run([compiler, *arguments, "-o", str(partial), "-lm"], cwd=cwd,
+                                capture_output=True, text=True)
+        if result.returncode != 0:
+            warnings.warn(f"compiling {what} failed: {result.stderr.strip()[:300]}",
+                          RuntimeWarning, stacklevel=3)
+            return False
+        _install(partial, library)
+        return True
+    finally:
+        partial.unlink(missing_ok=True)
 
 
 def compile_function(function: ca.Function, flags: tuple[str, ...] = ("-O2",),

@@ -22,7 +22,6 @@ import ctypes
 import hashlib
 import os
 import shutil
-import subprocess
 import tempfile
 import threading
 import weakref
@@ -31,13 +30,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from mpc_share._compiled import (
-    c_compiler,
-    cache_dir,
-    install_library,
-    report_compile,
-    trusted_library,
-)
+from mpc_share._compiled import build_library, c_compiler, cache_dir, trusted_library
 from mpc_share.codegen._export import write_step_sources
 from mpc_share.mpc._estimator import MEASUREMENTS
 
@@ -213,21 +206,10 @@ def step_library(controller: SharedControlMPC, *, use_float: bool = False) -> Pa
         library = cache_dir() / f"mpc_share_step_{digest.hexdigest()[:20]}.so"
         if trusted_library(library):
             return library
-        partial = library.with_name(f".{library.name}.{os.getpid()}.tmp")
-        report_compile(f"compiling the C step ({mode}, N = {st.horizon}, {compiler} -O2; "
-                       "cached for later runs)")
-        try:
-            result = subprocess.run([compiler, *command, *units, "-o", str(partial), "-lm"],
-                                    cwd=folder, capture_output=True, text=True)
-            if result.returncode != 0:
-                import warnings
-
-                warnings.warn(f"compiling the C step failed: {result.stderr.strip()[:300]}",
-                              RuntimeWarning, stacklevel=2)
-                return None
-            install_library(partial, library)
-        finally:
-            partial.unlink(missing_ok=True)
+        if not build_library(library, [*command, *units], "the C step",
+                             f"compiling the C step ({mode}, N = {st.horizon}, {compiler} "
+                             "-O2; cached for later runs)", cwd=folder):
+            return None
     return library
 
 
