@@ -27,6 +27,11 @@ one is handled as if that sample had never come (the estimator integrates over t
 interval), the torque returns to that of a controller that never saw the bad sample
 within :data:`RECOVERY_STEPS` control steps, to :data:`RECOVERY_TOLERANCE` (checked by
 the tests on adversarial streams).
+
+``backend="c"`` runs the same step in the generated C of the export
+(:mod:`mpc_share.codegen`'s ``mpc_share_step()``, with the road preview, compiled once into
+the cache and called through ctypes); the Python objects are still built (the export,
+the properties and :meth:`SharedControlMPC.python_step` use them).
 """
 
 from __future__ import annotations
