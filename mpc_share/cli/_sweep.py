@@ -20,6 +20,18 @@ from mpc_share.cli._common import (
     use_mpc_backend,
 )
 
+# Least assisted runs per controller model (driver and mode) for which ``--mpc-backend
+# auto`` compiles the C step in a sweep: a compilation takes tens of seconds on two cores,
+# about what the C step saves over this many runs of a minute.
+AUTO_C_MIN_RUNS = 20
+
+
+def _runs_per_model(plan) -> float:
+    """Assisted runs of ``plan`` per distinct (driver, mode) controller model."""
+    assisted = [run for run in plan.runs() if run.mode != "none"]
+    models = {(tuple(run.driver.to_vector()), run.mode) for run in assisted}
+    return len(assisted) / max(len(models), 1)
+
 
 def register(app: typer.Typer) -> None:
     """Add the ``sweep`` command to ``app``."""
@@ -70,6 +82,18 @@ def register(app: typer.Typer) -> None:
         if mpc_backend == "c" and "mpc-adaptive" in the_plan.modes:
             fail("--mpc-backend c: the mpc-adaptive mode has no C step (use auto or python)")
         note = mpc_step_note(mpc_backend, the_plan.modes)
+        if mpc_backend == "auto" and note is not None and note.startswith("controller step: "
+                                                                          "generated C"):
+            # The driver's parameters are compiled into the C step: one library per driver
+            # and mode. Compiling one costs about what the C step saves over
+            # AUTO_C_MIN_RUNS assisted runs, so a plan with fewer runs per controller model
+            # (a sampled population) steps in Python.
+            per_model = _runs_per_model(the_plan)
+            if per_model < AUTO_C_MIN_RUNS:
+                use_mpc_backend("python")
+                note = (f"controller step: Python (auto: {per_model:.1f} run(s) per driver "
+                        f"and mode, each model would compile its own C step; fewer than "
+                        f"{AUTO_C_MIN_RUNS}; --mpc-backend c to use it anyway)")
         if note is not None:
             status(note, quiet or json_output)
         total = the_plan.factors["runs"]
