@@ -177,3 +177,13 @@ def test_cli_says_where_the_step_runs(capsys):
     assert main(["simulate", "--assist", "mpc-adaptive", "--mpc-backend", "c",
                  "--duration", "2"]) == 2
     assert "no C step" in capsys.readouterr().err
+
+
+@needs_cc
+def test_sweep_auto_keeps_python_for_one_run_per_driver(tmp_path, capsys):
+    plan = tmp_path / "plan.toml"
+    plan.write_text('drivers = ["paper:S1", "paper:S2"]\ntracks = ["meander"]\n'
+                    'speeds_kmh = [60]\nmodes = ["mpc-partner"]\nduration = 2\n')
+    assert main(["sweep", str(plan), "--out", str(tmp_path / "out"), "--no-plot"]) == 0
+    err = capsys.readouterr().err
+    assert "controller step: Python (auto: 1.0 run(s) per driver and mode" in err
