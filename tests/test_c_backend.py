@@ -141,10 +141,13 @@ def test_two_c_controllers_in_one_process_keep_their_own_state():
 
 @needs_cc
 @pytest.mark.slow
-@pytest.mark.parametrize("mode, far_preview", [("disturbance", "held"),
-                                               ("partner", "linear")])
-def test_c_backend_matches_python_in_other_modes_and_previews(mode, far_preview):
-    _run(MPCSettings(far_preview=far_preview, horizon=20), mode=mode, duration=12.0)
+@pytest.mark.parametrize("mode, far_preview, solver", [("disturbance", "held", "daqp"),
+                                                       ("partner", "linear", "daqp"),
+                                                       ("partner", "tangent", "osqp")])
+def test_c_backend_matches_python_in_other_modes_and_previews(mode, far_preview, solver):
+    settings = MPCSettings(far_preview=far_preview, horizon=20)
+    settings = settings.replace(qp=settings.qp.replace(solver=solver))
+    _run(settings, mode=mode, duration=12.0)
 
 
 def test_c_backend_refused_for_adaptive_and_without_compiler(monkeypatch):
