@@ -21,8 +21,8 @@ from mpc_share.cli._common import (
 )
 
 # Least assisted runs per controller model (driver and mode) for which ``--mpc-backend
-# auto`` compiles the C step in a sweep: a compilation takes tens of seconds on two cores,
-# about what the C step saves over this many runs of a minute.
+# auto`` compiles the C step in a sweep: compiling a model's library costs about what the
+# C step saves over this many runs of a minute (docs/mpc.md).
 AUTO_C_MIN_RUNS = 20
 
 

@@ -286,7 +286,7 @@ class SharedControlMPC:
         step of :meth:`export_c` compiled once into the compiled-function cache (its key:
         the hash of the generated C, which holds the mode, settings, driver and vehicle
         parameters, horizon and precision) and called through :mod:`ctypes`, together
-        with the road preview (several times faster a step). Each controller loads a
+        with the road preview, in one foreign call. Each controller loads a
         private copy of the library (the C step keeps its state in static storage).
         Torques, statuses and fallbacks agree with the Python step within
         :data:`mpc_share.codegen.DOUBLE_TOLERANCE`; the log's ``qp_solve_us`` is then
