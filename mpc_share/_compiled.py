@@ -43,8 +43,8 @@ from pathlib import Path
 import casadi as ca
 
 __all__ = ["compile_function", "compiled_cached", "compiled_c_library", "cache_dir",
-           "c_compiler", "source_digest", "trusted_library", "set_compile_reporter",
-           "run_tool", "terminate_raises", "TERMINATED_EXIT"]
+           "build_library", "c_compiler", "source_digest", "trusted_library",
+           "set_compile_reporter", "run_tool", "terminate_raises", "TERMINATED_EXIT"]
 
 DIGEST_SUFFIX = ".sha256"
 _private_dir: Path | None = None
@@ -257,6 +257,12 @@ def _install(partial: Path, library: Path) -> None:
         Path(temp).unlink(missing_ok=True)
 
 
+def report_compile(message: str) -> None:
+    """Tell the installed compile reporter (if any) about a real compilation."""
+    if _reporter is not None:
+        _reporter(message)
+
+
 def c_compiler() -> str | None:
     """The C compiler to use (``$CC``, else ``cc``/``gcc``), or ``None`` when there is none."""
     for name in (os.environ.get("CC"), "cc", "gcc"):
@@ -328,20 +334,45 @@ def compiled_c_library(name: str, source: str,
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / f"{name}.c"
         path.write_text(source)
-        partial = library.with_name(f".{library.name}.{os.getpid()}.tmp")
-        if _reporter is not None:
-            _reporter(f"compiling {name} ({compiler} {' '.join(flags)}; cached for later runs)")
-        try:
-            result = run_tool([compiler, *flags, "-shared", "-fPIC", str(path), "-o",
-                               str(partial), "-lm"])
-            if result.returncode != 0:
-                warnings.warn(f"compiling {name} failed: {result.stderr.strip()[:300]}",
-                              RuntimeWarning, stacklevel=2)
-                return None
-            _install(partial, library)
-        finally:
-            partial.unlink(missing_ok=True)
+        if not build_library(library, [*flags, "-shared", "-fPIC", str(path)], name,
+                             f"compiling {name} ({compiler} {' '.join(flags)}; cached for "
+                             "later runs)"):
+            return None
     return library
+
+
+def build_library(library: Path, arguments: Sequence[str], what: str, message: str,
+                  cwd: Path | None = None) -> bool:
+    """Compile into the cache's ``library`` (atomically, with its SHA-256 record).
+
+    Parameters
+    ----------
+    library : the library's path in :func:`cache_dir`.
+    arguments : the compiler's flags and sources (not the compiler, the output or ``-lm``).
+    what : what is compiled, for the warning when it fails.
+    message : told to the compile reporter before compiling.
+    cwd : folder the compiler runs in (relative sources and include paths).
+
+    Returns
+    -------
+    bool
+        ``False`` (with a warning) when there is no compiler or it failed.
+    """
+    compiler = c_compiler()
+    if compiler is None:
+        return False
+    partial = library.with_name(f".{library.name}.{os.getpid()}.tmp")
+    report_compile(message)
+    try:
+        result = run_tool([compiler, *arguments, "-o", str(partial), "-lm"], cwd=cwd)
+        if result.returncode != 0:
+            warnings.warn(f"compiling {what} failed: {result.stderr.strip()[:300]}",
+                          RuntimeWarning, stacklevel=3)
+            return False
+        _install(partial, library)
+        return True
+    finally:
+        partial.unlink(missing_ok=True)
 
 
 @terminate_raises()

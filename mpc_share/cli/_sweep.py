@@ -9,13 +9,28 @@ import typer
 
 from mpc_share.cli._common import (
     JsonOption,
+    MPCBackendOption,
     QuietOption,
     VerboseOption,
     fail,
+    mpc_step_note,
     print_json,
     set_verbosity,
     status,
+    use_mpc_backend,
 )
+
+# Least assisted runs per controller model (driver and mode) for which ``--mpc-backend
+# auto`` compiles the C step in a sweep: compiling a model's library costs about what the
+# C step saves over this many runs of a minute (docs/mpc.md).
+AUTO_C_MIN_RUNS = 20
+
+
+def _runs_per_model(plan) -> float:
+    """Assisted runs of ``plan`` per distinct (driver, mode) controller model."""
+    assisted = [run for run in plan.runs() if run.mode != "none"]
+    models = {(tuple(run.driver.to_vector()), run.mode) for run in assisted}
+    return len(assisted) / max(len(models), 1)
 
 
 def register(app: typer.Typer) -> None:
@@ -36,6 +51,7 @@ def register(app: typer.Typer) -> None:
                                      "plan's 'logs')")] = None,
         plot: Annotated[bool, typer.Option(
             "--plot/--no-plot", help="draw DIR/sweep.png (distributions per mode)")] = True,
+        mpc_backend: MPCBackendOption = "auto",
         json_output: JsonOption = False,
         quiet: QuietOption = False,
         verbose: VerboseOption = False,
@@ -61,7 +77,25 @@ def register(app: typer.Typer) -> None:
                  "sweep.parquet, runs/, summary.csv and sweep.png into it")
         if out.exists() and not out.is_dir():
             fail(f"--out {out} exists and is not a folder")
+        use_mpc_backend(mpc_backend)
         the_plan = load_plan(plan)  # PlanError (bad input, exit 2) before any output
+        if mpc_backend == "c" and "mpc-adaptive" in the_plan.modes:
+            fail("--mpc-backend c: the mpc-adaptive mode has no C step (use auto or python)")
+        note = mpc_step_note(mpc_backend, the_plan.modes)
+        if mpc_backend == "auto" and note is not None and note.startswith("controller step: "
+                                                                          "generated C"):
+            # The driver's parameters are compiled into the C step: one library per driver
+            # and mode. Compiling one costs about what the C step saves over
+            # AUTO_C_MIN_RUNS assisted runs, so a plan with fewer runs per controller model
+            # (a sampled population) steps in Python.
+            per_model = _runs_per_model(the_plan)
+            if per_model < AUTO_C_MIN_RUNS:
+                use_mpc_backend("python")
+                note = (f"controller step: Python (auto: {per_model:.1f} run(s) per driver "
+                        f"and mode, each model would compile its own C step; fewer than "
+                        f"{AUTO_C_MIN_RUNS}; --mpc-backend c to use it anyway)")
+        if note is not None:
+            status(note, quiet or json_output)
         total = the_plan.factors["runs"]
         status(f"{total} runs: " + " × ".join(f"{v} {k}" for k, v in the_plan.factors.items()
                                                if k != "runs"), quiet or json_output)
@@ -104,7 +138,8 @@ def register(app: typer.Typer) -> None:
                    "failed": sum(r["status"] != "ok" for r in rows), "wall_s": wall,
                    "runs_per_s": computed / wall if wall > 0 else None,
                    "table": str(out / "sweep.parquet"), "statistics": stats,
-                   "figure": str(figure_path) if figure_path else None}
+                   "figure": str(figure_path) if figure_path else None,
+                   "controller_step": note}
         if json_output:
             print_json(summary)
             return

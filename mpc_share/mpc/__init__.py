@@ -14,10 +14,18 @@ from mpc_share._modes import (
     PARTNER,
 )
 from mpc_share.mpc._adaptive import AdaptiveSharedControlMPC, build_adaptive_formulation
-from mpc_share.mpc._assist import build_assist
+from mpc_share.mpc._assist import (
+    MPC_BACKENDS,
+    build_assist,
+    default_mpc_backend,
+    set_default_mpc_backend,
+    step_provenance,
+)
 from mpc_share.mpc._controller import (
+    BACKENDS,
     FALLBACK,
     NO_QP,
+    CBackendUnavailable,
     SharedControlMPC,
     StepResult,
     TrackPreview,
@@ -78,6 +86,12 @@ __all__ = [
     "MEASUREMENTS",
     "DriverStateEstimator",
     "foh_lowpass",
+    "BACKENDS",
+    "CBackendUnavailable",
+    "MPC_BACKENDS",
+    "step_provenance",
+    "default_mpc_backend",
+    "set_default_mpc_backend",
     "FALLBACK",
     "NO_QP",
     "SharedControlMPC",
