@@ -118,7 +118,7 @@ def simulated_segment(problem: MultipleShooting, index: int, estimate: np.ndarra
     z0 = nodes[:, problem.offsets[index]]
     trajectory = model.simulate(z0, segment.inputs, estimate, problem.vehicle, problem.dt)
     residual = ((segment.measured - trajectory[list(model.output_states)])
-                * problem.output_weight[:, None]).T
+                * problem.output_weight[:, None] * segment.output_weight()).T
     return trajectory, residual
 
 
@@ -146,7 +146,8 @@ def analyse(problem: MultipleShooting, estimate: np.ndarray, nodes: np.ndarray,
         residuals.append(residual)
         sens = _sensitivities(model, segment, trajectory, estimate, problem.vehicle, dt,
                               interior + bounded, problem.z_scale)
-        weighted = sens[:, out_idx, :] * problem.output_weight[None, :, None]
+        weighted = (sens[:, out_idx, :] * problem.output_weight[None, :, None]
+                    * segment.output_weight().T[:, :, None])
         columns = np.zeros((segment.t.size, len(out_idx), q + len(bounded)))
         columns[:, :, :n_p] = weighted[:, :, :n_p]
         columns[:, :, n_p + nx * index:n_p + nx * (index + 1)] = weighted[:, :, -nx:]

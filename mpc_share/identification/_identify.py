@@ -37,7 +37,8 @@ from mpc_share.identification._model import AUTO_OFFSETS, MODEL_PARAMS, NUISANCE
 from mpc_share.identification._offset_test import OFFSET_TEST_LEVEL
 from mpc_share.identification._pem import METHODS, pem_refit
 from mpc_share.identification._result import IdentResult, IdentWarning, SegmentFit
-from mpc_share.identification._rounds import Fit, fit_rounds, profiles
+from mpc_share.identification._robust import Outliers, data_warnings, find_outliers
+from mpc_share.identification._rounds import Fit, FitTimeout, fit_rounds, profiles
 from mpc_share.identification._segments import prepare_logs
 from mpc_share.identification._sensor import (
     MIN_CHECK_S,
@@ -53,7 +54,14 @@ from mpc_share.identification._shooting import (
     initial_states,
 )
 from mpc_share.identification._speed_unit import speed_unit_problem
-from mpc_share.logs import LogError
+from mpc_share.logs import (
+    EXCLUDED_PREFIX,
+    DataFinding,
+    LogError,
+    check_data,
+    data_problem,
+    repair_data,
+)
 from mpc_share.params import DRIVER_PARAMETERS, DriverParams, ParameterError, VehicleParams
 
 __all__ = ["DEFAULT_BOUNDS", "OUTPUT_MODES", "NUISANCE_BOUNDS", "identify"]
@@ -79,6 +87,7 @@ OUTPUT_MODES = {"both": ("gamma_d", "delta_sw"), "torque": ("gamma_d",)}
 # floor); the search stops just above it so that the sensitivity to tau_p is one-sided.
 _TAU_P_MIN = 1.001 * TAU_P_FLOOR
 _NO_FRICTION_EPS = 0.01  # rad/s, used when the check finds no friction
+TIME_LIMIT_S = 25.0  # s: wall time of the fit's solves, beyond which the log is refused
 
 
 def _fits(segments: list[Segment], simulated: list[np.ndarray], outputs: tuple[str, ...],
@@ -88,8 +97,12 @@ def _fits(segments: list[Segment], simulated: list[np.ndarray], outputs: tuple[s
         return {}
     result = {}
     for o, name in enumerate(outputs):
-        y = np.concatenate([s.measured[o, s.scored_from:] for s, _ in chosen])
-        y_hat = np.concatenate([sim[o, s.scored_from:] for s, sim in chosen])
+        # Samples left out of the fit (clipped, outliers) are not scored either.
+        kept = [s.output_weight()[o, s.scored_from:] > 0 for s, _ in chosen]
+        y = np.concatenate([s.measured[o, s.scored_from:][k] for (s, _), k in
+                            zip(chosen, kept, strict=True)])
+        y_hat = np.concatenate([sim[o, s.scored_from:][k] for (s, sim), k in
+                                zip(chosen, kept, strict=True)])
         result[name] = fit_metrics(y, y_hat)
     return result
 
@@ -133,7 +146,11 @@ def _checked_sensors(data: list[dict[str, np.ndarray]], vehicle: VehicleParams
     checks: list[SensorCheck | None] = []
     compensated = []
     for log in data:
-        rows = sensor_rows(log)
+        # Samples the fit leaves out (clipped) are no evidence of the sensor either.
+        rows = sensor_rows({**log, **{name: np.where(log[EXCLUDED_PREFIX + name], np.nan,
+                                                     log[name])
+                                      for name in ("gamma_d", "delta_sw")
+                                      if EXCLUDED_PREFIX + name in log}})
         if rows.size * float(np.median(np.diff(log["t"]))) < MIN_CHECK_S:
             checks.append(None)  # too little data for a trustworthy check
             compensated.append(log)
@@ -224,6 +241,9 @@ def identify(
     auto_exclude: bool = True,
     profile: str | Sequence[str] = (),
     method: str = "oe",
+    data_checks: bool = True,
+    robust: bool = True,
+    time_limit: float = TIME_LIMIT_S,
 ) -> IdentResult:
     """Identify the driver parameters from one or several logs of the same driver.
 
@@ -278,6 +298,17 @@ def identify(
         ``"pem"``: prediction error, the model's Kalman predictor (motor noise as process
         noise on the driver torque, its variance and the sensor noise estimated from the
         data) refitted from the OE estimate; see docs/identification.md for the choice.
+    data_checks : bool
+        Check every channel before the fit (default): spikes are interpolated, held
+        samples interpolated between updates, clipped samples left out (each with a
+        warning); a flipped sign or wrong units raise :class:`~mpc_share.logs.LogError`
+        (:func:`mpc_share.logs.check_data`).
+    robust : bool
+        Leave out residual outliers (beyond 6 robust scales) and refit (default); they
+        are listed under ``data['outliers']``.
+    time_limit : float
+        Wall time, s, the fit's solves may take together; beyond it the log is refused
+        with :class:`~mpc_share.logs.LogError` (the model cannot be fitted to it).
 
     Returns
     -------
@@ -314,11 +345,21 @@ def identify(
 
     model = build_ident_model(mode)
     data, dt = prepare_logs(logs, rate)
+    deadline = wall0 + float(time_limit)
     for index, log in enumerate(data):
         if all(name in log for name in ("v", "delta_sw", "gamma_s")):
             problem = speed_unit_problem(log, vehicle)
             if problem:
                 raise LogError(f"log {index + 1}: {problem}")
+    findings: list[list[DataFinding]] = [[] for _ in data]
+    if data_checks:
+        findings = [check_data(log) for log in data]
+        for index, found in enumerate(findings):
+            problem = data_problem(found)
+            if problem:
+                raise LogError(f"log {index + 1}: {problem}")
+        data = [repair_data(log, found, model.outputs) for log, found in
+                zip(data, findings, strict=True)]
     checks: list[SensorCheck | None] = [None] * len(data)
     if sensor_check:
         data, checks = _checked_sensors(data, vehicle)
@@ -339,14 +380,25 @@ def identify(
 
     def fitted_to(logs_: list[dict[str, np.ndarray]], values_: np.ndarray,
                   offsets_: list[str]) -> Fit:
-        return fit_rounds(
-            logs_, values_, offsets_, model=model, dt=dt, fix=fix, bounds=(lower, search_lower,
-                                                                          upper),
-            vehicle=vehicle_vec, ranges=(ident_range, valid_range),
-            exclude=_normalised_exclude(exclude), auto_exclude=auto_exclude,
-            progress=progress, max_iter=max_iter, tested=tested)
+        try:
+            return fit_rounds(
+                logs_, values_, offsets_, model=model, dt=dt, fix=fix,
+                bounds=(lower, search_lower, upper), vehicle=vehicle_vec,
+                ranges=(ident_range, valid_range), exclude=_normalised_exclude(exclude),
+                auto_exclude=auto_exclude, progress=progress, max_iter=max_iter,
+                tested=tested, deadline=deadline)
+        except FitTimeout as exc:
+            raise LogError(
+                f"the fit did not converge within {time_limit:g} s ({exc.iterations} solver "
+                "iterations): the model cannot explain this log; check its signs, units and "
+                "columns (mpc-share inspect)") from None
 
     fitted = fitted_to(data, values, offsets)
+    outliers = find_outliers(data, fitted.segments, fitted.analysis.residuals,
+                             model.outputs) if robust else Outliers()
+    if outliers.count:
+        data = outliers.marked(data)
+        fitted = fitted_to(data, values, offsets)
     friction_by = "column" if "friction" in offsets else None
     if friction_by:
         # Friction the column has, or friction the driver overcomes on top of the model's
@@ -394,8 +446,10 @@ def identify(
     solver_info = {**fitted.solver, "method": method}
     if noise is not None:
         solver_info["noise"] = noise.to_dict(model.outputs)
-    warnings = result_warnings(analysis, segments, model, checks, held, found_windows, dropped,
-                         problem, solver_info, friction_by)
+    warnings = data_warnings(findings, outliers, sum(s.t.size for s in segments),
+                             len(data)) + result_warnings(
+        analysis, segments, model, checks, held, found_windows, dropped, problem, solver_info,
+        friction_by)
     out_idx = list(model.output_states)
     validation_sims = [
         model.simulate(initial_states(model, s, estimate, vehicle_vec, dt)[:, 0], s.inputs,
@@ -414,6 +468,11 @@ def identify(
         "files": names, "rate_hz": float(f"{1.0 / dt:.9g}"),
         "identification_range": ranges[0][0], "validation_range": ranges[0][1],
     }
+    data_info["data_checks"] = [dict(f.to_dict(log["t"]), file=names[index])
+                                for index, (log, found) in enumerate(zip(data, findings,
+                                                                         strict=True))
+                                for f in found]
+    data_info["outliers"] = outliers.to_dict(names)
     # Offsets the data cannot tell apart from one another (their split set by the prior).
     data_info["offsets_alike"] = [list(group) for group in fitted.alike]
     if fitted.offset_test is not None:

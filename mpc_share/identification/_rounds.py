@@ -21,16 +21,25 @@ from mpc_share.identification._offset_test import (
 )
 from mpc_share.identification._profile import Profile, profile_parameter
 from mpc_share.identification._segments import split_segments
-from mpc_share.identification._shooting import MultipleShooting, Segment
+from mpc_share.identification._shooting import TIMED_OUT, MultipleShooting, Segment
 from mpc_share.identification._statistics import WaldTest
+from mpc_share.logs import LogError
 from mpc_share.params import DriverParams, ParameterError
 
-__all__ = ["Fit", "fit_rounds", "profiles"]
+__all__ = ["Fit", "FitTimeout", "fit_rounds", "profiles"]
 
 DRIVER_NAMES = tuple(DriverParams.names())
 OFFSET_MAX_ITER = 60  # IPOPT iterations of a fit with free offsets before falling back
 _ROUNDS = 5  # solves at most: first fit, confounded offsets held, windows excluded, …
 WINDOW_PAD_S = 0.5  # s: excluded windows reach this far past what stood out
+
+
+class FitTimeout(LogError):
+    """The fit did not converge within its time budget (a log the model cannot use)."""
+
+    def __init__(self, iterations: int) -> None:
+        super().__init__(iterations)
+        self.iterations = iterations
 
 
 def _held_offsets(analysis: Analysis, free_offsets: list[str]
@@ -121,11 +130,16 @@ def _merged(windows: list[tuple[int, float, float]]) -> list[tuple[int, float, f
 def fit_rounds(data: list[dict[str, np.ndarray]], values: np.ndarray, offsets: list[str], *,
                 model, dt: float, fix: Mapping[str, float], bounds, vehicle: np.ndarray,
                 ranges, exclude, auto_exclude: bool, progress, max_iter: int,
-                tested: Sequence[str] = ()) -> Fit:
+                tested: Sequence[str] = (), deadline: float | None = None) -> Fit:
     """Solve, then again while the analysis holds confounded offsets or finds windows the
     model cannot explain (at most :data:`_ROUNDS` solves); at the end, the ``tested``
     offsets are kept only where their joint Wald test calls for them (else the fit is
     reported without them, :func:`~mpc_share.identification._offset_test.without_offsets`).
+
+    Raises
+    ------
+    FitTimeout
+        When a solve reaches ``deadline`` (a :func:`time.perf_counter` value, s).
     """
     lower, search_lower, upper = bounds
     held: list[str] = []
@@ -146,7 +160,9 @@ def fit_rounds(data: list[dict[str, np.ndarray]], values: np.ndarray, offsets: l
         # that does not is better served by the fit without them than by a long search.
         limit = min(max_iter, OFFSET_MAX_ITER) if free_offsets else max_iter
         estimate, nodes, solver_info = problem.solve(start, search_lower, upper, progress,
-                                                     limit)
+                                                     limit, deadline)
+        if solver_info["status"] == TIMED_OUT:
+            raise FitTimeout(solver_info["iterations"])
         if not solver_info["success"] and free_offsets:
             # The offsets may be what keeps a poorly excited log from converging: fall
             # back to the fit without them rather than report a failed one.

@@ -12,7 +12,7 @@ import numpy as np
 from mpc_share._options import option
 from mpc_share.identification._model import IdentModel
 from mpc_share.identification._shooting import Segment
-from mpc_share.logs import MIN_RANGE_S, LogError, check_ranges, resample
+from mpc_share.logs import EXCLUDED_PREFIX, MIN_RANGE_S, LogError, check_ranges, resample
 
 __all__ = ["resolve_range", "prepare_logs", "split_segments", "finite_pieces"]
 
@@ -182,8 +182,13 @@ def _segment(log: dict[str, np.ndarray], index: int, kind: str, rows: slice,
     measured = np.vstack([columns[name][rows] for name in model.outputs])
     n = inputs.shape[1]
     delta_dot = np.gradient(columns["delta_sw"][rows], dt) if n > 1 else np.zeros(n)
+    # Samples marked for exclusion (clipped, outliers) weigh 0 in the fit.
+    left_out = [log.get(EXCLUDED_PREFIX + name) for name in model.outputs]
+    weight = (None if all(m is None for m in left_out) else
+              np.vstack([np.ones(n) if m is None else 1.0 - np.asarray(m[rows], dtype=float)
+                         for m in left_out]))
     return Segment(kind, index, t[rows].copy(), inputs, measured, delta_dot,
-                   scored_from=scored_from)
+                   scored_from=scored_from, weight=weight)
 
 
 def _missing(log: Mapping[str, np.ndarray], index: int, model: IdentModel) -> None:

@@ -15,6 +15,7 @@ order one (parameters by :data:`PARAM_SCALE`, states by the spread of the data).
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -45,6 +46,9 @@ along a direction they cannot determine — offsets that stand for one another, 
 of their common effect instead of letting the search wander to a bound with part of the
 driver's motor noise."""
 
+MIN_SOLVE_S = 0.5  # s: wall time a solve gets even past the deadline (to report a state)
+TIMED_OUT = "Maximum_WallTime_Exceeded"  # IPOPT's status at the deadline
+
 Progress = Callable[[int, float, float], None]
 """``progress(iteration, objective, infeasibility)`` called at every IPOPT iteration."""
 
@@ -59,6 +63,8 @@ class Segment:
     t : time, s.   inputs : model inputs (nu, n).   measured : model outputs (ny, n).
     delta_dot : derivative of the logged steering angle, rad/s.
     scored_from : first sample that counts for the fit (after a warm-up).
+    weight : 0/1 weight of each output sample (ny, n); 0 leaves a sample out of the fit
+        (an outlier, a clipped sample). None: every sample counts.
     """
 
     kind: str
@@ -68,6 +74,11 @@ class Segment:
     measured: np.ndarray  # (ny, n)
     delta_dot: np.ndarray  # (n,) rad/s, from the logged steering angle
     scored_from: int = 0  # first sample that counts for the fit (after a warm-up)
+    weight: np.ndarray | None = None  # (ny, n) 0/1: samples left out of the fit
+
+    def output_weight(self) -> np.ndarray:
+        """The sample weights (ny, n), ones where none are set."""
+        return np.ones(self.measured.shape) if self.weight is None else self.weight
 
 
 def initial_states(model: IdentModel, segment: Segment, driver: np.ndarray,
@@ -165,12 +176,14 @@ class MultipleShooting:
         self.n_nodes = n_nodes
         inputs = np.hstack([s.inputs for s in segments])
         measured = np.hstack([s.measured for s in segments])
+        counted = np.hstack([s.output_weight() for s in segments])
         # Transitions k -> k+1 inside each segment.
         starts = np.concatenate([np.arange(o, o + n - 1) for o, n in
                                  zip(self.offsets[:-1], lengths, strict=True)])
         self.transitions = starts
         n_free, n_tr = len(free), starts.size
-        spread = measured.std(axis=1)
+        spread = np.array([measured[o, counted[o] > 0].std() if np.any(counted[o] > 0)
+                           else 0.0 for o in range(measured.shape[0])])
         for name, value in zip(model.outputs, spread, strict=True):
             if not value > 0:
                 raise LogError(f"{name} is constant over the identification range")
@@ -199,8 +212,10 @@ class MultipleShooting:
         out_idx = list(model.output_states)
         n_res = measured.size
         res_scale = (self.output_weight * self.z_scale[out_idx]) / math.sqrt(n_res)
-        residual = (ca.mtimes(ca.diag(ca.DM(res_scale)), nodes[out_idx, :])
-                    - ca.DM((measured * self.output_weight[:, None]) / math.sqrt(n_res)))
+        mask = ca.DM(counted)
+        residual = mask * (ca.mtimes(ca.diag(ca.DM(res_scale)), nodes[out_idx, :])
+                           - ca.DM((measured * self.output_weight[:, None]) / math.sqrt(n_res)))
+        self.counted = counted
         # The sensor offsets' weak prior (OFFSET_PRIOR_RESIDUAL): in the objective's units,
         # a weight on each scaled offset, constant like the rest of the Hessian.
         prior = np.array([OFFSET_PRIOR_RESIDUAL / n_res if MODEL_PARAMS[i] in _OFFSETS
@@ -250,7 +265,8 @@ class MultipleShooting:
         diagonal = np.zeros(V.numel())
         diagonal[:n_free] = prior  # the offsets' prior, on the scaled parameters
         for o, state in enumerate(self.model.output_states):
-            diagonal[n_free + state + nx * np.arange(self.n_nodes)] = res_scale[o] ** 2
+            diagonal[n_free + state + nx * np.arange(self.n_nodes)] = (res_scale[o] ** 2
+                                                                       * self.counted[o])
         sigma = ca.MX.sym("lam_f")
         hessian = ca.DM(ca.Sparsity.diag(V.numel()), diagonal)
         return ca.Function("nlp_hess_l", [V, ca.MX.sym("p", 0), sigma,
@@ -309,9 +325,17 @@ class MultipleShooting:
         return np.concatenate([driver[self.free] / self.p_scale, scaled.ravel(order="F")])
 
     def solve(self, driver0: np.ndarray, lower: np.ndarray, upper: np.ndarray,
-              progress: Progress | None, max_iter: int) -> tuple[np.ndarray, np.ndarray, dict]:
-        """Solve from ``driver0``; returns (driver vector, node states (nx, N), stats)."""
-        options = {**self.options, "ipopt": {**self.options["ipopt"], "max_iter": max_iter}}
+              progress: Progress | None, max_iter: int, deadline: float | None = None
+              ) -> tuple[np.ndarray, np.ndarray, dict]:
+        """Solve from ``driver0``; returns (driver vector, node states (nx, N), stats).
+
+        ``deadline`` (a :func:`time.perf_counter` value, s) bounds IPOPT's wall time: the
+        solve stops there with status ``Maximum_WallTime_Exceeded``.
+        """
+        ipopt = {**self.options["ipopt"], "max_iter": max_iter}
+        if deadline is not None:
+            ipopt["max_wall_time"] = max(deadline - time.perf_counter(), MIN_SOLVE_S)
+        options = {**self.options, "ipopt": ipopt}
         callback = None
         if progress is not None:
             callback = _IterationCallback(self.n_x, self.n_g, progress)

@@ -11,6 +11,13 @@ automatic repairs (gap interpolation, resampling) are reported with :class:`LogW
 
 from __future__ import annotations
 
+from mpc_share.logs._data_checks import (
+    EXCLUDED_PREFIX,
+    DataFinding,
+    check_data,
+    data_problem,
+    repair_data,
+)
 from mpc_share.logs._inspect import describe_log, format_description
 from mpc_share.logs._mapping import ColumnMap, ColumnMapping, load_mapping
 from mpc_share.logs._readers import compute_gamma_s, read_log
@@ -34,6 +41,7 @@ from mpc_share.logs._writers import LogStream, write_log
 __all__ = [
     "OPTIONAL_COLUMNS", "REQUIRED_COLUMNS", "SCHEMA", "STATE_COLUMNS", "UNITS", "FILL_MODES",
     "MIN_RANGE_S", "MIN_RATE_HZ", "MAX_RATE_HZ", "ColumnMap", "ColumnMapping", "ColumnSpec",
-    "LogError", "LogStream", "LogWarning", "check_ranges", "compute_gamma_s", "describe_log",
+    "DataFinding", "EXCLUDED_PREFIX", "LogError", "LogStream", "check_data", "data_problem",
+    "repair_data", "LogWarning", "check_ranges", "compute_gamma_s", "describe_log",
     "format_description", "load_mapping", "read_log", "resample", "write_log",
 ]

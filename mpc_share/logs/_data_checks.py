@@ -1,0 +1,339 @@
+"""Checks of a log's channels before identification (``inspect`` and ``identify``).
+
+Each check looks at the samples alone, with no driver model, so that it holds whatever
+the driver does:
+
+- *spikes*: samples that stand out of a running median by many times the channel's
+  robust noise scale (and by a share of its spread); repaired by linear interpolation;
+- *clipping*: flat tops at a channel's extremes (several runs of samples sitting exactly
+  on its maximum or minimum); the clipped samples are left out of the fit;
+- *held samples*: a channel updated at a slower rate and held in between (a camera at its
+  own frame rate); the held values are replaced by interpolation between the frames, which
+  removes the hold's average delay of ``(hold − 1)/2`` samples (a delay identification
+  would otherwise take for the driver's ``tau_p``);
+- *sign conventions*: the far-point angle, the steering angle, the driver torque and the
+  aligning torque rise and fall together in lane keeping (the driver steers towards the
+  road, the column's torque balance); a channel whose rank correlation with all the others
+  is negative is flipped — refused, naming the column and the mapping fix;
+- *units*: besides the magnitude limits of :func:`~mpc_share.logs.read_log` (angles above
+  a quarter turn), the ratios of spreads between channels that the column balance and the
+  driver's steering tie together (degrees read as radians make a factor of 57).
+
+:func:`check_data` returns the findings; :func:`repair_data` applies the repairs.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from mpc_share.logs._schema import LogError
+from mpc_share.logs._validation import _unit_problems
+
+__all__ = ["DataFinding", "EXCLUDED_PREFIX", "check_data", "data_problem", "repair_data"]
+
+CHECKED_COLUMNS = ("theta_near", "theta_far", "delta_sw", "gamma_d", "gamma_s", "gamma_a")
+SIGN_COLUMNS = ("theta_far", "delta_sw", "gamma_d", "gamma_s")
+EXCLUDED_PREFIX = "excluded:"
+"""A log key ``excluded:NAME`` (boolean per sample) marks samples of column ``NAME`` that
+the fit leaves out (a clipped output)."""
+
+SPIKE_WINDOW = 9  # samples of the running median: wider than a spike of a few samples
+SPIKE_Z = 10.0  # robust noise scales a sample must stand out by ...
+SPIKE_SPREAD = 0.25  # ... and this share of the channel's robust spread
+CLIP_MIN_RUNS = 3  # separate flat runs exactly at an extreme that make a clipped channel
+CLIP_MIN_SAMPLES = 10
+HOLD_MIN_REPEATED = 0.4  # share of samples equal to their predecessor
+HOLD_REGULAR = 0.8  # share of runs within one sample of the typical run length
+SIGN_MIN_RHO = 0.3  # rank correlations weaker than this decide nothing about a sign
+UNIT_RATIO = 15.0  # spreads further apart than this from their expected ratio: units
+# Expected spread ratios: std(delta_sw)/std(theta_far) ~ the driver's far-point gain
+# (Kp about 2-5); std(gamma_d)/std(gamma_s) ~ 1 (the column balance); std(theta_near)/
+# std(theta_far) ~ 0.5.
+_RATIOS = (("delta_sw", "theta_far", 3.0), ("gamma_d", "gamma_s", 1.0),
+           ("theta_near", "theta_far", 0.5))
+_UNIT_HINT = {"theta_near": 'unit = "deg"', "theta_far": 'unit = "deg"',
+              "delta_sw": 'unit = "deg"', "gamma_d": "scale = …", "gamma_s": "scale = …"}
+
+
+@dataclass(frozen=True)
+class DataFinding:
+    """One finding of :func:`check_data`.
+
+    Attributes
+    ----------
+    code : {"spikes", "clipped", "held", "sign", "units"}
+    column : str
+        The log column concerned.
+    message : str
+        One sentence for a person.
+    fatal : bool
+        The log cannot be identified as it is (a flipped sign, wrong units).
+    rows : numpy.ndarray of int
+        Samples concerned (spikes, clipped), indices into the log.
+    hold : int
+        Typical number of samples a held value lasts (``held``), else 1.
+    """
+
+    code: str
+    column: str
+    message: str
+    fatal: bool = False
+    rows: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+    hold: int = 1
+
+    def to_dict(self, t: np.ndarray | None = None) -> dict:
+        """Plain form for the result file: code, column, message, samples and their
+        times (s, at most 50)."""
+        out = {"code": self.code, "column": self.column, "message": self.message,
+               "samples": int(self.rows.size)}
+        if t is not None and self.rows.size:
+            out["times_s"] = [round(float(t[k]), 3) for k in self.rows[:50]]
+        if self.code == "held":
+            out["hold_samples"] = self.hold
+        return out
+
+
+def _robust_std(x: np.ndarray) -> float:
+    return 1.4826 * float(np.median(np.abs(x - np.median(x)))) if x.size else 0.0
+
+
+def _running_median(x: np.ndarray, width: int) -> np.ndarray:
+    half = width // 2
+    padded = np.concatenate([np.full(half, x[0]), x, np.full(half, x[-1])])
+    windows = np.lib.stride_tricks.sliding_window_view(padded, width)
+    return np.median(windows, axis=1)
+
+
+def _spikes(x: np.ndarray) -> np.ndarray:
+    """Indices of spike samples of a finite channel."""
+    if x.size < 4 * SPIKE_WINDOW:
+        return np.zeros(0, dtype=int)
+    deviation = x - _running_median(x, SPIKE_WINDOW)
+    q75, q25 = np.percentile(x, [75, 25])
+    spread = (q75 - q25) / 1.349
+    limit = max(SPIKE_Z * _robust_std(deviation), SPIKE_SPREAD * spread)
+    if not limit > 0:
+        return np.zeros(0, dtype=int)
+    return np.flatnonzero(np.abs(deviation) > limit)
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    edges = np.flatnonzero(np.diff(np.concatenate(([0], mask.astype(np.int8), [0]))))
+    return list(zip(edges[::2].tolist(), edges[1::2].tolist(), strict=True))
+
+
+def _clipped(x: np.ndarray) -> np.ndarray:
+    """Indices of samples on a flat top at the channel's maximum or minimum."""
+    found = []
+    spread = float(np.ptp(x))
+    if not spread > 0:
+        return np.zeros(0, dtype=int)
+    for extreme in (np.max(x), np.min(x)):
+        at = np.abs(x - extreme) <= 1e-9 * (abs(extreme) + spread)
+        runs = [(a, b) for a, b in _runs(at) if b - a >= 2]
+        if len(runs) >= CLIP_MIN_RUNS and sum(b - a for a, b in runs) >= CLIP_MIN_SAMPLES:
+            found += [np.arange(a, b) for a, b in runs]
+    return np.concatenate(found) if found else np.zeros(0, dtype=int)
+
+
+def _hold(x: np.ndarray) -> int:
+    """Typical length (samples) of a held value, 1 when the channel is not held."""
+    if x.size < 20:
+        return 1
+    repeated = float(np.mean(np.diff(x) == 0))
+    if repeated < HOLD_MIN_REPEATED:
+        return 1
+    starts = np.flatnonzero(np.concatenate(([True], np.diff(x) != 0)))
+    lengths = np.diff(starts)
+    if lengths.size < 10:
+        return 1  # a constant channel is not a held one
+    typical = float(np.median(lengths))
+    regular = float(np.mean(np.abs(lengths - typical) <= 1.0))
+    return int(round(typical)) if typical >= 2 and regular >= HOLD_REGULAR else 1
+
+
+def _rank(x: np.ndarray) -> np.ndarray:
+    order = np.argsort(x, kind="stable")
+    ranks = np.empty(x.size)
+    ranks[order] = np.arange(x.size)
+    return ranks
+
+
+def _sign_findings(log: Mapping[str, np.ndarray]) -> list[DataFinding]:
+    names = [c for c in SIGN_COLUMNS if c in log]
+    if len(names) < 3:
+        return []
+    finite = np.all([np.isfinite(log[c]) for c in names], axis=0)
+    if finite.sum() < 100:
+        return []
+    ranks = np.array([_rank(np.asarray(log[c], dtype=float)[finite]) for c in names])
+    rho = np.corrcoef(ranks)
+    strong = np.abs(rho) >= SIGN_MIN_RHO
+    np.fill_diagonal(strong, False)
+    negative = strong & (rho < 0)
+    if not negative.any():
+        return []
+    for k, name in enumerate(names):
+        flip = np.ones(len(names))
+        flip[k] = -1.0
+        if not (strong & (rho * np.outer(flip, flip) < 0)).any():
+            others = ", ".join(n for n in names if n != name)
+            return [DataFinding(
+                "sign", name, f"column {name!r} has the opposite sign convention to "
+                f"{others} (its rank correlation with each is negative): flip it with "
+                f"sign = -1 in its [columns.{name}] table of a --map file "
+                "(docs/column-mappings.md)", fatal=True)]
+    pairs = [f"{names[i]}/{names[j]}" for i in range(len(names))
+             for j in range(i + 1, len(names)) if negative[i, j]]
+    return [DataFinding(
+        "sign", names[0], f"the sign conventions of the columns disagree ({', '.join(pairs)} "
+        "are anti-correlated): left must be positive in every angle and torque; fix the "
+        "flipped columns with sign = -1 in a --map file (docs/column-mappings.md)",
+        fatal=True)]
+
+
+def _unit_findings(log: Mapping[str, np.ndarray]) -> list[DataFinding]:
+    found = [DataFinding("units", "", problem, fatal=True) for problem in _unit_problems(log)]
+    if found:
+        return found
+    spread = {}
+    for name in {n for pair in _RATIOS for n in pair[:2]}:
+        if name in log:
+            x = np.asarray(log[name], dtype=float)
+            x = x[np.isfinite(x)]
+            spread[name] = float(np.std(x)) if x.size > 10 else 0.0
+    for a, b, expected in _RATIOS:
+        if not (spread.get(a, 0.0) > 0 and spread.get(b, 0.0) > 0):
+            continue
+        ratio = spread[a] / spread[b] / expected
+        if 1.0 / UNIT_RATIO <= ratio <= UNIT_RATIO:
+            continue
+        # The larger spread is the one in smaller units (degrees for radians).
+        name = a if ratio > 1 else b
+        found.append(DataFinding(
+            "units", name, f"column {name!r} is {max(ratio, 1 / ratio):.3g} times "
+            f"{'larger' if ratio > 1 else 'smaller'} than {b if name == a else a!r} "
+            "allows in lane keeping: wrong units? map it with "
+            f"{_UNIT_HINT[name]} in a --map file (docs/column-mappings.md)", fatal=True))
+        break
+    return found
+
+
+def check_data(log: Mapping[str, np.ndarray]) -> list[DataFinding]:
+    """Check a log's channels for spikes, clipping, held samples, signs and units.
+
+    Parameters
+    ----------
+    log : mapping of str to numpy.ndarray
+        A log in the documented format (docs/log-format.md), SI units.
+
+    Returns
+    -------
+    list of DataFinding
+        Fatal ones (sign, units) first.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> t = np.arange(0.0, 60.0, 0.01)
+    >>> x = 0.1 * np.sin(0.5 * t)
+    >>> held = x[(np.arange(t.size) // 4) * 4]   # a camera at 25 Hz in a 100 Hz log
+    >>> [(f.code, f.column, f.hold) for f in check_data({"t": t, "theta_far": held})]
+    [('held', 'theta_far', 4)]
+    """
+    found: list[DataFinding] = []
+    t = np.asarray(log["t"], dtype=float) if "t" in log else None
+    for name in CHECKED_COLUMNS:
+        if name not in log:
+            continue
+        x = np.asarray(log[name], dtype=float)
+        finite = np.flatnonzero(np.isfinite(x))
+        if finite.size < 20 or not np.ptp(x[finite]) > 0:
+            continue
+        values = x[finite]
+        hold = _hold(values)
+        if hold > 1:
+            rate = "" if t is None else (f" (about {1.0 / (hold * np.median(np.diff(t))):.3g}"
+                                         " Hz)")
+            found.append(DataFinding(
+                "held", name, f"column {name!r} changes only every {hold} samples{rate}: "
+                f"a slower sensor held between updates, which delays it by about "
+                f"{(hold - 1) / 2:g} samples; interpolated between its updates", hold=hold))
+            continue  # a held channel's steps are not spikes, its plateaus not clipping
+        clipped = finite[_clipped(values)]
+        if clipped.size:
+            found.append(DataFinding(
+                "clipped", name, f"column {name!r} sits at its extremes in "
+                f"{clipped.size} samples (flat tops: a sensor at the end of its range); "
+                "those samples are left out", rows=clipped))
+        spikes = finite[_spikes(values)]
+        if spikes.size:
+            when = "" if t is None else " at t = " + ", ".join(
+                f"{t[k]:.2f}" for k in spikes[:5]) + (" …" if spikes.size > 5 else "") + " s"
+            found.append(DataFinding(
+                "spikes", name, f"column {name!r} has {spikes.size} spike sample(s){when}; "
+                "replaced by interpolation from their neighbours", rows=spikes))
+    # Signs and units on the repaired channels: a spike is no unit.
+    repaired = _repaired(log, found) if "t" in log else log
+    return _unit_findings(repaired) + _sign_findings(repaired) + found
+
+
+def data_problem(findings: list[DataFinding]) -> str | None:
+    """The first fatal finding's message (what makes the log unusable), or None."""
+    return next((f.message for f in findings if f.fatal), None)
+
+
+def repair_data(log: Mapping[str, np.ndarray], findings: list[DataFinding],
+                outputs: tuple[str, ...] = ("gamma_d", "delta_sw")) -> dict[str, np.ndarray]:
+    """The log with the non-fatal findings repaired.
+
+    Spikes are interpolated from their neighbours, held channels interpolated between
+    their updates. Clipped samples of an ``outputs`` column are marked in
+    ``excluded:NAME`` (left out of the fit, the column's other samples kept); in another
+    column they become NaN (a dropout: the fit splits the range there).
+
+    Raises
+    ------
+    LogError
+        On a fatal finding.
+    """
+    problem = data_problem(findings)
+    if problem:
+        raise LogError(problem)
+    return _repaired(log, findings, outputs)
+
+
+def _repaired(log: Mapping[str, np.ndarray], findings: list[DataFinding],
+              outputs: tuple[str, ...] = ("gamma_d", "delta_sw")) -> dict[str, np.ndarray]:
+    out = {name: np.asarray(values, dtype=float) for name, values in log.items()}
+    t = out["t"]
+    for finding in findings:
+        if finding.fatal:
+            continue
+        x = out[finding.column].copy()
+        finite = np.isfinite(x)
+        if finding.code == "held":
+            rows = np.flatnonzero(finite)
+            values = x[rows]
+            starts = rows[np.concatenate(([True], np.diff(values) != 0))]
+            x[rows] = np.interp(t[rows], t[starts], x[starts])
+        elif finding.code == "spikes":
+            bad = np.zeros(x.size, dtype=bool)
+            bad[finding.rows] = True
+            good = finite & ~bad
+            x[bad] = np.interp(t[bad], t[good], x[good])
+        elif finding.code == "clipped":
+            bad = np.zeros(x.size, dtype=bool)
+            for shift in (-1, 0, 1):  # the samples next to a flat top are near the limit
+                bad[np.clip(finding.rows + shift, 0, x.size - 1)] = True
+            if finding.column in outputs:
+                key = EXCLUDED_PREFIX + finding.column
+                out[key] = out.get(key, np.zeros(x.size, dtype=bool)) | bad
+                continue
+            x[bad] = math.nan
+        out[finding.column] = x
+    return out
