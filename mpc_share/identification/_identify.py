@@ -31,6 +31,12 @@ from typing import Any
 import numpy as np
 
 from mpc_share.dynamics._driver import TAU_P_FLOOR
+from mpc_share.identification._adequacy import (
+    adequacy_warnings,
+    input_correlation,
+    nuisance_free,
+    window_check,
+)
 from mpc_share.identification._diagnostics import result_warnings
 from mpc_share.identification._fit import fit_metrics
 from mpc_share.identification._model import AUTO_OFFSETS, MODEL_PARAMS, NUISANCE, build_ident_model
@@ -87,7 +93,9 @@ OUTPUT_MODES = {"both": ("gamma_d", "delta_sw"), "torque": ("gamma_d",)}
 # floor); the search stops just above it so that the sensitivity to tau_p is one-sided.
 _TAU_P_MIN = 1.001 * TAU_P_FLOOR
 _NO_FRICTION_EPS = 0.01  # rad/s, used when the check finds no friction
-TIME_LIMIT_S = 25.0  # s: wall time of the fit's solves, beyond which the log is refused
+# CPU s (all threads) of the fit's solves beyond which the log is refused: a clean 120 s
+# log at 100 Hz needs a fifth of it (docs/identification.md).
+TIME_LIMIT_S = 40.0
 
 
 def _fits(segments: list[Segment], simulated: list[np.ndarray], outputs: tuple[str, ...],
@@ -244,6 +252,7 @@ def identify(
     data_checks: bool = True,
     robust: bool = True,
     time_limit: float = TIME_LIMIT_S,
+    adequacy: bool = True,
 ) -> IdentResult:
     """Identify the driver parameters from one or several logs of the same driver.
 
@@ -307,8 +316,13 @@ def identify(
         Leave out residual outliers (beyond 6 robust scales) and refit (default); they
         are listed under ``data['outliers']``.
     time_limit : float
-        Wall time, s, the fit's solves may take together; beyond it the log is refused
-        with :class:`~mpc_share.logs.LogError` (the model cannot be fitted to it).
+        CPU time, s (the process's, all threads), the fit's solves may take together;
+        beyond it the log is refused with :class:`~mpc_share.logs.LogError` (the model
+        cannot be fitted to it).
+    adequacy : bool
+        Run the model-adequacy checks (default): the residual–input correlation test and
+        the driver re-estimated on three parts of the log, whose spread widens the
+        intervals it contradicts; poor fits and a validation gap are warned about.
 
     Returns
     -------
@@ -345,7 +359,7 @@ def identify(
 
     model = build_ident_model(mode)
     data, dt = prepare_logs(logs, rate)
-    deadline = wall0 + float(time_limit)
+    deadline = time.process_time() + float(time_limit)
     for index, log in enumerate(data):
         if all(name in log for name in ("v", "delta_sw", "gamma_s")):
             problem = speed_unit_problem(log, vehicle)
@@ -389,7 +403,7 @@ def identify(
                 tested=tested, deadline=deadline)
         except FitTimeout as exc:
             raise LogError(
-                f"the fit did not converge within {time_limit:g} s ({exc.iterations} solver "
+                f"the fit did not converge within {time_limit:g} CPU s ({exc.iterations} solver "
                 "iterations): the model cannot explain this log; check its signs, units and "
                 "columns (mpc-share inspect)") from None
 
@@ -485,6 +499,17 @@ def identify(
         data_info["ranges_per_file"] = [{"identification_range": r[0],
                                          "validation_range": r[1]} for r in ranges]
     estimates = dict(analysis.estimates)
+    if adequacy:
+        xcorr = input_correlation(segments, analysis.residuals, model.outputs, model.inputs,
+                                  dt)
+        windows, estimates = window_check(problem, estimate, fitted.free, estimates,
+                                          (lower, search_lower, upper), None)
+        warnings += adequacy_warnings(xcorr, windows, fit, nuisance_free(fitted.free))
+        data_info["adequacy"] = {
+            "input_correlation": [{"output": c.output, "input": c.input,
+                                   "statistic": round(c.statistic, 3), "dof": c.dof,
+                                   "p_value": float(f"{c.p_value:.4g}")} for c in xcorr],
+            "windows": None if windows is None else windows.to_dict()}
     found_profiles = profiles(profile, fitted, estimates, fix, (search_lower, upper), max_iter)
     for name, prof in found_profiles.items():
         est = estimates[name]

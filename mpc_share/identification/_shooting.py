@@ -46,8 +46,8 @@ along a direction they cannot determine — offsets that stand for one another, 
 of their common effect instead of letting the search wander to a bound with part of the
 driver's motor noise."""
 
-MIN_SOLVE_S = 0.5  # s: wall time a solve gets even past the deadline (to report a state)
-TIMED_OUT = "Maximum_WallTime_Exceeded"  # IPOPT's status at the deadline
+MIN_SOLVE_S = 0.5  # CPU s a solve gets even past the deadline (to report a state)
+TIMED_OUT = "Maximum_CpuTime_Exceeded"  # IPOPT's status at the deadline
 
 Progress = Callable[[int, float, float], None]
 """``progress(iteration, objective, infeasibility)`` called at every IPOPT iteration."""
@@ -329,12 +329,14 @@ class MultipleShooting:
               ) -> tuple[np.ndarray, np.ndarray, dict]:
         """Solve from ``driver0``; returns (driver vector, node states (nx, N), stats).
 
-        ``deadline`` (a :func:`time.perf_counter` value, s) bounds IPOPT's wall time: the
-        solve stops there with status ``Maximum_WallTime_Exceeded``.
+        ``deadline`` (a :func:`time.process_time` value: CPU seconds of the process, all
+        threads) bounds IPOPT's CPU time: the solve stops there with status
+        :data:`TIMED_OUT`. CPU time, unlike wall time, does not depend on what else the
+        machine runs.
         """
         ipopt = {**self.options["ipopt"], "max_iter": max_iter}
         if deadline is not None:
-            ipopt["max_wall_time"] = max(deadline - time.perf_counter(), MIN_SOLVE_S)
+            ipopt["max_cpu_time"] = max(deadline - time.process_time(), MIN_SOLVE_S)
         options = {**self.options, "ipopt": ipopt}
         callback = None
         if progress is not None:

@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from mpc_share.logs._data_checks import check_data
 from mpc_share.logs._schema import _KNOWN_COLUMNS, MIN_RANGE_S, REQUIRED_COLUMNS
 from mpc_share.logs._validation import (
     _missing_columns,
@@ -46,7 +47,8 @@ def describe_log(log: Mapping[str, np.ndarray],
         ``stats`` (per column ``min``, ``max``, ``mean`` over finite values, ``unit``,
         ``nonfinite`` count), ``gaps`` (runs of NaN/inf: ``column``, ``first_row``
         counted from 1, ``length`` in samples), ``missing_required``,
-        ``usable_for_identification`` and ``reasons`` (why not; empty when usable).
+        ``usable_for_identification`` and ``reasons`` (why not; empty when usable),
+        ``data_checks`` (the findings of :func:`~mpc_share.logs.check_data` as dicts).
         Unknown quantities are None.
     """
     log = {name: np.asarray(values, dtype=np.float64) for name, values in log.items()}
@@ -70,7 +72,13 @@ def describe_log(log: Mapping[str, np.ndarray],
                 reasons.append(f"duration {duration:g} s is shorter than {MIN_RANGE_S:g} s")
     elif "t" in log:
         reasons.append(f"only {n_samples} sample; a log needs at least 2")
-    reasons += _unit_problems(log)
+    findings = []
+    if "t" in log and n_samples >= 2 and _time_problem(log["t"]) is None:
+        # Units, signs, spikes, clipping, held samples (units judged after the spikes).
+        findings = check_data(log)
+        reasons += [f.message for f in findings if f.fatal]
+    else:
+        reasons += _unit_problems(log)
     stats = {}
     for name, values in log.items():
         finite = values[np.isfinite(values)]
@@ -93,6 +101,7 @@ def describe_log(log: Mapping[str, np.ndarray],
         "stats": stats,
         "gaps": gaps,
         "missing_required": missing,
+        "data_checks": [f.to_dict(log.get("t")) for f in findings],
         "usable_for_identification": not reasons,
         "reasons": reasons,
     }
@@ -142,6 +151,10 @@ def format_description(desc: Mapping[str, Any]) -> str:
         lines += [f"  {gap['column']}: rows {gap['first_row']}–"
                   f"{gap['first_row'] + gap['length'] - 1} ({gap['length']} samples)"
                   for gap in desc["gaps"]]
+    repairs = [c for c in desc.get("data_checks", []) if c["code"] not in ("sign", "units")]
+    if repairs:
+        lines += ["", "data checks (repaired by identify):"]
+        lines += [f"  - {c['message']}" for c in repairs]
     lines.append("")
     if desc["usable_for_identification"]:
         lines.append("usable for identification: yes")

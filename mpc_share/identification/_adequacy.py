@@ -1,0 +1,272 @@
+"""Model adequacy checks that do not depend on knowing what is wrong.
+
+Two checks run after every fit (docs/identification.md):
+
+- **Residual–input independence.** If the model describes the driver, what it leaves
+  unexplained is noise, independent of the *past* inputs (the visual angles). In closed
+  loop the residual is coloured (the motor noise goes through the neuromuscular lag) and
+  the inputs depend on past noise, so raw correlations mean nothing; both are first
+  prewhitened by their own autoregressive model (order :data:`AR_ORDER`, least squares),
+  after which the residual's innovations are independent of the inputs' past whatever the
+  noise's colour. The statistic ``n·Σ_{l=1..L} ρ(l)²`` of each output and input (lags up
+  to :data:`MAX_LAG_S`) is χ²(L) under adequacy; the check fires at the level
+  :data:`XCORR_LEVEL`, Bonferroni-corrected over the pairs.
+- **Cross-validation inside the log.** The driver is re-estimated on
+  :data:`N_WINDOWS` disjoint time windows of the identification data (warm-started from
+  the whole-log optimum). Where the model holds, the window estimates scatter as their
+  intervals allow: each window has ``1/K`` of the data, so their spread about the mean is
+  ``√K`` times the whole-log standard error. A parameter whose windows disagree more
+  (χ² over the windows beyond :data:`WINDOW_LEVEL`, Bonferroni-corrected) gets the
+  interval the windows support — the jackknife over windows, ``θ ± t_{K−1}·s_w/√K`` with
+  ``s_w`` their standard deviation — when it is wider than the Wald one, and a warning
+  names it. Drifting drivers, structural mismatch and motor noise the noise model does not
+  describe show up here.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+
+import numpy as np
+from scipy import stats
+
+from mpc_share.identification._analysis import analyse
+from mpc_share.identification._model import MODEL_PARAMS, NUISANCE
+from mpc_share.identification._result import IdentWarning, ParamEstimate
+from mpc_share.identification._shooting import MultipleShooting, Segment
+from mpc_share.params import DriverParams
+
+__all__ = ["AR_ORDER", "MAX_LAG_S", "N_WINDOWS", "WindowCheck", "XcorrCheck",
+           "input_correlation", "window_check", "adequacy_warnings"]
+
+DRIVER_NAMES = tuple(DriverParams.names())
+Z95 = 1.959963984540054
+AR_ORDER = 20  # prewhitening order (0.2 s at 100 Hz: the neuromuscular colour)
+MAX_LAG_S = 0.5  # s: input lags tested (the driver's reaction and lead times)
+XCORR_LEVEL = 0.01  # family-wise false-alarm level of the correlation test
+XCORR_INPUTS = ("theta_near", "theta_far")
+N_WINDOWS = 3
+MIN_WINDOW_S = 10.0  # s: windows shorter than this are not fitted (too little excitation)
+WINDOW_RATIO = 3.0  # window spread / (√K · whole-log standard error) beyond which ...
+WINDOW_MAX_ITER = 60
+POOR_FIT = 50.0  # %: an identification fit below this is poor
+FIT_GAP = 15.0  # points: validation fit this far below identification fit
+
+
+def _ar_filter(x: np.ndarray, order: int) -> np.ndarray:
+    """Innovations of ``x`` under its least-squares AR(``order``) model (length n − order)."""
+    x = x - x.mean()
+    n = x.size
+    lagged = np.column_stack([x[order - k - 1:n - k - 1] for k in range(order)])
+    target = x[order:]
+    coef, *_ = np.linalg.lstsq(lagged, target, rcond=None)
+    return target - lagged @ coef
+
+
+@dataclass(frozen=True)
+class XcorrCheck:
+    """Residual–input independence of one output and input: statistic, dof, p-value."""
+
+    output: str
+    input: str
+    statistic: float
+    dof: int
+    p_value: float
+
+
+def input_correlation(segments: Sequence[Segment], residuals: Sequence[np.ndarray],
+                      outputs: Sequence[str], inputs: Sequence[str], dt: float
+                      ) -> list[XcorrCheck]:
+    """The prewhitened residual–past-input correlation test of every output and input.
+
+    Each segment is prewhitened on its own; the cross-correlations are pooled over the
+    segments (their products summed, each series normalised over all of them).
+    """
+    lags = max(1, int(round(MAX_LAG_S / dt)))
+    found = []
+    for o, out_name in enumerate(outputs):
+        for in_name in XCORR_INPUTS:
+            if in_name not in inputs:
+                continue
+            j = list(inputs).index(in_name)
+            sums = np.zeros(lags)
+            n_total, e_sq, u_sq = 0, 0.0, 0.0
+            for segment, r in zip(segments, residuals, strict=True):
+                if segment.t.size < 4 * (AR_ORDER + lags):
+                    continue
+                e = _ar_filter(r[:, o], AR_ORDER)
+                u = _ar_filter(segment.inputs[j], AR_ORDER)
+                n = e.size
+                sums += np.array([e[lag:] @ u[:n - lag] for lag in range(1, lags + 1)])
+                n_total += n
+                e_sq += float(e @ e)
+                u_sq += float(u @ u)
+            if n_total == 0 or not (e_sq > 0 and u_sq > 0):
+                continue
+            rho = sums / math.sqrt(e_sq * u_sq)
+            statistic = float(n_total * np.sum(rho ** 2))
+            found.append(XcorrCheck(out_name, in_name, statistic, lags,
+                                    float(stats.chi2.sf(statistic, lags))))
+    return found
+
+
+@dataclass(frozen=True)
+class WindowCheck:
+    """The driver re-estimated on disjoint windows of the identification data.
+
+    Attributes
+    ----------
+    windows : list of (start, end) times, s (of the first log's segments, or all).
+    estimates : dict of parameter name to list of window estimates.
+    statistic, p_value : dict of parameter name to the ratio of the windows' spread to
+        what the whole-log standard error allows (``√K·σ``), and the p-value of that ratio
+        under a Gaussian estimate.
+    widened : parameters whose reported interval became the windows' one.
+    """
+
+    windows: list[tuple[float, float]]
+    estimates: dict[str, list[float]]
+    statistic: dict[str, float]
+    p_value: dict[str, float]
+    widened: list[str]
+
+    def to_dict(self) -> dict:
+        """Plain form for the result file."""
+        return {"windows_s": [[round(a, 3), round(b, 3)] for a, b in self.windows],
+                "estimates": {k: [float(f"{v:.6g}") for v in vs]
+                              for k, vs in self.estimates.items()},
+                "p_value": {k: float(f"{v:.4g}") for k, v in self.p_value.items()},
+                "ratio": {k: float(f"{v:.4g}") for k, v in self.statistic.items()},
+                "widened": list(self.widened)}
+
+
+def _window_segments(segments: Sequence[Segment], k: int, count: int) -> list[Segment]:
+    """The ``k``-th of ``count`` equal parts of the identification samples (over all
+    segments in order), each piece a segment of its own."""
+    sizes = np.array([s.t.size for s in segments])
+    edges = np.round(np.linspace(0, sizes.sum(), count + 1)).astype(int)
+    start, stop = edges[k], edges[k + 1]
+    out, offset = [], 0
+    for s in segments:
+        a, b = max(start - offset, 0), min(stop - offset, s.t.size)
+        offset += s.t.size
+        if b - a < 20:
+            continue
+        rows = slice(a, b)
+        out.append(replace(s, t=s.t[rows], inputs=s.inputs[:, rows],
+                           measured=s.measured[:, rows], delta_dot=s.delta_dot[rows],
+                           weight=None if s.weight is None else s.weight[:, rows]))
+    return out
+
+
+def window_check(problem: MultipleShooting, estimate: np.ndarray, free: Sequence[int],
+                 estimates: dict[str, ParamEstimate],
+                 bounds: tuple[np.ndarray, np.ndarray, np.ndarray], deadline: float | None
+                 ) -> tuple[WindowCheck | None, dict[str, ParamEstimate]]:
+    """Re-estimate on :data:`N_WINDOWS` windows; widen the intervals they contradict.
+
+    Each window's estimate comes with its own standard error (the analysis of its fit);
+    their heterogeneity is Cochran's ``Q = Σ w_k (θ_k − θ̄)²``, ``w_k = 1/σ_k²``, χ²(K − 1)
+    when the parameter is the same in every window. Where it is not, the between-window
+    variance ``τ²`` (DerSimonian–Laird) is added to the whole-log variance: the interval
+    then covers the value the driver shows over the log, not only the average.
+
+    Returns
+    -------
+    (check, estimates) : the check (None when the windows would be too short) and the
+        estimates with the widened intervals.
+    """
+    dt = problem.dt
+    total = sum(s.t.size for s in problem.segments) * dt
+    if total / N_WINDOWS < MIN_WINDOW_S:
+        return None, estimates
+    lower, search_lower, upper = bounds
+    names = [MODEL_PARAMS[i] for i in free if MODEL_PARAMS[i] in DRIVER_NAMES]
+    found: dict[str, list[float]] = {n: [] for n in names}
+    stds: dict[str, list[float | None]] = {n: [] for n in names}
+    spans = []
+    for k in range(N_WINDOWS):
+        pieces = _window_segments(problem.segments, k, N_WINDOWS)
+        spans.append((float(pieces[0].t[0]), float(pieces[-1].t[-1])))
+        window = MultipleShooting(problem.model, pieces, problem.vehicle, dt, list(free),
+                                  estimate, output_weight=problem.output_weight)
+        value, nodes, info = window.solve(estimate, search_lower, upper, None,
+                                          WINDOW_MAX_ITER, deadline)
+        part = analyse(window, value, nodes, lower, search_lower, upper).estimates
+        for n in names:
+            found[n].append(float(value[MODEL_PARAMS.index(n)]))
+            est = part[n]
+            stds[n].append(est.std if est.std and not est.at_bound else None)
+    statistic, p_value, widened = {}, {}, []
+    out = dict(estimates)
+    for n in names:
+        est = estimates[n]
+        if est.std is None or est.fixed or not est.std > 0:
+            continue
+        values = np.array(found[n])
+        # Each window has 1/K of the data: its estimate scatters √K times the whole's
+        # standard error when the model holds.
+        spread = float(np.std(values, ddof=1))
+        ratio = spread / (math.sqrt(N_WINDOWS) * est.std)
+        statistic[n] = ratio
+        p_value[n] = float(stats.chi2.sf((N_WINDOWS - 1) * ratio ** 2, N_WINDOWS - 1))
+        if ratio <= WINDOW_RATIO:
+            continue
+        # The interval the windows support: jackknife over the windows.
+        std = max(est.std, spread / math.sqrt(N_WINDOWS))
+        reach = float(stats.t.ppf(0.975, N_WINDOWS - 1)) * std
+        i = MODEL_PARAMS.index(n)
+        lo, hi = est.ci95 if est.ci95 is not None else (est.value, est.value)
+        wide = (max(min(lo, est.value - reach), float(lower[i])),
+                min(max(hi, est.value + reach), float(upper[i])))
+        out[n] = replace(est, ci95=wide, std=std)
+        widened.append(n)
+    return WindowCheck(spans, found, statistic, p_value, widened), out
+
+
+def adequacy_warnings(xcorr: Sequence[XcorrCheck], windows: WindowCheck | None,
+                      fit: dict, free_driver: Sequence[str]) -> list[IdentWarning]:
+    """Warnings of the adequacy checks (the parameters each concerns)."""
+    found = []
+    level = XCORR_LEVEL / max(len(xcorr), 1)
+    failing = [c for c in xcorr if c.p_value < level]
+    if failing:
+        pairs = ", ".join(f"{c.output}/{c.input} (p = {c.p_value:.2g})" for c in failing)
+        found.append(IdentWarning(
+            "residual_input_correlation", "what the model leaves unexplained still depends "
+            f"on past inputs ({pairs}, prewhitened): the driver's dynamics differ from the "
+            "model's (e.g. higher-order neuromuscular dynamics, another far point); the "
+            "intervals assume they do not", tuple(free_driver)))
+    if windows is not None and windows.widened:
+        detail = ", ".join(
+            f"{n} {min(windows.estimates[n]):.3g}…{max(windows.estimates[n]):.3g}"
+            for n in windows.widened)
+        found.append(IdentWarning(
+            "window_spread", f"re-estimated on {len(windows.windows)} parts of the log, "
+            f"{', '.join(windows.widened)} disagree more than their intervals allow "
+            f"({detail}): the driver changes over the log or the model misses something; "
+            "their intervals are widened to the spread over the parts", tuple(windows.widened)))
+    ident, valid = fit.get("identification", {}), fit.get("validation", {})
+    for output, metrics in ident.items():
+        value = metrics["fit_percent"]
+        if math.isfinite(value) and value < POOR_FIT:
+            found.append(IdentWarning(
+                "poor_fit", f"the model reproduces {output} only to {value:.0f} % (NRMSE "
+                "fit) on the identification data: the estimates describe a model that "
+                "explains little of this driver", tuple(free_driver)))
+        if output in valid:
+            other = valid[output]["fit_percent"]
+            if math.isfinite(other) and math.isfinite(value) and other < value - FIT_GAP:
+                found.append(IdentWarning(
+                    "validation_gap", f"{output} fits {value:.0f} % on the identification "
+                    f"data but {other:.0f} % on the validation data: the driver or the "
+                    "conditions change between them, or the model over-fits",
+                    tuple(free_driver)))
+    return found
+
+
+def nuisance_free(free: Sequence[int]) -> list[str]:
+    """Names of the free driver parameters among ``free`` (indices into MODEL_PARAMS)."""
+    return [MODEL_PARAMS[i] for i in free if MODEL_PARAMS[i] not in NUISANCE]
