@@ -47,7 +47,7 @@ SPIKE_SPREAD = 0.25  # ... and this share of the channel's robust spread
 CLIP_MIN_RUNS = 3  # separate flat runs exactly at an extreme that make a clipped channel
 CLIP_MIN_SAMPLES = 10
 HOLD_MIN_REPEATED = 0.4  # share of samples equal to their predecessor
-HOLD_REGULAR = 0.8  # share of runs within one sample of the typical run length
+HOLD_REGULAR = 0.25  # largest coefficient of variation of the run lengths of a hold
 SIGN_MIN_RHO = 0.3  # rank correlations weaker than this decide nothing about a sign
 UNIT_RATIO = 15.0  # spreads further apart than this from their expected ratio: units
 # Expected spread ratios: std(delta_sw)/std(theta_far) ~ the driver's far-point gain
@@ -151,9 +151,11 @@ def _hold(x: np.ndarray) -> int:
     lengths = np.diff(starts)
     if lengths.size < 10:
         return 1  # a constant channel is not a held one
-    typical = float(np.median(lengths))
-    regular = float(np.mean(np.abs(lengths - typical) <= 1.0))
-    return int(round(typical)) if typical >= 2 and regular >= HOLD_REGULAR else 1
+    # A sensor at its own rate gives runs of one length (or two neighbouring ones when
+    # the rates are not multiples); quantisation gives runs of any length.
+    typical = float(np.mean(lengths))
+    regular = float(np.std(lengths)) / typical
+    return int(round(typical)) if typical >= 1.8 and regular <= HOLD_REGULAR else 1
 
 
 def _rank(x: np.ndarray) -> np.ndarray:

@@ -1,0 +1,144 @@
+"""Data checks before identification: spikes, clipping, held samples, signs, units."""
+
+import time
+
+import numpy as np
+import pytest
+
+from mpc_share.cli import main
+from mpc_share.identification import identify
+from mpc_share.logs import (
+    EXCLUDED_PREFIX,
+    LogError,
+    check_data,
+    describe_log,
+    repair_data,
+    write_log,
+)
+from mpc_share.params import load_vehicle
+
+
+@pytest.fixture(scope="module")
+def clean(varying_log):
+    return {name: np.asarray(values, dtype=float) for name, values in varying_log.items()}
+
+
+def _codes(findings):
+    return sorted((f.code, f.column) for f in findings)
+
+
+def test_clean_log_has_no_finding(clean):
+    assert check_data(clean) == []
+
+
+def test_spikes_found_and_interpolated(clean):
+    rng = np.random.default_rng(3)
+    torque = clean["gamma_d"].copy()
+    rows = np.sort(rng.choice(np.arange(100, torque.size - 100), 6, replace=False))
+    torque[rows] += 8.0 * np.std(torque) * rng.choice([-1.0, 1.0], rows.size)
+    log = {**clean, "gamma_d": torque}
+    (finding,) = check_data(log)
+    assert (finding.code, finding.column) == ("spikes", "gamma_d")
+    np.testing.assert_array_equal(finding.rows, rows)
+    repaired = repair_data(log, [finding])
+    # Interpolated from the neighbours: back within the sensor noise of the clean signal.
+    error = np.abs(repaired["gamma_d"][rows] - clean["gamma_d"][rows])
+    assert np.max(error) < 0.05 * np.std(clean["gamma_d"]), error
+
+
+def test_spike_beyond_the_angle_limit_is_not_taken_for_degrees(clean):
+    angle = clean["theta_far"].copy()
+    angle[500] = 2.0  # rad: above the degrees limit, but one sample
+    assert _codes(check_data({**clean, "theta_far": angle})) == [("spikes", "theta_far")]
+
+
+def test_clipped_output_left_out_input_becomes_dropout(clean):
+    limit = 0.6 * np.max(np.abs(clean["gamma_d"]))
+    log = {**clean, "gamma_d": np.clip(clean["gamma_d"], -limit, limit)}
+    (finding,) = check_data(log)
+    assert (finding.code, finding.column) == ("clipped", "gamma_d")
+    at_limit = np.flatnonzero(np.abs(np.abs(log["gamma_d"]) - limit) < 1e-12)
+    # Every flat-top sample of a run of at least 2 is found.
+    assert set(finding.rows) <= set(at_limit) and finding.rows.size >= 0.9 * at_limit.size
+    repaired = repair_data(log, [finding])
+    assert repaired[EXCLUDED_PREFIX + "gamma_d"][finding.rows].all()
+    np.testing.assert_array_equal(repaired["gamma_d"], log["gamma_d"])  # not altered
+    near = clean["theta_near"]
+    bound = 0.4 * np.max(near)
+    clipped_input = {**clean, "theta_near": np.minimum(near, bound)}
+    findings = check_data(clipped_input)
+    assert _codes(findings) == [("clipped", "theta_near")]
+    assert np.isnan(repair_data(clipped_input, findings)["theta_near"][findings[0].rows]).all()
+
+
+def test_held_channel_interpolated_between_updates():
+    hold, dt = 4, 0.01
+    t = np.arange(0.0, 60.0, dt)
+    angle = 0.1 * np.sin(0.5 * t) + 0.03 * np.sin(2.1 * t)  # rad, a smooth far angle
+    log = {"t": t, "theta_far": angle[(np.arange(t.size) // hold) * hold]}
+    (finding,) = check_data(log)
+    assert (finding.code, finding.column, finding.hold) == ("held", "theta_far", hold)
+    repaired = repair_data(log, [finding])["theta_far"]
+    # The hold delays the channel by (hold − 1)/2 samples on average; the interpolation
+    # removes it. The delay, s, by least squares: x_log(t) ≈ x(t) − delay·x'(t).
+    rate = np.gradient(angle, dt)
+    inside = slice(10, -10)
+
+    def delay(x):
+        return -np.sum((x - angle)[inside] * rate[inside]) / np.sum(rate[inside] ** 2)
+
+    assert delay(log["theta_far"]) == pytest.approx((hold - 1) / 2 * dt, rel=0.05)
+    assert abs(delay(repaired)) < 0.05 * dt
+
+
+def test_quantised_channel_is_not_held(clean):
+    step = 0.02 * np.std(clean["gamma_d"])
+    assert check_data({**clean, "gamma_d": np.round(clean["gamma_d"] / step) * step}) == []
+
+
+@pytest.mark.parametrize("column", ["gamma_d", "delta_sw", "gamma_s", "theta_far"])
+def test_flipped_sign_is_fatal_and_names_the_column(clean, column):
+    findings = check_data({**clean, column: -clean[column]})
+    assert findings[0].fatal and findings[0].code == "sign"
+    assert f"column {column!r}" in findings[0].message and "sign = -1" in findings[0].message
+
+
+def test_small_angles_in_degrees_caught_by_their_ratio(clean):
+    # A gentle road: every angle within the radian limit even in degrees.
+    small = {**clean, "theta_far": np.degrees(0.1 * clean["theta_far"]),
+             "theta_near": 0.1 * clean["theta_near"], "delta_sw": 0.1 * clean["delta_sw"],
+             "gamma_d": 0.1 * clean["gamma_d"], "gamma_s": 0.1 * clean["gamma_s"]}
+    assert np.max(np.abs(small["theta_far"])) < 1.6
+    findings = check_data(small)
+    assert findings[0].fatal and findings[0].column == "theta_far"
+    assert 'unit = "deg"' in findings[0].message
+
+
+def test_identify_refuses_a_flipped_torque_in_seconds(clean):
+    start = time.process_time()
+    with pytest.raises(LogError, match="column 'gamma_d' has the opposite sign"):
+        identify({**clean, "gamma_d": -clean["gamma_d"]}, load_vehicle())
+    assert time.process_time() - start < 10.0  # CPU s: refused before any fit
+
+
+def test_cli_flipped_torque_exit_2_one_line(clean, tmp_path, capsys):
+    path = tmp_path / "flipped.csv"
+    write_log(path, {**clean, "gamma_d": -clean["gamma_d"]})
+    out = tmp_path / "r.json"
+    assert main(["identify", str(path), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "gamma_d" in err and "--map" in err
+    assert not out.exists()
+
+
+def test_inspect_reports_the_checks(clean):
+    torque = clean["gamma_d"].copy()
+    torque[1000:1003] += 60.0
+    description = describe_log({**clean, "gamma_d": torque})
+    assert description["usable_for_identification"]
+    assert [c["code"] for c in description["data_checks"]] == ["spikes"]
+    assert description["data_checks"][0]["times_s"] == pytest.approx(
+        list(clean["t"][1000:1003]))
+    flipped = describe_log({**clean, "delta_sw": -clean["delta_sw"]})
+    assert not flipped["usable_for_identification"]
+    assert any("'delta_sw'" in reason for reason in flipped["reasons"])
