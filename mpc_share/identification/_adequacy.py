@@ -13,14 +13,16 @@ Two checks run after every fit (docs/identification.md):
   :data:`XCORR_LEVEL`, Bonferroni-corrected over the pairs.
 - **Cross-validation inside the log.** The driver is re-estimated on
   :data:`N_WINDOWS` disjoint time windows of the identification data (warm-started from
-  the whole-log optimum). Where the model holds, the window estimates scatter as their
-  intervals allow: each window has ``1/K`` of the data, so their spread about the mean is
-  ``√K`` times the whole-log standard error. A parameter whose windows disagree more
-  (χ² over the windows beyond :data:`WINDOW_LEVEL`, Bonferroni-corrected) gets the
-  interval the windows support — the jackknife over windows, ``θ ± t_{K−1}·s_w/√K`` with
-  ``s_w`` their standard deviation — when it is wider than the Wald one, and a warning
-  names it. Drifting drivers, structural mismatch and motor noise the noise model does not
-  describe show up here.
+  the whole-log optimum). Where the model holds, the window estimates scatter about as
+  their intervals allow: each window has ``1/K`` of the data, so their spread is about
+  ``√K`` times the whole-log standard error. A parameter whose windows spread more
+  (:data:`WIDEN_RATIO`) gets the interval the windows support — the jackknife over the
+  windows, ``θ ± t_{K−1}·s_w/√K`` with ``s_w`` their standard deviation — where that is
+  wider than the Wald one; far more (:data:`WARN_RATIO`) and a warning names it too.
+  Drifting drivers, structural mismatch and motor noise the noise model does not describe
+  show up here. A short window separates some parameters less well than its share of the
+  data says (Kp, Kc and Kr need the speed to vary), which is why the warning's threshold
+  is far above the widening's.
 """
 
 from __future__ import annotations
@@ -49,7 +51,12 @@ XCORR_LEVEL = 0.01  # family-wise false-alarm level of the correlation test
 XCORR_INPUTS = ("theta_near", "theta_far")
 N_WINDOWS = 3
 MIN_WINDOW_S = 10.0  # s: windows shorter than this are not fitted (too little excitation)
-WINDOW_RATIO = 3.0  # window spread / (√K · whole-log standard error) beyond which ...
+# The windows' spread over √K·(whole-log standard error): on clean simulated logs it
+# reaches 3.4 for most parameters and 7.6 for Kp, Kc and Kr, which a 20 s window hardly
+# separates (docs/identification.md). Beyond WIDEN_RATIO the interval becomes the
+# windows' one; beyond WARN_RATIO a warning names the parameter too.
+WIDEN_RATIO = 2.0
+WARN_RATIO = 8.0
 WINDOW_MAX_ITER = 60
 POOR_FIT = 50.0  # %: an identification fit below this is poor
 FIT_GAP = 15.0  # points: validation fit this far below identification fit
@@ -124,6 +131,7 @@ class WindowCheck:
         what the whole-log standard error allows (``√K·σ``), and the p-value of that ratio
         under a Gaussian estimate.
     widened : parameters whose reported interval became the windows' one.
+    warned : those of them whose windows disagree beyond :data:`WARN_RATIO`.
     """
 
     windows: list[tuple[float, float]]
@@ -131,6 +139,11 @@ class WindowCheck:
     statistic: dict[str, float]
     p_value: dict[str, float]
     widened: list[str]
+
+    @property
+    def warned(self) -> list[str]:
+        """The widened parameters whose spread ratio exceeds :data:`WARN_RATIO`."""
+        return [n for n in self.widened if self.statistic[n] > WARN_RATIO]
 
     def to_dict(self) -> dict:
         """Plain form for the result file."""
@@ -212,7 +225,7 @@ def window_check(problem: MultipleShooting, estimate: np.ndarray, free: Sequence
         ratio = spread / (math.sqrt(N_WINDOWS) * est.std)
         statistic[n] = ratio
         p_value[n] = float(stats.chi2.sf((N_WINDOWS - 1) * ratio ** 2, N_WINDOWS - 1))
-        if ratio <= WINDOW_RATIO:
+        if ratio <= WIDEN_RATIO:
             continue
         # The interval the windows support: jackknife over the windows.
         std = max(est.std, spread / math.sqrt(N_WINDOWS))
@@ -239,15 +252,15 @@ def adequacy_warnings(xcorr: Sequence[XcorrCheck], windows: WindowCheck | None,
             f"on past inputs ({pairs}, prewhitened): the driver's dynamics differ from the "
             "model's (e.g. higher-order neuromuscular dynamics, another far point); the "
             "intervals assume they do not", tuple(free_driver)))
-    if windows is not None and windows.widened:
+    if windows is not None and windows.warned:
         detail = ", ".join(
             f"{n} {min(windows.estimates[n]):.3g}…{max(windows.estimates[n]):.3g}"
-            for n in windows.widened)
+            for n in windows.warned)
         found.append(IdentWarning(
             "window_spread", f"re-estimated on {len(windows.windows)} parts of the log, "
-            f"{', '.join(windows.widened)} disagree more than their intervals allow "
+            f"{', '.join(windows.warned)} disagree far more than their intervals allow "
             f"({detail}): the driver changes over the log or the model misses something; "
-            "their intervals are widened to the spread over the parts", tuple(windows.widened)))
+            "their intervals are widened to the spread over the parts", tuple(windows.warned)))
     ident, valid = fit.get("identification", {}), fit.get("validation", {})
     for output, metrics in ident.items():
         value = metrics["fit_percent"]
