@@ -1,0 +1,63 @@
+"""Identification checks that do not depend on the defect: robust fitting, the time
+budget, model adequacy (residual–input correlation, windows)."""
+
+import numpy as np
+import pytest
+from scipy.signal import lfilter
+
+from mpc_share.identification import identify
+from mpc_share.logs import LogError
+from mpc_share.params import load_driver, load_vehicle
+
+VEH = load_vehicle()
+TRUTH = load_driver("paper:S2")
+RANGES = {"ident_range": (0.0, 40.0), "valid_range": (40.0, 59.9)}
+
+
+@pytest.fixture(scope="module")
+def clean_result(varying_log):
+    return identify(varying_log, VEH, **RANGES)
+
+
+def test_clean_log_passes_the_adequacy_checks(clean_result):
+    codes = {w.code for w in clean_result.warnings}
+    assert not codes & {"residual_input_correlation", "window_spread", "poor_fit",
+                        "validation_gap", "outliers", "spikes", "clipped", "held_samples"}
+    adequacy = clean_result.data["adequacy"]
+    assert len(adequacy["input_correlation"]) == 4  # 2 outputs x 2 visual angles
+    assert min(c["p_value"] for c in adequacy["input_correlation"]) > 0.01 / 4
+    assert len(adequacy["windows"]["windows_s"]) == 3
+    assert clean_result.data["outliers"] == []
+
+
+def test_outliers_the_data_check_misses_are_left_out(varying_log, clean_result):
+    log = {k: np.asarray(v, dtype=float).copy() for k, v in varying_log.items()}
+    rows = np.array([800, 1500, 2300, 3100])  # inside the identification range
+    log["gamma_d"][rows] += 10.0 * np.std(log["gamma_d"])
+    # Without the data checks, only the robust fit stands between the spikes and the fit.
+    result = identify(log, VEH, data_checks=False, **RANGES)
+    (listed,) = result.data["outliers"]
+    assert listed["column"] == "gamma_d"
+    times = np.asarray(log["t"])[rows]
+    assert all(np.min(np.abs(np.array(listed["times_s"]) - t)) < 1e-6 for t in times)
+    assert listed["samples"] <= 3 * rows.size  # each with at most a neighbour each side
+    for name in ("Kp", "Kc", "Kt", "T_N"):
+        assert result.params[name].value == pytest.approx(
+            clean_result.params[name].value, rel=0.03), name
+    assert result.params["T_N"].value == pytest.approx(TRUTH.T_N, rel=0.05)
+
+
+def test_a_fit_past_its_budget_is_refused(varying_log):
+    with pytest.raises(LogError, match="did not converge within 0.5 CPU s"):
+        identify(varying_log, VEH, time_limit=0.5, **RANGES)
+
+
+def test_dynamics_unlike_the_model_are_noticed(varying_log):
+    # A second lag of 60 ms on the driver's torque command, and the steering angle of the
+    # column it would drive: the column balance still holds, the driver is not the model.
+    log = {k: np.asarray(v, dtype=float) for k, v in varying_log.items()}
+    a = np.exp(-0.01 / 0.06)
+    lagged = lfilter([1 - a], [1, -a], log["gamma_d"] - log["gamma_d"][0]) + log["gamma_d"][0]
+    result = identify({**log, "gamma_d": lagged}, VEH, sensor_check=False, **RANGES)
+    warned = {w.code for w in result.warnings}
+    assert warned & {"residual_input_correlation", "window_spread"}, warned
