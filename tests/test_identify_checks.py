@@ -26,7 +26,8 @@ def test_clean_log_passes_the_adequacy_checks(clean_result):
     adequacy = clean_result.data["adequacy"]
     assert len(adequacy["input_correlation"]) == 4  # 2 outputs x 2 visual angles
     assert min(c["p_value"] for c in adequacy["input_correlation"]) > 0.01 / 4
-    assert len(adequacy["windows"]["windows_s"]) == 3
+    # 40 s of identification data: parts of 13 s separate too little to be compared.
+    assert adequacy["windows"] is None
     assert clean_result.data["outliers"] == []
 
 

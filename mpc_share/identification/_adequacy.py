@@ -34,7 +34,6 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy import stats
 
-from mpc_share.identification._analysis import analyse
 from mpc_share.identification._model import MODEL_PARAMS, NUISANCE
 from mpc_share.identification._result import IdentWarning, ParamEstimate
 from mpc_share.identification._shooting import MultipleShooting, Segment
@@ -50,7 +49,7 @@ MAX_LAG_S = 0.5  # s: input lags tested (the driver's reaction and lead times)
 XCORR_LEVEL = 0.01  # family-wise false-alarm level of the correlation test
 XCORR_INPUTS = ("theta_near", "theta_far")
 N_WINDOWS = 3
-MIN_WINDOW_S = 10.0  # s: windows shorter than this are not fitted (too little excitation)
+MIN_WINDOW_S = 15.0  # s: parts shorter than this are not fitted (they separate too little)
 # The windows' spread over √K·(whole-log standard error): on clean simulated logs it
 # reaches 3.4 for most parameters and 7.6 for Kp, Kc and Kr, which a 20 s window hardly
 # separates (docs/identification.md). Beyond WIDEN_RATIO the interval becomes the
@@ -178,13 +177,8 @@ def window_check(problem: MultipleShooting, estimate: np.ndarray, free: Sequence
                  estimates: dict[str, ParamEstimate],
                  bounds: tuple[np.ndarray, np.ndarray, np.ndarray], deadline: float | None
                  ) -> tuple[WindowCheck | None, dict[str, ParamEstimate]]:
-    """Re-estimate on :data:`N_WINDOWS` windows; widen the intervals they contradict.
-
-    Each window's estimate comes with its own standard error (the analysis of its fit);
-    their heterogeneity is Cochran's ``Q = Σ w_k (θ_k − θ̄)²``, ``w_k = 1/σ_k²``, χ²(K − 1)
-    when the parameter is the same in every window. Where it is not, the between-window
-    variance ``τ²`` (DerSimonian–Laird) is added to the whole-log variance: the interval
-    then covers the value the driver shows over the log, not only the average.
+    """Re-estimate on :data:`N_WINDOWS` windows; widen the intervals they contradict
+    (module docstring).
 
     Returns
     -------
@@ -198,20 +192,16 @@ def window_check(problem: MultipleShooting, estimate: np.ndarray, free: Sequence
     lower, search_lower, upper = bounds
     names = [MODEL_PARAMS[i] for i in free if MODEL_PARAMS[i] in DRIVER_NAMES]
     found: dict[str, list[float]] = {n: [] for n in names}
-    stds: dict[str, list[float | None]] = {n: [] for n in names}
     spans = []
     for k in range(N_WINDOWS):
         pieces = _window_segments(problem.segments, k, N_WINDOWS)
         spans.append((float(pieces[0].t[0]), float(pieces[-1].t[-1])))
         window = MultipleShooting(problem.model, pieces, problem.vehicle, dt, list(free),
                                   estimate, output_weight=problem.output_weight)
-        value, nodes, info = window.solve(estimate, search_lower, upper, None,
-                                          WINDOW_MAX_ITER, deadline)
-        part = analyse(window, value, nodes, lower, search_lower, upper).estimates
+        value, _, _ = window.solve(estimate, search_lower, upper, None, WINDOW_MAX_ITER,
+                                   deadline)
         for n in names:
             found[n].append(float(value[MODEL_PARAMS.index(n)]))
-            est = part[n]
-            stds[n].append(est.std if est.std and not est.at_bound else None)
     statistic, p_value, widened = {}, {}, []
     out = dict(estimates)
     for n in names:

@@ -503,7 +503,7 @@ def identify(
         xcorr = input_correlation(segments, analysis.residuals, model.outputs, model.inputs,
                                   dt)
         windows, estimates = window_check(problem, estimate, fitted.free, estimates,
-                                          (lower, search_lower, upper), None)
+                                          (lower, search_lower, upper), deadline)
         warnings += adequacy_warnings(xcorr, windows, fit, nuisance_free(fitted.free))
         data_info["adequacy"] = {
             "input_correlation": [{"output": c.output, "input": c.input,
