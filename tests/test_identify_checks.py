@@ -35,8 +35,9 @@ def test_outliers_the_data_check_misses_are_left_out(varying_log, clean_result):
     log = {k: np.asarray(v, dtype=float).copy() for k, v in varying_log.items()}
     rows = np.array([800, 1500, 2300, 3100])  # inside the identification range
     log["gamma_d"][rows] += 10.0 * np.std(log["gamma_d"])
-    # Without the data checks, only the robust fit stands between the spikes and the fit.
-    result = identify(log, VEH, data_checks=False, **RANGES)
+    # Without the data checks and the windows left out, only the robust fit stands
+    # between the spikes and the estimates.
+    result = identify(log, VEH, data_checks=False, auto_exclude=False, **RANGES)
     (listed,) = result.data["outliers"]
     assert listed["column"] == "gamma_d"
     times = np.asarray(log["t"])[rows]

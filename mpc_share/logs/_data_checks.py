@@ -169,10 +169,14 @@ def _sign_findings(log: Mapping[str, np.ndarray]) -> list[DataFinding]:
     names = [c for c in SIGN_COLUMNS if c in log]
     if len(names) < 3:
         return []
-    finite = np.all([np.isfinite(log[c]) for c in names], axis=0)
+    columns = {c: np.asarray(log[c], dtype=float) for c in names}
+    if "gamma_s" in columns and "gamma_a" in log:
+        # With an assist, the driver torque balances the aligning torque less the assist.
+        columns["gamma_s"] = columns["gamma_s"] - np.asarray(log["gamma_a"], dtype=float)
+    finite = np.all([np.isfinite(columns[c]) for c in names], axis=0)
     if finite.sum() < 100:
         return []
-    ranks = np.array([_rank(np.asarray(log[c], dtype=float)[finite]) for c in names])
+    ranks = np.array([_rank(columns[c][finite]) for c in names])
     rho = np.corrcoef(ranks)
     strong = np.abs(rho) >= SIGN_MIN_RHO
     np.fill_diagonal(strong, False)
