@@ -95,4 +95,9 @@ def _sensor_check(table: dict, vehicle):
         return None
     if t[rows[-1]] - t[rows[0]] < MIN_CHECK_S:
         return None
+    from mpc_share.logs import check_data, repair_data
+
+    # On the channels as identification sees them: a spike is no torque lag.
+    if np.all(np.diff(t) > 0):
+        table = repair_data(table, [f for f in check_data(table) if not f.fatal])
     return check_torque_sensor(table, vehicle, rows=rows)
