@@ -93,8 +93,8 @@ OUTPUT_MODES = {"both": ("gamma_d", "delta_sw"), "torque": ("gamma_d",)}
 # floor); the search stops just above it so that the sensitivity to tau_p is one-sided.
 _TAU_P_MIN = 1.001 * TAU_P_FLOOR
 _NO_FRICTION_EPS = 0.01  # rad/s, used when the check finds no friction
-# CPU s (all threads) of the fit's solves beyond which the log is refused: a clean 120 s
-# log at 100 Hz needs a fifth of it (docs/identification.md).
+# CPU s (all threads) of the fit's solves beyond which the log is refused: several times
+# what a clean 120 s log at 100 Hz needs (docs/identification.md).
 TIME_LIMIT_S = 40.0
 
 
