@@ -118,9 +118,13 @@ def run(defect: str, driver: str, seed: int) -> dict:
     else:
         inside = [getattr(truth, n) >= e.ci95[0] and getattr(truth, n) <= e.ci95[1]
                   for n, e in result.params.items() if e.ci95 is not None]
+        adequacy = result.data["adequacy"]
+        windows = adequacy["windows"]
         record.update(refused=None, warnings=[w.code for w in result.warnings],
                       confident_wrong=score(result, truth), covered=int(sum(inside)),
-                      intervals=len(inside))
+                      intervals=len(inside),
+                      window_ratio=None if windows is None else windows["ratio"],
+                      xcorr_min_p=min(c["p_value"] for c in adequacy["input_correlation"]))
     record.update(wall_s=round(time.perf_counter() - wall, 2),
                   cpu_s=round(time.process_time() - cpu, 2))
     return record
@@ -148,6 +152,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seeds", type=int, default=2)
     ap.add_argument("--defects", default=",".join(DEFECTS))
+    ap.add_argument("--tag", default="", help="suffix of the result files")
     args = ap.parse_args()
     seeds = range(reduced(args.seeds, 1))
     defects = args.defects.split(",")
@@ -159,11 +164,18 @@ def main() -> int:
                 print(json.dumps(records[-1]), flush=True)
     RESULTS.mkdir(exist_ok=True)
     load = os.getloadavg()[0]
-    (RESULTS / "identify_checks.json").write_text(json.dumps(records, indent=1) + "\n")
-    (RESULTS / "identify_checks.md").write_text(
+    name = "identify_checks" + (f"_{args.tag}" if args.tag else "")
+    command = " ".join(["python benchmarks/identify_checks.py", *sys.argv[1:]])
+    ratios = {}
+    for r in records:
+        for param, value in (r.get("window_ratio") or {}).items():
+            ratios[param] = max(ratios.get(param, 0.0), value)
+    (RESULTS / f"{name}.json").write_text(json.dumps(records, indent=1) + "\n")
+    (RESULTS / f"{name}.md").write_text(
         "# Identification checks on the package simulator's logs\n\n"
-        f"`python benchmarks/identify_checks.py --seeds {args.seeds}` (load average at the "
-        f"end {load:.1f} on 2 cores)\n\n" + table(records) + "\n")
+        f"`{command}` (load average at the end {load:.1f} on 2 cores)\n\n"
+        + table(records) + "\n\nLargest window spread ratio per parameter: "
+        + ", ".join(f"{k} {v:.2f}" for k, v in ratios.items()) + "\n")
     print(table(records))
     return 0
 

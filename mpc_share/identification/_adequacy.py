@@ -50,10 +50,10 @@ XCORR_LEVEL = 0.01  # family-wise false-alarm level of the correlation test
 XCORR_INPUTS = ("theta_near", "theta_far")
 N_WINDOWS = 3
 MIN_WINDOW_S = 15.0  # s: parts shorter than this are not fitted (they separate too little)
-# The windows' spread over √K·(whole-log standard error): on clean simulated logs it
-# reaches 3.4 for most parameters and 7.6 for Kp, Kc and Kr, which a 20 s window hardly
-# separates (docs/identification.md). Beyond WIDEN_RATIO the interval becomes the
-# windows' one; beyond WARN_RATIO a warning names the parameter too.
+# The windows' spread over √K·(whole-log standard error). A short window separates Kp,
+# Kc and Kr less well than its share of the data says, so clean logs reach several times
+# the Gaussian ratio there (docs/identification.md): beyond WIDEN_RATIO the interval
+# becomes the windows' one, and only beyond WARN_RATIO a warning names the parameter.
 WIDEN_RATIO = 2.0
 WARN_RATIO = 8.0
 WINDOW_MAX_ITER = 60
