@@ -39,7 +39,7 @@ from mpc_share.identification._result import IdentWarning, ParamEstimate
 from mpc_share.identification._shooting import MultipleShooting, Segment
 from mpc_share.params import DriverParams
 
-__all__ = ["AR_ORDER", "MAX_LAG_S", "N_WINDOWS", "WindowCheck", "XcorrCheck",
+__all__ = ["AR_ORDER", "MAX_LAG_S", "N_WINDOWS", "WindowCheck", "XcorrCheck", "nuisance_free",
            "input_correlation", "window_check", "adequacy_warnings"]
 
 DRIVER_NAMES = tuple(DriverParams.names())

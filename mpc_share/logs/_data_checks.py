@@ -35,7 +35,8 @@ from mpc_share.logs._validation import _unit_problems
 
 __all__ = ["DataFinding", "EXCLUDED_PREFIX", "check_data", "data_problem", "repair_data"]
 
-CHECKED_COLUMNS = ("theta_near", "theta_far", "delta_sw", "gamma_d", "gamma_s", "gamma_a")
+# Not the assist torque: its saturation, steps and holds are what the column received.
+CHECKED_COLUMNS = ("theta_near", "theta_far", "delta_sw", "gamma_d", "gamma_s")
 SIGN_COLUMNS = ("theta_far", "delta_sw", "gamma_d", "gamma_s")
 EXCLUDED_PREFIX = "excluded:"
 """A log key ``excluded:NAME`` (boolean per sample) marks samples of column ``NAME`` that
@@ -133,6 +134,8 @@ def _clipped(x: np.ndarray) -> np.ndarray:
     if not spread > 0:
         return np.zeros(0, dtype=int)
     for extreme in (np.max(x), np.min(x)):
+        if abs(extreme) <= 1e-12 * spread:
+            continue  # a channel resting at 0 is off, not clipped
         at = np.abs(x - extreme) <= 1e-9 * (abs(extreme) + spread)
         runs = [(a, b) for a, b in _runs(at) if b - a >= 2]
         if len(runs) >= CLIP_MIN_RUNS and sum(b - a for a, b in runs) >= CLIP_MIN_SAMPLES:
