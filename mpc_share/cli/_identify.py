@@ -186,6 +186,16 @@ def register(app: typer.Typer) -> None:
             help="oe: output error (default); pem: prediction error, the model's Kalman "
             "predictor with the motor noise as process noise (docs/identification.md)")]
         = "oe",
+        data_checks: Annotated[bool, typer.Option(
+            help="check every channel before the fit: spikes, held samples, clipping "
+            "repaired or left out; flipped signs and wrong units refused")] = True,
+        robust: Annotated[bool, typer.Option(
+            help="leave out residual outliers (beyond 6 robust scales) and refit")] = True,
+        adequacy: Annotated[bool, typer.Option(
+            help="model-adequacy checks: residual-input correlation, the driver refitted "
+            "on three parts of the log (their spread widens the intervals)")] = True,
+        time_limit: Annotated[float, typer.Option(
+            help="CPU seconds the fit may take before the log is refused")] = 40.0,
         per_log: Annotated[bool, typer.Option(
             "--per-log", help="one driver per log: identify each log on its own (LOG may be "
             "a folder or a glob); --out is then a folder of results + summary.csv")] = False,
@@ -221,7 +231,9 @@ def register(app: typer.Typer) -> None:
                 ident_range=ident_range, valid_range=valid_range, track=track,
                 exclude=windows, auto_exclude=auto_exclude, sensor_check=sensor_check,
                 nuisance=nuisance, profile=profile, method=method, rate=rate,
-                mapping=column_map, fill=None if fill == "none" else fill, max_gap=max_gap)
+                mapping=column_map, fill=None if fill == "none" else fill, max_gap=max_gap,
+                data_checks=data_checks, robust=robust, adequacy=adequacy,
+                time_limit=time_limit)
             veh = load_vehicle(vehicle)
         except ValueError as exc:
             fail(str(exc))

@@ -32,6 +32,12 @@ import numpy as np
 
 from mpc_share._options import option
 from mpc_share.dynamics._driver import TAU_P_FLOOR
+from mpc_share.identification._adequacy import (
+    adequacy_warnings,
+    input_correlation,
+    nuisance_free,
+    window_check,
+)
 from mpc_share.identification._diagnostics import result_warnings
 from mpc_share.identification._fit import fit_metrics
 from mpc_share.identification._model import AUTO_OFFSETS, MODEL_PARAMS, NUISANCE, build_ident_model
@@ -39,7 +45,8 @@ from mpc_share.identification._offset_test import OFFSET_TEST_LEVEL
 from mpc_share.identification._options import IdentifyOptions
 from mpc_share.identification._pem import pem_refit
 from mpc_share.identification._result import IdentResult, IdentWarning, SegmentFit
-from mpc_share.identification._rounds import Fit, fit_rounds, profiles
+from mpc_share.identification._robust import Outliers, data_warnings, find_outliers
+from mpc_share.identification._rounds import Fit, FitTimeout, fit_rounds, profiles
 from mpc_share.identification._segments import prepare_logs, resolve_range
 from mpc_share.identification._sensor import (
     MIN_CHECK_S,
@@ -55,7 +62,14 @@ from mpc_share.identification._shooting import (
     initial_states,
 )
 from mpc_share.identification._speed_unit import speed_unit_problem
-from mpc_share.logs import LogError
+from mpc_share.logs import (
+    EXCLUDED_PREFIX,
+    DataFinding,
+    LogError,
+    check_data,
+    data_problem,
+    repair_data,
+)
 from mpc_share.params import DRIVER_PARAMETERS, DriverParams, VehicleParams
 
 __all__ = ["DEFAULT_BOUNDS", "NUISANCE_BOUNDS", "LogInput", "identify"]
@@ -90,8 +104,12 @@ def _fits(segments: list[Segment], simulated: list[np.ndarray], outputs: tuple[s
         return {}
     result = {}
     for o, name in enumerate(outputs):
-        y = np.concatenate([s.measured[o, s.scored_from:] for s, _ in chosen])
-        y_hat = np.concatenate([sim[o, s.scored_from:] for s, sim in chosen])
+        # Samples left out of the fit (clipped, outliers) are not scored either.
+        kept = [s.output_weight()[o, s.scored_from:] > 0 for s, _ in chosen]
+        y = np.concatenate([s.measured[o, s.scored_from:][k] for (s, _), k in
+                            zip(chosen, kept, strict=True)])
+        y_hat = np.concatenate([sim[o, s.scored_from:][k] for (s, sim), k in
+                                zip(chosen, kept, strict=True)])
         result[name] = fit_metrics(y, y_hat)
     return result
 
@@ -129,7 +147,11 @@ def _checked_sensors(data: list[dict[str, np.ndarray]], vehicle: VehicleParams
     checks: list[SensorCheck | None] = []
     compensated = []
     for log in data:
-        rows = sensor_rows(log)
+        # Samples the fit leaves out (clipped) are no evidence of the sensor either.
+        rows = sensor_rows({**log, **{name: np.where(log[EXCLUDED_PREFIX + name], np.nan,
+                                                     log[name])
+                                      for name in ("gamma_d", "delta_sw")
+                                      if EXCLUDED_PREFIX + name in log}})
         if rows.size * float(np.median(np.diff(log["t"]))) < MIN_CHECK_S:
             checks.append(None)  # too little data for a trustworthy check
             compensated.append(log)
@@ -262,11 +284,21 @@ def identify(
     data, dt = prepare_logs(logs, options.rate)
     ident_range = _resolved_ranges(options.ident_range, data, options.track, "ident_range")
     valid_range = _resolved_ranges(options.valid_range, data, options.track, "valid_range")
+    deadline = time.process_time() + options.time_limit
     for index, log in enumerate(data):
         if all(name in log for name in ("v", "delta_sw", "gamma_s")):
             problem = speed_unit_problem(log, vehicle)
             if problem:
                 raise LogError(f"log {index + 1}: {problem}")
+    findings: list[list[DataFinding]] = [[] for _ in data]
+    if options.data_checks:
+        findings = [check_data(log) for log in data]
+        for index, found in enumerate(findings):
+            problem = data_problem(found)
+            if problem:
+                raise LogError(f"log {index + 1}: {problem}")
+        data = [repair_data(log, found, model.outputs) for log, found in
+                zip(data, findings, strict=True)]
     checks: list[SensorCheck | None] = [None] * len(data)
     if options.sensor_check:
         data, checks = _checked_sensors(data, vehicle)
@@ -287,14 +319,25 @@ def identify(
 
     def fitted_to(logs_: list[dict[str, np.ndarray]], values_: np.ndarray,
                   offsets_: list[str]) -> Fit:
-        return fit_rounds(
-            logs_, values_, offsets_, model=model, dt=dt, fix=fix, bounds=(lower, search_lower,
-                                                                          upper),
-            vehicle=vehicle_vec, ranges=(ident_range, valid_range),
-            exclude=exclude, auto_exclude=options.auto_exclude,
-            progress=progress, max_iter=max_iter, tested=tested)
+        try:
+            return fit_rounds(
+                logs_, values_, offsets_, model=model, dt=dt, fix=fix,
+                bounds=(lower, search_lower, upper), vehicle=vehicle_vec,
+                ranges=(ident_range, valid_range), exclude=exclude,
+                auto_exclude=options.auto_exclude, progress=progress, max_iter=max_iter,
+                tested=tested, deadline=deadline)
+        except FitTimeout as exc:
+            raise LogError(
+                f"the fit did not converge within {options.time_limit:g} CPU s "
+                f"({exc.iterations} solver iterations): the model cannot explain this log; "
+                "check its signs, units and columns (mpc-share inspect)") from None
 
     fitted = fitted_to(data, values, offsets)
+    outliers = find_outliers(data, fitted.segments, fitted.analysis.residuals,
+                             model.outputs) if options.robust else Outliers()
+    if outliers.count:
+        data = outliers.marked(data)
+        fitted = fitted_to(data, values, offsets)
     friction_by = "column" if "friction" in offsets else None
     if friction_by:
         # Friction the column has, or friction the driver overcomes on top of the model's
@@ -342,8 +385,10 @@ def identify(
     solver_info = {**fitted.solver, "method": method}
     if noise is not None:
         solver_info["noise"] = noise.to_dict(model.outputs)
-    warnings = result_warnings(analysis, segments, model, checks, held, found_windows, dropped,
-                         problem, solver_info, friction_by)
+    warnings = data_warnings(findings, outliers, sum(s.t.size for s in segments),
+                             len(data)) + result_warnings(
+        analysis, segments, model, checks, held, found_windows, dropped, problem, solver_info,
+        friction_by)
     out_idx = list(model.output_states)
     validation_sims = [
         model.simulate(initial_states(model, s, estimate, vehicle_vec, dt)[:, 0], s.inputs,
@@ -362,6 +407,11 @@ def identify(
         "files": names, "rate_hz": float(f"{1.0 / dt:.9g}"),
         "identification_range": ranges[0][0], "validation_range": ranges[0][1],
     }
+    data_info["data_checks"] = [dict(f.to_dict(log["t"]), file=names[index])
+                                for index, (log, found) in enumerate(zip(data, findings,
+                                                                         strict=True))
+                                for f in found]
+    data_info["outliers"] = outliers.to_dict(names)
     # Offsets the data cannot tell apart from one another (their split set by the prior).
     data_info["offsets_alike"] = [list(group) for group in fitted.alike]
     if fitted.offset_test is not None:
@@ -374,6 +424,17 @@ def identify(
         data_info["ranges_per_file"] = [{"identification_range": r[0],
                                          "validation_range": r[1]} for r in ranges]
     estimates = dict(analysis.estimates)
+    if options.adequacy:
+        xcorr = input_correlation(segments, analysis.residuals, model.outputs, model.inputs,
+                                  dt)
+        windows, estimates = window_check(problem, estimate, fitted.free, estimates,
+                                          (lower, search_lower, upper), deadline)
+        warnings += adequacy_warnings(xcorr, windows, fit, nuisance_free(fitted.free))
+        data_info["adequacy"] = {
+            "input_correlation": [{"output": c.output, "input": c.input,
+                                   "statistic": round(c.statistic, 3), "dof": c.dof,
+                                   "p_value": float(f"{c.p_value:.4g}")} for c in xcorr],
+            "windows": None if windows is None else windows.to_dict()}
     found_profiles = profiles(options.profile, fitted, estimates, fix, (search_lower, upper),
                               max_iter)
     for name, prof in found_profiles.items():

@@ -17,13 +17,17 @@ from mpc_share.identification._pem import METHODS
 from mpc_share.logs import FILL_MODES, MAX_RATE_HZ, MIN_RATE_HZ, read_log
 from mpc_share.params import DRIVER_PARAMETERS, DriverParams, ParameterError, load_driver
 
-__all__ = ["IdentifyOptions", "OUTPUT_MODES", "MAX_ITER_RANGE"]
+__all__ = ["IdentifyOptions", "OUTPUT_MODES", "MAX_ITER_RANGE", "TIME_LIMIT_S"]
 
 OUTPUT_MODES = {"both": ("gamma_d", "delta_sw"), "torque": ("gamma_d",)}
 """``outputs`` choices and the log columns each fits."""
 
 MAX_ITER_RANGE = (1, 100_000)
 """Accepted solver iteration limits (per solve)."""
+
+TIME_LIMIT_S = 40.0
+"""Default CPU time (s, all threads) of a fit's solves beyond which the log is refused:
+several times what a clean 120 s log at 100 Hz needs (docs/identification.md)."""
 
 _DRIVER_NAMES = tuple(DRIVER_PARAMETERS)
 _NUISANCE_CHOICES = ("auto", "none")
@@ -180,6 +184,22 @@ class IdentifyOptions:
         ``None`` refuses a file with dropouts.
     max_gap : float
         Default 0.1. Longest gap ``fill="interpolate"`` repairs, s.
+    data_checks : bool
+        Default ``True``: check every channel before the fit (:func:`mpc_share.logs.
+        check_data`): spikes are interpolated, held samples interpolated between updates,
+        clipped samples left out (each with a warning); a flipped sign or wrong units
+        raise :class:`~mpc_share.logs.LogError`.
+    robust : bool
+        Default ``True``: leave out residual outliers (beyond 6 robust scales) and refit;
+        they are listed under ``data['outliers']``.
+    adequacy : bool
+        Default ``True``: the model-adequacy checks, the residual–input correlation test
+        and the driver re-estimated on three parts of the log, whose spread widens the
+        intervals it contradicts; poor fits and a validation gap are warned about.
+    time_limit : float
+        Default :data:`TIME_LIMIT_S`. CPU time, s (the process's, all threads), the fit's
+        solves may take together; beyond it the log is refused with
+        :class:`~mpc_share.logs.LogError` (the model cannot be fitted to it).
     """
 
     outputs: str = "both"
@@ -200,6 +220,10 @@ class IdentifyOptions:
     mapping: str | None = None
     fill: str | None = "split"
     max_gap: float = 0.1
+    data_checks: bool = True
+    robust: bool = True
+    adequacy: bool = True
+    time_limit: float = TIME_LIMIT_S
 
     def __post_init__(self) -> None:
         def put(name: str, value: Any) -> None:
@@ -217,7 +241,7 @@ class IdentifyOptions:
         if self.track is not None:
             put("track", os.fspath(self.track))
         put("exclude", tuple(_window(item) for item in self.exclude or ()))
-        for name in ("auto_exclude", "sensor_check"):
+        for name in ("auto_exclude", "sensor_check", "data_checks", "robust", "adequacy"):
             if not isinstance(getattr(self, name), bool | np.bool_):
                 raise ValueError(f"{option(name)} must be True or False, "
                                  f"got {getattr(self, name)!r}")
@@ -246,6 +270,11 @@ class IdentifyOptions:
             raise ValueError(f"{option('max_gap')} must be a positive number of seconds, "
                              f"got {self.max_gap!r}")
         put("max_gap", float(self.max_gap))
+        if isinstance(self.time_limit, bool) or not isinstance(self.time_limit, int | float) \
+                or not (math.isfinite(self.time_limit) and self.time_limit > 0):
+            raise ValueError(f"{option('time_limit')} must be a positive number of CPU "
+                             f"seconds, got {self.time_limit!r}")
+        put("time_limit", float(self.time_limit))
 
     # ------------------------------------------------------------------ field checks
 
@@ -285,7 +314,9 @@ class IdentifyOptions:
             if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
                 raise ParameterError(f"{option('bounds', name=name)}: must be two finite "
                                      f"numbers with LO < HI, got {entry!r}")
-            floor = 1e-3 if name in ("T_I", "T_N") else 0.0
+            # The table's positive parameters stay away from 0 (time constants divide).
+            floor = 1e-3 if name in _DRIVER_NAMES \
+                and DRIVER_PARAMETERS[name].sign == "positive" else 0.0
             if name in _DRIVER_NAMES and lo < floor:
                 raise ParameterError(f"{option('bounds', name=name)}: the lower bound of "
                                      f"{name} must be >= {floor:g}, got {lo:g}")
