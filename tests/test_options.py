@@ -146,13 +146,3 @@ def test_identify_reads_a_path_with_the_options(tmp_path):
     with pytest.raises(LogError, match="nowhere.toml"):
         identify(path, mapping=tmp_path / "nowhere.toml")
 
-
-def test_cli_time_limit_default_is_the_options_default():
-    """The CLI spells its default (it must not import the identification to show --help)."""
-    import inspect
-
-    from mpc_share.cli import _identify as cli_identify
-    from mpc_share.identification import IdentifyOptions
-
-    source = inspect.getsource(cli_identify)
-    assert f"= {IdentifyOptions().time_limit!r}," in source.split("time_limit: Annotated")[1]

@@ -194,8 +194,9 @@ def register(app: typer.Typer) -> None:
         adequacy: Annotated[bool, typer.Option(
             help="model-adequacy checks: residual-input correlation, the driver refitted "
             "on three parts of the log (their spread widens the intervals)")] = True,
-        time_limit: Annotated[float, typer.Option(
-            help="CPU seconds the fit may take before the log is refused")] = 40.0,
+        time_limit: Annotated[float | None, typer.Option(
+            help="CPU seconds the fit may take before the log is refused (default 40)")]
+        = None,
         per_log: Annotated[bool, typer.Option(
             "--per-log", help="one driver per log: identify each log on its own (LOG may be "
             "a folder or a glob); --out is then a folder of results + summary.csv")] = False,
@@ -233,7 +234,7 @@ def register(app: typer.Typer) -> None:
                 nuisance=nuisance, profile=profile, method=method, rate=rate,
                 mapping=column_map, fill=None if fill == "none" else fill, max_gap=max_gap,
                 data_checks=data_checks, robust=robust, adequacy=adequacy,
-                time_limit=time_limit)
+                **({} if time_limit is None else {"time_limit": time_limit}))
             veh = load_vehicle(vehicle)
         except ValueError as exc:
             fail(str(exc))
