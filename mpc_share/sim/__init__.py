@@ -16,7 +16,7 @@ from mpc_share.sim._metrics import (
     closed_loop_metrics,
     lane_half_margin,
 )
-from mpc_share.sim._options import MAX_SEED, SimulationOptions
+from mpc_share.sim._options import MAX_DURATION, MAX_SEED, SimulationOptions
 from mpc_share.sim._simulate import (
     SIM_STATES,
     Assist,
@@ -39,6 +39,7 @@ __all__ = [
     "simulate",
     "SimulationOptions",
     "MAX_SEED",
+    "MAX_DURATION",
     "gust_force",
     "frozen_mask",
     "SIM_STATES",
