@@ -1,16 +1,19 @@
 """How messages name an option: the library's keyword or the command line's flag.
 
 Library code says which option a user can change (``option("rate")``) without knowing
-how the user calls it; the command line (the only layer that knows flags) installs its
-spelling once at start-up. In Python a message reads ``rate=HZ``; from ``mpc-share`` it
-reads ``--rate HZ``.
+how the user calls it; the command line (the only layer that knows flags) runs each
+command inside :func:`spelled_as` with its flags. In Python a message reads ``rate=HZ``;
+from ``mpc-share`` it reads ``--rate HZ``. The spelling is a context variable, not a
+module dict rewritten in place: it is reset when the command ends, even on an error.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
+from contextvars import ContextVar
 
-__all__ = ["LIBRARY_SPELLING", "option", "set_spelling"]
+__all__ = ["LIBRARY_SPELLING", "option", "spelled_as"]
 
 # Option name -> how a Python caller passes it (a str.format template of its fields).
 LIBRARY_SPELLING: dict[str, str] = {
@@ -27,12 +30,19 @@ LIBRARY_SPELLING: dict[str, str] = {
     "road_id": "road_id=ID",
     "lane": "lane=ID",
 }
-_spelling: dict[str, str] = dict(LIBRARY_SPELLING)
+_SPELLING: ContextVar[Mapping[str, str]] = ContextVar("mpc_share_option_spelling",
+                                                      default=LIBRARY_SPELLING)
 
 
-def set_spelling(spelling: Mapping[str, str]) -> None:
-    """Replace the spelling of some options (the command line passes its flags)."""
-    _spelling.update(spelling)
+@contextmanager
+def spelled_as(spelling: Mapping[str, str]) -> Iterator[None]:
+    """Within the block, :func:`option` spells the options of ``spelling`` its way (the
+    command line passes its flags); the others keep the library's spelling."""
+    token = _SPELLING.set({**LIBRARY_SPELLING, **spelling})
+    try:
+        yield
+    finally:
+        _SPELLING.reset(token)
 
 
 def option(key: str, /, **fields: str) -> str:
@@ -43,4 +53,4 @@ def option(key: str, /, **fields: str) -> str:
     >>> option("fix", name="Kr", value="1.07")
     "fix={'Kr': 1.07}"
     """
-    return _spelling.get(key, key).format(**fields)
+    return _SPELLING.get().get(key, key).format(**fields)

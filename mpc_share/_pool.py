@@ -43,11 +43,10 @@ def _watch_parent(parent: int) -> None:
             os._exit(1)  # the parent died: nobody will read our result
 
 
-def _worker_init(parent: int, environment: dict[str, str]) -> None:
+def _worker_init(parent: int) -> None:
     """Pool worker set-up: SIGINT is the parent's to handle (it terminates the workers),
     and a watchdog thread ends the worker when its parent is gone (even by SIGKILL)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    os.environ.update(environment)
     threading.Thread(target=_watch_parent, args=(parent,), daemon=True,
                      name="mpc-share-parent-watch").start()
 
@@ -62,7 +61,7 @@ def _terminate(pool: ProcessPoolExecutor) -> None:
     pool.shutdown(wait=False, cancel_futures=True)
 
 
-def _local_runner(jobs: int, environment: dict[str, str]) -> TaskRunner:
+def _local_runner(jobs: int) -> TaskRunner:
     def run(function: Callable[..., Any], tasks: Sequence[tuple]) -> Iterator[Any]:
         if not tasks:
             return
@@ -70,7 +69,7 @@ def _local_runner(jobs: int, environment: dict[str, str]) -> TaskRunner:
         # the tasks by terminating their processes, so that an interruption never reaches
         # native code (IPOPT would turn it into a failed fit and a warning on stderr).
         pool = ProcessPoolExecutor(max_workers=max(jobs, 1), initializer=_worker_init,
-                                   initargs=(os.getpid(), environment))
+                                   initargs=(os.getpid(),))
         try:
             pending: set[Future] = {pool.submit(function, *task) for task in tasks}
             while pending:
@@ -128,17 +127,16 @@ def _dask_runner(client, cluster) -> TaskRunner:
     return run
 
 
-def task_runner(jobs: int = 1, client=None, cluster=None,
-                environment: dict[str, str] | None = None) -> TaskRunner:
+def task_runner(jobs: int = 1, client=None, cluster=None) -> TaskRunner:
     """The runner of a batch: a local pool of ``jobs`` processes, or the Dask ``client``
     (from :func:`dask_client`; closed, with its ``cluster``, when the run ends).
 
-    ``environment`` is set in each local worker before its first task (e.g. the number
-    of solver threads, so that workers sharing the cores do not compete).
+    A task that needs process settings (the identification's solver threads) sets them
+    itself, explicitly: the workers' environment is the parent's.
     """
     if client is not None:
         return _dask_runner(client, cluster)
-    return _local_runner(jobs, dict(environment or {}))
+    return _local_runner(jobs)
 
 
 class SigintFlag:

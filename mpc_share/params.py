@@ -212,7 +212,7 @@ class VehicleParams(_Params):
     @property
     def T_sb(self) -> float:
         """Self-aligning torque gain at the wheel, N·m/rad (``2·Km·cf·eta_t/Rs``)."""
-        from mpc_share.dynamics._vehicle import aligning_gain
+        from mpc_share.dynamics import aligning_gain
 
         return float(aligning_gain(self.as_dict()))
 

@@ -147,9 +147,7 @@ def analysis_figures(vehicle, driver, v: float, *, speeds: Sequence[float] | Non
     import control
     import scipy.linalg
 
-    from mpc_share.dynamics import linearize
-    from mpc_share.dynamics._analysis import open_loop_at_driver_torque
-    from mpc_share.dynamics._dvr import steady_state
+    from mpc_share.dynamics import linearize, open_loop_at_driver_torque, steady_state
 
     name = f"driver {driver.name}, vehicle {vehicle.name}"
     omega = np.logspace(-2, 2, 400) if omega is None else np.asarray(omega)

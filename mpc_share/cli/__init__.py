@@ -165,7 +165,7 @@ def _register_commands() -> None:
 def _bad_input_types() -> tuple[type[BaseException], ...]:
     from mpc_share.logs import LogError
     from mpc_share.params import ParameterError
-    from mpc_share.road._track import TrackError
+    from mpc_share.road import TrackError
 
     return (LogError, ParameterError, TrackError, ValueError, FileNotFoundError,
             IsADirectoryError, PermissionError)
@@ -227,17 +227,16 @@ def main(argv: list[str] | None = None) -> int:
     _Interrupt.seen, _Interrupt.detail = False, ""
     from mpc_share import _options
 
-    _options.set_spelling(CLI_SPELLING)  # library messages name the flags, for this run
     previous = None
     if threading.current_thread() is threading.main_thread():
         previous = signal.getsignal(signal.SIGINT)
         signal.signal(signal.SIGINT, _on_sigint)
     try:
-        code = _run(sys.argv[1:] if argv is None else argv)
+        with _options.spelled_as(CLI_SPELLING):  # library messages name the flags
+            code = _run(sys.argv[1:] if argv is None else argv)
     except KeyboardInterrupt as exc:  # during the error handling itself
         code = _interrupt_code(exc)
     finally:
-        _options.set_spelling(_options.LIBRARY_SPELLING)
         if previous is not None:
             signal.signal(signal.SIGINT, previous)
     if argv is None:

@@ -49,7 +49,7 @@ def register(app: typer.Typer) -> None:
         verbose: VerboseOption = False,
     ) -> None:
         """Poles, damping, stability margins and Bode data of the driver–vehicle loop."""
-        from mpc_share.dynamics._analysis import analyze
+        from mpc_share.dynamics import analyze
         from mpc_share.params import load_driver, load_vehicle
 
         set_verbosity(quiet, verbose)

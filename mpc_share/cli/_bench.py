@@ -82,7 +82,7 @@ def register(app: typer.Typer) -> None:
         check_plot_file(plot)
 
         from mpc_share._compiled import c_compiler
-        from mpc_share.experiments._bench import realtime_available, run_benchmark
+        from mpc_share.experiments import realtime_available, run_benchmark
         from mpc_share.mpc import MPCSettings
 
         if c_compiler() is None:
@@ -98,13 +98,13 @@ def register(app: typer.Typer) -> None:
                                progress=lambda message: status(message, quiet or json_output))
         samples = report.pop("samples_us")
         if plot is not None:
-            from mpc_share.experiments._bench import save_histogram
+            from mpc_share.experiments import save_histogram
 
             save_histogram(samples, plot, report)
             status(f"figure written to {plot}", json_output)
         if json_output:
             print_json(report)
         elif not quiet:
-            from mpc_share.experiments._bench import format_report
+            from mpc_share.experiments import format_report
 
             print(format_report(report))

@@ -84,7 +84,7 @@ def register(app: typer.Typer) -> None:
         """Run the assist modes (default none / mpc-disturbance / mpc-partner; also
         mpc-adaptive) on each scenario; print the closed-loop metrics side by side
         (--plots DIR: one figure per scenario over time)."""
-        from mpc_share.experiments._scenarios import (
+        from mpc_share.experiments import (
             builtin_scenario,
             compare,
             format_table,

@@ -36,7 +36,7 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Simulate a driver, identify it, let it drive, assist it through a distraction,
         export the C solver (progress of each step, with elapsed seconds, on stderr)."""
-        from mpc_share.experiments._demo import format_summary, run_demo
+        from mpc_share.experiments import format_summary, run_demo
 
         set_verbosity(quiet, verbose)
         check_seed(seed)

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import math
 
-from mpc_share.sim._events import Distraction, Gust, HandsOff
+from mpc_share.sim import Distraction, Gust, HandsOff
 
 __all__ = ["parse_distraction", "parse_hands_off", "parse_gust"]
 

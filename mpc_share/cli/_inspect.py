@@ -70,7 +70,7 @@ def register(app: typer.Typer) -> None:
 
 def _add_speed_unit_check(description: dict, table: dict, vehicle) -> None:
     """Mark the log unusable when its speed reads as km/h against the aligning torque."""
-    from mpc_share.identification._speed_unit import speed_unit_problem
+    from mpc_share.identification import speed_unit_problem
 
     if not all(name in table for name in ("t", "v", "delta_sw", "gamma_s")):
         return
@@ -84,11 +84,7 @@ def _sensor_check(table: dict, vehicle):
     """The torque-channel check over the longest finite stretch, or None without one."""
     import numpy as np
 
-    from mpc_share.identification._sensor import (
-        MIN_CHECK_S,
-        check_torque_sensor,
-        sensor_rows,
-    )
+    from mpc_share.identification import MIN_CHECK_S, check_torque_sensor, sensor_rows
 
     if "t" not in table or np.asarray(table["t"]).size < 3:
         return None

@@ -103,7 +103,7 @@ def register(app: typer.Typer) -> None:
         check_plot_file(plot)
         check_seed(seed)
         check_assist_max(assist_max)
-        from mpc_share.sim._simulate import MAX_DURATION
+        from mpc_share.sim import MAX_DURATION
 
         if duration is not None and not 0 < duration <= MAX_DURATION:  # False for NaN too
             fail(f"--duration must be > 0 and at most {MAX_DURATION:g} s, got {duration:g}")
@@ -236,7 +236,7 @@ class _Stream:
 
     def __call__(self, rows: dict) -> None:
         from mpc_share.logs import LogStream
-        from mpc_share.logs._validation import _ordered
+        from mpc_share.logs import ordered_columns as _ordered
 
         if self.stream is None:
             self.stream = LogStream(self.path, list(_ordered(rows)))

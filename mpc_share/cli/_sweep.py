@@ -92,7 +92,7 @@ def register(app: typer.Typer) -> None:
             from mpc_share.plotting import save_figure
             from mpc_share.plotting_sweep import sweep_figure
             from mpc_share.road import load_track
-            from mpc_share.sim._metrics import lane_half_margin
+            from mpc_share.sim import lane_half_margin
 
             margin = lane_half_margin(load_track(the_plan.tracks[0]).lane_width,
                                       load_vehicle().width)

@@ -8,6 +8,7 @@ set up (what its :meth:`~mpc_share.mpc.SharedControlMPC.export_c` calls);
 
 from __future__ import annotations
 
+from mpc_share.codegen._daqp import iteration_cap
 from mpc_share.codegen._export import (
     DOUBLE_TOLERANCE,
     FLOAT_TOLERANCE,
@@ -24,7 +25,7 @@ from mpc_share.codegen._export import (
 from mpc_share.codegen._fmi import FMUInfo
 from mpc_share.codegen._fmu import controller_fmu, driver_fmu, driver_reference
 
-__all__ = [
+__all__ = ["iteration_cap",
     "CodegenError",
     "ExportInfo",
     "ReferenceRun",

@@ -20,9 +20,7 @@ import shutil
 from importlib import resources
 from pathlib import Path
 
-from mpc_share.mpc._formulation import QPFormulation
-from mpc_share.mpc._settings import MPCSettings
-from mpc_share.mpc._solvers import DAQP_SOFT, DAQP_STATUS, daqp_layout
+from mpc_share.mpc import DAQP_SOFT, DAQP_STATUS, MPCSettings, QPFormulation, daqp_layout
 
 __all__ = ["DAQP_VERSION", "DAQP_DIAGNOSTICS", "STEP_TIME_MODEL", "copy_daqp",
            "daqp_wrapper", "daqp_header", "arena_bytes", "arena_header", "iteration_cap",

@@ -98,10 +98,9 @@ from mpc_share.codegen._sources import (
     template_text,
     wrapper,
 )
-from mpc_share.mpc._estimator import MEASUREMENTS
-from mpc_share.mpc._settings import HORIZON_RANGE, MPCSettings
+from mpc_share.mpc import HORIZON_RANGE, MEASUREMENTS, MPCSettings
 from mpc_share.params import DriverParams, VehicleParams, load_driver, load_vehicle
-from mpc_share.road._track import Track, load_track
+from mpc_share.road import Track, load_track
 
 if TYPE_CHECKING:
     from mpc_share.mpc import SharedControlMPC
@@ -471,7 +470,7 @@ def _solver_text(st: MPCSettings, f) -> str:
     """The generated README's paragraph on the QP solver of this export."""
     cap = iteration_cap(st)
     if st.qp.solver == "daqp":
-        from mpc_share.mpc._solvers import daqp_layout
+        from mpc_share.mpc import daqp_layout
 
         lay = daqp_layout(f)
         return (f"QP solver: DAQP {DAQP_VERSION} (dual active set), on the QP without its "

@@ -40,8 +40,8 @@ from mpc_share.codegen._sources import (
     template_text,
     wrapper,
 )
-from mpc_share.dynamics._driver import DRIVER_INPUTS, DRIVER_STATES, build_driver
-from mpc_share.mpc._estimator import MEASUREMENTS
+from mpc_share.dynamics import DRIVER_INPUTS, DRIVER_STATES, build_driver
+from mpc_share.mpc import MEASUREMENTS
 from mpc_share.params import DRIVER_PARAMETERS, DriverParams, load_driver
 from mpc_share.road import LANE_WIDTH_RANGE
 

@@ -16,9 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
-from mpc_share.mpc._estimator import MEASUREMENTS
+from mpc_share.mpc import MEASUREMENTS
 from mpc_share.params import DriverParams, VehicleParams
-from mpc_share.road._track import Track
+from mpc_share.road import Track
 
 __all__ = ["REFERENCE_SPEEDS", "REFERENCE_PERIOD", "DROPOUT_STEPS", "REFERENCE_FAULTS",
            "REFERENCE_CLOCK_JUMP", "REFERENCE_VERSION",
@@ -170,8 +170,7 @@ def record_reference_run(controller, track: Track, vehicle: VehicleParams,
     (s); default: the whole track. ``pause`` (s) is slept after each controller step
     (timing runs: keeps a real-time-scheduled process under the kernel's RT throttling).
     """
-    from mpc_share.sim._simulate import simulate
-    from mpc_share.sim._speed import sinusoidal_profile
+    from mpc_share.sim import simulate, sinusoidal_profile
 
     if speed is None:
         low, high = REFERENCE_SPEEDS

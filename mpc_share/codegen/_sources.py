@@ -21,11 +21,15 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from mpc_share.dynamics._dvr import DVR_STATES
-from mpc_share.mpc._controller import MAX_SAMPLE_GAP, MEASUREMENT_LIMITS, PREVIEW_LIMITS
-from mpc_share.mpc._estimator import MEASUREMENTS
-from mpc_share.mpc._formulation import OSQP_INFTY
-from mpc_share.mpc._settings import MPCSettings
+from mpc_share.dynamics import DVR_STATES
+from mpc_share.mpc import (
+    MAX_SAMPLE_GAP,
+    MEASUREMENT_LIMITS,
+    MEASUREMENTS,
+    OSQP_INFTY,
+    PREVIEW_LIMITS,
+    MPCSettings,
+)
 from mpc_share.params import VehicleParams
 
 __all__ = ["CodegenError", "MEASUREMENT_DOCS", "OSQP_DIAGNOSTICS", "CASADI_DIAGNOSTICS",
@@ -128,7 +132,7 @@ def generate_osqp(f, settings: MPCSettings, v_setup: float, folder: Path,
     """
     import osqp
 
-    from mpc_share.mpc._controller import osqp_settings
+    from mpc_share.mpc import osqp_settings
 
     prefix = "mpc_share_osqp_"
     v = min(max(v_setup, settings.v_min), settings.v_max)

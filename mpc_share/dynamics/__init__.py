@@ -8,6 +8,8 @@ numpy arrays; no symbolic object leaves the function that built it.
 
 from __future__ import annotations
 
+import sys as _sys
+
 from mpc_share.dynamics._analysis import analyze, open_loop_at_driver_torque, unstable_speed
 from mpc_share.dynamics._driver import (
     DRIVER_INPUTS,
@@ -62,6 +64,7 @@ from mpc_share.dynamics._vehicle import (
 )
 
 __all__ = [
+    "MODEL_MODULES",
     "SignalLayout",
     "ModelView",
     "derivatives",
@@ -109,3 +112,8 @@ __all__ = [
     "open_loop_at_driver_torque",
     "unstable_speed",
 ]
+
+# The modules whose source defines the symbolic model, for a compile cache to key on (a
+# change to any of them must rebuild what was compiled from them).
+MODEL_MODULES = tuple(_sys.modules[f"mpc_share.dynamics.{name}"]
+                      for name in ("_driver", "_vehicle", "_model", "_signals"))

@@ -20,6 +20,7 @@ from mpc_share.experiments._bench import (
     timing_stats,
 )
 from mpc_share.experiments._demo import (
+    format_summary,
     paper_validation,
     run_demo,
 )
@@ -41,7 +42,7 @@ from mpc_share.experiments._scenarios import (
     standard_scenarios,
 )
 
-__all__ = [
+__all__ = ["format_summary",
     "Scenario",
     "Outcome",
     "standard_scenarios",

@@ -47,12 +47,7 @@ import numpy as np
 
 from mpc_share._compiled import c_compiler
 from mpc_share._modes import PARTNER
-from mpc_share.codegen._export import (
-    ReferenceRun,
-    export_solver,
-    record_reference_run,
-    write_reference,
-)
+from mpc_share.codegen import ReferenceRun, export_solver, record_reference_run, write_reference
 from mpc_share.experiments._dompc_peer import (
     DOMPC_IPOPT_OPTIONS,
     DOMPC_PEER_NAME,
@@ -69,9 +64,9 @@ from mpc_share.experiments._scheduling import (
     realtime_available,
     schedule,
 )
-from mpc_share.mpc._settings import MPCSettings
+from mpc_share.mpc import MPCSettings
 from mpc_share.params import load_driver, load_vehicle
-from mpc_share.road._track import load_track
+from mpc_share.road import load_track
 
 __all__ = ["DEADLINES_US", "PEER_NAME", "IPOPT_OPTIONS", "TimingStats", "run_benchmark",
            "timing_stats", "cpu_model", "build_c", "run_c_bench", "run_c_check", "ipopt_peer",
@@ -200,9 +195,8 @@ def run_benchmark(
     dict with ``python``, ``c``, ``peer`` statistics (:class:`TimingStats`, µs),
     ``horizon``, ``cpu``, ``cores`` and the details of the run, ratios and settings.
     """
-    from mpc_share.codegen._daqp import iteration_cap
-    from mpc_share.mpc._controller import SharedControlMPC, osqp_settings
-    from mpc_share.mpc._solvers import QP_STATUS
+    from mpc_share.codegen import iteration_cap
+    from mpc_share.mpc import QP_STATUS, SharedControlMPC, osqp_settings
 
     if not isinstance(peer_every, int) or peer_every < 1:
         raise ValueError(f"peer_every must be an integer >= 1, got {peer_every!r}")

@@ -83,17 +83,19 @@ def _run_demo(out: Path, seed: int, export: bool, steps: _Steps) -> dict[str, An
     from mpc_share._compiled import c_compiler
     from mpc_share._modes import ASSIST_MODES, PARTNER
     from mpc_share.experiments._scenarios import Scenario, compare, plot_outcomes
-    from mpc_share.identification import identify, resolve_range
-    from mpc_share.identification._report import render_plots
+    from mpc_share.identification import identify, render_plots, resolve_range
     from mpc_share.logs import write_log
     from mpc_share.mpc import MPCSettings
     from mpc_share.params import load_driver, load_vehicle
     from mpc_share.plotting import figure4, save_figure, timing_histogram
     from mpc_share.road import load_track
-    from mpc_share.sim import lane_half_margin
-    from mpc_share.sim._events import Distraction
-    from mpc_share.sim._simulate import simulate
-    from mpc_share.sim._speed import curve_speed_profile, time_profile
+    from mpc_share.sim import (
+        Distraction,
+        curve_speed_profile,
+        lane_half_margin,
+        simulate,
+        time_profile,
+    )
 
     out.mkdir(parents=True, exist_ok=True)
     # The machine's load says how much of the wall time was waiting for a core.
@@ -183,7 +185,7 @@ def _run_demo(out: Path, seed: int, export: bool, steps: _Steps) -> dict[str, An
         compiler = c_compiler()
         steps.start("export", "exporting the C solver" + (" and running its check" if compiler
                                                           else " (no C compiler)"))
-        from mpc_share.codegen._export import export_solver
+        from mpc_share.codegen import export_solver
 
         folder = out / "solver"
         info = export_solver(folder, driver=result.driver, vehicle=vehicle, progress=steps.say)

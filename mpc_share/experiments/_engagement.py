@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from mpc_share.mpc._engagement import EngagementSettings
+from mpc_share.mpc import EngagementSettings
 from mpc_share.params import DRIVER_PARAMETERS, DriverParams
 
 __all__ = ["detection_report", "conflict_energy_between", "identification_report",

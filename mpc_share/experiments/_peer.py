@@ -8,10 +8,9 @@ from collections.abc import Sequence
 import casadi as ca
 import numpy as np
 
-from mpc_share.codegen._export import ReferenceRun
+from mpc_share.codegen import ReferenceRun
 from mpc_share.experiments._scheduling import PAUSE_US, Pinned
-from mpc_share.mpc._controller import MAX_SAMPLE_GAP, NO_QP, QP_ERROR, needs_new_model
-from mpc_share.mpc._estimator import MEASUREMENTS
+from mpc_share.mpc import MAX_SAMPLE_GAP, MEASUREMENTS, NO_QP, QP_ERROR, needs_new_model
 
 __all__ = ["IPOPT_OPTIONS", "PEER_NAME", "ipopt_peer", "qp_sequence"]
 

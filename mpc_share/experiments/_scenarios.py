@@ -18,14 +18,10 @@ from typing import Any
 import numpy as np
 
 from mpc_share._modes import ADAPTIVE
-from mpc_share.mpc import ASSIST_MODES, build_assist
-from mpc_share.mpc._controller import FALLBACK, SOLVED
-from mpc_share.mpc._settings import MPCSettings
+from mpc_share.mpc import ASSIST_MODES, FALLBACK, SOLVED, MPCSettings, build_assist
 from mpc_share.params import VehicleParams, load_driver, load_vehicle
-from mpc_share.road._track import load_track
-from mpc_share.sim._events import Distraction, Gust, HandsOff
-from mpc_share.sim._metrics import lane_half_margin
-from mpc_share.sim._simulate import SimulationResult, simulate
+from mpc_share.road import load_track
+from mpc_share.sim import Distraction, Gust, HandsOff, SimulationResult, lane_half_margin, simulate
 
 __all__ = [
     "Scenario",
@@ -128,7 +124,7 @@ def mismatch_online_scenario(driver: str = "paper:S4",
     """The mismatch-online scenario: ``driver`` drives the meander at a speed varying
     sinusoidally between 40 and 90 km/h (period 30 s), the controller starts from the
     model ``prior``; ``mpc-adaptive`` identifies the driver online."""
-    from mpc_share.sim._speed import sinusoidal_profile
+    from mpc_share.sim import sinusoidal_profile
 
     return Scenario("mismatch-online", "meander", sinusoidal_profile(40 / 3.6, 90 / 3.6,
                                                                      30.0, 400.0),
@@ -356,12 +352,13 @@ def prediction_errors(scenario: Scenario, settings: MPCSettings | None = None,
     (N·m) and ``y_cg`` (m) over the horizon and at its end (keys ``gamma_d_rms``,
     ``gamma_d_end``, ``y_cg_rms``, ``y_cg_end``).
     """
-    from mpc_share.dynamics._dvr import discretize
-    from mpc_share.dynamics._model import DVR_STATES
-    from mpc_share.dynamics._vehicle import cg_offset
-    from mpc_share.mpc._controller import TrackPreview
-    from mpc_share.mpc._estimator import DriverStateEstimator
-    from mpc_share.mpc._prediction import PREDICTION_VIEWS, prediction_models
+    from mpc_share.dynamics import DVR_STATES, cg_offset, discretize
+    from mpc_share.mpc import (
+        PREDICTION_VIEWS,
+        DriverStateEstimator,
+        TrackPreview,
+        prediction_models,
+    )
 
     vehicle = vehicle or load_vehicle()
     settings = settings or MPCSettings()

@@ -34,6 +34,7 @@ from mpc_share.identification._model import (
     THREADS_VARIABLE,
     IdentModel,
     build_ident_model,
+    set_solver_threads,
     solver_threads,
 )
 from mpc_share.identification._options import OUTPUT_MODES, IdentifyOptions
@@ -50,10 +51,13 @@ from mpc_share.identification._result import (
 )
 from mpc_share.identification._segments import resolve_range
 from mpc_share.identification._sensor import (
+    MIN_CHECK_S,
     SensorCheck,
     check_torque_sensor,
     compensate_torque_sensor,
+    sensor_rows,
 )
+from mpc_share.identification._speed_unit import speed_unit_problem
 from mpc_share.identification._statistics import (
     RANK_TOLERANCE,
     UNIDENTIFIABLE_REL_STD,
@@ -66,7 +70,7 @@ from mpc_share.identification._statistics import (
     score_covariance,
 )
 
-__all__ = [
+__all__ = ["speed_unit_problem", "MIN_CHECK_S", "sensor_rows",
     "fit_percent",
     "r_squared",
     "vaf",
@@ -87,6 +91,7 @@ __all__ = [
     "NUISANCE",
     "IdentModel",
     "build_ident_model",
+    "set_solver_threads",
     "solver_threads",
     "DEFAULT_BOUNDS",
     "NUISANCE_BOUNDS",

@@ -45,7 +45,7 @@ from typing import Any
 from mpc_share._atomic import temporary_sibling, write_files
 from mpc_share._options import option
 from mpc_share._pool import ORPHAN_POLL_S, SigintFlag, dask_client, task_runner
-from mpc_share.identification._model import THREADS_VARIABLE
+from mpc_share.identification._model import set_solver_threads
 from mpc_share.identification._options import IdentifyOptions
 from mpc_share.params import VehicleParams
 
@@ -224,7 +224,7 @@ def fit_log(log_path: str | os.PathLike[str], options: BatchOptions,
     from mpc_share.identification import identify
 
     # Several workers share the cores: the solver's own threads would only compete.
-    os.environ[THREADS_VARIABLE] = str(options.threads)
+    set_solver_threads(options.threads)
     log_path = Path(log_path)
     key = key or log_path.name
     row: dict[str, Any] = {"file": key, "status": "failed", "error": ""}

@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from mpc_share._options import option
-from mpc_share.dynamics._driver import TAU_P_FLOOR
+from mpc_share.dynamics import TAU_P_FLOOR
 from mpc_share.identification._diagnostics import result_warnings
 from mpc_share.identification._fit import fit_metrics
 from mpc_share.identification._model import AUTO_OFFSETS, MODEL_PARAMS, NUISANCE, build_ident_model

@@ -37,15 +37,12 @@ import casadi as ca
 import numpy as np
 
 from mpc_share._compiled import compile_function
-from mpc_share.dynamics._driver import DRIVER_STATES
-from mpc_share.dynamics._model import ModelView, derivatives
-from mpc_share.dynamics._signals import SignalLayout
-from mpc_share.dynamics._vehicle import unpack
+from mpc_share.dynamics import DRIVER_STATES, ModelView, SignalLayout, derivatives, unpack
 from mpc_share.params import DRIVER_PARAMETERS, DriverParams, VehicleParams
 
 __all__ = ["MODES", "THREADS_VARIABLE", "NUISANCE", "MODEL_PARAMS", "PARAM_SCALE", "IdentModel",
            "StepExpression", "assemble_model", "build_ident_model", "model_params",
-           "solver_threads", "step_expression", "AUTO_OFFSETS"]
+           "set_solver_threads", "solver_threads", "step_expression", "AUTO_OFFSETS"]
 
 THREADS_VARIABLE = "MPC_SHARE_THREADS"
 
@@ -205,9 +202,27 @@ def _accumulated(step: ca.Function, n: int) -> ca.Function:
     return step.mapaccum(f"{step.name()}_acc", n)
 
 
+# Threads set by :func:`set_solver_threads` (None: the environment decides). Explicit
+# process state, like python-control's ``config.defaults``: never written to os.environ.
+_solver_threads: int | None = None
+
+
+def set_solver_threads(threads: int | None) -> None:
+    """Use ``threads`` threads for the mapped model evaluations from now on in this
+    process (batch workers take 1: they already share the cores); ``None`` goes back to
+    ``$MPC_SHARE_THREADS`` or the default."""
+    global _solver_threads
+    if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int)
+                                or threads < 1):
+        raise ValueError(f"solver threads must be a whole number >= 1, got {threads!r}")
+    _solver_threads = threads
+
+
 def solver_threads() -> int:
-    """Threads of the mapped model evaluations: ``$MPC_SHARE_THREADS``, default 2 (the
-    machine's cores); batch workers set 1 since they already share the cores."""
+    """Threads of the mapped model evaluations: those of :func:`set_solver_threads`, else
+    ``$MPC_SHARE_THREADS``, default 2 (the machine's cores)."""
+    if _solver_threads is not None:
+        return _solver_threads
     try:
         return max(1, int(os.environ.get(THREADS_VARIABLE, "2")))
     except ValueError:

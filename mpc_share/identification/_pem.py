@@ -40,7 +40,7 @@ import casadi as ca
 import numpy as np
 
 from mpc_share._compiled import compile_function
-from mpc_share.dynamics._signals import SignalLayout
+from mpc_share.dynamics import SignalLayout
 from mpc_share.identification._analysis import analyse
 from mpc_share.identification._model import (
     IdentModel,

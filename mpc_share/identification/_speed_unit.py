@@ -14,7 +14,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from mpc_share.dynamics._vehicle import chassis_rhs, self_aligning_torque
+from mpc_share.dynamics import chassis_rhs, self_aligning_torque
 from mpc_share.params import VehicleParams
 
 __all__ = ["KMH_PER_MPS", "aligning_gain_steady", "speed_unit_problem"]

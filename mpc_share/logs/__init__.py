@@ -28,10 +28,11 @@ from mpc_share.logs._schema import (
     LogError,
     LogWarning,
 )
+from mpc_share.logs._validation import _ordered as ordered_columns
 from mpc_share.logs._validation import check_ranges, resample
 from mpc_share.logs._writers import LogStream, write_log
 
-__all__ = [
+__all__ = ["ordered_columns",
     "OPTIONAL_COLUMNS", "REQUIRED_COLUMNS", "SCHEMA", "STATE_COLUMNS", "UNITS", "FILL_MODES",
     "MIN_RANGE_S", "MIN_RATE_HZ", "MAX_RATE_HZ", "ColumnMap", "ColumnMapping", "ColumnSpec",
     "LogError", "LogStream", "LogWarning", "check_ranges", "compute_gamma_s", "describe_log",

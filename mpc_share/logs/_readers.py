@@ -413,7 +413,7 @@ def compute_gamma_s(log: Mapping[str, np.ndarray], vehicle: SteeringVehicle) -> 
     stopped = np.flatnonzero(~(speed > 0))
     if stopped.size:
         raise LogError(f"cannot compute gamma_s: column 'v' row {stopped[0] + 1} is not > 0")
-    from mpc_share.dynamics._vehicle import self_aligning_torque
+    from mpc_share.dynamics import self_aligning_torque
 
     steering = {name: getattr(vehicle, name) for name in ("mu", "cf0", "eta_t", "Km", "Rs", "lf")}
     return self_aligning_torque(np.asarray(log["beta"]), np.asarray(log["r"]),

@@ -17,7 +17,12 @@ from mpc_share.mpc._adaptive import AdaptiveSharedControlMPC, build_adaptive_for
 from mpc_share.mpc._assist import build_assist
 from mpc_share.mpc._controller import (
     FALLBACK,
+    MAX_SAMPLE_GAP,
+    MEASUREMENT_LIMITS,
     NO_QP,
+    PREVIEW_LIMITS,
+    QP_ERROR,
+    SOLVED,
     SharedControlMPC,
     StepResult,
     TrackPreview,
@@ -45,6 +50,7 @@ from mpc_share.mpc._prediction import (
 from mpc_share.mpc._settings import (
     FAR_PREVIEWS,
     FORECASTS,
+    HORIZON_RANGE,
     QP_SOLVERS,
     STRUCTURES,
     AdaptiveSettings,
@@ -55,8 +61,11 @@ from mpc_share.mpc._settings import (
     QPOptions,
     Weights,
 )
+from mpc_share.mpc._solvers import DAQP_SOFT, DAQP_STATUS, QP_STATUS, daqp_layout
 
 __all__ = [
+    "DAQP_SOFT", "DAQP_STATUS", "QP_STATUS", "daqp_layout", "HORIZON_RANGE", "MAX_SAMPLE_GAP",
+    "MEASUREMENT_LIMITS", "PREVIEW_LIMITS", "QP_ERROR", "SOLVED",
     "MPCSettings",
     "Weights",
     "Limits",

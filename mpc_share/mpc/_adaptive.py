@@ -56,7 +56,7 @@ import casadi as ca
 import numpy as np
 
 from mpc_share._modes import ADAPTIVE, PARTNER
-from mpc_share.dynamics._model import DVR_STATES
+from mpc_share.dynamics import DVR_STATES
 from mpc_share.mpc._controller import SharedControlMPC, _Fast
 from mpc_share.mpc._engagement import EngagementDetector, EngagementSettings
 from mpc_share.mpc._estimator import MEASUREMENTS, DriverStateEstimator
@@ -75,8 +75,8 @@ from mpc_share.mpc._settings import MPCSettings
 from mpc_share.mpc._step_matrices import condensed_matrices
 from mpc_share.mpc._step_vectors import condensed_vectors
 from mpc_share.params import DriverParams, VehicleParams
-from mpc_share.road._track import Track
-from mpc_share.sim._metrics import lane_half_margin
+from mpc_share.road import Track
+from mpc_share.sim import lane_half_margin
 
 __all__ = ["ENGAGEMENT_STEP", "PARAM_TOLERANCE", "SCHEDULE_RATE_DOWN", "SCHEDULE_RATE_UP",
            "AdaptiveSharedControlMPC", "build_adaptive_formulation"]

@@ -6,7 +6,7 @@ from mpc_share._modes import ADAPTIVE, ASSIST_MODES
 from mpc_share.mpc._controller import SharedControlMPC
 from mpc_share.mpc._settings import MPCSettings
 from mpc_share.params import DriverParams, VehicleParams
-from mpc_share.road._track import Track
+from mpc_share.road import Track
 
 __all__ = ["ASSIST_MODES", "build_assist"]
 

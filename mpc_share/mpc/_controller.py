@@ -43,14 +43,14 @@ import casadi as ca
 import numpy as np
 
 from mpc_share._compiled import compile_function
-from mpc_share.dynamics._vehicle import linear_far_angle
+from mpc_share.dynamics import linear_far_angle
 from mpc_share.mpc._estimator import MEASUREMENTS, DriverStateEstimator
 from mpc_share.mpc._formulation import OSQP_INFTY, QPFormulation, build_formulation
 from mpc_share.mpc._settings import MPCSettings
 from mpc_share.mpc._solvers import QP_STATUS, make_solver
 from mpc_share.params import DriverParams, VehicleParams
-from mpc_share.road._track import Track
-from mpc_share.sim._metrics import lane_half_margin
+from mpc_share.road import Track
+from mpc_share.sim import lane_half_margin
 
 if TYPE_CHECKING:
     from mpc_share.codegen import ExportInfo, FMUInfo

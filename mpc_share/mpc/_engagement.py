@@ -71,8 +71,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mpc_share.dynamics._driver import visual_command
-from mpc_share.dynamics._model import DVR_STATES
+from mpc_share.dynamics import DVR_STATES, visual_command
 from mpc_share.params import DriverParams
 
 __all__ = ["EngagementSettings", "EngagementDetector"]

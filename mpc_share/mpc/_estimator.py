@@ -26,10 +26,14 @@ from functools import cached_property
 import casadi as ca
 import numpy as np
 
-from mpc_share.dynamics._driver import pade_time_constant, visual_command
-from mpc_share.dynamics._model import DVR_STATES
-from mpc_share.dynamics._signals import SignalLayout
-from mpc_share.dynamics._vehicle import near_point_offset, sideslip_from_aligning_torque
+from mpc_share.dynamics import (
+    DVR_STATES,
+    SignalLayout,
+    near_point_offset,
+    pade_time_constant,
+    sideslip_from_aligning_torque,
+    visual_command,
+)
 from mpc_share.params import DriverParams, VehicleParams
 
 __all__ = ["MEASUREMENTS", "ESTIMATOR_STATES", "DriverStateEstimator", "foh_lowpass"]

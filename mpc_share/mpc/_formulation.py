@@ -81,9 +81,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from mpc_share._modes import DISTURBANCE, MPC_MODES, PARTNER
-from mpc_share.dynamics._model import DVR_STATES
-from mpc_share.dynamics._signals import SignalLayout
-from mpc_share.dynamics._vehicle import cg_offset
+from mpc_share.dynamics import DVR_STATES, SignalLayout, cg_offset
 from mpc_share.mpc._blocking import block_map, block_starts
 from mpc_share.mpc._prediction import (
     PREDICTION_VIEWS,

@@ -40,8 +40,8 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from mpc_share.dynamics._driver import pade_time_constant, visual_command
-from mpc_share.identification._statistics import RANK_TOLERANCE, UNIDENTIFIABLE_REL_STD
+from mpc_share.dynamics import pade_time_constant, visual_command
+from mpc_share.identification import RANK_TOLERANCE, UNIDENTIFIABLE_REL_STD
 from mpc_share.mpc._estimator import MEASUREMENTS, foh_lowpass
 from mpc_share.params import DRIVER_PARAMETERS, DriverParams, VehicleParams
 

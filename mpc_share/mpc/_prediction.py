@@ -14,9 +14,7 @@ import math
 import casadi as ca
 import numpy as np
 
-from mpc_share.dynamics._model import DVR_STATES, ModelView
-from mpc_share.dynamics._signals import SignalLayout
-from mpc_share.dynamics._vehicle import VEHICLE_STATES
+from mpc_share.dynamics import DVR_STATES, VEHICLE_STATES, ModelView, SignalLayout
 from mpc_share.mpc._mx import Products
 from mpc_share.params import DriverParams, VehicleParams
 

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from mpc_share.dynamics._model import DVR_STATES
+from mpc_share.dynamics import DVR_STATES
 from mpc_share.mpc._follow import follow
 
 __all__ = ["lane_risk", "predicted_offset", "LaneRiskSchedule"]

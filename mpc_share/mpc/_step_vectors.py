@@ -32,7 +32,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from mpc_share.dynamics._model import DVR_STATES
+from mpc_share.dynamics import DVR_STATES
 from mpc_share.mpc._mx import Products
 from mpc_share.mpc._settings import MPCSettings
 from mpc_share.mpc._step_matrices import torque_map

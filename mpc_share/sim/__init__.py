@@ -18,6 +18,7 @@ from mpc_share.sim._metrics import (
 )
 from mpc_share.sim._options import SimulationOptions
 from mpc_share.sim._simulate import (
+    MAX_DURATION,
     SIM_STATES,
     Assist,
     SimulationResult,
@@ -29,7 +30,7 @@ from mpc_share.sim._speed import (
     time_profile,
 )
 
-__all__ = [
+__all__ = ["MAX_DURATION",
     "Distraction",
     "Gust",
     "HandsOff",

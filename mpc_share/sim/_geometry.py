@@ -27,8 +27,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mpc_share.dynamics._signals import SignalLayout
-from mpc_share.road._track import Track
+from mpc_share.dynamics import SignalLayout
+from mpc_share.road import Track
 
 __all__ = ["GEO", "CENTRE_ROWS", "FAR_ROWS", "FAR_OFFSETS", "CENTRE_COLUMNS", "TrackData",
            "track_data"]

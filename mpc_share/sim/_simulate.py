@@ -23,7 +23,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from mpc_share.params import DriverParams, VehicleParams
-from mpc_share.road._track import Track
+from mpc_share.road import Track
 from mpc_share.sim._events import (
     Distraction,
     Gust,

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from mpc_share.road._track import Track
+from mpc_share.road import Track
 
 __all__ = ["curve_speed_profile", "time_profile", "sinusoidal_profile"]
 

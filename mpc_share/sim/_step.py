@@ -16,9 +16,10 @@ import casadi as ca
 import numpy as np
 
 from mpc_share._compiled import NATIVE_FLAGS, compiled_cached, cpu_fingerprint, source_digest
-from mpc_share.dynamics._model import WORLD_STATES, ModelView
-from mpc_share.dynamics._signals import SignalLayout
-from mpc_share.dynamics._vehicle import (
+from mpc_share.dynamics import (
+    WORLD_STATES,
+    ModelView,
+    SignalLayout,
     linear_far_angle,
     near_angle,
     near_point_offset,
@@ -194,17 +195,13 @@ def sim_functions(dt: float, n_sub: int, far_point: str, compiled: bool = True) 
     code (not by track), or CasADi's interpreted graphs with ``compiled=False``."""
     if not compiled:
         return _build(dt, n_sub, far_point)
-    import mpc_share.dynamics._driver as driver_module
-    import mpc_share.dynamics._model as model_module
-    import mpc_share.dynamics._signals as signals_module
-    import mpc_share.dynamics._vehicle as vehicle_module
     import mpc_share.sim._geometry as geometry_module
+    from mpc_share.dynamics import MODEL_MODULES
 
     settings = hashlib.sha256(repr((dt, n_sub, far_point, NATIVE_FLAGS)).encode()
                               ).hexdigest()[:12]
     key = settings + cpu_fingerprint() + source_digest(
-        sys.modules[__name__], driver_module, vehicle_module, model_module, signals_module,
-        geometry_module)[:12]
+        sys.modules[__name__], *MODEL_MODULES, geometry_module)[:12]
     built: list[SimFunctions] = []
 
     def make(name: str):

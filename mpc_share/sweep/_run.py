@@ -256,7 +256,7 @@ def run_sweep(plan: SweepPlan, out_dir: str | Path, *, jobs: int = 1, dask: str 
     for stray in runs_dir.glob(".*.json.*.tmp"):  # a worker stopped while saving a row
         stray.unlink(missing_ok=True)
     # Each worker runs one simulation at a time: no solver threads to share.
-    runner = task_runner(jobs, client, cluster, environment={"OMP_NUM_THREADS": "1"})
+    runner = task_runner(jobs, client, cluster)
     results = runner(run_and_save, [(task, log_dir, str(runs_dir)) for task in _tasks(todo)])
     with SigintFlag() as sigint:
         try:
