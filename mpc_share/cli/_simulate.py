@@ -255,7 +255,7 @@ class _Stream:
 
     def __call__(self, rows: dict) -> None:
         from mpc_share.logs import LogStream
-        from mpc_share.logs._validation import _ordered
+        from mpc_share.logs import ordered_columns as _ordered
 
         if self.stream is None:
             self.stream = LogStream(self.path, list(_ordered(rows)))

@@ -8,6 +8,7 @@ set up (what its :meth:`~mpc_share.mpc.SharedControlMPC.export_c` calls);
 
 from __future__ import annotations
 
+from mpc_share.codegen._daqp import iteration_cap
 from mpc_share.codegen._export import (
     DOUBLE_TOLERANCE,
     FLOAT_TOLERANCE,
@@ -25,7 +26,7 @@ from mpc_share.codegen._fmi import FMUInfo
 from mpc_share.codegen._fmu import controller_fmu, driver_fmu, driver_reference
 from mpc_share.codegen._library import CStep, step_library
 
-__all__ = [
+__all__ = ["iteration_cap",
     "CodegenError",
     "ExportInfo",
     "ReferenceRun",

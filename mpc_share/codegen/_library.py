@@ -32,7 +32,7 @@ import numpy as np
 
 from mpc_share._compiled import build_library, c_compiler, cache_dir, trusted_library
 from mpc_share.codegen._export import write_step_sources
-from mpc_share.mpc._estimator import MEASUREMENTS
+from mpc_share.mpc import MEASUREMENTS
 
 if TYPE_CHECKING:
     from mpc_share.mpc import SharedControlMPC

@@ -26,6 +26,7 @@ from mpc_share.experiments._car_log import (
     yaw_rate,
 )
 from mpc_share.experiments._demo import (
+    format_summary,
     paper_validation,
     run_demo,
 )
@@ -52,6 +53,7 @@ __all__ = [
     "gnss_pose_log",
     "lane_camera_log",
     "yaw_rate",
+    "format_summary",
     "Scenario",
     "Outcome",
     "standard_scenarios",

@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from mpc_share._options import option
-from mpc_share.dynamics._driver import TAU_P_FLOOR
+from mpc_share.dynamics import TAU_P_FLOOR
 from mpc_share.identification._adequacy import (
     adequacy_warnings,
     input_correlation,

@@ -36,12 +36,14 @@ from mpc_share.logs._schema import (
     LogError,
     LogWarning,
 )
+from mpc_share.logs._validation import _ordered as ordered_columns
 from mpc_share.logs._validation import check_ranges, resample
 from mpc_share.logs._writers import LogStream, write_log
 
 __all__ = [
     "OPTIONAL_COLUMNS", "RAW_COLUMNS", "REQUIRED_COLUMNS", "SCHEMA", "STATE_COLUMNS", "UNITS",
     "FILL_MODES",
+    "ordered_columns",
     "MIN_RANGE_S", "MIN_RATE_HZ", "MAX_RATE_HZ", "ColumnMap", "ColumnMapping", "ColumnSpec",
     "DataFinding", "EXCLUDED_PREFIX", "LogError", "LogStream", "check_data", "data_problem",
     "repair_data", "LogWarning", "check_ranges", "compute_gamma_s", "describe_log",

@@ -24,7 +24,12 @@ from mpc_share.mpc._assist import (
 from mpc_share.mpc._controller import (
     BACKENDS,
     FALLBACK,
+    MAX_SAMPLE_GAP,
+    MEASUREMENT_LIMITS,
     NO_QP,
+    PREVIEW_LIMITS,
+    QP_ERROR,
+    SOLVED,
     CBackendUnavailable,
     SharedControlMPC,
     StepResult,
@@ -53,6 +58,7 @@ from mpc_share.mpc._prediction import (
 from mpc_share.mpc._settings import (
     FAR_PREVIEWS,
     FORECASTS,
+    HORIZON_RANGE,
     QP_SOLVERS,
     STRUCTURES,
     AdaptiveSettings,
@@ -63,8 +69,11 @@ from mpc_share.mpc._settings import (
     QPOptions,
     Weights,
 )
+from mpc_share.mpc._solvers import DAQP_SOFT, DAQP_STATUS, QP_STATUS, daqp_layout
 
 __all__ = [
+    "DAQP_SOFT", "DAQP_STATUS", "QP_STATUS", "daqp_layout", "HORIZON_RANGE", "MAX_SAMPLE_GAP",
+    "MEASUREMENT_LIMITS", "PREVIEW_LIMITS", "QP_ERROR", "SOLVED",
     "MPCSettings",
     "Weights",
     "Limits",

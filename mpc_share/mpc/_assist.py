@@ -6,7 +6,7 @@ from mpc_share._modes import ADAPTIVE, ASSIST_MODES
 from mpc_share.mpc._controller import CBackendUnavailable, SharedControlMPC
 from mpc_share.mpc._settings import MPCSettings
 from mpc_share.params import DriverParams, VehicleParams
-from mpc_share.road._track import Track
+from mpc_share.road import Track
 
 __all__ = ["ASSIST_MODES", "MPC_BACKENDS", "build_assist", "default_mpc_backend",
            "set_default_mpc_backend", "step_provenance"]
