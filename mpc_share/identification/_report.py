@@ -156,6 +156,6 @@ def render_plots(result: IdentResult, log_index: int = 0) -> dict[str, bytes]:
         return figure_png(residual_figure(auto, cross, confidence_band(n)), FIGURE_DPI)
 
     # matplotlib holds the GIL while it draws: the two figures go to two cores as two
-    # processes (a forked child draws the second), which halves the wait at the end of
-    # every identification.
+    # processes (a forked child draws the second), so that they are drawn side by side at
+    # the end of every identification.
     return run_forked({"fit": fit_png, "residuals": residual_png})

@@ -229,11 +229,11 @@ class MultipleShooting:
             "jac_g": jac_g, "hess_lag": hess_lag, "print_time": False, "no_nlp_grad": True,
             "ipopt": {"print_level": 0, "sb": "yes", "tol": 1e-8, "max_iter": 200,
                       "hessian_constant": "yes", "mu_strategy": "adaptive",
-                      # QAMD ordering and no MUMPS scaling (the NLP is scaled): several
-                      # times faster on this banded KKT system than the defaults.
+                      # QAMD ordering and no MUMPS scaling (the NLP is scaled): the
+                      # cheaper factorisation of this banded KKT system.
                       "linear_solver": "mumps", "mumps_pivot_order": 6, "mumps_scaling": 0,
                       # MUMPS reserves 1000 % over its workspace estimate by default; the
-                      # pages of that reserve cost a fifth of the solve time here. IPOPT
+                      # pages of that reserve are a large share of the solve time here. IPOPT
                       # grows it again if a factorisation ever needs more.
                       "mumps_mem_percent": 20},
         }

@@ -4,12 +4,10 @@ Move blocking (``settings.torque_moves`` = ``n_b``, default 10): the torque is f
 the first step of each of ``n_b`` blocks and held over the block
 (:func:`block_starts`: blocks of 1, 1, 2, 2, 4, … steps, geometrically longer towards
 the end of the horizon). The cost and the lane constraint still run over all ``N``
-prediction steps; only the plan has fewer degrees of freedom. Measured on the closed
-loop of the partner MPC (``meander`` nominal, gust, mismatch, the distraction arc):
-10 moves instead of 50 change max |y_cg| by at most 0.6 %, the conflict ratio by at
-most 3 % and the conflict energy by at most 6 %, and make OSQP's long solves (p99)
-about seven times faster (half the iterations, a third of the cost per iteration).
-``torque_moves = 0`` frees the torque at every step.
+prediction steps; only the plan has fewer degrees of freedom, so the closed-loop
+metrics barely move while the QP shrinks (fewer iterations, each cheaper; the
+measurements are in docs/benchmarks.md). ``torque_moves = 0`` frees the torque at every
+step.
 """
 
 from __future__ import annotations

@@ -5,9 +5,10 @@ up in the solver ``settings.qp.solver`` names (:mod:`mpc_share.mpc._solvers`: DA
 default, or OSQP) once; every step updates its vectors (measurements, previewed curvature
 and far angle), every speed change of more than ``speed_tolerance`` its matrix values
 (same pattern), then solves warm-started from the previous step (DAQP: its working set;
-OSQP: its last iterate. Shifting the previous solution by one step was measured to need
-about six times more OSQP iterations: over a steady bend the optimal multipliers are
-nearly the same from one step to the next but vary strongly along the horizon.)
+OSQP: its last iterate, not the previous solution shifted by one step: over a steady
+bend the optimal multipliers are nearly the same from one step to the next but vary
+strongly along the horizon, so a shifted start is further from the answer;
+docs/benchmarks.md has the comparison.)
 
 Faults never produce garbage. Every sample first passes one validation layer
 (:func:`check_sample`, limits in :data:`MEASUREMENT_LIMITS`, :data:`PREVIEW_LIMITS` and
@@ -182,7 +183,8 @@ def osqp_settings(settings: MPCSettings) -> dict[str, float | int | bool]:
 
 
 class _Fast:
-    """A CasADi Function evaluated through its buffer interface (no copies, ~0.1 µs)."""
+    """A CasADi Function evaluated through its buffer interface (no argument copies, no
+    conversion: the per-call overhead of a small Function is what a step pays)."""
 
     def __init__(self, function: ca.Function) -> None:
         self.args = [np.zeros(function.nnz_in(i)) for i in range(function.n_in())]
@@ -293,9 +295,10 @@ class SharedControlMPC:
     settings : MPCSettings, optional
         Defaults if ``None``.
     compiled : bool
-        Evaluate the CasADi Functions as native code compiled with ``-O1`` (about 15 s of
-        compilation per vehicle/driver/settings, cached; then ~50 µs faster a step)
-        instead of CasADi's virtual machine (default); results agree to rounding.
+        Evaluate the CasADi Functions as native code compiled with ``-O1`` (one
+        compilation per vehicle/driver/settings, cached; then a faster step,
+        docs/benchmarks.md) instead of CasADi's virtual machine (default); results agree
+        to rounding.
     backend : {"python", "c"}
         Where a step runs: the Python step of this class (default), or the generated C
         step of :meth:`export_c` compiled once into the compiled-function cache (its key:

@@ -41,10 +41,10 @@ driver is back.
 The scale is a mean square from start-up, ``sigma_0`` weighing ``scale_prior`` seconds
 of samples (``s² = (scale_prior·sigma_0² + Σ nu²·h)/(scale_prior + T)`` after ``T``
 seconds learnt), until ``scale_prior + T`` reaches ``scale_time``; from then on a running
-mean square over ``scale_time``. With a running mean square from ``sigma_0`` alone the
-scale had not learnt the driver 10 s into the run (0.19 N·m for an innovation of
-hundredths of a N·m): the distraction arc, from t = 10 s, was flagged after 0.68 s
-instead of 0.48 s.
+mean square over ``scale_time``. A running mean square from ``sigma_0`` alone learns the
+driver too slowly: ten seconds into a run it still reflects the prior rather than this
+driver's small innovation, and a distraction then is flagged late (docs/mpc.md has the
+measured detection times).
 
 When the far angle jumps between two samples (the tangent point moves to the other side
 of the road as a bend changes direction) the 25 Hz model cannot follow what the driver

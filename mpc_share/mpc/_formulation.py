@@ -65,10 +65,10 @@ Transcriptions:
     equality rows, first; move blocking bounds ``du`` to 0 inside the blocks. ``P`` is
     constant, only ``A`` changes with the speed.
 
-Chosen by measurement (``benchmarks/mpc_step_timing.py``, closed loop on ``meander``):
-the sparse QP needs several times more OSQP iterations and its step is several times
-slower (the table is in the README): with the dynamics as equality rows ADMM must also
-converge on them, on a KKT system many times larger.
+Chosen by measurement (``benchmarks/mpc_step_timing.py``, closed loop on ``meander``;
+the figures are in docs/benchmarks.md): with the dynamics as equality rows ADMM must also
+converge on them, on a KKT system many times larger, so the sparse QP takes more
+iterations, each dearer.
 """
 
 from __future__ import annotations

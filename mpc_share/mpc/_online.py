@@ -231,7 +231,7 @@ class OnlineIdentifier:
         residual = U[WINDOW_SIGNALS.index("gamma_d")] - gamma_hat.ravel()
         # Huber weights (iteratively reweighted): a sample the 25 Hz model cannot
         # explain, such as a jump of the tangent point between two samples, must not drag
-        # the estimate (measured: without them, ±30 % excursions at bend changes).
+        # the estimate (without them it makes excursions at every bend change).
         used_r = np.abs(residual[weight > 0])
         spread = 1.4826 * float(np.median(used_r)) if used_r.size else 1.0
         limit = HUBER * max(spread, 1e-6)

@@ -123,13 +123,11 @@ class OSQPOptions(_Part):
     """Options of the OSQP solver that runs the MPC's QP (not part of the problem).
 
     They are what :class:`~mpc_share.mpc.SharedControlMPC` sets OSQP up with and what the
-    embedded OSQP of the C export is generated with (:meth:`to_osqp`). Measured on
-    closed-loop QP sequences (``benchmarks/mpc_step_timing.py``): over-relaxation 1.8 and
-    a rho-update interval of 10 iterations cut the p99 from ~190 to ~90 iterations (50
-    free torques); with 10 torque moves, checking termination every 5th iteration instead
-    of every one cuts the p99 solve time from ~160 to ~100 µs (a check costs about one
-    iteration), while the median solve, which then takes 5 iterations instead of 1, grows
-    from ~9 to ~19 µs. Other rho, sigma, scaling and tolerance values were no better.
+    embedded OSQP of the C export is generated with (:meth:`to_osqp`). The defaults were
+    chosen on closed-loop QP sequences (``benchmarks/mpc_step_timing.py``; figures in
+    docs/benchmarks.md): over-relaxation and a fixed rho-update interval shorten the long
+    solves, and checking termination every few iterations makes those cheaper at the
+    price of a few iterations for the short ones.
 
     Attributes
     ----------
@@ -142,9 +140,9 @@ class OSQPOptions(_Part):
         and identical to the generated C solver; 0 would make it depend on timing).
     check_interval : int
         OSQP checks termination every this many iterations. A check (residual norms,
-        three matrix-vector products) costs about as much as an iteration; checking every
-        5th cuts the time of the long solves that set the p99 by about a third (measured
-        160 → 102 µs), at the price of 5 iterations for the solves that would stop after 1.
+        three matrix-vector products) costs about as much as an iteration, so checking
+        every few iterations cuts the time of the long solves, at the price of a few
+        iterations for the solves that would stop after one.
     relaxation : float
         ADMM over-relaxation in (0, 2), -: OSQP's ``alpha`` (named apart from the sharing
         level ``alpha`` of :class:`MPCSettings`).
@@ -203,9 +201,8 @@ class DAQPOptions(_Part):
     DAQP solves the condensed QP with the lane rows as its native soft constraints (the
     slack variables and rows of the OSQP form disappear: 10 variables and 70 rows instead
     of 60 and 170 with the default 10 torque moves), warm-started from the previous
-    step's working set. Measured on the closed-loop QP sequences
-    (``benchmarks/qp_solvers.py``): median 1 and at most a handful of iterations per
-    step, where OSQP needs a median of 5 and a p99 of about 30.
+    step's working set, so that a step usually needs very few iterations
+    (``benchmarks/qp_solvers.py`` compares it with OSQP on closed-loop QP sequences).
 
     Attributes
     ----------

@@ -70,10 +70,9 @@ def _exogenous(names: tuple[str, ...], rows: dict[str, ca.MX]) -> ca.MX:
 STEPS_PER_CALL = 1
 """Horizon steps per kernel call: straight-line code for this many steps (a few kB per
 kernel and step) against one call per group, which CasADi's virtual machine pays for in
-Python (about half a microsecond a call). Measured on the default partner export: 1 step
-per call gives the smallest C (33 kB) and the fewest instructions per step; 5 steps cut
-the Python evaluation from 75 to 53 µs but double the C and its instruction-cache
-misses."""
+Python on every call. One step per call gives the smallest C and the fewest
+instructions per step; more steps per call make the Python evaluation cheaper but the C
+larger, with more instruction-cache misses (``benchmarks/mpc_step_timing.py``)."""
 
 
 class _Kernels:
