@@ -93,7 +93,7 @@ if TYPE_CHECKING:  # static view of the lazy names, for type checkers and the AP
 
 
 def _version() -> str:
-    # importlib.metadata costs ~45 ms of imports: read it when asked, so that the bare
+    # importlib.metadata is a heavy import: read it when asked, so that the bare
     # package (and the console script's Ctrl-C handling) load in a few milliseconds.
     from importlib.metadata import PackageNotFoundError, version
 
