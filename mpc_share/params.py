@@ -24,8 +24,11 @@ __all__ = [
     "DRIVER_UNITS",
     "VehicleParams",
     "DriverParams",
+    "HumanVariant",
+    "HUMAN_KEYS",
     "load_vehicle",
     "load_driver",
+    "load_human",
     "list_builtin",
     "data_path",
     "read_toml",
@@ -298,7 +301,149 @@ class DriverParams(_Params):
 
     @classmethod
     def _ignored_keys(cls) -> tuple[str, ...]:
-        return ("angle_fit_percent",)
+        # ``human`` is the table of a simulated human variant (:func:`load_human`): the
+        # driver model read from the same file ignores it.
+        return ("angle_fit_percent", "human")
+
+
+HUMAN_KEYS = ("neuromuscular_order", "T_N2", "far_point", "preview_time", "motor_noise",
+              "motor_noise_tau", "reaction_delay")
+
+
+@dataclass(frozen=True)
+class HumanVariant:
+    """A simulated human that steers unlike the driver model (docs/robust-shared-control.md).
+
+    The simulator steers with this human; a controller built from the same file keeps the
+    plain :class:`DriverParams` (:func:`load_driver` ignores the ``[human]`` table).
+
+    Attributes
+    ----------
+    driver : DriverParams
+        The driver parameters the human starts from.
+    neuromuscular_order : {1, 2}
+        2 adds a second lag of time constant ``T_N2`` after the neuromuscular lag.
+    T_N2 : float
+        Second neuromuscular time constant, s (``> 0`` with order 2, else 0).
+    far_point : {"tangent", "preview"}
+        The far angle the human steers by: the tangent point or the bearing of the
+        centre-line point ``preview_time`` ahead (the log records the tangent angle).
+    preview_time : float
+        Preview time of the far point, s (``> 0`` with ``far_point = "preview"``).
+    motor_noise : float
+        Std of the motor noise added at the driver's command, N·m, used when the
+        simulation asks for none itself.
+    motor_noise_tau : float
+        Time constant of the first-order filter that colours the motor noise, s
+        (0 = white, held over a log sample).
+    reaction_delay : float or None
+        An exact transport delay, s, in place of the Padé approximation of ``tau_p``
+        (``None``: the driver model's Padé state).
+    """
+
+    driver: DriverParams
+    neuromuscular_order: int = 1
+    T_N2: float = 0.0
+    far_point: str = "tangent"
+    preview_time: float = 0.0
+    motor_noise: float = 0.0
+    motor_noise_tau: float = 0.0
+    reaction_delay: float | None = None
+
+    # Plausible ranges (s or N·m) of the variant's numbers.
+    PLAUSIBLE: ClassVar[dict[str, tuple[float, float]]] = {
+        "T_N2": (0.0, 2.0), "preview_time": (0.0, 5.0), "motor_noise": (0.0, 100.0),
+        "motor_noise_tau": (0.0, 10.0), "reaction_delay": (0.0, 1.0)}
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.driver, DriverParams):
+            raise ParameterError("human.driver must be a DriverParams")
+        order = self.neuromuscular_order
+        if isinstance(order, bool) or order not in (1, 2):
+            raise ParameterError(f"human.neuromuscular_order must be 1 or 2, got {order!r}")
+        if self.far_point not in ("tangent", "preview"):
+            raise ParameterError("human.far_point must be 'tangent' or 'preview', got "
+                                 f"{self.far_point!r}")
+        for key, (lo, hi) in self.PLAUSIBLE.items():
+            value = getattr(self, key)
+            if value is None:
+                continue
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.floating)):
+                raise ParameterError(f"human.{key} must be a number, got {value!r}")
+            if not lo <= float(value) <= hi:  # False for NaN
+                raise ParameterError(f"human.{key} = {float(value):g} is outside its "
+                                     f"plausible range {lo:g}–{hi:g}")
+            object.__setattr__(self, key, float(value))
+        if (order == 2) != (self.T_N2 > 0):
+            raise ParameterError("human.T_N2 must be > 0 exactly when "
+                                 "human.neuromuscular_order = 2")
+        if (self.far_point == "preview") != (self.preview_time > 0):
+            raise ParameterError("human.preview_time must be > 0 exactly when "
+                                 "human.far_point = 'preview'")
+
+    @property
+    def name(self) -> str:
+        """The driver's name with the variant's features, e.g. ``S1+nm2``."""
+        return self.driver.name + "".join(f"+{tag}" for tag in self.features())
+
+    def features(self) -> list[str]:
+        """Short tags of what differs from the driver model (empty when nominal)."""
+        tags = []
+        if self.neuromuscular_order == 2:
+            tags.append("nm2")
+        if self.far_point == "preview":
+            tags.append("preview")
+        if self.motor_noise_tau > 0:
+            tags.append("coloured-noise")
+        if self.reaction_delay is not None:
+            tags.append("delay")
+        return tags
+
+    def replace(self, **changes: Any) -> HumanVariant:
+        """A copy with some fields changed (validated again)."""
+        from dataclasses import replace
+
+        return replace(self, **changes)
+
+    @classmethod
+    def from_mapping(cls, driver: DriverParams, table: Any, source: str = "") -> HumanVariant:
+        """The variant of a ``[human]`` table (a mapping of :data:`HUMAN_KEYS`)."""
+        where = f" in {source}" if source else ""
+        if not isinstance(table, dict):
+            raise ParameterError(f"the human table{where} must be a table of keys")
+        unknown = sorted(set(table) - set(HUMAN_KEYS))
+        if unknown:
+            raise ParameterError(f"unknown human key(s){where}: {', '.join(unknown)} "
+                                 f"(expected {', '.join(HUMAN_KEYS)})")
+        try:
+            return cls(driver, **table)
+        except ParameterError as exc:
+            raise ParameterError(f"{exc}{where}") from None
+
+    def to_mapping(self) -> dict[str, Any]:
+        """The ``[human]`` table of this variant (the keys that differ from the model)."""
+        table: dict[str, Any] = {}
+        if self.neuromuscular_order == 2:
+            table.update(neuromuscular_order=2, T_N2=self.T_N2)
+        if self.far_point == "preview":
+            table.update(far_point="preview", preview_time=self.preview_time)
+        if self.motor_noise > 0:
+            table["motor_noise"] = self.motor_noise
+        if self.motor_noise_tau > 0:
+            table["motor_noise_tau"] = self.motor_noise_tau
+        if self.reaction_delay is not None:
+            table["reaction_delay"] = self.reaction_delay
+        return table
+
+    def to_toml(self, path: str | Path) -> None:
+        """Write the driver parameters and the ``[human]`` table as a TOML file."""
+        import tomli_w
+
+        data: dict[str, Any] = {"name": self.driver.name, **self.driver.as_dict()}
+        table = self.to_mapping()
+        if table:
+            data["human"] = table
+        Path(path).write_text(tomli_w.dumps(data))
 
 
 
@@ -343,7 +488,34 @@ def load_vehicle(spec: str | Path | VehicleParams = "default") -> VehicleParams:
     return VehicleParams.from_mapping(read_toml(path, "vehicle"), name=path.stem, source=str(path))
 
 
-def load_driver(spec: str | Path | DriverParams = "paper:default") -> DriverParams:
+def load_human(spec: str | Path | DriverParams | HumanVariant = "paper:default"
+               ) -> HumanVariant:
+    """Load the simulated human of a driver file: its parameters and ``[human]`` table.
+
+    ``spec`` as for :func:`load_driver`; a TOML file's ``[human]`` table or a result
+    JSON's ``human`` object makes a variant (docs/robust-shared-control.md), a file
+    without one gives the nominal human (the driver model itself).
+
+    Examples
+    --------
+    >>> load_human("paper:S1").features()
+    []
+    """
+    if isinstance(spec, HumanVariant):
+        return spec
+    driver = load_driver(spec)
+    if isinstance(spec, DriverParams) or str(spec).startswith("paper:"):
+        return HumanVariant(driver)
+    path = Path(str(spec))
+    data = (read_toml(path, "driver") if path.suffix.lower() == ".toml"
+            else json.loads(path.read_text()))
+    if "human" not in data:
+        return HumanVariant(driver)
+    return HumanVariant.from_mapping(driver, data["human"], source=str(spec))
+
+
+def load_driver(spec: str | Path | DriverParams | HumanVariant = "paper:default"
+                ) -> DriverParams:
     """Load a driver parameter set.
 
     Parameters
@@ -364,6 +536,8 @@ def load_driver(spec: str | Path | DriverParams = "paper:default") -> DriverPara
     """
     if isinstance(spec, DriverParams):
         return spec
+    if isinstance(spec, HumanVariant):
+        return spec.driver
     spec = str(spec)
     if spec.startswith("paper:"):
         name = spec.split(":", 1)[1]

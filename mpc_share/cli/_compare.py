@@ -88,7 +88,7 @@ def register(app: typer.Typer) -> None:
             standard_scenarios,
         )
         from mpc_share.mpc import ASSIST_MODES, MPCSettings
-        from mpc_share.params import load_driver, load_vehicle
+        from mpc_share.params import load_human, load_vehicle
         from mpc_share.road import load_track
 
         set_verbosity(quiet, verbose)
@@ -104,8 +104,8 @@ def register(app: typer.Typer) -> None:
         for name in track_list:
             load_track(name)  # bad names fail here, before any simulation
         if driver is not None:
-            load_driver(driver)
-        load_driver(mismatch_driver)
+            load_human(driver)  # the simulated human may be a variant ([human] table)
+        load_human(mismatch_driver)
         veh = load_vehicle(vehicle)
         settings = MPCSettings.from_toml(mpc_settings) if mpc_settings else MPCSettings()
         if assist_max is not None:

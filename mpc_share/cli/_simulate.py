@@ -88,7 +88,7 @@ def register(app: typer.Typer) -> None:
 
         from mpc_share.cli._events import parse_distraction, parse_gust, parse_hands_off
         from mpc_share.logs import read_log, write_log
-        from mpc_share.params import load_driver, load_vehicle
+        from mpc_share.params import load_driver, load_human, load_vehicle
         from mpc_share.road import load_track
         from mpc_share.sim._simulate import simulate
 
@@ -134,7 +134,7 @@ def register(app: typer.Typer) -> None:
         gusts = [parse_gust(g) for g in gust or []]
         released = [parse_hands_off(h) for h in hands_off or []]
         veh = load_vehicle(vehicle)
-        drv = load_driver(driver)
+        drv = load_human(driver)  # the simulated human: the driver and its [human] table
         trk = load_track(track)
         if speed_profile is not None:
             if speed is not None or speed_kmh is not None:
@@ -144,7 +144,7 @@ def register(app: typer.Typer) -> None:
         else:
             v_profile = resolve_speed(speed, speed_kmh, 60 / 3.6)
 
-        _refuse_unstable(veh, drv, v_profile)
+        _refuse_unstable(veh, drv.driver, v_profile)
         controller = None
         if assist != NO_ASSIST:
             from mpc_share.mpc import MPCSettings, build_assist
@@ -157,7 +157,7 @@ def register(app: typer.Typer) -> None:
                 settings = settings.replace(gamma_a_max=assist_max)
             if forecast is not None:
                 settings = settings.replace(forecast=forecast)
-            model_driver = load_driver(controller_driver) if controller_driver else drv
+            model_driver = load_driver(controller_driver or drv)
             controller = build_assist(assist, track=trk, vehicle=veh, driver=model_driver,
                                       settings=settings,
                                       online_identification=online_identification)

@@ -20,7 +20,7 @@ from mpc_share._modes import ADAPTIVE
 from mpc_share.mpc import ASSIST_MODES, build_assist
 from mpc_share.mpc._controller import FALLBACK, SOLVED
 from mpc_share.mpc._settings import MPCSettings
-from mpc_share.params import VehicleParams, load_driver, load_vehicle
+from mpc_share.params import VehicleParams, load_driver, load_human, load_vehicle
 from mpc_share.road._track import load_track
 from mpc_share.sim._events import Distraction, Gust, HandsOff
 from mpc_share.sim._metrics import lane_half_margin
@@ -213,7 +213,7 @@ def run_scenario(scenario: Scenario, mode: str, *, settings: MPCSettings | None 
     assist = build_assist(mode, track=track, vehicle=vehicle,
                           driver=load_driver(scenario.controller_driver), settings=settings,
                           online_identification=online)
-    result = simulate(track, vehicle, load_driver(scenario.driver), scenario.speed,
+    result = simulate(track, vehicle, load_human(scenario.driver), scenario.speed,
                       duration=scenario.duration, distractions=scenario.distractions,
                       gusts=scenario.gusts, hands_off=scenario.hands_off, assist=assist)
     per_step = int(round(settings.dt / result.info["log_dt"]))
@@ -365,7 +365,7 @@ def prediction_errors(scenario: Scenario, settings: MPCSettings | None = None,
     track = load_track(scenario.track)
     model_driver = load_driver(scenario.controller_driver)
     recorder = MeasurementRecorder(settings.dt)
-    simulate(track, vehicle, load_driver(scenario.driver), scenario.speed,
+    simulate(track, vehicle, load_human(scenario.driver), scenario.speed,
              duration=scenario.duration, distractions=scenario.distractions,
              gusts=scenario.gusts, assist=recorder)
     meas = recorder.measurements

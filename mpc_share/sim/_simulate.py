@@ -22,7 +22,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from mpc_share.params import DriverParams, VehicleParams
+from mpc_share.params import DriverParams, HumanVariant, VehicleParams
 from mpc_share.road._track import Track
 from mpc_share.sim._events import (
     Distraction,
@@ -36,6 +36,8 @@ from mpc_share.sim._geometry import TrackData, track_data
 from mpc_share.sim._metrics import closed_loop_metrics
 from mpc_share.sim._step import (
     BLOCK,
+    DELAY_SLOTS,
+    HUMAN_PARAMS,
     SIM_STATES,
     STEP_INPUTS,
     STEP_SIGNALS,
@@ -50,6 +52,8 @@ __all__ = [
     "Assist",
     "SimulationResult",
     "simulate",
+    "coloured_noise",
+    "human_vector",
     "SIM_STATES",
     "MAX_DURATION",
     "SPEED_RANGE",
@@ -129,7 +133,7 @@ def _speed_at(speed: float | Callable[[np.ndarray], np.ndarray] | tuple, t: np.n
 def simulate(
     track: Track,
     vehicle: VehicleParams,
-    driver: DriverParams,
+    driver: DriverParams | HumanVariant,
     speed: float | tuple[Sequence[float], Sequence[float]] | Callable = 60 / 3.6,
     *,
     duration: float | None = None,
@@ -159,8 +163,9 @@ def simulate(
         The road.
     vehicle : VehicleParams
         Vehicle and steering-column parameters.
-    driver : DriverParams
-        Driver parameters.
+    driver : DriverParams or HumanVariant
+        Driver parameters, or a human variant that steers unlike the driver model
+        (:func:`mpc_share.params.load_human`).
     speed : float, (t, v) or callable
         Constant speed (m/s), a ``(t, v)`` profile (s, m/s) or a callable ``v(t)``.
     duration : float, optional
@@ -183,7 +188,8 @@ def simulate(
         Periods with the hands off the wheel: no driver torque, no neuromuscular
         stiffness (the log's ``hands_off`` column is 1 there).
     motor_noise : float
-        Std of a white torque noise (held over ``log_dt``) the driver adds, N·m.
+        Std of a white torque noise (held over ``log_dt``) the driver adds, N·m; 0 takes
+        a human variant's own ``motor_noise``, which its ``motor_noise_tau`` colours.
     measurement_noise : float or dict of str to float
         Std of sensor noise added to the logged measurements, as one relative scale
         (fraction of each signal's RMS) or a dict of absolute stds per column.
@@ -221,6 +227,13 @@ def simulate(
         raise ValueError(f"need 0 <= s_start < s_end <= {track.length:.1f} m (track length)")
     if on_rows is not None and (isinstance(measurement_noise, dict) or measurement_noise > 0):
         raise ValueError("on_rows needs measurement_noise 0: that noise is drawn at the end")
+    human = driver if isinstance(driver, HumanVariant) else HumanVariant(driver)
+    if human.reaction_delay is not None and human.reaction_delay > (DELAY_SLOTS - 1) * dt:
+        raise ValueError(f"human.reaction_delay {human.reaction_delay:g} s is longer than "
+                         f"the simulator's delay line, {(DELAY_SLOTS - 1) * dt:g} s at dt = "
+                         f"{dt:g} s")
+    if motor_noise == 0:
+        motor_noise = human.motor_noise
     rng = np.random.default_rng(seed)
     functions = sim_functions(float(dt), n_sub, far_point, compiled)
     data = track_data(track)
@@ -234,7 +247,11 @@ def simulate(
     v = _speed_at(speed, t)
     f_w = gust_force(gusts, t)
     freeze = frozen_mask(distractions, t)
-    noise = rng.normal(0.0, motor_noise, n_total) if motor_noise > 0 else np.zeros(n_total)
+    noise = (coloured_noise(rng, motor_noise, human.motor_noise_tau, log_dt, n_total)
+             if motor_noise > 0 else np.zeros(n_total))
+    if human.far_point == "preview" and human.preview_time * float(np.max(v)) > 150.0:
+        raise ValueError("human.preview_time looks beyond 150 m at this speed: the "
+                         "simulator's track window reaches about 200 m ahead")
     # One row per sample (C order): a run of rows is the column-major matrix the native
     # code reads and writes in place.
     inputs = np.zeros((n_total, len(STEP_INPUTS)))
@@ -253,7 +270,8 @@ def simulate(
     Z[0] = SIM_STATES.pack({"X": x0 - initial_offset * math.sin(h0),
                             "Y": y0 + initial_offset * math.cos(h0), "psi": h0,
                             "s": s_start}, default=0.0)
-    runner = _Runner(functions, data, vehicle.to_vector(), driver.to_vector(), far_filter)
+    runner = _Runner(functions, data, vehicle.to_vector(), human.driver.to_vector(),
+                     human_vector(human), far_filter)
     slot_s = SIM_STATES.slot("s")
     travelled = np.concatenate([[0.0], np.cumsum(v * log_dt)])
 
@@ -291,7 +309,8 @@ def simulate(
         signals = runner.perceive(z, v[a])
         if freeze[a] > 0.5 and (a == 0 or freeze[a - 1] < 0.5):
             # Start of a distraction: freeze what the driver saw at this instant.
-            frozen = {name: signals[name] for name in frozen}
+            frozen = {"theta_near": signals["theta_near"],
+                      "theta_far": signals["theta_far_human"]}
         inputs[a:b_cut, slot_near_frozen] = frozen["theta_near"]
         inputs[a:b_cut, slot_far_frozen] = frozen["theta_far"]
         if assist is not None:
@@ -328,40 +347,76 @@ def simulate(
     _add_measurement_noise(log, measurement_noise, rng)
     metrics = closed_loop_metrics(log, track.lane_width, vehicle.width)
     info = {"wall_s": wall, "sim_s": float(log["t"][-1]), "steps": int(sl.stop * n_sub),
-            "dt": dt, "log_dt": log_dt, "far_point": far_point,
+            "dt": dt, "log_dt": log_dt, "far_point": far_point, "human": human.to_mapping(),
             "completed": bool(log["s"][-1] >= s_end - v[sl][-1] * log_dt * 2)}
     return SimulationResult(log, metrics, info)
+
+
+def human_vector(human: HumanVariant) -> np.ndarray:
+    """The variant as the compiled step's human parameters (``HUMAN_PARAMS`` order)."""
+    exact = human.reaction_delay is not None
+    return np.asarray(HUMAN_PARAMS.pack({
+        "T_N2": human.T_N2, "preview_weight": float(human.far_point == "preview"),
+        "preview_time": human.preview_time, "delay_weight": float(exact),
+        "reaction_delay": human.reaction_delay if exact else 0.0}), dtype=float).ravel()
+
+
+def coloured_noise(rng: np.random.Generator, std: float, tau: float, dt: float,
+                   n: int) -> np.ndarray:
+    """``n`` samples of motor noise of standard deviation ``std`` (N·m).
+
+    White (independent samples) for ``tau = 0``; otherwise white noise through a
+    first-order low-pass of time constant ``tau`` (s), sampled exactly every ``dt`` (s):
+    the stationary AR(1) process ``e[k] = a·e[k−1] + sqrt(1 − a²)·std·w[k]``,
+    ``a = exp(−dt/tau)``, started in its stationary distribution.
+    """
+    white = rng.normal(0.0, std, n)
+    if tau <= 0 or n == 0:
+        return white
+    from scipy.signal import lfilter
+
+    a = math.exp(-dt / tau)
+    drive = white * math.sqrt(1 - a * a)
+    drive[0] = white[0]  # the first sample already stationary
+    return lfilter([1.0], [1.0, -a], drive)
 
 
 class _Runner:
     """Calls the native functions through buffers: pointers to numpy memory, no copies."""
 
     def __init__(self, functions: SimFunctions, data: TrackData, p_v: np.ndarray,
-                 p_d: np.ndarray, far_tc: float):
+                 p_d: np.ndarray, p_h: np.ndarray, far_tc: float):
         self.data = data
         self._keep = [np.ascontiguousarray(p_v, dtype=float),
-                      np.ascontiguousarray(p_d, dtype=float), np.array([float(far_tc)])]
+                      np.ascontiguousarray(p_d, dtype=float),
+                      np.ascontiguousarray(p_h, dtype=float), np.array([float(far_tc)])]
         self._v = np.zeros(1)
         self._signals = np.zeros(len(STEP_SIGNALS))
+        # The delay line in and out of each call (the native code must not read and write
+        # one array): the output is copied back after the call.
+        self._line = np.zeros(DELAY_SLOTS)
+        self._line_out = np.zeros(DELAY_SLOTS)
         self.buffers = {}
         for name in ("perceive", "step", "block"):
             self.buffers[name] = getattr(functions, name).buffer()
-        p_v_, p_d_, far_tc_ = (memoryview(a) for a in self._keep)
+        p_v_, p_d_, p_h_, far_tc_ = (memoryview(a) for a in self._keep)
         perceive = self.buffers["perceive"][0]
-        for i, arg in ((1, memoryview(self._v)), (2, p_v_), (3, far_tc_)):
+        for i, arg in ((1, memoryview(self._v)), (2, p_v_), (3, p_h_), (4, far_tc_)):
             perceive.set_arg(i, arg)
         perceive.set_res(0, memoryview(self._signals))
         for name in ("step", "block"):
             buffer = self.buffers[name][0]
-            for i, arg in ((2, p_v_), (3, p_d_), (4, far_tc_)):
+            for i, arg in ((1, memoryview(self._line)), (3, p_v_), (4, p_d_), (5, p_h_),
+                           (6, far_tc_)):
                 buffer.set_arg(i, arg)
+            buffer.set_res(1, memoryview(self._line_out))
 
     def move_window(self, s: float) -> float:
         """Point the geometry inputs at the window around ``s`` (m); returns its end, m."""
         geo, centre, far, s_last = self.data.window(s)
         self._window = (geo, centre, far)  # the buffers point into these arrays
         views = [memoryview(a) for a in self._window]
-        for name, first in (("perceive", 4), ("step", 5), ("block", 5)):
+        for name, first in (("perceive", 5), ("step", 7), ("block", 7)):
             for i, view in enumerate(views):
                 self.buffers[name][0].set_arg(first + i, view)
         self._s_first = float(geo[1])
@@ -384,18 +439,19 @@ class _Runner:
         while k < b:
             if b - k >= BLOCK:
                 block.set_arg(0, memoryview(Z[k]))
-                block.set_arg(1, memoryview(inputs[k:k + BLOCK]))
+                block.set_arg(2, memoryview(inputs[k:k + BLOCK]))
                 block.set_res(0, memoryview(Z[k + 1:k + 1 + BLOCK]))
-                block.set_res(1, memoryview(S[k:k + BLOCK]))
+                block.set_res(2, memoryview(S[k:k + BLOCK]))
                 run_block()
                 k += BLOCK
             else:
                 step.set_arg(0, memoryview(Z[k]))
-                step.set_arg(1, memoryview(inputs[k]))
+                step.set_arg(2, memoryview(inputs[k]))
                 step.set_res(0, memoryview(Z[k + 1]))
-                step.set_res(1, memoryview(S[k]))
+                step.set_res(2, memoryview(S[k]))
                 run_step()
                 k += 1
+            self._line[:] = self._line_out
         reached = S[a:b, STEP_SIGNALS.slot("s")]
         if reached.size and not (reached.max() <= self._s_last
                                  and reached.min() >= self._s_first):

@@ -4,6 +4,14 @@ The track enters as data (:mod:`mpc_share.sim._geometry`): the centre line and t
 tangent-point table are read from a moving window passed by pointer, so the generated C
 holds no geometry and the compile cache is keyed by the integration settings and the
 source code only. A new track costs no compilation.
+
+The human variants (:class:`mpc_share.params.HumanVariant`) are data of the same graph,
+the vector :data:`HUMAN_PARAMS`: a second neuromuscular lag (on when ``T_N2 > 0``), the
+preview far point (weight 0 = the tangent point) and the exact reaction delay (weight 0 =
+the Padé state of the driver model). The exact delay reads the visual command from a
+delay line of :data:`DELAY_SLOTS` values, one per integration step, carried between calls
+as an input and an output of its own (not a state of the log), and interpolated linearly
+at ``reaction_delay / dt`` steps back. A variant therefore costs no compilation either.
 """
 
 from __future__ import annotations
@@ -16,6 +24,7 @@ import casadi as ca
 import numpy as np
 
 from mpc_share._compiled import NATIVE_FLAGS, compiled_cached, cpu_fingerprint, source_digest
+from mpc_share.dynamics._driver import visual_command
 from mpc_share.dynamics._model import WORLD_STATES, ModelView
 from mpc_share.dynamics._signals import SignalLayout
 from mpc_share.dynamics._vehicle import (
@@ -34,21 +43,34 @@ from mpc_share.sim._geometry import (
     GEO,
 )
 
-__all__ = ["SIM_STATES", "STEP_INPUTS", "STEP_SIGNALS", "BLOCK", "SimFunctions",
-           "sim_functions"]
+__all__ = ["SIM_STATES", "STEP_INPUTS", "STEP_SIGNALS", "HUMAN_PARAMS", "DELAY_SLOTS",
+           "BLOCK", "SimFunctions", "sim_functions"]
 
 # World-frame simulation state: the model's world-frame states, then ``s``, the
-# projection of the CoG on the centre line, and ``theta_far_f``, the low-passed far angle;
-# both are updated algebraically each step.
-SIM_STATES = WORLD_STATES + ("s", "theta_far_f")
+# projection of the CoG on the centre line, and ``theta_far_f``, the low-passed far angle
+# (both updated algebraically each step), and ``gamma_n`` (N·m), the output of the first
+# neuromuscular lag when the human has a second one.
+SIM_STATES = WORLD_STATES + ("s", "theta_far_f", "gamma_n")
+# The human variant as data of the compiled step: T_N2 (s, 0 = first-order
+# neuromuscular lag), the weight (0 or 1) and time (s) of the preview far point, the
+# weight (0 or 1) of the exact reaction delay and that delay (s).
+HUMAN_PARAMS = SignalLayout(("T_N2", "preview_weight", "preview_time", "delay_weight",
+                             "reaction_delay"))
+# Length of the delay line of the exact reaction delay, in integration steps: the
+# longest delay is (DELAY_SLOTS − 1)·dt (0.319 s at 1 ms).
+DELAY_SLOTS = 320
 # Per-log-sample exogenous inputs of the compiled step.
 STEP_INPUTS = SignalLayout(("v", "f_w", "gamma_a", "motor_noise", "freeze",
                             "theta_near_frozen", "theta_far_frozen", "hands_off"))
 # Signals the step reports at the start of each log sample.
-STEP_SIGNALS = SignalLayout(("theta_near", "theta_far", "gamma_s", "y_cg", "psi_l", "rho", "s"))
+# ``theta_far`` is the tangent-point angle (what the log records), ``theta_far_human``
+# the far angle the simulated human steers by (the same unless a preview far point).
+STEP_SIGNALS = SignalLayout(("theta_near", "theta_far", "gamma_s", "y_cg", "psi_l", "rho", "s",
+                             "theta_far_human"))
 # The model integrated between two perceptions: the visual angles are held inputs.
 SIM_MODEL = ModelView("sim_rhs", WORLD_STATES, SignalLayout(
-    ("theta_near", "theta_far", "v", "f_w", "gamma_a", "motor_noise")))
+    ("theta_near", "theta_far", "v", "f_w", "gamma_a", "motor_noise")),
+    SignalLayout(("delta_ref",)))
 # Log samples per call of the block function: fewer calls from Python per simulated
 # second (each costs a few microseconds) without running past a chunk's end.
 BLOCK = 20
@@ -66,14 +88,15 @@ class SimFunctions:
     Attributes
     ----------
     perceive : casadi.Function
-        ``(z, v, p_v, far_tc, geo, centre, far) -> signals``: what the sensors read in
-        world state ``z`` at speed ``v`` (m/s).
+        ``(z, v, p_v, p_h, far_tc, geo, centre, far) -> signals``: what the sensors read
+        in world state ``z`` at speed ``v`` (m/s); ``p_h`` in :data:`HUMAN_PARAMS`.
     step : casadi.Function
-        ``(z, u, p_v, p_d, far_tc, geo, centre, far) -> (z_next, signals)``: one log
-        sample (``n_sub`` RK4 steps), ``signals`` at its start.
+        ``(z, line, u, p_v, p_d, p_h, far_tc, geo, centre, far) -> (z_next, line_next,
+        signals)``: one log sample (``n_sub`` RK4 steps), ``signals`` at its start;
+        ``line`` the delay line (:data:`DELAY_SLOTS` visual commands, rad, newest first).
     block : casadi.Function
-        The same over :data:`BLOCK` samples: ``(z, U, …) -> (Z, S)``, one column per sample,
-        ``Z`` the state at the end of each sample.
+        The same over :data:`BLOCK` samples: ``(z, line, U, …) -> (Z, line_end, S)``, one
+        column per sample, ``Z`` the state at the end of each sample.
     """
 
     def __init__(self, perceive: ca.Function, step: ca.Function, block: ca.Function):
@@ -88,9 +111,12 @@ def _build(dt: float, n_sub: int, far_point: str) -> SimFunctions:
                             [np.arange(FAR_OFFSETS, dtype=float),
                              np.arange(FAR_ROWS, dtype=float)], 1,
                             {"lookup_mode": ["exact", "exact"]})
+    delayed_at = ca.interpolant("delay_line", "linear", [np.arange(DELAY_SLOTS, dtype=float)],
+                                1, {"lookup_mode": ["exact"]})
 
     p_v = ca.MX.sym("p_v", len(VehicleParams.names()))
     p_d = ca.MX.sym("p_d", len(DriverParams.names()))
+    p_h = HUMAN_PARAMS.sym("p_h", ca.MX)
     far_tc = ca.MX.sym("far_tc")
     geo = GEO.sym("geo", ca.MX)
     centre = ca.MX.sym("centre", CENTRE_ROWS * len(CENTRE_COLUMNS))
@@ -98,25 +124,14 @@ def _build(dt: float, n_sub: int, far_point: str) -> SimFunctions:
     geometry = (geo, centre, far)
     g = GEO.unpack(geo)
     pv = unpack(p_v)
+    human = HUMAN_PARAMS.unpack(p_h)
 
     def centre_line(s):
         # x, y, heading, curvature at arc length s (m), interpolated in the window.
         values = centre_at((s - g["s0_centre"]) / g["ds_centre"], centre)
         return values[0], values[1], values[2], values[3]
 
-    # Continuous dynamics with the visual inputs held over one integration step.
-    f = SIM_MODEL.function()
-    xs, ins, pvs, pds = f.sx_in()
-
-    def slope(x):
-        return f(x, ins, pvs, pds)[0]
-
-    k1 = slope(xs)
-    k2 = slope(xs + dt / 2 * k1)
-    k3 = slope(xs + dt / 2 * k2)
-    k4 = slope(xs + dt * k3)
-    rk4 = ca.Function("sim_rk4", [xs, ins, pvs, pds],
-                      [xs + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
+    rk4 = _human_rk4(dt)
 
     # Perception of one world state: projection of the CoG and the visual angles.
     zs = SIM_STATES.sym("z", ca.MX)
@@ -141,50 +156,109 @@ def _build(dt: float, n_sub: int, far_point: str) -> SimFunctions:
     # Optional first-order low-pass of the far angle (far_tc in s, 0 = none).
     blend = ca.if_else(far_tc > 0, 1 - ca.exp(-dt / ca.fmax(far_tc, 1e-9)), 1.0)
     theta_far = here["theta_far_f"] + blend * (theta_far_raw - here["theta_far_f"])
+    # The preview far point: the bearing of the centre-line point preview_time ahead,
+    # seen from the CoG and measured from the road's heading (as the tangent angle is).
+    px, py, _, _ = centre_line(ca.fmin(s_new + vs_ * human["preview_time"], g["length"]))
+    preview = _wrap(ca.atan2(py - here["Y"], px - here["X"]) - hc)
+    theta_far_human = theta_far + human["preview_weight"] * (preview - theta_far)
     gamma_s = self_aligning_torque(here["beta"], here["r"], here["delta"], pv, vs_)
     signals_out = STEP_SIGNALS.pack({"theta_near": theta_near, "theta_far": theta_far,
                                      "gamma_s": gamma_s, "y_cg": y_cg, "psi_l": psi_l,
-                                     "rho": rho, "s": s_new})
-    perceive = ca.Function("sim_perceive", [zs, vs_, p_v, far_tc, *geometry], [signals_out],
-                           ["z", "v", "p_v", "far_tc", *GEOMETRY_INPUTS], ["signals"])
+                                     "rho": rho, "s": s_new,
+                                     "theta_far_human": theta_far_human})
+    perceive = ca.Function("sim_perceive", [zs, vs_, p_v, p_h, far_tc, *geometry],
+                           [signals_out],
+                           ["z", "v", "p_v", "p_h", "far_tc", *GEOMETRY_INPUTS], ["signals"])
 
     z = SIM_STATES.sym("z", ca.MX)
+    line_sym = ca.MX.sym("line", DELAY_SLOTS)
+    line = line_sym
     u = STEP_INPUTS.sym("u", ca.MX)
     step_in = STEP_INPUTS.unpack(u)
     state = z
     signals = None
     frozen = step_in["freeze"] > 0.5
+    pd = unpack(p_d, DriverParams)
+    lag = ca.fmin(ca.fmax(human["reaction_delay"] / dt, 0), DELAY_SLOTS - 1)
     for i in range(n_sub):
-        sig_i = perceive(state, step_in["v"], p_v, far_tc, *geometry)
+        sig_i = perceive(state, step_in["v"], p_v, p_h, far_tc, *geometry)
         if i == 0:
             signals = sig_i
         seen = STEP_SIGNALS.unpack(sig_i)
+        here = SIM_STATES.unpack(state)
         held = {"theta_near": ca.if_else(frozen, step_in["theta_near_frozen"],
                                          seen["theta_near"]),
-                "theta_far": ca.if_else(frozen, step_in["theta_far_frozen"], seen["theta_far"])}
-        x_next = rk4(SIM_STATES.select(state, WORLD_STATES),
-                     SIM_MODEL.inputs.pack(step_in | held), p_v, p_d)
-        world = WORLD_STATES.unpack(x_next)
+                "theta_far": ca.if_else(frozen, step_in["theta_far_frozen"],
+                                        seen["theta_far_human"])}
+        # The delay line: the visual command of this step in front, the oldest dropped.
+        line = ca.vertcat(visual_command(here["x1"], held["theta_near"], held["theta_far"],
+                                         pd, step_in["v"]), line[:DELAY_SLOTS - 1])
+        world, gamma_n = rk4(SIM_STATES.select(state, WORLD_STATES), here["gamma_n"],
+                             SIM_MODEL.inputs.pack(step_in | held), p_v, p_d, p_h,
+                             delayed_at(lag, line))
+        world = WORLD_STATES.unpack(world)
         # Hands off: the driver torque is held at zero (no reflex, no stiffness on the
         # column); the visual filters x1, x2 run on.
-        world["gamma_d"] = ca.if_else(step_in["hands_off"] > 0.5, 0, world["gamma_d"])
-        state = SIM_STATES.pack(world | {"s": seen["s"], "theta_far_f": seen["theta_far"]})
-    names_in = ["z", "u", "p_v", "p_d", "far_tc", *GEOMETRY_INPUTS]
-    step = ca.Function("sim_step", [z, u, p_v, p_d, far_tc, *geometry], [state, signals],
-                       names_in, ["z_next", "signals"])
+        released = step_in["hands_off"] > 0.5
+        world["gamma_d"] = ca.if_else(released, 0, world["gamma_d"])
+        state = SIM_STATES.pack(world | {"s": seen["s"], "theta_far_f": seen["theta_far"],
+                                         "gamma_n": ca.if_else(released, 0, gamma_n)})
+    names_in = ["z", "line", "u", "p_v", "p_d", "p_h", "far_tc", *GEOMETRY_INPUTS]
+    step = ca.Function("sim_step", [z, line_sym, u, p_v, p_d, p_h, far_tc, *geometry],
+                       [state, line, signals], names_in, ["z_next", "line_next", "signals"])
 
     # BLOCK samples unrolled: every call reads the same geometry pointers (a mapaccum
     # would copy the broadcast geometry once per sample).
     U = ca.MX.sym("U", len(STEP_INPUTS), BLOCK)
-    state, states, sigs = z, [], []
+    line_in = ca.MX.sym("line", DELAY_SLOTS)
+    state, line, states, sigs = z, line_in, [], []
     for k in range(BLOCK):
-        state, sig = step(state, U[:, k], p_v, p_d, far_tc, *geometry)
+        state, line, sig = step(state, line, U[:, k], p_v, p_d, p_h, far_tc, *geometry)
         states.append(state)
         sigs.append(sig)
-    block = ca.Function("sim_block", [z, U, p_v, p_d, far_tc, *geometry],
-                        [ca.horzcat(*states), ca.horzcat(*sigs)],
-                        ["z", "U", "p_v", "p_d", "far_tc", *GEOMETRY_INPUTS], ["Z", "S"])
+    block = ca.Function("sim_block", [z, line_in, U, p_v, p_d, p_h, far_tc, *geometry],
+                        [ca.horzcat(*states), line, ca.horzcat(*sigs)],
+                        ["z", "line", "U", "p_v", "p_d", "p_h", "far_tc", *GEOMETRY_INPUTS],
+                        ["Z", "line_end", "S"])
     return SimFunctions(perceive, step, block)
+
+
+def _human_rk4(dt: float) -> ca.Function:
+    """One RK4 step of the world-frame model with the human variant's blocks.
+
+    ``(x, gamma_n, u, p_v, p_d, p_h, w_delayed) -> (x_next, gamma_n_next)``: the driver
+    model's torque equation ``T_N·gamma_d' = −gamma_d + C`` gives the command ``C``
+    (N·m); with the exact delay the Padé output in ``C`` is replaced by the delayed visual
+    command ``w_delayed`` (rad), and with ``T_N2 > 0`` ``C`` drives the first lag
+    ``gamma_n`` whose output drives ``gamma_d`` through the second.
+    """
+    f = SIM_MODEL.function()
+    xs, ins, pvs, pds = f.sx_in()
+    gamma_n = ca.SX.sym("gamma_n")
+    phs = HUMAN_PARAMS.sym("p_h")
+    w_delayed = ca.SX.sym("w_delayed")
+    human = HUMAN_PARAMS.unpack(phs)
+    pd = unpack(pds, DriverParams)
+    speed = SIM_MODEL.inputs.unpack(ins)["v"]
+    slot = WORLD_STATES.slot("gamma_d")
+
+    def slope(x, g_n):
+        xdot, delta_ref = f(x, ins, pvs, pds)
+        command = pd["T_N"] * xdot[slot] + x[slot] + human["delay_weight"] * (
+            pd["Kr"] * speed + pd["Kt"]) * (w_delayed - delta_ref)
+        second = human["T_N2"] > 0
+        gamma_d_dot = ca.if_else(second, (g_n - x[slot]) / ca.fmax(human["T_N2"], 1e-6),
+                                 (command - x[slot]) / pd["T_N"])
+        xdot = ca.vertcat(xdot[:slot], gamma_d_dot, xdot[slot + 1:])
+        return xdot, (command - g_n) / pd["T_N"]
+
+    k1, l1 = slope(xs, gamma_n)
+    k2, l2 = slope(xs + dt / 2 * k1, gamma_n + dt / 2 * l1)
+    k3, l3 = slope(xs + dt / 2 * k2, gamma_n + dt / 2 * l2)
+    k4, l4 = slope(xs + dt * k3, gamma_n + dt * l3)
+    return ca.Function("sim_rk4", [xs, gamma_n, ins, pvs, pds, phs, w_delayed],
+                       [xs + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4),
+                        gamma_n + dt / 6 * (l1 + 2 * l2 + 2 * l3 + l4)])
 
 
 @lru_cache(maxsize=8)

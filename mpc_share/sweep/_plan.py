@@ -8,6 +8,11 @@ identification's ``summary.csv`` (its ``ok`` rows). Each parameter is drawn from
 distribution with that mean and standard deviation (times ``spread``), independently,
 redrawn until it lies in the parameter's plausible range; the draws depend only on
 ``seed``, so a plan always means the same drivers.
+
+Humans: a driver file's ``[human]`` table makes the simulated human of its runs a variant
+(:class:`mpc_share.params.HumanVariant`) while the controller keeps the driver model, and
+``[[humans]]`` tables are variant families: ``n`` variants of every driver of the plan,
+each number of the family fixed or drawn uniformly from a ``[low, high]`` range (seeded).
 """
 
 from __future__ import annotations
@@ -21,10 +26,19 @@ from typing import Any
 
 import numpy as np
 
-from mpc_share.params import DriverParams, list_builtin, load_driver, read_toml
+from mpc_share.params import (
+    HUMAN_KEYS,
+    DriverParams,
+    HumanVariant,
+    ParameterError,
+    list_builtin,
+    load_driver,
+    load_human,
+    read_toml,
+)
 
-__all__ = ["PlanError", "Event", "Run", "SweepPlan", "load_plan", "sample_drivers",
-           "EVENT_KINDS", "MAX_RUNS"]
+__all__ = ["PlanError", "Event", "Run", "SweepPlan", "HumanFamily", "load_plan",
+           "sample_drivers", "EVENT_KINDS", "MAX_RUNS"]
 
 EVENT_KINDS = ("none", "distraction", "gust", "hands-off")
 MAX_RUNS = 100_000  # a plan beyond is a typo (hours of CPU per thousand runs with an MPC)
@@ -66,20 +80,52 @@ class Run:
     duration: float | None
     assist_max: float | None = None
     mpc_settings: str | None = None
+    human: HumanVariant | None = None
+
+    @property
+    def human_label(self) -> str:
+        """The variant's features (``nm2+delay``), empty for the driver model itself."""
+        return "+".join(self.human.features()) if self.human is not None else ""
 
     @property
     def run_id(self) -> str:
-        text = repr((self.driver.to_vector().tolist(), self.driver_label, self.track,
-                     self.speed_kmh, self.event, self.mode, self.duration, self.assist_max,
-                     self.mpc_settings))
-        return hashlib.sha256(text.encode()).hexdigest()[:16]
+        human = (sorted(self.human.to_mapping().items()) if self.human is not None
+                 and self.human.features() else None)
+        key: tuple = (self.driver.to_vector().tolist(), self.driver_label, self.track,
+                      self.speed_kmh, self.event, self.mode, self.duration, self.assist_max,
+                      self.mpc_settings)
+        if human is not None:  # the nominal human keeps the run's former id
+            key = (*key, human)
+        return hashlib.sha256(repr(key).encode()).hexdigest()[:16]
+
+
+@dataclass(frozen=True)
+class HumanFamily:
+    """A family of human variants of a plan (``[[humans]]``).
+
+    ``fixed`` holds the variant's keys with one value, ``ranges`` the numeric keys drawn
+    uniformly from ``(low, high)`` (the key's unit, see :class:`HumanVariant`).
+    """
+
+    name: str
+    n: int
+    seed: int
+    fixed: dict[str, Any]
+    ranges: dict[str, tuple[float, float]]
+
+    def draw(self, driver: DriverParams) -> list[HumanVariant]:
+        """The family's ``n`` variants of ``driver``; the same for every call."""
+        rng = np.random.default_rng(self.seed)
+        return [HumanVariant.from_mapping(driver, self.fixed | {
+            key: float(rng.uniform(lo, hi)) for key, (lo, hi) in self.ranges.items()})
+            for _ in range(self.n)]
 
 
 @dataclass(frozen=True)
 class SweepPlan:
     """A parsed plan: the factors of the product and the run options."""
 
-    drivers: tuple[tuple[str, DriverParams], ...]
+    drivers: tuple[tuple[str, DriverParams | HumanVariant], ...]
     tracks: tuple[str, ...]
     speeds_kmh: tuple[float, ...]
     events: tuple[Event, ...]
@@ -90,18 +136,31 @@ class SweepPlan:
     mpc_settings: str | None = None
     source: str = "plan"
     factors: dict[str, int] = field(default_factory=dict)
+    humans: tuple[HumanFamily, ...] = ()
+
+    def humans_of(self, label: str, driver: DriverParams | HumanVariant
+                  ) -> list[tuple[str, HumanVariant | None]]:
+        """The simulated humans of one driver of the plan: the driver (its own
+        ``[human]`` table or the model itself), then each family's variants."""
+        own = driver if isinstance(driver, HumanVariant) and driver.features() else None
+        model = load_driver(driver)
+        return [(label, own)] + [(f"{label}+{family.name}-{i:02d}", variant)
+                                 for family in self.humans
+                                 for i, variant in enumerate(family.draw(model))]
 
     def runs(self) -> list[Run]:
-        """The Cartesian product drivers × tracks × speeds × events × modes, in order."""
+        """The Cartesian product drivers (and their humans) × tracks × speeds × events ×
+        modes, in order."""
         runs = []
         for label, driver in self.drivers:
-            for track in self.tracks:
-                for speed in self.speeds_kmh:
-                    for event in self.events:
-                        for mode in self.modes:
-                            runs.append(Run(len(runs), driver, label, track, speed, event,
-                                            mode, self.duration, self.assist_max,
-                                            self.mpc_settings))
+            for human_label, human in self.humans_of(label, driver):
+                for track in self.tracks:
+                    for speed in self.speeds_kmh:
+                        for event in self.events:
+                            for mode in self.modes:
+                                runs.append(Run(len(runs), load_driver(driver), human_label,
+                                                track, speed, event, mode, self.duration,
+                                                self.assist_max, self.mpc_settings, human))
         return runs
 
 
@@ -204,6 +263,52 @@ def _events(raw: Any, where: str) -> tuple[Event, ...]:
     return tuple(events)
 
 
+def _families(raw: Any, where: str) -> tuple[HumanFamily, ...]:
+    """The ``[[humans]]`` variant families, validated on a nominal driver."""
+    if raw is None:
+        return ()
+    if not isinstance(raw, list) or not all(isinstance(t, dict) for t in raw):
+        raise PlanError(f"{where}: [[humans]] must be a list of tables")
+    families = []
+    for i, table in enumerate(raw):
+        at = f"{where}: humans {i + 1}"
+        name = table.get("name")
+        if not isinstance(name, str) or not name:
+            raise PlanError(f"{at}: missing 'name' (a string naming the family)")
+        unknown = sorted(set(table) - {"name", "n", "seed", *HUMAN_KEYS})
+        if unknown:
+            raise PlanError(f"{at}: unknown field(s) {', '.join(unknown)} (expected name, "
+                            f"n, seed, {', '.join(HUMAN_KEYS)})")
+        n = int(_number(table, "n", at, 1, MAX_SAMPLED, 1))
+        seed = int(_number(table, "seed", at, 0, 2**32 - 1, 0))
+        fixed, ranges = {}, {}
+        for key in HUMAN_KEYS:
+            if key not in table:
+                continue
+            value = table[key]
+            if isinstance(value, list):
+                if len(value) != 2 or not all(isinstance(v, (int, float))
+                                              and not isinstance(v, bool) for v in value) \
+                        or not value[0] <= value[1]:
+                    raise PlanError(f"{at}: '{key}' as a range must be [low, high], "
+                                    f"got {value!r}")
+                ranges[key] = (float(value[0]), float(value[1]))
+            else:
+                fixed[key] = value
+        family = HumanFamily(name, n, seed, fixed, ranges)
+        try:  # both ends of every range must make a valid variant
+            for end in (0, 1):
+                HumanVariant.from_mapping(DriverParams(), fixed | {
+                    k: r[end] for k, r in ranges.items()})
+        except ParameterError as exc:
+            raise PlanError(f"{at}: {exc}") from None
+        families.append(family)
+    names = [f.name for f in families]
+    if len(set(names)) != len(names):
+        raise PlanError(f"{where}: human family names must be unique, got {', '.join(names)}")
+    return tuple(families)
+
+
 def load_plan(path: str | Path) -> SweepPlan:
     """Read and validate ``PLAN.toml`` (docs/sweep.md); :class:`PlanError` on bad input.
 
@@ -216,8 +321,8 @@ def load_plan(path: str | Path) -> SweepPlan:
     path = Path(path)
     data = read_toml(path, "sweep plan", PlanError)
     where = str(path)
-    allowed = {"drivers", "sample", "tracks", "speeds_kmh", "events", "modes", "duration",
-               "logs", "assist_max", "mpc_settings"}
+    allowed = {"drivers", "sample", "humans", "tracks", "speeds_kmh", "events", "modes",
+               "duration", "logs", "assist_max", "mpc_settings"}
     unknown = sorted(set(data) - allowed)
     if unknown:
         raise PlanError(f"{where}: unknown field(s) {', '.join(unknown)} (expected "
@@ -229,10 +334,10 @@ def load_plan(path: str | Path) -> SweepPlan:
             return spec
         return str(base / spec)
 
-    drivers: list[tuple[str, DriverParams]] = []
+    drivers: list[tuple[str, DriverParams | HumanVariant]] = []
     for spec in (_strings(data, "drivers", where) if "drivers" in data else []):
         try:
-            drivers.append((spec, load_driver(local(spec))))
+            drivers.append((spec, load_human(local(spec))))
         except ValueError as exc:
             raise PlanError(f"{where}: drivers: {exc}") from None
     if "sample" in data:
@@ -281,12 +386,17 @@ def load_plan(path: str | Path) -> SweepPlan:
             raise PlanError(f"{where}: mpc_settings: {mpc_settings!r} is not a file")
         mpc_settings = local(mpc_settings)
     events = _events(data.get("events"), where)
+    families = _families(data.get("humans"), where)
     plan = SweepPlan(tuple(drivers), tuple(local(t) for t in tracks), speeds_kmh, events,
-                     tuple(modes), duration, logs, assist_max, mpc_settings, where)
-    total = len(drivers) * len(tracks) * len(speeds_kmh) * len(events) * len(modes)
+                     tuple(modes), duration, logs, assist_max, mpc_settings, where,
+                     humans=families)
+    n_humans = len(drivers) * (1 + sum(f.n for f in families))
+    total = n_humans * len(tracks) * len(speeds_kmh) * len(events) * len(modes)
     if total > MAX_RUNS:
         raise PlanError(f"{where}: {total} runs exceed the limit of {MAX_RUNS}")
-    object.__setattr__(plan, "factors", {"drivers": len(drivers), "tracks": len(tracks),
+    per_driver = {"humans per driver": n_humans // len(drivers)} if families else {}
+    object.__setattr__(plan, "factors", {"drivers": len(drivers), **per_driver,
+                                         "tracks": len(tracks),
                                          "speeds": len(speeds_kmh), "events": len(events),
                                          "modes": len(modes), "runs": total})
     return plan

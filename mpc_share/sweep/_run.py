@@ -67,6 +67,7 @@ def run_one(run: Run, log_dir: str | None = None) -> dict[str, Any]:
         "track": Path(run.track).stem if run.track.endswith(".toml") else run.track,
         "speed_kmh": run.speed_kmh, "event": run.event.name, "mode": run.mode,
         **{f"driver_{k}": v for k, v in run.driver.as_dict().items()},
+        "human": run.human_label,
     }
     event = run.event
     distractions = (Distraction(event.t0, event.duration),) if event.kind == "distraction" \
@@ -82,7 +83,8 @@ def run_one(run: Run, log_dir: str | None = None) -> dict[str, Any]:
         # The controller models the simulated driver (an assist tuned to its driver).
         assist = build_assist(run.mode, track=track, vehicle=vehicle, driver=run.driver,
                               settings=settings)
-        result = simulate(track, vehicle, run.driver, run.speed_kmh / 3.6,
+        # The simulated human: the driver model itself, or a variant of it.
+        result = simulate(track, vehicle, run.human or run.driver, run.speed_kmh / 3.6,
                           duration=run.duration, distractions=distractions, gusts=gusts,
                           hands_off=hands_off, assist=assist)
     except FloatingPointError as exc:
