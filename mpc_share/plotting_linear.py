@@ -13,7 +13,43 @@ from mpc_share.plotting import (
     _styled,
 )
 
-__all__ = ["analysis_figures", "bend_response_figure", "bode_figure", "pole_map_figure"]
+__all__ = ["analysis_figures", "bend_response_figure", "bode_figure", "pole_map_figure",
+           "robust_pole_figure"]
+
+
+@_styled
+def robust_pole_figure(report: Mapping) -> Figure:
+    """The pole cloud of ``analyze --robust``: the closed-loop poles (continuous
+    equivalents, 1/s) of every corner of the box, the nominal and the worst point.
+
+    ``report`` is :func:`mpc_share.experiments._robust.robust_analysis`'s dict. Two panels:
+    every pole, and a zoom on the slow ones (``|Re| < 15 1/s``).
+    """
+    figure = _figure(figsize=(11, 4.8), layout="constrained")
+    axes = figure.subplots(1, 2)
+    cloud = np.array([p for poles in report["cloud"] for p in poles]).reshape(-1, 2)
+    nominal = np.array(report["nominal"]["poles"]).reshape(-1, 2)
+    worst = np.array(report["worst"]["poles"]).reshape(-1, 2)
+    slow = cloud[np.abs(cloud[:, 0]) < 15.0]
+    for ax, zoom in zip(axes, (False, True), strict=True):
+        ax.scatter(cloud[:, 0], cloud[:, 1], s=6, color="0.6", label="corners of the box")
+        ax.plot(nominal[:, 0], nominal[:, 1], "o", mfc="none", color="tab:blue", ms=6,
+                label="nominal driver")
+        ax.plot(worst[:, 0], worst[:, 1], "x", color="tab:red", ms=8,
+                label=f"worst point (abscissa {report['worst']['abscissa']:.3f} 1/s)")
+        ax.axvline(0.0, color="k", lw=0.8)
+        ax.set_xlabel("real part (1/s)")
+        ax.set_ylabel("imaginary part (rad/s)")
+        if zoom and slow.size:
+            ax.set_xlim(min(slow[:, 0].min() * 1.1, -0.5), max(0.5, slow[:, 0].max() + 0.5))
+            ax.set_ylim(min(slow[:, 1].min() * 1.1, -1.0), max(slow[:, 1].max() * 1.1, 1.0))
+            ax.set_title("slow poles (|Re| < 15 1/s)")
+        else:
+            ax.set_title("all poles")
+        ax.legend(loc="upper left")
+    figure.suptitle(f"closed loop with {report['mode']} over the driver box, "
+                    f"v = {report['speed']:.1f} m/s: margin {report['margin']:.3f} 1/s")
+    return figure
 
 
 @_styled

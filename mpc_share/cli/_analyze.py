@@ -40,17 +40,36 @@ def register(app: typer.Typer) -> None:
             "--plots", "--plot", help="folder for analyze_bode.png (loop with its margins), "
             "analyze_poles.png (root locus in the speed), analyze_bend.png (bend entry)")]
         = None,
+        assist: Annotated[str, typer.Option(
+            help="with --robust: the MPC mode whose unconstrained law closes the loop "
+            "(mpc-disturbance|mpc-partner|mpc-adaptive)")] = "none",
+        robust: Annotated[bool, typer.Option(
+            "--robust", help="search the driver's 95 % intervals (an identify result "
+            "--driver) for the worst closed-loop spectral abscissa with the assist; "
+            "confirm it by a nonlinear simulation (docs/robust-shared-control.md)")] = False,
+        population: Annotated[bool, typer.Option(
+            "--population", help="with --robust: the box is the spread of the paper's "
+            "Table 1 (S1–S5) instead of the result's intervals")] = False,
         json_output: JsonOption = False,
         quiet: QuietOption = False,
         verbose: VerboseOption = False,
     ) -> None:
-        """Poles, damping, stability margins and Bode data of the driver–vehicle loop."""
+        """Poles, damping, stability margins and Bode data of the driver–vehicle loop;
+        with --robust, the worst closed-loop stability with an assist over the
+        uncertainty of the driver."""
         from mpc_share.dynamics._analysis import analyze
         from mpc_share.params import load_driver, load_vehicle
 
         set_verbosity(quiet, verbose)
         check_plot_dir(plots)
         v = resolve_speed(speed, speed_kmh, 18.0)
+        if population and not robust:
+            fail("--population chooses the box of --robust")
+        if robust:
+            _robust(driver, vehicle, v, assist, population, plots, json_output, quiet)
+            return
+        if assist != "none":
+            fail("--assist closes the loop of --robust: add --robust")
         if not 0 < f_min < f_max:
             fail(f"need 0 < --f-min < --f-max, got {f_min:g}, {f_max:g}")
         if not 2 <= points <= 10000:
@@ -77,6 +96,59 @@ def register(app: typer.Typer) -> None:
         print("  Bode data of the driver's visual-to-torque transfers: use --json")
         for path in report.get("plots", []):
             status(f"figure written to {path}")
+
+
+def _robust(driver: str, vehicle: str, v: float, assist: str, population: bool,
+            plots: Path | None, json_output: bool, quiet: bool) -> None:
+    """``analyze --robust``: the worst point of the box, its margin, the confirming run."""
+    from mpc_share.experiments._robust import confirm_worst, parameter_box, robust_analysis
+    from mpc_share.mpc import ASSIST_MODES, NO_ASSIST
+    from mpc_share.params import DriverParams, load_vehicle
+
+    modes = [m for m in ASSIST_MODES if m != NO_ASSIST]
+    if assist not in modes:
+        fail(f"--robust needs --assist {'|'.join(modes)}, got {assist!r}")
+    veh = load_vehicle(vehicle)
+    nominal, box, held = parameter_box(driver, population)
+    status(f"searching {2 ** sum(hi > lo for lo, hi in box.values())} corners of the box",
+           quiet or json_output)
+    report = robust_analysis(veh, nominal, box, assist, v)
+    report["held"] = held
+    report["driver"] = nominal.name
+    worst = DriverParams(name="worst", **report["worst"]["params"])
+    status("simulating the worst point", quiet or json_output)
+    report["confirmation"] = confirm_worst(veh, nominal, worst, assist, v)
+    report["confirmation"]["agrees"] = bool(report["confirmation"]["unstable"]
+                                            == (not report["stable"]))
+    if plots is not None:
+        from mpc_share._atomic import write_files
+        from mpc_share.plotting import figure_png
+        from mpc_share.plotting_linear import robust_pole_figure
+
+        path = plots / "analyze_robust_poles.png"
+        plots.mkdir(parents=True, exist_ok=True)
+        write_files({path: figure_png(robust_pole_figure(report), 130)})
+        report["plots"] = [str(path)]
+    if json_output:
+        print_json(report)
+        return
+    if quiet:
+        return
+    c = report["confirmation"]
+    print(f"driver {nominal.name} with {assist} at v = {v:.2f} m/s: "
+          f"{'stable over the box' if report['stable'] else 'UNSTABLE inside the box'}; "
+          f"margin {report['margin']:.4f} 1/s (worst spectral abscissa "
+          f"{report['worst']['abscissa']:.4f} 1/s, damping {report['worst']['damping']:.3f})")
+    print("  worst point: " + ", ".join(f"{k} = {val:.4g}"
+                                        for k, val in report["worst"]["params"].items()))
+    if held:
+        print(f"  held at their value (no interval): {', '.join(held)}")
+    print(f"  least damped: {report['worst_damping']['damping']:.3f}; "
+          f"{report['corners']} corners, {report['evaluations']} evaluations")
+    print(f"  nonlinear run of the worst point: |y_cg| growth rate {c['growth_rate']:.4f} 1/s"
+          f"{' (diverged)' if c['diverged'] else ''}, max |y_cg| {c['max_abs_y']:.3g} m")
+    for path in report.get("plots", []):
+        status(f"figure written to {path}")
 
 
 def _write_figures(folder: Path, vehicle, driver, v: float, f_min: float,

@@ -61,6 +61,18 @@ and the learnt scale follows it: no statistic. The distraction arc (S4 modelled 
 view frozen at t = 10 s on the straight before the arc) is flagged after 0.48 s, 0.40 s
 to the first evidence (``z > kappa``); the hands-off bend after 0.04 s.
 
+A human the model does not explain (a second neuromuscular lag, a preview far point, an
+exact delay: docs/robust-shared-control.md) has an innovation level of its own, often
+above ``sigma_0``, and correlated with the road and the assist: the scale, capped at
+``sigma_0``, would turn that mismatch into evidence and the controller would take over an
+attentive driver. The detector therefore also keeps the *mismatch level*, the running RMS
+of the innovation over every sample that is neither flagged nor blanked (uncapped, the
+same time constant). While it exceeds ``sigma_0`` the innovation is *unreliable*: the
+log says so (``innovation_unreliable``) and the innovation is normalised by that level
+instead, so that only an innovation well beyond what this driver shows when attentive
+(the hands leaving the wheel, a torque that stops following the road) is evidence. The
+state clears when the level falls below ``reliable_ratio·sigma_0``.
+
 Everything here is a handful of multiply-adds per step (C-friendly).
 """
 
@@ -118,6 +130,9 @@ class EngagementSettings:
     dt_ref : float
         Step the statistic is accumulated per (s): the increments are scaled by
         ``h/dt_ref`` so that the rule does not depend on the control period.
+    reliable_ratio : float
+        The innovation is reliable again when the mismatch level falls below
+        ``reliable_ratio·sigma_0`` (hysteresis), -.
     """
 
     sigma_0: float = 0.3
@@ -133,6 +148,7 @@ class EngagementSettings:
     release: float = 0.5
     g_max: float = 1.5
     dt_ref: float = 0.04
+    reliable_ratio: float = 0.8
 
     def __post_init__(self) -> None:
         for name in ("sigma_0", "scale_time", "scale_prior", "kappa", "threshold", "dt_ref"):
@@ -142,6 +158,8 @@ class EngagementSettings:
             raise ValueError("EngagementSettings.release must be in [0, 1)")
         if not self.g_max >= self.threshold:
             raise ValueError("EngagementSettings.g_max must be at least threshold")
+        if not 0 < self.reliable_ratio <= 1:
+            raise ValueError("EngagementSettings.reliable_ratio must be in (0, 1]")
 
 
 class EngagementDetector:
@@ -188,6 +206,9 @@ class EngagementDetector:
         self.statistic = 0.0  # CUSUM g, -
         self.flag = False
         self.engagement = 1.0
+        self.mismatch = self.settings.sigma_0  # RMS innovation of the driver, N·m
+        self._mismatch_learnt = 0.0  # s of samples the mismatch level has learnt from
+        self.unreliable = False
 
     def update(self, x0: np.ndarray, *, v: float, theta_near: float, theta_far: float,
                gamma_s: float, gamma_a: float, h: float) -> float:
@@ -214,7 +235,8 @@ class EngagementDetector:
                               + (1.0 - decay) * gamma_a)
         self._u_prev = u
         self.innovation = gamma_d - self.gamma_hat
-        z = abs(self.innovation) / (self.scale + st.c_rel * abs(self.gamma_hat))
+        scale = max(self.scale, self.mismatch) if self.unreliable else self.scale
+        z = abs(self.innovation) / (scale + st.c_rel * abs(self.gamma_hat))
         if self._far_prev is not None:
             step = theta_far - self._far_prev
             if abs(step) > st.far_jump or abs(step - self._far_step) > st.far_jerk:
@@ -227,6 +249,16 @@ class EngagementDetector:
         if self._blank > 0:
             self._blank -= h
             z = 0.0
+        elif not self.flag:
+            # The mismatch level: every sample that may carry evidence, uncapped.
+            self._mismatch_learnt += h
+            blend = min(1.0, h / min(st.scale_time, st.scale_prior + self._mismatch_learnt))
+            self.mismatch = math.sqrt(self.mismatch**2
+                                      + blend * (self.innovation**2 - self.mismatch**2))
+            if self.mismatch > st.sigma_0:
+                self.unreliable = True
+            elif self.mismatch < st.reliable_ratio * st.sigma_0:
+                self.unreliable = False
         self.normalised = z
         if z < st.kappa and not self.flag:
             # The innovation level of this driver and model, learnt from the samples that
@@ -250,8 +282,13 @@ class EngagementDetector:
     def extras(self) -> dict[str, float]:
         """Log columns: ``driver_engagement`` (-, 0…1), ``engagement_flag`` (1 = flagged
         disengaged), ``engagement_statistic`` (CUSUM, -), ``torque_innovation`` (N·m) and
-        ``innovation_z`` (normalised innovation, -)."""
+        ``innovation_z`` (normalised innovation, -), ``innovation_mismatch`` (the
+        driver's RMS innovation, N·m) and ``innovation_unreliable`` (1 while it exceeds
+        ``sigma_0``: the model does not explain this driver's torque well enough for small
+        innovations to mean anything)."""
         return {"driver_engagement": self.engagement,
+                "innovation_mismatch": self.mismatch,
+                "innovation_unreliable": float(self.unreliable),
                 "engagement_flag": float(self.flag),
                 "engagement_statistic": self.statistic,
                 "torque_innovation": self.innovation,

@@ -1,0 +1,192 @@
+"""Shared control closed on humans the controller does not know.
+
+    nice python benchmarks/robust_shared_control.py [--out FILE.md] [--families a,b]
+
+For every human variant family × driver: the variant drives the meander alone with motor
+noise (the identification log), ``identify`` fits the driver model to that log, and the
+same variant then drives the nominal meander, the distraction scenario and the hands-off
+scenario with ``mpc-adaptive`` built on the identified model, on the paper's parameters
+of that driver, and with no assist. Writes a Markdown table and a JSON of every run next
+to it (``.json``); the human files and the identification results go to ``<out stem>/``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import replace
+from pathlib import Path
+
+from mpc_share.experiments import (
+    Scenario,
+    distraction_scenario,
+    hands_off_scenario,
+    run_scenario,
+)
+from mpc_share.experiments._engagement import detection_report
+from mpc_share.identification import identify
+from mpc_share.params import HumanVariant, load_driver, load_vehicle
+from mpc_share.road import load_track
+from mpc_share.sim import lane_half_margin, simulate
+
+FAMILIES = {
+    "nm2": {"neuromuscular_order": 2, "T_N2": 0.08},
+    "preview": {"far_point": "preview", "preview_time": 1.0},
+    "delay": {"reaction_delay": 0.15},
+    "coloured-noise": {"motor_noise": 1.0, "motor_noise_tau": 0.5},
+}
+DRIVERS = ("S1", "S3", "S5")
+MODE = "mpc-adaptive"
+CONTROLLERS = ("identified", "paper", "none")
+# The identification log: the variant alone on the meander at 60 km/h with white motor
+# noise of 1 N·m (the excitation a real drive has), 90 s.
+IDENT_NOISE, IDENT_SECONDS = 1.0, 90.0
+DISTRACTION_LIMIT = 0.5  # m: the distraction's max |y_cg| target with mpc-adaptive
+
+
+def scenarios(human: str) -> list[Scenario]:
+    """The three scenarios with ``human`` driving (its controller set later)."""
+    return [Scenario("meander/nominal", "meander", 60 / 3.6, human, human),
+            distraction_scenario(human), hands_off_scenario(human)]
+
+
+def identify_variant(human: HumanVariant, folder: Path, seed: int) -> tuple[Path, dict]:
+    """Simulate the identification log of ``human``, identify it; the result's path."""
+    track, vehicle = load_track("meander"), load_vehicle()
+    log = simulate(track, vehicle, human, 60 / 3.6, duration=IDENT_SECONDS,
+                   motor_noise=IDENT_NOISE, seed=seed).log
+    started = time.perf_counter()
+    result = identify(log, vehicle)
+    path = folder / f"{human.name}.result.json"
+    path.write_text(result.to_json())
+    fit = json.loads(result.to_json())["fit"]
+    return path, {"ident_s": time.perf_counter() - started, "fit": fit}
+
+
+def run_case(family: str, driver_name: str, folder: Path, seed: int) -> dict:
+    """Every scenario × controller of one variant of one driver."""
+    driver = load_driver(f"paper:{driver_name}")
+    human = HumanVariant.from_mapping(driver, FAMILIES[family])
+    human_file = folder / f"{human.name}.toml"
+    human.to_toml(human_file)
+    result_file, ident = identify_variant(human, folder, seed)
+    identified = load_driver(result_file)
+    case = {"family": family, "driver": driver_name, "human": human.to_mapping(),
+            "identified": identified.as_dict(), **ident, "runs": []}
+    for scenario in scenarios(str(human_file)):
+        events = [*scenario.distractions, *scenario.hands_off]
+        for controller in CONTROLLERS:
+            model = {"identified": str(result_file), "paper": f"paper:{driver_name}",
+                     "none": f"paper:{driver_name}"}[controller]
+            mode = "none" if controller == "none" else MODE
+            outcome = run_scenario(replace(scenario, controller_driver=model), mode)
+            m = outcome.metrics
+            row = {"scenario": scenario.name, "controller": controller,
+                   "lane_kept": m["lane_exit_s"] == 0.0, "max_abs_y": m["max_abs_y"],
+                   "conflict_energy": m["conflict_energy"], "rms_gamma_a": m["rms_gamma_a"],
+                   "max_abs_gamma_a": m["max_abs_gamma_a"]}
+            if mode != "none":
+                report = detection_report(outcome.result.log, events)
+                row["false_alarms"] = report["false_alarms"]
+                row["detect_delay_s"] = report.get("delay_s", float("nan"))
+                if "innovation_unreliable" in outcome.result.log:
+                    row["unreliable_share"] = float(
+                        (outcome.result.log["innovation_unreliable"] > 0.5).mean())
+            case["runs"].append(row)
+    return case
+
+
+def checks(cases: list[dict]) -> list[tuple[str, bool, str]]:
+    """The targets per family × driver (identified model inside the MPC)."""
+    out = []
+    for case in cases:
+        runs = {(r["scenario"], r["controller"]): r for r in case["runs"]}
+        label = f"{case['family']} × {case['driver']}"
+        nominal = runs[("meander/nominal", "identified")]
+        paper = runs[("meander/nominal", "paper")]
+        distraction = runs[("distraction-arc", "identified")]
+        energy = all(runs[(s, "identified")]["conflict_energy"]
+                     <= runs[(s, "paper")]["conflict_energy"] * (1 + 1e-9)
+                     for s in ("meander/nominal", "distraction-arc", "hands-off-bend"))
+        out += [
+            (f"{label}: lane kept on the nominal meander", nominal["lane_kept"],
+             f"max |y| {nominal['max_abs_y']:.3f} m"),
+            (f"{label}: conflict energy ≤ the paper-parameter controller's (every scenario)",
+             energy, f"nominal {nominal['conflict_energy']:.1f} vs "
+             f"{paper['conflict_energy']:.1f} N²·m²·s"),
+            (f"{label}: distraction max |y_cg| ≤ {DISTRACTION_LIMIT} m",
+             distraction["max_abs_y"] <= DISTRACTION_LIMIT,
+             f"{distraction['max_abs_y']:.3f} m"),
+            (f"{label}: no false engagement alarm on the nominal meander",
+             nominal["false_alarms"] == 0, f"{nominal['false_alarms']:.0f} alarms"),
+        ]
+    return out
+
+
+def markdown(cases: list[dict], results: list[tuple[str, bool, str]], wall: float) -> str:
+    """The report: one table row per family × driver × scenario × controller."""
+    margin = lane_half_margin(load_track("meander").lane_width, load_vehicle().width)
+    lines = [
+        "# Shared control on humans the controller does not know", "",
+        "Produced by `nice python benchmarks/robust_shared_control.py`. Each human variant "
+        f"drives the meander alone for {IDENT_SECONDS:.0f} s with {IDENT_NOISE:g} N·m of "
+        "white motor noise; `identify` fits the driver model to that log; the variant then "
+        f"drives each scenario with `{MODE}` built on the identified model (`identified`), "
+        "on the driver's paper parameters (`paper`), and without assist (`none`). Lane "
+        f"margin |y_cg| ≤ {margin:.2f} m. Conflict energy in N²·m²·s, assist torque RMS in "
+        "N·m; false alarms: engagement flags outside the events.", "",
+        "Families: " + "; ".join(f"`{k}` = {v}" for k, v in FAMILIES.items()) + ".", "",
+        "| family | driver | scenario | controller | lane kept | max abs y [m] | "
+        "conflict energy | rms gamma_a [N·m] | false alarms | detect delay [s] |",
+        "|---|---|---|---|---|---:|---:|---:|---:|---:|",
+    ]
+    for case in cases:
+        for r in case["runs"]:
+            alarms = f"{r['false_alarms']:.0f}" if "false_alarms" in r else "–"
+            delay = r.get("detect_delay_s", float("nan"))
+            lines.append(
+                f"| {case['family']} | {case['driver']} | {r['scenario']} | {r['controller']} "
+                f"| {'yes' if r['lane_kept'] else 'NO'} | {r['max_abs_y']:.3f} "
+                f"| {r['conflict_energy']:.1f} | {r['rms_gamma_a']:.3f} | {alarms} "
+                f"| {'–' if delay != delay else f'{delay:.2f}'} |")
+    lines += ["", "## Identified models", "",
+              "| family | driver | " + " | ".join(load_driver().names()) + " |",
+              "|---|---|" + "---:|" * len(load_driver().names())]
+    for case in cases:
+        lines.append(f"| {case['family']} | {case['driver']} | "
+                     + " | ".join(f"{v:.3g}" for v in case["identified"].values()) + " |")
+    lines += ["", "## Targets", ""]
+    lines += [f"- [{'x' if ok else ' '}] {name} ({detail})" for name, ok, detail in results]
+    passed = sum(ok for _, ok, _ in results)
+    lines += ["", f"{passed} of {len(results)} targets met; wall time {wall:.0f} s.", ""]
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", default="benchmarks/results/robust_shared_control.md")
+    parser.add_argument("--families", default=",".join(FAMILIES))
+    parser.add_argument("--drivers", default=",".join(DRIVERS))
+    args = parser.parse_args()
+    out = Path(args.out)
+    folder = out.with_suffix("")
+    folder.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+    cases = []
+    for i, family in enumerate(args.families.split(",")):
+        for j, driver in enumerate(args.drivers.split(",")):
+            print(f"{family} × {driver} …", flush=True)
+            cases.append(run_case(family, driver, folder, seed=10 * i + j))
+    results = checks(cases)
+    wall = time.perf_counter() - started
+    out.write_text(markdown(cases, results, wall))
+    out.with_suffix(".json").write_text(json.dumps(
+        {"cases": cases, "targets": [{"name": n, "ok": ok, "detail": d}
+                                     for n, ok, d in results]}, indent=1))
+    print(f"{sum(ok for _, ok, _ in results)} of {len(results)} targets met; "
+          f"written {out}")
+
+
+if __name__ == "__main__":
+    main()
