@@ -234,3 +234,30 @@ def test_exact_reaction_delay_delays_the_visual_command_exactly():
     assert np.max(np.abs(replay(delay + 0.02) - log["gamma_d"])) > 5 * error
     with pytest.raises(ValueError, match="reaction_delay"):
         simulate(track, vehicle, human.replace(reaction_delay=0.5), v, duration=1.0)
+
+
+def test_a_sweep_plan_draws_humans_from_variant_families(tmp_path):
+    from mpc_share.sweep import PlanError, load_plan
+
+    (tmp_path / "plan.toml").write_text(
+        'drivers = ["paper:S1", "paper:S3"]\nmodes = ["none"]\n\n'
+        '[[humans]]\nname = "slow-nms"\nn = 3\nseed = 7\nneuromuscular_order = 2\n'
+        "T_N2 = [0.05, 0.15]\n\n"
+        '[[humans]]\nname = "late"\nreaction_delay = 0.12\n')
+    plan = load_plan(tmp_path / "plan.toml")
+    runs = plan.runs()
+    assert plan.factors["runs"] == len(runs) == 2 * (1 + 3 + 1)
+    labels = [r.driver_label for r in runs]
+    assert labels[:5] == ["paper:S1", "paper:S1+slow-nms-00", "paper:S1+slow-nms-01",
+                          "paper:S1+slow-nms-02", "paper:S1+late-00"]
+    drawn = [r.human.T_N2 for r in runs[1:4]]
+    assert all(0.05 <= t <= 0.15 for t in drawn) and len(set(drawn)) == 3
+    # The same draws for every driver and every load; the controller keeps the model.
+    assert [r.human.T_N2 for r in runs[6:9]] == drawn
+    assert [r.human.T_N2 for r in load_plan(tmp_path / "plan.toml").runs()[1:4]] == drawn
+    assert runs[1].driver == load_driver("paper:S1") and runs[0].human is None
+    assert len({r.run_id for r in runs}) == len(runs)
+    (tmp_path / "bad.toml").write_text(
+        'drivers = ["paper:S1"]\n[[humans]]\nname = "x"\nneuromuscular_order = 2\n')
+    with pytest.raises(PlanError, match="T_N2"):
+        load_plan(tmp_path / "bad.toml")
