@@ -79,6 +79,7 @@ nav:
   - Simulation and sweeps: sweep.md
   - Simulation metrics: metrics.md
   - Shared-control MPC: mpc.md
+  - For the driver you have not met: robust-shared-control.md
   - C export: c-export.md
   - Command line:
       - Conventions: cli.md
