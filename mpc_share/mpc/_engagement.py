@@ -67,11 +67,13 @@ above ``sigma_0``, and correlated with the road and the assist: the scale, cappe
 ``sigma_0``, would turn that mismatch into evidence and the controller would take over an
 attentive driver. The detector therefore also keeps the *mismatch level*, the running RMS
 of the innovation over every sample that is neither flagged nor blanked (uncapped, the
-same time constant). While it exceeds ``sigma_0`` the innovation is *unreliable*: the
-log says so (``innovation_unreliable``) and the innovation is normalised by that level
-instead, so that only an innovation well beyond what this driver shows when attentive
-(the hands leaving the wheel, a torque that stops following the road) is evidence. The
-state clears when the level falls below ``reliable_ratio·sigma_0``.
+same time constant), and its *peak level*, the largest innovation of those samples,
+forgotten over ``scale_time``. While the mismatch level exceeds ``sigma_0`` the
+innovation is *unreliable*: the log says so (``innovation_unreliable``) and the innovation
+is normalised by the larger of the mismatch level and ``peak/kappa`` instead, so that a
+burst no larger than this driver's attentive ones is no evidence, and only an innovation
+well beyond them (the hands leaving the wheel, a torque that stops following the road)
+is. The state clears when the level falls below ``reliable_ratio·sigma_0``.
 
 Everything here is a handful of multiply-adds per step (C-friendly).
 """
@@ -207,6 +209,7 @@ class EngagementDetector:
         self.flag = False
         self.engagement = 1.0
         self.mismatch = self.settings.sigma_0  # RMS innovation of the driver, N·m
+        self.peak = 0.0  # decaying largest |innovation| of the driver, N·m
         self._mismatch_learnt = 0.0  # s of samples the mismatch level has learnt from
         self.unreliable = False
 
@@ -235,7 +238,8 @@ class EngagementDetector:
                               + (1.0 - decay) * gamma_a)
         self._u_prev = u
         self.innovation = gamma_d - self.gamma_hat
-        scale = max(self.scale, self.mismatch) if self.unreliable else self.scale
+        scale = (max(self.scale, self.mismatch, self.peak / st.kappa) if self.unreliable
+                 else self.scale)
         z = abs(self.innovation) / (scale + st.c_rel * abs(self.gamma_hat))
         if self._far_prev is not None:
             step = theta_far - self._far_prev
@@ -255,6 +259,9 @@ class EngagementDetector:
             blend = min(1.0, h / min(st.scale_time, st.scale_prior + self._mismatch_learnt))
             self.mismatch = math.sqrt(self.mismatch**2
                                       + blend * (self.innovation**2 - self.mismatch**2))
+            # The largest innovation of the last scale_time or so: the model's errors
+            # under mismatch come in bursts (at the bends) far above their RMS.
+            self.peak = max(abs(self.innovation), self.peak * math.exp(-h / st.scale_time))
             if self.mismatch > st.sigma_0:
                 self.unreliable = True
             elif self.mismatch < st.reliable_ratio * st.sigma_0:
