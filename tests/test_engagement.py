@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -217,3 +219,46 @@ def test_adaptive_figures_are_labelled(distracted):
     log = {"t": t} | {f"param_{name}": np.linspace(getattr(prior, name), getattr(truth, name),
                                                    t.size) for name in truth.names()}
     assert_labelled(online_parameters_figure(log, truth, prior, "online identification"))
+
+
+def test_mismatch_is_logged_as_unreliable_instead_of_taking_over():
+    """An attentive driver whose torque the model explains only to ±1.5 N·m bursts: no
+    alarm, the innovation marked unreliable; the hands leaving the wheel still flag."""
+    from mpc_share.dynamics import DVR_STATES
+    from mpc_share.mpc import EngagementDetector
+    from mpc_share.params import load_driver
+
+    driver, v, h, theta_far = load_driver("paper:S1"), 20.0, 0.04, 0.05
+    det = EngagementDetector(driver)
+    w = driver.Kp * theta_far
+    command = (driver.Kr * v + driver.Kt) * w  # the model's steady torque, N·m
+    x0 = np.zeros(len(DVR_STATES))
+    x0[DVR_STATES.slot("x2")] = w
+    rng = np.random.default_rng(3)
+    flags, unreliable = [], []
+    st = det.settings
+    plain, plain_max = 0.0, 0.0  # the CUSUM of the rule normalised by the learnt scale
+    for k in range(int(80 / h)):
+        t = k * h
+        # Bursts of 1.5 N·m for 1 s every 6 s (a bend) over 0.2 N·m of noise.
+        mismatch = (1.5 * math.sin(2 * math.pi * (t % 6.0)) if t % 6.0 < 1.0 else 0.0) \
+            + rng.normal(0, 0.2)
+        hands_off = t >= 70.0
+        x0[DVR_STATES.slot("gamma_d")] = 0.0 if hands_off else command + mismatch
+        det.update(x0, v=v, theta_near=0.0, theta_far=theta_far, gamma_s=0.0, gamma_a=0.0,
+                   h=h)
+        extras = det.extras()
+        flags.append(extras["engagement_flag"])
+        unreliable.append(extras["innovation_unreliable"])
+        if not hands_off:
+            z = abs(det.innovation) / (det.scale + st.c_rel * abs(det.gamma_hat))
+            plain = min(st.g_max, max(0.0, plain + (z - st.kappa) * h / st.dt_ref))
+            plain_max = max(plain_max, plain)
+    flags, unreliable = np.array(flags), np.array(unreliable)
+    t = np.arange(flags.size) * h
+    assert not flags[t < 70.0].any()
+    assert unreliable[(t > 20.0) & (t < 70.0)].all()
+    # The bursts are far beyond the learnt scale: the plain rule would flag them.
+    assert plain_max >= st.threshold
+    first = t[np.flatnonzero(flags)[0]]
+    assert 70.0 <= first <= 70.5
