@@ -24,7 +24,7 @@ import casadi as ca
 import numpy as np
 
 from mpc_share._compiled import NATIVE_FLAGS, compiled_cached, cpu_fingerprint, source_digest
-from mpc_share.dynamics._driver import visual_command
+from mpc_share.dynamics import visual_command
 from mpc_share.dynamics._model import WORLD_STATES, ModelView
 from mpc_share.dynamics._signals import SignalLayout
 from mpc_share.dynamics._vehicle import (
