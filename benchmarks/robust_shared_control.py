@@ -124,8 +124,32 @@ def checks(cases: list[dict]) -> list[tuple[str, bool, str]]:
     return out
 
 
+def summary(cases: list[dict]) -> list[str]:
+    """One row per family × driver: the targets' numbers side by side (a Markdown table)."""
+    lines = [
+        "| family | driver | nominal max abs y, identified / paper / none [m] | conflict "
+        "energy nominal, identified / paper | distraction max abs y, identified / paper "
+        "/ none [m] | false alarms nominal, identified / paper | innovation unreliable "
+        "(share of nominal run, identified) |",
+        "|---|---|---|---|---|---|---:|",
+    ]
+    for case in cases:
+        r = {(x["scenario"], x["controller"]): x for x in case["runs"]}
+        nom = [r[("meander/nominal", c)] for c in CONTROLLERS]
+        dis = [r[("distraction-arc", c)] for c in CONTROLLERS]
+        share = nom[0].get("unreliable_share", float("nan"))
+        lines.append(
+            f"| {case['family']} | {case['driver']} | "
+            + " / ".join(f"{x['max_abs_y']:.3f}" for x in nom)
+            + f" | {nom[0]['conflict_energy']:.0f} / {nom[1]['conflict_energy']:.0f} | "
+            + " / ".join(f"{x['max_abs_y']:.3f}" for x in dis)
+            + f" | {nom[0]['false_alarms']:.0f} / {nom[1]['false_alarms']:.0f} | {share:.2f} |")
+    return lines
+
+
 def markdown(cases: list[dict], results: list[tuple[str, bool, str]], wall: float) -> str:
-    """The report: one table row per family × driver × scenario × controller."""
+    """The report: a summary per family × driver, then one row per family × driver ×
+    scenario × controller."""
     margin = lane_half_margin(load_track("meander").lane_width, load_vehicle().width)
     lines = [
         "# Shared control on humans the controller does not know", "",
@@ -136,7 +160,9 @@ def markdown(cases: list[dict], results: list[tuple[str, bool, str]], wall: floa
         "on the driver's paper parameters (`paper`), and without assist (`none`). Lane "
         f"margin |y_cg| ≤ {margin:.2f} m. Conflict energy in N²·m²·s, assist torque RMS in "
         "N·m; false alarms: engagement flags outside the events.", "",
-        "Families: " + "; ".join(f"`{k}` = {v}" for k, v in FAMILIES.items()) + ".", "",
+        "Families: " + "; ".join(f"`{k}` = {v}" for k, v in FAMILIES.items()
+                                 if k in {c["family"] for c in cases}) + ".", "",
+        "## Summary", "", *summary(cases), "", "## Every run", "",
         "| family | driver | scenario | controller | lane kept | max abs y [m] | "
         "conflict energy | rms gamma_a [N·m] | false alarms | detect delay [s] |",
         "|---|---|---|---|---|---:|---:|---:|---:|---:|",
@@ -159,7 +185,8 @@ def markdown(cases: list[dict], results: list[tuple[str, bool, str]], wall: floa
     lines += ["", "## Targets", ""]
     lines += [f"- [{'x' if ok else ' '}] {name} ({detail})" for name, ok, detail in results]
     passed = sum(ok for _, ok, _ in results)
-    lines += ["", f"{passed} of {len(results)} targets met; wall time {wall:.0f} s.", ""]
+    timing = f"; wall time {wall:.0f} s" if wall == wall else ""
+    lines += ["", f"{passed} of {len(results)} targets met{timing}.", ""]
     return "\n".join(lines)
 
 
@@ -168,8 +195,15 @@ def main() -> None:
     parser.add_argument("--out", default="benchmarks/results/robust_shared_control.md")
     parser.add_argument("--families", default=",".join(FAMILIES))
     parser.add_argument("--drivers", default=",".join(DRIVERS))
+    parser.add_argument("--from-json", action="store_true",
+                        help="rewrite the Markdown from the JSON of a finished run")
     args = parser.parse_args()
     out = Path(args.out)
+    if args.from_json:
+        data = json.loads(out.with_suffix(".json").read_text())
+        results = [(t["name"], t["ok"], t["detail"]) for t in data["targets"]]
+        out.write_text(markdown(data["cases"], results, data.get("wall_s", float("nan"))))
+        return
     folder = out.with_suffix("")
     folder.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
@@ -182,7 +216,7 @@ def main() -> None:
     wall = time.perf_counter() - started
     out.write_text(markdown(cases, results, wall))
     out.with_suffix(".json").write_text(json.dumps(
-        {"cases": cases, "targets": [{"name": n, "ok": ok, "detail": d}
+        {"cases": cases, "wall_s": wall, "targets": [{"name": n, "ok": ok, "detail": d}
                                      for n, ok, d in results]}, indent=1))
     print(f"{sum(ok for _, ok, _ in results)} of {len(results)} targets met; "
           f"written {out}")
