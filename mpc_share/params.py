@@ -143,7 +143,7 @@ class _Params:
         if unknown:
             raise ParameterError(f"unknown {self._kind()} parameter(s): {', '.join(unknown)}")
         values = {n: getattr(self, n) for n in self.names()}
-        values.update(changes)
+        values.update({k: v for k, v in changes.items() if k != "name"})
         return type(self)(name=str(changes.get("name", self.name)), **values)  # type: ignore[attr-defined]
 
     def to_toml(self, path: str | Path) -> None:

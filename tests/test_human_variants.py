@@ -55,6 +55,8 @@ def test_a_human_table_is_read_by_load_human_and_ignored_by_load_driver(tmp_path
     # The TOML round trip keeps the variant.
     human.to_toml(tmp_path / "again.toml")
     assert load_human(tmp_path / "again.toml") == human
+    renamed = human.replace(driver=human.driver.replace(name="other"))
+    assert renamed.name == "other+nm2+preview+coloured-noise+delay"
     assert load_human("paper:S1").features() == []
 
 
