@@ -30,6 +30,7 @@ from mpc_share.experiments._demo import (
     paper_validation,
     run_demo,
 )
+from mpc_share.experiments._robust import confirm_worst, parameter_box, robust_analysis
 from mpc_share.experiments._scenarios import (
     BUILTIN_SCENARIOS,
     MeasurementRecorder,
@@ -49,6 +50,9 @@ from mpc_share.experiments._scenarios import (
 )
 
 __all__ = [
+    "confirm_worst",
+    "parameter_box",
+    "robust_analysis",
     "CAR_SIGNALS",
     "gnss_pose_log",
     "lane_camera_log",

@@ -71,7 +71,9 @@ class SimulationOptions:
     distractions, gusts, hands_off : tuple of Distraction, Gust, HandsOff
         Default none. The run's events (:mod:`mpc_share.sim`).
     motor_noise : float
-        Default 0. Std of a white torque noise (held over ``log_dt``) the driver adds, N·m.
+        Default 0. Std of a white torque noise (held over ``log_dt``) the driver adds, N·m;
+        0 takes a human variant's own ``motor_noise``, which its ``motor_noise_tau``
+        colours (:class:`~mpc_share.params.HumanVariant`).
     measurement_noise : float or tuple of (str, float)
         Default 0. Sensor noise added to the logged measurements: one relative scale
         (fraction of each signal's RMS) or absolute stds per column (a mapping is

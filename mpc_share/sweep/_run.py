@@ -83,6 +83,7 @@ def run_one(run: Run, log_dir: str | None = None) -> dict[str, Any]:
         "track": _track_label(run.track),
         "speed_kmh": run.speed_kmh, "event": run.event.name, "mode": run.mode,
         **{f"driver_{k}": v for k, v in run.driver.as_dict().items()},
+        "human": run.human_label,
     }
     event = run.event
     try:
@@ -100,8 +101,9 @@ def run_one(run: Run, log_dir: str | None = None) -> dict[str, Any]:
         # The controller models the simulated driver (an assist tuned to its driver).
         assist = build_assist(run.mode, track=track, vehicle=vehicle, driver=run.driver,
                               settings=settings)
-        result = simulate(track, vehicle, run.driver, run.speed_kmh / 3.6, options=options,
-                          assist=assist)
+        # The simulated human: the driver model itself, or a variant of it.
+        result = simulate(track, vehicle, run.human or run.driver, run.speed_kmh / 3.6,
+                          options=options, assist=assist)
     except Exception as exc:  # noqa: BLE001 - one run's failure is its row, not the sweep's
         # A diverging loop or a vehicle thrown off the road (FloatingPointError), a
         # controller that cannot be built for a sampled driver: the other runs go on.
