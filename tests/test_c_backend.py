@@ -172,6 +172,10 @@ def test_c_backend_refused_for_adaptive_and_without_compiler(monkeypatch):
 
 @needs_cc
 def test_cli_says_where_the_step_runs(capsys):
+    assert main(["simulate", "--assist", "mpc-partner", "--duration", "2",
+                 "--mpc-backend", "c"]) in (0, None)
+    assert "controller step: generated C (cached)" in capsys.readouterr().err
+    # Compiled now: auto takes it even for a run too short to pay for compiling it.
     assert main(["simulate", "--assist", "mpc-partner", "--duration", "2"]) in (0, None)
     assert "controller step: generated C (cached)" in capsys.readouterr().err
     assert main(["simulate", "--assist", "mpc-partner", "--duration", "2",
@@ -190,3 +194,24 @@ def test_sweep_auto_keeps_python_for_one_run_per_driver(tmp_path, capsys):
     assert main(["sweep", str(plan), "--out", str(tmp_path / "out"), "--no-plot"]) == 0
     err = capsys.readouterr().err
     assert "controller step: Python (auto: 1.0 run(s) per driver and mode" in err
+
+
+@needs_cc
+def test_auto_compiles_the_c_step_only_where_it_pays():
+    """``auto`` compiles a controller's C step for a long run, takes a compiled one for any
+    run, and keeps the Python step (saying why) for a short run of a new controller."""
+    import uuid
+
+    from mpc_share.mpc import AUTO_C_MIN_STEPS, build_assist, step_provenance
+
+    # A driver no earlier run compiled: its Kp differs in the 9th digit on every run.
+    kp = 3.32 + (uuid.uuid4().int % 10**6) * 1e-9
+    setup = dict(track=load_track("meander"), vehicle=load_vehicle(),
+                 driver=load_driver("paper:S1").replace(Kp=kp))
+    short = build_assist("mpc-partner", **setup, control_steps=100)
+    assert short.backend == "python"
+    assert "not compiled yet" in step_provenance(short)
+    long = build_assist("mpc-partner", **setup, control_steps=AUTO_C_MIN_STEPS)
+    assert long.backend == "c" and step_provenance(long).endswith("generated C (cached)")
+    again = build_assist("mpc-partner", **setup, control_steps=100)
+    assert again.backend == "c"

@@ -175,10 +175,18 @@ def register(app: typer.Typer) -> None:
             if forecast is not None:
                 settings = settings.replace(forecast=forecast)
             model_driver = load_driver(controller_driver or drv)
+            # How long the run is, for whether compiling the C step pays for itself.
+            if duration is not None:
+                run_s = duration
+            else:
+                v_typical = v_profile if isinstance(v_profile, float) else \
+                    float(np.mean(v_profile[1]))
+                run_s = trk.length / max(v_typical, 0.5)
             try:
                 controller = build_assist(assist, track=trk, vehicle=veh, driver=model_driver,
                                           settings=settings,
-                                          online_identification=online_identification)
+                                          online_identification=online_identification,
+                                          control_steps=int(run_s / settings.dt))
             except CBackendUnavailable as exc:
                 fail(f"--mpc-backend c: {exc}")
             status(step_provenance(controller), json_output)

@@ -155,7 +155,8 @@ def _glue() -> str:
     return slots + GLUE_SOURCE
 
 
-def step_library(controller: SharedControlMPC, *, use_float: bool = False) -> Path | None:
+def step_library(controller: SharedControlMPC, *, use_float: bool = False,
+                 compile: bool = True) -> Path | None:
     """The cached shared library of ``controller``'s C step, compiled if needed.
 
     Parameters
@@ -163,12 +164,15 @@ def step_library(controller: SharedControlMPC, *, use_float: bool = False) -> Pa
     controller : a ``partner`` or ``disturbance`` controller (its mode, QP, estimator and
         settings are what is compiled).
     use_float : single precision.
+    compile : compile the library when the cache does not have it (default); ``False``
+        only looks it up.
 
     Returns
     -------
     Path or None
         The library in the cache, or ``None`` without a C compiler, with
-        ``MPC_SHARE_NO_COMPILE`` set, or when compiling failed.
+        ``MPC_SHARE_NO_COMPILE`` set, when compiling failed, or (``compile=False``) when
+        it is not in the cache.
 
     Raises
     ------
@@ -206,7 +210,7 @@ def step_library(controller: SharedControlMPC, *, use_float: bool = False) -> Pa
         library = cache_dir() / f"mpc_share_step_{digest.hexdigest()[:20]}.so"
         if trusted_library(library):
             return library
-        if not build_library(library, [*command, *units], "the C step",
+        if not compile or not build_library(library, [*command, *units], "the C step",
                              f"compiling the C step ({mode}, N = {st.horizon}, {compiler} "
                              "-O2; cached for later runs)", cwd=folder):
             return None

@@ -209,7 +209,9 @@ def run_scenario(scenario: Scenario, mode: str, *, settings: MPCSettings | None 
     online = scenario.online_identification and ASSIST_MODES.get(mode) == ADAPTIVE
     assist = build_assist(mode, track=track, vehicle=vehicle,
                           driver=load_driver(scenario.controller_driver), settings=settings,
-                          online_identification=online)
+                          online_identification=online,
+                          control_steps=None if scenario.duration is None
+                          else int(scenario.duration / settings.dt))
     result = simulate(track, vehicle, load_human(scenario.driver), scenario.speed,
                       duration=scenario.duration, distractions=scenario.distractions,
                       gusts=scenario.gusts, hands_off=scenario.hands_off, assist=assist)

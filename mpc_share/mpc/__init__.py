@@ -15,6 +15,7 @@ from mpc_share._modes import (
 )
 from mpc_share.mpc._adaptive import AdaptiveSharedControlMPC, build_adaptive_formulation
 from mpc_share.mpc._assist import (
+    AUTO_C_MIN_STEPS,
     MPC_BACKENDS,
     build_assist,
     default_mpc_backend,
@@ -113,6 +114,7 @@ __all__ = [
     "PARTNER",
     "DISTURBANCE",
     "NO_ASSIST",
+    "AUTO_C_MIN_STEPS",
     "build_assist",
     "ADAPTIVE",
     "AdaptiveSharedControlMPC",

@@ -3,17 +3,22 @@
 from __future__ import annotations
 
 from mpc_share._modes import ADAPTIVE, ASSIST_MODES
-from mpc_share.mpc._controller import CBackendUnavailable, SharedControlMPC
+from mpc_share.mpc._controller import SharedControlMPC
 from mpc_share.mpc._settings import MPCSettings
 from mpc_share.params import DriverParams, VehicleParams
 from mpc_share.road import Track
 
-__all__ = ["ASSIST_MODES", "MPC_BACKENDS", "build_assist", "default_mpc_backend",
-           "set_default_mpc_backend", "step_provenance"]
+__all__ = ["ASSIST_MODES", "AUTO_C_MIN_STEPS", "MPC_BACKENDS", "build_assist",
+           "default_mpc_backend", "set_default_mpc_backend", "step_provenance"]
 
 # The ``mpc_backend`` choices of build_assist and the CLI's --mpc-backend: "auto" is the C
-# step where it can run (a compiler, a mode the C export covers), else the Python step.
+# step where it can run (a compiler, a mode the C export covers) and pays for itself,
+# else the Python step.
 MPC_BACKENDS = ("auto", "c", "python")
+AUTO_C_MIN_STEPS = 30_000
+"""Control steps from which ``auto`` compiles a controller's C step that is not in the
+cache yet: compiling takes seconds (docs/benchmarks.md), which the C step saves back only
+over a long run; a C step already compiled is used whatever the run's length."""
 # build_assist's backend when none is given: one explicit, process-wide setting (forked
 # sweep workers inherit it), so that --mpc-backend reaches every controller of a command.
 _default_backend = ["auto"]
@@ -40,7 +45,8 @@ def default_mpc_backend() -> str:
 
 def build_assist(mode: str, *, track: Track, vehicle: VehicleParams, driver: DriverParams,
                  settings: MPCSettings | None = None, online_identification: bool = False,
-                 mpc_backend: str | None = None) -> SharedControlMPC | None:
+                 mpc_backend: str | None = None,
+                 control_steps: int | None = None) -> SharedControlMPC | None:
     """The assist controller of an ``--assist`` mode, or ``None`` for ``none``.
 
     Parameters
@@ -55,6 +61,9 @@ def build_assist(mode: str, *, track: Track, vehicle: VehicleParams, driver: Dri
         :class:`CBackendUnavailable` without a compiler) or ``python``; ``None``:
         :func:`default_mpc_backend` (``auto`` unless :func:`set_default_mpc_backend`
         changed it). :func:`step_provenance` says which one a controller runs.
+    control_steps : how many steps the controller is expected to run (``None``: unknown,
+        a long run): ``auto`` compiles a C step that is not cached yet only from
+        :data:`AUTO_C_MIN_STEPS` steps on, and uses a cached one always.
     """
     if mpc_backend is None:
         mpc_backend = default_mpc_backend()
@@ -82,11 +91,14 @@ def build_assist(mode: str, *, track: Track, vehicle: VehicleParams, driver: Dri
         return AdaptiveSharedControlMPC(track=track, vehicle=vehicle, driver=driver,
                                         settings=settings, online=online)
     if mpc_backend == "auto":
-        try:
-            return SharedControlMPC(mpc_mode, track=track, vehicle=vehicle, driver=driver,
-                                    settings=settings, backend="c")
-        except CBackendUnavailable:
-            mpc_backend = "python"
+        controller = SharedControlMPC(mpc_mode, track=track, vehicle=vehicle, driver=driver,
+                                      settings=settings)
+        worth = control_steps is None or control_steps >= AUTO_C_MIN_STEPS
+        if not controller.use_c_step(compile=worth) and not worth:
+            controller.backend_note = ("the C step of this controller is not compiled yet and "
+                                       "this run is too short to pay for compiling it; "
+                                       "--mpc-backend c compiles it for later runs")
+        return controller
     return SharedControlMPC(mpc_mode, track=track, vehicle=vehicle, driver=driver,
                             settings=settings, backend=mpc_backend)
 
@@ -104,4 +116,5 @@ def step_provenance(controller: SharedControlMPC | None) -> str | None:
 
     if c_compiler() is None:
         return "controller step: Python (no C compiler found for the generated C step)"
-    return "controller step: Python"
+    note = getattr(controller, "backend_note", None)
+    return f"controller step: Python ({note})" if note else "controller step: Python"

@@ -328,6 +328,8 @@ class SharedControlMPC:
         if backend not in BACKENDS:
             raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
         self.backend = backend
+        # Why the Python step runs where the C step could have (set by build_assist).
+        self.backend_note: str | None = None
         self._c = None
         self.settings = settings or MPCSettings()
         self.period = self.settings.dt
@@ -345,11 +347,33 @@ class SharedControlMPC:
         self._estimate = _Fast(wrap(self.estimator.function))
         self._estimate_init = _Fast(wrap(self.estimator.init_function))
         self._solver = make_solver(self.formulation, self.settings)
+        self._c_key = (mode, vehicle, driver, self.settings)
         if backend == "c":
-            self._c = self._load_c_step(mode, vehicle, driver)
+            self._c = self._load_c_step()
         self.reset()
 
-    def _load_c_step(self, mode: str, vehicle: VehicleParams, driver: DriverParams):
+    def use_c_step(self, *, compile: bool = True) -> bool:
+        """Run the following steps in the generated C (``backend`` becomes ``"c"``).
+
+        ``compile=False`` takes the C step only if it is already compiled in the cache.
+        Returns whether the C step is in use; where it cannot run (no compiler, not
+        compiled with ``compile=False``) the Python step stays. Call it before the first
+        step or after :meth:`reset`.
+
+        Raises
+        ------
+        ValueError
+            The mode has no C step (adaptive).
+        """
+        try:
+            self._c = self._load_c_step(compile=compile)
+        except CBackendUnavailable:
+            return False
+        self.backend = "c"
+        self.reset()
+        return True
+
+    def _load_c_step(self, *, compile: bool = True):
         """This controller's private instance of the compiled C step."""
         from mpc_share._modes import MPC_MODES
         from mpc_share.codegen import CStep, step_library
@@ -357,10 +381,10 @@ class SharedControlMPC:
         if self.formulation.mode not in MPC_MODES:
             raise ValueError(f"the C backend covers the {' and '.join(MPC_MODES)} modes, not "
                              f"{self.formulation.mode!r}")
-        key = (mode, vehicle, driver, self.settings)
+        key = self._c_key
         library = _c_libraries.get(key)
         if library is None or not library.is_file() or os.environ.get("MPC_SHARE_NO_COMPILE"):
-            library = step_library(self)
+            library = step_library(self, compile=compile)
             if library is None:
                 raise CBackendUnavailable("the C backend needs a C compiler (none found, "
                                           "MPC_SHARE_NO_COMPILE set, or compiling failed)")
