@@ -97,6 +97,10 @@ def _fill_gaps(log: Log, max_gap: int, where: str) -> Log:
 
 
 def _time_problem(time: np.ndarray) -> str | None:
+    finite = np.isfinite(time)
+    if not finite.all():
+        row = int(np.flatnonzero(~finite)[0]) + 1
+        return f"column 't' has a non-finite time ({time[row - 1]}) at row {row + 1}"
     steps = np.diff(time)
     bad = np.flatnonzero(~(steps > 0))
     if bad.size == 0:
