@@ -67,6 +67,11 @@ SPEED_RANGE = (0.5, 100.0)  # m/s: beyond is a typo or a unit error
 # A state beyond this magnitude (m, rad, N·m, …; the world position stays within the
 # 100 km a track may have) means the closed loop diverged, even before overflowing.
 DIVERGENCE_LIMIT = 1e6
+# Lateral offset from the centre line beyond which the vehicle has left the road (m),
+# several lane widths. Past it the road-frame signals (near and far angles, the
+# projection on the centre line) no longer describe what a driver sees, so the run ends
+# as a lost loop rather than go on with meaningless perception.
+OFF_ROAD_M = 20.0
 # Log rows handed to ``on_rows`` at a time (20 s at 100 Hz): large enough for a writer's
 # batches, small enough to overlap the writing with the run.
 STREAM_ROWS = 2000
@@ -460,8 +465,10 @@ class _Runner:
                 k += 1
             self._line[:] = self._line_out
         reached = S[a:b, _SIGNAL_S]
+        offset = np.abs(S[a:b, _SIGNAL_Y])
         if reached.size and not (reached.max() <= self._s_last
-                                 and reached.min() >= self._s_first):
+                                 and reached.min() >= self._s_first
+                                 and offset.max() <= OFF_ROAD_M):
             if np.all(np.isfinite(reached)):  # a NaN is reported as a divergence
                 # Thrown far off the road or turned round: the loop has lost the lane as
                 # a diverging one does, and the road geometry around the vehicle ends.
@@ -488,6 +495,7 @@ def _chunk_end(a: int, b: int, travelled: np.ndarray, s: float, s_last: float,
 
 
 _SIGNAL_S = STEP_SIGNALS.slot("s")
+_SIGNAL_Y = STEP_SIGNALS.slot("y_cg")
 _MEASURED_STATES = tuple(SIM_STATES.slot(name) for name in ("delta", "delta_dot", "r", "gamma_d"))
 
 
