@@ -85,7 +85,8 @@ def feedback_law(mode: str, vehicle: VehicleParams, driver: DriverParams, v: flo
     ``v`` (m/s), from its condensed QP (``mpc-adaptive``: an engaged driver)."""
     if mode == NO_ASSIST or mode not in ASSIST_MODES:
         raise ValueError(f"the robust analysis needs an MPC assist mode, got {mode!r}")
-    st = (settings or MPCSettings()).replace(qp=(settings or MPCSettings()).qp.replace(structure="condensed"))
+    st = settings or MPCSettings()
+    st = st.replace(qp=st.qp.replace(structure="condensed"))
     f = _formulation(mode, vehicle, driver, st)
     if ASSIST_MODES[mode] == ADAPTIVE:
         model = np.array(f.model(v, 1.0, 1.0, driver.to_vector())).ravel()
