@@ -1,0 +1,245 @@
+"""The independent log generator of benchmarks/ against truths it does not compute itself.
+
+Closed forms (tangent angle on a circle, the closed loop's steady state on an arc solved
+from the equations of docs/model.md), the exactness of the transport delay, the camera's
+hold, the anti-alias filter's gain, the defects, the scoring rule of the
+misspecification suite, and (slow) the package's simulator on the same road and driver.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.optimize import fsolve
+
+BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
+sys.path.insert(0, str(BENCH))
+import independent_generator as gen  # noqa: E402
+from identify_misspec import score_run  # noqa: E402
+
+from mpc_share.params import load_driver, load_vehicle  # noqa: E402
+
+R = 150.0  # m: radius of the test arc
+HALF_LANE = 1.75  # m
+
+
+def arc_road(radius: float = R, arc: float = 900.0) -> gen.Road:
+    """A straight, a clothoid into a left arc, the arc."""
+    return gen.Road(((60.0, 0.0, 0.0), (30.0, 0.0, 1 / radius), (arc, 1 / radius, 1 / radius)))
+
+
+def quiet(**kw) -> gen.GeneratorConfig:
+    """No noise, no filter, camera at the log rate, constant 60 km/h."""
+    base = dict(speed_kmh=(60.0, 0.0, 40.0), torque_noise=0.0, motor_noise=0.0,
+                sensor_noise=0.0, antialias_hz=0.0)
+    base.update(kw)
+    return gen.GeneratorConfig(**base)
+
+
+def test_tangent_angle_on_a_circle():
+    road = arc_road()
+    offsets = np.array([-0.8, -0.3, 0.0, 0.4, 0.9])
+    got = road.tangent_angle(np.full(offsets.shape, 500.0), offsets)
+    # seen from r = R − y, the tangent to the inside edge (radius R − w/2): arccos(ratio)
+    want = np.arccos((R - HALF_LANE) / (R - offsets))
+    np.testing.assert_allclose(got, want, atol=2e-6)
+    # on the straight before the bend (more than the look-ahead away): exactly 0
+    straight = gen.Road(((300.0, 0.0, 0.0), (30.0, 0.0, 1 / R), (200.0, 1 / R, 1 / R)))
+    assert straight.tangent_angle(np.array([100.0]), np.array([0.3]))[0] == 0.0
+
+
+def test_centre_line_of_an_arc_is_a_circle():
+    road = gen.Road(((400.0, 1 / R, 1 / R),))
+    tab = road.centre_table()
+    # a left arc from the origin heading east: centre at (0, R)
+    np.testing.assert_allclose(np.hypot(tab["x"], tab["y"] - R), R, atol=1e-7)
+    np.testing.assert_allclose(tab["heading"][-1], 400.0 / R, rtol=1e-12)
+
+
+def steady_state_from_equations(driver: dict, v: float, radius: float) -> dict:
+    """The closed loop at rest on a left arc, from docs/model.md with exact kinematics."""
+    veh = load_vehicle().as_dict()
+    cf, cr = veh["mu"] * veh["cf0"], veh["mu"] * veh["cr0"]
+    M, J, lf, lr, Rs, ls = veh["M"], veh["J"], veh["lf"], veh["lr"], veh["Rs"], veh["l_s"]
+    tsb = 2 * veh["Km"] * cf * veh["eta_t"] / Rs
+    k = driver["Kr"] * v + driver["Kt"]
+
+    def equations(u):
+        beta, delta, y = u
+        r = v / (radius - y)  # yaw rate = road's turn rate at the vehicle's radius
+        psi = -beta  # no lateral drift: the velocity is along the road
+        e1 = (-2 * (cf + cr) / (M * v) * beta + (-1 + 2 * (lr * cr - lf * cf) / (M * v * v)) * r
+              + 2 * cf / (M * v * Rs) * delta)
+        gamma_s = tsb * (delta / Rs - beta - lf * r / v)
+        theta_near = 2 * psi + y / ls
+        theta_far = math.acos((radius - HALF_LANE) / (radius - y))
+        w = driver["Kp"] * theta_far - driver["Kc"] / v * theta_near
+        # driver torque balances the column (gamma_d = gamma_s) and the NM lag is at rest
+        e2 = k * w - driver["Kt"] * delta - 2 * gamma_s
+        e3 = (2 * (lr * cr - lf * cf) / J * beta - 2 * (lr * lr * cr + lf * lf * cf) / (J * v) * r
+              + 2 * cf * lf / (J * Rs) * delta)
+        return [e1, e2, e3]
+
+    beta, delta, y = fsolve(equations, [0.0, 0.2, 0.3], xtol=1e-12)
+    r = v / (radius - y)
+    return {"delta_sw": delta, "y_cg": y, "psi_l": -beta,
+            "gamma_d": tsb * (delta / Rs - beta - lf * r / v)}
+
+
+@pytest.mark.slow
+def test_steady_state_on_an_arc_matches_the_equations():
+    config = quiet(driver="paper:S1", duration=32.0, road=arc_road())
+    traj = gen.integrate(config)
+    want = steady_state_from_equations(gen.driver_values(config), 60 / 3.6, R)
+    for name, value in want.items():
+        got = traj.signals[name][-1]
+        assert got == pytest.approx(value, rel=1e-3), name
+
+
+def test_transport_delay_is_exact():
+    """The torque obeys T_N·gamma_d' + gamma_d = k·w(t − tau_p) − Kt·delta − gamma_s with
+    the command w recomputed from the trajectory, shifted by exactly tau_p."""
+    tau = 0.06
+    config = quiet(driver="paper:default", overrides={"tau_p": tau}, duration=9.0,
+                   road=arc_road(arc=300.0))
+    traj = gen.integrate(config)
+    d = gen.driver_values(config)
+    sig, t = traj.signals, traj.t
+    v = sig["v"]
+    a = d["T_L"] / d["T_I"]
+    w = d["Kp"] * sig["theta_far"] - d["Kc"] / v * (a * sig["theta_near"] + (1 - a) * sig["x1"])
+    gd = sig["gamma_d"]
+    dgd = np.gradient(gd, t)
+    lhs = d["T_N"] * dgd + gd + d["Kt"] * sig["delta_sw"] + sig["gamma_s"]
+    k = d["Kr"] * v + d["Kt"]
+    inside = slice(2000, len(t) - 10)  # after 2 s (the bend starts at 3.6 s)
+
+    def mismatch(shift):
+        delayed = np.interp(t - shift, t, w, left=w[0])
+        res = lhs - k * delayed
+        return float(np.sqrt(np.mean(res[inside] ** 2)) / np.sqrt(np.mean(lhs[inside] ** 2)))
+
+    exact = mismatch(tau)
+    assert exact < 2e-4
+    assert mismatch(tau - 0.005) > 20 * exact
+    assert mismatch(tau + 0.005) > 20 * exact
+
+
+def synthetic(duration: float = 2.0) -> gen.Trajectory:
+    t = np.arange(int(round(duration / gen.FINE_DT)) + 1) * gen.FINE_DT
+    wave = 0.05 * np.sin(2 * np.pi * 0.7 * t) + 0.01 * t
+    sig = {name: wave.copy() for name in ("v", "theta_near", "theta_far", "delta_sw",
+                                          "gamma_s", "gamma_d", "y_cg", "psi_l", "rho", "s",
+                                          "x", "y", "heading", "beta", "r")}
+    sig["v"] = np.full_like(t, 15.0)
+    return gen.Trajectory(t, sig)
+
+
+def test_camera_holds_frames_at_its_rate_with_its_latency():
+    traj = synthetic()
+    config = quiet(duration=2.0, camera_rate=25.0, camera_latency=0.02)
+    log = gen.sample(traj, config)
+    x = log["theta_near"]
+    runs = np.diff(np.flatnonzero(np.diff(x) != 0))
+    assert set(runs.tolist()) == {4}  # 100 Hz log, 25 Hz camera: 4 equal samples per frame
+    t = log["t"]
+    exposure = np.maximum(np.floor((t - 0.02) * 25 + 1e-9), 0) / 25
+    np.testing.assert_allclose(x, np.interp(exposure, traj.t, traj.signals["theta_near"]),
+                               atol=1e-15)
+    # the other channels are sampled, not held
+    assert np.all(np.diff(log["delta_sw"]) != 0)
+
+
+def test_antialias_filter_gain_at_cutoff():
+    t = np.arange(0, 3.0, gen.FINE_DT)
+    x = np.sin(2 * np.pi * 25.0 * t)
+    y = gen.antialias(x, 25.0)[1000:]
+    assert np.max(np.abs(y)) == pytest.approx(1 / math.sqrt(2), rel=0.01)
+
+
+def test_defects():
+    rng = np.random.default_rng(0)
+    log = gen.sample(synthetic(), quiet(duration=2.0))
+    flipped = gen.apply_defect(log, "flip:gamma_d", rng)
+    np.testing.assert_array_equal(flipped["gamma_d"], -log["gamma_d"])
+    clipped = gen.apply_defect(log, "clip:gamma_d:0.5", rng)["gamma_d"]
+    assert np.max(np.abs(clipped)) == pytest.approx(0.5 * np.max(np.abs(log["gamma_d"])))
+    spiked = gen.apply_defect(log, "spikes:theta_near:4", rng)["theta_near"]
+    changed = np.flatnonzero(spiked != log["theta_near"])
+    assert 4 <= changed.size <= 12
+    assert np.all(np.abs(spiked - log["theta_near"])[changed] >= 6 * np.std(log["theta_near"]))
+    deg = gen.apply_defect(log, "units:theta_near+theta_far:deg", rng)
+    np.testing.assert_allclose(deg["theta_far"], np.degrees(log["theta_far"]))
+    assert log["gamma_d"] is not flipped["gamma_d"]  # the input is never modified
+    for bad in ("wobble:gamma_d", "clip:gamma_d", "flip:torque", "clip:gamma_d:-1"):
+        with pytest.raises(gen.GeneratorError):
+            gen.check_defect(bad)
+
+
+def test_cli_refuses_bad_input_with_one_line(tmp_path):
+    out = tmp_path / "x.csv"
+    proc = subprocess.run([sys.executable, str(BENCH / "independent_generator.py"), str(out),
+                           "--defect", "wobble:gamma_d", "--duration", "1"],
+                          capture_output=True, text=True)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().count("\n") == 0 and "wobble" in proc.stderr
+    assert not out.exists()
+
+
+def test_score_run():
+    ref = {"Kp": 3.0, "T_N": 0.1, "tau_p": 0.04}
+
+    def result(**params):
+        return {"params": {k: {"value": v, "ci95": ci, "fixed": False}
+                           for k, (v, ci) in params.items()}, "warnings": []}
+
+    res = result(Kp=(3.9, [3.8, 4.0]), T_N=(0.13, [0.05, 0.2]), tau_p=(0.02, [0.018, 0.022]))
+    s = score_run(res, 0, 10.0, ref)
+    # Kp 30 % off, interval excludes: confident wrong; T_N 30 % off but covered; tau_p
+    # 20 ms off (> 15 ms) and excluded: confident wrong
+    assert s["confident_wrong"] == ["Kp", "tau_p"] and not s["ok"]
+    assert s["covered"] == 1 and s["interval_count"] == 3
+    res["warnings"] = [{"code": "x", "message": "", "params": ["Kp", "tau_p"]}]
+    assert score_run(res, 0, 10.0, ref)["ok"]
+    assert score_run(None, 2, 5.0, ref, "refuse")["ok"]
+    assert not score_run(None, 2, 31.0, ref, "refuse")["ok"]  # too slow
+    assert not score_run(None, None, 60.0, ref)["ok"]  # timeout
+
+
+@pytest.mark.slow
+def test_integrators_agree():
+    config = quiet(driver="paper:default", duration=8.0, road=arc_road(arc=300.0),
+                   torque_noise=0.5)
+    a = gen.integrate(config, method="DOP853").signals["delta_sw"]
+    b = gen.integrate(config, method="LSODA").signals["delta_sw"]
+    assert np.max(np.abs(a - b)) < 1e-5 * np.max(np.abs(a))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("driver", ["paper:S1", "paper:default"])
+def test_matches_the_package_simulator(tmp_path, driver):
+    """The only use of the package's simulator: the same road, driver and speed, no noise."""
+    from mpc_share.road import load_track
+    from mpc_share.sim import simulate
+
+    road = gen.Road(((100.0, 0.0, 0.0), (40.0, 0.0, 1 / 120), (180.0, 1 / 120, 1 / 120),
+                     (40.0, 1 / 120, 0.0), (250.0, 0.0, 0.0)))
+    (tmp_path / "road.toml").write_text(road.to_track_toml())
+    config = quiet(driver=driver, duration=24.0, road=road)
+    ours, truth = gen.generate(config)
+    json.dumps(truth)  # the truth is JSON-ready
+    ref = simulate(load_track(tmp_path / "road.toml"), load_vehicle(), load_driver(driver),
+                   60 / 3.6, duration=24.0).log
+    n = min(len(ref["t"]), len(ours["t"]))
+    for name in ("delta_sw", "gamma_d", "theta_near", "theta_far", "y_cg"):
+        a, b = ours[name][:n], ref[name][:n]
+        rms = np.sqrt(np.mean(b ** 2))
+        assert np.sqrt(np.mean(a ** 2)) == pytest.approx(rms, rel=0.03), name
+        # sample by sample too: the two differ by their delay model and integrator only
+        assert np.sqrt(np.mean((a - b) ** 2)) < 0.03 * rms, name
