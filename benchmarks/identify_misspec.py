@@ -57,6 +57,7 @@ import hashlib
 import json
 import math
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -278,6 +279,7 @@ def identify_subprocess(log_path: Path, out_path: Path, timeout: float = TIMEOUT
     first lines of stdout and stderr, and the result JSON (``None`` if not written)."""
     out_path.unlink(missing_ok=True)
     cmd = [sys.executable, "-m", "mpc_share", "identify", str(log_path), "--out", str(out_path)]
+    cpu0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
     try:
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout,
@@ -288,15 +290,20 @@ def identify_subprocess(log_path: Path, out_path: Path, timeout: float = TIMEOUT
         stdout = err.stdout.decode() if isinstance(err.stdout, bytes) else (err.stdout or "")
         stderr = err.stderr.decode() if isinstance(err.stderr, bytes) else (err.stderr or "")
     wall = time.perf_counter() - start
+    cpu1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    # CPU of the finished child (children run one at a time per worker): on a loaded
+    # machine the wall time says little about the tool
+    cpu = (cpu1.ru_utime + cpu1.ru_stime) - (cpu0.ru_utime + cpu0.ru_stime)
     result = None
     if code == 0 and out_path.exists():
         result = json.loads(out_path.read_text())
-    return {"exit_code": code, "wall_s": wall, "stdout": _first_line(stdout),
+    return {"exit_code": code, "wall_s": wall, "cpu_s": cpu, "stdout": _first_line(stdout),
             "stderr": _first_line(stderr), "error": _first_line(stderr, "error"),
             "result": result}
 
 
-def _run_group(runs: Sequence[Run], cache: Path) -> list[dict[str, Any]]:
+def _run_group(runs: Sequence[Run], cache: Path, timeout: float = TIMEOUT
+               ) -> list[dict[str, Any]]:
     """Generate (or reuse) the logs of runs sharing one trajectory, identify each."""
     cache.mkdir(parents=True, exist_ok=True)
     records = []
@@ -330,7 +337,7 @@ def _run_group(runs: Sequence[Run], cache: Path) -> list[dict[str, Any]]:
             continue
         truth = json.loads(truth_path.read_text())
         reference = reference_values(truth)
-        ran = identify_subprocess(log_path, cache / f"{run.key()}.result.json")
+        ran = identify_subprocess(log_path, cache / f"{run.key()}.result.json", timeout)
         score = score_run(ran["result"], ran["exit_code"], ran["wall_s"], reference,
                           FAMILIES[run.family].expect)
         params = None
@@ -338,8 +345,8 @@ def _run_group(runs: Sequence[Run], cache: Path) -> list[dict[str, Any]]:
             params = {k: {"value": v.get("value"), "ci95": v.get("ci95")}
                       for k, v in ran["result"]["params"].items()}
         record |= {"reference": reference, "exit_code": ran["exit_code"],
-                   "wall_s": ran["wall_s"], "stdout": ran["stdout"], "stderr": ran["stderr"],
-                   "error": ran["error"],
+                   "wall_s": ran["wall_s"], "cpu_s": ran["cpu_s"], "stdout": ran["stdout"],
+                   "stderr": ran["stderr"], "error": ran["error"],
                    "params": params,
                    "fit": None if ran["result"] is None else ran["result"].get("fit"),
                    **score}
@@ -348,13 +355,18 @@ def _run_group(runs: Sequence[Run], cache: Path) -> list[dict[str, Any]]:
 
 
 def plan(families: Sequence[str], drivers: Sequence[str], seeds: Sequence[int],
-         duration: float) -> list[list[Run]]:
-    """All runs, grouped by shared trajectory (one group is one unit of parallel work)."""
+         duration: float, magnitudes: str = "all") -> list[list[Run]]:
+    """All runs, grouped by shared trajectory (one group is one unit of parallel work).
+
+    ``magnitudes``: ``all`` variants of each family, or only its ``first`` or ``last``
+    (the strongest) one.
+    """
     groups: dict[str, list[Run]] = {}
+    pick = {"all": slice(None), "first": slice(0, 1), "last": slice(-1, None)}[magnitudes]
     for seed in seeds:
         for driver in drivers:
             for fam in families:
-                for variant in FAMILIES[fam].variants:
+                for variant in FAMILIES[fam].variants[pick]:
                     run = Run(fam, variant, driver, seed, duration)
                     groups.setdefault(physics_key(run.config()), []).append(run)
     return list(groups.values())
@@ -385,10 +397,14 @@ def summarise(records: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
             "confident_wrong_params": dict(sorted(counts.items(), key=lambda kv: -kv[1])),
             "refused": sum(r.get("outcome") == "refused" for r in scored),
             "timeouts": sum(r.get("outcome") == "timeout" for r in scored),
+            "over_60s": sum(r.get("outcome") == "timeout" or r["wall_s"] > TIMEOUT
+                            for r in scored),
             "errors": sum(r.get("outcome") in ("error", "generator_error") for r in sub),
             "warned_runs": sum(bool(r["warnings"]) for r in results),
             "coverage": (sum(r["covered"] for r in results) / n_int) if n_int else None,
             "median_wall_s": float(np.median(walls)) if walls else None,
+            "median_cpu_s": (float(np.median([r["cpu_s"] for r in scored]))
+                             if scored else None),
             "max_wall_s": float(max(walls)) if walls else None,
         })
     return rows
@@ -418,7 +434,10 @@ def markdown(rows: Sequence[Mapping[str, Any]], clean: Mapping[str, Any],
     lines = [
         "# Identification misspecification suite", "",
         f"`{meta['command']}`", "",
-        f"{meta['runs']} runs ({meta['seeds']} seeds × drivers {', '.join(meta['drivers'])}), "
+        ("" if meta.get("complete", True) else
+         f"**Partial: {meta['runs_done']} of {meta['runs']} runs so far.** "),
+        f"{meta['runs']} runs ({meta['seeds']} seeds × drivers {', '.join(meta['drivers'])}, "
+        f"{meta['magnitudes']} magnitudes), "
         f"{meta['duration']:g} s logs at 100 Hz from `benchmarks/independent_generator.py`, "
         f"default `mpc-share identify` (revision `{meta['revision']}`), "
         f"{meta['wall_min']:.1f} min wall with {meta['jobs']} job(s).", "",
@@ -426,19 +445,21 @@ def markdown(rows: Sequence[Mapping[str, Any]], clean: Mapping[str, Any],
         "families exit 2 within 30 s). CW: runs with at least one confident wrong "
         "parameter (estimate > 20 % off, tau_p > 15 ms, 95 % interval excluding the "
         "reference, no warning naming it), and which parameters.", "",
-        "| family | variant | expect | ok | CW runs | CW parameters | refused | timeouts "
-        "| warned | coverage | median / max s |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| family | variant | expect | ok | CW runs | CW parameters | refused | killed / "
+        "> 60 s | warned | coverage | wall median / max s | CPU median s |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         cov = "–" if r["coverage"] is None else f"{r['coverage']:.2f}"
         params = ", ".join(f"{k} {v}" for k, v in r["confident_wrong_params"].items()) or "–"
         wall = ("–" if r["median_wall_s"] is None
                 else f"{r['median_wall_s']:.0f} / {r['max_wall_s']:.0f}")
+        cpu = "–" if r["median_cpu_s"] is None else f"{r['median_cpu_s']:.0f}"
         lines.append(
             f"| {r['family']} | {r['variant']} | {r['expect']} | {r['ok']}/{r['runs']} "
-            f"| {r['confident_wrong_runs']} | {params} | {r['refused']} | {r['timeouts']} "
-            f"| {r['warned_runs']} | {cov} | {wall} |")
+            f"| {r['confident_wrong_runs']} | {params} | {r['refused']} "
+            f"| {r['timeouts']} / {r['over_60s']} | {r['warned_runs']} | {cov} | {wall} "
+            f"| {cpu} |")
     if clean:
         cov = "–" if clean["coverage"] is None else f"{clean['coverage']:.3f}"
         se = "" if clean.get("coverage_se") is None else f" ± {clean['coverage_se']:.3f}"
@@ -466,10 +487,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--first-seed", type=int, default=0)
     ap.add_argument("--drivers", default=",".join(DRIVERS), help="comma-separated driver sets")
     ap.add_argument("--families", default="all", help=f"comma-separated: {', '.join(FAMILIES)}")
+    ap.add_argument("--magnitudes", choices=("all", "first", "last"), default="all",
+                    help="variants of each family: all, or only the first / last (strongest)")
     ap.add_argument("--jobs", type=int, default=1, help="parallel workers")
     ap.add_argument("--duration", type=float, default=120.0, help="log length, s")
     ap.add_argument("--cache", type=Path, default=DEFAULT_CACHE, help="folder of generated logs")
     ap.add_argument("--tag", default="", help="suffix of the result files")
+    ap.add_argument("--timeout", type=float, default=TIMEOUT,
+                    help="s per identify run (runs over 60 s are counted either way)")
     args = ap.parse_args(argv)
     families = list(FAMILIES) if args.families == "all" else [
         f.strip() for f in args.families.split(",") if f.strip()]
@@ -480,38 +505,49 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     drivers = [d.strip() for d in args.drivers.split(",") if d.strip()]
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
-    groups = plan(families, drivers, seeds, args.duration)
+    groups = plan(families, drivers, seeds, args.duration, args.magnitudes)
     start = time.perf_counter()
     records: list[dict[str, Any]] = []
     n_runs = sum(len(g) for g in groups)
-    print(f"{n_runs} runs in {len(groups)} trajectories, {args.jobs} job(s)", flush=True)
-    if args.jobs > 1:
-        with ProcessPoolExecutor(args.jobs) as pool:
-            futures = [pool.submit(_run_group, g, args.cache) for g in groups]
-            for k, fut in enumerate(futures):
-                records += fut.result()
-                print(f"  {k + 1}/{len(groups)} trajectories done", flush=True)
-    else:
-        for k, g in enumerate(groups):
-            records += _run_group(g, args.cache)
-            print(f"  {k + 1}/{len(groups)} trajectories done", flush=True)
-    wall_min = (time.perf_counter() - start) / 60
-    order = {(f, v.label): i for i, (f, v) in enumerate(
-        (f, v) for f in FAMILIES for v in FAMILIES[f].variants)}
-    records.sort(key=lambda r: (order[(r["family"], r["variant"])], r["driver"], r["seed"]))
-    rows = summarise(records)
-    clean = clean_figures(records)
     command = "python benchmarks/identify_misspec.py " + " ".join(
         sys.argv[1:] if argv is None else argv)
     meta = {"command": command.strip(), "runs": n_runs, "seeds": args.seeds,
             "drivers": drivers, "duration": args.duration, "jobs": args.jobs,
-            "wall_min": wall_min, "revision": _revision(), "families": families}
+            "timeout_s": args.timeout, "magnitudes": args.magnitudes,
+            "revision": _revision(), "families": families}
     stem = "identify_misspec" + (f"_{args.tag}" if args.tag else "")
-    RESULTS.mkdir(exist_ok=True)
-    (RESULTS / f"{stem}.json").write_text(json.dumps(
-        {"meta": meta, "clean": clean, "summary": rows, "runs": records}, indent=1))
-    (RESULTS / f"{stem}.md").write_text(markdown(rows, clean, meta))
-    print(markdown(rows, clean, meta))
+    print(f"{n_runs} runs in {len(groups)} trajectories, {args.jobs} job(s)", flush=True)
+
+    def write(done: bool) -> str:
+        # written after every trajectory, so an interrupted run leaves what it measured
+        order = {(f, v.label): i for i, (f, v) in enumerate(
+            (f, v) for f in FAMILIES for v in FAMILIES[f].variants)}
+        records.sort(key=lambda r: (order[(r["family"], r["variant"])], r["driver"],
+                                    r["seed"]))
+        rows = summarise(records)
+        clean = clean_figures(records)
+        meta.update(wall_min=(time.perf_counter() - start) / 60, complete=done,
+                    runs_done=len(records))
+        RESULTS.mkdir(exist_ok=True)
+        (RESULTS / f"{stem}.json").write_text(json.dumps(
+            {"meta": meta, "clean": clean, "summary": rows, "runs": records}, indent=1))
+        text = markdown(rows, clean, meta)
+        (RESULTS / f"{stem}.md").write_text(text)
+        return text
+
+    if args.jobs > 1:
+        with ProcessPoolExecutor(args.jobs) as pool:
+            futures = [pool.submit(_run_group, g, args.cache, args.timeout) for g in groups]
+            for k, fut in enumerate(futures):
+                records += fut.result()
+                write(False)
+                print(f"  {k + 1}/{len(groups)} trajectories done", flush=True)
+    else:
+        for k, g in enumerate(groups):
+            records += _run_group(g, args.cache, args.timeout)
+            write(False)
+            print(f"  {k + 1}/{len(groups)} trajectories done", flush=True)
+    print(write(True))
     return 0
 
 

@@ -51,6 +51,7 @@ import sys
 import zlib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -367,12 +368,22 @@ def driver_values(config: GeneratorConfig) -> dict[str, float]:
 
 
 def road_for(config: GeneratorConfig) -> Road:
-    """The road of a configuration: its own, or one drawn from the seed long enough."""
+    """The road of a configuration: its own, or one drawn from the seed long enough.
+
+    Drawn roads are kept per process (their far-angle table is the costly part), so the
+    variants of one seed share one.
+    """
     if config.road is not None:
         return config.road
     mean, amp, _ = config.speed_kmh
     length = (mean + abs(amp)) / 3.6 * config.duration
-    return random_road(config.rng("road"), length, config.road_radius)
+    return _drawn_road(config.seed, length, tuple(config.road_radius))
+
+
+@lru_cache(maxsize=8)
+def _drawn_road(seed: int, length: float, radius: tuple[float, float]) -> Road:
+    rng = np.random.default_rng([seed, zlib.crc32(b"road")])
+    return random_road(rng, length, radius)
 
 
 def speed_function(config: GeneratorConfig):
