@@ -6,7 +6,7 @@ for one seed and one driver, with one *family* of departures from what the
 identification model assumes at one *magnitude*, and runs ``mpc-share identify LOG --out
 r.json`` with default options as a subprocess (60 s timeout), as a user would.
 
-The base drive of a seed: a random road of arcs (radius 90–250 m) joined by clothoids,
+The base drive of a seed: a random road of arcs (radius 200–450 m) joined by clothoids,
 speed 45–85 km/h (65 + 20·sin(2πt/40 + phase)), a white-ish torque noise of 0.5 N·m
 (Ornstein–Uhlenbeck, 10 ms) on the driver torque, every channel through a 25 Hz
 second-order anti-alias filter, the camera at the log rate, white sensor noise 0.5 % of
@@ -308,13 +308,17 @@ def _run_group(runs: Sequence[Run], cache: Path, timeout: float = TIMEOUT
     cache.mkdir(parents=True, exist_ok=True)
     records = []
     trajectory = None
+    failed: str | None = None
     for run in runs:
         config = run.config()
         log_path = cache / f"{run.key()}.parquet"
         truth_path = cache / f"{run.key()}.truth.json"
+        error_path = cache / f"{run.key()}.error.txt"
         gen_s = 0.0
-        error = None
-        if not (log_path.exists() and truth_path.exists()):
+        error = error_path.read_text() if error_path.exists() else None
+        if error is None and failed is not None:
+            error = failed  # the group's trajectory could not be made: not again per run
+        if error is None and not (log_path.exists() and truth_path.exists()):
             start = time.perf_counter()
             try:
                 road = road_for(config)
@@ -327,6 +331,9 @@ def _run_group(runs: Sequence[Run], cache: Path, timeout: float = TIMEOUT
                 truth_path.write_text(json.dumps(truth, indent=1))
             except ValueError as err:  # the generator's own refusals (e.g. off the road)
                 error = f"generator: {err}"
+                if trajectory is None:
+                    failed = error
+                error_path.write_text(error)
             gen_s = time.perf_counter() - start
         record = {"family": run.family, "variant": run.variant.label, "driver": run.driver,
                   "seed": run.seed, "defect": run.variant.defect,

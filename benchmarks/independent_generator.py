@@ -214,7 +214,7 @@ class Road:
 
 
 def random_road(rng: np.random.Generator, length: float,
-                radius: tuple[float, float] = (90.0, 250.0), lane_width: float = 3.5) -> Road:
+                radius: tuple[float, float] = (200.0, 450.0), lane_width: float = 3.5) -> Road:
     """Alternating left and right arcs joined by clothoids, after a 100 m straight.
 
     Parameters
@@ -302,7 +302,7 @@ class GeneratorConfig:
     seed: int = 0
     duration: float = 120.0
     speed_kmh: tuple[float, float, float] = (65.0, 20.0, 40.0)
-    road_radius: tuple[float, float] = (90.0, 250.0)
+    road_radius: tuple[float, float] = (200.0, 450.0)
     road: Road | None = None
     nm2: float = 0.0
     preview: float = 0.0
