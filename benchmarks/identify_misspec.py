@@ -474,7 +474,9 @@ def markdown(rows: Sequence[Mapping[str, Any]], clean: Mapping[str, Any],
                       f"without any warning (target ≥ 95 %); 95 % interval coverage {cov}{se} "
                       "(target ≥ 90 %; ± the standard error over logs)."]
     total_cw = sum(r["confident_wrong_runs"] for r in rows)
-    lines += ["", f"Confident wrong runs in all: {total_cw} of {meta['runs']}.", ""]
+    done = sum(r["runs"] for r in rows)
+    lines += ["", f"Runs with a confident wrong answer: {total_cw} of the {done} runs that "
+                  "expect an estimate or a refusal.", ""]
     return "\n".join(lines)
 
 

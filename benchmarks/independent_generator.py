@@ -5,12 +5,13 @@ column, and a road of clothoids and arcs, as written in ``docs/model.md``, coded
 again without any of the package's model, road or simulator code. What differs from the
 package's simulator on purpose:
 
-* **integration**: ``scipy.integrate.solve_ivp`` (DOP853, relative tolerance 1e-7, absolute 1e-9,
-  ``max_step`` 5 ms) instead of fixed-step RK4;
+* **integration**: scipy's adaptive DOP853 (the solver behind ``solve_ivp``; LSODA on
+  request), relative tolerance 1e-7, absolute 1e-9, steps of at most 5 ms, stepped one
+  accepted step at a time;
 * **delay**: the processing delay ``tau_p`` is an exact transport delay of the visual
-  command ``w`` (a history buffer, 0.25 ms apart, linearly interpolated; the ODE is
-  integrated in chunks no longer than ``tau_p`` so every delayed value is already in the
-  buffer) instead of a Padé approximant;
+  command ``w``: a history buffer of ``w`` every 0.25 ms, filled from each accepted
+  step's dense output and linearly interpolated, with the steps capped below ``tau_p``
+  so that every delayed value a stage needs is already stored; no Padé approximant;
 * **kinematics**: the pose in road (Frenet) coordinates, exact in the angles:
   ``s' = v·cos(psi_L + beta)/(1 − rho·y)``, ``y' = v·sin(psi_L + beta)``,
   ``psi_L' = r − rho·s'``;
@@ -66,7 +67,7 @@ from mpc_share.params import load_driver, load_vehicle
 DRIVER_NAMES = ("Kp", "Kc", "T_I", "T_L", "tau_p", "Kr", "Kt", "T_N")
 FINE_DT = 1e-3  # s: the grid the sensors and the anti-alias filter run on
 HIST_DT = 2.5e-4  # s: spacing of the delay's history buffer
-ROAD_DS = 0.05  # s: m, spacing of the centre-line table
+ROAD_DS = 0.05  # m: spacing of the centre-line table
 FAR_DS = 0.5  # m: spacing of the far-angle table along the road
 FAR_DY = 0.1  # m: spacing of its lateral offsets
 FAR_OFFSETS = np.round(np.arange(-1.6, 1.6001, FAR_DY), 10)  # m
