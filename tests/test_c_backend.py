@@ -29,8 +29,9 @@ from mpc_share.mpc import (
 from mpc_share.params import load_driver, load_vehicle
 from mpc_share.road import load_track
 from mpc_share.sim import simulate
+from tests import _tiers as tiers
 
-needs_cc = pytest.mark.skipif(c_compiler() is None, reason="needs a C compiler")
+needs_cc = tiers.needs_cc(c_compiler() is None, "needs a C compiler")
 
 
 

@@ -20,10 +20,11 @@ import pytest
 
 from mpc_share import _compiled
 from mpc_share._compiled import c_compiler
+from tests import _tiers as tiers
 
 ROOT = Path(__file__).resolve().parent.parent
-needs_cc = pytest.mark.skipif(c_compiler() is None or not Path("/proc/self/environ").exists(),
-                              reason="needs a C compiler and /proc")
+needs_cc = tiers.needs_cc(c_compiler() is None or not Path("/proc/self/environ").exists(),
+                          "needs a C compiler and /proc")
 COMPILER_PROGRAMS = {"cc", "gcc", "cc1", "as", "collect2", "ld"}
 
 

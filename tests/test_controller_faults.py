@@ -17,8 +17,11 @@ import subprocess
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
+
+pytest.importorskip("hypothesis")
+
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
 
 from mpc_share._compiled import c_compiler
 from mpc_share.codegen import ReferenceRun, export_solver, write_reference

@@ -25,8 +25,9 @@ from mpc_share.sim import simulate
 fmpy = pytest.importorskip("fmpy")
 from fmpy.validation import validate_fmu  # noqa: E402
 
-pytestmark = pytest.mark.skipif(c_compiler() is None or shutil.which("make") is None,
-                                reason="needs a C compiler and make")
+pytestmark = [pytest.mark.needs_cc,
+              pytest.mark.skipif(c_compiler() is None or shutil.which("make") is None,
+                                 reason="needs a C compiler and make")]
 SMALL = MPCSettings(horizon=10, torque_moves=5)
 STEP = 0.01  # s, communication step of the driver FMU checks
 

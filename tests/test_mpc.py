@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import math
 
-import clarabel
 import numpy as np
 import osqp
 import pytest
@@ -68,6 +67,7 @@ def solve_osqp(P, q, A, lo, up):
 
 def solve_clarabel(P, q, A, lo, up):
     """Interior-point solution of ``min ½xᵀPx + qᵀx, lo ≤ Ax ≤ up`` (independent solver)."""
+    clarabel = pytest.importorskip("clarabel")
     A = sp.csr_matrix(A)
     eq = lo == up
     upper = ~eq & (up < 1e20)

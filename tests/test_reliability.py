@@ -28,6 +28,7 @@ from mpc_share.logs import write_log
 from mpc_share.params import data_path, load_driver, load_vehicle
 from mpc_share.road import load_track
 from mpc_share.sim import simulate
+from tests import _tiers as tiers
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -310,7 +311,7 @@ def _square() -> ca.Function:
     return ca.Function("rel_square", [x], [x * x + 1])
 
 
-needs_cc = pytest.mark.skipif(_compiled.c_compiler() is None, reason="needs a C compiler")
+needs_cc = tiers.needs_cc(_compiled.c_compiler() is None, "needs a C compiler")
 
 
 @needs_cc
