@@ -35,6 +35,7 @@ def test_batch_writes_results_and_skips_failures(batch_logs, tmp_path):
     assert again[1]["Kt"] == pytest.approx(rows[1]["Kt"])
 
 
+@pytest.mark.slow
 def test_dask_local_cluster_gives_the_same_table(batch_logs, tmp_path):
     pytest.importorskip("distributed")
     paths = [p for p in find_logs(batch_logs) if p.name != "broken.csv"][:2]
@@ -71,6 +72,7 @@ def test_cli_per_log(batch_logs, tmp_path, capsys):
     assert code == 2 and "--out DIR" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_same_log_in_every_format_gives_identical_results(batch_logs, tmp_path):
     pytest.importorskip("asammdf")
     from asammdf import MDF, Signal

@@ -127,6 +127,7 @@ def test_result_names_that_would_still_meet_are_refused(tmp_path):
             batch.result_targets(tmp_path / "out", paths)
 
 
+@pytest.mark.slow
 def test_corrupt_or_foreign_results_are_named_and_recomputed(logs, tmp_path, truth):
     paths = sorted(logs.glob("*.csv"))
     identify_batch(paths, tmp_path, BatchOptions(threads=2), jobs=2)
@@ -231,6 +232,7 @@ def _check_resumed(logs, out, truth, jobs):
     assert not [p for p in out.iterdir() if p.name.endswith(".tmp")]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("jobs", [1, 2])
 def test_ctrl_c_midway_stops_the_batch_and_the_rerun_completes(logs, truth, tmp_path, jobs):
     out = tmp_path / "res"
@@ -253,6 +255,7 @@ def test_ctrl_c_midway_stops_the_batch_and_the_rerun_completes(logs, truth, tmp_
     _check_resumed(logs, out, truth, jobs)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("jobs", [1, 2])
 def test_sigkill_of_the_parent_leaves_no_worker_and_the_rerun_completes(logs, truth,
                                                                         tmp_path, jobs):

@@ -314,6 +314,7 @@ def _adversarial(clean) -> list[dict]:
     return stream
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not HAVE_GCC, reason="needs gcc with sanitizers and make")
 def test_c_check_clean_under_asan_and_ubsan(small_export, clean, tmp_path):
     folder, controller = small_export

@@ -15,6 +15,7 @@ from mpc_share.sim import simulate
 pytest.importorskip("rosbags")
 pytest.importorskip("mcap")
 pytest.importorskip("cantools")
+pytestmark = pytest.mark.slow
 
 # Topic and field of each column: speed and steering in one message, the angles in
 # another (a nested field), the torques as plain numbers; delta_sw in degrees.

@@ -140,6 +140,7 @@ def test_constant_speed_flags_kp_kc_kr_and_fixing_kr_recovers_the_rest(constant_
     assert_recovered(fixed, truth, skip=("Kr",))
 
 
+@pytest.mark.slow
 def test_joint_identification_of_two_logs(varying_log):
     truth = load_driver("paper:S2")
     steady = simulate(TRACK, VEH, truth, 50 / 3.6, duration=30.0, s_start=TRACK.marker("P2"),
@@ -304,6 +305,7 @@ def run(capsys, *args):
     return code, out, err
 
 
+@pytest.mark.slow
 def test_cli_writes_json_and_plots(capsys, tmp_path, varying_log):
     log_path = tmp_path / "s2.csv"
     write_log(log_path, varying_log)
@@ -363,6 +365,7 @@ def test_cli_bad_input_exits_2_with_one_line_and_no_output(capsys, tmp_path, var
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.csv"]
 
 
+@pytest.mark.slow
 def test_cli_splits_a_log_at_a_dropout_by_default(capsys, tmp_path, varying_log):
     """A camera dropout no longer refuses the log: the range is split into two segments
     around it, and the warning says so."""

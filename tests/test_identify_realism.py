@@ -58,6 +58,7 @@ def test_a_late_torque_channel_is_compensated_not_taken_for_the_driver_delay(var
     _within(result, S2, rel=0.10)
 
 
+@pytest.mark.slow
 def test_a_steering_angle_offset_is_estimated_beside_the_driver(varying_log):
     log = _copy(varying_log)
     log["delta_sw"] += 0.02
@@ -69,6 +70,7 @@ def test_a_steering_angle_offset_is_estimated_beside_the_driver(varying_log):
     _within(result, S2, rel=0.10)
 
 
+@pytest.mark.slow
 def test_a_clean_log_is_reported_without_the_offsets_it_does_not_call_for(varying_log):
     """On a clean log the offsets' joint test does not reject: the driver is reported as
     fitted without them, by one Gauss–Newton step from the joint optimum. Independent
@@ -112,6 +114,7 @@ def test_offsets_that_stand_for_one_another_stay_small_when_named(varying_log):
     _within(result, S2, rel=0.05)
 
 
+@pytest.mark.slow
 def test_hands_off_while_the_assist_holds_the_wheel_is_found_and_left_out(varying_log):
     """5 s in which the logged driver torque is only sensor noise while the assist applies
     what the driver did: the window is named and excluded, the estimate stays close."""
@@ -138,6 +141,7 @@ def test_constant_speed_group_is_flagged_with_kr_far_from_its_truth(constant_log
     assert result.params["tau_p"].at_bound and "tau_p" in result.identifiability.names
 
 
+@pytest.mark.slow
 def test_profile_likelihood_finds_the_flat_direction_at_constant_speed(constant_log):
     """Kp, Kc and Kr are not separable at one speed: Kr's profile stays below the 95 %
     level over its whole search range, so the reported interval is the profile's."""
@@ -173,6 +177,7 @@ class _ColumnFriction:
         return 0.5 * (lo + hi)
 
 
+@pytest.mark.slow
 def test_physical_column_friction_is_modelled_and_the_driver_recovered(meander):
     """0.4 N·m of friction in the column, which the driver feels on the wheel and which
     no channel logs: the fit models it, estimates its level and recovers the driver."""
@@ -186,6 +191,7 @@ def test_physical_column_friction_is_modelled_and_the_driver_recovered(meander):
     _within(result, S2, rel=0.10)
 
 
+@pytest.mark.slow
 def test_prediction_error_recovers_the_driver_on_a_closed_loop_log(varying_log):
     """PEM on S2 with 0.5 N·m of motor noise: within 5 %, its noise model estimated and
     the method recorded in the result."""

@@ -100,6 +100,7 @@ def test_bad_lane_risk_settings(changes, match):
     assert AdaptiveSettings(risk_onset=0.0, risk_full=0.2).risk_onset == 0.0  # disabled: any full
 
 
+@pytest.mark.slow
 def test_lane_risk_lowers_the_offset_of_a_gust_against_the_partner():
     gust = next(s for s in standard_scenarios() if s.name == "highway/gust")
     partner = run_scenario(gust, "mpc-partner").metrics

@@ -17,6 +17,12 @@ _spec.loader.exec_module(run_all)
 
 # The C-building checks run in tests/test_codegen.py (same reduced commands).
 LIGHT = [c for c in run_all.CHECKS if not c.heavy]
+# The README commands that run whole scenarios, sweeps or the demo: the slow tier.
+SLOW_KEYS = {"mpc-share compare", "mpc-share demo", "mpc-share sweep", "mpc-share analyze",
+             "mpc-share identify", "mpc-share simulate", "mpc-share compare --scenarios "
+             "engagement", "mpc-share identify --per-log", "mpc-share simulate --assist"}
+TIERED = [pytest.param(c, marks=pytest.mark.slow, id=c.key) if c.key in SLOW_KEYS
+          else pytest.param(c, id=c.key) for c in LIGHT]
 
 
 def test_every_quoted_command_has_a_check():
@@ -43,7 +49,7 @@ def scratch(tmp_path_factory):
     return tmp
 
 
-@pytest.mark.parametrize("check", LIGHT, ids=[c.key for c in LIGHT])
+@pytest.mark.parametrize("check", TIERED)
 def test_readme_command(check, scratch):
     if check.key == "mpc-share demo":
         pytest.importorskip("matplotlib")

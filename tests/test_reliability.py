@@ -242,6 +242,7 @@ def _interrupt(args, cpu, tmp_path, timeout=300.0):
     return process.returncode, err
 
 
+@pytest.mark.slow
 def test_ctrl_c_during_export_exits_130_and_leaves_nothing(tmp_path):
     out = tmp_path / "solver"
     # The export takes some 2.5 s of CPU with a warm cache, the imports about 0.6 s: the
@@ -255,6 +256,7 @@ def test_ctrl_c_during_export_exits_130_and_leaves_nothing(tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == []  # no temporary sibling either
 
 
+@pytest.mark.slow
 def test_ctrl_c_during_simulate_exits_130_without_output(tmp_path):
     out = tmp_path / "run.csv"
     # 30 km/h: a run of some 3.5 s of CPU, interrupted after 1.5 s, past the imports.

@@ -120,6 +120,7 @@ def test_jobs_dask_and_resume_give_the_same_table(plan, tmp_path):
     np.testing.assert_array_equal(_metrics(again), _metrics(one))
 
 
+@pytest.mark.slow
 def test_dask_local_gives_the_same_table(plan, tmp_path):
     pytest.importorskip("distributed")
     text = PLAN.replace("speeds_kmh = [50, 70]", "speeds_kmh = [50]").replace("n = 2", "n = 1")
@@ -265,6 +266,7 @@ def test_a_stopped_task_keeps_the_runs_it_finished(tmp_path, monkeypatch):
     assert row is not None and row["status"] == "ok" and math.isfinite(row["max_abs_y"])
 
 
+@pytest.mark.slow
 def test_assisted_sweep_same_table_on_two_workers(tmp_path):
     path = tmp_path / "plan.toml"
     path.write_text(ASSISTED_PLAN)
