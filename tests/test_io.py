@@ -531,7 +531,8 @@ def test_describe_reports_problems_instead_of_raising(tmp_path: Path) -> None:
     assert desc["gaps"] == [{"column": "v", "first_row": 11, "length": 3}]
     assert desc["stats"]["v"]["nonfinite"] == 3
     reasons = " | ".join(desc["reasons"])
-    assert "gamma_d" in reasons and "column 'v' row 11: NaN" in reasons
+    # A gap is listed, but identify splits at it: it is no reason on its own.
+    assert "gamma_d" in reasons and "column 'v'" not in reasons
     assert "'theta_near' looks like degrees" in reasons
     text = io.format_description(desc)
     assert "v: rows 11–13 (3 samples)" in text and "usable for identification: no" in text

@@ -12,7 +12,16 @@ import numpy as np
 from mpc_share._options import option
 from mpc_share.identification._model import IdentModel
 from mpc_share.identification._shooting import Segment
-from mpc_share.logs import EXCLUDED_PREFIX, MIN_RANGE_S, LogError, check_ranges, resample
+from mpc_share.logs import (
+    EXCLUDED_PREFIX,
+    MIN_RANGE_S,
+    LogError,
+    check_ranges,
+    default_ident_span,
+    finite_stretches,
+    no_stretch_problem,
+    resample,
+)
 
 __all__ = ["resolve_range", "prepare_logs", "split_segments", "finite_pieces"]
 
@@ -136,29 +145,14 @@ def finite_pieces(log: Mapping[str, np.ndarray], model: IdentModel, span: tuple[
                   exclude: Sequence[tuple[float, float]] = (), min_s: float = MIN_RANGE_S
                   ) -> tuple[list[tuple[int, int]], list[tuple[float, float]]]:
     """Sample ranges inside ``span`` where every model column is finite and no excluded
-    window lies.
+    window lies (:func:`mpc_share.logs.finite_stretches`, the rule ``inspect`` applies).
 
     Returns
     -------
     (pieces, dropped) : list of (start, stop) sample indices of the pieces at least
         ``min_s`` long, and the (start, end) times, s, of the shorter ones left out.
     """
-    t = log["t"]
-    dt = float(np.median(np.diff(t)))
-    columns = _model_columns(log, model)
-    usable = (t >= span[0] - 0.5 * dt) & (t <= span[1] + 0.5 * dt)
-    for name in dict.fromkeys((*model.inputs, *model.outputs)):
-        usable &= np.isfinite(columns[name])
-    for start, end in exclude:
-        usable &= ~((t >= start) & (t <= end))
-    edges = np.flatnonzero(np.diff(np.concatenate(([0], usable.astype(np.int8), [0]))))
-    pieces, dropped = [], []
-    for a, b in zip(edges[::2], edges[1::2], strict=True):
-        if t[b - 1] - t[a] >= min_s - 0.5 * dt:
-            pieces.append((int(a), int(b)))
-        else:
-            dropped.append((float(t[a]), float(t[b - 1])))
-    return pieces, dropped
+    return finite_stretches(log, (*model.inputs, *model.outputs), span, exclude, min_s)
 
 
 def _segment(log: dict[str, np.ndarray], index: int, kind: str, rows: slice,
@@ -230,7 +224,7 @@ def split_segments(data: list[dict[str, np.ndarray]], ident_range: Any, valid_ra
         _missing(log, index, model)
         t0, t1 = float(log["t"][0]), float(log["t"][-1])
         middle = 0.5 * (t0 + t1)
-        ident = ident_spans[index] or (t0, middle)
+        ident = ident_spans[index] or default_ident_span(log["t"])
         valid = valid_spans[index]
         if valid is None and ident_spans[index] is None:
             valid = (middle, t1)
@@ -260,8 +254,7 @@ def split_segments(data: list[dict[str, np.ndarray]], ident_range: Any, valid_ra
                 else:
                     segments.append(_segment(log, index, kind, slice(start, stop), model, dt))
         if not any(s.log_index == index for s in segments):
-            raise LogError(f"log {index + 1}: no stretch of at least {MIN_RANGE_S:g} s with "
-                           f"finite values in the identification range {ident[0]:g}–"
-                           f"{ident[1]:g} s")
+            problem = no_stretch_problem(log, (*model.inputs, *model.outputs), ident, windows)
+            raise LogError(f"log {index + 1}: {problem}")
         ranges.append((list(ident), None if valid is None else list(valid)))
     return segments, validation, ranges, dropped

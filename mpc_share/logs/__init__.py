@@ -36,6 +36,11 @@ from mpc_share.logs._schema import (
     LogError,
     LogWarning,
 )
+from mpc_share.logs._stretches import (
+    default_ident_span,
+    finite_stretches,
+    no_stretch_problem,
+)
 from mpc_share.logs._validation import _ordered as ordered_columns
 from mpc_share.logs._validation import check_ranges, resample
 from mpc_share.logs._writers import LogStream, write_log
@@ -46,6 +51,7 @@ __all__ = [
     "ordered_columns",
     "MIN_RANGE_S", "MIN_RATE_HZ", "MAX_RATE_HZ", "ColumnMap", "ColumnMapping", "ColumnSpec",
     "DataFinding", "EXCLUDED_PREFIX", "LogError", "LogStream", "check_data", "data_problem",
-    "repair_data", "LogWarning", "check_ranges", "compute_gamma_s", "describe_log",
+    "repair_data", "LogWarning", "default_ident_span", "finite_stretches",
+    "no_stretch_problem", "check_ranges", "compute_gamma_s", "describe_log",
     "format_description", "load_mapping", "read_log", "resample", "write_log",
 ]

@@ -10,6 +10,7 @@ import numpy as np
 
 from mpc_share.logs._data_checks import check_data
 from mpc_share.logs._schema import _KNOWN_COLUMNS, MIN_RANGE_S, REQUIRED_COLUMNS
+from mpc_share.logs._stretches import no_stretch_problem
 from mpc_share.logs._validation import (
     _missing_columns,
     _nonfinite_problems,
@@ -48,6 +49,10 @@ def describe_log(log: Mapping[str, np.ndarray],
         ``nonfinite`` count), ``gaps`` (runs of NaN/inf: ``column``, ``first_row``
         counted from 1, ``length`` in samples), ``missing_required``,
         ``usable_for_identification`` and ``reasons`` (why not; empty when usable),
+        judged as ``identify`` judges a log by default: gaps split its ranges, and the
+        log is usable when its identification range (the first half) holds a finite
+        stretch of at least ``MIN_RANGE_S`` seconds
+        (:func:`~mpc_share.logs.no_stretch_problem`);
         ``data_checks`` (the findings of :func:`~mpc_share.logs.check_data` as dicts).
         Unknown quantities are None.
     """
@@ -57,7 +62,10 @@ def describe_log(log: Mapping[str, np.ndarray],
     missing = [name for name in dict.fromkeys(("t", *required)) if name not in log]
     missing_problem = _missing_columns(log, required)
     reasons = [missing_problem] if missing_problem else []
-    reasons += _nonfinite_problems(log)
+    # Dropouts in a column are what identify splits its ranges at (its default): only a
+    # non-finite time, or no finite stretch long enough to fit, makes the log unusable.
+    if "t" in log:
+        reasons += _nonfinite_problems({"t": log["t"]})
     rate_hz = duration = jitter = None
     if "t" in log and n_samples >= 2:
         time = log["t"]
@@ -74,6 +82,10 @@ def describe_log(log: Mapping[str, np.ndarray],
         reasons.append(f"only {n_samples} sample; a log needs at least 2")
     findings = []
     if "t" in log and n_samples >= 2 and _time_problem(log["t"]) is None:
+        if not missing and duration is not None and duration >= MIN_RANGE_S:
+            columns = [name for name in (*required, "gamma_a") if name != "t"]
+            if problem := no_stretch_problem(log, columns):
+                reasons.append(problem)
         # Units, signs, spikes, clipping, held samples (units judged after the spikes).
         findings = check_data(log)
         reasons += [f.message for f in findings if f.fatal]
