@@ -9,7 +9,10 @@ car logs and back:
   noise 2 cm, 1 mrad, 1e-5 1/m, 1e-7 1/m² on the coefficients), a gyro (noise 2 mrad/s),
   no aligning torque;
 - pose: a 10 Hz GNSS pose (noise 0.1 m, 5 mrad) map-matched onto the track, the gyro,
-  no aligning torque.
+  no aligning torque;
+- pose on OpenDRIVE: a second drive, on esmini's velodrome (tests/data/opendrive, its
+  first right-hand driving lane, spirals and arcs) to 1300 m, whose pose is map-matched
+  onto the OpenDRIVE file itself; compared with identifying that drive's complete log.
 
 Identification on the first half, validation on the second (the defaults). Reported per
 run: the worst relative error of the seven parameters other than tau_p, tau_p's absolute
@@ -19,6 +22,7 @@ names the parameter. Results to `results/prepare_roundtrip.md` and `.json`.
 
     nice python benchmarks/prepare_roundtrip.py              # 3 drivers x 2 seeds
     nice python benchmarks/prepare_roundtrip.py --seeds 1    # quicker look
+    nice python benchmarks/prepare_roundtrip.py --jobs 3     # runs in parallel processes
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ import argparse
 import json
 import time
 import warnings
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -40,6 +45,7 @@ from mpc_share.road import load_track
 from mpc_share.sim import simulate
 
 RESULTS = Path(__file__).parent / "results"
+OPENDRIVE_ROAD = Path(__file__).parents[1] / "tests" / "data" / "opendrive" / "velodrome.xodr"
 DRIVERS = ("paper:default", "paper:S1", "paper:S4")
 NAMES = DriverParams.names()
 S_END = 1300.0
@@ -74,63 +80,85 @@ def assess(result, truth: DriverParams, prepare_warnings: list[str]) -> dict:
             "warnings": [w.code for w in result.warnings]}
 
 
-def run(driver_name: str, seed: int) -> dict:
-    track, vehicle = load_track("meander"), load_vehicle()
-    truth = load_driver(driver_name)
-    log = simulate(track, vehicle, truth, speed_profile, s_start=0.0, s_end=S_END,
-                   motor_noise=0.5, measurement_noise=0.01, seed=seed).log
-    out = {"driver": driver_name, "seed": seed}
-    out["complete"] = assess(identify(log, vehicle), truth, [])
-    cases = {
-        "lanes": (lane_camera_log(log, track, rate=20.0, latency=LANE_LATENCY, seed=seed + 1000),
-                  PrepareOptions(), None),
-        "pose": (gnss_pose_log(log, rate=10.0, position_sigma=POSITION_SIGMA,
-                               heading_sigma=HEADING_SIGMA, seed=seed + 2000),
-                 PrepareOptions(source="pose", position_sigma=POSITION_SIGMA,
-                                heading_sigma=HEADING_SIGMA), track),
-    }
-    for name, (raw, options, road) in cases.items():
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", LogWarning)
-            prepared = prepare_log(raw, options, road=road, vehicle=vehicle)
-        result = identify(prepared.log, vehicle)
-        out[name] = assess(result, truth, prepared.report.warnings)
-        out[name]["latency_ms"] = (None if prepared.report.latency_s is None
-                                   else 1000 * prepared.report.latency_s)
-        out[name]["prepare_warnings"] = prepared.report.warnings
+def _prepared(raw: dict, options: PrepareOptions, road, vehicle, truth) -> dict:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", LogWarning)
+        prepared = prepare_log(raw, options, road=road, vehicle=vehicle)
+    out = assess(identify(prepared.log, vehicle), truth, prepared.report.warnings)
+    out["latency_ms"] = (None if prepared.report.latency_s is None
+                         else 1000 * prepared.report.latency_s)
+    out["prepare_warnings"] = prepared.report.warnings
     return out
+
+
+def run(driver_name: str, seed: int) -> dict:
+    vehicle, truth = load_vehicle(), load_driver(driver_name)
+    pose_options = PrepareOptions(source="pose", position_sigma=POSITION_SIGMA,
+                                  heading_sigma=HEADING_SIGMA)
+    out = {"driver": driver_name, "seed": seed}
+    for suffix, road in (("", "meander"), ("_xodr", str(OPENDRIVE_ROAD))):
+        track = load_track(road)
+        log = simulate(track, vehicle, truth, speed_profile, s_start=0.0, s_end=S_END,
+                       motor_noise=0.5, measurement_noise=0.01, seed=seed).log
+        out["complete" + suffix] = assess(identify(log, vehicle), truth, [])
+        pose = gnss_pose_log(log, rate=10.0, position_sigma=POSITION_SIGMA,
+                             heading_sigma=HEADING_SIGMA, seed=seed + 2000)
+        # Map-matched onto the road as a user gives it: the track, or the OpenDRIVE file.
+        out["pose" + suffix] = _prepared(pose, pose_options, road, vehicle, truth)
+        if not suffix:
+            lanes = lane_camera_log(log, track, rate=20.0, latency=LANE_LATENCY,
+                                    seed=seed + 1000)
+            out["lanes"] = _prepared(lanes, PrepareOptions(), None, vehicle, truth)
+    return out
+
+
+PREPARED = ("lanes", "pose", "pose_xodr")
+BASE = {"lanes": "complete", "pose": "complete", "pose_xodr": "complete_xodr"}
+
+
+def _latency(case: dict) -> str:
+    return "–" if case["latency_ms"] is None else f"{case['latency_ms']:.0f}"
 
 
 def table(runs: list[dict]) -> str:
     lines = ["| driver | seed | complete: worst % | lanes: worst % (Δ) | pose: worst % (Δ) "
-             "| tau_p error ms (complete / lanes / pose) | lanes latency ms | "
-             "confident wrong |",
-             "|---|---|---|---|---|---|---|---|"]
+             "| OpenDRIVE complete: worst % | OpenDRIVE pose: worst % (Δ) "
+             "| tau_p error ms (complete / lanes / pose / OpenDRIVE pose) "
+             "| latency removed ms (lanes / pose / OpenDRIVE pose) | confident wrong |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for r in runs:
-        c, lanes, pose = r["complete"], r["lanes"], r["pose"]
-        wrong = sorted({f"{k}:{n}" for k in ("complete", "lanes", "pose")
+        wrong = sorted({f"{k}:{n}" for k in (*PREPARED, "complete", "complete_xodr")
                         for n in r[k]["confident_wrong"]})
-        latency = "–" if lanes["latency_ms"] is None else f"{lanes['latency_ms']:.0f}"
-        lines.append(
-            f"| {r['driver']} | {r['seed']} | {c['worst_percent']:.1f} | "
-            f"{lanes['worst_percent']:.1f} ({lanes['worst_percent'] - c['worst_percent']:+.1f})"
-            f" | {pose['worst_percent']:.1f} ({pose['worst_percent'] - c['worst_percent']:+.1f})"
-            f" | {c['tau_p_error_ms']:+.1f} / {lanes['tau_p_error_ms']:+.1f} / "
-            f"{pose['tau_p_error_ms']:+.1f} | {latency} | {', '.join(wrong) or 'none'} |")
+        cells = [r["driver"], str(r["seed"]), f"{r['complete']['worst_percent']:.1f}"]
+        for k in PREPARED:
+            gap = r[k]["worst_percent"] - r[BASE[k]]["worst_percent"]
+            if k == "pose_xodr":
+                cells.append(f"{r['complete_xodr']['worst_percent']:.1f}")
+            cells.append(f"{r[k]['worst_percent']:.1f} ({gap:+.1f})")
+        cells.append(" / ".join(f"{r[k]['tau_p_error_ms']:+.1f}"
+                                for k in ("complete", *PREPARED)))
+        cells.append(" / ".join(_latency(r[k]) for k in PREPARED))
+        cells.append(", ".join(wrong) or "none")
+        lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
 def main() -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=2, help="seeds per driver")
+    parser.add_argument("--jobs", type=int, default=1, help="parallel processes")
     args = parser.parse_args()
     RESULTS.mkdir(exist_ok=True)
     start = time.perf_counter()
-    runs = [run(driver, seed) for driver in DRIVERS for seed in range(1, args.seeds + 1)]
-    worst_gap = max(r[k]["worst_percent"] - r["complete"]["worst_percent"]
-                    for r in runs for k in ("lanes", "pose"))
-    wrong = sum(len(r[k]["confident_wrong"]) for r in runs for k in ("lanes", "pose"))
-    summary = {"runs": runs, "worst_gap_points": worst_gap, "confident_wrong": wrong,
+    cases = [(driver, seed) for driver in DRIVERS for seed in range(1, args.seeds + 1)]
+    with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
+        runs = list(pool.map(run, *zip(*cases, strict=True)))
+    gaps = {k: max(r[k]["worst_percent"] - r[BASE[k]]["worst_percent"] for r in runs)
+            for k in PREPARED}
+    worst_gap = max(gaps.values())
+    wrong = sum(len(r[k]["confident_wrong"]) for r in runs for k in PREPARED)
+    summary = {"runs": runs, "worst_gap_points": worst_gap, "gap_points": gaps,
+               "confident_wrong": wrong,
                "wall_s": time.perf_counter() - start}
     (RESULTS / "prepare_roundtrip.json").write_text(json.dumps(summary, indent=2) + "\n")
     report = ["# prepare round trip", "",
@@ -138,8 +166,9 @@ def main() -> dict:
               f"({len(DRIVERS)} drivers × {args.seeds} seeds). Worst relative error of "
               "Kp, Kc, T_I, T_L, Kr, Kt, T_N; Δ against the complete log of the same drive.",
               "", table(runs), "",
-              f"Largest gap to the complete log: {worst_gap:+.1f} points; confident wrong "
-              f"answers from prepared logs: {wrong}."]
+              "Largest gap to the complete log: "
+              + ", ".join(f"{k} {gaps[k]:+.1f}" for k in PREPARED)
+              + f" points; confident wrong answers from prepared logs: {wrong}."]
     (RESULTS / "prepare_roundtrip.md").write_text("\n".join(report) + "\n")
     print("\n".join(report))
     return summary

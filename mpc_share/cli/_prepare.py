@@ -9,8 +9,10 @@ import typer
 
 from mpc_share.cli._common import (
     JsonOption,
+    LaneOption,
     PlotFileOption,
     QuietOption,
+    RoadIdOption,
     VehicleOption,
     VerboseOption,
     check_output,
@@ -45,8 +47,11 @@ def register(app: typer.Typer) -> None:
             "--from", help="lanes (lane-camera polynomials) | pose (x, y or lat, lon)")],
         out: Annotated[Path, typer.Option("--out", "-o", help="prepared log (.csv|.parquet)")],
         road: Annotated[str | None, typer.Option(
-            help="pose: the road, a track (meander|FILE.toml) or a centre-line FILE.csv")]
+            help="pose: the road, a track (meander|FILE.toml|ROAD.xodr) or a centre-line "
+                 "FILE.csv")]
         = None,
+        road_id: RoadIdOption = None,
+        lane: LaneOption = None,
         map_file: Annotated[Path | None, typer.Option(
             "--map", help="TOML column mapping (docs/column-mappings.md)")] = None,
         vehicle: VehicleOption = "default",
@@ -96,9 +101,17 @@ def register(app: typer.Typer) -> None:
         if source not in ("lanes", "pose"):
             fail(f"--from must be lanes or pose, got {source!r}")
         if source == "pose" and road is None:
-            fail("--from pose needs --road (a track TOML or a centre-line CSV)")
+            fail("--from pose needs --road (a track TOML, an OpenDRIVE file or a "
+                 "centre-line CSV)")
         if source == "lanes" and road is not None:
             fail("--road applies to --from pose only")
+        if road_id is not None or lane is not None:
+            if road is None or road.lower().endswith(".csv"):
+                fail("--road-id and --lane choose a road and lane of an OpenDRIVE --road")
+            from mpc_share.road import load_track
+
+            # The chosen lane's centre line is the road the pose is map-matched onto.
+            road = load_track(road, road_id, lane)
         options = PrepareOptions(
             source=source, camera_x=camera_x, lane_width=lane_width, view_range=view_range,
             min_confidence=min_confidence, smooth=smooth, latency=_latency(latency),

@@ -42,6 +42,8 @@ SLOW_FIX_HZ = 5.0  # pose fixes: the yaw rate carries the car between them
 MIN_LAG_CORRELATION = 0.5
 # A latency this large (s) changes tau_p by as much when not compensated.
 LATENCY_WARNING_S = 0.015
+# A latency estimate is applied when it exceeds this many of its standard errors.
+LAG_SIGNIFICANCE = 2.0
 
 
 @dataclass(frozen=True)
@@ -146,6 +148,9 @@ class PrepareReport:
         Latency estimated against the yaw rate, s (None: not estimated).
     latency_correlation : float or None
         Correlation of that estimate (1 = the two signals agree perfectly).
+    latency_error_s : float or None
+        Standard error of that estimate, s (from its spread over blocks of the log); an
+        estimate under two of them is not applied.
     dropout_s : float
         Time not covered by the reports (NaN rows of the derived columns), s.
     dropouts : int
@@ -167,6 +172,7 @@ class PrepareReport:
     latency_s: float | None
     latency_estimate_s: float | None
     latency_correlation: float | None
+    latency_error_s: float | None
     dropout_s: float
     dropouts: int
     low_confidence_share: float | None
@@ -184,8 +190,10 @@ class PrepareReport:
         latency = ("none removed" if self.latency_s is None
                    else f"{1000 * self.latency_s:.0f} ms removed")
         if self.latency_estimate_s is not None:
-            latency += (f" (estimated {1000 * self.latency_estimate_s:.0f} ms against the "
-                        f"yaw rate, correlation {self.latency_correlation:.2f})")
+            spread = ("" if self.latency_error_s is None or not math.isfinite(self.latency_error_s)
+                      else f" ± {1000 * self.latency_error_s:.0f}")
+            latency += (f" (estimated {1000 * self.latency_estimate_s:.0f}{spread} ms against "
+                        f"the yaw rate, correlation {self.latency_correlation:.2f})")
         lines = [f"source: {self.source}" + (f" on road {self.road}" if self.road else ""),
                  f"sensor reports: {self.sensor_rate_hz:.1f} Hz; latency: {latency}",
                  f"dropouts: {self.dropouts} ({self.dropout_s:.1f} s of NaN rows)",
@@ -249,28 +257,33 @@ def _lane_coefficients(table: Mapping[str, np.ndarray], where: str
 
 def _latency(options: PrepareOptions, t: np.ndarray, t_reports: np.ndarray,
              values: np.ndarray, reference: np.ndarray | None, what: str,
-             warnings_out: list[str]) -> tuple[float | None, float | None, float | None]:
-    """Latency applied, its estimate and the estimate's correlation."""
-    estimate = correlation = None
+             warnings_out: list[str]
+             ) -> tuple[float | None, float | None, float | None, float | None]:
+    """Latency applied, its estimate, the estimate's correlation and standard error."""
+    estimate = correlation = error = None
     if reference is not None and np.sum(np.isfinite(reference)) > 10:
-        lag, score = estimate_lag(t, t_reports, values, reference, options.max_gap)
+        lag, score, spread = estimate_lag(t, t_reports, values, reference, options.max_gap)
         if math.isfinite(lag):
             estimate, correlation = lag, score
+            error = spread if math.isfinite(spread) else None
     if options.latency != "auto":
-        return float(options.latency), estimate, correlation
+        return float(options.latency), estimate, correlation, error
     if estimate is None:
         warnings_out.append(f"the {what} latency could not be estimated (no yaw rate r): "
                             "it adds to tau_p; give the latency if you know it")
-        return None, None, None
+        return None, None, None, None
     if correlation < MIN_LAG_CORRELATION:
         warnings_out.append(f"the {what} latency estimate ({1000 * estimate:.0f} ms) is "
                             f"unclear (correlation {correlation:.2f} with the yaw rate) and "
                             "was not applied: tau_p includes the sensor's latency")
-        return None, estimate, correlation
+        return None, estimate, correlation, error
+    # An estimate within its noise of zero is noise: removing it would shift tau_p.
+    if estimate <= 0.0 or (error is not None and estimate < LAG_SIGNIFICANCE * error):
+        return None, estimate, correlation, error
     if estimate >= 0.29:
         warnings_out.append(f"the {what} latency reaches the searched limit (300 ms): "
                             "tau_p may include the rest of it")
-    return estimate, estimate, correlation
+    return estimate, estimate, correlation, error
 
 
 def _dropouts(t: np.ndarray, derived: np.ndarray) -> tuple[int, float]:
@@ -311,8 +324,8 @@ def _from_lanes(table: dict[str, np.ndarray], options: PrepareOptions, vehicle: 
     if "r" in table:
         rho_now = interpolate_updates(t, t_reports, geometry.rho, options.max_gap)
         reference = table["r"] - table["v"] * rho_now
-    latency, estimate, correlation = _latency(options, t, t_reports, geometry.psi_l, reference,
-                                              "lane camera", notes)
+    latency, estimate, correlation, error = _latency(options, t, t_reports, geometry.psi_l,
+                                                     reference, "lane camera", notes)
     shifted = t_reports - (latency or 0.0)
     derived = {name: interpolate_updates(t, shifted, getattr(geometry, name), options.max_gap,
                                          options.smooth)
@@ -324,7 +337,7 @@ def _from_lanes(table: dict[str, np.ndarray], options: PrepareOptions, vehicle: 
                                        near_point_offset(derived["y_cg"], derived["psi_l"], l_s),
                                        l_s)
     info = {"t_reports": t_reports, "latency": latency, "estimate": estimate,
-            "correlation": correlation, "low_share": low_share, "road": None}
+            "correlation": correlation, "error": error, "low_share": low_share, "road": None}
     return derived, info
 
 
@@ -418,10 +431,10 @@ def _from_pose(table: dict[str, np.ndarray], options: PrepareOptions, road: Any,
         smooth = interpolate_updates(t, t[fixes], np.unwrap(heading[fixes]), options.max_gap)
         table["r"] = np.gradient(smooth, t)
     t_fix = t[fixes]
-    latency, estimate, correlation = None, None, None
+    latency = estimate = correlation = error = None
     if heading is not None:
-        latency, estimate, correlation = _latency(options, t, t_fix, np.unwrap(heading[fixes]),
-                                                  table["r"], "pose", notes)
+        latency, estimate, correlation, error = _latency(
+            options, t, t_fix, np.unwrap(heading[fixes]), table["r"], "pose", notes)
     elif options.latency != "auto":
         latency = float(options.latency)
     else:
@@ -452,7 +465,7 @@ def _from_pose(table: dict[str, np.ndarray], options: PrepareOptions, road: Any,
         derived["heading"] = interpolate_updates(t, shifted, np.unwrap(heading[fixes]),
                                                  options.max_gap)
     info = {"t_reports": t_fix, "latency": latency, "estimate": estimate,
-            "correlation": correlation, "low_share": None, "road": road_name}
+            "correlation": correlation, "error": error, "low_share": None, "road": road_name}
     return derived, info
 
 
@@ -580,8 +593,9 @@ def prepare_log(
         notes.append(f"the pose reports at {sensor_rate:.1f} Hz: between fixes the offset is "
                      "dead-reckoned from the yaw rate and speed, and drifts")
     latency = info["latency"]
+    error = info["error"]
     if latency is None and info["estimate"] is not None \
-            and info["estimate"] > LATENCY_WARNING_S:
+            and info["estimate"] > max(LATENCY_WARNING_S, LAG_SIGNIFICANCE * (error or 0.0)):
         notes.append(f"a {what} latency of about {1000 * info['estimate']:.0f} ms is left in "
                      "the angles: tau_p includes it")
     dropouts, dropout_s = _dropouts(t, log["theta_near"])
@@ -591,6 +605,7 @@ def prepare_log(
     report = PrepareReport(
         source=options.source, sensor_rate_hz=sensor_rate, latency_s=latency,
         latency_estimate_s=info["estimate"], latency_correlation=info["correlation"],
+        latency_error_s=info["error"],
         dropout_s=dropout_s, dropouts=dropouts, low_confidence_share=info["low_share"],
         gamma_s=gamma_s_source, road=info["road"], options=asdict(options), warnings=notes)
     from mpc_share.logs import LogWarning

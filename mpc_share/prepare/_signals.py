@@ -14,6 +14,8 @@ __all__ = ["UPDATE_TOLERANCE", "estimate_lag", "interpolate_updates", "sideslip"
 
 UPDATE_TOLERANCE = 0.0  # a sensor value that changes by more than this is a new update
 MAX_LAG_S = 0.3  # the longest sensor latency searched, s
+MIN_LAG_S = 0.1  # and the negative lags searched, s (a sensor cannot lead; noise can)
+LAG_BLOCKS = 8  # blocks of the log whose estimates' spread gives the standard error
 _LAG_STEP_S = 0.0025
 _SMOOTH_S = 0.3  # moving average applied to both signals of the lag search, s
 _TREND_S = 2.0  # and the slower trend removed from both, s
@@ -86,38 +88,60 @@ def _band(signal: np.ndarray, dt: float) -> np.ndarray:
 
 
 def estimate_lag(t: np.ndarray, t_updates: np.ndarray, values: np.ndarray,
-                 reference_rate: np.ndarray, max_gap: float) -> tuple[float, float]:
+                 reference_rate: np.ndarray, max_gap: float
+                 ) -> tuple[float, float, float]:
     """Latency of a sensor against a rate measured without delay (a yaw-rate gyro).
 
     The sensor's reports ``values`` (at ``t_updates``, s) are taken to describe the scene
     ``lag`` seconds earlier; the lag whose reconstructed signal's derivative correlates
     best with ``reference_rate`` (on the log clock ``t``) is returned, refined between the
-    searched lags (every 2.5 ms up to 0.3 s) by a parabola.
+    searched lags (every 2.5 ms from −0.1 s to 0.3 s) by a parabola. Negative lags are
+    searched so that a sensor without latency is not biased upwards by the search's
+    bound; the standard error comes from the spread of the same estimate over
+    ``LAG_BLOCKS`` consecutive blocks of the log.
 
     Returns
     -------
-    (lag, correlation) : float, float
-        Latency, s, and the correlation coefficient at it (NaN, NaN when the signals
-        carry no usable variation).
+    (lag, correlation, standard_error) : float, float, float
+        Latency, s, the correlation coefficient at it, and the lag's standard error, s
+        (NaN each when the signals carry no usable variation).
     """
     dt = float(np.median(np.diff(t)))
     width = max(1, int(round(_TREND_S / dt)))
     reference = _band(np.nan_to_num(reference_rate - np.nanmean(reference_rate)), dt)
-    lags = np.arange(0.0, MAX_LAG_S + _LAG_STEP_S / 2, _LAG_STEP_S)
+    lags = np.arange(-MIN_LAG_S, MAX_LAG_S + _LAG_STEP_S / 2, _LAG_STEP_S)
+    usable = np.isfinite(interpolate_updates(t, t_updates, values, max_gap))
+    blocks = np.array_split(np.flatnonzero(usable), LAG_BLOCKS)
     scores = np.full(lags.size, np.nan)
+    block_scores = np.full((LAG_BLOCKS, lags.size), np.nan)
     for i, lag in enumerate(lags):
         signal = interpolate_updates(t, t_updates - lag, values, max_gap)
         rate = np.gradient(signal, t)
-        usable = np.isfinite(rate)
-        if usable.sum() < 10 * width:
+        finite = np.isfinite(rate) & usable
+        if finite.sum() < 10 * width:
             continue
-        rate = _band(np.where(usable, rate - np.mean(rate[usable]), 0.0), dt)
-        a, b = rate[usable], reference[usable]
-        denominator = math.sqrt(float(a @ a) * float(b @ b))
-        if denominator > 0:
-            scores[i] = float(a @ b) / denominator
+        rate = _band(np.where(finite, rate - np.mean(rate[finite]), 0.0), dt)
+        scores[i] = _correlation(rate[finite], reference[finite])
+        for j, rows in enumerate(blocks):
+            rows = rows[finite[rows]]
+            if rows.size > width:
+                block_scores[j, i] = _correlation(rate[rows], reference[rows])
     if not np.any(np.isfinite(scores)):
-        return math.nan, math.nan
+        return math.nan, math.nan, math.nan
+    best = int(np.nanargmax(scores))
+    per_block = [_refined(lags, row) for row in block_scores if np.any(np.isfinite(row))]
+    spread = (float(np.std(per_block, ddof=1) / math.sqrt(len(per_block)))
+              if len(per_block) > 2 else math.nan)
+    return _refined(lags, scores), float(scores[best]), spread
+
+
+def _correlation(a: np.ndarray, b: np.ndarray) -> float:
+    denominator = math.sqrt(float(a @ a) * float(b @ b))
+    return float(a @ b) / denominator if denominator > 0 else math.nan
+
+
+def _refined(lags: np.ndarray, scores: np.ndarray) -> float:
+    """The lag of the best score, refined by a parabola through it and its neighbours."""
     best = int(np.nanargmax(scores))
     lag = float(lags[best])
     if 0 < best < lags.size - 1 and np.all(np.isfinite(scores[best - 1:best + 2])):
@@ -125,7 +149,7 @@ def estimate_lag(t: np.ndarray, t_updates: np.ndarray, values: np.ndarray,
         curvature = left - 2 * centre + right
         if curvature < 0:
             lag += 0.5 * _LAG_STEP_S * (left - right) / curvature
-    return lag, float(scores[best])
+    return lag
 
 
 def sideslip(log: Mapping[str, np.ndarray], vehicle: object, method: str = "dynamic"
