@@ -10,9 +10,10 @@ car logs and back:
   no aligning torque;
 - pose: a 10 Hz GNSS pose (noise 0.1 m, 5 mrad) map-matched onto the track, the gyro,
   no aligning torque;
-- pose on OpenDRIVE: a second drive, on esmini's velodrome (tests/data/opendrive, its
-  first right-hand driving lane, spirals and arcs) to 1300 m, whose pose is map-matched
-  onto the OpenDRIVE file itself; compared with identifying that drive's complete log.
+- pose on OpenDRIVE: a second drive, on esmini's curves.xodr (tests/data/opendrive: its
+  first right-hand driving lane, spirals and arcs, 1150 m) to 10 m before its end, whose
+  pose is map-matched onto the OpenDRIVE file itself; compared with identifying that
+  drive's complete log.
 
 Identification on the first half, validation on the second (the defaults). Reported per
 run: the worst relative error of the seven parameters other than tau_p, tau_p's absolute
@@ -45,7 +46,7 @@ from mpc_share.road import load_track
 from mpc_share.sim import simulate
 
 RESULTS = Path(__file__).parent / "results"
-OPENDRIVE_ROAD = Path(__file__).parents[1] / "tests" / "data" / "opendrive" / "velodrome.xodr"
+OPENDRIVE_ROAD = Path(__file__).parents[1] / "tests" / "data" / "opendrive" / "curves.xodr"
 DRIVERS = ("paper:default", "paper:S1", "paper:S4")
 NAMES = DriverParams.names()
 S_END = 1300.0
@@ -98,8 +99,9 @@ def run(driver_name: str, seed: int) -> dict:
     out = {"driver": driver_name, "seed": seed}
     for suffix, road in (("", "meander"), ("_xodr", str(OPENDRIVE_ROAD))):
         track = load_track(road)
-        log = simulate(track, vehicle, truth, speed_profile, s_start=0.0, s_end=S_END,
-                       motor_noise=0.5, measurement_noise=0.01, seed=seed).log
+        log = simulate(track, vehicle, truth, speed_profile, s_start=0.0,
+                       s_end=min(S_END, track.length - 10.0), motor_noise=0.5,
+                       measurement_noise=0.01, seed=seed).log
         out["complete" + suffix] = assess(identify(log, vehicle), truth, [])
         pose = gnss_pose_log(log, rate=10.0, position_sigma=POSITION_SIGMA,
                              heading_sigma=HEADING_SIGMA, seed=seed + 2000)

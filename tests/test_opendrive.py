@@ -409,6 +409,31 @@ def test_simulate_drives_the_lane_to_its_end(capsys, tmp_path):
     assert math.hypot(log["x"][-1] - ex, log["y"][-1] - ey) < 3.0
 
 
+def test_simulate_at_the_defaults_judges_the_lane_by_the_files_width(capsys, tmp_path):
+    """At the command's defaults (60 km/h) on curves.xodr: the lane exit is measured
+    against the file's 3.07 m lane (less the vehicle's width), the car ends at the lane's
+    end; on its 100 m bends it cuts 4 mm past the margin for under half a second."""
+    from mpc_share.logs import read_log
+    from mpc_share.params import load_vehicle
+
+    path = DATA / "curves.xodr"
+    log_path = tmp_path / "log.csv"
+    code, out, _ = _run(capsys, "simulate", "--track", path, "--json", "--out", log_path)
+    assert code == 0
+    summary = json.loads(out)
+    log = read_log(log_path)
+    margin = 0.5 * (3.07 - load_vehicle().width)
+    step = np.diff(log["t"], append=2 * log["t"][-1] - log["t"][-2])
+    assert summary["lane_exit_s"] == pytest.approx(float(np.sum(step[np.abs(log["y_cg"])
+                                                                       > margin])), abs=1e-9)
+    # The curves' largest offset leaves the file's lane but not a 3.5 m one: the width
+    # judged is the file's.
+    assert margin < np.max(np.abs(log["y_cg"])) < 0.5 * (3.5 - load_vehicle().width)
+    end, _, _ = _integrate(_records(path))
+    ex, ey = _offset(end[0], end[1], end[2], -3.07 / 2)
+    assert math.hypot(log["x"][-1] - ex, log["y"][-1] - ey) < 3.0
+
+
 @pytest.mark.parametrize("content,match", [
     ("this is not XML", "not an OpenDRIVE file \\(XML error"),
     ("<OpenDRIVE><header revMajor='1' revMinor='6'/><road id='4' length='5'><lanes>"

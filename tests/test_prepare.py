@@ -221,3 +221,49 @@ def test_missing_lanes_and_yaw_rate_are_named(drive):
     no_yaw = {name: values for name, values in raw.items() if name != "r"}
     with pytest.raises(LogError, match="no gamma_s and no yaw rate r"):
         _quietly(prepare_log, no_yaw, PrepareOptions(latency=0.0))
+
+
+def test_pose_latency_is_removed_only_when_it_stands_out(drive):
+    """No latency: none removed (the estimate is within its noise of zero), on each of
+    several noise draws; 100 ms: removed, within 25 ms."""
+    track, vehicle, log = drive
+    options = PrepareOptions(source="pose", position_sigma=0.1, heading_sigma=0.005)
+    for seed in range(3):
+        raw = gnss_pose_log(log, rate=10.0, position_sigma=0.1, heading_sigma=0.005, seed=seed)
+        report = _quietly(prepare_log, raw, options, road=track, vehicle=vehicle).report
+        assert report.latency_s is None, (seed, report.latency_estimate_s)
+        assert report.latency_error_s > 0
+    raw = gnss_pose_log(log, rate=10.0, latency=0.1, position_sigma=0.1, heading_sigma=0.005,
+                        seed=5)
+    report = _quietly(prepare_log, raw, options, road=track, vehicle=vehicle).report
+    assert report.latency_s == pytest.approx(0.1, abs=0.025)
+
+
+def test_cli_prepare_pose_on_an_opendrive_lane(tmp_path, capsys):
+    from pathlib import Path
+
+    road = Path(__file__).parent / "data" / "opendrive" / "velodrome.xodr"
+    track, vehicle = load_track(road, "1", -1), load_vehicle()
+    log = simulate(track, vehicle, load_driver("paper:S1"), 16.0, s_start=0.0,
+                   s_end=500.0, seed=3).log
+    write_log(tmp_path / "gnss.csv", gnss_pose_log(log, rate=10.0, position_sigma=0.1,
+                                                   heading_sigma=0.005, seed=1))
+    out = tmp_path / "prepared.csv"
+    code = main(["prepare", str(tmp_path / "gnss.csv"), "--from", "pose", "--out", str(out),
+                 "--road", str(road), "--road-id", "1", "--lane", "-1",
+                 "--position-sigma", "0.1", "--heading-sigma", "0.005", "--quiet"])
+    assert code == 0, capsys.readouterr().err
+    prepared = read_log(out, fill="split")
+    # 0.1 m fixes at 10 Hz leave about 1.5 cm of slow offset error after smoothing (the
+    # near angle sees it over its 5 m): bounds at twice that.
+    for name, bound in (("y_cg", 0.03), ("theta_near", 0.006), ("theta_far", 0.006),
+                        ("psi_l", 0.001)):
+        assert _rms(_error(prepared, log, name)) < bound, name
+    # A lane of a centre-line CSV does not exist.
+    write_log(tmp_path / "line.csv", {"x": log["x"], "y": log["y"]})
+    code = main(["prepare", str(tmp_path / "gnss.csv"), "--from", "pose", "--out",
+                 str(tmp_path / "other.csv"), "--road", str(tmp_path / "line.csv"),
+                 "--lane", "-1"])
+    err = capsys.readouterr().err
+    assert code == 2 and "--road-id and --lane" in err and "Traceback" not in err
+    assert not (tmp_path / "other.csv").exists()

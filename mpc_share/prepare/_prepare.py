@@ -593,11 +593,11 @@ def prepare_log(
         notes.append(f"the pose reports at {sensor_rate:.1f} Hz: between fixes the offset is "
                      "dead-reckoned from the yaw rate and speed, and drifts")
     latency = info["latency"]
-    error = info["error"]
     if latency is None and info["estimate"] is not None \
-            and info["estimate"] > max(LATENCY_WARNING_S, LAG_SIGNIFICANCE * (error or 0.0)):
-        notes.append(f"a {what} latency of about {1000 * info['estimate']:.0f} ms is left in "
-                     "the angles: tau_p includes it")
+            and info["estimate"] > LATENCY_WARNING_S:
+        spread = "" if info["error"] is None else f" ± {1000 * info['error']:.0f}"
+        notes.append(f"a {what} latency of about {1000 * info['estimate']:.0f}{spread} ms may "
+                     "be left in the angles (not removed): tau_p includes it")
     dropouts, dropout_s = _dropouts(t, log["theta_near"])
     if dropout_s > 0.05 * (t[-1] - t[0]):
         notes.append(f"{dropout_s:.1f} s of dropouts ({dropouts}): NaN rows, which identify "

@@ -16,6 +16,7 @@ UPDATE_TOLERANCE = 0.0  # a sensor value that changes by more than this is a new
 MAX_LAG_S = 0.3  # the longest sensor latency searched, s
 MIN_LAG_S = 0.1  # and the negative lags searched, s (a sensor cannot lead; noise can)
 LAG_BLOCKS = 8  # blocks of the log whose estimates' spread gives the standard error
+_MIN_BLOCK_S = 8.0  # (as many as the log holds of this length, at least 3)
 _LAG_STEP_S = 0.0025
 _SMOOTH_S = 0.3  # moving average applied to both signals of the lag search, s
 _TREND_S = 2.0  # and the slower trend removed from both, s
@@ -97,8 +98,8 @@ def estimate_lag(t: np.ndarray, t_updates: np.ndarray, values: np.ndarray,
     best with ``reference_rate`` (on the log clock ``t``) is returned, refined between the
     searched lags (every 2.5 ms from −0.1 s to 0.3 s) by a parabola. Negative lags are
     searched so that a sensor without latency is not biased upwards by the search's
-    bound; the standard error comes from the spread of the same estimate over
-    ``LAG_BLOCKS`` consecutive blocks of the log.
+    bound; the standard error comes from the spread (median absolute deviation) of the
+    same estimate over up to ``LAG_BLOCKS`` consecutive blocks of the log.
 
     Returns
     -------
@@ -111,9 +112,10 @@ def estimate_lag(t: np.ndarray, t_updates: np.ndarray, values: np.ndarray,
     reference = _band(np.nan_to_num(reference_rate - np.nanmean(reference_rate)), dt)
     lags = np.arange(-MIN_LAG_S, MAX_LAG_S + _LAG_STEP_S / 2, _LAG_STEP_S)
     usable = np.isfinite(interpolate_updates(t, t_updates, values, max_gap))
-    blocks = np.array_split(np.flatnonzero(usable), LAG_BLOCKS)
+    count = int(np.clip(usable.sum() * dt // _MIN_BLOCK_S, 3, LAG_BLOCKS))
+    blocks = np.array_split(np.flatnonzero(usable), count)
     scores = np.full(lags.size, np.nan)
-    block_scores = np.full((LAG_BLOCKS, lags.size), np.nan)
+    block_scores = np.full((count, lags.size), np.nan)
     for i, lag in enumerate(lags):
         signal = interpolate_updates(t, t_updates - lag, values, max_gap)
         rate = np.gradient(signal, t)
@@ -129,9 +131,12 @@ def estimate_lag(t: np.ndarray, t_updates: np.ndarray, values: np.ndarray,
     if not np.any(np.isfinite(scores)):
         return math.nan, math.nan, math.nan
     best = int(np.nanargmax(scores))
-    per_block = [_refined(lags, row) for row in block_scores if np.any(np.isfinite(row))]
-    spread = (float(np.std(per_block, ddof=1) / math.sqrt(len(per_block)))
-              if len(per_block) > 2 else math.nan)
+    per_block = np.array([_refined(lags, row) for row in block_scores
+                          if np.any(np.isfinite(row))])
+    # The median absolute deviation: a block whose correlation has no clear peak lands
+    # anywhere in the searched range and would dominate a standard deviation.
+    spread = (float(1.4826 * np.median(np.abs(per_block - np.median(per_block)))
+                    / math.sqrt(per_block.size)) if per_block.size > 2 else math.nan)
     return _refined(lags, scores), float(scores[best]), spread
 
 
