@@ -14,6 +14,8 @@ import html
 import sys
 from pathlib import Path
 
+from _generated import write_or_check
+
 PAGE = Path(__file__).with_name("cli-reference.md")
 
 HEADER = """# CLI reference
@@ -71,14 +73,7 @@ def render() -> str:
 
 def main(argv: list[str]) -> int:
     text = render()
-    if "--check" in argv:
-        if not PAGE.exists() or PAGE.read_text(encoding="utf-8") != text:
-            print(f"{PAGE} is out of date: run python docs/gen_cli.py", file=sys.stderr)
-            return 1
-        return 0
-    PAGE.write_text(text, encoding="utf-8")
-    print(f"wrote {PAGE}")
-    return 0
+    return write_or_check(PAGE, text, argv, "docs/gen_cli.py")
 
 
 if __name__ == "__main__":

@@ -19,6 +19,8 @@ import re
 import sys
 from pathlib import Path
 
+from _generated import write_or_check
+
 SCHEMA = Path(__file__).with_name("schemas") / "mpc_settings.schema.json"
 
 
@@ -87,15 +89,7 @@ def render() -> str:
 
 def main(argv: list[str]) -> int:
     text = render()
-    if "--check" in argv:
-        if not SCHEMA.exists() or SCHEMA.read_text(encoding="utf-8") != text:
-            print(f"{SCHEMA} is out of date: run python docs/gen_mpc_schema.py",
-                  file=sys.stderr)
-            return 1
-        return 0
-    SCHEMA.write_text(text, encoding="utf-8")
-    print(f"wrote {SCHEMA}")
-    return 0
+    return write_or_check(SCHEMA, text, argv, "docs/gen_mpc_schema.py")
 
 
 if __name__ == "__main__":
