@@ -159,6 +159,8 @@ def _real_scalar(name: str, value: object) -> float:
     """``value`` as a float: a real number, or ``None`` for a missing value (NaN, which
     the step rejects as a sample); anything else (text, a complex number, an array, a
     bool) is a programming error, a ``TypeError`` naming the field."""
+    if type(value) is float:  # what the simulator passes, every step: no ABC look-up
+        return value
     if value is None and name != "t":
         return math.nan
     if isinstance(value, np.ndarray) and value.ndim == 0:
@@ -569,14 +571,15 @@ class SharedControlMPC:
     def solve(self, t: float, measurement: dict[str, float]) -> StepResult:
         """One MPC step: validate, estimate, update the QP, solve, apply limits or fall back."""
         t = _real_scalar("t", t)
-        if not isinstance(measurement, Mapping):
+        if type(measurement) is not dict and not isinstance(measurement, Mapping):
             raise TypeError("SharedControlMPC: measurement must be a mapping of names to "
                             f"numbers, got {type(measurement).__name__}")
-        meas = np.array([_real_scalar(name, measurement.get(name))
-                         for name in MEASUREMENTS], dtype=float)
-        s = _real_scalar("s", measurement.get("s"))
+        get = measurement.get
+        values = [_real_scalar(name, get(name)) for name in MEASUREMENTS]
+        s = _real_scalar("s", get("s"))
         if self._c is not None:
-            return self._solve_c(t, meas, s)
+            return self._solve_c(t, values, s)
+        meas = np.array(values, dtype=float)
         # Rejected samples leave the estimator, the clock and the QP untouched.
         if check_sample(meas, s) is not None or not math.isfinite(t):
             return self._fallback(NO_QP, 0, 0.0)
@@ -617,7 +620,7 @@ class SharedControlMPC:
         self.last = StepResult(gamma_a, status, iters, FALLBACK["none"], solve_us, plan)
         return self.last
 
-    def _solve_c(self, t: float, meas: np.ndarray, s: float) -> StepResult:
+    def _solve_c(self, t: float, meas: list[float], s: float) -> StepResult:
         """:meth:`solve` by the compiled C step (the same validation, limits, fallback) of
         the sample ``meas`` (:data:`MEASUREMENTS` order) at arc length ``s`` (m)."""
         c = self._c
