@@ -10,6 +10,7 @@ from mpc_share.logs import write_log
 from mpc_share.params import load_driver, load_vehicle
 
 
+@pytest.mark.slow
 def test_batch_writes_results_and_skips_failures(batch_logs, tmp_path):
     seen = []
     rows = identify_batch(find_logs(batch_logs), tmp_path, BatchOptions(), jobs=2,
@@ -54,6 +55,7 @@ def test_find_logs_errors(tmp_path):
     assert find_logs(str(tmp_path / "*.parquet"))[0].name == "a.parquet"
 
 
+@pytest.mark.slow
 def test_cli_per_log(batch_logs, tmp_path, capsys):
     from mpc_share.cli import main
 
@@ -95,6 +97,7 @@ def test_same_log_in_every_format_gives_identical_results(batch_logs, tmp_path):
                                                                    abs=1e-12)
 
 
+@pytest.mark.slow
 def test_cli_per_log_honours_every_identification_option(batch_logs, tmp_path):
     from mpc_share.cli import main
     from mpc_share.identification import IdentifyOptions

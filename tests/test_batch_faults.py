@@ -75,6 +75,7 @@ def test_failed_fit_is_never_ok_never_written_and_retried(logs, tmp_path):
     assert check_result(json.loads((tmp_path / "S1.json").read_text()), "S1.csv") is None
 
 
+@pytest.mark.slow
 def test_logs_with_the_same_stem_never_overwrite_each_other(logs, tmp_path, truth):
     (tmp_path / "A").mkdir()
     (tmp_path / "B").mkdir()
@@ -94,6 +95,7 @@ def test_logs_with_the_same_stem_never_overwrite_each_other(logs, tmp_path, trut
     assert _params(out / "B" / "run.csv.json") == truth["S3.csv"]
 
 
+@pytest.mark.slow
 def test_a_folder_and_a_name_with_its_separator_keep_apart(logs, tmp_path, truth):
     # Flattened with "__", A/run.csv and A__run.csv (once both need their path) were one
     # result file: each run overwrote the other's and the summary called both ok.

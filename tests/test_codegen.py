@@ -29,6 +29,8 @@ from mpc_share.codegen import _export as codegen
 from mpc_share.codegen._reference import REFERENCE_CLOCK_JUMP, REFERENCE_FAULTS
 from tests import _tiers as tiers
 
+pytestmark = pytest.mark.needs_cc
+
 HAVE_CC = c_compiler() is not None and shutil.which("make") is not None
 needs_cc = tiers.needs_cc(not HAVE_CC, "needs a C compiler and make")
 FORBIDDEN = ("malloc", "calloc", "realloc", "free", "printf", "fprintf", "puts", "vprintf")

@@ -22,6 +22,8 @@ from mpc_share import _compiled
 from mpc_share._compiled import c_compiler
 from tests import _tiers as tiers
 
+pytestmark = pytest.mark.needs_cc
+
 ROOT = Path(__file__).resolve().parent.parent
 needs_cc = tiers.needs_cc(c_compiler() is None or not Path("/proc/self/environ").exists(),
                           "needs a C compiler and /proc")

@@ -291,6 +291,7 @@ def _max_error(output: str) -> float:
 @needs_make
 @settings(max_examples=15, deadline=None,
           suppress_health_check=[HealthCheck.function_scoped_fixture])
+@pytest.mark.needs_cc
 @given(faults=fault_lists)
 def test_c_step_equals_python_on_hostile_streams(small_export, clean, tmp_path_factory,
                                                  faults):

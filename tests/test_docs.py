@@ -67,6 +67,7 @@ def test_no_outside_references_in_the_repository():
     assert not hits, "cite a docs page instead:\n" + "\n".join(hits)
 
 
+@pytest.mark.needs_cc
 def test_no_outside_references_in_a_generated_c_export(tmp_path):
     out = tmp_path / "solver"
     info = mpc_share.export_c(out, reference_duration=1.0)

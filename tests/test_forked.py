@@ -79,6 +79,7 @@ def test_without_fork_the_tasks_run_one_after_another(monkeypatch):
     assert out == {"a": b"True", "b": b"True"}
 
 
+@pytest.mark.slow
 def test_identification_plots_are_the_same_drawn_in_parallel(monkeypatch, varying_log):
     from mpc_share.identification import identify
     from mpc_share.identification._report import render_plots

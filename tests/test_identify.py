@@ -119,6 +119,7 @@ def test_recovers_known_parameters_from_varying_speed_log(varying_result):
             assert result.fit[segment][output]["fit_percent"] > 85
 
 
+@pytest.mark.slow
 def test_constant_speed_flags_kp_kc_kr_and_fixing_kr_recovers_the_rest(constant_log):
     truth = load_driver("paper:S4")
     free = identify(constant_log, VEH)

@@ -9,6 +9,8 @@ from mpc_share.identification import identify
 from mpc_share.logs import LogError
 from mpc_share.params import load_driver, load_vehicle
 
+pytestmark = pytest.mark.slow
+
 VEH = load_vehicle()
 TRUTH = load_driver("paper:S2")
 RANGES = {"ident_range": (0.0, 40.0), "valid_range": (40.0, 59.9)}

@@ -71,6 +71,7 @@ def test_benchmark_scripts_import_and_have_main(check):
     run_all.run_check(run_all.Check(check.key, check.args[:1], program="import"), ROOT)
 
 
+@pytest.mark.needs_cc
 def test_readme_python_example_runs(tmp_path, monkeypatch):
     """The README's Python example runs as printed and recovers the simulated driver."""
     import re
