@@ -142,3 +142,27 @@ def test_inspect_reports_the_checks(clean):
     flipped = describe_log({**clean, "delta_sw": -clean["delta_sw"]})
     assert not flipped["usable_for_identification"]
     assert any("'delta_sw'" in reason for reason in flipped["reasons"])
+
+
+def test_noisy_held_channel_found_by_the_phase_of_its_steps():
+    # A 25 Hz camera in a 100 Hz log, white sensor noise added after the hold: no value
+    # repeats exactly, but every step falls on one phase of the 4-sample period.
+    hold, dt, phase = 4, 0.01, 2
+    t = np.arange(0.0, 60.0, dt)
+    angle = 0.1 * np.sin(0.5 * t) + 0.03 * np.sin(2.1 * t)
+    frame = np.maximum((np.arange(t.size) - phase) // hold * hold + phase, 0)
+    noise = np.random.default_rng(5).normal(0.0, 0.005 * np.std(angle), t.size)
+    log = {"t": t, "theta_far": angle[frame] + noise}
+    (finding,) = check_data(log)
+    assert (finding.code, finding.hold, finding.phase) == ("held", hold, phase)
+    repaired = repair_data(log, [finding])["theta_far"]
+    rate = np.gradient(angle, dt)
+    inside = slice(10, -10)
+
+    def delay(x):
+        return -np.sum((x - angle)[inside] * rate[inside]) / np.sum(rate[inside] ** 2)
+
+    assert delay(log["theta_far"]) == pytest.approx((hold - 1) / 2 * dt, rel=0.1)
+    assert abs(delay(repaired)) < 0.1 * dt
+    # The same channel sampled at the log's rate, with the same noise, is not held.
+    assert check_data({"t": t, "theta_far": angle + noise}) == []

@@ -321,10 +321,10 @@ def _single_run(logs: list[Path], out: Path, plot_dir: Path | None, options, veh
 
     check_interrupted()  # IPOPT turns a Ctrl-C into a failed solve: report the Ctrl-C
     if not result.solver["success"]:
-        print(f"error: identification did not converge (IPOPT status "
-              f"{result.solver['status']}); try another --init or narrower --bounds",
-              file=sys.stderr)
-        raise typer.Exit(1)
+        # Estimates that are no optimum are no answer: the log cannot be used as it is.
+        fail(f"the fit did not converge (IPOPT status {result.solver['status']} after "
+             f"{result.solver['iterations']} iterations): this log does not determine the "
+             "driver; try a longer or livelier log, --fix some parameters or another --init")
 
     from mpc_share._provenance import provenance
 
@@ -355,6 +355,8 @@ def _single_run(logs: list[Path], out: Path, plot_dir: Path | None, options, veh
 
     for warning in result.warnings:
         status(f"warning: {warning}")
+    for note in result.data.get("notes", []):
+        status(f"note: {note['message']}")
     if json_output:
         print(text)
     elif not quiet:

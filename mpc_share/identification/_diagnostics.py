@@ -19,14 +19,14 @@ import numpy as np
 
 from mpc_share._options import option
 from mpc_share.identification._analysis import Z95, Analysis
-from mpc_share.identification._model import AUTO_OFFSETS
+from mpc_share.identification._model import AUTO_OFFSETS, MODEL_PARAMS, NUISANCE
 from mpc_share.identification._result import IdentWarning, ParamEstimate
 from mpc_share.identification._sensor import SensorCheck
 from mpc_share.identification._shooting import MultipleShooting, Segment
 from mpc_share.identification._statistics import Identifiability, effective_fraction
 
-__all__ = ["residual_bias", "unexplained_windows", "identification_warnings", "sensor_warnings",
-           "result_warnings"]
+__all__ = ["NOTE_CODES", "residual_bias", "unexplained_windows", "identification_warnings",
+           "sensor_warnings", "result_warnings"]
 
 WINDOW_S = 2.0  # s, sliding window of the adequacy check
 HOP_S = 0.5  # s
@@ -35,6 +35,10 @@ HANDS_OFF_RATIO = 0.3  # logged torque RMS below this share of the model's: hand
 BIAS_Z = 4.0  # significance of a residual mean (standard errors)
 BIAS_SHARE = 0.2  # ... that is also this share of the residual RMS
 _Z95 = 1.959963984540054
+NOTE_CODES = frozenset({"tau_p_at_zero"})
+"""Codes of findings that are information, not doubt about an estimate: the result keeps
+them under ``data["notes"]``, not in ``warnings`` (a driver without processing delay is a
+valid answer, its one-sided interval is in ``params``)."""
 
 _HINTS = {
     "delay": "a delay in the torque channel (check the sensor check's lag)",
@@ -190,9 +194,11 @@ def result_warnings(analysis: Analysis, segments: list[Segment], model, checks, 
               ) -> list[IdentWarning]:
     found: list[IdentWarning] = []
     if not solver_info["success"]:
+        # No optimum: none of the estimates, nor their intervals, can be relied on.
+        free = tuple(MODEL_PARAMS[i] for i in problem.free if MODEL_PARAMS[i] not in NUISANCE)
         found.append(IdentWarning(
             "solver", f"the solver stopped with status {solver_info['status']}: the "
-            "estimates may not be an optimum", ()))
+            "estimates are not an optimum and their intervals mean nothing", free))
     found += sensor_warnings(checks, friction_by)
     found += identification_warnings(analysis.identifiability, analysis.estimates, segments,
                                      model.inputs.index("v"))

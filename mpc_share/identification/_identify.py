@@ -38,7 +38,7 @@ from mpc_share.identification._adequacy import (
     nuisance_free,
     window_check,
 )
-from mpc_share.identification._diagnostics import result_warnings
+from mpc_share.identification._diagnostics import NOTE_CODES, result_warnings
 from mpc_share.identification._fit import fit_metrics
 from mpc_share.identification._model import AUTO_OFFSETS, MODEL_PARAMS, NUISANCE, build_ident_model
 from mpc_share.identification._offset_test import OFFSET_TEST_LEVEL
@@ -454,6 +454,8 @@ def identify(
                 + (f", unlike the Wald interval [{wald[0]:.4g}, {wald[1]:.4g}]"
                    if wald is not None else "") + "; the report uses the profile",
                 (name,)))
+    data_info["notes"] = [w.to_dict() for w in warnings if w.code in NOTE_CODES]
+    warnings = [w for w in warnings if w.code not in NOTE_CODES]
     params = {n: estimates[n] for n in DRIVER_NAMES}
     driver = DriverParams.from_vector([e.value for e in params.values()], name="identified")
     return IdentResult(

@@ -93,9 +93,10 @@ def find_outliers(data: list[dict[str, np.ndarray]], segments: Sequence[Segment]
 
 OUTLIER_WARN_SHARE = 0.002  # outliers above this share of the fitted samples: a warning
 # The parameters a repaired or left-out channel can still bias: a hold's interpolation
-# cannot restore a camera's latency (a delay, tau_p); clipping takes away the largest
-# excursions, which carry most of the information on every gain.
-_HELD_PARAMS = ("tau_p",)
+# cannot restore a camera's latency (a delay, tau_p) nor what the slower sensor never saw
+# (the fast part of the angles, which decides the neuromuscular lag T_N); clipping takes
+# away the largest excursions, which carry most of the information on every gain.
+_HELD_PARAMS = ("tau_p", "T_N")
 _CLIPPED_PARAMS = tuple(DriverParams.names())
 
 

@@ -49,6 +49,12 @@ CLIP_MIN_RUNS = 3  # separate flat runs exactly at an extreme that make a clippe
 CLIP_MIN_SAMPLES = 10
 HOLD_MIN_REPEATED = 0.4  # share of samples equal to their predecessor
 HOLD_REGULAR = 0.25  # largest coefficient of variation of the run lengths of a hold
+# A held channel with sensor noise added after the hold repeats no value exactly: its
+# steps all fall on one phase of the hold period, where the other phases carry only the
+# noise's differences.
+HOLD_MAX = 25  # samples: the longest hold looked for (a 4 Hz sensor in a 100 Hz log)
+HOLD_PHASE_RATIO = 2.0  # the steps' phase against the next strongest, median |difference|
+HOLD_MIN_PERIODS = 50  # hold periods a channel needs for the phase test
 SIGN_MIN_RHO = 0.3  # rank correlations weaker than this decide nothing about a sign
 UNIT_RATIO = 15.0  # spreads further apart than this from their expected ratio: units
 # Expected spread ratios: std(delta_sw)/std(theta_far) ~ the driver's far-point gain
@@ -77,6 +83,10 @@ class DataFinding:
         Samples concerned (spikes, clipped), indices into the log.
     hold : int
         Typical number of samples a held value lasts (``held``), else 1.
+    phase : int
+        For a held channel with noise on top (no exact repeats): the sample indices
+        ``phase + k·hold`` are those where a new value starts; -1 when the repeats are
+        exact (the updates are where the value changes).
     """
 
     code: str
@@ -85,6 +95,7 @@ class DataFinding:
     fatal: bool = False
     rows: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
     hold: int = 1
+    phase: int = -1
 
     def to_dict(self, t: np.ndarray | None = None) -> dict:
         """Plain form for the result file: code, column, message, samples and their
@@ -159,6 +170,40 @@ def _hold(x: np.ndarray) -> int:
     typical = float(np.mean(lengths))
     regular = float(np.std(lengths)) / typical
     return int(round(typical)) if typical >= 1.8 and regular <= HOLD_REGULAR else 1
+
+
+def _phase_hold(x: np.ndarray) -> tuple[int, int]:
+    """Hold length and phase of a channel held between updates and noisy on top.
+
+    ``x`` is the whole channel (NaN at dropouts, so that sample indices keep their
+    phase). For each candidate hold ``h`` the median size of the sample differences is
+    taken per phase ``k mod h``: a held channel's steps sit on one phase, far above the
+    next strongest (:data:`HOLD_PHASE_RATIO`). A multiple of the true hold has two such
+    phases, a divisor passes too: the longest passing hold is the one.
+
+    Returns
+    -------
+    (hold, phase) : samples a value lasts and the index of the first update modulo the
+        hold; ``(1, -1)`` when the channel is not held.
+    """
+    d = np.diff(x)
+    found = (1, -1)
+    for h in range(2, HOLD_MAX + 1):
+        n = (d.size // h) * h
+        if n < HOLD_MIN_PERIODS * h:
+            break
+        block = d[:n].reshape(-1, h)
+        valid = np.isfinite(block)
+        counts = valid.sum(axis=0)
+        if counts.min() < HOLD_MIN_PERIODS:
+            continue
+        # Medians, not mean squares: a spike's two steps would make a phase of their own.
+        size = np.nanmedian(np.abs(block), axis=0)
+        order = np.sort(size)
+        if order[-1] > HOLD_PHASE_RATIO * order[-2]:
+            # a step between samples j and j + 1 starts a new value at j + 1
+            found = (h, (int(np.argmax(size)) + 1) % h)
+    return found
 
 
 def _rank(x: np.ndarray) -> np.ndarray:
@@ -264,14 +309,18 @@ def check_data(log: Mapping[str, np.ndarray]) -> list[DataFinding]:
         if finite.size < 20 or not np.ptp(x[finite]) > 0:
             continue
         values = x[finite]
-        hold = _hold(values)
+        hold, phase = _hold(values), -1
+        if hold == 1:
+            hold, phase = _phase_hold(x)
         if hold > 1:
             rate = "" if t is None else (f" (about {1.0 / (hold * np.median(np.diff(t))):.3g}"
                                          " Hz)")
+            how = "changes" if phase < 0 else "steps (beyond its noise)"
             found.append(DataFinding(
-                "held", name, f"column {name!r} changes only every {hold} samples{rate}: "
+                "held", name, f"column {name!r} {how} only every {hold} samples{rate}: "
                 f"a slower sensor held between updates, which delays it by about "
-                f"{(hold - 1) / 2:g} samples; interpolated between its updates", hold=hold))
+                f"{(hold - 1) / 2:g} samples; interpolated between its updates", hold=hold,
+                phase=phase))
             continue  # a held channel's steps are not spikes, its plateaus not clipping
         clipped = finite[_clipped(values)]
         if clipped.size:
@@ -325,7 +374,17 @@ def _repaired(log: Mapping[str, np.ndarray], findings: list[DataFinding],
             continue
         x = out[finding.column].copy()
         finite = np.isfinite(x)
-        if finding.code == "held":
+        if finding.code == "held" and finding.phase >= 0:
+            # Each update's value is the mean of its held samples (the noise averaged).
+            rows = np.flatnonzero(finite)
+            first = np.arange(finding.phase, x.size, finding.hold)
+            frame = (np.arange(x.size) - finding.phase) // finding.hold
+            sums = np.bincount(frame[rows] + 1, weights=x[rows], minlength=first.size + 1)
+            counts = np.bincount(frame[rows] + 1, minlength=first.size + 1)
+            starts = first[counts[1:] > 0]
+            means = sums[1:][counts[1:] > 0] / counts[1:][counts[1:] > 0]
+            x[rows] = np.interp(t[rows], t[starts], means)
+        elif finding.code == "held":
             rows = np.flatnonzero(finite)
             values = x[rows]
             starts = rows[np.concatenate(([True], np.diff(values) != 0))]
