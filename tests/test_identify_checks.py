@@ -63,3 +63,29 @@ def test_dynamics_unlike_the_model_are_noticed(varying_log):
     result = identify({**log, "gamma_d": lagged}, VEH, sensor_check=False, **RANGES)
     warned = {w.code for w in result.warnings}
     assert warned & {"residual_input_correlation", "window_spread"}, warned
+
+
+def test_a_fit_that_does_not_converge_names_every_parameter_and_exits_2(
+        varying_log, tmp_path, capsys, monkeypatch):
+    import mpc_share.identification as identification
+    from mpc_share.cli import main
+    from mpc_share.logs import write_log
+
+    result = identify(varying_log, VEH, max_iter=2, adequacy=False, **RANGES)
+    assert not result.solver["success"]
+    (solver,) = [w for w in result.warnings if w.code == "solver"]
+    free = [n for n, e in result.params.items() if not e.fixed]
+    assert sorted(solver.params) == sorted(free) and len(free) == 8
+    # Through the command: the same two-iteration fit ends with one line and exit 2.
+    real = identification.identify
+    monkeypatch.setattr(identification, "identify",
+                        lambda *a, options, **k: real(*a, options=options.replace(
+                            max_iter=2, adequacy=False), **k))
+    path, out = tmp_path / "log.csv", tmp_path / "r.json"
+    write_log(path, varying_log)
+    assert main(["identify", str(path), "--out", str(out), "--ident-range", "0:40",
+                 "--valid-range", "40:59.9"]) == 2
+    errors = [line for line in capsys.readouterr().err.splitlines()
+              if line.startswith("error:")]
+    assert len(errors) == 1 and "did not converge" in errors[0] and "iterations" in errors[0]
+    assert not out.exists()
