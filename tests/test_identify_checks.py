@@ -31,6 +31,15 @@ def test_clean_log_passes_the_adequacy_checks(clean_result):
     assert clean_result.data["outliers"] == []
 
 
+def test_tau_p_at_zero_is_a_note_not_a_warning(clean_result):
+    # paper:S2 has no processing delay: tau_p at its bound is the right answer, and the
+    # result says so without a warning.
+    assert TRUTH.tau_p == 0.0 and clean_result.params["tau_p"].at_bound
+    assert "tau_p_at_zero" not in {w.code for w in clean_result.warnings}
+    (note,) = [n for n in clean_result.data["notes"] if n["code"] == "tau_p_at_zero"]
+    assert note["params"] == ["tau_p"] and "one-sided" in note["message"]
+
+
 def test_outliers_the_data_check_misses_are_left_out(varying_log, clean_result):
     log = {k: np.asarray(v, dtype=float).copy() for k, v in varying_log.items()}
     rows = np.array([800, 1500, 2300, 3100])  # inside the identification range
