@@ -71,6 +71,13 @@ def test_clipped_output_left_out_input_becomes_dropout(clean):
     assert np.isnan(repair_data(clipped_input, findings)["theta_near"][findings[0].rows]).all()
 
 
+def _delay(x, truth, dt):
+    """Delay (s) of ``x`` behind ``truth`` by least squares: x(t) ≈ truth(t) − delay·truth'(t)."""
+    rate = np.gradient(truth, dt)
+    inside = slice(10, -10)
+    return -np.sum((x - truth)[inside] * rate[inside]) / np.sum(rate[inside] ** 2)
+
+
 def test_held_channel_interpolated_between_updates():
     hold, dt = 4, 0.01
     t = np.arange(0.0, 60.0, dt)
@@ -80,15 +87,9 @@ def test_held_channel_interpolated_between_updates():
     assert (finding.code, finding.column, finding.hold) == ("held", "theta_far", hold)
     repaired = repair_data(log, [finding])["theta_far"]
     # The hold delays the channel by (hold − 1)/2 samples on average; the interpolation
-    # removes it. The delay, s, by least squares: x_log(t) ≈ x(t) − delay·x'(t).
-    rate = np.gradient(angle, dt)
-    inside = slice(10, -10)
-
-    def delay(x):
-        return -np.sum((x - angle)[inside] * rate[inside]) / np.sum(rate[inside] ** 2)
-
-    assert delay(log["theta_far"]) == pytest.approx((hold - 1) / 2 * dt, rel=0.05)
-    assert abs(delay(repaired)) < 0.05 * dt
+    # removes it.
+    assert _delay(log["theta_far"], angle, dt) == pytest.approx((hold - 1) / 2 * dt, rel=0.05)
+    assert abs(_delay(repaired, angle, dt)) < 0.05 * dt
 
 
 def test_quantised_channel_is_not_held(clean):
@@ -156,13 +157,7 @@ def test_noisy_held_channel_found_by_the_phase_of_its_steps():
     (finding,) = check_data(log)
     assert (finding.code, finding.hold, finding.phase) == ("held", hold, phase)
     repaired = repair_data(log, [finding])["theta_far"]
-    rate = np.gradient(angle, dt)
-    inside = slice(10, -10)
-
-    def delay(x):
-        return -np.sum((x - angle)[inside] * rate[inside]) / np.sum(rate[inside] ** 2)
-
-    assert delay(log["theta_far"]) == pytest.approx((hold - 1) / 2 * dt, rel=0.1)
-    assert abs(delay(repaired)) < 0.1 * dt
+    assert _delay(log["theta_far"], angle, dt) == pytest.approx((hold - 1) / 2 * dt, rel=0.1)
+    assert abs(_delay(repaired, angle, dt)) < 0.1 * dt
     # The same channel sampled at the log's rate, with the same noise, is not held.
     assert check_data({"t": t, "theta_far": angle + noise}) == []
