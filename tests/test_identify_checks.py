@@ -33,6 +33,15 @@ def test_clean_log_passes_the_adequacy_checks(clean_result):
     assert clean_result.data["outliers"] == []
 
 
+def test_tau_p_at_zero_is_a_note_not_a_warning(clean_result):
+    # paper:S2 has no processing delay: tau_p at its bound is the right answer, and the
+    # result says so without a warning.
+    assert TRUTH.tau_p == 0.0 and clean_result.params["tau_p"].at_bound
+    assert "tau_p_at_zero" not in {w.code for w in clean_result.warnings}
+    (note,) = [n for n in clean_result.data["notes"] if n["code"] == "tau_p_at_zero"]
+    assert note["params"] == ["tau_p"] and "one-sided" in note["message"]
+
+
 def test_outliers_the_data_check_misses_are_left_out(varying_log, clean_result):
     log = {k: np.asarray(v, dtype=float).copy() for k, v in varying_log.items()}
     rows = np.array([800, 1500, 2300, 3100])  # inside the identification range
@@ -65,3 +74,29 @@ def test_dynamics_unlike_the_model_are_noticed(varying_log):
     result = identify({**log, "gamma_d": lagged}, VEH, sensor_check=False, **RANGES)
     warned = {w.code for w in result.warnings}
     assert warned & {"residual_input_correlation", "window_spread"}, warned
+
+
+def test_a_fit_that_does_not_converge_names_every_parameter_and_exits_2(
+        varying_log, tmp_path, capsys, monkeypatch):
+    import mpc_share.identification as identification
+    from mpc_share.cli import main
+    from mpc_share.logs import write_log
+
+    result = identify(varying_log, VEH, max_iter=2, adequacy=False, **RANGES)
+    assert not result.solver["success"]
+    (solver,) = [w for w in result.warnings if w.code == "solver"]
+    free = [n for n, e in result.params.items() if not e.fixed]
+    assert sorted(solver.params) == sorted(free) and len(free) == 8
+    # Through the command: the same two-iteration fit ends with one line and exit 2.
+    real = identification.identify
+    monkeypatch.setattr(identification, "identify",
+                        lambda *a, options, **k: real(*a, options=options.replace(
+                            max_iter=2, adequacy=False), **k))
+    path, out = tmp_path / "log.csv", tmp_path / "r.json"
+    write_log(path, varying_log)
+    assert main(["identify", str(path), "--out", str(out), "--ident-range", "0:40",
+                 "--valid-range", "40:59.9"]) == 2
+    errors = [line for line in capsys.readouterr().err.splitlines()
+              if line.startswith("error:")]
+    assert len(errors) == 1 and "did not converge" in errors[0] and "iterations" in errors[0]
+    assert not out.exists()
