@@ -75,6 +75,9 @@ CLI_SPELLING = {
     "motor_noise": "--motor-noise",
     "measurement_noise": "--measurement-noise",
     "seed": "--seed",
+    "f_min": "--f-min",
+    "f_max": "--f-max",
+    "points": "--points",
 }
 
 # Exit code after Ctrl-C (128 + SIGINT, what shells report).

@@ -16,16 +16,11 @@ from mpc_share.cli._common import (
     VehicleOption,
     VerboseOption,
     check_plot_dir,
-    fail,
     print_json,
     resolve_speed,
     set_verbosity,
     status,
 )
-
-# The frequencies a Bode plot may span, Hz: the driver model's dynamics lie within
-# 0.01–10 Hz, and frequencies beyond these bounds only give under- or overflowing values.
-BODE_RANGE_HZ = (1e-6, 1e4)
 
 
 def register(app: typer.Typer) -> None:
@@ -49,20 +44,13 @@ def register(app: typer.Typer) -> None:
         verbose: VerboseOption = False,
     ) -> None:
         """Poles, damping, stability margins and Bode data of the driver–vehicle loop."""
-        from mpc_share.dynamics import analyze
+        from mpc_share.dynamics import analyze, check_bode
         from mpc_share.params import load_driver, load_vehicle
 
         set_verbosity(quiet, verbose)
         check_plot_dir(plots)
         v = resolve_speed(speed, speed_kmh, 18.0)
-        lo, hi = BODE_RANGE_HZ
-        for name, value in (("--f-min", f_min), ("--f-max", f_max)):
-            if not lo <= value <= hi:  # False for NaN, and inf is out of range
-                fail(f"{name} must be within {lo:g}–{hi:g} Hz, got {value:g}")
-        if not f_min < f_max:
-            fail(f"need --f-min < --f-max, got {f_min:g}, {f_max:g}")
-        if not 2 <= points <= 10000:
-            fail(f"--points must be within 2–10000, got {points}")
+        check_bode(f_min, f_max, points)  # before the work and the figures' folder
         veh, drv = load_vehicle(vehicle), load_driver(driver)
         report = analyze(veh, drv, v, f_min=f_min, f_max=f_max, points=points)
         if plots is not None:

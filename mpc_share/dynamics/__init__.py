@@ -10,7 +10,13 @@ from __future__ import annotations
 
 import sys as _sys
 
-from mpc_share.dynamics._analysis import analyze, open_loop_at_driver_torque, unstable_speed
+from mpc_share.dynamics._analysis import (
+    BODE_RANGE_HZ,
+    analyze,
+    check_bode,
+    open_loop_at_driver_torque,
+    unstable_speed,
+)
 from mpc_share.dynamics._driver import (
     DRIVER_INPUTS,
     DRIVER_LINEAR_OUTPUTS,
@@ -109,6 +115,8 @@ __all__ = [
     "discretize",
     "steady_state",
     "analyze",
+    "check_bode",
+    "BODE_RANGE_HZ",
     "open_loop_at_driver_torque",
     "unstable_speed",
 ]

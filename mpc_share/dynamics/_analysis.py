@@ -6,6 +6,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from mpc_share._options import option
 from mpc_share.dynamics._driver import DRIVER_INPUTS, DRIVER_LINEAR_OUTPUTS, linearize_driver
 from mpc_share.dynamics._dvr import linearize
 from mpc_share.dynamics._model import DVR_STATES
@@ -63,6 +64,27 @@ def open_loop_at_driver_torque(vehicle: VehicleParams, driver: DriverParams,
     return control.ss(A, B, C, np.zeros((1, 1)))
 
 
+# The frequencies a Bode plot may span, Hz: the driver model's dynamics lie within
+# 0.01–10 Hz, and frequencies beyond these bounds only give under- or overflowing values.
+BODE_RANGE_HZ = (1e-6, 1e4)
+MAX_BODE_POINTS = 10000
+
+
+def check_bode(f_min: float, f_max: float, points: int) -> None:
+    """A ValueError naming the option if the Bode range (Hz) or ``points`` is not usable."""
+    lo, hi = BODE_RANGE_HZ
+    for name, value in (("f_min", f_min), ("f_max", f_max)):
+        if isinstance(value, (str, bytes, bool)) or not lo <= value <= hi:  # NaN, inf fail
+            raise ValueError(f"{option(name)} must be within {lo:g}–{hi:g} Hz, got {value!r}")
+    if not f_min < f_max:
+        raise ValueError(f"need {option('f_min')} < {option('f_max')}, got {f_min:g}, "
+                         f"{f_max:g}")
+    if isinstance(points, bool) or not isinstance(points, (int, np.integer)) \
+            or not 2 <= points <= MAX_BODE_POINTS:
+        raise ValueError(f"{option('points')} must be a whole number within "
+                         f"2–{MAX_BODE_POINTS}, got {points!r}")
+
+
 def analyze(vehicle: VehicleParams, driver: DriverParams, v: float, *, f_min: float = 0.01,
             f_max: float = 10.0, points: int = 60) -> dict[str, Any]:
     """Linear analysis at speed ``v`` (m/s), linear far angle (docs/model.md).
@@ -72,7 +94,14 @@ def analyze(vehicle: VehicleParams, driver: DriverParams, v: float, *, f_min: fl
     torque, and ``bode``: frequency (Hz), magnitude (dB) and phase (deg) of the driver's
     transfers from ``theta_far`` and ``theta_near`` to ``gamma_d`` (N·m/rad), with the
     wheel held (``delta = gamma_s = gamma_a = 0``).
+
+    Raises
+    ------
+    ValueError
+        ``f_min``, ``f_max`` outside 1e-6–1e4 Hz or not increasing, ``points`` not a whole
+        number within 2–10000.
     """
+    check_bode(f_min, f_max, points)
     import control  # slow to import: only the linear analysis needs it
 
     model = linearize(vehicle, driver, v)

@@ -263,6 +263,12 @@ def identify(
     >>> result = identify("drive.csv", options=options)  # doctest: +SKIP
     """
     wall0 = time.perf_counter()
+    if options is not None and not isinstance(options, IdentifyOptions):
+        raise TypeError(f"identify: options must be an IdentifyOptions, "
+                        f"got {type(options).__name__}")
+    if vehicle is not None and not isinstance(vehicle, VehicleParams):
+        raise TypeError(f"identify: vehicle must be a VehicleParams "
+                        f"(mpc_share.load_vehicle(...)), got {type(vehicle).__name__}")
     options = options if options is not None else IdentifyOptions()
     if changes:
         options = options.replace(**changes)

@@ -64,6 +64,11 @@ def _time_range(value: Any, key: str) -> str | Range | tuple[Range | None, ...] 
         parts = [p.strip() for p in value.split(":")]
         if len(parts) != 2 or not all(parts):
             raise ValueError(f"{option(key)} {value!r} must be A:B (seconds or marker names)")
+        try:
+            numbers = [float(p) for p in parts]
+        except ValueError:  # marker names: resolved against the track at the fit
+            return value
+        _pair(numbers, key)  # seconds: reversed or non-finite is refused now, not at the fit
         return value
     items = list(value)
     if len(items) == 2 and all(isinstance(v, int | float | np.number) for v in items):

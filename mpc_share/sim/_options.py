@@ -28,6 +28,8 @@ def _within(name: str, value: Any, lo: float, hi: float, unit: str,
             open_low: bool = False, label: str | None = None) -> float:
     """``value`` as a float inside its range, else a ValueError naming the option."""
     try:
+        if isinstance(value, (str, bytes)):  # float("5") would pass: a number is asked for
+            raise TypeError
         number = float(value)
     except (TypeError, ValueError):
         raise ValueError(f"{label or option(name)} must be a number, got {value!r}") from None

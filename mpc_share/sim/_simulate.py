@@ -111,6 +111,42 @@ class SimulationResult:
         return f"SimulationResult({span}; {metrics})"
 
 
+def _check_arguments(track: Any, vehicle: Any, driver: Any, speed: Any, options: Any,
+                     assist: Any) -> None:
+    """A TypeError naming the argument of :func:`simulate` that has the wrong type (instead
+    of an ``AttributeError`` deep inside the run), and a ValueError for a speed profile
+    whose times do not increase."""
+    for name, value, kind, hint in (
+            ("track", track, Track, "mpc_share.load_track(...)"),
+            ("vehicle", vehicle, VehicleParams, "mpc_share.load_vehicle(...)"),
+            ("driver", driver, DriverParams, "mpc_share.load_driver(...)")):
+        if not isinstance(value, kind):
+            raise TypeError(f"simulate: {name} must be a {kind.__name__} ({hint}), "
+                            f"got {type(value).__name__}")
+    if options is not None and not isinstance(options, SimulationOptions):
+        raise TypeError(f"simulate: options must be a SimulationOptions, "
+                        f"got {type(options).__name__}")
+    if assist is not None and not (callable(getattr(assist, "step", None))
+                                   and hasattr(assist, "period")):
+        raise TypeError(f"simulate: assist must have a period and a step(t, measurement) "
+                        f"method, got {type(assist).__name__}")
+    if isinstance(speed, (str, bytes, bool)):
+        raise TypeError(f"simulate: speed must be a number (m/s), a (t, v) profile or a "
+                        f"callable, got {speed!r}")
+    if isinstance(speed, tuple):
+        try:
+            t_prof, v_prof = (np.asarray(a, dtype=float) for a in speed)
+        except (TypeError, ValueError):
+            raise ValueError("simulate: a speed profile is a pair (t, v) of number "
+                             "sequences") from None
+        if t_prof.ndim != 1 or t_prof.shape != v_prof.shape or t_prof.size < 1:
+            raise ValueError(f"simulate: the speed profile's t and v must be two sequences "
+                             f"of one length, got {t_prof.shape} and {v_prof.shape}")
+        if not np.all(np.isfinite(t_prof)) or np.any(np.diff(t_prof) <= 0):
+            raise ValueError("simulate: the speed profile's times must be finite and "
+                             "strictly increasing")
+
+
 def _speed_at(speed: float | Callable[[np.ndarray], np.ndarray] | tuple, t: np.ndarray):
     if callable(speed):
         v = np.asarray(speed(t), dtype=float)
@@ -177,8 +213,9 @@ def simulate(
     ValueError
         An option out of its range (the message names it), ``s_end`` beyond the track.
     TypeError
-        An unknown keyword.
+        An unknown keyword, or an argument of the wrong type (the message names it).
     """
+    _check_arguments(track, vehicle, driver, speed, options, assist)
     options = options if options is not None else SimulationOptions()
     if changes:
         options = options.replace(**changes)

@@ -1,0 +1,105 @@
+"""Failures found by the adversarial audit (benchmarks/audit.py), one test each: a wrong
+type or a value out of range is refused where it enters the library, with a TypeError or
+ValueError naming the argument, instead of an AttributeError deep inside the run or a
+result made of a meaningless input."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+import mpc_share as ms
+from mpc_share.cli import main
+
+
+@pytest.fixture(scope="module")
+def parts():
+    return ms.load_track("meander"), ms.load_vehicle("default"), ms.load_driver("paper:S1")
+
+
+@pytest.mark.parametrize(("which", "value"), [("track", "meander"), ("vehicle", None),
+                                              ("driver", "S1")])
+def test_simulate_names_an_argument_of_the_wrong_type(parts, which, value):
+    arguments = dict(zip(("track", "vehicle", "driver"), parts, strict=True))
+    arguments[which] = value
+    with pytest.raises(TypeError, match=f"simulate: {which} must be a"):
+        ms.simulate(arguments["track"], arguments["vehicle"], arguments["driver"], 16.0,
+                    duration=1.0)
+
+
+@pytest.mark.parametrize(("keyword", "value", "words"), [
+    ("options", 5, "options must be a SimulationOptions"),
+    ("assist", "mpc", "assist must have a period and a step"),
+])
+def test_simulate_refuses_options_and_assists_that_are_not_ones(parts, keyword, value, words):
+    with pytest.raises(TypeError, match=words):
+        ms.simulate(*parts, 16.0, **{keyword: value})
+
+
+@pytest.mark.parametrize("speed", ["fast", True])
+def test_simulate_refuses_a_speed_that_is_not_a_number(parts, speed):
+    with pytest.raises(TypeError, match="speed must be a number"):
+        ms.simulate(*parts, speed, duration=1.0)
+
+
+@pytest.mark.parametrize(("profile", "words"), [
+    (([1.0, 0.0], [10.0, 10.0]), "strictly increasing"),
+    (([0.0, 1.0, 1.0], [10.0, 10.0, 10.0]), "strictly increasing"),
+    (([0.0, 1.0], [10.0]), "one length"),
+    ((["a", "b"], [10.0, 10.0]), "pair"),
+])
+def test_simulate_refuses_a_speed_profile_whose_times_do_not_increase(parts, profile, words):
+    with pytest.raises(ValueError, match=words):
+        ms.simulate(*parts, profile, duration=1.0)
+
+
+def test_a_good_speed_profile_still_runs(parts):
+    result = ms.simulate(*parts, ([0.0, 2.0], [15.0, 17.0]), duration=1.0)
+    assert result.log["t"][-1] == pytest.approx(1.0, abs=0.011)
+    assert result.log["v"][-1] == pytest.approx(16.0, abs=0.06)  # halfway up the ramp
+
+
+@pytest.mark.parametrize("field", ["duration", "dt", "motor_noise"])
+def test_simulation_options_refuse_numbers_written_as_strings(field):
+    with pytest.raises(ValueError, match="must be a number"):
+        ms.SimulationOptions(**{field: "0.001"})
+
+
+@pytest.mark.parametrize(("changes", "words"), [
+    ({"f_max": math.inf}, "f_max must be within"),
+    ({"f_min": math.nan}, "f_min must be within"),
+    ({"f_min": 5.0, "f_max": 1.0}, "f_min < f_max"),
+    ({"points": 1}, "points must be a whole number"),
+    ({"points": 2.5}, "points must be a whole number"),
+])
+def test_library_analyze_refuses_a_bode_range_it_cannot_compute(parts, changes, words):
+    _, vehicle, driver = parts
+    with pytest.raises(ValueError, match=words):
+        ms.analyze(vehicle, driver, 20.0, **changes)
+
+
+def test_cli_analyze_names_its_flag_for_the_same_check(capsys):
+    assert main(["analyze", "--points", "1"]) == 2
+    out, err = capsys.readouterr()
+    assert out == "" and err.strip().splitlines() == [
+        "error: --points must be a whole number within 2–10000, got 1"]
+
+
+@pytest.mark.parametrize(("key", "spec"), [("ident_range", "5:1"),
+                                           ("valid_range", "nan:3"),
+                                           ("ident_range", "0:inf")])
+def test_identify_options_refuse_reversed_or_non_finite_seconds(key, spec):
+    with pytest.raises(ValueError, match="END > START"):
+        ms.IdentifyOptions(**{key: spec})
+
+
+def test_identify_options_keep_marker_names_for_the_fit():
+    assert ms.IdentifyOptions(ident_range="start:bend1").ident_range == "start:bend1"
+
+
+@pytest.mark.parametrize(("keyword", "words"), [("options", "options must be an IdentifyOptions"),
+                                                ("vehicle", "vehicle must be a VehicleParams")])
+def test_identify_names_an_argument_of_the_wrong_type(keyword, words):
+    with pytest.raises(TypeError, match=words):
+        ms.identify("log.csv", **{keyword: "x"})
