@@ -69,7 +69,9 @@ class Case:
     after: float = 0.0               # ... sent this many seconds after the start
     fsize: int | None = None         # limit cases: ulimit -f in bytes
     check: str | None = None         # ok cases: extra check, see ``_check_output``
-    readonly: list[str] = field(default_factory=list)  # made read-only before the run
+    # Commands that print their plan before a slow check (a Dask scheduler's address is
+    # tried for 5 s) may show that one progress line before the error line.
+    progress_first: bool = False
 
 
 # ------------------------------------------------------------------ input files
@@ -209,7 +211,7 @@ def _cli_option_cases() -> list[Case]:
                            ("--speed", ["nan", "-1", "0"]),
                            ("--mode", ["x"])):
         add(["bench"], option, values, ["--steps", "20", "--no-sweep"])
-    for option, values in (("--tracks", ["", "nope", "meander,,highway"]),
+    for option, values in (("--tracks", ["", "nope", "meander,nope"]),
                            ("--scenarios", ["bogus"]),
                            ("--modes", ["", "bogus", "none,none"]),
                            ("--assist-max", ["nan", "-1", "1e9"]),
@@ -222,6 +224,7 @@ def _cli_option_cases() -> list[Case]:
         files={"plan.toml": GOOD_PLAN}, outputs=["sw"])
     add(["sweep", "plan.toml"], "--dask", ["", "tcp://127.0.0.1:1"], ["-o", "sw"],
         files={"plan.toml": GOOD_PLAN}, outputs=["sw"])
+    cases[-1].progress_first = True
     add(["sweep", "plan.toml"], "--mpc-backend", ["x"], ["-o", "sw"],
         files={"plan.toml": GOOD_PLAN}, outputs=["sw"])
     for command in (["simulate", "--bogus"], ["frobnicate"], ["identify"],
@@ -232,13 +235,13 @@ def _cli_option_cases() -> list[Case]:
 
 def _output_path_cases() -> list[Case]:
     cases: list[Case] = []
-    ro = {"ro": None}
-    targets = [("is a folder", "outdir", {"outdir": None}, []),
-               ("read-only folder", "ro/o", ro, ["ro"]),
-               ("missing parent", "no/such/dir/o", {}, []),
-               ("no extension", "o", {}, []),
-               ("wrong extension", "o.txt", {}, [])]
-    for what, stem, files, readonly in targets:
+    targets = [("is a folder", "outdir", {"outdir": None}),
+               # /sys refuses new files even to root (chmod does not stop root)
+               ("read-only place", "/sys/o", {}),
+               ("missing parent", "no/such/dir/o", {}),
+               ("no extension", "o", {}),
+               ("wrong extension", "o.txt", {})]
+    for what, stem, files in targets:
         def path(ext: str, stem: str = stem) -> str:
             return stem + ext if stem and stem not in ("o", "outdir") and "." not in stem \
                 else stem
@@ -264,14 +267,15 @@ def _output_path_cases() -> list[Case]:
                     or what == "is a folder" and argv[0] in ("sweep",) \
                     or what == "is a folder" and argv[0] == "export" and argv[-2] == "-o":
                 expect = "clean"
-            if what in ("no extension",) and (argv[0] in ("sweep",) or "--plots" in argv
-                                              or argv[-2] == "-o" and argv[0] == "export"):
+            if what in ("no extension", "wrong extension") and (
+                    argv[0] in ("sweep",) or "--plots" in argv
+                    or argv[-2] == "-o" and argv[0] == "export"):  # folders: any name
                 expect = "clean"
             if what == "missing parent" and ("--plots" in argv or argv[0] == "sweep"
                                              or argv[0] == "export" and argv[-2] == "-o"):
                 expect = "clean"  # folders a command fills are created
             cases.append(Case("outputs", f"{' '.join(argv[:1])} {argv[-2]} → {what}",
-                              argv=argv, expect=expect, readonly=readonly, timeout=240,
+                              argv=argv, expect=expect, timeout=240,
                               files={**files, "log.csv": ("copy", "short.csv"),
                                      "raw.csv": ("copy", "log.csv"), "plan.toml": GOOD_PLAN},
                               outputs=[argv[-1]] if argv[-1] else []))
@@ -402,7 +406,9 @@ def _toml_cases() -> list[Case]:
                         content = f"{key} = {value}\n" + "\n".join(lines) + "\n"
             cases.append(Case("files", f"{kind} TOML: {what}", argv=argv,
                               files={"f.toml": content, "log.csv": ("copy", "short.csv")},
-                              outputs=[output] if output else []))
+                              outputs=[output] if output else [],
+                              # an empty settings file is every default
+                              expect="clean" if what == "empty" else "error"))
         cases.append(Case("files", f"{kind} TOML: a folder", argv=argv,
                           files={"f.toml": None, "log.csv": ("copy", "short.csv")},
                           outputs=[output] if output else []))
@@ -514,8 +520,8 @@ def _sweep_cases() -> list[Case]:
     cases.append(Case("sweep", "plan: a diverging run is a failed row",
                       argv=["sweep", "plan.toml", "-o", "sw", "--no-plot"],
                       files={"plan.toml": GOOD_PLAN.replace("[60]", "[60, 120]").replace(
-                          "duration = 1.0", "duration = 3.0") + (
-                          '[[events]]\nname = "g"\nkind = "gust"\nt0 = 0.5\nduration = 2.0\n'
+                          "duration = 1.0", "duration = 8.0") + (
+                          '[[events]]\nname = "g"\nkind = "gust"\nt0 = 0.5\nduration = 7.0\n'
                           'force = 20000.0\n')},
                       expect="ok", codes=(0, 4), outputs=["sw/summary.csv"], check="sweep",
                       timeout=300))
@@ -531,7 +537,7 @@ def _sweep_cases() -> list[Case]:
 
 
 def _batch_cases() -> list[Case]:
-    ok = ("copy", "short.csv")
+    ok = ("copy", "log.csv")
     cases = [
         Case("batch", "per-log: empty folder", argv=["identify", "L", "--per-log", "-o", "out"],
              files={"L": None}, outputs=["out"]),
@@ -558,7 +564,7 @@ def _batch_cases() -> list[Case]:
              files={"L/a.csv": ok}, outputs=["out"]),
         Case("batch", "per-log: --dask bad address",
              argv=["identify", "L", "--per-log", "--dask", "tcp://127.0.0.1:1", "-o", "out"],
-             files={"L/a.csv": ok}, outputs=["out"], timeout=60),
+             files={"L/a.csv": ok}, outputs=["out"], timeout=60, progress_first=True),
         Case("batch", "per-log: out-dir is a file",
              argv=["identify", "L", "--per-log", "--out-dir", "f"],
              files={"L/a.csv": ok, "f": "x"}, outputs=[]),
@@ -744,8 +750,8 @@ def _cache_cases() -> list[Case]:
     return [
         Case("cache", "cache folder is a file", argv=sim, expect="ok", outputs=["o.csv"],
              files={"cachefile": "x"}, check="log:1.0", timeout=300),
-        Case("cache", "cache folder is read-only", argv=sim, expect="ok", outputs=["o.csv"],
-             files={"cache": None}, readonly=["cache"], check="log:1.0", timeout=300),
+        Case("cache", "cache folder cannot be created (/sys)", argv=sim, expect="ok",
+             outputs=["o.csv"], files={"syscache": None}, check="log:1.0", timeout=300),
         Case("cache", "cache under a missing parent", argv=sim, expect="ok",
              outputs=["o.csv"], check="log:1.0", timeout=300),
         Case("cache", "cache holds truncated and foreign libraries", argv=sim, expect="ok",
@@ -794,7 +800,7 @@ def _limit_cases() -> list[Case]:
         for size in ((0, 4096) if name.startswith("simulate -o") else (4096,)):
             cases.append(Case("limits", f"ulimit -f {size} B: {name}", argv=argv,
                               expect="limit", fsize=size, timeout=300, codes=(1, 2),
-                              files={"log.csv": ("copy", "short.csv"), "plan.toml": GOOD_PLAN,
+                              files={"log.csv": ("copy", "log.csv"), "plan.toml": GOOD_PLAN,
                                      "raw.csv": ("copy", "log.csv")}))
     return cases
 
@@ -872,8 +878,8 @@ def _prepare(case: Case, folder: Path, shared: Path) -> dict[str, str]:
     if case.family == "cache":
         if "cachefile" in case.files:
             env["MPC_SHARE_CACHE"] = str(folder / "cachefile")
-        elif "cache" in case.files:
-            env["MPC_SHARE_CACHE"] = str(folder / "cache")
+        elif "syscache" in case.files:
+            env["MPC_SHARE_CACHE"] = "/sys/mpc_share_cache"
         elif "missing parent" in case.name:
             env["MPC_SHARE_CACHE"] = str(folder / "no" / "such" / "cache")
         else:  # a cache holding damaged copies of the real libraries
@@ -888,8 +894,6 @@ def _prepare(case: Case, folder: Path, shared: Path) -> dict[str, str]:
             env["MPC_SHARE_CACHE"] = str(fake)
     if "freshcache" in case.files:
         env["MPC_SHARE_CACHE"] = str(folder / "freshcache")
-    for name in case.readonly:
-        (folder / name).chmod(0o555)
     return env
 
 
@@ -990,32 +994,27 @@ def _check_output(case: Case, folder: Path, stdout: str) -> str | None:
             return "non-finite or null values in the JSON"
     if check == "ident":
         result = json.loads((folder / "r.json").read_text())
-        params = result.get("params") or result.get("driver") or {}
-        kp = params.get("Kp") if isinstance(params, dict) else None
-        if kp is None or not (1.0 < float(kp) < 10.0):
-            return f"identified Kp {kp!r} is not near S1's 3.4"
+        kp = result["params"]["Kp"]["value"]
+        if not abs(float(kp) - 3.32) < 0.5:  # the log is S1's (Kp 3.32) with motor noise
+            return f"identified Kp {kp!r} is not near S1's 3.32"
     if check in ("sweep", "sweep-damaged"):
-        import csv
+        import pandas as pd
 
-        rows = list(csv.DictReader((folder / "sw" / "summary.csv").open()))
-        if not rows:
-            return "summary.csv has no rows"
-        if check == "sweep" and len(rows) != 2:
-            return f"{len(rows)} rows instead of 2"
+        table = pd.read_parquet(folder / "sw" / "sweep.parquet")
+        expected = 2 if check == "sweep" else 1
+        if len(table) != expected:
+            return f"sweep.parquet has {len(table)} runs instead of {expected}"
+        failed = table[table["status"] != "ok"]
+        if (failed["error"].astype(str).str.strip() == "").any():
+            return "a failed run without its reason"
+        if not set(table["status"]) <= {"ok", "failed"}:
+            return f"statuses {sorted(set(table['status']))}"
         if check == "sweep-damaged":
             runs = sorted((folder / "sw" / "runs").glob("*.json"))
             if not runs:
                 return "no run files"
             runs[0].write_text('{"run_id": "x"}')  # parses, but is not a result
-            from mpc_share.cli import main
-
-            saved = os.dup(2)
-            null = os.open(os.devnull, os.O_WRONLY)
-            os.dup2(null, 2)
-            try:
-                code = main(["sweep", "plan.toml", "-o", "sw", "--no-plot", "-q"])
-            finally:
-                os.dup2(saved, 2)
+            code = _rerun(folder, ["sweep", "plan.toml", "-o", "sw", "--no-plot", "-q"])
             if code != 0:
                 return f"the rerun over a damaged run file exited {code}"
             again = json.loads(runs[0].read_text())
@@ -1035,6 +1034,23 @@ def _check_output(case: Case, folder: Path, stdout: str) -> str | None:
             if not any("fail" in s or "error" in s for s in statuses):
                 return f"the broken log is not a failed row: {statuses}"
     return None
+
+
+def _rerun(folder: Path, argv: list[str]) -> int:
+    """Run ``mpc-share ARGV`` again in ``folder`` (a forked child, stderr discarded)."""
+    pid = os.fork()
+    if pid == 0:
+        try:
+            os.chdir(folder)
+            null = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(null, 1)
+            os.dup2(null, 2)
+            from mpc_share.cli import main
+
+            os._exit(main(argv))
+        finally:
+            os._exit(99)
+    return os.waitstatus_to_exitcode(os.waitpid(pid, 0)[1])
 
 
 def _judge(case: Case, code: int, stdout: str, stderr: str, before: set[str],
@@ -1063,8 +1079,9 @@ def _judge(case: Case, code: int, stdout: str, stderr: str, before: set[str],
             return _check_output(case, folder, stdout) if case.outputs else None
         if code not in (130, -signal.SIGTERM, 143, 2):
             return f"exit code {code}: {' '.join(lines)[:200]}"
-        if len(lines) > 1:
-            return f"{len(lines)} lines on stderr"
+        errors = [ln for ln in lines if ln.startswith("error")]
+        if code in (130, 2) and (len(errors) != 1 or errors[0] != lines[-1]):
+            return f"not one last error line: {lines[-2:]}"  # progress lines may precede
         outputs = [n for n in new if n.split("/")[0] in ("o.csv", "r.json", "c.fmu", "ex")]
         if outputs and code != 0:
             return f"interrupted but left {outputs}"
@@ -1074,10 +1091,16 @@ def _judge(case: Case, code: int, stdout: str, stderr: str, before: set[str],
             return _check_output(case, folder, stdout)
         if code not in case.codes:
             return f"exit code {code}"
-        if len(lines) != 1 or not lines[0].startswith("error:"):
-            return f"stderr not one error line: {lines[:3]}"
-        if new:
-            return f"left {new[:4]}"
+        errors = [ln for ln in lines if ln.startswith("error")]
+        if len(errors) != 1 or errors[0] != lines[-1]:  # progress and warnings may precede
+            return f"stderr does not end in one error line: {lines[-2:]}"
+        if "(" not in errors[0]:
+            return f"the error names no file: {errors[0][:160]}"
+        # a sweep keeps its finished runs (runs/*.json) to resume from: not partial output
+        left = [n for n in new if not (n in ("sw", "sw/runs") or n.startswith("sw/runs/")
+                                        and n.endswith(".json"))]
+        if left:
+            return f"left {left[:4]}"
         return None
     if code == 0 and case.expect in ("ok", "clean"):
         return _check_output(case, folder, stdout)
@@ -1087,9 +1110,14 @@ def _judge(case: Case, code: int, stdout: str, stderr: str, before: set[str],
         return f"exit {code} for a good input: {' '.join(lines)[:200]}"
     if case.expect == "ok":
         return _check_output(case, folder, stdout)
-    if code not in case.codes and not (code == 3 and 3 in case.codes):
+    if code not in case.codes:
         return f"exit code {code}: {' '.join(lines)[:200]}"
-    if len(lines) != 1 or not lines[0].startswith("error:"):
+    if code == 3:  # inspect: the log read, and the report says why it cannot be used
+        if not stdout.strip() or lines:
+            return "exit 3 without a report on stdout, or with stderr"
+        return f"nothing may be written, found {new[:4]}" if new else None
+    shown = lines[-1:] if case.progress_first and len(lines) == 2 else lines
+    if len(shown) != 1 or not shown[0].startswith("error:"):
         return f"stderr is not one error line: {lines[:3]}"
     if new:
         return f"nothing may be written, found {new[:4]}"

@@ -13,13 +13,37 @@ from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
 
-__all__ = ["temporary_sibling", "write_files"]
+__all__ = ["temporary_sibling", "write_files", "naming", "naming_errors"]
 
 
 def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
     return mask
+
+
+def naming(exc: BaseException, target: str | os.PathLike[str]) -> BaseException:
+    """``exc``, or for an OSError that names no file (a full disk seen by Arrow's or
+    zipfile's writers) the same error naming ``target``: the message says which output
+    could not be written."""
+    if isinstance(exc, OSError) and not exc.filename:
+        named = OSError(exc.errno, " ".join((exc.strerror or str(exc)).split()), str(target))
+        named.__cause__ = exc
+        return named
+    return exc
+
+
+@contextmanager
+def naming_errors(target: str | os.PathLike[str]) -> Iterator[None]:
+    """Within the block, an OSError that names no file is re-raised naming ``target``
+    (the output the block makes, e.g. from its temporary build files)."""
+    try:
+        yield
+    except OSError as exc:
+        named = naming(exc, target)
+        if named is exc:
+            raise
+        raise named from exc
 
 
 @contextmanager
@@ -33,9 +57,10 @@ def temporary_sibling(target: str | os.PathLike[str]) -> Iterator[Path]:
     os.close(handle)
     temp = Path(name)
     try:
-        yield temp
-        os.chmod(temp, 0o666 & ~_umask())
-        os.replace(temp, target)
+        with naming_errors(target):
+            yield temp
+            os.chmod(temp, 0o666 & ~_umask())
+            os.replace(temp, target)
     finally:
         temp.unlink(missing_ok=True)
 
@@ -54,8 +79,11 @@ def write_files(files: Mapping[Path, bytes | str]) -> None:
             # Tracked before the first byte is written: a failed write must not leave it.
             temps.append((Path(name), Path(target)))
             data = content.encode() if isinstance(content, str) else content
-            with os.fdopen(handle, "wb") as stream:
-                stream.write(data)
+            try:
+                with os.fdopen(handle, "wb") as stream:
+                    stream.write(data)
+            except OSError as exc:
+                raise naming(exc, target) from exc
             os.chmod(name, 0o666 & ~_umask())
         for temp, target in temps:
             os.replace(temp, target)

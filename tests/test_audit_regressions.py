@@ -103,3 +103,54 @@ def test_identify_options_keep_marker_names_for_the_fit():
 def test_identify_names_an_argument_of_the_wrong_type(keyword, words):
     with pytest.raises(TypeError, match=words):
         ms.identify("log.csv", **{keyword: "x"})
+
+
+def _limited_run(folder, *args: str, limit: int):
+    """``mpc-share ARGS`` in ``folder`` under ``ulimit -f LIMIT`` (bytes; EFBIG, no kill)."""
+    import os
+    import resource
+    import signal
+    import subprocess
+    import sys
+
+    def file_size_limit() -> None:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+    return subprocess.run([sys.executable, "-m", "mpc_share", *args], cwd=folder, env=env,
+                          capture_output=True, text=True, preexec_fn=file_size_limit,
+                          timeout=300, check=False)
+
+
+@pytest.mark.parametrize(("name", "limit"), [("o.csv", 0), ("o.parquet", 0), ("o.csv", 4096)])
+def test_a_refused_log_write_leaves_no_file_and_names_it(tmp_path, name, limit):
+    # The header refused (limit 0) used to move an empty file into place; a refusal at
+    # the last flush left the temporary file.
+    run = _limited_run(tmp_path, "simulate", "--duration", "20", "-o", name, limit=limit)
+    lines = run.stderr.strip().splitlines()
+    assert run.returncode == 1, run.stderr
+    assert len(lines) == 1 and lines[0].startswith("error: ") and f"({name})" in lines[0]
+    assert "File too large" in lines[0]
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_refused_fmu_build_file_names_the_fmu(tmp_path):
+    # The driver FMU's temporary sources failed with a bare "File too large".
+    run = _limited_run(tmp_path, "export", "--driver-fmu", "d.fmu", limit=4096)
+    lines = run.stderr.strip().splitlines()
+    assert run.returncode == 1, run.stderr
+    assert lines[-1] == "error: File too large (d.fmu)"
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_refused_sweep_table_names_it(tmp_path):
+    (tmp_path / "plan.toml").write_text('drivers = ["paper:S1"]\ntracks = ["meander"]\n'
+                                        'speeds_kmh = [60]\nmodes = ["none"]\n'
+                                        'duration = 1.0\n')
+    run = _limited_run(tmp_path, "sweep", "plan.toml", "-o", "sw", "--no-plot", limit=4096)
+    assert run.returncode == 1, run.stderr
+    last = run.stderr.strip().splitlines()[-1]
+    assert last.startswith("error: ") and "File too large (sw/sweep.parquet)" in last
+    assert not (tmp_path / "sw" / "sweep.parquet").exists()
+    assert [p.name for p in (tmp_path / "sw").iterdir()] == ["runs"]  # kept to resume

@@ -20,6 +20,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from mpc_share._atomic import naming_errors
 from mpc_share._compiled import run_tool, terminate_raises
 from mpc_share._provenance import tool_version
 from mpc_share.codegen._export import EXPORT_MARKER
@@ -152,7 +153,8 @@ def controller_fmu(solver_dir: str | Path, out: str | Path) -> FMUInfo:
              "vr_gamma_a_limit": by_name["gamma_a_limit"],
              "unpack": "\n".join(f"  m.{name} = reals[{i}];"
                                  for i, name in enumerate(MEASUREMENTS))}
-    with tempfile.TemporaryDirectory(prefix="mpc_share_fmu.") as tmp:
+    # Its build files are temporary: a failure to write one is the FMU's failure.
+    with naming_errors(out), tempfile.TemporaryDirectory(prefix="mpc_share_fmu.") as tmp:
         sources = Path(tmp) / "sources"
         shutil.copytree(solver, sources, ignore=shutil.ignore_patterns("build", "*.bin"))
         (sources / "fmi2_abi.h").write_text(template_text("fmi2_abi.h"))
@@ -257,7 +259,8 @@ def driver_fmu(driver: str | DriverParams, out: str | Path, *,
              "max_substeps": MAX_SUBSTEPS,
              **{f"sz_{k}": max(getattr(function, f"sz_{k}")(), 1)
                 for k in ("arg", "res", "iw", "w")}}
-    with tempfile.TemporaryDirectory(prefix="mpc_share_fmu.") as tmp:
+    # Its build files are temporary: a failure to write one is the FMU's failure.
+    with naming_errors(out), tempfile.TemporaryDirectory(prefix="mpc_share_fmu.") as tmp:
         sources = Path(tmp) / "sources"
         sources.mkdir()
         generate_casadi([function], sources, "double")

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from mpc_share._atomic import temporary_sibling
+from mpc_share._atomic import naming, temporary_sibling
 from mpc_share.logs._schema import Log, LogError, _one_line
 from mpc_share.logs._validation import _ordered
 
@@ -119,13 +119,12 @@ class LogStream:
         self.columns = list(columns)
         self._context = temporary_sibling(self.path)
         temp = self._context.__enter__()
+        self._temp = temp
         try:
             self._sink = _SINKS[self.path.suffix.lower()](temp, self.columns)
-        except BaseException:
-            self._context.__exit__(None, None, None)
-            temp.unlink(missing_ok=True)
-            raise
-        self._temp = temp
+        except BaseException as exc:  # e.g. the header refused by a full disk
+            self._drop(exc)
+            raise naming(exc, self.path) from exc
         self._queue: queue.Queue = queue.Queue(maxsize=64)
         self._error: BaseException | None = None
         self._thread = threading.Thread(target=self._drain, name="log-writer", daemon=True)
@@ -153,21 +152,32 @@ class LogStream:
 
     def close(self) -> None:
         """Write what is queued and move the file into place."""
-        self._finish()
+        try:
+            self._finish()  # the writer's last flush can fail too (a full disk)
+        except Exception as exc:  # noqa: BLE001 - raised below, once the file is dropped
+            self._error = self._error or exc
         if self._error is not None:
             self.abort()
-            raise self._error
+            raise naming(self._error, self.path) from self._error
         self._context.__exit__(None, None, None)
 
     def abort(self) -> None:
         """Drop the file: ``path`` is left as it was."""
         if self._thread.is_alive():
             self._error = self._error or RuntimeError("aborted")
-            self._finish()
+            try:
+                self._finish()
+            except Exception:  # noqa: BLE001, S110 - the file is dropped anyway
+                pass
+        self._drop(RuntimeError("aborted"))
+
+    def _drop(self, reason: BaseException) -> None:
+        # Exiting the context with an exception removes the temporary file (exiting it
+        # without one would move the partial file into place).
         self._temp.unlink(missing_ok=True)
         try:
-            self._context.__exit__(RuntimeError, RuntimeError("aborted"), None)
-        except RuntimeError:
+            self._context.__exit__(type(reason), reason, reason.__traceback__)
+        except BaseException:  # noqa: BLE001, S110 - the reason given, re-raised
             pass
 
     def __enter__(self) -> LogStream:
