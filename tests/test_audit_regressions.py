@@ -154,3 +154,24 @@ def test_a_refused_sweep_table_names_it(tmp_path):
     assert last.startswith("error: ") and "File too large (sw/sweep.parquet)" in last
     assert not (tmp_path / "sw" / "sweep.parquet").exists()
     assert [p.name for p in (tmp_path / "sw").iterdir()] == ["runs"]  # kept to resume
+
+
+# /sys refuses new files even to root, whom permission bits do not stop.
+@pytest.mark.skipif(not __import__("pathlib").Path("/sys").is_dir(), reason="needs /sys")
+@pytest.mark.parametrize(("args", "option"), [
+    (["export", "--driver-fmu", "/sys/o.fmu"], "--driver-fmu /sys/o.fmu"),
+    (["export", "--horizon", "5", "-o", "{tmp}/ex", "--fmu", "/sys/o.fmu"], "--fmu /sys/o.fmu"),
+    (["export", "-o", "/sys/ex"], "--out-dir /sys/ex"),
+    (["sweep", "{tmp}/plan.toml", "-o", "/sys/sw"], "--out /sys/sw"),
+    (["analyze", "--plots", "/sys/figures"], "--plots /sys/figures"),
+    (["simulate", "--duration", "1", "-o", "/sys/o.csv"], "--out /sys/o.csv"),
+    (["demo", "-o", "/sys/demo"], "--out-dir /sys/demo"),
+])
+def test_a_read_only_output_place_is_refused_before_any_work(tmp_path, capsys, args, option):
+    # These ran the whole export or sweep first, then failed on the write.
+    (tmp_path / "plan.toml").write_text('drivers = ["paper:S1"]\ntracks = ["meander"]\n'
+                                        'speeds_kmh = [60]\nmodes = ["none"]\n')
+    assert main([a.format(tmp=tmp_path) for a in args]) == 2
+    out, err = capsys.readouterr()
+    assert err.strip().splitlines() == [f"error: {option}: cannot write in /sys"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["plan.toml"]

@@ -133,6 +133,31 @@ def verbosity() -> int:
     return _LEVEL
 
 
+def writable(folder: Path) -> bool:
+    """Whether a file can be created in ``folder`` (tried: permission bits do not say it
+    for root, a read-only mount or a full quota)."""
+    import tempfile
+
+    try:
+        with tempfile.TemporaryFile(dir=folder):
+            return True
+    except OSError:
+        return False
+
+
+def check_writable(path: Path | None, option: str, folder: bool = False) -> None:
+    """Exit 2 unless a file can be made where ``path`` goes (its folder, or for a folder
+    output the nearest existing ancestor), before any work: a read-only place would
+    otherwise fail only once the result is ready."""
+    if path is None:
+        return
+    place = path if folder else path.parent
+    while not place.exists() and place != place.parent:
+        place = place.parent
+    if not writable(place):
+        fail(f"{option} {path}: cannot write in {place}")
+
+
 def check_output(path: Path | None, suffixes: tuple[str, ...] = LOG_SUFFIXES,
                  option: str = "--out") -> None:
     """Refuse an output path with a wrong extension or a missing folder, before any work."""
@@ -144,6 +169,7 @@ def check_output(path: Path | None, suffixes: tuple[str, ...] = LOG_SUFFIXES,
         fail(f"{option} {path}: folder {path.parent} does not exist")
     if path.is_dir():
         fail(f"{option} {path} is a folder")
+    check_writable(path, option)
 
 
 def check_plot_file(path: Path | None) -> None:
@@ -155,6 +181,7 @@ def check_plot_dir(path: Path | None, option: str = "--plots") -> None:
     """``--plots DIR``: a folder, or a path that can become one."""
     if path is not None and path.exists() and not path.is_dir():
         fail(f"{option} {path} exists and is not a folder")
+    check_writable(path, option, folder=True)
 
 
 def finite_json(data: Any) -> Any:

@@ -11,6 +11,7 @@ from mpc_share.cli._common import (
     QuietOption,
     VerboseOption,
     check_seed,
+    check_writable,
     fail,
     print_json,
     set_verbosity,
@@ -42,6 +43,7 @@ def register(app: typer.Typer) -> None:
         check_seed(seed)
         if out_dir.exists() and not out_dir.is_dir():
             fail(f"--out-dir {out_dir} exists and is not a folder")
+        check_writable(out_dir, "--out-dir", folder=True)
         summary = run_demo(out_dir, seed=seed, export=not no_export,
                            status=lambda m: status(m, quiet=json_output))
         if json_output:

@@ -17,6 +17,7 @@ from mpc_share.cli._common import (
     TrackOption,
     VehicleOption,
     VerboseOption,
+    check_writable,
     fail,
     print_json,
     set_verbosity,
@@ -69,12 +70,14 @@ def register(app: typer.Typer) -> None:
                     fail(f"{option} {path}: folder {path.parent} does not exist")
                 if path.is_dir():
                     fail(f"{option} {path} is a folder")
+                check_writable(path, option)
         if mode not in MPC_MODES:
             fail(f"--mode must be one of {', '.join(MPC_MODES)}, got {mode!r}")
         if horizon is not None and not 2 <= horizon <= 200:
             fail(f"--horizon must be within 2–200, got {horizon}")
         if out is not None and out.exists() and not out.is_dir():
             fail(f"--out-dir {out} exists and is not a folder")
+        check_writable(out, "--out-dir", folder=True)
 
         from mpc_share._compiled import terminate_raises
         from mpc_share.cli import interrupted

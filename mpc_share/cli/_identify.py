@@ -25,6 +25,7 @@ from mpc_share.cli._common import (
     set_verbosity,
     status,
     verbosity,
+    writable,
 )
 
 __all__ = ["register", "parse_fix", "parse_bounds", "default_result_path"]
@@ -264,7 +265,7 @@ def _check_single_run(logs: list[Path], out: Path | None, out_dir: Path | None,
                  "each log in it on its own")
     if out is None:
         out = default_result_path(logs[0])
-        if out.parent.is_dir() and not _writable(out.parent):
+        if out.parent.is_dir() and not writable(out.parent):
             fail(f"cannot write the result next to the log ({out}): give --out FILE.json")
     if out.suffix.lower() != ".json":
         fail(f"--out {out}: the result file must end in .json")
@@ -272,25 +273,13 @@ def _check_single_run(logs: list[Path], out: Path | None, out_dir: Path | None,
         fail(f"--out {out} is a folder")
     if not out.parent.is_dir():
         fail(f"--out {out}: folder {out.parent} does not exist")
-    if not _writable(out.parent) or (out.exists() and not os.access(out, os.W_OK)):
+    if not writable(out.parent) or (out.exists() and not os.access(out, os.W_OK)):
         fail(f"--out {out}: cannot write there")
     check_plot_dir(plots)
     if plots is not None:
         existing = next(p for p in (plots, *plots.parents) if p.exists())
-        if not existing.is_dir() or not _writable(existing):
+        if not existing.is_dir() or not writable(existing):
             fail(f"--plots {plots}: cannot create or write that folder")
-
-
-def _writable(folder: Path) -> bool:
-    """Whether a file can be created in ``folder`` (tried: permission bits do not say it
-    for root, a read-only mount or a full quota)."""
-    import tempfile
-
-    try:
-        with tempfile.TemporaryFile(dir=folder):
-            return True
-    except OSError:
-        return False
 
 
 def _single_run(logs: list[Path], out: Path, plot_dir: Path | None, options, veh, *,

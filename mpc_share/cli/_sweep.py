@@ -12,6 +12,7 @@ from mpc_share.cli._common import (
     MPCBackendOption,
     QuietOption,
     VerboseOption,
+    check_writable,
     fail,
     mpc_step_note,
     print_json,
@@ -77,6 +78,7 @@ def register(app: typer.Typer) -> None:
                  "sweep.parquet, runs/, summary.csv and sweep.png into it")
         if out.exists() and not out.is_dir():
             fail(f"--out {out} exists and is not a folder")
+        check_writable(out, "--out", folder=True)
         use_mpc_backend(mpc_backend)
         the_plan = load_plan(plan)  # PlanError (bad input, exit 2) before any output
         if mpc_backend == "c" and "mpc-adaptive" in the_plan.modes:
