@@ -131,6 +131,18 @@ def _shared_fixtures(folder: Path) -> None:
     ms.write_log(folder / "short.csv", short.log)
 
 
+def _fmu_fixtures(folder: Path) -> None:
+    """A driver FMU and a small controller FMU (N = 5), made through ``export``."""
+    from mpc_share.codegen import controller_fmu, driver_fmu, export_solver
+    from mpc_share.mpc import MPCSettings
+
+    driver_fmu("paper:S1", folder / "driver.fmu", step_size=0.01)
+    info = export_solver(folder / "solver", settings=MPCSettings(horizon=5, torque_moves=0),
+                         driver="paper:S1", track_for_reference="meander",
+                         reference_duration=2.0)
+    controller_fmu(info.out_dir, folder / "controller.fmu")
+
+
 # ------------------------------------------------------------------ the cases
 
 FLOAT_BAD = ["nan", "inf", "-1", "0", "1e308", "abc"]
@@ -745,6 +757,102 @@ def _api_cases() -> list[Case]:
     return cases
 
 
+FMU_PRELUDE = """
+import math, shutil
+import fmpy
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import FMU2Slave
+def slave(path):
+    d = fmpy.read_model_description(path)
+    u = fmpy.extract(path)
+    s = FMU2Slave(guid=d.guid, unzipDirectory=u, instanceName="audit",
+                  modelIdentifier=d.coSimulation.modelIdentifier)
+    s.instantiate()
+    s.setupExperiment(startTime=0.0)
+    s.enterInitializationMode()
+    return s, {v.name: v.valueReference for v in d.modelVariables}
+def refused(call, *args):
+    try:
+        call(*args)
+    except FMICallException as e:
+        return e.status
+    return 0
+"""
+
+
+def _fmu_cases() -> list[Case]:
+    """Hostile FMI callers (fmpy) of the driver and controller FMUs made by ``export``."""
+    cases: list[Case] = []
+    for name, value in (("integration_step", "math.inf"), ("integration_step", "1e300"),
+                        ("integration_step", "1e-300"), ("integration_step", "math.nan"),
+                        ("integration_step", "0.0"), ("integration_step", "-1e-3"),
+                        ("Kp", "-5.0"), ("T_N", "0.0"), ("Kc", "math.nan"), ("tau_p", "1e9"),
+                        ("Kt", "math.inf")):
+        code = FMU_PRELUDE + f"""
+s, r = slave("driver.fmu")
+before = s.getReal([r["{name}"]])
+assert refused(s.setReal, [r["{name}"]], [{value}]) == 3, "accepted"
+assert s.getReal([r["{name}"]]) == before, "changed although refused"
+s.exitInitializationMode()
+s.setReal([r["theta_far"], r["v"]], [0.02, 20.0])
+for k in range(10):
+    s.doStep(k * 0.01, 0.01)
+g = s.getReal([r["gamma_d"]])[0]
+assert math.isfinite(g) and abs(g) < 5.0, g
+"""
+        cases.append(Case("fmu", f"driver FMU {name} = {value}", py=code,
+                          files={"driver.fmu": ("copy", "driver.fmu")},
+                          expect="ok"))
+    for what, step in (("doStep of nan", "(0.0, math.nan)"), ("doStep of -0.01", "(0.0, -0.01)"),
+                       ("doStep at t = inf", "(math.inf, 0.01)"),
+                       ("doStep of 1e5 s", "(0.0, 1e5)")):
+        code = FMU_PRELUDE + f"""
+s, r = slave("driver.fmu")
+s.exitInitializationMode()
+s.setReal([r["theta_far"], r["v"]], [0.02, 20.0])
+status = refused(s.doStep, *{step})
+assert status in (2, 3), "accepted: status %d" % status
+g = s.getReal([r["gamma_d"]])[0]
+assert math.isfinite(g), g
+"""
+        cases.append(Case("fmu", f"driver FMU {what}", py=code,
+                          files={"driver.fmu": ("copy", "driver.fmu")}, expect="ok",
+                          timeout=60))
+    control = {"controller.fmu": ("copy", "controller.fmu")}
+    for name, value in (("lane_width", "math.nan"), ("lane_width", "100.0"),
+                        ("lane_width", "0.5"), ("gamma_a_limit", "-1.0"),
+                        ("gamma_a_limit", "1e9")):
+        code = FMU_PRELUDE + f"""
+s, r = slave("controller.fmu")
+before = s.getReal([r["{name}"]])
+assert refused(s.setReal, [r["{name}"]], [{value}]) == 3, "accepted"
+assert s.getReal([r["{name}"]]) == before, "changed although refused"
+"""
+        cases.append(Case("fmu", f"controller FMU {name} = {value}", py=code, files=control,
+                          expect="ok"))
+    for what, t_bad in (("t + 1e6", "t + 1e6"), ("t - 100", "t - 100.0"), ("t = 1e300", "1e300")):
+        code = FMU_PRELUDE + f"""
+s, r = slave("controller.fmu")
+s.exitInitializationMode()
+names = ["v", "theta_near", "theta_far", "delta", "delta_dot", "gamma_s", "r", "gamma_d",
+         "y_cg", "psi_l"]
+values = [20.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.05, 0.0]
+s.setReal([r[n] for n in names], values)
+status = []
+for k in range(40):
+    t = k * 0.04
+    s.doStep({t_bad} if k == 10 else t, 0.04)
+    status.append(s.getInteger([r["qp_status"]])[0])
+solved = [k for k in range(11, 40) if status[k] == 1]
+assert status[9] == 1, status
+assert solved and solved[0] <= 20, status  # solved again within 10 steps
+assert all(x == 1 for x in status[21:]), status
+"""
+        cases.append(Case("fmu", f"controller FMU one doStep at {what}", py=code,
+                          files=control, expect="ok", timeout=60))
+    return cases
+
+
 def _cache_cases() -> list[Case]:
     sim = ["simulate", *SIM, "-o", "o.csv"]
     return [
@@ -814,6 +922,7 @@ FAMILIES = {
     "batch": _batch_cases,
     "results": _ok_cases,
     "api": _api_cases,
+    "fmu": _fmu_cases,
     "cache": _cache_cases,
     "signals": _signal_cases,
     "limits": _limit_cases,
@@ -1159,6 +1268,8 @@ def main() -> int:
     started = time.monotonic()
     _shared_fixtures(shared)
     shutil.copy(XODR, shared / "curves.xodr")
+    if "fmu" in families:
+        _fmu_fixtures(shared)
     import mpc_share.cli as cli  # the children inherit the imports
     import mpc_share.identification  # noqa: F401
     import mpc_share.mpc  # noqa: F401
