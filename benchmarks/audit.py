@@ -1034,7 +1034,11 @@ def _run_process(case: Case, folder: Path, shared: Path) -> dict[str, Any]:
     """Signal and ulimit cases: ``python -m mpc_share`` as its own process group."""
     env = {**os.environ, **_prepare(case, folder, shared)}
     before = _snapshot(folder)
-    tmp_before = set(os.listdir(tempfile.gettempdir()))
+    # A private temporary folder: what the command leaves in it is its own (other
+    # programs on the machine use /tmp at the same time).
+    private_tmp = folder.parent / (folder.name + ".tmp")
+    private_tmp.mkdir()
+    env["TMPDIR"] = str(private_tmp)
 
     def limit() -> None:
         if case.fsize is not None:
@@ -1060,13 +1064,11 @@ def _run_process(case: Case, folder: Path, shared: Path) -> dict[str, Any]:
     alive = _group_alive(proc.pid)
     if alive:
         os.killpg(proc.pid, signal.SIGKILL)
-    tmp_after = set(os.listdir(tempfile.gettempdir()))
     return {"code": proc.returncode, "stdout": stdout.decode(errors="replace"),
             "stderr": stderr.decode(errors="replace"), "before": before,
             "after": _snapshot(folder), "seconds": time.monotonic() - start,
             "timed_out": timed_out, "alive": alive,
-            "tmp_new": sorted(n for n in tmp_after - tmp_before if "mpc_share" in n
-                              or n.endswith(".tmp"))}
+            "tmp_new": sorted(os.listdir(private_tmp))}
 
 
 def _check_output(case: Case, folder: Path, stdout: str) -> str | None:
