@@ -1,14 +1,18 @@
-"""Adversarial audit of the command line and the library: about 400 hostile cases.
+"""Adversarial audit of the command line and the library: about 600 hostile cases.
 
 Every case is data: a command line (or a few lines of Python), the input files it makes in
-its own empty folder, and what must happen. A bad input must end with exit code 2 (3 for
-``inspect`` on an unusable log), exactly one line on stderr starting with ``error:``, no
-traceback, and nothing new in the folder (no output file, no partial file, no empty
-folder). A good input must exit 0 and write a result that reads back. Python cases must
-raise ``TypeError`` or ``ValueError`` (or a subclass) with a message, or return a correct
-result. Signal cases send SIGINT or SIGTERM to a real ``mpc-share`` process mid-run and
-check that it exits 130 (or by the signal), leaves no ``.tmp`` file and no process of its
-group. ``ulimit -f`` cases check that a refused write leaves nothing behind.
+its own empty folder, and what must happen. A bad input must end with exit code 2 (3 and a
+report on stdout for ``inspect`` on an unusable log), exactly one line on stderr starting
+with ``error:``, no traceback, and nothing new in the folder (no output file, no partial
+file, no empty folder). A good input must exit 0 and write a result that reads back.
+Python cases must raise ``TypeError`` or ``ValueError`` (or a subclass) with a message, or
+return a correct result; FMU cases are fmpy callers that must get an FMI error status.
+Signal cases send SIGINT or SIGTERM to a real ``mpc-share`` process mid-run and check that
+it exits 130 (or by the signal) with one last error line, leaves no ``.tmp`` file, nothing
+in its private TMPDIR and no process of its group. ``ulimit -f`` cases check that a refused
+write exits 1 or 2, ends in one error line naming the file, and leaves nothing behind (a
+sweep's finished run files excepted: it resumes from them). Progress lines may precede the
+error line only for signals, ``ulimit -f`` and a Dask address tried for 5 s.
 
 Command-line cases run in processes forked from one interpreter that has already imported
 the package (the command itself runs in the child exactly as in ``mpc-share``; the fork
@@ -416,12 +420,12 @@ def _toml_cases() -> list[Case]:
                         content = good + "\nbogus_key = 1\n"
                     else:
                         content = f"{key} = {value}\n" + "\n".join(lines) + "\n"
-            cases.append(Case("files", f"{kind} TOML: {what}", argv=argv,
+            cases.append(Case("tomls", f"{kind} TOML: {what}", argv=argv,
                               files={"f.toml": content, "log.csv": ("copy", "short.csv")},
                               outputs=[output] if output else [],
                               # an empty settings file is every default
                               expect="clean" if what == "empty" else "error"))
-        cases.append(Case("files", f"{kind} TOML: a folder", argv=argv,
+        cases.append(Case("tomls", f"{kind} TOML: a folder", argv=argv,
                           files={"f.toml": None, "log.csv": ("copy", "short.csv")},
                           outputs=[output] if output else []))
     # specific table/track content
@@ -435,7 +439,7 @@ def _toml_cases() -> list[Case]:
         "track: segment not a table": 'segment = [1, 2]\n',
     }
     for name, content in specials.items():
-        cases.append(Case("files", name, argv=["simulate", *SIM, "-o", "o.csv", "--track",
+        cases.append(Case("tomls", name, argv=["simulate", *SIM, "-o", "o.csv", "--track",
                                                "t.toml"],
                           files={"t.toml": content}, outputs=["o.csv"]))
     mpc_specials = {
@@ -452,7 +456,7 @@ def _toml_cases() -> list[Case]:
         "mpc: iter_limit -1": "[qp.daqp]\niter_limit = -1\n",
     }
     for name, content in mpc_specials.items():
-        cases.append(Case("files", name, argv=["simulate", *SIM, "-o", "o.csv", "--assist",
+        cases.append(Case("tomls", name, argv=["simulate", *SIM, "-o", "o.csv", "--assist",
                                                "mpc-partner", "--mpc-backend", "python",
                                                "--mpc-settings", "m.toml"],
                           files={"m.toml": content}, outputs=["o.csv"]))
@@ -479,17 +483,17 @@ def _toml_cases() -> list[Case]:
                                  ']><OpenDRIVE>&e;&e;&e;&e;&e;&e;</OpenDRIVE>'),
     }
     for name, content in xodr.items():
-        cases.append(Case("files", name, argv=["simulate", *SIM, "-o", "o.csv", "--track",
+        cases.append(Case("tomls", name, argv=["simulate", *SIM, "-o", "o.csv", "--track",
                                                "r.xodr"],
                           files={"r.xodr": content}, outputs=["o.csv"]))
-    cases.append(Case("files", "xodr: unknown road id",
+    cases.append(Case("tomls", "xodr: unknown road id",
                       argv=["simulate", *SIM, "-o", "o.csv", "--track", "r.xodr",
                             "--road-id", "zzz"],
                       files={"r.xodr": ("copy", "curves.xodr")}, outputs=["o.csv"]))
-    cases.append(Case("files", "identify result JSON damaged as --driver",
+    cases.append(Case("tomls", "identify result JSON damaged as --driver",
                       argv=["simulate", *SIM, "-o", "o.csv", "--driver", "d.json"],
                       files={"d.json": '{"params": {"Kp": "x"}}'}, outputs=["o.csv"]))
-    cases.append(Case("files", "JSON driver: not JSON",
+    cases.append(Case("tomls", "JSON driver: not JSON",
                       argv=["simulate", *SIM, "-o", "o.csv", "--driver", "d.json"],
                       files={"d.json": "{"}, outputs=["o.csv"]))
     return cases
