@@ -128,9 +128,11 @@ def _check_arguments(track: Any, vehicle: Any, driver: Any, speed: Any, options:
     for name, value, kind, hint in (
             ("track", track, Track, "mpc_share.load_track(...)"),
             ("vehicle", vehicle, VehicleParams, "mpc_share.load_vehicle(...)"),
-            ("driver", driver, DriverParams, "mpc_share.load_driver(...)")):
+            ("driver", driver, (DriverParams, HumanVariant),
+             "mpc_share.load_driver(...) or mpc_share.params.load_human(...)")):
         if not isinstance(value, kind):
-            raise TypeError(f"simulate: {name} must be a {kind.__name__} ({hint}), "
+            names = " or ".join(k.__name__ for k in (kind if isinstance(kind, tuple) else (kind,)))
+            raise TypeError(f"simulate: {name} must be a {names} ({hint}), "
                             f"got {type(value).__name__}")
     if options is not None and not isinstance(options, SimulationOptions):
         raise TypeError(f"simulate: options must be a SimulationOptions, "
