@@ -11,6 +11,7 @@ validation:
   unrecognized_links: warn
   anchors: warn
 exclude_docs: |
+  _generated.py
   gen_cli.py
   gen_mpc_schema.py
   examples/
@@ -53,6 +54,10 @@ extra_javascript:
 
 plugins:
   - search
+  # The top-level names are documented on the API page and again with their subpackage:
+  # a cross-reference goes to the copy on its own page, else the first.
+  - autorefs:
+      resolve_closest: true
   - mkdocs-jupyter:
       execute: false
       include_source: true
