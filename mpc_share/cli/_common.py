@@ -154,6 +154,8 @@ def check_writable(path: Path | None, option: str, folder: bool = False) -> None
     place = path if folder else path.parent
     while not place.exists() and place != place.parent:
         place = place.parent
+    if not place.is_dir():  # a file where a folder of the path should be
+        fail(f"{option} {path}: {place} is not a folder")
     if not writable(place):
         fail(f"{option} {path}: cannot write in {place}")
 
