@@ -99,7 +99,14 @@ def register(app: typer.Typer) -> None:
         from mpc_share.logs import read_log, write_log
         from mpc_share.params import load_driver, load_human, load_vehicle
         from mpc_share.road import load_track
-        from mpc_share.sim import SimulationOptions, simulate
+        from mpc_share.sim import (
+            ROAD_CRUISE_SPEED,
+            ROAD_LATERAL_ACCELERATION,
+            SimulationOptions,
+            default_speed,
+            simulate,
+            speed_text,
+        )
 
         set_verbosity(quiet, verbose)
         check_output(out)
@@ -155,8 +162,17 @@ def register(app: typer.Typer) -> None:
                 fail("give --speed-profile or a constant speed, not both")
             profile = read_log(speed_profile, required=("v",))
             v_profile: float | tuple = (profile["t"] - profile["t"][0], profile["v"])
+            speed_used = f"{speed_text(v_profile)} (the profile of {speed_profile})"
+        elif speed is None and speed_kmh is None and trk.speed_limits is not None:
+            v_profile = default_speed(trk)
+            speed_used = (f"{speed_text(v_profile)} (the road's: its speed limits, "
+                          f"{ROAD_CRUISE_SPEED * 3.6:.0f} km/h where it has none, at most "
+                          f"{ROAD_LATERAL_ACCELERATION:g} m/s² across in bends)")
         else:
-            v_profile = resolve_speed(speed, speed_kmh, 60 / 3.6)
+            v_profile = resolve_speed(speed, speed_kmh, ROAD_CRUISE_SPEED)
+            speed_used = speed_text(v_profile)
+        if trk.speed_limits is not None or speed_profile is not None:
+            status(f"speed: {speed_used}", json_output)
 
         _refuse_unstable(veh, drv.driver, v_profile)
         controller = None
@@ -219,8 +235,7 @@ def register(app: typer.Typer) -> None:
             from mpc_share.plotting import save_figure, simulation_figure
             from mpc_share.sim import lane_half_margin
 
-            title = (f"driver {drv.name} on {trk.name}, assist {assist}"
-                     + ("" if speed_profile is not None else f", {v_profile * 3.6:.0f} km/h"))
+            title = f"driver {drv.name} on {trk.name}, assist {assist}, {speed_text(v_profile)}"
             save_figure(simulation_figure(result.log, trk,
                                           lane_half_margin(trk.lane_width, veh.width),
                                           (*options.distractions, *options.hands_off,
@@ -228,7 +243,8 @@ def register(app: typer.Typer) -> None:
         summary = {**result.metrics, "duration_s": result.info["sim_s"],
                    "distance_m": float(result.log["s"][-1] - result.log["s"][0]),
                    "completed": result.info["completed"], "wall_s": result.info["wall_s"],
-                   "driver": drv.name, "track": trk.name, "assist": assist}
+                   "driver": drv.name, "track": trk.name, "assist": assist,
+                   "speed": speed_used}
         if controller is not None:
             from mpc_share.mpc import step_provenance
 

@@ -195,6 +195,7 @@ class _Lane:
     width: _Cubic | None
     predecessor: int | None
     successor: int | None
+    speed: list[tuple[float, float]] = field(default_factory=list)  # (road s m, m/s)
 
 
 @dataclass
@@ -220,6 +221,7 @@ class _Road:
     sections: list[_Section]
     predecessor: _Link | None
     successor: _Link | None
+    speed: list[tuple[float, float]] = field(default_factory=list)  # (road s m, m/s)
 
     @property
     def length(self) -> float:
@@ -391,6 +393,37 @@ def _parse_geometry(element: ET.Element, road_id: str) -> _Geometry | None:
                      p_max=length if p_range == "arcLength" else 1.0)
 
 
+# OpenDRIVE's speed units (e_unitSpeed), in m/s; a record without a unit is in m/s.
+_SPEED_UNITS = {"m/s": 1.0, "km/h": 1 / 3.6, "mph": 0.44704}
+_NO_LIMIT = ("no limit", "undefined")
+
+
+def _speed_max(speed: ET.Element, where: str) -> float:
+    """A ``<speed max unit>`` record's limit (m/s; ``inf`` for "no limit"/"undefined")."""
+    text = (speed.get("max") or "").strip()
+    if text.lower() in _NO_LIMIT:
+        return math.inf
+    unit = (speed.get("unit") or "m/s").strip()
+    if unit not in _SPEED_UNITS:
+        raise TrackError(f"{where}: <speed> unit {unit!r} is not one of "
+                         f"{', '.join(_SPEED_UNITS)}")
+    value = _number(speed, "max", where)
+    if not value > 0:
+        raise TrackError(f"{where}: <speed> max={text!r} is not a speed above 0")
+    return value * _SPEED_UNITS[unit]
+
+
+def _road_speeds(element: ET.Element, where: str) -> list[tuple[float, float]]:
+    """The road's ``<type>`` records as ``(s, limit)``: from ``s`` on (m), ``limit`` (m/s;
+    ``inf`` where a type gives no speed)."""
+    records = []
+    for record in _children(element, "type"):
+        speed = _child(record, "speed")
+        records.append((_number(record, "s", where),
+                        math.inf if speed is None else _speed_max(speed, where)))
+    return sorted(records, key=lambda r: r[0])
+
+
 def _lane_link(lane: ET.Element, which: str, where: str) -> int | None:
     found = _child(_child(lane, "link"), which)
     return None if found is None else int(_number(found, "id", where))
@@ -440,17 +473,22 @@ def _parse_road(element: ET.Element) -> _Road:
                 if not widths and _children(lane, "border") and lane_id != 0:
                     raise TrackError(f"{at}: lane {lane_id} gives <border> records instead "
                                      "of <width>: not supported")
+                speeds = sorted((s0 + _number(record, "sOffset", at, 0.0),
+                                 _speed_max(record, at))
+                                for record in _children(lane, "speed"))
                 lanes[lane_id] = _Lane(
                     lane_id, lane.get("type", "none"),
                     _cubic_records(widths, "sOffset", at, s0, before_first_zero=False),
-                    _lane_link(lane, "predecessor", at), _lane_link(lane, "successor", at))
+                    _lane_link(lane, "predecessor", at), _lane_link(lane, "successor", at),
+                    speeds)
         if end - s0 > 1e-6:
             sections.append(_Section(s0, end, lanes))
     if not sections:
         raise TrackError(f"{where}: no lane section lies on its planView")
     rule = element.get("rule", "RHT")
     return _Road(road_id, "LHT" if rule == "LHT" else "RHT",
-                 geometries, lane_offset, sections, links["predecessor"], links["successor"])
+                 geometries, lane_offset, sections, links["predecessor"], links["successor"],
+                 _road_speeds(element, where))
 
 
 def _read_roads(path: Path) -> list[ET.Element]:
@@ -650,6 +688,43 @@ def _segments(nodes: _Nodes) -> list[Segment]:
     return segments
 
 
+def _leg_speed(leg: _Leg, s: float) -> float:
+    """The speed limit at road ``s`` of a leg (m/s, ``inf`` for none): the lane's
+    ``<speed>`` record in force, else the road's ``<type>`` record."""
+    for records in (leg.section.lanes[leg.lane].speed, leg.road.speed):
+        in_force = [limit for start, limit in records if start <= s]
+        if in_force:
+            return in_force[-1]
+    return math.inf
+
+
+def _speed_limits(pieces: list[tuple[_Leg, _Nodes]]) -> tuple[tuple[float, float], ...]:
+    """The speed limits along the track: ``((s, limit), ...)`` from ``s`` on (m of the
+    track's arc length, m/s; ``inf`` where the file gives none), starting at 0."""
+    limits: list[tuple[float, float]] = []
+    sigma0 = 0.0
+    for leg, nodes in pieces:
+        road_s = nodes.s if leg.direction > 0 else nodes.s[::-1]
+        sigma = sigma0 + np.concatenate([[0.0], np.cumsum(nodes.sigma_steps)])
+        if leg.direction < 0:
+            sigma = sigma[::-1]
+        a, b = float(road_s[0]), float(road_s[-1])
+        starts = [start for records in (leg.section.lanes[leg.lane].speed, leg.road.speed)
+                  for start, _ in records if a < start < b]
+        cuts = np.unique([a, b, *starts])
+        spans = [(float(np.interp(lo, road_s, sigma)), _leg_speed(leg, 0.5 * (lo + hi)))
+                 for lo, hi in zip(cuts[:-1], cuts[1:], strict=True)]
+        if leg.direction < 0:  # driven against s: a span begins where its road s ends
+            spans = [(float(np.interp(hi, road_s, sigma)), limit) for (_, limit), hi
+                     in zip(spans, cuts[1:], strict=True)][::-1]
+        for start, limit in spans:
+            if not limits or limit != limits[-1][1]:
+                limits.append((start, limit))
+        sigma0 += float(np.sum(nodes.sigma_steps))
+    return tuple((round(max(start, 0.0), 6), limit) for start, limit in limits) \
+        or ((0.0, math.inf),)
+
+
 def _check_joins(road: _Road) -> None:
     """Warn when planView records do not join: the track keeps to the curvature."""
     for before, after in zip(road.geometries[:-1], road.geometries[1:], strict=True):
@@ -733,7 +808,8 @@ def _build(path: Path, road_id: str | None, lane: int | None, follow_links: bool
               float(math.remainder(first_nodes.heading[0], 2 * math.pi)))
     name = f"{path.stem} road {road_id} lane {lane_id}"
     try:
-        track = Track(name, tuple(segments), round(width, 3), markers, origin=origin)
+        track = Track(name, tuple(segments), round(width, 3), markers, origin=origin,
+                      speed_limits=_speed_limits(pieces))
     except TrackError as exc:
         raise TrackError(f"{path}: {exc}") from None
     return track

@@ -145,6 +145,11 @@ class Track:
     origin : world position (m, m) and heading (rad, anticlockwise from east) where the
         first segment starts; a track file's start at the origin heading east, an
         OpenDRIVE lane's where its centre line starts.
+    speed_limits : ``((s, v_max), ...)``, the road's speed limit from arc length ``s``
+        on (m, m/s; ``inf`` where the road gives none), starting at ``s = 0``; ``None``
+        for a track that is not read from a road map (built-in and TOML tracks). A track
+        with it is driven at :func:`mpc_share.sim.road_speed_profile` when no speed is
+        given.
     """
 
     name: str
@@ -152,6 +157,7 @@ class Track:
     lane_width: float = 3.5
     markers: dict[str, float] = field(default_factory=dict)
     origin: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    speed_limits: tuple[tuple[float, float], ...] | None = None
 
     def __post_init__(self) -> None:
         if not self.segments:
@@ -166,6 +172,13 @@ class Track:
         if len(self.origin) != 3 or not all(math.isfinite(v) for v in self.origin):
             raise TrackError(f"track {self.name!r}: origin must be three finite numbers "
                              f"(x, y in m, heading in rad), got {self.origin!r}")
+        if self.speed_limits is not None:
+            starts = [start for start, _ in self.speed_limits]
+            if not starts or starts[0] != 0 or np.any(np.diff(starts) <= 0) \
+                    or not all(0 <= s <= self.length and v > 0 for s, v in self.speed_limits):
+                raise TrackError(f"track {self.name!r}: speed_limits must be (s, v_max) "
+                                 "pairs from s = 0 on, s increasing within the track and "
+                                 f"v_max > 0, got {self.speed_limits!r}")
         for key, value in self.markers.items():
             if not 0 <= value <= self.length:  # also False for NaN
                 raise TrackError(f"track {self.name!r}: marker {key} = {value} m is outside "
@@ -263,6 +276,16 @@ class Track:
     def curvature(self, s: Any) -> np.ndarray:
         """Road curvature at ``s``, 1/m (> 0 left)."""
         return self.evaluate(s)[3]
+
+    def speed_limit(self, s: Any) -> np.ndarray:
+        """The road's speed limit at arc lengths ``s`` (m/s; ``inf`` where there is
+        none, everywhere on a track without ``speed_limits``)."""
+        s = np.asarray(s, dtype=float)
+        if self.speed_limits is None:
+            return np.full(s.shape, np.inf)
+        table = np.array(self.speed_limits, dtype=float).reshape(-1, 2)
+        starts, limits = table[:, 0], table[:, 1]
+        return limits[np.clip(np.searchsorted(starts, s, side="right") - 1, 0, None)]
 
     def lane_edges(self, s: Any) -> tuple[np.ndarray, np.ndarray]:
         """Left and right lane-edge points at ``s``: two arrays of shape ``(..., 2)``, m."""

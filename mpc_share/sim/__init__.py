@@ -24,8 +24,15 @@ from mpc_share.sim._simulate import (
     simulate,
 )
 from mpc_share.sim._speed import (
+    ROAD_ACCELERATION,
+    ROAD_CRUISE_SPEED,
+    ROAD_DECELERATION,
+    ROAD_LATERAL_ACCELERATION,
     curve_speed_profile,
+    default_speed,
+    road_speed_profile,
     sinusoidal_profile,
+    speed_text,
     time_profile,
 )
 
@@ -44,6 +51,13 @@ __all__ = [
     "frozen_mask",
     "SIM_STATES",
     "curve_speed_profile",
+    "road_speed_profile",
+    "default_speed",
+    "speed_text",
+    "ROAD_CRUISE_SPEED",
+    "ROAD_LATERAL_ACCELERATION",
+    "ROAD_ACCELERATION",
+    "ROAD_DECELERATION",
     "time_profile",
     "sinusoidal_profile",
     "METRIC_NAMES",

@@ -13,7 +13,20 @@ import numpy as np
 
 from mpc_share.road import Track
 
-__all__ = ["curve_speed_profile", "time_profile", "sinusoidal_profile"]
+__all__ = ["curve_speed_profile", "road_speed_profile", "default_speed", "speed_text",
+           "time_profile", "sinusoidal_profile",
+           "ROAD_CRUISE_SPEED", "ROAD_LATERAL_ACCELERATION", "ROAD_ACCELERATION",
+           "ROAD_DECELERATION"]
+
+# The speed a road is driven at by default (docs/tracks.md), m/s and m/s²: the cruise
+# speed where the road records no limit (the paper's instructed 60 km/h), a lateral
+# acceleration a driver finds comfortable (about a quarter of g, below the 3–4 m/s²
+# drivers accept in tight bends), and gentle longitudinal limits, so that the car is
+# down to a bend's speed when the bend begins (the look-ahead) and speeds up after it.
+ROAD_CRUISE_SPEED = 60 / 3.6
+ROAD_LATERAL_ACCELERATION = 2.5
+ROAD_ACCELERATION = 1.0
+ROAD_DECELERATION = 1.5
 
 
 def curve_speed_profile(track: Track, v_cruise: float, *, a_lat: float = 3.0,
@@ -26,14 +39,75 @@ def curve_speed_profile(track: Track, v_cruise: float, *, a_lat: float = 3.0,
     if not (v_cruise > 0 and a_lat > 0 and a_long > 0):
         raise ValueError("v_cruise, a_lat and a_long must be > 0")
     s = np.arange(0.0, track.length + ds / 2, ds)
+    return s, _bounded(s, np.full(s.shape, float(v_cruise)), track, a_lat, a_long, a_long)
+
+
+def road_speed_profile(track: Track, v_cruise: float = ROAD_CRUISE_SPEED, *,
+                       a_lat: float = ROAD_LATERAL_ACCELERATION,
+                       a_accel: float = ROAD_ACCELERATION,
+                       a_decel: float = ROAD_DECELERATION,
+                       ds: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """The speed a driver keeps along a road, ``(s [m], v [m/s])``.
+
+    The road's speed limit (:meth:`~mpc_share.road.Track.speed_limit`; ``v_cruise`` where
+    it records none), at most ``sqrt(a_lat/|rho|)`` in bends, reached by accelerating
+    at most ``a_accel`` and braking at most ``a_decel`` (m/s²): a lower speed ahead is
+    reached where it begins.
+
+    Examples
+    --------
+    >>> from mpc_share.road import load_track
+    >>> s, v = road_speed_profile(load_track("meander"))  # bends down to a 55 m radius
+    >>> round(float(v[0]) * 3.6), round(float(v.min()) * 3.6)  # km/h
+    (60, 42)
+    """
+    if not (v_cruise > 0 and a_lat > 0 and a_accel > 0 and a_decel > 0):
+        raise ValueError("v_cruise, a_lat, a_accel and a_decel must be > 0")
+    s = np.arange(0.0, track.length + ds / 2, ds)
+    # A lower limit that begins between two samples already holds at the first.
+    limit = np.minimum(track.speed_limit(s), track.speed_limit(np.minimum(s + ds, s[-1])))
+    cap = np.where(np.isfinite(limit), limit, float(v_cruise))
+    return s, _bounded(s, cap, track, a_lat, a_accel, a_decel)
+
+
+def default_speed(track: Track) -> float | tuple[np.ndarray, np.ndarray]:
+    """The speed a run on ``track`` drives when none is given (m/s, or ``(t, v)``).
+
+    A road read from a map (``track.speed_limits`` set: an OpenDRIVE file) is driven at
+    :func:`road_speed_profile` as a time profile (a float where it is constant); any
+    other track at :data:`ROAD_CRUISE_SPEED`.
+    """
+    if track.speed_limits is None:
+        return ROAD_CRUISE_SPEED
+    s, v = road_speed_profile(track)
+    if np.ptp(v) < 1e-9:
+        return float(v[0])
+    return time_profile(s, v)
+
+
+def speed_text(speed: float | tuple) -> str:
+    """A speed for messages: ``60 km/h``, or a profile's range ``40–60 km/h``."""
+    if isinstance(speed, tuple):
+        v = np.asarray(speed[1], dtype=float) * 3.6
+        low, high = float(np.min(v)), float(np.max(v))
+        if round(low) != round(high):
+            return f"{low:.0f}–{high:.0f} km/h"
+        speed = low / 3.6
+    return f"{float(speed) * 3.6:.0f} km/h"
+
+
+def _bounded(s: np.ndarray, cap: np.ndarray, track: Track, a_lat: float, a_accel: float,
+             a_decel: float) -> np.ndarray:
+    """``min(cap, sqrt(a_lat/|rho|))``, then ``dv/dt`` within ``[−a_decel, a_accel]``
+    by a forward and a backward pass on ``v²`` (``d(v²)/ds = 2·dv/dt``)."""
     rho = np.abs(track.curvature(s))
-    v = np.minimum(v_cruise, np.sqrt(a_lat / np.maximum(rho, 1e-9)))
-    v2 = v**2
+    v2 = np.minimum(cap, np.sqrt(a_lat / np.maximum(rho, 1e-9))) ** 2
+    ds = np.diff(s)
     for i in range(1, v2.size):  # accelerating out of bends
-        v2[i] = min(v2[i], v2[i - 1] + 2 * a_long * ds)
+        v2[i] = min(v2[i], v2[i - 1] + 2 * a_accel * ds[i - 1])
     for i in range(v2.size - 2, -1, -1):  # braking before them
-        v2[i] = min(v2[i], v2[i + 1] + 2 * a_long * ds)
-    return s, np.sqrt(v2)
+        v2[i] = min(v2[i], v2[i + 1] + 2 * a_decel * ds[i])
+    return np.sqrt(v2)
 
 
 def time_profile(s: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
