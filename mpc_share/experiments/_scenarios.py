@@ -163,20 +163,34 @@ def standard_scenarios(tracks: Sequence[str] = ("meander", "highway"),
       the first bend;
     - ``mismatch``: the controller models ``driver`` but ``mismatch_driver`` drives.
     """
+    from mpc_share.sim import default_speed
+
     scenarios = []
     for name in tracks:
         track = load_track(name)
-        speed = TRACK_SPEEDS.get(name, 60 / 3.6)
-        t_bend = track.first_bend_start() / speed
+        speed = TRACK_SPEEDS[name] if name in TRACK_SPEEDS else default_speed(track)
+        s_bend = track.first_bend_start()
+        t_bend = _time_at(speed, s_bend)
         scenarios += [
             Scenario(f"{name}/nominal", name, speed, driver, driver),
             Scenario(f"{name}/distraction", name, speed, driver, driver,
-                     distractions=(Distraction(max(t_bend - 15.0 / speed, 1.0), 3.0),)),
+                     distractions=(Distraction(max(_time_at(speed, s_bend, -15.0), 1.0),
+                                               3.0),)),
             Scenario(f"{name}/gust", name, speed, driver, driver,
                      gusts=(Gust(max(t_bend - 3.0, 1.0), 2.0, -2000.0),)),
             Scenario(f"{name}/mismatch", name, speed, mismatch_driver, driver),
         ]
     return scenarios
+
+
+def _time_at(speed: float | tuple, s: float, before: float = 0.0) -> float:
+    """When a run at ``speed`` (m/s, or a ``(t, v)`` profile) has driven ``s + before``
+    metres (``before`` < 0: ahead of ``s``)."""
+    if not isinstance(speed, tuple):
+        return s / speed + before / speed
+    t, v = (np.asarray(a, dtype=float) for a in speed)
+    driven = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * np.diff(t))])
+    return float(np.interp(s + before, driven, t))
 
 
 def _qp_statistics(log: dict[str, np.ndarray], period_samples: int) -> dict[str, float]:

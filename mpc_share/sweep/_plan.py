@@ -44,6 +44,11 @@ EVENT_KINDS = ("none", "distraction", "gust", "hands-off")
 MAX_RUNS = 100_000  # a plan beyond is a typo (hours of CPU per thousand runs with an MPC)
 MAX_SAMPLED = 10_000
 SPEED_RANGE_KMH = (5.0, 300.0)
+# The entry of ``speeds_kmh`` (and its default) for each track's own speed
+# (mpc_share.sim.default_speed): an OpenDRIVE road's speed profile, 60 km/h on others.
+# A run holds it as ``speed_kmh = nan``.
+TRACK_DEFAULT = "default"
+DEFAULT_SPEED_KMH = 60.0
 
 
 class PlanError(ValueError):
@@ -151,11 +156,17 @@ class SweepPlan:
     def runs(self) -> list[Run]:
         """The Cartesian product drivers (and their humans) × tracks × speeds × events ×
         modes, in order."""
+        from mpc_share.road import load_track
+
         runs = []
         for label, driver in self.drivers:
             for human_label, human in self.humans_of(label, driver):
                 for track in self.tracks:
-                    for speed in self.speeds_kmh:
+                    road = load_track(track).speed_limits is not None
+                    for listed in self.speeds_kmh:
+                        # Off a road the track's default is 60 km/h: the run id of 60.
+                        speed = DEFAULT_SPEED_KMH if math.isnan(listed) and not road \
+                            else listed
                         for event in self.events:
                             for mode in self.modes:
                                 runs.append(Run(len(runs), load_driver(driver), human_label,
@@ -416,12 +427,13 @@ def load_plan(path: str | Path) -> SweepPlan:
             load_track(local(track))
         except ValueError as exc:
             raise PlanError(f"{where}: tracks: {exc}") from None
-    speeds = data.get("speeds_kmh", [60.0])
+    speeds = data.get("speeds_kmh", [TRACK_DEFAULT])
     if not isinstance(speeds, list) or not speeds:
         raise PlanError(f"{where}: 'speeds_kmh' must be a non-empty list of numbers")
+    _unique(speeds, "speeds_kmh", where)
     lo, hi = SPEED_RANGE_KMH
-    speeds_kmh = tuple(_number({"speeds_kmh": s}, "speeds_kmh", where, lo, hi) for s in speeds)
-    _unique(list(speeds_kmh), "speeds_kmh", where)
+    speeds_kmh = tuple(math.nan if s == TRACK_DEFAULT else
+                       _number({"speeds_kmh": s}, "speeds_kmh", where, lo, hi) for s in speeds)
     modes = _strings(data, "modes", where, ["none"])
     _unique(modes, "modes", where)
     bad = [m for m in modes if m not in ASSIST_MODES]

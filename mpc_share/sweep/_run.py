@@ -74,6 +74,7 @@ def run_one(run: Run, log_dir: str | None = None) -> dict[str, Any]:
         Gust,
         HandsOff,
         SimulationOptions,
+        default_speed,
         simulate,
     )
 
@@ -102,7 +103,8 @@ def run_one(run: Run, log_dir: str | None = None) -> dict[str, Any]:
         assist = build_assist(run.mode, track=track, vehicle=vehicle, driver=run.driver,
                               settings=settings)
         # The simulated human: the driver model itself, or a variant of it.
-        result = simulate(track, vehicle, run.human or run.driver, run.speed_kmh / 3.6,
+        speed = default_speed(track) if math.isnan(run.speed_kmh) else run.speed_kmh / 3.6
+        result = simulate(track, vehicle, run.human or run.driver, speed,
                           options=options, assist=assist)
     except Exception as exc:  # noqa: BLE001 - one run's failure is its row, not the sweep's
         # A diverging loop or a vehicle thrown off the road (FloatingPointError), a
