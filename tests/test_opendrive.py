@@ -410,9 +410,9 @@ def test_simulate_drives_the_lane_to_its_end(capsys, tmp_path):
 
 
 def test_simulate_at_the_defaults_judges_the_lane_by_the_files_width(capsys, tmp_path):
-    """At the command's defaults (60 km/h) on curves.xodr: the lane exit is measured
-    against the file's 3.07 m lane (less the vehicle's width), the car ends at the lane's
-    end; on its 100 m bends it cuts 4 mm past the margin for under half a second."""
+    """At the command's defaults (the road's speed, 56–60 km/h) on curves.xodr: the lane
+    exit is measured against the file's 3.07 m lane (less the vehicle's width), the car
+    ends at the lane's end; entering its first bend it cuts 4 mm past the margin."""
     from mpc_share.logs import read_log
     from mpc_share.params import load_vehicle
 
@@ -432,6 +432,63 @@ def test_simulate_at_the_defaults_judges_the_lane_by_the_files_width(capsys, tmp
     end, _, _ = _integrate(_records(path))
     ex, ey = _offset(end[0], end[1], end[2], -3.07 / 2)
     assert math.hypot(log["x"][-1] - ex, log["y"][-1] - ey) < 3.0
+
+
+# esmini's sample roads with spirals and arcs: (file, lane -1's offset from the reference
+# line in m, the speed the command reports).
+SAMPLE_ROADS = [("curves.xodr", -3.07 / 2, "56–60 km/h"), ("velodrome.xodr", -1.5, "60 km/h"),
+                ("tunnels.xodr", -1.5, "40–60 km/h")]
+
+
+@pytest.fixture(scope="module")
+def default_runs(tmp_path_factory):
+    """``mpc-share simulate --track ROAD.xodr`` with nothing else, on each sample road:
+    ``{file: log}``."""
+    from mpc_share.logs import read_log
+
+    folder = tmp_path_factory.mktemp("default_runs")
+    runs = {}
+    for name, _, _ in SAMPLE_ROADS:
+        log_path = folder / f"{name}.csv"
+        code = main(["simulate", "--track", str(DATA / name), "--json", "--out",
+                     str(log_path)])
+        assert code == 0
+        runs[name] = log_path
+    return {name: read_log(path) for name, path in runs.items()}
+
+
+@pytest.mark.parametrize("name,offset,speed", SAMPLE_ROADS)
+def test_the_defaults_drive_each_sample_road_to_the_lanes_end(default_runs, name, offset,
+                                                               speed):
+    from mpc_share.sim import default_speed, speed_text
+
+    log = default_runs[name]
+    track = load_track(DATA / name)
+    assert speed_text(default_speed(track)) == speed
+    assert log["s"][-1] > track.length - 1.5  # the run went on to its end (1 m before)
+    # Its last position against the lane's end integrated here from the file.
+    end, _, _ = _integrate(_records(DATA / name))
+    ex, ey = _offset(end[0], end[1], end[2], offset)
+    assert math.hypot(log["x"][-1] - ex, log["y"][-1] - ey) < 3.0
+
+
+CUT_BY_THE_DRIVER = pytest.mark.xfail(
+    strict=True, reason="entering these bends the paper's default driver cuts in by the "
+    "whole margin of a 1.8 m car in a 3.0–3.07 m lane, 0.600–0.635 m, at 60 km/h and by "
+    "0.53–0.55 m still at 30 km/h: no comfortable speed keeps it inside (docs/tracks.md)")
+
+
+@pytest.mark.parametrize("name", [
+    pytest.param("curves.xodr", marks=CUT_BY_THE_DRIVER),
+    pytest.param("velodrome.xodr", marks=CUT_BY_THE_DRIVER),
+    "tunnels.xodr",  # 50 m bends, kept at the road's speed (40 km/h), not at 60 km/h
+])
+def test_the_defaults_keep_each_sample_roads_lane(default_runs, name):
+    from mpc_share.params import load_vehicle
+
+    log = default_runs[name]
+    margin = 0.5 * (load_track(DATA / name).lane_width - load_vehicle().width)
+    assert np.max(np.abs(log["y_cg"])) <= margin
 
 
 @pytest.mark.parametrize("content,match", [

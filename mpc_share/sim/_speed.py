@@ -11,22 +11,25 @@ from __future__ import annotations
 
 import numpy as np
 
-from mpc_share.road import Track
+from mpc_share.road import FAR_SEARCH, Track
 
 __all__ = ["curve_speed_profile", "road_speed_profile", "default_speed", "speed_text",
            "time_profile", "sinusoidal_profile",
            "ROAD_CRUISE_SPEED", "ROAD_LATERAL_ACCELERATION", "ROAD_ACCELERATION",
-           "ROAD_DECELERATION"]
+           "ROAD_DECELERATION", "ROAD_PREVIEW"]
 
 # The speed a road is driven at by default (docs/tracks.md), m/s and m/s²: the cruise
 # speed where the road records no limit (the paper's instructed 60 km/h), a lateral
 # acceleration a driver finds comfortable (about a quarter of g, below the 3–4 m/s²
-# drivers accept in tight bends), and gentle longitudinal limits, so that the car is
-# down to a bend's speed when the bend begins (the look-ahead) and speeds up after it.
+# drivers accept in tight bends), and gentle longitudinal limits.
 ROAD_CRUISE_SPEED = 60 / 3.6
 ROAD_LATERAL_ACCELERATION = 2.5
 ROAD_ACCELERATION = 1.0
 ROAD_DECELERATION = 1.5
+# The look-ahead (m): the car is at a bend's speed once the bend's tightest part is this
+# close, the distance over which the driver model's tangent point sees it coming (a bend
+# entered faster is cut by that anticipation).
+ROAD_PREVIEW = FAR_SEARCH
 
 
 def curve_speed_profile(track: Track, v_cruise: float, *, a_lat: float = 3.0,
@@ -46,13 +49,15 @@ def road_speed_profile(track: Track, v_cruise: float = ROAD_CRUISE_SPEED, *,
                        a_lat: float = ROAD_LATERAL_ACCELERATION,
                        a_accel: float = ROAD_ACCELERATION,
                        a_decel: float = ROAD_DECELERATION,
+                       preview: float = ROAD_PREVIEW,
                        ds: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     """The speed a driver keeps along a road, ``(s [m], v [m/s])``.
 
     The road's speed limit (:meth:`~mpc_share.road.Track.speed_limit`; ``v_cruise`` where
-    it records none), at most ``sqrt(a_lat/|rho|)`` in bends, reached by accelerating
-    at most ``a_accel`` and braking at most ``a_decel`` (m/s²): a lower speed ahead is
-    reached where it begins.
+    it records none), at most ``sqrt(a_lat/|rho|)`` with ``|rho|`` the tightest
+    curvature within ``preview`` metres ahead, reached by accelerating at most
+    ``a_accel`` and braking at most ``a_decel`` (m/s²): a lower speed ahead is reached
+    where it begins.
 
     Examples
     --------
@@ -61,13 +66,13 @@ def road_speed_profile(track: Track, v_cruise: float = ROAD_CRUISE_SPEED, *,
     >>> round(float(v[0]) * 3.6), round(float(v.min()) * 3.6)  # km/h
     (60, 42)
     """
-    if not (v_cruise > 0 and a_lat > 0 and a_accel > 0 and a_decel > 0):
-        raise ValueError("v_cruise, a_lat, a_accel and a_decel must be > 0")
+    if not (v_cruise > 0 and a_lat > 0 and a_accel > 0 and a_decel > 0 and preview >= 0):
+        raise ValueError("v_cruise, a_lat, a_accel and a_decel must be > 0, preview >= 0")
     s = np.arange(0.0, track.length + ds / 2, ds)
     # A lower limit that begins between two samples already holds at the first.
     limit = np.minimum(track.speed_limit(s), track.speed_limit(np.minimum(s + ds, s[-1])))
     cap = np.where(np.isfinite(limit), limit, float(v_cruise))
-    return s, _bounded(s, cap, track, a_lat, a_accel, a_decel)
+    return s, _bounded(s, cap, track, a_lat, a_accel, a_decel, preview)
 
 
 def default_speed(track: Track) -> float | tuple[np.ndarray, np.ndarray]:
@@ -97,10 +102,15 @@ def speed_text(speed: float | tuple) -> str:
 
 
 def _bounded(s: np.ndarray, cap: np.ndarray, track: Track, a_lat: float, a_accel: float,
-             a_decel: float) -> np.ndarray:
-    """``min(cap, sqrt(a_lat/|rho|))``, then ``dv/dt`` within ``[−a_decel, a_accel]``
-    by a forward and a backward pass on ``v²`` (``d(v²)/ds = 2·dv/dt``)."""
+             a_decel: float, preview: float = 0.0) -> np.ndarray:
+    """``min(cap, sqrt(a_lat/|rho|))`` with ``|rho|`` the largest within ``preview`` m
+    ahead, then ``dv/dt`` within ``[−a_decel, a_accel]`` by a forward and a backward pass
+    on ``v²`` (``d(v²)/ds = 2·dv/dt``)."""
     rho = np.abs(track.curvature(s))
+    ahead = int(round(preview / (s[1] - s[0]))) if s.size > 1 else 0
+    if ahead > 0:
+        padded = np.concatenate([rho, np.full(ahead, rho[-1])])
+        rho = np.lib.stride_tricks.sliding_window_view(padded, ahead + 1).max(axis=1)
     v2 = np.minimum(cap, np.sqrt(a_lat / np.maximum(rho, 1e-9))) ** 2
     ds = np.diff(s)
     for i in range(1, v2.size):  # accelerating out of bends
