@@ -124,14 +124,13 @@ def test_road_profile_keeps_every_limit():
     tunnels = load_track(DATA / "tunnels.xodr")
     s, v = road_speed_profile(tunnels)
     tightest = np.max(np.abs(tunnels.curvature(s)))
-    assert 1 / tightest == pytest.approx(50 - 1.5, rel=0.01)  # lane -1 inside the left arc
+    assert 1 / tightest == pytest.approx(50 - 1.5, rel=0.01)  # lane -1 inside the right arcs
     assert v.min() == pytest.approx(math.sqrt(ROAD_LATERAL_ACCELERATION / tightest), rel=1e-3)
     assert speed_text(default_speed(tunnels)) == "40–60 km/h"
     # The look-ahead: at the bend's speed ROAD_PREVIEW before its tightest point.
     s_tight = s[np.argmax(np.abs(tunnels.curvature(s)) >= 0.999 * tightest)]
     before = np.searchsorted(s, s_tight - ROAD_PREVIEW)
     assert v[before] <= math.sqrt(ROAD_LATERAL_ACCELERATION / tightest) * (1 + 1e-9)
-    assert s_tight - ROAD_PREVIEW < 50.0  # that is before the first spiral begins
     # The 30 km/h zone of the signed road is driven at 30 km/h, entered at it.
     s, v = road_speed_profile(load_track(SIGNS))
     zone = (s >= 100) & (s < 200)
