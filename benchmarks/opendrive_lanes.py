@@ -14,18 +14,24 @@ the lane's end. Results to `results/opendrive_lanes.md` and `.json`.
 from __future__ import annotations
 
 import json
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
-from _smoke import reduced
 
+import mpc_share
 from mpc_share.params import load_human, load_vehicle
 from mpc_share.road import load_track
 from mpc_share.sim import default_speed, lane_half_margin, simulate, speed_text
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # the sibling module, from anywhere
+from _smoke import reduced  # noqa: E402  # isort: skip  (a sibling script)
+
 RESULTS = Path(__file__).parent / "results"
-DATA = Path(__file__).parents[1] / "tests" / "data" / "opendrive"
+# The repository's sample roads (found from the package: the checks run a copy of this
+# folder elsewhere).
+DATA = Path(mpc_share.__file__).resolve().parents[1] / "tests" / "data" / "opendrive"
 ROADS = reduced(("curves.xodr", "velodrome.xodr", "tunnels.xodr", "jolengatan.xodr"),
                 ("curves.xodr",))
 CONSTANT_KMH = reduced((30, 40, 50, 60), (60,))

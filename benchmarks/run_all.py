@@ -192,6 +192,10 @@ CHECKS = (
                                  "--out", "{tmp}/sim.csv", "--plot", "{tmp}/sim.png"),
           (r"max_abs_y\s+[0-9.]+ m", r"conflict_energy", r"log written to .*sim\.csv"),
           files=("sim.csv", "sim.png")),
+    # An OpenDRIVE road at the defaults: the road's own speed (docs/tracks.md's table).
+    Check("mpc-share simulate --track ROAD.xodr", ("simulate", "--track", "{tmp}/curves.xodr"),
+          (r"speed: 56–60 km/h \(the road's", r"max_abs_y\s+0\.639\d? m",
+           r"lane_exit_s\s+0\.37 s", r"distance_m\s+1149 m")),
     Check("mpc-share simulate --assist",
           ("simulate", "--driver", "paper:S4", "--track", "distraction", "--distraction",
            "10:3", "--assist", "mpc-partner", "--duration", "30", "--json"),
@@ -281,6 +285,7 @@ CHECKS = (
            ("identify_misspec_smoke.md",)),
           ("mcu_step", ("--horizon", "10", "--duration", "2", "--out",
                         "{results}/mcu_step"), (), ("mcu_step.md",)),
+          ("opendrive_lanes", (), (r"curves\.xodr: 56–60 km/h",), ("opendrive_lanes.md",)),
       )),
     Check("mpc-share prepare", ("prepare", "--help"), (r"Usage: mpc-share prepare",
                                                        r"--from")),
@@ -306,6 +311,8 @@ def command_key(command: str) -> str | None:
             return "mpc-share simulate --assist mpc-adaptive"
         if rest[0] == "simulate" and "--assist" in words:
             return "mpc-share simulate --assist"
+        if rest[0] == "simulate" and any(w.endswith(".xodr") for w in words):
+            return "mpc-share simulate --track ROAD.xodr"
         if rest[0] == "compare" and "engagement" in command:
             return "mpc-share compare --scenarios engagement"
         return f"mpc-share {rest[0]}"
@@ -352,6 +359,7 @@ def prepare(tmp: Path) -> None:
     write_log(tmp / "run.csv", log)
     (tmp / "fleet").mkdir(exist_ok=True)
     write_log(tmp / "fleet" / "driver_a.csv", log)
+    shutil.copy(ROOT / "tests" / "data" / "opendrive" / "curves.xodr", tmp)
     # The README's sweep in small: two drivers, one event, both modes, 10 s each.
     (tmp / "plan.toml").write_text(
         'drivers = ["paper:S1"]\nmodes = ["none", "mpc-partner"]\nduration = 10.0\n'

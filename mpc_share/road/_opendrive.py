@@ -6,7 +6,8 @@ or sample the geometry into polylines instead of evaluating it.
 
 What is read: the plan view (``line``, ``spiral``, ``arc``, ``poly3`` and ``paramPoly3``
 with ``pRange`` ``arcLength`` or ``normalized``), the lane offset and the lane widths of
-every lane section, lane links between sections and road links between roads.
+every lane section, lane links between sections and road links between roads, and the
+speed limits (the road's ``<type>`` and each lane's ``<speed>`` records).
 Elevation, superelevation, lane heights and road marks are ignored: a track is planar.
 
 The chosen lane's centre line is evaluated exactly (closed forms for lines, arcs and
