@@ -180,3 +180,17 @@ def test_sweep_drives_each_track_at_its_default(capsys, tmp_path):
     road_log = pd.read_parquet(tmp_path / "out" / "logs" / f"{table['run_id'][0]}.parquet")
     assert road_log["v"].max() == pytest.approx(50 / 3.6, abs=1e-6)
     assert road_log["v"].min() < 31 / 3.6  # slowed for the 30 km/h zone within 15 s
+
+
+def test_plan_speeds_take_the_tracks_default(tmp_path):
+    from mpc_share.sweep import PlanError, load_plan
+
+    plan = tmp_path / "plan.toml"
+    plan.write_text(f'drivers = ["paper:S1"]\ntracks = ["meander", "{SIGNS}"]\n'
+                    'speeds_kmh = ["default", 50]\n')
+    speeds = [(Path(run.track).name, run.speed_kmh) for run in load_plan(plan).runs()]
+    assert speeds[:2] == [("meander", 60.0), ("meander", 50.0)]
+    assert math.isnan(speeds[2][1]) and speeds[3] == (SIGNS.name, 50.0)
+    plan.write_text('drivers = ["paper:S1"]\ntracks = ["meander"]\nspeeds_kmh = ["fast"]\n')
+    with pytest.raises(PlanError, match="takes numbers within 5–300 and 'default'"):
+        load_plan(plan)

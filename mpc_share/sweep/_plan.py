@@ -432,6 +432,10 @@ def load_plan(path: str | Path) -> SweepPlan:
         raise PlanError(f"{where}: 'speeds_kmh' must be a non-empty list of numbers")
     _unique(speeds, "speeds_kmh", where)
     lo, hi = SPEED_RANGE_KMH
+    words = [s for s in speeds if isinstance(s, str) and s != TRACK_DEFAULT]
+    if words:
+        raise PlanError(f"{where}: 'speeds_kmh' takes numbers within {lo:g}–{hi:g} and "
+                        f"{TRACK_DEFAULT!r} (each track's own speed), got {words[0]!r}")
     speeds_kmh = tuple(math.nan if s == TRACK_DEFAULT else
                        _number({"speeds_kmh": s}, "speeds_kmh", where, lo, hi) for s in speeds)
     modes = _strings(data, "modes", where, ["none"])
