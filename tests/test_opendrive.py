@@ -475,7 +475,7 @@ def test_the_defaults_drive_each_sample_road_to_the_lanes_end(default_runs, name
 CUT_BY_THE_DRIVER = pytest.mark.xfail(
     strict=True, reason="entering these bends the paper's default driver cuts in by the "
     "whole margin of a 1.8 m car in a 3.0–3.07 m lane, 0.600–0.635 m, at 60 km/h and by "
-    "0.53–0.55 m still at 30 km/h: no comfortable speed keeps it inside (docs/tracks.md)")
+    "0.53–0.55 m still at 30 km/h: only 1.0 m/s² across keeps it inside (docs/tracks.md)")
 
 
 @pytest.mark.parametrize("name", [
