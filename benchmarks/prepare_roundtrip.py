@@ -9,7 +9,8 @@ car logs and back:
   noise 2 cm, 1 mrad, 1e-5 1/m, 1e-7 1/m² on the coefficients), a gyro (noise 2 mrad/s),
   no aligning torque;
 - pose: a 10 Hz GNSS pose (noise 0.1 m, 5 mrad) map-matched onto the track, the gyro,
-  no aligning torque;
+  no aligning torque; prepared at its defaults, which estimate the fixes' noise and the
+  gyro's from the log (the estimates are reported per run);
 - pose on OpenDRIVE: a second drive, on esmini's curves.xodr (tests/data/opendrive: its
   first right-hand driving lane, spirals and arcs, 1150 m) to 10 m before its end, whose
   pose is map-matched onto the OpenDRIVE file itself; compared with identifying that
@@ -89,13 +90,18 @@ def _prepared(raw: dict, options: PrepareOptions, road, vehicle, truth) -> dict:
     out["latency_ms"] = (None if prepared.report.latency_s is None
                          else 1000 * prepared.report.latency_s)
     out["prepare_warnings"] = prepared.report.warnings
+    report = prepared.report
+    if report.position_sigma is not None:
+        out["noise"] = {"position_sigma_m": report.position_sigma,
+                        "heading_sigma_rad": report.heading_sigma,
+                        "yaw_rate_noise": report.yaw_rate_noise,
+                        "gyro_bias_rad_s": report.gyro_bias, "speed_scale": report.speed_scale}
     return out
 
 
 def run(driver_name: str, seed: int) -> dict:
     vehicle, truth = load_vehicle(), load_driver(driver_name)
-    pose_options = PrepareOptions(source="pose", position_sigma=POSITION_SIGMA,
-                                  heading_sigma=HEADING_SIGMA)
+    pose_options = PrepareOptions(source="pose")
     out = {"driver": driver_name, "seed": seed}
     for suffix, road in (("", "meander"), ("_xodr", str(OPENDRIVE_ROAD))):
         track = load_track(road)
@@ -145,6 +151,10 @@ def table(runs: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def _spread(values: list[float], scale: float, unit: str) -> str:
+    return f"{scale * min(values):.3g}–{scale * max(values):.3g} {unit}"
+
+
 def main() -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=2, help="seeds per driver")
@@ -163,6 +173,7 @@ def main() -> dict:
                "confident_wrong": wrong,
                "wall_s": time.perf_counter() - start}
     (RESULTS / "prepare_roundtrip.json").write_text(json.dumps(summary, indent=2) + "\n")
+    noise = [r[k]["noise"] for r in runs for k in ("pose", "pose_xodr")]
     report = ["# prepare round trip", "",
               "`nice python benchmarks/prepare_roundtrip.py` "
               f"({len(DRIVERS)} drivers × {args.seeds} seeds). Worst relative error of "
@@ -170,7 +181,12 @@ def main() -> dict:
               "", table(runs), "",
               "Largest gap to the complete log: "
               + ", ".join(f"{k} {gaps[k]:+.1f}" for k in PREPARED)
-              + f" points; confident wrong answers from prepared logs: {wrong}."]
+              + f" points; confident wrong answers from prepared logs: {wrong}.", "",
+              "Pose noise estimated by prepare (true: 0.1 m, 5 mrad, gyro 2e-4 rad/s/√Hz): "
+              "positions " + _spread([n["position_sigma_m"] for n in noise], 1.0, "m")
+              + ", headings " + _spread([n["heading_sigma_rad"] for n in noise], 1000.0, "mrad")
+              + ", yaw-rate process noise (with the model's) "
+              + _spread([n["yaw_rate_noise"] for n in noise], 1e4, "× 1e-4 rad/s/√Hz") + "."]
     (RESULTS / "prepare_roundtrip.md").write_text("\n".join(report) + "\n")
     print("\n".join(report))
     return summary

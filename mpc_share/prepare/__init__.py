@@ -5,7 +5,13 @@ pose to the visual angles, and ``gamma_s`` from the vehicle model (docs/from-you
 from __future__ import annotations
 
 from mpc_share.prepare._lanes import LaneGeometry, lane_geometry, shift_polynomial
-from mpc_share.prepare._pose import smooth_road_frame
+from mpc_share.prepare._pose import (
+    MODEL_NOISE,
+    PoseSmoothing,
+    gyro_noise,
+    smooth_pose,
+    smooth_road_frame,
+)
 from mpc_share.prepare._prepare import (
     SOURCES,
     PreparedLog,
@@ -16,7 +22,7 @@ from mpc_share.prepare._prepare import (
 from mpc_share.prepare._signals import estimate_lag, interpolate_updates, sideslip, updates
 
 __all__ = [
-    "SOURCES", "LaneGeometry", "PrepareOptions", "PrepareReport", "PreparedLog",
-    "estimate_lag", "interpolate_updates", "lane_geometry", "prepare_log", "shift_polynomial",
-    "sideslip", "smooth_road_frame", "updates",
+    "MODEL_NOISE", "SOURCES", "LaneGeometry", "PoseSmoothing", "PrepareOptions", "PrepareReport",
+    "PreparedLog", "estimate_lag", "gyro_noise", "interpolate_updates", "lane_geometry",
+    "prepare_log", "shift_polynomial", "sideslip", "smooth_pose", "smooth_road_frame", "updates",
 ]

@@ -1,10 +1,268 @@
-"""A GNSS pose map-matched onto a road, smoothed with the yaw rate (docs/from-your-car.md)."""
+"""A GNSS pose map-matched onto a road, fused with the car's own signals (docs/from-your-car.md).
+
+The fixes are slow and noisy; the yaw rate and speed are fast and clean. A
+Rauch–Tung–Striebel smoother of the car's motion relative to the road carries the car
+between the fixes and averages their noise over as long as the kinematics allow.
+"""
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
 import numpy as np
 
-__all__ = ["smooth_road_frame"]
+__all__ = ["GYRO_BIAS_PRIOR", "MODEL_NOISE", "SPEED_NOISE", "SPEED_SCALE_PRIOR", "PoseSmoothing",
+           "gyro_noise", "smooth_pose", "smooth_road_frame"]
+
+# Process noise the gyro's own noise does not cover: the sideslip model's error and the
+# road's curvature between its table points, rad/s/√Hz.
+MODEL_NOISE = 2e-4
+SPEED_NOISE = 0.02  # noise density of the logged speed, m/s/√Hz
+SPEED_SCALE_PRIOR = 0.05  # a wheel-speed scale is known to within this share before the fixes
+GYRO_BIAS_PRIOR = 0.01  # and a gyro's bias to within this, rad/s
+_BIAS_WALK = 1e-5  # drift of the gyro bias, rad/s/√s
+_SCALE_WALK = 1e-5  # drift of the speed scale, 1/√s
+_EM_ROUNDS = 4  # rounds of estimating the fixes' noise from the smoothed residuals
+_S, _PSI, _Y, _BIAS, _SCALE = range(5)
+
+
+@dataclass(frozen=True)
+class PoseSmoothing:
+    """The smoothed road-frame states and what the smoother estimated.
+
+    Attributes
+    ----------
+    s, psi_l, y_cg : numpy.ndarray
+        Arc length (m), heading error (rad) and offset of the centre of gravity (m) on
+        every row of the log; NaN where an input is not finite.
+    position_sigma : float
+        Noise of the fixes' positions, m (each axis): estimated, or as given.
+    heading_sigma : float or None
+        Noise of the fixes' headings, rad (None: the log has no heading).
+    yaw_rate_noise : float
+        Process noise of the heading error used, rad/s/√Hz.
+    gyro_bias : float
+        Estimated bias of the yaw rate, rad/s (subtracted).
+    speed_scale : float
+        Estimated scale of the logged speed (the true speed is this times it).
+    """
+
+    s: np.ndarray
+    psi_l: np.ndarray
+    y_cg: np.ndarray
+    position_sigma: float
+    heading_sigma: float | None
+    yaw_rate_noise: float
+    gyro_bias: float
+    speed_scale: float
+
+
+def gyro_noise(t: np.ndarray, r: np.ndarray) -> float:
+    """White-noise density of a yaw-rate signal, rad/s/√Hz (NaN if it cannot be told).
+
+    From the second differences of ``r`` (rad/s, on the clock ``t``, s): the car's own
+    yaw rate barely changes between two samples, white noise of standard deviation
+    ``σ`` gives second differences of ``√6·σ``. A robust spread (median absolute
+    deviation), so that the steps of a held or quantised signal do not dominate it.
+    """
+    r = np.asarray(r, dtype=float)
+    second = np.diff(r, 2)
+    second = second[np.isfinite(second)]
+    if second.size < 20:
+        return math.nan
+    sigma = 1.4826 * float(np.median(np.abs(second - np.median(second)))) / math.sqrt(6.0)
+    return sigma * math.sqrt(float(np.median(np.diff(t))))
+
+
+def smooth_pose(t: np.ndarray, v: np.ndarray, r: np.ndarray, beta: np.ndarray,
+                rows: np.ndarray, delay: np.ndarray, s_fix: np.ndarray, offset: np.ndarray,
+                psi_fix: np.ndarray | None, curvature: Callable[[np.ndarray], np.ndarray],
+                position_sigma: float | None, heading_sigma: float | None,
+                yaw_rate_noise: float, s_guess: np.ndarray) -> PoseSmoothing:
+    """Arc length, heading error and offset on the log's clock from fixes and the car's signals.
+
+    The state is the arc length ``s``, the heading error ``psi_L``, the offset ``y_cg``,
+    the gyro's bias ``b`` and the speed's scale ``k``; the model, without small-angle or
+    small-offset approximations (a tight bend makes those drift by centimetres within
+    seconds), is ::
+
+        s'     = k·v·cos(psi_L + beta)/(1 − rho(s)·y_cg)
+        psi_L' = r − b − rho(s)·s'
+        y_cg'  = k·v·sin(psi_L + beta)
+
+    driven by the logged speed ``v`` (m/s), yaw rate ``r`` (rad/s) and sideslip ``beta``
+    (rad), with ``rho(s)`` the road's ``curvature`` (1/m) linearised about the smoothed
+    arc length (two passes, the first about ``s_guess``). A forward extended Kalman
+    filter and a Rauch–Tung–Striebel backward pass; the fixes are measurements at their
+    own time: fix ``i`` describes the car ``delay[i]`` seconds (≥ 0, under one sample)
+    before row ``rows[i]``, as arc length ``s_fix`` and offset ``offset`` (m, noise
+    ``position_sigma`` on each axis) and, with a heading, heading error ``psi_fix``
+    (rad, noise ``heading_sigma``, plus the road's turn over the along-track error,
+    which the filter models as correlated with the arc length's error).
+
+    ``position_sigma`` or ``heading_sigma`` None: estimated from the data, by
+    expectation–maximisation on the smoothed residuals of the fixes. ``yaw_rate_noise``
+    (rad/s/√Hz) is the process noise of the heading error.
+
+    Returns
+    -------
+    PoseSmoothing
+    """
+    estimate_position, estimate_heading = position_sigma is None, heading_sigma is None
+    sigma_p = 0.3 if estimate_position else float(position_sigma)
+    sigma_h = None if psi_fix is None else (0.01 if estimate_heading else float(heading_sigma))
+    good = np.isfinite(v) & np.isfinite(r) & np.isfinite(beta)
+    inputs = [np.nan_to_num(a) for a in (v, r, beta)]
+    nominal = np.asarray(s_guess, dtype=float)
+    rounds = _EM_ROUNDS if (estimate_position or (estimate_heading and psi_fix is not None)) else 1
+    for round_ in range(rounds + 1):
+        rho_nom, slope = _linearised(curvature, nominal)
+        mean, cov, residuals = _smooth(t, *inputs, rows, delay, s_fix, offset, psi_fix,
+                                       rho_nom, slope, nominal, sigma_p, sigma_h,
+                                       yaw_rate_noise)
+        nominal = mean[:, _S]
+        if round_ == rounds:
+            break
+        if estimate_position:
+            sigma_p = math.sqrt(residuals["position"])
+        if estimate_heading and sigma_h is not None:
+            sigma_h = math.sqrt(max(residuals["heading"], 1e-8))
+    mean[~good] = np.nan
+    return PoseSmoothing(mean[:, _S], mean[:, _PSI], mean[:, _Y], sigma_p, sigma_h,
+                         yaw_rate_noise, float(np.median(mean[:, _BIAS])),
+                         float(np.median(mean[:, _SCALE])))
+
+
+def _linearised(curvature: Callable[[np.ndarray], np.ndarray], s: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Curvature and its slope along the road (1/m, 1/m²) at arc lengths ``s``."""
+    step = 0.5  # m: shorter than the road's features, longer than its table's spacing
+    s = np.nan_to_num(s)
+    ahead, behind = curvature(s + step), curvature(s - step)
+    return np.asarray(curvature(s), dtype=float), (ahead - behind) / (2 * step)
+
+
+def _rates(x: np.ndarray, v: float, r: float, beta: float, rho: float, slope: float
+           ) -> tuple[np.ndarray, np.ndarray]:
+    """Time derivative of the state and its Jacobian."""
+    s_rate_per = 1.0 / (1.0 - rho * x[_Y])
+    course = x[_PSI] + beta
+    c, s_ = math.cos(course), math.sin(course)
+    g = x[_SCALE] * v
+    along = g * c * s_rate_per
+    rate = np.array([along, r - x[_BIAS] - rho * along, g * s_, 0.0, 0.0])
+    a = np.zeros((5, 5))
+    d_along = np.array([g * c * x[_Y] * slope * s_rate_per**2, -g * s_ * s_rate_per,
+                        g * c * rho * s_rate_per**2, 0.0, v * c * s_rate_per])
+    a[_S] = d_along
+    a[_PSI] = -rho * d_along
+    a[_PSI, _S] -= slope * along
+    a[_PSI, _BIAS] = -1.0
+    a[_Y, _PSI], a[_Y, _SCALE] = g * c, v * s_
+    return rate, a
+
+
+def _smooth(t, v, r, beta, rows, delay, s_fix, offset, psi_fix, rho_nom, slope, nominal,
+            sigma_p, sigma_h, yaw_rate_noise):
+    """One extended Kalman filter and RTS pass; the mean residual powers of the fixes."""
+    n = t.size
+    step = np.diff(t, prepend=t[0])
+    fix_at = np.full(n, -1)
+    fix_at[rows] = np.arange(rows.size)
+    q_continuous = np.diag([SPEED_NOISE**2, yaw_rate_noise**2, 0.0, _BIAS_WALK**2,
+                            _SCALE_WALK**2])
+    first = int(rows[0])
+    state = np.array([s_fix[0], 0.0 if psi_fix is None else psi_fix[0], offset[0], 0.0, 1.0])
+    covariance = np.diag([sigma_p**2, (0.05 if sigma_h is None else sigma_h)**2,
+                          sigma_p**2, GYRO_BIAS_PRIOR**2, SPEED_SCALE_PRIOR**2])
+    mean_pred = np.zeros((n, 5))
+    cov_pred = np.zeros((n, 5, 5))
+    mean = np.zeros((n, 5))
+    cov = np.zeros((n, 5, 5))
+    transition = np.zeros((n, 5, 5))
+    eye = np.eye(5)
+    for k in range(first, n):
+        if k > first:
+            h = step[k]
+            u = [0.5 * (a[k - 1] + a[k]) for a in (v, r, beta)]
+            rho_k = 0.5 * (rho_nom[k - 1] + rho_nom[k])
+            slope_k = 0.5 * (slope[k - 1] + slope[k])
+            rho_here = rho_k + slope_k * (state[_S] - 0.5 * (nominal[k - 1] + nominal[k]))
+            # Midpoint (second-order) step: Euler steps drift measurably in a bend.
+            rate, a = _rates(state, *u, rho_here, slope_k)
+            middle = state + 0.5 * h * rate
+            rate, a = _rates(middle, *u, rho_here + 0.5 * h * slope_k * rate[_S], slope_k)
+            state = state + h * rate
+            f = eye + h * a + 0.5 * (h * a) @ (h * a)
+            q = (q_continuous * h + 0.5 * h * h * (a @ q_continuous + q_continuous @ a.T)
+                 + h**3 / 3.0 * a @ q_continuous @ a.T)
+            covariance = f @ covariance @ f.T + q
+            transition[k] = f
+        mean_pred[k], cov_pred[k] = state, covariance
+        i = fix_at[k]
+        if i >= 0:
+            state, covariance = _update(state, covariance, i, delay, s_fix, offset, psi_fix,
+                                        v[k], rho_nom[k], sigma_p, sigma_h)
+        mean[k], cov[k] = state, covariance
+    for k in range(first):  # rows before the first fix: the first fix's estimate
+        mean[k], cov[k] = mean[first], cov[first]
+    for k in range(n - 2, first - 1, -1):
+        f = transition[k + 1]
+        gain = np.linalg.solve(cov_pred[k + 1], f @ cov[k]).T
+        mean[k] = mean[k] + gain @ (mean[k + 1] - mean_pred[k + 1])
+        cov[k] = cov[k] + gain @ (cov[k + 1] - cov_pred[k + 1]) @ gain.T
+    return mean, cov, _residual_powers(mean, cov, rows, delay, s_fix, offset, psi_fix, v,
+                                       rho_nom, sigma_p)
+
+
+def _measurement(i, delay, s_fix, offset, psi_fix, v_row, rho, sigma_p, sigma_h):
+    """Fix ``i`` carried to its row (``delay`` s later), its matrix and its noise."""
+    lead = delay[i] * v_row
+    z = [s_fix[i] + lead, offset[i]]
+    rows = [_S, _Y]
+    if psi_fix is not None:
+        z[1] += lead * math.sin(psi_fix[i])
+        # The road's heading at the fix's own (noisy) arc length: its along-track error
+        # turns into a heading error of −rho times it.
+        z.append(psi_fix[i])
+        rows.append(_PSI)
+    z = np.array(z)
+    matrix = np.zeros((z.size, 5))
+    matrix[np.arange(z.size), rows] = 1.0
+    noise = np.diag([sigma_p**2, sigma_p**2] + ([] if psi_fix is None else
+                                                 [sigma_h**2 + (rho * sigma_p) ** 2]))
+    if psi_fix is not None:
+        noise[0, 2] = noise[2, 0] = -rho * sigma_p**2
+    return z, matrix, noise
+
+
+def _update(state, covariance, i, delay, s_fix, offset, psi_fix, v_row, rho, sigma_p,
+            sigma_h):
+    z, matrix, noise = _measurement(i, delay, s_fix, offset, psi_fix, v_row, rho, sigma_p,
+                                    sigma_h)
+    innovation_cov = matrix @ covariance @ matrix.T + noise
+    gain = np.linalg.solve(innovation_cov, matrix @ covariance).T
+    state = state + gain @ (z - matrix @ state)
+    covariance = (np.eye(5) - gain @ matrix) @ covariance
+    return state, 0.5 * (covariance + covariance.T)
+
+
+def _residual_powers(mean, cov, rows, delay, s_fix, offset, psi_fix, v, rho, sigma_p):
+    """Expected squared residuals of the fixes about the smoothed states (the M step)."""
+    position, heading = [], []
+    for i, k in enumerate(rows):
+        z, matrix, _ = _measurement(i, delay, s_fix, offset, psi_fix, v[k], rho[k], 1.0, 1.0)
+        residual = z - matrix @ mean[k]
+        spread = np.diag(matrix @ cov[k] @ matrix.T)
+        power = residual**2 + spread
+        position.append(0.5 * (power[0] + power[1]))
+        if psi_fix is not None:
+            # The heading's own noise: less the along-track error's share.
+            heading.append(power[2] - (rho[k] * sigma_p) ** 2)
+    return {"position": float(np.mean(position)),
+            "heading": float(np.mean(heading)) if heading else math.nan}
 
 
 def smooth_road_frame(t: np.ndarray, v: np.ndarray, r: np.ndarray, beta: np.ndarray,
@@ -13,73 +271,30 @@ def smooth_road_frame(t: np.ndarray, v: np.ndarray, r: np.ndarray, beta: np.ndar
                       yaw_rate_sigma: float) -> tuple[np.ndarray, np.ndarray]:
     """Heading error and offset of the centre of gravity on the log's clock, smoothed.
 
-    A Rauch–Tung–Striebel smoother of the car's kinematics relative to the road,
-    ``psi_L' = r − rho·v·cos(psi_L + beta)/(1 − rho·y_cg)`` and
-    ``y_cg' = v·sin(psi_L + beta)`` (the road-frame model of docs/model.md without its
-    small-angle and small-offset approximations, which drift by centimetres in a few
-    seconds of a tight bend), driven by the
-    measured yaw rate ``r`` (rad/s) and speed ``v`` (m/s), with the map-matched fixes as
-    measurements: ``offset`` (m, noise ``position_sigma``) and, when the log has a
-    heading, ``psi_l`` (rad, noise ``heading_sigma``) at the rows ``fixes``.
-    ``yaw_rate_sigma`` (rad/s) is the gyro's noise, the process noise of the heading error.
+    :func:`smooth_pose` with the road's curvature ``rho`` (1/m) given per row of ``t``
+    rather than as a function of the arc length, and the fixes exactly at the rows
+    ``fixes``: ``offset`` (m, noise ``position_sigma``) and, when the log has a heading,
+    ``psi_l`` (rad, noise ``heading_sigma``). ``yaw_rate_sigma`` (rad/s/√Hz) is the
+    process noise of the heading error. The arc length is the log's own distance
+    travelled, so that ``rho`` can be looked up along it.
 
     Returns
     -------
     (psi_l, y_cg) : numpy.ndarray, numpy.ndarray
         rad, m, on every row of ``t``; NaN where an input is not finite.
     """
-    n = t.size
-    step = np.diff(t, prepend=t[0])
-    yaw = np.nan_to_num(r)
-    curvature = np.nan_to_num(rho)
-    slip = np.nan_to_num(beta)
     speed = np.nan_to_num(v)
-    measured = np.full(n, False)
-    measured[fixes] = True
-    z_offset = np.full(n, np.nan)
-    z_offset[fixes] = offset
-    z_heading = np.full(n, np.nan)
-    if psi_l is not None:
-        z_heading[fixes] = psi_l
-    mean_pred = np.zeros((n, 2))
-    cov_pred = np.zeros((n, 2, 2))
-    mean = np.zeros((n, 2))
-    cov = np.zeros((n, 2, 2))
-    transition = np.zeros((n, 2, 2))
-    first = int(fixes[0])
-    state = np.array([0.0 if psi_l is None else float(z_heading[first]), float(z_offset[first])])
-    covariance = np.diag([0.05**2 if psi_l is None else heading_sigma**2, position_sigma**2])
-    for k in range(n):
-        if k > 0:
-            h = step[k]
-            # Inputs averaged over the step (trapezoidal): Euler steps drift measurably.
-            u_v, u_r, u_rho, u_beta = (0.5 * (a[k - 1] + a[k])
-                                       for a in (speed, yaw, curvature, slip))
-            f = np.array([[1.0, 0.0], [h * u_v, 1.0]])
-            psi, offset_now = state
-            course = psi + 0.5 * h * (u_r - u_rho * u_v) + u_beta  # at the step's middle
-            along = u_v * np.cos(course) / (1.0 - u_rho * offset_now)
-            state = state + h * np.array([u_r - u_rho * along, u_v * np.sin(course)])
-            q = yaw_rate_sigma**2 * h
-            covariance = f @ covariance @ f.T + np.array([[q, 0.5 * h * u_v * q],
-                                                          [0.5 * h * u_v * q,
-                                                           (h * u_v) ** 2 * q / 3]])
-            transition[k] = f
-        mean_pred[k], cov_pred[k] = state, covariance
-        if measured[k] and k >= first:
-            for row, value, sigma in ((1, z_offset[k], position_sigma),
-                                      (0, z_heading[k], heading_sigma)):
-                if not np.isfinite(value):
-                    continue
-                gain = covariance[:, row] / (covariance[row, row] + sigma**2)
-                state = state + gain * (value - state[row])
-                covariance = covariance - np.outer(gain, covariance[row, :])
-        mean[k], cov[k] = state, covariance
-    for k in range(n - 2, -1, -1):  # backward pass
-        f = transition[k + 1]
-        smoother_gain = cov[k] @ f.T @ np.linalg.inv(cov_pred[k + 1])
-        mean[k] = mean[k] + smoother_gain @ (mean[k + 1] - mean_pred[k + 1])
-        cov[k] = cov[k] + smoother_gain @ (cov[k + 1] - cov_pred[k + 1]) @ smoother_gain.T
+    distance = np.concatenate(([0.0], np.cumsum(0.5 * (speed[1:] + speed[:-1]) * np.diff(t))))
+    table_rho = np.nan_to_num(rho)
+
+    def curvature(s: np.ndarray) -> np.ndarray:
+        return np.interp(s, distance, table_rho)
+
+    fixes = np.asarray(fixes)
+    result = smooth_pose(t, v, r, beta, fixes, np.zeros(fixes.size), distance[fixes],
+                         np.asarray(offset, dtype=float), psi_l, curvature, position_sigma,
+                         heading_sigma, yaw_rate_sigma, distance)
     bad = ~(np.isfinite(r) & np.isfinite(v) & np.isfinite(rho))
-    mean[bad] = np.nan
-    return mean[:, 0], mean[:, 1]
+    psi, y = result.psi_l.copy(), result.y_cg.copy()
+    psi[bad] = y[bad] = np.nan
+    return psi, y

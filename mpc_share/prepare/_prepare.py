@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from mpc_share.prepare._lanes import lane_geometry, shift_polynomial
-from mpc_share.prepare._pose import smooth_road_frame
+from mpc_share.prepare._pose import MODEL_NOISE, gyro_noise, smooth_pose
 from mpc_share.prepare._signals import estimate_lag, interpolate_updates, sideslip, updates
 
 __all__ = ["PrepareOptions", "PrepareReport", "PreparedLog", "prepare_log", "SOURCES"]
@@ -44,6 +44,12 @@ MIN_LAG_CORRELATION = 0.5
 LATENCY_WARNING_S = 0.015
 # A latency estimate is applied when it exceeds this many of its standard errors.
 LAG_SIGNIFICANCE = 2.0
+# Process noise of the heading error when the yaw rate is the heading's derivative (its
+# noise cannot be told from the signal), rad/s/√Hz.
+DERIVED_YAW_RATE_NOISE = 5e-4
+
+
+_AUTO = ("position_sigma", "heading_sigma", "yaw_rate_sigma")  # options that take "auto"
 
 
 @dataclass(frozen=True)
@@ -78,13 +84,16 @@ class PrepareOptions:
     sideslip : {"dynamic", "steady"}
         How ``beta`` (for ``gamma_s``) is computed from yaw rate, speed and steering angle
         (:func:`~mpc_share.prepare.sideslip`). Default ``"dynamic"``.
-    position_sigma : float
-        Pose: noise of the positions, m. Default 0.3.
-    heading_sigma : float
-        Pose: noise of the heading, rad. Default 0.01.
-    yaw_rate_sigma : float
-        Pose: noise density of the yaw-rate gyro, rad/s/√Hz (with the model's errors).
-        Default 0.0005.
+    position_sigma : "auto" or float
+        Pose: noise of the fixes' positions, m (each axis): ``"auto"`` estimates it from
+        the fixes' residuals about the smoothed track. Default ``"auto"``.
+    heading_sigma : "auto" or float
+        Pose: noise of the fixes' headings, rad (``"auto"``: estimated likewise). Default
+        ``"auto"``.
+    yaw_rate_sigma : "auto" or float
+        Pose: process noise of the heading error, rad/s/√Hz: ``"auto"`` takes the gyro's
+        white-noise density from the yaw rate's second differences and adds the model's
+        own error (:data:`~mpc_share.prepare.MODEL_NOISE`). Default ``"auto"``.
     road_smoothing : float
         Pose on a centre-line CSV: the scatter of its points about the true line, m
         (the smoothing spline's tolerance). Default 0.05.
@@ -102,9 +111,9 @@ class PrepareOptions:
     latency: str | float = "auto"
     max_gap: float = 0.5
     sideslip: str = "dynamic"
-    position_sigma: float = 0.3
-    heading_sigma: float = 0.01
-    yaw_rate_sigma: float = 0.0005
+    position_sigma: str | float = "auto"
+    heading_sigma: str | float = "auto"
+    yaw_rate_sigma: str | float = "auto"
     road_smoothing: float = 0.05
     heading_reference: str = "east"
 
@@ -127,9 +136,12 @@ class PrepareOptions:
                                 ("yaw_rate_sigma", 1e-5, 1.0), ("camera_x", -5.0, 10.0),
                                 ("road_smoothing", 0.0, 20.0)):
             value = getattr(self, name)
+            if value == "auto" and name in _AUTO:
+                continue
             if not (isinstance(value, int | float) and low <= value <= high):
-                raise LogError(f"{name.replace('_', ' ')} must be within {low:g}–{high:g}, "
-                               f"got {value!r}")
+                auto = "'auto' or " if name in _AUTO else ""
+                raise LogError(f"{name.replace('_', ' ')} must be {auto}within "
+                               f"{low:g}–{high:g}, got {value!r}")
 
 
 @dataclass
@@ -165,6 +177,18 @@ class PrepareReport:
         The :class:`PrepareOptions` used.
     warnings : list of str
         What may bias an identification from this log.
+    position_sigma : float or None
+        Pose: noise of the fixes' positions, m (each axis), used by the smoother:
+        estimated from the fixes' residuals or as given (``options`` says which).
+    heading_sigma : float or None
+        Pose: noise of the fixes' headings, rad, likewise (None: no heading).
+    yaw_rate_noise : float or None
+        Pose: process noise of the heading error, rad/s/√Hz.
+    gyro_bias : float or None
+        Pose: the yaw rate's bias estimated by the smoother, rad/s (removed).
+    speed_scale : float or None
+        Pose: the scale of the logged speed estimated by the smoother (true speed over
+        logged).
     """
 
     source: str
@@ -180,6 +204,11 @@ class PrepareReport:
     road: str | None
     options: dict[str, Any]
     warnings: list[str] = field(default_factory=list)
+    position_sigma: float | None = None
+    heading_sigma: float | None = None
+    yaw_rate_noise: float | None = None
+    gyro_bias: float | None = None
+    speed_scale: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """The report as a JSON-serialisable dict."""
@@ -198,6 +227,20 @@ class PrepareReport:
                  f"sensor reports: {self.sensor_rate_hz:.1f} Hz; latency: {latency}",
                  f"dropouts: {self.dropouts} ({self.dropout_s:.1f} s of NaN rows)",
                  f"gamma_s: {self.gamma_s}"]
+        if self.position_sigma is not None:
+            options = self.options or {}
+
+            def how(name: str) -> str:
+                return "estimated" if options.get(name, "auto") == "auto" else "given"
+
+            heading = ("" if self.heading_sigma is None else
+                       f", headings {1000 * self.heading_sigma:.1f} mrad "
+                       f"({how('heading_sigma')})")
+            lines.append(f"pose noise: positions {self.position_sigma:.3f} m "
+                         f"({how('position_sigma')}){heading}; yaw-rate process noise "
+                         f"{self.yaw_rate_noise:.1e} rad/s/√Hz ({how('yaw_rate_sigma')})")
+            lines.append(f"smoother: gyro bias {1000 * self.gyro_bias:+.2f} mrad/s, speed "
+                         f"scale {self.speed_scale:.4f}")
         if self.low_confidence_share is not None:
             lines.append(f"low-confidence lane reports dropped: "
                          f"{100 * self.low_confidence_share:.1f} %")
@@ -419,6 +462,7 @@ def _from_pose(table: dict[str, np.ndarray], options: PrepareOptions, road: Any,
     if heading is not None and options.heading_reference == "north":
         heading = 0.5 * math.pi - heading
     columns = [table["x"], table["y"]] + ([heading] if heading is not None else [])
+    given = set(table)
     fixes = updates(columns)
     if fixes.size < 10:
         raise LogError(f"{where}: fewer than 10 position fixes")
@@ -441,19 +485,23 @@ def _from_pose(table: dict[str, np.ndarray], options: PrepareOptions, road: Any,
         notes.append("the pose latency cannot be estimated without a heading: it adds to "
                       "tau_p; give the latency if you know it")
     shifted = t_fix - (latency or 0.0)
-    s = interpolate_updates(t, shifted, s_fix, options.max_gap)
-    rho = road.curvature(np.nan_to_num(s))
+    s_reported = interpolate_updates(t, shifted, s_fix, options.max_gap)
     if "beta" not in table:
         table["beta"] = sideslip(table, vehicle, options.sideslip)
-    beta = table["beta"]
     rows = np.clip(np.searchsorted(t, shifted), 0, t.size - 1)
-    psi_l, y_cg = smooth_road_frame(t, table["v"], table["r"], beta, rho, rows, offset,
-                                    psi_fix, options.position_sigma, options.heading_sigma,
-                                    options.yaw_rate_sigma)
-    covered = np.isfinite(s)
-    psi_l[~covered] = np.nan
-    y_cg[~covered] = np.nan
-    rho[~covered] = np.nan
+    yaw_rate_noise = _yaw_rate_noise(options, t, table["r"], derived_r="r" not in given)
+    smoothed = smooth_pose(
+        t, table["v"], table["r"], table["beta"], rows, np.maximum(t[rows] - shifted, 0.0),
+        s_fix, offset, psi_fix, road.curvature,
+        None if options.position_sigma == "auto" else options.position_sigma,
+        None if options.heading_sigma == "auto" else options.heading_sigma,
+        yaw_rate_noise, np.nan_to_num(s_reported))
+    covered = np.isfinite(s_reported) & np.isfinite(smoothed.s)
+    s = np.where(covered, smoothed.s, np.nan)
+    rho = np.full(t.size, np.nan)
+    rho[covered] = road.curvature(s[covered])
+    psi_l = np.where(covered, smoothed.psi_l, np.nan)
+    y_cg = np.where(covered, smoothed.y_cg, np.nan)
     theta_far = np.full(t.size, np.nan)
     theta_far[covered] = road.tangent_far_angle(s[covered], y_cg[covered])
     l_s = vehicle.l_s
@@ -465,8 +513,29 @@ def _from_pose(table: dict[str, np.ndarray], options: PrepareOptions, road: Any,
         derived["heading"] = interpolate_updates(t, shifted, np.unwrap(heading[fixes]),
                                                  options.max_gap)
     info = {"t_reports": t_fix, "latency": latency, "estimate": estimate,
-            "correlation": correlation, "error": error, "low_share": None, "road": road_name}
+            "correlation": correlation, "error": error, "low_share": None, "road": road_name,
+            "pose": smoothed}
     return derived, info
+
+
+def _pose_report(smoothed: Any) -> dict[str, float | None]:
+    if smoothed is None:
+        return {}
+    return {"position_sigma": smoothed.position_sigma, "heading_sigma": smoothed.heading_sigma,
+            "yaw_rate_noise": smoothed.yaw_rate_noise, "gyro_bias": smoothed.gyro_bias,
+            "speed_scale": smoothed.speed_scale}
+
+
+def _yaw_rate_noise(options: PrepareOptions, t: np.ndarray, r: np.ndarray,
+                    derived_r: bool) -> float:
+    """Process noise of the heading error, rad/s/√Hz: as given, or the gyro's noise
+    (from the yaw rate's second differences) with the model's own error added."""
+    if options.yaw_rate_sigma != "auto":
+        return float(options.yaw_rate_sigma)
+    density = math.nan if derived_r else gyro_noise(t, r)
+    if not math.isfinite(density):
+        return DERIVED_YAW_RATE_NOISE
+    return math.hypot(density, MODEL_NOISE)
 
 
 def prepare_log(
@@ -607,7 +676,8 @@ def prepare_log(
         latency_estimate_s=info["estimate"], latency_correlation=info["correlation"],
         latency_error_s=info["error"],
         dropout_s=dropout_s, dropouts=dropouts, low_confidence_share=info["low_share"],
-        gamma_s=gamma_s_source, road=info["road"], options=asdict(options), warnings=notes)
+        gamma_s=gamma_s_source, road=info["road"], options=asdict(options), warnings=notes,
+        **_pose_report(info.get("pose")))
     from mpc_share.logs import LogWarning
 
     for message in notes:
