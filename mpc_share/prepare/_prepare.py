@@ -387,10 +387,14 @@ def _from_lanes(table: dict[str, np.ndarray], options: PrepareOptions, vehicle: 
 def _far_angle_between_reports(t: np.ndarray, v: np.ndarray, t_reports: np.ndarray,
                                roads: list, y_cg: np.ndarray) -> np.ndarray:
     """The far angle on every row: on the road of the last report, as far along it as the
-    car has driven since, at the row's offset.
+    car has driven since, at the row's offset; continuous across reports.
 
     Per row rather than per report: the tangent point moves quickly where a bend comes
     into view or the road turns the other way, faster than a camera's reports follow.
+    Where a report takes over, the angle on its road differs from the angle on the last
+    one by the reports' noise; that step is spread over the interval before the report
+    (the log is offline), since steps at the camera's rate read as a held, delayed
+    signal.
     """
     from mpc_share.prepare._lanes import TRAVEL
 
@@ -400,10 +404,30 @@ def _far_angle_between_reports(t: np.ndarray, v: np.ndarray, t_reports: np.ndarr
     theta_far = np.full(t.size, np.nan)
     usable = (latest >= 0) & np.isfinite(y_cg)
     order = np.flatnonzero(usable)
-    for report in np.unique(latest[order]):
+    reports = np.unique(latest[order])
+    step = np.zeros(t_reports.size)  # per report: its angle less the last road's, there
+    first_row = {}
+    for report in reports:
         rows = order[latest[order] == report]
         travelled = np.clip(distance[rows] - at_report[report], 0.0, TRAVEL)
         theta_far[rows] = roads[report].tangent_far_angle(travelled, y_cg[rows])
+        first_row[report] = rows[0]
+    for report in reports:
+        previous = report - 1
+        if previous not in first_row or t_reports[report] - t_reports[previous] <= 0:
+            continue
+        row = first_row[report]
+        travelled = np.clip(distance[row] - at_report[previous], 0.0, TRAVEL)
+        before = roads[previous].tangent_far_angle(np.array([travelled]),
+                                                   np.array([y_cg[row]]))[0]
+        step[report] = theta_far[row] - before
+    for report in reports:
+        nxt = report + 1
+        if nxt >= t_reports.size or step[nxt] == 0.0:
+            continue
+        rows = order[latest[order] == report]
+        share = (t[rows] - t_reports[report]) / (t_reports[nxt] - t_reports[report])
+        theta_far[rows] += np.clip(share, 0.0, 1.0) * step[nxt]
     return theta_far
 
 
