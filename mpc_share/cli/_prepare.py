@@ -36,6 +36,15 @@ def _latency(value: str) -> str | float:
     return seconds
 
 
+def _auto(name: str, value: str) -> str | float:
+    if value == "auto":
+        return value
+    try:
+        return float(value)
+    except ValueError:
+        fail(f"--{name.replace('_', '-')} must be auto or a number, got {value!r}")
+
+
 def register(app: typer.Typer) -> None:
     """Add the ``prepare`` command to ``app``."""
 
@@ -74,9 +83,13 @@ def register(app: typer.Typer) -> None:
         sideslip: Annotated[str, typer.Option(
             help="beta for gamma_s: dynamic (lateral equation) | steady (bicycle)")]
         = "dynamic",
-        position_sigma: Annotated[float, typer.Option(
-            help="pose: position noise, m")] = 0.3,
-        heading_sigma: Annotated[float, typer.Option(help="pose: heading noise, rad")] = 0.01,
+        position_sigma: Annotated[str, typer.Option(
+            help="pose: position noise, m, or auto (estimated from the fixes)")] = "auto",
+        heading_sigma: Annotated[str, typer.Option(
+            help="pose: heading noise, rad, or auto (estimated from the fixes)")] = "auto",
+        yaw_rate_sigma: Annotated[str, typer.Option(
+            help="pose: process noise of the heading error, rad/s/√Hz, or auto (the "
+                 "gyro's, from the yaw rate)")] = "auto",
         road_smoothing: Annotated[float, typer.Option(
             help="pose: scatter of a centre-line CSV's points about the line, m")] = 0.05,
         heading_reference: Annotated[str, typer.Option(
@@ -116,7 +129,9 @@ def register(app: typer.Typer) -> None:
             source=source, camera_x=camera_x, lane_width=lane_width, view_range=view_range,
             min_confidence=min_confidence, smooth=smooth, latency=_latency(latency),
             max_gap=max_gap,
-            sideslip=sideslip, position_sigma=position_sigma, heading_sigma=heading_sigma,
+            sideslip=sideslip, position_sigma=_auto("position_sigma", position_sigma),
+            heading_sigma=_auto("heading_sigma", heading_sigma),
+            yaw_rate_sigma=_auto("yaw_rate_sigma", yaw_rate_sigma),
             road_smoothing=road_smoothing, heading_reference=heading_reference)
         prepared = prepare_log(raw, options, road=road, vehicle=load_vehicle(vehicle),
                                mapping=map_file, rate=rate)

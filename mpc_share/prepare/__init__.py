@@ -10,7 +10,6 @@ from mpc_share.prepare._pose import (
     PoseSmoothing,
     gyro_noise,
     smooth_pose,
-    smooth_road_frame,
 )
 from mpc_share.prepare._prepare import (
     SOURCES,
@@ -24,5 +23,5 @@ from mpc_share.prepare._signals import estimate_lag, interpolate_updates, sidesl
 __all__ = [
     "MODEL_NOISE", "SOURCES", "LaneGeometry", "PoseSmoothing", "PrepareOptions", "PrepareReport",
     "PreparedLog", "estimate_lag", "gyro_noise", "interpolate_updates", "lane_geometry",
-    "prepare_log", "shift_polynomial", "sideslip", "smooth_pose", "smooth_road_frame", "updates",
+    "prepare_log", "shift_polynomial", "sideslip", "smooth_pose", "updates",
 ]

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["GYRO_BIAS_PRIOR", "MODEL_NOISE", "SPEED_NOISE", "SPEED_SCALE_PRIOR", "PoseSmoothing",
-           "gyro_noise", "smooth_pose", "smooth_road_frame"]
+           "gyro_noise", "smooth_pose"]
 
 # Process noise the gyro's own noise does not cover: the sideslip model's error and the
 # road's curvature between its table points, rad/s/√Hz.
@@ -263,38 +263,3 @@ def _residual_powers(mean, cov, rows, delay, s_fix, offset, psi_fix, v, rho, sig
             heading.append(power[2] - (rho[k] * sigma_p) ** 2)
     return {"position": float(np.mean(position)),
             "heading": float(np.mean(heading)) if heading else math.nan}
-
-
-def smooth_road_frame(t: np.ndarray, v: np.ndarray, r: np.ndarray, beta: np.ndarray,
-                      rho: np.ndarray, fixes: np.ndarray, offset: np.ndarray,
-                      psi_l: np.ndarray | None, position_sigma: float, heading_sigma: float,
-                      yaw_rate_sigma: float) -> tuple[np.ndarray, np.ndarray]:
-    """Heading error and offset of the centre of gravity on the log's clock, smoothed.
-
-    :func:`smooth_pose` with the road's curvature ``rho`` (1/m) given per row of ``t``
-    rather than as a function of the arc length, and the fixes exactly at the rows
-    ``fixes``: ``offset`` (m, noise ``position_sigma``) and, when the log has a heading,
-    ``psi_l`` (rad, noise ``heading_sigma``). ``yaw_rate_sigma`` (rad/s/√Hz) is the
-    process noise of the heading error. The arc length is the log's own distance
-    travelled, so that ``rho`` can be looked up along it.
-
-    Returns
-    -------
-    (psi_l, y_cg) : numpy.ndarray, numpy.ndarray
-        rad, m, on every row of ``t``; NaN where an input is not finite.
-    """
-    speed = np.nan_to_num(v)
-    distance = np.concatenate(([0.0], np.cumsum(0.5 * (speed[1:] + speed[:-1]) * np.diff(t))))
-    table_rho = np.nan_to_num(rho)
-
-    def curvature(s: np.ndarray) -> np.ndarray:
-        return np.interp(s, distance, table_rho)
-
-    fixes = np.asarray(fixes)
-    result = smooth_pose(t, v, r, beta, fixes, np.zeros(fixes.size), distance[fixes],
-                         np.asarray(offset, dtype=float), psi_l, curvature, position_sigma,
-                         heading_sigma, yaw_rate_sigma, distance)
-    bad = ~(np.isfinite(r) & np.isfinite(v) & np.isfinite(rho))
-    psi, y = result.psi_l.copy(), result.y_cg.copy()
-    psi[bad] = y[bad] = np.nan
-    return psi, y

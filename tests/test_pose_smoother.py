@@ -1,0 +1,109 @@
+"""The pose smoother against a synthetic drive whose road-frame states are known exactly.
+
+The truth is built here, not by the simulator: an offset and heading error chosen as
+functions of time on a road of clothoids and arcs, the arc length integrated finely from
+the speed, the world pose and yaw rate derived from them; then 10 Hz fixes and a gyro with
+known noise.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from mpc_share.prepare import gyro_noise, interpolate_updates, smooth_pose
+from mpc_share.road import load_track
+
+POSITION_SIGMA, HEADING_SIGMA, GYRO_SIGMA = 0.1, 0.005, 0.002  # m, rad, rad/s per sample
+DT, FINE = 0.01, 20  # s, sub-steps of the truth's integration
+
+
+def _truth(duration: float = 80.0):
+    """Road-frame states, world pose and yaw rate of a drive along ``meander``."""
+    track = load_track("meander")
+    t_fine = np.arange(0.0, duration + DT / 2, DT / FINE)
+    v = 18.0 + 4.0 * np.sin(2 * np.pi * t_fine / 30.0)
+    # An offset with slow wander and the driver's faster corrections (m).
+    y = (0.25 * np.sin(2 * np.pi * 0.03 * t_fine) + 0.08 * np.sin(2 * np.pi * 0.4 * t_fine + 1)
+         + 0.03 * np.sin(2 * np.pi * 1.1 * t_fine + 2))
+    y_rate = np.gradient(y, t_fine)
+    psi = np.arcsin(y_rate / v)  # y' = v·sin(psi_L) without sideslip
+    s = np.empty_like(t_fine)
+    s[0] = 40.0
+    h = DT / FINE
+    for k in range(t_fine.size - 1):  # Heun on s' = v·cos(psi_L)/(1 − rho·y)
+        a = v[k] * math.cos(psi[k]) / (1 - track.curvature(s[k]) * y[k])
+        guess = s[k] + h * a
+        b = v[k + 1] * math.cos(psi[k + 1]) / (1 - track.curvature(guess) * y[k + 1])
+        s[k + 1] = s[k] + 0.5 * h * (a + b)
+    x0, y0, road_heading, _ = track.evaluate(s)
+    heading = road_heading + psi
+    world_x, world_y = x0 - y * np.sin(road_heading), y0 + y * np.cos(road_heading)
+    r = np.gradient(np.unwrap(heading), t_fine)
+    rows = slice(None, None, FINE)
+    truth = {name: values[rows] for name, values in
+             (("t", t_fine), ("v", v), ("y_cg", y), ("psi_l", psi), ("s", s), ("x", world_x),
+              ("y", world_y), ("heading", heading), ("r", r))}
+    return track, truth
+
+
+@pytest.fixture(scope="module")
+def drive():
+    track, truth = _truth()
+    rng = np.random.default_rng(7)
+    t = truth["t"]
+    fixes = np.arange(0, t.size, 10)  # 10 Hz
+    x = truth["x"][fixes] + POSITION_SIGMA * rng.standard_normal(fixes.size)
+    y = truth["y"][fixes] + POSITION_SIGMA * rng.standard_normal(fixes.size)
+    heading = truth["heading"][fixes] + HEADING_SIGMA * rng.standard_normal(fixes.size)
+    r = truth["r"] + GYRO_SIGMA * rng.standard_normal(t.size)
+    s_fix, offset, psi_fix = track.project(x, y, heading)
+    return track, truth, fixes, r, s_fix, offset, psi_fix
+
+
+def _rms(a):
+    return float(np.sqrt(np.mean(np.square(a))))
+
+
+def test_smoother_recovers_the_offset_and_heading_error(drive):
+    track, truth, fixes, r, s_fix, offset, psi_fix = drive
+    t = truth["t"]
+    density = gyro_noise(t, r)
+    assert density == pytest.approx(GYRO_SIGMA * math.sqrt(DT), rel=0.1)
+    guess = interpolate_updates(t, t[fixes], s_fix, 0.5)
+    result = smooth_pose(t, truth["v"], r, np.zeros(t.size), fixes, np.zeros(fixes.size),
+                         s_fix, offset, psi_fix, track.curvature, None, None, density,
+                         np.nan_to_num(guess))
+    inside = slice(200, -200)  # the ends of a smoother see the fixes from one side only
+    y_error = (result.y_cg - truth["y_cg"])[inside]
+    psi_error = (result.psi_l - truth["psi_l"])[inside]
+    # 0.1 m fixes at 10 Hz with a 2e-4 rad/s/√Hz gyro: the optimal smoother's offset
+    # error is about 1.1 cm (its spectrum integrated); the heading error's a few 0.1 mrad.
+    assert _rms(y_error) < 0.016
+    assert _rms(psi_error) < 4e-4
+    assert _rms((result.s - truth["s"])[inside]) < 0.03
+    # The un-smoothed derivation (the fixes' own offset and heading error, interpolated)
+    # is several times worse.
+    raw_y = interpolate_updates(t, t[fixes], offset, 0.5)[inside] - truth["y_cg"][inside]
+    raw_psi = interpolate_updates(t, t[fixes], psi_fix, 0.5)[inside] - truth["psi_l"][inside]
+    assert _rms(y_error) < 0.25 * _rms(raw_y)
+    assert _rms(psi_error) < 0.15 * _rms(raw_psi)
+    # The fixes' noise, estimated from their residuals.
+    assert result.position_sigma == pytest.approx(POSITION_SIGMA, rel=0.1)
+    assert result.heading_sigma == pytest.approx(HEADING_SIGMA, rel=0.15)
+    assert abs(result.gyro_bias) < 2e-4
+    assert result.speed_scale == pytest.approx(1.0, abs=2e-3)
+
+
+def test_smoother_finds_a_gyro_bias_and_a_speed_scale(drive):
+    """A gyro reading 3 mrad/s high and a speed logged 2 % low: both are estimated, and
+    the offset stays as good as without them."""
+    track, truth, fixes, r, s_fix, offset, psi_fix = drive
+    t = truth["t"]
+    guess = interpolate_updates(t, t[fixes], s_fix, 0.5)
+    result = smooth_pose(t, truth["v"] / 1.02, r + 0.003, np.zeros(t.size), fixes,
+                         np.zeros(fixes.size), s_fix, offset, psi_fix, track.curvature,
+                         POSITION_SIGMA, HEADING_SIGMA, 3e-4, np.nan_to_num(guess))
+    assert result.gyro_bias == pytest.approx(0.003, abs=2e-4)
+    assert result.speed_scale == pytest.approx(1.02, abs=2e-3)
+    assert _rms((result.y_cg - truth["y_cg"])[200:-200]) < 0.016
