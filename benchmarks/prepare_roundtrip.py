@@ -23,6 +23,7 @@ error, and the confident wrong answers — an estimate more than 20 % off (tau_p
 names the parameter. Results to `results/prepare_roundtrip.md` and `.json`.
 
     nice python benchmarks/prepare_roundtrip.py              # 3 drivers x 2 seeds
+    nice python benchmarks/prepare_roundtrip.py --seeds 2 --jobs 2   # the docs' table
     nice python benchmarks/prepare_roundtrip.py --seeds 1    # quicker look
     nice python benchmarks/prepare_roundtrip.py --jobs 3     # runs in parallel processes
 """
@@ -37,6 +38,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
+from _smoke import reduced
 
 from mpc_share.experiments import gnss_pose_log, lane_camera_log
 from mpc_share.identification import identify
@@ -48,9 +50,9 @@ from mpc_share.sim import simulate
 
 RESULTS = Path(__file__).parent / "results"
 OPENDRIVE_ROAD = Path(__file__).parents[1] / "tests" / "data" / "opendrive" / "curves.xodr"
-DRIVERS = ("paper:default", "paper:S1", "paper:S4")
+DRIVERS = reduced(("paper:default", "paper:S1", "paper:S4"), ("paper:S1",))
 NAMES = DriverParams.names()
-S_END = 1300.0
+S_END = reduced(1300.0, 400.0)
 LANE_LATENCY = 0.06  # s
 POSITION_SIGMA, HEADING_SIGMA = 0.1, 0.005  # m, rad
 WRONG_SHARE, WRONG_TAU_P = 0.20, 0.015  # a "wrong" answer: 20 %, 15 ms

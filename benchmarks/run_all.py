@@ -279,6 +279,8 @@ CHECKS = (
                                 "units", "--magnitudes", "last", "--duration", "30",
                                 "--cache", "{results}/misspec_cache", "--tag", "smoke"), (),
            ("identify_misspec_smoke.md",)),
+          ("prepare_roundtrip", ("--seeds", "1"), (r"Largest gap to the complete log",),
+           ("prepare_roundtrip.md",)),
           ("mcu_step", ("--horizon", "10", "--duration", "2", "--out",
                         "{results}/mcu_step"), (), ("mcu_step.md",)),
       )),

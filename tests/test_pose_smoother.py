@@ -28,14 +28,11 @@ def _truth(duration: float = 80.0):
          + 0.03 * np.sin(2 * np.pi * 1.1 * t_fine + 2))
     y_rate = np.gradient(y, t_fine)
     psi = np.arcsin(y_rate / v)  # y' = v·sin(psi_L) without sideslip
-    s = np.empty_like(t_fine)
-    s[0] = 40.0
     h = DT / FINE
-    for k in range(t_fine.size - 1):  # Heun on s' = v·cos(psi_L)/(1 − rho·y)
-        a = v[k] * math.cos(psi[k]) / (1 - track.curvature(s[k]) * y[k])
-        guess = s[k] + h * a
-        b = v[k + 1] * math.cos(psi[k + 1]) / (1 - track.curvature(guess) * y[k + 1])
-        s[k + 1] = s[k] + 0.5 * h * (a + b)
+    s = 40.0 + np.concatenate(([0.0], np.cumsum(h * 0.5 * (v[1:] + v[:-1]))))
+    for _ in range(6):  # fixed point of s = s0 + ∫ v·cos(psi_L)/(1 − rho(s)·y) dt
+        rate = v * np.cos(psi) / (1 - track.curvature(s) * y)
+        s = 40.0 + np.concatenate(([0.0], np.cumsum(h * 0.5 * (rate[1:] + rate[:-1]))))
     x0, y0, road_heading, _ = track.evaluate(s)
     heading = road_heading + psi
     world_x, world_y = x0 - y * np.sin(road_heading), y0 + y * np.cos(road_heading)
@@ -87,7 +84,7 @@ def test_smoother_recovers_the_offset_and_heading_error(drive):
     raw_y = interpolate_updates(t, t[fixes], offset, 0.5)[inside] - truth["y_cg"][inside]
     raw_psi = interpolate_updates(t, t[fixes], psi_fix, 0.5)[inside] - truth["psi_l"][inside]
     assert _rms(y_error) < 0.25 * _rms(raw_y)
-    assert _rms(psi_error) < 0.15 * _rms(raw_psi)
+    assert _rms(psi_error) < 0.1 * _rms(raw_psi)
     # The fixes' noise, estimated from their residuals.
     assert result.position_sigma == pytest.approx(POSITION_SIGMA, rel=0.1)
     assert result.heading_sigma == pytest.approx(HEADING_SIGMA, rel=0.15)
