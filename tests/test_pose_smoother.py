@@ -90,6 +90,8 @@ def test_smoother_recovers_the_offset_and_heading_error(drive):
     assert result.heading_sigma == pytest.approx(HEADING_SIGMA, rel=0.15)
     assert abs(result.gyro_bias) < 2e-4
     assert result.speed_scale == pytest.approx(1.0, abs=2e-3)
+    # The smoother's own uncertainty of the offset matches its actual error.
+    assert 0.6 < _rms(y_error) / result.offset_sigma < 1.6
 
 
 def test_smoother_finds_a_gyro_bias_and_a_speed_scale(drive):

@@ -161,6 +161,14 @@ def test_pose_on_a_track_and_on_its_surveyed_centre_line(drive):
     on_line = _quietly(prepare_log, moved, options, road=line, vehicle=vehicle).log
     for name in ("theta_near", "theta_far", "y_cg"):
         assert _rms(_error(on_line, on_track, name)) < 0.02 * _rms(log[name]), name
+    # Not told the noise: prepare estimates it from the fixes and reports it.
+    auto = _quietly(prepare_log, raw, PrepareOptions(source="pose"), road=track,
+                    vehicle=vehicle)
+    assert auto.report.position_sigma == pytest.approx(0.1, rel=0.15)
+    assert auto.report.heading_sigma == pytest.approx(0.005, rel=0.2)
+    assert auto.report.yaw_rate_noise > 2e-4  # the gyro's 2e-4 rad/s/√Hz and the model's
+    assert "pose noise: positions" in auto.report.describe()
+    assert _rms(_error(auto.log, log, "y_cg")) < 0.1 * _rms(log["y_cg"])
 
 
 def test_track_from_curvature_matches_the_segments():

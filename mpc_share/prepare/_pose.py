@@ -47,6 +47,9 @@ class PoseSmoothing:
         Estimated bias of the yaw rate, rad/s (subtracted).
     speed_scale : float
         Estimated scale of the logged speed (the true speed is this times it).
+    offset_sigma : float
+        The smoother's own standard deviation of ``y_cg``, m (rms over the rows): what
+        the fixes leave unknown of the offset.
     """
 
     s: np.ndarray
@@ -57,6 +60,7 @@ class PoseSmoothing:
     yaw_rate_noise: float
     gyro_bias: float
     speed_scale: float
+    offset_sigma: float
 
 
 def gyro_noise(t: np.ndarray, r: np.ndarray) -> float:
@@ -130,9 +134,10 @@ def smooth_pose(t: np.ndarray, v: np.ndarray, r: np.ndarray, beta: np.ndarray,
         if estimate_heading and sigma_h is not None:
             sigma_h = math.sqrt(max(residuals["heading"], 1e-8))
     mean[~good] = np.nan
+    offset_sigma = math.sqrt(float(np.mean(cov[rows[0]:, _Y, _Y])))
     return PoseSmoothing(mean[:, _S], mean[:, _PSI], mean[:, _Y], sigma_p, sigma_h,
-                         yaw_rate_noise, float(np.median(mean[:, _BIAS])),
-                         float(np.median(mean[:, _SCALE])))
+                         yaw_rate_noise, float(np.nanmedian(mean[:, _BIAS])),
+                         float(np.nanmedian(mean[:, _SCALE])), offset_sigma)
 
 
 def _linearised(curvature: Callable[[np.ndarray], np.ndarray], s: np.ndarray

@@ -189,6 +189,9 @@ class PrepareReport:
     speed_scale : float or None
         Pose: the scale of the logged speed estimated by the smoother (true speed over
         logged).
+    offset_sigma : float or None
+        Pose: the smoother's standard deviation of the offset ``y_cg``, m (rms over the
+        log): its error reaches the near angle divided by the near-point distance.
     """
 
     source: str
@@ -209,6 +212,7 @@ class PrepareReport:
     yaw_rate_noise: float | None = None
     gyro_bias: float | None = None
     speed_scale: float | None = None
+    offset_sigma: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """The report as a JSON-serialisable dict."""
@@ -240,7 +244,8 @@ class PrepareReport:
                          f"({how('position_sigma')}){heading}; yaw-rate process noise "
                          f"{self.yaw_rate_noise:.1e} rad/s/√Hz ({how('yaw_rate_sigma')})")
             lines.append(f"smoother: gyro bias {1000 * self.gyro_bias:+.2f} mrad/s, speed "
-                         f"scale {self.speed_scale:.4f}")
+                         f"scale {self.speed_scale:.4f}, offset known to "
+                         f"±{100 * self.offset_sigma:.1f} cm")
         if self.low_confidence_share is not None:
             lines.append(f"low-confidence lane reports dropped: "
                          f"{100 * self.low_confidence_share:.1f} %")
@@ -547,7 +552,7 @@ def _pose_report(smoothed: Any) -> dict[str, float | None]:
         return {}
     return {"position_sigma": smoothed.position_sigma, "heading_sigma": smoothed.heading_sigma,
             "yaw_rate_noise": smoothed.yaw_rate_noise, "gyro_bias": smoothed.gyro_bias,
-            "speed_scale": smoothed.speed_scale}
+            "speed_scale": smoothed.speed_scale, "offset_sigma": smoothed.offset_sigma}
 
 
 def _yaw_rate_noise(options: PrepareOptions, t: np.ndarray, r: np.ndarray,
