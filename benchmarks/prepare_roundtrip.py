@@ -9,7 +9,8 @@ car logs and back:
   noise 2 cm, 1 mrad, 1e-5 1/m, 1e-7 1/m² on the coefficients), a gyro (noise 2 mrad/s),
   no aligning torque;
 - pose: a 10 Hz GNSS pose (noise 0.1 m, 5 mrad) map-matched onto the track, the gyro,
-  no aligning torque;
+  no aligning torque; prepared at its defaults, which estimate the fixes' noise and the
+  gyro's from the log (the estimates are reported per run);
 - pose on OpenDRIVE: a second drive, on esmini's curves.xodr (tests/data/opendrive: its
   first right-hand driving lane, spirals and arcs, 1150 m) to 10 m before its end, whose
   pose is map-matched onto the OpenDRIVE file itself; compared with identifying that
@@ -22,6 +23,7 @@ error, and the confident wrong answers — an estimate more than 20 % off (tau_p
 names the parameter. Results to `results/prepare_roundtrip.md` and `.json`.
 
     nice python benchmarks/prepare_roundtrip.py              # 3 drivers x 2 seeds
+    nice python benchmarks/prepare_roundtrip.py --seeds 2 --jobs 2   # the docs' table
     nice python benchmarks/prepare_roundtrip.py --seeds 1    # quicker look
     nice python benchmarks/prepare_roundtrip.py --jobs 3     # runs in parallel processes
 """
@@ -36,6 +38,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
+from _smoke import reduced
 
 from mpc_share.experiments import gnss_pose_log, lane_camera_log
 from mpc_share.identification import identify
@@ -47,9 +50,9 @@ from mpc_share.sim import simulate
 
 RESULTS = Path(__file__).parent / "results"
 OPENDRIVE_ROAD = Path(__file__).parents[1] / "tests" / "data" / "opendrive" / "curves.xodr"
-DRIVERS = ("paper:default", "paper:S1", "paper:S4")
+DRIVERS = reduced(("paper:default", "paper:S1", "paper:S4"), ("paper:S1",))
 NAMES = DriverParams.names()
-S_END = 1300.0
+S_END = reduced(1300.0, 800.0)
 LANE_LATENCY = 0.06  # s
 POSITION_SIGMA, HEADING_SIGMA = 0.1, 0.005  # m, rad
 WRONG_SHARE, WRONG_TAU_P = 0.20, 0.015  # a "wrong" answer: 20 %, 15 ms
@@ -89,13 +92,18 @@ def _prepared(raw: dict, options: PrepareOptions, road, vehicle, truth) -> dict:
     out["latency_ms"] = (None if prepared.report.latency_s is None
                          else 1000 * prepared.report.latency_s)
     out["prepare_warnings"] = prepared.report.warnings
+    report = prepared.report
+    if report.position_sigma is not None:
+        out["noise"] = {"position_sigma_m": report.position_sigma,
+                        "heading_sigma_rad": report.heading_sigma,
+                        "yaw_rate_noise": report.yaw_rate_noise,
+                        "gyro_bias_rad_s": report.gyro_bias, "speed_scale": report.speed_scale}
     return out
 
 
 def run(driver_name: str, seed: int) -> dict:
     vehicle, truth = load_vehicle(), load_driver(driver_name)
-    pose_options = PrepareOptions(source="pose", position_sigma=POSITION_SIGMA,
-                                  heading_sigma=HEADING_SIGMA)
+    pose_options = PrepareOptions(source="pose")
     out = {"driver": driver_name, "seed": seed}
     for suffix, road in (("", "meander"), ("_xodr", str(OPENDRIVE_ROAD))):
         track = load_track(road)
@@ -145,6 +153,10 @@ def table(runs: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def _spread(values: list[float], scale: float, unit: str) -> str:
+    return f"{scale * min(values):.3g}–{scale * max(values):.3g} {unit}"
+
+
 def main() -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=2, help="seeds per driver")
@@ -163,6 +175,7 @@ def main() -> dict:
                "confident_wrong": wrong,
                "wall_s": time.perf_counter() - start}
     (RESULTS / "prepare_roundtrip.json").write_text(json.dumps(summary, indent=2) + "\n")
+    noise = [r[k]["noise"] for r in runs for k in ("pose", "pose_xodr")]
     report = ["# prepare round trip", "",
               "`nice python benchmarks/prepare_roundtrip.py` "
               f"({len(DRIVERS)} drivers × {args.seeds} seeds). Worst relative error of "
@@ -170,7 +183,12 @@ def main() -> dict:
               "", table(runs), "",
               "Largest gap to the complete log: "
               + ", ".join(f"{k} {gaps[k]:+.1f}" for k in PREPARED)
-              + f" points; confident wrong answers from prepared logs: {wrong}."]
+              + f" points; confident wrong answers from prepared logs: {wrong}.", "",
+              "Pose noise estimated by prepare (true: 0.1 m, 5 mrad, gyro 2e-4 rad/s/√Hz): "
+              "positions " + _spread([n["position_sigma_m"] for n in noise], 1.0, "m")
+              + ", headings " + _spread([n["heading_sigma_rad"] for n in noise], 1000.0, "mrad")
+              + ", yaw-rate process noise (with the model's) "
+              + _spread([n["yaw_rate_noise"] for n in noise], 1e4, "× 1e-4 rad/s/√Hz") + "."]
     (RESULTS / "prepare_roundtrip.md").write_text("\n".join(report) + "\n")
     print("\n".join(report))
     return summary
