@@ -1,9 +1,11 @@
 """Shared control closed on humans the controller does not know.
 
     nice python benchmarks/robust_shared_control.py [--out FILE.md] [--families a,b]
+        [--drivers S1,S3] [--ident-assist mpc-partner|none]
 
-For every human variant family × driver: the variant drives the meander alone with motor
-noise (the identification log), ``identify`` fits the driver model to that log, and the
+For every human variant family × driver: the variant drives the meander with motor noise
+and the car's assist on (the identification log), ``identify`` fits the driver model to
+that log and measures the engagement detector's innovation level on it, and the
 same variant then drives the nominal meander, the distraction scenario and the hands-off
 scenario with ``mpc-adaptive`` built on the identified model, on the paper's parameters
 of that driver, and with no assist. Writes a Markdown table and a JSON of every run next
@@ -26,6 +28,7 @@ from mpc_share.experiments import (
 )
 from mpc_share.experiments._engagement import detection_report
 from mpc_share.identification import identify
+from mpc_share.mpc import build_assist
 from mpc_share.params import HumanVariant, load_driver, load_vehicle
 from mpc_share.road import load_track
 from mpc_share.sim import lane_half_margin, simulate
@@ -39,9 +42,13 @@ FAMILIES = {
 DRIVERS = ("S1", "S3", "S5")
 MODE = "mpc-adaptive"
 CONTROLLERS = ("identified", "paper", "none")
-# The identification log: the variant alone on the meander at 60 km/h with white motor
-# noise of 1 N·m (the excitation a real drive has), 90 s.
+# The identification log: the variant on the meander at 60 km/h with white motor noise of
+# 1 N·m (the excitation a real drive has), 90 s, with the car's assist on: mpc-partner
+# built on the population's default driver. A drive alone never shows how the driver
+# answers the assist torque, which is what the partner model and the engagement detector
+# predict once the assist is on (``--ident-assist none``: the drive alone).
 IDENT_NOISE, IDENT_SECONDS = 1.0, 90.0
+IDENT_ASSIST, IDENT_MODEL = "mpc-partner", "paper:default"
 DISTRACTION_LIMIT = 0.5  # m: the distraction's max |y_cg| target with mpc-adaptive
 
 
@@ -51,26 +58,32 @@ def scenarios(human: str) -> list[Scenario]:
             distraction_scenario(human), hands_off_scenario(human)]
 
 
-def identify_variant(human: HumanVariant, folder: Path, seed: int) -> tuple[Path, dict]:
-    """Simulate the identification log of ``human``, identify it; the result's path."""
+def identify_variant(human: HumanVariant, folder: Path, seed: int,
+                     ident_assist: str = IDENT_ASSIST) -> tuple[Path, dict]:
+    """Simulate the identification log of ``human`` (with the assist ``ident_assist``
+    built on :data:`IDENT_MODEL`, or ``none``), identify it; the result's path."""
     track, vehicle = load_track("meander"), load_vehicle()
+    assist = build_assist(ident_assist, track=track, vehicle=vehicle,
+                          driver=load_driver(IDENT_MODEL))
     log = simulate(track, vehicle, human, 60 / 3.6, duration=IDENT_SECONDS,
-                   motor_noise=IDENT_NOISE, seed=seed).log
+                   motor_noise=IDENT_NOISE, seed=seed, assist=assist).log
     started = time.perf_counter()
     result = identify(log, vehicle)
     path = folder / f"{human.name}.result.json"
     path.write_text(result.to_json())
-    fit = json.loads(result.to_json())["fit"]
-    return path, {"ident_s": time.perf_counter() - started, "fit": fit}
+    written = json.loads(result.to_json())
+    return path, {"ident_s": time.perf_counter() - started, "fit": written["fit"],
+                  "innovation": written.get("innovation"), "ident_assist": ident_assist}
 
 
-def run_case(family: str, driver_name: str, folder: Path, seed: int) -> dict:
+def run_case(family: str, driver_name: str, folder: Path, seed: int,
+             ident_assist: str = IDENT_ASSIST) -> dict:
     """Every scenario × controller of one variant of one driver."""
     driver = load_driver(f"paper:{driver_name}")
     human = HumanVariant.from_mapping(driver, FAMILIES[family])
     human_file = folder / f"{human.name}.toml"
     human.to_toml(human_file)
-    result_file, ident = identify_variant(human, folder, seed)
+    result_file, ident = identify_variant(human, folder, seed, ident_assist)
     identified = load_driver(result_file)
     case = {"family": family, "driver": driver_name, "human": human.to_mapping(),
             "identified": identified.as_dict(), **ident, "runs": []}
@@ -90,6 +103,7 @@ def run_case(family: str, driver_name: str, folder: Path, seed: int) -> dict:
                 report = detection_report(outcome.result.log, events)
                 row["false_alarms"] = report["false_alarms"]
                 row["detect_delay_s"] = report.get("delay_s", float("nan"))
+                row["flagged_at_start"] = bool(report.get("flagged_at_start", 0.0))
                 if "innovation_unreliable" in outcome.result.log:
                     row["unreliable_share"] = float(
                         (outcome.result.log["innovation_unreliable"] > 0.5).mean())
@@ -130,8 +144,9 @@ def summary(cases: list[dict]) -> list[str]:
         "| family | driver | nominal max abs y, identified / paper / none [m] | conflict "
         "energy nominal, identified / paper | distraction max abs y, identified / paper "
         "/ none [m] | false alarms nominal, identified / paper | innovation unreliable "
-        "(share of nominal run, identified) |",
-        "|---|---|---|---|---|---|---:|",
+        "(share of nominal run, identified) | distraction detect delay, identified / paper "
+        "[s] |",
+        "|---|---|---|---|---|---|---:|---|",
     ]
     for case in cases:
         r = {(x["scenario"], x["controller"]): x for x in case["runs"]}
@@ -143,8 +158,26 @@ def summary(cases: list[dict]) -> list[str]:
             + " / ".join(f"{x['max_abs_y']:.3f}" for x in nom)
             + f" | {nom[0]['conflict_energy']:.0f} / {nom[1]['conflict_energy']:.0f} | "
             + " / ".join(f"{x['max_abs_y']:.3f}" for x in dis)
-            + f" | {nom[0]['false_alarms']:.0f} / {nom[1]['false_alarms']:.0f} | {share:.2f} |")
+            + f" | {nom[0]['false_alarms']:.0f} / {nom[1]['false_alarms']:.0f} | {share:.2f} | "
+            + " / ".join(_delay(x) for x in dis[:2]) + " |")
     return lines
+
+
+def _ident_drive(cases: list[dict]) -> str:
+    """How the identification drives were made, for the report's first paragraph."""
+    modes = {c.get("ident_assist", "none") for c in cases}
+    if modes == {"none"}:
+        return "alone"
+    return "with " + " / ".join(f"`{m}`" for m in sorted(modes)) + f" built on `{IDENT_MODEL}`"
+
+
+def _delay(run: dict) -> str:
+    """A run's detection delay for a table: s, ``up before`` (flagged before the event)
+    or ``missed``."""
+    if run.get("flagged_at_start"):
+        return "up before"
+    delay = run.get("detect_delay_s", float("nan"))
+    return "missed" if delay != delay else f"{delay:.2f}"
 
 
 def markdown(cases: list[dict], results: list[tuple[str, bool, str]], wall: float) -> str:
@@ -154,8 +187,10 @@ def markdown(cases: list[dict], results: list[tuple[str, bool, str]], wall: floa
     lines = [
         "# Shared control on humans the controller does not know", "",
         "Produced by `nice python benchmarks/robust_shared_control.py`. Each human variant "
-        f"drives the meander alone for {IDENT_SECONDS:.0f} s with {IDENT_NOISE:g} N·m of "
-        "white motor noise; `identify` fits the driver model to that log; the variant then "
+        f"drives the meander for {IDENT_SECONDS:.0f} s with {IDENT_NOISE:g} N·m of "
+        f"white motor noise, {_ident_drive(cases)}; `identify` fits the driver model to "
+        "that log (and measures the engagement detector's innovation level on it, the "
+        "result's `innovation` block); the variant then "
         f"drives each scenario with `{MODE}` built on the identified model (`identified`), "
         "on the driver's paper parameters (`paper`), and without assist (`none`). Lane "
         f"margin |y_cg| ≤ {margin:.2f} m. Conflict energy in N²·m²·s, assist torque RMS in "
@@ -171,11 +206,13 @@ def markdown(cases: list[dict], results: list[tuple[str, bool, str]], wall: floa
         for r in case["runs"]:
             alarms = f"{r['false_alarms']:.0f}" if "false_alarms" in r else "–"
             delay = r.get("detect_delay_s", float("nan"))
+            shown = ("up before" if r.get("flagged_at_start")
+                     else "–" if delay != delay else f"{delay:.2f}")
             lines.append(
                 f"| {case['family']} | {case['driver']} | {r['scenario']} | {r['controller']} "
                 f"| {'yes' if r['lane_kept'] else 'NO'} | {r['max_abs_y']:.3f} "
                 f"| {r['conflict_energy']:.1f} | {r['rms_gamma_a']:.3f} | {alarms} "
-                f"| {'–' if delay != delay else f'{delay:.2f}'} |")
+                f"| {shown} |")
     lines += ["", "## Identified models", "",
               "| family | driver | " + " | ".join(load_driver().names()) + " |",
               "|---|---|" + "---:|" * len(load_driver().names())]
@@ -195,6 +232,8 @@ def main() -> None:
     parser.add_argument("--out", default="benchmarks/results/robust_shared_control.md")
     parser.add_argument("--families", default=",".join(FAMILIES))
     parser.add_argument("--drivers", default=",".join(DRIVERS))
+    parser.add_argument("--ident-assist", default=IDENT_ASSIST,
+                        help="assist mode of the identification drive (none: alone)")
     parser.add_argument("--from-json", action="store_true",
                         help="rewrite the Markdown from the JSON of a finished run")
     args = parser.parse_args()
@@ -211,7 +250,8 @@ def main() -> None:
     for i, family in enumerate(args.families.split(",")):
         for j, driver in enumerate(args.drivers.split(",")):
             print(f"{family} × {driver} …", flush=True)
-            cases.append(run_case(family, driver, folder, seed=10 * i + j))
+            cases.append(run_case(family, driver, folder, seed=10 * i + j,
+                                  ident_assist=args.ident_assist))
     results = checks(cases)
     wall = time.perf_counter() - started
     out.write_text(markdown(cases, results, wall))

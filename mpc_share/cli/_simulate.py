@@ -165,6 +165,7 @@ def register(app: typer.Typer) -> None:
                 CBackendUnavailable,
                 MPCSettings,
                 build_assist,
+                load_calibration,
                 step_provenance,
             )
 
@@ -186,7 +187,9 @@ def register(app: typer.Typer) -> None:
                 controller = build_assist(assist, track=trk, vehicle=veh, driver=model_driver,
                                           settings=settings,
                                           online_identification=online_identification,
-                                          control_steps=int(run_s / settings.dt))
+                                          control_steps=int(run_s / settings.dt),
+                                          calibration=load_calibration(
+                                              controller_driver or drv))
             except CBackendUnavailable as exc:
                 fail(f"--mpc-backend c: {exc}")
             status(step_provenance(controller), json_output)

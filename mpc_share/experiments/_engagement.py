@@ -45,10 +45,12 @@ def detection_report(log: Mapping[str, np.ndarray], events: Sequence[Any] = (),
     -------
     dict with ``alarms`` (flag episodes), ``false_alarms`` (episodes starting outside
     every event and its :data:`RECOVERY_ALLOWANCE`), ``false_alarm_rate_per_h``, and for
-    the first event ``delay_s`` (from its start to the first flag, ``nan`` if missed),
-    ``evidence_s`` (from its start to the first sample whose normalised innovation
-    exceeds ``kappa``: before it the torque carries no evidence) and
-    ``delay_after_evidence_s``.
+    the first event ``delay_s`` (from its start to the first flag raised at or after it,
+    ``nan`` if missed or if the flag was already up when it started: a detection
+    cannot be measured then), ``flagged_at_start`` (1 when the flag was up at the
+    event's start, an alarm raised before it), ``evidence_s`` (from its start to the
+    first sample whose normalised innovation exceeds ``kappa``: before it the torque
+    carries no evidence) and ``delay_after_evidence_s``.
     """
     st = settings or EngagementSettings()
     t = np.asarray(log["t"], dtype=float)
@@ -65,9 +67,13 @@ def detection_report(log: Mapping[str, np.ndarray], events: Sequence[Any] = (),
     if events:
         ev = events[0]
         window = (t >= ev.t0) & (t < ev.t0 + ev.duration + RECOVERY_ALLOWANCE)
-        flagged = np.flatnonzero(window & (flag > 0.5))
+        inside = np.flatnonzero(window)
+        up_at_start = bool(inside.size and flag[inside[0]] > 0.5)
+        rising = starts[window[starts]]
         evidence = np.flatnonzero(window & (z > st.kappa))
-        out["delay_s"] = float(t[flagged[0]] - ev.t0) if flagged.size else float("nan")
+        out["flagged_at_start"] = float(up_at_start)
+        out["delay_s"] = (float(t[rising[0]] - ev.t0) if rising.size and not up_at_start
+                          else float("nan"))
         out["evidence_s"] = float(t[evidence[0]] - ev.t0) if evidence.size else float("nan")
         out["delay_after_evidence_s"] = out["delay_s"] - out["evidence_s"]
     return out

@@ -18,7 +18,14 @@ from typing import Any
 import numpy as np
 
 from mpc_share._modes import ADAPTIVE
-from mpc_share.mpc import ASSIST_MODES, FALLBACK, SOLVED, MPCSettings, build_assist
+from mpc_share.mpc import (
+    ASSIST_MODES,
+    FALLBACK,
+    SOLVED,
+    MPCSettings,
+    build_assist,
+    load_calibration,
+)
 from mpc_share.params import VehicleParams, load_driver, load_human, load_vehicle
 from mpc_share.road import load_track
 from mpc_share.sim import Distraction, Gust, HandsOff, SimulationResult, lane_half_margin, simulate
@@ -211,7 +218,8 @@ def run_scenario(scenario: Scenario, mode: str, *, settings: MPCSettings | None 
                           driver=load_driver(scenario.controller_driver), settings=settings,
                           online_identification=online,
                           control_steps=None if scenario.duration is None
-                          else int(scenario.duration / settings.dt))
+                          else int(scenario.duration / settings.dt),
+                          calibration=load_calibration(scenario.controller_driver))
     result = simulate(track, vehicle, load_human(scenario.driver), scenario.speed,
                       duration=scenario.duration, distractions=scenario.distractions,
                       gusts=scenario.gusts, hands_off=scenario.hands_off, assist=assist)

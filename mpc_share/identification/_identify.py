@@ -205,6 +205,16 @@ def _nuisance_setup(mode: str, fix: Mapping[str, float], nuisance: str | Sequenc
     return [n for n in wanted if n not in fix and n != "friction_eps"]
 
 
+def _innovation(data: list[dict[str, np.ndarray]], driver: DriverParams
+                ) -> dict[str, float] | None:
+    """The engagement detector's innovation level with ``driver`` on the logs, at the
+    controller's default period (the result's ``innovation`` block)."""
+    from mpc_share.mpc import MPCSettings, innovation_calibration
+
+    calibration = innovation_calibration(data, driver, period=MPCSettings().dt)
+    return None if calibration is None else calibration.to_dict()
+
+
 def identify(
     logs: LogInput | Sequence[LogInput],
     vehicle: VehicleParams | None = None,
@@ -465,6 +475,7 @@ def identify(
     params = {n: estimates[n] for n in DRIVER_NAMES}
     driver = DriverParams.from_vector([e.value for e in params.values()], name="identified")
     return IdentResult(
+        innovation=_innovation(data, driver),
         driver=driver, params=params, fit=fit, identifiability=analysis.identifiability,
         solver={**solver_info, "wall_s": time.perf_counter() - wall0}, data=data_info,
         vehicle=vehicle.name, outputs=model.outputs, segments=traces, warnings=warnings,

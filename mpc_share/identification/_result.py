@@ -145,6 +145,10 @@ class IdentResult:
         Windows left out of the fit: (log index, start s, end s).
     profiles : dict of str to Profile
         Profile likelihoods computed on request (``profile=``), per parameter.
+    innovation : dict or None
+        The engagement detector's innovation level with the identified model on these
+        logs (:class:`~mpc_share.mpc.InnovationCalibration` as a dict: ``rms``, ``peak``
+        N·m, ``samples``, ``period`` s); ``None`` when the logs lack a column it needs.
     """
 
     driver: DriverParams
@@ -161,6 +165,7 @@ class IdentResult:
     sensor_check: Any = None
     excluded: list[tuple[int, float, float]] = field(default_factory=list)
     profiles: dict[str, Any] = field(default_factory=dict)
+    innovation: dict[str, float] | None = None
 
     def __repr__(self) -> str:
         # Two lines instead of the dataclass repr, which prints every trace of every segment
@@ -202,6 +207,7 @@ class IdentResult:
             "sensor_check": None if self.sensor_check is None else self.sensor_check.to_dict(),
             "excluded": [{"log": i, "range": [a, b]} for i, a, b in self.excluded],
             "profiles": {name: prof.to_dict() for name, prof in self.profiles.items()},
+            **({"innovation": dict(self.innovation)} if self.innovation is not None else {}),
         }
 
     def to_json(self, indent: int | None = 2) -> str:

@@ -38,7 +38,16 @@ from mpc_share.mpc._controller import (
     needs_new_model,
     osqp_settings,
 )
-from mpc_share.mpc._engagement import EngagementDetector, EngagementSettings
+from mpc_share.mpc._calibration import (
+    innovation_calibration,
+    load_calibration,
+    replay_innovation,
+)
+from mpc_share.mpc._engagement import (
+    EngagementDetector,
+    EngagementSettings,
+    InnovationCalibration,
+)
 from mpc_share.mpc._estimator import (
     MEASUREMENTS,
     DriverStateEstimator,
@@ -121,5 +130,9 @@ __all__ = [
     "build_adaptive_formulation",
     "EngagementDetector",
     "EngagementSettings",
+    "InnovationCalibration",
+    "innovation_calibration",
+    "load_calibration",
+    "replay_innovation",
     "OnlineIdentifier",
 ]

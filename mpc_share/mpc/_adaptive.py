@@ -58,7 +58,11 @@ import numpy as np
 from mpc_share._modes import ADAPTIVE, PARTNER
 from mpc_share.dynamics import DVR_STATES
 from mpc_share.mpc._controller import SharedControlMPC, _Fast
-from mpc_share.mpc._engagement import EngagementDetector, EngagementSettings
+from mpc_share.mpc._engagement import (
+    EngagementDetector,
+    EngagementSettings,
+    InnovationCalibration,
+)
 from mpc_share.mpc._estimator import MEASUREMENTS, DriverStateEstimator
 from mpc_share.mpc._follow import follow
 from mpc_share.mpc._formulation import (
@@ -202,6 +206,10 @@ class AdaptiveSharedControlMPC(SharedControlMPC):
     settings : MPCSettings, optional
     engagement : EngagementSettings, optional
         Tuning of the engagement detector.
+    calibration : InnovationCalibration or None
+        The innovation level of ``driver`` measured on its identification log (an
+        identification result's ``innovation`` block, :func:`~mpc_share.mpc.load_calibration`)
+        for the engagement detector; ``None``: learnt during the run only.
     online : OnlineIdentifier or None
         Online driver identification (:class:`~mpc_share.mpc.OnlineIdentifier`) whose
         estimate replaces the driver model as it converges; ``None``: fixed parameters.
@@ -227,8 +235,9 @@ class AdaptiveSharedControlMPC(SharedControlMPC):
     def __init__(self, *, track: Track, vehicle: VehicleParams, driver: DriverParams,
                  settings: MPCSettings | None = None,
                  engagement: EngagementSettings | None = None, online=None,
-                 compiled: bool = False) -> None:
-        self.detector = EngagementDetector(driver, engagement)
+                 compiled: bool = False,
+                 calibration: InnovationCalibration | None = None) -> None:
+        self.detector = EngagementDetector(driver, engagement, calibration)
         self.online = online
         self.prior = driver
         st = settings or MPCSettings()

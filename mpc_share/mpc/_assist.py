@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from mpc_share._modes import ADAPTIVE, ASSIST_MODES
 from mpc_share.mpc._controller import SharedControlMPC
+from mpc_share.mpc._engagement import InnovationCalibration
 from mpc_share.mpc._settings import MPCSettings
 from mpc_share.params import DriverParams, VehicleParams
 from mpc_share.road import Track
@@ -46,7 +47,9 @@ def default_mpc_backend() -> str:
 def build_assist(mode: str, *, track: Track, vehicle: VehicleParams, driver: DriverParams,
                  settings: MPCSettings | None = None, online_identification: bool = False,
                  mpc_backend: str | None = None,
-                 control_steps: int | None = None) -> SharedControlMPC | None:
+                 control_steps: int | None = None,
+                 calibration: InnovationCalibration | None = None
+                 ) -> SharedControlMPC | None:
     """The assist controller of an ``--assist`` mode, or ``None`` for ``none``.
 
     Parameters
@@ -64,6 +67,9 @@ def build_assist(mode: str, *, track: Track, vehicle: VehicleParams, driver: Dri
     control_steps : how many steps the controller is expected to run (``None``: unknown,
         a long run): ``auto`` compiles a C step that is not cached yet only from
         :data:`AUTO_C_MIN_STEPS` steps on, and uses a cached one always.
+    calibration : ``mpc-adaptive`` only: the innovation level of ``driver`` on its
+        identification log, for the engagement detector
+        (:func:`~mpc_share.mpc.load_calibration` of the controller's driver file).
     """
     if mpc_backend is None:
         mpc_backend = default_mpc_backend()
@@ -89,7 +95,8 @@ def build_assist(mode: str, *, track: Track, vehicle: VehicleParams, driver: Dri
             raise ValueError("the C backend does not cover the mpc-adaptive mode (its step "
                              "is not exported); use --mpc-backend python or auto")
         return AdaptiveSharedControlMPC(track=track, vehicle=vehicle, driver=driver,
-                                        settings=settings, online=online)
+                                        settings=settings, online=online,
+                                        calibration=calibration)
     if mpc_backend == "auto":
         controller = SharedControlMPC(mpc_mode, track=track, vehicle=vehicle, driver=driver,
                                       settings=settings)

@@ -75,6 +75,20 @@ burst no larger than this driver's attentive ones is no evidence, and only an in
 well beyond them (the hands leaving the wheel, a torque that stops following the road)
 is. The state clears when the level falls below ``reliable_ratio·sigma_0``.
 
+That running peak learns from the very samples it judges: an innovation that grows
+smoothly (a frozen view as the road turns away from it) raises the peak with it and never
+counts as evidence. A controller built on an identification result knows the level of
+this driver's innovation before the first bend: the result's ``innovation`` block
+(:class:`~mpc_share.mpc.InnovationCalibration`, the detector replayed on the identified
+log with the identified model). With such a calibration the levels are fixed by it — the
+mismatch level never falls below the calibrated RMS, and the normalisation is by the
+larger of the learnt scale, the mismatch level and ``peak/kappa`` with the *calibrated*
+peak, which the run does not raise — so that an innovation as large as the attentive
+driver's largest one in the identification log is no evidence from the first bend on,
+while one that grows beyond it is, however smoothly. The flag keeps its hysteresis (it
+clears below ``release·threshold``), and ``g_max`` bounds its duration once the
+innovation is back within the calibrated level.
+
 Everything here is a handful of multiply-adds per step (C-friendly).
 """
 
@@ -88,7 +102,7 @@ import numpy as np
 from mpc_share.dynamics import DVR_STATES, visual_command
 from mpc_share.params import DriverParams
 
-__all__ = ["EngagementSettings", "EngagementDetector"]
+__all__ = ["EngagementSettings", "EngagementDetector", "InnovationCalibration"]
 
 _X1, _X2, _DELTA, _GAMMA_D = (DVR_STATES.slot(n) for n in ("x1", "x2", "delta", "gamma_d"))
 
@@ -163,6 +177,52 @@ class EngagementSettings:
             raise ValueError("EngagementSettings.reliable_ratio must be in (0, 1]")
 
 
+@dataclass(frozen=True)
+class InnovationCalibration:
+    """The innovation level of an identified driver model on its own identification log.
+
+    Attributes
+    ----------
+    rms : float
+        RMS of the innovation over the samples that carry evidence (not blanked), N·m.
+    peak : float
+        Largest absolute innovation over those samples, N·m.
+    samples : int
+        Number of control instants it was measured over, -.
+    period : float
+        Control period of the replay, s.
+    """
+
+    rms: float
+    peak: float
+    samples: int = 0
+    period: float = 0.04
+
+    def __post_init__(self) -> None:
+        for name in ("rms", "peak"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"InnovationCalibration.{name} must be finite and >= 0, "
+                                 f"got {value!r}")
+
+    def to_dict(self) -> dict[str, float]:
+        """``{"rms", "peak", "samples", "period"}`` (N·m, N·m, -, s): the result file's
+        ``innovation`` block."""
+        return {"rms": float(self.rms), "peak": float(self.peak),
+                "samples": int(self.samples), "period": float(self.period)}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> InnovationCalibration:
+        """The inverse of :meth:`to_dict`; ``ValueError`` naming a missing or bad key."""
+        try:
+            return cls(rms=float(data["rms"]), peak=float(data["peak"]),
+                       samples=int(data.get("samples", 0)),
+                       period=float(data.get("period", 0.04)))
+        except (KeyError, TypeError) as exc:
+            raise ValueError(f"innovation calibration needs numbers rms and peak: {exc}"
+                             ) from None
+
+
 class EngagementDetector:
     """Online engagement estimate of the driver from the innovation of the driver model.
 
@@ -172,6 +232,9 @@ class EngagementDetector:
         The driver model (its visual gains and neuromuscular parameters); change it with
         :meth:`set_driver` (online identification).
     settings : EngagementSettings, optional
+    calibration : InnovationCalibration, optional
+        The innovation level of this driver model measured on its identification log
+        (module doc); ``None``: learnt during the run only.
 
     Examples
     --------
@@ -182,9 +245,10 @@ class EngagementDetector:
     1.0
     """
 
-    def __init__(self, driver: DriverParams, settings: EngagementSettings | None = None
-                 ) -> None:
+    def __init__(self, driver: DriverParams, settings: EngagementSettings | None = None,
+                 calibration: InnovationCalibration | None = None) -> None:
         self.settings = settings or EngagementSettings()
+        self.calibration = calibration
         self.set_driver(driver)
         self.reset()
 
@@ -211,6 +275,12 @@ class EngagementDetector:
         self.peak = 0.0  # decaying largest |innovation| of the driver, N·m
         self._mismatch_learnt = 0.0  # s of samples the mismatch level has learnt from
         self.unreliable = False
+        self.blanked = False  # the last sample carried no evidence (a far-angle jump)
+        cal = self.calibration
+        if cal is not None:
+            # The identification measured this driver's level: start from it.
+            self.mismatch = max(self.mismatch, cal.rms)
+            self.unreliable = self.mismatch > self.settings.sigma_0
 
     def update(self, x0: np.ndarray, *, v: float, theta_near: float, theta_far: float,
                gamma_s: float, gamma_a: float, h: float) -> float:
@@ -237,8 +307,15 @@ class EngagementDetector:
                               + (1.0 - decay) * gamma_a)
         self._u_prev = u
         self.innovation = gamma_d - self.gamma_hat
-        scale = (max(self.scale, self.mismatch, self.peak / st.kappa) if self.unreliable
-                 else self.scale)
+        cal = self.calibration
+        if cal is not None:
+            # The calibrated peak, not the run's: a smooth growth stays evidence.
+            scale = max(self.scale, self.mismatch if self.unreliable else 0.0,
+                        cal.peak / st.kappa)
+        elif self.unreliable:
+            scale = max(self.scale, self.mismatch, self.peak / st.kappa)
+        else:
+            scale = self.scale
         z = abs(self.innovation) / (scale + st.c_rel * abs(self.gamma_hat))
         if self._far_prev is not None:
             step = theta_far - self._far_prev
@@ -249,6 +326,7 @@ class EngagementDetector:
                 self._blank = st.blank_time
             self._far_step = step
         self._far_prev = theta_far
+        self.blanked = self._blank > 0
         if self._blank > 0:
             self._blank -= h
             z = 0.0
@@ -258,6 +336,8 @@ class EngagementDetector:
             blend = min(1.0, h / min(st.scale_time, st.scale_prior + self._mismatch_learnt))
             self.mismatch = math.sqrt(self.mismatch**2
                                       + blend * (self.innovation**2 - self.mismatch**2))
+            if cal is not None:
+                self.mismatch = max(self.mismatch, cal.rms)
             # The largest innovation of the last scale_time or so: the model's errors
             # under mismatch come in bursts (at the bends) far above their RMS.
             self.peak = max(abs(self.innovation), self.peak * math.exp(-h / st.scale_time))
