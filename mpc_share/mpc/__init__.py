@@ -22,6 +22,11 @@ from mpc_share.mpc._assist import (
     set_default_mpc_backend,
     step_provenance,
 )
+from mpc_share.mpc._calibration import (
+    innovation_calibration,
+    load_calibration,
+    replay_innovation,
+)
 from mpc_share.mpc._controller import (
     BACKENDS,
     FALLBACK,
@@ -37,11 +42,6 @@ from mpc_share.mpc._controller import (
     TrackPreview,
     needs_new_model,
     osqp_settings,
-)
-from mpc_share.mpc._calibration import (
-    innovation_calibration,
-    load_calibration,
-    replay_innovation,
 )
 from mpc_share.mpc._engagement import (
     EngagementDetector,

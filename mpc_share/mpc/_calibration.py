@@ -69,6 +69,7 @@ def replay_innovation(log: Mapping[str, np.ndarray], driver: DriverParams,
     evidence = np.zeros(rows.size, dtype=bool)
     x0 = np.zeros(len(DVR_STATES))
     started = False
+    x1 = x2 = t_prev = near_prev = w_prev = 0.0
     for k in range(rows.size):
         m = {c: cols[c][k] for c in _COLUMNS}
         if not all(np.isfinite(list(m.values()))) or not np.isfinite(applied[k]):
