@@ -272,7 +272,10 @@ def test_confidence_intervals_cover_the_truth_over_seeds():
 def test_result_json_follows_spec_section_8(varying_result, tmp_path):
     data = json.loads(varying_result.to_json())
     assert set(data) == {"params", "fit", "identifiability", "solver", "data", "vehicle",
-                         "warnings", "nuisance", "sensor_check", "excluded", "profiles"}
+                         "warnings", "nuisance", "sensor_check", "excluded", "profiles",
+                         "innovation"}
+    assert set(data["innovation"]) == {"rms", "peak", "samples", "period"}
+    assert 0 < data["innovation"]["rms"] <= data["innovation"]["peak"]
     assert all(set(w) == {"code", "message", "params"} for w in data["warnings"])
     assert list(data["params"]) == list(NAMES)
     for entry in data["params"].values():
