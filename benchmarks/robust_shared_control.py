@@ -227,6 +227,15 @@ def markdown(cases: list[dict], results: list[tuple[str, bool, str]], wall: floa
     return "\n".join(lines)
 
 
+def _seed(family: str, driver: str, i: int, j: int) -> int:
+    """The identification drive's seed: fixed by the family's and driver's places in
+    :data:`FAMILIES` and :data:`DRIVERS` (a subset reruns the same drives), by their
+    places in the command line for others."""
+    i = list(FAMILIES).index(family) if family in FAMILIES else i
+    j = DRIVERS.index(driver) if driver in DRIVERS else j
+    return 10 * i + j
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="benchmarks/results/robust_shared_control.md")
@@ -250,7 +259,7 @@ def main() -> None:
     for i, family in enumerate(args.families.split(",")):
         for j, driver in enumerate(args.drivers.split(",")):
             print(f"{family} × {driver} …", flush=True)
-            cases.append(run_case(family, driver, folder, seed=10 * i + j,
+            cases.append(run_case(family, driver, folder, seed=_seed(family, driver, i, j),
                                   ident_assist=args.ident_assist))
     results = checks(cases)
     wall = time.perf_counter() - started
