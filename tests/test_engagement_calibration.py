@@ -144,6 +144,9 @@ def test_identified_model_raises_no_alarm_on_the_nominal_meander(nm2_pipeline):
                        str(result_file))
     outcome = run_scenario(nominal, "mpc-adaptive")
     assert detection_report(outcome.result.log)["false_alarms"] == 0
+    # The controller's detector started from the result's level (the scenario loads it).
+    mismatch = outcome.result.log["innovation_mismatch"]
+    assert np.nanmin(mismatch) >= load_calibration(str(result_file)).rms
     assert outcome.metrics["lane_exit_s"] == 0.0
     paper = run_scenario(replace(nominal, controller_driver="paper:S3"), "mpc-adaptive")
     assert outcome.metrics["conflict_energy"] <= paper.metrics["conflict_energy"]

@@ -209,7 +209,8 @@ class AdaptiveSharedControlMPC(SharedControlMPC):
     calibration : InnovationCalibration or None
         The innovation level of ``driver`` measured on its identification log (an
         identification result's ``innovation`` block, :func:`~mpc_share.mpc.load_calibration`)
-        for the engagement detector; ``None``: learnt during the run only.
+        for the engagement detector (until an online estimate replaces that model);
+        ``None``: learnt during the run only.
     online : OnlineIdentifier or None
         Online driver identification (:class:`~mpc_share.mpc.OnlineIdentifier`) whose
         estimate replaces the driver model as it converges; ``None``: fixed parameters.
@@ -238,6 +239,7 @@ class AdaptiveSharedControlMPC(SharedControlMPC):
                  compiled: bool = False,
                  calibration: InnovationCalibration | None = None) -> None:
         self.detector = EngagementDetector(driver, engagement, calibration)
+        self.calibration = calibration
         self.online = online
         self.prior = driver
         st = settings or MPCSettings()
@@ -260,8 +262,9 @@ class AdaptiveSharedControlMPC(SharedControlMPC):
 
     def reset(self) -> None:
         super().reset()
-        self.detector.reset()
+        self.detector.calibration = self.calibration
         self.detector.set_driver(self.prior)
+        self.detector.reset()
         self.driver = self.prior
         self._p_d = self.prior.to_vector()
         self._p_model: np.ndarray | None = None  # parameters of the current matrices
@@ -317,6 +320,8 @@ class AdaptiveSharedControlMPC(SharedControlMPC):
                 self.driver = estimate
                 self._p_d = estimate.to_vector()
                 self.detector.set_driver(estimate)
+                # The calibration was measured with the prior model, not this one.
+                self.detector.calibration = None
         return x0
 
     def step(self, t: float, measurement: dict[str, float]) -> tuple[float, dict[str, float]]:
