@@ -28,6 +28,7 @@ from mpc_share.experiments import (
 )
 from mpc_share.experiments._engagement import detection_report
 from mpc_share.identification import identify
+from mpc_share.logs import LogError
 from mpc_share.mpc import build_assist
 from mpc_share.params import HumanVariant, load_driver, load_vehicle
 from mpc_share.road import load_track
@@ -115,8 +116,11 @@ def checks(cases: list[dict]) -> list[tuple[str, bool, str]]:
     """The targets per family × driver (identified model inside the MPC)."""
     out = []
     for case in cases:
-        runs = {(r["scenario"], r["controller"]): r for r in case["runs"]}
         label = f"{case['family']} × {case['driver']}"
+        if "error" in case:
+            out.append((f"{label}: the identification", False, case["error"]))
+            continue
+        runs = {(r["scenario"], r["controller"]): r for r in case["runs"]}
         nominal = runs[("meander/nominal", "identified")]
         paper = runs[("meander/nominal", "paper")]
         distraction = runs[("distraction-arc", "identified")]
@@ -149,6 +153,10 @@ def summary(cases: list[dict]) -> list[str]:
         "|---|---|---|---|---|---|---:|---|",
     ]
     for case in cases:
+        if "error" in case:
+            lines.append(f"| {case['family']} | {case['driver']} | identification failed: "
+                         f"{case['error']} | | | | | |")
+            continue
         r = {(x["scenario"], x["controller"]): x for x in case["runs"]}
         nom = [r[("meander/nominal", c)] for c in CONTROLLERS]
         dis = [r[("distraction-arc", c)] for c in CONTROLLERS]
@@ -217,8 +225,9 @@ def markdown(cases: list[dict], results: list[tuple[str, bool, str]], wall: floa
               "| family | driver | " + " | ".join(load_driver().names()) + " |",
               "|---|---|" + "---:|" * len(load_driver().names())]
     for case in cases:
-        lines.append(f"| {case['family']} | {case['driver']} | "
-                     + " | ".join(f"{v:.3g}" for v in case["identified"].values()) + " |")
+        if "error" not in case:
+            lines.append(f"| {case['family']} | {case['driver']} | "
+                         + " | ".join(f"{v:.3g}" for v in case["identified"].values()) + " |")
     lines += ["", "## Targets", ""]
     lines += [f"- [{'x' if ok else ' '}] {name} ({detail})" for name, ok, detail in results]
     passed = sum(ok for _, ok, _ in results)
@@ -259,8 +268,14 @@ def main() -> None:
     for i, family in enumerate(args.families.split(",")):
         for j, driver in enumerate(args.drivers.split(",")):
             print(f"{family} × {driver} …", flush=True)
-            cases.append(run_case(family, driver, folder, seed=_seed(family, driver, i, j),
-                                  ident_assist=args.ident_assist))
+            try:
+                cases.append(run_case(family, driver, folder,
+                                      seed=_seed(family, driver, i, j),
+                                      ident_assist=args.ident_assist))
+            except LogError as exc:
+                # A drive the identification refuses (a human who loses the car alone).
+                cases.append({"family": family, "driver": driver, "runs": [],
+                              "error": " ".join(str(exc).split())})
     results = checks(cases)
     wall = time.perf_counter() - started
     out.write_text(markdown(cases, results, wall))
