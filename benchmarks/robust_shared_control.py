@@ -20,13 +20,19 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
+
 from mpc_share.experiments import (
     Scenario,
     distraction_scenario,
     hands_off_scenario,
     run_scenario,
 )
-from mpc_share.experiments._engagement import detection_report
+from mpc_share.experiments._engagement import (
+    RECOVERY_ALLOWANCE,
+    conflict_energy_between,
+    detection_report,
+)
 from mpc_share.identification import identify
 from mpc_share.logs import LogError
 from mpc_share.mpc import build_assist
@@ -43,6 +49,7 @@ FAMILIES = {
 DRIVERS = ("S1", "S3", "S5")
 MODE = "mpc-adaptive"
 CONTROLLERS = ("identified", "paper", "none")
+SCENARIOS = ("meander/nominal", "distraction-arc", "hands-off-bend")
 # The identification log: the variant on the meander at 60 km/h with white motor noise of
 # 1 N·m (the excitation a real drive has), 90 s, with the car's assist on: mpc-partner
 # built on the population's default driver. A drive alone never shows how the driver
@@ -98,7 +105,9 @@ def run_case(family: str, driver_name: str, folder: Path, seed: int,
             m = outcome.metrics
             row = {"scenario": scenario.name, "controller": controller,
                    "lane_kept": m["lane_exit_s"] == 0.0, "max_abs_y": m["max_abs_y"],
-                   "conflict_energy": m["conflict_energy"], "rms_gamma_a": m["rms_gamma_a"],
+                   "conflict_energy": m["conflict_energy"],
+                   "conflict_attentive": attentive_conflict(outcome.result.log, events),
+                   "rms_gamma_a": m["rms_gamma_a"],
                    "max_abs_gamma_a": m["max_abs_gamma_a"]}
             if mode != "none":
                 report = detection_report(outcome.result.log, events)
@@ -112,6 +121,24 @@ def run_case(family: str, driver_name: str, folder: Path, seed: int,
     return case
 
 
+def attentive_conflict(log: dict, events: list) -> float:
+    """Conflict energy (N²·m²·s) over the part of a run where the driver is attentive:
+    outside every event and its :data:`RECOVERY_ALLOWANCE` (the whole run without
+    events). During a lapse the automation is meant to overrule the driver; the conflict
+    that measures how much an assist fights its driver is the attentive one."""
+    windows = sorted((ev.t0, ev.t0 + ev.duration + RECOVERY_ALLOWANCE) for ev in events)
+    total, start = 0.0, -np.inf
+    for t0, t1 in windows:
+        total += conflict_energy_between(log, start, t0)
+        start = max(start, t1)
+    return total + conflict_energy_between(log, start)
+
+
+def _whole_run_energy(runs: dict) -> bool:
+    return all(runs[(s, "identified")]["conflict_energy"]
+               <= runs[(s, "paper")]["conflict_energy"] * (1 + 1e-9) for s in SCENARIOS)
+
+
 def checks(cases: list[dict]) -> list[tuple[str, bool, str]]:
     """The targets per family × driver (identified model inside the MPC)."""
     out = []
@@ -122,17 +149,19 @@ def checks(cases: list[dict]) -> list[tuple[str, bool, str]]:
             continue
         runs = {(r["scenario"], r["controller"]): r for r in case["runs"]}
         nominal = runs[("meander/nominal", "identified")]
-        paper = runs[("meander/nominal", "paper")]
         distraction = runs[("distraction-arc", "identified")]
-        energy = all(runs[(s, "identified")]["conflict_energy"]
-                     <= runs[(s, "paper")]["conflict_energy"] * (1 + 1e-9)
-                     for s in ("meander/nominal", "distraction-arc", "hands-off-bend"))
+        energy = all(runs[(s, "identified")]["conflict_attentive"]
+                     <= runs[(s, "paper")]["conflict_attentive"] * (1 + 1e-9)
+                     for s in SCENARIOS)
+        detail = "; ".join(f"{s} {runs[(s, 'identified')]['conflict_attentive']:.1f} vs "
+                           f"{runs[(s, 'paper')]['conflict_attentive']:.1f}"
+                           for s in SCENARIOS)
         out += [
             (f"{label}: lane kept on the nominal meander", nominal["lane_kept"],
              f"max |y| {nominal['max_abs_y']:.3f} m"),
-            (f"{label}: conflict energy ≤ the paper-parameter controller's (every scenario)",
-             energy, f"nominal {nominal['conflict_energy']:.1f} vs "
-             f"{paper['conflict_energy']:.1f} N²·m²·s"),
+            (f"{label}: conflict energy with the attentive driver ≤ the paper-parameter "
+             "controller's (every scenario, outside the events)", energy,
+             f"{detail} N²·m²·s"),
             (f"{label}: distraction max |y_cg| ≤ {DISTRACTION_LIMIT} m",
              distraction["max_abs_y"] <= DISTRACTION_LIMIT,
              f"{distraction['max_abs_y']:.3f} m"),
@@ -202,13 +231,17 @@ def markdown(cases: list[dict], results: list[tuple[str, bool, str]], wall: floa
         f"drives each scenario with `{MODE}` built on the identified model (`identified`), "
         "on the driver's paper parameters (`paper`), and without assist (`none`). Lane "
         f"margin |y_cg| ≤ {margin:.2f} m. Conflict energy in N²·m²·s, assist torque RMS in "
-        "N·m; false alarms: engagement flags outside the events.", "",
+        "N·m; *attentive*: outside the events and the "
+        f"{RECOVERY_ALLOWANCE:g} s after them (the driver attentive; during a lapse the "
+        "automation is meant to overrule them); false alarms: engagement flags outside "
+        "the events.", "",
         "Families: " + "; ".join(f"`{k}` = {v}" for k, v in FAMILIES.items()
                                  if k in {c["family"] for c in cases}) + ".", "",
         "## Summary", "", *summary(cases), "", "## Every run", "",
         "| family | driver | scenario | controller | lane kept | max abs y [m] | "
-        "conflict energy | rms gamma_a [N·m] | false alarms | detect delay [s] |",
-        "|---|---|---|---|---|---:|---:|---:|---:|---:|",
+        "conflict energy | conflict energy, attentive | rms gamma_a [N·m] | false alarms | "
+        "detect delay [s] |",
+        "|---|---|---|---|---|---:|---:|---:|---:|---:|---:|",
     ]
     for case in cases:
         for r in case["runs"]:
@@ -219,7 +252,8 @@ def markdown(cases: list[dict], results: list[tuple[str, bool, str]], wall: floa
             lines.append(
                 f"| {case['family']} | {case['driver']} | {r['scenario']} | {r['controller']} "
                 f"| {'yes' if r['lane_kept'] else 'NO'} | {r['max_abs_y']:.3f} "
-                f"| {r['conflict_energy']:.1f} | {r['rms_gamma_a']:.3f} | {alarms} "
+                f"| {r['conflict_energy']:.1f} | {r.get('conflict_attentive', float('nan')):.1f} "
+                f"| {r['rms_gamma_a']:.3f} | {alarms} "
                 f"| {shown} |")
     lines += ["", "## Identified models", "",
               "| family | driver | " + " | ".join(load_driver().names()) + " |",
@@ -231,6 +265,11 @@ def markdown(cases: list[dict], results: list[tuple[str, bool, str]], wall: floa
     lines += ["", "## Targets", ""]
     lines += [f"- [{'x' if ok else ' '}] {name} ({detail})" for name, ok, detail in results]
     passed = sum(ok for _, ok, _ in results)
+    done = [c for c in cases if "error" not in c]
+    whole = sum(_whole_run_energy({(r["scenario"], r["controller"]): r for r in c["runs"]})
+                for c in done)
+    lines += ["", f"Whole-run conflict energy (events included) ≤ the paper-parameter "
+              f"controller's in every scenario: {whole} of {len(done)} cases."]
     timing = f"; wall time {wall:.0f} s" if wall == wall else ""
     lines += ["", f"{passed} of {len(results)} targets met{timing}.", ""]
     return "\n".join(lines)
