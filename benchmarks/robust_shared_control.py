@@ -1,9 +1,11 @@
 """Shared control closed on humans the controller does not know.
 
     nice python benchmarks/robust_shared_control.py [--out FILE.md] [--families a,b]
+        [--drivers S1,S3] [--ident-assist mpc-partner|none]
 
-For every human variant family × driver: the variant drives the meander alone with motor
-noise (the identification log), ``identify`` fits the driver model to that log, and the
+For every human variant family × driver: the variant drives the meander with motor noise
+and the car's assist on (the identification log), ``identify`` fits the driver model to
+that log and measures the engagement detector's innovation level on it, and the
 same variant then drives the nominal meander, the distraction scenario and the hands-off
 scenario with ``mpc-adaptive`` built on the identified model, on the paper's parameters
 of that driver, and with no assist. Writes a Markdown table and a JSON of every run next
@@ -18,14 +20,22 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
+
 from mpc_share.experiments import (
     Scenario,
     distraction_scenario,
     hands_off_scenario,
     run_scenario,
 )
-from mpc_share.experiments._engagement import detection_report
+from mpc_share.experiments._engagement import (
+    RECOVERY_ALLOWANCE,
+    conflict_energy_between,
+    detection_report,
+)
 from mpc_share.identification import identify
+from mpc_share.logs import LogError
+from mpc_share.mpc import build_assist
 from mpc_share.params import HumanVariant, load_driver, load_vehicle
 from mpc_share.road import load_track
 from mpc_share.sim import lane_half_margin, simulate
@@ -39,9 +49,14 @@ FAMILIES = {
 DRIVERS = ("S1", "S3", "S5")
 MODE = "mpc-adaptive"
 CONTROLLERS = ("identified", "paper", "none")
-# The identification log: the variant alone on the meander at 60 km/h with white motor
-# noise of 1 N·m (the excitation a real drive has), 90 s.
+SCENARIOS = ("meander/nominal", "distraction-arc", "hands-off-bend")
+# The identification log: the variant on the meander at 60 km/h with white motor noise of
+# 1 N·m (the excitation a real drive has), 90 s, with the car's assist on: mpc-partner
+# built on the population's default driver. A drive alone never shows how the driver
+# answers the assist torque, which is what the partner model and the engagement detector
+# predict once the assist is on (``--ident-assist none``: the drive alone).
 IDENT_NOISE, IDENT_SECONDS = 1.0, 90.0
+IDENT_ASSIST, IDENT_MODEL = "mpc-partner", "paper:default"
 DISTRACTION_LIMIT = 0.5  # m: the distraction's max |y_cg| target with mpc-adaptive
 
 
@@ -51,26 +66,32 @@ def scenarios(human: str) -> list[Scenario]:
             distraction_scenario(human), hands_off_scenario(human)]
 
 
-def identify_variant(human: HumanVariant, folder: Path, seed: int) -> tuple[Path, dict]:
-    """Simulate the identification log of ``human``, identify it; the result's path."""
+def identify_variant(human: HumanVariant, folder: Path, seed: int,
+                     ident_assist: str = IDENT_ASSIST) -> tuple[Path, dict]:
+    """Simulate the identification log of ``human`` (with the assist ``ident_assist``
+    built on :data:`IDENT_MODEL`, or ``none``), identify it; the result's path."""
     track, vehicle = load_track("meander"), load_vehicle()
+    assist = build_assist(ident_assist, track=track, vehicle=vehicle,
+                          driver=load_driver(IDENT_MODEL))
     log = simulate(track, vehicle, human, 60 / 3.6, duration=IDENT_SECONDS,
-                   motor_noise=IDENT_NOISE, seed=seed).log
+                   motor_noise=IDENT_NOISE, seed=seed, assist=assist).log
     started = time.perf_counter()
     result = identify(log, vehicle)
     path = folder / f"{human.name}.result.json"
     path.write_text(result.to_json())
-    fit = json.loads(result.to_json())["fit"]
-    return path, {"ident_s": time.perf_counter() - started, "fit": fit}
+    written = json.loads(result.to_json())
+    return path, {"ident_s": time.perf_counter() - started, "fit": written["fit"],
+                  "innovation": written.get("innovation"), "ident_assist": ident_assist}
 
 
-def run_case(family: str, driver_name: str, folder: Path, seed: int) -> dict:
+def run_case(family: str, driver_name: str, folder: Path, seed: int,
+             ident_assist: str = IDENT_ASSIST) -> dict:
     """Every scenario × controller of one variant of one driver."""
     driver = load_driver(f"paper:{driver_name}")
     human = HumanVariant.from_mapping(driver, FAMILIES[family])
     human_file = folder / f"{human.name}.toml"
     human.to_toml(human_file)
-    result_file, ident = identify_variant(human, folder, seed)
+    result_file, ident = identify_variant(human, folder, seed, ident_assist)
     identified = load_driver(result_file)
     case = {"family": family, "driver": driver_name, "human": human.to_mapping(),
             "identified": identified.as_dict(), **ident, "runs": []}
@@ -84,12 +105,15 @@ def run_case(family: str, driver_name: str, folder: Path, seed: int) -> dict:
             m = outcome.metrics
             row = {"scenario": scenario.name, "controller": controller,
                    "lane_kept": m["lane_exit_s"] == 0.0, "max_abs_y": m["max_abs_y"],
-                   "conflict_energy": m["conflict_energy"], "rms_gamma_a": m["rms_gamma_a"],
+                   "conflict_energy": m["conflict_energy"],
+                   "conflict_attentive": attentive_conflict(outcome.result.log, events),
+                   "rms_gamma_a": m["rms_gamma_a"],
                    "max_abs_gamma_a": m["max_abs_gamma_a"]}
             if mode != "none":
                 report = detection_report(outcome.result.log, events)
                 row["false_alarms"] = report["false_alarms"]
                 row["detect_delay_s"] = report.get("delay_s", float("nan"))
+                row["flagged_at_start"] = bool(report.get("flagged_at_start", 0.0))
                 if "innovation_unreliable" in outcome.result.log:
                     row["unreliable_share"] = float(
                         (outcome.result.log["innovation_unreliable"] > 0.5).mean())
@@ -97,24 +121,44 @@ def run_case(family: str, driver_name: str, folder: Path, seed: int) -> dict:
     return case
 
 
+def attentive_conflict(log: dict, events: list) -> float:
+    """Conflict energy (N²·m²·s) over the part of a run where the driver is attentive:
+    outside every event and its :data:`RECOVERY_ALLOWANCE` (the whole run without
+    events). During a lapse the automation is meant to overrule the driver; the conflict
+    that measures how much an assist fights its driver is the attentive one."""
+    windows = sorted((ev.t0, ev.t0 + ev.duration + RECOVERY_ALLOWANCE) for ev in events)
+    total, start = 0.0, -np.inf
+    for t0, t1 in windows:
+        total += conflict_energy_between(log, start, t0)
+        start = max(start, t1)
+    return total + conflict_energy_between(log, start)
+
+
+def _energy(runs: dict, key: str) -> bool:
+    """The identified model's conflict energy (``key``: whole run or attentive part) at
+    most the paper-parameter controller's in every scenario."""
+    return all(runs[(s, "identified")][key] <= runs[(s, "paper")][key] * (1 + 1e-9)
+               for s in SCENARIOS)
+
+
 def checks(cases: list[dict]) -> list[tuple[str, bool, str]]:
     """The targets per family × driver (identified model inside the MPC)."""
     out = []
     for case in cases:
-        runs = {(r["scenario"], r["controller"]): r for r in case["runs"]}
         label = f"{case['family']} × {case['driver']}"
+        if "error" in case:
+            out.append((f"{label}: the identification", False, case["error"]))
+            continue
+        runs = {(r["scenario"], r["controller"]): r for r in case["runs"]}
         nominal = runs[("meander/nominal", "identified")]
-        paper = runs[("meander/nominal", "paper")]
         distraction = runs[("distraction-arc", "identified")]
-        energy = all(runs[(s, "identified")]["conflict_energy"]
-                     <= runs[(s, "paper")]["conflict_energy"] * (1 + 1e-9)
-                     for s in ("meander/nominal", "distraction-arc", "hands-off-bend"))
+        detail = "; ".join(f"{s} {runs[(s, 'identified')]['conflict_energy']:.1f} vs "
+                           f"{runs[(s, 'paper')]['conflict_energy']:.1f}" for s in SCENARIOS)
         out += [
             (f"{label}: lane kept on the nominal meander", nominal["lane_kept"],
              f"max |y| {nominal['max_abs_y']:.3f} m"),
             (f"{label}: conflict energy ≤ the paper-parameter controller's (every scenario)",
-             energy, f"nominal {nominal['conflict_energy']:.1f} vs "
-             f"{paper['conflict_energy']:.1f} N²·m²·s"),
+             _energy(runs, "conflict_energy"), f"{detail} N²·m²·s"),
             (f"{label}: distraction max |y_cg| ≤ {DISTRACTION_LIMIT} m",
              distraction["max_abs_y"] <= DISTRACTION_LIMIT,
              f"{distraction['max_abs_y']:.3f} m"),
@@ -130,10 +174,15 @@ def summary(cases: list[dict]) -> list[str]:
         "| family | driver | nominal max abs y, identified / paper / none [m] | conflict "
         "energy nominal, identified / paper | distraction max abs y, identified / paper "
         "/ none [m] | false alarms nominal, identified / paper | innovation unreliable "
-        "(share of nominal run, identified) |",
-        "|---|---|---|---|---|---|---:|",
+        "(share of nominal run, identified) | distraction detect delay, identified / paper "
+        "[s] |",
+        "|---|---|---|---|---|---|---:|---|",
     ]
     for case in cases:
+        if "error" in case:
+            lines.append(f"| {case['family']} | {case['driver']} | identification failed: "
+                         f"{case['error']} | | | | | |")
+            continue
         r = {(x["scenario"], x["controller"]): x for x in case["runs"]}
         nom = [r[("meander/nominal", c)] for c in CONTROLLERS]
         dis = [r[("distraction-arc", c)] for c in CONTROLLERS]
@@ -143,8 +192,26 @@ def summary(cases: list[dict]) -> list[str]:
             + " / ".join(f"{x['max_abs_y']:.3f}" for x in nom)
             + f" | {nom[0]['conflict_energy']:.0f} / {nom[1]['conflict_energy']:.0f} | "
             + " / ".join(f"{x['max_abs_y']:.3f}" for x in dis)
-            + f" | {nom[0]['false_alarms']:.0f} / {nom[1]['false_alarms']:.0f} | {share:.2f} |")
+            + f" | {nom[0]['false_alarms']:.0f} / {nom[1]['false_alarms']:.0f} | {share:.2f} | "
+            + " / ".join(_delay(x) for x in dis[:2]) + " |")
     return lines
+
+
+def _ident_drive(cases: list[dict]) -> str:
+    """How the identification drives were made, for the report's first paragraph."""
+    modes = {c.get("ident_assist", "none") for c in cases}
+    if modes == {"none"}:
+        return "alone"
+    return "with " + " / ".join(f"`{m}`" for m in sorted(modes)) + f" built on `{IDENT_MODEL}`"
+
+
+def _delay(run: dict) -> str:
+    """A run's detection delay for a table: s, ``up before`` (flagged before the event)
+    or ``missed``."""
+    if run.get("flagged_at_start"):
+        return "up before"
+    delay = run.get("detect_delay_s", float("nan"))
+    return "missed" if delay != delay else f"{delay:.2f}"
 
 
 def markdown(cases: list[dict], results: list[tuple[str, bool, str]], wall: float) -> str:
@@ -154,40 +221,68 @@ def markdown(cases: list[dict], results: list[tuple[str, bool, str]], wall: floa
     lines = [
         "# Shared control on humans the controller does not know", "",
         "Produced by `nice python benchmarks/robust_shared_control.py`. Each human variant "
-        f"drives the meander alone for {IDENT_SECONDS:.0f} s with {IDENT_NOISE:g} N·m of "
-        "white motor noise; `identify` fits the driver model to that log; the variant then "
+        f"drives the meander for {IDENT_SECONDS:.0f} s with {IDENT_NOISE:g} N·m of "
+        f"white motor noise, {_ident_drive(cases)}; `identify` fits the driver model to "
+        "that log (and measures the engagement detector's innovation level on it, the "
+        "result's `innovation` block); the variant then "
         f"drives each scenario with `{MODE}` built on the identified model (`identified`), "
         "on the driver's paper parameters (`paper`), and without assist (`none`). Lane "
         f"margin |y_cg| ≤ {margin:.2f} m. Conflict energy in N²·m²·s, assist torque RMS in "
-        "N·m; false alarms: engagement flags outside the events.", "",
+        "N·m; *attentive*: outside the events and the "
+        f"{RECOVERY_ALLOWANCE:g} s after them (the driver attentive; during a lapse the "
+        "automation is meant to overrule them); false alarms: engagement flags outside "
+        "the events.", "",
         "Families: " + "; ".join(f"`{k}` = {v}" for k, v in FAMILIES.items()
                                  if k in {c["family"] for c in cases}) + ".", "",
         "## Summary", "", *summary(cases), "", "## Every run", "",
         "| family | driver | scenario | controller | lane kept | max abs y [m] | "
-        "conflict energy | rms gamma_a [N·m] | false alarms | detect delay [s] |",
-        "|---|---|---|---|---|---:|---:|---:|---:|---:|",
+        "conflict energy | conflict energy, attentive | rms gamma_a [N·m] | false alarms | "
+        "detect delay [s] |",
+        "|---|---|---|---|---|---:|---:|---:|---:|---:|---:|",
     ]
     for case in cases:
         for r in case["runs"]:
             alarms = f"{r['false_alarms']:.0f}" if "false_alarms" in r else "–"
             delay = r.get("detect_delay_s", float("nan"))
+            shown = ("up before" if r.get("flagged_at_start")
+                     else "–" if delay != delay else f"{delay:.2f}")
             lines.append(
                 f"| {case['family']} | {case['driver']} | {r['scenario']} | {r['controller']} "
                 f"| {'yes' if r['lane_kept'] else 'NO'} | {r['max_abs_y']:.3f} "
-                f"| {r['conflict_energy']:.1f} | {r['rms_gamma_a']:.3f} | {alarms} "
-                f"| {'–' if delay != delay else f'{delay:.2f}'} |")
+                f"| {r['conflict_energy']:.1f} | {r.get('conflict_attentive', float('nan')):.1f} "
+                f"| {r['rms_gamma_a']:.3f} | {alarms} "
+                f"| {shown} |")
     lines += ["", "## Identified models", "",
               "| family | driver | " + " | ".join(load_driver().names()) + " |",
               "|---|---|" + "---:|" * len(load_driver().names())]
     for case in cases:
-        lines.append(f"| {case['family']} | {case['driver']} | "
-                     + " | ".join(f"{v:.3g}" for v in case["identified"].values()) + " |")
+        if "error" not in case:
+            lines.append(f"| {case['family']} | {case['driver']} | "
+                         + " | ".join(f"{v:.3g}" for v in case["identified"].values()) + " |")
     lines += ["", "## Targets", ""]
     lines += [f"- [{'x' if ok else ' '}] {name} ({detail})" for name, ok, detail in results]
     passed = sum(ok for _, ok, _ in results)
+    done = [c for c in cases if "error" not in c]
+    attentive = sum(_energy({(r["scenario"], r["controller"]): r for r in c["runs"]},
+                            "conflict_attentive") for c in done
+                    if all("conflict_attentive" in r for r in c["runs"]))
+    lines += ["", "Conflict energy with the attentive driver (outside the events and their "
+              "recovery) ≤ the paper-parameter controller's in every scenario: "
+              f"{attentive} of {len(done)} cases (not a target: a controller that takes the "
+              "authority on a lapse hands it back to a returning driver, one that misses "
+              "the lapse has none to hand back)."]
     timing = f"; wall time {wall:.0f} s" if wall == wall else ""
     lines += ["", f"{passed} of {len(results)} targets met{timing}.", ""]
     return "\n".join(lines)
+
+
+def _seed(family: str, driver: str, i: int, j: int) -> int:
+    """The identification drive's seed: fixed by the family's and driver's places in
+    :data:`FAMILIES` and :data:`DRIVERS` (a subset reruns the same drives), by their
+    places in the command line for others."""
+    i = list(FAMILIES).index(family) if family in FAMILIES else i
+    j = DRIVERS.index(driver) if driver in DRIVERS else j
+    return 10 * i + j
 
 
 def main() -> None:
@@ -195,13 +290,17 @@ def main() -> None:
     parser.add_argument("--out", default="benchmarks/results/robust_shared_control.md")
     parser.add_argument("--families", default=",".join(FAMILIES))
     parser.add_argument("--drivers", default=",".join(DRIVERS))
+    parser.add_argument("--ident-assist", default=IDENT_ASSIST,
+                        help="assist mode of the identification drive (none: alone)")
     parser.add_argument("--from-json", action="store_true",
                         help="rewrite the Markdown from the JSON of a finished run")
     args = parser.parse_args()
     out = Path(args.out)
     if args.from_json:
         data = json.loads(out.with_suffix(".json").read_text())
-        results = [(t["name"], t["ok"], t["detail"]) for t in data["targets"]]
+        results = checks(data["cases"])
+        data["targets"] = [{"name": n, "ok": ok, "detail": d} for n, ok, d in results]
+        out.with_suffix(".json").write_text(json.dumps(data, indent=1))
         out.write_text(markdown(data["cases"], results, data.get("wall_s", float("nan"))))
         return
     folder = out.with_suffix("")
@@ -211,7 +310,14 @@ def main() -> None:
     for i, family in enumerate(args.families.split(",")):
         for j, driver in enumerate(args.drivers.split(",")):
             print(f"{family} × {driver} …", flush=True)
-            cases.append(run_case(family, driver, folder, seed=10 * i + j))
+            try:
+                cases.append(run_case(family, driver, folder,
+                                      seed=_seed(family, driver, i, j),
+                                      ident_assist=args.ident_assist))
+            except LogError as exc:
+                # A drive the identification refuses (a human who loses the car alone).
+                cases.append({"family": family, "driver": driver, "runs": [],
+                              "error": " ".join(str(exc).split())})
     results = checks(cases)
     wall = time.perf_counter() - started
     out.write_text(markdown(cases, results, wall))
