@@ -34,13 +34,16 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy import stats
 
-from mpc_share.identification._model import MODEL_PARAMS, NUISANCE
+from mpc_share.identification._analysis import Analysis
+from mpc_share.identification._model import MODEL_PARAMS, NUISANCE, PARAM_SCALE
 from mpc_share.identification._result import IdentWarning, ParamEstimate
 from mpc_share.identification._shooting import MultipleShooting, Segment
+from mpc_share.identification._statistics import score_covariance, wald_test
 from mpc_share.params import DriverParams
 
-__all__ = ["AR_ORDER", "MAX_LAG_S", "N_WINDOWS", "WindowCheck", "XcorrCheck", "nuisance_free",
-           "input_correlation", "window_check", "adequacy_warnings"]
+__all__ = ["AR_ORDER", "MAX_LAG_S", "N_WINDOWS", "DynamicsCheck", "WindowCheck", "XcorrCheck",
+           "nuisance_free", "input_correlation", "window_check", "dynamics_check",
+           "adequacy_warnings"]
 
 DRIVER_NAMES = tuple(DriverParams.names())
 Z95 = 1.959963984540054
@@ -57,6 +60,8 @@ MIN_WINDOW_S = 15.0  # s: parts shorter than this are not fitted (they separate 
 WIDEN_RATIO = 2.0
 WARN_RATIO = 8.0
 WINDOW_MAX_ITER = 60
+DYNAMICS_LEVEL = 0.01  # false-alarm level of the missing-dynamics test
+SHIFT_RATIO = 1.0  # standard errors: a parameter the missing dynamics move this far
 POOR_FIT = 50.0  # %: an identification fit below this is poor
 FIT_GAP = 15.0  # points: validation fit this far below identification fit
 
@@ -230,9 +235,19 @@ def window_check(problem: MultipleShooting, estimate: np.ndarray, free: Sequence
 
 
 def adequacy_warnings(xcorr: Sequence[XcorrCheck], windows: WindowCheck | None,
-                      fit: dict, free_driver: Sequence[str]) -> list[IdentWarning]:
+                      fit: dict, free_driver: Sequence[str],
+                      dynamics: DynamicsCheck | None = None) -> list[IdentWarning]:
     """Warnings of the adequacy checks (the parameters each concerns)."""
     found = []
+    if dynamics is not None and dynamics.p_value < DYNAMICS_LEVEL and dynamics.affected:
+        moved = ", ".join(f"{n} by {dynamics.shift[n]:+.3g}" for n in dynamics.affected)
+        found.append(IdentWarning(
+            "missing_dynamics", "the residuals hold dynamics the model lacks (a time shift "
+            f"or a further lag of the outputs, p = {dynamics.p_value:.2g}): fitted with "
+            f"the driver they would move {moved}; those estimates stand in for what the "
+            "model misses (e.g. a second neuromuscular lag, a camera held between frames, "
+            "a delayed sensor) and their intervals do not include that",
+            tuple(dynamics.affected)))
     level = XCORR_LEVEL / max(len(xcorr), 1)
     failing = [c for c in xcorr if c.p_value < level]
     if failing:
@@ -273,3 +288,114 @@ def adequacy_warnings(xcorr: Sequence[XcorrCheck], windows: WindowCheck | None,
 def nuisance_free(free: Sequence[int]) -> list[str]:
     """Names of the free driver parameters among ``free`` (indices into MODEL_PARAMS)."""
     return [MODEL_PARAMS[i] for i in free if MODEL_PARAMS[i] not in NUISANCE]
+
+
+@dataclass(frozen=True)
+class DynamicsCheck:
+    """Score (Lagrange-multiplier) test of the fitted model against a richer one.
+
+    Attributes
+    ----------
+    directions : tuple of str
+        The extensions tested, ``"<output>'"`` (a time shift of that output) and
+        ``"<output>''"`` (a further lag or lead: its second derivative).
+    statistic, dof, p_value : the joint test (χ²(dof) under the fitted model, scaled for
+        the fixed-b critical value of the intervals).
+    shift : dict of parameter name to float
+        How far each free driver parameter would move, in its units, if the extensions
+        were fitted with the driver (one Gauss–Newton step from the estimate).
+    ratio : dict of parameter name to float
+        ``|shift|`` over the parameter's standard error.
+    """
+
+    directions: tuple[str, ...]
+    statistic: float
+    dof: int
+    p_value: float
+    shift: dict[str, float]
+    ratio: dict[str, float]
+
+    @property
+    def affected(self) -> list[str]:
+        """The parameters the extensions would move by more than :data:`SHIFT_RATIO`
+        standard errors."""
+        return [n for n, r in self.ratio.items() if r > SHIFT_RATIO]
+
+    def to_dict(self) -> dict:
+        """Plain form for the result file."""
+        return {"directions": list(self.directions), "statistic": round(self.statistic, 3),
+                "dof": self.dof, "p_value": float(f"{self.p_value:.4g}"),
+                "shift": {k: float(f"{v:.4g}") for k, v in self.shift.items()},
+                "ratio": {k: float(f"{v:.4g}") for k, v in self.ratio.items()}}
+
+
+def _derivative_directions(analysis: Analysis, problem: MultipleShooting
+                           ) -> tuple[list[str], list[np.ndarray]]:
+    """Weighted first and second time derivatives of each simulated output (per segment,
+    shape (n, n_outputs, 2·n_outputs)), each column scaled to unit RMS over the data."""
+    outputs = problem.model.outputs
+    names = [f"{o}{mark}" for o in outputs for mark in ("'", "''")]
+    columns = []
+    for segment, y in zip(problem.segments, analysis.simulated, strict=True):
+        weight = problem.output_weight[:, None] * segment.output_weight()
+        block = np.zeros((segment.t.size, len(outputs), len(names)))
+        for o in range(len(outputs)):
+            first = np.gradient(y[o], problem.dt)
+            second = np.gradient(first, problem.dt)
+            block[:, o, 2 * o] = first * weight[o]
+            block[:, o, 2 * o + 1] = second * weight[o]
+        columns.append(block)
+    rms = np.sqrt(sum(np.sum(c ** 2, axis=(0, 1)) for c in columns)
+                  / max(sum(c.shape[0] for c in columns), 1))
+    rms = np.where(rms > 0, rms, 1.0)
+    return names, [c / rms for c in columns]
+
+
+def dynamics_check(analysis: Analysis, problem: MultipleShooting,
+                   estimates: dict[str, ParamEstimate]) -> DynamicsCheck | None:
+    """Does the fit leave out dynamics a slightly richer model would capture?
+
+    The model is extended, at no cost in solves, by a time shift and a second-order term
+    of each output (their directions: the first and second time derivatives of the
+    simulated output): a further lag in the driver's torque (a second neuromuscular
+    pole), a camera held between frames, a sensor's delay all move the outputs that way.
+    The directions are first made orthogonal to the sensitivities of every estimated
+    parameter and initial state (what the fit can already absorb is no evidence); their
+    inner product with the residuals is the score of the extension at zero, whose variance
+    comes from the same autocorrelation-corrected estimate as the intervals
+    (:func:`~mpc_share.identification._statistics.score_covariance`), so a coloured but
+    adequate residual does not fire it. The joint Wald statistic is χ²(dof) when the
+    model holds. The parameters it concerns are those the extensions would move by more
+    than :data:`SHIFT_RATIO` standard errors if they were fitted with the driver: the
+    ones standing in for the missing dynamics.
+
+    Returns ``None`` without sensitivities (an analysis built without them).
+    """
+    if not analysis.sensitivities:
+        return None
+    names, directions = _derivative_directions(analysis, problem)
+    info = analysis.information
+    info_inv = np.linalg.pinv(info, rcond=1e-13, hermitian=True)
+    cross = sum(np.einsum("kaq,kam->qm", g, e)
+                for g, e in zip(analysis.sensitivities, directions, strict=True))
+    coef = info_inv @ cross  # (q, m): the part of each direction the fit absorbs
+    orthogonal = [e - np.einsum("kaq,qm->kam", g, coef)
+                  for g, e in zip(analysis.sensitivities, directions, strict=True)]
+    score = sum(np.einsum("kam,ka->m", e, r)
+                for e, r in zip(orthogonal, analysis.residuals, strict=True))
+    gram = sum(np.einsum("kam,kan->mn", e, e) for e in orthogonal)
+    cov = score_covariance(orthogonal, analysis.residuals)
+    test = wald_test(names, score, cov, analysis.critical)
+    # The extensions' least-squares coefficients, and what fitting them would do to the
+    # parameters: θ moves by −F⁻¹·Gᵀ·E·δ.
+    delta = np.linalg.pinv(gram, rcond=1e-10, hermitian=True) @ score
+    moved = -coef @ delta
+    shift, ratio = {}, {}
+    for j, i in enumerate(analysis.interior):
+        name = MODEL_PARAMS[i]
+        est = estimates.get(name)
+        if name not in DRIVER_NAMES or est is None or est.std is None or not est.std > 0:
+            continue
+        shift[name] = float(moved[j] * PARAM_SCALE[i])
+        ratio[name] = abs(shift[name]) / est.std
+    return DynamicsCheck(tuple(names), test.statistic, test.dof, test.p_value, shift, ratio)

@@ -11,7 +11,7 @@ direction through a bound is reported like any other (docs/identification.md).
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -58,6 +58,10 @@ class Analysis:
         NLP's state scale).
     critical : float
         The 95 % intervals' critical value (fixed-b, instead of 1.96).
+    sensitivities : list of arrays (n, n_outputs, q)
+        Weighted sensitivities of each segment's outputs to the columns of
+        ``information`` (zero where a column does not apply): what the adequacy checks
+        project out.
     """
 
     simulated: list[np.ndarray]
@@ -69,6 +73,7 @@ class Analysis:
     information: np.ndarray
     covariance: np.ndarray
     critical: float
+    sensitivities: list[np.ndarray] = field(default_factory=list)
 
 
 def at_bound(value: float, lo: float, hi: float) -> bool:
@@ -158,7 +163,7 @@ def analyse(problem: MultipleShooting, estimate: np.ndarray, nodes: np.ndarray,
         sensitivities, residuals, estimate, interior, bounded, q, lower, search_lower, upper,
         problem.free, critical)
     return Analysis(simulated, residuals, estimates, identifiability, full, interior, info,
-                    cov, critical)
+                    cov, critical, [g[:, :, :q] for g in sensitivities])
 
 
 def _sandwich(sensitivities: Sequence[np.ndarray], residuals: Sequence[np.ndarray]

@@ -34,6 +34,7 @@ from mpc_share._options import option
 from mpc_share.dynamics import TAU_P_FLOOR
 from mpc_share.identification._adequacy import (
     adequacy_warnings,
+    dynamics_check,
     input_correlation,
     nuisance_free,
     window_check,
@@ -433,14 +434,17 @@ def identify(
     if options.adequacy:
         xcorr = input_correlation(segments, analysis.residuals, model.outputs, model.inputs,
                                   dt)
+        dynamics = dynamics_check(analysis, problem, estimates)
         windows, estimates = window_check(problem, estimate, fitted.free, estimates,
                                           (lower, search_lower, upper), deadline)
-        warnings += adequacy_warnings(xcorr, windows, fit, nuisance_free(fitted.free))
+        warnings += adequacy_warnings(xcorr, windows, fit, nuisance_free(fitted.free),
+                                      dynamics)
         data_info["adequacy"] = {
             "input_correlation": [{"output": c.output, "input": c.input,
                                    "statistic": round(c.statistic, 3), "dof": c.dof,
                                    "p_value": float(f"{c.p_value:.4g}")} for c in xcorr],
-            "windows": None if windows is None else windows.to_dict()}
+            "windows": None if windows is None else windows.to_dict(),
+            "dynamics": None if dynamics is None else dynamics.to_dict()}
     found_profiles = profiles(options.profile, fitted, estimates, fix, (search_lower, upper),
                               max_iter)
     for name, prof in found_profiles.items():
