@@ -119,8 +119,8 @@ def run(defect: str, driver: str, seed: int) -> dict:
         inside = [getattr(truth, n) >= e.ci95[0] and getattr(truth, n) <= e.ci95[1]
                   for n, e in result.params.items() if e.ci95 is not None]
         adequacy = result.data["adequacy"]
-        windows = adequacy["windows"]
-        record.update(refused=None, warnings=[w.code for w in result.warnings],
+        windows, dynamics = adequacy["windows"], adequacy.get("dynamics")
+        record.update(dynamics=dynamics, refused=None, warnings=[w.code for w in result.warnings],
                       confident_wrong=score(result, truth), covered=int(sum(inside)),
                       intervals=len(inside),
                       window_ratio=None if windows is None else windows["ratio"],

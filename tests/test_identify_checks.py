@@ -24,7 +24,8 @@ def clean_result(varying_log):
 def test_clean_log_passes_the_adequacy_checks(clean_result):
     codes = {w.code for w in clean_result.warnings}
     assert not codes & {"residual_input_correlation", "window_spread", "poor_fit",
-                        "validation_gap", "outliers", "spikes", "clipped", "held_samples"}
+                        "validation_gap", "outliers", "spikes", "clipped", "held_samples",
+                        "missing_dynamics"}
     adequacy = clean_result.data["adequacy"]
     assert len(adequacy["input_correlation"]) == 4  # 2 outputs x 2 visual angles
     assert min(c["p_value"] for c in adequacy["input_correlation"]) > 0.01 / 4
@@ -73,7 +74,22 @@ def test_dynamics_unlike_the_model_are_noticed(varying_log):
     lagged = lfilter([1 - a], [1, -a], log["gamma_d"] - log["gamma_d"][0]) + log["gamma_d"][0]
     result = identify({**log, "gamma_d": lagged}, VEH, sensor_check=False, **RANGES)
     warned = {w.code for w in result.warnings}
-    assert warned & {"residual_input_correlation", "window_spread"}, warned
+    assert warned & {"residual_input_correlation", "window_spread", "missing_dynamics"}, warned
+    # The lag is taken into T_N: either a warning names it, or its interval holds the
+    # driver's own lag.
+    named = {p for w in result.warnings for p in w.params}
+    low, high = result.params["T_N"].ci95
+    assert "T_N" in named or low <= TRUTH.T_N <= high
+    dynamics = result.data["adequacy"]["dynamics"]
+    assert dynamics["p_value"] < 0.01 and dynamics["shift"]["T_N"] < 0.0
+
+
+def test_missing_dynamics_are_not_found_in_a_clean_log(clean_result):
+    # The model made the log: the score test of a time shift and a further lag of the
+    # outputs sees nothing, and no interval is widened for them.
+    dynamics = clean_result.data["adequacy"]["dynamics"]
+    assert dynamics["dof"] == 4 and dynamics["p_value"] > 0.01
+    assert "missing_dynamics" not in {w.code for w in clean_result.warnings}
 
 
 def test_a_fit_that_does_not_converge_names_every_parameter_and_exits_2(

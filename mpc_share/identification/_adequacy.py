@@ -43,7 +43,7 @@ from mpc_share.params import DriverParams
 
 __all__ = ["AR_ORDER", "MAX_LAG_S", "N_WINDOWS", "DynamicsCheck", "WindowCheck", "XcorrCheck",
            "nuisance_free", "input_correlation", "window_check", "dynamics_check",
-           "adequacy_warnings"]
+           "dynamics_widened", "adequacy_warnings"]
 
 DRIVER_NAMES = tuple(DriverParams.names())
 Z95 = 1.959963984540054
@@ -62,6 +62,13 @@ WARN_RATIO = 8.0
 WINDOW_MAX_ITER = 60
 DYNAMICS_LEVEL = 0.01  # false-alarm level of the missing-dynamics test
 SHIFT_RATIO = 1.0  # standard errors: a parameter the missing dynamics move this far
+# When the test fires, each side of an interval grows by this many times the parameter's
+# one-step shift: the extension is one of many the truth may take, and its first-order
+# shift under-states how far a fuller model moves the estimate (docs/identification.md).
+MODEL_ERROR_FACTOR = 2.0
+# Standard errors of shift beyond which a warning names the parameter: the model's
+# error dominates its interval (calibrated on clean logs, docs/identification.md).
+DYNAMICS_WARN_RATIO = 8.0
 POOR_FIT = 50.0  # %: an identification fit below this is poor
 FIT_GAP = 15.0  # points: validation fit this far below identification fit
 
@@ -239,15 +246,16 @@ def adequacy_warnings(xcorr: Sequence[XcorrCheck], windows: WindowCheck | None,
                       dynamics: DynamicsCheck | None = None) -> list[IdentWarning]:
     """Warnings of the adequacy checks (the parameters each concerns)."""
     found = []
-    if dynamics is not None and dynamics.p_value < DYNAMICS_LEVEL and dynamics.affected:
-        moved = ", ".join(f"{n} by {dynamics.shift[n]:+.3g}" for n in dynamics.affected)
+    if dynamics is not None and dynamics.warned:
+        moved = ", ".join(f"{n} by {dynamics.shift[n]:+.3g} ({dynamics.ratio[n]:.0f} "
+                          "standard errors)" for n in dynamics.warned)
         found.append(IdentWarning(
             "missing_dynamics", "the residuals hold dynamics the model lacks (a time shift "
             f"or a further lag of the outputs, p = {dynamics.p_value:.2g}): fitted with "
             f"the driver they would move {moved}; those estimates stand in for what the "
             "model misses (e.g. a second neuromuscular lag, a camera held between frames, "
-            "a delayed sensor) and their intervals do not include that",
-            tuple(dynamics.affected)))
+            "a delayed sensor), their intervals are widened for it but may still miss",
+            tuple(dynamics.warned)))
     level = XCORR_LEVEL / max(len(xcorr), 1)
     failing = [c for c in xcorr if c.p_value < level]
     if failing:
@@ -316,10 +324,23 @@ class DynamicsCheck:
     ratio: dict[str, float]
 
     @property
+    def significant(self) -> bool:
+        """Whether the test rejects the fitted model at :data:`DYNAMICS_LEVEL`."""
+        return self.p_value < DYNAMICS_LEVEL
+
+    @property
     def affected(self) -> list[str]:
         """The parameters the extensions would move by more than :data:`SHIFT_RATIO`
         standard errors."""
         return [n for n, r in self.ratio.items() if r > SHIFT_RATIO]
+
+    @property
+    def warned(self) -> list[str]:
+        """The parameters whose shift exceeds :data:`DYNAMICS_WARN_RATIO` standard errors
+        when the test fires."""
+        if not self.significant:
+            return []
+        return [n for n, r in self.ratio.items() if r > DYNAMICS_WARN_RATIO]
 
     def to_dict(self) -> dict:
         """Plain form for the result file."""
@@ -399,3 +420,34 @@ def dynamics_check(analysis: Analysis, problem: MultipleShooting,
         shift[name] = float(moved[j] * PARAM_SCALE[i])
         ratio[name] = abs(shift[name]) / est.std
     return DynamicsCheck(tuple(names), test.statistic, test.dof, test.p_value, shift, ratio)
+
+
+def dynamics_widened(check: DynamicsCheck | None, estimates: dict[str, ParamEstimate],
+                     bounds: tuple[np.ndarray, np.ndarray]
+                     ) -> tuple[dict[str, ParamEstimate], list[str]]:
+    """The intervals with room for the model's error, where :func:`dynamics_check` fires.
+
+    Each side of the interval of a parameter with a shift grows by
+    :data:`MODEL_ERROR_FACTOR` times ``|shift|`` (clipped to the user's ``bounds``, lower
+    and upper arrays in ``MODEL_PARAMS`` order), its standard error in proportion.
+
+    Returns
+    -------
+    (estimates, widened) : the estimates, and the names of those widened.
+    """
+    if check is None or not check.significant:
+        return estimates, []
+    lower, upper = bounds
+    out, widened = dict(estimates), []
+    for name, shift in check.shift.items():
+        est = estimates[name]
+        if est.ci95 is None or est.std is None or est.fixed or est.at_bound or shift == 0.0:
+            continue
+        i = MODEL_PARAMS.index(name)
+        room = MODEL_ERROR_FACTOR * abs(shift)
+        lo, hi = est.ci95
+        half = max(0.5 * (hi - lo), 1e-300)
+        wide = (max(lo - room, float(lower[i])), min(hi + room, float(upper[i])))
+        out[name] = replace(est, ci95=wide, std=est.std * (half + room) / half)
+        widened.append(name)
+    return out, widened

@@ -35,6 +35,7 @@ from mpc_share.dynamics import TAU_P_FLOOR
 from mpc_share.identification._adequacy import (
     adequacy_warnings,
     dynamics_check,
+    dynamics_widened,
     input_correlation,
     nuisance_free,
     window_check,
@@ -437,6 +438,7 @@ def identify(
         dynamics = dynamics_check(analysis, problem, estimates)
         windows, estimates = window_check(problem, estimate, fitted.free, estimates,
                                           (lower, search_lower, upper), deadline)
+        estimates, _ = dynamics_widened(dynamics, estimates, (lower, upper))
         warnings += adequacy_warnings(xcorr, windows, fit, nuisance_free(fitted.free),
                                       dynamics)
         data_info["adequacy"] = {
