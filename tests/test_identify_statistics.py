@@ -58,3 +58,25 @@ def test_sandwich_intervals_cover_at_their_level():
         white_hits += abs(b - beta) <= 1.96 * np.sqrt(float(r[:, 0] @ r[:, 0]) / 2000 / info)
     assert 0.91 <= hits / reps <= 0.985
     assert white_hits / reps < 0.75
+
+
+def test_missing_dynamics_widen_each_side_by_twice_the_shift():
+    from mpc_share.identification._adequacy import DynamicsCheck, dynamics_widened
+    from mpc_share.identification._model import MODEL_PARAMS
+    from mpc_share.identification._result import ParamEstimate
+
+    lower = np.full(len(MODEL_PARAMS), -np.inf)
+    upper = np.full(len(MODEL_PARAMS), np.inf)
+    lower[MODEL_PARAMS.index("Kt")] = 9.5  # a user's bound the interval may not pass
+    estimates = {"T_N": ParamEstimate(0.18, 0.01, (0.16, 0.20), False, False, 0.005),
+                 "Kt": ParamEstimate(10.0, 0.5, (9.0, 11.0), False, False, 0.3)}
+    shift = {"T_N": -0.03, "Kt": 0.1}
+    fired = DynamicsCheck(("a",), 50.0, 4, 1e-9, shift, {"T_N": 3.0, "Kt": 0.2})
+    out, widened = dynamics_widened(fired, estimates, (lower, upper))
+    assert sorted(widened) == ["Kt", "T_N"]
+    assert out["T_N"].ci95 == pytest.approx((0.10, 0.26))
+    assert out["T_N"].std == pytest.approx(0.01 * (0.02 + 0.06) / 0.02)
+    assert out["Kt"].ci95 == pytest.approx((9.5, 11.2))  # clipped at the bound
+    assert not fired.warned  # 3 standard errors: widened, not warned about
+    quiet = DynamicsCheck(("a",), 2.0, 4, 0.7, shift, {"T_N": 3.0, "Kt": 0.2})
+    assert dynamics_widened(quiet, estimates, (lower, upper)) == (estimates, [])
