@@ -80,3 +80,13 @@ def test_missing_dynamics_widen_each_side_by_twice_the_shift():
     assert not fired.warned  # 3 standard errors: widened, not warned about
     quiet = DynamicsCheck(("a",), 2.0, 4, 0.7, shift, {"T_N": 3.0, "Kt": 0.2})
     assert dynamics_widened(quiet, estimates, (lower, upper)) == (estimates, [])
+
+
+def test_window_spread_warns_only_where_the_widened_interval_still_claims_precision():
+    from mpc_share.identification._adequacy import WindowCheck
+
+    check = WindowCheck([(0.0, 40.0)], {}, {"Kc": 9.0, "T_N": 9.0, "Kt": 3.0},
+                        {"Kc": 1e-6, "T_N": 1e-6, "Kt": 0.2}, ["Kc", "T_N", "Kt"],
+                        {"Kc": 1.4, "T_N": 0.3, "Kt": 0.1})
+    # Kc's widened interval is ±140 %: it says itself that the data leave Kc open.
+    assert check.warned == ["T_N"]

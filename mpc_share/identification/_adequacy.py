@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy import stats
@@ -59,6 +59,9 @@ MIN_WINDOW_S = 15.0  # s: parts shorter than this are not fitted (they separate 
 # becomes the windows' one, and only beyond WARN_RATIO a warning names the parameter.
 WIDEN_RATIO = 2.0
 WARN_RATIO = 8.0
+# A widened interval this wide (half-width over the estimate) already says the parameter
+# is poorly determined, as an unidentifiable one is reported: no warning is added.
+WARN_MAX_REL = 0.5
 WINDOW_MAX_ITER = 60
 DYNAMICS_LEVEL = 0.01  # false-alarm level of the missing-dynamics test
 SHIFT_RATIO = 1.0  # standard errors: a parameter the missing dynamics move this far
@@ -142,6 +145,8 @@ class WindowCheck:
         what the whole-log standard error allows (``√K·σ``), and the p-value of that ratio
         under a Gaussian estimate.
     widened : parameters whose reported interval became the windows' one.
+    relative_width : dict of parameter name to the half-width of its widened interval
+        over its estimate.
     warned : those of them whose windows disagree beyond :data:`WARN_RATIO`.
     """
 
@@ -150,11 +155,14 @@ class WindowCheck:
     statistic: dict[str, float]
     p_value: dict[str, float]
     widened: list[str]
+    relative_width: dict[str, float] = field(default_factory=dict)
 
     @property
     def warned(self) -> list[str]:
-        """The widened parameters whose spread ratio exceeds :data:`WARN_RATIO`."""
-        return [n for n in self.widened if self.statistic[n] > WARN_RATIO]
+        """The widened parameters whose spread ratio exceeds :data:`WARN_RATIO` and
+        whose widened interval is still narrower than :data:`WARN_MAX_REL` either side."""
+        return [n for n in self.widened if self.statistic[n] > WARN_RATIO
+                and self.relative_width.get(n, 0.0) <= WARN_MAX_REL]
 
     def to_dict(self) -> dict:
         """Plain form for the result file."""
@@ -163,7 +171,8 @@ class WindowCheck:
                               for k, vs in self.estimates.items()},
                 "p_value": {k: float(f"{v:.4g}") for k, v in self.p_value.items()},
                 "ratio": {k: float(f"{v:.4g}") for k, v in self.statistic.items()},
-                "widened": list(self.widened)}
+                "widened": list(self.widened),
+                "relative_width": {k: float(f"{v:.4g}") for k, v in self.relative_width.items()}}
 
 
 def _window_segments(segments: Sequence[Segment], k: int, count: int) -> list[Segment]:
@@ -214,7 +223,7 @@ def window_check(problem: MultipleShooting, estimate: np.ndarray, free: Sequence
                                    deadline)
         for n in names:
             found[n].append(float(value[MODEL_PARAMS.index(n)]))
-    statistic, p_value, widened = {}, {}, []
+    statistic, p_value, widened, relative = {}, {}, [], {}
     out = dict(estimates)
     for n in names:
         est = estimates[n]
@@ -238,7 +247,8 @@ def window_check(problem: MultipleShooting, estimate: np.ndarray, free: Sequence
                 min(max(hi, est.value + reach), float(upper[i])))
         out[n] = replace(est, ci95=wide, std=std)
         widened.append(n)
-    return WindowCheck(spans, found, statistic, p_value, widened), out
+        relative[n] = 0.5 * (wide[1] - wide[0]) / max(abs(est.value), 1e-300)
+    return WindowCheck(spans, found, statistic, p_value, widened, relative), out
 
 
 def adequacy_warnings(xcorr: Sequence[XcorrCheck], windows: WindowCheck | None,
