@@ -29,18 +29,21 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy import stats
 
-from mpc_share.identification._model import MODEL_PARAMS, NUISANCE
+from mpc_share.identification._analysis import Analysis
+from mpc_share.identification._model import MODEL_PARAMS, NUISANCE, PARAM_SCALE
 from mpc_share.identification._result import IdentWarning, ParamEstimate
 from mpc_share.identification._shooting import MultipleShooting, Segment
+from mpc_share.identification._statistics import score_covariance, wald_test
 from mpc_share.params import DriverParams
 
-__all__ = ["AR_ORDER", "MAX_LAG_S", "N_WINDOWS", "WindowCheck", "XcorrCheck", "nuisance_free",
-           "input_correlation", "window_check", "adequacy_warnings"]
+__all__ = ["AR_ORDER", "MAX_LAG_S", "N_WINDOWS", "DynamicsCheck", "WindowCheck", "XcorrCheck",
+           "nuisance_free", "input_correlation", "window_check", "dynamics_check",
+           "dynamics_widened", "adequacy_warnings"]
 
 DRIVER_NAMES = tuple(DriverParams.names())
 Z95 = 1.959963984540054
@@ -56,7 +59,19 @@ MIN_WINDOW_S = 15.0  # s: parts shorter than this are not fitted (they separate 
 # becomes the windows' one, and only beyond WARN_RATIO a warning names the parameter.
 WIDEN_RATIO = 2.0
 WARN_RATIO = 8.0
+# A widened interval this wide (half-width over the estimate) already says the parameter
+# is poorly determined, as an unidentifiable one is reported: no warning is added.
+WARN_MAX_REL = 0.5
 WINDOW_MAX_ITER = 60
+DYNAMICS_LEVEL = 0.01  # false-alarm level of the missing-dynamics test
+SHIFT_RATIO = 1.0  # standard errors: a parameter the missing dynamics move this far
+# When the test fires, each side of an interval grows by this many times the parameter's
+# one-step shift: the extension is one of many the truth may take, and its first-order
+# shift under-states how far a fuller model moves the estimate (docs/identification.md).
+MODEL_ERROR_FACTOR = 2.0
+# Standard errors of shift beyond which a warning names the parameter: the model's
+# error dominates its interval (calibrated on clean logs, docs/identification.md).
+DYNAMICS_WARN_RATIO = 8.0
 POOR_FIT = 50.0  # %: an identification fit below this is poor
 FIT_GAP = 15.0  # points: validation fit this far below identification fit
 
@@ -130,6 +145,8 @@ class WindowCheck:
         what the whole-log standard error allows (``√K·σ``), and the p-value of that ratio
         under a Gaussian estimate.
     widened : parameters whose reported interval became the windows' one.
+    relative_width : dict of parameter name to the half-width of its widened interval
+        over its estimate.
     warned : those of them whose windows disagree beyond :data:`WARN_RATIO`.
     """
 
@@ -138,11 +155,14 @@ class WindowCheck:
     statistic: dict[str, float]
     p_value: dict[str, float]
     widened: list[str]
+    relative_width: dict[str, float] = field(default_factory=dict)
 
     @property
     def warned(self) -> list[str]:
-        """The widened parameters whose spread ratio exceeds :data:`WARN_RATIO`."""
-        return [n for n in self.widened if self.statistic[n] > WARN_RATIO]
+        """The widened parameters whose spread ratio exceeds :data:`WARN_RATIO` and
+        whose widened interval is still narrower than :data:`WARN_MAX_REL` either side."""
+        return [n for n in self.widened if self.statistic[n] > WARN_RATIO
+                and self.relative_width.get(n, 0.0) <= WARN_MAX_REL]
 
     def to_dict(self) -> dict:
         """Plain form for the result file."""
@@ -151,7 +171,8 @@ class WindowCheck:
                               for k, vs in self.estimates.items()},
                 "p_value": {k: float(f"{v:.4g}") for k, v in self.p_value.items()},
                 "ratio": {k: float(f"{v:.4g}") for k, v in self.statistic.items()},
-                "widened": list(self.widened)}
+                "widened": list(self.widened),
+                "relative_width": {k: float(f"{v:.4g}") for k, v in self.relative_width.items()}}
 
 
 def _window_segments(segments: Sequence[Segment], k: int, count: int) -> list[Segment]:
@@ -202,7 +223,7 @@ def window_check(problem: MultipleShooting, estimate: np.ndarray, free: Sequence
                                    deadline)
         for n in names:
             found[n].append(float(value[MODEL_PARAMS.index(n)]))
-    statistic, p_value, widened = {}, {}, []
+    statistic, p_value, widened, relative = {}, {}, [], {}
     out = dict(estimates)
     for n in names:
         est = estimates[n]
@@ -226,13 +247,25 @@ def window_check(problem: MultipleShooting, estimate: np.ndarray, free: Sequence
                 min(max(hi, est.value + reach), float(upper[i])))
         out[n] = replace(est, ci95=wide, std=std)
         widened.append(n)
-    return WindowCheck(spans, found, statistic, p_value, widened), out
+        relative[n] = 0.5 * (wide[1] - wide[0]) / max(abs(est.value), 1e-300)
+    return WindowCheck(spans, found, statistic, p_value, widened, relative), out
 
 
 def adequacy_warnings(xcorr: Sequence[XcorrCheck], windows: WindowCheck | None,
-                      fit: dict, free_driver: Sequence[str]) -> list[IdentWarning]:
+                      fit: dict, free_driver: Sequence[str],
+                      dynamics: DynamicsCheck | None = None) -> list[IdentWarning]:
     """Warnings of the adequacy checks (the parameters each concerns)."""
     found = []
+    if dynamics is not None and dynamics.warned:
+        moved = ", ".join(f"{n} by {dynamics.shift[n]:+.3g} ({dynamics.ratio[n]:.0f} "
+                          "standard errors)" for n in dynamics.warned)
+        found.append(IdentWarning(
+            "missing_dynamics", "the residuals hold dynamics the model lacks (a time shift "
+            f"or a further lag of the outputs, p = {dynamics.p_value:.2g}): fitted with "
+            f"the driver they would move {moved}; those estimates stand in for what the "
+            "model misses (e.g. a second neuromuscular lag, a camera held between frames, "
+            "a delayed sensor), their intervals are widened for it but may still miss",
+            tuple(dynamics.warned)))
     level = XCORR_LEVEL / max(len(xcorr), 1)
     failing = [c for c in xcorr if c.p_value < level]
     if failing:
@@ -273,3 +306,158 @@ def adequacy_warnings(xcorr: Sequence[XcorrCheck], windows: WindowCheck | None,
 def nuisance_free(free: Sequence[int]) -> list[str]:
     """Names of the free driver parameters among ``free`` (indices into MODEL_PARAMS)."""
     return [MODEL_PARAMS[i] for i in free if MODEL_PARAMS[i] not in NUISANCE]
+
+
+@dataclass(frozen=True)
+class DynamicsCheck:
+    """Score (Lagrange-multiplier) test of the fitted model against a richer one.
+
+    Attributes
+    ----------
+    directions : tuple of str
+        The extensions tested, ``"<output>'"`` (a time shift of that output) and
+        ``"<output>''"`` (a further lag or lead: its second derivative).
+    statistic, dof, p_value : the joint test (χ²(dof) under the fitted model, scaled for
+        the fixed-b critical value of the intervals).
+    shift : dict of parameter name to float
+        How far each free driver parameter would move, in its units, if the extensions
+        were fitted with the driver (one Gauss–Newton step from the estimate).
+    ratio : dict of parameter name to float
+        ``|shift|`` over the parameter's standard error.
+    """
+
+    directions: tuple[str, ...]
+    statistic: float
+    dof: int
+    p_value: float
+    shift: dict[str, float]
+    ratio: dict[str, float]
+
+    @property
+    def significant(self) -> bool:
+        """Whether the test rejects the fitted model at :data:`DYNAMICS_LEVEL`."""
+        return self.p_value < DYNAMICS_LEVEL
+
+    @property
+    def affected(self) -> list[str]:
+        """The parameters the extensions would move by more than :data:`SHIFT_RATIO`
+        standard errors."""
+        return [n for n, r in self.ratio.items() if r > SHIFT_RATIO]
+
+    @property
+    def warned(self) -> list[str]:
+        """The parameters whose shift exceeds :data:`DYNAMICS_WARN_RATIO` standard errors
+        when the test fires."""
+        if not self.significant:
+            return []
+        return [n for n, r in self.ratio.items() if r > DYNAMICS_WARN_RATIO]
+
+    def to_dict(self) -> dict:
+        """Plain form for the result file."""
+        return {"directions": list(self.directions), "statistic": round(self.statistic, 3),
+                "dof": self.dof, "p_value": float(f"{self.p_value:.4g}"),
+                "shift": {k: float(f"{v:.4g}") for k, v in self.shift.items()},
+                "ratio": {k: float(f"{v:.4g}") for k, v in self.ratio.items()}}
+
+
+def _derivative_directions(analysis: Analysis, problem: MultipleShooting
+                           ) -> tuple[list[str], list[np.ndarray]]:
+    """Weighted first and second time derivatives of each simulated output (per segment,
+    shape (n, n_outputs, 2·n_outputs)), each column scaled to unit RMS over the data."""
+    outputs = problem.model.outputs
+    names = [f"{o}{mark}" for o in outputs for mark in ("'", "''")]
+    columns = []
+    for segment, y in zip(problem.segments, analysis.simulated, strict=True):
+        weight = problem.output_weight[:, None] * segment.output_weight()
+        block = np.zeros((segment.t.size, len(outputs), len(names)))
+        for o in range(len(outputs)):
+            first = np.gradient(y[o], problem.dt)
+            second = np.gradient(first, problem.dt)
+            block[:, o, 2 * o] = first * weight[o]
+            block[:, o, 2 * o + 1] = second * weight[o]
+        columns.append(block)
+    rms = np.sqrt(sum(np.sum(c ** 2, axis=(0, 1)) for c in columns)
+                  / max(sum(c.shape[0] for c in columns), 1))
+    rms = np.where(rms > 0, rms, 1.0)
+    return names, [c / rms for c in columns]
+
+
+def dynamics_check(analysis: Analysis, problem: MultipleShooting,
+                   estimates: dict[str, ParamEstimate]) -> DynamicsCheck | None:
+    """Does the fit leave out dynamics a slightly richer model would capture?
+
+    The model is extended, at no cost in solves, by a time shift and a second-order term
+    of each output (their directions: the first and second time derivatives of the
+    simulated output): a further lag in the driver's torque (a second neuromuscular
+    pole), a camera held between frames, a sensor's delay all move the outputs that way.
+    The directions are first made orthogonal to the sensitivities of every estimated
+    parameter and initial state (what the fit can already absorb is no evidence); their
+    inner product with the residuals is the score of the extension at zero, whose variance
+    comes from the same autocorrelation-corrected estimate as the intervals
+    (:func:`~mpc_share.identification._statistics.score_covariance`), so a coloured but
+    adequate residual does not fire it. The joint Wald statistic is χ²(dof) when the
+    model holds. The parameters it concerns are those the extensions would move by more
+    than :data:`SHIFT_RATIO` standard errors if they were fitted with the driver: the
+    ones standing in for the missing dynamics.
+
+    Returns ``None`` without sensitivities (an analysis built without them).
+    """
+    if not analysis.sensitivities:
+        return None
+    names, directions = _derivative_directions(analysis, problem)
+    info = analysis.information
+    info_inv = np.linalg.pinv(info, rcond=1e-13, hermitian=True)
+    cross = sum(np.einsum("kaq,kam->qm", g, e)
+                for g, e in zip(analysis.sensitivities, directions, strict=True))
+    coef = info_inv @ cross  # (q, m): the part of each direction the fit absorbs
+    orthogonal = [e - np.einsum("kaq,qm->kam", g, coef)
+                  for g, e in zip(analysis.sensitivities, directions, strict=True)]
+    score = sum(np.einsum("kam,ka->m", e, r)
+                for e, r in zip(orthogonal, analysis.residuals, strict=True))
+    gram = sum(np.einsum("kam,kan->mn", e, e) for e in orthogonal)
+    cov = score_covariance(orthogonal, analysis.residuals)
+    test = wald_test(names, score, cov, analysis.critical)
+    # The extensions' least-squares coefficients, and what fitting them would do to the
+    # parameters: θ moves by −F⁻¹·Gᵀ·E·δ.
+    delta = np.linalg.pinv(gram, rcond=1e-10, hermitian=True) @ score
+    moved = -coef @ delta
+    shift, ratio = {}, {}
+    for j, i in enumerate(analysis.interior):
+        name = MODEL_PARAMS[i]
+        est = estimates.get(name)
+        if name not in DRIVER_NAMES or est is None or est.std is None or not est.std > 0:
+            continue
+        shift[name] = float(moved[j] * PARAM_SCALE[i])
+        ratio[name] = abs(shift[name]) / est.std
+    return DynamicsCheck(tuple(names), test.statistic, test.dof, test.p_value, shift, ratio)
+
+
+def dynamics_widened(check: DynamicsCheck | None, estimates: dict[str, ParamEstimate],
+                     bounds: tuple[np.ndarray, np.ndarray]
+                     ) -> tuple[dict[str, ParamEstimate], list[str]]:
+    """The intervals with room for the model's error, where :func:`dynamics_check` fires.
+
+    Each side of the interval of a parameter with a shift grows by
+    :data:`MODEL_ERROR_FACTOR` times ``|shift|`` (clipped to the user's ``bounds``, lower
+    and upper arrays in ``MODEL_PARAMS`` order), its standard error in proportion.
+
+    Returns
+    -------
+    (estimates, widened) : the estimates, and the names of those widened.
+    """
+    if check is None or not check.significant:
+        return estimates, []
+    lower, upper = bounds
+    out, widened = dict(estimates), []
+    for name, shift in check.shift.items():
+        est = estimates[name]
+        if est.ci95 is None or est.std is None or est.fixed or est.at_bound or shift == 0.0:
+            continue
+        i = MODEL_PARAMS.index(name)
+        room = MODEL_ERROR_FACTOR * abs(shift)
+        lo, hi = est.ci95
+        half = max(0.5 * (hi - lo), 1e-300)
+        wide = (max(lo - room, float(lower[i])), min(hi + room, float(upper[i])))
+        out[name] = replace(est, ci95=wide, std=est.std * (half + room) / half)
+        widened.append(name)
+    return out, widened
