@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from mpc_share._blas import single_blas_thread
 from mpc_share._options import option
 from mpc_share.dynamics import TAU_P_FLOOR
 from mpc_share.identification._adequacy import (
@@ -205,6 +206,8 @@ def _nuisance_setup(mode: str, fix: Mapping[str, float], nuisance: str | Sequenc
     return [n for n in wanted if n not in fix and n != "friction_eps"]
 
 
+# Its linear algebra gains nothing from BLAS threads and loses much on a busy machine.
+@single_blas_thread()
 def identify(
     logs: LogInput | Sequence[LogInput],
     vehicle: VehicleParams | None = None,

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from mpc_share._blas import single_blas_thread
 from mpc_share.identification._model import (
     MODEL_PARAMS,
     NUISANCE,
@@ -349,7 +350,9 @@ class MultipleShooting:
         lbx[:n_free] = lower[self.free] / self.p_scale
         ubx[:n_free] = upper[self.free] / self.p_scale
         x0 = self.initial_guess(driver0)
-        solution = solver(x0=x0, lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0)
+        # MUMPS's fronts are small: IPOPT's OpenBLAS (loaded with the solver) on one thread.
+        with single_blas_thread():
+            solution = solver(x0=x0, lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0)
         stats = solver.stats()
         x = np.array(solution["x"]).ravel()
         driver = self.fixed_values.copy()
