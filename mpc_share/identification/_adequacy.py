@@ -32,11 +32,11 @@ from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
-from scipy import stats
 
 from mpc_share.identification._model import MODEL_PARAMS, NUISANCE
 from mpc_share.identification._result import IdentWarning, ParamEstimate
 from mpc_share.identification._shooting import MultipleShooting, Segment
+from mpc_share.identification._statistics import chi2_sf
 from mpc_share.params import DriverParams
 
 __all__ = ["AR_ORDER", "MAX_LAG_S", "N_WINDOWS", "WindowCheck", "XcorrCheck", "nuisance_free",
@@ -59,6 +59,17 @@ WARN_RATIO = 8.0
 WINDOW_MAX_ITER = 60
 POOR_FIT = 50.0  # %: an identification fit below this is poor
 FIT_GAP = 15.0  # points: validation fit this far below identification fit
+
+
+def _t_quantile_975(dof: int) -> float:
+    """The 97.5 % quantile of Student's t with ``dof`` degrees of freedom: closed form for
+    2 (``N_WINDOWS − 1``), else scipy's, imported only then (scipy.stats is a heavy import
+    for every identification)."""
+    if dof == 2:
+        return 0.95 / math.sqrt(2.0 * 0.975 * 0.025)  # t = (2p − 1)/√(2p(1 − p))
+    from scipy import stats
+
+    return float(stats.t.ppf(0.975, dof))
 
 
 def _ar_filter(x: np.ndarray, order: int) -> np.ndarray:
@@ -114,7 +125,7 @@ def input_correlation(segments: Sequence[Segment], residuals: Sequence[np.ndarra
             rho = sums / math.sqrt(e_sq * u_sq)
             statistic = float(n_total * np.sum(rho ** 2))
             found.append(XcorrCheck(out_name, in_name, statistic, lags,
-                                    float(stats.chi2.sf(statistic, lags))))
+                                    chi2_sf(statistic, lags)))
     return found
 
 
@@ -214,12 +225,12 @@ def window_check(problem: MultipleShooting, estimate: np.ndarray, free: Sequence
         spread = float(np.std(values, ddof=1))
         ratio = spread / (math.sqrt(N_WINDOWS) * est.std)
         statistic[n] = ratio
-        p_value[n] = float(stats.chi2.sf((N_WINDOWS - 1) * ratio ** 2, N_WINDOWS - 1))
+        p_value[n] = chi2_sf((N_WINDOWS - 1) * ratio ** 2, N_WINDOWS - 1)
         if ratio <= WIDEN_RATIO:
             continue
         # The interval the windows support: jackknife over the windows.
         std = max(est.std, spread / math.sqrt(N_WINDOWS))
-        reach = float(stats.t.ppf(0.975, N_WINDOWS - 1)) * std
+        reach = _t_quantile_975(N_WINDOWS - 1) * std
         i = MODEL_PARAMS.index(n)
         lo, hi = est.ci95 if est.ci95 is not None else (est.value, est.value)
         wide = (max(min(lo, est.value - reach), float(lower[i])),
