@@ -65,8 +65,11 @@ def openblas_libraries() -> list[str]:
         return []
     paths = []
     for line in text.splitlines():
-        path = line.split(maxsplit=5)[-1] if line.count(" ") >= 5 else ""
-        name = Path(path).name.lower()
+        if "openblas" not in line.lower():  # most of the thousands of lines
+            continue
+        fields = line.split(maxsplit=5)
+        path = fields[5] if len(fields) == 6 else ""
+        name = path.rsplit("/", 1)[-1].lower()
         if "openblas" in name and ".so" in name and path not in paths:
             paths.append(path)
     return paths

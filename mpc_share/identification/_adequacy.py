@@ -35,7 +35,7 @@ import numpy as np
 
 from mpc_share.identification._model import MODEL_PARAMS, NUISANCE
 from mpc_share.identification._result import IdentWarning, ParamEstimate
-from mpc_share.identification._shooting import MultipleShooting, Segment
+from mpc_share.identification._shooting import MultipleShooting, Segment, refit_parts
 from mpc_share.identification._statistics import chi2_sf
 from mpc_share.params import DriverParams
 
@@ -186,10 +186,12 @@ def _window_segments(segments: Sequence[Segment], k: int, count: int) -> list[Se
 
 def window_check(problem: MultipleShooting, estimate: np.ndarray, free: Sequence[int],
                  estimates: dict[str, ParamEstimate],
-                 bounds: tuple[np.ndarray, np.ndarray, np.ndarray], deadline: float | None
+                 bounds: tuple[np.ndarray, np.ndarray, np.ndarray], deadline: float | None,
+                 nodes: np.ndarray | None = None
                  ) -> tuple[WindowCheck | None, dict[str, ParamEstimate]]:
     """Re-estimate on :data:`N_WINDOWS` windows; widen the intervals they contradict
-    (module docstring).
+    (module docstring). ``nodes``, the node states of the whole-log fit, warm-start the
+    windows' (:func:`~mpc_share.identification._shooting.refit_parts`).
 
     Returns
     -------
@@ -203,14 +205,10 @@ def window_check(problem: MultipleShooting, estimate: np.ndarray, free: Sequence
     lower, search_lower, upper = bounds
     names = [MODEL_PARAMS[i] for i in free if MODEL_PARAMS[i] in DRIVER_NAMES]
     found: dict[str, list[float]] = {n: [] for n in names}
-    spans = []
-    for k in range(N_WINDOWS):
-        pieces = _window_segments(problem.segments, k, N_WINDOWS)
-        spans.append((float(pieces[0].t[0]), float(pieces[-1].t[-1])))
-        window = MultipleShooting(problem.model, pieces, problem.vehicle, dt, list(free),
-                                  estimate, output_weight=problem.output_weight)
-        value, _, _ = window.solve(estimate, search_lower, upper, None, WINDOW_MAX_ITER,
-                                   deadline)
+    parts = [_window_segments(problem.segments, k, N_WINDOWS) for k in range(N_WINDOWS)]
+    spans = [(float(pieces[0].t[0]), float(pieces[-1].t[-1])) for pieces in parts]
+    for value in refit_parts(problem, parts, free, estimate, nodes, (search_lower, upper),
+                             WINDOW_MAX_ITER, deadline):
         for n in names:
             found[n].append(float(value[MODEL_PARAMS.index(n)]))
     statistic, p_value, widened = {}, {}, []

@@ -437,7 +437,8 @@ def identify(
         xcorr = input_correlation(segments, analysis.residuals, model.outputs, model.inputs,
                                   dt)
         windows, estimates = window_check(problem, estimate, fitted.free, estimates,
-                                          (lower, search_lower, upper), deadline)
+                                          (lower, search_lower, upper), deadline,
+                                          fitted.nodes)
         warnings += adequacy_warnings(xcorr, windows, fit, nuisance_free(fitted.free))
         data_info["adequacy"] = {
             "input_correlation": [{"output": c.output, "input": c.input,

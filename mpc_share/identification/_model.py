@@ -29,7 +29,9 @@ The step and its Jacobian are compiled to native code once (:mod:`mpc_share._com
 
 from __future__ import annotations
 
+import contextlib
 import os
+from collections.abc import Iterator
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -42,7 +44,8 @@ from mpc_share.params import DRIVER_PARAMETERS, DriverParams, VehicleParams
 
 __all__ = ["MODES", "THREADS_VARIABLE", "NUISANCE", "MODEL_PARAMS", "PARAM_SCALE", "IdentModel",
            "StepExpression", "assemble_model", "build_ident_model", "model_params",
-           "set_solver_threads", "solver_threads", "step_expression", "AUTO_OFFSETS"]
+           "set_solver_threads", "solver_threads", "solver_threads_set", "step_expression",
+           "AUTO_OFFSETS"]
 
 THREADS_VARIABLE = "MPC_SHARE_THREADS"
 
@@ -216,6 +219,20 @@ def set_solver_threads(threads: int | None) -> None:
                                 or threads < 1):
         raise ValueError(f"solver threads must be a whole number >= 1, got {threads!r}")
     _solver_threads = threads
+
+
+@contextlib.contextmanager
+def solver_threads_set(threads: int | None) -> Iterator[None]:
+    """Within the block, :func:`set_solver_threads` ``(threads)`` (``None``: unchanged);
+    the previous setting afterwards."""
+    global _solver_threads
+    previous = _solver_threads
+    if threads is not None:
+        set_solver_threads(threads)
+    try:
+        yield
+    finally:
+        _solver_threads = previous
 
 
 def solver_threads() -> int:

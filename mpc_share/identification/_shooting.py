@@ -15,24 +15,28 @@ order one (parameters by :data:`PARAM_SCALE`, states by the spread of the data).
 from __future__ import annotations
 
 import math
+import pickle
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
 
 from mpc_share._blas import single_blas_thread
+from mpc_share._forked import can_fork, run_forked
 from mpc_share.identification._model import (
     MODEL_PARAMS,
     NUISANCE,
     PARAM_SCALE,
     IdentModel,
     solver_threads,
+    solver_threads_set,
 )
 from mpc_share.logs import LogError
 
-__all__ = ["PARAM_SCALE", "Progress", "Segment", "initial_states", "MultipleShooting"]
+__all__ = ["PARAM_SCALE", "Progress", "Segment", "initial_states", "MultipleShooting",
+           "refit_parts"]
 
 _N_PARAMS = len(MODEL_PARAMS)
 _OFFSETS = tuple(n for n in NUISANCE if n.endswith("_offset"))
@@ -49,6 +53,9 @@ driver's motor noise."""
 
 MIN_SOLVE_S = 0.5  # CPU s a solve gets even past the deadline (to report a state)
 TIMED_OUT = "Maximum_CpuTime_Exceeded"  # IPOPT's status at the deadline
+# IPOPT's warm start: a start next to the optimum keeps its primal point and skips the
+# least-squares multiplier estimate (the constraints' multipliers start at zero).
+_WARM_START = {"warm_start_init_point": "yes"}
 
 Progress = Callable[[int, float, float], None]
 """``progress(iteration, objective, infeasibility)`` called at every IPOPT iteration."""
@@ -326,16 +333,20 @@ class MultipleShooting:
         return np.concatenate([driver[self.free] / self.p_scale, scaled.ravel(order="F")])
 
     def solve(self, driver0: np.ndarray, lower: np.ndarray, upper: np.ndarray,
-              progress: Progress | None, max_iter: int, deadline: float | None = None
-              ) -> tuple[np.ndarray, np.ndarray, dict]:
+              progress: Progress | None, max_iter: int, deadline: float | None = None,
+              nodes0: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, dict]:
         """Solve from ``driver0``; returns (driver vector, node states (nx, N), stats).
 
         ``deadline`` (a :func:`time.process_time` value: CPU seconds of the process, all
         threads) bounds IPOPT's CPU time: the solve stops there with status
         :data:`TIMED_OUT`. CPU time, unlike wall time, does not depend on what else the
-        machine runs.
+        machine runs. ``nodes0`` (nx, N), in the states' units, starts the nodes there
+        (e.g. a solution of a related problem) instead of at the data, with IPOPT's warm
+        start.
         """
         ipopt = {**self.options["ipopt"], "max_iter": max_iter}
+        if nodes0 is not None:
+            ipopt.update(_WARM_START)
         if deadline is not None:
             ipopt["max_cpu_time"] = max(deadline - time.process_time(), MIN_SOLVE_S)
         options = {**self.options, "ipopt": ipopt}
@@ -349,7 +360,11 @@ class MultipleShooting:
         ubx = np.full(self.n_x, np.inf)
         lbx[:n_free] = lower[self.free] / self.p_scale
         ubx[:n_free] = upper[self.free] / self.p_scale
-        x0 = self.initial_guess(driver0)
+        if nodes0 is None:
+            x0 = self.initial_guess(driver0)
+        else:
+            scaled = np.asarray(nodes0, dtype=float) / self.z_scale[:, None]
+            x0 = np.concatenate([driver0[self.free] / self.p_scale, scaled.ravel(order="F")])
         # MUMPS's fronts are small: IPOPT's OpenBLAS (loaded with the solver) on one thread.
         with single_blas_thread():
             solution = solver(x0=x0, lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0)
@@ -364,3 +379,66 @@ class MultipleShooting:
                 "success": bool(stats.get("success", False)),
                 "objective": float(solution["f"])}
         return driver, nodes, info
+
+
+def _nodes_of(problem: MultipleShooting, nodes: np.ndarray, part: Sequence[Segment]
+              ) -> np.ndarray | None:
+    """The node states (nx, n) of ``nodes`` (a solution of ``problem``) at the samples of
+    ``part`` (pieces of the problem's segments); None when a piece is not one."""
+    out = []
+    for piece in part:
+        for k, segment in enumerate(problem.segments):
+            if segment.log_index != piece.log_index or segment.kind != piece.kind:
+                continue
+            start = int(np.searchsorted(segment.t, piece.t[0]))
+            rows = slice(start, start + piece.t.size)
+            if np.array_equal(segment.t[rows], piece.t):
+                first = int(problem.offsets[k]) + start
+                out.append(nodes[:, first:first + piece.t.size])
+                break
+        else:
+            return None
+    return np.hstack(out)
+
+
+def refit_parts(problem: MultipleShooting, parts: Sequence[Sequence[Segment]],
+                free: Sequence[int], driver: np.ndarray, nodes: np.ndarray | None,
+                bounds: tuple[np.ndarray, np.ndarray], max_iter: int,
+                deadline: float | None) -> list[np.ndarray]:
+    """The parameters re-estimated on each of ``parts`` (pieces of ``problem``'s segments).
+
+    Each part is a problem of its own (``problem``'s model, vehicle, sample time and
+    output weights; ``free`` estimated), started from ``problem``'s solution ``driver``
+    and, where given, its node states ``nodes`` (IPOPT's warm start; a warm solve that
+    does not converge is done again from the data). The parts are solved concurrently,
+    in forked processes (:func:`mpc_share._forked.run_forked`) with one model thread each,
+    when the process may use more than one thread (:func:`solver_threads`) and can fork;
+    else one after another. ``deadline`` (a :func:`time.process_time` value) bounds the
+    CPU time of each.
+
+    Returns
+    -------
+    list of numpy.ndarray
+        The full parameter vector of each part, in order.
+    """
+    lower, upper = bounds
+    budget = None if deadline is None else deadline - time.process_time()
+    concurrent = len(parts) > 1 and solver_threads() > 1 and can_fork()
+
+    def refit(part: Sequence[Segment]) -> bytes:
+        with solver_threads_set(1 if concurrent else None):
+            local = None if budget is None else time.process_time() + budget
+            window = MultipleShooting(problem.model, list(part), problem.vehicle, problem.dt,
+                                      list(free), driver, output_weight=problem.output_weight)
+            start = None if nodes is None else _nodes_of(problem, nodes, part)
+            value, _, info = window.solve(driver, lower, upper, None, max_iter, local, start)
+            if start is not None and not info["success"] and info["status"] != TIMED_OUT:
+                value, _, _ = window.solve(driver, lower, upper, None, max_iter, local)
+        return pickle.dumps(value)
+
+    tasks = {f"part{k}": (lambda part=part: refit(part)) for k, part in enumerate(parts)}
+    if concurrent:
+        found = run_forked(tasks)
+    else:
+        found = {name: task() for name, task in tasks.items()}
+    return [pickle.loads(found[name]) for name in tasks]
