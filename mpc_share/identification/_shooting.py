@@ -243,7 +243,11 @@ class MultipleShooting:
                       # MUMPS reserves 1000 % over its workspace estimate by default; the
                       # pages of that reserve are a large share of the solve time here. IPOPT
                       # grows it again if a factorisation ever needs more.
-                      "mumps_mem_percent": 20},
+                      "mumps_mem_percent": 20,
+                      # The start is the data (the nodes) and a guess inside the bounds:
+                      # the least-squares estimate of the multipliers a cold start makes
+                      # costs a factorisation and leads the first steps astray.
+                      "warm_start_init_point": "yes"},
         }
         self.n_x, self.n_g = V.numel(), gaps.numel()
 
