@@ -4,10 +4,10 @@ NumPy and CasADi's IPOPT each load their own OpenBLAS, which starts a thread per
 and hands every vector operation of more than a few thousand entries to them. The
 identification's linear algebra is long dot products, small dense matrices and the
 small frontal matrices of MUMPS: split over threads it gains nothing, and on a machine
-whose other cores are busy every split waits for a time slice (a dot product of 12 000
-entries then costs milliseconds instead of microseconds, and the sensor check's lag scan
-seconds). Within :func:`single_blas_thread` every OpenBLAS loaded in the process runs
-on the calling thread; the previous thread counts come back on exit.
+whose other cores are busy every split waits until each thread gets a time slice, so
+that a loop of long dot products (the sensor check's lag scan) mostly waits. Within
+:func:`single_blas_thread` every OpenBLAS loaded in the process runs on the calling
+thread; the previous thread counts come back on exit.
 
 The libraries are found among the shared objects the process has mapped (Linux
 ``/proc/self/maps``); elsewhere, or for a BLAS other than OpenBLAS, the block runs
