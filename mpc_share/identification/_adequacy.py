@@ -32,13 +32,12 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-from scipy import stats
 
 from mpc_share.identification._analysis import Analysis
 from mpc_share.identification._model import MODEL_PARAMS, NUISANCE, PARAM_SCALE
 from mpc_share.identification._result import IdentWarning, ParamEstimate
-from mpc_share.identification._shooting import MultipleShooting, Segment
-from mpc_share.identification._statistics import score_covariance, wald_test
+from mpc_share.identification._shooting import MultipleShooting, Segment, refit_parts
+from mpc_share.identification._statistics import chi2_sf, score_covariance, wald_test
 from mpc_share.params import DriverParams
 
 __all__ = ["AR_ORDER", "MAX_LAG_S", "N_WINDOWS", "DynamicsCheck", "WindowCheck", "XcorrCheck",
@@ -74,6 +73,17 @@ MODEL_ERROR_FACTOR = 2.0
 DYNAMICS_WARN_RATIO = 8.0
 POOR_FIT = 50.0  # %: an identification fit below this is poor
 FIT_GAP = 15.0  # points: validation fit this far below identification fit
+
+
+def _t_quantile_975(dof: int) -> float:
+    """The 97.5 % quantile of Student's t with ``dof`` degrees of freedom: closed form for
+    2 (``N_WINDOWS − 1``), else scipy's, imported only then (scipy.stats is a heavy import
+    for every identification)."""
+    if dof == 2:
+        return 0.95 / math.sqrt(2.0 * 0.975 * 0.025)  # t = (2p − 1)/√(2p(1 − p))
+    from scipy import stats
+
+    return float(stats.t.ppf(0.975, dof))
 
 
 def _ar_filter(x: np.ndarray, order: int) -> np.ndarray:
@@ -129,7 +139,7 @@ def input_correlation(segments: Sequence[Segment], residuals: Sequence[np.ndarra
             rho = sums / math.sqrt(e_sq * u_sq)
             statistic = float(n_total * np.sum(rho ** 2))
             found.append(XcorrCheck(out_name, in_name, statistic, lags,
-                                    float(stats.chi2.sf(statistic, lags))))
+                                    chi2_sf(statistic, lags)))
     return found
 
 
@@ -196,10 +206,12 @@ def _window_segments(segments: Sequence[Segment], k: int, count: int) -> list[Se
 
 def window_check(problem: MultipleShooting, estimate: np.ndarray, free: Sequence[int],
                  estimates: dict[str, ParamEstimate],
-                 bounds: tuple[np.ndarray, np.ndarray, np.ndarray], deadline: float | None
+                 bounds: tuple[np.ndarray, np.ndarray, np.ndarray], deadline: float | None,
+                 nodes: np.ndarray | None = None
                  ) -> tuple[WindowCheck | None, dict[str, ParamEstimate]]:
     """Re-estimate on :data:`N_WINDOWS` windows; widen the intervals they contradict
-    (module docstring).
+    (module docstring). ``nodes``, the node states of the whole-log fit, warm-start the
+    windows' (:func:`~mpc_share.identification._shooting.refit_parts`).
 
     Returns
     -------
@@ -213,14 +225,10 @@ def window_check(problem: MultipleShooting, estimate: np.ndarray, free: Sequence
     lower, search_lower, upper = bounds
     names = [MODEL_PARAMS[i] for i in free if MODEL_PARAMS[i] in DRIVER_NAMES]
     found: dict[str, list[float]] = {n: [] for n in names}
-    spans = []
-    for k in range(N_WINDOWS):
-        pieces = _window_segments(problem.segments, k, N_WINDOWS)
-        spans.append((float(pieces[0].t[0]), float(pieces[-1].t[-1])))
-        window = MultipleShooting(problem.model, pieces, problem.vehicle, dt, list(free),
-                                  estimate, output_weight=problem.output_weight)
-        value, _, _ = window.solve(estimate, search_lower, upper, None, WINDOW_MAX_ITER,
-                                   deadline)
+    parts = [_window_segments(problem.segments, k, N_WINDOWS) for k in range(N_WINDOWS)]
+    spans = [(float(pieces[0].t[0]), float(pieces[-1].t[-1])) for pieces in parts]
+    for value in refit_parts(problem, parts, free, estimate, nodes, (search_lower, upper),
+                             WINDOW_MAX_ITER, deadline):
         for n in names:
             found[n].append(float(value[MODEL_PARAMS.index(n)]))
     statistic, p_value, widened, relative = {}, {}, [], {}
@@ -235,12 +243,12 @@ def window_check(problem: MultipleShooting, estimate: np.ndarray, free: Sequence
         spread = float(np.std(values, ddof=1))
         ratio = spread / (math.sqrt(N_WINDOWS) * est.std)
         statistic[n] = ratio
-        p_value[n] = float(stats.chi2.sf((N_WINDOWS - 1) * ratio ** 2, N_WINDOWS - 1))
+        p_value[n] = chi2_sf((N_WINDOWS - 1) * ratio ** 2, N_WINDOWS - 1)
         if ratio <= WIDEN_RATIO:
             continue
         # The interval the windows support: jackknife over the windows.
         std = max(est.std, spread / math.sqrt(N_WINDOWS))
-        reach = float(stats.t.ppf(0.975, N_WINDOWS - 1)) * std
+        reach = _t_quantile_975(N_WINDOWS - 1) * std
         i = MODEL_PARAMS.index(n)
         lo, hi = est.ci95 if est.ci95 is not None else (est.value, est.value)
         wide = (max(min(lo, est.value - reach), float(lower[i])),

@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from mpc_share._blas import single_blas_thread
 from mpc_share._options import option
 from mpc_share.dynamics import TAU_P_FLOOR
 from mpc_share.identification._adequacy import (
@@ -217,6 +218,8 @@ def _innovation(data: list[dict[str, np.ndarray]], driver: DriverParams
     return None if calibration is None else calibration.to_dict()
 
 
+# Its linear algebra gains nothing from BLAS threads and loses much on a busy machine.
+@single_blas_thread()
 def identify(
     logs: LogInput | Sequence[LogInput],
     vehicle: VehicleParams | None = None,
@@ -447,7 +450,8 @@ def identify(
                                   dt)
         dynamics = dynamics_check(analysis, problem, estimates)
         windows, estimates = window_check(problem, estimate, fitted.free, estimates,
-                                          (lower, search_lower, upper), deadline)
+                                          (lower, search_lower, upper), deadline,
+                                          fitted.nodes)
         estimates, _ = dynamics_widened(dynamics, estimates, (lower, upper))
         warnings += adequacy_warnings(xcorr, windows, fit, nuisance_free(fitted.free),
                                       dynamics)
