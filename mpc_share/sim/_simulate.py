@@ -14,7 +14,9 @@ only loops over log samples in chunks, calling the native code without copying.
 
 from __future__ import annotations
 
+import itertools
 import math
+import operator
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -39,6 +41,7 @@ from mpc_share.sim._step import (
     BLOCK,
     DELAY_SLOTS,
     HUMAN_PARAMS,
+    SHORT_BLOCK,
     SIM_STATES,
     STEP_INPUTS,
     STEP_SIGNALS,
@@ -303,10 +306,15 @@ def simulate(
     cuts = sorted(c for c in cuts if c < n_total) + [n_total]
 
     assist_log: dict[str, np.ndarray] = {}
+    # (first sample, end sample, names, values) of the log extras of each control step not
+    # yet in assist_log (copied: an assist may hand the same dict back every step).
+    assist_steps: list[tuple[int, int, tuple, tuple]] = []
     frozen = {"theta_near": 0.0, "theta_far": 0.0}
     end_index = n_total
 
     def rows(sl: slice) -> dict[str, np.ndarray]:
+        _store_extras(assist_log, assist_steps, n_total)
+        assist_steps.clear()
         log = _make_log(t[sl], v[sl], f_w[sl], inputs[sl, slot_gamma_a],
                         np.ascontiguousarray(Z[sl].T), np.ascontiguousarray(S[sl].T))
         if hands_off:
@@ -330,18 +338,15 @@ def simulate(
         if freeze[a] > 0.5 and (a == 0 or freeze[a - 1] < 0.5):
             # Start of a distraction: freeze what the driver saw at this instant (held in
             # the inputs until the next one).
-            frozen = {"theta_near": signals["theta_near"],
-                      "theta_far": signals["theta_far_human"]}
+            frozen = {"theta_near": signals[_SIGNAL_NEAR],
+                      "theta_far": signals[_SIGNAL_FAR_HUMAN]}
             inputs[a:, slot_near_frozen] = frozen["theta_near"]
             inputs[a:, slot_far_frozen] = frozen["theta_far"]
         if assist is not None:
             out = assist.step(float(t[a]), _measurement(t[a], v[a], z, signals))
             gamma_a, extra = (out if isinstance(out, tuple) else (out, {}))
             inputs[a:b_cut, slot_gamma_a] = float(gamma_a)
-            for key, value in extra.items():
-                if key not in assist_log:  # (a default argument would allocate every step)
-                    assist_log[key] = np.full(n_total, np.nan)
-                assist_log[key][a:b_cut] = value
+            assist_steps.append((a, b_cut, tuple(extra), tuple(extra.values())))
         k = a
         while k < b_cut:
             if k > a:  # the window ran out before the cut (a fast or long chunk): move on
@@ -350,7 +355,7 @@ def simulate(
             runner.run(Z, S, inputs, k, b)
             k = b
         z = Z[b_cut]
-        if not (np.abs(z) <= DIVERGENCE_LIMIT).all():  # also catches NaN and infinities
+        if not _within(z.tolist(), -DIVERGENCE_LIMIT, DIVERGENCE_LIMIT):  # NaN, infinities
             raise FloatingPointError(
                 f"the simulation diverged at t = {t[b_cut - 1]:.2f} s: the driver and vehicle "
                 "parameters make the closed loop unstable, or too stiff for the "
@@ -405,7 +410,9 @@ def coloured_noise(rng: np.random.Generator, std: float, tau: float, dt: float,
 
 
 class _Runner:
-    """Calls the native functions through buffers: pointers to numpy memory, no copies."""
+    """Calls the native functions through fixed buffers: numpy memory the native code reads
+    and writes in place, the rows of a chunk copied in and out (pointing a buffer at other
+    memory costs more than copying the few rows of a chunk)."""
 
     def __init__(self, functions: SimFunctions, data: TrackData, p_v: np.ndarray,
                  p_d: np.ndarray, p_h: np.ndarray, far_tc: float):
@@ -413,6 +420,7 @@ class _Runner:
         self._keep = [np.ascontiguousarray(p_v, dtype=float),
                       np.ascontiguousarray(p_d, dtype=float),
                       np.ascontiguousarray(p_h, dtype=float), np.array([float(far_tc)])]
+        self._z = np.zeros(len(SIM_STATES))  # the state a call starts from
         self._v = np.zeros(1)
         self._signals = np.zeros(len(STEP_SIGNALS))
         self._s_placed, self._s_keep = math.inf, -math.inf  # no window yet
@@ -421,29 +429,27 @@ class _Runner:
         self._line = np.zeros(DELAY_SLOTS)
         self._line_out = np.zeros(DELAY_SLOTS)
         self.buffers = {}
-        for name in ("perceive", "step", "block"):
+        for name in ("perceive", "step", "block", "short_block"):
             self.buffers[name] = getattr(functions, name).buffer()
         p_v_, p_d_, p_h_, far_tc_ = (memoryview(a) for a in self._keep)
-        perceive = self.buffers["perceive"][0]
-        for i, arg in ((1, memoryview(self._v)), (2, p_v_), (3, p_h_), (4, far_tc_)):
+        perceive, self._perceive = self.buffers["perceive"]
+        for i, arg in ((0, memoryview(self._z)), (1, memoryview(self._v)), (2, p_v_),
+                       (3, p_h_), (4, far_tc_)):
             perceive.set_arg(i, arg)
         perceive.set_res(0, memoryview(self._signals))
-        for name in ("step", "block"):
-            buffer = self.buffers[name][0]
-            for i, arg in ((1, memoryview(self._line)), (3, p_v_), (4, p_d_), (5, p_h_),
-                           (6, far_tc_)):
-                buffer.set_arg(i, arg)
-            buffer.set_res(1, memoryview(self._line_out))
-        # The single-sample step reads and writes these fixed arrays: copying a row in and
-        # out is cheaper than pointing the buffer at new rows (the samples of the assist's
-        # short chunks go through it one by one).
-        step = self.buffers["step"][0]
-        self._z_in, self._u_in = np.zeros(len(SIM_STATES)), np.zeros(len(STEP_INPUTS))
-        self._z_out, self._s_out = np.zeros(len(SIM_STATES)), np.zeros(len(STEP_SIGNALS))
-        for i, arg in ((0, self._z_in), (2, self._u_in)):
-            step.set_arg(i, memoryview(arg))
-        for i, res in ((0, self._z_out), (2, self._s_out)):
-            step.set_res(i, memoryview(res))
+        # Each integration function with its samples per call and its input and output
+        # rows (sample by sample, as in Z, inputs and S), longest first.
+        self._calls = []
+        for name, samples in (("block", BLOCK), ("short_block", SHORT_BLOCK), ("step", 1)):
+            buffer, evaluate = self.buffers[name]
+            rows = (np.zeros((samples, len(STEP_INPUTS))), np.zeros((samples, len(SIM_STATES))),
+                    np.zeros((samples, len(STEP_SIGNALS))))
+            for i, arg in ((0, self._z), (1, self._line), (2, rows[0]), (3, p_v_), (4, p_d_),
+                           (5, p_h_), (6, far_tc_)):
+                buffer.set_arg(i, memoryview(arg))
+            for i, res in ((0, rows[1]), (1, self._line_out), (2, rows[2])):
+                buffer.set_res(i, memoryview(res))
+            self._calls.append((samples, *rows, evaluate))
 
     def holds(self, s: float) -> bool:
         """Whether the current window may serve a chunk from ``s`` (m) as it is.
@@ -465,7 +471,7 @@ class _Runner:
         geo, centre, far, s_last = self.data.window(s)
         self._window = (geo, centre, far)  # the buffers point into these arrays
         views = [memoryview(a) for a in self._window]
-        for name, first in (("perceive", 5), ("step", 7), ("block", 7)):
+        for name, first in (("perceive", 5), ("step", 7), ("block", 7), ("short_block", 7)):
             for i, view in enumerate(views):
                 self.buffers[name][0].set_arg(first + i, view)
         self._s_first = float(geo[1])
@@ -474,46 +480,46 @@ class _Runner:
         self._s_keep = s + 0.25 * (s_last - s)
         return s_last
 
-    def perceive(self, z: np.ndarray, v: float) -> dict[str, float]:
-        """The :data:`STEP_SIGNALS` the sensors read in world state ``z`` at speed ``v``."""
-        buffer, evaluate = self.buffers["perceive"]
-        buffer.set_arg(0, memoryview(z))
+    def perceive(self, z: np.ndarray, v: float) -> list[float]:
+        """The :data:`STEP_SIGNALS` (in that order) the sensors read in world state ``z``
+        at speed ``v``."""
+        self._z[:] = z
         self._v[0] = v
-        evaluate()
-        return dict(zip(STEP_SIGNALS, self._signals.tolist(), strict=True))
+        self._perceive()
+        return self._signals.tolist()
 
     def run(self, Z: np.ndarray, S: np.ndarray, inputs: np.ndarray, a: int, b: int) -> None:
         """Samples ``a`` to ``b − 1``: ``Z[a + 1 : b + 1]`` and ``S[a:b]`` from ``Z[a]``."""
         k = a
-        block, run_block = self.buffers["block"]
-        run_step = self.buffers["step"][1]
         while k < b:
-            if b - k >= BLOCK:
-                block.set_arg(0, memoryview(Z[k]))
-                block.set_arg(2, memoryview(inputs[k:k + BLOCK]))
-                block.set_res(0, memoryview(Z[k + 1:k + 1 + BLOCK]))
-                block.set_res(2, memoryview(S[k:k + BLOCK]))
-                run_block()
-                k += BLOCK
-            else:
-                self._z_in[:] = Z[k]
-                self._u_in[:] = inputs[k]
-                run_step()
-                Z[k + 1] = self._z_out
-                S[k] = self._s_out
-                k += 1
+            samples, u_rows, z_rows, s_rows, evaluate = next(
+                call for call in self._calls if call[0] <= b - k)
+            self._z[:] = Z[k]
+            u_rows[:] = inputs[k:k + samples]
+            evaluate()
+            Z[k + 1:k + 1 + samples] = z_rows
+            S[k:k + samples] = s_rows
             self._line[:] = self._line_out
-        reached = S[a:b, _SIGNAL_S]
-        offset = np.abs(S[a:b, _SIGNAL_Y])
-        if reached.size and not (reached.max() <= self._s_last
-                                 and reached.min() >= self._s_first
-                                 and offset.max() <= OFF_ROAD_M):
-            if np.all(np.isfinite(reached)):  # a NaN is reported as a divergence
+            k += samples
+        reached = S[a:b, _SIGNAL_S].tolist()
+        if not (_within(reached, self._s_first, self._s_last)
+                and _within(S[a:b, _SIGNAL_Y].tolist(), -OFF_ROAD_M, OFF_ROAD_M)):
+            if all(map(math.isfinite, reached)):  # a NaN is reported as a divergence
                 # Thrown far off the road or turned round: the loop has lost the lane as
                 # a diverging one does, and the road geometry around the vehicle ends.
                 raise FloatingPointError(
                     "the vehicle left the road geometry around it (thrown off the road or "
                     "turned round): the closed loop lost the lane")
+
+
+def _within(values: list[float], lo: float, hi: float) -> bool:
+    """Whether every value lies in ``lo…hi`` (``lo`` finite); ``False`` if one is NaN.
+
+    Plain floats: for the few values of a chunk this is cheaper than numpy. ``min`` and
+    ``max`` may pass over a NaN, their sum never does.
+    """
+    return not values or (lo <= min(values) and max(values) <= hi
+                          and not math.isnan(sum(values)))
 
 
 def _chunk_end(a: int, b: int, travelled: np.ndarray, s: float, s_last: float,
@@ -535,19 +541,42 @@ def _chunk_end(a: int, b: int, travelled: np.ndarray, s: float, s_last: float,
 
 _SIGNAL_S = STEP_SIGNALS.slot("s")
 _SIGNAL_Y = STEP_SIGNALS.slot("y_cg")
+_SIGNAL_NEAR = STEP_SIGNALS.slot("theta_near")
+_SIGNAL_FAR_HUMAN = STEP_SIGNALS.slot("theta_far_human")
 _MEASURED_STATES = tuple(SIM_STATES.slot(name) for name in ("delta", "delta_dot", "r", "gamma_d"))
+# The assist's measurements read from the perceived signals, and where.
+_MEASURED_SIGNALS = tuple((name, STEP_SIGNALS.slot(name)) for name in (
+    "theta_near", "theta_far", "gamma_s", "s", "y_cg", "psi_l", "rho"))
 
 
-def _measurement(t, v, z, signals: dict[str, float]) -> dict[str, float]:
-    """The assist's measurements at one instant: states plus the perceived signals."""
+def _measurement(t, v, z: np.ndarray, signals: list[float]) -> dict[str, float]:
+    """The assist's measurements at one instant: states plus the perceived signals
+    (:data:`STEP_SIGNALS` order)."""
     delta, delta_dot, r, gamma_d = (float(z[i]) for i in _MEASURED_STATES)
-    return {
-        "t": float(t), "v": float(v), "theta_near": signals["theta_near"],
-        "theta_far": signals["theta_far"], "delta": delta,
-        "delta_dot": delta_dot, "gamma_s": signals["gamma_s"],
-        "r": r, "gamma_d": gamma_d, "s": signals["s"],
-        "y_cg": signals["y_cg"], "psi_l": signals["psi_l"], "rho": signals["rho"],
-    }
+    measurement = {"t": float(t), "v": float(v), "delta": delta, "delta_dot": delta_dot,
+                   "r": r, "gamma_d": gamma_d}
+    for name, slot in _MEASURED_SIGNALS:
+        measurement[name] = signals[slot]
+    return measurement
+
+
+def _store_extras(assist_log: dict[str, np.ndarray], steps: list[tuple[int, int, tuple, tuple]],
+                  n_total: int) -> None:
+    """Write the log extras of consecutive control steps (first sample, end sample, names,
+    values) into the columns of ``assist_log``, one per name (NaN where a step had none),
+    created in the order the names first appear. A run of steps with the same names
+    goes in as one array per name."""
+    for names, group in itertools.groupby(steps, key=operator.itemgetter(2)):
+        if not names:
+            continue
+        group = list(group)
+        values = np.array([step[3] for step in group], dtype=float)
+        lengths = [end - first for first, end, _, _ in group]
+        first, end = group[0][0], group[-1][1]
+        for j, name in enumerate(names):
+            if name not in assist_log:
+                assist_log[name] = np.full(n_total, np.nan)
+            assist_log[name][first:end] = np.repeat(values[:, j], lengths)
 
 
 def _make_log(t, v, f_w, gamma_a, Z, S) -> dict[str, np.ndarray]:

@@ -45,7 +45,7 @@ from mpc_share.sim._geometry import (
 )
 
 __all__ = ["SIM_STATES", "STEP_INPUTS", "STEP_SIGNALS", "HUMAN_PARAMS", "DELAY_SLOTS",
-           "BLOCK", "SimFunctions", "sim_functions"]
+           "BLOCK", "SHORT_BLOCK", "SimFunctions", "sim_functions"]
 
 # World-frame simulation state: the model's world-frame states, then ``s``, the
 # projection of the CoG on the centre line, and ``theta_far_f``, the low-passed far angle
@@ -75,6 +75,9 @@ SIM_MODEL = ModelView("sim_rhs", WORLD_STATES, SignalLayout(
 # Log samples per call of the block function: fewer calls from Python per simulated
 # second (each costs a few microseconds) without running past a chunk's end.
 BLOCK = 20
+# Log samples per call of the short block: one control period of an assist (40 ms at the
+# default 10 ms log), the chunk an assisted run integrates between two controller steps.
+SHORT_BLOCK = 4
 # The geometry inputs every function takes after its own: (geo, centre, far).
 GEOMETRY_INPUTS = ("geo", "centre", "far")
 
@@ -98,10 +101,14 @@ class SimFunctions:
     block : casadi.Function
         The same over :data:`BLOCK` samples: ``(z, line, U, …) -> (Z, line_end, S)``, one
         column per sample, ``Z`` the state at the end of each sample.
+    short_block : casadi.Function
+        The same over :data:`SHORT_BLOCK` samples.
     """
 
-    def __init__(self, perceive: ca.Function, step: ca.Function, block: ca.Function):
+    def __init__(self, perceive: ca.Function, step: ca.Function, block: ca.Function,
+                 short_block: ca.Function):
         self.perceive, self.step, self.block = perceive, step, block
+        self.short_block = short_block
 
 
 def _build(dt: float, n_sub: int, far_point: str) -> SimFunctions:
@@ -208,20 +215,23 @@ def _build(dt: float, n_sub: int, far_point: str) -> SimFunctions:
     step = ca.Function("sim_step", [z, line_sym, u, p_v, p_d, p_h, far_tc, *geometry],
                        [state, line, signals], names_in, ["z_next", "line_next", "signals"])
 
-    # BLOCK samples unrolled: every call reads the same geometry pointers (a mapaccum
-    # would copy the broadcast geometry once per sample).
-    U = ca.MX.sym("U", len(STEP_INPUTS), BLOCK)
-    line_in = ca.MX.sym("line", DELAY_SLOTS)
-    state, line, states, sigs = z, line_in, [], []
-    for k in range(BLOCK):
-        state, line, sig = step(state, line, U[:, k], p_v, p_d, p_h, far_tc, *geometry)
-        states.append(state)
-        sigs.append(sig)
-    block = ca.Function("sim_block", [z, line_in, U, p_v, p_d, p_h, far_tc, *geometry],
-                        [ca.horzcat(*states), line, ca.horzcat(*sigs)],
-                        ["z", "line", "U", "p_v", "p_d", "p_h", "far_tc", *GEOMETRY_INPUTS],
-                        ["Z", "line_end", "S"])
-    return SimFunctions(perceive, step, block)
+    def block(name: str, samples: int) -> ca.Function:
+        # The samples unrolled: every call reads the same geometry pointers (a mapaccum
+        # would copy the broadcast geometry once per sample).
+        U = ca.MX.sym("U", len(STEP_INPUTS), samples)
+        line_in = ca.MX.sym("line", DELAY_SLOTS)
+        state, line, states, sigs = z, line_in, [], []
+        for k in range(samples):
+            state, line, sig = step(state, line, U[:, k], p_v, p_d, p_h, far_tc, *geometry)
+            states.append(state)
+            sigs.append(sig)
+        return ca.Function(name, [z, line_in, U, p_v, p_d, p_h, far_tc, *geometry],
+                           [ca.horzcat(*states), line, ca.horzcat(*sigs)],
+                           ["z", "line", "U", "p_v", "p_d", "p_h", "far_tc", *GEOMETRY_INPUTS],
+                           ["Z", "line_end", "S"])
+
+    return SimFunctions(perceive, step, block("sim_block", BLOCK),
+                        block("sim_short_block", SHORT_BLOCK))
 
 
 def _human_rk4(dt: float) -> ca.Function:
@@ -286,4 +296,4 @@ def sim_functions(dt: float, n_sub: int, far_point: str, compiled: bool = True) 
         return build
 
     return SimFunctions(*(compiled_cached(f"sim_{name}", key, make(name), NATIVE_FLAGS)
-                          for name in ("perceive", "step", "block")))
+                          for name in ("perceive", "step", "block", "short_block")))
