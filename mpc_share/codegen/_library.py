@@ -19,12 +19,15 @@ reset and reused by the next controller of the same library instead of loading m
 from __future__ import annotations
 
 import ctypes
+import functools
 import hashlib
 import os
 import shutil
+import struct
 import tempfile
 import threading
 import weakref
+from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -288,9 +291,11 @@ class CStep:
         step = image.mpc_share_py_step
         step.argtypes = [ctypes.c_void_p] * 4
         step.restype = None
-        args = (self.sample.ctypes.data, self.rho.ctypes.data, self.theta_far.ctypes.data,
-                self.out.ctypes.data)
-        self._call = lambda: step(*args)
+        self._call = functools.partial(
+            step, self.sample.ctypes.data, self.rho.ctypes.data, self.theta_far.ctypes.data,
+            self.out.ctypes.data)
+        self._sample = struct.Struct(f"{self.sample.size}d")
+        self._out = struct.Struct(f"{self.out.size}d")
 
     def reset(self) -> None:
         """Forget all state of the C step (``mpc_share_reset``)."""
@@ -301,3 +306,18 @@ class CStep:
         the caller computes it); returns :attr:`out`."""
         self._call()
         return self.out
+
+    def step(self, t: float, s: float, measurements: Sequence[float]) -> tuple[float, ...]:
+        """Step on the sample at time ``t`` (s) and arc length ``s`` (m) with
+        ``measurements`` (``MEASUREMENTS`` order, SI), written into :attr:`sample` (and on
+        the preview in :attr:`rho`, :attr:`theta_far` when the caller computes it).
+
+        Returns
+        -------
+        tuple of float
+            :attr:`out`: ``gamma_a`` (N·m), ``qp_status``, ``qp_iter``, ``fallback``, the
+            step time (us), ``matrices_updated``.
+        """
+        self._sample.pack_into(self.sample, 0, t, s, *measurements)
+        self._call()
+        return self._out.unpack_from(self.out)

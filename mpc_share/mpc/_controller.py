@@ -132,6 +132,12 @@ RECOVERY_TOLERANCE = 0.05
 
 
 _V, _Y_CG, _THETA_FAR = (MEASUREMENTS.index(name) for name in ("v", "y_cg", "theta_far"))
+# What a step reads from its measurement mapping: the measurements, then the arc length.
+_READ = (*MEASUREMENTS, "s")
+_FLOATS = {float}
+# The plan of a C step's result (the C step does not hand its plan out).
+_NO_PLAN = np.zeros(0)
+_NO_PLAN.flags.writeable = False
 
 
 def check_sample(meas: np.ndarray, s: float) -> str | None:
@@ -574,9 +580,11 @@ class SharedControlMPC:
         if type(measurement) is not dict and not isinstance(measurement, Mapping):
             raise TypeError("SharedControlMPC: measurement must be a mapping of names to "
                             f"numbers, got {type(measurement).__name__}")
-        get = measurement.get
-        values = [_real_scalar(name, get(name)) for name in MEASUREMENTS]
-        s = _real_scalar("s", get("s"))
+        values = list(map(measurement.get, _READ))
+        if set(map(type, values)) != _FLOATS:  # the simulator's floats need no conversion
+            values = [_real_scalar(name, value) for name, value in zip(_READ, values,
+                                                                       strict=True)]
+        s = values.pop()
         if self._c is not None:
             return self._solve_c(t, values, s)
         meas = np.array(values, dtype=float)
@@ -624,18 +632,15 @@ class SharedControlMPC:
         """:meth:`solve` by the compiled C step (the same validation, limits, fallback) of
         the sample ``meas`` (:data:`MEASUREMENTS` order) at arc length ``s`` (m)."""
         c = self._c
-        c.sample[0], c.sample[1], c.sample[2:] = t, s, meas
         if not c.computes_preview:
-            meas = c.sample[2:]
-            c.rho[:], c.theta_far[:] = self.preview(
-                float(c.sample[1]), float(meas[_V]), float(meas[_Y_CG]),
-                float(meas[_THETA_FAR]))
-        gamma_a, status, iters, fallback, step_us, rebuilt = c().tolist()
+            c.rho[:], c.theta_far[:] = self.preview(s, meas[_V], meas[_Y_CG], meas[_THETA_FAR])
+        gamma_a, status, iters, fallback, step_us, rebuilt = c.step(t, s, meas)
         if rebuilt:  # the C step re-discretised at this sample's (clipped) speed
-            st, v = self.settings, float(c.sample[2 + _V])
+            st, v = self.settings, meas[_V]
             self._v_model = None if status == QP_ERROR else min(max(v, st.v_min), st.v_max)
         self.gamma_a = gamma_a
-        self.last = StepResult(gamma_a, int(status), int(iters), int(fallback), step_us)
+        self.last = StepResult(gamma_a, int(status), int(iters), int(fallback), step_us,
+                               _NO_PLAN)
         return self.last
 
     def _clock(self, t: float) -> float | None:

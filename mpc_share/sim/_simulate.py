@@ -347,11 +347,12 @@ def simulate(
             gamma_a, extra = (out if isinstance(out, tuple) else (out, {}))
             inputs[a:b_cut, slot_gamma_a] = float(gamma_a)
             assist_steps.append((a, b_cut, tuple(extra), tuple(extra.values())))
-        k = a
+        k, s_k = a, s_here
         while k < b_cut:
             if k > a:  # the window ran out before the cut (a fast or long chunk): move on
-                s_last = runner.move_window(float(Z[k, slot_s]))
-            b = _chunk_end(k, b_cut, travelled, float(Z[k, slot_s]), s_last, data.length)
+                s_k = float(Z[k, slot_s])
+                s_last = runner.move_window(s_k)
+            b = _chunk_end(k, b_cut, travelled, s_k, s_last, data.length)
             runner.run(Z, S, inputs, k, b)
             k = b
         z = Z[b_cut]
@@ -438,9 +439,9 @@ class _Runner:
             perceive.set_arg(i, arg)
         perceive.set_res(0, memoryview(self._signals))
         # Each integration function with its samples per call and its input and output
-        # rows (sample by sample, as in Z, inputs and S), longest first.
-        self._calls = []
-        for name, samples in (("block", BLOCK), ("short_block", SHORT_BLOCK), ("step", 1)):
+        # rows (sample by sample, as in Z, inputs and S).
+        calls = []
+        for name, samples in (("step", 1), ("short_block", SHORT_BLOCK), ("block", BLOCK)):
             buffer, evaluate = self.buffers[name]
             rows = (np.zeros((samples, len(STEP_INPUTS))), np.zeros((samples, len(SIM_STATES))),
                     np.zeros((samples, len(STEP_SIGNALS))))
@@ -449,7 +450,10 @@ class _Runner:
                 buffer.set_arg(i, memoryview(arg))
             for i, res in ((0, rows[1]), (1, self._line_out), (2, rows[2])):
                 buffer.set_res(i, memoryview(res))
-            self._calls.append((samples, *rows, evaluate))
+            calls.append((samples, *rows, evaluate))
+        # The call for n samples still to run (n up to BLOCK): the longest that fits.
+        self._call_for = [None] + [[c for c in calls if c[0] <= n][-1]
+                                   for n in range(1, BLOCK + 1)]
 
     def holds(self, s: float) -> bool:
         """Whether the current window may serve a chunk from ``s`` (m) as it is.
@@ -492,8 +496,7 @@ class _Runner:
         """Samples ``a`` to ``b − 1``: ``Z[a + 1 : b + 1]`` and ``S[a:b]`` from ``Z[a]``."""
         k = a
         while k < b:
-            samples, u_rows, z_rows, s_rows, evaluate = next(
-                call for call in self._calls if call[0] <= b - k)
+            samples, u_rows, z_rows, s_rows, evaluate = self._call_for[min(b - k, BLOCK)]
             self._z[:] = Z[k]
             u_rows[:] = inputs[k:k + samples]
             evaluate()
@@ -543,21 +546,22 @@ _SIGNAL_S = STEP_SIGNALS.slot("s")
 _SIGNAL_Y = STEP_SIGNALS.slot("y_cg")
 _SIGNAL_NEAR = STEP_SIGNALS.slot("theta_near")
 _SIGNAL_FAR_HUMAN = STEP_SIGNALS.slot("theta_far_human")
-_MEASURED_STATES = tuple(SIM_STATES.slot(name) for name in ("delta", "delta_dot", "r", "gamma_d"))
-# The assist's measurements read from the perceived signals, and where.
-_MEASURED_SIGNALS = tuple((name, STEP_SIGNALS.slot(name)) for name in (
-    "theta_near", "theta_far", "gamma_s", "s", "y_cg", "psi_l", "rho"))
+# The assist's measurements after t and v, in this order, and where each is read in the
+# state row followed by the perceived signals (the rest: the signals).
+_MEASURED = ("theta_near", "theta_far", "delta", "delta_dot", "gamma_s", "r", "gamma_d", "s",
+             "y_cg", "psi_l", "rho")
+_FROM_STATE = ("delta", "delta_dot", "r", "gamma_d")
+_PICK_MEASURED = operator.itemgetter(*(
+    SIM_STATES.slot(name) if name in _FROM_STATE else len(SIM_STATES) + STEP_SIGNALS.slot(name)
+    for name in _MEASURED))
+_MEASUREMENT_NAMES = ("t", "v", *_MEASURED)
 
 
 def _measurement(t, v, z: np.ndarray, signals: list[float]) -> dict[str, float]:
     """The assist's measurements at one instant: states plus the perceived signals
     (:data:`STEP_SIGNALS` order)."""
-    delta, delta_dot, r, gamma_d = (float(z[i]) for i in _MEASURED_STATES)
-    measurement = {"t": float(t), "v": float(v), "delta": delta, "delta_dot": delta_dot,
-                   "r": r, "gamma_d": gamma_d}
-    for name, slot in _MEASURED_SIGNALS:
-        measurement[name] = signals[slot]
-    return measurement
+    return dict(zip(_MEASUREMENT_NAMES,
+                    (float(t), float(v), *_PICK_MEASURED(z.tolist() + signals)), strict=True))
 
 
 def _store_extras(assist_log: dict[str, np.ndarray], steps: list[tuple[int, int, tuple, tuple]],
