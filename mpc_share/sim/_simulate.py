@@ -9,7 +9,8 @@ log and the assist hook run at ``log_dt`` (default 10 ms) and ``assist.period``.
 The whole integration step is one CasADi Function compiled to native code once for every
 track (:mod:`mpc_share.sim._step`): the track's tables reach it as data, through pointers
 into a window that moves along with the vehicle (:mod:`mpc_share.sim._geometry`). Python
-only loops over log samples in chunks, calling the native code without copying.
+only loops over log samples in chunks, calling the native code on fixed buffers that a
+chunk's few rows are copied into and out of.
 """
 
 from __future__ import annotations
@@ -329,12 +330,12 @@ def simulate(
         if on_rows is not None and a - emitted >= STREAM_ROWS:
             on_rows(rows(slice(emitted, a)))  # rows before a are final
             emitted = a
-        z = Z[a]
+        z, t_a, v_a = Z[a], float(t[a]), float(v[a])
         s_here = float(z[slot_s])
         s_last = runner.s_last if runner.holds(s_here) else runner.move_window(s_here)
         # What the sensors read at the start of the chunk (the log row of sample a gets
         # the same signals).
-        signals = runner.perceive(z, v[a])
+        signals = runner.perceive(z, v_a)
         if freeze[a] > 0.5 and (a == 0 or freeze[a - 1] < 0.5):
             # Start of a distraction: freeze what the driver saw at this instant (held in
             # the inputs until the next one).
@@ -343,7 +344,7 @@ def simulate(
             inputs[a:, slot_near_frozen] = frozen["theta_near"]
             inputs[a:, slot_far_frozen] = frozen["theta_far"]
         if assist is not None:
-            out = assist.step(float(t[a]), _measurement(t[a], v[a], z, signals))
+            out = assist.step(t_a, _measurement(t_a, v_a, z, signals))
             gamma_a, extra = (out if isinstance(out, tuple) else (out, {}))
             inputs[a:b_cut, slot_gamma_a] = float(gamma_a)
             assist_steps.append((a, b_cut, tuple(extra), tuple(extra.values())))
@@ -557,11 +558,11 @@ _PICK_MEASURED = operator.itemgetter(*(
 _MEASUREMENT_NAMES = ("t", "v", *_MEASURED)
 
 
-def _measurement(t, v, z: np.ndarray, signals: list[float]) -> dict[str, float]:
-    """The assist's measurements at one instant: states plus the perceived signals
-    (:data:`STEP_SIGNALS` order)."""
-    return dict(zip(_MEASUREMENT_NAMES,
-                    (float(t), float(v), *_PICK_MEASURED(z.tolist() + signals)), strict=True))
+def _measurement(t: float, v: float, z: np.ndarray, signals: list[float]) -> dict[str, float]:
+    """The assist's measurements at time ``t`` (s) and speed ``v`` (m/s): states ``z``
+    plus the perceived ``signals`` (:data:`STEP_SIGNALS` order)."""
+    return dict(zip(_MEASUREMENT_NAMES, (t, v, *_PICK_MEASURED(z.tolist() + signals)),
+                    strict=True))
 
 
 def _store_extras(assist_log: dict[str, np.ndarray], steps: list[tuple[int, int, tuple, tuple]],
