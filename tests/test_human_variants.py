@@ -76,16 +76,40 @@ def test_bad_human_tables_fail_in_one_line_naming_the_key(tmp_path, table, names
     assert names in message and "\n" not in message and "human" in message
 
 
-def test_the_nominal_human_keeps_the_compiled_step():
+def test_variants_cost_no_compilation_beyond_the_two_forms():
+    # The nominal human and a second lag share the form without the delay line; every
+    # preview point and exact delay share the other: no parameter makes a new step.
     track, vehicle, driver = _circle(), load_vehicle(), load_driver("paper:S1")
     simulate(track, vehicle, driver, duration=0.5)
-    before = sim_functions.cache_info()
     simulate(track, vehicle, HumanVariant(driver, 2, 0.1, reaction_delay=0.1,
                                           far_point="preview", preview_time=1.0),
              duration=0.5)
+    before = sim_functions.cache_info()
+    simulate(track, vehicle, HumanVariant(driver, 2, 0.05), duration=0.5)
+    simulate(track, vehicle, HumanVariant(driver, reaction_delay=0.2), duration=0.5)
     simulate(track, vehicle, driver, duration=0.5)
     after = sim_functions.cache_info()
-    assert after.misses == before.misses and after.hits == before.hits + 2
+    assert after.misses == before.misses and after.hits == before.hits + 3
+
+
+def test_the_forms_agree_for_the_nominal_human(monkeypatch):
+    # The form with the delay line and the preview point, at weights 0, steers as the
+    # form without them: the same log to the last bit.
+    import mpc_share.sim._simulate as simulate_module
+
+    track, vehicle, driver = _circle(), load_vehicle(), load_driver("paper:S1")
+    plain = simulate(track, vehicle, driver, duration=2.0, motor_noise=0.5, seed=3).log
+    original, forms = simulate_module.sim_functions, []
+
+    def full_form(*args, **kwargs):
+        forms.append(kwargs.get("variants"))
+        return original(*args, **{**kwargs, "variants": True})
+
+    monkeypatch.setattr(simulate_module, "sim_functions", full_form)
+    full = simulate(track, vehicle, driver, duration=2.0, motor_noise=0.5, seed=3).log
+    assert forms == [False]  # the nominal human asked for the plain form
+    for name in ("delta_sw", "gamma_d", "y_cg", "theta_far", "theta_near"):
+        np.testing.assert_array_equal(plain[name], full[name])
 
 
 def _torque_under_held_command(human: HumanVariant, t_end: float, dt: float = 1e-3):

@@ -258,7 +258,9 @@ def simulate(
     if motor_noise == 0:
         motor_noise = human.motor_noise
     rng = np.random.default_rng(options.seed)
-    functions = sim_functions(float(dt), n_sub, far_point, options.compiled)
+    functions = sim_functions(float(dt), n_sub, far_point, options.compiled,
+                              variants=human.far_point == "preview"
+                              or human.reaction_delay is not None)
     data = track_data(track)
     # Horizon: enough samples to reach s_end at the slowest speed seen, capped by duration.
     t_guess = np.arange(0, 3600, log_dt)

@@ -11,7 +11,14 @@ preview far point (weight 0 = the tangent point) and the exact reaction delay (w
 the Padé state of the driver model). The exact delay reads the visual command from a
 delay line of :data:`DELAY_SLOTS` values, one per integration step, carried between calls
 as an input and an output of its own (not a state of the log), and interpolated linearly
-at ``reaction_delay / dt`` steps back. A variant therefore costs no compilation either.
+at ``reaction_delay / dt`` steps back. The parameters of a variant cost no compilation.
+
+Shifting that line at every integration step and looking at the preview point cost the
+step more than the rest of the driver model, so the graph is built in two forms
+(``variants``): with the preview far point and the delay line, for a human that uses
+either, and without them — the line passed through untouched, the far angle the
+tangent-point one — for every other driver. With the weights at 0 both give the same
+numbers; each form is compiled once, the second only when a run needs it.
 """
 
 from __future__ import annotations
@@ -111,8 +118,10 @@ class SimFunctions:
         self.short_block = short_block
 
 
-def _build(dt: float, n_sub: int, far_point: str) -> SimFunctions:
-    """The symbolic (uncompiled) functions of :class:`SimFunctions`."""
+def _build(dt: float, n_sub: int, far_point: str, variants: bool) -> SimFunctions:
+    """The symbolic (uncompiled) functions of :class:`SimFunctions`; without
+    ``variants`` the preview far point and the exact delay are left out (module
+    docstring)."""
     centre_at = ca.interpolant("centre_line", "linear", [np.arange(CENTRE_ROWS, dtype=float)],
                                len(CENTRE_COLUMNS), {"lookup_mode": ["exact"]})
     far_at = ca.interpolant("tangent_far", "linear",
@@ -166,9 +175,12 @@ def _build(dt: float, n_sub: int, far_point: str) -> SimFunctions:
     theta_far = here["theta_far_f"] + blend * (theta_far_raw - here["theta_far_f"])
     # The preview far point: the bearing of the centre-line point preview_time ahead,
     # seen from the CoG and measured from the road's heading (as the tangent angle is).
-    px, py, _, _ = centre_line(ca.fmin(s_new + vs_ * human["preview_time"], g["length"]))
-    preview = _wrap(ca.atan2(py - here["Y"], px - here["X"]) - hc)
-    theta_far_human = theta_far + human["preview_weight"] * (preview - theta_far)
+    theta_far_human = theta_far
+    if variants:
+        px, py, _, _ = centre_line(ca.fmin(s_new + vs_ * human["preview_time"],
+                                           g["length"]))
+        preview = _wrap(ca.atan2(py - here["Y"], px - here["X"]) - hc)
+        theta_far_human = theta_far + human["preview_weight"] * (preview - theta_far)
     gamma_s = self_aligning_torque(here["beta"], here["r"], here["delta"], pv, vs_)
     signals_out = STEP_SIGNALS.pack({"theta_near": theta_near, "theta_far": theta_far,
                                      "gamma_s": gamma_s, "y_cg": y_cg, "psi_l": psi_l,
@@ -198,12 +210,16 @@ def _build(dt: float, n_sub: int, far_point: str) -> SimFunctions:
                                          seen["theta_near"]),
                 "theta_far": ca.if_else(frozen, step_in["theta_far_frozen"],
                                         seen["theta_far_human"])}
-        # The delay line: the visual command of this step in front, the oldest dropped.
-        line = ca.vertcat(visual_command(here["x1"], held["theta_near"], held["theta_far"],
-                                         pd, step_in["v"]), line[:DELAY_SLOTS - 1])
+        delayed = 0.0
+        if variants:
+            # The delay line: the visual command of this step in front, the oldest dropped.
+            line = ca.vertcat(visual_command(here["x1"], held["theta_near"],
+                                             held["theta_far"], pd, step_in["v"]),
+                              line[:DELAY_SLOTS - 1])
+            delayed = delayed_at(lag, line)
         world, gamma_n = rk4(SIM_STATES.select(state, WORLD_STATES), here["gamma_n"],
                              SIM_MODEL.inputs.pack(step_in | held), p_v, p_d, p_h,
-                             delayed_at(lag, line))
+                             delayed)
         world = WORLD_STATES.unpack(world)
         # Hands off: the driver torque is held at zero (no reflex, no stiffness on the
         # column); the visual filters x1, x2 run on.
@@ -273,16 +289,19 @@ def _human_rk4(dt: float) -> ca.Function:
 
 
 @lru_cache(maxsize=8)
-def sim_functions(dt: float, n_sub: int, far_point: str, compiled: bool = True) -> SimFunctions:
+def sim_functions(dt: float, n_sub: int, far_point: str, compiled: bool = True,
+                  variants: bool = True) -> SimFunctions:
     """The simulator's functions for ``dt`` (s), ``n_sub`` steps per log sample and a
     far-point model; natively compiled and cached on disk by these settings and the source
-    code (not by track), or CasADi's interpreted graphs with ``compiled=False``."""
+    code (not by track), or CasADi's interpreted graphs with ``compiled=False``.
+    ``variants=False``: the form without the preview far point and the exact delay, for a
+    human that uses neither (module docstring)."""
     if not compiled:
-        return _build(dt, n_sub, far_point)
+        return _build(dt, n_sub, far_point, variants)
     import mpc_share.sim._geometry as geometry_module
     from mpc_share.dynamics import MODEL_MODULES
 
-    settings = hashlib.sha256(repr((dt, n_sub, far_point, NATIVE_FLAGS)).encode()
+    settings = hashlib.sha256(repr((dt, n_sub, far_point, variants, NATIVE_FLAGS)).encode()
                               ).hexdigest()[:12]
     key = settings + cpu_fingerprint() + source_digest(
         sys.modules[__name__], *MODEL_MODULES, geometry_module)[:12]
@@ -291,7 +310,7 @@ def sim_functions(dt: float, n_sub: int, far_point: str, compiled: bool = True) 
     def make(name: str):
         def build() -> ca.Function:
             if not built:
-                built.append(_build(dt, n_sub, far_point))
+                built.append(_build(dt, n_sub, far_point, variants))
             return getattr(built[0], name)
         return build
 
