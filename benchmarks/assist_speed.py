@@ -1,14 +1,14 @@
 """Assisted simulation speed: the controller step in generated C against the Python step.
 
 ``mpc-share simulate --track T.toml --driver paper:default --speed-kmh 60 --assist
-mpc-partner --mpc-backend c|python --out run.csv`` in a fresh process on tracks never
-seen before (fresh random bends, :func:`sim_speed.write_track`), 1 km and 5 km; the
-real-time factor *at the margin* is the extra simulated time over the extra wall (and CPU)
-time, 5 km against 1 km, so that start-up costs (imports, the QP set-up, loading the
-cached C library) drop out and what grows with the road stays in (the step loop, the
-controller steps, the log written). The unassisted command is measured in the same run as
-the reference. Wall time grows with the load of a shared machine, CPU time much less: both
-are reported, with the load average.
+mpc-partner --mpc-backend c|python --out run.csv`` in a fresh process on tracks never seen
+before (fresh random bends, :func:`sim_speed.write_track`), 1 km and 5 km; the real-time
+factor *at the margin* is the extra simulated time over the extra wall (and CPU) time, 5
+km against 1 km of the same repeat (the median over the repeats), so that start-up costs
+(imports, the QP set-up, loading the cached C library) drop out and what grows with the
+road stays in (the step loop, the controller steps, the log written). The unassisted
+command is measured in the same run as the reference. Wall time grows with the load of a
+shared machine, CPU time much less: both are reported, with the load average.
 
 The C library is compiled (once, into the cache) before the timed runs.
 
@@ -88,11 +88,15 @@ def main(argv: list[str] | None = None) -> dict:
     load_end = os.getloadavg()[0]
     med = {case: {length: {k: statistics.median(v) for k, v in cell.items()}
                   for length, cell in by_length.items()} for case, by_length in runs.items()}
+    # Each repeat pairs its two roads, run back to back: the median of the paired extra
+    # times is less moved by a load that drifts over the run than the medians' difference.
     factors = {}
-    for case, by_length in med.items():
+    for case, by_length in runs.items():
         short, long = (by_length[f"{int(length)}"] for length in LENGTHS)
-        factors[case] = {kind: margin((short[kind], short["sim_s"]), (long[kind], long["sim_s"]))
-                         for kind in ("wall", "cpu")}
+        factors[case] = {kind: statistics.median(
+            margin((a, a_sim), (b, b_sim)) for a, a_sim, b, b_sim in
+            zip(short[kind], short["sim_s"], long[kind], long["sim_s"], strict=True))
+            for kind in ("wall", "cpu")}
     report = {
         "command": "mpc-share simulate --track T.toml --driver paper:default --speed-kmh 60 "
                    "--assist mpc-partner --mpc-backend c|python --out run.csv",

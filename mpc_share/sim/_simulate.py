@@ -327,6 +327,7 @@ def simulate(
         return log
 
     emitted = 0  # log rows handed to on_rows so far
+    progress_next = 0.0  # simulated time of the next progress report, s
     wall0 = time.perf_counter()
     for a, b_cut in zip(cuts[:-1], cuts[1:], strict=True):
         if on_rows is not None and a - emitted >= STREAM_ROWS:
@@ -365,13 +366,17 @@ def simulate(
                 "parameters make the closed loop unstable, or too stiff for the "
                 f"integration step dt = {dt:g} s")
         s_now = float(z[slot_s])
-        if progress is not None:
+        if progress is not None and t[b_cut - 1] >= progress_next:
+            # Once per simulated second: the assist's chunks are far shorter.
+            progress_next = t[b_cut - 1] + 1.0
             progress(min(1.0, max(t[b_cut - 1] / t_max, (s_now - s_start) / (s_end - s_start))))
         if s_now >= s_end:
             reached = np.flatnonzero(Z[a:b_cut, slot_s] >= s_end)
             end_index = a + (int(reached.min()) if reached.size else b_cut - a)
             break
     wall = time.perf_counter() - wall0
+    if progress is not None:  # where the run ended, whatever the last report said
+        progress(min(1.0, max(t[b_cut - 1] / t_max, (s_now - s_start) / (s_end - s_start))))
     sl = slice(0, max(end_index, 2))
     if on_rows is not None and sl.stop > emitted:
         on_rows(rows(slice(emitted, sl.stop)))
