@@ -42,6 +42,7 @@ from mpc_share.identification._adequacy import (
     window_check,
 )
 from mpc_share.identification._diagnostics import NOTE_CODES, result_warnings
+from mpc_share.identification._excitation import excitation, excitation_problem
 from mpc_share.identification._fit import fit_metrics
 from mpc_share.identification._model import AUTO_OFFSETS, MODEL_PARAMS, NUISANCE, build_ident_model
 from mpc_share.identification._offset_test import OFFSET_TEST_LEVEL
@@ -145,6 +146,17 @@ def _is_number(text: str) -> bool:
     return True
 
 
+def _excitation_ranges(spec: Any, count: int) -> list[tuple[float, float] | None] | None:
+    """The identification range of each log (s) for the excitation check, ``None`` for
+    the whole log."""
+    if spec is None:
+        return None
+    items = list(spec)
+    if len(items) == 2 and all(isinstance(v, int | float | np.number) for v in items):
+        return [(float(items[0]), float(items[1]))] * count
+    return [None if r is None else (float(r[0]), float(r[1])) for r in items]
+
+
 def _checked_sensors(data: list[dict[str, np.ndarray]], vehicle: VehicleParams
                      ) -> tuple[list[dict[str, np.ndarray]], list[SensorCheck | None]]:
     checks: list[SensorCheck | None] = []
@@ -206,6 +218,36 @@ def _nuisance_setup(mode: str, fix: Mapping[str, float], nuisance: str | Sequenc
     if mode == "torque" and "friction" in wanted:
         wanted.remove("friction")  # the column is not modelled: friction has no effect
     return [n for n in wanted if n not in fix and n != "friction_eps"]
+
+
+class _Budget:
+    """The CPU budget of one identification past its main fit: which optional stages
+    it left out."""
+
+    def __init__(self, deadline: float) -> None:
+        self.deadline = deadline  # a time.process_time() value, s
+        self.skipped: list[str] = []
+
+    def spent(self) -> bool:
+        return time.process_time() >= self.deadline
+
+    def run(self, stage: str, fit: Any, *args: Any) -> Fit | None:
+        """``fit(*args)``, or ``None`` (the stage recorded as skipped) when the budget is
+        spent before it or runs out during it."""
+        if not self.spent():
+            try:
+                return fit(*args)
+            except FitTimeout:
+                pass
+        self.skipped.append(stage)
+        return None
+
+    def warning(self, limit: float, params: tuple[str, ...]) -> IdentWarning:
+        return IdentWarning(
+            "budget", f"the main fit converged but the CPU budget of {limit:g} s ran out "
+            f"before {', '.join(self.skipped)}: skipped, so the intervals are not "
+            f"cross-checked; give it more time ({option('time_limit')}) for the full "
+            "checks", params)
 
 
 def _innovation(data: list[dict[str, np.ndarray]], driver: DriverParams
@@ -278,6 +320,7 @@ def identify(
     >>> result = identify("drive.csv", options=options)  # doctest: +SKIP
     """
     wall0 = time.perf_counter()
+    cpu0 = time.process_time()
     if options is not None and not isinstance(options, IdentifyOptions):
         raise TypeError(f"identify: options must be an IdentifyOptions, "
                         f"got {type(options).__name__}")
@@ -305,7 +348,9 @@ def identify(
     data, dt = prepare_logs(logs, options.rate)
     ident_range = _resolved_ranges(options.ident_range, data, options.track, "ident_range")
     valid_range = _resolved_ranges(options.valid_range, data, options.track, "valid_range")
-    deadline = time.process_time() + options.time_limit
+    # One budget for the whole run: reading and checking the log count too.
+    deadline = cpu0 + options.time_limit
+    budget = _Budget(deadline)
     for index, log in enumerate(data):
         if all(name in log for name in ("v", "delta_sw", "gamma_s")):
             problem = speed_unit_problem(log, vehicle)
@@ -320,6 +365,14 @@ def identify(
                 raise LogError(f"log {index + 1}: {problem}")
         data = [repair_data(log, found, model.outputs) for log, found in
                 zip(data, findings, strict=True)]
+    found_excitation = None
+    if options.data_checks:
+        # Before the fit: a log that cannot determine the driver would spend the whole
+        # budget on a flat objective.
+        found_excitation = excitation(data, dt, _excitation_ranges(ident_range, len(data)))
+        problem_text = excitation_problem(found_excitation)
+        if problem_text:
+            raise LogError(problem_text)
     checks: list[SensorCheck | None] = [None] * len(data)
     if options.sensor_check:
         data, checks = _checked_sensors(data, vehicle)
@@ -340,27 +393,34 @@ def identify(
 
     def fitted_to(logs_: list[dict[str, np.ndarray]], values_: np.ndarray,
                   offsets_: list[str]) -> Fit:
-        try:
-            return fit_rounds(
-                logs_, values_, offsets_, model=model, dt=dt, fix=fix,
-                bounds=(lower, search_lower, upper), vehicle=vehicle_vec,
-                ranges=(ident_range, valid_range), exclude=exclude,
-                auto_exclude=options.auto_exclude, progress=progress, max_iter=max_iter,
-                tested=tested, deadline=deadline)
-        except FitTimeout as exc:
-            raise LogError(
-                f"the fit did not converge within {options.time_limit:g} CPU s "
-                f"({exc.iterations} solver iterations): the model cannot explain this log; "
-                "check its signs, units and columns (mpc-share inspect)") from None
+        """A fit of the rounds; FitTimeout when the budget runs out."""
+        return fit_rounds(
+            logs_, values_, offsets_, model=model, dt=dt, fix=fix,
+            bounds=(lower, search_lower, upper), vehicle=vehicle_vec,
+            ranges=(ident_range, valid_range), exclude=exclude,
+            auto_exclude=options.auto_exclude, progress=progress, max_iter=max_iter,
+            tested=tested, deadline=deadline)
 
-    fitted = fitted_to(data, values, offsets)
+    try:
+        fitted = fitted_to(data, values, offsets)
+    except FitTimeout as exc:
+        raise LogError(
+            f"the fit did not converge within {options.time_limit:g} CPU s "
+            f"({exc.iterations} solver iterations): the model cannot explain this log; "
+            "check its signs, units and columns (mpc-share inspect)") from None
+    # Past the main fit every stage is optional: when the budget runs out it is skipped
+    # (or its cut-short result dropped) and the result says so, rather than no result.
     outliers = find_outliers(data, fitted.segments, fitted.analysis.residuals,
                              model.outputs) if options.robust else Outliers()
     if outliers.count:
-        data = outliers.marked(data)
-        fitted = fitted_to(data, values, offsets)
+        refit = budget.run("the refit without the outliers", fitted_to,
+                           outliers.marked(data), values, offsets)
+        if refit is not None:
+            data, fitted = outliers.marked(data), refit
     friction_by = "column" if "friction" in offsets else None
-    if friction_by:
+    if friction_by and budget.spent():
+        budget.skipped.append("the driver-side friction fit")
+    elif friction_by:
         # Friction the column has, or friction the driver overcomes on top of the model's
         # command (its torque logged with it)? The column's balance cannot tell them apart;
         # the driver's torque can: fit both, keep the one that explains the log better.
@@ -384,9 +444,11 @@ def identify(
                           - friction_torque(log, refined[-1], rate)})
         no_friction = values.copy()
         no_friction[MODEL_PARAMS.index("friction")] = 0.0
-        alternative = fitted_to(spent, no_friction, [o for o in offsets if o != "friction"])
+        alternative = budget.run("the driver-side friction fit", fitted_to, spent,
+                                 no_friction, [o for o in offsets if o != "friction"])
         weight = fitted.problem.output_weight
-        if alternative.mean_square(weight) < fitted.mean_square(weight):
+        if alternative is not None and (alternative.mean_square(weight)
+                                        < fitted.mean_square(weight)):
             fitted, data, friction_by, checks = alternative, spent, "driver", refined
         else:
             # The column's friction as the fit estimated it (with the driver, on the
@@ -396,7 +458,9 @@ def identify(
                 c, friction=level.value, friction_std=level.std if level.std is not None
                 else c.friction_std) for c in checks]
     noise = None
-    if method == "pem":
+    if method == "pem" and budget.spent():
+        budget.skipped.append("the prediction-error refit")
+    elif method == "pem":
         fitted, noise = pem_refit(fitted, model=model, vehicle=vehicle_vec, dt=dt,
                                   bounds=(lower, search_lower, upper), progress=progress,
                                   max_iter=max_iter)
@@ -433,6 +497,8 @@ def identify(
                                                                          strict=True))
                                 for f in found]
     data_info["outliers"] = outliers.to_dict(names)
+    data_info["excitation"] = (None if found_excitation is None
+                               else found_excitation.to_dict())
     # Offsets the data cannot tell apart from one another (their split set by the prior).
     data_info["offsets_alike"] = [list(group) for group in fitted.alike]
     if fitted.offset_test is not None:
@@ -449,9 +515,18 @@ def identify(
         xcorr = input_correlation(segments, analysis.residuals, model.outputs, model.inputs,
                                   dt)
         dynamics = dynamics_check(analysis, problem, estimates)
-        windows, estimates = window_check(problem, estimate, fitted.free, estimates,
-                                          (lower, search_lower, upper), deadline,
-                                          fitted.nodes)
+        windows = None
+        if budget.spent():
+            budget.skipped.append("the window refits")
+        else:
+            windows, checked = window_check(problem, estimate, fitted.free, estimates,
+                                            (lower, search_lower, upper), deadline,
+                                            fitted.nodes)
+            if budget.spent():  # its solves were cut short: their spread means nothing
+                windows = None
+                budget.skipped.append("the window refits")
+            else:
+                estimates = checked
         estimates, _ = dynamics_widened(dynamics, estimates, (lower, upper))
         warnings += adequacy_warnings(xcorr, windows, fit, nuisance_free(fitted.free),
                                       dynamics)
@@ -461,8 +536,10 @@ def identify(
                                    "p_value": float(f"{c.p_value:.4g}")} for c in xcorr],
             "windows": None if windows is None else windows.to_dict(),
             "dynamics": None if dynamics is None else dynamics.to_dict()}
-    found_profiles = profiles(options.profile, fitted, estimates, fix, (search_lower, upper),
-                              max_iter)
+    found_profiles, unprofiled = profiles(options.profile, fitted, estimates, fix,
+                                          (search_lower, upper), max_iter, deadline)
+    if unprofiled:
+        budget.skipped.append(f"the profiles of {', '.join(unprofiled)}")
     for name, prof in found_profiles.items():
         est = estimates[name]
         wald = est.ci95
@@ -480,6 +557,12 @@ def identify(
                 + (f", unlike the Wald interval [{wald[0]:.4g}, {wald[1]:.4g}]"
                    if wald is not None else "") + "; the report uses the profile",
                 (name,)))
+    if budget.skipped:
+        free_driver = tuple(n for n in DRIVER_NAMES if MODEL_PARAMS.index(n) in fitted.free)
+        warnings.append(budget.warning(options.time_limit, free_driver))
+    data_info["budget"] = {"time_limit_cpu_s": options.time_limit,
+                           "skipped": list(budget.skipped),
+                           "cross_checked": not budget.skipped}
     data_info["notes"] = [w.to_dict() for w in warnings if w.code in NOTE_CODES]
     warnings = [w for w in warnings if w.code not in NOTE_CODES]
     params = {n: estimates[n] for n in DRIVER_NAMES}

@@ -139,7 +139,7 @@ def fit_rounds(data: list[dict[str, np.ndarray]], values: np.ndarray, offsets: l
     Raises
     ------
     FitTimeout
-        When a solve reaches ``deadline`` (a :func:`time.perf_counter` value, s).
+        When a solve reaches ``deadline`` (a :func:`time.process_time` value, s).
     """
     lower, search_lower, upper = bounds
     held: list[str] = []
@@ -205,9 +205,20 @@ def fit_rounds(data: list[dict[str, np.ndarray]], values: np.ndarray, offsets: l
                dropped, held, windows, nodes, alike, test, dropped_offsets)
 
 
+class _Spent(Exception):
+    """A profile's solve reached the deadline."""
+
+
 def profiles(profile: str | Sequence[str], fitted: Fit, estimates: dict, fix, bounds,
-              max_iter: int) -> dict[str, Profile]:
-    """Profile likelihoods of the requested free parameters at the final fit."""
+             max_iter: int, deadline: float | None = None
+             ) -> tuple[dict[str, Profile], list[str]]:
+    """Profile likelihoods of the requested free parameters at the final fit.
+
+    Returns
+    -------
+    (profiles, skipped) : the profiles by name; the requested names left without one
+        because the solves reached ``deadline`` (a :func:`time.process_time` value, s).
+    """
     problem, estimate = fitted.problem, fitted.estimate
     free_names = [MODEL_PARAMS[i] for i in fitted.free]
     if profile == "auto":
@@ -222,7 +233,7 @@ def profiles(profile: str | Sequence[str], fitted: Fit, estimates: dict, fix, bo
             raise ParameterError(f"cannot profile {', '.join(unknown)}: not a free "
                                  f"parameter (free: {', '.join(free_names)})")
     if not names:
-        return {}
+        return {}, []
     search_lower, upper = bounds
     # Offsets the fit is reported without stay at 0 in every re-optimisation.
     search_lower, upper = search_lower.copy(), upper.copy()
@@ -245,11 +256,16 @@ def profiles(profile: str | Sequence[str], fitted: Fit, estimates: dict, fix, bo
             lo[i] = hi[i] = theta
             start = estimate.copy()
             start[i] = theta
-            _, _, info = problem.solve(start, lo, hi, None, max_iter)
+            _, _, info = problem.solve(start, lo, hi, None, max_iter, deadline)
+            if info["status"] == TIMED_OUT:
+                raise _Spent
             return max(2.0 * n_res * (info["objective"] - objective0), 0.0) / (s2 * kappa)
 
-        profiles[name] = profile_parameter(name, float(estimate[i]), est.std,
-                                           float(search_lower[i]), float(upper[i]), loss)
-    return profiles
+        try:
+            profiles[name] = profile_parameter(name, float(estimate[i]), est.std,
+                                               float(search_lower[i]), float(upper[i]), loss)
+        except _Spent:
+            return profiles, [n for n in names if n not in profiles]
+    return profiles, []
 
 
