@@ -14,7 +14,8 @@ cost of a few moving averages:
 
 The log is refused when either is below its threshold (:data:`FAR_RMS_MIN`,
 :data:`TORQUE_SNR_MIN`); a log that passes may still leave single parameters
-undetermined, which the identifiability analysis reports after the fit.
+undetermined, which the identifiability analysis reports after the fit. With
+:data:`FIXED_ENOUGH` driver parameters fixed the check is not made.
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ import numpy as np
 
 from mpc_share._options import option
 
-__all__ = ["FAR_RMS_MIN", "SLOW_S", "TORQUE_SNR_MIN", "Excitation", "excitation",
+__all__ = ["FAR_RMS_MIN", "FIXED_ENOUGH", "SLOW_S", "TORQUE_SNR_MIN", "Excitation", "excitation",
            "excitation_problem"]
 
 SLOW_S = 0.5
@@ -40,6 +41,9 @@ docs/identification.md)."""
 TORQUE_SNR_MIN = 1.0
 """Below this ratio of the torque's slow RMS to its noise floor the driver's response is
 buried in noise."""
+
+FIXED_ENOUGH = 4
+"""Driver parameters fixed from which the check is not made (the rest may be determined)."""
 
 
 @dataclass(frozen=True)
@@ -132,4 +136,5 @@ def excitation_problem(found: Excitation | None) -> str | None:
     else:
         return None
     return (f"too little excitation to determine the driver: {why}; use a stretch with "
-            f"bends, or fix most parameters ({option('fix', name='NAME', value='VALUE')})")
+            f"bends, or fix at least {FIXED_ENOUGH} of the 8 driver parameters "
+            f"({option('fix', name='NAME', value='VALUE')})")

@@ -42,7 +42,11 @@ from mpc_share.identification._adequacy import (
     window_check,
 )
 from mpc_share.identification._diagnostics import NOTE_CODES, result_warnings
-from mpc_share.identification._excitation import excitation, excitation_problem
+from mpc_share.identification._excitation import (
+    FIXED_ENOUGH,
+    excitation,
+    excitation_problem,
+)
 from mpc_share.identification._fit import fit_metrics
 from mpc_share.identification._model import AUTO_OFFSETS, MODEL_PARAMS, NUISANCE, build_ident_model
 from mpc_share.identification._offset_test import OFFSET_TEST_LEVEL
@@ -366,9 +370,10 @@ def identify(
         data = [repair_data(log, found, model.outputs) for log, found in
                 zip(data, findings, strict=True)]
     found_excitation = None
-    if options.data_checks:
+    if options.data_checks and sum(n in fix for n in DRIVER_NAMES) < FIXED_ENOUGH:
         # Before the fit: a log that cannot determine the driver would spend the whole
-        # budget on a flat objective.
+        # budget on a flat objective. With most of the driver fixed the few left may
+        # still be determined: the fit and its identifiability analysis decide.
         found_excitation = excitation(data, dt, _excitation_ranges(ident_range, len(data)))
         problem_text = excitation_problem(found_excitation)
         if problem_text:
