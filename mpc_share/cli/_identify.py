@@ -189,14 +189,17 @@ def register(app: typer.Typer) -> None:
         = "oe",
         data_checks: Annotated[bool, typer.Option(
             help="check every channel before the fit: spikes, held samples, clipping "
-            "repaired or left out; flipped signs and wrong units refused")] = True,
+            "repaired or left out; flipped signs, wrong units and too little excitation "
+            "refused")] = True,
         robust: Annotated[bool, typer.Option(
             help="leave out residual outliers (beyond 6 robust scales) and refit")] = True,
         adequacy: Annotated[bool, typer.Option(
             help="model-adequacy checks: residual-input correlation, the driver refitted "
             "on three parts of the log (their spread widens the intervals)")] = True,
         time_limit: Annotated[float | None, typer.Option(
-            help="CPU seconds the fit may take before the log is refused (default 40)")]
+            help="CPU seconds of the whole run (default 40): a main fit not converged by "
+            "then is refused; later checks it leaves no time for are skipped (a budget "
+            "warning)")]
         = None,
         per_log: Annotated[bool, typer.Option(
             "--per-log", help="one driver per log: identify each log on its own (LOG may be "

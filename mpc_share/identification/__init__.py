@@ -15,6 +15,13 @@ from mpc_share.identification._batch import (
     identify_file,
     result_path,
 )
+from mpc_share.identification._excitation import (
+    FAR_RMS_MIN,
+    TORQUE_SNR_MIN,
+    Excitation,
+    excitation,
+    excitation_problem,
+)
 from mpc_share.identification._fit import (
     confidence_band,
     correlation,
@@ -71,6 +78,7 @@ from mpc_share.identification._statistics import (
 )
 
 __all__ = ["speed_unit_problem", "MIN_CHECK_S", "sensor_rows",
+    "FAR_RMS_MIN", "TORQUE_SNR_MIN", "Excitation", "excitation", "excitation_problem",
     "fit_percent",
     "r_squared",
     "vaf",

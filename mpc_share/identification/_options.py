@@ -26,8 +26,9 @@ MAX_ITER_RANGE = (1, 100_000)
 """Accepted solver iteration limits (per solve)."""
 
 TIME_LIMIT_S = 40.0
-"""Default CPU time (s, all threads) of a fit's solves beyond which the log is refused:
-several times what a clean 120 s log at 100 Hz needs (docs/identification.md)."""
+"""Default CPU time (s, all threads) of a whole identification: a main fit not converged
+by then refuses the log, later optional stages are skipped; several times what a clean
+120 s log at 100 Hz needs (docs/identification.md)."""
 
 _DRIVER_NAMES = tuple(DRIVER_PARAMETERS)
 _NUISANCE_CHOICES = ("auto", "none")
@@ -192,7 +193,8 @@ class IdentifyOptions:
     data_checks : bool
         Default ``True``: check every channel before the fit (:func:`mpc_share.logs.
         check_data`): spikes are interpolated, held samples interpolated between updates,
-        clipped samples left out (each with a warning); a flipped sign or wrong units
+        clipped samples left out (each with a warning); a flipped sign, wrong units or
+        too little excitation (:func:`~mpc_share.identification.excitation_problem`)
         raise :class:`~mpc_share.logs.LogError`.
     robust : bool
         Default ``True``: leave out residual outliers (beyond 6 robust scales) and refit;
@@ -204,9 +206,12 @@ class IdentifyOptions:
         driver re-estimated on three parts of the log, whose spread widens the intervals
         it contradicts; poor fits and a validation gap are warned about.
     time_limit : float
-        Default :data:`TIME_LIMIT_S`. CPU time, s (the process's, all threads), the fit's
-        solves may take together; beyond it the log is refused with
-        :class:`~mpc_share.logs.LogError` (the model cannot be fitted to it).
+        Default :data:`TIME_LIMIT_S`. CPU time, s (the process's, all threads), of the
+        whole identification. A main fit that has not converged by then is refused with
+        :class:`~mpc_share.logs.LogError` (the model cannot be fitted to it); the
+        optional stages after a converged main fit (outlier refit, the driver-side
+        friction fit, window refits, profiles) that the budget leaves no time for are
+        skipped and named in a ``budget`` warning.
     """
 
     outputs: str = "both"

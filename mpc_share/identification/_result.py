@@ -127,7 +127,10 @@ class IdentResult:
         ``offsets_alike``: groups of sensor offsets the data cannot tell apart from one
         another (their common effect is determined, its split set by their prior);
         ``offset_test``: the joint Wald test of the sensor offsets (``offsets``,
-        ``statistic``, ``dof``, ``p_value``, ``level``, ``kept``).
+        ``statistic``, ``dof``, ``p_value``, ``level``, ``kept``); ``excitation``: the
+        check before the fit (``far_rms_rad``, ``torque_snr``, their thresholds);
+        ``budget``: ``time_limit_cpu_s``, the optional stages ``skipped`` for want of
+        time and ``cross_checked`` (``False`` when any was).
     vehicle : str
         Name of the vehicle parameter set.
     outputs : tuple of str
