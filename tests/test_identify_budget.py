@@ -75,8 +75,9 @@ def test_the_check_leaves_a_clean_log_and_records_its_numbers(varying_log):
     found = result.data["excitation"]
     assert found["far_rms_rad"] > 2 * found["far_rms_min_rad"]
     assert found["torque_snr"] > 2 * found["torque_snr_min"]
-    assert result.data["budget"] == {"time_limit_cpu_s": 40.0, "skipped": [],
-                                     "cross_checked": True}
+    budget = result.data["budget"]
+    assert budget["skipped"] == [] and budget["cross_checked"] is True
+    assert 0 < budget["cpu_s"] < budget["time_limit_cpu_s"] == 40.0
     assert "budget" not in {w.code for w in result.warnings}
 
 

@@ -566,6 +566,7 @@ def identify(
         free_driver = tuple(n for n in DRIVER_NAMES if MODEL_PARAMS.index(n) in fitted.free)
         warnings.append(budget.warning(options.time_limit, free_driver))
     data_info["budget"] = {"time_limit_cpu_s": options.time_limit,
+                           "cpu_s": round(time.process_time() - cpu0, 2),
                            "skipped": list(budget.skipped),
                            "cross_checked": not budget.skipped}
     data_info["notes"] = [w.to_dict() for w in warnings if w.code in NOTE_CODES]

@@ -129,8 +129,8 @@ class IdentResult:
         ``offset_test``: the joint Wald test of the sensor offsets (``offsets``,
         ``statistic``, ``dof``, ``p_value``, ``level``, ``kept``); ``excitation``: the
         check before the fit (``far_rms_rad``, ``torque_snr``, their thresholds);
-        ``budget``: ``time_limit_cpu_s``, the optional stages ``skipped`` for want of
-        time and ``cross_checked`` (``False`` when any was).
+        ``budget``: ``time_limit_cpu_s``, ``cpu_s`` (spent), the optional stages
+        ``skipped`` for want of time and ``cross_checked`` (``False`` when any was).
     vehicle : str
         Name of the vehicle parameter set.
     outputs : tuple of str
