@@ -224,6 +224,12 @@ def _nuisance_setup(mode: str, fix: Mapping[str, float], nuisance: str | Sequenc
     return [n for n in wanted if n not in fix and n != "friction_eps"]
 
 
+def _children_cpu() -> float:
+    """CPU s of the finished child processes of this process (user and system)."""
+    times = os.times()
+    return times.children_user + times.children_system
+
+
 class _Budget:
     """The CPU budget of one identification past its main fit: which optional stages
     it left out."""
@@ -231,9 +237,12 @@ class _Budget:
     def __init__(self, deadline: float) -> None:
         self.deadline = deadline  # a time.process_time() value, s
         self.skipped: list[str] = []
+        self._children0 = _children_cpu()
 
     def spent(self) -> bool:
-        return time.process_time() >= self.deadline
+        """Whether the budget is spent, counting the CPU of the processes the run forked
+        (and waited for) since it began: parallel refits spend the same budget."""
+        return (time.process_time() + _children_cpu() - self._children0) >= self.deadline
 
     def run(self, stage: str, fit: Any, *args: Any) -> Fit | None:
         """``fit(*args)``, or ``None`` (the stage recorded as skipped) when the budget is
