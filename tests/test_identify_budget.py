@@ -12,7 +12,7 @@ import pytest
 import mpc_share.identification._identify as identify_module
 from mpc_share.cli import main
 from mpc_share.identification import identify
-from mpc_share.logs import write_log
+from mpc_share.logs import LogError, write_log
 from mpc_share.params import load_driver, load_vehicle
 from mpc_share.road import load_track
 from mpc_share.sim import simulate
@@ -65,6 +65,17 @@ def test_a_near_straight_road_is_refused_in_one_line(capsys, gentle_log, tmp_pat
     assert len(lines) == 1 and "too little excitation" in lines[0], err
     assert "bends" in lines[0] and "--fix" in lines[0]
     assert "Traceback" not in err and not out_file.exists()
+
+
+def test_with_most_of_the_driver_fixed_the_check_leaves_it_to_the_fit(gentle_log):
+    # Four parameters known: the rest may be determined, so the fit decides (here it has
+    # no time to: the budget's refusal, not the excitation's).
+    fix = {"Kp": 3.4, "Kc": 15.0, "Kr": 1.0, "Kt": 12.0}
+    with pytest.raises(LogError) as refused:
+        identify(gentle_log, VEH, fix=fix, time_limit=0.5)
+    assert "did not converge" in str(refused.value)
+    with pytest.raises(LogError, match="too little excitation"):
+        identify(gentle_log, VEH, fix=dict(list(fix.items())[:3]), time_limit=0.5)
 
 
 @pytest.mark.slow
