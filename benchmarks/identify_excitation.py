@@ -31,7 +31,11 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # the sibling module, from anywhere
-from independent_generator import GeneratorConfig, generate  # noqa: E402  # isort: skip
+from independent_generator import (  # noqa: E402  # isort: skip  (a sibling script)
+    GeneratorConfig,
+    apply_defect,
+    generate,
+)
 
 from mpc_share import simulate  # noqa: E402
 from mpc_share.identification import (  # noqa: E402
@@ -40,7 +44,7 @@ from mpc_share.identification import (  # noqa: E402
     excitation,
     excitation_problem,
 )
-from mpc_share.logs import read_log, write_log  # noqa: E402
+from mpc_share.logs import check_data, read_log, repair_data, write_log  # noqa: E402
 from mpc_share.params import load_driver, load_vehicle  # noqa: E402
 from mpc_share.road import load_track  # noqa: E402
 
@@ -71,14 +75,22 @@ kind = "arc"
 length = 700.0
 radius = 4000.0
 """
-# (source, road, mean speed m/s or generator radii, expected: clean logs must pass)
+# (source, name, mean speed m/s or generator settings, expected: clean logs must pass)
 CASES = (
     ("package", "meander", 18.0, "pass"),
     ("package", "highway", 12.0, "pass"),
     ("package", "gentle", 20.0, "refuse"),
-    ("independent", "clean", None, "pass"),
-    ("independent", "R=1.5-3km", (1500.0, 3000.0), "refuse"),
-    ("independent", "R=4-8km", (4000.0, 8000.0), "refuse"),
+    ("independent", "clean", {}, "pass"),
+    ("independent", "R=1.5-3km", {"road_radius": (1500.0, 3000.0)}, "refuse"),
+    ("independent", "R=4-8km", {"road_radius": (4000.0, 8000.0)}, "refuse"),
+)
+# --with-defects: usable logs of the misspecification suite's families that touch the
+# torque or the angles (the base drive's road), which must pass too.
+DEFECT_CASES = (
+    ("independent", "clip-40%", {"defect": "clip:gamma_d:0.4"}, "pass"),
+    ("independent", "spikes-gamma_d-20", {"defect": "spikes:gamma_d:20"}, "pass"),
+    ("independent", "motor-2Nm-0.5s", {"motor_noise": 2.0, "motor_tau": 0.5}, "pass"),
+    ("independent", "camera-10Hz", {"camera_rate": 10.0}, "pass"),
 )
 
 
@@ -99,10 +111,15 @@ def make_log(source: str, road: str, setting, driver: str, seed: int, cache: Pat
         log = simulate(track, load_vehicle(), load_driver(driver), speed, s_start=0.0,
                        duration=DURATION, motor_noise=0.5, measurement_noise=0.01,
                        seed=seed).log
+    elif "defect" in setting:
+        # The base drive's log with the defect, as the generator applies it.
+        config = GeneratorConfig(driver=driver, seed=seed, duration=DURATION)
+        clean = read_log(make_log(source, "clean", {}, driver, seed, cache))
+        log = apply_defect({k: np.asarray(v, dtype=float) for k, v in clean.items()},
+                           setting["defect"], config.rng("defect " + setting["defect"]))
     else:
-        extra = {} if setting is None else {"road_radius": setting}
         log, _ = generate(GeneratorConfig(driver=driver, seed=seed, duration=DURATION,
-                                          **extra))
+                                          **setting))
     write_log(path, log)
     return path
 
@@ -124,6 +141,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--drivers", default=",".join(DRIVERS))
     ap.add_argument("--sources", default="package,independent")
+    ap.add_argument("--with-defects", action="store_true",
+                    help="also usable logs with the suite's torque and camera defects")
     ap.add_argument("--identify", action="store_true",
                     help="run mpc-share identify on the logs to be refused")
     ap.add_argument("--cache", type=Path,
@@ -133,7 +152,8 @@ def main(argv=None) -> int:
     args.cache.mkdir(parents=True, exist_ok=True)
     sources = args.sources.split(",")
     rows = []
-    for source, road, setting, expect in CASES:
+    cases = CASES + (DEFECT_CASES if args.with_defects else ())
+    for source, road, setting, expect in cases:
         if source not in sources:
             continue
         for driver in args.drivers.split(","):
@@ -141,6 +161,8 @@ def main(argv=None) -> int:
                 started = time.perf_counter()
                 path = make_log(source, road, setting, driver, seed, args.cache)
                 log = read_log(path)
+                # As identify does: the data checks' repairs first (spikes, clipping).
+                log = repair_data(log, check_data(log), ("gamma_d", "delta_sw"))
                 cpu0 = time.process_time()
                 found = excitation([log], float(np.median(np.diff(log["t"]))))
                 check_cpu = time.process_time() - cpu0
@@ -179,7 +201,7 @@ def main(argv=None) -> int:
              "| source | road | runs | refused | far RMS min–max (rad) | torque SNR min–max |"
              + (" identify exit / CPU s max |" if args.identify else ""),
              "|---|---|---|---|---|---|" + ("---|" if args.identify else "")]
-    for source, road, _, _ in CASES:
+    for source, road, _, _ in cases:
         group = [r for r in rows if r["source"] == source and r["road"] == road]
         if not group:
             continue
