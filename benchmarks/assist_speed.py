@@ -49,7 +49,10 @@ def cli_run(track: Path, out: Path, extra: tuple[str, ...]) -> tuple[float, floa
                "--out", str(out), "--json"]
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
-    done = subprocess.run(command, check=True, capture_output=True, text=True)
+    # As a user runs it: Python keeps the compiled bytecode of the modules (a set-up that
+    # turns that off compiles every module again in every fresh process).
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    done = subprocess.run(command, check=True, capture_output=True, text=True, env=env)
     wall = time.perf_counter() - t0
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     summary = json.loads(done.stdout)
@@ -73,11 +76,15 @@ def main(argv: list[str] | None = None) -> dict:
         cli_run(warm, tmp / "warm.csv", CASES["c"])  # compiles the C step once if needed
         seed = int.from_bytes(os.urandom(4), "little")
         for repeat in range(args.repeats):
+            paths = {}
             for length in LENGTHS:
-                path = tmp / f"track_{int(length)}_{repeat}.toml"
-                write_track(path, length, seed + repeat)  # a new road every run
-                for case, extra in CASES.items():
-                    wall, cpu, summary = cli_run(path, tmp / "run.csv", extra)
+                paths[length] = tmp / f"track_{int(length)}_{repeat}.toml"
+                write_track(paths[length], length, seed + repeat)  # a new road every repeat
+            for case, extra in CASES.items():
+                # The two roads of a pair back to back, in alternating order: the machine's
+                # speed drifts (other tenants, clock), and a pair must see the same one.
+                for length in LENGTHS[::1 if repeat % 2 == 0 else -1]:
+                    wall, cpu, summary = cli_run(paths[length], tmp / "run.csv", extra)
                     cell = runs.setdefault(case, {}).setdefault(
                         f"{int(length)}", {"wall": [], "cpu": [], "sim_s": []})
                     cell["wall"].append(wall)
@@ -100,7 +107,7 @@ def main(argv: list[str] | None = None) -> dict:
     report = {
         "command": "mpc-share simulate --track T.toml --driver paper:default --speed-kmh 60 "
                    "--assist mpc-partner --mpc-backend c|python --out run.csv",
-        "lengths_m": list(LENGTHS), "repeats": args.repeats, "median": med,
+        "lengths_m": list(LENGTHS), "repeats": args.repeats, "median": med, "runs": runs,
         "margin_realtime_factor": factors, "controller_step": steps,
         "c_over_python": {kind: factors["c"][kind] / factors["python"][kind]
                           for kind in ("wall", "cpu")},
