@@ -24,20 +24,6 @@ from identify_misspec import FAMILIES, RESULTS, score_run  # noqa: E402
 K = 2.0
 
 
-def rewiden(res, k2):
-    res = unwiden(res)
-    dyn = res["data"].get("adequacy", {}).get("dynamics")
-    if dyn and dyn["p_value"] < 0.01:
-        for n, s in dyn["shift"].items():
-            p = res["params"][n]
-            if p["ci95"] is None or p.get("at_bound") or s == 0:
-                continue
-            lo, hi = p["ci95"]
-            r = k2 * abs(s)
-            p["ci95"] = [lo - r, hi + r]
-    return res
-
-
 KAPPA = [float(x) for x in os.environ.get("KAPPAS", "").split(",") if x]
 
 
@@ -64,7 +50,10 @@ def window_rule(res):
     return res
 
 
-def unwiden(res):
+def with_allowance(res, k):
+    """``res`` as if the missing-dynamics allowance were ``k·|shift|`` instead of the
+    measured ``K·|shift|`` (``k = 0``: the code before it), ``missing_dynamics`` warnings
+    dropped. Taking ``K·|shift|`` off never moves an interval's side past the estimate."""
     res = copy.deepcopy(res)
     dyn = res["data"].get("adequacy", {}).get("dynamics")
     res["warnings"] = [w for w in res["warnings"] if w["code"] != "missing_dynamics"]
@@ -74,11 +63,10 @@ def unwiden(res):
             if p["ci95"] is None or p.get("at_bound") or s == 0:
                 continue
             lo, hi = p["ci95"]
-            r = K * abs(s)
-            p["ci95"] = [
-                lo + r if lo + r < p["value"] else lo,
-                hi - r if hi - r > p["value"] else hi,
-            ]
+            off, on = K * abs(s), k * abs(s)
+            lo = lo + off if lo + off < p["value"] else lo
+            hi = hi - off if hi - off > p["value"] else hi
+            p["ci95"] = [lo - on, hi + on]
     return res
 
 
@@ -115,9 +103,9 @@ for tag in sys.argv[2:]:
             if r["exit_code"] == 0:
                 res = json.load(open(CACHE / f"{key}.result.json"))
                 if side == "before":
-                    res = unwiden(res)
+                    res = with_allowance(res, 0.0)
                 elif side.startswith("k="):
-                    res = rewiden(res, float(side[2:]))
+                    res = with_allowance(res, float(side[2:]))
                 elif side == "after+window rule":
                     res = window_rule(res)
             sc = score_run(

@@ -7,14 +7,8 @@ import sys
 import numpy as np
 import pytest
 
-from mpc_share.cli import main
+from tests._cli import run_cli as run
 from tests.test_models import REFERENCE_POLES, _sorted
-
-
-def run(capsys, *args):
-    code = main(list(args))
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 @pytest.mark.parametrize("driver,speed", [("paper:default", 18.0), ("paper:S3", 27.0)])

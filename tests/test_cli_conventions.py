@@ -9,16 +9,11 @@ from importlib.metadata import version
 
 import pytest
 
-from mpc_share.cli import COMMAND_MODULES, main
+from mpc_share.cli import COMMAND_MODULES
 from mpc_share.params import load_driver
+from tests._cli import run_cli as run
 
 PNG = b"\x89PNG\r\n\x1a\n"
-
-
-def run(capsys, *args):
-    code = main([str(a) for a in args])
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 def test_version(capsys):

@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from mpc_share.cli import main
 from mpc_share.identification import (
     build_ident_model,
     confidence_band,
@@ -22,6 +21,7 @@ from mpc_share.logs import LogError, write_log
 from mpc_share.params import load_driver, load_vehicle
 from mpc_share.road import load_track
 from mpc_share.sim import simulate
+from tests._cli import run_cli as run
 from tests.conftest import varying_speed
 
 VEH = load_vehicle()
@@ -301,12 +301,6 @@ def test_result_json_follows_spec_section_8(varying_result, tmp_path):
     path.write_text(varying_result.to_json())
     assert load_driver(str(path)).to_vector() == pytest.approx(
         [data["params"][n]["value"] for n in NAMES])
-
-
-def run(capsys, *args):
-    code = main([str(a) for a in args])
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 @pytest.mark.slow

@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 
 import mpc_share.identification._identify as identify_module
-from mpc_share.cli import main
 from mpc_share.identification import identify
 from mpc_share.logs import LogError, write_log
 from mpc_share.params import load_driver, load_vehicle
 from mpc_share.road import load_track
 from mpc_share.sim import simulate
+from tests._cli import run_cli as run
 
 VEH = load_vehicle()
 
@@ -49,12 +49,6 @@ def gentle_log(tmp_path_factory):
     path = folder / "gentle.parquet"
     write_log(path, log)
     return path
-
-
-def run(capsys, *args):
-    code = main([str(a) for a in args])
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 def test_a_near_straight_road_is_refused_in_one_line(capsys, gentle_log, tmp_path):

@@ -27,6 +27,7 @@ from mpc_share.logs import (
 from mpc_share.params import load_driver, load_vehicle
 from mpc_share.road import load_track
 from mpc_share.sim import simulate
+from tests._cli import run_cli as run
 
 
 @pytest.fixture(scope="module")
@@ -44,12 +45,6 @@ def log_file(short_log, tmp_path):
     path.parent.mkdir()
     write_log(path, short_log)
     return path
-
-
-def run(capsys, *args):
-    code = main([str(a) for a in args])
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 def _no_fit(*args, **kwargs):

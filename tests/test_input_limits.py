@@ -9,13 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from mpc_share.cli import main
-
-
-def _run(capsys, *args: str) -> tuple[int, str, str]:
-    code = main(list(args))
-    out, err = capsys.readouterr()
-    return code, out, err
+from tests._cli import run_cli as _run
 
 
 def _one_line_error(err: str, *words: str) -> None:

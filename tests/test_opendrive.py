@@ -21,6 +21,7 @@ from scipy.optimize import brentq
 
 from mpc_share.cli import main
 from mpc_share.road import TrackError, load_opendrive, load_track, opendrive_spec
+from tests._cli import run_cli as _run
 
 DATA = Path(__file__).parent / "data" / "opendrive"
 
@@ -384,12 +385,6 @@ def test_road_and_lane_given_twice_must_agree():
 
 
 # -- the command line -------------------------------------------------------------------------
-def _run(capsys, *args):
-    code = main([str(a) for a in args])
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
 def test_simulate_drives_the_lane_to_its_end(capsys, tmp_path):
     """The default driver on curves.xodr's first right-hand driving lane at 50 km/h."""
     path = DATA / "curves.xodr"

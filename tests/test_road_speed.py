@@ -15,7 +15,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mpc_share.cli import main
 from mpc_share.road import Track, TrackError, load_track
 from mpc_share.sim import (
     ROAD_ACCELERATION,
@@ -27,6 +26,7 @@ from mpc_share.sim import (
     road_speed_profile,
     speed_text,
 )
+from tests._cli import run_cli as _run
 
 DATA = Path(__file__).parent / "data" / "opendrive"
 SIGNS = DATA / "straight_500m_signs.xodr"  # esmini: 50, 30, 50 km/h from s = 0, 100, 200
@@ -136,12 +136,6 @@ def test_road_profile_keeps_every_limit():
     zone = (s >= 100) & (s < 200)
     assert v[zone] == pytest.approx(30 / 3.6)
     assert v[s <= 20] == pytest.approx(50 / 3.6)
-
-
-def _run(capsys, *args):
-    code = main([str(a) for a in args])
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 def test_simulate_says_and_drives_the_roads_speed(capsys, tmp_path):
