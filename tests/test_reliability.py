@@ -242,6 +242,20 @@ def _interrupt(args, cpu, tmp_path, timeout=300.0):
     return process.returncode, err
 
 
+def test_ctrl_c_inside_an_exec_still_exits_130_under_python_m(tmp_path):
+    """A Ctrl-C that lands in an exec() of a string (a dataclass created by an import, say)
+    used to end ``python -m mpc_share.cli`` by SIGINT (-2) after its one-line message."""
+    (tmp_path / "runner.py").write_text(
+        "from mpc_share import cli\n"
+        "cli._register_commands = lambda: exec('raise KeyboardInterrupt')\n"
+        "cli.main(None)\n")
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    result = subprocess.run([sys.executable, "-m", "runner", "simulate"], cwd=tmp_path,
+                            capture_output=True, text=True, env=env, timeout=120)
+    assert result.returncode == 130, result.stderr
+    assert result.stderr.strip() == "error: interrupted"
+
+
 @pytest.mark.slow
 def test_ctrl_c_during_export_exits_130_and_leaves_nothing(tmp_path):
     out = tmp_path / "solver"

@@ -211,6 +211,11 @@ def check_interrupted() -> None:
 def _interrupt_code(exc: BaseException | None) -> int:
     detail = " ".join((str(exc) if exc is not None else "").split()) or _Interrupt.detail
     print(f"error: interrupted{': ' + detail if detail else ''}", file=sys.stderr)
+    # CPython (3.11) remembers a KeyboardInterrupt that left any exec() of a string (a
+    # dataclass being created while an import runs, say) and, under ``python -m``, then
+    # ends the process by SIGINT instead of with this code. Every exec() of a string
+    # clears that flag first: an empty one makes the exit code ours again.
+    exec("")  # noqa: S102 - a constant, empty program
     return INTERRUPT_EXIT
 
 
