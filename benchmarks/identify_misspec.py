@@ -26,6 +26,8 @@ each channel's RMS. Families (``--families`` takes their names):
   gamma_d: 5 or 20 over the log.
 * ``clip`` — gamma_d saturating at 70 % or 40 % of its largest magnitude.
 * ``camera_hold`` — the visual angles from a 25 Hz or a 10 Hz camera, held between frames.
+* ``camera_latency`` — the visual angles logged 40 ms or 80 ms late against the steering
+  and the torque (a camera's latency).
 * ``flip`` — gamma_d or delta_sw with the wrong sign: must be refused (exit 2 within 30 s).
 * ``units`` — delta_sw, or both visual angles, in degrees; the speed in km/h: refused too.
 
@@ -149,6 +151,8 @@ FAMILIES: dict[str, Family] = {f.name: f for f in (
         Variant("70%", defect="clip:gamma_d:0.7"), Variant("40%", defect="clip:gamma_d:0.4"))),
     Family("camera_hold", "visual angles from a slower camera, held between frames", (
         Variant("25Hz", {"camera_rate": 25.0}), Variant("10Hz", {"camera_rate": 10.0}))),
+    Family("camera_latency", "visual angles logged late against the other channels", (
+        Variant("40ms", {"camera_latency": 0.04}), Variant("80ms", {"camera_latency": 0.08}))),
     Family("flip", "a channel with the wrong sign", (
         Variant("gamma_d", defect="flip:gamma_d"), Variant("delta_sw", defect="flip:delta_sw")),
         expect="refuse"),

@@ -25,7 +25,7 @@ def test_clean_log_passes_the_adequacy_checks(clean_result):
     codes = {w.code for w in clean_result.warnings}
     assert not codes & {"residual_input_correlation", "window_spread", "poor_fit",
                         "validation_gap", "outliers", "spikes", "clipped", "held_samples",
-                        "missing_dynamics"}
+                        "missing_dynamics", "bound_pull"}
     adequacy = clean_result.data["adequacy"]
     assert len(adequacy["input_correlation"]) == 4  # 2 outputs x 2 visual angles
     assert min(c["p_value"] for c in adequacy["input_correlation"]) > 0.01 / 4
@@ -90,6 +90,32 @@ def test_missing_dynamics_are_not_found_in_a_clean_log(clean_result):
     dynamics = clean_result.data["adequacy"]["dynamics"]
     assert dynamics["dof"] == 4 and dynamics["p_value"] > 0.01
     assert "missing_dynamics" not in {w.code for w in clean_result.warnings}
+
+
+def test_tau_p_on_its_bound_is_not_pulled_in_a_clean_log(clean_result):
+    # paper:S2's true tau_p is the bound: what pulls it past 0 is noise.
+    (check,) = [c for c in clean_result.data["adequacy"]["bounds"] if c["param"] == "tau_p"]
+    assert check["side"] == "lower" and check["bound"] == 0.0
+    assert check["p_value"] > 1e-3
+    assert "bound_pull" not in {w.code for w in clean_result.warnings}
+
+
+def test_visual_angles_logged_late_pull_tau_p_below_zero(varying_log):
+    # A camera 80 ms late against the steering and the torque: the driver seems to react
+    # before the angles change, which no tau_p >= 0 reproduces. The fit stops at 0 and the
+    # parameters that take the rest (T_N first) are named with it.
+    log = {k: np.asarray(v, dtype=float) for k, v in varying_log.items()}
+    t = log["t"]
+    late = {c: np.interp(t - 0.08, t, log[c]) for c in ("theta_near", "theta_far")}
+    result = identify({**log, **late}, VEH, **RANGES)
+    (warning,) = [w for w in result.warnings if w.code == "bound_pull"]
+    assert warning.params[0] == "tau_p" and "T_N" in warning.params
+    assert "latency" in warning.message
+    (check,) = [c for c in result.data["adequacy"]["bounds"] if c["param"] == "tau_p"]
+    assert check["p_value"] < 1e-6
+    # One Gauss-Newton step without the bound points below 0 (a linear step, short of
+    # the angles' 80 ms).
+    assert check["beyond"] < 0.0
 
 
 def test_a_fit_that_does_not_converge_names_every_parameter_and_exits_2(

@@ -1,6 +1,6 @@
 """Model adequacy checks that do not depend on knowing what is wrong.
 
-Two checks run after every fit (docs/identification.md):
+Checks run after every fit (docs/identification.md):
 
 - **Residual–input independence.** If the model describes the driver, what it leaves
   unexplained is noise, independent of the *past* inputs (the visual angles). In closed
@@ -23,6 +23,10 @@ Two checks run after every fit (docs/identification.md):
   show up here. A short window separates some parameters less well than its share of the
   data says (Kp, Kc and Kr need the speed to vary), which is why the warning's threshold
   is far above the widening's.
+- **Missing dynamics** (:func:`dynamics_check`): a score test of a time shift and a
+  further lag of the outputs, which widens the intervals of what they would move.
+- **Pull beyond a bound** (:func:`bound_checks`): a score test of releasing each driver
+  parameter the fit left on a bound (tau_p at 0 with the visual angles logged late).
 """
 
 from __future__ import annotations
@@ -40,9 +44,9 @@ from mpc_share.identification._shooting import MultipleShooting, Segment, refit_
 from mpc_share.identification._statistics import chi2_sf, score_covariance, wald_test
 from mpc_share.params import DriverParams
 
-__all__ = ["AR_ORDER", "MAX_LAG_S", "N_WINDOWS", "DynamicsCheck", "WindowCheck", "XcorrCheck",
-           "nuisance_free", "input_correlation", "window_check", "dynamics_check",
-           "dynamics_widened", "adequacy_warnings"]
+__all__ = ["AR_ORDER", "MAX_LAG_S", "N_WINDOWS", "BoundCheck", "DynamicsCheck", "WindowCheck",
+           "XcorrCheck", "nuisance_free", "input_correlation", "window_check", "dynamics_check",
+           "dynamics_widened", "bound_checks", "adequacy_warnings"]
 
 DRIVER_NAMES = tuple(DriverParams.names())
 Z95 = 1.959963984540054
@@ -71,6 +75,10 @@ MODEL_ERROR_FACTOR = 2.0
 # Standard errors of shift beyond which a warning names the parameter: the model's
 # error dominates its interval (calibrated on clean logs, docs/identification.md).
 DYNAMICS_WARN_RATIO = 8.0
+# False-alarm level of the test that the data pull a parameter beyond the bound it sits
+# on (one-sided): on clean logs that parameter's true value is the bound or inside, and
+# the pull is noise (docs/identification.md).
+BOUND_LEVEL = 1e-3
 POOR_FIT = 50.0  # %: an identification fit below this is poor
 FIT_GAP = 15.0  # points: validation fit this far below identification fit
 
@@ -259,11 +267,153 @@ def window_check(problem: MultipleShooting, estimate: np.ndarray, free: Sequence
     return WindowCheck(spans, found, statistic, p_value, widened, relative), out
 
 
+@dataclass(frozen=True)
+class BoundCheck:
+    """Score test of a parameter the fit left on a bound: do the data pull it beyond?
+
+    Attributes
+    ----------
+    name : str
+        The parameter (``MODEL_PARAMS``).
+    side : {"lower", "upper"}
+        The bound it sits on.
+    bound : float
+        That bound, in the parameter's units.
+    statistic, p_value : float
+        The score statistic (χ²(1), scaled for the fixed-b critical value of the
+        intervals) and its one-sided p-value: small when the data would move the
+        parameter past the bound.
+    beyond : float
+        Where one Gauss–Newton step without the bound would put it, in its units.
+    shift, ratio : dict of parameter name to float
+        How far that step moves each interior driver parameter (its units), and the
+        shift over its standard error.
+    """
+
+    name: str
+    side: str
+    bound: float
+    statistic: float
+    p_value: float
+    beyond: float
+    shift: dict[str, float]
+    ratio: dict[str, float]
+
+    @property
+    def significant(self) -> bool:
+        """Whether the pull beyond the bound is significant at :data:`BOUND_LEVEL`."""
+        return self.p_value < BOUND_LEVEL
+
+    @property
+    def warned(self) -> list[str]:
+        """The parameter and those the pull moves by more than :data:`SHIFT_RATIO`
+        standard errors, when the test fires."""
+        if not self.significant:
+            return []
+        return [self.name] + [n for n, r in self.ratio.items() if r > SHIFT_RATIO]
+
+    def to_dict(self) -> dict:
+        """Plain form for the result file."""
+        return {"param": self.name, "side": self.side, "bound": self.bound,
+                "statistic": round(self.statistic, 3),
+                "p_value": float(f"{self.p_value:.4g}"),
+                "beyond": float(f"{self.beyond:.4g}"),
+                "shift": {k: float(f"{v:.4g}") for k, v in self.shift.items()},
+                "ratio": {k: float(f"{v:.4g}") for k, v in self.ratio.items()}}
+
+
+def bound_checks(analysis: Analysis, estimate: np.ndarray, bounds: tuple[np.ndarray, np.ndarray],
+                 estimates: dict[str, ParamEstimate]) -> list[BoundCheck]:
+    """Do the data pull a driver parameter that sits on a bound past it?
+
+    At a bound the fit's optimality only says the pull points outwards; how strong it is
+    says whether the bound, not the data, decided the estimate. The score of releasing
+    the parameter (its sensitivity, made orthogonal to every interior parameter and
+    initial state, against the residuals) is compared with its autocorrelation-corrected
+    variance, as :func:`dynamics_check` does. Where a true value lies on the bound (a
+    driver without processing delay, tau_p = 0) the pull is noise; a significant one means
+    the model cannot represent the data as they are: for tau_p at 0, a driver who seems
+    to react before the angles change — visual angles logged late against the steering
+    and the torque (a camera's latency) or a driver who anticipates. The parameters the
+    release would move by more than :data:`SHIFT_RATIO` standard errors are biased with
+    it.
+
+    Parameters
+    ----------
+    analysis : the fit's :class:`~mpc_share.identification._analysis.Analysis`.
+    estimate : full parameter vector (``MODEL_PARAMS``).
+    bounds : (lower, upper) arrays of the search, in ``MODEL_PARAMS`` order.
+    estimates : the reported estimates (their standard errors scale the shifts).
+    """
+    if not analysis.bound_sensitivities or not analysis.sensitivities:
+        return []
+    lower, upper = bounds
+    info_inv = np.linalg.pinv(analysis.information, rcond=1e-13, hermitian=True)
+    checks = []
+    for b, i in enumerate(analysis.bounded):
+        name = MODEL_PARAMS[i]
+        if name not in DRIVER_NAMES:
+            continue
+        column = [s[:, :, b] for s in analysis.bound_sensitivities]
+        cross = sum(np.einsum("kaq,ka->q", g, e)
+                    for g, e in zip(analysis.sensitivities, column, strict=True))
+        coef = info_inv @ cross  # the part of the release the interior columns absorb
+        orthogonal = [e - g @ coef for g, e in zip(analysis.sensitivities, column,
+                                                     strict=True)]
+        score = float(sum(np.sum(e * r) for e, r in zip(orthogonal, analysis.residuals,
+                                                        strict=True)))
+        gram = float(sum(np.sum(e * e) for e in orthogonal))
+        if not gram > 0:
+            continue
+        cov = score_covariance([e[:, :, None] for e in orthogonal], analysis.residuals)
+        test = wald_test([name], np.array([score]), cov, analysis.critical)
+        on_lower = estimate[i] - lower[i] <= upper[i] - estimate[i]
+        outwards = score < 0 if on_lower else score > 0  # residuals fall beyond the bound
+        step = score / gram  # scaled units: the unconstrained Gauss–Newton step
+        moved = -coef[:len(analysis.interior)] * step
+        shift, ratio = {}, {}
+        for j, k in enumerate(analysis.interior):
+            other = MODEL_PARAMS[k]
+            est = estimates.get(other)
+            if other not in DRIVER_NAMES or est is None or est.std is None or not est.std > 0:
+                continue
+            shift[other] = float(moved[j] * PARAM_SCALE[k])
+            ratio[other] = abs(shift[other]) / est.std
+        side = "lower" if on_lower else "upper"
+        bound = float(lower[i] if on_lower else upper[i])
+        reported = estimates.get(name)
+        if reported is not None and reported.ci95 is not None:  # tau_p: 0, not the floor
+            bound = float(reported.ci95[0] if on_lower else reported.ci95[1])
+        checks.append(BoundCheck(name, side, bound, test.statistic,
+                                 0.5 * test.p_value if outwards else 1.0,
+                                 float(estimate[i] + step * PARAM_SCALE[i]), shift, ratio))
+    return checks
+
+
+def _bound_warning(check: BoundCheck) -> IdentWarning:
+    moved = [n for n in check.warned if n != check.name]
+    detail = (", ".join(f"{n} by {check.shift[n]:+.3g} ({check.ratio[n]:.0f} standard "
+                        "errors)" for n in moved))
+    cause = ("a driver who reacts before the visual angles change: the angles are likely "
+             "logged late against the steering and the torque (a camera's latency; shift "
+             "them earlier and identify again), or the driver anticipates"
+             if check.name == "tau_p" and check.side == "lower" else
+             "the model, with this parameter inside its range, cannot represent the data as "
+             "they are (a defect in a channel, or a driver unlike the model)")
+    return IdentWarning(
+        "bound_pull", f"{check.name} sits on its {check.side} bound {check.bound:g} and the "
+        f"data pull it further (p = {check.p_value:.2g}; without the bound one step would "
+        f"put it at {check.beyond:.3g}): {cause}; "
+        + (f"released, it would move {detail}; " if detail else "")
+        + "these estimates are biased by the bound", tuple(check.warned))
+
+
 def adequacy_warnings(xcorr: Sequence[XcorrCheck], windows: WindowCheck | None,
                       fit: dict, free_driver: Sequence[str],
-                      dynamics: DynamicsCheck | None = None) -> list[IdentWarning]:
+                      dynamics: DynamicsCheck | None = None,
+                      bounds: Sequence[BoundCheck] = ()) -> list[IdentWarning]:
     """Warnings of the adequacy checks (the parameters each concerns)."""
-    found = []
+    found = [_bound_warning(c) for c in bounds if c.significant]
     if dynamics is not None and dynamics.warned:
         moved = ", ".join(f"{n} by {dynamics.shift[n]:+.3g} ({dynamics.ratio[n]:.0f} "
                           "standard errors)" for n in dynamics.warned)

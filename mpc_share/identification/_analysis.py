@@ -62,6 +62,11 @@ class Analysis:
         Weighted sensitivities of each segment's outputs to the columns of
         ``information`` (zero where a column does not apply): what the adequacy checks
         project out.
+    bounded : list of int
+        Indices into ``MODEL_PARAMS`` of the free parameters at a bound.
+    bound_sensitivities : list of arrays (n, n_outputs, len(bounded))
+        Their weighted sensitivities, in the order of ``bounded`` (what
+        :func:`~mpc_share.identification._adequacy.bound_check` tests).
     """
 
     simulated: list[np.ndarray]
@@ -74,6 +79,8 @@ class Analysis:
     covariance: np.ndarray
     critical: float
     sensitivities: list[np.ndarray] = field(default_factory=list)
+    bounded: list[int] = field(default_factory=list)
+    bound_sensitivities: list[np.ndarray] = field(default_factory=list)
 
 
 def at_bound(value: float, lo: float, hi: float) -> bool:
@@ -163,7 +170,8 @@ def analyse(problem: MultipleShooting, estimate: np.ndarray, nodes: np.ndarray,
         sensitivities, residuals, estimate, interior, bounded, q, lower, search_lower, upper,
         problem.free, critical)
     return Analysis(simulated, residuals, estimates, identifiability, full, interior, info,
-                    cov, critical, [g[:, :, :q] for g in sensitivities])
+                    cov, critical, [g[:, :, :q] for g in sensitivities], bounded,
+                    [g[:, :, q:] for g in sensitivities])
 
 
 def _sandwich(sensitivities: Sequence[np.ndarray], residuals: Sequence[np.ndarray]

@@ -35,6 +35,7 @@ from mpc_share._options import option
 from mpc_share.dynamics import TAU_P_FLOOR
 from mpc_share.identification._adequacy import (
     adequacy_warnings,
+    bound_checks,
     dynamics_check,
     dynamics_widened,
     input_correlation,
@@ -529,6 +530,7 @@ def identify(
         xcorr = input_correlation(segments, analysis.residuals, model.outputs, model.inputs,
                                   dt)
         dynamics = dynamics_check(analysis, problem, estimates)
+        pulled = bound_checks(analysis, estimate, (search_lower, upper), estimates)
         windows = None
         if budget.spent():
             budget.skipped.append("the window refits")
@@ -543,13 +545,14 @@ def identify(
                 estimates = checked
         estimates, _ = dynamics_widened(dynamics, estimates, (lower, upper))
         warnings += adequacy_warnings(xcorr, windows, fit, nuisance_free(fitted.free),
-                                      dynamics)
+                                      dynamics, pulled)
         data_info["adequacy"] = {
             "input_correlation": [{"output": c.output, "input": c.input,
                                    "statistic": round(c.statistic, 3), "dof": c.dof,
                                    "p_value": float(f"{c.p_value:.4g}")} for c in xcorr],
             "windows": None if windows is None else windows.to_dict(),
-            "dynamics": None if dynamics is None else dynamics.to_dict()}
+            "dynamics": None if dynamics is None else dynamics.to_dict(),
+            "bounds": [c.to_dict() for c in pulled]}
     found_profiles, unprofiled = profiles(options.profile, fitted, estimates, fix,
                                           (search_lower, upper), max_iter, deadline)
     if unprofiled:
