@@ -107,7 +107,8 @@ def test_visual_angles_logged_late_pull_tau_p_below_zero(varying_log):
     log = {k: np.asarray(v, dtype=float) for k, v in varying_log.items()}
     t = log["t"]
     late = {c: np.interp(t - 0.08, t, log[c]) for c in ("theta_near", "theta_far")}
-    result = identify({**log, **late}, VEH, **RANGES)
+    # Without the sensor checks: the camera check would find the latency and remove it.
+    result = identify({**log, **late}, VEH, sensor_check=False, **RANGES)
     (warning,) = [w for w in result.warnings if w.code == "bound_pull"]
     assert warning.params[0] == "tau_p" and "T_N" in warning.params
     assert "latency" in warning.message

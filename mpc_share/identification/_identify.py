@@ -42,6 +42,12 @@ from mpc_share.identification._adequacy import (
     nuisance_free,
     window_check,
 )
+from mpc_share.identification._camera import (
+    CameraCheck,
+    camera_warnings,
+    check_camera_timing,
+    compensate_camera,
+)
 from mpc_share.identification._diagnostics import NOTE_CODES, result_warnings
 from mpc_share.identification._excitation import (
     FIXED_ENOUGH,
@@ -389,8 +395,12 @@ def identify(
         if problem_text:
             raise LogError(problem_text)
     checks: list[SensorCheck | None] = [None] * len(data)
+    cameras: list[CameraCheck | None] = [None] * len(data)
     if options.sensor_check:
         data, checks = _checked_sensors(data, vehicle)
+        cameras = [check_camera_timing(log, vehicle) for log in data]
+        data = [compensate_camera(log, found) for log, found in zip(data, cameras,
+                                                                     strict=True)]
     friction, friction_eps = _friction(checks) if mode == "both" else (0.0, _NO_FRICTION_EPS)
     values = np.concatenate([init.to_vector(), np.zeros(len(NUISANCE))])
     values[MODEL_PARAMS.index("friction")] = friction
@@ -488,7 +498,7 @@ def identify(
     warnings = data_warnings(findings, outliers, sum(s.t.size for s in segments),
                              len(data)) + result_warnings(
         analysis, segments, model, checks, held, found_windows, dropped, problem, solver_info,
-        friction_by)
+        friction_by) + camera_warnings(cameras)
     out_idx = list(model.output_states)
     validation_sims = [
         model.simulate(initial_states(model, s, estimate, vehicle_vec, dt)[:, 0], s.inputs,
@@ -512,6 +522,7 @@ def identify(
                                                                          strict=True))
                                 for f in found]
     data_info["outliers"] = outliers.to_dict(names)
+    data_info["camera_check"] = [None if c is None else c.to_dict() for c in cameras]
     data_info["excitation"] = (None if found_excitation is None
                                else found_excitation.to_dict())
     # Offsets the data cannot tell apart from one another (their split set by the prior).
