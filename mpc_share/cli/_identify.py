@@ -172,7 +172,8 @@ def register(app: typer.Typer) -> None:
         exclude: Annotated[list[str] | None, typer.Option(
             help="A:B window (s of log time) left out of the fit; repeatable")] = None,
         sensor_check: Annotated[bool, typer.Option(
-            help="check the torque channel (lag, offset, friction) and compensate")] = True,
+            help="check the torque channel (lag, offset, friction) and the camera's "
+            "latency, and compensate")] = True,
         nuisance: Annotated[str, typer.Option(
             help="offsets estimated with the driver: auto (those the data determine), "
             "none, or a comma-separated list of nuisance terms")] = "auto",

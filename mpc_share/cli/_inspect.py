@@ -35,8 +35,8 @@ def register(app: typer.Typer) -> None:
         quiet: QuietOption = False,
         verbose: VerboseOption = False,
     ) -> None:
-        """Columns, rate, duration, ranges, gaps, the torque sensor check, and whether the
-        log is usable.
+        """Columns, rate, duration, ranges, gaps, the torque sensor check, the camera
+        timing check (with a ``rho`` column), and whether the log is usable.
 
         Exits with code 3 when the log is readable but not usable for identification.
         """
@@ -54,6 +54,9 @@ def register(app: typer.Typer) -> None:
         # radians give lags and offsets of thousands of per cent).
         check = _sensor_check(table, veh) if description["usable_for_identification"] else None
         description["sensor_check"] = None if check is None else check.to_dict()
+        camera = _camera_check(table, veh) if description["usable_for_identification"] \
+            else None
+        description["camera_check"] = None if camera is None else camera.to_dict()
         if json_output:
             print_json(description)
         elif not quiet:
@@ -63,6 +66,10 @@ def register(app: typer.Typer) -> None:
                 print("sensor check (column model of the vehicle "
                       f"{veh.name!r}: Is·δ'' + Bs·δ' + Γs − Γa against the logged Γd):")
                 print("  " + check.describe().replace("\n", "\n  "))
+            if camera is not None:
+                print("camera check (single-track model of the vehicle "
+                      f"{veh.name!r} and the logged curvature against theta_near):")
+                print("  " + camera.describe())
 
         if not description["usable_for_identification"]:
             raise typer.Exit(EXIT_NOT_USABLE)
@@ -78,6 +85,21 @@ def _add_speed_unit_check(description: dict, table: dict, vehicle) -> None:
     if problem and problem not in description["reasons"]:
         description["reasons"].append(problem)
         description["usable_for_identification"] = False
+
+
+def _camera_check(table: dict, vehicle):
+    """The camera timing check, or None (no ``rho`` column, too short, not uniform)."""
+    import numpy as np
+
+    from mpc_share.identification import check_camera_timing
+
+    t = np.asarray(table.get("t", ()), dtype=float)
+    if t.size < 3 or not np.all(np.diff(t) > 0):
+        return None
+    step = np.diff(t)
+    if np.max(np.abs(step - np.median(step))) > 0.01 * np.median(step):
+        return None  # identify resamples such a log first (--rate)
+    return check_camera_timing(table, vehicle)
 
 
 def _sensor_check(table: dict, vehicle):

@@ -15,6 +15,7 @@ from mpc_share.identification._batch import (
     identify_file,
     result_path,
 )
+from mpc_share.identification._camera import CameraCheck, check_camera_timing, compensate_camera
 from mpc_share.identification._excitation import (
     FAR_RMS_MIN,
     TORQUE_SNR_MIN,
@@ -116,6 +117,9 @@ __all__ = ["speed_unit_problem", "MIN_CHECK_S", "sensor_rows",
     "SensorCheck",
     "check_torque_sensor",
     "compensate_torque_sensor",
+    "CameraCheck",
+    "check_camera_timing",
+    "compensate_camera",
     "format_report",
     "render_plots",
     "LOG_SUFFIXES",

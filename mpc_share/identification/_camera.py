@@ -81,9 +81,17 @@ class CameraCheck:
         return (self.lag > FLOOR and self.lag > _Z95 * self.lag_std
                 and self.explained >= MIN_EXPLAINED)
 
+    def describe(self) -> str:
+        """One line for a report."""
+        action = "moved earlier before a fit" if self.significant else "left as they are"
+        return (f"visual angles {1e3 * self.lag:+.1f} ± {1e3 * _Z95 * self.lag_std:.1f} ms "
+                f"late against the steering ({100 * self.explained:.1f} % of the near "
+                f"angle's motion explained): {action}")
+
     def to_dict(self) -> dict:
         """Plain form for the result file (``lag_s``, ``lag_std_s``, ...)."""
-        return {"lag_s": float(f"{self.lag:.4g}"), "lag_std_s": float(f"{self.lag_std:.3g}"),
+        std = float(f"{self.lag_std:.3g}") if math.isfinite(self.lag_std) else None
+        return {"lag_s": float(f"{self.lag:.4g}"), "lag_std_s": std,
                 "explained": round(self.explained, 4), "samples": self.samples,
                 "compensated": self.significant}
 
