@@ -348,25 +348,17 @@ def bound_checks(analysis: Analysis, estimate: np.ndarray, bounds: tuple[np.ndar
     if not analysis.bound_sensitivities or not analysis.sensitivities:
         return []
     lower, upper = bounds
-    info_inv = np.linalg.pinv(analysis.information, rcond=1e-13, hermitian=True)
     checks = []
     for b, i in enumerate(analysis.bounded):
         name = MODEL_PARAMS[i]
         if name not in DRIVER_NAMES:
             continue
-        column = [s[:, :, b] for s in analysis.bound_sensitivities]
-        cross = sum(np.einsum("kaq,ka->q", g, e)
-                    for g, e in zip(analysis.sensitivities, column, strict=True))
-        coef = info_inv @ cross  # the part of the release the interior columns absorb
-        orthogonal = [e - g @ coef for g, e in zip(analysis.sensitivities, column,
-                                                     strict=True)]
-        score = float(sum(np.sum(e * r) for e, r in zip(orthogonal, analysis.residuals,
-                                                        strict=True)))
-        gram = float(sum(np.sum(e * e) for e in orthogonal))
+        columns, scores, grams, cov = _score_of(
+            analysis, [s[:, :, b:b + 1] for s in analysis.bound_sensitivities])
+        coef, score, gram = columns[:, 0], float(scores[0]), float(grams[0, 0])
         if not gram > 0:
             continue
-        cov = score_covariance([e[:, :, None] for e in orthogonal], analysis.residuals)
-        test = wald_test([name], np.array([score]), cov, analysis.critical)
+        test = wald_test([name], scores, cov, analysis.critical)
         on_lower = estimate[i] - lower[i] <= upper[i] - estimate[i]
         outwards = score < 0 if on_lower else score > 0  # residuals fall beyond the bound
         step = score / gram  # scaled units: the unconstrained Gauss–Newton step
@@ -540,6 +532,30 @@ def _derivative_directions(analysis: Analysis, problem: MultipleShooting
     return names, [c / rms for c in columns]
 
 
+def _score_of(analysis: Analysis, directions: Sequence[np.ndarray]
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Score of extending the fitted model along ``directions`` (per segment, arrays of
+    shape (n, n_outputs, m)), made orthogonal to every interior parameter and initial
+    state (what the fit already absorbs is no evidence).
+
+    Returns
+    -------
+    (coef, score, gram, cov) : the part of each direction the fit absorbs (q, m), the
+        score (m,), the orthogonal directions' Gram matrix (m, m) and the score's
+        autocorrelation-corrected covariance (m, m).
+    """
+    info_inv = np.linalg.pinv(analysis.information, rcond=1e-13, hermitian=True)
+    cross = sum(np.einsum("kaq,kam->qm", g, e)
+                for g, e in zip(analysis.sensitivities, directions, strict=True))
+    coef = info_inv @ cross
+    orthogonal = [e - np.einsum("kaq,qm->kam", g, coef)
+                  for g, e in zip(analysis.sensitivities, directions, strict=True)]
+    score = sum(np.einsum("kam,ka->m", e, r)
+                for e, r in zip(orthogonal, analysis.residuals, strict=True))
+    gram = sum(np.einsum("kam,kan->mn", e, e) for e in orthogonal)
+    return coef, score, gram, score_covariance(orthogonal, analysis.residuals)
+
+
 def dynamics_check(analysis: Analysis, problem: MultipleShooting,
                    estimates: dict[str, ParamEstimate]) -> DynamicsCheck | None:
     """Does the fit leave out dynamics a slightly richer model would capture?
@@ -563,17 +579,7 @@ def dynamics_check(analysis: Analysis, problem: MultipleShooting,
     if not analysis.sensitivities:
         return None
     names, directions = _derivative_directions(analysis, problem)
-    info = analysis.information
-    info_inv = np.linalg.pinv(info, rcond=1e-13, hermitian=True)
-    cross = sum(np.einsum("kaq,kam->qm", g, e)
-                for g, e in zip(analysis.sensitivities, directions, strict=True))
-    coef = info_inv @ cross  # (q, m): the part of each direction the fit absorbs
-    orthogonal = [e - np.einsum("kaq,qm->kam", g, coef)
-                  for g, e in zip(analysis.sensitivities, directions, strict=True)]
-    score = sum(np.einsum("kam,ka->m", e, r)
-                for e, r in zip(orthogonal, analysis.residuals, strict=True))
-    gram = sum(np.einsum("kam,kan->mn", e, e) for e in orthogonal)
-    cov = score_covariance(orthogonal, analysis.residuals)
+    coef, score, gram, cov = _score_of(analysis, directions)
     test = wald_test(names, score, cov, analysis.critical)
     # The extensions' least-squares coefficients, and what fitting them would do to the
     # parameters: θ moves by −F⁻¹·Gᵀ·E·δ.
