@@ -360,9 +360,41 @@ def _run_group(runs: Sequence[Run], cache: Path, timeout: float = TIMEOUT
                    "stderr": ran["stderr"], "error": ran["error"],
                    "params": params,
                    "fit": None if ran["result"] is None else ran["result"].get("fit"),
+                   "camera_check": _camera_of(ran["result"]),
                    **score}
         records.append(record)
     return records
+
+
+def _camera_of(result: Mapping[str, Any] | None) -> dict[str, Any] | None:
+    """The camera timing check of a result (its first log), ``None`` when not run."""
+    checks = ((result or {}).get("data") or {}).get("camera_check") or [None]
+    return checks[0]
+
+
+def camera_rows(records: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """Per family and variant: the lags the camera timing check found (ms) and how many
+    logs it compensated. Records written before the check was recorded are read from
+    their result files beside the logs."""
+    found: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for r in records:
+        if r.get("outcome") != "result":
+            continue
+        check = r.get("camera_check")
+        if check is None and "camera_check" not in r:
+            path = Path(str(r["log"]).replace(".parquet", ".result.json"))
+            if path.exists():
+                check = _camera_of(json.loads(path.read_text()))
+        if check is not None:
+            found.setdefault((r["family"], r["variant"]), []).append(check)
+    rows = []
+    for (family, variant), checks in found.items():
+        lags = np.array([c["lag_s"] for c in checks]) * 1e3
+        rows.append({"family": family, "variant": variant, "runs": len(checks),
+                     "median_ms": float(np.median(lags)), "min_ms": float(lags.min()),
+                     "max_ms": float(lags.max()),
+                     "compensated": sum(bool(c["compensated"]) for c in checks)})
+    return rows
 
 
 def plan(families: Sequence[str], drivers: Sequence[str], seeds: Sequence[int],
@@ -440,8 +472,8 @@ def clean_figures(records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
 
 
 def markdown(rows: Sequence[Mapping[str, Any]], clean: Mapping[str, Any],
-             meta: Mapping[str, Any]) -> str:
-    """The table of the ``.md`` file."""
+             meta: Mapping[str, Any], camera: Sequence[Mapping[str, Any]] = ()) -> str:
+    """The tables of the ``.md`` file."""
     lines = [
         "# Identification misspecification suite", "",
         f"`{meta['command']}`", "",
@@ -477,6 +509,14 @@ def markdown(rows: Sequence[Mapping[str, Any]], clean: Mapping[str, Any],
         lines += ["", f"Clean logs: {clean['without_warning']:.0%} of {clean['runs']} runs "
                       f"without any warning (target ≥ 95 %); 95 % interval coverage {cov}{se} "
                       "(target ≥ 90 %; ± the standard error over logs)."]
+    if camera:
+        lines += ["", "Camera timing check (before the fit; the visual angles' latency against "
+                      "the steering, moved earlier beyond 10 ms): lag found, ms.", "",
+                  "| family | variant | runs | median | min … max | compensated |",
+                  "|---|---|---|---|---|---|"]
+        lines += [f"| {c['family']} | {c['variant']} | {c['runs']} | {c['median_ms']:.1f} "
+                  f"| {c['min_ms']:.1f} … {c['max_ms']:.1f} | {c['compensated']} |"
+                  for c in camera]
     total_cw = sum(r["confident_wrong_runs"] for r in rows)
     done = sum(r["runs"] for r in rows)
     lines += ["", f"Runs with a confident wrong answer: {total_cw} of the {done} runs that "
@@ -508,7 +548,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--tag", default="", help="suffix of the result files")
     ap.add_argument("--timeout", type=float, default=TIMEOUT,
                     help="s per identify run (runs over 60 s are counted either way)")
+    ap.add_argument("--report-only", action="store_true",
+                    help="write the .md again from the .json of --tag, without running")
     args = ap.parse_args(argv)
+    if args.report_only:
+        stem = "identify_misspec" + (f"_{args.tag}" if args.tag else "")
+        saved = json.loads((RESULTS / f"{stem}.json").read_text())
+        text = markdown(saved["summary"], saved["clean"], saved["meta"],
+                        camera_rows(saved["runs"]))
+        (RESULTS / f"{stem}.md").write_text(text)
+        print(text)
+        return 0
     families = list(FAMILIES) if args.families == "all" else [
         f.strip() for f in args.families.split(",") if f.strip()]
     unknown = [f for f in families if f not in FAMILIES]
@@ -544,7 +594,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         RESULTS.mkdir(exist_ok=True)
         (RESULTS / f"{stem}.json").write_text(json.dumps(
             {"meta": meta, "clean": clean, "summary": rows, "runs": records}, indent=1))
-        text = markdown(rows, clean, meta)
+        text = markdown(rows, clean, meta, camera_rows(records))
         (RESULTS / f"{stem}.md").write_text(text)
         return text
 
