@@ -76,3 +76,11 @@ def test_identify_moves_late_angles_back_and_recovers_the_delay(meander):
     assert result.params["tau_p"].value == pytest.approx(driver.tau_p, abs=0.01)
     assert result.params["T_N"].value == pytest.approx(driver.T_N, rel=0.1)
     assert "bound_pull" not in {w.code for w in result.warnings}
+
+
+def test_a_wrong_curvature_column_is_not_trusted(varying_log):
+    # Zeros on a winding road: the prediction misses the road's share of the angle's
+    # motion, which reads as a lag; the check sees the poor fit and does not act.
+    late = _late(varying_log, 0.05)
+    found = check_camera_timing({**late, "rho": np.zeros_like(late["rho"])}, VEH)
+    assert found.explained < 0.98 and not found.significant

@@ -49,7 +49,10 @@ MIN_SPEED = 2.0  # m/s: the single-track model holds above walking pace
 # about 0.5–7 Hz, where the steering's effect on the near angle dominates the road's.
 _BAND_S = (0.15, 2.0)
 FLOOR = 0.01  # s: what clean logs show stays below 2 ms; smaller lags are not acted on
-MIN_EXPLAINED = 0.9  # share of the band-passed angle the prediction must explain
+# Share of the band-passed near angle the prediction must explain. With the log's own
+# curvature clean logs reach 0.994 and more; a curvature column that is wrong (zeros on a
+# winding road, half a second late) leaves 0.93–0.97 and biases the lag by 10–16 ms.
+MIN_EXPLAINED = 0.98
 _Z95 = 1.959963984540054
 
 
