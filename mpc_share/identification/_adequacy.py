@@ -212,6 +212,17 @@ def _window_segments(segments: Sequence[Segment], k: int, count: int) -> list[Se
     return out
 
 
+def _fittable(pieces: Sequence[Segment]) -> bool:
+    """Whether every output varies over the samples of ``pieces`` the fit counts (a part
+    whose samples were all left out, as outliers or clipped, determines nothing)."""
+    if not pieces:
+        return False
+    measured = np.hstack([p.measured for p in pieces])
+    counted = np.hstack([p.output_weight() for p in pieces]) > 0
+    return all(np.any(counted[o]) and float(np.std(measured[o, counted[o]])) > 0
+               for o in range(measured.shape[0]))
+
+
 def window_check(problem: MultipleShooting, estimate: np.ndarray, free: Sequence[int],
                  estimates: dict[str, ParamEstimate],
                  bounds: tuple[np.ndarray, np.ndarray, np.ndarray], deadline: float | None,
@@ -234,6 +245,8 @@ def window_check(problem: MultipleShooting, estimate: np.ndarray, free: Sequence
     names = [MODEL_PARAMS[i] for i in free if MODEL_PARAMS[i] in DRIVER_NAMES]
     found: dict[str, list[float]] = {n: [] for n in names}
     parts = [_window_segments(problem.segments, k, N_WINDOWS) for k in range(N_WINDOWS)]
+    if not all(_fittable(pieces) for pieces in parts):
+        return None, estimates
     spans = [(float(pieces[0].t[0]), float(pieces[-1].t[-1])) for pieces in parts]
     for value in refit_parts(problem, parts, free, estimate, nodes, (search_lower, upper),
                              WINDOW_MAX_ITER, deadline):
@@ -400,12 +413,44 @@ def _bound_warning(check: BoundCheck) -> IdentWarning:
         + "these estimates are biased by the bound", tuple(check.warned))
 
 
+def _natural(check: BoundCheck) -> bool:
+    """A bound a true value may sit on: tau_p at 0 (no processing delay)."""
+    return check.name == "tau_p" and check.side == "lower" and check.bound == 0.0
+
+
+def _bound_dependence(bounds: Sequence[BoundCheck]) -> IdentWarning | None:
+    """A ``bound_dependent`` warning naming the estimates that a parameter held on a
+    search bound (not a natural one) would move by more than :data:`SHIFT_RATIO`
+    standard errors if it were released: their values and intervals hold only with that
+    bound in place."""
+    moved: dict[str, list[str]] = {}
+    for check in bounds:
+        if _natural(check):
+            continue
+        for name, ratio in check.ratio.items():
+            if ratio > SHIFT_RATIO:
+                moved.setdefault(name, []).append(f"{check.name} {ratio:.0f}")
+    if not moved:
+        return None
+    detail = "; ".join(f"{name} (by {', '.join(by)} standard errors)"
+                       for name, by in moved.items())
+    held = ", ".join(c.name for c in bounds if not _natural(c))
+    return IdentWarning(
+        "bound_dependent", f"estimates that depend on parameters held on a search bound "
+        f"({held}): released, those would move {detail}; these values and intervals hold "
+        "only with the bounds in place (the model may not describe this driver, or the "
+        "bounds are too narrow)", tuple(moved))
+
+
 def adequacy_warnings(xcorr: Sequence[XcorrCheck], windows: WindowCheck | None,
                       fit: dict, free_driver: Sequence[str],
                       dynamics: DynamicsCheck | None = None,
                       bounds: Sequence[BoundCheck] = ()) -> list[IdentWarning]:
     """Warnings of the adequacy checks (the parameters each concerns)."""
     found = [_bound_warning(c) for c in bounds if c.significant]
+    dependent = _bound_dependence(bounds)
+    if dependent is not None:
+        found.append(dependent)
     if dynamics is not None and dynamics.warned:
         moved = ", ".join(f"{n} by {dynamics.shift[n]:+.3g} ({dynamics.ratio[n]:.0f} "
                           "standard errors)" for n in dynamics.warned)

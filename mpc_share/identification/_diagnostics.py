@@ -140,7 +140,7 @@ def identification_warnings(identifiability: Identifiability,
     for name, est in estimates.items():
         if not est.at_bound or name in grouped:
             continue
-        if name == "tau_p":
+        if name == "tau_p" and est.value == 0.0:  # not its upper bound
             found.append(IdentWarning(
                 "tau_p_at_zero", "tau_p is at its lower bound (no processing delay): the "
                 "data may hide " + _HINTS["delay"] + " or " + _HINTS["friction"] + "; its "

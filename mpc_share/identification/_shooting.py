@@ -244,6 +244,11 @@ class MultipleShooting:
                       # pages of that reserve are a large share of the solve time here. IPOPT
                       # grows it again if a factorisation ever needs more.
                       "mumps_mem_percent": 20,
+                      # The variables are scaled to O(1): iterates a thousand times the
+                      # largest a fit reaches are a diverging search, whose ill-conditioned
+                      # systems can make MUMPS grow its workspace again and again inside one
+                      # iteration, where no time limit is checked.
+                      "diverging_iterates_tol": 1e5,
                       # The start is the data (the nodes) and a guess inside the bounds:
                       # the least-squares estimate of the multipliers a cold start makes
                       # costs a factorisation and leads the first steps astray.
