@@ -375,15 +375,7 @@ def bound_checks(analysis: Analysis, estimate: np.ndarray, bounds: tuple[np.ndar
         on_lower = estimate[i] - lower[i] <= upper[i] - estimate[i]
         outwards = score < 0 if on_lower else score > 0  # residuals fall beyond the bound
         step = score / gram  # scaled units: the unconstrained Gauss–Newton step
-        moved = -coef[:len(analysis.interior)] * step
-        shift, ratio = {}, {}
-        for j, k in enumerate(analysis.interior):
-            other = MODEL_PARAMS[k]
-            est = estimates.get(other)
-            if other not in DRIVER_NAMES or est is None or est.std is None or not est.std > 0:
-                continue
-            shift[other] = float(moved[j] * PARAM_SCALE[k])
-            ratio[other] = abs(shift[other]) / est.std
+        shift, ratio = _moved(analysis, -coef * step, estimates)
         side = "lower" if on_lower else "upper"
         bound = float(lower[i] if on_lower else upper[i])
         reported = estimates.get(name)
@@ -601,6 +593,22 @@ def _score_of(analysis: Analysis, directions: Sequence[np.ndarray]
     return coef, score, gram, score_covariance(orthogonal, analysis.residuals)
 
 
+def _moved(analysis: Analysis, step: np.ndarray, estimates: dict[str, ParamEstimate]
+           ) -> tuple[dict[str, float], dict[str, float]]:
+    """How far a step of the information's columns (scaled units; the interior
+    parameters first) moves each interior driver parameter, in its units, and that move
+    over its standard error."""
+    shift, ratio = {}, {}
+    for j, i in enumerate(analysis.interior):
+        name = MODEL_PARAMS[i]
+        est = estimates.get(name)
+        if name not in DRIVER_NAMES or est is None or est.std is None or not est.std > 0:
+            continue
+        shift[name] = float(step[j] * PARAM_SCALE[i])
+        ratio[name] = abs(shift[name]) / est.std
+    return shift, ratio
+
+
 def dynamics_check(analysis: Analysis, problem: MultipleShooting,
                    estimates: dict[str, ParamEstimate]) -> DynamicsCheck | None:
     """Does the fit leave out dynamics a slightly richer model would capture?
@@ -629,15 +637,7 @@ def dynamics_check(analysis: Analysis, problem: MultipleShooting,
     # The extensions' least-squares coefficients, and what fitting them would do to the
     # parameters: θ moves by −F⁻¹·Gᵀ·E·δ.
     delta = np.linalg.pinv(gram, rcond=1e-10, hermitian=True) @ score
-    moved = -coef @ delta
-    shift, ratio = {}, {}
-    for j, i in enumerate(analysis.interior):
-        name = MODEL_PARAMS[i]
-        est = estimates.get(name)
-        if name not in DRIVER_NAMES or est is None or est.std is None or not est.std > 0:
-            continue
-        shift[name] = float(moved[j] * PARAM_SCALE[i])
-        ratio[name] = abs(shift[name]) / est.std
+    shift, ratio = _moved(analysis, -coef @ delta, estimates)
     return DynamicsCheck(tuple(names), test.statistic, test.dof, test.p_value, shift, ratio)
 
 

@@ -33,7 +33,7 @@ import numpy as np
 
 from mpc_share.dynamics._vehicle import chassis_rhs, road_frame_rhs
 from mpc_share.identification._result import IdentWarning
-from mpc_share.identification._sensor import MIN_CHECK_S, _smoothing
+from mpc_share.identification._sensor import MIN_CHECK_S, _smoothing, longest_run
 from mpc_share.identification._statistics import effective_fraction
 from mpc_share.params import VehicleParams
 
@@ -107,12 +107,7 @@ def camera_rows(log: Mapping[str, np.ndarray]) -> np.ndarray:
     usable = np.asarray(log["v"], dtype=float) > MIN_SPEED
     for name in CAMERA_COLUMNS:
         usable &= np.isfinite(np.asarray(log[name], dtype=float))
-    edges = np.flatnonzero(np.diff(np.concatenate(([0], usable.astype(np.int8), [0]))))
-    if edges.size == 0:
-        return np.zeros(0, dtype=int)
-    lengths = edges[1::2] - edges[::2]
-    k = int(np.argmax(lengths))
-    return np.arange(edges[2 * k], edges[2 * k + 1])
+    return longest_run(usable)
 
 
 def _vehicle_motion(delta: np.ndarray, v: np.ndarray, dt: float, pv: dict

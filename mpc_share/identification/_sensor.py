@@ -137,7 +137,14 @@ def sensor_rows(log: Mapping[str, np.ndarray]) -> np.ndarray:
     finite = np.ones(np.asarray(log["t"]).size, dtype=bool)
     for name in SENSOR_COLUMNS + (("gamma_a",) if "gamma_a" in log else ()):
         finite &= np.isfinite(np.asarray(log[name], dtype=float))
-    edges = np.flatnonzero(np.diff(np.concatenate(([0], finite.astype(np.int8), [0]))))
+    return longest_run(finite)
+
+
+def longest_run(mask: np.ndarray) -> np.ndarray:
+    """Indices of the longest run of consecutive true samples of ``mask`` (empty when
+    there is none)."""
+    edges = np.flatnonzero(np.diff(np.concatenate(([0], np.asarray(mask).astype(np.int8),
+                                                   [0]))))
     if edges.size == 0:
         return np.zeros(0, dtype=int)
     lengths = edges[1::2] - edges[::2]
