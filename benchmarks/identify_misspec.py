@@ -136,6 +136,24 @@ FAMILIES: dict[str, Family] = {f.name: f for f in (
     Family("cornering", "cornering stiffness unlike the vehicle file", (
         Variant("cf×0.75", {"cf_scale": 0.75}), Variant("cf×1.3", {"cf_scale": 1.3})),
         structural=True),
+    Family("column_friction", "Coulomb friction in the steering column", (
+        Variant("0.3Nm", {"column_friction": 0.3}), Variant("0.8Nm", {"column_friction": 0.8})),
+        structural=True),
+    Family("crosswind", "gusts of lateral force on the vehicle", (
+        Variant("150N", {"crosswind": 150.0}), Variant("400N", {"crosswind": 400.0})),
+        structural=True),
+    Family("speed_gain", "Kp and Kc growing with the speed", (
+        Variant("(v/v̄)^0.5", {"speed_gain": 0.5}), Variant("(v/v̄)^1", {"speed_gain": 1.0})),
+        structural=True),
+    Family("deadzone", "a dead band on the perceived near angle", (
+        Variant("5mrad", {"deadzone": 0.005}), Variant("15mrad", {"deadzone": 0.015})),
+        structural=True),
+    Family("intermittent", "the visual command updated intermittently and held", (
+        Variant("10Hz", {"intermittent": 10.0}), Variant("6Hz", {"intermittent": 6.0})),
+        structural=True),
+    Family("torque_limit", "the driver's torque saturating", (
+        Variant("6Nm", {"torque_limit": 6.0}), Variant("3.5Nm", {"torque_limit": 3.5})),
+        structural=True),
     Family("motor_noise", "coloured noise at the driver's command, before the NM lag", (
         Variant("1Nm/0.3s", {"motor_noise": 1.0, "motor_tau": 0.3}),
         Variant("2Nm/0.5s", {"motor_noise": 2.0, "motor_tau": 0.5}))),

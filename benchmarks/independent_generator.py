@@ -76,6 +76,9 @@ EDGE_DU = 0.5  # m: spacing of the inside-edge samples in that search (refined b
 MAX_STEP = 5e-3  # s: the integrator's largest step (resolves the noise inputs)
 RTOL, ATOL = 1e-7, 1e-9
 NOISE_DT = 0.01  # s: knots of the noises' splines
+WIND_TAU = 1.5  # s: time constant of the crosswind gusts
+HOLD_LAG = 0.01  # s: least delay of an intermittent driver's held command
+FRICTION_RATE = 0.02  # rad/s: steering rate over which the column friction is smoothed
 METHODS = {"DOP853": DOP853, "LSODA": LSODA}
 
 
@@ -296,6 +299,24 @@ class GeneratorConfig:
         White sensor noise, std as a fraction of each measured channel's RMS, -.
     log_rate : float
         Sampling rate of the log, Hz.
+    column_friction : float
+        Coulomb friction of the steering column (smoothed over 0.02 rad/s of steering
+        rate), N·m; the vehicle file has none.
+    crosswind : float
+        Std of a lateral force on the vehicle (gusts: Ornstein–Uhlenbeck, 1.5 s), N.
+    speed_gain : float
+        Exponent ``k``: Kp and Kc scale as ``(v / v_mean)^k`` (the driver steers harder
+        at speed), -.
+    deadzone : float
+        The driver ignores near angles below this magnitude (a dead band on the
+        perceived near angle), rad.
+    intermittent : float
+        > 0: the driver updates the visual command at this rate and holds it between
+        updates (intermittent control), Hz; the held value is that of the update at
+        least ``max(tau_p, 10 ms)`` back.
+    torque_limit : float
+        > 0: the driver's torque command saturates smoothly (``L·tanh(u/L)``) at this
+        magnitude, N·m.
     """
 
     driver: str = "paper:S1"
@@ -320,6 +341,12 @@ class GeneratorConfig:
     antialias_hz: float = 25.0
     sensor_noise: float = 0.005
     log_rate: float = 100.0
+    column_friction: float = 0.0
+    crosswind: float = 0.0
+    speed_gain: float = 0.0
+    deadzone: float = 0.0
+    intermittent: float = 0.0
+    torque_limit: float = 0.0
 
     def rng(self, key: str) -> np.random.Generator:
         """A generator for one purpose of this seed (the same draws whatever else runs)."""
@@ -335,7 +362,8 @@ class GeneratorConfig:
             if not value > 0:
                 raise GeneratorError(f"{name} must be > 0, got {value}")
         for name in ("nm2", "preview", "drift", "motor_noise", "torque_noise",
-                     "camera_latency", "antialias_hz", "sensor_noise"):
+                     "camera_latency", "antialias_hz", "sensor_noise", "column_friction",
+                     "crosswind", "deadzone", "intermittent", "torque_limit"):
             if getattr(self, name) < 0:
                 raise GeneratorError(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.drift >= 1:
@@ -465,13 +493,19 @@ class _Model:
         self.Bs = veh["Bs"] * config.bs_scale
         self.Tsb = 2 * veh["Km"] * self.cf * veh["eta_t"] / self.Rs
         self.v = speed_function(config)
-        self.tau = d["tau_p"]
+        # The delay the history buffer serves: tau_p, or with intermittent updates at least
+        # HOLD_LAG (an update is read from the stored history, never from a step still
+        # being taken).
+        self.tau = max(d["tau_p"], HOLD_LAG) if config.intermittent > 0 else d["tau_p"]
         n_knots = int(math.ceil(config.duration / NOISE_DT)) + 4
         self.motor = _Smooth(ou_noise(config.rng("motor noise"), n_knots, config.motor_noise,
                                       config.motor_tau, NOISE_DT), NOISE_DT)
         self.torque = _Smooth(ou_noise(config.rng("torque noise"), n_knots,
                                        config.torque_noise, config.torque_tau, NOISE_DT),
                               NOISE_DT)
+        self.wind = _Smooth(ou_noise(config.rng("crosswind"), n_knots, config.crosswind,
+                                     WIND_TAU, NOISE_DT), NOISE_DT)
+        self.v_mean = config.speed_kmh[0] / 3.6
         self.late = 0  # delayed values asked for beyond the history (must stay 0)
         tab = road.centre_table()
         # plain lists: scalar indexing of a list is several times cheaper than of an array
@@ -489,10 +523,23 @@ class _Model:
 
     # -- inputs -------------------------------------------------------------
     def gains(self, t):
-        """Kp, Kc, Kt at time t (drifting linearly when asked)."""
+        """Kp, Kc, Kt at time t (drifting linearly when asked; Kp and Kc scaled with the
+        speed when asked)."""
         d = self.d
         f = 1.0 + self.cfg.drift * (2.0 * t / self.cfg.duration - 1.0)
-        return d["Kp"] * f, d["Kc"] * f, d["Kt"] * f
+        g = f
+        if self.cfg.speed_gain:
+            g = f * (self.v(t) / self.v_mean) ** self.cfg.speed_gain
+        return d["Kp"] * g, d["Kc"] * g, d["Kt"] * f
+
+    def perceived_near(self, theta_near):
+        """The near angle the driver acts on (a dead band when asked), rad."""
+        band = self.cfg.deadzone
+        if band <= 0:
+            return theta_near
+        if isinstance(theta_near, float):
+            return math.copysign(max(abs(theta_near) - band, 0.0), theta_near)
+        return np.sign(theta_near) * np.maximum(np.abs(theta_near) - band, 0.0)
 
     def _road(self, s: float, tab: list) -> float:
         q = min(max(s, 0.0), self.length) / ROAD_DS
@@ -535,7 +582,7 @@ class _Model:
         s, y, psi = z[0], z[1], z[2]
         v = self.v(t)
         kp, kc, _ = self.gains(t)
-        theta_near = 2.0 * psi + y / self.l_s
+        theta_near = self.perceived_near(2.0 * psi + y / self.l_s)
         return kp * self.driver_far(s, y, v) - kc / v * (self.a * theta_near
                                                           + (1 - self.a) * z[7])
 
@@ -543,7 +590,10 @@ class _Model:
         """``w(t − tau_p)`` from the history buffer (the current command when tau_p = 0)."""
         if self.tau <= 0:
             return self.command(t, z)
-        q = (t - self.tau) / HIST_DT
+        seen = t - self.tau
+        if self.cfg.intermittent > 0:  # the last update, held
+            seen = math.floor(seen * self.cfg.intermittent + 1e-9) / self.cfg.intermittent
+        q = seen / HIST_DT
         if q <= 0:
             return self.hist[0]
         i = int(q)
@@ -566,17 +616,21 @@ class _Model:
         dy = v * math.sin(psi + beta)
         dpsi = r - rho * ds
         dbeta = (-2 * (cf + cr) / (M * v) * beta + (-1 + 2 * (lr * cr - lf * cf) / (M * v * v)) * r
-                 + 2 * cf / (M * v * Rs) * delta)
+                 + 2 * cf / (M * v * Rs) * delta + self.wind(t) / (M * v))
         dr = (2 * (lr * cr - lf * cf) / J * beta - 2 * (lr * lr * cr + lf * lf * cf) / (J * v) * r
               + 2 * cf * lf / (J * Rs) * delta)
         gamma_s = self.Tsb * (delta / Rs - beta - lf * r / v)
         gamma_d = (z[9] if self.nm2 else z[8]) + self.torque(t)
-        dddelta = (gamma_d - gamma_s - self.Bs * ddelta) / self.Is
-        theta_near = 2.0 * psi + y / self.l_s
+        friction = (self.cfg.column_friction * math.tanh(ddelta / FRICTION_RATE)
+                    if self.cfg.column_friction else 0.0)
+        dddelta = (gamma_d - gamma_s - self.Bs * ddelta - friction) / self.Is
+        theta_near = self.perceived_near(2.0 * psi + y / self.l_s)
         dx1 = (theta_near - x1) / self.d["T_I"]
         _, _, kt = self.gains(t)
         cmd = ((self.d["Kr"] * v + kt) * self.delayed(t, z) - kt * delta - gamma_s
                + self.motor(t))
+        if self.cfg.torque_limit > 0:
+            cmd = self.cfg.torque_limit * math.tanh(cmd / self.cfg.torque_limit)
         dq = (cmd - z[8]) / self.d["T_N"]
         if self.nm2:
             return [ds, dy, dpsi, dbeta, dr, ddelta, dddelta, dx1, dq,
@@ -593,7 +647,7 @@ class _Model:
         z = sol(np.clip(times, t0, t1))
         v = self.v(times)
         kp, kc, _ = self.gains(times)
-        theta_near = 2.0 * z[2] + z[1] / self.l_s
+        theta_near = self.perceived_near(2.0 * z[2] + z[1] / self.l_s)
         theta_far = np.array([self.driver_far(a, b, c) for a, b, c in
                               zip(z[0].tolist(), z[1].tolist(), v.tolist(), strict=True)])
         self.hist[start:stop] = kp * theta_far - kc / v * (self.a * theta_near
@@ -890,7 +944,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     defaults = GeneratorConfig()
     for name in ("nm2", "preview", "drift", "bs_scale", "is_scale", "cf_scale", "motor_noise",
                  "motor_tau", "torque_noise", "torque_tau", "camera_rate", "camera_latency",
-                 "antialias_hz", "sensor_noise", "log_rate"):
+                 "antialias_hz", "sensor_noise", "log_rate", "column_friction", "crosswind",
+                 "speed_gain", "deadzone", "intermittent", "torque_limit"):
         ap.add_argument("--" + name.replace("_", "-"), type=float, default=getattr(defaults, name))
     ap.add_argument("--defect", help="e.g. spikes:theta_near:10, clip:gamma_d:0.6, flip:gamma_d")
     args = ap.parse_args(argv)

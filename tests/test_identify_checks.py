@@ -29,8 +29,9 @@ def test_clean_log_passes_the_adequacy_checks(clean_result):
     adequacy = clean_result.data["adequacy"]
     assert len(adequacy["input_correlation"]) == 4  # 2 outputs x 2 visual angles
     assert min(c["p_value"] for c in adequacy["input_correlation"]) > 0.01 / 4
-    # 40 s of identification data: parts of 13 s separate too little to be compared.
-    assert adequacy["windows"] is None
+    # 40 s of identification data: parts of 13 s separate too little, so the windows
+    # split the identification and the validation data together, 20 s each.
+    assert [round(b - a) for a, b in adequacy["windows"]["windows_s"]] == [20, 20, 20]
     assert clean_result.data["outliers"] == []
 
 

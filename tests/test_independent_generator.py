@@ -243,3 +243,47 @@ def test_matches_the_package_simulator(tmp_path, driver):
         assert np.sqrt(np.mean(a ** 2)) == pytest.approx(rms, rel=0.03), name
         # sample by sample too: the two differ by their delay model and integrator only
         assert np.sqrt(np.mean((a - b) ** 2)) < 0.03 * rms, name
+
+
+def test_torque_limit_bounds_the_driver_torque():
+    free = gen.integrate(quiet(driver="paper:default", duration=12.0, road=arc_road()))
+    peak = float(np.max(np.abs(free.signals["gamma_d"])))
+    limit = 0.8 * peak
+    held = gen.integrate(quiet(driver="paper:default", duration=12.0, road=arc_road(),
+                               torque_limit=limit))
+    assert float(np.max(np.abs(held.signals["gamma_d"]))) <= limit * (1 + 1e-6)
+
+
+def test_intermittent_driver_holds_the_command_between_updates():
+    """The torque obeys the neuromuscular equation with the command held at the last
+    update at least tau_p back (updates every 1/rate s)."""
+    tau, rate = 0.06, 5.0
+    config = quiet(driver="paper:default", overrides={"tau_p": tau}, duration=9.0,
+                   road=arc_road(arc=300.0), intermittent=rate)
+    traj = gen.integrate(config)
+    d = gen.driver_values(config)
+    sig, t = traj.signals, traj.t
+    v = sig["v"]
+    a = d["T_L"] / d["T_I"]
+    w = d["Kp"] * sig["theta_far"] - d["Kc"] / v * (a * sig["theta_near"] + (1 - a) * sig["x1"])
+    gd = sig["gamma_d"]
+    lhs = d["T_N"] * np.gradient(gd, t) + gd + d["Kt"] * sig["delta_sw"] + sig["gamma_s"]
+    seen = np.floor((t - tau) * rate + 1e-9) / rate
+    held = (d["Kr"] * v + d["Kt"]) * np.interp(seen, t, w, left=w[0])
+    # Away from the updates (the torque's slope jumps there: its numerical derivative is
+    # off on the two samples around each).
+    phase = ((t - tau) * rate) % 1.0
+    away = (t > 2.0) & (phase > 0.02) & (phase < 0.98)
+    res = (lhs - held)[away]
+    assert float(np.sqrt(np.mean(res ** 2)) / np.sqrt(np.mean(lhs[away] ** 2))) < 1e-3
+    # Not the continuous command.
+    smooth = (d["Kr"] * v + d["Kt"]) * np.interp(t - tau, t, w, left=w[0])
+    assert float(np.sqrt(np.mean((lhs - smooth)[away] ** 2))) > 10 * float(
+        np.sqrt(np.mean(res ** 2)))
+
+
+@pytest.mark.parametrize("field", ["column_friction", "crosswind", "deadzone",
+                                   "intermittent", "torque_limit"])
+def test_new_variants_refuse_negative_values(field):
+    with pytest.raises(gen.GeneratorError, match=field):
+        gen.GeneratorConfig(**{field: -1.0}).check()

@@ -9,7 +9,8 @@ import mpc_share._forked as forked
 import mpc_share.identification._identify as identify_module
 import mpc_share.identification._shooting as shooting
 from mpc_share.identification import identify
-from mpc_share.identification._adequacy import N_WINDOWS, window_check
+from mpc_share.identification._adequacy import N_WINDOWS, _window_plan, window_check
+from mpc_share.identification._shooting import Segment
 from mpc_share.params import DriverParams
 
 
@@ -32,7 +33,7 @@ def captured(varying_log):
 
 
 def test_concurrent_warm_refits_match_sequential_cold_ones(captured, monkeypatch):
-    problem, estimate, free, estimates, bounds, deadline, nodes = captured
+    problem, estimate, free, estimates, bounds, deadline, nodes, _ = captured
     assert nodes is not None
     # Threads other tests left behind would make the refits go one after another.
     monkeypatch.setattr(forked.threading, "active_count", lambda: 1)
@@ -55,3 +56,48 @@ def test_concurrent_warm_refits_match_sequential_cold_ones(captured, monkeypatch
             np.testing.assert_allclose(got, want, rtol=1e-3)
         assert not np.allclose(got, estimate[DriverParams.names().index(name)], rtol=1e-9)
     assert fast.widened == plain.widened
+
+
+def _segment(kind: str, t0: float, seconds: float, warm_up: int = 0) -> Segment:
+    n = int(round(seconds * 100)) + warm_up
+    t = t0 + 0.01 * np.arange(-warm_up, n - warm_up)
+    return Segment(kind, 0, t, np.zeros((4, n)), np.zeros((2, n)), np.zeros(n),
+                   scored_from=warm_up)
+
+
+def test_window_plan_pools_the_validation_data_of_a_short_log():
+    long_ident = [_segment("identification", 0.0, 60.0)]
+    parts, count, share = _window_plan(long_ident, [_segment("validation", 60.0, 60.0)], 0.01)
+    assert parts == long_ident and count == N_WINDOWS and share == pytest.approx(1 / 3)
+    # 20 s + 20 s (its 3 s warm-up not counted): two windows of 20 s, each as large as
+    # the identification data.
+    short = [_segment("identification", 0.0, 20.0)]
+    parts, count, share = _window_plan(short, [_segment("validation", 20.0, 20.0, 300)],
+                                       0.01)
+    assert count == 2 and share == pytest.approx(1.0)
+    assert [p.t.size for p in parts] == [2000, 2000] and parts[1].t[0] == pytest.approx(20.0)
+    assert parts[1].scored_from == 0
+    # 30 s + 30 s: three windows of 20 s, two thirds of the identification data each.
+    _, count, share = _window_plan([_segment("identification", 0.0, 30.0)],
+                                   [_segment("validation", 30.0, 30.0)], 0.01)
+    assert count == 3 and share == pytest.approx(2 / 3)
+    # 10 s + 10 s: nothing to compare.
+    assert _window_plan([_segment("identification", 0.0, 10.0)],
+                        [_segment("validation", 10.0, 10.0)], 0.01) is None
+    assert _window_plan(short, [], 0.01) is None
+
+
+def test_a_short_log_is_cross_checked_on_its_validation_data(varying_log):
+    # 20 s to identify and 20 s to validate: too short for windows of the identification
+    # data alone, two windows over both.
+    result = identify(varying_log, ident_range=(0.0, 20.0), valid_range=(20.0, 40.0))
+    windows = result.data["adequacy"]["windows"]
+    assert windows is not None
+    (a0, a1), (b0, b1) = windows["windows_s"]
+    assert a0 == pytest.approx(0.0, abs=0.02) and a1 == pytest.approx(20.0, abs=0.02)
+    assert b0 == pytest.approx(20.0, abs=0.02) and b1 == pytest.approx(40.0, abs=0.02)
+    assert all(len(v) == 2 for v in windows["estimates"].values())
+    # Where they were widened the intervals hold both windows' estimates.
+    for name in windows["widened"]:
+        low, high = result.params[name].ci95
+        assert all(low <= v <= high for v in windows["estimates"][name]), name

@@ -22,7 +22,11 @@ Checks run after every fit (docs/identification.md):
   Drifting drivers, structural mismatch and motor noise the noise model does not describe
   show up here. A short window separates some parameters less well than its share of the
   data says (Kp, Kc and Kr need the speed to vary), which is why the warning's threshold
-  is far above the widening's.
+  is far above the widening's. A log whose identification data are too short for
+  windows of :data:`MIN_WINDOW_S` splits its identification and validation data together
+  (two or three windows; each window's share ``q`` of the identification samples sets
+  its expected scatter, ``1/√q`` standard errors), so that a short log is cross-checked
+  too.
 - **Missing dynamics** (:func:`dynamics_check`): a score test of a time shift and a
   further lag of the outputs, which widens the intervals of what they would move.
 - **Pull beyond a bound** (:func:`bound_checks`): a score test of releasing each driver
@@ -193,8 +197,16 @@ class WindowCheck:
                 "relative_width": {k: float(f"{v:.4g}") for k, v in self.relative_width.items()}}
 
 
+def _rows(segment: Segment, rows: slice) -> Segment:
+    """The samples ``rows`` of ``segment`` as a segment of its own (all of them scored)."""
+    return replace(segment, t=segment.t[rows], inputs=segment.inputs[:, rows],
+                   measured=segment.measured[:, rows], delta_dot=segment.delta_dot[rows],
+                   scored_from=0,
+                   weight=None if segment.weight is None else segment.weight[:, rows])
+
+
 def _window_segments(segments: Sequence[Segment], k: int, count: int) -> list[Segment]:
-    """The ``k``-th of ``count`` equal parts of the identification samples (over all
+    """The ``k``-th of ``count`` equal parts of the samples of ``segments`` (over all
     segments in order), each piece a segment of its own."""
     sizes = np.array([s.t.size for s in segments])
     edges = np.round(np.linspace(0, sizes.sum(), count + 1)).astype(int)
@@ -205,11 +217,25 @@ def _window_segments(segments: Sequence[Segment], k: int, count: int) -> list[Se
         offset += s.t.size
         if b - a < 20:
             continue
-        rows = slice(a, b)
-        out.append(replace(s, t=s.t[rows], inputs=s.inputs[:, rows],
-                           measured=s.measured[:, rows], delta_dot=s.delta_dot[rows],
-                           weight=None if s.weight is None else s.weight[:, rows]))
+        out.append(_rows(s, slice(a, b)))
     return out
+
+
+def _window_plan(identification: Sequence[Segment], validation: Sequence[Segment],
+                 dt: float) -> tuple[list[Segment], int, float] | None:
+    """What the windows split, into how many windows, and a window's share of the
+    identification samples: :data:`N_WINDOWS` parts of the identification data; when
+    those would be shorter than :data:`MIN_WINDOW_S` (a short log), as many such parts
+    (at least two) of the identification and the validation data together (the
+    validation pieces without their warm-up). None when even that is too short."""
+    n_ident = sum(s.t.size for s in identification)
+    if n_ident * dt / N_WINDOWS >= MIN_WINDOW_S:
+        return list(identification), N_WINDOWS, 1.0 / N_WINDOWS
+    pooled = list(identification) + [_rows(v, slice(v.scored_from, None))
+                                     for v in validation if v.t.size - v.scored_from > 0]
+    n_pooled = sum(s.t.size for s in pooled)
+    count = min(N_WINDOWS, int(n_pooled * dt // MIN_WINDOW_S))
+    return (pooled, count, n_pooled / count / n_ident) if count >= 2 else None
 
 
 def _fittable(pieces: Sequence[Segment]) -> bool:
@@ -226,25 +252,27 @@ def _fittable(pieces: Sequence[Segment]) -> bool:
 def window_check(problem: MultipleShooting, estimate: np.ndarray, free: Sequence[int],
                  estimates: dict[str, ParamEstimate],
                  bounds: tuple[np.ndarray, np.ndarray, np.ndarray], deadline: float | None,
-                 nodes: np.ndarray | None = None
+                 nodes: np.ndarray | None = None, validation: Sequence[Segment] = ()
                  ) -> tuple[WindowCheck | None, dict[str, ParamEstimate]]:
     """Re-estimate on :data:`N_WINDOWS` windows; widen the intervals they contradict
     (module docstring). ``nodes``, the node states of the whole-log fit, warm-start the
-    windows' (:func:`~mpc_share.identification._shooting.refit_parts`).
+    windows' (:func:`~mpc_share.identification._shooting.refit_parts`). A log too short
+    for that splits its identification and ``validation`` segments together
+    (:func:`_window_plan`).
 
     Returns
     -------
     (check, estimates) : the check (None when the windows would be too short) and the
         estimates with the widened intervals.
     """
-    dt = problem.dt
-    total = sum(s.t.size for s in problem.segments) * dt
-    if total / N_WINDOWS < MIN_WINDOW_S:
+    plan = _window_plan(problem.segments, validation, problem.dt)
+    if plan is None:
         return None, estimates
+    pooled, count, share = plan
     lower, search_lower, upper = bounds
     names = [MODEL_PARAMS[i] for i in free if MODEL_PARAMS[i] in DRIVER_NAMES]
     found: dict[str, list[float]] = {n: [] for n in names}
-    parts = [_window_segments(problem.segments, k, N_WINDOWS) for k in range(N_WINDOWS)]
+    parts = [_window_segments(pooled, k, count) for k in range(count)]
     if not all(_fittable(pieces) for pieces in parts):
         return None, estimates
     spans = [(float(pieces[0].t[0]), float(pieces[-1].t[-1])) for pieces in parts]
@@ -259,17 +287,18 @@ def window_check(problem: MultipleShooting, estimate: np.ndarray, free: Sequence
         if est.std is None or est.fixed or not est.std > 0:
             continue
         values = np.array(found[n])
-        # Each window has 1/K of the data: its estimate scatters √K times the whole's
-        # standard error when the model holds.
         spread = float(np.std(values, ddof=1))
-        ratio = spread / (math.sqrt(N_WINDOWS) * est.std)
+        # A window with a share q of the identification samples scatters 1/√q times the
+        # whole fit's standard error when the model holds (√K for K parts of them).
+        ratio = spread * math.sqrt(share) / est.std
         statistic[n] = ratio
-        p_value[n] = chi2_sf((N_WINDOWS - 1) * ratio ** 2, N_WINDOWS - 1)
+        p_value[n] = chi2_sf((count - 1) * ratio ** 2, count - 1)
         if ratio <= WIDEN_RATIO:
             continue
-        # The interval the windows support: jackknife over the windows.
-        std = max(est.std, spread / math.sqrt(N_WINDOWS))
-        reach = _t_quantile_975(N_WINDOWS - 1) * std
+        # The interval the windows support: jackknife over the windows (their spread
+        # scaled to the identification data's size).
+        std = max(est.std, spread * math.sqrt(share))
+        reach = _t_quantile_975(count - 1) * std
         i = MODEL_PARAMS.index(n)
         lo, hi = est.ci95 if est.ci95 is not None else (est.value, est.value)
         wide = (max(min(lo, est.value - reach), float(lower[i])),

@@ -55,6 +55,7 @@ from mpc_share.identification._excitation import (
     excitation_problem,
 )
 from mpc_share.identification._fit import fit_metrics
+from mpc_share.identification._input_noise import input_noise_check, input_noise_warning
 from mpc_share.identification._model import AUTO_OFFSETS, MODEL_PARAMS, NUISANCE, build_ident_model
 from mpc_share.identification._offset_test import OFFSET_TEST_LEVEL
 from mpc_share.identification._options import IdentifyOptions
@@ -548,20 +549,33 @@ def identify(
         else:
             windows, checked = window_check(problem, estimate, fitted.free, estimates,
                                             (lower, search_lower, upper), deadline,
-                                            fitted.nodes)
+                                            fitted.nodes, validation)
             if budget.spent():  # its solves were cut short: their spread means nothing
                 windows = None
                 budget.skipped.append("the window refits")
             else:
                 estimates = checked
+        noisy = None
+        if budget.spent():
+            budget.skipped.append("the input-noise refit")
+        else:
+            noisy, checked = input_noise_check(problem, estimate, fitted.free, estimates,
+                                               (lower, search_lower, upper), deadline,
+                                               fitted.nodes)
+            if noisy.refitted and budget.spent():  # cut short: its move means nothing
+                noisy = None
+                budget.skipped.append("the input-noise refit")
+            else:
+                estimates = checked
         estimates, _ = dynamics_widened(dynamics, estimates, (lower, upper))
         warnings += adequacy_warnings(xcorr, windows, fit, nuisance_free(fitted.free),
-                                      dynamics, pulled)
+                                      dynamics, pulled) + input_noise_warning(noisy)
         data_info["adequacy"] = {
             "input_correlation": [{"output": c.output, "input": c.input,
                                    "statistic": round(c.statistic, 3), "dof": c.dof,
                                    "p_value": float(f"{c.p_value:.4g}")} for c in xcorr],
             "windows": None if windows is None else windows.to_dict(),
+            "input_noise": None if noisy is None else noisy.to_dict(),
             "dynamics": None if dynamics is None else dynamics.to_dict(),
             "bounds": [c.to_dict() for c in pulled]}
     found_profiles, unprofiled = profiles(options.profile, fitted, estimates, fix,
