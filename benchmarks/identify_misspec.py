@@ -165,6 +165,9 @@ FAMILIES: dict[str, Family] = {f.name: f for f in (
         Variant("theta_near×20", defect="spikes:theta_near:20"),
         Variant("gamma_d×5", defect="spikes:gamma_d:5"),
         Variant("gamma_d×20", defect="spikes:gamma_d:20"))),
+    Family("angle_noise", "noisy visual angles (a camera's noise, not what the driver saw)", (
+        Variant("3% white", defect="noise:theta_near+theta_far:0.03"),
+        Variant("2% Student t", defect="tnoise:theta_near+theta_far:0.02"))),
     Family("clip", "torque sensor saturating", (
         Variant("70%", defect="clip:gamma_d:0.7"), Variant("40%", defect="clip:gamma_d:0.4"))),
     Family("camera_hold", "visual angles from a slower camera, held between frames", (

@@ -777,14 +777,14 @@ def sample(traj: Trajectory, config: GeneratorConfig) -> dict[str, np.ndarray]:
 
 # --------------------------------------------------------------------------- defects
 
-DEFECTS = ("spikes", "clip", "flip", "units", "hold")
+DEFECTS = ("spikes", "clip", "flip", "units", "hold", "noise", "tnoise")
 
 
 def check_defect(spec: str) -> None:
     """Raise :class:`GeneratorError` unless ``spec`` is a defect :func:`apply_defect` knows
     (checked before a drive is integrated)."""
     parts = spec.split(":")
-    args = {"spikes": 3, "clip": 3, "flip": 2, "units": 3, "hold": 3}
+    args = {"spikes": 3, "clip": 3, "flip": 2, "units": 3, "hold": 3, "noise": 3, "tnoise": 3}
     if parts[0] not in args:
         raise GeneratorError(f"unknown defect {parts[0]!r}; one of {', '.join(DEFECTS)}")
     if len(parts) != args[parts[0]]:
@@ -795,7 +795,7 @@ def check_defect(spec: str) -> None:
         raise GeneratorError(f"defect {spec!r}: unknown channel(s) {bad}")
     if parts[0] == "units" and parts[2] not in ("deg", "kmh"):
         raise GeneratorError(f"defect {spec!r}: units are deg or kmh")
-    if parts[0] in ("spikes", "clip", "hold"):
+    if parts[0] in ("spikes", "clip", "hold", "noise", "tnoise"):
         try:
             value = float(parts[2])
         except ValueError:
@@ -818,7 +818,10 @@ def apply_defect(log: Mapping[str, np.ndarray], spec: str, rng: np.random.Genera
         channel's std, either sign), ``clip:CHANNEL:FRACTION`` (the channel saturates at
         ± FRACTION of its largest magnitude), ``flip:CHANNEL`` (sign reversed),
         ``units:CHANNEL:deg`` (radians written as degrees) or ``units:v:kmh``,
-        ``hold:CHANNEL:RATE`` (the channel held between samples of a RATE Hz sensor).
+        ``hold:CHANNEL:RATE`` (the channel held between samples of a RATE Hz sensor),
+        ``noise:CHANNEL:FRACTION`` (white Gaussian noise, std FRACTION of the channel's
+        RMS), ``tnoise:CHANNEL:FRACTION`` (the same with Student's t of 2 degrees of
+        freedom, heavy-tailed, FRACTION of the RMS its scale).
     rng : numpy.random.Generator
         Source of the spikes' times and signs.
 
@@ -845,6 +848,10 @@ def apply_defect(log: Mapping[str, np.ndarray], spec: str, rng: np.random.Genera
             elif kind == "clip":
                 level = float(parts[2]) * float(np.max(np.abs(x)))
                 np.clip(x, -level, level, out=x)
+            elif kind in ("noise", "tnoise"):
+                scale = float(parts[2]) * float(np.sqrt(np.mean(x ** 2)))
+                draw = rng.standard_t(2, x.size) if kind == "tnoise" else rng.normal(size=x.size)
+                x += scale * draw
             elif kind == "flip":
                 x *= -1.0
             elif kind == "units":

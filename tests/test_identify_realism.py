@@ -76,15 +76,17 @@ def test_a_clean_log_is_reported_without_the_offsets_it_does_not_call_for(varyin
     fitted without them, by one Gauss–Newton step from the joint optimum. Independent
     truths: the solve with no offsets at all (``nuisance="none"``) — the same estimates
     within a tenth of their standard deviation and the same fit — and the solve with the
-    offsets named (always estimated), whose standard deviations the report keeps."""
-    result = _identified(varying_log)
+    offsets named (always estimated), whose standard deviations the report keeps. (The
+    adequacy checks, whose window refits may widen intervals, are left out: the three
+    runs' windows differ in their offsets.)"""
+    result = _identified(varying_log, adequacy=False)
     test = result.data["offset_test"]
     assert not test["kept"] and test["p_value"] >= test["level"], test
     assert set(test["offsets"]) == {"delta_sw_offset", "theta_near_offset", "theta_far_offset"}
     for name in test["offsets"]:
         assert result.nuisance[name].fixed and result.nuisance[name].value == 0.0
-    without = _identified(varying_log, nuisance="none")
-    joint = _identified(varying_log, nuisance=test["offsets"])
+    without = _identified(varying_log, nuisance="none", adequacy=False)
+    joint = _identified(varying_log, nuisance=test["offsets"], adequacy=False)
     for name in (*NAMES, "tau_p"):
         est, ref = result.params[name], without.params[name]
         assert abs(est.value - ref.value) <= 0.1 * ref.std, name

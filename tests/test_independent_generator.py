@@ -177,6 +177,14 @@ def test_defects():
     deg = gen.apply_defect(log, "units:theta_near+theta_far:deg", rng)
     np.testing.assert_allclose(deg["theta_far"], np.degrees(log["theta_far"]))
     assert log["gamma_d"] is not flipped["gamma_d"]  # the input is never modified
+    long = gen.sample(synthetic(20.0), quiet(duration=20.0))
+    rms = np.sqrt(np.mean(long["theta_far"] ** 2))
+    noisy = gen.apply_defect(long, "noise:theta_far:0.05", rng)["theta_far"] - long["theta_far"]
+    assert np.std(noisy) == pytest.approx(0.05 * rms, rel=0.05)
+    heavy = gen.apply_defect(long, "tnoise:theta_far:0.05", rng)["theta_far"] - long["theta_far"]
+    # Student t(2): median |x| = 0.8165 of its scale, and tails far beyond a Gaussian's.
+    assert np.median(np.abs(heavy)) == pytest.approx(0.8165 * 0.05 * rms, rel=0.1)
+    assert np.max(np.abs(heavy)) > 8 * 0.05 * rms
     for bad in ("wobble:gamma_d", "clip:gamma_d", "flip:torque", "clip:gamma_d:-1"):
         with pytest.raises(gen.GeneratorError):
             gen.check_defect(bad)

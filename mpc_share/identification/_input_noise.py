@@ -3,9 +3,8 @@
 The identification takes the logged near and far angles as the inputs the driver saw.
 A camera's noise in them is not what the driver saw: the model, driven by the noisy
 angles, predicts steering the data do not have, and the fit quiets that part of its
-response at the expense of the dynamics (an errors-in-variables bias). On simulated logs
-3 % of white noise on the angles (of their RMS) takes tau_p from 40 ms to about 20 ms
-and raises T_N with Wald intervals that exclude the truth; the fit and the residual
+response at the expense of the dynamics (an errors-in-variables bias): tau_p shorter,
+T_N longer, with Wald intervals that exclude the truth, while the fit and the residual
 checks see nothing, for the outputs are explained as well as ever.
 
 The check measures the noise of each angle from its second differences (the angles are
