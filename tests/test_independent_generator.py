@@ -102,12 +102,10 @@ def test_steady_state_on_an_arc_matches_the_equations():
         assert got == pytest.approx(value, rel=1e-3), name
 
 
-def test_transport_delay_is_exact():
-    """The torque obeys T_N·gamma_d' + gamma_d = k·w(t − tau_p) − Kt·delta − gamma_s with
-    the command w recomputed from the trajectory, shifted by exactly tau_p."""
-    tau = 0.06
-    config = quiet(driver="paper:default", overrides={"tau_p": tau}, duration=9.0,
-                   road=arc_road(arc=300.0))
+def neuromuscular_balance(config: gen.GeneratorConfig):
+    """Integrate ``config``; return the time, the visual command ``w`` recomputed from the
+    trajectory, the torque balance's left side ``T_N·gamma_d' + gamma_d + Kt·delta +
+    gamma_s`` and the command's gain ``k = Kr·v + Kt`` (the side equals ``k·w`` delayed)."""
     traj = gen.integrate(config)
     d = gen.driver_values(config)
     sig, t = traj.signals, traj.t
@@ -115,9 +113,17 @@ def test_transport_delay_is_exact():
     a = d["T_L"] / d["T_I"]
     w = d["Kp"] * sig["theta_far"] - d["Kc"] / v * (a * sig["theta_near"] + (1 - a) * sig["x1"])
     gd = sig["gamma_d"]
-    dgd = np.gradient(gd, t)
-    lhs = d["T_N"] * dgd + gd + d["Kt"] * sig["delta_sw"] + sig["gamma_s"]
-    k = d["Kr"] * v + d["Kt"]
+    lhs = d["T_N"] * np.gradient(gd, t) + gd + d["Kt"] * sig["delta_sw"] + sig["gamma_s"]
+    return t, w, lhs, d["Kr"] * v + d["Kt"]
+
+
+def test_transport_delay_is_exact():
+    """The torque obeys T_N·gamma_d' + gamma_d = k·w(t − tau_p) − Kt·delta − gamma_s with
+    the command w recomputed from the trajectory, shifted by exactly tau_p."""
+    tau = 0.06
+    t, w, lhs, k = neuromuscular_balance(quiet(
+        driver="paper:default", overrides={"tau_p": tau}, duration=9.0,
+        road=arc_road(arc=300.0)))
     inside = slice(2000, len(t) - 10)  # after 2 s (the bend starts at 3.6 s)
 
     def mismatch(shift):
@@ -266,18 +272,11 @@ def test_intermittent_driver_holds_the_command_between_updates():
     """The torque obeys the neuromuscular equation with the command held at the last
     update at least tau_p back (updates every 1/rate s)."""
     tau, rate = 0.06, 5.0
-    config = quiet(driver="paper:default", overrides={"tau_p": tau}, duration=9.0,
-                   road=arc_road(arc=300.0), intermittent=rate)
-    traj = gen.integrate(config)
-    d = gen.driver_values(config)
-    sig, t = traj.signals, traj.t
-    v = sig["v"]
-    a = d["T_L"] / d["T_I"]
-    w = d["Kp"] * sig["theta_far"] - d["Kc"] / v * (a * sig["theta_near"] + (1 - a) * sig["x1"])
-    gd = sig["gamma_d"]
-    lhs = d["T_N"] * np.gradient(gd, t) + gd + d["Kt"] * sig["delta_sw"] + sig["gamma_s"]
+    t, w, lhs, k = neuromuscular_balance(quiet(
+        driver="paper:default", overrides={"tau_p": tau}, duration=9.0,
+        road=arc_road(arc=300.0), intermittent=rate))
     seen = np.floor((t - tau) * rate + 1e-9) / rate
-    held = (d["Kr"] * v + d["Kt"]) * np.interp(seen, t, w, left=w[0])
+    held = k * np.interp(seen, t, w, left=w[0])
     # Away from the updates (the torque's slope jumps there: its numerical derivative is
     # off on the two samples around each).
     phase = ((t - tau) * rate) % 1.0
@@ -285,7 +284,7 @@ def test_intermittent_driver_holds_the_command_between_updates():
     res = (lhs - held)[away]
     assert float(np.sqrt(np.mean(res ** 2)) / np.sqrt(np.mean(lhs[away] ** 2))) < 1e-3
     # Not the continuous command.
-    smooth = (d["Kr"] * v + d["Kt"]) * np.interp(t - tau, t, w, left=w[0])
+    smooth = k * np.interp(t - tau, t, w, left=w[0])
     assert float(np.sqrt(np.mean((lhs - smooth)[away] ** 2))) > 10 * float(
         np.sqrt(np.mean(res ** 2)))
 

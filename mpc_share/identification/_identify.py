@@ -252,6 +252,17 @@ class _Budget:
         (and waited for) since it began: parallel refits spend the same budget."""
         return (time.process_time() + _children_cpu() - self._children0) >= self.deadline
 
+    def checked(self, stage: str, check: Any, *args: Any) -> tuple[Any, Any]:
+        """``check(*args)``, a ``(finding, estimates)`` pair, or ``(None, None)`` (the stage
+        recorded as skipped) when the budget is spent before it or runs out during it:
+        solves cut short say nothing."""
+        if not self.spent():
+            found = check(*args)
+            if not self.spent():
+                return found
+        self.skipped.append(stage)
+        return None, None
+
     def run(self, stage: str, fit: Any, *args: Any) -> Fit | None:
         """``fit(*args)``, or ``None`` (the stage recorded as skipped) when the budget is
         spent before it or runs out during it."""
@@ -543,30 +554,15 @@ def identify(
                                   dt)
         dynamics = dynamics_check(analysis, problem, estimates)
         pulled = bound_checks(analysis, estimate, (search_lower, upper), estimates)
-        windows = None
-        if budget.spent():
-            budget.skipped.append("the window refits")
-        else:
-            windows, checked = window_check(problem, estimate, fitted.free, estimates,
-                                            (lower, search_lower, upper), deadline,
-                                            fitted.nodes, validation)
-            if budget.spent():  # its solves were cut short: their spread means nothing
-                windows = None
-                budget.skipped.append("the window refits")
-            else:
-                estimates = checked
-        noisy = None
-        if budget.spent():
-            budget.skipped.append("the input-noise refit")
-        else:
-            noisy, checked = input_noise_check(problem, estimate, fitted.free, estimates,
-                                               (lower, search_lower, upper), deadline,
-                                               fitted.nodes)
-            if noisy.refitted and budget.spent():  # cut short: its move means nothing
-                noisy = None
-                budget.skipped.append("the input-noise refit")
-            else:
-                estimates = checked
+        all_bounds = (lower, search_lower, upper)
+        windows, checked = budget.checked(
+            "the window refits", window_check, problem, estimate, fitted.free, estimates,
+            all_bounds, deadline, fitted.nodes, validation)
+        estimates = checked if windows is not None else estimates
+        noisy, checked = budget.checked(
+            "the input-noise refit", input_noise_check, problem, estimate, fitted.free,
+            estimates, all_bounds, deadline, fitted.nodes)
+        estimates = checked if noisy is not None else estimates
         estimates, _ = dynamics_widened(dynamics, estimates, (lower, upper))
         warnings += adequacy_warnings(xcorr, windows, fit, nuisance_free(fitted.free),
                                       dynamics, pulled) + input_noise_warning(noisy)
