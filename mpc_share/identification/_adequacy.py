@@ -231,12 +231,12 @@ def _window_plan(identification: Sequence[Segment], validation: Sequence[Segment
     n_ident = sum(s.t.size for s in identification)
     if n_ident * dt / N_WINDOWS >= MIN_WINDOW_S:
         return list(identification), N_WINDOWS, 1.0 / N_WINDOWS
-    rows = (identification[0].inputs.shape[0], identification[0].measured.shape[0])
+    layout = (identification[0].inputs.shape[0], identification[0].measured.shape[0])
     # Validation segments laid out for another model (a prediction-error fit's problem
     # has more inputs) cannot join.
     pooled = list(identification) + [
         _rows(v, slice(v.scored_from, None)) for v in validation
-        if v.t.size - v.scored_from > 0 and (v.inputs.shape[0], v.measured.shape[0]) == rows]
+        if v.t.size - v.scored_from > 0 and (v.inputs.shape[0], v.measured.shape[0]) == layout]
     n_pooled = sum(s.t.size for s in pooled)
     count = min(N_WINDOWS, int(n_pooled * dt // MIN_WINDOW_S))
     return (pooled, count, n_pooled / count / n_ident) if count >= 2 else None

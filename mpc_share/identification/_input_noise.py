@@ -15,11 +15,11 @@ angle's RMS (and the log is sampled at :data:`MIN_RATE_HZ` or more), the driver 
 once more with as much noise again added to the angles: the log's own noise (what a
 zero-phase low-pass at :data:`SIGNAL_HZ` leaves) in random order, so that a heavy-tailed
 noise is added as heavy-tailed (one realisation, seeded: the same log gives the same
-result). The move of each
-estimate, ``b``, is the bias that the log's own noise causes, to first order (the bias
-grows with the noise's variance, which the added noise doubles: the extrapolation step
-of SIMEX, Cook & Stefanski 1994). Each interval is extended to hold ``θ − 2b``, twice
-the correction (as a one-step shift is extended for missing dynamics), and a warning
+result). The move of each estimate, ``b``, is the bias that the log's own noise causes,
+to first order (the bias grows with the noise's variance, which the added noise
+doubles: the extrapolation step of SIMEX, Cook & Stefanski 1994). Each interval is
+extended to hold ``θ − 2b``, twice the correction (as a one-step shift is extended for
+missing dynamics), and a warning
 ``input_noise`` names the parameters whose ``|b|`` exceeds their standard error. The
 estimates themselves are kept: one noise realisation is too rough a correction to
 report as the estimate.
@@ -114,10 +114,10 @@ def _noise_of(x: np.ndarray, dt: float) -> np.ndarray:
     in random order are a noise with the same distribution (heavy tails included)."""
     from scipy.signal import butter, sosfiltfilt  # only for a noisy log
 
+    if x.size <= 30:  # too short to filter
+        return np.zeros_like(x)
     nyquist = 0.5 / dt
     cut = min(SIGNAL_HZ, 0.5 * nyquist)
-    if x.size <= 30:
-        return np.zeros_like(x)
     rest = x - sosfiltfilt(butter(4, cut / nyquist, output="sos"), x)
     return rest / math.sqrt(1.0 - cut / nyquist)
 
