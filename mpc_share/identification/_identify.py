@@ -22,6 +22,7 @@ multiple shooting with IPOPT). Around that fit, what real logs need
 
 from __future__ import annotations
 
+import math
 import os
 import time
 from collections.abc import Mapping, Sequence
@@ -60,7 +61,7 @@ from mpc_share.identification._model import AUTO_OFFSETS, MODEL_PARAMS, NUISANCE
 from mpc_share.identification._offset_test import OFFSET_TEST_LEVEL
 from mpc_share.identification._options import IdentifyOptions
 from mpc_share.identification._pem import pem_refit
-from mpc_share.identification._result import IdentResult, IdentWarning, SegmentFit
+from mpc_share.identification._result import IdentResult, IdentWarning, ParamEstimate, SegmentFit
 from mpc_share.identification._robust import Outliers, data_warnings, find_outliers
 from mpc_share.identification._rounds import Fit, FitTimeout, fit_rounds, profiles
 from mpc_share.identification._segments import prepare_logs, resolve_range
@@ -111,6 +112,9 @@ LogInput = Mapping[str, np.ndarray] | str | os.PathLike[str]
 # floor); the search stops just above it so that the sensitivity to tau_p is one-sided.
 _TAU_P_MIN = 1.001 * TAU_P_FLOOR
 _NO_FRICTION_EPS = 0.01  # rad/s, used when the check finds no friction
+# Standard errors of their difference beyond which the fit's column friction contradicts
+# the one the column balance measured.
+FRICTION_CONFLICT_Z = 4.0
 
 
 def _fits(segments: list[Segment], simulated: list[np.ndarray], outputs: tuple[str, ...],
@@ -201,15 +205,68 @@ def _rechecked(log: Mapping[str, np.ndarray], vehicle: VehicleParams, rate: np.n
     return found if found.significant("friction") and found.friction > 0 else None
 
 
+def _frictional(checks: Sequence[SensorCheck | None]) -> list[SensorCheck]:
+    """The checks that found a (positive) column friction."""
+    return [c for c in checks if c is not None and c.significant("friction")
+            and c.friction > 0]
+
+
+def _measured_friction(checks: Sequence[SensorCheck | None]) -> tuple[float, float]:
+    """The column friction the checks measured (N·m, sample-weighted) and its standard
+    error; (0, inf) when none found one."""
+    found = _frictional(checks)
+    if not found:
+        return 0.0, math.inf
+    weights = np.array([c.samples for c in found], dtype=float)
+    weights /= weights.sum()
+    return (float(np.dot(weights, [c.friction for c in found])),
+            float(np.sqrt(np.dot(weights ** 2, [c.friction_std ** 2 for c in found]))))
+
+
 def _friction(checks: Sequence[SensorCheck | None]) -> tuple[float, float]:
-    """Column friction (N·m) and its rate scale (rad/s) from the checks (sample-weighted)."""
-    found = [c for c in checks if c is not None and c.significant("friction")
-             and c.friction > 0]
+    """Column friction (N·m) and its rate scale (rad/s) from the checks (sample-weighted;
+    the scale of the longest)."""
+    found = _frictional(checks)
     if not found:
         return 0.0, _NO_FRICTION_EPS
-    weights = np.array([c.samples for c in found], dtype=float)
-    friction = float(np.average([c.friction for c in found], weights=weights))
-    return friction, found[int(np.argmax(weights))].friction_eps
+    return _measured_friction(found)[0], max(found, key=lambda c: c.samples).friction_eps
+
+
+def _friction_conflict(level: ParamEstimate, measured: float, measured_std: float) -> bool:
+    """Whether the fit's column friction and the one the column balance measured differ
+    beyond :data:`FRICTION_CONFLICT_Z` standard errors of their difference."""
+    if level.fixed or not math.isfinite(measured_std):
+        return False
+    spread = math.hypot(level.std or 0.0, measured_std)
+    return abs(level.value - measured) > FRICTION_CONFLICT_Z * spread
+
+
+def _friction_widened(held: tuple[float, float, np.ndarray],
+                      estimates: dict[str, ParamEstimate],
+                      bounds: tuple[np.ndarray, np.ndarray]
+                      ) -> tuple[dict[str, ParamEstimate], list[IdentWarning]]:
+    """Each driver interval extended to hold twice its move to the fit with the measured
+    friction; a ``friction_conflict`` warning naming those moved beyond their standard
+    error."""
+    measured, fitted_level, values = held
+    lower, upper = bounds
+    out, moved = dict(estimates), []
+    for name in DRIVER_NAMES:
+        est, i = estimates[name], MODEL_PARAMS.index(name)
+        shift = float(values[i]) - est.value
+        out[name] = est.extended_to(est.value + 2.0 * shift, float(lower[i]), float(upper[i]))
+        if est.std is not None and not est.fixed and abs(shift) > est.std:
+            moved.append(name)
+    if not moved:
+        return out, []
+    moves = ", ".join(f"{n} {float(values[MODEL_PARAMS.index(n)]) - estimates[n].value:+.3g}"
+                      for n in moved)
+    return out, [IdentWarning(
+        "friction_conflict", f"the column balance measures {measured:.2f} N·m of steering "
+        f"friction, the fit with the driver {fitted_level:.2f}: the driver's parameters "
+        f"take the difference (with the measured friction: {moves}), so their intervals "
+        "are extended to twice that move; check the column's friction and damping in the "
+        "vehicle file", tuple(moved))]
 
 
 def _nuisance_setup(mode: str, fix: Mapping[str, float], nuisance: str | Sequence[str],
@@ -455,6 +512,7 @@ def identify(
         if refit is not None:
             data, fitted = outliers.marked(data), refit
     friction_by = "column" if "friction" in offsets else None
+    friction_held = None  # (measured, fitted friction, estimates with the measured one)
     if friction_by and budget.spent():
         budget.skipped.append("the driver-side friction fit")
     elif friction_by:
@@ -488,9 +546,21 @@ def identify(
                                         < fitted.mean_square(weight)):
             fitted, data, friction_by, checks = alternative, spent, "driver", refined
         else:
+            level = fitted.analysis.estimates["friction"]
+            measured, measured_std = _measured_friction(checks)
+            if _friction_conflict(level, measured, measured_std):
+                # The column balance measured one friction, the fit with the driver found
+                # another: the driver's parameters took the difference. The fit with the
+                # measured friction says how far that moves them.
+                held_values = fitted.estimate.copy()
+                held_values[MODEL_PARAMS.index("friction")] = measured
+                pinned = budget.run(
+                    "the fit with the measured column friction", fitted_to, data,
+                    held_values, [o for o in offsets if o != "friction"])
+                if pinned is not None:
+                    friction_held = (measured, level.value, pinned.estimate)
             # The column's friction as the fit estimated it (with the driver, on the
             # model's steering rate) replaces the check's.
-            level = fitted.analysis.estimates["friction"]
             checks = [c if c is None or not c.significant("friction") else replace(
                 c, friction=level.value, friction_std=level.std if level.std is not None
                 else c.friction_std) for c in checks]
@@ -549,6 +619,10 @@ def identify(
         data_info["ranges_per_file"] = [{"identification_range": r[0],
                                          "validation_range": r[1]} for r in ranges]
     estimates = dict(analysis.estimates)
+    if friction_held is not None:
+        estimates, friction_warning = _friction_widened(friction_held, estimates,
+                                                        (lower, upper))
+        warnings += friction_warning
     if options.adequacy:
         xcorr = input_correlation(segments, analysis.residuals, model.outputs, model.inputs,
                                   dt)

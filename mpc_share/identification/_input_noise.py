@@ -185,18 +185,9 @@ def input_noise_check(problem: MultipleShooting, estimate: np.ndarray, free: Seq
             for n in names}
     out = dict(estimates)
     for n, b in bias.items():
-        est = estimates[n]
-        if est.ci95 is None or est.fixed or b == 0.0:
-            continue
         i = MODEL_PARAMS.index(n)
-        target = est.value - BIAS_FACTOR * b
-        lo, hi = est.ci95
-        wide = (max(min(lo, target), float(lower[i])), min(max(hi, target), float(upper[i])))
-        if wide != (lo, hi):
-            half = max(0.5 * (hi - lo), 1e-300)
-            out[n] = replace(est, ci95=wide,
-                             std=None if est.std is None
-                             else est.std * 0.5 * (wide[1] - wide[0]) / half)
+        out[n] = estimates[n].extended_to(estimates[n].value - BIAS_FACTOR * b,
+                                          float(lower[i]), float(upper[i]))
     held = tuple(n for n in names if estimates[n].at_bound)
     return InputNoiseCheck(sigma, relative, bias, std, held), out
 

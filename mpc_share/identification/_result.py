@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -71,6 +71,20 @@ class ParamEstimate:
     fixed: bool
     at_bound: bool
     std_gauss_newton: float | None = None
+
+    def extended_to(self, target: float, lower: float, upper: float) -> ParamEstimate:
+        """This estimate with its interval extended to hold ``target`` (clipped to the
+        bounds ``lower``…``upper``), its standard error grown with the interval's width;
+        itself when the interval already holds it or there is none."""
+        if self.ci95 is None or self.fixed:
+            return self
+        lo, hi = self.ci95
+        wide = (max(min(lo, target), lower), min(max(hi, target), upper))
+        if wide == (lo, hi):
+            return self
+        half = max(0.5 * (hi - lo), 1e-300)
+        return replace(self, ci95=wide, std=None if self.std is None
+                       else self.std * 0.5 * (wide[1] - wide[0]) / half)
 
     def to_dict(self) -> dict[str, Any]:
         """The result-file entry ``{"value", "std", "ci95", "fixed", "at_bound"}``."""
