@@ -12,6 +12,12 @@ shared machine, CPU time much less: both are reported, with the load average.
 
 The C library is compiled (once, into the cache) before the timed runs.
 
+Per control period, in one process (steadier than fresh processes): the command's
+``main`` in-process, warm, on a 1 km and a 5 km road alternated seven times, the minimum
+time of each (the road's tables are then cached, so they drop out), for the C step in the
+simulator's native loop, the same C step called from the Python loop (its native step
+withheld), and no assist.
+
     python benchmarks/assist_speed.py                 # writes results/assist_speed.json
     python benchmarks/assist_speed.py --repeats 3
 """
@@ -20,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import platform
 import resource
@@ -62,6 +69,51 @@ def cli_run(track: Path, out: Path, extra: tuple[str, ...]) -> tuple[float, floa
         summary
 
 
+IN_PROCESS_ROUNDS = 7
+PERIOD_S = 0.04  # the default control period
+
+
+def in_process(tmp: Path, seed: int) -> dict[str, dict[str, float]]:
+    """µs of wall time per control period at the margin and × real time, in-process."""
+    import contextlib
+    import io
+
+    from mpc_share.cli import main as cli_main
+    from mpc_share.mpc import SharedControlMPC
+
+    paths = {}
+    for length in LENGTHS:
+        paths[length] = tmp / f"in_process_{int(length)}.toml"
+        write_track(paths[length], length, seed)
+    cases = {"c": CASES["c"], "c_python_loop": CASES["c"], "none": ()}
+    native_step = SharedControlMPC.native_step
+    result = {}
+    for case, extra in cases.items():
+        best = {length: math.inf for length in LENGTHS}
+        sim_s = {}
+        if case == "c_python_loop":
+            SharedControlMPC.native_step = lambda self: None  # the Python loop
+        try:
+            for _ in range(IN_PROCESS_ROUNDS):
+                for length in LENGTHS:
+                    out = io.StringIO()
+                    t0 = time.perf_counter()
+                    with contextlib.redirect_stdout(out), contextlib.suppress(SystemExit):
+                        cli_main(["simulate", "--track", str(paths[length]), "--driver",
+                                  "paper:default", "--speed-kmh", f"{SPEED_KMH:g}", *extra,
+                                  "--out", str(tmp / "in_process.csv"), "--json"])
+                    best[length] = min(best[length], time.perf_counter() - t0)
+                    sim_s[length] = json.loads(out.getvalue())["duration_s"]
+        finally:
+            SharedControlMPC.native_step = native_step
+        short, long = LENGTHS
+        extra_s = best[long] - best[short]
+        periods = (sim_s[long] - sim_s[short]) / PERIOD_S
+        result[case] = {"us_per_period": 1e6 * extra_s / periods,
+                        "realtime_factor": (sim_s[long] - sim_s[short]) / extra_s}
+    return result
+
+
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=2, help="runs per case (median)")
@@ -92,6 +144,7 @@ def main(argv: list[str] | None = None) -> dict:
                     cell["sim_s"].append(summary["duration_s"])
                     if extra:
                         steps[case] = summary["controller_step"]
+        warm = in_process(tmp, seed + args.repeats)
     load_end = os.getloadavg()[0]
     med = {case: {length: {k: statistics.median(v) for k, v in cell.items()}
                   for length, cell in by_length.items()} for case, by_length in runs.items()}
@@ -111,6 +164,7 @@ def main(argv: list[str] | None = None) -> dict:
         "margin_realtime_factor": factors, "controller_step": steps,
         "c_over_python": {kind: factors["c"][kind] / factors["python"][kind]
                           for kind in ("wall", "cpu")},
+        "in_process": warm,
         "load_average_1min": [load_start, load_end], "cores": os.cpu_count(),
         "cpu": platform.processor() or platform.machine(),
     }
@@ -127,6 +181,11 @@ def main(argv: list[str] | None = None) -> dict:
               f"{factors[case]['wall']:>27.0f}{factors[case]['cpu']:>12.0f}")
     print(f"C step / Python step: {report['c_over_python']['wall']:.1f}x (wall), "
           f"{report['c_over_python']['cpu']:.1f}x (CPU)")
+    print("in one process, warm, per 40 ms control period at the margin:")
+    for case, label in (("c", "C step, native loop"), ("c_python_loop", "C step, Python loop"),
+                        ("none", "no assist")):
+        print(f"  {label:<24}{warm[case]['us_per_period']:>7.1f} us"
+              f"{warm[case]['realtime_factor']:>8.0f}x real time")
     print(f"load average: {load_start:.1f} at the start, {load_end:.1f} at the end, on "
           f"{os.cpu_count()} cores")
     RESULTS.mkdir(exist_ok=True)

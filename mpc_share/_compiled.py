@@ -42,8 +42,8 @@ from pathlib import Path
 
 import casadi as ca
 
-__all__ = ["compile_function", "compiled_cached", "compiled_c_library", "cache_dir",
-           "build_library", "c_compiler", "source_digest", "trusted_library",
+__all__ = ["compile_function", "compiled_cached", "cached_library", "compiled_c_library",
+           "cache_dir", "build_library", "c_compiler", "source_digest", "trusted_library",
            "set_compile_reporter", "run_tool", "terminate_raises", "TERMINATED_EXIT"]
 
 DIGEST_SUFFIX = ".sha256"
@@ -308,11 +308,16 @@ def compiled_cached(name: str, key: str, build: Callable[[], ca.Function],
     Use when building the graph itself is costly (tables computed from geometry): the key
     must identify everything the graph depends on.
     """
-    library = cache_dir() / f"{name}_k{key}.so"
+    library = cached_library(name, key)
     if c_compiler() is not None and not os.environ.get("MPC_SHARE_NO_COMPILE") \
             and trusted_library(library):
         return ca.external(name, str(library))
     return compile_function(build(), flags, library=library)
+
+
+def cached_library(name: str, key: str) -> Path:
+    """Where :func:`compiled_cached` keeps the library of ``name`` under ``key``."""
+    return cache_dir() / f"{name}_k{key}.so"
 
 
 @terminate_raises()

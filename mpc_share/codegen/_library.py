@@ -291,6 +291,8 @@ class CStep:
         step = image.mpc_share_py_step
         step.argtypes = [ctypes.c_void_p] * 4
         step.restype = None
+        # The step's address, for native code that calls it on the buffers itself.
+        self.address = ctypes.cast(step, ctypes.c_void_p).value
         self._call = functools.partial(
             step, self.sample.ctypes.data, self.rho.ctypes.data, self.theta_far.ctypes.data,
             self.out.ctypes.data)

@@ -58,7 +58,7 @@ from mpc_share.mpc._settings import MPCSettings
 from mpc_share.mpc._solvers import QP_STATUS, make_solver
 from mpc_share.params import DriverParams, VehicleParams
 from mpc_share.road import Track
-from mpc_share.sim import lane_half_margin
+from mpc_share.sim import NativeStep, lane_half_margin
 
 if TYPE_CHECKING:
     from mpc_share.codegen import ExportInfo, FMUInfo
@@ -272,6 +272,17 @@ class StepResult:
         """Log columns: ``qp_status, qp_iter, qp_solve_us, mpc_fallback``."""
         return {"qp_status": float(self.qp_status), "qp_iter": float(self.qp_iter),
                 "qp_solve_us": self.solve_us, "mpc_fallback": float(self.fallback)}
+
+
+# The C step's outputs (gamma_a, qp_status, qp_iter, fallback, step time, rebuilt) that
+# are the log extras of StepResult.extras, in its order.
+_EXTRA_NAMES = ("qp_status", "qp_iter", "qp_solve_us", "mpc_fallback")
+_EXTRA_OUTS = [1, 2, 4, 3]
+
+
+def _native_extras(outs: np.ndarray) -> tuple[tuple[str, ...], np.ndarray]:
+    """The log extras (:meth:`StepResult.extras`) of C steps, one row of outputs each."""
+    return _EXTRA_NAMES, outs[:, _EXTRA_OUTS]
 
 
 def needs_new_model(v_model: float | None, v: float, settings: MPCSettings) -> bool:
@@ -642,6 +653,40 @@ class SharedControlMPC:
         self.last = StepResult(gamma_a, int(status), int(iters), int(fallback), step_us,
                                _NO_PLAN)
         return self.last
+
+    def native_step(self) -> NativeStep | None:
+        """This controller's compiled C step as a function native code calls directly
+        (the simulator's native loop), or ``None``: the Python step, a far preview the
+        Python side computes (``far_preview = "linear"``), or a subclass whose step does
+        more than the C step.
+
+        The native caller fills the sample buffer as :meth:`solve` would (``t, s`` and
+        the measurements), and hands the outputs back to ``commit`` and ``extras``: the
+        controller's state and log are then those of the same steps through
+        :meth:`step`.
+        """
+        c = self._c
+        own = all(getattr(type(self), name) is getattr(SharedControlMPC, name)
+                  for name in ("step", "solve", "_solve_c"))
+        if c is None or not c.computes_preview or not own:
+            return None
+        return NativeStep(address=c.address, sample=c.sample, sample_names=("t", "s",
+                                                                            *MEASUREMENTS),
+                          rho=c.rho, far=c.theta_far, out=c.out, commit=self._commit_native,
+                          extras=_native_extras, keep=(c,))
+
+    def _commit_native(self, outs: np.ndarray, speeds: np.ndarray) -> None:
+        """The state after the C steps whose outputs are ``outs`` (one row each, as
+        :meth:`_solve_c` reads them) on samples of speeds ``speeds`` (m/s)."""
+        rebuilt = np.flatnonzero(outs[:, 5])
+        if rebuilt.size:  # the last re-discretisation sets the model speed
+            j, st = int(rebuilt[-1]), self.settings
+            self._v_model = None if outs[j, 1] == QP_ERROR else \
+                min(max(float(speeds[j]), st.v_min), st.v_max)
+        gamma_a, status, iters, fallback, step_us = (float(x) for x in outs[-1, :5])
+        self.gamma_a = gamma_a
+        self.last = StepResult(gamma_a, int(status), int(iters), int(fallback), step_us,
+                               _NO_PLAN)
 
     def _clock(self, t: float) -> float | None:
         """Time since the last accepted sample (s) if the clock is plausible, else None.

@@ -16,6 +16,7 @@ from mpc_share.sim._metrics import (
     closed_loop_metrics,
     lane_half_margin,
 )
+from mpc_share.sim._native_loop import NativeStep
 from mpc_share.sim._options import MAX_DURATION, MAX_SEED, SimulationOptions
 from mpc_share.sim._simulate import (
     SIM_STATES,
@@ -43,6 +44,7 @@ __all__ = [
     "HandsOff",
     "hands_off_mask",
     "Assist",
+    "NativeStep",
     "SimulationResult",
     "simulate",
     "SimulationOptions",

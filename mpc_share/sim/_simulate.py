@@ -10,7 +10,9 @@ The whole integration step is one CasADi Function compiled to native code once f
 track (:mod:`mpc_share.sim._step`): the track's tables reach it as data, through pointers
 into a window that moves along with the vehicle (:mod:`mpc_share.sim._geometry`). Python
 only loops over log samples in chunks, calling the native code on fixed buffers that a
-chunk's few rows are copied into and out of.
+chunk's few rows are copied into and out of. An assist whose step is native code too
+(``Assist``'s ``native_step``) runs its regular control periods in a native loop
+(:mod:`mpc_share.sim._native_loop`), with the same results to the last bit.
 """
 
 from __future__ import annotations
@@ -37,6 +39,14 @@ from mpc_share.sim._events import (
 )
 from mpc_share.sim._geometry import TrackData, track_data
 from mpc_share.sim._metrics import closed_loop_metrics
+from mpc_share.sim._native_loop import (
+    CHECK_FAILED,
+    FROM_T,
+    FROM_V,
+    NATIVE_ERROR,
+    NativeLoop,
+    native_loop_library,
+)
 from mpc_share.sim._options import MAX_DURATION, MAX_GUST_FORCE, SimulationOptions
 from mpc_share.sim._step import (
     BLOCK,
@@ -88,6 +98,10 @@ class Assist(Protocol):
     control instant (a dict of floats: ``t, v, theta_near, theta_far, delta, delta_dot,
     gamma_s, r`` (yaw rate), ``gamma_d, s, y_cg, psi_l, rho``) and returns the assist
     torque ``gamma_a`` (N·m), optionally with a dict of floats to log (e.g. the QP status).
+
+    An assist may also have ``native_step() -> NativeStep | None``: its step as a native
+    function, which the simulator then calls from native code (the results are those of
+    ``step``).
     """
 
     period: float
@@ -328,11 +342,65 @@ def simulate(
 
     emitted = 0  # log rows handed to on_rows so far
     progress_next = 0.0  # simulated time of the next progress report, s
+    native = _native_loop(assist, runner, cuts, period, freeze,
+                          {"Z": Z, "S": S, "inputs": inputs, "t": t, "travelled": travelled},
+                          s_end)
+    slot_v = STEP_INPUTS.slot("v")
+    s_now = float(Z[0, slot_s])
+
+    def finish(a: int, b_cut: int) -> bool:
+        """After the chunk ``a…b_cut``: the divergence check, progress; whether the run
+        reached ``s_end`` (then ``end_index`` is set)."""
+        nonlocal progress_next, end_index, s_now
+        z = Z[b_cut]
+        if not _within(z.tolist(), -DIVERGENCE_LIMIT, DIVERGENCE_LIMIT):  # NaN, infinities
+            raise FloatingPointError(
+                f"the simulation diverged at t = {t[b_cut - 1]:.2f} s: the driver and vehicle "
+                "parameters make the closed loop unstable, or too stiff for the "
+                f"integration step dt = {dt:g} s")
+        s_now = float(z[slot_s])
+        if progress is not None and t[b_cut - 1] >= progress_next:
+            # Once per simulated second: the assist's chunks are far shorter.
+            progress_next = t[b_cut - 1] + 1.0
+            progress(min(1.0, max(t[b_cut - 1] / t_max, (s_now - s_start) / (s_end - s_start))))
+        if s_now >= s_end:
+            reached = np.flatnonzero(Z[a:b_cut, slot_s] >= s_end)
+            end_index = a + (int(reached.min()) if reached.size else b_cut - a)
+            return True
+        return False
+
     wall0 = time.perf_counter()
-    for a, b_cut in zip(cuts[:-1], cuts[1:], strict=True):
+    i, b_cut = 0, 0
+    while i < len(cuts) - 1:
+        a, b_cut = cuts[i], cuts[i + 1]
         if on_rows is not None and a - emitted >= STREAM_ROWS:
             on_rows(rows(slice(emitted, a)))  # rows before a are final
             emitted = a
+        if native is not None and native.regular[i]:
+            # A run of regular control periods in native code, ending where Python has
+            # something to do (the next stream of rows, the next progress report).
+            n = native.periods_from(i)
+            if on_rows is not None:
+                n = min(n, -(-(emitted + STREAM_ROWS - a) // period))
+            if progress is not None:
+                due = int(np.searchsorted(t, progress_next))
+                n = min(n, max(1, -(-(due + 1 - a) // period)))
+            ran, why = native.run(a, n)
+            if why == NATIVE_ERROR:
+                raise RuntimeError("a compiled simulator function reported an error")
+            if ran:
+                b_cut = a + ran * period
+                outs = native.outs[:ran]
+                native.step.commit(outs, inputs[a:b_cut:period, slot_v])
+                names, values = native.step.extras(outs)
+                assist_steps.append((a, b_cut, names, values, period))
+                i += ran
+                last = b_cut - period
+                if why == CHECK_FAILED:
+                    runner.check(S, last, b_cut)  # raises as the Python loop would
+                if finish(last, b_cut):
+                    break
+                continue
         z, t_a, v_a = Z[a], float(t[a]), float(v[a])
         s_here = float(z[slot_s])
         s_last = runner.s_last if runner.holds(s_here) else runner.move_window(s_here)
@@ -359,20 +427,8 @@ def simulate(
             b = _chunk_end(k, b_cut, travelled, s_k, s_last, data.length)
             runner.run(Z, S, inputs, k, b)
             k = b
-        z = Z[b_cut]
-        if not _within(z.tolist(), -DIVERGENCE_LIMIT, DIVERGENCE_LIMIT):  # NaN, infinities
-            raise FloatingPointError(
-                f"the simulation diverged at t = {t[b_cut - 1]:.2f} s: the driver and vehicle "
-                "parameters make the closed loop unstable, or too stiff for the "
-                f"integration step dt = {dt:g} s")
-        s_now = float(z[slot_s])
-        if progress is not None and t[b_cut - 1] >= progress_next:
-            # Once per simulated second: the assist's chunks are far shorter.
-            progress_next = t[b_cut - 1] + 1.0
-            progress(min(1.0, max(t[b_cut - 1] / t_max, (s_now - s_start) / (s_end - s_start))))
-        if s_now >= s_end:
-            reached = np.flatnonzero(Z[a:b_cut, slot_s] >= s_end)
-            end_index = a + (int(reached.min()) if reached.size else b_cut - a)
+        i += 1
+        if finish(a, b_cut):
             break
     wall = time.perf_counter() - wall0
     if progress is not None:  # where the run ended, whatever the last report said
@@ -423,12 +479,19 @@ class _Runner:
     and writes in place, the rows of a chunk copied in and out (pointing a buffer at other
     memory costs more than copying the few rows of a chunk)."""
 
+    # The integration functions and the samples each integrates per call.
+    integration_calls = (("step", 1), ("short_block", SHORT_BLOCK), ("block", BLOCK))
+    n_signals = len(STEP_SIGNALS)
+
     def __init__(self, functions: SimFunctions, data: TrackData, p_v: np.ndarray,
                  p_d: np.ndarray, p_h: np.ndarray, far_tc: float):
         self.data = data
+        self.functions = functions
         self._keep = [np.ascontiguousarray(p_v, dtype=float),
                       np.ascontiguousarray(p_d, dtype=float),
                       np.ascontiguousarray(p_h, dtype=float), np.array([float(far_tc)])]
+        self.parameters = tuple(self._keep)  # p_v, p_d, p_h, far_tc
+        self.window_version = 0  # counts the moves of the window
         self._z = np.zeros(len(SIM_STATES))  # the state a call starts from
         self._v = np.zeros(1)
         self._signals = np.zeros(len(STEP_SIGNALS))
@@ -449,7 +512,7 @@ class _Runner:
         # Each integration function with its samples per call and its input and output
         # rows (sample by sample, as in Z, inputs and S).
         calls = []
-        for name, samples in (("step", 1), ("short_block", SHORT_BLOCK), ("block", BLOCK)):
+        for name, samples in self.integration_calls:
             buffer, evaluate = self.buffers[name]
             rows = (np.zeros((samples, len(STEP_INPUTS))), np.zeros((samples, len(SIM_STATES))),
                     np.zeros((samples, len(STEP_SIGNALS))))
@@ -490,7 +553,29 @@ class _Runner:
         self._s_last = s_last
         self._s_placed = s
         self._s_keep = s + 0.25 * (s_last - s)
+        self.window_version += 1
         return s_last
+
+    @property
+    def window(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The geometry inputs ``(geo, centre, far)`` of the current window."""
+        return self._window
+
+    @property
+    def window_span(self) -> tuple[float, float, float, float]:
+        """Where the window was placed and may still serve a chunk from (:meth:`holds`),
+        and the first and last arc lengths it covers, m."""
+        return self._s_placed, self._s_keep, self._s_first, self._s_last
+
+    @property
+    def line(self) -> np.ndarray:
+        """The delay line a call reads (the exact reaction delay's visual commands)."""
+        return self._line
+
+    @property
+    def line_out(self) -> np.ndarray:
+        """The delay line a call writes (copied into :attr:`line` after it)."""
+        return self._line_out
 
     def perceive(self, z: np.ndarray, v: float) -> list[float]:
         """The :data:`STEP_SIGNALS` (in that order) the sensors read in world state ``z``
@@ -512,6 +597,11 @@ class _Runner:
             S[k:k + samples] = s_rows
             self._line[:] = self._line_out
             k += samples
+        self.check(S, a, b)
+
+    def check(self, S: np.ndarray, a: int, b: int) -> None:
+        """Raise ``FloatingPointError`` when the signals ``S[a:b]`` leave the road geometry
+        around the vehicle (a NaN is left to the divergence check)."""
         reached = S[a:b, _SIGNAL_S].tolist()
         if not (_within(reached, self._s_first, self._s_last)
                 and _within(S[a:b, _SIGNAL_Y].tolist(), -OFF_ROAD_M, OFF_ROAD_M)):
@@ -559,10 +649,45 @@ _SIGNAL_FAR_HUMAN = STEP_SIGNALS.slot("theta_far_human")
 _MEASURED = ("theta_near", "theta_far", "delta", "delta_dot", "gamma_s", "r", "gamma_d", "s",
              "y_cg", "psi_l", "rho")
 _FROM_STATE = ("delta", "delta_dot", "r", "gamma_d")
-_PICK_MEASURED = operator.itemgetter(*(
+_MEASURED_AT = tuple(
     SIM_STATES.slot(name) if name in _FROM_STATE else len(SIM_STATES) + STEP_SIGNALS.slot(name)
-    for name in _MEASURED))
+    for name in _MEASURED)
+_PICK_MEASURED = operator.itemgetter(*_MEASURED_AT)
 _MEASUREMENT_NAMES = ("t", "v", *_MEASURED)
+# Where the native loop reads each measurement (the same values as _measurement).
+_MEASUREMENT_SOURCE = {"t": FROM_T, "v": FROM_V, **dict(zip(_MEASURED, _MEASURED_AT,
+                                                            strict=True))}
+# The most control periods one call of the native loop runs (the size of its output rows).
+NATIVE_PERIODS = 256
+
+
+def _native_loop(assist: Assist | None, runner: _Runner, cuts: list[int], period: int,
+                 freeze: np.ndarray, arrays: dict[str, np.ndarray],
+                 s_end: float) -> NativeLoop | None:
+    """The native loop of an assisted run (:mod:`mpc_share.sim._native_loop`), or ``None``
+    when the assist offers no native step, the simulator's functions run interpreted or
+    nothing can be compiled."""
+    offer = getattr(assist, "native_step", None)
+    if offer is None or runner.functions.libraries is None:
+        return None
+    step = offer()
+    if step is None or not set(step.sample_names) <= set(_MEASUREMENT_SOURCE):
+        return None
+    library = native_loop_library()
+    if library is None:
+        return None
+    starts = np.asarray(cuts[:-1])
+    begins_distraction = (freeze[starts] > 0.5) & (
+        (starts == 0) | (freeze[np.maximum(starts - 1, 0)] < 0.5))
+    regular = (np.diff(cuts) == period) & ~begins_distraction
+    slots = {"nz": len(SIM_STATES), "ns": len(STEP_SIGNALS), "ni": len(STEP_INPUTS),
+             "slot_s": SIM_STATES.slot("s"), "slot_v": STEP_INPUTS.slot("v"),
+             "slot_gamma_a": STEP_INPUTS.slot("gamma_a"), "signal_s": _SIGNAL_S,
+             "signal_y": _SIGNAL_Y, "period": period}
+    limits = {"s_end": s_end, "off_road": OFF_ROAD_M, "divergence": DIVERGENCE_LIMIT}
+    return NativeLoop(library, runner, step, arrays, slots, limits,
+                      [_MEASUREMENT_SOURCE[name] for name in step.sample_names], regular,
+                      NATIVE_PERIODS)
 
 
 def _measurement(t: float, v: float, z: np.ndarray, signals: list[float]) -> dict[str, float]:
@@ -572,23 +697,37 @@ def _measurement(t: float, v: float, z: np.ndarray, signals: list[float]) -> dic
                     strict=True))
 
 
-def _store_extras(assist_log: dict[str, np.ndarray], steps: list[tuple[int, int, tuple, tuple]],
-                  n_total: int) -> None:
-    """Write the log extras of consecutive control steps (first sample, end sample, names,
-    values) into the columns of ``assist_log``, one per name (NaN where a step had none),
-    created in the order the names first appear. A run of steps with the same names
-    goes in as one array per name."""
+def _store_extras(assist_log: dict[str, np.ndarray], steps: list[tuple], n_total: int) -> None:
+    """Write the log extras of consecutive control steps into the columns of
+    ``assist_log``, one per name (NaN where a step had none), created in the order the
+    names first appear.
+
+    Each entry of ``steps`` is ``(first sample, end sample, names, values)`` of one
+    control step, or ``(first, end, names, rows, period)`` of a run of steps of the
+    native loop (one row of values per step, ``period`` samples each). A run of entries
+    with the same names goes in as one array per name.
+    """
     for names, group in itertools.groupby(steps, key=operator.itemgetter(2)):
         if not names:
             continue
         group = list(group)
-        values = np.array([step[3] for step in group], dtype=float)
-        lengths = [end - first for first, end, _, _ in group]
+        pieces, lengths = [], []  # rows of values, and the samples of each row
+        for single, entries in itertools.groupby(group, key=lambda entry: len(entry) == 4):
+            entries = list(entries)
+            if single:
+                pieces.append(np.array([entry[3] for entry in entries], dtype=float))
+                lengths.append(np.array([entry[1] - entry[0] for entry in entries]))
+                continue
+            for entry in entries:
+                pieces.append(np.asarray(entry[3], dtype=float))
+                lengths.append(np.full(len(entry[3]), entry[4]))
+        values = np.concatenate(pieces)
+        repeats = np.concatenate(lengths)
         first, end = group[0][0], group[-1][1]
         for j, name in enumerate(names):
             if name not in assist_log:
                 assist_log[name] = np.full(n_total, np.nan)
-            assist_log[name][first:end] = np.repeat(values[:, j], lengths)
+            assist_log[name][first:end] = np.repeat(values[:, j], repeats)
 
 
 def _make_log(t, v, f_w, gamma_a, Z, S) -> dict[str, np.ndarray]:

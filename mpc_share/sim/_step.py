@@ -26,11 +26,18 @@ from __future__ import annotations
 import hashlib
 import sys
 from functools import lru_cache
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
-from mpc_share._compiled import NATIVE_FLAGS, compiled_cached, cpu_fingerprint, source_digest
+from mpc_share._compiled import (
+    NATIVE_FLAGS,
+    cached_library,
+    compiled_cached,
+    cpu_fingerprint,
+    source_digest,
+)
 from mpc_share.dynamics import (
     WORLD_STATES,
     ModelView,
@@ -110,12 +117,16 @@ class SimFunctions:
         column per sample, ``Z`` the state at the end of each sample.
     short_block : casadi.Function
         The same over :data:`SHORT_BLOCK` samples.
+    libraries : dict of str to Path, or None
+        The compiled library of each function, by attribute name (``None`` when they
+        run interpreted): native code may call them directly.
     """
 
     def __init__(self, perceive: ca.Function, step: ca.Function, block: ca.Function,
-                 short_block: ca.Function):
+                 short_block: ca.Function, libraries: dict[str, Path] | None = None):
         self.perceive, self.step, self.block = perceive, step, block
         self.short_block = short_block
+        self.libraries = libraries
 
 
 def _build(dt: float, n_sub: int, far_point: str, variants: bool) -> SimFunctions:
@@ -314,5 +325,9 @@ def sim_functions(dt: float, n_sub: int, far_point: str, compiled: bool = True,
             return getattr(built[0], name)
         return build
 
-    return SimFunctions(*(compiled_cached(f"sim_{name}", key, make(name), NATIVE_FLAGS)
-                          for name in ("perceive", "step", "block", "short_block")))
+    names = ("perceive", "step", "block", "short_block")
+    functions = [compiled_cached(f"sim_{name}", key, make(name), NATIVE_FLAGS)
+                 for name in names]
+    native = all(f.class_name() == "External" for f in functions)
+    return SimFunctions(*functions, libraries={
+        name: cached_library(f"sim_{name}", key) for name in names} if native else None)
