@@ -49,6 +49,7 @@ from mpc_share.identification._camera import (
     check_camera_timing,
     compensate_camera,
 )
+from mpc_share.identification._column_check import column_check, column_widened
 from mpc_share.identification._diagnostics import NOTE_CODES, result_warnings
 from mpc_share.identification._excitation import (
     FIXED_ENOUGH,
@@ -486,14 +487,16 @@ def identify(
     vehicle_vec = vehicle.to_vector()
 
     def fitted_to(logs_: list[dict[str, np.ndarray]], values_: np.ndarray,
-                  offsets_: list[str]) -> Fit:
-        """A fit of the rounds; FitTimeout when the budget runs out."""
+                  offsets_: list[str], model_=model, exclude_=exclude,
+                  auto_exclude_: bool = options.auto_exclude) -> Fit:
+        """A fit of the rounds (of ``model_``, the identification model by default);
+        FitTimeout when the budget runs out."""
         return fit_rounds(
-            logs_, values_, offsets_, model=model, dt=dt, fix=fix,
+            logs_, values_, offsets_, model=model_, dt=dt, fix=fix,
             bounds=(lower, search_lower, upper), vehicle=vehicle_vec,
-            ranges=(ident_range, valid_range), exclude=exclude,
-            auto_exclude=options.auto_exclude, progress=progress, max_iter=max_iter,
-            tested=tested, deadline=deadline)
+            ranges=(ident_range, valid_range), exclude=exclude_,
+            auto_exclude=auto_exclude_, progress=progress, max_iter=max_iter,
+            tested=[o for o in tested if o in offsets_], deadline=deadline)
 
     try:
         fitted = fitted_to(data, values, offsets)
@@ -638,6 +641,23 @@ def identify(
             estimates, all_bounds, deadline, fitted.nodes)
         estimates = checked if noisy is not None else estimates
         estimates, _ = dynamics_widened(dynamics, estimates, (lower, upper))
+        column = None
+        if mode == "both" and method == "oe" and budget.spent():
+            budget.skipped.append("the torque-only cross-fit")
+        elif mode == "both" and method == "oe":
+            # The same driver without the column's model: the logged angle as an input.
+            torque_fit = budget.run(
+                "the torque-only cross-fit", fitted_to, data, estimate.copy(),
+                [MODEL_PARAMS[i] for i in fitted.free if MODEL_PARAMS[i] in NUISANCE
+                 and MODEL_PARAMS[i] not in ("friction", *fitted.dropped_offsets)],
+                build_ident_model("torque"), [*exclude, *found_windows], False)
+            if torque_fit is not None and torque_fit.solver["success"]:
+                # Each fit's own standard errors (before any interval was extended).
+                column = column_check(analysis.estimates, torque_fit.analysis.estimates)
+                estimates, column_warning = column_widened(column, estimates, {
+                    n: (float(lower[MODEL_PARAMS.index(n)]),
+                        float(upper[MODEL_PARAMS.index(n)])) for n in DRIVER_NAMES})
+                warnings += column_warning
         warnings += adequacy_warnings(xcorr, windows, fit, nuisance_free(fitted.free),
                                       dynamics, pulled) + input_noise_warning(noisy)
         data_info["adequacy"] = {
@@ -646,6 +666,7 @@ def identify(
                                    "p_value": float(f"{c.p_value:.4g}")} for c in xcorr],
             "windows": None if windows is None else windows.to_dict(),
             "input_noise": None if noisy is None else noisy.to_dict(),
+            "column": None if column is None else column.to_dict(),
             "dynamics": None if dynamics is None else dynamics.to_dict(),
             "bounds": [c.to_dict() for c in pulled]}
     found_profiles, unprofiled = profiles(options.profile, fitted, estimates, fix,
