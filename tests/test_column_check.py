@@ -49,7 +49,7 @@ def test_the_column_is_rejected_by_one_clear_move_and_every_material_move_is_nam
     check = column_check(default, torque)
     assert check.moved == ("Kp", "Kr")
     out, (warning,) = column_widened(check, default, BOUNDS)
-    assert warning.code == "column_model" and warning.params == ("Kp", "Kr")
+    assert warning.code == "column_cross_fit" and warning.params == ("Kp", "Kr")
     assert out["Kr"].ci95[0] == pytest.approx(torque["Kr"].ci95[0])  # the far side
     assert out["Kp"].ci95[1] == pytest.approx(torque["Kp"].ci95[1])
     assert out["Kt"] == default["Kt"] and out["Kc"] == default["Kc"]
@@ -72,7 +72,7 @@ def test_coulomb_friction_in_the_column_moves_parameters_that_are_named():
     log, truth = gen.generate(config)
     result = identify(log, load_vehicle())
     column = result.data["adequacy"]["column"]
-    named = {n for w in result.warnings if w.code == "column_model" for n in w.params}
+    named = {n for w in result.warnings if w.code == "column_cross_fit" for n in w.params}
     assert "Kt" in named and set(column["moved"]) == named
     for name in named:  # the interval reaches the torque-only estimate
         lo, hi = result.params[name].ci95
@@ -93,4 +93,4 @@ def test_a_log_the_vehicle_file_describes_passes(varying_log):
     column = result.data["adequacy"]["column"]
     assert column["moved"] == []
     assert max(abs(z) for z in column["z"].values()) < COLUMN_Z
-    assert "column_model" not in {w.code for w in result.warnings}
+    assert "column_cross_fit" not in {w.code for w in result.warnings}

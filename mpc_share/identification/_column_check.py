@@ -11,8 +11,8 @@ column's model holds, the torque-only one less precisely. A driver parameter on 
 they disagree far beyond the noise of their difference (a test of the Hausman kind)
 rejects the column's model; the default fit is then not to be trusted wherever the two
 disagree materially, and every parameter that moved beyond its share and one standard
-error of the difference is named in a ``column_model`` warning, its interval extended to
-hold the torque-only estimate's 95 % interval on that side.
+error of the difference is named in a ``column_cross_fit`` warning, its interval
+extended to hold the torque-only estimate's 95 % interval on that side.
 """
 
 from __future__ import annotations
@@ -97,7 +97,7 @@ def column_widened(check: ColumnCheck, estimates: dict[str, ParamEstimate],
                    bounds: Mapping[str, tuple[float, float]]
                    ) -> tuple[dict[str, ParamEstimate], list[IdentWarning]]:
     """The moved parameters' intervals extended to the torque-only 95 % interval on the
-    side it lies, and the ``column_model`` warning naming them (none if none moved)."""
+    side it lies, and the ``column_cross_fit`` warning naming them (none if none moved)."""
     if not check.moved:
         return estimates, []
     out = dict(estimates)
@@ -109,7 +109,7 @@ def column_widened(check: ColumnCheck, estimates: dict[str, ParamEstimate],
     moves = ", ".join(f"{n} {check.torque_only[n].value - estimates[n].value:+.3g} "
                       f"({abs(check.z[n]):.1f} SE)" for n in check.moved)
     return out, [IdentWarning(
-        "column_model", "the driver fitted without the steering column's model (the "
+        "column_cross_fit", "the driver fitted without the steering column's model (the "
         f"logged angle as an input, the torque alone) differs: {moves}; the column's model "
         "in the vehicle file (inertia, damping, friction) or the steering-angle sensor "
         "does not match the log, and those parameters took the difference: their "
