@@ -937,6 +937,13 @@ def _parse_overrides(items: Sequence[str]) -> dict[str, float]:
     return out
 
 
+# The configuration's numbers the command line sets, one option each.
+CLI_FIELDS = ("nm2", "preview", "drift", "bs_scale", "is_scale", "cf_scale", "motor_noise",
+              "motor_tau", "torque_noise", "torque_tau", "camera_rate", "camera_latency",
+              "antialias_hz", "sensor_noise", "log_rate", "column_friction", "crosswind",
+              "speed_gain", "deadzone", "intermittent", "torque_limit")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Command line: write a log and its truth JSON."""
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -949,18 +956,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, default=120.0, help="s")
     ap.add_argument("--straight", action="store_true", help="near-straight road (radii 2–4 km)")
     defaults = GeneratorConfig()
-    for name in ("nm2", "preview", "drift", "bs_scale", "is_scale", "cf_scale", "motor_noise",
-                 "motor_tau", "torque_noise", "torque_tau", "camera_rate", "camera_latency",
-                 "antialias_hz", "sensor_noise", "log_rate", "column_friction", "crosswind",
-                 "speed_gain", "deadzone", "intermittent", "torque_limit"):
+    for name in CLI_FIELDS:
         ap.add_argument("--" + name.replace("_", "-"), type=float, default=getattr(defaults, name))
     ap.add_argument("--defect", help="e.g. spikes:theta_near:10, clip:gamma_d:0.6, flip:gamma_d")
     args = ap.parse_args(argv)
     try:
-        kw = {name: getattr(args, name) for name in (
-            "nm2", "preview", "drift", "bs_scale", "is_scale", "cf_scale", "motor_noise",
-            "motor_tau", "torque_noise", "torque_tau", "camera_rate", "camera_latency",
-            "antialias_hz", "sensor_noise", "log_rate")}
+        kw = {name: getattr(args, name) for name in CLI_FIELDS}
         if args.straight:
             kw["road_radius"] = (2000.0, 4000.0)
         config = GeneratorConfig(driver=args.driver, overrides=_parse_overrides(args.set),

@@ -17,7 +17,7 @@ import threading
 import warnings
 from collections.abc import Callable, Mapping
 
-__all__ = ["can_fork", "run_forked"]
+__all__ = ["can_fork", "run_forked", "Started", "start_forked"]
 
 
 def run_forked(tasks: Mapping[str, Callable[[], bytes]]) -> dict[str, bytes]:
@@ -50,6 +50,46 @@ def run_forked(tasks: Mapping[str, Callable[[], bytes]]) -> dict[str, bytes]:
             except (ProcessLookupError, ChildProcessError):
                 pass
     return {name: results[name] for name in names}
+
+
+class Started:
+    """A task started in a forked child (or to be run here when it cannot be): its
+    :meth:`result` waits for it. Other work goes on in this process meanwhile."""
+
+    def __init__(self, task: Callable[[], bytes]) -> None:
+        self._task = task
+        self._child = _fork(task) if can_fork() else None
+
+    def result(self) -> bytes:
+        """The task's bytes: the child's, or (no child, or it failed) run here now."""
+        if self._child is None:
+            return self._task()
+        pid, fd = self._child
+        self._child = None
+        try:
+            with os.fdopen(fd, "rb") as pipe:
+                data = pipe.read()
+        finally:
+            _, status = os.waitpid(pid, 0)
+        return data if os.waitstatus_to_exitcode(status) == 0 else self._task()
+
+    def cancel(self) -> None:
+        """End the child without its result (nothing is left behind)."""
+        if self._child is not None:
+            pid, fd = self._child
+            self._child = None
+            os.close(fd)
+            try:
+                os.kill(pid, signal.SIGKILL)
+                os.waitpid(pid, 0)
+            except (ProcessLookupError, ChildProcessError):
+                pass
+
+
+def start_forked(task: Callable[[], bytes]) -> Started:
+    """Start ``task`` (a callable returning bytes) in a forked child where
+    :func:`can_fork`; :meth:`Started.result` collects it (or runs it here)."""
+    return Started(task)
 
 
 def can_fork() -> bool:

@@ -99,3 +99,43 @@ def test_another_python_thread_keeps_the_tasks_here(monkeypatch):
     parent = os.getpid()
     out = run_forked({"a": lambda: b"", "b": lambda: str(os.getpid() == parent).encode()})
     assert out["b"] == b"True"
+
+
+@needs_fork
+def test_a_started_task_runs_in_a_child_while_this_process_goes_on():
+    parent = os.getpid()
+    started = forked.start_forked(lambda: str(os.getpid() != parent).encode())
+    assert sum(range(1000)) == 499500  # work here meanwhile
+    assert started.result() == b"True"
+
+
+@needs_fork
+def test_a_started_task_that_fails_in_its_child_runs_here():
+    parent = os.getpid()
+
+    def only_here() -> bytes:
+        if os.getpid() != parent:
+            raise RuntimeError("fails in the child")
+        return b"done here"
+
+    assert forked.start_forked(only_here).result() == b"done here"
+
+
+@needs_fork
+def test_a_cancelled_task_leaves_no_child():
+    import time
+
+    started = forked.start_forked(lambda: time.sleep(30) or b"late")
+    pid = started._child[0]
+    started.cancel()
+    with pytest.raises(ChildProcessError):
+        os.waitpid(pid, os.WNOHANG)  # reaped: no such child any more
+    started.cancel()  # a second cancel is harmless
+
+
+def test_without_fork_a_started_task_runs_when_asked(monkeypatch):
+    monkeypatch.setattr(forked, "can_fork", lambda: False)
+    ran = []
+    started = forked.start_forked(lambda: ran.append(1) or b"here")
+    assert ran == []  # not yet
+    assert started.result() == b"here" and ran == [1]

@@ -8,6 +8,7 @@ misspecification suite, and (slow) the package's simulator on the same road and 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import subprocess
@@ -204,6 +205,29 @@ def test_cli_refuses_bad_input_with_one_line(tmp_path):
     assert proc.returncode == 2
     assert proc.stderr.strip().count("\n") == 0 and "wobble" in proc.stderr
     assert not out.exists()
+
+
+def test_cli_sets_every_configuration_number(tmp_path):
+    """Each option reaches the drive's configuration (the truth file records it)."""
+    defaults = gen.GeneratorConfig()
+    values = {name: getattr(defaults, name) + 0.5 for name in gen.CLI_FIELDS}
+    parser_args = [f"--{name.replace('_', '-')}={value:g}" for name, value in values.items()]
+    captured = {}
+    original = gen.generate
+
+    def recording(config, defect=None, road=None, trajectory=None):
+        captured["config"] = config
+        raise ValueError("stop before integrating")  # the CLI turns it into exit 2
+
+    gen.generate = recording
+    try:
+        assert gen.main([str(tmp_path / "x.csv"), *parser_args]) == 2
+    finally:
+        gen.generate = original
+    assert {name: getattr(captured["config"], name) for name in gen.CLI_FIELDS} == values
+    numbers = {f.name for f in dataclasses.fields(gen.GeneratorConfig)
+               if f.type in (float, "float")} - {"duration"}
+    assert numbers <= set(gen.CLI_FIELDS)  # no number left without its option
 
 
 def test_score_run():

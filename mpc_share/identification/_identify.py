@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 import os
+import pickle
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import replace
@@ -32,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from mpc_share._blas import single_blas_thread
+from mpc_share._forked import start_forked
 from mpc_share._options import option
 from mpc_share.dynamics import TAU_P_FLOOR
 from mpc_share.identification._adequacy import (
@@ -58,7 +60,14 @@ from mpc_share.identification._excitation import (
 )
 from mpc_share.identification._fit import fit_metrics
 from mpc_share.identification._input_noise import input_noise_check, input_noise_warning
-from mpc_share.identification._model import AUTO_OFFSETS, MODEL_PARAMS, NUISANCE, build_ident_model
+from mpc_share.identification._model import (
+    AUTO_OFFSETS,
+    MODEL_PARAMS,
+    NUISANCE,
+    build_ident_model,
+    solver_threads_set,
+)
+from mpc_share.identification._nonlinearity import nonlinearity_check, nonlinearity_warning
 from mpc_share.identification._offset_test import OFFSET_TEST_LEVEL
 from mpc_share.identification._options import IdentifyOptions
 from mpc_share.identification._pem import pem_refit
@@ -488,15 +497,16 @@ def identify(
 
     def fitted_to(logs_: list[dict[str, np.ndarray]], values_: np.ndarray,
                   offsets_: list[str], model_=model, exclude_=exclude,
-                  auto_exclude_: bool = options.auto_exclude) -> Fit:
+                  auto_exclude_: bool = options.auto_exclude, progress_=progress,
+                  deadline_: float | None = deadline) -> Fit:
         """A fit of the rounds (of ``model_``, the identification model by default);
         FitTimeout when the budget runs out."""
         return fit_rounds(
             logs_, values_, offsets_, model=model_, dt=dt, fix=fix,
             bounds=(lower, search_lower, upper), vehicle=vehicle_vec,
             ranges=(ident_range, valid_range), exclude=exclude_,
-            auto_exclude=auto_exclude_, progress=progress, max_iter=max_iter,
-            tested=[o for o in tested if o in offsets_], deadline=deadline)
+            auto_exclude=auto_exclude_, progress=progress_, max_iter=max_iter,
+            tested=[o for o in tested if o in offsets_], deadline=deadline_)
 
     try:
         fitted = fitted_to(data, values, offsets)
@@ -626,49 +636,75 @@ def identify(
         estimates, friction_warning = _friction_widened(friction_held, estimates,
                                                         (lower, upper))
         warnings += friction_warning
-    if options.adequacy:
-        xcorr = input_correlation(segments, analysis.residuals, model.outputs, model.inputs,
-                                  dt)
-        dynamics = dynamics_check(analysis, problem, estimates)
-        pulled = bound_checks(analysis, estimate, (search_lower, upper), estimates)
-        all_bounds = (lower, search_lower, upper)
-        windows, checked = budget.checked(
-            "the window refits", window_check, problem, estimate, fitted.free, estimates,
-            all_bounds, deadline, fitted.nodes, validation)
-        estimates = checked if windows is not None else estimates
-        noisy, checked = budget.checked(
-            "the input-noise refit", input_noise_check, problem, estimate, fitted.free,
-            estimates, all_bounds, deadline, fitted.nodes)
-        estimates = checked if noisy is not None else estimates
-        estimates, _ = dynamics_widened(dynamics, estimates, (lower, upper))
-        column = None
-        if mode == "both" and method == "oe" and budget.spent():
-            budget.skipped.append("the torque-only cross-fit")
-        elif mode == "both" and method == "oe":
-            # The same driver without the column's model: the logged angle as an input.
-            torque_fit = budget.run(
-                "the torque-only cross-fit", fitted_to, data, estimate.copy(),
-                [MODEL_PARAMS[i] for i in fitted.free if MODEL_PARAMS[i] in NUISANCE
-                 and MODEL_PARAMS[i] not in ("friction", *fitted.dropped_offsets)],
-                build_ident_model("torque"), [*exclude, *found_windows], False)
-            if torque_fit is not None and torque_fit.solver["success"]:
-                # Each fit's own standard errors (before any interval was extended).
-                column = column_check(analysis.estimates, torque_fit.analysis.estimates)
-                estimates, column_warning = column_widened(column, estimates, {
-                    n: (float(lower[MODEL_PARAMS.index(n)]),
-                        float(upper[MODEL_PARAMS.index(n)])) for n in DRIVER_NAMES})
-                warnings += column_warning
-        warnings += adequacy_warnings(xcorr, windows, fit, nuisance_free(fitted.free),
-                                      dynamics, pulled) + input_noise_warning(noisy)
-        data_info["adequacy"] = {
-            "input_correlation": [{"output": c.output, "input": c.input,
-                                   "statistic": round(c.statistic, 3), "dof": c.dof,
-                                   "p_value": float(f"{c.p_value:.4g}")} for c in xcorr],
-            "windows": None if windows is None else windows.to_dict(),
-            "input_noise": None if noisy is None else noisy.to_dict(),
-            "column": None if column is None else column.to_dict(),
-            "dynamics": None if dynamics is None else dynamics.to_dict(),
-            "bounds": [c.to_dict() for c in pulled]}
+    column_fit = None
+    if options.adequacy and mode == "both" and method == "oe" and budget.spent():
+        budget.skipped.append("the torque-only cross-fit")
+    elif options.adequacy and mode == "both" and method == "oe":
+        # The same driver without the column's model (the logged angle as an input), in a
+        # child process while the window refits run here.
+        remaining = None if deadline is None else deadline - time.process_time()
+        torque_offsets = [MODEL_PARAMS[i] for i in fitted.free if MODEL_PARAMS[i] in NUISANCE
+                          and MODEL_PARAMS[i] not in ("friction", *fitted.dropped_offsets)]
+
+        def torque_only() -> bytes:
+            local = None if remaining is None else time.process_time() + remaining
+            try:
+                # One model thread: the window refits share the cores meanwhile.
+                with solver_threads_set(1):
+                    found = fitted_to(data, estimate.copy(), torque_offsets,
+                                      build_ident_model("torque"),
+                                      [*exclude, *found_windows], False, None, local)
+            except FitTimeout:
+                return pickle.dumps(None)
+            return pickle.dumps(found.analysis.estimates if found.solver["success"]
+                                else None)
+
+        column_fit = start_forked(torque_only)
+    try:
+        if options.adequacy:
+            xcorr = input_correlation(segments, analysis.residuals, model.outputs, model.inputs,
+                                      dt)
+            dynamics = dynamics_check(analysis, problem, estimates)
+            nonlinear = nonlinearity_check(analysis, problem, fitted.nodes, estimate)
+            pulled = bound_checks(analysis, estimate, (search_lower, upper), estimates)
+            all_bounds = (lower, search_lower, upper)
+            windows, checked = budget.checked(
+                "the window refits", window_check, problem, estimate, fitted.free, estimates,
+                all_bounds, deadline, fitted.nodes, validation)
+            estimates = checked if windows is not None else estimates
+            noisy, checked = budget.checked(
+                "the input-noise refit", input_noise_check, problem, estimate, fitted.free,
+                estimates, all_bounds, deadline, fitted.nodes)
+            estimates = checked if noisy is not None else estimates
+            estimates, _ = dynamics_widened(dynamics, estimates, (lower, upper))
+            column = None
+            if column_fit is not None:
+                torque_estimates = pickle.loads(column_fit.result())
+                if budget.spent():
+                    budget.skipped.append("the torque-only cross-fit")
+                elif torque_estimates is not None:
+                    # Each fit's own standard errors (before any interval was extended).
+                    column = column_check(analysis.estimates, torque_estimates)
+                    estimates, column_warning = column_widened(column, estimates, {
+                        n: (float(lower[MODEL_PARAMS.index(n)]),
+                            float(upper[MODEL_PARAMS.index(n)])) for n in DRIVER_NAMES})
+                    warnings += column_warning
+            warnings += adequacy_warnings(xcorr, windows, fit, nuisance_free(fitted.free),
+                                          dynamics, pulled) + input_noise_warning(noisy) \
+                + nonlinearity_warning(nonlinear, nuisance_free(fitted.free))
+            data_info["adequacy"] = {
+                "input_correlation": [{"output": c.output, "input": c.input,
+                                       "statistic": round(c.statistic, 3), "dof": c.dof,
+                                       "p_value": float(f"{c.p_value:.4g}")} for c in xcorr],
+                "windows": None if windows is None else windows.to_dict(),
+                "input_noise": None if noisy is None else noisy.to_dict(),
+                "column": None if column is None else column.to_dict(),
+                "nonlinearity": None if nonlinear is None else nonlinear.to_dict(),
+                "dynamics": None if dynamics is None else dynamics.to_dict(),
+                "bounds": [c.to_dict() for c in pulled]}
+    finally:
+        if column_fit is not None:
+            column_fit.cancel()  # an error above: leave no child behind
     found_profiles, unprofiled = profiles(options.profile, fitted, estimates, fix,
                                           (search_lower, upper), max_iter, deadline)
     if unprofiled:

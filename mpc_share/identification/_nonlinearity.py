@@ -1,0 +1,135 @@
+"""The linearity check: does the driver respond to the visual angles as a linear model?
+
+The driver model is linear in the near and far angles. A driver who ignores small angles
+(a dead band), saturates on large ones, or steers harder one way than the other is not,
+and a linear fit then reports gains that are averages over the angles of this log, with
+intervals that look as good as ever. The check is a score test of the kind of RESET
+(Ramsey's regression-specification test), done on the fitted dynamic model, at no cost in
+solves: the model is extended by an odd and an even function of each visual angle added
+to that angle, ``θ³/rms(θ)²`` and ``|θ| − mean|θ|``; their directions are the responses
+of the fitted model's outputs to them (one simulation each), made orthogonal to every
+estimated parameter and initial state, and their inner product with the residuals is
+the extension's score at zero, with the autocorrelation-corrected variance of the
+intervals (:func:`~mpc_share.identification._adequacy._score_of`). The joint statistic
+is χ²(4) when the driver is linear. When it rejects at :data:`NONLINEARITY_LEVEL`, the
+``input_nonlinearity`` warning names every free driver parameter: each is then an
+average gain, not a property of the driver.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from mpc_share.identification._adequacy import _score_of
+from mpc_share.identification._analysis import Analysis
+from mpc_share.identification._result import IdentWarning
+from mpc_share.identification._shooting import MultipleShooting
+from mpc_share.identification._statistics import wald_test
+
+__all__ = ["NONLINEARITY_LEVEL", "NonlinearityCheck", "nonlinearity_check",
+           "nonlinearity_warning"]
+
+# False-alarm level: a linear driver is flagged on one log in 200.
+NONLINEARITY_LEVEL = 0.005
+VISUAL_INPUTS = ("theta_near", "theta_far")
+# Size of the added function in the finite difference (the model is linear in its
+# inputs but for the column's smooth friction): a thousandth of it, about a thousandth of
+# the angle's RMS.
+_STEP = 1e-3
+
+
+@dataclass(frozen=True)
+class NonlinearityCheck:
+    """The score test of the linear driver against one with nonlinear visual inputs.
+
+    Attributes
+    ----------
+    directions : tuple of str
+        The added functions, e.g. ``"theta_near^3"``, ``"|theta_near|"``.
+    statistic, dof, p_value : the joint test (χ²(dof) for a linear driver, scaled for
+        the fixed-b critical value of the intervals).
+    """
+
+    directions: tuple[str, ...]
+    statistic: float
+    dof: int
+    p_value: float
+
+    @property
+    def significant(self) -> bool:
+        """Whether the test rejects the linear driver at :data:`NONLINEARITY_LEVEL`."""
+        return self.p_value < NONLINEARITY_LEVEL
+
+    def to_dict(self) -> dict:
+        """``data.adequacy.nonlinearity`` of the result file."""
+        return {"directions": list(self.directions), "statistic": round(self.statistic, 3),
+                "dof": self.dof, "p_value": float(f"{self.p_value:.4g}"),
+                "level": NONLINEARITY_LEVEL}
+
+
+def _added(x: np.ndarray, kind: str, scale: float, mean_abs: float) -> np.ndarray:
+    """The function of an angle ``x`` added to it (unit RMS scale ``scale``, rad)."""
+    return x ** 3 / scale ** 2 if kind == "cube" else np.abs(x) - mean_abs
+
+
+def _directions(problem: MultipleShooting, nodes: np.ndarray, estimate: np.ndarray
+                ) -> tuple[list[str], list[np.ndarray]]:
+    """The weighted output responses (per segment, (n, n_outputs, m)) to each added
+    function, each column scaled to unit RMS over the data."""
+    model = problem.model
+    inputs = list(model.inputs)
+    spec = [(f"{name}^3" if kind == "cube" else f"|{name}|", inputs.index(name), kind)
+            for name in VISUAL_INPUTS if name in inputs for kind in ("cube", "abs")]
+    # The scale of each angle over all segments (one function for the whole log).
+    stats = {}
+    for _, j, _ in spec:
+        x = np.concatenate([s.inputs[j] for s in problem.segments])
+        stats[j] = (float(np.sqrt(np.mean(x ** 2))) or 1.0, float(np.mean(np.abs(x))))
+    out_idx = list(model.output_states)
+    columns = []
+    for index, segment in enumerate(problem.segments):
+        z0 = nodes[:, problem.offsets[index]]
+        base = model.simulate(z0, segment.inputs, estimate, problem.vehicle,
+                              problem.dt)[out_idx]
+        weight = problem.output_weight[:, None] * segment.output_weight()
+        block = np.zeros((segment.t.size, len(out_idx), len(spec)))
+        for m, (_, j, kind) in enumerate(spec):
+            moved = segment.inputs.copy()
+            moved[j] = segment.inputs[j] + _STEP * _added(segment.inputs[j], kind, *stats[j])
+            response = model.simulate(z0, moved, estimate, problem.vehicle,
+                                      problem.dt)[out_idx]
+            block[:, :, m] = ((response - base) / _STEP * weight).T
+        columns.append(block)
+    rms = np.sqrt(sum(np.sum(c ** 2, axis=(0, 1)) for c in columns)
+                  / max(sum(c.shape[0] for c in columns), 1))
+    rms = np.where(rms > 0, rms, 1.0)
+    return [name for name, _, _ in spec], [c / rms for c in columns]
+
+
+def nonlinearity_check(analysis: Analysis, problem: MultipleShooting, nodes: np.ndarray,
+                       estimate: np.ndarray) -> NonlinearityCheck | None:
+    """The linearity check of the fit (module docstring); ``None`` without sensitivities,
+    node states or a visual angle among the inputs."""
+    if not analysis.sensitivities or nodes is None \
+            or not set(VISUAL_INPUTS) & set(problem.model.inputs):
+        return None
+    names, directions = _directions(problem, nodes, estimate)
+    _, score, _, cov = _score_of(analysis, directions)
+    test = wald_test(names, score, cov, analysis.critical)
+    return NonlinearityCheck(tuple(names), test.statistic, test.dof, test.p_value)
+
+
+def nonlinearity_warning(check: NonlinearityCheck | None,
+                         free_driver: Sequence[str]) -> list[IdentWarning]:
+    """The ``input_nonlinearity`` warning when the check rejects the linear driver."""
+    if check is None or not check.significant:
+        return []
+    return [IdentWarning(
+        "input_nonlinearity", "the driver does not respond linearly to the visual angles "
+        f"(p = {check.p_value:.2g} for {', '.join(check.directions)} added to them): a dead "
+        "band, a saturation, or gains that change with the angle's size or side; each "
+        "estimate is an average over the angles of this log, and its interval does not "
+        "cover that", tuple(free_driver))]

@@ -1,0 +1,51 @@
+"""The linearity check: a driver with a dead band on the near angle (the independent
+generator's) is told from a linear one, and the warning names every free driver
+parameter; the linear driver of the package's simulator passes."""
+
+import sys
+from pathlib import Path
+
+import pytest
+
+from mpc_share.identification import identify
+from mpc_share.identification._nonlinearity import (
+    NONLINEARITY_LEVEL,
+    NonlinearityCheck,
+    nonlinearity_warning,
+)
+from mpc_share.params import DriverParams, load_vehicle
+
+BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
+sys.path.insert(0, str(BENCH))
+import independent_generator as gen  # noqa: E402
+
+NAMES = tuple(DriverParams.names())
+
+
+def test_the_warning_names_every_free_driver_parameter_below_the_level():
+    directions = ("theta_near^3", "|theta_near|", "theta_far^3", "|theta_far|")
+    rejected = NonlinearityCheck(directions, 30.0, 4, 0.5 * NONLINEARITY_LEVEL)
+    (warning,) = nonlinearity_warning(rejected, NAMES[:6])
+    assert warning.code == "input_nonlinearity" and warning.params == NAMES[:6]
+    assert "theta_near^3" in warning.message
+    assert nonlinearity_warning(NonlinearityCheck(directions, 3.0, 4, 0.5), NAMES) == []
+    assert nonlinearity_warning(None, NAMES) == []
+    assert rejected.to_dict()["level"] == NONLINEARITY_LEVEL
+
+
+@pytest.mark.slow
+def test_a_dead_band_on_the_near_angle_is_found():
+    log, _ = gen.generate(gen.GeneratorConfig(driver="paper:S1", seed=0, deadzone=0.015))
+    result = identify(log, load_vehicle())
+    check = result.data["adequacy"]["nonlinearity"]
+    assert check["p_value"] < NONLINEARITY_LEVEL and check["dof"] == 4
+    warned = [w for w in result.warnings if w.code == "input_nonlinearity"]
+    assert warned and set(warned[0].params) >= {"Kp", "Kc", "Kt"}
+
+
+@pytest.mark.slow
+def test_a_linear_driver_passes(varying_log):
+    result = identify(varying_log, load_vehicle(), ident_range=(0.0, 40.0),
+                      valid_range=(40.0, 59.9))
+    assert result.data["adequacy"]["nonlinearity"]["p_value"] > NONLINEARITY_LEVEL
+    assert "input_nonlinearity" not in {w.code for w in result.warnings}
