@@ -67,6 +67,11 @@ from mpc_share.identification._model import (
     build_ident_model,
     solver_threads_set,
 )
+from mpc_share.identification._nm_order import (
+    lagged_inputs,
+    nm_order_profile,
+    nm_order_widened,
+)
 from mpc_share.identification._nonlinearity import nonlinearity_check, nonlinearity_warning
 from mpc_share.identification._offset_test import OFFSET_TEST_LEVEL
 from mpc_share.identification._options import IdentifyOptions
@@ -647,17 +652,40 @@ def identify(
                           and MODEL_PARAMS[i] not in ("friction", *fitted.dropped_offsets)]
 
         def torque_only() -> bytes:
+            """(torque-only estimates, second-lag profile), pickled; None for either
+            that did not converge in time."""
             local = None if remaining is None else time.process_time() + remaining
+            torque_model = build_ident_model("torque")
+
+            def fit(logs: list[dict[str, np.ndarray]], start: np.ndarray) -> Fit:
+                return fitted_to(logs, start, torque_offsets, torque_model,
+                                 [*exclude, *found_windows], False, None, local)
+
             try:
                 # One model thread: the window refits share the cores meanwhile.
                 with solver_threads_set(1):
-                    found = fitted_to(data, estimate.copy(), torque_offsets,
-                                      build_ident_model("torque"),
-                                      [*exclude, *found_windows], False, None, local)
+                    found = fit(data, estimate.copy())
+                    if not found.solver["success"]:
+                        return pickle.dumps((None, None))
+                    channels = [c for c in torque_model.inputs if c != "v"]
+
+                    def fit_at(lag: float) -> tuple[float, dict] | None:
+                        try:
+                            again = fit([lagged_inputs(log, channels, lag) for log in data],
+                                        found.estimate.copy())
+                        except FitTimeout:
+                            return None
+                        return ((again.solver["objective"], again.analysis.estimates)
+                                if again.solver["success"] else None)
+
+                    n_res = sum(s.measured.size for s in found.segments)
+                    order = nm_order_profile(
+                        (found.solver["objective"], found.analysis.estimates), n_res,
+                        n_res - len(found.free) - torque_model.nx * len(found.segments),
+                        fit_at)
             except FitTimeout:
-                return pickle.dumps(None)
-            return pickle.dumps(found.analysis.estimates if found.solver["success"]
-                                else None)
+                return pickle.dumps((None, None))
+            return pickle.dumps((found.analysis.estimates, order))
 
         column_fit = start_forked(torque_only)
     try:
@@ -677,18 +705,22 @@ def identify(
                 estimates, all_bounds, deadline, fitted.nodes)
             estimates = checked if noisy is not None else estimates
             estimates, _ = dynamics_widened(dynamics, estimates, (lower, upper))
-            column = None
+            column = order = None
             if column_fit is not None:
-                torque_estimates = pickle.loads(column_fit.result())
+                torque_estimates, order = pickle.loads(column_fit.result())
                 if budget.spent():
                     budget.skipped.append("the torque-only cross-fit")
+                    order = None
                 elif torque_estimates is not None:
+                    driver_bounds = {n: (float(lower[MODEL_PARAMS.index(n)]),
+                                         float(upper[MODEL_PARAMS.index(n)]))
+                                     for n in DRIVER_NAMES}
                     # Each fit's own standard errors (before any interval was extended).
                     column = column_check(analysis.estimates, torque_estimates)
-                    estimates, column_warning = column_widened(column, estimates, {
-                        n: (float(lower[MODEL_PARAMS.index(n)]),
-                            float(upper[MODEL_PARAMS.index(n)])) for n in DRIVER_NAMES})
+                    estimates, column_warning = column_widened(column, estimates,
+                                                               driver_bounds)
                     warnings += column_warning
+                    estimates = nm_order_widened(order, estimates, driver_bounds)
             warnings += adequacy_warnings(xcorr, windows, fit, nuisance_free(fitted.free),
                                           dynamics, pulled) + input_noise_warning(noisy) \
                 + nonlinearity_warning(nonlinear, nuisance_free(fitted.free))
@@ -699,6 +731,7 @@ def identify(
                 "windows": None if windows is None else windows.to_dict(),
                 "input_noise": None if noisy is None else noisy.to_dict(),
                 "column": None if column is None else column.to_dict(),
+                "nm_order": None if order is None else order.to_dict(),
                 "nonlinearity": None if nonlinear is None else nonlinear.to_dict(),
                 "dynamics": None if dynamics is None else dynamics.to_dict(),
                 "bounds": [c.to_dict() for c in pulled]}

@@ -51,6 +51,13 @@ along a direction they cannot determine — offsets that stand for one another, 
 of their common effect instead of letting the search wander to a bound with part of the
 driver's motor noise."""
 
+# MUMPS's ordering (ICNTL(7)) per identification model. With both outputs the nodes'
+# five states and the parameters' dense columns factorise cheapest under QAMD (6); with
+# the torque alone (three states, the angle an input) AMD (0) takes half of QAMD's time
+# and a third of METIS's or MUMPS's automatic choice, on the package's and the independent
+# generator's logs alike.
+_MUMPS_ORDERING = {"both": 6, "torque": 0}
+
 MIN_SOLVE_S = 0.5  # CPU s a solve gets even past the deadline (to report a state)
 TIMED_OUT = "Maximum_CpuTime_Exceeded"  # IPOPT's status at the deadline
 # IPOPT's warm start: a start next to the optimum keeps its primal point and skips the
@@ -237,9 +244,11 @@ class MultipleShooting:
             "jac_g": jac_g, "hess_lag": hess_lag, "print_time": False, "no_nlp_grad": True,
             "ipopt": {"print_level": 0, "sb": "yes", "tol": 1e-8, "max_iter": 200,
                       "hessian_constant": "yes", "mu_strategy": "adaptive",
-                      # QAMD ordering and no MUMPS scaling (the NLP is scaled): the
-                      # cheaper factorisation of this banded KKT system.
-                      "linear_solver": "mumps", "mumps_pivot_order": 6, "mumps_scaling": 0,
+                      # No MUMPS scaling (the NLP is scaled), and the fill-reducing
+                      # ordering that factorises this model's banded KKT system cheapest
+                      # (_MUMPS_ORDERING).
+                      "linear_solver": "mumps", "mumps_scaling": 0,
+                      "mumps_pivot_order": _MUMPS_ORDERING.get(model.mode, 6),
                       # MUMPS reserves 1000 % over its workspace estimate by default; the
                       # pages of that reserve are a large share of the solve time here. IPOPT
                       # grows it again if a factorisation ever needs more.
