@@ -84,14 +84,10 @@ def lagged_inputs(log: Mapping[str, np.ndarray], channels: Sequence[str], lag: f
     are uniform (the data checks refuse a log that is not). Missing samples (NaN) are
     bridged linearly for the filter and stay missing.
     """
-    from scipy.signal import lfilter
-
     t = np.asarray(log["t"], dtype=float)
     h = float(np.median(np.diff(t)))
     e = math.exp(-h / lag)
     ramp = 1.0 - lag * (1.0 - e) / h  # the share of the input's change a step passes on
-    # y[k] = e·y[k-1] + ramp·x[k] + (1 − e − ramp)·x[k-1]
-    b, a = [ramp, 1.0 - e - ramp], [1.0, -e]
     out = dict(log)
     for name in channels:
         if name not in log:
@@ -102,10 +98,27 @@ def lagged_inputs(log: Mapping[str, np.ndarray], channels: Sequence[str], lag: f
             continue
         if missing.any():
             x = np.interp(t, t[~missing], x[~missing])
-        y, _ = lfilter(b, a, x, zi=[x[0] * (1.0 - ramp)])  # at rest: y[0] = x[0]
+        # y[k] = e·y[k−1] + ramp·x[k] + (1 − e − ramp)·x[k−1], at rest: y[0] = x[0]
+        y = _recursion(ramp * x[1:] + (1.0 - e - ramp) * x[:-1], e, x[0])
         y[missing] = np.nan
         out[name] = y
     return out
+
+
+def _recursion(drive: np.ndarray, e: float, y0: float, block: int = 64) -> np.ndarray:
+    """``y[0] = y0``, ``y[k] = e·y[k−1] + drive[k−1]``: block by block, each block one
+    product with the matrix of ``e``'s powers (scipy.signal's filter would cost more to
+    import than every fit it serves)."""
+    powers = e ** np.arange(block + 1)
+    k = np.arange(block)
+    lower = np.tril(powers[np.abs(k[:, None] - k[None, :])])  # e^(i−j) for j ≤ i
+    y = np.empty(drive.size + 1)
+    y[0] = y0
+    for start in range(0, drive.size, block):
+        part = drive[start:start + block]
+        m = part.size
+        y[start + 1:start + 1 + m] = lower[:m, :m] @ part + powers[1:m + 1] * y[start]
+    return y
 
 
 def nm_order_profile(base: tuple[float, Mapping[str, ParamEstimate]], n_residuals: int,
