@@ -26,7 +26,7 @@ Examples
 
 from __future__ import annotations
 
-import importlib
+from mpc_share._lazy import lazy_getattr
 
 # Not ``from typing import ...``: the bare package imports nothing it does not need, so
 # that the console script can take over Ctrl-C within the first milliseconds.
@@ -103,17 +103,14 @@ def _version() -> str:
         return "0+unknown"
 
 
+_exported = lazy_getattr(__name__, _EXPORTS)
+
+
 def __getattr__(name: str) -> Any:
     if name == "__version__":
         globals()[name] = value = _version()
         return value
-    try:
-        module, attribute = _EXPORTS[name]
-    except KeyError:
-        raise AttributeError(f"module 'mpc_share' has no attribute {name!r}") from None
-    value = getattr(importlib.import_module(module), attribute)
-    globals()[name] = value  # later look-ups skip this function
-    return value
+    return _exported(name)
 
 
 def __dir__() -> list[str]:

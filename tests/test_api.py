@@ -49,6 +49,26 @@ def test_import_is_light():
     assert out == "[]"
 
 
+def test_the_mpc_package_loads_its_modules_on_first_use():
+    import mpc_share.mpc as mpc
+
+    assert set(mpc.__all__) == set(mpc._EXPORTS)
+    assert len(mpc.__all__) == len(set(mpc.__all__))
+    code = ("import sys, mpc_share.mpc as m; before = 'mpc_share.mpc._controller' in "
+            "sys.modules; m.MPCSettings; print(before, 'mpc_share.mpc._controller' in "
+            "sys.modules, 'mpc_share.mpc._settings' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout.split()
+    assert out == ["False", "False", "True"]
+    from mpc_share.mpc._controller import SharedControlMPC
+
+    for name in mpc.__all__:
+        assert getattr(mpc, name) is not None
+    assert mpc.SharedControlMPC is SharedControlMPC
+    with pytest.raises(AttributeError, match="'mpc_share.mpc' has no attribute 'MPC'"):
+        mpc.MPC  # noqa: B018
+
+
 def test_version_is_a_release_string():
     parts = mpc_share.__version__.split(".")
     assert len(parts) >= 2 and parts[0].isdigit(), mpc_share.__version__

@@ -503,15 +503,16 @@ def identify(
     def fitted_to(logs_: list[dict[str, np.ndarray]], values_: np.ndarray,
                   offsets_: list[str], model_=model, exclude_=exclude,
                   auto_exclude_: bool = options.auto_exclude, progress_=progress,
-                  deadline_: float | None = deadline) -> Fit:
-        """A fit of the rounds (of ``model_``, the identification model by default);
-        FitTimeout when the budget runs out."""
+                  deadline_: float | None = deadline, nodes_: np.ndarray | None = None
+                  ) -> Fit:
+        """A fit of the rounds (of ``model_``, the identification model by default;
+        ``nodes_`` its warm start); FitTimeout when the budget runs out."""
         return fit_rounds(
             logs_, values_, offsets_, model=model_, dt=dt, fix=fix,
             bounds=(lower, search_lower, upper), vehicle=vehicle_vec,
             ranges=(ident_range, valid_range), exclude=exclude_,
             auto_exclude=auto_exclude_, progress=progress_, max_iter=max_iter,
-            tested=[o for o in tested if o in offsets_], deadline=deadline_)
+            tested=[o for o in tested if o in offsets_], deadline=deadline_, nodes0=nodes_)
 
     try:
         fitted = fitted_to(data, values, offsets)
@@ -657,14 +658,18 @@ def identify(
             local = None if remaining is None else time.process_time() + remaining
             torque_model = build_ident_model("torque")
 
-            def fit(logs: list[dict[str, np.ndarray]], start: np.ndarray) -> Fit:
+            def fit(logs: list[dict[str, np.ndarray]], start: np.ndarray,
+                    nodes: np.ndarray | None) -> Fit:
                 return fitted_to(logs, start, torque_offsets, torque_model,
-                                 [*exclude, *found_windows], False, None, local)
+                                 [*exclude, *found_windows], False, None, local, nodes)
 
+            # The default fit's node states of the torque model's states: its warm start.
+            shared = (None if fitted.nodes is None else fitted.nodes[
+                [model.states.index(n) for n in torque_model.states]])
             try:
                 # One model thread: the window refits share the cores meanwhile.
                 with solver_threads_set(1):
-                    found = fit(data, estimate.copy())
+                    found = fit(data, estimate.copy(), shared)
                     if not found.solver["success"]:
                         return pickle.dumps((None, None))
                     channels = [c for c in torque_model.inputs if c != "v"]
@@ -672,7 +677,7 @@ def identify(
                     def fit_at(lag: float) -> tuple[float, dict] | None:
                         try:
                             again = fit([lagged_inputs(log, channels, lag) for log in data],
-                                        found.estimate.copy())
+                                        found.estimate.copy(), found.nodes)
                         except FitTimeout:
                             return None
                         return ((again.solver["objective"], again.analysis.estimates)

@@ -130,11 +130,16 @@ def _merged(windows: list[tuple[int, float, float]]) -> list[tuple[int, float, f
 def fit_rounds(data: list[dict[str, np.ndarray]], values: np.ndarray, offsets: list[str], *,
                 model, dt: float, fix: Mapping[str, float], bounds, vehicle: np.ndarray,
                 ranges, exclude, auto_exclude: bool, progress, max_iter: int,
-                tested: Sequence[str] = (), deadline: float | None = None) -> Fit:
+                tested: Sequence[str] = (), deadline: float | None = None,
+                nodes0: np.ndarray | None = None) -> Fit:
     """Solve, then again while the analysis holds confounded offsets or finds windows the
     model cannot explain (at most :data:`_ROUNDS` solves); at the end, the ``tested``
     offsets are kept only where their joint Wald test calls for them (else the fit is
     reported without them, :func:`~mpc_share.identification._offset_test.without_offsets`).
+
+    ``nodes0`` (nx, N), node states of a fit of a related problem over the same samples
+    (in ``model``'s state order), starts the first solve there with IPOPT's warm start;
+    a warm solve that does not converge is done again from the data.
 
     Raises
     ------
@@ -159,8 +164,14 @@ def fit_rounds(data: list[dict[str, np.ndarray]], values: np.ndarray, offsets: l
         # With offsets free a well-excited log converges in a few tens of iterations; one
         # that does not is better served by the fit without them than by a long search.
         limit = min(max_iter, OFFSET_MAX_ITER) if free_offsets else max_iter
+        warm = nodes0 if nodes0 is not None and nodes0.shape == (model.nx,
+                                                                 problem.n_nodes) else None
+        nodes0 = None  # the first solve only
         estimate, nodes, solver_info = problem.solve(start, search_lower, upper, progress,
-                                                     limit, deadline)
+                                                     limit, deadline, warm)
+        if warm is not None and not solver_info["success"] and solver_info["status"] != TIMED_OUT:
+            estimate, nodes, solver_info = problem.solve(start, search_lower, upper, progress,
+                                                         limit, deadline)
         if solver_info["status"] == TIMED_OUT:
             raise FitTimeout(solver_info["iterations"])
         if not solver_info["success"] and free_offsets:

@@ -5,81 +5,116 @@ assist modes, and the adaptive authority (:class:`AdaptiveSharedControlMPC`,
 
 from __future__ import annotations
 
-from mpc_share._modes import (
-    ADAPTIVE,
-    ASSIST_MODES,
-    DISTURBANCE,
-    MPC_MODES,
-    NO_ASSIST,
-    PARTNER,
-)
-from mpc_share.mpc._adaptive import AdaptiveSharedControlMPC, build_adaptive_formulation
-from mpc_share.mpc._assist import (
-    AUTO_C_MIN_STEPS,
-    MPC_BACKENDS,
-    build_assist,
-    default_mpc_backend,
-    set_default_mpc_backend,
-    step_provenance,
-)
-from mpc_share.mpc._calibration import (
-    innovation_calibration,
-    load_calibration,
-    replay_innovation,
-)
-from mpc_share.mpc._controller import (
-    BACKENDS,
-    FALLBACK,
-    MAX_SAMPLE_GAP,
-    MEASUREMENT_LIMITS,
-    NO_QP,
-    PREVIEW_LIMITS,
-    QP_ERROR,
-    SOLVED,
-    CBackendUnavailable,
-    SharedControlMPC,
-    StepResult,
-    TrackPreview,
-    needs_new_model,
-    osqp_settings,
-)
-from mpc_share.mpc._engagement import (
-    EngagementDetector,
-    EngagementSettings,
-    InnovationCalibration,
-)
-from mpc_share.mpc._estimator import (
-    MEASUREMENTS,
-    DriverStateEstimator,
-    foh_lowpass,
-)
-from mpc_share.mpc._formulation import (
-    OSQP_INFTY,
-    QPFormulation,
-    build_formulation,
-)
-from mpc_share.mpc._online import OnlineIdentifier
-from mpc_share.mpc._prediction import (
-    PREDICTION_VIEWS,
-    expm_taylor,
-    prediction_models,
-    taylor_squarings,
-)
-from mpc_share.mpc._settings import (
-    FAR_PREVIEWS,
-    FORECASTS,
-    HORIZON_RANGE,
-    QP_SOLVERS,
-    STRUCTURES,
-    AdaptiveSettings,
-    DAQPOptions,
-    Limits,
-    MPCSettings,
-    OSQPOptions,
-    QPOptions,
-    Weights,
-)
-from mpc_share.mpc._solvers import DAQP_SOFT, DAQP_STATUS, QP_STATUS, daqp_layout
+from mpc_share._lazy import lazy_getattr
+
+# Not ``typing``: importing the package loads none of its modules (the controller, the QP
+# formulation, the solvers); each name loads its module when it is first used.
+TYPE_CHECKING = False
+
+# Module -> its public names. One table, so that the lazy loader and ``__all__`` (tests
+# check them against each other) cannot disagree.
+_NAMES: dict[str, tuple[str, ...]] = {
+    "mpc_share._modes": ("ADAPTIVE", "ASSIST_MODES", "DISTURBANCE", "MPC_MODES", "NO_ASSIST",
+        "PARTNER"),
+    "mpc_share.mpc._adaptive": ("AdaptiveSharedControlMPC", "build_adaptive_formulation"),
+    "mpc_share.mpc._assist": ("AUTO_C_MIN_STEPS", "MPC_BACKENDS", "build_assist",
+        "default_mpc_backend", "set_default_mpc_backend", "step_provenance"),
+    "mpc_share.mpc._calibration": ("innovation_calibration", "load_calibration",
+        "replay_innovation"),
+    "mpc_share.mpc._controller": ("BACKENDS", "FALLBACK", "MAX_SAMPLE_GAP",
+        "MEASUREMENT_LIMITS", "NO_QP", "PREVIEW_LIMITS", "QP_ERROR", "SOLVED",
+        "CBackendUnavailable", "SharedControlMPC", "StepResult", "TrackPreview",
+        "needs_new_model", "osqp_settings"),
+    "mpc_share.mpc._engagement": ("EngagementDetector", "EngagementSettings",
+        "InnovationCalibration"),
+    "mpc_share.mpc._estimator": ("MEASUREMENTS", "DriverStateEstimator", "foh_lowpass"),
+    "mpc_share.mpc._formulation": ("OSQP_INFTY", "QPFormulation", "build_formulation"),
+    "mpc_share.mpc._online": ("OnlineIdentifier",),
+    "mpc_share.mpc._prediction": ("PREDICTION_VIEWS", "expm_taylor", "prediction_models",
+        "taylor_squarings"),
+    "mpc_share.mpc._settings": ("FAR_PREVIEWS", "FORECASTS", "HORIZON_RANGE", "QP_SOLVERS",
+        "STRUCTURES", "AdaptiveSettings", "DAQPOptions", "Limits", "MPCSettings", "OSQPOptions",
+        "QPOptions", "Weights"),
+    "mpc_share.mpc._solvers": ("DAQP_SOFT", "DAQP_STATUS", "QP_STATUS", "daqp_layout"),
+}
+_EXPORTS = {name: (module, name) for module, names in _NAMES.items() for name in names}
+
+if TYPE_CHECKING:  # static view of the lazy names, for type checkers and the API docs
+    from mpc_share._modes import (
+        ADAPTIVE,
+        ASSIST_MODES,
+        DISTURBANCE,
+        MPC_MODES,
+        NO_ASSIST,
+        PARTNER,
+    )
+    from mpc_share.mpc._adaptive import AdaptiveSharedControlMPC, build_adaptive_formulation
+    from mpc_share.mpc._assist import (
+        AUTO_C_MIN_STEPS,
+        MPC_BACKENDS,
+        build_assist,
+        default_mpc_backend,
+        set_default_mpc_backend,
+        step_provenance,
+    )
+    from mpc_share.mpc._calibration import (
+        innovation_calibration,
+        load_calibration,
+        replay_innovation,
+    )
+    from mpc_share.mpc._controller import (
+        BACKENDS,
+        FALLBACK,
+        MAX_SAMPLE_GAP,
+        MEASUREMENT_LIMITS,
+        NO_QP,
+        PREVIEW_LIMITS,
+        QP_ERROR,
+        SOLVED,
+        CBackendUnavailable,
+        SharedControlMPC,
+        StepResult,
+        TrackPreview,
+        needs_new_model,
+        osqp_settings,
+    )
+    from mpc_share.mpc._engagement import (
+        EngagementDetector,
+        EngagementSettings,
+        InnovationCalibration,
+    )
+    from mpc_share.mpc._estimator import (
+        MEASUREMENTS,
+        DriverStateEstimator,
+        foh_lowpass,
+    )
+    from mpc_share.mpc._formulation import (
+        OSQP_INFTY,
+        QPFormulation,
+        build_formulation,
+    )
+    from mpc_share.mpc._online import OnlineIdentifier
+    from mpc_share.mpc._prediction import (
+        PREDICTION_VIEWS,
+        expm_taylor,
+        prediction_models,
+        taylor_squarings,
+    )
+    from mpc_share.mpc._settings import (
+        FAR_PREVIEWS,
+        FORECASTS,
+        HORIZON_RANGE,
+        QP_SOLVERS,
+        STRUCTURES,
+        AdaptiveSettings,
+        DAQPOptions,
+        Limits,
+        MPCSettings,
+        OSQPOptions,
+        QPOptions,
+        Weights,
+    )
+    from mpc_share.mpc._solvers import DAQP_SOFT, DAQP_STATUS, QP_STATUS, daqp_layout
 
 __all__ = [
     "DAQP_SOFT", "DAQP_STATUS", "QP_STATUS", "daqp_layout", "HORIZON_RANGE", "MAX_SAMPLE_GAP",
@@ -136,3 +171,9 @@ __all__ = [
     "replay_innovation",
     "OnlineIdentifier",
 ]
+
+__getattr__ = lazy_getattr(__name__, _EXPORTS)
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

@@ -1,0 +1,28 @@
+"""A package's public names imported on first use (module ``__getattr__``, PEP 562)."""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+TYPE_CHECKING = False  # not ``typing``: the bare package stays a few milliseconds
+if TYPE_CHECKING:
+    from collections.abc import Callable
+    from typing import Any
+
+
+def lazy_getattr(package: str, exports: dict[str, tuple[str, str]]) -> Callable[[str], Any]:
+    """The ``__getattr__`` of ``package``, whose names ``exports`` maps to
+    ``(module, attribute)``: the module is imported when the name is first used, and the
+    value kept in the package so that later look-ups do not come here."""
+
+    def __getattr__(name: str) -> Any:
+        try:
+            module, attribute = exports[name]
+        except KeyError:
+            raise AttributeError(f"module {package!r} has no attribute {name!r}") from None
+        value = getattr(importlib.import_module(module), attribute)
+        setattr(sys.modules[package], name, value)
+        return value
+
+    return __getattr__
