@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 from scipy.signal import lfilter
 
+from mpc_share.identification import _shooting as shooting_module
 from mpc_share.identification import identify
 from mpc_share.logs import LogError
 from mpc_share.params import load_driver, load_vehicle
@@ -62,9 +63,13 @@ def test_outliers_the_data_check_misses_are_left_out(varying_log, clean_result):
     assert result.params["T_N"].value == pytest.approx(TRUTH.T_N, rel=0.05)
 
 
-def test_a_fit_past_its_budget_is_refused(varying_log):
-    with pytest.raises(LogError, match="did not converge within 0.5 CPU s"):
-        identify(varying_log, VEH, time_limit=0.5, **RANGES)
+def test_a_fit_past_its_budget_is_refused(varying_log, monkeypatch):
+    # A solve gets MIN_SOLVE_S past the deadline to report a state; a fit converges in
+    # about that time on a fast machine: lowered here so that the budget, not the speed
+    # of the machine, decides.
+    monkeypatch.setattr(shooting_module, "MIN_SOLVE_S", 0.01)
+    with pytest.raises(LogError, match="did not converge within 0.02 CPU s"):
+        identify(varying_log, VEH, time_limit=0.02, **RANGES)
 
 
 def test_dynamics_unlike_the_model_are_noticed(varying_log):

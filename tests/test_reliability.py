@@ -259,9 +259,11 @@ def test_ctrl_c_inside_an_exec_still_exits_130_under_python_m(tmp_path):
 @pytest.mark.slow
 def test_ctrl_c_during_export_exits_130_and_leaves_nothing(tmp_path):
     out = tmp_path / "solver"
-    # The export takes some 2.5 s of CPU with a warm cache, the imports about 0.6 s: the
-    # interruption lands in the recording of the reference run.
-    code, err = _interrupt(["export", "--out", str(out), "--quiet"], 1.3, tmp_path)
+    # With the longest horizon the export takes several times the 1.3 CPU s at which it
+    # is interrupted (the imports take about 0.6 s): the interruption lands in the
+    # recording of the reference run, however fast the machine.
+    code, err = _interrupt(["export", "--out", str(out), "--horizon", "200", "--quiet"], 1.3,
+                           tmp_path)
     assert code == 130, err
     assert err.strip().splitlines()[-1].startswith("error: interrupted")
     assert len([line for line in err.splitlines() if line.startswith("error")]) == 1
@@ -273,9 +275,18 @@ def test_ctrl_c_during_export_exits_130_and_leaves_nothing(tmp_path):
 @pytest.mark.slow
 def test_ctrl_c_during_simulate_exits_130_without_output(tmp_path):
     out = tmp_path / "run.csv"
-    # 30 km/h: a run of some 3.5 s of CPU, interrupted after 1.5 s, past the imports.
-    code, err = _interrupt(["simulate", "--assist", "mpc-partner", "--speed-kmh", "30",
-                            "--out", str(out), "--quiet"], 1.5, tmp_path)
+    # A 35 km road at 30 km/h: over an hour of driving, several CPU s even at a thousand
+    # times real time; interrupted after 1.5 s, past the imports.
+    road = tmp_path / "long.toml"
+    bend = ('[[segment]]\nkind = "straight"\nlength = 500.0\n'
+            '[[segment]]\nkind = "clothoid"\nlength = 60.0\ncurvature_start = 0.0\n'
+            'curvature_end = 0.00166667\n'
+            '[[segment]]\nkind = "arc"\nlength = 245.0\nradius = 600.0\n'
+            '[[segment]]\nkind = "clothoid"\nlength = 60.0\ncurvature_start = 0.00166667\n'
+            'curvature_end = 0.0\n')
+    road.write_text('name = "long"\nlane_width = 3.75\n' + bend * 40)
+    code, err = _interrupt(["simulate", "--track", str(road), "--assist", "mpc-partner",
+                            "--speed-kmh", "30", "--out", str(out), "--quiet"], 1.5, tmp_path)
     assert code == 130, err
     assert err.strip().startswith("error: interrupted") and err.count("\n") == 1, err
     assert not out.exists()

@@ -165,7 +165,8 @@ def nm_order_profile(base: tuple[float, Mapping[str, ParamEstimate]], n_residual
     lo, hi = _accepted(np.array(lags), delta)
     # The two lags enter as a product, so (T_N, T2) and (T2, T_N) fit alike: T_N is the
     # longer of the two, the second lag at most as long.
-    accepted = (min(lo, _swap(lags, fits)), min(hi, _swap(lags, fits)))
+    swap = _swap(lags, fits)
+    accepted = (min(lo, swap), min(hi, swap))
     moved = {}
     for name in DRIVER_NAMES:
         values = [f.get(name) for f in fits]

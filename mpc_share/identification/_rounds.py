@@ -5,6 +5,7 @@ final fit (docs/identification.md)."""
 
 from __future__ import annotations
 
+import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -263,6 +264,8 @@ def profiles(profile: str | Sequence[str], fitted: Fit, estimates: dict, fix, bo
                  if est.std and est.std_gauss_newton else 1.0)
 
         def loss(theta: float, i: int = i, kappa: float = kappa) -> float:
+            if deadline is not None and time.process_time() >= deadline:
+                raise _Spent  # no solve is started past the budget
             lo, hi = search_lower.copy(), upper.copy()
             lo[i] = hi[i] = theta
             start = estimate.copy()
