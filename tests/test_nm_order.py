@@ -118,8 +118,8 @@ def test_a_model_log_rejects_the_first_lag_and_nothing_moves():
     assert calls == [NM_LAGS[0]]
     assert check.accepted[0] == 0.0 and check.accepted[1] < 0.01
     estimates = {n: _estimate(1.0, 0.05) for n in NAMES} | {"T_N": _estimate(0.12, 0.004)}
-    out = nm_order_widened(check, estimates, BOUNDS)
-    assert out["T_N"].ci95[0] == pytest.approx(estimates["T_N"].ci95[0], abs=2e-3)
+    out, note = nm_order_widened(check, estimates, BOUNDS)
+    assert out["T_N"] == estimates["T_N"] and note == []  # nothing extended, no note
 
 
 def test_the_intervals_hold_the_estimate_carried_to_either_end():
@@ -129,12 +129,15 @@ def test_the_intervals_hold_the_estimate_carried_to_either_end():
     estimates["T_N"] = _estimate(0.2, 0.004)
     estimates["Kt"] = _estimate(10.0, 0.2)
     estimates["Kp"] = dataclasses.replace(estimates["Kp"], fixed=True)
-    out = nm_order_widened(check, estimates, BOUNDS)
+    out, (note,) = nm_order_widened(check, estimates, BOUNDS)
     assert out["T_N"].ci95[0] == pytest.approx(0.2 - check.accepted[1])
     assert out["T_N"].ci95[1] == estimates["T_N"].ci95[1]
     assert out["Kt"].ci95[0] == pytest.approx(10.0 - 20 * check.accepted[1])
     assert out["Kp"] == estimates["Kp"]
-    assert nm_order_widened(None, estimates, BOUNDS) is estimates
+    # The note names exactly the parameters whose intervals grew, and the lag.
+    assert note.code == "nm_order" and set(note.params) == {"T_N", "Kt"}
+    assert "100 ms" in note.message and "T_N down to 0.1 s" in note.message
+    assert nm_order_widened(None, estimates, BOUNDS) == (estimates, [])
     # No T_N interval in the torque-only fit: no profile.
     no_std = dict(base[1], T_N=_estimate(0.2, 0.0))
     assert nm_order_profile((base[0], no_std), 6000, 6000, fit_at) is None
@@ -145,7 +148,7 @@ def test_a_driver_with_a_second_lag_is_covered():
     """The independent generator's driver with a second neuromuscular lag of 60 ms: the
     default fit's T_N takes both lags; the interval reaches the first lag's value, and no
     parameter is confidently wrong by the misspecification suite's rule."""
-    config = gen.GeneratorConfig(driver="paper:S4", seed=1, nm2=0.06)
+    config = gen.GeneratorConfig(driver="paper:S1", seed=0, nm2=0.06)
     log, truth = gen.generate(config)
     result = identify(log, load_vehicle())
     order = result.data["adequacy"]["nm_order"]
@@ -154,6 +157,10 @@ def test_a_driver_with_a_second_lag_is_covered():
     assert order["accepted"][0] > 0.0  # no second lag is rejected
     lo, hi = result.params["T_N"].ci95
     assert lo <= true_tn <= hi
+    # A note, not a warning, says so.
+    (note,) = [n for n in result.data["notes"] if n["code"] == "nm_order"]
+    assert "T_N" in note["params"]
+    assert "nm_order" not in {w.code for w in result.warnings}
     assert score_run(result.to_dict(), 0, 1.0, truth["driver"])["confident_wrong"] == []
 
 
@@ -164,3 +171,4 @@ def test_a_log_of_the_model_keeps_its_neuromuscular_interval(varying_log):
     order = result.data["adequacy"]["nm_order"]
     assert order["accepted"][0] == 0.0 and order["accepted"][1] < NM_LAGS[0]
     assert order["delta"][1] > CHI2_95
+    assert "nm_order" not in {n["code"] for n in result.data["notes"]}

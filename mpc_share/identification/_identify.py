@@ -725,7 +725,8 @@ def identify(
                     estimates, column_warning = column_widened(column, estimates,
                                                                driver_bounds)
                     warnings += column_warning
-                    estimates = nm_order_widened(order, estimates, driver_bounds)
+                    estimates, order_note = nm_order_widened(order, estimates, driver_bounds)
+                    warnings += order_note
             warnings += adequacy_warnings(xcorr, windows, fit, nuisance_free(fitted.free),
                                           dynamics, pulled) + input_noise_warning(noisy) \
                 + nonlinearity_warning(nonlinear, nuisance_free(fitted.free))

@@ -33,15 +33,18 @@ from dataclasses import dataclass
 import numpy as np
 
 from mpc_share.identification._profile import CHI2_95
-from mpc_share.identification._result import ParamEstimate
+from mpc_share.identification._result import IdentWarning, ParamEstimate
 from mpc_share.params import DriverParams
 
-__all__ = ["NM_LAGS", "NMOrderCheck", "lagged_inputs", "nm_order_profile", "nm_order_widened"]
+__all__ = ["NM_LAGS", "NOTE_LAG", "NMOrderCheck", "lagged_inputs", "nm_order_profile",
+           "nm_order_widened"]
 
 DRIVER_NAMES = tuple(DriverParams.names())
 NM_LAGS = (0.03, 0.06, 0.09, 0.12)
 """Second-lag time constants tried, s (the grid of the profile, after ``T2 = 0``): from a
 third of the paper's ``T_N`` to its full value."""
+NOTE_LAG = 0.01
+"""Longest accepted second lag, s, below which the (small) extensions go without a note."""
 
 
 @dataclass(frozen=True)
@@ -209,17 +212,29 @@ def _accepted(lags: np.ndarray, delta: np.ndarray) -> tuple[float, float]:
 
 
 def nm_order_widened(check: NMOrderCheck | None, estimates: dict[str, ParamEstimate],
-                     bounds: Mapping[str, tuple[float, float]]) -> dict[str, ParamEstimate]:
+                     bounds: Mapping[str, tuple[float, float]]
+                     ) -> tuple[dict[str, ParamEstimate], list[IdentWarning]]:
     """Each driver interval extended to hold the default estimate moved by the moves of
-    ``check`` (the estimate carried to either end of the accepted second lags)."""
+    ``check`` (the estimate carried to either end of the accepted second lags), and the
+    ``nm_order`` note naming the parameters extended (none when none was)."""
     if check is None:
-        return estimates
-    out = dict(estimates)
+        return estimates, []
+    out, extended = dict(estimates), []
     for name, shifts in check.moved.items():
         est = out.get(name)
         if est is None or est.ci95 is None or est.fixed:
             continue
         for shift in shifts:
             est = est.extended_to(est.value + shift, *bounds[name])
+        if est.ci95 != out[name].ci95:
+            extended.append(name)
         out[name] = est
-    return out
+    if not extended or check.accepted[1] < NOTE_LAG:
+        return out, []
+    low = out["T_N"].ci95[0] if "T_N" in extended else None
+    return out, [IdentWarning(
+        "nm_order", "the log is described as well by a driver whose torque builds up "
+        f"through a second, shorter lag of up to {1000 * check.accepted[1]:.0f} ms; the "
+        "intervals are extended to hold such a driver's values"
+        + (f" (T_N down to {low:.3g} s)" if low is not None else "")
+        + ": read T_N as the driver's whole neuromuscular lag", tuple(extended))]
