@@ -30,25 +30,16 @@ def run_forked(tasks: Mapping[str, Callable[[], bytes]]) -> dict[str, bytes]:
     names = list(tasks)
     if len(names) < 2 or not can_fork():
         return {name: tasks[name]() for name in names}
-    children: dict[str, tuple[int, int]] = {}
+    started: dict[str, Started] = {}
     try:
         for name in names[1:]:
-            children[name] = _fork(tasks[name])
+            started[name] = Started(tasks[name])
         results = {names[0]: tasks[names[0]]()}
-        for name in list(children):
-            pid, fd = children.pop(name)
-            with os.fdopen(fd, "rb") as pipe:
-                data = pipe.read()
-            _, status = os.waitpid(pid, 0)
-            results[name] = data if os.waitstatus_to_exitcode(status) == 0 else tasks[name]()
+        for name in names[1:]:
+            results[name] = started[name].result()
     finally:
-        for pid, fd in children.values():  # the parent's task failed: leave nothing behind
-            os.close(fd)
-            try:
-                os.kill(pid, signal.SIGKILL)
-                os.waitpid(pid, 0)
-            except (ProcessLookupError, ChildProcessError):
-                pass
+        for child in started.values():  # the parent's task failed: leave nothing behind
+            child.cancel()  # (nothing to do for a child already collected)
     return {name: results[name] for name in names}
 
 
