@@ -5,8 +5,6 @@ named and their intervals reach the torque-only fit's."""
 
 import dataclasses
 import math
-import sys
-from pathlib import Path
 
 import pytest
 
@@ -18,34 +16,27 @@ from mpc_share.identification._column_check import (
     column_check,
     column_widened,
 )
-from mpc_share.identification._result import ParamEstimate
 from mpc_share.params import DriverParams, load_vehicle
-
-BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
-sys.path.insert(0, str(BENCH))
-import independent_generator as gen  # noqa: E402
-from identify_misspec import score_run  # noqa: E402
+from tests._bench import gen, score_run
+from tests._estimates import wald_estimate
 
 NAMES = DriverParams.names()
 BOUNDS = {n: (-100.0, 100.0) for n in NAMES}
 
 
-def _estimate(value, std):
-    return ParamEstimate(value, std, (value - 1.96 * std, value + 1.96 * std), False, False)
-
 
 def test_the_column_is_rejected_by_one_clear_move_and_every_material_move_is_named():
-    default = {n: _estimate(1.0, 0.01) for n in NAMES}
-    torque = {n: _estimate(1.0, 0.02) for n in NAMES}
+    default = {n: wald_estimate(1.0, 0.01) for n in NAMES}
+    torque = {n: wald_estimate(1.0, 0.02) for n in NAMES}
     spread = math.hypot(0.01, 0.02)
     big = 1.2 * max(COLUMN_Z * spread, COLUMN_SHARE)  # beyond both
-    torque["Kt"] = _estimate(1.0 + 0.9 * COLUMN_Z * spread, 0.02)  # within the noise
-    torque["Kc"] = _estimate(1.0 + 0.5 * COLUMN_SHARE, 0.02)  # below the share
+    torque["Kt"] = wald_estimate(1.0 + 0.9 * COLUMN_Z * spread, 0.02)  # within the noise
+    torque["Kc"] = wald_estimate(1.0 + 0.5 * COLUMN_SHARE, 0.02)  # below the share
     # Beyond the share and the naming level, below the rejection level.
-    torque["Kp"] = _estimate(1.0 + 1.2 * COLUMN_SHARE, 0.06)
+    torque["Kp"] = wald_estimate(1.0 + 1.2 * COLUMN_SHARE, 0.06)
     assert COLUMN_Z_NAMED < (1.2 * COLUMN_SHARE) / math.hypot(0.01, 0.06) < COLUMN_Z
     assert column_check(default, torque).moved == ()  # nothing rejects the column
-    torque["Kr"] = _estimate(1.0 - big, 0.02)
+    torque["Kr"] = wald_estimate(1.0 - big, 0.02)
     check = column_check(default, torque)
     assert check.moved == ("Kp", "Kr")
     out, (warning,) = column_widened(check, default, BOUNDS)
@@ -54,8 +45,8 @@ def test_the_column_is_rejected_by_one_clear_move_and_every_material_move_is_nam
     assert out["Kp"].ci95[1] == pytest.approx(torque["Kp"].ci95[1])
     assert out["Kt"] == default["Kt"] and out["Kc"] == default["Kc"]
     # A large but precise move below the share rejects nothing.
-    precise = dict(default, Kr=_estimate(1.0, 1e-4))
-    torque_precise = dict(torque, Kr=_estimate(1.0 - 0.5 * COLUMN_SHARE, 1e-4))
+    precise = dict(default, Kr=wald_estimate(1.0, 1e-4))
+    torque_precise = dict(torque, Kr=wald_estimate(1.0 - 0.5 * COLUMN_SHARE, 1e-4))
     assert column_check(precise, torque_precise).moved == ()
     # Fixed or unanalysed parameters are left out of the comparison.
     fixed = dict(default, Kr=dataclasses.replace(default["Kr"], fixed=True))

@@ -14,16 +14,14 @@ from mpc_share.identification._identify import (
 from mpc_share.identification._model import MODEL_PARAMS
 from mpc_share.identification._result import ParamEstimate
 from mpc_share.params import DriverParams
+from tests._estimates import wald_estimate
 
 NAMES = DriverParams.names()
 
 
-def _estimate(value, std):
-    return ParamEstimate(value, std, (value - 1.96 * std, value + 1.96 * std), False, False)
-
 
 def test_extended_to_holds_the_target_within_the_bounds():
-    est = _estimate(10.0, 1.0)
+    est = wald_estimate(10.0, 1.0)
     wide = est.extended_to(16.0, 0.0, 30.0)
     assert wide.ci95 == (pytest.approx(10.0 - 1.96), 16.0)
     assert wide.std == pytest.approx(1.0 * (16.0 - 8.04) / 3.92)
@@ -32,7 +30,7 @@ def test_extended_to_holds_the_target_within_the_bounds():
 
 
 def test_conflict_needs_a_difference_beyond_its_standard_errors():
-    level = _estimate(0.60, 0.02)
+    level = wald_estimate(0.60, 0.02)
     spread = math.hypot(0.02, 0.02)
     assert _friction_conflict(level, 0.60 + 1.1 * FRICTION_CONFLICT_Z * spread, 0.02)
     assert not _friction_conflict(level, 0.60 + 0.9 * FRICTION_CONFLICT_Z * spread, 0.02)
@@ -42,7 +40,7 @@ def test_conflict_needs_a_difference_beyond_its_standard_errors():
 
 
 def test_widened_intervals_hold_twice_the_move_and_the_warning_names_the_moved():
-    estimates = {n: _estimate(1.0, 0.1) for n in NAMES}
+    estimates = {n: wald_estimate(1.0, 0.1) for n in NAMES}
     values = np.zeros(len(MODEL_PARAMS))
     for n in NAMES:
         values[MODEL_PARAMS.index(n)] = 1.0

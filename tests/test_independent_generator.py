@@ -13,18 +13,13 @@ import json
 import math
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 from scipy.optimize import fsolve
 
-BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
-sys.path.insert(0, str(BENCH))
-import independent_generator as gen  # noqa: E402
-from identify_misspec import score_run  # noqa: E402
-
 from mpc_share.params import load_driver, load_vehicle  # noqa: E402
+from tests._bench import BENCH, gen, score_run
 
 R = 150.0  # m: radius of the test arc
 HALF_LANE = 1.75  # m

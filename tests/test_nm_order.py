@@ -5,8 +5,6 @@ the intervals, a driver of the model's structure keeps its intervals."""
 
 import dataclasses
 import math
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,21 +17,13 @@ from mpc_share.identification._nm_order import (
     nm_order_widened,
 )
 from mpc_share.identification._profile import CHI2_95
-from mpc_share.identification._result import ParamEstimate
 from mpc_share.params import DriverParams, load_vehicle
-
-BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
-sys.path.insert(0, str(BENCH))
-import independent_generator as gen  # noqa: E402
-from identify_misspec import score_run  # noqa: E402
+from tests._bench import gen, score_run
+from tests._estimates import wald_estimate
 
 NAMES = DriverParams.names()
 BOUNDS = {n: (0.0, 100.0) for n in NAMES}
 
-
-def _estimate(value, std, gauss_newton=None):
-    return ParamEstimate(value, std, (value - 1.96 * std, value + 1.96 * std), False, False,
-                         std_gauss_newton=std if gauss_newton is None else gauss_newton)
 
 
 def test_the_filter_is_the_lag_on_a_sine_from_rest():
@@ -61,9 +51,9 @@ def test_missing_samples_stay_missing_and_do_not_spread():
 def _fits(t_n_of_lag, objective_of_lag):
     """A base fit and fit_at over a synthetic driver whose estimates move with the lag."""
     def estimates(lag):
-        out = {n: _estimate(1.0, 0.05) for n in NAMES}
-        out["T_N"] = _estimate(t_n_of_lag(lag), 0.004, gauss_newton=0.002)  # κ = 4
-        out["Kt"] = _estimate(10.0 - 20.0 * lag, 0.2)
+        out = {n: wald_estimate(1.0, 0.05) for n in NAMES}
+        out["T_N"] = wald_estimate(t_n_of_lag(lag), 0.004, gauss_newton=0.002)  # κ = 4
+        out["Kt"] = wald_estimate(10.0 - 20.0 * lag, 0.2)
         return out
 
     calls = []
@@ -117,7 +107,7 @@ def test_a_model_log_rejects_the_first_lag_and_nothing_moves():
     check = nm_order_profile(base, 6000, 6000, fit_at)
     assert calls == [NM_LAGS[0]]
     assert check.accepted[0] == 0.0 and check.accepted[1] < 0.01
-    estimates = {n: _estimate(1.0, 0.05) for n in NAMES} | {"T_N": _estimate(0.12, 0.004)}
+    estimates = {n: wald_estimate(1.0, 0.05) for n in NAMES} | {"T_N": wald_estimate(0.12, 0.004)}
     out, note = nm_order_widened(check, estimates, BOUNDS)
     assert out["T_N"] == estimates["T_N"] and note == []  # nothing extended, no note
 
@@ -125,9 +115,9 @@ def test_a_model_log_rejects_the_first_lag_and_nothing_moves():
 def test_the_intervals_hold_the_estimate_carried_to_either_end():
     base, fit_at, _ = _fits(lambda lag: 0.2 - lag, lambda lag: 0.02)
     check = nm_order_profile(base, 6000, 6000, fit_at)
-    estimates = {n: _estimate(1.0, 0.05) for n in NAMES}
-    estimates["T_N"] = _estimate(0.2, 0.004)
-    estimates["Kt"] = _estimate(10.0, 0.2)
+    estimates = {n: wald_estimate(1.0, 0.05) for n in NAMES}
+    estimates["T_N"] = wald_estimate(0.2, 0.004)
+    estimates["Kt"] = wald_estimate(10.0, 0.2)
     estimates["Kp"] = dataclasses.replace(estimates["Kp"], fixed=True)
     out, (note,) = nm_order_widened(check, estimates, BOUNDS)
     assert out["T_N"].ci95[0] == pytest.approx(0.2 - check.accepted[1])
@@ -139,7 +129,7 @@ def test_the_intervals_hold_the_estimate_carried_to_either_end():
     assert "100 ms" in note.message and "T_N down to 0.1 s" in note.message
     assert nm_order_widened(None, estimates, BOUNDS) == (estimates, [])
     # No T_N interval in the torque-only fit: no profile.
-    no_std = dict(base[1], T_N=_estimate(0.2, 0.0))
+    no_std = dict(base[1], T_N=wald_estimate(0.2, 0.0))
     assert nm_order_profile((base[0], no_std), 6000, 6000, fit_at) is None
 
 

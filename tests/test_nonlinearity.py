@@ -2,8 +2,6 @@
 generator's) is told from a linear one, and the warning names every free driver
 parameter; the linear driver of the package's simulator passes."""
 
-import sys
-from pathlib import Path
 
 import pytest
 
@@ -14,10 +12,7 @@ from mpc_share.identification._nonlinearity import (
     nonlinearity_warning,
 )
 from mpc_share.params import DriverParams, load_vehicle
-
-BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
-sys.path.insert(0, str(BENCH))
-import independent_generator as gen  # noqa: E402
+from tests._bench import gen
 
 NAMES = tuple(DriverParams.names())
 
