@@ -67,11 +67,7 @@ from mpc_share.identification._model import (
     build_ident_model,
     solver_threads_set,
 )
-from mpc_share.identification._nm_order import (
-    lagged_inputs,
-    nm_order_profile,
-    nm_order_widened,
-)
+from mpc_share.identification._nm_order import nm_order_check, nm_order_widened
 from mpc_share.identification._nonlinearity import nonlinearity_check, nonlinearity_warning
 from mpc_share.identification._offset_test import OFFSET_TEST_LEVEL
 from mpc_share.identification._options import IdentifyOptions
@@ -672,22 +668,7 @@ def identify(
                     found = fit(data, estimate.copy(), shared)
                     if not found.solver["success"]:
                         return pickle.dumps((None, None))
-                    channels = [c for c in torque_model.inputs if c != "v"]
-
-                    def fit_at(lag: float) -> tuple[float, dict] | None:
-                        try:
-                            again = fit([lagged_inputs(log, channels, lag) for log in data],
-                                        found.estimate.copy(), found.nodes)
-                        except FitTimeout:
-                            return None
-                        return ((again.solver["objective"], again.analysis.estimates)
-                                if again.solver["success"] else None)
-
-                    n_res = sum(s.measured.size for s in found.segments)
-                    order = nm_order_profile(
-                        (found.solver["objective"], found.analysis.estimates), n_res,
-                        n_res - len(found.free) - torque_model.nx * len(found.segments),
-                        fit_at)
+                    order = nm_order_check(found, data, fit)
             except FitTimeout:
                 return pickle.dumps((None, None))
             return pickle.dumps((found.analysis.estimates, order))

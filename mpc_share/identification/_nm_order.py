@@ -34,10 +34,11 @@ import numpy as np
 
 from mpc_share.identification._profile import CHI2_95
 from mpc_share.identification._result import IdentWarning, ParamEstimate
+from mpc_share.identification._rounds import Fit, FitTimeout
 from mpc_share.params import DriverParams
 
-__all__ = ["NM_LAGS", "NOTE_LAG", "NMOrderCheck", "lagged_inputs", "nm_order_profile",
-           "nm_order_widened"]
+__all__ = ["NM_LAGS", "NOTE_LAG", "NMOrderCheck", "lagged_inputs", "nm_order_check",
+           "nm_order_profile", "nm_order_widened"]
 
 DRIVER_NAMES = tuple(DriverParams.names())
 NM_LAGS = (0.03, 0.06, 0.09, 0.12)
@@ -179,6 +180,34 @@ def nm_order_profile(base: tuple[float, Mapping[str, ParamEstimate]], n_residual
         ends = np.interp(accepted, lags, track) - track[0]
         moved[name] = (float(ends[0]), float(ends[1]))
     return NMOrderCheck(tuple(lags), tuple(float(d) for d in delta), accepted, moved)
+
+
+def nm_order_check(found: Fit, logs: Sequence[Mapping[str, np.ndarray]],
+                   refit: Callable[[list[dict[str, np.ndarray]], np.ndarray, np.ndarray | None],
+                                   Fit]) -> NMOrderCheck | None:
+    """The second-lag profile of the torque-only fit ``found`` of ``logs``.
+
+    ``refit(logs, start, nodes)`` is the same torque-only fit on other logs, started from
+    the parameters ``start`` and the node states ``nodes``; it raises FitTimeout when the
+    budget runs out. Each lag's fit is the torque-only fit of the logs whose driver inputs
+    (every model input but the speed) pass through that lag, warm-started from ``found``.
+    """
+    model = found.problem.model
+    channels = [c for c in model.inputs if c != "v"]
+
+    def fit_at(lag: float) -> tuple[float, Mapping[str, ParamEstimate]] | None:
+        try:
+            again = refit([lagged_inputs(log, channels, lag) for log in logs],
+                          found.estimate.copy(), found.nodes)
+        except FitTimeout:
+            return None
+        return ((again.solver["objective"], again.analysis.estimates)
+                if again.solver["success"] else None)
+
+    n_res = sum(s.measured.size for s in found.segments)
+    dof = n_res - len(found.free) - model.nx * len(found.segments)
+    return nm_order_profile((found.solver["objective"], found.analysis.estimates), n_res,
+                            dof, fit_at)
 
 
 def _swap(lags: Sequence[float], fits: Sequence[Mapping[str, ParamEstimate]]) -> float:
