@@ -60,6 +60,7 @@ from mpc_share.identification._excitation import (
 )
 from mpc_share.identification._fit import fit_metrics
 from mpc_share.identification._input_noise import input_noise_check, input_noise_warning
+from mpc_share.identification._intermittent import intermittent_check, intermittent_widened
 from mpc_share.identification._model import (
     AUTO_OFFSETS,
     MODEL_PARAMS,
@@ -638,7 +639,7 @@ def identify(
         estimates, friction_warning = _friction_widened(friction_held, estimates,
                                                         (lower, upper))
         warnings += friction_warning
-    column_fit = None
+    column_fit = intermittent = None
     if options.adequacy and mode == "both" and method == "oe" and budget.spent():
         budget.skipped.append("the torque-only cross-fit")
     elif options.adequacy and mode == "both" and method == "oe":
@@ -679,6 +680,8 @@ def identify(
             xcorr = input_correlation(segments, analysis.residuals, model.outputs, model.inputs,
                                       dt)
             dynamics = dynamics_check(analysis, problem, estimates)
+            intermittent = intermittent_check(segments, analysis.residuals, analysis.simulated,
+                                              model.outputs, dt)
             nonlinear = nonlinearity_check(analysis, problem, fitted.nodes, estimate)
             pulled = bound_checks(analysis, estimate, (search_lower, upper), estimates)
             all_bounds = (lower, search_lower, upper)
@@ -719,6 +722,7 @@ def identify(
                 "input_noise": None if noisy is None else noisy.to_dict(),
                 "column": None if column is None else column.to_dict(),
                 "nm_order": None if order is None else order.to_dict(),
+                "intermittent": None if intermittent is None else intermittent.to_dict(),
                 "nonlinearity": None if nonlinear is None else nonlinear.to_dict(),
                 "dynamics": None if dynamics is None else dynamics.to_dict(),
                 "bounds": [c.to_dict() for c in pulled]}
@@ -746,6 +750,12 @@ def identify(
                 + (f", unlike the Wald interval [{wald[0]:.4g}, {wald[1]:.4g}]"
                    if wald is not None else "") + "; the report uses the profile",
                 (name,)))
+    if options.adequacy:
+        # After the profiles, which replace an interval rather than extend it.
+        estimates, held = intermittent_widened(
+            intermittent, estimates, {"tau_p": (float(lower[MODEL_PARAMS.index("tau_p")]),
+                                                float(upper[MODEL_PARAMS.index("tau_p")]))})
+        warnings += held
     if budget.skipped:
         free_driver = tuple(n for n in DRIVER_NAMES if MODEL_PARAMS.index(n) in fitted.free)
         warnings.append(budget.warning(options.time_limit, free_driver))
