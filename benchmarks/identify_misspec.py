@@ -19,12 +19,23 @@ each channel's RMS. Families (``--families`` takes their names):
 * ``drift`` — Kp, Kc and Kt drift linearly by ±15 %, ±30 % over the log.
 * ``column`` — the column's damping ×0.5, ×2 or its inertia ×3 against the vehicle file.
 * ``cornering`` — both cornering stiffnesses ×0.75, ×1.3.
+* ``column_friction`` — Coulomb friction of 0.3 or 0.8 N·m in the column (the vehicle
+  file has none).
+* ``crosswind`` — gusts of lateral force on the vehicle, 150 or 400 N.
+* ``speed_gain`` — Kp and Kc growing with the speed as (v/v̄)^0.5 or (v/v̄)^1.
+* ``deadzone`` — a dead band of 5 or 15 mrad on the perceived near angle.
+* ``intermittent`` — the command updated at 10 or 6 Hz and held in between.
+* ``torque_limit`` — the driver's torque saturating at 6 or 3.5 N·m.
+* ``near_point`` — the driver's near point at twice or half the logged one's distance.
 * ``motor_noise`` — coloured noise at the driver's command, before the neuromuscular lag:
   1 N·m with a 0.3 s time constant, 2 N·m with 0.5 s.
 * ``low_excitation`` — a near-straight road (radii 1.5–3 km, or 4–8 km).
 * ``spikes`` — isolated spikes (1–3 samples, 6–10 standard deviations) in theta_near or
   gamma_d: 5 or 20 over the log.
 * ``clip`` — gamma_d saturating at 70 % or 40 % of its largest magnitude.
+* ``angle_noise`` — white or heavy-tailed noise on the visual angles (3 %, 2 % of RMS).
+* ``torque_gain`` — the torque sensor's gain 1.25 or 0.8 times the truth.
+* ``angle_gain`` — the steering-angle sensor's gain 1.15 or 0.85 (another steering ratio).
 * ``camera_hold`` — the visual angles from a 25 Hz or a 10 Hz camera, held between frames.
 * ``camera_latency`` — the visual angles logged 40 ms or 80 ms late against the steering
   and the torque (a camera's latency).
@@ -154,6 +165,9 @@ FAMILIES: dict[str, Family] = {f.name: f for f in (
     Family("torque_limit", "the driver's torque saturating", (
         Variant("6Nm", {"torque_limit": 6.0}), Variant("3.5Nm", {"torque_limit": 3.5})),
         structural=True),
+    Family("near_point", "the driver's near point nearer or farther than the logged one's", (
+        Variant("l_s×2", {"near_scale": 2.0}), Variant("l_s×0.5", {"near_scale": 0.5})),
+        structural=True),
     Family("motor_noise", "coloured noise at the driver's command, before the NM lag", (
         Variant("1Nm/0.3s", {"motor_noise": 1.0, "motor_tau": 0.3}),
         Variant("2Nm/0.5s", {"motor_noise": 2.0, "motor_tau": 0.5}))),
@@ -170,6 +184,12 @@ FAMILIES: dict[str, Family] = {f.name: f for f in (
         Variant("2% Student t", defect="tnoise:theta_near+theta_far:0.02"))),
     Family("clip", "torque sensor saturating", (
         Variant("70%", defect="clip:gamma_d:0.7"), Variant("40%", defect="clip:gamma_d:0.4"))),
+    Family("torque_gain", "torque sensor with a gain error", (
+        Variant("×1.25", defect="scale:gamma_d:1.25"),
+        Variant("×0.8", defect="scale:gamma_d:0.8"))),
+    Family("angle_gain", "steering-angle sensor with a gain error (another steering ratio)", (
+        Variant("×1.15", defect="scale:delta_sw:1.15"),
+        Variant("×0.85", defect="scale:delta_sw:0.85"))),
     Family("camera_hold", "visual angles from a slower camera, held between frames", (
         Variant("25Hz", {"camera_rate": 25.0}), Variant("10Hz", {"camera_rate": 10.0}))),
     Family("camera_latency", "visual angles logged late against the other channels", (
@@ -549,8 +569,12 @@ def _revision() -> str:
     try:
         import mpc_share
         root = Path(mpc_share.__file__).resolve().parents[1]
-        return subprocess.run(["git", "-C", str(root), "rev-parse", "--short", "HEAD"],
+        head = subprocess.run(["git", "-C", str(root), "rev-parse", "--short", "HEAD"],
                               capture_output=True, text=True, check=True).stdout.strip()
+        # The package as it ran: a tree with uncommitted changes is not that revision.
+        changed = subprocess.run(["git", "-C", str(root), "diff", "--quiet", "HEAD", "--",
+                                  "mpc_share"], capture_output=True).returncode != 0
+        return head + (" with uncommitted changes to mpc_share" if changed else "")
     except (subprocess.CalledProcessError, OSError):
         return "unknown"
 

@@ -317,6 +317,10 @@ class GeneratorConfig:
     torque_limit : float
         > 0: the driver's torque command saturates smoothly (``L·tanh(u/L)``) at this
         magnitude, N·m.
+    near_scale : float
+        The driver's near point at this multiple of the logged one's distance ``l_s``:
+        the near angle the driver acts on is ``2ψ + y/(near_scale·l_s)``, the log's
+        ``2ψ + y/l_s``, -.
     """
 
     driver: str = "paper:S1"
@@ -347,6 +351,7 @@ class GeneratorConfig:
     deadzone: float = 0.0
     intermittent: float = 0.0
     torque_limit: float = 0.0
+    near_scale: float = 1.0
 
     def rng(self, key: str) -> np.random.Generator:
         """A generator for one purpose of this seed (the same draws whatever else runs)."""
@@ -357,7 +362,8 @@ class GeneratorConfig:
         positive = {"duration": self.duration, "log_rate": self.log_rate,
                     "camera_rate": self.camera_rate, "motor_tau": self.motor_tau,
                     "torque_tau": self.torque_tau, "bs_scale": self.bs_scale,
-                    "is_scale": self.is_scale, "cf_scale": self.cf_scale}
+                    "is_scale": self.is_scale, "cf_scale": self.cf_scale,
+                    "near_scale": self.near_scale}
         for name, value in positive.items():
             if not value > 0:
                 raise GeneratorError(f"{name} must be > 0, got {value}")
@@ -541,6 +547,11 @@ class _Model:
             return math.copysign(max(abs(theta_near) - band, 0.0), theta_near)
         return np.sign(theta_near) * np.maximum(np.abs(theta_near) - band, 0.0)
 
+    def driver_near(self, psi, y):
+        """The near angle the driver acts on, from the heading error and the offset (a
+        float or arrays), rad: the near point at ``near_scale`` times ``l_s``."""
+        return self.perceived_near(2.0 * psi + y / (self.l_s * self.cfg.near_scale))
+
     def _road(self, s: float, tab: list) -> float:
         q = min(max(s, 0.0), self.length) / ROAD_DS
         i = min(int(q), self.n_road - 2)
@@ -582,7 +593,7 @@ class _Model:
         s, y, psi = z[0], z[1], z[2]
         v = self.v(t)
         kp, kc, _ = self.gains(t)
-        theta_near = self.perceived_near(2.0 * psi + y / self.l_s)
+        theta_near = self.driver_near(psi, y)
         return kp * self.driver_far(s, y, v) - kc / v * (self.a * theta_near
                                                           + (1 - self.a) * z[7])
 
@@ -624,7 +635,7 @@ class _Model:
         friction = (self.cfg.column_friction * math.tanh(ddelta / FRICTION_RATE)
                     if self.cfg.column_friction else 0.0)
         dddelta = (gamma_d - gamma_s - self.Bs * ddelta - friction) / self.Is
-        theta_near = self.perceived_near(2.0 * psi + y / self.l_s)
+        theta_near = self.driver_near(psi, y)
         dx1 = (theta_near - x1) / self.d["T_I"]
         _, _, kt = self.gains(t)
         cmd = ((self.d["Kr"] * v + kt) * self.delayed(t, z) - kt * delta - gamma_s
@@ -647,7 +658,7 @@ class _Model:
         z = sol(np.clip(times, t0, t1))
         v = self.v(times)
         kp, kc, _ = self.gains(times)
-        theta_near = self.perceived_near(2.0 * z[2] + z[1] / self.l_s)
+        theta_near = self.driver_near(z[2], z[1])
         theta_far = np.array([self.driver_far(a, b, c) for a, b, c in
                               zip(z[0].tolist(), z[1].tolist(), v.tolist(), strict=True)])
         self.hist[start:stop] = kp * theta_far - kc / v * (self.a * theta_near
@@ -777,14 +788,15 @@ def sample(traj: Trajectory, config: GeneratorConfig) -> dict[str, np.ndarray]:
 
 # --------------------------------------------------------------------------- defects
 
-DEFECTS = ("spikes", "clip", "flip", "units", "hold", "noise", "tnoise")
+DEFECTS = ("spikes", "clip", "flip", "units", "hold", "noise", "tnoise", "scale")
 
 
 def check_defect(spec: str) -> None:
     """Raise :class:`GeneratorError` unless ``spec`` is a defect :func:`apply_defect` knows
     (checked before a drive is integrated)."""
     parts = spec.split(":")
-    args = {"spikes": 3, "clip": 3, "flip": 2, "units": 3, "hold": 3, "noise": 3, "tnoise": 3}
+    args = {"spikes": 3, "clip": 3, "flip": 2, "units": 3, "hold": 3, "noise": 3, "tnoise": 3,
+            "scale": 3}
     if parts[0] not in args:
         raise GeneratorError(f"unknown defect {parts[0]!r}; one of {', '.join(DEFECTS)}")
     if len(parts) != args[parts[0]]:
@@ -795,7 +807,7 @@ def check_defect(spec: str) -> None:
         raise GeneratorError(f"defect {spec!r}: unknown channel(s) {bad}")
     if parts[0] == "units" and parts[2] not in ("deg", "kmh"):
         raise GeneratorError(f"defect {spec!r}: units are deg or kmh")
-    if parts[0] in ("spikes", "clip", "hold", "noise", "tnoise"):
+    if parts[0] in ("spikes", "clip", "hold", "noise", "tnoise", "scale"):
         try:
             value = float(parts[2])
         except ValueError:
@@ -821,7 +833,8 @@ def apply_defect(log: Mapping[str, np.ndarray], spec: str, rng: np.random.Genera
         ``hold:CHANNEL:RATE`` (the channel held between samples of a RATE Hz sensor),
         ``noise:CHANNEL:FRACTION`` (white Gaussian noise, std FRACTION of the channel's
         RMS), ``tnoise:CHANNEL:FRACTION`` (the same with Student's t of 2 degrees of
-        freedom, heavy-tailed, FRACTION of the RMS its scale).
+        freedom, heavy-tailed, FRACTION of the RMS its scale), ``scale:CHANNEL:FACTOR``
+        (a sensor's gain error: the channel times FACTOR).
     rng : numpy.random.Generator
         Source of the spikes' times and signs.
 
@@ -854,6 +867,8 @@ def apply_defect(log: Mapping[str, np.ndarray], spec: str, rng: np.random.Genera
                 x += scale * draw
             elif kind == "flip":
                 x *= -1.0
+            elif kind == "scale":
+                x *= float(parts[2])
             elif kind == "units":
                 x *= {"deg": 180.0 / math.pi, "kmh": 3.6}[parts[2]]
             else:  # hold
@@ -941,7 +956,7 @@ def _parse_overrides(items: Sequence[str]) -> dict[str, float]:
 CLI_FIELDS = ("nm2", "preview", "drift", "bs_scale", "is_scale", "cf_scale", "motor_noise",
               "motor_tau", "torque_noise", "torque_tau", "camera_rate", "camera_latency",
               "antialias_hz", "sensor_noise", "log_rate", "column_friction", "crosswind",
-              "speed_gain", "deadzone", "intermittent", "torque_limit")
+              "speed_gain", "deadzone", "intermittent", "torque_limit", "near_scale")
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -58,8 +58,10 @@ def test_centre_line_of_an_arc_is_a_circle():
     np.testing.assert_allclose(tab["heading"][-1], 400.0 / R, rtol=1e-12)
 
 
-def steady_state_from_equations(driver: dict, v: float, radius: float) -> dict:
-    """The closed loop at rest on a left arc, from docs/model.md with exact kinematics."""
+def steady_state_from_equations(driver: dict, v: float, radius: float,
+                                near_scale: float = 1.0) -> dict:
+    """The closed loop at rest on a left arc, from docs/model.md with exact kinematics
+    (the driver's near point at ``near_scale`` times the model's distance)."""
     veh = load_vehicle().as_dict()
     cf, cr = veh["mu"] * veh["cf0"], veh["mu"] * veh["cr0"]
     M, J, lf, lr, Rs, ls = veh["M"], veh["J"], veh["lf"], veh["lr"], veh["Rs"], veh["l_s"]
@@ -73,7 +75,7 @@ def steady_state_from_equations(driver: dict, v: float, radius: float) -> dict:
         e1 = (-2 * (cf + cr) / (M * v) * beta + (-1 + 2 * (lr * cr - lf * cf) / (M * v * v)) * r
               + 2 * cf / (M * v * Rs) * delta)
         gamma_s = tsb * (delta / Rs - beta - lf * r / v)
-        theta_near = 2 * psi + y / ls
+        theta_near = 2 * psi + y / (ls * near_scale)
         theta_far = math.acos((radius - HALF_LANE) / (radius - y))
         w = driver["Kp"] * theta_far - driver["Kc"] / v * theta_near
         # driver torque balances the column (gamma_d = gamma_s) and the NM lag is at rest
@@ -96,6 +98,21 @@ def test_steady_state_on_an_arc_matches_the_equations():
     for name, value in want.items():
         got = traj.signals[name][-1]
         assert got == pytest.approx(value, rel=1e-3), name
+
+
+@pytest.mark.slow
+def test_a_driver_with_a_farther_near_point_settles_where_the_equations_say():
+    config = quiet(driver="paper:S1", duration=32.0, road=arc_road(), near_scale=2.0)
+    traj = gen.integrate(config)
+    want = steady_state_from_equations(gen.driver_values(config), 60 / 3.6, R, 2.0)
+    nominal = steady_state_from_equations(gen.driver_values(config), 60 / 3.6, R)
+    assert abs(want["y_cg"] - nominal["y_cg"]) > 0.01  # the near point matters here
+    for name, value in want.items():
+        assert traj.signals[name][-1] == pytest.approx(value, rel=1e-3), name
+    # The log keeps the model's near angle, at l_s.
+    l_s = load_vehicle().as_dict()["l_s"]
+    sig = traj.signals
+    assert sig["theta_near"][-1] == pytest.approx(2 * sig["psi_l"][-1] + sig["y_cg"][-1] / l_s)
 
 
 def neuromuscular_balance(config: gen.GeneratorConfig):
@@ -176,6 +193,9 @@ def test_defects():
     changed = np.flatnonzero(spiked != log["theta_near"])
     assert 4 <= changed.size <= 12
     assert np.all(np.abs(spiked - log["theta_near"])[changed] >= 6 * np.std(log["theta_near"]))
+    scaled = gen.apply_defect(log, "scale:gamma_d+delta_sw:0.8", rng)
+    np.testing.assert_allclose(scaled["delta_sw"], 0.8 * log["delta_sw"])
+    np.testing.assert_allclose(scaled["gamma_d"], 0.8 * log["gamma_d"])
     deg = gen.apply_defect(log, "units:theta_near+theta_far:deg", rng)
     np.testing.assert_allclose(deg["theta_far"], np.degrees(log["theta_far"]))
     assert log["gamma_d"] is not flipped["gamma_d"]  # the input is never modified
@@ -187,7 +207,8 @@ def test_defects():
     # Student t(2): median |x| = 0.8165 of its scale, and tails far beyond a Gaussian's.
     assert np.median(np.abs(heavy)) == pytest.approx(0.8165 * 0.05 * rms, rel=0.1)
     assert np.max(np.abs(heavy)) > 8 * 0.05 * rms
-    for bad in ("wobble:gamma_d", "clip:gamma_d", "flip:torque", "clip:gamma_d:-1"):
+    for bad in ("wobble:gamma_d", "clip:gamma_d", "flip:torque", "clip:gamma_d:-1",
+                "scale:gamma_d:0"):
         with pytest.raises(gen.GeneratorError):
             gen.check_defect(bad)
 

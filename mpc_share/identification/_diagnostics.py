@@ -21,9 +21,10 @@ from mpc_share._options import option
 from mpc_share.identification._analysis import Z95, Analysis
 from mpc_share.identification._model import AUTO_OFFSETS, MODEL_PARAMS, NUISANCE
 from mpc_share.identification._result import IdentWarning, ParamEstimate
-from mpc_share.identification._sensor import SensorCheck
+from mpc_share.identification._sensor import SCALE_TOLERANCE, SensorCheck
 from mpc_share.identification._shooting import MultipleShooting, Segment
 from mpc_share.identification._statistics import Identifiability, effective_fraction
+from mpc_share.params import DriverParams
 
 __all__ = ["NOTE_CODES", "residual_bias", "unexplained_windows", "identification_warnings",
            "sensor_warnings", "result_warnings"]
@@ -45,6 +46,8 @@ _HINTS = {
     "delay": "a delay in the torque channel (check the sensor check's lag)",
     "friction": "friction in the steering column (the sensor check measures it)",
 }
+
+DRIVER_PARAMS = tuple(DriverParams.names())
 
 
 def residual_bias(residuals: Sequence[np.ndarray], outputs: Sequence[str],
@@ -182,12 +185,39 @@ def sensor_warnings(checks: Sequence[SensorCheck | None], friction_by: str | Non
                    "the log fits best as torque the driver spends on it on top of the "
                    "model's command, so it was taken off the driver torque")
                 + " (left out, it would bias tau_p, T_N and Kt)", ("friction", "tau_p", "T_N")))
+        scale = _scale_warning(check)
+        if scale:
+            found.append(IdentWarning(
+                "column_scale", f"{where}{scale} (sensor check): the driver parameters come "
+                "out in the log's scale, not the car's, and a torque lag or friction the check "
+                "reports may be this mismatch", DRIVER_PARAMS))
         if check.explained < 0.9:
             found.append(IdentWarning(
                 "column_model", f"{where}the column model explains only "
                 f"{100 * check.explained:.0f} % of the logged driver torque: check the "
                 "vehicle's Is and Bs, and the torque and angle channels", ()))
     return found
+
+
+def _scale_warning(check: SensorCheck) -> str:
+    """What the column balance's scales say, or "" when both are 1 (within tolerance)."""
+    damping, aligning = check.scale_off("damping"), check.scale_off("aligning")
+    b, a = check.damping_scale, check.aligning_scale
+    if damping and aligning and abs(b - a) < SCALE_TOLERANCE:
+        return (f"the logged driver torque is {a:.2f} times what the column needs, its "
+                "damping and the aligning torque alike: a torque sensor's gain, or the torque "
+                "in other units")
+    if damping and not aligning:
+        return (f"the column's damping term needs {b:.2f} times the vehicle file's Bs·δ': "
+                f"the steering angle logged at {1 / b:.2f} times its size (another steering "
+                "ratio, a sensor's gain) or a damping unlike the vehicle file's")
+    if aligning and not damping:
+        return (f"the aligning torque gamma_s is balanced at {a:.2f} times its logged size: "
+                "gamma_s from a vehicle model unlike the car, or its sensor's gain")
+    if damping:
+        return (f"the column's damping term needs {b:.2f} and the aligning torque {a:.2f} "
+                "times their logged size: the torque, the angle or gamma_s is scaled")
+    return ""
 
 
 def result_warnings(analysis: Analysis, segments: list[Segment], model, checks, held, windows,

@@ -68,6 +68,7 @@ from mpc_share.identification._model import (
     build_ident_model,
     solver_threads_set,
 )
+from mpc_share.identification._near_point import near_point_check, near_point_warning
 from mpc_share.identification._nm_order import nm_order_check, nm_order_widened
 from mpc_share.identification._nonlinearity import nonlinearity_check, nonlinearity_warning
 from mpc_share.identification._offset_test import OFFSET_TEST_LEVEL
@@ -683,6 +684,8 @@ def identify(
             intermittent = intermittent_check(segments, analysis.residuals, analysis.simulated,
                                               model.outputs, dt)
             nonlinear = nonlinearity_check(analysis, problem, fitted.nodes, estimate)
+            near = near_point_check(analysis, problem, fitted.nodes, estimate, data,
+                                    vehicle.l_s)
             pulled = bound_checks(analysis, estimate, (search_lower, upper), estimates)
             all_bounds = (lower, search_lower, upper)
             windows, checked = budget.checked(
@@ -713,7 +716,8 @@ def identify(
                     warnings += order_note
             warnings += adequacy_warnings(xcorr, windows, fit, nuisance_free(fitted.free),
                                           dynamics, pulled) + input_noise_warning(noisy) \
-                + nonlinearity_warning(nonlinear, nuisance_free(fitted.free))
+                + nonlinearity_warning(nonlinear, nuisance_free(fitted.free)) \
+                + near_point_warning(near, nuisance_free(fitted.free))
             data_info["adequacy"] = {
                 "input_correlation": [{"output": c.output, "input": c.input,
                                        "statistic": round(c.statistic, 3), "dof": c.dof,
@@ -724,6 +728,7 @@ def identify(
                 "nm_order": None if order is None else order.to_dict(),
                 "intermittent": None if intermittent is None else intermittent.to_dict(),
                 "nonlinearity": None if nonlinear is None else nonlinear.to_dict(),
+                "near_point": None if near is None else near.to_dict(),
                 "dynamics": None if dynamics is None else dynamics.to_dict(),
                 "bounds": [c.to_dict() for c in pulled]}
     finally:

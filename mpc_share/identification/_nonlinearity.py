@@ -29,7 +29,7 @@ from mpc_share.identification._result import IdentWarning
 from mpc_share.identification._shooting import MultipleShooting
 from mpc_share.identification._statistics import wald_test
 
-__all__ = ["NONLINEARITY_LEVEL", "NonlinearityCheck", "nonlinearity_check",
+__all__ = ["NONLINEARITY_LEVEL", "NonlinearityCheck", "input_responses", "nonlinearity_check",
            "nonlinearity_warning"]
 
 # False-alarm level: a linear driver is flagged on one log in 200.
@@ -79,8 +79,7 @@ def _directions(problem: MultipleShooting, nodes: np.ndarray, estimate: np.ndarr
                 ) -> tuple[list[str], list[np.ndarray]]:
     """The weighted output responses (per segment, (n, n_outputs, m)) to each added
     function, each column scaled to unit RMS over the data."""
-    model = problem.model
-    inputs = list(model.inputs)
+    inputs = list(problem.model.inputs)
     spec = [(f"{name}^3" if kind == "cube" else f"|{name}|", inputs.index(name), kind)
             for name in VISUAL_INPUTS if name in inputs for kind in ("cube", "abs")]
     # The scale of each angle over all segments (one function for the whole log).
@@ -88,6 +87,28 @@ def _directions(problem: MultipleShooting, nodes: np.ndarray, estimate: np.ndarr
     for _, j, _ in spec:
         x = np.concatenate([s.inputs[j] for s in problem.segments])
         stats[j] = (float(np.sqrt(np.mean(x ** 2))) or 1.0, float(np.mean(np.abs(x))))
+    additions = [(j, [_added(s.inputs[j], kind, *stats[j]) for s in problem.segments])
+                 for _, j, kind in spec]
+    return [name for name, _, _ in spec], input_responses(problem, nodes, estimate, additions)
+
+
+def input_responses(problem: MultipleShooting, nodes: np.ndarray, estimate: np.ndarray,
+                    additions: Sequence[tuple[int, Sequence[np.ndarray]]]) -> list[np.ndarray]:
+    """The fitted model's weighted output responses to signals added to its inputs.
+
+    Parameters
+    ----------
+    additions : sequence of (input index, one signal per segment)
+        Each direction: what is added to that input (its units), on every segment.
+
+    Returns
+    -------
+    list of numpy.ndarray
+        Per segment, (n, n_outputs, m): the finite-difference response of the weighted
+        outputs to each addition (the model is linear in its inputs but for the column's
+        smooth friction), each column scaled to unit RMS over the data.
+    """
+    model = problem.model
     out_idx = list(model.output_states)
     columns = []
     for index, segment in enumerate(problem.segments):
@@ -95,10 +116,10 @@ def _directions(problem: MultipleShooting, nodes: np.ndarray, estimate: np.ndarr
         base = model.simulate(z0, segment.inputs, estimate, problem.vehicle,
                               problem.dt)[out_idx]
         weight = problem.output_weight[:, None] * segment.output_weight()
-        block = np.zeros((segment.t.size, len(out_idx), len(spec)))
-        for m, (_, j, kind) in enumerate(spec):
+        block = np.zeros((segment.t.size, len(out_idx), len(additions)))
+        for m, (j, signals) in enumerate(additions):
             moved = segment.inputs.copy()
-            moved[j] = segment.inputs[j] + _STEP * _added(segment.inputs[j], kind, *stats[j])
+            moved[j] = segment.inputs[j] + _STEP * signals[index]
             response = model.simulate(z0, moved, estimate, problem.vehicle,
                                       problem.dt)[out_idx]
             block[:, :, m] = ((response - base) / _STEP * weight).T
@@ -106,7 +127,7 @@ def _directions(problem: MultipleShooting, nodes: np.ndarray, estimate: np.ndarr
     rms = np.sqrt(sum(np.sum(c ** 2, axis=(0, 1)) for c in columns)
                   / max(sum(c.shape[0] for c in columns), 1))
     rms = np.where(rms > 0, rms, 1.0)
-    return [name for name, _, _ in spec], [c / rms for c in columns]
+    return [c / rms for c in columns]
 
 
 def nonlinearity_check(analysis: Analysis, problem: MultipleShooting, nodes: np.ndarray,

@@ -29,7 +29,7 @@ import numpy as np
 from mpc_share.identification._statistics import effective_fraction
 from mpc_share.params import VehicleParams
 
-__all__ = ["FLOOR", "MIN_CHECK_S", "SensorCheck", "check_torque_sensor",
+__all__ = ["FLOOR", "MIN_CHECK_S", "SCALE_TOLERANCE", "SensorCheck", "check_torque_sensor",
            "compensate_torque_sensor", "friction_torque", "sensor_rows"]
 
 MAX_LAG_S = 0.15  # s: longer than any torque-sensor delay seen on a vehicle bus
@@ -46,6 +46,10 @@ _Z95 = 1.959963984540054
 # What the check finds on clean simulated logs with 1 % sensor noise stays below these
 # (lag −2.5 ms, offset 0.01 N·m, friction 0.05 N·m): smaller findings are not acted on.
 FLOOR = {"lag": 0.005, "offset": 0.05, "friction": 0.1}
+# Share by which a column term's scale may differ from 1 before it counts: on clean logs
+# of the independent generator the damping scale comes out 0.99–1.00, the aligning
+# torque's 1.00 (its anti-alias filters and the smoothing).
+SCALE_TOLERANCE = 0.05
 
 
 @dataclass(frozen=True)
@@ -80,6 +84,16 @@ class SensorCheck:
     residual_rms: float
     explained: float
     samples: int
+    damping_scale: float = 1.0
+    damping_scale_std: float = 0.0
+    aligning_scale: float = 1.0
+    aligning_scale_std: float = 0.0
+
+    def scale_off(self, name: str) -> bool:
+        """Whether the column balance needs ``damping`` or ``aligning`` (the term's
+        scale) other than 1: beyond :data:`SCALE_TOLERANCE` and four standard errors."""
+        value, std = getattr(self, f"{name}_scale"), getattr(self, f"{name}_scale_std")
+        return abs(value - 1.0) > max(SCALE_TOLERANCE, 4.0 * std)
 
     def significant(self, name: str) -> bool:
         """Whether ``lag``, ``offset`` or ``friction`` is worth compensating: beyond its
@@ -94,7 +108,10 @@ class SensorCheck:
                 "offset_nm": self.offset, "offset_std_nm": self.offset_std,
                 "friction_nm": self.friction, "friction_std_nm": self.friction_std,
                 "friction_eps_rad_s": self.friction_eps, "residual_rms_nm": self.residual_rms,
-                "explained": self.explained, "samples": self.samples}
+                "explained": self.explained, "samples": self.samples,
+                "damping_scale": self.damping_scale, "damping_scale_std": self.damping_scale_std,
+                "aligning_scale": self.aligning_scale,
+                "aligning_scale_std": self.aligning_scale_std}
 
     def describe(self) -> str:
         """One line per finding, for reports."""
@@ -107,7 +124,10 @@ class SensorCheck:
             f"column friction        {ci(self.friction, self.friction_std, 1.0, 'N·m')}"
             f" over ±{self.friction_eps:g} rad/s",
             f"column model explains  {100 * self.explained:.1f} % of the torque variance "
-            f"(residual RMS {self.residual_rms:.3g} N·m)"])
+            f"(residual RMS {self.residual_rms:.3g} N·m)",
+            f"column balance scales  damping {self.damping_scale:.3f} "
+            f"(±{_Z95 * self.damping_scale_std:.3f}), aligning torque "
+            f"{self.aligning_scale:.3f} (±{_Z95 * self.aligning_scale_std:.3f})"])
 
 
 def _regression(torque: np.ndarray, column: np.ndarray, friction_shape: np.ndarray,
@@ -248,10 +268,41 @@ def check_torque_sensor(log: Mapping[str, np.ndarray], vehicle: VehicleParams,
     info = float(np.mean(gradient ** 2)) * n * n_eff_fraction / sigma2
     lag_std = 1.0 / math.sqrt(info) if info > 0 else math.inf
     explained = 1.0 - float(np.var(residual)) / max(float(np.var(torque[valid])), 1e-300)
+    scales, scales_std = _column_scales(
+        torque, [vehicle.Bs * rate, smooth(gamma_s) - smooth(gamma_a), vehicle.Is * accel],
+        shapes[eps], t, lag)
     return SensorCheck(
         lag=lag, lag_std=lag_std, offset=float(coef[0]), offset_std=float(np.sqrt(cov[0, 0])),
         friction=float(coef[1]), friction_std=float(np.sqrt(cov[1, 1])), friction_eps=eps,
-        residual_rms=float(np.sqrt(np.mean(residual ** 2))), explained=explained, samples=n)
+        residual_rms=float(np.sqrt(np.mean(residual ** 2))), explained=explained, samples=n,
+        damping_scale=scales[0], damping_scale_std=scales_std[0],
+        aligning_scale=scales[1], aligning_scale_std=scales_std[1])
+
+
+def _column_scales(torque: np.ndarray, terms: list[np.ndarray], friction_shape: np.ndarray,
+                   t: np.ndarray, lag: float) -> tuple[list[float], list[float]]:
+    """The logged torque regressed on each term of the column balance with a free scale
+    (and the offset and friction), at the found lag: the scales and their standard
+    errors (autocorrelation-corrected).
+
+    On a log that matches the vehicle file every scale is 1. A torque sensor's gain
+    scales all of them alike; a steering-angle gain (another steering ratio) or a
+    damping unlike the vehicle file's scales the damping term ``Bs·δ'`` alone; an
+    aligning torque from a vehicle model unlike the car scales ``Γs`` alone. The
+    inertia term is small and blurred by the smoothing: its scale is estimated (so it
+    does not bias the others) but not read.
+    """
+    shifted = [np.interp(t - lag, t, x, left=np.nan, right=np.nan)
+               for x in (*terms, friction_shape)]
+    valid = np.all(np.isfinite(shifted), axis=0)
+    design = np.column_stack([x[valid] for x in shifted] + [np.ones(valid.sum())])
+    target = torque[valid]
+    coef, *_ = np.linalg.lstsq(design, target, rcond=None)
+    residual = target - design @ coef
+    sigma2 = float(residual @ residual) / max(residual.size - design.shape[1], 1)
+    cov = sigma2 * np.linalg.pinv(design.T @ design) / effective_fraction(residual)
+    return ([float(coef[0]), float(coef[1])],
+            [float(np.sqrt(cov[0, 0])), float(np.sqrt(cov[1, 1]))])
 
 
 def _savitzky_golay(window: int, order: int, deriv: int, dt: float) -> np.ndarray:

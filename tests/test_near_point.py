@@ -1,0 +1,51 @@
+"""The near-point check: a driver whose near point is twice as far as the logged angle's
+is found (the independent generator's driver) and the warning names every free driver
+parameter and the side; a driver of the model's own near angle passes; a log without the
+lateral offset is not tested."""
+
+import pytest
+
+from mpc_share.identification import identify
+from mpc_share.identification._near_point import (
+    NEAR_POINT_LEVEL,
+    NearPointCheck,
+    near_point_warning,
+)
+from mpc_share.params import DriverParams, load_vehicle
+from tests._bench import gen, score_run
+
+NAMES = tuple(DriverParams.names())
+
+
+def test_the_warning_names_every_free_driver_parameter_and_the_side():
+    farther = NearPointCheck(25.0, 0.5 * NEAR_POINT_LEVEL, "farther", 5.0)
+    (warning,) = near_point_warning(farther, NAMES[:6])
+    assert warning.code == "near_point" and warning.params == NAMES[:6]
+    assert "farther than the log's 5 m" in warning.message
+    assert near_point_warning(NearPointCheck(1.0, 0.3, "nearer", 5.0), NAMES) == []
+    assert near_point_warning(None, NAMES) == []
+    assert farther.to_dict()["level"] == NEAR_POINT_LEVEL
+
+
+@pytest.mark.slow
+def test_a_farther_near_point_is_found():
+    config = gen.GeneratorConfig(driver="paper:S1", seed=1, near_scale=2.0)
+    log, truth = gen.generate(config)
+    result = identify(log, load_vehicle())
+    check = result.data["adequacy"]["near_point"]
+    assert check["p_value"] < NEAR_POINT_LEVEL and check["side"] == "farther"
+    warned = [w for w in result.warnings if w.code == "near_point"]
+    assert warned and set(warned[0].params) >= {"Kc", "T_I", "Kr"}
+    # Seed 1 was confidently wrong on T_I and Kr before the check.
+    assert score_run(result.to_dict(), 0, 1.0, truth["driver"])["confident_wrong"] == []
+
+
+@pytest.mark.slow
+def test_the_models_near_angle_passes_and_a_log_without_offset_is_not_tested(varying_log):
+    result = identify(varying_log, load_vehicle(), ident_range=(0.0, 40.0),
+                      valid_range=(40.0, 59.9))
+    assert result.data["adequacy"]["near_point"]["p_value"] > NEAR_POINT_LEVEL
+    assert "near_point" not in {w.code for w in result.warnings}
+    bare = {k: v for k, v in varying_log.items() if k != "y_cg"}
+    result = identify(bare, load_vehicle(), ident_range=(0.0, 40.0), valid_range=(40.0, 59.9))
+    assert result.data["adequacy"]["near_point"] is None
