@@ -26,7 +26,7 @@ each channel's RMS. Families (``--families`` takes their names):
 * ``deadzone`` — a dead band of 5 or 15 mrad on the perceived near angle.
 * ``intermittent`` — the command updated at 10 or 6 Hz and held in between.
 * ``torque_limit`` — the driver's torque saturating at 6 or 3.5 N·m.
-* ``near_point`` — the driver's near point at twice or half the logged one's distance.
+* ``near_point`` — the driver's near point at half or twice the logged one's distance.
 * ``motor_noise`` — coloured noise at the driver's command, before the neuromuscular lag:
   1 N·m with a 0.3 s time constant, 2 N·m with 0.5 s.
 * ``low_excitation`` — a near-straight road (radii 1.5–3 km, or 4–8 km).
@@ -166,7 +166,7 @@ FAMILIES: dict[str, Family] = {f.name: f for f in (
         Variant("6Nm", {"torque_limit": 6.0}), Variant("3.5Nm", {"torque_limit": 3.5})),
         structural=True),
     Family("near_point", "the driver's near point nearer or farther than the logged one's", (
-        Variant("l_s×2", {"near_scale": 2.0}), Variant("l_s×0.5", {"near_scale": 0.5})),
+        Variant("l_s×0.5", {"near_scale": 0.5}), Variant("l_s×2", {"near_scale": 2.0})),
         structural=True),
     Family("motor_noise", "coloured noise at the driver's command, before the NM lag", (
         Variant("1Nm/0.3s", {"motor_noise": 1.0, "motor_tau": 0.3}),
