@@ -27,6 +27,7 @@ each channel's RMS. Families (``--families`` takes their names):
 * ``intermittent`` — the command updated at 10 or 6 Hz and held in between.
 * ``torque_limit`` — the driver's torque saturating at 6 or 3.5 N·m.
 * ``near_point`` — the driver's near point at half or twice the logged one's distance.
+* ``far_delay`` — the far-angle part of the command 0.1 or 0.2 s later than the near part.
 * ``motor_noise`` — coloured noise at the driver's command, before the neuromuscular lag:
   1 N·m with a 0.3 s time constant, 2 N·m with 0.5 s.
 * ``low_excitation`` — a near-straight road (radii 1.5–3 km, or 4–8 km).
@@ -167,6 +168,9 @@ FAMILIES: dict[str, Family] = {f.name: f for f in (
         structural=True),
     Family("near_point", "the driver's near point nearer or farther than the logged one's", (
         Variant("l_s×0.5", {"near_scale": 0.5}), Variant("l_s×2", {"near_scale": 2.0})),
+        structural=True),
+    Family("far_delay", "the anticipation processed later than the compensation", (
+        Variant("+0.1s", {"far_delay": 0.1}), Variant("+0.2s", {"far_delay": 0.2})),
         structural=True),
     Family("motor_noise", "coloured noise at the driver's command, before the NM lag", (
         Variant("1Nm/0.3s", {"motor_noise": 1.0, "motor_tau": 0.3}),

@@ -317,6 +317,10 @@ class GeneratorConfig:
     torque_limit : float
         > 0: the driver's torque command saturates smoothly (``L·tanh(u/L)``) at this
         magnitude, N·m.
+    far_delay : float
+        > 0: the anticipation (the far-angle part of the command) reaches the
+        neuromuscular system this much later than the compensation, s (a driver whose
+        two channels have different processing delays; the model has one, ``tau_p``).
     near_scale : float
         The driver's near point at this multiple of the logged one's distance ``l_s``:
         the near angle the driver acts on is ``2ψ + y/(near_scale·l_s)``, the log's
@@ -352,6 +356,7 @@ class GeneratorConfig:
     intermittent: float = 0.0
     torque_limit: float = 0.0
     near_scale: float = 1.0
+    far_delay: float = 0.0
 
     def rng(self, key: str) -> np.random.Generator:
         """A generator for one purpose of this seed (the same draws whatever else runs)."""
@@ -369,7 +374,7 @@ class GeneratorConfig:
                 raise GeneratorError(f"{name} must be > 0, got {value}")
         for name in ("nm2", "preview", "drift", "motor_noise", "torque_noise",
                      "camera_latency", "antialias_hz", "sensor_noise", "column_friction",
-                     "crosswind", "deadzone", "intermittent", "torque_limit"):
+                     "crosswind", "deadzone", "intermittent", "torque_limit", "far_delay"):
             if getattr(self, name) < 0:
                 raise GeneratorError(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.drift >= 1:
@@ -378,6 +383,8 @@ class GeneratorConfig:
             raise GeneratorError("camera_rate and log_rate must stay below 500 Hz")
         if self.antialias_hz >= 0.5 / FINE_DT:
             raise GeneratorError(f"antialias_hz must be below {0.5 / FINE_DT:g} Hz")
+        if 0 < self.far_delay < 4 * HIST_DT:
+            raise GeneratorError(f"far_delay must be 0 or at least {4 * HIST_DT * 1e3:g} ms")
         tau = driver_values(self)["tau_p"]
         if 0 < tau < 4 * HIST_DT:
             raise GeneratorError(f"tau_p must be 0 or at least {4 * HIST_DT * 1e3:g} ms, "
@@ -522,7 +529,10 @@ class _Model:
         self.n_road = len(self.rho_tab)
         self.length = road.length
         self.hist = np.zeros(int(config.duration / HIST_DT) + 10)
+        self.hist_far = np.zeros_like(self.hist)  # the far-angle part of w alone
         self.hist_n = 0  # samples of w stored so far, from t = 0
+        # The history is kept when a delayed value is ever read from it.
+        self.stores = self.tau > 0 or config.far_delay > 0
         self.nm2 = config.nm2 > 0
         self.n_state = 10 if self.nm2 else 9
         self.a = d["T_L"] / d["T_I"]
@@ -598,22 +608,33 @@ class _Model:
                                                           + (1 - self.a) * z[7])
 
     def delayed(self, t: float, z) -> float:
-        """``w(t − tau_p)`` from the history buffer (the current command when tau_p = 0)."""
+        """``w(t − tau_p)`` from the history buffer (the current command when tau_p = 0),
+        its far-angle part ``far_delay`` older still when that is set."""
         if self.tau <= 0:
-            return self.command(t, z)
-        seen = t - self.tau
-        if self.cfg.intermittent > 0:  # the last update, held
-            seen = math.floor(seen * self.cfg.intermittent + 1e-9) / self.cfg.intermittent
+            value = self.command(t, z)
+        else:
+            seen = t - self.tau
+            if self.cfg.intermittent > 0:  # the last update, held
+                seen = math.floor(seen * self.cfg.intermittent + 1e-9) / self.cfg.intermittent
+            value = self._read(self.hist, seen)
+        if self.cfg.far_delay > 0:
+            now = (self.gains(t)[0] * self.driver_far(z[0], z[1], self.v(t)) if self.tau <= 0
+                   else self._read(self.hist_far, t - self.tau))
+            value += self._read(self.hist_far, t - self.tau - self.cfg.far_delay) - now
+        return value
+
+    def _read(self, buffer: np.ndarray, seen: float) -> float:
+        """The history ``buffer`` at time ``seen`` (linear between its points)."""
         q = seen / HIST_DT
         if q <= 0:
-            return self.hist[0]
+            return float(buffer[0])
         i = int(q)
         if i + 1 >= self.hist_n:
             # the step is capped below tau_p, so this is never reached; counted to prove it
             self.late += 1
-            return self.hist[self.hist_n - 1]
+            return float(buffer[self.hist_n - 1])
         f = q - i
-        return self.hist[i] + f * (self.hist[i + 1] - self.hist[i])
+        return float(buffer[i] + f * (buffer[i + 1] - buffer[i]))
 
     # -- dynamics -------------------------------------------------------------
     def rhs(self, t: float, zz):
@@ -663,6 +684,7 @@ class _Model:
                               zip(z[0].tolist(), z[1].tolist(), v.tolist(), strict=True)])
         self.hist[start:stop] = kp * theta_far - kc / v * (self.a * theta_near
                                                            + (1 - self.a) * z[7])
+        self.hist_far[start:stop] = kp * theta_far
         self.hist_n = stop
 
 
@@ -698,6 +720,7 @@ def integrate(config: GeneratorConfig, road: Road | None = None, method: str = "
     max_step = MAX_STEP if model.tau <= 0 else min(MAX_STEP, model.tau - HIST_DT)
     # the command before t = 0 is that of the initial state (at rest on a straight)
     model.hist[0] = model.command(0.0, z)
+    model.hist_far[0] = model.gains(0.0)[0] * model.driver_far(0.0, 0.0, model.v(0.0))
     model.hist_n = 1
     solver = METHODS[method](model.rhs, 0.0, z, config.duration, rtol=RTOL, atol=ATOL,
                              max_step=max_step)
@@ -708,7 +731,7 @@ def integrate(config: GeneratorConfig, road: Road | None = None, method: str = "
         if solver.status == "failed":
             raise GeneratorError(f"integration failed at t = {t_old:.3f} s: {message}")
         dense = solver.dense_output()
-        if model.tau > 0:
+        if model.stores:
             model.store(dense, t_old, solver.t)
         stop = n_fine if solver.status == "finished" else int(
             math.floor(solver.t / FINE_DT + 1e-9)) + 1
@@ -956,7 +979,8 @@ def _parse_overrides(items: Sequence[str]) -> dict[str, float]:
 CLI_FIELDS = ("nm2", "preview", "drift", "bs_scale", "is_scale", "cf_scale", "motor_noise",
               "motor_tau", "torque_noise", "torque_tau", "camera_rate", "camera_latency",
               "antialias_hz", "sensor_noise", "log_rate", "column_friction", "crosswind",
-              "speed_gain", "deadzone", "intermittent", "torque_limit", "near_scale")
+              "speed_gain", "deadzone", "intermittent", "torque_limit", "near_scale",
+              "far_delay")
 
 
 def main(argv: Sequence[str] | None = None) -> int:

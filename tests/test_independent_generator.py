@@ -150,6 +150,28 @@ def test_transport_delay_is_exact():
     assert mismatch(tau + 0.005) > 20 * exact
 
 
+@pytest.mark.parametrize("tau", [0.0, 0.06])
+def test_the_far_part_of_the_command_comes_later_by_far_delay(tau):
+    """With far_delay the torque obeys the balance with the far-angle part of the
+    command ``Kp·theta_far`` read far_delay before the rest."""
+    late = 0.1
+    config = quiet(driver="paper:default", overrides={"tau_p": tau}, duration=9.0,
+                   road=arc_road(arc=300.0), far_delay=late)
+    t, w, lhs, k = neuromuscular_balance(config)
+    far = gen.driver_values(config)["Kp"] * gen.integrate(config).signals["theta_far"]
+    inside = slice(2000, len(t) - 10)
+
+    def shifted(x, by):
+        return np.interp(t - by, t, x, left=x[0])
+
+    want = k * (shifted(w, tau) + shifted(far, tau + late) - shifted(far, tau))
+    one_delay = k * shifted(w, tau)
+    scale = np.sqrt(np.mean(lhs[inside] ** 2))
+    err = float(np.sqrt(np.mean((lhs - want)[inside] ** 2)) / scale)
+    assert err < 2e-3
+    assert float(np.sqrt(np.mean((lhs - one_delay)[inside] ** 2)) / scale) > 10 * err
+
+
 def synthetic(duration: float = 2.0) -> gen.Trajectory:
     t = np.arange(int(round(duration / gen.FINE_DT)) + 1) * gen.FINE_DT
     wave = 0.05 * np.sin(2 * np.pi * 0.7 * t) + 0.01 * t

@@ -68,7 +68,6 @@ from mpc_share.identification._model import (
     build_ident_model,
     solver_threads_set,
 )
-from mpc_share.identification._near_point import near_point_check, near_point_warning
 from mpc_share.identification._nm_order import nm_order_check, nm_order_widened
 from mpc_share.identification._nonlinearity import nonlinearity_check, nonlinearity_warning
 from mpc_share.identification._offset_test import OFFSET_TEST_LEVEL
@@ -92,6 +91,12 @@ from mpc_share.identification._shooting import (
     initial_states,
 )
 from mpc_share.identification._speed_unit import speed_unit_problem
+from mpc_share.identification._visual_inputs import (
+    far_timing_check,
+    far_timing_warning,
+    near_point_check,
+    near_point_warning,
+)
 from mpc_share.logs import (
     EXCLUDED_PREFIX,
     DataFinding,
@@ -686,6 +691,7 @@ def identify(
             nonlinear = nonlinearity_check(analysis, problem, fitted.nodes, estimate)
             near = near_point_check(analysis, problem, fitted.nodes, estimate, data,
                                     vehicle.l_s)
+            far_timing = far_timing_check(analysis, problem, fitted.nodes, estimate)
             pulled = bound_checks(analysis, estimate, (search_lower, upper), estimates)
             all_bounds = (lower, search_lower, upper)
             windows, checked = budget.checked(
@@ -717,7 +723,8 @@ def identify(
             warnings += adequacy_warnings(xcorr, windows, fit, nuisance_free(fitted.free),
                                           dynamics, pulled) + input_noise_warning(noisy) \
                 + nonlinearity_warning(nonlinear, nuisance_free(fitted.free)) \
-                + near_point_warning(near, nuisance_free(fitted.free))
+                + near_point_warning(near, nuisance_free(fitted.free)) \
+                + far_timing_warning(far_timing, nuisance_free(fitted.free))
             data_info["adequacy"] = {
                 "input_correlation": [{"output": c.output, "input": c.input,
                                        "statistic": round(c.statistic, 3), "dof": c.dof,
@@ -729,6 +736,7 @@ def identify(
                 "intermittent": None if intermittent is None else intermittent.to_dict(),
                 "nonlinearity": None if nonlinear is None else nonlinear.to_dict(),
                 "near_point": None if near is None else near.to_dict(),
+                "far_timing": None if far_timing is None else far_timing.to_dict(),
                 "dynamics": None if dynamics is None else dynamics.to_dict(),
                 "bounds": [c.to_dict() for c in pulled]}
     finally:

@@ -1,14 +1,18 @@
-"""The near-point check: a driver whose near point is twice as far as the logged angle's
-is found (the independent generator's driver) and the warning names every free driver
-parameter and the side; a driver of the model's own near angle passes; a log without the
-lateral offset is not tested."""
+"""The visual-input checks. Near point: a driver whose near point is twice as far as the
+logged angle's is found (the independent generator's driver) and the warning names every
+free driver parameter and the side; a log without the lateral offset is not tested.
+Far-angle timing: a driver who processes the far angle 0.2 s later than the near angle
+is found, with the side. A driver of the model's own structure passes both."""
 
 import pytest
 
 from mpc_share.identification import identify
-from mpc_share.identification._near_point import (
+from mpc_share.identification._visual_inputs import (
+    FAR_TIMING_LEVEL,
     NEAR_POINT_LEVEL,
+    FarTimingCheck,
     NearPointCheck,
+    far_timing_warning,
     near_point_warning,
 )
 from mpc_share.params import DriverParams, load_vehicle
@@ -25,6 +29,12 @@ def test_the_warning_names_every_free_driver_parameter_and_the_side():
     assert near_point_warning(NearPointCheck(1.0, 0.3, "nearer", 5.0), NAMES) == []
     assert near_point_warning(None, NAMES) == []
     assert farther.to_dict()["level"] == NEAR_POINT_LEVEL
+    later = FarTimingCheck(30.0, 0.5 * FAR_TIMING_LEVEL, "later")
+    (warning,) = far_timing_warning(later, NAMES)
+    assert warning.code == "far_timing" and warning.params == NAMES
+    assert "acts later" in warning.message
+    assert far_timing_warning(FarTimingCheck(0.2, 0.6, "sooner"), NAMES) == []
+    assert far_timing_warning(None, NAMES) == []
 
 
 @pytest.mark.slow
@@ -41,11 +51,25 @@ def test_a_farther_near_point_is_found():
 
 
 @pytest.mark.slow
-def test_the_models_near_angle_passes_and_a_log_without_offset_is_not_tested(varying_log):
+def test_a_later_far_angle_is_found():
+    config = gen.GeneratorConfig(driver="paper:S1", seed=0, far_delay=0.2)
+    log, truth = gen.generate(config)
+    result = identify(log, load_vehicle())
+    check = result.data["adequacy"]["far_timing"]
+    assert check["p_value"] < FAR_TIMING_LEVEL and check["side"] == "later"
+    assert "far_timing" in {w.code for w in result.warnings}
+    # Seed 0 was confidently wrong on T_I, T_L and tau_p before the check.
+    assert score_run(result.to_dict(), 0, 1.0, truth["driver"])["confident_wrong"] == []
+
+
+@pytest.mark.slow
+def test_the_models_angles_pass_and_a_log_without_offset_is_not_tested(varying_log):
     result = identify(varying_log, load_vehicle(), ident_range=(0.0, 40.0),
                       valid_range=(40.0, 59.9))
     assert result.data["adequacy"]["near_point"]["p_value"] > NEAR_POINT_LEVEL
     assert "near_point" not in {w.code for w in result.warnings}
+    assert result.data["adequacy"]["far_timing"]["p_value"] > FAR_TIMING_LEVEL
+    assert "far_timing" not in {w.code for w in result.warnings}
     bare = {k: v for k, v in varying_log.items() if k != "y_cg"}
     result = identify(bare, load_vehicle(), ident_range=(0.0, 40.0), valid_range=(40.0, 59.9))
     assert result.data["adequacy"]["near_point"] is None
