@@ -17,7 +17,7 @@ from mpc_share.identification._column_check import (
     column_widened,
 )
 from mpc_share.params import DriverParams, load_vehicle
-from tests._bench import gen, score_run
+from tests._bench import confident_wrong, identified_drive
 from tests._estimates import wald_estimate
 
 NAMES = DriverParams.names()
@@ -59,9 +59,7 @@ def test_coulomb_friction_in_the_column_moves_parameters_that_are_named():
     (the vehicle file has none): the friction the fit estimates with the driver is not
     the column's, and the default fit's Kt (and others) move; they are named, and no
     parameter is confidently wrong by the misspecification suite's rule."""
-    config = gen.GeneratorConfig(driver="paper:S4", seed=0, column_friction=0.8)
-    log, truth = gen.generate(config)
-    result = identify(log, load_vehicle())
+    result, truth = identified_drive("paper:S4", 0, column_friction=0.8)
     column = result.data["adequacy"]["column"]
     named = {n for w in result.warnings if w.code == "column_cross_fit" for n in w.params}
     assert "Kt" in named and set(column["moved"]) == named
@@ -73,8 +71,7 @@ def test_coulomb_friction_in_the_column_moves_parameters_that_are_named():
     true_kt = truth["driver"]["Kt"]
     assert abs(column["torque_only"]["Kt"] - true_kt) < 0.05 * true_kt
     assert abs(result.params["Kt"].value - true_kt) > 0.3 * true_kt
-    score = score_run(result.to_dict(), 0, 1.0, truth["driver"])
-    assert score["confident_wrong"] == []
+    assert confident_wrong(result, truth) == []
 
 
 @pytest.mark.slow

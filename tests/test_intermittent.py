@@ -19,7 +19,7 @@ from mpc_share.identification._intermittent import (
 )
 from mpc_share.identification._shooting import Segment
 from mpc_share.params import load_vehicle
-from tests._bench import gen, score_run
+from tests._bench import confident_wrong, identified_drive
 from tests._estimates import wald_estimate
 
 DT = 0.01
@@ -117,16 +117,14 @@ def test_a_driver_updating_at_6_hz_is_warned_about_and_covered():
     """The independent generator's driver holds the delayed command at 6 Hz: tau_p comes
     out about 85 ms above the generating 40 ms; the warning names it and its interval
     reaches the generating value."""
-    config = gen.GeneratorConfig(driver="paper:default", seed=0, intermittent=6.0)
-    log, truth = gen.generate(config)
-    result = identify(log, load_vehicle())
+    result, truth = identified_drive("paper:default", 0, intermittent=6.0)
     check = result.data["adequacy"]["intermittent"]
     assert check["found"] and check["rate_hz"] == pytest.approx(6.0, abs=0.02)
     tau = truth["driver"]["tau_p"]
     assert result.params["tau_p"].value > tau + 0.05
     assert result.params["tau_p"].ci95[0] <= tau
     assert "intermittent_command" in {w.code for w in result.warnings}
-    assert score_run(result.to_dict(), 0, 1.0, truth["driver"])["confident_wrong"] == []
+    assert confident_wrong(result, truth) == []
 
 
 @pytest.mark.slow

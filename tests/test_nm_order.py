@@ -18,7 +18,7 @@ from mpc_share.identification._nm_order import (
 )
 from mpc_share.identification._profile import CHI2_95
 from mpc_share.params import DriverParams, load_vehicle
-from tests._bench import gen, score_run
+from tests._bench import confident_wrong, identified_drive
 from tests._estimates import wald_estimate
 
 NAMES = DriverParams.names()
@@ -138,9 +138,7 @@ def test_a_driver_with_a_second_lag_is_covered():
     """The independent generator's driver with a second neuromuscular lag of 60 ms: the
     default fit's T_N takes both lags; the interval reaches the first lag's value, and no
     parameter is confidently wrong by the misspecification suite's rule."""
-    config = gen.GeneratorConfig(driver="paper:S1", seed=0, nm2=0.06)
-    log, truth = gen.generate(config)
-    result = identify(log, load_vehicle())
+    result, truth = identified_drive("paper:S1", 0, nm2=0.06)
     order = result.data["adequacy"]["nm_order"]
     true_tn = truth["driver"]["T_N"]
     assert result.params["T_N"].value > true_tn + 0.04  # the one lag takes both
@@ -151,7 +149,7 @@ def test_a_driver_with_a_second_lag_is_covered():
     (note,) = [n for n in result.data["notes"] if n["code"] == "nm_order"]
     assert "T_N" in note["params"]
     assert "nm_order" not in {w.code for w in result.warnings}
-    assert score_run(result.to_dict(), 0, 1.0, truth["driver"])["confident_wrong"] == []
+    assert confident_wrong(result, truth) == []
 
 
 @pytest.mark.slow

@@ -12,7 +12,7 @@ from mpc_share.identification._nonlinearity import (
     nonlinearity_warning,
 )
 from mpc_share.params import DriverParams, load_vehicle
-from tests._bench import gen
+from tests._bench import identified_drive
 
 NAMES = tuple(DriverParams.names())
 
@@ -30,8 +30,7 @@ def test_the_warning_names_every_free_driver_parameter_below_the_level():
 
 @pytest.mark.slow
 def test_a_dead_band_on_the_near_angle_is_found():
-    log, _ = gen.generate(gen.GeneratorConfig(driver="paper:S1", seed=0, deadzone=0.015))
-    result = identify(log, load_vehicle())
+    result, _ = identified_drive("paper:S1", 0, deadzone=0.015)
     check = result.data["adequacy"]["nonlinearity"]
     assert check["p_value"] < NONLINEARITY_LEVEL and check["dof"] == 4
     warned = [w for w in result.warnings if w.code == "input_nonlinearity"]

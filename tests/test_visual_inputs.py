@@ -16,7 +16,7 @@ from mpc_share.identification._visual_inputs import (
     near_point_warning,
 )
 from mpc_share.params import DriverParams, load_vehicle
-from tests._bench import gen, score_run
+from tests._bench import confident_wrong, identified_drive
 
 NAMES = tuple(DriverParams.names())
 
@@ -38,28 +38,19 @@ def test_the_warning_names_every_free_driver_parameter_and_the_side():
 
 
 @pytest.mark.slow
-def test_a_farther_near_point_is_found():
-    config = gen.GeneratorConfig(driver="paper:S1", seed=1, near_scale=2.0)
-    log, truth = gen.generate(config)
-    result = identify(log, load_vehicle())
-    check = result.data["adequacy"]["near_point"]
-    assert check["p_value"] < NEAR_POINT_LEVEL and check["side"] == "farther"
-    warned = [w for w in result.warnings if w.code == "near_point"]
-    assert warned and set(warned[0].params) >= {"Kc", "T_I", "Kr"}
-    # Seed 1 was confidently wrong on T_I and Kr before the check.
-    assert score_run(result.to_dict(), 0, 1.0, truth["driver"])["confident_wrong"] == []
-
-
-@pytest.mark.slow
-def test_a_later_far_angle_is_found():
-    config = gen.GeneratorConfig(driver="paper:S1", seed=0, far_delay=0.2)
-    log, truth = gen.generate(config)
-    result = identify(log, load_vehicle())
-    check = result.data["adequacy"]["far_timing"]
-    assert check["p_value"] < FAR_TIMING_LEVEL and check["side"] == "later"
-    assert "far_timing" in {w.code for w in result.warnings}
-    # Seed 0 was confidently wrong on T_I, T_L and tau_p before the check.
-    assert score_run(result.to_dict(), 0, 1.0, truth["driver"])["confident_wrong"] == []
+@pytest.mark.parametrize(("variant", "key", "side"), [
+    # seed 1 was confidently wrong on T_I and Kr before the check
+    ({"seed": 1, "near_scale": 2.0}, "near_point", "farther"),
+    # seed 0 on T_I, T_L and tau_p
+    ({"seed": 0, "far_delay": 0.2}, "far_timing", "later"),
+], ids=["near point twice as far", "far angle 0.2 s later"])
+def test_a_driver_acting_on_other_angles_is_found(variant, key, side):
+    result, truth = identified_drive("paper:S1", **variant)
+    check = result.data["adequacy"][key]
+    assert check["p_value"] < check["level"] and check["side"] == side
+    (warned,) = [w for w in result.warnings if w.code == key]
+    assert set(warned.params) >= {"Kc", "T_I", "Kr"}
+    assert confident_wrong(result, truth) == []
 
 
 @pytest.mark.slow
