@@ -37,6 +37,8 @@ each channel's RMS. Families (``--families`` takes their names):
 * ``angle_noise`` — white or heavy-tailed noise on the visual angles (3 %, 2 % of RMS).
 * ``torque_gain`` — the torque sensor's gain 1.25 or 0.8 times the truth.
 * ``angle_gain`` — the steering-angle sensor's gain 1.15 or 0.85 (another steering ratio).
+* ``aligning_gain`` — gamma_s 1.25 or 0.8 times the truth (computed with a vehicle
+  model unlike the car).
 * ``camera_hold`` — the visual angles from a 25 Hz or a 10 Hz camera, held between frames.
 * ``camera_latency`` — the visual angles logged 40 ms or 80 ms late against the steering
   and the torque (a camera's latency).
@@ -194,6 +196,9 @@ FAMILIES: dict[str, Family] = {f.name: f for f in (
     Family("angle_gain", "steering-angle sensor with a gain error (another steering ratio)", (
         Variant("×1.15", defect="scale:delta_sw:1.15"),
         Variant("×0.85", defect="scale:delta_sw:0.85"))),
+    Family("aligning_gain", "aligning torque off by a gain (a model of it unlike the car)", (
+        Variant("×1.25", defect="scale:gamma_s:1.25"),
+        Variant("×0.8", defect="scale:gamma_s:0.8"))),
     Family("camera_hold", "visual angles from a slower camera, held between frames", (
         Variant("25Hz", {"camera_rate": 25.0}), Variant("10Hz", {"camera_rate": 10.0}))),
     Family("camera_latency", "visual angles logged late against the other channels", (
