@@ -26,8 +26,8 @@ the two, the line is not a hold and is not reported as one.
 When the check finds a hold at a rate ``f`` (p below :data:`INTERMITTENT_LEVEL`),
 warning ``intermittent_command`` names ``tau_p`` and its interval is extended down by
 the hold's mean delay ``1/(2f)``: the driver's processing delay lies that much below the
-delay the continuous model needs. The check costs one FFT per log and output (a few
-milliseconds).
+delay the continuous model needs. The check costs one FFT per log and a running median
+over the band (some 30 ms on a 120 s log).
 """
 
 from __future__ import annotations
@@ -37,6 +37,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
 
 from mpc_share.identification._result import IdentWarning, ParamEstimate
 from mpc_share.identification._shooting import Segment
@@ -156,8 +157,13 @@ def intermittent_check(segments: Sequence[Segment], residuals: Sequence[np.ndarr
 
 
 def _over_local_median(power: np.ndarray, freqs: np.ndarray, at: np.ndarray) -> np.ndarray:
-    """``power[at]`` over the median power within :data:`LOCAL_HZ` of each."""
+    """``power[at]`` (consecutive indices) over the median power within :data:`LOCAL_HZ`
+    of each (the window cut at the spectrum's ends)."""
     half = max(1, int(round(LOCAL_HZ / (freqs[1] - freqs[0]))))
+    if at[0] >= half and at[-1] + half < power.size:
+        # Every window whole: all medians at once, on a view of the spectrum.
+        windows = sliding_window_view(power[at[0] - half:at[-1] + half + 1], 2 * half + 1)
+        return power[at] / np.maximum(np.median(windows, axis=1), 1e-300)
     return np.array([power[k] / max(np.median(power[max(0, k - half):k + half + 1]), 1e-300)
                      for k in at])
 
