@@ -134,6 +134,12 @@ class Family:
     structural: bool = False
 
 
+def _gain_family(name: str, description: str, channel: str, gains: Sequence[float]) -> Family:
+    """A family of one channel logged at other scales (a sensor's gain), one per gain."""
+    return Family(name, description, tuple(Variant(f"×{g:g}", defect=f"scale:{channel}:{g:g}")
+                                           for g in gains))
+
+
 FAMILIES: dict[str, Family] = {f.name: f for f in (
     Family("clean", "the base drive", (Variant("clean"),)),
     Family("nm_order2", "second neuromuscular lag T_N2", (
@@ -190,15 +196,11 @@ FAMILIES: dict[str, Family] = {f.name: f for f in (
         Variant("2% Student t", defect="tnoise:theta_near+theta_far:0.02"))),
     Family("clip", "torque sensor saturating", (
         Variant("70%", defect="clip:gamma_d:0.7"), Variant("40%", defect="clip:gamma_d:0.4"))),
-    Family("torque_gain", "torque sensor with a gain error", (
-        Variant("×1.25", defect="scale:gamma_d:1.25"),
-        Variant("×0.8", defect="scale:gamma_d:0.8"))),
-    Family("angle_gain", "steering-angle sensor with a gain error (another steering ratio)", (
-        Variant("×1.15", defect="scale:delta_sw:1.15"),
-        Variant("×0.85", defect="scale:delta_sw:0.85"))),
-    Family("aligning_gain", "aligning torque off by a gain (a model of it unlike the car)", (
-        Variant("×1.25", defect="scale:gamma_s:1.25"),
-        Variant("×0.8", defect="scale:gamma_s:0.8"))),
+    _gain_family("torque_gain", "torque sensor with a gain error", "gamma_d", (1.25, 0.8)),
+    _gain_family("angle_gain", "steering-angle sensor with a gain error (another steering "
+                 "ratio)", "delta_sw", (1.15, 0.85)),
+    _gain_family("aligning_gain", "aligning torque off by a gain (a model of it unlike the "
+                 "car)", "gamma_s", (1.25, 0.8)),
     Family("camera_hold", "visual angles from a slower camera, held between frames", (
         Variant("25Hz", {"camera_rate": 25.0}), Variant("10Hz", {"camera_rate": 10.0}))),
     Family("camera_latency", "visual angles logged late against the other channels", (

@@ -8,12 +8,9 @@ import pytest
 
 from mpc_share.identification import identify
 from mpc_share.identification._visual_inputs import (
-    FAR_TIMING_LEVEL,
-    NEAR_POINT_LEVEL,
-    FarTimingCheck,
-    NearPointCheck,
-    far_timing_warning,
-    near_point_warning,
+    VISUAL_INPUT_LEVEL,
+    VisualInputTest,
+    visual_input_warnings,
 )
 from mpc_share.params import DriverParams, load_vehicle
 from tests._bench import confident_wrong, identified_drive
@@ -21,20 +18,21 @@ from tests._bench import confident_wrong, identified_drive
 NAMES = tuple(DriverParams.names())
 
 
-def test_the_warning_names_every_free_driver_parameter_and_the_side():
-    farther = NearPointCheck(25.0, 0.5 * NEAR_POINT_LEVEL, "farther", 5.0)
-    (warning,) = near_point_warning(farther, NAMES[:6])
-    assert warning.code == "near_point" and warning.params == NAMES[:6]
-    assert "farther than the log's 5 m" in warning.message
-    assert near_point_warning(NearPointCheck(1.0, 0.3, "nearer", 5.0), NAMES) == []
-    assert near_point_warning(None, NAMES) == []
-    assert farther.to_dict()["level"] == NEAR_POINT_LEVEL
-    later = FarTimingCheck(30.0, 0.5 * FAR_TIMING_LEVEL, "later")
-    (warning,) = far_timing_warning(later, NAMES)
-    assert warning.code == "far_timing" and warning.params == NAMES
-    assert "acts later" in warning.message
-    assert far_timing_warning(FarTimingCheck(0.2, 0.6, "sooner"), NAMES) == []
-    assert far_timing_warning(None, NAMES) == []
+def test_each_warning_names_every_free_driver_parameter_and_the_side():
+    farther = VisualInputTest("near_point", 25.0, 0.5 * VISUAL_INPUT_LEVEL, "farther", 5.0)
+    later = VisualInputTest("far_timing", 30.0, 0.5 * VISUAL_INPUT_LEVEL, "later")
+    near_warning, far_warning = visual_input_warnings((farther, later), NAMES[:6])
+    assert near_warning.code == "near_point" and near_warning.params == NAMES[:6]
+    assert "farther than the log's 5 m" in near_warning.message
+    assert far_warning.code == "far_timing" and far_warning.params == NAMES[:6]
+    assert "acts later" in far_warning.message
+    quiet = (VisualInputTest("near_point", 1.0, 0.3, "nearer", 5.0),
+             VisualInputTest("far_timing", 0.2, 0.6, "sooner"), None)
+    assert visual_input_warnings(quiet, NAMES) == []
+    # The result entries: the near-point test carries the logged angle's distance.
+    assert farther.to_dict() == {"statistic": 25.0, "p_value": 0.0025, "side": "farther",
+                                 "l_s": 5.0, "level": VISUAL_INPUT_LEVEL}
+    assert "l_s" not in later.to_dict()
 
 
 @pytest.mark.slow
@@ -57,9 +55,9 @@ def test_a_driver_acting_on_other_angles_is_found(variant, key, side):
 def test_the_models_angles_pass_and_a_log_without_offset_is_not_tested(varying_log):
     result = identify(varying_log, load_vehicle(), ident_range=(0.0, 40.0),
                       valid_range=(40.0, 59.9))
-    assert result.data["adequacy"]["near_point"]["p_value"] > NEAR_POINT_LEVEL
+    assert result.data["adequacy"]["near_point"]["p_value"] > VISUAL_INPUT_LEVEL
     assert "near_point" not in {w.code for w in result.warnings}
-    assert result.data["adequacy"]["far_timing"]["p_value"] > FAR_TIMING_LEVEL
+    assert result.data["adequacy"]["far_timing"]["p_value"] > VISUAL_INPUT_LEVEL
     assert "far_timing" not in {w.code for w in result.warnings}
     bare = {k: v for k, v in varying_log.items() if k != "y_cg"}
     result = identify(bare, load_vehicle(), ident_range=(0.0, 40.0), valid_range=(40.0, 59.9))

@@ -93,9 +93,8 @@ from mpc_share.identification._shooting import (
 from mpc_share.identification._speed_unit import speed_unit_problem
 from mpc_share.identification._visual_inputs import (
     far_timing_check,
-    far_timing_warning,
     near_point_check,
-    near_point_warning,
+    visual_input_warnings,
 )
 from mpc_share.logs import (
     EXCLUDED_PREFIX,
@@ -723,8 +722,7 @@ def identify(
             warnings += adequacy_warnings(xcorr, windows, fit, nuisance_free(fitted.free),
                                           dynamics, pulled) + input_noise_warning(noisy) \
                 + nonlinearity_warning(nonlinear, nuisance_free(fitted.free)) \
-                + near_point_warning(near, nuisance_free(fitted.free)) \
-                + far_timing_warning(far_timing, nuisance_free(fitted.free))
+                + visual_input_warnings((near, far_timing), nuisance_free(fitted.free))
             data_info["adequacy"] = {
                 "input_correlation": [{"output": c.output, "input": c.input,
                                        "statistic": round(c.statistic, 3), "dof": c.dof,

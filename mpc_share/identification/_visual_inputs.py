@@ -6,8 +6,8 @@ added to one of its visual inputs (one simulation per segment), made orthogonal 
 estimated parameter and initial state, its score against the residuals with the
 intervals' autocorrelation-corrected variance, χ²(1) when the driver acts on the logged
 angles. What the fit cannot represent it bends the gains and time constants to
-approximate, with intervals as narrow as ever; below the level the warning names every
-free driver parameter.
+approximate, with intervals as narrow as ever; below :data:`VISUAL_INPUT_LEVEL` the
+test's warning names every free driver parameter.
 
 *Near point.* The compensation acts on the near angle ``psi_L + y_L/l_s``, the bearing of
 the centre line at the distance ``l_s`` of the vehicle file. A driver whose near point
@@ -38,79 +38,53 @@ from mpc_share.identification._result import IdentWarning
 from mpc_share.identification._shooting import MultipleShooting
 from mpc_share.identification._statistics import wald_test
 
-__all__ = ["FAR_TIMING_LEVEL", "NEAR_POINT_LEVEL", "FarTimingCheck", "NearPointCheck",
-           "far_timing_check", "far_timing_warning", "near_point_check", "near_point_warning"]
+__all__ = ["VISUAL_INPUT_LEVEL", "VisualInputTest", "far_timing_check", "near_point_check",
+           "visual_input_warnings"]
 
-NEAR_POINT_LEVEL = 0.005
-"""False-alarm level: a driver compensating the logged near angle is flagged on one log
-in 200."""
-FAR_TIMING_LEVEL = 0.005
-"""False-alarm level: a driver with one delay for both angles is flagged on one log in
-200."""
+VISUAL_INPUT_LEVEL = 0.005
+"""False-alarm level of each test: a driver acting on the logged angles, as the model
+does, is flagged on one log in 200."""
 
 
 @dataclass(frozen=True)
-class NearPointCheck:
-    """The score test of the lateral offset added to the driver's near angle.
+class VisualInputTest:
+    """One score test of a signal added to a visual input.
 
     Attributes
     ----------
+    code : str
+        ``"near_point"`` or ``"far_timing"``: the test, its result key
+        (``data.adequacy.<code>``) and its warning's code.
     statistic, p_value : float
-        The test (χ²(1) for a driver who compensates the logged near angle).
+        The test (χ²(1) for a driver who acts on the logged angles).
     side : str
-        Where the data put the driver's near point: ``"nearer"`` (the score pulls ``c``
-        above 0) or ``"farther"``.
-    l_s : float
-        The near-point distance of the logged angle, m.
+        Which way the data pull: the near point ``"nearer"`` or ``"farther"`` than the
+        logged angle's; the far angle acting ``"later"`` or ``"sooner"``.
+    l_s : float or None
+        The near-point distance of the logged angle, m (the near-point test only).
     """
 
+    code: str
     statistic: float
     p_value: float
     side: str
-    l_s: float
+    l_s: float | None = None
 
     @property
     def significant(self) -> bool:
-        """Whether the test rejects the logged near angle at :data:`NEAR_POINT_LEVEL`."""
-        return self.p_value < NEAR_POINT_LEVEL
+        """Whether the test rejects the logged angle at :data:`VISUAL_INPUT_LEVEL`."""
+        return self.p_value < VISUAL_INPUT_LEVEL
 
     def to_dict(self) -> dict:
-        """``data.adequacy.near_point`` of the result file."""
+        """``data.adequacy.<code>`` of the result file."""
         return {"statistic": round(self.statistic, 3), "p_value": float(f"{self.p_value:.4g}"),
-                "side": self.side, "l_s": self.l_s, "level": NEAR_POINT_LEVEL}
-
-
-@dataclass(frozen=True)
-class FarTimingCheck:
-    """The score test of a shift of the far angle alone.
-
-    Attributes
-    ----------
-    statistic, p_value : float
-        The test (χ²(1) for a driver with one delay for both angles).
-    side : str
-        ``"later"`` (the data pull the far angle's delay above the near angle's) or
-        ``"sooner"``.
-    """
-
-    statistic: float
-    p_value: float
-    side: str
-
-    @property
-    def significant(self) -> bool:
-        """Whether the test rejects one delay for both angles at :data:`FAR_TIMING_LEVEL`."""
-        return self.p_value < FAR_TIMING_LEVEL
-
-    def to_dict(self) -> dict:
-        """``data.adequacy.far_timing`` of the result file."""
-        return {"statistic": round(self.statistic, 3), "p_value": float(f"{self.p_value:.4g}"),
-                "side": self.side, "level": FAR_TIMING_LEVEL}
+                "side": self.side, **({} if self.l_s is None else {"l_s": self.l_s}),
+                "level": VISUAL_INPUT_LEVEL}
 
 
 def near_point_check(analysis: Analysis, problem: MultipleShooting, nodes: np.ndarray | None,
                      estimate: np.ndarray, logs: Sequence[Mapping[str, np.ndarray]],
-                     l_s: float) -> NearPointCheck | None:
+                     l_s: float) -> VisualInputTest | None:
     """The near-point test of the fit (module docstring).
 
     ``logs`` are the identification's logs (the segments index them); ``l_s`` the
@@ -132,11 +106,12 @@ def near_point_check(analysis: Analysis, problem: MultipleShooting, nodes: np.nd
     statistic, p_value, pull = _score_test(analysis, problem, nodes, estimate, "theta_near",
                                            [y - mean for y in offsets])
     # The data pull c above 0 (a nearer point) or below.
-    return NearPointCheck(statistic, p_value, "nearer" if pull > 0 else "farther", float(l_s))
+    return VisualInputTest("near_point", statistic, p_value,
+                           "nearer" if pull > 0 else "farther", float(l_s))
 
 
 def far_timing_check(analysis: Analysis, problem: MultipleShooting, nodes: np.ndarray | None,
-                     estimate: np.ndarray) -> FarTimingCheck | None:
+                     estimate: np.ndarray) -> VisualInputTest | None:
     """The far-angle timing test of the fit (module docstring); None without
     sensitivities, node states or a far angle among the inputs."""
     if not _testable(analysis, problem, nodes, "theta_far"):
@@ -145,7 +120,7 @@ def far_timing_check(analysis: Analysis, problem: MultipleShooting, nodes: np.nd
     shift = [-np.gradient(s.inputs[j], problem.dt) for s in problem.segments]
     statistic, p_value, pull = _score_test(analysis, problem, nodes, estimate, "theta_far",
                                            shift)
-    return FarTimingCheck(statistic, p_value, "later" if pull > 0 else "sooner")
+    return VisualInputTest("far_timing", statistic, p_value, "later" if pull > 0 else "sooner")
 
 
 def _testable(analysis: Analysis, problem: MultipleShooting, nodes: np.ndarray | None,
@@ -167,27 +142,27 @@ def _score_test(analysis: Analysis, problem: MultipleShooting, nodes: np.ndarray
     return test.statistic, test.p_value, float(score[0])
 
 
-def near_point_warning(check: NearPointCheck | None,
-                       free_driver: Sequence[str]) -> list[IdentWarning]:
-    """The ``near_point`` warning when the check rejects the logged near angle."""
-    if check is None or not check.significant:
-        return []
-    return [IdentWarning(
-        "near_point", "the driver's steering follows the lateral offset beyond what the "
-        f"logged near angle carries (p = {check.p_value:.2g} for y_cg/l_s added to it): "
-        f"the near point the driver uses seems {check.side} than the log's {check.l_s:g} m, or "
-        "the near angle was computed another way; each gain stands in for the difference "
-        "and its interval does not cover that", tuple(free_driver))]
-
-
-def far_timing_warning(check: FarTimingCheck | None,
-                       free_driver: Sequence[str]) -> list[IdentWarning]:
-    """The ``far_timing`` warning when the check rejects one delay for both angles."""
-    if check is None or not check.significant:
-        return []
-    return [IdentWarning(
-        "far_timing", "the driver's steering follows the far angle with another delay "
-        f"than the near angle (p = {check.p_value:.2g} for the far angle shifted alone; "
-        f"it acts {check.side}): the anticipation is processed with a delay of its own, or "
-        "the far angle is logged out of step with the near angle; the model has one delay, "
-        "tau_p, and the other parameters stand in for the difference", tuple(free_driver))]
+def visual_input_warnings(tests: Sequence[VisualInputTest | None],
+                          free_driver: Sequence[str]) -> list[IdentWarning]:
+    """The warning of each test that rejects the logged angle (every free driver
+    parameter named)."""
+    found = []
+    for test in tests:
+        if test is None or not test.significant:
+            continue
+        if test.code == "near_point":
+            message = (
+                "the driver's steering follows the lateral offset beyond what the logged near "
+                f"angle carries (p = {test.p_value:.2g} for y_cg/l_s added to it): the near "
+                f"point the driver uses seems {test.side} than the log's {test.l_s:g} m, or the "
+                "near angle was computed another way; each gain stands in for the difference "
+                "and its interval does not cover that")
+        else:
+            message = (
+                "the driver's steering follows the far angle with another delay than the near "
+                f"angle (p = {test.p_value:.2g} for the far angle shifted alone; it acts "
+                f"{test.side}): the anticipation is processed with a delay of its own, or the "
+                "far angle is logged out of step with the near angle; the model has one delay, "
+                "tau_p, and the other parameters stand in for the difference")
+        found.append(IdentWarning(test.code, message, tuple(free_driver)))
+    return found
