@@ -39,6 +39,17 @@ def varying_log(meander):
 
 
 @pytest.fixture(scope="session")
+def clean_result(varying_log):
+    """``varying_log`` identified with default options, on 0–40 s (validation 40–59.9 s):
+    the log of the model's own structure that every adequacy check must pass. Read only;
+    one identification for the whole session."""
+    from mpc_share.identification import identify
+
+    return identify(varying_log, load_vehicle(), ident_range=(0.0, 40.0),
+                    valid_range=(40.0, 59.9))
+
+
+@pytest.fixture(scope="session")
 def constant_log(meander):
     """S4 on meander, 50 s at a constant 60 km/h, motor and sensor noise."""
     return simulate(meander, load_vehicle(), load_driver("paper:S4"), 60 / 3.6, duration=50.0,

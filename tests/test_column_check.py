@@ -8,7 +8,6 @@ import math
 
 import pytest
 
-from mpc_share.identification import identify
 from mpc_share.identification._column_check import (
     COLUMN_SHARE,
     COLUMN_Z,
@@ -16,7 +15,7 @@ from mpc_share.identification._column_check import (
     column_check,
     column_widened,
 )
-from mpc_share.params import DriverParams, load_vehicle
+from mpc_share.params import DriverParams
 from tests._bench import confident_wrong, identified_drive
 from tests._estimates import wald_estimate
 
@@ -75,9 +74,8 @@ def test_coulomb_friction_in_the_column_moves_parameters_that_are_named():
 
 
 @pytest.mark.slow
-def test_a_log_the_vehicle_file_describes_passes(varying_log):
-    result = identify(varying_log, load_vehicle(), ident_range=(0.0, 40.0),
-                      valid_range=(40.0, 59.9))
+def test_a_log_the_vehicle_file_describes_passes(clean_result):
+    result = clean_result
     column = result.data["adequacy"]["column"]
     assert column["moved"] == []
     assert max(abs(z) for z in column["z"].values()) < COLUMN_Z

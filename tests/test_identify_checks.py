@@ -17,11 +17,6 @@ TRUTH = load_driver("paper:S2")
 RANGES = {"ident_range": (0.0, 40.0), "valid_range": (40.0, 59.9)}
 
 
-@pytest.fixture(scope="module")
-def clean_result(varying_log):
-    return identify(varying_log, VEH, **RANGES)
-
-
 def test_clean_log_passes_the_adequacy_checks(clean_result):
     codes = {w.code for w in clean_result.warnings}
     assert not codes & {"residual_input_correlation", "window_spread", "poor_fit",

@@ -9,7 +9,6 @@ import math
 import numpy as np
 import pytest
 
-from mpc_share.identification import identify
 from mpc_share.identification._intermittent import (
     INTERMITTENT_LEVEL,
     IntermittentCheck,
@@ -18,7 +17,6 @@ from mpc_share.identification._intermittent import (
     intermittent_widened,
 )
 from mpc_share.identification._shooting import Segment
-from mpc_share.params import load_vehicle
 from tests._bench import confident_wrong, identified_drive
 from tests._estimates import wald_estimate
 
@@ -128,9 +126,8 @@ def test_a_driver_updating_at_6_hz_is_warned_about_and_covered():
 
 
 @pytest.mark.slow
-def test_a_continuous_driver_is_not_warned_about(varying_log):
-    result = identify(varying_log, load_vehicle(), ident_range=(0.0, 40.0),
-                      valid_range=(40.0, 59.9))
+def test_a_continuous_driver_is_not_warned_about(clean_result):
+    result = clean_result
     check = result.data["adequacy"]["intermittent"]
     assert not check["found"] and check["p_value"] > INTERMITTENT_LEVEL
     assert "intermittent_command" not in {w.code for w in result.warnings}

@@ -9,7 +9,6 @@ import math
 import numpy as np
 import pytest
 
-from mpc_share.identification import identify
 from mpc_share.identification._nm_order import (
     NM_LAGS,
     lagged_inputs,
@@ -17,7 +16,7 @@ from mpc_share.identification._nm_order import (
     nm_order_widened,
 )
 from mpc_share.identification._profile import CHI2_95
-from mpc_share.params import DriverParams, load_vehicle
+from mpc_share.params import DriverParams
 from tests._bench import confident_wrong, identified_drive
 from tests._estimates import wald_estimate
 
@@ -153,9 +152,8 @@ def test_a_driver_with_a_second_lag_is_covered():
 
 
 @pytest.mark.slow
-def test_a_log_of_the_model_keeps_its_neuromuscular_interval(varying_log):
-    result = identify(varying_log, load_vehicle(), ident_range=(0.0, 40.0),
-                      valid_range=(40.0, 59.9))
+def test_a_log_of_the_model_keeps_its_neuromuscular_interval(clean_result):
+    result = clean_result
     order = result.data["adequacy"]["nm_order"]
     assert order["accepted"][0] == 0.0 and order["accepted"][1] < NM_LAGS[0]
     assert order["delta"][1] > CHI2_95

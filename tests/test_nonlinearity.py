@@ -5,13 +5,12 @@ parameter; the linear driver of the package's simulator passes."""
 
 import pytest
 
-from mpc_share.identification import identify
 from mpc_share.identification._nonlinearity import (
     NONLINEARITY_LEVEL,
     NonlinearityCheck,
     nonlinearity_warning,
 )
-from mpc_share.params import DriverParams, load_vehicle
+from mpc_share.params import DriverParams
 from tests._bench import identified_drive
 
 NAMES = tuple(DriverParams.names())
@@ -38,8 +37,7 @@ def test_a_dead_band_on_the_near_angle_is_found():
 
 
 @pytest.mark.slow
-def test_a_linear_driver_passes(varying_log):
-    result = identify(varying_log, load_vehicle(), ident_range=(0.0, 40.0),
-                      valid_range=(40.0, 59.9))
+def test_a_linear_driver_passes(clean_result):
+    result = clean_result
     assert result.data["adequacy"]["nonlinearity"]["p_value"] > NONLINEARITY_LEVEL
     assert "input_nonlinearity" not in {w.code for w in result.warnings}

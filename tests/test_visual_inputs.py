@@ -52,9 +52,8 @@ def test_a_driver_acting_on_other_angles_is_found(variant, key, side):
 
 
 @pytest.mark.slow
-def test_the_models_angles_pass_and_a_log_without_offset_is_not_tested(varying_log):
-    result = identify(varying_log, load_vehicle(), ident_range=(0.0, 40.0),
-                      valid_range=(40.0, 59.9))
+def test_the_models_angles_pass_and_a_log_without_offset_is_not_tested(clean_result, varying_log):
+    result = clean_result
     assert result.data["adequacy"]["near_point"]["p_value"] > VISUAL_INPUT_LEVEL
     assert "near_point" not in {w.code for w in result.warnings}
     assert result.data["adequacy"]["far_timing"]["p_value"] > VISUAL_INPUT_LEVEL
