@@ -47,7 +47,7 @@ _HINTS = {
     "friction": "friction in the steering column (the sensor check measures it)",
 }
 
-DRIVER_PARAMS = tuple(DriverParams.names())
+DRIVER_NAMES = tuple(DriverParams.names())
 
 
 def residual_bias(residuals: Sequence[np.ndarray], outputs: Sequence[str],
@@ -190,7 +190,7 @@ def sensor_warnings(checks: Sequence[SensorCheck | None], friction_by: str | Non
             found.append(IdentWarning(
                 "column_scale", f"{where}{scale} (sensor check): the driver parameters come "
                 "out in the log's scale, not the car's, and a torque lag or friction the check "
-                "reports may be this mismatch", DRIVER_PARAMS))
+                "reports may be this mismatch", DRIVER_NAMES))
         if check.explained < 0.9:
             found.append(IdentWarning(
                 "column_model", f"{where}the column model explains only "
