@@ -600,27 +600,31 @@ class _Model:
 
     def command(self, t: float, z) -> float:
         """The visual command ``w`` (before the delay), rad."""
+        return sum(self.command_parts(t, z))
+
+    def command_parts(self, t: float, z) -> tuple[float, float]:
+        """The far-angle (anticipation) and near-angle (compensation) parts of ``w``."""
         s, y, psi = z[0], z[1], z[2]
         v = self.v(t)
         kp, kc, _ = self.gains(t)
         theta_near = self.driver_near(psi, y)
-        return kp * self.driver_far(s, y, v) - kc / v * (self.a * theta_near
+        return kp * self.driver_far(s, y, v), -kc / v * (self.a * theta_near
                                                           + (1 - self.a) * z[7])
 
     def delayed(self, t: float, z) -> float:
         """``w(t − tau_p)`` from the history buffer (the current command when tau_p = 0),
         its far-angle part ``far_delay`` older still when that is set."""
         if self.tau <= 0:
-            value = self.command(t, z)
+            far, near = self.command_parts(t, z)
+            value = far + near
         else:
             seen = t - self.tau
             if self.cfg.intermittent > 0:  # the last update, held
                 seen = math.floor(seen * self.cfg.intermittent + 1e-9) / self.cfg.intermittent
             value = self._read(self.hist, seen)
+            far = self._read(self.hist_far, t - self.tau) if self.cfg.far_delay > 0 else 0.0
         if self.cfg.far_delay > 0:
-            now = (self.gains(t)[0] * self.driver_far(z[0], z[1], self.v(t)) if self.tau <= 0
-                   else self._read(self.hist_far, t - self.tau))
-            value += self._read(self.hist_far, t - self.tau - self.cfg.far_delay) - now
+            value += self._read(self.hist_far, t - self.tau - self.cfg.far_delay) - far
         return value
 
     def _read(self, buffer: np.ndarray, seen: float) -> float:

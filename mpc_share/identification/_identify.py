@@ -644,6 +644,9 @@ def identify(
         estimates, friction_warning = _friction_widened(friction_held, estimates,
                                                         (lower, upper))
         warnings += friction_warning
+    # The user's bounds of each driver parameter: where a check may extend an interval to.
+    driver_bounds = {n: (float(lower[MODEL_PARAMS.index(n)]), float(upper[MODEL_PARAMS.index(n)]))
+                     for n in DRIVER_NAMES}
     column_fit = intermittent = None
     if options.adequacy and mode == "both" and method == "oe" and budget.spent():
         budget.skipped.append("the torque-only cross-fit")
@@ -709,9 +712,6 @@ def identify(
                     budget.skipped.append("the torque-only cross-fit")
                     order = None
                 elif torque_estimates is not None:
-                    driver_bounds = {n: (float(lower[MODEL_PARAMS.index(n)]),
-                                         float(upper[MODEL_PARAMS.index(n)]))
-                                     for n in DRIVER_NAMES}
                     # Each fit's own standard errors (before any interval was extended).
                     column = column_check(analysis.estimates, torque_estimates)
                     estimates, column_warning = column_widened(column, estimates,
@@ -763,9 +763,7 @@ def identify(
                 (name,)))
     if options.adequacy:
         # After the profiles, which replace an interval rather than extend it.
-        estimates, held = intermittent_widened(
-            intermittent, estimates, {"tau_p": (float(lower[MODEL_PARAMS.index("tau_p")]),
-                                                float(upper[MODEL_PARAMS.index("tau_p")]))})
+        estimates, held = intermittent_widened(intermittent, estimates, driver_bounds)
         warnings += held
     if budget.skipped:
         free_driver = tuple(n for n in DRIVER_NAMES if MODEL_PARAMS.index(n) in fitted.free)
