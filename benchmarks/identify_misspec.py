@@ -39,6 +39,8 @@ each channel's RMS. Families (``--families`` takes their names):
 * ``angle_gain`` — the steering-angle sensor's gain 1.15 or 0.85 (another steering ratio).
 * ``aligning_gain`` — gamma_s 1.25 or 0.8 times the truth (computed with a vehicle
   model unlike the car).
+* ``dropout_values`` — six dropouts of 0.3–1 s that the logger wrote as values: zeros on
+  every channel at once, or the torque's last value repeated.
 * ``camera_hold`` — the visual angles from a 25 Hz or a 10 Hz camera, held between frames.
 * ``camera_latency`` — the visual angles logged 40 ms or 80 ms late against the steering
   and the torque (a camera's latency).
@@ -196,6 +198,10 @@ FAMILIES: dict[str, Family] = {f.name: f for f in (
         Variant("2% Student t", defect="tnoise:theta_near+theta_far:0.02"))),
     Family("clip", "torque sensor saturating", (
         Variant("70%", defect="clip:gamma_d:0.7"), Variant("40%", defect="clip:gamma_d:0.4"))),
+    Family("dropout_values", "dropouts the logger wrote as values", (
+        Variant("zeros, every channel",
+                defect="zeros:theta_near+theta_far+delta_sw+gamma_s+gamma_d:6"),
+        Variant("last value, gamma_d", defect="stale:gamma_d:6"))),
     _gain_family("torque_gain", "torque sensor with a gain error", "gamma_d", (1.25, 0.8)),
     _gain_family("angle_gain", "steering-angle sensor with a gain error (another steering "
                  "ratio)", "delta_sw", (1.15, 0.85)),

@@ -815,7 +815,8 @@ def sample(traj: Trajectory, config: GeneratorConfig) -> dict[str, np.ndarray]:
 
 # --------------------------------------------------------------------------- defects
 
-DEFECTS = ("spikes", "clip", "flip", "units", "hold", "noise", "tnoise", "scale")
+DEFECTS = ("spikes", "clip", "flip", "units", "hold", "noise", "tnoise", "scale", "zeros",
+           "stale")
 
 
 def check_defect(spec: str) -> None:
@@ -823,7 +824,7 @@ def check_defect(spec: str) -> None:
     (checked before a drive is integrated)."""
     parts = spec.split(":")
     args = {"spikes": 3, "clip": 3, "flip": 2, "units": 3, "hold": 3, "noise": 3, "tnoise": 3,
-            "scale": 3}
+            "scale": 3, "zeros": 3, "stale": 3}
     if parts[0] not in args:
         raise GeneratorError(f"unknown defect {parts[0]!r}; one of {', '.join(DEFECTS)}")
     if len(parts) != args[parts[0]]:
@@ -834,7 +835,7 @@ def check_defect(spec: str) -> None:
         raise GeneratorError(f"defect {spec!r}: unknown channel(s) {bad}")
     if parts[0] == "units" and parts[2] not in ("deg", "kmh"):
         raise GeneratorError(f"defect {spec!r}: units are deg or kmh")
-    if parts[0] in ("spikes", "clip", "hold", "noise", "tnoise", "scale"):
+    if parts[0] in ("spikes", "clip", "hold", "noise", "tnoise", "scale", "zeros", "stale"):
         try:
             value = float(parts[2])
         except ValueError:
@@ -861,7 +862,9 @@ def apply_defect(log: Mapping[str, np.ndarray], spec: str, rng: np.random.Genera
         ``noise:CHANNEL:FRACTION`` (white Gaussian noise, std FRACTION of the channel's
         RMS), ``tnoise:CHANNEL:FRACTION`` (the same with Student's t of 2 degrees of
         freedom, heavy-tailed, FRACTION of the RMS its scale), ``scale:CHANNEL:FACTOR``
-        (a sensor's gain error: the channel times FACTOR).
+        (a sensor's gain error: the channel times FACTOR), ``zeros:CHANNEL:COUNT``
+        (COUNT dropouts of 0.3–1 s that the logger wrote as zeros, on every listed channel
+        at once) or ``stale:CHANNEL:COUNT`` (the same, the last value repeated instead).
     rng : numpy.random.Generator
         Source of the spikes' times and signs.
 
@@ -874,6 +877,11 @@ def apply_defect(log: Mapping[str, np.ndarray], spec: str, rng: np.random.Genera
     parts = spec.split(":")
     kind = parts[0]
     out = {k: np.array(v, dtype=float, copy=True) for k, v in log.items()}
+    if kind in ("zeros", "stale"):  # one set of dropout times for every listed channel
+        n = out["t"].size
+        starts = rng.choice(np.arange(n // 20, n - n // 20), size=int(parts[2]), replace=False)
+        dt = float(out["t"][1] - out["t"][0])
+        widths = rng.uniform(0.3, 1.0, starts.size) / dt
     try:
         for channel in parts[1].split("+"):
             x = out[channel]
@@ -894,6 +902,9 @@ def apply_defect(log: Mapping[str, np.ndarray], spec: str, rng: np.random.Genera
                 x += scale * draw
             elif kind == "flip":
                 x *= -1.0
+            elif kind in ("zeros", "stale"):
+                for i, width in zip(starts, widths, strict=True):
+                    x[i:i + int(width)] = 0.0 if kind == "zeros" else x[i - 1]
             elif kind == "scale":
                 x *= float(parts[2])
             elif kind == "units":

@@ -161,3 +161,61 @@ def test_noisy_held_channel_found_by_the_phase_of_its_steps():
     assert abs(_delay(repaired, angle, dt)) < 0.1 * dt
     # The same channel sampled at the log's rate, with the same noise, is not held.
     assert check_data({"t": t, "theta_far": angle + noise}) == []
+
+
+def _dropouts(clean, columns, value):
+    """``clean`` with three dropouts of 0.4 s written as ``value`` ("zero": zeros, "last":
+    the last value repeated) on every column of ``columns``; the log and the rows."""
+    rows = np.concatenate([np.arange(a, a + 40) for a in (900, 2500, 4100)])
+    log = dict(clean)
+    for name in columns:
+        x = clean[name].copy()
+        for a in (900, 2500, 4100):
+            x[a:a + 40] = 0.0 if value == "zero" else x[a - 1]
+        log[name] = x
+    return log, rows
+
+
+def test_dropouts_written_as_zeros_become_dropouts(clean):
+    columns = ("theta_near", "theta_far", "delta_sw", "gamma_s", "gamma_d")
+    log, rows = _dropouts(clean, columns, "zero")
+    findings = check_data(log)
+    assert _codes(findings) == sorted(("frozen", c) for c in columns)
+    for finding in findings:
+        # The stretch plus, at most, a neighbour that happened to hold the same value.
+        assert set(rows) <= set(finding.rows) and finding.rows.size <= rows.size + 6
+    repaired = repair_data(log, findings)
+    assert np.isnan(repaired["gamma_d"][rows]).all()
+    assert np.isfinite(np.delete(repaired["gamma_d"], findings[-1].rows)).all()
+    stretches = findings[0].to_dict(clean["t"])["stretches_s"]
+    assert [a for a, _ in stretches] == pytest.approx(list(clean["t"][[900, 2500, 4100]]),
+                                                      abs=0.02)
+
+
+def test_a_stale_torque_becomes_dropouts_and_identify_says_so(clean):
+    log, rows = _dropouts(clean, ("gamma_d",), "last")
+    (finding,) = check_data(log)
+    assert (finding.code, finding.column) == ("frozen", "gamma_d")
+    # Each stretch starts at the last measured value, which is kept.
+    assert set(finding.rows) == set(rows) | {899, 2499, 4099}
+
+
+@pytest.mark.parametrize("quantum", [0.02, 0.1])
+def test_a_quantised_channel_resting_on_a_level_is_not_frozen(clean, quantum):
+    # Coarse quantisation keeps a slow channel on one level for many samples; it leaves
+    # the level by one quantum, not by a jump.
+    step = quantum * np.std(clean["delta_sw"])
+    quantised = np.round(clean["delta_sw"] / step) * step
+    assert np.max(np.diff(np.flatnonzero(np.diff(quantised) != 0))) >= 10  # long levels
+    assert check_data({**clean, "delta_sw": quantised}) == []
+
+
+def test_a_noise_free_drive_resting_at_zero_is_not_frozen():
+    from mpc_share.params import load_driver
+    from mpc_share.road import load_track
+    from mpc_share.sim import simulate
+
+    log = simulate(load_track("meander"), load_vehicle(), load_driver("paper:S1"), 60 / 3.6,
+                   duration=20.0).log
+    assert np.sum(log["gamma_d"] == 0.0) >= 10  # it starts at rest, exactly
+    assert check_data(log) == []

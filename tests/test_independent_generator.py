@@ -228,6 +228,16 @@ def test_defects():
     heavy = gen.apply_defect(long, "tnoise:theta_far:0.05", rng)["theta_far"] - long["theta_far"]
     # Student t(2): median |x| = 0.8165 of its scale, and tails far beyond a Gaussian's.
     assert np.median(np.abs(heavy)) == pytest.approx(0.8165 * 0.05 * rms, rel=0.1)
+    dt = long["t"][1] - long["t"][0]
+    zeros = gen.apply_defect(long, "zeros:theta_far+gamma_d:3", np.random.default_rng(4))
+    gone = zeros["gamma_d"] != long["gamma_d"]
+    # The same stretches on both channels, 3 of 0.3–1 s (overlaps make fewer, shorter).
+    np.testing.assert_array_equal(gone, zeros["theta_far"] != long["theta_far"])
+    assert np.all(zeros["gamma_d"][gone] == 0.0)
+    assert 0.3 / dt - 1 <= gone.sum() <= 3 * 1.0 / dt
+    stale = gen.apply_defect(long, "stale:gamma_d:3", np.random.default_rng(4))["gamma_d"]
+    held = np.flatnonzero(stale != long["gamma_d"])
+    assert held.size > 0 and np.all(stale[held] == stale[held - 1])  # each repeats the last
     assert np.max(np.abs(heavy)) > 8 * 0.05 * rms
     for bad in ("wobble:gamma_d", "clip:gamma_d", "flip:torque", "clip:gamma_d:-1",
                 "scale:gamma_d:0"):

@@ -113,7 +113,16 @@ def data_warnings(findings: Sequence[Sequence[DataFinding]], outliers: Outliers,
     found = []
     for index, log_findings in enumerate(findings):
         where = f"log {index + 1}: " if n_logs > 1 else ""
+        frozen = [f for f in log_findings if f.code == "frozen"]
+        if frozen:  # a logger's dropout freezes every channel at once: one warning
+            columns = ", ".join(f"{f.column} ({f.rows.size})" for f in frozen)
+            found.append(IdentWarning(
+                "frozen_samples", f"{where}frozen stretches (identical values ended by a "
+                f"jump: dropouts written as values) in {columns} samples; treated as "
+                "dropouts (times under data.data_checks)", ()))
         for f in log_findings:
+            if f.code == "frozen":
+                continue
             params = {"held": _HELD_PARAMS, "clipped": _CLIPPED_PARAMS}.get(f.code, ())
             code = {"held": "held_samples", "clipped": "clipped", "spikes": "spikes"}[f.code]
             found.append(IdentWarning(code, where + f.message, params))

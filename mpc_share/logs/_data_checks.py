@@ -7,6 +7,10 @@ the driver does:
   robust noise scale (and by a share of its spread); repaired by linear interpolation;
 - *clipping*: flat tops at a channel's extremes (several runs of samples sitting exactly
   on its maximum or minimum); the clipped samples are left out of the fit;
+- *frozen stretches*: a channel that stops changing for a stretch and jumps when it
+  starts again (a logger that writes zeros, or the last value, while a message is missing):
+  a dropout, set to NaN, so the fit splits the range there instead of fitting a
+  driver to values nobody measured;
 - *held samples*: a channel updated at a slower rate and held in between (a camera at its
   own frame rate); the held values are replaced by interpolation between the frames, which
   removes the hold's average delay of ``(hold − 1)/2`` samples (a delay identification
@@ -47,6 +51,7 @@ SPIKE_Z = 10.0  # robust noise scales a sample must stand out by ...
 SPIKE_SPREAD = 0.25  # ... and this share of the channel's robust spread
 CLIP_MIN_RUNS = 3  # separate flat runs exactly at an extreme that make a clipped channel
 CLIP_MIN_SAMPLES = 10
+CLIP_DEPARTURE = 0.1  # share of the spread a channel leaves an extreme by between excursions
 HOLD_MIN_REPEATED = 0.4  # share of samples equal to their predecessor
 HOLD_REGULAR = 0.25  # largest coefficient of variation of the run lengths of a hold
 # A held channel with sensor noise added after the hold repeats no value exactly: its
@@ -55,6 +60,8 @@ HOLD_REGULAR = 0.25  # largest coefficient of variation of the run lengths of a 
 HOLD_MAX = 25  # samples: the longest hold looked for (a 4 Hz sensor in a 100 Hz log)
 HOLD_PHASE_RATIO = 2.0  # the steps' phase against the next strongest, median |difference|
 HOLD_MIN_PERIODS = 50  # hold periods a channel needs for the phase test
+FROZEN_MIN_SAMPLES = 10  # identical samples a frozen stretch lasts at least ...
+FROZEN_JUMP = 6.0  # ... bounded by a jump this many times the channel's typical step
 SIGN_MIN_RHO = 0.3  # rank correlations weaker than this decide nothing about a sign
 UNIT_RATIO = 15.0  # spreads further apart than this from their expected ratio: units
 # Expected spread ratios: std(delta_sw)/std(theta_far) ~ the driver's far-point gain
@@ -72,7 +79,7 @@ class DataFinding:
 
     Attributes
     ----------
-    code : {"spikes", "clipped", "held", "sign", "units"}
+    code : {"spikes", "clipped", "frozen", "held", "sign", "units"}
     column : str
         The log column concerned.
     message : str
@@ -80,7 +87,7 @@ class DataFinding:
     fatal : bool
         The log cannot be identified as it is (a flipped sign, wrong units).
     rows : numpy.ndarray of int
-        Samples concerned (spikes, clipped), indices into the log.
+        Samples concerned (spikes, clipped, frozen), indices into the log.
     hold : int
         Typical number of samples a held value lasts (``held``), else 1.
     phase : int
@@ -106,6 +113,13 @@ class DataFinding:
             out["times_s"] = [round(float(t[k]), 3) for k in self.rows[:50]]
         if self.code == "held":
             out["hold_samples"] = self.hold
+        if self.code == "frozen" and t is not None and self.rows.size:
+            # Stretches, not samples, are what a reader looks for: [start s, end s].
+            breaks = np.flatnonzero(np.diff(self.rows) > 1)
+            first = self.rows[np.concatenate(([0], breaks + 1))]
+            last = self.rows[np.concatenate((breaks, [self.rows.size - 1]))]
+            out["stretches_s"] = [[round(float(t[a]), 3), round(float(t[b]), 3)]
+                                  for a, b in zip(first[:50], last[:50], strict=True)]
         return out
 
 
@@ -149,8 +163,42 @@ def _clipped(x: np.ndarray) -> np.ndarray:
             continue  # a channel resting at 0 is off, not clipped
         at = np.abs(x - extreme) <= 1e-9 * (abs(extreme) + spread)
         runs = [(a, b) for a, b in _runs(at) if b - a >= 2]
-        if len(runs) >= CLIP_MIN_RUNS and sum(b - a for a, b in runs) >= CLIP_MIN_SAMPLES:
+        # Separate excursions: the channel leaves the extreme by a share of its spread in
+        # between (a quantised peak bobbing on its top level is one excursion).
+        away = np.abs(x - extreme) > CLIP_DEPARTURE * spread
+        excursions = 1 + sum(bool(away[b0:a1].any()) for (_, b0), (a1, _) in
+                             zip(runs, runs[1:], strict=False))
+        if (runs and excursions >= CLIP_MIN_RUNS
+                and sum(b - a for a, b in runs) >= CLIP_MIN_SAMPLES):
             found += [np.arange(a, b) for a, b in runs]
+    return np.concatenate(found) if found else np.zeros(0, dtype=int)
+
+
+def _frozen(x: np.ndarray) -> np.ndarray:
+    """Indices of samples in frozen stretches of a finite channel.
+
+    A stretch of at least :data:`FROZEN_MIN_SAMPLES` identical values, entered or left by
+    a jump of more than :data:`FROZEN_JUMP` times the channel's typical step (the median
+    of its non-zero sample-to-sample changes). A quantised channel rests on one level for
+    a while too, but leaves it by one quantum; a noise-free channel resting at zero (a
+    simulator before the first bend) leaves it smoothly. A stretch at the channel's
+    extreme is left to the clipping check.
+    """
+    step = np.abs(np.diff(x))
+    moving = step[step > 0]
+    if moving.size < 10:
+        return np.zeros(0, dtype=int)
+    typical = float(np.median(moving))
+    same = np.concatenate(([False], step == 0))  # equal to the sample before
+    lo, hi = float(np.min(x)), float(np.max(x))
+    found = []
+    for a, b in _runs(same):
+        start = a - 1  # the run's first value is the sample before the first repeat
+        if b - start < FROZEN_MIN_SAMPLES or x[start] in (lo, hi):
+            continue
+        jump = max(step[start - 1] if start > 0 else 0.0, step[b - 1] if b < x.size else 0.0)
+        if jump > FROZEN_JUMP * typical:
+            found.append(np.arange(start, b))
     return np.concatenate(found) if found else np.zeros(0, dtype=int)
 
 
@@ -322,6 +370,18 @@ def check_data(log: Mapping[str, np.ndarray]) -> list[DataFinding]:
                 f"{(hold - 1) / 2:g} samples; interpolated between its updates", hold=hold,
                 phase=phase))
             continue  # a held channel's steps are not spikes, its plateaus not clipping
+        stuck = _frozen(values)
+        if stuck.size:
+            frozen = finite[stuck]
+            starts = frozen[np.concatenate(([True], np.diff(frozen) > 1))]
+            found.append(DataFinding(
+                "frozen", name, f"column {name!r} is frozen in {starts.size} stretch(es) "
+                f"of {frozen.size} samples{_times(t, starts)} (identical values ended by a "
+                "jump: a dropout written as a value); treated as a dropout", rows=frozen))
+            # The other checks see the channel as if the stretches had been measured.
+            others = np.setdiff1d(np.arange(values.size), stuck)
+            values = values.copy()
+            values[stuck] = np.interp(stuck, others, values[others])
         clipped = finite[_clipped(values)]
         if clipped.size:
             found.append(DataFinding(
@@ -330,14 +390,21 @@ def check_data(log: Mapping[str, np.ndarray]) -> list[DataFinding]:
                 "those samples are left out", rows=clipped))
         spikes = finite[_spikes(values)]
         if spikes.size:
-            when = "" if t is None else " at t = " + ", ".join(
-                f"{t[k]:.2f}" for k in spikes[:5]) + (" …" if spikes.size > 5 else "") + " s"
             found.append(DataFinding(
-                "spikes", name, f"column {name!r} has {spikes.size} spike sample(s){when}; "
-                "replaced by interpolation from their neighbours", rows=spikes))
+                "spikes", name, f"column {name!r} has {spikes.size} spike sample(s)"
+                f"{_times(t, spikes)}; replaced by interpolation from their neighbours",
+                rows=spikes))
     # Signs and units on the repaired channels: a spike is no unit.
     repaired = _repaired(log, found) if "t" in log else log
     return _unit_findings(repaired) + _sign_findings(repaired) + found
+
+
+def _times(t: np.ndarray | None, rows: np.ndarray) -> str:
+    """`` at t = …`` for the first few of ``rows`` (empty without a time column)."""
+    if t is None:
+        return ""
+    return " at t = " + ", ".join(f"{t[k]:.2f}" for k in rows[:5]) + (
+        " …" if rows.size > 5 else "") + " s"
 
 
 def data_problem(findings: list[DataFinding]) -> str | None:
@@ -350,9 +417,10 @@ def repair_data(log: Mapping[str, np.ndarray], findings: list[DataFinding],
     """The log with the non-fatal findings repaired.
 
     Spikes are interpolated from their neighbours, held channels interpolated between
-    their updates. Clipped samples of an ``outputs`` column are marked in
-    ``excluded:NAME`` (left out of the fit, the column's other samples kept); in another
-    column they become NaN (a dropout: the fit splits the range there).
+    their updates, frozen stretches become NaN (dropouts). Clipped samples of an
+    ``outputs`` column are marked in ``excluded:NAME`` (left out of the fit, the column's
+    other samples kept); in another column they become NaN (a dropout: the fit splits the
+    range there).
 
     Raises
     ------
@@ -389,6 +457,8 @@ def _repaired(log: Mapping[str, np.ndarray], findings: list[DataFinding],
             values = x[rows]
             starts = rows[np.concatenate(([True], np.diff(values) != 0))]
             x[rows] = np.interp(t[rows], t[starts], x[starts])
+        elif finding.code == "frozen":
+            x[finding.rows] = math.nan  # a dropout: the fit splits the range here
         elif finding.code == "spikes":
             bad = np.zeros(x.size, dtype=bool)
             bad[finding.rows] = True
