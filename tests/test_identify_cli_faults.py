@@ -184,11 +184,25 @@ def _kinds(log):
         "missing column": ({name: values for name, values in log.items()
                             if name != "theta_far"}, False),
         "beta and r instead of gamma_s": (states, True),
+        # At a standstill for the first 3 s (a log as a car writes it): left out.
+        "standstill start": (_with_speed(log, 0.0, 3.0, 0.0), True),
+        # Creeping at 1 m/s over the whole identification range: nothing to fit.
+        "creeping": (_with_speed(log, 0.0, 10.5, 1.0), False),
     }
 
 
+def _with_speed(log, start, end, speed):
+    out = {name: values.copy() for name, values in log.items()}
+    out["v"][(out["t"] >= start) & (out["t"] < end)] = speed
+    # The distance travelled with it (the speed's units are checked against it).
+    step = np.diff(out["t"]) * 0.5 * (out["v"][1:] + out["v"][:-1])
+    out["s"] = out["s"][0] + np.concatenate(([0.0], np.cumsum(step)))
+    return out
+
+
 @pytest.mark.parametrize("kind", ["dropouts", "dropouts everywhere", "too short",
-                                  "missing column", "beta and r instead of gamma_s"])
+                                  "missing column", "beta and r instead of gamma_s",
+                                  "standstill start", "creeping"])
 def test_inspect_and_identify_agree(kind, short_log, tmp_path, capsys):
     log, usable = _kinds(short_log)[kind]
     path = tmp_path / "drive.csv"
@@ -202,11 +216,18 @@ def test_inspect_and_identify_agree(kind, short_log, tmp_path, capsys):
     if usable:
         result = identify(str(path), vehicle, max_iter=30)
         assert np.isfinite(result.params["Kc"].value)
+        slow = [w.message for w in result.warnings if w.code == "low_speed"]
+        assert slow == (["log 1: 0.0–3.0 s left out: slower than 2 m/s, where no "
+                         "lane-keeping driver model holds (standing, parking, creeping)"]
+                        if kind == "standstill start" else [])
+        assert result.data["identification_range"][0] == 0.0  # the default range, as given
     else:
         with pytest.raises(LogError) as caught:
             identify(str(path), vehicle, max_iter=30)
         # The same reason, word for word, where both name it.
-        if kind == "dropouts everywhere":
+        if kind == "creeping":
+            assert "a speed of at least 2 m/s" in description["reasons"][0]
+        if kind in ("dropouts everywhere", "creeping"):
             assert str(caught.value).endswith(description["reasons"][0])
 
 

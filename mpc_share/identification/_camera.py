@@ -35,6 +35,7 @@ from mpc_share.dynamics._vehicle import chassis_rhs, road_frame_rhs
 from mpc_share.identification._result import IdentWarning
 from mpc_share.identification._sensor import MIN_CHECK_S, _smoothing, longest_run
 from mpc_share.identification._statistics import effective_fraction
+from mpc_share.logs import MIN_DRIVING_SPEED
 from mpc_share.params import VehicleParams
 
 __all__ = ["CAMERA_COLUMNS", "CameraCheck", "camera_rows", "camera_warnings",
@@ -44,7 +45,7 @@ CAMERA_COLUMNS = ("t", "v", "theta_near", "delta_sw", "rho")
 CAMERA_CHANNELS = ("theta_near", "theta_far")  # what the camera measures: shifted together
 MAX_LAG_S = 0.3  # s: longer than any camera pipeline on a vehicle
 MIN_LAG_S = -0.1  # s: negative, the steering angle is the late one
-MIN_SPEED = 2.0  # m/s: the single-track model holds above walking pace
+MIN_SPEED = MIN_DRIVING_SPEED  # m/s: the single-track model holds above walking pace
 # s: Savitzky–Golay windows of the band-pass (short smoothing minus long smoothing):
 # about 0.5–7 Hz, where the steering's effect on the near angle dominates the road's.
 _BAND_S = (0.15, 2.0)

@@ -13,7 +13,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 
@@ -24,6 +24,7 @@ from mpc_share.identification._result import IdentWarning, ParamEstimate
 from mpc_share.identification._sensor import SCALE_TOLERANCE, SensorCheck
 from mpc_share.identification._shooting import MultipleShooting, Segment
 from mpc_share.identification._statistics import Identifiability, effective_fraction
+from mpc_share.logs import MIN_DRIVING_SPEED
 from mpc_share.params import DriverParams
 
 __all__ = ["NOTE_CODES", "residual_bias", "unexplained_windows", "identification_warnings",
@@ -266,4 +267,30 @@ def result_warnings(analysis: Analysis, segments: list[Segment], model, checks, 
         found.append(IdentWarning(
             "short_piece", f"log {index + 1}: {a:.1f}–{b:.1f} s left out: shorter than "
             "2 s between dropouts", ()))
+    return found
+
+
+def slow_warnings(data: Sequence[Mapping[str, np.ndarray]],
+                  ranges: Sequence[tuple[list[float], list[float] | None]]
+                  ) -> list[IdentWarning]:
+    """Warning ``low_speed`` per log whose identification or validation range has rows
+    slower than :data:`~mpc_share.logs.MIN_DRIVING_SPEED`, left out like dropouts."""
+    found = []
+    for index, (log, spans) in enumerate(zip(data, ranges, strict=True)):
+        t, v = np.asarray(log["t"], dtype=float), np.asarray(log["v"], dtype=float)
+        inside = np.zeros(t.size, dtype=bool)
+        for span in (s for s in spans if s is not None):
+            inside |= (t >= span[0]) & (t <= span[1])
+        with np.errstate(invalid="ignore"):
+            slow = inside & (v < MIN_DRIVING_SPEED)
+        if not slow.any():
+            continue
+        edges = np.flatnonzero(np.diff(np.concatenate(([0], slow.astype(np.int8), [0]))))
+        stretches = [f"{t[a]:.1f}–{t[b - 1]:.1f} s" for a, b in zip(edges[::2], edges[1::2],
+                                                                     strict=True)]
+        more = f" and {len(stretches) - 3} more" if len(stretches) > 3 else ""
+        found.append(IdentWarning(
+            "low_speed", f"log {index + 1}: {', '.join(stretches[:3])}{more} left out: "
+            f"slower than {MIN_DRIVING_SPEED:g} m/s, where no lane-keeping driver model "
+            "holds (standing, parking, creeping)", ()))
     return found

@@ -52,7 +52,7 @@ from mpc_share.identification._camera import (
     compensate_camera,
 )
 from mpc_share.identification._column_check import column_check, column_widened
-from mpc_share.identification._diagnostics import NOTE_CODES, result_warnings
+from mpc_share.identification._diagnostics import NOTE_CODES, result_warnings, slow_warnings
 from mpc_share.identification._excitation import (
     FIXED_ENOUGH,
     excitation,
@@ -601,7 +601,7 @@ def identify(
     warnings = data_warnings(findings, outliers, sum(s.t.size for s in segments),
                              len(data)) + result_warnings(
         analysis, segments, model, checks, held, found_windows, dropped, problem, solver_info,
-        friction_by) + camera_warnings(cameras)
+        friction_by) + camera_warnings(cameras) + slow_warnings(data, ranges)
     out_idx = list(model.output_states)
     validation_sims = [
         model.simulate(initial_states(model, s, estimate, vehicle_vec, dt)[:, 0], s.inputs,

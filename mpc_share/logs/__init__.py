@@ -37,6 +37,7 @@ from mpc_share.logs._schema import (
     LogWarning,
 )
 from mpc_share.logs._stretches import (
+    MIN_DRIVING_SPEED,
     default_ident_span,
     finite_stretches,
     no_stretch_problem,
@@ -52,6 +53,6 @@ __all__ = [
     "MIN_RANGE_S", "MIN_RATE_HZ", "MAX_RATE_HZ", "ColumnMap", "ColumnMapping", "ColumnSpec",
     "DataFinding", "EXCLUDED_PREFIX", "LogError", "LogStream", "check_data", "data_problem",
     "repair_data", "LogWarning", "default_ident_span", "finite_stretches",
-    "no_stretch_problem", "check_ranges", "compute_gamma_s", "describe_log",
+    "no_stretch_problem", "MIN_DRIVING_SPEED", "check_ranges", "compute_gamma_s", "describe_log",
     "format_description", "load_mapping", "read_log", "resample", "write_log",
 ]

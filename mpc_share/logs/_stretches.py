@@ -1,5 +1,6 @@
 """The rule both ``identify`` and ``inspect`` apply to dropouts: a log is cut at its
-non-finite samples, and identification needs a finite stretch long enough to fit."""
+non-finite samples and where the car is slower than :data:`MIN_DRIVING_SPEED`, and
+identification needs a stretch long enough to fit."""
 
 from __future__ import annotations
 
@@ -9,7 +10,12 @@ import numpy as np
 
 from mpc_share.logs._schema import MIN_RANGE_S
 
-__all__ = ["default_ident_span", "finite_stretches", "no_stretch_problem"]
+__all__ = ["MIN_DRIVING_SPEED", "default_ident_span", "finite_stretches", "no_stretch_problem"]
+
+MIN_DRIVING_SPEED = 2.0
+"""m/s: below walking pace the car is standing, parking or creeping, which no lane-keeping
+driver model describes (its terms divide by the speed): such rows are left out like
+dropouts, so that a log that starts or stops at a standstill needs no range."""
 
 # A column the identification model treats as zero when a log does not have it.
 _ZERO_WHEN_ABSENT = ("gamma_a",)
@@ -27,7 +33,8 @@ def finite_stretches(log: Mapping[str, np.ndarray], columns: Iterable[str],
                      min_s: float = MIN_RANGE_S
                      ) -> tuple[list[tuple[int, int]], list[tuple[float, float]]]:
     """Sample ranges where every one of ``columns`` is finite, inside ``span`` and outside
-    the ``exclude`` windows.
+    the ``exclude`` windows (and, when ``v`` is one of ``columns``, where the car drives:
+    ``v ≥`` :data:`MIN_DRIVING_SPEED`).
 
     Parameters
     ----------
@@ -58,6 +65,9 @@ def finite_stretches(log: Mapping[str, np.ndarray], columns: Iterable[str],
         if name in _ZERO_WHEN_ABSENT and name not in log:
             continue
         usable &= np.isfinite(np.asarray(log[name], dtype=float))
+        if name == "v":
+            with np.errstate(invalid="ignore"):
+                usable &= np.asarray(log[name], dtype=float) >= MIN_DRIVING_SPEED
     for start, end in exclude:
         usable &= ~((t >= start) & (t <= end))
     edges = np.flatnonzero(np.diff(np.concatenate(([0], usable.astype(np.int8), [0]))))
@@ -78,9 +88,12 @@ def no_stretch_problem(log: Mapping[str, np.ndarray], columns: Iterable[str],
     Identification splits its range at dropouts and fits the finite stretches of at least
     ``MIN_RANGE_S`` seconds; without one there is nothing to fit.
     """
+    columns = tuple(columns)
     span = default_ident_span(np.asarray(log["t"], dtype=float)) if span is None else span
     stretches, _ = finite_stretches(log, columns, span, exclude)
     if stretches:
         return None
-    return (f"no stretch of at least {MIN_RANGE_S:g} s with finite values in the "
+    driving = (f" and a speed of at least {MIN_DRIVING_SPEED:g} m/s"
+               if "v" in columns and "v" in log else "")
+    return (f"no stretch of at least {MIN_RANGE_S:g} s with finite values{driving} in the "
             f"identification range {span[0]:g}–{span[1]:g} s")

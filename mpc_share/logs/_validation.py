@@ -150,13 +150,16 @@ def _unit_problems(log: Log) -> list[str]:
                             f"{SPEED_MEDIAN_LIMIT:g} m/s); convert it or map it with "
                             "unit = \"km/h\"")
         if "s" in log and "t" in log:
-            ok = np.isfinite(log["s"]) & np.isfinite(log["t"])
-            s, t = log["s"][ok], log["t"][ok]
+            ok = np.isfinite(log["s"]) & np.isfinite(log["t"]) & np.isfinite(speed)
+            s, t, v = log["s"][ok], log["t"][ok], speed[ok]
             if s.size > 1 and t[-1] > t[0]:
                 travelled = (s[-1] - s[0]) / (t[-1] - t[0])
-                ratio = median / travelled if travelled > 0.5 else 1.0
+                # The time average, not the median: a drive that stops for half its
+                # length has a median speed far below the distance over the time.
+                mean = float(np.sum(np.diff(t) * 0.5 * (v[1:] + v[:-1]))) / (t[-1] - t[0])
+                ratio = mean / travelled if travelled > 0.5 else 1.0
                 if not 1 / SPEED_DISTANCE_RATIO <= ratio <= SPEED_DISTANCE_RATIO:
-                    problems.append(f"column 'v' (median {median:.4g}) does not match the "
+                    problems.append(f"column 'v' (mean {mean:.4g}) does not match the "
                                     f"distance travelled ({travelled:.4g} m/s from column "
                                     f"'s'): km/h or mph? convert it or map it with "
                                     "unit = \"km/h\"")
