@@ -288,6 +288,26 @@ def test_jittery_sampling_errors_or_is_resampled(tmp_path: Path) -> None:
     np.testing.assert_allclose(result["gamma_d"], 3.0 * result["t"] - 1.0, atol=1e-12)
 
 
+def test_a_gap_in_the_logging_is_resampled_as_a_dropout(tmp_path: Path) -> None:
+    log = make_log()
+    log["gamma_d"] = 3.0 * log["t"] - 1.0
+    lost = np.arange(101, 151)  # the logger lost 50 rows: 1.00 s is followed by 1.51 s
+    kept = {name: np.delete(values, lost) for name, values in log.items()}
+    path = write_table(tmp_path / "log.csv", kept)
+    with pytest.raises(LogError, match=r"1 gap\(s\) in the logging, the longest 0.51 s "
+                                       r"from t = 1 s; pass (--rate HZ|rate=HZ)"):
+        io.read_log(path)
+    with pytest.warns(LogWarning, match=r"1 gap\(s\) of more than 5 samples \(from t = "
+                                        r"1.00 s\) left as dropouts"):
+        result = io.read_log(path, rate=100.0)
+    missing = np.isnan(result["gamma_d"])
+    # Every grid point strictly inside the gap, and only those (half a step of margin).
+    t = result["t"]
+    np.testing.assert_array_equal(missing, (t > 1.005) & (t < 1.505))
+    np.testing.assert_allclose(result["gamma_d"][~missing], 3.0 * t[~missing] - 1.0,
+                               atol=1e-12)
+
+
 @pytest.mark.parametrize("rate_hz", [5.0, 2000.0])
 def test_sampling_rate_outside_10_to_1000_hz(tmp_path: Path, rate_hz: float) -> None:
     path = write_table(tmp_path / "log.csv", make_log(60, rate_hz))

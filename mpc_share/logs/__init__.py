@@ -43,7 +43,7 @@ from mpc_share.logs._stretches import (
     no_stretch_problem,
 )
 from mpc_share.logs._validation import _ordered as ordered_columns
-from mpc_share.logs._validation import check_ranges, resample
+from mpc_share.logs._validation import check_ranges, resample, sampling_gaps
 from mpc_share.logs._writers import LogStream, write_log
 
 __all__ = [
@@ -54,5 +54,5 @@ __all__ = [
     "DataFinding", "EXCLUDED_PREFIX", "LogError", "LogStream", "check_data", "data_problem",
     "repair_data", "LogWarning", "default_ident_span", "finite_stretches",
     "no_stretch_problem", "MIN_DRIVING_SPEED", "check_ranges", "compute_gamma_s", "describe_log",
-    "format_description", "load_mapping", "read_log", "resample", "write_log",
+    "format_description", "load_mapping", "read_log", "resample", "sampling_gaps", "write_log",
 ]

@@ -75,7 +75,7 @@ def describe_log(log: Mapping[str, np.ndarray],
         if finite_time.size >= 2:
             duration = float(finite_time[-1] - finite_time[0])
             rate_hz, jitter = _sampling(finite_time)
-            reasons += _sampling_problems(rate_hz, jitter)
+            reasons += _sampling_problems(rate_hz, jitter, finite_time)
             if duration < MIN_RANGE_S:
                 reasons.append(f"duration {duration:g} s is shorter than {MIN_RANGE_S:g} s")
     elif "t" in log:

@@ -24,7 +24,9 @@ from mpc_share.logs._schema import (
     LogWarning,
 )
 
-__all__ = ["check_ranges", "resample"]
+__all__ = ["RESAMPLE_GAP_STEPS", "check_ranges", "resample", "sampling_gaps"]
+
+RESAMPLE_GAP_STEPS = 5.0  # a step longer than this many median steps is a gap
 
 # --------------------------------------------------------------------------- validation
 
@@ -121,9 +123,16 @@ def _sampling(time: np.ndarray) -> tuple[float, float]:
     return 1.0 / median, float(np.max(np.abs(steps - median)) / median)
 
 
-def _sampling_problems(rate_hz: float, jitter: float) -> list[str]:
+def _sampling_problems(rate_hz: float, jitter: float, t: np.ndarray | None = None
+                       ) -> list[str]:
     problems = []
-    if not jitter <= MAX_JITTER:
+    gaps = sampling_gaps(t) if t is not None and not jitter <= MAX_JITTER else []
+    if gaps:
+        start, end = max(gaps, key=lambda gap: gap[1] - gap[0])
+        problems.append(f"non-uniform sampling: {len(gaps)} gap(s) in the logging, the "
+                        f"longest {end - start:.3g} s from t = {start:g} s; pass "
+                        f"{option('rate')} to resample (the gaps become dropouts)")
+    elif not jitter <= MAX_JITTER:
         problems.append(f"non-uniform sampling: jitter {100 * jitter:.3g} % of the median "
                         f"period (> {100 * MAX_JITTER:g} %); pass {option('rate')} to resample")
     if not MIN_RATE_HZ <= rate_hz <= MAX_RATE_HZ:
@@ -189,13 +198,18 @@ def _validated(log: Log, required: Sequence[str], fill: str | None, max_gap: int
     rate_hz, jitter = _sampling(log["t"])
     if rate is not None:
         if jitter > MAX_JITTER or abs(rate_hz - rate) > 1e-6 * rate:
+            gaps = sampling_gaps(log["t"])
+            lost = (f"; {len(gaps)} gap(s) of more than {RESAMPLE_GAP_STEPS:g} samples "
+                    f"(from t = {', '.join(f'{a:.2f}' for a, _ in gaps[:3])}"
+                    f"{' …' if len(gaps) > 3 else ''} s) left as dropouts" if gaps else "")
             warnings.warn(f"{where}: resampled from {rate_hz:.4g} Hz (jitter "
-                          f"{100 * jitter:.3g} %) to {rate:g} Hz", LogWarning, stacklevel=3)
+                          f"{100 * jitter:.3g} %) to {rate:g} Hz{lost}", LogWarning,
+                          stacklevel=3)
             log = resample(log, rate)
             if log["t"].size < 2:
                 fail(f"too short to resample at {rate:g} Hz")
         return log
-    for problem in _sampling_problems(rate_hz, jitter):
+    for problem in _sampling_problems(rate_hz, jitter, log["t"]):
         fail(problem)
     return log
 
@@ -222,8 +236,28 @@ def resample(log: Log, rate_hz: float) -> Log:
     """
     time = log["t"]
     grid = _uniform_grid(float(time[0]), float(time[-1]), rate_hz)
-    return {name: grid if name == "t" else np.interp(grid, time, values)
-            for name, values in log.items()}
+    out = {name: grid if name == "t" else np.interp(grid, time, values)
+           for name, values in log.items()}
+    # A gap in the logging is a dropout, not a straight line between its ends.
+    inside = np.zeros(grid.size, dtype=bool)
+    for start, end in sampling_gaps(time):
+        inside |= (grid > start) & (grid < end)
+    if inside.any():
+        for name in out:
+            if name != "t":
+                out[name][inside] = np.nan
+    return out
+
+
+def sampling_gaps(t: np.ndarray) -> list[tuple[float, float]]:
+    """The ``(start, end)`` times (s) between consecutive samples more than
+    :data:`RESAMPLE_GAP_STEPS` median steps apart: rows the logger lost, which resampling
+    leaves as dropouts (NaN) rather than interpolating across."""
+    step = np.diff(np.asarray(t, dtype=float))
+    if step.size == 0:
+        return []
+    wide = np.flatnonzero(step > RESAMPLE_GAP_STEPS * float(np.median(step)))
+    return [(float(t[i]), float(t[i + 1])) for i in wide]
 
 
 def _ordered(log: Log) -> Log:
