@@ -58,6 +58,32 @@ def test_outliers_the_data_check_misses_are_left_out(varying_log, clean_result):
     assert result.params["T_N"].value == pytest.approx(TRUTH.T_N, rel=0.05)
 
 
+def test_a_refit_without_outliers_that_fails_from_the_start_is_warm_started(
+        varying_log, clean_result, monkeypatch):
+    from dataclasses import replace
+
+    from mpc_share.identification import _identify as identify_module
+
+    log = {k: np.asarray(v, dtype=float).copy() for k, v in varying_log.items()}
+    log["gamma_d"][[800, 1500, 2300, 3100]] += 10.0 * np.std(log["gamma_d"])
+    real, calls = identify_module.fit_rounds, []
+
+    def cold_refit_fails(*args, **kwargs):
+        fit = real(*args, **kwargs)
+        calls.append(kwargs.get("nodes0") is not None)
+        if len(calls) == 2:  # the refit without the outliers, from the initial guess
+            return replace(fit, solver={**fit.solver, "success": False})
+        return fit
+
+    monkeypatch.setattr(identify_module, "fit_rounds", cold_refit_fails)
+    result = identify(log, VEH, data_checks=False, auto_exclude=False, **RANGES)
+    # Main fit, the refit from the start, the refit again from the main fit's nodes.
+    assert calls[:3] == [False, False, True]
+    assert result.solver["success"] and result.data["outliers"]
+    assert result.params["T_N"].value == pytest.approx(clean_result.params["T_N"].value,
+                                                      rel=0.03)
+
+
 def test_a_fit_past_its_budget_is_refused(varying_log, monkeypatch):
     # A solve gets MIN_SOLVE_S past the deadline to report a state; a fit converges in
     # about that time on a fast machine: lowered here so that the budget, not the speed

@@ -28,6 +28,7 @@ import pickle
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import replace
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -528,10 +529,19 @@ def identify(
     outliers = find_outliers(data, fitted.segments, fitted.analysis.residuals,
                              model.outputs) if options.robust else Outliers()
     if outliers.count:
-        refit = budget.run("the refit without the outliers", fitted_to,
-                           outliers.marked(data), values, offsets)
-        if refit is not None:
-            data, fitted = outliers.marked(data), refit
+        marked = outliers.marked(data)
+        refit = budget.run("the refit without the outliers", fitted_to, marked, values,
+                           offsets)
+        if refit is not None and not refit.solver["success"] and fitted.solver["success"]:
+            # From the start it did not converge: again from the main fit's optimum, a
+            # few samples away from this one's.
+            refit = budget.run("the refit without the outliers",
+                               partial(fitted_to, nodes_=fitted.nodes), marked,
+                               fitted.estimate, offsets)
+        if refit is not None and (refit.solver["success"] or not fitted.solver["success"]):
+            data, fitted = marked, refit
+        else:  # a converged fit is not replaced by one that is not
+            outliers = Outliers()
     friction_by = "column" if "friction" in offsets else None
     friction_held = None  # (measured, fitted friction, estimates with the measured one)
     if friction_by and budget.spent():
