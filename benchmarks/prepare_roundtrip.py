@@ -16,6 +16,11 @@ car logs and back:
   pose is map-matched onto the OpenDRIVE file itself; compared with identifying that
   drive's complete log.
 
+With ``--pose-draws N`` each drive's pose is drawn N times (independent GNSS noise, the
+same drive): the table shows the first draw, and a summary gives each route's gap over
+all draws (median, range, share within 5 points), since one noise draw per drive says
+little about how close a pose gets.
+
 Identification on the first half, validation on the second (the defaults). Reported per
 run: the worst relative error of the seven parameters other than tau_p, tau_p's absolute
 error, and the confident wrong answers — an estimate more than 20 % off (tau_p more than
@@ -26,6 +31,7 @@ names the parameter. Results to `results/prepare_roundtrip.md` and `.json`.
     nice python benchmarks/prepare_roundtrip.py --seeds 2 --jobs 2   # the docs' table
     nice python benchmarks/prepare_roundtrip.py --seeds 1    # quicker look
     nice python benchmarks/prepare_roundtrip.py --jobs 3     # runs in parallel processes
+    nice python benchmarks/prepare_roundtrip.py --seeds 2 --jobs 2 --pose-draws 8
 """
 
 from __future__ import annotations
@@ -56,6 +62,10 @@ S_END = reduced(1300.0, 800.0)
 LANE_LATENCY = 0.06  # s
 POSITION_SIGMA, HEADING_SIGMA = 0.1, 0.005  # m, rad
 WRONG_SHARE, WRONG_TAU_P = 0.20, 0.015  # a "wrong" answer: 20 %, 15 ms
+# Seeds of the car logs' noise: lanes seed + 1000, pose seed + 2000 (+ 100 per further
+# draw, so that no two drives or draws share a noise sequence).
+LANE_SEED, POSE_SEED, DRAW_STRIDE = 1000, 2000, 100
+TARGET_POINTS = 5.0  # the acceptance gap to the complete log, points
 
 
 def speed_profile(t):
@@ -101,7 +111,13 @@ def _prepared(raw: dict, options: PrepareOptions, road, vehicle, truth) -> dict:
     return out
 
 
-def run(driver_name: str, seed: int) -> dict:
+def run(driver_name: str, seed: int, draws: int = 1) -> dict:
+    """One drive per road, identified complete and as a car logs it.
+
+    ``draws`` GNSS noise draws of the same drive's pose: the first is ``pose``
+    (``pose_xodr``), all of them (gap to the complete log, points) ``pose_draws``
+    (``pose_xodr_draws``).
+    """
     vehicle, truth = load_vehicle(), load_driver(driver_name)
     pose_options = PrepareOptions(source="pose")
     out = {"driver": driver_name, "seed": seed}
@@ -111,13 +127,22 @@ def run(driver_name: str, seed: int) -> dict:
                        s_end=min(S_END, track.length - 10.0), motor_noise=0.5,
                        measurement_noise=0.01, seed=seed).log
         out["complete" + suffix] = assess(identify(log, vehicle), truth, [])
-        pose = gnss_pose_log(log, rate=10.0, position_sigma=POSITION_SIGMA,
-                             heading_sigma=HEADING_SIGMA, seed=seed + 2000)
-        # Map-matched onto the road as a user gives it: the track, or the OpenDRIVE file.
-        out["pose" + suffix] = _prepared(pose, pose_options, road, vehicle, truth)
+        base = out["complete" + suffix]["worst_percent"]
+        cases = []
+        for draw in range(draws):
+            pose = gnss_pose_log(log, rate=10.0, position_sigma=POSITION_SIGMA,
+                                 heading_sigma=HEADING_SIGMA,
+                                 seed=seed + POSE_SEED + DRAW_STRIDE * draw)
+            # Map-matched onto the road as a user gives it: the track, or the OpenDRIVE
+            # file.
+            cases.append(_prepared(pose, pose_options, road, vehicle, truth))
+        out["pose" + suffix] = cases[0]
+        out["pose" + suffix + "_draws"] = [
+            {"gap_points": case["worst_percent"] - base, "latency_ms": case["latency_ms"],
+             "confident_wrong": case["confident_wrong"]} for case in cases]
         if not suffix:
             lanes = lane_camera_log(log, track, rate=20.0, latency=LANE_LATENCY,
-                                    seed=seed + 1000)
+                                    seed=seed + LANE_SEED)
             out["lanes"] = _prepared(lanes, PrepareOptions(), None, vehicle, truth)
     return out
 
@@ -153,6 +178,21 @@ def table(runs: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def draw_summary(runs: list[dict], draws: int) -> list[str]:
+    """Lines on each pose route's gap over every drive and GNSS noise draw."""
+    lines = []
+    for key, name in (("pose", "pose on meander"), ("pose_xodr", "pose on curves.xodr")):
+        gaps = np.array([d["gap_points"] for r in runs for d in r[key + "_draws"]])
+        wrong = sum(len(d["confident_wrong"]) for r in runs for d in r[key + "_draws"])
+        removed = sum(d["latency_ms"] is not None for r in runs for d in r[key + "_draws"])
+        lines.append(f"- {name}: gap median {np.median(gaps):+.1f} points, range "
+                     f"{gaps.min():+.1f} to {gaps.max():+.1f}, within {TARGET_POINTS:g} points "
+                     f"in {np.sum(gaps <= TARGET_POINTS)} of {gaps.size}; a latency removed "
+                     f"in {removed} (the GNSS has none); confident wrong answers: {wrong}")
+    return [f"GNSS noise draws: {draws} per drive ({len(runs)} drives), the gap to the "
+            "complete log of the same drive:", "", *lines]
+
+
 def _spread(values: list[float], scale: float, unit: str) -> str:
     return f"{scale * min(values):.3g}–{scale * max(values):.3g} {unit}"
 
@@ -161,23 +201,31 @@ def main() -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=2, help="seeds per driver")
     parser.add_argument("--jobs", type=int, default=1, help="parallel processes")
+    parser.add_argument("--pose-draws", type=int, default=1,
+                        help="GNSS noise draws of each drive's pose (the table shows the "
+                             "first; with more, a summary of the gap over all of them)")
     args = parser.parse_args()
+    if args.pose_draws < 1:
+        parser.error("--pose-draws must be at least 1")
     RESULTS.mkdir(exist_ok=True)
     start = time.perf_counter()
     cases = [(driver, seed) for driver in DRIVERS for seed in range(1, args.seeds + 1)]
     with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
-        runs = list(pool.map(run, *zip(*cases, strict=True)))
+        runs = list(pool.map(run, *zip(*cases, strict=True),
+                             [args.pose_draws] * len(cases)))
     gaps = {k: max(r[k]["worst_percent"] - r[BASE[k]]["worst_percent"] for r in runs)
             for k in PREPARED}
     worst_gap = max(gaps.values())
     wrong = sum(len(r[k]["confident_wrong"]) for r in runs for k in PREPARED)
     summary = {"runs": runs, "worst_gap_points": worst_gap, "gap_points": gaps,
-               "confident_wrong": wrong,
+               "confident_wrong": wrong, "pose_draws": args.pose_draws,
                "wall_s": time.perf_counter() - start}
     (RESULTS / "prepare_roundtrip.json").write_text(json.dumps(summary, indent=2) + "\n")
     noise = [r[k]["noise"] for r in runs for k in ("pose", "pose_xodr")]
+    command = f"nice python benchmarks/prepare_roundtrip.py --seeds {args.seeds}" + (
+        f" --pose-draws {args.pose_draws}" if args.pose_draws > 1 else "")
     report = ["# prepare round trip", "",
-              "`nice python benchmarks/prepare_roundtrip.py` "
+              f"`{command}` "
               f"({len(DRIVERS)} drivers × {args.seeds} seeds). Worst relative error of "
               "Kp, Kc, T_I, T_L, Kr, Kt, T_N; Δ against the complete log of the same drive.",
               "", table(runs), "",
@@ -189,6 +237,8 @@ def main() -> dict:
               + ", headings " + _spread([n["heading_sigma_rad"] for n in noise], 1000.0, "mrad")
               + ", yaw-rate process noise (with the model's) "
               + _spread([n["yaw_rate_noise"] for n in noise], 1e4, "× 1e-4 rad/s/√Hz") + "."]
+    if args.pose_draws > 1:
+        report += ["", *draw_summary(runs, args.pose_draws)]
     (RESULTS / "prepare_roundtrip.md").write_text("\n".join(report) + "\n")
     print("\n".join(report))
     return summary

@@ -106,3 +106,46 @@ def test_smoother_finds_a_gyro_bias_and_a_speed_scale(drive):
     assert result.gyro_bias == pytest.approx(0.003, abs=2e-4)
     assert result.speed_scale == pytest.approx(1.02, abs=2e-3)
     assert _rms((result.y_cg - truth["y_cg"])[200:-200]) < 0.016
+
+
+def test_smoother_slow_offset_error_is_the_fixes_own(drive):
+    """The smoother neither attenuates the offset nor adds a bias to it: regressed on the
+    true offset, the smoothed one has a slope of 1, and its mean error over the drive is
+    the mean lateral error of the fixes themselves, which no estimator removes (the gyro
+    and the heading measure only the offset's derivatives)."""
+    track, truth, fixes, r, s_fix, offset, psi_fix = drive
+    t = truth["t"]
+    guess = interpolate_updates(t, t[fixes], s_fix, 0.5)
+    result = smooth_pose(t, truth["v"], r, np.zeros(t.size), fixes, np.zeros(fixes.size),
+                         s_fix, offset, psi_fix, track.curvature, None, None,
+                         gyro_noise(t, r), np.nan_to_num(guess))
+    inside = slice(200, -200)
+    slope = np.polyfit(truth["y_cg"][inside], result.y_cg[inside], 1)[0]
+    # The offset's 1 cm of slow error correlates with its slow wander by chance: a
+    # few per cent of slope either way; an attenuating smoother would sit below.
+    assert slope == pytest.approx(1.0, abs=0.03)
+    fixes_error = float(np.mean(offset - truth["y_cg"][fixes]))
+    smoothed_error = float(np.mean((result.y_cg - truth["y_cg"])[inside]))
+    # The fixes' mean error has a standard deviation of 0.1 m/√800 = 3.5 mm; the
+    # smoother's follows it to a third of that.
+    assert abs(smoothed_error - fixes_error) < POSITION_SIGMA / math.sqrt(fixes.size) / 3
+
+
+def test_fixes_are_likeliest_at_their_own_time(drive):
+    """The smoother's log-likelihood of the fixes (which prepare's pose latency search
+    maximises) is highest with each fix at its own time: 20 ms late or early, the yaw rate
+    integrated to the fix disagrees with the road's turn in every bend."""
+    track, truth, fixes, r, s_fix, offset, psi_fix = drive
+    t = truth["t"]
+
+    def log_likelihood(shift: int) -> float:
+        rows = np.clip(fixes + shift, 0, t.size - 1)
+        guess = interpolate_updates(t, t[rows], s_fix, 0.5)
+        return smooth_pose(t, truth["v"], r, np.zeros(t.size), rows, np.zeros(fixes.size),
+                           s_fix, offset, psi_fix, track.curvature, POSITION_SIGMA,
+                           HEADING_SIGMA, 3e-4, np.nan_to_num(guess)).log_likelihood
+
+    own = log_likelihood(0)
+    # 2·Δℓ far beyond the 6.63 that prepare asks of a latency.
+    assert 2 * (own - log_likelihood(2)) > 50
+    assert 2 * (own - log_likelihood(-2)) > 50

@@ -232,8 +232,9 @@ def test_missing_lanes_and_yaw_rate_are_named(drive):
 
 
 def test_pose_latency_is_removed_only_when_it_stands_out(drive):
-    """No latency: none removed (the estimate is within its noise of zero), on each of
-    several noise draws; 100 ms: removed, within 25 ms."""
+    """No latency: none removed, on each of several noise draws; 30 ms and 100 ms: removed,
+    within 3 ms (the peak of the smoother's likelihood of the fixes, far sharper than the
+    heading's correlation with the yaw rate)."""
     track, vehicle, log = drive
     options = PrepareOptions(source="pose", position_sigma=0.1, heading_sigma=0.005)
     for seed in range(3):
@@ -241,10 +242,45 @@ def test_pose_latency_is_removed_only_when_it_stands_out(drive):
         report = _quietly(prepare_log, raw, options, road=track, vehicle=vehicle).report
         assert report.latency_s is None, (seed, report.latency_estimate_s)
         assert report.latency_error_s > 0
-    raw = gnss_pose_log(log, rate=10.0, latency=0.1, position_sigma=0.1, heading_sigma=0.005,
-                        seed=5)
-    report = _quietly(prepare_log, raw, options, road=track, vehicle=vehicle).report
-    assert report.latency_s == pytest.approx(0.1, abs=0.025)
+    for latency in (0.03, 0.1):
+        raw = gnss_pose_log(log, rate=10.0, latency=latency, position_sigma=0.1,
+                            heading_sigma=0.005, seed=5)
+        report = _quietly(prepare_log, raw, options, road=track, vehicle=vehicle).report
+        assert report.latency_s == pytest.approx(latency, abs=0.003)
+        assert report.latency_likelihood_ratio > 100.0
+        assert "likelihood peaks at" in report.describe()
+
+
+def test_pose_latency_the_heading_suggests_but_the_fixes_refute():
+    """A GNSS without latency whose heading noise happens to correlate with the yaw rate
+    at 15 ± 6 ms (the drive and draw of benchmarks/prepare_roundtrip.py where this
+    happened): removing it would put every fix 15 ms early against the gyro, a heading
+    error of the latency times the yaw rate in every bend, and several centimetres of
+    offset error. The fixes' likelihood refutes it, and the offset stays at the fixes'
+    own limit (about 1.3 cm rms)."""
+    track, vehicle = load_track("meander"), load_vehicle()
+
+    def speed(t):
+        return (65.0 + 25.0 * np.sin(2.0 * np.pi * np.asarray(t) / 40.0)) / 3.6
+
+    log = simulate(track, vehicle, load_driver("paper:default"), speed, s_start=0.0,
+                   s_end=1300.0, motor_noise=0.5, measurement_noise=0.01, seed=1).log
+    raw = gnss_pose_log(log, rate=10.0, position_sigma=0.1, heading_sigma=0.005, seed=3002)
+    prepared = _quietly(prepare_log, raw, PrepareOptions(source="pose"), road=track,
+                        vehicle=vehicle)
+    report = prepared.report
+    # The premise: the correlation alone would have removed a latency.
+    assert report.latency_estimate_s > 0.01
+    assert report.latency_estimate_s > 2.0 * report.latency_error_s
+    assert report.latency_s is None
+    assert report.latency_likelihood_s < 0.003
+    assert not any("latency" in message for message in report.warnings)
+    assert _rms(_error(prepared.log, log, "y_cg")) < 0.02
+    # Forced, the same latency costs the offset several times that.
+    forced = _quietly(prepare_log, raw, PrepareOptions(source="pose",
+                                                       latency=report.latency_estimate_s),
+                      road=track, vehicle=vehicle)
+    assert _rms(_error(forced.log, log, "y_cg")) > 2.0 * _rms(_error(prepared.log, log, "y_cg"))
 
 
 def test_cli_prepare_pose_on_an_opendrive_lane(tmp_path, capsys):

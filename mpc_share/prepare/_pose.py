@@ -50,6 +50,10 @@ class PoseSmoothing:
     offset_sigma : float
         The smoother's own standard deviation of ``y_cg``, m (rms over the rows): what
         the fixes leave unknown of the offset.
+    log_likelihood : float
+        Log-likelihood of the fixes under the smoother's model and the noise used (the
+        forward filter's innovations), nats: how well fixes placed at a given latency
+        fit the motion the yaw rate and the speed describe.
     """
 
     s: np.ndarray
@@ -61,6 +65,7 @@ class PoseSmoothing:
     gyro_bias: float
     speed_scale: float
     offset_sigma: float
+    log_likelihood: float = math.nan
 
 
 def gyro_noise(t: np.ndarray, r: np.ndarray) -> float:
@@ -123,9 +128,9 @@ def smooth_pose(t: np.ndarray, v: np.ndarray, r: np.ndarray, beta: np.ndarray,
     rounds = _EM_ROUNDS if (estimate_position or (estimate_heading and psi_fix is not None)) else 1
     for round_ in range(rounds + 1):
         rho_nom, slope = _linearised(curvature, nominal)
-        mean, cov, residuals = _smooth(t, *inputs, rows, delay, s_fix, offset, psi_fix,
-                                       rho_nom, slope, nominal, sigma_p, sigma_h,
-                                       yaw_rate_noise)
+        mean, cov, residuals, log_likelihood = _smooth(
+            t, *inputs, rows, delay, s_fix, offset, psi_fix, rho_nom, slope, nominal, sigma_p,
+            sigma_h, yaw_rate_noise)
         nominal = mean[:, _S]
         if round_ == rounds:
             break
@@ -137,7 +142,7 @@ def smooth_pose(t: np.ndarray, v: np.ndarray, r: np.ndarray, beta: np.ndarray,
     offset_sigma = math.sqrt(float(np.mean(cov[rows[0]:, _Y, _Y])))
     return PoseSmoothing(mean[:, _S], mean[:, _PSI], mean[:, _Y], sigma_p, sigma_h,
                          yaw_rate_noise, float(np.nanmedian(mean[:, _BIAS])),
-                         float(np.nanmedian(mean[:, _SCALE])), offset_sigma)
+                         float(np.nanmedian(mean[:, _SCALE])), offset_sigma, log_likelihood)
 
 
 def _linearised(curvature: Callable[[np.ndarray], np.ndarray], s: np.ndarray
@@ -171,7 +176,8 @@ def _rates(x: np.ndarray, v: float, r: float, beta: float, rho: float, slope: fl
 
 def _smooth(t, v, r, beta, rows, delay, s_fix, offset, psi_fix, rho_nom, slope, nominal,
             sigma_p, sigma_h, yaw_rate_noise):
-    """One extended Kalman filter and RTS pass; the mean residual powers of the fixes."""
+    """One extended Kalman filter and RTS pass; the mean residual powers of the fixes and
+    their log-likelihood (the filter's innovations)."""
     n = t.size
     step = np.diff(t, prepend=t[0])
     fix_at = np.full(n, -1)
@@ -188,6 +194,7 @@ def _smooth(t, v, r, beta, rows, delay, s_fix, offset, psi_fix, rho_nom, slope, 
     cov = np.zeros((n, 5, 5))
     transition = np.zeros((n, 5, 5))
     eye = np.eye(5)
+    log_likelihood = 0.0
     for k in range(first, n):
         if k > first:
             h = step[k]
@@ -208,8 +215,9 @@ def _smooth(t, v, r, beta, rows, delay, s_fix, offset, psi_fix, rho_nom, slope, 
         mean_pred[k], cov_pred[k] = state, covariance
         i = fix_at[k]
         if i >= 0:
-            state, covariance = _update(state, covariance, i, delay, s_fix, offset, psi_fix,
-                                        v[k], rho_nom[k], sigma_p, sigma_h)
+            state, covariance, term = _update(state, covariance, i, delay, s_fix, offset,
+                                              psi_fix, v[k], rho_nom[k], sigma_p, sigma_h)
+            log_likelihood += term
         mean[k], cov[k] = state, covariance
     for k in range(first):  # rows before the first fix: the first fix's estimate
         mean[k], cov[k] = mean[first], cov[first]
@@ -219,7 +227,7 @@ def _smooth(t, v, r, beta, rows, delay, s_fix, offset, psi_fix, rho_nom, slope, 
         mean[k] = mean[k] + gain @ (mean[k + 1] - mean_pred[k + 1])
         cov[k] = cov[k] + gain @ (cov[k + 1] - cov_pred[k + 1]) @ gain.T
     return mean, cov, _residual_powers(mean, cov, rows, delay, s_fix, offset, psi_fix, v,
-                                       rho_nom, sigma_p)
+                                       rho_nom, sigma_p), log_likelihood
 
 
 def _measurement(i, delay, s_fix, offset, psi_fix, v_row, rho, sigma_p, sigma_h):
@@ -245,13 +253,18 @@ def _measurement(i, delay, s_fix, offset, psi_fix, v_row, rho, sigma_p, sigma_h)
 
 def _update(state, covariance, i, delay, s_fix, offset, psi_fix, v_row, rho, sigma_p,
             sigma_h):
+    """Measurement update by fix ``i``; also the fix's log-likelihood term, nats."""
     z, matrix, noise = _measurement(i, delay, s_fix, offset, psi_fix, v_row, rho, sigma_p,
                                     sigma_h)
     innovation_cov = matrix @ covariance @ matrix.T + noise
+    innovation = z - matrix @ state
     gain = np.linalg.solve(innovation_cov, matrix @ covariance).T
-    state = state + gain @ (z - matrix @ state)
+    state = state + gain @ innovation
     covariance = (np.eye(5) - gain @ matrix) @ covariance
-    return state, 0.5 * (covariance + covariance.T)
+    _, log_det = np.linalg.slogdet(innovation_cov)
+    term = -0.5 * (log_det + innovation @ np.linalg.solve(innovation_cov, innovation)
+                   + innovation.size * math.log(2.0 * math.pi))
+    return state, 0.5 * (covariance + covariance.T), float(term)
 
 
 def _residual_powers(mean, cov, rows, delay, s_fix, offset, psi_fix, v, rho, sigma_p):

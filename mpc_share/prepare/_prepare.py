@@ -27,7 +27,13 @@ import numpy as np
 
 from mpc_share.prepare._lanes import lane_geometry, shift_polynomial
 from mpc_share.prepare._pose import MODEL_NOISE, gyro_noise, smooth_pose
-from mpc_share.prepare._signals import estimate_lag, interpolate_updates, sideslip, updates
+from mpc_share.prepare._signals import (
+    MAX_LAG_S,
+    estimate_lag,
+    interpolate_updates,
+    sideslip,
+    updates,
+)
 
 __all__ = ["PrepareOptions", "PrepareReport", "PreparedLog", "prepare_log", "SOURCES"]
 
@@ -44,6 +50,18 @@ MIN_LAG_CORRELATION = 0.5
 LATENCY_WARNING_S = 0.015
 # A latency estimate is applied when it exceeds this many of its standard errors.
 LAG_SIGNIFICANCE = 2.0
+# Pose: twice the log-likelihood the fixes must gain from a latency over none (χ²(1) at
+# 1 %). Fixes placed at the wrong time disagree with the yaw rate in every bend by the
+# latency times the yaw rate (a heading error of 2.7 mrad for 15 ms at 0.18 rad/s),
+# which turns into centimetres of offset error: the smoother's own likelihood tells that
+# far more sharply than the correlation of the heading with the yaw rate does.
+LATENCY_LIKELIHOOD_RATIO = 6.63
+LIKELIHOOD_LAG_STEP = 0.001  # s: the pose latency's search stops at this precision
+LIKELIHOOD_SEARCH_STEPS = 4  # and after at most this many parabola steps
+# Where the heading's correlation puts the latency at or below zero (it scatters by tens
+# of milliseconds), the search starts from this lag instead, s: a GNSS receiver's typical
+# latency, the size of lag whose effect on the fixes is plain.
+LIKELIHOOD_PROBE_S = 0.05
 # Process noise of the heading error when the yaw rate is the heading's derivative (its
 # noise cannot be told from the signal), rad/s/√Hz.
 DERIVED_YAW_RATE_NOISE = 5e-4
@@ -162,7 +180,13 @@ class PrepareReport:
         Correlation of that estimate (1 = the two signals agree perfectly).
     latency_error_s : float or None
         Standard error of that estimate, s (from its spread over blocks of the log); an
-        estimate under two of them is not applied.
+        estimate under two of them is not applied (lanes).
+    latency_likelihood_s : float or None
+        Pose: the latency at which the smoother's likelihood of the fixes peaks, s (None:
+        not searched, for the estimate against the yaw rate was not positive and clear).
+    latency_likelihood_ratio : float or None
+        Pose: twice the log-likelihood the fixes gain at that latency over none; the
+        latency is removed when it exceeds :data:`LATENCY_LIKELIHOOD_RATIO`.
     dropout_s : float
         Time not covered by the reports (NaN rows of the derived columns), s.
     dropouts : int
@@ -213,6 +237,8 @@ class PrepareReport:
     gyro_bias: float | None = None
     speed_scale: float | None = None
     offset_sigma: float | None = None
+    latency_likelihood_s: float | None = None
+    latency_likelihood_ratio: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """The report as a JSON-serialisable dict."""
@@ -225,8 +251,13 @@ class PrepareReport:
         if self.latency_estimate_s is not None:
             spread = ("" if self.latency_error_s is None or not math.isfinite(self.latency_error_s)
                       else f" ± {1000 * self.latency_error_s:.0f}")
+            likelihood = ("" if self.latency_likelihood_s is None else
+                          f"; the fixes' likelihood peaks at "
+                          f"{1000 * self.latency_likelihood_s:.0f} ms, log-likelihood ratio "
+                          f"{self.latency_likelihood_ratio:.1f} over none")
             latency += (f" (estimated {1000 * self.latency_estimate_s:.0f}{spread} ms against "
-                        f"the yaw rate, correlation {self.latency_correlation:.2f})")
+                        f"the yaw rate, correlation {self.latency_correlation:.2f}"
+                        f"{likelihood})")
         lines = [f"source: {self.source}" + (f" on road {self.road}" if self.road else ""),
                  f"sensor reports: {self.sensor_rate_hz:.1f} Hz; latency: {latency}",
                  f"dropouts: {self.dropouts} ({self.dropout_s:.1f} s of NaN rows)",
@@ -505,26 +536,44 @@ def _from_pose(table: dict[str, np.ndarray], options: PrepareOptions, road: Any,
         table["r"] = np.gradient(smooth, t)
     t_fix = t[fixes]
     latency = estimate = correlation = error = None
+    lag_notes: list[str] = []  # the correlation's, unless the fixes' likelihood decides
     if heading is not None:
         latency, estimate, correlation, error = _latency(
-            options, t, t_fix, np.unwrap(heading[fixes]), table["r"], "pose", notes)
+            options, t, t_fix, np.unwrap(heading[fixes]), table["r"], "pose", lag_notes)
     elif options.latency != "auto":
         latency = float(options.latency)
     else:
         notes.append("the pose latency cannot be estimated without a heading: it adds to "
                       "tau_p; give the latency if you know it")
-    shifted = t_fix - (latency or 0.0)
-    s_reported = interpolate_updates(t, shifted, s_fix, options.max_gap)
     if "beta" not in table:
         table["beta"] = sideslip(table, vehicle, options.sideslip)
-    rows = np.clip(np.searchsorted(t, shifted), 0, t.size - 1)
     yaw_rate_noise = _yaw_rate_noise(options, t, table["r"], derived_r="r" not in given)
-    smoothed = smooth_pose(
-        t, table["v"], table["r"], table["beta"], rows, np.maximum(t[rows] - shifted, 0.0),
-        s_fix, offset, psi_fix, road.curvature,
-        None if options.position_sigma == "auto" else options.position_sigma,
-        None if options.heading_sigma == "auto" else options.heading_sigma,
-        yaw_rate_noise, np.nan_to_num(s_reported))
+
+    given_noise = tuple(None if getattr(options, name) == "auto" else getattr(options, name)
+                        for name in ("position_sigma", "heading_sigma"))
+
+    def smoothed_at(lag: float, noise: tuple = given_noise) -> tuple[Any, np.ndarray]:
+        """The smoother with each fix describing the car ``lag`` s before its row (fixes'
+        noise ``noise``, None: estimated), and the fixes' times so shifted (s)."""
+        shifted_ = t_fix - lag
+        rows = np.clip(np.searchsorted(t, shifted_), 0, t.size - 1)
+        s_guess = interpolate_updates(t, shifted_, s_fix, options.max_gap)
+        return smooth_pose(
+            t, table["v"], table["r"], table["beta"], rows,
+            np.maximum(t[rows] - shifted_, 0.0), s_fix, offset, psi_fix, road.curvature,
+            *noise, yaw_rate_noise, np.nan_to_num(s_guess)), shifted_
+
+    peak = ratio = None
+    if options.latency == "auto" and estimate is not None:
+        latency, peak, ratio, (smoothed, shifted) = _latency_by_likelihood(estimate,
+                                                                           smoothed_at)
+        if latency is not None and latency >= MAX_LAG_S - LIKELIHOOD_LAG_STEP:
+            notes.append("the pose latency reaches the searched limit (300 ms): tau_p may "
+                         "include the rest of it")
+    else:
+        notes.extend(lag_notes)
+        smoothed, shifted = smoothed_at(latency or 0.0)
+    s_reported = interpolate_updates(t, shifted, s_fix, options.max_gap)
     covered = np.isfinite(s_reported) & np.isfinite(smoothed.s)
     s = np.where(covered, smoothed.s, np.nan)
     rho = np.full(t.size, np.nan)
@@ -543,8 +592,61 @@ def _from_pose(table: dict[str, np.ndarray], options: PrepareOptions, road: Any,
                                                  options.max_gap)
     info = {"t_reports": t_fix, "latency": latency, "estimate": estimate,
             "correlation": correlation, "error": error, "low_share": None, "road": road_name,
-            "pose": smoothed}
+            "pose": smoothed, "likelihood": (peak, ratio)}
     return derived, info
+
+
+def _latency_by_likelihood(estimate: float, smoothed_at: Any
+                           ) -> tuple[float | None, float, float, tuple[Any, np.ndarray]]:
+    """The pose latency the fixes bear out: the lag at which the smoother's likelihood of
+    the fixes peaks, or none.
+
+    The correlation of the heading with the yaw rate sees the heading's timing only, and
+    its ``estimate`` (s) scatters by ten milliseconds and more; the smoother sees every
+    fix against the yaw rate and speed. Fixes placed at a wrong time contradict the gyro
+    in every bend, so the likelihood peaks sharply at the latency.
+    The search (parabolas through the best lags, starting from none, half the estimate
+    and the estimate, or :data:`LIKELIHOOD_PROBE_S` where the estimate is not positive)
+    holds the fixes' noise at its estimate without a latency; the latency found is
+    removed when the fixes gain more than :data:`LATENCY_LIKELIHOOD_RATIO` over none.
+
+    Returns
+    -------
+    (latency, peak, ratio, (smoothing, shifted)) : float or None, float, float, tuple
+        Latency removed (s, None: none), the lag of the likelihood's peak (s), twice the
+        log-likelihood it gains over none, and the smoothing and shifted fix times at
+        the latency removed.
+    """
+    without = smoothed_at(0.0)
+    noise = (without[0].position_sigma, without[0].heading_sigma)
+    best, gain = _likelihood_peak(estimate, lambda lag: smoothed_at(lag, noise)[0].log_likelihood)
+    if best > 0.0 and 2.0 * gain > LATENCY_LIKELIHOOD_RATIO:
+        return best, best, 2.0 * gain, smoothed_at(best)
+    return None, best, 2.0 * gain, without
+
+
+def _likelihood_peak(estimate: float, log_likelihood: Any) -> tuple[float, float]:
+    """The lag (s, within 0 and the searched limit) where ``log_likelihood(lag)`` peaks,
+    and its gain over lag 0 (nats).
+
+    Parabolas through the three best lags evaluated, from 0, ``estimate``/2 and
+    ``estimate`` (:data:`LIKELIHOOD_PROBE_S` for an estimate not positive), until a new
+    lag lands within :data:`LIKELIHOOD_LAG_STEP` of one evaluated: near its peak the
+    likelihood of a lag error is quadratic.
+    """
+    start = estimate if estimate > 2.0 * LIKELIHOOD_LAG_STEP else LIKELIHOOD_PROBE_S
+    values = {lag: log_likelihood(lag) for lag in (0.0, 0.5 * start, start)}
+    for _ in range(LIKELIHOOD_SEARCH_STEPS):
+        lags = np.array(sorted(sorted(values, key=values.get)[-3:]))
+        a, b, _ = np.polyfit(lags, [values[lag] for lag in lags], 2)
+        if a >= 0.0:  # not concave: the best lag evaluated stands
+            break
+        peak = float(np.clip(-b / (2.0 * a), 0.0, MAX_LAG_S))
+        if min(abs(peak - lag) for lag in values) < LIKELIHOOD_LAG_STEP:
+            break
+        values[peak] = log_likelihood(peak)
+    best = max(values, key=values.get)
+    return best, values[best] - values[0.0]
 
 
 def _pose_report(smoothed: Any) -> dict[str, float | None]:
@@ -691,7 +793,10 @@ def prepare_log(
         notes.append(f"the pose reports at {sensor_rate:.1f} Hz: between fixes the offset is "
                      "dead-reckoned from the yaw rate and speed, and drifts")
     latency = info["latency"]
-    if latency is None and info["estimate"] is not None \
+    # Where the fixes' likelihood decided, it found the latency (or none) far more
+    # sharply than the correlation's estimate: nothing is left to warn of.
+    decided = info.get("likelihood", (None, None))[1] is not None
+    if latency is None and not decided and info["estimate"] is not None \
             and info["estimate"] > LATENCY_WARNING_S:
         spread = "" if info["error"] is None else f" ± {1000 * info['error']:.0f}"
         notes.append(f"a {what} latency of about {1000 * info['estimate']:.0f}{spread} ms may "
@@ -706,6 +811,8 @@ def prepare_log(
         latency_error_s=info["error"],
         dropout_s=dropout_s, dropouts=dropouts, low_confidence_share=info["low_share"],
         gamma_s=gamma_s_source, road=info["road"], options=asdict(options), warnings=notes,
+        latency_likelihood_s=info.get("likelihood", (None, None))[0],
+        latency_likelihood_ratio=info.get("likelihood", (None, None))[1],
         **_pose_report(info.get("pose")))
     from mpc_share.logs import LogWarning
 
