@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import math
+import re
 import sys
 import warnings
 from pathlib import Path
@@ -306,6 +307,22 @@ def test_a_gap_in_the_logging_is_resampled_as_a_dropout(tmp_path: Path) -> None:
     np.testing.assert_array_equal(missing, (t > 1.005) & (t < 1.505))
     np.testing.assert_allclose(result["gamma_d"][~missing], 3.0 * t[~missing] - 1.0,
                                atol=1e-12)
+
+
+@pytest.mark.parametrize(("factor", "unit", "fix"), [
+    (1e3, "milliseconds", 'unit = "ms"'), (1e6, "microseconds", "scale = 1e-6"),
+    (1e9, "nanoseconds", "scale = 1e-9")])
+def test_time_stamps_in_another_unit_are_named_with_their_fix(tmp_path: Path, factor: float,
+                                                              unit: str, fix: str) -> None:
+    log = make_log()
+    path = write_table(tmp_path / "log.csv", {**log, "t": log["t"] * factor})
+    with pytest.raises(LogError, match=f"column 't' looks like {unit} \\(a 100 Hz log\\); "
+                                       f"convert it or map it with {re.escape(fix)}"):
+        io.read_log(path)
+    # The fix it names works.
+    mapping = tmp_path / "mapping.toml"
+    mapping.write_text(f'[columns.t]\ncolumn = "t"\n{fix}\n')
+    np.testing.assert_allclose(io.read_log(path, mapping=mapping)["t"], log["t"], rtol=1e-12)
 
 
 @pytest.mark.parametrize("rate_hz", [5.0, 2000.0])

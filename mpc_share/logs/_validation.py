@@ -136,9 +136,27 @@ def _sampling_problems(rate_hz: float, jitter: float, t: np.ndarray | None = Non
         problems.append(f"non-uniform sampling: jitter {100 * jitter:.3g} % of the median "
                         f"period (> {100 * MAX_JITTER:g} %); pass {option('rate')} to resample")
     if not MIN_RATE_HZ <= rate_hz <= MAX_RATE_HZ:
-        problems.append(f"sampling rate {rate_hz:.4g} Hz is outside {MIN_RATE_HZ:g}–"
-                        f"{MAX_RATE_HZ:g} Hz; pass {option('rate')} to resample")
+        unit = _time_unit(rate_hz)
+        problems.append(
+            f"sampling rate {rate_hz:.4g} Hz is outside {MIN_RATE_HZ:g}–{MAX_RATE_HZ:g} Hz"
+            + (f": column 't' looks like {unit[0]} (a {rate_hz * unit[1]:.4g} Hz log); "
+               f"convert it or map it with {unit[2]}" if unit else
+               f"; pass {option('rate')} to resample"))
     return problems
+
+
+# Loggers' time stamps: milliseconds (CAN tools), microseconds, nanoseconds (ROS).
+_TIME_UNITS = (("milliseconds", 1e3, 'unit = "ms"'), ("microseconds", 1e6, "scale = 1e-6"),
+               ("nanoseconds", 1e9, "scale = 1e-9"))
+
+
+def _time_unit(rate_hz: float) -> tuple[str, float, str] | None:
+    """The time unit that would put ``rate_hz`` (from a ``t`` read as seconds) inside
+    the supported rates: (name, factor, mapping entry), or None."""
+    if not rate_hz < MIN_RATE_HZ:
+        return None
+    return next((u for u in _TIME_UNITS if MIN_RATE_HZ <= rate_hz * u[1] <= MAX_RATE_HZ),
+                None)
 
 
 def _unit_problems(log: Log) -> list[str]:
