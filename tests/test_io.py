@@ -169,7 +169,6 @@ def test_unknown_extension_and_missing_file(tmp_path: Path) -> None:
 @pytest.mark.parametrize(("text", "problem"), [
     ("", "empty file"),
     ("t,v,theta_near\n", "header only"),
-    ("t;v;theta_near\n0;1;2\n", "comma separated"),
     ("t,v\n0,1\n0.01,2,3\n", "line 3 has 3 fields"),
     ("t,v,t\n0,1,2\n", "duplicated column name 't'"),
     ("t,,v\n0,1,2\n", "column 2 has an empty name"),
@@ -180,6 +179,18 @@ def test_malformed_csv_structure(tmp_path: Path, text: str, problem: str) -> Non
     with pytest.raises(LogError, match=problem) as error:
         io.read_log(path)
     assert "\n" not in str(error.value)
+
+
+@pytest.mark.parametrize(("delimiter", "decimal"), [(";", "."), (";", ","), ("\t", ".")])
+def test_semicolon_and_tab_separated_csv_with_decimal_commas(tmp_path: Path, delimiter: str,
+                                                             decimal: str) -> None:
+    log = make_log()
+    lines = [delimiter.join(log)] + [
+        delimiter.join(repr(float(x)).replace(".", decimal) for x in row)
+        for row in zip(*log.values(), strict=True)]
+    path = tmp_path / "log.csv"
+    path.write_text("\n".join(lines) + "\n")
+    assert_same_log(io.read_log(path), log)
 
 
 def test_missing_required_columns_are_listed(tmp_path: Path) -> None:

@@ -72,13 +72,15 @@ def _read_csv(path: Path, rate: float | None) -> _RawTable:
             raise LogError(f"{path}: NUL bytes: binary data or UTF-16 text, not a UTF-8 CSV "
                            "file")
         with path.open(newline="", encoding="utf-8-sig") as handle:
-            reader = csv.reader(handle)
+            first = handle.readline()
+            # Comma separated, or (as European loggers and spreadsheets write it)
+            # semicolon or tab separated, told by the header line.
+            delimiter = next((d for d in (",", ";", "\t") if d in first), ",")
+            handle.seek(0)
+            reader = csv.reader(handle, delimiter=delimiter)
             header = [name.strip() for name in next(reader, [])]
             if not header:
                 raise LogError(f"{path}: empty file")
-            if len(header) == 1 and (";" in header[0] or "\t" in header[0]):
-                raise LogError(f"{path}: the header has a single column {header[0]!r}; "
-                               "logs are comma separated")
             _unique_names(header, str(path))
             rows = []
             for row in reader:
@@ -87,7 +89,7 @@ def _read_csv(path: Path, rate: float | None) -> _RawTable:
                 if len(row) != len(header):
                     raise LogError(f"{path}: line {reader.line_num} has {len(row)} fields, "
                                    f"the header has {len(header)}")
-                rows.append(row)
+                rows.append(row if delimiter == "," else [_decimal_point(c) for c in row])
     except OSError as exc:
         raise LogError(f"{path}: cannot read ({exc.strerror or exc})") from exc
     except UnicodeDecodeError as exc:
@@ -98,6 +100,12 @@ def _read_csv(path: Path, rate: float | None) -> _RawTable:
         raise LogError(f"{path}: header only, no data rows")
     cells = list(zip(*rows, strict=True))
     return _RawTable({name: list(cells[i]) for i, name in enumerate(header)}, {})
+
+
+def _decimal_point(cell: str) -> str:
+    """A number written with a decimal comma (``0,25``, in a file that does not separate
+    its fields by commas) in the form ``float`` reads."""
+    return cell.replace(",", ".") if "," in cell and "." not in cell else cell
 
 
 def _read_parquet(path: Path, rate: float | None) -> _RawTable:
