@@ -24,7 +24,7 @@ from mpc_share.identification._result import IdentWarning, ParamEstimate
 from mpc_share.identification._sensor import SCALE_TOLERANCE, SensorCheck
 from mpc_share.identification._shooting import MultipleShooting, Segment
 from mpc_share.identification._statistics import Identifiability, effective_fraction
-from mpc_share.logs import MIN_DRIVING_SPEED
+from mpc_share.logs import MIN_DRIVING_SPEED, mask_runs
 from mpc_share.params import DriverParams
 
 __all__ = ["NOTE_CODES", "residual_bias", "unexplained_windows", "identification_warnings",
@@ -285,9 +285,7 @@ def slow_warnings(data: Sequence[Mapping[str, np.ndarray]],
             slow = inside & (v < MIN_DRIVING_SPEED)
         if not slow.any():
             continue
-        edges = np.flatnonzero(np.diff(np.concatenate(([0], slow.astype(np.int8), [0]))))
-        stretches = [f"{t[a]:.1f}–{t[b - 1]:.1f} s" for a, b in zip(edges[::2], edges[1::2],
-                                                                     strict=True)]
+        stretches = [f"{t[a]:.1f}–{t[b - 1]:.1f} s" for a, b in mask_runs(slow)]
         more = f" and {len(stretches) - 3} more" if len(stretches) > 3 else ""
         found.append(IdentWarning(
             "low_speed", f"log {index + 1}: {', '.join(stretches[:3])}{more} left out: "

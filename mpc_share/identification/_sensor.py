@@ -227,8 +227,9 @@ def check_torque_sensor(log: Mapping[str, np.ndarray], vehicle: VehicleParams,
     rate, accel = smooth(delta, 1), smooth(delta, 2)
     torque = smooth(torque)
     # The column balance's terms: inertia, damping, and the wheel's torques.
-    terms = (vehicle.Is * accel, vehicle.Bs * rate, smooth(gamma_s) - smooth(gamma_a))
-    column = terms[0] + terms[1] + terms[2]
+    inertia, damping = vehicle.Is * accel, vehicle.Bs * rate
+    wheel = smooth(gamma_s) - smooth(gamma_a)
+    column = inertia + damping + wheel
     # The friction law acts on the actual rate, then goes through the same smoothing as
     # everything else: smooth(tanh(rate/ε)), with the rate from a lighter smoothing (the
     # heavy one would blunt the law and bias ε up and the level down).
@@ -270,8 +271,7 @@ def check_torque_sensor(log: Mapping[str, np.ndarray], vehicle: VehicleParams,
     info = float(np.mean(gradient ** 2)) * n * n_eff_fraction / sigma2
     lag_std = 1.0 / math.sqrt(info) if info > 0 else math.inf
     explained = 1.0 - float(np.var(residual)) / max(float(np.var(torque[valid])), 1e-300)
-    scales, scales_std = _column_scales(torque, [terms[1], terms[2], terms[0]], shapes[eps],
-                                        t, lag)
+    scales, scales_std = _column_scales(torque, [damping, wheel, inertia], shapes[eps], t, lag)
     return SensorCheck(
         lag=lag, lag_std=lag_std, offset=float(coef[0]), offset_std=float(np.sqrt(cov[0, 0])),
         friction=float(coef[1]), friction_std=float(np.sqrt(cov[1, 1])), friction_eps=eps,

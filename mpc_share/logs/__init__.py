@@ -40,6 +40,7 @@ from mpc_share.logs._stretches import (
     MIN_DRIVING_SPEED,
     default_ident_span,
     finite_stretches,
+    mask_runs,
     no_stretch_problem,
 )
 from mpc_share.logs._validation import _ordered as ordered_columns
@@ -53,6 +54,7 @@ __all__ = [
     "MIN_RANGE_S", "MIN_RATE_HZ", "MAX_RATE_HZ", "ColumnMap", "ColumnMapping", "ColumnSpec",
     "DataFinding", "EXCLUDED_PREFIX", "LogError", "LogStream", "check_data", "data_problem",
     "repair_data", "LogWarning", "default_ident_span", "finite_stretches",
-    "no_stretch_problem", "MIN_DRIVING_SPEED", "check_ranges", "compute_gamma_s", "describe_log",
+    "no_stretch_problem", "mask_runs", "MIN_DRIVING_SPEED", "check_ranges",
+    "compute_gamma_s", "describe_log",
     "format_description", "load_mapping", "read_log", "resample", "sampling_gaps", "write_log",
 ]

@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mpc_share.logs._schema import LogError
+from mpc_share.logs._stretches import mask_runs
 from mpc_share.logs._validation import _unit_problems
 
 __all__ = ["DataFinding", "EXCLUDED_PREFIX", "check_data", "data_problem", "repair_data"]
@@ -115,12 +116,17 @@ class DataFinding:
             out["hold_samples"] = self.hold
         if self.code == "frozen" and t is not None and self.rows.size:
             # Stretches, not samples, are what a reader looks for: [start s, end s].
-            breaks = np.flatnonzero(np.diff(self.rows) > 1)
-            first = self.rows[np.concatenate(([0], breaks + 1))]
-            last = self.rows[np.concatenate((breaks, [self.rows.size - 1]))]
+            first, last = _stretch_ends(self.rows)
             out["stretches_s"] = [[round(float(t[a]), 3), round(float(t[b]), 3)]
                                   for a, b in zip(first[:50], last[:50], strict=True)]
         return out
+
+
+def _stretch_ends(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """First and last index of each stretch of consecutive ``rows`` (sorted, non-empty)."""
+    breaks = np.flatnonzero(np.diff(rows) > 1)
+    return (rows[np.concatenate(([0], breaks + 1))],
+            rows[np.concatenate((breaks, [rows.size - 1]))])
 
 
 def _robust_std(x: np.ndarray) -> float:
@@ -147,11 +153,6 @@ def _spikes(x: np.ndarray) -> np.ndarray:
     return np.flatnonzero(np.abs(deviation) > limit)
 
 
-def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
-    edges = np.flatnonzero(np.diff(np.concatenate(([0], mask.astype(np.int8), [0]))))
-    return list(zip(edges[::2].tolist(), edges[1::2].tolist(), strict=True))
-
-
 def _clipped(x: np.ndarray) -> np.ndarray:
     """Indices of samples on a flat top at the channel's maximum or minimum."""
     found = []
@@ -162,7 +163,7 @@ def _clipped(x: np.ndarray) -> np.ndarray:
         if abs(extreme) <= 1e-12 * spread:
             continue  # a channel resting at 0 is off, not clipped
         at = np.abs(x - extreme) <= 1e-9 * (abs(extreme) + spread)
-        runs = [(a, b) for a, b in _runs(at) if b - a >= 2]
+        runs = [(a, b) for a, b in mask_runs(at) if b - a >= 2]
         # Separate excursions: the channel leaves the extreme by a share of its spread in
         # between (a quantised peak bobbing on its top level is one excursion).
         away = np.abs(x - extreme) > CLIP_DEPARTURE * spread
@@ -192,7 +193,7 @@ def _frozen(x: np.ndarray) -> np.ndarray:
     same = np.concatenate(([False], step == 0))  # equal to the sample before
     lo, hi = float(np.min(x)), float(np.max(x))
     found = []
-    for a, b in _runs(same):
+    for a, b in mask_runs(same):
         start = a - 1  # the run's first value is the sample before the first repeat
         if b - start < FROZEN_MIN_SAMPLES or x[start] in (lo, hi):
             continue
@@ -373,7 +374,7 @@ def check_data(log: Mapping[str, np.ndarray]) -> list[DataFinding]:
         stuck = _frozen(values)
         if stuck.size:
             frozen = finite[stuck]
-            starts = frozen[np.concatenate(([True], np.diff(frozen) > 1))]
+            starts, _ = _stretch_ends(frozen)
             found.append(DataFinding(
                 "frozen", name, f"column {name!r} is frozen in {starts.size} stretch(es) "
                 f"of {frozen.size} samples{_times(t, starts)} (identical values ended by a "

@@ -10,7 +10,8 @@ import numpy as np
 
 from mpc_share.logs._schema import MIN_RANGE_S
 
-__all__ = ["MIN_DRIVING_SPEED", "default_ident_span", "finite_stretches", "no_stretch_problem"]
+__all__ = ["MIN_DRIVING_SPEED", "default_ident_span", "finite_stretches", "mask_runs",
+           "no_stretch_problem"]
 
 MIN_DRIVING_SPEED = 2.0
 """m/s: below walking pace the car is standing, parking or creeping, which no lane-keeping
@@ -19,6 +20,14 @@ dropouts, so that a log that starts or stops at a standstill needs no range."""
 
 # A column the identification model treats as zero when a log does not have it.
 _ZERO_WHEN_ABSENT = ("gamma_a",)
+
+
+def mask_runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """The runs of true values of a boolean ``mask``: ``(start, stop)`` indices, stop
+    exclusive."""
+    edges = np.flatnonzero(np.diff(np.concatenate(([0], np.asarray(mask, dtype=np.int8),
+                                                   [0]))))
+    return list(zip(edges[::2].tolist(), edges[1::2].tolist(), strict=True))
 
 
 def default_ident_span(t: np.ndarray) -> tuple[float, float]:
@@ -70,9 +79,8 @@ def finite_stretches(log: Mapping[str, np.ndarray], columns: Iterable[str],
                 usable &= np.asarray(log[name], dtype=float) >= MIN_DRIVING_SPEED
     for start, end in exclude:
         usable &= ~((t >= start) & (t <= end))
-    edges = np.flatnonzero(np.diff(np.concatenate(([0], usable.astype(np.int8), [0]))))
     stretches, dropped = [], []
-    for a, b in zip(edges[::2], edges[1::2], strict=True):
+    for a, b in mask_runs(usable):
         if t[b - 1] - t[a] >= min_s - 0.5 * dt:
             stretches.append((int(a), int(b)))
         else:

@@ -23,6 +23,7 @@ from mpc_share.logs._schema import (
     LogError,
     LogWarning,
 )
+from mpc_share.logs._stretches import mask_runs
 
 __all__ = ["RESAMPLE_GAP_STEPS", "check_ranges", "resample", "sampling_gaps"]
 
@@ -43,9 +44,7 @@ def _missing_columns(log: Log, required: Sequence[str]) -> str | None:
 
 def _nonfinite_runs(values: np.ndarray) -> list[tuple[int, int]]:
     """Return the runs of non-finite values as (start, stop) sample indices."""
-    bad = np.concatenate(([0], (~np.isfinite(values)).astype(np.int8), [0]))
-    edges = np.flatnonzero(np.diff(bad))
-    return list(zip(edges[::2].tolist(), edges[1::2].tolist(), strict=True))
+    return mask_runs(~np.isfinite(values))
 
 
 def _checked_columns(log: Log) -> list[str]:

@@ -359,17 +359,25 @@ def _latency(options: PrepareOptions, t: np.ndarray, t_reports: np.ndarray,
     # An estimate within its noise of zero is noise: removing it would shift tau_p.
     if estimate <= 0.0 or (error is not None and estimate < LAG_SIGNIFICANCE * error):
         return None, estimate, correlation, error
-    if estimate >= 0.29:
-        warnings_out.append(f"the {what} latency reaches the searched limit (300 ms): "
-                            "tau_p may include the rest of it")
+    warnings_out += _limit_note(what, estimate, 0.01)
     return estimate, estimate, correlation, error
 
 
+def _limit_note(what: str, latency: float | None, resolution: float) -> list[str]:
+    """The note for a latency within ``resolution`` (s, the search's) of the end of the
+    searched range (:data:`MAX_LAG_S`)."""
+    if latency is None or latency < MAX_LAG_S - resolution:
+        return []
+    return [f"the {what} latency reaches the searched limit ({1000 * MAX_LAG_S:.0f} ms): "
+            "tau_p may include the rest of it"]
+
+
 def _dropouts(t: np.ndarray, derived: np.ndarray) -> tuple[int, float]:
-    bad = np.concatenate(([0], (~np.isfinite(derived)).astype(np.int8), [0]))
-    edges = np.flatnonzero(np.diff(bad))
+    from mpc_share.logs import mask_runs
+
+    runs = mask_runs(~np.isfinite(derived))
     step = float(np.median(np.diff(t)))
-    return int(edges.size // 2), float(np.sum(edges[1::2] - edges[::2]) * step)
+    return len(runs), float(sum(b - a for a, b in runs) * step)
 
 
 def _from_lanes(table: dict[str, np.ndarray], options: PrepareOptions, vehicle: Any,
@@ -567,9 +575,7 @@ def _from_pose(table: dict[str, np.ndarray], options: PrepareOptions, road: Any,
     if options.latency == "auto" and estimate is not None:
         latency, peak, ratio, (smoothed, shifted) = _latency_by_likelihood(estimate,
                                                                            smoothed_at)
-        if latency is not None and latency >= MAX_LAG_S - LIKELIHOOD_LAG_STEP:
-            notes.append("the pose latency reaches the searched limit (300 ms): tau_p may "
-                         "include the rest of it")
+        notes += _limit_note("pose", latency, LIKELIHOOD_LAG_STEP)
     else:
         notes.extend(lag_notes)
         smoothed, shifted = smoothed_at(latency or 0.0)
@@ -795,7 +801,8 @@ def prepare_log(
     latency = info["latency"]
     # Where the fixes' likelihood decided, it found the latency (or none) far more
     # sharply than the correlation's estimate: nothing is left to warn of.
-    decided = info.get("likelihood", (None, None))[1] is not None
+    likelihood_peak, likelihood_ratio = info.get("likelihood", (None, None))
+    decided = likelihood_ratio is not None
     if latency is None and not decided and info["estimate"] is not None \
             and info["estimate"] > LATENCY_WARNING_S:
         spread = "" if info["error"] is None else f" ± {1000 * info['error']:.0f}"
@@ -811,8 +818,7 @@ def prepare_log(
         latency_error_s=info["error"],
         dropout_s=dropout_s, dropouts=dropouts, low_confidence_share=info["low_share"],
         gamma_s=gamma_s_source, road=info["road"], options=asdict(options), warnings=notes,
-        latency_likelihood_s=info.get("likelihood", (None, None))[0],
-        latency_likelihood_ratio=info.get("likelihood", (None, None))[1],
+        latency_likelihood_s=likelihood_peak, latency_likelihood_ratio=likelihood_ratio,
         **_pose_report(info.get("pose")))
     from mpc_share.logs import LogWarning
 
