@@ -139,6 +139,14 @@ def command_time(csv: Path, out: Path, env: dict[str, str], cwd: Path | None = N
     return time.perf_counter() - t0
 
 
+def with_bytecode(env: dict[str, str]) -> dict[str, str]:
+    """``env`` letting Python write its bytecode caches: a warm-up run with it leaves
+    both trees compiled, as any installed package is (a sandbox may set
+    ``PYTHONDONTWRITEBYTECODE``, which would make every run compile the modules it
+    imports again, the release's all of them: a bias in this tree's favour)."""
+    return {k: v for k, v in env.items() if k != "PYTHONDONTWRITEBYTECODE"}
+
+
 def against_release(revision: str, csv: Path, tmp: Path, env: dict[str, str],
                     pairs: int) -> dict:
     """The whole command of this tree and of an earlier ``revision`` (a git worktree of this
@@ -154,8 +162,9 @@ def against_release(revision: str, csv: Path, tmp: Path, env: dict[str, str],
     try:
         theirs_env = {**env, "PYTHONPATH": str(tree),
                       "MPC_SHARE_CACHE": str(tmp / "release_cache")}
-        # Run inside the worktree: its package comes first on the path.
-        command_time(csv, tmp / "release.json", theirs_env, tree)  # their compile cache
+        # Run inside the worktree: its package comes first on the path. The warm-up fills
+        # its compile cache and writes its bytecode, as this tree's warm-up does for it.
+        command_time(csv, tmp / "release.json", with_bytecode(theirs_env), tree)
         ours_s, theirs_s = [], []
         for _ in range(pairs):
             ours_s.append(command_time(csv, tmp / "r.json", env))
@@ -186,7 +195,7 @@ def main() -> dict:
         csv = Path(tmp) / "s1_120s.csv"
         write_log(csv, log)
         env = dict(os.environ)
-        command_time(csv, Path(tmp) / "warmup.json", env)
+        command_time(csv, Path(tmp) / "warmup.json", with_bytecode(env))
         warm = [command_time(csv, Path(tmp) / "r.json", env) for _ in range(reduced(5, 1))]
         cold_env = {**env, "MPC_SHARE_CACHE": str(Path(tmp) / "empty_cache")}
         cold = command_time(csv, Path(tmp) / "cold.json", cold_env)

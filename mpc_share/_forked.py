@@ -11,13 +11,14 @@ tasks run one after another (see :func:`can_fork`).
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import threading
 import warnings
 from collections.abc import Callable, Mapping
 
-__all__ = ["can_fork", "run_forked", "Started", "start_forked"]
+__all__ = ["can_fork", "run_forked", "Prepared", "Started", "start_forked"]
 
 
 def run_forked(tasks: Mapping[str, Callable[[], bytes]]) -> dict[str, bytes]:
@@ -70,6 +71,96 @@ class Started:
             pid, fd = self._child
             self._child = None
             os.close(fd)
+            try:
+                os.kill(pid, signal.SIGKILL)
+                os.waitpid(pid, 0)
+            except (ProcessLookupError, ChildProcessError):
+                pass
+
+
+class Prepared:
+    """A forked child that gets ready now and serves one request later.
+
+    The child runs ``prepare()`` at once (e.g. imports and warm-ups that take a core for
+    a while), then waits for the request bytes; :meth:`request` sends them and returns
+    ``serve(request)`` as the child computed it. Where the platform cannot fork, or the
+    child fails, ``serve`` runs here instead: the result is the same either way.
+    Call :meth:`cancel` when no request will come (it ends the child).
+    """
+
+    def __init__(self, prepare: Callable[[], None], serve: Callable[[bytes], bytes]) -> None:
+        self._serve = serve
+        self._child: tuple[int, int, int] | None = None
+        self._request: bytes | None = None
+        if not can_fork():
+            return
+        request_r, request_w = os.pipe()
+        result_r, result_w = os.pipe()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DeprecationWarning)  # as in _fork
+            pid = os.fork()
+        if pid == 0:
+            code = 1
+            try:
+                os.close(request_w)
+                os.close(result_r)
+                prepare()
+                with os.fdopen(request_r, "rb") as pipe:
+                    request = pipe.read()
+                if request:  # empty: the parent closed the pipe without a request
+                    with os.fdopen(result_w, "wb") as pipe:
+                        pipe.write(serve(request))
+                code = 0
+            finally:
+                os._exit(code)
+        os.close(request_r)
+        os.close(result_w)
+        self._child = (pid, request_w, result_r)
+
+    def request(self, data: bytes) -> bytes:
+        """``serve(data)``, computed by the prepared child (or here, without one)."""
+        self.send(data)
+        return self.receive()
+
+    def send(self, data: bytes) -> None:
+        """Give the child its request (it starts on it at once); :meth:`receive` collects
+        the answer. Other work goes on here meanwhile."""
+        if self._request is not None:
+            raise RuntimeError("Prepared: a request was already sent")
+        self._request = data
+        if self._child is not None:
+            # A child that is gone breaks the pipe: :meth:`receive` then serves here. (The
+            # file object closes the descriptor, however the block ends.)
+            with contextlib.suppress(OSError), os.fdopen(self._child[1], "wb") as pipe:
+                pipe.write(data)
+
+    def receive(self) -> bytes:
+        """The answer to the request :meth:`send` gave."""
+        if self._request is None:
+            raise RuntimeError("Prepared: no request was sent")
+        data, self._request = self._request, None
+        if self._child is None:
+            return self._serve(data)
+        pid, _, result_r = self._child
+        self._child = None
+        result = b""
+        try:
+            with contextlib.suppress(OSError), os.fdopen(result_r, "rb") as pipe:
+                result = pipe.read()
+        finally:
+            _, status = os.waitpid(pid, 0)
+        return result if result and os.waitstatus_to_exitcode(status) == 0 \
+            else self._serve(data)
+
+    def cancel(self) -> None:
+        """End the child without a request (nothing is left behind)."""
+        if self._child is not None:
+            pid, request_w, result_r = self._child
+            self._child = None
+            # The request's end is already closed once a request was sent.
+            for fd in (result_r,) if self._request is not None else (request_w, result_r):
+                with contextlib.suppress(OSError):
+                    os.close(fd)
             try:
                 os.kill(pid, signal.SIGKILL)
                 os.waitpid(pid, 0)

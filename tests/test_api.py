@@ -69,6 +69,27 @@ def test_the_mpc_package_loads_its_modules_on_first_use():
         mpc.MPC  # noqa: B018
 
 
+def test_the_identification_package_loads_its_modules_on_first_use():
+    import mpc_share.identification as ident
+
+    assert set(ident.__all__) == set(ident._EXPORTS)
+    assert len(ident.__all__) == len(set(ident.__all__))
+    # Drawing a result's figures needs neither the estimator nor CasADi.
+    code = ("import sys, mpc_share.identification._report; "
+            "print(sorted(m for m in ('casadi', 'mpc_share.identification._identify') "
+            "if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout.strip()
+    assert out == "[]"
+    from mpc_share.identification._identify import identify
+
+    for name in ident.__all__:
+        assert getattr(ident, name) is not None
+    assert ident.identify is identify
+    with pytest.raises(AttributeError, match="has no attribute 'identity'"):
+        ident.identity  # noqa: B018
+
+
 def test_version_is_a_release_string():
     parts = mpc_share.__version__.split(".")
     assert len(parts) >= 2 and parts[0].isdigit(), mpc_share.__version__

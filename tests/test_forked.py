@@ -139,3 +139,70 @@ def test_without_fork_a_started_task_runs_when_asked(monkeypatch):
     started = forked.start_forked(lambda: ran.append(1) or b"here")
     assert ran == []  # not yet
     assert started.result() == b"here" and ran == [1]
+
+
+@needs_fork
+def test_a_prepared_child_gets_ready_first_then_serves_the_request(tmp_path):
+    parent = os.getpid()
+    ready = tmp_path / "ready"
+
+    def prepare() -> None:
+        ready.write_text(str(os.getpid()))
+
+    def serve(request: bytes) -> bytes:
+        return request.upper() + (b"!" if os.getpid() != parent else b"?")
+
+    server = forked.Prepared(prepare, serve)
+    big = b"x" * 300_000  # larger than a pipe's buffer, both ways
+    server.send(big)
+    assert sum(range(1000)) == 499500  # work here meanwhile
+    assert server.receive() == big.upper() + b"!"
+    assert int(ready.read_text()) != parent  # prepared in the child
+    server.cancel()  # nothing left to end
+
+
+@needs_fork
+def test_a_prepared_child_that_fails_is_served_here():
+    parent = os.getpid()
+
+    def serve(request: bytes) -> bytes:
+        if os.getpid() != parent:
+            raise RuntimeError("fails in the child")
+        return b"here:" + request
+
+    server = forked.Prepared(lambda: None, serve)
+    assert server.request(b"abc") == b"here:abc"
+
+
+def test_without_fork_a_prepared_request_is_served_here(monkeypatch):
+    monkeypatch.setattr(forked, "can_fork", lambda: False)
+    prepared = []
+    server = forked.Prepared(lambda: prepared.append(1), lambda r: r[::-1])
+    assert server.request(b"abc") == b"cba"
+    assert prepared == []  # nothing to prepare for: it runs at the request
+
+
+@needs_fork
+def test_a_cancelled_prepared_child_is_ended_and_reaped():
+    server = forked.Prepared(lambda: None, lambda r: r)
+    pid = server._child[0]
+    server.cancel()
+    with pytest.raises(ChildProcessError):
+        os.waitpid(pid, os.WNOHANG)  # already reaped: no zombie left
+    sent = forked.Prepared(lambda: None, lambda r: r)
+    sent.send(b"abc")
+    pid = sent._child[0]
+    sent.cancel()  # a request sent but never collected
+    with pytest.raises(ChildProcessError):
+        os.waitpid(pid, os.WNOHANG)
+
+
+def test_a_request_is_sent_once_and_received_once(monkeypatch):
+    monkeypatch.setattr(forked, "can_fork", lambda: False)
+    server = forked.Prepared(lambda: None, lambda r: r)
+    with pytest.raises(RuntimeError, match="no request was sent"):
+        server.receive()
+    server.send(b"a")
+    with pytest.raises(RuntimeError, match="already sent"):
+        server.send(b"b")
+    assert server.receive() == b"a"

@@ -8,6 +8,7 @@ to the exit codes of docs/cli.md: 0 success, 2 bad input or usage (one line, no 
 
 from __future__ import annotations
 
+import atexit
 import importlib
 import os
 import signal
@@ -56,6 +57,7 @@ CLI_SPELLING = {
     "lane": "--lane ID",
     "outputs": "--outputs",
     "method": "--method",
+    "solver": "--solver",
     "nuisance": "--nuisance",
     "profile": "--profile",
     "exclude": "--exclude",
@@ -252,8 +254,27 @@ def main(argv: list[str] | None = None) -> int:
         if previous is not None:
             signal.signal(signal.SIGINT, previous)
     if argv is None:
-        sys.exit(code)
+        _exit(code)
     return code
+
+
+def _exit(code: int) -> None:
+    """End the process with ``code``: the exit handlers run and the standard streams are
+    flushed, then the process leaves without the interpreter's teardown — freeing every
+    object of a large identification one by one costs more than a tenth of a second, for
+    nothing. With another non-daemon thread still running, the normal exit (which waits
+    for it)."""
+    main_thread = threading.main_thread()
+    if any(t.is_alive() and not t.daemon and t is not main_thread
+           for t in threading.enumerate()):
+        sys.exit(code)
+    atexit._run_exitfuncs()  # what the interpreter would run at exit, in the same order
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe: nothing left to say
+            _silence_stdout()
+    os._exit(code)
 
 
 def _run(args: list[str]) -> int:

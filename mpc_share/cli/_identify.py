@@ -6,10 +6,12 @@ import contextlib
 import json
 import math
 import os
+import pickle
 import sys
-import threading
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Annotated
+from types import SimpleNamespace
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 
@@ -27,6 +29,9 @@ from mpc_share.cli._common import (
     verbosity,
     writable,
 )
+
+if TYPE_CHECKING:
+    from mpc_share._forked import Prepared
 
 __all__ = ["register", "parse_fix", "parse_bounds", "default_result_path"]
 
@@ -72,47 +77,49 @@ def parse_bounds(items: list[str] | None) -> dict[str, tuple[float, float]]:
     return bounds
 
 
-def _warm_plotting() -> threading.Thread:
-    """Import the plotting module and draw a tiny figure on a thread: the solver releases
-    the GIL while it runs, so the half second matplotlib takes to start comes for free."""
+def _plot_server() -> Prepared:
+    """A forked child that imports matplotlib and draws a tiny figure now, on the core
+    the command's own imports and the fit leave free, then draws the identification's
+    figures when the command sends it the result (the half second matplotlib takes to
+    start comes for free)."""
+    from mpc_share._forked import Prepared
 
-    def warm() -> None:
+    def prepare() -> None:
         try:
             from mpc_share.plotting import warm_up
 
             warm_up()
+            import mpc_share.identification  # noqa: F401  # the result's classes, the plots
         except Exception:  # noqa: BLE001  # the real plots report any real problem
             pass
 
-    thread = threading.Thread(target=warm, name="warm-plotting", daemon=True)
-    thread.start()
-    return thread
+    def serve(request: bytes) -> bytes:
+        from mpc_share.identification import render_plots
+
+        fitted, indices = pickle.loads(request)  # the result's segments, outputs and fit
+        return pickle.dumps({index: render_plots(fitted, index) for index in indices})
+
+    return Prepared(prepare, serve)
 
 
 class _SolverProgress:
     """Progress on stderr once the solver runs: a header, then (on a terminal) one
-    updating line with the IPOPT iteration, objective and largest continuity gap."""
+    updating line with the solver iteration, objective and largest continuity gap."""
 
-    def __init__(self, quiet: bool, header: str, warm_plots: bool = False) -> None:
+    def __init__(self, quiet: bool, header: str) -> None:
         self.quiet, self.header = quiet, header
         self.live = not quiet and sys.stderr.isatty() and verbosity() >= 0
         self.shown = False
-        self.warm_plots = warm_plots
-        self.warming: threading.Thread | None = None
 
     def __call__(self, iteration: int, objective: float, infeasibility: float) -> None:
-        if self.warm_plots and self.warming is None:
-            # Started from inside the solver, where the GIL is free between iterations:
-            # started earlier, the thread would slow the Python work before the solve.
-            self.warming = _warm_plotting()
         if iteration == 0:
             status(self.header, self.quiet)
         if not self.live and not self.quiet:  # -v on a pipe: one line per iteration
-            detail(f"IPOPT iteration {iteration:3d}  objective {objective:.4e}  "
+            detail(f"solver iteration {iteration:3d}  objective {objective:.4e}  "
                    f"max gap {infeasibility:.1e}")
         if self.live:
             self.shown = True
-            print(f"\rIPOPT iteration {iteration:3d}  objective {objective:.4e}  "
+            print(f"\rsolver iteration {iteration:3d}  objective {objective:.4e}  "
                   f"max gap {infeasibility:.1e}", end="", file=sys.stderr, flush=True)
 
     def done(self) -> None:
@@ -188,6 +195,9 @@ def register(app: typer.Typer) -> None:
             help="oe: output error (default); pem: prediction error, the model's Kalman "
             "predictor with the motor noise as process noise (docs/identification.md)")]
         = "oe",
+        solver: Annotated[str, typer.Option(
+            help="auto: lifted Gauss-Newton, IPOPT where it does not converge (default); "
+            "ipopt: IPOPT throughout (the same optimum, slower)")] = "auto",
         data_checks: Annotated[bool, typer.Option(
             help="check every channel before the fit: spikes, held samples, clipping "
             "repaired or left out; flipped signs, wrong units and too little excitation "
@@ -225,35 +235,44 @@ def register(app: typer.Typer) -> None:
         except ValueError as exc:
             fail(str(exc))
         batch = per_log or dask is not None
+        server = None
         if not batch:
             _check_single_run(logs, out, out_dir, plots, jobs)
-
-        from mpc_share.identification import IdentifyOptions
-        from mpc_share.params import load_vehicle
-
+            # Plots go next to an --out given, else only where --plots says. Their process
+            # starts now: it loads matplotlib while this one loads the rest.
+            plot_dir = plots if plots is not None else (out.parent if out is not None else None)
+            server = _plot_server() if plot_dir is not None else None
         try:
-            options = IdentifyOptions(
-                outputs=outputs, fix=fixed, bounds=bound_map, init=init,
-                ident_range=ident_range, valid_range=valid_range, track=track,
-                exclude=windows, auto_exclude=auto_exclude, sensor_check=sensor_check,
-                nuisance=nuisance, profile=profile, method=method, rate=rate,
-                mapping=column_map, fill=None if fill == "none" else fill, max_gap=max_gap,
-                data_checks=data_checks, robust=robust, adequacy=adequacy,
-                **({} if time_limit is None else {"time_limit": time_limit}))
-            veh = load_vehicle(vehicle)
-        except ValueError as exc:
-            fail(str(exc))
-        if batch:
-            if out is not None and out_dir is not None:
-                fail("give --out-dir DIR (or its old spelling --out DIR), not both")
-            _run_batch(logs, out_dir if out_dir is not None else out, options, veh, jobs=jobs,
-                       dask=dask, rerun=rerun, quiet=quiet or json_output,
-                       json_output=json_output)
-            return
-        # Plots go next to an --out given, else only where --plots says.
-        plot_dir = plots if plots is not None else (out.parent if out is not None else None)
-        out = out if out is not None else default_result_path(logs[0])
-        _single_run(logs, out, plot_dir, options, veh, quiet=quiet, json_output=json_output)
+            from mpc_share.identification import IdentifyOptions
+            from mpc_share.params import load_vehicle
+
+            try:
+                options = IdentifyOptions(
+                    outputs=outputs, fix=fixed, bounds=bound_map, init=init,
+                    ident_range=ident_range, valid_range=valid_range, track=track,
+                    exclude=windows, auto_exclude=auto_exclude, sensor_check=sensor_check,
+                    nuisance=nuisance, profile=profile, method=method, solver=solver,
+                    rate=rate,
+                    mapping=column_map, fill=None if fill == "none" else fill,
+                    max_gap=max_gap, data_checks=data_checks, robust=robust,
+                    adequacy=adequacy,
+                    **({} if time_limit is None else {"time_limit": time_limit}))
+                veh = load_vehicle(vehicle)
+            except ValueError as exc:
+                fail(str(exc))
+            if batch:
+                if out is not None and out_dir is not None:
+                    fail("give --out-dir DIR (or its old spelling --out DIR), not both")
+                _run_batch(logs, out_dir if out_dir is not None else out, options, veh,
+                           jobs=jobs, dask=dask, rerun=rerun, quiet=quiet or json_output,
+                           json_output=json_output)
+                return
+            out = out if out is not None else default_result_path(logs[0])
+            _single_run(logs, out, plot_dir, server, options, veh, quiet=quiet,
+                        json_output=json_output)
+        finally:
+            if server is not None:
+                server.cancel()  # no request came (a failure, Ctrl-C): end the child
 
 
 def _check_single_run(logs: list[Path], out: Path | None, out_dir: Path | None,
@@ -286,8 +305,8 @@ def _check_single_run(logs: list[Path], out: Path | None, out_dir: Path | None,
             fail(f"--plots {plots}: cannot create or write that folder")
 
 
-def _single_run(logs: list[Path], out: Path, plot_dir: Path | None, options, veh, *,
-                quiet: bool, json_output: bool) -> None:
+def _single_run(logs: list[Path], out: Path, plot_dir: Path | None, plots: Prepared | None,
+                options, veh, *, quiet: bool, json_output: bool) -> None:
     """One driver from every log: read, fit, write the result (and plots), report."""
     from dataclasses import asdict
 
@@ -301,23 +320,34 @@ def _single_run(logs: list[Path], out: Path, plot_dir: Path | None, options, veh
         fail(str(exc))
     samples = sum(len(log["t"]) for log in data)
     progress = _SolverProgress(quiet or json_output, f"identify: {len(data)} log(s), "
-                               f"{samples} samples, outputs {options.outputs}",
-                               warm_plots=plot_dir is not None)
+                               f"{samples} samples, outputs {options.outputs}")
+    indices = list(range(len(data)))
+
+    sent: list[bool] = []
+
+    def draw(segments: list, outputs: Sequence[str], fit: dict) -> None:
+        """The figures' data, final once the fit is: drawn while the checks run."""
+        if plots is not None and not sent:
+            view = SimpleNamespace(segments=segments, outputs=outputs, fit=fit)
+            plots.send(pickle.dumps((view, indices)))
+            sent.append(True)
+
     try:
         result = identify(data, veh, options=options, files=[str(p) for p in logs],
-                          progress=progress)
+                          progress=progress, on_fit=draw)
     except (LogError, ParameterError, ValueError) as exc:
         progress.done()
         fail(str(exc))
     progress.done()
     from mpc_share.cli import check_interrupted
 
-    check_interrupted()  # IPOPT turns a Ctrl-C into a failed solve: report the Ctrl-C
+    check_interrupted()  # a Ctrl-C in a solve ends it as failed: report the Ctrl-C
     if not result.solver["success"]:
         # Estimates that are no optimum are no answer: the log cannot be used as it is.
-        fail(f"the fit did not converge (IPOPT status {result.solver['status']} after "
-             f"{result.solver['iterations']} iterations): this log does not determine the "
-             "driver; try a longer or livelier log, --fix some parameters or another --init")
+        fail(f"the fit did not converge (solver status {result.solver['status']} after "
+             f"{result.solver['iterations']} iterations): this log does not determine "
+             "the driver; try a longer or livelier log, --fix some parameters or "
+             "another --init")
 
     from mpc_share._provenance import provenance
 
@@ -326,15 +356,12 @@ def _single_run(logs: list[Path], out: Path, plot_dir: Path | None, options, veh
     text = json.dumps(data_out, indent=2)
     files: dict[Path, bytes] = {out: (text + "\n").encode()}
     created: list[Path] = []
-    if plot_dir is not None:
-        from mpc_share.identification import render_plots
-
-        if progress.warming is not None:
-            progress.warming.join()  # matplotlib's settings are global: one at a time
-
-        for index in range(len(data)):
+    if plots is not None:
+        draw(result.segments, result.outputs, result.fit)  # (if the fit did not already)
+        drawn = pickle.loads(plots.receive())
+        for index in indices:
             suffix = "" if len(data) == 1 else f"_{index + 1}"
-            for kind, png in render_plots(result, index).items():
+            for kind, png in drawn[index].items():
                 files[plot_dir / f"{_stem(out)}{suffix}_{kind}.png"] = png
         created = [p for p in (plot_dir, *plot_dir.parents) if not p.exists()]
         plot_dir.mkdir(parents=True, exist_ok=True)

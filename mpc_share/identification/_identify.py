@@ -4,8 +4,8 @@ Grey-box estimation of the eight driver parameters ``(Kp, Kc, T_I, T_L, tau_p, K
 T_N)`` from logged ``v``, ``theta_near``, ``theta_far``, ``gamma_s`` (and ``gamma_a``):
 the identification model is simulated from the logged inputs and its ``gamma_d`` and
 ``delta_sw`` are fitted to the log, each normalised by its spread (output error, by
-multiple shooting with IPOPT). Around that fit, what real logs need
-(docs/identification.md):
+multiple shooting: lifted Gauss–Newton, IPOPT where it does not converge). Around that
+fit, what real logs need (docs/identification.md):
 
 1. a *sensor check* of the torque channel against the column model (lag, offset,
    friction), compensated before the fit (the lag and the offset) or modelled in the
@@ -26,7 +26,7 @@ import math
 import os
 import pickle
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import replace
 from functools import partial
 from typing import Any
@@ -90,6 +90,7 @@ from mpc_share.identification._shooting import (
     Progress,
     Segment,
     initial_states,
+    solver_set,
 )
 from mpc_share.identification._speed_unit import speed_unit_problem
 from mpc_share.identification._visual_inputs import (
@@ -368,7 +369,6 @@ def _innovation(data: list[dict[str, np.ndarray]], driver: DriverParams
 
 
 # Its linear algebra gains nothing from BLAS threads and loses much on a busy machine.
-@single_blas_thread()
 def identify(
     logs: LogInput | Sequence[LogInput],
     vehicle: VehicleParams | None = None,
@@ -376,6 +376,7 @@ def identify(
     options: IdentifyOptions | None = None,
     files: Sequence[str] | None = None,
     progress: Progress | None = None,
+    on_fit: Callable[[list[SegmentFit], Sequence[str], dict], None] | None = None,
     **changes: Any,
 ) -> IdentResult:
     """Identify the driver parameters from one or several logs of the same driver.
@@ -399,6 +400,11 @@ def identify(
         given as paths, else ``log1``, ``log2``, ...).
     progress : callable, optional
         ``progress(iteration, objective, infeasibility)`` at every solver iteration.
+    on_fit : callable, optional
+        ``on_fit(segments, outputs, fit)`` once the estimates are final, before the
+        adequacy checks and profiles (which change only intervals and warnings): the
+        result's ``segments``, ``outputs`` and ``fit`` as they will be. The command line
+        starts drawing its figures there, while the checks run.
     **changes
         Fields of :class:`IdentifyOptions` replacing those of ``options``, e.g.
         ``identify(log, fix={"T_N": 0.12}, profile="auto")``; an unknown name is a
@@ -426,17 +432,28 @@ def identify(
     >>> options = IdentifyOptions(fix={"T_N": 0.12}, profile="auto")
     >>> result = identify("drive.csv", options=options)  # doctest: +SKIP
     """
-    wall0 = time.perf_counter()
-    cpu0 = time.process_time()
     if options is not None and not isinstance(options, IdentifyOptions):
         raise TypeError(f"identify: options must be an IdentifyOptions, "
                         f"got {type(options).__name__}")
-    if vehicle is not None and not isinstance(vehicle, VehicleParams):
-        raise TypeError(f"identify: vehicle must be a VehicleParams "
-                        f"(mpc_share.load_vehicle(...)), got {type(vehicle).__name__}")
     options = options if options is not None else IdentifyOptions()
     if changes:
         options = options.replace(**changes)
+    with solver_set(options.solver):
+        return _identified(logs, vehicle, options, files, progress, on_fit)
+
+
+@single_blas_thread()
+def _identified(logs: LogInput | Sequence[LogInput], vehicle: VehicleParams | None,
+                options: IdentifyOptions, files: Sequence[str] | None,
+                progress: Progress | None,
+                on_fit: Callable[[list[SegmentFit], Sequence[str], dict], None] | None
+                ) -> IdentResult:
+    """:func:`identify` with its options resolved."""
+    wall0 = time.perf_counter()
+    cpu0 = time.process_time()
+    if vehicle is not None and not isinstance(vehicle, VehicleParams):
+        raise TypeError(f"identify: vehicle must be a VehicleParams "
+                        f"(mpc_share.load_vehicle(...)), got {type(vehicle).__name__}")
     if isinstance(logs, Mapping | str | os.PathLike):
         logs = [logs]
     logs = list(logs)
@@ -625,6 +642,8 @@ def identify(
                          {o: y[i, s.scored_from:] for i, o in enumerate(model.outputs)},
                          {c: s.inputs[j, s.scored_from:] for j, c in enumerate(model.inputs)})
               for s, y in zip(segments + validation, sims + validation_sims, strict=True)]
+    if on_fit is not None:
+        on_fit(traces, model.outputs, fit)
     names = list(files) if files is not None else [f"log{i + 1}" for i in range(len(data))]
     data_info: dict[str, Any] = {
         "files": names, "rate_hz": float(f"{1.0 / dt:.9g}"),

@@ -38,16 +38,20 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
+from mpc_share._buffered import Buffered
 from mpc_share._compiled import compile_function
 from mpc_share.dynamics import DRIVER_STATES, ModelView, SignalLayout, derivatives, unpack
 from mpc_share.params import DRIVER_PARAMETERS, DriverParams, VehicleParams
 
 __all__ = ["MODES", "THREADS_VARIABLE", "NUISANCE", "MODEL_PARAMS", "PARAM_SCALE", "IdentModel",
            "StepExpression", "assemble_model", "build_ident_model", "model_params",
-           "set_solver_threads", "solver_threads", "solver_threads_set", "step_expression",
+           "mapped", "SampleMap", "set_solver_threads", "solver_threads", "solver_threads_set",
+           "step_expression",
            "AUTO_OFFSETS"]
 
 THREADS_VARIABLE = "MPC_SHARE_THREADS"
+SIM_CHUNK = 250  # samples per call of the compiled accumulated step (IdentModel.simulate)
+MAP_CHUNK = 500  # samples per call of a mapped step or Jacobian (SampleMap)
 
 MODES = ("both", "torque")
 
@@ -124,6 +128,9 @@ class IdentModel:
     step_jacobian : casadi.Function
         ``(z, u0, u1, p_d, p_v, dt) -> (z_next, A, B)`` with ``A = ∂z_next/∂z`` and
         ``B = ∂z_next/∂p_d`` (dense).
+    step_chunk : casadi.Function
+        ``step`` accumulated over :data:`SIM_CHUNK` samples (every argument but the first
+        given per sample), compiled: what :meth:`simulate` calls.
     a_pattern, b_pattern : numpy.ndarray of bool
         Structural non-zeros of ``A`` and ``B``.
     """
@@ -136,6 +143,7 @@ class IdentModel:
     rhs: ca.Function
     step: ca.Function
     step_jacobian: ca.Function
+    step_chunk: ca.Function
     a_pattern: np.ndarray
     b_pattern: np.ndarray
 
@@ -166,13 +174,32 @@ class IdentModel:
             The state at every sample, the first column being ``z0``.
         """
         inputs = np.asarray(inputs, dtype=float)
-        n = inputs.shape[1]
-        z0 = np.asarray(z0, dtype=float).reshape(-1, 1)
+        n, nx = inputs.shape[1], self.nx
+        z0 = np.asarray(z0, dtype=float).ravel()
+        out = np.empty((nx, n))
+        out[:, 0] = z0
         if n < 2:
-            return z0.copy()
-        trajectory = _accumulated(self.step, n - 1)(z0, inputs[:, :-1], inputs[:, 1:],
-                                                    model_params(driver), vehicle, dt)
-        return np.hstack([z0, np.array(trajectory)])
+            return out
+        # SIM_CHUNK steps per call of the compiled accumulation: the interpreter's cost per
+        # step (arguments copied in and out) is paid once per chunk. The last chunk is
+        # padded with its last inputs; the padding's states are dropped.
+        chunk = Buffered(self.step_chunk)
+        chunk.args[3][:] = np.tile(model_params(driver), SIM_CHUNK)
+        chunk.args[4][:] = np.tile(np.asarray(vehicle, dtype=float), SIM_CHUNK)
+        chunk.args[5][:] = dt
+        u0 = np.empty((SIM_CHUNK, inputs.shape[0]))
+        u1 = np.empty_like(u0)
+        state = z0
+        for first in range(0, n - 1, SIM_CHUNK):
+            m = min(SIM_CHUNK, n - 1 - first)
+            u0[:m], u1[:m] = inputs[:, first:first + m].T, inputs[:, first + 1:first + 1 + m].T
+            u0[m:], u1[m:] = u0[m - 1], u1[m - 1]
+            chunk.args[0][:], chunk.args[1][:], chunk.args[2][:] = state, u0.ravel(), u1.ravel()
+            chunk.trigger()
+            states = chunk.res[0].reshape(SIM_CHUNK, nx)[:m]
+            out[:, first + 1:first + 1 + m] = states.T
+            state = states[-1].copy()
+        return out
 
     def linearise(self, trajectory: np.ndarray, inputs: np.ndarray, driver: np.ndarray,
                   vehicle: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -190,19 +217,14 @@ class IdentModel:
         (A, B) : arrays of shape (n−1, nx, nx) and (n−1, nx, len(MODEL_PARAMS))
             ``∂z_{k+1}/∂z_k`` and ``∂z_{k+1}/∂p`` for every sample ``k``.
         """
-        n = inputs.shape[1]
-        mapped = _mapped(self.step_jacobian, n - 1)
-        _, a_all, b_all = mapped(trajectory[:, :-1], inputs[:, :-1], inputs[:, 1:],
-                                 model_params(driver), vehicle, dt)
-        nx = self.nx
-        a = np.array(a_all).reshape(nx, n - 1, nx).transpose(1, 0, 2)
-        b = np.array(b_all).reshape(nx, n - 1, _N_PARAMS).transpose(1, 0, 2)
+        n, nx = inputs.shape[1], self.nx
+        _, a_all, b_all = SampleMap(self.step_jacobian)(
+            n - 1, trajectory[:, :-1], inputs[:, :-1], inputs[:, 1:], model_params(driver),
+            np.asarray(vehicle, dtype=float), np.array([dt]))
+        # Column-major: A's entry (i, j) of sample k at (k·nx + j)·nx + i.
+        a = a_all.reshape(n - 1, nx, nx).transpose(0, 2, 1)
+        b = b_all.reshape(n - 1, _N_PARAMS, nx).transpose(0, 2, 1)
         return a, b
-
-
-@lru_cache(maxsize=16)
-def _accumulated(step: ca.Function, n: int) -> ca.Function:
-    return step.mapaccum(f"{step.name()}_acc", n)
 
 
 # Threads set by :func:`set_solver_threads` (None: the environment decides). Explicit
@@ -246,8 +268,50 @@ def solver_threads() -> int:
         return 2
 
 
-def _mapped(function: ca.Function, n: int) -> ca.Function:
+def mapped(function: ca.Function, n: int) -> ca.Function:
+    """``function`` mapped over ``n`` samples on :func:`solver_threads` threads (cached)."""
     return _mapped_with(function, n, solver_threads())
+
+
+class SampleMap:
+    """``function`` (one sample's inputs to its outputs) over any number of samples.
+
+    One map of :data:`MAP_CHUNK` samples serves every length: creating a map costs a few
+    microseconds per sample (its sparsity patterns), as much as evaluating it, and every
+    window, segment and check has its own length. The samples go through the map a chunk
+    at a time (the last chunk padded with its last sample), on :func:`solver_threads`
+    threads. Arguments and results are flat, column-major arrays (CasADi's layout): a
+    sample's block after the other's; an argument of one sample's size is shared.
+    """
+
+    def __init__(self, function: ca.Function) -> None:
+        self._buffer = Buffered(_mapped_with(function, MAP_CHUNK, solver_threads()))
+        self._sizes_in = [function.nnz_in(i) for i in range(function.n_in())]
+        self._sizes_out = [function.nnz_out(i) for i in range(function.n_out())]
+
+    def __call__(self, n: int, *args: np.ndarray) -> list[np.ndarray]:
+        """The outputs (flat) of ``n`` samples of ``args`` (flat)."""
+        buffer, chunk = self._buffer, MAP_CHUNK
+        per_sample = []
+        for index, (arg, size) in enumerate(zip(args, self._sizes_in, strict=True)):
+            arg = np.asarray(arg, dtype=float).ravel(order="F")
+            if arg.size == size and n != 1:
+                buffer.args[index][:] = np.tile(arg, chunk)
+            else:
+                per_sample.append((index, arg, size))
+        outs = [np.empty(size * n) for size in self._sizes_out]
+        for first in range(0, n, chunk):
+            m = min(chunk, n - first)
+            for index, arg, size in per_sample:
+                target = buffer.args[index]
+                target[:m * size] = arg[first * size:(first + m) * size]
+                if m < chunk:
+                    target[m * size:] = np.tile(arg[(first + m - 1) * size:(first + m) * size],
+                                                chunk - m)
+            buffer.trigger()
+            for out, res, size in zip(outs, buffer.res, self._sizes_out, strict=True):
+                out[first * size:(first + m) * size] = res[:m * size]
+        return outs
 
 
 @lru_cache(maxsize=16)
@@ -451,6 +515,7 @@ def assemble_model(mode: str, name: str, expression: StepExpression, u0: ca.SX, 
         mode=mode, states=view.states, inputs=inputs, outputs=_log_columns(view.outputs),
         output_states=tuple(view.states.slot(n) for n in view.outputs), rhs=continuous,
         step=compile_function(step), step_jacobian=compile_function(step_jacobian),
+        step_chunk=compile_function(step.mapaccum(f"{name}_{mode}_sim", SIM_CHUNK)),
         a_pattern=a_pattern, b_pattern=b_pattern)
 
 

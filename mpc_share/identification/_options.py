@@ -14,6 +14,7 @@ import numpy as np
 from mpc_share._options import option
 from mpc_share.identification._model import MODEL_PARAMS, NUISANCE
 from mpc_share.identification._pem import METHODS
+from mpc_share.identification._shooting import SOLVERS
 from mpc_share.logs import FILL_MODES, MAX_RATE_HZ, MIN_RATE_HZ, read_log
 from mpc_share.params import DRIVER_PARAMETERS, DriverParams, ParameterError, load_driver
 
@@ -180,6 +181,11 @@ class IdentifyOptions:
         estimate (docs/identification.md).
     max_iter : int
         Default 200. Solver iteration limit per solve.
+    solver : {"auto", "ipopt"}
+        Default ``"auto"``: each solve of the multiple-shooting NLP by lifted Gauss–Newton
+        (the nodes eliminated from each step, the parameters' bounds exact), and by IPOPT
+        from the same start where that does not converge; ``"ipopt"``: IPOPT throughout
+        (the same optimum, slower; docs/identification.md).
     rate : float or None
         Default ``None``. Resample the logs to this rate, Hz.
     mapping : str or None
@@ -228,6 +234,7 @@ class IdentifyOptions:
     profile: str | tuple[str, ...] = ()
     method: str = "oe"
     max_iter: int = 200
+    solver: str = "auto"
     rate: float | None = None
     mapping: str | None = None
     fill: str | None = "split"
@@ -266,6 +273,9 @@ class IdentifyOptions:
             raise ValueError(f"{option('max_iter')} must be an integer within {lo}–{hi}, "
                              f"got {self.max_iter!r}")
         put("max_iter", int(self.max_iter))
+        if self.solver not in SOLVERS:
+            raise ValueError(f"{option('solver')} must be {' or '.join(SOLVERS)}, "
+                             f"got {self.solver!r}")
         if self.rate is not None:
             rate = float(self.rate)
             if not (math.isfinite(rate) and MIN_RATE_HZ <= rate <= MAX_RATE_HZ):

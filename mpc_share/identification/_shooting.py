@@ -1,4 +1,5 @@
-"""Multiple-shooting transcription of output-error identification, solved by IPOPT.
+"""Multiple-shooting transcription of output-error identification, solved by lifted
+Gauss–Newton (:mod:`mpc_share.identification._lifted`) or IPOPT.
 
 The structure of CasADi's ``sysid.py`` example: a shooting node at every sample, whose
 states are decision variables initialised from the data (``gamma_d``, ``delta_sw`` and
@@ -14,10 +15,11 @@ order one (parameters by :data:`PARAM_SCALE`, states by the spread of the data).
 
 from __future__ import annotations
 
+import contextlib
 import math
 import pickle
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 
 import casadi as ca
@@ -25,18 +27,20 @@ import numpy as np
 
 from mpc_share._blas import single_blas_thread
 from mpc_share._forked import can_fork, run_forked
+from mpc_share.identification._lifted import LiftedProblem, lifted_solve
 from mpc_share.identification._model import (
     MODEL_PARAMS,
     NUISANCE,
     PARAM_SCALE,
     IdentModel,
+    SampleMap,
     solver_threads,
     solver_threads_set,
 )
 from mpc_share.logs import LogError
 
 __all__ = ["PARAM_SCALE", "Progress", "Segment", "initial_states", "MultipleShooting",
-           "refit_parts"]
+           "refit_parts", "SOLVERS", "solver_set"]
 
 _N_PARAMS = len(MODEL_PARAMS)
 _OFFSETS = tuple(n for n in NUISANCE if n.endswith("_offset"))
@@ -60,6 +64,28 @@ _MUMPS_ORDERING = {"both": 6, "torque": 0}
 
 MIN_SOLVE_S = 0.5  # CPU s a solve gets even past the deadline (to report a state)
 TIMED_OUT = "Maximum_CpuTime_Exceeded"  # IPOPT's status at the deadline
+LIFTED_SUCCESS = "Solve_Succeeded"  # the lifted solver's status: IPOPT's, converged either way
+SOLVERS = ("auto", "ipopt")
+"""``"auto"``: each solve by lifted Gauss–Newton (:mod:`mpc_share.identification._lifted`),
+IPOPT from the same start where it does not converge; ``"ipopt"``: IPOPT throughout."""
+ALGORITHMS = {"lifted": "lifted Gauss-Newton", "ipopt": "IPOPT"}  # solver["algorithm"]
+# The solver of this process's solves (solver_set): explicit process state, as the
+# model's threads (forked children inherit it).
+_solver = "auto"
+
+
+@contextlib.contextmanager
+def solver_set(name: str) -> Iterator[None]:
+    """Within the block, the solves use ``name`` (of :data:`SOLVERS`); the previous
+    choice afterwards."""
+    global _solver
+    if name not in SOLVERS:
+        raise ValueError(f"solver must be one of {', '.join(SOLVERS)}, got {name!r}")
+    previous, _solver = _solver, name
+    try:
+        yield
+    finally:
+        _solver = previous
 # IPOPT's warm start: a start next to the optimum keeps its primal point and skips the
 # least-squares multiplier estimate (the constraints' multipliers start at zero).
 _WARM_START = {"warm_start_init_point": "yes"}
@@ -207,6 +233,27 @@ class MultipleShooting:
         self.z_scale = self._state_scale(segments, spread)
         self.p_scale = PARAM_SCALE[free]
 
+        self.inputs, self.measured, self.counted = inputs, measured, counted
+        # Residuals, linear in the node states: weight·(z_out·scale − y)/sqrt(N·ny).
+        n_res = measured.size
+        self.res_scale = (self.output_weight * self.z_scale[list(model.output_states)]
+                          / math.sqrt(n_res))
+        # The sensor offsets' weak prior (OFFSET_PRIOR_RESIDUAL): in the objective's units,
+        # a weight on each scaled offset, constant like the rest of the Hessian.
+        self.prior = np.array([OFFSET_PRIOR_RESIDUAL / n_res if MODEL_PARAMS[i] in _OFFSETS
+                               else 0.0 for i in free])
+        self.n_x, self.n_g = n_free + nx * n_nodes, nx * n_tr
+        self._nlp: tuple[dict, dict] | None = None  # built at IPOPT's first use
+
+    def _ipopt_nlp(self) -> tuple[dict, dict]:
+        """IPOPT's NLP and options (built once, when a solve first needs IPOPT)."""
+        if self._nlp is not None:
+            return self._nlp
+        model, free, nx, n_nodes = self.model, self.free, self.model.nx, self.n_nodes
+        n_free, starts, fixed_values = len(free), self.transitions, self.fixed_values
+        inputs, measured, counted, vehicle, dt = (self.inputs, self.measured, self.counted,
+                                                  self.vehicle, self.dt)
+        n_tr = starts.size
         V = ca.MX.sym("V", n_free + nx * n_nodes)
         vp = V[:n_free]
         nodes = ca.reshape(V[n_free:], nx, n_nodes)
@@ -223,24 +270,17 @@ class MultipleShooting:
 
         step_map = model.step.map(n_tr, "thread", solver_threads())
         gaps = gaps_of(step_map(here, u0, u1, p_full, vehicle, dt))
-        # Residuals, linear in the node states: weight·(z_out·scale − y)/sqrt(N·ny).
-        out_idx = list(model.output_states)
-        n_res = measured.size
-        res_scale = (self.output_weight * self.z_scale[out_idx]) / math.sqrt(n_res)
+        out_idx, n_res, res_scale = list(model.output_states), measured.size, self.res_scale
         mask = ca.DM(counted)
         residual = mask * (ca.mtimes(ca.diag(ca.DM(res_scale)), nodes[out_idx, :])
                            - ca.DM((measured * self.output_weight[:, None]) / math.sqrt(n_res)))
-        self.counted = counted
-        # The sensor offsets' weak prior (OFFSET_PRIOR_RESIDUAL): in the objective's units,
-        # a weight on each scaled offset, constant like the rest of the Hessian.
-        prior = np.array([OFFSET_PRIOR_RESIDUAL / n_res if MODEL_PARAMS[i] in _OFFSETS
-                          else 0.0 for i in free])
+        prior = self.prior
         objective = 0.5 * ca.sumsqr(residual) + 0.5 * ca.sumsqr(ca.DM(np.sqrt(prior)) * vp)
 
         jac_g = self._jacobian_function(V, gaps_of, (here, u0, u1, p_full, vehicle, dt))
         hess_lag = self._hessian_function(V, gaps, res_scale, prior)
-        self.nlp = {"x": V, "f": objective, "g": gaps}
-        self.options = {
+        nlp = {"x": V, "f": objective, "g": gaps}
+        options = {
             "jac_g": jac_g, "hess_lag": hess_lag, "print_time": False, "no_nlp_grad": True,
             "ipopt": {"print_level": 0, "sb": "yes", "tol": 1e-8, "max_iter": 200,
                       "hessian_constant": "yes", "mu_strategy": "adaptive",
@@ -263,7 +303,8 @@ class MultipleShooting:
                       # costs a factorisation and leads the first steps astray.
                       "warm_start_init_point": "yes"},
         }
-        self.n_x, self.n_g = V.numel(), gaps.numel()
+        self._nlp = (nlp, options)
+        return self._nlp
 
     def _jacobian_function(self, V: ca.MX, gaps_of: Callable[[ca.MX], ca.MX],
                            step_args: tuple) -> ca.Function:
@@ -362,17 +403,6 @@ class MultipleShooting:
         (e.g. a solution of a related problem) instead of at the data, with IPOPT's warm
         start.
         """
-        ipopt = {**self.options["ipopt"], "max_iter": max_iter}
-        if nodes0 is not None:
-            ipopt.update(_WARM_START)
-        if deadline is not None:
-            ipopt["max_cpu_time"] = max(deadline - time.process_time(), MIN_SOLVE_S)
-        options = {**self.options, "ipopt": ipopt}
-        callback = None
-        if progress is not None:
-            callback = _IterationCallback(self.n_x, self.n_g, progress)
-            options["iteration_callback"] = callback
-        solver = ca.nlpsol("identify", "ipopt", self.nlp, options)
         n_free = len(self.free)
         lbx = np.full(self.n_x, -np.inf)
         ubx = np.full(self.n_x, np.inf)
@@ -383,20 +413,78 @@ class MultipleShooting:
         else:
             scaled = np.asarray(nodes0, dtype=float) / self.z_scale[:, None]
             x0 = np.concatenate([driver0[self.free] / self.p_scale, scaled.ravel(order="F")])
+        driver = self.fixed_values.copy()
+        found = None
+        if _solver == "auto":
+            with single_blas_thread():
+                found = lifted_solve(self._lifted(), x0[:n_free],
+                                     x0[n_free:].reshape(self.model.nx, self.n_nodes,
+                                                         order="F"),
+                                     lbx[:n_free], ubx[:n_free], max_iter, deadline, progress)
+        if found is not None:
+            vp, zs, stats = found
+            driver[self.free] = np.clip(vp * self.p_scale, lower[self.free], upper[self.free])
+            info = {"status": LIFTED_SUCCESS, "iterations": stats["iterations"],
+                    "success": True, "objective": stats["objective"],
+                    "algorithm": ALGORITHMS["lifted"]}
+            return driver, zs * self.z_scale[:, None], info
+        nlp, base = self._ipopt_nlp()
+        ipopt = {**base["ipopt"], "max_iter": max_iter}
+        if nodes0 is not None:
+            ipopt.update(_WARM_START)
+        if deadline is not None:
+            ipopt["max_cpu_time"] = max(deadline - time.process_time(), MIN_SOLVE_S)
+        options = {**base, "ipopt": ipopt}
+        callback = None
+        if progress is not None:
+            callback = _IterationCallback(self.n_x, self.n_g, progress)
+            options["iteration_callback"] = callback
+        solver = ca.nlpsol("identify", "ipopt", nlp, options)
         # MUMPS's fronts are small: IPOPT's OpenBLAS (loaded with the solver) on one thread.
         with single_blas_thread():
             solution = solver(x0=x0, lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0)
         stats = solver.stats()
         x = np.array(solution["x"]).ravel()
-        driver = self.fixed_values.copy()
         driver[self.free] = np.clip(x[:n_free] * self.p_scale, lower[self.free],
                                     upper[self.free])
         nodes = x[n_free:].reshape(self.model.nx, self.n_nodes, order="F") * self.z_scale[:, None]
         info = {"status": str(stats.get("return_status", "unknown")),
                 "iterations": int(stats.get("iter_count", 0)),
                 "success": bool(stats.get("success", False)),
-                "objective": float(solution["f"])}
+                "objective": float(solution["f"]), "algorithm": ALGORITHMS["ipopt"]}
         return driver, nodes, info
+
+    def _lifted(self) -> LiftedProblem:
+        """The pieces of this NLP the lifted Gauss–Newton step needs."""
+        model, vehicle, dt = self.model, self.vehicle, self.dt
+        pieces = [(self.inputs[:, a:b - 1], self.inputs[:, a + 1:b])
+                  for a, b in zip(self.offsets[:-1], self.offsets[1:], strict=True)]
+        free, fixed = np.asarray(self.free, dtype=int), self.fixed_values
+
+        def p_full(vp: np.ndarray) -> np.ndarray:
+            values = np.array(fixed, dtype=float)
+            values[free] = vp * PARAM_SCALE[free]
+            return values
+
+        jacobians, steps = SampleMap(model.step_jacobian), SampleMap(model.step)
+        shared = (np.asarray(vehicle, dtype=float), np.array([dt]))
+
+        def linearise(j: int, here: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, ...]:
+            n, nx = here.shape[1], model.nx
+            z_next, a_all, b_all = jacobians(n, here, *pieces[j], p, *shared)
+            # Column-major results: A's entry (i, j) of sample k at (k·nx + j)·nx + i, i.e.
+            # the transposed A_k in row-major order.
+            return (z_next.reshape(n, nx).T, a_all.reshape(n, nx, nx),
+                    b_all.reshape(n, _N_PARAMS, nx))
+
+        def step(j: int, here: np.ndarray, p: np.ndarray) -> np.ndarray:
+            return steps(here.shape[1], here, *pieces[j], p, *shared)[0].reshape(
+                here.shape[1], model.nx).T
+
+        target = self.measured * self.output_weight[:, None] / math.sqrt(self.measured.size)
+        return LiftedProblem(linearise, step, p_full, free, self.offsets, self.z_scale,
+                             self.p_scale, list(model.output_states), self.res_scale, target,
+                             self.counted, self.prior)
 
 
 def _nodes_of(problem: MultipleShooting, nodes: np.ndarray, part: Sequence[Segment]

@@ -55,9 +55,10 @@ from dataclasses import replace
 import casadi as ca
 import numpy as np
 
+from mpc_share._buffered import Buffered
 from mpc_share._modes import ADAPTIVE, PARTNER
 from mpc_share.dynamics import DVR_STATES
-from mpc_share.mpc._controller import SharedControlMPC, _Fast
+from mpc_share.mpc._controller import SharedControlMPC
 from mpc_share.mpc._engagement import (
     EngagementDetector,
     EngagementSettings,
@@ -254,7 +255,7 @@ class AdaptiveSharedControlMPC(SharedControlMPC):
                                      rate_down=SCHEDULE_RATE_DOWN)
         super().__init__(ADAPTIVE, track=track, vehicle=vehicle, driver=driver,
                          settings=settings, compiled=compiled)
-        self._estimate_p = _Fast(_parametric_estimator(vehicle))
+        self._estimate_p = Buffered(_parametric_estimator(vehicle))
 
     def _build_formulation(self, mode: str, vehicle: VehicleParams,
                            driver: DriverParams) -> QPFormulation:

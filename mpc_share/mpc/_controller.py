@@ -47,9 +47,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import casadi as ca
 import numpy as np
 
+from mpc_share._buffered import Buffered
 from mpc_share._compiled import compile_function
 from mpc_share.dynamics import linear_far_angle
 from mpc_share.mpc._estimator import MEASUREMENTS, DriverStateEstimator
@@ -188,26 +188,6 @@ def osqp_settings(settings: MPCSettings) -> dict[str, float | int | bool]:
     ``settings.qp.osqp`` as ``osqp.OSQP.setup`` keywords (see
     :class:`~mpc_share.mpc.OSQPOptions`)."""
     return settings.qp.osqp.to_osqp()
-
-
-class _Fast:
-    """A CasADi Function evaluated through its buffer interface (no argument copies, no
-    conversion: the per-call overhead of a small Function is what a step pays)."""
-
-    def __init__(self, function: ca.Function) -> None:
-        self.args = [np.zeros(function.nnz_in(i)) for i in range(function.n_in())]
-        self.res = [np.zeros(function.nnz_out(i)) for i in range(function.n_out())]
-        self._buffer, self._trigger = function.buffer()
-        for i, a in enumerate(self.args):
-            self._buffer.set_arg(i, memoryview(a))
-        for i, r in enumerate(self.res):
-            self._buffer.set_res(i, memoryview(r))
-
-    def __call__(self, *args) -> list[np.ndarray]:
-        for buf, value in zip(self.args, args, strict=True):
-            buf[:] = value
-        self._trigger()
-        return self.res
 
 
 class TrackPreview:
@@ -360,11 +340,11 @@ class SharedControlMPC:
                       - self.settings.limits.lane_backoff)
         f = self.formulation
         wrap = (lambda fn: compile_function(fn, flags=("-O1",))) if compiled else (lambda fn: fn)
-        self._model = _Fast(wrap(f.model))
-        self._matrices = _Fast(wrap(f.qp_matrices))
-        self._vectors = _Fast(wrap(f.qp_vectors))
-        self._estimate = _Fast(wrap(self.estimator.function))
-        self._estimate_init = _Fast(wrap(self.estimator.init_function))
+        self._model = Buffered(wrap(f.model))
+        self._matrices = Buffered(wrap(f.qp_matrices))
+        self._vectors = Buffered(wrap(f.qp_vectors))
+        self._estimate = Buffered(wrap(self.estimator.function))
+        self._estimate_init = Buffered(wrap(self.estimator.init_function))
         self._solver = make_solver(self.formulation, self.settings)
         self._c_key = (mode, vehicle, driver, self.settings)
         if backend == "c":
