@@ -208,6 +208,15 @@ def main() -> dict:
         t0 = time.perf_counter()
         ours = identify(log)
         library.append(time.perf_counter() - t0)
+    # The same call with IPOPT for every solve (solver="ipopt"): what the lifted
+    # Gauss-Newton path saves, and that it reaches the same driver.
+    with_ipopt = []
+    for _ in range(reduced(3, 1)):
+        t0 = time.perf_counter()
+        theirs = identify(log, solver="ipopt")
+        with_ipopt.append(time.perf_counter() - t0)
+    ipopt_gap = max(abs(theirs.params[n].value - ours.params[n].value)
+                    / max(abs(ours.params[n].value), 1e-3) for n in NAMES)
     reference = np.array([e.value for e in ours.params.values()])
     reference[NAMES.index("tau_p")] = max(reference[NAMES.index("tau_p")], lower[4])
 
@@ -254,7 +263,11 @@ def main() -> dict:
         "command_wall_s": {"warm_median": statistics.median(warm), "warm_all": warm,
                            "cold_cache": cold},
         "library_wall_s": {"median": statistics.median(library), "all": library,
-                           "iterations": ours.solver["iterations"]},
+                           "iterations": ours.solver["iterations"],
+                           "algorithm": ours.solver.get("algorithm", "IPOPT")},
+        "library_ipopt_wall_s": {"median": statistics.median(with_ipopt), "all": with_ipopt,
+                                 "iterations": theirs.solver["iterations"],
+                                 "largest_relative_difference": ipopt_gap},
         "baseline_wall_s": baseline_wall, "baseline_residual_evaluations": baseline_evals,
         "speedup_vs_baseline": baseline_wall / statistics.median(library),
         "typical_user": {"one_simulation_s": typical_sim,
@@ -299,14 +312,15 @@ def markdown(r: dict) -> str:
         + ("." if measured else "; its solve time is projected from one timed simulation "
            "× the number of simulations baseline A needed."),
         "",
-        "| measurement | this project (multiple shooting, IPOPT) | baseline A | baseline B |",
+        "| measurement | this project (multiple shooting) | baseline A | baseline B |",
         "|---|---|---|---|",
         f"| whole `mpc-share identify LOG --out r.json` (fresh process, incl. model build, "
         f"JSON, plots), warm cache | {cmd['warm_median']:.2f} s | – | – |",
         f"| same, cold compiled-model cache (includes the C compilation) | "
         f"{cmd['cold_cache']:.2f} s | – | – |",
         f"| estimator from `paper:default` (in-process) | {lib['median']:.2f} s "
-        f"({lib['iterations']} IPOPT iterations) | {r['baseline_wall_s']:.1f} s "
+        f"({lib['iterations']} {lib.get('algorithm', 'IPOPT')} iterations) | "
+        f"{r['baseline_wall_s']:.1f} s "
         f"({r['baseline_residual_evaluations']} simulations) | "
         + (f"{measured:.0f} s ({typical['measured_outcome']['residual_evaluations']} "
            f"simulations; "
@@ -315,6 +329,10 @@ def markdown(r: dict) -> str:
            if measured else
            f"≈ {typical['projected_solve_s']:.0f} s projected "
            f"({typical['one_simulation_s']:.1f} s per simulation)") + " |",
+        f"| the same with `solver=\"ipopt\"` (IPOPT for every solve) | "
+        f"{r['library_ipopt_wall_s']['median']:.2f} s "
+        f"({r['library_ipopt_wall_s']['iterations']} iterations; estimates within "
+        f"{r['library_ipopt_wall_s']['largest_relative_difference']:.1e} relative) | – | – |",
         f"| speed-up of this project | 1× | {r['speedup_vs_baseline']:.1f}× | "
         f"{(measured or typical['projected_solve_s']) / lib['median']:.0f}× |",
         f"| {rs['count']} random starts inside the bounds reaching the same optimum | "

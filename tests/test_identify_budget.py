@@ -113,3 +113,17 @@ def test_a_budget_spent_after_the_main_fit_gives_a_result_that_says_so(
     # Every free driver parameter is named: its interval was not checked.
     assert set(warned["budget"].params) == set(result.params)
     assert all(np.isfinite(e.value) for e in result.params.values())
+
+
+def test_after_a_main_fit_that_does_not_converge_no_check_is_run(varying_log):
+    # Two iterations cannot converge: the stages that check an optimum are skipped, and
+    # the budget warning says why (not that the time ran out).
+    result = identify(varying_log, max_iter=2, ident_range=(0.0, 40.0),
+                      valid_range=(40.0, 59.9))
+    assert not result.solver["success"]
+    budget = result.data["budget"]
+    assert "the window refits" in budget["skipped"]
+    assert not budget["cross_checked"]
+    assert result.data["adequacy"]["windows"] is None
+    (warning,) = [w for w in result.warnings if w.code == "budget"]
+    assert "did not converge" in warning.message and "not run" in warning.message

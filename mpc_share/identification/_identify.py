@@ -124,6 +124,10 @@ NUISANCE_BOUNDS: dict[str, tuple[float, float]] = {
 }
 """Search bounds of the nuisance terms (N·m, rad, rad, rad, N·m, rad/s)."""
 
+RESCUE_MAX_ITER = 60
+"""Solver iterations of the refit without the outliers after a main fit that did not
+converge (a converged one's refit gets ``max_iter``)."""
+
 LogInput = Mapping[str, np.ndarray] | str | os.PathLike[str]
 """A log as columns (names to arrays) or a log file."""
 
@@ -321,12 +325,20 @@ class _Budget:
     def __init__(self, deadline: float) -> None:
         self.deadline = deadline  # a time.process_time() value, s
         self.skipped: list[str] = []
+        self.unconverged = False  # the main fit found no optimum: nothing left to check
         self._children0 = _children_cpu()
 
     def spent(self) -> bool:
         """Whether the budget is spent, counting the CPU of the processes the run forked
-        (and waited for) since it began: parallel refits spend the same budget."""
-        return (time.process_time() + _children_cpu() - self._children0) >= self.deadline
+        (and waited for) since it began: parallel refits spend the same budget. Spent
+        at once after a main fit that did not converge (:meth:`halt`)."""
+        return self.unconverged or (
+            time.process_time() + _children_cpu() - self._children0) >= self.deadline
+
+    def halt(self) -> None:
+        """The main fit did not converge: the stages that check an optimum are not run
+        (the command line refuses such a fit; they would only spend the budget)."""
+        self.unconverged = True
 
     def checked(self, stage: str, check: Any, *args: Any) -> tuple[Any, Any]:
         """``check(*args)``, a ``(finding, estimates)`` pair, or ``(None, None)`` (the stage
@@ -351,6 +363,10 @@ class _Budget:
         return None
 
     def warning(self, limit: float, params: tuple[str, ...]) -> IdentWarning:
+        if self.unconverged:
+            return IdentWarning(
+                "budget", f"the main fit did not converge: {', '.join(self.skipped)} not "
+                "run (they check an optimum)", params)
         return IdentWarning(
             "budget", f"the main fit converged but the CPU budget of {limit:g} s ran out "
             f"before {', '.join(self.skipped)}: skipped, so the intervals are not "
@@ -523,15 +539,15 @@ def _identified(logs: LogInput | Sequence[LogInput], vehicle: VehicleParams | No
     def fitted_to(logs_: list[dict[str, np.ndarray]], values_: np.ndarray,
                   offsets_: list[str], model_=model, exclude_=exclude,
                   auto_exclude_: bool = options.auto_exclude, progress_=progress,
-                  deadline_: float | None = deadline, nodes_: np.ndarray | None = None
-                  ) -> Fit:
+                  deadline_: float | None = deadline, nodes_: np.ndarray | None = None,
+                  max_iter_: int = max_iter) -> Fit:
         """A fit of the rounds (of ``model_``, the identification model by default;
         ``nodes_`` its warm start); FitTimeout when the budget runs out."""
         return fit_rounds(
             logs_, values_, offsets_, model=model_, dt=dt, fix=fix,
             bounds=(lower, search_lower, upper), vehicle=vehicle_vec,
             ranges=(ident_range, valid_range), exclude=exclude_,
-            auto_exclude=auto_exclude_, progress=progress_, max_iter=max_iter,
+            auto_exclude=auto_exclude_, progress=progress_, max_iter=max_iter_,
             tested=[o for o in tested if o in offsets_], deadline=deadline_, nodes0=nodes_)
 
     try:
@@ -547,7 +563,12 @@ def _identified(logs: LogInput | Sequence[LogInput], vehicle: VehicleParams | No
                              model.outputs) if options.robust else Outliers()
     if outliers.count:
         marked = outliers.marked(data)
-        refit = budget.run("the refit without the outliers", fitted_to, marked, values,
+        # A main fit that did not converge may have been kept from its optimum by the
+        # outliers: the refit gets a short search for it, not a long one through a log
+        # the model may not explain at all.
+        refit_to = (fitted_to if fitted.solver["success"]
+                    else partial(fitted_to, max_iter_=min(max_iter, RESCUE_MAX_ITER)))
+        refit = budget.run("the refit without the outliers", refit_to, marked, values,
                            offsets)
         if refit is not None and not refit.solver["success"] and fitted.solver["success"]:
             # From the start it did not converge: again from the main fit's optimum, a
@@ -559,6 +580,8 @@ def _identified(logs: LogInput | Sequence[LogInput], vehicle: VehicleParams | No
             data, fitted = marked, refit
         else:  # a converged fit is not replaced by one that is not
             outliers = Outliers()
+    if not fitted.solver["success"]:
+        budget.halt()
     friction_by = "column" if "friction" in offsets else None
     friction_held = None  # (measured, fitted friction, estimates with the measured one)
     if friction_by and budget.spent():

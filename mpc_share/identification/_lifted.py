@@ -33,9 +33,12 @@ __all__ = ["LiftedProblem", "lifted_solve"]
 MAX_ITERATIONS = 40  # beyond this the caller's IPOPT takes over
 GAP_TOL = 1e-9  # max |gap| of the scaled nodes at convergence
 STEP_TOL = 1e-9  # predicted decrease, relative to the objective, at convergence
+# A solve still this far from feasible after this many steps is one the method struggles
+# with (converging ones are feasible to 1e-3 within five): IPOPT takes over sooner.
+STALL_ITERATIONS, STALL_GAP = 15, 1e-2
 _ARMIJO = 1e-4
 _MIN_ALPHA = 1e-3
-_LM_START = 1e-9  # relative Levenberg–Marquardt term of a plain Gauss–Newton step
+_LM_START, _LM_MAX = 1e-9, 1e-2  # relative Levenberg–Marquardt term: plain GN, most
 
 
 @dataclass
@@ -161,12 +164,7 @@ def lifted_solve(problem: LiftedProblem, vp0: np.ndarray, zs0: np.ndarray,
         The solution and ``{"iterations": …, "objective": …}``; None when the method did
         not converge (the caller solves with IPOPT).
     """
-    import daqp
-
-    nx, n_free = zs0.shape[0], vp0.size
-    n_seg = problem.offsets.size - 1
     vp, zs = np.clip(vp0, lower, upper).astype(float), np.array(zs0, dtype=float)
-    out = problem.out_states
     weight = problem.mask * problem.res_scale[:, None]  # ∂r/∂z_out
     nu, lm = 0.0, _LM_START
     past = _deadline_test(deadline)
@@ -177,67 +175,103 @@ def lifted_solve(problem: LiftedProblem, vp0: np.ndarray, zs0: np.ndarray,
         objective = problem.objective(vp, zs)
         if not (np.isfinite(objective) and np.all(np.isfinite(gaps))):
             return None
-        infeasibility = float(np.max(np.abs(gaps))) if gaps.size else 0.0
+        infeasibility = float(np.max(np.abs(gaps), initial=0.0))
         if progress is not None:
             progress(iteration, objective, infeasibility)
-        # Normal equations in [Δp, Δz_first of each segment]: Σ J'J, Σ J'r.
-        dim = n_free + nx * n_seg
-        hess = np.zeros((dim, dim))
-        grad = np.zeros(dim)
-        hess[:n_free, :n_free] = np.diag(problem.prior)
-        grad[:n_free] = problem.prior * vp
-        r0 = problem.residuals(zs)
-        for j, (a, b) in enumerate(zip(problem.offsets[:-1], problem.offsets[1:],
-                                       strict=True)):
-            m = sens[j]
-            cols = np.r_[np.arange(nx, nx + n_free), np.arange(nx)]  # [p, z_first]
-            rows = [weight[o, a:b, None] * m[:, s, :][:, cols] for o, s in enumerate(out)]
-            jac = np.concatenate(rows)
-            res = np.concatenate([r0[o, a:b] + weight[o, a:b] * m[:, s, -1]
-                                  for o, s in enumerate(out)])
-            idx = np.r_[np.arange(n_free), n_free + nx * j + np.arange(nx)]
-            hess[np.ix_(idx, idx)] += jac.T @ jac
-            grad[idx] += jac.T @ res
-        diag = np.maximum(np.diag(hess), 1e-12 * max(1.0, float(np.max(np.diag(hess)))))
-        damped = hess + np.diag(lm * diag)
-        step, _, flag, _ = daqp.solve(damped, grad, np.zeros((0, dim)),
-                                      np.r_[upper - vp, np.full(0, 0.0)],
-                                      np.r_[lower - vp, np.full(0, 0.0)],
-                                      np.zeros(n_free, dtype=np.int32))
-        if flag < 1 or not np.all(np.isfinite(step)):
+        if iteration >= STALL_ITERATIONS and infeasibility > STALL_GAP:
+            return None  # far from feasible after that many steps: IPOPT does better
+        hess, grad = _normal_equations(problem, sens, vp, zs, weight)
+        step = _box_step(hess, grad, lm, lower - vp, upper - vp)
+        if step is None:
             return None
-        # The linear predicted decrease of the objective's model at the full step, and
-        # every node's step from the condensed one.
-        dvp = step[:n_free]
-        dzs = np.empty_like(zs)
-        for j, (a, b) in enumerate(zip(problem.offsets[:-1], problem.offsets[1:],
-                                       strict=True)):
-            d = np.r_[step[n_free + nx * j:n_free + nx * (j + 1)], dvp, 1.0]
-            dzs[:, a:b] = (sens[j] @ d).T
+        dvp, dzs = step[:vp.size], _node_steps(problem, sens, step, zs)
         model_decrease = -(grad @ step + 0.5 * step @ hess @ step)
         if model_decrease <= STEP_TOL * max(objective, 1e-30) and infeasibility <= GAP_TOL:
             return vp, zs, {"iterations": iteration, "objective": objective}
         nu = max(nu, 2.0 * _multiplier_bound(problem, jac_a, zs + dzs, weight))
-        merit = objective + nu * float(np.sum(np.abs(gaps)))
-        slope = grad @ step - nu * float(np.sum(np.abs(gaps)))
-        alpha = 1.0
-        while True:
-            vp_new, zs_new = np.clip(vp + alpha * dvp, lower, upper), zs + alpha * dzs
-            new = problem.objective(vp_new, zs_new)
-            new_gaps = problem.gaps(vp_new, zs_new)
-            new_merit = new + nu * float(np.sum(np.abs(new_gaps)))
-            if np.isfinite(new_merit) and new_merit <= merit + _ARMIJO * alpha * min(slope, 0.0):
-                break
-            alpha *= 0.5
-            if alpha < _MIN_ALPHA:
-                return None
+        # The ℓ1 merit along the step: its slope is the objective's minus ν·Σ|gap|, the
+        # linearised gaps vanishing at the full step.
+        total_gap = float(np.sum(np.abs(gaps)))
+        found = _line_search(problem, vp, zs, dvp, dzs, lower, upper, nu,
+                             objective + nu * total_gap, grad @ step - nu * total_gap)
+        if found is None:
+            return None
+        alpha, vp_new, zs_new, new, new_gaps = found
         if (alpha == 1.0 and model_decrease <= STEP_TOL * max(objective, 1e-30)
                 and float(np.max(np.abs(new_gaps), initial=0.0)) <= GAP_TOL):
             # A negligible full step that closed the gaps: converged at its end, without
             # the linearisation that would only confirm it.
             return vp_new, zs_new, {"iterations": iteration + 1, "objective": new}
-        lm = _LM_START if alpha == 1.0 else min(lm * 10.0, 1e-2)
+        lm = _LM_START if alpha == 1.0 else min(lm * 10.0, _LM_MAX)
         vp, zs = vp_new, zs_new
+    return None
+
+
+def _normal_equations(problem: LiftedProblem, sens: list[np.ndarray], vp: np.ndarray,
+                      zs: np.ndarray, weight: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Gauss–Newton ``(Σ J'J, Σ J'r)`` in the condensed unknowns ``[Δp, Δz_first of each
+    segment]``, the offsets' prior included."""
+    nx, n_free = zs.shape[0], vp.size
+    dim = n_free + nx * (problem.offsets.size - 1)
+    hess = np.zeros((dim, dim))
+    grad = np.zeros(dim)
+    hess[:n_free, :n_free] = np.diag(problem.prior)
+    grad[:n_free] = problem.prior * vp
+    r0 = problem.residuals(zs)
+    cols = np.r_[np.arange(nx, nx + n_free), np.arange(nx)]  # [p, z_first] of M's columns
+    for j, (a, b) in enumerate(zip(problem.offsets[:-1], problem.offsets[1:], strict=True)):
+        m = sens[j]
+        jac = np.concatenate([weight[o, a:b, None] * m[:, s, :][:, cols]
+                              for o, s in enumerate(problem.out_states)])
+        res = np.concatenate([r0[o, a:b] + weight[o, a:b] * m[:, s, -1]
+                              for o, s in enumerate(problem.out_states)])
+        idx = np.r_[np.arange(n_free), n_free + nx * j + np.arange(nx)]
+        hess[np.ix_(idx, idx)] += jac.T @ jac
+        grad[idx] += jac.T @ res
+    return hess, grad
+
+
+def _box_step(hess: np.ndarray, grad: np.ndarray, lm: float, lower: np.ndarray,
+              upper: np.ndarray) -> np.ndarray | None:
+    """The damped Gauss–Newton step, its first ``lower.size`` entries (the parameters)
+    within ``lower``–``upper`` (DAQP's simple bounds); None if DAQP fails."""
+    import daqp
+
+    diag = np.diag(hess)
+    # Levenberg–Marquardt on the curvature of each unknown, and a floor for a direction
+    # with none (it changes nothing in the objective: its step is zero).
+    floor = 1e-12 * max(1.0, float(np.max(diag)))
+    damped = hess + np.diag(lm * np.maximum(diag, floor) + floor)
+    step, _, flag, _ = daqp.solve(damped, grad, np.zeros((0, grad.size)), upper, lower,
+                                  np.zeros(lower.size, dtype=np.int32))
+    return step if flag >= 1 and np.all(np.isfinite(step)) else None
+
+
+def _node_steps(problem: LiftedProblem, sens: list[np.ndarray], step: np.ndarray,
+                zs: np.ndarray) -> np.ndarray:
+    """Every node's step from the condensed one: ``Δz_k = M_k [Δz_first, Δp, 1]``."""
+    nx, n_free = zs.shape[0], step.size - zs.shape[0] * (problem.offsets.size - 1)
+    out = np.empty_like(zs)
+    for j, (a, b) in enumerate(zip(problem.offsets[:-1], problem.offsets[1:], strict=True)):
+        d = np.r_[step[n_free + nx * j:n_free + nx * (j + 1)], step[:n_free], 1.0]
+        out[:, a:b] = (sens[j] @ d).T
+    return out
+
+
+def _line_search(problem: LiftedProblem, vp: np.ndarray, zs: np.ndarray, dvp: np.ndarray,
+                 dzs: np.ndarray, lower: np.ndarray, upper: np.ndarray, nu: float,
+                 merit: float, slope: float) -> tuple | None:
+    """Armijo backtracking on the ℓ1 merit: ``(alpha, vp, zs, objective, gaps)`` at the
+    first step length that decreases it enough; None below :data:`_MIN_ALPHA`."""
+    alpha = 1.0
+    while alpha >= _MIN_ALPHA:
+        vp_new, zs_new = np.clip(vp + alpha * dvp, lower, upper), zs + alpha * dzs
+        new = problem.objective(vp_new, zs_new)
+        new_gaps = problem.gaps(vp_new, zs_new)
+        new_merit = new + nu * float(np.sum(np.abs(new_gaps)))
+        if np.isfinite(new_merit) and new_merit <= merit + _ARMIJO * alpha * min(slope, 0.0):
+            return alpha, vp_new, zs_new, new, new_gaps
+        alpha *= 0.5
     return None
 
 
