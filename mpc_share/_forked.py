@@ -71,11 +71,7 @@ class Started:
             pid, fd = self._child
             self._child = None
             os.close(fd)
-            try:
-                os.kill(pid, signal.SIGKILL)
-                os.waitpid(pid, 0)
-            except (ProcessLookupError, ChildProcessError):
-                pass
+            _end(pid)
 
 
 class Prepared:
@@ -161,11 +157,16 @@ class Prepared:
             for fd in (result_r,) if self._request is not None else (request_w, result_r):
                 with contextlib.suppress(OSError):
                     os.close(fd)
-            try:
-                os.kill(pid, signal.SIGKILL)
-                os.waitpid(pid, 0)
-            except (ProcessLookupError, ChildProcessError):
-                pass
+            _end(pid)
+
+
+def _end(pid: int) -> None:
+    """Kill the child ``pid`` and reap it (nothing to do for one already collected)."""
+    try:
+        os.kill(pid, signal.SIGKILL)
+        os.waitpid(pid, 0)
+    except (ProcessLookupError, ChildProcessError):
+        pass
 
 
 def start_forked(task: Callable[[], bytes]) -> Started:

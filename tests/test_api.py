@@ -49,45 +49,37 @@ def test_import_is_light():
     assert out == "[]"
 
 
-def test_the_mpc_package_loads_its_modules_on_first_use():
-    import mpc_share.mpc as mpc
+# Each lazy package: a name that, used, loads its module; one of its heavy modules that
+# importing a light one leaves unloaded; the light module; a misspelt name.
+LAZY = {
+    "mpc_share.mpc": ("MPCSettings", "mpc_share.mpc._settings",
+                      "mpc_share.mpc._controller", "mpc_share.mpc._settings", "MPC"),
+    # Drawing a result's figures needs neither the estimator nor CasADi.
+    "mpc_share.identification": ("identify", "mpc_share.identification._identify",
+                                 "mpc_share.identification._identify",
+                                 "mpc_share.identification._report", "identity"),
+}
 
-    assert set(mpc.__all__) == set(mpc._EXPORTS)
-    assert len(mpc.__all__) == len(set(mpc.__all__))
-    code = ("import sys, mpc_share.mpc as m; before = 'mpc_share.mpc._controller' in "
-            "sys.modules; m.MPCSettings; print(before, 'mpc_share.mpc._controller' in "
-            "sys.modules, 'mpc_share.mpc._settings' in sys.modules)")
+
+@pytest.mark.parametrize("package", list(LAZY))
+def test_a_lazy_package_loads_its_modules_on_first_use(package):
+    import importlib
+
+    name, module, heavy, light, misspelt = LAZY[package]
+    lazy = importlib.import_module(package)
+    assert set(lazy.__all__) == set(lazy._EXPORTS)
+    assert len(lazy.__all__) == len(set(lazy.__all__))
+    code = (f"import sys, {package} as p; before = {module!r} in sys.modules; "
+            f"import {light}; light = {heavy!r} in sys.modules or 'casadi' in sys.modules; "
+            f"p.{name}; print(before, light, {module!r} in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True).stdout.split()
     assert out == ["False", "False", "True"]
-    from mpc_share.mpc._controller import SharedControlMPC
-
-    for name in mpc.__all__:
-        assert getattr(mpc, name) is not None
-    assert mpc.SharedControlMPC is SharedControlMPC
-    with pytest.raises(AttributeError, match="'mpc_share.mpc' has no attribute 'MPC'"):
-        mpc.MPC  # noqa: B018
-
-
-def test_the_identification_package_loads_its_modules_on_first_use():
-    import mpc_share.identification as ident
-
-    assert set(ident.__all__) == set(ident._EXPORTS)
-    assert len(ident.__all__) == len(set(ident.__all__))
-    # Drawing a result's figures needs neither the estimator nor CasADi.
-    code = ("import sys, mpc_share.identification._report; "
-            "print(sorted(m for m in ('casadi', 'mpc_share.identification._identify') "
-            "if m in sys.modules))")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         check=True).stdout.strip()
-    assert out == "[]"
-    from mpc_share.identification._identify import identify
-
-    for name in ident.__all__:
-        assert getattr(ident, name) is not None
-    assert ident.identify is identify
-    with pytest.raises(AttributeError, match="has no attribute 'identity'"):
-        ident.identity  # noqa: B018
+    for exported in lazy.__all__:
+        assert getattr(lazy, exported) is not None
+    assert getattr(lazy, name) is getattr(importlib.import_module(module), name)
+    with pytest.raises(AttributeError, match=f"'{package}' has no attribute '{misspelt}'"):
+        getattr(lazy, misspelt)
 
 
 def test_version_is_a_release_string():
