@@ -384,7 +384,6 @@ def _innovation(data: list[dict[str, np.ndarray]], driver: DriverParams
     return None if calibration is None else calibration.to_dict()
 
 
-# Its linear algebra gains nothing from BLAS threads and loses much on a busy machine.
 def identify(
     logs: LogInput | Sequence[LogInput],
     vehicle: VehicleParams | None = None,
@@ -458,6 +457,7 @@ def identify(
         return _identified(logs, vehicle, options, files, progress, on_fit)
 
 
+# Its linear algebra gains nothing from BLAS threads and loses much on a busy machine.
 @single_blas_thread()
 def _identified(logs: LogInput | Sequence[LogInput], vehicle: VehicleParams | None,
                 options: IdentifyOptions, files: Sequence[str] | None,

@@ -86,12 +86,14 @@ def solver_set(name: str) -> Iterator[None]:
         yield
     finally:
         _solver = previous
+
+
 # IPOPT's warm start: a start next to the optimum keeps its primal point and skips the
 # least-squares multiplier estimate (the constraints' multipliers start at zero).
 _WARM_START = {"warm_start_init_point": "yes"}
 
 Progress = Callable[[int, float, float], None]
-"""``progress(iteration, objective, infeasibility)`` called at every IPOPT iteration."""
+"""``progress(iteration, objective, infeasibility)`` called at every solver iteration."""
 
 
 @dataclass
