@@ -12,6 +12,7 @@ from mpc_share.logs import (
     LogError,
     check_data,
     describe_log,
+    format_description,
     repair_data,
     write_log,
 )
@@ -219,3 +220,33 @@ def test_a_noise_free_drive_resting_at_zero_is_not_frozen():
                    duration=20.0).log
     assert np.sum(log["gamma_d"] == 0.0) >= 10  # it starts at rest, exactly
     assert check_data(log) == []
+
+
+@pytest.mark.parametrize("column", ["theta_near", "theta_far", "delta_sw", "gamma_d",
+                                    "gamma_s"])
+def test_a_still_channel_is_refused_alone_naming_the_column(clean, column):
+    # Constant but for rounding, as a logger's default that went through a mean.
+    level = np.full_like(clean[column], 0.3) + np.where(np.arange(clean[column].size) % 2,
+                                                        1e-17, 0.0)
+    findings = check_data({**clean, column: level})
+    assert [(f.code, f.column, f.fatal) for f in findings] == [("still", column, True)]
+    assert f"column {column!r} does not move" in findings[0].message
+    # A channel the caller does not use may be still.
+    others = [c for c in ("theta_near", "theta_far", "delta_sw", "gamma_d", "gamma_s")
+              if c != column]
+    assert all(f.code != "still" for f in check_data({**clean, column: level}, others))
+
+
+def test_a_still_steering_angle_is_not_blamed_on_the_speed(clean):
+    # The speed's units check reads the aligning torque against the steering angle: a
+    # constant angle made it call the speed km/h.
+    with pytest.raises(LogError, match="column 'delta_sw' does not move"):
+        identify({**clean, "delta_sw": np.full_like(clean["delta_sw"], 0.01)}, load_vehicle())
+
+
+def test_an_aligning_torque_logged_as_zeros_names_the_way_out(clean):
+    description = describe_log({**clean, "gamma_s": np.zeros_like(clean["gamma_s"])})
+    assert not description["usable_for_identification"]
+    assert any("'gamma_s' does not move" in r and "beta and r" in r
+               for r in description["reasons"])
+    assert "repaired by identify" not in format_description(description)

@@ -105,7 +105,9 @@ from mpc_share.logs import (
     check_data,
     data_problem,
     repair_data,
+    still_channels,
 )
+from mpc_share.logs._data_checks import CHECKED_COLUMNS
 from mpc_share.params import DRIVER_PARAMETERS, DriverParams, VehicleParams
 
 __all__ = ["DEFAULT_BOUNDS", "NUISANCE_BOUNDS", "LogInput", "identify"]
@@ -491,14 +493,18 @@ def _identified(logs: LogInput | Sequence[LogInput], vehicle: VehicleParams | No
     # One budget for the whole run: reading and checking the log count too.
     deadline = cpu0 + options.time_limit
     budget = _Budget(deadline)
+    used = [c for c in CHECKED_COLUMNS if c in (*model.inputs, *model.outputs)]
     for index, log in enumerate(data):
+        # A still channel first: the speed check would blame the speed's units for it.
+        if options.data_checks and (problem := data_problem(still_channels(log, used))):
+            raise LogError(f"log {index + 1}: {problem}")
         if all(name in log for name in ("v", "delta_sw", "gamma_s")):
             problem = speed_unit_problem(log, vehicle)
             if problem:
                 raise LogError(f"log {index + 1}: {problem}")
     findings: list[list[DataFinding]] = [[] for _ in data]
     if options.data_checks:
-        findings = [check_data(log) for log in data]
+        findings = [check_data(log, used) for log in data]
         for index, found in enumerate(findings):
             problem = data_problem(found)
             if problem:

@@ -17,6 +17,7 @@ from mpc_share.logs._data_checks import (
     check_data,
     data_problem,
     repair_data,
+    still_channels,
 )
 from mpc_share.logs._inspect import describe_log, format_description
 from mpc_share.logs._mapping import ColumnMap, ColumnMapping, load_mapping
@@ -53,7 +54,7 @@ __all__ = [
     "ordered_columns",
     "MIN_RANGE_S", "MIN_RATE_HZ", "MAX_RATE_HZ", "ColumnMap", "ColumnMapping", "ColumnSpec",
     "DataFinding", "EXCLUDED_PREFIX", "LogError", "LogStream", "check_data", "data_problem",
-    "repair_data", "LogWarning", "default_ident_span", "finite_stretches",
+    "repair_data", "still_channels", "LogWarning", "default_ident_span", "finite_stretches",
     "no_stretch_problem", "mask_runs", "MIN_DRIVING_SPEED", "check_ranges",
     "compute_gamma_s", "describe_log",
     "format_description", "load_mapping", "read_log", "resample", "sampling_gaps", "write_log",

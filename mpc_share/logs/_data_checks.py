@@ -7,6 +7,9 @@ the driver does:
   robust noise scale (and by a share of its spread); repaired by linear interpolation;
 - *clipping*: flat tops at a channel's extremes (several runs of samples sitting exactly
   on its maximum or minimum); the clipped samples are left out of the fit;
+- *still channels*: a channel that does not move at all over the log (a field the logger
+  did not record, written as a constant; a mapping that points at the wrong one) —
+  refused, naming the column, before the other checks read a scale or a sign into it;
 - *frozen stretches*: a channel that stops changing for a stretch and jumps when it
   starts again (a logger that writes zeros, or the last value, while a message is missing):
   a dropout, set to NaN, so the fit splits the range there instead of fitting a
@@ -29,7 +32,7 @@ the driver does:
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -38,7 +41,8 @@ from mpc_share.logs._schema import LogError
 from mpc_share.logs._stretches import mask_runs
 from mpc_share.logs._validation import _unit_problems
 
-__all__ = ["DataFinding", "EXCLUDED_PREFIX", "check_data", "data_problem", "repair_data"]
+__all__ = ["DataFinding", "EXCLUDED_PREFIX", "check_data", "data_problem", "repair_data",
+           "still_channels"]
 
 # Not the assist torque: its saturation, steps and holds are what the column received.
 CHECKED_COLUMNS = ("theta_near", "theta_far", "delta_sw", "gamma_d", "gamma_s")
@@ -80,13 +84,14 @@ class DataFinding:
 
     Attributes
     ----------
-    code : {"spikes", "clipped", "frozen", "held", "sign", "units"}
+    code : {"still", "spikes", "clipped", "frozen", "held", "sign", "units"}
     column : str
         The log column concerned.
     message : str
         One sentence for a person.
     fatal : bool
-        The log cannot be identified as it is (a flipped sign, wrong units).
+        The log cannot be identified as it is (a still channel, a flipped sign, wrong
+        units).
     rows : numpy.ndarray of int
         Samples concerned (spikes, clipped, frozen), indices into the log.
     hold : int
@@ -308,7 +313,8 @@ def _unit_findings(log: Mapping[str, np.ndarray]) -> list[DataFinding]:
         if name in log:
             x = np.asarray(log[name], dtype=float)
             x = x[np.isfinite(x)]
-            spread[name] = float(np.std(x)) if x.size > 10 else 0.0
+            # a channel constant but for rounding has no scale to compare
+            spread[name] = float(np.std(x)) if x.size > 10 and not _still(x) else 0.0
     for a, b, expected in _RATIOS:
         if not (spread.get(a, 0.0) > 0 and spread.get(b, 0.0) > 0):
             continue
@@ -319,25 +325,62 @@ def _unit_findings(log: Mapping[str, np.ndarray]) -> list[DataFinding]:
         name = a if ratio > 1 else b
         found.append(DataFinding(
             "units", name, f"column {name!r} is {max(ratio, 1 / ratio):.3g} times "
-            f"{'larger' if ratio > 1 else 'smaller'} than {b if name == a else a!r} "
+            f"{'larger' if ratio > 1 else 'smaller'} than {(b if name == a else a)!r} "
             "allows in lane keeping: wrong units? map it with "
             f"{_UNIT_HINT[name]} in a --map file (docs/column-mappings.md)", fatal=True))
         break
     return found
 
 
-def check_data(log: Mapping[str, np.ndarray]) -> list[DataFinding]:
-    """Check a log's channels for spikes, clipping, held samples, signs and units.
+def _still(x: np.ndarray) -> bool:
+    """No sample departs from the others beyond floating-point rounding."""
+    return bool(np.std(x) <= 1e-9 * float(np.max(np.abs(x), initial=0.0)))
+
+
+def still_channels(log: Mapping[str, np.ndarray],
+                   columns: Sequence[str] = CHECKED_COLUMNS) -> list[DataFinding]:
+    """The ``columns`` of ``log`` that do not move over the whole log (fatal findings).
+
+    A constant visual angle, steering angle or torque is no measurement: the logger wrote
+    a default for a field it did not record, or a mapping points at another field. Read
+    as data it makes every later check blame something else (a speed in km/h, units, a
+    fit that does not converge), so it is named first.
+    """
+    found = []
+    for name in columns:
+        if name not in log:
+            continue
+        x = np.asarray(log[name], dtype=float)
+        x = x[np.isfinite(x)]
+        if x.size < 2 or not _still(x):
+            continue
+        unit = "N·m" if name.startswith("gamma") else "rad"
+        hint = ("; a log without the aligning torque leaves the column out and gives "
+                "beta and r, from which it is derived" if name == "gamma_s" else "")
+        found.append(DataFinding(
+            "still", name, f"column {name!r} does not move (constant at {x[0] + 0.0:.4g} {unit} "
+            "over the whole log): the logger did not record it, or the mapping points at "
+            f"another field (docs/column-mappings.md){hint}", fatal=True))
+    return found
+
+
+def check_data(log: Mapping[str, np.ndarray],
+               columns: Sequence[str] = CHECKED_COLUMNS) -> list[DataFinding]:
+    """Check a log's channels for still channels, spikes, clipping, held samples, signs
+    and units.
 
     Parameters
     ----------
     log : mapping of str to numpy.ndarray
         A log in the documented format (docs/log-format.md), SI units.
+    columns : sequence of str
+        The channels the caller uses, which must not be still (a channel left out may
+        be: a driver torque nobody logged when only the steering angle is fitted).
 
     Returns
     -------
     list of DataFinding
-        Fatal ones (sign, units) first.
+        Fatal ones (still channels alone; else units, signs) first.
 
     Examples
     --------
@@ -348,6 +391,9 @@ def check_data(log: Mapping[str, np.ndarray]) -> list[DataFinding]:
     >>> [(f.code, f.column, f.hold) for f in check_data({"t": t, "theta_far": held})]
     [('held', 'theta_far', 4)]
     """
+    still = still_channels(log, columns)
+    if still:
+        return still  # a scale, a sign or a spike read into a constant would mislead
     found: list[DataFinding] = []
     t = np.asarray(log["t"], dtype=float) if "t" in log else None
     for name in CHECKED_COLUMNS:

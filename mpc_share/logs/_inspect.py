@@ -163,7 +163,8 @@ def format_description(desc: Mapping[str, Any]) -> str:
         lines += [f"  {gap['column']}: rows {gap['first_row']}–"
                   f"{gap['first_row'] + gap['length'] - 1} ({gap['length']} samples)"
                   for gap in desc["gaps"]]
-    repairs = [c for c in desc.get("data_checks", []) if c["code"] not in ("sign", "units")]
+    repairs = [c for c in desc.get("data_checks", [])
+               if c["code"] not in ("still", "sign", "units")]
     if repairs:
         lines += ["", "data checks (repaired by identify):"]
         lines += [f"  - {c['message']}" for c in repairs]
