@@ -98,7 +98,7 @@ def test_quantised_channel_is_not_held(clean):
     assert check_data({**clean, "gamma_d": np.round(clean["gamma_d"] / step) * step}) == []
 
 
-@pytest.mark.parametrize("column", ["gamma_d", "delta_sw", "gamma_s", "theta_far"])
+@pytest.mark.parametrize("column", ["gamma_d", "delta_sw", "gamma_s", "theta_far", "theta_near"])
 def test_flipped_sign_is_fatal_and_names_the_column(clean, column):
     findings = check_data({**clean, column: -clean[column]})
     assert findings[0].fatal and findings[0].code == "sign"
