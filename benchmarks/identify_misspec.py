@@ -44,7 +44,10 @@ each channel's RMS. Families (``--families`` takes their names):
 * ``camera_hold`` — the visual angles from a 25 Hz or a 10 Hz camera, held between frames.
 * ``camera_latency`` — the visual angles logged 40 ms or 80 ms late against the steering
   and the torque (a camera's latency).
-* ``flip`` — gamma_d or delta_sw with the wrong sign: must be refused (exit 2 within 30 s).
+* ``flip`` — gamma_d, delta_sw or theta_near with the wrong sign: must be refused (exit 2
+  within 30 s).
+* ``still`` — the aligning torque logged as zeros, or the steering angle as a constant (a
+  field the logger did not record): must be refused too.
 * ``units`` — delta_sw, or both visual angles, in degrees; the speed in km/h: refused too.
 
 Scoring (:func:`score_run`, importable): a parameter is **confident wrong** when its
@@ -212,8 +215,11 @@ FAMILIES: dict[str, Family] = {f.name: f for f in (
     Family("camera_latency", "visual angles logged late against the other channels", (
         Variant("40ms", {"camera_latency": 0.04}), Variant("80ms", {"camera_latency": 0.08}))),
     Family("flip", "a channel with the wrong sign", (
-        Variant("gamma_d", defect="flip:gamma_d"), Variant("delta_sw", defect="flip:delta_sw")),
-        expect="refuse"),
+        Variant("gamma_d", defect="flip:gamma_d"), Variant("delta_sw", defect="flip:delta_sw"),
+        Variant("theta_near", defect="flip:theta_near")), expect="refuse"),
+    Family("still", "a channel the logger did not record, written as a constant", (
+        Variant("gamma_s zeros", defect="still:gamma_s:0"),
+        Variant("delta_sw", defect="still:delta_sw:0.01")), expect="refuse"),
     Family("units", "a channel in the wrong units", (
         Variant("delta_sw deg", defect="units:delta_sw:deg"),
         Variant("angles deg", defect="units:theta_near+theta_far:deg"),

@@ -816,7 +816,7 @@ def sample(traj: Trajectory, config: GeneratorConfig) -> dict[str, np.ndarray]:
 # --------------------------------------------------------------------------- defects
 
 DEFECTS = ("spikes", "clip", "flip", "units", "hold", "noise", "tnoise", "scale", "zeros",
-           "stale")
+           "stale", "still")
 
 
 def check_defect(spec: str) -> None:
@@ -824,7 +824,7 @@ def check_defect(spec: str) -> None:
     (checked before a drive is integrated)."""
     parts = spec.split(":")
     args = {"spikes": 3, "clip": 3, "flip": 2, "units": 3, "hold": 3, "noise": 3, "tnoise": 3,
-            "scale": 3, "zeros": 3, "stale": 3}
+            "scale": 3, "zeros": 3, "stale": 3, "still": 3}
     if parts[0] not in args:
         raise GeneratorError(f"unknown defect {parts[0]!r}; one of {', '.join(DEFECTS)}")
     if len(parts) != args[parts[0]]:
@@ -842,6 +842,11 @@ def check_defect(spec: str) -> None:
             raise GeneratorError(f"defect {spec!r}: {parts[2]!r} is not a number") from None
         if not value > 0:
             raise GeneratorError(f"defect {spec!r}: {parts[2]!r} must be > 0")
+    if parts[0] == "still":
+        try:
+            float(parts[2])
+        except ValueError:
+            raise GeneratorError(f"defect {spec!r}: {parts[2]!r} is not a number") from None
 
 
 def apply_defect(log: Mapping[str, np.ndarray], spec: str, rng: np.random.Generator
@@ -864,7 +869,9 @@ def apply_defect(log: Mapping[str, np.ndarray], spec: str, rng: np.random.Genera
         freedom, heavy-tailed, FRACTION of the RMS its scale), ``scale:CHANNEL:FACTOR``
         (a sensor's gain error: the channel times FACTOR), ``zeros:CHANNEL:COUNT``
         (COUNT dropouts of 0.3–1 s that the logger wrote as zeros, on every listed channel
-        at once) or ``stale:CHANNEL:COUNT`` (the same, the last value repeated instead).
+        at once), ``stale:CHANNEL:COUNT`` (the same, the last value repeated instead) or
+        ``still:CHANNEL:VALUE`` (a field the logger did not record, written as the
+        constant VALUE over the whole log).
     rng : numpy.random.Generator
         Source of the spikes' times and signs.
 
@@ -907,6 +914,8 @@ def apply_defect(log: Mapping[str, np.ndarray], spec: str, rng: np.random.Genera
                     x[i:i + int(width)] = 0.0 if kind == "zeros" else x[i - 1]
             elif kind == "scale":
                 x *= float(parts[2])
+            elif kind == "still":
+                x[:] = float(parts[2])
             elif kind == "units":
                 x *= {"deg": 180.0 / math.pi, "kmh": 3.6}[parts[2]]
             else:  # hold

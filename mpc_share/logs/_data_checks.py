@@ -282,9 +282,8 @@ def _near_sign_findings(log: Mapping[str, np.ndarray]) -> list[DataFinding]:
 
     Its tie to the steering and the torques is loose (the lateral error dominates it),
     so it takes no part in deciding their signs; its tie to the far angle is tight (both
-    carry the heading error and both bend with the road: a rank correlation of 0.56 to
-    0.86 on every drive of both generators), so a strong negative one, with none of the
-    others strongly positive, is a flipped near angle.
+    carry the heading error and both bend with the road), so a strong negative one, with
+    none of the others strongly positive, is a flipped near angle.
     """
     names = [c for c in SIGN_COLUMNS if c in log]
     if "theta_near" not in log or "theta_far" not in names:
