@@ -44,8 +44,9 @@ each channel's RMS. Families (``--families`` takes their names):
 * ``camera_hold`` — the visual angles from a 25 Hz or a 10 Hz camera, held between frames.
 * ``camera_latency`` — the visual angles logged 40 ms or 80 ms late against the steering
   and the torque (a camera's latency).
-* ``flip`` — gamma_d, delta_sw or theta_near with the wrong sign: must be refused (exit 2
-  within 30 s).
+* ``flip`` — gamma_d or delta_sw with the wrong sign: must be refused (exit 2 within 30 s).
+* ``flip_near`` — theta_near with the wrong sign: no confident wrong answer (its sign
+  cannot be told from the samples, so a refusal is not required).
 * ``still`` — the aligning torque logged as zeros, or the steering angle as a constant (a
   field the logger did not record): must be refused too.
 * ``units`` — delta_sw, or both visual angles, in degrees; the speed in km/h: refused too.
@@ -215,8 +216,12 @@ FAMILIES: dict[str, Family] = {f.name: f for f in (
     Family("camera_latency", "visual angles logged late against the other channels", (
         Variant("40ms", {"camera_latency": 0.04}), Variant("80ms", {"camera_latency": 0.08}))),
     Family("flip", "a channel with the wrong sign", (
-        Variant("gamma_d", defect="flip:gamma_d"), Variant("delta_sw", defect="flip:delta_sw"),
-        Variant("theta_near", defect="flip:theta_near")), expect="refuse"),
+        Variant("gamma_d", defect="flip:gamma_d"), Variant("delta_sw", defect="flip:delta_sw")),
+        expect="refuse"),
+    # The near angle's sign cannot be told from the samples (a driver who anticipates
+    # half a second ahead makes it anti-correlated with the rest): scored as an estimate.
+    Family("flip_near", "the near angle with the wrong sign", (
+        Variant("theta_near", defect="flip:theta_near"),)),
     Family("still", "a channel the logger did not record, written as a constant", (
         Variant("gamma_s zeros", defect="still:gamma_s:0"),
         Variant("delta_sw", defect="still:delta_sw:0.01")), expect="refuse"),

@@ -98,7 +98,7 @@ def test_quantised_channel_is_not_held(clean):
     assert check_data({**clean, "gamma_d": np.round(clean["gamma_d"] / step) * step}) == []
 
 
-@pytest.mark.parametrize("column", ["gamma_d", "delta_sw", "gamma_s", "theta_far", "theta_near"])
+@pytest.mark.parametrize("column", ["gamma_d", "delta_sw", "gamma_s", "theta_far"])
 def test_flipped_sign_is_fatal_and_names_the_column(clean, column):
     findings = check_data({**clean, column: -clean[column]})
     assert findings[0].fatal and findings[0].code == "sign"
@@ -250,3 +250,12 @@ def test_an_aligning_torque_logged_as_zeros_names_the_way_out(clean):
     assert any("'gamma_s' does not move" in r and "beta and r" in r
                for r in description["reasons"])
     assert "repaired by identify" not in format_description(description)
+
+
+def test_the_near_angle_sign_is_not_judged(clean):
+    # Its correlation with the other channels depends on how the driver places the car in
+    # the bends (strongly negative for a driver anticipating half a second ahead): a
+    # near angle anti-correlated with the rest is a driver, not a slip, as far as the
+    # samples can tell.
+    findings = check_data({**clean, "theta_near": -clean["theta_near"]})
+    assert not any(f.fatal for f in findings)

@@ -274,33 +274,6 @@ def _sign_message(name: str, others: Sequence[str]) -> str:
 
 
 def _sign_findings(log: Mapping[str, np.ndarray]) -> list[DataFinding]:
-    return _column_sign_findings(log) or _near_sign_findings(log)
-
-
-def _near_sign_findings(log: Mapping[str, np.ndarray]) -> list[DataFinding]:
-    """The near angle against the others, once they agree among themselves.
-
-    Its tie to the steering and the torques is loose (the lateral error dominates it),
-    so it takes no part in deciding their signs; its tie to the far angle is tight (both
-    carry the heading error and both bend with the road), so a strong negative one, with
-    none of the others strongly positive, is a flipped near angle.
-    """
-    names = [c for c in SIGN_COLUMNS if c in log]
-    if "theta_near" not in log or "theta_far" not in names:
-        return []
-    columns = [np.asarray(log[c], dtype=float) for c in ("theta_near", *names)]
-    finite = np.all([np.isfinite(x) for x in columns], axis=0)
-    if finite.sum() < 100:
-        return []
-    rho = np.corrcoef([_rank(x[finite]) for x in columns])[0, 1:]
-    if rho[names.index("theta_far")] > -SIGN_MIN_RHO or np.any(rho >= SIGN_MIN_RHO):
-        return []
-    return [DataFinding("sign", "theta_near", _sign_message(
-        "theta_near", [n for n, r in zip(names, rho, strict=True) if r <= -SIGN_MIN_RHO]),
-        fatal=True)]
-
-
-def _column_sign_findings(log: Mapping[str, np.ndarray]) -> list[DataFinding]:
     names = [c for c in SIGN_COLUMNS if c in log]
     if len(names) < 3:
         return []
