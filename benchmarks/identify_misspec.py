@@ -25,7 +25,8 @@ each channel's RMS. Families (``--families`` takes their names):
 * ``speed_gain`` — Kp and Kc growing with the speed as (v/v̄)^0.5 or (v/v̄)^1.
 * ``deadzone`` — a dead band of 5 or 15 mrad on the perceived near angle.
 * ``intermittent`` — the command updated at 10 or 6 Hz and held in between.
-* ``torque_limit`` — the driver's torque saturating at 6 or 3.5 N·m.
+* ``torque_limit`` — the driver's torque saturating at 6 or 4.5 N·m (at 3.5 N·m the generator
+  cannot keep most drives in the lane).
 * ``near_point`` — the driver's near point at half or twice the logged one's distance.
 * ``far_delay`` — the far-angle part of the command 0.1 or 0.2 s later than the near part.
 * ``motor_noise`` — coloured noise at the driver's command, before the neuromuscular lag:
@@ -178,7 +179,7 @@ FAMILIES: dict[str, Family] = {f.name: f for f in (
         Variant("10Hz", {"intermittent": 10.0}), Variant("6Hz", {"intermittent": 6.0})),
         structural=True),
     Family("torque_limit", "the driver's torque saturating", (
-        Variant("6Nm", {"torque_limit": 6.0}), Variant("3.5Nm", {"torque_limit": 3.5})),
+        Variant("6Nm", {"torque_limit": 6.0}), Variant("4.5Nm", {"torque_limit": 4.5})),
         structural=True),
     Family("near_point", "the driver's near point nearer or farther than the logged one's", (
         Variant("l_s×0.5", {"near_scale": 0.5}), Variant("l_s×2", {"near_scale": 2.0})),
