@@ -1,6 +1,7 @@
-"""The linearity check: a driver with a dead band on the near angle (the independent
-generator's) is told from a linear one, and the warning names every free driver
-parameter; the linear driver of the package's simulator passes."""
+"""The linearity checks: a driver with a dead band on the near angle, or whose torque
+saturates (the independent generator's), is told from a linear one, and the warning
+names every free driver parameter; the linear driver of the package's simulator passes
+both."""
 
 
 import pytest
@@ -9,6 +10,7 @@ from mpc_share.identification._nonlinearity import (
     NONLINEARITY_LEVEL,
     NonlinearityCheck,
     nonlinearity_warning,
+    output_nonlinearity_warning,
 )
 from mpc_share.params import DriverParams
 from tests._bench import identified_drive
@@ -27,6 +29,16 @@ def test_the_warning_names_every_free_driver_parameter_below_the_level():
     assert rejected.to_dict()["level"] == NONLINEARITY_LEVEL
 
 
+def test_the_output_warning_has_its_own_code():
+    directions = ("gamma_d^3", "|gamma_d|", "delta_sw^3", "|delta_sw|")
+    (warning,) = output_nonlinearity_warning(
+        NonlinearityCheck(directions, 40.0, 4, 0.1 * NONLINEARITY_LEVEL), NAMES)
+    assert warning.code == "output_nonlinearity" and warning.params == NAMES
+    assert "saturates" in warning.message and "gamma_d^3" in warning.message
+    assert output_nonlinearity_warning(NonlinearityCheck(directions, 2.0, 4, 0.7),
+                                       NAMES) == []
+
+
 @pytest.mark.slow
 def test_a_dead_band_on_the_near_angle_is_found():
     result, _ = identified_drive("paper:S1", 0, deadzone=0.015)
@@ -41,3 +53,21 @@ def test_a_linear_driver_passes(clean_result):
     result = clean_result
     assert result.data["adequacy"]["nonlinearity"]["p_value"] > NONLINEARITY_LEVEL
     assert "input_nonlinearity" not in {w.code for w in result.warnings}
+
+
+@pytest.mark.slow
+def test_a_saturating_driver_torque_is_found():
+    # L·tanh(u/L) on the command at 4.5 N·m: the fit alone put Kp or Kr 30–55 % off with
+    # narrow intervals and no warning naming them.
+    result, _ = identified_drive("paper:S4", 2, torque_limit=4.5)
+    check = result.data["adequacy"]["output_nonlinearity"]
+    assert check["p_value"] < NONLINEARITY_LEVEL and check["dof"] == 4
+    warned = [w for w in result.warnings if w.code == "output_nonlinearity"]
+    assert warned and set(warned[0].params) >= {"Kp", "Kr", "Kt"}
+
+
+@pytest.mark.slow
+def test_a_linear_driver_passes_at_the_outputs(clean_result):
+    check = clean_result.data["adequacy"]["output_nonlinearity"]
+    assert check["p_value"] > NONLINEARITY_LEVEL and check["dof"] == 4
+    assert "output_nonlinearity" not in {w.code for w in clean_result.warnings}

@@ -70,7 +70,12 @@ from mpc_share.identification._model import (
     solver_threads_set,
 )
 from mpc_share.identification._nm_order import nm_order_check, nm_order_widened
-from mpc_share.identification._nonlinearity import nonlinearity_check, nonlinearity_warning
+from mpc_share.identification._nonlinearity import (
+    nonlinearity_check,
+    nonlinearity_warning,
+    output_nonlinearity_check,
+    output_nonlinearity_warning,
+)
 from mpc_share.identification._offset_test import OFFSET_TEST_LEVEL
 from mpc_share.identification._options import IdentifyOptions
 from mpc_share.identification._pem import pem_refit
@@ -749,6 +754,7 @@ def _identified(logs: LogInput | Sequence[LogInput], vehicle: VehicleParams | No
             intermittent = intermittent_check(segments, analysis.residuals, analysis.simulated,
                                               model.outputs, dt)
             nonlinear = nonlinearity_check(analysis, problem, fitted.nodes, estimate)
+            nonlinear_out = output_nonlinearity_check(analysis, problem)
             near = near_point_check(analysis, problem, fitted.nodes, estimate, data,
                                     vehicle.l_s)
             far_timing = far_timing_check(analysis, problem, fitted.nodes, estimate)
@@ -780,6 +786,7 @@ def _identified(logs: LogInput | Sequence[LogInput], vehicle: VehicleParams | No
             warnings += adequacy_warnings(xcorr, windows, fit, nuisance_free(fitted.free),
                                           dynamics, pulled) + input_noise_warning(noisy) \
                 + nonlinearity_warning(nonlinear, nuisance_free(fitted.free)) \
+                + output_nonlinearity_warning(nonlinear_out, nuisance_free(fitted.free)) \
                 + visual_input_warnings((near, far_timing), nuisance_free(fitted.free))
             data_info["adequacy"] = {
                 "input_correlation": [{"output": c.output, "input": c.input,
@@ -791,6 +798,8 @@ def _identified(logs: LogInput | Sequence[LogInput], vehicle: VehicleParams | No
                 "nm_order": None if order is None else order.to_dict(),
                 "intermittent": None if intermittent is None else intermittent.to_dict(),
                 "nonlinearity": None if nonlinear is None else nonlinear.to_dict(),
+                "output_nonlinearity": (None if nonlinear_out is None
+                                        else nonlinear_out.to_dict()),
                 "near_point": None if near is None else near.to_dict(),
                 "far_timing": None if far_timing is None else far_timing.to_dict(),
                 "dynamics": None if dynamics is None else dynamics.to_dict(),

@@ -14,6 +14,15 @@ intervals (:func:`~mpc_share.identification._adequacy._score_of`). The joint sta
 is χ²(4) when the driver is linear. When it rejects at :data:`NONLINEARITY_LEVEL`, the
 ``input_nonlinearity`` warning names every free driver parameter: each is then an
 average gain, not a property of the driver.
+
+The same test on the *outputs* (:func:`output_nonlinearity_check`) catches what lies
+after the visual angles: a driver torque that saturates (muscles at their strength, a
+driver who will not push harder), a column or a sensor that is not linear. It adds
+``ŷ³/rms(ŷ)²`` and ``|ŷ| − mean|ŷ|`` of each fitted output ``ŷ`` to that output — a
+static direction, not the dynamic response to a specific alternative, which keeps the
+test a test of any smooth nonlinearity at the output — with the same orthogonalisation
+and variance: χ²(4) with both outputs. Below :data:`NONLINEARITY_LEVEL` warning
+``output_nonlinearity`` names every free driver parameter. It costs no simulation.
 """
 
 from __future__ import annotations
@@ -30,7 +39,7 @@ from mpc_share.identification._shooting import MultipleShooting
 from mpc_share.identification._statistics import wald_test
 
 __all__ = ["NONLINEARITY_LEVEL", "NonlinearityCheck", "input_responses", "nonlinearity_check",
-           "nonlinearity_warning"]
+           "nonlinearity_warning", "output_nonlinearity_check", "output_nonlinearity_warning"]
 
 # False-alarm level: a linear driver is flagged on one log in 200.
 NONLINEARITY_LEVEL = 0.005
@@ -130,6 +139,59 @@ def input_responses(problem: MultipleShooting, nodes: np.ndarray, estimate: np.n
     return [c / rms for c in columns]
 
 
+def _output_directions(analysis: Analysis, problem: MultipleShooting
+                       ) -> tuple[list[str], list[np.ndarray]]:
+    """The weighted static directions (per segment, (n, n_outputs, 2·n_outputs)): the cube
+    and the centred absolute value of each fitted output, on that output alone."""
+    outputs = list(problem.model.outputs)
+    m = 2 * len(outputs)
+    directions = [np.zeros((s.t.size, len(outputs), m)) for s in problem.segments]
+    names = []
+    for o, name in enumerate(outputs):
+        every = np.concatenate([y[o] for y in analysis.simulated])
+        scale = float(np.sqrt(np.mean(every ** 2))) or 1.0
+        mean_abs = float(np.mean(np.abs(every)))
+        for block, y, segment in zip(directions, analysis.simulated, problem.segments,
+                                     strict=True):
+            weight = problem.output_weight[o] * segment.output_weight()[o]
+            block[:, o, 2 * o] = _added(y[o], "cube", scale, mean_abs) * weight
+            block[:, o, 2 * o + 1] = _added(y[o], "abs", scale, mean_abs) * weight
+        names += [f"{name}^3", f"|{name}|"]
+    rms = np.sqrt(sum(np.sum(d ** 2, axis=(0, 1)) for d in directions)
+                  / max(sum(d.shape[0] for d in directions), 1))
+    rms = np.where(rms > 0, rms, 1.0)
+    return names, [d / rms for d in directions]
+
+
+def _tested(analysis: Analysis, names: list[str], directions: list[np.ndarray]
+            ) -> NonlinearityCheck:
+    _, score, _, cov = _score_of(analysis, directions)
+    test = wald_test(names, score, cov, analysis.critical)
+    return NonlinearityCheck(tuple(names), test.statistic, test.dof, test.p_value)
+
+
+def output_nonlinearity_check(analysis: Analysis, problem: MultipleShooting
+                              ) -> NonlinearityCheck | None:
+    """The linearity check at the outputs (module docstring); ``None`` without
+    sensitivities."""
+    if not analysis.sensitivities:
+        return None
+    return _tested(analysis, *_output_directions(analysis, problem))
+
+
+def output_nonlinearity_warning(check: NonlinearityCheck | None,
+                                free_driver: Sequence[str]) -> list[IdentWarning]:
+    """The ``output_nonlinearity`` warning when the output check rejects linearity."""
+    if check is None or not check.significant:
+        return []
+    return [IdentWarning(
+        "output_nonlinearity", "the driver torque or the steering angle does not follow "
+        f"the model linearly (p = {check.p_value:.2g} for {', '.join(check.directions)} "
+        "added to them): a driver torque that saturates, a column or a sensor that is not "
+        "linear; each estimate is an average over the range of this log, and its interval "
+        "does not cover that", tuple(free_driver))]
+
+
 def nonlinearity_check(analysis: Analysis, problem: MultipleShooting, nodes: np.ndarray,
                        estimate: np.ndarray) -> NonlinearityCheck | None:
     """The linearity check of the fit (module docstring); ``None`` without sensitivities,
@@ -137,10 +199,7 @@ def nonlinearity_check(analysis: Analysis, problem: MultipleShooting, nodes: np.
     if not analysis.sensitivities or nodes is None \
             or not set(VISUAL_INPUTS) & set(problem.model.inputs):
         return None
-    names, directions = _directions(problem, nodes, estimate)
-    _, score, _, cov = _score_of(analysis, directions)
-    test = wald_test(names, score, cov, analysis.critical)
-    return NonlinearityCheck(tuple(names), test.statistic, test.dof, test.p_value)
+    return _tested(analysis, *_directions(problem, nodes, estimate))
 
 
 def nonlinearity_warning(check: NonlinearityCheck | None,
