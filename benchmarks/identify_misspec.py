@@ -45,6 +45,10 @@ each channel's RMS. Families (``--families`` takes their names):
 * ``camera_hold`` — the visual angles from a 25 Hz or a 10 Hz camera, held between frames.
 * ``camera_latency`` — the visual angles logged 40 ms or 80 ms late against the steering
   and the torque (a camera's latency).
+* ``combined`` — several at once: a second lag (40 ms) with 1 N·m of motor noise; a 1 s
+  preview with ±15 % drift; the far angle 0.1 s later with a 5 mrad dead band; a 20 Hz
+  camera 50 ms late behind a 10 Hz anti-alias filter; cornering stiffness ×0.85 with
+  200 N gusts and 0.3 N·m of column friction.
 * ``flip`` — gamma_d or delta_sw with the wrong sign: must be refused (exit 2 within 30 s).
 * ``flip_near`` — theta_near with the wrong sign: no confident wrong answer (its sign
   cannot be told from the samples, so a refusal is not required).
@@ -216,6 +220,14 @@ FAMILIES: dict[str, Family] = {f.name: f for f in (
         Variant("25Hz", {"camera_rate": 25.0}), Variant("10Hz", {"camera_rate": 10.0}))),
     Family("camera_latency", "visual angles logged late against the other channels", (
         Variant("40ms", {"camera_latency": 0.04}), Variant("80ms", {"camera_latency": 0.08}))),
+    # A real log departs from the model in several ways at once.
+    Family("combined", "several departures at once", (
+        Variant("nm2+motor", {"nm2": 0.04, "motor_noise": 1.0}),
+        Variant("preview+drift", {"preview": 1.0, "drift": 0.15}),
+        Variant("far_delay+deadzone", {"far_delay": 0.1, "deadzone": 0.005}),
+        Variant("camera", {"camera_rate": 20.0, "camera_latency": 0.05, "antialias_hz": 10.0}),
+        Variant("column+wind", {"cf_scale": 0.85, "crosswind": 200.0,
+                                "column_friction": 0.3})), structural=True),
     Family("flip", "a channel with the wrong sign", (
         Variant("gamma_d", defect="flip:gamma_d"), Variant("delta_sw", defect="flip:delta_sw")),
         expect="refuse"),
