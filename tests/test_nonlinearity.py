@@ -39,35 +39,32 @@ def test_the_output_warning_has_its_own_code():
                                        NAMES) == []
 
 
-@pytest.mark.slow
-def test_a_dead_band_on_the_near_angle_is_found():
-    result, _ = identified_drive("paper:S1", 0, deadzone=0.015)
-    check = result.data["adequacy"]["nonlinearity"]
-    assert check["p_value"] < NONLINEARITY_LEVEL and check["dof"] == 4
-    warned = [w for w in result.warnings if w.code == "input_nonlinearity"]
-    assert warned and set(warned[0].params) >= {"Kp", "Kc", "Kt"}
+# key of data.adequacy, warning code
+AT_INPUTS = ("nonlinearity", "input_nonlinearity")
+AT_OUTPUTS = ("output_nonlinearity", "output_nonlinearity")
 
 
 @pytest.mark.slow
-def test_a_linear_driver_passes(clean_result):
-    result = clean_result
-    assert result.data["adequacy"]["nonlinearity"]["p_value"] > NONLINEARITY_LEVEL
-    assert "input_nonlinearity" not in {w.code for w in result.warnings}
+@pytest.mark.parametrize("driver, seed, variant, check, named", [
+    # a 15 mrad dead band on the near angle
+    ("paper:S1", 0, {"deadzone": 0.015}, AT_INPUTS, {"Kp", "Kc", "Kt"}),
+    # L·tanh(u/L) on the command at 4.5 N·m: without the check, Kp 39 % and Kr 55 % off
+    # with narrow intervals and no warning naming Kr
+    ("paper:S4", 2, {"torque_limit": 4.5}, AT_OUTPUTS, {"Kp", "Kr", "Kt"}),
+], ids=["dead band", "saturating torque"])
+def test_a_nonlinear_driver_is_found(driver, seed, variant, check, named):
+    result, _ = identified_drive(driver, seed, **variant)
+    key, code = check
+    test = result.data["adequacy"][key]
+    assert test["p_value"] < NONLINEARITY_LEVEL and test["dof"] == 4
+    warned = [w for w in result.warnings if w.code == code]
+    assert warned and set(warned[0].params) >= named
 
 
 @pytest.mark.slow
-def test_a_saturating_driver_torque_is_found():
-    # L·tanh(u/L) on the command at 4.5 N·m: the fit alone put Kp or Kr 30–55 % off with
-    # narrow intervals and no warning naming them.
-    result, _ = identified_drive("paper:S4", 2, torque_limit=4.5)
-    check = result.data["adequacy"]["output_nonlinearity"]
-    assert check["p_value"] < NONLINEARITY_LEVEL and check["dof"] == 4
-    warned = [w for w in result.warnings if w.code == "output_nonlinearity"]
-    assert warned and set(warned[0].params) >= {"Kp", "Kr", "Kt"}
-
-
-@pytest.mark.slow
-def test_a_linear_driver_passes_at_the_outputs(clean_result):
-    check = clean_result.data["adequacy"]["output_nonlinearity"]
-    assert check["p_value"] > NONLINEARITY_LEVEL and check["dof"] == 4
-    assert "output_nonlinearity" not in {w.code for w in clean_result.warnings}
+@pytest.mark.parametrize("check", [AT_INPUTS, AT_OUTPUTS], ids=["inputs", "outputs"])
+def test_a_linear_driver_passes(clean_result, check):
+    key, code = check
+    test = clean_result.data["adequacy"][key]
+    assert test["p_value"] > NONLINEARITY_LEVEL and test["dof"] == 4
+    assert code not in {w.code for w in clean_result.warnings}

@@ -133,6 +133,12 @@ def input_responses(problem: MultipleShooting, nodes: np.ndarray, estimate: np.n
                                       problem.dt)[out_idx]
             block[:, :, m] = ((response - base) / _STEP * weight).T
         columns.append(block)
+    return _unit_rms(columns)
+
+
+def _unit_rms(columns: list[np.ndarray]) -> list[np.ndarray]:
+    """Per-segment direction blocks (n, n_outputs, m), each direction scaled to unit RMS
+    over all segments (a direction that is zero everywhere left as it is)."""
     rms = np.sqrt(sum(np.sum(c ** 2, axis=(0, 1)) for c in columns)
                   / max(sum(c.shape[0] for c in columns), 1))
     rms = np.where(rms > 0, rms, 1.0)
@@ -157,10 +163,7 @@ def _output_directions(analysis: Analysis, problem: MultipleShooting
             block[:, o, 2 * o] = _added(y[o], "cube", scale, mean_abs) * weight
             block[:, o, 2 * o + 1] = _added(y[o], "abs", scale, mean_abs) * weight
         names += [f"{name}^3", f"|{name}|"]
-    rms = np.sqrt(sum(np.sum(d ** 2, axis=(0, 1)) for d in directions)
-                  / max(sum(d.shape[0] for d in directions), 1))
-    rms = np.where(rms > 0, rms, 1.0)
-    return names, [d / rms for d in directions]
+    return names, _unit_rms(directions)
 
 
 def _tested(analysis: Analysis, names: list[str], directions: list[np.ndarray]
@@ -182,13 +185,20 @@ def output_nonlinearity_check(analysis: Analysis, problem: MultipleShooting
 def output_nonlinearity_warning(check: NonlinearityCheck | None,
                                 free_driver: Sequence[str]) -> list[IdentWarning]:
     """The ``output_nonlinearity`` warning when the output check rejects linearity."""
+    return _warning("output_nonlinearity", check, free_driver,
+                    "the driver torque or the steering angle does not follow the model "
+                    "linearly", "a driver torque that saturates, a column or a sensor that "
+                    "is not linear", "the range of this log")
+
+
+def _warning(code: str, check: NonlinearityCheck | None, free_driver: Sequence[str],
+             finding: str, causes: str, over: str) -> list[IdentWarning]:
+    """Warning ``code`` naming every free driver parameter when ``check`` rejects."""
     if check is None or not check.significant:
         return []
     return [IdentWarning(
-        "output_nonlinearity", "the driver torque or the steering angle does not follow "
-        f"the model linearly (p = {check.p_value:.2g} for {', '.join(check.directions)} "
-        "added to them): a driver torque that saturates, a column or a sensor that is not "
-        "linear; each estimate is an average over the range of this log, and its interval "
+        code, f"{finding} (p = {check.p_value:.2g} for {', '.join(check.directions)} added "
+        f"to them): {causes}; each estimate is an average over {over}, and its interval "
         "does not cover that", tuple(free_driver))]
 
 
@@ -205,11 +215,7 @@ def nonlinearity_check(analysis: Analysis, problem: MultipleShooting, nodes: np.
 def nonlinearity_warning(check: NonlinearityCheck | None,
                          free_driver: Sequence[str]) -> list[IdentWarning]:
     """The ``input_nonlinearity`` warning when the check rejects the linear driver."""
-    if check is None or not check.significant:
-        return []
-    return [IdentWarning(
-        "input_nonlinearity", "the driver does not respond linearly to the visual angles "
-        f"(p = {check.p_value:.2g} for {', '.join(check.directions)} added to them): a dead "
-        "band, a saturation, or gains that change with the angle's size or side; each "
-        "estimate is an average over the angles of this log, and its interval does not "
-        "cover that", tuple(free_driver))]
+    return _warning("input_nonlinearity", check, free_driver,
+                    "the driver does not respond linearly to the visual angles",
+                    "a dead band, a saturation, or gains that change with the angle's size "
+                    "or side", "the angles of this log")
