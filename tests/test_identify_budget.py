@@ -11,7 +11,6 @@ import pytest
 
 import mpc_share.identification._identify as identify_module
 from mpc_share.identification import identify
-from mpc_share.identification._options import TIME_LIMIT_S
 from mpc_share.logs import LogError, write_log
 from mpc_share.params import load_driver, load_vehicle
 from mpc_share.road import load_track
@@ -128,20 +127,3 @@ def test_after_a_main_fit_that_does_not_converge_no_check_is_run(varying_log):
     assert result.data["adequacy"]["windows"] is None
     (warning,) = [w for w in result.warnings if w.code == "budget"]
     assert "did not converge" in warning.message and "not run" in warning.message
-
-
-def test_the_main_fit_has_half_of_the_budget(varying_log, monkeypatch):
-    # As if reading and checking the log had taken 24 CPU s of the 40: the main fit is
-    # past its half before it starts, and the log is refused then, not 16 s later.
-    real_clock, jump = time.process_time, [0.0]
-    monkeypatch.setattr(time, "process_time", lambda: real_clock() + jump[0])
-    real_fit = identify_module.fit_rounds
-
-    def late(*args, **kwargs):
-        jump[0] = 0.6 * TIME_LIMIT_S
-        return real_fit(*args, **kwargs)
-
-    monkeypatch.setattr(identify_module, "fit_rounds", late)
-    with pytest.raises(LogError, match=f"did not converge within "
-                       f"{identify_module.MAIN_FIT_SHARE * TIME_LIMIT_S:g} CPU s"):
-        identify(varying_log, VEH, ident_range=(0.0, 40.0), valid_range=(40.0, 59.9))

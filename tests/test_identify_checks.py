@@ -89,10 +89,8 @@ def test_a_fit_past_its_budget_is_refused(varying_log, monkeypatch):
     # about that time on a fast machine: lowered here so that the budget, not the speed
     # of the machine, decides.
     monkeypatch.setattr(shooting_module, "MIN_SOLVE_S", 0.01)
-    # The main fit has half of the budget.
-    with pytest.raises(LogError, match="did not converge within 0.02 CPU s") as refused:
-        identify(varying_log, VEH, time_limit=0.04, **RANGES)
-    assert "--time-limit" in str(refused.value) or "time_limit" in str(refused.value)
+    with pytest.raises(LogError, match="did not converge within 0.02 CPU s"):
+        identify(varying_log, VEH, time_limit=0.02, **RANGES)
 
 
 def test_dynamics_unlike_the_model_are_noticed(varying_log):

@@ -135,12 +135,6 @@ RESCUE_MAX_ITER = 60
 """Solver iterations of the refit without the outliers after a main fit that did not
 converge (a converged one's refit gets ``max_iter``)."""
 
-MAIN_FIT_SHARE = 0.5
-"""Share of the CPU budget (``time_limit``) the main fit, with the outlier refit that may
-rescue it, has to converge in: a log the model cannot explain is refused by then rather
-than at the end of the budget (20 s of the default 40, well above what the main fits
-that converge on the misspecification suite's drives take)."""
-
 LogInput = Mapping[str, np.ndarray] | str | os.PathLike[str]
 """A log as columns (names to arrays) or a log file."""
 
@@ -503,7 +497,6 @@ def _identified(logs: LogInput | Sequence[LogInput], vehicle: VehicleParams | No
     valid_range = _resolved_ranges(options.valid_range, data, options.track, "valid_range")
     # One budget for the whole run: reading and checking the log count too.
     deadline = cpu0 + options.time_limit
-    main_deadline = cpu0 + MAIN_FIT_SHARE * options.time_limit
     budget = _Budget(deadline)
     used = [c for c in CHECKED_COLUMNS if c in (*model.inputs, *model.outputs)]
     for index, log in enumerate(data):
@@ -569,14 +562,12 @@ def _identified(logs: LogInput | Sequence[LogInput], vehicle: VehicleParams | No
             tested=[o for o in tested if o in offsets_], deadline=deadline_, nodes0=nodes_)
 
     try:
-        fitted = fitted_to(data, values, offsets, deadline_=main_deadline)
+        fitted = fitted_to(data, values, offsets)
     except FitTimeout as exc:
         raise LogError(
-            f"the fit did not converge within {MAIN_FIT_SHARE * options.time_limit:g} CPU "
-            f"s ({exc.iterations} solver iterations): the model cannot explain this log; "
-            "check its signs, units and columns (mpc-share inspect), or give it more time "
-            f"({option('time_limit')}; the main fit gets {MAIN_FIT_SHARE:.0%} of it)"
-        ) from None
+            f"the fit did not converge within {options.time_limit:g} CPU s "
+            f"({exc.iterations} solver iterations): the model cannot explain this log; "
+            "check its signs, units and columns (mpc-share inspect)") from None
     # Past the main fit every stage is optional: when the budget runs out it is skipped
     # (or its cut-short result dropped) and the result says so, rather than no result.
     outliers = find_outliers(data, fitted.segments, fitted.analysis.residuals,
@@ -587,8 +578,7 @@ def _identified(logs: LogInput | Sequence[LogInput], vehicle: VehicleParams | No
         # outliers: the refit gets a short search for it, not a long one through a log
         # the model may not explain at all.
         refit_to = (fitted_to if fitted.solver["success"]
-                    else partial(fitted_to, max_iter_=min(max_iter, RESCUE_MAX_ITER),
-                                 deadline_=main_deadline))
+                    else partial(fitted_to, max_iter_=min(max_iter, RESCUE_MAX_ITER)))
         refit = budget.run("the refit without the outliers", refit_to, marked, values,
                            offsets)
         if refit is not None and not refit.solver["success"] and fitted.solver["success"]:

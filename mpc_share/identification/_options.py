@@ -28,8 +28,8 @@ MAX_ITER_RANGE = (1, 100_000)
 
 TIME_LIMIT_S = 40.0
 """Default CPU time (s, all threads) of a whole identification: a main fit not converged
-in half of it refuses the log, later optional stages are skipped when it runs out;
-several times what a clean 120 s log at 100 Hz needs (docs/identification.md)."""
+by then refuses the log, later optional stages are skipped; several times what a clean
+120 s log at 100 Hz needs (docs/identification.md)."""
 
 _DRIVER_NAMES = tuple(DRIVER_PARAMETERS)
 _NUISANCE_CHOICES = ("auto", "none")
@@ -213,9 +213,8 @@ class IdentifyOptions:
         it contradicts; poor fits and a validation gap are warned about.
     time_limit : float
         Default :data:`TIME_LIMIT_S`. CPU time, s (the process's, all threads), of the
-        whole identification. A main fit that has not converged in half of it is
-        refused with :class:`~mpc_share.logs.LogError` (the model cannot be fitted to
-        it); the
+        whole identification. A main fit that has not converged by then is refused with
+        :class:`~mpc_share.logs.LogError` (the model cannot be fitted to it); the
         optional stages after a converged main fit (outlier refit, the driver-side
         friction fit, window refits, profiles) that the budget leaves no time for are
         skipped and named in a ``budget`` warning.
