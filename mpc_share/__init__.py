@@ -26,7 +26,7 @@ Examples
 
 from __future__ import annotations
 
-from mpc_share._lazy import lazy_getattr
+from mpc_share._lazy import lazy_dir, lazy_getattr
 
 # Not ``from typing import ...``: the bare package imports nothing it does not need, so
 # that the console script can take over Ctrl-C within the first milliseconds.
@@ -112,6 +112,4 @@ def __getattr__(name: str) -> Any:
         return value
     return _exported(name)
 
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__dir__ = lazy_dir(globals(), __all__)

@@ -7,8 +7,14 @@ import sys
 
 TYPE_CHECKING = False  # not ``typing``: the bare package stays a few milliseconds
 if TYPE_CHECKING:
-    from collections.abc import Callable
+    from collections.abc import Callable, Iterable, Mapping
     from typing import Any
+
+
+def exports_of(names: Mapping[str, Iterable[str]]) -> dict[str, tuple[str, str]]:
+    """``{name: (module, name)}`` from ``{module: names it exports}``."""
+    return {name: (module, name) for module, module_names in names.items()
+            for name in module_names}
 
 
 def lazy_getattr(package: str, exports: dict[str, tuple[str, str]]) -> Callable[[str], Any]:
@@ -26,3 +32,12 @@ def lazy_getattr(package: str, exports: dict[str, tuple[str, str]]) -> Callable[
         return value
 
     return __getattr__
+
+
+def lazy_dir(namespace: dict[str, Any], public: Iterable[str]) -> Callable[[], list[str]]:
+    """The ``__dir__`` of a lazy package: what it holds already and its public names."""
+
+    def __dir__() -> list[str]:
+        return sorted(set(namespace) | set(public))
+
+    return __dir__

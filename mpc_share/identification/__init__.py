@@ -5,7 +5,7 @@ text report and plots, and batch identification of many logs."""
 
 from __future__ import annotations
 
-from mpc_share._lazy import lazy_getattr
+from mpc_share._lazy import exports_of, lazy_dir, lazy_getattr
 
 # Not ``typing``: importing the package loads none of its modules; each name loads its
 # module when it is first used (a process that only draws a result's figures, say,
@@ -39,7 +39,7 @@ _NAMES: dict[str, tuple[str, ...]] = {
         "Identifiability", "analyse_identifiability", "effective_fraction",
         "gauss_newton_variance", "information", "lag_window_width", "score_covariance",),
 }
-_EXPORTS = {name: (module, name) for module, names in _NAMES.items() for name in names}
+_EXPORTS = exports_of(_NAMES)
 
 if TYPE_CHECKING:  # static view of the lazy names, for type checkers and the API docs
     from mpc_share.identification._batch import (
@@ -131,6 +131,4 @@ __all__ = ["LOG_SUFFIXES", "SUMMARY_NAME", "BatchInterrupted", "BatchOptions", "
 
 __getattr__ = lazy_getattr(__name__, _EXPORTS)
 
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__dir__ = lazy_dir(globals(), __all__)

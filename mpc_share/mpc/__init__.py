@@ -5,7 +5,7 @@ assist modes, and the adaptive authority (:class:`AdaptiveSharedControlMPC`,
 
 from __future__ import annotations
 
-from mpc_share._lazy import lazy_getattr
+from mpc_share._lazy import exports_of, lazy_dir, lazy_getattr
 
 # Not ``typing``: importing the package loads none of its modules (the controller, the QP
 # formulation, the solvers); each name loads its module when it is first used.
@@ -37,7 +37,7 @@ _NAMES: dict[str, tuple[str, ...]] = {
         "QPOptions", "Weights"),
     "mpc_share.mpc._solvers": ("DAQP_SOFT", "DAQP_STATUS", "QP_STATUS", "daqp_layout"),
 }
-_EXPORTS = {name: (module, name) for module, names in _NAMES.items() for name in names}
+_EXPORTS = exports_of(_NAMES)
 
 if TYPE_CHECKING:  # static view of the lazy names, for type checkers and the API docs
     from mpc_share._modes import (
@@ -174,6 +174,4 @@ __all__ = [
 
 __getattr__ = lazy_getattr(__name__, _EXPORTS)
 
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__dir__ = lazy_dir(globals(), __all__)
