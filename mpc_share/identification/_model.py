@@ -45,8 +45,8 @@ from mpc_share.params import DRIVER_PARAMETERS, DriverParams, VehicleParams
 
 __all__ = ["MODES", "THREADS_VARIABLE", "NUISANCE", "MODEL_PARAMS", "PARAM_SCALE", "IdentModel",
            "StepExpression", "assemble_model", "build_ident_model", "model_params",
-           "mapped", "SampleMap", "set_solver_threads", "solver_threads", "solver_threads_set",
-           "step_expression",
+           "mapped", "SampleMap", "sample_map", "set_solver_threads", "solver_threads",
+           "solver_threads_set", "step_expression",
            "AUTO_OFFSETS"]
 
 THREADS_VARIABLE = "MPC_SHARE_THREADS"
@@ -218,7 +218,7 @@ class IdentModel:
             ``∂z_{k+1}/∂z_k`` and ``∂z_{k+1}/∂p`` for every sample ``k``.
         """
         n, nx = inputs.shape[1], self.nx
-        _, a_all, b_all = SampleMap(self.step_jacobian)(
+        _, a_all, b_all = sample_map(self.step_jacobian)(
             n - 1, trajectory[:, :-1], inputs[:, :-1], inputs[:, 1:], model_params(driver),
             np.asarray(vehicle, dtype=float), np.array([dt]))
         # Column-major: A's entry (i, j) of sample k at (k·nx + j)·nx + i.
@@ -284,8 +284,9 @@ class SampleMap:
     sample's block after the other's; an argument of one sample's size is shared.
     """
 
-    def __init__(self, function: ca.Function) -> None:
-        self._buffer = Buffered(_mapped_with(function, MAP_CHUNK, solver_threads()))
+    def __init__(self, function: ca.Function, threads: int | None = None) -> None:
+        threads = solver_threads() if threads is None else threads
+        self._buffer = Buffered(_mapped_with(function, MAP_CHUNK, threads))
         self._sizes_in = [function.nnz_in(i) for i in range(function.n_in())]
         self._sizes_out = [function.nnz_out(i) for i in range(function.n_out())]
 
@@ -312,6 +313,17 @@ class SampleMap:
             for out, res, size in zip(outs, buffer.res, self._sizes_out, strict=True):
                 out[first * size:(first + m) * size] = res[:m * size]
         return outs
+
+
+def sample_map(function: ca.Function) -> SampleMap:
+    """The :class:`SampleMap` of ``function`` on :func:`solver_threads` threads (one per
+    function and thread count: its buffers are reused)."""
+    return _sample_map(function, solver_threads())
+
+
+@lru_cache(maxsize=16)
+def _sample_map(function: ca.Function, threads: int) -> SampleMap:
+    return SampleMap(function, threads)
 
 
 @lru_cache(maxsize=16)

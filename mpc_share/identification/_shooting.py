@@ -33,7 +33,7 @@ from mpc_share.identification._model import (
     NUISANCE,
     PARAM_SCALE,
     IdentModel,
-    SampleMap,
+    sample_map,
     solver_threads,
     solver_threads_set,
 )
@@ -246,6 +246,7 @@ class MultipleShooting:
                                else 0.0 for i in free])
         self.n_x, self.n_g = n_free + nx * n_nodes, nx * n_tr
         self._nlp: tuple[dict, dict] | None = None  # built at IPOPT's first use
+        self._lifted_problem: LiftedProblem | None = None  # built at the first solve
 
     def _ipopt_nlp(self) -> tuple[dict, dict]:
         """IPOPT's NLP and options (built once, when a solve first needs IPOPT)."""
@@ -457,7 +458,12 @@ class MultipleShooting:
         return driver, nodes, info
 
     def _lifted(self) -> LiftedProblem:
-        """The pieces of this NLP the lifted Gauss–Newton step needs."""
+        """The pieces of this NLP the lifted Gauss–Newton step needs (built once)."""
+        if self._lifted_problem is None:
+            self._lifted_problem = self._lifted_pieces()
+        return self._lifted_problem
+
+    def _lifted_pieces(self) -> LiftedProblem:
         model, vehicle, dt = self.model, self.vehicle, self.dt
         pieces = [(self.inputs[:, a:b - 1], self.inputs[:, a + 1:b])
                   for a, b in zip(self.offsets[:-1], self.offsets[1:], strict=True)]
@@ -468,7 +474,7 @@ class MultipleShooting:
             values[free] = vp * PARAM_SCALE[free]
             return values
 
-        jacobians, steps = SampleMap(model.step_jacobian), SampleMap(model.step)
+        jacobians, steps = sample_map(model.step_jacobian), sample_map(model.step)
         shared = (np.asarray(vehicle, dtype=float), np.array([dt]))
 
         def linearise(j: int, here: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, ...]:
