@@ -45,6 +45,12 @@ each channel's RMS. Families (``--families`` takes their names):
 * ``camera_hold`` — the visual angles from a 25 Hz or a 10 Hz camera, held between frames.
 * ``camera_latency`` — the visual angles logged 40 ms or 80 ms late against the steering
   and the torque (a camera's latency).
+* ``channel_latency`` — one channel logged late: the torque or the steering angle 60 ms,
+  the near angle alone 80 ms.
+* ``sensor_filter`` — one channel through a first-order sensor filter: the torque at 3 Hz,
+  the aligning torque at 0.5 Hz, the far angle at 1 Hz.
+* ``sensor_steps`` — the steering angle quantised to 0.5°, the torque sensor's gain ×1.3
+  from mid-log on, the torque's offset drifting to half its RMS over the log.
 * ``combined`` — several at once: a second lag (40 ms) with 1 N·m of motor noise; a 1 s
   preview with ±15 % drift; the far angle 0.1 s later with a 5 mrad dead band; a 20 Hz
   camera 50 ms late behind a 10 Hz anti-alias filter; cornering stiffness ×0.85 with
@@ -218,6 +224,19 @@ FAMILIES: dict[str, Family] = {f.name: f for f in (
                  "car)", "gamma_s", (1.25, 0.8)),
     Family("camera_hold", "visual angles from a slower camera, held between frames", (
         Variant("25Hz", {"camera_rate": 25.0}), Variant("10Hz", {"camera_rate": 10.0}))),
+    # Sensors unlike the model's, one channel at a time.
+    Family("channel_latency", "one channel logged later than the others", (
+        Variant("gamma_d 60ms", defect="late:gamma_d:0.06"),
+        Variant("delta_sw 60ms", defect="late:delta_sw:0.06"),
+        Variant("theta_near 80ms", defect="late:theta_near:0.08"))),
+    Family("sensor_filter", "a channel through a first-order sensor filter", (
+        Variant("gamma_d 3Hz", defect="lowpass:gamma_d:3"),
+        Variant("gamma_s 0.5Hz", defect="lowpass:gamma_s:0.5"),
+        Variant("theta_far 1Hz", defect="lowpass:theta_far:1"))),
+    Family("sensor_steps", "quantised, recalibrated mid-log or drifting sensors", (
+        Variant("delta_sw 0.5°", defect="quantize:delta_sw:0.0087"),
+        Variant("gamma_d ×1.3 mid-log", defect="recal:gamma_d:1.3"),
+        Variant("gamma_d drift", defect="ramp:gamma_d:0.5"))),
     Family("camera_latency", "visual angles logged late against the other channels", (
         Variant("40ms", {"camera_latency": 0.04}), Variant("80ms", {"camera_latency": 0.08}))),
     # A real log departs from the model in several ways at once.

@@ -59,7 +59,7 @@ from typing import Any
 import numpy as np
 from scipy.integrate import DOP853, LSODA
 from scipy.interpolate import CubicSpline
-from scipy.signal import butter, sosfilt, sosfilt_zi
+from scipy.signal import butter, lfilter, sosfilt, sosfilt_zi
 
 from mpc_share.logs import write_log
 from mpc_share.params import load_driver, load_vehicle
@@ -816,15 +816,17 @@ def sample(traj: Trajectory, config: GeneratorConfig) -> dict[str, np.ndarray]:
 # --------------------------------------------------------------------------- defects
 
 DEFECTS = ("spikes", "clip", "flip", "units", "hold", "noise", "tnoise", "scale", "zeros",
-           "stale", "still")
+           "stale", "still", "late", "lowpass", "quantize", "recal", "ramp")
+_POSITIVE = ("spikes", "clip", "hold", "noise", "tnoise", "scale", "zeros", "stale", "late",
+             "lowpass", "quantize", "recal", "ramp")
+"""Defects whose third field is a positive number."""
 
 
 def check_defect(spec: str) -> None:
     """Raise :class:`GeneratorError` unless ``spec`` is a defect :func:`apply_defect` knows
     (checked before a drive is integrated)."""
     parts = spec.split(":")
-    args = {"spikes": 3, "clip": 3, "flip": 2, "units": 3, "hold": 3, "noise": 3, "tnoise": 3,
-            "scale": 3, "zeros": 3, "stale": 3, "still": 3}
+    args = {kind: 2 if kind == "flip" else 3 for kind in DEFECTS}
     if parts[0] not in args:
         raise GeneratorError(f"unknown defect {parts[0]!r}; one of {', '.join(DEFECTS)}")
     if len(parts) != args[parts[0]]:
@@ -835,7 +837,7 @@ def check_defect(spec: str) -> None:
         raise GeneratorError(f"defect {spec!r}: unknown channel(s) {bad}")
     if parts[0] == "units" and parts[2] not in ("deg", "kmh"):
         raise GeneratorError(f"defect {spec!r}: units are deg or kmh")
-    if parts[0] in ("spikes", "clip", "hold", "noise", "tnoise", "scale", "zeros", "stale"):
+    if parts[0] in _POSITIVE:
         try:
             value = float(parts[2])
         except ValueError:
@@ -871,7 +873,13 @@ def apply_defect(log: Mapping[str, np.ndarray], spec: str, rng: np.random.Genera
         (COUNT dropouts of 0.3–1 s that the logger wrote as zeros, on every listed channel
         at once), ``stale:CHANNEL:COUNT`` (the same, the last value repeated instead) or
         ``still:CHANNEL:VALUE`` (a field the logger did not record, written as the
-        constant VALUE over the whole log).
+        constant VALUE over the whole log). Sensors unlike the model's:
+        ``late:CHANNEL:SECONDS`` (the channel logged that much later than the others),
+        ``lowpass:CHANNEL:HZ`` (a first-order sensor filter with that cut-off),
+        ``quantize:CHANNEL:STEP`` (rounded to multiples of STEP, the channel's units),
+        ``recal:CHANNEL:FACTOR`` (the sensor's gain FACTOR from the middle of the log on:
+        recalibrated, or another sensor) and ``ramp:CHANNEL:FRACTION`` (an offset drifting
+        linearly from 0 to FRACTION of the channel's RMS over the log).
     rng : numpy.random.Generator
         Source of the spikes' times and signs.
 
@@ -918,6 +926,20 @@ def apply_defect(log: Mapping[str, np.ndarray], spec: str, rng: np.random.Genera
                 x[:] = float(parts[2])
             elif kind == "units":
                 x *= {"deg": 180.0 / math.pi, "kmh": 3.6}[parts[2]]
+            elif kind == "late":
+                t = out["t"]
+                x[:] = np.interp(t - float(parts[2]), t, x)  # the first value held before
+            elif kind == "lowpass":
+                dt = float(out["t"][1] - out["t"][0])
+                a = math.exp(-2.0 * math.pi * float(parts[2]) * dt)
+                x[:] = x[0] + lfilter([1.0 - a], [1.0, -a], x - x[0])
+            elif kind == "quantize":
+                x[:] = np.round(x / float(parts[2])) * float(parts[2])
+            elif kind == "recal":
+                x[x.size // 2:] *= float(parts[2])
+            elif kind == "ramp":
+                rms = float(np.sqrt(np.mean(x ** 2)))
+                x += float(parts[2]) * rms * np.linspace(0.0, 1.0, x.size)
             else:  # hold
                 t = out["t"]
                 out[channel] = np.interp(np.floor(t * float(parts[2]) + 1e-9) / float(parts[2]),

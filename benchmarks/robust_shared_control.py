@@ -45,6 +45,8 @@ FAMILIES = {
     "preview": {"far_point": "preview", "preview_time": 1.0},
     "delay": {"reaction_delay": 0.15},
     "coloured-noise": {"motor_noise": 1.0, "motor_noise_tau": 0.5},
+    # Two departures at once: a slower, exactly delayed reaction through a second lag.
+    "nm2-delay": {"neuromuscular_order": 2, "T_N2": 0.08, "reaction_delay": 0.15},
 }
 DRIVERS = ("S1", "S3", "S5")
 MODE = "mpc-adaptive"

@@ -240,9 +240,36 @@ def test_defects():
     assert held.size > 0 and np.all(stale[held] == stale[held - 1])  # each repeats the last
     assert np.max(np.abs(heavy)) > 8 * 0.05 * rms
     for bad in ("wobble:gamma_d", "clip:gamma_d", "flip:torque", "clip:gamma_d:-1",
-                "scale:gamma_d:0"):
+                "scale:gamma_d:0", "late:gamma_d:0", "lowpass:gamma_d:-3", "quantize:v:x"):
         with pytest.raises(gen.GeneratorError):
             gen.check_defect(bad)
+
+
+def test_sensor_defects():
+    """The sensors unlike the model's: each against what it must do to a known signal."""
+    rng = np.random.default_rng(0)
+    t = np.arange(0.0, 20.0, 0.01)
+    log = {"t": t, "gamma_d": np.sin(2 * np.pi * 0.5 * t) + 0.2, "delta_sw": 0.1 * t,
+           "theta_far": np.sin(2 * np.pi * 0.2 * t)}
+    late = gen.apply_defect(log, "late:gamma_d:0.06", rng)["gamma_d"]
+    np.testing.assert_allclose(late[6:], log["gamma_d"][:-6], atol=1e-12)  # 6 samples late
+    np.testing.assert_array_equal(late[:6], log["gamma_d"][0])
+    # A first-order filter at 0.5 Hz: gain 1/√2 and a lag of 45° on a 0.5 Hz sine.
+    filtered = gen.apply_defect(log, "lowpass:gamma_d:0.5", rng)["gamma_d"][1000:] - 0.2
+    assert np.max(np.abs(filtered)) == pytest.approx(1 / math.sqrt(2), rel=0.02)
+    lag = t[1000 + int(np.argmax(filtered[:200]))] - t[1000 + int(np.argmax(
+        log["gamma_d"][1000:1200]))]
+    assert lag == pytest.approx(0.25, abs=0.02)  # 45° of a 2 s period
+    steps = gen.apply_defect(log, "quantize:delta_sw:0.05", rng)["delta_sw"]
+    np.testing.assert_allclose(steps / 0.05, np.round(steps / 0.05), atol=1e-9)
+    assert np.max(np.abs(steps - log["delta_sw"])) <= 0.025 + 1e-12
+    recal = gen.apply_defect(log, "recal:gamma_d:1.3", rng)["gamma_d"]
+    np.testing.assert_array_equal(recal[:1000], log["gamma_d"][:1000])
+    np.testing.assert_allclose(recal[1000:], 1.3 * log["gamma_d"][1000:])
+    rms = np.sqrt(np.mean(log["theta_far"] ** 2))
+    drift = gen.apply_defect(log, "ramp:theta_far:0.5", rng)["theta_far"] - log["theta_far"]
+    assert drift[0] == 0.0 and drift[-1] == pytest.approx(0.5 * rms)
+    np.testing.assert_allclose(np.diff(drift, 2), 0.0, atol=1e-12)  # linear
 
 
 def test_cli_refuses_bad_input_with_one_line(tmp_path):
