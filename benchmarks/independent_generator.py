@@ -817,8 +817,7 @@ def sample(traj: Trajectory, config: GeneratorConfig) -> dict[str, np.ndarray]:
 
 DEFECTS = ("spikes", "clip", "flip", "units", "hold", "noise", "tnoise", "scale", "zeros",
            "stale", "still", "late", "lowpass", "quantize", "recal", "ramp")
-_POSITIVE = ("spikes", "clip", "hold", "noise", "tnoise", "scale", "zeros", "stale", "late",
-             "lowpass", "quantize", "recal", "ramp")
+_POSITIVE = tuple(kind for kind in DEFECTS if kind not in ("flip", "units", "still"))
 """Defects whose third field is a positive number."""
 
 
