@@ -51,6 +51,14 @@ each channel's RMS. Families (``--families`` takes their names):
   the aligning torque at 0.5 Hz, the far angle at 1 Hz.
 * ``sensor_steps`` — the steering angle quantised to 0.5°, the torque sensor's gain ×1.3
   from mid-log on, the torque's offset drifting to half its RMS over the log.
+* ``offset_drift`` — the offset of the near angle, the far angle or the steering angle
+  drifting linearly to 0.3 of its RMS over the log (a lane camera's lateral estimate
+  wandering, a lane that widens under a near angle measured from its centre).
+* ``speed_sensor`` — the logged speed 8 % high or low (a wheel-speed sensor on tyres
+  that are not the nominal size).
+* ``backlash`` — play between the steering-angle sensor and the wheel (0.5° or 2°), or
+  hysteresis of 0.2 N·m in the torque sensor: the reading stands still while the signal
+  turns back within the gap.
 * ``combined`` — several at once: a second lag (40 ms) with 1 N·m of motor noise; a 1 s
   preview with ±15 % drift; the far angle 0.1 s later with a 5 mrad dead band; a 20 Hz
   camera 50 ms late behind a 10 Hz anti-alias filter; cornering stiffness ×0.85 with
@@ -153,8 +161,14 @@ class Family:
 
 def _gain_family(name: str, description: str, channel: str, gains: Sequence[float]) -> Family:
     """A family of one channel logged at other scales (a sensor's gain), one per gain."""
-    return Family(name, description, tuple(Variant(f"×{g:g}", defect=f"scale:{channel}:{g:g}")
-                                           for g in gains))
+    return _defect_family(name, description, *((f"×{g:g}", f"scale:{channel}:{g:g}")
+                                               for g in gains))
+
+
+def _defect_family(name: str, description: str, *variants: tuple[str, str]) -> Family:
+    """A family of data defects on the base drive, one ``(label, defect)`` per variant."""
+    return Family(name, description, tuple(Variant(label, defect=defect)
+                                           for label, defect in variants))
 
 
 FAMILIES: dict[str, Family] = {f.name: f for f in (
@@ -225,18 +239,28 @@ FAMILIES: dict[str, Family] = {f.name: f for f in (
     Family("camera_hold", "visual angles from a slower camera, held between frames", (
         Variant("25Hz", {"camera_rate": 25.0}), Variant("10Hz", {"camera_rate": 10.0}))),
     # Sensors unlike the model's, one channel at a time.
-    Family("channel_latency", "one channel logged later than the others", (
-        Variant("gamma_d 60ms", defect="late:gamma_d:0.06"),
-        Variant("delta_sw 60ms", defect="late:delta_sw:0.06"),
-        Variant("theta_near 80ms", defect="late:theta_near:0.08"))),
-    Family("sensor_filter", "a channel through a first-order sensor filter", (
-        Variant("gamma_d 3Hz", defect="lowpass:gamma_d:3"),
-        Variant("gamma_s 0.5Hz", defect="lowpass:gamma_s:0.5"),
-        Variant("theta_far 1Hz", defect="lowpass:theta_far:1"))),
-    Family("sensor_steps", "quantised, recalibrated mid-log or drifting sensors", (
-        Variant("delta_sw 0.5°", defect="quantize:delta_sw:0.0087"),
-        Variant("gamma_d ×1.3 mid-log", defect="recal:gamma_d:1.3"),
-        Variant("gamma_d drift", defect="ramp:gamma_d:0.5"))),
+    _defect_family("channel_latency", "one channel logged later than the others",
+                   ("gamma_d 60ms", "late:gamma_d:0.06"),
+                   ("delta_sw 60ms", "late:delta_sw:0.06"),
+                   ("theta_near 80ms", "late:theta_near:0.08")),
+    _defect_family("sensor_filter", "a channel through a first-order sensor filter",
+                   ("gamma_d 3Hz", "lowpass:gamma_d:3"),
+                   ("gamma_s 0.5Hz", "lowpass:gamma_s:0.5"),
+                   ("theta_far 1Hz", "lowpass:theta_far:1")),
+    _defect_family("sensor_steps", "quantised, recalibrated mid-log or drifting sensors",
+                   ("delta_sw 0.5°", "quantize:delta_sw:0.0087"),
+                   ("gamma_d ×1.3 mid-log", "recal:gamma_d:1.3"),
+                   ("gamma_d drift", "ramp:gamma_d:0.5")),
+    _defect_family("offset_drift", "an offset drifting over the log",
+                   ("theta_near 0.3 RMS", "ramp:theta_near:0.3"),
+                   ("theta_far 0.3 RMS", "ramp:theta_far:0.3"),
+                   ("delta_sw 0.3 RMS", "ramp:delta_sw:0.3")),
+    _defect_family("speed_sensor", "a speed sensor's gain off (tyres worn or not the "
+                   "nominal size)", ("v ×1.08", "scale:v:1.08"), ("v ×0.92", "scale:v:0.92")),
+    _defect_family("backlash", "play between a sensor and what it measures",
+                   ("delta_sw 0.5°", "backlash:delta_sw:0.0087"),
+                   ("delta_sw 2°", "backlash:delta_sw:0.035"),
+                   ("gamma_d 0.2 N·m", "backlash:gamma_d:0.2")),
     Family("camera_latency", "visual angles logged late against the other channels", (
         Variant("40ms", {"camera_latency": 0.04}), Variant("80ms", {"camera_latency": 0.08}))),
     # A real log departs from the model in several ways at once.

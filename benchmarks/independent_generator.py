@@ -816,7 +816,7 @@ def sample(traj: Trajectory, config: GeneratorConfig) -> dict[str, np.ndarray]:
 # --------------------------------------------------------------------------- defects
 
 DEFECTS = ("spikes", "clip", "flip", "units", "hold", "noise", "tnoise", "scale", "zeros",
-           "stale", "still", "late", "lowpass", "quantize", "recal", "ramp")
+           "stale", "still", "late", "lowpass", "quantize", "recal", "ramp", "backlash")
 _POSITIVE = tuple(kind for kind in DEFECTS if kind not in ("flip", "units", "still"))
 """Defects whose third field is a positive number."""
 
@@ -850,6 +850,17 @@ def check_defect(spec: str) -> None:
             raise GeneratorError(f"defect {spec!r}: {parts[2]!r} is not a number") from None
 
 
+def _backlash(x: np.ndarray, width: float) -> np.ndarray:
+    """``x`` read through play of ``width``: the reading moves only when ``x`` leaves the
+    band of ``width`` around it (the play operator), starting centred on ``x[0]``."""
+    out = np.empty_like(x)
+    y, half = float(x[0]), 0.5 * width
+    for i, value in enumerate(x):
+        y = min(max(y, value - half), value + half)
+        out[i] = y
+    return out
+
+
 def apply_defect(log: Mapping[str, np.ndarray], spec: str, rng: np.random.Generator
                  ) -> dict[str, np.ndarray]:
     """A copy of ``log`` with one data defect.
@@ -877,8 +888,11 @@ def apply_defect(log: Mapping[str, np.ndarray], spec: str, rng: np.random.Genera
         ``lowpass:CHANNEL:HZ`` (a first-order sensor filter with that cut-off),
         ``quantize:CHANNEL:STEP`` (rounded to multiples of STEP, the channel's units),
         ``recal:CHANNEL:FACTOR`` (the sensor's gain FACTOR from the middle of the log on:
-        recalibrated, or another sensor) and ``ramp:CHANNEL:FRACTION`` (an offset drifting
-        linearly from 0 to FRACTION of the channel's RMS over the log).
+        recalibrated, or another sensor), ``ramp:CHANNEL:FRACTION`` (an offset drifting
+        linearly from 0 to FRACTION of the channel's RMS over the log) and
+        ``backlash:CHANNEL:WIDTH`` (play of WIDTH, the channel's units, between the sensor
+        and what it measures: the reading follows only once the signal has crossed the
+        gap, and stays put while it turns back within it).
     rng : numpy.random.Generator
         Source of the spikes' times and signs.
 
@@ -936,6 +950,8 @@ def apply_defect(log: Mapping[str, np.ndarray], spec: str, rng: np.random.Genera
                 x[:] = np.round(x / float(parts[2])) * float(parts[2])
             elif kind == "recal":
                 x[x.size // 2:] *= float(parts[2])
+            elif kind == "backlash":
+                x[:] = _backlash(x, float(parts[2]))
             elif kind == "ramp":
                 rms = float(np.sqrt(np.mean(x ** 2)))
                 x += float(parts[2]) * rms * np.linspace(0.0, 1.0, x.size)

@@ -270,6 +270,16 @@ def test_sensor_defects():
     drift = gen.apply_defect(log, "ramp:theta_far:0.5", rng)["theta_far"] - log["theta_far"]
     assert drift[0] == 0.0 and drift[-1] == pytest.approx(0.5 * rms)
     np.testing.assert_allclose(np.diff(drift, 2), 0.0, atol=1e-12)  # linear
+    # Play of 0.4 on a sine of amplitude 1: the reading stays within 0.2 of the signal,
+    # follows it 0.2 behind while it moves, and stands still for the 0.4 the signal turns
+    # back through at each peak.
+    sine = log["theta_far"]
+    played = gen.apply_defect(log, "backlash:theta_far:0.4", rng)["theta_far"]
+    assert np.max(np.abs(played - sine)) == pytest.approx(0.2, abs=1e-9)
+    assert np.max(played) == pytest.approx(0.8, abs=1e-3)
+    peak = int(np.argmax(sine[:500]))  # at 1.25 s
+    after = peak + np.flatnonzero(sine[peak:] < 0.6)[0]  # the sine 0.4 below its peak
+    assert np.ptp(played[peak:after]) < 1e-3 and not np.ptp(played[after:after + 20]) < 1e-3
 
 
 def test_cli_refuses_bad_input_with_one_line(tmp_path):

@@ -2,6 +2,8 @@
 concurrently in forked processes, give the estimates of the plain way: each window solved
 one after another from the data-initialised start."""
 
+import math
+
 import numpy as np
 import pytest
 
@@ -9,7 +11,13 @@ import mpc_share._forked as forked
 import mpc_share.identification._identify as identify_module
 import mpc_share.identification._shooting as shooting
 from mpc_share.identification import identify
-from mpc_share.identification._adequacy import N_WINDOWS, _window_plan, window_check
+from mpc_share.identification._adequacy import (
+    N_WINDOWS,
+    _spread,
+    _t_quantile_975,
+    _window_plan,
+    window_check,
+)
 from mpc_share.identification._shooting import Segment
 from mpc_share.params import DriverParams
 
@@ -65,26 +73,60 @@ def _segment(kind: str, t0: float, seconds: float, warm_up: int = 0) -> Segment:
                    scored_from=warm_up)
 
 
-def test_window_plan_pools_the_validation_data_of_a_short_log():
+def _sizes(plan) -> list[int]:
+    return [sum(p.t.size for p in part) for part in plan.parts]
+
+
+def test_window_plan_adds_windows_of_the_validation_data():
+    # 60 s + 60 s (its 5 s warm-up not counted): three windows of 20 s of each, tested as
+    # the identification windows and as all six.
     long_ident = [_segment("identification", 0.0, 60.0)]
-    parts, count, share = _window_plan(long_ident, [_segment("validation", 60.0, 60.0)], 0.01)
-    assert parts == long_ident and count == N_WINDOWS and share == pytest.approx(1 / 3)
+    plan = _window_plan(long_ident, [_segment("validation", 60.0, 60.0, 500)], 0.01)
+    assert _sizes(plan) == [2000] * 6 and plan.shares == pytest.approx([1 / 3] * 6)
+    assert plan.groups == [[0, 1, 2], [0, 1, 2, 3, 4, 5]]
+    assert plan.parts[3][0].t[0] == pytest.approx(60.0) and plan.parts[3][0].scored_from == 0
+    # 60 s + 25 s: one more window, of all 25 s.
+    plan = _window_plan(long_ident, [_segment("validation", 60.0, 25.0)], 0.01)
+    assert _sizes(plan) == [2000] * 3 + [2500] and plan.groups[1] == [0, 1, 2, 3]
+    assert plan.shares[3] == pytest.approx(2500 / 6000)
+    # A validation range inside the identification range would count its samples twice:
+    # the identification windows alone.
+    plan = _window_plan(long_ident, [_segment("validation", 30.0, 20.0)], 0.01)
+    assert _sizes(plan) == [2000] * 3 and plan.groups == [[0, 1, 2]]
+
+
+def test_window_plan_pools_the_validation_data_of_a_short_log():
     # 20 s + 20 s (its 3 s warm-up not counted): two windows of 20 s, each as large as
     # the identification data.
     short = [_segment("identification", 0.0, 20.0)]
-    parts, count, share = _window_plan(short, [_segment("validation", 20.0, 20.0, 300)],
-                                       0.01)
-    assert count == 2 and share == pytest.approx(1.0)
-    assert [p.t.size for p in parts] == [2000, 2000] and parts[1].t[0] == pytest.approx(20.0)
-    assert parts[1].scored_from == 0
+    plan = _window_plan(short, [_segment("validation", 20.0, 20.0, 300)], 0.01)
+    assert _sizes(plan) == [2000, 2000] and plan.shares == pytest.approx([1.0, 1.0])
+    assert plan.parts[1][0].t[0] == pytest.approx(20.0) and plan.parts[1][0].scored_from == 0
+    assert plan.groups == [[0, 1]]
     # 30 s + 30 s: three windows of 20 s, two thirds of the identification data each.
-    _, count, share = _window_plan([_segment("identification", 0.0, 30.0)],
-                                   [_segment("validation", 30.0, 30.0)], 0.01)
-    assert count == 3 and share == pytest.approx(2 / 3)
+    plan = _window_plan([_segment("identification", 0.0, 30.0)],
+                        [_segment("validation", 30.0, 30.0)], 0.01)
+    assert _sizes(plan) == [2000] * 3 and plan.shares == pytest.approx([2 / 3] * 3)
     # 10 s + 10 s: nothing to compare.
     assert _window_plan([_segment("identification", 0.0, 10.0)],
                         [_segment("validation", 10.0, 10.0)], 0.01) is None
     assert _window_plan(short, [], 0.01) is None
+
+
+def test_spread_is_the_weighted_chi2_of_the_windows():
+    # Equal shares: the ratio is the windows' standard deviation over σ/√q.
+    values, shares = np.array([1.0, 2.0, 4.0]), np.full(3, 1 / 3)
+    ratio, p, std, reach = _spread(values, shares, 0.25)
+    assert ratio == pytest.approx(np.std(values, ddof=1) * math.sqrt(1 / 3) / 0.25)
+    assert p == pytest.approx(math.exp(-ratio ** 2))  # χ²(2): exp(−x/2), x = 2·ratio²
+    assert std == pytest.approx(ratio * 0.25) and reach == pytest.approx(4.302652730 * std)
+    # A window with twice the data counts twice: unequal shares weight the mean and the
+    # squares; windows that agree within σ/√q are not widened.
+    ratio, _, std, reach = _spread(np.array([0.0, 3.0]), np.array([2 / 3, 1 / 3]), 1.0)
+    assert ratio == pytest.approx(math.sqrt(2 / 3 * 1.0 + 1 / 3 * 4.0))
+    assert std == 0.0 and reach == 0.0
+    assert _t_quantile_975(2) == pytest.approx(4.302652730) and \
+        _t_quantile_975(12) == pytest.approx(2.178812830)
 
 
 def test_a_short_log_is_cross_checked_on_its_validation_data(varying_log):

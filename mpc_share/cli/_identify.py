@@ -206,7 +206,7 @@ def register(app: typer.Typer) -> None:
             help="leave out residual outliers (beyond 6 robust scales) and refit")] = True,
         adequacy: Annotated[bool, typer.Option(
             help="model-adequacy checks: residual-input correlation, the driver refitted "
-            "on three parts of the log (their spread widens the intervals)")] = True,
+            "on parts of the log (their spread widens the intervals)")] = True,
         time_limit: Annotated[float | None, typer.Option(
             help="CPU seconds of the whole run (default 40): a main fit not converged by "
             "then is refused; later checks it leaves no time for are skipped (a budget "

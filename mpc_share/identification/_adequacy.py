@@ -12,21 +12,22 @@ Checks run after every fit (docs/identification.md):
   to :data:`MAX_LAG_S`) is χ²(L) under adequacy; the check fires at the level
   :data:`XCORR_LEVEL`, Bonferroni-corrected over the pairs.
 - **Cross-validation inside the log.** The driver is re-estimated on
-  :data:`N_WINDOWS` disjoint time windows of the identification data (warm-started from
-  the whole-log optimum). Where the model holds, the window estimates scatter about as
-  their intervals allow: each window has ``1/K`` of the data, so their spread is about
-  ``√K`` times the whole-log standard error. A parameter whose windows spread more
-  (:data:`WIDEN_RATIO`) gets the interval the windows support — the jackknife over the
-  windows, ``θ ± t_{K−1}·s_w/√K`` with ``s_w`` their standard deviation — where that is
-  wider than the Wald one; far more (:data:`WARN_RATIO`) and a warning names it too.
-  Drifting drivers, structural mismatch and motor noise the noise model does not describe
-  show up here. A short window separates some parameters less well than its share of the
-  data says (Kp, Kc and Kr need the speed to vary), which is why the warning's threshold
-  is far above the widening's. A log whose identification data are too short for
-  windows of :data:`MIN_WINDOW_S` splits its identification and validation data together
-  (two or three windows; each window's share ``q`` of the identification samples sets
-  its expected scatter, ``1/√q`` standard errors), so that a short log is cross-checked
-  too.
+  :data:`N_WINDOWS` disjoint time windows of the identification data and on windows as
+  long of the validation data (warm-started from the whole-log optimum). Where the model
+  holds, the window estimates scatter about as their intervals allow: a window holding a
+  share ``q`` of the identification samples scatters about ``1/√q`` times the whole-log
+  standard error. Two sets are tested: the identification windows, which see what the
+  fit saw, and all of them, which see what changes over the whole log (a drifting offset
+  or gain). A parameter whose windows spread more (:data:`WIDEN_RATIO`) in either set
+  gets the interval the windows support — the jackknife over the windows,
+  ``θ ± t_{K−1}·ratio·σ`` — where that is wider than the Wald one; far more
+  (:data:`WARN_RATIO`) and a warning names it too. Drifting drivers, structural mismatch
+  and motor noise the noise model does not describe show up here. A short window
+  separates some parameters less well than its share of the data says (Kp, Kc and Kr
+  need the speed to vary), which is why the warning's threshold is far above the
+  widening's. A log too short for :data:`N_WINDOWS` identification windows of
+  :data:`MIN_WINDOW_S` splits its identification and validation data together (two or
+  three windows, one set).
 - **Missing dynamics** (:func:`dynamics_check`): a score test of a time shift and a
   further lag of the outputs, which widens the intervals of what they would move.
 - **Pull beyond a bound** (:func:`bound_checks`): a score test of releasing each driver
@@ -60,7 +61,8 @@ XCORR_LEVEL = 0.01  # family-wise false-alarm level of the correlation test
 XCORR_INPUTS = ("theta_near", "theta_far")
 N_WINDOWS = 3
 MIN_WINDOW_S = 15.0  # s: parts shorter than this are not fitted (they separate too little)
-# The windows' spread over √K·(whole-log standard error). A short window separates Kp,
+MAX_OVERLAP_S = 1.0  # s: validation data overlapping the identification range this long stay out
+# The windows' spread over (whole-log standard error)/√q. A short window separates Kp,
 # Kc and Kr less well than its share of the data says, so clean logs reach several times
 # the Gaussian ratio there (docs/identification.md): beyond WIDEN_RATIO the interval
 # becomes the windows' one, and only beyond WARN_RATIO a warning names the parameter.
@@ -87,12 +89,17 @@ POOR_FIT = 50.0  # %: an identification fit below this is poor
 FIT_GAP = 15.0  # points: validation fit this far below identification fit
 
 
+_T975 = (12.706204736, 4.302652730, 3.182446305, 2.776445105, 2.570581836, 2.446911851,
+         2.364624252, 2.306004135, 2.262157163, 2.228138852)
+"""97.5 % quantiles of Student's t with 1 … 10 degrees of freedom."""
+
+
 def _t_quantile_975(dof: int) -> float:
-    """The 97.5 % quantile of Student's t with ``dof`` degrees of freedom: closed form for
-    2 (``N_WINDOWS − 1``), else scipy's, imported only then (scipy.stats is a heavy import
-    for every identification)."""
-    if dof == 2:
-        return 0.95 / math.sqrt(2.0 * 0.975 * 0.025)  # t = (2p − 1)/√(2p(1 − p))
+    """The 97.5 % quantile of Student's t with ``dof`` degrees of freedom: from a table up
+    to 10 (the windows' counts), else scipy's, imported only then (scipy.stats takes
+    about a second to import, more than the window refits themselves)."""
+    if 1 <= dof <= len(_T975):
+        return _T975[dof - 1]
     from scipy import stats
 
     return float(stats.t.ppf(0.975, dof))
@@ -157,15 +164,18 @@ def input_correlation(segments: Sequence[Segment], residuals: Sequence[np.ndarra
 
 @dataclass(frozen=True)
 class WindowCheck:
-    """The driver re-estimated on disjoint windows of the identification data.
+    """The driver re-estimated on disjoint windows of the identification data and of the
+    validation data.
 
     Attributes
     ----------
     windows : list of (start, end) times, s (of the first log's segments, or all).
     estimates : dict of parameter name to list of window estimates.
     statistic, p_value : dict of parameter name to the ratio of the windows' spread to
-        what the whole-log standard error allows (``√K·σ``), and the p-value of that ratio
-        under a Gaussian estimate.
+        what the whole-log standard error allows (``σ/√q`` for a window with a share
+        ``q`` of the identification samples), and the p-value of that ratio under a
+        Gaussian estimate; of the set of windows (:class:`WindowPlan`) with the larger
+        ratio.
     widened : parameters whose reported interval became the windows' one.
     relative_width : dict of parameter name to the half-width of its widened interval
         over its estimate.
@@ -221,25 +231,69 @@ def _window_segments(segments: Sequence[Segment], k: int, count: int) -> list[Se
     return out
 
 
+@dataclass(frozen=True)
+class WindowPlan:
+    """The windows the driver is re-estimated on.
+
+    Attributes
+    ----------
+    parts : list of lists of segments, one list per window, in time order.
+    shares : each window's samples over the identification samples (``q``).
+    groups : the sets of windows (indices into ``parts``) each tested on its own: the
+        identification windows, and all of them when the validation data add windows.
+    """
+
+    parts: list[list[Segment]]
+    shares: list[float]
+    groups: list[list[int]]
+
+
 def _window_plan(identification: Sequence[Segment], validation: Sequence[Segment],
-                 dt: float) -> tuple[list[Segment], int, float] | None:
-    """What the windows split, into how many windows, and a window's share of the
-    identification samples: :data:`N_WINDOWS` parts of the identification data; when
-    those would be shorter than :data:`MIN_WINDOW_S` (a short log), as many such parts
-    (at least two) of the identification and the validation data together (the
-    validation pieces without their warm-up). None when even that is too short."""
+                 dt: float) -> WindowPlan | None:
+    """The windows of :func:`window_check`: :data:`N_WINDOWS` parts of the identification
+    data and, after them, parts as long of the validation data (the validation pieces
+    without their warm-up, as many as they hold); each group is tested on its own.
+
+    The identification windows see what the fit saw; the validation windows make the
+    whole log's changes visible: the default identification range is the log's first
+    half, and an offset or a gain drifting over the log changes too little within it
+    (measured on the misspecification suite's ``offset_drift`` family). Where the
+    identification data are too short for :data:`N_WINDOWS` parts of
+    :data:`MIN_WINDOW_S`, the identification and validation data are split together into
+    as many such parts as they hold (two or three), one group. None when even two would be
+    too short."""
     n_ident = sum(s.t.size for s in identification)
-    if n_ident * dt / N_WINDOWS >= MIN_WINDOW_S:
-        return list(identification), N_WINDOWS, 1.0 / N_WINDOWS
     layout = (identification[0].inputs.shape[0], identification[0].measured.shape[0])
+
     # Validation segments laid out for another model (a prediction-error fit's problem
-    # has more inputs) cannot join.
-    pooled = list(identification) + [
-        _rows(v, slice(v.scored_from, None)) for v in validation
-        if v.t.size - v.scored_from > 0 and (v.inputs.shape[0], v.measured.shape[0]) == layout]
-    n_pooled = sum(s.t.size for s in pooled)
-    count = min(N_WINDOWS, int(n_pooled * dt // MIN_WINDOW_S))
-    return (pooled, count, n_pooled / count / n_ident) if count >= 2 else None
+    # has more inputs) cannot join, nor a validation range overlapping the identification
+    # range by more than a few boundary samples (its samples would count twice).
+    def overlap(v: Segment) -> float:
+        return max((min(s.t[-1], v.t[-1]) - max(s.t[0], v.t[v.scored_from])
+                    for s in identification if s.log_index == v.log_index), default=0.0)
+
+    checked = [_rows(v, slice(v.scored_from, None)) for v in validation
+               if v.t.size - v.scored_from > 0
+               and (v.inputs.shape[0], v.measured.shape[0]) == layout
+               and overlap(v) < MAX_OVERLAP_S]
+    n_valid = sum(s.t.size for s in checked)
+    if n_ident * dt / N_WINDOWS >= MIN_WINDOW_S:
+        parts = [_window_segments(identification, k, N_WINDOWS) for k in range(N_WINDOWS)]
+        extra = min(int(round(n_valid * N_WINDOWS / n_ident)),
+                    int(n_valid * dt // MIN_WINDOW_S))
+        parts += [w for w in (_window_segments(checked, k, extra) for k in range(extra)) if w]
+        groups = [list(range(N_WINDOWS))]
+        if len(parts) > N_WINDOWS:
+            groups.append(list(range(len(parts))))
+    else:
+        pooled = list(identification) + checked
+        count = min(N_WINDOWS, int((n_ident + n_valid) * dt // MIN_WINDOW_S))
+        if count < 2:
+            return None
+        parts = [_window_segments(pooled, k, count) for k in range(count)]
+        groups = [list(range(count))]
+    shares = [sum(p.t.size for p in part) / n_ident for part in parts]
+    return WindowPlan(parts, shares, groups)
 
 
 def _fittable(pieces: Sequence[Segment]) -> bool:
@@ -272,11 +326,10 @@ def window_check(problem: MultipleShooting, estimate: np.ndarray, free: Sequence
     plan = _window_plan(problem.segments, validation, problem.dt)
     if plan is None:
         return None, estimates
-    pooled, count, share = plan
     lower, search_lower, upper = bounds
     names = [MODEL_PARAMS[i] for i in free if MODEL_PARAMS[i] in DRIVER_NAMES]
     found: dict[str, list[float]] = {n: [] for n in names}
-    parts = [_window_segments(pooled, k, count) for k in range(count)]
+    parts = plan.parts
     if not all(_fittable(pieces) for pieces in parts):
         return None, estimates
     spans = [(float(pieces[0].t[0]), float(pieces[-1].t[-1])) for pieces in parts]
@@ -290,19 +343,16 @@ def window_check(problem: MultipleShooting, estimate: np.ndarray, free: Sequence
         est = estimates[n]
         if est.std is None or est.fixed or not est.std > 0:
             continue
-        values = np.array(found[n])
-        spread = float(np.std(values, ddof=1))
-        # A window with a share q of the identification samples scatters 1/√q times the
-        # whole fit's standard error when the model holds (√K for K parts of them).
-        ratio = spread * math.sqrt(share) / est.std
-        statistic[n] = ratio
-        p_value[n] = chi2_sf((count - 1) * ratio ** 2, count - 1)
-        if ratio <= WIDEN_RATIO:
+        reach = std = 0.0
+        for group in plan.groups:
+            ratio, p, group_std, group_reach = _spread(
+                np.array(found[n])[group], np.array(plan.shares)[group], est.std)
+            if ratio >= statistic.get(n, -1.0):
+                statistic[n], p_value[n] = ratio, p
+            if group_reach > reach:
+                reach, std = group_reach, group_std
+        if not reach > 0:
             continue
-        # The interval the windows support: jackknife over the windows (their spread
-        # scaled to the identification data's size).
-        std = max(est.std, spread * math.sqrt(share))
-        reach = _t_quantile_975(count - 1) * std
         i = MODEL_PARAMS.index(n)
         lo, hi = est.ci95 if est.ci95 is not None else (est.value, est.value)
         wide = (max(min(lo, est.value - reach), float(lower[i])),
@@ -311,6 +361,27 @@ def window_check(problem: MultipleShooting, estimate: np.ndarray, free: Sequence
         widened.append(n)
         relative[n] = 0.5 * (wide[1] - wide[0]) / max(abs(est.value), 1e-300)
     return WindowCheck(spans, found, statistic, p_value, widened, relative), out
+
+
+def _spread(values: np.ndarray, shares: np.ndarray, std: float
+            ) -> tuple[float, float, float, float]:
+    """The windows' spread against what the whole fit's standard error ``std`` allows:
+    (ratio, p-value, the standard error and the half-width of the interval they support,
+    both 0 unless the ratio passes :data:`WIDEN_RATIO`).
+
+    A window holding a share ``q`` of the identification samples scatters ``σ/√q`` about
+    the value when the model holds, so ``Σ q_k (θ_k − θ̄)² / σ²`` (``θ̄`` weighted by
+    ``q``) is χ² with ``K − 1`` degrees of freedom; the ratio is its root over ``K − 1``.
+    The interval is then the jackknife over the windows: their spread scaled to the
+    identification data's size, ``ratio·σ``, times ``t_{K−1}``."""
+    dof = values.size - 1
+    mean = float(np.sum(shares * values) / np.sum(shares))
+    ratio = math.sqrt(float(np.sum(shares * (values - mean) ** 2)) / dof) / std
+    p = chi2_sf(dof * ratio ** 2, dof)
+    if not ratio > WIDEN_RATIO:
+        return ratio, p, 0.0, 0.0
+    jackknife = max(ratio, 1.0) * std
+    return ratio, p, jackknife, _t_quantile_975(dof) * jackknife
 
 
 @dataclass(frozen=True)

@@ -209,7 +209,7 @@ class IdentifyOptions:
         Default ``True``: the model-adequacy checks, the residual–input correlation test,
         the score test of dynamics the model lacks (a time shift or a further lag of the
         outputs, which widens the intervals of the parameters it would move) and the
-        driver re-estimated on three parts of the log, whose spread widens the intervals
+        driver re-estimated on parts of the log, whose spread widens the intervals
         it contradicts; poor fits and a validation gap are warned about.
     time_limit : float
         Default :data:`TIME_LIMIT_S`. CPU time, s (the process's, all threads), of the
