@@ -339,18 +339,17 @@ def window_check(problem: MultipleShooting, estimate: np.ndarray, free: Sequence
             found[n].append(float(value[MODEL_PARAMS.index(n)]))
     statistic, p_value, widened, relative = {}, {}, [], {}
     out = dict(estimates)
+    shares = np.array(plan.shares)
     for n in names:
         est = estimates[n]
         if est.std is None or est.fixed or not est.std > 0:
             continue
-        reach = std = 0.0
-        for group in plan.groups:
-            ratio, p, group_std, group_reach = _spread(
-                np.array(found[n])[group], np.array(plan.shares)[group], est.std)
-            if ratio >= statistic.get(n, -1.0):
-                statistic[n], p_value[n] = ratio, p
-            if group_reach > reach:
-                reach, std = group_reach, group_std
+        values = np.array(found[n])
+        # Each set of windows on its own: the one that disagrees most is reported, the
+        # widest interval they support is kept.
+        tests = [_spread(values[group], shares[group], est.std) for group in plan.groups]
+        statistic[n], p_value[n], _, _ = max(tests, key=lambda test: test[0])
+        _, _, std, reach = max(tests, key=lambda test: test[3])
         if not reach > 0:
             continue
         i = MODEL_PARAMS.index(n)
