@@ -13,6 +13,9 @@ second-order anti-alias filter, the camera at the log rate, white sensor noise 0
 each channel's RMS. Families (``--families`` takes their names):
 
 * ``clean`` — the base drive.
+* ``conditions`` — clean drives recorded or driven otherwise: logged at 50 Hz, 240 s
+  long, at a steady 90 km/h, at 35 ± 8 km/h, on bends of 100–220 m, with 0.1 or 1 N·m of
+  torque noise. Their warnings are false alarms.
 * ``nm_order2`` — a second neuromuscular lag after the model's: T_N2 = 30, 60 ms.
 * ``preview_far`` — the driver steers by the bearing of the centre-line point 1 s or 2 s
   ahead instead of the tangent point (the log records the tangent point).
@@ -173,6 +176,15 @@ def _defect_family(name: str, description: str, *variants: tuple[str, str]) -> F
 
 FAMILIES: dict[str, Family] = {f.name: f for f in (
     Family("clean", "the base drive", (Variant("clean"),)),
+    # Clean drives recorded or driven otherwise: what another generator's clean logs may
+    # differ in. Scored as estimates; their warnings are false alarms.
+    Family("conditions", "clean drives under other recording and driving conditions", (
+        Variant("50Hz", {"log_rate": 50.0}), Variant("240s", {"duration": 240.0}),
+        Variant("90km/h steady", {"speed_kmh": (90.0, 0.0, 40.0)}),
+        Variant("35km/h", {"speed_kmh": (35.0, 8.0, 40.0)}),
+        Variant("tight bends", {"road_radius": (100.0, 220.0)}),
+        Variant("quiet torque", {"torque_noise": 0.1}),
+        Variant("noisy torque", {"torque_noise": 1.0}))),
     Family("nm_order2", "second neuromuscular lag T_N2", (
         Variant("T_N2=0.03", {"nm2": 0.03}), Variant("T_N2=0.06", {"nm2": 0.06})),
         structural=True),

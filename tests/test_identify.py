@@ -228,6 +228,20 @@ def test_chi2_survival_matches_scipy():
             assert chi2_sf(x, dof) == pytest.approx(chi2.sf(x, dof), rel=1e-10, abs=1e-300)
 
 
+def test_noncentral_chi2_survival_matches_scipy():
+    from scipy.stats import ncx2
+
+    from mpc_share.identification._statistics import ncx2_sf
+
+    for dof in (2, 4, 8):
+        for nc in (0.0, 0.5, 12.0, 48.0, 3000.0):
+            for x in (0.05, 3.84, 28.4, 100.0, 3000.0):
+                assert ncx2_sf(x, dof, nc) == pytest.approx(ncx2.sf(x, dof, nc), rel=1e-8,
+                                                            abs=1e-12)
+    with pytest.raises(ValueError, match="even"):
+        ncx2_sf(1.0, 3, 1.0)
+
+
 def test_wald_test_is_calibrated_and_skips_undetermined_directions():
     """Values drawn from their own covariance, white residuals (fixed-b factor ≈ 1): the
     test rejects at 5 % in 5 % of the draws; a direction of zero variance carries no

@@ -1,8 +1,10 @@
 """The intermittent-command check: a residual whose line at the update rate follows the
 steering rate is found at that rate, white residuals are flagged at the scan's stated
-false-alarm rate, an additive line is not a hold; on logs, a driver holding the command
-at 6 Hz is warned about and its tau_p interval reaches the generating delay, and a
-continuous driver is not warned about."""
+false-alarm rate, an additive line is not a hold; a hold the scan misses is as fast as the
+rate it predicts to resolve (Monte Carlo), and that rate extends tau_p's interval with a
+note; on logs, a driver holding the command at 6 Hz is warned about and its tau_p
+interval reaches the generating delay, one holding at 10 Hz (below what the scan sees) is
+covered by the resolved rate's extension, and a continuous driver is not warned about."""
 
 import math
 
@@ -16,6 +18,7 @@ from mpc_share.identification._intermittent import (
     intermittent_check,
     intermittent_widened,
 )
+from mpc_share.identification._result import ParamEstimate
 from mpc_share.identification._shooting import Segment
 from tests._bench import confident_wrong, identified_drive
 from tests._estimates import wald_estimate
@@ -23,11 +26,34 @@ from tests._estimates import wald_estimate
 DT = 0.01
 
 
-def _segments(residual, fitted, t0=0.0, log_index=0):
+def _segments(residual, fitted, t0=0.0, log_index=0, inputs=None):
     t = t0 + DT * np.arange(residual.size)
-    segment = Segment("identification", log_index, t, np.zeros((1, t.size)),
+    segment = Segment("identification", log_index, t,
+                      np.zeros((1, t.size)) if inputs is None else inputs,
                       fitted[None, :] + residual[None, :], np.zeros(t.size))
-    return [segment], [residual[:, None]], [fitted[None, :]]
+    return [segment], [fitted[None, :]]
+
+
+# A driver whose torque is its far angle: Kp = 1, no compensation, no delay, k = Kr·v + Kt
+# = 1 and a neuromuscular lag far above the band, so that the held command's error is the
+# torque's rate times the sawtooth, as in the tests above.
+UNIT_DRIVER = {"Kp": 1.0, "Kc": 0.0, "T_I": 1.0, "T_L": 1.0, "tau_p": 0.0, "Kr": 0.0,
+               "Kt": 1.0, "T_N": 1e-4}
+INPUTS = ("v", "theta_near", "theta_far", "gamma_s", "gamma_a")
+
+
+def _held_drive(rate, noise, rng, n=6000):
+    """A fitted torque (the far angle) and the residual of a driver holding it at
+    ``rate`` (Hz, 0: continuous) at a random phase, with white noise of std ``noise``."""
+    t = DT * np.arange(n)
+    fitted = _steering(t, rng)
+    inputs = np.zeros((len(INPUTS), n))
+    inputs[0], inputs[2] = 20.0, fitted
+    residual = noise * rng.normal(size=n)
+    if rate:
+        since = np.mod(t + rng.uniform(0, 1 / rate), 1.0 / rate) - 0.5 / rate
+        residual -= np.gradient(fitted, DT) * since
+    return _segments(residual, fitted, inputs=inputs)
 
 
 def _steering(t, rng):
@@ -108,6 +134,58 @@ def test_the_tau_p_interval_reaches_down_by_the_mean_hold():
     assert intermittent_widened(vibration, estimates, bounds) == (estimates, [])
     assert intermittent_widened(quiet, estimates, bounds) == (estimates, [])
     assert intermittent_widened(None, estimates, bounds) == (estimates, [])
+
+
+def test_a_hold_the_scan_misses_is_faster_than_the_resolved_rate():
+    """The check predicts, from the fitted driver and the log's noise, the slowest rate it
+    finds with probability 0.95. On drives holding at rates around it (random rate, phase
+    and steering), a hold is either found or at least as fast as that drive's resolved
+    rate (what extends tau_p) in all but about 5 % of the drives: at most 5 of 80 (54 are
+    found, one of the 26 missed is slower: seed 5); both outcomes occur."""
+    rng = np.random.default_rng(5)
+    noise = 2.0  # N·m: resolved rates of 2.5–4 Hz, inside the band
+    out = []
+    for rate in rng.uniform(2.5, 4.5, 80):
+        check = intermittent_check(*_held_drive(rate, noise, rng), ["gamma_d"], DT,
+                                   driver=UNIT_DRIVER, inputs=INPUTS)
+        out.append((check.found, check.resolved_hz <= rate))
+    found = sum(f for f, _ in out)
+    uncovered = sum(not f and not covered for f, covered in out)
+    assert 10 <= found <= 70
+    assert uncovered <= 5
+
+
+def test_the_resolved_rate_extends_tau_p_with_a_note():
+    estimates = {"tau_p": wald_estimate(0.08, 0.006), "T_N": wald_estimate(0.1, 0.01)}
+    bounds = {"tau_p": (0.0, 0.5)}
+    unseen = IntermittentCheck("gamma_d", 8.9, 9.0, 12.0, 0.4, resolved_hz=10.0)
+    out, (note,) = intermittent_widened(unseen, estimates, bounds)
+    assert out["tau_p"].ci95[0] == pytest.approx(estimates["tau_p"].ci95[0] - 0.05)
+    assert out["tau_p"].ci95[1] == estimates["tau_p"].ci95[1]
+    assert note.code == "hold_unresolved" and note.params == ("tau_p",)
+    assert "10.0 Hz" in note.message and "50 ms" in note.message
+    # At its bound already: nothing to extend, nothing said.
+    at_zero = {"tau_p": ParamEstimate(0.0, 0.004, (0.0, 0.008), False, True)}
+    assert intermittent_widened(unseen, at_zero, bounds) == (at_zero, [])
+    # A hold found: its own rate, and the warning.
+    found = IntermittentCheck("gamma_d", 6.0, 40.0, 25.0, 1e-9, resolved_hz=10.0)
+    out, (warning,) = intermittent_widened(found, estimates, bounds)
+    assert warning.code == "intermittent_command"
+    assert out["tau_p"].ci95[0] == 0.0  # 83 ms below, cut at the search bound
+
+
+@pytest.mark.slow
+def test_a_driver_updating_at_10_hz_is_covered_by_the_resolved_rate():
+    """Seed 0 of paper:S1 holding at 10 Hz: the line is below what the scan sees (no
+    warning), tau_p comes out some 60 ms above the generating 0, and the resolved rate's
+    extension brings its interval down to it."""
+    result, truth = identified_drive("paper:S1", 0, intermittent=10.0)
+    check = result.data["adequacy"]["intermittent"]
+    assert not check["found"] and check["resolved_hz"] < 10.0
+    assert result.params["tau_p"].value > 0.04
+    assert result.params["tau_p"].ci95[0] <= truth["driver"]["tau_p"] + 0.01
+    assert "hold_unresolved" in {n["code"] for n in result.data["notes"]}
+    assert confident_wrong(result, truth) == []
 
 
 @pytest.mark.slow

@@ -1,8 +1,10 @@
 """The window refits of the adequacy check, warm-started from the whole-log fit and solved
 concurrently in forked processes, give the estimates of the plain way: each window solved
-one after another from the data-initialised start."""
+one after another from the data-initialised start. Each window weighs by its share of the
+information: a window of weaker steering holds less."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -13,6 +15,7 @@ import mpc_share.identification._shooting as shooting
 from mpc_share.identification import identify
 from mpc_share.identification._adequacy import (
     N_WINDOWS,
+    _information_shares,
     _spread,
     _t_quantile_975,
     _window_plan,
@@ -127,6 +130,33 @@ def test_spread_is_the_weighted_chi2_of_the_windows():
     assert std == 0.0 and reach == 0.0
     assert _t_quantile_975(2) == pytest.approx(4.302652730) and \
         _t_quantile_975(12) == pytest.approx(2.178812830)
+
+
+def test_a_window_of_weaker_steering_holds_a_smaller_share(captured):
+    """The same windows with the visual angles of the first at a fifth: its share of the
+    information on the gains falls to about a twenty-fifth (a gain's sensitivity is its
+    input), the others keep their proportions; on the drive as it is, the shares are
+    near the sample shares."""
+    problem, estimate, *_ = captured
+    plan = _window_plan(problem.segments, (), problem.dt)
+    names = ["Kp", "Kc", "T_N"]
+    even = _information_shares(problem, estimate, plan, names)
+    assert even.shape == (N_WINDOWS, 3)
+    assert np.sum(even, axis=0) == pytest.approx([sum(plan.shares)] * 3)
+    assert np.all((even > 0.5 * np.array(plan.shares)[:, None])
+                  & (even < 2.0 * np.array(plan.shares)[:, None]))
+    rows = [problem.model.inputs.index(c) for c in ("theta_near", "theta_far")]
+    weak = []
+    for piece in plan.parts[0]:
+        inputs = piece.inputs.copy()
+        inputs[rows] *= 0.2
+        weak.append(replace(piece, inputs=inputs))
+    weaker = _information_shares(problem, estimate, replace(plan, parts=[weak] + plan.parts[1:]),
+                                 names)
+    kp = names.index("Kp")
+    relative = (weaker[0, kp] / weaker[1, kp]) / (even[0, kp] / even[1, kp])
+    assert 0.02 < relative < 0.08
+    assert weaker[2] / weaker[1] == pytest.approx(even[2] / even[1], rel=1e-9)
 
 
 def test_a_short_log_is_cross_checked_on_its_validation_data(varying_log):

@@ -15,11 +15,12 @@ Checks run after every fit (docs/identification.md):
   :data:`N_WINDOWS` disjoint time windows of the identification data and on windows as
   long of the validation data (warm-started from the whole-log optimum). Where the model
   holds, the window estimates scatter about as their intervals allow: a window holding a
-  share ``q`` of the identification samples scatters about ``1/√q`` times the whole-log
-  standard error. Two sets are tested: the identification windows, which see what the
-  fit saw, and all of them, which see what changes over the whole log (a drifting offset
-  or gain). A parameter whose windows spread more (:data:`WIDEN_RATIO`) in either set
-  gets the interval the windows support — the jackknife over the windows,
+  share ``q`` of the identification data's information on a parameter scatters about
+  ``1/√q`` times the whole-log standard error (:func:`_information_shares`). Two sets
+  are tested: the identification windows, which see what the fit saw, and all of them,
+  which see what changes over the whole log (a drifting offset or gain). A parameter
+  whose windows spread more (:data:`WIDEN_RATIO`) in either set gets the interval the
+  windows support — the jackknife over the windows,
   ``θ ± t_{K−1}·ratio·σ`` — where that is wider than the Wald one; far more
   (:data:`WARN_RATIO`) and a warning names it too. Drifting drivers, structural mismatch
   and motor noise the noise model does not describe show up here. A short window
@@ -37,15 +38,22 @@ Checks run after every fit (docs/identification.md):
 from __future__ import annotations
 
 import math
+import pickle
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from mpc_share.identification._analysis import Analysis
-from mpc_share.identification._model import MODEL_PARAMS, NUISANCE, PARAM_SCALE
+from mpc_share._forked import can_fork, start_forked
+from mpc_share.identification._analysis import Analysis, _sensitivities
+from mpc_share.identification._model import MODEL_PARAMS, NUISANCE, PARAM_SCALE, solver_threads
 from mpc_share.identification._result import IdentWarning, ParamEstimate
-from mpc_share.identification._shooting import MultipleShooting, Segment, refit_parts
+from mpc_share.identification._shooting import (
+    MultipleShooting,
+    Segment,
+    initial_states,
+    refit_parts,
+)
 from mpc_share.identification._statistics import chi2_sf, score_covariance, wald_test
 from mpc_share.params import DriverParams
 
@@ -333,21 +341,36 @@ def window_check(problem: MultipleShooting, estimate: np.ndarray, free: Sequence
     if not all(_fittable(pieces) for pieces in parts):
         return None, estimates
     spans = [(float(pieces[0].t[0]), float(pieces[-1].t[-1])) for pieces in parts]
-    for value in refit_parts(problem, parts, free, estimate, nodes, (search_lower, upper),
-                             WINDOW_MAX_ITER, deadline):
+    # The shares need no refit: worked out in a child of their own beside the refits'
+    # where those run side by side too.
+    def shares_of() -> bytes:
+        return pickle.dumps(_information_shares(problem, estimate, plan, names))
+
+    pending = start_forked(shares_of) if solver_threads() > 1 and can_fork() else None
+    try:
+        refits = refit_parts(problem, parts, free, estimate, nodes, (search_lower, upper),
+                             WINDOW_MAX_ITER, deadline)
+    except BaseException:
+        if pending is not None:
+            pending.cancel()  # leave no child behind
+        raise
+    for value in refits:
         for n in names:
             found[n].append(float(value[MODEL_PARAMS.index(n)]))
+    shares = pickle.loads(pending.result() if pending is not None else shares_of())
     statistic, p_value, widened, relative = {}, {}, [], {}
     out = dict(estimates)
-    shares = np.array(plan.shares)
-    for n in names:
+    for j, n in enumerate(names):
         est = estimates[n]
         if est.std is None or est.fixed or not est.std > 0:
             continue
         values = np.array(found[n])
         # Each set of windows on its own: the one that disagrees most is reported, the
         # widest interval they support is kept.
-        tests = [_spread(values[group], shares[group], est.std) for group in plan.groups]
+        tests = [_spread(values[group], shares[group, j], est.std) for group in plan.groups
+                 if np.sum(shares[group, j]) > 0]
+        if not tests:
+            continue
         statistic[n], p_value[n], _, _ = max(tests, key=lambda test: test[0])
         _, _, std, reach = max(tests, key=lambda test: test[3])
         if not reach > 0:
@@ -362,17 +385,71 @@ def window_check(problem: MultipleShooting, estimate: np.ndarray, free: Sequence
     return WindowCheck(spans, found, statistic, p_value, widened, relative), out
 
 
+def _information_shares(problem: MultipleShooting, estimate: np.ndarray, plan: WindowPlan,
+                        names: Sequence[str]) -> np.ndarray:
+    """Each window's share ``q`` of the identification data's information on each
+    parameter, shape (windows, parameters).
+
+    A window's estimate scatters as ``σ/√q`` about the value when ``q`` is its share of
+    the *information*, which is its share of the samples only where the drive excites the
+    parameter evenly. A window on a straight, or at a steadier speed, holds less: its
+    estimate scatters more, and weighed by its samples it would read as a disagreement
+    (a clean drive starting on 5 s of straight, with 0.1 N·m of torque noise, gave
+    ``Kp`` and ``Kc`` ratios of 9.7, and 6.6 weighed by the information).
+
+    A window's information on a parameter is the inverse of its variance from the
+    window's Gauss–Newton information matrix (the output sensitivities at the whole-log
+    estimate, from each piece's state simulated from the data at its start) on every
+    driver parameter and each piece's initial state: what is left once the others are
+    estimated too. Per sample it is taken relative to the reference windows' (the
+    identification windows, or all of them in a short log), so that ``q`` is the sample
+    share where the excitation is even and the reference shares add up as theirs do.
+    """
+    model, columns = problem.model, [MODEL_PARAMS.index(n) for n in names]
+    out_idx, n_p = list(model.output_states), len(columns)
+    info = np.zeros((len(plan.parts), n_p))
+    for k, part in enumerate(plan.parts):
+        # The part's information matrix on the parameters and each piece's initial state;
+        # a parameter's information is what is left of it once the others are estimated.
+        blocks = []
+        for piece in part:
+            start = initial_states(model, piece, estimate, problem.vehicle, problem.dt)[:, 0]
+            trajectory = model.simulate(start, piece.inputs, estimate, problem.vehicle,
+                                        problem.dt)
+            sens = _sensitivities(model, piece, trajectory, estimate, problem.vehicle,
+                                  problem.dt, columns, problem.z_scale)[:, out_idx, :]
+            weight = problem.output_weight[None, :] * piece.output_weight().T
+            blocks.append((sens * weight[:, :, None])[piece.scored_from:])
+        width = n_p + model.nx * len(blocks)
+        matrix = np.zeros((width, width))
+        for b, block in enumerate(blocks):
+            g = np.zeros(block.shape[:2] + (width,))
+            g[:, :, :n_p] = block[:, :, :n_p]
+            g[:, :, n_p + model.nx * b:n_p + model.nx * (b + 1)] = block[:, :, n_p:]
+            g = g.reshape(-1, width)
+            matrix += g.T @ g
+        inverse = np.linalg.pinv(matrix, rcond=1e-12, hermitian=True)
+        with np.errstate(divide="ignore"):
+            info[k] = np.where(np.diag(inverse)[:n_p] > 0, 1.0 / np.diag(inverse)[:n_p], 0.0)
+    samples = np.array(plan.shares)
+    reference = plan.groups[0]
+    density = info[reference].sum(axis=0) / samples[reference].sum()
+    with np.errstate(divide="ignore", invalid="ignore"):
+        shares = np.where(density > 0, info / density, 0.0)
+    return shares
+
+
 def _spread(values: np.ndarray, shares: np.ndarray, std: float
             ) -> tuple[float, float, float, float]:
     """The windows' spread against what the whole fit's standard error ``std`` allows:
     (ratio, p-value, the standard error and the half-width of the interval they support,
     both 0 unless the ratio passes :data:`WIDEN_RATIO`).
 
-    A window holding a share ``q`` of the identification samples scatters ``σ/√q`` about
-    the value when the model holds, so ``Σ q_k (θ_k − θ̄)² / σ²`` (``θ̄`` weighted by
-    ``q``) is χ² with ``K − 1`` degrees of freedom; the ratio is its root over ``K − 1``.
-    The interval is then the jackknife over the windows: their spread scaled to the
-    identification data's size, ``ratio·σ``, times ``t_{K−1}``."""
+    A window holding a share ``q`` of the identification data's information scatters
+    ``σ/√q`` about the value when the model holds, so ``Σ q_k (θ_k − θ̄)² / σ²`` (``θ̄``
+    weighted by ``q``) is χ² with ``K − 1`` degrees of freedom; the ratio is its root over
+    ``K − 1``. The interval is then the jackknife over the windows: their spread scaled to
+    the identification data's size, ``ratio·σ``, times ``t_{K−1}``."""
     dof = values.size - 1
     mean = float(np.sum(shares * values) / np.sum(shares))
     ratio = math.sqrt(float(np.sum(shares * (values - mean) ** 2)) / dof) / std

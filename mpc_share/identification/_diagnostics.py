@@ -37,11 +37,11 @@ HANDS_OFF_RATIO = 0.3  # logged torque RMS below this share of the model's: hand
 BIAS_Z = 4.0  # significance of a residual mean (standard errors)
 BIAS_SHARE = 0.2  # ... that is also this share of the residual RMS
 _Z95 = 1.959963984540054
-NOTE_CODES = frozenset({"tau_p_at_zero", "nm_order"})
+NOTE_CODES = frozenset({"tau_p_at_zero", "nm_order", "hold_unresolved"})
 """Codes of findings that are information, not doubt about an estimate: the result keeps
 them under ``data["notes"]``, not in ``warnings`` (a driver without processing delay is a
-valid answer, its one-sided interval is in ``params``; a second neuromuscular lag the data
-cannot rule out is already held by the intervals)."""
+valid answer, its one-sided interval is in ``params``; a second neuromuscular lag, or a
+held command, the data cannot rule out is already held by the intervals)."""
 
 _HINTS = {
     "delay": "a delay in the torque channel (check the sensor check's lag)",

@@ -751,8 +751,9 @@ def _identified(logs: LogInput | Sequence[LogInput], vehicle: VehicleParams | No
             xcorr = input_correlation(segments, analysis.residuals, model.outputs, model.inputs,
                                       dt)
             dynamics = dynamics_check(analysis, problem, estimates)
-            intermittent = intermittent_check(segments, analysis.residuals, analysis.simulated,
-                                              model.outputs, dt)
+            intermittent = intermittent_check(
+                segments, analysis.simulated, model.outputs, dt,
+                driver={n: estimates[n].value for n in DRIVER_NAMES}, inputs=model.inputs)
             nonlinear = nonlinearity_check(analysis, problem, fitted.nodes, estimate)
             nonlinear_out = output_nonlinearity_check(analysis, problem)
             near = near_point_check(analysis, problem, fitted.nodes, estimate, data,

@@ -35,9 +35,10 @@ __all__ = ["FLOOR", "MIN_CHECK_S", "SCALE_TOLERANCE", "SensorCheck", "check_torq
 MAX_LAG_S = 0.15  # s: longer than any torque-sensor delay seen on a vehicle bus
 MIN_LAG_S = -0.05  # s: a negative lag means the angle channel is the late one
 FRICTION_EPS_GRID = (0.005, 0.01, 0.02, 0.05)  # rad/s
-# s: Savitzky–Golay window. Every signal of the regression goes through the same linear,
-# zero-phase filter, so the column relation holds between the filtered signals too,
-# while the sensor noise that differentiation would amplify is averaged out.
+# s: width of the smoothing. Every signal of the regression goes through the same linear,
+# zero-phase filter (the angle through its derivatives), so the column relation holds
+# between the filtered signals too, while the sensor noise that differentiation would
+# amplify is averaged out.
 _SMOOTHING_WINDOW_S = 0.25
 _FRICTION_RATE_WINDOW_S = 0.07  # s: the steering rate inside the friction law
 MIN_CHECK_S = 10.0  # s: shortest stretch of finite samples the check is run on
@@ -223,7 +224,8 @@ def check_torque_sensor(log: Mapping[str, np.ndarray], vehicle: VehicleParams,
     torque = np.asarray(log["gamma_d"], dtype=float)[select]
     gamma_s = np.asarray(log["gamma_s"], dtype=float)[select]
     gamma_a = np.asarray(log.get("gamma_a", np.zeros(len(log["t"]))), dtype=float)[select]
-    smooth = _smoothing(dt)
+    # One filter on every term and its derivatives on the angle (_balance_smoothing).
+    smooth = _balance_smoothing(dt)
     rate, accel = smooth(delta, 1), smooth(delta, 2)
     torque = smooth(torque)
     # The column balance's terms: inertia, damping, and the wheel's torques.
@@ -321,12 +323,45 @@ def _smoothing(dt: float, window_s: float = _SMOOTHING_WINDOW_S):
     """``smooth(values, deriv=0)``: the check's zero-phase Savitzky–Golay filter (cubic,
     over ``window_s``) at sample time ``dt``; the ends are mirrored."""
     window = max(5, int(round(window_s / dt)) | 1)
-    kernels = {d: _savitzky_golay(window, 3, d, dt) for d in (0, 1, 2)}
-    half = window // 2
+    return _convolver({d: _savitzky_golay(window, 3, d, dt) for d in (0, 1, 2)}, dt)
+
+
+def _balance_smoothing(dt: float, window_s: float = _SMOOTHING_WINDOW_S):
+    """``smooth(values, deriv=0)``: a Gaussian of standard deviation ``window_s/4`` and
+    its exact first and second derivatives, the ends mirrored.
+
+    The column balance is regressed between filtered signals, so the filter of the
+    angle's rate and acceleration must be the derivatives of the filter of the torques:
+    then the balance holds between them at every frequency. The Savitzky–Golay
+    derivative kernels are not the derivatives of its smoothing kernel (a window with
+    corners has none); where a drive's torque is mostly fast noise (at 35 km/h) that
+    mismatch read the damping 8 % low, and the smoothed second difference instead lets
+    so much differentiated sensor noise through that it moved the lag by a sample. The
+    Gaussian's derivatives exist and fall off fast: neither happens.
+    """
+    sigma = 0.25 * window_s
+    half = max(2, int(math.ceil(4.0 * sigma / dt)))
+    x = np.arange(-half, half + 1) * dt
+    g = np.exp(-0.5 * (x / sigma) ** 2)
+    g /= g.sum()
+    first, second = -x / sigma ** 2 * g, (x ** 2 / sigma ** 4 - 1.0 / sigma ** 2) * g
+    # Exact on a ramp and a parabola despite the truncation and sampling.
+    first /= float(np.sum(-x * first))
+    second -= second.mean()
+    second /= float(0.5 * np.sum(x ** 2 * second))
+    return _convolver({0: g, 1: first, 2: second}, dt)
+
+
+def _convolver(kernels: Mapping[int, np.ndarray], dt: float):
+    """``smooth(values, deriv=0)``: ``values`` convolved with ``kernels[deriv]`` (odd
+    length, centred), the ends mirrored about the end values; signals no longer than a
+    kernel fall back to plain differences."""
+    size = kernels[0].size
+    half = size // 2
 
     def smooth(values: np.ndarray, deriv: int = 0) -> np.ndarray:
         values = np.asarray(values, dtype=float)
-        if values.size <= window:
+        if values.size <= size:
             return np.gradient(values, dt) if deriv == 1 else (
                 np.gradient(np.gradient(values, dt), dt) if deriv == 2 else values.copy())
         padded = np.concatenate([2 * values[0] - values[half:0:-1], values,

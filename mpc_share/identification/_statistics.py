@@ -311,6 +311,46 @@ def chi2_sf(x: float, dof: int) -> float:
     return min(1.0, total)
 
 
+def ncx2_sf(x: float, dof: int, noncentrality: float) -> float:
+    """``P(X > x)`` for ``X`` noncentral χ² with an even ``dof`` and ``noncentrality`` λ
+    (no scipy).
+
+    The Poisson mixture ``Σ_j e^{−λ/2}(λ/2)^j/j! · P(χ²(dof + 2j) > x)``, its weights and
+    tails in logarithms (no underflow at a large λ), summed to ten standard deviations
+    (and 20 terms) past the Poisson mean ``λ/2``.
+    """
+    if dof % 2 or dof < 2:
+        raise ValueError(f"ncx2_sf: dof must be even and positive, got {dof}")
+    if x <= 0.0:
+        return 1.0
+    half, half_nc = 0.5 * x, 0.5 * max(noncentrality, 0.0)
+    # The central tail of χ²(dof + 2j) is e^{−x/2}·Σ_{i<dof/2+j} (x/2)^i/i!: one more term
+    # per j. Terms and weights are carried in logarithms from one j to the next.
+    log_half = math.log(half)
+    log_term = -half  # log of the tail's i-th term, i = 0
+    log_tail = log_term
+    for i in range(1, dof // 2):
+        log_term += log_half - math.log(i)
+        log_tail = _log_add(log_tail, log_term)
+    log_nc = math.log(half_nc) if half_nc > 0 else 0.0
+    log_weight = -half_nc
+    stop = half_nc + 10.0 * math.sqrt(half_nc) + 20.0
+    total, j = 0.0, 0
+    while True:
+        total += math.exp(log_weight + min(log_tail, 0.0))
+        if half_nc == 0.0 or j > stop:
+            return min(1.0, total)
+        j += 1
+        log_weight += log_nc - math.log(j)
+        log_term += log_half - math.log(dof // 2 + j - 1)
+        log_tail = _log_add(log_tail, log_term)
+
+
+def _log_add(a: float, b: float) -> float:
+    """``log(e^a + e^b)`` without overflow."""
+    return max(a, b) + math.log1p(math.exp(-abs(a - b)))
+
+
 @dataclass(frozen=True)
 class WaldTest:
     """Joint Wald test that a set of estimated terms is zero.
