@@ -45,7 +45,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from mpc_share._forked import can_fork, start_forked
-from mpc_share.identification._analysis import Analysis, _sensitivities
+from mpc_share.identification._analysis import Analysis, weighted_sensitivities
 from mpc_share.identification._model import MODEL_PARAMS, NUISANCE, PARAM_SCALE, solver_threads
 from mpc_share.identification._result import IdentWarning, ParamEstimate
 from mpc_share.identification._shooting import (
@@ -54,7 +54,12 @@ from mpc_share.identification._shooting import (
     initial_states,
     refit_parts,
 )
-from mpc_share.identification._statistics import chi2_sf, score_covariance, wald_test
+from mpc_share.identification._statistics import (
+    chi2_sf,
+    information,
+    score_covariance,
+    wald_test,
+)
 from mpc_share.params import DriverParams
 
 __all__ = ["AR_ORDER", "MAX_LAG_S", "N_WINDOWS", "BoundCheck", "DynamicsCheck", "WindowCheck",
@@ -181,7 +186,7 @@ class WindowCheck:
     estimates : dict of parameter name to list of window estimates.
     statistic, p_value : dict of parameter name to the ratio of the windows' spread to
         what the whole-log standard error allows (``σ/√q`` for a window with a share
-        ``q`` of the identification samples), and the p-value of that ratio under a
+        ``q`` of the identification data's information), and the p-value of that ratio under a
         Gaussian estimate; of the set of windows (:class:`WindowPlan`) with the larger
         ratio.
     widened : parameters whose reported interval became the windows' one.
@@ -406,29 +411,25 @@ def _information_shares(problem: MultipleShooting, estimate: np.ndarray, plan: W
     share where the excitation is even and the reference shares add up as theirs do.
     """
     model, columns = problem.model, [MODEL_PARAMS.index(n) for n in names]
-    out_idx, n_p = list(model.output_states), len(columns)
+    n_p, nx = len(columns), model.nx
     info = np.zeros((len(plan.parts), n_p))
     for k, part in enumerate(plan.parts):
-        # The part's information matrix on the parameters and each piece's initial state;
-        # a parameter's information is what is left of it once the others are estimated.
-        blocks = []
-        for piece in part:
+        # The part's information matrix on the parameters and each piece's initial state
+        # (laid out as the whole fit's, :func:`analyse`); a parameter's information is
+        # what is left of it once the others are estimated.
+        width = n_p + nx * len(part)
+        laid_out = []
+        for b, piece in enumerate(part):
             start = initial_states(model, piece, estimate, problem.vehicle, problem.dt)[:, 0]
             trajectory = model.simulate(start, piece.inputs, estimate, problem.vehicle,
                                         problem.dt)
-            sens = _sensitivities(model, piece, trajectory, estimate, problem.vehicle,
-                                  problem.dt, columns, problem.z_scale)[:, out_idx, :]
-            weight = problem.output_weight[None, :] * piece.output_weight().T
-            blocks.append((sens * weight[:, :, None])[piece.scored_from:])
-        width = n_p + model.nx * len(blocks)
-        matrix = np.zeros((width, width))
-        for b, block in enumerate(blocks):
+            block = weighted_sensitivities(problem, piece, trajectory, estimate,
+                                           columns)[piece.scored_from:]
             g = np.zeros(block.shape[:2] + (width,))
             g[:, :, :n_p] = block[:, :, :n_p]
-            g[:, :, n_p + model.nx * b:n_p + model.nx * (b + 1)] = block[:, :, n_p:]
-            g = g.reshape(-1, width)
-            matrix += g.T @ g
-        inverse = np.linalg.pinv(matrix, rcond=1e-12, hermitian=True)
+            g[:, :, n_p + nx * b:n_p + nx * (b + 1)] = block[:, :, n_p:]
+            laid_out.append(g)
+        inverse = np.linalg.pinv(information(laid_out), rcond=1e-12, hermitian=True)
         with np.errstate(divide="ignore"):
             info[k] = np.where(np.diag(inverse)[:n_p] > 0, 1.0 / np.diag(inverse)[:n_p], 0.0)
     samples = np.array(plan.shares)

@@ -27,7 +27,8 @@ from mpc_share.identification._statistics import (
     score_covariance,
 )
 
-__all__ = ["Analysis", "analyse", "at_bound", "reported_interval", "simulated_segment"]
+__all__ = ["Analysis", "analyse", "at_bound", "reported_interval", "simulated_segment",
+           "weighted_sensitivities"]
 
 BOUND_TOL = 1e-5  # relative to the bound range: closer than this is "at the bound"
 Z95 = 1.959963984540054
@@ -134,6 +135,19 @@ def simulated_segment(problem: MultipleShooting, index: int, estimate: np.ndarra
     return trajectory, residual
 
 
+def weighted_sensitivities(problem: MultipleShooting, segment: Segment,
+                           trajectory: np.ndarray, estimate: np.ndarray,
+                           columns: list[int]) -> np.ndarray:
+    """The sensitivities of ``segment``'s outputs along ``trajectory`` to the parameters
+    ``columns`` (scaled) and to its initial state, with ``problem``'s output weights and
+    the segment's sample weights applied: shape (n, n_outputs, len(columns) + nx)."""
+    model = problem.model
+    sens = _sensitivities(model, segment, trajectory, estimate, problem.vehicle, problem.dt,
+                          columns, problem.z_scale)
+    return (sens[:, list(model.output_states), :] * problem.output_weight[None, :, None]
+            * segment.output_weight().T[:, :, None])
+
+
 def analyse(problem: MultipleShooting, estimate: np.ndarray, nodes: np.ndarray,
             lower: np.ndarray, search_lower: np.ndarray, upper: np.ndarray) -> Analysis:
     """Simulated outputs, sensitivities, uncertainty and identifiability at ``estimate``.
@@ -144,7 +158,7 @@ def analyse(problem: MultipleShooting, estimate: np.ndarray, nodes: np.ndarray,
     nodes : node states (nx, N).   lower, search_lower, upper : bounds (the search's lower
         bound may sit above the user's, e.g. tau_p's floor).
     """
-    model, dt = problem.model, problem.dt
+    model = problem.model
     interior = [i for i in problem.free
                 if not at_bound(estimate[i], search_lower[i], upper[i])]
     bounded = [i for i in problem.free if i not in interior]
@@ -156,10 +170,8 @@ def analyse(problem: MultipleShooting, estimate: np.ndarray, nodes: np.ndarray,
         trajectory, residual = simulated_segment(problem, index, estimate, nodes)
         simulated.append(trajectory[out_idx])
         residuals.append(residual)
-        sens = _sensitivities(model, segment, trajectory, estimate, problem.vehicle, dt,
-                              interior + bounded, problem.z_scale)
-        weighted = (sens[:, out_idx, :] * problem.output_weight[None, :, None]
-                    * segment.output_weight().T[:, :, None])
+        weighted = weighted_sensitivities(problem, segment, trajectory, estimate,
+                                          interior + bounded)
         columns = np.zeros((segment.t.size, len(out_idx), q + len(bounded)))
         columns[:, :, :n_p] = weighted[:, :, :n_p]
         columns[:, :, n_p + nx * index:n_p + nx * (index + 1)] = weighted[:, :, -nx:]
