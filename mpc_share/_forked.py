@@ -1,47 +1,99 @@
-"""Two or more independent byte-producing tasks at once, one in this process and the
-others in forked children (POSIX), for short jobs where a worker pool would cost more to
-start than the work itself: the identification command draws its two figures this way.
+"""Two or more independent byte-producing tasks at once, in this process and in forked
+children (POSIX), for short jobs where a worker pool would cost more to start than the
+work itself: the identification command draws its two figures this way, and the window
+check refits its windows.
 
-A child inherits everything already imported and computed, runs its task, writes the
+A child inherits everything already imported and computed, runs its tasks, writes the
 bytes to a pipe and leaves with ``os._exit`` (no cleanup handlers of the parent run in
-it). A child that fails, or a platform without ``fork``, only costs time: the task is run
-again here, so the results are the same either way. With other Python threads alive the
-tasks run one after another (see :func:`can_fork`).
+it). A child that fails, or a platform without ``fork``, only costs time: its tasks are
+run again here, so the results are the same either way. With other Python threads alive
+the tasks run one after another (see :func:`can_fork`).
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
+import pickle
 import signal
 import threading
 import warnings
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 
-__all__ = ["can_fork", "run_forked", "Prepared", "Started", "start_forked"]
+__all__ = ["MAX_TASKS", "can_fork", "run_forked", "Prepared", "Started", "start_forked"]
+
+MAX_TASKS = 255
+"""Most tasks one :func:`run_forked` call takes (a task's number is one byte of its
+queue)."""
 
 
 def run_forked(tasks: Mapping[str, Callable[[], bytes]]) -> dict[str, bytes]:
     """Run ``tasks`` (name → callable returning bytes) concurrently; same order back.
 
-    The first task runs in this process, each other one in a forked child when the
-    platform can fork and has more than one CPU; otherwise they run one after another.
-    Only for tasks that touch no shared resource (files, sockets, threads' locks).
+    This process and one forked child per further CPU (no more processes than tasks)
+    take the tasks, in the order given, from one queue, each the next one as soon as it
+    is free: give the longest first. Where the platform cannot fork or has one CPU they
+    run here one after another. Only for tasks that touch no shared resource (files,
+    sockets, threads' locks).
+
+    One queue rather than a child per task: on a machine with fewer cores than tasks,
+    processes beyond the cores only add forks, copied pages and switches between them
+    (six window refits and their information shares took 0.2 s of CPU more, one child
+    each, than one after another; 2 cores).
     """
     names = list(tasks)
-    if len(names) < 2 or not can_fork():
+    if len(names) > MAX_TASKS:
+        raise ValueError(f"run_forked: {len(names)} tasks, at most {MAX_TASKS}")
+    workers = min(len(names), os.cpu_count() or 1)
+    if workers < 2 or not can_fork():
         return {name: tasks[name]() for name in names}
-    started: dict[str, Started] = {}
+    # The queue: a pipe holding each task's number, one byte each, written whole before
+    # any process reads it (a pipe's buffer holds far more than MAX_TASKS bytes). A read
+    # of one byte from a pipe is atomic: each number is taken by one process only.
+    queue, feed = os.pipe()
     try:
-        for name in names[1:]:
-            started[name] = Started(tasks[name])
-        results = {names[0]: tasks[names[0]]()}
-        for name in names[1:]:
-            results[name] = started[name].result()
+        os.write(feed, bytes(range(len(names))))
     finally:
-        for child in started.values():  # the parent's task failed: leave nothing behind
-            child.cancel()  # (nothing to do for a child already collected)
-    return {name: results[name] for name in names}
+        os.close(feed)
+    ordered = [tasks[name] for name in names]
+    children: list[tuple[int, int]] = []
+    results: dict[int, bytes] = {}
+    try:
+        for _ in range(workers - 1):
+            children.append(_fork(lambda: pickle.dumps(
+                {k: ordered[k]() for k in _taken(queue)})))
+        for k in _taken(queue):
+            results[k] = ordered[k]()
+        while children:
+            pid, fd = children.pop()
+            done = _collected(pid, fd)
+            if done:
+                results.update(pickle.loads(done))
+    finally:
+        os.close(queue)
+        for pid, fd in children:  # this process's task failed: leave nothing behind
+            os.close(fd)
+            _end(pid)
+    # What a failed child had taken is run here.
+    return {name: results[k] if k in results else ordered[k]()
+            for k, name in enumerate(names)}
+
+
+def _taken(queue: int) -> Iterator[int]:
+    """The task numbers this process takes from ``queue``, one at a time, until none is
+    left."""
+    while taken := os.read(queue, 1):
+        yield taken[0]
+
+
+def _collected(pid: int, fd: int) -> bytes | None:
+    """The bytes the child ``pid`` wrote to ``fd`` (then reaped), None if it failed."""
+    try:
+        with os.fdopen(fd, "rb") as pipe:
+            data = pipe.read()
+    finally:
+        _, status = os.waitpid(pid, 0)
+    return data if os.waitstatus_to_exitcode(status) == 0 else None
 
 
 class Started:
@@ -58,12 +110,8 @@ class Started:
             return self._task()
         pid, fd = self._child
         self._child = None
-        try:
-            with os.fdopen(fd, "rb") as pipe:
-                data = pipe.read()
-        finally:
-            _, status = os.waitpid(pid, 0)
-        return data if os.waitstatus_to_exitcode(status) == 0 else self._task()
+        data = _collected(pid, fd)
+        return data if data is not None else self._task()
 
     def cancel(self) -> None:
         """End the child without its result (nothing is left behind)."""

@@ -493,8 +493,12 @@ def identification_fit_figure(segments: Sequence[Any], outputs: Sequence[str],
             ax.plot(t, measured, lw=0.7, color="0.3", label="measured")
             ax.plot(t, simulated, lw=0.7, color="tab:red", label="model (simulated)")
             m = fit[segment.kind][output]
+            # The title at a fixed height: matplotlib would otherwise lay out every tick
+            # label once more to see whether an offset text (here none: no offset on the
+            # axis) reaches it, a quarter of the figure's drawing time.
+            ax.ticklabel_format(axis="y", useOffset=False)
             ax.set_title(f"{segment.kind}: {name} — fit {m['fit_percent']:.1f} % "
-                         f"(1 − R² = {1 - m['r2']:.2e})")
+                         f"(1 − R² = {1 - m['r2']:.2e})", y=1.0)
             ax.set_ylabel(ylabel)
             ax.set_xlabel("time t (s)")
     handles = axes[0, 0].get_lines()[:2]
@@ -525,11 +529,12 @@ def residual_figure(autocorrelation: Mapping[str, tuple[np.ndarray, np.ndarray]]
     for row, output in enumerate(outputs):
         auto_ax, cross_ax = axes[row]
         auto_ax.plot(*autocorrelation[output], color="tab:blue", lw=0.9)
-        auto_ax.set_title(f"{output} residual: autocorrelation")
+        # Titles at a fixed height, as in the fit figure (correlations need no offset).
+        auto_ax.set_title(f"{output} residual: autocorrelation", y=1.0)
         auto_ax.set_ylabel(f"autocorrelation of\nε_{output} (–)")
         for name, (lags, values) in cross[output].items():
             cross_ax.plot(lags, values, lw=0.9, label=name)
-        cross_ax.set_title(f"{output} residual × inputs: cross-correlation")
+        cross_ax.set_title(f"{output} residual × inputs: cross-correlation", y=1.0)
         cross_ax.set_ylabel(f"cross-correlation\nε_{output} × input (–)")
         for ax in (auto_ax, cross_ax):
             ax.axhspan(-band, band, color="tab:green", alpha=0.2, lw=0)

@@ -2,6 +2,7 @@
 and a child that fails costs only time: its task runs again here."""
 
 import os
+import time
 
 import pytest
 
@@ -20,14 +21,40 @@ def _alone(monkeypatch):
 
 
 @needs_fork
-def test_children_return_their_bytes_in_the_order_asked():
+def test_the_processes_share_the_tasks_and_return_them_in_the_order_asked(tmp_path):
     parent = os.getpid()
-    tasks = {name: (lambda name=name: f"{name}:{os.getpid() != parent}".encode())
-             for name in ("a", "b", "c")}
+
+    def meeting(name: str, other: str) -> bytes:
+        """Says where it ran, once the other task has started too: run one after another
+        in one process, the first would wait (30 s, then go on) for a task not begun."""
+        (tmp_path / name).touch()
+        deadline = time.monotonic() + 30.0
+        while not (tmp_path / other).exists() and time.monotonic() < deadline:
+            time.sleep(0.005)
+        return f"{name}:{os.getpid() != parent}:{(tmp_path / other).exists()}".encode()
+
+    out = run_forked({"a": lambda: meeting("a", "b"), "b": lambda: meeting("b", "a")})
+    assert list(out) == ["a", "b"]
+    # Both met the other running: one ran here, the other in a child.
+    assert sorted(out.values()) == sorted([b"a:False:True", b"b:True:True"]) or \
+        sorted(out.values()) == sorted([b"a:True:True", b"b:False:True"])
+
+
+@needs_fork
+def test_no_more_processes_than_cpus(monkeypatch):
+    forks = []
+    original = forked._fork
+    monkeypatch.setattr(forked, "_fork", lambda task: forks.append(1) or original(task))
+    tasks = {f"t{k}": (lambda k=k: f"{k}:{os.getpid()}".encode()) for k in range(12)}
     out = run_forked(tasks)
-    assert list(out) == ["a", "b", "c"]
-    # The first runs here, the others in children (the pid they saw was not ours).
-    assert out == {"a": b"a:False", "b": b"b:True", "c": b"c:True"}
+    assert [v.split(b":")[0] for v in out.values()] == [str(k).encode() for k in range(12)]
+    assert len(forks) == min(12, os.cpu_count()) - 1
+    assert len({v.split(b":")[1] for v in out.values()}) <= os.cpu_count()
+
+
+def test_too_many_tasks_are_refused():
+    with pytest.raises(ValueError, match="at most"):
+        run_forked({f"t{k}": (lambda: b"") for k in range(forked.MAX_TASKS + 1)})
 
 
 @needs_fork

@@ -649,3 +649,57 @@ def test_read_log_returns_valid_arrays_or_raises_log_error(
         if name in io.SCHEMA:
             assert np.all(np.isfinite(values)), name
     assert np.all(np.diff(log["t"]) > 0)
+
+
+_CSV_CASES = {
+    "numbers": "t,a\n0,1\n0.1,2.5e-3\n",
+    "crlf": "t,a\r\n0,1\r\n0.1,2\r\n",
+    "blank lines": "t,a\n0,1\n\n0.1,2\n\n",
+    "nan and inf": "t,a\n0,nan\n0.1,-Infinity\n",
+    "empty cell": "t,a\n0,\n0.1,2\n",
+    "spaces": "t, a\n0, 1\n0.1 ,2\n",
+    "text": "t,a\n0,x\n0.1,2\n",
+    "short row": "t,a\n0\n0.1,2\n",
+    "header only": "t,a\n",
+    "hash": "t,a\n0,1#2\n0.1,2\n",
+    "quoted": 't,a\n0,"1"\n0.1,2\n',
+    "byte-order mark": "\ufefft,a\n0,1\n0.1,2\n",
+    "one column": "t\n0\n0.1\n",
+    "duplicate names": "t,t\n0,1\n0.1,2\n",
+    "semicolons": "t;a\n0;1,5\n0,1;2\n",
+}
+
+
+@pytest.mark.parametrize("text", list(_CSV_CASES.values()), ids=list(_CSV_CASES))
+def test_numeric_csv_path_reads_what_the_cell_by_cell_reader_reads(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, text: str) -> None:
+    """A CSV of numbers goes through numpy's parser in one pass; whatever it reads, or
+    refuses, must be what the cell-by-cell reader makes of the same file."""
+    from mpc_share.logs import _readers
+
+    path = tmp_path / "log.csv"
+    path.write_text(text, encoding="utf-8", newline="")
+
+    def columns() -> dict | str:
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", LogWarning)
+                table = _readers._read_csv(path, None)
+                return {name: _readers._to_float(cells, name, False)
+                        for name, cells in table.columns.items()}
+        except LogError as exc:
+            return str(exc)
+
+    fast = columns()
+    with monkeypatch.context() as patched:
+        patched.setattr(_readers, "_numeric_body", lambda handle, delimiter: None)
+        slow = columns()
+    if isinstance(slow, str):
+        assert fast == slow
+        return
+    assert isinstance(fast, dict) and list(fast) == list(slow)
+    for name, values in slow.items():
+        if values is None:
+            assert fast[name] is None
+        else:
+            np.testing.assert_array_equal(fast[name], values)

@@ -54,7 +54,8 @@ def test_concurrent_warm_refits_match_sequential_cold_ones(captured, monkeypatch
                         or original(tasks))
     fast, _ = window_check(problem, estimate, free, estimates, bounds, None, nodes)
     if shooting.solver_threads() > 1 and forked.can_fork():
-        assert calls == [N_WINDOWS]  # the windows went to forked processes
+        # The windows and their information shares went to the processes' queue.
+        assert calls == [N_WINDOWS + 1]
     monkeypatch.setattr(shooting, "can_fork", lambda: False)
     plain, _ = window_check(problem, estimate, free, estimates, bounds, None, None)
     assert fast.windows == plain.windows

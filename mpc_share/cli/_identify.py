@@ -89,7 +89,7 @@ def _plot_server() -> Prepared:
             from mpc_share.plotting import warm_up
 
             warm_up()
-            import mpc_share.identification  # noqa: F401  # the result's classes, the plots
+            from mpc_share.identification import render_plots  # noqa: F401  # the plots
         except Exception:  # noqa: BLE001  # the real plots report any real problem
             pass
 

@@ -44,15 +44,16 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from mpc_share._forked import can_fork, start_forked
 from mpc_share.identification._analysis import Analysis, weighted_sensitivities
-from mpc_share.identification._model import MODEL_PARAMS, NUISANCE, PARAM_SCALE, solver_threads
+from mpc_share.identification._model import MODEL_PARAMS, NUISANCE, PARAM_SCALE
 from mpc_share.identification._result import IdentWarning, ParamEstimate
 from mpc_share.identification._shooting import (
     MultipleShooting,
     Segment,
     initial_states,
-    refit_parts,
+    refit_tasks,
+    refits_shared,
+    run_refits,
 )
 from mpc_share.identification._statistics import (
     chi2_sf,
@@ -346,23 +347,19 @@ def window_check(problem: MultipleShooting, estimate: np.ndarray, free: Sequence
     if not all(_fittable(pieces) for pieces in parts):
         return None, estimates
     spans = [(float(pieces[0].t[0]), float(pieces[-1].t[-1])) for pieces in parts]
-    # The shares need no refit: worked out in a child of their own beside the refits'
-    # where those run side by side too.
-    def shares_of() -> bytes:
-        return pickle.dumps(_information_shares(problem, estimate, plan, names))
-
-    pending = start_forked(shares_of) if solver_threads() > 1 and can_fork() else None
-    try:
-        refits = refit_parts(problem, parts, free, estimate, nodes, (search_lower, upper),
-                             WINDOW_MAX_ITER, deadline)
-    except BaseException:
-        if pending is not None:
-            pending.cancel()  # leave no child behind
-        raise
-    for value in refits:
+    # The shares need no refit: one more task beside the refits, first in the queue (it
+    # takes as long as about three of them).
+    shared = refits_shared(len(parts))
+    tasks = {"shares": lambda: pickle.dumps(_information_shares(problem, estimate, plan,
+                                                                names)),
+             **refit_tasks(problem, parts, free, estimate, nodes, (search_lower, upper),
+                           WINDOW_MAX_ITER, deadline, shared=shared)}
+    done = run_refits(tasks, shared)
+    for k in range(len(parts)):
+        value = pickle.loads(done[f"part{k}"])
         for n in names:
             found[n].append(float(value[MODEL_PARAMS.index(n)]))
-    shares = pickle.loads(pending.result() if pending is not None else shares_of())
+    shares = pickle.loads(done["shares"])
     statistic, p_value, widened, relative = {}, {}, [], {}
     out = dict(estimates)
     for j, n in enumerate(names):

@@ -40,7 +40,8 @@ from mpc_share.identification._model import (
 from mpc_share.logs import LogError
 
 __all__ = ["PARAM_SCALE", "Progress", "Segment", "initial_states", "MultipleShooting",
-           "refit_parts", "SOLVERS", "solver_set"]
+           "refit_parts", "refit_tasks", "refits_shared", "run_refits", "SOLVERS",
+           "solver_set"]
 
 _N_PARAMS = len(MODEL_PARAMS)
 _OFFSETS = tuple(n for n in NUISANCE if n.endswith("_offset"))
@@ -515,6 +516,42 @@ def _nodes_of(problem: MultipleShooting, nodes: np.ndarray, part: Sequence[Segme
     return np.hstack(out)
 
 
+def refits_shared(count: int) -> bool:
+    """Whether ``count`` refits run concurrently here: more than one, the process may use
+    more than one thread (:func:`solver_threads`) and can fork."""
+    return count > 1 and solver_threads() > 1 and can_fork()
+
+
+def run_refits(tasks: dict[str, Callable[[], bytes]], shared: bool) -> dict[str, bytes]:
+    """``tasks``' bytes: concurrently (:func:`mpc_share._forked.run_forked`) when
+    ``shared`` (:func:`refits_shared`), else one after another here."""
+    return run_forked(tasks) if shared else {name: task() for name, task in tasks.items()}
+
+
+def refit_tasks(problem: MultipleShooting, parts: Sequence[Sequence[Segment]],
+                free: Sequence[int], driver: np.ndarray, nodes: np.ndarray | None,
+                bounds: tuple[np.ndarray, np.ndarray], max_iter: int,
+                deadline: float | None, *, shared: bool) -> dict[str, Callable[[], bytes]]:
+    """One task per part of ``parts`` (``part0``, ``part1``, ...): the pickled parameters
+    re-estimated on it (:func:`refit_parts`), with one model thread where the tasks are
+    ``shared`` between processes (:func:`refits_shared`)."""
+    lower, upper = bounds
+    budget = None if deadline is None else deadline - time.process_time()
+
+    def refit(part: Sequence[Segment]) -> bytes:
+        with solver_threads_set(1 if shared else None):
+            local = None if budget is None else time.process_time() + budget
+            window = MultipleShooting(problem.model, list(part), problem.vehicle, problem.dt,
+                                      list(free), driver, output_weight=problem.output_weight)
+            start = None if nodes is None else _nodes_of(problem, nodes, part)
+            value, _, info = window.solve(driver, lower, upper, None, max_iter, local, start)
+            if start is not None and not info["success"] and info["status"] != TIMED_OUT:
+                value, _, _ = window.solve(driver, lower, upper, None, max_iter, local)
+        return pickle.dumps(value)
+
+    return {f"part{k}": (lambda part=part: refit(part)) for k, part in enumerate(parts)}
+
+
 def refit_parts(problem: MultipleShooting, parts: Sequence[Sequence[Segment]],
                 free: Sequence[int], driver: np.ndarray, nodes: np.ndarray | None,
                 bounds: tuple[np.ndarray, np.ndarray], max_iter: int,
@@ -525,34 +562,17 @@ def refit_parts(problem: MultipleShooting, parts: Sequence[Sequence[Segment]],
     output weights; ``free`` estimated), started from ``problem``'s solution ``driver``
     and, where given, its node states ``nodes`` (IPOPT's warm start; a warm solve that
     does not converge is done again from the data). The parts are solved concurrently,
-    in forked processes (:func:`mpc_share._forked.run_forked`) with one model thread each,
-    when the process may use more than one thread (:func:`solver_threads`) and can fork;
-    else one after another. ``deadline`` (a :func:`time.process_time` value) bounds the
-    CPU time of each.
+    by this process and forked ones (:func:`mpc_share._forked.run_forked`) with one model
+    thread each, where :func:`refits_shared`; else one after another. ``deadline`` (a
+    :func:`time.process_time` value) bounds the CPU time of each.
 
     Returns
     -------
     list of numpy.ndarray
         The full parameter vector of each part, in order.
     """
-    lower, upper = bounds
-    budget = None if deadline is None else deadline - time.process_time()
-    concurrent = len(parts) > 1 and solver_threads() > 1 and can_fork()
-
-    def refit(part: Sequence[Segment]) -> bytes:
-        with solver_threads_set(1 if concurrent else None):
-            local = None if budget is None else time.process_time() + budget
-            window = MultipleShooting(problem.model, list(part), problem.vehicle, problem.dt,
-                                      list(free), driver, output_weight=problem.output_weight)
-            start = None if nodes is None else _nodes_of(problem, nodes, part)
-            value, _, info = window.solve(driver, lower, upper, None, max_iter, local, start)
-            if start is not None and not info["success"] and info["status"] != TIMED_OUT:
-                value, _, _ = window.solve(driver, lower, upper, None, max_iter, local)
-        return pickle.dumps(value)
-
-    tasks = {f"part{k}": (lambda part=part: refit(part)) for k, part in enumerate(parts)}
-    if concurrent:
-        found = run_forked(tasks)
-    else:
-        found = {name: task() for name, task in tasks.items()}
+    shared = refits_shared(len(parts))
+    tasks = refit_tasks(problem, parts, free, driver, nodes, bounds, max_iter, deadline,
+                        shared=shared)
+    found = run_refits(tasks, shared)
     return [pickle.loads(found[name]) for name in tasks]

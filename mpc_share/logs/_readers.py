@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import math
 import os
@@ -76,6 +77,14 @@ def _read_csv(path: Path, rate: float | None) -> _RawTable:
             # Comma separated, or (as European loggers and spreadsheets write it)
             # semicolon or tab separated, told by the header line.
             delimiter = next((d for d in (",", ";", "\t") if d in first), ",")
+            numbers = _numeric_body(handle, delimiter)
+            if numbers is not None:
+                header = [name.strip() for name in next(csv.reader([first],
+                                                                   delimiter=delimiter))]
+                if numbers.shape[1] == len(header):
+                    _unique_names(header, str(path))
+                    return _RawTable({name: numbers[:, i] for i, name in enumerate(header)},
+                                     {})
             handle.seek(0)
             reader = csv.reader(handle, delimiter=delimiter)
             header = [name.strip() for name in next(reader, [])]
@@ -100,6 +109,23 @@ def _read_csv(path: Path, rate: float | None) -> _RawTable:
         raise LogError(f"{path}: header only, no data rows")
     cells = list(zip(*rows, strict=True))
     return _RawTable({name: list(cells[i]) for i, name in enumerate(header)}, {})
+
+
+def _numeric_body(handle: Any, delimiter: str) -> np.ndarray | None:
+    """The rows after the header line, read by numpy's parser in one pass, as (rows,
+    columns) floats: where every field is a number (a logger's usual file, several times
+    faster than cell by cell). None for anything else (an empty field, text, a decimal
+    comma, quotes, rows of other lengths, no rows): the cell-by-cell reader then reads
+    it, or names what is wrong with it."""
+    if delimiter == ",":
+        with contextlib.suppress(ValueError):
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # numpy warns of an empty body
+                numbers = np.loadtxt(handle, delimiter=",", comments=None, dtype=np.float64,
+                                     ndmin=2)
+            if numbers.size:
+                return numbers
+    return None
 
 
 def _decimal_point(cell: str) -> str:
