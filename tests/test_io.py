@@ -360,6 +360,23 @@ def test_degrees_where_radians_are_expected(tmp_path: Path, column: str,
         io.read_log(path)
 
 
+@pytest.mark.parametrize("column", ["theta_near", "theta_far", "delta_sw"])
+def test_isolated_glitches_over_the_limit_are_not_degrees(tmp_path: Path,
+                                                          column: str) -> None:
+    """A few isolated samples far past the plausibility limit (a logger's glitch, an
+    invalid-signal value) are spikes for the data checks, not a unit; the same channel
+    in degrees is still refused."""
+    log = make_log()
+    glitch = 40.0  # rad: past both the visual angles' 1.6 and the wheel's 4π
+    for row in (120, 121, 300):
+        log[column][row] = glitch
+    assert io.read_log(write_table(tmp_path / "glitch.csv", log))[column][300] == glitch
+    log[column] = np.degrees(make_log()[column]) * 5  # the same log, in degrees × 5
+    log[column][300] = glitch
+    with pytest.raises(LogError, match=f"column '{column}' looks like degrees"):
+        io.read_log(write_table(tmp_path / "degrees.csv", log))
+
+
 def test_heading_is_exempt_from_the_degree_check(tmp_path: Path) -> None:
     log = make_log()
     log["heading"] = np.linspace(0, 40, log["t"].size)  # several laps, unwrapped

@@ -232,8 +232,11 @@ def _phase_hold(x: np.ndarray) -> tuple[int, int]:
     ``x`` is the whole channel (NaN at dropouts, so that sample indices keep their
     phase). For each candidate hold ``h`` the median size of the sample differences is
     taken per phase ``k mod h``: a held channel's steps sit on one phase, far above the
-    next strongest (:data:`HOLD_PHASE_RATIO`). A multiple of the true hold has two such
-    phases, a divisor passes too: the longest passing hold is the one.
+    next strongest (:data:`HOLD_PHASE_RATIO`), in the medians and in the means of the
+    differences clipped at their 99th percentile (a quantised channel's medians, whole
+    steps or 0, can single out a phase by chance; its means cannot). A multiple of the
+    true hold has two such phases, a divisor passes too: the longest passing hold is the
+    one.
 
     Returns
     -------
@@ -242,6 +245,12 @@ def _phase_hold(x: np.ndarray) -> tuple[int, int]:
     """
     d = np.diff(x)
     found = (1, -1)
+    # The differences clipped at their 99th percentile: a spike's two steps count as
+    # large, not as huge, in the phase means below.
+    magnitude = np.abs(d)
+    if not np.isfinite(magnitude).any():
+        return found
+    clipped = np.minimum(magnitude, np.nanpercentile(magnitude, 99.0))
     for h in range(2, HOLD_MAX + 1):
         n = (d.size // h) * h
         if n < HOLD_MIN_PERIODS * h:
@@ -254,7 +263,14 @@ def _phase_hold(x: np.ndarray) -> tuple[int, int]:
         # Medians, not mean squares: a spike's two steps would make a phase of their own.
         size = np.nanmedian(np.abs(block), axis=0)
         order = np.sort(size)
-        if order[-1] > HOLD_PHASE_RATIO * order[-2]:
+        # A quantised channel's medians are whole steps or 0, so that one phase may have
+        # a median of one step and every other of 0 by chance: its steps must also
+        # stand out in the phase means of the clipped differences, on the same phase.
+        mean = np.nanmean(clipped[:n].reshape(-1, h), axis=0)
+        by_mean = np.sort(mean)
+        if (order[-1] > HOLD_PHASE_RATIO * order[-2]
+                and by_mean[-1] > HOLD_PHASE_RATIO * by_mean[-2]
+                and np.argmax(mean) == np.argmax(size)):
             # a step between samples j and j + 1 starts a new value at j + 1
             found = (h, (int(np.argmax(size)) + 1) % h)
     return found

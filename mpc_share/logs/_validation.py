@@ -162,10 +162,20 @@ def _unit_problems(log: Log) -> list[str]:
     problems = []
     finite = {name: log[name][np.isfinite(log[name])] for name in (*_ANGLE_LIMITS, "v")
               if name in log}
+    # Here, not at the top: the data checks import this module.
+    from mpc_share.logs._data_checks import _spikes
+
     for name, limit in _ANGLE_LIMITS.items():
         if name in finite and finite[name].size:
-            peak = float(np.max(np.abs(finite[name])))
-            if peak > limit:
+            values = finite[name]
+            # Degrees make the whole signal large; a logger's glitch (a spike, an
+            # invalid-signal value) makes a few isolated samples large, which the data
+            # checks report and the robust fit discounts: those are not a unit.
+            over = np.abs(values) > limit
+            if over.any():
+                over[_spikes(values)] = False
+            if over.any():
+                peak = float(np.max(np.abs(values[over])))
                 problems.append(f"column {name!r} looks like degrees (max |value| {peak:.4g} "
                                 f"> {limit:.3g} rad); convert it or map it with unit = \"deg\"")
     if "v" in finite and finite["v"].size:
