@@ -8,8 +8,9 @@ car logs and back:
 - lanes: a 20 Hz lane camera (cubic fit of the centre line over 30 m, 60 ms latency,
   noise 2 cm, 1 mrad, 1e-5 1/m, 1e-7 1/m² on the coefficients), a gyro (noise 2 mrad/s),
   no aligning torque;
-- pose: a 10 Hz GNSS pose (noise 0.1 m, 5 mrad) map-matched onto the track, the gyro,
-  no aligning torque; prepared at its defaults, which estimate the fixes' noise and the
+- pose: a 10 Hz GNSS pose (noise 0.1 m, 5 mrad; ``--position-sigma``, ``--heading-sigma``
+  for another grade, e.g. an RTK GNSS/INS's 2 cm and 2 mrad) map-matched onto the track,
+  the gyro, no aligning torque; prepared at its defaults, which estimate the fixes' noise and the
   gyro's from the log (the estimates are reported per run);
 - pose on OpenDRIVE: a second drive, on esmini's curves.xodr (tests/data/opendrive: its
   first right-hand driving lane, spirals and arcs, 1150 m) to 10 m before its end, whose
@@ -32,6 +33,8 @@ names the parameter. Results to `results/prepare_roundtrip.md` and `.json`.
     nice python benchmarks/prepare_roundtrip.py --seeds 1    # quicker look
     nice python benchmarks/prepare_roundtrip.py --jobs 3     # runs in parallel processes
     nice python benchmarks/prepare_roundtrip.py --seeds 2 --jobs 2 --pose-draws 8
+    nice python benchmarks/prepare_roundtrip.py --seeds 2 --jobs 2 --pose-draws 8 \
+        --position-sigma 0.02 --heading-sigma 0.002 --tag rtk   # an RTK GNSS/INS pose
 """
 
 from __future__ import annotations
@@ -111,12 +114,13 @@ def _prepared(raw: dict, options: PrepareOptions, road, vehicle, truth) -> dict:
     return out
 
 
-def run(driver_name: str, seed: int, draws: int = 1) -> dict:
+def run(driver_name: str, seed: int, draws: int = 1,
+        gnss: tuple[float, float] = (POSITION_SIGMA, HEADING_SIGMA)) -> dict:
     """One drive per road, identified complete and as a car logs it.
 
     ``draws`` GNSS noise draws of the same drive's pose: the first is ``pose``
     (``pose_xodr``), all of them (gap to the complete log, points) ``pose_draws``
-    (``pose_xodr_draws``).
+    (``pose_xodr_draws``). ``gnss``: the fixes' position and heading noise (m, rad).
     """
     vehicle, truth = load_vehicle(), load_driver(driver_name)
     pose_options = PrepareOptions(source="pose")
@@ -130,8 +134,8 @@ def run(driver_name: str, seed: int, draws: int = 1) -> dict:
         base = out["complete" + suffix]["worst_percent"]
         cases = []
         for draw in range(draws):
-            pose = gnss_pose_log(log, rate=10.0, position_sigma=POSITION_SIGMA,
-                                 heading_sigma=HEADING_SIGMA,
+            pose = gnss_pose_log(log, rate=10.0, position_sigma=gnss[0],
+                                 heading_sigma=gnss[1],
                                  seed=seed + POSE_SEED + DRAW_STRIDE * draw)
             # Map-matched onto the road as a user gives it: the track, or the OpenDRIVE
             # file.
@@ -204,26 +208,40 @@ def main() -> dict:
     parser.add_argument("--pose-draws", type=int, default=1,
                         help="GNSS noise draws of each drive's pose (the table shows the "
                              "first; with more, a summary of the gap over all of them)")
+    parser.add_argument("--position-sigma", type=float, default=POSITION_SIGMA,
+                        help="GNSS position noise, m (default %(default)s)")
+    parser.add_argument("--heading-sigma", type=float, default=HEADING_SIGMA,
+                        help="GNSS heading noise, rad (default %(default)s)")
+    parser.add_argument("--tag", default="",
+                        help="results to results/prepare_roundtrip_TAG.md and .json")
     args = parser.parse_args()
     if args.pose_draws < 1:
         parser.error("--pose-draws must be at least 1")
+    if not (args.position_sigma > 0 and args.heading_sigma > 0):
+        parser.error("--position-sigma and --heading-sigma must be > 0")
+    gnss = (args.position_sigma, args.heading_sigma)
+    stem = "prepare_roundtrip" + (f"_{args.tag}" if args.tag else "")
     RESULTS.mkdir(exist_ok=True)
     start = time.perf_counter()
     cases = [(driver, seed) for driver in DRIVERS for seed in range(1, args.seeds + 1)]
     with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
         runs = list(pool.map(run, *zip(*cases, strict=True),
-                             [args.pose_draws] * len(cases)))
+                             [args.pose_draws] * len(cases), [gnss] * len(cases)))
     gaps = {k: max(r[k]["worst_percent"] - r[BASE[k]]["worst_percent"] for r in runs)
             for k in PREPARED}
     worst_gap = max(gaps.values())
     wrong = sum(len(r[k]["confident_wrong"]) for r in runs for k in PREPARED)
     summary = {"runs": runs, "worst_gap_points": worst_gap, "gap_points": gaps,
                "confident_wrong": wrong, "pose_draws": args.pose_draws,
+               "gnss": {"position_sigma_m": gnss[0], "heading_sigma_rad": gnss[1]},
                "wall_s": time.perf_counter() - start}
-    (RESULTS / "prepare_roundtrip.json").write_text(json.dumps(summary, indent=2) + "\n")
+    (RESULTS / f"{stem}.json").write_text(json.dumps(summary, indent=2) + "\n")
     noise = [r[k]["noise"] for r in runs for k in ("pose", "pose_xodr")]
     command = f"nice python benchmarks/prepare_roundtrip.py --seeds {args.seeds}" + (
-        f" --pose-draws {args.pose_draws}" if args.pose_draws > 1 else "")
+        f" --pose-draws {args.pose_draws}" if args.pose_draws > 1 else "") + (
+        f" --position-sigma {gnss[0]:g} --heading-sigma {gnss[1]:g}"
+        if gnss != (POSITION_SIGMA, HEADING_SIGMA) else "") + (
+        f" --tag {args.tag}" if args.tag else "")
     report = ["# prepare round trip", "",
               f"`{command}` "
               f"({len(DRIVERS)} drivers × {args.seeds} seeds). Worst relative error of "
@@ -232,14 +250,15 @@ def main() -> dict:
               "Largest gap to the complete log: "
               + ", ".join(f"{k} {gaps[k]:+.1f}" for k in PREPARED)
               + f" points; confident wrong answers from prepared logs: {wrong}.", "",
-              "Pose noise estimated by prepare (true: 0.1 m, 5 mrad, gyro 2e-4 rad/s/√Hz): "
+              f"Pose noise estimated by prepare (true: {gnss[0]:g} m, {1000 * gnss[1]:g} mrad, "
+              "gyro 2e-4 rad/s/√Hz): "
               "positions " + _spread([n["position_sigma_m"] for n in noise], 1.0, "m")
               + ", headings " + _spread([n["heading_sigma_rad"] for n in noise], 1000.0, "mrad")
               + ", yaw-rate process noise (with the model's) "
               + _spread([n["yaw_rate_noise"] for n in noise], 1e4, "× 1e-4 rad/s/√Hz") + "."]
     if args.pose_draws > 1:
         report += ["", *draw_summary(runs, args.pose_draws)]
-    (RESULTS / "prepare_roundtrip.md").write_text("\n".join(report) + "\n")
+    (RESULTS / f"{stem}.md").write_text("\n".join(report) + "\n")
     print("\n".join(report))
     return summary
 

@@ -4,6 +4,7 @@ analytic behaviour."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -287,3 +288,16 @@ def test_a_sweep_plan_draws_humans_from_variant_families(tmp_path):
         'drivers = ["paper:S1"]\n[[humans]]\nname = "x"\nneuromuscular_order = 2\n')
     with pytest.raises(PlanError, match="T_N2"):
         load_plan(tmp_path / "bad.toml")
+
+
+def test_a_scenario_with_a_noisy_human_repeats_exactly(tmp_path):
+    """The human's motor noise is drawn from the scenario's seed: the same run twice gives
+    the same log, another seed another draw (assist modes compare on one draw)."""
+    from mpc_share.experiments import Scenario, run_scenario
+
+    human = _write(tmp_path, "motor_noise = 1.0\nmotor_noise_tau = 0.5")
+    scenario = Scenario("noisy", "meander", 60 / 3.6, human, "paper:default", duration=5.0)
+    first, again = (run_scenario(scenario, "none").result.log["gamma_d"] for _ in range(2))
+    np.testing.assert_array_equal(first, again)
+    other = run_scenario(replace(scenario, seed=1), "none").result.log["gamma_d"]
+    assert np.max(np.abs(other - first)) > 0.1

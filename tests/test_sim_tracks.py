@@ -45,8 +45,13 @@ def _random_track(seed: int, bends: int = 6) -> Track:
 def test_results_equal_the_per_track_build(key):
     track, driver = key
     extra = {"distractions": [Distraction(10.0, 3.0)]} if track == "distraction" else {}
-    result = simulate(load_track(track), load_vehicle(), load_driver(driver), 60 / 3.6,
-                      **extra)
+    road = load_track(track)
+    # The per-track build looked the far angle up in rows every 0.5 m; the default table
+    # is finer now (Track.far_angle_table), so the comparison uses the rows it had.
+    half = 0.5 * road.lane_width
+    road.__dict__["_default_far_table"] = road.far_angle_table(
+        np.linspace(-half - 1.5, half + 1.5, 27), s_step=0.5)
+    result = simulate(road, load_vehicle(), load_driver(driver), 60 / 3.6, **extra)
     for name, value in BEFORE[key].items():
         assert result.metrics[name] == pytest.approx(value, rel=1e-9, abs=1e-12), name
 

@@ -67,6 +67,9 @@ class Scenario:
     duration : simulated time, s (``None``: to the end of the track).
     online_identification : ``mpc-adaptive`` identifies the driver online in this
         scenario (the other modes keep ``controller_driver``).
+    seed : random seed of the simulated driver's noises (a human variant's motor noise),
+        the same for every assist mode so that modes are compared on one draw and a run
+        can be repeated exactly.
     """
 
     name: str
@@ -79,6 +82,7 @@ class Scenario:
     duration: float | None = None
     hands_off: tuple[HandsOff, ...] = ()
     online_identification: bool = False
+    seed: int = 0
 
     @property
     def events(self) -> tuple:
@@ -236,7 +240,8 @@ def run_scenario(scenario: Scenario, mode: str, *, settings: MPCSettings | None 
                           calibration=load_calibration(scenario.controller_driver))
     result = simulate(track, vehicle, load_human(scenario.driver), scenario.speed,
                       duration=scenario.duration, distractions=scenario.distractions,
-                      gusts=scenario.gusts, hands_off=scenario.hands_off, assist=assist)
+                      gusts=scenario.gusts, hands_off=scenario.hands_off, assist=assist,
+                      seed=scenario.seed)
     per_step = int(round(settings.dt / result.info["log_dt"]))
     # The assist changes its torque once per control period: sample the log there.
     period = per_step if assist is not None else 1

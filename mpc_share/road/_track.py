@@ -408,7 +408,7 @@ class Track:
         result = np.maximum(extreme["left"], 0.0) + np.minimum(extreme["right"], 0.0)
         return result
 
-    def far_angle_table(self, offsets: np.ndarray | None = None, s_step: float = 0.5):
+    def far_angle_table(self, offsets: np.ndarray | None = None, s_step: float = 0.25):
         """Tangent far angle on a grid of (arc length, lateral offset) for fast look-ups.
 
         Rows every ``s_step`` m from 0 to the first multiple of ``s_step`` at or past the
@@ -416,6 +416,14 @@ class Track:
         default grid (27 offsets across the lane and 1.5 m beyond) is cached per track in
         memory. Computed by a native kernel where a C compiler exists
         (:mod:`mpc_share.road._tangent`), else by :meth:`tangent_far_angle`'s definition.
+
+        The default row spacing is the spacing of the lane-edge points the definition
+        looks at (0.25 m): the angle jumps where the tangent point moves to the other side
+        of the road, and a lookup interpolates that jump over one row. With rows every
+        0.5 m a simulated driver saw a bend-entry jump up to 25 ms (at 20 m/s) earlier than
+        the geometric angle, and a pose prepared from the exact geometry of the same drive
+        on esmini's ``curves.xodr`` identified up to 5.1 points worse than the simulator's
+        own log (3.1 with rows every 0.25 m; ``benchmarks/prepare_roundtrip.py``).
         """
         if offsets is None:
             return self._default_far_table

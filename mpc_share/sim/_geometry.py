@@ -13,7 +13,7 @@ the geometry reaches it as three inputs, read through pointers without a copy
     (m, m, rad, 1/m), a row every ``Track.table`` step (≤ 0.1 m).
 ``far``
     :data:`FAR_ROWS` rows of the tangent-point far angle (rad), :data:`FAR_OFFSETS`
-    lateral offsets each (``Track.far_angle_table``, a row every ≤ 0.5 m).
+    lateral offsets each (``Track.far_angle_table``, a row every ≤ 0.25 m).
 
 A window is a contiguous slice of the whole track's tables starting a little behind the
 vehicle, so moving it along the track costs nothing; the simulator cuts its chunks so that
@@ -36,7 +36,7 @@ __all__ = ["GEO", "CENTRE_ROWS", "FAR_ROWS", "FAR_OFFSETS", "CENTRE_COLUMNS", "T
 GEO = SignalLayout(("length", "s0_centre", "ds_centre", "s0_far", "ds_far", "offset0",
                     "d_offset"))
 CENTRE_COLUMNS = ("x", "y", "heading", "curvature")
-# Window sizes: 4096 centre rows are ≥ 409 m at 0.1 m, 1024 far rows ≥ 512 m at 0.5 m (a
+# Window sizes: 4096 centre rows are ≥ 409 m at 0.1 m, 1024 far rows ≥ 256 m at 0.25 m (a
 # short track has finer rows, so fewer metres); a 1 s chunk at 100 m/s needs 100 m.
 CENTRE_ROWS = 4096
 FAR_ROWS = 1024
@@ -130,7 +130,7 @@ def track_data(track: Track) -> TrackData:
     if offsets.size != FAR_OFFSETS:
         raise ValueError(f"far-angle table has {offsets.size} offsets, not {FAR_OFFSETS}")
     # The centre table is a numpy.linspace grid: row i at i·L/(rows − 1); the far table has
-    # a row every 0.5 m.
+    # a row every 0.25 m.
     data = TrackData(
         length=track.length, centre=_padded(centre, CENTRE_ROWS),
         s_centre=track.length / (n - 1), n_centre=n,
