@@ -3,6 +3,8 @@ nothing to the cache, results equal the earlier per-track build, logs stream to 
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import pytest
 
@@ -45,9 +47,11 @@ def _random_track(seed: int, bends: int = 6) -> Track:
 def test_results_equal_the_per_track_build(key):
     track, driver = key
     extra = {"distractions": [Distraction(10.0, 3.0)]} if track == "distraction" else {}
-    road = load_track(track)
     # The per-track build looked the far angle up in rows every 0.5 m; the default table
-    # is finer now (Track.far_angle_table), so the comparison uses the rows it had.
+    # is finer now (Track.far_angle_table), so the comparison uses the rows it had, on a
+    # copy of the track (the loaded one is shared by the process: its tables, and the
+    # simulator's data made of them, stay as they are).
+    road = copy.copy(load_track(track))
     half = 0.5 * road.lane_width
     road.__dict__["_default_far_table"] = road.far_angle_table(
         np.linspace(-half - 1.5, half + 1.5, 27), s_step=0.5)
