@@ -38,6 +38,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mpc_share.logs._schema import LogError
+from mpc_share.logs._spikes import spike_rows
 from mpc_share.logs._stretches import mask_runs
 from mpc_share.logs._validation import _unit_problems
 
@@ -51,9 +52,6 @@ EXCLUDED_PREFIX = "excluded:"
 """A log key ``excluded:NAME`` (boolean per sample) marks samples of column ``NAME`` that
 the fit leaves out (a clipped output)."""
 
-SPIKE_WINDOW = 9  # samples of the running median: wider than a spike of a few samples
-SPIKE_Z = 10.0  # robust noise scales a sample must stand out by ...
-SPIKE_SPREAD = 0.25  # ... and this share of the channel's robust spread
 CLIP_MIN_RUNS = 3  # separate flat runs exactly at an extreme that make a clipped channel
 CLIP_MIN_SAMPLES = 10
 CLIP_DEPARTURE = 0.1  # share of the spread a channel leaves an extreme by between excursions
@@ -132,30 +130,6 @@ def _stretch_ends(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     breaks = np.flatnonzero(np.diff(rows) > 1)
     return (rows[np.concatenate(([0], breaks + 1))],
             rows[np.concatenate((breaks, [rows.size - 1]))])
-
-
-def _robust_std(x: np.ndarray) -> float:
-    return 1.4826 * float(np.median(np.abs(x - np.median(x)))) if x.size else 0.0
-
-
-def _running_median(x: np.ndarray, width: int) -> np.ndarray:
-    half = width // 2
-    padded = np.concatenate([np.full(half, x[0]), x, np.full(half, x[-1])])
-    windows = np.lib.stride_tricks.sliding_window_view(padded, width)
-    return np.median(windows, axis=1)
-
-
-def _spikes(x: np.ndarray) -> np.ndarray:
-    """Indices of spike samples of a finite channel."""
-    if x.size < 4 * SPIKE_WINDOW:
-        return np.zeros(0, dtype=int)
-    deviation = x - _running_median(x, SPIKE_WINDOW)
-    q75, q25 = np.percentile(x, [75, 25])
-    spread = (q75 - q25) / 1.349
-    limit = max(SPIKE_Z * _robust_std(deviation), SPIKE_SPREAD * spread)
-    if not limit > 0:
-        return np.zeros(0, dtype=int)
-    return np.flatnonzero(np.abs(deviation) > limit)
 
 
 def _clipped(x: np.ndarray) -> np.ndarray:
@@ -453,7 +427,7 @@ def check_data(log: Mapping[str, np.ndarray],
                 "clipped", name, f"column {name!r} sits at its extremes in "
                 f"{clipped.size} samples (flat tops: a sensor at the end of its range); "
                 "those samples are left out", rows=clipped))
-        spikes = finite[_spikes(values)]
+        spikes = finite[spike_rows(values)]
         if spikes.size:
             found.append(DataFinding(
                 "spikes", name, f"column {name!r} has {spikes.size} spike sample(s)"

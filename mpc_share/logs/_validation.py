@@ -23,6 +23,7 @@ from mpc_share.logs._schema import (
     LogError,
     LogWarning,
 )
+from mpc_share.logs._spikes import spike_rows
 from mpc_share.logs._stretches import mask_runs
 
 __all__ = ["RESAMPLE_GAP_STEPS", "check_ranges", "resample", "sampling_gaps"]
@@ -162,9 +163,6 @@ def _unit_problems(log: Log) -> list[str]:
     problems = []
     finite = {name: log[name][np.isfinite(log[name])] for name in (*_ANGLE_LIMITS, "v")
               if name in log}
-    # Here, not at the top: the data checks import this module.
-    from mpc_share.logs._data_checks import _spikes
-
     for name, limit in _ANGLE_LIMITS.items():
         if name in finite and finite[name].size:
             values = finite[name]
@@ -173,7 +171,7 @@ def _unit_problems(log: Log) -> list[str]:
             # checks report and the robust fit discounts: those are not a unit.
             over = np.abs(values) > limit
             if over.any():
-                over[_spikes(values)] = False
+                over[spike_rows(values)] = False
             if over.any():
                 peak = float(np.max(np.abs(values[over])))
                 problems.append(f"column {name!r} looks like degrees (max |value| {peak:.4g} "
