@@ -35,8 +35,8 @@ from mpc_share.experiments._engagement import (
 )
 from mpc_share.identification import identify
 from mpc_share.logs import LogError
-from mpc_share.mpc import build_assist
-from mpc_share.params import HumanVariant, load_driver, load_vehicle
+from mpc_share.mpc import MPCSettings, build_assist, innovation_calibration
+from mpc_share.params import HumanVariant, ParameterError, load_driver, load_vehicle
 from mpc_share.road import load_track
 from mpc_share.sim import lane_half_margin, simulate
 
@@ -71,7 +71,8 @@ def scenarios(human: str) -> list[Scenario]:
 def identify_variant(human: HumanVariant, folder: Path, seed: int,
                      ident_assist: str = IDENT_ASSIST) -> tuple[Path, dict]:
     """Simulate the identification log of ``human`` (with the assist ``ident_assist``
-    built on :data:`IDENT_MODEL`, or ``none``), identify it; the result's path."""
+    built on :data:`IDENT_MODEL`, or ``none``), identify it; the result's path and what
+    the report keeps of the identification (with the drive itself as ``log``)."""
     track, vehicle = load_track("meander"), load_vehicle()
     assist = build_assist(ident_assist, track=track, vehicle=vehicle,
                           driver=load_driver(IDENT_MODEL))
@@ -83,7 +84,8 @@ def identify_variant(human: HumanVariant, folder: Path, seed: int,
     path.write_text(result.to_json())
     written = json.loads(result.to_json())
     return path, {"ident_s": time.perf_counter() - started, "fit": written["fit"],
-                  "innovation": written.get("innovation"), "ident_assist": ident_assist}
+                  "innovation": written.get("innovation"), "ident_assist": ident_assist,
+                  "log": log}
 
 
 def run_case(family: str, driver_name: str, folder: Path, seed: int,
@@ -94,16 +96,32 @@ def run_case(family: str, driver_name: str, folder: Path, seed: int,
     human_file = folder / f"{human.name}.toml"
     human.to_toml(human_file)
     result_file, ident = identify_variant(human, folder, seed, ident_assist)
+    log = ident.pop("log")
     identified = load_driver(result_file)
     case = {"family": family, "driver": driver_name, "human": human.to_mapping(),
             "identified": identified.as_dict(), **ident, "runs": []}
+    calibration = None
+    try:
+        load_driver(result_file, controller=True)
+        built_on = str(result_file)
+    except ParameterError as exc:
+        # The tool builds no controller on a fit that did not converge; what the engineer
+        # then deploys is the paper-parameter controller, its engagement detector
+        # calibrated on the same drive (``simulate --calibrate-on LOG``). Its rows stay
+        # ``identified`` (the pipeline's outcome), and the case says why.
+        case["refused"] = " ".join(str(exc).split())
+        built_on = f"paper:{driver_name}"
+        calibration = innovation_calibration([log], driver, period=MPCSettings().dt)
+        case["fallback_calibration"] = calibration.to_dict()
     for scenario in scenarios(str(human_file)):
         events = [*scenario.distractions, *scenario.hands_off]
         for controller in CONTROLLERS:
-            model = {"identified": str(result_file), "paper": f"paper:{driver_name}",
+            model = {"identified": built_on, "paper": f"paper:{driver_name}",
                      "none": f"paper:{driver_name}"}[controller]
             mode = "none" if controller == "none" else MODE
-            outcome = run_scenario(replace(scenario, controller_driver=model), mode)
+            outcome = run_scenario(replace(scenario, controller_driver=model), mode,
+                                   calibration=calibration if controller == "identified"
+                                   else None)
             m = outcome.metrics
             row = {"scenario": scenario.name, "controller": controller,
                    "lane_kept": m["lane_exit_s"] == 0.0, "max_abs_y": m["max_abs_y"],
@@ -160,7 +178,10 @@ def checks(cases: list[dict]) -> list[tuple[str, bool, str]]:
             (f"{label}: lane kept on the nominal meander", nominal["lane_kept"],
              f"max |y| {nominal['max_abs_y']:.3f} m"),
             (f"{label}: conflict energy ≤ the paper-parameter controller's (every scenario)",
-             _energy(runs, "conflict_energy"), f"{detail} N²·m²·s"),
+             _energy(runs, "conflict_energy") and "refused" not in case,
+             f"{detail} N²·m²·s" if "refused" not in case else
+             "no identified model to pay for itself: the identification did not converge, "
+             "the pipeline fell back to the paper parameters"),
             (f"{label}: distraction max |y_cg| ≤ {DISTRACTION_LIMIT} m",
              distraction["max_abs_y"] <= DISTRACTION_LIMIT,
              f"{distraction['max_abs_y']:.3f} m"),
@@ -189,14 +210,28 @@ def summary(cases: list[dict]) -> list[str]:
         nom = [r[("meander/nominal", c)] for c in CONTROLLERS]
         dis = [r[("distraction-arc", c)] for c in CONTROLLERS]
         share = nom[0].get("unreliable_share", float("nan"))
+        # A fit that did not converge: the identified rows are the pipeline's fallback.
+        driver = case["driver"] + (" (fallback)" if "refused" in case else "")
         lines.append(
-            f"| {case['family']} | {case['driver']} | "
+            f"| {case['family']} | {driver} | "
             + " / ".join(f"{x['max_abs_y']:.3f}" for x in nom)
             + f" | {nom[0]['conflict_energy']:.0f} / {nom[1]['conflict_energy']:.0f} | "
             + " / ".join(f"{x['max_abs_y']:.3f}" for x in dis)
             + f" | {nom[0]['false_alarms']:.0f} / {nom[1]['false_alarms']:.0f} | {share:.2f} | "
             + " / ".join(_delay(x) for x in dis[:2]) + " |")
     return lines
+
+
+def _fallbacks(cases: list[dict]) -> list[str]:
+    """A paragraph on the cases whose identification did not converge (none: nothing)."""
+    refused = [f"{c['family']} × {c['driver']}" for c in cases if "refused" in c]
+    if not refused:
+        return []
+    return [f"*(fallback)*: the identification of {', '.join(refused)} did not converge; "
+            "the tool builds no controller on it, so its `identified` rows are the "
+            "paper-parameter controller with the engagement detector calibrated on the "
+            "identification drive (`simulate --calibrate-on LOG`), and its conflict target "
+            "counts as not met (no identified model paid for itself).", ""]
 
 
 def _ident_drive(cases: list[dict]) -> str:
@@ -236,7 +271,7 @@ def markdown(cases: list[dict], results: list[tuple[str, bool, str]], wall: floa
         "the events.", "",
         "Families: " + "; ".join(f"`{k}` = {v}" for k, v in FAMILIES.items()
                                  if k in {c["family"] for c in cases}) + ".", "",
-        "## Summary", "", *summary(cases), "", "## Every run", "",
+        "## Summary", "", *summary(cases), "", *_fallbacks(cases), "## Every run", "",
         "| family | driver | scenario | controller | lane kept | max abs y [m] | "
         "conflict energy | conflict energy, attentive | rms gamma_a [N·m] | false alarms | "
         "detect delay [s] |",

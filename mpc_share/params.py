@@ -536,8 +536,12 @@ def load_human(spec: str | Path | DriverParams | HumanVariant = "paper:default"
     return HumanVariant.from_mapping(driver, data["human"], source=str(spec))
 
 
-def load_driver(spec: str | Path | DriverParams | HumanVariant = "paper:default"
-                ) -> DriverParams:
+# The IPOPT statuses of a fit whose estimates are an optimum (docs/result-format.md).
+FIT_SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+
+
+def load_driver(spec: str | Path | DriverParams | HumanVariant = "paper:default",
+                *, controller: bool = False) -> DriverParams:
     """Load a driver parameter set.
 
     Parameters
@@ -545,6 +549,11 @@ def load_driver(spec: str | Path | DriverParams | HumanVariant = "paper:default"
     spec
         ``paper:default``, ``paper:S1`` … ``paper:S5``, a TOML file of the eight
         parameters, or an identification result JSON (docs/result-format.md).
+    controller
+        The set becomes a controller's driver model: refuse an identification result
+        whose fit did not converge (its solver status is not one of
+        :data:`FIT_SUCCESS_STATUSES`), whose estimates are not an optimum. Simulating
+        such a driver as the human, or analysing it, is still allowed.
 
     Examples
     --------
@@ -589,6 +598,16 @@ def load_driver(spec: str | Path | DriverParams | HumanVariant = "paper:default"
                                  f"({type(exc).__name__})") from None
         if not isinstance(data, dict) or not isinstance(data.get("params"), dict):
             raise ParameterError(f"driver file {path} has no 'params' object")
+        status = data["solver"].get("status") if isinstance(data.get("solver"), dict) \
+            else None
+        if controller and status is not None and status not in FIT_SUCCESS_STATUSES:
+            # An assist built on estimates that are not an optimum acts on a driver that
+            # does not exist (one such fit had Kc at its bound and a fit of -10^7 %).
+            raise ParameterError(
+                f"{path}: its identification did not converge (solver status {status}), "
+                "so no controller is built on it: identify again (a longer or livelier "
+                "log, or fixed parameters) or give the controller a paper driver (calibrated on "
+                "the drive with simulate --calibrate-on LOG)")
         values: dict[str, Any] = {}
         for key, entry in data["params"].items():
             values[key] = entry.get("value") if isinstance(entry, dict) else entry

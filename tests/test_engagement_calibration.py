@@ -169,3 +169,67 @@ def test_detection_delay_not_measured_when_flagged_before_the_event():
             "innovation_z": np.zeros(t.size)}
     report = detection_report(late, (Distraction(10.0, 3.0),))
     assert report["delay_s"] == pytest.approx(0.4) and report["flagged_at_start"] == 0.0
+
+
+def test_a_log_file_calibrates_a_controller_without_a_result(nm2_pipeline, tmp_path):
+    from mpc_share.logs import write_log
+    from mpc_share.mpc import calibration_from_log
+
+    log, *_ = nm2_pipeline
+    path = tmp_path / "drive.csv"
+    write_log(path, log)
+    paper = load_driver("paper:S3")
+    from_file = calibration_from_log(path, paper, period=0.04)
+    direct = innovation_calibration([log], paper, period=0.04)
+    assert from_file.rms == pytest.approx(direct.rms, rel=1e-3)
+    assert from_file.peak == pytest.approx(direct.peak, rel=1e-3)
+    # The paper model explains this human worse than the model identified from the drive.
+    assert from_file.rms > load_calibration(str(nm2_pipeline[2])).rms
+    with pytest.raises(ParameterError, match="calibration log .*missing.csv"):
+        calibration_from_log(tmp_path / "missing.csv", paper)
+
+
+def test_calibrate_on_is_checked_before_the_run(tmp_path, capsys):
+    from tests._cli import run_cli
+
+    out = tmp_path / "run.csv"
+    code, _, err = run_cli(capsys, "simulate", "--duration", "2", "--assist", "mpc-partner",
+                           "--calibrate-on", tmp_path / "x.csv", "--out", out)
+    assert code == 2 and "--calibrate-on" in err and "mpc-adaptive" in err
+    code, _, err = run_cli(capsys, "simulate", "--duration", "2", "--assist", "mpc-adaptive",
+                           "--calibrate-on", tmp_path / "missing.csv", "--out", out)
+    assert code == 2 and "calibration log" in err and len(err.strip().splitlines()) == 1
+    assert not out.exists()
+
+
+@pytest.mark.slow
+def test_paper_controller_calibrated_on_the_drive_raises_no_alarm(nm2_pipeline, tmp_path):
+    from mpc_share.mpc import MPCSettings
+
+    log, _, _, human_file = nm2_pipeline
+    nominal = Scenario("meander/nominal", "meander", 60 / 3.6, str(human_file), "paper:S3")
+    plain = run_scenario(nominal, "mpc-adaptive")
+    calibration = innovation_calibration([log], load_driver("paper:S3"),
+                                         period=MPCSettings().dt)
+    calibrated = run_scenario(nominal, "mpc-adaptive", calibration=calibration)
+    # Uncalibrated, the paper model's error on this human is taken for lapses.
+    assert detection_report(plain.result.log)["false_alarms"] > 0
+    assert detection_report(calibrated.result.log)["false_alarms"] == 0
+    assert np.nanmin(calibrated.result.log["innovation_mismatch"]) >= calibration.rms
+    assert calibrated.metrics["lane_exit_s"] == 0.0
+
+
+def test_simulate_starts_the_detector_from_the_drivers_own_result(nm2_pipeline, tmp_path,
+                                                                  capsys):
+    from mpc_share.logs import read_log
+    from tests._cli import run_cli
+
+    _, _, result_file, _ = nm2_pipeline
+    level = load_calibration(str(result_file)).rms
+    for extra in ([], ["--controller-driver", result_file]):
+        out = tmp_path / f"run{len(extra)}.csv"
+        code, _, err = run_cli(capsys, "simulate", "--duration", "3", "--driver", result_file,
+                               "--assist", "mpc-adaptive", *extra, "--out", out)
+        assert code == 0, err
+        mismatch = read_log(out, required=("innovation_mismatch",))["innovation_mismatch"]
+        assert np.nanmin(mismatch) >= level * (1 - 1e-6)

@@ -120,3 +120,66 @@ def test_the_parameter_table_is_the_one_in_the_docs_and_in_validation():
         assert (unit, text.strip()) == (spec.unit, spec.description), name
         assert (float(lo), float(hi)) == spec.bounds and (float(p_lo), float(p_hi)) == \
             spec.plausible, name
+
+
+def _result(tmp_path, status: str):
+    d = load_driver("paper:S3")
+    path = tmp_path / f"{status}.result.json"
+    path.write_text(json.dumps({
+        "params": {n: {"value": v} for n, v in zip(d.names(), d.to_vector(), strict=True)},
+        "solver": {"status": status}}))
+    return path, d
+
+
+@pytest.mark.parametrize("status", ["Diverging_Iterates", "Maximum_Iterations_Exceeded",
+                                    "Restoration_Failed"])
+def test_no_controller_is_built_on_a_fit_that_did_not_converge(tmp_path, status):
+    path, d = _result(tmp_path, status)
+    # The human may still be simulated and analysed with the estimates ...
+    np.testing.assert_allclose(load_driver(path).to_vector(), d.to_vector())
+    # ... but a controller's model from them is refused, naming the file and the status.
+    with pytest.raises(ParameterError, match=f"{path.name}.*did not converge.*{status}"):
+        load_driver(path, controller=True)
+
+
+@pytest.mark.parametrize("status", ["Solve_Succeeded", "Solved_To_Acceptable_Level"])
+def test_a_converged_fit_makes_a_controller(tmp_path, status):
+    path, d = _result(tmp_path, status)
+    np.testing.assert_allclose(load_driver(path, controller=True).to_vector(), d.to_vector())
+
+
+def test_the_command_line_refuses_an_unconverged_controller_model(tmp_path, capsys):
+    from tests._cli import run_cli
+
+    path, _ = _result(tmp_path, "Diverging_Iterates")
+    out = tmp_path / "run.csv"
+    for args in (["simulate", "--track", "meander", "--duration", "2", "--assist", "mpc-partner",
+                  "--controller-driver", path, "--out", out],
+                 ["simulate", "--track", "meander", "--duration", "2", "--assist", "mpc-partner",
+                  "--driver", path, "--out", out]):
+        code, stdout, err = run_cli(capsys, *args)
+        assert code == 2 and "did not converge" in err and "Traceback" not in err
+        assert len(err.strip().splitlines()) == 1 and not out.exists()
+    # Without an assist the estimates drive the simulated human: allowed.
+    code, _, err = run_cli(capsys, "simulate", "--track", "meander", "--duration", "2",
+                           "--driver", path, "--out", out)
+    assert code == 0 and out.exists(), err
+
+
+@pytest.mark.parametrize("command", [
+    ["compare", "--driver", "{r}", "--scenarios", "nominal", "--tracks", "meander"],
+    ["analyze", "--robust", "--assist", "mpc-partner", "--driver", "{r}"],
+    ["export", "--driver", "{r}", "--out-dir", "{tmp}/exported"],
+    ["bench", "--driver", "{r}", "--steps", "20"],
+    ["sweep", "{tmp}/plan.toml", "--out", "{tmp}/swept"],
+])
+def test_every_command_that_builds_a_controller_refuses_an_unconverged_model(
+        tmp_path, capsys, command):
+    from tests._cli import run_cli
+
+    path, _ = _result(tmp_path, "Maximum_Iterations_Exceeded")
+    (tmp_path / "plan.toml").write_text(
+        f'drivers = ["{path.name}"]\nmodes = ["mpc-partner"]\ntracks = ["meander"]\n')
+    code, _, err = run_cli(capsys, *[a.format(r=path, tmp=tmp_path) for a in command])
+    assert code == 2 and "did not converge" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "exported").exists() and not (tmp_path / "swept").exists()

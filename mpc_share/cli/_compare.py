@@ -97,7 +97,7 @@ def register(app: typer.Typer) -> None:
             standard_scenarios,
         )
         from mpc_share.mpc import ASSIST_MODES, MPCSettings
-        from mpc_share.params import load_human, load_vehicle
+        from mpc_share.params import load_driver, load_human, load_vehicle
         from mpc_share.road import load_track, opendrive_spec, split_opendrive_spec
 
         set_verbosity(quiet, verbose)
@@ -125,6 +125,8 @@ def register(app: typer.Typer) -> None:
             load_track(name)  # bad names fail here, before any simulation
         if driver is not None:
             load_human(driver)  # the simulated human may be a variant ([human] table)
+            if any(mode != "none" for mode in mode_list):
+                load_driver(driver, controller=True)  # before any run, not after the first
         load_human(mismatch_driver)
         veh = load_vehicle(vehicle)
         settings = MPCSettings.from_toml(mpc_settings) if mpc_settings else MPCSettings()

@@ -85,7 +85,8 @@ def register(app: typer.Typer) -> None:
         from mpc_share.params import load_driver, load_vehicle
         from mpc_share.road import load_track
 
-        drv, veh, trk = load_driver(driver), load_vehicle(vehicle), load_track(track)
+        drv = load_driver(driver, controller=True)
+        veh, trk = load_vehicle(vehicle), load_track(track)
         settings = MPCSettings.from_toml(mpc_settings) if mpc_settings else MPCSettings()
         if horizon is not None:  # the command line's explicit choice beats the file's
             settings = settings.replace(horizon=horizon)

@@ -68,6 +68,10 @@ def register(app: typer.Typer) -> None:
         assist: Annotated[str, typer.Option(help="|".join(ASSIST_MODES))] = NO_ASSIST,
         controller_driver: Annotated[str | None, typer.Option(
             help="driver model inside the controller (default: --driver)")] = None,
+        calibrate_on: Annotated[Path | None, typer.Option(
+            help="mpc-adaptive: a log of this driver (docs/log-format.md) to calibrate the "
+                 "engagement detector's innovation level on, with the controller's model "
+                 "(default: the identification result's own block, else none)")] = None,
         assist_max: Annotated[float | None, typer.Option(help="assist torque limit, N·m")]
         = None,
         mpc_settings: Annotated[Path | None, typer.Option(help="MPC settings TOML")] = None,
@@ -121,6 +125,7 @@ def register(app: typer.Typer) -> None:
             for option, value in (("--mpc-settings", mpc_settings),
                                   ("--assist-max", assist_max),
                                   ("--controller-driver", controller_driver),
+                                  ("--calibrate-on", calibrate_on),
                                   ("--forecast", forecast),
                                   ("--online-identification", online_identification or None)):
                 if value is not None:
@@ -134,6 +139,8 @@ def register(app: typer.Typer) -> None:
             fail(f"--forecast must be model or hold, got {forecast!r}")
         if online_identification and assist != "mpc-adaptive":
             fail("--online-identification needs --assist mpc-adaptive")
+        if calibrate_on is not None and assist != "mpc-adaptive":
+            fail("--calibrate-on calibrates the engagement detector of --assist mpc-adaptive")
         use_mpc_backend(mpc_backend)
         if mpc_backend == "c" and assist == "mpc-adaptive":
             fail("--mpc-backend c: the mpc-adaptive mode has no C step (use auto or python)")
@@ -181,6 +188,7 @@ def register(app: typer.Typer) -> None:
                 CBackendUnavailable,
                 MPCSettings,
                 build_assist,
+                calibration_from_log,
                 load_calibration,
                 step_provenance,
             )
@@ -191,7 +199,10 @@ def register(app: typer.Typer) -> None:
                 settings = settings.replace(limits=settings.limits.replace(gamma_a_max=assist_max))
             if forecast is not None:
                 settings = settings.replace(forecast=forecast)
-            model_driver = load_driver(controller_driver or drv)
+            model_driver = load_driver(controller_driver or driver, controller=True)
+            calibration = load_calibration(controller_driver or driver)
+            if calibrate_on is not None:
+                calibration = calibration_from_log(calibrate_on, model_driver, settings.dt)
             # How long the run is, for whether compiling the C step pays for itself.
             if duration is not None:
                 run_s = duration
@@ -204,8 +215,7 @@ def register(app: typer.Typer) -> None:
                                           settings=settings,
                                           online_identification=online_identification,
                                           control_steps=int(run_s / settings.dt),
-                                          calibration=load_calibration(
-                                              controller_driver or drv))
+                                          calibration=calibration)
             except CBackendUnavailable as exc:
                 fail(f"--mpc-backend c: {exc}")
             status(step_provenance(controller), json_output)

@@ -317,7 +317,8 @@ def export_solver(
     if mode not in MODES:
         raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
     controller = SharedControlMPC(mode, track=load_track(track_for_reference),
-                                  vehicle=load_vehicle(vehicle), driver=load_driver(driver),
+                                  vehicle=load_vehicle(vehicle),
+                                  driver=load_driver(driver, controller=True),
                                   settings=settings)
     return controller.export_c(out_dir, **options)
 

@@ -205,7 +205,8 @@ def run_benchmark(
     if realtime and not realtime_available():
         raise PermissionError("realtime scheduling (SCHED_FIFO) is not permitted here")
     say = progress or (lambda message: None)
-    drv, veh, trk = load_driver(driver), load_vehicle(vehicle), load_track(track)
+    drv = load_driver(driver, controller=True)
+    veh, trk = load_vehicle(vehicle), load_track(track)
     st = settings or MPCSettings()
     if horizon is not None:
         st = st.replace(horizon=horizon)

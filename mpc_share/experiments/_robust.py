@@ -167,7 +167,7 @@ def parameter_box(source: str | Path, population: bool = False
     driver) and the box the smallest and largest value of each parameter over the sets
     S1–S5 of the paper's Table 1.
     """
-    nominal = load_driver(source)
+    nominal = load_driver(source, controller=True)  # its intervals mean nothing else
     names = DriverParams.names()
     if population:
         values = np.array([d.to_vector() for d in _table1()])

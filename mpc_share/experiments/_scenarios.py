@@ -22,6 +22,7 @@ from mpc_share.mpc import (
     ASSIST_MODES,
     FALLBACK,
     SOLVED,
+    InnovationCalibration,
     MPCSettings,
     build_assist,
     load_calibration,
@@ -225,19 +226,27 @@ def _qp_statistics(log: dict[str, np.ndarray], period_samples: int) -> dict[str,
 
 
 def run_scenario(scenario: Scenario, mode: str, *, settings: MPCSettings | None = None,
-                 vehicle: VehicleParams | None = None) -> Outcome:
+                 vehicle: VehicleParams | None = None,
+                 calibration: InnovationCalibration | None = None) -> Outcome:
     """Simulate ``scenario`` with the assist ``mode`` (``none``, ``mpc-disturbance``,
-    ``mpc-partner``); returns the :class:`Outcome`."""
+    ``mpc-partner``, ``mpc-adaptive``); returns the :class:`Outcome`.
+
+    ``calibration``: the engagement detector's innovation level (``mpc-adaptive``); by
+    default the ``innovation`` block of the controller's identification result, if any.
+    """
     vehicle = vehicle or load_vehicle()
     settings = settings or MPCSettings()
     track = load_track(scenario.track)
     online = scenario.online_identification and ASSIST_MODES.get(mode) == ADAPTIVE
     assist = build_assist(mode, track=track, vehicle=vehicle,
-                          driver=load_driver(scenario.controller_driver), settings=settings,
+                          driver=load_driver(scenario.controller_driver,
+                                             controller=mode != "none"),
+                          settings=settings,
                           online_identification=online,
                           control_steps=None if scenario.duration is None
                           else int(scenario.duration / settings.dt),
-                          calibration=load_calibration(scenario.controller_driver))
+                          calibration=calibration
+                          or load_calibration(scenario.controller_driver))
     result = simulate(track, vehicle, load_human(scenario.driver), scenario.speed,
                       duration=scenario.duration, distractions=scenario.distractions,
                       gusts=scenario.gusts, hands_off=scenario.hands_off, assist=assist,
@@ -392,7 +401,7 @@ def prediction_errors(scenario: Scenario, settings: MPCSettings | None = None,
     vehicle = vehicle or load_vehicle()
     settings = settings or MPCSettings()
     track = load_track(scenario.track)
-    model_driver = load_driver(scenario.controller_driver)
+    model_driver = load_driver(scenario.controller_driver, controller=True)
     recorder = MeasurementRecorder(settings.dt)
     simulate(track, vehicle, load_human(scenario.driver), scenario.speed,
              duration=scenario.duration, distractions=scenario.distractions,

@@ -47,7 +47,7 @@ from mpc_share._options import option
 from mpc_share._pool import ORPHAN_POLL_S, SigintFlag, dask_client, task_runner
 from mpc_share.identification._model import set_solver_threads
 from mpc_share.identification._options import IdentifyOptions
-from mpc_share.params import VehicleParams
+from mpc_share.params import FIT_SUCCESS_STATUSES, VehicleParams
 
 __all__ = ["LOG_SUFFIXES", "SUCCESS_STATUSES", "ORPHAN_POLL_S", "BatchInterrupted",
            "BatchOptions", "find_logs", "identify_file", "identify_batch", "result_names",
@@ -56,7 +56,7 @@ __all__ = ["LOG_SUFFIXES", "SUCCESS_STATUSES", "ORPHAN_POLL_S", "BatchInterrupte
 LOG_SUFFIXES = (".csv", ".parquet", ".mf4", ".mdf", ".mat")
 SUMMARY_NAME = "summary.csv"
 # IPOPT statuses of a fit whose estimates are an optimum (casadi's ``success``).
-SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+SUCCESS_STATUSES = FIT_SUCCESS_STATUSES
 
 
 class BatchInterrupted(KeyboardInterrupt):

@@ -19,8 +19,8 @@ _NAMES: dict[str, tuple[str, ...]] = {
     "mpc_share.mpc._adaptive": ("AdaptiveSharedControlMPC", "build_adaptive_formulation"),
     "mpc_share.mpc._assist": ("AUTO_C_MIN_STEPS", "MPC_BACKENDS", "build_assist",
         "default_mpc_backend", "set_default_mpc_backend", "step_provenance"),
-    "mpc_share.mpc._calibration": ("innovation_calibration", "load_calibration",
-        "replay_innovation"),
+    "mpc_share.mpc._calibration": ("calibration_from_log", "innovation_calibration",
+        "load_calibration", "replay_innovation"),
     "mpc_share.mpc._controller": ("BACKENDS", "FALLBACK", "MAX_SAMPLE_GAP",
         "MEASUREMENT_LIMITS", "NO_QP", "PREVIEW_LIMITS", "QP_ERROR", "SOLVED",
         "CBackendUnavailable", "SharedControlMPC", "StepResult", "TrackPreview",
@@ -58,6 +58,7 @@ if TYPE_CHECKING:  # static view of the lazy names, for type checkers and the AP
         step_provenance,
     )
     from mpc_share.mpc._calibration import (
+        calibration_from_log,
         innovation_calibration,
         load_calibration,
         replay_innovation,
@@ -166,6 +167,7 @@ __all__ = [
     "EngagementDetector",
     "EngagementSettings",
     "InnovationCalibration",
+    "calibration_from_log",
     "innovation_calibration",
     "load_calibration",
     "replay_innovation",

@@ -33,7 +33,8 @@ from mpc_share.mpc._engagement import (
 from mpc_share.mpc._estimator import foh_lowpass
 from mpc_share.params import DriverParams, ParameterError
 
-__all__ = ["replay_innovation", "innovation_calibration", "load_calibration"]
+__all__ = ["replay_innovation", "innovation_calibration", "load_calibration",
+           "calibration_from_log"]
 
 _SLOTS = {name: DVR_STATES.slot(name) for name in ("x1", "x2", "delta", "gamma_d")}
 _COLUMNS = ("t", "v", "theta_near", "theta_far", "delta_sw", "gamma_s", "gamma_d")
@@ -138,3 +139,23 @@ def load_calibration(spec: object) -> InnovationCalibration | None:
         return InnovationCalibration.from_dict(block)
     except ValueError as exc:
         raise ParameterError(f"{path}: innovation: {exc}") from None
+
+
+def calibration_from_log(path: str | Path, driver: DriverParams, period: float = 0.04
+                         ) -> InnovationCalibration:
+    """The detector's innovation level with ``driver`` on the log file ``path``
+    (docs/log-format.md; ``gamma_a`` optional), for a controller whose model has no
+    identification result of its own: a paper driver, or the fallback when a fit did not
+    converge. Raises :class:`~mpc_share.params.ParameterError` (one line) for a log that
+    cannot be read or has no sample carrying evidence."""
+    from mpc_share.logs import LogError, read_log
+
+    try:
+        log = read_log(path)
+    except (LogError, OSError) as exc:
+        raise ParameterError(f"calibration log {path}: {' '.join(str(exc).split())}") from None
+    calibration = innovation_calibration([log], driver, period=period)
+    if calibration is None:
+        raise ParameterError(f"calibration log {path}: no sample the engagement detector "
+                             "can judge (every one blanked or not finite)")
+    return calibration

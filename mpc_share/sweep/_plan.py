@@ -444,6 +444,12 @@ def load_plan(path: str | Path) -> SweepPlan:
     if bad:
         raise PlanError(f"{where}: modes: unknown {', '.join(bad)} (choose from "
                         f"{', '.join(ASSIST_MODES)})")
+    if any(mode != "none" for mode in modes):
+        for spec in specs:  # each driver is its runs' controller model too
+            try:
+                load_driver(local(spec), controller=True)
+            except ValueError as exc:
+                raise PlanError(f"{where}: drivers: {exc}") from None
     duration = _number(data, "duration", where, 0.1, 3600.0) if "duration" in data else None
     logs = data.get("logs", False)
     if not isinstance(logs, bool):
