@@ -289,6 +289,8 @@ CHECKS = (
            ("identify_misspec_smoke.md",)),
           ("prepare_roundtrip", ("--seeds", "1"), (r"Largest gap to the complete log",),
            ("prepare_roundtrip.md",)),
+          ("pose_offset_sensitivity", ("--roads", "curves.xodr", "--tag", "smoke"),
+           (r"curves\.xodr shift \+0\.00 cm",), ("pose_offset_sensitivity_smoke.md",)),
           ("mcu_step", ("--horizon", "10", "--duration", "2", "--out",
                         "{results}/mcu_step"), (), ("mcu_step.md",)),
           ("opendrive_lanes", (), (r"curves\.xodr: 56–60 km/h",), ("opendrive_lanes.md",)),

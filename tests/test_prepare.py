@@ -311,3 +311,32 @@ def test_cli_prepare_pose_on_an_opendrive_lane(tmp_path, capsys):
     err = capsys.readouterr().err
     assert code == 2 and "--road-id and --lane" in err and "Traceback" not in err
     assert not (tmp_path / "other.csv").exists()
+
+
+def test_the_pose_offsets_mean_error_is_reported_and_warned(drive):
+    from mpc_share.prepare._prepare import MEAN_OFFSET_LIMIT
+
+    track, vehicle, log = drive
+    means, reports = [], []
+    for seed in range(8):
+        raw = gnss_pose_log(log, rate=10.0, position_sigma=0.1, heading_sigma=0.005,
+                            seed=40 + seed)
+        prepared = _quietly(prepare_log, raw, PrepareOptions(source="pose"), road=track,
+                            vehicle=vehicle)
+        means.append(float(np.nanmean(_error(prepared.log, log, "y_cg"))))
+        reports.append(prepared.report)
+    sigma = reports[0].offset_mean_sigma
+    # Independent truth: the spread of the drive-averaged error over noise draws. The
+    # smoother also has the heading and the gyro, so it does a little better than the
+    # fixes alone (the reported figure), never far better: what it averages is theirs.
+    assert 0.3 * sigma < np.std(means) < 1.5 * sigma
+    assert sigma > MEAN_OFFSET_LIMIT
+    for report in reports:
+        assert any("offset averaged over the log" in w and "Kc" in w for w in report.warnings)
+        assert "its mean over the log to ±" in report.describe()
+    # An RTK-grade pose: no warning.
+    raw = gnss_pose_log(log, rate=10.0, position_sigma=0.02, heading_sigma=0.002, seed=7)
+    rtk = _quietly(prepare_log, raw, PrepareOptions(source="pose"), road=track,
+                   vehicle=vehicle).report
+    assert rtk.offset_mean_sigma < MEAN_OFFSET_LIMIT
+    assert not any("offset averaged" in w for w in rtk.warnings)

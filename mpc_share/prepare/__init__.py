@@ -17,11 +17,12 @@ from mpc_share.prepare._prepare import (
     PrepareOptions,
     PrepareReport,
     prepare_log,
+    road_angles,
 )
 from mpc_share.prepare._signals import estimate_lag, interpolate_updates, sideslip, updates
 
 __all__ = [
     "MODEL_NOISE", "SOURCES", "LaneGeometry", "PoseSmoothing", "PrepareOptions", "PrepareReport",
     "PreparedLog", "estimate_lag", "gyro_noise", "interpolate_updates", "lane_geometry",
-    "prepare_log", "shift_polynomial", "sideslip", "smooth_pose", "updates",
+    "prepare_log", "road_angles", "shift_polynomial", "sideslip", "smooth_pose", "updates",
 ]

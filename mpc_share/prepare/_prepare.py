@@ -65,6 +65,10 @@ LIKELIHOOD_PROBE_S = 0.05
 # Process noise of the heading error when the yaw rate is the heading's derivative (its
 # noise cannot be told from the signal), rad/s/√Hz.
 DERIVED_YAW_RATE_NOISE = 5e-4
+# m: the pose's offset averaged over the log, known to less than this, biases no driver
+# parameter by more than a few percent (docs/from-your-car.md: on esmini's curves.xodr a
+# common offset error of 1 cm moves Kc by about 20 % and Kp by 13 %).
+MEAN_OFFSET_LIMIT = 0.002
 
 
 _AUTO = ("position_sigma", "heading_sigma", "yaw_rate_sigma")  # options that take "auto"
@@ -216,6 +220,11 @@ class PrepareReport:
     offset_sigma : float or None
         Pose: the smoother's standard deviation of the offset ``y_cg``, m (rms over the
         log): its error reaches the near angle divided by the near-point distance.
+    offset_mean_sigma : float or None
+        Pose: the standard deviation of the offset's error averaged over the log, m: the
+        fixes' noise over the square root of their number (white fixes; a GNSS whose
+        error drifts slowly does worse). Over :data:`MEAN_OFFSET_LIMIT` a warning says
+        what it does to an identification.
     """
 
     source: str
@@ -239,6 +248,7 @@ class PrepareReport:
     offset_sigma: float | None = None
     latency_likelihood_s: float | None = None
     latency_likelihood_ratio: float | None = None
+    offset_mean_sigma: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """The report as a JSON-serialisable dict."""
@@ -276,7 +286,10 @@ class PrepareReport:
                          f"{self.yaw_rate_noise:.1e} rad/s/√Hz ({how('yaw_rate_sigma')})")
             lines.append(f"smoother: gyro bias {1000 * self.gyro_bias:+.2f} mrad/s, speed "
                          f"scale {self.speed_scale:.4f}, offset known to "
-                         f"±{100 * self.offset_sigma:.1f} cm")
+                         f"±{100 * self.offset_sigma:.1f} cm"
+                         + ("" if self.offset_mean_sigma is None else
+                            f", its mean over the log to ±{1000 * self.offset_mean_sigma:.1f} "
+                            "mm"))
         if self.low_confidence_share is not None:
             lines.append(f"low-confidence lane reports dropped: "
                          f"{100 * self.low_confidence_share:.1f} %")
@@ -475,6 +488,22 @@ def _far_angle_between_reports(t: np.ndarray, v: np.ndarray, t_reports: np.ndarr
     return theta_far
 
 
+def road_angles(road: Any, s: np.ndarray, y_cg: np.ndarray, psi_l: np.ndarray, l_s: float
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """The near and far angles (rad) of a car at arc length ``s`` (m) of ``road`` (a
+    :class:`~mpc_share.road.Track` or centre line), ``y_cg`` (m) to the left of its lane
+    centre and ``psi_l`` (rad) off its heading, as the model defines them (docs/model.md):
+    the near point ``l_s`` (m) ahead, the tangent point of the lane edge. ``nan`` where
+    ``s`` or ``y_cg`` is not finite."""
+    from mpc_share.dynamics import near_angle, near_point_offset
+
+    s, y_cg = np.asarray(s, dtype=float), np.asarray(y_cg, dtype=float)
+    covered = np.isfinite(s) & np.isfinite(y_cg)
+    theta_far = np.full(s.shape, np.nan)
+    theta_far[covered] = road.tangent_far_angle(s[covered], y_cg[covered])
+    return near_angle(psi_l, near_point_offset(y_cg, psi_l, l_s), l_s), theta_far
+
+
 def _road(road: Any, transform: Any, options: PrepareOptions) -> tuple[Any, str]:
     """The road a pose is map-matched onto, and its name for the report."""
     from mpc_share.road import CentreLine, Track, load_centre_line, load_track
@@ -512,7 +541,6 @@ def _projection(table: Mapping[str, np.ndarray]):
 def _from_pose(table: dict[str, np.ndarray], options: PrepareOptions, road: Any,
                vehicle: Any, where: str, notes: list[str]
                ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-    from mpc_share.dynamics import near_angle, near_point_offset
     from mpc_share.logs import LogError
 
     if road is None:
@@ -586,11 +614,19 @@ def _from_pose(table: dict[str, np.ndarray], options: PrepareOptions, road: Any,
     rho[covered] = road.curvature(s[covered])
     psi_l = np.where(covered, smoothed.psi_l, np.nan)
     y_cg = np.where(covered, smoothed.y_cg, np.nan)
-    theta_far = np.full(t.size, np.nan)
-    theta_far[covered] = road.tangent_far_angle(s[covered], y_cg[covered])
-    l_s = vehicle.l_s
+    theta_near, theta_far = road_angles(road, s, y_cg, psi_l, vehicle.l_s)
     derived = {"y_cg": y_cg, "psi_l": psi_l, "rho": rho, "theta_far": theta_far, "s": s,
-               "theta_near": near_angle(psi_l, near_point_offset(y_cg, psi_l, l_s), l_s)}
+               "theta_near": theta_near}
+    # The gyro and the heading measure the offset's derivatives only: averaged over the
+    # log it keeps the fixes' averaged noise, which no smoother removes and which the
+    # identification cannot tell from the driver (docs/from-your-car.md).
+    mean_sigma = smoothed.position_sigma / math.sqrt(fixes.size)
+    if mean_sigma > MEAN_OFFSET_LIMIT:
+        notes.append(
+            f"the offset averaged over the log is known to about ±{1000 * mean_sigma:.1f} mm "
+            f"only ({fixes.size} fixes of {smoothed.position_sigma:.3f} m): on a winding "
+            "road each millimetre of a common offset error can move Kc by 2 % and Kp by "
+            "1.3 %; a longer drive or a more precise pose (RTK) brings it down")
     for name in ("x", "y"):
         derived[name] = interpolate_updates(t, shifted, table[name][fixes], options.max_gap)
     if heading is not None:
@@ -598,7 +634,7 @@ def _from_pose(table: dict[str, np.ndarray], options: PrepareOptions, road: Any,
                                                  options.max_gap)
     info = {"t_reports": t_fix, "latency": latency, "estimate": estimate,
             "correlation": correlation, "error": error, "low_share": None, "road": road_name,
-            "pose": smoothed, "likelihood": (peak, ratio)}
+            "pose": smoothed, "likelihood": (peak, ratio), "offset_mean_sigma": mean_sigma}
     return derived, info
 
 
@@ -819,7 +855,7 @@ def prepare_log(
         dropout_s=dropout_s, dropouts=dropouts, low_confidence_share=info["low_share"],
         gamma_s=gamma_s_source, road=info["road"], options=asdict(options), warnings=notes,
         latency_likelihood_s=likelihood_peak, latency_likelihood_ratio=likelihood_ratio,
-        **_pose_report(info.get("pose")))
+        offset_mean_sigma=info.get("offset_mean_sigma"), **_pose_report(info.get("pose")))
     from mpc_share.logs import LogWarning
 
     for message in notes:
