@@ -373,3 +373,34 @@ def test_a_vehicle_thrown_off_the_road_is_a_divergence_not_an_internal_error():
     with pytest.raises(FloatingPointError, match="left the road geometry"):
         simulate(load_track("meander"), load_vehicle(), load_driver("paper:S1"), 250 / 3.6,
                  duration=12.0, gusts=(Gust(2.0, 3.0, 20000.0),))
+
+
+def test_an_adaptive_run_starts_from_its_drivers_identified_level(tmp_path):
+    from mpc_share.logs import read_log
+    from mpc_share.mpc import InnovationCalibration
+    from mpc_share.params import load_driver
+    from mpc_share.sweep import load_plan
+    from mpc_share.sweep._run import run_one
+
+    driver = load_driver("paper:S3")
+    level = {"rms": 0.8, "peak": 2.5, "samples": 1000, "period": 0.04}
+    (tmp_path / "S3.result.json").write_text(json.dumps({
+        "params": {n: {"value": v} for n, v in zip(driver.names(), driver.to_vector(),
+                                                  strict=True)},
+        "solver": {"status": "Solve_Succeeded"}, "innovation": level}))
+    (tmp_path / "plan.toml").write_text(
+        'drivers = ["S3.result.json", "paper:S3"]\nmodes = ["mpc-partner", "mpc-adaptive"]\n'
+        'tracks = ["meander"]\nduration = 3\n')
+    runs = load_plan(tmp_path / "plan.toml").runs()
+    by = {(r.driver_label, r.mode): r for r in runs}
+    calibration = InnovationCalibration.from_dict(level)
+    assert by[("S3.result.json", "mpc-adaptive")].calibration == calibration
+    # Only the adaptive mode has a detector; a paper driver has no result to take it from.
+    assert by[("S3.result.json", "mpc-partner")].calibration is None
+    assert by[("paper:S3", "mpc-adaptive")].calibration is None
+    assert by[("S3.result.json", "mpc-adaptive")].run_id != by[("paper:S3", "mpc-adaptive")].run_id
+    row = run_one(by[("S3.result.json", "mpc-adaptive")], log_dir=str(tmp_path))
+    assert row["status"] == "ok", row["error"]
+    log = read_log(tmp_path / f"{by[('S3.result.json', 'mpc-adaptive')].run_id}.parquet",
+                   required=("innovation_mismatch",))
+    assert np.nanmin(log["innovation_mismatch"]) >= level["rms"] * (1 - 1e-9)

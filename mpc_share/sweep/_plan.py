@@ -22,10 +22,11 @@ import hashlib
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from mpc_share._modes import ADAPTIVE, ASSIST_MODES
 from mpc_share.params import (
     HUMAN_KEYS,
     DriverParams,
@@ -36,6 +37,9 @@ from mpc_share.params import (
     load_human,
     read_toml,
 )
+
+if TYPE_CHECKING:
+    from mpc_share.mpc import InnovationCalibration
 
 __all__ = ["PlanError", "Event", "Run", "SweepPlan", "HumanFamily", "load_plan",
            "sample_drivers", "EVENT_KINDS", "MAX_RUNS"]
@@ -86,6 +90,9 @@ class Run:
     assist_max: float | None = None
     mpc_settings: str | None = None
     human: HumanVariant | None = None
+    # mpc-adaptive: the engagement detector's level from the driver's identification
+    # result (its ``innovation`` block), as simulate and compare take it.
+    calibration: InnovationCalibration | None = None
 
     @property
     def human_label(self) -> str:
@@ -101,6 +108,8 @@ class Run:
                       self.mpc_settings)
         if human is not None:  # the nominal human keeps the run's former id
             key = (*key, human)
+        if self.calibration is not None:  # and so does an uncalibrated detector
+            key = (*key, sorted(self.calibration.to_dict().items()))
         return hashlib.sha256(repr(key).encode()).hexdigest()[:16]
 
 
@@ -142,6 +151,8 @@ class SweepPlan:
     source: str = "plan"
     factors: dict[str, int] = field(default_factory=dict)
     humans: tuple[HumanFamily, ...] = ()
+    # Driver label -> the innovation level of its identification result (mpc-adaptive).
+    calibrations: dict[str, InnovationCalibration] = field(default_factory=dict)
 
     def humans_of(self, label: str, driver: DriverParams | HumanVariant
                   ) -> list[tuple[str, HumanVariant | None]]:
@@ -169,9 +180,13 @@ class SweepPlan:
                             else listed
                         for event in self.events:
                             for mode in self.modes:
+                                calibration = (self.calibrations.get(label)
+                                               if ASSIST_MODES.get(mode) == ADAPTIVE
+                                               else None)
                                 runs.append(Run(len(runs), load_driver(driver), human_label,
                                                 track, speed, event, mode, self.duration,
-                                                self.assist_max, self.mpc_settings, human))
+                                                self.assist_max, self.mpc_settings, human,
+                                                calibration))
         return runs
 
 
@@ -375,7 +390,7 @@ def load_plan(path: str | Path) -> SweepPlan:
     relative to the plan's folder.
     """
     # Not from mpc_share.mpc: the parent process builds no QP.
-    from mpc_share._modes import ASSIST_MAX_RANGE_NM, ASSIST_MODES
+    from mpc_share._modes import ASSIST_MAX_RANGE_NM
     from mpc_share.road import load_track
 
     path = Path(path)
@@ -444,12 +459,18 @@ def load_plan(path: str | Path) -> SweepPlan:
     if bad:
         raise PlanError(f"{where}: modes: unknown {', '.join(bad)} (choose from "
                         f"{', '.join(ASSIST_MODES)})")
+    calibrations = {}
     if any(mode != "none" for mode in modes):
+        from mpc_share.mpc import load_calibration
+
         for spec in specs:  # each driver is its runs' controller model too
             try:
                 load_driver(local(spec), controller=True)
+                calibration = load_calibration(local(spec))
             except ValueError as exc:
                 raise PlanError(f"{where}: drivers: {exc}") from None
+            if calibration is not None:
+                calibrations[spec] = calibration
     duration = _number(data, "duration", where, 0.1, 3600.0) if "duration" in data else None
     logs = data.get("logs", False)
     if not isinstance(logs, bool):
@@ -465,7 +486,7 @@ def load_plan(path: str | Path) -> SweepPlan:
     families = _families(data.get("humans"), where)
     plan = SweepPlan(tuple(drivers), tuple(local(t) for t in tracks), speeds_kmh, events,
                      tuple(modes), duration, logs, assist_max, mpc_settings, where,
-                     humans=families)
+                     humans=families, calibrations=calibrations)
     n_humans = len(drivers) * (1 + sum(f.n for f in families))
     total = n_humans * len(tracks) * len(speeds_kmh) * len(events) * len(modes)
     if total > MAX_RUNS:

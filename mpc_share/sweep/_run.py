@@ -101,7 +101,7 @@ def run_one(run: Run, log_dir: str | None = None) -> dict[str, Any]:
             settings = settings.replace(limits=settings.limits.replace(gamma_a_max=run.assist_max))
         # The controller models the simulated driver (an assist tuned to its driver).
         assist = build_assist(run.mode, track=track, vehicle=vehicle, driver=run.driver,
-                              settings=settings)
+                              settings=settings, calibration=run.calibration)
         # The simulated human: the driver model itself, or a variant of it.
         speed = default_speed(track) if math.isnan(run.speed_kmh) else run.speed_kmh / 3.6
         result = simulate(track, vehicle, run.human or run.driver, speed,
