@@ -20,13 +20,13 @@ _NAMES: dict[str, tuple[str, ...]] = {
     "mpc_share.mpc._assist": ("AUTO_C_MIN_STEPS", "MPC_BACKENDS", "build_assist",
         "default_mpc_backend", "set_default_mpc_backend", "step_provenance"),
     "mpc_share.mpc._calibration": ("calibration_from_log", "innovation_calibration",
-        "load_calibration", "replay_innovation"),
+        "replay_innovation"),
     "mpc_share.mpc._controller": ("BACKENDS", "FALLBACK", "MAX_SAMPLE_GAP",
         "MEASUREMENT_LIMITS", "NO_QP", "PREVIEW_LIMITS", "QP_ERROR", "SOLVED",
         "CBackendUnavailable", "SharedControlMPC", "StepResult", "TrackPreview",
         "needs_new_model", "osqp_settings"),
-    "mpc_share.mpc._engagement": ("EngagementDetector", "EngagementSettings",
-        "InnovationCalibration"),
+    "mpc_share.mpc._engagement": ("EngagementDetector", "EngagementSettings"),
+    "mpc_share.mpc._innovation": ("InnovationCalibration", "load_calibration"),
     "mpc_share.mpc._estimator": ("MEASUREMENTS", "DriverStateEstimator", "foh_lowpass"),
     "mpc_share.mpc._formulation": ("OSQP_INFTY", "QPFormulation", "build_formulation"),
     "mpc_share.mpc._online": ("OnlineIdentifier",),
@@ -60,7 +60,6 @@ if TYPE_CHECKING:  # static view of the lazy names, for type checkers and the AP
     from mpc_share.mpc._calibration import (
         calibration_from_log,
         innovation_calibration,
-        load_calibration,
         replay_innovation,
     )
     from mpc_share.mpc._controller import (
@@ -82,7 +81,6 @@ if TYPE_CHECKING:  # static view of the lazy names, for type checkers and the AP
     from mpc_share.mpc._engagement import (
         EngagementDetector,
         EngagementSettings,
-        InnovationCalibration,
     )
     from mpc_share.mpc._estimator import (
         MEASUREMENTS,
@@ -94,6 +92,7 @@ if TYPE_CHECKING:  # static view of the lazy names, for type checkers and the AP
         QPFormulation,
         build_formulation,
     )
+    from mpc_share.mpc._innovation import InnovationCalibration, load_calibration
     from mpc_share.mpc._online import OnlineIdentifier
     from mpc_share.mpc._prediction import (
         PREDICTION_VIEWS,

@@ -59,11 +59,7 @@ from mpc_share._buffered import Buffered
 from mpc_share._modes import ADAPTIVE, PARTNER
 from mpc_share.dynamics import DVR_STATES
 from mpc_share.mpc._controller import SharedControlMPC
-from mpc_share.mpc._engagement import (
-    EngagementDetector,
-    EngagementSettings,
-    InnovationCalibration,
-)
+from mpc_share.mpc._engagement import EngagementDetector, EngagementSettings
 from mpc_share.mpc._estimator import MEASUREMENTS, DriverStateEstimator
 from mpc_share.mpc._follow import follow
 from mpc_share.mpc._formulation import (
@@ -74,6 +70,7 @@ from mpc_share.mpc._formulation import (
     qp_functions,
 )
 from mpc_share.mpc._handback import BendHandback
+from mpc_share.mpc._innovation import InnovationCalibration
 from mpc_share.mpc._prediction import PREDICTION_VIEWS, TAYLOR_ORDER, expm_taylor, taylor_squarings
 from mpc_share.mpc._risk import LaneRiskSchedule
 from mpc_share.mpc._settings import MPCSettings

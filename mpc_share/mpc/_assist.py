@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from mpc_share._modes import ADAPTIVE, ASSIST_MODES
 from mpc_share.mpc._controller import SharedControlMPC
-from mpc_share.mpc._engagement import InnovationCalibration
+from mpc_share.mpc._innovation import InnovationCalibration
 from mpc_share.mpc._settings import MPCSettings
 from mpc_share.params import DriverParams, VehicleParams
 from mpc_share.road import Track

@@ -17,7 +17,6 @@ the level, as it is in the assisted runs the detector will judge.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Mapping, Sequence
 from dataclasses import replace
 from pathlib import Path
@@ -25,12 +24,9 @@ from pathlib import Path
 import numpy as np
 
 from mpc_share.dynamics import DVR_STATES, pade_time_constant, visual_command
-from mpc_share.mpc._engagement import (
-    EngagementDetector,
-    EngagementSettings,
-    InnovationCalibration,
-)
+from mpc_share.mpc._engagement import EngagementDetector, EngagementSettings
 from mpc_share.mpc._estimator import foh_lowpass
+from mpc_share.mpc._innovation import InnovationCalibration, load_calibration
 from mpc_share.params import DriverParams, ParameterError
 
 __all__ = ["replay_innovation", "innovation_calibration", "load_calibration",
@@ -118,27 +114,6 @@ def innovation_calibration(logs: Sequence[Mapping[str, np.ndarray]], driver: Dri
     return InnovationCalibration(rms=float(np.sqrt(np.mean(nu**2))),
                                  peak=float(np.max(np.abs(nu))), samples=int(nu.size),
                                  period=float(period))
-
-
-def load_calibration(spec: object) -> InnovationCalibration | None:
-    """The ``innovation`` block of an identification result JSON (the controller's
-    driver file), or ``None`` for anything else (a ``paper:`` set, a TOML file, a
-    parameter set, a result without the block)."""
-    if not isinstance(spec, str | Path) or str(spec).startswith("paper:"):
-        return None
-    path = Path(str(spec))
-    if path.suffix.lower() != ".json" or not path.is_file():
-        return None
-    try:
-        block = json.loads(path.read_text()).get("innovation")
-    except (OSError, ValueError, AttributeError):
-        return None
-    if block is None:
-        return None
-    try:
-        return InnovationCalibration.from_dict(block)
-    except ValueError as exc:
-        raise ParameterError(f"{path}: innovation: {exc}") from None
 
 
 def calibration_from_log(path: str | Path, driver: DriverParams, period: float = 0.04

@@ -100,6 +100,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mpc_share.dynamics import DVR_STATES, visual_command
+from mpc_share.mpc._innovation import InnovationCalibration
 from mpc_share.params import DriverParams
 
 __all__ = ["EngagementSettings", "EngagementDetector", "InnovationCalibration"]
@@ -175,52 +176,6 @@ class EngagementSettings:
             raise ValueError("EngagementSettings.g_max must be at least threshold")
         if not 0 < self.reliable_ratio <= 1:
             raise ValueError("EngagementSettings.reliable_ratio must be in (0, 1]")
-
-
-@dataclass(frozen=True)
-class InnovationCalibration:
-    """The innovation level of an identified driver model on its own identification log.
-
-    Attributes
-    ----------
-    rms : float
-        RMS of the innovation over the samples that carry evidence (not blanked), N·m.
-    peak : float
-        Largest absolute innovation over those samples, N·m.
-    samples : int
-        Number of control instants it was measured over, -.
-    period : float
-        Control period of the replay, s.
-    """
-
-    rms: float
-    peak: float
-    samples: int = 0
-    period: float = 0.04
-
-    def __post_init__(self) -> None:
-        for name in ("rms", "peak"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0):
-                raise ValueError(f"InnovationCalibration.{name} must be finite and >= 0, "
-                                 f"got {value!r}")
-
-    def to_dict(self) -> dict[str, float]:
-        """``{"rms", "peak", "samples", "period"}`` (N·m, N·m, -, s): the result file's
-        ``innovation`` block."""
-        return {"rms": float(self.rms), "peak": float(self.peak),
-                "samples": int(self.samples), "period": float(self.period)}
-
-    @classmethod
-    def from_dict(cls, data: dict) -> InnovationCalibration:
-        """The inverse of :meth:`to_dict`; ``ValueError`` naming a missing or bad key."""
-        try:
-            return cls(rms=float(data["rms"]), peak=float(data["peak"]),
-                       samples=int(data.get("samples", 0)),
-                       period=float(data.get("period", 0.04)))
-        except (KeyError, TypeError) as exc:
-            raise ValueError(f"innovation calibration needs numbers rms and peak: {exc}"
-                             ) from None
 
 
 class EngagementDetector:
