@@ -233,3 +233,22 @@ def test_simulate_starts_the_detector_from_the_drivers_own_result(nm2_pipeline, 
         assert code == 0, err
         mismatch = read_log(out, required=("innovation_mismatch",))["innovation_mismatch"]
         assert np.nanmin(mismatch) >= level * (1 - 1e-6)
+
+
+def test_simulate_calibrate_on_a_log(nm2_pipeline, tmp_path, capsys):
+    from mpc_share.logs import read_log, write_log
+    from mpc_share.mpc import MPCSettings
+    from tests._cli import run_cli
+
+    log, _, _, human_file = nm2_pipeline
+    drive = tmp_path / "drive.csv"
+    write_log(drive, log)
+    expected = innovation_calibration([log], load_driver("paper:S3"), period=MPCSettings().dt)
+    out = tmp_path / "run.csv"
+    code, _, err = run_cli(capsys, "simulate", "--duration", "3", "--driver", human_file,
+                           "--assist", "mpc-adaptive", "--controller-driver", "paper:S3",
+                           "--calibrate-on", drive, "--out", out)
+    assert code == 0, err
+    assert f"innovation {expected.rms:.2f} N·m RMS" in err
+    mismatch = read_log(out, required=("innovation_mismatch",))["innovation_mismatch"]
+    assert np.nanmin(mismatch) >= expected.rms * (1 - 1e-3)

@@ -203,6 +203,9 @@ def register(app: typer.Typer) -> None:
             calibration = load_calibration(controller_driver or driver)
             if calibrate_on is not None:
                 calibration = calibration_from_log(calibrate_on, model_driver, settings.dt)
+                status(f"engagement detector calibrated on {calibrate_on}: innovation "
+                       f"{calibration.rms:.2f} N·m RMS, {calibration.peak:.2f} N·m at most "
+                       f"({calibration.samples} instants)", json_output)
             # How long the run is, for whether compiling the C step pays for itself.
             if duration is not None:
                 run_s = duration
