@@ -252,6 +252,17 @@ def test_an_aligning_torque_logged_as_zeros_names_the_way_out(clean):
     assert "repaired by identify" not in format_description(description)
 
 
+def test_a_far_angle_of_zero_throughout_names_a_straight_road(clean):
+    # What prepare derives from a pose on a road without bends (docs/from-your-car.md).
+    description = describe_log({**clean, "theta_far": np.zeros_like(clean["theta_far"])})
+    assert not description["usable_for_identification"]
+    assert any("'theta_far' does not move" in r and "straight" in r
+               for r in description["reasons"])
+    # Any other constant is a field the logger did not record: no talk of roads.
+    findings = check_data({**clean, "theta_far": np.full_like(clean["theta_far"], 0.2)})
+    assert "straight" not in findings[0].message
+
+
 def test_the_near_angle_sign_is_not_judged(clean):
     # Its correlation with the other channels depends on how the driver places the car in
     # the bends (strongly negative for a driver anticipating half a second ahead): a

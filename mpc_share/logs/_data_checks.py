@@ -349,6 +349,11 @@ def still_channels(log: Mapping[str, np.ndarray],
         unit = "N·m" if name.startswith("gamma") else "rad"
         hint = ("; a log without the aligning torque leaves the column out and gives "
                 "beta and r, from which it is derived" if name == "gamma_s" else "")
+        if name == "theta_far" and x[0] == 0.0:
+            # What prepare derives on a road without bends: no tangent point in view.
+            hint = ("; or the road is straight throughout (no tangent point in view, the "
+                    "far angle is 0 by definition): a drive without bends cannot show how "
+                    "the driver anticipates them")
         found.append(DataFinding(
             "still", name, f"column {name!r} does not move (constant at {x[0] + 0.0:.4g} {unit} "
             "over the whole log): the logger did not record it, or the mapping points at "
