@@ -540,6 +540,48 @@ def load_human(spec: str | Path | DriverParams | HumanVariant = "paper:default"
 FIT_SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 
 
+def read_result(path: Path) -> dict[str, Any]:
+    """An identification result JSON as a dict with a ``params`` object;
+    :class:`ParameterError` in one line for a file that is not one."""
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ParameterError(f"driver file not found: {path}") from None
+    except json.JSONDecodeError as exc:
+        raise ParameterError(f"driver file {path} is not valid JSON: {exc}") from None
+    except RecursionError:
+        raise ParameterError(f"driver file {path} is nested too deeply to be a result "
+                             "JSON") from None
+    except (UnicodeDecodeError, IsADirectoryError) as exc:
+        raise ParameterError(f"driver file {path} is not a JSON text file "
+                             f"({type(exc).__name__})") from None
+    if not isinstance(data, dict) or not isinstance(data.get("params"), dict):
+        raise ParameterError(f"driver file {path} has no 'params' object")
+    return data
+
+
+def result_driver(data: dict[str, Any], path: Path, spec: str, *, controller: bool = False
+                  ) -> DriverParams:
+    """The driver parameters of a result read by :func:`read_result` (``controller``: as
+    :func:`load_driver`'s)."""
+    status = data["solver"].get("status") if isinstance(data.get("solver"), dict) else None
+    if controller and status is not None and status not in FIT_SUCCESS_STATUSES:
+        # An assist built on estimates that are not an optimum acts on a driver that does
+        # not exist (one such fit had Kc at its bound and a fit of -10^7 %).
+        raise ParameterError(
+            f"{path}: its identification did not converge (solver status {status}), so no "
+            "controller is built on it: identify again (a longer or livelier log, or fixed "
+            "parameters) or give the controller a paper driver (calibrated on the drive "
+            "with simulate --calibrate-on LOG)")
+    values: dict[str, Any] = {}
+    for key, entry in data["params"].items():
+        values[key] = entry.get("value") if isinstance(entry, dict) else entry
+        if isinstance(values[key], (dict, list)):
+            raise ParameterError(f"driver file {path}: params.{key} must be a number or "
+                                 "an object with a numeric 'value'")
+    return DriverParams.from_mapping(values, name=path.stem, source=spec)
+
+
 def load_driver(spec: str | Path | DriverParams | HumanVariant = "paper:default",
                 *, controller: bool = False) -> DriverParams:
     """Load a driver parameter set.
@@ -584,37 +626,7 @@ def load_driver(spec: str | Path | DriverParams | HumanVariant = "paper:default"
     if suffix == ".toml":
         return DriverParams.from_mapping(read_toml(path, "driver"), name=path.stem, source=spec)
     if suffix == ".json":
-        try:
-            data = json.loads(path.read_text())
-        except FileNotFoundError:
-            raise ParameterError(f"driver file not found: {path}") from None
-        except json.JSONDecodeError as exc:
-            raise ParameterError(f"driver file {path} is not valid JSON: {exc}") from None
-        except RecursionError:
-            raise ParameterError(f"driver file {path} is nested too deeply to be a result "
-                                 "JSON") from None
-        except (UnicodeDecodeError, IsADirectoryError) as exc:
-            raise ParameterError(f"driver file {path} is not a JSON text file "
-                                 f"({type(exc).__name__})") from None
-        if not isinstance(data, dict) or not isinstance(data.get("params"), dict):
-            raise ParameterError(f"driver file {path} has no 'params' object")
-        status = data["solver"].get("status") if isinstance(data.get("solver"), dict) \
-            else None
-        if controller and status is not None and status not in FIT_SUCCESS_STATUSES:
-            # An assist built on estimates that are not an optimum acts on a driver that
-            # does not exist (one such fit had Kc at its bound and a fit of -10^7 %).
-            raise ParameterError(
-                f"{path}: its identification did not converge (solver status {status}), "
-                "so no controller is built on it: identify again (a longer or livelier "
-                "log, or fixed parameters) or give the controller a paper driver (calibrated on "
-                "the drive with simulate --calibrate-on LOG)")
-        values: dict[str, Any] = {}
-        for key, entry in data["params"].items():
-            values[key] = entry.get("value") if isinstance(entry, dict) else entry
-            if isinstance(values[key], (dict, list)):
-                raise ParameterError(f"driver file {path}: params.{key} must be a number or "
-                                     "an object with a numeric 'value'")
-        return DriverParams.from_mapping(values, name=path.stem, source=spec)
+        return result_driver(read_result(path), path, spec, controller=controller)
     raise ParameterError(
         f"unknown driver {spec!r}: use paper:default|paper:S1..S5, a .toml or a .json file"
     )

@@ -101,7 +101,7 @@ def register(app: typer.Typer) -> None:
 
         from mpc_share.cli._events import parse_distraction, parse_gust, parse_hands_off
         from mpc_share.logs import read_log, write_log
-        from mpc_share.params import load_driver, load_human, load_vehicle
+        from mpc_share.params import load_human, load_vehicle
         from mpc_share.road import load_track
         from mpc_share.sim import (
             ROAD_CRUISE_SPEED,
@@ -189,7 +189,7 @@ def register(app: typer.Typer) -> None:
                 MPCSettings,
                 build_assist,
                 calibration_from_log,
-                load_calibration,
+                controller_model,
                 step_provenance,
             )
 
@@ -199,8 +199,7 @@ def register(app: typer.Typer) -> None:
                 settings = settings.replace(limits=settings.limits.replace(gamma_a_max=assist_max))
             if forecast is not None:
                 settings = settings.replace(forecast=forecast)
-            model_driver = load_driver(controller_driver or driver, controller=True)
-            calibration = load_calibration(controller_driver or driver)
+            model_driver, calibration = controller_model(controller_driver or driver)
             if calibrate_on is not None:
                 calibration = calibration_from_log(calibrate_on, model_driver, settings.dt)
                 status(f"engagement detector calibrated on {calibrate_on}: innovation "

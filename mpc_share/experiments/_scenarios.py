@@ -25,7 +25,7 @@ from mpc_share.mpc import (
     InnovationCalibration,
     MPCSettings,
     build_assist,
-    load_calibration,
+    controller_model,
 )
 from mpc_share.params import VehicleParams, load_driver, load_human, load_vehicle
 from mpc_share.road import load_track
@@ -238,15 +238,14 @@ def run_scenario(scenario: Scenario, mode: str, *, settings: MPCSettings | None 
     settings = settings or MPCSettings()
     track = load_track(scenario.track)
     online = scenario.online_identification and ASSIST_MODES.get(mode) == ADAPTIVE
-    assist = build_assist(mode, track=track, vehicle=vehicle,
-                          driver=load_driver(scenario.controller_driver,
-                                             controller=mode != "none"),
-                          settings=settings,
-                          online_identification=online,
+    model, level = ((load_driver(scenario.controller_driver), None)
+                    if ASSIST_MODES.get(mode) is None
+                    else controller_model(scenario.controller_driver))
+    assist = build_assist(mode, track=track, vehicle=vehicle, driver=model,
+                          settings=settings, online_identification=online,
                           control_steps=None if scenario.duration is None
                           else int(scenario.duration / settings.dt),
-                          calibration=calibration
-                          or load_calibration(scenario.controller_driver))
+                          calibration=calibration or level)
     result = simulate(track, vehicle, load_human(scenario.driver), scenario.speed,
                       duration=scenario.duration, distractions=scenario.distractions,
                       gusts=scenario.gusts, hands_off=scenario.hands_off, assist=assist,

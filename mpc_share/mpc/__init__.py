@@ -26,7 +26,8 @@ _NAMES: dict[str, tuple[str, ...]] = {
         "CBackendUnavailable", "SharedControlMPC", "StepResult", "TrackPreview",
         "needs_new_model", "osqp_settings"),
     "mpc_share.mpc._engagement": ("EngagementDetector", "EngagementSettings"),
-    "mpc_share.mpc._innovation": ("InnovationCalibration", "load_calibration"),
+    "mpc_share.mpc._innovation": ("InnovationCalibration", "controller_model",
+        "load_calibration"),
     "mpc_share.mpc._estimator": ("MEASUREMENTS", "DriverStateEstimator", "foh_lowpass"),
     "mpc_share.mpc._formulation": ("OSQP_INFTY", "QPFormulation", "build_formulation"),
     "mpc_share.mpc._online": ("OnlineIdentifier",),
@@ -92,7 +93,11 @@ if TYPE_CHECKING:  # static view of the lazy names, for type checkers and the AP
         QPFormulation,
         build_formulation,
     )
-    from mpc_share.mpc._innovation import InnovationCalibration, load_calibration
+    from mpc_share.mpc._innovation import (
+        InnovationCalibration,
+        controller_model,
+        load_calibration,
+    )
     from mpc_share.mpc._online import OnlineIdentifier
     from mpc_share.mpc._prediction import (
         PREDICTION_VIEWS,
@@ -167,6 +172,7 @@ __all__ = [
     "EngagementSettings",
     "InnovationCalibration",
     "calibration_from_log",
+    "controller_model",
     "innovation_calibration",
     "load_calibration",
     "replay_innovation",

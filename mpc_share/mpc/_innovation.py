@@ -1,4 +1,5 @@
-"""The engagement detector's innovation level as a result file carries it.
+"""The engagement detector's innovation level as a result file carries it, and the
+controller's driver model read with it.
 
 Light on purpose (no CasADi): a sweep plan reads its drivers' levels in the parent
 process, which builds no model. The detector is :mod:`mpc_share.mpc._engagement`, the
@@ -12,9 +13,15 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from mpc_share.params import ParameterError
+from mpc_share.params import (
+    DriverParams,
+    ParameterError,
+    load_driver,
+    read_result,
+    result_driver,
+)
 
-__all__ = ["InnovationCalibration", "load_calibration"]
+__all__ = ["InnovationCalibration", "controller_model", "load_calibration"]
 
 
 @dataclass(frozen=True)
@@ -63,22 +70,48 @@ class InnovationCalibration:
                              ) from None
 
 
-def load_calibration(spec: object) -> InnovationCalibration | None:
-    """The ``innovation`` block of an identification result JSON (the controller's
-    driver file), or ``None`` for anything else (a ``paper:`` set, a TOML file, a
-    parameter set, a result without the block)."""
+def _result_path(spec: object) -> Path | None:
+    """The path of a driver file that may carry an ``innovation`` block (a result JSON),
+    else ``None`` (a ``paper:`` set, a TOML file, a parameter set)."""
     if not isinstance(spec, str | Path) or str(spec).startswith("paper:"):
         return None
     path = Path(str(spec))
-    if path.suffix.lower() != ".json" or not path.is_file():
-        return None
-    try:
-        block = json.loads(path.read_text()).get("innovation")
-    except (OSError, ValueError, AttributeError):
-        return None
+    return path if path.suffix.lower() == ".json" else None
+
+
+def _level(data: object, path: Path) -> InnovationCalibration | None:
+    """The ``innovation`` block of a parsed result, ``None`` without one."""
+    block = data.get("innovation") if isinstance(data, dict) else None
     if block is None:
         return None
     try:
         return InnovationCalibration.from_dict(block)
     except ValueError as exc:
         raise ParameterError(f"{path}: innovation: {exc}") from None
+
+
+def load_calibration(spec: object) -> InnovationCalibration | None:
+    """The ``innovation`` block of an identification result JSON (the controller's
+    driver file), or ``None`` for anything else (a ``paper:`` set, a TOML file, a
+    parameter set, a result without the block, a file that cannot be read)."""
+    path = _result_path(spec)
+    if path is None or not path.is_file():
+        return None
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return _level(data, path)
+
+
+def controller_model(spec: str | Path | DriverParams
+                     ) -> tuple[DriverParams, InnovationCalibration | None]:
+    """A controller's driver model from ``spec`` (as :func:`~mpc_share.params.load_driver`
+    takes it) and its engagement detector's level, from one read of the file: a result
+    whose fit did not converge is refused (:class:`~mpc_share.params.ParameterError`),
+    its ``innovation`` block is the level (``None`` for any other driver)."""
+    path = _result_path(spec)
+    if path is None:
+        return load_driver(spec, controller=True), None
+    data = read_result(path)
+    return result_driver(data, path, str(spec), controller=True), _level(data, path)

@@ -461,12 +461,11 @@ def load_plan(path: str | Path) -> SweepPlan:
                         f"{', '.join(ASSIST_MODES)})")
     calibrations = {}
     if any(mode != "none" for mode in modes):
-        from mpc_share.mpc import load_calibration
+        from mpc_share.mpc import controller_model
 
         for spec in specs:  # each driver is its runs' controller model too
             try:
-                load_driver(local(spec), controller=True)
-                calibration = load_calibration(local(spec))
+                _, calibration = controller_model(local(spec))
             except ValueError as exc:
                 raise PlanError(f"{where}: drivers: {exc}") from None
             if calibration is not None:
