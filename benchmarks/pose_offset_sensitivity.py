@@ -26,24 +26,20 @@ import warnings
 import numpy as np
 from _smoke import reduced
 from prepare_roundtrip import (
-    DRAW_STRIDE,
     HEADING_SIGMA,
     OPENDRIVE_ROAD,
-    POSE_SEED,
     POSITION_SIGMA,
     RESULTS,
-    S_END,
     assess,
-    speed_profile,
+    drive,
+    pose_draw,
 )
 
-from mpc_share.experiments import gnss_pose_log
 from mpc_share.identification import identify
 from mpc_share.logs import LogWarning
 from mpc_share.params import load_driver, load_vehicle
 from mpc_share.prepare import PrepareOptions, prepare_log, road_angles
 from mpc_share.road import load_track
-from mpc_share.sim import simulate
 
 ROADS = {"meander": "meander", "curves.xodr": str(OPENDRIVE_ROAD)}
 SHIFTS_CM = reduced((-2.0, -1.0, -0.5, 0.0, 0.5, 1.0, 2.0), (0.0, 1.0))
@@ -54,12 +50,9 @@ def scan(driver: str, seed: int, draw: int, road_name: str, shifts_cm: list[floa
     vehicle, truth = load_vehicle(), load_driver(driver)
     road = ROADS[road_name]
     track = load_track(road)
-    log = simulate(track, vehicle, truth, speed_profile, s_start=0.0,
-                   s_end=min(S_END, track.length - 10.0), motor_noise=0.5,
-                   measurement_noise=0.01, seed=seed).log
+    log = drive(track, vehicle, truth, seed)
     complete = assess(identify(log, vehicle), truth, [])
-    pose = gnss_pose_log(log, rate=10.0, position_sigma=POSITION_SIGMA,
-                         heading_sigma=HEADING_SIGMA, seed=seed + POSE_SEED + DRAW_STRIDE * draw)
+    pose = pose_draw(log, seed, draw)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", LogWarning)
         prepared = prepare_log(pose, PrepareOptions(source="pose"), road=road,

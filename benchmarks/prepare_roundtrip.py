@@ -114,6 +114,20 @@ def _prepared(raw: dict, options: PrepareOptions, road, vehicle, truth) -> dict:
     return out
 
 
+def drive(track, vehicle, truth: DriverParams, seed: int) -> dict:
+    """The simulator's complete log of one round-trip drive of ``track``."""
+    return simulate(track, vehicle, truth, speed_profile, s_start=0.0,
+                    s_end=min(S_END, track.length - 10.0), motor_noise=0.5,
+                    measurement_noise=0.01, seed=seed).log
+
+
+def pose_draw(log: dict, seed: int, draw: int,
+              gnss: tuple[float, float] = (POSITION_SIGMA, HEADING_SIGMA)) -> dict:
+    """Noise draw ``draw`` of the 10 Hz GNSS pose a car logs of the drive ``seed``."""
+    return gnss_pose_log(log, rate=10.0, position_sigma=gnss[0], heading_sigma=gnss[1],
+                         seed=seed + POSE_SEED + DRAW_STRIDE * draw)
+
+
 def run(driver_name: str, seed: int, draws: int = 1,
         gnss: tuple[float, float] = (POSITION_SIGMA, HEADING_SIGMA)) -> dict:
     """One drive per road, identified complete and as a car logs it.
@@ -127,19 +141,15 @@ def run(driver_name: str, seed: int, draws: int = 1,
     out = {"driver": driver_name, "seed": seed}
     for suffix, road in (("", "meander"), ("_xodr", str(OPENDRIVE_ROAD))):
         track = load_track(road)
-        log = simulate(track, vehicle, truth, speed_profile, s_start=0.0,
-                       s_end=min(S_END, track.length - 10.0), motor_noise=0.5,
-                       measurement_noise=0.01, seed=seed).log
+        log = drive(track, vehicle, truth, seed)
         out["complete" + suffix] = assess(identify(log, vehicle), truth, [])
         base = out["complete" + suffix]["worst_percent"]
         cases = []
         for draw in range(draws):
-            pose = gnss_pose_log(log, rate=10.0, position_sigma=gnss[0],
-                                 heading_sigma=gnss[1],
-                                 seed=seed + POSE_SEED + DRAW_STRIDE * draw)
             # Map-matched onto the road as a user gives it: the track, or the OpenDRIVE
             # file.
-            cases.append(_prepared(pose, pose_options, road, vehicle, truth))
+            cases.append(_prepared(pose_draw(log, seed, draw, gnss), pose_options, road,
+                                   vehicle, truth))
         out["pose" + suffix] = cases[0]
         out["pose" + suffix + "_draws"] = [
             {"gap_points": case["worst_percent"] - base, "latency_ms": case["latency_ms"],
