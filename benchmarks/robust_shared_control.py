@@ -7,8 +7,11 @@ For every human variant family × driver: the variant drives the meander with mo
 and the car's assist on (the identification log), ``identify`` fits the driver model to
 that log and measures the engagement detector's innovation level on it, and the
 same variant then drives the nominal meander, the distraction scenario and the hands-off
-scenario with ``mpc-adaptive`` built on the identified model, on the paper's parameters
-of that driver, and with no assist. Writes a Markdown table and a JSON of every run next
+scenario with ``mpc-adaptive`` built on the identified model, on the nominal paper
+parameters (``paper:default``: what an engineer who has not identified this driver
+builds, the baseline the identification must beat), on that driver's own Table 1
+parameters (an oracle no engineer has for a driver they have not met, for reference),
+and with no assist. Writes a Markdown table and a JSON of every run next
 to it (``.json``); the human files and the identification results go to ``<out stem>/``.
 """
 
@@ -50,7 +53,8 @@ FAMILIES = {
 }
 DRIVERS = ("S1", "S3", "S5")
 MODE = "mpc-adaptive"
-CONTROLLERS = ("identified", "paper", "none")
+CONTROLLERS = ("identified", "nominal", "table-1", "none")
+NOMINAL_MODEL = "paper:default"  # the controller built without identifying the driver
 SCENARIOS = ("meander/nominal", "distraction-arc", "hands-off-bend")
 # The identification log: the variant on the meander at 60 km/h with white motor noise of
 # 1 N·m (the excitation a real drive has), 90 s, with the car's assist on: mpc-partner
@@ -106,17 +110,19 @@ def run_case(family: str, driver_name: str, folder: Path, seed: int,
         built_on = str(result_file)
     except ParameterError as exc:
         # The tool builds no controller on a fit that did not converge; what the engineer
-        # then deploys is the paper-parameter controller, its engagement detector
-        # calibrated on the same drive (``simulate --calibrate-on LOG``). Its rows stay
-        # ``identified`` (the pipeline's outcome), and the case says why.
+        # then deploys is the nominal controller, its engagement detector calibrated on
+        # the same drive (``simulate --calibrate-on LOG``). Its rows stay ``identified``
+        # (the pipeline's outcome), and the case says why.
         case["refused"] = " ".join(str(exc).split())
-        built_on = f"paper:{driver_name}"
-        calibration = innovation_calibration([log], driver, period=MPCSettings().dt)
+        built_on = NOMINAL_MODEL
+        calibration = innovation_calibration([log], load_driver(NOMINAL_MODEL),
+                                             period=MPCSettings().dt)
         case["fallback_calibration"] = calibration.to_dict()
     for scenario in scenarios(str(human_file)):
         events = [*scenario.distractions, *scenario.hands_off]
         for controller in CONTROLLERS:
-            model = {"identified": built_on, "paper": f"paper:{driver_name}",
+            model = {"identified": built_on, "nominal": NOMINAL_MODEL,
+                     "table-1": f"paper:{driver_name}",
                      "none": f"paper:{driver_name}"}[controller]
             mode = "none" if controller == "none" else MODE
             outcome = run_scenario(replace(scenario, controller_driver=model), mode,
@@ -154,10 +160,10 @@ def attentive_conflict(log: dict, events: list) -> float:
     return total + conflict_energy_between(log, start)
 
 
-def _energy(runs: dict, key: str) -> bool:
+def _energy(runs: dict, key: str, baseline: str = "nominal") -> bool:
     """The identified model's conflict energy (``key``: whole run or attentive part) at
-    most the paper-parameter controller's in every scenario."""
-    return all(runs[(s, "identified")][key] <= runs[(s, "paper")][key] * (1 + 1e-9)
+    most the ``baseline`` controller's in every scenario."""
+    return all(runs[(s, "identified")][key] <= runs[(s, baseline)][key] * (1 + 1e-9)
                for s in SCENARIOS)
 
 
@@ -173,15 +179,15 @@ def checks(cases: list[dict]) -> list[tuple[str, bool, str]]:
         nominal = runs[("meander/nominal", "identified")]
         distraction = runs[("distraction-arc", "identified")]
         detail = "; ".join(f"{s} {runs[(s, 'identified')]['conflict_energy']:.1f} vs "
-                           f"{runs[(s, 'paper')]['conflict_energy']:.1f}" for s in SCENARIOS)
+                           f"{runs[(s, 'nominal')]['conflict_energy']:.1f}" for s in SCENARIOS)
         out += [
             (f"{label}: lane kept on the nominal meander", nominal["lane_kept"],
              f"max |y| {nominal['max_abs_y']:.3f} m"),
-            (f"{label}: conflict energy ≤ the paper-parameter controller's (every scenario)",
+            (f"{label}: conflict energy ≤ the nominal controller's (every scenario)",
              _energy(runs, "conflict_energy") and "refused" not in case,
              f"{detail} N²·m²·s" if "refused" not in case else
              "no identified model to pay for itself: the identification did not converge, "
-             "the pipeline fell back to the paper parameters"),
+             "the pipeline fell back to the nominal controller"),
             (f"{label}: distraction max |y_cg| ≤ {DISTRACTION_LIMIT} m",
              distraction["max_abs_y"] <= DISTRACTION_LIMIT,
              f"{distraction['max_abs_y']:.3f} m"),
@@ -194,11 +200,11 @@ def checks(cases: list[dict]) -> list[tuple[str, bool, str]]:
 def summary(cases: list[dict]) -> list[str]:
     """One row per family × driver: the targets' numbers side by side (a Markdown table)."""
     lines = [
-        "| family | driver | nominal max abs y, identified / paper / none [m] | conflict "
-        "energy nominal, identified / paper | distraction max abs y, identified / paper "
-        "/ none [m] | false alarms nominal, identified / paper | innovation unreliable "
-        "(share of nominal run, identified) | distraction detect delay, identified / paper "
-        "[s] |",
+        "| family | driver | nominal max abs y, identified / nominal / table-1 / none [m] "
+        "| conflict energy nominal, identified / nominal / table-1 | distraction max abs y, "
+        "identified / nominal / table-1 / none [m] | false alarms nominal, identified / "
+        "nominal / table-1 | innovation unreliable (share of nominal run, identified) | "
+        "distraction detect delay, identified / nominal / table-1 [s] |",
         "|---|---|---|---|---|---|---:|---|",
     ]
     for case in cases:
@@ -215,10 +221,10 @@ def summary(cases: list[dict]) -> list[str]:
         lines.append(
             f"| {case['family']} | {driver} | "
             + " / ".join(f"{x['max_abs_y']:.3f}" for x in nom)
-            + f" | {nom[0]['conflict_energy']:.0f} / {nom[1]['conflict_energy']:.0f} | "
+            + " | " + " / ".join(f"{x['conflict_energy']:.0f}" for x in nom[:3]) + " | "
             + " / ".join(f"{x['max_abs_y']:.3f}" for x in dis)
-            + f" | {nom[0]['false_alarms']:.0f} / {nom[1]['false_alarms']:.0f} | {share:.2f} | "
-            + " / ".join(_delay(x) for x in dis[:2]) + " |")
+            + " | " + " / ".join(f"{x['false_alarms']:.0f}" for x in nom[:3])
+            + f" | {share:.2f} | " + " / ".join(_delay(x) for x in dis[:3]) + " |")
     return lines
 
 
@@ -229,7 +235,7 @@ def _fallbacks(cases: list[dict]) -> list[str]:
         return []
     return [f"*(fallback)*: the identification of {', '.join(refused)} did not converge; "
             "the tool builds no controller on it, so its `identified` rows are the "
-            "paper-parameter controller with the engagement detector calibrated on the "
+            "nominal controller with the engagement detector calibrated on the "
             "identification drive (`simulate --calibrate-on LOG`), and its conflict target "
             "counts as not met (no identified model paid for itself).", ""]
 
@@ -263,7 +269,10 @@ def markdown(cases: list[dict], results: list[tuple[str, bool, str]], wall: floa
         "that log (and measures the engagement detector's innovation level on it, the "
         "result's `innovation` block); the variant then "
         f"drives each scenario with `{MODE}` built on the identified model (`identified`), "
-        "on the driver's paper parameters (`paper`), and without assist (`none`). Lane "
+        f"on the nominal paper parameters (`nominal`, `{NOMINAL_MODEL}`: the controller "
+        "built without identifying the driver, the baseline of the targets), on the "
+        "driver's own Table 1 parameters (`table-1`: an oracle no engineer has for a driver "
+        "they have not met, for reference), and without assist (`none`). Lane "
         f"margin |y_cg| ≤ {margin:.2f} m. Conflict energy in N²·m²·s, assist torque RMS in "
         "N·m; *attentive*: outside the events and the "
         f"{RECOVERY_ALLOWANCE:g} s after them (the driver attentive; during a lapse the "
@@ -304,10 +313,17 @@ def markdown(cases: list[dict], results: list[tuple[str, bool, str]], wall: floa
                             "conflict_attentive") for c in done
                     if all("conflict_attentive" in r for r in c["runs"]))
     lines += ["", "Conflict energy with the attentive driver (outside the events and their "
-              "recovery) ≤ the paper-parameter controller's in every scenario: "
+              "recovery) ≤ the nominal controller's in every scenario: "
               f"{attentive} of {len(done)} cases (not a target: a controller that takes the "
               "authority on a lapse hands it back to a returning driver, one that misses "
               "the lapse has none to hand back)."]
+    oracle = sum(_energy({(r["scenario"], r["controller"]): r for r in c["runs"]},
+                         "conflict_energy", baseline="table-1") for c in done
+                 if "refused" not in c)
+    lines += ["", "Conflict energy ≤ the `table-1` controller's (the driver's own paper "
+              f"parameters, an oracle) in every scenario: {oracle} of {len(done)} cases "
+              "(not a target: no engineer has these parameters for a driver they have "
+              "not met)."]
     timing = f"; wall time {wall:.0f} s" if wall == wall else ""
     lines += ["", f"{passed} of {len(results)} targets met{timing}.", ""]
     return "\n".join(lines)

@@ -303,7 +303,8 @@ def test_result_json_follows_spec_section_8(varying_result, tmp_path):
     ident = data["identifiability"]
     assert ident["rank_deficient"] is False and ident["unidentifiable"] == []
     assert ident["correlation"]["Kp"]["Kp"] == pytest.approx(1.0)
-    assert set(data["solver"]) == {"status", "iterations", "wall_s", "method"}
+    assert set(data["solver"]) == {"status", "iterations", "wall_s", "method", "algorithm"}
+    assert data["solver"]["algorithm"] == "lifted Gauss-Newton"
     assert data["solver"]["method"] == "oe"
     assert data["solver"]["status"] == "Solve_Succeeded"
     assert data["data"]["files"] == ["s2.csv"]

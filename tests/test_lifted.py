@@ -92,6 +92,44 @@ def test_a_solve_that_cannot_converge_falls_back_to_ipopt(main_solve):
     assert not info["success"]
 
 
+def test_a_stalled_gauss_newton_search_is_rescued_by_quasi_newton(main_solve, monkeypatch):
+    """Within the main fit (stall_rescue) a Gauss–Newton search that stalls (here: made to
+    report its iteration limit) is searched again from the same start with the
+    quasi-Newton Hessian, whose optimum is the Gauss–Newton one (the same NLP); a search
+    that does not stall, or stalls outside the main fit, is not."""
+    _, problem, args, kwargs = main_solve
+    # Limited-memory quasi-Newton needs more iterations than Gauss–Newton near an optimum.
+    args = (*args[:4], 400, *args[5:])
+    original = MultipleShooting._ipopt_solve
+    calls, stall = [], [False]
+
+    def spy(self, *a, quasi_newton=False, **k):
+        calls.append(quasi_newton)
+        x, info = original(self, *a, quasi_newton=quasi_newton, **k)
+        if stall[0] and not quasi_newton:
+            info = {**info, "status": "Maximum_Iterations_Exceeded", "success": False}
+        return x, info
+
+    monkeypatch.setattr(MultipleShooting, "_ipopt_solve", spy)
+    with solver_set("ipopt"):
+        want, want_nodes, want_info = problem.solve(*args, **kwargs)
+        assert calls == [False]
+        stall[0] = True
+        problem.solve(*args, **kwargs)  # outside the main fit: no second search
+        assert calls == [False, False]
+        with shooting.stall_rescue():
+            got, got_nodes, got_info = problem.solve(*args, **kwargs)
+    assert calls == [False, False, False, True]
+    assert want_info["success"] and got_info["success"], got_info
+    assert want_info["algorithm"] == ALGORITHMS["ipopt"]
+    assert got_info["algorithm"] == ALGORITHMS["quasi_newton"]
+    tau = NAMES.index("tau_p")
+    for i in [i for i in problem.free if i < len(NAMES)]:
+        assert abs(got[i] - want[i]) < (1e-4 if i == tau else 1e-3 * abs(want[i])), NAMES[i]
+    # The quasi-Newton search stops a little short of the Gauss–Newton one's tightness.
+    assert got_info["objective"] == pytest.approx(want_info["objective"], rel=1e-4)
+
+
 def test_identify_gives_the_same_driver_with_either_solver(varying_log):
     kwargs = {"ident_range": (0.0, 40.0), "valid_range": (40.0, 59.9)}
     fast = identify(varying_log, **kwargs)

@@ -96,6 +96,7 @@ from mpc_share.identification._shooting import (
     Segment,
     initial_states,
     solver_set,
+    stall_rescue,
 )
 from mpc_share.identification._speed_unit import speed_unit_problem
 from mpc_share.identification._visual_inputs import (
@@ -562,7 +563,8 @@ def _identified(logs: LogInput | Sequence[LogInput], vehicle: VehicleParams | No
             tested=[o for o in tested if o in offsets_], deadline=deadline_, nodes0=nodes_)
 
     try:
-        fitted = fitted_to(data, values, offsets)
+        with stall_rescue():
+            fitted = fitted_to(data, values, offsets)
     except FitTimeout as exc:
         raise LogError(
             f"the fit did not converge within {options.time_limit:g} CPU s "

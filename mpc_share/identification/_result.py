@@ -215,6 +215,8 @@ class IdentResult:
                        "iterations": self.solver["iterations"],
                        "wall_s": self.solver["wall_s"],
                        "method": self.solver.get("method", "oe"),
+                       **({"algorithm": self.solver["algorithm"]}
+                          if "algorithm" in self.solver else {}),
                        **({"noise": self.solver["noise"]} if "noise" in self.solver
                           else {})},
             "data": self.data,

@@ -69,7 +69,19 @@ LIFTED_SUCCESS = "Solve_Succeeded"  # the lifted solver's status: IPOPT's, conve
 SOLVERS = ("auto", "ipopt")
 """``"auto"``: each solve by lifted Gauss–Newton (:mod:`mpc_share.identification._lifted`),
 IPOPT from the same start where it does not converge; ``"ipopt"``: IPOPT throughout."""
-ALGORITHMS = {"lifted": "lifted Gauss-Newton", "ipopt": "IPOPT"}  # solver["algorithm"]
+ALGORITHMS = {"lifted": "lifted Gauss-Newton", "ipopt": "IPOPT",
+              "quasi_newton": "IPOPT quasi-Newton"}  # solver["algorithm"]
+# IPOPT statuses of a Gauss–Newton search that stalled rather than ran out of time: far
+# from the data (a model that does not explain the driver) the constraints' curvature,
+# which the Gauss–Newton Hessian leaves out, is large, and the search can cycle along a
+# valley of nearly unidentifiable combinations or run away. A limited-memory
+# quasi-Newton Hessian learns that curvature; it searches once more from the same start.
+# Only the main fit gets that second search (stall_rescue): the checks after it (the
+# window fits, the refits of nested models) read a search that does not converge as
+# evidence against the model, as they did before.
+_STALLED = frozenset({"Maximum_Iterations_Exceeded", "Diverging_Iterates",
+                      "Restoration_Failed"})
+_rescue_stalled = False
 # The solver of this process's solves (solver_set): explicit process state, as the
 # model's threads (forked children inherit it).
 _solver = "auto"
@@ -87,6 +99,18 @@ def solver_set(name: str) -> Iterator[None]:
         yield
     finally:
         _solver = previous
+
+
+@contextlib.contextmanager
+def stall_rescue() -> Iterator[None]:
+    """Within the block a stalled IPOPT search (:data:`_STALLED`) is searched once more
+    from the same start with a limited-memory quasi-Newton Hessian."""
+    global _rescue_stalled
+    previous, _rescue_stalled = _rescue_stalled, True
+    try:
+        yield
+    finally:
+        _rescue_stalled = previous
 
 
 # IPOPT's warm start: a start next to the optimum keeps its primal point and skips the
@@ -249,10 +273,20 @@ class MultipleShooting:
         self._nlp: tuple[dict, dict] | None = None  # built at IPOPT's first use
         self._lifted_problem: LiftedProblem | None = None  # built at the first solve
 
-    def _ipopt_nlp(self) -> tuple[dict, dict]:
-        """IPOPT's NLP and options (built once, when a solve first needs IPOPT)."""
-        if self._nlp is not None:
+    def _ipopt_nlp(self, quasi_newton: bool = False) -> tuple[dict, dict]:
+        """IPOPT's NLP and options (built once, when a solve first needs IPOPT): with the
+        Gauss–Newton Hessian, or (``quasi_newton``) a limited-memory quasi-Newton one."""
+        if self._nlp is None:
+            self._nlp = self._gauss_newton_nlp()
+        if not quasi_newton:
             return self._nlp
+        nlp, base = self._nlp
+        options = {k: v for k, v in base.items() if k != "hess_lag"}
+        ipopt = {k: v for k, v in base["ipopt"].items() if k != "hessian_constant"}
+        return nlp, {**options, "ipopt": {**ipopt, "hessian_approximation": "limited-memory"}}
+
+    def _gauss_newton_nlp(self) -> tuple[dict, dict]:
+        """The NLP and IPOPT's options with the constant Gauss–Newton Hessian."""
         model, free, nx, n_nodes = self.model, self.free, self.model.nx, self.n_nodes
         n_free, starts, fixed_values = len(free), self.transitions, self.fixed_values
         inputs, measured, counted, vehicle, dt = (self.inputs, self.measured, self.counted,
@@ -307,8 +341,7 @@ class MultipleShooting:
                       # costs a factorisation and leads the first steps astray.
                       "warm_start_init_point": "yes"},
         }
-        self._nlp = (nlp, options)
-        return self._nlp
+        return nlp, options
 
     def _jacobian_function(self, V: ca.MX, gaps_of: Callable[[ca.MX], ca.MX],
                            step_args: tuple) -> ca.Function:
@@ -432,31 +465,42 @@ class MultipleShooting:
                     "success": True, "objective": stats["objective"],
                     "algorithm": ALGORITHMS["lifted"]}
             return driver, zs * self.z_scale[:, None], info
-        nlp, base = self._ipopt_nlp()
+        x, info = self._ipopt_solve(x0, lbx, ubx, progress, max_iter, deadline,
+                                    warm=nodes0 is not None)
+        if _rescue_stalled and info["status"] in _STALLED:
+            again, rescued = self._ipopt_solve(x0, lbx, ubx, progress, max_iter, deadline,
+                                               warm=nodes0 is not None, quasi_newton=True)
+            if rescued["success"]:
+                x, info = again, rescued
+        driver[self.free] = np.clip(x[:n_free] * self.p_scale, lower[self.free],
+                                    upper[self.free])
+        nodes = x[n_free:].reshape(self.model.nx, self.n_nodes, order="F") * self.z_scale[:, None]
+        return driver, nodes, info
+
+    def _ipopt_solve(self, x0: np.ndarray, lbx: np.ndarray, ubx: np.ndarray,
+                     progress: Progress | None, max_iter: int, deadline: float | None,
+                     warm: bool, quasi_newton: bool = False) -> tuple[np.ndarray, dict]:
+        """One IPOPT search from ``x0`` (scaled variables): its end point and stats."""
+        nlp, base = self._ipopt_nlp(quasi_newton)
         ipopt = {**base["ipopt"], "max_iter": max_iter}
-        if nodes0 is not None:
+        if warm:
             ipopt.update(_WARM_START)
         if deadline is not None:
             ipopt["max_cpu_time"] = max(deadline - time.process_time(), MIN_SOLVE_S)
         options = {**base, "ipopt": ipopt}
-        callback = None
         if progress is not None:
-            callback = _IterationCallback(self.n_x, self.n_g, progress)
-            options["iteration_callback"] = callback
+            options["iteration_callback"] = _IterationCallback(self.n_x, self.n_g, progress)
         solver = ca.nlpsol("identify", "ipopt", nlp, options)
         # MUMPS's fronts are small: IPOPT's OpenBLAS (loaded with the solver) on one thread.
         with single_blas_thread():
             solution = solver(x0=x0, lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0)
         stats = solver.stats()
-        x = np.array(solution["x"]).ravel()
-        driver[self.free] = np.clip(x[:n_free] * self.p_scale, lower[self.free],
-                                    upper[self.free])
-        nodes = x[n_free:].reshape(self.model.nx, self.n_nodes, order="F") * self.z_scale[:, None]
         info = {"status": str(stats.get("return_status", "unknown")),
                 "iterations": int(stats.get("iter_count", 0)),
                 "success": bool(stats.get("success", False)),
-                "objective": float(solution["f"]), "algorithm": ALGORITHMS["ipopt"]}
-        return driver, nodes, info
+                "objective": float(solution["f"]),
+                "algorithm": ALGORITHMS["quasi_newton" if quasi_newton else "ipopt"]}
+        return np.array(solution["x"]).ravel(), info
 
     def _lifted(self) -> LiftedProblem:
         """The pieces of this NLP the lifted Gauss–Newton step needs (built once)."""
