@@ -160,11 +160,12 @@ def attentive_conflict(log: dict, events: list) -> float:
     return total + conflict_energy_between(log, start)
 
 
-def _energy(runs: dict, key: str, baseline: str = "nominal") -> bool:
+def _energy(runs: dict, key: str, baseline: str = "nominal",
+            scenarios: tuple[str, ...] = SCENARIOS) -> bool:
     """The identified model's conflict energy (``key``: whole run or attentive part) at
-    most the ``baseline`` controller's in every scenario."""
+    most the ``baseline`` controller's in every one of ``scenarios``."""
     return all(runs[(s, "identified")][key] <= runs[(s, baseline)][key] * (1 + 1e-9)
-               for s in SCENARIOS)
+               for s in scenarios)
 
 
 def checks(cases: list[dict]) -> list[tuple[str, bool, str]]:
@@ -320,6 +321,12 @@ def markdown(cases: list[dict], results: list[tuple[str, bool, str]], wall: floa
     oracle = sum(_energy({(r["scenario"], r["controller"]): r for r in c["runs"]},
                          "conflict_energy", baseline="table-1") for c in done
                  if "refused" not in c)
+    meander = sum(c["runs"] and not c.get("refused") and _energy(
+        {(r["scenario"], r["controller"]): r for r in c["runs"]}, "conflict_energy",
+        scenarios=SCENARIOS[:1]) for c in done)
+    lines += ["", "Conflict energy on the nominal meander alone (the attentive driver "
+              f"throughout) ≤ the nominal controller's: {meander} of {len(done)} cases "
+              "(the target above asks for every scenario)."]
     lines += ["", "Conflict energy ≤ the `table-1` controller's (the driver's own paper "
               f"parameters, an oracle) in every scenario: {oracle} of {len(done)} cases "
               "(not a target: no engineer has these parameters for a driver they have "

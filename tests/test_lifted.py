@@ -100,6 +100,7 @@ def test_a_stalled_gauss_newton_search_is_rescued_by_quasi_newton(main_solve, mo
     _, problem, args, kwargs = main_solve
     # Limited-memory quasi-Newton needs more iterations than Gauss–Newton near an optimum.
     args = (*args[:4], 400, *args[5:])
+    kwargs = {k: v for k, v in kwargs.items() if k != "rescue"}
     original = MultipleShooting._ipopt_solve
     calls, stall = [], [False]
 
@@ -118,8 +119,10 @@ def test_a_stalled_gauss_newton_search_is_rescued_by_quasi_newton(main_solve, mo
         problem.solve(*args, **kwargs)  # outside the main fit: no second search
         assert calls == [False, False]
         with shooting.stall_rescue():
+            problem.solve(*args, **kwargs, rescue=False)  # the offsets' round: none either
+            assert calls == [False, False, False]
             got, got_nodes, got_info = problem.solve(*args, **kwargs)
-    assert calls == [False, False, False, True]
+    assert calls == [False, False, False, False, True]
     assert want_info["success"] and got_info["success"], got_info
     assert want_info["algorithm"] == ALGORITHMS["ipopt"]
     assert got_info["algorithm"] == ALGORITHMS["quasi_newton"]

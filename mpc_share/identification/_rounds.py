@@ -168,11 +168,14 @@ def fit_rounds(data: list[dict[str, np.ndarray]], values: np.ndarray, offsets: l
         warm = nodes0 if nodes0 is not None and nodes0.shape == (model.nx,
                                                                  problem.n_nodes) else None
         nodes0 = None  # the first solve only
+        # A search that stalls with the offsets free is not searched again (the
+        # quasi-Newton rescue of the main fit): the fit without them is the way out.
+        rescue = not free_offsets
         estimate, nodes, solver_info = problem.solve(start, search_lower, upper, progress,
-                                                     limit, deadline, warm)
+                                                     limit, deadline, warm, rescue=rescue)
         if warm is not None and not solver_info["success"] and solver_info["status"] != TIMED_OUT:
             estimate, nodes, solver_info = problem.solve(start, search_lower, upper, progress,
-                                                         limit, deadline)
+                                                         limit, deadline, rescue=rescue)
         if solver_info["status"] == TIMED_OUT:
             raise FitTimeout(solver_info["iterations"])
         if not solver_info["success"] and free_offsets:

@@ -430,7 +430,8 @@ class MultipleShooting:
 
     def solve(self, driver0: np.ndarray, lower: np.ndarray, upper: np.ndarray,
               progress: Progress | None, max_iter: int, deadline: float | None = None,
-              nodes0: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, dict]:
+              nodes0: np.ndarray | None = None, rescue: bool = True
+              ) -> tuple[np.ndarray, np.ndarray, dict]:
         """Solve from ``driver0``; returns (driver vector, node states (nx, N), stats).
 
         ``deadline`` (a :func:`time.process_time` value: CPU seconds of the process, all
@@ -438,7 +439,8 @@ class MultipleShooting:
         :data:`TIMED_OUT`. CPU time, unlike wall time, does not depend on what else the
         machine runs. ``nodes0`` (nx, N), in the states' units, starts the nodes there
         (e.g. a solution of a related problem) instead of at the data, with IPOPT's warm
-        start.
+        start. ``rescue=False``: no quasi-Newton search after a stall even within
+        :func:`stall_rescue` (a solve whose failure has a cheaper way out).
         """
         n_free = len(self.free)
         lbx = np.full(self.n_x, -np.inf)
@@ -467,7 +469,7 @@ class MultipleShooting:
             return driver, zs * self.z_scale[:, None], info
         x, info = self._ipopt_solve(x0, lbx, ubx, progress, max_iter, deadline,
                                     warm=nodes0 is not None)
-        if _rescue_stalled and info["status"] in _STALLED:
+        if rescue and _rescue_stalled and info["status"] in _STALLED:
             again, rescued = self._ipopt_solve(x0, lbx, ubx, progress, max_iter, deadline,
                                                warm=nodes0 is not None, quasi_newton=True)
             if rescued["success"]:
