@@ -169,6 +169,14 @@ def test_an_identification_result_follows_the_result_schema(short_log, tmp_path)
     schema = _schema("result.schema.json")
     document = json.loads(result.to_json())
     jsonschema.validate(document, schema)
+    # Every solver the result can name (the main fit's algorithm) is in the schema.
+    from mpc_share.identification._shooting import ALGORITHMS
+    for algorithm in ALGORITHMS.values():
+        jsonschema.validate({**document, "solver": {**document["solver"],
+                                                    "algorithm": algorithm}}, schema)
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate({**document, "solver": {**document["solver"],
+                                                    "algorithm": "Newton"}}, schema)
     path = tmp_path / "log.csv"
     mpc_share.write_log(path, log)
     document["provenance"] = json.loads(json.dumps(provenance([path], asdict(options))))
