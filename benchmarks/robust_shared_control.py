@@ -1,7 +1,7 @@
 """Shared control closed on humans the controller does not know.
 
     nice python benchmarks/robust_shared_control.py [--out FILE.md] [--families a,b]
-        [--drivers S1,S3] [--ident-assist mpc-partner|none]
+        [--drivers S1,S3] [--ident-assist mpc-partner|none] [--scenario-noise N·m]
 
 For every human variant family × driver: the variant drives the meander with motor noise
 and the car's assist on (the identification log), ``identify`` fits the driver model to
@@ -93,10 +93,15 @@ def identify_variant(human: HumanVariant, folder: Path, seed: int,
 
 
 def run_case(family: str, driver_name: str, folder: Path, seed: int,
-             ident_assist: str = IDENT_ASSIST) -> dict:
-    """Every scenario × controller of one variant of one driver."""
+             ident_assist: str = IDENT_ASSIST, scenario_noise: float = 0.0) -> dict:
+    """Every scenario × controller of one variant of one driver; ``scenario_noise``
+    (N·m): white motor noise of the human in every scenario run too, as in the
+    identification drive (a family with a motor noise of its own keeps it)."""
     driver = load_driver(f"paper:{driver_name}")
-    human = HumanVariant.from_mapping(driver, FAMILIES[family])
+    features = FAMILIES[family]
+    if scenario_noise > 0 and "motor_noise" not in features:
+        features = {**features, "motor_noise": scenario_noise}
+    human = HumanVariant.from_mapping(driver, features)
     human_file = folder / f"{human.name}.toml"
     human.to_toml(human_file)
     result_file, ident = identify_variant(human, folder, seed, ident_assist)
@@ -241,6 +246,18 @@ def _fallbacks(cases: list[dict]) -> list[str]:
             "counts as not met (no identified model paid for itself).", ""]
 
 
+def _scenario_noise(cases: list[dict]) -> list[str]:
+    """A paragraph when the humans carry white motor noise into the scenario runs
+    (``--scenario-noise``); none otherwise."""
+    levels = {c["human"]["motor_noise"] for c in cases
+              if c["human"].get("motor_noise") and not c["human"].get("motor_noise_tau")}
+    if not levels:
+        return []
+    return [f"Every human also has white motor noise of {', '.join(map(str, sorted(levels)))}"
+            " N·m in the scenario runs (`--scenario-noise`), as in the identification "
+            "drive; `coloured-noise` keeps its own.", ""]
+
+
 def _ident_drive(cases: list[dict]) -> str:
     """How the identification drives were made, for the report's first paragraph."""
     modes = {c.get("ident_assist", "none") for c in cases}
@@ -281,6 +298,7 @@ def markdown(cases: list[dict], results: list[tuple[str, bool, str]], wall: floa
         "the events.", "",
         "Families: " + "; ".join(f"`{k}` = {v}" for k, v in FAMILIES.items()
                                  if k in {c["family"] for c in cases}) + ".", "",
+        *_scenario_noise(cases),
         "## Summary", "", *summary(cases), "", *_fallbacks(cases), "## Every run", "",
         "| family | driver | scenario | controller | lane kept | max abs y [m] | "
         "conflict energy | conflict energy, attentive | rms gamma_a [N·m] | false alarms | "
@@ -350,6 +368,8 @@ def main() -> None:
     parser.add_argument("--out", default="benchmarks/results/robust_shared_control.md")
     parser.add_argument("--families", default=",".join(FAMILIES))
     parser.add_argument("--drivers", default=",".join(DRIVERS))
+    parser.add_argument("--scenario-noise", type=float, default=0.0,
+                        help="white motor noise (N·m) of the human in the scenario runs")
     parser.add_argument("--ident-assist", default=IDENT_ASSIST,
                         help="assist mode of the identification drive (none: alone)")
     parser.add_argument("--from-json", action="store_true",
@@ -373,7 +393,8 @@ def main() -> None:
             try:
                 cases.append(run_case(family, driver, folder,
                                       seed=_seed(family, driver, i, j),
-                                      ident_assist=args.ident_assist))
+                                      ident_assist=args.ident_assist,
+                                      scenario_noise=args.scenario_noise))
             except LogError as exc:
                 # A drive the identification refuses (a human who loses the car alone).
                 cases.append({"family": family, "driver": driver, "runs": [],
