@@ -165,6 +165,11 @@ def attentive_conflict(log: dict, events: list) -> float:
     return total + conflict_energy_between(log, start)
 
 
+def _by_run(case: dict) -> dict:
+    """A case's runs by (scenario, controller)."""
+    return {(r["scenario"], r["controller"]): r for r in case["runs"]}
+
+
 def _energy(runs: dict, key: str, baseline: str = "nominal",
             scenarios: tuple[str, ...] = SCENARIOS) -> bool:
     """The identified model's conflict energy (``key``: whole run or attentive part) at
@@ -181,7 +186,7 @@ def checks(cases: list[dict]) -> list[tuple[str, bool, str]]:
         if "error" in case:
             out.append((f"{label}: the identification", False, case["error"]))
             continue
-        runs = {(r["scenario"], r["controller"]): r for r in case["runs"]}
+        runs = _by_run(case)
         nominal = runs[("meander/nominal", "identified")]
         distraction = runs[("distraction-arc", "identified")]
         detail = "; ".join(f"{s} {runs[(s, 'identified')]['conflict_energy']:.1f} vs "
@@ -218,7 +223,7 @@ def summary(cases: list[dict]) -> list[str]:
             lines.append(f"| {case['family']} | {case['driver']} | identification failed: "
                          f"{case['error']} | | | | | |")
             continue
-        r = {(x["scenario"], x["controller"]): x for x in case["runs"]}
+        r = _by_run(case)
         nom = [r[("meander/nominal", c)] for c in CONTROLLERS]
         dis = [r[("distraction-arc", c)] for c in CONTROLLERS]
         share = nom[0].get("unreliable_share", float("nan"))
@@ -328,20 +333,17 @@ def markdown(cases: list[dict], results: list[tuple[str, bool, str]], wall: floa
     lines += [f"- [{'x' if ok else ' '}] {name} ({detail})" for name, ok, detail in results]
     passed = sum(ok for _, ok, _ in results)
     done = [c for c in cases if "error" not in c]
-    attentive = sum(_energy({(r["scenario"], r["controller"]): r for r in c["runs"]},
-                            "conflict_attentive") for c in done
+    attentive = sum(_energy(_by_run(c), "conflict_attentive") for c in done
                     if all("conflict_attentive" in r for r in c["runs"]))
     lines += ["", "Conflict energy with the attentive driver (outside the events and their "
               "recovery) ≤ the nominal controller's in every scenario: "
               f"{attentive} of {len(done)} cases (not a target: a controller that takes the "
               "authority on a lapse hands it back to a returning driver, one that misses "
               "the lapse has none to hand back)."]
-    oracle = sum(_energy({(r["scenario"], r["controller"]): r for r in c["runs"]},
-                         "conflict_energy", baseline="table-1") for c in done
+    oracle = sum(_energy(_by_run(c), "conflict_energy", baseline="table-1") for c in done
                  if "refused" not in c)
-    meander = sum(c["runs"] and not c.get("refused") and _energy(
-        {(r["scenario"], r["controller"]): r for r in c["runs"]}, "conflict_energy",
-        scenarios=SCENARIOS[:1]) for c in done)
+    meander = sum(_energy(_by_run(c), "conflict_energy", scenarios=SCENARIOS[:1])
+                  for c in done if "refused" not in c)
     lines += ["", "Conflict energy on the nominal meander alone (the attentive driver "
               f"throughout) ≤ the nominal controller's: {meander} of {len(done)} cases "
               "(the target above asks for every scenario)."]

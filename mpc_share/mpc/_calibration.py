@@ -8,7 +8,7 @@ neuromuscular lag of the model torque, the blanking at far-angle jumps — on th
 model was identified from, at the control period, and returns the RMS and the largest
 innovation over the samples that carry evidence (:class:`InnovationCalibration`).
 :func:`~mpc_share.identification.identify` stores it as the result's ``innovation`` block;
-:func:`load_calibration` reads it back for the controller.
+:func:`~mpc_share.mpc.controller_model` reads it back for the controller.
 
 The replay takes the log's assist torque ``gamma_a`` where the log has one (a drive with
 an assist on): the model's error in the driver's response to the assist is then part of
@@ -26,11 +26,10 @@ import numpy as np
 from mpc_share.dynamics import DVR_STATES, pade_time_constant, visual_command
 from mpc_share.mpc._engagement import EngagementDetector, EngagementSettings
 from mpc_share.mpc._estimator import foh_lowpass
-from mpc_share.mpc._innovation import InnovationCalibration, load_calibration
+from mpc_share.mpc._innovation import InnovationCalibration
 from mpc_share.params import DriverParams, ParameterError
 
-__all__ = ["replay_innovation", "innovation_calibration", "load_calibration",
-           "calibration_from_log"]
+__all__ = ["replay_innovation", "innovation_calibration", "calibration_from_log"]
 
 _SLOTS = {name: DVR_STATES.slot(name) for name in ("x1", "x2", "delta", "gamma_d")}
 _COLUMNS = ("t", "v", "theta_near", "theta_far", "delta_sw", "gamma_s", "gamma_d")
